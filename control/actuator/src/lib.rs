@@ -50,14 +50,21 @@ impl MotorModel {
     /// Spindle torque, and its derivative with respect to the spindle velocity (for implicit
     /// integration), at a voltage, velocity and sensed tendon force.
     #[must_use]
-    pub fn torque_nm(&self, voltage_v: f64, velocity_rad_s: f64, force_n: f64, spindle_radius_m: f64) -> (f64, f64) {
+    pub fn torque_nm(
+        &self,
+        voltage_v: f64,
+        velocity_rad_s: f64,
+        force_n: f64,
+        spindle_radius_m: f64,
+    ) -> (f64, f64) {
         let x = velocity_rad_s / self.coulomb_velocity_rad_s;
         let t = x.tanh();
         let torque = self.torque_per_volt * voltage_v
             - (self.emf_damping_nms + self.viscous_nms) * velocity_rad_s
             - self.coulomb_nm * t
             - spindle_radius_m * force_n;
-        let d = -(self.emf_damping_nms + self.viscous_nms) - self.coulomb_nm * (1.0 - t * t) / self.coulomb_velocity_rad_s;
+        let d = -(self.emf_damping_nms + self.viscous_nms)
+            - self.coulomb_nm * (1.0 - t * t) / self.coulomb_velocity_rad_s;
         (torque, d)
     }
 
@@ -65,7 +72,8 @@ impl MotorModel {
     /// model would).
     #[must_use]
     pub fn f2(&self, force_n: f64, velocity_rad_s: f64, spindle_radius_m: f64) -> f64 {
-        (-(self.emf_damping_nms + self.viscous_nms) * velocity_rad_s - spindle_radius_m * force_n) / self.inertia_kg_m2
+        (-(self.emf_damping_nms + self.viscous_nms) * velocity_rad_s - spindle_radius_m * force_n)
+            / self.inertia_kg_m2
     }
 
     /// Eq. 8, input gain g2 (rad/s^2 per volt).
@@ -84,7 +92,8 @@ pub fn spring_rate(
     spindle_velocity_rad_s: f64,
     spindle_radius_m: f64,
 ) -> f64 {
-    spring.stiffness_n_per_m(force_n) * (length_rate_m_s + spindle_radius_m * spindle_velocity_rad_s)
+    spring.stiffness_n_per_m(force_n)
+        * (length_rate_m_s + spindle_radius_m * spindle_velocity_rad_s)
 }
 
 /// A motor driver: applies the last valid command, clamped to the supply; after
@@ -112,7 +121,13 @@ pub enum DriverState {
 impl MotorDriver {
     #[must_use]
     pub fn new(supply_voltage_v: f64, watchdog_cycles: u32) -> Self {
-        Self { supply_voltage_v, watchdog_cycles, held_v: 0.0, cycles_without_command: watchdog_cycles, rejected: 0 }
+        Self {
+            supply_voltage_v,
+            watchdog_cycles,
+            held_v: 0.0,
+            cycles_without_command: watchdog_cycles,
+            rejected: 0,
+        }
     }
 
     /// One cycle: `command` is `None` when nothing arrived. Non-finite commands are rejected
@@ -134,7 +149,11 @@ impl MotorDriver {
 
     #[must_use]
     pub fn voltage_v(&self) -> f64 {
-        if self.cycles_without_command >= self.watchdog_cycles { 0.0 } else { self.held_v }
+        if self.cycles_without_command >= self.watchdog_cycles {
+            0.0
+        } else {
+            self.held_v
+        }
     }
 
     #[must_use]
@@ -163,7 +182,12 @@ impl MotorDriver {
 /// opposite sign while saying that shortening muscles lose force; that sign would make the
 /// routing inject energy. The physics decides.)
 #[must_use]
-pub fn routing_friction(f: &RoutingFriction, wrap_rad: f64, sensor_force_n: f64, length_rate_m_s: f64) -> (f64, f64) {
+pub fn routing_friction(
+    f: &RoutingFriction,
+    wrap_rad: f64,
+    sensor_force_n: f64,
+    length_rate_m_s: f64,
+) -> (f64, f64) {
     let t = (length_rate_m_s / f.velocity_scale_m_s).tanh();
     let k = f.coefficient * wrap_rad;
     let f_ins = sensor_force_n * (k * t).exp();
@@ -175,7 +199,11 @@ pub fn routing_friction(f: &RoutingFriction, wrap_rad: f64, sensor_force_n: f64,
 /// velocity, smoothed by tanh(|w| / v_s), plus viscous `b w`. Returns the torque and its
 /// Jacobian with respect to `w` (symmetric positive semi-definite).
 #[must_use]
-pub fn spherical_joint_friction(f: &JointFriction, normal_load_n: f64, w: &Vector3<f64>) -> (Vector3<f64>, Matrix3<f64>) {
+pub fn spherical_joint_friction(
+    f: &JointFriction,
+    normal_load_n: f64,
+    w: &Vector3<f64>,
+) -> (Vector3<f64>, Matrix3<f64>) {
     let c = f.mu * f.pin_radius_m * normal_load_n.abs() + f.coulomb_nm;
     let v = f.stribeck_velocity_rad_s;
     let speed = w.norm();
@@ -188,17 +216,26 @@ pub fn spherical_joint_friction(f: &JointFriction, normal_load_n: f64, w: &Vecto
     let t = (speed / v).tanh();
     let torque = u * (c * t) + w * b;
     let uu = u * u.transpose();
-    let jac = (Matrix3::identity() - uu) * (c * t / speed) + uu * (c * (1.0 - t * t) / v) + Matrix3::identity() * b;
+    let jac = (Matrix3::identity() - uu) * (c * t / speed)
+        + uu * (c * (1.0 - t * t) / v)
+        + Matrix3::identity() * b;
     (torque, jac)
 }
 
 /// Friction of a revolute joint, same law; returns the torque and d torque / d rate.
 #[must_use]
-pub fn revolute_joint_friction(f: &JointFriction, normal_load_n: f64, rate_rad_s: f64) -> (f64, f64) {
+pub fn revolute_joint_friction(
+    f: &JointFriction,
+    normal_load_n: f64,
+    rate_rad_s: f64,
+) -> (f64, f64) {
     let c = f.mu * f.pin_radius_m * normal_load_n.abs() + f.coulomb_nm;
     let v = f.stribeck_velocity_rad_s;
     let t = (rate_rad_s / v).tanh();
-    (c * t + f.viscous_nms_per_rad * rate_rad_s, c * (1.0 - t * t) / v + f.viscous_nms_per_rad)
+    (
+        c * t + f.viscous_nms_per_rad * rate_rad_s,
+        c * (1.0 - t * t) / v + f.viscous_nms_per_rad,
+    )
 }
 
 #[cfg(test)]

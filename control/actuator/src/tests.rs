@@ -3,7 +3,10 @@ use proptest::prelude::*;
 use robot_description::Robot;
 
 fn robot() -> Robot {
-    let path = format!("{}/../../deploy/robots/anthrob.toml", env!("CARGO_MANIFEST_DIR"));
+    let path = format!(
+        "{}/../../deploy/robots/anthrob.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
     Robot::from_file(path).expect("robot file")
 }
 
@@ -45,16 +48,24 @@ fn motor_no_load_speed_and_stall_force_follow_the_data() {
     let model = MotorModel::new(m);
     // stall: torque at zero speed = N eta K_t V / R
     let (stall, _) = model.torque_nm(24.0, 0.0, 0.0, 4.5e-3);
-    let expected = m.gear_ratio * m.gear_efficiency * m.torque_constant_nm_per_a * 24.0 / m.resistance_ohm;
+    let expected =
+        m.gear_ratio * m.gear_efficiency * m.torque_constant_nm_per_a * 24.0 / m.resistance_ohm;
     assert!((stall - expected).abs() < 1e-12);
     // no load: torque balance gives a speed just below V / (K_e N)
     let ideal = 24.0 / (m.back_emf_v_s_per_rad * m.gear_ratio);
     let (mut lo, mut hi) = (0.0, ideal * 1.01);
     for _ in 0..100 {
         let mid = 0.5 * (lo + hi);
-        if model.torque_nm(24.0, mid, 0.0, 4.5e-3).0 > 0.0 { lo = mid } else { hi = mid }
+        if model.torque_nm(24.0, mid, 0.0, 4.5e-3).0 > 0.0 {
+            lo = mid
+        } else {
+            hi = mid
+        }
     }
-    assert!(lo < ideal && lo > 0.95 * ideal, "no-load speed {lo} vs {ideal}");
+    assert!(
+        lo < ideal && lo > 0.95 * ideal,
+        "no-load speed {lo} vs {ideal}"
+    );
     // the spring force holds the spindle back by r_s f
     let (with_load, _) = model.torque_nm(0.0, 0.0, 10.0, 4.5e-3);
     assert!((with_load + 0.045).abs() < 1e-12);

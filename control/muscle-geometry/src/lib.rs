@@ -45,7 +45,9 @@ impl Default for MuscleKinematics {
 
 /// A path that cannot be evaluated at the initial pose.
 #[derive(Debug, Clone, thiserror::Error)]
-#[error("muscle `{muscle}`: path point {point} lies inside obstacle `{obstacle}` at the initial pose")]
+#[error(
+    "muscle `{muscle}`: path point {point} lies inside obstacle `{obstacle}` at the initial pose"
+)]
 pub struct GeometryError {
     pub muscle: String,
     pub point: usize,
@@ -73,7 +75,7 @@ impl Placement {
         }
     }
 
-    fn to_world(&self, body: Body, local: &Vector3<f64>) -> Vector3<f64> {
+    fn to_world(self, body: Body, local: &Vector3<f64>) -> Vector3<f64> {
         match body {
             Body::Scapula => *local,
             Body::Humerus => self.r_humerus * local,
@@ -81,7 +83,7 @@ impl Placement {
         }
     }
 
-    fn direction_to_world(&self, body: Body, local: &Vector3<f64>) -> Vector3<f64> {
+    fn direction_to_world(self, body: Body, local: &Vector3<f64>) -> Vector3<f64> {
         match body {
             Body::Scapula => *local,
             Body::Humerus => self.r_humerus * local,
@@ -90,15 +92,17 @@ impl Placement {
     }
 
     /// Velocity Jacobian (3 x 4, scapula frame) of the material point of `body` at `x`.
-    fn point_jacobian(&self, body: Body, x: &Vector3<f64>) -> SMatrix<f64, 3, 4> {
+    fn point_jacobian(self, body: Body, x: &Vector3<f64>) -> SMatrix<f64, 3, 4> {
         let mut j = SMatrix::<f64, 3, 4>::zeros();
         match body {
             Body::Scapula => {}
             Body::Humerus => {
-                j.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(x) * self.r_humerus));
+                j.fixed_view_mut::<3, 3>(0, 0)
+                    .copy_from(&(-skew(x) * self.r_humerus));
             }
             Body::Forearm => {
-                j.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(x) * self.r_humerus));
+                j.fixed_view_mut::<3, 3>(0, 0)
+                    .copy_from(&(-skew(x) * self.r_humerus));
                 j.set_column(3, &self.elbow_axis_w.cross(&(x - self.elbow_w)));
             }
         }
@@ -121,7 +125,13 @@ fn straight(p: &Vector3<f64>, s: &Vector3<f64>) -> Segment {
     let d = s - p;
     let l = d.norm();
     let u = if l > 0.0 { d / l } else { Vector3::zeros() };
-    Segment { length_m: l, grad_p: -u, grad_s: u, wrapped: false, inside: false }
+    Segment {
+        length_m: l,
+        grad_p: -u,
+        grad_s: u,
+        wrapped: false,
+        inside: false,
+    }
 }
 
 fn unit_or(v: Vector3<f64>, fallback: Vector3<f64>) -> Vector3<f64> {
@@ -131,7 +141,11 @@ fn unit_or(v: Vector3<f64>, fallback: Vector3<f64>) -> Vector3<f64> {
 
 /// Any unit vector perpendicular to `v` (deterministic).
 fn perpendicular(v: &Vector3<f64>) -> Vector3<f64> {
-    let other = if v.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let other = if v.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
     unit_or(v.cross(&other), Vector3::z())
 }
 
@@ -142,7 +156,10 @@ fn wrap_sphere(p: &Vector3<f64>, s: &Vector3<f64>, c: &Vector3<f64>, r: f64) -> 
     let rs = s - c;
     let (lp, ls) = (rp.norm(), rs.norm());
     if lp <= r || ls <= r {
-        return Segment { inside: true, ..straight(p, s) };
+        return Segment {
+            inside: true,
+            ..straight(p, s)
+        };
     }
     let j1 = rp / lp;
     let j2 = rs / ls;
@@ -170,7 +187,13 @@ fn wrap_sphere(p: &Vector3<f64>, s: &Vector3<f64>, c: &Vector3<f64>, r: f64) -> 
 
 /// Wrap over a cylinder: the planar wrap in the plane normal to the axis, counter-clockwise
 /// about the axis from P to S, lifted to a helix (a straight line on the developed surface).
-fn wrap_cylinder(p: &Vector3<f64>, s: &Vector3<f64>, c: &Vector3<f64>, axis: &Vector3<f64>, r: f64) -> Segment {
+fn wrap_cylinder(
+    p: &Vector3<f64>,
+    s: &Vector3<f64>,
+    c: &Vector3<f64>,
+    axis: &Vector3<f64>,
+    r: f64,
+) -> Segment {
     let rp = p - c;
     let rs = s - c;
     let zp = rp.dot(axis);
@@ -179,7 +202,10 @@ fn wrap_cylinder(p: &Vector3<f64>, s: &Vector3<f64>, c: &Vector3<f64>, axis: &Ve
     let ps = rs - zs * axis;
     let (lp, ls) = (pp.norm(), ps.norm());
     if lp <= r || ls <= r {
-        return Segment { inside: true, ..straight(p, s) };
+        return Segment {
+            inside: true,
+            ..straight(p, s)
+        };
     }
     let e1 = pp / lp;
     let e2 = axis.cross(&e1);
@@ -226,15 +252,23 @@ impl MuscleGeometry {
     pub fn new(robot: &Robot) -> Result<Self, GeometryError> {
         let g = Self {
             skeleton: Skeleton::new(robot),
-            elbow_axis: robot.elbow.as_ref().map_or(Vector3::zeros(), |e| e.axis.into_inner()),
+            elbow_axis: robot
+                .elbow
+                .as_ref()
+                .map_or(Vector3::zeros(), |e| e.axis.into_inner()),
             paths: robot.muscles.iter().map(|m| m.path.clone()).collect(),
             obstacles: robot.obstacles.clone(),
         };
-        let alpha = Configuration { shoulder: robot.initial_pose.shoulder, elbow_rad: robot.initial_pose.elbow_rad };
+        let alpha = Configuration {
+            shoulder: robot.initial_pose.shoulder,
+            elbow_rad: robot.initial_pose.elbow_rad,
+        };
         let place = Placement::new(&g.skeleton, g.elbow_axis, &alpha);
         for (m, path) in robot.muscles.iter().zip(&g.paths) {
             for (i, w) in path.wraps.iter().enumerate() {
-                let Some(o) = w.map(|o| &g.obstacles[o]) else { continue };
+                let Some(o) = w.map(|o| &g.obstacles[o]) else {
+                    continue;
+                };
                 let c = place.to_world(o.body, &o.center_m);
                 for k in [i, i + 1] {
                     let x = place.to_world(path.points[k].body, &path.points[k].point_m);
@@ -247,7 +281,11 @@ impl MuscleGeometry {
                         }
                     };
                     if d <= o.radius_m {
-                        return Err(GeometryError { muscle: m.name.clone(), point: k, obstacle: o.name.clone() });
+                        return Err(GeometryError {
+                            muscle: m.name.clone(),
+                            point: k,
+                            obstacle: o.name.clone(),
+                        });
                     }
                 }
             }

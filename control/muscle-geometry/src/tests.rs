@@ -14,8 +14,13 @@ fn config(axis: [f64; 3], angle: f64, elbow: f64) -> Configuration {
     } else {
         UnitQuaternion::from_axis_angle(&Unit::new_normalize(axis), angle)
     };
-    Configuration { shoulder: q, elbow_rad: elbow }
+    Configuration {
+        shoulder: q,
+        elbow_rad: elbow,
+    }
 }
+
+type Sweep = Box<dyn Fn(f64) -> Configuration>;
 
 fn eval(g: &MuscleGeometry, alpha: &Configuration) -> Vec<MuscleKinematics> {
     let mut out = vec![MuscleKinematics::default(); g.muscle_count()];
@@ -29,18 +34,28 @@ fn numeric_jacobian(g: &MuscleGeometry, alpha: &Configuration, muscle: usize) ->
     VecQ::from_fn(|i, _| {
         let mut e = VecQ::zeros();
         e[i] = 1.0;
-        (g.length_m(&alpha.integrate(&e, h), muscle) - g.length_m(&alpha.integrate(&e, -h), muscle)) / (2.0 * h)
+        (g.length_m(&alpha.integrate(&e, h), muscle) - g.length_m(&alpha.integrate(&e, -h), muscle))
+            / (2.0 * h)
     })
 }
 
 /// Poses in the working range: swing up to 1.2 rad in any direction, twist up to 0.8 rad.
 fn arb_working_pose() -> impl Strategy<Value = Configuration> {
-    (0.0f64..std::f64::consts::TAU, 0.0f64..1.2, -0.8f64..0.8, 0.0f64..2.4).prop_map(|(dir, swing, twist, elbow)| {
-        let swing_axis = Unit::new_normalize(Vector3::new(dir.cos(), dir.sin(), 0.0));
-        let q = UnitQuaternion::from_axis_angle(&swing_axis, swing)
-            * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), twist);
-        Configuration { shoulder: q, elbow_rad: elbow }
-    })
+    (
+        0.0f64..std::f64::consts::TAU,
+        0.0f64..1.2,
+        -0.8f64..0.8,
+        0.0f64..2.4,
+    )
+        .prop_map(|(dir, swing, twist, elbow)| {
+            let swing_axis = Unit::new_normalize(Vector3::new(dir.cos(), dir.sin(), 0.0));
+            let q = UnitQuaternion::from_axis_angle(&swing_axis, swing)
+                * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), twist);
+            Configuration {
+                shoulder: q,
+                elbow_rad: elbow,
+            }
+        })
 }
 
 proptest! {
@@ -69,25 +84,64 @@ fn moment_arms_have_anatomical_signs() {
     let k = eval(&g, &rest);
     let l = |name: &str| k[r.muscle_index(name).unwrap()].jacobian;
     // abduction = +x, anteversion = -y, external rotation = +z, elbow flexion = +elbow
-    assert!(l("middle_deltoid")[0] < -0.02, "abductor shortens in abduction: {}", l("middle_deltoid"));
-    assert!(l("teres_major")[0] > 0.02, "adductor lengthens in abduction: {}", l("teres_major"));
-    assert!(l("pectoralis")[1] > 0.02, "anteverter shortens in anteversion (-y): {}", l("pectoralis"));
-    assert!(l("latissimus")[1] < -0.02, "retroverter lengthens in anteversion: {}", l("latissimus"));
+    assert!(
+        l("middle_deltoid")[0] < -0.02,
+        "abductor shortens in abduction: {}",
+        l("middle_deltoid")
+    );
+    assert!(
+        l("teres_major")[0] > 0.02,
+        "adductor lengthens in abduction: {}",
+        l("teres_major")
+    );
+    assert!(
+        l("pectoralis")[1] > 0.02,
+        "anteverter shortens in anteversion (-y): {}",
+        l("pectoralis")
+    );
+    assert!(
+        l("latissimus")[1] < -0.02,
+        "retroverter lengthens in anteversion: {}",
+        l("latissimus")
+    );
     for internal in ["anterior_deltoid", "subscapularis"] {
-        assert!(l(internal)[2] > 1e-3, "{internal} rotates internally (-z): {}", l(internal));
+        assert!(
+            l(internal)[2] > 1e-3,
+            "{internal} rotates internally (-z): {}",
+            l(internal)
+        );
     }
     for external in ["posterior_deltoid", "infraspinatus"] {
-        assert!(l(external)[2] < -1e-3, "{external} rotates externally (+z): {}", l(external));
+        assert!(
+            l(external)[2] < -1e-3,
+            "{external} rotates externally (+z): {}",
+            l(external)
+        );
     }
     for flexor in ["brachialis", "biceps"] {
-        assert!(l(flexor)[3] < -0.005, "{flexor} flexes the elbow: {}", l(flexor));
+        assert!(
+            l(flexor)[3] < -0.005,
+            "{flexor} flexes the elbow: {}",
+            l(flexor)
+        );
     }
-    assert!(l("triceps")[3] > 0.015, "triceps extends the elbow: {}", l("triceps"));
-    assert!(l("biceps")[1] > 0.0, "biceps antevertes the shoulder: {}", l("biceps"));
+    assert!(
+        l("triceps")[3] > 0.015,
+        "triceps extends the elbow: {}",
+        l("triceps")
+    );
+    assert!(
+        l("biceps")[1] > 0.0,
+        "biceps antevertes the shoulder: {}",
+        l("biceps")
+    );
     // muscles that do not cross the shoulder have no shoulder moment arm
     for elbow_only in ["brachialis", "triceps"] {
         let j = l(elbow_only);
-        assert!(j[0].abs() + j[1].abs() + j[2].abs() < 1e-12, "{elbow_only}: {j}");
+        assert!(
+            j[0].abs() + j[1].abs() + j[2].abs() < 1e-12,
+            "{elbow_only}: {j}"
+        );
     }
 }
 
@@ -111,11 +165,23 @@ fn wrapped_extensor_moment_arm_is_the_pulley_radius() {
 fn lengths_are_continuous_where_wrapping_engages() {
     let r = robot("anthrob.toml");
     let g = MuscleGeometry::new(&r).unwrap();
-    let sweeps: Vec<(usize, Box<dyn Fn(f64) -> Configuration>)> = vec![
-        (r.muscle_index("triceps").unwrap(), Box::new(|t| config([0.0; 3], 0.0, t * 1.0))),
-        (r.muscle_index("teres_major").unwrap(), Box::new(|t| config([1.0, 0.0, 0.0], t * 1.4, 0.2))),
-        (r.muscle_index("latissimus").unwrap(), Box::new(|t| config([0.0, -1.0, 0.0], t * 1.4, 0.2))),
-        (r.muscle_index("biceps").unwrap(), Box::new(|t| config([0.0, 1.0, 0.0], t * 1.0, 0.2))),
+    let sweeps: Vec<(usize, Sweep)> = vec![
+        (
+            r.muscle_index("triceps").unwrap(),
+            Box::new(|t| config([0.0; 3], 0.0, t * 1.0)),
+        ),
+        (
+            r.muscle_index("teres_major").unwrap(),
+            Box::new(|t| config([1.0, 0.0, 0.0], t * 1.4, 0.2)),
+        ),
+        (
+            r.muscle_index("latissimus").unwrap(),
+            Box::new(|t| config([0.0, -1.0, 0.0], t * 1.4, 0.2)),
+        ),
+        (
+            r.muscle_index("biceps").unwrap(),
+            Box::new(|t| config([0.0, 1.0, 0.0], t * 1.0, 0.2)),
+        ),
     ];
     for (muscle, pose) in sweeps {
         let n = 20_000;
@@ -127,13 +193,22 @@ fn lengths_are_continuous_where_wrapping_engages() {
             if k.wrapping != prev.wrapping {
                 engaged += 1;
                 let jump = (k.length_m - prev.length_m).abs();
-                assert!(jump < 1e-4, "muscle {muscle}: length jumps {jump} m at t = {t}");
+                assert!(
+                    jump < 1e-4,
+                    "muscle {muscle}: length jumps {jump} m at t = {t}"
+                );
                 let slope_jump = (k.jacobian - prev.jacobian).norm();
-                assert!(slope_jump < 2e-3, "muscle {muscle}: Jacobian jumps {slope_jump} at t = {t}");
+                assert!(
+                    slope_jump < 2e-3,
+                    "muscle {muscle}: Jacobian jumps {slope_jump} at t = {t}"
+                );
             }
             prev = k;
         }
-        assert!(engaged > 0, "muscle {muscle} never engaged its wrap along the sweep");
+        assert!(
+            engaged > 0,
+            "muscle {muscle} never engaged its wrap along the sweep"
+        );
     }
 }
 

@@ -17,7 +17,9 @@
 
 mod sensors;
 
-use actuator::{MotorDriver, MotorModel, revolute_joint_friction, routing_friction, spherical_joint_friction};
+use actuator::{
+    MotorDriver, MotorModel, revolute_joint_friction, routing_friction, spherical_joint_friction,
+};
 use muscle_geometry::{GeometryError, MuscleGeometry, MuscleKinematics};
 use nalgebra::{UnitQuaternion, Vector3};
 use robot_description::{MAX_MUSCLES, Robot};
@@ -90,7 +92,10 @@ impl Plant {
         let skeleton = Skeleton::new(robot);
         let geometry = MuscleGeometry::new(robot)?;
         let m = robot.muscle_count();
-        let alpha = Configuration { shoulder: robot.initial_pose.shoulder, elbow_rad: robot.initial_pose.elbow_rad };
+        let alpha = Configuration {
+            shoulder: robot.initial_pose.shoulder,
+            elbow_rad: robot.initial_pose.elbow_rad,
+        };
         let mut kin = [MuscleKinematics::default(); MAX_MUSCLES];
         geometry.evaluate(&alpha, &mut kin[..m]);
         let mut muscles = [None; MAX_MUSCLES];
@@ -105,7 +110,10 @@ impl Plant {
             });
         }
         let drivers = std::array::from_fn(|i| {
-            let supply = robot.muscles.get(i).map_or(0.0, |mu| mu.motor.supply_voltage_v);
+            let supply = robot
+                .muscles
+                .get(i)
+                .map_or(0.0, |mu| mu.motor.supply_voltage_v);
             MotorDriver::new(supply, robot.driver.watchdog_cycles)
         });
         let state = TrueState {
@@ -182,14 +190,17 @@ impl Plant {
     #[must_use]
     pub fn spindle_for_force(&self, i: usize, force_n: f64) -> f64 {
         let p = self.muscles[i].expect("muscle index");
-        (p.spring.stretch_m(force_n) + p.rest_length_m - self.state.muscle_length_m[i]) / p.spindle_radius_m
+        (p.spring.stretch_m(force_n) + p.rest_length_m - self.state.muscle_length_m[i])
+            / p.spindle_radius_m
     }
 
     /// One control cycle: each driver takes its command (`None` or a non-finite value: nothing
     /// valid arrived), the plant advances by the driver cycle, and the sensors are read.
     pub fn step(&mut self, commands: &[Option<f64>]) -> Result<&Sensors, Diverged> {
         if self.diverged {
-            return Err(Diverged { time_s: self.state.time_s });
+            return Err(Diverged {
+                time_s: self.state.time_s,
+            });
         }
         for i in 0..self.m {
             let v = self.drivers[i].step(commands.get(i).copied().flatten());
@@ -206,7 +217,10 @@ impl Plant {
                 self.diverged = true;
                 return Err(Diverged { time_s: t0 });
             }
-            if let Some(f) = self.sensors.capture(t0, dt, &before, &self.state.alpha.shoulder) {
+            if let Some(f) = self
+                .sensors
+                .capture(t0, dt, &before, &self.state.alpha.shoulder)
+            {
                 mocap = Some(f);
             }
         }
@@ -220,12 +234,16 @@ impl Plant {
         s.q_dot.iter().all(|x| x.is_finite())
             && s.alpha.shoulder.coords.iter().all(|x| x.is_finite())
             && s.alpha.elbow_rad.is_finite()
-            && s.spindle_rad[..self.m].iter().chain(&s.spindle_velocity_rad_s[..self.m]).all(|x| x.is_finite())
+            && s.spindle_rad[..self.m]
+                .iter()
+                .chain(&s.spindle_velocity_rad_s[..self.m])
+                .all(|x| x.is_finite())
     }
 
     /// Muscle kinematics, forces and joint loads at the current positions and velocities.
     fn refresh_forces(&mut self) {
-        self.geometry.evaluate(&self.state.alpha, &mut self.kin[..self.m]);
+        self.geometry
+            .evaluate(&self.state.alpha, &mut self.kin[..self.m]);
         self.refresh_velocity_terms();
     }
 
@@ -239,7 +257,8 @@ impl Plant {
             let k = &self.kin[i];
             let f = p.sensor_force_n(k.length_m, self.state.spindle_rad[i]);
             let l_dot = k.jacobian.dot(&self.state.q_dot);
-            let (f_ins, _) = routing_friction(&self.robot.routing_friction, p.routing_wrap_rad, f, l_dot);
+            let (f_ins, _) =
+                routing_friction(&self.robot.routing_friction, p.routing_wrap_rad, f, l_dot);
             self.state.muscle_length_m[i] = k.length_m;
             self.state.sensor_force_n[i] = f;
             self.state.insertion_force_n[i] = f_ins;
@@ -248,7 +267,8 @@ impl Plant {
         }
         // joint normal loads (quasi-static): what each joint reacts to hold the bodies beyond it
         let g = self.skeleton.gravity_m_s2();
-        self.state.shoulder_load_n = (pull_humerus + pull_forearm + g * self.skeleton.moving_mass_kg()).norm();
+        self.state.shoulder_load_n =
+            (pull_humerus + pull_forearm + g * self.skeleton.moving_mass_kg()).norm();
         self.state.elbow_load_n = (pull_forearm + g * self.skeleton.forearm_mass_kg()).norm();
     }
 
@@ -265,23 +285,37 @@ impl Plant {
     }
 
     /// The conservative and driven part: rigid body, springs, motors, end-stop springs.
-    fn derivative(&mut self, x: &Stage) -> StageRate {
+    /// `kinematics_current`: `self.kin` already holds the kinematics at `x.alpha`.
+    fn derivative(&mut self, x: &Stage, kinematics_current: bool) -> StageRate {
         let m = self.m;
-        self.geometry.evaluate(&x.alpha, &mut self.kin[..m]);
+        if !kinematics_current {
+            self.geometry.evaluate(&x.alpha, &mut self.kin[..m]);
+        }
         let mut tau = VecQ::zeros();
-        let mut rate = StageRate { q_ddot: VecQ::zeros(), spindle_acc: [0.0; MAX_MUSCLES] };
+        let mut rate = StageRate {
+            q_ddot: VecQ::zeros(),
+            spindle_acc: [0.0; MAX_MUSCLES],
+        };
         for i in 0..m {
             let p = self.muscles[i].expect("muscle");
             let k = &self.kin[i];
             let f = p.sensor_force_n(k.length_m, x.spindle_rad[i]);
             tau -= k.jacobian * f;
-            let (torque, _) = p.motor.torque_nm(self.state.applied_voltage_v[i], x.spindle_velocity[i], f, p.spindle_radius_m);
+            let (torque, _) = p.motor.torque_nm(
+                self.state.applied_voltage_v[i],
+                x.spindle_velocity[i],
+                f,
+                p.spindle_radius_m,
+            );
             rate.spindle_acc[i] = torque / p.motor.inertia_kg_m2;
         }
         tau += self.limit_spring_torque(&x.alpha);
         let d = self.skeleton.dynamics(&x.alpha, &x.q_dot);
         let rhs = tau - d.coriolis * x.q_dot - d.gravity;
-        rate.q_ddot = d.mass_matrix.cholesky().map_or_else(|| VecQ::from_element(f64::NAN), |ch| ch.solve(&rhs));
+        rate.q_ddot = d
+            .mass_matrix
+            .cholesky()
+            .map_or_else(|| VecQ::from_element(f64::NAN), |ch| ch.solve(&rhs));
         if !self.skeleton.has_elbow() {
             rate.q_ddot[3] = 0.0;
         }
@@ -306,22 +340,29 @@ impl Plant {
             }
             y
         };
-        let k1 = self.derivative(&x0);
+        let k1 = self.derivative(&x0, true);
         let x1 = advance(&x0, &x0, &k1, 0.5 * dt);
-        let k2 = self.derivative(&x1);
+        let k2 = self.derivative(&x1, false);
         let x2 = advance(&x0, &x1, &k2, 0.5 * dt);
-        let k3 = self.derivative(&x2);
+        let k3 = self.derivative(&x2, false);
         let x3 = advance(&x0, &x2, &k3, dt);
-        let k4 = self.derivative(&x3);
+        let k4 = self.derivative(&x3, false);
         // weighted means of the stage velocities and accelerations
         let mut v = x0;
         v.q_dot = (x0.q_dot + 2.0 * x1.q_dot + 2.0 * x2.q_dot + x3.q_dot) / 6.0;
         let mut r = k1;
         r.q_ddot = (k1.q_ddot + 2.0 * k2.q_ddot + 2.0 * k3.q_ddot + k4.q_ddot) / 6.0;
         for i in 0..m {
-            v.spindle_velocity[i] =
-                (x0.spindle_velocity[i] + 2.0 * x1.spindle_velocity[i] + 2.0 * x2.spindle_velocity[i] + x3.spindle_velocity[i]) / 6.0;
-            r.spindle_acc[i] = (k1.spindle_acc[i] + 2.0 * k2.spindle_acc[i] + 2.0 * k3.spindle_acc[i] + k4.spindle_acc[i]) / 6.0;
+            v.spindle_velocity[i] = (x0.spindle_velocity[i]
+                + 2.0 * x1.spindle_velocity[i]
+                + 2.0 * x2.spindle_velocity[i]
+                + x3.spindle_velocity[i])
+                / 6.0;
+            r.spindle_acc[i] = (k1.spindle_acc[i]
+                + 2.0 * k2.spindle_acc[i]
+                + 2.0 * k3.spindle_acc[i]
+                + k4.spindle_acc[i])
+                / 6.0;
         }
         let x = advance(&x0, &v, &r, dt);
         self.state.alpha = x.alpha;
@@ -342,12 +383,21 @@ impl Plant {
             let p = self.muscles[i].expect("muscle");
             let k = &self.kin[i];
             let f = self.state.sensor_force_n[i];
-            let (f_ins, d_f) = routing_friction(&self.robot.routing_friction, p.routing_wrap_rad, f, k.jacobian.dot(&q_dot));
+            let (f_ins, d_f) = routing_friction(
+                &self.robot.routing_friction,
+                p.routing_wrap_rad,
+                f,
+                k.jacobian.dot(&q_dot),
+            );
             tau -= k.jacobian * (f_ins - f);
             damping += k.jacobian * k.jacobian.transpose() * d_f;
         }
         let w = Vector3::new(q_dot[0], q_dot[1], q_dot[2]);
-        let (t_sh, j_sh) = spherical_joint_friction(&self.robot.shoulder_friction, self.state.shoulder_load_n, &w);
+        let (t_sh, j_sh) = spherical_joint_friction(
+            &self.robot.shoulder_friction,
+            self.state.shoulder_load_n,
+            &w,
+        );
         for r in 0..3 {
             tau[r] -= t_sh[r];
             for c in 0..3 {
@@ -360,8 +410,13 @@ impl Plant {
             damping[(3, 3)] += d_el;
         }
         self.add_limit_damping(&q_dot, &mut tau, &mut damping);
-        let h_mat = self.skeleton.dynamics(&self.state.alpha, &q_dot).mass_matrix;
-        let dq = (h_mat + damping * h).cholesky().map_or_else(|| VecQ::from_element(f64::NAN), |ch| ch.solve(&(tau * h)));
+        let h_mat = self
+            .skeleton
+            .dynamics(&self.state.alpha, &q_dot)
+            .mass_matrix;
+        let dq = (h_mat + damping * h)
+            .cholesky()
+            .map_or_else(|| VecQ::from_element(f64::NAN), |ch| ch.solve(&(tau * h)));
         self.state.q_dot += dq;
         if !self.skeleton.has_elbow() {
             self.state.q_dot[3] = 0.0;
@@ -379,7 +434,8 @@ impl Plant {
         let n_h = (n.norm() > 1e-9).then(|| q.inverse_transform_vector(&n.normalize()));
         let qq = q.quaternion();
         let twist = 2.0 * qq.k.atan2(qq.w);
-        let twist = (twist + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        let twist =
+            (twist + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
         (swing, n_h, twist)
     }
 
@@ -413,15 +469,15 @@ impl Plant {
         let sh = &self.robot.shoulder;
         let (swing, n_h, twist) = Self::shoulder_angles(&self.state.alpha);
         let w = Vector3::new(q_dot[0], q_dot[1], q_dot[2]);
-        if let (true, Some(n_h)) = (swing > sh.swing_limit_rad, n_h) {
-            if n_h.dot(&w) > 0.0 {
-                let b = sh.limit_damping_nms_per_rad;
-                let rate = n_h.dot(&w);
-                for r in 0..3 {
-                    tau[r] -= b * rate * n_h[r];
-                    for c in 0..3 {
-                        damping[(r, c)] += b * n_h[r] * n_h[c];
-                    }
+        if let (true, Some(n_h)) = (swing > sh.swing_limit_rad, n_h)
+            && n_h.dot(&w) > 0.0
+        {
+            let b = sh.limit_damping_nms_per_rad;
+            let rate = n_h.dot(&w);
+            for r in 0..3 {
+                tau[r] -= b * rate * n_h[r];
+                for c in 0..3 {
+                    damping[(r, c)] += b * n_h[r] * n_h[c];
                 }
             }
         }
@@ -431,7 +487,8 @@ impl Plant {
         }
         if let Some(e) = &self.robot.elbow {
             let a = self.state.alpha.elbow_rad;
-            let out = (a < e.lower_limit_rad && q_dot[3] < 0.0) || (a > e.upper_limit_rad && q_dot[3] > 0.0);
+            let out = (a < e.lower_limit_rad && q_dot[3] < 0.0)
+                || (a > e.upper_limit_rad && q_dot[3] > 0.0);
             if out {
                 tau[3] -= e.limit_damping_nms_per_rad * q_dot[3];
                 damping[(3, 3)] += e.limit_damping_nms_per_rad;
@@ -458,7 +515,8 @@ struct StageRate {
 impl MuscleParams {
     /// Spring force for a muscle length and spindle angle: f_SEE(l + r_s theta - l0).
     fn sensor_force_n(&self, length_m: f64, spindle_rad: f64) -> f64 {
-        self.spring.force_n(length_m + self.spindle_radius_m * spindle_rad - self.rest_length_m)
+        self.spring
+            .force_n(length_m + self.spindle_radius_m * spindle_rad - self.rest_length_m)
     }
 }
 

@@ -45,7 +45,14 @@ pub struct Sensors {
 
 impl Sensors {
     pub(crate) fn empty(m: usize) -> Self {
-        Self { cycle: 0, time_s: 0.0, muscle_count: m, muscles: [MuscleReading::default(); MAX_MUSCLES], elbow_rad: None, mocap: None }
+        Self {
+            cycle: 0,
+            time_s: 0.0,
+            muscle_count: m,
+            muscles: [MuscleReading::default(); MAX_MUSCLES],
+            elbow_rad: None,
+            mocap: None,
+        }
     }
 
     #[must_use]
@@ -55,7 +62,11 @@ impl Sensors {
 }
 
 fn quantise(x: f64, step: f64) -> f64 {
-    if step > 0.0 { (x / step).round() * step } else { x }
+    if step > 0.0 {
+        (x / step).round() * step
+    } else {
+        x
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -86,7 +97,9 @@ impl SensorModel {
             velocity_noise: s.encoder.velocity_noise_rad_s,
             force_noise: s.force.noise_std_n,
             force_step: s.force.resolution_n,
-            pot: s.elbow_potentiometer.map(|p| (p.noise_std_rad, p.resolution_rad)),
+            pot: s
+                .elbow_potentiometer
+                .map(|p| (p.noise_std_rad, p.resolution_rad)),
             mocap_period_s: 1.0 / s.motion_capture.rate_hz,
             mocap_latency_s: s.motion_capture.latency_s,
             mocap_jitter_s: s.motion_capture.latency_jitter_s,
@@ -114,14 +127,19 @@ impl SensorModel {
             let tc = self.next_capture_s;
             let frac = ((tc - t0) / dt).clamp(0.0, 1.0);
             let truth = before.slerp(after, frac);
-            let noise = Vector3::new(self.normal(), self.normal(), self.normal()) * self.mocap_noise_rad;
+            let noise =
+                Vector3::new(self.normal(), self.normal(), self.normal()) * self.mocap_noise_rad;
             let measured = truth * UnitQuaternion::from_scaled_axis(noise);
             let jitter = if self.mocap_jitter_s > 0.0 {
-                Uniform::new_inclusive(-self.mocap_jitter_s, self.mocap_jitter_s).map_or(0.0, |u| u.sample(&mut self.rng))
+                Uniform::new_inclusive(-self.mocap_jitter_s, self.mocap_jitter_s)
+                    .map_or(0.0, |u| u.sample(&mut self.rng))
             } else {
                 0.0
             };
-            let frame = MocapFrame { capture_time_s: tc, shoulder: measured };
+            let frame = MocapFrame {
+                capture_time_s: tc,
+                shoulder: measured,
+            };
             let slot = self.pending.iter_mut().find(|p| p.is_none());
             match slot {
                 Some(s) => *s = Some((tc + self.mocap_latency_s + jitter, frame)),
@@ -133,19 +151,25 @@ impl SensorModel {
         // deliver the newest frame that is due by the end of this sub-step
         let mut delivered: Option<MocapFrame> = None;
         for p in &mut self.pending {
-            if let Some((due, f)) = *p {
-                if due <= t1 + 1e-12 {
-                    if delivered.is_none_or(|d| d.capture_time_s < f.capture_time_s) {
-                        delivered = Some(f);
-                    }
-                    *p = None;
+            if let Some((due, f)) = *p
+                && due <= t1 + 1e-12
+            {
+                if delivered.is_none_or(|d| d.capture_time_s < f.capture_time_s) {
+                    delivered = Some(f);
                 }
+                *p = None;
             }
         }
         delivered
     }
 
-    pub(crate) fn read(&mut self, s: &TrueState, m: usize, cycle: u64, mocap: Option<MocapFrame>) -> Sensors {
+    pub(crate) fn read(
+        &mut self,
+        s: &TrueState,
+        m: usize,
+        cycle: u64,
+        mocap: Option<MocapFrame>,
+    ) -> Sensors {
         let mut out = Sensors::empty(m);
         out.cycle = cycle;
         out.time_s = s.time_s;

@@ -8,7 +8,10 @@ fn robot(file: &str) -> Robot {
 
 fn frictionless_unactuated(mut r: Robot) -> Robot {
     r.muscles.clear();
-    for f in [&mut r.shoulder_friction].into_iter().chain(r.elbow_friction.as_mut()) {
+    for f in [&mut r.shoulder_friction]
+        .into_iter()
+        .chain(r.elbow_friction.as_mut())
+    {
         f.mu = 0.0;
         f.coulomb_nm = 0.0;
         f.viscous_nms_per_rad = 0.0;
@@ -33,18 +36,30 @@ fn energy(p: &Plant) -> f64 {
 /// with --nocapture to see it).
 #[test]
 fn frictionless_unactuated_arm_conserves_energy() {
-    for (file, substeps) in [("anthrob.toml", None), ("anthrob.toml", Some(1)), ("anthrob-shoulder.toml", None)] {
+    for (file, substeps) in [
+        ("anthrob.toml", None),
+        ("anthrob.toml", Some(1)),
+        ("anthrob-shoulder.toml", None),
+    ] {
         let mut r = frictionless_unactuated(robot(file));
         let substeps = substeps.unwrap_or(r.substeps);
         r.substeps = substeps;
         let mut p = Plant::new(&r).unwrap();
         // start swung out, moving, inside the joint limits
         let start = Configuration {
-            shoulder: UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::new(1.0, 0.5, 0.0)), 0.8),
+            shoulder: UnitQuaternion::from_axis_angle(
+                &Unit::new_normalize(Vector3::new(1.0, 0.5, 0.0)),
+                0.8,
+            ),
             elbow_rad: 1.0,
         };
         p.set_configuration(start);
-        p.state.q_dot = VecQ::new(1.0, -0.5, 0.8, if p.skeleton.has_elbow() { 1.0 } else { 0.0 });
+        p.state.q_dot = VecQ::new(
+            1.0,
+            -0.5,
+            0.8,
+            if p.skeleton.has_elbow() { 1.0 } else { 0.0 },
+        );
         let e0 = energy(&p);
         let swing = {
             let s = Skeleton::new(&r);
@@ -86,7 +101,7 @@ fn quaternion_stays_on_the_unit_sphere() {
     for k in 0..5000 {
         // a vigorous pattern of voltages that swings the arm about
         let cmds: Vec<Option<f64>> = (0..p.muscle_count())
-            .map(|i| Some(12.0 * ((k as f64) * 0.004 + i as f64).sin()))
+            .map(|i| Some(12.0 * (f64::from(k) * 0.004 + i as f64).sin()))
             .collect();
         p.step(&cmds).unwrap();
         worst = worst.max((p.true_state().alpha.shoulder.quaternion().norm() - 1.0).abs());
@@ -100,8 +115,9 @@ fn same_inputs_and_seed_give_the_same_bytes() {
         let mut p = Plant::new(&robot("anthrob.toml").true_plant()).unwrap();
         let mut bytes = Vec::new();
         for k in 0..3000u32 {
-            let cmds: Vec<Option<f64>> =
-                (0..p.muscle_count()).map(|i| Some(3.0 * (f64::from(k) * 0.01 + i as f64).cos())).collect();
+            let cmds: Vec<Option<f64>> = (0..p.muscle_count())
+                .map(|i| Some(3.0 * (f64::from(k) * 0.01 + i as f64).cos()))
+                .collect();
             let s = p.step(&cmds).unwrap();
             for m in s.muscles() {
                 bytes.extend_from_slice(&m.spindle_rad.to_le_bytes());
@@ -164,7 +180,9 @@ fn holding_forces(p: &Plant, pretension: f64) -> Vec<f64> {
 fn pretension_and_hold(p: &mut Plant, pretension_n: f64) -> (Vec<f64>, Vec<Option<f64>>) {
     let forces = holding_forces(p, pretension_n);
     assert!(forces.iter().all(|&f| f > 5.0), "{forces:?}");
-    let spindles: Vec<f64> = (0..p.muscle_count()).map(|i| p.spindle_for_force(i, forces[i])).collect();
+    let spindles: Vec<f64> = (0..p.muscle_count())
+        .map(|i| p.spindle_for_force(i, forces[i]))
+        .collect();
     p.set_spindles(&spindles);
     let volts = forces
         .iter()
@@ -191,8 +209,12 @@ fn arm_hangs_at_rest_under_gravity_with_pretensioned_muscles() {
         let end = p.true_state();
         let moved = skeleton::joint_error(&end.alpha, &start).norm();
         assert!(moved < 1e-6, "{file}: the arm moved {moved} from rest");
-        for i in 0..p.muscle_count() {
-            assert!((end.sensor_force_n[i] - forces[i]).abs() < 0.05, "muscle {i}: {} vs {}", end.sensor_force_n[i], forces[i]);
+        for (i, f) in forces.iter().enumerate() {
+            assert!(
+                (end.sensor_force_n[i] - f).abs() < 0.05,
+                "muscle {i}: {} vs {f}",
+                end.sensor_force_n[i]
+            );
         }
     }
 }
@@ -205,8 +227,12 @@ fn nudged_pretensioned_arm_settles() {
         let mut p = Plant::new(&robot(file).true_plant()).unwrap();
         let (_, volts) = pretension_and_hold(&mut p, 15.0);
         let start = p.true_state().alpha;
-        let nudge = UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::new(1.0, 1.0, 0.0)), 0.1);
-        let nudged = Configuration { shoulder: start.shoulder * nudge, elbow_rad: start.elbow_rad + 0.1 };
+        let nudge =
+            UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::new(1.0, 1.0, 0.0)), 0.1);
+        let nudged = Configuration {
+            shoulder: start.shoulder * nudge,
+            elbow_rad: start.elbow_rad + 0.1,
+        };
         p.set_configuration(nudged);
         let initial = skeleton::joint_error(&nudged, &start).norm();
         let mut worst: f64 = 0.0;
@@ -216,9 +242,16 @@ fn nudged_pretensioned_arm_settles() {
         }
         let end = p.true_state();
         let off = skeleton::joint_error(&end.alpha, &start).norm();
-        eprintln!("{file}: nudged {initial:.3}, worst {worst:.3}, settled {off:.3} off rest, speed {:.1e}", end.q_dot.norm());
+        eprintln!(
+            "{file}: nudged {initial:.3}, worst {worst:.3}, settled {off:.3} off rest, speed {:.1e}",
+            end.q_dot.norm()
+        );
         assert!(worst < 1.5 * initial, "{file}: ran away to {worst}");
-        assert!(end.q_dot.norm() < 1e-3, "{file}: still moving at {}", end.q_dot.norm());
+        assert!(
+            end.q_dot.norm() < 1e-3,
+            "{file}: still moving at {}",
+            end.q_dot.norm()
+        );
     }
 }
 
@@ -232,8 +265,13 @@ fn unpowered_arm_relaxes_and_hangs() {
     }
     let s = p.true_state();
     assert!(s.q_dot.norm() < 1e-2, "{}", s.q_dot.norm());
-    let swing = (s.alpha.shoulder * Vector3::new(0.0, 0.0, -1.0)).dot(&Vector3::new(0.0, 0.0, -1.0)).acos();
-    assert!(swing < 0.1, "humerus hangs within 0.1 rad of vertical, got {swing}");
+    let swing = (s.alpha.shoulder * Vector3::new(0.0, 0.0, -1.0))
+        .dot(&Vector3::new(0.0, 0.0, -1.0))
+        .acos();
+    assert!(
+        swing < 0.1,
+        "humerus hangs within 0.1 rad of vertical, got {swing}"
+    );
 }
 
 /// A full-voltage step on one muscle: the force rises (the motor winds), the plant stays stable
@@ -250,7 +288,11 @@ fn voltage_step_winds_the_muscle_and_moves_the_arm() {
         p.step(&cmds).unwrap();
     }
     let s = p.true_state();
-    assert!(s.sensor_force_n[deltoid] > f0 + 20.0, "force {} from {f0}", s.sensor_force_n[deltoid]);
+    assert!(
+        s.sensor_force_n[deltoid] > f0 + 20.0,
+        "force {} from {f0}",
+        s.sensor_force_n[deltoid]
+    );
     // abduction is +x: the error from rest to the current pose has positive x
     let e = skeleton::joint_error(&Configuration::rest(), &s.alpha);
     assert!(e[0] > 0.01, "abducted by {e}");
@@ -269,12 +311,22 @@ fn motion_capture_runs_at_its_rate_with_its_latency() {
         }
     }
     let expected = 3.0 * mc.rate_hz;
-    assert!((frames.len() as f64 - expected).abs() <= 1.0, "{} frames", frames.len());
+    assert!(
+        (frames.len() as f64 - expected).abs() <= 1.0,
+        "{} frames",
+        frames.len()
+    );
     for (arrival, capture) in &frames {
         let age = arrival - capture;
         // arrival is read at the end of a 1 ms cycle: up to one cycle later than due
-        assert!(age >= mc.latency_s - mc.latency_jitter_s - 1e-9, "age {age}");
-        assert!(age <= mc.latency_s + mc.latency_jitter_s + r.driver.cycle_s + 1e-9, "age {age}");
+        assert!(
+            age >= mc.latency_s - mc.latency_jitter_s - 1e-9,
+            "age {age}"
+        );
+        assert!(
+            age <= mc.latency_s + mc.latency_jitter_s + r.driver.cycle_s + 1e-9,
+            "age {age}"
+        );
     }
     let periods: Vec<f64> = frames.windows(2).map(|w| w[1].1 - w[0].1).collect();
     assert!(periods.iter().all(|d| (d - 1.0 / mc.rate_hz).abs() < 1e-9));
@@ -296,5 +348,73 @@ fn sensor_noise_has_the_configured_spread() {
     let var = diffs.iter().map(|d| d * d).sum::<f64>() / diffs.len() as f64;
     let std = (var / 2.0).sqrt();
     let configured = r.sensors.force.noise_std_n;
-    assert!((std - configured).abs() < 0.15 * configured, "force noise {std} vs {configured}");
+    assert!(
+        (std - configured).abs() < 0.15 * configured,
+        "force noise {std} vs {configured}"
+    );
+}
+
+fn vigorous_trace(substeps: u32) -> Vec<(Configuration, [f64; MAX_MUSCLES])> {
+    let mut r = robot("anthrob.toml").true_plant();
+    r.substeps = substeps;
+    let mut p = Plant::new(&r).unwrap();
+    let mut trace = Vec::new();
+    for k in 0..3000 {
+        let cmds: Vec<Option<f64>> = (0..p.muscle_count())
+            .map(|i| Some(0.5 + 1.5 * (f64::from(k) * 0.003 + i as f64).sin()))
+            .collect();
+        p.step(&cmds).unwrap();
+        trace.push((p.true_state().alpha, p.true_state().sensor_force_n));
+    }
+    trace
+}
+
+/// Largest pose and force differences between two traces, and the peak force.
+fn trace_difference(
+    a: &[(Configuration, [f64; MAX_MUSCLES])],
+    b: &[(Configuration, [f64; MAX_MUSCLES])],
+) -> (f64, f64, f64) {
+    let mut worst_angle: f64 = 0.0;
+    let mut worst_force: f64 = 0.0;
+    let mut peak_force: f64 = 0.0;
+    for ((xa, fa), (xb, fb)) in a.iter().zip(b) {
+        worst_angle = worst_angle.max(skeleton::joint_error(xa, xb).norm());
+        for i in 0..11 {
+            worst_force = worst_force.max((fa[i] - fb[i]).abs());
+            peak_force = peak_force.max(fa[i]);
+        }
+    }
+    (worst_angle, worst_force, peak_force)
+}
+
+/// One step per cycle (the robot files' setting) converges to the many-sub-step solution on a
+/// vigorous co-contracted motion. The error is first order (the linearly implicit friction
+/// steps; the routing friction dominates it) and small: a few milliradians over 3 s of motion
+/// that stick-slip friction makes sensitive.
+#[test]
+fn substeps_converge() {
+    let reference = vigorous_trace(16);
+    let mut errors = Vec::new();
+    for n in [1u32, 2, 4] {
+        let (angle, force, peak) = trace_difference(&vigorous_trace(n), &reference);
+        eprintln!(
+            "{n} vs 16 sub-steps over 3 s: max |dq| {angle:.2e}, max force difference {force:.2e} N (peak force {peak:.0} N)"
+        );
+        assert!(
+            peak > 50.0,
+            "the motion should load the springs: peak {peak} N"
+        );
+        errors.push((angle, force));
+    }
+    assert!(
+        errors[0].0 < 1e-2 && errors[0].1 < 1.0,
+        "one step per cycle: {:?}",
+        errors[0]
+    );
+    for w in errors.windows(2) {
+        assert!(
+            w[1].0 < 0.7 * w[0].0 && w[1].1 < 0.7 * w[0].1,
+            "not converging: {errors:?}"
+        );
+    }
 }

@@ -38,7 +38,11 @@ pub enum LoadError {
     #[error("{file}: {message}")]
     Parse { file: PathBuf, message: String },
     #[error("{file}: field `{field}`: {reason}")]
-    Invalid { file: PathBuf, field: String, reason: String },
+    Invalid {
+        file: PathBuf,
+        field: String,
+        reason: String,
+    },
 }
 
 impl LoadError {
@@ -56,17 +60,24 @@ impl Robot {
     /// Reads and validates a robot file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Robot, LoadError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| LoadError::Read { file: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| LoadError::Read {
+            file: path.to_owned(),
+            source,
+        })?;
         Self::from_toml_str(&text, path)
     }
 
     /// Parses and validates robot TOML; `file` is only used to name the source in errors.
     pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Robot, LoadError> {
         let file = file.as_ref().to_owned();
-        let raw: schema::RobotFile = toml::from_str(text)
-            .map_err(|e| LoadError::Parse { file: file.clone(), message: e.to_string().trim_end().to_owned() })?;
-        validate::robot(&raw)
-            .map_err(|Invalid { field, reason }| LoadError::Invalid { file, field, reason })
+        let raw: schema::RobotFile = toml::from_str(text).map_err(|e| LoadError::Parse {
+            file: file.clone(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        validate::robot(&raw).map_err(|Invalid { field, reason }| LoadError::Invalid {
+            file,
+            field,
+            reason,
+        })
     }
 }

@@ -1,6 +1,6 @@
 //! The validated robot: every number finite and in range, every name resolved.
 
-use nalgebra::{Matrix3, UnitQuaternion, Unit, Vector3};
+use nalgebra::{Matrix3, Unit, UnitQuaternion, Vector3};
 
 /// The rigid bodies of the supported topology: a fixed scapula, a humerus on a spherical
 /// shoulder, and optionally a forearm on a revolute elbow.
@@ -55,7 +55,9 @@ pub struct Elbow {
 pub enum ObstacleShape {
     Sphere,
     /// The tendon wraps counter-clockwise about the axis from the point before to the point after.
-    Cylinder { axis: Unit<Vector3<f64>> },
+    Cylinder {
+        axis: Unit<Vector3<f64>>,
+    },
 }
 
 #[derive(Debug, Clone)]

@@ -268,19 +268,11 @@ pub struct IntegratorFile {
 }
 
 /// How the simulated robot differs from the nominal description (the sim only).
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TruePlantFile {
-    #[serde(default)]
     pub mass_scale: BTreeMap<String, f64>,
-    #[serde(default)]
     pub com_shift_m: BTreeMap<String, [f64; 3]>,
-    #[serde(default = "one")]
     pub spring_stiffness_scale: f64,
-    #[serde(default = "one")]
     pub motor_resistance_scale: f64,
-}
-
-fn one() -> f64 {
-    1.0
 }

@@ -23,21 +23,36 @@ pub struct Invalid {
 type Check<T> = Result<T, Invalid>;
 
 fn invalid<T>(field: impl Into<String>, reason: impl Into<String>) -> Check<T> {
-    Err(Invalid { field: field.into(), reason: reason.into() })
+    Err(Invalid {
+        field: field.into(),
+        reason: reason.into(),
+    })
 }
 
 fn finite(field: &str, v: f64) -> Check<f64> {
-    if v.is_finite() { Ok(v) } else { invalid(field, format!("expected a finite number, got {v}")) }
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        invalid(field, format!("expected a finite number, got {v}"))
+    }
 }
 
 fn positive(field: &str, v: f64) -> Check<f64> {
     finite(field, v)?;
-    if v > 0.0 { Ok(v) } else { invalid(field, format!("expected a positive number, got {v}")) }
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        invalid(field, format!("expected a positive number, got {v}"))
+    }
 }
 
 fn non_negative(field: &str, v: f64) -> Check<f64> {
     finite(field, v)?;
-    if v >= 0.0 { Ok(v) } else { invalid(field, format!("expected a number >= 0, got {v}")) }
+    if v >= 0.0 {
+        Ok(v)
+    } else {
+        invalid(field, format!("expected a number >= 0, got {v}"))
+    }
 }
 
 fn in_range(field: &str, v: f64, lo: f64, hi: f64) -> Check<f64> {
@@ -70,16 +85,26 @@ fn body(field: &str, name: &str, has_forearm: bool) -> Check<Body> {
         "scapula" => Ok(Body::Scapula),
         "humerus" => Ok(Body::Humerus),
         "forearm" if has_forearm => Ok(Body::Forearm),
-        "forearm" => invalid(field, "body `forearm` does not exist: this robot has no [segments.forearm]"),
+        "forearm" => invalid(
+            field,
+            "body `forearm` does not exist: this robot has no [segments.forearm]",
+        ),
         other => invalid(
             field,
-            format!("unknown body `{other}`, expected one of: {}", known_bodies(has_forearm)),
+            format!(
+                "unknown body `{other}`, expected one of: {}",
+                known_bodies(has_forearm)
+            ),
         ),
     }
 }
 
 fn known_bodies(has_forearm: bool) -> &'static str {
-    if has_forearm { "scapula, humerus, forearm" } else { "scapula, humerus" }
+    if has_forearm {
+        "scapula, humerus, forearm"
+    } else {
+        "scapula, humerus"
+    }
 }
 
 fn segment(field: &str, s: &SegmentFile) -> Check<Segment> {
@@ -94,23 +119,40 @@ fn segment(field: &str, s: &SegmentFile) -> Check<Segment> {
     let inertia = Matrix3::new(ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz);
     let eig = inertia.symmetric_eigenvalues();
     if eig.iter().any(|&e| e <= 0.0) {
-        return invalid(f, "expected a positive definite inertia [ixx, iyy, izz, ixy, ixz, iyz]");
+        return invalid(
+            f,
+            "expected a positive definite inertia [ixx, iyy, izz, ixy, ixz, iyz]",
+        );
     }
     let mut sorted = [eig[0], eig[1], eig[2]];
     sorted.sort_by(f64::total_cmp);
     if sorted[0] + sorted[1] < sorted[2] * (1.0 - 1e-9) {
-        return invalid(f, "principal moments violate the triangle inequality (not a physical body)");
+        return invalid(
+            f,
+            "principal moments violate the triangle inequality (not a physical body)",
+        );
     }
-    Ok(Segment { length_m: s.length_m, mass_kg: s.mass_kg, com_m: com, inertia_kg_m2: inertia })
+    Ok(Segment {
+        length_m: s.length_m,
+        mass_kg: s.mass_kg,
+        com_m: com,
+        inertia_kg_m2: inertia,
+    })
 }
 
 fn spring(field: &str, s: &SpringFile) -> Check<SpringLaw> {
     if s.law != "quadratic" {
-        return invalid(format!("{field}.law"), format!("unknown spring law `{}`, expected `quadratic`", s.law));
+        return invalid(
+            format!("{field}.law"),
+            format!("unknown spring law `{}`, expected `quadratic`", s.law),
+        );
     }
     positive(&format!("{field}.k1_n_per_m"), s.k1_n_per_m)?;
     non_negative(&format!("{field}.k2_n_per_m2"), s.k2_n_per_m2)?;
-    Ok(SpringLaw { k1_n_per_m: s.k1_n_per_m, k2_n_per_m2: s.k2_n_per_m2 })
+    Ok(SpringLaw {
+        k1_n_per_m: s.k1_n_per_m,
+        k2_n_per_m2: s.k2_n_per_m2,
+    })
 }
 
 fn motor(field: &str, m: &MotorFile) -> Check<Motor> {
@@ -125,9 +167,17 @@ fn motor(field: &str, m: &MotorFile) -> Check<Motor> {
         gear_inertia_kg_m2: nn("gear_inertia_kg_m2", m.gear_inertia_kg_m2)?,
         gear_ratio: p("gear_ratio", m.gear_ratio)?,
         gear_efficiency: {
-            let e = in_range(&format!("{field}.gear_efficiency"), m.gear_efficiency, 0.0, 1.0)?;
+            let e = in_range(
+                &format!("{field}.gear_efficiency"),
+                m.gear_efficiency,
+                0.0,
+                1.0,
+            )?;
             if e == 0.0 {
-                return invalid(format!("{field}.gear_efficiency"), "expected a number in (0, 1], got 0");
+                return invalid(
+                    format!("{field}.gear_efficiency"),
+                    "expected a number in (0, 1], got 0",
+                );
             }
             e
         },
@@ -145,13 +195,26 @@ fn obstacle(field: &str, name: &str, o: &ObstacleFile, has_forearm: bool) -> Che
     let shape = match (o.kind.as_str(), o.axis) {
         ("sphere", None) => ObstacleShape::Sphere,
         ("sphere", Some(_)) => return invalid(format!("{field}.axis"), "a sphere has no axis"),
-        ("cylinder", Some(a)) => ObstacleShape::Cylinder { axis: unit_axis(&format!("{field}.axis"), a)? },
-        ("cylinder", None) => return invalid(format!("{field}.axis"), "a cylinder needs a unit axis"),
+        ("cylinder", Some(a)) => ObstacleShape::Cylinder {
+            axis: unit_axis(&format!("{field}.axis"), a)?,
+        },
+        ("cylinder", None) => {
+            return invalid(format!("{field}.axis"), "a cylinder needs a unit axis");
+        }
         (other, _) => {
-            return invalid(format!("{field}.type"), format!("unknown obstacle type `{other}`, expected `sphere` or `cylinder`"));
+            return invalid(
+                format!("{field}.type"),
+                format!("unknown obstacle type `{other}`, expected `sphere` or `cylinder`"),
+            );
         }
     };
-    Ok(Obstacle { name: name.to_owned(), body, center_m: center, radius_m: radius, shape })
+    Ok(Obstacle {
+        name: name.to_owned(),
+        body,
+        center_m: center,
+        radius_m: radius,
+        shape,
+    })
 }
 
 fn muscle(
@@ -177,11 +240,17 @@ fn muscle(
                 if !points.is_empty() {
                     wraps.push(pending_wrap.take());
                 }
-                points.push(PathPoint { body: b, point_m: p });
+                points.push(PathPoint {
+                    body: b,
+                    point_m: p,
+                });
             }
             (None, None, Some(w)) => {
                 let Some(idx) = obstacles.iter().position(|o| &o.name == w) else {
-                    return invalid(format!("{ef}.wrap"), format!("no obstacle named `{w}` in [obstacles]"));
+                    return invalid(
+                        format!("{ef}.wrap"),
+                        format!("no obstacle named `{w}` in [obstacles]"),
+                    );
                 };
                 if points.is_empty() {
                     return invalid(ef, "a wrap needs a point before it");
@@ -197,15 +266,27 @@ fn muscle(
         }
     }
     if pending_wrap.is_some() {
-        return invalid(format!("{field}.path"), "the path ends with a wrap: it needs a point after it");
+        return invalid(
+            format!("{field}.path"),
+            "the path ends with a wrap: it needs a point after it",
+        );
     }
     if points.len() < 2 {
-        return invalid(format!("{field}.path"), "expected at least an origin and an insertion point");
+        return invalid(
+            format!("{field}.path"),
+            "expected at least an origin and an insertion point",
+        );
     }
     let first = points[0].body;
     let last = points[points.len() - 1].body;
     if first == last && points.iter().all(|p| p.body == first) {
-        return invalid(format!("{field}.path"), format!("every point is on `{}`: the muscle spans no joint", first.name()));
+        return invalid(
+            format!("{field}.path"),
+            format!(
+                "every point is on `{}`: the muscle spans no joint",
+                first.name()
+            ),
+        );
     }
     let spring = *springs.get(&m.spring).ok_or_else(|| Invalid {
         field: format!("{field}.spring"),
@@ -219,7 +300,10 @@ fn muscle(
     non_negative(&format!("{field}.force_min_n"), m.force_min_n)?;
     positive(&format!("{field}.force_max_n"), m.force_max_n)?;
     if m.force_max_n <= m.force_min_n {
-        return invalid(format!("{field}.force_max_n"), format!("expected more than force_min_n = {}", m.force_min_n));
+        return invalid(
+            format!("{field}.force_max_n"),
+            format!("expected more than force_min_n = {}", m.force_min_n),
+        );
     }
     positive(&format!("{field}.pretension_n"), m.pretension_n)?;
     non_negative(&format!("{field}.routing_wrap_rad"), m.routing_wrap_rad)?;
@@ -241,8 +325,14 @@ fn joint_friction(field: &str, j: &JointFrictionFile) -> Check<JointFriction> {
         mu: non_negative(&format!("{field}.mu"), j.mu)?,
         pin_radius_m: non_negative(&format!("{field}.pin_radius_m"), j.pin_radius_m)?,
         coulomb_nm: non_negative(&format!("{field}.coulomb_nm"), j.coulomb_nm)?,
-        viscous_nms_per_rad: non_negative(&format!("{field}.viscous_nms_per_rad"), j.viscous_nms_per_rad)?,
-        stribeck_velocity_rad_s: positive(&format!("{field}.stribeck_velocity_rad_s"), j.stribeck_velocity_rad_s)?,
+        viscous_nms_per_rad: non_negative(
+            &format!("{field}.viscous_nms_per_rad"),
+            j.viscous_nms_per_rad,
+        )?,
+        stribeck_velocity_rad_s: positive(
+            &format!("{field}.stribeck_velocity_rad_s"),
+            j.stribeck_velocity_rad_s,
+        )?,
     })
 }
 
@@ -254,52 +344,102 @@ pub fn robot(f: &RobotFile) -> Check<Robot> {
     let gravity = vector("robot.gravity_m_s2", f.robot.gravity_m_s2)?;
 
     let humerus = segment("segments.humerus", &f.segments.humerus)?;
-    let forearm = f.segments.forearm.as_ref().map(|s| segment("segments.forearm", s)).transpose()?;
+    let forearm = f
+        .segments
+        .forearm
+        .as_ref()
+        .map(|s| segment("segments.forearm", s))
+        .transpose()?;
     let has_forearm = forearm.is_some();
 
     let sh = &f.joints.shoulder;
     if sh.kind != "spherical" {
-        return invalid("joints.shoulder.type", format!("expected `spherical`, got `{}`", sh.kind));
+        return invalid(
+            "joints.shoulder.type",
+            format!("expected `spherical`, got `{}`", sh.kind),
+        );
     }
     if sh.parent != "scapula" {
-        return invalid("joints.shoulder.parent", format!("expected `scapula`, got `{}`", sh.parent));
+        return invalid(
+            "joints.shoulder.parent",
+            format!("expected `scapula`, got `{}`", sh.parent),
+        );
     }
     if sh.child != "humerus" {
-        return invalid("joints.shoulder.child", format!("expected `humerus`, got `{}`", sh.child));
+        return invalid(
+            "joints.shoulder.child",
+            format!("expected `humerus`, got `{}`", sh.child),
+        );
     }
     let shoulder = Shoulder {
-        swing_limit_rad: in_range("joints.shoulder.swing_limit_rad", sh.swing_limit_rad, 0.0, std::f64::consts::PI)?,
-        twist_limit_rad: in_range("joints.shoulder.twist_limit_rad", sh.twist_limit_rad, 0.0, std::f64::consts::PI)?,
-        limit_stiffness_nm_per_rad: non_negative("joints.shoulder.limit_stiffness_nm_per_rad", sh.limit_stiffness_nm_per_rad)?,
-        limit_damping_nms_per_rad: non_negative("joints.shoulder.limit_damping_nms_per_rad", sh.limit_damping_nms_per_rad)?,
+        swing_limit_rad: in_range(
+            "joints.shoulder.swing_limit_rad",
+            sh.swing_limit_rad,
+            0.0,
+            std::f64::consts::PI,
+        )?,
+        twist_limit_rad: in_range(
+            "joints.shoulder.twist_limit_rad",
+            sh.twist_limit_rad,
+            0.0,
+            std::f64::consts::PI,
+        )?,
+        limit_stiffness_nm_per_rad: non_negative(
+            "joints.shoulder.limit_stiffness_nm_per_rad",
+            sh.limit_stiffness_nm_per_rad,
+        )?,
+        limit_damping_nms_per_rad: non_negative(
+            "joints.shoulder.limit_damping_nms_per_rad",
+            sh.limit_damping_nms_per_rad,
+        )?,
     };
 
     let elbow = match (&f.joints.elbow, has_forearm) {
         (None, false) => None,
-        (None, true) => return invalid("joints.elbow", "[segments.forearm] needs a [joints.elbow]"),
+        (None, true) => {
+            return invalid("joints.elbow", "[segments.forearm] needs a [joints.elbow]");
+        }
         (Some(_), false) => return invalid("joints.elbow", "an elbow needs a [segments.forearm]"),
         (Some(e), true) => {
             if e.kind != "revolute" {
-                return invalid("joints.elbow.type", format!("expected `revolute`, got `{}`", e.kind));
+                return invalid(
+                    "joints.elbow.type",
+                    format!("expected `revolute`, got `{}`", e.kind),
+                );
             }
             if e.parent != "humerus" {
-                return invalid("joints.elbow.parent", format!("expected `humerus`, got `{}`", e.parent));
+                return invalid(
+                    "joints.elbow.parent",
+                    format!("expected `humerus`, got `{}`", e.parent),
+                );
             }
             if e.child != "forearm" {
-                return invalid("joints.elbow.child", format!("expected `forearm`, got `{}`", e.child));
+                return invalid(
+                    "joints.elbow.child",
+                    format!("expected `forearm`, got `{}`", e.child),
+                );
             }
             let lo = finite("joints.elbow.lower_limit_rad", e.lower_limit_rad)?;
             let hi = finite("joints.elbow.upper_limit_rad", e.upper_limit_rad)?;
             if hi <= lo {
-                return invalid("joints.elbow.upper_limit_rad", format!("expected more than lower_limit_rad = {lo}"));
+                return invalid(
+                    "joints.elbow.upper_limit_rad",
+                    format!("expected more than lower_limit_rad = {lo}"),
+                );
             }
             Some(Elbow {
                 position_m: vector("joints.elbow.position_m", e.position_m)?,
                 axis: unit_axis("joints.elbow.axis", e.axis)?,
                 lower_limit_rad: lo,
                 upper_limit_rad: hi,
-                limit_stiffness_nm_per_rad: non_negative("joints.elbow.limit_stiffness_nm_per_rad", e.limit_stiffness_nm_per_rad)?,
-                limit_damping_nms_per_rad: non_negative("joints.elbow.limit_damping_nms_per_rad", e.limit_damping_nms_per_rad)?,
+                limit_stiffness_nm_per_rad: non_negative(
+                    "joints.elbow.limit_stiffness_nm_per_rad",
+                    e.limit_stiffness_nm_per_rad,
+                )?,
+                limit_damping_nms_per_rad: non_negative(
+                    "joints.elbow.limit_damping_nms_per_rad",
+                    e.limit_damping_nms_per_rad,
+                )?,
             })
         }
     };
@@ -324,56 +464,109 @@ pub fn robot(f: &RobotFile) -> Check<Robot> {
         return invalid("muscles", "expected at least one [[muscles]]");
     }
     if f.muscles.len() > crate::MAX_MUSCLES {
-        return invalid("muscles", format!("at most {} muscles are supported, got {}", crate::MAX_MUSCLES, f.muscles.len()));
+        return invalid(
+            "muscles",
+            format!(
+                "at most {} muscles are supported, got {}",
+                crate::MAX_MUSCLES,
+                f.muscles.len()
+            ),
+        );
     }
     let mut muscles = Vec::with_capacity(f.muscles.len());
     for (i, m) in f.muscles.iter().enumerate() {
         let field = format!("muscles[{i}]");
         if muscles.iter().any(|x: &Muscle| x.name == m.name) {
-            return invalid(format!("{field}.name"), format!("duplicate muscle name `{}`", m.name));
+            return invalid(
+                format!("{field}.name"),
+                format!("duplicate muscle name `{}`", m.name),
+            );
         }
-        muscles.push(muscle(&field, m, &obstacles, &springs, &motors, has_forearm)?);
+        muscles.push(muscle(
+            &field,
+            m,
+            &obstacles,
+            &springs,
+            &motors,
+            has_forearm,
+        )?);
     }
 
     let shoulder_friction = joint_friction("friction.shoulder", &f.friction.shoulder)?;
     let elbow_friction = match (&f.friction.elbow, has_forearm) {
         (Some(e), true) => Some(joint_friction("friction.elbow", e)?),
         (None, false) => None,
-        (None, true) => return invalid("friction.elbow", "a robot with an elbow needs [friction.elbow]"),
+        (None, true) => {
+            return invalid(
+                "friction.elbow",
+                "a robot with an elbow needs [friction.elbow]",
+            );
+        }
         (Some(_), false) => return invalid("friction.elbow", "this robot has no elbow"),
     };
     let routing_friction = RoutingFriction {
-        coefficient: non_negative("friction.routing.coefficient", f.friction.routing.coefficient)?,
-        velocity_scale_m_s: positive("friction.routing.velocity_scale_m_s", f.friction.routing.velocity_scale_m_s)?,
+        coefficient: non_negative(
+            "friction.routing.coefficient",
+            f.friction.routing.coefficient,
+        )?,
+        velocity_scale_m_s: positive(
+            "friction.routing.velocity_scale_m_s",
+            f.friction.routing.velocity_scale_m_s,
+        )?,
     };
 
     let s = &f.sensors;
     let elbow_potentiometer = match (&s.elbow_potentiometer, has_forearm) {
         (Some(p), true) => Some(Potentiometer {
             rate_hz: positive("sensors.elbow_potentiometer.rate_hz", p.rate_hz)?,
-            noise_std_rad: non_negative("sensors.elbow_potentiometer.noise_std_rad", p.noise_std_rad)?,
-            resolution_rad: non_negative("sensors.elbow_potentiometer.resolution_rad", p.resolution_rad)?,
+            noise_std_rad: non_negative(
+                "sensors.elbow_potentiometer.noise_std_rad",
+                p.noise_std_rad,
+            )?,
+            resolution_rad: non_negative(
+                "sensors.elbow_potentiometer.resolution_rad",
+                p.resolution_rad,
+            )?,
         }),
         (None, false) => None,
-        (None, true) => return invalid("sensors.elbow_potentiometer", "a robot with an elbow needs an elbow potentiometer"),
-        (Some(_), false) => return invalid("sensors.elbow_potentiometer", "this robot has no elbow"),
+        (None, true) => {
+            return invalid(
+                "sensors.elbow_potentiometer",
+                "a robot with an elbow needs an elbow potentiometer",
+            );
+        }
+        (Some(_), false) => {
+            return invalid("sensors.elbow_potentiometer", "this robot has no elbow");
+        }
     };
     let mc = &s.motion_capture;
     let motion_capture = MotionCapture {
         rate_hz: positive("sensors.motion_capture.rate_hz", mc.rate_hz)?,
         latency_s: non_negative("sensors.motion_capture.latency_s", mc.latency_s)?,
-        latency_jitter_s: non_negative("sensors.motion_capture.latency_jitter_s", mc.latency_jitter_s)?,
+        latency_jitter_s: non_negative(
+            "sensors.motion_capture.latency_jitter_s",
+            mc.latency_jitter_s,
+        )?,
         noise_std_rad: non_negative("sensors.motion_capture.noise_std_rad", mc.noise_std_rad)?,
     };
     if motion_capture.latency_jitter_s > motion_capture.latency_s {
-        return invalid("sensors.motion_capture.latency_jitter_s", "expected no more than latency_s");
+        return invalid(
+            "sensors.motion_capture.latency_jitter_s",
+            "expected no more than latency_s",
+        );
     }
     let sensors = Sensors {
         seed: s.seed,
         encoder: Encoder {
             rate_hz: positive("sensors.encoder.rate_hz", s.encoder.rate_hz)?,
-            counts_per_motor_rev: positive("sensors.encoder.counts_per_motor_rev", s.encoder.counts_per_motor_rev)?,
-            velocity_noise_rad_s: non_negative("sensors.encoder.velocity_noise_rad_s", s.encoder.velocity_noise_rad_s)?,
+            counts_per_motor_rev: positive(
+                "sensors.encoder.counts_per_motor_rev",
+                s.encoder.counts_per_motor_rev,
+            )?,
+            velocity_noise_rad_s: non_negative(
+                "sensors.encoder.velocity_noise_rad_s",
+                s.encoder.velocity_noise_rad_s,
+            )?,
         },
         force: ForceSensor {
             rate_hz: positive("sensors.force.rate_hz", s.force.rate_hz)?,
@@ -394,7 +587,13 @@ pub fn robot(f: &RobotFile) -> Check<Robot> {
     let rate_matches = |field: &str, hz: f64| -> Check<()> {
         let per_cycle = hz * driver.cycle_s;
         if (per_cycle - 1.0).abs() > 1e-9 {
-            return invalid(field, format!("expected one sample per driver cycle ({} Hz), got {hz} Hz", 1.0 / driver.cycle_s));
+            return invalid(
+                field,
+                format!(
+                    "expected one sample per driver cycle ({} Hz), got {hz} Hz",
+                    1.0 / driver.cycle_s
+                ),
+            );
         }
         Ok(())
     };
@@ -404,7 +603,10 @@ pub fn robot(f: &RobotFile) -> Check<Robot> {
         rate_matches("sensors.elbow_potentiometer.rate_hz", p.rate_hz)?;
     }
     if motion_capture.rate_hz * driver.cycle_s > 1.0 {
-        return invalid("sensors.motion_capture.rate_hz", "expected at most one frame per driver cycle");
+        return invalid(
+            "sensors.motion_capture.rate_hz",
+            "expected at most one frame per driver cycle",
+        );
     }
 
     let q = f.initial_pose.shoulder_wxyz;
@@ -413,28 +615,51 @@ pub fn robot(f: &RobotFile) -> Check<Robot> {
     }
     let quat = Quaternion::new(q[0], q[1], q[2], q[3]);
     if (quat.norm() - 1.0).abs() > 1e-6 {
-        return invalid("initial_pose.shoulder_wxyz", format!("expected a unit quaternion, got norm {}", quat.norm()));
+        return invalid(
+            "initial_pose.shoulder_wxyz",
+            format!("expected a unit quaternion, got norm {}", quat.norm()),
+        );
     }
     let elbow_rad = match (f.initial_pose.elbow_rad, &elbow) {
-        (Some(a), Some(e)) => {
-            in_range("initial_pose.elbow_rad", a, e.lower_limit_rad, e.upper_limit_rad)?
-        }
+        (Some(a), Some(e)) => in_range(
+            "initial_pose.elbow_rad",
+            a,
+            e.lower_limit_rad,
+            e.upper_limit_rad,
+        )?,
         (None, None) => 0.0,
-        (None, Some(_)) => return invalid("initial_pose.elbow_rad", "a robot with an elbow needs its initial angle"),
+        (None, Some(_)) => {
+            return invalid(
+                "initial_pose.elbow_rad",
+                "a robot with an elbow needs its initial angle",
+            );
+        }
         (Some(_), None) => return invalid("initial_pose.elbow_rad", "this robot has no elbow"),
     };
-    let initial_pose = Pose { shoulder: UnitQuaternion::from_quaternion(quat), elbow_rad };
+    let initial_pose = Pose {
+        shoulder: UnitQuaternion::from_quaternion(quat),
+        elbow_rad,
+    };
 
     if f.integrator.substeps == 0 || f.integrator.substeps > 100 {
-        return invalid("integrator.substeps", format!("expected 1 to 100, got {}", f.integrator.substeps));
+        return invalid(
+            "integrator.substeps",
+            format!("expected 1 to 100, got {}", f.integrator.substeps),
+        );
     }
 
     let deviations = match &f.true_plant {
         None => TruePlant::default(),
         Some(t) => {
             let mut d = TruePlant {
-                spring_stiffness_scale: positive("true_plant.spring_stiffness_scale", t.spring_stiffness_scale)?,
-                motor_resistance_scale: positive("true_plant.motor_resistance_scale", t.motor_resistance_scale)?,
+                spring_stiffness_scale: positive(
+                    "true_plant.spring_stiffness_scale",
+                    t.spring_stiffness_scale,
+                )?,
+                motor_resistance_scale: positive(
+                    "true_plant.motor_resistance_scale",
+                    t.motor_resistance_scale,
+                )?,
                 ..TruePlant::default()
             };
             for (name, s) in &t.mass_scale {
@@ -443,7 +668,9 @@ pub fn robot(f: &RobotFile) -> Check<Robot> {
                 match body(&field, name, has_forearm)? {
                     Body::Humerus => d.humerus_mass_scale = *s,
                     Body::Forearm => d.forearm_mass_scale = *s,
-                    Body::Scapula => return invalid(field, "the scapula is fixed: it has no mass to scale"),
+                    Body::Scapula => {
+                        return invalid(field, "the scapula is fixed: it has no mass to scale");
+                    }
                 }
             }
             for (name, v) in &t.com_shift_m {
@@ -452,7 +679,9 @@ pub fn robot(f: &RobotFile) -> Check<Robot> {
                 match body(&field, name, has_forearm)? {
                     Body::Humerus => d.humerus_com_shift_m = v,
                     Body::Forearm => d.forearm_com_shift_m = v,
-                    Body::Scapula => return invalid(field, "the scapula is fixed: it has no centre of mass"),
+                    Body::Scapula => {
+                        return invalid(field, "the scapula is fixed: it has no centre of mass");
+                    }
                 }
             }
             d

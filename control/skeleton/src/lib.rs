@@ -32,7 +32,10 @@ pub struct Configuration {
 impl Configuration {
     #[must_use]
     pub fn rest() -> Self {
-        Self { shoulder: UnitQuaternion::identity(), elbow_rad: 0.0 }
+        Self {
+            shoulder: UnitQuaternion::identity(),
+            elbow_rad: 0.0,
+        }
     }
 
     /// Advances the configuration by the generalised velocity over `dt_s`:
@@ -43,15 +46,25 @@ impl Configuration {
         let delta = UnitQuaternion::from_scaled_axis(w * dt_s);
         let mut q = self.shoulder * delta;
         q.renormalize();
-        Self { shoulder: q, elbow_rad: self.elbow_rad + q_dot[3] * dt_s }
+        Self {
+            shoulder: q,
+            elbow_rad: self.elbow_rad + q_dot[3] * dt_s,
+        }
     }
 
     /// The same configuration with the sign of the quaternion chosen with a non-negative real part.
     #[must_use]
     pub fn canonical(&self) -> Self {
         let q = self.shoulder.quaternion();
-        let shoulder = if q.w < 0.0 { UnitQuaternion::new_unchecked(-q) } else { self.shoulder };
-        Self { shoulder, elbow_rad: self.elbow_rad }
+        let shoulder = if q.w < 0.0 {
+            UnitQuaternion::new_unchecked(-q)
+        } else {
+            self.shoulder
+        };
+        Self {
+            shoulder,
+            elbow_rad: self.elbow_rad,
+        }
     }
 }
 
@@ -78,7 +91,8 @@ pub fn quaternion_rate_matrix(q: &UnitQuaternion<f64>) -> SMatrix<f64, 4, 3> {
 #[must_use]
 pub fn a_matrix(alpha: &Configuration) -> SMatrix<f64, 5, 4> {
     let mut a = SMatrix::<f64, 5, 4>::zeros();
-    a.fixed_view_mut::<4, 3>(0, 0).copy_from(&quaternion_rate_matrix(&alpha.shoulder));
+    a.fixed_view_mut::<4, 3>(0, 0)
+        .copy_from(&quaternion_rate_matrix(&alpha.shoulder));
     a[(4, 3)] = 1.0;
     a
 }
@@ -163,13 +177,21 @@ impl Skeleton {
         };
         let forearm = match (&robot.forearm, &robot.elbow) {
             (Some(f), Some(e)) => Some(ForearmLink {
-                body: Body { mass_kg: f.mass_kg, com_m: f.com_m, inertia_kg_m2: f.inertia_kg_m2 },
+                body: Body {
+                    mass_kg: f.mass_kg,
+                    com_m: f.com_m,
+                    inertia_kg_m2: f.inertia_kg_m2,
+                },
                 elbow_m: e.position_m,
                 axis: e.axis,
             }),
             _ => None,
         };
-        Self { humerus, forearm, gravity_m_s2: robot.gravity_m_s2 }
+        Self {
+            humerus,
+            forearm,
+            gravity_m_s2: robot.gravity_m_s2,
+        }
     }
 
     #[must_use]
@@ -191,7 +213,11 @@ impl Skeleton {
                 r_elbow: *nalgebra::Rotation3::from_axis_angle(&f.axis, alpha.elbow_rad).matrix(),
                 elbow_m: f.elbow_m,
             },
-            None => Pose { r_humerus, r_elbow: Matrix3::identity(), elbow_m: Vector3::zeros() },
+            None => Pose {
+                r_humerus,
+                r_elbow: Matrix3::identity(),
+                elbow_m: Vector3::zeros(),
+            },
         }
     }
 
@@ -239,7 +265,9 @@ impl Skeleton {
                 jv.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&p2)));
                 jv.set_column(3, &(sa * r2));
                 let mut djv_body = SMatrix::<f64, 3, 4>::zeros();
-                djv_body.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&p2_dot)));
+                djv_body
+                    .fixed_view_mut::<3, 3>(0, 0)
+                    .copy_from(&(-skew(&p2_dot)));
                 djv_body.set_column(3, &(theta_dot * sa * sa * r2));
                 let djv = djv_body + sw * jv;
 
@@ -247,7 +275,8 @@ impl Skeleton {
                 jw.fixed_view_mut::<3, 3>(0, 0).copy_from(&re.transpose());
                 jw.set_column(3, &a);
                 let mut djw = SMatrix::<f64, 3, 4>::zeros();
-                djw.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-theta_dot * sa * re.transpose()));
+                djw.fixed_view_mut::<3, 3>(0, 0)
+                    .copy_from(&(-theta_dot * sa * re.transpose()));
 
                 let w2 = jw * q_dot;
                 let i2 = b.inertia_kg_m2;
@@ -257,13 +286,22 @@ impl Skeleton {
                 g -= b.mass_kg * jv.transpose() * g_h;
             }
         }
-        Dynamics { mass_matrix: h, coriolis: c, gravity: g }
+        Dynamics {
+            mass_matrix: h,
+            coriolis: c,
+            gravity: g,
+        }
     }
 
     /// Forward dynamics: q_ddot = H^-1 (tau - C q_dot - tau_G). `None` if H is not positive
     /// definite (it always is for a valid robot; the check keeps a NaN state from panicking).
     #[must_use]
-    pub fn forward_dynamics(&self, alpha: &Configuration, q_dot: &VecQ, tau: &VecQ) -> Option<VecQ> {
+    pub fn forward_dynamics(
+        &self,
+        alpha: &Configuration,
+        q_dot: &VecQ,
+        tau: &VecQ,
+    ) -> Option<VecQ> {
         let d = self.dynamics(alpha, q_dot);
         let rhs = tau - d.coriolis * q_dot - d.gravity;
         d.mass_matrix.cholesky().map(|ch| ch.solve(&rhs))
@@ -278,7 +316,8 @@ impl Skeleton {
     #[must_use]
     pub fn potential_energy_j(&self, alpha: &Configuration) -> f64 {
         let p = self.pose(alpha);
-        let mut v = -self.humerus.mass_kg * self.gravity_m_s2.dot(&(p.r_humerus * self.humerus.com_m));
+        let mut v =
+            -self.humerus.mass_kg * self.gravity_m_s2.dot(&(p.r_humerus * self.humerus.com_m));
         if let Some(f) = &self.forearm {
             let p2 = p.elbow_m + p.r_elbow * f.body.com_m;
             v -= f.body.mass_kg * self.gravity_m_s2.dot(&(p.r_humerus * p2));

@@ -22,7 +22,10 @@ fn config(axis: [f64; 3], angle: f64, elbow: f64) -> Configuration {
     } else {
         UnitQuaternion::from_axis_angle(&Unit::new_normalize(axis), angle)
     };
-    Configuration { shoulder: q, elbow_rad: elbow }
+    Configuration {
+        shoulder: q,
+        elbow_rad: elbow,
+    }
 }
 
 fn arb_config() -> impl Strategy<Value = (Configuration, VecQ)> {
@@ -106,7 +109,11 @@ fn shoulder_pendulum_matches_closed_form() {
     assert!((d.mass_matrix[(0, 0)] - (ixx + m * c * c)).abs() < 1e-12);
     // gravity torque about x: m g c sin(angle), restoring towards the hanging pose
     let expected = m * 9.81 * c * 0.4f64.sin();
-    assert!((d.gravity[0] - expected).abs() < 1e-12, "{} vs {expected}", d.gravity[0]);
+    assert!(
+        (d.gravity[0] - expected).abs() < 1e-12,
+        "{} vs {expected}",
+        d.gravity[0]
+    );
     assert!(d.gravity[1].abs() < 1e-12 && d.gravity[2].abs() < 1e-12);
     // hanging straight down: no gravity torque at all
     let rest = s.dynamics(&Configuration::rest(), &VecQ::zeros());
@@ -136,7 +143,10 @@ fn rk4_step(s: &Skeleton, alpha: &Configuration, v: &VecQ, dt: f64) -> (Configur
     let k4v = acc(&a4, &v4);
     // the configuration advances with the RK-weighted mean body velocity (a Lie-group RK4)
     let v_mean = (v + 2.0 * v2 + 2.0 * v3 + v4) / 6.0;
-    (alpha.integrate(&v_mean, dt), v + (k1v + 2.0 * k2v + 2.0 * k3v + k4v) * dt / 6.0)
+    (
+        alpha.integrate(&v_mean, dt),
+        v + (k1v + 2.0 * k2v + 2.0 * k3v + k4v) * dt / 6.0,
+    )
 }
 
 /// With a correct H, C and tau_G the free arm conserves energy; a wrong Coriolis term, a
@@ -154,7 +164,10 @@ fn free_arm_conserves_energy_under_fine_integration() {
         let e = s.kinetic_energy_j(&alpha, &v) + s.potential_energy_j(&alpha);
         worst = worst.max((e - e0).abs());
     }
-    assert!(worst < 1e-6 * e0.abs().max(1.0), "energy drift {worst} J of {e0} J");
+    assert!(
+        worst < 1e-6 * e0.abs().max(1.0),
+        "energy drift {worst} J of {e0} J"
+    );
 }
 
 #[test]
@@ -162,7 +175,10 @@ fn joint_error_is_zero_at_the_desired_pose_and_sign_independent() {
     let a = config([0.2, -0.5, 0.7], 1.1, 0.7);
     assert!(joint_error(&a, &a).norm() < 1e-15);
     // q and -q are the same orientation
-    let flipped = Configuration { shoulder: UnitQuaternion::new_unchecked(-a.shoulder.into_inner()), ..a };
+    let flipped = Configuration {
+        shoulder: UnitQuaternion::new_unchecked(-a.shoulder.into_inner()),
+        ..a
+    };
     assert!(joint_error(&flipped, &a).norm() < 1e-15);
 }
 
@@ -171,18 +187,32 @@ fn joint_error_is_zero_at_the_desired_pose_and_sign_independent() {
 fn joint_error_is_the_body_frame_rotation_to_the_target() {
     let actual = config([1.0, 0.0, 0.0], 0.9, 0.3); // abducted
     let small = 1e-4;
-    for (axis, idx) in [([1.0, 0.0, 0.0], 0), ([0.0, 1.0, 0.0], 1), ([0.0, 0.0, 1.0], 2)] {
-        let delta = UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::from(axis)), small);
-        let desired = Configuration { shoulder: actual.shoulder * delta, elbow_rad: 0.5 };
+    for (axis, idx) in [
+        ([1.0, 0.0, 0.0], 0),
+        ([0.0, 1.0, 0.0], 1),
+        ([0.0, 0.0, 1.0], 2),
+    ] {
+        let delta =
+            UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::from(axis)), small);
+        let desired = Configuration {
+            shoulder: actual.shoulder * delta,
+            elbow_rad: 0.5,
+        };
         let e = joint_error(&actual, &desired);
         let mut expected = VecQ::zeros();
         expected[idx] = (small / 2.0).sin();
         expected[3] = 0.2;
-        assert!((e - expected).norm() < 1e-10, "axis {idx}: {e} vs {expected}");
+        assert!(
+            (e - expected).norm() < 1e-10,
+            "axis {idx}: {e} vs {expected}"
+        );
         // the form printed in the paper mixes y and z at the abducted pose
         let printed = joint_error_scapula_frame(&actual, &desired);
         if idx != 0 {
-            assert!((printed - expected).norm() > 0.5 * small / 2.0, "axis {idx}: {printed}");
+            assert!(
+                (printed - expected).norm() > 0.5 * small / 2.0,
+                "axis {idx}: {printed}"
+            );
         }
     }
 }

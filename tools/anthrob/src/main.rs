@@ -1,0 +1,47 @@
+//! `anthrob`: the command-line front of the Anthrob control stack.
+
+mod simulate;
+mod validate;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "anthrob",
+    version,
+    about = "The Anthrob musculoskeletal arm: simulate it, check its files"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Simulate the robot under open-loop muscle voltages: hold, step, release. Prints what the
+    /// arm does and writes a PNG plot and a CSV of it.
+    Simulate(simulate::Args),
+    /// Check robot description files; exit 0 if all are valid, 2 with the file, field and
+    /// reason otherwise.
+    Validate(validate::Args),
+}
+
+/// Exit code for bad input (files, arguments); 1 is left for internal failures.
+const EXIT_BAD_INPUT: u8 = 2;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Simulate(a) => simulate::run(&a),
+        Command::Validate(a) => Ok(validate::run(&a)),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(EXIT_BAD_INPUT)
+        }
+    }
+}
