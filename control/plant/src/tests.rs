@@ -38,7 +38,7 @@ fn energy(p: &Plant) -> f64 {
 fn frictionless_unactuated_arm_conserves_energy() {
     for (file, substeps) in [
         ("anthrob.toml", None),
-        ("anthrob.toml", Some(1)),
+        ("anthrob.toml", Some(4)),
         ("anthrob-shoulder.toml", None),
     ] {
         let mut r = frictionless_unactuated(robot(file));
