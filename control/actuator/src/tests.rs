@@ -57,9 +57,9 @@ fn motor_no_load_speed_and_stall_force_follow_the_data() {
     for _ in 0..100 {
         let mid = 0.5 * (lo + hi);
         if model.torque_nm(24.0, mid, 0.0, 4.5e-3).0 > 0.0 {
-            lo = mid
+            lo = mid;
         } else {
-            hi = mid
+            hi = mid;
         }
     }
     assert!(
