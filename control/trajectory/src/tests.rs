@@ -1,0 +1,94 @@
+use super::*;
+
+fn paper() -> Trajectory {
+    Trajectory::from_file(format!("{}/../../deploy/trajectories/paper.toml", env!("CARGO_MANIFEST_DIR"))).unwrap()
+}
+
+/// Body angular velocity between two orientations h apart, 2 vec(Q0^-1 Q1) / h, and the elbow rate.
+fn body_rate(a: &Configuration, b: &Configuration, h: f64) -> VecQ {
+    let mut v = skeleton::joint_error(a, b) * (2.0 / h);
+    v[3] /= 2.0;
+    v
+}
+
+#[test]
+fn paper_trajectory_has_the_papers_timing() {
+    let t = paper();
+    assert!((t.duration_s() - 15.0).abs() < 1e-12);
+    let holds = t.holds();
+    assert_eq!(holds.len(), 4);
+    // the moves b -> c at 5-7 s and c -> a at 10-12 s
+    assert_eq!(t.sample(6.0).phase, Phase::Moving { to: 2 });
+    assert_eq!(t.sample(11.0).phase, Phase::Moving { to: 3 });
+    // the held poses are the poses
+    let abd = t.sample(4.0).alpha;
+    let expected = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.9);
+    assert!(abd.shoulder.angle_to(&expected) < 1e-12);
+    let ante = t.sample(9.0).alpha;
+    assert!((ante.elbow_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    assert!(ante.shoulder.angle_to(&UnitQuaternion::from_axis_angle(&-Vector3::y_axis(), 0.67)) < 1e-12);
+    assert!(t.sample(14.0).alpha.shoulder.angle() < 1e-12);
+    assert!((t.sample(14.0).alpha.elbow_rad - 0.2).abs() < 1e-12);
+}
+
+/// q_dot_d is the derivative of alpha_d and q_ddot_d that of q_dot_d, everywhere.
+#[test]
+fn velocity_and_acceleration_are_consistent_with_the_pose() {
+    let t = paper();
+    let h = 1e-6;
+    let mut k = 0.0;
+    while k < t.duration_s() {
+        let a = t.sample(k - h);
+        let b = t.sample(k + h);
+        let r = t.sample(k);
+        let numeric = body_rate(&a.alpha, &b.alpha, 2.0 * h);
+        assert!((numeric - r.q_dot).norm() < 1e-6, "t = {k}: {numeric} vs {}", r.q_dot);
+        let acc = (b.q_dot - a.q_dot) / (2.0 * h);
+        assert!((acc - r.q_ddot).norm() < 1e-4 * (1.0 + acc.norm()), "t = {k}: {acc} vs {}", r.q_ddot);
+        k += 0.0137;
+    }
+}
+
+#[test]
+fn reference_is_continuous_and_smooth_at_segment_boundaries() {
+    let t = paper();
+    for boundary in [1.0, 3.0, 5.0, 7.0, 10.0, 12.0] {
+        let a = t.sample(boundary - 1e-9);
+        let b = t.sample(boundary + 1e-9);
+        assert!(skeleton::joint_error(&a.alpha, &b.alpha).norm() < 1e-8);
+        assert!((a.q_dot - b.q_dot).norm() < 1e-6);
+        assert!(a.q_ddot.norm() < 1e-5 && b.q_ddot.norm() < 1e-5, "quintic: zero acceleration at {boundary}");
+    }
+}
+
+#[test]
+fn restricted_reference_has_no_elbow() {
+    let r = paper().sample(6.0).restricted(false);
+    assert_eq!((r.alpha.elbow_rad, r.q_dot[3], r.q_ddot[3]), (0.0, 0.0, 0.0));
+}
+
+fn load(t: &str) -> Result<Trajectory, TrajectoryError> {
+    Trajectory::from_toml_str(t, "t.toml")
+}
+
+#[test]
+fn bad_files_name_the_field() {
+    let good = std::fs::read_to_string(format!("{}/../../deploy/trajectories/paper.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+    let cases = [
+        (good.replacen("shoulder_axis = [1.0, 0.0, 0.0]", "shoulder_axis = [1.0, 1.0, 0.0]", 1), "poses[0].shoulder_axis"),
+        (good.replacen("hold_s = 2.0", "hold_s = -2.0", 1), "poses[1].hold_s"),
+        (good.replacen("move_s = 2.0", "move_s = 0.0", 1), "poses[1].move_s"),
+        (good.replacen("shoulder_angle_rad = 0.9", "shoulder_angle_rad = nan", 1), "poses[1].shoulder_angle_rad"),
+        (good.replacen("elbow_rad = 0.2\nmove_s = 2.0", "move_s = 2.0", 1), "poses[1].elbow_rad"),
+    ];
+    for (text, field) in cases {
+        let e = load(&text).unwrap_err();
+        assert_eq!(e.field(), Some(field), "{e}");
+        assert!(e.to_string().starts_with("t.toml: field"), "{e}");
+    }
+    let e = load(&good.replace("hold_s = 3.0", "hold_s = \"long\"")).unwrap_err();
+    assert!(matches!(e, TrajectoryError::Parse { .. }) && e.to_string().contains("hold_s"), "{e}");
+    let e = load(&good.replace("[[poses]]", "[[pose]]")).unwrap_err();
+    assert!(e.to_string().contains("pose"), "{e}");
+    assert!(load("").is_err());
+}
