@@ -1,0 +1,109 @@
+use super::*;
+use muscle_geometry::{MuscleGeometry, MuscleKinematics};
+use nalgebra::{Unit, UnitQuaternion, Vector3};
+use rand::{RngExt, SeedableRng};
+
+fn robot(file: &str) -> Robot {
+    Robot::from_file(format!("{}/../../deploy/robots/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap()
+}
+
+#[test]
+fn mlp_fits_a_known_function() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let n = 2000;
+    let mut x = Vec::new();
+    let mut y = Vec::new();
+    for _ in 0..n {
+        let a: f64 = rng.random_range(-1.5..1.5);
+        let b: f64 = rng.random_range(-1.5..1.5);
+        x.extend([a, b]);
+        y.extend([a.sin() * b.cos(), 0.3 * a * b + 0.1]);
+    }
+    let net = mlp::train(&x, &y, 2, 2, 20, 7, 400, |_| {});
+    let (rmse, _) = mlp::rmse(&net, &x, &y);
+    assert!(rmse < 2e-3, "rmse {rmse}");
+    // and it generalises between the samples
+    let mut out = [0.0; mlp::MAX_IO];
+    net.forward(&[0.3, -0.7], &mut out);
+    assert!((out[0] - 0.3f64.sin() * 0.7f64.cos()).abs() < 1e-2, "{}", out[0]);
+}
+
+fn working_pose(rng: &mut impl rand::Rng) -> Configuration {
+    let dir: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let swing: f64 = rng.random_range(0.0..1.1);
+    let twist: f64 = rng.random_range(-0.6..0.6);
+    let q = UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::new(dir.cos(), dir.sin(), 0.0)), swing)
+        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), twist);
+    Configuration { shoulder: q, elbow_rad: rng.random_range(0.0..2.4) }
+}
+
+/// Trained on exact lengths of the true geometry, the model's eq. 5 Jacobian approaches the
+/// analytic one: checks the difference quotient, the quaternion input and the A(alpha) factor.
+#[test]
+fn learned_jacobian_approaches_the_geometric_one() {
+    let r = robot("anthrob.toml");
+    let g = MuscleGeometry::new(&r).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let samples: Vec<Sample> = (0..4000)
+        .map(|_| {
+            let alpha = working_pose(&mut rng);
+            let mut lengths_m = [0.0; MAX_MUSCLES];
+            for (i, l) in lengths_m.iter_mut().enumerate().take(r.muscle_count()) {
+                *l = g.length_m(&alpha, i) + 0.1 * i as f64; // an arbitrary offset per muscle
+            }
+            Sample { alpha, lengths_m }
+        })
+        .collect();
+    let model = MuscleModel::fit(&r, &samples, 30, 0.2, 600, 11, |_, _| {});
+    assert_eq!(model.groups.len(), 3);
+    for grp in &model.groups {
+        assert!(grp.validation_rmse_m < 1.5e-3, "{}: {}", grp.name, grp.validation_rmse_m);
+    }
+    let mut worst: f64 = 0.0;
+    let mut scale: f64 = 0.0;
+    let mut learned = vec![VecQ::zeros(); r.muscle_count()];
+    let mut truth = vec![MuscleKinematics::default(); r.muscle_count()];
+    for _ in 0..200 {
+        let mut alpha = working_pose(&mut rng);
+        alpha.shoulder = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.0) * alpha.shoulder;
+        model.jacobian(&alpha, &mut learned);
+        g.evaluate(&alpha, &mut truth);
+        for (l, t) in learned.iter().zip(&truth) {
+            worst = worst.max((l - t.jacobian).norm());
+            scale = scale.max(t.jacobian.norm());
+        }
+    }
+    assert!(worst < 0.25 * scale, "worst Jacobian error {worst} of {scale}");
+}
+
+#[test]
+fn model_files_round_trip_and_bad_ones_are_rejected() {
+    let r = robot("anthrob-shoulder.toml");
+    let g = MuscleGeometry::new(&r).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let samples: Vec<Sample> = (0..200)
+        .map(|_| {
+            let alpha = working_pose(&mut rng);
+            let mut lengths_m = [0.0; MAX_MUSCLES];
+            for (i, l) in lengths_m.iter_mut().enumerate().take(8) {
+                *l = g.length_m(&alpha, i);
+            }
+            Sample { alpha, lengths_m }
+        })
+        .collect();
+    let model = MuscleModel::fit(&r, &samples, 8, 0.2, 20, 1, |_, _| {});
+    let dir = std::env::temp_dir().join(format!("muscle-model-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("m.json");
+    model.save(&path).unwrap();
+    assert_eq!(MuscleModel::load(&path).unwrap(), model);
+    assert!(model.matches(&r).is_ok());
+    assert!(model.matches(&robot("anthrob.toml")).is_err());
+    // a truncated or tampered file is an error naming the file
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(&path, &text[..text.len() / 2]).unwrap();
+    assert!(MuscleModel::load(&path).unwrap_err().to_string().contains("m.json"));
+    std::fs::write(&path, text.replacen("\"hidden\": 8", "\"hidden\": 9", 1)).unwrap();
+    assert!(matches!(MuscleModel::load(&path), Err(ModelError::Invalid { .. })));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
