@@ -83,6 +83,8 @@ pub struct Plant {
     last: Sensors,
     cycle: u64,
     diverged: bool,
+    /// The skeleton is moved by hand this cycle (see [`Plant::step_guided`]).
+    guided: bool,
 }
 
 impl Plant {
@@ -142,6 +144,7 @@ impl Plant {
             last: Sensors::empty(m),
             cycle: 0,
             diverged: false,
+            guided: false,
         };
         plant.refresh_forces();
         plant.last = plant.sensors.read(&plant.state, m, 0, None);
@@ -192,6 +195,24 @@ impl Plant {
         let p = self.muscles[i].expect("muscle index");
         (p.spring.stretch_m(force_n) + p.rest_length_m - self.state.muscle_length_m[i])
             / p.spindle_radius_m
+    }
+
+    /// One cycle with the arm moved by hand: the skeleton follows the given configuration and
+    /// velocity (held over the cycle) whatever the muscles do, while the drivers, motors,
+    /// springs and sensors run as usual. This is how samples for learning the muscle lengths
+    /// are taken: a person sweeps the arm through its range while every muscle is held at a
+    /// small force.
+    pub fn step_guided(&mut self, commands: &[Option<f64>], alpha: Configuration, q_dot: VecQ) -> Result<&Sensors, Diverged> {
+        self.state.alpha = alpha;
+        self.state.q_dot = q_dot;
+        if !self.skeleton.has_elbow() {
+            self.state.q_dot[3] = 0.0;
+        }
+        self.refresh_forces();
+        self.guided = true;
+        let r = self.step(commands).map(|_| ());
+        self.guided = false;
+        r.map(|()| &self.last)
     }
 
     /// One control cycle: each driver takes its command (`None` or a non-finite value: nothing
@@ -375,6 +396,9 @@ impl Plant {
     /// joint friction, the routing's loss `f_ins - f`, end-stop damping. Linearly implicit:
     /// `(H + h D) dq = h tau_d(q_dot)` with `D = -d tau_d / d q_dot` positive semi-definite.
     fn dissipate(&mut self, h: f64) {
+        if self.guided {
+            return;
+        }
         let m = self.m;
         let q_dot = self.state.q_dot;
         let mut tau = VecQ::zeros();
