@@ -1,5 +1,7 @@
 //! `anthrob`: the command-line front of the Anthrob control stack.
 
+mod experiment;
+mod learn;
 mod simulate;
 mod validate;
 
@@ -23,9 +25,15 @@ enum Command {
     /// Simulate the robot under open-loop muscle voltages: hold, step, release. Prints what the
     /// arm does and writes a PNG plot and a CSV of it.
     Simulate(simulate::Args),
-    /// Check robot description files; exit 0 if all are valid, 2 with the file, field and
-    /// reason otherwise.
+    /// Check robot, trajectory and gains files; exit 0 if all are valid, 2 with the file, field
+    /// and reason otherwise.
     Validate(validate::Args),
+    /// Learn the muscle lengths as the paper did (sweep at 2 N, MLP per joint group) and save
+    /// the model the controllers load; prints the validation RMSE.
+    Learn(learn::Args),
+    /// Run the controllers over the trajectory on the simulated robot and compare them (the
+    /// paper's Fig. 4, 5, 6): prints the table, writes results.json and PNG plots.
+    Experiment(experiment::Args),
 }
 
 /// Exit code for bad input (files, arguments); 1 is left for internal failures.
@@ -36,6 +44,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Simulate(a) => simulate::run(&a),
         Command::Validate(a) => Ok(validate::run(&a)),
+        Command::Learn(a) => learn::run(&a),
+        Command::Experiment(a) => experiment::run(&a),
     };
     match result {
         Ok(code) => code,

@@ -1,35 +1,52 @@
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use controllers::Gains;
 use robot_description::Robot;
+use trajectory::Trajectory;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Files to check (robot descriptions).
+    /// Files to check: robot descriptions, trajectories and gains files (told apart by their
+    /// first table: [robot], [trajectory] or [dsc]).
     #[arg(required = true)]
     files: Vec<PathBuf>,
+}
+
+fn check(path: &Path) -> Result<String, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    let table: Option<String> = text
+        .lines()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').split('.').next().unwrap_or("").trim().to_owned());
+    match table.as_deref() {
+        Some("robot") => Robot::from_toml_str(&text, path)
+            .map(|r| format!("robot `{}`, {} muscles, {} degrees of freedom", r.name, r.muscle_count(), r.dof()))
+            .map_err(|e| e.to_string()),
+        Some("trajectory") => Trajectory::from_toml_str(&text, path)
+            .map(|t| format!("trajectory `{}`, {} poses, {:.1} s", t.name, t.poses.len(), t.duration_s()))
+            .map_err(|e| e.to_string()),
+        Some("dsc" | "cfc" | "adaptation" | "observer" | "schedule" | "safety") => {
+            Gains::from_toml_str(&text, path).map(|_| "gains".to_owned()).map_err(|e| e.to_string())
+        }
+        _ => Err(format!(
+            "{}: not a robot, trajectory or gains file (expected its first table to be [robot], [trajectory] or [dsc])",
+            path.display()
+        )),
+    }
 }
 
 pub fn run(args: &Args) -> ExitCode {
     let mut bad = 0;
     for f in &args.files {
-        match Robot::from_file(f) {
-            Ok(r) => println!(
-                "{}: ok: robot `{}`, {} muscles, {} degrees of freedom",
-                f.display(),
-                r.name,
-                r.muscle_count(),
-                r.dof()
-            ),
+        match check(f) {
+            Ok(what) => println!("{}: ok: {what}", f.display()),
             Err(e) => {
                 eprintln!("{e}");
                 bad += 1;
             }
         }
     }
-    if bad == 0 {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(crate::EXIT_BAD_INPUT)
-    }
+    if bad == 0 { ExitCode::SUCCESS } else { ExitCode::from(crate::EXIT_BAD_INPUT) }
 }

@@ -1,0 +1,223 @@
+//! `anthrob experiment`: the paper's comparison (its Fig. 4, 5 and 6) on the simulated robot.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use controllers::{ControllerKind, Gains};
+use experiment::{RunResult, Setup, run_cycles};
+use indicatif::{ProgressBar, ProgressStyle};
+use muscle_model::MuscleModel;
+use plot::{Panel, Series};
+use robot_description::Robot;
+use serde::Serialize;
+use trajectory::Trajectory;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Robot description files; the default runs both of the paper's robots.
+    #[arg(long = "robot", default_values = ["deploy/robots/anthrob-shoulder.toml", "deploy/robots/anthrob.toml"])]
+    robots: Vec<PathBuf>,
+    /// Learned muscle models, one per robot in the same order; default
+    /// deploy/models/<robot file name>.json (made by `anthrob learn`).
+    #[arg(long = "model")]
+    models: Vec<PathBuf>,
+    #[arg(long, default_value = "deploy/trajectories/paper.toml")]
+    trajectory: PathBuf,
+    #[arg(long, default_value = "deploy/gains/paper.toml")]
+    gains: PathBuf,
+    /// Comma-separated: cfc, dsc, ad-jf, ad-mf, ad-jfmf.
+    #[arg(long, default_value = "cfc,dsc,ad-jf,ad-mf,ad-jfmf", value_delimiter = ',')]
+    controllers: Vec<String>,
+    /// Trajectory cycles of the adaptive controllers (weights carried over).
+    #[arg(long, default_value_t = 2)]
+    cycles: u32,
+    #[arg(long, default_value = "results/experiment")]
+    out: PathBuf,
+}
+
+/// One row of results.json.
+#[derive(Debug, Serialize)]
+struct RunRow<'a> {
+    robot: &'a str,
+    controller: &'static str,
+    cycle: u32,
+    mean_error_rad: f64,
+    max_error_rad: f64,
+    steady_state_error_rad: &'a [f64],
+    elbow_steady_state_error_rad: &'a [f64],
+    held_poses: &'a [String],
+    stable: bool,
+    reason: Option<&'a str>,
+    max_force_n: f64,
+    qp_solves: u64,
+    qp_unreachable: u64,
+    qp_failed: u64,
+    joint_weight_norm: f64,
+    muscle_weight_norm: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct Results<'a> {
+    trajectory: &'a str,
+    runs: Vec<RunRow<'a>>,
+}
+
+fn default_model(robot: &Path) -> PathBuf {
+    let stem = robot.file_stem().map_or_else(|| "robot".into(), |s| s.to_string_lossy().into_owned());
+    PathBuf::from("deploy/models").join(format!("{stem}.json"))
+}
+
+fn fmt_list(v: &[f64]) -> String {
+    v.iter().map(|x| if x.is_finite() { format!("{x:.3}") } else { "  -  ".into() }).collect::<Vec<_>>().join(" ")
+}
+
+pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
+    let kinds = args.controllers.iter().map(|c| ControllerKind::parse(c.trim())).collect::<Result<Vec<_>, _>>().map_err(anyhow::Error::msg)?;
+    if kinds.is_empty() {
+        bail!("--controllers is empty");
+    }
+    if args.cycles == 0 || args.cycles > 20 {
+        bail!("--cycles must be 1 to 20, got {}", args.cycles);
+    }
+    if !args.models.is_empty() && args.models.len() != args.robots.len() {
+        bail!("give one --model per --robot ({} robots, {} models)", args.robots.len(), args.models.len());
+    }
+    let trajectory = Trajectory::from_file(&args.trajectory)?;
+    let gains = Gains::from_file(&args.gains)?;
+    let mut setups = Vec::new();
+    for (i, path) in args.robots.iter().enumerate() {
+        let description = Robot::from_file(path)?;
+        let model_path = args.models.get(i).cloned().unwrap_or_else(|| default_model(path));
+        let model = MuscleModel::load(&model_path).with_context(|| {
+            format!("robot {}: no usable muscle model; make one with `anthrob learn --robot {} --out {}`", path.display(), path.display(), model_path.display())
+        })?;
+        model.matches(&description).map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
+        if description.elbow.is_some() && !trajectory.has_elbow() {
+            bail!("{}: the robot has an elbow but the trajectory {} gives no elbow angles", path.display(), args.trajectory.display());
+        }
+        let setup = Setup { plant: description.true_plant(), description, gains, trajectory: trajectory.clone() };
+        setups.push((setup, model));
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+
+    let total_runs: u64 = setups.len() as u64 * kinds.iter().map(|k| if k.is_adaptive() { u64::from(args.cycles) } else { 1 }).sum::<u64>();
+    let pb = ProgressBar::new(total_runs * 100);
+    pb.set_style(ProgressStyle::with_template("{msg:32} [{elapsed_precise}] {wide_bar} {percent}%").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    let started = Instant::now();
+    let mut all: Vec<RunResult> = Vec::new();
+    let mut done_runs = 0u64;
+    for (setup, model) in &setups {
+        for &kind in &kinds {
+            let name = format!("{} {}", setup.description.name, kind.name());
+            let results = run_cycles(setup, kind, args.cycles, || Box::new(model.clone()), |cycle, f| {
+                pb.set_message(format!("{name} cycle {cycle}"));
+                pb.set_position(done_runs * 100 + u64::from(cycle - 1) * 100 + (f * 100.0) as u64);
+            })?;
+            done_runs += if kind.is_adaptive() { u64::from(args.cycles) } else { 1 };
+            pb.set_position(done_runs * 100);
+            all.extend(results);
+        }
+    }
+    pb.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    let simulated: f64 = all.iter().map(|r| r.simulated_s).sum();
+
+    // the table, like the paper's Fig. 5
+    println!("{:<18} {:<8} {:>5} {:>10} {:>10}  {:<40} {}", "robot", "control", "cycle", "mean [rad]", "max [rad]", "steady state at each held pose [rad]", "stable");
+    let mut last_robot = String::new();
+    for r in &all {
+        if r.robot != last_robot {
+            println!("{:<18} {:<8} {:>5} {:>10} {:>10}  {:<40}", "", "", "", "", "", r.hold_names.join(" | "));
+            last_robot.clone_from(&r.robot);
+        }
+        let mut ss = fmt_list(&r.steady_state_error_rad);
+        if !r.elbow_steady_state_error_rad.is_empty() {
+            ss.push_str(&format!("  (elbow {})", fmt_list(&r.elbow_steady_state_error_rad)));
+        }
+        println!(
+            "{:<18} {:<8} {:>5} {:>10.4} {:>10.4}  {:<40} {}",
+            r.robot,
+            r.controller.name(),
+            r.cycle,
+            r.mean_error_rad,
+            r.max_error_rad,
+            ss,
+            if r.stable { "yes".to_owned() } else { format!("NO: {}", r.reason.as_deref().unwrap_or("")) }
+        );
+    }
+    println!("simulated {simulated:.0} s in {wall:.1} s of wall time: {:.0}x real time", simulated / wall.max(1e-9));
+
+    let results = Results {
+        trajectory: &trajectory.name,
+        runs: all
+            .iter()
+            .map(|r| RunRow {
+                robot: &r.robot,
+                controller: r.controller.name(),
+                cycle: r.cycle,
+                mean_error_rad: r.mean_error_rad,
+                max_error_rad: r.max_error_rad,
+                steady_state_error_rad: &r.steady_state_error_rad,
+                elbow_steady_state_error_rad: &r.elbow_steady_state_error_rad,
+                held_poses: &r.hold_names,
+                stable: r.stable,
+                reason: r.reason.as_deref(),
+                max_force_n: r.max_force_n,
+                qp_solves: r.qp.solves,
+                qp_unreachable: r.qp.unreachable,
+                qp_failed: r.qp.failed,
+                joint_weight_norm: r.joint_weight_norm,
+                muscle_weight_norm: r.muscle_weight_norm,
+            })
+            .collect(),
+    };
+    let json_path = args.out.join("results.json");
+    let json = serde_json::to_string_pretty(&results).context("results.json")?;
+    std::fs::write(&json_path, json + "\n").with_context(|| format!("cannot write {}", json_path.display()))?;
+
+    // Fig. 4: the error components over time, one panel per controller (its last cycle)
+    let mut by_robot: BTreeMap<&str, Vec<&RunResult>> = BTreeMap::new();
+    for r in &all {
+        by_robot.entry(&r.robot).or_default().push(r);
+    }
+    let mut written = vec![json_path.display().to_string()];
+    for (robot, runs) in &by_robot {
+        let mut panels = Vec::new();
+        for &kind in &kinds {
+            let Some(r) = runs.iter().rev().find(|r| r.controller == kind) else { continue };
+            panels.push(error_panel(r, &format!("{} (cycle {}){}", kind.name(), r.cycle, if r.stable { "" } else { ": stopped" })));
+        }
+        let path = args.out.join(format!("fig4-{robot}.png"));
+        plot::write_png(&path, &format!("Delta q over the trajectory: {robot} (like the paper's Fig. 4)"), "time [s]", &panels, 1200, 240)?;
+        written.push(path.display().to_string());
+        // Fig. 6: the adaptive controller on the full arm, quaternion error and elbow error
+        if let Some(r) = runs.iter().rev().find(|r| r.controller == ControllerKind::AdJfmf && !r.elbow_steady_state_error_rad.is_empty()) {
+            let t = &r.trace.time_s;
+            let panels = vec![
+                Panel::new(
+                    "shoulder: quaternion error (eq. 13)",
+                    "rad",
+                    (0..3).map(|c| Series::new(["x", "y", "z"][c], t.iter().zip(&r.trace.error).map(|(t, e)| (*t, e[c])).collect())).collect(),
+                ),
+                Panel::new("elbow error", "rad", vec![Series::new("elbow", t.iter().zip(&r.trace.error).map(|(t, e)| (*t, e[3])).collect())]),
+            ];
+            let path = args.out.join(format!("fig6-{robot}.png"));
+            plot::write_png(&path, &format!("adaptive DSC (JF + MF, cycle {}) on the full arm: {robot} (like Fig. 6)", r.cycle), "time [s]", &panels, 1200, 300)?;
+            written.push(path.display().to_string());
+        }
+    }
+    println!("wrote {}", written.join(", "));
+    Ok(ExitCode::SUCCESS)
+}
+
+fn error_panel(r: &RunResult, title: &str) -> Panel {
+    let t = &r.trace.time_s;
+    let mut series: Vec<Series> = (0..3).map(|c| Series::new(["x", "y", "z"][c], t.iter().zip(&r.trace.error).map(|(t, e)| (*t, e[c])).collect())).collect();
+    if !r.elbow_steady_state_error_rad.is_empty() {
+        series.push(Series::new("elbow", t.iter().zip(&r.trace.error).map(|(t, e)| (*t, e[3])).collect()));
+    }
+    Panel::new(title, "rad", series)
+}
