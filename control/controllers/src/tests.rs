@@ -1,1 +1,234 @@
+use super::*;
+use muscle_geometry::{MuscleGeometry, MuscleKinematics};
+use nalgebra::{UnitQuaternion, Vector3};
+use plant::Plant;
 
+fn root(p: &str) -> String {
+    format!("{}/../../{p}", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn robot(file: &str) -> Robot {
+    Robot::from_file(root(&format!("deploy/robots/{file}"))).unwrap()
+}
+
+fn gains() -> Gains {
+    Gains::from_file(root("deploy/gains/paper.toml")).unwrap()
+}
+
+#[derive(Debug)]
+struct Exact(MuscleGeometry);
+
+impl MuscleJacobian for Exact {
+    fn jacobian(&self, alpha: &Configuration, out: &mut [VecQ]) {
+        let mut k = [MuscleKinematics::default(); MAX_MUSCLES];
+        let m = out.len();
+        self.0.evaluate(alpha, &mut k[..m]);
+        for (o, k) in out.iter_mut().zip(&k[..m]) {
+            *o = k.jacobian;
+        }
+    }
+}
+
+/// An RBF compensator learns a known friction curve on a one-joint plant: the tracking error
+/// falls several times against the same loop without it, and the network's output matches the
+/// friction at the speeds it visited.
+#[test]
+fn rbf_learns_a_known_friction_curve() {
+    let friction = |v: f64| 0.3 * (v / 0.05).tanh() + 0.1 * v;
+    let run = |adapt: bool| {
+        let inertia = 0.05;
+        let (lambda, kd) = (8.0, 20.0);
+        let mut net = rbf::Rbf::new(1, 9, -2.0, 2.0, 0.6);
+        let (mut x, mut v) = (0.0f64, 0.0f64);
+        let dt = 1e-3;
+        let mut late_error = 0.0;
+        for k in 0..120_000 {
+            let t = f64::from(k) * dt;
+            let (xd, vd, ad) = (t.sin(), t.cos(), -t.sin());
+            let e = xd - x;
+            let r = v - vd - lambda * e;
+            let comp = if adapt { net.evaluate(&[v / 0.5]) } else { 0.0 };
+            let u = inertia * (ad + lambda * (vd - v) - kd * r) + comp;
+            if adapt {
+                net.adapt(r, 20.0, 1e-4, dt);
+            }
+            let a = (u - friction(v)) / inertia;
+            v += a * dt;
+            x += v * dt;
+            if k >= 100_000 {
+                late_error += e.abs() / 20_000.0;
+            }
+        }
+        (late_error, net)
+    };
+    let (without, _) = run(false);
+    let (with, mut net) = run(true);
+    assert!(with < without / 5.0, "error with {with}, without {without}");
+    // the smooth basis cannot follow the friction's sharp reversal at zero speed, so compare
+    // away from it, at speeds the trajectory visits often
+    for v in [-0.9, -0.6, 0.6, 0.9] {
+        let learned = net.evaluate(&[v / 0.5]);
+        assert!((learned - friction(v)).abs() < 0.4 * friction(v).abs(), "at {v} rad/s: {learned} vs {}", friction(v));
+    }
+    for v in [-0.3, 0.3] {
+        assert!(net.evaluate(&[v / 0.5]) * friction(v) > 0.0, "sign at {v} rad/s");
+    }
+}
+
+/// The observer converges on a known trajectory from 60 Hz, 4.3 ms late frames.
+#[test]
+fn observer_converges_on_a_known_trajectory() {
+    let traj = trajectory::Trajectory::from_file(root("deploy/trajectories/paper.toml")).unwrap();
+    let mut obs = Observer::new(&gains().observer, true);
+    let dt = 1e-3;
+    let mut next_frame = 0.0;
+    let mut pending: Vec<(f64, f64)> = Vec::new();
+    let mut worst_late: (f64, f64) = (0.0, 0.0);
+    for k in 0..15_000 {
+        let t = f64::from(k) * dt;
+        while next_frame <= t {
+            pending.push((next_frame, next_frame + 4.3e-3));
+            next_frame += 1.0 / 60.0;
+        }
+        let due = pending.iter().position(|p| p.1 <= t);
+        let mocap = due.map(|i| {
+            let (tc, _) = pending.remove(i);
+            (traj.sample(tc).alpha.shoulder, tc)
+        });
+        let r = traj.sample(t);
+        let est = *obs.step(&ObserverInput { mocap, elbow_rad: Some(r.alpha.elbow_rad), gamma0: r.q_ddot }, t, dt);
+        if t > 1.0 {
+            let pose = joint_error(&est.alpha, &r.alpha).norm();
+            let vel = (est.q_dot - r.q_dot).norm();
+            worst_late = (worst_late.0.max(pose), worst_late.1.max(vel));
+        }
+    }
+    assert!(worst_late.0 < 2e-3, "pose error {}", worst_late.0);
+    assert!(worst_late.1 < 5e-2, "velocity error {}", worst_late.1);
+}
+
+#[test]
+fn observer_rejects_bad_frames_and_waits_for_the_first() {
+    let mut obs = Observer::new(&gains().observer, false);
+    let none = ObserverInput::default();
+    assert!(!obs.step(&none, 0.0, 1e-3).valid);
+    let nan = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(f64::NAN, 0.0, 0.0, 0.0));
+    assert!(!obs.step(&ObserverInput { mocap: Some((nan, 0.0)), ..none }, 0.001, 1e-3).valid);
+    let q = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.3);
+    assert!(obs.step(&ObserverInput { mocap: Some((q, 0.001)), ..none }, 0.002, 1e-3).valid);
+    // a frame from the future, and one older than the last, are refused
+    obs.step(&ObserverInput { mocap: Some((q, 5.0)), ..none }, 0.003, 1e-3);
+    obs.step(&ObserverInput { mocap: Some((q, 0.0005)), ..none }, 0.004, 1e-3);
+    assert_eq!(obs.rejected_frames(), 3);
+}
+
+/// An ideal plant (the nominal robot: no friction, no sensor noise) under DSC with the exact
+/// state and the exact muscle geometry: after the last move the error decays to nothing. The
+/// trajectory's last pose is held for 10 s more: the humeral twist, with 1/50 of the swing
+/// axes' inertia and the inertia-weighted gains, converges at about 1/s, the swing axes at the
+/// rate of Lambda_1.
+#[test]
+fn dsc_on_an_ideal_plant_tracks_to_numerical_precision() {
+    let mut desc = robot("anthrob-shoulder.toml");
+    desc.shoulder_friction.mu = 0.0;
+    desc.shoulder_friction.coulomb_nm = 0.0;
+    desc.shoulder_friction.viscous_nms_per_rad = 0.0;
+    desc.routing_friction.coefficient = 0.0;
+    for m in &mut desc.muscles {
+        m.motor.coulomb_nm = 0.0;
+    }
+    desc.sensors.force.noise_std_n = 0.0;
+    desc.sensors.force.resolution_n = 0.0;
+    desc.sensors.encoder.velocity_noise_rad_s = 0.0;
+    let g = gains();
+    let traj = trajectory::Trajectory::from_file(root("deploy/trajectories/paper.toml")).unwrap();
+    let mut plant = Plant::new(&desc).unwrap();
+    let mut high = HighLevel::with_jacobian(ControllerKind::Dsc, &desc, Box::new(Exact(MuscleGeometry::new(&desc).unwrap())), &g).unwrap();
+    let m = desc.muscle_count();
+    let mut low: Vec<MuscleController> = (0..m).map(|i| MuscleController::new(LowLevelKind::Dsc, &desc, i, &g)).collect();
+    let mut active = [MuscleReference::default(); MAX_MUSCLES];
+    let mut pending = [MuscleReference::default(); MAX_MUSCLES];
+    let mut cmds = vec![None; m];
+    let mut mean = 0.0;
+    let n = 25_000;
+    let mut final_error = 0.0;
+    for k in 0..n {
+        let t = f64::from(k) * 1e-3;
+        let s = *plant.sensors();
+        let truth = *plant.true_state();
+        let r = traj.sample(t).restricted(false);
+        let e = joint_error(&truth.alpha, &r.alpha).norm();
+        mean += e / f64::from(n);
+        final_error = e;
+        for i in 0..m {
+            let input = MuscleInput { force_n: s.muscles[i].force_n, spindle_velocity_rad_s: s.muscles[i].spindle_velocity_rad_s };
+            cmds[i] = Some(low[i].step(&input, &active[i], 1e-3));
+        }
+        if k % 5 == 0 {
+            let est = Estimate { alpha: truth.alpha, q_dot: truth.q_dot, valid: true, frame_age_s: 0.0 };
+            high.step(&est, &r, 5e-3, &mut pending[..m]);
+        }
+        plant.step(&cmds).unwrap();
+        if k % 5 == 0 {
+            active = pending;
+        }
+    }
+    assert!(mean < 0.01, "mean error {mean}");
+    assert!(mean > 0.0, "the arm must have moved");
+    assert!(final_error < 1e-5, "error at the end of the last hold {final_error}");
+}
+
+/// Each low-level law brings a muscle's force to a step in its reference on a held arm.
+#[test]
+fn low_level_controllers_track_a_force_step() {
+    let desc = robot("anthrob.toml");
+    let g = gains();
+    for kind in [LowLevelKind::Dsc, LowLevelKind::Cfc] {
+        let mut plant = Plant::new(&desc.true_plant()).unwrap();
+        let m = desc.muscle_count();
+        let mut low: Vec<MuscleController> = (0..m).map(|i| MuscleController::new(kind, &desc, i, &g)).collect();
+        let target = MuscleReference { force_n: 40.0, lr_m_s: 0.0, length_rate_m_s: 0.0, valid: true };
+        let hold = *plant.true_state();
+        let mut cmds = vec![None; m];
+        let mut at_half_second = [0.0; MAX_MUSCLES];
+        for k in 0..1000 {
+            let s = *plant.sensors();
+            for i in 0..m {
+                let input = MuscleInput { force_n: s.muscles[i].force_n, spindle_velocity_rad_s: s.muscles[i].spindle_velocity_rad_s };
+                cmds[i] = Some(low[i].step(&input, &target, 1e-3));
+            }
+            // the arm is held by hand at its start pose
+            plant.step_guided(&cmds, hold.alpha, VecQ::zeros()).unwrap();
+            if k == 500 {
+                at_half_second = plant.true_state().sensor_force_n;
+            }
+        }
+        for i in 0..m {
+            assert!((at_half_second[i] - 40.0).abs() < 2.0, "{kind:?} muscle {i}: {} N after 0.5 s", at_half_second[i]);
+            assert!((plant.true_state().sensor_force_n[i] - 40.0).abs() < 0.5, "{kind:?} muscle {i}");
+        }
+    }
+}
+
+#[test]
+fn non_finite_inputs_give_zero_volts() {
+    let desc = robot("anthrob.toml");
+    let mut c = MuscleController::new(LowLevelKind::Dsc, &desc, 0, &gains());
+    let r = MuscleReference { force_n: 10.0, lr_m_s: 0.0, length_rate_m_s: 0.0, valid: true };
+    assert_eq!(c.step(&MuscleInput { force_n: f64::NAN, spindle_velocity_rad_s: 0.0 }, &r, 1e-3), 0.0);
+    let v = c.step(&MuscleInput { force_n: 10.0, spindle_velocity_rad_s: 0.0 }, &MuscleReference { force_n: f64::INFINITY, ..r }, 1e-3);
+    assert!(v.is_finite());
+}
+
+#[test]
+fn gains_files_are_checked() {
+    let good = std::fs::read_to_string(root("deploy/gains/paper.toml")).unwrap();
+    let e = Gains::from_toml_str(&good.replace("lambda1_per_s = 8.0", "lambda1_per_s = -8.0"), "g.toml").unwrap_err();
+    assert_eq!(e.field(), Some("dsc.lambda1_per_s"));
+    let e = Gains::from_toml_str(&good.replace("epsilon_s = 0.02", "epsilon_s = nan"), "g.toml").unwrap_err();
+    assert_eq!(e.field(), Some("observer.epsilon_s"));
+    let e = Gains::from_toml_str(&good.replace("[safety]", "[safty]"), "g.toml").unwrap_err();
+    assert!(e.to_string().contains("safty"), "{e}");
+    assert!(ControllerKind::parse("pid").is_err());
+    assert_eq!(ControllerKind::parse("ad-jfmf").unwrap(), ControllerKind::AdJfmf);
+}

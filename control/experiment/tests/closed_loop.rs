@@ -40,6 +40,9 @@ fn setup(file: &str) -> Setup {
     if let Some(v) = env("GJ") { gains.adaptation.joint_gamma = v; }
     if let Some(v) = env("GM") { gains.adaptation.muscle_gamma = v; }
     if let Some(v) = env("MU1") { gains.dsc.mu1_s = v; }
+    if let Some(v) = env("P") { gains.cfc.p_per_s2 = v; }
+    if let Some(v) = env("D") { gains.cfc.d_per_s = v; }
+    if let Some(v) = env("FW") { gains.cfc.force_bandwidth_rad_s = v; }
     Setup {
         plant: description.true_plant(),
         description,
