@@ -205,6 +205,12 @@ impl HighLevel {
         self.kind
     }
 
+    /// Interior-point iterations of the last force distribution.
+    #[must_use]
+    pub fn qp_iterations(&self) -> u32 {
+        self.qp.last_iterations()
+    }
+
     /// Keeps the adaptive weights of another high level (a second cycle of the experiment).
     pub fn take_weights_from(&mut self, other: &HighLevel) {
         self.joint_rbf = other.joint_rbf;

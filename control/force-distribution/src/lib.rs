@@ -82,6 +82,12 @@ fn settings() -> DefaultSettings<f64> {
         .presolve_enable(false)
         .input_sparse_dropzeros(false)
         .max_iter(50)
+        // forces to a micro-newton and torques to 1e-7 are plenty; iterative refinement of each
+        // KKT solve costs a third of the time for digits nobody uses
+        .tol_gap_abs(1e-7)
+        .tol_gap_rel(1e-7)
+        .tol_feas(1e-7)
+        .iterative_refinement_enable(false)
         .build()
         .expect("static solver settings are valid")
 }
@@ -208,6 +214,12 @@ impl ForceDistribution {
             forces[j] = if v.is_finite() { v.clamp(self.f_min[j], self.f_max[j]) } else { self.f_min[j] };
         }
         Outcome::Failed
+    }
+
+    /// Interior-point iterations of the last solve.
+    #[must_use]
+    pub fn last_iterations(&self) -> u32 {
+        self.solver.info.iterations
     }
 
     /// Solves so far and how many failed.
