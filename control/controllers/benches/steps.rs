@@ -4,7 +4,10 @@
 use std::hint::black_box;
 
 use bench_stats::measure;
-use controllers::{ControllerKind, Estimate, Gains, HighLevel, LowLevelKind, MuscleController, MuscleInput, MuscleReference};
+use controllers::{
+    ControllerKind, Estimate, Gains, HighLevel, LowLevelKind, MuscleController, MuscleInput,
+    MuscleReference,
+};
 use muscle_model::MuscleModel;
 use nalgebra::{Unit, UnitQuaternion, Vector3};
 use robot_description::{MAX_MUSCLES, Robot};
@@ -18,20 +21,28 @@ fn root(p: &str) -> String {
 fn main() {
     let robot = Robot::from_file(root("deploy/robots/anthrob.toml")).expect("robot");
     let gains = Gains::from_file(root("deploy/gains/paper.toml")).expect("gains");
-    let model = MuscleModel::load(root("deploy/models/anthrob.json")).expect("model (anthrob learn)");
+    let model =
+        MuscleModel::load(root("deploy/models/anthrob.json")).expect("model (anthrob learn)");
     let traj = Trajectory::from_file(root("deploy/trajectories/paper.toml")).expect("trajectory");
     let m = robot.muscle_count();
     println!("per-call distribution, full arm ({m} muscles), 20000 calls after 2000 warm-up:");
     // baseline: one evaluation of the learned Jacobian
     let base = {
         let mut out = [VecQ::zeros(); MAX_MUSCLES];
-        let alpha = Configuration { shoulder: UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.5), elbow_rad: 1.0 };
+        let alpha = Configuration {
+            shoulder: UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.5),
+            elbow_rad: 1.0,
+        };
         let mut f = || model.jacobian(black_box(&alpha), &mut out[..m]);
         measure(2000, &mut f);
         measure(20_000, f)
     };
     println!("{}", base.line("baseline: learned Jacobian"));
-    for kind in [ControllerKind::Cfc, ControllerKind::Dsc, ControllerKind::AdJfmf] {
+    for kind in [
+        ControllerKind::Cfc,
+        ControllerKind::Dsc,
+        ControllerKind::AdJfmf,
+    ] {
         let mut high = HighLevel::new(kind, &robot, model.clone(), &gains).expect("high level");
         let mut out = [MuscleReference::default(); MAX_MUSCLES];
         let mut k = 0u32;
@@ -40,8 +51,19 @@ fn main() {
             let t = f64::from(k % 3000) * 5e-3;
             let r = traj.sample(t);
             // an estimate a little off the reference, as in closed loop
-            let wobble = UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::new(1.0, 0.3, 0.2)), 0.02 * (f64::from(k) * 0.1).sin());
-            let est = Estimate { alpha: Configuration { shoulder: r.alpha.shoulder * wobble, elbow_rad: r.alpha.elbow_rad + 0.01 }, q_dot: r.q_dot, valid: true, frame_age_s: 0.0 };
+            let wobble = UnitQuaternion::from_axis_angle(
+                &Unit::new_normalize(Vector3::new(1.0, 0.3, 0.2)),
+                0.02 * (f64::from(k) * 0.1).sin(),
+            );
+            let est = Estimate {
+                alpha: Configuration {
+                    shoulder: r.alpha.shoulder * wobble,
+                    elbow_rad: r.alpha.elbow_rad + 0.01,
+                },
+                q_dot: r.q_dot,
+                valid: true,
+                frame_age_s: 0.0,
+            };
             black_box(high.step(&est, &r, 5e-3, &mut out[..m]));
         };
         measure(2000, &mut f);
@@ -49,14 +71,25 @@ fn main() {
         let name = format!("high level {}", kind.name());
         println!("{}", d.line(&name));
         println!("{}", d.ratio_line(&name, &base));
-        println!("{name:<32} interior-point iterations of the last solve: {}", high.qp_iterations());
+        println!(
+            "{name:<32} interior-point iterations of the last solve: {}",
+            high.qp_iterations()
+        );
     }
     let mut low = MuscleController::new(LowLevelKind::Dsc, &robot, 0, &gains);
-    let r = MuscleReference { force_n: 20.0, lr_m_s: 0.001, length_rate_m_s: 0.01, valid: true };
+    let r = MuscleReference {
+        force_n: 20.0,
+        lr_m_s: 0.001,
+        length_rate_m_s: 0.01,
+        valid: true,
+    };
     let mut k = 0u32;
     let mut f = || {
         k += 1;
-        let input = MuscleInput { force_n: 19.0 + (f64::from(k) * 0.01).sin(), spindle_velocity_rad_s: 0.1 };
+        let input = MuscleInput {
+            force_n: 19.0 + (f64::from(k) * 0.01).sin(),
+            spindle_velocity_rad_s: 0.1,
+        };
         black_box(low.step(black_box(&input), &r, 1e-3));
     };
     measure(2000, &mut f);

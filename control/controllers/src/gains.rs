@@ -84,7 +84,11 @@ pub enum GainsError {
     #[error("{file}: {message}")]
     Parse { file: PathBuf, message: String },
     #[error("{file}: field `{field}`: {reason}")]
-    Invalid { file: PathBuf, field: String, reason: String },
+    Invalid {
+        file: PathBuf,
+        field: String,
+        reason: String,
+    },
 }
 
 impl GainsError {
@@ -100,23 +104,44 @@ impl GainsError {
 impl Gains {
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, GainsError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| GainsError::Read { file: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| GainsError::Read {
+            file: path.to_owned(),
+            source,
+        })?;
         Self::from_toml_str(&text, path)
     }
 
     pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Self, GainsError> {
         let file = file.as_ref().to_owned();
-        let g: Gains = toml::from_str(text).map_err(|e| GainsError::Parse { file: file.clone(), message: e.to_string().trim_end().to_owned() })?;
-        g.check().map_err(|(field, reason)| GainsError::Invalid { file, field, reason })?;
+        let g: Gains = toml::from_str(text).map_err(|e| GainsError::Parse {
+            file: file.clone(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        g.check().map_err(|(field, reason)| GainsError::Invalid {
+            file,
+            field,
+            reason,
+        })?;
         Ok(g)
     }
 
     fn check(&self) -> Result<(), (String, String)> {
         let positive = |field: &str, v: f64| {
-            if v.is_finite() && v > 0.0 { Ok(()) } else { Err((field.to_owned(), format!("expected a positive number, got {v}"))) }
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err((
+                    field.to_owned(),
+                    format!("expected a positive number, got {v}"),
+                ))
+            }
         };
         let non_negative = |field: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 { Ok(()) } else { Err((field.to_owned(), format!("expected a number >= 0, got {v}"))) }
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err((field.to_owned(), format!("expected a number >= 0, got {v}")))
+            }
         };
         let d = &self.dsc;
         positive("dsc.lambda1_per_s", d.lambda1_per_s)?;
@@ -132,19 +157,34 @@ impl Gains {
         positive("cfc.force_damping_ratio", c.force_damping_ratio)?;
         let a = &self.adaptation;
         if !(2..=9).contains(&a.centres_per_input) {
-            return Err(("adaptation.centres_per_input".into(), format!("expected 2 to 9, got {}", a.centres_per_input)));
+            return Err((
+                "adaptation.centres_per_input".into(),
+                format!("expected 2 to 9, got {}", a.centres_per_input),
+            ));
         }
-        if !(a.input_range[0].is_finite() && a.input_range[1].is_finite() && a.input_range[0] < a.input_range[1]) {
-            return Err(("adaptation.input_range".into(), "expected [low, high] with low < high".into()));
+        if !(a.input_range[0].is_finite()
+            && a.input_range[1].is_finite()
+            && a.input_range[0] < a.input_range[1])
+        {
+            return Err((
+                "adaptation.input_range".into(),
+                "expected [low, high] with low < high".into(),
+            ));
         }
         positive("adaptation.width", a.width)?;
         non_negative("adaptation.joint_gamma", a.joint_gamma)?;
         non_negative("adaptation.muscle_gamma", a.muscle_gamma)?;
         non_negative("adaptation.sigma_damping", a.sigma_damping)?;
-        positive("adaptation.joint_rate_scale_rad_s", a.joint_rate_scale_rad_s)?;
+        positive(
+            "adaptation.joint_rate_scale_rad_s",
+            a.joint_rate_scale_rad_s,
+        )?;
         positive("adaptation.muscle_rate_scale_m_s", a.muscle_rate_scale_m_s)?;
         if !a.muscle_force_centre_n.is_finite() {
-            return Err(("adaptation.muscle_force_centre_n".into(), "expected a finite number".into()));
+            return Err((
+                "adaptation.muscle_force_centre_n".into(),
+                "expected a finite number".into(),
+            ));
         }
         positive("adaptation.muscle_force_scale_n", a.muscle_force_scale_n)?;
         let o = &self.observer;
@@ -152,9 +192,18 @@ impl Gains {
         positive("observer.a2", o.a2)?;
         positive("observer.epsilon_s", o.epsilon_s)?;
         if !(1..=100).contains(&self.schedule.high_level_every_cycles) {
-            return Err(("schedule.high_level_every_cycles".into(), format!("expected 1 to 100, got {}", self.schedule.high_level_every_cycles)));
+            return Err((
+                "schedule.high_level_every_cycles".into(),
+                format!(
+                    "expected 1 to 100, got {}",
+                    self.schedule.high_level_every_cycles
+                ),
+            ));
         }
-        positive("safety.max_joint_error_rad", self.safety.max_joint_error_rad)?;
+        positive(
+            "safety.max_joint_error_rad",
+            self.safety.max_joint_error_rad,
+        )?;
         positive("safety.max_force_factor", self.safety.max_force_factor)?;
         Ok(())
     }

@@ -43,7 +43,8 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
-    pub const ALL: [ControllerKind; 5] = [Self::Cfc, Self::Dsc, Self::AdJf, Self::AdMf, Self::AdJfmf];
+    pub const ALL: [ControllerKind; 5] =
+        [Self::Cfc, Self::Dsc, Self::AdJf, Self::AdMf, Self::AdJfmf];
 
     #[must_use]
     pub fn name(self) -> &'static str {
@@ -60,7 +61,11 @@ impl ControllerKind {
         Self::ALL
             .into_iter()
             .find(|k| k.name() == s)
-            .ok_or_else(|| format!("unknown controller `{s}`, expected one of: cfc, dsc, ad-jf, ad-mf, ad-jfmf"))
+            .ok_or_else(|| {
+                format!(
+                    "unknown controller `{s}`, expected one of: cfc, dsc, ad-jf, ad-mf, ad-jfmf"
+                )
+            })
     }
 
     #[must_use]
@@ -142,8 +147,8 @@ pub struct HighLevel {
     f_max: [f64; MAX_MUSCLES],
     jacobian: [VecQ; MAX_MUSCLES],
     forces: [f64; MAX_MUSCLES],
-    joint_rbf: [Rbf; 4],
-    muscle_rbf: [Rbf; MAX_MUSCLES],
+    joint_rbf: Box<[Rbf; 4]>,
+    muscle_rbf: Box<[Rbf; MAX_MUSCLES]>,
     /// Learning rate of each joint's network: `joint_gamma` scaled by the joint's share of the
     /// largest diagonal inertia at the initial pose.
     joint_gamma: [f64; 4],
@@ -151,20 +156,42 @@ pub struct HighLevel {
 
 impl HighLevel {
     /// A high level for the nominal `robot` with its learned muscle model.
-    pub fn new(kind: ControllerKind, robot: &Robot, model: MuscleModel, gains: &Gains) -> Result<Self, ControllerError> {
+    pub fn new(
+        kind: ControllerKind,
+        robot: &Robot,
+        model: MuscleModel,
+        gains: &Gains,
+    ) -> Result<Self, ControllerError> {
         model.matches(robot).map_err(ControllerError::Model)?;
         Self::with_jacobian(kind, robot, Box::new(model), gains)
     }
 
     /// A high level with any source of the muscle Jacobian.
-    pub fn with_jacobian(kind: ControllerKind, robot: &Robot, model: Box<dyn MuscleJacobian>, gains: &Gains) -> Result<Self, ControllerError> {
+    pub fn with_jacobian(
+        kind: ControllerKind,
+        robot: &Robot,
+        model: Box<dyn MuscleJacobian>,
+        gains: &Gains,
+    ) -> Result<Self, ControllerError> {
         let m = robot.muscle_count();
         let f_min: Vec<f64> = robot.muscles.iter().map(|x| x.force_min_n).collect();
         let f_max: Vec<f64> = robot.muscles.iter().map(|x| x.force_max_n).collect();
         let qp = ForceDistribution::new(robot.dof(), &f_min, &f_max)?;
         let a = &gains.adaptation;
-        let joint = Rbf::new(1, a.centres_per_input, a.input_range[0], a.input_range[1], a.width);
-        let muscle = Rbf::new(2, a.centres_per_input, a.input_range[0], a.input_range[1], a.width);
+        let joint = Rbf::new(
+            1,
+            a.centres_per_input,
+            a.input_range[0],
+            a.input_range[1],
+            a.width,
+        );
+        let muscle = Rbf::new(
+            2,
+            a.centres_per_input,
+            a.input_range[0],
+            a.input_range[1],
+            a.width,
+        );
         let mut lo = [0.0; MAX_MUSCLES];
         let mut hi = [0.0; MAX_MUSCLES];
         lo[..m].copy_from_slice(&f_min);
@@ -175,7 +202,13 @@ impl HighLevel {
         }
         let skeleton = Skeleton::new(robot);
         let h0 = skeleton
-            .dynamics(&Configuration { shoulder: robot.initial_pose.shoulder, elbow_rad: robot.initial_pose.elbow_rad }, &VecQ::zeros())
+            .dynamics(
+                &Configuration {
+                    shoulder: robot.initial_pose.shoulder,
+                    elbow_rad: robot.initial_pose.elbow_rad,
+                },
+                &VecQ::zeros(),
+            )
             .mass_matrix;
         let h_max = (0..robot.dof()).map(|j| h0[(j, j)]).fold(0.0, f64::max);
         let mut joint_gamma = [0.0; 4];
@@ -194,8 +227,11 @@ impl HighLevel {
             f_max: hi,
             jacobian: [VecQ::zeros(); MAX_MUSCLES],
             forces,
-            joint_rbf: [joint; 4],
-            muscle_rbf: [muscle; MAX_MUSCLES],
+            joint_rbf: Box::new([joint; 4]),
+            muscle_rbf: vec![muscle; MAX_MUSCLES]
+                .into_boxed_slice()
+                .try_into()
+                .expect("MAX_MUSCLES networks"),
             joint_gamma,
         })
     }
@@ -213,13 +249,19 @@ impl HighLevel {
 
     /// Keeps the adaptive weights of another high level (a second cycle of the experiment).
     pub fn take_weights_from(&mut self, other: &HighLevel) {
-        self.joint_rbf = other.joint_rbf;
-        self.muscle_rbf = other.muscle_rbf;
+        self.joint_rbf.clone_from(&other.joint_rbf);
+        self.muscle_rbf.clone_from(&other.muscle_rbf);
     }
 
     /// One high-level step on the observer's estimate and the reference. `dt_s` is the
     /// high-level period (for the adaptation laws).
-    pub fn step(&mut self, est: &Estimate, reference: &Reference, dt_s: f64, out: &mut [MuscleReference]) -> HighLevelReport {
+    pub fn step(
+        &mut self,
+        est: &Estimate,
+        reference: &Reference,
+        dt_s: f64,
+        out: &mut [MuscleReference],
+    ) -> HighLevelReport {
         let (m, dof) = (self.m, self.dof);
         let mask = |mut v: VecQ| {
             if dof == 3 {
@@ -234,28 +276,32 @@ impl HighLevel {
         let g = &self.gains;
         let lambda1 = g.dsc.lambda1_per_s;
         let r = q_dot - reference.q_dot - dq * lambda1;
-        let tau_d = match self.kind {
-            ControllerKind::Cfc => {
-                let acc = reference.q_ddot + (reference.q_dot - q_dot) * g.cfc.d_per_s + dq * g.cfc.p_per_s2;
-                d.mass_matrix * acc + d.coriolis * q_dot + d.gravity
-            }
-            _ => {
-                let qr_dot = reference.q_dot + dq * lambda1;
-                let qr_ddot = reference.q_ddot + (reference.q_dot - q_dot) * lambda1;
-                let mut tau = d.mass_matrix * (qr_ddot - r * g.dsc.kd_per_s) + d.coriolis * qr_dot + d.gravity;
-                if self.kind.joint_friction() {
-                    let a = &g.adaptation;
-                    for j in 0..dof {
-                        let x = [q_dot[j] / a.joint_rate_scale_rad_s, 0.0];
-                        tau[j] += self.joint_rbf[j].evaluate(&x);
-                        self.joint_rbf[j].adapt(r[j], self.joint_gamma[j], a.sigma_damping, dt_s);
-                    }
+        let tau_d = if self.kind == ControllerKind::Cfc {
+            let acc =
+                reference.q_ddot + (reference.q_dot - q_dot) * g.cfc.d_per_s + dq * g.cfc.p_per_s2;
+            d.mass_matrix * acc + d.coriolis * q_dot + d.gravity
+        } else {
+            let qr_dot = reference.q_dot + dq * lambda1;
+            let qr_ddot = reference.q_ddot + (reference.q_dot - q_dot) * lambda1;
+            let mut tau =
+                d.mass_matrix * (qr_ddot - r * g.dsc.kd_per_s) + d.coriolis * qr_dot + d.gravity;
+            if self.kind.joint_friction() {
+                let a = &g.adaptation;
+                for j in 0..dof {
+                    let x = [q_dot[j] / a.joint_rate_scale_rad_s, 0.0];
+                    tau[j] += self.joint_rbf[j].evaluate(&x);
+                    self.joint_rbf[j].adapt(r[j], self.joint_gamma[j], a.sigma_damping, dt_s);
                 }
-                mask(tau)
             }
+            mask(tau)
         };
         let previous = self.forces;
-        let outcome = self.qp.solve(&self.jacobian[..m], &tau_d, &previous[..m], &mut self.forces[..m]);
+        let outcome = self.qp.solve(
+            &self.jacobian[..m],
+            &tau_d,
+            &previous[..m],
+            &mut self.forces[..m],
+        );
         let a = &g.adaptation;
         for i in 0..m {
             let l = &self.jacobian[i];
@@ -263,7 +309,10 @@ impl HighLevel {
             let lr = l.dot(&r);
             let mut force = self.forces[i];
             if self.kind.muscle_friction() {
-                let x = [length_rate / a.muscle_rate_scale_m_s, (self.forces[i] - a.muscle_force_centre_n) / a.muscle_force_scale_n];
+                let x = [
+                    length_rate / a.muscle_rate_scale_m_s,
+                    (self.forces[i] - a.muscle_force_centre_n) / a.muscle_force_scale_n,
+                ];
                 force += self.muscle_rbf[i].evaluate(&x);
                 // eq. 19: r_MF = -L r
                 self.muscle_rbf[i].adapt(-lr, a.muscle_gamma, a.sigma_damping, dt_s);
@@ -278,8 +327,16 @@ impl HighLevel {
         HighLevelReport {
             joint_error: dq,
             qp: outcome,
-            joint_weight_norm: self.joint_rbf[..dof].iter().map(|n| n.weight_norm().powi(2)).sum::<f64>().sqrt(),
-            muscle_weight_norm: self.muscle_rbf[..m].iter().map(|n| n.weight_norm().powi(2)).sum::<f64>().sqrt(),
+            joint_weight_norm: self.joint_rbf[..dof]
+                .iter()
+                .map(|n| n.weight_norm().powi(2))
+                .sum::<f64>()
+                .sqrt(),
+            muscle_weight_norm: self.muscle_rbf[..m]
+                .iter()
+                .map(|n| n.weight_norm().powi(2))
+                .sum::<f64>()
+                .sqrt(),
         }
     }
 }
@@ -349,8 +406,19 @@ impl MuscleController {
             self.s2 = w;
             self.started = true;
         }
-        let usable = reference.valid && reference.force_n.is_finite() && reference.lr_m_s.is_finite() && reference.length_rate_m_s.is_finite();
-        let (phi1, lr, l_dot) = if usable { (reference.force_n, reference.lr_m_s, reference.length_rate_m_s) } else { (self.s1, 0.0, 0.0) };
+        let usable = reference.valid
+            && reference.force_n.is_finite()
+            && reference.lr_m_s.is_finite()
+            && reference.length_rate_m_s.is_finite();
+        let (phi1, lr, l_dot) = if usable {
+            (
+                reference.force_n,
+                reference.lr_m_s,
+                reference.length_rate_m_s,
+            )
+        } else {
+            (self.s1, 0.0, 0.0)
+        };
         let r_s = self.spindle_radius_m;
         let k = self.spring.stiffness_n_per_m(f);
         let g1 = k * r_s;
@@ -377,7 +445,11 @@ impl MuscleController {
                 (-f2 - om * om / g1 * e - 2.0 * self.force_zeta * om * w) / g2
             }
         };
-        if v.is_finite() { v.clamp(-self.motor.supply_voltage_v, self.motor.supply_voltage_v) } else { 0.0 }
+        if v.is_finite() {
+            v.clamp(-self.motor.supply_voltage_v, self.motor.supply_voltage_v)
+        } else {
+            0.0
+        }
     }
 }
 

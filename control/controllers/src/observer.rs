@@ -58,7 +58,12 @@ impl Observer {
             h1: gains.a1 / gains.epsilon_s,
             h2: gains.a2 / (gains.epsilon_s * gains.epsilon_s),
             has_elbow,
-            estimate: Estimate { alpha: Configuration::rest(), q_dot: VecQ::zeros(), valid: false, frame_age_s: f64::INFINITY },
+            estimate: Estimate {
+                alpha: Configuration::rest(),
+                q_dot: VecQ::zeros(),
+                valid: false,
+                frame_age_s: f64::INFINITY,
+            },
             last_frame: None,
             rejected_frames: 0,
         }
@@ -83,7 +88,8 @@ impl Observer {
                 if self.last_frame.is_none() {
                     // first frame: start the estimate there, at rest
                     self.estimate.alpha.shoulder = q;
-                    self.estimate.alpha.elbow_rad = input.elbow_rad.filter(|e| e.is_finite()).unwrap_or(0.0);
+                    self.estimate.alpha.elbow_rad =
+                        input.elbow_rad.filter(|e| e.is_finite()).unwrap_or(0.0);
                     self.estimate.valid = true;
                 }
                 self.last_frame = Some((q, t));
@@ -99,8 +105,14 @@ impl Observer {
         // the frame carried forward to now with the estimated body velocity
         let w = nalgebra::Vector3::new(est.q_dot[0], est.q_dot[1], est.q_dot[2]);
         let predicted = q_frame * UnitQuaternion::from_scaled_axis(w * est.frame_age_s);
-        let elbow = input.elbow_rad.filter(|e| e.is_finite()).unwrap_or(est.alpha.elbow_rad);
-        let measured = Configuration { shoulder: predicted, elbow_rad: elbow };
+        let elbow = input
+            .elbow_rad
+            .filter(|e| e.is_finite())
+            .unwrap_or(est.alpha.elbow_rad);
+        let measured = Configuration {
+            shoulder: predicted,
+            elbow_rad: elbow,
+        };
         let mut e = joint_error(&est.alpha, &measured);
         e[0] *= 2.0;
         e[1] *= 2.0;

@@ -35,7 +35,14 @@ impl Rbf {
                 c[1] = at(k / per_input);
             }
         }
-        Self { inputs, neurons, centres, inv_width_sq: 1.0 / (width * width), weights: [0.0; MAX_NEURONS], phi: [0.0; MAX_NEURONS] }
+        Self {
+            inputs,
+            neurons,
+            centres,
+            inv_width_sq: 1.0 / (width * width),
+            weights: [0.0; MAX_NEURONS],
+            phi: [0.0; MAX_NEURONS],
+        }
     }
 
     #[must_use]
@@ -78,7 +85,11 @@ impl Rbf {
     /// Norm of the weight vector (for monitoring).
     #[must_use]
     pub fn weight_norm(&self) -> f64 {
-        self.weights[..self.neurons].iter().map(|w| w * w).sum::<f64>().sqrt()
+        self.weights[..self.neurons]
+            .iter()
+            .map(|w| w * w)
+            .sum::<f64>()
+            .sqrt()
     }
 
     #[must_use]

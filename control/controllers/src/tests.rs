@@ -68,10 +68,17 @@ fn rbf_learns_a_known_friction_curve() {
     // away from it, at speeds the trajectory visits often
     for v in [-0.9, -0.6, 0.6, 0.9] {
         let learned = net.evaluate(&[v / 0.5]);
-        assert!((learned - friction(v)).abs() < 0.4 * friction(v).abs(), "at {v} rad/s: {learned} vs {}", friction(v));
+        assert!(
+            (learned - friction(v)).abs() < 0.4 * friction(v).abs(),
+            "at {v} rad/s: {learned} vs {}",
+            friction(v)
+        );
     }
     for v in [-0.3, 0.3] {
-        assert!(net.evaluate(&[v / 0.5]) * friction(v) > 0.0, "sign at {v} rad/s");
+        assert!(
+            net.evaluate(&[v / 0.5]) * friction(v) > 0.0,
+            "sign at {v} rad/s"
+        );
     }
 }
 
@@ -96,7 +103,15 @@ fn observer_converges_on_a_known_trajectory() {
             (traj.sample(tc).alpha.shoulder, tc)
         });
         let r = traj.sample(t);
-        let est = *obs.step(&ObserverInput { mocap, elbow_rad: Some(r.alpha.elbow_rad), gamma0: r.q_ddot }, t, dt);
+        let est = *obs.step(
+            &ObserverInput {
+                mocap,
+                elbow_rad: Some(r.alpha.elbow_rad),
+                gamma0: r.q_ddot,
+            },
+            t,
+            dt,
+        );
         if t > 1.0 {
             let pose = joint_error(&est.alpha, &r.alpha).norm();
             let vel = (est.q_dot - r.q_dot).norm();
@@ -113,12 +128,46 @@ fn observer_rejects_bad_frames_and_waits_for_the_first() {
     let none = ObserverInput::default();
     assert!(!obs.step(&none, 0.0, 1e-3).valid);
     let nan = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(f64::NAN, 0.0, 0.0, 0.0));
-    assert!(!obs.step(&ObserverInput { mocap: Some((nan, 0.0)), ..none }, 0.001, 1e-3).valid);
+    assert!(
+        !obs.step(
+            &ObserverInput {
+                mocap: Some((nan, 0.0)),
+                ..none
+            },
+            0.001,
+            1e-3
+        )
+        .valid
+    );
     let q = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.3);
-    assert!(obs.step(&ObserverInput { mocap: Some((q, 0.001)), ..none }, 0.002, 1e-3).valid);
+    assert!(
+        obs.step(
+            &ObserverInput {
+                mocap: Some((q, 0.001)),
+                ..none
+            },
+            0.002,
+            1e-3
+        )
+        .valid
+    );
     // a frame from the future, and one older than the last, are refused
-    obs.step(&ObserverInput { mocap: Some((q, 5.0)), ..none }, 0.003, 1e-3);
-    obs.step(&ObserverInput { mocap: Some((q, 0.0005)), ..none }, 0.004, 1e-3);
+    obs.step(
+        &ObserverInput {
+            mocap: Some((q, 5.0)),
+            ..none
+        },
+        0.003,
+        1e-3,
+    );
+    obs.step(
+        &ObserverInput {
+            mocap: Some((q, 0.0005)),
+            ..none
+        },
+        0.004,
+        1e-3,
+    );
     assert_eq!(obs.rejected_frames(), 3);
 }
 
@@ -143,9 +192,17 @@ fn dsc_on_an_ideal_plant_tracks_to_numerical_precision() {
     let g = gains();
     let traj = trajectory::Trajectory::from_file(root("deploy/trajectories/paper.toml")).unwrap();
     let mut plant = Plant::new(&desc).unwrap();
-    let mut high = HighLevel::with_jacobian(ControllerKind::Dsc, &desc, Box::new(Exact(MuscleGeometry::new(&desc).unwrap())), &g).unwrap();
+    let mut high = HighLevel::with_jacobian(
+        ControllerKind::Dsc,
+        &desc,
+        Box::new(Exact(MuscleGeometry::new(&desc).unwrap())),
+        &g,
+    )
+    .unwrap();
     let m = desc.muscle_count();
-    let mut low: Vec<MuscleController> = (0..m).map(|i| MuscleController::new(LowLevelKind::Dsc, &desc, i, &g)).collect();
+    let mut low: Vec<MuscleController> = (0..m)
+        .map(|i| MuscleController::new(LowLevelKind::Dsc, &desc, i, &g))
+        .collect();
     let mut active = [MuscleReference::default(); MAX_MUSCLES];
     let mut pending = [MuscleReference::default(); MAX_MUSCLES];
     let mut cmds = vec![None; m];
@@ -161,11 +218,19 @@ fn dsc_on_an_ideal_plant_tracks_to_numerical_precision() {
         mean += e / f64::from(n);
         final_error = e;
         for i in 0..m {
-            let input = MuscleInput { force_n: s.muscles[i].force_n, spindle_velocity_rad_s: s.muscles[i].spindle_velocity_rad_s };
+            let input = MuscleInput {
+                force_n: s.muscles[i].force_n,
+                spindle_velocity_rad_s: s.muscles[i].spindle_velocity_rad_s,
+            };
             cmds[i] = Some(low[i].step(&input, &active[i], 1e-3));
         }
         if k % 5 == 0 {
-            let est = Estimate { alpha: truth.alpha, q_dot: truth.q_dot, valid: true, frame_age_s: 0.0 };
+            let est = Estimate {
+                alpha: truth.alpha,
+                q_dot: truth.q_dot,
+                valid: true,
+                frame_age_s: 0.0,
+            };
             high.step(&est, &r, 5e-3, &mut pending[..m]);
         }
         plant.step(&cmds).unwrap();
@@ -175,7 +240,10 @@ fn dsc_on_an_ideal_plant_tracks_to_numerical_precision() {
     }
     assert!(mean < 0.01, "mean error {mean}");
     assert!(mean > 0.0, "the arm must have moved");
-    assert!(final_error < 1e-5, "error at the end of the last hold {final_error}");
+    assert!(
+        final_error < 1e-5,
+        "error at the end of the last hold {final_error}"
+    );
 }
 
 /// Each low-level law brings a muscle's force to a step in its reference on a held arm.
@@ -186,15 +254,25 @@ fn low_level_controllers_track_a_force_step() {
     for kind in [LowLevelKind::Dsc, LowLevelKind::Cfc] {
         let mut plant = Plant::new(&desc.true_plant()).unwrap();
         let m = desc.muscle_count();
-        let mut low: Vec<MuscleController> = (0..m).map(|i| MuscleController::new(kind, &desc, i, &g)).collect();
-        let target = MuscleReference { force_n: 40.0, lr_m_s: 0.0, length_rate_m_s: 0.0, valid: true };
+        let mut low: Vec<MuscleController> = (0..m)
+            .map(|i| MuscleController::new(kind, &desc, i, &g))
+            .collect();
+        let target = MuscleReference {
+            force_n: 40.0,
+            lr_m_s: 0.0,
+            length_rate_m_s: 0.0,
+            valid: true,
+        };
         let hold = *plant.true_state();
         let mut cmds = vec![None; m];
         let mut at_half_second = [0.0; MAX_MUSCLES];
         for k in 0..1000 {
             let s = *plant.sensors();
             for i in 0..m {
-                let input = MuscleInput { force_n: s.muscles[i].force_n, spindle_velocity_rad_s: s.muscles[i].spindle_velocity_rad_s };
+                let input = MuscleInput {
+                    force_n: s.muscles[i].force_n,
+                    spindle_velocity_rad_s: s.muscles[i].spindle_velocity_rad_s,
+                };
                 cmds[i] = Some(low[i].step(&input, &target, 1e-3));
             }
             // the arm is held by hand at its start pose
@@ -204,8 +282,15 @@ fn low_level_controllers_track_a_force_step() {
             }
         }
         for i in 0..m {
-            assert!((at_half_second[i] - 40.0).abs() < 2.0, "{kind:?} muscle {i}: {} N after 0.5 s", at_half_second[i]);
-            assert!((plant.true_state().sensor_force_n[i] - 40.0).abs() < 0.5, "{kind:?} muscle {i}");
+            assert!(
+                (at_half_second[i] - 40.0).abs() < 2.0,
+                "{kind:?} muscle {i}: {} N after 0.5 s",
+                at_half_second[i]
+            );
+            assert!(
+                (plant.true_state().sensor_force_n[i] - 40.0).abs() < 0.5,
+                "{kind:?} muscle {i}"
+            );
         }
     }
 }
@@ -214,21 +299,57 @@ fn low_level_controllers_track_a_force_step() {
 fn non_finite_inputs_give_zero_volts() {
     let desc = robot("anthrob.toml");
     let mut c = MuscleController::new(LowLevelKind::Dsc, &desc, 0, &gains());
-    let r = MuscleReference { force_n: 10.0, lr_m_s: 0.0, length_rate_m_s: 0.0, valid: true };
-    assert_eq!(c.step(&MuscleInput { force_n: f64::NAN, spindle_velocity_rad_s: 0.0 }, &r, 1e-3), 0.0);
-    let v = c.step(&MuscleInput { force_n: 10.0, spindle_velocity_rad_s: 0.0 }, &MuscleReference { force_n: f64::INFINITY, ..r }, 1e-3);
+    let r = MuscleReference {
+        force_n: 10.0,
+        lr_m_s: 0.0,
+        length_rate_m_s: 0.0,
+        valid: true,
+    };
+    assert_eq!(
+        c.step(
+            &MuscleInput {
+                force_n: f64::NAN,
+                spindle_velocity_rad_s: 0.0
+            },
+            &r,
+            1e-3
+        ),
+        0.0
+    );
+    let v = c.step(
+        &MuscleInput {
+            force_n: 10.0,
+            spindle_velocity_rad_s: 0.0,
+        },
+        &MuscleReference {
+            force_n: f64::INFINITY,
+            ..r
+        },
+        1e-3,
+    );
     assert!(v.is_finite());
 }
 
 #[test]
 fn gains_files_are_checked() {
     let good = std::fs::read_to_string(root("deploy/gains/paper.toml")).unwrap();
-    let e = Gains::from_toml_str(&good.replace("lambda1_per_s = 8.0", "lambda1_per_s = -8.0"), "g.toml").unwrap_err();
+    let e = Gains::from_toml_str(
+        &good.replace("lambda1_per_s = 8.0", "lambda1_per_s = -8.0"),
+        "g.toml",
+    )
+    .unwrap_err();
     assert_eq!(e.field(), Some("dsc.lambda1_per_s"));
-    let e = Gains::from_toml_str(&good.replace("epsilon_s = 0.02", "epsilon_s = nan"), "g.toml").unwrap_err();
+    let e = Gains::from_toml_str(
+        &good.replace("epsilon_s = 0.02", "epsilon_s = nan"),
+        "g.toml",
+    )
+    .unwrap_err();
     assert_eq!(e.field(), Some("observer.epsilon_s"));
     let e = Gains::from_toml_str(&good.replace("[safety]", "[safty]"), "g.toml").unwrap_err();
     assert!(e.to_string().contains("safty"), "{e}");
     assert!(ControllerKind::parse("pid").is_err());
-    assert_eq!(ControllerKind::parse("ad-jfmf").unwrap(), ControllerKind::AdJfmf);
+    assert_eq!(
+        ControllerKind::parse("ad-jfmf").unwrap(),
+        ControllerKind::AdJfmf
+    );
 }

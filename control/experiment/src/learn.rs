@@ -29,7 +29,11 @@ pub struct SweepConfig {
 impl Default for SweepConfig {
     fn default() -> Self {
         // the paper's numbers
-        Self { samples: 42_208, force_n: 2.0, tolerance_n: 1.0 }
+        Self {
+            samples: 42_208,
+            force_n: 2.0,
+            tolerance_n: 1.0,
+        }
     }
 }
 
@@ -48,9 +52,18 @@ pub enum SweepError {
     Plant(#[from] plant::PlantError),
     #[error("{0}")]
     Diverged(#[from] plant::Diverged),
-    #[error("only {accepted} of {wanted} samples within the force band after {simulated_s:.0} s of sweep")]
-    TooFew { accepted: usize, wanted: usize, simulated_s: f64 },
+    #[error(
+        "only {accepted} of {wanted} samples within the force band after {simulated_s:.0} s of sweep"
+    )]
+    TooFew {
+        accepted: usize,
+        wanted: usize,
+        simulated_s: f64,
+    },
 }
+
+/// Cycles of readings kept to pair with late camera frames.
+const HISTORY: usize = 64;
 
 /// The hand's motion at time t.
 #[must_use]
@@ -60,9 +73,17 @@ pub fn sweep_pose(t: f64, has_elbow: bool) -> Configuration {
     let swing = 0.55 - 0.5 * (TAU * t / 23.3).cos();
     let twist = 0.6 * (TAU * t / 29.1).sin();
     let axis = Unit::new_normalize(Vector3::new(dir.cos(), dir.sin(), 0.0));
-    let shoulder = UnitQuaternion::from_axis_angle(&axis, swing) * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), twist);
-    let elbow = if has_elbow { 1.2 - 1.1 * (TAU * t / 31.7).cos() } else { 0.0 };
-    Configuration { shoulder, elbow_rad: elbow }
+    let shoulder = UnitQuaternion::from_axis_angle(&axis, swing)
+        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), twist);
+    let elbow = if has_elbow {
+        1.2 - 1.1 * (TAU * t / 31.7).cos()
+    } else {
+        0.0
+    };
+    Configuration {
+        shoulder,
+        elbow_rad: elbow,
+    }
 }
 
 fn sweep_velocity(t: f64, dt: f64, has_elbow: bool) -> VecQ {
@@ -87,11 +108,17 @@ pub fn collect_samples(
     let mut plant = Plant::new(plant_robot)?;
     // start the hand where the sweep starts
     plant.set_configuration(sweep_pose(0.0, has_elbow));
-    let mut low: Vec<MuscleController> = (0..m).map(|i| MuscleController::new(LowLevelKind::Dsc, description, i, gains)).collect();
-    let hold = MuscleReference { force_n: config.force_n, lr_m_s: 0.0, length_rate_m_s: 0.0, valid: true };
+    let mut low: Vec<MuscleController> = (0..m)
+        .map(|i| MuscleController::new(LowLevelKind::Dsc, description, i, gains))
+        .collect();
+    let hold = MuscleReference {
+        force_n: config.force_n,
+        lr_m_s: 0.0,
+        length_rate_m_s: 0.0,
+        valid: true,
+    };
     // recent readings by cycle, to pair with late camera frames
-    const HISTORY: usize = 64;
-    let mut history = [(f64::NAN, [0.0; MAX_MUSCLES], [0.0; MAX_MUSCLES], 0.0); HISTORY];
+    let mut history = vec![(f64::NAN, [0.0; MAX_MUSCLES], [0.0; MAX_MUSCLES], 0.0); HISTORY];
     let mut commands = [None; MAX_MUSCLES];
     let mut samples = Vec::with_capacity(config.samples);
     let mut stats = SweepStats::default();
@@ -99,7 +126,11 @@ pub fn collect_samples(
     let mut k = 0u64;
     while samples.len() < config.samples {
         if k > max_cycles {
-            return Err(SweepError::TooFew { accepted: samples.len(), wanted: config.samples, simulated_s: k as f64 * dt });
+            return Err(SweepError::TooFew {
+                accepted: samples.len(),
+                wanted: config.samples,
+                simulated_s: k as f64 * dt,
+            });
         }
         let t = k as f64 * dt;
         let s = *plant.sensors();
@@ -113,16 +144,29 @@ pub fn collect_samples(
         if let Some(frame) = s.mocap {
             stats.frames += 1;
             // the reading nearest the exposure
-            let nearest = history.iter().filter(|h| h.0.is_finite()).min_by(|a, b| (a.0 - frame.capture_time_s).abs().total_cmp(&(b.0 - frame.capture_time_s).abs()));
+            let nearest = history.iter().filter(|h| h.0.is_finite()).min_by(|a, b| {
+                (a.0 - frame.capture_time_s)
+                    .abs()
+                    .total_cmp(&(b.0 - frame.capture_time_s).abs())
+            });
             if let Some((_, spindle, force, elbow)) = nearest {
-                let in_band = force[..m].iter().all(|f| (f - config.force_n).abs() <= config.tolerance_n);
+                let in_band = force[..m]
+                    .iter()
+                    .all(|f| (f - config.force_n).abs() <= config.tolerance_n);
                 if in_band {
                     let mut lengths_m = [0.0; MAX_MUSCLES];
                     for i in 0..m {
                         let mu = &description.muscles[i];
-                        lengths_m[i] = -mu.spindle_radius_m * spindle[i] + mu.spring.stretch_m(force[i]);
+                        lengths_m[i] =
+                            -mu.spindle_radius_m * spindle[i] + mu.spring.stretch_m(force[i]);
                     }
-                    samples.push(Sample { alpha: Configuration { shoulder: frame.shoulder, elbow_rad: *elbow }, lengths_m });
+                    samples.push(Sample {
+                        alpha: Configuration {
+                            shoulder: frame.shoulder,
+                            elbow_rad: *elbow,
+                        },
+                        lengths_m,
+                    });
                     stats.accepted += 1;
                     if samples.len() % 1000 == 0 {
                         progress(samples.len());
@@ -134,9 +178,20 @@ pub fn collect_samples(
         }
         for i in 0..m {
             let r = &s.muscles[i];
-            commands[i] = Some(low[i].step(&MuscleInput { force_n: r.force_n, spindle_velocity_rad_s: r.spindle_velocity_rad_s }, &hold, dt));
+            commands[i] = Some(low[i].step(
+                &MuscleInput {
+                    force_n: r.force_n,
+                    spindle_velocity_rad_s: r.spindle_velocity_rad_s,
+                },
+                &hold,
+                dt,
+            ));
         }
-        plant.step_guided(&commands[..m], sweep_pose(t, has_elbow), sweep_velocity(t + 0.5 * dt, dt, has_elbow))?;
+        plant.step_guided(
+            &commands[..m],
+            sweep_pose(t, has_elbow),
+            sweep_velocity(t + 0.5 * dt, dt, has_elbow),
+        )?;
         k += 1;
     }
     stats.simulated_s = k as f64 * dt;

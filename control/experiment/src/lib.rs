@@ -22,7 +22,9 @@ pub fn run_cycles(
     let mut results = Vec::new();
     let mut carry: Option<HighLevel> = None;
     for c in 1..=n {
-        let (r, high) = run::run(setup, kind, jacobian(), carry.as_ref(), c, |f| progress(c, f))?;
+        let (r, high) = run::run(setup, kind, jacobian(), carry.as_ref(), c, |f| {
+            progress(c, f);
+        })?;
         let stop = !r.stable;
         results.push(r);
         carry = Some(high);

@@ -15,7 +15,10 @@
 //! The multi-process system runs the same schedule, so a lockstep run there computes the same
 //! numbers as this function.
 
-use controllers::{ControllerKind, Estimate, Gains, HighLevel, LowLevelKind, MuscleController, MuscleInput, MuscleJacobian, MuscleReference, Observer, ObserverInput};
+use controllers::{
+    ControllerKind, Estimate, Gains, HighLevel, LowLevelKind, MuscleController, MuscleInput,
+    MuscleJacobian, MuscleReference, Observer, ObserverInput,
+};
 use force_outcome::Counts;
 use plant::Plant;
 use robot_description::{MAX_MUSCLES, Robot};
@@ -118,8 +121,14 @@ pub fn run(
     if let Some(prev) = carry {
         high.take_weights_from(prev);
     }
-    let low_kind = if kind == ControllerKind::Cfc { LowLevelKind::Cfc } else { LowLevelKind::Dsc };
-    let mut low: Vec<MuscleController> = (0..m).map(|i| MuscleController::new(low_kind, desc, i, g)).collect();
+    let low_kind = if kind == ControllerKind::Cfc {
+        LowLevelKind::Cfc
+    } else {
+        LowLevelKind::Dsc
+    };
+    let mut low: Vec<MuscleController> = (0..m)
+        .map(|i| MuscleController::new(low_kind, desc, i, g))
+        .collect();
     let mut active = [MuscleReference::default(); MAX_MUSCLES];
     let mut pending = [MuscleReference::default(); MAX_MUSCLES];
     let mut commands = [None; MAX_MUSCLES];
@@ -135,11 +144,18 @@ pub fn run(
     let mut max: f64 = 0.0;
     let mut max_force: f64 = 0.0;
     let mut counts = Counts::default();
-    let mut trace = Trace { force_n: vec![Vec::new(); m], ..Trace::default() };
+    let mut trace = Trace {
+        force_n: vec![Vec::new(); m],
+        ..Trace::default()
+    };
     let mut reason = None;
     let mut done = 0u64;
     let mut weights = (0.0, 0.0);
-    let force_limit: Vec<f64> = desc.muscles.iter().map(|x| x.force_max_n * g.safety.max_force_factor).collect();
+    let force_limit: Vec<f64> = desc
+        .muscles
+        .iter()
+        .map(|x| x.force_max_n * g.safety.max_force_factor)
+        .collect();
     for k in 0..cycles {
         let t = k as f64 * dt;
         let sensors = *plant.sensors();
@@ -172,11 +188,17 @@ pub fn run(
             }
         }
         if !e.is_finite() || e > g.safety.max_joint_error_rad {
-            reason = Some(format!("joint error {e:.3} rad beyond the safety bound of {} rad at t = {t:.3} s", g.safety.max_joint_error_rad));
+            reason = Some(format!(
+                "joint error {e:.3} rad beyond the safety bound of {} rad at t = {t:.3} s",
+                g.safety.max_joint_error_rad
+            ));
             break;
         }
         if let Some(i) = (0..m).find(|&i| truth.sensor_force_n[i] > force_limit[i]) {
-            reason = Some(format!("muscle `{}` force {:.1} N beyond {:.0} N at t = {t:.3} s", desc.muscles[i].name, truth.sensor_force_n[i], force_limit[i]));
+            reason = Some(format!(
+                "muscle `{}` force {:.1} N beyond {:.0} N at t = {t:.3} s",
+                desc.muscles[i].name, truth.sensor_force_n[i], force_limit[i]
+            ));
             break;
         }
         // 2. observer
@@ -189,7 +211,14 @@ pub fn run(
         // 3. muscles on the active references
         for i in 0..m {
             let s = &sensors.muscles[i];
-            let v = low[i].step(&MuscleInput { force_n: s.force_n, spindle_velocity_rad_s: s.spindle_velocity_rad_s }, &active[i], dt);
+            let v = low[i].step(
+                &MuscleInput {
+                    force_n: s.force_n,
+                    spindle_velocity_rad_s: s.spindle_velocity_rad_s,
+                },
+                &active[i],
+                dt,
+            );
             commands[i] = Some(v);
         }
         // 4. high level, active from the next cycle
@@ -225,13 +254,24 @@ pub fn run(
         cycle,
         mean_error_rad: sum / n,
         max_error_rad: max,
-        steady_state_error_rad: steady_sum.iter().zip(&steady_n).map(|(s, &c)| if c > 0 { s / c as f64 } else { f64::NAN }).collect(),
+        steady_state_error_rad: steady_sum
+            .iter()
+            .zip(&steady_n)
+            .map(|(s, &c)| if c > 0 { s / c as f64 } else { f64::NAN })
+            .collect(),
         elbow_steady_state_error_rad: if has_elbow {
-            elbow_sum.iter().zip(&steady_n).map(|(s, &c)| if c > 0 { s / c as f64 } else { f64::NAN }).collect()
+            elbow_sum
+                .iter()
+                .zip(&steady_n)
+                .map(|(s, &c)| if c > 0 { s / c as f64 } else { f64::NAN })
+                .collect()
         } else {
             Vec::new()
         },
-        hold_names: holds.iter().map(|(i, _, _)| setup.trajectory.poses[*i].name.clone()).collect(),
+        hold_names: holds
+            .iter()
+            .map(|(i, _, _)| setup.trajectory.poses[*i].name.clone())
+            .collect(),
         stable,
         reason,
         max_force_n: max_force,

@@ -16,7 +16,9 @@
 //! solver's memory is reused between steps.
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
 use skeleton::VecQ;
 
 /// Most muscles one problem may have.
@@ -103,7 +105,11 @@ impl ForceDistribution {
             return Err(SetupError::Dof(dof));
         }
         for i in 0..m {
-            if !(f_min[i].is_finite() && f_max[i].is_finite() && f_min[i] >= 0.0 && f_min[i] < f_max[i]) {
+            if !(f_min[i].is_finite()
+                && f_max[i].is_finite()
+                && f_min[i] >= 0.0
+                && f_min[i] < f_max[i])
+            {
                 return Err(SetupError::Bounds(i));
             }
         }
@@ -114,7 +120,9 @@ impl ForceDistribution {
         let p_col: Vec<usize> = (0..=nv).map(|j| j.min(m)).collect();
         let p_row: Vec<usize> = (0..m).collect();
         let p = CscMatrix::new(nv, nv, p_col, p_row, vec![2.0; m]);
-        let q: Vec<f64> = (0..nv).map(|i| if i < m { 0.0 } else { SLACK_WEIGHT }).collect();
+        let q: Vec<f64> = (0..nv)
+            .map(|i| if i < m { 0.0 } else { SLACK_WEIGHT })
+            .collect();
         // A rows: [0, n) equality, [n, n+m) -f <= -f_min, [n+m, n+2m) f <= f_max,
         // [n+2m, n+2m+2n) -s <= 0
         let rows = n + 2 * m + 2 * n;
@@ -150,13 +158,28 @@ impl ForceDistribution {
             b[n + j] = -f_min[j];
             b[n + m + j] = f_max[j];
         }
-        let cones = [SupportedConeT::ZeroConeT(n), SupportedConeT::NonnegativeConeT(2 * m + 2 * n)];
-        let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings()).map_err(|e| SetupError::Solver(e.to_string()))?;
+        let cones = [
+            SupportedConeT::ZeroConeT(n),
+            SupportedConeT::NonnegativeConeT(2 * m + 2 * n),
+        ];
+        let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings())
+            .map_err(|e| SetupError::Solver(e.to_string()))?;
         let mut lo = [0.0; MAX_MUSCLES];
         let mut hi = [0.0; MAX_MUSCLES];
         lo[..m].copy_from_slice(f_min);
         hi[..m].copy_from_slice(f_max);
-        Ok(Self { m, n, solver, a_values, b, f_min: lo, f_max: hi, tolerance_nm: 1e-4, solves: 0, failures: 0 })
+        Ok(Self {
+            m,
+            n,
+            solver,
+            a_values,
+            b,
+            f_min: lo,
+            f_max: hi,
+            tolerance_nm: 1e-4,
+            solves: 0,
+            failures: 0,
+        })
     }
 
     #[must_use]
@@ -167,10 +190,19 @@ impl ForceDistribution {
     /// Solves for the forces. `jacobian[i]` is row `i` of L (dl_i/dq); `tau_d` the torque to
     /// produce (only the first `dof` entries are used). On [`Outcome::Failed`] `forces` holds
     /// `fallback` clamped to the bounds.
-    pub fn solve(&mut self, jacobian: &[VecQ], tau_d: &VecQ, fallback: &[f64], forces: &mut [f64]) -> Outcome {
+    pub fn solve(
+        &mut self,
+        jacobian: &[VecQ],
+        tau_d: &VecQ,
+        fallback: &[f64],
+        forces: &mut [f64],
+    ) -> Outcome {
         let (m, n) = (self.m, self.n);
         self.solves += 1;
-        let finite = jacobian[..m].iter().all(|l| l.iter().all(|x| x.is_finite())) && tau_d.iter().all(|x| x.is_finite());
+        let finite = jacobian[..m]
+            .iter()
+            .all(|l| l.iter().all(|x| x.is_finite()))
+            && tau_d.iter().all(|x| x.is_finite());
         if !finite {
             return self.fail(fallback, forces);
         }
@@ -204,14 +236,24 @@ impl ForceDistribution {
             missing += s * s;
         }
         let missing = f64::sqrt(missing);
-        if missing > self.tolerance_nm { Outcome::Unreachable { missing_nm: missing } } else { Outcome::Solved }
+        if missing > self.tolerance_nm {
+            Outcome::Unreachable {
+                missing_nm: missing,
+            }
+        } else {
+            Outcome::Solved
+        }
     }
 
     fn fail(&mut self, fallback: &[f64], forces: &mut [f64]) -> Outcome {
         self.failures += 1;
         for j in 0..self.m {
             let v = fallback.get(j).copied().unwrap_or(self.f_min[j]);
-            forces[j] = if v.is_finite() { v.clamp(self.f_min[j], self.f_max[j]) } else { self.f_min[j] };
+            forces[j] = if v.is_finite() {
+                v.clamp(self.f_min[j], self.f_max[j])
+            } else {
+                self.f_min[j]
+            };
         }
         Outcome::Failed
     }

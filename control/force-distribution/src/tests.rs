@@ -11,8 +11,17 @@ fn ring(dof: usize) -> Vec<VecQ> {
     (0..8)
         .map(|k| {
             let a = f64::from(k) * std::f64::consts::FRAC_PI_4;
-            let twist = if k % 2 == 1 { 0.008 * if k % 4 == 1 { 1.0 } else { -1.0 } } else { 0.0 };
-            let mut v = VecQ::new(0.04 * a.sin(), -0.04 * a.cos(), twist + 0.002 * a.cos(), 0.0);
+            let twist = if k % 2 == 1 {
+                0.008 * if k % 4 == 1 { 1.0 } else { -1.0 }
+            } else {
+                0.0
+            };
+            let mut v = VecQ::new(
+                0.04 * a.sin(),
+                -0.04 * a.cos(),
+                twist + 0.002 * a.cos(),
+                0.0,
+            );
             if dof == 4 {
                 v[3] = 0.02 * a.cos();
             }
@@ -22,7 +31,9 @@ fn ring(dof: usize) -> Vec<VecQ> {
 }
 
 fn torque(l: &[VecQ], f: &[f64]) -> VecQ {
-    l.iter().zip(f).fold(VecQ::zeros(), |acc, (li, fi)| acc - li * *fi)
+    l.iter()
+        .zip(f)
+        .fold(VecQ::zeros(), |acc, (li, fi)| acc - li * *fi)
 }
 
 /// With no bound active the QP is the minimum-norm solution f = -L (L^T L)^-1 tau.
@@ -37,8 +48,13 @@ fn matches_the_pseudo_inverse_when_no_bound_is_active() {
     ]);
     let tau = VecQ::new(0.6, 0.0, 0.0, 0.0);
     let lm = DMatrix::from_fn(4, 3, |r, c| l[r][c]);
-    let f_star = -&lm * (lm.transpose() * &lm).try_inverse().unwrap() * DVector::from_vec(vec![0.6, 0.0, 0.0]);
-    assert!(f_star.iter().all(|&x| x > 1.0), "the closed form must not need a bound: {f_star}");
+    let f_star = -&lm
+        * (lm.transpose() * &lm).try_inverse().unwrap()
+        * DVector::from_vec(vec![0.6, 0.0, 0.0]);
+    assert!(
+        f_star.iter().all(|&x| x > 1.0),
+        "the closed form must not need a bound: {f_star}"
+    );
     let mut qp = ForceDistribution::new(3, &[0.0; 4], &[1e4; 4]).unwrap();
     let mut f = [0.0; 4];
     assert_eq!(qp.solve(&l, &tau, &[], &mut f), Outcome::Solved);
@@ -47,16 +63,32 @@ fn matches_the_pseudo_inverse_when_no_bound_is_active() {
     }
     // a one-joint closed form: two antagonists r1 = +0.02, r2 = -0.03 with f >= 0: the torque
     // tau = -L^T f = -0.02 f1 + 0.03 f2; for tau = 0.6 the cheapest is f2 = 20, f1 = 0
-    let l2 = jac(&[[0.02, 0.0, 0.0, 0.0], [-0.03, 0.0, 0.0, 0.0], [0.0, 0.01, 0.0, 0.0], [0.0, -0.01, 0.0, 0.0], [0.0, 0.0, 0.01, 0.0], [0.0, 0.0, -0.01, 0.0]]);
+    let l2 = jac(&[
+        [0.02, 0.0, 0.0, 0.0],
+        [-0.03, 0.0, 0.0, 0.0],
+        [0.0, 0.01, 0.0, 0.0],
+        [0.0, -0.01, 0.0, 0.0],
+        [0.0, 0.0, 0.01, 0.0],
+        [0.0, 0.0, -0.01, 0.0],
+    ]);
     let mut qp2 = ForceDistribution::new(3, &[0.0; 6], &[100.0; 6]).unwrap();
     let mut f = [0.0; 6];
-    assert_eq!(qp2.solve(&l2, &VecQ::new(0.6, 0.0, 0.0, 0.0), &[], &mut f), Outcome::Solved);
+    assert_eq!(
+        qp2.solve(&l2, &VecQ::new(0.6, 0.0, 0.0, 0.0), &[], &mut f),
+        Outcome::Solved
+    );
     assert!(f[0].abs() < 1e-4 && (f[1] - 20.0).abs() < 1e-3, "{f:?}");
     // with a lower bound of 5 N on every muscle, the antagonist must be paid for:
     // -0.02*5 + 0.03 f2 = 0.6 -> f2 = 23.333
     let mut qp3 = ForceDistribution::new(3, &[5.0; 6], &[100.0; 6]).unwrap();
-    assert_eq!(qp3.solve(&l2, &VecQ::new(0.6, 0.0, 0.0, 0.0), &[], &mut f), Outcome::Solved);
-    assert!((f[0] - 5.0).abs() < 1e-4 && (f[1] - 70.0 / 3.0).abs() < 1e-3, "{f:?}");
+    assert_eq!(
+        qp3.solve(&l2, &VecQ::new(0.6, 0.0, 0.0, 0.0), &[], &mut f),
+        Outcome::Solved
+    );
+    assert!(
+        (f[0] - 5.0).abs() < 1e-4 && (f[1] - 70.0 / 3.0).abs() < 1e-3,
+        "{f:?}"
+    );
 }
 
 proptest! {
@@ -99,16 +131,31 @@ fn non_finite_input_fails_to_the_fallback() {
     let mut qp = ForceDistribution::new(3, &[5.0; 8], &[120.0; 8]).unwrap();
     let mut f = [0.0; 8];
     let fallback = [10.0, 200.0, f64::NAN, 7.0, 7.0, 7.0, 7.0, 7.0];
-    assert_eq!(qp.solve(&l, &VecQ::new(f64::NAN, 0.0, 0.0, 0.0), &fallback, &mut f), Outcome::Failed);
+    assert_eq!(
+        qp.solve(&l, &VecQ::new(f64::NAN, 0.0, 0.0, 0.0), &fallback, &mut f),
+        Outcome::Failed
+    );
     assert_eq!(f, [10.0, 120.0, 5.0, 7.0, 7.0, 7.0, 7.0, 7.0]);
     assert_eq!(qp.counts(), (1, 1));
     // and it recovers on the next good input
-    assert_eq!(qp.solve(&l, &VecQ::new(0.1, 0.0, 0.0, 0.0), &fallback, &mut f), Outcome::Solved);
+    assert_eq!(
+        qp.solve(&l, &VecQ::new(0.1, 0.0, 0.0, 0.0), &fallback, &mut f),
+        Outcome::Solved
+    );
 }
 
 #[test]
 fn bad_setup_is_an_error() {
-    assert!(matches!(ForceDistribution::new(3, &[], &[]), Err(SetupError::MuscleCount(0))));
-    assert!(matches!(ForceDistribution::new(2, &[1.0], &[2.0]), Err(SetupError::Dof(2))));
-    assert!(matches!(ForceDistribution::new(3, &[5.0, 5.0], &[120.0, 4.0]), Err(SetupError::Bounds(1))));
+    assert!(matches!(
+        ForceDistribution::new(3, &[], &[]),
+        Err(SetupError::MuscleCount(0))
+    ));
+    assert!(matches!(
+        ForceDistribution::new(2, &[1.0], &[2.0]),
+        Err(SetupError::Dof(2))
+    ));
+    assert!(matches!(
+        ForceDistribution::new(3, &[5.0, 5.0], &[120.0, 4.0]),
+        Err(SetupError::Bounds(1))
+    ));
 }

@@ -120,11 +120,15 @@ pub fn groups_of(robot: &Robot) -> Vec<(String, GroupInputs, Vec<usize>)> {
             _ => both.push(i),
         }
     }
-    [("shoulder", GroupInputs::Shoulder, shoulder), ("elbow", GroupInputs::Elbow, elbow), ("bi-articular", GroupInputs::ShoulderAndElbow, both)]
-        .into_iter()
-        .filter(|g| !g.2.is_empty())
-        .map(|(n, i, m)| (n.to_owned(), i, m))
-        .collect()
+    [
+        ("shoulder", GroupInputs::Shoulder, shoulder),
+        ("elbow", GroupInputs::Elbow, elbow),
+        ("bi-articular", GroupInputs::ShoulderAndElbow, both),
+    ]
+    .into_iter()
+    .filter(|g| !g.2.is_empty())
+    .map(|(n, i, m)| (n.to_owned(), i, m))
+    .collect()
 }
 
 /// One training sample: the measured configuration and the muscle lengths (up to a constant).
@@ -165,8 +169,21 @@ impl MuscleModel {
             };
             let (xt, yt) = to_xy(train);
             let (xv, yv) = to_xy(validate);
-            let net = mlp::train(&xt, &yt, dim, muscles.len(), hidden, seed.wrapping_add(gi as u64), max_iterations, |p| on_progress(&name, p));
-            let (rmse, per) = if validate.is_empty() { (f64::NAN, vec![f64::NAN; muscles.len()]) } else { mlp::rmse(&net, &xv, &yv) };
+            let net = mlp::train(
+                &xt,
+                &yt,
+                dim,
+                muscles.len(),
+                hidden,
+                seed.wrapping_add(gi as u64),
+                max_iterations,
+                |p| on_progress(&name, p),
+            );
+            let (rmse, per) = if validate.is_empty() {
+                (f64::NAN, vec![f64::NAN; muscles.len()])
+            } else {
+                mlp::rmse(&net, &xv, &yv)
+            };
             groups.push(Group {
                 name,
                 inputs,
@@ -189,29 +206,55 @@ impl MuscleModel {
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ModelError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Read { file: file.clone(), source })?;
-        let model: MuscleModel = serde_json::from_str(&text).map_err(|e| ModelError::Parse { file: file.clone(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Read {
+            file: file.clone(),
+            source,
+        })?;
+        let model: MuscleModel = serde_json::from_str(&text).map_err(|e| ModelError::Parse {
+            file: file.clone(),
+            message: e.to_string(),
+        })?;
         model.check(&file)?;
         Ok(model)
     }
 
     fn check(&self, file: &str) -> Result<(), ModelError> {
-        let invalid = |reason: String| Err(ModelError::Invalid { file: file.to_owned(), reason });
+        let invalid = |reason: String| {
+            Err(ModelError::Invalid {
+                file: file.to_owned(),
+                reason,
+            })
+        };
         let m = self.muscle_names.len();
         if m == 0 || m > MAX_MUSCLES {
             return invalid(format!("{m} muscles, expected 1 to {MAX_MUSCLES}"));
         }
-        if !(self.difference_step.is_finite() && self.difference_step > 0.0 && self.difference_step < 0.1) {
-            return invalid(format!("difference_step {} is not in (0, 0.1)", self.difference_step));
+        if !(self.difference_step.is_finite()
+            && self.difference_step > 0.0
+            && self.difference_step < 0.1)
+        {
+            return invalid(format!(
+                "difference_step {} is not in (0, 0.1)",
+                self.difference_step
+            ));
         }
         let mut covered = vec![false; m];
         for g in &self.groups {
-            if !g.mlp.is_well_formed() || g.mlp.inputs != g.inputs.dimension() || g.mlp.outputs != g.muscles.len() {
-                return invalid(format!("group `{}`: network shape does not match its inputs and muscles", g.name));
+            if !g.mlp.is_well_formed()
+                || g.mlp.inputs != g.inputs.dimension()
+                || g.mlp.outputs != g.muscles.len()
+            {
+                return invalid(format!(
+                    "group `{}`: network shape does not match its inputs and muscles",
+                    g.name
+                ));
             }
             for &i in &g.muscles {
                 if i >= m || covered[i] {
-                    return invalid(format!("group `{}`: muscle index {i} is out of range or in two groups", g.name));
+                    return invalid(format!(
+                        "group `{}`: muscle index {i} is out of range or in two groups",
+                        g.name
+                    ));
                 }
                 covered[i] = true;
             }
@@ -225,14 +268,19 @@ impl MuscleModel {
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), ModelError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = serde_json::to_string_pretty(self).map_err(|e| ModelError::Parse { file: file.clone(), message: e.to_string() })?;
+        let text = serde_json::to_string_pretty(self).map_err(|e| ModelError::Parse {
+            file: file.clone(),
+            message: e.to_string(),
+        })?;
         std::fs::write(path, text).map_err(|source| ModelError::Write { file, source })
     }
 
     /// Whether this model was learned for (a robot with the muscles of) `robot`.
     pub fn matches(&self, robot: &Robot) -> Result<(), String> {
         let names: Vec<&str> = robot.muscles.iter().map(|m| m.name.as_str()).collect();
-        if names.len() != self.muscle_names.len() || names.iter().zip(&self.muscle_names).any(|(a, b)| a != b) {
+        if names.len() != self.muscle_names.len()
+            || names.iter().zip(&self.muscle_names).any(|(a, b)| a != b)
+        {
             return Err(format!(
                 "the model is for the muscles [{}] of `{}`, the robot `{}` has [{}]",
                 self.muscle_names.join(", "),

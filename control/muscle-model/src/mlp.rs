@@ -50,10 +50,23 @@ impl Mlp {
             && self.input_scale.len() == self.inputs
             && self.output_mean.len() == self.outputs
             && self.output_scale.len() == self.outputs
-            && [&self.w1, &self.b1, &self.w2, &self.b2, &self.input_mean, &self.input_scale, &self.output_mean, &self.output_scale]
+            && [
+                &self.w1,
+                &self.b1,
+                &self.w2,
+                &self.b2,
+                &self.input_mean,
+                &self.input_scale,
+                &self.output_mean,
+                &self.output_scale,
+            ]
+            .iter()
+            .all(|v| finite(v))
+            && self
+                .input_scale
                 .iter()
-                .all(|v| finite(v))
-            && self.input_scale.iter().chain(&self.output_scale).all(|s| *s > 0.0)
+                .chain(&self.output_scale)
+                .all(|s| *s > 0.0)
     }
 
     /// Forward pass in physical units; no allocation.
@@ -65,12 +78,22 @@ impl Mlp {
         let mut h = [0.0; MAX_HIDDEN];
         for j in 0..self.hidden {
             let row = &self.w1[j * self.inputs..(j + 1) * self.inputs];
-            let a: f64 = row.iter().zip(&xs[..self.inputs]).map(|(w, x)| w * x).sum::<f64>() + self.b1[j];
+            let a: f64 = row
+                .iter()
+                .zip(&xs[..self.inputs])
+                .map(|(w, x)| w * x)
+                .sum::<f64>()
+                + self.b1[j];
             h[j] = a.tanh();
         }
         for k in 0..self.outputs {
             let row = &self.w2[k * self.hidden..(k + 1) * self.hidden];
-            let o: f64 = row.iter().zip(&h[..self.hidden]).map(|(w, h)| w * h).sum::<f64>() + self.b2[k];
+            let o: f64 = row
+                .iter()
+                .zip(&h[..self.hidden])
+                .map(|(w, h)| w * h)
+                .sum::<f64>()
+                + self.b2[k];
             y[k] = o * self.output_scale[k] + self.output_mean[k];
         }
     }
@@ -120,7 +143,7 @@ fn loss_and_gradient(net: &Mlp, params: &[f64], data: &Data, grad: &mut [f64]) -
     let (w1, rest) = params.split_at(nh * ni);
     let (b1, rest) = rest.split_at(nh);
     let (w2, b2) = rest.split_at(no * nh);
-    grad.iter_mut().for_each(|g| *g = 0.0);
+    grad.fill(0.0);
     let (gw1, rest) = grad.split_at_mut(nh * ni);
     let (gb1, rest) = rest.split_at_mut(nh);
     let (gw2, gb2) = rest.split_at_mut(no * nh);
@@ -132,7 +155,12 @@ fn loss_and_gradient(net: &Mlp, params: &[f64], data: &Data, grad: &mut [f64]) -
         let x = &data.x[s * ni..(s + 1) * ni];
         let y = &data.y[s * no..(s + 1) * no];
         for j in 0..nh {
-            let a: f64 = w1[j * ni..(j + 1) * ni].iter().zip(x).map(|(w, x)| w * x).sum::<f64>() + b1[j];
+            let a: f64 = w1[j * ni..(j + 1) * ni]
+                .iter()
+                .zip(x)
+                .map(|(w, x)| w * x)
+                .sum::<f64>()
+                + b1[j];
             h[j] = a.tanh();
             dh[j] = 0.0;
         }
@@ -183,8 +211,12 @@ pub fn train(
     let (output_mean, output_scale) = mean_scale(y, outputs, n);
     let data = Data {
         n,
-        x: (0..n * inputs).map(|i| (x[i] - input_mean[i % inputs]) / input_scale[i % inputs]).collect(),
-        y: (0..n * outputs).map(|i| (y[i] - output_mean[i % outputs]) / output_scale[i % outputs]).collect(),
+        x: (0..n * inputs)
+            .map(|i| (x[i] - input_mean[i % inputs]) / input_scale[i % inputs])
+            .collect(),
+        y: (0..n * outputs)
+            .map(|i| (y[i] - output_mean[i % outputs]) / output_scale[i % outputs])
+            .collect(),
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let n1 = Normal::new(0.0, (1.0 / inputs as f64).sqrt()).expect("finite std");
@@ -224,7 +256,9 @@ pub fn train(
         }
         if let (Some(s), Some(yv)) = (s_hist.last(), y_hist.last()) {
             let gamma = dot(s, yv) / dot(yv, yv);
-            q.iter_mut().for_each(|v| *v *= gamma);
+            for v in &mut q {
+                *v *= gamma;
+            }
         }
         for i in 0..s_hist.len() {
             let rho = 1.0 / dot(&y_hist[i], &s_hist[i]);
@@ -240,7 +274,11 @@ pub fn train(
             d = g.iter().map(|v| -v).collect();
             slope = dot(&g, &d);
         }
-        let mut step = if s_hist.is_empty() { 1e-2 / (dot(&g, &g).sqrt() + 1e-12) } else { 1.0 };
+        let mut step = if s_hist.is_empty() {
+            1e-2 / (dot(&g, &g).sqrt() + 1e-12)
+        } else {
+            1.0
+        };
         let mut accepted = false;
         for _ in 0..30 {
             for i in 0..p_count {
@@ -266,7 +304,11 @@ pub fn train(
             }
             step *= 0.5;
         }
-        on_progress(Progress { iteration: it + 1, max_iterations, train_rmse: (2.0 * loss).sqrt() * rms_scale });
+        on_progress(Progress {
+            iteration: it + 1,
+            max_iterations,
+            train_rmse: (2.0 * loss).sqrt() * rms_scale,
+        });
         if !accepted {
             break;
         }

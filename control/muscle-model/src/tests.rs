@@ -4,7 +4,11 @@ use nalgebra::{Unit, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
 
 fn robot(file: &str) -> Robot {
-    Robot::from_file(format!("{}/../../deploy/robots/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap()
+    Robot::from_file(format!(
+        "{}/../../deploy/robots/{file}",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap()
 }
 
 #[test]
@@ -25,16 +29,25 @@ fn mlp_fits_a_known_function() {
     // and it generalises between the samples
     let mut out = [0.0; mlp::MAX_IO];
     net.forward(&[0.3, -0.7], &mut out);
-    assert!((out[0] - 0.3f64.sin() * 0.7f64.cos()).abs() < 1e-2, "{}", out[0]);
+    assert!(
+        (out[0] - 0.3f64.sin() * 0.7f64.cos()).abs() < 1e-2,
+        "{}",
+        out[0]
+    );
 }
 
 fn working_pose(rng: &mut impl rand::Rng) -> Configuration {
     let dir: f64 = rng.random_range(0.0..std::f64::consts::TAU);
     let swing: f64 = rng.random_range(0.0..1.1);
     let twist: f64 = rng.random_range(-0.6..0.6);
-    let q = UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::new(dir.cos(), dir.sin(), 0.0)), swing)
-        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), twist);
-    Configuration { shoulder: q, elbow_rad: rng.random_range(0.0..2.4) }
+    let q = UnitQuaternion::from_axis_angle(
+        &Unit::new_normalize(Vector3::new(dir.cos(), dir.sin(), 0.0)),
+        swing,
+    ) * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), twist);
+    Configuration {
+        shoulder: q,
+        elbow_rad: rng.random_range(0.0..2.4),
+    }
 }
 
 /// Trained on exact lengths of the true geometry, the model's eq. 5 Jacobian approaches the
@@ -57,7 +70,12 @@ fn learned_jacobian_approaches_the_geometric_one() {
     let model = MuscleModel::fit(&r, &samples, 30, 0.2, 600, 11, |_, _| {});
     assert_eq!(model.groups.len(), 3);
     for grp in &model.groups {
-        assert!(grp.validation_rmse_m < 1.5e-3, "{}: {}", grp.name, grp.validation_rmse_m);
+        assert!(
+            grp.validation_rmse_m < 1.5e-3,
+            "{}: {}",
+            grp.name,
+            grp.validation_rmse_m
+        );
     }
     let mut worst: f64 = 0.0;
     let mut scale: f64 = 0.0;
@@ -73,7 +91,10 @@ fn learned_jacobian_approaches_the_geometric_one() {
             scale = scale.max(t.jacobian.norm());
         }
     }
-    assert!(worst < 0.25 * scale, "worst Jacobian error {worst} of {scale}");
+    assert!(
+        worst < 0.25 * scale,
+        "worst Jacobian error {worst} of {scale}"
+    );
 }
 
 #[test]
@@ -102,8 +123,16 @@ fn model_files_round_trip_and_bad_ones_are_rejected() {
     // a truncated or tampered file is an error naming the file
     let text = std::fs::read_to_string(&path).unwrap();
     std::fs::write(&path, &text[..text.len() / 2]).unwrap();
-    assert!(MuscleModel::load(&path).unwrap_err().to_string().contains("m.json"));
+    assert!(
+        MuscleModel::load(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("m.json")
+    );
     std::fs::write(&path, text.replacen("\"hidden\": 8", "\"hidden\": 9", 1)).unwrap();
-    assert!(matches!(MuscleModel::load(&path), Err(ModelError::Invalid { .. })));
+    assert!(matches!(
+        MuscleModel::load(&path),
+        Err(ModelError::Invalid { .. })
+    ));
     std::fs::remove_dir_all(&dir).unwrap();
 }

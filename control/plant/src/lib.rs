@@ -202,7 +202,12 @@ impl Plant {
     /// springs and sensors run as usual. This is how samples for learning the muscle lengths
     /// are taken: a person sweeps the arm through its range while every muscle is held at a
     /// small force.
-    pub fn step_guided(&mut self, commands: &[Option<f64>], alpha: Configuration, q_dot: VecQ) -> Result<&Sensors, Diverged> {
+    pub fn step_guided(
+        &mut self,
+        commands: &[Option<f64>],
+        alpha: Configuration,
+        q_dot: VecQ,
+    ) -> Result<&Sensors, Diverged> {
         self.state.alpha = alpha;
         self.state.q_dot = q_dot;
         if !self.skeleton.has_elbow() {

@@ -54,7 +54,11 @@ pub enum TrajectoryError {
     #[error("{file}: {message}")]
     Parse { file: PathBuf, message: String },
     #[error("{file}: field `{field}`: {reason}")]
-    Invalid { file: PathBuf, field: String, reason: String },
+    Invalid {
+        file: PathBuf,
+        field: String,
+        reason: String,
+    },
 }
 
 impl TrajectoryError {
@@ -156,60 +160,109 @@ fn quintic(t: f64, duration: f64) -> (f64, f64, f64) {
 impl Trajectory {
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, TrajectoryError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| TrajectoryError::Read { file: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| TrajectoryError::Read {
+            file: path.to_owned(),
+            source,
+        })?;
         Self::from_toml_str(&text, path)
     }
 
     pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Self, TrajectoryError> {
         let file = file.as_ref().to_owned();
-        let raw: TrajectoryFile = toml::from_str(text)
-            .map_err(|e| TrajectoryError::Parse { file: file.clone(), message: e.to_string().trim_end().to_owned() })?;
-        let invalid = |field: String, reason: String| TrajectoryError::Invalid { file: file.clone(), field, reason };
+        let raw: TrajectoryFile = toml::from_str(text).map_err(|e| TrajectoryError::Parse {
+            file: file.clone(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        let invalid = |field: String, reason: String| TrajectoryError::Invalid {
+            file: file.clone(),
+            field,
+            reason,
+        };
         if raw.poses.is_empty() {
-            return Err(invalid("poses".into(), "expected at least one [[poses]]".into()));
+            return Err(invalid(
+                "poses".into(),
+                "expected at least one [[poses]]".into(),
+            ));
         }
         let mut poses = Vec::with_capacity(raw.poses.len());
         for (i, p) in raw.poses.iter().enumerate() {
             let f = |name: &str| format!("poses[{i}].{name}");
             let axis = Vector3::from(p.shoulder_axis);
             if axis.iter().any(|x| !x.is_finite()) {
-                return Err(invalid(f("shoulder_axis"), "expected finite numbers".into()));
+                return Err(invalid(
+                    f("shoulder_axis"),
+                    "expected finite numbers".into(),
+                ));
             }
             if (axis.norm() - 1.0).abs() > 1e-6 {
-                return Err(invalid(f("shoulder_axis"), format!("expected a unit vector, got norm {}", axis.norm())));
+                return Err(invalid(
+                    f("shoulder_axis"),
+                    format!("expected a unit vector, got norm {}", axis.norm()),
+                ));
             }
-            if !p.shoulder_angle_rad.is_finite() || p.shoulder_angle_rad.abs() > std::f64::consts::PI {
-                return Err(invalid(f("shoulder_angle_rad"), format!("expected a finite angle in [-pi, pi], got {}", p.shoulder_angle_rad)));
+            if !p.shoulder_angle_rad.is_finite()
+                || p.shoulder_angle_rad.abs() > std::f64::consts::PI
+            {
+                return Err(invalid(
+                    f("shoulder_angle_rad"),
+                    format!(
+                        "expected a finite angle in [-pi, pi], got {}",
+                        p.shoulder_angle_rad
+                    ),
+                ));
             }
             if let Some(e) = p.elbow_rad
                 && !e.is_finite()
             {
-                return Err(invalid(f("elbow_rad"), format!("expected a finite angle, got {e}")));
+                return Err(invalid(
+                    f("elbow_rad"),
+                    format!("expected a finite angle, got {e}"),
+                ));
             }
             for (name, v) in [("move_s", p.move_s), ("hold_s", p.hold_s)] {
                 if !v.is_finite() || v < 0.0 {
-                    return Err(invalid(f(name), format!("expected a duration >= 0, got {v}")));
+                    return Err(invalid(
+                        f(name),
+                        format!("expected a duration >= 0, got {v}"),
+                    ));
                 }
                 if v > 3600.0 {
-                    return Err(invalid(f(name), format!("expected at most an hour, got {v} s")));
+                    return Err(invalid(
+                        f(name),
+                        format!("expected at most an hour, got {v} s"),
+                    ));
                 }
             }
             if i > 0 && p.move_s == 0.0 {
-                return Err(invalid(f("move_s"), "only the first pose may be reached in zero time".into()));
+                return Err(invalid(
+                    f("move_s"),
+                    "only the first pose may be reached in zero time".into(),
+                ));
             }
             if i > 0 && (p.elbow_rad.is_some() != raw.poses[0].elbow_rad.is_some()) {
-                return Err(invalid(f("elbow_rad"), "give an elbow angle for every pose or for none".into()));
+                return Err(invalid(
+                    f("elbow_rad"),
+                    "give an elbow angle for every pose or for none".into(),
+                ));
             }
-            let shoulder = UnitQuaternion::from_axis_angle(&Unit::new_normalize(axis), p.shoulder_angle_rad);
+            let shoulder =
+                UnitQuaternion::from_axis_angle(&Unit::new_normalize(axis), p.shoulder_angle_rad);
             poses.push(Pose {
                 name: p.name.clone(),
-                alpha: Configuration { shoulder, elbow_rad: p.elbow_rad.unwrap_or(0.0) },
+                alpha: Configuration {
+                    shoulder,
+                    elbow_rad: p.elbow_rad.unwrap_or(0.0),
+                },
                 move_s: p.move_s,
                 hold_s: p.hold_s,
                 has_elbow: p.elbow_rad.is_some(),
             });
         }
-        Ok(Self::from_poses(raw.trajectory.name, raw.trajectory.description, poses))
+        Ok(Self::from_poses(
+            raw.trajectory.name,
+            raw.trajectory.description,
+            poses,
+        ))
     }
 
     fn from_poses(name: String, description: String, poses: Vec<Pose>) -> Self {
@@ -222,7 +275,9 @@ impl Trajectory {
             if rel.w < 0.0 {
                 rel = UnitQuaternion::new_unchecked(-rel.into_inner());
             }
-            let (axis, angle_rad) = rel.axis_angle().map_or((Vector3::x(), 0.0), |(a, ang)| (a.into_inner(), ang));
+            let (axis, angle_rad) = rel
+                .axis_angle()
+                .map_or((Vector3::x(), 0.0), |(a, ang)| (a.into_inner(), ang));
             segments.push(Segment {
                 start_s: t,
                 move_s: p.move_s,
@@ -235,7 +290,13 @@ impl Trajectory {
             t += p.move_s + p.hold_s;
             prev = p.alpha;
         }
-        Self { name, description, poses, segments, duration_s: t }
+        Self {
+            name,
+            description,
+            poses,
+            segments,
+            duration_s: t,
+        }
     }
 
     #[must_use]
@@ -259,11 +320,16 @@ impl Trajectory {
     #[must_use]
     pub fn sample(&self, t_s: f64) -> Reference {
         let t = t_s.max(0.0);
-        let idx = self.segments.iter().rposition(|s| s.start_s <= t).unwrap_or(0);
+        let idx = self
+            .segments
+            .iter()
+            .rposition(|s| s.start_s <= t)
+            .unwrap_or(0);
         let seg = &self.segments[idx];
         let local = t - seg.start_s;
         let (s, ds, dds) = quintic(local, seg.move_s);
-        let shoulder = seg.from.shoulder * UnitQuaternion::from_scaled_axis(seg.axis * (s * seg.angle_rad));
+        let shoulder =
+            seg.from.shoulder * UnitQuaternion::from_scaled_axis(seg.axis * (s * seg.angle_rad));
         let w = seg.axis * (ds * seg.angle_rad);
         let dw = seg.axis * (dds * seg.angle_rad);
         let phase = if local < seg.move_s {
@@ -274,7 +340,10 @@ impl Trajectory {
             Phase::Done
         };
         Reference {
-            alpha: Configuration { shoulder, elbow_rad: seg.from.elbow_rad + s * seg.elbow_delta_rad },
+            alpha: Configuration {
+                shoulder,
+                elbow_rad: seg.from.elbow_rad + s * seg.elbow_delta_rad,
+            },
             q_dot: VecQ::new(w.x, w.y, w.z, ds * seg.elbow_delta_rad),
             q_ddot: VecQ::new(dw.x, dw.y, dw.z, dds * seg.elbow_delta_rad),
             phase,

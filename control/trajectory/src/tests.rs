@@ -1,7 +1,11 @@
 use super::*;
 
 fn paper() -> Trajectory {
-    Trajectory::from_file(format!("{}/../../deploy/trajectories/paper.toml", env!("CARGO_MANIFEST_DIR"))).unwrap()
+    Trajectory::from_file(format!(
+        "{}/../../deploy/trajectories/paper.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap()
 }
 
 /// Body angular velocity between two orientations h apart, 2 vec(Q0^-1 Q1) / h, and the elbow rate.
@@ -26,7 +30,11 @@ fn paper_trajectory_has_the_papers_timing() {
     assert!(abd.shoulder.angle_to(&expected) < 1e-12);
     let ante = t.sample(9.0).alpha;
     assert!((ante.elbow_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
-    assert!(ante.shoulder.angle_to(&UnitQuaternion::from_axis_angle(&-Vector3::y_axis(), 0.67)) < 1e-12);
+    assert!(
+        ante.shoulder
+            .angle_to(&UnitQuaternion::from_axis_angle(&-Vector3::y_axis(), 0.67))
+            < 1e-12
+    );
     assert!(t.sample(14.0).alpha.shoulder.angle() < 1e-12);
     assert!((t.sample(14.0).alpha.elbow_rad - 0.2).abs() < 1e-12);
 }
@@ -42,9 +50,17 @@ fn velocity_and_acceleration_are_consistent_with_the_pose() {
         let b = t.sample(k + h);
         let r = t.sample(k);
         let numeric = body_rate(&a.alpha, &b.alpha, 2.0 * h);
-        assert!((numeric - r.q_dot).norm() < 1e-6, "t = {k}: {numeric} vs {}", r.q_dot);
+        assert!(
+            (numeric - r.q_dot).norm() < 1e-6,
+            "t = {k}: {numeric} vs {}",
+            r.q_dot
+        );
         let acc = (b.q_dot - a.q_dot) / (2.0 * h);
-        assert!((acc - r.q_ddot).norm() < 1e-4 * (1.0 + acc.norm()), "t = {k}: {acc} vs {}", r.q_ddot);
+        assert!(
+            (acc - r.q_ddot).norm() < 1e-4 * (1.0 + acc.norm()),
+            "t = {k}: {acc} vs {}",
+            r.q_ddot
+        );
         k += 0.0137;
     }
 }
@@ -57,14 +73,20 @@ fn reference_is_continuous_and_smooth_at_segment_boundaries() {
         let b = t.sample(boundary + 1e-9);
         assert!(skeleton::joint_error(&a.alpha, &b.alpha).norm() < 1e-8);
         assert!((a.q_dot - b.q_dot).norm() < 1e-6);
-        assert!(a.q_ddot.norm() < 1e-5 && b.q_ddot.norm() < 1e-5, "quintic: zero acceleration at {boundary}");
+        assert!(
+            a.q_ddot.norm() < 1e-5 && b.q_ddot.norm() < 1e-5,
+            "quintic: zero acceleration at {boundary}"
+        );
     }
 }
 
 #[test]
 fn restricted_reference_has_no_elbow() {
     let r = paper().sample(6.0).restricted(false);
-    assert_eq!((r.alpha.elbow_rad, r.q_dot[3], r.q_ddot[3]), (0.0, 0.0, 0.0));
+    assert_eq!(
+        (r.alpha.elbow_rad, r.q_dot[3], r.q_ddot[3]),
+        (0.0, 0.0, 0.0)
+    );
 }
 
 fn load(t: &str) -> Result<Trajectory, TrajectoryError> {
@@ -73,13 +95,36 @@ fn load(t: &str) -> Result<Trajectory, TrajectoryError> {
 
 #[test]
 fn bad_files_name_the_field() {
-    let good = std::fs::read_to_string(format!("{}/../../deploy/trajectories/paper.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+    let good = std::fs::read_to_string(format!(
+        "{}/../../deploy/trajectories/paper.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap();
     let cases = [
-        (good.replacen("shoulder_axis = [1.0, 0.0, 0.0]", "shoulder_axis = [1.0, 1.0, 0.0]", 1), "poses[0].shoulder_axis"),
-        (good.replacen("hold_s = 2.0", "hold_s = -2.0", 1), "poses[1].hold_s"),
-        (good.replacen("move_s = 2.0", "move_s = 0.0", 1), "poses[1].move_s"),
-        (good.replacen("shoulder_angle_rad = 0.9", "shoulder_angle_rad = nan", 1), "poses[1].shoulder_angle_rad"),
-        (good.replacen("elbow_rad = 0.2\nmove_s = 2.0", "move_s = 2.0", 1), "poses[1].elbow_rad"),
+        (
+            good.replacen(
+                "shoulder_axis = [1.0, 0.0, 0.0]",
+                "shoulder_axis = [1.0, 1.0, 0.0]",
+                1,
+            ),
+            "poses[0].shoulder_axis",
+        ),
+        (
+            good.replacen("hold_s = 2.0", "hold_s = -2.0", 1),
+            "poses[1].hold_s",
+        ),
+        (
+            good.replacen("move_s = 2.0", "move_s = 0.0", 1),
+            "poses[1].move_s",
+        ),
+        (
+            good.replacen("shoulder_angle_rad = 0.9", "shoulder_angle_rad = nan", 1),
+            "poses[1].shoulder_angle_rad",
+        ),
+        (
+            good.replacen("elbow_rad = 0.2\nmove_s = 2.0", "move_s = 2.0", 1),
+            "poses[1].elbow_rad",
+        ),
     ];
     for (text, field) in cases {
         let e = load(&text).unwrap_err();
@@ -87,7 +132,10 @@ fn bad_files_name_the_field() {
         assert!(e.to_string().starts_with("t.toml: field"), "{e}");
     }
     let e = load(&good.replace("hold_s = 3.0", "hold_s = \"long\"")).unwrap_err();
-    assert!(matches!(e, TrajectoryError::Parse { .. }) && e.to_string().contains("hold_s"), "{e}");
+    assert!(
+        matches!(e, TrajectoryError::Parse { .. }) && e.to_string().contains("hold_s"),
+        "{e}"
+    );
     let e = load(&good.replace("[[poses]]", "[[pose]]")).unwrap_err();
     assert!(e.to_string().contains("pose"), "{e}");
     assert!(load("").is_err());

@@ -1,6 +1,7 @@
 //! `anthrob experiment`: the paper's comparison (its Fig. 4, 5 and 6) on the simulated robot.
 
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -29,7 +30,11 @@ pub struct Args {
     #[arg(long, default_value = "deploy/gains/paper.toml")]
     gains: PathBuf,
     /// Comma-separated: cfc, dsc, ad-jf, ad-mf, ad-jfmf.
-    #[arg(long, default_value = "cfc,dsc,ad-jf,ad-mf,ad-jfmf", value_delimiter = ',')]
+    #[arg(
+        long,
+        default_value = "cfc,dsc,ad-jf,ad-mf,ad-jfmf",
+        value_delimiter = ','
+    )]
     controllers: Vec<String>,
     /// Trajectory cycles of the adaptive controllers (weights carried over).
     #[arg(long, default_value_t = 2)]
@@ -66,16 +71,32 @@ struct Results<'a> {
 }
 
 fn default_model(robot: &Path) -> PathBuf {
-    let stem = robot.file_stem().map_or_else(|| "robot".into(), |s| s.to_string_lossy().into_owned());
+    let stem = robot
+        .file_stem()
+        .map_or_else(|| "robot".into(), |s| s.to_string_lossy().into_owned());
     PathBuf::from("deploy/models").join(format!("{stem}.json"))
 }
 
 fn fmt_list(v: &[f64]) -> String {
-    v.iter().map(|x| if x.is_finite() { format!("{x:.3}") } else { "  -  ".into() }).collect::<Vec<_>>().join(" ")
+    v.iter()
+        .map(|x| {
+            if x.is_finite() {
+                format!("{x:.3}")
+            } else {
+                "  -  ".into()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    let kinds = args.controllers.iter().map(|c| ControllerKind::parse(c.trim())).collect::<Result<Vec<_>, _>>().map_err(anyhow::Error::msg)?;
+    let kinds = args
+        .controllers
+        .iter()
+        .map(|c| ControllerKind::parse(c.trim()))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(anyhow::Error::msg)?;
     if kinds.is_empty() {
         bail!("--controllers is empty");
     }
@@ -83,40 +104,85 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         bail!("--cycles must be 1 to 20, got {}", args.cycles);
     }
     if !args.models.is_empty() && args.models.len() != args.robots.len() {
-        bail!("give one --model per --robot ({} robots, {} models)", args.robots.len(), args.models.len());
+        bail!(
+            "give one --model per --robot ({} robots, {} models)",
+            args.robots.len(),
+            args.models.len()
+        );
     }
     let trajectory = Trajectory::from_file(&args.trajectory)?;
     let gains = Gains::from_file(&args.gains)?;
     let mut setups = Vec::new();
     for (i, path) in args.robots.iter().enumerate() {
         let description = Robot::from_file(path)?;
-        let model_path = args.models.get(i).cloned().unwrap_or_else(|| default_model(path));
+        let model_path = args
+            .models
+            .get(i)
+            .cloned()
+            .unwrap_or_else(|| default_model(path));
         let model = MuscleModel::load(&model_path).with_context(|| {
             format!("robot {}: no usable muscle model; make one with `anthrob learn --robot {} --out {}`", path.display(), path.display(), model_path.display())
         })?;
-        model.matches(&description).map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
+        model
+            .matches(&description)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
         if description.elbow.is_some() && !trajectory.has_elbow() {
-            bail!("{}: the robot has an elbow but the trajectory {} gives no elbow angles", path.display(), args.trajectory.display());
+            bail!(
+                "{}: the robot has an elbow but the trajectory {} gives no elbow angles",
+                path.display(),
+                args.trajectory.display()
+            );
         }
-        let setup = Setup { plant: description.true_plant(), description, gains, trajectory: trajectory.clone() };
+        let setup = Setup {
+            plant: description.true_plant(),
+            description,
+            gains,
+            trajectory: trajectory.clone(),
+        };
         setups.push((setup, model));
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
 
-    let total_runs: u64 = setups.len() as u64 * kinds.iter().map(|k| if k.is_adaptive() { u64::from(args.cycles) } else { 1 }).sum::<u64>();
+    let total_runs: u64 = setups.len() as u64
+        * kinds
+            .iter()
+            .map(|k| {
+                if k.is_adaptive() {
+                    u64::from(args.cycles)
+                } else {
+                    1
+                }
+            })
+            .sum::<u64>();
     let pb = ProgressBar::new(total_runs * 100);
-    pb.set_style(ProgressStyle::with_template("{msg:32} [{elapsed_precise}] {wide_bar} {percent}%").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    pb.set_style(
+        ProgressStyle::with_template("{msg:32} [{elapsed_precise}] {wide_bar} {percent}%")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     let started = Instant::now();
     let mut all: Vec<RunResult> = Vec::new();
     let mut done_runs = 0u64;
     for (setup, model) in &setups {
         for &kind in &kinds {
             let name = format!("{} {}", setup.description.name, kind.name());
-            let results = run_cycles(setup, kind, args.cycles, || Box::new(model.clone()), |cycle, f| {
-                pb.set_message(format!("{name} cycle {cycle}"));
-                pb.set_position(done_runs * 100 + u64::from(cycle - 1) * 100 + (f * 100.0) as u64);
-            })?;
-            done_runs += if kind.is_adaptive() { u64::from(args.cycles) } else { 1 };
+            let results = run_cycles(
+                setup,
+                kind,
+                args.cycles,
+                || Box::new(model.clone()),
+                |cycle, f| {
+                    pb.set_message(format!("{name} cycle {cycle}"));
+                    pb.set_position(
+                        done_runs * 100 + u64::from(cycle - 1) * 100 + (f * 100.0) as u64,
+                    );
+                },
+            )?;
+            done_runs += if kind.is_adaptive() {
+                u64::from(args.cycles)
+            } else {
+                1
+            };
             pb.set_position(done_runs * 100);
             all.extend(results);
         }
@@ -126,16 +192,36 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let simulated: f64 = all.iter().map(|r| r.simulated_s).sum();
 
     // the table, like the paper's Fig. 5
-    println!("{:<18} {:<8} {:>5} {:>10} {:>10}  {:<40} {}", "robot", "control", "cycle", "mean [rad]", "max [rad]", "steady state at each held pose [rad]", "stable");
+    println!(
+        "{:<18} {:<8} {:>5} {:>10} {:>10}  {:<40} stable",
+        "robot",
+        "control",
+        "cycle",
+        "mean [rad]",
+        "max [rad]",
+        "steady state at each held pose [rad]"
+    );
     let mut last_robot = String::new();
     for r in &all {
         if r.robot != last_robot {
-            println!("{:<18} {:<8} {:>5} {:>10} {:>10}  {:<40}", "", "", "", "", "", r.hold_names.join(" | "));
+            println!(
+                "{:<18} {:<8} {:>5} {:>10} {:>10}  {:<40}",
+                "",
+                "",
+                "",
+                "",
+                "",
+                r.hold_names.join(" | ")
+            );
             last_robot.clone_from(&r.robot);
         }
         let mut ss = fmt_list(&r.steady_state_error_rad);
         if !r.elbow_steady_state_error_rad.is_empty() {
-            ss.push_str(&format!("  (elbow {})", fmt_list(&r.elbow_steady_state_error_rad)));
+            let _ = write!(
+                ss,
+                "  (elbow {})",
+                fmt_list(&r.elbow_steady_state_error_rad)
+            );
         }
         println!(
             "{:<18} {:<8} {:>5} {:>10.4} {:>10.4}  {:<40} {}",
@@ -145,10 +231,17 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             r.mean_error_rad,
             r.max_error_rad,
             ss,
-            if r.stable { "yes".to_owned() } else { format!("NO: {}", r.reason.as_deref().unwrap_or("")) }
+            if r.stable {
+                "yes".to_owned()
+            } else {
+                format!("NO: {}", r.reason.as_deref().unwrap_or(""))
+            }
         );
     }
-    println!("simulated {simulated:.0} s in {wall:.1} s of wall time: {:.0}x real time", simulated / wall.max(1e-9));
+    println!(
+        "simulated {simulated:.0} s in {wall:.1} s of wall time: {:.0}x real time",
+        simulated / wall.max(1e-9)
+    );
 
     let results = Results {
         trajectory: &trajectory.name,
@@ -176,7 +269,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     };
     let json_path = args.out.join("results.json");
     let json = serde_json::to_string_pretty(&results).context("results.json")?;
-    std::fs::write(&json_path, json + "\n").with_context(|| format!("cannot write {}", json_path.display()))?;
+    std::fs::write(&json_path, json + "\n")
+        .with_context(|| format!("cannot write {}", json_path.display()))?;
 
     // Fig. 4: the error components over time, one panel per controller (its last cycle)
     let mut by_robot: BTreeMap<&str, Vec<&RunResult>> = BTreeMap::new();
@@ -187,25 +281,74 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     for (robot, runs) in &by_robot {
         let mut panels = Vec::new();
         for &kind in &kinds {
-            let Some(r) = runs.iter().rev().find(|r| r.controller == kind) else { continue };
-            panels.push(error_panel(r, &format!("{} (cycle {}){}", kind.name(), r.cycle, if r.stable { "" } else { ": stopped" })));
+            let Some(r) = runs.iter().rev().find(|r| r.controller == kind) else {
+                continue;
+            };
+            panels.push(error_panel(
+                r,
+                &format!(
+                    "{} (cycle {}){}",
+                    kind.name(),
+                    r.cycle,
+                    if r.stable { "" } else { ": stopped" }
+                ),
+            ));
         }
         let path = args.out.join(format!("fig4-{robot}.png"));
-        plot::write_png(&path, &format!("Delta q over the trajectory: {robot} (like the paper's Fig. 4)"), "time [s]", &panels, 1200, 240)?;
+        plot::write_png(
+            &path,
+            &format!("Delta q over the trajectory: {robot} (like the paper's Fig. 4)"),
+            "time [s]",
+            &panels,
+            1200,
+            240,
+        )?;
         written.push(path.display().to_string());
         // Fig. 6: the adaptive controller on the full arm, quaternion error and elbow error
-        if let Some(r) = runs.iter().rev().find(|r| r.controller == ControllerKind::AdJfmf && !r.elbow_steady_state_error_rad.is_empty()) {
+        if let Some(r) = runs.iter().rev().find(|r| {
+            r.controller == ControllerKind::AdJfmf && !r.elbow_steady_state_error_rad.is_empty()
+        }) {
             let t = &r.trace.time_s;
             let panels = vec![
                 Panel::new(
                     "shoulder: quaternion error (eq. 13)",
                     "rad",
-                    (0..3).map(|c| Series::new(["x", "y", "z"][c], t.iter().zip(&r.trace.error).map(|(t, e)| (*t, e[c])).collect())).collect(),
+                    (0..3)
+                        .map(|c| {
+                            Series::new(
+                                ["x", "y", "z"][c],
+                                t.iter()
+                                    .zip(&r.trace.error)
+                                    .map(|(t, e)| (*t, e[c]))
+                                    .collect(),
+                            )
+                        })
+                        .collect(),
                 ),
-                Panel::new("elbow error", "rad", vec![Series::new("elbow", t.iter().zip(&r.trace.error).map(|(t, e)| (*t, e[3])).collect())]),
+                Panel::new(
+                    "elbow error",
+                    "rad",
+                    vec![Series::new(
+                        "elbow",
+                        t.iter()
+                            .zip(&r.trace.error)
+                            .map(|(t, e)| (*t, e[3]))
+                            .collect(),
+                    )],
+                ),
             ];
             let path = args.out.join(format!("fig6-{robot}.png"));
-            plot::write_png(&path, &format!("adaptive DSC (JF + MF, cycle {}) on the full arm: {robot} (like Fig. 6)", r.cycle), "time [s]", &panels, 1200, 300)?;
+            plot::write_png(
+                &path,
+                &format!(
+                    "adaptive DSC (JF + MF, cycle {}) on the full arm: {robot} (like Fig. 6)",
+                    r.cycle
+                ),
+                "time [s]",
+                &panels,
+                1200,
+                300,
+            )?;
             written.push(path.display().to_string());
         }
     }
@@ -215,9 +358,25 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
 
 fn error_panel(r: &RunResult, title: &str) -> Panel {
     let t = &r.trace.time_s;
-    let mut series: Vec<Series> = (0..3).map(|c| Series::new(["x", "y", "z"][c], t.iter().zip(&r.trace.error).map(|(t, e)| (*t, e[c])).collect())).collect();
+    let mut series: Vec<Series> = (0..3)
+        .map(|c| {
+            Series::new(
+                ["x", "y", "z"][c],
+                t.iter()
+                    .zip(&r.trace.error)
+                    .map(|(t, e)| (*t, e[c]))
+                    .collect(),
+            )
+        })
+        .collect();
     if !r.elbow_steady_state_error_rad.is_empty() {
-        series.push(Series::new("elbow", t.iter().zip(&r.trace.error).map(|(t, e)| (*t, e[3])).collect()));
+        series.push(Series::new(
+            "elbow",
+            t.iter()
+                .zip(&r.trace.error)
+                .map(|(t, e)| (*t, e[3]))
+                .collect(),
+        ));
     }
     Panel::new(title, "rad", series)
 }

@@ -39,8 +39,10 @@ pub struct Args {
 fn bar(len: u64, msg: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);
     pb.set_style(
-        ProgressStyle::with_template("{msg:24} [{elapsed_precise}] {wide_bar} {pos}/{len} {per_sec} eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(
+            "{msg:24} [{elapsed_precise}] {wide_bar} {pos}/{len} {per_sec} eta {eta}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     pb.set_message(msg.to_owned());
     pb
@@ -48,7 +50,10 @@ fn bar(len: u64, msg: &str) -> ProgressBar {
 
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if args.samples < 100 {
-        bail!("--samples {} is too few to train and validate (at least 100)", args.samples);
+        bail!(
+            "--samples {} is too few to train and validate (at least 100)",
+            args.samples
+        );
     }
     if !(1..=muscle_model::mlp::MAX_HIDDEN).contains(&args.hidden) {
         bail!("--hidden must be 1 to {}", muscle_model::mlp::MAX_HIDDEN);
@@ -56,14 +61,19 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let description = Robot::from_file(&args.robot)?;
     let gains = Gains::from_file(&args.gains)?;
     let plant_robot = description.true_plant();
-    let config = SweepConfig { samples: args.samples, ..SweepConfig::default() };
+    let config = SweepConfig {
+        samples: args.samples,
+        ..SweepConfig::default()
+    };
     println!(
         "sampling `{}`: every muscle held at {} N, samples outside {} +- {} N dropped, until {} samples",
         description.name, config.force_n, config.force_n, config.tolerance_n, config.samples
     );
     let started = Instant::now();
     let pb = bar(config.samples as u64, "sweep (samples)");
-    let (samples, stats) = collect_samples(&description, &plant_robot, &gains, &config, |n| pb.set_position(n as u64))?;
+    let (samples, stats) = collect_samples(&description, &plant_robot, &gains, &config, |n| {
+        pb.set_position(n as u64);
+    })?;
     pb.finish();
     println!(
         "sweep: {:.0} s simulated in {:.1} s; {} camera frames, {} kept, {} dropped for force outside the band",
@@ -74,22 +84,36 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         stats.dropped_force
     );
     let groups = muscle_model::groups_of(&description);
-    let pb = bar((args.iterations * groups.len()) as u64, "training (iterations)");
+    let pb = bar(
+        (args.iterations * groups.len()) as u64,
+        "training (iterations)",
+    );
     let mut done_groups = 0usize;
     let mut last_group = String::new();
-    let model = MuscleModel::fit(&description, &samples, args.hidden, 0.2, args.iterations, args.seed, |group, p| {
-        if group != last_group {
-            if !last_group.is_empty() {
-                done_groups += 1;
+    let model = MuscleModel::fit(
+        &description,
+        &samples,
+        args.hidden,
+        0.2,
+        args.iterations,
+        args.seed,
+        |group, p| {
+            if group != last_group {
+                if !last_group.is_empty() {
+                    done_groups += 1;
+                }
+                group.clone_into(&mut last_group);
             }
-            last_group = group.to_owned();
-        }
-        pb.set_message(format!("training {group}"));
-        pb.set_position((done_groups * args.iterations + p.iteration) as u64);
-        if p.iteration % 50 == 0 {
-            pb.println(format!("  {group:12} iteration {:5}: training RMSE {:.3e} m", p.iteration, p.train_rmse));
-        }
-    });
+            pb.set_message(format!("training {group}"));
+            pb.set_position((done_groups * args.iterations + p.iteration) as u64);
+            if p.iteration % 50 == 0 {
+                pb.println(format!(
+                    "  {group:12} iteration {:5}: training RMSE {:.3e} m",
+                    p.iteration, p.train_rmse
+                ));
+            }
+        },
+    );
     pb.finish();
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -97,7 +121,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     model.save(&args.out)?;
     println!("validation RMSE (paper: 3.46e-4 m for the shoulder):");
     for g in &model.groups {
-        let names: Vec<&str> = g.muscles.iter().map(|&i| description.muscles[i].name.as_str()).collect();
+        let names: Vec<&str> = g
+            .muscles
+            .iter()
+            .map(|&i| description.muscles[i].name.as_str())
+            .collect();
         println!(
             "  {:12} {:.3e} m over {} muscles ({}), {} training / {} validation samples",
             g.name,
@@ -108,6 +136,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             g.validation_samples
         );
     }
-    println!("wrote {} in {:.1} s", args.out.display(), started.elapsed().as_secs_f64());
+    println!(
+        "wrote {} in {:.1} s",
+        args.out.display(),
+        started.elapsed().as_secs_f64()
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -14,21 +14,45 @@ pub struct Args {
 }
 
 fn check(path: &Path) -> Result<String, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
     let table: Option<String> = text
         .lines()
         .map(str::trim)
         .find(|l| l.starts_with('['))
-        .map(|l| l.trim_matches(|c| c == '[' || c == ']').split('.').next().unwrap_or("").trim().to_owned());
+        .map(|l| {
+            l.trim_matches(|c| c == '[' || c == ']')
+                .split('.')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_owned()
+        });
     match table.as_deref() {
         Some("robot") => Robot::from_toml_str(&text, path)
-            .map(|r| format!("robot `{}`, {} muscles, {} degrees of freedom", r.name, r.muscle_count(), r.dof()))
+            .map(|r| {
+                format!(
+                    "robot `{}`, {} muscles, {} degrees of freedom",
+                    r.name,
+                    r.muscle_count(),
+                    r.dof()
+                )
+            })
             .map_err(|e| e.to_string()),
         Some("trajectory") => Trajectory::from_toml_str(&text, path)
-            .map(|t| format!("trajectory `{}`, {} poses, {:.1} s", t.name, t.poses.len(), t.duration_s()))
+            .map(|t| {
+                format!(
+                    "trajectory `{}`, {} poses, {:.1} s",
+                    t.name,
+                    t.poses.len(),
+                    t.duration_s()
+                )
+            })
             .map_err(|e| e.to_string()),
         Some("dsc" | "cfc" | "adaptation" | "observer" | "schedule" | "safety") => {
-            Gains::from_toml_str(&text, path).map(|_| "gains".to_owned()).map_err(|e| e.to_string())
+            Gains::from_toml_str(&text, path)
+                .map(|_| "gains".to_owned())
+                .map_err(|e| e.to_string())
         }
         _ => Err(format!(
             "{}: not a robot, trajectory or gains file (expected its first table to be [robot], [trajectory] or [dsc])",
@@ -48,5 +72,9 @@ pub fn run(args: &Args) -> ExitCode {
             }
         }
     }
-    if bad == 0 { ExitCode::SUCCESS } else { ExitCode::from(crate::EXIT_BAD_INPUT) }
+    if bad == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(crate::EXIT_BAD_INPUT)
+    }
 }

@@ -122,3 +122,158 @@ fn simulate_rejects_bad_arguments_clearly() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent.toml: cannot read"));
 }
+
+#[test]
+fn experiment_writes_the_table_results_and_plots_deterministically() {
+    let base = std::env::temp_dir().join(format!("anthrob-exp-{}", std::process::id()));
+    let mut outputs = Vec::new();
+    for run in ["a", "b"] {
+        let dir = base.join(run);
+        let out = anthrob()
+            .args([
+                "experiment",
+                "--robot",
+                "deploy/robots/anthrob-shoulder.toml",
+                "--controllers",
+                "dsc,ad-jfmf",
+                "--cycles",
+                "2",
+                "--out",
+            ])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "{stdout}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            stdout.contains("ad-jfmf") && stdout.contains("x real time"),
+            "{stdout}"
+        );
+        let json = std::fs::read(dir.join("results.json")).unwrap();
+        assert_eq!(
+            &std::fs::read(dir.join("fig4-anthrob-shoulder.png")).unwrap()[..4],
+            b"\x89PNG"
+        );
+        outputs.push(json);
+    }
+    assert_eq!(
+        outputs[0], outputs[1],
+        "results.json differs between identical runs"
+    );
+    let v: serde_json::Value = serde_json::from_slice(&outputs[0]).unwrap();
+    let runs = v["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 3, "dsc once, ad-jfmf twice");
+    for r in runs {
+        for key in [
+            "controller",
+            "cycle",
+            "mean_error_rad",
+            "max_error_rad",
+            "steady_state_error_rad",
+            "stable",
+        ] {
+            assert!(r.get(key).is_some(), "missing {key} in {r}");
+        }
+        assert_eq!(r["steady_state_error_rad"].as_array().unwrap().len(), 4);
+    }
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+#[test]
+fn experiment_without_a_model_says_how_to_make_one() {
+    let dir = std::env::temp_dir().join(format!("anthrob-exp-nomodel-{}", std::process::id()));
+    let out = anthrob()
+        .args([
+            "experiment",
+            "--robot",
+            "deploy/robots/anthrob.toml",
+            "--model",
+            "/nonexistent/model.json",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("anthrob learn") && stderr.contains("/nonexistent/model.json"),
+        "{stderr}"
+    );
+    let out = anthrob()
+        .args(["experiment", "--controllers", "pid"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown controller `pid`"));
+}
+
+#[test]
+fn learn_samples_trains_and_saves_a_model() {
+    let dir = std::env::temp_dir().join(format!("anthrob-learn-{}", std::process::id()));
+    let model = dir.join("m.json");
+    let out = anthrob()
+        .args([
+            "learn",
+            "--robot",
+            "deploy/robots/anthrob-shoulder.toml",
+            "--samples",
+            "600",
+            "--iterations",
+            "30",
+            "--out",
+        ])
+        .arg(&model)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("validation RMSE") && stdout.contains("600 kept"),
+        "{stdout}"
+    );
+    let text = std::fs::read_to_string(&model).unwrap();
+    assert!(text.contains("\"validation_rmse_m\""));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn validate_checks_trajectories_and_gains_too() {
+    let out = anthrob()
+        .args([
+            "validate",
+            "deploy/trajectories/paper.toml",
+            "deploy/gains/paper.toml",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let dir = std::env::temp_dir().join(format!("anthrob-val-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("gains.toml");
+    let good = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../deploy/gains/paper.toml"
+    ))
+    .unwrap();
+    std::fs::write(&bad, good.replace("mu2_s = 0.005", "mu2_s = 0.0")).unwrap();
+    let out = anthrob().arg("validate").arg(&bad).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("dsc.mu2_s"));
+    std::fs::write(&bad, "hello = 1\n").unwrap();
+    let out = anthrob().arg("validate").arg(&bad).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
