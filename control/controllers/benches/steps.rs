@@ -1,4 +1,5 @@
-//! One high-level step (with the QP and the learned Jacobian) and one low-level muscle step.
+//! One high-level step (with the QP and the learned Jacobian) and one low-level muscle step:
+//! criterion's means, then per-call distributions against a baseline measured in the same process.
 //! Targets (BENCHMARKS.md): p99 at most 100 us and 2 us.
 
 use std::hint::black_box;
@@ -8,6 +9,7 @@ use controllers::{
     ControllerKind, Estimate, Gains, HighLevel, LowLevelKind, MuscleController, MuscleInput,
     MuscleReference,
 };
+use criterion::{Criterion, criterion_group, criterion_main};
 use muscle_model::MuscleModel;
 use nalgebra::{Unit, UnitQuaternion, Vector3};
 use robot_description::{MAX_MUSCLES, Robot};
@@ -18,7 +20,58 @@ fn root(p: &str) -> String {
     format!("{}/../../{p}", env!("CARGO_MANIFEST_DIR"))
 }
 
-fn main() {
+/// Criterion's means of the same steps.
+fn criterion_steps(c: &mut Criterion) {
+    let robot = Robot::from_file(root("deploy/robots/anthrob.toml")).expect("robot");
+    let gains = Gains::from_file(root("deploy/gains/paper.toml")).expect("gains");
+    let model =
+        MuscleModel::load(root("deploy/models/anthrob.json")).expect("model (anthrob learn)");
+    let traj = Trajectory::from_file(root("deploy/trajectories/paper.toml")).expect("trajectory");
+    let m = robot.muscle_count();
+    let mut high =
+        HighLevel::new(ControllerKind::AdJfmf, &robot, model, &gains).expect("high level");
+    let mut out = [MuscleReference::default(); MAX_MUSCLES];
+    let mut k = 0u32;
+    c.bench_function("high_level_ad_jfmf", |b| {
+        b.iter(|| {
+            k += 1;
+            let r = traj.sample(f64::from(k % 3000) * 5e-3);
+            let est = Estimate {
+                alpha: r.alpha,
+                q_dot: r.q_dot,
+                valid: true,
+                frame_age_s: 0.0,
+            };
+            black_box(high.step(&est, &r, 5e-3, &mut out[..m]));
+        });
+    });
+    let mut low = MuscleController::new(LowLevelKind::Dsc, &robot, 0, &gains);
+    let r = MuscleReference {
+        force_n: 20.0,
+        lr_m_s: 0.001,
+        length_rate_m_s: 0.01,
+        valid: true,
+    };
+    c.bench_function("low_level_dsc_muscle", |b| {
+        b.iter(|| {
+            black_box(low.step(
+                black_box(&MuscleInput {
+                    force_n: 19.5,
+                    spindle_velocity_rad_s: 0.1,
+                }),
+                &r,
+                1e-3,
+            ))
+        });
+    });
+    distributions();
+}
+
+criterion_group!(benches, criterion_steps);
+criterion_main!(benches);
+
+/// The per-call distributions, after criterion.
+fn distributions() {
     let robot = Robot::from_file(root("deploy/robots/anthrob.toml")).expect("robot");
     let gains = Gains::from_file(root("deploy/gains/paper.toml")).expect("gains");
     let model =

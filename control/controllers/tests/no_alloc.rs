@@ -5,7 +5,10 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use controllers::{ControllerKind, Estimate, Gains, HighLevel, LowLevelKind, MuscleController, MuscleInput, MuscleReference, Observer, ObserverInput};
+use controllers::{
+    ControllerKind, Estimate, Gains, HighLevel, LowLevelKind, MuscleController, MuscleInput,
+    MuscleReference, Observer, ObserverInput,
+};
 use muscle_model::MuscleModel;
 use robot_description::{MAX_MUSCLES, Robot};
 use trajectory::Trajectory;
@@ -54,7 +57,12 @@ fn control_steps_do_not_allocate() {
     // warm up (first solves may size internal buffers)
     for k in 0..10 {
         let r = traj.sample(f64::from(k) * 0.5);
-        let est = Estimate { alpha: r.alpha, q_dot: r.q_dot, valid: true, frame_age_s: 0.0 };
+        let est = Estimate {
+            alpha: r.alpha,
+            q_dot: r.q_dot,
+            valid: true,
+            frame_age_s: 0.0,
+        };
         high.step(&est, &r, 5e-3, &mut out[..m]);
     }
     let mut high_allocations = 0;
@@ -63,8 +71,23 @@ fn control_steps_do_not_allocate() {
         let t = f64::from(k) * 0.07;
         let r = traj.sample(t);
         let a = ALLOCATIONS.load(Ordering::Relaxed);
-        let est = *observer.step(&ObserverInput { mocap: Some((r.alpha.shoulder, t)), elbow_rad: Some(r.alpha.elbow_rad), gamma0: r.q_ddot }, t, 1e-3);
-        low.step(&MuscleInput { force_n: 10.0, spindle_velocity_rad_s: 0.1 }, &out[0], 1e-3);
+        let est = *observer.step(
+            &ObserverInput {
+                mocap: Some((r.alpha.shoulder, t)),
+                elbow_rad: Some(r.alpha.elbow_rad),
+                gamma0: r.q_ddot,
+            },
+            t,
+            1e-3,
+        );
+        low.step(
+            &MuscleInput {
+                force_n: 10.0,
+                spindle_velocity_rad_s: 0.1,
+            },
+            &out[0],
+            1e-3,
+        );
         let b = ALLOCATIONS.load(Ordering::Relaxed);
         high.step(&est, &r, 5e-3, &mut out[..m]);
         let c = ALLOCATIONS.load(Ordering::Relaxed);
@@ -72,8 +95,14 @@ fn control_steps_do_not_allocate() {
         high_allocations += c - b;
     }
     // the 1 kHz path: nothing at all
-    assert_eq!(fast_allocations, 0, "observer and muscle steps allocated {fast_allocations} times");
+    assert_eq!(
+        fast_allocations, 0,
+        "observer and muscle steps allocated {fast_allocations} times"
+    );
     // the 200 Hz high level: the one allocation per solve is clarabel's (it resets a
     // HashMap-backed solve timer on every solve); everything of ours reuses its buffers
-    assert!(high_allocations <= 200, "{high_allocations} allocations in 200 high-level steps");
+    assert!(
+        high_allocations <= 200,
+        "{high_allocations} allocations in 200 high-level steps"
+    );
 }

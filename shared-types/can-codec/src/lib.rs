@@ -1,0 +1,463 @@
+//! The CAN FD wire format between the CAN gateway and the motor drivers.
+//!
+//! A pure codec: frames in, frames out, no sockets. Per 1 kHz cycle:
+//!
+//! | frame | id | direction | payload (little endian) | length |
+//! |---|---|---|---|---|
+//! | SYNC | 0x080 | gateway -> drivers | cycle u32, alive u8, flags u8, CRC-16 | 8 |
+//! | COMMAND | 0x100 | gateway -> drivers | cycle u32, alive u8, count u8, count x voltage i16 (mV; i16::MIN = none), CRC-16 | 8 + 2 count, rounded up to a CAN FD length |
+//! | SENSORS k | 0x200 + k | drivers -> gateway | cycle u32, alive u8, count/elbow u8, count x (position i24 counts, velocity i16 (2 mrad/s), force i16 (10 mN), status u8), [elbow i32 (urad)], CRC-16 | up to 64 |
+//!
+//! Sensor frame k carries muscles 7k .. 7k + 6; the last one also carries the elbow
+//! potentiometer. The CRC (CRC-16/CCITT-FALSE, as in AUTOSAR E2E profile 5) covers the frame id
+//! and every payload byte before it, so a frame that arrives under the wrong id fails it too.
+//! Every sender keeps one alive counter per frame id.
+//!
+//! [`Receiver`] checks every frame before anything reads it: length, CRC, a known id, the
+//! alive counter (a repeat of the last counter is a replay), and the cycle (a frame for another
+//! cycle than the one expected is stale). Rejected frames are counted by reason and never
+//! applied. [`bus_load`] computes the bus time of one cycle from this layout.
+
+use crc::{CRC_16_IBM_3740, Crc};
+
+pub const MAX_MUSCLES: usize = 16;
+pub const SYNC_ID: u16 = 0x080;
+pub const COMMAND_ID: u16 = 0x100;
+pub const SENSOR_ID_BASE: u16 = 0x200;
+pub const MUSCLES_PER_SENSOR_FRAME: usize = 7;
+pub const MAX_SENSOR_FRAMES: usize = MAX_MUSCLES.div_ceil(MUSCLES_PER_SENSOR_FRAME);
+/// Voltage value meaning "no command for this muscle this cycle".
+pub const NO_COMMAND: i16 = i16::MIN;
+
+/// Units on the wire.
+pub const VELOCITY_LSB_RAD_S: f64 = 2e-3;
+pub const FORCE_LSB_N: f64 = 1e-2;
+pub const VOLTAGE_LSB_V: f64 = 1e-3;
+pub const ELBOW_LSB_RAD: f64 = 1e-6;
+
+const CRC16: Crc<u16> = Crc::<u16>::new(&CRC_16_IBM_3740);
+const HEADER: usize = 6;
+const MUSCLE_BYTES: usize = 8;
+
+/// The payload sizes CAN FD allows.
+pub const FD_LENGTHS: [usize; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64];
+
+/// The smallest CAN FD length that holds `n` bytes.
+#[must_use]
+pub fn fd_length(n: usize) -> Option<usize> {
+    FD_LENGTHS.iter().copied().find(|&l| l >= n)
+}
+
+/// A raw CAN FD frame (standard 11-bit id).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Frame {
+    pub id: u16,
+    pub len: u8,
+    pub data: [u8; 64],
+}
+
+impl Frame {
+    #[must_use]
+    pub fn payload(&self) -> &[u8] {
+        &self.data[..usize::from(self.len).min(64)]
+    }
+
+    fn new(id: u16, len: usize) -> Self {
+        Self {
+            id,
+            len: len as u8,
+            data: [0; 64],
+        }
+    }
+
+    fn seal(&mut self) {
+        let n = usize::from(self.len);
+        let crc = crc_of(self.id, &self.data[..n - 2]);
+        self.data[n - 2..n].copy_from_slice(&crc.to_le_bytes());
+    }
+}
+
+fn crc_of(id: u16, bytes: &[u8]) -> u16 {
+    let mut d = CRC16.digest();
+    d.update(&id.to_le_bytes());
+    d.update(bytes);
+    d.finalize()
+}
+
+/// One muscle's reading as its driver sends it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MuscleSample {
+    /// Encoder position, counts (24 bits on the wire).
+    pub position_counts: i32,
+    /// Spindle velocity in units of [`VELOCITY_LSB_RAD_S`].
+    pub velocity: i16,
+    /// Force in units of [`FORCE_LSB_N`].
+    pub force: i16,
+    /// Driver status bits (bit 0: watchdog cut the voltage; bit 1: a command was applied).
+    pub status: u8,
+}
+
+/// The decoded messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Message {
+    Sync {
+        cycle: u32,
+    },
+    Command {
+        cycle: u32,
+        count: u8,
+        voltage: [i16; MAX_MUSCLES],
+    },
+    Sensors {
+        cycle: u32,
+        frame: u8,
+        count: u8,
+        muscles: [MuscleSample; MUSCLES_PER_SENSOR_FRAME],
+        elbow: Option<i32>,
+    },
+}
+
+/// Per-sender state: the alive counters of the frames it sends.
+#[derive(Debug, Clone, Default)]
+pub struct Sender {
+    alive: [u8; 1 + 1 + MAX_SENSOR_FRAMES],
+}
+
+fn slot(id: u16) -> Option<usize> {
+    match id {
+        SYNC_ID => Some(0),
+        COMMAND_ID => Some(1),
+        i if (SENSOR_ID_BASE..SENSOR_ID_BASE + MAX_SENSOR_FRAMES as u16).contains(&i) => {
+            Some(2 + usize::from(i - SENSOR_ID_BASE))
+        }
+        _ => None,
+    }
+}
+
+/// Why a message cannot be encoded (a caller error: too many muscles).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum EncodeError {
+    #[error("{0} muscles in one frame, at most {1}")]
+    TooMany(usize, usize),
+}
+
+impl Sender {
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn next_alive(&mut self, id: u16) -> u8 {
+        let s = slot(id).expect("known id");
+        let a = self.alive[s];
+        self.alive[s] = a.wrapping_add(1);
+        a
+    }
+
+    fn header(&mut self, frame: &mut Frame, cycle: u32, byte5: u8) {
+        frame.data[0..4].copy_from_slice(&cycle.to_le_bytes());
+        frame.data[4] = self.next_alive(frame.id);
+        frame.data[5] = byte5;
+    }
+
+    #[must_use]
+    pub fn sync(&mut self, cycle: u32) -> Frame {
+        let mut f = Frame::new(SYNC_ID, 8);
+        self.header(&mut f, cycle, 0);
+        f.seal();
+        f
+    }
+
+    /// A command frame for the first `voltage.len()` muscles; `None` entries are sent as
+    /// [`NO_COMMAND`]. Volts are rounded to millivolts and saturated to the i16 range.
+    pub fn command(&mut self, cycle: u32, voltage_v: &[Option<f64>]) -> Result<Frame, EncodeError> {
+        let m = voltage_v.len();
+        if m > MAX_MUSCLES {
+            return Err(EncodeError::TooMany(m, MAX_MUSCLES));
+        }
+        let len = fd_length(HEADER + 2 * m + 2).expect("fits in 64");
+        let mut f = Frame::new(COMMAND_ID, len);
+        self.header(&mut f, cycle, m as u8);
+        for (i, v) in voltage_v.iter().enumerate() {
+            let raw = match v {
+                Some(v) if v.is_finite() => (v / VOLTAGE_LSB_V)
+                    .round()
+                    .clamp(f64::from(i16::MIN + 1), f64::from(i16::MAX))
+                    as i16,
+                _ => NO_COMMAND,
+            };
+            f.data[HEADER + 2 * i..HEADER + 2 * i + 2].copy_from_slice(&raw.to_le_bytes());
+        }
+        f.seal();
+        Ok(f)
+    }
+
+    /// Sensor frame `frame` with up to seven muscles and, on the last frame, the elbow.
+    pub fn sensors(
+        &mut self,
+        cycle: u32,
+        frame: u8,
+        muscles: &[MuscleSample],
+        elbow: Option<i32>,
+    ) -> Result<Frame, EncodeError> {
+        let n = muscles.len();
+        if n > MUSCLES_PER_SENSOR_FRAME || usize::from(frame) >= MAX_SENSOR_FRAMES {
+            return Err(EncodeError::TooMany(n, MUSCLES_PER_SENSOR_FRAME));
+        }
+        let used = HEADER + MUSCLE_BYTES * n + if elbow.is_some() { 4 } else { 0 } + 2;
+        let Some(len) = fd_length(used) else {
+            // seven muscles leave no room for the elbow: it goes in a frame of its own
+            return Err(EncodeError::TooMany(n, MUSCLES_PER_SENSOR_FRAME - 1));
+        };
+        let mut f = Frame::new(SENSOR_ID_BASE + u16::from(frame), len);
+        self.header(
+            &mut f,
+            cycle,
+            n as u8 | if elbow.is_some() { 0x80 } else { 0 },
+        );
+        for (i, s) in muscles.iter().enumerate() {
+            let o = HEADER + MUSCLE_BYTES * i;
+            let p = s
+                .position_counts
+                .clamp(-(1 << 23), (1 << 23) - 1)
+                .to_le_bytes();
+            f.data[o..o + 3].copy_from_slice(&p[..3]);
+            f.data[o + 3..o + 5].copy_from_slice(&s.velocity.to_le_bytes());
+            f.data[o + 5..o + 7].copy_from_slice(&s.force.to_le_bytes());
+            f.data[o + 7] = s.status;
+        }
+        if let Some(e) = elbow {
+            let o = HEADER + MUSCLE_BYTES * n;
+            f.data[o..o + 4].copy_from_slice(&e.to_le_bytes());
+        }
+        f.seal();
+        Ok(f)
+    }
+}
+
+/// Why a frame was rejected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Reject {
+    /// Not a CAN FD length, or too short for its kind.
+    Length,
+    /// The CRC does not match: corrupted.
+    Crc,
+    /// An id nobody sends.
+    Unknown,
+    /// The same alive counter as the last accepted frame of that id: a repeat or replay.
+    Repeated,
+    /// A frame for another cycle than the one expected.
+    Stale,
+    /// Well-formed but impossible content (a count beyond the frame).
+    Malformed,
+}
+
+/// Rejections by reason, and frames lost between accepted ones (alive-counter gaps).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counters {
+    pub accepted: u64,
+    pub length: u64,
+    pub crc: u64,
+    pub unknown: u64,
+    pub repeated: u64,
+    pub stale: u64,
+    pub malformed: u64,
+    /// Frames the alive counters say were skipped (lost on the bus or by a sender).
+    pub lost: u64,
+}
+
+impl Counters {
+    #[must_use]
+    pub fn rejected(&self) -> u64 {
+        self.length + self.crc + self.unknown + self.repeated + self.stale + self.malformed
+    }
+
+    fn count(&mut self, r: Reject) {
+        match r {
+            Reject::Length => self.length += 1,
+            Reject::Crc => self.crc += 1,
+            Reject::Unknown => self.unknown += 1,
+            Reject::Repeated => self.repeated += 1,
+            Reject::Stale => self.stale += 1,
+            Reject::Malformed => self.malformed += 1,
+        }
+    }
+}
+
+/// Checks and decodes frames; one per receiving node.
+#[derive(Debug, Clone, Default)]
+pub struct Receiver {
+    last_alive: [Option<u8>; 1 + 1 + MAX_SENSOR_FRAMES],
+    counters: Counters,
+}
+
+impl Receiver {
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    #[must_use]
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// Forgets the alive counters (after the sender restarted, or the bus came back).
+    pub fn resynchronise(&mut self) {
+        self.last_alive = Default::default();
+    }
+
+    /// Checks a frame. `expected_cycle`: the cycle a SENSORS or COMMAND frame must belong to
+    /// (`None`: any, e.g. a SYNC). Accepted frames update the alive counter; rejected frames are
+    /// counted and leave no trace.
+    pub fn accept(
+        &mut self,
+        frame: &Frame,
+        expected_cycle: Option<u32>,
+    ) -> Result<Message, Reject> {
+        let r = self.check(frame, expected_cycle);
+        match r {
+            Ok(_) => self.counters.accepted += 1,
+            Err(e) => self.counters.count(e),
+        }
+        r
+    }
+
+    fn check(&mut self, frame: &Frame, expected_cycle: Option<u32>) -> Result<Message, Reject> {
+        let n = usize::from(frame.len);
+        if !FD_LENGTHS.contains(&n) || n < 8 {
+            return Err(Reject::Length);
+        }
+        let s = slot(frame.id).ok_or(Reject::Unknown)?;
+        let d = &frame.data[..n];
+        let crc = u16::from_le_bytes([d[n - 2], d[n - 1]]);
+        if crc != crc_of(frame.id, &d[..n - 2]) {
+            return Err(Reject::Crc);
+        }
+        let cycle = u32::from_le_bytes([d[0], d[1], d[2], d[3]]);
+        let alive = d[4];
+        let message = match frame.id {
+            SYNC_ID => Message::Sync { cycle },
+            COMMAND_ID => {
+                let count = usize::from(d[5]);
+                if count > MAX_MUSCLES || HEADER + 2 * count + 2 > n {
+                    return Err(Reject::Malformed);
+                }
+                let mut voltage = [NO_COMMAND; MAX_MUSCLES];
+                for (i, v) in voltage.iter_mut().enumerate().take(count) {
+                    *v = i16::from_le_bytes([d[HEADER + 2 * i], d[HEADER + 2 * i + 1]]);
+                }
+                Message::Command {
+                    cycle,
+                    count: count as u8,
+                    voltage,
+                }
+            }
+            _ => {
+                let count = usize::from(d[5] & 0x7f);
+                let has_elbow = d[5] & 0x80 != 0;
+                if count > MUSCLES_PER_SENSOR_FRAME
+                    || HEADER + MUSCLE_BYTES * count + if has_elbow { 4 } else { 0 } + 2 > n
+                {
+                    return Err(Reject::Malformed);
+                }
+                let mut muscles = [MuscleSample::default(); MUSCLES_PER_SENSOR_FRAME];
+                for (i, m) in muscles.iter_mut().enumerate().take(count) {
+                    let o = HEADER + MUSCLE_BYTES * i;
+                    let sign = if d[o + 2] & 0x80 != 0 { 0xff } else { 0 };
+                    m.position_counts = i32::from_le_bytes([d[o], d[o + 1], d[o + 2], sign]);
+                    m.velocity = i16::from_le_bytes([d[o + 3], d[o + 4]]);
+                    m.force = i16::from_le_bytes([d[o + 5], d[o + 6]]);
+                    m.status = d[o + 7];
+                }
+                let elbow = has_elbow.then(|| {
+                    let o = HEADER + MUSCLE_BYTES * count;
+                    i32::from_le_bytes([d[o], d[o + 1], d[o + 2], d[o + 3]])
+                });
+                Message::Sensors {
+                    cycle,
+                    frame: (frame.id - SENSOR_ID_BASE) as u8,
+                    count: count as u8,
+                    muscles,
+                    elbow,
+                }
+            }
+        };
+        if let (Some(expected), false) = (expected_cycle, frame.id == SYNC_ID) {
+            if cycle != expected {
+                return Err(Reject::Stale);
+            }
+        }
+        match self.last_alive[s] {
+            Some(last) if last == alive => return Err(Reject::Repeated),
+            Some(last) => self.counters.lost += u64::from(alive.wrapping_sub(last).wrapping_sub(1)),
+            None => {}
+        }
+        self.last_alive[s] = Some(alive);
+        Ok(message)
+    }
+}
+
+/// Bit rates of a CAN FD bus with bit-rate switching.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BusRates {
+    pub arbitration_bps: f64,
+    pub data_bps: f64,
+}
+
+/// Worst-case time on the bus of one CAN FD frame with an 11-bit id and bit-rate switching.
+///
+/// Arbitration phase (nominal rate): SOF, 11 id bits, RRS, IDE, FDF, res, BRS (17 bits) with
+/// worst-case stuffing (one per four bits); then ACK slot, ACK delimiter, EOF and intermission
+/// (12 bits). Data phase (data rate): ESI, 4 DLC bits, the payload, the 4-bit stuff count, the
+/// CRC (17 bits up to 16 bytes, 21 above) with its fixed stuff bits, the CRC delimiter, plus
+/// worst-case dynamic stuffing of ESI..payload.
+#[must_use]
+pub fn frame_time_s(payload_bytes: usize, rates: BusRates) -> f64 {
+    let arbitration = 17.0 + (17.0f64 / 4.0).ceil() + 12.0;
+    let stuffed = 1.0 + 4.0 + 8.0 * payload_bytes as f64;
+    let crc = if payload_bytes <= 16 { 17.0 } else { 21.0 };
+    let fixed_stuff = (crc / 4.0f64).ceil() + 1.0;
+    let data = stuffed + (stuffed / 4.0).ceil() + 4.0 + crc + fixed_stuff + 1.0;
+    arbitration / rates.arbitration_bps + data / rates.data_bps
+}
+
+/// Bus time per cycle and load at a cycle period, for `muscles` muscles (with or without the
+/// elbow potentiometer): one SYNC, one COMMAND, the SENSORS frames.
+#[must_use]
+pub fn bus_load(muscles: usize, with_elbow: bool, rates: BusRates, cycle_s: f64) -> (f64, f64) {
+    let mut t = frame_time_s(8, rates);
+    t += frame_time_s(fd_length(HEADER + 2 * muscles + 2).unwrap_or(64), rates);
+    for (n, elbow) in sensor_frame_plan(muscles, with_elbow) {
+        t += frame_time_s(
+            fd_length(HEADER + MUSCLE_BYTES * n + if elbow { 4 } else { 0 } + 2).unwrap_or(64),
+            rates,
+        );
+    }
+    (t, t / cycle_s)
+}
+
+/// How the muscles and the elbow are split over sensor frames: (muscles, carries the elbow)
+/// per frame, in order. Seven muscles per frame; the elbow rides on the last frame if it has
+/// room, else in one more.
+#[must_use]
+pub fn sensor_frame_plan(muscles: usize, with_elbow: bool) -> Vec<(usize, bool)> {
+    let mut plan: Vec<(usize, bool)> = (0..muscles.div_ceil(MUSCLES_PER_SENSOR_FRAME))
+        .map(|k| {
+            (
+                (muscles - k * MUSCLES_PER_SENSOR_FRAME).min(MUSCLES_PER_SENSOR_FRAME),
+                false,
+            )
+        })
+        .collect();
+    if with_elbow {
+        match plan.last_mut() {
+            Some(last) if last.0 < MUSCLES_PER_SENSOR_FRAME => last.1 = true,
+            _ => plan.push((0, true)),
+        }
+    }
+    plan
+}
+
+#[cfg(test)]
+mod tests;

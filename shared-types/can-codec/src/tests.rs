@@ -1,0 +1,161 @@
+use super::*;
+use proptest::prelude::*;
+
+fn arb_sample() -> impl Strategy<Value = MuscleSample> {
+    (
+        -(1i32 << 23)..(1i32 << 23),
+        any::<i16>(),
+        any::<i16>(),
+        any::<u8>(),
+    )
+        .prop_map(|(position_counts, velocity, force, status)| MuscleSample {
+            position_counts,
+            velocity,
+            force,
+            status,
+        })
+}
+
+proptest! {
+    #[test]
+    fn sensors_round_trip(cycle in any::<u32>(), frame in 0u8..3, muscles in prop::collection::vec(arb_sample(), 0..=7), elbow in prop::option::of(any::<i32>())) {
+        let mut tx = Sender::new();
+        let mut rx = Receiver::new();
+        let Ok(f) = tx.sensors(cycle, frame, &muscles, elbow) else {
+            // only seven muscles with an elbow do not fit, and that is an error, not a panic
+            prop_assert!(muscles.len() == 7 && elbow.is_some());
+            return Ok(());
+        };
+        match rx.accept(&f, Some(cycle)).unwrap() {
+            Message::Sensors { cycle: c, frame: k, count, muscles: got, elbow: e } => {
+                prop_assert_eq!(c, cycle);
+                prop_assert_eq!(k, frame);
+                prop_assert_eq!(usize::from(count), muscles.len());
+                prop_assert_eq!(&got[..muscles.len()], &muscles[..]);
+                prop_assert_eq!(e, elbow);
+            }
+            other => prop_assert!(false, "{:?}", other),
+        }
+    }
+
+    #[test]
+    fn commands_round_trip(cycle in any::<u32>(), volts in prop::collection::vec(prop::option::of(-30.0f64..30.0), 1..=16)) {
+        let mut tx = Sender::new();
+        let mut rx = Receiver::new();
+        let f = tx.command(cycle, &volts).unwrap();
+        let Message::Command { cycle: c, count, voltage } = rx.accept(&f, Some(cycle)).unwrap() else {
+            return Err(TestCaseError::fail("not a command"));
+        };
+        prop_assert_eq!(c, cycle);
+        prop_assert_eq!(usize::from(count), volts.len());
+        for (v, raw) in volts.iter().zip(voltage) {
+            match v {
+                None => prop_assert_eq!(raw, NO_COMMAND),
+                Some(v) => prop_assert!((f64::from(raw) * VOLTAGE_LSB_V - v.clamp(-32.767, 32.767)).abs() <= 0.5e-3 + 1e-12),
+            }
+        }
+    }
+
+    /// Every single-bit corruption of a frame, in its payload or its id, is detected.
+    #[test]
+    fn every_single_bit_corruption_is_detected(cycle in any::<u32>(), muscles in prop::collection::vec(arb_sample(), 1..=7)) {
+        let mut tx = Sender::new();
+        let frames = [tx.sync(cycle), tx.command(cycle, &[Some(1.0), None, Some(-3.2)]).unwrap(), tx.sensors(cycle, 1, &muscles[..muscles.len().min(6)], Some(7)).unwrap()];
+        for f in frames {
+            for bit in 0..usize::from(f.len) * 8 {
+                let mut bad = f;
+                bad.data[bit / 8] ^= 1 << (bit % 8);
+                let mut rx = Receiver::new();
+                prop_assert!(rx.accept(&bad, Some(cycle)).is_err(), "bit {} of frame {:#x}", bit, f.id);
+            }
+            for bit in 0..11 {
+                let mut bad = f;
+                bad.id ^= 1 << bit;
+                let mut rx = Receiver::new();
+                let r = rx.accept(&bad, Some(cycle));
+                prop_assert!(matches!(r, Err(Reject::Crc | Reject::Unknown)), "id bit {}: {:?}", bit, r);
+            }
+        }
+    }
+}
+
+#[test]
+fn repeated_stale_unknown_and_lost_frames_are_told_apart() {
+    let mut tx = Sender::new();
+    let mut rx = Receiver::new();
+    let a = tx.command(10, &[Some(1.0)]).unwrap();
+    assert!(rx.accept(&a, Some(10)).is_ok());
+    // the same frame again: a replay
+    assert_eq!(rx.accept(&a, Some(10)), Err(Reject::Repeated));
+    // a valid frame for an old cycle
+    let old = tx.command(9, &[Some(1.0)]).unwrap();
+    assert_eq!(rx.accept(&old, Some(11)), Err(Reject::Stale));
+    // two frames lost, then one arrives
+    let _ = tx.command(11, &[Some(1.0)]).unwrap();
+    let _ = tx.command(12, &[Some(1.0)]).unwrap();
+    let b = tx.command(13, &[Some(1.0)]).unwrap();
+    assert!(rx.accept(&b, Some(13)).is_ok());
+    let mut unknown = b;
+    unknown.id = 0x555;
+    assert_eq!(rx.accept(&unknown, Some(13)), Err(Reject::Unknown));
+    let mut short = b;
+    short.len = 9;
+    assert_eq!(rx.accept(&short, Some(13)), Err(Reject::Length));
+    let c = rx.counters();
+    assert_eq!(
+        (c.accepted, c.repeated, c.stale, c.unknown, c.length),
+        (2, 1, 1, 1, 1)
+    );
+    // the stale frame used counter 1, then 2 and 3 went unsent to this receiver: lost 3
+    assert_eq!(c.lost, 3);
+    assert_eq!(c.rejected(), 4);
+}
+
+#[test]
+fn counts_beyond_the_frame_are_malformed_even_with_a_good_crc() {
+    let mut tx = Sender::new();
+    let mut f = tx.command(1, &[Some(1.0)]).unwrap();
+    f.data[5] = 40;
+    f.seal();
+    assert_eq!(Receiver::new().accept(&f, Some(1)), Err(Reject::Malformed));
+}
+
+/// The layout fits the 1 kHz cycle on one CAN FD bus at 1 / 5 Mbit/s with room to spare.
+#[test]
+fn bus_load_of_the_anthrob_is_under_half() {
+    let rates = BusRates {
+        arbitration_bps: 1e6,
+        data_bps: 5e6,
+    };
+    let (t, load) = bus_load(11, true, rates, 1e-3);
+    eprintln!(
+        "bus load, 11 muscles + elbow at 1 kHz, 1/5 Mbit/s: {:.1} % ({:.0} us per cycle)",
+        100.0 * load,
+        t * 1e6
+    );
+    assert!(
+        load < 0.5,
+        "{:.1} % ({:.0} us per cycle)",
+        100.0 * load,
+        t * 1e6
+    );
+    assert!(load > 0.2, "the estimate must count the frames: {load}");
+    // classic CAN at 1 Mbit/s (data phase at the same rate) would not fit
+    let (_, classic) = bus_load(
+        11,
+        true,
+        BusRates {
+            arbitration_bps: 1e6,
+            data_bps: 1e6,
+        },
+        1e-3,
+    );
+    assert!(classic > 1.0, "{classic}");
+}
+
+#[test]
+fn the_anthrob_needs_two_sensor_frames() {
+    assert_eq!(sensor_frame_plan(11, true), vec![(7, false), (4, true)]);
+    assert_eq!(sensor_frame_plan(8, false), vec![(7, false), (1, false)]);
+    assert_eq!(sensor_frame_plan(7, true), vec![(7, false), (0, true)]);
+}
