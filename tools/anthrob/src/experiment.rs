@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use controllers::{ControllerKind, Gains};
 use experiment::{RunResult, Setup, run_cycles};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use muscle_model::MuscleModel;
 use plot::{Panel, Series};
 use robot_description::Robot;
@@ -144,50 +144,42 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
 
-    let total_runs: u64 = setups.len() as u64
-        * kinds
-            .iter()
-            .map(|k| {
-                if k.is_adaptive() {
-                    u64::from(args.cycles)
-                } else {
-                    1
-                }
-            })
-            .sum::<u64>();
-    let pb = ProgressBar::new(total_runs * 100);
-    pb.set_style(
-        ProgressStyle::with_template("{msg:32} [{elapsed_precise}] {wide_bar} {percent}%")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let runs_per_robot: u64 = kinds.iter().map(|k| if k.is_adaptive() { u64::from(args.cycles) } else { 1 }).sum();
+    let bars = MultiProgress::new();
+    let style = ProgressStyle::with_template("{msg:32} [{elapsed_precise}] {wide_bar} {percent}%").unwrap_or_else(|_| ProgressStyle::default_bar());
     let started = Instant::now();
+    // one thread per robot: the runs are independent and each is deterministic on its own
+    let per_robot: Vec<anyhow::Result<Vec<RunResult>>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = setups
+            .iter()
+            .map(|(setup, model)| {
+                let pb = bars.add(ProgressBar::new(runs_per_robot * 100));
+                pb.set_style(style.clone());
+                let kinds = &kinds;
+                scope.spawn(move || -> anyhow::Result<Vec<RunResult>> {
+                    let mut out = Vec::new();
+                    let mut done_runs = 0u64;
+                    for &kind in kinds {
+                        let name = format!("{} {}", setup.description.name, kind.name());
+                        let results = run_cycles(setup, kind, args.cycles, || Box::new(model.clone()), |cycle, f| {
+                            pb.set_message(format!("{name} cycle {cycle}"));
+                            pb.set_position(done_runs * 100 + u64::from(cycle - 1) * 100 + (f * 100.0) as u64);
+                        })?;
+                        done_runs += if kind.is_adaptive() { u64::from(args.cycles) } else { 1 };
+                        pb.set_position(done_runs * 100);
+                        out.extend(results);
+                    }
+                    pb.finish_and_clear();
+                    Ok(out)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("an experiment thread panicked")))).collect()
+    });
     let mut all: Vec<RunResult> = Vec::new();
-    let mut done_runs = 0u64;
-    for (setup, model) in &setups {
-        for &kind in &kinds {
-            let name = format!("{} {}", setup.description.name, kind.name());
-            let results = run_cycles(
-                setup,
-                kind,
-                args.cycles,
-                || Box::new(model.clone()),
-                |cycle, f| {
-                    pb.set_message(format!("{name} cycle {cycle}"));
-                    pb.set_position(
-                        done_runs * 100 + u64::from(cycle - 1) * 100 + (f * 100.0) as u64,
-                    );
-                },
-            )?;
-            done_runs += if kind.is_adaptive() {
-                u64::from(args.cycles)
-            } else {
-                1
-            };
-            pb.set_position(done_runs * 100);
-            all.extend(results);
-        }
+    for r in per_robot {
+        all.extend(r?);
     }
-    pb.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     let simulated: f64 = all.iter().map(|r| r.simulated_s).sum();
 

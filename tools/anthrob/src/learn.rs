@@ -29,7 +29,7 @@ pub struct Args {
     #[arg(long, default_value_t = 30)]
     hidden: usize,
     /// L-BFGS iterations per group.
-    #[arg(long, default_value_t = 1500)]
+    #[arg(long, default_value_t = 3000)]
     iterations: usize,
     /// Seed of the networks' initial weights.
     #[arg(long, default_value_t = 1)]

@@ -1,0 +1,231 @@
+//! Everything that crosses a process boundary.
+//!
+//! Every message is `#[repr(C)]`, `Copy`, [`ZeroCopySend`] (it lives in iceoryx2 shared memory
+//! as is, no serialisation) and carries the cycle of the gateway's 1 kHz clock it belongs to.
+//! Every service, with its limits, is listed once in [`SERVICES`]: iceoryx2's defaults (2
+//! publishers, 8 subscribers, 20 nodes per service) are too small for this graph of 17
+//! processes plus dashboards and tools.
+//!
+//! No IO here: the runtime crate opens the services from these descriptions.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Most muscles a message carries (the robot description's `MAX_MUSCLES`).
+pub const MAX_MUSCLES: usize = 16;
+
+/// One muscle's sensors in a cycle, in SI units (decoded from the CAN frames).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct MuscleSensor {
+    pub spindle_rad: f64,
+    pub spindle_velocity_rad_s: f64,
+    pub force_n: f64,
+    /// Driver status bits as sent on the bus.
+    pub status: u8,
+    /// False when this muscle's sensor data did not arrive valid this cycle.
+    pub valid: bool,
+}
+
+/// The gateway's sensor publication of cycle `cycle`: the start of every cycle.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct MuscleSensors {
+    pub cycle: u64,
+    pub muscle_count: u8,
+    pub has_elbow: bool,
+    pub elbow_rad: f64,
+    pub muscles: [MuscleSensor; MAX_MUSCLES],
+}
+
+/// A motion-capture frame of the shoulder, published by the camera system (the sim) when it
+/// arrives; `cycle` is the cycle it arrived in.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct MocapFrame {
+    pub cycle: u64,
+    pub capture_time_s: f64,
+    /// Shoulder orientation [w, x, y, z].
+    pub shoulder_wxyz: [f64; 4],
+}
+
+/// The observer's estimate after cycle `cycle`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct JointState {
+    pub cycle: u64,
+    pub valid: bool,
+    pub shoulder_wxyz: [f64; 4],
+    pub elbow_rad: f64,
+    pub q_dot: [f64; 4],
+    pub frame_age_s: f64,
+}
+
+/// The planner's reference for cycle `cycle`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Reference {
+    pub cycle: u64,
+    pub shoulder_wxyz: [f64; 4],
+    pub elbow_rad: f64,
+    pub q_dot: [f64; 4],
+    pub q_ddot: [f64; 4],
+    /// 0 moving, 1 holding, 2 done.
+    pub phase: u8,
+    pub pose: u8,
+}
+
+/// What the high level sends one muscle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct MuscleReference {
+    pub force_n: f64,
+    pub lr_m_s: f64,
+    pub length_rate_m_s: f64,
+    pub valid: bool,
+}
+
+/// The high level's output computed at cycle `cycle`, active from `cycle + 1`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct MuscleReferences {
+    pub cycle: u64,
+    pub muscle_count: u8,
+    /// Which controller computed it (index into cfc, dsc, ad-jf, ad-mf, ad-jfmf).
+    pub controller: u8,
+    /// 0 solved, 1 unreachable, 2 failed.
+    pub qp_outcome: u8,
+    pub joint_error: [f64; 4],
+    pub joint_weight_norm: f64,
+    pub muscle_weight_norm: f64,
+    pub muscles: [MuscleReference; MAX_MUSCLES],
+}
+
+/// One muscle node's command for cycle `cycle`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct MuscleCommand {
+    pub cycle: u64,
+    pub muscle: u8,
+    pub voltage_v: f64,
+}
+
+/// A CAN FD frame on the emulated bus (the same bytes a kernel CAN socket carries).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct CanFrame {
+    pub id: u16,
+    pub len: u8,
+    pub data: [u8; 64],
+}
+
+/// Every process's heartbeat, once per cycle it runs (or once per 10 ms when idle).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Heartbeat {
+    /// Process name, NUL-padded.
+    pub name: [u8; 32],
+    pub pid: u32,
+    pub cycle: u64,
+    pub cycles_run: u64,
+    pub deadline_misses: u64,
+    pub latency_p50_ns: u64,
+    pub latency_p99_ns: u64,
+    pub latency_max_ns: u64,
+}
+
+impl Heartbeat {
+    /// The name as text (up to the first NUL).
+    #[must_use]
+    pub fn name(&self) -> &str {
+        let end = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
+        std::str::from_utf8(&self.name[..end]).unwrap_or("?")
+    }
+
+    /// A name field from text, cut at 31 bytes on a character boundary.
+    #[must_use]
+    pub fn name_field(name: &str) -> [u8; 32] {
+        let mut out = [0u8; 32];
+        let mut end = name.len().min(31);
+        while !name.is_char_boundary(end) {
+            end -= 1;
+        }
+        out[..end].copy_from_slice(&name.as_bytes()[..end]);
+        out
+    }
+}
+
+/// How a service is used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pattern {
+    PublishSubscribe,
+    Event,
+}
+
+/// One service and its limits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServiceSpec {
+    /// Below the system's prefix: `<prefix>/<name>`.
+    pub name: &'static str,
+    pub pattern: Pattern,
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+    /// Samples a subscriber buffers (publish-subscribe).
+    pub buffer: usize,
+}
+
+/// Room for the processes that use a service plus dashboards, recorders and tests.
+const SPARE_NODES: usize = 8;
+
+/// Every service of the system.
+pub const SERVICES: &[ServiceSpec] = &[
+    // gateway -> observer, 11 muscle nodes, dashboards
+    ServiceSpec { name: "muscle_sensors", pattern: Pattern::PublishSubscribe, max_publishers: 1, max_subscribers: 24, max_nodes: 17 + SPARE_NODES, buffer: 4 },
+    // the sim's camera system -> observer
+    ServiceSpec { name: "mocap", pattern: Pattern::PublishSubscribe, max_publishers: 1, max_subscribers: 8, max_nodes: 4 + SPARE_NODES, buffer: 4 },
+    ServiceSpec { name: "joint_state", pattern: Pattern::PublishSubscribe, max_publishers: 1, max_subscribers: 8, max_nodes: 4 + SPARE_NODES, buffer: 4 },
+    ServiceSpec { name: "reference", pattern: Pattern::PublishSubscribe, max_publishers: 1, max_subscribers: 8, max_nodes: 4 + SPARE_NODES, buffer: 8 },
+    // controller -> 11 muscle nodes
+    ServiceSpec { name: "muscle_references", pattern: Pattern::PublishSubscribe, max_publishers: 1, max_subscribers: 24, max_nodes: 14 + SPARE_NODES, buffer: 4 },
+    // 11 muscle nodes -> gateway
+    ServiceSpec { name: "muscle_commands", pattern: Pattern::PublishSubscribe, max_publishers: 16, max_subscribers: 8, max_nodes: 17 + SPARE_NODES, buffer: 64 },
+    // the emulated CAN bus, both directions (gateway and the drivers' side)
+    ServiceSpec { name: "can_bus", pattern: Pattern::PublishSubscribe, max_publishers: 4, max_subscribers: 8, max_nodes: 4 + SPARE_NODES, buffer: 64 },
+    // every process -> supervisor, dashboards
+    ServiceSpec { name: "heartbeat", pattern: Pattern::PublishSubscribe, max_publishers: 24, max_subscribers: 8, max_nodes: 24 + SPARE_NODES, buffer: 64 },
+    // wake-ups: "sensors of cycle k are out", "commands are in"
+    ServiceSpec { name: "cycle_event", pattern: Pattern::Event, max_publishers: 4, max_subscribers: 24, max_nodes: 24 + SPARE_NODES, buffer: 0 },
+];
+
+/// The spec of a service by name.
+#[must_use]
+pub fn spec(name: &str) -> Option<&'static ServiceSpec> {
+    SERVICES.iter().find(|s| s.name == name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_service_exceeds_the_iceoryx2_defaults_where_the_graph_needs_it() {
+        let sensors = spec("muscle_sensors").unwrap();
+        assert!(sensors.max_subscribers > 8 && sensors.max_nodes > 20, "11 muscle nodes + observer + tools");
+        let commands = spec("muscle_commands").unwrap();
+        assert!(commands.max_publishers >= 11);
+        let names: Vec<&str> = SERVICES.iter().map(|s| s.name).collect();
+        let mut unique = names.clone();
+        unique.sort_unstable();
+        unique.dedup();
+        assert_eq!(unique.len(), names.len(), "service names are unique");
+    }
+
+    #[test]
+    fn heartbeat_names_round_trip_and_truncate_safely() {
+        let h = Heartbeat { name: Heartbeat::name_field("muscle-node-10"), pid: 1, cycle: 0, cycles_run: 0, deadline_misses: 0, latency_p50_ns: 0, latency_p99_ns: 0, latency_max_ns: 0 };
+        assert_eq!(h.name(), "muscle-node-10");
+        let long = "é".repeat(40);
+        let f = Heartbeat::name_field(&long);
+        assert!(std::str::from_utf8(&f[..f.iter().position(|&b| b == 0).unwrap()]).is_ok());
+    }
+}
