@@ -384,9 +384,10 @@ impl Receiver {
             }
         };
         if let (Some(expected), false) = (expected_cycle, frame.id == SYNC_ID)
-            && cycle != expected {
-                return Err(Reject::Stale);
-            }
+            && cycle != expected
+        {
+            return Err(Reject::Stale);
+        }
         match self.last_alive[s] {
             Some(last) if last == alive => return Err(Reject::Repeated),
             Some(last) => self.counters.lost += u64::from(alive.wrapping_sub(last).wrapping_sub(1)),

@@ -137,7 +137,11 @@ impl Heartbeat {
     /// The name as text (up to the first NUL).
     #[must_use]
     pub fn name(&self) -> &str {
-        let end = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
+        let end = self
+            .name
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(self.name.len());
         std::str::from_utf8(&self.name[..end]).unwrap_or("?")
     }
 
@@ -180,21 +184,84 @@ const SPARE_NODES: usize = 8;
 /// Every service of the system.
 pub const SERVICES: &[ServiceSpec] = &[
     // gateway -> observer, 11 muscle nodes, dashboards
-    ServiceSpec { name: "muscle_sensors", pattern: Pattern::PublishSubscribe, max_publishers: 1, max_subscribers: 24, max_nodes: 17 + SPARE_NODES, buffer: 4 },
+    ServiceSpec {
+        name: "muscle_sensors",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 1,
+        max_subscribers: 24,
+        max_nodes: 17 + SPARE_NODES,
+        buffer: 4,
+    },
     // the sim's camera system -> observer
-    ServiceSpec { name: "mocap", pattern: Pattern::PublishSubscribe, max_publishers: 1, max_subscribers: 8, max_nodes: 4 + SPARE_NODES, buffer: 4 },
-    ServiceSpec { name: "joint_state", pattern: Pattern::PublishSubscribe, max_publishers: 1, max_subscribers: 8, max_nodes: 4 + SPARE_NODES, buffer: 4 },
-    ServiceSpec { name: "reference", pattern: Pattern::PublishSubscribe, max_publishers: 1, max_subscribers: 8, max_nodes: 4 + SPARE_NODES, buffer: 8 },
+    ServiceSpec {
+        name: "mocap",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 1,
+        max_subscribers: 8,
+        max_nodes: 4 + SPARE_NODES,
+        buffer: 4,
+    },
+    ServiceSpec {
+        name: "joint_state",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 1,
+        max_subscribers: 8,
+        max_nodes: 4 + SPARE_NODES,
+        buffer: 4,
+    },
+    ServiceSpec {
+        name: "reference",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 1,
+        max_subscribers: 8,
+        max_nodes: 4 + SPARE_NODES,
+        buffer: 8,
+    },
     // controller -> 11 muscle nodes
-    ServiceSpec { name: "muscle_references", pattern: Pattern::PublishSubscribe, max_publishers: 1, max_subscribers: 24, max_nodes: 14 + SPARE_NODES, buffer: 4 },
+    ServiceSpec {
+        name: "muscle_references",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 1,
+        max_subscribers: 24,
+        max_nodes: 14 + SPARE_NODES,
+        buffer: 4,
+    },
     // 11 muscle nodes -> gateway
-    ServiceSpec { name: "muscle_commands", pattern: Pattern::PublishSubscribe, max_publishers: 16, max_subscribers: 8, max_nodes: 17 + SPARE_NODES, buffer: 64 },
+    ServiceSpec {
+        name: "muscle_commands",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 16,
+        max_subscribers: 8,
+        max_nodes: 17 + SPARE_NODES,
+        buffer: 64,
+    },
     // the emulated CAN bus, both directions (gateway and the drivers' side)
-    ServiceSpec { name: "can_bus", pattern: Pattern::PublishSubscribe, max_publishers: 4, max_subscribers: 8, max_nodes: 4 + SPARE_NODES, buffer: 64 },
+    ServiceSpec {
+        name: "can_bus",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 4,
+        max_subscribers: 8,
+        max_nodes: 4 + SPARE_NODES,
+        buffer: 64,
+    },
     // every process -> supervisor, dashboards
-    ServiceSpec { name: "heartbeat", pattern: Pattern::PublishSubscribe, max_publishers: 24, max_subscribers: 8, max_nodes: 24 + SPARE_NODES, buffer: 64 },
+    ServiceSpec {
+        name: "heartbeat",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 24,
+        max_subscribers: 8,
+        max_nodes: 24 + SPARE_NODES,
+        buffer: 64,
+    },
     // wake-ups: "sensors of cycle k are out", "commands are in"
-    ServiceSpec { name: "cycle_event", pattern: Pattern::Event, max_publishers: 4, max_subscribers: 24, max_nodes: 24 + SPARE_NODES, buffer: 0 },
+    ServiceSpec {
+        name: "cycle_event",
+        pattern: Pattern::Event,
+        max_publishers: 4,
+        max_subscribers: 24,
+        max_nodes: 24 + SPARE_NODES,
+        buffer: 0,
+    },
 ];
 
 /// The spec of a service by name.
@@ -210,7 +277,10 @@ mod tests {
     #[test]
     fn every_service_exceeds_the_iceoryx2_defaults_where_the_graph_needs_it() {
         let sensors = spec("muscle_sensors").unwrap();
-        assert!(sensors.max_subscribers > 8 && sensors.max_nodes > 20, "11 muscle nodes + observer + tools");
+        assert!(
+            sensors.max_subscribers > 8 && sensors.max_nodes > 20,
+            "11 muscle nodes + observer + tools"
+        );
         let commands = spec("muscle_commands").unwrap();
         assert!(commands.max_publishers >= 11);
         let names: Vec<&str> = SERVICES.iter().map(|s| s.name).collect();
@@ -222,7 +292,16 @@ mod tests {
 
     #[test]
     fn heartbeat_names_round_trip_and_truncate_safely() {
-        let h = Heartbeat { name: Heartbeat::name_field("muscle-node-10"), pid: 1, cycle: 0, cycles_run: 0, deadline_misses: 0, latency_p50_ns: 0, latency_p99_ns: 0, latency_max_ns: 0 };
+        let h = Heartbeat {
+            name: Heartbeat::name_field("muscle-node-10"),
+            pid: 1,
+            cycle: 0,
+            cycles_run: 0,
+            deadline_misses: 0,
+            latency_p50_ns: 0,
+            latency_p99_ns: 0,
+            latency_max_ns: 0,
+        };
         assert_eq!(h.name(), "muscle-node-10");
         let long = "é".repeat(40);
         let f = Heartbeat::name_field(&long);

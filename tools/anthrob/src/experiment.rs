@@ -144,9 +144,19 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
 
-    let runs_per_robot: u64 = kinds.iter().map(|k| if k.is_adaptive() { u64::from(args.cycles) } else { 1 }).sum();
+    let runs_per_robot: u64 = kinds
+        .iter()
+        .map(|k| {
+            if k.is_adaptive() {
+                u64::from(args.cycles)
+            } else {
+                1
+            }
+        })
+        .sum();
     let bars = MultiProgress::new();
-    let style = ProgressStyle::with_template("{msg:32} [{elapsed_precise}] {wide_bar} {percent}%").unwrap_or_else(|_| ProgressStyle::default_bar());
+    let style = ProgressStyle::with_template("{msg:32} [{elapsed_precise}] {wide_bar} {percent}%")
+        .unwrap_or_else(|_| ProgressStyle::default_bar());
     let started = Instant::now();
     // one thread per robot: the runs are independent and each is deterministic on its own
     let per_robot: Vec<anyhow::Result<Vec<RunResult>>> = std::thread::scope(|scope| {
@@ -161,11 +171,25 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                     let mut done_runs = 0u64;
                     for &kind in kinds {
                         let name = format!("{} {}", setup.description.name, kind.name());
-                        let results = run_cycles(setup, kind, args.cycles, || Box::new(model.clone()), |cycle, f| {
-                            pb.set_message(format!("{name} cycle {cycle}"));
-                            pb.set_position(done_runs * 100 + u64::from(cycle - 1) * 100 + (f * 100.0) as u64);
-                        })?;
-                        done_runs += if kind.is_adaptive() { u64::from(args.cycles) } else { 1 };
+                        let results = run_cycles(
+                            setup,
+                            kind,
+                            args.cycles,
+                            || Box::new(model.clone()),
+                            |cycle, f| {
+                                pb.set_message(format!("{name} cycle {cycle}"));
+                                pb.set_position(
+                                    done_runs * 100
+                                        + u64::from(cycle - 1) * 100
+                                        + (f * 100.0) as u64,
+                                );
+                            },
+                        )?;
+                        done_runs += if kind.is_adaptive() {
+                            u64::from(args.cycles)
+                        } else {
+                            1
+                        };
                         pb.set_position(done_runs * 100);
                         out.extend(results);
                     }
@@ -174,7 +198,13 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                 })
             })
             .collect();
-        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("an experiment thread panicked")))).collect()
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(anyhow::anyhow!("an experiment thread panicked")))
+            })
+            .collect()
     });
     let mut all: Vec<RunResult> = Vec::new();
     for r in per_robot {

@@ -1,0 +1,135 @@
+use super::*;
+use shared_types::{MAX_MUSCLES, MuscleSensor, MuscleSensors, spec};
+
+fn prefix(tag: &str) -> String {
+    format!("t{}{tag}", std::process::id())
+}
+
+fn leftovers(prefix: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for e in entries.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                // iceoryx2 keeps one management file per prefix by design; anything else is stale
+                if name.contains(&format!("anthrob_{prefix}_")) && !name.ends_with(".global_mgmt") {
+                    out.push(format!("{dir}/{name}"));
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn stats_quantiles_by_bin() {
+    let mut s = LoopStats::new();
+    assert_eq!(s.quantile_ns(0.5), 0);
+    for us in 1..=100u64 {
+        s.record(us * 1_000 - 500);
+    }
+    s.record(50_000_000); // one 50 ms stall, beyond the histogram
+    assert_eq!(s.count(), 101);
+    assert_eq!(s.quantile_ns(0.5), 51_000);
+    assert_eq!(s.quantile_ns(0.99), 100_000);
+    assert_eq!(s.quantile_ns(1.0), 50_000_000);
+    assert_eq!(s.max_ns(), 50_000_000);
+}
+
+/// An absolute-deadline sleep never wakes before its deadline, and a late loop skips deadlines
+/// instead of bursting through them.
+#[test]
+fn deadlines_are_absolute() {
+    let mut d = Deadlines::new(Duration::from_millis(1));
+    let start = monotonic_ns();
+    for k in 1..=50u64 {
+        d.wait();
+        assert!(
+            monotonic_ns() >= start + k * 1_000_000 - 1_000_000,
+            "woke early at period {k}"
+        );
+    }
+    // a 5 ms stall: the next wait returns at once and counts the skipped deadlines
+    std::thread::sleep(Duration::from_millis(5));
+    let before = d.misses();
+    d.wait();
+    assert!(d.misses() > before);
+}
+
+#[test]
+fn publishers_and_subscribers_meet_over_shared_memory_with_the_system_limits() {
+    let p = prefix("ps");
+    {
+        let a = Runtime::new("gateway", &p).unwrap();
+        let publisher = a
+            .publisher::<MuscleSensors>(spec("muscle_sensors").unwrap())
+            .unwrap();
+        // more subscribers than iceoryx2's default of 8, each on its own node
+        let nodes: Vec<Runtime> = (0..12)
+            .map(|i| Runtime::new(&format!("muscle-node-{i}"), &p).unwrap())
+            .collect();
+        let subs: Vec<_> = nodes
+            .iter()
+            .map(|n| {
+                n.subscriber::<MuscleSensors>(spec("muscle_sensors").unwrap())
+                    .unwrap()
+            })
+            .collect();
+        let mut msg = MuscleSensors {
+            cycle: 42,
+            muscle_count: 11,
+            has_elbow: true,
+            elbow_rad: 0.2,
+            muscles: [MuscleSensor::default(); MAX_MUSCLES],
+        };
+        msg.muscles[3].force_n = 12.5;
+        publisher.send_copy(msg).unwrap();
+        for s in &subs {
+            let got = s.receive().unwrap().expect("a sample");
+            assert_eq!(*got, msg);
+        }
+    }
+    assert!(leftovers(&p).is_empty(), "left behind: {:?}", leftovers(&p));
+    remove_management_file(&p);
+}
+
+/// The test's own management file, once no node of its prefix is left.
+fn remove_management_file(prefix: &str) {
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with(&format!("anthrob_{prefix}_")) && name.ends_with(".global_mgmt") {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_names_and_patterns_are_errors() {
+    assert!(matches!(
+        Runtime::new("x", "bad/prefix"),
+        Err(RuntimeError::Prefix(_))
+    ));
+    assert!(matches!(
+        Runtime::new("x", ""),
+        Err(RuntimeError::Prefix(_))
+    ));
+    let r = Runtime::new("x", &prefix("pat")).unwrap();
+    assert!(matches!(
+        r.notifier(spec("muscle_sensors").unwrap()),
+        Err(RuntimeError::Pattern(..))
+    ));
+    assert!(matches!(
+        r.publisher::<u64>(spec("cycle_event").unwrap()),
+        Err(RuntimeError::Pattern(..))
+    ));
+    // the same service with another payload type is refused, not misread
+    let held = r
+        .publisher::<MuscleSensors>(spec("joint_state").unwrap())
+        .unwrap();
+    assert!(r.subscriber::<u64>(spec("joint_state").unwrap()).is_err());
+    drop(held);
+    drop(r);
+    remove_management_file(&prefix("pat"));
+}
