@@ -124,9 +124,27 @@ fn distributions() {
         let name = format!("high level {}", kind.name());
         println!("{}", d.line(&name));
         println!("{}", d.ratio_line(&name, &base));
+        let mut iters = [0u32; 51];
+        for k in 0..3000u32 {
+            let r = traj.sample(f64::from(k) * 5e-3);
+            let est = Estimate {
+                alpha: r.alpha,
+                q_dot: r.q_dot,
+                valid: true,
+                frame_age_s: 0.0,
+            };
+            high.step(&est, &r, 5e-3, &mut out[..m]);
+            iters[high.qp_iterations().min(50) as usize] += 1;
+        }
+        let hist: Vec<String> = iters
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| **c > 0)
+            .map(|(i, c)| format!("{i}:{c}"))
+            .collect();
         println!(
-            "{name:<32} interior-point iterations of the last solve: {}",
-            high.qp_iterations()
+            "{name:<32} QP iterations over the trajectory (iterations:count): {}",
+            hist.join(" ")
         );
     }
     let mut low = MuscleController::new(LowLevelKind::Dsc, &robot, 0, &gains);

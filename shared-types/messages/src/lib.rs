@@ -109,10 +109,12 @@ pub struct MuscleCommand {
     pub voltage_v: f64,
 }
 
-/// A CAN FD frame on the emulated bus (the same bytes a kernel CAN socket carries).
+/// A CAN FD frame on the emulated bus (the same bytes a kernel CAN socket carries), with the
+/// sending endpoint so that nobody receives its own frames (as on a kernel socket).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 pub struct CanFrame {
+    pub sender: u32,
     pub id: u16,
     pub len: u8,
     pub data: [u8; 64],

@@ -1,0 +1,193 @@
+//! CAN FD transports behind one trait.
+//!
+//! - [`SocketCanBus`]: the kernel's CAN stack (`CanFdSocket`): a real CAN FD adapter, or vcan.
+//! - [`EmulatedBus`]: a bus over iceoryx2 shared memory carrying the same frames, for machines
+//!   without kernel CAN (the default). Every endpoint sees every frame but its own, in the order
+//!   they were sent, as on a real bus.
+//!
+//! Both move raw [`can_codec::Frame`]s; what they mean is the codec's business.
+
+use can_codec::Frame;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
+use runtime::{Runtime, RuntimeError};
+use shared_types::CanFrame;
+
+/// Why the bus could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("CAN interface `{interface}`: {source}")]
+    Socket {
+        interface: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("emulated bus: {0}")]
+    Runtime(#[from] RuntimeError),
+    #[error("emulated bus: {0}")]
+    Emulated(String),
+    /// A frame the kernel delivered that is not a CAN FD data frame with a standard id.
+    #[error("ignored a frame that is not a standard-id CAN FD data frame")]
+    Foreign,
+}
+
+/// A CAN FD bus endpoint.
+pub trait CanTransport {
+    /// Queues a frame for the bus.
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError>;
+    /// The next frame from the bus, if one is waiting (never blocks).
+    fn receive(&mut self) -> Result<Option<Frame>, BusError>;
+}
+
+/// The emulated bus: one iceoryx2 publish-subscribe service, every endpoint a publisher and a
+/// subscriber on it.
+pub struct EmulatedBus {
+    publisher: Publisher<ipc::Service, CanFrame, ()>,
+    subscriber: Subscriber<ipc::Service, CanFrame, ()>,
+    endpoint: u32,
+}
+
+impl std::fmt::Debug for EmulatedBus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EmulatedBus")
+            .field("endpoint", &self.endpoint)
+            .finish_non_exhaustive()
+    }
+}
+
+impl EmulatedBus {
+    /// Joins the system's emulated bus as `endpoint` (a number unique on the bus).
+    pub fn join(runtime: &Runtime, endpoint: u32) -> Result<Self, BusError> {
+        let spec = shared_types::spec("can_bus")
+            .ok_or_else(|| BusError::Emulated("no `can_bus` service spec".into()))?;
+        Ok(Self {
+            publisher: runtime.publisher(spec)?,
+            subscriber: runtime.subscriber(spec)?,
+            endpoint,
+        })
+    }
+}
+
+impl CanTransport for EmulatedBus {
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        let msg = CanFrame {
+            sender: self.endpoint,
+            id: frame.id,
+            len: frame.len,
+            data: frame.data,
+        };
+        self.publisher
+            .send_copy(msg)
+            .map_err(|e| BusError::Emulated(format!("{e:?}")))?;
+        Ok(())
+    }
+
+    fn receive(&mut self) -> Result<Option<Frame>, BusError> {
+        loop {
+            match self
+                .subscriber
+                .receive()
+                .map_err(|e| BusError::Emulated(format!("{e:?}")))?
+            {
+                None => return Ok(None),
+                Some(s) if s.sender == self.endpoint => {}
+                Some(s) => {
+                    return Ok(Some(Frame {
+                        id: s.id,
+                        len: s.len,
+                        data: s.data,
+                    }));
+                }
+            }
+        }
+    }
+}
+
+/// The kernel's CAN FD socket on an interface (`can0`, `vcan0`).
+#[derive(Debug)]
+pub struct SocketCanBus {
+    socket: socketcan::CanFdSocket,
+    interface: String,
+}
+
+impl SocketCanBus {
+    /// Opens `interface` in non-blocking CAN FD mode. On a machine without kernel CAN this
+    /// fails with the OS's reason (no such device, address family not supported).
+    pub fn open(interface: &str) -> Result<Self, BusError> {
+        use socketcan::Socket;
+        let err = |source| BusError::Socket {
+            interface: interface.to_owned(),
+            source,
+        };
+        let socket = socketcan::CanFdSocket::open(interface).map_err(err)?;
+        socket.set_nonblocking(true).map_err(err)?;
+        Ok(Self {
+            socket,
+            interface: interface.to_owned(),
+        })
+    }
+
+    #[must_use]
+    pub fn interface(&self) -> &str {
+        &self.interface
+    }
+}
+
+/// The kernel frame for a codec frame (bit-rate switching on).
+#[must_use]
+pub fn to_kernel(frame: &Frame) -> Option<socketcan::CanFdFrame> {
+    use socketcan::EmbeddedFrame;
+    let id = socketcan::StandardId::new(frame.id)?;
+    let mut k = socketcan::CanFdFrame::new(id, frame.payload())?;
+    k.set_brs(true);
+    Some(k)
+}
+
+/// The codec frame for a kernel frame, if it is a standard-id CAN FD data frame.
+#[must_use]
+pub fn from_kernel(frame: &socketcan::CanAnyFrame) -> Option<Frame> {
+    use socketcan::EmbeddedFrame;
+    let socketcan::CanAnyFrame::Fd(fd) = frame else {
+        return None;
+    };
+    let socketcan::Id::Standard(id) = fd.id() else {
+        return None;
+    };
+    let payload = fd.data();
+    let mut data = [0u8; 64];
+    data[..payload.len()].copy_from_slice(payload);
+    Some(Frame {
+        id: id.as_raw(),
+        len: payload.len() as u8,
+        data,
+    })
+}
+
+impl CanTransport for SocketCanBus {
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        use socketcan::Socket;
+        let k = to_kernel(frame).ok_or(BusError::Foreign)?;
+        self.socket
+            .write_frame(&k)
+            .map_err(|source| BusError::Socket {
+                interface: self.interface.clone(),
+                source,
+            })
+    }
+
+    fn receive(&mut self) -> Result<Option<Frame>, BusError> {
+        use socketcan::Socket;
+        match self.socket.read_frame() {
+            Ok(f) => from_kernel(&f).map(Some).ok_or(BusError::Foreign),
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => Ok(None),
+            Err(source) => Err(BusError::Socket {
+                interface: self.interface.clone(),
+                source,
+            }),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,100 @@
+use super::*;
+use can_codec::{Message, MuscleSample, Receiver, Sender};
+
+fn prefix(tag: &str) -> String {
+    format!("b{}{tag}", std::process::id())
+}
+
+fn cleanup(prefix: &str) {
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for e in entries.flatten() {
+            if e.file_name()
+                .to_string_lossy()
+                .starts_with(&format!("anthrob_{prefix}_"))
+            {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+/// Frames go from one endpoint to the others over shared memory, in order, and nobody hears
+/// its own.
+#[test]
+fn emulated_bus_carries_frames_between_endpoints() {
+    let p = prefix("emu");
+    {
+        let gw = Runtime::new("can-gateway", &p).unwrap();
+        let sim = Runtime::new("sim", &p).unwrap();
+        let mut gateway = EmulatedBus::join(&gw, 1).unwrap();
+        let mut drivers = EmulatedBus::join(&sim, 2).unwrap();
+        let mut tx = Sender::new();
+        let mut drivers_tx = Sender::new();
+        gateway.send(&tx.sync(7)).unwrap();
+        gateway
+            .send(&tx.command(7, &[Some(1.5), None]).unwrap())
+            .unwrap();
+        assert_eq!(gateway.receive().unwrap(), None, "own frames are not heard");
+        let mut rx = Receiver::new();
+        assert_eq!(
+            rx.accept(&drivers.receive().unwrap().unwrap(), None)
+                .unwrap(),
+            Message::Sync { cycle: 7 }
+        );
+        assert!(matches!(
+            rx.accept(&drivers.receive().unwrap().unwrap(), Some(7))
+                .unwrap(),
+            Message::Command {
+                cycle: 7,
+                count: 2,
+                ..
+            }
+        ));
+        assert_eq!(drivers.receive().unwrap(), None);
+        let sample = MuscleSample {
+            position_counts: -5,
+            velocity: 3,
+            force: 1000,
+            status: 2,
+        };
+        drivers
+            .send(&drivers_tx.sensors(7, 0, &[sample], Some(200_000)).unwrap())
+            .unwrap();
+        let mut gw_rx = Receiver::new();
+        let Message::Sensors { muscles, elbow, .. } = gw_rx
+            .accept(&gateway.receive().unwrap().unwrap(), Some(7))
+            .unwrap()
+        else {
+            panic!()
+        };
+        assert_eq!((muscles[0], elbow), (sample, Some(200_000)));
+    }
+    cleanup(&p);
+}
+
+#[test]
+fn kernel_frame_conversion_round_trips() {
+    let mut tx = Sender::new();
+    for f in [
+        tx.sync(1),
+        tx.command(1, &[Some(2.0); 11]).unwrap(),
+        tx.sensors(1, 1, &[MuscleSample::default(); 4], Some(5))
+            .unwrap(),
+    ] {
+        let k = to_kernel(&f).unwrap();
+        let back = from_kernel(&socketcan::CanAnyFrame::Fd(k)).unwrap();
+        assert_eq!(back, f);
+    }
+    // extended ids and classic frames are not ours
+    use socketcan::EmbeddedFrame;
+    let classic =
+        socketcan::CanDataFrame::new(socketcan::StandardId::new(0x80).unwrap(), &[1, 2]).unwrap();
+    assert_eq!(from_kernel(&socketcan::CanAnyFrame::Normal(classic)), None);
+}
+
+/// Without kernel CAN (this machine), opening a socket is an error that names the interface.
+#[test]
+fn missing_interface_is_a_clear_error() {
+    let e = SocketCanBus::open("nocan7").unwrap_err();
+    assert!(e.to_string().starts_with("CAN interface `nocan7`"), "{e}");
+}
