@@ -74,6 +74,7 @@ fn emulated_bus_carries_frames_between_endpoints() {
 
 #[test]
 fn kernel_frame_conversion_round_trips() {
+    use socketcan::EmbeddedFrame;
     let mut tx = Sender::new();
     for f in [
         tx.sync(1),
@@ -86,7 +87,6 @@ fn kernel_frame_conversion_round_trips() {
         assert_eq!(back, f);
     }
     // extended ids and classic frames are not ours
-    use socketcan::EmbeddedFrame;
     let classic =
         socketcan::CanDataFrame::new(socketcan::StandardId::new(0x80).unwrap(), &[1, 2]).unwrap();
     assert_eq!(from_kernel(&socketcan::CanAnyFrame::Normal(classic)), None);
