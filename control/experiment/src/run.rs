@@ -2,7 +2,10 @@
 //!
 //! The schedule (logical execution time), per 1 ms cycle k at t_k = k dt:
 //!
-//! 1. the sensors of cycle k are read (the plant's state at t_k, with their noise, latency);
+//! 1. the gateway's core sends SYNC(k) over an in-memory bus; the sim's driver boards answer
+//!    with the sensor frames of cycle k (the plant's readings at t_k, with their noise,
+//!    quantised to the wire format); the gateway decodes them into `MuscleSensors[k]`. The
+//!    camera frames go around the bus (over iceoryx2 in the real system);
 //! 2. the observer steps on them (mocap frame if one arrived, elbow potentiometer, and the
 //!    reference acceleration at t_k as gamma_0);
 //! 3. every muscle computes its voltage from its own sensors of cycle k and the muscle
@@ -10,11 +13,14 @@
 //! 4. on every `high_level_every_cycles`-th cycle the high level runs on the estimate of cycle k
 //!    and the reference at t_k; its output becomes active at cycle k + 1 (so the high level
 //!    may take up to a cycle and is never on the muscles' critical path);
-//! 5. the plant advances one cycle under the voltages of cycle k.
+//! 5. the gateway encodes the 11 commands of cycle k (with its rule for missing ones) into the
+//!    command frame, the driver boards decode it, and the plant advances one cycle under it.
 //!
 //! The multi-process system runs the same schedule, so a lockstep run there computes the same
 //! numbers as this function.
 
+use can_codec::{Frame, MAX_SENSOR_FRAMES};
+use can_gateway::{GatewayConfig, GatewayCore};
 use controllers::{
     ControllerKind, Estimate, Gains, HighLevel, LowLevelKind, MuscleController, MuscleInput,
     MuscleJacobian, MuscleReference, Observer, ObserverInput,
@@ -23,6 +29,8 @@ use force_outcome::Counts;
 use plant::Plant;
 use robot_description::{MAX_MUSCLES, Robot};
 use serde::Serialize;
+use shared_types::MuscleCommand;
+use sim::{DriverBoards, DriverEvent};
 use skeleton::{VecQ, joint_error};
 use trajectory::Trajectory;
 
@@ -131,7 +139,19 @@ pub fn run(
         .collect();
     let mut active = [MuscleReference::default(); MAX_MUSCLES];
     let mut pending = [MuscleReference::default(); MAX_MUSCLES];
-    let mut commands = [None; MAX_MUSCLES];
+    let encoder_step = DriverBoards::encoder_step_of(desc);
+    let mut gateway = GatewayCore::new(GatewayConfig {
+        muscle_count: m,
+        has_elbow,
+        encoder_step_rad: encoder_step,
+        hold_cycles: 3,
+    });
+    let mut boards = DriverBoards::new(m, has_elbow, DriverBoards::encoder_step_of(&setup.plant));
+    let mut bus = [Frame {
+        id: 0,
+        len: 0,
+        data: [0; 64],
+    }; MAX_SENSOR_FRAMES];
     let every = u64::from(g.schedule.high_level_every_cycles);
     let high_dt = dt * every as f64;
     let duration = setup.trajectory.duration_s();
@@ -159,6 +179,15 @@ pub fn run(
     for k in 0..cycles {
         let t = k as f64 * dt;
         let sensors = *plant.sensors();
+        // 1. SYNC, the sensor frames, MuscleSensors[k]
+        let sync = gateway.begin_cycle(k);
+        if let Some(DriverEvent::Sync(c)) = boards.on_frame(&sync) {
+            let n = boards.sensor_frames(c, &sensors, &mut bus);
+            for f in &bus[..n] {
+                gateway.on_bus_frame(f);
+            }
+        }
+        let wire = *gateway.sensors();
         let reference = setup.trajectory.sample(t).restricted(has_elbow);
         // metrics on the truth at t_k
         let truth = plant.true_state();
@@ -204,22 +233,30 @@ pub fn run(
         // 2. observer
         let input = ObserverInput {
             mocap: sensors.mocap.map(|f| (f.shoulder, f.capture_time_s)),
-            elbow_rad: sensors.elbow_rad,
+            elbow_rad: has_elbow.then_some(wire.elbow_rad),
             gamma0: reference.q_ddot,
         };
         let est: Estimate = *observer.step(&input, t, dt);
         // 3. muscles on the active references
         for i in 0..m {
-            let s = &sensors.muscles[i];
-            let v = low[i].step(
-                &MuscleInput {
+            let s = &wire.muscles[i];
+            let input = if s.valid {
+                MuscleInput {
                     force_n: s.force_n,
                     spindle_velocity_rad_s: s.spindle_velocity_rad_s,
-                },
-                &active[i],
-                dt,
-            );
-            commands[i] = Some(v);
+                }
+            } else {
+                MuscleInput {
+                    force_n: f64::NAN,
+                    spindle_velocity_rad_s: f64::NAN,
+                }
+            };
+            let v = low[i].step(&input, &active[i], dt);
+            gateway.on_command(&MuscleCommand {
+                cycle: k,
+                muscle: i as u8,
+                voltage_v: v,
+            });
         }
         // 4. high level, active from the next cycle
         if k % every == 0 && est.valid {
@@ -232,8 +269,13 @@ pub fn run(
             }
             weights = (report.joint_weight_norm, report.muscle_weight_norm);
         }
-        // 5. plant
-        if let Err(err) = plant.step(&commands[..m]) {
+        // 5. the command frame, the drivers, the plant
+        let frame = gateway.command_frame();
+        let volts = match boards.on_frame(&frame) {
+            Some(DriverEvent::Commands { voltage_v, .. }) => voltage_v,
+            _ => [None; MAX_MUSCLES],
+        };
+        if let Err(err) = plant.step(&volts[..m]) {
             reason = Some(err.to_string());
             break;
         }

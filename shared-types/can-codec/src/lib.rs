@@ -25,7 +25,8 @@ pub const SYNC_ID: u16 = 0x080;
 pub const COMMAND_ID: u16 = 0x100;
 pub const SENSOR_ID_BASE: u16 = 0x200;
 pub const MUSCLES_PER_SENSOR_FRAME: usize = 7;
-pub const MAX_SENSOR_FRAMES: usize = MAX_MUSCLES.div_ceil(MUSCLES_PER_SENSOR_FRAME);
+/// Sensor frames at most: the muscles' plus one for the elbow when the last is full.
+pub const MAX_SENSOR_FRAMES: usize = MAX_MUSCLES.div_ceil(MUSCLES_PER_SENSOR_FRAME) + 1;
 /// Voltage value meaning "no command for this muscle this cycle".
 pub const NO_COMMAND: i16 = i16::MIN;
 
@@ -428,7 +429,8 @@ pub fn frame_time_s(payload_bytes: usize, rates: BusRates) -> f64 {
 pub fn bus_load(muscles: usize, with_elbow: bool, rates: BusRates, cycle_s: f64) -> (f64, f64) {
     let mut t = frame_time_s(8, rates);
     t += frame_time_s(fd_length(HEADER + 2 * muscles + 2).unwrap_or(64), rates);
-    for (n, elbow) in sensor_frame_plan(muscles, with_elbow) {
+    let (plan, frames) = sensor_frame_plan(muscles, with_elbow);
+    for &(n, elbow) in &plan[..frames] {
         t += frame_time_s(
             fd_length(HEADER + MUSCLE_BYTES * n + if elbow { 4 } else { 0 } + 2).unwrap_or(64),
             rates,
@@ -438,25 +440,31 @@ pub fn bus_load(muscles: usize, with_elbow: bool, rates: BusRates, cycle_s: f64)
 }
 
 /// How the muscles and the elbow are split over sensor frames: (muscles, carries the elbow)
-/// per frame, in order. Seven muscles per frame; the elbow rides on the last frame if it has
-/// room, else in one more.
+/// per frame, in order, and the number of frames. Seven muscles per frame; the elbow rides on
+/// the last frame if it has room, else in one more. No allocation.
 #[must_use]
-pub fn sensor_frame_plan(muscles: usize, with_elbow: bool) -> Vec<(usize, bool)> {
-    let mut plan: Vec<(usize, bool)> = (0..muscles.div_ceil(MUSCLES_PER_SENSOR_FRAME))
-        .map(|k| {
-            (
-                (muscles - k * MUSCLES_PER_SENSOR_FRAME).min(MUSCLES_PER_SENSOR_FRAME),
-                false,
-            )
-        })
-        .collect();
+pub fn sensor_frame_plan(
+    muscles: usize,
+    with_elbow: bool,
+) -> ([(usize, bool); MAX_SENSOR_FRAMES], usize) {
+    let muscles = muscles.min(MAX_MUSCLES);
+    let mut plan = [(0, false); MAX_SENSOR_FRAMES];
+    let mut n = muscles.div_ceil(MUSCLES_PER_SENSOR_FRAME);
+    for (k, p) in plan.iter_mut().enumerate().take(n) {
+        *p = (
+            (muscles - k * MUSCLES_PER_SENSOR_FRAME).min(MUSCLES_PER_SENSOR_FRAME),
+            false,
+        );
+    }
     if with_elbow {
-        match plan.last_mut() {
-            Some(last) if last.0 < MUSCLES_PER_SENSOR_FRAME => last.1 = true,
-            _ => plan.push((0, true)),
+        if n > 0 && plan[n - 1].0 < MUSCLES_PER_SENSOR_FRAME {
+            plan[n - 1].1 = true;
+        } else {
+            plan[n] = (0, true);
+            n += 1;
         }
     }
-    plan
+    (plan, n)
 }
 
 #[cfg(test)]

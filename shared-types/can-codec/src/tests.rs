@@ -18,7 +18,7 @@ fn arb_sample() -> impl Strategy<Value = MuscleSample> {
 
 proptest! {
     #[test]
-    fn sensors_round_trip(cycle in any::<u32>(), frame in 0u8..3, muscles in prop::collection::vec(arb_sample(), 0..=7), elbow in prop::option::of(any::<i32>())) {
+    fn sensors_round_trip(cycle in any::<u32>(), frame in 0u8..4, muscles in prop::collection::vec(arb_sample(), 0..=7), elbow in prop::option::of(any::<i32>())) {
         let mut tx = Sender::new();
         let mut rx = Receiver::new();
         let Ok(f) = tx.sensors(cycle, frame, &muscles, elbow) else {
@@ -155,7 +155,12 @@ fn bus_load_of_the_anthrob_is_under_half() {
 
 #[test]
 fn the_anthrob_needs_two_sensor_frames() {
-    assert_eq!(sensor_frame_plan(11, true), vec![(7, false), (4, true)]);
-    assert_eq!(sensor_frame_plan(8, false), vec![(7, false), (1, false)]);
-    assert_eq!(sensor_frame_plan(7, true), vec![(7, false), (0, true)]);
+    let plan = |m, e| {
+        let (p, n) = sensor_frame_plan(m, e);
+        p[..n].to_vec()
+    };
+    assert_eq!(plan(11, true), vec![(7, false), (4, true)]);
+    assert_eq!(plan(8, false), vec![(7, false), (1, false)]);
+    assert_eq!(plan(7, true), vec![(7, false), (0, true)]);
+    assert_eq!(plan(16, true), vec![(7, false), (7, false), (2, true)]);
 }
