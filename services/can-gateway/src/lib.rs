@@ -176,18 +176,15 @@ impl GatewayCore {
         let m = self.config.muscle_count;
         let mut out = [None; MAX_MUSCLES];
         for i in 0..m {
-            out[i] = match self.commands[i] {
-                Some(v) => {
-                    self.last_valid[i] = v;
-                    self.missing_streak[i] = 0;
-                    Some(v)
-                }
-                None => {
-                    self.stats.missing_commands += 1;
-                    self.missing_streak[i] = self.missing_streak[i].saturating_add(1);
-                    (self.missing_streak[i] <= self.config.hold_cycles)
-                        .then_some(self.last_valid[i])
-                }
+            out[i] = if let Some(v) = self.commands[i] {
+                self.last_valid[i] = v;
+                self.missing_streak[i] = 0;
+                Some(v)
+            } else {
+                self.stats.missing_commands += 1;
+                self.missing_streak[i] = self.missing_streak[i].saturating_add(1);
+                (self.missing_streak[i] <= self.config.hold_cycles)
+                    .then_some(self.last_valid[i])
             };
         }
         self.tx
