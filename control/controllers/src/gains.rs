@@ -1,6 +1,6 @@
 //! The gains file (TOML): every controller parameter, checked with errors naming the field.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Deserialize;
 
@@ -73,55 +73,19 @@ pub struct Gains {
     pub safety: Safety,
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum GainsError {
-    #[error("{file}: cannot read: {source}")]
-    Read {
-        file: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{file}: {message}")]
-    Parse { file: PathBuf, message: String },
-    #[error("{file}: field `{field}`: {reason}")]
-    Invalid {
-        file: PathBuf,
-        field: String,
-        reason: String,
-    },
-}
-
-impl GainsError {
-    #[must_use]
-    pub fn field(&self) -> Option<&str> {
-        match self {
-            GainsError::Invalid { field, .. } => Some(field),
-            _ => None,
-        }
-    }
-}
+/// Why a gains file could not be loaded.
+pub type GainsError = config_file::FileError;
 
 impl Gains {
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, GainsError> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| GainsError::Read {
-            file: path.to_owned(),
-            source,
-        })?;
+        let text = config_file::read(&path)?;
         Self::from_toml_str(&text, path)
     }
 
     pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Self, GainsError> {
-        let file = file.as_ref().to_owned();
-        let g: Gains = toml::from_str(text).map_err(|e| GainsError::Parse {
-            file: file.clone(),
-            message: e.to_string().trim_end().to_owned(),
-        })?;
-        g.check().map_err(|(field, reason)| GainsError::Invalid {
-            file,
-            field,
-            reason,
-        })?;
+        let g: Gains = config_file::parse(text, &file)?;
+        g.check()
+            .map_err(|(field, reason)| GainsError::invalid(&file, field, reason))?;
         Ok(g)
     }
 

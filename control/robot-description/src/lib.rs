@@ -17,7 +17,7 @@ mod model;
 pub mod schema;
 mod validate;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 pub use model::*;
 pub use validate::Invalid;
@@ -26,35 +26,7 @@ pub use validate::Invalid;
 pub const MAX_MUSCLES: usize = 16;
 
 /// Why a robot file could not be loaded.
-#[derive(Debug, thiserror::Error)]
-pub enum LoadError {
-    #[error("{file}: cannot read: {source}")]
-    Read {
-        file: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    /// Not TOML, or a key or type the schema does not have (toml names line, column and key).
-    #[error("{file}: {message}")]
-    Parse { file: PathBuf, message: String },
-    #[error("{file}: field `{field}`: {reason}")]
-    Invalid {
-        file: PathBuf,
-        field: String,
-        reason: String,
-    },
-}
-
-impl LoadError {
-    /// The offending field, where the error is about one.
-    #[must_use]
-    pub fn field(&self) -> Option<&str> {
-        match self {
-            LoadError::Invalid { field, .. } => Some(field),
-            _ => None,
-        }
-    }
-}
+pub type LoadError = config_file::FileError;
 
 impl Robot {
     /// Reads and validates a robot file.
@@ -69,15 +41,8 @@ impl Robot {
 
     /// Parses and validates robot TOML; `file` is only used to name the source in errors.
     pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Robot, LoadError> {
-        let file = file.as_ref().to_owned();
-        let raw: schema::RobotFile = toml::from_str(text).map_err(|e| LoadError::Parse {
-            file: file.clone(),
-            message: e.to_string().trim_end().to_owned(),
-        })?;
-        validate::robot(&raw).map_err(|Invalid { field, reason }| LoadError::Invalid {
-            file,
-            field,
-            reason,
-        })
+        let raw: schema::RobotFile = config_file::parse(text, &file)?;
+        validate::robot(&raw)
+            .map_err(|Invalid { field, reason }| LoadError::invalid(&file, field, reason))
     }
 }

@@ -9,7 +9,7 @@
 //!
 //! Pure: [`Trajectory::sample`] takes the time and returns the reference. No allocation.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nalgebra::{Unit, UnitQuaternion, Vector3};
 use serde::Deserialize;
@@ -43,33 +43,7 @@ struct PoseFile {
 }
 
 /// Why a trajectory file could not be loaded.
-#[derive(Debug, thiserror::Error)]
-pub enum TrajectoryError {
-    #[error("{file}: cannot read: {source}")]
-    Read {
-        file: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{file}: {message}")]
-    Parse { file: PathBuf, message: String },
-    #[error("{file}: field `{field}`: {reason}")]
-    Invalid {
-        file: PathBuf,
-        field: String,
-        reason: String,
-    },
-}
-
-impl TrajectoryError {
-    #[must_use]
-    pub fn field(&self) -> Option<&str> {
-        match self {
-            TrajectoryError::Invalid { field, .. } => Some(field),
-            _ => None,
-        }
-    }
-}
+pub type TrajectoryError = config_file::FileError;
 
 /// One pose of the trajectory.
 #[derive(Debug, Clone)]
@@ -159,25 +133,15 @@ fn quintic(t: f64, duration: f64) -> (f64, f64, f64) {
 
 impl Trajectory {
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, TrajectoryError> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| TrajectoryError::Read {
-            file: path.to_owned(),
-            source,
-        })?;
+        let text = config_file::read(&path)?;
         Self::from_toml_str(&text, path)
     }
 
     pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Self, TrajectoryError> {
         let file = file.as_ref().to_owned();
-        let raw: TrajectoryFile = toml::from_str(text).map_err(|e| TrajectoryError::Parse {
-            file: file.clone(),
-            message: e.to_string().trim_end().to_owned(),
-        })?;
-        let invalid = |field: String, reason: String| TrajectoryError::Invalid {
-            file: file.clone(),
-            field,
-            reason,
-        };
+        let raw: TrajectoryFile = config_file::parse(text, &file)?;
+        let invalid =
+            |field: String, reason: String| TrajectoryError::invalid(&file, field, reason);
         if raw.poses.is_empty() {
             return Err(invalid(
                 "poses".into(),

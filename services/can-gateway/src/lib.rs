@@ -183,8 +183,7 @@ impl GatewayCore {
             } else {
                 self.stats.missing_commands += 1;
                 self.missing_streak[i] = self.missing_streak[i].saturating_add(1);
-                (self.missing_streak[i] <= self.config.hold_cycles)
-                    .then_some(self.last_valid[i])
+                (self.missing_streak[i] <= self.config.hold_cycles).then_some(self.last_valid[i])
             };
         }
         self.tx

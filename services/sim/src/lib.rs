@@ -14,7 +14,10 @@ use plant::Sensors;
 
 /// What a bus frame meant to the drivers.
 #[derive(Debug, Clone, Copy, PartialEq)]
-#[allow(clippy::large_enum_variant, reason = "a Copy value on the stack, never stored in bulk")]
+#[allow(
+    clippy::large_enum_variant,
+    reason = "a Copy value on the stack, never stored in bulk"
+)]
 pub enum DriverEvent {
     /// Sample the sensors for this cycle and send them.
     Sync(u32),
