@@ -264,3 +264,36 @@ impl Deadlines {
 
 #[cfg(test)]
 mod tests;
+
+/// Wake-ups between processes: after publishing, notify; to wait for data, block on the
+/// listener (with a timeout, so a missed wake-up costs at most that) and then drain the
+/// subscribers.
+pub struct Wake {
+    notifier: Notifier<ipc::Service>,
+    listener: Listener<ipc::Service>,
+}
+
+impl Debug for Wake {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Wake").finish_non_exhaustive()
+    }
+}
+
+impl Wake {
+    pub fn new(runtime: &Runtime) -> Result<Self, RuntimeError> {
+        let spec = shared_types::spec("cycle_event").ok_or_else(|| RuntimeError::Name("cycle_event".into()))?;
+        Ok(Self { notifier: runtime.notifier(spec)?, listener: runtime.listener(spec)? })
+    }
+
+    /// Wakes every waiting process.
+    pub fn notify(&self) {
+        // a failed notification only delays the others until their timeout
+        let _ = self.notifier.notify();
+    }
+
+    /// Blocks until a notification or `timeout`, then consumes every pending notification.
+    pub fn wait(&self, timeout: Duration) {
+        let _ = self.listener.timed_wait(|_| {}, timeout);
+        let _ = self.listener.try_wait(|_| {});
+    }
+}

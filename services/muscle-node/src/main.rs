@@ -1,0 +1,89 @@
+//! `muscle-node --muscle N`: one muscle's low-level controller. Each cycle it takes its own
+//! sensors and the references the high level computed at the last multiple of 5 before the
+//! cycle (the logical-execution-time schedule) and publishes its voltage.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::Parser;
+use controllers::{ControllerKind, Gains, LowLevelKind, MuscleController, MuscleInput, MuscleReference};
+use robot_description::Robot;
+use runtime::{Runtime, Wake};
+use shared_types::{MuscleCommand, MuscleReferences, MuscleSensors, spec};
+
+#[derive(Debug, Parser)]
+#[command(name = "muscle-node", about = "One muscle's low-level controller")]
+struct Args {
+    #[arg(long, default_value = "anthrob")]
+    prefix: String,
+    #[arg(long, default_value = "deploy/robots/anthrob.toml")]
+    robot: std::path::PathBuf,
+    #[arg(long, default_value = "deploy/gains/paper.toml")]
+    gains: std::path::PathBuf,
+    /// Which muscle (index in the robot file).
+    #[arg(long)]
+    muscle: usize,
+    /// The controller the system runs (CFC uses its force controller, the others DSC's).
+    #[arg(long, default_value = "ad-jfmf")]
+    controller: String,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let robot = Robot::from_file(&args.robot)?;
+    let gains = Gains::from_file(&args.gains)?;
+    if args.muscle >= robot.muscle_count() {
+        bail!("--muscle {}: the robot `{}` has muscles 0 to {}", args.muscle, robot.name, robot.muscle_count() - 1);
+    }
+    let kind = ControllerKind::parse(&args.controller).map_err(anyhow::Error::msg)?;
+    let low_kind = if kind == ControllerKind::Cfc { LowLevelKind::Cfc } else { LowLevelKind::Dsc };
+    let mut controller = MuscleController::new(low_kind, &robot, args.muscle, &gains);
+    let i = args.muscle;
+    let dt = robot.driver.cycle_s;
+    let every = u64::from(gains.schedule.high_level_every_cycles);
+    let rt = Runtime::new(&format!("muscle-node-{i}"), &args.prefix)?;
+    let wake = Wake::new(&rt)?;
+    let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
+    let references = rt.subscriber::<MuscleReferences>(spec("muscle_references").context("spec")?)?;
+    let out = rt.publisher::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
+    let mut active = MuscleReference::default();
+    let mut waiting: VecDeque<MuscleSensors> = VecDeque::with_capacity(8);
+    let mut refs: VecDeque<MuscleReferences> = VecDeque::with_capacity(8);
+    while rt.keep_running() {
+        wake.wait(Duration::from_millis(1));
+        while let Some(s) = sensors.receive()? {
+            waiting.push_back(*s);
+        }
+        while let Some(r) = references.receive()? {
+            refs.push_back(*r);
+        }
+        while let Some(s) = waiting.front().copied() {
+            let k = s.cycle;
+            // the references of cycle 5 floor((k - 1) / 5) become active at cycle k
+            if k >= 1 && (k - 1) % every == 0 {
+                let needed = k - 1;
+                while refs.front().is_some_and(|r| r.cycle < needed) {
+                    refs.pop_front();
+                }
+                let Some(r) = refs.front().copied().filter(|r| r.cycle == needed) else { break };
+                refs.pop_front();
+                let m = &r.muscles[i];
+                if m.valid {
+                    active = MuscleReference { force_n: m.force_n, lr_m_s: m.lr_m_s, length_rate_m_s: m.length_rate_m_s, valid: true };
+                }
+            }
+            waiting.pop_front();
+            let own = &s.muscles[i];
+            let input = if own.valid {
+                MuscleInput { force_n: own.force_n, spindle_velocity_rad_s: own.spindle_velocity_rad_s }
+            } else {
+                MuscleInput { force_n: f64::NAN, spindle_velocity_rad_s: f64::NAN }
+            };
+            let v = controller.step(&input, &active, dt);
+            out.send_copy(MuscleCommand { cycle: k, muscle: i as u8, voltage_v: v })?;
+            wake.notify();
+        }
+    }
+    Ok(())
+}

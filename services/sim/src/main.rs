@@ -1,0 +1,83 @@
+//! `anthrob-sim`: the simulated Anthrob as a process. Its driver boards sit on the CAN bus (the
+//! emulated bus over iceoryx2 by default); its camera system publishes the shoulder's motion
+//! capture frames over iceoryx2.
+
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use can_bus::{CanTransport, EmulatedBus};
+use can_codec::{Frame, MAX_SENSOR_FRAMES};
+use clap::Parser;
+use plant::Plant;
+use robot_description::Robot;
+use runtime::{Runtime, Wake};
+use shared_types::{MocapFrame, spec};
+use sim::{DriverBoards, DriverEvent};
+
+#[derive(Debug, Parser)]
+#[command(name = "sim", about = "The simulated Anthrob behind the CAN bus")]
+struct Args {
+    /// System prefix (every process of one system uses the same).
+    #[arg(long, default_value = "anthrob")]
+    prefix: String,
+    /// Robot description; the simulation applies its [true_plant] section.
+    #[arg(long, default_value = "deploy/robots/anthrob.toml")]
+    robot: PathBuf,
+    /// Write the true joint trajectory (one line per cycle) here on exit.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+}
+
+/// Endpoint number of the driver boards on the emulated bus.
+const BUS_ENDPOINT: u32 = 2;
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let description = Robot::from_file(&args.robot)?;
+    let robot = description.true_plant();
+    let mut plant = Plant::new(&robot).with_context(|| args.robot.display().to_string())?;
+    let m = plant.muscle_count();
+    let rt = Runtime::new("sim", &args.prefix)?;
+    let wake = Wake::new(&rt)?;
+    let mut bus = EmulatedBus::join(&rt, BUS_ENDPOINT)?;
+    let mocap = rt.publisher::<MocapFrame>(spec("mocap").context("mocap spec")?)?;
+    let mut boards = DriverBoards::new(m, robot.elbow.is_some(), DriverBoards::encoder_step_of(&robot));
+    let mut frames = [Frame { id: 0, len: 0, data: [0; 64] }; MAX_SENSOR_FRAMES];
+    let mut trace: Vec<[f64; 5]> = Vec::new();
+    while rt.keep_running() {
+        wake.wait(Duration::from_millis(1));
+        while let Some(frame) = bus.receive()? {
+            match boards.on_frame(&frame) {
+                Some(DriverEvent::Sync(cycle)) => {
+                    let s = *plant.sensors();
+                    if let Some(f) = s.mocap {
+                        let q = f.shoulder.quaternion();
+                        mocap.send_copy(MocapFrame { cycle: u64::from(cycle), capture_time_s: f.capture_time_s, shoulder_wxyz: [q.w, q.i, q.j, q.k] })?;
+                    }
+                    let n = boards.sensor_frames(cycle, &s, &mut frames);
+                    for f in &frames[..n] {
+                        bus.send(f)?;
+                    }
+                    wake.notify();
+                }
+                Some(DriverEvent::Commands { voltage_v, .. }) => {
+                    let t = plant.true_state();
+                    let q = t.alpha.shoulder.quaternion();
+                    trace.push([q.w, q.i, q.j, q.k, t.alpha.elbow_rad]);
+                    plant.step(&voltage_v[..m])?;
+                }
+                None => {}
+            }
+        }
+    }
+    if let Some(path) = &args.trace {
+        let mut out = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| path.display().to_string())?);
+        for row in &trace {
+            let bits: Vec<String> = row.iter().map(|v| format!("{:016x}", v.to_bits())).collect();
+            writeln!(out, "{}", bits.join(" "))?;
+        }
+    }
+    Ok(())
+}
