@@ -53,6 +53,8 @@ pub struct Trace {
     pub error_norm: Vec<f64>,
     /// Muscle forces (sensor, true value) per muscle.
     pub force_n: Vec<Vec<f64>>,
+    /// The true configuration: shoulder quaternion [w, x, y, z] and elbow angle.
+    pub alpha: Vec<[f64; 5]>,
 }
 
 /// The figures of one run.
@@ -212,6 +214,10 @@ pub fn run(
             trace.time_s.push(t);
             trace.error.push([dq[0], dq[1], dq[2], dq[3]]);
             trace.error_norm.push(e);
+            let q = truth.alpha.shoulder.quaternion();
+            trace
+                .alpha
+                .push([q.w, q.i, q.j, q.k, truth.alpha.elbow_rad]);
             for i in 0..m {
                 trace.force_n[i].push(truth.sensor_force_n[i]);
             }

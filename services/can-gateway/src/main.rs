@@ -13,7 +13,10 @@ use runtime::{Runtime, Wake};
 use shared_types::{MuscleCommand, MuscleSensors, spec};
 
 #[derive(Debug, Parser)]
-#[command(name = "can-gateway", about = "The CAN gateway: SYNC, sensors to MuscleSensors, commands to the bus")]
+#[command(
+    name = "can-gateway",
+    about = "The CAN gateway: SYNC, sensors to MuscleSensors, commands to the bus"
+)]
 struct Args {
     #[arg(long, default_value = "anthrob")]
     prefix: String,
@@ -71,6 +74,11 @@ fn main() -> anyhow::Result<()> {
     // the last command frame must reach the sim before the system is stopped
     std::thread::sleep(Duration::from_millis(50));
     let s = core.stats();
-    println!("gateway: {} cycles, {} missing commands, {} rejected frames", s.cycles, s.missing_commands, core.bus_counters().rejected());
+    println!(
+        "gateway: {} cycles, {} missing commands, {} rejected frames",
+        s.cycles,
+        s.missing_commands,
+        core.bus_counters().rejected()
+    );
     Ok(())
 }

@@ -49,7 +49,10 @@ fn main() -> anyhow::Result<()> {
     let states = rt.subscriber::<JointState>(spec("joint_state").context("spec")?)?;
     let references = rt.subscriber::<Reference>(spec("reference").context("spec")?)?;
     let out = rt.publisher::<MuscleReferences>(spec("muscle_references").context("spec")?)?;
-    let kind_index = ControllerKind::ALL.iter().position(|k| *k == kind).unwrap_or(0) as u8;
+    let kind_index = ControllerKind::ALL
+        .iter()
+        .position(|k| *k == kind)
+        .unwrap_or(0) as u8;
     let mut waiting: VecDeque<JointState> = VecDeque::with_capacity(8);
     let mut refs: VecDeque<Reference> = VecDeque::with_capacity(16);
     let mut core_out = [CoreReference::default(); MAX_MUSCLES];
@@ -69,7 +72,9 @@ fn main() -> anyhow::Result<()> {
             while refs.front().is_some_and(|r| r.cycle < s.cycle) {
                 refs.pop_front();
             }
-            let Some(r) = refs.front().copied().filter(|r| r.cycle == s.cycle) else { break };
+            let Some(r) = refs.front().copied().filter(|r| r.cycle == s.cycle) else {
+                break;
+            };
             waiting.pop_front();
             let mut msg = MuscleReferences {
                 cycle: s.cycle,
@@ -83,13 +88,19 @@ fn main() -> anyhow::Result<()> {
             };
             if s.valid {
                 let est = Estimate {
-                    alpha: Configuration { shoulder: quaternion(s.shoulder_wxyz), elbow_rad: s.elbow_rad },
+                    alpha: Configuration {
+                        shoulder: quaternion(s.shoulder_wxyz),
+                        elbow_rad: s.elbow_rad,
+                    },
                     q_dot: VecQ::from(s.q_dot),
                     valid: true,
                     frame_age_s: s.frame_age_s,
                 };
                 let reference = trajectory::Reference {
-                    alpha: Configuration { shoulder: quaternion(r.shoulder_wxyz), elbow_rad: r.elbow_rad },
+                    alpha: Configuration {
+                        shoulder: quaternion(r.shoulder_wxyz),
+                        elbow_rad: r.elbow_rad,
+                    },
                     q_dot: VecQ::from(r.q_dot),
                     q_ddot: VecQ::from(r.q_ddot),
                     phase: trajectory::Phase::Done,
@@ -104,7 +115,12 @@ fn main() -> anyhow::Result<()> {
                 msg.joint_weight_norm = report.joint_weight_norm;
                 msg.muscle_weight_norm = report.muscle_weight_norm;
                 for (o, c) in msg.muscles.iter_mut().zip(&core_out[..m]) {
-                    *o = MuscleReference { force_n: c.force_n, lr_m_s: c.lr_m_s, length_rate_m_s: c.length_rate_m_s, valid: c.valid };
+                    *o = MuscleReference {
+                        force_n: c.force_n,
+                        lr_m_s: c.lr_m_s,
+                        length_rate_m_s: c.length_rate_m_s,
+                        valid: c.valid,
+                    };
                 }
             }
             out.send_copy(msg)?;

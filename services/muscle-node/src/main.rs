@@ -7,7 +7,9 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use controllers::{ControllerKind, Gains, LowLevelKind, MuscleController, MuscleInput, MuscleReference};
+use controllers::{
+    ControllerKind, Gains, LowLevelKind, MuscleController, MuscleInput, MuscleReference,
+};
 use robot_description::Robot;
 use runtime::{Runtime, Wake};
 use shared_types::{MuscleCommand, MuscleReferences, MuscleSensors, spec};
@@ -34,10 +36,19 @@ fn main() -> anyhow::Result<()> {
     let robot = Robot::from_file(&args.robot)?;
     let gains = Gains::from_file(&args.gains)?;
     if args.muscle >= robot.muscle_count() {
-        bail!("--muscle {}: the robot `{}` has muscles 0 to {}", args.muscle, robot.name, robot.muscle_count() - 1);
+        bail!(
+            "--muscle {}: the robot `{}` has muscles 0 to {}",
+            args.muscle,
+            robot.name,
+            robot.muscle_count() - 1
+        );
     }
     let kind = ControllerKind::parse(&args.controller).map_err(anyhow::Error::msg)?;
-    let low_kind = if kind == ControllerKind::Cfc { LowLevelKind::Cfc } else { LowLevelKind::Dsc };
+    let low_kind = if kind == ControllerKind::Cfc {
+        LowLevelKind::Cfc
+    } else {
+        LowLevelKind::Dsc
+    };
     let mut controller = MuscleController::new(low_kind, &robot, args.muscle, &gains);
     let i = args.muscle;
     let dt = robot.driver.cycle_s;
@@ -45,7 +56,8 @@ fn main() -> anyhow::Result<()> {
     let rt = Runtime::new(&format!("muscle-node-{i}"), &args.prefix)?;
     let wake = Wake::new(&rt)?;
     let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
-    let references = rt.subscriber::<MuscleReferences>(spec("muscle_references").context("spec")?)?;
+    let references =
+        rt.subscriber::<MuscleReferences>(spec("muscle_references").context("spec")?)?;
     let out = rt.publisher::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
     let mut active = MuscleReference::default();
     let mut waiting: VecDeque<MuscleSensors> = VecDeque::with_capacity(8);
@@ -66,22 +78,39 @@ fn main() -> anyhow::Result<()> {
                 while refs.front().is_some_and(|r| r.cycle < needed) {
                     refs.pop_front();
                 }
-                let Some(r) = refs.front().copied().filter(|r| r.cycle == needed) else { break };
+                let Some(r) = refs.front().copied().filter(|r| r.cycle == needed) else {
+                    break;
+                };
                 refs.pop_front();
                 let m = &r.muscles[i];
                 if m.valid {
-                    active = MuscleReference { force_n: m.force_n, lr_m_s: m.lr_m_s, length_rate_m_s: m.length_rate_m_s, valid: true };
+                    active = MuscleReference {
+                        force_n: m.force_n,
+                        lr_m_s: m.lr_m_s,
+                        length_rate_m_s: m.length_rate_m_s,
+                        valid: true,
+                    };
                 }
             }
             waiting.pop_front();
             let own = &s.muscles[i];
             let input = if own.valid {
-                MuscleInput { force_n: own.force_n, spindle_velocity_rad_s: own.spindle_velocity_rad_s }
+                MuscleInput {
+                    force_n: own.force_n,
+                    spindle_velocity_rad_s: own.spindle_velocity_rad_s,
+                }
             } else {
-                MuscleInput { force_n: f64::NAN, spindle_velocity_rad_s: f64::NAN }
+                MuscleInput {
+                    force_n: f64::NAN,
+                    spindle_velocity_rad_s: f64::NAN,
+                }
             };
             let v = controller.step(&input, &active, dt);
-            out.send_copy(MuscleCommand { cycle: k, muscle: i as u8, voltage_v: v })?;
+            out.send_copy(MuscleCommand {
+                cycle: k,
+                muscle: i as u8,
+                voltage_v: v,
+            })?;
             wake.notify();
         }
     }

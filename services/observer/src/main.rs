@@ -56,15 +56,24 @@ fn main() -> anyhow::Result<()> {
             while refs.front().is_some_and(|r| r.cycle < s.cycle) {
                 refs.pop_front();
             }
-            let Some(r) = refs.front().copied().filter(|r| r.cycle == s.cycle) else { break };
+            let Some(r) = refs.front().copied().filter(|r| r.cycle == s.cycle) else {
+                break;
+            };
             waiting.pop_front();
             let mut frame = None;
             while frames.front().is_some_and(|f| f.cycle <= s.cycle) {
                 let f = frames.pop_front().expect("front");
                 let [w, x, y, z] = f.shoulder_wxyz;
-                frame = Some((UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z)), f.capture_time_s));
+                frame = Some((
+                    UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z)),
+                    f.capture_time_s,
+                ));
             }
-            let input = ObserverInput { mocap: frame, elbow_rad: s.has_elbow.then_some(s.elbow_rad), gamma0: VecQ::from(r.q_ddot) };
+            let input = ObserverInput {
+                mocap: frame,
+                elbow_rad: s.has_elbow.then_some(s.elbow_rad),
+                gamma0: VecQ::from(r.q_ddot),
+            };
             let est = *observer.step(&input, s.cycle as f64 * dt, dt);
             let q = est.alpha.shoulder.quaternion();
             out.send_copy(JointState {

@@ -281,8 +281,12 @@ impl Debug for Wake {
 
 impl Wake {
     pub fn new(runtime: &Runtime) -> Result<Self, RuntimeError> {
-        let spec = shared_types::spec("cycle_event").ok_or_else(|| RuntimeError::Name("cycle_event".into()))?;
-        Ok(Self { notifier: runtime.notifier(spec)?, listener: runtime.listener(spec)? })
+        let spec = shared_types::spec("cycle_event")
+            .ok_or_else(|| RuntimeError::Name("cycle_event".into()))?;
+        Ok(Self {
+            notifier: runtime.notifier(spec)?,
+            listener: runtime.listener(spec)?,
+        })
     }
 
     /// Wakes every waiting process.

@@ -133,3 +133,17 @@ fn bad_names_and_patterns_are_errors() {
     drop(r);
     remove_management_file(&prefix("pat"));
 }
+
+#[test]
+fn many_processes_can_wake_each_other() {
+    let p = prefix("wake");
+    {
+        let nodes: Vec<Runtime> = (0..20)
+            .map(|i| Runtime::new(&format!("n{i}"), &p).unwrap())
+            .collect();
+        let wakes: Vec<Wake> = nodes.iter().map(|n| Wake::new(n).unwrap()).collect();
+        wakes[0].notify();
+        wakes[5].wait(Duration::from_millis(100));
+    }
+    remove_management_file(&p);
+}

@@ -43,8 +43,16 @@ fn main() -> anyhow::Result<()> {
     let wake = Wake::new(&rt)?;
     let mut bus = EmulatedBus::join(&rt, BUS_ENDPOINT)?;
     let mocap = rt.publisher::<MocapFrame>(spec("mocap").context("mocap spec")?)?;
-    let mut boards = DriverBoards::new(m, robot.elbow.is_some(), DriverBoards::encoder_step_of(&robot));
-    let mut frames = [Frame { id: 0, len: 0, data: [0; 64] }; MAX_SENSOR_FRAMES];
+    let mut boards = DriverBoards::new(
+        m,
+        robot.elbow.is_some(),
+        DriverBoards::encoder_step_of(&robot),
+    );
+    let mut frames = [Frame {
+        id: 0,
+        len: 0,
+        data: [0; 64],
+    }; MAX_SENSOR_FRAMES];
     let mut trace: Vec<[f64; 5]> = Vec::new();
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
@@ -54,7 +62,11 @@ fn main() -> anyhow::Result<()> {
                     let s = *plant.sensors();
                     if let Some(f) = s.mocap {
                         let q = f.shoulder.quaternion();
-                        mocap.send_copy(MocapFrame { cycle: u64::from(cycle), capture_time_s: f.capture_time_s, shoulder_wxyz: [q.w, q.i, q.j, q.k] })?;
+                        mocap.send_copy(MocapFrame {
+                            cycle: u64::from(cycle),
+                            capture_time_s: f.capture_time_s,
+                            shoulder_wxyz: [q.w, q.i, q.j, q.k],
+                        })?;
                     }
                     let n = boards.sensor_frames(cycle, &s, &mut frames);
                     for f in &frames[..n] {
@@ -73,9 +85,14 @@ fn main() -> anyhow::Result<()> {
         }
     }
     if let Some(path) = &args.trace {
-        let mut out = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| path.display().to_string())?);
+        let mut out = std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| path.display().to_string())?,
+        );
         for row in &trace {
-            let bits: Vec<String> = row.iter().map(|v| format!("{:016x}", v.to_bits())).collect();
+            let bits: Vec<String> = row
+                .iter()
+                .map(|v| format!("{:016x}", v.to_bits()))
+                .collect();
             writeln!(out, "{}", bits.join(" "))?;
         }
     }

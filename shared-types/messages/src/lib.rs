@@ -255,12 +255,12 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_nodes: 24 + SPARE_NODES,
         buffer: 64,
     },
-    // wake-ups: "sensors of cycle k are out", "commands are in"
+    // wake-ups: every process notifies after it publishes and listens for the others
     ServiceSpec {
         name: "cycle_event",
         pattern: Pattern::Event,
-        max_publishers: 4,
-        max_subscribers: 24,
+        max_publishers: 24 + SPARE_NODES,
+        max_subscribers: 24 + SPARE_NODES,
         max_nodes: 24 + SPARE_NODES,
         buffer: 0,
     },

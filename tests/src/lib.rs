@@ -1,0 +1,122 @@
+//! Helpers for the cross-process tests: find the workspace's binaries, start a system of them
+//! under a unique prefix, stop it, and check that nothing is left in /dev/shm.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+/// The workspace root.
+#[must_use]
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A binary of the workspace, next to the running test's own directory (cargo builds every
+/// workspace binary for `cargo test --workspace`).
+#[must_use]
+pub fn binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable");
+    let dir = exe.parent().and_then(Path::parent).expect("target dir");
+    dir.join(name)
+}
+
+/// A running system: its processes, killed (SIGTERM, then SIGKILL) when dropped.
+#[derive(Debug, Default)]
+pub struct System {
+    pub prefix: String,
+    children: Vec<(String, Child)>,
+}
+
+impl System {
+    #[must_use]
+    pub fn new(tag: &str) -> Self {
+        Self {
+            prefix: format!("s{}{tag}", std::process::id()),
+            children: Vec::new(),
+        }
+    }
+
+    /// Starts `binary` with `args` plus `--prefix`.
+    pub fn spawn(&mut self, name: &str, binary_name: &str, args: &[&str]) {
+        let child = Command::new(binary(binary_name))
+            .current_dir(root())
+            .args(args)
+            .args(["--prefix", &self.prefix])
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {binary_name}: {e}"));
+        self.children.push((name.to_owned(), child));
+    }
+
+    /// Waits for process `name` to exit; `None` on timeout.
+    pub fn wait_for(&mut self, name: &str, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let start = Instant::now();
+        let child = &mut self.children.iter_mut().find(|(n, _)| n == name)?.1;
+        while start.elapsed() < timeout {
+            if let Ok(Some(status)) = child.try_wait() {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
+    /// SIGTERM to every process still running, then waits (SIGKILL after 5 s).
+    pub fn stop(&mut self) {
+        use nix::sys::signal::{Signal, kill};
+        use nix::unistd::Pid;
+        for (_, c) in &mut self.children {
+            if let Ok(None) = c.try_wait() {
+                let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
+            }
+        }
+        let start = Instant::now();
+        for (_, c) in &mut self.children {
+            while start.elapsed() < Duration::from_secs(5) {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.children.clear();
+    }
+
+    /// Files of this system in /dev/shm, iceoryx2's management file aside.
+    #[must_use]
+    pub fn leftovers(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for e in entries.flatten() {
+                let n = e.file_name().to_string_lossy().into_owned();
+                if n.starts_with(&format!("anthrob_{}_", self.prefix))
+                    && !n.ends_with(".global_mgmt")
+                {
+                    out.push(n);
+                }
+            }
+        }
+        out
+    }
+
+    /// Removes this system's management file (after everything stopped).
+    pub fn remove_management_file(&self) {
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for e in entries.flatten() {
+                if e.file_name()
+                    .to_string_lossy()
+                    .starts_with(&format!("anthrob_{}_", self.prefix))
+                {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+}
+
+impl Drop for System {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}

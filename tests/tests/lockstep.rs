@@ -1,0 +1,120 @@
+//! The whole system as separate processes over iceoryx2 shared memory and the emulated CAN
+//! bus, in lockstep: it computes the in-process experiment's joint trajectory bit for bit.
+
+use std::time::Duration;
+
+use controllers::{ControllerKind, Gains};
+use experiment::{Setup, run_cycles};
+use muscle_model::MuscleModel;
+use robot_description::Robot;
+use system_tests::{System, root};
+use trajectory::Trajectory;
+
+const CYCLES: u64 = 2000;
+
+fn in_process(robot_file: &str, model_file: &str) -> Vec<[f64; 5]> {
+    let description = Robot::from_file(root().join(robot_file)).unwrap();
+    let model = MuscleModel::load(root().join(model_file)).unwrap();
+    let setup = Setup {
+        plant: description.true_plant(),
+        description,
+        gains: Gains::from_file(root().join("deploy/gains/paper.toml")).unwrap(),
+        trajectory: Trajectory::from_file(root().join("deploy/trajectories/paper.toml")).unwrap(),
+    };
+    let runs = run_cycles(
+        &setup,
+        ControllerKind::AdJfmf,
+        1,
+        || Box::new(model.clone()),
+        |_, _| {},
+    )
+    .unwrap();
+    runs[0].trace.alpha.clone()
+}
+
+#[test]
+fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
+    let robot = "deploy/robots/anthrob-shoulder.toml";
+    let model = "deploy/models/anthrob-shoulder.json";
+    let mut sys = System::new("lock");
+    let trace = std::env::temp_dir().join(format!("{}-trace.txt", sys.prefix));
+    let trace_arg = trace.to_string_lossy().into_owned();
+    sys.spawn("sim", "sim", &["--robot", robot, "--trace", &trace_arg]);
+    sys.spawn("planner", "planner", &["--robot", robot]);
+    sys.spawn("observer", "observer", &["--robot", robot]);
+    sys.spawn(
+        "controller",
+        "controller",
+        &[
+            "--robot",
+            robot,
+            "--model",
+            model,
+            "--controller",
+            "ad-jfmf",
+        ],
+    );
+    for i in 0..8 {
+        let n = i.to_string();
+        sys.spawn(
+            &format!("muscle-node-{i}"),
+            "muscle-node",
+            &["--robot", robot, "--muscle", &n, "--controller", "ad-jfmf"],
+        );
+    }
+    let cycles = CYCLES.to_string();
+    sys.spawn(
+        "gateway",
+        "can-gateway",
+        &["--robot", robot, "--cycles", &cycles],
+    );
+    let status = sys
+        .wait_for("gateway", Duration::from_secs(240))
+        .expect("the gateway finishes its cycles (watchdog: 240 s)");
+    assert!(status.success());
+    sys.stop();
+    assert!(
+        sys.leftovers().is_empty(),
+        "stale shared memory: {:?}",
+        sys.leftovers()
+    );
+    sys.remove_management_file();
+
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let _ = std::fs::remove_file(&trace);
+    let processes: Vec<[f64; 5]> = text
+        .lines()
+        .map(|l| {
+            let v: Vec<f64> = l
+                .split(' ')
+                .map(|h| f64::from_bits(u64::from_str_radix(h, 16).unwrap()))
+                .collect();
+            [v[0], v[1], v[2], v[3], v[4]]
+        })
+        .collect();
+    assert_eq!(
+        processes.len() as u64,
+        CYCLES,
+        "the sim stepped once per cycle"
+    );
+    let reference = in_process(robot, model);
+    // the in-process trace keeps every 10th cycle
+    let mut compared = 0;
+    for (j, expected) in reference.iter().enumerate() {
+        let k = j * 10;
+        if k >= processes.len() {
+            break;
+        }
+        assert_eq!(
+            processes[k].map(f64::to_bits),
+            expected.map(f64::to_bits),
+            "cycle {k}: {:?} vs {expected:?}",
+            processes[k]
+        );
+        compared += 1;
+    }
+    assert_eq!(compared, (CYCLES / 10) as usize);
+    // and the arm did move: the trajectory's first move starts at 1 s
+    let moved = (processes.last().unwrap()[1]).abs();
+    assert!(moved > 0.05, "abduction quaternion component {moved}");
+}
