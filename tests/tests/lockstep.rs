@@ -69,7 +69,7 @@ fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
         &["--robot", robot, "--cycles", &cycles],
     );
     let status = sys
-        .wait_for("gateway", Duration::from_secs(240))
+        .wait_for("gateway", Duration::from_mins(4))
         .expect("the gateway finishes its cycles (watchdog: 240 s)");
     assert!(status.success());
     sys.stop();
