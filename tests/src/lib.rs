@@ -66,7 +66,10 @@ impl System {
         use nix::unistd::Pid;
         for (_, c) in &mut self.children {
             if let Ok(None) = c.try_wait() {
-                let _ = kill(Pid::from_raw(i32::try_from(c.id()).unwrap_or(i32::MAX)), Signal::SIGTERM);
+                let _ = kill(
+                    Pid::from_raw(i32::try_from(c.id()).unwrap_or(i32::MAX)),
+                    Signal::SIGTERM,
+                );
             }
         }
         let start = Instant::now();

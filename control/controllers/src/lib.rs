@@ -102,6 +102,25 @@ pub struct MuscleInput {
     pub spindle_velocity_rad_s: f64,
 }
 
+impl MuscleInput {
+    /// From the gateway's decoded sensors: a muscle whose frame did not arrive valid gives
+    /// non-finite inputs, which the controller answers with 0 V.
+    #[must_use]
+    pub fn from_sensors(force_n: f64, spindle_velocity_rad_s: f64, valid: bool) -> Self {
+        if valid {
+            Self {
+                force_n,
+                spindle_velocity_rad_s,
+            }
+        } else {
+            Self {
+                force_n: f64::NAN,
+                spindle_velocity_rad_s: f64::NAN,
+            }
+        }
+    }
+}
+
 /// What a high-level step did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HighLevelReport {

@@ -246,17 +246,7 @@ pub fn run(
         // 3. muscles on the active references
         for i in 0..m {
             let s = &wire.muscles[i];
-            let input = if s.valid {
-                MuscleInput {
-                    force_n: s.force_n,
-                    spindle_velocity_rad_s: s.spindle_velocity_rad_s,
-                }
-            } else {
-                MuscleInput {
-                    force_n: f64::NAN,
-                    spindle_velocity_rad_s: f64::NAN,
-                }
-            };
+            let input = MuscleInput::from_sensors(s.force_n, s.spindle_velocity_rad_s, s.valid);
             let v = low[i].step(&input, &active[i], dt);
             gateway.on_command(&MuscleCommand {
                 cycle: k,

@@ -1,7 +1,6 @@
 //! `controller`: the high level (200 Hz: every 5th cycle) on the observer's estimate and the
 //! planner's reference; its muscle references are active from the next cycle.
 
-use std::collections::VecDeque;
 use std::time::Duration;
 
 use anyhow::Context;
@@ -10,7 +9,7 @@ use controllers::{ControllerKind, Estimate, Gains, HighLevel, MuscleReference as
 use muscle_model::MuscleModel;
 use nalgebra::{Quaternion, UnitQuaternion};
 use robot_description::Robot;
-use runtime::{Runtime, Wake};
+use runtime::{CycleQueue, Runtime, Wake};
 use shared_types::{JointState, MAX_MUSCLES, MuscleReference, MuscleReferences, Reference, spec};
 use skeleton::{Configuration, VecQ};
 
@@ -53,29 +52,26 @@ fn main() -> anyhow::Result<()> {
         .iter()
         .position(|k| *k == kind)
         .unwrap_or(0) as u8;
-    let mut waiting: VecDeque<JointState> = VecDeque::with_capacity(8);
-    let mut refs: VecDeque<Reference> = VecDeque::with_capacity(16);
+    let mut waiting: CycleQueue<JointState> = CycleQueue::new();
+    let mut refs: CycleQueue<Reference> = CycleQueue::new();
     let mut core_out = [CoreReference::default(); MAX_MUSCLES];
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
         while let Some(s) = states.receive()? {
             if s.cycle % every == 0 {
-                waiting.push_back(*s);
+                waiting.push(*s);
             }
         }
         while let Some(r) = references.receive()? {
             if r.cycle % every == 0 {
-                refs.push_back(*r);
+                refs.push(*r);
             }
         }
-        while let Some(s) = waiting.front().copied() {
-            while refs.front().is_some_and(|r| r.cycle < s.cycle) {
-                refs.pop_front();
-            }
-            let Some(r) = refs.front().copied().filter(|r| r.cycle == s.cycle) else {
+        while let Some(s) = waiting.front() {
+            let Some(r) = refs.take(s.cycle) else {
                 break;
             };
-            waiting.pop_front();
+            waiting.pop();
             let mut msg = MuscleReferences {
                 cycle: s.cycle,
                 muscle_count: m as u8,

@@ -2,7 +2,6 @@
 //! sensors and the references the high level computed at the last multiple of 5 before the
 //! cycle (the logical-execution-time schedule) and publishes its voltage.
 
-use std::collections::VecDeque;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
@@ -11,7 +10,7 @@ use controllers::{
     ControllerKind, Gains, LowLevelKind, MuscleController, MuscleInput, MuscleReference,
 };
 use robot_description::Robot;
-use runtime::{Runtime, Wake};
+use runtime::{CycleQueue, Runtime, Wake};
 use shared_types::{MuscleCommand, MuscleReferences, MuscleSensors, spec};
 
 #[derive(Debug, Parser)]
@@ -60,28 +59,23 @@ fn main() -> anyhow::Result<()> {
         rt.subscriber::<MuscleReferences>(spec("muscle_references").context("spec")?)?;
     let out = rt.publisher::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
     let mut active = MuscleReference::default();
-    let mut waiting: VecDeque<MuscleSensors> = VecDeque::with_capacity(8);
-    let mut refs: VecDeque<MuscleReferences> = VecDeque::with_capacity(8);
+    let mut waiting: CycleQueue<MuscleSensors> = CycleQueue::new();
+    let mut refs: CycleQueue<MuscleReferences> = CycleQueue::new();
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
         while let Some(s) = sensors.receive()? {
-            waiting.push_back(*s);
+            waiting.push(*s);
         }
         while let Some(r) = references.receive()? {
-            refs.push_back(*r);
+            refs.push(*r);
         }
-        while let Some(s) = waiting.front().copied() {
+        while let Some(s) = waiting.front() {
             let k = s.cycle;
             // the references of cycle 5 floor((k - 1) / 5) become active at cycle k
             if k >= 1 && (k - 1) % every == 0 {
-                let needed = k - 1;
-                while refs.front().is_some_and(|r| r.cycle < needed) {
-                    refs.pop_front();
-                }
-                let Some(r) = refs.front().copied().filter(|r| r.cycle == needed) else {
+                let Some(r) = refs.take(k - 1) else {
                     break;
                 };
-                refs.pop_front();
                 let m = &r.muscles[i];
                 if m.valid {
                     active = MuscleReference {
@@ -92,19 +86,10 @@ fn main() -> anyhow::Result<()> {
                     };
                 }
             }
-            waiting.pop_front();
+            waiting.pop();
             let own = &s.muscles[i];
-            let input = if own.valid {
-                MuscleInput {
-                    force_n: own.force_n,
-                    spindle_velocity_rad_s: own.spindle_velocity_rad_s,
-                }
-            } else {
-                MuscleInput {
-                    force_n: f64::NAN,
-                    spindle_velocity_rad_s: f64::NAN,
-                }
-            };
+            let input =
+                MuscleInput::from_sensors(own.force_n, own.spindle_velocity_rad_s, own.valid);
             let v = controller.step(&input, &active, dt);
             out.send_copy(MuscleCommand {
                 cycle: k,

@@ -1,7 +1,6 @@
 //! `observer`: the high-gain observer on the cycle's sensors, the camera frames and the
 //! reference acceleration; publishes the estimate of every cycle.
 
-use std::collections::VecDeque;
 use std::time::Duration;
 
 use anyhow::Context;
@@ -9,7 +8,7 @@ use clap::Parser;
 use controllers::{Gains, Observer, ObserverInput};
 use nalgebra::{Quaternion, UnitQuaternion};
 use robot_description::Robot;
-use runtime::{Runtime, Wake};
+use runtime::{CycleQueue, Runtime, Wake};
 use shared_types::{JointState, MocapFrame, MuscleSensors, Reference, spec};
 use skeleton::VecQ;
 
@@ -36,39 +35,34 @@ fn main() -> anyhow::Result<()> {
     let mocap = rt.subscriber::<MocapFrame>(spec("mocap").context("spec")?)?;
     let out = rt.publisher::<JointState>(spec("joint_state").context("spec")?)?;
     let mut observer = Observer::new(&gains.observer, robot.elbow.is_some());
-    let mut waiting: VecDeque<MuscleSensors> = VecDeque::with_capacity(8);
-    let mut refs: VecDeque<Reference> = VecDeque::with_capacity(8);
-    let mut frames: VecDeque<MocapFrame> = VecDeque::with_capacity(8);
+    let mut waiting: CycleQueue<MuscleSensors> = CycleQueue::new();
+    let mut refs: CycleQueue<Reference> = CycleQueue::new();
+    let mut frames: CycleQueue<MocapFrame> = CycleQueue::new();
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
         while let Some(f) = mocap.receive()? {
-            frames.push_back(*f);
+            frames.push(*f);
         }
         while let Some(s) = sensors.receive()? {
-            waiting.push_back(*s);
+            waiting.push(*s);
         }
         while let Some(r) = references.receive()? {
-            refs.push_back(*r);
+            refs.push(*r);
         }
         // each cycle needs its sensors and its reference (the camera frame, if any, is
         // published before the sensors of its cycle)
-        while let Some(s) = waiting.front().copied() {
-            while refs.front().is_some_and(|r| r.cycle < s.cycle) {
-                refs.pop_front();
-            }
-            let Some(r) = refs.front().copied().filter(|r| r.cycle == s.cycle) else {
+        while let Some(s) = waiting.front() {
+            let Some(r) = refs.take(s.cycle) else {
                 break;
             };
-            waiting.pop_front();
-            let mut frame = None;
-            while frames.front().is_some_and(|f| f.cycle <= s.cycle) {
-                let f = frames.pop_front().expect("front");
+            waiting.pop();
+            let frame = frames.take_up_to(s.cycle).map(|f| {
                 let [w, x, y, z] = f.shoulder_wxyz;
-                frame = Some((
+                (
                     UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z)),
                     f.capture_time_s,
-                ));
-            }
+                )
+            });
             let input = ObserverInput {
                 mocap: frame,
                 elbow_rad: s.has_elbow.then_some(s.elbow_rad),

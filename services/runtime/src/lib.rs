@@ -26,6 +26,65 @@ use shared_types::{Pattern, ServiceSpec};
 
 pub use stats::LoopStats;
 
+/// Messages waiting for their cycle's turn, oldest first (a process that needs several inputs
+/// of the same cycle keeps each stream in one).
+#[derive(Debug, Clone)]
+pub struct CycleQueue<T: shared_types::Cycled> {
+    items: std::collections::VecDeque<T>,
+}
+
+impl<T: shared_types::Cycled> Default for CycleQueue<T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<T: shared_types::Cycled> CycleQueue<T> {
+    /// Room for a few cycles, allocated once.
+    #[must_use]
+    pub fn new() -> Self {
+        Self {
+            items: std::collections::VecDeque::with_capacity(16),
+        }
+    }
+
+    pub fn push(&mut self, item: T) {
+        self.items.push_back(item);
+    }
+
+    /// The oldest message, if any.
+    #[must_use]
+    pub fn front(&self) -> Option<T> {
+        self.items.front().copied()
+    }
+
+    pub fn pop(&mut self) -> Option<T> {
+        self.items.pop_front()
+    }
+
+    /// The message of `cycle`: older ones are dropped, a newer one stays; `None` while it has
+    /// not arrived.
+    pub fn take(&mut self, cycle: u64) -> Option<T> {
+        while self.items.front().is_some_and(|m| m.cycle() < cycle) {
+            self.items.pop_front();
+        }
+        if self.items.front().is_some_and(|m| m.cycle() == cycle) {
+            self.items.pop_front()
+        } else {
+            None
+        }
+    }
+
+    /// The newest message of `cycle` or before (older ones dropped); `None` if there is none.
+    pub fn take_up_to(&mut self, cycle: u64) -> Option<T> {
+        let mut last = None;
+        while self.items.front().is_some_and(|m| m.cycle() <= cycle) {
+            last = self.items.pop_front();
+        }
+        last
+    }
+}
+
 /// Why the runtime could not set something up (each names what it was doing).
 #[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {

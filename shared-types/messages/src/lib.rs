@@ -13,6 +13,30 @@ use iceoryx2::prelude::ZeroCopySend;
 /// Most muscles a message carries (the robot description's `MAX_MUSCLES`).
 pub const MAX_MUSCLES: usize = 16;
 
+/// A message that belongs to a cycle.
+pub trait Cycled: Copy {
+    fn cycle(&self) -> u64;
+}
+
+macro_rules! cycled {
+    ($($t:ty),*) => {
+        $(impl Cycled for $t {
+            fn cycle(&self) -> u64 {
+                self.cycle
+            }
+        })*
+    };
+}
+
+cycled!(
+    MuscleSensors,
+    MocapFrame,
+    JointState,
+    Reference,
+    MuscleReferences,
+    MuscleCommand
+);
+
 /// One muscle's sensors in a cycle, in SI units (decoded from the CAN frames).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
