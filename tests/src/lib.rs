@@ -11,10 +11,33 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// A binary of the workspace, next to the running test's own directory (cargo builds every
-/// workspace binary for `cargo test --workspace`).
+/// The process binaries the system tests start.
+pub const BINARIES: [&str; 6] = [
+    "sim",
+    "can-gateway",
+    "planner",
+    "observer",
+    "controller",
+    "muscle-node",
+];
+
+/// A binary of the workspace, in the target directory of the running test. `cargo test` does
+/// not build other packages' binaries, so the first call builds them (same profile, same
+/// target directory) with the cargo that runs the test.
 #[must_use]
 pub fn binary(name: &str) -> PathBuf {
+    static BUILT: std::sync::Once = std::sync::Once::new();
+    BUILT.call_once(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.current_dir(root())
+            .args(["build", "--profile", "test", "--bins"]);
+        for b in BINARIES {
+            cmd.args(["-p", b]);
+        }
+        let status = cmd.status().expect("cargo runs");
+        assert!(status.success(), "building the process binaries failed");
+    });
     let exe = std::env::current_exe().expect("test executable");
     let dir = exe.parent().and_then(Path::parent).expect("target dir");
     dir.join(name)

@@ -4,13 +4,13 @@
 
 use std::time::Duration;
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use can_bus::{CanTransport, EmulatedBus};
 use can_gateway::{GatewayConfig, GatewayCore};
 use clap::Parser;
 use robot_description::Robot;
 use runtime::{Runtime, Wake};
-use shared_types::{MuscleCommand, MuscleSensors, spec};
+use shared_types::{Heartbeat, MuscleCommand, MuscleSensors, spec};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -43,8 +43,26 @@ fn main() -> anyhow::Result<()> {
         encoder_step_rad: sim::DriverBoards::encoder_step_of(&robot),
         hold_cycles: 3,
     });
-    // let every process connect before the first cycle
-    std::thread::sleep(Duration::from_millis(300));
+    // lockstep: start when every process of the system has its ports up (its first heartbeat)
+    let beats = rt.subscriber::<Heartbeat>(spec("heartbeat").context("spec")?)?;
+    let mut expected: Vec<String> = ["sim", "planner", "observer", "controller"]
+        .iter()
+        .map(|s| (*s).to_owned())
+        .collect();
+    expected.extend((0..robot.muscle_count()).map(|i| format!("muscle-node-{i}")));
+    let started = std::time::Instant::now();
+    while !expected.is_empty() {
+        if !rt.keep_running() {
+            return Ok(());
+        }
+        if started.elapsed() > Duration::from_secs(60) {
+            bail!("no heartbeat within 60 s from: {}", expected.join(", "));
+        }
+        while let Some(b) = beats.receive()? {
+            expected.retain(|n| n != b.name());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
     for k in 0..args.cycles {
         bus.send(&core.begin_cycle(k))?;
         wake.notify();

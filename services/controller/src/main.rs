@@ -9,7 +9,7 @@ use controllers::{ControllerKind, Estimate, Gains, HighLevel, MuscleReference as
 use muscle_model::MuscleModel;
 use nalgebra::{Quaternion, UnitQuaternion};
 use robot_description::Robot;
-use runtime::{CycleQueue, Runtime, Wake};
+use runtime::{Beacon, CycleQueue, Runtime, Wake};
 use shared_types::{JointState, MAX_MUSCLES, MuscleReference, MuscleReferences, Reference, spec};
 use skeleton::{Configuration, VecQ};
 
@@ -45,6 +45,7 @@ fn main() -> anyhow::Result<()> {
     let high_dt = robot.driver.cycle_s * every as f64;
     let rt = Runtime::new("controller", &args.prefix)?;
     let wake = Wake::new(&rt)?;
+    let mut beacon = Beacon::new(&rt, "controller", Duration::from_millis(100))?;
     let states = rt.subscriber::<JointState>(spec("joint_state").context("spec")?)?;
     let references = rt.subscriber::<Reference>(spec("reference").context("spec")?)?;
     let out = rt.publisher::<MuscleReferences>(spec("muscle_references").context("spec")?)?;
@@ -57,6 +58,7 @@ fn main() -> anyhow::Result<()> {
     let mut core_out = [CoreReference::default(); MAX_MUSCLES];
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
+        beacon.tick();
         while let Some(s) = states.receive()? {
             if s.cycle % every == 0 {
                 waiting.push(*s);

@@ -10,7 +10,7 @@ use controllers::{
     ControllerKind, Gains, LowLevelKind, MuscleController, MuscleInput, MuscleReference,
 };
 use robot_description::Robot;
-use runtime::{CycleQueue, Runtime, Wake};
+use runtime::{Beacon, CycleQueue, Runtime, Wake};
 use shared_types::{MuscleCommand, MuscleReferences, MuscleSensors, spec};
 
 #[derive(Debug, Parser)]
@@ -54,6 +54,7 @@ fn main() -> anyhow::Result<()> {
     let every = u64::from(gains.schedule.high_level_every_cycles);
     let rt = Runtime::new(&format!("muscle-node-{i}"), &args.prefix)?;
     let wake = Wake::new(&rt)?;
+    let mut beacon = Beacon::new(&rt, &format!("muscle-node-{i}"), Duration::from_millis(100))?;
     let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let references =
         rt.subscriber::<MuscleReferences>(spec("muscle_references").context("spec")?)?;
@@ -63,6 +64,7 @@ fn main() -> anyhow::Result<()> {
     let mut refs: CycleQueue<MuscleReferences> = CycleQueue::new();
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
+        beacon.tick();
         while let Some(s) = sensors.receive()? {
             waiting.push(*s);
         }

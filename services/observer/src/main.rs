@@ -8,7 +8,7 @@ use clap::Parser;
 use controllers::{Gains, Observer, ObserverInput};
 use nalgebra::{Quaternion, UnitQuaternion};
 use robot_description::Robot;
-use runtime::{CycleQueue, Runtime, Wake};
+use runtime::{Beacon, CycleQueue, Runtime, Wake};
 use shared_types::{JointState, MocapFrame, MuscleSensors, Reference, spec};
 use skeleton::VecQ;
 
@@ -30,6 +30,7 @@ fn main() -> anyhow::Result<()> {
     let dt = robot.driver.cycle_s;
     let rt = Runtime::new("observer", &args.prefix)?;
     let wake = Wake::new(&rt)?;
+    let mut beacon = Beacon::new(&rt, "observer", Duration::from_millis(100))?;
     let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let references = rt.subscriber::<Reference>(spec("reference").context("spec")?)?;
     let mocap = rt.subscriber::<MocapFrame>(spec("mocap").context("spec")?)?;
@@ -40,6 +41,7 @@ fn main() -> anyhow::Result<()> {
     let mut frames: CycleQueue<MocapFrame> = CycleQueue::new();
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
+        beacon.tick();
         while let Some(f) = mocap.receive()? {
             frames.push(*f);
         }

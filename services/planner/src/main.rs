@@ -5,7 +5,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::Parser;
 use robot_description::Robot;
-use runtime::{Runtime, Wake};
+use runtime::{Beacon, Runtime, Wake};
 use shared_types::{MuscleSensors, Reference, spec};
 use trajectory::{Phase, Trajectory};
 
@@ -28,10 +28,12 @@ fn main() -> anyhow::Result<()> {
     let dt = robot.driver.cycle_s;
     let rt = Runtime::new("planner", &args.prefix)?;
     let wake = Wake::new(&rt)?;
+    let mut beacon = Beacon::new(&rt, "planner", Duration::from_millis(100))?;
     let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let out = rt.publisher::<Reference>(spec("reference").context("spec")?)?;
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
+        beacon.tick();
         while let Some(s) = sensors.receive()? {
             let k = s.cycle;
             let r = traj.sample(k as f64 * dt).restricted(has_elbow);

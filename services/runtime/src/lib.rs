@@ -360,3 +360,58 @@ impl Wake {
         let _ = self.listener.try_wait(|_| {});
     }
 }
+
+/// A process's heartbeat: published at most every `period`, from the process's main loop.
+pub struct Beacon {
+    publisher: Publisher<ipc::Service, shared_types::Heartbeat, ()>,
+    beat: shared_types::Heartbeat,
+    period_ns: u64,
+    last_ns: u64,
+}
+
+impl Debug for Beacon {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Beacon")
+            .field("name", &self.beat.name())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Beacon {
+    pub fn new(runtime: &Runtime, name: &str, period: Duration) -> Result<Self, RuntimeError> {
+        let spec = shared_types::spec("heartbeat")
+            .ok_or_else(|| RuntimeError::Name("heartbeat".into()))?;
+        let beat = shared_types::Heartbeat {
+            name: shared_types::Heartbeat::name_field(name),
+            pid: std::process::id(),
+            cycle: 0,
+            cycles_run: 0,
+            deadline_misses: 0,
+            latency_p50_ns: 0,
+            latency_p99_ns: 0,
+            latency_max_ns: 0,
+        };
+        Ok(Self {
+            publisher: runtime.publisher(spec)?,
+            beat,
+            period_ns: period.as_nanos() as u64,
+            last_ns: 0,
+        })
+    }
+
+    /// Updates the figures the next heartbeat carries.
+    pub fn set(&mut self, cycle: u64, cycles_run: u64) {
+        self.beat.cycle = cycle;
+        self.beat.cycles_run = cycles_run;
+    }
+
+    /// Publishes if a period has passed since the last heartbeat.
+    pub fn tick(&mut self) {
+        let now = monotonic_ns();
+        if now.saturating_sub(self.last_ns) >= self.period_ns {
+            self.last_ns = now;
+            // a lost heartbeat is seen as a late one by whoever watches
+            let _ = self.publisher.send_copy(self.beat);
+        }
+    }
+}

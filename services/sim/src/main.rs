@@ -12,7 +12,7 @@ use can_codec::{Frame, MAX_SENSOR_FRAMES};
 use clap::Parser;
 use plant::Plant;
 use robot_description::Robot;
-use runtime::{Runtime, Wake};
+use runtime::{Beacon, Runtime, Wake};
 use shared_types::{MocapFrame, spec};
 use sim::{DriverBoards, DriverEvent};
 
@@ -41,6 +41,7 @@ fn main() -> anyhow::Result<()> {
     let m = plant.muscle_count();
     let rt = Runtime::new("sim", &args.prefix)?;
     let wake = Wake::new(&rt)?;
+    let mut beacon = Beacon::new(&rt, "sim", Duration::from_millis(100))?;
     let mut bus = EmulatedBus::join(&rt, BUS_ENDPOINT)?;
     let mocap = rt.publisher::<MocapFrame>(spec("mocap").context("mocap spec")?)?;
     let mut boards = DriverBoards::new(
@@ -56,6 +57,7 @@ fn main() -> anyhow::Result<()> {
     let mut trace: Vec<[f64; 5]> = Vec::new();
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
+        beacon.tick();
         while let Some(frame) = bus.receive()? {
             match boards.on_frame(&frame) {
                 Some(DriverEvent::Sync(cycle)) => {
