@@ -55,7 +55,7 @@ fn main() -> anyhow::Result<()> {
         if !rt.keep_running() {
             return Ok(());
         }
-        if started.elapsed() > Duration::from_secs(60) {
+        if started.elapsed() > Duration::from_mins(1) {
             bail!("no heartbeat within 60 s from: {}", expected.join(", "));
         }
         while let Some(b) = beats.receive()? {
