@@ -83,6 +83,17 @@ impl System {
         None
     }
 
+    /// The processes that have exited so far.
+    pub fn exited(&mut self) -> Vec<String> {
+        let mut out = Vec::new();
+        for (n, c) in &mut self.children {
+            if !matches!(c.try_wait(), Ok(None)) {
+                out.push(n.clone());
+            }
+        }
+        out
+    }
+
     /// SIGTERM to every process still running, then waits (SIGKILL after 5 s).
     pub fn stop(&mut self) {
         use nix::sys::signal::{Signal, kill};

@@ -9,7 +9,7 @@ use can_bus::{CanTransport, EmulatedBus};
 use can_gateway::{GatewayConfig, GatewayCore};
 use clap::Parser;
 use robot_description::Robot;
-use runtime::{Runtime, Wake};
+use runtime::{Deadlines, LoopStats, Runtime, Wake};
 use shared_types::{Heartbeat, MuscleCommand, MuscleSensors, spec};
 
 #[derive(Debug, Parser)]
@@ -25,6 +25,38 @@ struct Args {
     /// Cycles to run (then exit).
     #[arg(long)]
     cycles: u64,
+    /// lockstep: each cycle waits for every input (reproducible whatever the load); realtime:
+    /// the wall clock at 1 kHz, sensors until 0.3 ms and commands until 0.8 ms into the
+    /// cycle, then the missing-command rule; misses are counted.
+    #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
+    mode: String,
+}
+
+/// Waits (polling the wake-ups) until `done` or, in real time, until `deadline_ns`.
+fn wait_until(
+    rt: &Runtime,
+    wake: &Wake,
+    realtime: bool,
+    deadline_ns: u64,
+    mut done: impl FnMut() -> anyhow::Result<bool>,
+) -> anyhow::Result<bool> {
+    loop {
+        if done()? {
+            return Ok(true);
+        }
+        if !rt.keep_running() {
+            return Ok(false);
+        }
+        if realtime {
+            let now = runtime::monotonic_ns();
+            if now >= deadline_ns {
+                return Ok(true);
+            }
+            wake.wait(Duration::from_nanos((deadline_ns - now).min(100_000)));
+        } else {
+            wake.wait(Duration::from_millis(1));
+        }
+    }
 }
 
 const BUS_ENDPOINT: u32 = 1;
@@ -63,31 +95,64 @@ fn main() -> anyhow::Result<()> {
         }
         std::thread::sleep(Duration::from_millis(5));
     }
+    let realtime = args.mode == "realtime";
+    let mut deadlines = Deadlines::new(Duration::from_millis(1));
+    let mut jitter = LoopStats::new();
+    let mut latency = LoopStats::new();
+    let mut late_sensors = 0u64;
     for k in 0..args.cycles {
+        let start = if realtime {
+            jitter.record(deadlines.wait());
+            runtime::monotonic_ns()
+        } else {
+            runtime::monotonic_ns()
+        };
         bus.send(&core.begin_cycle(k))?;
         wake.notify();
-        while !core.sensors_complete() {
-            if !rt.keep_running() {
-                return Ok(());
-            }
-            wake.wait(Duration::from_millis(1));
+        let ok = wait_until(&rt, &wake, realtime, start + 300_000, || {
             while let Some(f) = bus.receive()? {
                 core.on_bus_frame(&f);
             }
+            Ok(core.sensors_complete())
+        })?;
+        if !ok {
+            return Ok(());
+        }
+        if !core.sensors_complete() {
+            late_sensors += 1;
         }
         sensors.send_copy(*core.sensors())?;
+        let published = runtime::monotonic_ns();
         wake.notify();
-        while !core.commands_complete() {
-            if !rt.keep_running() {
-                return Ok(());
-            }
-            wake.wait(Duration::from_millis(1));
+        let ok = wait_until(&rt, &wake, realtime, start + 800_000, || {
             while let Some(c) = commands.receive()? {
                 core.on_command(&c);
             }
+            Ok(core.commands_complete())
+        })?;
+        if !ok {
+            return Ok(());
+        }
+        if core.commands_complete() {
+            latency.record(runtime::monotonic_ns() - published);
         }
         bus.send(&core.command_frame())?;
         wake.notify();
+    }
+    if realtime {
+        let us = |ns: u64| ns as f64 / 1e3;
+        println!(
+            "gateway (realtime): cycle latency sensors -> last command p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us, max {:.0} us; tick jitter p50 {:.0} us, p99 {:.0} us, max {:.0} us; {} deadlines skipped, {} cycles with late sensors",
+            us(latency.quantile_ns(0.5)),
+            us(latency.quantile_ns(0.99)),
+            us(latency.quantile_ns(0.999)),
+            us(latency.max_ns()),
+            us(jitter.quantile_ns(0.5)),
+            us(jitter.quantile_ns(0.99)),
+            us(jitter.max_ns()),
+            deadlines.misses(),
+            late_sensors
+        );
     }
     // the last command frame must reach the sim before the system is stopped
     std::thread::sleep(Duration::from_millis(50));

@@ -28,6 +28,10 @@ struct Args {
     /// The controller the system runs (CFC uses its force controller, the others DSC's).
     #[arg(long, default_value = "ad-jfmf")]
     controller: String,
+    /// lockstep: wait for the references each cycle needs; realtime: use the newest that has
+    /// arrived (a late high level is then counted, never waited for).
+    #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
+    mode: String,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -60,6 +64,8 @@ fn main() -> anyhow::Result<()> {
         rt.subscriber::<MuscleReferences>(spec("muscle_references").context("spec")?)?;
     let out = rt.publisher::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
     let mut active = MuscleReference::default();
+    let realtime = args.mode == "realtime";
+    let mut late_references = 0u64;
     let mut waiting: CycleQueue<MuscleSensors> = CycleQueue::new();
     let mut refs: CycleQueue<MuscleReferences> = CycleQueue::new();
     while rt.keep_running() {
@@ -75,7 +81,31 @@ fn main() -> anyhow::Result<()> {
             let k = s.cycle;
             // the references of cycle 5 floor((k - 1) / 5) become active at cycle k
             if k >= 1 && (k - 1) % every == 0 {
-                let Some(r) = refs.take(k - 1) else {
+                let r = if realtime {
+                    refs.take_up_to(k - 1)
+                } else {
+                    refs.take(k - 1)
+                };
+                let Some(r) = r else {
+                    if realtime {
+                        late_references += 1;
+                        waiting.pop();
+                        let own = &s.muscles[i];
+                        let input = MuscleInput::from_sensors(
+                            own.force_n,
+                            own.spindle_velocity_rad_s,
+                            own.valid,
+                        );
+                        let v = controller.step(&input, &active, dt);
+                        out.send_copy(MuscleCommand {
+                            cycle: k,
+                            muscle: i as u8,
+                            voltage_v: v,
+                        })?;
+                        wake.notify();
+                        beacon.set(k, late_references);
+                        continue;
+                    }
                     break;
                 };
                 let m = &r.muscles[i];

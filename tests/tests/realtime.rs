@@ -1,0 +1,94 @@
+//! The system in real time: the gateway on the wall clock at 1 kHz, misses counted, not waited
+//! for. Checks what must hold whatever the machine's load (every process alive to the end, the
+//! arm tracks its trajectory); the timing figures are printed, not asserted (BENCHMARKS.md).
+
+use std::time::Duration;
+
+use nalgebra::{Quaternion, UnitQuaternion};
+use skeleton::{Configuration, joint_error};
+use system_tests::{System, root};
+use trajectory::Trajectory;
+
+const CYCLES: u64 = 10_000;
+
+#[test]
+fn ten_seconds_in_real_time_with_every_process_alive_and_the_arm_tracking() {
+    let robot = "deploy/robots/anthrob-shoulder.toml";
+    let model = "deploy/models/anthrob-shoulder.json";
+    let mut sys = System::new("rt");
+    let trace = std::env::temp_dir().join(format!("{}-trace.txt", sys.prefix));
+    let trace_arg = trace.to_string_lossy().into_owned();
+    sys.spawn("sim", "sim", &["--robot", robot, "--trace", &trace_arg]);
+    sys.spawn("planner", "planner", &["--robot", robot]);
+    sys.spawn("observer", "observer", &["--robot", robot]);
+    sys.spawn(
+        "controller",
+        "controller",
+        &[
+            "--robot",
+            robot,
+            "--model",
+            model,
+            "--controller",
+            "ad-jfmf",
+        ],
+    );
+    for i in 0..8 {
+        let n = i.to_string();
+        sys.spawn(
+            &format!("muscle-node-{i}"),
+            "muscle-node",
+            &["--robot", robot, "--muscle", &n, "--mode", "realtime"],
+        );
+    }
+    let cycles = CYCLES.to_string();
+    sys.spawn(
+        "gateway",
+        "can-gateway",
+        &["--robot", robot, "--cycles", &cycles, "--mode", "realtime"],
+    );
+    let status = sys
+        .wait_for("gateway", Duration::from_secs(120))
+        .expect("the gateway finishes (watchdog: 120 s)");
+    assert!(status.success());
+    assert_eq!(
+        sys.exited(),
+        vec!["gateway".to_owned()],
+        "every other process is still alive at the end"
+    );
+    sys.stop();
+    assert!(
+        sys.leftovers().is_empty(),
+        "stale shared memory: {:?}",
+        sys.leftovers()
+    );
+    sys.remove_management_file();
+
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let _ = std::fs::remove_file(&trace);
+    let traj = Trajectory::from_file(root().join("deploy/trajectories/paper.toml")).unwrap();
+    let mut worst: f64 = 0.0;
+    let mut mean = 0.0;
+    let mut n = 0.0;
+    for (k, line) in text.lines().enumerate() {
+        let v: Vec<f64> = line
+            .split(' ')
+            .map(|h| f64::from_bits(u64::from_str_radix(h, 16).unwrap()))
+            .collect();
+        let alpha = Configuration {
+            shoulder: UnitQuaternion::new_unchecked(Quaternion::new(v[0], v[1], v[2], v[3])),
+            elbow_rad: 0.0,
+        };
+        let r = traj.sample(k as f64 * 1e-3).restricted(false);
+        let e = joint_error(&alpha, &r.alpha).norm();
+        worst = worst.max(e);
+        mean += e;
+        n += 1.0;
+    }
+    mean /= n;
+    println!("real time, {n} cycles: tracking error mean {mean:.4} rad, max {worst:.4} rad");
+    assert!(n as u64 >= CYCLES - 5, "the sim stepped {n} times");
+    // the in-process experiment reaches 0.009 mean / 0.053 max over the whole trajectory;
+    // late high-level references in real time cost some of that
+    assert!(mean < 0.03 && worst < 0.15, "mean {mean}, max {worst}");
+}
