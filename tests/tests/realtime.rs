@@ -48,7 +48,7 @@ fn ten_seconds_in_real_time_with_every_process_alive_and_the_arm_tracking() {
         &["--robot", robot, "--cycles", &cycles, "--mode", "realtime"],
     );
     let status = sys
-        .wait_for("gateway", Duration::from_secs(120))
+        .wait_for("gateway", Duration::from_mins(2))
         .expect("the gateway finishes (watchdog: 120 s)");
     assert!(status.success());
     assert_eq!(
