@@ -130,6 +130,9 @@ impl Runtime {
         if !valid_prefix(prefix) {
             return Err(RuntimeError::Prefix(prefix.to_owned()));
         }
+        // iceoryx2's own warnings (no config file: defaults are used, which is intended) would
+        // go to stderr of every process; errors still do. IOX2_LOG_LEVEL overrides.
+        set_log_level_from_env_or(LogLevel::Error);
         let mut config = Config::default();
         let file_prefix = format!("anthrob_{prefix}_");
         config.global.prefix = FileName::new(file_prefix.as_bytes())
