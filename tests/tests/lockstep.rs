@@ -68,9 +68,12 @@ fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
         "can-gateway",
         &["--robot", robot, "--cycles", &cycles],
     );
-    let status = sys
-        .wait_for("gateway", Duration::from_mins(4))
-        .expect("the gateway finishes its cycles (watchdog: 240 s)");
+    let Some(status) = sys.wait_for("gateway", Duration::from_secs(240)) else {
+        let exited = sys.exited();
+        panic!(
+            "the gateway did not finish its cycles within 240 s; processes that had exited: {exited:?}"
+        );
+    };
     assert!(status.success());
     sys.stop();
     assert!(

@@ -47,9 +47,10 @@ fn ten_seconds_in_real_time_with_every_process_alive_and_the_arm_tracking() {
         "can-gateway",
         &["--robot", robot, "--cycles", &cycles, "--mode", "realtime"],
     );
-    let status = sys
-        .wait_for("gateway", Duration::from_mins(2))
-        .expect("the gateway finishes (watchdog: 120 s)");
+    let Some(status) = sys.wait_for("gateway", Duration::from_mins(2)) else {
+        let exited = sys.exited();
+        panic!("the gateway did not finish within 120 s; processes that had exited: {exited:?}");
+    };
     assert!(status.success());
     assert_eq!(
         sys.exited(),

@@ -204,6 +204,10 @@ pub struct ServiceSpec {
     pub buffer: usize,
 }
 
+/// Subscriber buffers hold 64 samples: in lockstep the gateway may run up to a high-level
+/// period (5 cycles) ahead of the observer and the controller, and a sample that overflows a
+/// buffer is lost, which would stall the cycle that needs it.
+///
 /// Room for the processes that use a service plus dashboards, recorders and tests.
 const SPARE_NODES: usize = 8;
 
@@ -216,7 +220,7 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_publishers: 1,
         max_subscribers: 24,
         max_nodes: 17 + SPARE_NODES,
-        buffer: 4,
+        buffer: 64,
     },
     // the sim's camera system -> observer
     ServiceSpec {
@@ -225,7 +229,7 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_publishers: 1,
         max_subscribers: 8,
         max_nodes: 4 + SPARE_NODES,
-        buffer: 4,
+        buffer: 64,
     },
     ServiceSpec {
         name: "joint_state",
@@ -233,7 +237,7 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_publishers: 1,
         max_subscribers: 8,
         max_nodes: 4 + SPARE_NODES,
-        buffer: 4,
+        buffer: 64,
     },
     ServiceSpec {
         name: "reference",
@@ -241,7 +245,7 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_publishers: 1,
         max_subscribers: 8,
         max_nodes: 4 + SPARE_NODES,
-        buffer: 8,
+        buffer: 64,
     },
     // controller -> 11 muscle nodes
     ServiceSpec {
@@ -250,7 +254,7 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_publishers: 1,
         max_subscribers: 24,
         max_nodes: 14 + SPARE_NODES,
-        buffer: 4,
+        buffer: 64,
     },
     // 11 muscle nodes -> gateway
     ServiceSpec {
