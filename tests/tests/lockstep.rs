@@ -68,7 +68,7 @@ fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
         "can-gateway",
         &["--robot", robot, "--cycles", &cycles],
     );
-    let Some(status) = sys.wait_for("gateway", Duration::from_secs(240)) else {
+    let Some(status) = sys.wait_for("gateway", Duration::from_mins(4)) else {
         let exited = sys.exited();
         panic!(
             "the gateway did not finish its cycles within 240 s; processes that had exited: {exited:?}"
