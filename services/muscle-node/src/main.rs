@@ -86,36 +86,22 @@ fn main() -> anyhow::Result<()> {
                 } else {
                     refs.take(k - 1)
                 };
-                let Some(r) = r else {
-                    if realtime {
-                        late_references += 1;
-                        waiting.pop();
-                        let own = &s.muscles[i];
-                        let input = MuscleInput::from_sensors(
-                            own.force_n,
-                            own.spindle_velocity_rad_s,
-                            own.valid,
-                        );
-                        let v = controller.step(&input, &active, dt);
-                        out.send_copy(MuscleCommand {
-                            cycle: k,
-                            muscle: i as u8,
-                            voltage_v: v,
-                        })?;
-                        wake.notify();
-                        beacon.set(k, late_references);
-                        continue;
+                match r {
+                    Some(r) => {
+                        let m = &r.muscles[i];
+                        if m.valid {
+                            active = MuscleReference {
+                                force_n: m.force_n,
+                                lr_m_s: m.lr_m_s,
+                                length_rate_m_s: m.length_rate_m_s,
+                                valid: true,
+                            };
+                        }
                     }
-                    break;
-                };
-                let m = &r.muscles[i];
-                if m.valid {
-                    active = MuscleReference {
-                        force_n: m.force_n,
-                        lr_m_s: m.lr_m_s,
-                        length_rate_m_s: m.length_rate_m_s,
-                        valid: true,
-                    };
+                    // real time: go on with what is active, and count it
+                    None if realtime => late_references += 1,
+                    // lockstep: wait for the references
+                    None => break,
                 }
             }
             waiting.pop();
@@ -129,7 +115,13 @@ fn main() -> anyhow::Result<()> {
                 voltage_v: v,
             })?;
             wake.notify();
+            beacon.set(k, k + 1);
         }
+    }
+    if realtime && late_references > 0 {
+        println!(
+            "muscle-node-{i}: {late_references} cycles ran on older references (the high level was late)"
+        );
     }
     Ok(())
 }
