@@ -70,6 +70,55 @@ impl System {
         self.children.push((name.to_owned(), child));
     }
 
+    /// Starts the shoulder robot's 13 processes (sim writing its true trajectory to the returned
+    /// file, planner, observer, controller with adaptive DSC, 8 muscle nodes, gateway) in
+    /// `mode` for `cycles` cycles.
+    pub fn start_shoulder(&mut self, mode: &str, cycles: u64) -> PathBuf {
+        let robot = "deploy/robots/anthrob-shoulder.toml";
+        let model = "deploy/models/anthrob-shoulder.json";
+        let trace = std::env::temp_dir().join(format!("{}-trace.txt", self.prefix));
+        let trace_arg = trace.to_string_lossy().into_owned();
+        self.spawn("sim", "sim", &["--robot", robot, "--trace", &trace_arg]);
+        self.spawn("planner", "planner", &["--robot", robot]);
+        self.spawn("observer", "observer", &["--robot", robot]);
+        self.spawn(
+            "controller",
+            "controller",
+            &[
+                "--robot",
+                robot,
+                "--model",
+                model,
+                "--controller",
+                "ad-jfmf",
+            ],
+        );
+        for i in 0..8 {
+            let n = i.to_string();
+            self.spawn(
+                &format!("muscle-node-{i}"),
+                "muscle-node",
+                &[
+                    "--robot",
+                    robot,
+                    "--muscle",
+                    &n,
+                    "--controller",
+                    "ad-jfmf",
+                    "--mode",
+                    mode,
+                ],
+            );
+        }
+        let cycles = cycles.to_string();
+        self.spawn(
+            "gateway",
+            "can-gateway",
+            &["--robot", robot, "--cycles", &cycles, "--mode", mode],
+        );
+        trace
+    }
+
     /// Waits for process `name` to exit; `None` on timeout.
     pub fn wait_for(&mut self, name: &str, timeout: Duration) -> Option<std::process::ExitStatus> {
         let start = Instant::now();
@@ -156,4 +205,21 @@ impl Drop for System {
     fn drop(&mut self) {
         self.stop();
     }
+}
+
+/// The sim's trace (one line per cycle: shoulder w, x, y, z and elbow as f64 bit patterns), and
+/// removes the file.
+#[must_use]
+pub fn read_trace(path: &Path) -> Vec<[f64; 5]> {
+    let text = std::fs::read_to_string(path).expect("the sim's trace");
+    let _ = std::fs::remove_file(path);
+    text.lines()
+        .map(|l| {
+            let v: Vec<f64> = l
+                .split(' ')
+                .map(|h| f64::from_bits(u64::from_str_radix(h, 16).expect("hex bits")))
+                .collect();
+            [v[0], v[1], v[2], v[3], v[4]]
+        })
+        .collect()
 }

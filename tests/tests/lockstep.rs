@@ -7,7 +7,7 @@ use controllers::{ControllerKind, Gains};
 use experiment::{Setup, run_cycles};
 use muscle_model::MuscleModel;
 use robot_description::Robot;
-use system_tests::{System, root};
+use system_tests::{System, read_trace, root};
 use trajectory::Trajectory;
 
 const CYCLES: u64 = 2000;
@@ -34,40 +34,8 @@ fn in_process(robot_file: &str, model_file: &str) -> Vec<[f64; 5]> {
 
 #[test]
 fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
-    let robot = "deploy/robots/anthrob-shoulder.toml";
-    let model = "deploy/models/anthrob-shoulder.json";
     let mut sys = System::new("lock");
-    let trace = std::env::temp_dir().join(format!("{}-trace.txt", sys.prefix));
-    let trace_arg = trace.to_string_lossy().into_owned();
-    sys.spawn("sim", "sim", &["--robot", robot, "--trace", &trace_arg]);
-    sys.spawn("planner", "planner", &["--robot", robot]);
-    sys.spawn("observer", "observer", &["--robot", robot]);
-    sys.spawn(
-        "controller",
-        "controller",
-        &[
-            "--robot",
-            robot,
-            "--model",
-            model,
-            "--controller",
-            "ad-jfmf",
-        ],
-    );
-    for i in 0..8 {
-        let n = i.to_string();
-        sys.spawn(
-            &format!("muscle-node-{i}"),
-            "muscle-node",
-            &["--robot", robot, "--muscle", &n, "--controller", "ad-jfmf"],
-        );
-    }
-    let cycles = CYCLES.to_string();
-    sys.spawn(
-        "gateway",
-        "can-gateway",
-        &["--robot", robot, "--cycles", &cycles],
-    );
+    let trace = sys.start_shoulder("lockstep", CYCLES);
     let Some(status) = sys.wait_for("gateway", Duration::from_mins(4)) else {
         let exited = sys.exited();
         panic!(
@@ -83,24 +51,16 @@ fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
     );
     sys.remove_management_file();
 
-    let text = std::fs::read_to_string(&trace).unwrap();
-    let _ = std::fs::remove_file(&trace);
-    let processes: Vec<[f64; 5]> = text
-        .lines()
-        .map(|l| {
-            let v: Vec<f64> = l
-                .split(' ')
-                .map(|h| f64::from_bits(u64::from_str_radix(h, 16).unwrap()))
-                .collect();
-            [v[0], v[1], v[2], v[3], v[4]]
-        })
-        .collect();
+    let processes = read_trace(&trace);
     assert_eq!(
         processes.len() as u64,
         CYCLES,
         "the sim stepped once per cycle"
     );
-    let reference = in_process(robot, model);
+    let reference = in_process(
+        "deploy/robots/anthrob-shoulder.toml",
+        "deploy/models/anthrob-shoulder.json",
+    );
     // the in-process trace keeps every 10th cycle
     let mut compared = 0;
     for (j, expected) in reference.iter().enumerate() {

@@ -6,47 +6,15 @@ use std::time::Duration;
 
 use nalgebra::{Quaternion, UnitQuaternion};
 use skeleton::{Configuration, joint_error};
-use system_tests::{System, root};
+use system_tests::{System, read_trace, root};
 use trajectory::Trajectory;
 
 const CYCLES: u64 = 10_000;
 
 #[test]
 fn ten_seconds_in_real_time_with_every_process_alive_and_the_arm_tracking() {
-    let robot = "deploy/robots/anthrob-shoulder.toml";
-    let model = "deploy/models/anthrob-shoulder.json";
     let mut sys = System::new("rt");
-    let trace = std::env::temp_dir().join(format!("{}-trace.txt", sys.prefix));
-    let trace_arg = trace.to_string_lossy().into_owned();
-    sys.spawn("sim", "sim", &["--robot", robot, "--trace", &trace_arg]);
-    sys.spawn("planner", "planner", &["--robot", robot]);
-    sys.spawn("observer", "observer", &["--robot", robot]);
-    sys.spawn(
-        "controller",
-        "controller",
-        &[
-            "--robot",
-            robot,
-            "--model",
-            model,
-            "--controller",
-            "ad-jfmf",
-        ],
-    );
-    for i in 0..8 {
-        let n = i.to_string();
-        sys.spawn(
-            &format!("muscle-node-{i}"),
-            "muscle-node",
-            &["--robot", robot, "--muscle", &n, "--mode", "realtime"],
-        );
-    }
-    let cycles = CYCLES.to_string();
-    sys.spawn(
-        "gateway",
-        "can-gateway",
-        &["--robot", robot, "--cycles", &cycles, "--mode", "realtime"],
-    );
+    let trace = sys.start_shoulder("realtime", CYCLES);
     let Some(status) = sys.wait_for("gateway", Duration::from_mins(2)) else {
         let exited = sys.exited();
         panic!("the gateway did not finish within 120 s; processes that had exited: {exited:?}");
@@ -65,17 +33,12 @@ fn ten_seconds_in_real_time_with_every_process_alive_and_the_arm_tracking() {
     );
     sys.remove_management_file();
 
-    let text = std::fs::read_to_string(&trace).unwrap();
-    let _ = std::fs::remove_file(&trace);
+    let rows = read_trace(&trace);
     let traj = Trajectory::from_file(root().join("deploy/trajectories/paper.toml")).unwrap();
     let mut worst: f64 = 0.0;
     let mut mean = 0.0;
     let mut n = 0.0;
-    for (k, line) in text.lines().enumerate() {
-        let v: Vec<f64> = line
-            .split(' ')
-            .map(|h| f64::from_bits(u64::from_str_radix(h, 16).unwrap()))
-            .collect();
+    for (k, v) in rows.iter().enumerate() {
         let alpha = Configuration {
             shoulder: UnitQuaternion::new_unchecked(Quaternion::new(v[0], v[1], v[2], v[3])),
             elbow_rad: 0.0,
