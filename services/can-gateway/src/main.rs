@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use anyhow::{Context, bail};
-use can_bus::{CanTransport, EmulatedBus};
+use can_bus::{AnyBus, BusChoice, CanTransport};
 use can_gateway::{GatewayConfig, GatewayCore};
 use clap::Parser;
 use robot_description::Robot;
@@ -20,6 +20,10 @@ use shared_types::{Heartbeat, MuscleCommand, MuscleSensors, spec};
 struct Args {
     #[arg(long, default_value = "anthrob")]
     prefix: String,
+    /// The CAN bus: `emulated` (over iceoryx2, no kernel CAN needed) or `socketcan:IFACE`
+    /// (a kernel CAN FD interface: a real adapter such as can0, or vcan0).
+    #[arg(long, default_value = "emulated")]
+    bus: BusChoice,
     #[arg(long, default_value = "deploy/robots/anthrob.toml")]
     robot: std::path::PathBuf,
     /// Cycles to run (then exit).
@@ -66,7 +70,7 @@ fn main() -> anyhow::Result<()> {
     let robot = Robot::from_file(&args.robot)?;
     let rt = Runtime::new("can-gateway", &args.prefix)?;
     let wake = Wake::new(&rt)?;
-    let mut bus = EmulatedBus::join(&rt, BUS_ENDPOINT)?;
+    let mut bus = AnyBus::open(&args.bus, &rt, BUS_ENDPOINT)?;
     let sensors = rt.publisher::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let commands = rt.subscriber::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
     let mut core = GatewayCore::new(GatewayConfig {

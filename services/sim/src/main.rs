@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
-use can_bus::{CanTransport, EmulatedBus};
+use can_bus::{AnyBus, BusChoice, CanTransport};
 use can_codec::{Frame, MAX_SENSOR_FRAMES};
 use clap::Parser;
 use plant::Plant;
@@ -22,6 +22,10 @@ struct Args {
     /// System prefix (every process of one system uses the same).
     #[arg(long, default_value = "anthrob")]
     prefix: String,
+    /// The CAN bus: `emulated` (over iceoryx2, no kernel CAN needed) or `socketcan:IFACE`
+    /// (a kernel CAN FD interface: a real adapter such as can0, or vcan0).
+    #[arg(long, default_value = "emulated")]
+    bus: BusChoice,
     /// Robot description; the simulation applies its [true_plant] section.
     #[arg(long, default_value = "deploy/robots/anthrob.toml")]
     robot: PathBuf,
@@ -42,7 +46,7 @@ fn main() -> anyhow::Result<()> {
     let rt = Runtime::new("sim", &args.prefix)?;
     let wake = Wake::new(&rt)?;
     let mut beacon = Beacon::new(&rt, "sim", Duration::from_millis(100))?;
-    let mut bus = EmulatedBus::join(&rt, BUS_ENDPOINT)?;
+    let mut bus = AnyBus::open(&args.bus, &rt, BUS_ENDPOINT)?;
     let mocap = rt.publisher::<MocapFrame>(spec("mocap").context("mocap spec")?)?;
     let mut boards = DriverBoards::new(
         m,

@@ -189,5 +189,73 @@ impl CanTransport for SocketCanBus {
     }
 }
 
+/// Which bus a process uses, as given on its command line: `emulated` (the default, iceoryx2)
+/// or `socketcan:IFACE` (a kernel CAN FD interface such as `can0` or `vcan0`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BusChoice {
+    Emulated,
+    SocketCan(String),
+}
+
+impl std::str::FromStr for BusChoice {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "emulated" {
+            return Ok(Self::Emulated);
+        }
+        match s.strip_prefix("socketcan:") {
+            Some(iface)
+                if !iface.is_empty()
+                    && iface.len() < 16
+                    && iface
+                        .chars()
+                        .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.') =>
+            {
+                Ok(Self::SocketCan(iface.to_owned()))
+            }
+            Some(iface) => Err(format!(
+                "`{iface}` is not a network interface name (1 to 15 letters, digits, `-`, `_`, `.`)"
+            )),
+            None => Err(format!(
+                "unknown bus `{s}`: use `emulated` or `socketcan:IFACE` (e.g. socketcan:can0)"
+            )),
+        }
+    }
+}
+
+/// The bus a process chose at start-up.
+#[derive(Debug)]
+pub enum AnyBus {
+    Emulated(EmulatedBus),
+    SocketCan(SocketCanBus),
+}
+
+impl AnyBus {
+    /// Opens the chosen bus; `endpoint` numbers this process on the emulated bus.
+    pub fn open(choice: &BusChoice, runtime: &Runtime, endpoint: u32) -> Result<Self, BusError> {
+        Ok(match choice {
+            BusChoice::Emulated => Self::Emulated(EmulatedBus::join(runtime, endpoint)?),
+            BusChoice::SocketCan(iface) => Self::SocketCan(SocketCanBus::open(iface)?),
+        })
+    }
+}
+
+impl CanTransport for AnyBus {
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        match self {
+            Self::Emulated(b) => b.send(frame),
+            Self::SocketCan(b) => b.send(frame),
+        }
+    }
+
+    fn receive(&mut self) -> Result<Option<Frame>, BusError> {
+        match self {
+            Self::Emulated(b) => b.receive(),
+            Self::SocketCan(b) => b.receive(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests;

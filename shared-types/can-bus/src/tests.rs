@@ -98,3 +98,22 @@ fn missing_interface_is_a_clear_error() {
     let e = SocketCanBus::open("nocan7").unwrap_err();
     assert!(e.to_string().starts_with("CAN interface `nocan7`"), "{e}");
 }
+
+#[test]
+fn bus_choices_parse_or_say_what_is_accepted() {
+    assert_eq!("emulated".parse::<BusChoice>(), Ok(BusChoice::Emulated));
+    assert_eq!(
+        "socketcan:vcan0".parse::<BusChoice>(),
+        Ok(BusChoice::SocketCan("vcan0".into()))
+    );
+    for bad in [
+        "",
+        "can0",
+        "socketcan:",
+        "socketcan:a/b",
+        "socketcan:waytoolonginterface",
+    ] {
+        let e = bad.parse::<BusChoice>().unwrap_err();
+        assert!(e.contains('`'), "{bad}: {e}");
+    }
+}
