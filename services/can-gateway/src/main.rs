@@ -9,8 +9,11 @@ use can_bus::{AnyBus, BusChoice, CanTransport};
 use can_gateway::{GatewayConfig, GatewayCore};
 use clap::Parser;
 use robot_description::Robot;
-use runtime::{Deadlines, LoopStats, Runtime, Wake};
-use shared_types::{Heartbeat, MuscleCommand, MuscleSensors, spec};
+use runtime::{Beacon, Deadlines, Doorbell, Inbox, LoopStats, Runtime};
+use shared_types::{
+    Heartbeat, MuscleCommand, MuscleSensors, WAKE_GATEWAY, WAKE_MUSCLES, WAKE_OBSERVER,
+    WAKE_PLANNER, WAKE_SIM, spec,
+};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -36,10 +39,10 @@ struct Args {
     mode: String,
 }
 
-/// Waits (polling the wake-ups) until `done` or, in real time, until `deadline_ns`.
+/// Waits (in the inbox) until `done` or, in real time, until `deadline_ns`.
 fn wait_until(
     rt: &Runtime,
-    wake: &Wake,
+    wake: &Inbox,
     realtime: bool,
     deadline_ns: u64,
     mut done: impl FnMut() -> anyhow::Result<bool>,
@@ -69,7 +72,12 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let robot = Robot::from_file(&args.robot)?;
     let rt = Runtime::new("can-gateway", &args.prefix)?;
-    let wake = Wake::new(&rt)?;
+    let wake = Inbox::open(&rt, WAKE_GATEWAY)?;
+    let ring_sim = Doorbell::open(&rt, WAKE_SIM)?;
+    let ring_muscles = Doorbell::open(&rt, WAKE_MUSCLES)?;
+    let ring_planner = Doorbell::open(&rt, WAKE_PLANNER)?;
+    let ring_observer = Doorbell::open(&rt, WAKE_OBSERVER)?;
+    let mut beacon = Beacon::new(&rt, "can-gateway", Duration::from_millis(100))?;
     let mut bus = AnyBus::open(&args.bus, &rt, BUS_ENDPOINT)?;
     let sensors = rt.publisher::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let commands = rt.subscriber::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
@@ -97,6 +105,7 @@ fn main() -> anyhow::Result<()> {
         while let Some(b) = beats.receive()? {
             expected.retain(|n| n != b.name());
         }
+        beacon.tick();
         std::thread::sleep(Duration::from_millis(5));
     }
     let realtime = args.mode == "realtime";
@@ -112,7 +121,7 @@ fn main() -> anyhow::Result<()> {
             runtime::monotonic_ns()
         };
         bus.send(&core.begin_cycle(k))?;
-        wake.notify();
+        ring_sim.ring();
         let ok = wait_until(&rt, &wake, realtime, start + 300_000, || {
             while let Some(f) = bus.receive()? {
                 core.on_bus_frame(&f);
@@ -124,10 +133,13 @@ fn main() -> anyhow::Result<()> {
         }
         if !core.sensors_complete() {
             late_sensors += 1;
+            beacon.count_late();
         }
         sensors.send_copy(*core.sensors())?;
         let published = runtime::monotonic_ns();
-        wake.notify();
+        ring_muscles.ring();
+        ring_planner.ring();
+        ring_observer.ring();
         let ok = wait_until(&rt, &wake, realtime, start + 800_000, || {
             while let Some(c) = commands.receive()? {
                 core.on_command(&c);
@@ -138,11 +150,17 @@ fn main() -> anyhow::Result<()> {
             return Ok(());
         }
         if core.commands_complete() {
-            latency.record(runtime::monotonic_ns() - published);
+            let ns = runtime::monotonic_ns() - published;
+            latency.record(ns);
+            beacon.record_latency(ns);
         }
         bus.send(&core.command_frame())?;
-        wake.notify();
+        ring_sim.ring();
+        beacon.set(k, k + 1);
+        beacon.set_deadline_misses(deadlines.misses());
+        beacon.tick();
     }
+    beacon.publish();
     if realtime {
         let us = |ns: u64| ns as f64 / 1e3;
         println!(

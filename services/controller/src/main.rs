@@ -9,7 +9,7 @@ use controllers::{ControllerKind, Estimate, Gains, HighLevel, MuscleReference as
 use muscle_model::MuscleModel;
 use nalgebra::{Quaternion, UnitQuaternion};
 use robot_description::Robot;
-use runtime::{Beacon, CycleQueue, Runtime, Wake};
+use runtime::{Beacon, CycleQueue, Doorbell, Inbox, Runtime};
 use shared_types::{JointState, MAX_MUSCLES, MuscleReference, MuscleReferences, Reference, spec};
 use skeleton::{Configuration, VecQ};
 
@@ -44,7 +44,8 @@ fn main() -> anyhow::Result<()> {
     let every = u64::from(gains.schedule.high_level_every_cycles);
     let high_dt = robot.driver.cycle_s * every as f64;
     let rt = Runtime::new("controller", &args.prefix)?;
-    let wake = Wake::new(&rt)?;
+    let wake = Inbox::open(&rt, shared_types::WAKE_CONTROLLER)?;
+    let ring_muscles = Doorbell::open(&rt, shared_types::WAKE_MUSCLES)?;
     let mut beacon = Beacon::new(&rt, "controller", Duration::from_millis(100))?;
     let states = rt.subscriber::<JointState>(spec("joint_state").context("spec")?)?;
     let references = rt.subscriber::<Reference>(spec("reference").context("spec")?)?;
@@ -58,6 +59,7 @@ fn main() -> anyhow::Result<()> {
     let mut core_out = [CoreReference::default(); MAX_MUSCLES];
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
+        let woke = runtime::monotonic_ns();
         beacon.tick();
         while let Some(s) = states.receive()? {
             if s.cycle % every == 0 {
@@ -122,9 +124,12 @@ fn main() -> anyhow::Result<()> {
                 }
             }
             out.send_copy(msg)?;
-            wake.notify();
+            ring_muscles.ring();
+            beacon.record_latency(runtime::monotonic_ns() - woke);
+            beacon.set(s.cycle, s.cycle / every + 1);
         }
     }
+    beacon.publish();
     Ok(())
 }
 

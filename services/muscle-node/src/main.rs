@@ -10,8 +10,10 @@ use controllers::{
     ControllerKind, Gains, LowLevelKind, MuscleController, MuscleInput, MuscleReference,
 };
 use robot_description::Robot;
-use runtime::{Beacon, CycleQueue, Runtime, Wake};
-use shared_types::{MuscleCommand, MuscleReferences, MuscleSensors, spec};
+use runtime::{Beacon, CycleQueue, Doorbell, Inbox, Runtime};
+use shared_types::{
+    MuscleCommand, MuscleReferences, MuscleSensors, WAKE_GATEWAY, WAKE_MUSCLES, spec,
+};
 
 #[derive(Debug, Parser)]
 #[command(name = "muscle-node", about = "One muscle's low-level controller")]
@@ -57,7 +59,8 @@ fn main() -> anyhow::Result<()> {
     let dt = robot.driver.cycle_s;
     let every = u64::from(gains.schedule.high_level_every_cycles);
     let rt = Runtime::new(&format!("muscle-node-{i}"), &args.prefix)?;
-    let wake = Wake::new(&rt)?;
+    let wake = Inbox::open(&rt, WAKE_MUSCLES)?;
+    let ring_gateway = Doorbell::open(&rt, WAKE_GATEWAY)?;
     let mut beacon = Beacon::new(&rt, &format!("muscle-node-{i}"), Duration::from_millis(100))?;
     let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let references =
@@ -70,6 +73,7 @@ fn main() -> anyhow::Result<()> {
     let mut refs: CycleQueue<MuscleReferences> = CycleQueue::new();
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
+        let woke = runtime::monotonic_ns();
         beacon.tick();
         while let Some(s) = sensors.receive()? {
             waiting.push(*s);
@@ -99,7 +103,10 @@ fn main() -> anyhow::Result<()> {
                         }
                     }
                     // real time: go on with what is active, and count it
-                    None if realtime => late_references += 1,
+                    None if realtime => {
+                        late_references += 1;
+                        beacon.count_late();
+                    }
                     // lockstep: wait for the references
                     None => break,
                 }
@@ -114,10 +121,12 @@ fn main() -> anyhow::Result<()> {
                 muscle: i as u8,
                 voltage_v: v,
             })?;
-            wake.notify();
+            ring_gateway.ring();
+            beacon.record_latency(runtime::monotonic_ns() - woke);
             beacon.set(k, k + 1);
         }
     }
+    beacon.publish();
     if realtime && late_references > 0 {
         println!(
             "muscle-node-{i}: {late_references} cycles ran on older references (the high level was late)"

@@ -8,7 +8,7 @@ use clap::Parser;
 use controllers::{Gains, Observer, ObserverInput};
 use nalgebra::{Quaternion, UnitQuaternion};
 use robot_description::Robot;
-use runtime::{Beacon, CycleQueue, Runtime, Wake};
+use runtime::{Beacon, CycleQueue, Doorbell, Inbox, Runtime};
 use shared_types::{JointState, MocapFrame, MuscleSensors, Reference, spec};
 use skeleton::VecQ;
 
@@ -29,7 +29,9 @@ fn main() -> anyhow::Result<()> {
     let gains = Gains::from_file(&args.gains)?;
     let dt = robot.driver.cycle_s;
     let rt = Runtime::new("observer", &args.prefix)?;
-    let wake = Wake::new(&rt)?;
+    let wake = Inbox::open(&rt, shared_types::WAKE_OBSERVER)?;
+    let ring_controller = Doorbell::open(&rt, shared_types::WAKE_CONTROLLER)?;
+    let every = u64::from(gains.schedule.high_level_every_cycles);
     let mut beacon = Beacon::new(&rt, "observer", Duration::from_millis(100))?;
     let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let references = rt.subscriber::<Reference>(spec("reference").context("spec")?)?;
@@ -41,6 +43,7 @@ fn main() -> anyhow::Result<()> {
     let mut frames: CycleQueue<MocapFrame> = CycleQueue::new();
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
+        let woke = runtime::monotonic_ns();
         beacon.tick();
         while let Some(f) = mocap.receive()? {
             frames.push(*f);
@@ -80,8 +83,14 @@ fn main() -> anyhow::Result<()> {
                 q_dot: est.q_dot.into(),
                 frame_age_s: est.frame_age_s,
             })?;
-            wake.notify();
+            // the controller runs on every `every`-th estimate only
+            if s.cycle % every == 0 {
+                ring_controller.ring();
+            }
+            beacon.record_latency(runtime::monotonic_ns() - woke);
+            beacon.set(s.cycle, s.cycle + 1);
         }
     }
+    beacon.publish();
     Ok(())
 }

@@ -5,7 +5,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::Parser;
 use robot_description::Robot;
-use runtime::{Beacon, Runtime, Wake};
+use runtime::{Beacon, Doorbell, Inbox, Runtime};
 use shared_types::{MuscleSensors, Reference, spec};
 use trajectory::{Phase, Trajectory};
 
@@ -27,12 +27,15 @@ fn main() -> anyhow::Result<()> {
     let has_elbow = robot.elbow.is_some();
     let dt = robot.driver.cycle_s;
     let rt = Runtime::new("planner", &args.prefix)?;
-    let wake = Wake::new(&rt)?;
+    let wake = Inbox::open(&rt, shared_types::WAKE_PLANNER)?;
+    let ring_observer = Doorbell::open(&rt, shared_types::WAKE_OBSERVER)?;
+    let ring_controller = Doorbell::open(&rt, shared_types::WAKE_CONTROLLER)?;
     let mut beacon = Beacon::new(&rt, "planner", Duration::from_millis(100))?;
     let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let out = rt.publisher::<Reference>(spec("reference").context("spec")?)?;
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
+        let woke = runtime::monotonic_ns();
         beacon.tick();
         while let Some(s) = sensors.receive()? {
             let k = s.cycle;
@@ -52,8 +55,12 @@ fn main() -> anyhow::Result<()> {
                 phase,
                 pose: pose as u8,
             })?;
-            wake.notify();
+            ring_observer.ring();
+            ring_controller.ring();
+            beacon.record_latency(runtime::monotonic_ns() - woke);
+            beacon.set(k, k + 1);
         }
     }
+    beacon.publish();
     Ok(())
 }

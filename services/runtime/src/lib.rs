@@ -10,6 +10,7 @@
 //!
 //! The cores the shells run are pure; this crate is the IO they need.
 
+pub mod realtime;
 pub mod stats;
 
 use core::fmt::Debug;
@@ -24,6 +25,7 @@ use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use shared_types::{Pattern, ServiceSpec};
 
+pub use realtime::RealtimeSettings;
 pub use stats::LoopStats;
 
 /// Messages waiting for their cycle's turn, oldest first (a process that needs several inputs
@@ -96,6 +98,8 @@ pub enum RuntimeError {
     Node { name: String, message: String },
     #[error("service `{service}`: {message}")]
     Service { service: String, message: String },
+    #[error("{0}")]
+    Realtime(String),
     #[error("service `{0}` is not a {1:?} service")]
     Pattern(String, Pattern),
 }
@@ -116,7 +120,9 @@ impl Debug for Runtime {
     }
 }
 
-fn valid_prefix(p: &str) -> bool {
+/// True for a usable system prefix: letters, digits, `_`, `-`, at most 32 characters.
+#[must_use]
+pub fn valid_prefix(p: &str) -> bool {
     !p.is_empty()
         && p.len() <= 32
         && p.chars()
@@ -133,10 +139,12 @@ impl Runtime {
         // iceoryx2's own warnings (no config file: defaults are used, which is intended) would
         // go to stderr of every process; errors still do. IOX2_LOG_LEVEL overrides.
         set_log_level_from_env_or(LogLevel::Error);
-        let mut config = Config::default();
-        let file_prefix = format!("anthrob_{prefix}_");
-        config.global.prefix = FileName::new(file_prefix.as_bytes())
-            .map_err(|_| RuntimeError::Prefix(prefix.to_owned()))?;
+        // real-time settings from the supervisor: what cannot be applied is said once, here
+        let rt = RealtimeSettings::from_env().map_err(RuntimeError::Realtime)?;
+        for w in rt.apply() {
+            eprintln!("{name}: warning: {w}");
+        }
+        let config = system_config(prefix)?;
         let node_name = NodeName::new(name).map_err(|_| RuntimeError::Name(name.to_owned()))?;
         let node = NodeBuilder::new()
             .name(&node_name)
@@ -262,6 +270,65 @@ impl Runtime {
     }
 }
 
+/// The iceoryx2 configuration of the system `prefix`: its files in /dev/shm and /tmp start
+/// with `anthrob_<prefix>_`.
+pub fn system_config(prefix: &str) -> Result<Config, RuntimeError> {
+    if !valid_prefix(prefix) {
+        return Err(RuntimeError::Prefix(prefix.to_owned()));
+    }
+    let mut config = Config::default();
+    let file_prefix = format!("anthrob_{prefix}_");
+    config.global.prefix = FileName::new(file_prefix.as_bytes())
+        .map_err(|_| RuntimeError::Prefix(prefix.to_owned()))?;
+    Ok(config)
+}
+
+/// The nodes of a system, after removing the resources of its dead ones.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct NodeCensus {
+    /// Names of the dead nodes whose stale resources were removed.
+    pub removed: Vec<String>,
+    /// Names of the nodes whose processes are alive.
+    pub alive: Vec<String>,
+    /// Dead nodes whose resources could not be removed, with the reason.
+    pub failed: Vec<String>,
+}
+
+/// Lists the nodes of the system `prefix` and removes the shared memory, sockets and files of
+/// those whose process died without cleaning up (kill -9, a crash): iceoryx2's dead-node
+/// cleanup.
+pub fn clean_dead_nodes(prefix: &str) -> Result<NodeCensus, RuntimeError> {
+    use iceoryx2::node::{NodeState, NodeView};
+    set_log_level_from_env_or(LogLevel::Error);
+    let config = system_config(prefix)?;
+    let mut census = NodeCensus::default();
+    let label = |d: &Option<iceoryx2::node::NodeDetails>| {
+        d.as_ref()
+            .map_or_else(|| "?".to_owned(), |d| d.name().to_string())
+    };
+    Node::<ipc::Service>::list(&config, |state| {
+        match state {
+            NodeState::Alive(view) => {
+                census.alive.push(label(view.details()));
+            }
+            NodeState::Dead(view) => {
+                let name = label(view.details());
+                match view.try_remove_stale_resources() {
+                    Ok(()) => census.removed.push(name),
+                    Err(e) => census.failed.push(format!("{name}: {e:?}")),
+                }
+            }
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| RuntimeError::Node {
+        name: "node list".into(),
+        message: format!("{e:?}"),
+    })?;
+    Ok(census)
+}
+
 /// Nanoseconds on CLOCK_MONOTONIC.
 #[must_use]
 pub fn monotonic_ns() -> u64 {
@@ -327,47 +394,84 @@ impl Deadlines {
 #[cfg(test)]
 mod tests;
 
-/// Wake-ups between processes: after publishing, notify; to wait for data, block on the
-/// listener (with a timeout, so a missed wake-up costs at most that) and then drain the
-/// subscribers.
-pub struct Wake {
-    notifier: Notifier<ipc::Service>,
+/// Where a process waits to be woken: the listener of its wake-up service (`WAKE_*` of
+/// shared-types). Block on it with a timeout (a missed wake-up then costs at most that), then
+/// drain the subscribers.
+pub struct Inbox {
     listener: Listener<ipc::Service>,
 }
 
-impl Debug for Wake {
+impl Debug for Inbox {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("Wake").finish_non_exhaustive()
+        f.debug_struct("Inbox").finish_non_exhaustive()
     }
 }
 
-impl Wake {
-    pub fn new(runtime: &Runtime) -> Result<Self, RuntimeError> {
-        let spec = shared_types::spec("cycle_event")
-            .ok_or_else(|| RuntimeError::Name("cycle_event".into()))?;
+fn wake_spec(name: &str) -> Result<&'static ServiceSpec, RuntimeError> {
+    shared_types::spec(name).ok_or_else(|| RuntimeError::Name(name.to_owned()))
+}
+
+impl Inbox {
+    /// Listens on the wake-up service `name` (e.g. `shared_types::WAKE_GATEWAY`).
+    pub fn open(runtime: &Runtime, name: &str) -> Result<Self, RuntimeError> {
         Ok(Self {
-            notifier: runtime.notifier(spec)?,
-            listener: runtime.listener(spec)?,
+            listener: runtime.listener(wake_spec(name)?)?,
         })
     }
 
-    /// Wakes every waiting process.
-    pub fn notify(&self) {
-        // a failed notification only delays the others until their timeout
-        let _ = self.notifier.notify();
+    /// Blocks until a notification or `timeout`, then consumes every pending notification.
+    /// True if there was one. A zero timeout only looks.
+    pub fn wait(&self, timeout: Duration) -> bool {
+        let mut woken = false;
+        // (iceoryx2's timed wait with a zero timeout blocks)
+        if !timeout.is_zero() {
+            let _ = self.listener.timed_wait(|_| woken = true, timeout);
+        }
+        let _ = self.listener.try_wait(|_| woken = true);
+        woken
+    }
+}
+
+/// Rings another kind of process's [`Inbox`] after publishing what it waits for. One
+/// notification is one syscall per listener of that service, so every process rings only the
+/// inboxes of the processes that consume what it published.
+pub struct Doorbell {
+    notifier: Notifier<ipc::Service>,
+}
+
+impl Debug for Doorbell {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Doorbell").finish_non_exhaustive()
+    }
+}
+
+impl Doorbell {
+    pub fn open(runtime: &Runtime, name: &str) -> Result<Self, RuntimeError> {
+        Ok(Self {
+            notifier: runtime.notifier(wake_spec(name)?)?,
+        })
     }
 
-    /// Blocks until a notification or `timeout`, then consumes every pending notification.
-    pub fn wait(&self, timeout: Duration) {
-        let _ = self.listener.timed_wait(|_| {}, timeout);
-        let _ = self.listener.try_wait(|_| {});
+    /// Wakes every process waiting in the inbox.
+    pub fn ring(&self) {
+        // a failed notification only delays the listeners until their timeout
+        let _ = self.notifier.notify();
     }
+}
+
+/// CPU time of this process (user + system), in ns.
+#[must_use]
+pub fn cpu_time_ns() -> u64 {
+    clock_gettime(ClockId::CLOCK_PROCESS_CPUTIME_ID).map_or(0, |t| {
+        (t.tv_sec() as u64) * 1_000_000_000 + t.tv_nsec() as u64
+    })
 }
 
 /// A process's heartbeat: published at most every `period`, from the process's main loop.
 pub struct Beacon {
     publisher: Publisher<ipc::Service, shared_types::Heartbeat, ()>,
     beat: shared_types::Heartbeat,
+    latency: LoopStats,
     period_ns: u64,
     last_ns: u64,
 }
@@ -393,10 +497,14 @@ impl Beacon {
             latency_p50_ns: 0,
             latency_p99_ns: 0,
             latency_max_ns: 0,
+            latency_p999_ns: 0,
+            late_inputs: 0,
+            cpu_time_ns: 0,
         };
         Ok(Self {
             publisher: runtime.publisher(spec)?,
             beat,
+            latency: LoopStats::new(),
             period_ns: period.as_nanos() as u64,
             last_ns: 0,
         })
@@ -408,11 +516,55 @@ impl Beacon {
         self.beat.cycles_run = cycles_run;
     }
 
+    /// Records one cycle's latency (from the wake-up that brought its input to its output).
+    pub fn record_latency(&mut self, ns: u64) {
+        self.latency.record(ns);
+    }
+
+    /// Counts a cycle run on late or missing inputs.
+    pub fn count_late(&mut self) {
+        self.beat.late_inputs += 1;
+    }
+
+    /// Sets the deadline misses the next heartbeat reports.
+    pub fn set_deadline_misses(&mut self, misses: u64) {
+        self.beat.deadline_misses = misses;
+    }
+
+    /// The latency statistics so far.
+    #[must_use]
+    pub fn latency(&self) -> &LoopStats {
+        &self.latency
+    }
+
+    /// The heartbeat as it would be published now.
+    #[must_use]
+    pub fn beat(&self) -> shared_types::Heartbeat {
+        self.beat
+    }
+
     /// Publishes if a period has passed since the last heartbeat.
     pub fn tick(&mut self) {
         let now = monotonic_ns();
         if now.saturating_sub(self.last_ns) >= self.period_ns {
+            self.publish_at(now);
+        }
+    }
+
+    /// Publishes now (e.g. the last heartbeat before exit, with the final figures).
+    pub fn publish(&mut self) {
+        self.publish_at(monotonic_ns());
+    }
+
+    fn publish_at(&mut self, now: u64) {
+        {
             self.last_ns = now;
+            let l = &self.latency;
+            self.beat.latency_p50_ns = l.quantile_ns(0.5);
+            self.beat.latency_p99_ns = l.quantile_ns(0.99);
+            self.beat.latency_p999_ns = l.quantile_ns(0.999);
+            self.beat.latency_max_ns = l.max_ns();
+            self.beat.cpu_time_ns = cpu_time_ns();
             // a lost heartbeat is seen as a late one by whoever watches
             let _ = self.publisher.send_copy(self.beat);
         }

@@ -121,7 +121,7 @@ fn bad_names_and_patterns_are_errors() {
         Err(RuntimeError::Pattern(..))
     ));
     assert!(matches!(
-        r.publisher::<u64>(spec("cycle_event").unwrap()),
+        r.publisher::<u64>(spec(shared_types::WAKE_GATEWAY).unwrap()),
         Err(RuntimeError::Pattern(..))
     ));
     // the same service with another payload type is refused, not misread
@@ -141,9 +141,25 @@ fn many_processes_can_wake_each_other() {
         let nodes: Vec<Runtime> = (0..20)
             .map(|i| Runtime::new(&format!("n{i}"), &p).unwrap())
             .collect();
-        let wakes: Vec<Wake> = nodes.iter().map(|n| Wake::new(n).unwrap()).collect();
-        wakes[0].notify();
-        wakes[5].wait(Duration::from_millis(100));
+        // 16 muscle-node-like listeners, all woken by one ring
+        let inboxes: Vec<Inbox> = nodes[4..]
+            .iter()
+            .map(|n| Inbox::open(n, shared_types::WAKE_MUSCLES).unwrap())
+            .collect();
+        let bell = Doorbell::open(&nodes[0], shared_types::WAKE_MUSCLES).unwrap();
+        bell.ring();
+        for inbox in &inboxes {
+            assert!(
+                inbox.wait(Duration::from_secs(5)),
+                "every listener is woken"
+            );
+            assert!(!inbox.wait(Duration::ZERO), "one ring wakes once");
+        }
+        // a ring of another service wakes none of them
+        Doorbell::open(&nodes[1], shared_types::WAKE_GATEWAY)
+            .unwrap()
+            .ring();
+        assert!(!inboxes[0].wait(Duration::from_millis(20)));
     }
     remove_management_file(&p);
 }

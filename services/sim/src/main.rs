@@ -12,8 +12,8 @@ use can_codec::{Frame, MAX_SENSOR_FRAMES};
 use clap::Parser;
 use plant::Plant;
 use robot_description::Robot;
-use runtime::{Beacon, Runtime, Wake};
-use shared_types::{MocapFrame, spec};
+use runtime::{Beacon, Doorbell, Inbox, Runtime};
+use shared_types::{MocapFrame, WAKE_GATEWAY, WAKE_SIM, spec};
 use sim::{DriverBoards, DriverEvent};
 
 #[derive(Debug, Parser)]
@@ -44,7 +44,8 @@ fn main() -> anyhow::Result<()> {
     let mut plant = Plant::new(&robot).with_context(|| args.robot.display().to_string())?;
     let m = plant.muscle_count();
     let rt = Runtime::new("sim", &args.prefix)?;
-    let wake = Wake::new(&rt)?;
+    let wake = Inbox::open(&rt, WAKE_SIM)?;
+    let ring_gateway = Doorbell::open(&rt, WAKE_GATEWAY)?;
     let mut beacon = Beacon::new(&rt, "sim", Duration::from_millis(100))?;
     let mut bus = AnyBus::open(&args.bus, &rt, BUS_ENDPOINT)?;
     let mocap = rt.publisher::<MocapFrame>(spec("mocap").context("mocap spec")?)?;
@@ -61,6 +62,7 @@ fn main() -> anyhow::Result<()> {
     let mut trace: Vec<[f64; 5]> = Vec::new();
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
+        let woke = runtime::monotonic_ns();
         beacon.tick();
         while let Some(frame) = bus.receive()? {
             match boards.on_frame(&frame) {
@@ -78,7 +80,9 @@ fn main() -> anyhow::Result<()> {
                     for f in &frames[..n] {
                         bus.send(f)?;
                     }
-                    wake.notify();
+                    ring_gateway.ring();
+                    beacon.record_latency(runtime::monotonic_ns() - woke);
+                    beacon.set(u64::from(cycle), trace.len() as u64 + 1);
                 }
                 Some(DriverEvent::Commands { voltage_v, .. }) => {
                     let t = plant.true_state();
@@ -102,5 +106,6 @@ fn main() -> anyhow::Result<()> {
             writeln!(out, "{}", bits.join(" "))?;
         }
     }
+    beacon.publish();
     Ok(())
 }

@@ -144,7 +144,8 @@ pub struct CanFrame {
     pub data: [u8; 64],
 }
 
-/// Every process's heartbeat, once per cycle it runs (or once per 10 ms when idle).
+/// Every process's heartbeat, every 100 ms: where it is and its loop statistics since start
+/// (latency: from the wake-up that brought a cycle's input to its output published).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct Heartbeat {
@@ -157,6 +158,12 @@ pub struct Heartbeat {
     pub latency_p50_ns: u64,
     pub latency_p99_ns: u64,
     pub latency_max_ns: u64,
+    pub latency_p999_ns: u64,
+    /// Cycles the process ran on late or missing inputs (what "late" means is the process's:
+    /// references for a muscle node, sensors for the gateway).
+    pub late_inputs: u64,
+    /// CPU time the process has used (user + system).
+    pub cpu_time_ns: u64,
 }
 
 impl Heartbeat {
@@ -210,6 +217,33 @@ pub struct ServiceSpec {
 ///
 /// Room for the processes that use a service plus dashboards, recorders and tests.
 const SPARE_NODES: usize = 8;
+
+/// The gateway waits here for sensor frames (the sim's driver boards ring) and commands (the
+/// muscle nodes ring).
+pub const WAKE_GATEWAY: &str = "wake_gateway";
+/// The sim's driver boards wait here for SYNC and command frames (the gateway rings).
+pub const WAKE_SIM: &str = "wake_sim";
+/// The muscle nodes wait here for sensors (the gateway rings) and references (the controller).
+pub const WAKE_MUSCLES: &str = "wake_muscles";
+/// The planner waits here for the cycle's sensors (the gateway rings).
+pub const WAKE_PLANNER: &str = "wake_planner";
+/// The observer waits here for sensors (gateway) and references (planner).
+pub const WAKE_OBSERVER: &str = "wake_observer";
+/// The controller waits here for estimates (observer) and references (planner).
+pub const WAKE_CONTROLLER: &str = "wake_controller";
+
+/// An event service: up to `notifiers` processes ring it; its listeners are the processes of
+/// one kind (up to 16 muscle nodes) plus tools.
+const fn wake(name: &'static str, notifiers: usize) -> ServiceSpec {
+    ServiceSpec {
+        name,
+        pattern: Pattern::Event,
+        max_publishers: notifiers + SPARE_NODES,
+        max_subscribers: 16 + SPARE_NODES,
+        max_nodes: 16 + notifiers + SPARE_NODES,
+        buffer: 0,
+    }
+}
 
 /// Every service of the system.
 pub const SERVICES: &[ServiceSpec] = &[
@@ -283,15 +317,14 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_nodes: 24 + SPARE_NODES,
         buffer: 64,
     },
-    // wake-ups: every process notifies after it publishes and listens for the others
-    ServiceSpec {
-        name: "cycle_event",
-        pattern: Pattern::Event,
-        max_publishers: 24 + SPARE_NODES,
-        max_subscribers: 24 + SPARE_NODES,
-        max_nodes: 24 + SPARE_NODES,
-        buffer: 0,
-    },
+    // wake-ups, one event service per kind of listener (see WAKE_*): a notification wakes
+    // only the processes that wait for what was just published
+    wake(WAKE_GATEWAY, 16),
+    wake(WAKE_SIM, 2),
+    wake(WAKE_MUSCLES, 4),
+    wake(WAKE_PLANNER, 2),
+    wake(WAKE_OBSERVER, 4),
+    wake(WAKE_CONTROLLER, 4),
 ];
 
 /// The spec of a service by name.
@@ -331,6 +364,9 @@ mod tests {
             latency_p50_ns: 0,
             latency_p99_ns: 0,
             latency_max_ns: 0,
+            latency_p999_ns: 0,
+            late_inputs: 0,
+            cpu_time_ns: 0,
         };
         assert_eq!(h.name(), "muscle-node-10");
         let long = "é".repeat(40);

@@ -1,0 +1,381 @@
+//! The supervisor's pure part: the deployment file (which processes, their arguments, CPU
+//! affinity and scheduling priority), expanded into the list of processes to start, and the
+//! process table that follows them from their heartbeats and exits. No IO here but reading the
+//! file; `main.rs` spawns, signals and reaps.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use config_file::FileError;
+use runtime::RealtimeSettings;
+use serde::Deserialize;
+
+pub mod table;
+
+#[cfg(test)]
+use shared_types::Heartbeat;
+
+pub use table::{ProcessState, ProcessTable};
+
+/// `[system]`: what the deployment runs on.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SystemSection {
+    /// iceoryx2 prefix of the system (files `anthrob_<prefix>_*`).
+    pub prefix: String,
+    pub robot: PathBuf,
+    pub model: PathBuf,
+    pub gains: PathBuf,
+    pub trajectory: PathBuf,
+    pub controller: String,
+    /// `lockstep` or `realtime`.
+    pub mode: String,
+    /// `emulated` or `socketcan:IFACE`.
+    #[serde(default = "emulated")]
+    pub bus: String,
+    /// Where the process binaries are (relative to the working directory).
+    pub bin_dir: PathBuf,
+    /// Lock every process's memory (mlockall).
+    #[serde(default)]
+    pub mlock: bool,
+    /// How long a process has to exit after SIGTERM before it is killed.
+    #[serde(default = "stop_timeout")]
+    pub stop_timeout_ms: u64,
+    /// How long every process has to send its first heartbeat.
+    #[serde(default = "startup_timeout")]
+    pub startup_timeout_ms: u64,
+}
+
+fn emulated() -> String {
+    "emulated".to_owned()
+}
+
+fn stop_timeout() -> u64 {
+    3000
+}
+
+fn startup_timeout() -> u64 {
+    60_000
+}
+
+/// `[[process]]`: one process, or one per muscle.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessSection {
+    /// The process's name (its heartbeat name); `{muscle}` in it for per-muscle processes.
+    pub name: String,
+    /// The binary in `bin_dir`; the name without `{muscle}`'s suffix when omitted.
+    pub binary: Option<String>,
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// One process per muscle of the robot, `{muscle}` = 0, 1, ...
+    #[serde(default)]
+    pub per_muscle: bool,
+    /// Pin to this CPU.
+    pub cpu: Option<usize>,
+    /// SCHED_FIFO priority (1 to 99); normal scheduling when absent.
+    pub priority: Option<u8>,
+    /// The run is over when this process exits successfully (the gateway, after its cycles).
+    #[serde(default)]
+    pub completes_run: bool,
+}
+
+/// A deployment file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeploymentFile {
+    pub system: SystemSection,
+    #[serde(rename = "process")]
+    pub processes: Vec<ProcessSection>,
+}
+
+/// Binaries a deployment may start: the system's process shells.
+pub const KNOWN_BINARIES: [&str; 6] = [
+    "sim",
+    "can-gateway",
+    "planner",
+    "observer",
+    "controller",
+    "muscle-node",
+];
+
+/// Placeholders an argument may use.
+pub const PLACEHOLDERS: [&str; 11] = [
+    "prefix",
+    "robot",
+    "model",
+    "gains",
+    "trajectory",
+    "controller",
+    "mode",
+    "bus",
+    "cycles",
+    "out",
+    "muscle",
+];
+
+/// One process to start.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ProcessSpec {
+    pub name: String,
+    pub binary: String,
+    pub args: Vec<String>,
+    pub realtime: RealtimeSettings,
+    pub completes_run: bool,
+}
+
+/// What the command line changes of the file's `[system]`, and what it adds.
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    pub prefix: Option<String>,
+    pub robot: Option<PathBuf>,
+    pub model: Option<PathBuf>,
+    pub controller: Option<String>,
+    pub mode: Option<String>,
+    pub bus: Option<String>,
+    pub cycles: Option<u64>,
+}
+
+/// A deployment ready to start: the file's system section with the overrides applied, and
+/// every process expanded.
+#[derive(Debug, Clone)]
+pub struct Deployment {
+    pub file: PathBuf,
+    pub system: SystemSection,
+    pub cycles: u64,
+    pub out: PathBuf,
+    pub processes: Vec<ProcessSpec>,
+}
+
+/// Controllers the controller process knows.
+pub const CONTROLLERS: [&str; 5] = ["cfc", "dsc", "ad-jf", "ad-mf", "ad-jfmf"];
+
+impl Deployment {
+    /// Reads, checks and expands a deployment file. The robot file gives the muscle count and
+    /// cycle time, the trajectory its duration (the default number of cycles).
+    pub fn load(path: &Path, overrides: &Overrides, out: &Path) -> Result<Self, FileError> {
+        let text = config_file::read(path)?;
+        Self::from_text(&text, path, overrides, out)
+    }
+
+    /// As [`load`](Self::load), from the file's text.
+    pub fn from_text(
+        text: &str,
+        path: &Path,
+        overrides: &Overrides,
+        out: &Path,
+    ) -> Result<Self, FileError> {
+        let file: DeploymentFile = config_file::parse(text, path)?;
+        let mut system = file.system;
+        let o = overrides.clone();
+        system.prefix = o.prefix.unwrap_or(system.prefix);
+        system.robot = o.robot.unwrap_or(system.robot);
+        system.model = o.model.unwrap_or(system.model);
+        system.controller = o.controller.unwrap_or(system.controller);
+        system.mode = o.mode.unwrap_or(system.mode);
+        system.bus = o.bus.unwrap_or(system.bus);
+        let bad = |field: &str, reason: String| FileError::invalid(path, field, reason);
+        if !runtime::valid_prefix(&system.prefix) {
+            return Err(bad(
+                "system.prefix",
+                format!(
+                    "`{}`: letters, digits, `_`, `-`, at most 32 characters",
+                    system.prefix
+                ),
+            ));
+        }
+        if !CONTROLLERS.contains(&system.controller.as_str()) {
+            return Err(bad(
+                "system.controller",
+                format!(
+                    "unknown controller `{}` (one of {})",
+                    system.controller,
+                    CONTROLLERS.join(", ")
+                ),
+            ));
+        }
+        if !["lockstep", "realtime"].contains(&system.mode.as_str()) {
+            return Err(bad(
+                "system.mode",
+                format!("`{}`: lockstep or realtime", system.mode),
+            ));
+        }
+        if system.bus != "emulated" && !system.bus.starts_with("socketcan:") {
+            return Err(bad(
+                "system.bus",
+                format!("`{}`: emulated or socketcan:IFACE", system.bus),
+            ));
+        }
+        if system.stop_timeout_ms == 0 || system.startup_timeout_ms == 0 {
+            return Err(bad(
+                "system.stop_timeout_ms",
+                "timeouts must be positive".into(),
+            ));
+        }
+        // the robot and trajectory must load: their errors name their own files
+        let robot = robot_description::Robot::from_file(&system.robot)
+            .map_err(|e| bad("system.robot", e.to_string()))?;
+        let traj = trajectory::Trajectory::from_file(&system.trajectory)
+            .map_err(|e| bad("system.trajectory", e.to_string()))?;
+        for (field, p) in [
+            ("system.model", &system.model),
+            ("system.gains", &system.gains),
+        ] {
+            if !p.is_file() {
+                return Err(bad(field, format!("no such file: {}", p.display())));
+            }
+        }
+        let cycles = o
+            .cycles
+            .unwrap_or_else(|| (traj.duration_s() / robot.driver.cycle_s).round() as u64);
+        if cycles == 0 {
+            return Err(bad("cycles", "a run needs at least one cycle".into()));
+        }
+        if file.processes.is_empty() {
+            return Err(bad("process", "no processes".into()));
+        }
+        let mut values: BTreeMap<&str, String> = BTreeMap::new();
+        values.insert("prefix", system.prefix.clone());
+        values.insert("robot", system.robot.display().to_string());
+        values.insert("model", system.model.display().to_string());
+        values.insert("gains", system.gains.display().to_string());
+        values.insert("trajectory", system.trajectory.display().to_string());
+        values.insert("controller", system.controller.clone());
+        values.insert("mode", system.mode.clone());
+        values.insert("bus", system.bus.clone());
+        values.insert("cycles", cycles.to_string());
+        values.insert("out", out.display().to_string());
+        let mut processes = Vec::new();
+        let mut completes = 0;
+        for (n, p) in file.processes.iter().enumerate() {
+            let field = |f: &str| format!("process[{n}].{f}");
+            let binary = p.binary.clone().unwrap_or_else(|| {
+                p.name
+                    .trim_end_matches("{muscle}")
+                    .trim_end_matches('-')
+                    .to_owned()
+            });
+            if !KNOWN_BINARIES.contains(&binary.as_str()) {
+                return Err(bad(
+                    &field("binary"),
+                    format!(
+                        "unknown process `{binary}` (one of {})",
+                        KNOWN_BINARIES.join(", ")
+                    ),
+                ));
+            }
+            if p.per_muscle != p.name.contains("{muscle}") {
+                return Err(bad(
+                    &field("name"),
+                    format!(
+                        "`{}`: a per-muscle process has `{{muscle}}` in its name, and only it",
+                        p.name
+                    ),
+                ));
+            }
+            if let Some(pr) = p.priority
+                && !(1..=99).contains(&pr)
+            {
+                return Err(bad(
+                    &field("priority"),
+                    format!("{pr}: a SCHED_FIFO priority is 1 to 99"),
+                ));
+            }
+            if let Some(cpu) = p.cpu
+                && cpu >= 1024
+            {
+                return Err(bad(&field("cpu"), format!("{cpu}: no such CPU")));
+            }
+            completes += usize::from(p.completes_run);
+            let instances: Vec<Option<usize>> = if p.per_muscle {
+                (0..robot.muscle_count()).map(Some).collect()
+            } else {
+                vec![None]
+            };
+            for muscle in instances {
+                let mut v = values.clone();
+                if let Some(i) = muscle {
+                    v.insert("muscle", i.to_string());
+                }
+                let expand = |s: &str, what: String| -> Result<String, FileError> {
+                    substitute(s, &v).map_err(|reason| bad(&what, reason))
+                };
+                let name = expand(&p.name, field("name"))?;
+                let mut args = Vec::new();
+                for (j, a) in p.args.iter().enumerate() {
+                    args.push(expand(a, field(&format!("args[{j}]")))?);
+                }
+                args.push("--prefix".into());
+                args.push(system.prefix.clone());
+                if processes.iter().any(|q: &ProcessSpec| q.name == name) {
+                    return Err(bad(&field("name"), format!("`{name}` is started twice")));
+                }
+                processes.push(ProcessSpec {
+                    name,
+                    binary: binary.clone(),
+                    args,
+                    realtime: RealtimeSettings {
+                        cpu: p.cpu,
+                        fifo_priority: p.priority,
+                        mlock: system.mlock,
+                    },
+                    completes_run: p.completes_run,
+                });
+            }
+        }
+        if completes != 1 {
+            return Err(bad(
+                "process",
+                format!(
+                    "exactly one process has `completes_run = true` (the gateway), not {completes}"
+                ),
+            ));
+        }
+        Ok(Self {
+            file: path.to_owned(),
+            system,
+            cycles,
+            out: out.to_owned(),
+            processes,
+        })
+    }
+
+    /// The names of the processes, in start order.
+    #[must_use]
+    pub fn names(&self) -> Vec<String> {
+        self.processes.iter().map(|p| p.name.clone()).collect()
+    }
+}
+
+/// `s` with every `{name}` replaced by its value; an unknown or unavailable name is an error.
+pub fn substitute(s: &str, values: &BTreeMap<&str, String>) -> Result<String, String> {
+    let mut out = String::new();
+    let mut rest = s;
+    while let Some(open) = rest.find('{') {
+        out.push_str(&rest[..open]);
+        let Some(close) = rest[open..].find('}') else {
+            return Err(format!("`{s}`: unclosed `{{`"));
+        };
+        let key = &rest[open + 1..open + close];
+        match values.get(key) {
+            Some(v) => out.push_str(v),
+            None if PLACEHOLDERS.contains(&key) => {
+                return Err(format!(
+                    "`{s}`: `{{{key}}}` is only known in per-muscle processes"
+                ));
+            }
+            None => {
+                return Err(format!(
+                    "`{s}`: unknown placeholder `{{{key}}}` (known: {})",
+                    PLACEHOLDERS.join(", ")
+                ));
+            }
+        }
+        rest = &rest[open + close + 1..];
+    }
+    out.push_str(rest);
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,368 @@
+//! `supervisor`: starts every process of a deployment file (`deploy/anthrob.toml`) with its
+//! real-time settings, watches their heartbeats, reaps them, and shuts the system down when
+//! the run completes, a process fails, or on SIGINT/SIGTERM. Before starting, it removes what
+//! dead processes of an earlier run of the same prefix left in shared memory; after stopping,
+//! it checks that nothing is left. The run's per-process figures go to `OUT/processes.json`.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Parser;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use runtime::{Runtime, monotonic_ns};
+use shared_types::{Heartbeat, spec};
+use supervisor::{Deployment, Overrides, ProcessTable};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "supervisor",
+    about = "Starts, watches and stops every process of a deployment"
+)]
+struct Args {
+    /// The deployment file: which processes, their arguments, CPUs and priorities.
+    #[arg(long, default_value = "deploy/anthrob.toml")]
+    deployment: PathBuf,
+    /// Results folder (created): processes.json, run.json, and what the processes write there.
+    #[arg(long, default_value = "results/latest")]
+    out: PathBuf,
+    /// Override the file's iceoryx2 prefix.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Override the file's robot description.
+    #[arg(long)]
+    robot: Option<PathBuf>,
+    /// Override the file's muscle model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Override the file's controller (cfc, dsc, ad-jf, ad-mf, ad-jfmf).
+    #[arg(long)]
+    controller: Option<String>,
+    /// Override the file's mode (lockstep, realtime).
+    #[arg(long)]
+    mode: Option<String>,
+    /// Override the file's bus (emulated, socketcan:IFACE).
+    #[arg(long)]
+    bus: Option<String>,
+    /// Cycles to run (default: the trajectory's duration).
+    #[arg(long)]
+    cycles: Option<u64>,
+    /// Check the deployment and print the processes it would start, start nothing.
+    #[arg(long)]
+    dry_run: bool,
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit {c}"),
+        (None, Some(s)) => {
+            Signal::try_from(s).map_or_else(|_| format!("signal {s}"), |s| s.to_string())
+        }
+        _ => "unknown".into(),
+    }
+}
+
+struct Running {
+    name: String,
+    child: Child,
+    done: Option<ExitStatus>,
+}
+
+fn signal(r: &Running, s: Signal) {
+    if r.done.is_none() {
+        let _ = kill(Pid::from_raw(r.child.id() as i32), s);
+    }
+}
+
+/// Why the run ended.
+#[derive(Debug, PartialEq, Eq)]
+enum Ending {
+    Completed,
+    Interrupted,
+    Failed(String),
+}
+
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(Ending::Completed) => std::process::ExitCode::SUCCESS,
+        Ok(Ending::Interrupted) => std::process::ExitCode::from(130),
+        Ok(Ending::Failed(why)) => {
+            eprintln!("supervisor: {why}");
+            std::process::ExitCode::FAILURE
+        }
+        Err(e) => {
+            eprintln!("supervisor: error: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
+fn run() -> anyhow::Result<Ending> {
+    let args = Args::parse();
+    let overrides = Overrides {
+        prefix: args.prefix.clone(),
+        robot: args.robot.clone(),
+        model: args.model.clone(),
+        controller: args.controller.clone(),
+        mode: args.mode.clone(),
+        bus: args.bus.clone(),
+        cycles: args.cycles,
+    };
+    let dep = Deployment::load(&args.deployment, &overrides, &args.out)?;
+    let bins: Vec<PathBuf> = dep
+        .processes
+        .iter()
+        .map(|p| dep.system.bin_dir.join(&p.binary))
+        .collect();
+    let missing: Vec<String> = bins
+        .iter()
+        .filter(|b| !b.is_file())
+        .map(|b| b.display().to_string())
+        .collect();
+    if !missing.is_empty() {
+        bail!(
+            "missing binaries: {} (build them: cargo build --release --bins)",
+            missing.join(", ")
+        );
+    }
+    if args.dry_run {
+        for (p, b) in dep.processes.iter().zip(&bins) {
+            println!(
+                "{:<16} ANTHROB_RT=\"{}\" {} {}",
+                p.name,
+                p.realtime.to_env(),
+                b.display(),
+                p.args.join(" ")
+            );
+        }
+        return Ok(Ending::Completed);
+    }
+    std::fs::create_dir_all(&dep.out).with_context(|| dep.out.display().to_string())?;
+    let prefix = dep.system.prefix.clone();
+
+    // what dead processes of an earlier run left behind; a live system is not touched
+    let census = runtime::clean_dead_nodes(&prefix)?;
+    if !census.alive.is_empty() {
+        bail!(
+            "a system with prefix `{prefix}` is running (nodes {}): stop it or use another --prefix",
+            census.alive.join(", ")
+        );
+    }
+    if !census.removed.is_empty() {
+        println!(
+            "supervisor: removed the stale resources of {} dead processes of an earlier run ({})",
+            census.removed.len(),
+            census.removed.join(", ")
+        );
+    }
+    for f in &census.failed {
+        eprintln!("supervisor: warning: could not clean up {f}");
+    }
+
+    let rt = Runtime::new("supervisor", &prefix)?;
+    let beats = rt.subscriber::<Heartbeat>(spec("heartbeat").context("heartbeat spec")?)?;
+    let names = dep.names();
+    let mut table = ProcessTable::new(&names, 500_000_000);
+    let mut running: Vec<Running> = Vec::new();
+    let started = Instant::now();
+    println!(
+        "supervisor: {} processes, prefix {prefix}, {} on {}, {} cycles, {} mode, bus {}",
+        dep.processes.len(),
+        dep.system.controller,
+        dep.system.robot.display(),
+        dep.cycles,
+        dep.system.mode,
+        dep.system.bus
+    );
+    for (p, bin) in dep.processes.iter().zip(&bins) {
+        let child = Command::new(bin)
+            .args(&p.args)
+            .env(runtime::realtime::ENV, p.realtime.to_env())
+            .spawn()
+            .with_context(|| format!("starting {} ({})", p.name, bin.display()))?;
+        table.on_spawn(&p.name, child.id(), monotonic_ns());
+        running.push(Running {
+            name: p.name.clone(),
+            child,
+            done: None,
+        });
+    }
+    let completes = dep
+        .processes
+        .iter()
+        .find(|p| p.completes_run)
+        .map(|p| p.name.clone())
+        .unwrap_or_default();
+    let startup = Duration::from_millis(dep.system.startup_timeout_ms);
+    let mut all_up = false;
+    let ending = loop {
+        std::thread::sleep(Duration::from_millis(5));
+        let now = monotonic_ns();
+        while let Ok(Some(b)) = beats.receive() {
+            table.on_heartbeat(&b, now);
+        }
+        if !all_up {
+            let not_up = table.not_up();
+            if not_up.is_empty() {
+                all_up = true;
+                println!(
+                    "supervisor: all {} processes up after {} ms",
+                    names.len(),
+                    started.elapsed().as_millis()
+                );
+            } else if started.elapsed() > startup {
+                break Ending::Failed(format!(
+                    "no heartbeat within {} ms from: {}",
+                    startup.as_millis(),
+                    not_up.join(", ")
+                ));
+            }
+        }
+        for s in table.update(now) {
+            eprintln!("supervisor: {s} sends no heartbeats (stalled)");
+        }
+        let mut failed = None;
+        let mut completed = false;
+        for r in &mut running {
+            if r.done.is_none()
+                && let Ok(Some(status)) = r.child.try_wait()
+            {
+                r.done = Some(status);
+                table.on_exit(&r.name, describe(status));
+                if r.name == completes && status.success() {
+                    completed = true;
+                } else if failed.is_none() {
+                    failed = Some(format!(
+                        "{} exited unexpectedly ({})",
+                        r.name,
+                        describe(status)
+                    ));
+                }
+            }
+        }
+        if let Some(f) = failed {
+            break Ending::Failed(f);
+        }
+        if completed {
+            break Ending::Completed;
+        }
+        if !rt.keep_running() {
+            break Ending::Interrupted;
+        }
+    };
+
+    // stop in reverse start order; the last heartbeats carry the final figures
+    let stop_timeout = Duration::from_millis(dep.system.stop_timeout_ms);
+    for r in running.iter().rev() {
+        signal(r, Signal::SIGTERM);
+    }
+    let stopping = Instant::now();
+    loop {
+        let now = monotonic_ns();
+        while let Ok(Some(b)) = beats.receive() {
+            table.on_heartbeat(&b, now);
+        }
+        let mut left = 0;
+        for r in &mut running {
+            if r.done.is_none() {
+                if let Ok(Some(status)) = r.child.try_wait() {
+                    r.done = Some(status);
+                    table.on_exit(&r.name, describe(status));
+                } else {
+                    left += 1;
+                }
+            }
+        }
+        if left == 0 {
+            break;
+        }
+        if stopping.elapsed() > stop_timeout {
+            for r in &mut running {
+                if r.done.is_none() {
+                    eprintln!(
+                        "supervisor: {} did not stop within {} ms: killed",
+                        r.name,
+                        stop_timeout.as_millis()
+                    );
+                    signal(r, Signal::SIGKILL);
+                    if let Ok(status) = r.child.wait() {
+                        r.done = Some(status);
+                        table.on_exit(&r.name, describe(status));
+                    }
+                }
+            }
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+    drop(beats);
+    drop(rt);
+    // a killed process leaves its resources: remove them, then check nothing else is left
+    let census = runtime::clean_dead_nodes(&prefix)?;
+    let leftovers = leftovers(&prefix);
+    print!("{}", table.render(wall_s));
+    let report = serde_json::json!({
+        "deployment": dep.file,
+        "prefix": prefix,
+        "robot": dep.system.robot,
+        "model": dep.system.model,
+        "gains": dep.system.gains,
+        "trajectory": dep.system.trajectory,
+        "controller": dep.system.controller,
+        "mode": dep.system.mode,
+        "bus": dep.system.bus,
+        "cycles": dep.cycles,
+        "wall_s": wall_s,
+        "ending": format!("{ending:?}"),
+        "cleaned_after_stop": census.removed,
+        "leftover_files": leftovers,
+        "processes": table.rows(),
+    });
+    let path = dep.out.join("processes.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| path.display().to_string())?;
+    if !leftovers.is_empty() {
+        eprintln!(
+            "supervisor: warning: left in /dev/shm: {}",
+            leftovers.join(", ")
+        );
+    }
+    remove_management_file(&prefix);
+    Ok(ending)
+}
+
+/// This system's files in /dev/shm but iceoryx2's management file.
+fn leftovers(prefix: &str) -> Vec<String> {
+    let start = format!("anthrob_{prefix}_");
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&start) && !n.ends_with(".global_mgmt"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// The management file, once nothing of the system is left.
+fn remove_management_file(prefix: &str) {
+    let start = format!("anthrob_{prefix}_");
+    if let Ok(d) = std::fs::read_dir("/dev/shm") {
+        let files: Vec<_> = d
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&start))
+            .collect();
+        if files.len() == 1
+            && files[0]
+                .file_name()
+                .to_string_lossy()
+                .ends_with(".global_mgmt")
+        {
+            let _ = std::fs::remove_file(files[0].path());
+        }
+    }
+}

@@ -1,0 +1,193 @@
+//! The process table: what the supervisor knows of every process, from its spawn, its
+//! heartbeats and its exit. Pure: times come in as arguments.
+
+use serde::Serialize;
+use shared_types::Heartbeat;
+
+/// A process's state as the supervisor sees it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProcessState {
+    /// Spawned, no heartbeat yet.
+    Starting,
+    /// Heartbeats arriving.
+    Alive,
+    /// No heartbeat for longer than the stall bound.
+    Stalled,
+    /// Exited; how.
+    Exited(String),
+}
+
+/// One row.
+#[derive(Debug, Clone, Serialize)]
+pub struct ProcessRow {
+    pub name: String,
+    pub pid: u32,
+    pub state: ProcessState,
+    pub started_ns: u64,
+    #[serde(skip)]
+    pub last_beat_ns: Option<u64>,
+    /// The newest heartbeat's figures.
+    pub cycle: u64,
+    pub cycles_run: u64,
+    pub deadline_misses: u64,
+    pub late_inputs: u64,
+    pub latency_p50_us: f64,
+    pub latency_p99_us: f64,
+    pub latency_p999_us: f64,
+    pub latency_max_us: f64,
+    pub cpu_time_s: f64,
+}
+
+/// Every process of the deployment.
+#[derive(Debug, Clone)]
+pub struct ProcessTable {
+    rows: Vec<ProcessRow>,
+    stall_after_ns: u64,
+}
+
+impl ProcessTable {
+    /// A table for `names`; a process is stalled after `stall_after_ns` without a heartbeat.
+    #[must_use]
+    pub fn new(names: &[String], stall_after_ns: u64) -> Self {
+        Self {
+            rows: names
+                .iter()
+                .map(|n| ProcessRow {
+                    name: n.clone(),
+                    pid: 0,
+                    state: ProcessState::Starting,
+                    started_ns: 0,
+                    last_beat_ns: None,
+                    cycle: 0,
+                    cycles_run: 0,
+                    deadline_misses: 0,
+                    late_inputs: 0,
+                    latency_p50_us: 0.0,
+                    latency_p99_us: 0.0,
+                    latency_p999_us: 0.0,
+                    latency_max_us: 0.0,
+                    cpu_time_s: 0.0,
+                })
+                .collect(),
+            stall_after_ns,
+        }
+    }
+
+    fn row(&mut self, name: &str) -> Option<&mut ProcessRow> {
+        self.rows.iter_mut().find(|r| r.name == name)
+    }
+
+    pub fn on_spawn(&mut self, name: &str, pid: u32, now_ns: u64) {
+        if let Some(r) = self.row(name) {
+            r.pid = pid;
+            r.state = ProcessState::Starting;
+            r.started_ns = now_ns;
+            r.last_beat_ns = None;
+        }
+    }
+
+    /// A heartbeat; ignored unless it comes from the pid the supervisor started under that
+    /// name (a stale process of an earlier run, or a tool, cannot pose as one).
+    pub fn on_heartbeat(&mut self, beat: &Heartbeat, now_ns: u64) -> bool {
+        let us = |ns: u64| ns as f64 / 1e3;
+        let Some(r) = self.row(beat.name()) else {
+            return false;
+        };
+        if r.pid != beat.pid || matches!(r.state, ProcessState::Exited(_)) {
+            return false;
+        }
+        r.state = ProcessState::Alive;
+        r.last_beat_ns = Some(now_ns);
+        r.cycle = beat.cycle;
+        r.cycles_run = beat.cycles_run;
+        r.deadline_misses = beat.deadline_misses;
+        r.late_inputs = beat.late_inputs;
+        r.latency_p50_us = us(beat.latency_p50_ns);
+        r.latency_p99_us = us(beat.latency_p99_ns);
+        r.latency_p999_us = us(beat.latency_p999_ns);
+        r.latency_max_us = us(beat.latency_max_ns);
+        r.cpu_time_s = beat.cpu_time_ns as f64 / 1e9;
+        true
+    }
+
+    pub fn on_exit(&mut self, name: &str, how: String) {
+        if let Some(r) = self.row(name) {
+            r.state = ProcessState::Exited(how);
+        }
+    }
+
+    /// Marks processes without a recent heartbeat as stalled (and recovered ones alive).
+    /// Returns the names that became stalled.
+    pub fn update(&mut self, now_ns: u64) -> Vec<String> {
+        let mut stalled = Vec::new();
+        for r in &mut self.rows {
+            if let (ProcessState::Alive, Some(t)) = (&r.state, r.last_beat_ns)
+                && now_ns.saturating_sub(t) > self.stall_after_ns
+            {
+                r.state = ProcessState::Stalled;
+                stalled.push(r.name.clone());
+            }
+        }
+        stalled
+    }
+
+    /// Names of the processes that have not sent a heartbeat yet.
+    #[must_use]
+    pub fn not_up(&self) -> Vec<String> {
+        self.rows
+            .iter()
+            .filter(|r| r.state == ProcessState::Starting)
+            .map(|r| r.name.clone())
+            .collect()
+    }
+
+    #[must_use]
+    pub fn rows(&self) -> &[ProcessRow] {
+        &self.rows
+    }
+
+    /// The table as text: one line per process.
+    #[must_use]
+    pub fn render(&self, wall_s: f64) -> String {
+        let mut out = format!(
+            "{:<16} {:>7} {:>9} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6}  {}\n",
+            "process",
+            "pid",
+            "cycles",
+            "p50 us",
+            "p99 us",
+            "p99.9 us",
+            "max us",
+            "missed",
+            "late",
+            "CPU %",
+            "state"
+        );
+        for r in &self.rows {
+            let state = match &r.state {
+                ProcessState::Exited(how) => format!("exited ({how})"),
+                s => format!("{s:?}").to_lowercase(),
+            };
+            out.push_str(&format!(
+                "{:<16} {:>7} {:>9} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7} {:>6} {:>6.1}  {}\n",
+                r.name,
+                r.pid,
+                r.cycles_run,
+                r.latency_p50_us,
+                r.latency_p99_us,
+                r.latency_p999_us,
+                r.latency_max_us,
+                r.deadline_misses,
+                r.late_inputs,
+                if wall_s > 0.0 {
+                    100.0 * r.cpu_time_s / wall_s
+                } else {
+                    0.0
+                },
+                state
+            ));
+        }
+        out
+    }
+}

@@ -1,0 +1,215 @@
+use std::path::Path;
+
+use super::*;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn shipped() -> String {
+    std::fs::read_to_string(root().join("deploy/anthrob.toml")).unwrap()
+}
+
+/// The deployment's text with paths made absolute (the tests run in the crate's folder).
+fn text_of(base: &str) -> String {
+    base.replace("\"deploy/", &format!("\"{}/deploy/", root().display()))
+}
+
+fn load(text: &str, o: &Overrides) -> Result<Deployment, FileError> {
+    Deployment::from_text(
+        &text_of(text),
+        Path::new("anthrob.toml"),
+        o,
+        Path::new("out"),
+    )
+}
+
+#[test]
+fn the_shipped_deployment_starts_every_process_of_the_full_arm() {
+    let d = load(&shipped(), &Overrides::default()).unwrap();
+    let names = d.names();
+    assert_eq!(names.len(), 5 + 11, "{names:?}");
+    assert_eq!(names[0], "sim");
+    assert_eq!(names.last().unwrap(), "can-gateway");
+    assert!(names.contains(&"muscle-node-10".to_owned()));
+    // the paper trajectory is 15 s at 1 kHz
+    assert_eq!(d.cycles, 15_000);
+    let node = d
+        .processes
+        .iter()
+        .find(|p| p.name == "muscle-node-3")
+        .unwrap();
+    assert_eq!(node.binary, "muscle-node");
+    let muscle = node.args.iter().position(|a| a == "--muscle").unwrap();
+    assert_eq!(node.args[muscle + 1], "3");
+    assert_eq!(node.args[node.args.len() - 2..], ["--prefix", "anthrob"]);
+    assert_eq!(node.realtime.fifo_priority, Some(50));
+    assert!(node.realtime.mlock);
+    let gw = d.processes.iter().find(|p| p.completes_run).unwrap();
+    assert_eq!(gw.name, "can-gateway");
+    assert!(gw.args.contains(&"15000".to_owned()));
+}
+
+#[test]
+fn overrides_replace_the_file_values() {
+    let o = Overrides {
+        robot: Some(root().join("deploy/robots/anthrob-shoulder.toml")),
+        controller: Some("cfc".into()),
+        mode: Some("lockstep".into()),
+        cycles: Some(2000),
+        prefix: Some("t1".into()),
+        ..Overrides::default()
+    };
+    let d = load(&shipped(), &o).unwrap();
+    assert_eq!(d.processes.len(), 5 + 8);
+    assert_eq!(d.cycles, 2000);
+    let node = &d.processes[4];
+    assert!(node.args.contains(&"cfc".to_owned()) && node.args.contains(&"lockstep".to_owned()));
+    assert!(node.args.contains(&"t1".to_owned()));
+}
+
+/// Each mutation of the shipped file is refused with an error naming the field.
+#[test]
+fn bad_deployments_name_the_problem() {
+    let base = shipped();
+    let cases: Vec<(String, &str)> = vec![
+        (
+            base.replace("mode = \"realtime\"", "mode = \"fast\""),
+            "system.mode",
+        ),
+        (
+            base.replace("controller = \"ad-jfmf\"", "controller = \"pid\""),
+            "system.controller",
+        ),
+        (
+            base.replace("prefix = \"anthrob\"", "prefix = \"a/b\""),
+            "system.prefix",
+        ),
+        (
+            base.replace("bus = \"emulated\"", "bus = \"can0\""),
+            "system.bus",
+        ),
+        (
+            base.replace(
+                "priority = 50\ncompletes_run",
+                "priority = 0\ncompletes_run",
+            ),
+            "priority",
+        ),
+        (base.replace("priority = 40", "priority = 120"), "priority"),
+        (base.replace("completes_run = true", ""), "completes_run"),
+        (
+            base.replace("name = \"planner\"", "name = \"recorder\""),
+            "unknown process `recorder`",
+        ),
+        (
+            base.replace("name = \"muscle-node-{muscle}\"", "name = \"muscle-node\""),
+            "{muscle}",
+        ),
+        (
+            base.replace("\"{trajectory}\"]", "\"{trajectroy}\"]"),
+            "unknown placeholder",
+        ),
+        (
+            base.replace("\"{out}/trace.txt\"", "\"{muscle}/trace.txt\""),
+            "per-muscle",
+        ),
+        (
+            base.replace("robots/anthrob.toml", "robots/nothing.toml"),
+            "system.robot",
+        ),
+        (
+            base.replace("models/anthrob.json", "models/nothing.json"),
+            "system.model",
+        ),
+        (base.replace("cpu = 0\n", "cpu = 5000\n"), "cpu"),
+        (
+            base.replace("stop_timeout_ms = 3000", "stop_timeout_ms = 0"),
+            "timeouts",
+        ),
+        (
+            base.replace("name = \"observer\"", "name = \"sim\""),
+            "started twice",
+        ),
+    ];
+    for (text, needle) in cases {
+        assert_ne!(text, base, "the mutation for `{needle}` changed nothing");
+        let e = load(&text, &Overrides::default()).unwrap_err().to_string();
+        assert!(e.contains(needle), "expected `{needle}` in: {e}");
+        assert!(e.starts_with("anthrob.toml"), "names the file: {e}");
+    }
+    // the parser's own errors: unknown keys, wrong types, truncated files
+    for (text, needle) in [
+        (
+            base.replace("mlock = true", "mlock = true\nturbo = 1"),
+            "turbo",
+        ),
+        (
+            base.replace(
+                "cpu = 1\npriority = 50\n\n[[process]]\nname = \"planner\"",
+                "cpu = \"one\"\npriority = 50\n\n[[process]]\nname = \"planner\"",
+            ),
+            "cpu",
+        ),
+        (base[..base.len() / 2].to_owned(), "anthrob.toml"),
+    ] {
+        assert_ne!(text, base);
+        let e = load(&text, &Overrides::default()).unwrap_err().to_string();
+        assert!(e.contains(needle), "expected `{needle}` in: {e}");
+    }
+}
+
+#[test]
+fn substitution_handles_every_case() {
+    let mut v = BTreeMap::new();
+    v.insert("robot", "r.toml".to_owned());
+    assert_eq!(
+        substitute("--robot={robot}!", &v).unwrap(),
+        "--robot=r.toml!"
+    );
+    assert_eq!(substitute("plain", &v).unwrap(), "plain");
+    assert!(substitute("{robot", &v).unwrap_err().contains("unclosed"));
+    assert!(
+        substitute("{x}", &v)
+            .unwrap_err()
+            .contains("unknown placeholder")
+    );
+}
+
+#[test]
+fn the_table_follows_heartbeats_of_the_started_pid_only() {
+    let names = vec!["sim".to_owned(), "can-gateway".to_owned()];
+    let mut t = ProcessTable::new(&names, 500);
+    t.on_spawn("sim", 42, 0);
+    t.on_spawn("can-gateway", 43, 0);
+    assert_eq!(t.not_up(), names);
+    let mut beat = Heartbeat {
+        name: Heartbeat::name_field("sim"),
+        pid: 7,
+        cycle: 10,
+        cycles_run: 11,
+        deadline_misses: 0,
+        latency_p50_ns: 10_000,
+        latency_p99_ns: 20_000,
+        latency_max_ns: 30_000,
+        latency_p999_ns: 25_000,
+        late_inputs: 0,
+        cpu_time_ns: 5_000_000,
+    };
+    assert!(!t.on_heartbeat(&beat, 100), "another pid under the name");
+    beat.pid = 42;
+    assert!(t.on_heartbeat(&beat, 100));
+    assert_eq!(t.not_up(), vec!["can-gateway".to_owned()]);
+    assert_eq!(t.rows()[0].state, ProcessState::Alive);
+    assert_eq!(t.rows()[0].latency_p99_us, 20.0);
+    assert!(t.update(500).is_empty());
+    assert_eq!(t.update(601), vec!["sim".to_owned()]);
+    assert_eq!(t.rows()[0].state, ProcessState::Stalled);
+    t.on_exit("sim", "SIGKILL".into());
+    assert!(!t.on_heartbeat(&beat, 700), "no heartbeats after the exit");
+    let text = t.render(1.0);
+    assert!(
+        text.contains("exited (SIGKILL)") && text.contains("starting"),
+        "{text}"
+    );
+}
