@@ -19,6 +19,8 @@ use can_codec::{
 };
 use shared_types::{MuscleCommand, MuscleSensor, MuscleSensors};
 
+pub mod link;
+
 /// What the gateway needs to know about the robot.
 #[derive(Debug, Clone, Copy)]
 pub struct GatewayConfig {
@@ -102,6 +104,14 @@ impl GatewayCore {
         self.frames_seen = 0;
         self.commands = [None; MAX_MUSCLES];
         self.tx.sync(cycle as u32)
+    }
+
+    /// The SYNC of the current cycle again, for a new attempt at its sensors (after they did
+    /// not come): what arrived of them is forgotten, the drivers sample anew.
+    pub fn repeat_sync(&mut self) -> Frame {
+        self.sensors = empty_sensors(self.cycle, self.config.muscle_count, self.config.has_elbow);
+        self.frames_seen = 0;
+        self.tx.sync(self.cycle as u32)
     }
 
     /// A frame from the bus. Sensor frames of the current cycle fill the sensors; anything else

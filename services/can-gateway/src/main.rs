@@ -5,7 +5,8 @@
 use std::time::Duration;
 
 use anyhow::{Context, bail};
-use can_bus::{AnyBus, BusChoice, CanTransport};
+use can_bus::{AnyBus, BusChoice};
+use can_gateway::link::Link;
 use can_gateway::{GatewayConfig, GatewayCore};
 use clap::Parser;
 use robot_description::Robot;
@@ -34,6 +35,10 @@ struct Args {
     /// cycle, then the missing-command rule; misses are counted.
     #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
     mode: String,
+    /// A bus silent this long (ms) is a lost link: reported, commanding stopped (lockstep:
+    /// the SYNC repeated) until frames come again.
+    #[arg(long, default_value_t = 500)]
+    bus_silence_ms: u64,
 }
 
 /// Waits (polling the wake-ups) until `done` or, in real time, until `deadline_ns`.
@@ -70,7 +75,10 @@ fn main() -> anyhow::Result<()> {
     let robot = Robot::from_file(&args.robot)?;
     let rt = Runtime::new("can-gateway", &args.prefix)?;
     let wake = Wake::new(&rt)?;
-    let mut bus = AnyBus::open(&args.bus, &rt, BUS_ENDPOINT)?;
+    let mut bus = Link::new(
+        AnyBus::open(&args.bus, &rt, BUS_ENDPOINT)?,
+        Duration::from_millis(args.bus_silence_ms),
+    );
     let sensors = rt.publisher::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let commands = rt.subscriber::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
     let mut core = GatewayCore::new(GatewayConfig {
@@ -111,12 +119,10 @@ fn main() -> anyhow::Result<()> {
         } else {
             runtime::monotonic_ns()
         };
-        bus.send(&core.begin_cycle(k))?;
+        bus.send_sync(&mut core, k);
         wake.notify();
         let ok = wait_until(&rt, &wake, realtime, start + 300_000, || {
-            while let Some(f) = bus.receive()? {
-                core.on_bus_frame(&f);
-            }
+            bus.pump(&mut core, !realtime);
             Ok(core.sensors_complete())
         })?;
         if !ok {
@@ -140,7 +146,9 @@ fn main() -> anyhow::Result<()> {
         if core.commands_complete() {
             latency.record(runtime::monotonic_ns() - published);
         }
-        bus.send(&core.command_frame())?;
+        if !bus.send_command(&mut core, !realtime, || rt.keep_running()) {
+            return Ok(());
+        }
         wake.notify();
     }
     if realtime {
@@ -167,5 +175,6 @@ fn main() -> anyhow::Result<()> {
         s.missing_commands,
         core.bus_counters().rejected()
     );
+    println!("{}", bus.report(&core));
     Ok(())
 }

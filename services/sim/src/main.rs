@@ -34,6 +34,14 @@ struct Args {
     trace: Option<PathBuf>,
 }
 
+/// Reports a bus error on stderr, once until the bus works again.
+fn report_bus_error(failing: &mut bool, e: &can_bus::BusError) {
+    if !*failing {
+        eprintln!("sim: CAN bus error: {e}");
+    }
+    *failing = true;
+}
+
 /// Endpoint number of the driver boards on the emulated bus.
 const BUS_ENDPOINT: u32 = 2;
 
@@ -59,10 +67,23 @@ fn main() -> anyhow::Result<()> {
         data: [0; 64],
     }; MAX_SENSOR_FRAMES];
     let mut trace: Vec<[f64; 5]> = Vec::new();
+    // the drivers outlive a failing bus (an interface taken down): reported once per outage
+    let mut bus_failing = false;
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
         beacon.tick();
-        while let Some(frame) = bus.receive()? {
+        loop {
+            let frame = match bus.receive() {
+                Ok(Some(f)) => f,
+                Ok(None) => break,
+                Err(e) => {
+                    report_bus_error(&mut bus_failing, &e);
+                    break;
+                }
+            };
+            if std::mem::take(&mut bus_failing) {
+                eprintln!("sim: CAN bus back");
+            }
             match boards.on_frame(&frame) {
                 Some(DriverEvent::Sync(cycle)) => {
                     let s = *plant.sensors();
@@ -76,7 +97,9 @@ fn main() -> anyhow::Result<()> {
                     }
                     let n = boards.sensor_frames(cycle, &s, &mut frames);
                     for f in &frames[..n] {
-                        bus.send(f)?;
+                        if let Err(e) = bus.send(f) {
+                            report_bus_error(&mut bus_failing, &e);
+                        }
                     }
                     wake.notify();
                 }

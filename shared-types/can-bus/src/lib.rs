@@ -27,8 +27,9 @@ pub enum BusError {
     Runtime(#[from] RuntimeError),
     #[error("emulated bus: {0}")]
     Emulated(String),
-    /// A frame the kernel delivered that is not a CAN FD data frame with a standard id.
-    #[error("ignored a frame that is not a standard-id CAN FD data frame")]
+    /// A codec frame that cannot be a standard-id CAN FD frame (an id beyond 11 bits, a length
+    /// CAN FD does not have).
+    #[error("a frame that is not a standard-id CAN FD data frame")]
     Foreign,
 }
 
@@ -36,8 +37,13 @@ pub enum BusError {
 pub trait CanTransport {
     /// Queues a frame for the bus.
     fn send(&mut self, frame: &Frame) -> Result<(), BusError>;
-    /// The next frame from the bus, if one is waiting (never blocks).
+    /// The next frame from the bus, if one is waiting (never blocks). Frames that are not
+    /// standard-id CAN FD data frames are skipped and counted.
     fn receive(&mut self) -> Result<Option<Frame>, BusError>;
+    /// What the transport counted of frames it could not deliver.
+    fn stats(&self) -> TransportStats {
+        TransportStats::default()
+    }
 }
 
 /// The emulated bus: one iceoryx2 publish-subscribe service, every endpoint a publisher and a
@@ -105,26 +111,83 @@ impl CanTransport for EmulatedBus {
 }
 
 /// The kernel's CAN FD socket on an interface (`can0`, `vcan0`).
+///
+/// The kernel drops frames without an error when a socket's receive queue is full, so the
+/// socket is opened with a receive buffer sized for [`RECEIVE_BUFFER_FRAMES`] frames and with
+/// `SO_RXQ_OVFL` on: every frame read carries the kernel's count of frames this socket lost,
+/// which [`CanTransport::stats`] reports as `kernel_drops`.
 #[derive(Debug)]
 pub struct SocketCanBus {
     socket: socketcan::CanFdSocket,
     interface: String,
+    stats: TransportStats,
+    cmsg: Vec<u8>,
+}
+
+/// Frames the receive queue of a [`SocketCanBus`] is sized for: 100 cycles of the largest
+/// cycle (a SYNC, a COMMAND and every SENSORS frame), so a reader that stalls for 100 ms at
+/// 1 kHz loses nothing.
+pub const RECEIVE_BUFFER_FRAMES: usize = 100 * (2 + can_codec::MAX_SENSOR_FRAMES);
+
+/// What the kernel charges a socket's receive queue per CAN FD frame (the socket buffer's
+/// truesize: the 72-byte frame, the sk_buff and its CAN metadata, rounded to the allocator's
+/// sizes; measured on vcan as about 1 KiB, see ARCHITECTURE.md).
+const KERNEL_BYTES_PER_FRAME: usize = 1024;
+
+/// The kernel's `struct canfd_frame` size (a classic `struct can_frame` is 16 bytes).
+const CANFD_MTU: usize = 72;
+/// Flags in a kernel frame's `can_id`: extended id, remote request, error frame.
+const CAN_EFF_FLAG: u32 = 0x8000_0000;
+const CAN_RTR_FLAG: u32 = 0x4000_0000;
+const CAN_ERR_FLAG: u32 = 0x2000_0000;
+
+/// Counts a transport keeps about the frames it did not deliver.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TransportStats {
+    /// Frames read from the bus that are not standard-id CAN FD data frames (classic CAN,
+    /// extended ids, remote frames): skipped.
+    pub foreign: u64,
+    /// Frames the kernel dropped because this socket's receive queue was full.
+    pub kernel_drops: u64,
+    /// The receive buffer the kernel granted, in bytes (0 where there is none).
+    pub receive_buffer_bytes: u64,
 }
 
 impl SocketCanBus {
-    /// Opens `interface` in non-blocking CAN FD mode. On a machine without kernel CAN this
-    /// fails with the OS's reason (no such device, address family not supported).
+    /// Opens `interface` in non-blocking CAN FD mode, with the receive queue sized for
+    /// [`RECEIVE_BUFFER_FRAMES`] and the kernel's drop counter on. On a machine without kernel
+    /// CAN this fails with the OS's reason (no such device, address family not supported).
     pub fn open(interface: &str) -> Result<Self, BusError> {
+        Self::open_with_buffer(interface, RECEIVE_BUFFER_FRAMES)
+    }
+
+    /// As [`SocketCanBus::open`], with a receive queue for `frames` frames (the kernel
+    /// enforces a minimum; without `CAP_NET_ADMIN` it caps the size at `net.core.rmem_max`).
+    pub fn open_with_buffer(interface: &str, frames: usize) -> Result<Self, BusError> {
+        use nix::sys::socket::{getsockopt, setsockopt, sockopt};
         use socketcan::Socket;
         let err = |source| BusError::Socket {
             interface: interface.to_owned(),
             source,
         };
+        let errno = |e: nix::errno::Errno| err(std::io::Error::from(e));
         let socket = socketcan::CanFdSocket::open(interface).map_err(err)?;
         socket.set_nonblocking(true).map_err(err)?;
+        // the kernel doubles what it is asked for (its bookkeeping overhead)
+        let bytes = frames * KERNEL_BYTES_PER_FRAME / 2;
+        if setsockopt(&socket, sockopt::RcvBufForce, &bytes).is_err() {
+            setsockopt(&socket, sockopt::RcvBuf, &bytes).map_err(errno)?;
+        }
+        setsockopt(&socket, sockopt::RxqOvfl, &1).map_err(errno)?;
+        let granted = getsockopt(&socket, sockopt::RcvBuf).map_err(errno)?;
         Ok(Self {
             socket,
             interface: interface.to_owned(),
+            stats: TransportStats {
+                receive_buffer_bytes: granted as u64,
+                ..TransportStats::default()
+            },
+            cmsg: nix::cmsg_space!(u32),
         })
     }
 
@@ -132,6 +195,59 @@ impl SocketCanBus {
     pub fn interface(&self) -> &str {
         &self.interface
     }
+
+    /// Reads one kernel frame: its bytes and length, `None` when the queue is empty. Updates
+    /// the drop count from the frame's ancillary data.
+    fn read_raw(&mut self, buf: &mut [u8; CANFD_MTU]) -> Result<Option<usize>, BusError> {
+        use nix::sys::socket::{ControlMessageOwned, MsgFlags, recvmsg};
+        use std::os::fd::AsRawFd;
+        let fd = self.socket.as_raw_fd();
+        let mut iov = [std::io::IoSliceMut::new(buf)];
+        let msg = match recvmsg::<()>(fd, &mut iov, Some(&mut self.cmsg), MsgFlags::MSG_DONTWAIT) {
+            Ok(m) => m,
+            Err(nix::errno::Errno::EAGAIN) => return Ok(None),
+            Err(e) => {
+                return Err(BusError::Socket {
+                    interface: self.interface.clone(),
+                    source: e.into(),
+                });
+            }
+        };
+        let n = msg.bytes;
+        if let Ok(cmsgs) = msg.cmsgs() {
+            for c in cmsgs {
+                if let ControlMessageOwned::RxqOvfl(drops) = c {
+                    self.stats.kernel_drops = u64::from(drops);
+                }
+            }
+        }
+        Ok(Some(n))
+    }
+}
+
+/// The codec frame in a kernel frame's bytes (`struct canfd_frame`: `can_id` in native byte
+/// order, `len`, `flags`, two reserved bytes, the payload), if it is a standard-id CAN FD data
+/// frame.
+#[must_use]
+pub fn from_kernel_bytes(bytes: &[u8]) -> Option<Frame> {
+    if bytes.len() != CANFD_MTU {
+        return None;
+    }
+    let can_id = u32::from_ne_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
+    if can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG) != 0 {
+        return None;
+    }
+    let len = usize::from(bytes[4]);
+    if !can_codec::FD_LENGTHS.contains(&len) {
+        return None;
+    }
+    let mut data = [0u8; 64];
+    data[..len].copy_from_slice(&bytes[8..8 + len]);
+    Some(Frame {
+        id: (can_id & 0x7ff) as u16,
+        len: len as u8,
+        data,
+    })
 }
 
 /// The kernel frame for a codec frame (bit-rate switching on).
@@ -177,15 +293,20 @@ impl CanTransport for SocketCanBus {
     }
 
     fn receive(&mut self) -> Result<Option<Frame>, BusError> {
-        use socketcan::Socket;
-        match self.socket.read_frame() {
-            Ok(f) => from_kernel(&f).map(Some).ok_or(BusError::Foreign),
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => Ok(None),
-            Err(source) => Err(BusError::Socket {
-                interface: self.interface.clone(),
-                source,
-            }),
+        let mut buf = [0u8; CANFD_MTU];
+        loop {
+            let Some(n) = self.read_raw(&mut buf)? else {
+                return Ok(None);
+            };
+            match from_kernel_bytes(&buf[..n]) {
+                Some(f) => return Ok(Some(f)),
+                None => self.stats.foreign += 1,
+            }
         }
+    }
+
+    fn stats(&self) -> TransportStats {
+        self.stats
     }
 }
 
@@ -253,6 +374,13 @@ impl CanTransport for AnyBus {
         match self {
             Self::Emulated(b) => b.receive(),
             Self::SocketCan(b) => b.receive(),
+        }
+    }
+
+    fn stats(&self) -> TransportStats {
+        match self {
+            Self::Emulated(b) => b.stats(),
+            Self::SocketCan(b) => b.stats(),
         }
     }
 }

@@ -92,6 +92,31 @@ fn kernel_frame_conversion_round_trips() {
     assert_eq!(from_kernel(&socketcan::CanAnyFrame::Normal(classic)), None);
 }
 
+/// The kernel's frame layout: standard-id CAN FD data frames decode, everything else (classic
+/// frames, extended ids, remote and error frames, lengths CAN FD does not have) is foreign.
+#[test]
+fn kernel_bytes_decode_only_standard_fd_data_frames() {
+    let mut tx = Sender::new();
+    let f = tx
+        .sensors(3, 1, &[MuscleSample::default(); 2], None)
+        .unwrap();
+    let mut bytes = [0u8; 72];
+    bytes[..4].copy_from_slice(&u32::from(f.id).to_ne_bytes());
+    bytes[4] = f.len;
+    bytes[5] = 0x01; // bit-rate switch: not part of the codec frame
+    bytes[8..8 + usize::from(f.len)].copy_from_slice(f.payload());
+    assert_eq!(from_kernel_bytes(&bytes), Some(f));
+    assert_eq!(from_kernel_bytes(&bytes[..16]), None, "classic CAN frame");
+    for flag in [0x8000_0000u32, 0x4000_0000, 0x2000_0000] {
+        let mut b = bytes;
+        b[..4].copy_from_slice(&(u32::from(f.id) | flag).to_ne_bytes());
+        assert_eq!(from_kernel_bytes(&b), None, "can_id flag {flag:#x}");
+    }
+    let mut b = bytes;
+    b[4] = 13;
+    assert_eq!(from_kernel_bytes(&b), None, "13 bytes is no CAN FD length");
+}
+
 /// Without kernel CAN (this machine), opening a socket is an error that names the interface.
 #[test]
 fn missing_interface_is_a_clear_error() {
