@@ -5,10 +5,14 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-/// The workspace root.
+/// The workspace root: `$ANTHROB_ROOT` if set (a test binary run elsewhere than where it was
+/// built, with a copy of `deploy/`), else the workspace the tests were built in.
 #[must_use]
 pub fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+    match std::env::var_os("ANTHROB_ROOT") {
+        Some(dir) => PathBuf::from(dir),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".."),
+    }
 }
 
 /// The process binaries the system tests start.
@@ -23,9 +27,13 @@ pub const BINARIES: [&str; 6] = [
 
 /// A binary of the workspace, in the target directory of the running test. `cargo test` does
 /// not build other packages' binaries, so the first call builds them (same profile, same
-/// target directory) with the cargo that runs the test.
+/// target directory) with the cargo that runs the test. With `$ANTHROB_BIN_DIR` set (prebuilt
+/// binaries, e.g. in a machine without cargo) the binary is taken from there, unbuilt.
 #[must_use]
 pub fn binary(name: &str) -> PathBuf {
+    if let Some(dir) = std::env::var_os("ANTHROB_BIN_DIR") {
+        return PathBuf::from(dir).join(name);
+    }
     static BUILT: std::sync::Once = std::sync::Once::new();
     BUILT.call_once(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
@@ -41,6 +49,26 @@ pub fn binary(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable");
     let dir = exe.parent().and_then(Path::parent).expect("target dir");
     dir.join(name)
+}
+
+/// Where a process's stdout and stderr went.
+#[derive(Debug, Clone)]
+pub struct Output {
+    pub stdout: PathBuf,
+    pub stderr: PathBuf,
+}
+
+impl Output {
+    /// Both files' text (empty if missing), and removes them.
+    #[must_use]
+    pub fn take(&self) -> (String, String) {
+        let read = |p: &Path| {
+            let t = std::fs::read_to_string(p).unwrap_or_default();
+            let _ = std::fs::remove_file(p);
+            t
+        };
+        (read(&self.stdout), read(&self.stderr))
+    }
 }
 
 /// A running system: its processes, killed (SIGTERM, then SIGKILL) when dropped.
@@ -61,10 +89,26 @@ impl System {
 
     /// Starts `binary` with `args` plus `--prefix`.
     pub fn spawn(&mut self, name: &str, binary_name: &str, args: &[&str]) {
-        let child = Command::new(binary(binary_name))
-            .current_dir(root())
+        self.spawn_to(name, binary_name, args, None);
+    }
+
+    /// As [`System::spawn`], with stdout and stderr to `output`'s files.
+    fn spawn_to(
+        &mut self,
+        name: &str,
+        binary_name: &str,
+        args: &[&str],
+        output: Option<&Output>,
+    ) {
+        let mut cmd = Command::new(binary(binary_name));
+        cmd.current_dir(root())
             .args(args)
-            .args(["--prefix", &self.prefix])
+            .args(["--prefix", &self.prefix]);
+        if let Some(o) = output {
+            let file = |p: &Path| std::fs::File::create(p).expect("an output file in temp");
+            cmd.stdout(file(&o.stdout)).stderr(file(&o.stderr));
+        }
+        let child = cmd
             .spawn()
             .unwrap_or_else(|e| panic!("cannot start {binary_name}: {e}"));
         self.children.push((name.to_owned(), child));
@@ -74,11 +118,37 @@ impl System {
     /// file, planner, observer, controller with adaptive DSC, 8 muscle nodes, gateway) in
     /// `mode` for `cycles` cycles.
     pub fn start_shoulder(&mut self, mode: &str, cycles: u64) -> PathBuf {
+        self.start_shoulder_with(mode, cycles, "emulated", None)
+    }
+
+    /// As [`System::start_shoulder`], with sim and gateway on `bus` (`emulated`,
+    /// `socketcan:vcan0`), and the gateway's stdout and stderr in files.
+    pub fn start_shoulder_on(&mut self, mode: &str, cycles: u64, bus: &str) -> (PathBuf, Output) {
+        let tmp = std::env::temp_dir();
+        let output = Output {
+            stdout: tmp.join(format!("{}-gateway.out", self.prefix)),
+            stderr: tmp.join(format!("{}-gateway.err", self.prefix)),
+        };
+        let trace = self.start_shoulder_with(mode, cycles, bus, Some(&output));
+        (trace, output)
+    }
+
+    fn start_shoulder_with(
+        &mut self,
+        mode: &str,
+        cycles: u64,
+        bus: &str,
+        gateway_output: Option<&Output>,
+    ) -> PathBuf {
         let robot = "deploy/robots/anthrob-shoulder.toml";
         let model = "deploy/models/anthrob-shoulder.json";
         let trace = std::env::temp_dir().join(format!("{}-trace.txt", self.prefix));
         let trace_arg = trace.to_string_lossy().into_owned();
-        self.spawn("sim", "sim", &["--robot", robot, "--trace", &trace_arg]);
+        self.spawn(
+            "sim",
+            "sim",
+            &["--robot", robot, "--trace", &trace_arg, "--bus", bus],
+        );
         self.spawn("planner", "planner", &["--robot", robot]);
         self.spawn("observer", "observer", &["--robot", robot]);
         self.spawn(
@@ -111,10 +181,13 @@ impl System {
             );
         }
         let cycles = cycles.to_string();
-        self.spawn(
+        self.spawn_to(
             "gateway",
             "can-gateway",
-            &["--robot", robot, "--cycles", &cycles, "--mode", mode],
+            &[
+                "--robot", robot, "--cycles", &cycles, "--mode", mode, "--bus", bus,
+            ],
+            gateway_output,
         );
         trace
     }
