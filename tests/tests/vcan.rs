@@ -76,12 +76,12 @@ fn parse_counts(stdout: &str) -> HashMap<String, u64> {
 }
 
 /// The same run over the emulated bus, once per test binary.
-fn reference() -> &'static Vec<[f64; 5]> {
-    static REFERENCE: OnceLock<Vec<[f64; 5]>> = OnceLock::new();
+fn reference() -> &'static Run {
+    static REFERENCE: OnceLock<Run> = OnceLock::new();
     REFERENCE.get_or_init(|| {
         let run = run_shoulder("emulated", CYCLES, |_| {});
         assert_eq!(run.trace.len() as u64, CYCLES, "the sim stepped once per cycle");
-        run.trace
+        run
     })
 }
 
@@ -89,14 +89,19 @@ fn assert_bit_for_bit(run: &Run, what: &str) {
     let reference = reference();
     assert_eq!(
         run.trace.len(),
-        reference.len(),
+        reference.trace.len(),
         "{what}: the sim stepped once per cycle"
     );
-    for (k, (a, b)) in run.trace.iter().zip(reference).enumerate() {
+    for (k, (a, b)) in run.trace.iter().zip(&reference.trace).enumerate() {
         assert_eq!(
             a.map(f64::to_bits),
             b.map(f64::to_bits),
-            "{what}, cycle {k}: {a:?} over the kernel bus, {b:?} over the emulated bus"
+            "{what}, cycle {k}: {a:?} over the kernel bus, {b:?} over the emulated bus\n\
+             kernel bus: {}{}\nemulated bus: {}{}",
+            run.stdout,
+            run.stderr,
+            reference.stdout,
+            reference.stderr
         );
     }
     // the arm moved: the trajectory's first move starts at 1 s
@@ -289,7 +294,13 @@ fn the_interface_taken_down_and_up_mid_run_is_survived() {
         run.stderr.trim()
     );
     assert!(count(&run, "outages") >= 1, "{}", run.stdout);
-    assert!(count(&run, "sync_repeats") >= 1, "{}", run.stdout);
+    // whatever the gateway was sending when the interface went down failed: a SYNC (then
+    // repeated every silence timeout) or a command frame (then retried)
+    assert!(
+        count(&run, "send_errors") + count(&run, "receive_errors") >= 1,
+        "{}",
+        run.stdout
+    );
     assert!(
         run.stderr.contains("CAN bus lost at cycle") && run.stderr.contains("commanding stopped"),
         "the gateway reports the outage: {}",

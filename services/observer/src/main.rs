@@ -42,11 +42,15 @@ fn main() -> anyhow::Result<()> {
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
         beacon.tick();
-        while let Some(f) = mocap.receive()? {
-            frames.push(*f);
-        }
+        // sensors before camera frames: the camera frame of a cycle is published before its
+        // sensors, so every frame of the sensors taken here is in by the second poll (polled
+        // the other way round, a process preempted between the two polls would take the
+        // sensors without their frame, and the run would depend on the scheduler)
         while let Some(s) = sensors.receive()? {
             waiting.push(*s);
+        }
+        while let Some(f) = mocap.receive()? {
+            frames.push(*f);
         }
         while let Some(r) = references.receive()? {
             refs.push(*r);
