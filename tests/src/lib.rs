@@ -31,10 +31,10 @@ pub const BINARIES: [&str; 6] = [
 /// binaries, e.g. in a machine without cargo) the binary is taken from there, unbuilt.
 #[must_use]
 pub fn binary(name: &str) -> PathBuf {
+    static BUILT: std::sync::Once = std::sync::Once::new();
     if let Some(dir) = std::env::var_os("ANTHROB_BIN_DIR") {
         return PathBuf::from(dir).join(name);
     }
-    static BUILT: std::sync::Once = std::sync::Once::new();
     BUILT.call_once(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
@@ -93,13 +93,7 @@ impl System {
     }
 
     /// As [`System::spawn`], with stdout and stderr to `output`'s files.
-    fn spawn_to(
-        &mut self,
-        name: &str,
-        binary_name: &str,
-        args: &[&str],
-        output: Option<&Output>,
-    ) {
+    fn spawn_to(&mut self, name: &str, binary_name: &str, args: &[&str], output: Option<&Output>) {
         let mut cmd = Command::new(binary(binary_name));
         cmd.current_dir(root())
             .args(args)

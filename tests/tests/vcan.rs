@@ -53,7 +53,10 @@ fn run_shoulder(bus: &str, cycles: u64, during: impl FnOnce(&AtomicBool) + Send)
     let Some(status) = status else {
         panic!("the gateway on {bus} did not finish within 600 s; its stderr:\n{stderr}");
     };
-    assert!(status.success(), "gateway on {bus}: {status}; stderr:\n{stderr}");
+    assert!(
+        status.success(),
+        "gateway on {bus}: {status}; stderr:\n{stderr}"
+    );
     Run {
         trace: read_trace(&trace_file),
         counts: parse_counts(&stdout),
@@ -80,7 +83,11 @@ fn reference() -> &'static Run {
     static REFERENCE: OnceLock<Run> = OnceLock::new();
     REFERENCE.get_or_init(|| {
         let run = run_shoulder("emulated", CYCLES, |_| {});
-        assert_eq!(run.trace.len() as u64, CYCLES, "the sim stepped once per cycle");
+        assert_eq!(
+            run.trace.len() as u64,
+            CYCLES,
+            "the sim stepped once per cycle"
+        );
         run
     })
 }
@@ -106,12 +113,14 @@ fn assert_bit_for_bit(run: &Run, what: &str) {
     }
     // the arm moved: the trajectory's first move starts at 1 s
     let moved = run.trace.last().map_or(0.0, |q| q[1].abs());
-    assert!(moved > 1e-3, "{what}: abduction quaternion component {moved}");
+    assert!(
+        moved > 1e-3,
+        "{what}: abduction quaternion component {moved}"
+    );
 }
 
 fn count(run: &Run, key: &str) -> u64 {
-    *run
-        .counts
+    *run.counts
         .get(key)
         .unwrap_or_else(|| panic!("no `{key}` in the gateway's counts: {}", run.stdout))
 }
@@ -178,7 +187,7 @@ fn inject(iface: &str, finished: &AtomicBool, out: &Mutex<Injected>) {
         heard += 1;
         // every 3rd frame: 3 and the 4 frames of a cycle are coprime, so the turns meet every
         // kind of frame
-        if heard % 3 != 0 {
+        if !heard.is_multiple_of(3) {
             continue;
         }
         let turn = (heard / 3) % 5;
@@ -208,7 +217,7 @@ fn inject(iface: &str, finished: &AtomicBool, out: &Mutex<Injected>) {
                 socket.write_frame(&f)
             }
             4 if n.extended < 5 => {
-                let id = socketcan::ExtendedId::new(0x1234_567).expect("a 29-bit id");
+                let id = socketcan::ExtendedId::new(0x0123_4567).expect("a 29-bit id");
                 let f = socketcan::CanFdFrame::new(id, &[0; 8]).expect("a CAN FD frame");
                 n.extended += 1;
                 socket.write_frame(&f)
@@ -243,7 +252,12 @@ fn frames_injected_by_a_second_socket_are_rejected_and_counted() {
         "{}",
         run.stdout
     );
-    assert_eq!(count(&run, "foreign"), n.classic + n.extended, "{}", run.stdout);
+    assert_eq!(
+        count(&run, "foreign"),
+        n.classic + n.extended,
+        "{}",
+        run.stdout
+    );
     assert_eq!(count(&run, "length") + count(&run, "malformed"), 0);
     assert_eq!(count(&run, "kernel_drops"), 0);
     assert_eq!(count(&run, "accepted"), 2 * CYCLES, "{}", run.stdout);
