@@ -149,7 +149,7 @@ timeout "${VCAN_TIMEOUT:-1500}" qemu-system-x86_64 -accel tcg -cpu max -m 2048 -
     -nographic -nic none -no-reboot \
     -kernel "$WORK/kernel/boot/vmlinuz-$kver" -initrd "$WORK/initramfs.gz" \
     -append 'console=ttyS0 panic=-1 quiet' </dev/null | tr -d '\r' | tee "$log" |
-    sed -n '/^guest: /,/^VCAN-VERDICT/p' || true
+    sed -n '/guest: /,/^VCAN-VERDICT/p' || true
 t2=$(date +%s)
 say "boot and tests: $((t2 - t1)) s; total $((t2 - t0)) s"
 if ! grep -q '^VCAN-VERDICT=0$' "$log"; then
