@@ -113,6 +113,13 @@ fn main() -> anyhow::Result<()> {
             }
         }
     }
+    let t = bus.stats();
+    if t.kernel_drops > 0 || t.foreign > 0 {
+        eprintln!(
+            "sim: {} frames dropped by the kernel (receive queue full), {} foreign frames skipped",
+            t.kernel_drops, t.foreign
+        );
+    }
     if let Some(path) = &args.trace {
         let mut out = std::io::BufWriter::new(
             std::fs::File::create(path).with_context(|| path.display().to_string())?,
