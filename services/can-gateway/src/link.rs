@@ -68,6 +68,9 @@ pub struct LinkMonitor {
     lost_since_ns: Option<u64>,
     last_frame_ns: u64,
     last_sync_ns: u64,
+    /// Whether a SYNC went out yet (the silence is counted from the first one: before it, the
+    /// gateway waits for the system's heartbeats and nobody talks on the bus).
+    synced: bool,
     stats: LinkStats,
 }
 
@@ -80,6 +83,7 @@ impl LinkMonitor {
             lost_since_ns: None,
             last_frame_ns: now_ns,
             last_sync_ns: now_ns,
+            synced: false,
             stats: LinkStats::default(),
         }
     }
@@ -119,6 +123,10 @@ impl LinkMonitor {
     /// A SYNC went out (`repeat`: again for the same cycle).
     pub fn sync_sent(&mut self, repeat: bool, now_ns: u64) {
         self.last_sync_ns = now_ns;
+        if !self.synced {
+            self.synced = true;
+            self.last_frame_ns = now_ns;
+        }
         if repeat {
             self.stats.sync_repeats += 1;
         }

@@ -44,6 +44,16 @@ fn real_time_silence_beyond_the_timeout_loses_the_link() {
 }
 
 #[test]
+fn silence_counts_from_the_first_sync_not_from_start_up() {
+    // the gateway waits for the system's heartbeats (seconds) before its first SYNC
+    let mut m = LinkMonitor::new(Duration::from_millis(100), 0);
+    m.sync_sent(false, 10_000 * MS);
+    assert_eq!(m.check_silence(0, 10_050 * MS), None);
+    assert!(m.commanding());
+    assert!(m.check_silence(100, 10_100 * MS).is_some());
+}
+
+#[test]
 fn lockstep_repeats_the_sync_every_timeout_while_nothing_comes() {
     let mut m = LinkMonitor::new(Duration::from_millis(100), 0);
     m.sync_sent(false, 10 * MS);
