@@ -80,11 +80,13 @@ if [ -n "${VCAN_TEST_EXE:-}" ]; then
     test_exe=$VCAN_TEST_EXE
     bin_dir=${VCAN_BIN_DIR:?VCAN_BIN_DIR: the directory of the process binaries}
 else
-    say "building (test profile; nothing new after cargo test --workspace)"
+    say "building the process binaries and the tests (test profile: nothing new after cargo test --workspace)"
     cargo build --profile test --bins --quiet -p sim -p can-gateway -p planner -p observer \
         -p controller -p muscle-node
-    test_exe=$(cargo test -p system-tests --test vcan --no-run --message-format=json 2>/dev/null |
-        sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | tail -1)
+    # the whole workspace's tests, as the first test command builds them: selecting one
+    # package could unify dependency features differently and rebuild them
+    test_exe=$(cargo test --workspace --no-run --quiet --message-format=json |
+        sed -n 's/.*"executable":"\([^"]*\/vcan-[0-9a-f]*\)".*/\1/p' | tail -1)
     bin_dir=$(dirname "$(dirname "$test_exe")")
 fi
 [ -x "$test_exe" ] || { say "no vcan test binary"; exit 1; }
