@@ -5,7 +5,8 @@
 use std::time::Duration;
 
 use anyhow::{Context, bail};
-use can_bus::{AnyBus, BusChoice, CanTransport};
+use can_bus::{AnyBus, BusChoice};
+use can_gateway::link::Link;
 use can_gateway::{GatewayConfig, GatewayCore};
 use clap::Parser;
 use robot_description::Robot;
@@ -37,6 +38,10 @@ struct Args {
     /// cycle, then the missing-command rule; misses are counted.
     #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
     mode: String,
+    /// A bus silent this long (ms) is a lost link: reported, commanding stopped (lockstep:
+    /// the SYNC repeated) until frames come again.
+    #[arg(long, default_value_t = 500)]
+    bus_silence_ms: u64,
 }
 
 /// Waits (in the inbox) until `done` or, in real time, until `deadline_ns`.
@@ -78,7 +83,10 @@ fn main() -> anyhow::Result<()> {
     let ring_planner = Doorbell::open(&rt, WAKE_PLANNER)?;
     let ring_observer = Doorbell::open(&rt, WAKE_OBSERVER)?;
     let mut beacon = Beacon::new(&rt, "can-gateway", Duration::from_millis(100))?;
-    let mut bus = AnyBus::open(&args.bus, &rt, BUS_ENDPOINT)?;
+    let mut bus = Link::new(
+        AnyBus::open(&args.bus, &rt, BUS_ENDPOINT)?,
+        Duration::from_millis(args.bus_silence_ms),
+    );
     let sensors = rt.publisher::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let commands = rt.subscriber::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
     let mut core = GatewayCore::new(GatewayConfig {
@@ -120,12 +128,10 @@ fn main() -> anyhow::Result<()> {
         } else {
             runtime::monotonic_ns()
         };
-        bus.send(&core.begin_cycle(k))?;
+        bus.send_sync(&mut core, k);
         ring_sim.ring();
         let ok = wait_until(&rt, &wake, realtime, start + 300_000, || {
-            while let Some(f) = bus.receive()? {
-                core.on_bus_frame(&f);
-            }
+            bus.pump(&mut core, !realtime);
             Ok(core.sensors_complete())
         })?;
         if !ok {
@@ -154,7 +160,9 @@ fn main() -> anyhow::Result<()> {
             latency.record(ns);
             beacon.record_latency(ns);
         }
-        bus.send(&core.command_frame())?;
+        if !bus.send_command(&mut core, !realtime, || rt.keep_running()) {
+            return Ok(());
+        }
         ring_sim.ring();
         beacon.set(k, k + 1);
         beacon.set_deadline_misses(deadlines.misses());
@@ -185,5 +193,6 @@ fn main() -> anyhow::Result<()> {
         s.missing_commands,
         core.bus_counters().rejected()
     );
+    println!("{}", bus.report(&core));
     Ok(())
 }

@@ -29,9 +29,18 @@ struct Args {
     /// Robot description; the simulation applies its [true_plant] section.
     #[arg(long, default_value = "deploy/robots/anthrob.toml")]
     robot: PathBuf,
-    /// Write the true joint trajectory (one line per cycle) here on exit.
+    /// Write the true joint trajectory here on exit: one line per cycle, shoulder w x y z, elbow
+    /// angle and the largest true muscle force, as f64 bit patterns in hex.
     #[arg(long)]
     trace: Option<PathBuf>,
+}
+
+/// Reports a bus error on stderr, once until the bus works again.
+fn report_bus_error(failing: &mut bool, e: &can_bus::BusError) {
+    if !*failing {
+        eprintln!("sim: CAN bus error: {e}");
+    }
+    *failing = true;
 }
 
 /// Endpoint number of the driver boards on the emulated bus.
@@ -59,12 +68,25 @@ fn main() -> anyhow::Result<()> {
         len: 0,
         data: [0; 64],
     }; MAX_SENSOR_FRAMES];
-    let mut trace: Vec<[f64; 5]> = Vec::new();
+    let mut trace: Vec<[f64; 6]> = Vec::new();
+    // the drivers outlive a failing bus (an interface taken down): reported once per outage
+    let mut bus_failing = false;
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
         let woke = runtime::monotonic_ns();
         beacon.tick();
-        while let Some(frame) = bus.receive()? {
+        loop {
+            let frame = match bus.receive() {
+                Ok(Some(f)) => f,
+                Ok(None) => break,
+                Err(e) => {
+                    report_bus_error(&mut bus_failing, &e);
+                    break;
+                }
+            };
+            if std::mem::take(&mut bus_failing) {
+                eprintln!("sim: CAN bus back");
+            }
             match boards.on_frame(&frame) {
                 Some(DriverEvent::Sync(cycle)) => {
                     let s = *plant.sensors();
@@ -78,7 +100,9 @@ fn main() -> anyhow::Result<()> {
                     }
                     let n = boards.sensor_frames(cycle, &s, &mut frames);
                     for f in &frames[..n] {
-                        bus.send(f)?;
+                        if let Err(e) = bus.send(f) {
+                            report_bus_error(&mut bus_failing, &e);
+                        }
                     }
                     ring_gateway.ring();
                     beacon.record_latency(runtime::monotonic_ns() - woke);
@@ -87,12 +111,22 @@ fn main() -> anyhow::Result<()> {
                 Some(DriverEvent::Commands { voltage_v, .. }) => {
                     let t = plant.true_state();
                     let q = t.alpha.shoulder.quaternion();
-                    trace.push([q.w, q.i, q.j, q.k, t.alpha.elbow_rad]);
+                    let max_force = t.sensor_force_n[..m]
+                        .iter()
+                        .fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+                    trace.push([q.w, q.i, q.j, q.k, t.alpha.elbow_rad, max_force]);
                     plant.step(&voltage_v[..m])?;
                 }
                 None => {}
             }
         }
+    }
+    let t = bus.stats();
+    if t.kernel_drops > 0 || t.foreign > 0 {
+        eprintln!(
+            "sim: {} frames dropped by the kernel (receive queue full), {} foreign frames skipped",
+            t.kernel_drops, t.foreign
+        );
     }
     if let Some(path) = &args.trace {
         let mut out = std::io::BufWriter::new(
