@@ -231,6 +231,62 @@ impl Runtime {
             .map_err(|e| Self::err(spec, e))
     }
 
+    fn request_response<
+        Q: Debug + Copy + ZeroCopySend + 'static,
+        R: Debug + Copy + ZeroCopySend + 'static,
+    >(
+        &self,
+        spec: &ServiceSpec,
+    ) -> Result<
+        iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Q, (), R, ()>,
+        RuntimeError,
+    > {
+        if spec.pattern != Pattern::RequestResponse {
+            return Err(RuntimeError::Pattern(
+                spec.name.to_owned(),
+                Pattern::RequestResponse,
+            ));
+        }
+        self.node
+            .service_builder(&Self::service_name(spec)?)
+            .request_response::<Q, R>()
+            .max_clients(spec.max_publishers)
+            .max_servers(spec.max_subscribers)
+            .max_nodes(spec.max_nodes)
+            .max_active_requests_per_client(spec.buffer)
+            .max_response_buffer_size(spec.buffer)
+            .open_or_create()
+            .map_err(|e| Self::err(spec, e))
+    }
+
+    /// A client of a request-response service (e.g. `supervisor_control`).
+    pub fn client<
+        Q: Debug + Copy + ZeroCopySend + 'static,
+        R: Debug + Copy + ZeroCopySend + 'static,
+    >(
+        &self,
+        spec: &ServiceSpec,
+    ) -> Result<iceoryx2::port::client::Client<ipc::Service, Q, (), R, ()>, RuntimeError> {
+        self.request_response::<Q, R>(spec)?
+            .client_builder()
+            .create()
+            .map_err(|e| Self::err(spec, e))
+    }
+
+    /// The server of a request-response service.
+    pub fn server<
+        Q: Debug + Copy + ZeroCopySend + 'static,
+        R: Debug + Copy + ZeroCopySend + 'static,
+    >(
+        &self,
+        spec: &ServiceSpec,
+    ) -> Result<iceoryx2::port::server::Server<ipc::Service, Q, (), R, ()>, RuntimeError> {
+        self.request_response::<Q, R>(spec)?
+            .server_builder()
+            .create()
+            .map_err(|e| Self::err(spec, e))
+    }
+
     fn event(
         &self,
         spec: &ServiceSpec,

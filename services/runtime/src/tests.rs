@@ -163,3 +163,51 @@ fn many_processes_can_wake_each_other() {
     }
     remove_management_file(&p);
 }
+
+#[test]
+fn requests_reach_the_server_and_answers_come_back() {
+    use shared_types::{ControlRequest, ControlResponse, command, text_field};
+    let p = prefix("rr");
+    {
+        let a = Runtime::new("server", &p).unwrap();
+        let b = Runtime::new("client", &p).unwrap();
+        let spec = spec("supervisor_control").unwrap();
+        let server = a.server::<ControlRequest, ControlResponse>(spec).unwrap();
+        let client = b.client::<ControlRequest, ControlResponse>(spec).unwrap();
+        let pending = client
+            .send_copy(ControlRequest {
+                command: command::SAFE_STOP,
+                controller: 0,
+            })
+            .unwrap();
+        let mut served = false;
+        for _ in 0..100 {
+            if let Some(active) = server.receive().unwrap() {
+                assert_eq!(active.payload().command, command::SAFE_STOP);
+                active
+                    .send_copy(ControlResponse {
+                        accepted: true,
+                        safety_state: shared_types::safety::SAFE_STOP,
+                        text: text_field("safe stop"),
+                    })
+                    .unwrap();
+                served = true;
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        assert!(served, "the request arrived");
+        let mut answer = None;
+        for _ in 0..100 {
+            if let Some(r) = pending.receive().unwrap() {
+                answer = Some(*r.payload());
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let answer = answer.expect("an answer");
+        assert!(answer.accepted);
+        assert_eq!(shared_types::field_text(&answer.text), "safe stop");
+    }
+    remove_management_file(&p);
+}

@@ -191,11 +191,182 @@ impl Heartbeat {
     }
 }
 
+/// A fixed-size text field from `text`, NUL-padded, cut at `N - 1` bytes on a character
+/// boundary.
+#[must_use]
+pub fn text_field<const N: usize>(text: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let mut end = text.len().min(N.saturating_sub(1));
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&text.as_bytes()[..end]);
+    out
+}
+
+/// The text of a NUL-padded field (up to the first NUL; `?` if it is not UTF-8).
+#[must_use]
+pub fn field_text(field: &[u8]) -> &str {
+    let end = field.iter().position(|&b| b == 0).unwrap_or(field.len());
+    std::str::from_utf8(&field[..end]).unwrap_or("?")
+}
+
+/// The system's safety state, as the supervisor's state machine holds it.
+pub mod safety {
+    /// Processes starting.
+    pub const INIT: u8 = 0;
+    /// Every process up, the trajectory not started.
+    pub const READY: u8 = 1;
+    /// The trajectory runs.
+    pub const RUNNING: u8 = 2;
+    /// The arm brought to its passive state; waiting for resume.
+    pub const SAFE_STOP: u8 = 3;
+    /// A fault the supervisor cannot recover from; everything stopped.
+    pub const FAULT: u8 = 4;
+    /// The run completed.
+    pub const DONE: u8 = 5;
+
+    /// The state's name.
+    #[must_use]
+    pub fn name(state: u8) -> &'static str {
+        match state {
+            INIT => "init",
+            READY => "ready",
+            RUNNING => "running",
+            SAFE_STOP => "safe-stop",
+            FAULT => "fault",
+            DONE => "done",
+            _ => "unknown",
+        }
+    }
+}
+
+/// A process as the supervisor sees it.
+pub mod process_state {
+    pub const STARTING: u8 = 0;
+    pub const ALIVE: u8 = 1;
+    pub const STALLED: u8 = 2;
+    pub const DEAD: u8 = 3;
+    pub const RESTARTING: u8 = 4;
+    /// Exited on its own after completing (the gateway after its cycles).
+    pub const FINISHED: u8 = 5;
+
+    #[must_use]
+    pub fn name(state: u8) -> &'static str {
+        match state {
+            STARTING => "starting",
+            ALIVE => "alive",
+            STALLED => "stalled",
+            DEAD => "dead",
+            RESTARTING => "restarting",
+            FINISHED => "finished",
+            _ => "unknown",
+        }
+    }
+}
+
+/// One process in the supervisor's status.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ProcessStatus {
+    pub name: [u8; 32],
+    pub pid: u32,
+    /// A `process_state` value.
+    pub state: u8,
+    pub restarts: u32,
+    /// Since its last heartbeat (u32::MAX: none yet).
+    pub heartbeat_age_ms: u32,
+}
+
+/// Most processes the supervisor's status lists.
+pub const MAX_PROCESSES: usize = 32;
+
+/// The supervisor's view of the system, published every 100 ms.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct SupervisorStatus {
+    /// CLOCK_MONOTONIC of the publication.
+    pub time_ns: u64,
+    /// A `safety` value, and why the system is in it.
+    pub safety_state: u8,
+    pub reason: [u8; 96],
+    /// Index into cfc, dsc, ad-jf, ad-mf, ad-jfmf.
+    pub controller: u8,
+    /// Events published so far (a dashboard sees whether it missed some).
+    pub events: u64,
+    pub process_count: u8,
+    pub processes: [ProcessStatus; MAX_PROCESSES],
+}
+
+/// One entry of the supervisor's event log (restarts, faults, transitions).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct SupervisorEvent {
+    pub seq: u64,
+    pub time_ns: u64,
+    pub text: [u8; 120],
+}
+
+/// A command to the supervisor.
+pub mod command {
+    pub const START: u8 = 0;
+    pub const STOP: u8 = 1;
+    pub const SAFE_STOP: u8 = 2;
+    pub const RESUME: u8 = 3;
+    pub const SWITCH_CONTROLLER: u8 = 4;
+}
+
+/// A request to the supervisor (request-response).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ControlRequest {
+    /// A `command` value.
+    pub command: u8,
+    /// For SWITCH_CONTROLLER: index into cfc, dsc, ad-jf, ad-mf, ad-jfmf.
+    pub controller: u8,
+}
+
+/// The supervisor's answer.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ControlResponse {
+    pub accepted: bool,
+    /// The safety state after the command.
+    pub safety_state: u8,
+    pub text: [u8; 96],
+}
+
+/// The gateway's bus figures, published every 100 ms.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct BusStatus {
+    pub cycle: u64,
+    pub time_ns: u64,
+    pub frames_sent: u64,
+    pub frames_received: u64,
+    pub accepted: u64,
+    pub rejected_length: u64,
+    pub rejected_crc: u64,
+    pub rejected_unknown: u64,
+    pub rejected_repeated: u64,
+    pub rejected_stale: u64,
+    pub rejected_malformed: u64,
+    /// Frames the alive counters show were never received.
+    pub lost: u64,
+    pub foreign: u64,
+    pub kernel_drops: u64,
+    pub outages: u64,
+    pub missing_commands: u64,
+    /// The layout's computed load at 1 kHz, percent.
+    pub bus_load_percent: f64,
+}
+
 /// How a service is used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Pattern {
     PublishSubscribe,
     Event,
+    RequestResponse,
 }
 
 /// One service and its limits.
@@ -315,6 +486,42 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_publishers: 24,
         max_subscribers: 8,
         max_nodes: 24 + SPARE_NODES,
+        buffer: 64,
+    },
+    // supervisor -> dashboards, tests
+    ServiceSpec {
+        name: "supervisor_status",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 1,
+        max_subscribers: 8,
+        max_nodes: 2 + SPARE_NODES,
+        buffer: 64,
+    },
+    ServiceSpec {
+        name: "supervisor_events",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 1,
+        max_subscribers: 8,
+        max_nodes: 2 + SPARE_NODES,
+        buffer: 64,
+    },
+    // launcher, dashboards, tests -> supervisor (max_publishers: clients, max_subscribers:
+    // servers)
+    ServiceSpec {
+        name: "supervisor_control",
+        pattern: Pattern::RequestResponse,
+        max_publishers: 8,
+        max_subscribers: 1,
+        max_nodes: 2 + SPARE_NODES,
+        buffer: 8,
+    },
+    // gateway -> dashboards
+    ServiceSpec {
+        name: "bus_status",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 1,
+        max_subscribers: 8,
+        max_nodes: 2 + SPARE_NODES,
         buffer: 64,
     },
     // wake-ups, one event service per kind of listener (see WAKE_*): a notification wakes
