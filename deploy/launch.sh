@@ -1,58 +1,62 @@
 #!/usr/bin/env bash
-# Starts the system (sim, can-gateway, planner, observer, controller, one muscle node per muscle)
-# over iceoryx2 and the emulated CAN bus, runs the trajectory for --cycles cycles, stops
-# everything and leaves nothing in /dev/shm. (The supervisor that will own this is not built
-# yet; this script is the interim launcher.)
+# Runs the Anthrob system: builds what is missing, starts the supervisor on the deployment file
+# (sim, can-gateway, planner, observer, controller, one muscle node per muscle), runs the
+# trajectory with the chosen controller, stops everything, and prints the run's result row and
+# per-process cycle statistics. The results folder gets results.json, processes.json,
+# trace.txt and error.png. Ctrl-C stops the run cleanly (the partial run is still reported).
 #
-#   deploy/launch.sh [--robot FILE] [--model FILE] [--controller NAME] [--mode lockstep|realtime]
-#                    [--cycles N] [--prefix P]
+#   deploy/launch.sh [--robot FILE] [--model FILE] [--controller cfc|dsc|ad-jf|ad-mf|ad-jfmf]
+#                    [--mode realtime|lockstep] [--cycles N] [--bus emulated|socketcan:IFACE]
+#                    [--deployment FILE] [--prefix P] [--out DIR]
+#
+# Defaults: deploy/anthrob.toml (full arm, ad-jfmf, real time, emulated bus, the paper's
+# trajectory), results in results/<date>-<controller>/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-robot=deploy/robots/anthrob.toml
+deployment=deploy/anthrob.toml
+robot=""
 model=""
-controller=ad-jfmf
-mode=realtime
-cycles=15000
-prefix="run$$"
+out=""
+sup_args=()
+controller=""
 while [ $# -gt 0 ]; do
+    case "$1" in
+        -h|--help) ;;
+        *) [ $# -ge 2 ] || { echo "launch.sh: \`$1\` needs a value (see --help)" >&2; exit 2; } ;;
+    esac
     case "$1" in
         --robot) robot=$2; shift 2 ;;
         --model) model=$2; shift 2 ;;
-        --controller) controller=$2; shift 2 ;;
-        --mode) mode=$2; shift 2 ;;
-        --cycles) cycles=$2; shift 2 ;;
-        --prefix) prefix=$2; shift 2 ;;
-        -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+        --controller) controller=$2; sup_args+=(--controller "$2"); shift 2 ;;
+        --mode|--cycles|--bus|--prefix) sup_args+=("$1" "$2"); shift 2 ;;
+        --deployment) deployment=$2; shift 2 ;;
+        --out) out=$2; shift 2 ;;
+        -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
         *) echo "launch.sh: unknown argument \`$1\` (see --help)" >&2; exit 2 ;;
     esac
 done
-[ -n "$model" ] || model="deploy/models/$(basename "${robot%.toml}").json"
-for f in "$robot" "$model"; do
+if [ -n "$robot" ]; then
+    sup_args+=(--robot "$robot")
+    # the model learnt for this robot, unless one is given
+    [ -n "$model" ] || model="deploy/models/$(basename "${robot%.toml}").json"
+fi
+[ -n "$model" ] && sup_args+=(--model "$model")
+for f in "$deployment" ${robot:+"$robot"} ${model:+"$model"}; do
     [ -f "$f" ] || { echo "launch.sh: no such file: $f" >&2; exit 2; }
 done
+[ -n "$out" ] || out="results/$(date +%Y%m%d-%H%M%S)-${controller:-default}"
 
-cargo build --release --quiet -p sim -p can-gateway -p planner -p observer -p controller -p muscle-node
-bin=target/release
-muscles=$(grep -c '^\[\[muscles\]\]' "$robot")
+echo "launch.sh: building (cargo build --release)"
+cargo build --release --quiet --bins -p supervisor -p sim -p can-gateway -p planner -p observer \
+    -p controller -p muscle-node -p anthrob
 
-# stale files of an earlier run with this prefix (its processes are gone)
-rm -f /dev/shm/anthrob_"${prefix}"_* 2>/dev/null || true
-
-pids=()
-cleanup() {
-    for p in "${pids[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
-    wait 2>/dev/null || true
-    rm -f /dev/shm/anthrob_"${prefix}"_* 2>/dev/null || true
-}
-trap cleanup EXIT INT TERM
-
-"$bin/sim" --prefix "$prefix" --robot "$robot" & pids+=($!)
-"$bin/planner" --prefix "$prefix" --robot "$robot" & pids+=($!)
-"$bin/observer" --prefix "$prefix" --robot "$robot" & pids+=($!)
-"$bin/controller" --prefix "$prefix" --robot "$robot" --model "$model" --controller "$controller" & pids+=($!)
-for ((i = 0; i < muscles; i++)); do
-    "$bin/muscle-node" --prefix "$prefix" --robot "$robot" --muscle "$i" --controller "$controller" --mode "$mode" & pids+=($!)
-done
-echo "launch.sh: $((muscles + 5)) processes, prefix $prefix, $mode, $cycles cycles of $controller on $robot"
-"$bin/can-gateway" --prefix "$prefix" --robot "$robot" --cycles "$cycles" --mode "$mode"
+# Ctrl-C reaches the supervisor (which stops the processes in order); this script then reports
+trap 'true' INT TERM
+status=0
+target/release/supervisor --deployment "$deployment" --out "$out" --no-table "${sup_args[@]}" || status=$?
+trap - INT TERM
+if [ -f "$out/trace.txt" ] && [ -f "$out/processes.json" ]; then
+    target/release/anthrob report "$out"
+fi
+exit "$status"

@@ -16,7 +16,8 @@ pub fn root() -> PathBuf {
 }
 
 /// The process binaries the system tests start.
-pub const BINARIES: [&str; 6] = [
+pub const BINARIES: [&str; 7] = [
+    "supervisor",
     "sim",
     "can-gateway",
     "planner",

@@ -32,9 +32,11 @@ fn in_process(robot_file: &str, model_file: &str) -> Vec<[f64; 5]> {
     runs[0].trace.alpha.clone()
 }
 
-#[test]
-fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
-    let mut sys = System::new("lock");
+/// Starts the shoulder system in lockstep and checks its true joint trajectory against the
+/// in-process experiment's, bit for bit.
+fn lockstep_matches_in_process(tag: &str) {
+    static REFERENCE: std::sync::OnceLock<Vec<[f64; 5]>> = std::sync::OnceLock::new();
+    let mut sys = System::new(tag);
     let trace = sys.start_shoulder("lockstep", CYCLES);
     let Some(status) = sys.wait_for("gateway", Duration::from_mins(4)) else {
         let exited = sys.exited();
@@ -57,10 +59,12 @@ fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
         CYCLES,
         "the sim stepped once per cycle"
     );
-    let reference = in_process(
-        "deploy/robots/anthrob-shoulder.toml",
-        "deploy/models/anthrob-shoulder.json",
-    );
+    let reference = REFERENCE.get_or_init(|| {
+        in_process(
+            "deploy/robots/anthrob-shoulder.toml",
+            "deploy/models/anthrob-shoulder.json",
+        )
+    });
     // the in-process trace keeps every 10th cycle
     let mut compared = 0;
     for (j, expected) in reference.iter().enumerate() {
@@ -80,4 +84,39 @@ fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
     // and the arm did move: the trajectory's first move starts at 1 s
     let moved = (processes.last().unwrap()[1]).abs();
     assert!(moved > 0.05, "abduction quaternion component {moved}");
+}
+
+#[test]
+fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
+    lockstep_matches_in_process("lock");
+}
+
+/// Busy-looping processes, killed when dropped.
+struct Hogs(Vec<std::process::Child>);
+
+impl Drop for Hogs {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+#[test]
+fn lockstep_is_bit_identical_while_two_cpu_hogs_run() {
+    // the binaries first: hogs during the build would only slow it down
+    let _ = system_tests::binary("sim");
+    let hogs = Hogs(
+        (0..2)
+            .map(|_| {
+                std::process::Command::new("sh")
+                    .args(["-c", "while :; do :; done"])
+                    .spawn()
+                    .expect("a CPU hog")
+            })
+            .collect(),
+    );
+    lockstep_matches_in_process("hog");
+    drop(hogs);
 }

@@ -4,10 +4,12 @@
 
 pub mod learn;
 pub mod run;
+pub mod score;
 
 use controllers::{ControllerKind, HighLevel, MuscleJacobian};
 
 pub use run::{RunError, RunResult, Setup, Trace};
+pub use score::Scorer;
 
 /// Runs `kind` for `cycles` consecutive trajectory cycles (one for the non-adaptive
 /// controllers), carrying the adaptive weights from each cycle to the next.

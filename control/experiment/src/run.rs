@@ -25,13 +25,15 @@ use controllers::{
     ControllerKind, Estimate, Gains, HighLevel, LowLevelKind, MuscleController, MuscleInput,
     MuscleJacobian, MuscleReference, Observer, ObserverInput,
 };
-use force_outcome::Counts;
+pub use force_outcome::Counts;
 use plant::Plant;
 use robot_description::{MAX_MUSCLES, Robot};
 use serde::Serialize;
 use shared_types::MuscleCommand;
 use sim::{DriverBoards, DriverEvent};
 use skeleton::{VecQ, joint_error};
+
+use crate::score::Scorer;
 use trajectory::Trajectory;
 
 mod force_outcome {
@@ -104,8 +106,6 @@ pub enum RunError {
 
 /// Every how many cycles a trace point is kept.
 const TRACE_EVERY: u64 = 10;
-/// The last part of each hold over which the steady-state error is averaged.
-const STEADY_WINDOW_S: f64 = 0.5;
 
 /// Runs `kind` over the trajectory once. `carry`: a high level whose adaptive weights this run
 /// starts from (the previous cycle). Returns the result and the high level (for the next cycle).
@@ -158,12 +158,7 @@ pub fn run(
     let high_dt = dt * every as f64;
     let duration = setup.trajectory.duration_s();
     let cycles = (duration / dt).round() as u64;
-    let holds = setup.trajectory.holds();
-    let mut steady_sum = vec![0.0; holds.len()];
-    let mut elbow_sum = vec![0.0; holds.len()];
-    let mut steady_n = vec![0u64; holds.len()];
-    let mut sum = 0.0;
-    let mut max: f64 = 0.0;
+    let mut scorer = Scorer::new(&setup.trajectory, has_elbow);
     let mut max_force: f64 = 0.0;
     let mut counts = Counts::default();
     let mut trace = Trace {
@@ -193,20 +188,8 @@ pub fn run(
         let reference = setup.trajectory.sample(t).restricted(has_elbow);
         // metrics on the truth at t_k
         let truth = plant.true_state();
-        let mut dq = joint_error(&truth.alpha, &reference.alpha);
-        if !has_elbow {
-            dq[3] = 0.0;
-        }
+        let dq = scorer.add(t, &truth.alpha, &reference.alpha);
         let e = dq.norm();
-        sum += e;
-        max = max.max(e);
-        for (h, (_, start, end)) in holds.iter().enumerate() {
-            if t >= end - STEADY_WINDOW_S.min(end - start) && t < *end {
-                steady_sum[h] += e;
-                elbow_sum[h] += dq[3].abs();
-                steady_n[h] += 1;
-            }
-        }
         for i in 0..m {
             max_force = max_force.max(truth.sensor_force_n[i]);
         }
@@ -285,30 +268,18 @@ pub fn run(
     }
     progress(1.0);
     let stable = reason.is_none();
-    let n = done.max(1) as f64;
     let result = RunResult {
         robot: desc.name.clone(),
         controller: kind,
         cycle,
-        mean_error_rad: sum / n,
-        max_error_rad: max,
-        steady_state_error_rad: steady_sum
+        mean_error_rad: scorer.mean(),
+        max_error_rad: scorer.max(),
+        steady_state_error_rad: scorer.steady_state(),
+        elbow_steady_state_error_rad: scorer.elbow_steady_state(),
+        hold_names: scorer
+            .hold_poses()
             .iter()
-            .zip(&steady_n)
-            .map(|(s, &c)| if c > 0 { s / c as f64 } else { f64::NAN })
-            .collect(),
-        elbow_steady_state_error_rad: if has_elbow {
-            elbow_sum
-                .iter()
-                .zip(&steady_n)
-                .map(|(s, &c)| if c > 0 { s / c as f64 } else { f64::NAN })
-                .collect()
-        } else {
-            Vec::new()
-        },
-        hold_names: holds
-            .iter()
-            .map(|(i, _, _)| setup.trajectory.poses[*i].name.clone())
+            .map(|i| setup.trajectory.poses[*i].name.clone())
             .collect(),
         stable,
         reason,

@@ -166,8 +166,12 @@ fn main() -> anyhow::Result<()> {
         ring_sim.ring();
         beacon.set(k, k + 1);
         beacon.set_deadline_misses(deadlines.misses());
+        if k % 100 == 0 {
+            beacon.set_jitter(&jitter);
+        }
         beacon.tick();
     }
+    beacon.set_jitter(&jitter);
     beacon.publish();
     if realtime {
         let us = |ns: u64| ns as f64 / 1e3;

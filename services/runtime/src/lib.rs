@@ -479,11 +479,14 @@ impl Inbox {
     /// True if there was one. A zero timeout only looks.
     pub fn wait(&self, timeout: Duration) -> bool {
         let mut woken = false;
-        // (iceoryx2's timed wait with a zero timeout blocks)
-        if !timeout.is_zero() {
+        // a timed wait collects every notification pending when it returns (one syscall less
+        // per wake-up than a wait and a drain); iceoryx2's timed wait with a zero timeout
+        // blocks, so a zero timeout only looks
+        if timeout.is_zero() {
+            let _ = self.listener.try_wait(|_| woken = true);
+        } else {
             let _ = self.listener.timed_wait(|_| woken = true, timeout);
         }
-        let _ = self.listener.try_wait(|_| woken = true);
         woken
     }
 }
@@ -556,6 +559,10 @@ impl Beacon {
             latency_p999_ns: 0,
             late_inputs: 0,
             cpu_time_ns: 0,
+            jitter_p50_ns: 0,
+            jitter_p99_ns: 0,
+            jitter_p999_ns: 0,
+            jitter_max_ns: 0,
         };
         Ok(Self {
             publisher: runtime.publisher(spec)?,
@@ -575,6 +582,14 @@ impl Beacon {
     /// Records one cycle's latency (from the wake-up that brought its input to its output).
     pub fn record_latency(&mut self, ns: u64) {
         self.latency.record(ns);
+    }
+
+    /// Sets the tick jitter the next heartbeat reports.
+    pub fn set_jitter(&mut self, jitter: &LoopStats) {
+        self.beat.jitter_p50_ns = jitter.quantile_ns(0.5);
+        self.beat.jitter_p99_ns = jitter.quantile_ns(0.99);
+        self.beat.jitter_p999_ns = jitter.quantile_ns(0.999);
+        self.beat.jitter_max_ns = jitter.max_ns();
     }
 
     /// Counts a cycle run on late or missing inputs.

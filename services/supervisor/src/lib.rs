@@ -134,6 +134,7 @@ pub struct Overrides {
     pub mode: Option<String>,
     pub bus: Option<String>,
     pub cycles: Option<u64>,
+    pub bin_dir: Option<PathBuf>,
 }
 
 /// A deployment ready to start: the file's system section with the overrides applied, and
@@ -174,6 +175,7 @@ impl Deployment {
         system.controller = o.controller.unwrap_or(system.controller);
         system.mode = o.mode.unwrap_or(system.mode);
         system.bus = o.bus.unwrap_or(system.bus);
+        system.bin_dir = o.bin_dir.unwrap_or(system.bin_dir);
         let bad = |field: &str, reason: String| FileError::invalid(path, field, reason);
         if !runtime::valid_prefix(&system.prefix) {
             return Err(bad(

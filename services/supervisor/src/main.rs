@@ -49,9 +49,15 @@ struct Args {
     /// Cycles to run (default: the trajectory's duration).
     #[arg(long)]
     cycles: Option<u64>,
+    /// Override the file's directory of process binaries.
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
     /// Check the deployment and print the processes it would start, start nothing.
     #[arg(long)]
     dry_run: bool,
+    /// Do not print the per-process table at the end (`anthrob report` prints it).
+    #[arg(long)]
+    no_table: bool,
 }
 
 fn describe(status: ExitStatus) -> String {
@@ -73,7 +79,7 @@ struct Running {
 
 fn signal(r: &Running, s: Signal) {
     if r.done.is_none() {
-        let _ = kill(Pid::from_raw(r.child.id() as i32), s);
+        let _ = kill(Pid::from_raw(r.child.id().cast_signed()), s);
     }
 }
 
@@ -110,6 +116,7 @@ fn run() -> anyhow::Result<Ending> {
         mode: args.mode.clone(),
         bus: args.bus.clone(),
         cycles: args.cycles,
+        bin_dir: args.bin_dir.clone(),
     };
     let dep = Deployment::load(&args.deployment, &overrides, &args.out)?;
     let bins: Vec<PathBuf> = dep
@@ -200,6 +207,11 @@ fn run() -> anyhow::Result<Ending> {
     let mut all_up = false;
     let ending = loop {
         std::thread::sleep(Duration::from_millis(5));
+        // first: a Ctrl-C in the terminal reaches the children too, and their exits are then
+        // not failures
+        if !rt.keep_running() {
+            break Ending::Interrupted;
+        }
         let now = monotonic_ns();
         while let Ok(Some(b)) = beats.receive() {
             table.on_heartbeat(&b, now);
@@ -248,9 +260,6 @@ fn run() -> anyhow::Result<Ending> {
         }
         if completed {
             break Ending::Completed;
-        }
-        if !rt.keep_running() {
-            break Ending::Interrupted;
         }
     };
 
@@ -304,7 +313,9 @@ fn run() -> anyhow::Result<Ending> {
     // a killed process leaves its resources: remove them, then check nothing else is left
     let census = runtime::clean_dead_nodes(&prefix)?;
     let leftovers = leftovers(&prefix);
-    print!("{}", table.render(wall_s));
+    if !args.no_table {
+        print!("{}", table.render(wall_s));
+    }
     let report = serde_json::json!({
         "deployment": dep.file,
         "prefix": prefix,

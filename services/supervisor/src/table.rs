@@ -1,6 +1,8 @@
 //! The process table: what the supervisor knows of every process, from its spawn, its
 //! heartbeats and its exit. Pure: times come in as arguments.
 
+use std::fmt::Write as _;
+
 use serde::Serialize;
 use shared_types::Heartbeat;
 
@@ -37,6 +39,10 @@ pub struct ProcessRow {
     pub latency_p999_us: f64,
     pub latency_max_us: f64,
     pub cpu_time_s: f64,
+    pub jitter_p50_us: f64,
+    pub jitter_p99_us: f64,
+    pub jitter_p999_us: f64,
+    pub jitter_max_us: f64,
 }
 
 /// Every process of the deployment.
@@ -68,6 +74,10 @@ impl ProcessTable {
                     latency_p999_us: 0.0,
                     latency_max_us: 0.0,
                     cpu_time_s: 0.0,
+                    jitter_p50_us: 0.0,
+                    jitter_p99_us: 0.0,
+                    jitter_p999_us: 0.0,
+                    jitter_max_us: 0.0,
                 })
                 .collect(),
             stall_after_ns,
@@ -108,6 +118,10 @@ impl ProcessTable {
         r.latency_p999_us = us(beat.latency_p999_ns);
         r.latency_max_us = us(beat.latency_max_ns);
         r.cpu_time_s = beat.cpu_time_ns as f64 / 1e9;
+        r.jitter_p50_us = us(beat.jitter_p50_ns);
+        r.jitter_p99_us = us(beat.jitter_p99_ns);
+        r.jitter_p999_us = us(beat.jitter_p999_ns);
+        r.jitter_max_us = us(beat.jitter_max_ns);
         true
     }
 
@@ -169,8 +183,9 @@ impl ProcessTable {
                 ProcessState::Exited(how) => format!("exited ({how})"),
                 s => format!("{s:?}").to_lowercase(),
             };
-            out.push_str(&format!(
-                "{:<16} {:>7} {:>9} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7} {:>6} {:>6.1}  {}\n",
+            let _ = writeln!(
+                out,
+                "{:<16} {:>7} {:>9} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7} {:>6} {:>6.1}  {}",
                 r.name,
                 r.pid,
                 r.cycles_run,
@@ -186,7 +201,7 @@ impl ProcessTable {
                     0.0
                 },
                 state
-            ));
+            );
         }
         out
     }

@@ -195,6 +195,10 @@ fn the_table_follows_heartbeats_of_the_started_pid_only() {
         latency_p999_ns: 25_000,
         late_inputs: 0,
         cpu_time_ns: 5_000_000,
+        jitter_p50_ns: 0,
+        jitter_p99_ns: 0,
+        jitter_p999_ns: 0,
+        jitter_max_ns: 0,
     };
     assert!(!t.on_heartbeat(&beat, 100), "another pid under the name");
     beat.pid = 42;

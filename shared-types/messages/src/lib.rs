@@ -164,6 +164,12 @@ pub struct Heartbeat {
     pub late_inputs: u64,
     /// CPU time the process has used (user + system).
     pub cpu_time_ns: u64,
+    /// How late the process woke for its absolute deadlines (the gateway's 1 kHz tick; zero
+    /// for processes driven by their inputs).
+    pub jitter_p50_ns: u64,
+    pub jitter_p99_ns: u64,
+    pub jitter_p999_ns: u64,
+    pub jitter_max_ns: u64,
 }
 
 impl Heartbeat {
@@ -574,6 +580,10 @@ mod tests {
             latency_p999_ns: 0,
             late_inputs: 0,
             cpu_time_ns: 0,
+            jitter_p50_ns: 0,
+            jitter_p99_ns: 0,
+            jitter_p999_ns: 0,
+            jitter_max_ns: 0,
         };
         assert_eq!(h.name(), "muscle-node-10");
         let long = "é".repeat(40);

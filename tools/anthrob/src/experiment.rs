@@ -213,86 +213,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let wall = started.elapsed().as_secs_f64();
     let simulated: f64 = all.iter().map(|r| r.simulated_s).sum();
 
-    // the table, like the paper's Fig. 5
-    println!(
-        "{:<18} {:<8} {:>5} {:>10} {:>10}  {:<40} stable",
-        "robot",
-        "control",
-        "cycle",
-        "mean [rad]",
-        "max [rad]",
-        "steady state at each held pose [rad]"
-    );
-    let mut last_robot = String::new();
-    for r in &all {
-        if r.robot != last_robot {
-            println!(
-                "{:<18} {:<8} {:>5} {:>10} {:>10}  {:<40}",
-                "",
-                "",
-                "",
-                "",
-                "",
-                r.hold_names.join(" | ")
-            );
-            last_robot.clone_from(&r.robot);
-        }
-        let mut ss = fmt_list(&r.steady_state_error_rad);
-        if !r.elbow_steady_state_error_rad.is_empty() {
-            let _ = write!(
-                ss,
-                "  (elbow {})",
-                fmt_list(&r.elbow_steady_state_error_rad)
-            );
-        }
-        println!(
-            "{:<18} {:<8} {:>5} {:>10.4} {:>10.4}  {:<40} {}",
-            r.robot,
-            r.controller.name(),
-            r.cycle,
-            r.mean_error_rad,
-            r.max_error_rad,
-            ss,
-            if r.stable {
-                "yes".to_owned()
-            } else {
-                format!("NO: {}", r.reason.as_deref().unwrap_or(""))
-            }
-        );
-    }
+    print_table(&all);
     println!(
         "simulated {simulated:.0} s in {wall:.1} s of wall time: {:.0}x real time",
         simulated / wall.max(1e-9)
     );
 
-    let results = Results {
-        trajectory: &trajectory.name,
-        runs: all
-            .iter()
-            .map(|r| RunRow {
-                robot: &r.robot,
-                controller: r.controller.name(),
-                cycle: r.cycle,
-                mean_error_rad: r.mean_error_rad,
-                max_error_rad: r.max_error_rad,
-                steady_state_error_rad: &r.steady_state_error_rad,
-                elbow_steady_state_error_rad: &r.elbow_steady_state_error_rad,
-                held_poses: &r.hold_names,
-                stable: r.stable,
-                reason: r.reason.as_deref(),
-                max_force_n: r.max_force_n,
-                qp_solves: r.qp.solves,
-                qp_unreachable: r.qp.unreachable,
-                qp_failed: r.qp.failed,
-                joint_weight_norm: r.joint_weight_norm,
-                muscle_weight_norm: r.muscle_weight_norm,
-            })
-            .collect(),
-    };
     let json_path = args.out.join("results.json");
-    let json = serde_json::to_string_pretty(&results).context("results.json")?;
-    std::fs::write(&json_path, json + "\n")
-        .with_context(|| format!("cannot write {}", json_path.display()))?;
+    write_results(&json_path, &trajectory.name, &all)?;
 
     // Fig. 4: the error components over time, one panel per controller (its last cycle)
     let mut by_robot: BTreeMap<&str, Vec<&RunResult>> = BTreeMap::new();
@@ -378,7 +306,90 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn error_panel(r: &RunResult, title: &str) -> Panel {
+/// The table, like the paper's Fig. 5.
+pub fn print_table(all: &[RunResult]) {
+    println!(
+        "{:<18} {:<8} {:>5} {:>10} {:>10}  {:<40} stable",
+        "robot",
+        "control",
+        "cycle",
+        "mean [rad]",
+        "max [rad]",
+        "steady state at each held pose [rad]"
+    );
+    let mut last_robot = String::new();
+    for r in all {
+        if r.robot != last_robot {
+            println!(
+                "{:<18} {:<8} {:>5} {:>10} {:>10}  {:<40}",
+                "",
+                "",
+                "",
+                "",
+                "",
+                r.hold_names.join(" | ")
+            );
+            last_robot.clone_from(&r.robot);
+        }
+        let mut ss = fmt_list(&r.steady_state_error_rad);
+        if !r.elbow_steady_state_error_rad.is_empty() {
+            let _ = write!(
+                ss,
+                "  (elbow {})",
+                fmt_list(&r.elbow_steady_state_error_rad)
+            );
+        }
+        println!(
+            "{:<18} {:<8} {:>5} {:>10.4} {:>10.4}  {:<40} {}",
+            r.robot,
+            r.controller.name(),
+            r.cycle,
+            r.mean_error_rad,
+            r.max_error_rad,
+            ss,
+            if r.stable {
+                "yes".to_owned()
+            } else {
+                format!("NO: {}", r.reason.as_deref().unwrap_or(""))
+            }
+        );
+    }
+}
+
+/// `results.json`: the list `runs`, one row per run.
+pub fn write_results(json_path: &Path, trajectory: &str, all: &[RunResult]) -> anyhow::Result<()> {
+    let results = Results {
+        trajectory,
+        runs: all
+            .iter()
+            .map(|r| RunRow {
+                robot: &r.robot,
+                controller: r.controller.name(),
+                cycle: r.cycle,
+                mean_error_rad: r.mean_error_rad,
+                max_error_rad: r.max_error_rad,
+                steady_state_error_rad: &r.steady_state_error_rad,
+                elbow_steady_state_error_rad: &r.elbow_steady_state_error_rad,
+                held_poses: &r.hold_names,
+                stable: r.stable,
+                reason: r.reason.as_deref(),
+                max_force_n: r.max_force_n,
+                qp_solves: r.qp.solves,
+                qp_unreachable: r.qp.unreachable,
+                qp_failed: r.qp.failed,
+                joint_weight_norm: r.joint_weight_norm,
+                muscle_weight_norm: r.muscle_weight_norm,
+            })
+            .collect(),
+    };
+    let json = serde_json::to_string_pretty(&results).context("results.json")?;
+    std::fs::write(json_path, json + "\n")
+        .with_context(|| format!("cannot write {}", json_path.display()))?;
+
+    Ok(())
+}
+
+pub fn error_panel(r: &RunResult, title: &str) -> Panel {
     let t = &r.trace.time_s;
     let mut series: Vec<Series> = (0..3)
         .map(|c| {

@@ -2,6 +2,7 @@
 
 mod experiment;
 mod learn;
+mod report;
 mod simulate;
 mod validate;
 
@@ -34,6 +35,9 @@ enum Command {
     /// Run the controllers over the trajectory on the simulated robot and compare them (the
     /// paper's Fig. 4, 5, 6): prints the table, writes results.json and PNG plots.
     Experiment(experiment::Args),
+    /// The result of a multi-process run from its results folder: the run's row (as
+    /// `experiment` prints it), per-process cycle statistics, results.json and error.png.
+    Report(report::Args),
 }
 
 /// Exit code for bad input (files, arguments); 1 is left for internal failures.
@@ -46,6 +50,7 @@ fn main() -> ExitCode {
         Command::Validate(a) => Ok(validate::run(&a)),
         Command::Learn(a) => learn::run(&a),
         Command::Experiment(a) => experiment::run(&a),
+        Command::Report(a) => report::run(&a),
     };
     match result {
         Ok(code) => code,

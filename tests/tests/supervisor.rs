@@ -1,0 +1,131 @@
+//! The supervisor starting the system from the deployment file: a run completes and leaves
+//! nothing in shared memory; a run killed with kill -9 (the whole process group, nothing gets
+//! to clean up) leaves stale resources that the next start removes before it starts.
+
+use std::os::unix::process::CommandExt as _;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use system_tests::{binary, root};
+
+/// Files of the system `prefix` in /dev/shm, the management file aside.
+fn leftovers(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&format!("anthrob_{prefix}_")) && !n.ends_with(".global_mgmt"))
+        .collect()
+}
+
+fn supervisor(prefix: &str, out: &Path, mode: &str, cycles: u64) -> Command {
+    let bin_dir = binary("sim").parent().unwrap().to_owned();
+    let mut cmd = Command::new(binary("supervisor"));
+    cmd.current_dir(root()).args([
+        "--deployment",
+        "deploy/anthrob.toml",
+        "--robot",
+        "deploy/robots/anthrob-shoulder.toml",
+        "--model",
+        "deploy/models/anthrob-shoulder.json",
+        "--mode",
+        mode,
+        "--cycles",
+        &cycles.to_string(),
+        "--prefix",
+        prefix,
+        "--bin-dir",
+        &bin_dir.to_string_lossy(),
+        "--out",
+        &out.to_string_lossy(),
+    ]);
+    cmd
+}
+
+fn out_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("anthrob-sup-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn a_supervised_run_completes_and_leaves_nothing_behind() {
+    let prefix = format!("p{}a", std::process::id());
+    let out = out_dir("a");
+    let result = supervisor(&prefix, &out, "lockstep", 1000)
+        .output()
+        .expect("supervisor runs");
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    assert!(
+        result.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&result.stderr)
+    );
+    assert!(stdout.contains("all 13 processes up"), "{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("processes.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["ending"], "Completed");
+    let procs = report["processes"].as_array().unwrap();
+    assert_eq!(procs.len(), 13);
+    for p in procs {
+        assert_eq!(p["state"]["exited"], "exit 0", "{p}");
+    }
+    let gw = procs.iter().find(|p| p["name"] == "can-gateway").unwrap();
+    assert_eq!(gw["cycles_run"], 1000, "the gateway's last heartbeat");
+    let node = procs.iter().find(|p| p["name"] == "muscle-node-7").unwrap();
+    assert_eq!(node["cycles_run"], 1000);
+    let trace = std::fs::read_to_string(out.join("trace.txt")).unwrap();
+    assert_eq!(trace.lines().count(), 1000);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    assert_eq!(report["leftover_files"].as_array().unwrap().len(), 0);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_start_over_the_remains_of_a_killed_run_cleans_them_and_works() {
+    use nix::sys::signal::{Signal, killpg};
+    use nix::unistd::Pid;
+    let prefix = format!("p{}k", std::process::id());
+    let out = out_dir("k");
+    // the first run in its own process group, killed with everything it started
+    let mut first = supervisor(&prefix, &out, "realtime", 600_000)
+        .process_group(0)
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("supervisor starts");
+    let pgid = Pid::from_raw(first.id().cast_signed());
+    let start = Instant::now();
+    while leftovers(&prefix).len() < 20 && start.elapsed() < Duration::from_mins(1) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    killpg(pgid, Signal::SIGKILL).unwrap();
+    let _ = first.wait();
+    // every process of the group is gone (the kernel delivers SIGKILL to all of them)
+    std::thread::sleep(Duration::from_millis(300));
+    let stale = leftovers(&prefix);
+    assert!(
+        stale.len() >= 20,
+        "a killed run leaves its shared memory behind: {stale:?}"
+    );
+
+    let second = supervisor(&prefix, &out, "lockstep", 500)
+        .output()
+        .expect("supervisor runs");
+    let stdout = String::from_utf8_lossy(&second.stdout);
+    assert!(
+        second.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&second.stderr)
+    );
+    assert!(
+        stdout.contains("removed the stale resources of 14 dead processes"),
+        "the supervisor and its 13 processes were dead: {stdout}"
+    );
+    let trace = std::fs::read_to_string(out.join("trace.txt")).unwrap();
+    assert_eq!(trace.lines().count(), 500);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -1,0 +1,226 @@
+//! `anthrob report DIR`: the result of a multi-process run from its results folder (what the
+//! supervisor and the sim wrote there): the run's row as `anthrob experiment` prints it, scored
+//! from the sim's true joint trajectory with the experiment's own scorer, the per-process cycle
+//! statistics, `DIR/results.json` and `DIR/error.png`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use controllers::ControllerKind;
+use experiment::{RunResult, Scorer, Trace};
+use nalgebra::{Quaternion, UnitQuaternion};
+use robot_description::Robot;
+use skeleton::Configuration;
+use trajectory::Trajectory;
+
+use crate::experiment::{error_panel, print_table, write_results};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The results folder of a run (`supervisor --out DIR`, `deploy/launch.sh --out DIR`).
+    dir: PathBuf,
+}
+
+/// One cycle of the sim's trace: shoulder w x y z, elbow, largest true force (when present).
+fn parse_trace(text: &str, file: &Path) -> anyhow::Result<Vec<[f64; 6]>> {
+    let mut rows = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let v: Result<Vec<f64>, _> = line
+            .split_whitespace()
+            .map(|h| u64::from_str_radix(h, 16).map(f64::from_bits))
+            .collect();
+        let v = v.map_err(|e| anyhow::anyhow!("{}:{}: {e}", file.display(), n + 1))?;
+        if v.len() != 5 && v.len() != 6 {
+            bail!(
+                "{}:{}: {} values, expected 5 or 6",
+                file.display(),
+                n + 1,
+                v.len()
+            );
+        }
+        rows.push([
+            v[0],
+            v[1],
+            v[2],
+            v[3],
+            v[4],
+            v.get(5).copied().unwrap_or(f64::NAN),
+        ]);
+    }
+    Ok(rows)
+}
+
+pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
+    let proc_path = args.dir.join("processes.json");
+    let text = std::fs::read_to_string(&proc_path)
+        .with_context(|| format!("{}: not a run's results folder", proc_path.display()))?;
+    let run: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| proc_path.display().to_string())?;
+    let field = |k: &str| -> anyhow::Result<String> {
+        run.get(k)
+            .and_then(|v| v.as_str())
+            .map(str::to_owned)
+            .with_context(|| format!("{}: no `{k}`", proc_path.display()))
+    };
+    let robot = Robot::from_file(field("robot")?)?;
+    let trajectory = Trajectory::from_file(field("trajectory")?)?;
+    let kind = ControllerKind::parse(&field("controller")?).map_err(anyhow::Error::msg)?;
+    let trace_path = args.dir.join("trace.txt");
+    let text = std::fs::read_to_string(&trace_path)
+        .with_context(|| format!("{}: the sim's trace", trace_path.display()))?;
+    let rows = parse_trace(&text, &trace_path)?;
+    let has_elbow = robot.elbow.is_some();
+    let dt = robot.driver.cycle_s;
+    let mut scorer = Scorer::new(&trajectory, has_elbow);
+    let mut trace = Trace::default();
+    let mut max_force: f64 = 0.0;
+    for (k, v) in rows.iter().enumerate() {
+        let t = k as f64 * dt;
+        let truth = Configuration {
+            shoulder: UnitQuaternion::new_unchecked(Quaternion::new(v[0], v[1], v[2], v[3])),
+            elbow_rad: v[4],
+        };
+        let reference = trajectory.sample(t).restricted(has_elbow);
+        let dq = scorer.add(t, &truth, &reference.alpha);
+        if v[5].is_finite() {
+            max_force = max_force.max(v[5]);
+        }
+        if k % 10 == 0 {
+            trace.time_s.push(t);
+            trace.error.push([dq[0], dq[1], dq[2], dq[3]]);
+            trace.error_norm.push(dq.norm());
+        }
+    }
+    let complete = (rows.len() as f64 * dt) >= trajectory.duration_s() - 2.0 * dt;
+    let ending = field("ending").unwrap_or_default();
+    let result = RunResult {
+        robot: robot.name.clone(),
+        controller: kind,
+        cycle: 1,
+        mean_error_rad: scorer.mean(),
+        max_error_rad: scorer.max(),
+        steady_state_error_rad: scorer.steady_state(),
+        elbow_steady_state_error_rad: scorer.elbow_steady_state(),
+        hold_names: scorer
+            .hold_poses()
+            .iter()
+            .map(|i| trajectory.poses[*i].name.clone())
+            .collect(),
+        stable: ending == "Completed",
+        reason: (ending != "Completed").then(|| {
+            format!(
+                "run ended {ending} after {:.3} s of {:.3} s",
+                rows.len() as f64 * dt,
+                trajectory.duration_s()
+            )
+        }),
+        max_force_n: max_force,
+        qp: experiment::run::Counts::default(),
+        joint_weight_norm: f64::NAN,
+        muscle_weight_norm: f64::NAN,
+        simulated_s: rows.len() as f64 * dt,
+        trace,
+    };
+    println!(
+        "run: {} on {}, {} mode, {} cycles, bus {} ({})",
+        kind.name(),
+        robot.name,
+        field("mode").unwrap_or_default(),
+        rows.len(),
+        field("bus").unwrap_or_default(),
+        args.dir.display()
+    );
+    print_table(std::slice::from_ref(&result));
+    if !complete {
+        println!(
+            "(the run covered {:.3} s of the {:.3} s trajectory: holds it did not reach show `-`)",
+            rows.len() as f64 * dt,
+            trajectory.duration_s()
+        );
+    }
+    if let Some(procs) = run.get("processes").and_then(|p| p.as_array()) {
+        let wall = run
+            .get("wall_s")
+            .and_then(serde_json::Value::as_f64)
+            .unwrap_or(0.0);
+        println!(
+            "{:<16} {:>9} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6}",
+            "process",
+            "cycles",
+            "p50 us",
+            "p99 us",
+            "p99.9 us",
+            "max us",
+            "missed",
+            "late",
+            "CPU %"
+        );
+        for p in procs {
+            let f = |k: &str| {
+                p.get(k)
+                    .and_then(serde_json::Value::as_f64)
+                    .unwrap_or(f64::NAN)
+            };
+            println!(
+                "{:<16} {:>9} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7} {:>6} {:>6.1}",
+                p.get("name").and_then(|v| v.as_str()).unwrap_or("?"),
+                f("cycles_run"),
+                f("latency_p50_us"),
+                f("latency_p99_us"),
+                f("latency_p999_us"),
+                f("latency_max_us"),
+                f("deadline_misses"),
+                f("late_inputs"),
+                if wall > 0.0 {
+                    100.0 * f("cpu_time_s") / wall
+                } else {
+                    f64::NAN
+                }
+            );
+        }
+        println!(
+            "(latency: the gateway's from its sensor publication to the last command; the others' from the wake-up to their output)"
+        );
+        if let Some(gw) = procs
+            .iter()
+            .find(|_| run.get("mode").and_then(|m| m.as_str()) == Some("realtime"))
+            .and(
+                procs
+                    .iter()
+                    .find(|p| p.get("name").and_then(|v| v.as_str()) == Some("can-gateway")),
+            )
+        {
+            let f = |k: &str| {
+                gw.get(k)
+                    .and_then(serde_json::Value::as_f64)
+                    .unwrap_or(f64::NAN)
+            };
+            println!(
+                "tick jitter (gateway, 1 kHz absolute deadlines): p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us, max {:.0} us; deadlines missed {}",
+                f("jitter_p50_us"),
+                f("jitter_p99_us"),
+                f("jitter_p999_us"),
+                f("jitter_max_us"),
+                f("deadline_misses")
+            );
+        }
+    }
+    let json = args.dir.join("results.json");
+    write_results(&json, &trajectory.name, std::slice::from_ref(&result))?;
+    let png = args.dir.join("error.png");
+    plot::write_png(
+        &png,
+        &format!(
+            "Delta q over the trajectory: {} {}, multi-process run",
+            robot.name,
+            kind.name()
+        ),
+        "time [s]",
+        &[error_panel(&result, kind.name())],
+        1200,
+        300,
+    )?;
+    println!("wrote {}, {}", json.display(), png.display());
+    Ok(ExitCode::SUCCESS)
+}
