@@ -10,11 +10,13 @@ use config_file::FileError;
 use runtime::RealtimeSettings;
 use serde::Deserialize;
 
+pub mod restart;
 pub mod table;
 
 #[cfg(test)]
 use shared_types::Heartbeat;
 
+pub use restart::{Decision, RestartPolicy, RestartTracker};
 pub use table::{ProcessState, ProcessTable};
 
 /// `[system]`: what the deployment runs on.
@@ -44,6 +46,39 @@ pub struct SystemSection {
     /// How long every process has to send its first heartbeat.
     #[serde(default = "startup_timeout")]
     pub startup_timeout_ms: u64,
+    /// First restart delay (doubling with each restart up to 1 s).
+    #[serde(default = "restart_backoff")]
+    pub restart_backoff_ms: u64,
+    /// Restarts of one process allowed within `restart_window_s`; beyond, the system faults.
+    #[serde(default = "restart_budget")]
+    pub restart_budget: usize,
+    #[serde(default = "restart_window")]
+    pub restart_window_s: u64,
+}
+
+fn restart_backoff() -> u64 {
+    20
+}
+
+fn restart_budget() -> usize {
+    5
+}
+
+fn restart_window() -> u64 {
+    60
+}
+
+impl SystemSection {
+    /// The restart policy the section gives.
+    #[must_use]
+    pub fn restart_policy(&self) -> RestartPolicy {
+        RestartPolicy {
+            backoff_ns: self.restart_backoff_ms * 1_000_000,
+            backoff_max_ns: 1_000_000_000,
+            budget: self.restart_budget,
+            window_ns: self.restart_window_s * 1_000_000_000,
+        }
+    }
 }
 
 fn emulated() -> String {
@@ -78,6 +113,10 @@ pub struct ProcessSection {
     /// The run is over when this process exits successfully (the gateway, after its cycles).
     #[serde(default)]
     pub completes_run: bool,
+    /// Restart the process when it dies (within the restart budget); when false, its death
+    /// is a fault that stops the system.
+    #[serde(default)]
+    pub restart: bool,
 }
 
 /// A deployment file.
@@ -122,6 +161,7 @@ pub struct ProcessSpec {
     pub args: Vec<String>,
     pub realtime: RealtimeSettings,
     pub completes_run: bool,
+    pub restart: bool,
 }
 
 /// What the command line changes of the file's `[system]`, and what it adds.
@@ -289,6 +329,13 @@ impl Deployment {
                 return Err(bad(&field("cpu"), format!("{cpu}: no such CPU")));
             }
             completes += usize::from(p.completes_run);
+            if p.completes_run && p.restart {
+                return Err(bad(
+                    &field("restart"),
+                    "the process that completes the run is not restarted (it owns the cycle)"
+                        .into(),
+                ));
+            }
             let instances: Vec<Option<usize>> = if p.per_muscle {
                 (0..robot.muscle_count()).map(Some).collect()
             } else {
@@ -322,6 +369,7 @@ impl Deployment {
                         mlock: system.mlock,
                     },
                     completes_run: p.completes_run,
+                    restart: p.restart,
                 });
             }
         }

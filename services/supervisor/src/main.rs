@@ -13,8 +13,11 @@ use clap::Parser;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use runtime::{Runtime, monotonic_ns};
-use shared_types::{Heartbeat, spec};
-use supervisor::{Deployment, Overrides, ProcessTable};
+use shared_types::{
+    ControlRequest, ControlResponse, Heartbeat, SupervisorEvent, SupervisorStatus, command, safety,
+    spec, text_field,
+};
+use supervisor::{Decision, Deployment, Overrides, ProcessSpec, ProcessTable, RestartTracker};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -83,17 +86,71 @@ fn signal(r: &Running, s: Signal) {
     }
 }
 
+/// Starts one process with its real-time settings.
+fn spawn(p: &ProcessSpec, bin: &std::path::Path) -> anyhow::Result<Child> {
+    Command::new(bin)
+        .args(&p.args)
+        .env(runtime::realtime::ENV, p.realtime.to_env())
+        .spawn()
+        .with_context(|| format!("starting {} ({})", p.name, bin.display()))
+}
+
+/// The event log on `supervisor_events` (and nothing else: what matters is printed too).
+struct EventLog {
+    publisher:
+        iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, SupervisorEvent, ()>,
+    seq: u64,
+}
+
+impl EventLog {
+    fn say(&mut self, text: &str) {
+        self.seq += 1;
+        let _ = self.publisher.send_copy(SupervisorEvent {
+            seq: self.seq,
+            time_ns: monotonic_ns(),
+            text: text_field(text),
+        });
+    }
+}
+
+fn publish_status(
+    publisher: &iceoryx2::port::publisher::Publisher<
+        iceoryx2::prelude::ipc::Service,
+        SupervisorStatus,
+        (),
+    >,
+    table: &ProcessTable,
+    safety_state: u8,
+    reason: &str,
+    controller: u8,
+    events: u64,
+) {
+    let now = monotonic_ns();
+    let (processes, process_count) = table.statuses(now);
+    let _ = publisher.send_copy(SupervisorStatus {
+        time_ns: now,
+        safety_state,
+        reason: text_field(reason),
+        controller,
+        events,
+        process_count,
+        processes,
+    });
+}
+
 /// Why the run ended.
 #[derive(Debug, PartialEq, Eq)]
 enum Ending {
     Completed,
     Interrupted,
+    /// A stop request.
+    Stopped,
     Failed(String),
 }
 
 fn main() -> std::process::ExitCode {
     match run() {
-        Ok(Ending::Completed) => std::process::ExitCode::SUCCESS,
+        Ok(Ending::Completed | Ending::Stopped) => std::process::ExitCode::SUCCESS,
         Ok(Ending::Interrupted) => std::process::ExitCode::from(130),
         Ok(Ending::Failed(why)) => {
             eprintln!("supervisor: {why}");
@@ -171,6 +228,13 @@ fn run() -> anyhow::Result<Ending> {
 
     let rt = Runtime::new("supervisor", &prefix)?;
     let beats = rt.subscriber::<Heartbeat>(spec("heartbeat").context("heartbeat spec")?)?;
+    let mut log = EventLog {
+        publisher: rt.publisher::<SupervisorEvent>(spec("supervisor_events").context("spec")?)?,
+        seq: 0,
+    };
+    let status = rt.publisher::<SupervisorStatus>(spec("supervisor_status").context("spec")?)?;
+    let control =
+        rt.server::<ControlRequest, ControlResponse>(spec("supervisor_control").context("spec")?)?;
     let names = dep.names();
     let mut table = ProcessTable::new(&names, 500_000_000);
     let mut running: Vec<Running> = Vec::new();
@@ -184,12 +248,11 @@ fn run() -> anyhow::Result<Ending> {
         dep.system.mode,
         dep.system.bus
     );
+    let mut safety = safety::INIT;
+    let mut reason = String::from("starting the processes");
+    log.say(&format!("state init: {reason}"));
     for (p, bin) in dep.processes.iter().zip(&bins) {
-        let child = Command::new(bin)
-            .args(&p.args)
-            .env(runtime::realtime::ENV, p.realtime.to_env())
-            .spawn()
-            .with_context(|| format!("starting {} ({})", p.name, bin.display()))?;
+        let child = spawn(p, bin)?;
         table.on_spawn(&p.name, child.id(), monotonic_ns());
         running.push(Running {
             name: p.name.clone(),
@@ -197,16 +260,18 @@ fn run() -> anyhow::Result<Ending> {
             done: None,
         });
     }
-    let completes = dep
-        .processes
+    let controller_index = supervisor::CONTROLLERS
         .iter()
-        .find(|p| p.completes_run)
-        .map(|p| p.name.clone())
-        .unwrap_or_default();
+        .position(|c| *c == dep.system.controller)
+        .unwrap_or(0) as u8;
+    let policy = dep.system.restart_policy();
+    let mut trackers: Vec<RestartTracker> = vec![RestartTracker::default(); running.len()];
+    let mut pending_restart: Vec<Option<u64>> = vec![None; running.len()];
     let startup = Duration::from_millis(dep.system.startup_timeout_ms);
-    let mut all_up = false;
+    let mut last_status = 0u64;
+    let mut stop_requested = false;
     let ending = loop {
-        std::thread::sleep(Duration::from_millis(5));
+        std::thread::sleep(Duration::from_millis(2));
         // first: a Ctrl-C in the terminal reaches the children too, and their exits are then
         // not failures
         if !rt.keep_running() {
@@ -216,15 +281,17 @@ fn run() -> anyhow::Result<Ending> {
         while let Ok(Some(b)) = beats.receive() {
             table.on_heartbeat(&b, now);
         }
-        if !all_up {
+        if safety == safety::INIT {
             let not_up = table.not_up();
             if not_up.is_empty() {
-                all_up = true;
-                println!(
-                    "supervisor: all {} processes up after {} ms",
+                safety = safety::RUNNING;
+                reason = format!(
+                    "all {} processes up after {} ms",
                     names.len(),
                     started.elapsed().as_millis()
                 );
+                println!("supervisor: {reason}");
+                log.say(&format!("state running: {reason}"));
             } else if started.elapsed() > startup {
                 break Ending::Failed(format!(
                     "no heartbeat within {} ms from: {}",
@@ -235,31 +302,119 @@ fn run() -> anyhow::Result<Ending> {
         }
         for s in table.update(now) {
             eprintln!("supervisor: {s} sends no heartbeats (stalled)");
+            log.say(&format!("{s} stalled: no heartbeat for 500 ms"));
         }
         let mut failed = None;
         let mut completed = false;
-        for r in &mut running {
+        for (i, r) in running.iter_mut().enumerate() {
             if r.done.is_none()
-                && let Ok(Some(status)) = r.child.try_wait()
+                && let Ok(Some(exit)) = r.child.try_wait()
             {
-                r.done = Some(status);
-                table.on_exit(&r.name, describe(status));
-                if r.name == completes && status.success() {
+                r.done = Some(exit);
+                let how = describe(exit);
+                let spec = &dep.processes[i];
+                if spec.completes_run && exit.success() {
+                    table.on_exit(&r.name, how);
                     completed = true;
-                } else if failed.is_none() {
-                    failed = Some(format!(
-                        "{} exited unexpectedly ({})",
-                        r.name,
-                        describe(status)
-                    ));
+                } else if spec.restart && safety == safety::RUNNING {
+                    match trackers[i].on_death(&policy, now) {
+                        Decision::RestartAt(t) => {
+                            let text = format!(
+                                "{} died ({how}): restart {} in {} ms",
+                                r.name,
+                                trackers[i].recent(),
+                                (t - now) / 1_000_000
+                            );
+                            eprintln!("supervisor: {text}");
+                            log.say(&text);
+                            table.on_restart_scheduled(&r.name, how);
+                            pending_restart[i] = Some(t);
+                        }
+                        Decision::Escalate => {
+                            table.on_exit(&r.name, how.clone());
+                            failed.get_or_insert(format!(
+                                "{} died ({how}) after {} restarts within {} s: restart budget spent",
+                                r.name, policy.budget, policy.window_ns / 1_000_000_000
+                            ));
+                        }
+                    }
+                } else {
+                    table.on_exit(&r.name, how.clone());
+                    failed.get_or_insert(format!("{} exited unexpectedly ({how})", r.name));
                 }
             }
         }
+        for i in 0..running.len() {
+            if let Some(t) = pending_restart[i]
+                && now >= t
+            {
+                pending_restart[i] = None;
+                // the dead process's shared memory, sockets and files first
+                let census = runtime::clean_dead_nodes(&prefix)?;
+                let child = spawn(&dep.processes[i], &bins[i])?;
+                let pid = child.id();
+                table.on_spawn(&running[i].name, pid, monotonic_ns());
+                let text = format!(
+                    "{} restarted (pid {pid}; stale resources of {} removed)",
+                    running[i].name,
+                    if census.removed.is_empty() {
+                        "no node".to_owned()
+                    } else {
+                        census.removed.join(", ")
+                    }
+                );
+                println!("supervisor: {text}");
+                log.say(&text);
+                running[i].child = child;
+                running[i].done = None;
+            }
+        }
+        while let Ok(Some(request)) = control.receive() {
+            let (accepted, text, stop) = match request.payload().command {
+                command::STOP => (true, "stopping the system".to_owned(), true),
+                command::START | command::SAFE_STOP | command::RESUME | command::SWITCH_CONTROLLER => (
+                    false,
+                    "not available: the run starts with the system, and the safety state machine with safe stop and resume is not built yet".to_owned(),
+                    false,
+                ),
+                c => (false, format!("unknown command {c}"), false),
+            };
+            log.say(&format!(
+                "request {}: {}",
+                if accepted { "accepted" } else { "refused" },
+                text
+            ));
+            let _ = request.send_copy(ControlResponse {
+                accepted,
+                safety_state: safety,
+                text: text_field(&text),
+            });
+            stop_requested |= stop;
+        }
+        if stop_requested {
+            safety = safety::DONE;
+            reason = "stop requested".into();
+            log.say("state done: stop requested");
+            publish_status(&status, &table, safety, &reason, controller_index, log.seq);
+            break Ending::Stopped;
+        }
         if let Some(f) = failed {
+            safety = safety::FAULT;
+            reason.clone_from(&f);
+            log.say(&format!("state fault: {f}"));
+            publish_status(&status, &table, safety, &reason, controller_index, log.seq);
             break Ending::Failed(f);
         }
         if completed {
+            safety = safety::DONE;
+            reason = format!("the run completed ({} cycles)", dep.cycles);
+            log.say(&format!("state done: {reason}"));
+            publish_status(&status, &table, safety, &reason, controller_index, log.seq);
             break Ending::Completed;
+        }
+        if now.saturating_sub(last_status) >= 100_000_000 {
+            last_status = now;
+            publish_status(&status, &table, safety, &reason, controller_index, log.seq);
         }
     };
 
@@ -309,6 +464,9 @@ fn run() -> anyhow::Result<Ending> {
     }
     let wall_s = started.elapsed().as_secs_f64();
     drop(beats);
+    drop(log);
+    drop(status);
+    drop(control);
     drop(rt);
     // a killed process leaves its resources: remove them, then check nothing else is left
     let census = runtime::clean_dead_nodes(&prefix)?;

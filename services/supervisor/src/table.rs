@@ -18,6 +18,24 @@ pub enum ProcessState {
     Stalled,
     /// Exited; how.
     Exited(String),
+    /// Died; restarted after its backoff.
+    Restarting(String),
+}
+
+impl ProcessState {
+    /// The `shared_types::process_state` code.
+    #[must_use]
+    pub fn code(&self) -> u8 {
+        use shared_types::process_state as ps;
+        match self {
+            Self::Starting => ps::STARTING,
+            Self::Alive => ps::ALIVE,
+            Self::Stalled => ps::STALLED,
+            Self::Exited(how) if how == "exit 0" => ps::FINISHED,
+            Self::Exited(_) => ps::DEAD,
+            Self::Restarting(_) => ps::RESTARTING,
+        }
+    }
 }
 
 /// One row.
@@ -26,6 +44,7 @@ pub struct ProcessRow {
     pub name: String,
     pub pid: u32,
     pub state: ProcessState,
+    pub restarts: u32,
     pub started_ns: u64,
     #[serde(skip)]
     pub last_beat_ns: Option<u64>,
@@ -63,6 +82,7 @@ impl ProcessTable {
                     name: n.clone(),
                     pid: 0,
                     state: ProcessState::Starting,
+                    restarts: 0,
                     started_ns: 0,
                     last_beat_ns: None,
                     cycle: 0,
@@ -104,7 +124,12 @@ impl ProcessTable {
         let Some(r) = self.row(beat.name()) else {
             return false;
         };
-        if r.pid != beat.pid || matches!(r.state, ProcessState::Exited(_)) {
+        if r.pid != beat.pid
+            || matches!(
+                r.state,
+                ProcessState::Exited(_) | ProcessState::Restarting(_)
+            )
+        {
             return false;
         }
         r.state = ProcessState::Alive;
@@ -129,6 +154,38 @@ impl ProcessTable {
         if let Some(r) = self.row(name) {
             r.state = ProcessState::Exited(how);
         }
+    }
+
+    /// The process died and will be restarted.
+    pub fn on_restart_scheduled(&mut self, name: &str, how: String) {
+        if let Some(r) = self.row(name) {
+            r.state = ProcessState::Restarting(how);
+            r.restarts += 1;
+        }
+    }
+
+    /// The shared-memory form of the table.
+    #[must_use]
+    pub fn statuses(
+        &self,
+        now_ns: u64,
+    ) -> (
+        [shared_types::ProcessStatus; shared_types::MAX_PROCESSES],
+        u8,
+    ) {
+        let mut out = [shared_types::ProcessStatus::default(); shared_types::MAX_PROCESSES];
+        for (o, r) in out.iter_mut().zip(&self.rows) {
+            *o = shared_types::ProcessStatus {
+                name: shared_types::text_field(&r.name),
+                pid: r.pid,
+                state: r.state.code(),
+                restarts: r.restarts,
+                heartbeat_age_ms: r.last_beat_ns.map_or(u32::MAX, |t| {
+                    u32::try_from(now_ns.saturating_sub(t) / 1_000_000).unwrap_or(u32::MAX)
+                }),
+            };
+        }
+        (out, self.rows.len().min(shared_types::MAX_PROCESSES) as u8)
     }
 
     /// Marks processes without a recent heartbeat as stalled (and recovered ones alive).
@@ -165,9 +222,10 @@ impl ProcessTable {
     #[must_use]
     pub fn render(&self, wall_s: f64) -> String {
         let mut out = format!(
-            "{:<16} {:>7} {:>9} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6}  {}\n",
+            "{:<16} {:>7} {:>4} {:>9} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6}  {}\n",
             "process",
             "pid",
+            "rst",
             "cycles",
             "p50 us",
             "p99 us",
@@ -181,13 +239,15 @@ impl ProcessTable {
         for r in &self.rows {
             let state = match &r.state {
                 ProcessState::Exited(how) => format!("exited ({how})"),
+                ProcessState::Restarting(how) => format!("restarting (died: {how})"),
                 s => format!("{s:?}").to_lowercase(),
             };
             let _ = writeln!(
                 out,
-                "{:<16} {:>7} {:>9} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7} {:>6} {:>6.1}  {}",
+                "{:<16} {:>7} {:>4} {:>9} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7} {:>6} {:>6.1}  {}",
                 r.name,
                 r.pid,
+                r.restarts,
                 r.cycles_run,
                 r.latency_p50_us,
                 r.latency_p99_us,
