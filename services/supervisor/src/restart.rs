@@ -83,8 +83,9 @@ mod tests {
             "capped at 35"
         );
         assert_eq!(t.on_death(&p, 300), Decision::Escalate, "budget of 3 spent");
-        // once the window has passed the old restarts no longer count
-        assert_eq!(t.on_death(&p, 1150), Decision::RestartAt(1150 + 35));
-        assert_eq!(t.recent(), 3);
+        // restarts older than the window no longer count: at 1150 only the one at 200 does,
+        // so this is the second restart of the window (backoff 20)
+        assert_eq!(t.on_death(&p, 1150), Decision::RestartAt(1170));
+        assert_eq!(t.recent(), 2);
     }
 }
