@@ -259,13 +259,28 @@ impl Deployment {
             .map_err(|e| bad("system.robot", e.to_string()))?;
         let traj = trajectory::Trajectory::from_file(&system.trajectory)
             .map_err(|e| bad("system.trajectory", e.to_string()))?;
-        for (field, p) in [
-            ("system.model", &system.model),
-            ("system.gains", &system.gains),
-        ] {
-            if !p.is_file() {
-                return Err(bad(field, format!("no such file: {}", p.display())));
-            }
+        controllers::Gains::from_file(&system.gains)
+            .map_err(|e| bad("system.gains", e.to_string()))?;
+        let model = muscle_model::MuscleModel::load(&system.model)
+            .map_err(|e| bad("system.model", e.to_string()))?;
+        model.matches(&robot).map_err(|e| {
+            bad(
+                "system.model",
+                format!(
+                    "{}: {e} (a model learnt for another robot: `anthrob learn --robot {}`)",
+                    system.model.display(),
+                    system.robot.display()
+                ),
+            )
+        })?;
+        if robot.elbow.is_some() && !traj.has_elbow() {
+            return Err(bad(
+                "system.trajectory",
+                format!(
+                    "{}: the robot has an elbow but the trajectory gives no elbow angles",
+                    system.trajectory.display()
+                ),
+            ));
         }
         let cycles = o
             .cycles
