@@ -10,7 +10,8 @@ use ratatui::style::{Color, Modifier, Style};
 use ratatui::symbols;
 use ratatui::text::{Line, Span, Text};
 use ratatui::widgets::{
-    Axis, Block, Borders, Cell, Chart, Clear, Dataset, GraphType, Paragraph, Row, Table, Tabs, Wrap,
+    Axis, Block, Borders, Cell, Chart, Clear, Dataset, GraphType, LegendPosition, Paragraph, Row,
+    Table, Tabs, Wrap,
 };
 use shared_types::{field_text, safety};
 
@@ -165,7 +166,7 @@ fn render_footer(model: &Model, frame: &mut Frame, area: Rect) {
         ));
     }
     spans.push(Span::styled(
-        "? help  Tab views  s start  x stop  space safe-stop  r resume  c controller  q quit",
+        "? help  Tab view  s start  x stop  space safe-stop  r resume  c ctrl  q quit",
         Style::default().fg(Color::DarkGray),
     ));
     let stats = format!(
@@ -227,18 +228,18 @@ fn render_processes(model: &Model, frame: &mut Frame, area: Rect) {
         ])
     });
     let widths = [
-        Constraint::Length(16),
+        Constraint::Min(13),
         Constraint::Length(10),
-        Constraint::Length(8),
-        Constraint::Length(8),
-        Constraint::Length(8),
-        Constraint::Length(8),
         Constraint::Length(7),
-        Constraint::Length(7),
+        Constraint::Length(8),
         Constraint::Length(7),
         Constraint::Length(7),
         Constraint::Length(6),
         Constraint::Length(6),
+        Constraint::Length(7),
+        Constraint::Length(6),
+        Constraint::Length(5),
+        Constraint::Length(5),
     ];
     let source = if model.status().is_some() {
         "states from the supervisor"
@@ -310,6 +311,8 @@ fn render_control(model: &Model, frame: &mut Frame, area: Rect) {
     );
     let chart = Chart::new(datasets)
         .block(Block::default().borders(Borders::ALL).title(title))
+        .legend_position(Some(LegendPosition::TopLeft))
+        .hidden_legend_constraints((Constraint::Percentage(50), Constraint::Percentage(60)))
         .x_axis(
             Axis::default()
                 .title("s")
@@ -474,7 +477,7 @@ fn render_muscles(model: &Model, frame: &mut Frame, area: Rect) {
     let header = Row::new([
         "#",
         "muscle",
-        "force (# measured, | reference)",
+        "# measured, | reference",
         "force N",
         "ref N",
         "volt V",
@@ -678,7 +681,10 @@ fn render_supervisor(model: &Model, frame: &mut Frame, area: Rect) {
             } else {
                 Span::styled("dashboard  ", Style::default().fg(Color::DarkGray))
             };
-            let color = if e.text.contains("dead") || e.text.contains("fault") {
+            let color = if ["dead", "died", "fault", "killed"]
+                .iter()
+                .any(|w| e.text.contains(w))
+            {
                 Color::Red
             } else if e.text.contains("restart") || e.text.contains("stalled") {
                 Color::Yellow
