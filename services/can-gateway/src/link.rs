@@ -183,6 +183,9 @@ pub struct Link<B> {
     bus: B,
     monitor: LinkMonitor,
     retry: Duration,
+    /// Frames put on the bus and taken from it (for the bus status).
+    sent: u64,
+    received: u64,
 }
 
 fn report(event: Option<LinkEvent>) {
@@ -198,6 +201,8 @@ impl<B: CanTransport> Link<B> {
             bus,
             monitor: LinkMonitor::new(silence, runtime::monotonic_ns()),
             retry: (silence / 10).max(Duration::from_millis(1)),
+            sent: 0,
+            received: 0,
         }
     }
 
@@ -206,9 +211,24 @@ impl<B: CanTransport> Link<B> {
         &self.monitor
     }
 
+    /// Frames sent and received so far.
+    #[must_use]
+    pub fn frames(&self) -> (u64, u64) {
+        (self.sent, self.received)
+    }
+
+    /// What the transport counted (foreign frames, kernel drops).
+    #[must_use]
+    pub fn transport_stats(&self) -> can_bus::TransportStats {
+        self.bus.stats()
+    }
+
     fn send(&mut self, frame: &Frame, cycle: u64) -> bool {
         match self.bus.send(frame) {
-            Ok(()) => true,
+            Ok(()) => {
+                self.sent += 1;
+                true
+            }
             Err(e) => {
                 report(
                     self.monitor
@@ -234,6 +254,7 @@ impl<B: CanTransport> Link<B> {
         loop {
             match self.bus.receive() {
                 Ok(Some(f)) => {
+                    self.received += 1;
                     report(self.monitor.frame_received(cycle, runtime::monotonic_ns()));
                     core.on_bus_frame(&f);
                 }

@@ -12,7 +12,7 @@ use clap::Parser;
 use robot_description::Robot;
 use runtime::{Beacon, Deadlines, Doorbell, Inbox, LoopStats, Runtime};
 use shared_types::{
-    Heartbeat, MuscleCommand, MuscleSensors, WAKE_GATEWAY, WAKE_MUSCLES, WAKE_OBSERVER,
+    BusStatus, Heartbeat, MuscleCommand, MuscleSensors, WAKE_GATEWAY, WAKE_MUSCLES, WAKE_OBSERVER,
     WAKE_PLANNER, WAKE_SIM, spec,
 };
 
@@ -89,6 +89,41 @@ fn main() -> anyhow::Result<()> {
     );
     let sensors = rt.publisher::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let commands = rt.subscriber::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
+    // for dashboards, every 100 cycles
+    let bus_status = rt.publisher::<BusStatus>(spec("bus_status").context("spec")?)?;
+    let (_, bus_load) = can_codec::bus_load(
+        robot.muscle_count(),
+        robot.elbow.is_some(),
+        can_codec::BusRates {
+            arbitration_bps: 1e6,
+            data_bps: 5e6,
+        },
+        1e-3,
+    );
+    let status_of = |bus: &Link<AnyBus>, core: &GatewayCore, cycle: u64| {
+        let c = core.bus_counters();
+        let t = bus.transport_stats();
+        let (sent, received) = bus.frames();
+        BusStatus {
+            cycle,
+            time_ns: runtime::monotonic_ns(),
+            frames_sent: sent,
+            frames_received: received,
+            accepted: c.accepted,
+            rejected_length: c.length,
+            rejected_crc: c.crc,
+            rejected_unknown: c.unknown,
+            rejected_repeated: c.repeated,
+            rejected_stale: c.stale,
+            rejected_malformed: c.malformed,
+            lost: c.lost,
+            foreign: t.foreign,
+            kernel_drops: t.kernel_drops,
+            outages: bus.monitor().stats().outages,
+            missing_commands: core.stats().missing_commands,
+            bus_load_percent: 100.0 * bus_load,
+        }
+    };
     let mut core = GatewayCore::new(GatewayConfig {
         muscle_count: robot.muscle_count(),
         has_elbow: robot.elbow.is_some(),
@@ -164,6 +199,9 @@ fn main() -> anyhow::Result<()> {
             return Ok(());
         }
         ring_sim.ring();
+        if k % 100 == 99 {
+            bus_status.send_copy(status_of(&bus, &core, k))?;
+        }
         beacon.set(k, k + 1);
         beacon.set_deadline_misses(deadlines.misses());
         beacon.tick();
