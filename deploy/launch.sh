@@ -5,7 +5,10 @@
 # yet; this script is the interim launcher.)
 #
 #   deploy/launch.sh [--robot FILE] [--model FILE] [--controller NAME] [--mode lockstep|realtime]
-#                    [--cycles N] [--prefix P]
+#                    [--cycles N] [--prefix P] [--tui]
+#
+# --tui: the terminal dashboard (anthrob-tui) in the foreground, the processes' output in
+# /tmp/anthrob-PREFIX.log; quitting the dashboard (q) stops the system.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,6 +18,7 @@ controller=ad-jfmf
 mode=realtime
 cycles=15000
 prefix="run$$"
+tui=0
 while [ $# -gt 0 ]; do
     case "$1" in
         --robot) robot=$2; shift 2 ;;
@@ -23,7 +27,8 @@ while [ $# -gt 0 ]; do
         --mode) mode=$2; shift 2 ;;
         --cycles) cycles=$2; shift 2 ;;
         --prefix) prefix=$2; shift 2 ;;
-        -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+        --tui) tui=1; shift ;;
+        -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
         *) echo "launch.sh: unknown argument \`$1\` (see --help)" >&2; exit 2 ;;
     esac
 done
@@ -33,11 +38,19 @@ for f in "$robot" "$model"; do
 done
 
 cargo build --release --quiet -p sim -p can-gateway -p planner -p observer -p controller -p muscle-node
+[ "$tui" = 0 ] || cargo build --release --quiet -p tui
 bin=target/release
 muscles=$(grep -c '^\[\[muscles\]\]' "$robot")
 
 # stale files of an earlier run with this prefix (its processes are gone)
 rm -f /dev/shm/anthrob_"${prefix}"_* 2>/dev/null || true
+
+if [ "$tui" = 1 ]; then
+    # the terminal is the dashboard's: the processes write to a log (fd 3, 4: the terminal)
+    log="/tmp/anthrob-$prefix.log"
+    echo "launch.sh: the processes' output goes to $log"
+    exec 3>&1 4>&2 >"$log" 2>&1
+fi
 
 pids=()
 cleanup() {
@@ -55,4 +68,9 @@ for ((i = 0; i < muscles; i++)); do
     "$bin/muscle-node" --prefix "$prefix" --robot "$robot" --muscle "$i" --controller "$controller" --mode "$mode" & pids+=($!)
 done
 echo "launch.sh: $((muscles + 5)) processes, prefix $prefix, $mode, $cycles cycles of $controller on $robot"
-"$bin/can-gateway" --prefix "$prefix" --robot "$robot" --cycles "$cycles" --mode "$mode"
+if [ "$tui" = 1 ]; then
+    "$bin/can-gateway" --prefix "$prefix" --robot "$robot" --cycles "$cycles" --mode "$mode" & pids+=($!)
+    "$bin/anthrob-tui" --prefix "$prefix" --robot "$robot" >&3 2>&4
+else
+    "$bin/can-gateway" --prefix "$prefix" --robot "$robot" --cycles "$cycles" --mode "$mode"
+fi
