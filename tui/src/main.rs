@@ -192,6 +192,17 @@ fn remove_management_file(prefix: &str) {
     }
 }
 
+/// Whether process `pid` exists and is not a zombie (a killed child its parent has not reaped
+/// yet is dead all the same).
+fn process_exists(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        // "pid (comm) S ...": the state follows the last ')'
+        stat.rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().next())
+            .is_some_and(|state| state != "Z" && state != "X")
+    })
+}
+
 fn cpu_seconds() -> f64 {
     use nix::sys::resource::{UsageWho, getrusage};
     getrusage(UsageWho::RUSAGE_SELF).map_or(0.0, |u| {
@@ -292,10 +303,7 @@ fn run(
         }
         if last_pids.elapsed() >= Duration::from_millis(500) {
             last_pids = Instant::now();
-            let gone: Vec<u32> = model
-                .pids()
-                .filter(|pid| !std::path::Path::new(&format!("/proc/{pid}")).exists())
-                .collect();
+            let gone: Vec<u32> = model.pids().filter(|pid| !process_exists(*pid)).collect();
             for pid in gone {
                 model.apply(Msg::PidGone(pid), monotonic_ns());
             }
