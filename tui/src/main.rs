@@ -265,14 +265,14 @@ fn run(
     let cpu_at_start = cpu_seconds();
     let mut ports: Option<Ports> = None;
     let mut next_draw = Instant::now();
-    let mut last_presence = Instant::now() - Duration::from_secs(1);
+    let mut last_presence: Option<Instant> = None;
     let mut last_pids = Instant::now();
     let mut frames = 0u64;
     // the figures shown in the footer, over the last second
     let mut window = (Instant::now(), cpu_seconds(), 0u64);
     loop {
-        if last_presence.elapsed() >= Duration::from_millis(100) {
-            last_presence = Instant::now();
+        if last_presence.is_none_or(|t| t.elapsed() >= Duration::from_millis(100)) {
+            last_presence = Some(Instant::now());
             let present = system_present(config);
             match (&ports, present) {
                 (None, true) => {

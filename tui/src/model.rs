@@ -220,7 +220,9 @@ pub struct SelfStats {
     pub cpu_percent: f64,
 }
 
-/// Everything the dashboard receives or notices.
+/// Everything the dashboard receives or notices. (Messages are moved in once each and never
+/// stored as `Msg`: the size of the largest variant, the supervisor's status, costs nothing.)
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Msg {
     Heartbeat(Heartbeat),
@@ -504,7 +506,7 @@ impl Model {
                     *v = Some(c.voltage_v);
                 }
             }
-            Msg::References(r) => self.on_references(r),
+            Msg::References(r) => self.on_references(&r),
             Msg::Reference(r) => self.reference = Some(r),
             Msg::Estimate(e) => self.estimate = Some(e),
             Msg::Status(s) => self.on_status(&s, now_ns),
@@ -645,7 +647,7 @@ impl Model {
         self.update_states(now_ns);
     }
 
-    fn on_references(&mut self, r: MuscleReferences) {
+    fn on_references(&mut self, r: &MuscleReferences) {
         if self.history.back().is_some_and(|s| r.cycle < s.cycle) {
             // the system restarted: cycles count from 0 again
             self.history.clear();
@@ -663,7 +665,7 @@ impl Model {
         while self.history.front().is_some_and(|s| s.cycle < oldest) {
             self.history.pop_front();
         }
-        self.references = Some(r);
+        self.references = Some(*r);
     }
 
     fn on_bus(&mut self, b: BusStatus, now_ns: u64) {
@@ -772,7 +774,7 @@ impl Model {
         }
     }
 
-    fn send(&mut self, command: u8, controller: u8) -> Option<Action> {
+    fn send(&mut self, command: u8, controller: u8) -> Action {
         let request = ControlRequest {
             command,
             controller,
@@ -781,7 +783,7 @@ impl Model {
             request,
             sent_ns: self.now_ns,
         });
-        Some(Action::Send(request))
+        Action::Send(request)
     }
 
     /// A key press; what the shell must do about it.
@@ -794,7 +796,7 @@ impl Model {
             return match key.code {
                 KeyCode::Char(c @ '1'..='5') => {
                     let index = c as u8 - b'1';
-                    self.send(command::SWITCH_CONTROLLER, index)
+                    Some(self.send(command::SWITCH_CONTROLLER, index))
                 }
                 _ => None,
             };
@@ -822,10 +824,10 @@ impl Model {
                 self.tab = Tab::ALL[usize::from(c as u8 - b'1')];
                 None
             }
-            KeyCode::Char('s') => self.send(command::START, 0),
-            KeyCode::Char('x') => self.send(command::STOP, 0),
-            KeyCode::Char(' ' | 'e') => self.send(command::SAFE_STOP, 0),
-            KeyCode::Char('r') => self.send(command::RESUME, 0),
+            KeyCode::Char('s') => Some(self.send(command::START, 0)),
+            KeyCode::Char('x') => Some(self.send(command::STOP, 0)),
+            KeyCode::Char(' ' | 'e') => Some(self.send(command::SAFE_STOP, 0)),
+            KeyCode::Char('r') => Some(self.send(command::RESUME, 0)),
             KeyCode::Char('c') => {
                 self.choosing_controller = true;
                 None
