@@ -228,7 +228,7 @@ fn render_processes(model: &Model, frame: &mut Frame, area: Rect) {
         ])
     });
     let widths = [
-        Constraint::Min(13),
+        Constraint::Max(16),
         Constraint::Length(10),
         Constraint::Length(7),
         Constraint::Length(8),
