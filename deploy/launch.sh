@@ -7,7 +7,10 @@
 #
 #   deploy/launch.sh [--robot FILE] [--model FILE] [--controller cfc|dsc|ad-jf|ad-mf|ad-jfmf]
 #                    [--mode realtime|lockstep] [--cycles N] [--bus emulated|socketcan:IFACE]
-#                    [--deployment FILE] [--prefix P] [--out DIR]
+#                    [--deployment FILE] [--prefix P] [--out DIR] [--tui]
+#
+# --tui: the terminal dashboard (anthrob-tui) in the foreground, the processes' output in
+# /tmp/anthrob-PREFIX.log; quitting the dashboard (q) stops the system.
 #
 # Defaults: deploy/anthrob.toml (full arm, ad-jfmf, real time, emulated bus, the paper's
 # trajectory), results in results/<date>-<controller>/.
@@ -20,19 +23,23 @@ model=""
 out=""
 sup_args=()
 controller=""
+prefix=anthrob
+tui=0
 while [ $# -gt 0 ]; do
     case "$1" in
-        -h|--help) ;;
+        -h|--help|--tui) ;;
         *) [ $# -ge 2 ] || { echo "launch.sh: \`$1\` needs a value (see --help)" >&2; exit 2; } ;;
     esac
     case "$1" in
         --robot) robot=$2; shift 2 ;;
         --model) model=$2; shift 2 ;;
         --controller) controller=$2; sup_args+=(--controller "$2"); shift 2 ;;
-        --mode|--cycles|--bus|--prefix) sup_args+=("$1" "$2"); shift 2 ;;
+        --prefix) prefix=$2; sup_args+=("$1" "$2"); shift 2 ;;
+        --mode|--cycles|--bus) sup_args+=("$1" "$2"); shift 2 ;;
+        --tui) tui=1; shift ;;
         --deployment) deployment=$2; shift 2 ;;
         --out) out=$2; shift 2 ;;
-        -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
         *) echo "launch.sh: unknown argument \`$1\` (see --help)" >&2; exit 2 ;;
     esac
 done
@@ -49,12 +56,24 @@ done
 
 echo "launch.sh: building (cargo build --release)"
 cargo build --release --quiet --bins -p supervisor -p sim -p can-gateway -p planner -p observer \
-    -p controller -p muscle-node -p anthrob
+    -p controller -p muscle-node -p anthrob $([ "$tui" = 1 ] && echo "-p tui")
 
 # Ctrl-C reaches the supervisor (which stops the processes in order); this script then reports
 trap 'true' INT TERM
 status=0
-target/release/supervisor --deployment "$deployment" --out "$out" --no-table "${sup_args[@]}" || status=$?
+if [ "$tui" = 1 ]; then
+    log="/tmp/anthrob-$prefix.log"
+    echo "launch.sh: the processes' output goes to $log"
+    target/release/supervisor --deployment "$deployment" --out "$out" --no-table "${sup_args[@]}" \
+        >"$log" 2>&1 &
+    sup=$!
+    target/release/anthrob-tui --prefix "$prefix" --robot "${robot:-deploy/robots/anthrob.toml}" || true
+    # the dashboard quit: stop the system (if the run is not over already)
+    kill -INT "$sup" 2>/dev/null || true
+    wait "$sup" || status=$?
+else
+    target/release/supervisor --deployment "$deployment" --out "$out" --no-table "${sup_args[@]}" || status=$?
+fi
 trap - INT TERM
 if [ -f "$out/trace.txt" ] && [ -f "$out/processes.json" ]; then
     target/release/anthrob report "$out"

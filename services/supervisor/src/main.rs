@@ -208,7 +208,9 @@ fn run() -> anyhow::Result<Ending> {
     let prefix = dep.system.prefix.clone();
 
     // what dead processes of an earlier run left behind; a live system is not touched
-    let census = runtime::clean_dead_nodes(&prefix)?;
+    let mut census = runtime::clean_dead_nodes(&prefix)?;
+    // dashboards attach to a system and leave with it; they are no system of their own
+    census.alive.retain(|n| !n.starts_with("tui-"));
     if !census.alive.is_empty() {
         bail!(
             "a system with prefix `{prefix}` is running (nodes {}): stop it or use another --prefix",
@@ -470,7 +472,13 @@ fn run() -> anyhow::Result<Ending> {
     drop(rt);
     // a killed process leaves its resources: remove them, then check nothing else is left
     let census = runtime::clean_dead_nodes(&prefix)?;
-    let leftovers = leftovers(&prefix);
+    // an attached dashboard detaches within 100 ms of the system's last node
+    let mut leftovers = leftovers(&prefix);
+    let waiting = Instant::now();
+    while !leftovers.is_empty() && waiting.elapsed() < Duration::from_secs(1) {
+        std::thread::sleep(Duration::from_millis(20));
+        leftovers = self::leftovers(&prefix);
+    }
     if !args.no_table {
         print!("{}", table.render(wall_s));
     }

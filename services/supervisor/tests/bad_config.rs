@@ -177,7 +177,7 @@ fn every_mutation_is_refused_with_an_error_naming_the_problem() {
                         problems.push(format!("{label}: the error names no file: {e}"));
                     }
                     // a removed key may be reported as the entry it leaves incomplete
-                    Err(e) if !e.contains(&key) && !(new.is_none() && e.contains("field `")) => {
+                    Err(e) if !(e.contains(&key) || new.is_none() && e.contains("field `")) => {
                         problems.push(format!("{label}: the error does not name `{key}`: {e}"));
                     }
                     Err(_) => refused += 1,
