@@ -54,6 +54,7 @@ fn the_shipped_deployment_starts_every_process_of_the_full_arm() {
 fn overrides_replace_the_file_values() {
     let o = Overrides {
         robot: Some(root().join("deploy/robots/anthrob-shoulder.toml")),
+        model: Some(root().join("deploy/models/anthrob-shoulder.json")),
         controller: Some("cfc".into()),
         mode: Some("lockstep".into()),
         cycles: Some(2000),
