@@ -291,3 +291,24 @@ pub fn read_trace(path: &Path) -> Vec<[f64; 5]> {
         })
         .collect()
 }
+
+/// Mean and max |Delta q| (eq. 13) of a shoulder robot's trace against the paper trajectory.
+#[must_use]
+pub fn shoulder_tracking(rows: &[[f64; 5]]) -> (f64, f64) {
+    use nalgebra::{Quaternion, UnitQuaternion};
+    use skeleton::{Configuration, joint_error};
+    let traj = trajectory::Trajectory::from_file(root().join("deploy/trajectories/paper.toml"))
+        .expect("the paper trajectory");
+    let (mut sum, mut max) = (0.0, 0.0f64);
+    for (k, v) in rows.iter().enumerate() {
+        let alpha = Configuration {
+            shoulder: UnitQuaternion::new_unchecked(Quaternion::new(v[0], v[1], v[2], v[3])),
+            elbow_rad: 0.0,
+        };
+        let r = traj.sample(k as f64 * 1e-3).restricted(false);
+        let e = joint_error(&alpha, &r.alpha).norm();
+        sum += e;
+        max = max.max(e);
+    }
+    (sum / rows.len().max(1) as f64, max)
+}

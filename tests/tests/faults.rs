@@ -2,7 +2,6 @@
 //! node killed with kill -9 mid-run is restarted, its muscle covered by the gateway's
 //! missing-command rule meanwhile, and the run completes with the arm tracking.
 
-use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -103,29 +102,9 @@ fn a_muscle_node_killed_mid_run_is_restarted_and_the_run_completes() {
         assert_eq!(p["state"]["exited"], "exit 0", "{p}");
     }
     // the arm kept tracking through the fault
-    let (mean, max) = tracking(&out.join("trace.txt"));
+    let (mean, max) =
+        system_tests::shoulder_tracking(&system_tests::read_trace(&out.join("trace.txt")));
     println!("tracking error with the fault: mean {mean:.4} rad, max {max:.4} rad");
     assert!(mean < 0.03 && max < 0.15, "mean {mean}, max {max}");
     let _ = std::fs::remove_dir_all(&out);
-}
-
-/// Mean and max |Delta q| of a sim trace against the paper trajectory (shoulder robot).
-fn tracking(trace: &Path) -> (f64, f64) {
-    use nalgebra::{Quaternion, UnitQuaternion};
-    use skeleton::{Configuration, joint_error};
-    let traj =
-        trajectory::Trajectory::from_file(root().join("deploy/trajectories/paper.toml")).unwrap();
-    let rows = system_tests::read_trace(trace);
-    let (mut sum, mut max) = (0.0, 0.0f64);
-    for (k, v) in rows.iter().enumerate() {
-        let alpha = Configuration {
-            shoulder: UnitQuaternion::new_unchecked(Quaternion::new(v[0], v[1], v[2], v[3])),
-            elbow_rad: 0.0,
-        };
-        let r = traj.sample(k as f64 * 1e-3).restricted(false);
-        let e = joint_error(&alpha, &r.alpha).norm();
-        sum += e;
-        max = max.max(e);
-    }
-    (sum / rows.len().max(1) as f64, max)
 }

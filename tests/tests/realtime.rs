@@ -4,10 +4,7 @@
 
 use std::time::Duration;
 
-use nalgebra::{Quaternion, UnitQuaternion};
-use skeleton::{Configuration, joint_error};
-use system_tests::{System, read_trace, root};
-use trajectory::Trajectory;
+use system_tests::{System, read_trace, shoulder_tracking};
 
 const CYCLES: u64 = 10_000;
 
@@ -34,22 +31,8 @@ fn ten_seconds_in_real_time_with_every_process_alive_and_the_arm_tracking() {
     sys.remove_management_file();
 
     let rows = read_trace(&trace);
-    let traj = Trajectory::from_file(root().join("deploy/trajectories/paper.toml")).unwrap();
-    let mut worst: f64 = 0.0;
-    let mut mean = 0.0;
-    let mut n = 0.0;
-    for (k, v) in rows.iter().enumerate() {
-        let alpha = Configuration {
-            shoulder: UnitQuaternion::new_unchecked(Quaternion::new(v[0], v[1], v[2], v[3])),
-            elbow_rad: 0.0,
-        };
-        let r = traj.sample(k as f64 * 1e-3).restricted(false);
-        let e = joint_error(&alpha, &r.alpha).norm();
-        worst = worst.max(e);
-        mean += e;
-        n += 1.0;
-    }
-    mean /= n;
+    let n = rows.len() as f64;
+    let (mean, worst) = shoulder_tracking(&rows);
     println!("real time, {n} cycles: tracking error mean {mean:.4} rad, max {worst:.4} rad");
     assert!(n as u64 >= CYCLES - 5, "the sim stepped {n} times");
     // the in-process experiment reaches 0.009 mean / 0.053 max over the whole trajectory;

@@ -242,8 +242,9 @@ fn the_dashboard_in_tmux_follows_the_real_system() {
     show("the muscle node restarted", &pane);
     tmux.keys("5");
     let pane = tmux.wait_for("event log", Duration::from_secs(5), |p| {
+        // dead straight from alive, or through stalled when the machine is slow to show it
         p.lines()
-            .any(|l| l.contains("muscle-node-3: alive -> dead"))
+            .any(|l| l.contains("muscle-node-3: ") && l.contains("-> dead"))
             && p.contains("muscle-node-3 restarted")
     });
     show("Supervisor", &pane);
