@@ -150,7 +150,7 @@ impl Ports {
             .send_copy(request)
             .map_err(|_| "the request could not be sent")?;
         if pending.number_of_server_connections() == 0 {
-            return Err("the supervisor serves no commands");
+            return Err("no supervisor serves commands on this system");
         }
         self.pending = Some(pending);
         Ok(())
