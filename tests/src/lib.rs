@@ -240,18 +240,7 @@ impl System {
     /// Files of this system in /dev/shm, iceoryx2's management file aside.
     #[must_use]
     pub fn leftovers(&self) -> Vec<String> {
-        let mut out = Vec::new();
-        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-            for e in entries.flatten() {
-                let n = e.file_name().to_string_lossy().into_owned();
-                if n.starts_with(&format!("anthrob_{}_", self.prefix))
-                    && !n.ends_with(".global_mgmt")
-                {
-                    out.push(n);
-                }
-            }
-        }
-        out
+        runtime::leftovers(&self.prefix)
     }
 
     /// Removes this system's management file (after everything stopped).

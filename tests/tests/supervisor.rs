@@ -7,17 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use runtime::leftovers;
 use system_tests::{binary, root};
-
-/// Files of the system `prefix` in /dev/shm, the management file aside.
-fn leftovers(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with(&format!("anthrob_{prefix}_")) && !n.ends_with(".global_mgmt"))
-        .collect()
-}
 
 fn supervisor(prefix: &str, out: &Path, mode: &str, cycles: u64) -> Command {
     let bin_dir = binary("sim").parent().unwrap().to_owned();

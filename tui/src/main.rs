@@ -175,23 +175,6 @@ fn system_present(config: &Config) -> bool {
     present
 }
 
-/// iceoryx2's management file of the system, once nothing else of it is left in /dev/shm
-/// (the supervisor does the same after a run; a dashboard still attached then kept it).
-fn remove_management_file(prefix: &str) {
-    let start = format!("anthrob_{prefix}_");
-    if let Ok(d) = std::fs::read_dir("/dev/shm") {
-        let files: Vec<_> = d
-            .flatten()
-            .filter(|e| e.file_name().to_string_lossy().starts_with(&start))
-            .collect();
-        if let [only] = files.as_slice()
-            && only.file_name().to_string_lossy().ends_with(".global_mgmt")
-        {
-            let _ = std::fs::remove_file(only.path());
-        }
-    }
-}
-
 /// Whether process `pid` exists and is not a zombie (a killed child its parent has not reaped
 /// yet is dead all the same).
 fn process_exists(pid: u32) -> bool {
@@ -285,7 +268,7 @@ fn run(
                 (Some(_), false) => {
                     ports = None;
                     model.apply(Msg::Detached, monotonic_ns());
-                    remove_management_file(&args.prefix);
+                    runtime::remove_management_file_if_alone(&args.prefix);
                 }
                 (Some(p), true) if p.last_rx.elapsed() > Duration::from_secs(2) => {
                     // nothing for 2 s from a system that is there: open the ports anew (its

@@ -22,21 +22,14 @@ const T0: u64 = 100 * S;
 
 fn beat(name: &str, pid: u32, cycles: u64, cpu_ns: u64) -> Heartbeat {
     Heartbeat {
-        name: Heartbeat::name_field(name),
-        pid,
         cycle: cycles,
         cycles_run: cycles,
-        deadline_misses: 0,
         latency_p50_ns: 12_000,
         latency_p99_ns: 48_000,
         latency_max_ns: 310_000,
         latency_p999_ns: 90_000,
-        late_inputs: 0,
         cpu_time_ns: cpu_ns,
-        jitter_p50_ns: 0,
-        jitter_p99_ns: 0,
-        jitter_p999_ns: 0,
-        jitter_max_ns: 0,
+        ..Heartbeat::new(name, pid)
     }
 }
 

@@ -10,7 +10,7 @@ use can_gateway::link::Link;
 use can_gateway::{GatewayConfig, GatewayCore};
 use clap::Parser;
 use robot_description::Robot;
-use runtime::{Beacon, Deadlines, Doorbell, Inbox, LoopStats, Runtime};
+use runtime::{Beacon, Deadlines, Doorbell, Inbox, Runtime};
 use shared_types::{
     BusStatus, Heartbeat, MuscleCommand, MuscleSensors, WAKE_GATEWAY, WAKE_MUSCLES, WAKE_OBSERVER,
     WAKE_PLANNER, WAKE_SIM, spec,
@@ -153,12 +153,10 @@ fn main() -> anyhow::Result<()> {
     }
     let realtime = args.mode == "realtime";
     let mut deadlines = Deadlines::new(Duration::from_millis(1));
-    let mut jitter = LoopStats::new();
-    let mut latency = LoopStats::new();
     let mut late_sensors = 0u64;
     for k in 0..args.cycles {
         let start = if realtime {
-            jitter.record(deadlines.wait());
+            beacon.record_jitter(deadlines.wait());
             runtime::monotonic_ns()
         } else {
             runtime::monotonic_ns()
@@ -192,7 +190,6 @@ fn main() -> anyhow::Result<()> {
         }
         if core.commands_complete() {
             let ns = runtime::monotonic_ns() - published;
-            latency.record(ns);
             beacon.record_latency(ns);
         }
         if !bus.send_command(&mut core, !realtime, || rt.keep_running()) {
@@ -204,15 +201,12 @@ fn main() -> anyhow::Result<()> {
         }
         beacon.set(k, k + 1);
         beacon.set_deadline_misses(deadlines.misses());
-        if k % 100 == 0 {
-            beacon.set_jitter(&jitter);
-        }
         beacon.tick();
     }
-    beacon.set_jitter(&jitter);
     beacon.publish();
     if realtime {
         let us = |ns: u64| ns as f64 / 1e3;
+        let (latency, jitter) = (beacon.latency(), beacon.jitter());
         println!(
             "gateway (realtime): cycle latency sensors -> last command p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us, max {:.0} us; tick jitter p50 {:.0} us, p99 {:.0} us, max {:.0} us; {} deadlines skipped, {} cycles with late sensors",
             us(latency.quantile_ns(0.5)),

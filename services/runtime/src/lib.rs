@@ -385,6 +385,38 @@ pub fn clean_dead_nodes(prefix: &str) -> Result<NodeCensus, RuntimeError> {
     Ok(census)
 }
 
+/// The files of the system `prefix` in /dev/shm, iceoryx2's management file aside (it stays
+/// by design while the prefix is in use): after a clean stop, none.
+#[must_use]
+pub fn leftovers(prefix: &str) -> Vec<String> {
+    let start = format!("anthrob_{prefix}_");
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&start) && !n.ends_with(".global_mgmt"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Removes the management file of the system `prefix` if nothing else of it is left in
+/// /dev/shm (whoever stops last tidies up; a live node keeps it).
+pub fn remove_management_file_if_alone(prefix: &str) {
+    let start = format!("anthrob_{prefix}_");
+    if let Ok(d) = std::fs::read_dir("/dev/shm") {
+        let files: Vec<_> = d
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&start))
+            .collect();
+        if let [only] = files.as_slice()
+            && only.file_name().to_string_lossy().ends_with(".global_mgmt")
+        {
+            let _ = std::fs::remove_file(only.path());
+        }
+    }
+}
+
 /// Nanoseconds on CLOCK_MONOTONIC.
 #[must_use]
 pub fn monotonic_ns() -> u64 {
@@ -531,6 +563,7 @@ pub struct Beacon {
     publisher: Publisher<ipc::Service, shared_types::Heartbeat, ()>,
     beat: shared_types::Heartbeat,
     latency: LoopStats,
+    jitter: LoopStats,
     period_ns: u64,
     last_ns: u64,
 }
@@ -547,27 +580,12 @@ impl Beacon {
     pub fn new(runtime: &Runtime, name: &str, period: Duration) -> Result<Self, RuntimeError> {
         let spec = shared_types::spec("heartbeat")
             .ok_or_else(|| RuntimeError::Name("heartbeat".into()))?;
-        let beat = shared_types::Heartbeat {
-            name: shared_types::Heartbeat::name_field(name),
-            pid: std::process::id(),
-            cycle: 0,
-            cycles_run: 0,
-            deadline_misses: 0,
-            latency_p50_ns: 0,
-            latency_p99_ns: 0,
-            latency_max_ns: 0,
-            latency_p999_ns: 0,
-            late_inputs: 0,
-            cpu_time_ns: 0,
-            jitter_p50_ns: 0,
-            jitter_p99_ns: 0,
-            jitter_p999_ns: 0,
-            jitter_max_ns: 0,
-        };
+        let beat = shared_types::Heartbeat::new(name, std::process::id());
         Ok(Self {
             publisher: runtime.publisher(spec)?,
             beat,
             latency: LoopStats::new(),
+            jitter: LoopStats::new(),
             period_ns: period.as_nanos() as u64,
             last_ns: 0,
         })
@@ -584,12 +602,9 @@ impl Beacon {
         self.latency.record(ns);
     }
 
-    /// Sets the tick jitter the next heartbeat reports.
-    pub fn set_jitter(&mut self, jitter: &LoopStats) {
-        self.beat.jitter_p50_ns = jitter.quantile_ns(0.5);
-        self.beat.jitter_p99_ns = jitter.quantile_ns(0.99);
-        self.beat.jitter_p999_ns = jitter.quantile_ns(0.999);
-        self.beat.jitter_max_ns = jitter.max_ns();
+    /// Records how late one wake-up for an absolute deadline was (the gateway's tick).
+    pub fn record_jitter(&mut self, ns: u64) {
+        self.jitter.record(ns);
     }
 
     /// Counts a cycle run on late or missing inputs.
@@ -608,10 +623,10 @@ impl Beacon {
         &self.latency
     }
 
-    /// The heartbeat as it would be published now.
+    /// The tick jitter statistics so far.
     #[must_use]
-    pub fn beat(&self) -> shared_types::Heartbeat {
-        self.beat
+    pub fn jitter(&self) -> &LoopStats {
+        &self.jitter
     }
 
     /// Publishes if a period has passed since the last heartbeat.
@@ -628,16 +643,18 @@ impl Beacon {
     }
 
     fn publish_at(&mut self, now: u64) {
-        {
-            self.last_ns = now;
-            let l = &self.latency;
-            self.beat.latency_p50_ns = l.quantile_ns(0.5);
-            self.beat.latency_p99_ns = l.quantile_ns(0.99);
-            self.beat.latency_p999_ns = l.quantile_ns(0.999);
-            self.beat.latency_max_ns = l.max_ns();
-            self.beat.cpu_time_ns = cpu_time_ns();
-            // a lost heartbeat is seen as a late one by whoever watches
-            let _ = self.publisher.send_copy(self.beat);
-        }
+        self.last_ns = now;
+        let (l, j) = (&self.latency, &self.jitter);
+        self.beat.latency_p50_ns = l.quantile_ns(0.5);
+        self.beat.latency_p99_ns = l.quantile_ns(0.99);
+        self.beat.latency_p999_ns = l.quantile_ns(0.999);
+        self.beat.latency_max_ns = l.max_ns();
+        self.beat.jitter_p50_ns = j.quantile_ns(0.5);
+        self.beat.jitter_p99_ns = j.quantile_ns(0.99);
+        self.beat.jitter_p999_ns = j.quantile_ns(0.999);
+        self.beat.jitter_max_ns = j.max_ns();
+        self.beat.cpu_time_ns = cpu_time_ns();
+        // a lost heartbeat is seen as a late one by whoever watches
+        let _ = self.publisher.send_copy(self.beat);
     }
 }

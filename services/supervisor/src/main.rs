@@ -78,6 +78,9 @@ struct Running {
     name: String,
     child: Child,
     done: Option<ExitStatus>,
+    restarts: RestartTracker,
+    /// When a dead process is due to be started again.
+    restart_at: Option<u64>,
 }
 
 fn signal(r: &Running, s: Signal) {
@@ -260,6 +263,8 @@ fn run() -> anyhow::Result<Ending> {
             name: p.name.clone(),
             child,
             done: None,
+            restarts: RestartTracker::default(),
+            restart_at: None,
         });
     }
     let controller_index = supervisor::CONTROLLERS
@@ -267,8 +272,6 @@ fn run() -> anyhow::Result<Ending> {
         .position(|c| *c == dep.system.controller)
         .unwrap_or(0) as u8;
     let policy = dep.system.restart_policy();
-    let mut trackers: Vec<RestartTracker> = vec![RestartTracker::default(); running.len()];
-    let mut pending_restart: Vec<Option<u64>> = vec![None; running.len()];
     let startup = Duration::from_millis(dep.system.startup_timeout_ms);
     let mut last_status = 0u64;
     let mut stop_requested = false;
@@ -319,18 +322,18 @@ fn run() -> anyhow::Result<Ending> {
                     table.on_exit(&r.name, how);
                     completed = true;
                 } else if spec.restart && safety == safety::RUNNING {
-                    match trackers[i].on_death(&policy, now) {
+                    match r.restarts.on_death(&policy, now) {
                         Decision::RestartAt(t) => {
                             let text = format!(
                                 "{} died ({how}): restart {} in {} ms",
                                 r.name,
-                                trackers[i].recent(),
+                                r.restarts.recent(),
                                 (t - now) / 1_000_000
                             );
                             eprintln!("supervisor: {text}");
                             log.say(&text);
                             table.on_restart_scheduled(&r.name, how);
-                            pending_restart[i] = Some(t);
+                            r.restart_at = Some(t);
                         }
                         Decision::Escalate => {
                             table.on_exit(&r.name, how.clone());
@@ -346,19 +349,19 @@ fn run() -> anyhow::Result<Ending> {
                 }
             }
         }
-        for i in 0..running.len() {
-            if let Some(t) = pending_restart[i]
+        for (i, r) in running.iter_mut().enumerate() {
+            if let Some(t) = r.restart_at
                 && now >= t
             {
-                pending_restart[i] = None;
+                r.restart_at = None;
                 // the dead process's shared memory, sockets and files first
                 let census = runtime::clean_dead_nodes(&prefix)?;
                 let child = spawn(&dep.processes[i], &bins[i])?;
                 let pid = child.id();
-                table.on_spawn(&running[i].name, pid, monotonic_ns());
+                table.on_spawn(&r.name, pid, monotonic_ns());
                 let text = format!(
                     "{} restarted (pid {pid}; stale resources of {} removed)",
-                    running[i].name,
+                    r.name,
                     if census.removed.is_empty() {
                         "no node".to_owned()
                     } else {
@@ -367,8 +370,8 @@ fn run() -> anyhow::Result<Ending> {
                 );
                 println!("supervisor: {text}");
                 log.say(&text);
-                running[i].child = child;
-                running[i].done = None;
+                r.child = child;
+                r.done = None;
             }
         }
         while let Ok(Some(request)) = control.receive() {
@@ -473,11 +476,11 @@ fn run() -> anyhow::Result<Ending> {
     // a killed process leaves its resources: remove them, then check nothing else is left
     let census = runtime::clean_dead_nodes(&prefix)?;
     // an attached dashboard detaches within 100 ms of the system's last node
-    let mut leftovers = leftovers(&prefix);
+    let mut leftovers = runtime::leftovers(&prefix);
     let waiting = Instant::now();
     while !leftovers.is_empty() && waiting.elapsed() < Duration::from_secs(1) {
         std::thread::sleep(Duration::from_millis(20));
-        leftovers = self::leftovers(&prefix);
+        leftovers = runtime::leftovers(&prefix);
     }
     if !args.no_table {
         print!("{}", table.render(wall_s));
@@ -508,38 +511,6 @@ fn run() -> anyhow::Result<Ending> {
             leftovers.join(", ")
         );
     }
-    remove_management_file(&prefix);
+    runtime::remove_management_file_if_alone(&prefix);
     Ok(ending)
-}
-
-/// This system's files in /dev/shm but iceoryx2's management file.
-fn leftovers(prefix: &str) -> Vec<String> {
-    let start = format!("anthrob_{prefix}_");
-    std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.flatten()
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(&start) && !n.ends_with(".global_mgmt"))
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-/// The management file, once nothing of the system is left.
-fn remove_management_file(prefix: &str) {
-    let start = format!("anthrob_{prefix}_");
-    if let Ok(d) = std::fs::read_dir("/dev/shm") {
-        let files: Vec<_> = d
-            .flatten()
-            .filter(|e| e.file_name().to_string_lossy().starts_with(&start))
-            .collect();
-        if files.len() == 1
-            && files[0]
-                .file_name()
-                .to_string_lossy()
-                .ends_with(".global_mgmt")
-        {
-            let _ = std::fs::remove_file(files[0].path());
-        }
-    }
 }

@@ -185,21 +185,15 @@ fn the_table_follows_heartbeats_of_the_started_pid_only() {
     t.on_spawn("can-gateway", 43, 0);
     assert_eq!(t.not_up(), names);
     let mut beat = Heartbeat {
-        name: Heartbeat::name_field("sim"),
         pid: 7,
         cycle: 10,
         cycles_run: 11,
-        deadline_misses: 0,
         latency_p50_ns: 10_000,
         latency_p99_ns: 20_000,
         latency_max_ns: 30_000,
         latency_p999_ns: 25_000,
-        late_inputs: 0,
         cpu_time_ns: 5_000_000,
-        jitter_p50_ns: 0,
-        jitter_p99_ns: 0,
-        jitter_p999_ns: 0,
-        jitter_max_ns: 0,
+        ..Heartbeat::new("sim", 0)
     };
     assert!(!t.on_heartbeat(&beat, 100), "another pid under the name");
     beat.pid = 42;

@@ -173,27 +173,38 @@ pub struct Heartbeat {
 }
 
 impl Heartbeat {
+    /// The first heartbeat of process `name` (`pid`): every figure zero.
+    #[must_use]
+    pub fn new(name: &str, pid: u32) -> Self {
+        Self {
+            name: Self::name_field(name),
+            pid,
+            cycle: 0,
+            cycles_run: 0,
+            deadline_misses: 0,
+            latency_p50_ns: 0,
+            latency_p99_ns: 0,
+            latency_max_ns: 0,
+            latency_p999_ns: 0,
+            late_inputs: 0,
+            cpu_time_ns: 0,
+            jitter_p50_ns: 0,
+            jitter_p99_ns: 0,
+            jitter_p999_ns: 0,
+            jitter_max_ns: 0,
+        }
+    }
+
     /// The name as text (up to the first NUL).
     #[must_use]
     pub fn name(&self) -> &str {
-        let end = self
-            .name
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(self.name.len());
-        std::str::from_utf8(&self.name[..end]).unwrap_or("?")
+        field_text(&self.name)
     }
 
     /// A name field from text, cut at 31 bytes on a character boundary.
     #[must_use]
     pub fn name_field(name: &str) -> [u8; 32] {
-        let mut out = [0u8; 32];
-        let mut end = name.len().min(31);
-        while !name.is_char_boundary(end) {
-            end -= 1;
-        }
-        out[..end].copy_from_slice(&name.as_bytes()[..end]);
-        out
+        text_field(name)
     }
 }
 
@@ -568,23 +579,7 @@ mod tests {
 
     #[test]
     fn heartbeat_names_round_trip_and_truncate_safely() {
-        let h = Heartbeat {
-            name: Heartbeat::name_field("muscle-node-10"),
-            pid: 1,
-            cycle: 0,
-            cycles_run: 0,
-            deadline_misses: 0,
-            latency_p50_ns: 0,
-            latency_p99_ns: 0,
-            latency_max_ns: 0,
-            latency_p999_ns: 0,
-            late_inputs: 0,
-            cpu_time_ns: 0,
-            jitter_p50_ns: 0,
-            jitter_p99_ns: 0,
-            jitter_p999_ns: 0,
-            jitter_max_ns: 0,
-        };
+        let h = Heartbeat::new("muscle-node-10", 1);
         assert_eq!(h.name(), "muscle-node-10");
         let long = "é".repeat(40);
         let f = Heartbeat::name_field(&long);
