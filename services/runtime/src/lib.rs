@@ -122,6 +122,13 @@ impl Debug for Runtime {
 
 /// True for a usable system prefix: letters, digits, `_`, `-`, at most 32 characters.
 #[must_use]
+/// Restricts what this process creates from now on (iceoryx2's shared memory, sockets and
+/// files, results) to its owner: umask 077.
+pub fn owner_only() {
+    nix::sys::stat::umask(nix::sys::stat::Mode::from_bits_truncate(0o077));
+}
+
+/// True for a usable system prefix: letters, digits, `_`, `-`, at most 32 characters.
 pub fn valid_prefix(p: &str) -> bool {
     !p.is_empty()
         && p.len() <= 32
@@ -139,6 +146,9 @@ impl Runtime {
         // iceoryx2's own warnings (no config file: defaults are used, which is intended) would
         // go to stderr of every process; errors still do. IOX2_LOG_LEVEL overrides.
         set_log_level_from_env_or(LogLevel::Error);
+        // shared memory, sockets and files of the system are its owner's only: another user of
+        // the machine can neither read the robot's state nor command it
+        owner_only();
         // real-time settings from the supervisor: what cannot be applied is said once, here
         let rt = RealtimeSettings::from_env().map_err(RuntimeError::Realtime)?;
         for w in rt.apply() {
@@ -155,6 +165,7 @@ impl Runtime {
                 name: name.to_owned(),
                 message: format!("{e:?}"),
             })?;
+        restrict_management_file(prefix);
         Ok(Self {
             node,
             prefix: prefix.to_owned(),
@@ -398,6 +409,24 @@ pub fn leftovers(prefix: &str) -> Vec<String> {
                 .collect()
         })
         .unwrap_or_default()
+}
+
+/// iceoryx2 creates its management segment readable and writable by everyone (mode 666,
+/// whatever the umask); the system's is its owner's only.
+fn restrict_management_file(prefix: &str) {
+    use std::os::unix::fs::PermissionsExt as _;
+    let start = format!("anthrob_{prefix}_");
+    if let Ok(d) = std::fs::read_dir("/dev/shm") {
+        for e in d.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with(&start)
+                && name.ends_with(".global_mgmt")
+                && e.metadata().is_ok_and(|m| m.permissions().mode() & 0o077 != 0)
+            {
+                let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+            }
+        }
+    }
 }
 
 /// Removes the management file of the system `prefix` if nothing else of it is left in

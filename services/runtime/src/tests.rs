@@ -211,3 +211,43 @@ fn requests_reach_the_server_and_answers_come_back() {
     }
     remove_management_file(&p);
 }
+
+/// Shared memory, sockets and files of a system are created for their owner only.
+#[test]
+fn resources_are_owner_only() {
+    use std::os::unix::fs::PermissionsExt as _;
+    let p = prefix("perm");
+    let rt = Runtime::new("perm", &p).expect("runtime");
+    let _publisher = rt
+        .publisher::<MuscleSensors>(spec("muscle_sensors").expect("spec"))
+        .expect("publisher");
+    let _bell = Doorbell::open(&rt, shared_types::WAKE_SIM).expect("doorbell");
+    let mut files = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        for entry in walk(std::path::Path::new(dir)) {
+            if entry.to_string_lossy().contains(&format!("anthrob_{p}_")) {
+                files.push(entry);
+            }
+        }
+    }
+    assert!(files.len() >= 3, "the system's files: {files:?}");
+    for f in &files {
+        let mode = std::fs::symlink_metadata(f).expect("stat").permissions().mode();
+        assert_eq!(mode & 0o077, 0, "{} has mode {:o}", f.display(), mode & 0o777);
+    }
+}
+
+/// Every file below `dir` (and `dir`'s entries themselves).
+fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let path = e.path();
+            if path.is_dir() {
+                out.extend(walk(&path));
+            }
+            out.push(path);
+        }
+    }
+    out
+}

@@ -168,6 +168,8 @@ fn main() -> std::process::ExitCode {
 
 fn run() -> anyhow::Result<Ending> {
     let args = Args::parse();
+    // results and shared memory are the owner's only
+    runtime::owner_only();
     let overrides = Overrides {
         prefix: args.prefix.clone(),
         robot: args.robot.clone(),
