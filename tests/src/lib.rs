@@ -142,7 +142,9 @@ impl System {
         self.spawn(
             "sim",
             "sim",
-            &["--robot", robot, "--trace", &trace_arg, "--bus", bus],
+            &[
+                "--robot", robot, "--trace", &trace_arg, "--bus", bus, "--mode", mode,
+            ],
         );
         self.spawn("planner", "planner", &["--robot", robot]);
         self.spawn("observer", "observer", &["--robot", robot]);

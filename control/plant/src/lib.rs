@@ -167,6 +167,12 @@ impl Plant {
         &self.last
     }
 
+    /// Muscle `i`'s motor driver: commanded, holding, or cut by its watchdog.
+    #[must_use]
+    pub fn driver_state(&self, i: usize) -> actuator::DriverState {
+        self.drivers[i].state()
+    }
+
     /// The true state, for tests, plots and ground-truth logging. Controllers must not use it.
     #[must_use]
     pub fn true_state(&self) -> &TrueState {

@@ -44,7 +44,8 @@ pub struct Sensors {
 }
 
 impl Sensors {
-    pub(crate) fn empty(m: usize) -> Self {
+    #[must_use]
+    pub fn empty(m: usize) -> Self {
         Self {
             cycle: 0,
             time_s: 0.0,

@@ -141,7 +141,7 @@ impl GatewayCore {
                     spindle_velocity_rad_s: f64::from(s.velocity) * VELOCITY_LSB_RAD_S,
                     force_n: f64::from(s.force) * FORCE_LSB_N,
                     status: s.status,
-                    valid: true,
+                    valid: s.status & can_codec::STATUS_FORCE_INVALID == 0,
                 };
             }
         }

@@ -120,15 +120,14 @@ impl Debug for Runtime {
     }
 }
 
-/// True for a usable system prefix: letters, digits, `_`, `-`, at most 32 characters.
-#[must_use]
 /// Restricts what this process creates from now on (iceoryx2's shared memory, sockets and
 /// files, results) to its owner: umask 077.
 pub fn owner_only() {
-    nix::sys::stat::umask(nix::sys::stat::Mode::from_bits_truncate(0o077));
+    let _previous = nix::sys::stat::umask(nix::sys::stat::Mode::from_bits_truncate(0o077));
 }
 
 /// True for a usable system prefix: letters, digits, `_`, `-`, at most 32 characters.
+#[must_use]
 pub fn valid_prefix(p: &str) -> bool {
     !p.is_empty()
         && p.len() <= 32
@@ -421,7 +420,8 @@ fn restrict_management_file(prefix: &str) {
             let name = e.file_name().to_string_lossy().into_owned();
             if name.starts_with(&start)
                 && name.ends_with(".global_mgmt")
-                && e.metadata().is_ok_and(|m| m.permissions().mode() & 0o077 != 0)
+                && e.metadata()
+                    .is_ok_and(|m| m.permissions().mode() & 0o077 != 0)
             {
                 let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
             }
@@ -639,6 +639,26 @@ impl Beacon {
     /// Counts a cycle run on late or missing inputs.
     pub fn count_late(&mut self) {
         self.beat.late_inputs += 1;
+    }
+
+    /// Counts a rejected input (NaN, out of range, a stuck cycle counter).
+    pub fn count_rejected(&mut self) {
+        self.beat.rejected_inputs += 1;
+    }
+
+    /// Raises (or, with `alarm::NONE`, clears) the process's alarm; a change is published at
+    /// once, so that the supervisor hears of it within a cycle instead of a heartbeat period.
+    pub fn set_alarm(&mut self, alarm: u8) {
+        if self.beat.alarm != alarm {
+            self.beat.alarm = alarm;
+            self.publish();
+        }
+    }
+
+    /// The alarm the heartbeats carry.
+    #[must_use]
+    pub fn alarm(&self) -> u8 {
+        self.beat.alarm
     }
 
     /// Sets the deadline misses the next heartbeat reports.

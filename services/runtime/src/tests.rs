@@ -232,8 +232,17 @@ fn resources_are_owner_only() {
     }
     assert!(files.len() >= 3, "the system's files: {files:?}");
     for f in &files {
-        let mode = std::fs::symlink_metadata(f).expect("stat").permissions().mode();
-        assert_eq!(mode & 0o077, 0, "{} has mode {:o}", f.display(), mode & 0o777);
+        let mode = std::fs::symlink_metadata(f)
+            .expect("stat")
+            .permissions()
+            .mode();
+        assert_eq!(
+            mode & 0o077,
+            0,
+            "{} has mode {:o}",
+            f.display(),
+            mode & 0o777
+        );
     }
 }
 

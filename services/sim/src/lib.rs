@@ -6,6 +6,8 @@
 //! command"); everything else is rejected and counted by the codec's receiver. The drivers' own
 //! watchdog (the plant's `MotorDriver`) cuts a muscle's voltage when its commands stop.
 
+pub mod faults;
+
 use can_codec::{
     ELBOW_LSB_RAD, FORCE_LSB_N, Frame, MAX_MUSCLES, MAX_SENSOR_FRAMES, Message, MuscleSample,
     NO_COMMAND, Receiver, Sender, VELOCITY_LSB_RAD_S, VOLTAGE_LSB_V, sensor_frame_plan,
@@ -121,7 +123,12 @@ impl DriverBoards {
                     },
                     velocity: round_i16(r.spindle_velocity_rad_s / VELOCITY_LSB_RAD_S),
                     force: round_i16(r.force_n / FORCE_LSB_N),
-                    status: 0,
+                    // a force sensor that reads nothing sensible is flagged by its board
+                    status: if r.force_n.is_finite() {
+                        0
+                    } else {
+                        can_codec::STATUS_FORCE_INVALID
+                    },
                 };
             }
             let elbow_wire = elbow.then(|| {

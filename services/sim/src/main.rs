@@ -8,12 +8,13 @@ use std::time::Duration;
 
 use anyhow::Context;
 use can_bus::{AnyBus, BusChoice, CanTransport};
-use can_codec::{Frame, MAX_SENSOR_FRAMES};
+use can_codec::{Frame, MAX_MUSCLES, MAX_SENSOR_FRAMES};
 use clap::Parser;
 use plant::Plant;
 use robot_description::Robot;
 use runtime::{Beacon, Doorbell, Inbox, Runtime};
-use shared_types::{MocapFrame, WAKE_GATEWAY, WAKE_SIM, spec};
+use shared_types::{DriverStatus, FaultRequest, MocapFrame, WAKE_GATEWAY, WAKE_SIM, spec};
+use sim::faults::WorldFaults;
 use sim::{DriverBoards, DriverEvent};
 
 #[derive(Debug, Parser)]
@@ -33,6 +34,11 @@ struct Args {
     /// angle and the largest true muscle force, as f64 bit patterns in hex.
     #[arg(long)]
     trace: Option<PathBuf>,
+    /// lockstep: the robot advances one step per command frame (reproducible); realtime: also
+    /// on the drivers' own clock when command frames stop (1.5 ms after the last step, then
+    /// every 1 ms), so that their watchdogs cut the voltage when the gateway is gone.
+    #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
+    mode: String,
 }
 
 /// Reports a bus error on stderr, once until the bus works again.
@@ -45,6 +51,24 @@ fn report_bus_error(failing: &mut bool, e: &can_bus::BusError) {
 
 /// Endpoint number of the driver boards on the emulated bus.
 const BUS_ENDPOINT: u32 = 2;
+
+/// One step of the robot with the drivers' commands (`None`: no command for that muscle), its
+/// true state before the step appended to the trace.
+fn step(
+    plant: &mut Plant,
+    voltage_v: &[Option<f64>],
+    trace: &mut Vec<[f64; 6]>,
+) -> anyhow::Result<()> {
+    let m = plant.muscle_count();
+    let t = plant.true_state();
+    let q = t.alpha.shoulder.quaternion();
+    let max_force = t.sensor_force_n[..m]
+        .iter()
+        .fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+    trace.push([q.w, q.i, q.j, q.k, t.alpha.elbow_rad, max_force]);
+    plant.step(voltage_v)?;
+    Ok(())
+}
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
@@ -71,25 +95,78 @@ fn main() -> anyhow::Result<()> {
     let mut trace: Vec<[f64; 6]> = Vec::new();
     // the drivers outlive a failing bus (an interface taken down): reported once per outage
     let mut bus_failing = false;
+    let faults = rt.subscriber::<FaultRequest>(spec("faults").context("faults spec")?)?;
+    let driver_status =
+        rt.publisher::<DriverStatus>(spec("driver_status").context("driver_status spec")?)?;
+    let mut world = WorldFaults::new();
+    let mut drivers = DriverStatus {
+        muscle_count: m as u8,
+        ..DriverStatus::default()
+    };
+    let mut last_status_ns = 0u64;
+    let realtime = args.mode == "realtime";
+    // the drivers' own clock (real time): when the next step is due without a command frame
+    let mut own_step_due: Option<u64> = None;
+    // frames of one wake-up, allocated once
+    let mut arrived = vec![
+        Frame {
+            id: 0,
+            len: 0,
+            data: [0; 64],
+        };
+        256
+    ];
     while rt.keep_running() {
-        wake.wait(Duration::from_millis(1));
+        let timeout = own_step_due.map_or(Duration::from_millis(1), |due| {
+            Duration::from_nanos(due.saturating_sub(runtime::monotonic_ns()).min(1_000_000))
+        });
+        wake.wait(timeout);
         let woke = runtime::monotonic_ns();
         beacon.tick();
-        loop {
-            let frame = match bus.receive() {
-                Ok(Some(f)) => f,
+        while let Some(r) = faults.receive()? {
+            match world.request(&r, m, woke) {
+                Ok(()) => eprintln!(
+                    "sim: fault {} injected for {} ms",
+                    shared_types::fault::name(r.kind),
+                    r.duration_ms
+                ),
+                Err(e) => eprintln!("sim: fault request refused: {e}"),
+            }
+        }
+        // what the wire delivers now: frames held back by a delay fault, then the bus's
+        let mut n = 0;
+        world.down.release(woke, |f| {
+            if n < arrived.len() {
+                arrived[n] = *f;
+                n += 1;
+            }
+        });
+        while n < arrived.len() - 2 {
+            match bus.receive() {
+                Ok(Some(f)) => {
+                    if std::mem::take(&mut bus_failing) {
+                        eprintln!("sim: CAN bus back");
+                    }
+                    world.down.pass(&f, woke, |f| {
+                        if n < arrived.len() {
+                            arrived[n] = *f;
+                            n += 1;
+                        }
+                    });
+                }
                 Ok(None) => break,
                 Err(e) => {
                     report_bus_error(&mut bus_failing, &e);
                     break;
                 }
-            };
-            if std::mem::take(&mut bus_failing) {
-                eprintln!("sim: CAN bus back");
             }
-            match boards.on_frame(&frame) {
+        }
+        let mut stepped = false;
+        for frame in &arrived[..n] {
+            match boards.on_frame(frame) {
                 Some(DriverEvent::Sync(cycle)) => {
-                    let s = *plant.sensors();
+                    let mut s = *plant.sensors();
+                    world.read(&mut s, woke);
                     if let Some(f) = s.mocap {
                         let q = f.shoulder.quaternion();
                         mocap.send_copy(MocapFrame {
@@ -98,26 +175,67 @@ fn main() -> anyhow::Result<()> {
                             shoulder_wxyz: [q.w, q.i, q.j, q.k],
                         })?;
                     }
-                    let n = boards.sensor_frames(cycle, &s, &mut frames);
-                    for f in &frames[..n] {
-                        if let Err(e) = bus.send(f) {
-                            report_bus_error(&mut bus_failing, &e);
-                        }
+                    let count = boards.sensor_frames(cycle, &s, &mut frames);
+                    for f in &frames[..count] {
+                        world.up.pass(f, woke, |f| {
+                            if let Err(e) = bus.send(f) {
+                                report_bus_error(&mut bus_failing, &e);
+                            }
+                        });
                     }
                     ring_gateway.ring();
                     beacon.record_latency(runtime::monotonic_ns() - woke);
                     beacon.set(u64::from(cycle), trace.len() as u64 + 1);
                 }
                 Some(DriverEvent::Commands { voltage_v, .. }) => {
-                    let t = plant.true_state();
-                    let q = t.alpha.shoulder.quaternion();
-                    let max_force = t.sensor_force_n[..m]
-                        .iter()
-                        .fold(f64::NEG_INFINITY, |a, &b| a.max(b));
-                    trace.push([q.w, q.i, q.j, q.k, t.alpha.elbow_rad, max_force]);
-                    plant.step(&voltage_v[..m])?;
+                    drivers.last_command_ns = woke;
+                    step(&mut plant, &voltage_v[..m], &mut trace)?;
+                    stepped = true;
                 }
                 None => {}
+            }
+        }
+        // sensor frames a delay fault held back
+        world.up.release(woke, |f| {
+            if let Err(e) = bus.send(f) {
+                report_bus_error(&mut bus_failing, &e);
+            }
+        });
+        if realtime {
+            let now = runtime::monotonic_ns();
+            if stepped {
+                own_step_due = Some(now + 1_500_000);
+            } else if let Some(due) = own_step_due
+                && now >= due
+            {
+                // no command frame: the drivers' clock steps the robot, their watchdogs count
+                step(&mut plant, &[None; MAX_MUSCLES][..m], &mut trace)?;
+                drivers.steps_without_commands += 1;
+                own_step_due = Some(due + 1_000_000);
+                stepped = true;
+            }
+        }
+        if stepped {
+            let now = runtime::monotonic_ns();
+            let before = drivers.cut;
+            drivers.steps = trace.len() as u64;
+            drivers.cut = (0..m)
+                .filter(|&i| plant.driver_state(i) == actuator::DriverState::Cut)
+                .count() as u8;
+            drivers.max_abs_voltage_v = plant.true_state().applied_voltage_v[..m]
+                .iter()
+                .fold(0.0, |a: f64, v| a.max(v.abs()));
+            if usize::from(drivers.cut) == m && usize::from(before) < m {
+                drivers.all_cut_ns = now;
+            } else if usize::from(drivers.cut) < m {
+                drivers.all_cut_ns = 0;
+            }
+            drivers.active_faults = world.active(now);
+            drivers.frames_faulted = world.frames_faulted();
+            if drivers.cut != before || now.saturating_sub(last_status_ns) >= 100_000_000 {
+                last_status_ns = now;
+                drivers.time_ns = now;
+                driver_status.send_copy(drivers)?;
             }
         }
     }

@@ -29,6 +29,9 @@ pub const MUSCLES_PER_SENSOR_FRAME: usize = 7;
 pub const MAX_SENSOR_FRAMES: usize = MAX_MUSCLES.div_ceil(MUSCLES_PER_SENSOR_FRAME) + 1;
 /// Voltage value meaning "no command for this muscle this cycle".
 pub const NO_COMMAND: i16 = i16::MIN;
+/// A sensor sample's status bit: the force sensor's reading is not valid (the board could
+/// not read it, or it read NaN).
+pub const STATUS_FORCE_INVALID: u8 = 0x01;
 
 /// Units on the wire.
 pub const VELOCITY_LSB_RAD_S: f64 = 2e-3;

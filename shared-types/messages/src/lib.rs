@@ -170,6 +170,33 @@ pub struct Heartbeat {
     pub jitter_p99_ns: u64,
     pub jitter_p999_ns: u64,
     pub jitter_max_ns: u64,
+    /// Inputs rejected so far (NaN, out of range, a cycle counter that does not advance).
+    pub rejected_inputs: u64,
+    /// An `alarm` value: what the process can no longer do safely on its own (the supervisor
+    /// safe-stops the system on one).
+    pub alarm: u8,
+}
+
+/// Why a process asks for a safe stop (the `alarm` of its heartbeat).
+pub mod alarm {
+    pub const NONE: u8 = 0;
+    /// A muscle node's references are older than its bound (the high level is missing).
+    pub const STALE_REFERENCES: u8 = 1;
+    /// Inputs rejected beyond the process's bound (a broken sensor or a sender gone wrong).
+    pub const INVALID_INPUTS: u8 = 2;
+    /// The observer has had no valid motion capture for longer than its bound.
+    pub const STALE_ESTIMATE: u8 = 3;
+
+    #[must_use]
+    pub fn name(alarm: u8) -> &'static str {
+        match alarm {
+            NONE => "none",
+            STALE_REFERENCES => "references stale",
+            INVALID_INPUTS => "inputs invalid",
+            STALE_ESTIMATE => "motion capture lost",
+            _ => "unknown",
+        }
+    }
 }
 
 impl Heartbeat {
@@ -192,6 +219,8 @@ impl Heartbeat {
             jitter_p99_ns: 0,
             jitter_p999_ns: 0,
             jitter_max_ns: 0,
+            rejected_inputs: 0,
+            alarm: alarm::NONE,
         }
     }
 
@@ -378,6 +407,95 @@ pub struct BusStatus {
     pub bus_load_percent: f64,
 }
 
+/// Faults the simulated robot's physical world can be told to have (the wire, the sensors,
+/// the cameras): `FaultRequest::kind`.
+pub mod fault {
+    /// Ends every injected fault.
+    pub const CLEAR: u8 = 0;
+    /// Flip one random bit of a frame on the bus, at `rate` per frame, both directions.
+    pub const BUS_FLIP: u8 = 1;
+    /// Lose frames at `rate`.
+    pub const BUS_DROP: u8 = 2;
+    /// Deliver frames `param` ms late, at `rate`.
+    pub const BUS_DELAY: u8 = 3;
+    /// Deliver frames twice, at `rate`.
+    pub const BUS_DUPLICATE: u8 = 4;
+    /// Deliver, besides each frame at `rate`, one seen up to 50 frames earlier.
+    pub const BUS_REPLAY: u8 = 5;
+    /// Muscle `muscle`'s force sensor reads NaN (sent as the codec's "invalid" value).
+    pub const SENSOR_NAN: u8 = 6;
+    /// Muscle `muscle`'s sensors stay at what they read when the fault began.
+    pub const SENSOR_STUCK: u8 = 7;
+    /// Muscle `muscle`'s force sensor reads `param` N.
+    pub const SENSOR_RANGE: u8 = 8;
+    /// No motion-capture frames.
+    pub const MOCAP_DROPOUT: u8 = 9;
+
+    /// Every kind with its command-line name.
+    pub const NAMES: &[(u8, &str)] = &[
+        (CLEAR, "clear"),
+        (BUS_FLIP, "bus-flip"),
+        (BUS_DROP, "bus-drop"),
+        (BUS_DELAY, "bus-delay"),
+        (BUS_DUPLICATE, "bus-duplicate"),
+        (BUS_REPLAY, "bus-replay"),
+        (SENSOR_NAN, "sensor-nan"),
+        (SENSOR_STUCK, "sensor-stuck"),
+        (SENSOR_RANGE, "sensor-range"),
+        (MOCAP_DROPOUT, "mocap-dropout"),
+    ];
+
+    #[must_use]
+    pub fn name(kind: u8) -> &'static str {
+        NAMES
+            .iter()
+            .find(|(k, _)| *k == kind)
+            .map_or("unknown", |(_, n)| n)
+    }
+}
+
+/// A fault for the simulated robot to have, from now for `duration_ms`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct FaultRequest {
+    /// A `fault` value.
+    pub kind: u8,
+    /// The muscle of a sensor fault.
+    pub muscle: u8,
+    /// Per frame, for the bus faults (0 to 1).
+    pub rate: f64,
+    /// The delay in ms (BUS_DELAY) or the force in N (SENSOR_RANGE).
+    pub param: f64,
+    pub duration_ms: u32,
+    /// Seeds the bus faults' random draws (the same seed, the same frames hit).
+    pub seed: u64,
+}
+
+/// What the simulated robot's motor drivers did, published on every change of `cut` and every
+/// 100 ms (CLOCK_MONOTONIC times, comparable across processes).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct DriverStatus {
+    pub time_ns: u64,
+    /// Plant steps so far.
+    pub steps: u64,
+    /// Steps the drivers' own clock took without a command frame.
+    pub steps_without_commands: u64,
+    /// When the last command frame arrived.
+    pub last_command_ns: u64,
+    /// Drivers whose watchdog has cut the voltage.
+    pub cut: u8,
+    pub muscle_count: u8,
+    /// When the last driver was cut (0: not all are).
+    pub all_cut_ns: u64,
+    /// The largest |voltage| applied in the last step.
+    pub max_abs_voltage_v: f64,
+    /// Faults active in the physical world (a bit per `fault` kind).
+    pub active_faults: u32,
+    /// Frames the injected bus faults hit so far.
+    pub frames_faulted: u64,
+}
+
 /// How a service is used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Pattern {
@@ -505,14 +623,15 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_nodes: 24 + SPARE_NODES,
         buffer: 64,
     },
-    // supervisor -> dashboards, tests
+    // supervisor -> every process (the safety state: muscle nodes go passive in a safe stop),
+    // dashboards, tests; published on every transition and every 100 ms
     ServiceSpec {
         name: "supervisor_status",
         pattern: Pattern::PublishSubscribe,
         max_publishers: 1,
-        max_subscribers: 8,
-        max_nodes: 2 + SPARE_NODES,
-        buffer: 64,
+        max_subscribers: 24 + SPARE_NODES,
+        max_nodes: 24 + SPARE_NODES,
+        buffer: 8,
     },
     ServiceSpec {
         name: "supervisor_events",
@@ -531,6 +650,24 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_subscribers: 1,
         max_nodes: 2 + SPARE_NODES,
         buffer: 8,
+    },
+    // fault-injection tools -> the simulated robot
+    ServiceSpec {
+        name: "faults",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 4,
+        max_subscribers: 2,
+        max_nodes: 2 + SPARE_NODES,
+        buffer: 16,
+    },
+    // the simulated robot's drivers -> tools, tests
+    ServiceSpec {
+        name: "driver_status",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 1,
+        max_subscribers: 8,
+        max_nodes: 2 + SPARE_NODES,
+        buffer: 64,
     },
     // gateway -> dashboards
     ServiceSpec {
