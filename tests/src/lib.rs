@@ -272,13 +272,21 @@ impl Drop for System {
 pub fn read_trace(path: &Path) -> Vec<[f64; 5]> {
     let text = std::fs::read_to_string(path).expect("the sim's trace");
     let _ = std::fs::remove_file(path);
+    // one row per cycle: the drivers' own clock may step the robot between cycles (real time)
+    let mut last_cycle = f64::NEG_INFINITY;
     text.lines()
-        .map(|l| {
+        .filter_map(|l| {
             let v: Vec<f64> = l
                 .split(' ')
                 .map(|h| f64::from_bits(u64::from_str_radix(h, 16).expect("hex bits")))
                 .collect();
-            [v[0], v[1], v[2], v[3], v[4]]
+            if let Some(&cycle) = v.get(6) {
+                if cycle <= last_cycle {
+                    return None;
+                }
+                last_cycle = cycle;
+            }
+            Some([v[0], v[1], v[2], v[3], v[4]])
         })
         .collect()
 }

@@ -9,10 +9,12 @@ use clap::Parser;
 use controllers::{
     ControllerKind, Gains, LowLevelKind, MuscleController, MuscleInput, MuscleReference,
 };
+use muscle_node::{Guard, GuardConfig};
 use robot_description::Robot;
 use runtime::{Beacon, CycleQueue, Doorbell, Inbox, Runtime};
 use shared_types::{
-    MuscleCommand, MuscleReferences, MuscleSensors, WAKE_GATEWAY, WAKE_MUSCLES, spec,
+    MuscleCommand, MuscleReferences, MuscleSensors, SupervisorStatus, WAKE_GATEWAY, WAKE_MUSCLES,
+    spec,
 };
 
 #[derive(Debug, Parser)]
@@ -34,6 +36,10 @@ struct Args {
     /// arrived (a late high level is then counted, never waited for).
     #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
     mode: String,
+    /// Real time: references older than this are not tracked; the muscle goes to its
+    /// pretension and the node raises an alarm (the supervisor then safe-stops the system).
+    #[arg(long, default_value_t = 100)]
+    reference_timeout_ms: u64,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -55,6 +61,17 @@ fn main() -> anyhow::Result<()> {
         LowLevelKind::Dsc
     };
     let mut controller = MuscleController::new(low_kind, &robot, args.muscle, &gains);
+    let muscle = &robot.muscles[args.muscle];
+    let cycle_ms = (robot.driver.cycle_s * 1e3).max(1e-3);
+    let mut guard = Guard::new(GuardConfig {
+        reference_timeout_cycles: (args.reference_timeout_ms as f64 / cycle_ms).ceil() as u64,
+        invalid_bound_cycles: 20,
+        stuck_bound_cycles: 50,
+        force_min_n: -20.0,
+        force_max_n: 2.0 * muscle.force_max_n,
+        reference_force_max_n: gains.safety.max_force_factor * muscle.force_max_n,
+        pretension_n: muscle.pretension_n,
+    });
     let i = args.muscle;
     let dt = robot.driver.cycle_s;
     let every = u64::from(gains.schedule.high_level_every_cycles);
@@ -66,6 +83,8 @@ fn main() -> anyhow::Result<()> {
     let references =
         rt.subscriber::<MuscleReferences>(spec("muscle_references").context("spec")?)?;
     let out = rt.publisher::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
+    let supervisor =
+        rt.subscriber::<SupervisorStatus>(spec("supervisor_status").context("spec")?)?;
     let mut active = MuscleReference::default();
     let realtime = args.mode == "realtime";
     let mut late_references = 0u64;
@@ -81,6 +100,9 @@ fn main() -> anyhow::Result<()> {
         while let Some(r) = references.receive()? {
             refs.push(*r);
         }
+        while let Some(st) = supervisor.receive()? {
+            guard.on_safety(st.safety_state);
+        }
         while let Some(s) = waiting.front() {
             let k = s.cycle;
             // the references of cycle 5 floor((k - 1) / 5) become active at cycle k
@@ -93,13 +115,16 @@ fn main() -> anyhow::Result<()> {
                 match r {
                     Some(r) => {
                         let m = &r.muscles[i];
-                        if m.valid {
-                            active = MuscleReference {
-                                force_n: m.force_n,
-                                lr_m_s: m.lr_m_s,
-                                length_rate_m_s: m.length_rate_m_s,
-                                valid: true,
-                            };
+                        let candidate = MuscleReference {
+                            force_n: m.force_n,
+                            lr_m_s: m.lr_m_s,
+                            length_rate_m_s: m.length_rate_m_s,
+                            valid: m.valid,
+                        };
+                        if guard.on_reference(&candidate, r.cycle) {
+                            active = candidate;
+                        } else {
+                            beacon.count_rejected();
                         }
                     }
                     // real time: go on with what is active, and count it
@@ -113,9 +138,14 @@ fn main() -> anyhow::Result<()> {
             }
             waiting.pop();
             let own = &s.muscles[i];
-            let input =
-                MuscleInput::from_sensors(own.force_n, own.spindle_velocity_rad_s, own.valid);
-            let v = controller.step(&input, &active, dt);
+            let usable = guard.on_sensor(own, k);
+            if !usable {
+                beacon.count_rejected();
+            }
+            let input = MuscleInput::from_sensors(own.force_n, own.spindle_velocity_rad_s, usable);
+            let tracked = guard.reference(k, realtime, &active);
+            let v = controller.step(&input, &tracked, dt);
+            beacon.set_alarm(guard.alarm());
             out.send_copy(MuscleCommand {
                 cycle: k,
                 muscle: i as u8,

@@ -9,7 +9,7 @@ use controllers::{Gains, Observer, ObserverInput};
 use nalgebra::{Quaternion, UnitQuaternion};
 use robot_description::Robot;
 use runtime::{Beacon, CycleQueue, Doorbell, Inbox, Runtime};
-use shared_types::{JointState, MocapFrame, MuscleSensors, Reference, spec};
+use shared_types::{JointState, MocapFrame, MuscleSensors, Reference, alarm, spec};
 use skeleton::VecQ;
 
 #[derive(Debug, Parser)]
@@ -21,6 +21,10 @@ struct Args {
     robot: std::path::PathBuf,
     #[arg(long, default_value = "deploy/gains/paper.toml")]
     gains: std::path::PathBuf,
+    /// Without a valid camera frame for this long the observer raises an alarm (the
+    /// supervisor then safe-stops the system): the estimate would drift.
+    #[arg(long, default_value_t = 500)]
+    mocap_timeout_ms: u64,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -28,6 +32,7 @@ fn main() -> anyhow::Result<()> {
     let robot = Robot::from_file(&args.robot)?;
     let gains = Gains::from_file(&args.gains)?;
     let dt = robot.driver.cycle_s;
+    let mocap_timeout_s = args.mocap_timeout_ms as f64 / 1e3;
     let rt = Runtime::new("observer", &args.prefix)?;
     let wake = Inbox::open(&rt, shared_types::WAKE_OBSERVER)?;
     let ring_controller = Doorbell::open(&rt, shared_types::WAKE_CONTROLLER)?;
@@ -41,6 +46,7 @@ fn main() -> anyhow::Result<()> {
     let mut waiting: CycleQueue<MuscleSensors> = CycleQueue::new();
     let mut refs: CycleQueue<Reference> = CycleQueue::new();
     let mut frames: CycleQueue<MocapFrame> = CycleQueue::new();
+    let mut first_cycle: Option<u64> = None;
     while rt.keep_running() {
         wake.wait(Duration::from_millis(1));
         let woke = runtime::monotonic_ns();
@@ -65,12 +71,17 @@ fn main() -> anyhow::Result<()> {
                 break;
             };
             waiting.pop();
-            let frame = frames.take_up_to(s.cycle).map(|f| {
+            let frame = frames.take_up_to(s.cycle).and_then(|f| {
                 let [w, x, y, z] = f.shoulder_wxyz;
-                (
-                    UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z)),
-                    f.capture_time_s,
-                )
+                let q = Quaternion::new(w, x, y, z);
+                // a frame that is no rotation (NaN, not of unit length) is rejected
+                let plausible = f.capture_time_s.is_finite()
+                    && q.coords.iter().all(|c| c.is_finite())
+                    && (q.norm() - 1.0).abs() < 1e-3;
+                if !plausible {
+                    beacon.count_rejected();
+                }
+                plausible.then(|| (UnitQuaternion::new_unchecked(q), f.capture_time_s))
             });
             let input = ObserverInput {
                 mocap: frame,
@@ -78,6 +89,19 @@ fn main() -> anyhow::Result<()> {
                 gamma0: VecQ::from(r.q_ddot),
             };
             let est = *observer.step(&input, s.cycle as f64 * dt, dt);
+            // without the cameras the estimate drifts: beyond the bound, a safe stop
+            // (before the first frame, its age counts from the first cycle)
+            let first = *first_cycle.get_or_insert(s.cycle);
+            let age_s = if est.frame_age_s.is_finite() {
+                est.frame_age_s
+            } else {
+                (s.cycle - first) as f64 * dt
+            };
+            beacon.set_alarm(if age_s > mocap_timeout_s {
+                alarm::STALE_ESTIMATE
+            } else {
+                alarm::NONE
+            });
             let q = est.alpha.shoulder.quaternion();
             out.send_copy(JointState {
                 cycle: s.cycle,

@@ -30,8 +30,10 @@ struct Args {
     /// Robot description; the simulation applies its [true_plant] section.
     #[arg(long, default_value = "deploy/robots/anthrob.toml")]
     robot: PathBuf,
-    /// Write the true joint trajectory here on exit: one line per cycle, shoulder w x y z, elbow
-    /// angle and the largest true muscle force, as f64 bit patterns in hex.
+    /// Write the true joint trajectory here on exit: one line per step of the robot (before
+    /// it), shoulder w x y z, elbow angle, the largest true muscle force and the cycle of the
+    /// drivers' last SYNC, as f64 bit patterns in hex. In real time the drivers' own clock may
+    /// step between two cycles: such a row repeats the cycle of the row before it.
     #[arg(long)]
     trace: Option<PathBuf>,
     /// lockstep: the robot advances one step per command frame (reproducible); realtime: also
@@ -57,7 +59,8 @@ const BUS_ENDPOINT: u32 = 2;
 fn step(
     plant: &mut Plant,
     voltage_v: &[Option<f64>],
-    trace: &mut Vec<[f64; 6]>,
+    cycle: u32,
+    trace: &mut Vec<[f64; 7]>,
 ) -> anyhow::Result<()> {
     let m = plant.muscle_count();
     let t = plant.true_state();
@@ -65,7 +68,15 @@ fn step(
     let max_force = t.sensor_force_n[..m]
         .iter()
         .fold(f64::NEG_INFINITY, |a, &b| a.max(b));
-    trace.push([q.w, q.i, q.j, q.k, t.alpha.elbow_rad, max_force]);
+    trace.push([
+        q.w,
+        q.i,
+        q.j,
+        q.k,
+        t.alpha.elbow_rad,
+        max_force,
+        f64::from(cycle),
+    ]);
     plant.step(voltage_v)?;
     Ok(())
 }
@@ -92,7 +103,8 @@ fn main() -> anyhow::Result<()> {
         len: 0,
         data: [0; 64],
     }; MAX_SENSOR_FRAMES];
-    let mut trace: Vec<[f64; 6]> = Vec::new();
+    let mut trace: Vec<[f64; 7]> = Vec::new();
+    let mut synced_cycle = 0u32;
     // the drivers outlive a failing bus (an interface taken down): reported once per outage
     let mut bus_failing = false;
     let faults = rt.subscriber::<FaultRequest>(spec("faults").context("faults spec")?)?;
@@ -165,6 +177,7 @@ fn main() -> anyhow::Result<()> {
         for frame in &arrived[..n] {
             match boards.on_frame(frame) {
                 Some(DriverEvent::Sync(cycle)) => {
+                    synced_cycle = cycle;
                     let mut s = *plant.sensors();
                     world.read(&mut s, woke);
                     if let Some(f) = s.mocap {
@@ -187,9 +200,9 @@ fn main() -> anyhow::Result<()> {
                     beacon.record_latency(runtime::monotonic_ns() - woke);
                     beacon.set(u64::from(cycle), trace.len() as u64 + 1);
                 }
-                Some(DriverEvent::Commands { voltage_v, .. }) => {
+                Some(DriverEvent::Commands { voltage_v, cycle }) => {
                     drivers.last_command_ns = woke;
-                    step(&mut plant, &voltage_v[..m], &mut trace)?;
+                    step(&mut plant, &voltage_v[..m], cycle, &mut trace)?;
                     stepped = true;
                 }
                 None => {}
@@ -209,7 +222,12 @@ fn main() -> anyhow::Result<()> {
                 && now >= due
             {
                 // no command frame: the drivers' clock steps the robot, their watchdogs count
-                step(&mut plant, &[None; MAX_MUSCLES][..m], &mut trace)?;
+                step(
+                    &mut plant,
+                    &[None; MAX_MUSCLES][..m],
+                    synced_cycle,
+                    &mut trace,
+                )?;
                 drivers.steps_without_commands += 1;
                 own_step_due = Some(due + 1_000_000);
                 stepped = true;

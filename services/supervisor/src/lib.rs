@@ -11,12 +11,14 @@ use runtime::RealtimeSettings;
 use serde::Deserialize;
 
 pub mod restart;
+pub mod safety;
 pub mod table;
 
 #[cfg(test)]
 use shared_types::Heartbeat;
 
 pub use restart::{Decision, RestartPolicy, RestartTracker};
+pub use safety::{Event, Refusal, SafetyMachine, Transition};
 pub use table::{ProcessState, ProcessTable};
 
 /// `[system]`: what the deployment runs on.

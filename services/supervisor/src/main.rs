@@ -14,10 +14,13 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
-    ControlRequest, ControlResponse, Heartbeat, SupervisorEvent, SupervisorStatus, command, safety,
-    spec, text_field,
+    ControlRequest, ControlResponse, Heartbeat, SupervisorEvent, SupervisorStatus, alarm, command,
+    safety, spec, text_field,
 };
-use supervisor::{Decision, Deployment, Overrides, ProcessSpec, ProcessTable, RestartTracker};
+use supervisor::{
+    Decision, Deployment, Event, Overrides, ProcessSpec, ProcessTable, Refusal, RestartTracker,
+    SafetyMachine,
+};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -81,6 +84,53 @@ struct Running {
     restarts: RestartTracker,
     /// When a dead process is due to be started again.
     restart_at: Option<u64>,
+    /// Stopped for a controller switch: started again at once, not a failure.
+    switching: bool,
+}
+
+/// A controller switch (in a safe stop, within DSC's family: the muscle nodes' law stays): the
+/// controller process is stopped and started again with the new law.
+fn switch_controller(
+    dep: &mut Deployment,
+    running: &mut [Running],
+    state: u8,
+    current: u8,
+    to: u8,
+) -> Result<String, Refusal> {
+    let Some(&name) = supervisor::CONTROLLERS.get(usize::from(to)) else {
+        return Err(Refusal(format!("unknown controller {to}")));
+    };
+    if state != safety::SAFE_STOP {
+        return Err(Refusal(format!(
+            "a controller switch needs a safe stop first (the system is {})",
+            safety::name(state)
+        )));
+    }
+    if (to == 0) != (current == 0) {
+        return Err(Refusal(
+            "CFC and DSC differ in the muscle nodes' law too: restart the system with --controller"
+                .to_owned(),
+        ));
+    }
+    if to == current {
+        return Err(Refusal(format!("{name} is already running")));
+    }
+    for (p, r) in dep.processes.iter_mut().zip(running.iter_mut()) {
+        let Some(at) = p.args.iter().position(|a| a == "--controller") else {
+            continue;
+        };
+        if let Some(value) = p.args.get_mut(at + 1) {
+            name.clone_into(value);
+        }
+        if p.name == "controller" {
+            r.switching = true;
+            signal(r, Signal::SIGTERM);
+        }
+    }
+    name.clone_into(&mut dep.system.controller);
+    Ok(format!(
+        "switching to {name}: resume when the controller is up"
+    ))
 }
 
 fn signal(r: &Running, s: Signal) {
@@ -180,7 +230,7 @@ fn run() -> anyhow::Result<Ending> {
         cycles: args.cycles,
         bin_dir: args.bin_dir.clone(),
     };
-    let dep = Deployment::load(&args.deployment, &overrides, &args.out)?;
+    let mut dep = Deployment::load(&args.deployment, &overrides, &args.out)?;
     let bins: Vec<PathBuf> = dep
         .processes
         .iter()
@@ -255,9 +305,8 @@ fn run() -> anyhow::Result<Ending> {
         dep.system.mode,
         dep.system.bus
     );
-    let mut safety = safety::INIT;
-    let mut reason = String::from("starting the processes");
-    log.say(&format!("state init: {reason}"));
+    let mut machine = SafetyMachine::new();
+    log.say(&format!("state init: {}", machine.reason()));
     for (p, bin) in dep.processes.iter().zip(&bins) {
         let child = spawn(p, bin)?;
         table.on_spawn(&p.name, child.id(), monotonic_ns());
@@ -267,16 +316,35 @@ fn run() -> anyhow::Result<Ending> {
             done: None,
             restarts: RestartTracker::default(),
             restart_at: None,
+            switching: false,
         });
     }
-    let controller_index = supervisor::CONTROLLERS
+    let mut controller_index = supervisor::CONTROLLERS
         .iter()
         .position(|c| *c == dep.system.controller)
         .unwrap_or(0) as u8;
     let policy = dep.system.restart_policy();
     let startup = Duration::from_millis(dep.system.startup_timeout_ms);
     let mut last_status = 0u64;
-    let mut stop_requested = false;
+    // a transition is said, logged and published at once (the muscle nodes act on it)
+    let take = |machine: &mut SafetyMachine,
+                event: Event,
+                log: &mut EventLog,
+                table: &ProcessTable,
+                controller: u8|
+     -> Result<(), Refusal> {
+        if let Some(t) = machine.on(event)? {
+            let text = format!("state {}: {}", safety::name(t.to).to_lowercase(), t.reason);
+            if t.to == safety::FAULT {
+                eprintln!("supervisor: {text}");
+            } else {
+                println!("supervisor: {text}");
+            }
+            log.say(&text);
+            publish_status(&status, table, t.to, &t.reason, controller, log.seq);
+        }
+        Ok(())
+    };
     let ending = loop {
         std::thread::sleep(Duration::from_millis(2));
         // first: a Ctrl-C in the terminal reaches the children too, and their exits are then
@@ -286,25 +354,46 @@ fn run() -> anyhow::Result<Ending> {
         }
         let now = monotonic_ns();
         while let Ok(Some(b)) = beats.receive() {
-            table.on_heartbeat(&b, now);
+            if table.on_heartbeat(&b, now) && b.alarm != alarm::NONE {
+                let _ = take(
+                    &mut machine,
+                    Event::Alarm {
+                        process: b.name().to_owned(),
+                        what: alarm::name(b.alarm),
+                    },
+                    &mut log,
+                    &table,
+                    controller_index,
+                );
+            }
         }
-        if safety == safety::INIT {
+        if machine.state() == safety::INIT {
             let not_up = table.not_up();
             if not_up.is_empty() {
-                safety = safety::RUNNING;
-                reason = format!(
-                    "all {} processes up after {} ms",
-                    names.len(),
-                    started.elapsed().as_millis()
+                let _ = take(
+                    &mut machine,
+                    Event::AllUp {
+                        processes: names.len(),
+                        after_ms: started.elapsed().as_millis() as u64,
+                    },
+                    &mut log,
+                    &table,
+                    controller_index,
                 );
-                println!("supervisor: {reason}");
-                log.say(&format!("state running: {reason}"));
             } else if started.elapsed() > startup {
-                break Ending::Failed(format!(
+                let why = format!(
                     "no heartbeat within {} ms from: {}",
                     startup.as_millis(),
                     not_up.join(", ")
-                ));
+                );
+                let _ = take(
+                    &mut machine,
+                    Event::Failed(why.clone()),
+                    &mut log,
+                    &table,
+                    controller_index,
+                );
+                break Ending::Failed(why);
             }
         }
         for s in table.update(now) {
@@ -313,6 +402,7 @@ fn run() -> anyhow::Result<Ending> {
         }
         let mut failed = None;
         let mut completed = false;
+        let supervised = matches!(machine.state(), safety::RUNNING | safety::SAFE_STOP);
         for (i, r) in running.iter_mut().enumerate() {
             if r.done.is_none()
                 && let Ok(Some(exit)) = r.child.try_wait()
@@ -320,10 +410,14 @@ fn run() -> anyhow::Result<Ending> {
                 r.done = Some(exit);
                 let how = describe(exit);
                 let spec = &dep.processes[i];
-                if spec.completes_run && exit.success() {
+                if std::mem::take(&mut r.switching) {
+                    // replaced by a controller switch: started again at once with its new law
+                    table.on_restart_scheduled(&r.name, how);
+                    r.restart_at = Some(now);
+                } else if spec.completes_run && exit.success() {
                     table.on_exit(&r.name, how);
                     completed = true;
-                } else if spec.restart && safety == safety::RUNNING {
+                } else if spec.restart && supervised {
                     match r.restarts.on_death(&policy, now) {
                         Decision::RestartAt(t) => {
                             let text = format!(
@@ -377,14 +471,51 @@ fn run() -> anyhow::Result<Ending> {
             }
         }
         while let Ok(Some(request)) = control.receive() {
-            let (accepted, text, stop) = match request.payload().command {
-                command::STOP => (true, "stopping the system".to_owned(), true),
-                command::START | command::SAFE_STOP | command::RESUME | command::SWITCH_CONTROLLER => (
-                    false,
-                    "not available: the run starts with the system, and the safety state machine with safe stop and resume is not built yet".to_owned(),
-                    false,
-                ),
-                c => (false, format!("unknown command {c}"), false),
+            let req = *request.payload();
+            let answer: Result<String, Refusal> = match req.command {
+                command::STOP => take(
+                    &mut machine,
+                    Event::StopRequest,
+                    &mut log,
+                    &table,
+                    controller_index,
+                )
+                .map(|()| "stopping the system".to_owned()),
+                command::SAFE_STOP => take(
+                    &mut machine,
+                    Event::SafeStopRequest,
+                    &mut log,
+                    &table,
+                    controller_index,
+                )
+                .map(|()| "safe stop: every muscle at its pretension".to_owned()),
+                command::RESUME => {
+                    let blocked = table.resume_blocked();
+                    take(
+                        &mut machine,
+                        Event::ResumeRequest { blocked },
+                        &mut log,
+                        &table,
+                        controller_index,
+                    )
+                    .map(|()| "resumed".to_owned())
+                }
+                command::SWITCH_CONTROLLER => switch_controller(
+                    &mut dep,
+                    &mut running,
+                    machine.state(),
+                    controller_index,
+                    req.controller,
+                )
+                .inspect(|_| controller_index = req.controller),
+                command::START => Err(Refusal(
+                    "the run starts with the system (when every process is up)".to_owned(),
+                )),
+                c => Err(Refusal(format!("unknown command {c}"))),
+            };
+            let (accepted, text) = match answer {
+                Ok(t) => (true, t),
+                Err(Refusal(t)) => (false, t),
             };
             log.say(&format!(
                 "request {}: {}",
@@ -393,35 +524,43 @@ fn run() -> anyhow::Result<Ending> {
             ));
             let _ = request.send_copy(ControlResponse {
                 accepted,
-                safety_state: safety,
+                safety_state: machine.state(),
                 text: text_field(&text),
             });
-            stop_requested |= stop;
         }
-        if stop_requested {
-            safety = safety::DONE;
-            reason = "stop requested".into();
-            log.say("state done: stop requested");
-            publish_status(&status, &table, safety, &reason, controller_index, log.seq);
+        if machine.state() == safety::DONE && !completed {
             break Ending::Stopped;
         }
         if let Some(f) = failed {
-            safety = safety::FAULT;
-            reason.clone_from(&f);
-            log.say(&format!("state fault: {f}"));
-            publish_status(&status, &table, safety, &reason, controller_index, log.seq);
+            let _ = take(
+                &mut machine,
+                Event::Failed(f.clone()),
+                &mut log,
+                &table,
+                controller_index,
+            );
             break Ending::Failed(f);
         }
         if completed {
-            safety = safety::DONE;
-            reason = format!("the run completed ({} cycles)", dep.cycles);
-            log.say(&format!("state done: {reason}"));
-            publish_status(&status, &table, safety, &reason, controller_index, log.seq);
+            let _ = take(
+                &mut machine,
+                Event::Completed { cycles: dep.cycles },
+                &mut log,
+                &table,
+                controller_index,
+            );
             break Ending::Completed;
         }
         if now.saturating_sub(last_status) >= 100_000_000 {
             last_status = now;
-            publish_status(&status, &table, safety, &reason, controller_index, log.seq);
+            publish_status(
+                &status,
+                &table,
+                machine.state(),
+                machine.reason(),
+                controller_index,
+                log.seq,
+            );
         }
     };
 

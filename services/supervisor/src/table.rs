@@ -62,6 +62,10 @@ pub struct ProcessRow {
     pub jitter_p99_us: f64,
     pub jitter_p999_us: f64,
     pub jitter_max_us: f64,
+    pub rejected_inputs: u64,
+    /// The newest heartbeat's alarm (`shared_types::alarm`).
+    #[serde(skip)]
+    pub alarm: u8,
 }
 
 /// Every process of the deployment.
@@ -98,6 +102,8 @@ impl ProcessTable {
                     jitter_p99_us: 0.0,
                     jitter_p999_us: 0.0,
                     jitter_max_us: 0.0,
+                    rejected_inputs: 0,
+                    alarm: shared_types::alarm::NONE,
                 })
                 .collect(),
             stall_after_ns,
@@ -147,6 +153,8 @@ impl ProcessTable {
         r.jitter_p99_us = us(beat.jitter_p99_ns);
         r.jitter_p999_us = us(beat.jitter_p999_ns);
         r.jitter_max_us = us(beat.jitter_max_ns);
+        r.rejected_inputs = beat.rejected_inputs;
+        r.alarm = beat.alarm;
         true
     }
 
@@ -201,6 +209,29 @@ impl ProcessTable {
             }
         }
         stalled
+    }
+
+    /// Why the system cannot resume: processes that are not alive or carry an alarm.
+    #[must_use]
+    pub fn resume_blocked(&self) -> Option<String> {
+        let why: Vec<String> = self
+            .rows
+            .iter()
+            .filter_map(|r| {
+                if r.state != ProcessState::Alive {
+                    Some(format!("{} is {:?}", r.name, r.state).to_lowercase())
+                } else if r.alarm != shared_types::alarm::NONE {
+                    Some(format!(
+                        "{}: {}",
+                        r.name,
+                        shared_types::alarm::name(r.alarm)
+                    ))
+                } else {
+                    None
+                }
+            })
+            .collect();
+        (!why.is_empty()).then(|| why.join(", "))
     }
 
     /// Names of the processes that have not sent a heartbeat yet.

@@ -23,21 +23,30 @@ pub struct Args {
 }
 
 /// One cycle of the sim's trace: shoulder w x y z, elbow, largest true force (when present).
+/// Rows with a cycle column keep the first row of each cycle (the drivers' own clock may step
+/// the robot between cycles in real time).
 fn parse_trace(text: &str, file: &Path) -> anyhow::Result<Vec<[f64; 6]>> {
     let mut rows = Vec::new();
+    let mut last_cycle = f64::NEG_INFINITY;
     for (n, line) in text.lines().enumerate() {
         let v: Result<Vec<f64>, _> = line
             .split_whitespace()
             .map(|h| u64::from_str_radix(h, 16).map(f64::from_bits))
             .collect();
         let v = v.map_err(|e| anyhow::anyhow!("{}:{}: {e}", file.display(), n + 1))?;
-        if v.len() != 5 && v.len() != 6 {
+        if !(5..=7).contains(&v.len()) {
             bail!(
-                "{}:{}: {} values, expected 5 or 6",
+                "{}:{}: {} values, expected 5 to 7",
                 file.display(),
                 n + 1,
                 v.len()
             );
+        }
+        if let Some(&cycle) = v.get(6) {
+            if cycle <= last_cycle {
+                continue;
+            }
+            last_cycle = cycle;
         }
         rows.push([
             v[0],

@@ -1,0 +1,238 @@
+//! A muscle node's guard: what it accepts as input and when it stops tracking.
+//!
+//! [`Guard`] is a pure state machine beside the muscle's low-level controller. It checks every
+//! input (the sensor sample of a cycle, the references of the high level) and rejects and counts
+//! what cannot be true: NaN, a force outside what the sensor can read, a force reading repeated
+//! bit for bit for longer than sensor noise allows (a stuck sensor), a cycle counter that does
+//! not advance. It decides what the controller tracks:
+//!
+//! - **tracking**: the high level's references, held while they are younger than
+//!   `reference_timeout_cycles` (a late or stalled high level is ridden through);
+//! - **passive**: the muscle's own pretension (`pretension_n` of the robot file) by its force
+//!   controller, which needs nothing but the muscle's own force sensor. The node goes passive
+//!   when its references are older than the bound (and raises an alarm), when the supervisor
+//!   is in a safe stop or fault, and stays passive after a stale-reference alarm until the
+//!   supervisor resumes (or, with no supervisor, until references are fresh again);
+//! - a muscle whose sensor is rejected gets 0 V (the controller's output for an invalid input);
+//!   rejections beyond `invalid_bound_cycles` in a row raise an alarm.
+
+use controllers::MuscleReference;
+use shared_types::{MuscleSensor, alarm, safety};
+
+/// The bounds of a muscle node's checks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GuardConfig {
+    /// References older than this (in cycles) are not tracked (real time only).
+    pub reference_timeout_cycles: u64,
+    /// Rejected sensor samples in a row before the alarm.
+    pub invalid_bound_cycles: u32,
+    /// Identical force readings in a row that mean a stuck sensor (its noise is gone).
+    pub stuck_bound_cycles: u32,
+    /// What the force sensor can read.
+    pub force_min_n: f64,
+    pub force_max_n: f64,
+    /// The largest force a reference may ask for.
+    pub reference_force_max_n: f64,
+    /// The passive state's force.
+    pub pretension_n: f64,
+}
+
+/// What the muscle tracks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    Tracking,
+    /// The supervisor's safe stop or fault.
+    SafeStop,
+    /// References older than the bound.
+    StaleReferences,
+}
+
+/// Rejected inputs by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Rejections {
+    pub sensor_invalid: u64,
+    pub sensor_range: u64,
+    pub sensor_stuck: u64,
+    pub sensor_cycle: u64,
+    pub reference: u64,
+}
+
+impl Rejections {
+    #[must_use]
+    pub fn total(&self) -> u64 {
+        self.sensor_invalid
+            + self.sensor_range
+            + self.sensor_stuck
+            + self.sensor_cycle
+            + self.reference
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Guard {
+    config: GuardConfig,
+    mode: Mode,
+    /// The cycle of the newest accepted reference (or of the first sensor sample).
+    fresh_cycle: Option<u64>,
+    last_sensor_cycle: Option<u64>,
+    invalid_streak: u32,
+    last_force_bits: u64,
+    same_force: u32,
+    supervisor: Option<u8>,
+    /// A stale-reference alarm waits for a resume.
+    latched: bool,
+    rejections: Rejections,
+    alarm: u8,
+}
+
+impl Guard {
+    #[must_use]
+    pub fn new(config: GuardConfig) -> Self {
+        Self {
+            config,
+            mode: Mode::Tracking,
+            fresh_cycle: None,
+            last_sensor_cycle: None,
+            invalid_streak: 0,
+            last_force_bits: 0,
+            same_force: 0,
+            supervisor: None,
+            latched: false,
+            rejections: Rejections::default(),
+            alarm: alarm::NONE,
+        }
+    }
+
+    /// The supervisor's safety state (a `safety` value), whenever its status arrives.
+    pub fn on_safety(&mut self, state: u8) {
+        let was = self.supervisor.replace(state);
+        let resumed = was.is_some_and(|w| w == safety::SAFE_STOP) && state == safety::RUNNING;
+        if resumed {
+            self.latched = false;
+            if self.alarm == alarm::STALE_REFERENCES {
+                self.alarm = alarm::NONE;
+            }
+        }
+    }
+
+    /// A reference for this muscle from the high level's output of `cycle`: whether it may be
+    /// used. A rejected one is counted; a valid one makes the references fresh.
+    pub fn on_reference(&mut self, r: &MuscleReference, cycle: u64) -> bool {
+        let ok = r.valid
+            && r.force_n.is_finite()
+            && r.lr_m_s.is_finite()
+            && r.length_rate_m_s.is_finite()
+            && (0.0..=self.config.reference_force_max_n).contains(&r.force_n);
+        if ok {
+            self.fresh_cycle = Some(self.fresh_cycle.map_or(cycle, |c| c.max(cycle)));
+        } else {
+            self.rejections.reference += 1;
+        }
+        ok
+    }
+
+    /// Whether the sensor sample of `cycle` may be used; a rejected one is counted (the muscle
+    /// then gets 0 V from its controller).
+    pub fn on_sensor(&mut self, s: &MuscleSensor, cycle: u64) -> bool {
+        let c = &self.config;
+        let reason = if self.last_sensor_cycle.is_some_and(|last| cycle <= last) {
+            Some(&mut self.rejections.sensor_cycle)
+        } else if !(s.valid && s.force_n.is_finite() && s.spindle_velocity_rad_s.is_finite()) {
+            Some(&mut self.rejections.sensor_invalid)
+        } else if !(c.force_min_n..=c.force_max_n).contains(&s.force_n) {
+            Some(&mut self.rejections.sensor_range)
+        } else {
+            let bits = s.force_n.to_bits();
+            if bits == self.last_force_bits {
+                self.same_force = self.same_force.saturating_add(1);
+            } else {
+                self.same_force = 0;
+                self.last_force_bits = bits;
+            }
+            (self.same_force >= c.stuck_bound_cycles).then_some(&mut self.rejections.sensor_stuck)
+        };
+        if self.last_sensor_cycle.is_none_or(|last| cycle > last) {
+            self.last_sensor_cycle = Some(cycle);
+        }
+        self.fresh_cycle.get_or_insert(cycle);
+        if let Some(count) = reason {
+            *count += 1;
+            self.invalid_streak = self.invalid_streak.saturating_add(1);
+            if self.invalid_streak > self.config.invalid_bound_cycles {
+                self.alarm = alarm::INVALID_INPUTS;
+            }
+            false
+        } else {
+            self.invalid_streak = 0;
+            if self.alarm == alarm::INVALID_INPUTS {
+                self.alarm = alarm::NONE;
+            }
+            true
+        }
+    }
+
+    /// What the muscle tracks in cycle `k` (real time: with the staleness bound), given the
+    /// references the schedule made active.
+    pub fn reference(
+        &mut self,
+        k: u64,
+        realtime: bool,
+        active: &MuscleReference,
+    ) -> MuscleReference {
+        let stale = realtime
+            && self
+                .fresh_cycle
+                .is_some_and(|c| k.saturating_sub(c) > self.config.reference_timeout_cycles);
+        if stale && !self.latched {
+            self.latched = true;
+            self.alarm = alarm::STALE_REFERENCES;
+        }
+        // without a supervisor, fresh references end the passive state on their own
+        if self.latched && !stale && self.supervisor.is_none() {
+            self.latched = false;
+            self.alarm = alarm::NONE;
+        }
+        let safe_stop = matches!(self.supervisor, Some(safety::SAFE_STOP | safety::FAULT));
+        self.mode = if safe_stop {
+            Mode::SafeStop
+        } else if self.latched {
+            Mode::StaleReferences
+        } else {
+            Mode::Tracking
+        };
+        match self.mode {
+            Mode::Tracking => *active,
+            Mode::SafeStop | Mode::StaleReferences => self.passive(),
+        }
+    }
+
+    /// The passive state's reference: the pretension, nothing moving.
+    #[must_use]
+    pub fn passive(&self) -> MuscleReference {
+        MuscleReference {
+            force_n: self.config.pretension_n,
+            lr_m_s: 0.0,
+            length_rate_m_s: 0.0,
+            valid: true,
+        }
+    }
+
+    #[must_use]
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// The alarm to raise (an `alarm` value).
+    #[must_use]
+    pub fn alarm(&self) -> u8 {
+        self.alarm
+    }
+
+    #[must_use]
+    pub fn rejections(&self) -> Rejections {
+        self.rejections
+    }
+}
+
+#[cfg(test)]
+mod tests;
