@@ -10,9 +10,9 @@
 //!   `reference_timeout_cycles` (a late or stalled high level is ridden through);
 //! - **passive**: the muscle's own pretension (`pretension_n` of the robot file) by its force
 //!   controller, which needs nothing but the muscle's own force sensor. The node goes passive
-//!   when its references are older than the bound (and raises an alarm), when the supervisor
-//!   is in a safe stop or fault, and stays passive after a stale-reference alarm until the
-//!   supervisor resumes (or, with no supervisor, until references are fresh again);
+//!   when its references are older than the bound (and raises an alarm while they are), when
+//!   the supervisor is in a safe stop or fault, and stays passive after stale references until
+//!   the supervisor resumes (or, with no supervisor, until references are fresh again);
 //! - a muscle whose sensor is rejected gets 0 V (the controller's output for an invalid input);
 //!   rejections beyond `invalid_bound_cycles` in a row raise an alarm.
 
@@ -187,10 +187,15 @@ impl Guard {
             self.latched = true;
             self.alarm = alarm::STALE_REFERENCES;
         }
-        // without a supervisor, fresh references end the passive state on their own
-        if self.latched && !stale && self.supervisor.is_none() {
-            self.latched = false;
-            self.alarm = alarm::NONE;
+        // fresh references clear the alarm (the supervisor may then resume); without a
+        // supervisor they end the passive state on their own
+        if self.latched && !stale {
+            if self.alarm == alarm::STALE_REFERENCES {
+                self.alarm = alarm::NONE;
+            }
+            if self.supervisor.is_none() {
+                self.latched = false;
+            }
         }
         let safe_stop = matches!(self.supervisor, Some(safety::SAFE_STOP | safety::FAULT));
         self.mode = if safe_stop {

@@ -77,6 +77,22 @@ fn without_a_supervisor_fresh_references_resume_and_with_one_only_a_resume_does(
         "waits for the resume"
     );
     assert_eq!(g.mode(), Mode::SafeStop);
+    assert_eq!(
+        g.alarm(),
+        alarm::NONE,
+        "fresh again: nothing blocks the resume"
+    );
+    // without the supervisor's resume (its status still says running) the latch holds
+    let mut h = Guard::new(config());
+    h.on_safety(safety::RUNNING);
+    h.on_reference(&r, 0);
+    h.reference(200, true, &r);
+    h.on_reference(&r, 200);
+    assert_eq!(
+        h.reference(201, true, &r).force_n,
+        10.0,
+        "latched until a resume"
+    );
     g.on_safety(safety::RUNNING);
     assert_eq!(g.reference(202, true, &r), r);
     assert_eq!(g.alarm(), alarm::NONE);

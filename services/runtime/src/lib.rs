@@ -541,12 +541,15 @@ impl Inbox {
     pub fn wait(&self, timeout: Duration) -> bool {
         let mut woken = false;
         // a timed wait collects every notification pending when it returns (one syscall less
-        // per wake-up than a wait and a drain); iceoryx2's timed wait with a zero timeout
-        // blocks, so a zero timeout only looks
+        // per wake-up than a wait and a drain). iceoryx2's timed wait blocks without end for a
+        // timeout that is zero in the socket's microseconds: a zero timeout only looks, and a
+        // shorter one than 1 us waits 1 us
         if timeout.is_zero() {
             let _ = self.listener.try_wait(|_| woken = true);
         } else {
-            let _ = self.listener.timed_wait(|_| woken = true, timeout);
+            let _ = self
+                .listener
+                .timed_wait(|_| woken = true, timeout.max(Duration::from_micros(1)));
         }
         woken
     }

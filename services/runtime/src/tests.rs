@@ -260,3 +260,21 @@ fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
     }
     out
 }
+
+/// A timeout below the socket's microsecond resolution still times out (iceoryx2 would block
+/// without end on it): the wait returns without any notification.
+#[test]
+fn an_inbox_wait_shorter_than_a_microsecond_returns() {
+    let p = prefix("inbox");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let rt = Runtime::new("inbox", &p).expect("runtime");
+        let inbox = Inbox::open(&rt, shared_types::WAKE_SIM).expect("inbox");
+        let woken = inbox.wait(Duration::from_nanos(300));
+        let _ = tx.send(woken);
+    });
+    let woken = rx
+        .recv_timeout(Duration::from_secs(10))
+        .expect("the wait returned instead of blocking");
+    assert!(!woken, "nobody rang");
+}

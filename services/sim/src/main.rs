@@ -87,6 +87,7 @@ fn main() -> anyhow::Result<()> {
     let robot = description.true_plant();
     let mut plant = Plant::new(&robot).with_context(|| args.robot.display().to_string())?;
     let m = plant.muscle_count();
+    let dt = robot.driver.cycle_s;
     let rt = Runtime::new("sim", &args.prefix)?;
     let wake = Inbox::open(&rt, WAKE_SIM)?;
     let ring_gateway = Doorbell::open(&rt, WAKE_GATEWAY)?;
@@ -182,9 +183,14 @@ fn main() -> anyhow::Result<()> {
                     world.read(&mut s, woke);
                     if let Some(f) = s.mocap {
                         let q = f.shoulder.quaternion();
+                        // the cameras' time stamps on the system's clock (cycle k at k ms):
+                        // the robot's time runs ahead of it by the steps its drivers took on
+                        // their own clock (real time; none in lockstep)
+                        let ahead = trace.len() as i64 - i64::from(cycle);
+                        let ahead_s = if ahead == 0 { 0.0 } else { ahead as f64 * dt };
                         mocap.send_copy(MocapFrame {
                             cycle: u64::from(cycle),
-                            capture_time_s: f.capture_time_s,
+                            capture_time_s: f.capture_time_s - ahead_s,
                             shoulder_wxyz: [q.w, q.i, q.j, q.k],
                         })?;
                     }
@@ -250,6 +256,7 @@ fn main() -> anyhow::Result<()> {
             }
             drivers.active_faults = world.active(now);
             drivers.frames_faulted = world.frames_faulted();
+            drivers.rejected_frames = boards.bus_counters().rejected();
             if drivers.cut != before || now.saturating_sub(last_status_ns) >= 100_000_000 {
                 last_status_ns = now;
                 drivers.time_ns = now;

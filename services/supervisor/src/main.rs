@@ -264,8 +264,11 @@ fn run() -> anyhow::Result<Ending> {
 
     // what dead processes of an earlier run left behind; a live system is not touched
     let mut census = runtime::clean_dead_nodes(&prefix)?;
-    // dashboards attach to a system and leave with it; they are no system of their own
-    census.alive.retain(|n| !n.starts_with("tui-"));
+    // dashboards and tools (fault injection) attach to a system and leave with it; they are
+    // no system of their own
+    census
+        .alive
+        .retain(|n| !n.starts_with("tui-") && !n.starts_with("tool-"));
     if !census.alive.is_empty() {
         bail!(
             "a system with prefix `{prefix}` is running (nodes {}): stop it or use another --prefix",
@@ -564,49 +567,63 @@ fn run() -> anyhow::Result<Ending> {
         }
     };
 
-    // stop in reverse start order; the last heartbeats carry the final figures
+    // stop in reverse start order, in two waves: the control processes first, then the first
+    // process (the robot's side, the simulated robot), so that it sees what a real robot would:
+    // the commands stopping, its drivers' watchdogs cutting; the last heartbeats carry the
+    // final figures
     let stop_timeout = Duration::from_millis(dep.system.stop_timeout_ms);
-    for r in running.iter().rev() {
-        signal(r, Signal::SIGTERM);
-    }
-    let stopping = Instant::now();
-    loop {
-        let now = monotonic_ns();
-        while let Ok(Some(b)) = beats.receive() {
-            table.on_heartbeat(&b, now);
-        }
-        let mut left = 0;
-        for r in &mut running {
-            if r.done.is_none() {
-                if let Ok(Some(status)) = r.child.try_wait() {
-                    r.done = Some(status);
-                    table.on_exit(&r.name, describe(status));
-                } else {
-                    left += 1;
-                }
+    let waves: [Vec<usize>; 2] = [(1..running.len()).rev().collect(), vec![0]];
+    for wave in waves {
+        for &i in &wave {
+            if let Some(r) = running.get(i) {
+                signal(r, Signal::SIGTERM);
             }
         }
-        if left == 0 {
-            break;
-        }
-        if stopping.elapsed() > stop_timeout {
-            for r in &mut running {
+        let stopping = Instant::now();
+        loop {
+            let now = monotonic_ns();
+            while let Ok(Some(b)) = beats.receive() {
+                table.on_heartbeat(&b, now);
+            }
+            let mut left = 0;
+            for &i in &wave {
+                let Some(r) = running.get_mut(i) else {
+                    continue;
+                };
                 if r.done.is_none() {
-                    eprintln!(
-                        "supervisor: {} did not stop within {} ms: killed",
-                        r.name,
-                        stop_timeout.as_millis()
-                    );
-                    signal(r, Signal::SIGKILL);
-                    if let Ok(status) = r.child.wait() {
+                    if let Ok(Some(status)) = r.child.try_wait() {
                         r.done = Some(status);
                         table.on_exit(&r.name, describe(status));
+                    } else {
+                        left += 1;
                     }
                 }
             }
-            break;
+            if left == 0 {
+                break;
+            }
+            if stopping.elapsed() > stop_timeout {
+                for &i in &wave {
+                    let Some(r) = running.get_mut(i) else {
+                        continue;
+                    };
+                    if r.done.is_none() {
+                        eprintln!(
+                            "supervisor: {} did not stop within {} ms: killed",
+                            r.name,
+                            stop_timeout.as_millis()
+                        );
+                        signal(r, Signal::SIGKILL);
+                        if let Ok(status) = r.child.wait() {
+                            r.done = Some(status);
+                            table.on_exit(&r.name, describe(status));
+                        }
+                    }
+                }
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
         }
-        std::thread::sleep(Duration::from_millis(5));
     }
     let wall_s = started.elapsed().as_secs_f64();
     drop(beats);

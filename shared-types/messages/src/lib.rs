@@ -494,6 +494,8 @@ pub struct DriverStatus {
     pub active_faults: u32,
     /// Frames the injected bus faults hit so far.
     pub frames_faulted: u64,
+    /// Frames the drivers rejected so far (CRC, repeated, stale, unknown...).
+    pub rejected_frames: u64,
 }
 
 /// How a service is used.

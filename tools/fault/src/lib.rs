@@ -1,0 +1,301 @@
+//! Fault injection for a running Anthrob system, usable by a person (the `anthrob-fault`
+//! command) and by tests (the fault suite).
+//!
+//! A [`Probe`] is a node of the system: it finds processes by their heartbeats (name to pid),
+//! signals them (kill -9, SIGSTOP/SIGCONT), asks the simulated robot's physical world for
+//! faults (the `faults` service: the wire, the sensors, the cameras), sends the supervisor its
+//! commands, and watches what the system publishes (supervisor status and events, driver and
+//! bus status, heartbeats, the cycle) with the time each arrived.
+
+pub mod suite;
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use iceoryx2::port::client::Client;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use runtime::{Runtime, monotonic_ns};
+use shared_types::{
+    BusStatus, ControlRequest, ControlResponse, DriverStatus, FaultRequest, Heartbeat,
+    MuscleSensors, SupervisorEvent, SupervisorStatus, field_text, spec,
+};
+
+type Sub<T> = Subscriber<ipc::Service, T, ()>;
+
+/// A supervisor event with the time it was published.
+#[derive(Debug, Clone)]
+pub struct Logged {
+    pub time_ns: u64,
+    pub text: String,
+}
+
+/// A heartbeat and when it arrived.
+#[derive(Debug, Clone, Copy)]
+pub struct Beat {
+    pub received_ns: u64,
+    pub beat: Heartbeat,
+}
+
+/// A node of the system that injects faults and watches the outcome.
+pub struct Probe {
+    rt: Runtime,
+    faults: Publisher<ipc::Service, FaultRequest, ()>,
+    control: Client<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    beats: Sub<Heartbeat>,
+    status: Sub<SupervisorStatus>,
+    events: Sub<SupervisorEvent>,
+    drivers: Sub<DriverStatus>,
+    bus: Sub<BusStatus>,
+    sensors: Sub<MuscleSensors>,
+    /// Everything seen so far.
+    pub log: Vec<Logged>,
+    pub heartbeats: Vec<Beat>,
+    pub supervisor: Option<SupervisorStatus>,
+    pub driver_status: Vec<DriverStatus>,
+    pub bus_status: Option<BusStatus>,
+    /// The newest cycle of the gateway's sensors, and when it arrived.
+    pub cycle: Option<(u64, u64)>,
+    pub last_sensors: Option<MuscleSensors>,
+}
+
+impl std::fmt::Debug for Probe {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Probe")
+            .field("prefix", &self.rt.prefix())
+            .finish_non_exhaustive()
+    }
+}
+
+fn service(name: &str) -> anyhow::Result<&'static shared_types::ServiceSpec> {
+    spec(name).with_context(|| format!("no service {name}"))
+}
+
+impl Probe {
+    /// Joins the system `prefix` as node `name`.
+    ///
+    /// # Errors
+    /// The system's services cannot be opened.
+    pub fn new(prefix: &str, name: &str) -> anyhow::Result<Self> {
+        let rt = Runtime::new(name, prefix)?;
+        Ok(Self {
+            faults: rt.publisher(service("faults")?)?,
+            control: rt.client(service("supervisor_control")?)?,
+            beats: rt.subscriber(service("heartbeat")?)?,
+            status: rt.subscriber(service("supervisor_status")?)?,
+            events: rt.subscriber(service("supervisor_events")?)?,
+            drivers: rt.subscriber(service("driver_status")?)?,
+            bus: rt.subscriber(service("bus_status")?)?,
+            sensors: rt.subscriber(service("muscle_sensors")?)?,
+            rt,
+            log: Vec::new(),
+            heartbeats: Vec::new(),
+            supervisor: None,
+            driver_status: Vec::new(),
+            bus_status: None,
+            cycle: None,
+            last_sensors: None,
+        })
+    }
+
+    /// Takes in everything published since the last call.
+    pub fn poll(&mut self) {
+        let now = monotonic_ns();
+        while let Ok(Some(b)) = self.beats.receive() {
+            self.heartbeats.push(Beat {
+                received_ns: now,
+                beat: *b,
+            });
+        }
+        while let Ok(Some(s)) = self.status.receive() {
+            self.supervisor = Some(*s);
+        }
+        while let Ok(Some(e)) = self.events.receive() {
+            self.log.push(Logged {
+                time_ns: e.time_ns,
+                text: field_text(&e.text).to_owned(),
+            });
+        }
+        while let Ok(Some(d)) = self.drivers.receive() {
+            self.driver_status.push(*d);
+        }
+        while let Ok(Some(b)) = self.bus.receive() {
+            self.bus_status = Some(*b);
+        }
+        while let Ok(Some(s)) = self.sensors.receive() {
+            self.cycle = Some((s.cycle, now));
+            self.last_sensors = Some(*s);
+        }
+    }
+
+    /// Polls for `d` (every millisecond).
+    pub fn watch(&mut self, d: Duration) {
+        let end = Instant::now() + d;
+        while Instant::now() < end {
+            self.poll();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Polls until `done` or `timeout`; whether `done` was met.
+    pub fn watch_until(&mut self, timeout: Duration, mut done: impl FnMut(&Self) -> bool) -> bool {
+        let end = Instant::now() + timeout;
+        loop {
+            self.poll();
+            if done(self) {
+                return true;
+            }
+            if Instant::now() >= end {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// The pid of process `name`, from its heartbeats (waits up to `timeout` for one).
+    ///
+    /// # Errors
+    /// No heartbeat of that name.
+    pub fn pid_of(&mut self, name: &str, timeout: Duration) -> anyhow::Result<u32> {
+        let newest = |p: &Self| {
+            p.heartbeats
+                .iter()
+                .rev()
+                .find(|b| b.beat.name() == name)
+                .map(|b| b.beat.pid)
+        };
+        if !self.watch_until(timeout, |p| newest(p).is_some()) {
+            bail!(
+                "no heartbeat from `{name}` within {} ms on system `{}`",
+                timeout.as_millis(),
+                self.rt.prefix()
+            );
+        }
+        newest(self).context("a heartbeat")
+    }
+
+    /// Sends `signal` to process `name`; returns its pid and the time of the signal.
+    ///
+    /// # Errors
+    /// No such process.
+    pub fn signal(&mut self, name: &str, signal: Signal) -> anyhow::Result<(u32, u64)> {
+        let pid = self.pid_of(name, Duration::from_millis(500))?;
+        let at = monotonic_ns();
+        kill(Pid::from_raw(pid.cast_signed()), signal)
+            .with_context(|| format!("{signal} to {name} (pid {pid})"))?;
+        Ok((pid, at))
+    }
+
+    /// Stops process `name` for `d` (SIGSTOP, then SIGCONT), watching meanwhile; returns the
+    /// time of the SIGSTOP.
+    ///
+    /// # Errors
+    /// No such process.
+    pub fn stall(&mut self, name: &str, d: Duration) -> anyhow::Result<u64> {
+        let (pid, at) = self.signal(name, Signal::SIGSTOP)?;
+        self.watch(d);
+        kill(Pid::from_raw(pid.cast_signed()), Signal::SIGCONT)
+            .with_context(|| format!("SIGCONT to {name} (pid {pid})"))?;
+        Ok(at)
+    }
+
+    /// Asks the simulated robot for a fault; returns the time it was sent.
+    ///
+    /// # Errors
+    /// Nobody receives faults (no simulated robot on this system).
+    pub fn inject(&mut self, request: FaultRequest) -> anyhow::Result<u64> {
+        let at = monotonic_ns();
+        let receivers = self
+            .faults
+            .send_copy(request)
+            .map_err(|e| anyhow::anyhow!("sending the fault: {e:?}"))?;
+        if receivers == 0 {
+            bail!(
+                "nobody takes faults on system `{}` (no simulated robot)",
+                self.rt.prefix()
+            );
+        }
+        Ok(at)
+    }
+
+    /// Sends the supervisor a command and waits up to `timeout` for its answer.
+    ///
+    /// # Errors
+    /// No supervisor serves commands, or it did not answer in time.
+    pub fn command(
+        &mut self,
+        request: ControlRequest,
+        timeout: Duration,
+    ) -> anyhow::Result<ControlResponse> {
+        let pending = self
+            .control
+            .send_copy(request)
+            .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
+        if pending.number_of_server_connections() == 0 {
+            bail!(
+                "no supervisor serves commands on system `{}`",
+                self.rt.prefix()
+            );
+        }
+        let end = Instant::now() + timeout;
+        loop {
+            if let Ok(Some(r)) = pending.receive() {
+                return Ok(*r.payload());
+            }
+            if Instant::now() >= end {
+                bail!(
+                    "the supervisor did not answer within {} ms",
+                    timeout.as_millis()
+                );
+            }
+            self.poll();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// The first supervisor event after `since_ns` whose text contains `needle`.
+    #[must_use]
+    pub fn event_after(&self, since_ns: u64, needle: &str) -> Option<&Logged> {
+        self.log
+            .iter()
+            .find(|e| e.time_ns >= since_ns && e.text.contains(needle))
+    }
+
+    /// The first heartbeat of `name` after `since_ns` from a pid other than `old_pid`.
+    #[must_use]
+    pub fn new_pid_beat(&self, name: &str, old_pid: u32, since_ns: u64) -> Option<&Beat> {
+        self.heartbeats
+            .iter()
+            .find(|b| b.received_ns >= since_ns && b.beat.name() == name && b.beat.pid != old_pid)
+    }
+
+    /// The system's prefix.
+    #[must_use]
+    pub fn prefix(&self) -> &str {
+        self.rt.prefix()
+    }
+}
+
+/// Busy threads for `d`: a CPU hog.
+pub fn hog(threads: usize, d: Duration) {
+    let end = Instant::now() + d;
+    let handles: Vec<_> = (0..threads)
+        .map(|_| {
+            std::thread::spawn(move || {
+                let mut x = 0u64;
+                while Instant::now() < end {
+                    for i in 0..10_000u64 {
+                        x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(i);
+                    }
+                    std::hint::black_box(x);
+                }
+            })
+        })
+        .collect();
+    for h in handles {
+        let _ = h.join();
+    }
+}

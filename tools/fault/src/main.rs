@@ -1,0 +1,315 @@
+//! `anthrob-fault`: breaks a running Anthrob system on purpose, and drives its supervisor.
+//!
+//! Process faults (kill -9, a stall) go to the process found by its heartbeat; faults of the
+//! physical world (the CAN wire, the sensors, the cameras) go to the simulated robot over the
+//! `faults` service; `command` sends the supervisor a request; `suite` runs every fault against
+//! fresh systems and writes the table of docs/FAULTS.md.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anthrob_fault::{Probe, suite};
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use nix::sys::signal::Signal;
+use shared_types::{ControlRequest, FaultRequest, command, fault, field_text, safety};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "anthrob-fault",
+    about = "Fault injection for a running Anthrob system"
+)]
+struct Args {
+    /// The system's prefix (as given to the supervisor).
+    #[arg(long, default_value = "anthrob", global = true)]
+    prefix: String,
+    #[command(subcommand)]
+    what: What,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum BusFault {
+    Flip,
+    Drop,
+    Delay,
+    Duplicate,
+    Replay,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum SensorFault {
+    Nan,
+    Stuck,
+    Range,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Request {
+    Start,
+    Stop,
+    SafeStop,
+    Resume,
+    Switch,
+}
+
+#[derive(Debug, Subcommand)]
+enum What {
+    /// kill -9 of a process (by its name: sim, can-gateway, muscle-node-3, ...).
+    Kill { name: String },
+    /// Stops a process for a while (SIGSTOP, then SIGCONT).
+    Stall {
+        name: String,
+        #[arg(long, default_value_t = 50)]
+        ms: u64,
+    },
+    /// A fault on the CAN wire, both directions, at a rate per frame.
+    Bus {
+        kind: BusFault,
+        #[arg(long, default_value_t = 0.01)]
+        rate: f64,
+        /// For `delay`: how late.
+        #[arg(long, default_value_t = 3.0)]
+        delay_ms: f64,
+        #[arg(long, default_value_t = 1000)]
+        for_ms: u32,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// A sensor fault of one muscle.
+    Sensor {
+        kind: SensorFault,
+        #[arg(long)]
+        muscle: u8,
+        /// For `range`: what the force sensor reads.
+        #[arg(long, default_value_t = 900.0)]
+        force_n: f64,
+        #[arg(long, default_value_t = 1000)]
+        for_ms: u32,
+    },
+    /// No motion-capture frames for a while.
+    MocapDropout {
+        #[arg(long, default_value_t = 1000)]
+        for_ms: u32,
+    },
+    /// Ends every injected fault of the physical world.
+    Clear,
+    /// Busy threads (a CPU hog).
+    Hog {
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        #[arg(long, default_value_t = 3000)]
+        for_ms: u64,
+    },
+    /// A request to the supervisor; `switch` takes the controller (dsc, ad-jf, ad-mf, ad-jfmf).
+    Command {
+        request: Request,
+        controller: Option<String>,
+    },
+    /// Every fault against fresh systems (real time, the paper trajectory); writes the table.
+    Suite {
+        #[arg(long, default_value = "deploy/anthrob.toml")]
+        deployment: PathBuf,
+        #[arg(long, default_value = "deploy/robots/anthrob.toml")]
+        robot: PathBuf,
+        #[arg(long, default_value = "deploy/trajectories/paper.toml")]
+        trajectory: PathBuf,
+        /// Directory of the process binaries.
+        #[arg(long, default_value = "target/release")]
+        bin_dir: PathBuf,
+        /// Results folder (one subfolder per system start).
+        #[arg(long, default_value = "results/faults")]
+        out: PathBuf,
+        /// Write the table (Markdown) here, e.g. docs/FAULTS.md's table.
+        #[arg(long)]
+        table: Option<PathBuf>,
+        /// Write the rows as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("anthrob-fault: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn probe(prefix: &str) -> anyhow::Result<Probe> {
+    Probe::new(prefix, &format!("tool-fault-{}", std::process::id()))
+}
+
+fn world(prefix: &str, r: FaultRequest) -> anyhow::Result<()> {
+    let mut p = probe(prefix)?;
+    // the simulated robot must be there to hear it
+    p.pid_of("sim", Duration::from_millis(500))?;
+    p.inject(r)?;
+    // the request lives in this process's memory until the sim has taken it
+    p.watch(Duration::from_millis(100));
+    println!(
+        "{} for {} ms on system `{prefix}`",
+        fault::name(r.kind),
+        r.duration_ms
+    );
+    Ok(())
+}
+
+fn run() -> anyhow::Result<ExitCode> {
+    let args = Args::parse();
+    let prefix = &args.prefix;
+    match args.what {
+        What::Kill { name } => {
+            let (pid, _) = probe(prefix)?.signal(&name, Signal::SIGKILL)?;
+            println!("killed {name} (pid {pid})");
+        }
+        What::Stall { name, ms } => {
+            probe(prefix)?.stall(&name, Duration::from_millis(ms))?;
+            println!("{name} stopped for {ms} ms");
+        }
+        What::Bus {
+            kind,
+            rate,
+            delay_ms,
+            for_ms,
+            seed,
+        } => {
+            if !(0.0..=1.0).contains(&rate) {
+                bail!("--rate {rate}: a rate per frame is between 0 and 1");
+            }
+            let kind = match kind {
+                BusFault::Flip => fault::BUS_FLIP,
+                BusFault::Drop => fault::BUS_DROP,
+                BusFault::Delay => fault::BUS_DELAY,
+                BusFault::Duplicate => fault::BUS_DUPLICATE,
+                BusFault::Replay => fault::BUS_REPLAY,
+            };
+            world(
+                prefix,
+                FaultRequest {
+                    kind,
+                    muscle: 0,
+                    rate,
+                    param: delay_ms,
+                    duration_ms: for_ms,
+                    seed,
+                },
+            )?;
+        }
+        What::Sensor {
+            kind,
+            muscle,
+            force_n,
+            for_ms,
+        } => {
+            let kind = match kind {
+                SensorFault::Nan => fault::SENSOR_NAN,
+                SensorFault::Stuck => fault::SENSOR_STUCK,
+                SensorFault::Range => fault::SENSOR_RANGE,
+            };
+            world(
+                prefix,
+                FaultRequest {
+                    kind,
+                    muscle,
+                    rate: 0.0,
+                    param: force_n,
+                    duration_ms: for_ms,
+                    seed: 0,
+                },
+            )?;
+        }
+        What::MocapDropout { for_ms } => world(
+            prefix,
+            FaultRequest {
+                kind: fault::MOCAP_DROPOUT,
+                duration_ms: for_ms,
+                ..FaultRequest::default()
+            },
+        )?,
+        What::Clear => world(prefix, FaultRequest::default())?,
+        What::Hog { threads, for_ms } => {
+            println!("{threads} busy threads for {for_ms} ms");
+            anthrob_fault::hog(threads, Duration::from_millis(for_ms));
+        }
+        What::Command {
+            request,
+            controller,
+        } => {
+            let (c, index) = match request {
+                Request::Start => (command::START, 0),
+                Request::Stop => (command::STOP, 0),
+                Request::SafeStop => (command::SAFE_STOP, 0),
+                Request::Resume => (command::RESUME, 0),
+                Request::Switch => {
+                    let name = controller.context("switch: which controller?")?;
+                    let names = ["cfc", "dsc", "ad-jf", "ad-mf", "ad-jfmf"];
+                    let i = names.iter().position(|n| *n == name).with_context(|| {
+                        format!("unknown controller `{name}` (one of {})", names.join(", "))
+                    })?;
+                    (command::SWITCH_CONTROLLER, i as u8)
+                }
+            };
+            let r = probe(prefix)?.command(
+                ControlRequest {
+                    command: c,
+                    controller: index,
+                },
+                Duration::from_secs(2),
+            )?;
+            println!(
+                "{}: {} (system {})",
+                if r.accepted { "accepted" } else { "refused" },
+                field_text(&r.text),
+                safety::name(r.safety_state)
+            );
+            if !r.accepted {
+                return Ok(ExitCode::from(1));
+            }
+        }
+        What::Suite {
+            deployment,
+            robot,
+            trajectory,
+            bin_dir,
+            out,
+            table,
+            json,
+        } => {
+            let cfg = suite::SuiteConfig {
+                bin_dir,
+                deployment,
+                robot,
+                trajectory,
+                out,
+            };
+            let bar = indicatif::ProgressBar::new(suite::FAULTS);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30} {pos}/{len} faults, {elapsed} {msg}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            let rows = suite::run(&cfg, &bar)?;
+            bar.finish_and_clear();
+            let md = suite::markdown(&rows);
+            print!("{md}");
+            if let Some(path) = table {
+                std::fs::write(&path, &md).with_context(|| path.display().to_string())?;
+            }
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&rows)?)
+                    .with_context(|| path.display().to_string())?;
+            }
+            let failed = rows.iter().filter(|r| !r.ok).count();
+            if failed > 0 {
+                eprintln!("anthrob-fault: {failed} faults without their stated reaction");
+                return Ok(ExitCode::from(1));
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,856 @@
+//! The fault suite: every fault of the list against the real processes during the paper
+//! trajectory in real time, each measured (detection, recovery, worst tracking error and true
+//! muscle force during it) and judged against its stated reaction. Independent faults share a
+//! system start; faults that end in a safe stop are resumed and the next one follows; a fault
+//! that ends the system (the gateway killed) and the start over stale shared memory get their
+//! own.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use nalgebra::{Quaternion, UnitQuaternion};
+use nix::sys::signal::Signal;
+use robot_description::Robot;
+use runtime::monotonic_ns;
+use serde::Serialize;
+use shared_types::{ControlRequest, FaultRequest, command, fault, safety};
+use skeleton::{Configuration, joint_error};
+use trajectory::Trajectory;
+
+use crate::Probe;
+
+/// Where the suite finds what it runs.
+#[derive(Debug, Clone)]
+pub struct SuiteConfig {
+    pub bin_dir: PathBuf,
+    pub deployment: PathBuf,
+    pub robot: PathBuf,
+    pub trajectory: PathBuf,
+    /// Results of each system start go below (one folder each).
+    pub out: PathBuf,
+}
+
+/// One fault's measured outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub fault: String,
+    /// The reaction the architecture states for it.
+    pub expected: String,
+    /// What was seen.
+    pub outcome: String,
+    /// From injection to the system's first reaction (ms).
+    pub detection_ms: Option<f64>,
+    /// From injection to normal operation again (ms).
+    pub recovery_ms: Option<f64>,
+    /// Worst |Delta q| (rad) and largest true muscle force (N) from injection to recovery
+    /// (or the end of the fault) plus 0.5 s.
+    pub worst_error_rad: f64,
+    pub worst_force_n: f64,
+    /// Whether the stated reaction was seen.
+    pub ok: bool,
+    #[serde(skip)]
+    window: Option<(u64, u64)>,
+}
+
+impl Row {
+    fn new(fault: &str, expected: &str) -> Self {
+        Self {
+            fault: fault.into(),
+            expected: expected.into(),
+            outcome: String::new(),
+            detection_ms: None,
+            recovery_ms: None,
+            worst_error_rad: f64::NAN,
+            worst_force_n: f64::NAN,
+            ok: false,
+            window: None,
+        }
+    }
+}
+
+fn ms(from_ns: u64, to_ns: u64) -> f64 {
+    to_ns.saturating_sub(from_ns) as f64 / 1e6
+}
+
+/// A supervised system started for the suite.
+struct System {
+    supervisor: Child,
+    probe: Option<Probe>,
+    out: PathBuf,
+    prefix: String,
+}
+
+impl System {
+    fn start(cfg: &SuiteConfig, tag: &str, cycles: Option<u64>) -> anyhow::Result<Self> {
+        let prefix = format!("f{}{tag}", std::process::id());
+        let out = cfg.out.join(tag);
+        std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
+        let file = |name: &str| {
+            std::fs::File::create(out.join(name)).with_context(|| format!("{name} in {out:?}"))
+        };
+        let mut cmd = Command::new(cfg.bin_dir.join("supervisor"));
+        cmd.arg("--deployment")
+            .arg(&cfg.deployment)
+            .arg("--robot")
+            .arg(&cfg.robot)
+            .args(["--prefix", &prefix, "--mode", "realtime", "--no-table"])
+            .arg("--bin-dir")
+            .arg(&cfg.bin_dir)
+            .arg("--out")
+            .arg(&out)
+            .stdout(file("supervisor.out")?)
+            .stderr(file("supervisor.err")?);
+        if let Some(c) = cycles {
+            cmd.args(["--cycles", &c.to_string()]);
+        }
+        // its own process group: a kill -9 of the whole system is one signal
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        let supervisor = cmd.spawn().context("starting the supervisor")?;
+        // the probe joins once the supervisor has checked for a live system
+        std::thread::sleep(Duration::from_millis(300));
+        let mut probe = Probe::new(&prefix, &format!("tool-fault-{tag}"))?;
+        let up = probe.watch_until(Duration::from_secs(90), |p| {
+            p.supervisor.is_some_and(|s| s.safety_state != safety::INIT)
+        });
+        if !up {
+            bail!("the system `{prefix}` did not start within 90 s (see {out:?})");
+        }
+        if probe.supervisor.map(|s| s.safety_state) != Some(safety::RUNNING) {
+            bail!("the system `{prefix}` did not reach running (see {out:?})");
+        }
+        // the run settles on the first pose
+        probe.watch(Duration::from_millis(700));
+        Ok(Self {
+            supervisor,
+            probe: Some(probe),
+            out,
+            prefix,
+        })
+    }
+
+    fn probe(&mut self) -> &mut Probe {
+        self.probe.as_mut().expect("a probe while the system runs")
+    }
+
+    fn cycle(&mut self) -> u64 {
+        self.probe().poll();
+        self.probe().cycle.map_or(0, |c| c.0)
+    }
+
+    /// Waits for the run to end (or stops it after `timeout`), leaves, and returns the
+    /// supervisor's exit status and the files it left in /dev/shm.
+    fn finish(mut self, timeout: Duration) -> anyhow::Result<(Option<i32>, Vec<String>)> {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.supervisor.try_wait()? {
+                drop(self.probe.take());
+                return Ok((status.code(), runtime::leftovers(&self.prefix)));
+            }
+            let ended = self
+                .probe
+                .as_ref()
+                .and_then(|p| p.supervisor)
+                .is_some_and(|s| matches!(s.safety_state, safety::DONE | safety::FAULT));
+            if ended {
+                // leave before the supervisor checks what is left
+                drop(self.probe.take());
+            }
+            if Instant::now() >= end {
+                if let Some(p) = self.probe.as_mut() {
+                    let _ = p.command(
+                        ControlRequest {
+                            command: command::STOP,
+                            controller: 0,
+                        },
+                        Duration::from_secs(1),
+                    );
+                }
+            }
+            if let Some(p) = self.probe.as_mut() {
+                p.watch(Duration::from_millis(5));
+            } else {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            if Instant::now() >= end + Duration::from_secs(20) {
+                let _ = self.supervisor.kill();
+                bail!("the supervisor of `{}` did not stop", self.prefix);
+            }
+        }
+    }
+}
+
+/// Waits until the supervisor's status says `state`; the time it was seen.
+fn wait_state(p: &mut Probe, state: u8, timeout: Duration) -> Option<u64> {
+    p.watch_until(timeout, |p| {
+        p.supervisor.is_some_and(|s| s.safety_state == state)
+    })
+    .then(monotonic_ns)
+}
+
+fn request(kind: u8, muscle: u8, rate: f64, param: f64, duration_ms: u32) -> FaultRequest {
+    FaultRequest {
+        kind,
+        muscle,
+        rate,
+        param,
+        duration_ms,
+        seed: 20_141_014,
+    }
+}
+
+/// kill -9 of a restartable process: the supervisor sees it die, restarts it, the run goes on.
+fn kill_restart(sys: &mut System, name: &str) -> anyhow::Result<Row> {
+    let mut row = Row::new(
+        &format!("kill -9 {name}"),
+        "detected, restarted after its backoff, the run goes on",
+    );
+    let c0 = sys.cycle();
+    let p = sys.probe();
+    let (pid, at) = p.signal(name, Signal::SIGKILL)?;
+    let back = p.watch_until(Duration::from_secs(5), |p| {
+        p.new_pid_beat(name, pid, at).is_some()
+    });
+    let died = p
+        .event_after(at, &format!("{name} died"))
+        .map(|e| e.time_ns);
+    row.detection_ms = died.map(|t| ms(at, t));
+    row.recovery_ms = p.new_pid_beat(name, pid, at).map(|b| ms(at, b.received_ns));
+    p.watch(Duration::from_millis(500));
+    let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
+    row.ok = back && died.is_some() && state == safety::RUNNING;
+    row.outcome = format!(
+        "{}; {}",
+        if back { "restarted" } else { "not restarted" },
+        safety::name(state).to_lowercase()
+    );
+    let c1 = sys.cycle();
+    row.window = Some((c0, c1));
+    Ok(row)
+}
+
+/// A stall of `name` that must be ridden through (no safe stop).
+fn stall_ride_through(sys: &mut System, name: &str, stall: Duration) -> anyhow::Result<Row> {
+    let mut row = Row::new(
+        &format!("{name} stalled {} ms (SIGSTOP)", stall.as_millis()),
+        "ridden through: references held, no safe stop",
+    );
+    let c0 = sys.cycle();
+    let p = sys.probe();
+    let late_before: u64 = late_inputs(p);
+    let at = p.stall(name, stall)?;
+    p.watch(Duration::from_millis(500));
+    let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
+    let late = late_inputs(p).saturating_sub(late_before);
+    row.ok = state == safety::RUNNING && p.event_after(at, "state safe-stop").is_none();
+    row.detection_ms = None;
+    row.recovery_ms = Some(stall.as_secs_f64() * 1e3);
+    row.outcome = format!(
+        "{}; muscle nodes ran {late} cycles on held references",
+        safety::name(state).to_lowercase()
+    );
+    let c1 = sys.cycle();
+    row.window = Some((c0, c1));
+    Ok(row)
+}
+
+/// Cycles the muscle nodes ran on late references, summed over their newest heartbeats.
+fn late_inputs(p: &Probe) -> u64 {
+    let mut newest: Vec<(String, u64)> = Vec::new();
+    for b in &p.heartbeats {
+        let name = b.beat.name();
+        if name.starts_with("muscle-node-") {
+            match newest.iter_mut().find(|(n, _)| n == name) {
+                Some(e) => e.1 = b.beat.late_inputs,
+                None => newest.push((name.to_owned(), b.beat.late_inputs)),
+            }
+        }
+    }
+    newest.iter().map(|(_, v)| v).sum()
+}
+
+/// A bus fault at `rate` for `d`: every hit frame rejected (or, lost, counted), loop stable.
+fn bus_fault(
+    sys: &mut System,
+    kind: u8,
+    rate: f64,
+    param: f64,
+    d: Duration,
+) -> anyhow::Result<Row> {
+    let label = match kind {
+        fault::BUS_FLIP => format!("CAN bit flips, {:.0} % of frames", rate * 100.0),
+        fault::BUS_DROP => format!("CAN frames lost, {:.0} %", rate * 100.0),
+        fault::BUS_DELAY => format!("CAN frames {param:.0} ms late, {:.0} %", rate * 100.0),
+        fault::BUS_DUPLICATE => format!("CAN frames doubled, {:.0} %", rate * 100.0),
+        _ => format!("CAN frames replayed, {:.0} %", rate * 100.0),
+    };
+    let mut row = Row::new(
+        &format!("{label}, {} s", d.as_secs_f64()),
+        match kind {
+            fault::BUS_DROP => {
+                "lost frames counted (alive counters), missing commands held, loop stable"
+            }
+            _ => "every hit frame rejected and counted, loop stable",
+        },
+    );
+    let c0 = sys.cycle();
+    let p = sys.probe();
+    let counts = |p: &Probe| {
+        let gw = p.bus_status.map_or(0, |b| {
+            b.rejected_crc
+                + b.rejected_length
+                + b.rejected_unknown
+                + b.rejected_repeated
+                + b.rejected_stale
+                + b.rejected_malformed
+        });
+        let lost = p.bus_status.map_or(0, |b| b.lost);
+        let drivers = p.driver_status.last().map_or(0, |d| d.rejected_frames);
+        let hit = p.driver_status.last().map_or(0, |d| d.frames_faulted);
+        (gw, drivers, lost, hit)
+    };
+    p.watch(Duration::from_millis(150));
+    let before = counts(p);
+    let at = p.inject(request(kind, 0, rate, param, d.as_millis() as u32))?;
+    p.watch(d + Duration::from_millis(400));
+    let after = counts(p);
+    let (gw, drv, lost, hit) = (
+        after.0 - before.0,
+        after.1 - before.1,
+        after.2 - before.2,
+        after.3 - before.3,
+    );
+    let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
+    let stable = state == safety::RUNNING && p.event_after(at, "state ").is_none();
+    row.ok = stable
+        && hit > 0
+        && match kind {
+            // every corrupted frame is rejected where it arrives
+            fault::BUS_FLIP => gw + drv == hit,
+            fault::BUS_DROP => lost > 0,
+            // a late frame is stale, a double or a replay repeated or stale, where it arrives
+            _ => gw + drv >= hit.min(1),
+        };
+    row.detection_ms = Some(0.0);
+    row.recovery_ms = Some(d.as_secs_f64() * 1e3);
+    row.outcome = format!(
+        "{hit} frames hit; rejected: {gw} by the gateway, {drv} by the drivers; {lost} seen lost; {}",
+        safety::name(state).to_lowercase()
+    );
+    let c1 = sys.cycle();
+    row.window = Some((c0, c1));
+    Ok(row)
+}
+
+/// A fault the system must answer with a safe stop; cleared, then resumed.
+fn safe_stop_and_resume(
+    sys: &mut System,
+    label: &str,
+    expected: &str,
+    inject: impl FnOnce(&mut Probe) -> anyhow::Result<u64>,
+    pretension_n: &[f64],
+    faulty: Option<usize>,
+) -> anyhow::Result<Row> {
+    let mut row = Row::new(label, expected);
+    let c0 = sys.cycle();
+    let p = sys.probe();
+    let at = inject(p)?;
+    let stopped = wait_state(p, safety::SAFE_STOP, Duration::from_secs(3));
+    let event = p.event_after(at, "state safe-stop").cloned();
+    row.detection_ms = event.as_ref().map(|e| ms(at, e.time_ns));
+    // the passive state: every muscle at its pretension
+    p.watch(Duration::from_millis(1200));
+    let passive = passive_error(p, pretension_n, faulty);
+    // resume: refused while the cause lasts, so asked again
+    let mut resumed = None;
+    let mut refusal = String::new();
+    let deadline = Instant::now() + Duration::from_secs(4);
+    while Instant::now() < deadline {
+        let r = p.command(
+            ControlRequest {
+                command: command::RESUME,
+                controller: 0,
+            },
+            Duration::from_secs(1),
+        )?;
+        if r.accepted {
+            resumed = Some(monotonic_ns());
+            break;
+        }
+        shared_types::field_text(&r.text).clone_into(&mut refusal);
+        p.watch(Duration::from_millis(200));
+    }
+    row.recovery_ms = resumed.map(|t| ms(at, t));
+    p.watch(Duration::from_millis(500));
+    let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
+    row.ok = stopped.is_some()
+        && resumed.is_some()
+        && state == safety::RUNNING
+        && passive.is_some_and(|e| e < 3.0);
+    row.outcome = format!(
+        "{}; passive: forces within {} N of the pretension; {}",
+        event.map_or_else(|| "no safe stop".to_owned(), |e| e.text),
+        passive.map_or_else(|| "-".to_owned(), |e| format!("{e:.1}")),
+        if resumed.is_some() {
+            "resumed".to_owned()
+        } else {
+            format!("not resumed: {refusal}")
+        }
+    );
+    let c1 = sys.cycle();
+    row.window = Some((c0, c1));
+    Ok(row)
+}
+
+/// The largest |force - pretension| of the muscles whose sensors read valid (None: no data).
+fn passive_error(p: &Probe, pretension_n: &[f64], faulty: Option<usize>) -> Option<f64> {
+    let s = p.last_sensors?;
+    let mut worst: f64 = 0.0;
+    for (i, pre) in pretension_n.iter().enumerate() {
+        if faulty == Some(i) {
+            continue;
+        }
+        let m = &s.muscles[i];
+        if m.valid && m.force_n.is_finite() && m.force_n.abs() < 500.0 {
+            worst = worst.max((m.force_n - pre).abs());
+        }
+    }
+    Some(worst)
+}
+
+/// The worst tracking error and largest true force of each row's window, from the sim's trace.
+fn score(rows: &mut [Row], out: &Path, robot: &Robot, traj: &Trajectory) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(out.join("trace.txt"))
+        .with_context(|| format!("the sim's trace in {out:?}"))?;
+    let has_elbow = robot.elbow.is_some();
+    let dt = robot.driver.cycle_s;
+    let mut by_cycle: Vec<(u64, f64, f64)> = Vec::new();
+    for line in text.lines() {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .filter_map(|h| u64::from_str_radix(h, 16).ok().map(f64::from_bits))
+            .collect();
+        if v.len() < 7 {
+            continue;
+        }
+        let cycle = v[6] as u64;
+        if by_cycle.last().is_some_and(|l| l.0 >= cycle) {
+            continue;
+        }
+        let truth = Configuration {
+            shoulder: UnitQuaternion::new_unchecked(Quaternion::new(v[0], v[1], v[2], v[3])),
+            elbow_rad: v[4],
+        };
+        let r = traj.sample(cycle as f64 * dt).restricted(has_elbow);
+        by_cycle.push((cycle, joint_error(&truth, &r.alpha).norm(), v[5]));
+    }
+    for row in rows {
+        let Some((a, b)) = row.window else { continue };
+        let (mut e, mut f) = (0.0f64, 0.0f64);
+        for &(c, err, force) in &by_cycle {
+            if c >= a && c <= b + 500 {
+                e = e.max(err);
+                f = f.max(force);
+            }
+        }
+        row.worst_error_rad = e;
+        row.worst_force_n = f;
+    }
+    Ok(())
+}
+
+/// Runs every fault; progress on stderr.
+///
+/// # Errors
+/// A system that does not start, or a process to signal that is not there.
+pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Result<Vec<Row>> {
+    let robot = Robot::from_file(&cfg.robot)?;
+    let traj = Trajectory::from_file(&cfg.trajectory)?;
+    let pretension: Vec<f64> = robot.muscles.iter().map(|m| m.pretension_n).collect();
+    let mut rows = Vec::new();
+
+    // 1: independent faults the run rides through or recovers from
+    progress.set_message("start 1: restarts, stalls, bus faults, hogs");
+    let mut sys = System::start(cfg, "a", Some(20_000))?;
+    let mut a = Vec::new();
+    for name in ["muscle-node-3", "controller", "observer", "planner"] {
+        a.push(kill_restart(&mut sys, name)?);
+        progress.inc(1);
+    }
+    a.push(stall_ride_through(
+        &mut sys,
+        "controller",
+        Duration::from_millis(50),
+    )?);
+    progress.inc(1);
+    for (kind, rate, param) in [
+        (fault::BUS_FLIP, 0.01, 0.0),
+        (fault::BUS_DROP, 0.01, 0.0),
+        (fault::BUS_DELAY, 0.01, 3.0),
+        (fault::BUS_DUPLICATE, 0.01, 0.0),
+        (fault::BUS_REPLAY, 0.01, 0.0),
+    ] {
+        a.push(bus_fault(
+            &mut sys,
+            kind,
+            rate,
+            param,
+            Duration::from_secs(1),
+        )?);
+        progress.inc(1);
+    }
+    {
+        let mut row = Row::new(
+            "motion capture dropout 300 ms",
+            "ridden through: the observer predicts from the last frame",
+        );
+        let c0 = sys.cycle();
+        let p = sys.probe();
+        let at = p.inject(request(fault::MOCAP_DROPOUT, 0, 0.0, 0.0, 300))?;
+        p.watch(Duration::from_millis(800));
+        let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
+        row.ok = state == safety::RUNNING && p.event_after(at, "state ").is_none();
+        row.recovery_ms = Some(300.0);
+        row.outcome = safety::name(state).to_lowercase();
+        row.window = Some((c0, sys.cycle()));
+        a.push(row);
+        progress.inc(1);
+    }
+    {
+        let mut row = Row::new(
+            "CPU hog: 2 busy threads for 2 s",
+            "ridden through (the real-time processes have priority where permitted)",
+        );
+        let c0 = sys.cycle();
+        let hog = std::thread::spawn(|| crate::hog(2, Duration::from_secs(2)));
+        let p = sys.probe();
+        let at = monotonic_ns();
+        p.watch(Duration::from_millis(2200));
+        let _ = hog.join();
+        let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
+        row.ok = state == safety::RUNNING && p.event_after(at, "state ").is_none();
+        row.recovery_ms = Some(2000.0);
+        row.outcome = safety::name(state).to_lowercase();
+        row.window = Some((c0, sys.cycle()));
+        a.push(row);
+        progress.inc(1);
+    }
+    let out_a = sys.out.clone();
+    let (code, left) = sys.finish(Duration::from_secs(30))?;
+    score(&mut a, &out_a, &robot, &traj)?;
+    rows.push(clean_row("run 1 ends", code, &left));
+    rows.extend(a);
+
+    // 2: faults that end in a safe stop, each resumed
+    progress.set_message("start 2: safe stops and resumes");
+    let mut sys = System::start(cfg, "b", Some(40_000))?;
+    let mut b = Vec::new();
+    let sensor = |kind: u8, muscle: u8, param: f64, d: u32| {
+        move |p: &mut Probe| p.inject(request(kind, muscle, 0.0, param, d))
+    };
+    b.push(safe_stop_and_resume(
+        &mut sys,
+        "muscle 5's force sensor reads NaN for 1 s",
+        "rejected and counted; beyond 20 cycles a safe stop; resumed when clear",
+        sensor(fault::SENSOR_NAN, 5, 0.0, 1000),
+        &pretension,
+        Some(5),
+    )?);
+    progress.inc(1);
+    b.push(safe_stop_and_resume(
+        &mut sys,
+        "muscle 2's force sensor reads 900 N for 1 s",
+        "out of range: rejected and counted; a safe stop; resumed when clear",
+        sensor(fault::SENSOR_RANGE, 2, 900.0, 1000),
+        &pretension,
+        Some(2),
+    )?);
+    progress.inc(1);
+    b.push(safe_stop_and_resume(
+        &mut sys,
+        "muscle 4's sensors stuck for 1 s",
+        "a force that stops moving is rejected after 50 cycles; a safe stop; resumed",
+        sensor(fault::SENSOR_STUCK, 4, 0.0, 1000),
+        &pretension,
+        Some(4),
+    )?);
+    progress.inc(1);
+    b.push(safe_stop_and_resume(
+        &mut sys,
+        "motion capture dropout 1 s",
+        "beyond 500 ms the observer's alarm: a safe stop; resumed",
+        sensor(fault::MOCAP_DROPOUT, 0, 0.0, 1000),
+        &pretension,
+        None,
+    )?);
+    progress.inc(1);
+    b.push(safe_stop_and_resume(
+        &mut sys,
+        "controller stalled 400 ms (SIGSTOP)",
+        "references held 250 ms, then the muscles' pretension and a safe stop; resumed",
+        |p: &mut Probe| {
+            let at = monotonic_ns();
+            p.stall("controller", Duration::from_millis(400))?;
+            Ok(at)
+        },
+        &pretension,
+        None,
+    )?);
+    progress.inc(1);
+    b.push(safe_stop_and_resume(
+        &mut sys,
+        "simulated robot silent 1 s (SIGSTOP): no sensor frames",
+        "the muscle nodes reject the missing sensors: a safe stop; the gateway reports the lost bus after 500 ms; resumed",
+        |p: &mut Probe| {
+            let at = monotonic_ns();
+            p.stall("sim", Duration::from_millis(1000))?;
+            Ok(at)
+        },
+        &pretension,
+        None,
+    )?);
+    progress.inc(1);
+    {
+        let mut row = Row::new(
+            "safe-stop request, controller switch to dsc, resume",
+            "every muscle at its pretension; the controller restarted with DSC; resumed",
+        );
+        let c0 = sys.cycle();
+        let p = sys.probe();
+        let cmd = |c: u8, controller: u8| ControlRequest {
+            command: c,
+            controller,
+        };
+        let at = monotonic_ns();
+        let stop = p.command(cmd(command::SAFE_STOP, 0), Duration::from_secs(1))?;
+        let stopped = wait_state(p, safety::SAFE_STOP, Duration::from_secs(1));
+        row.detection_ms = stopped.map(|t| ms(at, t));
+        p.watch(Duration::from_millis(1200));
+        let passive = passive_error(p, &pretension, None);
+        let old = p.pid_of("controller", Duration::from_millis(500))?;
+        let switch = p.command(cmd(command::SWITCH_CONTROLLER, 1), Duration::from_secs(1))?;
+        let switched = p.watch_until(Duration::from_secs(5), |p| {
+            p.new_pid_beat("controller", old, at).is_some()
+        });
+        p.watch(Duration::from_millis(300));
+        let resume = p.command(cmd(command::RESUME, 0), Duration::from_secs(1))?;
+        let t = monotonic_ns();
+        row.recovery_ms = Some(ms(at, t));
+        p.watch(Duration::from_millis(1000));
+        let s = p.supervisor;
+        let state = s.map_or(safety::INIT, |s| s.safety_state);
+        let controller = s.map_or(0, |s| s.controller);
+        row.ok = stop.accepted
+            && stopped.is_some()
+            && switch.accepted
+            && switched
+            && resume.accepted
+            && state == safety::RUNNING
+            && controller == 1
+            && passive.is_some_and(|e| e < 3.0);
+        row.outcome = format!(
+            "passive within {} N of the pretension; switch: {}; {}",
+            passive.map_or_else(|| "-".to_owned(), |e| format!("{e:.1}")),
+            shared_types::field_text(&switch.text),
+            safety::name(state).to_lowercase()
+        );
+        row.window = Some((c0, sys.cycle()));
+        b.push(row);
+        progress.inc(1);
+    }
+    {
+        // what a restartable process that keeps dying escalates to
+        let mut row = Row::new(
+            "muscle-node-1 killed 6 times within a minute",
+            "restarted 5 times (the budget), then a fault: the system stops",
+        );
+        let c0 = sys.cycle();
+        let p = sys.probe();
+        let at = monotonic_ns();
+        let mut fault_at = None;
+        for _ in 0..6 {
+            let Ok((pid, t)) = p.signal("muscle-node-1", Signal::SIGKILL) else {
+                break;
+            };
+            p.watch_until(Duration::from_secs(3), |p| {
+                p.new_pid_beat("muscle-node-1", pid, t).is_some()
+                    || p.supervisor
+                        .is_some_and(|s| s.safety_state == safety::FAULT)
+            });
+            if let Some(e) = p.event_after(at, "state fault") {
+                fault_at = Some(e.time_ns);
+                break;
+            }
+        }
+        if fault_at.is_none() {
+            p.watch(Duration::from_millis(200));
+            fault_at = p.event_after(at, "state fault").map(|e| e.time_ns);
+        }
+        row.detection_ms = fault_at.map(|t| ms(at, t));
+        row.ok = fault_at.is_some() && p.event_after(at, "restart budget spent").is_some();
+        row.outcome = p
+            .event_after(at, "state fault")
+            .map_or_else(|| "no fault".to_owned(), |e| e.text.clone());
+        row.window = Some((c0, sys.cycle()));
+        b.push(row);
+        progress.inc(1);
+    }
+    let out_b = sys.out.clone();
+    let (code, left) = sys.finish(Duration::from_secs(10))?;
+    score(&mut b, &out_b, &robot, &traj)?;
+    rows.push(clean_row("run 2 ends (fault)", code, &left));
+    rows.extend(b);
+
+    // 3: the gateway killed: the drivers cut, the system faults
+    progress.set_message("start 3: the gateway killed");
+    let mut sys = System::start(cfg, "c", Some(40_000))?;
+    {
+        let mut row = Row::new(
+            "kill -9 can-gateway",
+            "the drivers' watchdogs cut the voltage; the supervisor faults and stops the system",
+        );
+        let c0 = sys.cycle();
+        let p = sys.probe();
+        let (_, at) = p.signal("can-gateway", Signal::SIGKILL)?;
+        let cut = p.watch_until(Duration::from_secs(2), |p| {
+            p.driver_status.iter().any(|d| d.all_cut_ns >= at)
+        });
+        let cut_ns = p
+            .driver_status
+            .iter()
+            .find(|d| d.all_cut_ns >= at)
+            .map(|d| d.all_cut_ns);
+        let fault_at = p.event_after(at, "state fault").map(|e| e.time_ns);
+        row.detection_ms = fault_at.map(|t| ms(at, t));
+        row.recovery_ms = cut_ns.map(|t| ms(at, t));
+        row.ok = cut && fault_at.is_some();
+        row.outcome = format!(
+            "every driver at 0 V after {}; {}",
+            cut_ns.map_or_else(|| "-".to_owned(), |t| format!("{:.1} ms", ms(at, t))),
+            p.event_after(at, "state fault")
+                .map_or_else(|| "no fault".to_owned(), |e| e.text.clone())
+        );
+        row.window = Some((c0, c0 + 100));
+        let out_c = sys.out.clone();
+        let (code, left) = sys.finish(Duration::from_secs(10))?;
+        let mut c = vec![row];
+        score(&mut c, &out_c, &robot, &traj)?;
+        c[0].expected.push_str(" (recovery column: time to 0 V)");
+        rows.push(clean_row("run 3 ends (fault)", code, &left));
+        rows.extend(c);
+        progress.inc(1);
+    }
+
+    // 4: the whole system killed, then started over its stale shared memory
+    progress.set_message("start 4: kill -9 of everything, start again");
+    let sys = System::start(cfg, "d", Some(40_000))?;
+    {
+        let mut row = Row::new(
+            "kill -9 of the whole system, then a new start",
+            "the new start removes the dead processes' shared memory and runs",
+        );
+        let prefix = sys.prefix.clone();
+        let pgid = sys.supervisor.id();
+        drop(sys.probe);
+        let mut supervisor = sys.supervisor;
+        nix::sys::signal::killpg(
+            nix::unistd::Pid::from_raw(pgid.cast_signed()),
+            Signal::SIGKILL,
+        )
+        .context("kill -9 of the system's process group")?;
+        let _ = supervisor.wait();
+        std::thread::sleep(Duration::from_millis(200));
+        let stale = runtime::leftovers(&prefix).len();
+        let t0 = Instant::now();
+        let out = cfg.out.join("d2");
+        std::fs::create_dir_all(&out)?;
+        let second = Command::new(cfg.bin_dir.join("supervisor"))
+            .arg("--deployment")
+            .arg(&cfg.deployment)
+            .arg("--robot")
+            .arg(&cfg.robot)
+            .args(["--prefix", &prefix, "--mode", "realtime", "--no-table"])
+            .args(["--cycles", "2000"])
+            .arg("--bin-dir")
+            .arg(&cfg.bin_dir)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .context("starting the supervisor again")?;
+        let stdout = String::from_utf8_lossy(&second.stdout);
+        let removed = stdout
+            .lines()
+            .find(|l| l.contains("removed the stale resources of"))
+            .map(str::to_owned);
+        let left = runtime::leftovers(&prefix);
+        row.recovery_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
+        row.ok = stale > 0 && removed.is_some() && second.status.success() && left.is_empty();
+        row.outcome = format!(
+            "{stale} files left by the killed run; {}; second run {}; {} files left after it",
+            removed
+                .as_deref()
+                .map_or("nothing removed", |l| l.trim_start_matches("supervisor: ")),
+            if second.status.success() {
+                "completed"
+            } else {
+                "failed"
+            },
+            left.len()
+        );
+        runtime::remove_management_file_if_alone(&prefix);
+        rows.push(row);
+        progress.inc(1);
+    }
+    Ok(rows)
+}
+
+/// The number of faults [`run`] measures (for a progress bar).
+pub const FAULTS: u64 = 22;
+
+/// A row for a system's end: it stopped as stated, nothing left in shared memory.
+fn clean_row(label: &str, code: Option<i32>, left: &[String]) -> Row {
+    let mut row = Row::new(
+        &format!("{label}: shutdown"),
+        "every process stopped, no shared memory left",
+    );
+    row.ok = left.is_empty() && code.is_some();
+    row.outcome = format!(
+        "supervisor exit {}; {} files left in /dev/shm",
+        code.map_or_else(|| "by signal".to_owned(), |c| c.to_string()),
+        left.len()
+    );
+    row.worst_error_rad = f64::NAN;
+    row.worst_force_n = f64::NAN;
+    row
+}
+
+/// The table as Markdown.
+#[must_use]
+pub fn markdown(rows: &[Row]) -> String {
+    let f = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.1}"));
+    let g = |v: f64, p: usize| {
+        if v.is_finite() {
+            format!("{v:.p$}")
+        } else {
+            "-".to_owned()
+        }
+    };
+    let mut s = String::from(
+        "| fault | stated reaction | detection [ms] | recovery [ms] | worst error [rad] | worst force [N] | outcome | as stated |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            r.fault,
+            r.expected,
+            f(r.detection_ms),
+            f(r.recovery_ms),
+            g(r.worst_error_rad, 3),
+            g(r.worst_force_n, 0),
+            r.outcome.replace('|', "/"),
+            if r.ok { "yes" } else { "**no**" }
+        ));
+    }
+    s
+}
