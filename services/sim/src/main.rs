@@ -256,7 +256,9 @@ fn main() -> anyhow::Result<()> {
             }
             drivers.active_faults = world.active(now);
             drivers.frames_faulted = world.frames_faulted();
-            drivers.rejected_frames = boards.bus_counters().rejected();
+            let c = boards.bus_counters();
+            drivers.rejected_frames = c.rejected();
+            drivers.rejected_corrupt = c.crc + c.length + c.malformed;
             if drivers.cut != before || now.saturating_sub(last_status_ns) >= 100_000_000 {
                 last_status_ns = now;
                 drivers.time_ns = now;

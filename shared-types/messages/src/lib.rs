@@ -496,6 +496,8 @@ pub struct DriverStatus {
     pub frames_faulted: u64,
     /// Frames the drivers rejected so far (CRC, repeated, stale, unknown...).
     pub rejected_frames: u64,
+    /// Of those, corrupted ones (CRC, length, malformed).
+    pub rejected_corrupt: u64,
 }
 
 /// How a service is used.

@@ -297,37 +297,34 @@ fn bus_fault(
     let c0 = sys.cycle();
     let p = sys.probe();
     let counts = |p: &Probe| {
-        let gw = p.bus_status.map_or(0, |b| {
+        let b = p.bus_status.unwrap_or_default();
+        let d = p.driver_status.last().copied().unwrap_or_default();
+        [
             b.rejected_crc
                 + b.rejected_length
                 + b.rejected_unknown
                 + b.rejected_repeated
                 + b.rejected_stale
-                + b.rejected_malformed
-        });
-        let lost = p.bus_status.map_or(0, |b| b.lost);
-        let drivers = p.driver_status.last().map_or(0, |d| d.rejected_frames);
-        let hit = p.driver_status.last().map_or(0, |d| d.frames_faulted);
-        (gw, drivers, lost, hit)
+                + b.rejected_malformed,
+            d.rejected_frames,
+            b.rejected_crc + b.rejected_length + b.rejected_malformed + d.rejected_corrupt,
+            b.lost,
+            d.frames_faulted,
+        ]
     };
     p.watch(Duration::from_millis(150));
     let before = counts(p);
     let at = p.inject(request(kind, 0, rate, param, d.as_millis() as u32))?;
     p.watch(d + Duration::from_millis(400));
     let after = counts(p);
-    let (gw, drv, lost, hit) = (
-        after.0 - before.0,
-        after.1 - before.1,
-        after.2 - before.2,
-        after.3 - before.3,
-    );
+    let [gw, drv, corrupt, lost, hit] = std::array::from_fn(|i| after[i] - before[i]);
     let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
     let stable = state == safety::RUNNING && p.event_after(at, "state ").is_none();
     row.ok = stable
         && hit > 0
         && match kind {
-            // every corrupted frame is rejected where it arrives
-            fault::BUS_FLIP => gw + drv == hit,
+            // every corrupted frame is rejected where it arrives (by its CRC)
+            fault::BUS_FLIP => corrupt == hit,
             fault::BUS_DROP => lost > 0,
             // a late frame is stale, a double or a replay repeated or stale, where it arrives
             _ => gw + drv >= hit.min(1),
@@ -335,7 +332,7 @@ fn bus_fault(
     row.detection_ms = Some(0.0);
     row.recovery_ms = Some(d.as_secs_f64() * 1e3);
     row.outcome = format!(
-        "{hit} frames hit; rejected: {gw} by the gateway, {drv} by the drivers; {lost} seen lost; {}",
+        "{hit} frames hit; rejected: {gw} by the gateway, {drv} by the drivers ({corrupt} corrupted); {lost} seen lost; {}",
         safety::name(state).to_lowercase()
     );
     let c1 = sys.cycle();
@@ -359,9 +356,11 @@ fn safe_stop_and_resume(
     let stopped = wait_state(p, safety::SAFE_STOP, Duration::from_secs(3));
     let event = p.event_after(at, "state safe-stop").cloned();
     row.detection_ms = event.as_ref().map(|e| ms(at, e.time_ns));
-    // the passive state: every muscle at its pretension
-    p.watch(Duration::from_millis(1200));
+    // the passive state: every muscle at its pretension (taken 700 ms into the safe stop,
+    // while the faults of 1 s still last)
+    p.watch(Duration::from_millis(700));
     let passive = passive_error(p, pretension_n, faulty);
+    p.watch(Duration::from_millis(500));
     // resume: refused while the cause lasts, so asked again
     let mut resumed = None;
     let mut refusal = String::new();
@@ -725,9 +724,17 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         row.detection_ms = fault_at.map(|t| ms(at, t));
         row.recovery_ms = cut_ns.map(|t| ms(at, t));
         row.ok = cut && fault_at.is_some();
+        let last_command = p
+            .driver_status
+            .iter()
+            .find(|d| d.all_cut_ns >= at)
+            .map(|d| d.last_command_ns);
         row.outcome = format!(
-            "every driver at 0 V after {}; {}",
+            "every driver at 0 V {} after the kill, {} after the last command frame; {}",
             cut_ns.map_or_else(|| "-".to_owned(), |t| format!("{:.1} ms", ms(at, t))),
+            cut_ns
+                .zip(last_command)
+                .map_or_else(|| "-".to_owned(), |(t, c)| format!("{:.1} ms", ms(c, t))),
             p.event_after(at, "state fault")
                 .map_or_else(|| "no fault".to_owned(), |e| e.text.clone())
         );
