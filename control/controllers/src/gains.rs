@@ -33,7 +33,10 @@ pub struct AdaptationGains {
     pub width: f64,
     pub joint_gamma: f64,
     pub muscle_gamma: f64,
-    pub sigma_damping: f64,
+    /// Sigma of eq. 17 for the joint networks (1/s).
+    pub joint_sigma_damping: f64,
+    /// Sigma of eq. 17 for the muscle networks (1/s).
+    pub muscle_sigma_damping: f64,
     pub joint_rate_scale_rad_s: f64,
     pub muscle_rate_scale_m_s: f64,
     pub muscle_force_centre_n: f64,
@@ -138,7 +141,8 @@ impl Gains {
         positive("adaptation.width", a.width)?;
         non_negative("adaptation.joint_gamma", a.joint_gamma)?;
         non_negative("adaptation.muscle_gamma", a.muscle_gamma)?;
-        non_negative("adaptation.sigma_damping", a.sigma_damping)?;
+        non_negative("adaptation.joint_sigma_damping", a.joint_sigma_damping)?;
+        non_negative("adaptation.muscle_sigma_damping", a.muscle_sigma_damping)?;
         positive(
             "adaptation.joint_rate_scale_rad_s",
             a.joint_rate_scale_rad_s,

@@ -309,7 +309,12 @@ impl HighLevel {
                 for j in 0..dof {
                     let x = [q_dot[j] / a.joint_rate_scale_rad_s, 0.0];
                     tau[j] += self.joint_rbf[j].evaluate(&x);
-                    self.joint_rbf[j].adapt(r[j], self.joint_gamma[j], a.sigma_damping, dt_s);
+                    self.joint_rbf[j].adapt(
+                        r[j],
+                        self.joint_gamma[j],
+                        a.joint_sigma_damping,
+                        dt_s,
+                    );
                 }
             }
             mask(tau)
@@ -334,7 +339,7 @@ impl HighLevel {
                 ];
                 force += self.muscle_rbf[i].evaluate(&x);
                 // eq. 19: r_MF = -L r
-                self.muscle_rbf[i].adapt(-lr, a.muscle_gamma, a.sigma_damping, dt_s);
+                self.muscle_rbf[i].adapt(-lr, a.muscle_gamma, a.muscle_sigma_damping, dt_s);
             }
             out[i] = MuscleReference {
                 force_n: force.clamp(0.5 * self.f_min[i], self.f_max[i]),
