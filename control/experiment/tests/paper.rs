@@ -128,3 +128,46 @@ fn full_arm_ordering_matches_the_paper() {
         ad[1].elbow_steady_state_error_rad
     );
 }
+
+/// The targets of the simulation (README): adaptive DSC with both compensators, second cycle,
+/// on both robots: mean at most 0.02 rad, max at most 0.06 rad, at most 0.03 rad at every held
+/// pose, the elbow at most 0.01 rad.
+#[test]
+fn jfmf_meets_the_targets_in_the_second_cycle() {
+    for file in ["anthrob-shoulder", "anthrob"] {
+        let (s, model) = setup(file);
+        let r = run_cycles(
+            &s,
+            ControllerKind::AdJfmf,
+            2,
+            || Box::new(model.clone()),
+            |_, _| {},
+        )
+        .unwrap();
+        let second = &r[1];
+        assert!(second.stable, "{file}: {:?}", second.reason);
+        assert!(
+            second.mean_error_rad <= 0.02,
+            "{file}: mean {}",
+            second.mean_error_rad
+        );
+        assert!(
+            second.max_error_rad <= 0.06,
+            "{file}: max {}",
+            second.max_error_rad
+        );
+        assert!(
+            second.steady_state_error_rad.iter().all(|e| *e <= 0.03),
+            "{file}: {:?}",
+            second.steady_state_error_rad
+        );
+        assert!(
+            second
+                .elbow_steady_state_error_rad
+                .iter()
+                .all(|e| *e <= 0.01),
+            "{file}: {:?}",
+            second.elbow_steady_state_error_rad
+        );
+    }
+}
