@@ -260,7 +260,8 @@ impl HighLevel {
         self.kind
     }
 
-    /// Interior-point iterations of the last force distribution.
+    /// Iterations of the last force distribution (the dual Newton method's, or the
+    /// interior-point solver's when it fell back to it).
     #[must_use]
     pub fn qp_iterations(&self) -> u32 {
         self.qp.last_iterations()
@@ -309,12 +310,7 @@ impl HighLevel {
                 for j in 0..dof {
                     let x = [q_dot[j] / a.joint_rate_scale_rad_s, 0.0];
                     tau[j] += self.joint_rbf[j].evaluate(&x);
-                    self.joint_rbf[j].adapt(
-                        r[j],
-                        self.joint_gamma[j],
-                        a.joint_sigma_damping,
-                        dt_s,
-                    );
+                    self.joint_rbf[j].adapt(r[j], self.joint_gamma[j], a.joint_sigma_damping, dt_s);
                 }
             }
             mask(tau)

@@ -1,5 +1,4 @@
-//! The control steps allocate nothing (the QP solver's own timer aside): a counting global
-//! allocator watches them.
+//! The control steps allocate nothing: a counting global allocator watches them.
 #![allow(unsafe_code)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -99,11 +98,10 @@ fn control_steps_do_not_allocate() {
         fast_allocations, 0,
         "observer and muscle steps allocated {fast_allocations} times"
     );
-    // the 200 Hz high level: the allocations are clarabel's solve-timer bookkeeping (a
-    // HashMap-backed timer reset on every solve, and a new entry the first time a solve takes
-    // a new path); everything of ours reuses its buffers
-    assert!(
-        high_allocations <= 220,
+    // the 200 Hz high level: nothing either (the force distribution's dual Newton method works
+    // on the stack; only its interior-point fallback, not taken here, allocates for its timer)
+    assert_eq!(
+        high_allocations, 0,
         "{high_allocations} allocations in 200 high-level steps"
     );
 }

@@ -1,19 +1,30 @@
 //! Muscle force distribution, the QP of eq. 10 (and the `L^T+` of eq. 12):
 //!
 //! ```text
-//! min |f|^2 + w sum(s+ + s-)   s.t.   -L^T f + s+ - s- = tau_d,   f_min <= f <= f_max,  s+-  >= 0
+//! min |f|^2 + sum(w (s+ + s-) + rho/2 (s+^2 + s-^2))
+//!   s.t.   -L^T f + s+ - s- = tau_d,   f_min <= f <= f_max,  s+-  >= 0
 //! ```
 //!
 //! The slack on the torque equality keeps the problem feasible whatever `tau_d` is. Its cost is
 //! linear (an exact penalty): as long as `w` exceeds the equality's multipliers the solution is
 //! exactly the constrained one, and when the muscles cannot produce `tau_d` within their force
-//! range the solution misses it by the least total (L1) torque; the outcome says by how much. When the solver itself fails (numerical trouble, iteration limit, a
-//! non-finite input) the outcome says so and the forces are a defined safe value chosen by the
-//! caller (see [`Outcome`]). Never a panic.
+//! range the solution misses it by the least total (L1) torque (the small quadratic term only
+//! breaks ties); the outcome says by how much.
+//! When no method solves it (numerical trouble, iteration limits, a non-finite input) the
+//! outcome says so and the forces are a defined safe value chosen by the caller (see
+//! [`Outcome`]). Never a panic.
 //!
-//! The clarabel solver is built once; every solve overwrites its matrix and vector data in
-//! place (same sparsity pattern: the `L^T` block is stored dense, structural zeros kept), so the
-//! solver's memory is reused between steps.
+//! Two methods solve the same problem. The fast path ([`dual`]) is a projected Newton method on
+//! the problem's dual, which has only one variable per joint (the multipliers of the torque
+//! equality, bounded by `w`), warm-started from the previous solve: one or two iterations of a
+//! few hundred floating-point operations in closed loop. When it does not converge within its
+//! iteration limit the clarabel interior-point solver solves the primal problem above. Clarabel
+//! is built once; every solve overwrites its matrix and vector data in place (same sparsity
+//! pattern: the `L^T` block is stored dense, structural zeros kept), so the solver's memory is
+//! reused between steps. The primal solution is unique (the objective is strictly convex in
+//! `f`), so both give the same forces, to clarabel's tolerance.
+
+mod dual;
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -59,8 +70,15 @@ pub struct ForceDistribution {
     f_min: [f64; MAX_MUSCLES],
     f_max: [f64; MAX_MUSCLES],
     tolerance_nm: f64,
+    /// The dual method's data: columns of `-L^T`, the torque, the warm start.
+    columns: [[f64; 4]; MAX_MUSCLES],
+    tau: [f64; 4],
+    lambda: [f64; 4],
+    warm: bool,
+    iterations: u32,
     solves: u64,
     failures: u64,
+    interior_point_solves: u64,
 }
 
 impl std::fmt::Debug for ForceDistribution {
@@ -70,13 +88,24 @@ impl std::fmt::Debug for ForceDistribution {
             .field("dof", &self.n)
             .field("solves", &self.solves)
             .field("failures", &self.failures)
+            .field("interior_point_solves", &self.interior_point_solves)
             .finish_non_exhaustive()
     }
 }
 
+/// Stationarity tolerance of the dual method on the torque, N m (a free multiplier's missing
+/// torque); its Newton steps are exact on each quadratic piece, so it ends far below this.
+const DUAL_TOLERANCE_NM: f64 = 1e-9;
+
 /// Cost of a newton-metre of missed torque. The equality's multipliers are about
 /// 2 f / moment arm (a few thousand here), so this is exact with a wide margin.
 const SLACK_WEIGHT: f64 = 1e6;
+
+/// A small quadratic cost on missed torque besides the linear one, so that an unreachable
+/// torque has a unique answer whose dual is smooth enough for Newton's method: `rho/2 s^2` is
+/// 50 per N m^2, nothing beside `w |s|` = 1e6 per N m (the nearest reachable torque in the L1
+/// sense; among equally near ones, the smaller squared miss).
+const SLACK_QUADRATIC_WEIGHT: f64 = 100.0;
 
 fn settings() -> DefaultSettings<f64> {
     DefaultSettingsBuilder::default()
@@ -116,10 +145,13 @@ impl ForceDistribution {
         let n = dof;
         // variables: f (m), s+ (n), s- (n)
         let nv = m + 2 * n;
-        // P = diag(2 ... 2) on the forces only (upper triangle, CSC); q = w on the slacks
-        let p_col: Vec<usize> = (0..=nv).map(|j| j.min(m)).collect();
-        let p_row: Vec<usize> = (0..m).collect();
-        let p = CscMatrix::new(nv, nv, p_col, p_row, vec![2.0; m]);
+        // P = diag(2 on the forces, rho on the slacks) (upper triangle, CSC); q = w on the slacks
+        let p_col: Vec<usize> = (0..=nv).collect();
+        let p_row: Vec<usize> = (0..nv).collect();
+        let p_val: Vec<f64> = (0..nv)
+            .map(|i| if i < m { 2.0 } else { SLACK_QUADRATIC_WEIGHT })
+            .collect();
+        let p = CscMatrix::new(nv, nv, p_col, p_row, p_val);
         let q: Vec<f64> = (0..nv)
             .map(|i| if i < m { 0.0 } else { SLACK_WEIGHT })
             .collect();
@@ -177,8 +209,14 @@ impl ForceDistribution {
             f_min: lo,
             f_max: hi,
             tolerance_nm: 1e-4,
+            columns: [[0.0; 4]; MAX_MUSCLES],
+            tau: [0.0; 4],
+            lambda: [0.0; 4],
+            warm: false,
+            iterations: 0,
             solves: 0,
             failures: 0,
+            interior_point_solves: 0,
         })
     }
 
@@ -204,8 +242,53 @@ impl ForceDistribution {
             .all(|l| l.iter().all(|x| x.is_finite()))
             && tau_d.iter().all(|x| x.is_finite());
         if !finite {
+            self.warm = false;
+            self.iterations = 0;
             return self.fail(fallback, forces);
         }
+        for j in 0..m {
+            for r in 0..n {
+                self.columns[j][r] = -jacobian[j][r];
+            }
+        }
+        for r in 0..n {
+            self.tau[r] = tau_d[r];
+        }
+        let problem = dual::Problem {
+            n,
+            m,
+            a: &self.columns,
+            tau: &self.tau,
+            f_min: &self.f_min,
+            f_max: &self.f_max,
+            w: SLACK_WEIGHT,
+            rho: SLACK_QUADRATIC_WEIGHT,
+            tolerance_nm: DUAL_TOLERANCE_NM,
+        };
+        if !self.warm {
+            self.lambda = problem.cold_start();
+        }
+        if let Some(iterations) = problem.solve(&mut self.lambda, forces) {
+            self.warm = true;
+            self.iterations = iterations;
+            let missing = problem.missing(&forces[..m]);
+            return self.outcome(missing);
+        }
+        self.warm = false;
+        self.solve_interior_point(jacobian, tau_d, fallback, forces)
+    }
+
+    /// The primal problem with clarabel (the fallback of [`ForceDistribution::solve`]).
+    fn solve_interior_point(
+        &mut self,
+        jacobian: &[VecQ],
+        tau_d: &VecQ,
+        fallback: &[f64],
+        forces: &mut [f64],
+    ) -> Outcome {
+        let (m, n) = (self.m, self.n);
+        self.interior_point_solves += 1;
+        self.iterations = 0;
         for j in 0..m {
             for r in 0..n {
                 self.a_values[j * (n + 2) + r] = -jacobian[j][r];
@@ -218,6 +301,7 @@ impl ForceDistribution {
             return self.fail(fallback, forces);
         }
         self.solver.solve();
+        self.iterations = self.solver.info.iterations;
         match self.solver.solution.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {}
             _ => return self.fail(fallback, forces),
@@ -235,11 +319,12 @@ impl ForceDistribution {
             let s = x[m + r] - x[m + n + r];
             missing += s * s;
         }
-        let missing = f64::sqrt(missing);
-        if missing > self.tolerance_nm {
-            Outcome::Unreachable {
-                missing_nm: missing,
-            }
+        self.outcome(f64::sqrt(missing))
+    }
+
+    fn outcome(&self, missing_nm: f64) -> Outcome {
+        if missing_nm > self.tolerance_nm {
+            Outcome::Unreachable { missing_nm }
         } else {
             Outcome::Solved
         }
@@ -258,16 +343,23 @@ impl ForceDistribution {
         Outcome::Failed
     }
 
-    /// Interior-point iterations of the last solve.
+    /// Iterations of the last solve: the dual method's Newton iterations, or the interior-point
+    /// solver's when it fell back to it.
     #[must_use]
     pub fn last_iterations(&self) -> u32 {
-        self.solver.info.iterations
+        self.iterations
     }
 
     /// Solves so far and how many failed.
     #[must_use]
     pub fn counts(&self) -> (u64, u64) {
         (self.solves, self.failures)
+    }
+
+    /// Solves that fell back to the interior-point solver.
+    #[must_use]
+    pub fn interior_point_solves(&self) -> u64 {
+        self.interior_point_solves
     }
 }
 

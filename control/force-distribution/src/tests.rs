@@ -159,3 +159,64 @@ fn bad_setup_is_an_error() {
         Err(SetupError::Bounds(1))
     ));
 }
+
+proptest! {
+    /// The dual Newton method and the interior-point solver give the same forces and outcome,
+    /// reachable or not, cold or warm started, without falling back.
+    #[test]
+    fn dual_method_matches_the_interior_point_solver(
+        tweak in prop::collection::vec(-0.01f64..0.01, 32),
+        taus in prop::collection::vec(prop::collection::vec(-6.0f64..6.0, 4), 1..6),
+        dof in 3usize..=4,
+    ) {
+        let mut l = ring(dof);
+        for (k, li) in l.iter_mut().enumerate() {
+            for r in 0..dof {
+                li[r] += tweak[4 * k + r];
+            }
+        }
+        let mut fast = ForceDistribution::new(dof, &[5.0; 8], &[120.0; 8]).unwrap();
+        let mut reference = ForceDistribution::new(dof, &[5.0; 8], &[120.0; 8]).unwrap();
+        for t in &taus {
+            let mut tau = VecQ::new(t[0], t[1], 0.1 * t[2], t[3]);
+            if dof == 3 {
+                tau[3] = 0.0;
+            }
+            let mut f = [0.0; 8];
+            let mut g = [0.0; 8];
+            let a = fast.solve(&l, &tau, &[], &mut f);
+            let b = reference.solve_interior_point(&l, &tau, &[], &mut g);
+            if b == Outcome::Failed {
+                // nothing to compare with (the interior-point solver gives up on a few of the
+                // far-out unreachable torques; the dual method is what solves them)
+                continue;
+            }
+            prop_assert_eq!(fast.interior_point_solves(), 0);
+            prop_assert!(f.iter().all(|&x| (5.0..=120.0).contains(&x)));
+            // the same optimum: the interior-point solver's relative gap (1e-7) leaves its
+            // forces loose where the multipliers are large (near and beyond the reachable
+            // torques), so the objectives are compared, to that tolerance
+            let objective = |f: &[f64]| {
+                let s = (torque(&l, f) - tau).rows(0, dof).into_owned();
+                f.iter().map(|x| x * x).sum::<f64>()
+                    + s.iter()
+                        .map(|x| SLACK_WEIGHT * x.abs() + 0.5 * SLACK_QUADRATIC_WEIGHT * x * x)
+                        .sum::<f64>()
+            };
+            let (of, og) = (objective(&f), objective(&g));
+            // (and the dual's own stationarity tolerance, priced by the penalty)
+            let slack = og * 1e-7 + SLACK_WEIGHT * 4.0 * DUAL_TOLERANCE_NM;
+            prop_assert!(of <= og + slack, "{} vs {}: {:?} vs {:?}", of, og, f, g);
+            match (a, b) {
+                (Outcome::Solved, Outcome::Solved) => {
+                    let err = (torque(&l, &f) - tau).rows(0, dof).norm();
+                    prop_assert!(err < 1e-8, "torque error {}", err);
+                }
+                (Outcome::Unreachable { missing_nm: x }, Outcome::Unreachable { missing_nm: y }) => {
+                    prop_assert!((x - y).abs() < 1e-3 * (1.0 + y), "{} vs {}", x, y);
+                }
+                other => prop_assert!(false, "{:?}", other),
+            }
+        }
+    }
+}
