@@ -10,6 +10,7 @@
 //!
 //! The cores the shells run are pure; this crate is the IO they need.
 
+pub mod futex_event;
 pub mod realtime;
 pub mod stats;
 
@@ -25,6 +26,7 @@ use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use shared_types::{Pattern, ServiceSpec};
 
+pub use futex_event::Ipc;
 pub use realtime::RealtimeSettings;
 pub use stats::LoopStats;
 
@@ -106,7 +108,7 @@ pub enum RuntimeError {
 
 /// A process's node and its ports.
 pub struct Runtime {
-    node: Node<ipc::Service>,
+    node: Node<Ipc>,
     prefix: String,
     name: String,
 }
@@ -150,7 +152,7 @@ impl Runtime {
             .name(&node_name)
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<ipc::Service>()
+            .create::<Ipc>()
             .map_err(|e| RuntimeError::Node {
                 name: name.to_owned(),
                 message: format!("{e:?}"),
@@ -163,7 +165,7 @@ impl Runtime {
     }
 
     #[must_use]
-    pub fn node(&self) -> &Node<ipc::Service> {
+    pub fn node(&self) -> &Node<Ipc> {
         &self.node
     }
 
@@ -188,7 +190,7 @@ impl Runtime {
         &self,
         spec: &ServiceSpec,
     ) -> Result<
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>,
         RuntimeError,
     > {
         if spec.pattern != Pattern::PublishSubscribe {
@@ -213,7 +215,7 @@ impl Runtime {
     pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(
         &self,
         spec: &ServiceSpec,
-    ) -> Result<Publisher<ipc::Service, T, ()>, RuntimeError> {
+    ) -> Result<Publisher<Ipc, T, ()>, RuntimeError> {
         self.pub_sub::<T>(spec)?
             .publisher_builder()
             .create()
@@ -223,7 +225,7 @@ impl Runtime {
     pub fn subscriber<T: Debug + Copy + ZeroCopySend + 'static>(
         &self,
         spec: &ServiceSpec,
-    ) -> Result<Subscriber<ipc::Service, T, ()>, RuntimeError> {
+    ) -> Result<Subscriber<Ipc, T, ()>, RuntimeError> {
         self.pub_sub::<T>(spec)?
             .subscriber_builder()
             .buffer_size(spec.buffer)
@@ -238,7 +240,7 @@ impl Runtime {
         &self,
         spec: &ServiceSpec,
     ) -> Result<
-        iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Q, (), R, ()>,
+        iceoryx2::service::port_factory::request_response::PortFactory<Ipc, Q, (), R, ()>,
         RuntimeError,
     > {
         if spec.pattern != Pattern::RequestResponse {
@@ -266,7 +268,7 @@ impl Runtime {
     >(
         &self,
         spec: &ServiceSpec,
-    ) -> Result<iceoryx2::port::client::Client<ipc::Service, Q, (), R, ()>, RuntimeError> {
+    ) -> Result<iceoryx2::port::client::Client<Ipc, Q, (), R, ()>, RuntimeError> {
         self.request_response::<Q, R>(spec)?
             .client_builder()
             .create()
@@ -280,7 +282,7 @@ impl Runtime {
     >(
         &self,
         spec: &ServiceSpec,
-    ) -> Result<iceoryx2::port::server::Server<ipc::Service, Q, (), R, ()>, RuntimeError> {
+    ) -> Result<iceoryx2::port::server::Server<Ipc, Q, (), R, ()>, RuntimeError> {
         self.request_response::<Q, R>(spec)?
             .server_builder()
             .create()
@@ -290,7 +292,7 @@ impl Runtime {
     fn event(
         &self,
         spec: &ServiceSpec,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError>
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, RuntimeError>
     {
         if spec.pattern != Pattern::Event {
             return Err(RuntimeError::Pattern(spec.name.to_owned(), Pattern::Event));
@@ -305,14 +307,14 @@ impl Runtime {
             .map_err(|e| Self::err(spec, e))
     }
 
-    pub fn notifier(&self, spec: &ServiceSpec) -> Result<Notifier<ipc::Service>, RuntimeError> {
+    pub fn notifier(&self, spec: &ServiceSpec) -> Result<Notifier<Ipc>, RuntimeError> {
         self.event(spec)?
             .notifier_builder()
             .create()
             .map_err(|e| Self::err(spec, e))
     }
 
-    pub fn listener(&self, spec: &ServiceSpec) -> Result<Listener<ipc::Service>, RuntimeError> {
+    pub fn listener(&self, spec: &ServiceSpec) -> Result<Listener<Ipc>, RuntimeError> {
         self.event(spec)?
             .listener_builder()
             .create()
@@ -362,7 +364,7 @@ pub fn clean_dead_nodes(prefix: &str) -> Result<NodeCensus, RuntimeError> {
         d.as_ref()
             .map_or_else(|| "?".to_owned(), |d| d.name().to_string())
     };
-    Node::<ipc::Service>::list(&config, |state| {
+    Node::<Ipc>::list(&config, |state| {
         match state {
             NodeState::Alive(view) => {
                 census.alive.push(label(view.details()));
@@ -486,7 +488,7 @@ mod tests;
 /// shared-types). Block on it with a timeout (a missed wake-up then costs at most that), then
 /// drain the subscribers.
 pub struct Inbox {
-    listener: Listener<ipc::Service>,
+    listener: Listener<Ipc>,
 }
 
 impl Debug for Inbox {
@@ -500,6 +502,15 @@ fn wake_spec(name: &str) -> Result<&'static ServiceSpec, RuntimeError> {
 }
 
 impl Inbox {
+    /// How long a process that waits for rings blocks before it looks around anyway (a
+    /// termination request, its heartbeat). Far beyond the 1 ms cycle on purpose: the
+    /// kernel's timer of a wait that is the CPU's next timer to expire is reprogrammed into
+    /// the timer device when it is cancelled, and on a VM that is an exit to the hypervisor
+    /// (a 1 ms timeout, armed a cycle before the next ring, was the next to expire at every
+    /// wake-up: about 2.5 us per muscle node and cycle). A ring is never lost (the futex word
+    /// keeps it), so the timeout is no safety net against lost wake-ups.
+    pub const IDLE_TIMEOUT: Duration = Duration::from_millis(20);
+
     /// Listens on the wake-up service `name` (e.g. `shared_types::WAKE_GATEWAY`).
     pub fn open(runtime: &Runtime, name: &str) -> Result<Self, RuntimeError> {
         Ok(Self {
@@ -527,7 +538,7 @@ impl Inbox {
 /// notification is one syscall per listener of that service, so every process rings only the
 /// inboxes of the processes that consume what it published.
 pub struct Doorbell {
-    notifier: Notifier<ipc::Service>,
+    notifier: Notifier<Ipc>,
 }
 
 impl Debug for Doorbell {
@@ -560,7 +571,7 @@ pub fn cpu_time_ns() -> u64 {
 
 /// A process's heartbeat: published at most every `period`, from the process's main loop.
 pub struct Beacon {
-    publisher: Publisher<ipc::Service, shared_types::Heartbeat, ()>,
+    publisher: Publisher<Ipc, shared_types::Heartbeat, ()>,
     beat: shared_types::Heartbeat,
     latency: LoopStats,
     jitter: LoopStats,
