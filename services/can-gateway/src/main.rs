@@ -64,9 +64,10 @@ fn wait_until(
             if now >= deadline_ns {
                 return Ok(true);
             }
-            wake.wait(Duration::from_nanos((deadline_ns - now).min(100_000)));
+            // one timed wait to the deadline: a ring ends it early
+            wake.wait(Duration::from_nanos(deadline_ns - now));
         } else {
-            wake.wait(Duration::from_millis(1));
+            wake.wait(Inbox::IDLE_TIMEOUT);
         }
     }
 }
