@@ -41,9 +41,9 @@ struct Args {
     stats: Option<PathBuf>,
 }
 
-type Sub<T> = Subscriber<runtime::Ipc, T, ()>;
-type ControlClient = Client<runtime::Ipc, ControlRequest, (), ControlResponse, ()>;
-type ControlPending = PendingResponse<runtime::Ipc, ControlRequest, (), ControlResponse, ()>;
+type Sub<T> = Subscriber<ipc::Service, T, ()>;
+type ControlClient = Client<ipc::Service, ControlRequest, (), ControlResponse, ()>;
+type ControlPending = PendingResponse<ipc::Service, ControlRequest, (), ControlResponse, ()>;
 
 /// The dashboard's ports on a running system (fields drop in order: ports before the node).
 struct Ports {
@@ -160,7 +160,7 @@ impl Ports {
 /// Whether a node of the system (not a dashboard) is alive under `prefix`.
 fn system_present(config: &Config) -> bool {
     let mut present = false;
-    let _ = Node::<runtime::Ipc>::list(config, |state| {
+    let _ = Node::<ipc::Service>::list(config, |state| {
         if let NodeState::Alive(view) = state
             && view
                 .details()

@@ -64,10 +64,9 @@ fn wait_until(
             if now >= deadline_ns {
                 return Ok(true);
             }
-            // one timed wait to the deadline: a ring ends it early
-            wake.wait(Duration::from_nanos(deadline_ns - now));
+            wake.wait(Duration::from_nanos((deadline_ns - now).min(100_000)));
         } else {
-            wake.wait(Inbox::IDLE_TIMEOUT);
+            wake.wait(Duration::from_millis(1));
         }
     }
 }

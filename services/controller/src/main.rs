@@ -58,7 +58,7 @@ fn main() -> anyhow::Result<()> {
     let mut refs: CycleQueue<Reference> = CycleQueue::new();
     let mut core_out = [CoreReference::default(); MAX_MUSCLES];
     while rt.keep_running() {
-        wake.wait(Inbox::IDLE_TIMEOUT);
+        wake.wait(Duration::from_millis(1));
         let woke = runtime::monotonic_ns();
         beacon.tick();
         while let Some(s) = states.receive()? {

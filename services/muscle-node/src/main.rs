@@ -72,7 +72,7 @@ fn main() -> anyhow::Result<()> {
     let mut waiting: CycleQueue<MuscleSensors> = CycleQueue::new();
     let mut refs: CycleQueue<MuscleReferences> = CycleQueue::new();
     while rt.keep_running() {
-        wake.wait(Inbox::IDLE_TIMEOUT);
+        wake.wait(Duration::from_millis(1));
         let woke = runtime::monotonic_ns();
         beacon.tick();
         while let Some(s) = sensors.receive()? {

@@ -42,7 +42,7 @@ fn main() -> anyhow::Result<()> {
     let mut refs: CycleQueue<Reference> = CycleQueue::new();
     let mut frames: CycleQueue<MocapFrame> = CycleQueue::new();
     while rt.keep_running() {
-        wake.wait(Inbox::IDLE_TIMEOUT);
+        wake.wait(Duration::from_millis(1));
         let woke = runtime::monotonic_ns();
         beacon.tick();
         // sensors before camera frames: the camera frame of a cycle is published before its

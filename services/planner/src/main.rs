@@ -34,7 +34,7 @@ fn main() -> anyhow::Result<()> {
     let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let out = rt.publisher::<Reference>(spec("reference").context("spec")?)?;
     while rt.keep_running() {
-        wake.wait(Inbox::IDLE_TIMEOUT);
+        wake.wait(Duration::from_millis(1));
         let woke = runtime::monotonic_ns();
         beacon.tick();
         while let Some(s) = sensors.receive()? {

@@ -10,7 +10,6 @@
 //!
 //! The cores the shells run are pure; this crate is the IO they need.
 
-pub mod futex_event;
 pub mod realtime;
 pub mod stats;
 
@@ -26,7 +25,6 @@ use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use shared_types::{Pattern, ServiceSpec};
 
-pub use futex_event::Ipc;
 pub use realtime::RealtimeSettings;
 pub use stats::LoopStats;
 
@@ -108,7 +106,7 @@ pub enum RuntimeError {
 
 /// A process's node and its ports.
 pub struct Runtime {
-    node: Node<Ipc>,
+    node: Node<ipc::Service>,
     prefix: String,
     name: String,
 }
@@ -152,7 +150,7 @@ impl Runtime {
             .name(&node_name)
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<Ipc>()
+            .create::<ipc::Service>()
             .map_err(|e| RuntimeError::Node {
                 name: name.to_owned(),
                 message: format!("{e:?}"),
@@ -165,7 +163,7 @@ impl Runtime {
     }
 
     #[must_use]
-    pub fn node(&self) -> &Node<Ipc> {
+    pub fn node(&self) -> &Node<ipc::Service> {
         &self.node
     }
 
@@ -190,7 +188,7 @@ impl Runtime {
         &self,
         spec: &ServiceSpec,
     ) -> Result<
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
         RuntimeError,
     > {
         if spec.pattern != Pattern::PublishSubscribe {
@@ -215,7 +213,7 @@ impl Runtime {
     pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(
         &self,
         spec: &ServiceSpec,
-    ) -> Result<Publisher<Ipc, T, ()>, RuntimeError> {
+    ) -> Result<Publisher<ipc::Service, T, ()>, RuntimeError> {
         self.pub_sub::<T>(spec)?
             .publisher_builder()
             .create()
@@ -225,7 +223,7 @@ impl Runtime {
     pub fn subscriber<T: Debug + Copy + ZeroCopySend + 'static>(
         &self,
         spec: &ServiceSpec,
-    ) -> Result<Subscriber<Ipc, T, ()>, RuntimeError> {
+    ) -> Result<Subscriber<ipc::Service, T, ()>, RuntimeError> {
         self.pub_sub::<T>(spec)?
             .subscriber_builder()
             .buffer_size(spec.buffer)
@@ -240,7 +238,7 @@ impl Runtime {
         &self,
         spec: &ServiceSpec,
     ) -> Result<
-        iceoryx2::service::port_factory::request_response::PortFactory<Ipc, Q, (), R, ()>,
+        iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Q, (), R, ()>,
         RuntimeError,
     > {
         if spec.pattern != Pattern::RequestResponse {
@@ -268,7 +266,7 @@ impl Runtime {
     >(
         &self,
         spec: &ServiceSpec,
-    ) -> Result<iceoryx2::port::client::Client<Ipc, Q, (), R, ()>, RuntimeError> {
+    ) -> Result<iceoryx2::port::client::Client<ipc::Service, Q, (), R, ()>, RuntimeError> {
         self.request_response::<Q, R>(spec)?
             .client_builder()
             .create()
@@ -282,7 +280,7 @@ impl Runtime {
     >(
         &self,
         spec: &ServiceSpec,
-    ) -> Result<iceoryx2::port::server::Server<Ipc, Q, (), R, ()>, RuntimeError> {
+    ) -> Result<iceoryx2::port::server::Server<ipc::Service, Q, (), R, ()>, RuntimeError> {
         self.request_response::<Q, R>(spec)?
             .server_builder()
             .create()
@@ -292,7 +290,7 @@ impl Runtime {
     fn event(
         &self,
         spec: &ServiceSpec,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, RuntimeError>
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError>
     {
         if spec.pattern != Pattern::Event {
             return Err(RuntimeError::Pattern(spec.name.to_owned(), Pattern::Event));
@@ -307,14 +305,14 @@ impl Runtime {
             .map_err(|e| Self::err(spec, e))
     }
 
-    pub fn notifier(&self, spec: &ServiceSpec) -> Result<Notifier<Ipc>, RuntimeError> {
+    pub fn notifier(&self, spec: &ServiceSpec) -> Result<Notifier<ipc::Service>, RuntimeError> {
         self.event(spec)?
             .notifier_builder()
             .create()
             .map_err(|e| Self::err(spec, e))
     }
 
-    pub fn listener(&self, spec: &ServiceSpec) -> Result<Listener<Ipc>, RuntimeError> {
+    pub fn listener(&self, spec: &ServiceSpec) -> Result<Listener<ipc::Service>, RuntimeError> {
         self.event(spec)?
             .listener_builder()
             .create()
@@ -364,7 +362,7 @@ pub fn clean_dead_nodes(prefix: &str) -> Result<NodeCensus, RuntimeError> {
         d.as_ref()
             .map_or_else(|| "?".to_owned(), |d| d.name().to_string())
     };
-    Node::<Ipc>::list(&config, |state| {
+    Node::<ipc::Service>::list(&config, |state| {
         match state {
             NodeState::Alive(view) => {
                 census.alive.push(label(view.details()));
@@ -488,7 +486,7 @@ mod tests;
 /// shared-types). Block on it with a timeout (a missed wake-up then costs at most that), then
 /// drain the subscribers.
 pub struct Inbox {
-    listener: Listener<Ipc>,
+    listener: Listener<ipc::Service>,
 }
 
 impl Debug for Inbox {
@@ -502,15 +500,6 @@ fn wake_spec(name: &str) -> Result<&'static ServiceSpec, RuntimeError> {
 }
 
 impl Inbox {
-    /// How long a process that waits for rings blocks before it looks around anyway (a
-    /// termination request, its heartbeat). Far beyond the 1 ms cycle on purpose: the
-    /// kernel's timer of a wait that is the CPU's next timer to expire is reprogrammed into
-    /// the timer device when it is cancelled, and on a VM that is an exit to the hypervisor
-    /// (a 1 ms timeout, armed a cycle before the next ring, was the next to expire at every
-    /// wake-up: about 2.5 us per muscle node and cycle). A ring is never lost (the futex word
-    /// keeps it), so the timeout is no safety net against lost wake-ups.
-    pub const IDLE_TIMEOUT: Duration = Duration::from_millis(20);
-
     /// Listens on the wake-up service `name` (e.g. `shared_types::WAKE_GATEWAY`).
     pub fn open(runtime: &Runtime, name: &str) -> Result<Self, RuntimeError> {
         Ok(Self {
@@ -538,7 +527,7 @@ impl Inbox {
 /// notification is one syscall per listener of that service, so every process rings only the
 /// inboxes of the processes that consume what it published.
 pub struct Doorbell {
-    notifier: Notifier<Ipc>,
+    notifier: Notifier<ipc::Service>,
 }
 
 impl Debug for Doorbell {
@@ -571,7 +560,7 @@ pub fn cpu_time_ns() -> u64 {
 
 /// A process's heartbeat: published at most every `period`, from the process's main loop.
 pub struct Beacon {
-    publisher: Publisher<Ipc, shared_types::Heartbeat, ()>,
+    publisher: Publisher<ipc::Service, shared_types::Heartbeat, ()>,
     beat: shared_types::Heartbeat,
     latency: LoopStats,
     jitter: LoopStats,

@@ -165,47 +165,6 @@ fn many_processes_can_wake_each_other() {
 }
 
 #[test]
-fn a_sleeping_inbox_is_woken_by_a_ring_and_otherwise_times_out() {
-    let p = prefix("futex");
-    {
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let q = p.clone();
-        let waiter = std::thread::spawn(move || {
-            let rt = Runtime::new("waiter", &q).unwrap();
-            let inbox = Inbox::open(&rt, shared_types::WAKE_GATEWAY).unwrap();
-            // nothing rung: the timed wait runs out
-            let t = std::time::Instant::now();
-            assert!(!inbox.wait(Duration::from_millis(30)));
-            assert!(t.elapsed() >= Duration::from_millis(30));
-            ready_tx.send(()).unwrap();
-            // rung while asleep: woken long before the timeout
-            let t = std::time::Instant::now();
-            assert!(inbox.wait(Duration::from_secs(10)));
-            let woken_after = t.elapsed();
-            // rung twice while awake: one wake-up, then nothing pending
-            ready_tx.send(()).unwrap();
-            std::thread::sleep(Duration::from_millis(50));
-            assert!(inbox.wait(Duration::from_secs(10)));
-            assert!(!inbox.wait(Duration::ZERO));
-            woken_after
-        });
-        let rt = Runtime::new("ringer", &p).unwrap();
-        ready_rx.recv().unwrap();
-        // the waiter's ports exist once it has timed out once
-        let bell = Doorbell::open(&rt, shared_types::WAKE_GATEWAY).unwrap();
-        std::thread::sleep(Duration::from_millis(50));
-        bell.ring();
-        ready_rx.recv().unwrap();
-        bell.ring();
-        bell.ring();
-        let woken_after = waiter.join().unwrap();
-        assert!(woken_after < Duration::from_secs(5), "{woken_after:?}");
-    }
-    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
-    remove_management_file(&p);
-}
-
-#[test]
 fn requests_reach_the_server_and_answers_come_back() {
     use shared_types::{ControlRequest, ControlResponse, command, text_field};
     let p = prefix("rr");

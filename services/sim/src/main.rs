@@ -72,7 +72,7 @@ fn main() -> anyhow::Result<()> {
     // the drivers outlive a failing bus (an interface taken down): reported once per outage
     let mut bus_failing = false;
     while rt.keep_running() {
-        wake.wait(Inbox::IDLE_TIMEOUT);
+        wake.wait(Duration::from_millis(1));
         let woke = runtime::monotonic_ns();
         beacon.tick();
         loop {

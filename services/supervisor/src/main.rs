@@ -101,7 +101,7 @@ fn spawn(p: &ProcessSpec, bin: &std::path::Path) -> anyhow::Result<Child> {
 /// The event log on `supervisor_events` (and nothing else: what matters is printed too).
 struct EventLog {
     publisher:
-        iceoryx2::port::publisher::Publisher<runtime::Ipc, SupervisorEvent, ()>,
+        iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, SupervisorEvent, ()>,
     seq: u64,
 }
 
@@ -118,7 +118,7 @@ impl EventLog {
 
 fn publish_status(
     publisher: &iceoryx2::port::publisher::Publisher<
-        runtime::Ipc,
+        iceoryx2::prelude::ipc::Service,
         SupervisorStatus,
         (),
     >,

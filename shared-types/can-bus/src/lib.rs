@@ -49,8 +49,8 @@ pub trait CanTransport {
 /// The emulated bus: one iceoryx2 publish-subscribe service, every endpoint a publisher and a
 /// subscriber on it.
 pub struct EmulatedBus {
-    publisher: Publisher<runtime::Ipc, CanFrame, ()>,
-    subscriber: Subscriber<runtime::Ipc, CanFrame, ()>,
+    publisher: Publisher<ipc::Service, CanFrame, ()>,
+    subscriber: Subscriber<ipc::Service, CanFrame, ()>,
     endpoint: u32,
 }
 
