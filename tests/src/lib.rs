@@ -16,8 +16,9 @@ pub fn root() -> PathBuf {
 }
 
 /// The process binaries the system tests start.
-pub const BINARIES: [&str; 7] = [
+pub const BINARIES: [&str; 8] = [
     "supervisor",
+    "anthrob-fault",
     "sim",
     "can-gateway",
     "planner",

@@ -38,7 +38,8 @@ struct Args {
     mode: String,
     /// Real time: references older than this are not tracked; the muscle goes to its
     /// pretension and the node raises an alarm (the supervisor then safe-stops the system).
-    #[arg(long, default_value_t = 100)]
+    /// It covers a restart of the high level (the goal: within 500 ms).
+    #[arg(long, default_value_t = 500)]
     reference_timeout_ms: u64,
 }
 
@@ -157,6 +158,13 @@ fn main() -> anyhow::Result<()> {
         }
     }
     beacon.publish();
+    let r = guard.rejections();
+    if r.total() > 0 {
+        println!(
+            "muscle-node-{i}: rejected inputs: {} sensor samples invalid, {} out of range, {} stuck, {} of a cycle again, {} references",
+            r.sensor_invalid, r.sensor_range, r.sensor_stuck, r.sensor_cycle, r.reference
+        );
+    }
     if realtime && late_references > 0 {
         println!(
             "muscle-node-{i}: {late_references} cycles ran on older references (the high level was late)"

@@ -186,8 +186,12 @@ fn main() -> anyhow::Result<()> {
                         // the cameras' time stamps on the system's clock (cycle k at k ms):
                         // the robot's time runs ahead of it by the steps its drivers took on
                         // their own clock (real time; none in lockstep)
-                        let ahead = trace.len() as i64 - i64::from(cycle);
-                        let ahead_s = if ahead == 0 { 0.0 } else { ahead as f64 * dt };
+                        let steps = trace.len() as f64;
+                        let ahead_s = if steps == f64::from(cycle) {
+                            0.0
+                        } else {
+                            (steps - f64::from(cycle)) * dt
+                        };
                         mocap.send_copy(MocapFrame {
                             cycle: u64::from(cycle),
                             capture_time_s: f.capture_time_s - ahead_s,

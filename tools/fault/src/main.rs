@@ -106,6 +106,12 @@ enum What {
         request: Request,
         controller: Option<String>,
     },
+    /// Prints what the system reports for a while: supervisor events, the drivers' status
+    /// when it changes, the bus's rejections (times in ms from the start of the watch).
+    Watch {
+        #[arg(long, default_value_t = 5000)]
+        for_ms: u64,
+    },
     /// Every fault against fresh systems (real time, the paper trajectory); writes the table.
     Suite {
         #[arg(long, default_value = "deploy/anthrob.toml")]
@@ -268,6 +274,37 @@ fn run() -> anyhow::Result<ExitCode> {
             );
             if !r.accepted {
                 return Ok(ExitCode::from(1));
+            }
+        }
+        What::Watch { for_ms } => {
+            let mut p = probe(prefix)?;
+            let t0 = runtime::monotonic_ns();
+            let end = std::time::Instant::now() + Duration::from_millis(for_ms);
+            let (mut events, mut drivers) = (0, 0);
+            let mut last_cut = u8::MAX;
+            let t = |ns: u64| ns.saturating_sub(t0) as f64 / 1e6;
+            while std::time::Instant::now() < end {
+                p.watch(Duration::from_millis(1));
+                for e in &p.log[events..] {
+                    println!("{:9.1} ms  event: {}", t(e.time_ns), e.text);
+                }
+                events = p.log.len();
+                for d in &p.driver_status[drivers..] {
+                    if d.cut != last_cut {
+                        last_cut = d.cut;
+                        println!(
+                            "{:9.1} ms  drivers: {} of {} cut, {} steps ({} on their own clock), last command {:.1} ms, max |u| {:.2} V",
+                            t(d.time_ns),
+                            d.cut,
+                            d.muscle_count,
+                            d.steps,
+                            d.steps_without_commands,
+                            t(d.last_command_ns),
+                            d.max_abs_voltage_v
+                        );
+                    }
+                }
+                drivers = p.driver_status.len();
             }
         }
         What::Suite {
