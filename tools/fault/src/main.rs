@@ -126,7 +126,7 @@ enum What {
         /// Results folder (one subfolder per system start).
         #[arg(long, default_value = "results/faults")]
         out: PathBuf,
-        /// Write the table (Markdown) here, e.g. docs/FAULTS.md's table.
+        /// Write the document with the table (Markdown) here: docs/FAULTS.md.
         #[arg(long)]
         table: Option<PathBuf>,
         /// Write the rows as JSON here.
@@ -335,7 +335,8 @@ fn run() -> anyhow::Result<ExitCode> {
             let md = suite::markdown(&rows);
             print!("{md}");
             if let Some(path) = table {
-                std::fs::write(&path, &md).with_context(|| path.display().to_string())?;
+                std::fs::write(&path, suite::document(&rows))
+                    .with_context(|| path.display().to_string())?;
             }
             if let Some(path) = json {
                 std::fs::write(&path, serde_json::to_string_pretty(&rows)?)

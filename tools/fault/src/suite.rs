@@ -886,3 +886,77 @@ pub fn markdown(rows: &[Row]) -> String {
     }
     s
 }
+
+/// The goals the issue set, against what was measured.
+fn goals(rows: &[Row]) -> String {
+    let find = |needle: &str| rows.iter().find(|r| r.fault.contains(needle));
+    let fmt = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.1} ms"));
+    let kills: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.fault.starts_with("kill -9 ") && r.expected.starts_with("detected"))
+        .collect();
+    let worst = |f: fn(&Row) -> Option<f64>| {
+        kills
+            .iter()
+            .filter_map(|r| f(r))
+            .fold(None, |a: Option<f64>, v| Some(a.map_or(v, |a| a.max(v))))
+    };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "- kill -9 of a restartable process detected within 20 ms, restarted within 500 ms: worst detection {}, worst restart (first heartbeat of the new process) {}.",
+        fmt(worst(|r| r.detection_ms)),
+        fmt(worst(|r| r.recovery_ms))
+    );
+    if let Some(r) = find("stalled 50 ms") {
+        let _ = writeln!(
+            s,
+            "- a 50 ms stall of the controller ridden through without a safe stop: {}.",
+            if r.ok { "yes" } else { "**no**" }
+        );
+    }
+    if let Some(r) = find("bit flips") {
+        let _ = writeln!(
+            s,
+            "- 1 % bit flips: every corrupted frame rejected, loop stable: {} ({}).",
+            if r.ok { "yes" } else { "**no**" },
+            r.outcome
+        );
+    }
+    if let Some(r) = find("kill -9 can-gateway") {
+        let _ = writeln!(
+            s,
+            "- gateway killed: drivers at zero voltage within 5 ms: {} ({}).",
+            fmt(r.recovery_ms),
+            r.outcome
+        );
+    }
+    s
+}
+
+/// docs/FAULTS.md: what the suite is, the goals against the figures, the table.
+#[must_use]
+pub fn document(rows: &[Row]) -> String {
+    let mut s = String::from(
+        "# Faults\n\n\
+Written by `anthrob-fault suite --table docs/FAULTS.md` (after `cargo build --release --bins`); \
+`cargo test -p system-tests --test faults` runs the same suite and checks every row.\n\n\
+The suite starts the real system four times (supervisor, simulated full arm, 16 processes, \
+emulated CAN bus, real time, the paper trajectory with adaptive DSC) and injects each fault with \
+the `anthrob-fault` tool: process faults by signal, faults of the physical world (the CAN wire, \
+the sensors, the cameras) through the simulated robot. Independent faults share a start; faults \
+answered by a safe stop are each resumed; the gateway's death and the start over stale shared \
+memory get their own.\n\n\
+Columns: *detection* from the injection to the system's first reaction (the supervisor's event, \
+or for bus faults the receiving codec, which rejects on arrival); *recovery* from the injection to \
+normal operation (a restarted process's first heartbeat, an accepted resume, the end of the \
+fault; for the gateway, the time until every driver is at 0 V); *worst error* |Delta q| and \
+*worst force* (true muscle force) from the injection to recovery plus 0.5 s, from the simulated \
+robot's trace. Times are wall-clock on a 2-vCPU VM that stalls for tens of milliseconds; a \
+row's figures are one run's.\n\n## Goals\n\n",
+    );
+    s.push_str(&goals(rows));
+    s.push_str("\n## Every fault\n\n");
+    s.push_str(&markdown(rows));
+    s
+}
