@@ -244,6 +244,8 @@ fn resources_are_owner_only() {
             mode & 0o777
         );
     }
+    drop((_publisher, _bell, rt));
+    remove_management_file_if_alone(&p);
 }
 
 /// Every file below `dir` (and `dir`'s entries themselves).
@@ -271,6 +273,8 @@ fn an_inbox_wait_shorter_than_a_microsecond_returns() {
         let rt = Runtime::new("inbox", &p).expect("runtime");
         let inbox = Inbox::open(&rt, shared_types::WAKE_SIM).expect("inbox");
         let woken = inbox.wait(Duration::from_nanos(300));
+        drop((inbox, rt));
+        remove_management_file_if_alone(&p);
         let _ = tx.send(woken);
     });
     let woken = rx

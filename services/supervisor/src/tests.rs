@@ -147,8 +147,8 @@ fn bad_deployments_name_the_problem() {
         ),
         (
             base.replace(
-                "cpu = 1\npriority = 50\n\n[[process]]\nname = \"planner\"",
-                "cpu = \"one\"\npriority = 50\n\n[[process]]\nname = \"planner\"",
+                "cpu = 1\npriority = 50\ncompletes_run = true",
+                "cpu = \"one\"\npriority = 50\ncompletes_run = true",
             ),
             "cpu",
         ),
