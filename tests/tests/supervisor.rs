@@ -120,3 +120,69 @@ fn a_start_over_the_remains_of_a_killed_run_cleans_them_and_works() {
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// With `--wait-for-start` every process comes up and the system waits in Ready, the gateway
+/// holding cycle 0, until a start request; then the run goes as without it.
+#[test]
+fn a_run_waits_in_ready_for_a_start_request() {
+    let prefix = format!("p{}w", std::process::id());
+    let out = out_dir("w");
+    let mut sup = supervisor(&prefix, &out, "lockstep", 500)
+        .arg("--wait-for-start")
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("supervisor runs");
+    let fault = |args: &[&str]| {
+        Command::new(binary("anthrob-fault"))
+            .current_dir(root())
+            .args(["--prefix", &prefix])
+            .args(args)
+            .output()
+            .expect("anthrob-fault runs")
+    };
+    // ready: a resume or a second start is refused, the gateway has not cycled
+    let start = Instant::now();
+    let answer = loop {
+        let o = fault(&["command", "resume"]);
+        let text = String::from_utf8_lossy(&o.stdout).into_owned();
+        if text.contains("system ready") {
+            break text;
+        }
+        assert!(
+            start.elapsed() < Duration::from_mins(1),
+            "never ready: {text}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(answer.starts_with("refused"), "{answer}");
+    std::thread::sleep(Duration::from_millis(500));
+    let started = fault(&["command", "start"]);
+    let text = String::from_utf8_lossy(&started.stdout);
+    assert!(
+        started.status.success() && text.contains("accepted"),
+        "{text}"
+    );
+    let end = Instant::now();
+    let status = loop {
+        if let Some(s) = sup.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            end.elapsed() < Duration::from_mins(1),
+            "the run did not end"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut stdout = String::new();
+    std::io::Read::read_to_string(sup.stdout.as_mut().unwrap(), &mut stdout).unwrap();
+    assert!(status.success(), "{stdout}");
+    assert!(stdout.contains("waiting for a start request"), "{stdout}");
+    assert!(
+        stdout.contains("state running: started on request"),
+        "{stdout}"
+    );
+    let trace = std::fs::read_to_string(out.join("trace.txt")).unwrap();
+    assert_eq!(trace.lines().count(), 500, "every cycle after the start");
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -12,8 +12,8 @@ use clap::Parser;
 use robot_description::Robot;
 use runtime::{Beacon, Deadlines, Doorbell, Inbox, Runtime};
 use shared_types::{
-    BusStatus, Heartbeat, MuscleCommand, MuscleSensors, WAKE_GATEWAY, WAKE_MUSCLES, WAKE_OBSERVER,
-    WAKE_PLANNER, WAKE_SIM, spec,
+    BusStatus, Heartbeat, MuscleCommand, MuscleSensors, SupervisorStatus, WAKE_GATEWAY,
+    WAKE_MUSCLES, WAKE_OBSERVER, WAKE_PLANNER, WAKE_SIM, safety, spec,
 };
 
 #[derive(Debug, Parser)]
@@ -42,6 +42,10 @@ struct Args {
     /// the SYNC repeated) until frames come again.
     #[arg(long, default_value_t = 500)]
     bus_silence_ms: u64,
+    /// auto: cycle 0 as soon as every process is up; on-request: when the supervisor's status
+    /// says running (it waits in ready for a start request).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "on-request"])]
+    start: String,
 }
 
 /// Waits (in the inbox) until `done` or, in real time, until `deadline_ns`.
@@ -150,6 +154,22 @@ fn main() -> anyhow::Result<()> {
         }
         beacon.tick();
         std::thread::sleep(Duration::from_millis(5));
+    }
+    if args.start == "on-request" {
+        // ready: every process up, no cycle until the start request
+        let supervisor =
+            rt.subscriber::<SupervisorStatus>(spec("supervisor_status").context("spec")?)?;
+        let mut started = false;
+        while !started {
+            if !rt.keep_running() {
+                return Ok(());
+            }
+            while let Some(s) = supervisor.receive()? {
+                started |= s.safety_state == safety::RUNNING;
+            }
+            beacon.tick();
+            std::thread::sleep(Duration::from_millis(2));
+        }
     }
     let realtime = args.mode == "realtime";
     let mut deadlines = Deadlines::new(Duration::from_millis(1));

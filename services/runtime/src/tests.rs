@@ -218,10 +218,10 @@ fn resources_are_owner_only() {
     use std::os::unix::fs::PermissionsExt as _;
     let p = prefix("perm");
     let rt = Runtime::new("perm", &p).expect("runtime");
-    let _publisher = rt
+    let publisher = rt
         .publisher::<MuscleSensors>(spec("muscle_sensors").expect("spec"))
         .expect("publisher");
-    let _bell = Doorbell::open(&rt, shared_types::WAKE_SIM).expect("doorbell");
+    let bell = Doorbell::open(&rt, shared_types::WAKE_SIM).expect("doorbell");
     let mut files = Vec::new();
     for dir in ["/dev/shm", "/tmp/iceoryx2"] {
         for entry in walk(std::path::Path::new(dir)) {
@@ -244,7 +244,7 @@ fn resources_are_owner_only() {
             mode & 0o777
         );
     }
-    drop((_publisher, _bell, rt));
+    drop((publisher, bell, rt));
     remove_management_file_if_alone(&p);
 }
 

@@ -141,7 +141,7 @@ pub const KNOWN_BINARIES: [&str; 6] = [
 ];
 
 /// Placeholders an argument may use.
-pub const PLACEHOLDERS: [&str; 11] = [
+pub const PLACEHOLDERS: [&str; 12] = [
     "prefix",
     "robot",
     "model",
@@ -153,6 +153,7 @@ pub const PLACEHOLDERS: [&str; 11] = [
     "cycles",
     "out",
     "muscle",
+    "start",
 ];
 
 /// One process to start.
@@ -177,6 +178,8 @@ pub struct Overrides {
     pub bus: Option<String>,
     pub cycles: Option<u64>,
     pub bin_dir: Option<PathBuf>,
+    /// The run waits in Ready for a start request (`{start}` is `on-request`, else `auto`).
+    pub start_on_request: bool,
 }
 
 /// A deployment ready to start: the file's system section with the overrides applied, and
@@ -188,6 +191,8 @@ pub struct Deployment {
     pub cycles: u64,
     pub out: PathBuf,
     pub processes: Vec<ProcessSpec>,
+    /// The run waits in Ready for a start request.
+    pub start_on_request: bool,
 }
 
 /// Controllers the controller process knows.
@@ -304,6 +309,15 @@ impl Deployment {
         values.insert("bus", system.bus.clone());
         values.insert("cycles", cycles.to_string());
         values.insert("out", out.display().to_string());
+        values.insert(
+            "start",
+            if o.start_on_request {
+                "on-request"
+            } else {
+                "auto"
+            }
+            .to_owned(),
+        );
         let mut processes = Vec::new();
         let mut completes = 0;
         for (n, p) in file.processes.iter().enumerate() {
@@ -404,6 +418,7 @@ impl Deployment {
             cycles,
             out: out.to_owned(),
             processes,
+            start_on_request: o.start_on_request,
         })
     }
 

@@ -64,6 +64,10 @@ struct Args {
     /// Do not print the per-process table at the end (`anthrob report` prints it).
     #[arg(long)]
     no_table: bool,
+    /// Wait in Ready, every process up and the gateway holding cycle 0, for a start request
+    /// (the dashboard's `s`, `anthrob-fault command start`).
+    #[arg(long)]
+    wait_for_start: bool,
 }
 
 fn describe(status: ExitStatus) -> String {
@@ -229,6 +233,7 @@ fn run() -> anyhow::Result<Ending> {
         bus: args.bus.clone(),
         cycles: args.cycles,
         bin_dir: args.bin_dir.clone(),
+        start_on_request: args.wait_for_start,
     };
     let mut dep = Deployment::load(&args.deployment, &overrides, &args.out)?;
     let bins: Vec<PathBuf> = dep
@@ -308,7 +313,7 @@ fn run() -> anyhow::Result<Ending> {
         dep.system.mode,
         dep.system.bus
     );
-    let mut machine = SafetyMachine::new();
+    let mut machine = SafetyMachine::new(dep.start_on_request);
     log.say(&format!("state init: {}", machine.reason()));
     for (p, bin) in dep.processes.iter().zip(&bins) {
         let child = spawn(p, bin)?;
@@ -405,7 +410,10 @@ fn run() -> anyhow::Result<Ending> {
         }
         let mut failed = None;
         let mut completed = false;
-        let supervised = matches!(machine.state(), safety::RUNNING | safety::SAFE_STOP);
+        let supervised = matches!(
+            machine.state(),
+            safety::READY | safety::RUNNING | safety::SAFE_STOP
+        );
         for (i, r) in running.iter_mut().enumerate() {
             if r.done.is_none()
                 && let Ok(Some(exit)) = r.child.try_wait()
@@ -511,9 +519,14 @@ fn run() -> anyhow::Result<Ending> {
                     req.controller,
                 )
                 .inspect(|_| controller_index = req.controller),
-                command::START => Err(Refusal(
-                    "the run starts with the system (when every process is up)".to_owned(),
-                )),
+                command::START => take(
+                    &mut machine,
+                    Event::StartRequest,
+                    &mut log,
+                    &table,
+                    controller_index,
+                )
+                .map(|()| "the run starts".to_owned()),
                 c => Err(Refusal(format!("unknown command {c}"))),
             };
             let (accepted, text) = match answer {

@@ -2,7 +2,7 @@
 //! reason) out.
 //!
 //! ```text
-//!  Init --all processes up--> Running --run completed / stop--> Done
+//!  Init --all processes up--> (Ready --start request-->) Running --run completed / stop--> Done
 //!                              |   ^
 //!   alarm of a process,        |   | resume (every process alive, no alarm)
 //!   safe-stop request          v   |
@@ -31,6 +31,7 @@ pub enum Event {
         what: &'static str,
     },
     SafeStopRequest,
+    StartRequest,
     /// A resume request; `blocked` names why it cannot be taken (a process down, an alarm).
     ResumeRequest {
         blocked: Option<String>,
@@ -58,20 +59,23 @@ pub struct Refusal(pub String);
 pub struct SafetyMachine {
     state: u8,
     reason: String,
+    /// Ready waits for a start request; without, Init goes on to Running.
+    start_on_request: bool,
 }
 
 impl Default for SafetyMachine {
     fn default() -> Self {
-        Self::new()
+        Self::new(false)
     }
 }
 
 impl SafetyMachine {
     #[must_use]
-    pub fn new() -> Self {
+    pub fn new(start_on_request: bool) -> Self {
         Self {
             state: safety::INIT,
             reason: "starting the processes".into(),
+            start_on_request,
         }
     }
 
@@ -104,7 +108,7 @@ impl SafetyMachine {
     /// # Errors
     /// A request that the state does not allow.
     pub fn on(&mut self, event: Event) -> Result<Option<Transition>, Refusal> {
-        use safety::{DONE, FAULT, INIT, RUNNING, SAFE_STOP};
+        use safety::{DONE, FAULT, INIT, READY, RUNNING, SAFE_STOP};
         if self.ended() {
             return match event {
                 Event::SafeStopRequest | Event::ResumeRequest { .. } | Event::StopRequest => {
@@ -122,15 +126,26 @@ impl SafetyMachine {
             Event::AllUp {
                 processes,
                 after_ms,
-            } if s == INIT => self.go(
-                RUNNING,
-                format!("all {processes} processes up after {after_ms} ms"),
-            ),
+            } if s == INIT => {
+                let up = format!("all {processes} processes up after {after_ms} ms");
+                if self.start_on_request {
+                    self.go(READY, format!("{up}, waiting for a start request"))
+                } else {
+                    self.go(RUNNING, up)
+                }
+            }
+            Event::StartRequest if s == READY => self.go(RUNNING, "started on request".into()),
+            Event::StartRequest => {
+                return Err(Refusal(format!(
+                    "nothing to start: the system is {} (a start is taken in ready, with --wait-for-start)",
+                    safety::name(s)
+                )));
+            }
             Event::Alarm { process, what } if s == RUNNING => {
                 self.go(SAFE_STOP, format!("{process}: {what}"))
             }
             Event::AllUp { .. } | Event::Alarm { .. } => return Ok(None),
-            Event::SafeStopRequest if s == RUNNING || s == INIT => {
+            Event::SafeStopRequest if s == RUNNING || s == INIT || s == READY => {
                 self.go(SAFE_STOP, "safe stop requested".into())
             }
             Event::SafeStopRequest => {
@@ -161,7 +176,7 @@ mod tests {
     use super::*;
 
     fn running() -> SafetyMachine {
-        let mut m = SafetyMachine::new();
+        let mut m = SafetyMachine::new(false);
         m.on(Event::AllUp {
             processes: 17,
             after_ms: 300,
@@ -172,7 +187,7 @@ mod tests {
 
     #[test]
     fn the_run_starts_when_every_process_is_up_and_ends_done() {
-        let mut m = SafetyMachine::new();
+        let mut m = SafetyMachine::new(false);
         assert_eq!(m.state(), safety::INIT);
         let t = m
             .on(Event::AllUp {
@@ -187,6 +202,32 @@ mod tests {
         assert_eq!(t.to, safety::DONE);
         assert!(m.ended());
         assert!(m.on(Event::SafeStopRequest).is_err());
+    }
+
+    #[test]
+    fn with_start_on_request_the_run_waits_in_ready_for_a_start() {
+        let mut m = SafetyMachine::new(true);
+        let t = m
+            .on(Event::AllUp {
+                processes: 17,
+                after_ms: 300,
+            })
+            .unwrap()
+            .unwrap();
+        assert_eq!(t.to, safety::READY);
+        assert!(
+            t.reason.contains("waiting for a start request"),
+            "{}",
+            t.reason
+        );
+        let t = m.on(Event::StartRequest).unwrap().unwrap();
+        assert_eq!((t.from, t.to), (safety::READY, safety::RUNNING));
+        assert!(matches!(m.on(Event::StartRequest), Err(Refusal(r)) if r.contains("running")));
+        let mut auto = running();
+        assert!(
+            auto.on(Event::StartRequest).is_err(),
+            "no ready without the option"
+        );
     }
 
     #[test]
@@ -242,7 +283,7 @@ mod tests {
 
     #[test]
     fn a_failure_is_a_fault_from_any_state_and_final() {
-        for mut m in [SafetyMachine::new(), running()] {
+        for mut m in [SafetyMachine::new(false), running()] {
             let t = m
                 .on(Event::Failed("can-gateway died".into()))
                 .unwrap()
