@@ -739,6 +739,10 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let cut = p.watch_until(Duration::from_secs(2), |p| {
             p.driver_status.iter().any(|d| d.all_cut_ns >= at)
         });
+        // and the supervisor's answer, which may come after the cut
+        p.watch_until(Duration::from_secs(2), |p| {
+            p.event_after(at, "state fault").is_some()
+        });
         let cut_ns = p
             .driver_status
             .iter()
