@@ -392,6 +392,13 @@ impl Receiver {
         {
             return Err(Reject::Stale);
         }
+        // time never goes back: a SYNC older than the cycle it follows is a replay or a late
+        // frame (the same cycle again is the gateway's repeated SYNC of a lost link)
+        if let (Some(expected), true) = (expected_cycle, frame.id == SYNC_ID)
+            && cycle < expected
+        {
+            return Err(Reject::Stale);
+        }
         match self.last_alive[s] {
             Some(last) if last == alive => return Err(Reject::Repeated),
             Some(last) => self.counters.lost += u64::from(alive.wrapping_sub(last).wrapping_sub(1)),

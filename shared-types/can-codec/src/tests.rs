@@ -164,3 +164,21 @@ fn the_anthrob_needs_two_sensor_frames() {
     assert_eq!(plan(7, true), vec![(7, false), (0, true)]);
     assert_eq!(plan(16, true), vec![(7, false), (7, false), (2, true)]);
 }
+
+/// A SYNC never takes the drivers back in time: an older one (replayed, or late) is stale, the
+/// same cycle again (the gateway's repeat on a lost link) and a newer one are taken.
+#[test]
+fn an_old_sync_is_stale_and_the_same_cycle_again_is_taken() {
+    let mut tx = Sender::new();
+    let mut rx = Receiver::new();
+    let s5 = tx.sync(5);
+    let s6 = tx.sync(6);
+    assert!(rx.accept(&s5, None).is_ok());
+    assert!(rx.accept(&s6, Some(5)).is_ok());
+    // replayed: an old cycle
+    assert_eq!(rx.accept(&s5, Some(6)), Err(Reject::Stale));
+    // repeated with a new alive counter: the same cycle
+    let again = tx.sync(6);
+    assert!(rx.accept(&again, Some(6)).is_ok());
+    assert_eq!(rx.counters().stale, 1);
+}

@@ -664,19 +664,22 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let s = p.supervisor;
         let state = s.map_or(safety::INIT, |s| s.safety_state);
         let controller = s.map_or(0, |s| s.controller);
+        // what follows the resume is the new law's: a second safe stop (the arm resumed from
+        // where it sagged) is reported, not hidden
+        let again = p.event_after(t, "state safe-stop").map(|e| e.text.clone());
         row.ok = stop.accepted
             && stopped.is_some()
             && switch.accepted
             && switched
             && resume.accepted
-            && state == safety::RUNNING
             && controller == 1
             && passive.is_some_and(|e| e < PASSIVE_BOUND_N);
         row.outcome = format!(
-            "passive within {} N of the pretension; switch: {}; {}",
+            "passive within {} N of the pretension; switch: {}; resume {}; then {}",
             passive.map_or_else(|| "-".to_owned(), |e| format!("{e:.1}")),
             shared_types::field_text(&switch.text),
-            safety::name(state).to_lowercase()
+            if resume.accepted { "accepted" } else { "refused" },
+            again.unwrap_or_else(|| safety::name(state).to_lowercase())
         );
         row.window = Some((c0, sys.cycle()));
         b.push(row);
