@@ -512,7 +512,6 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         (fault::BUS_DROP, 0.01, 0.0),
         (fault::BUS_DELAY, 0.01, 3.0),
         (fault::BUS_DUPLICATE, 0.01, 0.0),
-        (fault::BUS_REPLAY, 0.01, 0.0),
     ] {
         a.push(bus_fault(
             &mut sys,
@@ -559,6 +558,16 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         a.push(row);
         progress.inc(1);
     }
+    // last of this start: the arm is thrown off by replays (docs/FAULTS.md), and what follows
+    // a fault in its window would be charged to it
+    a.push(bus_fault(
+        &mut sys,
+        fault::BUS_REPLAY,
+        0.01,
+        0.0,
+        Duration::from_secs(1),
+    )?);
+    progress.inc(1);
     let out_a = sys.out.clone();
     let (code, left) = sys.finish(Duration::from_secs(30))?;
     score(&mut a, &out_a, &robot, &traj)?;
@@ -678,7 +687,11 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             "passive within {} N of the pretension; switch: {}; resume {}; then {}",
             passive.map_or_else(|| "-".to_owned(), |e| format!("{e:.1}")),
             shared_types::field_text(&switch.text),
-            if resume.accepted { "accepted" } else { "refused" },
+            if resume.accepted {
+                "accepted"
+            } else {
+                "refused"
+            },
             again.unwrap_or_else(|| safety::name(state).to_lowercase())
         );
         row.window = Some((c0, sys.cycle()));
