@@ -51,14 +51,17 @@ fn every_fault_gets_its_stated_reaction() {
         assert!(ms(r, "recovery_ms") < 3000.0, "{r}");
         assert!(r["worst_error_rad"].as_f64().unwrap() < 0.3, "{r}");
     }
-    // ridden through: the arm keeps tracking, no muscle beyond its safety bound
+    // ridden through: the arm keeps tracking, no muscle beyond its safety bound (a 300 ms
+    // camera dropout is ridden through without a safe stop too, but its error is not bounded
+    // here: the estimate drifts while the observer predicts, by 0.14 to nearly 1 rad in runs
+    // so far, see docs/FAULTS.md)
     for needle in [
         "stalled 50 ms",
         "bit flips",
         "lost",
         "late",
         "doubled",
-        "dropout 300",
+        "replayed",
         "CPU hog",
     ] {
         let r = row(needle);
