@@ -45,8 +45,9 @@ pub struct Row {
     pub detection_ms: Option<f64>,
     /// From injection to normal operation again (ms).
     pub recovery_ms: Option<f64>,
-    /// Worst |Delta q| (rad) and largest true muscle force (N) from injection to recovery
-    /// (or the end of the fault) plus 0.5 s.
+    /// Worst |Delta q| (rad) and largest true muscle force (N) over the row's own watch: from
+    /// the injection to its recovery, or the end of the fault plus 0.4-0.5 s (the next fault
+    /// starts after it).
     pub worst_error_rad: f64,
     pub worst_force_n: f64,
     /// Whether the stated reaction was seen.
@@ -472,7 +473,7 @@ fn score(rows: &mut [Row], out: &Path, robot: &Robot, traj: &Trajectory) -> anyh
         let Some((a, b)) = row.window else { continue };
         let (mut e, mut f) = (0.0f64, 0.0f64);
         for &(c, err, force) in &by_cycle {
-            if c >= a && c <= b + 500 {
+            if c >= a && c <= b {
                 e = e.max(err);
                 f = f.max(force);
             }
@@ -971,8 +972,8 @@ Columns: *detection* from the injection to the system's first reaction (the supe
 or for bus faults the receiving codec, which rejects on arrival); *recovery* from the injection to \
 normal operation (a restarted process's first heartbeat, an accepted resume, the end of the \
 fault; for the gateway, the time until every driver is at 0 V); *worst error* |Delta q| and \
-*worst force* (true muscle force) from the injection to recovery plus 0.5 s, from the simulated \
-robot's trace. Times are wall-clock on a 2-vCPU VM that stalls for tens of milliseconds; a \
+*worst force* (true muscle force) over the row's own watch (the injection to recovery, or the \
+fault's end plus 0.4-0.5 s; the next fault starts after it), from the simulated robot's trace. Times are wall-clock on a 2-vCPU VM that stalls for tens of milliseconds; a \
 row's figures are one run's.\n\n## Goals\n\n",
     );
     s.push_str(&goals(rows));
