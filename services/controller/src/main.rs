@@ -73,9 +73,8 @@ fn main() -> anyhow::Result<()> {
         }
         while let Some(s) = waiting.front() {
             let Some(r) = refs.take(s.cycle) else {
-                // a reference newer than the estimate: the estimate's own was published before
-                // this process subscribed (it was restarted) and will never come
-                if refs.front().is_some_and(|r| r.cycle > s.cycle) {
+                // the estimate's reference will never come (see `CycleQueue::passed`)
+                if refs.passed(s.cycle) {
                     waiting.pop();
                     beacon.count_late();
                     continue;

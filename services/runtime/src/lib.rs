@@ -64,6 +64,13 @@ impl<T: shared_types::Cycled> CycleQueue<T> {
         self.items.pop_front()
     }
 
+    /// Whether a message newer than `cycle` is waiting: the one of `cycle` will never come (it
+    /// was published before this process subscribed, e.g. after a restart).
+    #[must_use]
+    pub fn passed(&self, cycle: u64) -> bool {
+        self.items.front().is_some_and(|m| m.cycle() > cycle)
+    }
+
     /// The message of `cycle`: older ones are dropped, a newer one stays; `None` while it has
     /// not arrived.
     pub fn take(&mut self, cycle: u64) -> Option<T> {
@@ -656,12 +663,6 @@ impl Beacon {
             self.beat.alarm = alarm;
             self.publish();
         }
-    }
-
-    /// The alarm the heartbeats carry.
-    #[must_use]
-    pub fn alarm(&self) -> u8 {
-        self.beat.alarm
     }
 
     /// Sets the deadline misses the next heartbeat reports.

@@ -420,10 +420,6 @@ fn safe_stop_and_resume(
 const PASSIVE_BOUND_N: f64 = 15.0;
 
 /// The largest |force - pretension| of the muscles whose sensors read valid (None: no data).
-fn passive_error(p: &Probe, pretension_n: &[f64], faulty: Option<usize>) -> Option<f64> {
-    passive_worst(p, pretension_n, faulty).map(|w| w.1)
-}
-
 /// The muscle farthest from its pretension, and how far.
 fn passive_worst(p: &Probe, pretension_n: &[f64], faulty: Option<usize>) -> Option<(usize, f64)> {
     let s = p.last_sensors?;
@@ -622,11 +618,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         &mut sys,
         "controller stalled 800 ms (SIGSTOP)",
         "references held 500 ms, then the muscles' pretension and a safe stop; resumed",
-        |p: &mut Probe| {
-            let at = monotonic_ns();
-            p.stall("controller", Duration::from_millis(800))?;
-            Ok(at)
-        },
+        |p: &mut Probe| p.stall("controller", Duration::from_millis(800)),
         &pretension,
         None,
     )?);
@@ -635,11 +627,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         &mut sys,
         "simulated robot silent 1 s (SIGSTOP): no sensor frames",
         "the muscle nodes reject the missing sensors: a safe stop; the gateway reports the lost bus after 500 ms; resumed",
-        |p: &mut Probe| {
-            let at = monotonic_ns();
-            p.stall("sim", Duration::from_secs(1))?;
-            Ok(at)
-        },
+        |p: &mut Probe| p.stall("sim", Duration::from_secs(1)),
         &pretension,
         None,
     )?);
@@ -660,7 +648,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let stopped = wait_state(p, safety::SAFE_STOP, Duration::from_secs(1));
         row.detection_ms = stopped.map(|t| ms(at, t));
         p.watch(Duration::from_millis(1200));
-        let passive = passive_error(p, &pretension, None);
+        let passive = passive_worst(p, &pretension, None).map(|w| w.1);
         let old = p.pid_of("controller", Duration::from_millis(500))?;
         let switch = p.command(cmd(command::SWITCH_CONTROLLER, 1), Duration::from_secs(1))?;
         let switched = p.watch_until(Duration::from_secs(5), |p| {
