@@ -525,6 +525,24 @@ pub struct Inbox {
     listener: Listener<ipc::Service>,
 }
 
+/// Waits until `fd` is readable or `timeout` has passed, with the timeout on a high-resolution
+/// timer. iceoryx2's own timed wait puts the timeout on the socket (`SO_RCVTIMEO`), which the
+/// kernel keeps in scheduler ticks: on a 250 Hz kernel a 50 us timeout returned 4-8 ms late
+/// (`cargo run --release -p runtime --example inbox_timeout`).
+#[allow(unsafe_code)]
+fn poll_readable(listener: &Listener<ipc::Service>, timeout: Duration) {
+    use iceoryx2_bb_posix::file_descriptor::FileDescriptorBased;
+    use nix::poll::{PollFd, PollFlags, ppoll};
+    use std::os::fd::BorrowedFd;
+    // SAFETY: the descriptor is the listener's socket, open for as long as the listener lives,
+    // and the borrow ends with this function while the listener is borrowed for all of it
+    let fd = unsafe { BorrowedFd::borrow_raw(listener.file_descriptor().native_handle()) };
+    let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
+    let ts = TimeSpec::from_duration(timeout);
+    // an interrupted wait (a signal) just returns early; the caller checks keep_running
+    let _ = ppoll(&mut fds, Some(ts), None);
+}
+
 impl Debug for Inbox {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Inbox").finish_non_exhaustive()
@@ -547,17 +565,14 @@ impl Inbox {
     /// True if there was one. A zero timeout only looks.
     pub fn wait(&self, timeout: Duration) -> bool {
         let mut woken = false;
-        // a timed wait collects every notification pending when it returns (one syscall less
-        // per wake-up than a wait and a drain). iceoryx2's timed wait blocks without end for a
-        // timeout that is zero in the socket's microseconds: a zero timeout only looks, and a
-        // shorter one than 1 us waits 1 us
-        if timeout.is_zero() {
-            let _ = self.listener.try_wait(|_| woken = true);
-        } else {
-            let _ = self
-                .listener
-                .timed_wait(|_| woken = true, timeout.max(Duration::from_micros(1)));
+        // look first: when the notification is already there (the common case on a busy
+        // cycle) this is the only syscall
+        let _ = self.listener.try_wait(|_| woken = true);
+        if woken || timeout.is_zero() {
+            return woken;
         }
+        poll_readable(&self.listener, timeout);
+        let _ = self.listener.try_wait(|_| woken = true);
         woken
     }
 }
