@@ -11,8 +11,11 @@
 //!
 //! The camera frames are 16.7 ms apart and 4.3 ms late. Each frame carries its exposure time;
 //! the observer carries the last frame forward to now with its own velocity estimate, so the
-//! innovation is available at every 1 kHz step and does not lag by the latency. Until the first
-//! frame arrives the estimate is not valid.
+//! innovation is available at every 1 kHz step and does not lag by the latency. The frame is
+//! carried step by step (integrating the velocity estimate, which follows `gamma_0`), not in
+//! one jump with the velocity of the moment: during a camera dropout the estimate then follows
+//! the nominal motion from the last frame instead of swinging with its velocity times the
+//! frame's age. Until the first frame arrives the estimate is not valid.
 
 use nalgebra::UnitQuaternion;
 use skeleton::{Configuration, VecQ, joint_error};
@@ -48,6 +51,8 @@ pub struct Observer {
     has_elbow: bool,
     estimate: Estimate,
     last_frame: Option<(UnitQuaternion<f64>, f64)>,
+    /// The last frame carried forward to the previous step.
+    carried: UnitQuaternion<f64>,
     rejected_frames: u64,
 }
 
@@ -65,6 +70,7 @@ impl Observer {
                 frame_age_s: f64::INFINITY,
             },
             last_frame: None,
+            carried: UnitQuaternion::identity(),
             rejected_frames: 0,
         }
     }
@@ -82,6 +88,12 @@ impl Observer {
 
     /// One step at time `now_s`, `dt_s` after the last.
     pub fn step(&mut self, input: &ObserverInput, now_s: f64, dt_s: f64) -> &Estimate {
+        let w = nalgebra::Vector3::new(
+            self.estimate.q_dot[0],
+            self.estimate.q_dot[1],
+            self.estimate.q_dot[2],
+        );
+        let mut new_frame = false;
         if let Some((q, t)) = input.mocap {
             let fresh = self.last_frame.is_none_or(|(_, t0)| t > t0);
             if q.coords.iter().all(|x| x.is_finite()) && t.is_finite() && t <= now_s && fresh {
@@ -93,6 +105,7 @@ impl Observer {
                     self.estimate.valid = true;
                 }
                 self.last_frame = Some((q, t));
+                new_frame = true;
             } else {
                 self.rejected_frames += 1;
             }
@@ -102,9 +115,14 @@ impl Observer {
         };
         let est = &mut self.estimate;
         est.frame_age_s = now_s - t_frame;
-        // the frame carried forward to now with the estimated body velocity
-        let w = nalgebra::Vector3::new(est.q_dot[0], est.q_dot[1], est.q_dot[2]);
-        let predicted = q_frame * UnitQuaternion::from_scaled_axis(w * est.frame_age_s);
+        // the frame carried forward to now with the estimated body velocity: a new frame over
+        // its latency at once, then one step at a time
+        self.carried = if new_frame {
+            q_frame * UnitQuaternion::from_scaled_axis(w * est.frame_age_s)
+        } else {
+            self.carried * UnitQuaternion::from_scaled_axis(w * dt_s)
+        };
+        let predicted = self.carried;
         let elbow = input
             .elbow_rad
             .filter(|e| e.is_finite())

@@ -122,6 +122,54 @@ fn observer_converges_on_a_known_trajectory() {
     assert!(worst_late.1 < 5e-2, "velocity error {}", worst_late.1);
 }
 
+/// Through a 300 ms camera dropout the estimate follows the nominal motion from the last frame:
+/// with the true acceleration as gamma_0, it stays within a few milliradians of the pose (it
+/// swung by tens of milliradians when the last frame was carried forward in one jump with the
+/// velocity of the moment), and it is back on the pose soon after the frames return.
+#[test]
+fn observer_rides_a_camera_dropout_on_the_nominal_motion() {
+    let traj = trajectory::Trajectory::from_file(root("deploy/trajectories/paper.toml")).unwrap();
+    let dt = 1e-3;
+    let (out_from, out_to) = (6.0, 6.3);
+    let mut obs = Observer::new(&gains().observer, true);
+    let mut next_frame = 0.0;
+    let mut pending: Vec<f64> = Vec::new();
+    let (mut during, mut after) = (0.0_f64, 0.0_f64);
+    for k in 0..9_000 {
+        let t = f64::from(k) * dt;
+        while next_frame <= t {
+            if !(out_from..out_to).contains(&next_frame) {
+                pending.push(next_frame);
+            }
+            next_frame += 1.0 / 60.0;
+        }
+        let due = pending.iter().position(|tc| tc + 4.3e-3 <= t);
+        let mocap = due.map(|i| {
+            let tc = pending.remove(i);
+            (traj.sample(tc).alpha.shoulder, tc)
+        });
+        let r = traj.sample(t);
+        let est = *obs.step(
+            &ObserverInput {
+                mocap,
+                elbow_rad: Some(r.alpha.elbow_rad),
+                gamma0: r.q_ddot,
+            },
+            t,
+            dt,
+        );
+        let pose = joint_error(&est.alpha, &r.alpha).norm();
+        if (out_from..out_to + 0.02).contains(&t) {
+            during = during.max(pose);
+            assert!(est.frame_age_s < 0.33, "the age counts from the last frame");
+        } else if t > out_to + 0.2 {
+            after = after.max(pose);
+        }
+    }
+    assert!(during < 5e-3, "pose error during the dropout {during}");
+    assert!(after < 2e-3, "pose error after the dropout {after}");
+}
+
 #[test]
 fn observer_rejects_bad_frames_and_waits_for_the_first() {
     let mut obs = Observer::new(&gains().observer, false);

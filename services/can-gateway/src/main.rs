@@ -68,7 +68,9 @@ fn wait_until(
             if now >= deadline_ns {
                 return Ok(true);
             }
-            wake.wait(Duration::from_nanos((deadline_ns - now).min(100_000)));
+            // to the deadline on a high-resolution timer (the socket's timeout would end it
+            // milliseconds late)
+            wake.wait_precise(Duration::from_nanos(deadline_ns - now));
         } else {
             wake.wait(Duration::from_millis(1));
         }

@@ -1,5 +1,6 @@
-//! How late an [`Inbox`] wait that nobody rings returns after its timeout, against a
-//! `clock_nanosleep` of the same length in the same process. The late part is what a process
+//! How late an [`Inbox`] wait that nobody rings returns after its timeout (`wait`, the socket's
+//! timeout, and `wait_precise`, a high-resolution timer), against a sleep of the same length in
+//! the same process. The late part is what a process
 //! that waits for a message "or its deadline" loses when the message does not come.
 //!
 //!   cargo run --release -p runtime --example inbox_timeout -- [ROUNDS]
@@ -30,18 +31,26 @@ fn main() -> Result<(), runtime::RuntimeError> {
     let inbox = Inbox::open(&rt, shared_types::WAKE_SIM)?;
     for timeout_us in [50, 200, 500, 1000, 1500] {
         let timeout = Duration::from_micros(timeout_us);
-        let mut inbox_late = LoopStats::new();
-        let mut sleep_late = LoopStats::new();
+        let mut coarse = LoopStats::new();
+        let mut precise = LoopStats::new();
+        let mut sleep = LoopStats::new();
+        let late = |t: Instant| t.elapsed().saturating_sub(timeout).as_nanos() as u64;
         for _ in 0..rounds {
             let t = Instant::now();
             let _ = inbox.wait(timeout);
-            inbox_late.record(t.elapsed().saturating_sub(timeout).as_nanos() as u64);
+            coarse.record(late(t));
+            let t = Instant::now();
+            let _ = inbox.wait_precise(timeout);
+            precise.record(late(t));
             let t = Instant::now();
             std::thread::sleep(timeout);
-            sleep_late.record(t.elapsed().saturating_sub(timeout).as_nanos() as u64);
+            sleep.record(late(t));
         }
-        report("inbox wait", timeout, &inbox_late);
-        report("sleep", timeout, &sleep_late);
+        report("wait", timeout, &coarse);
+        report("wait_precise", timeout, &precise);
+        report("sleep", timeout, &sleep);
     }
+    drop((inbox, rt));
+    runtime::remove_management_file_if_alone(&prefix);
     Ok(())
 }

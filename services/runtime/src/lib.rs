@@ -561,12 +561,36 @@ impl Inbox {
         })
     }
 
-    /// Blocks until a notification or `timeout`, then consumes every pending notification.
-    /// True if there was one. A zero timeout only looks.
+    /// Blocks until a notification or about `timeout`, then consumes every pending
+    /// notification. True if there was one. A zero timeout only looks.
+    ///
+    /// For idle loops: the timeout is the socket's (`SO_RCVTIMEO`), which the kernel keeps in
+    /// scheduler ticks, so it can end several milliseconds late (4-8 ms for anything under
+    /// 4 ms on a 250 Hz kernel), but it costs nothing when a notification comes first. For a
+    /// deadline use [`Inbox::wait_precise`].
     pub fn wait(&self, timeout: Duration) -> bool {
         let mut woken = false;
-        // look first: when the notification is already there (the common case on a busy
-        // cycle) this is the only syscall
+        // a timed wait collects every notification pending when it returns (one syscall less
+        // per wake-up than a wait and a drain). iceoryx2's timed wait blocks without end for a
+        // timeout that is zero in the socket's microseconds: a zero timeout only looks, and a
+        // shorter one than 1 us waits 1 us
+        if timeout.is_zero() {
+            let _ = self.listener.try_wait(|_| woken = true);
+        } else {
+            let _ = self
+                .listener
+                .timed_wait(|_| woken = true, timeout.max(Duration::from_micros(1)));
+        }
+        woken
+    }
+
+    /// Like [`Inbox::wait`], with the timeout on a high-resolution timer: it ends as late as a
+    /// sleep would. The price is the timer's: cancelling it when a notification comes first
+    /// reprograms the CPU's timer device, a VM exit of a few microseconds here (BENCHMARKS.md),
+    /// so this is for waits that end at a deadline, not for idle loops.
+    pub fn wait_precise(&self, timeout: Duration) -> bool {
+        let mut woken = false;
+        // look first: when the notification is already there this is the only syscall
         let _ = self.listener.try_wait(|_| woken = true);
         if woken || timeout.is_zero() {
             return woken;

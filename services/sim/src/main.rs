@@ -130,10 +130,13 @@ fn main() -> anyhow::Result<()> {
         256
     ];
     while rt.keep_running() {
-        let timeout = own_step_due.map_or(Duration::from_millis(1), |due| {
-            Duration::from_nanos(due.saturating_sub(runtime::monotonic_ns()).min(1_000_000))
-        });
-        wake.wait(timeout);
+        // the drivers' own step is a deadline (their watchdog counts it): a precise wait
+        match own_step_due {
+            Some(due) => wake.wait_precise(Duration::from_nanos(
+                due.saturating_sub(runtime::monotonic_ns()).min(1_000_000),
+            )),
+            None => wake.wait(Duration::from_millis(1)),
+        };
         let woke = runtime::monotonic_ns();
         beacon.tick();
         while let Some(r) = faults.receive()? {
