@@ -137,6 +137,8 @@ pub enum ControllerError {
     Qp(#[from] SetupError),
     #[error("muscle model: {0}")]
     Model(String),
+    #[error("adaptive weights: {0}")]
+    Weights(String),
 }
 
 /// Where the high level gets the muscle Jacobian: the learned model in the real system, the
@@ -271,6 +273,56 @@ impl HighLevel {
     pub fn take_weights_from(&mut self, other: &HighLevel) {
         self.joint_rbf.clone_from(&other.joint_rbf);
         self.muscle_rbf.clone_from(&other.muscle_rbf);
+    }
+
+    /// The adaptive weights: one network per joint (4, unused joints' stay zero) and one per
+    /// muscle of the robot, each a weight per neuron.
+    pub fn weights(
+        &self,
+    ) -> (
+        impl ExactSizeIterator<Item = &[f64]>,
+        impl ExactSizeIterator<Item = &[f64]>,
+    ) {
+        (
+            self.joint_rbf.iter().map(Rbf::weights),
+            self.muscle_rbf[..self.m].iter().map(Rbf::weights),
+        )
+    }
+
+    /// Takes over adaptive weights that another high level learnt (a restarted controller
+    /// continues where the one before it stopped). They must have this controller's shape (4
+    /// joint networks, one per muscle, as many neurons each) and be finite; otherwise nothing
+    /// changes.
+    pub fn load_weights(
+        &mut self,
+        joint: &[&[f64]],
+        muscle: &[&[f64]],
+    ) -> Result<(), ControllerError> {
+        let fits = |nets: &[&[f64]], rbf: &[Rbf]| {
+            nets.len() == rbf.len()
+                && nets
+                    .iter()
+                    .zip(rbf)
+                    .all(|(w, r)| w.len() == r.neurons() && w.iter().all(|x| x.is_finite()))
+        };
+        if !fits(joint, &self.joint_rbf[..]) || !fits(muscle, &self.muscle_rbf[..self.m]) {
+            return Err(ControllerError::Weights(format!(
+                "expected 4 joint networks of {} neurons and {} muscle networks of {}, all \
+                 finite; got {} and {}",
+                self.joint_rbf[0].neurons(),
+                self.m,
+                self.muscle_rbf[0].neurons(),
+                joint.len(),
+                muscle.len()
+            )));
+        }
+        for (r, w) in self.joint_rbf.iter_mut().zip(joint) {
+            r.set_weights(w);
+        }
+        for (r, w) in self.muscle_rbf.iter_mut().zip(muscle) {
+            r.set_weights(w);
+        }
+        Ok(())
     }
 
     /// One high-level step on the observer's estimate and the reference. `dt_s` is the

@@ -96,4 +96,14 @@ impl Rbf {
     pub fn weights(&self) -> &[f64] {
         &self.weights[..self.neurons]
     }
+
+    /// Takes `weights` (one per neuron, all finite) as the network's; anything else is refused
+    /// and changes nothing.
+    pub fn set_weights(&mut self, weights: &[f64]) -> bool {
+        if weights.len() != self.neurons || !weights.iter().all(|w| w.is_finite()) {
+            return false;
+        }
+        self.weights[..self.neurons].copy_from_slice(weights);
+        true
+    }
 }

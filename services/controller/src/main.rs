@@ -1,7 +1,7 @@
 //! `controller`: the high level (200 Hz: every 5th cycle) on the observer's estimate and the
 //! planner's reference; its muscle references are active from the next cycle.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Parser;
@@ -10,7 +10,9 @@ use muscle_model::MuscleModel;
 use nalgebra::{Quaternion, UnitQuaternion};
 use robot_description::Robot;
 use runtime::{Beacon, CycleQueue, Doorbell, Inbox, Runtime};
-use shared_types::{JointState, MAX_MUSCLES, MuscleReference, MuscleReferences, Reference, spec};
+use shared_types::{
+    AdaptiveWeights, JointState, MAX_MUSCLES, MuscleReference, MuscleReferences, Reference, spec,
+};
 use skeleton::{Configuration, VecQ};
 
 #[derive(Debug, Parser)]
@@ -27,6 +29,54 @@ struct Args {
     /// cfc, dsc, ad-jf, ad-mf or ad-jfmf.
     #[arg(long, default_value = "ad-jfmf")]
     controller: String,
+}
+
+// every network fits the message
+const _: () = assert!(controllers::rbf::MAX_NEURONS <= shared_types::MAX_NEURONS);
+
+/// How long a fresh controller looks for the weights of the one before it (the supervisor
+/// hands them out every 100 ms); it publishes its own only after.
+const TAKE_OVER_WINDOW: Duration = Duration::from_secs(1);
+
+/// The high level's weights into the message.
+fn snapshot(high: &HighLevel, cycle: u64, kind_index: u8, out: &mut AdaptiveWeights) {
+    let (joint, muscle) = high.weights();
+    out.cycle = cycle;
+    out.pid = std::process::id();
+    out.controller = kind_index;
+    out.muscle_count = muscle.len() as u8;
+    for (o, w) in out.joint.iter_mut().zip(joint) {
+        o[..w.len()].copy_from_slice(w);
+        out.joint_neurons = w.len() as u16;
+    }
+    for (o, w) in out.muscle.iter_mut().zip(muscle) {
+        o[..w.len()].copy_from_slice(w);
+        out.muscle_neurons = w.len() as u16;
+    }
+}
+
+/// Takes over another controller's weights, if they are of this controller and this robot.
+fn take_over(high: &mut HighLevel, w: &AdaptiveWeights, kind_index: u8) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        w.controller == kind_index,
+        "they are another controller's ({})",
+        ControllerKind::ALL
+            .get(usize::from(w.controller))
+            .map_or("unknown", |k| k.name())
+    );
+    let (jn, mn, m) = (
+        usize::from(w.joint_neurons),
+        usize::from(w.muscle_neurons),
+        usize::from(w.muscle_count),
+    );
+    anyhow::ensure!(
+        jn <= shared_types::MAX_NEURONS && mn <= shared_types::MAX_NEURONS && m <= MAX_MUSCLES,
+        "{jn} joint neurons, {mn} muscle neurons, {m} muscles: beyond the message"
+    );
+    let joint: Vec<&[f64]> = w.joint.iter().map(|n| &n[..jn]).collect();
+    let muscle: Vec<&[f64]> = w.muscle[..m].iter().map(|n| &n[..mn]).collect();
+    high.load_weights(&joint, &muscle)?;
+    Ok(())
 }
 
 fn quaternion([w, x, y, z]: [f64; 4]) -> UnitQuaternion<f64> {
@@ -54,6 +104,15 @@ fn main() -> anyhow::Result<()> {
         .iter()
         .position(|k| *k == kind)
         .unwrap_or(0) as u8;
+    let weights_out = rt.publisher::<AdaptiveWeights>(spec("adaptive_weights").context("spec")?)?;
+    let checkpoint_spec = spec("weights_checkpoint").context("spec")?;
+    let mut checkpoints = kind
+        .is_adaptive()
+        .then(|| rt.subscriber::<AdaptiveWeights>(checkpoint_spec))
+        .transpose()?;
+    let started = Instant::now();
+    let mut weights = Box::new(AdaptiveWeights::empty());
+    let publish_every = (0.1 / high_dt).round().max(1.0) as u64;
     let mut waiting: CycleQueue<JointState> = CycleQueue::new();
     let mut refs: CycleQueue<Reference> = CycleQueue::new();
     let mut core_out = [CoreReference::default(); MAX_MUSCLES];
@@ -69,6 +128,30 @@ fn main() -> anyhow::Result<()> {
         while let Some(r) = references.receive()? {
             if r.cycle % every == 0 {
                 refs.push(*r);
+            }
+        }
+        if let Some(c) = &checkpoints {
+            let mut taken = false;
+            while let Some(w) = c.receive()? {
+                if w.pid == std::process::id() || taken {
+                    continue;
+                }
+                match take_over(&mut high, &w, kind_index) {
+                    Ok(()) => {
+                        taken = true;
+                        println!(
+                            "controller: took over the adaptive weights of cycle {} (process {})",
+                            w.cycle, w.pid
+                        );
+                    }
+                    Err(e) => eprintln!(
+                        "controller: not taking over the weights of process {}: {e:#}",
+                        w.pid
+                    ),
+                }
+            }
+            if taken || started.elapsed() > TAKE_OVER_WINDOW {
+                checkpoints = None;
             }
         }
         while let Some(s) = waiting.front() {
@@ -131,6 +214,12 @@ fn main() -> anyhow::Result<()> {
             }
             out.send_copy(msg)?;
             ring_muscles.ring();
+            // the weights for the supervisor to keep (once this controller has its own)
+            if checkpoints.is_none() && kind.is_adaptive() && (s.cycle / every) % publish_every == 0
+            {
+                snapshot(&high, s.cycle, kind_index, &mut weights);
+                weights_out.send_copy(*weights)?;
+            }
             beacon.record_latency(runtime::monotonic_ns() - woke);
             beacon.set(s.cycle, s.cycle / every + 1);
         }

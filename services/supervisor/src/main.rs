@@ -14,8 +14,8 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
-    ControlRequest, ControlResponse, Heartbeat, SupervisorEvent, SupervisorStatus, alarm, command,
-    safety, spec, text_field,
+    AdaptiveWeights, ControlRequest, ControlResponse, Heartbeat, SupervisorEvent, SupervisorStatus,
+    alarm, command, safety, spec, text_field,
 };
 use supervisor::{
     Decision, Deployment, Event, Overrides, ProcessSpec, ProcessTable, Refusal, RestartTracker,
@@ -300,6 +300,11 @@ fn run() -> anyhow::Result<Ending> {
     let status = rt.publisher::<SupervisorStatus>(spec("supervisor_status").context("spec")?)?;
     let control =
         rt.server::<ControlRequest, ControlResponse>(spec("supervisor_control").context("spec")?)?;
+    // the controller's adaptive weights, kept for a restarted controller
+    let weights_in = rt.subscriber::<AdaptiveWeights>(spec("adaptive_weights").context("spec")?)?;
+    let weights_out =
+        rt.publisher::<AdaptiveWeights>(spec("weights_checkpoint").context("spec")?)?;
+    let mut kept_weights: Option<Box<AdaptiveWeights>> = None;
     let names = dep.names();
     let mut table = ProcessTable::new(&names, 500_000_000);
     let mut running: Vec<Running> = Vec::new();
@@ -567,8 +572,14 @@ fn run() -> anyhow::Result<Ending> {
             );
             break Ending::Completed;
         }
+        while let Ok(Some(w)) = weights_in.receive() {
+            **kept_weights.get_or_insert_with(|| Box::new(AdaptiveWeights::empty())) = *w;
+        }
         if now.saturating_sub(last_status) >= 100_000_000 {
             last_status = now;
+            if let Some(w) = &kept_weights {
+                let _ = weights_out.send_copy(**w);
+            }
             publish_status(
                 &status,
                 &table,

@@ -344,6 +344,47 @@ pub struct SupervisorStatus {
     pub processes: [ProcessStatus; MAX_PROCESSES],
 }
 
+/// Most neurons of one adaptive network (the controllers' RBF networks: up to 9 centres per
+/// input, two inputs).
+pub const MAX_NEURONS: usize = 81;
+
+/// The high level's adaptive weights, published by the controller every 100 ms and kept by
+/// the supervisor, which hands the newest back on `weights_checkpoint`: a restarted controller
+/// continues with them instead of from zero.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct AdaptiveWeights {
+    /// The high level's cycle when they were taken.
+    pub cycle: u64,
+    /// The controller process that learnt them (a restarted one takes only another's).
+    pub pid: u32,
+    /// Index into cfc, dsc, ad-jf, ad-mf, ad-jfmf (taken over only by the same controller).
+    pub controller: u8,
+    pub muscle_count: u8,
+    pub joint_neurons: u16,
+    pub muscle_neurons: u16,
+    /// One network per joint, then one per muscle; the first `*_neurons` weights of each.
+    pub joint: [[f64; MAX_NEURONS]; 4],
+    pub muscle: [[f64; MAX_NEURONS]; MAX_MUSCLES],
+}
+
+impl AdaptiveWeights {
+    /// No weights (all zero, no networks).
+    #[must_use]
+    pub const fn empty() -> Self {
+        Self {
+            cycle: 0,
+            pid: 0,
+            controller: 0,
+            muscle_count: 0,
+            joint_neurons: 0,
+            muscle_neurons: 0,
+            joint: [[0.0; MAX_NEURONS]; 4],
+            muscle: [[0.0; MAX_NEURONS]; MAX_MUSCLES],
+        }
+    }
+}
+
 /// One entry of the supervisor's event log (restarts, faults, transitions).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -672,6 +713,24 @@ pub const SERVICES: &[ServiceSpec] = &[
         max_subscribers: 8,
         max_nodes: 2 + SPARE_NODES,
         buffer: 64,
+    },
+    // controller -> supervisor, every 100 ms
+    ServiceSpec {
+        name: "adaptive_weights",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 2,
+        max_subscribers: 4,
+        max_nodes: 2 + SPARE_NODES,
+        buffer: 4,
+    },
+    // supervisor -> a (restarted) controller: the newest weights it has, every 100 ms
+    ServiceSpec {
+        name: "weights_checkpoint",
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: 1,
+        max_subscribers: 4,
+        max_nodes: 2 + SPARE_NODES,
+        buffer: 2,
     },
     // gateway -> dashboards
     ServiceSpec {

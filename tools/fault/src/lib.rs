@@ -20,8 +20,8 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
-    BusStatus, ControlRequest, ControlResponse, DriverStatus, FaultRequest, Heartbeat,
-    MuscleSensors, SupervisorEvent, SupervisorStatus, field_text, spec,
+    AdaptiveWeights, BusStatus, ControlRequest, ControlResponse, DriverStatus, FaultRequest,
+    Heartbeat, MuscleSensors, SupervisorEvent, SupervisorStatus, field_text, spec,
 };
 
 type Sub<T> = Subscriber<ipc::Service, T, ()>;
@@ -51,6 +51,7 @@ pub struct Probe {
     drivers: Sub<DriverStatus>,
     bus: Sub<BusStatus>,
     sensors: Sub<MuscleSensors>,
+    weights_sub: Sub<AdaptiveWeights>,
     /// Everything seen so far.
     pub log: Vec<Logged>,
     pub heartbeats: Vec<Beat>,
@@ -60,6 +61,38 @@ pub struct Probe {
     /// The newest cycle of the gateway's sensors, and when it arrived.
     pub cycle: Option<(u64, u64)>,
     pub last_sensors: Option<MuscleSensors>,
+    /// The controller's published adaptive weights, as norms.
+    pub weights: Vec<WeightsSeen>,
+}
+
+/// One publication of the controller's adaptive weights, as the norms of its networks.
+#[derive(Debug, Clone, Copy)]
+pub struct WeightsSeen {
+    pub received_ns: u64,
+    pub pid: u32,
+    pub cycle: u64,
+    pub joint_norm: f64,
+    pub muscle_norm: f64,
+}
+
+impl WeightsSeen {
+    fn of(w: &AdaptiveWeights, received_ns: u64) -> Self {
+        let norm = |nets: &[[f64; shared_types::MAX_NEURONS]], n: u16| {
+            nets.iter()
+                .flat_map(|net| &net[..usize::from(n).min(shared_types::MAX_NEURONS)])
+                .map(|x| x * x)
+                .sum::<f64>()
+                .sqrt()
+        };
+        let m = usize::from(w.muscle_count).min(w.muscle.len());
+        Self {
+            received_ns,
+            pid: w.pid,
+            cycle: w.cycle,
+            joint_norm: norm(&w.joint, w.joint_neurons),
+            muscle_norm: norm(&w.muscle[..m], w.muscle_neurons),
+        }
+    }
 }
 
 impl std::fmt::Debug for Probe {
@@ -90,6 +123,7 @@ impl Probe {
             drivers: rt.subscriber(service("driver_status")?)?,
             bus: rt.subscriber(service("bus_status")?)?,
             sensors: rt.subscriber(service("muscle_sensors")?)?,
+            weights_sub: rt.subscriber(service("adaptive_weights")?)?,
             rt,
             log: Vec::new(),
             heartbeats: Vec::new(),
@@ -98,6 +132,7 @@ impl Probe {
             bus_status: None,
             cycle: None,
             last_sensors: None,
+            weights: Vec::new(),
         })
     }
 
@@ -128,6 +163,9 @@ impl Probe {
         while let Ok(Some(s)) = self.sensors.receive() {
             self.cycle = Some((s.cycle, now));
             self.last_sensors = Some(*s);
+        }
+        while let Ok(Some(w)) = self.weights_sub.receive() {
+            self.weights.push(WeightsSeen::of(&w, now));
         }
     }
 

@@ -20,7 +20,7 @@ use shared_types::{ControlRequest, FaultRequest, command, fault, safety};
 use skeleton::{Configuration, joint_error};
 use trajectory::Trajectory;
 
-use crate::Probe;
+use crate::{Probe, WeightsSeen};
 
 /// Where the suite finds what it runs.
 #[derive(Debug, Clone)]
@@ -226,17 +226,73 @@ fn kill_restart(sys: &mut System, name: &str) -> anyhow::Result<Row> {
         .map(|e| e.time_ns);
     row.detection_ms = died.map(|t| ms(at, t));
     row.recovery_ms = p.new_pid_beat(name, pid, at).map(|b| ms(at, b.received_ns));
+    // a restarted controller continues with the adaptive weights of the one before it: its
+    // first published weights come within its take-over window and are of the same size
+    let before = p.weights.iter().rev().find(|w| w.pid == pid).copied();
+    if name == "controller" {
+        p.watch_until(Duration::from_secs(3), |p| {
+            p.weights.iter().any(|w| w.pid != pid && w.received_ns > at)
+        });
+    }
     p.watch(Duration::from_millis(500));
     let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
     row.ok = back && died.is_some() && state == safety::RUNNING;
+    let mut weights = String::new();
+    if name == "controller" {
+        let after = p
+            .weights
+            .iter()
+            .find(|w| w.pid != pid && w.received_ns > at)
+            .copied();
+        let restarted_ns = p.new_pid_beat(name, pid, at).map(|b| b.received_ns);
+        let (taken, text) = took_over_weights(before, after, restarted_ns);
+        row.ok &= taken;
+        weights = format!("; {text}");
+    }
     row.outcome = format!(
-        "{}; {}",
+        "{}{weights}; {}",
         if back { "restarted" } else { "not restarted" },
         safety::name(state).to_lowercase()
     );
     let c1 = sys.cycle();
     row.window = Some((c0, c1));
     Ok(row)
+}
+
+/// Whether a restarted controller took over its predecessor's weights: its first published
+/// weights came well within its 1 s take-over window (a controller that found none publishes
+/// only after it) and its muscle networks, which forget slowly, kept at least half their norm.
+fn took_over_weights(
+    before: Option<WeightsSeen>,
+    after: Option<WeightsSeen>,
+    restarted_ns: Option<u64>,
+) -> (bool, String) {
+    match (before, after) {
+        (Some(b), Some(a)) => {
+            let soon = restarted_ns.is_some_and(|r| a.received_ns.saturating_sub(r) < 800_000_000);
+            let kept = b.muscle_norm > 0.0 && a.muscle_norm >= 0.5 * b.muscle_norm;
+            (
+                soon && kept,
+                format!(
+                    "adaptive weights {}: muscle networks' norm {:.3} before the kill, {:.3} after (joint {:.3}, {:.3})",
+                    if soon && kept {
+                        "taken over"
+                    } else {
+                        "not taken over"
+                    },
+                    b.muscle_norm,
+                    a.muscle_norm,
+                    b.joint_norm,
+                    a.joint_norm
+                ),
+            )
+        }
+        (None, _) => (false, "no adaptive weights seen before the kill".to_owned()),
+        (_, None) => (
+            false,
+            "the restarted controller published no adaptive weights".to_owned(),
+        ),
+    }
 }
 
 /// A stall of `name` that must be ridden through (no safe stop).
