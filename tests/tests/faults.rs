@@ -51,12 +51,11 @@ fn every_fault_gets_its_stated_reaction() {
         assert!(ms(r, "recovery_ms") < 3000.0, "{r}");
         assert!(r["worst_error_rad"].as_f64().unwrap() < 0.3, "{r}");
     }
-    // ridden through: the arm keeps tracking, no muscle beyond its safety bound (a 300 ms
-    // camera dropout is ridden through without a safe stop too, but its error is not bounded
-    // here: the estimate drifts while the observer predicts, by 0.14 to nearly 1 rad in runs
-    // so far, see docs/FAULTS.md)
+    // ridden through: the arm keeps tracking, no muscle beyond its safety bound (the camera
+    // dropout on the observer's prediction alone)
     for needle in [
         "stalled 50 ms",
+        "dropout 300 ms",
         "bit flips",
         "lost",
         "late",
