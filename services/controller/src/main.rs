@@ -113,6 +113,7 @@ fn main() -> anyhow::Result<()> {
     let started = Instant::now();
     let mut weights = Box::new(AdaptiveWeights::empty());
     let publish_every = (0.1 / high_dt).round().max(1.0) as u64;
+    beacon.set_law(kind_index);
     let mut waiting: CycleQueue<JointState> = CycleQueue::new();
     let mut refs: CycleQueue<Reference> = CycleQueue::new();
     let mut core_out = [CoreReference::default(); MAX_MUSCLES];

@@ -14,7 +14,7 @@ use robot_description::Robot;
 use runtime::{Beacon, CycleQueue, Doorbell, Inbox, Runtime};
 use shared_types::{
     MuscleCommand, MuscleReferences, MuscleSensors, SupervisorStatus, WAKE_GATEWAY, WAKE_MUSCLES,
-    spec,
+    safety, spec,
 };
 
 #[derive(Debug, Parser)]
@@ -43,6 +43,23 @@ struct Args {
     reference_timeout_ms: u64,
 }
 
+/// The heartbeat's `law`: CFC's force controller 0, DSC's 1 (their indices as controllers).
+fn law_index(kind: LowLevelKind) -> u8 {
+    match kind {
+        LowLevelKind::Cfc => 0,
+        LowLevelKind::Dsc => 1,
+    }
+}
+
+/// CFC uses its own force controller, the DSC family DSC's.
+fn low_level_of(kind: ControllerKind) -> LowLevelKind {
+    if kind == ControllerKind::Cfc {
+        LowLevelKind::Cfc
+    } else {
+        LowLevelKind::Dsc
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let robot = Robot::from_file(&args.robot)?;
@@ -56,11 +73,7 @@ fn main() -> anyhow::Result<()> {
         );
     }
     let kind = ControllerKind::parse(&args.controller).map_err(anyhow::Error::msg)?;
-    let low_kind = if kind == ControllerKind::Cfc {
-        LowLevelKind::Cfc
-    } else {
-        LowLevelKind::Dsc
-    };
+    let mut low_kind = low_level_of(kind);
     let mut controller = MuscleController::new(low_kind, &robot, args.muscle, &gains);
     let muscle = &robot.muscles[args.muscle];
     let cycle_ms = (robot.driver.cycle_s * 1e3).max(1e-3);
@@ -80,6 +93,7 @@ fn main() -> anyhow::Result<()> {
     let wake = Inbox::open(&rt, WAKE_MUSCLES)?;
     let ring_gateway = Doorbell::open(&rt, WAKE_GATEWAY)?;
     let mut beacon = Beacon::new(&rt, &format!("muscle-node-{i}"), Duration::from_millis(100))?;
+    beacon.set_law(law_index(low_kind));
     let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
     let references =
         rt.subscriber::<MuscleReferences>(spec("muscle_references").context("spec")?)?;
@@ -103,6 +117,19 @@ fn main() -> anyhow::Result<()> {
         }
         while let Some(st) = supervisor.receive()? {
             guard.on_safety(st.safety_state);
+            // a controller switch between CFC and DSC changes this node's law too; taken in a
+            // safe stop only (the arm is passive, held at its pretension by whichever law)
+            let wanted = ControllerKind::ALL
+                .get(usize::from(st.controller))
+                .map(|k| low_level_of(*k));
+            if st.safety_state == safety::SAFE_STOP
+                && let Some(wanted) = wanted
+                && wanted != low_kind
+            {
+                low_kind = wanted;
+                controller = MuscleController::new(low_kind, &robot, args.muscle, &gains);
+                beacon.set_law(law_index(low_kind));
+            }
         }
         while let Some(s) = waiting.front() {
             let k = s.cycle;

@@ -705,6 +705,11 @@ impl Beacon {
     }
 
     /// Sets the deadline misses the next heartbeat reports.
+    /// The law the process runs (`Heartbeat::law`), published with the next heartbeat.
+    pub fn set_law(&mut self, law: u8) {
+        self.beat.law = law;
+    }
+
     pub fn set_deadline_misses(&mut self, misses: u64) {
         self.beat.deadline_misses = misses;
     }

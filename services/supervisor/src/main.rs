@@ -92,8 +92,9 @@ struct Running {
     switching: bool,
 }
 
-/// A controller switch (in a safe stop, within DSC's family: the muscle nodes' law stays): the
-/// controller process is stopped and started again with the new law.
+/// A controller switch (in a safe stop): the controller process is stopped and started again
+/// with the new law; the muscle nodes take their law (CFC's or DSC's force controller) from the
+/// supervisor's status while safe-stopped, and are started with it from then on.
 fn switch_controller(
     dep: &mut Deployment,
     running: &mut [Running],
@@ -109,12 +110,6 @@ fn switch_controller(
             "a controller switch needs a safe stop first (the system is {})",
             safety::name(state)
         )));
-    }
-    if (to == 0) != (current == 0) {
-        return Err(Refusal(
-            "CFC and DSC differ in the muscle nodes' law too: restart the system with --controller"
-                .to_owned(),
-        ));
     }
     if to == current {
         return Err(Refusal(format!("{name} is already running")));
@@ -654,6 +649,7 @@ fn run() -> anyhow::Result<Ending> {
     drop(log);
     drop(status);
     drop(control);
+    drop((weights_in, weights_out));
     drop(rt);
     // a killed process leaves its resources: remove them, then check nothing else is left
     let census = runtime::clean_dead_nodes(&prefix)?;

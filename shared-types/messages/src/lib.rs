@@ -175,7 +175,13 @@ pub struct Heartbeat {
     /// An `alarm` value: what the process can no longer do safely on its own (the supervisor
     /// safe-stops the system on one).
     pub alarm: u8,
+    /// The law the process runs, an index into cfc, dsc, ad-jf, ad-mf, ad-jfmf (a muscle node:
+    /// 0 for CFC's force controller, 1 for DSC's); [`NO_LAW`] for a process without one.
+    pub law: u8,
 }
+
+/// The `law` of a heartbeat from a process that runs no control law.
+pub const NO_LAW: u8 = u8::MAX;
 
 /// Why a process asks for a safe stop (the `alarm` of its heartbeat).
 pub mod alarm {
@@ -221,6 +227,7 @@ impl Heartbeat {
             jitter_max_ns: 0,
             rejected_inputs: 0,
             alarm: alarm::NONE,
+            law: NO_LAW,
         }
     }
 

@@ -320,6 +320,25 @@ fn stall_ride_through(sys: &mut System, name: &str, stall: Duration) -> anyhow::
     Ok(row)
 }
 
+/// Of the muscle nodes heard since `since_ns`, how many do not run CFC's force law (by their
+/// newest heartbeat), and how many were heard.
+fn muscle_laws(p: &Probe, since_ns: u64) -> (usize, usize) {
+    let mut newest: Vec<(&str, u8)> = Vec::new();
+    for b in p.heartbeats.iter().filter(|b| b.received_ns > since_ns) {
+        let name = b.beat.name();
+        if name.starts_with("muscle-node-") {
+            match newest.iter_mut().find(|(n, _)| *n == name) {
+                Some(e) => e.1 = b.beat.law,
+                None => newest.push((name, b.beat.law)),
+            }
+        }
+    }
+    (
+        newest.iter().filter(|(_, law)| *law != 0).count(),
+        newest.len(),
+    )
+}
+
 /// Cycles the muscle nodes ran on late references, summed over their newest heartbeats.
 fn late_inputs(p: &Probe) -> u64 {
     let mut newest: Vec<(String, u64)> = Vec::new();
@@ -690,8 +709,8 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     progress.inc(1);
     {
         let mut row = Row::new(
-            "safe-stop request, controller switch to dsc, resume",
-            "every muscle at its pretension; the controller restarted with DSC; resumed",
+            "safe-stop request, controller switch to cfc, resume",
+            "every muscle at its pretension; the controller restarted with CFC, every muscle node on CFC's force law; resumed",
         );
         let c0 = sys.cycle();
         let p = sys.probe();
@@ -706,10 +725,11 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         p.watch(Duration::from_millis(1200));
         let passive = passive_worst(p, &pretension, None).map(|w| w.1);
         let old = p.pid_of("controller", Duration::from_millis(500))?;
-        let switch = p.command(cmd(command::SWITCH_CONTROLLER, 1), Duration::from_secs(1))?;
+        let switch = p.command(cmd(command::SWITCH_CONTROLLER, 0), Duration::from_secs(1))?;
         let switched = p.watch_until(Duration::from_secs(5), |p| {
-            p.new_pid_beat("controller", old, at).is_some()
+            p.new_pid_beat("controller", old, at).is_some() && muscle_laws(p, at).0 == 0
         });
+        let (not_on_cfc, nodes) = muscle_laws(p, at);
         p.watch(Duration::from_millis(300));
         let resume = p.command(cmd(command::RESUME, 0), Duration::from_secs(1))?;
         let t = monotonic_ns();
@@ -726,12 +746,15 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             && switch.accepted
             && switched
             && resume.accepted
-            && controller == 1
+            && controller == 0
+            && nodes == pretension.len()
+            && not_on_cfc == 0
             && passive.is_some_and(|e| e < PASSIVE_BOUND_N);
         row.outcome = format!(
-            "passive within {} N of the pretension; switch: {}; resume {}; then {}",
+            "passive within {} N of the pretension; switch: {}; {} of {nodes} muscle nodes on CFC's force law; resume {}; then {}",
             passive.map_or_else(|| "-".to_owned(), |e| format!("{e:.1}")),
             shared_types::field_text(&switch.text),
+            nodes - not_on_cfc,
             if resume.accepted {
                 "accepted"
             } else {
