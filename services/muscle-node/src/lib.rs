@@ -116,10 +116,13 @@ impl Guard {
     }
 
     /// A reference for this muscle from the high level's output of `cycle`: whether it may be
-    /// used. A rejected one is counted; a valid one makes the references fresh.
+    /// used. One flagged not valid is the high level saying it has none (no estimate yet): not
+    /// used and not counted. A rejected one is counted; a used one makes the references fresh.
     pub fn on_reference(&mut self, r: &MuscleReference, cycle: u64) -> bool {
-        let ok = r.valid
-            && r.force_n.is_finite()
+        if !r.valid {
+            return false;
+        }
+        let ok = r.force_n.is_finite()
             && r.lr_m_s.is_finite()
             && r.length_rate_m_s.is_finite()
             && (0.0..=self.config.reference_force_max_n).contains(&r.force_n);

@@ -122,15 +122,18 @@ fn bad_references_are_rejected_and_counted() {
             lr_m_s: f64::INFINITY,
             ..reference(30.0)
         },
-        MuscleReference {
-            valid: false,
-            ..reference(30.0)
-        },
     ];
     for r in &bad {
         assert!(!g.on_reference(r, 0), "{r:?}");
     }
-    assert_eq!(g.rejections().reference, 5);
+    assert_eq!(g.rejections().reference, 4);
+    // a reference flagged not valid (the high level has none yet) is not used, not counted
+    let none = MuscleReference {
+        valid: false,
+        ..reference(30.0)
+    };
+    assert!(!g.on_reference(&none, 0));
+    assert_eq!(g.rejections().reference, 4);
     // they do not make the references fresh
     assert!(g.on_sensor(&sample(1), 1));
     g.reference(102, true, &reference(30.0));
