@@ -263,6 +263,45 @@ fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
     out
 }
 
+/// The precise wait sees a ring that came before it and one from another node in another
+/// thread, consumes each once, and times out when nobody rings.
+#[test]
+fn a_precise_wait_is_woken_by_a_ring_and_times_out_without_one() {
+    let p = prefix("precise");
+    {
+        let listener = Runtime::new("listener", &p).unwrap();
+        let inbox = Inbox::open(&listener, shared_types::WAKE_GATEWAY).unwrap();
+        // the ringer is another node in another thread (a doorbell stays in its thread)
+        let (ring, rung) = std::sync::mpsc::channel::<()>();
+        let (done, finished) = std::sync::mpsc::channel::<()>();
+        let q = p.clone();
+        let ringer = std::thread::spawn(move || {
+            let rt = Runtime::new("ringer", &q).unwrap();
+            let bell = Doorbell::open(&rt, shared_types::WAKE_GATEWAY).unwrap();
+            while rung.recv().is_ok() {
+                bell.ring();
+                let _ = done.send(());
+            }
+        });
+        ring.send(()).unwrap();
+        finished.recv().unwrap();
+        assert!(
+            inbox.wait_precise(Duration::from_secs(5)),
+            "a ring before the wait"
+        );
+        assert!(!inbox.wait_precise(Duration::ZERO), "one ring wakes once");
+        assert!(!inbox.wait_precise(Duration::from_millis(2)), "nobody rang");
+        ring.send(()).unwrap();
+        assert!(
+            inbox.wait_precise(Duration::from_secs(5)),
+            "a ring from the other thread, before or during the wait"
+        );
+        drop(ring);
+        ringer.join().unwrap();
+    }
+    remove_management_file(&p);
+}
+
 /// A timeout below the socket's microsecond resolution still times out (iceoryx2 would block
 /// without end on it): the wait returns without any notification.
 #[test]
