@@ -82,63 +82,23 @@ fn rbf_learns_a_known_friction_curve() {
     }
 }
 
-/// The observer converges on a known trajectory from 60 Hz, 4.3 ms late frames.
-#[test]
-fn observer_converges_on_a_known_trajectory() {
+/// Runs the observer for `steps` 1 ms steps along the paper trajectory, with 60 Hz camera
+/// frames 4.3 ms late (those exposed when `exposed` says no are lost), the true elbow and the
+/// true acceleration; `check` sees every step's time, estimate and reference.
+fn observe_paper_trajectory(
+    steps: u32,
+    exposed: impl Fn(f64) -> bool,
+    mut check: impl FnMut(f64, &Estimate, &trajectory::Reference),
+) {
     let traj = trajectory::Trajectory::from_file(root("deploy/trajectories/paper.toml")).unwrap();
     let mut obs = Observer::new(&gains().observer, true);
     let dt = 1e-3;
-    let mut next_frame = 0.0;
-    let mut pending: Vec<(f64, f64)> = Vec::new();
-    let mut worst_late: (f64, f64) = (0.0, 0.0);
-    for k in 0..15_000 {
-        let t = f64::from(k) * dt;
-        while next_frame <= t {
-            pending.push((next_frame, next_frame + 4.3e-3));
-            next_frame += 1.0 / 60.0;
-        }
-        let due = pending.iter().position(|p| p.1 <= t);
-        let mocap = due.map(|i| {
-            let (tc, _) = pending.remove(i);
-            (traj.sample(tc).alpha.shoulder, tc)
-        });
-        let r = traj.sample(t);
-        let est = *obs.step(
-            &ObserverInput {
-                mocap,
-                elbow_rad: Some(r.alpha.elbow_rad),
-                gamma0: r.q_ddot,
-            },
-            t,
-            dt,
-        );
-        if t > 1.0 {
-            let pose = joint_error(&est.alpha, &r.alpha).norm();
-            let vel = (est.q_dot - r.q_dot).norm();
-            worst_late = (worst_late.0.max(pose), worst_late.1.max(vel));
-        }
-    }
-    assert!(worst_late.0 < 2e-3, "pose error {}", worst_late.0);
-    assert!(worst_late.1 < 5e-2, "velocity error {}", worst_late.1);
-}
-
-/// Through a 300 ms camera dropout the estimate follows the nominal motion from the last frame:
-/// with the true acceleration as gamma_0, it stays within a few milliradians of the pose (it
-/// swung by tens of milliradians when the last frame was carried forward in one jump with the
-/// velocity of the moment), and it is back on the pose soon after the frames return.
-#[test]
-fn observer_rides_a_camera_dropout_on_the_nominal_motion() {
-    let traj = trajectory::Trajectory::from_file(root("deploy/trajectories/paper.toml")).unwrap();
-    let dt = 1e-3;
-    let (out_from, out_to) = (6.0, 6.3);
-    let mut obs = Observer::new(&gains().observer, true);
     let mut next_frame = 0.0;
     let mut pending: Vec<f64> = Vec::new();
-    let (mut during, mut after) = (0.0_f64, 0.0_f64);
-    for k in 0..9_000 {
+    for k in 0..steps {
         let t = f64::from(k) * dt;
         while next_frame <= t {
-            if !(out_from..out_to).contains(&next_frame) {
+            if exposed(next_frame) {
                 pending.push(next_frame);
             }
             next_frame += 1.0 / 60.0;
@@ -158,14 +118,50 @@ fn observer_rides_a_camera_dropout_on_the_nominal_motion() {
             t,
             dt,
         );
-        let pose = joint_error(&est.alpha, &r.alpha).norm();
-        if (out_from..out_to + 0.02).contains(&t) {
-            during = during.max(pose);
-            assert!(est.frame_age_s < 0.33, "the age counts from the last frame");
-        } else if t > out_to + 0.2 {
-            after = after.max(pose);
-        }
+        check(t, &est, &r);
     }
+}
+
+/// The observer converges on a known trajectory from 60 Hz, 4.3 ms late frames.
+#[test]
+fn observer_converges_on_a_known_trajectory() {
+    let mut worst_late: (f64, f64) = (0.0, 0.0);
+    observe_paper_trajectory(
+        15_000,
+        |_| true,
+        |t, est, r| {
+            if t > 1.0 {
+                let pose = joint_error(&est.alpha, &r.alpha).norm();
+                let vel = (est.q_dot - r.q_dot).norm();
+                worst_late = (worst_late.0.max(pose), worst_late.1.max(vel));
+            }
+        },
+    );
+    assert!(worst_late.0 < 2e-3, "pose error {}", worst_late.0);
+    assert!(worst_late.1 < 5e-2, "velocity error {}", worst_late.1);
+}
+
+/// Through a 300 ms camera dropout the estimate follows the nominal motion from the last frame:
+/// with the true acceleration as gamma_0, it stays within a few milliradians of the pose (it
+/// swung by tens of milliradians when the last frame was carried forward in one jump with the
+/// velocity of the moment), and it is back on the pose soon after the frames return.
+#[test]
+fn observer_rides_a_camera_dropout_on_the_nominal_motion() {
+    let (out_from, out_to) = (6.0, 6.3);
+    let (mut during, mut after) = (0.0_f64, 0.0_f64);
+    observe_paper_trajectory(
+        9_000,
+        |tc| !(out_from..out_to).contains(&tc),
+        |t, est, r| {
+            let pose = joint_error(&est.alpha, &r.alpha).norm();
+            if (out_from..out_to + 0.02).contains(&t) {
+                during = during.max(pose);
+                assert!(est.frame_age_s < 0.33, "the age counts from the last frame");
+            } else if t > out_to + 0.2 {
+                after = after.max(pose);
+            }
+        },
+    );
     assert!(during < 5e-3, "pose error during the dropout {during}");
     assert!(after < 2e-3, "pose error after the dropout {after}");
 }

@@ -320,38 +320,33 @@ fn stall_ride_through(sys: &mut System, name: &str, stall: Duration) -> anyhow::
     Ok(row)
 }
 
-/// Of the muscle nodes heard since `since_ns`, how many do not run CFC's force law (by their
-/// newest heartbeat), and how many were heard.
-fn muscle_laws(p: &Probe, since_ns: u64) -> (usize, usize) {
-    let mut newest: Vec<(&str, u8)> = Vec::new();
+/// The newest heartbeat of every muscle node heard after `since_ns`.
+fn newest_muscle_beats(p: &Probe, since_ns: u64) -> Vec<&shared_types::Heartbeat> {
+    let mut newest: Vec<&shared_types::Heartbeat> = Vec::new();
     for b in p.heartbeats.iter().filter(|b| b.received_ns > since_ns) {
-        let name = b.beat.name();
-        if name.starts_with("muscle-node-") {
-            match newest.iter_mut().find(|(n, _)| *n == name) {
-                Some(e) => e.1 = b.beat.law,
-                None => newest.push((name, b.beat.law)),
+        if b.beat.name().starts_with("muscle-node-") {
+            match newest.iter_mut().find(|n| n.name() == b.beat.name()) {
+                Some(n) => *n = &b.beat,
+                None => newest.push(&b.beat),
             }
         }
     }
-    (
-        newest.iter().filter(|(_, law)| *law != 0).count(),
-        newest.len(),
-    )
+    newest
+}
+
+/// Of the muscle nodes heard since `since_ns`, how many do not run CFC's force law (by their
+/// newest heartbeat), and how many were heard.
+fn muscle_laws(p: &Probe, since_ns: u64) -> (usize, usize) {
+    let newest = newest_muscle_beats(p, since_ns);
+    (newest.iter().filter(|b| b.law != 0).count(), newest.len())
 }
 
 /// Cycles the muscle nodes ran on late references, summed over their newest heartbeats.
 fn late_inputs(p: &Probe) -> u64 {
-    let mut newest: Vec<(String, u64)> = Vec::new();
-    for b in &p.heartbeats {
-        let name = b.beat.name();
-        if name.starts_with("muscle-node-") {
-            match newest.iter_mut().find(|(n, _)| n == name) {
-                Some(e) => e.1 = b.beat.late_inputs,
-                None => newest.push((name.to_owned(), b.beat.late_inputs)),
-            }
-        }
-    }
-    newest.iter().map(|(_, v)| v).sum()
+    newest_muscle_beats(p, 0)
+        .iter()
+        .map(|b| b.late_inputs)
+        .sum()
 }
 
 /// A bus fault at `rate` for `d`: every hit frame rejected (or, lost, counted), loop stable.
