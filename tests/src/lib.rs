@@ -214,7 +214,8 @@ impl System {
         out
     }
 
-    /// SIGTERM to every process still running, then waits (SIGKILL after 5 s).
+    /// SIGTERM to every process still running, then waits (SIGKILL after 5 s); then removes
+    /// the system's cycle latch.
     pub fn stop(&mut self) {
         use nix::sys::signal::{Signal, kill};
         use nix::unistd::Pid;
@@ -238,6 +239,9 @@ impl System {
             let _ = c.wait();
         }
         self.children.clear();
+        // whoever starts a system removes its wake-up words when it has stopped (as the
+        // supervisor does)
+        runtime::CycleLatch::remove(&self.prefix);
     }
 
     /// Files of this system in /dev/shm, iceoryx2's management file aside.

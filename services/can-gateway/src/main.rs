@@ -10,10 +10,10 @@ use can_gateway::link::Link;
 use can_gateway::{GatewayConfig, GatewayCore};
 use clap::Parser;
 use robot_description::Robot;
-use runtime::{Beacon, Deadlines, Doorbell, Inbox, Runtime};
+use runtime::{Beacon, CycleLatch, Deadlines, Doorbell, Inbox, Runtime};
 use shared_types::{
     BusStatus, Heartbeat, MuscleCommand, MuscleSensors, SupervisorStatus, WAKE_GATEWAY,
-    WAKE_MUSCLES, WAKE_OBSERVER, WAKE_PLANNER, WAKE_SIM, safety, spec,
+    WAKE_MUSCLES, WAKE_PLANNER, WAKE_SIM, safety, spec,
 };
 
 #[derive(Debug, Parser)]
@@ -46,6 +46,47 @@ struct Args {
     /// says running (it waits in ready for a start request).
     #[arg(long, default_value = "auto", value_parser = ["auto", "on-request"])]
     start: String,
+    /// How the muscle nodes and the gateway wake each other: futex (the system's cycle latch,
+    /// one wake-up for all nodes, one from the last node) or event (iceoryx2 events, a
+    /// notification per listener). The muscle nodes must use the same.
+    #[arg(long, default_value = "futex", value_parser = ["futex", "event"])]
+    wake: String,
+}
+
+/// Waits on the cycle latch until the commands of `cycle` are in (`done`) or, in real time,
+/// until `deadline_ns`.
+fn wait_for_commands(
+    rt: &Runtime,
+    latch: &CycleLatch,
+    (cycle, count): (u64, usize),
+    realtime: bool,
+    deadline_ns: u64,
+    mut done: impl FnMut() -> anyhow::Result<bool>,
+) -> anyhow::Result<bool> {
+    loop {
+        if done()? {
+            return Ok(true);
+        }
+        if !rt.keep_running() {
+            return Ok(false);
+        }
+        let left = if realtime {
+            let now = runtime::monotonic_ns();
+            if now >= deadline_ns {
+                return Ok(true);
+            }
+            Duration::from_nanos(deadline_ns - now)
+        } else {
+            Duration::from_millis(1)
+        };
+        if latch.commands_in(cycle, count) {
+            // every node has said so, yet a command is missing (a restarted node's that its
+            // subscriber did not see): look again shortly rather than spin
+            std::thread::sleep(left.min(Duration::from_micros(50)));
+        } else {
+            let _ = latch.wait_commands(cycle, count, left);
+        }
+    }
 }
 
 /// Waits (in the inbox) until `done` or, in real time, until `deadline_ns`.
@@ -84,10 +125,11 @@ fn main() -> anyhow::Result<()> {
     let robot = Robot::from_file(&args.robot)?;
     let rt = Runtime::new("can-gateway", &args.prefix)?;
     let wake = Inbox::open(&rt, WAKE_GATEWAY)?;
+    let futex = args.wake == "futex";
+    let latch = CycleLatch::open(&args.prefix)?;
     let ring_sim = Doorbell::open(&rt, WAKE_SIM)?;
     let ring_muscles = Doorbell::open(&rt, WAKE_MUSCLES)?;
     let ring_planner = Doorbell::open(&rt, WAKE_PLANNER)?;
-    let ring_observer = Doorbell::open(&rt, WAKE_OBSERVER)?;
     let mut beacon = Beacon::new(&rt, "can-gateway", Duration::from_millis(100))?;
     let mut bus = Link::new(
         AnyBus::open(&args.bus, &rt, BUS_ENDPOINT)?,
@@ -196,17 +238,30 @@ fn main() -> anyhow::Result<()> {
             late_sensors += 1;
             beacon.count_late();
         }
+        latch.open_commands(k);
         sensors.send_copy(*core.sensors())?;
         let published = runtime::monotonic_ns();
-        ring_muscles.ring();
+        if futex {
+            latch.ring_muscles();
+        } else {
+            ring_muscles.ring();
+        }
+        // the observer needs the planner's reference of the cycle too: the planner rings it
+        // (a ring from here would only wake it early, at a cost to the muscles' latency)
         ring_planner.ring();
-        ring_observer.ring();
-        let ok = wait_until(&rt, &wake, realtime, start + 800_000, || {
+        let take = || {
             while let Some(c) = commands.receive()? {
                 core.on_command(&c);
             }
             Ok(core.commands_complete())
-        })?;
+        };
+        let deadline = start + 800_000;
+        let ok = if futex {
+            let of = (k, robot.muscle_count());
+            wait_for_commands(&rt, &latch, of, realtime, deadline, take)?
+        } else {
+            wait_until(&rt, &wake, realtime, deadline, take)?
+        };
         if !ok {
             return Ok(());
         }

@@ -95,7 +95,10 @@ fn main() -> anyhow::Result<()> {
     let high_dt = robot.driver.cycle_s * every as f64;
     let rt = Runtime::new("controller", &args.prefix)?;
     let wake = Inbox::open(&rt, shared_types::WAKE_CONTROLLER)?;
+    // the muscle nodes wait on one of the two (their --wake); a ring nobody waits for costs
+    // a syscall and wakes nobody
     let ring_muscles = Doorbell::open(&rt, shared_types::WAKE_MUSCLES)?;
+    let latch = runtime::CycleLatch::open(&args.prefix)?;
     let mut beacon = Beacon::new(&rt, "controller", Duration::from_millis(100))?;
     let states = rt.subscriber::<JointState>(spec("joint_state").context("spec")?)?;
     let references = rt.subscriber::<Reference>(spec("reference").context("spec")?)?;
@@ -215,6 +218,7 @@ fn main() -> anyhow::Result<()> {
             }
             out.send_copy(msg)?;
             ring_muscles.ring();
+            latch.ring_muscles_if_wanted();
             // the weights for the supervisor to keep (once this controller has its own)
             if checkpoints.is_none() && kind.is_adaptive() && (s.cycle / every) % publish_every == 0
             {

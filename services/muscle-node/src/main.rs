@@ -11,7 +11,7 @@ use controllers::{
 };
 use muscle_node::{Guard, GuardConfig};
 use robot_description::Robot;
-use runtime::{Beacon, CycleQueue, Doorbell, Inbox, Runtime};
+use runtime::{Beacon, CycleLatch, CycleQueue, Doorbell, Inbox, Runtime};
 use shared_types::{
     MuscleCommand, MuscleReferences, MuscleSensors, SupervisorStatus, WAKE_GATEWAY, WAKE_MUSCLES,
     safety, spec,
@@ -41,6 +41,49 @@ struct Args {
     /// It covers a restart of the high level (the goal: within 500 ms).
     #[arg(long, default_value_t = 500)]
     reference_timeout_ms: u64,
+    /// How this node and the gateway wake each other: futex (the system's cycle latch) or
+    /// event (iceoryx2 events); the gateway must use the same.
+    #[arg(long, default_value = "futex", value_parser = ["futex", "event"])]
+    wake: String,
+}
+
+/// Where the node waits for its inputs and says its command is out.
+enum Wake {
+    /// The cycle latch: the generation seen last.
+    Futex { latch: CycleLatch, seen: u32 },
+    Event {
+        inbox: Box<Inbox>,
+        gateway: Box<Doorbell>,
+    },
+}
+
+impl Wake {
+    /// Waits for the next input (at most `timeout`).
+    fn wait(&mut self, timeout: Duration) {
+        match self {
+            Self::Futex { latch, seen } => {
+                latch.wait_muscles(seen, timeout);
+            }
+            Self::Event { inbox, .. } => {
+                inbox.wait(timeout);
+            }
+        }
+    }
+
+    /// Lockstep: this node waits for references (the controller's next publication rings).
+    fn want_references(&self) {
+        if let Self::Futex { latch, .. } = self {
+            latch.want_references();
+        }
+    }
+
+    /// The command of `cycle` of muscle `i` (of `count`) is published.
+    fn sent(&self, cycle: u64, i: usize, count: usize) {
+        match self {
+            Self::Futex { latch, .. } => latch.command_in(cycle, i, count),
+            Self::Event { gateway, .. } => gateway.ring(),
+        }
+    }
 }
 
 /// The heartbeat's `law`: CFC's force controller 0, DSC's 1 (their indices as controllers).
@@ -90,8 +133,17 @@ fn main() -> anyhow::Result<()> {
     let dt = robot.driver.cycle_s;
     let every = u64::from(gains.schedule.high_level_every_cycles);
     let rt = Runtime::new(&format!("muscle-node-{i}"), &args.prefix)?;
-    let wake = Inbox::open(&rt, WAKE_MUSCLES)?;
-    let ring_gateway = Doorbell::open(&rt, WAKE_GATEWAY)?;
+    let count = robot.muscle_count();
+    let mut wake = if args.wake == "futex" {
+        let latch = CycleLatch::open(&args.prefix)?;
+        let seen = latch.muscles_generation();
+        Wake::Futex { latch, seen }
+    } else {
+        Wake::Event {
+            inbox: Box::new(Inbox::open(&rt, WAKE_MUSCLES)?),
+            gateway: Box::new(Doorbell::open(&rt, WAKE_GATEWAY)?),
+        }
+    };
     let mut beacon = Beacon::new(&rt, &format!("muscle-node-{i}"), Duration::from_millis(100))?;
     beacon.set_law(law_index(low_kind));
     let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
@@ -105,15 +157,20 @@ fn main() -> anyhow::Result<()> {
     let mut late_references = 0u64;
     let mut waiting: CycleQueue<MuscleSensors> = CycleQueue::new();
     let mut refs: CycleQueue<MuscleReferences> = CycleQueue::new();
+    // lockstep: a node that found no references has said it waits for them and looks once
+    // more before it sleeps (see `CycleLatch::want_references`)
+    let (mut asked, mut look_again) = (false, false);
+    // the futex's timeout is a high-resolution timer: a long one is never the next to expire,
+    // so it costs no reprogramming of the timer when the wake-up comes first
+    let idle = Duration::from_millis(if args.wake == "futex" { 20 } else { 1 });
     while rt.keep_running() {
-        wake.wait(Duration::from_millis(1));
+        if !std::mem::take(&mut look_again) {
+            wake.wait(idle);
+        }
         let woke = runtime::monotonic_ns();
         beacon.tick();
         while let Some(s) = sensors.receive()? {
             waiting.push(*s);
-        }
-        while let Some(r) = references.receive()? {
-            refs.push(*r);
         }
         while let Some(st) = supervisor.receive()? {
             guard.on_safety(st.safety_state);
@@ -135,6 +192,10 @@ fn main() -> anyhow::Result<()> {
             let k = s.cycle;
             // the references of cycle 5 floor((k - 1) / 5) become active at cycle k
             if k >= 1 && (k - 1) % every == 0 {
+                // the references are needed every `every`-th cycle only: taken then
+                while let Some(r) = references.receive()? {
+                    refs.push(*r);
+                }
                 let r = if realtime {
                     refs.take_up_to(k - 1)
                 } else {
@@ -142,6 +203,7 @@ fn main() -> anyhow::Result<()> {
                 };
                 match r {
                     Some(r) => {
+                        asked = false;
                         let m = &r.muscles[i];
                         let candidate = MuscleReference {
                             force_n: m.force_n,
@@ -161,7 +223,14 @@ fn main() -> anyhow::Result<()> {
                         beacon.count_late();
                     }
                     // lockstep: wait for the references
-                    None => break,
+                    None => {
+                        if !asked {
+                            wake.want_references();
+                            asked = true;
+                            look_again = true;
+                        }
+                        break;
+                    }
                 }
             }
             waiting.pop();
@@ -179,7 +248,7 @@ fn main() -> anyhow::Result<()> {
                 muscle: i as u8,
                 voltage_v: v,
             })?;
-            ring_gateway.ring();
+            wake.sent(k, i, count);
             beacon.record_latency(runtime::monotonic_ns() - woke);
             beacon.set(k, k + 1);
         }

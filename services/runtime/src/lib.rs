@@ -10,6 +10,7 @@
 //!
 //! The cores the shells run are pure; this crate is the IO they need.
 
+pub mod latch;
 pub mod realtime;
 pub mod stats;
 
@@ -25,6 +26,7 @@ use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use shared_types::{Pattern, ServiceSpec};
 
+pub use latch::{CycleLatch, LatchError};
 pub use realtime::RealtimeSettings;
 pub use stats::LoopStats;
 

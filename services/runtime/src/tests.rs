@@ -321,3 +321,141 @@ fn an_inbox_wait_shorter_than_a_microsecond_returns() {
         .expect("the wait returned instead of blocking");
     assert!(!woken, "nobody rang");
 }
+
+/// The cycle latch of a test system, removed when dropped.
+struct TestLatch(String);
+
+impl Drop for TestLatch {
+    fn drop(&mut self) {
+        CycleLatch::remove(&self.0);
+    }
+}
+
+/// The commands word: the set of one cycle completes only with every node's bit, a command
+/// of another cycle (or the same node again) changes nothing, and a new cycle starts empty.
+#[test]
+fn the_latch_collects_one_cycles_commands() {
+    let p = prefix("latchcmd");
+    let _cleanup = TestLatch(p.clone());
+    let gateway = CycleLatch::open(&p).unwrap();
+    let node = CycleLatch::open(&p).unwrap();
+    gateway.open_commands(7);
+    node.command_in(7, 0, 3);
+    node.command_in(7, 0, 3);
+    node.command_in(6, 1, 3);
+    node.command_in(7, 5, 3); // no such node of 3: ignored
+    assert!(!gateway.commands_in(7, 3));
+    node.command_in(7, 1, 3);
+    assert!(!gateway.commands_in(7, 3));
+    assert!(!gateway.wait_commands(7, 3, Duration::from_millis(2)));
+    node.command_in(7, 2, 3);
+    assert!(gateway.commands_in(7, 3));
+    assert!(gateway.wait_commands(7, 3, Duration::from_secs(5)));
+    assert!(!gateway.commands_in(8, 3), "another cycle's set");
+    gateway.open_commands(8);
+    assert!(!gateway.commands_in(8, 3), "a new cycle starts empty");
+    // 16 bits of the cycle: 65536 cycles later is the same tag, and the set is per tag
+    node.command_in(8 + 65536, 0, 1);
+    assert!(gateway.commands_in(8, 1));
+}
+
+/// Waits across mappings and threads: a node's wait ends with the gateway's ring and times
+/// out without one; the gateway's wait ends when the last command comes in, not before.
+#[test]
+fn the_latch_wakes_across_mappings() {
+    let p = prefix("latchwake");
+    let _cleanup = TestLatch(p.clone());
+    let gateway = CycleLatch::open(&p).unwrap();
+    let node = CycleLatch::open(&p).unwrap();
+    let mut seen = node.muscles_generation();
+    assert!(
+        !node.wait_muscles(&mut seen, Duration::from_millis(2)),
+        "nobody rang"
+    );
+    gateway.ring_muscles();
+    assert!(
+        node.wait_muscles(&mut seen, Duration::ZERO),
+        "a ring before the wait"
+    );
+    assert!(
+        !node.wait_muscles(&mut seen, Duration::from_millis(1)),
+        "one ring, one wake"
+    );
+
+    // three nodes, each its own mapping in its own thread, wait for one ring and answer
+    gateway.open_commands(1);
+    let (ready, readied) = std::sync::mpsc::channel::<()>();
+    let nodes: Vec<_> = (0..3)
+        .map(|i| {
+            let (q, ready) = (p.clone(), ready.clone());
+            std::thread::spawn(move || {
+                let latch = CycleLatch::open(&q).unwrap();
+                let mut seen = latch.muscles_generation();
+                ready.send(()).unwrap();
+                // a ring that woke only one of them would leave the others here for 30 s
+                let woken = latch.wait_muscles(&mut seen, Duration::from_secs(30));
+                latch.command_in(1, i, 3);
+                woken
+            })
+        })
+        .collect();
+    for _ in 0..3 {
+        readied.recv().unwrap();
+    }
+    gateway.ring_muscles();
+    let started = std::time::Instant::now();
+    let mut all = false;
+    while !all && started.elapsed() < Duration::from_secs(10) {
+        all = gateway.wait_commands(1, 3, Duration::from_secs(1));
+    }
+    assert!(all, "all three commands of cycle 1 within 10 s of one ring");
+    for n in nodes {
+        assert!(n.join().unwrap(), "each node was woken by the ring");
+    }
+}
+
+/// The controller's ring is for nodes that said they wait for references: none said so, no
+/// ring; one said so, one ring (and the wish is used up).
+#[test]
+fn the_latch_rings_for_references_only_when_wanted() {
+    let p = prefix("latchrefs");
+    let _cleanup = TestLatch(p.clone());
+    let controller = CycleLatch::open(&p).unwrap();
+    let node = CycleLatch::open(&p).unwrap();
+    let mut seen = node.muscles_generation();
+    assert!(!controller.ring_muscles_if_wanted());
+    assert!(!node.wait_muscles(&mut seen, Duration::ZERO), "no ring without a wish");
+    node.want_references();
+    node.want_references();
+    assert!(controller.ring_muscles_if_wanted());
+    assert!(node.wait_muscles(&mut seen, Duration::ZERO), "the wish's ring");
+    assert!(!controller.ring_muscles_if_wanted(), "a wish rings once");
+}
+
+/// A file of the latch's name that is not a latch is refused with its name, as are a short
+/// one and an invalid prefix; after `remove` the next open starts from zero.
+#[test]
+fn the_latch_refuses_what_is_not_one() {
+    let p = prefix("latchbad");
+    let _cleanup = TestLatch(p.clone());
+    let path = format!("/dev/shm/anthrob_{p}_cycle_latch");
+    std::fs::write(&path, vec![0xa5u8; 4096]).unwrap();
+    let e = CycleLatch::open(&p).unwrap_err();
+    assert!(matches!(e, LatchError::Foreign(_)), "{e}");
+    assert!(e.to_string().contains("cycle_latch"), "{e}");
+    std::fs::write(&path, [0u8; 8]).unwrap();
+    assert!(matches!(
+        CycleLatch::open(&p).unwrap_err(),
+        LatchError::Foreign(_)
+    ));
+    assert!(CycleLatch::remove(&p));
+    assert!(!CycleLatch::remove(&p), "nothing left to remove");
+    let fresh = CycleLatch::open(&p).unwrap();
+    assert_eq!(fresh.muscles_generation(), 0);
+    fresh.ring_muscles();
+    assert_eq!(fresh.muscles_generation(), 1);
+    assert!(matches!(
+        CycleLatch::open("no/slash").unwrap_err(),
+        LatchError::Prefix(_)
+    ));
+}

@@ -285,6 +285,8 @@ fn run() -> anyhow::Result<Ending> {
     for f in &census.failed {
         eprintln!("supervisor: warning: could not clean up {f}");
     }
+    // the wake-up words of an earlier run (harmless, but the new system starts from zero)
+    runtime::CycleLatch::remove(&prefix);
 
     let rt = Runtime::new("supervisor", &prefix)?;
     let beats = rt.subscriber::<Heartbeat>(spec("heartbeat").context("heartbeat spec")?)?;
@@ -653,6 +655,8 @@ fn run() -> anyhow::Result<Ending> {
     drop(rt);
     // a killed process leaves its resources: remove them, then check nothing else is left
     let census = runtime::clean_dead_nodes(&prefix)?;
+    // every process of the system has stopped: the wake-up words go with it
+    runtime::CycleLatch::remove(&prefix);
     // an attached dashboard detaches within 100 ms of the system's last node
     let mut leftovers = runtime::leftovers(&prefix);
     let waiting = Instant::now();

@@ -1,0 +1,279 @@
+//! The wake-up of the 1 kHz path: two futex words in a small shared segment of the system.
+//!
+//! iceoryx2 carries every message; this only says "look now". An iceoryx2 event is a unix
+//! datagram per listener: the gateway's notification of the eleven muscle nodes was eleven
+//! `sendto`, each node's wake-up a `recvmsg` (and a `setsockopt` for its timeout), and each
+//! node's answer one more `sendto` to the gateway (BENCHMARKS.md has the figures). Here:
+//!
+//! - `muscles`, a generation counter: whoever publishes what the muscle nodes wait for (the
+//!   gateway's sensors, the controller's references) adds one and wakes every waiter with a
+//!   single `futex(FUTEX_WAKE)`. A node waits while the counter is the one it has seen.
+//!   In real time the nodes take the references that are in when their sensors come, so the
+//!   controller rings only when a node has said it waits for references (`references_wanted`,
+//!   lockstep): eleven wake-ups every fifth cycle for nothing would delay the next cycle.
+//! - `commands`: the cycle whose commands the gateway collects (its low 16 bits, in the high
+//!   half) and one bit per muscle node that has published its command of that cycle. Only the
+//!   node that completes the set wakes the gateway; a node late for an older cycle finds
+//!   another cycle there and leaves it alone.
+//!
+//! A futex's timeout is a high-resolution timer, so the gateway's wait ends at its deadline
+//! to the microsecond.
+//!
+//! The segment is `/dev/shm/anthrob_<prefix>_cycle_latch`: the first process to open it
+//! creates it; the supervisor removes it when the system has stopped and before a new start.
+
+use core::ffi::c_void;
+use core::ptr::NonNull;
+use core::sync::atomic::{AtomicU32, Ordering};
+use std::num::NonZeroUsize;
+use std::time::Duration;
+
+use nix::fcntl::OFlag;
+use nix::sys::mman::{MapFlags, ProtFlags, mmap, munmap, shm_open, shm_unlink};
+use nix::sys::stat::{Mode, fstat};
+use rustix::thread::futex;
+
+/// Marks a segment laid out as [`Words`] (and its version).
+const MAGIC: u32 = 0x414e_4c32; // "ANL2"
+const SEGMENT_BYTES: usize = 4096;
+use shared_types::MAX_MUSCLES;
+// one bit per muscle node in the `commands` word's low half
+const _: () = assert!(MAX_MUSCLES <= 16);
+
+#[repr(C)]
+struct Words {
+    magic: AtomicU32,
+    muscles: AtomicU32,
+    commands: AtomicU32,
+    references_wanted: AtomicU32,
+}
+
+/// Why the latch could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum LatchError {
+    #[error("invalid system prefix `{0}`")]
+    Prefix(String),
+    #[error("cycle latch `{name}`: {what}: {errno}")]
+    Os {
+        name: String,
+        what: &'static str,
+        errno: nix::errno::Errno,
+    },
+    #[error("cycle latch `{0}` holds something else (not a latch of this version)")]
+    Foreign(String),
+}
+
+/// The system's cycle latch (see the module documentation).
+pub struct CycleLatch {
+    map: NonNull<c_void>,
+    name: String,
+}
+
+impl core::fmt::Debug for CycleLatch {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("CycleLatch")
+            .field("name", &self.name)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The segment's name for `shm_open` (leading slash; the file is in /dev/shm).
+fn segment_name(prefix: &str) -> Result<String, LatchError> {
+    if crate::valid_prefix(prefix) {
+        Ok(format!("/anthrob_{prefix}_cycle_latch"))
+    } else {
+        Err(LatchError::Prefix(prefix.to_owned()))
+    }
+}
+
+/// The low 16 bits of a cycle, as the `commands` word's high half keeps them.
+fn tag(cycle: u64) -> u32 {
+    (cycle & 0xffff) as u32
+}
+
+fn timespec(d: Duration) -> futex::Timespec {
+    futex::Timespec {
+        tv_sec: i64::try_from(d.as_secs()).unwrap_or(i64::MAX),
+        tv_nsec: i64::from(d.subsec_nanos()),
+    }
+}
+
+impl CycleLatch {
+    /// Opens the latch of the system `prefix`, creating it if it does not exist yet.
+    pub fn open(prefix: &str) -> Result<Self, LatchError> {
+        let name = segment_name(prefix)?;
+        let os = |what: &'static str| {
+            let name = name.clone();
+            move |errno| LatchError::Os { name, what, errno }
+        };
+        let fd = shm_open(
+            name.as_str(),
+            OFlag::O_RDWR | OFlag::O_CREAT,
+            Mode::S_IRUSR | Mode::S_IWUSR,
+        )
+        .map_err(os("shm_open"))?;
+        let size = fstat(&fd).map_err(os("fstat"))?.st_size;
+        let want = i64::try_from(SEGMENT_BYTES).unwrap_or(i64::MAX);
+        if size == 0 {
+            // fresh: sized here (zero-filled); two first openers both set the same size
+            nix::unistd::ftruncate(&fd, want).map_err(os("ftruncate"))?;
+        } else if size < want {
+            return Err(LatchError::Foreign(name));
+        }
+        let len = NonZeroUsize::new(SEGMENT_BYTES).ok_or(LatchError::Foreign(name.clone()))?;
+        // SAFETY: a new shared mapping of a file this function opened and sized; it overlaps
+        // nothing of this process, and it stays mapped until `drop` unmaps it
+        #[allow(unsafe_code)]
+        let map = unsafe {
+            mmap(
+                None,
+                len,
+                ProtFlags::PROT_READ | ProtFlags::PROT_WRITE,
+                MapFlags::MAP_SHARED,
+                &fd,
+                0,
+            )
+        }
+        .map_err(os("mmap"))?;
+        let latch = Self { map, name };
+        // a fresh segment is all zeros; anything else must carry the magic
+        let magic = &latch.words().magic;
+        if let Err(found) = magic.compare_exchange(0, MAGIC, Ordering::AcqRel, Ordering::Acquire)
+            && found != MAGIC
+        {
+            return Err(LatchError::Foreign(latch.name.clone()));
+        }
+        Ok(latch)
+    }
+
+    /// Removes the latch of the system `prefix` (processes that have it open keep their
+    /// mapping; the next open creates a new one). True if there was one.
+    #[allow(clippy::must_use_candidate)] // most callers only tidy up
+    pub fn remove(prefix: &str) -> bool {
+        segment_name(prefix).is_ok_and(|n| shm_unlink(n.as_str()).is_ok())
+    }
+
+    fn words(&self) -> &Words {
+        // SAFETY: the mapping is page aligned, SEGMENT_BYTES long and lives as long as `self`;
+        // `Words` is four AtomicU32, for which every bit pattern is valid, and every access
+        // to the shared memory (from any process) goes through these atomics
+        #[allow(unsafe_code)]
+        unsafe {
+            self.map.cast::<Words>().as_ref()
+        }
+    }
+
+    /// The muscle nodes' generation counter, for [`CycleLatch::wait_muscles`].
+    #[must_use]
+    pub fn muscles_generation(&self) -> u32 {
+        self.words().muscles.load(Ordering::Acquire)
+    }
+
+    /// Wakes every muscle node: call after publishing what they wait for.
+    pub fn ring_muscles(&self) {
+        let w = &self.words().muscles;
+        w.fetch_add(1, Ordering::AcqRel);
+        // a failed wake only delays the nodes until their timeout
+        // the kernel reads the count as an int: i32::MAX is "all" (u32::MAX would be -1, one)
+        let _ = futex::wake(w, futex::Flags::empty(), i32::MAX.cast_unsigned());
+    }
+
+    /// Waits until the generation differs from `*seen` or `timeout` has passed, and records
+    /// the generation found. True if it changed.
+    pub fn wait_muscles(&self, seen: &mut u32, timeout: Duration) -> bool {
+        let w = &self.words().muscles;
+        let now = w.load(Ordering::Acquire);
+        if now == *seen {
+            // returns at once if the counter moved in between (the kernel compares)
+            let _ = futex::wait(w, futex::Flags::empty(), now, Some(&timespec(timeout)));
+        }
+        let after = w.load(Ordering::Acquire);
+        let changed = after != *seen;
+        *seen = after;
+        changed
+    }
+
+    /// A muscle node waits for references (lockstep): the controller's next publication rings.
+    /// Say it before looking for them a last time, so that a publication in between is seen
+    /// either by that look or by the ring.
+    pub fn want_references(&self) {
+        self.words().references_wanted.store(1, Ordering::Release);
+    }
+
+    /// The controller, after publishing references: wakes the muscle nodes if one waits for
+    /// them. True if it rang.
+    #[allow(clippy::must_use_candidate)] // the controller only rings
+    pub fn ring_muscles_if_wanted(&self) -> bool {
+        let wanted = self.words().references_wanted.swap(0, Ordering::AcqRel) != 0;
+        if wanted {
+            self.ring_muscles();
+        }
+        wanted
+    }
+
+    /// The gateway, before publishing the sensors of `cycle`: collect that cycle's commands.
+    pub fn open_commands(&self, cycle: u64) {
+        self.words()
+            .commands
+            .store(tag(cycle) << 16, Ordering::Release);
+    }
+
+    /// Muscle node `muscle` (of `count`) has published its command of `cycle`. The node that
+    /// completes the set wakes the gateway; a command of another cycle than the one collected
+    /// changes nothing.
+    pub fn command_in(&self, cycle: u64, muscle: usize, count: usize) {
+        if muscle >= MAX_MUSCLES.min(count) {
+            return;
+        }
+        let w = &self.words().commands;
+        let bit = 1u32 << muscle;
+        let mut cur = w.load(Ordering::Acquire);
+        loop {
+            if cur >> 16 != tag(cycle) || cur & bit != 0 {
+                return;
+            }
+            match w.compare_exchange_weak(cur, cur | bit, Ordering::AcqRel, Ordering::Acquire) {
+                Ok(_) => break,
+                Err(now) => cur = now,
+            }
+        }
+        if (cur | bit) & full(count) == full(count) {
+            let _ = futex::wake(w, futex::Flags::empty(), 1);
+        }
+    }
+
+    /// Whether all `count` commands of `cycle` are in.
+    #[must_use]
+    pub fn commands_in(&self, cycle: u64, count: usize) -> bool {
+        let cur = self.words().commands.load(Ordering::Acquire);
+        cur >> 16 == tag(cycle) && cur & full(count) == full(count)
+    }
+
+    /// The gateway: waits until all `count` commands of `cycle` are in or `timeout` has
+    /// passed (on a high-resolution timer). True if they are in.
+    #[must_use]
+    pub fn wait_commands(&self, cycle: u64, count: usize, timeout: Duration) -> bool {
+        let w = &self.words().commands;
+        let cur = w.load(Ordering::Acquire);
+        if cur >> 16 == tag(cycle) && cur & full(count) == full(count) {
+            return true;
+        }
+        let _ = futex::wait(w, futex::Flags::empty(), cur, Some(&timespec(timeout)));
+        self.commands_in(cycle, count)
+    }
+}
+
+/// The bits of `count` muscle nodes.
+fn full(count: usize) -> u32 {
+    let n = count.min(MAX_MUSCLES);
+    if n == 0 { 0 } else { (1u32 << n) - 1 }
+}
+
+impl Drop for CycleLatch {
+    fn drop(&mut self) {
+        // SAFETY: the mapping `open` made, unmapped once; no reference from `words` outlives
+        // `self`
+        #[allow(unsafe_code)]
+        let _ = unsafe { munmap(self.map, SEGMENT_BYTES) };
+    }
+}
