@@ -424,11 +424,17 @@ fn the_latch_rings_for_references_only_when_wanted() {
     let node = CycleLatch::open(&p).unwrap();
     let mut seen = node.muscles_generation();
     assert!(!controller.ring_muscles_if_wanted());
-    assert!(!node.wait_muscles(&mut seen, Duration::ZERO), "no ring without a wish");
+    assert!(
+        !node.wait_muscles(&mut seen, Duration::ZERO),
+        "no ring without a wish"
+    );
     node.want_references();
     node.want_references();
     assert!(controller.ring_muscles_if_wanted());
-    assert!(node.wait_muscles(&mut seen, Duration::ZERO), "the wish's ring");
+    assert!(
+        node.wait_muscles(&mut seen, Duration::ZERO),
+        "the wish's ring"
+    );
     assert!(!controller.ring_muscles_if_wanted(), "a wish rings once");
 }
 
