@@ -110,6 +110,9 @@ pub struct ProcessSection {
     pub per_muscle: bool,
     /// Pin to this CPU.
     pub cpu: Option<usize>,
+    /// Per-muscle processes only, instead of `cpu`: muscle i's process is pinned to
+    /// `cpus[i % cpus.len()]` (e.g. `[1, 0]` alternates between CPU 1 and CPU 0).
+    pub cpus: Option<Vec<usize>>,
     /// SCHED_FIFO priority (1 to 99); normal scheduling when absent.
     pub priority: Option<u8>,
     /// The run is over when this process exits successfully (the gateway, after its cycles).
@@ -359,6 +362,22 @@ impl Deployment {
             {
                 return Err(bad(&field("cpu"), format!("{cpu}: no such CPU")));
             }
+            if let Some(cpus) = &p.cpus {
+                let reason = if !p.per_muscle {
+                    Some("only a per-muscle process has `cpus` (the others have `cpu`)".to_owned())
+                } else if p.cpu.is_some() {
+                    Some("`cpu` and `cpus` together: give one of them".to_owned())
+                } else if cpus.is_empty() {
+                    Some("empty: give at least one CPU".to_owned())
+                } else {
+                    cpus.iter()
+                        .find(|c| **c >= 1024)
+                        .map(|c| format!("{c}: no such CPU"))
+                };
+                if let Some(reason) = reason {
+                    return Err(bad(&field("cpus"), reason));
+                }
+            }
             completes += usize::from(p.completes_run);
             if p.completes_run && p.restart {
                 return Err(bad(
@@ -395,7 +414,10 @@ impl Deployment {
                     binary: binary.clone(),
                     args,
                     realtime: RealtimeSettings {
-                        cpu: p.cpu,
+                        cpu: match (&p.cpus, muscle) {
+                            (Some(cpus), Some(i)) if !cpus.is_empty() => Some(cpus[i % cpus.len()]),
+                            _ => p.cpu,
+                        },
                         fifo_priority: p.priority,
                         mlock: system.mlock,
                     },

@@ -45,6 +45,31 @@ fn the_shipped_deployment_starts_every_process_of_the_full_arm() {
     assert_eq!(node.args[node.args.len() - 2..], ["--prefix", "anthrob"]);
     assert_eq!(node.realtime.fifo_priority, Some(50));
     assert!(node.realtime.mlock);
+    // `cpus = [1, 0]`: the nodes alternate, 6 on CPU 1 with the gateway, 5 on CPU 0
+    let cpus: Vec<_> = (0..11)
+        .map(|i| {
+            let name = format!("muscle-node-{i}");
+            d.processes
+                .iter()
+                .find(|p| p.name == name)
+                .unwrap()
+                .realtime
+                .cpu
+        })
+        .collect();
+    let expected: Vec<_> = (0..11)
+        .map(|i| Some(if i % 2 == 0 { 1 } else { 0 }))
+        .collect();
+    assert_eq!(cpus, expected);
+    assert_eq!(
+        d.processes
+            .iter()
+            .find(|p| p.completes_run)
+            .unwrap()
+            .realtime
+            .cpu,
+        Some(1)
+    );
     let gw = d.processes.iter().find(|p| p.completes_run).unwrap();
     assert_eq!(gw.name, "can-gateway");
     assert!(gw.args.contains(&"15000".to_owned()));
@@ -124,6 +149,16 @@ fn bad_deployments_name_the_problem() {
             "system.model",
         ),
         (base.replace("cpu = 0\n", "cpu = 5000\n"), "cpu"),
+        (base.replace("cpus = [1, 0]", "cpus = [1, 5000]"), "cpus"),
+        (base.replace("cpus = [1, 0]", "cpus = []"), "cpus"),
+        (
+            base.replace("cpus = [1, 0]", "cpus = [1, 0]\ncpu = 1"),
+            "cpus",
+        ),
+        (
+            base.replace("cpu = 0\npriority = 40", "cpus = [0]\npriority = 40"),
+            "only a per-muscle process",
+        ),
         (
             base.replace("stop_timeout_ms = 3000", "stop_timeout_ms = 0"),
             "timeouts",
