@@ -57,9 +57,7 @@ fn the_shipped_deployment_starts_every_process_of_the_full_arm() {
                 .cpu
         })
         .collect();
-    let expected: Vec<_> = (0..11)
-        .map(|i| Some(if i % 2 == 0 { 1 } else { 0 }))
-        .collect();
+    let expected: Vec<_> = (0..11).map(|i| Some(usize::from(i % 2 == 0))).collect();
     assert_eq!(cpus, expected);
     assert_eq!(
         d.processes
