@@ -53,49 +53,15 @@ struct Args {
     wake: String,
 }
 
-/// Waits on the cycle latch until the commands of `cycle` are in (`done`) or, in real time,
-/// until `deadline_ns`.
-fn wait_for_commands(
-    rt: &Runtime,
-    latch: &CycleLatch,
-    (cycle, count): (u64, usize),
-    realtime: bool,
-    deadline_ns: u64,
-    mut done: impl FnMut() -> anyhow::Result<bool>,
-) -> anyhow::Result<bool> {
-    loop {
-        if done()? {
-            return Ok(true);
-        }
-        if !rt.keep_running() {
-            return Ok(false);
-        }
-        let left = if realtime {
-            let now = runtime::monotonic_ns();
-            if now >= deadline_ns {
-                return Ok(true);
-            }
-            Duration::from_nanos(deadline_ns - now)
-        } else {
-            Duration::from_millis(1)
-        };
-        if latch.commands_in(cycle, count) {
-            // every node has said so, yet a command is missing (a restarted node's that its
-            // subscriber did not see): look again shortly rather than spin
-            std::thread::sleep(left.min(Duration::from_micros(50)));
-        } else {
-            let _ = latch.wait_commands(cycle, count, left);
-        }
-    }
-}
-
-/// Waits (in the inbox) until `done` or, in real time, until `deadline_ns`.
+/// Waits until `done` or, in real time, until `deadline_ns`. `sleep` blocks until something
+/// may have changed: for at most the time left to the deadline (real time) or for an idle
+/// period (`None`, lockstep).
 fn wait_until(
     rt: &Runtime,
-    wake: &Inbox,
     realtime: bool,
     deadline_ns: u64,
     mut done: impl FnMut() -> anyhow::Result<bool>,
+    mut sleep: impl FnMut(Option<Duration>),
 ) -> anyhow::Result<bool> {
     loop {
         if done()? {
@@ -109,11 +75,34 @@ fn wait_until(
             if now >= deadline_ns {
                 return Ok(true);
             }
-            // to the deadline on a high-resolution timer (the socket's timeout would end it
-            // milliseconds late)
-            wake.wait_precise(Duration::from_nanos(deadline_ns - now));
+            sleep(Some(Duration::from_nanos(deadline_ns - now)));
         } else {
-            wake.wait(Duration::from_millis(1));
+            sleep(None);
+        }
+    }
+}
+
+/// Sleeping in the inbox: to the deadline on a high-resolution timer (the socket's timeout
+/// would end it milliseconds late), idle on the socket's.
+fn in_inbox(wake: &Inbox) -> impl FnMut(Option<Duration>) + '_ {
+    |left| {
+        match left {
+            Some(d) => wake.wait_precise(d),
+            None => wake.wait(Duration::from_millis(1)),
+        };
+    }
+}
+
+/// Sleeping on the cycle latch until the commands of `cycle` (of `count` muscles) are in.
+fn on_latch(latch: &CycleLatch, cycle: u64, count: usize) -> impl FnMut(Option<Duration>) + '_ {
+    move |left| {
+        let left = left.unwrap_or(Duration::from_millis(1));
+        if latch.commands_in(cycle, count) {
+            // every node has said so, yet a command is missing (a restarted node's that its
+            // subscriber did not see): look again shortly rather than spin
+            std::thread::sleep(left.min(Duration::from_micros(50)));
+        } else {
+            let _ = latch.wait_commands(cycle, count, left);
         }
     }
 }
@@ -227,10 +216,16 @@ fn main() -> anyhow::Result<()> {
         };
         bus.send_sync(&mut core, k);
         ring_sim.ring();
-        let ok = wait_until(&rt, &wake, realtime, start + 300_000, || {
-            bus.pump(&mut core, !realtime);
-            Ok(core.sensors_complete())
-        })?;
+        let ok = wait_until(
+            &rt,
+            realtime,
+            start + 300_000,
+            || {
+                bus.pump(&mut core, !realtime);
+                Ok(core.sensors_complete())
+            },
+            in_inbox(&wake),
+        )?;
         if !ok {
             return Ok(());
         }
@@ -238,7 +233,9 @@ fn main() -> anyhow::Result<()> {
             late_sensors += 1;
             beacon.count_late();
         }
-        latch.open_commands(k);
+        if futex {
+            latch.open_commands(k);
+        }
         sensors.send_copy(*core.sensors())?;
         let published = runtime::monotonic_ns();
         if futex {
@@ -257,10 +254,10 @@ fn main() -> anyhow::Result<()> {
         };
         let deadline = start + 800_000;
         let ok = if futex {
-            let of = (k, robot.muscle_count());
-            wait_for_commands(&rt, &latch, of, realtime, deadline, take)?
+            let sleep = on_latch(&latch, k, robot.muscle_count());
+            wait_until(&rt, realtime, deadline, take, sleep)?
         } else {
-            wait_until(&rt, &wake, realtime, deadline, take)?
+            wait_until(&rt, realtime, deadline, take, in_inbox(&wake))?
         };
         if !ok {
             return Ok(());

@@ -70,6 +70,16 @@ impl Wake {
         }
     }
 
+    /// How long an idle node sleeps before it looks again (heartbeat, SIGTERM). The futex's
+    /// timeout is a high-resolution timer: a long one is never the next to expire, so it costs
+    /// no reprogramming of the timer when the wake-up comes first.
+    fn idle(&self) -> Duration {
+        match self {
+            Self::Futex { .. } => Duration::from_millis(20),
+            Self::Event { .. } => Duration::from_millis(1),
+        }
+    }
+
     /// Lockstep: this node waits for references (the controller's next publication rings).
     fn want_references(&self) {
         if let Self::Futex { latch, .. } = self {
@@ -160,12 +170,9 @@ fn main() -> anyhow::Result<()> {
     // lockstep: a node that found no references has said it waits for them and looks once
     // more before it sleeps (see `CycleLatch::want_references`)
     let (mut asked, mut look_again) = (false, false);
-    // the futex's timeout is a high-resolution timer: a long one is never the next to expire,
-    // so it costs no reprogramming of the timer when the wake-up comes first
-    let idle = Duration::from_millis(if args.wake == "futex" { 20 } else { 1 });
     while rt.keep_running() {
         if !std::mem::take(&mut look_again) {
-            wake.wait(idle);
+            wake.wait(wake.idle());
         }
         let woke = runtime::monotonic_ns();
         beacon.tick();

@@ -237,7 +237,7 @@ impl CycleLatch {
                 Err(now) => cur = now,
             }
         }
-        if (cur | bit) & full(count) == full(count) {
+        if complete(cur | bit, cycle, count) {
             let _ = futex::wake(w, futex::Flags::empty(), 1);
         }
     }
@@ -245,8 +245,7 @@ impl CycleLatch {
     /// Whether all `count` commands of `cycle` are in.
     #[must_use]
     pub fn commands_in(&self, cycle: u64, count: usize) -> bool {
-        let cur = self.words().commands.load(Ordering::Acquire);
-        cur >> 16 == tag(cycle) && cur & full(count) == full(count)
+        complete(self.words().commands.load(Ordering::Acquire), cycle, count)
     }
 
     /// The gateway: waits until all `count` commands of `cycle` are in or `timeout` has
@@ -255,12 +254,17 @@ impl CycleLatch {
     pub fn wait_commands(&self, cycle: u64, count: usize, timeout: Duration) -> bool {
         let w = &self.words().commands;
         let cur = w.load(Ordering::Acquire);
-        if cur >> 16 == tag(cycle) && cur & full(count) == full(count) {
+        if complete(cur, cycle, count) {
             return true;
         }
         let _ = futex::wait(w, futex::Flags::empty(), cur, Some(&timespec(timeout)));
         self.commands_in(cycle, count)
     }
+}
+
+/// Whether the `commands` word `word` holds all `count` commands of `cycle`.
+fn complete(word: u32, cycle: u64, count: usize) -> bool {
+    word >> 16 == tag(cycle) && word & full(count) == full(count)
 }
 
 /// The bits of `count` muscle nodes.
