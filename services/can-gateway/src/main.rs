@@ -246,15 +246,23 @@ fn main() -> anyhow::Result<()> {
         // the observer needs the planner's reference of the cycle too: the planner rings it
         // (a ring from here would only wake it early, at a cost to the muscles' latency)
         ring_planner.ring();
+        let count = robot.muscle_count();
+        let deadline = start + 800_000;
+        // with the latch, the commands are received when it says they are all in (or at the
+        // deadline), and only until they are complete: no receive that finds nothing
         let take = || {
-            while let Some(c) = commands.receive()? {
+            let said = !futex || latch.commands_in(k, count);
+            if !said && (!realtime || runtime::monotonic_ns() < deadline) {
+                return Ok(false);
+            }
+            while !core.commands_complete() {
+                let Some(c) = commands.receive()? else { break };
                 core.on_command(&c);
             }
             Ok(core.commands_complete())
         };
-        let deadline = start + 800_000;
         let ok = if futex {
-            let sleep = on_latch(&latch, k, robot.muscle_count());
+            let sleep = on_latch(&latch, k, count);
             wait_until(&rt, realtime, deadline, take, sleep)?
         } else {
             wait_until(&rt, realtime, deadline, take, in_inbox(&wake))?

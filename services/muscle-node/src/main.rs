@@ -47,10 +47,11 @@ struct Args {
     wake: String,
 }
 
-/// Where the node waits for its inputs and says its command is out.
+/// Where the node waits for its inputs and says its command is out (the cycle latch is open
+/// either way: it also counts the supervisor's statuses).
 enum Wake {
     /// The cycle latch: the generation seen last.
-    Futex { latch: CycleLatch, seen: u32 },
+    Futex { seen: u32 },
     Event {
         inbox: Box<Inbox>,
         gateway: Box<Doorbell>,
@@ -58,14 +59,19 @@ enum Wake {
 }
 
 impl Wake {
-    /// Waits for the next input (at most `timeout`).
-    fn wait(&mut self, timeout: Duration) {
+    /// Waits for the next input (at most `timeout`). Returns how many sensor samples at most
+    /// to receive now: as many as the latch was rung since the last wait (each ring follows
+    /// a publication, so they are there), which saves the receive that would find the queue
+    /// empty; all there are after a timeout or an event.
+    fn wait(&mut self, latch: &CycleLatch, timeout: Duration) -> u32 {
         match self {
-            Self::Futex { latch, seen } => {
-                latch.wait_muscles(seen, timeout);
-            }
+            Self::Futex { seen } => match latch.wait_muscles(seen, timeout) {
+                0 => u32::MAX,
+                rings => rings,
+            },
             Self::Event { inbox, .. } => {
                 inbox.wait(timeout);
+                u32::MAX
             }
         }
     }
@@ -81,16 +87,16 @@ impl Wake {
     }
 
     /// Lockstep: this node waits for references (the controller's next publication rings).
-    fn want_references(&self) {
-        if let Self::Futex { latch, .. } = self {
+    fn want_references(&self, latch: &CycleLatch) {
+        if let Self::Futex { .. } = self {
             latch.want_references();
         }
     }
 
     /// The command of `cycle` of muscle `i` (of `count`) is published.
-    fn sent(&self, cycle: u64, i: usize, count: usize) {
+    fn sent(&self, latch: &CycleLatch, cycle: u64, i: usize, count: usize) {
         match self {
-            Self::Futex { latch, .. } => latch.command_in(cycle, i, count),
+            Self::Futex { .. } => latch.command_in(cycle, i, count),
             Self::Event { gateway, .. } => gateway.ring(),
         }
     }
@@ -144,10 +150,11 @@ fn main() -> anyhow::Result<()> {
     let every = u64::from(gains.schedule.high_level_every_cycles);
     let rt = Runtime::new(&format!("muscle-node-{i}"), &args.prefix)?;
     let count = robot.muscle_count();
+    let latch = CycleLatch::open(&args.prefix)?;
     let mut wake = if args.wake == "futex" {
-        let latch = CycleLatch::open(&args.prefix)?;
-        let seen = latch.muscles_generation();
-        Wake::Futex { latch, seen }
+        Wake::Futex {
+            seen: latch.muscles_generation(),
+        }
     } else {
         Wake::Event {
             inbox: Box::new(Inbox::open(&rt, WAKE_MUSCLES)?),
@@ -170,16 +177,25 @@ fn main() -> anyhow::Result<()> {
     // lockstep: a node that found no references has said it waits for them and looks once
     // more before it sleeps (see `CycleLatch::want_references`)
     let (mut asked, mut look_again) = (false, false);
+    // the supervisor's statuses seen (none yet: the first cycle looks)
+    let mut statuses = latch.status_generation().wrapping_sub(1);
     while rt.keep_running() {
-        if !std::mem::take(&mut look_again) {
-            wake.wait(wake.idle());
-        }
+        let budget = if std::mem::take(&mut look_again) {
+            u32::MAX
+        } else {
+            wake.wait(&latch, wake.idle())
+        };
         let woke = runtime::monotonic_ns();
         beacon.tick();
-        while let Some(s) = sensors.receive()? {
+        for _ in 0..budget {
+            let Some(s) = sensors.receive()? else { break };
             waiting.push(*s);
         }
-        while let Some(st) = supervisor.receive()? {
+        // the supervisor's statuses are looked for only when it has published one
+        let published = latch.status_generation();
+        let news = published != statuses;
+        statuses = published;
+        while let Some(st) = if news { supervisor.receive()? } else { None } {
             guard.on_safety(st.safety_state);
             // a controller switch between CFC and DSC changes this node's law too; taken in a
             // safe stop only (the arm is passive, held at its pretension by whichever law)
@@ -232,7 +248,7 @@ fn main() -> anyhow::Result<()> {
                     // lockstep: wait for the references
                     None => {
                         if !asked {
-                            wake.want_references();
+                            wake.want_references(&latch);
                             asked = true;
                             look_again = true;
                         }
@@ -255,7 +271,7 @@ fn main() -> anyhow::Result<()> {
                 muscle: i as u8,
                 voltage_v: v,
             })?;
-            wake.sent(k, i, count);
+            wake.sent(&latch, k, i, count);
             beacon.record_latency(runtime::monotonic_ns() - woke);
             beacon.set(k, k + 1);
         }

@@ -16,6 +16,10 @@
 //!   node that completes the set wakes the gateway; a node late for an older cycle finds
 //!   another cycle there and leaves it alone.
 //!
+//! - `status`: a counter the supervisor adds one to after each status it publishes, so that a
+//!   muscle node looks into the status service (an iceoryx2 receive, about a microsecond)
+//!   only when there is something new there, not every cycle.
+//!
 //! A futex's timeout is a high-resolution timer, so the gateway's wait ends at its deadline
 //! to the microsecond.
 //!
@@ -34,7 +38,7 @@ use nix::sys::stat::{Mode, fstat};
 use rustix::thread::futex;
 
 /// Marks a segment laid out as [`Words`] (and its version).
-const MAGIC: u32 = 0x414e_4c32; // "ANL2"
+const MAGIC: u32 = 0x414e_4c33; // "ANL3"
 const SEGMENT_BYTES: usize = 4096;
 use shared_types::MAX_MUSCLES;
 // one bit per muscle node in the `commands` word's low half
@@ -46,6 +50,7 @@ struct Words {
     muscles: AtomicU32,
     commands: AtomicU32,
     references_wanted: AtomicU32,
+    status: AtomicU32,
 }
 
 /// Why the latch could not be opened.
@@ -155,7 +160,7 @@ impl CycleLatch {
 
     fn words(&self) -> &Words {
         // SAFETY: the mapping is page aligned, SEGMENT_BYTES long and lives as long as `self`;
-        // `Words` is four AtomicU32, for which every bit pattern is valid, and every access
+        // `Words` is five AtomicU32, for which every bit pattern is valid, and every access
         // to the shared memory (from any process) goes through these atomics
         #[allow(unsafe_code)]
         unsafe {
@@ -179,8 +184,9 @@ impl CycleLatch {
     }
 
     /// Waits until the generation differs from `*seen` or `timeout` has passed, and records
-    /// the generation found. True if it changed.
-    pub fn wait_muscles(&self, seen: &mut u32, timeout: Duration) -> bool {
+    /// the generation found. Returns by how much it moved: how many publications at least
+    /// are there to receive (0 after a timeout).
+    pub fn wait_muscles(&self, seen: &mut u32, timeout: Duration) -> u32 {
         let w = &self.words().muscles;
         let now = w.load(Ordering::Acquire);
         if now == *seen {
@@ -188,9 +194,21 @@ impl CycleLatch {
             let _ = futex::wait(w, futex::Flags::empty(), now, Some(&timespec(timeout)));
         }
         let after = w.load(Ordering::Acquire);
-        let changed = after != *seen;
+        let moved = after.wrapping_sub(*seen);
         *seen = after;
-        changed
+        moved
+    }
+
+    /// The supervisor, after publishing a status.
+    pub fn status_published(&self) {
+        self.words().status.fetch_add(1, Ordering::AcqRel);
+    }
+
+    /// How many statuses the supervisor has published (read it before receiving them: one
+    /// published after the read is then received now or seen as new next time).
+    #[must_use]
+    pub fn status_generation(&self) -> u32 {
+        self.words().status.load(Ordering::Acquire)
     }
 
     /// A muscle node waits for references (lockstep): the controller's next publication rings.

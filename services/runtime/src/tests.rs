@@ -368,19 +368,27 @@ fn the_latch_wakes_across_mappings() {
     let gateway = CycleLatch::open(&p).unwrap();
     let node = CycleLatch::open(&p).unwrap();
     let mut seen = node.muscles_generation();
-    assert!(
-        !node.wait_muscles(&mut seen, Duration::from_millis(2)),
+    assert_eq!(
+        node.wait_muscles(&mut seen, Duration::from_millis(2)),
+        0,
         "nobody rang"
     );
     gateway.ring_muscles();
-    assert!(
+    assert_eq!(
         node.wait_muscles(&mut seen, Duration::ZERO),
+        1,
         "a ring before the wait"
     );
-    assert!(
-        !node.wait_muscles(&mut seen, Duration::from_millis(1)),
+    assert_eq!(
+        node.wait_muscles(&mut seen, Duration::from_millis(1)),
+        0,
         "one ring, one wake"
     );
+    // rings the node slept through are counted: that many publications to receive
+    gateway.ring_muscles();
+    gateway.ring_muscles();
+    gateway.ring_muscles();
+    assert_eq!(node.wait_muscles(&mut seen, Duration::ZERO), 3);
 
     // three nodes, each its own mapping in its own thread, wait for one ring and answer
     gateway.open_commands(1);
@@ -395,7 +403,7 @@ fn the_latch_wakes_across_mappings() {
                 // a ring that woke only one of them would leave the others here for 30 s
                 let woken = latch.wait_muscles(&mut seen, Duration::from_secs(30));
                 latch.command_in(1, i, 3);
-                woken
+                woken == 1
             })
         })
         .collect();
@@ -424,15 +432,17 @@ fn the_latch_rings_for_references_only_when_wanted() {
     let node = CycleLatch::open(&p).unwrap();
     let mut seen = node.muscles_generation();
     assert!(!controller.ring_muscles_if_wanted());
-    assert!(
-        !node.wait_muscles(&mut seen, Duration::ZERO),
+    assert_eq!(
+        node.wait_muscles(&mut seen, Duration::ZERO),
+        0,
         "no ring without a wish"
     );
     node.want_references();
     node.want_references();
     assert!(controller.ring_muscles_if_wanted());
-    assert!(
+    assert_eq!(
         node.wait_muscles(&mut seen, Duration::ZERO),
+        1,
         "the wish's ring"
     );
     assert!(!controller.ring_muscles_if_wanted(), "a wish rings once");
@@ -458,8 +468,15 @@ fn the_latch_refuses_what_is_not_one() {
     assert!(!CycleLatch::remove(&p), "nothing left to remove");
     let fresh = CycleLatch::open(&p).unwrap();
     assert_eq!(fresh.muscles_generation(), 0);
+    assert_eq!(fresh.status_generation(), 0);
     fresh.ring_muscles();
     assert_eq!(fresh.muscles_generation(), 1);
+    // the supervisor's status count, seen through another mapping
+    let other = CycleLatch::open(&p).unwrap();
+    fresh.status_published();
+    fresh.status_published();
+    assert_eq!(other.status_generation(), 2);
+    assert_eq!(other.muscles_generation(), 1, "the words are separate");
     assert!(matches!(
         CycleLatch::open("no/slash").unwrap_err(),
         LatchError::Prefix(_)

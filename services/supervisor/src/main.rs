@@ -165,12 +165,15 @@ impl EventLog {
     }
 }
 
+/// Publishes the status and counts it in the cycle latch (the muscle nodes look into the
+/// status service only when the count has moved).
 fn publish_status(
     publisher: &iceoryx2::port::publisher::Publisher<
         iceoryx2::prelude::ipc::Service,
         SupervisorStatus,
         (),
     >,
+    latch: &runtime::CycleLatch,
     table: &ProcessTable,
     safety_state: u8,
     reason: &str,
@@ -188,6 +191,7 @@ fn publish_status(
         process_count,
         processes,
     });
+    latch.status_published();
 }
 
 /// Why the run ended.
@@ -289,6 +293,7 @@ fn run() -> anyhow::Result<Ending> {
     runtime::CycleLatch::remove(&prefix);
 
     let rt = Runtime::new("supervisor", &prefix)?;
+    let latch = runtime::CycleLatch::open(&prefix)?;
     let beats = rt.subscriber::<Heartbeat>(spec("heartbeat").context("heartbeat spec")?)?;
     let mut log = EventLog {
         publisher: rt.publisher::<SupervisorEvent>(spec("supervisor_events").context("spec")?)?,
@@ -351,7 +356,7 @@ fn run() -> anyhow::Result<Ending> {
                 println!("supervisor: {text}");
             }
             log.say(&text);
-            publish_status(&status, table, t.to, &t.reason, controller, log.seq);
+            publish_status(&status, &latch, table, t.to, &t.reason, controller, log.seq);
         }
         Ok(())
     };
@@ -579,6 +584,7 @@ fn run() -> anyhow::Result<Ending> {
             }
             publish_status(
                 &status,
+                &latch,
                 &table,
                 machine.state(),
                 machine.reason(),
