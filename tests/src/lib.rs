@@ -29,7 +29,10 @@ pub const BINARIES: [&str; 8] = [
 
 /// A binary of the workspace, in the target directory of the running test. `cargo test` does
 /// not build other packages' binaries, so the first call builds them (same profile, same
-/// target directory) with the cargo that runs the test. With `$ANTHROB_BIN_DIR` set (prebuilt
+/// target directory) with the cargo that runs the test: every binary and every test of the
+/// workspace, so that dependency features unify as in `cargo test --workspace` and nothing but
+/// the binaries themselves is compiled (a selection of packages would unify fewer features
+/// and compile most dependencies a second time). With `$ANTHROB_BIN_DIR` set (prebuilt
 /// binaries, e.g. in a machine without cargo) the binary is taken from there, unbuilt.
 #[must_use]
 pub fn binary(name: &str) -> PathBuf {
@@ -40,11 +43,14 @@ pub fn binary(name: &str) -> PathBuf {
     BUILT.call_once(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.current_dir(root())
-            .args(["build", "--profile", "test", "--bins"]);
-        for b in BINARIES {
-            cmd.args(["-p", b]);
-        }
+        cmd.current_dir(root()).args([
+            "build",
+            "--profile",
+            "test",
+            "--workspace",
+            "--bins",
+            "--tests",
+        ]);
         let status = cmd.status().expect("cargo runs");
         assert!(status.success(), "building the process binaries failed");
     });

@@ -81,10 +81,10 @@ if [ -n "${VCAN_TEST_EXE:-}" ]; then
     bin_dir=${VCAN_BIN_DIR:?VCAN_BIN_DIR: the directory of the process binaries}
 else
     say "building the process binaries and the tests (test profile: nothing new after cargo test --workspace)"
-    cargo build --profile test --bins --quiet -p sim -p can-gateway -p planner -p observer \
-        -p controller -p muscle-node
-    # the whole workspace's tests, as the first test command builds them: selecting one
-    # package could unify dependency features differently and rebuild them
+    # every binary and test of the workspace, as the first test command builds them (and as
+    # the system tests build the binaries): selecting packages would unify dependency
+    # features differently and compile them again
+    cargo build --profile test --workspace --bins --tests --quiet
     test_exe=$(cargo test --workspace --no-run --quiet --message-format=json |
         sed -n 's/.*"executable":"\([^"]*\/vcan-[0-9a-f]*\)".*/\1/p' | tail -1)
     bin_dir=$(dirname "$(dirname "$test_exe")")

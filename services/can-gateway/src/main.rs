@@ -53,9 +53,9 @@ struct Args {
     wake: String,
 }
 
-/// Waits until `done` or, in real time, until `deadline_ns`. `sleep` blocks until something
-/// may have changed: for at most the time left to the deadline (real time) or for an idle
-/// period (`None`, lockstep).
+/// Waits until `done` or, in real time, until `deadline_ns` (then `done` is called once more,
+/// past it). `sleep` blocks until something may have changed: for at most the time left to
+/// the deadline (real time) or for an idle period (`None`, lockstep).
 fn wait_until(
     rt: &Runtime,
     realtime: bool,
@@ -73,6 +73,9 @@ fn wait_until(
         if realtime {
             let now = runtime::monotonic_ns();
             if now >= deadline_ns {
+                // a last look once past the deadline (`done` may wait for it to take what
+                // is there): what came in is still taken
+                done()?;
                 return Ok(true);
             }
             sleep(Some(Duration::from_nanos(deadline_ns - now)));
