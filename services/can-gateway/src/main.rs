@@ -208,6 +208,7 @@ fn main() -> anyhow::Result<()> {
         }
     }
     let realtime = args.mode == "realtime";
+    let count = robot.muscle_count();
     let mut deadlines = Deadlines::new(Duration::from_millis(1));
     let mut late_sensors = 0u64;
     for k in 0..args.cycles {
@@ -249,7 +250,6 @@ fn main() -> anyhow::Result<()> {
         // the observer needs the planner's reference of the cycle too: the planner rings it
         // (a ring from here would only wake it early, at a cost to the muscles' latency)
         ring_planner.ring();
-        let count = robot.muscle_count();
         let deadline = start + 800_000;
         // with the latch, the commands are received when it says they are all in (or at the
         // deadline), and only until they are complete: no receive that finds nothing

@@ -133,6 +133,9 @@ pub struct DeploymentFile {
     pub processes: Vec<ProcessSection>,
 }
 
+/// CPUs a process may be pinned to: those of a CPU set (`cpu`, `cpus`).
+const CPU_LIMIT: usize = 1024;
+
 /// Binaries a deployment may start: the system's process shells.
 pub const KNOWN_BINARIES: [&str; 6] = [
     "sim",
@@ -358,7 +361,7 @@ impl Deployment {
                 ));
             }
             if let Some(cpu) = p.cpu
-                && cpu >= 1024
+                && cpu >= CPU_LIMIT
             {
                 return Err(bad(&field("cpu"), format!("{cpu}: no such CPU")));
             }
@@ -371,7 +374,7 @@ impl Deployment {
                     Some("empty: give at least one CPU".to_owned())
                 } else {
                     cpus.iter()
-                        .find(|c| **c >= 1024)
+                        .find(|c| **c >= CPU_LIMIT)
                         .map(|c| format!("{c}: no such CPU"))
                 };
                 if let Some(reason) = reason {
