@@ -57,7 +57,7 @@ fn a_supervised_run_completes_and_leaves_nothing_behind() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("processes.json")).unwrap())
             .unwrap();
-    assert_eq!(report["ending"], "Completed");
+    assert_eq!(report["ending"], "completed");
     let procs = report["processes"].as_array().unwrap();
     assert_eq!(procs.len(), 13);
     for p in procs {

@@ -16,7 +16,7 @@ use iceoryx2::prelude::*;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
     BusStatus, ControlRequest, ControlResponse, Heartbeat, JointState, MuscleCommand,
-    MuscleReferences, MuscleSensors, Reference, SupervisorEvent, SupervisorStatus, spec,
+    MuscleReferences, MuscleSensors, Reference, SupervisorEvent, SupervisorStatus, TopicOf,
 };
 use tui::model::SelfStats;
 use tui::{Action, Model, Msg, MuscleInfo};
@@ -65,9 +65,10 @@ struct Ports {
 
 fn sub<T: core::fmt::Debug + Copy + ZeroCopySend + 'static>(
     rt: &Runtime,
-    name: &str,
+    topic: TopicOf<T>,
 ) -> anyhow::Result<Sub<T>> {
-    Ok(rt.subscriber::<T>(spec(name).with_context(|| format!("no service spec `{name}`"))?)?)
+    rt.subscriber(topic)
+        .with_context(|| format!("subscribing to `{}`", topic.spec().name))
 }
 
 impl Ports {
@@ -76,15 +77,15 @@ impl Ports {
         Ok(Self {
             pending: None,
             client: None,
-            beats: sub(&rt, "heartbeat")?,
-            sensors: sub(&rt, "muscle_sensors")?,
-            commands: sub(&rt, "muscle_commands")?,
-            references: sub(&rt, "muscle_references")?,
-            reference: sub(&rt, "reference")?,
-            estimate: sub(&rt, "joint_state")?,
-            status: sub(&rt, "supervisor_status")?,
-            events: sub(&rt, "supervisor_events")?,
-            bus: sub(&rt, "bus_status")?,
+            beats: sub(&rt, shared_types::HEARTBEAT)?,
+            sensors: sub(&rt, shared_types::MUSCLE_SENSORS)?,
+            commands: sub(&rt, shared_types::MUSCLE_COMMANDS)?,
+            references: sub(&rt, shared_types::MUSCLE_REFERENCES)?,
+            reference: sub(&rt, shared_types::REFERENCE)?,
+            estimate: sub(&rt, shared_types::JOINT_STATE)?,
+            status: sub(&rt, shared_types::SUPERVISOR_STATUS)?,
+            events: sub(&rt, shared_types::SUPERVISOR_EVENTS)?,
+            bus: sub(&rt, shared_types::BUS_STATUS)?,
             rt,
             last_rx: Instant::now(),
         })
@@ -138,10 +139,9 @@ impl Ports {
 
     fn send(&mut self, request: ControlRequest) -> Result<(), &'static str> {
         if self.client.is_none() {
-            let s = spec("supervisor_control").ok_or("no supervisor_control spec")?;
             self.client = Some(
                 self.rt
-                    .client::<ControlRequest, ControlResponse>(s)
+                    .client(shared_types::SUPERVISOR_CONTROL)
                     .map_err(|_| "cannot open the supervisor_control service")?,
             );
         }

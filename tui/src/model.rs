@@ -12,11 +12,20 @@ use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use shared_types::{
     BusStatus, ControlRequest, ControlResponse, Heartbeat, JointState, MAX_MUSCLES, MAX_PROCESSES,
     MuscleCommand, MuscleReferences, MuscleSensors, Reference, SupervisorEvent, SupervisorStatus,
-    command, field_text, process_state, safety,
+    field_text, Command, ControllerKind, ProcessState, SafetyState,
 };
 
-/// The controllers, by the index messages carry.
-pub const CONTROLLERS: [&str; 5] = ["cfc", "dsc", "ad-jf", "ad-mf", "ad-jfmf"];
+/// The name of a safety state's code (`unknown` for a code that is none).
+#[must_use]
+pub fn safety_name(code: u8) -> &'static str {
+    SafetyState::try_from(code).map_or("unknown", SafetyState::name)
+}
+
+/// The name of a controller's code (`?` for a code that is none).
+#[must_use]
+pub fn controller_name(code: u8) -> &'static str {
+    ControllerKind::try_from(code).map_or("?", ControllerKind::name)
+}
 
 /// A process whose newest heartbeat is older than this is stalled (heartbeats come every
 /// 100 ms).
@@ -106,16 +115,16 @@ impl ProcState {
         }
     }
 
-    /// From a `process_state` value of the supervisor's status.
+    /// From a process state's code in the supervisor's status (a code that is none: dead).
     #[must_use]
     pub fn from_supervisor(state: u8) -> ProcState {
-        match state {
-            process_state::STARTING => ProcState::Starting,
-            process_state::ALIVE => ProcState::Alive,
-            process_state::STALLED => ProcState::Stalled,
-            process_state::RESTARTING => ProcState::Restarting,
-            process_state::FINISHED => ProcState::Finished,
-            _ => ProcState::Dead,
+        match ProcessState::try_from(state) {
+            Ok(ProcessState::Starting) => ProcState::Starting,
+            Ok(ProcessState::Alive) => ProcState::Alive,
+            Ok(ProcessState::Stalled) => ProcState::Stalled,
+            Ok(ProcessState::Restarting) => ProcState::Restarting,
+            Ok(ProcessState::Finished) => ProcState::Finished,
+            Ok(ProcessState::Dead) | Err(_) => ProcState::Dead,
         }
     }
 }
@@ -294,18 +303,15 @@ pub fn printable(text: &str) -> String {
 /// A command's name.
 #[must_use]
 pub fn command_name(request: &ControlRequest) -> String {
-    match request.command {
-        command::START => "start".into(),
-        command::STOP => "stop".into(),
-        command::SAFE_STOP => "safe stop".into(),
-        command::RESUME => "resume".into(),
-        command::SWITCH_CONTROLLER => format!(
-            "switch to {}",
-            CONTROLLERS
-                .get(usize::from(request.controller))
-                .unwrap_or(&"?")
-        ),
-        _ => "?".into(),
+    match request.command() {
+        Ok(Command::Start) => "start".into(),
+        Ok(Command::Stop) => "stop".into(),
+        Ok(Command::SafeStop) => "safe stop".into(),
+        Ok(Command::Resume) => "resume".into(),
+        Ok(Command::SwitchController) => {
+            format!("switch to {}", controller_name(request.controller))
+        }
+        Err(_) => "?".into(),
     }
 }
 
@@ -443,7 +449,7 @@ impl Model {
             .status()
             .map(|s| s.controller)
             .or(self.references.map(|r| r.controller))?;
-        Some(CONTROLLERS.get(usize::from(index)).copied().unwrap_or("?"))
+        Some(controller_name(index))
     }
 
     /// Processes whose pid the shell should check (known, not already gone).
@@ -525,7 +531,7 @@ impl Model {
                 let text = format!(
                     "{what}: {} ({}){}",
                     if r.accepted { "accepted" } else { "refused" },
-                    safety::name(r.safety_state),
+                    safety_name(r.safety_state),
                     match printable(field_text(&r.text)) {
                         t if t.is_empty() => String::new(),
                         t => format!(": {t}"),
@@ -698,8 +704,8 @@ impl Model {
                 false,
                 format!(
                     "safety state {} -> {}",
-                    safety::name(before.map_or(0, |b| b.0)),
-                    safety::name(after.0)
+                    safety_name(before.map_or(0, |b| b.0)),
+                    safety_name(after.0)
                 ),
             );
         }
@@ -774,11 +780,8 @@ impl Model {
         }
     }
 
-    fn send(&mut self, command: u8, controller: u8) -> Action {
-        let request = ControlRequest {
-            command,
-            controller,
-        };
+    fn send(&mut self, command: Command, controller: Option<ControllerKind>) -> Action {
+        let request = ControlRequest::new(command, controller);
         self.pending = Some(Pending {
             request,
             sent_ns: self.now_ns,
@@ -794,10 +797,9 @@ impl Model {
         if self.choosing_controller {
             self.choosing_controller = false;
             return match key.code {
-                KeyCode::Char(c @ '1'..='5') => {
-                    let index = c as u8 - b'1';
-                    Some(self.send(command::SWITCH_CONTROLLER, index))
-                }
+                KeyCode::Char(c @ '1'..='9') => ControllerKind::ALL
+                    .get(usize::from(c as u8 - b'1'))
+                    .map(|&k| self.send(Command::SwitchController, Some(k))),
                 _ => None,
             };
         }
@@ -824,10 +826,10 @@ impl Model {
                 self.tab = Tab::ALL[usize::from(c as u8 - b'1')];
                 None
             }
-            KeyCode::Char('s') => Some(self.send(command::START, 0)),
-            KeyCode::Char('x') => Some(self.send(command::STOP, 0)),
-            KeyCode::Char(' ' | 'e') => Some(self.send(command::SAFE_STOP, 0)),
-            KeyCode::Char('r') => Some(self.send(command::RESUME, 0)),
+            KeyCode::Char('s') => Some(self.send(Command::Start, None)),
+            KeyCode::Char('x') => Some(self.send(Command::Stop, None)),
+            KeyCode::Char(' ' | 'e') => Some(self.send(Command::SafeStop, None)),
+            KeyCode::Char('r') => Some(self.send(Command::Resume, None)),
             KeyCode::Char('c') => {
                 self.choosing_controller = true;
                 None

@@ -9,7 +9,7 @@ use ratatui::style::Color;
 use shared_types::{
     BusStatus, ControlResponse, Heartbeat, JointState, MAX_MUSCLES, MAX_PROCESSES, MuscleCommand,
     MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors, ProcessStatus, Reference,
-    SupervisorEvent, SupervisorStatus, command, process_state, safety, text_field,
+    SupervisorEvent, SupervisorStatus, Command, ProcessState, SafetyState, text_field,
 };
 
 use crate::model::{DEAD_AFTER_NS, ProcState, STALL_AFTER_NS};
@@ -306,9 +306,9 @@ fn the_supervisors_status_is_preferred_while_fresh() {
     let t = T0 + 2 * S + 10 * MS;
     m.apply(
         Msg::Status(status(
-            safety::SAFE_STOP,
+            SafetyState::SafeStop.code(),
             "muscle-node-0 restarting",
-            &[("muscle-node-0", 3004, process_state::RESTARTING, 2, 450)],
+            &[("muscle-node-0", 3004, ProcessState::Restarting.code(), 2, 450)],
         )),
         t,
     );
@@ -392,11 +392,11 @@ fn keys_switch_views_and_send_commands_whose_answers_show() {
     let Some(Action::Send(r)) = m.key(key(KeyCode::Char('s'))) else {
         panic!("start is sent")
     };
-    assert_eq!(r.command, command::START);
+    assert_eq!(r.command, Command::Start.code());
     m.apply(
         Msg::Response(ControlResponse {
             accepted: true,
-            safety_state: safety::RUNNING,
+            safety_state: SafetyState::Running.code(),
             text: text_field("trajectory started"),
         }),
         T0 + 3 * S,
@@ -409,7 +409,7 @@ fn keys_switch_views_and_send_commands_whose_answers_show() {
     let Some(Action::Send(r)) = m.key(key(KeyCode::Char('2'))) else {
         panic!("switch is sent")
     };
-    assert_eq!((r.command, r.controller), (command::SWITCH_CONTROLLER, 1));
+    assert_eq!((r.command, r.controller), (Command::SwitchController.code(), 1));
     assert_eq!(
         m.tab,
         Tab::Muscles,
@@ -427,7 +427,7 @@ fn keys_switch_views_and_send_commands_whose_answers_show() {
             Action::Send(r) => r.command,
             Action::Quit => 99,
         }),
-        Some(command::SAFE_STOP)
+        Some(Command::SafeStop.code())
     );
     assert_eq!(
         m.key(KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL)),
@@ -514,11 +514,11 @@ fn stalled_and_restarting_have_their_colours() {
     let mut m = system();
     m.apply(
         Msg::Status(status(
-            safety::RUNNING,
+            SafetyState::Running.code(),
             "trajectory running",
             &[
-                ("sim", 1000, process_state::STALLED, 0, 600),
-                ("muscle-node-0", 1004, process_state::RESTARTING, 1, 900),
+                ("sim", 1000, ProcessState::Stalled.code(), 0, 600),
+                ("muscle-node-0", 1004, ProcessState::Restarting.code(), 1, 900),
             ],
         )),
         T0 + 2 * S + MS,
@@ -586,9 +586,9 @@ fn snapshot_supervisor() {
     let mut m = system();
     m.apply(
         Msg::Status(status(
-            safety::FAULT,
+            SafetyState::Fault.code(),
             "muscle-node-0 died 3 times",
-            &[("muscle-node-0", 1004, process_state::DEAD, 3, 5000)],
+            &[("muscle-node-0", 1004, ProcessState::Dead.code(), 3, 5000)],
         )),
         T0 + 2 * S + MS,
     );

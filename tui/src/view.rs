@@ -13,9 +13,9 @@ use ratatui::widgets::{
     Axis, Block, Borders, Cell, Chart, Clear, Dataset, GraphType, LegendPosition, Paragraph, Row,
     Table, Tabs, Wrap,
 };
-use shared_types::{field_text, safety};
+use shared_types::{SafetyState, field_text};
 
-use crate::model::{HISTORY_S, Model, ProcState, Tab, printable};
+use crate::model::{HISTORY_S, Model, ProcState, Tab, printable, safety_name};
 
 /// The colour of a process state.
 #[must_use]
@@ -33,13 +33,13 @@ pub fn state_color(state: ProcState) -> Color {
 /// The colour of a safety state.
 #[must_use]
 pub fn safety_color(state: u8) -> Color {
-    match state {
-        safety::READY => Color::Cyan,
-        safety::RUNNING => Color::Green,
-        safety::SAFE_STOP => Color::Yellow,
-        safety::FAULT => Color::Red,
-        safety::DONE => Color::Blue,
-        _ => Color::Gray,
+    match SafetyState::try_from(state) {
+        Ok(SafetyState::Ready) => Color::Cyan,
+        Ok(SafetyState::Running) => Color::Green,
+        Ok(SafetyState::SafeStop) => Color::Yellow,
+        Ok(SafetyState::Fault) => Color::Red,
+        Ok(SafetyState::Done) => Color::Blue,
+        Ok(SafetyState::Init) | Err(_) => Color::Gray,
     }
 }
 
@@ -106,7 +106,7 @@ fn render_header(model: &Model, frame: &mut Frame, area: Rect) {
     } else if let Some(s) = model.status() {
         spans.push(Span::raw("safety "));
         spans.push(Span::styled(
-            safety::name(s.safety_state),
+            safety_name(s.safety_state),
             bold(safety_color(s.safety_state)),
         ));
     } else {
@@ -638,7 +638,7 @@ fn render_supervisor(model: &Model, frame: &mut Frame, area: Rect) {
             Line::from(vec![
                 Span::raw("safety state  "),
                 Span::styled(
-                    safety::name(s.safety_state),
+                    safety_name(s.safety_state),
                     bold(safety_color(s.safety_state)),
                 ),
                 Span::raw(format!(
@@ -757,7 +757,7 @@ fn render_help(frame: &mut Frame, area: Rect) {
 }
 
 fn render_controller_choice(frame: &mut Frame, area: Rect) {
-    let lines: Vec<Line> = crate::model::CONTROLLERS
+    let lines: Vec<Line> = shared_types::ControllerKind::ALL
         .iter()
         .enumerate()
         .map(|(i, c)| Line::from(format!(" {}  {c}", i + 1)))

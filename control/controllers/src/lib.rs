@@ -26,61 +26,7 @@ pub use gains::Gains;
 pub use observer::{Estimate, Observer, ObserverInput};
 use rbf::Rbf;
 
-/// The controllers of the paper's comparison.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ControllerKind {
-    /// Computed force control (eq. 9, 10) over a state-space force controller.
-    Cfc,
-    /// Dynamic surface control (eq. 11, 12, 20, 21).
-    Dsc,
-    /// DSC with adaptive joint-friction compensation.
-    AdJf,
-    /// DSC with adaptive muscle-friction compensation.
-    AdMf,
-    /// DSC with both.
-    AdJfmf,
-}
-
-impl ControllerKind {
-    pub const ALL: [ControllerKind; 5] =
-        [Self::Cfc, Self::Dsc, Self::AdJf, Self::AdMf, Self::AdJfmf];
-
-    #[must_use]
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Cfc => "cfc",
-            Self::Dsc => "dsc",
-            Self::AdJf => "ad-jf",
-            Self::AdMf => "ad-mf",
-            Self::AdJfmf => "ad-jfmf",
-        }
-    }
-
-    pub fn parse(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| {
-                format!(
-                    "unknown controller `{s}`, expected one of: cfc, dsc, ad-jf, ad-mf, ad-jfmf"
-                )
-            })
-    }
-
-    #[must_use]
-    pub fn is_adaptive(self) -> bool {
-        matches!(self, Self::AdJf | Self::AdMf | Self::AdJfmf)
-    }
-
-    fn joint_friction(self) -> bool {
-        matches!(self, Self::AdJf | Self::AdJfmf)
-    }
-
-    fn muscle_friction(self) -> bool {
-        matches!(self, Self::AdMf | Self::AdJfmf)
-    }
-}
+pub use shared_types::ControllerKind;
 
 /// What the high level sends one muscle each high-level cycle.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -418,6 +364,29 @@ impl HighLevel {
 pub enum LowLevelKind {
     Dsc,
     Cfc,
+}
+
+impl LowLevelKind {
+    /// The force law a controller's muscles run: CFC its own force controller, the DSC
+    /// family DSC's.
+    #[must_use]
+    pub fn of(kind: ControllerKind) -> Self {
+        if kind == ControllerKind::Cfc {
+            Self::Cfc
+        } else {
+            Self::Dsc
+        }
+    }
+
+    /// Its code in a heartbeat's `law`: CFC's force controller 0, DSC's 1 (as the indices of
+    /// the controllers they belong to).
+    #[must_use]
+    pub fn code(self) -> u8 {
+        match self {
+            Self::Cfc => ControllerKind::Cfc.code(),
+            Self::Dsc => ControllerKind::Dsc.code(),
+        }
+    }
 }
 
 /// The low-level controller of one muscle (1 kHz).

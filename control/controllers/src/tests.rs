@@ -391,9 +391,9 @@ fn gains_files_are_checked() {
     assert_eq!(e.field(), Some("observer.epsilon_s"));
     let e = Gains::from_toml_str(&good.replace("[safety]", "[safty]"), "g.toml").unwrap_err();
     assert!(e.to_string().contains("safty"), "{e}");
-    assert!(ControllerKind::parse("pid").is_err());
+    assert!(ControllerKind::from_name("pid").is_err());
     assert_eq!(
-        ControllerKind::parse("ad-jfmf").unwrap(),
+        ControllerKind::from_name("ad-jfmf").unwrap(),
         ControllerKind::AdJfmf
     );
 }

@@ -1,10 +1,11 @@
-//! The paper's experiments in one process, on the simulated robot: pure functions that take
-//! the robot files' contents and return results (no files, no clocks); the `anthrob` command
-//! does the IO.
+//! The paper's experiments in one process, on the simulated robot: the system's own cores
+//! composed in one process (`system`), pure functions that take the robot files' contents and
+//! return results (no files, no clocks); the `anthrob` command does the IO.
 
 pub mod learn;
 pub mod run;
 pub mod score;
+pub mod system;
 
 use controllers::{ControllerKind, HighLevel, MuscleJacobian};
 

@@ -1,4 +1,6 @@
-//! One closed-loop run of a controller over a trajectory on the simulated robot.
+//! One closed-loop run of a controller over a trajectory on the simulated robot: the cores of
+//! the system's processes composed in one process ([`crate::system::InProcess`]), scored on
+//! the plant's truth.
 //!
 //! The schedule (logical execution time), per 1 ms cycle k at t_k = k dt:
 //!
@@ -16,35 +18,19 @@
 //! 5. the gateway encodes the 11 commands of cycle k (with its rule for missing ones) into the
 //!    command frame, the driver boards decode it, and the plant advances one cycle under it.
 //!
-//! The multi-process system runs the same schedule, so a lockstep run there computes the same
-//! numbers as this function.
+//! The multi-process system runs the same cores on the same schedule, so a lockstep run there
+//! computes the same numbers as this function.
 
-use can_codec::{Frame, MAX_SENSOR_FRAMES};
-use can_gateway::{GatewayConfig, GatewayCore};
-use controllers::{
-    ControllerKind, Estimate, Gains, HighLevel, LowLevelKind, MuscleController, MuscleInput,
-    MuscleJacobian, MuscleReference, Observer, ObserverInput,
-};
-pub use force_outcome::Counts;
+use controllers::{ControllerKind, Gains, HighLevel, MuscleJacobian};
+pub use cores::controller::QpCounts as Counts;
 use plant::Plant;
-use robot_description::{MAX_MUSCLES, Robot};
+use robot_description::Robot;
 use serde::Serialize;
-use shared_types::MuscleCommand;
-use sim::{DriverBoards, DriverEvent};
 use skeleton::{VecQ, joint_error};
 
 use crate::score::Scorer;
+use crate::system::{Ended, InProcess, Parts};
 use trajectory::Trajectory;
-
-mod force_outcome {
-    /// QP outcomes over a run.
-    #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
-    pub struct Counts {
-        pub solves: u64,
-        pub unreachable: u64,
-        pub failed: u64,
-    }
-}
 
 /// Error traces, decimated for plots.
 #[derive(Debug, Clone, Default, Serialize)]
@@ -125,69 +111,40 @@ pub fn run(
     let g = &setup.gains;
     let m = desc.muscle_count();
     let dt = desc.driver.cycle_s;
-    let mut plant = Plant::new(&setup.plant)?;
-    let mut observer = Observer::new(&g.observer, has_elbow);
     let mut high = HighLevel::with_jacobian(kind, desc, jacobian, g)?;
     if let Some(prev) = carry {
         high.take_weights_from(prev);
     }
-    let low_kind = if kind == ControllerKind::Cfc {
-        LowLevelKind::Cfc
-    } else {
-        LowLevelKind::Dsc
-    };
-    let mut low: Vec<MuscleController> = (0..m)
-        .map(|i| MuscleController::new(low_kind, desc, i, g))
-        .collect();
-    let mut active = [MuscleReference::default(); MAX_MUSCLES];
-    let mut pending = [MuscleReference::default(); MAX_MUSCLES];
-    let encoder_step = DriverBoards::encoder_step_of(desc);
-    let mut gateway = GatewayCore::new(GatewayConfig {
-        muscle_count: m,
-        has_elbow,
-        encoder_step_rad: encoder_step,
-        hold_cycles: 3,
-    });
-    let mut boards = DriverBoards::new(m, has_elbow, DriverBoards::encoder_step_of(&setup.plant));
-    let mut bus = [Frame {
-        id: 0,
-        len: 0,
-        data: [0; 64],
-    }; MAX_SENSOR_FRAMES];
-    let every = u64::from(g.schedule.high_level_every_cycles);
-    let high_dt = dt * every as f64;
     let duration = setup.trajectory.duration_s();
     let cycles = (duration / dt).round() as u64;
+    let mut system = InProcess::new(
+        Parts {
+            description: desc,
+            plant: &setup.plant,
+            gains: g,
+            trajectory: &setup.trajectory,
+            cycles,
+        },
+        high,
+    )?;
     let mut scorer = Scorer::new(&setup.trajectory, has_elbow);
     let mut max_force: f64 = 0.0;
-    let mut counts = Counts::default();
     let mut trace = Trace {
         force_n: vec![Vec::new(); m],
         ..Trace::default()
     };
     let mut reason = None;
-    let mut done = 0u64;
-    let mut weights = (0.0, 0.0);
     let force_limit: Vec<f64> = desc
         .muscles
         .iter()
         .map(|x| x.force_max_n * g.safety.max_force_factor)
         .collect();
-    for k in 0..cycles {
+    // each cycle looked at on the truth at t_k, before its SYNC reaches the robot
+    while system.run_to_next_cycle() {
+        let k = system.sim().steps();
         let t = k as f64 * dt;
-        let sensors = *plant.sensors();
-        // 1. SYNC, the sensor frames, MuscleSensors[k]
-        let sync = gateway.begin_cycle(k);
-        if let Some(DriverEvent::Sync(c)) = boards.on_frame(&sync) {
-            let n = boards.sensor_frames(c, &sensors, &mut bus);
-            for f in &bus[..n] {
-                gateway.on_bus_frame(f);
-            }
-        }
-        let wire = *gateway.sensors();
         let reference = setup.trajectory.sample(t).restricted(has_elbow);
-        // metrics on the truth at t_k
-        let truth = plant.true_state();
+        let truth = system.sim().plant().true_state();
         let dq = scorer.add(t, &truth.alpha, &reference.alpha);
         let e = dq.norm();
         for i in 0..m {
@@ -219,54 +176,17 @@ pub fn run(
             ));
             break;
         }
-        // 2. observer
-        let input = ObserverInput {
-            mocap: sensors.mocap.map(|f| (f.shoulder, f.capture_time_s)),
-            elbow_rad: has_elbow.then_some(wire.elbow_rad),
-            gamma0: reference.q_ddot,
-        };
-        let est: Estimate = *observer.step(&input, t, dt);
-        // 3. muscles on the active references
-        for i in 0..m {
-            let s = &wire.muscles[i];
-            let input = MuscleInput::from_sensors(s.force_n, s.spindle_velocity_rad_s, s.valid);
-            let v = low[i].step(&input, &active[i], dt);
-            gateway.on_command(&MuscleCommand {
-                cycle: k,
-                muscle: i as u8,
-                voltage_v: v,
-            });
-        }
-        // 4. high level, active from the next cycle
-        if k % every == 0 && est.valid {
-            let report = high.step(&est, &reference, high_dt, &mut pending[..m]);
-            counts.solves += 1;
-            match report.qp {
-                force_distribution::Outcome::Solved => {}
-                force_distribution::Outcome::Unreachable { .. } => counts.unreachable += 1,
-                force_distribution::Outcome::Failed => counts.failed += 1,
-            }
-            weights = (report.joint_weight_norm, report.muscle_weight_norm);
-        }
-        // 5. the command frame, the drivers, the plant
-        let frame = gateway.command_frame();
-        let volts = match boards.on_frame(&frame) {
-            Some(DriverEvent::Commands { voltage_v, .. }) => voltage_v,
-            _ => [None; MAX_MUSCLES],
-        };
-        if let Err(err) = plant.step(&volts[..m]) {
-            reason = Some(err.to_string());
-            break;
-        }
-        if k % every == 0 && est.valid {
-            active = pending;
-        }
-        done = k + 1;
         if k % 1000 == 0 {
             progress(t / duration);
         }
     }
+    if let Some(Ended::Failed(why)) = system.ended() {
+        reason.get_or_insert_with(|| why.clone());
+    }
     progress(1.0);
+    let done = system.sim().steps();
+    let counts = system.controller().qp_counts();
+    let weights = system.controller().weight_norms();
     let stable = reason.is_none();
     let result = RunResult {
         robot: desc.name.clone(),
@@ -290,7 +210,7 @@ pub fn run(
         simulated_s: done as f64 * dt,
         trace,
     };
-    Ok((result, high))
+    Ok((result, system.into_high_level()))
 }
 
 /// The error vector of eq. 13 at the truth (used by tests).

@@ -80,7 +80,7 @@ fn explore() {
     let kinds: Vec<ControllerKind> =
         std::env::var("KINDS").map_or(ControllerKind::ALL.to_vec(), |k| {
             k.split(',')
-                .map(|x| ControllerKind::parse(x).unwrap())
+                .map(|x| ControllerKind::from_name(x).unwrap())
                 .collect()
         });
     for file in &files {
@@ -125,7 +125,7 @@ fn debug_dsc() {
     let mut obs = Observer::new(&g.observer, false);
     let geometry = MuscleGeometry::new(desc).unwrap();
     let kind =
-        std::env::var("KIND").map_or(ControllerKind::Dsc, |k| ControllerKind::parse(&k).unwrap());
+        std::env::var("KIND").map_or(ControllerKind::Dsc, |k| ControllerKind::from_name(&k).unwrap());
     let mut high = HighLevel::with_jacobian(kind, desc, Box::new(Exact(geometry)), &g).unwrap();
     let lk = if kind == ControllerKind::Cfc {
         LowLevelKind::Cfc

@@ -1,298 +1,303 @@
-//! `can-gateway`: owns the 1 kHz cycle. Lockstep mode: each cycle waits for every sensor
-//! frame and every muscle command, so a run computes the same numbers whatever the machine's
-//! load.
+//! `can-gateway`: owns the 1 kHz cycle ([`cores::gateway::GatewayCore`]). This shell is the
+//! 1 kHz path's: it sleeps to the cycle's absolute deadlines, waits for the sensor frames in
+//! its inbox on a high-resolution timer, and for the commands on the cycle latch; the core
+//! decides what each cycle does.
 
 use std::time::Duration;
 
-use anyhow::{Context, bail};
-use can_bus::{AnyBus, BusChoice};
-use can_gateway::link::Link;
-use can_gateway::{GatewayConfig, GatewayCore};
+use can_bus::{AnyBus, BusChoice, CanTransport};
+use can_codec::COMMAND_ID;
 use clap::Parser;
+use cores::gateway::{CodecConfig, GatewayConfig, GatewayCore, Phase, Start};
+use cores::sim::DriverBoards;
+use cores::{Core as _, Exit, Mode, Output};
 use robot_description::Robot;
-use runtime::{Beacon, CycleLatch, Deadlines, Doorbell, Inbox, Runtime};
+use runtime::args::{ModeArg, SystemArgs, WakeArg};
+use runtime::{CycleLatch, Doorbell, Inbox, PublisherOf, Shell, monotonic_ns, shell};
 use shared_types::{
-    BusStatus, Heartbeat, MuscleCommand, MuscleSensors, SupervisorStatus, WAKE_GATEWAY,
-    WAKE_MUSCLES, WAKE_PLANNER, WAKE_SIM, safety, spec,
+    BUS_STATUS, HEARTBEAT, MUSCLE_COMMANDS, MUSCLE_SENSORS, Message, ProcessKind, SUPERVISOR_STATUS,
+    WAKE_GATEWAY, WAKE_MUSCLES, WAKE_PLANNER, WAKE_SIM, system_processes,
 };
+
+/// `--start`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum StartArg {
+    /// Cycle 0 as soon as every process is up.
+    Auto,
+    /// When the supervisor's status says running (it waits in ready for a start request).
+    OnRequest,
+}
 
 #[derive(Debug, Parser)]
 #[command(
     name = "can-gateway",
+    version,
     about = "The CAN gateway: SYNC, sensors to MuscleSensors, commands to the bus"
 )]
 struct Args {
-    #[arg(long, default_value = "anthrob")]
-    prefix: String,
+    #[command(flatten)]
+    system: SystemArgs,
     /// The CAN bus: `emulated` (over iceoryx2, no kernel CAN needed) or `socketcan:IFACE`
     /// (a kernel CAN FD interface: a real adapter such as can0, or vcan0).
     #[arg(long, default_value = "emulated")]
     bus: BusChoice,
-    #[arg(long, default_value = "deploy/robots/anthrob.toml")]
-    robot: std::path::PathBuf,
     /// Cycles to run (then exit).
     #[arg(long)]
     cycles: u64,
     /// lockstep: each cycle waits for every input (reproducible whatever the load); realtime:
     /// the wall clock at 1 kHz, sensors until 0.3 ms and commands until 0.8 ms into the
     /// cycle, then the missing-command rule; misses are counted.
-    #[arg(long, default_value = "lockstep", value_parser = ["lockstep", "realtime"])]
-    mode: String,
+    #[arg(long, value_enum, default_value = "lockstep")]
+    mode: ModeArg,
     /// A bus silent this long (ms) is a lost link: reported, commanding stopped (lockstep:
     /// the SYNC repeated) until frames come again.
     #[arg(long, default_value_t = 500)]
     bus_silence_ms: u64,
-    /// auto: cycle 0 as soon as every process is up; on-request: when the supervisor's status
-    /// says running (it waits in ready for a start request).
-    #[arg(long, default_value = "auto", value_parser = ["auto", "on-request"])]
-    start: String,
+    /// When cycle 0 starts.
+    #[arg(long, value_enum, default_value = "auto")]
+    start: StartArg,
     /// How the muscle nodes and the gateway wake each other: futex (the system's cycle latch,
     /// one wake-up for all nodes, one from the last node) or event (iceoryx2 events, a
     /// notification per listener). The muscle nodes must use the same.
-    #[arg(long, default_value = "futex", value_parser = ["futex", "event"])]
-    wake: String,
-}
-
-/// Waits until `done` or, in real time, until `deadline_ns` (then `done` is called once more,
-/// past it). `sleep` blocks until something may have changed: for at most the time left to
-/// the deadline (real time) or for an idle period (`None`, lockstep).
-fn wait_until(
-    rt: &Runtime,
-    realtime: bool,
-    deadline_ns: u64,
-    mut done: impl FnMut() -> anyhow::Result<bool>,
-    mut sleep: impl FnMut(Option<Duration>),
-) -> anyhow::Result<bool> {
-    loop {
-        if done()? {
-            return Ok(true);
-        }
-        if !rt.keep_running() {
-            return Ok(false);
-        }
-        if realtime {
-            let now = runtime::monotonic_ns();
-            if now >= deadline_ns {
-                // a last look once past the deadline (`done` may wait for it to take what
-                // is there): what came in is still taken
-                done()?;
-                return Ok(true);
-            }
-            sleep(Some(Duration::from_nanos(deadline_ns - now)));
-        } else {
-            sleep(None);
-        }
-    }
-}
-
-/// Sleeping in the inbox: to the deadline on a high-resolution timer (the socket's timeout
-/// would end it milliseconds late), idle on the socket's.
-fn in_inbox(wake: &Inbox) -> impl FnMut(Option<Duration>) + '_ {
-    |left| {
-        match left {
-            Some(d) => wake.wait_precise(d),
-            None => wake.wait(Duration::from_millis(1)),
-        };
-    }
-}
-
-/// Sleeping on the cycle latch until the commands of `cycle` (of `count` muscles) are in.
-fn on_latch(latch: &CycleLatch, cycle: u64, count: usize) -> impl FnMut(Option<Duration>) + '_ {
-    move |left| {
-        let left = left.unwrap_or(Duration::from_millis(1));
-        if latch.commands_in(cycle, count) {
-            // every node has said so, yet a command is missing (a restarted node's that its
-            // subscriber did not see): look again shortly rather than spin
-            std::thread::sleep(left.min(Duration::from_micros(50)));
-        } else {
-            let _ = latch.wait_commands(cycle, count, left);
-        }
-    }
+    #[arg(long, value_enum, default_value = "futex")]
+    wake: WakeArg,
 }
 
 const BUS_ENDPOINT: u32 = 1;
 
-fn main() -> anyhow::Result<()> {
+/// What the gateway's outputs go to.
+struct Io<'a> {
+    bus: AnyBus,
+    sensors: PublisherOf<shared_types::MuscleSensors>,
+    bus_status: PublisherOf<shared_types::BusStatus>,
+    latch: &'a CycleLatch,
+    futex: bool,
+    ring_sim: Doorbell,
+    ring_muscles: Doorbell,
+    ring_planner: Doorbell,
+    /// When the cycle's sensors went out (the latency runs from there to the command frame).
+    published_ns: u64,
+}
+
+impl Io<'_> {
+    /// Carries out what the core says, in order; its end, if it says so.
+    fn carry_out(
+        &mut self,
+        core: &mut GatewayCore,
+        shell: &mut Shell,
+    ) -> anyhow::Result<Option<Exit>> {
+        while let Some(o) = core.poll_output() {
+            match o {
+                Output::Send(f) => {
+                    if let Err(e) = self.bus.send(&f) {
+                        core.handle_send_error(&f, &e.to_string(), monotonic_ns());
+                        continue;
+                    }
+                    if f.id == COMMAND_ID && core.commands_were_complete() {
+                        shell
+                            .beacon
+                            .record_latency(monotonic_ns().saturating_sub(self.published_ns));
+                    }
+                    self.ring_sim.ring();
+                }
+                Output::Publish(Message::MuscleSensors(s)) => {
+                    if self.futex {
+                        self.latch.open_commands(s.cycle);
+                    }
+                    self.sensors.send_copy(s)?;
+                    self.published_ns = monotonic_ns();
+                    if self.futex {
+                        self.latch.ring_muscles();
+                    } else {
+                        self.ring_muscles.ring();
+                    }
+                    // the observer needs the planner's reference of the cycle too: the
+                    // planner rings it (a ring from here would only wake it early)
+                    self.ring_planner.ring();
+                }
+                Output::Publish(Message::BusStatus(mut b)) => {
+                    let t = self.bus.stats();
+                    b.foreign = t.foreign;
+                    b.kernel_drops = t.kernel_drops;
+                    self.bus_status.send_copy(b)?;
+                }
+                Output::Log(l) => shell.say(&l),
+                Output::Exit(e) => return Ok(Some(e)),
+                _ => {}
+            }
+        }
+        Ok(None)
+    }
+}
+
+/// A lockstep wait with nothing to time: how long before looking again.
+const LOCKSTEP_WAIT: Duration = Duration::from_millis(1);
+
+fn main() -> anyhow::Result<std::process::ExitCode> {
     let args = Args::parse();
-    let robot = Robot::from_file(&args.robot)?;
-    let rt = Runtime::new("can-gateway", &args.prefix)?;
-    let wake = Inbox::open(&rt, WAKE_GATEWAY)?;
-    let futex = args.wake == "futex";
-    let latch = CycleLatch::open(&args.prefix)?;
-    let ring_sim = Doorbell::open(&rt, WAKE_SIM)?;
-    let ring_muscles = Doorbell::open(&rt, WAKE_MUSCLES)?;
-    let ring_planner = Doorbell::open(&rt, WAKE_PLANNER)?;
-    let mut beacon = Beacon::new(&rt, "can-gateway", Duration::from_millis(100))?;
-    let mut bus = Link::new(
-        AnyBus::open(&args.bus, &rt, BUS_ENDPOINT)?,
-        Duration::from_millis(args.bus_silence_ms),
-    );
-    let sensors = rt.publisher::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
-    let commands = rt.subscriber::<MuscleCommand>(spec("muscle_commands").context("spec")?)?;
-    // for dashboards, every 100 cycles
-    let bus_status = rt.publisher::<BusStatus>(spec("bus_status").context("spec")?)?;
+    let robot = Robot::from_file(&args.system.robot)?;
+    let mode: Mode = args.mode.into();
+    let m = robot.muscle_count();
     let (_, bus_load) = can_codec::bus_load(
-        robot.muscle_count(),
+        m,
         robot.elbow.is_some(),
         can_codec::BusRates {
             arbitration_bps: 1e6,
             data_bps: 5e6,
         },
-        1e-3,
+        robot.driver.cycle_s,
     );
-    let status_of = |bus: &Link<AnyBus>, core: &GatewayCore, cycle: u64| {
-        let c = core.bus_counters();
-        let t = bus.transport_stats();
-        let (sent, received) = bus.frames();
-        BusStatus {
-            cycle,
-            time_ns: runtime::monotonic_ns(),
-            frames_sent: sent,
-            frames_received: received,
-            accepted: c.accepted,
-            rejected_length: c.length,
-            rejected_crc: c.crc,
-            rejected_unknown: c.unknown,
-            rejected_repeated: c.repeated,
-            rejected_stale: c.stale,
-            rejected_malformed: c.malformed,
-            lost: c.lost,
-            foreign: t.foreign,
-            kernel_drops: t.kernel_drops,
-            outages: bus.monitor().stats().outages,
-            missing_commands: core.stats().missing_commands,
-            bus_load_percent: 100.0 * bus_load,
-        }
+    let mut config = GatewayConfig::new(
+        CodecConfig {
+            muscle_count: m,
+            has_elbow: robot.elbow.is_some(),
+            encoder_step_rad: DriverBoards::encoder_step_of(&robot),
+            hold_cycles: 3,
+        },
+        mode,
+        args.cycles,
+        (robot.driver.cycle_s * 1e9).round() as u64,
+        system_processes(m)
+            .filter(|p| p.kind != ProcessKind::Gateway)
+            .collect(),
+    );
+    config.start = match args.start {
+        StartArg::Auto => Start::Auto,
+        StartArg::OnRequest => Start::OnRequest,
     };
-    let mut core = GatewayCore::new(GatewayConfig {
-        muscle_count: robot.muscle_count(),
-        has_elbow: robot.elbow.is_some(),
-        encoder_step_rad: sim::DriverBoards::encoder_step_of(&robot),
-        hold_cycles: 3,
-    });
-    // lockstep: start when every process of the system has its ports up (its first heartbeat)
-    let beats = rt.subscriber::<Heartbeat>(spec("heartbeat").context("spec")?)?;
-    let mut expected: Vec<String> = ["sim", "planner", "observer", "controller"]
-        .iter()
-        .map(|s| (*s).to_owned())
-        .collect();
-    expected.extend((0..robot.muscle_count()).map(|i| format!("muscle-node-{i}")));
-    let started = std::time::Instant::now();
-    while !expected.is_empty() {
-        if !rt.keep_running() {
-            return Ok(());
+    config.bus_silence_ns = args.bus_silence_ms * 1_000_000;
+    config.bus_load_percent = 100.0 * bus_load;
+    let mut shell = Shell::start("can-gateway", &args.system.prefix)?;
+    let mut core = GatewayCore::new(config, monotonic_ns());
+    let futex = args.wake == WakeArg::Futex;
+    let wake = Inbox::open(&shell.rt, WAKE_GATEWAY)?;
+    let latch = CycleLatch::open(&args.system.prefix)?;
+    let ring_sim = Doorbell::open(&shell.rt, WAKE_SIM)?;
+    let ring_muscles = Doorbell::open(&shell.rt, WAKE_MUSCLES)?;
+    let ring_planner = Doorbell::open(&shell.rt, WAKE_PLANNER)?;
+    let commands = shell.rt.subscriber(MUSCLE_COMMANDS)?;
+    let mut io = Io {
+        bus: AnyBus::open(&args.bus, &shell.rt, BUS_ENDPOINT)?,
+        sensors: shell.rt.publisher(MUSCLE_SENSORS)?,
+        bus_status: shell.rt.publisher(BUS_STATUS)?,
+        latch: &latch,
+        futex,
+        ring_sim,
+        ring_muscles,
+        ring_planner,
+        published_ns: 0,
+    };
+    let mut beats = Some(shell.rt.subscriber(HEARTBEAT)?);
+    let mut supervisor = Some(shell.rt.subscriber(SUPERVISOR_STATUS)?);
+    let exit = loop {
+        if !shell.keep_running() {
+            break Exit::Done;
         }
-        if started.elapsed() > Duration::from_mins(1) {
-            bail!("no heartbeat within 60 s from: {}", expected.join(", "));
-        }
-        while let Some(b) = beats.receive()? {
-            expected.retain(|n| n != b.name());
-        }
-        beacon.tick();
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    if args.start == "on-request" {
-        // ready: every process up, no cycle until the start request
-        let supervisor =
-            rt.subscriber::<SupervisorStatus>(spec("supervisor_status").context("spec")?)?;
-        let mut started = false;
-        while !started {
-            if !rt.keep_running() {
-                return Ok(());
-            }
-            while let Some(s) = supervisor.receive()? {
-                started |= s.safety_state == safety::RUNNING;
-            }
-            beacon.tick();
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    }
-    let realtime = args.mode == "realtime";
-    let count = robot.muscle_count();
-    let mut deadlines = Deadlines::new(Duration::from_millis(1));
-    let mut late_sensors = 0u64;
-    for k in 0..args.cycles {
-        let start = if realtime {
-            beacon.record_jitter(deadlines.wait());
-            runtime::monotonic_ns()
-        } else {
-            runtime::monotonic_ns()
+        // wait for what the phase waits for
+        let now = monotonic_ns();
+        let due = core.poll_timeout();
+        let left = |cap: Duration| {
+            due.map_or(cap, |t| Duration::from_nanos(t.saturating_sub(now)).min(cap))
         };
-        bus.send_sync(&mut core, k);
-        ring_sim.ring();
-        let ok = wait_until(
-            &rt,
-            realtime,
-            start + 300_000,
-            || {
-                bus.pump(&mut core, !realtime);
-                Ok(core.sensors_complete())
+        match core.phase() {
+            Phase::Gathering | Phase::WaitingForStart => {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            Phase::Idle { at } | Phase::RetryCommand { at } => {
+                runtime::sleep_until(at);
+                if mode == Mode::Realtime && matches!(core.phase(), Phase::Idle { .. }) {
+                    shell.beacon.record_jitter(monotonic_ns().saturating_sub(at));
+                }
+            }
+            // to the deadline on a high-resolution timer (the socket's timeout would end it
+            // milliseconds late), idle on the socket's
+            Phase::Sensors { .. } => match mode {
+                Mode::Realtime => {
+                    wake.wait_precise(left(Duration::MAX));
+                }
+                Mode::Lockstep => {
+                    wake.wait(left(LOCKSTEP_WAIT));
+                }
             },
-            in_inbox(&wake),
-        )?;
-        if !ok {
-            return Ok(());
-        }
-        if !core.sensors_complete() {
-            late_sensors += 1;
-            beacon.count_late();
-        }
-        if futex {
-            latch.open_commands(k);
-        }
-        sensors.send_copy(*core.sensors())?;
-        let published = runtime::monotonic_ns();
-        if futex {
-            latch.ring_muscles();
-        } else {
-            ring_muscles.ring();
-        }
-        // the observer needs the planner's reference of the cycle too: the planner rings it
-        // (a ring from here would only wake it early, at a cost to the muscles' latency)
-        ring_planner.ring();
-        let deadline = start + 800_000;
-        // with the latch, the commands are received when it says they are all in (or at the
-        // deadline), and only until they are complete: no receive that finds nothing
-        let take = || {
-            let said = !futex || latch.commands_in(k, count);
-            if !said && (!realtime || runtime::monotonic_ns() < deadline) {
-                return Ok(false);
+            Phase::Commands { .. } => {
+                let k = core.cycle();
+                let cap = if mode == Mode::Realtime {
+                    Duration::MAX
+                } else {
+                    LOCKSTEP_WAIT
+                };
+                if !futex {
+                    wake.wait_precise(left(cap));
+                } else if latch.commands_in(k, m) {
+                    // every node has said so, yet a command is missing (a restarted node's
+                    // that its subscriber did not see): look again shortly rather than spin
+                    std::thread::sleep(left(cap).min(Duration::from_micros(50)));
+                } else {
+                    let _ = latch.wait_commands(k, m, left(cap));
+                }
             }
-            while !core.commands_complete() {
-                let Some(c) = commands.receive()? else { break };
-                core.on_command(&c);
+            Phase::Done => break Exit::Done,
+        }
+        // hand the core what came
+        let now = monotonic_ns();
+        if let Some(b) = &beats {
+            while let Some(h) = b.receive()? {
+                core.handle_heartbeat(&h, now);
             }
-            Ok(core.commands_complete())
-        };
-        let ok = if futex {
-            let sleep = on_latch(&latch, k, count);
-            wait_until(&rt, realtime, deadline, take, sleep)?
-        } else {
-            wait_until(&rt, realtime, deadline, take, in_inbox(&wake))?
-        };
-        if !ok {
-            return Ok(());
         }
-        if core.commands_complete() {
-            let ns = runtime::monotonic_ns() - published;
-            beacon.record_latency(ns);
+        if let Some(s) = &supervisor {
+            while let Some(st) = s.receive()? {
+                core.handle_supervisor_status(&st, now);
+            }
         }
-        if !bus.send_command(&mut core, !realtime, || rt.keep_running()) {
-            return Ok(());
+        if !cores::Core::takes(&core, shared_types::Topic::Heartbeat) {
+            beats = None;
         }
-        ring_sim.ring();
-        if k % 100 == 99 {
-            bus_status.send_copy(status_of(&bus, &core, k))?;
+        if !cores::Core::takes(&core, shared_types::Topic::SupervisorStatus) {
+            supervisor = None;
         }
-        beacon.set(k, k + 1);
-        beacon.set_deadline_misses(deadlines.misses());
-        beacon.tick();
-    }
-    beacon.publish();
-    if realtime {
+        match core.phase() {
+            Phase::Sensors { .. } => loop {
+                match io.bus.receive() {
+                    Ok(Some(f)) => core.handle_frame(&f, now),
+                    Ok(None) => break,
+                    Err(e) => {
+                        core.handle_receive_error(&e.to_string(), now);
+                        break;
+                    }
+                }
+            },
+            Phase::Commands { .. } => {
+                // with the latch, the commands are received when it says they are all in (or
+                // at the deadline), and only until they are complete: no receive that finds
+                // nothing
+                let k = core.cycle();
+                let at_deadline = due.is_some_and(|t| now >= t);
+                if !futex || at_deadline || latch.commands_in(k, m) {
+                    while matches!(core.phase(), Phase::Commands { .. }) {
+                        let Some(c) = commands.receive()? else { break };
+                        core.handle_command(&c, now);
+                    }
+                }
+            }
+            _ => {}
+        }
+        // what the inputs caused first (a failed send is told before the timer moves on)
+        if let Some(e) = io.carry_out(&mut core, &mut shell)? {
+            break e;
+        }
+        if core.poll_timeout().is_some_and(|t| now >= t) {
+            core.handle_timeout(now);
+            if let Some(e) = io.carry_out(&mut core, &mut shell)? {
+                break e;
+            }
+        }
+        shell.beacon.tick(&core.status());
+    };
+    if mode == Mode::Realtime {
         let us = |ns: u64| ns as f64 / 1e3;
-        let (latency, jitter) = (beacon.latency(), beacon.jitter());
-        println!(
+        let (latency, jitter) = (shell.beacon.latency(), shell.beacon.jitter());
+        shell.print(&format!(
             "gateway (realtime): cycle latency sensors -> last command p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us, max {:.0} us; tick jitter p50 {:.0} us, p99 {:.0} us, max {:.0} us; {} deadlines skipped, {} cycles with late sensors",
             us(latency.quantile_ns(0.5)),
             us(latency.quantile_ns(0.99)),
@@ -301,19 +306,13 @@ fn main() -> anyhow::Result<()> {
             us(jitter.quantile_ns(0.5)),
             us(jitter.quantile_ns(0.99)),
             us(jitter.max_ns()),
-            deadlines.misses(),
-            late_sensors
-        );
+            core.status().deadline_misses,
+            core.late_sensors()
+        ));
     }
     // the last command frame must reach the sim before the system is stopped
     std::thread::sleep(Duration::from_millis(50));
-    let s = core.stats();
-    println!(
-        "gateway: {} cycles, {} missing commands, {} rejected frames",
-        s.cycles,
-        s.missing_commands,
-        core.bus_counters().rejected()
-    );
-    println!("{}", bus.report(&core));
-    Ok(())
+    let summary = core.summary(io.bus.stats().into());
+    shell.finish(&core.status(), &summary);
+    Ok(shell::exit_code(&shell, &exit))
 }

@@ -1,66 +1,38 @@
-//! `planner`: publishes the reference of every cycle, on the cycle's sensors.
+//! `planner`: publishes the reference of every cycle, on the cycle's sensors
+//! ([`cores::planner::PlannerCore`]).
 
-use std::time::Duration;
-
-use anyhow::Context;
 use clap::Parser;
+use cores::planner::PlannerCore;
 use robot_description::Robot;
-use runtime::{Beacon, Doorbell, Inbox, Runtime};
-use shared_types::{MuscleSensors, Reference, spec};
-use trajectory::{Phase, Trajectory};
+use runtime::args::SystemArgs;
+use runtime::{Doorbell, Inbox, Shell, shell};
+use shared_types::{WAKE_CONTROLLER, WAKE_OBSERVER, WAKE_PLANNER};
+use trajectory::Trajectory;
 
 #[derive(Debug, Parser)]
-#[command(name = "planner", about = "The trajectory planner")]
+#[command(name = "planner", version, about = "The trajectory planner")]
 struct Args {
-    #[arg(long, default_value = "anthrob")]
-    prefix: String,
-    #[arg(long, default_value = "deploy/robots/anthrob.toml")]
-    robot: std::path::PathBuf,
+    #[command(flatten)]
+    system: SystemArgs,
+    /// The trajectory file.
     #[arg(long, default_value = "deploy/trajectories/paper.toml")]
     trajectory: std::path::PathBuf,
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> anyhow::Result<std::process::ExitCode> {
     let args = Args::parse();
-    let robot = Robot::from_file(&args.robot)?;
-    let traj = Trajectory::from_file(&args.trajectory)?;
-    let has_elbow = robot.elbow.is_some();
-    let dt = robot.driver.cycle_s;
-    let rt = Runtime::new("planner", &args.prefix)?;
-    let wake = Inbox::open(&rt, shared_types::WAKE_PLANNER)?;
-    let ring_observer = Doorbell::open(&rt, shared_types::WAKE_OBSERVER)?;
-    let ring_controller = Doorbell::open(&rt, shared_types::WAKE_CONTROLLER)?;
-    let mut beacon = Beacon::new(&rt, "planner", Duration::from_millis(100))?;
-    let sensors = rt.subscriber::<MuscleSensors>(spec("muscle_sensors").context("spec")?)?;
-    let out = rt.publisher::<Reference>(spec("reference").context("spec")?)?;
-    while rt.keep_running() {
-        wake.wait(Duration::from_millis(1));
-        let woke = runtime::monotonic_ns();
-        beacon.tick();
-        while let Some(s) = sensors.receive()? {
-            let k = s.cycle;
-            let r = traj.sample(k as f64 * dt).restricted(has_elbow);
-            let q = r.alpha.shoulder.quaternion();
-            let (phase, pose) = match r.phase {
-                Phase::Moving { to } => (0, to),
-                Phase::Holding { pose } => (1, pose),
-                Phase::Done => (2, traj.poses.len() - 1),
-            };
-            out.send_copy(Reference {
-                cycle: k,
-                shoulder_wxyz: [q.w, q.i, q.j, q.k],
-                elbow_rad: r.alpha.elbow_rad,
-                q_dot: r.q_dot.into(),
-                q_ddot: r.q_ddot.into(),
-                phase,
-                pose: pose as u8,
-            })?;
-            ring_observer.ring();
-            ring_controller.ring();
-            beacon.record_latency(runtime::monotonic_ns() - woke);
-            beacon.set(k, k + 1);
-        }
-    }
-    beacon.publish();
-    Ok(())
+    let robot = Robot::from_file(&args.system.robot)?;
+    let trajectory = Trajectory::from_file(&args.trajectory)?;
+    let mut core = PlannerCore::new(trajectory, robot.elbow.is_some(), robot.driver.cycle_s);
+    let mut shell = Shell::start("planner", &args.system.prefix)?;
+    let inbox = Inbox::open(&shell.rt, WAKE_PLANNER)?;
+    // the observer and the controller need the reference of the cycle
+    let ring_observer = Doorbell::open(&shell.rt, WAKE_OBSERVER)?;
+    let ring_controller = Doorbell::open(&shell.rt, WAKE_CONTROLLER)?;
+    let exit = shell::serve(&mut shell, &mut core, &inbox, |_| {
+        ring_observer.ring();
+        ring_controller.ring();
+    })?;
+    shell.finish(&cores::Core::status(&core), &[]);
+    Ok(shell::exit_code(&shell, &exit))
 }

@@ -6,16 +6,16 @@
 
 use std::time::Duration;
 
-use runtime::{Deadlines, LoopStats, RealtimeSettings};
+use runtime::{Deadlines, LoopStats};
 
 fn main() {
     let seconds: u64 = std::env::args()
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(60);
-    match RealtimeSettings::from_env() {
+    match runtime::realtime::from_env() {
         Ok(s) => {
-            for w in s.apply() {
+            for w in runtime::realtime::apply(&s) {
                 eprintln!("tick_baseline: warning: {w}");
             }
         }

@@ -28,7 +28,7 @@ fn settings(cpu: usize) -> RealtimeSettings {
 }
 
 fn warn_all(who: &str, s: &RealtimeSettings) {
-    for w in s.apply() {
+    for w in runtime::realtime::apply(s) {
         eprintln!("wake_floor {who}: warning: {w}");
     }
 }

@@ -10,8 +10,10 @@
 //!
 //! The cores the shells run are pure; this crate is the IO they need.
 
+pub mod args;
 pub mod latch;
 pub mod realtime;
+pub mod shell;
 pub mod stats;
 
 use core::fmt::Debug;
@@ -24,77 +26,18 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
-use shared_types::{Pattern, ServiceSpec};
+use shared_types::{Pattern, RequestResponse, ServiceSpec, TopicOf, Wake};
 
 pub use latch::{CycleLatch, LatchError};
 pub use realtime::RealtimeSettings;
+pub use shell::{Ports, Shell, serve};
 pub use stats::LoopStats;
 
-/// Messages waiting for their cycle's turn, oldest first (a process that needs several inputs
-/// of the same cycle keeps each stream in one).
-#[derive(Debug, Clone)]
-pub struct CycleQueue<T: shared_types::Cycled> {
-    items: std::collections::VecDeque<T>,
-}
+/// A publisher of messages `T` in the system's shared memory (iceoryx2).
+pub type PublisherOf<T> = Publisher<ipc::Service, T, ()>;
 
-impl<T: shared_types::Cycled> Default for CycleQueue<T> {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl<T: shared_types::Cycled> CycleQueue<T> {
-    /// Room for a few cycles, allocated once.
-    #[must_use]
-    pub fn new() -> Self {
-        Self {
-            items: std::collections::VecDeque::with_capacity(16),
-        }
-    }
-
-    pub fn push(&mut self, item: T) {
-        self.items.push_back(item);
-    }
-
-    /// The oldest message, if any.
-    #[must_use]
-    pub fn front(&self) -> Option<T> {
-        self.items.front().copied()
-    }
-
-    pub fn pop(&mut self) -> Option<T> {
-        self.items.pop_front()
-    }
-
-    /// Whether a message newer than `cycle` is waiting: the one of `cycle` will never come (it
-    /// was published before this process subscribed, e.g. after a restart).
-    #[must_use]
-    pub fn passed(&self, cycle: u64) -> bool {
-        self.items.front().is_some_and(|m| m.cycle() > cycle)
-    }
-
-    /// The message of `cycle`: older ones are dropped, a newer one stays; `None` while it has
-    /// not arrived.
-    pub fn take(&mut self, cycle: u64) -> Option<T> {
-        while self.items.front().is_some_and(|m| m.cycle() < cycle) {
-            self.items.pop_front();
-        }
-        if self.items.front().is_some_and(|m| m.cycle() == cycle) {
-            self.items.pop_front()
-        } else {
-            None
-        }
-    }
-
-    /// The newest message of `cycle` or before (older ones dropped); `None` if there is none.
-    pub fn take_up_to(&mut self, cycle: u64) -> Option<T> {
-        let mut last = None;
-        while self.items.front().is_some_and(|m| m.cycle() <= cycle) {
-            last = self.items.pop_front();
-        }
-        last
-    }
-}
+/// A subscriber of messages `T` in the system's shared memory (iceoryx2).
+pub type SubscriberOf<T> = Subscriber<ipc::Service, T, ()>;
 
 /// Why the runtime could not set something up (each names what it was doing).
 #[derive(Debug, thiserror::Error)]
@@ -135,14 +78,7 @@ pub fn owner_only() {
     let _previous = nix::sys::stat::umask(nix::sys::stat::Mode::from_bits_truncate(0o077));
 }
 
-/// True for a usable system prefix: letters, digits, `_`, `-`, at most 32 characters.
-#[must_use]
-pub fn valid_prefix(p: &str) -> bool {
-    !p.is_empty()
-        && p.len() <= 32
-        && p.chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-}
+pub use shared_types::valid_prefix;
 
 impl Runtime {
     /// The node `name` of the system `prefix` (files in /dev/shm and /tmp start with
@@ -158,8 +94,8 @@ impl Runtime {
         // the machine can neither read the robot's state nor command it
         owner_only();
         // real-time settings from the supervisor: what cannot be applied is said once, here
-        let rt = RealtimeSettings::from_env().map_err(RuntimeError::Realtime)?;
-        for w in rt.apply() {
+        let rt = realtime::from_env().map_err(RuntimeError::Realtime)?;
+        for w in realtime::apply(&rt) {
             eprintln!("{name}: warning: {w}");
         }
         let config = system_config(prefix)?;
@@ -229,20 +165,24 @@ impl Runtime {
             .map_err(|e| Self::err(spec, e))
     }
 
+    /// A publisher on `topic`.
     pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(
         &self,
-        spec: &ServiceSpec,
+        topic: TopicOf<T>,
     ) -> Result<Publisher<ipc::Service, T, ()>, RuntimeError> {
+        let spec = topic.spec();
         self.pub_sub::<T>(spec)?
             .publisher_builder()
             .create()
             .map_err(|e| Self::err(spec, e))
     }
 
+    /// A subscriber of `topic`.
     pub fn subscriber<T: Debug + Copy + ZeroCopySend + 'static>(
         &self,
-        spec: &ServiceSpec,
+        topic: TopicOf<T>,
     ) -> Result<Subscriber<ipc::Service, T, ()>, RuntimeError> {
+        let spec = topic.spec();
         self.pub_sub::<T>(spec)?
             .subscriber_builder()
             .buffer_size(spec.buffer)
@@ -284,8 +224,9 @@ impl Runtime {
         R: Debug + Copy + ZeroCopySend + 'static,
     >(
         &self,
-        spec: &ServiceSpec,
+        service: RequestResponse<Q, R>,
     ) -> Result<iceoryx2::port::client::Client<ipc::Service, Q, (), R, ()>, RuntimeError> {
+        let spec = &service.spec;
         self.request_response::<Q, R>(spec)?
             .client_builder()
             .create()
@@ -298,8 +239,9 @@ impl Runtime {
         R: Debug + Copy + ZeroCopySend + 'static,
     >(
         &self,
-        spec: &ServiceSpec,
+        service: RequestResponse<Q, R>,
     ) -> Result<iceoryx2::port::server::Server<ipc::Service, Q, (), R, ()>, RuntimeError> {
+        let spec = &service.spec;
         self.request_response::<Q, R>(spec)?
             .server_builder()
             .create()
@@ -324,14 +266,16 @@ impl Runtime {
             .map_err(|e| Self::err(spec, e))
     }
 
-    pub fn notifier(&self, spec: &ServiceSpec) -> Result<Notifier<ipc::Service>, RuntimeError> {
+    pub fn notifier(&self, wake: Wake) -> Result<Notifier<ipc::Service>, RuntimeError> {
+        let spec = &wake.spec;
         self.event(spec)?
             .notifier_builder()
             .create()
             .map_err(|e| Self::err(spec, e))
     }
 
-    pub fn listener(&self, spec: &ServiceSpec) -> Result<Listener<ipc::Service>, RuntimeError> {
+    pub fn listener(&self, wake: Wake) -> Result<Listener<ipc::Service>, RuntimeError> {
+        let spec = &wake.spec;
         self.event(spec)?
             .listener_builder()
             .create()
@@ -463,6 +407,21 @@ pub fn monotonic_ns() -> u64 {
     })
 }
 
+/// Sleeps until `deadline_ns` on CLOCK_MONOTONIC (absolute: neither drifts nor rounds like a
+/// relative sleep); not at all if it has passed. An interrupted sleep (a signal) wakes early.
+pub fn sleep_until(deadline_ns: u64) {
+    if monotonic_ns() >= deadline_ns {
+        return;
+    }
+    let secs = i64::try_from(deadline_ns / 1_000_000_000).unwrap_or(i64::MAX);
+    let ts = TimeSpec::new(secs, i64::try_from(deadline_ns % 1_000_000_000).unwrap_or(0));
+    let _ = clock_nanosleep(
+        ClockId::CLOCK_MONOTONIC,
+        ClockNanosleepFlags::TIMER_ABSTIME,
+        &ts,
+    );
+}
+
 /// A periodic schedule of absolute deadlines.
 #[derive(Debug, Clone, Copy)]
 pub struct Deadlines {
@@ -551,15 +510,11 @@ impl Debug for Inbox {
     }
 }
 
-fn wake_spec(name: &str) -> Result<&'static ServiceSpec, RuntimeError> {
-    shared_types::spec(name).ok_or_else(|| RuntimeError::Name(name.to_owned()))
-}
-
 impl Inbox {
-    /// Listens on the wake-up service `name` (e.g. `shared_types::WAKE_GATEWAY`).
-    pub fn open(runtime: &Runtime, name: &str) -> Result<Self, RuntimeError> {
+    /// Listens on the wake-up service `wake` (e.g. `shared_types::WAKE_GATEWAY`).
+    pub fn open(runtime: &Runtime, wake: Wake) -> Result<Self, RuntimeError> {
         Ok(Self {
-            listener: runtime.listener(wake_spec(name)?)?,
+            listener: runtime.listener(wake)?,
         })
     }
 
@@ -617,9 +572,9 @@ impl Debug for Doorbell {
 }
 
 impl Doorbell {
-    pub fn open(runtime: &Runtime, name: &str) -> Result<Self, RuntimeError> {
+    pub fn open(runtime: &Runtime, wake: Wake) -> Result<Self, RuntimeError> {
         Ok(Self {
-            notifier: runtime.notifier(wake_spec(name)?)?,
+            notifier: runtime.notifier(wake)?,
         })
     }
 
@@ -638,43 +593,34 @@ pub fn cpu_time_ns() -> u64 {
     })
 }
 
-/// A process's heartbeat: published at most every `period`, from the process's main loop.
+/// A process's heartbeat: the core's figures on its schedule ([`cores::Heartbeats`]) with the
+/// wall clock's added (the loop's latency, the tick jitter, the CPU time).
 pub struct Beacon {
     publisher: Publisher<ipc::Service, shared_types::Heartbeat, ()>,
-    beat: shared_types::Heartbeat,
+    schedule: cores::Heartbeats,
     latency: LoopStats,
     jitter: LoopStats,
-    period_ns: u64,
-    last_ns: u64,
 }
 
 impl Debug for Beacon {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("Beacon")
-            .field("name", &self.beat.name())
-            .finish_non_exhaustive()
+        f.debug_struct("Beacon").finish_non_exhaustive()
     }
 }
 
 impl Beacon {
+    /// The heartbeats of process `name`, every `period`.
     pub fn new(runtime: &Runtime, name: &str, period: Duration) -> Result<Self, RuntimeError> {
-        let spec = shared_types::spec("heartbeat")
-            .ok_or_else(|| RuntimeError::Name("heartbeat".into()))?;
-        let beat = shared_types::Heartbeat::new(name, std::process::id());
         Ok(Self {
-            publisher: runtime.publisher(spec)?,
-            beat,
+            publisher: runtime.publisher(shared_types::HEARTBEAT)?,
+            schedule: cores::Heartbeats::new(
+                name,
+                std::process::id(),
+                u64::try_from(period.as_nanos()).unwrap_or(u64::MAX),
+            ),
             latency: LoopStats::new(),
             jitter: LoopStats::new(),
-            period_ns: period.as_nanos() as u64,
-            last_ns: 0,
         })
-    }
-
-    /// Updates the figures the next heartbeat carries.
-    pub fn set(&mut self, cycle: u64, cycles_run: u64) {
-        self.beat.cycle = cycle;
-        self.beat.cycles_run = cycles_run;
     }
 
     /// Records one cycle's latency (from the wake-up that brought its input to its output).
@@ -685,35 +631,6 @@ impl Beacon {
     /// Records how late one wake-up for an absolute deadline was (the gateway's tick).
     pub fn record_jitter(&mut self, ns: u64) {
         self.jitter.record(ns);
-    }
-
-    /// Counts a cycle run on late or missing inputs.
-    pub fn count_late(&mut self) {
-        self.beat.late_inputs += 1;
-    }
-
-    /// Counts a rejected input (NaN, out of range, a stuck cycle counter).
-    pub fn count_rejected(&mut self) {
-        self.beat.rejected_inputs += 1;
-    }
-
-    /// Raises (or, with `alarm::NONE`, clears) the process's alarm; a change is published at
-    /// once, so that the supervisor hears of it within a cycle instead of a heartbeat period.
-    pub fn set_alarm(&mut self, alarm: u8) {
-        if self.beat.alarm != alarm {
-            self.beat.alarm = alarm;
-            self.publish();
-        }
-    }
-
-    /// Sets the deadline misses the next heartbeat reports.
-    /// The law the process runs (`Heartbeat::law`), published with the next heartbeat.
-    pub fn set_law(&mut self, law: u8) {
-        self.beat.law = law;
-    }
-
-    pub fn set_deadline_misses(&mut self, misses: u64) {
-        self.beat.deadline_misses = misses;
     }
 
     /// The latency statistics so far.
@@ -728,32 +645,39 @@ impl Beacon {
         &self.jitter
     }
 
-    /// Publishes if a period has passed since the last heartbeat.
-    pub fn tick(&mut self) {
+    /// When the next heartbeat is due.
+    #[must_use]
+    pub fn next_due(&self) -> u64 {
+        self.schedule.next_due()
+    }
+
+    /// Publishes the core's status if a heartbeat is due (a period passed, the alarm changed).
+    pub fn tick(&mut self, status: &cores::Status) {
         let now = monotonic_ns();
-        if now.saturating_sub(self.last_ns) >= self.period_ns {
-            self.publish_at(now);
+        if let Some(beat) = self.schedule.poll(status, now) {
+            let beat = *beat;
+            self.send(beat);
         }
     }
 
-    /// Publishes now (e.g. the last heartbeat before exit, with the final figures).
-    pub fn publish(&mut self) {
-        self.publish_at(monotonic_ns());
+    /// Publishes now (the last heartbeat before exit, with the final figures).
+    pub fn publish(&mut self, status: &cores::Status) {
+        let beat = *self.schedule.beat_now(status, monotonic_ns());
+        self.send(beat);
     }
 
-    fn publish_at(&mut self, now: u64) {
-        self.last_ns = now;
+    fn send(&mut self, mut beat: shared_types::Heartbeat) {
         let (l, j) = (&self.latency, &self.jitter);
-        self.beat.latency_p50_ns = l.quantile_ns(0.5);
-        self.beat.latency_p99_ns = l.quantile_ns(0.99);
-        self.beat.latency_p999_ns = l.quantile_ns(0.999);
-        self.beat.latency_max_ns = l.max_ns();
-        self.beat.jitter_p50_ns = j.quantile_ns(0.5);
-        self.beat.jitter_p99_ns = j.quantile_ns(0.99);
-        self.beat.jitter_p999_ns = j.quantile_ns(0.999);
-        self.beat.jitter_max_ns = j.max_ns();
-        self.beat.cpu_time_ns = cpu_time_ns();
+        beat.latency_p50_ns = l.quantile_ns(0.5);
+        beat.latency_p99_ns = l.quantile_ns(0.99);
+        beat.latency_p999_ns = l.quantile_ns(0.999);
+        beat.latency_max_ns = l.max_ns();
+        beat.jitter_p50_ns = j.quantile_ns(0.5);
+        beat.jitter_p99_ns = j.quantile_ns(0.99);
+        beat.jitter_p999_ns = j.quantile_ns(0.999);
+        beat.jitter_max_ns = j.max_ns();
+        beat.cpu_time_ns = cpu_time_ns();
         // a lost heartbeat is seen as a late one by whoever watches
-        let _ = self.publisher.send_copy(self.beat);
+        let _ = self.publisher.send_copy(beat);
     }
 }

@@ -1,5 +1,5 @@
 use super::*;
-use shared_types::{MAX_MUSCLES, MuscleSensor, MuscleSensors, spec};
+use shared_types::{JOINT_STATE, MAX_MUSCLES, MUSCLE_SENSORS, MuscleSensor, MuscleSensors};
 
 fn prefix(tag: &str) -> String {
     format!("t{}{tag}", std::process::id())
@@ -62,7 +62,7 @@ fn publishers_and_subscribers_meet_over_shared_memory_with_the_system_limits() {
     {
         let a = Runtime::new("gateway", &p).unwrap();
         let publisher = a
-            .publisher::<MuscleSensors>(spec("muscle_sensors").unwrap())
+            .publisher(MUSCLE_SENSORS)
             .unwrap();
         // more subscribers than iceoryx2's default of 8, each on its own node
         let nodes: Vec<Runtime> = (0..12)
@@ -71,8 +71,7 @@ fn publishers_and_subscribers_meet_over_shared_memory_with_the_system_limits() {
         let subs: Vec<_> = nodes
             .iter()
             .map(|n| {
-                n.subscriber::<MuscleSensors>(spec("muscle_sensors").unwrap())
-                    .unwrap()
+                n.subscriber(MUSCLE_SENSORS).unwrap()
             })
             .collect();
         let mut msg = MuscleSensors {
@@ -116,19 +115,20 @@ fn bad_names_and_patterns_are_errors() {
         Err(RuntimeError::Prefix(_))
     ));
     let r = Runtime::new("x", &prefix("pat")).unwrap();
+    // the typed constants make a port of the wrong pattern or type not compile; underneath,
+    // a spec of another pattern is refused
     assert!(matches!(
-        r.notifier(spec("muscle_sensors").unwrap()),
+        r.event(MUSCLE_SENSORS.spec()),
         Err(RuntimeError::Pattern(..))
     ));
     assert!(matches!(
-        r.publisher::<u64>(spec(shared_types::WAKE_GATEWAY).unwrap()),
+        r.pub_sub::<u64>(&shared_types::WAKE_GATEWAY.spec),
         Err(RuntimeError::Pattern(..))
     ));
-    // the same service with another payload type is refused, not misread
-    let held = r
-        .publisher::<MuscleSensors>(spec("joint_state").unwrap())
-        .unwrap();
-    assert!(r.subscriber::<u64>(spec("joint_state").unwrap()).is_err());
+    // the same service with another payload type (another build of the messages) is
+    // refused, not misread
+    let held = r.publisher(JOINT_STATE).unwrap();
+    assert!(r.pub_sub::<u64>(JOINT_STATE.spec()).is_err());
     drop(held);
     drop(r);
     remove_management_file(&prefix("pat"));
@@ -166,28 +166,24 @@ fn many_processes_can_wake_each_other() {
 
 #[test]
 fn requests_reach_the_server_and_answers_come_back() {
-    use shared_types::{ControlRequest, ControlResponse, command, text_field};
+    use shared_types::{Command, ControlRequest, ControlResponse, SafetyState, text_field};
     let p = prefix("rr");
     {
         let a = Runtime::new("server", &p).unwrap();
         let b = Runtime::new("client", &p).unwrap();
-        let spec = spec("supervisor_control").unwrap();
-        let server = a.server::<ControlRequest, ControlResponse>(spec).unwrap();
-        let client = b.client::<ControlRequest, ControlResponse>(spec).unwrap();
+        let server = a.server(shared_types::SUPERVISOR_CONTROL).unwrap();
+        let client = b.client(shared_types::SUPERVISOR_CONTROL).unwrap();
         let pending = client
-            .send_copy(ControlRequest {
-                command: command::SAFE_STOP,
-                controller: 0,
-            })
+            .send_copy(ControlRequest::new(Command::SafeStop, None))
             .unwrap();
         let mut served = false;
         for _ in 0..100 {
             if let Some(active) = server.receive().unwrap() {
-                assert_eq!(active.payload().command, command::SAFE_STOP);
+                assert_eq!(active.payload().command(), Ok(Command::SafeStop));
                 active
                     .send_copy(ControlResponse {
                         accepted: true,
-                        safety_state: shared_types::safety::SAFE_STOP,
+                        safety_state: SafetyState::SafeStop.code(),
                         text: text_field("safe stop"),
                     })
                     .unwrap();
@@ -219,7 +215,7 @@ fn resources_are_owner_only() {
     let p = prefix("perm");
     let rt = Runtime::new("perm", &p).expect("runtime");
     let publisher = rt
-        .publisher::<MuscleSensors>(spec("muscle_sensors").expect("spec"))
+        .publisher(MUSCLE_SENSORS)
         .expect("publisher");
     let bell = Doorbell::open(&rt, shared_types::WAKE_SIM).expect("doorbell");
     let mut files = Vec::new();

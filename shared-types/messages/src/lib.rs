@@ -1,41 +1,31 @@
 //! Everything that crosses a process boundary.
 //!
-//! Every message is `#[repr(C)]`, `Copy`, [`ZeroCopySend`] (it lives in iceoryx2 shared memory
+//! Every message is `#[repr(C)]`, `Copy`, `ZeroCopySend` (it lives in iceoryx2 shared memory
 //! as is, no serialisation) and carries the cycle of the gateway's 1 kHz clock it belongs to.
-//! Every service, with its limits, is listed once in [`SERVICES`]: iceoryx2's defaults (2
-//! publishers, 8 subscribers, 20 nodes per service) are too small for this graph of 17
-//! processes plus dashboards and tools.
+//! Values that cross as codes are decoded by accessors into the enums of [`codes`]; every
+//! service, with its limits and message type, is named once in [`topics`]; the system's
+//! processes are listed once in [`processes`].
 //!
-//! No IO here: the runtime crate opens the services from these descriptions.
+//! No IO here, and no iceoryx2 runtime: only its `ZeroCopySend` trait and derive. The runtime
+//! crate opens the services from these descriptions.
 
-use iceoryx2::prelude::ZeroCopySend;
+pub mod codes;
+pub mod processes;
+pub mod realtime;
+pub mod topics;
+
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+
+pub use codes::{
+    Alarm, Command, ControllerKind, FaultKind, Phase, ProcessState, QpOutcome, SafetyState,
+    UnknownCode, UnknownName,
+};
+pub use processes::{ProcessKind, ProcessName, is_visitor, system_processes};
+pub use topics::*;
 
 /// Most muscles a message carries (the robot description's `MAX_MUSCLES`).
 pub const MAX_MUSCLES: usize = 16;
-
-/// A message that belongs to a cycle.
-pub trait Cycled: Copy {
-    fn cycle(&self) -> u64;
-}
-
-macro_rules! cycled {
-    ($($t:ty),*) => {
-        $(impl Cycled for $t {
-            fn cycle(&self) -> u64 {
-                self.cycle
-            }
-        })*
-    };
-}
-
-cycled!(
-    MuscleSensors,
-    MocapFrame,
-    JointState,
-    Reference,
-    MuscleReferences,
-    MuscleCommand
-);
 
 /// One muscle's sensors in a cycle, in SI units (decoded from the CAN frames).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -183,27 +173,6 @@ pub struct Heartbeat {
 /// The `law` of a heartbeat from a process that runs no control law.
 pub const NO_LAW: u8 = u8::MAX;
 
-/// Why a process asks for a safe stop (the `alarm` of its heartbeat).
-pub mod alarm {
-    pub const NONE: u8 = 0;
-    /// A muscle node's references are older than its bound (the high level is missing).
-    pub const STALE_REFERENCES: u8 = 1;
-    /// Inputs rejected beyond the process's bound (a broken sensor or a sender gone wrong).
-    pub const INVALID_INPUTS: u8 = 2;
-    /// The observer has had no valid motion capture for longer than its bound.
-    pub const STALE_ESTIMATE: u8 = 3;
-
-    #[must_use]
-    pub fn name(alarm: u8) -> &'static str {
-        match alarm {
-            NONE => "none",
-            STALE_REFERENCES => "references stale",
-            INVALID_INPUTS => "inputs invalid",
-            STALE_ESTIMATE => "motion capture lost",
-            _ => "unknown",
-        }
-    }
-}
 
 impl Heartbeat {
     /// The first heartbeat of process `name` (`pid`): every figure zero.
@@ -226,7 +195,7 @@ impl Heartbeat {
             jitter_p999_ns: 0,
             jitter_max_ns: 0,
             rejected_inputs: 0,
-            alarm: alarm::NONE,
+            alarm: Alarm::None.code(),
             law: NO_LAW,
         }
     }
@@ -242,6 +211,16 @@ impl Heartbeat {
     pub fn name_field(name: &str) -> [u8; 32] {
         text_field(name)
     }
+}
+
+/// True for a usable system prefix: letters, digits, `_`, `-`, at most 32 characters (the
+/// system's files are `anthrob_<prefix>_*`).
+#[must_use]
+pub fn valid_prefix(p: &str) -> bool {
+    !p.is_empty()
+        && p.len() <= 32
+        && p.chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
 }
 
 /// A fixed-size text field from `text`, NUL-padded, cut at `N - 1` bytes on a character
@@ -264,59 +243,7 @@ pub fn field_text(field: &[u8]) -> &str {
     std::str::from_utf8(&field[..end]).unwrap_or("?")
 }
 
-/// The system's safety state, as the supervisor's state machine holds it.
-pub mod safety {
-    /// Processes starting.
-    pub const INIT: u8 = 0;
-    /// Every process up, the trajectory not started.
-    pub const READY: u8 = 1;
-    /// The trajectory runs.
-    pub const RUNNING: u8 = 2;
-    /// The arm brought to its passive state; waiting for resume.
-    pub const SAFE_STOP: u8 = 3;
-    /// A fault the supervisor cannot recover from; everything stopped.
-    pub const FAULT: u8 = 4;
-    /// The run completed.
-    pub const DONE: u8 = 5;
 
-    /// The state's name.
-    #[must_use]
-    pub fn name(state: u8) -> &'static str {
-        match state {
-            INIT => "init",
-            READY => "ready",
-            RUNNING => "running",
-            SAFE_STOP => "safe-stop",
-            FAULT => "fault",
-            DONE => "done",
-            _ => "unknown",
-        }
-    }
-}
-
-/// A process as the supervisor sees it.
-pub mod process_state {
-    pub const STARTING: u8 = 0;
-    pub const ALIVE: u8 = 1;
-    pub const STALLED: u8 = 2;
-    pub const DEAD: u8 = 3;
-    pub const RESTARTING: u8 = 4;
-    /// Exited on its own after completing (the gateway after its cycles).
-    pub const FINISHED: u8 = 5;
-
-    #[must_use]
-    pub fn name(state: u8) -> &'static str {
-        match state {
-            STARTING => "starting",
-            ALIVE => "alive",
-            STALLED => "stalled",
-            DEAD => "dead",
-            RESTARTING => "restarting",
-            FINISHED => "finished",
-            _ => "unknown",
-        }
-    }
-}
 
 /// One process in the supervisor's status.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -401,14 +328,6 @@ pub struct SupervisorEvent {
     pub text: [u8; 120],
 }
 
-/// A command to the supervisor.
-pub mod command {
-    pub const START: u8 = 0;
-    pub const STOP: u8 = 1;
-    pub const SAFE_STOP: u8 = 2;
-    pub const RESUME: u8 = 3;
-    pub const SWITCH_CONTROLLER: u8 = 4;
-}
 
 /// A request to the supervisor (request-response).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -455,52 +374,6 @@ pub struct BusStatus {
     pub bus_load_percent: f64,
 }
 
-/// Faults the simulated robot's physical world can be told to have (the wire, the sensors,
-/// the cameras): `FaultRequest::kind`.
-pub mod fault {
-    /// Ends every injected fault.
-    pub const CLEAR: u8 = 0;
-    /// Flip one random bit of a frame on the bus, at `rate` per frame, both directions.
-    pub const BUS_FLIP: u8 = 1;
-    /// Lose frames at `rate`.
-    pub const BUS_DROP: u8 = 2;
-    /// Deliver frames `param` ms late, at `rate`.
-    pub const BUS_DELAY: u8 = 3;
-    /// Deliver frames twice, at `rate`.
-    pub const BUS_DUPLICATE: u8 = 4;
-    /// Deliver, besides each frame at `rate`, one seen up to 50 frames earlier.
-    pub const BUS_REPLAY: u8 = 5;
-    /// Muscle `muscle`'s force sensor reads NaN (sent as the codec's "invalid" value).
-    pub const SENSOR_NAN: u8 = 6;
-    /// Muscle `muscle`'s sensors stay at what they read when the fault began.
-    pub const SENSOR_STUCK: u8 = 7;
-    /// Muscle `muscle`'s force sensor reads `param` N.
-    pub const SENSOR_RANGE: u8 = 8;
-    /// No motion-capture frames.
-    pub const MOCAP_DROPOUT: u8 = 9;
-
-    /// Every kind with its command-line name.
-    pub const NAMES: &[(u8, &str)] = &[
-        (CLEAR, "clear"),
-        (BUS_FLIP, "bus-flip"),
-        (BUS_DROP, "bus-drop"),
-        (BUS_DELAY, "bus-delay"),
-        (BUS_DUPLICATE, "bus-duplicate"),
-        (BUS_REPLAY, "bus-replay"),
-        (SENSOR_NAN, "sensor-nan"),
-        (SENSOR_STUCK, "sensor-stuck"),
-        (SENSOR_RANGE, "sensor-range"),
-        (MOCAP_DROPOUT, "mocap-dropout"),
-    ];
-
-    #[must_use]
-    pub fn name(kind: u8) -> &'static str {
-        NAMES
-            .iter()
-            .find(|(k, _)| *k == kind)
-            .map_or("unknown", |(_, n)| n)
-    }
-}
 
 /// A fault for the simulated robot to have, from now for `duration_ms`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -548,241 +421,165 @@ pub struct DriverStatus {
     pub rejected_corrupt: u64,
 }
 
-/// How a service is used.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Pattern {
-    PublishSubscribe,
-    Event,
-    RequestResponse,
-}
 
-/// One service and its limits.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ServiceSpec {
-    /// Below the system's prefix: `<prefix>/<name>`.
-    pub name: &'static str,
-    pub pattern: Pattern,
-    pub max_publishers: usize,
-    pub max_subscribers: usize,
-    pub max_nodes: usize,
-    /// Samples a subscriber buffers (publish-subscribe).
-    pub buffer: usize,
-}
-
-/// Subscriber buffers hold 64 samples: in lockstep the gateway may run up to a high-level
-/// period (5 cycles) ahead of the observer and the controller, and a sample that overflows a
-/// buffer is lost, which would stall the cycle that needs it.
-///
-/// Room for the processes that use a service plus dashboards, recorders and tests.
-const SPARE_NODES: usize = 8;
-
-/// The gateway waits here for sensor frames (the sim's driver boards ring) and commands (the
-/// muscle nodes ring).
-pub const WAKE_GATEWAY: &str = "wake_gateway";
-/// The sim's driver boards wait here for SYNC and command frames (the gateway rings).
-pub const WAKE_SIM: &str = "wake_sim";
-/// The muscle nodes wait here for sensors (the gateway rings) and references (the controller).
-pub const WAKE_MUSCLES: &str = "wake_muscles";
-/// The planner waits here for the cycle's sensors (the gateway rings).
-pub const WAKE_PLANNER: &str = "wake_planner";
-/// The observer waits here for sensors (gateway) and references (planner).
-pub const WAKE_OBSERVER: &str = "wake_observer";
-/// The controller waits here for estimates (observer) and references (planner).
-pub const WAKE_CONTROLLER: &str = "wake_controller";
-
-/// An event service: up to `notifiers` processes ring it; its listeners are the processes of
-/// one kind (up to 16 muscle nodes) plus tools.
-const fn wake(name: &'static str, notifiers: usize) -> ServiceSpec {
-    ServiceSpec {
-        name,
-        pattern: Pattern::Event,
-        max_publishers: notifiers + SPARE_NODES,
-        max_subscribers: 16 + SPARE_NODES,
-        max_nodes: 16 + notifiers + SPARE_NODES,
-        buffer: 0,
+impl Reference {
+    /// Where the reference is on its trajectory.
+    ///
+    /// # Errors
+    /// A byte that is no phase.
+    pub fn phase(&self) -> Result<Phase, UnknownCode> {
+        Phase::try_from(self.phase)
     }
 }
 
-/// Every service of the system.
-pub const SERVICES: &[ServiceSpec] = &[
-    // gateway -> observer, 11 muscle nodes, dashboards
-    ServiceSpec {
-        name: "muscle_sensors",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 1,
-        max_subscribers: 24,
-        max_nodes: 17 + SPARE_NODES,
-        buffer: 64,
-    },
-    // the sim's camera system -> observer
-    ServiceSpec {
-        name: "mocap",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 1,
-        max_subscribers: 8,
-        max_nodes: 4 + SPARE_NODES,
-        buffer: 64,
-    },
-    ServiceSpec {
-        name: "joint_state",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 1,
-        max_subscribers: 8,
-        max_nodes: 4 + SPARE_NODES,
-        buffer: 64,
-    },
-    ServiceSpec {
-        name: "reference",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 1,
-        max_subscribers: 8,
-        max_nodes: 4 + SPARE_NODES,
-        buffer: 64,
-    },
-    // controller -> 11 muscle nodes
-    ServiceSpec {
-        name: "muscle_references",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 1,
-        max_subscribers: 24,
-        max_nodes: 14 + SPARE_NODES,
-        buffer: 64,
-    },
-    // 11 muscle nodes -> gateway
-    ServiceSpec {
-        name: "muscle_commands",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 16,
-        max_subscribers: 8,
-        max_nodes: 17 + SPARE_NODES,
-        buffer: 64,
-    },
-    // the emulated CAN bus, both directions (gateway and the drivers' side)
-    ServiceSpec {
-        name: "can_bus",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 4,
-        max_subscribers: 8,
-        max_nodes: 4 + SPARE_NODES,
-        buffer: 64,
-    },
-    // every process -> supervisor, dashboards
-    ServiceSpec {
-        name: "heartbeat",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 24,
-        max_subscribers: 8,
-        max_nodes: 24 + SPARE_NODES,
-        buffer: 64,
-    },
-    // supervisor -> every process (the safety state: muscle nodes go passive in a safe stop),
-    // dashboards, tests; published on every transition and every 100 ms
-    ServiceSpec {
-        name: "supervisor_status",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 1,
-        max_subscribers: 24 + SPARE_NODES,
-        max_nodes: 24 + SPARE_NODES,
-        buffer: 8,
-    },
-    ServiceSpec {
-        name: "supervisor_events",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 1,
-        max_subscribers: 8,
-        max_nodes: 2 + SPARE_NODES,
-        buffer: 64,
-    },
-    // launcher, dashboards, tests -> supervisor (max_publishers: clients, max_subscribers:
-    // servers)
-    ServiceSpec {
-        name: "supervisor_control",
-        pattern: Pattern::RequestResponse,
-        max_publishers: 8,
-        max_subscribers: 1,
-        max_nodes: 2 + SPARE_NODES,
-        buffer: 8,
-    },
-    // fault-injection tools -> the simulated robot
-    ServiceSpec {
-        name: "faults",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 4,
-        max_subscribers: 2,
-        max_nodes: 2 + SPARE_NODES,
-        buffer: 16,
-    },
-    // the simulated robot's drivers -> tools, tests
-    ServiceSpec {
-        name: "driver_status",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 1,
-        max_subscribers: 8,
-        max_nodes: 2 + SPARE_NODES,
-        buffer: 64,
-    },
-    // controller -> supervisor, every 100 ms
-    ServiceSpec {
-        name: "adaptive_weights",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 2,
-        max_subscribers: 4,
-        max_nodes: 2 + SPARE_NODES,
-        buffer: 4,
-    },
-    // supervisor -> a (restarted) controller: the newest weights it has, every 100 ms
-    ServiceSpec {
-        name: "weights_checkpoint",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 1,
-        max_subscribers: 4,
-        max_nodes: 2 + SPARE_NODES,
-        buffer: 2,
-    },
-    // gateway -> dashboards
-    ServiceSpec {
-        name: "bus_status",
-        pattern: Pattern::PublishSubscribe,
-        max_publishers: 1,
-        max_subscribers: 8,
-        max_nodes: 2 + SPARE_NODES,
-        buffer: 64,
-    },
-    // wake-ups, one event service per kind of listener (see WAKE_*): a notification wakes
-    // only the processes that wait for what was just published
-    wake(WAKE_GATEWAY, 16),
-    wake(WAKE_SIM, 2),
-    wake(WAKE_MUSCLES, 4),
-    wake(WAKE_PLANNER, 2),
-    wake(WAKE_OBSERVER, 4),
-    wake(WAKE_CONTROLLER, 4),
-];
+impl MuscleReferences {
+    /// The controller that computed them.
+    ///
+    /// # Errors
+    /// A byte that is no controller.
+    pub fn controller(&self) -> Result<ControllerKind, UnknownCode> {
+        ControllerKind::try_from(self.controller)
+    }
 
-/// The spec of a service by name.
-#[must_use]
-pub fn spec(name: &str) -> Option<&'static ServiceSpec> {
-    SERVICES.iter().find(|s| s.name == name)
+    /// How the force distribution ended.
+    ///
+    /// # Errors
+    /// A byte that is no outcome.
+    pub fn qp_outcome(&self) -> Result<QpOutcome, UnknownCode> {
+        QpOutcome::try_from(self.qp_outcome)
+    }
+}
+
+impl Heartbeat {
+    /// The process's alarm.
+    ///
+    /// # Errors
+    /// A byte that is no alarm.
+    pub fn alarm(&self) -> Result<Alarm, UnknownCode> {
+        Alarm::try_from(self.alarm)
+    }
+}
+
+impl ProcessStatus {
+    /// The process's state.
+    ///
+    /// # Errors
+    /// A byte that is no process state.
+    pub fn state(&self) -> Result<ProcessState, UnknownCode> {
+        ProcessState::try_from(self.state)
+    }
+
+    /// The name as text.
+    #[must_use]
+    pub fn name(&self) -> &str {
+        field_text(&self.name)
+    }
+}
+
+impl SupervisorStatus {
+    /// The system's safety state.
+    ///
+    /// # Errors
+    /// A byte that is no safety state.
+    pub fn safety_state(&self) -> Result<SafetyState, UnknownCode> {
+        SafetyState::try_from(self.safety_state)
+    }
+
+    /// The controller the system runs.
+    ///
+    /// # Errors
+    /// A byte that is no controller.
+    pub fn controller(&self) -> Result<ControllerKind, UnknownCode> {
+        ControllerKind::try_from(self.controller)
+    }
+
+    /// The processes it lists.
+    #[must_use]
+    pub fn processes(&self) -> &[ProcessStatus] {
+        &self.processes[..usize::from(self.process_count).min(MAX_PROCESSES)]
+    }
+
+    /// The reason as text.
+    #[must_use]
+    pub fn reason(&self) -> &str {
+        field_text(&self.reason)
+    }
+}
+
+impl AdaptiveWeights {
+    /// The controller that learnt them.
+    ///
+    /// # Errors
+    /// A byte that is no controller.
+    pub fn controller(&self) -> Result<ControllerKind, UnknownCode> {
+        ControllerKind::try_from(self.controller)
+    }
+}
+
+impl ControlRequest {
+    /// A request of `command`; `controller` for a switch.
+    #[must_use]
+    pub fn new(command: Command, controller: Option<ControllerKind>) -> Self {
+        Self {
+            command: command.code(),
+            controller: controller.map_or(0, ControllerKind::code),
+        }
+    }
+
+    /// The command asked for.
+    ///
+    /// # Errors
+    /// A byte that is no command.
+    pub fn command(&self) -> Result<Command, UnknownCode> {
+        Command::try_from(self.command)
+    }
+
+    /// The controller a switch asks for.
+    ///
+    /// # Errors
+    /// A byte that is no controller.
+    pub fn controller(&self) -> Result<ControllerKind, UnknownCode> {
+        ControllerKind::try_from(self.controller)
+    }
+}
+
+impl ControlResponse {
+    /// The safety state after the request.
+    ///
+    /// # Errors
+    /// A byte that is no safety state.
+    pub fn safety_state(&self) -> Result<SafetyState, UnknownCode> {
+        SafetyState::try_from(self.safety_state)
+    }
+
+    /// The answer as text.
+    #[must_use]
+    pub fn text(&self) -> &str {
+        field_text(&self.text)
+    }
+}
+
+impl FaultRequest {
+    /// The fault asked for.
+    ///
+    /// # Errors
+    /// A byte that is no fault.
+    pub fn kind(&self) -> Result<FaultKind, UnknownCode> {
+        FaultKind::try_from(self.kind)
+    }
+}
+
+impl SupervisorEvent {
+    /// The event as text.
+    #[must_use]
+    pub fn text(&self) -> &str {
+        field_text(&self.text)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn every_service_exceeds_the_iceoryx2_defaults_where_the_graph_needs_it() {
-        let sensors = spec("muscle_sensors").unwrap();
-        assert!(
-            sensors.max_subscribers > 8 && sensors.max_nodes > 20,
-            "11 muscle nodes + observer + tools"
-        );
-        let commands = spec("muscle_commands").unwrap();
-        assert!(commands.max_publishers >= 11);
-        let names: Vec<&str> = SERVICES.iter().map(|s| s.name).collect();
-        let mut unique = names.clone();
-        unique.sort_unstable();
-        unique.dedup();
-        assert_eq!(unique.len(), names.len(), "service names are unique");
-    }
 
     #[test]
     fn heartbeat_names_round_trip_and_truncate_safely() {
@@ -791,5 +588,16 @@ mod tests {
         let long = "é".repeat(40);
         let f = Heartbeat::name_field(&long);
         assert!(std::str::from_utf8(&f[..f.iter().position(|&b| b == 0).unwrap()]).is_ok());
+    }
+
+    #[test]
+    fn codes_in_messages_decode_or_say_what_is_wrong() {
+        let mut h = Heartbeat::new("observer", 1);
+        assert_eq!(h.alarm(), Ok(Alarm::None));
+        h.alarm = 200;
+        assert_eq!(h.alarm().unwrap_err().to_string(), "unknown alarm code 200");
+        let r = ControlRequest::new(Command::SwitchController, Some(ControllerKind::Cfc));
+        assert_eq!(r.command(), Ok(Command::SwitchController));
+        assert_eq!(r.controller(), Ok(ControllerKind::Cfc));
     }
 }

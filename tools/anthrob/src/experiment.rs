@@ -94,7 +94,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let kinds = args
         .controllers
         .iter()
-        .map(|c| ControllerKind::parse(c.trim()))
+        .map(|c| ControllerKind::from_name(c.trim()))
         .collect::<Result<Vec<_>, _>>()
         .map_err(anyhow::Error::msg)?;
     if kinds.is_empty() {

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, bail};
-use controllers::ControllerKind;
+use cores::supervisor::{Ending, RunReport};
 use experiment::{RunResult, Scorer, Trace};
 use nalgebra::{Quaternion, UnitQuaternion};
 use robot_description::Robot;
@@ -64,17 +64,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let proc_path = args.dir.join("processes.json");
     let text = std::fs::read_to_string(&proc_path)
         .with_context(|| format!("{}: not a run's results folder", proc_path.display()))?;
-    let run: serde_json::Value =
+    let run: RunReport =
         serde_json::from_str(&text).with_context(|| proc_path.display().to_string())?;
-    let field = |k: &str| -> anyhow::Result<String> {
-        run.get(k)
-            .and_then(|v| v.as_str())
-            .map(str::to_owned)
-            .with_context(|| format!("{}: no `{k}`", proc_path.display()))
-    };
-    let robot = Robot::from_file(field("robot")?)?;
-    let trajectory = Trajectory::from_file(field("trajectory")?)?;
-    let kind = ControllerKind::parse(&field("controller")?).map_err(anyhow::Error::msg)?;
+    let robot = Robot::from_file(&run.robot)?;
+    let trajectory = Trajectory::from_file(&run.trajectory)?;
+    let kind = run.controller;
     let trace_path = args.dir.join("trace.txt");
     let text = std::fs::read_to_string(&trace_path)
         .with_context(|| format!("{}: the sim's trace", trace_path.display()))?;
@@ -102,7 +96,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
     }
     let complete = (rows.len() as f64 * dt) >= trajectory.duration_s() - 2.0 * dt;
-    let ending = field("ending").unwrap_or_default();
+    let completed = run.ending == Ending::Completed;
     let result = RunResult {
         robot: robot.name.clone(),
         controller: kind,
@@ -116,10 +110,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             .iter()
             .map(|i| trajectory.poses[*i].name.clone())
             .collect(),
-        stable: ending == "Completed",
-        reason: (ending != "Completed").then(|| {
+        stable: completed,
+        reason: (!completed).then(|| {
             format!(
-                "run ended {ending} after {:.3} s of {:.3} s",
+                "run ended ({}) after {:.3} s of {:.3} s",
+                match &run.ending {
+                    Ending::Failed(why) => why.clone(),
+                    e => format!("{e:?}").to_lowercase(),
+                },
                 rows.len() as f64 * dt,
                 trajectory.duration_s()
             )
@@ -135,9 +133,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         "run: {} on {}, {} mode, {} cycles, bus {} ({})",
         kind.name(),
         robot.name,
-        field("mode").unwrap_or_default(),
+        run.mode,
         rows.len(),
-        field("bus").unwrap_or_default(),
+        run.bus,
         args.dir.display()
     );
     print_table(std::slice::from_ref(&result));
@@ -148,72 +146,51 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             trajectory.duration_s()
         );
     }
-    if let Some(procs) = run.get("processes").and_then(|p| p.as_array()) {
-        let wall = run
-            .get("wall_s")
-            .and_then(serde_json::Value::as_f64)
-            .unwrap_or(0.0);
+    let wall = run.wall_s;
+    println!(
+        "{:<16} {:>9} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6}",
+        "process",
+        "cycles",
+        "p50 us",
+        "p99 us",
+        "p99.9 us",
+        "max us",
+        "missed",
+        "late",
+        "CPU %"
+    );
+    for p in &run.processes {
         println!(
-            "{:<16} {:>9} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6}",
-            "process",
-            "cycles",
-            "p50 us",
-            "p99 us",
-            "p99.9 us",
-            "max us",
-            "missed",
-            "late",
-            "CPU %"
+            "{:<16} {:>9} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7} {:>6} {:>6.1}",
+            p.name,
+            p.cycles_run,
+            p.latency_p50_us,
+            p.latency_p99_us,
+            p.latency_p999_us,
+            p.latency_max_us,
+            p.deadline_misses,
+            p.late_inputs,
+            if wall > 0.0 {
+                100.0 * p.cpu_time_s / wall
+            } else {
+                f64::NAN
+            }
         );
-        for p in procs {
-            let f = |k: &str| {
-                p.get(k)
-                    .and_then(serde_json::Value::as_f64)
-                    .unwrap_or(f64::NAN)
-            };
-            println!(
-                "{:<16} {:>9} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7} {:>6} {:>6.1}",
-                p.get("name").and_then(|v| v.as_str()).unwrap_or("?"),
-                f("cycles_run"),
-                f("latency_p50_us"),
-                f("latency_p99_us"),
-                f("latency_p999_us"),
-                f("latency_max_us"),
-                f("deadline_misses"),
-                f("late_inputs"),
-                if wall > 0.0 {
-                    100.0 * f("cpu_time_s") / wall
-                } else {
-                    f64::NAN
-                }
-            );
-        }
+    }
+    println!(
+        "(latency: the gateway's from its sensor publication to the last command; the others' from the wake-up to their output)"
+    );
+    if run.mode == "realtime"
+        && let Some(gw) = run.processes.iter().find(|p| p.name == "can-gateway")
+    {
         println!(
-            "(latency: the gateway's from its sensor publication to the last command; the others' from the wake-up to their output)"
+            "tick jitter (gateway, 1 kHz absolute deadlines): p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us, max {:.0} us; deadlines missed {}",
+            gw.jitter_p50_us,
+            gw.jitter_p99_us,
+            gw.jitter_p999_us,
+            gw.jitter_max_us,
+            gw.deadline_misses
         );
-        if let Some(gw) = procs
-            .iter()
-            .find(|_| run.get("mode").and_then(|m| m.as_str()) == Some("realtime"))
-            .and(
-                procs
-                    .iter()
-                    .find(|p| p.get("name").and_then(|v| v.as_str()) == Some("can-gateway")),
-            )
-        {
-            let f = |k: &str| {
-                gw.get(k)
-                    .and_then(serde_json::Value::as_f64)
-                    .unwrap_or(f64::NAN)
-            };
-            println!(
-                "tick jitter (gateway, 1 kHz absolute deadlines): p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us, max {:.0} us; deadlines missed {}",
-                f("jitter_p50_us"),
-                f("jitter_p99_us"),
-                f("jitter_p999_us"),
-                f("jitter_max_us"),
-                f("deadline_misses")
-            );
-        }
     }
     let json = args.dir.join("results.json");
     write_results(&json, &trajectory.name, std::slice::from_ref(&result))?;

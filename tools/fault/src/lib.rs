@@ -21,7 +21,7 @@ use nix::unistd::Pid;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
     AdaptiveWeights, BusStatus, ControlRequest, ControlResponse, DriverStatus, FaultRequest,
-    Heartbeat, MuscleSensors, SupervisorEvent, SupervisorStatus, field_text, spec,
+    Heartbeat, MuscleSensors, SupervisorEvent, SupervisorStatus, field_text,
 };
 
 type Sub<T> = Subscriber<ipc::Service, T, ()>;
@@ -103,10 +103,6 @@ impl std::fmt::Debug for Probe {
     }
 }
 
-fn service(name: &str) -> anyhow::Result<&'static shared_types::ServiceSpec> {
-    spec(name).with_context(|| format!("no service {name}"))
-}
-
 impl Probe {
     /// Joins the system `prefix` as node `name`.
     ///
@@ -115,15 +111,15 @@ impl Probe {
     pub fn new(prefix: &str, name: &str) -> anyhow::Result<Self> {
         let rt = Runtime::new(name, prefix)?;
         Ok(Self {
-            faults: rt.publisher(service("faults")?)?,
-            control: rt.client(service("supervisor_control")?)?,
-            beats: rt.subscriber(service("heartbeat")?)?,
-            status: rt.subscriber(service("supervisor_status")?)?,
-            events: rt.subscriber(service("supervisor_events")?)?,
-            drivers: rt.subscriber(service("driver_status")?)?,
-            bus: rt.subscriber(service("bus_status")?)?,
-            sensors: rt.subscriber(service("muscle_sensors")?)?,
-            weights_sub: rt.subscriber(service("adaptive_weights")?)?,
+            faults: rt.publisher(shared_types::FAULTS)?,
+            control: rt.client(shared_types::SUPERVISOR_CONTROL)?,
+            beats: rt.subscriber(shared_types::HEARTBEAT)?,
+            status: rt.subscriber(shared_types::SUPERVISOR_STATUS)?,
+            events: rt.subscriber(shared_types::SUPERVISOR_EVENTS)?,
+            drivers: rt.subscriber(shared_types::DRIVER_STATUS)?,
+            bus: rt.subscriber(shared_types::BUS_STATUS)?,
+            sensors: rt.subscriber(shared_types::MUSCLE_SENSORS)?,
+            weights_sub: rt.subscriber(shared_types::ADAPTIVE_WEIGHTS)?,
             rt,
             log: Vec::new(),
             heartbeats: Vec::new(),

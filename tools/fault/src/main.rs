@@ -13,7 +13,7 @@ use anthrob_fault::{Probe, suite};
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use nix::sys::signal::Signal;
-use shared_types::{ControlRequest, FaultRequest, command, fault, field_text, safety};
+use shared_types::{Command, ControlRequest, ControllerKind, FaultKind, FaultRequest, field_text};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -158,7 +158,7 @@ fn world(prefix: &str, r: FaultRequest) -> anyhow::Result<()> {
     p.watch(Duration::from_millis(100));
     println!(
         "{} for {} ms on system `{prefix}`",
-        fault::name(r.kind),
+        r.kind().map_or("?", |k| k.name()),
         r.duration_ms
     );
     Ok(())
@@ -187,11 +187,11 @@ fn run() -> anyhow::Result<ExitCode> {
                 bail!("--rate {rate}: a rate per frame is between 0 and 1");
             }
             let kind = match kind {
-                BusFault::Flip => fault::BUS_FLIP,
-                BusFault::Drop => fault::BUS_DROP,
-                BusFault::Delay => fault::BUS_DELAY,
-                BusFault::Duplicate => fault::BUS_DUPLICATE,
-                BusFault::Replay => fault::BUS_REPLAY,
+                BusFault::Flip => FaultKind::BusFlip.code(),
+                BusFault::Drop => FaultKind::BusDrop.code(),
+                BusFault::Delay => FaultKind::BusDelay.code(),
+                BusFault::Duplicate => FaultKind::BusDuplicate.code(),
+                BusFault::Replay => FaultKind::BusReplay.code(),
             };
             world(
                 prefix,
@@ -212,9 +212,9 @@ fn run() -> anyhow::Result<ExitCode> {
             for_ms,
         } => {
             let kind = match kind {
-                SensorFault::Nan => fault::SENSOR_NAN,
-                SensorFault::Stuck => fault::SENSOR_STUCK,
-                SensorFault::Range => fault::SENSOR_RANGE,
+                SensorFault::Nan => FaultKind::SensorNan.code(),
+                SensorFault::Stuck => FaultKind::SensorStuck.code(),
+                SensorFault::Range => FaultKind::SensorRange.code(),
             };
             world(
                 prefix,
@@ -231,7 +231,7 @@ fn run() -> anyhow::Result<ExitCode> {
         What::MocapDropout { for_ms } => world(
             prefix,
             FaultRequest {
-                kind: fault::MOCAP_DROPOUT,
+                kind: FaultKind::MocapDropout.code(),
                 duration_ms: for_ms,
                 ..FaultRequest::default()
             },
@@ -245,32 +245,23 @@ fn run() -> anyhow::Result<ExitCode> {
             request,
             controller,
         } => {
-            let (c, index) = match request {
-                Request::Start => (command::START, 0),
-                Request::Stop => (command::STOP, 0),
-                Request::SafeStop => (command::SAFE_STOP, 0),
-                Request::Resume => (command::RESUME, 0),
+            let request = match request {
+                Request::Start => ControlRequest::new(Command::Start, None),
+                Request::Stop => ControlRequest::new(Command::Stop, None),
+                Request::SafeStop => ControlRequest::new(Command::SafeStop, None),
+                Request::Resume => ControlRequest::new(Command::Resume, None),
                 Request::Switch => {
                     let name = controller.context("switch: which controller?")?;
-                    let names = ["cfc", "dsc", "ad-jf", "ad-mf", "ad-jfmf"];
-                    let i = names.iter().position(|n| *n == name).with_context(|| {
-                        format!("unknown controller `{name}` (one of {})", names.join(", "))
-                    })?;
-                    (command::SWITCH_CONTROLLER, i as u8)
+                    let kind = ControllerKind::from_name(&name)?;
+                    ControlRequest::new(Command::SwitchController, Some(kind))
                 }
             };
-            let r = probe(prefix)?.command(
-                ControlRequest {
-                    command: c,
-                    controller: index,
-                },
-                Duration::from_secs(2),
-            )?;
+            let r = probe(prefix)?.command(request, Duration::from_secs(2))?;
             println!(
                 "{}: {} (system {})",
                 if r.accepted { "accepted" } else { "refused" },
                 field_text(&r.text),
-                safety::name(r.safety_state)
+                r.safety_state().map_or("unknown", |s| s.name())
             );
             if !r.accepted {
                 return Ok(ExitCode::from(1));

@@ -16,7 +16,9 @@ use nix::sys::signal::Signal;
 use robot_description::Robot;
 use runtime::monotonic_ns;
 use serde::Serialize;
-use shared_types::{ControlRequest, FaultRequest, command, fault, safety};
+use shared_types::{
+    Command as Request, ControlRequest, ControllerKind, FaultKind, FaultRequest, SafetyState,
+};
 use skeleton::{Configuration, joint_error};
 use trajectory::Trajectory;
 
@@ -115,7 +117,7 @@ impl System {
         std::thread::sleep(Duration::from_millis(300));
         let mut probe = Probe::new(&prefix, &format!("tool-fault-{tag}"))?;
         let up = probe.watch_until(Duration::from_secs(90), |p| {
-            p.supervisor.is_some_and(|s| s.safety_state != safety::INIT)
+            p.supervisor.is_some_and(|s| s.safety_state() != Ok(SafetyState::Init))
         });
         if !up {
             bail!(
@@ -123,7 +125,7 @@ impl System {
                 out.display()
             );
         }
-        if probe.supervisor.map(|s| s.safety_state) != Some(safety::RUNNING) {
+        if probe.supervisor.map(|s| s.safety_state()) != Some(Ok(SafetyState::Running)) {
             bail!(
                 "the system `{prefix}` did not reach running (see {})",
                 out.display()
@@ -161,7 +163,7 @@ impl System {
                 .probe
                 .as_ref()
                 .and_then(|p| p.supervisor)
-                .is_some_and(|s| matches!(s.safety_state, safety::DONE | safety::FAULT));
+                .is_some_and(|s| matches!(s.safety_state(), Ok(SafetyState::Done | SafetyState::Fault)));
             if ended {
                 // leave before the supervisor checks what is left
                 drop(self.probe.take());
@@ -170,10 +172,7 @@ impl System {
                 && let Some(p) = self.probe.as_mut()
             {
                 let _ = p.command(
-                    ControlRequest {
-                        command: command::STOP,
-                        controller: 0,
-                    },
+                    ControlRequest::new(Request::Stop, None),
                     Duration::from_secs(1),
                 );
             }
@@ -191,16 +190,22 @@ impl System {
 }
 
 /// Waits until the supervisor's status says `state`; the time it was seen.
-fn wait_state(p: &mut Probe, state: u8, timeout: Duration) -> Option<u64> {
+/// The system's safety state as its newest status says (init before one).
+fn state_of(p: &Probe) -> SafetyState {
+    p.supervisor
+        .map_or(SafetyState::Init, |s| s.safety_state().unwrap_or(SafetyState::Init))
+}
+
+fn wait_state(p: &mut Probe, state: SafetyState, timeout: Duration) -> Option<u64> {
     p.watch_until(timeout, |p| {
-        p.supervisor.is_some_and(|s| s.safety_state == state)
+        p.supervisor.is_some_and(|s| s.safety_state() == Ok(state))
     })
     .then(monotonic_ns)
 }
 
-fn request(kind: u8, muscle: u8, rate: f64, param: f64, duration_ms: u32) -> FaultRequest {
+fn request(kind: FaultKind, muscle: u8, rate: f64, param: f64, duration_ms: u32) -> FaultRequest {
     FaultRequest {
-        kind,
+        kind: kind.code(),
         muscle,
         rate,
         param,
@@ -235,8 +240,8 @@ fn kill_restart(sys: &mut System, name: &str) -> anyhow::Result<Row> {
         });
     }
     p.watch(Duration::from_millis(500));
-    let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
-    row.ok = back && died.is_some() && state == safety::RUNNING;
+    let state = state_of(p);
+    row.ok = back && died.is_some() && state == SafetyState::Running;
     let mut weights = String::new();
     if name == "controller" {
         let after = p
@@ -252,7 +257,7 @@ fn kill_restart(sys: &mut System, name: &str) -> anyhow::Result<Row> {
     row.outcome = format!(
         "{}{weights}; {}",
         if back { "restarted" } else { "not restarted" },
-        safety::name(state).to_lowercase()
+        state.name().to_owned()
     );
     let c1 = sys.cycle();
     row.window = Some((c0, c1));
@@ -306,14 +311,14 @@ fn stall_ride_through(sys: &mut System, name: &str, stall: Duration) -> anyhow::
     let late_before: u64 = late_inputs(p);
     let at = p.stall(name, stall)?;
     p.watch(Duration::from_millis(500));
-    let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
+    let state = state_of(p);
     let late = late_inputs(p).saturating_sub(late_before);
-    row.ok = state == safety::RUNNING && p.event_after(at, "state safe-stop").is_none();
+    row.ok = state == SafetyState::Running && p.event_after(at, "state safe-stop").is_none();
     row.detection_ms = None;
     row.recovery_ms = Some(stall.as_secs_f64() * 1e3);
     row.outcome = format!(
         "{}; muscle nodes ran {late} cycles on held references",
-        safety::name(state).to_lowercase()
+        state.name().to_owned()
     );
     let c1 = sys.cycle();
     row.window = Some((c0, c1));
@@ -352,25 +357,25 @@ fn late_inputs(p: &Probe) -> u64 {
 /// A bus fault at `rate` for `d`: every hit frame rejected (or, lost, counted), loop stable.
 fn bus_fault(
     sys: &mut System,
-    kind: u8,
+    kind: FaultKind,
     rate: f64,
     param: f64,
     d: Duration,
 ) -> anyhow::Result<Row> {
     let label = match kind {
-        fault::BUS_FLIP => format!("CAN bit flips, {:.0} % of frames", rate * 100.0),
-        fault::BUS_DROP => format!("CAN frames lost, {:.0} %", rate * 100.0),
-        fault::BUS_DELAY => format!("CAN frames {param:.0} ms late, {:.0} %", rate * 100.0),
-        fault::BUS_DUPLICATE => format!("CAN frames doubled, {:.0} %", rate * 100.0),
+        FaultKind::BusFlip => format!("CAN bit flips, {:.0} % of frames", rate * 100.0),
+        FaultKind::BusDrop => format!("CAN frames lost, {:.0} %", rate * 100.0),
+        FaultKind::BusDelay => format!("CAN frames {param:.0} ms late, {:.0} %", rate * 100.0),
+        FaultKind::BusDuplicate => format!("CAN frames doubled, {:.0} %", rate * 100.0),
         _ => format!("CAN frames replayed, {:.0} %", rate * 100.0),
     };
     let mut row = Row::new(
         &format!("{label}, {} s", d.as_secs_f64()),
         match kind {
-            fault::BUS_DROP => {
+            FaultKind::BusDrop => {
                 "lost frames counted (alive counters), missing commands held, loop stable"
             }
-            fault::BUS_FLIP => "every hit frame rejected (CRC) and counted, loop stable",
+            FaultKind::BusFlip => "every hit frame rejected (CRC) and counted, loop stable",
             _ => "stale or repeated frames rejected and counted, loop stable",
         },
     );
@@ -398,14 +403,14 @@ fn bus_fault(
     p.watch(d + Duration::from_millis(400));
     let after = counts(p);
     let [gw, drv, corrupt, lost, hit] = std::array::from_fn(|i| after[i] - before[i]);
-    let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
-    let stable = state == safety::RUNNING && p.event_after(at, "state ").is_none();
+    let state = state_of(p);
+    let stable = state == SafetyState::Running && p.event_after(at, "state ").is_none();
     row.ok = stable
         && hit > 0
         && match kind {
             // every corrupted frame is rejected where it arrives (by its CRC)
-            fault::BUS_FLIP => corrupt == hit,
-            fault::BUS_DROP => lost > 0,
+            FaultKind::BusFlip => corrupt == hit,
+            FaultKind::BusDrop => lost > 0,
             // a late frame is stale, a double or a replay repeated or stale where it arrives;
             // the figures are reported, the judgement is the loop's stability
             _ => true,
@@ -414,7 +419,7 @@ fn bus_fault(
     row.recovery_ms = Some(d.as_secs_f64() * 1e3);
     row.outcome = format!(
         "{hit} frames hit; rejected: {gw} by the gateway, {drv} by the drivers ({corrupt} corrupted); {lost} seen lost; {}",
-        safety::name(state).to_lowercase()
+        state.name().to_owned()
     );
     let c1 = sys.cycle();
     row.window = Some((c0, c1));
@@ -434,7 +439,7 @@ fn safe_stop_and_resume(
     let c0 = sys.cycle();
     let p = sys.probe();
     let at = inject(p)?;
-    let stopped = wait_state(p, safety::SAFE_STOP, Duration::from_secs(3));
+    let stopped = wait_state(p, SafetyState::SafeStop, Duration::from_secs(3));
     let event = p.event_after(at, "state safe-stop").cloned();
     row.detection_ms = event.as_ref().map(|e| ms(at, e.time_ns));
     // the passive state: every muscle at its pretension (taken 700 ms into the safe stop,
@@ -449,10 +454,7 @@ fn safe_stop_and_resume(
     let deadline = Instant::now() + Duration::from_secs(4);
     while Instant::now() < deadline {
         let r = p.command(
-            ControlRequest {
-                command: command::RESUME,
-                controller: 0,
-            },
+            ControlRequest::new(Request::Resume, None),
             Duration::from_secs(1),
         )?;
         if r.accepted {
@@ -464,10 +466,10 @@ fn safe_stop_and_resume(
     }
     row.recovery_ms = resumed.map(|t| ms(at, t));
     p.watch(Duration::from_millis(500));
-    let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
+    let state = state_of(p);
     row.ok = stopped.is_some()
         && resumed.is_some()
-        && state == safety::RUNNING
+        && state == SafetyState::Running
         && passive.is_some_and(|e| e < PASSIVE_BOUND_N);
     row.outcome = format!(
         "{}; passive: forces within {} of the pretension; {}",
@@ -575,10 +577,10 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     )?);
     progress.inc(1);
     for (kind, rate, param) in [
-        (fault::BUS_FLIP, 0.01, 0.0),
-        (fault::BUS_DROP, 0.01, 0.0),
-        (fault::BUS_DELAY, 0.01, 3.0),
-        (fault::BUS_DUPLICATE, 0.01, 0.0),
+        (FaultKind::BusFlip, 0.01, 0.0),
+        (FaultKind::BusDrop, 0.01, 0.0),
+        (FaultKind::BusDelay, 0.01, 3.0),
+        (FaultKind::BusDuplicate, 0.01, 0.0),
     ] {
         a.push(bus_fault(
             &mut sys,
@@ -596,12 +598,12 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         );
         let c0 = sys.cycle();
         let p = sys.probe();
-        let at = p.inject(request(fault::MOCAP_DROPOUT, 0, 0.0, 0.0, 300))?;
+        let at = p.inject(request(FaultKind::MocapDropout, 0, 0.0, 0.0, 300))?;
         p.watch(Duration::from_millis(800));
-        let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
-        row.ok = state == safety::RUNNING && p.event_after(at, "state ").is_none();
+        let state = state_of(p);
+        row.ok = state == SafetyState::Running && p.event_after(at, "state ").is_none();
         row.recovery_ms = Some(300.0);
-        row.outcome = safety::name(state).to_lowercase();
+        state.name().clone_into(&mut row.outcome);
         row.window = Some((c0, sys.cycle()));
         a.push(row);
         progress.inc(1);
@@ -617,10 +619,10 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let at = monotonic_ns();
         p.watch(Duration::from_millis(2200));
         let _ = hog.join();
-        let state = p.supervisor.map_or(safety::INIT, |s| s.safety_state);
-        row.ok = state == safety::RUNNING && p.event_after(at, "state ").is_none();
+        let state = state_of(p);
+        row.ok = state == SafetyState::Running && p.event_after(at, "state ").is_none();
         row.recovery_ms = Some(2000.0);
-        row.outcome = safety::name(state).to_lowercase();
+        state.name().clone_into(&mut row.outcome);
         row.window = Some((c0, sys.cycle()));
         a.push(row);
         progress.inc(1);
@@ -629,7 +631,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     // a fault in its window would be charged to it
     a.push(bus_fault(
         &mut sys,
-        fault::BUS_REPLAY,
+        FaultKind::BusReplay,
         0.01,
         0.0,
         Duration::from_secs(1),
@@ -645,14 +647,14 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     progress.set_message("start 2: safe stops and resumes");
     let mut sys = System::start(cfg, "b", Some(40_000))?;
     let mut b = Vec::new();
-    let sensor = |kind: u8, muscle: u8, param: f64, d: u32| {
+    let sensor = |kind: FaultKind, muscle: u8, param: f64, d: u32| {
         move |p: &mut Probe| p.inject(request(kind, muscle, 0.0, param, d))
     };
     b.push(safe_stop_and_resume(
         &mut sys,
         "muscle 5's force sensor reads NaN for 1 s",
         "rejected and counted; beyond 20 cycles a safe stop; resumed when clear",
-        sensor(fault::SENSOR_NAN, 5, 0.0, 1000),
+        sensor(FaultKind::SensorNan, 5, 0.0, 1000),
         &pretension,
         Some(5),
     )?);
@@ -661,7 +663,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         &mut sys,
         "muscle 2's force sensor reads 900 N for 1 s",
         "out of range: rejected and counted; a safe stop; resumed when clear",
-        sensor(fault::SENSOR_RANGE, 2, 900.0, 1000),
+        sensor(FaultKind::SensorRange, 2, 900.0, 1000),
         &pretension,
         Some(2),
     )?);
@@ -670,7 +672,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         &mut sys,
         "muscle 4's sensors stuck for 1 s",
         "a force that stops moving is rejected after 50 cycles; a safe stop; resumed",
-        sensor(fault::SENSOR_STUCK, 4, 0.0, 1000),
+        sensor(FaultKind::SensorStuck, 4, 0.0, 1000),
         &pretension,
         Some(4),
     )?);
@@ -679,7 +681,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         &mut sys,
         "motion capture dropout 1 s",
         "beyond 500 ms the observer's alarm: a safe stop; resumed",
-        sensor(fault::MOCAP_DROPOUT, 0, 0.0, 1000),
+        sensor(FaultKind::MocapDropout, 0, 0.0, 1000),
         &pretension,
         None,
     )?);
@@ -709,29 +711,25 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         );
         let c0 = sys.cycle();
         let p = sys.probe();
-        let cmd = |c: u8, controller: u8| ControlRequest {
-            command: c,
-            controller,
-        };
         let at = monotonic_ns();
-        let stop = p.command(cmd(command::SAFE_STOP, 0), Duration::from_secs(1))?;
-        let stopped = wait_state(p, safety::SAFE_STOP, Duration::from_secs(1));
+        let stop = p.command(ControlRequest::new(Request::SafeStop, None), Duration::from_secs(1))?;
+        let stopped = wait_state(p, SafetyState::SafeStop, Duration::from_secs(1));
         row.detection_ms = stopped.map(|t| ms(at, t));
         p.watch(Duration::from_millis(1200));
         let passive = passive_worst(p, &pretension, None).map(|w| w.1);
         let old = p.pid_of("controller", Duration::from_millis(500))?;
-        let switch = p.command(cmd(command::SWITCH_CONTROLLER, 0), Duration::from_secs(1))?;
+        let switch = p.command(ControlRequest::new(Request::SwitchController, Some(ControllerKind::Cfc)), Duration::from_secs(1))?;
         let switched = p.watch_until(Duration::from_secs(5), |p| {
             p.new_pid_beat("controller", old, at).is_some() && muscle_laws(p, at).0 == 0
         });
         let (not_on_cfc, nodes) = muscle_laws(p, at);
         p.watch(Duration::from_millis(300));
-        let resume = p.command(cmd(command::RESUME, 0), Duration::from_secs(1))?;
+        let resume = p.command(ControlRequest::new(Request::Resume, None), Duration::from_secs(1))?;
         let t = monotonic_ns();
         row.recovery_ms = Some(ms(at, t));
         p.watch(Duration::from_secs(1));
         let s = p.supervisor;
-        let state = s.map_or(safety::INIT, |s| s.safety_state);
+        let state = s.map_or(SafetyState::Init, |s| s.safety_state().unwrap_or(SafetyState::Init));
         let controller = s.map_or(0, |s| s.controller);
         // what follows the resume is the new law's: a second safe stop (the arm resumed from
         // where it sagged) is reported, not hidden
@@ -755,7 +753,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             } else {
                 "refused"
             },
-            again.unwrap_or_else(|| safety::name(state).to_lowercase())
+            again.unwrap_or_else(|| state.name().to_owned())
         );
         row.window = Some((c0, sys.cycle()));
         b.push(row);
@@ -778,7 +776,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             p.watch_until(Duration::from_secs(3), |p| {
                 p.new_pid_beat("muscle-node-1", pid, t).is_some()
                     || p.supervisor
-                        .is_some_and(|s| s.safety_state == safety::FAULT)
+                        .is_some_and(|s| s.safety_state() == Ok(SafetyState::Fault))
             });
             if let Some(e) = p.event_after(at, "state fault") {
                 fault_at = Some(e.time_ns);

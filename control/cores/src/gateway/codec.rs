@@ -1,10 +1,9 @@
-//! The CAN gateway's core: a pure state machine over one 1 kHz cycle (the process shell does the
-//! sockets, iceoryx2 and deadlines).
+//! One 1 kHz cycle's frames and messages (the gateway core decides when; this is what).
 //!
-//! Cycle k: [`GatewayCore::begin_cycle`] gives the SYNC frame; sensor frames for k go to
-//! [`GatewayCore::on_bus_frame`] until [`GatewayCore::sensors_complete`]; then
-//! [`GatewayCore::sensors`] is published as `MuscleSensors[k]`; muscle commands for k go to
-//! [`GatewayCore::on_command`]; by the deadline [`GatewayCore::command_frame`] gives the
+//! Cycle k: [`CycleCodec::begin_cycle`] gives the SYNC frame; sensor frames for k go to
+//! [`CycleCodec::on_bus_frame`] until [`CycleCodec::sensors_complete`]; then
+//! [`CycleCodec::sensors`] is published as `MuscleSensors[k]`; muscle commands for k go to
+//! [`CycleCodec::on_command`]; by the deadline [`CycleCodec::command_frame`] gives the
 //! command frame.
 //!
 //! The rule for a missing command (a muscle node late, dead or sending garbage): the muscle's
@@ -19,11 +18,9 @@ use can_codec::{
 };
 use shared_types::{MuscleCommand, MuscleSensor, MuscleSensors};
 
-pub mod link;
-
 /// What the gateway needs to know about the robot.
-#[derive(Debug, Clone, Copy)]
-pub struct GatewayConfig {
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CodecConfig {
     pub muscle_count: usize,
     pub has_elbow: bool,
     /// Spindle angle per encoder count.
@@ -42,8 +39,8 @@ pub struct GatewayStats {
 }
 
 #[derive(Debug, Clone)]
-pub struct GatewayCore {
-    config: GatewayConfig,
+pub struct CycleCodec {
+    config: CodecConfig,
     tx: Sender,
     rx: Receiver,
     cycle: u64,
@@ -56,13 +53,13 @@ pub struct GatewayCore {
     stats: GatewayStats,
 }
 
-impl GatewayCore {
+impl CycleCodec {
     #[must_use]
-    pub fn new(config: GatewayConfig) -> Self {
+    pub fn new(config: CodecConfig) -> Self {
         let m = config.muscle_count.min(MAX_MUSCLES);
         Self {
             frames_expected: sensor_frame_plan(m, config.has_elbow).1,
-            config: GatewayConfig {
+            config: CodecConfig {
                 muscle_count: m,
                 ..config
             },
@@ -216,4 +213,5 @@ fn empty_sensors(cycle: u64, m: usize, has_elbow: bool) -> MuscleSensors {
 }
 
 #[cfg(test)]
+#[path = "codec_tests.rs"]
 mod tests;

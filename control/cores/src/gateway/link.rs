@@ -15,16 +15,12 @@
 //! - The link is **back** at the first frame received after the outage; the gateway reports
 //!   how long it lasted and resumes commanding.
 //!
-//! [`LinkMonitor`] is that rule as a pure state machine over timestamps; [`Link`] is the glue
-//! that drives a transport and a [`GatewayCore`] with it.
+//! [`LinkMonitor`] is that rule as a pure state machine over timestamps; the gateway core
+//! drives it.
 
 use std::fmt;
 use std::time::Duration;
 
-use can_bus::CanTransport;
-use can_codec::Frame;
-
-use crate::GatewayCore;
 
 /// Counts of the link's failures, printed at exit.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -171,176 +167,21 @@ impl LinkMonitor {
         (true, event)
     }
 
+    /// Lockstep: when a cycle whose sensors do not come has its SYNC repeated
+    /// ([`sync_overdue`](Self::sync_overdue) says so from then on).
+    #[must_use]
+    pub fn silence_deadline(&self) -> u64 {
+        self.last_frame_ns
+            .max(self.last_sync_ns)
+            .saturating_add(self.silence_ns)
+    }
+
     /// A command frame was withheld.
     pub fn command_withheld(&mut self) {
         self.stats.withheld_commands += 1;
     }
 }
 
-/// A transport driven by the link rule, reporting on stderr.
-#[derive(Debug)]
-pub struct Link<B> {
-    bus: B,
-    monitor: LinkMonitor,
-    retry: Duration,
-    /// Frames put on the bus and taken from it (for the bus status).
-    sent: u64,
-    received: u64,
-}
-
-fn report(event: Option<LinkEvent>) {
-    if let Some(e) = event {
-        eprintln!("{e}");
-    }
-}
-
-impl<B: CanTransport> Link<B> {
-    /// `silence`: how long a silent bus is taken for a lost link.
-    pub fn new(bus: B, silence: Duration) -> Self {
-        Self {
-            bus,
-            monitor: LinkMonitor::new(silence, runtime::monotonic_ns()),
-            retry: (silence / 10).max(Duration::from_millis(1)),
-            sent: 0,
-            received: 0,
-        }
-    }
-
-    #[must_use]
-    pub fn monitor(&self) -> &LinkMonitor {
-        &self.monitor
-    }
-
-    /// Frames sent and received so far.
-    #[must_use]
-    pub fn frames(&self) -> (u64, u64) {
-        (self.sent, self.received)
-    }
-
-    /// What the transport counted (foreign frames, kernel drops).
-    #[must_use]
-    pub fn transport_stats(&self) -> can_bus::TransportStats {
-        self.bus.stats()
-    }
-
-    fn send(&mut self, frame: &Frame, cycle: u64) -> bool {
-        match self.bus.send(frame) {
-            Ok(()) => {
-                self.sent += 1;
-                true
-            }
-            Err(e) => {
-                report(
-                    self.monitor
-                        .send_failed(cycle, &e.to_string(), runtime::monotonic_ns()),
-                );
-                false
-            }
-        }
-    }
-
-    /// Starts cycle `cycle` on the core and puts its SYNC on the bus (a failed send is
-    /// reported; lockstep repeats the SYNC, real time sends the next one).
-    pub fn send_sync(&mut self, core: &mut GatewayCore, cycle: u64) {
-        let frame = core.begin_cycle(cycle);
-        self.send(&frame, cycle);
-        self.monitor.sync_sent(false, runtime::monotonic_ns());
-    }
-
-    /// Hands every waiting frame to the core. `lockstep`: repeats the cycle's SYNC when its
-    /// sensors are overdue; real time: checks the silence timeout.
-    pub fn pump(&mut self, core: &mut GatewayCore, lockstep: bool) {
-        let cycle = core.cycle();
-        loop {
-            match self.bus.receive() {
-                Ok(Some(f)) => {
-                    self.received += 1;
-                    report(self.monitor.frame_received(cycle, runtime::monotonic_ns()));
-                    core.on_bus_frame(&f);
-                }
-                Ok(None) => break,
-                Err(e) => {
-                    report(self.monitor.receive_failed(
-                        cycle,
-                        &e.to_string(),
-                        runtime::monotonic_ns(),
-                    ));
-                    break;
-                }
-            }
-        }
-        if core.sensors_complete() {
-            return;
-        }
-        let now = runtime::monotonic_ns();
-        if lockstep {
-            let (repeat, event) = self.monitor.sync_overdue(cycle, now);
-            report(event);
-            if repeat {
-                let frame = core.repeat_sync();
-                self.send(&frame, cycle);
-                self.monitor.sync_sent(true, now);
-            }
-        } else {
-            report(self.monitor.check_silence(cycle, now));
-        }
-    }
-
-    /// Puts the cycle's command frame on the bus. Real time: withheld while the link is lost.
-    /// Lockstep: retried until it is sent; `false` if `keep_running` said stop first.
-    pub fn send_command(
-        &mut self,
-        core: &mut GatewayCore,
-        lockstep: bool,
-        keep_running: impl Fn() -> bool,
-    ) -> bool {
-        let frame = core.command_frame();
-        let cycle = core.cycle();
-        if !lockstep {
-            if self.monitor.commanding() {
-                self.send(&frame, cycle);
-            } else {
-                self.monitor.command_withheld();
-            }
-            return true;
-        }
-        while !self.send(&frame, cycle) {
-            if !keep_running() {
-                return false;
-            }
-            std::thread::sleep(self.retry);
-        }
-        true
-    }
-
-    /// One machine-readable line: the codec's rejections by reason, the transport's and the
-    /// link's counts.
-    #[must_use]
-    pub fn report(&self, core: &GatewayCore) -> String {
-        let c = core.bus_counters();
-        let t = self.bus.stats();
-        let l = self.monitor.stats();
-        format!(
-            "gateway-bus: accepted={} length={} crc={} unknown={} repeated={} stale={} malformed={} lost={} foreign={} kernel_drops={} receive_buffer_bytes={} send_errors={} receive_errors={} outages={} sync_repeats={} withheld_commands={}",
-            c.accepted,
-            c.length,
-            c.crc,
-            c.unknown,
-            c.repeated,
-            c.stale,
-            c.malformed,
-            c.lost,
-            t.foreign,
-            t.kernel_drops,
-            t.receive_buffer_bytes,
-            l.send_errors,
-            l.receive_errors,
-            l.outages,
-            l.sync_repeats,
-            l.withheld_commands
-        )
-    }
-}
-
 #[cfg(test)]
+#[path = "link_tests.rs"]
 mod tests;

@@ -16,7 +16,7 @@
 //! SafeStop only: the arm is passive while the high level is replaced, and a resume starts the
 //! new law from where the arm is.
 
-use shared_types::safety;
+use shared_types::SafetyState;
 
 /// What happened.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -46,8 +46,8 @@ pub enum Event {
 /// A change of state.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Transition {
-    pub from: u8,
-    pub to: u8,
+    pub from: SafetyState,
+    pub to: SafetyState,
     pub reason: String,
 }
 
@@ -57,7 +57,7 @@ pub struct Refusal(pub String);
 
 #[derive(Debug, Clone)]
 pub struct SafetyMachine {
-    state: u8,
+    state: SafetyState,
     reason: String,
     /// Ready waits for a start request; without, Init goes on to Running.
     start_on_request: bool,
@@ -73,14 +73,14 @@ impl SafetyMachine {
     #[must_use]
     pub fn new(start_on_request: bool) -> Self {
         Self {
-            state: safety::INIT,
+            state: SafetyState::Init,
             reason: "starting the processes".into(),
             start_on_request,
         }
     }
 
     #[must_use]
-    pub fn state(&self) -> u8 {
+    pub fn state(&self) -> SafetyState {
         self.state
     }
 
@@ -92,10 +92,10 @@ impl SafetyMachine {
     /// Whether the system has ended (Done or Fault: the supervisor stops it).
     #[must_use]
     pub fn ended(&self) -> bool {
-        matches!(self.state, safety::DONE | safety::FAULT)
+        matches!(self.state, SafetyState::Done | SafetyState::Fault)
     }
 
-    fn go(&mut self, to: u8, reason: String) -> Transition {
+    fn go(&mut self, to: SafetyState, reason: String) -> Transition {
         let from = self.state;
         self.state = to;
         self.reason.clone_from(&reason);
@@ -108,13 +108,13 @@ impl SafetyMachine {
     /// # Errors
     /// A request that the state does not allow.
     pub fn on(&mut self, event: Event) -> Result<Option<Transition>, Refusal> {
-        use safety::{DONE, FAULT, INIT, READY, RUNNING, SAFE_STOP};
+        use SafetyState::{Done as DONE, Fault as FAULT, Init as INIT, Ready as READY, Running as RUNNING, SafeStop as SAFE_STOP};
         if self.ended() {
             return match event {
                 Event::SafeStopRequest | Event::ResumeRequest { .. } | Event::StopRequest => {
                     Err(Refusal(format!(
                         "the system has ended ({})",
-                        safety::name(self.state)
+                        self.state
                     )))
                 }
                 _ => Ok(None),
@@ -137,8 +137,7 @@ impl SafetyMachine {
             Event::StartRequest if s == READY => self.go(RUNNING, "started on request".into()),
             Event::StartRequest => {
                 return Err(Refusal(format!(
-                    "nothing to start: the system is {} (a start is taken in ready, with --wait-for-start)",
-                    safety::name(s)
+                    "nothing to start: the system is {s} (a start is taken in ready, with --wait-for-start)"
                 )));
             }
             Event::Alarm { process, what } if s == RUNNING => {
@@ -159,8 +158,7 @@ impl SafetyMachine {
             }
             Event::ResumeRequest { .. } => {
                 return Err(Refusal(format!(
-                    "nothing to resume: the system is {}",
-                    safety::name(s)
+                    "nothing to resume: the system is {s}"
                 )));
             }
             Event::StopRequest => self.go(DONE, "stop requested".into()),
@@ -188,7 +186,7 @@ mod tests {
     #[test]
     fn the_run_starts_when_every_process_is_up_and_ends_done() {
         let mut m = SafetyMachine::new(false);
-        assert_eq!(m.state(), safety::INIT);
+        assert_eq!(m.state(), SafetyState::Init);
         let t = m
             .on(Event::AllUp {
                 processes: 17,
@@ -196,10 +194,10 @@ mod tests {
             })
             .unwrap()
             .unwrap();
-        assert_eq!((t.from, t.to), (safety::INIT, safety::RUNNING));
+        assert_eq!((t.from, t.to), (SafetyState::Init, SafetyState::Running));
         assert_eq!(t.reason, "all 17 processes up after 300 ms");
         let t = m.on(Event::Completed { cycles: 100 }).unwrap().unwrap();
-        assert_eq!(t.to, safety::DONE);
+        assert_eq!(t.to, SafetyState::Done);
         assert!(m.ended());
         assert!(m.on(Event::SafeStopRequest).is_err());
     }
@@ -214,14 +212,14 @@ mod tests {
             })
             .unwrap()
             .unwrap();
-        assert_eq!(t.to, safety::READY);
+        assert_eq!(t.to, SafetyState::Ready);
         assert!(
             t.reason.contains("waiting for a start request"),
             "{}",
             t.reason
         );
         let t = m.on(Event::StartRequest).unwrap().unwrap();
-        assert_eq!((t.from, t.to), (safety::READY, safety::RUNNING));
+        assert_eq!((t.from, t.to), (SafetyState::Ready, SafetyState::Running));
         assert!(matches!(m.on(Event::StartRequest), Err(Refusal(r)) if r.contains("running")));
         let mut auto = running();
         assert!(
@@ -240,7 +238,7 @@ mod tests {
             })
             .unwrap()
             .unwrap();
-        assert_eq!(t.to, safety::SAFE_STOP);
+        assert_eq!(t.to, SafetyState::SafeStop);
         assert_eq!(m.reason(), "muscle-node-3: references stale");
         // further alarms change nothing
         assert_eq!(
@@ -257,12 +255,12 @@ mod tests {
             refused,
             Err(Refusal("cannot resume: controller is not alive".into()))
         );
-        assert_eq!(m.state(), safety::SAFE_STOP);
+        assert_eq!(m.state(), SafetyState::SafeStop);
         let t = m
             .on(Event::ResumeRequest { blocked: None })
             .unwrap()
             .unwrap();
-        assert_eq!((t.from, t.to), (safety::SAFE_STOP, safety::RUNNING));
+        assert_eq!((t.from, t.to), (SafetyState::SafeStop, SafetyState::Running));
     }
 
     #[test]
@@ -278,7 +276,7 @@ mod tests {
             Err(Refusal("already in a safe stop".into()))
         );
         let t = m.on(Event::StopRequest).unwrap().unwrap();
-        assert_eq!((t.from, t.to), (safety::SAFE_STOP, safety::DONE));
+        assert_eq!((t.from, t.to), (SafetyState::SafeStop, SafetyState::Done));
     }
 
     #[test]
@@ -288,7 +286,7 @@ mod tests {
                 .on(Event::Failed("can-gateway died".into()))
                 .unwrap()
                 .unwrap();
-            assert_eq!(t.to, safety::FAULT);
+            assert_eq!(t.to, SafetyState::Fault);
             assert!(m.ended());
             assert_eq!(m.on(Event::Completed { cycles: 1 }), Ok(None));
         }

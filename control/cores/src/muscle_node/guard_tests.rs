@@ -46,7 +46,7 @@ fn fresh_references_are_tracked_and_stale_ones_end_in_the_pretension_with_an_ala
     assert_eq!(p.force_n, 10.0);
     assert_eq!((p.lr_m_s, p.length_rate_m_s), (0.0, 0.0));
     assert_eq!(g.mode(), Mode::StaleReferences);
-    assert_eq!(g.alarm(), alarm::STALE_REFERENCES);
+    assert_eq!(g.alarm(), Alarm::StaleReferences);
     // lockstep never goes stale: it waits for its references
     let mut l = Guard::new(config());
     l.on_reference(&r, 0);
@@ -62,14 +62,14 @@ fn without_a_supervisor_fresh_references_resume_and_with_one_only_a_resume_does(
     assert_eq!(alone.mode(), Mode::StaleReferences);
     alone.on_reference(&r, 200);
     assert_eq!(alone.reference(201, true, &r), r);
-    assert_eq!(alone.alarm(), alarm::NONE);
+    assert_eq!(alone.alarm(), Alarm::None);
 
     let mut g = Guard::new(config());
-    g.on_safety(safety::RUNNING);
+    g.on_safety(SafetyState::Running);
     g.on_reference(&r, 0);
     g.reference(200, true, &r);
-    assert_eq!(g.alarm(), alarm::STALE_REFERENCES);
-    g.on_safety(safety::SAFE_STOP);
+    assert_eq!(g.alarm(), Alarm::StaleReferences);
+    g.on_safety(SafetyState::SafeStop);
     g.on_reference(&r, 200);
     assert_eq!(
         g.reference(201, true, &r).force_n,
@@ -79,12 +79,12 @@ fn without_a_supervisor_fresh_references_resume_and_with_one_only_a_resume_does(
     assert_eq!(g.mode(), Mode::SafeStop);
     assert_eq!(
         g.alarm(),
-        alarm::NONE,
+        Alarm::None,
         "fresh again: nothing blocks the resume"
     );
     // without the supervisor's resume (its status still says running) the latch holds
     let mut h = Guard::new(config());
-    h.on_safety(safety::RUNNING);
+    h.on_safety(SafetyState::Running);
     h.on_reference(&r, 0);
     h.reference(200, true, &r);
     h.on_reference(&r, 200);
@@ -93,21 +93,21 @@ fn without_a_supervisor_fresh_references_resume_and_with_one_only_a_resume_does(
         10.0,
         "latched until a resume"
     );
-    g.on_safety(safety::RUNNING);
+    g.on_safety(SafetyState::Running);
     assert_eq!(g.reference(202, true, &r), r);
-    assert_eq!(g.alarm(), alarm::NONE);
+    assert_eq!(g.alarm(), Alarm::None);
 }
 
 #[test]
 fn a_safe_stop_or_fault_of_the_supervisor_makes_the_muscle_passive_at_once() {
     let r = reference(30.0);
-    for state in [safety::SAFE_STOP, safety::FAULT] {
+    for state in [SafetyState::SafeStop, SafetyState::Fault] {
         let mut g = Guard::new(config());
         g.on_reference(&r, 0);
         g.on_safety(state);
         assert_eq!(g.reference(1, true, &r).force_n, 10.0);
         assert_eq!(g.reference(1, false, &r).force_n, 10.0, "lockstep too");
-        assert_eq!(g.alarm(), alarm::NONE, "not the node's own alarm");
+        assert_eq!(g.alarm(), Alarm::None, "not the node's own alarm");
     }
 }
 
@@ -165,15 +165,15 @@ fn bad_sensor_samples_are_rejected_by_reason_and_an_alarm_follows_beyond_the_bou
         (r.sensor_cycle, r.sensor_invalid, r.sensor_range),
         (1, 2, 1)
     );
-    assert_eq!(g.alarm(), alarm::NONE, "4 in a row is within the bound");
+    assert_eq!(g.alarm(), Alarm::None, "4 in a row is within the bound");
     for k in 5..=21 {
         g.on_sensor(&huge, k);
     }
-    assert_eq!(g.alarm(), alarm::INVALID_INPUTS, "21 in a row");
+    assert_eq!(g.alarm(), Alarm::InvalidInputs, "21 in a row");
     assert!(g.on_sensor(&sample(22), 22));
     assert_eq!(
         g.alarm(),
-        alarm::NONE,
+        Alarm::None,
         "the node itself recovers; the supervisor decides"
     );
 }

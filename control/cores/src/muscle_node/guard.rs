@@ -17,7 +17,7 @@
 //!   rejections beyond `invalid_bound_cycles` in a row raise an alarm.
 
 use controllers::MuscleReference;
-use shared_types::{MuscleSensor, alarm, safety};
+use shared_types::{Alarm, MuscleSensor, SafetyState};
 
 /// The bounds of a muscle node's checks.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,11 +78,11 @@ pub struct Guard {
     invalid_streak: u32,
     last_force_bits: u64,
     same_force: u32,
-    supervisor: Option<u8>,
+    supervisor: Option<SafetyState>,
     /// A stale-reference alarm waits for a resume.
     latched: bool,
     rejections: Rejections,
-    alarm: u8,
+    alarm: Alarm,
 }
 
 impl Guard {
@@ -99,18 +99,18 @@ impl Guard {
             supervisor: None,
             latched: false,
             rejections: Rejections::default(),
-            alarm: alarm::NONE,
+            alarm: Alarm::None,
         }
     }
 
-    /// The supervisor's safety state (a `safety` value), whenever its status arrives.
-    pub fn on_safety(&mut self, state: u8) {
+    /// The supervisor's safety state, whenever its status arrives.
+    pub fn on_safety(&mut self, state: SafetyState) {
         let was = self.supervisor.replace(state);
-        let resumed = was.is_some_and(|w| w == safety::SAFE_STOP) && state == safety::RUNNING;
+        let resumed = was.is_some_and(|w| w == SafetyState::SafeStop) && state == SafetyState::Running;
         if resumed {
             self.latched = false;
-            if self.alarm == alarm::STALE_REFERENCES {
-                self.alarm = alarm::NONE;
+            if self.alarm == Alarm::StaleReferences {
+                self.alarm = Alarm::None;
             }
         }
     }
@@ -162,13 +162,13 @@ impl Guard {
             *count += 1;
             self.invalid_streak = self.invalid_streak.saturating_add(1);
             if self.invalid_streak > self.config.invalid_bound_cycles {
-                self.alarm = alarm::INVALID_INPUTS;
+                self.alarm = Alarm::InvalidInputs;
             }
             false
         } else {
             self.invalid_streak = 0;
-            if self.alarm == alarm::INVALID_INPUTS {
-                self.alarm = alarm::NONE;
+            if self.alarm == Alarm::InvalidInputs {
+                self.alarm = Alarm::None;
             }
             true
         }
@@ -188,19 +188,19 @@ impl Guard {
                 .is_some_and(|c| k.saturating_sub(c) > self.config.reference_timeout_cycles);
         if stale && !self.latched {
             self.latched = true;
-            self.alarm = alarm::STALE_REFERENCES;
+            self.alarm = Alarm::StaleReferences;
         }
         // fresh references clear the alarm (the supervisor may then resume); without a
         // supervisor they end the passive state on their own
         if self.latched && !stale {
-            if self.alarm == alarm::STALE_REFERENCES {
-                self.alarm = alarm::NONE;
+            if self.alarm == Alarm::StaleReferences {
+                self.alarm = Alarm::None;
             }
             if self.supervisor.is_none() {
                 self.latched = false;
             }
         }
-        let safe_stop = matches!(self.supervisor, Some(safety::SAFE_STOP | safety::FAULT));
+        let safe_stop = matches!(self.supervisor, Some(SafetyState::SafeStop | SafetyState::Fault));
         self.mode = if safe_stop {
             Mode::SafeStop
         } else if self.latched {
@@ -230,9 +230,9 @@ impl Guard {
         self.mode
     }
 
-    /// The alarm to raise (an `alarm` value).
+    /// The alarm to raise.
     #[must_use]
-    pub fn alarm(&self) -> u8 {
+    pub fn alarm(&self) -> Alarm {
         self.alarm
     }
 
@@ -243,4 +243,5 @@ impl Guard {
 }
 
 #[cfg(test)]
+#[path = "guard_tests.rs"]
 mod tests;

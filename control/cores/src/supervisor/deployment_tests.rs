@@ -209,39 +209,3 @@ fn substitution_handles_every_case() {
             .contains("unknown placeholder")
     );
 }
-
-#[test]
-fn the_table_follows_heartbeats_of_the_started_pid_only() {
-    let names = vec!["sim".to_owned(), "can-gateway".to_owned()];
-    let mut t = ProcessTable::new(&names, 500);
-    t.on_spawn("sim", 42, 0);
-    t.on_spawn("can-gateway", 43, 0);
-    assert_eq!(t.not_up(), names);
-    let mut beat = Heartbeat {
-        pid: 7,
-        cycle: 10,
-        cycles_run: 11,
-        latency_p50_ns: 10_000,
-        latency_p99_ns: 20_000,
-        latency_max_ns: 30_000,
-        latency_p999_ns: 25_000,
-        cpu_time_ns: 5_000_000,
-        ..Heartbeat::new("sim", 0)
-    };
-    assert!(!t.on_heartbeat(&beat, 100), "another pid under the name");
-    beat.pid = 42;
-    assert!(t.on_heartbeat(&beat, 100));
-    assert_eq!(t.not_up(), vec!["can-gateway".to_owned()]);
-    assert_eq!(t.rows()[0].state, ProcessState::Alive);
-    assert_eq!(t.rows()[0].latency_p99_us, 20.0);
-    assert!(t.update(500).is_empty());
-    assert_eq!(t.update(601), vec!["sim".to_owned()]);
-    assert_eq!(t.rows()[0].state, ProcessState::Stalled);
-    t.on_exit("sim", "SIGKILL".into());
-    assert!(!t.on_heartbeat(&beat, 700), "no heartbeats after the exit");
-    let text = t.render(1.0);
-    assert!(
-        text.contains("exited (SIGKILL)") && text.contains("starting"),
-        "{text}"
-    );
-}

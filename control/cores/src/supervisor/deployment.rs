@@ -1,25 +1,17 @@
-//! The supervisor's pure part: the deployment file (which processes, their arguments, CPU
-//! affinity and scheduling priority), expanded into the list of processes to start, and the
-//! process table that follows them from their heartbeats and exits. No IO here but reading the
-//! file; `main.rs` spawns, signals and reaps.
+//! The deployment file: which processes, their arguments, CPU affinity and scheduling
+//! priority, expanded into the list of processes to start. A loader: it reads the file and
+//! the robot, trajectory, gains and model files it names, to check them.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use config_file::FileError;
-use runtime::RealtimeSettings;
 use serde::Deserialize;
+use shared_types::realtime::RealtimeSettings;
+use shared_types::{ControllerKind, ProcessKind};
 
-pub mod restart;
-pub mod safety;
-pub mod table;
-
-#[cfg(test)]
-use shared_types::Heartbeat;
-
-pub use restart::{Decision, RestartPolicy, RestartTracker};
-pub use safety::{Event, Refusal, SafetyMachine, Transition};
-pub use table::{ProcessState, ProcessTable};
+use super::RestartPolicy;
+use crate::Mode;
 
 /// `[system]`: what the deployment runs on.
 #[derive(Debug, Clone, Deserialize)]
@@ -136,16 +128,6 @@ pub struct DeploymentFile {
 /// CPUs a process may be pinned to: those of a CPU set (`cpu`, `cpus`).
 const CPU_LIMIT: usize = 1024;
 
-/// Binaries a deployment may start: the system's process shells.
-pub const KNOWN_BINARIES: [&str; 6] = [
-    "sim",
-    "can-gateway",
-    "planner",
-    "observer",
-    "controller",
-    "muscle-node",
-];
-
 /// Placeholders an argument may use.
 pub const PLACEHOLDERS: [&str; 12] = [
     "prefix",
@@ -199,10 +181,10 @@ pub struct Deployment {
     pub processes: Vec<ProcessSpec>,
     /// The run waits in Ready for a start request.
     pub start_on_request: bool,
+    /// The controller the run starts with (`system.controller`).
+    pub controller: ControllerKind,
+    pub mode: Mode,
 }
-
-/// Controllers the controller process knows.
-pub const CONTROLLERS: [&str; 5] = ["cfc", "dsc", "ad-jf", "ad-mf", "ad-jfmf"];
 
 impl Deployment {
     /// Reads, checks and expands a deployment file. The robot file gives the muscle count and
@@ -230,7 +212,7 @@ impl Deployment {
         system.bus = o.bus.unwrap_or(system.bus);
         system.bin_dir = o.bin_dir.unwrap_or(system.bin_dir);
         let bad = |field: &str, reason: String| FileError::invalid(path, field, reason);
-        if !runtime::valid_prefix(&system.prefix) {
+        if !shared_types::valid_prefix(&system.prefix) {
             return Err(bad(
                 "system.prefix",
                 format!(
@@ -239,22 +221,14 @@ impl Deployment {
                 ),
             ));
         }
-        if !CONTROLLERS.contains(&system.controller.as_str()) {
-            return Err(bad(
-                "system.controller",
-                format!(
-                    "unknown controller `{}` (one of {})",
-                    system.controller,
-                    CONTROLLERS.join(", ")
-                ),
-            ));
-        }
-        if !["lockstep", "realtime"].contains(&system.mode.as_str()) {
+        let controller = ControllerKind::from_name(&system.controller)
+            .map_err(|e| bad("system.controller", e.to_string()))?;
+        let Some(mode) = Mode::from_name(&system.mode) else {
             return Err(bad(
                 "system.mode",
                 format!("`{}`: lockstep or realtime", system.mode),
             ));
-        }
+        };
         if system.bus != "emulated" && !system.bus.starts_with("socketcan:") {
             return Err(bad(
                 "system.bus",
@@ -334,13 +308,11 @@ impl Deployment {
                     .trim_end_matches('-')
                     .to_owned()
             });
-            if !KNOWN_BINARIES.contains(&binary.as_str()) {
+            if ProcessKind::of_binary(&binary).is_none() {
+                let known: Vec<&str> = ProcessKind::ALL.iter().map(|k| k.binary()).collect();
                 return Err(bad(
                     &field("binary"),
-                    format!(
-                        "unknown process `{binary}` (one of {})",
-                        KNOWN_BINARIES.join(", ")
-                    ),
+                    format!("unknown process `{binary}` (one of {})", known.join(", ")),
                 ));
             }
             if p.per_muscle != p.name.contains("{muscle}") {
@@ -444,6 +416,8 @@ impl Deployment {
             out: out.to_owned(),
             processes,
             start_on_request: o.start_on_request,
+            controller,
+            mode,
         })
     }
 
@@ -485,4 +459,5 @@ pub fn substitute(s: &str, values: &BTreeMap<&str, String>) -> Result<String, St
 }
 
 #[cfg(test)]
+#[path = "deployment_tests.rs"]
 mod tests;

@@ -3,13 +3,13 @@
 
 use std::fmt::Write as _;
 
-use serde::Serialize;
-use shared_types::Heartbeat;
+use serde::{Deserialize, Serialize};
+use shared_types::{Alarm, Heartbeat, ProcessState};
 
-/// A process's state as the supervisor sees it.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+/// A process's condition as the supervisor sees it (its code in the status: [`ProcessState`]).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum ProcessState {
+pub enum ProcessCondition {
     /// Spawned, no heartbeat yet.
     Starting,
     /// Heartbeats arriving.
@@ -22,28 +22,27 @@ pub enum ProcessState {
     Restarting(String),
 }
 
-impl ProcessState {
-    /// The `shared_types::process_state` code.
+impl ProcessCondition {
+    /// The state the status says.
     #[must_use]
-    pub fn code(&self) -> u8 {
-        use shared_types::process_state as ps;
+    pub fn state(&self) -> ProcessState {
         match self {
-            Self::Starting => ps::STARTING,
-            Self::Alive => ps::ALIVE,
-            Self::Stalled => ps::STALLED,
-            Self::Exited(how) if how == "exit 0" => ps::FINISHED,
-            Self::Exited(_) => ps::DEAD,
-            Self::Restarting(_) => ps::RESTARTING,
+            Self::Starting => ProcessState::Starting,
+            Self::Alive => ProcessState::Alive,
+            Self::Stalled => ProcessState::Stalled,
+            Self::Exited(how) if how == "exit 0" => ProcessState::Finished,
+            Self::Exited(_) => ProcessState::Dead,
+            Self::Restarting(_) => ProcessState::Restarting,
         }
     }
 }
 
 /// One row.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ProcessRow {
     pub name: String,
     pub pid: u32,
-    pub state: ProcessState,
+    pub state: ProcessCondition,
     pub restarts: u32,
     pub started_ns: u64,
     #[serde(skip)]
@@ -63,9 +62,13 @@ pub struct ProcessRow {
     pub jitter_p999_us: f64,
     pub jitter_max_us: f64,
     pub rejected_inputs: u64,
-    /// The newest heartbeat's alarm (`shared_types::alarm`).
-    #[serde(skip)]
-    pub alarm: u8,
+    /// The newest heartbeat's alarm.
+    #[serde(skip, default = "no_alarm")]
+    pub alarm: Alarm,
+}
+
+fn no_alarm() -> Alarm {
+    Alarm::None
 }
 
 /// Every process of the deployment.
@@ -85,7 +88,7 @@ impl ProcessTable {
                 .map(|n| ProcessRow {
                     name: n.clone(),
                     pid: 0,
-                    state: ProcessState::Starting,
+                    state: ProcessCondition::Starting,
                     restarts: 0,
                     started_ns: 0,
                     last_beat_ns: None,
@@ -103,7 +106,7 @@ impl ProcessTable {
                     jitter_p999_us: 0.0,
                     jitter_max_us: 0.0,
                     rejected_inputs: 0,
-                    alarm: shared_types::alarm::NONE,
+                    alarm: Alarm::None,
                 })
                 .collect(),
             stall_after_ns,
@@ -117,7 +120,7 @@ impl ProcessTable {
     pub fn on_spawn(&mut self, name: &str, pid: u32, now_ns: u64) {
         if let Some(r) = self.row(name) {
             r.pid = pid;
-            r.state = ProcessState::Starting;
+            r.state = ProcessCondition::Starting;
             r.started_ns = now_ns;
             r.last_beat_ns = None;
         }
@@ -133,12 +136,12 @@ impl ProcessTable {
         if r.pid != beat.pid
             || matches!(
                 r.state,
-                ProcessState::Exited(_) | ProcessState::Restarting(_)
+                ProcessCondition::Exited(_) | ProcessCondition::Restarting(_)
             )
         {
             return false;
         }
-        r.state = ProcessState::Alive;
+        r.state = ProcessCondition::Alive;
         r.last_beat_ns = Some(now_ns);
         r.cycle = beat.cycle;
         r.cycles_run = beat.cycles_run;
@@ -154,20 +157,21 @@ impl ProcessTable {
         r.jitter_p999_us = us(beat.jitter_p999_ns);
         r.jitter_max_us = us(beat.jitter_max_ns);
         r.rejected_inputs = beat.rejected_inputs;
-        r.alarm = beat.alarm;
+        // a code that is no alarm is taken as one: the process is not well
+        r.alarm = beat.alarm().unwrap_or(Alarm::InvalidInputs);
         true
     }
 
     pub fn on_exit(&mut self, name: &str, how: String) {
         if let Some(r) = self.row(name) {
-            r.state = ProcessState::Exited(how);
+            r.state = ProcessCondition::Exited(how);
         }
     }
 
     /// The process died and will be restarted.
     pub fn on_restart_scheduled(&mut self, name: &str, how: String) {
         if let Some(r) = self.row(name) {
-            r.state = ProcessState::Restarting(how);
+            r.state = ProcessCondition::Restarting(how);
             r.restarts += 1;
         }
     }
@@ -186,7 +190,7 @@ impl ProcessTable {
             *o = shared_types::ProcessStatus {
                 name: shared_types::text_field(&r.name),
                 pid: r.pid,
-                state: r.state.code(),
+                state: r.state.state().code(),
                 restarts: r.restarts,
                 heartbeat_age_ms: r.last_beat_ns.map_or(u32::MAX, |t| {
                     u32::try_from(now_ns.saturating_sub(t) / 1_000_000).unwrap_or(u32::MAX)
@@ -201,14 +205,25 @@ impl ProcessTable {
     pub fn update(&mut self, now_ns: u64) -> Vec<String> {
         let mut stalled = Vec::new();
         for r in &mut self.rows {
-            if let (ProcessState::Alive, Some(t)) = (&r.state, r.last_beat_ns)
+            if let (ProcessCondition::Alive, Some(t)) = (&r.state, r.last_beat_ns)
                 && now_ns.saturating_sub(t) > self.stall_after_ns
             {
-                r.state = ProcessState::Stalled;
+                r.state = ProcessCondition::Stalled;
                 stalled.push(r.name.clone());
             }
         }
         stalled
+    }
+
+    /// When a process alive now would be stalled, if none sends a heartbeat before.
+    #[must_use]
+    pub fn next_stall(&self) -> Option<u64> {
+        self.rows
+            .iter()
+            .filter(|r| r.state == ProcessCondition::Alive)
+            .filter_map(|r| r.last_beat_ns)
+            .map(|t| t + self.stall_after_ns + 1)
+            .min()
     }
 
     /// Why the system cannot resume: processes that are not alive or carry an alarm.
@@ -218,14 +233,10 @@ impl ProcessTable {
             .rows
             .iter()
             .filter_map(|r| {
-                if r.state != ProcessState::Alive {
+                if r.state != ProcessCondition::Alive {
                     Some(format!("{} is {:?}", r.name, r.state).to_lowercase())
-                } else if r.alarm != shared_types::alarm::NONE {
-                    Some(format!(
-                        "{}: {}",
-                        r.name,
-                        shared_types::alarm::name(r.alarm)
-                    ))
+                } else if r.alarm != Alarm::None {
+                    Some(format!("{}: {}", r.name, r.alarm))
                 } else {
                     None
                 }
@@ -239,7 +250,7 @@ impl ProcessTable {
     pub fn not_up(&self) -> Vec<String> {
         self.rows
             .iter()
-            .filter(|r| r.state == ProcessState::Starting)
+            .filter(|r| r.state == ProcessCondition::Starting)
             .map(|r| r.name.clone())
             .collect()
     }
@@ -269,8 +280,8 @@ impl ProcessTable {
         );
         for r in &self.rows {
             let state = match &r.state {
-                ProcessState::Exited(how) => format!("exited ({how})"),
-                ProcessState::Restarting(how) => format!("restarting (died: {how})"),
+                ProcessCondition::Exited(how) => format!("exited ({how})"),
+                ProcessCondition::Restarting(how) => format!("restarting (died: {how})"),
                 s => format!("{s:?}").to_lowercase(),
             };
             let _ = writeln!(
@@ -295,5 +306,46 @@ impl ProcessTable {
             );
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_table_follows_heartbeats_of_the_started_pid_only() {
+        let names = vec!["sim".to_owned(), "can-gateway".to_owned()];
+        let mut t = ProcessTable::new(&names, 500);
+        t.on_spawn("sim", 42, 0);
+        t.on_spawn("can-gateway", 43, 0);
+        assert_eq!(t.not_up(), names);
+        let mut beat = Heartbeat {
+            pid: 7,
+            cycle: 10,
+            cycles_run: 11,
+            latency_p50_ns: 10_000,
+            latency_p99_ns: 20_000,
+            latency_max_ns: 30_000,
+            latency_p999_ns: 25_000,
+            cpu_time_ns: 5_000_000,
+            ..Heartbeat::new("sim", 0)
+        };
+        assert!(!t.on_heartbeat(&beat, 100), "another pid under the name");
+        beat.pid = 42;
+        assert!(t.on_heartbeat(&beat, 100));
+        assert_eq!(t.not_up(), vec!["can-gateway".to_owned()]);
+        assert_eq!(t.rows()[0].state, ProcessCondition::Alive);
+        assert_eq!(t.rows()[0].latency_p99_us, 20.0);
+        assert!(t.update(500).is_empty());
+        assert_eq!(t.update(601), vec!["sim".to_owned()]);
+        assert_eq!(t.rows()[0].state, ProcessCondition::Stalled);
+        t.on_exit("sim", "SIGKILL".into());
+        assert!(!t.on_heartbeat(&beat, 700), "no heartbeats after the exit");
+        let text = t.render(1.0);
+        assert!(
+            text.contains("exited (SIGKILL)") && text.contains("starting"),
+            "{text}"
+        );
     }
 }

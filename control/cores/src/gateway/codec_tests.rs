@@ -1,8 +1,8 @@
 use super::*;
 use can_codec::{MuscleSample, NO_COMMAND};
 
-fn config() -> GatewayConfig {
-    GatewayConfig {
+fn config() -> CodecConfig {
+    CodecConfig {
         muscle_count: 11,
         has_elbow: true,
         encoder_step_rad: 1e-4,
@@ -32,7 +32,7 @@ fn voltages(f: &Frame) -> Vec<i16> {
 
 #[test]
 fn a_cycle_decodes_sensors_and_encodes_commands() {
-    let mut g = GatewayCore::new(config());
+    let mut g = CycleCodec::new(config());
     let mut drivers = Sender::new();
     let sync = g.begin_cycle(5);
     assert_eq!(
@@ -67,7 +67,7 @@ fn a_cycle_decodes_sensors_and_encodes_commands() {
 /// the frame says "no command" (the driver's watchdog then cuts the voltage).
 #[test]
 fn missing_commands_hold_then_release() {
-    let mut g = GatewayCore::new(config());
+    let mut g = CycleCodec::new(config());
     g.begin_cycle(1);
     for i in 0..11u8 {
         g.on_command(&MuscleCommand {
@@ -94,7 +94,7 @@ fn missing_commands_hold_then_release() {
     }
     assert_eq!(g.stats().missing_commands, 5);
     // a muscle that never commanded gets "no command" at once
-    let mut fresh = GatewayCore::new(config());
+    let mut fresh = CycleCodec::new(config());
     fresh.begin_cycle(0);
     assert!(
         voltages(&fresh.command_frame())
@@ -105,7 +105,7 @@ fn missing_commands_hold_then_release() {
 
 #[test]
 fn stale_and_bad_inputs_are_rejected_and_counted() {
-    let mut g = GatewayCore::new(config());
+    let mut g = CycleCodec::new(config());
     let mut drivers = Sender::new();
     g.begin_cycle(7);
     // sensors of the previous cycle are stale

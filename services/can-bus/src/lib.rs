@@ -65,11 +65,9 @@ impl std::fmt::Debug for EmulatedBus {
 impl EmulatedBus {
     /// Joins the system's emulated bus as `endpoint` (a number unique on the bus).
     pub fn join(runtime: &Runtime, endpoint: u32) -> Result<Self, BusError> {
-        let spec = shared_types::spec("can_bus")
-            .ok_or_else(|| BusError::Emulated("no `can_bus` service spec".into()))?;
         Ok(Self {
-            publisher: runtime.publisher(spec)?,
-            subscriber: runtime.subscriber(spec)?,
+            publisher: runtime.publisher(shared_types::CAN_BUS)?,
+            subscriber: runtime.subscriber(shared_types::CAN_BUS)?,
             endpoint,
         })
     }
@@ -152,6 +150,16 @@ pub struct TransportStats {
     pub kernel_drops: u64,
     /// The receive buffer the kernel granted, in bytes (0 where there is none).
     pub receive_buffer_bytes: u64,
+}
+
+impl From<TransportStats> for cores::gateway::TransportCounts {
+    fn from(t: TransportStats) -> Self {
+        Self {
+            foreign: t.foreign,
+            kernel_drops: t.kernel_drops,
+            receive_buffer_bytes: t.receive_buffer_bytes,
+        }
+    }
 }
 
 impl SocketCanBus {

@@ -1,12 +1,10 @@
-//! The simulated robot's side of the CAN bus: its motor-driver boards.
+//! The simulated robot's motor-driver boards on the CAN bus.
 //!
 //! [`DriverBoards`] is a pure state machine: bus frames in, events and frames out. On a SYNC it
 //! tells the shell to sample the sensors, which [`DriverBoards::sensor_frames`] encodes; on the
 //! command frame of the synced cycle it hands over the muscles' voltages (`None` for "no
 //! command"); everything else is rejected and counted by the codec's receiver. The drivers' own
 //! watchdog (the plant's `MotorDriver`) cuts a muscle's voltage when its commands stop.
-
-pub mod faults;
 
 use can_codec::{
     ELBOW_LSB_RAD, FORCE_LSB_N, Frame, MAX_MUSCLES, MAX_SENSOR_FRAMES, Message, MuscleSample,

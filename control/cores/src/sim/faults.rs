@@ -9,7 +9,7 @@ use can_codec::Frame;
 use plant::Sensors;
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
-use shared_types::{FaultRequest, MAX_MUSCLES, fault};
+use shared_types::{FaultKind, FaultRequest, MAX_MUSCLES};
 
 /// Frames a wire keeps for replay.
 const HISTORY: usize = 50;
@@ -19,7 +19,7 @@ const DELAYED: usize = 128;
 /// One direction of the wire.
 #[derive(Debug, Clone)]
 pub struct Wire {
-    kind: u8,
+    kind: FaultKind,
     rate: f64,
     delay_ns: u64,
     until_ns: u64,
@@ -40,7 +40,7 @@ const EMPTY: Frame = Frame {
 impl Wire {
     fn new() -> Self {
         Self {
-            kind: fault::CLEAR,
+            kind: FaultKind::Clear,
             rate: 0.0,
             delay_ns: 0,
             until_ns: 0,
@@ -53,8 +53,8 @@ impl Wire {
         }
     }
 
-    fn set(&mut self, r: &FaultRequest, until_ns: u64, salt: u64) {
-        self.kind = r.kind;
+    fn set(&mut self, kind: FaultKind, r: &FaultRequest, until_ns: u64, salt: u64) {
+        self.kind = kind;
         self.rate = if r.rate.is_finite() {
             r.rate.clamp(0.0, 1.0)
         } else {
@@ -70,20 +70,28 @@ impl Wire {
     }
 
     fn active(&self, now_ns: u64) -> bool {
-        self.kind != fault::CLEAR && now_ns < self.until_ns
+        self.kind != FaultKind::Clear && now_ns < self.until_ns
+    }
+
+    /// When the next frame held back is due, if any.
+    #[must_use]
+    pub fn next_release(&self) -> Option<u64> {
+        self.delayed[..self.held].iter().map(|(_, t)| *t).min()
+    }
+
+    /// The first frame held back whose time has come, taken off the wire.
+    pub fn pop_due(&mut self, now_ns: u64) -> Option<Frame> {
+        let i = (0..self.held).find(|&i| self.delayed[i].1 <= now_ns)?;
+        let f = self.delayed[i].0;
+        self.delayed.copy_within(i + 1..self.held, i);
+        self.held -= 1;
+        Some(f)
     }
 
     /// Frames held back whose time has come.
     pub fn release(&mut self, now_ns: u64, mut deliver: impl FnMut(&Frame)) {
-        let mut i = 0;
-        while i < self.held {
-            if self.delayed[i].1 <= now_ns {
-                deliver(&self.delayed[i].0);
-                self.delayed.copy_within(i + 1..self.held, i);
-                self.held -= 1;
-            } else {
-                i += 1;
-            }
+        while let Some(f) = self.pop_due(now_ns) {
+            deliver(&f);
         }
     }
 
@@ -98,15 +106,15 @@ impl Wire {
         }
         self.faulted += 1;
         match self.kind {
-            fault::BUS_FLIP => {
+            FaultKind::BusFlip => {
                 let mut f = original;
                 let bits = usize::from(f.len.max(1)) * 8;
                 let bit = self.rng.random_range(0..bits);
                 f.data[bit / 8] ^= 1 << (bit % 8);
                 deliver(&f);
             }
-            fault::BUS_DROP => {}
-            fault::BUS_DELAY => {
+            FaultKind::BusDrop => {}
+            FaultKind::BusDelay => {
                 if self.held < DELAYED {
                     self.delayed[self.held] = (original, now_ns + self.delay_ns);
                     self.held += 1;
@@ -114,11 +122,11 @@ impl Wire {
                     deliver(&original);
                 }
             }
-            fault::BUS_DUPLICATE => {
+            FaultKind::BusDuplicate => {
                 deliver(&original);
                 deliver(&original);
             }
-            fault::BUS_REPLAY => {
+            FaultKind::BusReplay => {
                 deliver(&original);
                 let n = self.seen.min(HISTORY);
                 if n > 0 {
@@ -147,7 +155,7 @@ impl Wire {
 /// A sensor fault of one muscle.
 #[derive(Debug, Clone, Copy)]
 struct SensorFault {
-    kind: u8,
+    kind: FaultKind,
     param: f64,
     until_ns: u64,
     /// What a stuck sensor keeps reading (taken at the first reading under the fault).
@@ -174,8 +182,8 @@ impl Default for WorldFaults {
 /// Why a request was refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum FaultError {
-    #[error("unknown fault kind {0}")]
-    Kind(u8),
+    #[error(transparent)]
+    Kind(#[from] shared_types::UnknownCode),
     #[error("muscle {0} does not exist (the robot has {1})")]
     Muscle(u8, usize),
 }
@@ -202,30 +210,27 @@ impl WorldFaults {
         now_ns: u64,
     ) -> Result<(), FaultError> {
         let until = now_ns.saturating_add(u64::from(r.duration_ms) * 1_000_000);
-        match r.kind {
-            fault::CLEAR => *self = Self::new(),
-            fault::BUS_FLIP
-            | fault::BUS_DROP
-            | fault::BUS_DELAY
-            | fault::BUS_DUPLICATE
-            | fault::BUS_REPLAY => {
-                self.down.set(r, until, 0x646f_776e);
-                self.up.set(r, until, 0x7570);
+        let kind = r.kind()?;
+        match kind {
+            FaultKind::Clear => *self = Self::new(),
+            k if k.is_bus() => {
+                self.down.set(k, r, until, 0x646f_776e);
+                self.up.set(k, r, until, 0x7570);
             }
-            fault::SENSOR_NAN | fault::SENSOR_STUCK | fault::SENSOR_RANGE => {
+            k if k.is_sensor() => {
                 let i = usize::from(r.muscle);
                 if i >= muscle_count {
                     return Err(FaultError::Muscle(r.muscle, muscle_count));
                 }
                 self.sensors[i] = Some(SensorFault {
-                    kind: r.kind,
+                    kind: k,
                     param: r.param,
                     until_ns: until,
                     stuck: None,
                 });
             }
-            fault::MOCAP_DROPOUT => self.mocap_until_ns = until,
-            k => return Err(FaultError::Kind(k)),
+            FaultKind::MocapDropout => self.mocap_until_ns = until,
+            _ => {}
         }
         Ok(())
     }
@@ -240,9 +245,9 @@ impl WorldFaults {
             }
             let r = &mut s.muscles[i];
             match f.kind {
-                fault::SENSOR_NAN => r.force_n = f64::NAN,
-                fault::SENSOR_RANGE => r.force_n = f.param,
-                fault::SENSOR_STUCK => *r = *f.stuck.get_or_insert(*r),
+                FaultKind::SensorNan => r.force_n = f64::NAN,
+                FaultKind::SensorRange => r.force_n = f.param,
+                FaultKind::SensorStuck => *r = *f.stuck.get_or_insert(*r),
                 _ => {}
             }
         }
@@ -257,18 +262,27 @@ impl WorldFaults {
         let mut bits = 0u32;
         for w in [&self.down, &self.up] {
             if w.active(now_ns) {
-                bits |= 1 << w.kind;
+                bits |= 1 << w.kind.code();
             }
         }
         for f in self.sensors.iter().flatten() {
             if now_ns < f.until_ns {
-                bits |= 1 << f.kind;
+                bits |= 1 << f.kind.code();
             }
         }
         if now_ns < self.mocap_until_ns {
-            bits |= 1 << fault::MOCAP_DROPOUT;
+            bits |= 1 << FaultKind::MocapDropout.code();
         }
         bits
+    }
+
+    /// When the next frame a delay fault holds back is due, either direction.
+    #[must_use]
+    pub fn next_release(&self) -> Option<u64> {
+        match (self.down.next_release(), self.up.next_release()) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
     }
 
     /// Frames the bus faults hit so far, both directions.
@@ -294,9 +308,9 @@ mod tests {
         f
     }
 
-    fn request(kind: u8, rate: f64, param: f64) -> FaultRequest {
+    fn request(kind: FaultKind, rate: f64, param: f64) -> FaultRequest {
         FaultRequest {
-            kind,
+            kind: kind.code(),
             muscle: 0,
             rate,
             param,
@@ -315,7 +329,7 @@ mod tests {
     fn flips_change_exactly_one_bit_at_the_requested_rate() {
         let mut world = WorldFaults::new();
         world
-            .request(&request(fault::BUS_FLIP, 1.0, 0.0), 11, 0)
+            .request(&request(FaultKind::BusFlip, 1.0, 0.0), 11, 0)
             .unwrap();
         let f = frame(3);
         for _ in 0..100 {
@@ -334,7 +348,7 @@ mod tests {
             let mut w = WorldFaults::new();
             let r = FaultRequest {
                 seed,
-                ..request(fault::BUS_FLIP, 0.01, 0.0)
+                ..request(FaultKind::BusFlip, 0.01, 0.0)
             };
             w.request(&r, 11, 0).unwrap();
             (0..10_000)
@@ -350,12 +364,12 @@ mod tests {
     #[test]
     fn drop_delay_duplicate_and_replay_do_what_they_say_until_they_end() {
         let mut w = WorldFaults::new();
-        w.request(&request(fault::BUS_DROP, 1.0, 0.0), 11, 0)
+        w.request(&request(FaultKind::BusDrop, 1.0, 0.0), 11, 0)
             .unwrap();
         assert!(through(&mut w.up, &frame(1), MS).is_empty());
         assert_eq!(through(&mut w.up, &frame(1), 1_000 * MS).len(), 1, "ended");
 
-        w.request(&request(fault::BUS_DELAY, 1.0, 3.0), 11, 0)
+        w.request(&request(FaultKind::BusDelay, 1.0, 3.0), 11, 0)
             .unwrap();
         assert!(through(&mut w.down, &frame(2), MS).is_empty());
         let mut late = Vec::new();
@@ -364,7 +378,7 @@ mod tests {
         w.down.release(4 * MS, |f| late.push(*f));
         assert_eq!(late, vec![frame(2)]);
 
-        w.request(&request(fault::BUS_DUPLICATE, 1.0, 0.0), 11, 0)
+        w.request(&request(FaultKind::BusDuplicate, 1.0, 0.0), 11, 0)
             .unwrap();
         assert_eq!(
             through(&mut w.down, &frame(4), MS),
@@ -375,7 +389,7 @@ mod tests {
         for n in 0..10 {
             through(&mut w.up, &frame(n), 0);
         }
-        w.request(&request(fault::BUS_REPLAY, 1.0, 0.0), 11, 0)
+        w.request(&request(FaultKind::BusReplay, 1.0, 0.0), 11, 0)
             .unwrap();
         let out = through(&mut w.up, &frame(10), MS);
         assert_eq!(out.len(), 2);
@@ -395,13 +409,13 @@ mod tests {
         w.request(
             &FaultRequest {
                 muscle: 1,
-                ..request(fault::SENSOR_NAN, 0.0, 0.0)
+                ..request(FaultKind::SensorNan, 0.0, 0.0)
             },
             3,
             0,
         )
         .unwrap();
-        w.request(&request(fault::MOCAP_DROPOUT, 0.0, 0.0), 3, 0)
+        w.request(&request(FaultKind::MocapDropout, 0.0, 0.0), 3, 0)
             .unwrap();
         let mut r = s;
         w.read(&mut r, MS);
@@ -409,7 +423,7 @@ mod tests {
         assert!(r.mocap.is_none());
         assert_eq!(
             w.active(MS),
-            (1 << fault::SENSOR_NAN) | (1 << fault::MOCAP_DROPOUT)
+            (1 << FaultKind::SensorNan.code()) | (1 << FaultKind::MocapDropout.code())
         );
         let mut r = s;
         w.read(&mut r, 1_001 * MS);
@@ -419,13 +433,13 @@ mod tests {
         w.request(
             &FaultRequest {
                 muscle: 2,
-                ..request(fault::SENSOR_STUCK, 0.0, 0.0)
+                ..request(FaultKind::SensorStuck, 0.0, 0.0)
             },
             3,
             2_000 * MS,
         )
         .unwrap();
-        w.request(&request(fault::SENSOR_RANGE, 0.0, 900.0), 3, 2_000 * MS)
+        w.request(&request(FaultKind::SensorRange, 0.0, 900.0), 3, 2_000 * MS)
             .unwrap();
         let mut first = s;
         first.muscles[2].force_n = 7.0;
@@ -440,15 +454,19 @@ mod tests {
     #[test]
     fn bad_requests_are_refused() {
         let mut w = WorldFaults::new();
-        assert_eq!(
-            w.request(&request(200, 0.0, 0.0), 3, 0),
-            Err(FaultError::Kind(200))
-        );
+        let bad = FaultRequest {
+            kind: 200,
+            ..request(FaultKind::BusDrop, 0.0, 0.0)
+        };
+        assert!(matches!(
+            w.request(&bad, 3, 0),
+            Err(FaultError::Kind(shared_types::UnknownCode { code: 200, .. }))
+        ));
         assert_eq!(
             w.request(
                 &FaultRequest {
                     muscle: 3,
-                    ..request(fault::SENSOR_NAN, 0.0, 0.0)
+                    ..request(FaultKind::SensorNan, 0.0, 0.0)
                 },
                 3,
                 0
@@ -456,7 +474,7 @@ mod tests {
             Err(FaultError::Muscle(3, 3))
         );
         // a rate that is no probability is taken as none
-        w.request(&request(fault::BUS_DROP, f64::NAN, 0.0), 3, 0)
+        w.request(&request(FaultKind::BusDrop, f64::NAN, 0.0), 3, 0)
             .unwrap();
         assert_eq!(through(&mut w.up, &frame(1), MS).len(), 1);
     }

@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use supervisor::{Deployment, Overrides};
+use cores::supervisor::{Deployment, Overrides};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")

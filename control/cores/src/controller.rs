@@ -1,0 +1,380 @@
+//! The high-level controller (200 Hz: every 5th cycle) on the observer's estimate and the
+//! planner's reference; its muscle references are active from the next cycle.
+//!
+//! The adaptive weights outlive a controller process: it publishes them every 100 ms
+//! (`adaptive_weights`), the supervisor keeps the newest and hands them back
+//! (`weights_checkpoint`), and a fresh controller takes over those of another process of its
+//! own kind and shape within its first second; it publishes its own only after that, so that
+//! it never hands out its zeros as the weights to keep.
+
+use controllers::{ControllerKind, Estimate, HighLevel, MuscleReference as CoreReference};
+use force_distribution::Outcome;
+use nalgebra::{Quaternion, UnitQuaternion};
+use shared_types::{
+    AdaptiveWeights, JointState, MAX_MUSCLES, Message, MuscleReference, MuscleReferences,
+    QpOutcome, Reference, Topic,
+};
+use skeleton::{Configuration, VecQ};
+
+use crate::{Core, CycleQueue, Level, MS, Nanos, Outbox, Output, Status};
+
+// every network fits the message
+const _: () = assert!(controllers::rbf::MAX_NEURONS <= shared_types::MAX_NEURONS);
+
+/// Inputs kept waiting per stream.
+const QUEUE: usize = 64;
+
+/// The controller's schedule.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerConfig {
+    pub muscle_count: usize,
+    pub high_level_every_cycles: u64,
+    pub cycle_s: f64,
+    /// This process's id (weights it published itself are not taken over).
+    pub pid: u32,
+    /// How long a fresh controller looks for the weights of the one before it.
+    pub take_over_window_ns: Nanos,
+    /// Its weights go out every this many high-level steps.
+    pub publish_weights_every: u64,
+}
+
+impl ControllerConfig {
+    /// The shipped schedule: weights taken over within 1 s, published every 100 ms.
+    #[must_use]
+    pub fn new(muscle_count: usize, high_level_every_cycles: u32, cycle_s: f64, pid: u32) -> Self {
+        let every = u64::from(high_level_every_cycles).max(1);
+        let high_dt = cycle_s * every as f64;
+        Self {
+            muscle_count,
+            high_level_every_cycles: every,
+            cycle_s,
+            pid,
+            take_over_window_ns: 1_000 * MS,
+            publish_weights_every: (0.1 / high_dt).round().max(1.0) as u64,
+        }
+    }
+}
+
+/// QP outcomes over a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct QpCounts {
+    pub solves: u64,
+    pub unreachable: u64,
+    pub failed: u64,
+}
+
+/// Why another controller's weights are not taken over.
+#[derive(Debug, thiserror::Error)]
+pub enum TakeOverError {
+    #[error("they are another controller's ({0})")]
+    OtherController(String),
+    #[error("{joint} joint neurons, {muscle} muscle neurons, {muscles} muscles: beyond the message")]
+    Shape {
+        joint: usize,
+        muscle: usize,
+        muscles: usize,
+    },
+    #[error(transparent)]
+    Rejected(#[from] controllers::ControllerError),
+}
+
+/// The high level's weights into the message.
+fn snapshot(high: &HighLevel, cycle: u64, pid: u32, out: &mut AdaptiveWeights) {
+    let (joint, muscle) = high.weights();
+    out.cycle = cycle;
+    out.pid = pid;
+    out.controller = high.kind().code();
+    out.muscle_count = muscle.len() as u8;
+    for (o, w) in out.joint.iter_mut().zip(joint) {
+        o[..w.len()].copy_from_slice(w);
+        out.joint_neurons = w.len() as u16;
+    }
+    for (o, w) in out.muscle.iter_mut().zip(muscle) {
+        o[..w.len()].copy_from_slice(w);
+        out.muscle_neurons = w.len() as u16;
+    }
+}
+
+/// Takes over another controller's weights, if they are of this controller and this robot.
+fn take_over(high: &mut HighLevel, w: &AdaptiveWeights) -> Result<(), TakeOverError> {
+    if w.controller != high.kind().code() {
+        return Err(TakeOverError::OtherController(
+            w.controller().map_or_else(|e| e.to_string(), |k| k.name().to_owned()),
+        ));
+    }
+    let (jn, mn, m) = (
+        usize::from(w.joint_neurons),
+        usize::from(w.muscle_neurons),
+        usize::from(w.muscle_count),
+    );
+    if jn > shared_types::MAX_NEURONS || mn > shared_types::MAX_NEURONS || m > MAX_MUSCLES {
+        return Err(TakeOverError::Shape {
+            joint: jn,
+            muscle: mn,
+            muscles: m,
+        });
+    }
+    let joint: Vec<&[f64]> = w.joint.iter().map(|n| &n[..jn]).collect();
+    let muscle: Vec<&[f64]> = w.muscle[..m].iter().map(|n| &n[..mn]).collect();
+    high.load_weights(&joint, &muscle)?;
+    Ok(())
+}
+
+fn quaternion([w, x, y, z]: [f64; 4]) -> UnitQuaternion<f64> {
+    UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z))
+}
+
+/// The controller's core.
+#[derive(Debug)]
+pub struct ControllerCore {
+    config: ControllerConfig,
+    high: HighLevel,
+    states: CycleQueue<JointState>,
+    references: CycleQueue<Reference>,
+    /// Until when it looks for another controller's weights (`None`: no longer).
+    taking_over_until: Option<Nanos>,
+    forces: [CoreReference; MAX_MUSCLES],
+    counts: QpCounts,
+    weight_norms: (f64, f64),
+    status: Status,
+    out: Outbox,
+}
+
+impl ControllerCore {
+    /// A controller around `high` (built with the learned model, or any Jacobian), started at
+    /// `now`.
+    #[must_use]
+    pub fn new(high: HighLevel, config: ControllerConfig, now: Nanos) -> Self {
+        let status = Status {
+            law: high.kind().code(),
+            ..Status::default()
+        };
+        Self {
+            taking_over_until: high
+                .kind()
+                .is_adaptive()
+                .then_some(now + config.take_over_window_ns),
+            high,
+            config,
+            states: CycleQueue::new(QUEUE),
+            references: CycleQueue::new(QUEUE),
+            forces: [CoreReference::default(); MAX_MUSCLES],
+            counts: QpCounts::default(),
+            weight_norms: (0.0, 0.0),
+            status,
+            out: Outbox::with_capacity(8),
+        }
+    }
+
+    #[must_use]
+    pub fn kind(&self) -> ControllerKind {
+        self.high.kind()
+    }
+
+    #[must_use]
+    pub fn high_level(&self) -> &HighLevel {
+        &self.high
+    }
+
+    /// The high level, for a next run that starts from its weights.
+    #[must_use]
+    pub fn into_high_level(self) -> HighLevel {
+        self.high
+    }
+
+    /// The QP's outcomes of the steps run on a valid estimate.
+    #[must_use]
+    pub fn qp_counts(&self) -> QpCounts {
+        self.counts
+    }
+
+    /// The norms of the adaptive weights (joint, muscle) after the last step.
+    #[must_use]
+    pub fn weight_norms(&self) -> (f64, f64) {
+        self.weight_norms
+    }
+
+    /// Whether it still looks for the weights of the controller before it.
+    #[must_use]
+    pub fn takes_checkpoints(&self) -> bool {
+        self.taking_over_until.is_some()
+    }
+
+    fn high_level_cycle(&self, cycle: u64) -> bool {
+        cycle.is_multiple_of(self.config.high_level_every_cycles)
+    }
+
+    pub fn handle_joint_state(&mut self, state: &JointState, _now: Nanos) {
+        if self.high_level_cycle(state.cycle) {
+            self.states.push(*state);
+        }
+    }
+
+    pub fn handle_reference(&mut self, reference: &Reference, _now: Nanos) {
+        if self.high_level_cycle(reference.cycle) {
+            self.references.push(*reference);
+        }
+    }
+
+    /// The supervisor's checkpoint of the weights: taken over once, within the window, if
+    /// they are another process's of this controller's kind and shape.
+    pub fn handle_checkpoint(&mut self, weights: &AdaptiveWeights, _now: Nanos) {
+        if self.taking_over_until.is_none() || weights.pid == self.config.pid {
+            return;
+        }
+        match take_over(&mut self.high, weights) {
+            Ok(()) => {
+                self.taking_over_until = None;
+                self.out.log(
+                    Level::Info,
+                    format!(
+                        "took over the adaptive weights of cycle {} (process {})",
+                        weights.cycle, weights.pid
+                    ),
+                );
+            }
+            Err(e) => self.out.log(
+                Level::Warn,
+                format!("not taking over the weights of process {}: {e}", weights.pid),
+            ),
+        }
+    }
+
+    fn work(&mut self) {
+        let m = self.config.muscle_count.min(MAX_MUSCLES);
+        let every = self.config.high_level_every_cycles;
+        let high_dt = self.config.cycle_s * every as f64;
+        while let Some(s) = self.states.front() {
+            let Some(r) = self.references.take(s.cycle) else {
+                // the estimate's reference will never come (published before this process
+                // subscribed)
+                if self.references.passed(s.cycle) {
+                    self.states.pop();
+                    self.status.late_inputs += 1;
+                    continue;
+                }
+                return;
+            };
+            self.states.pop();
+            let mut msg = MuscleReferences {
+                cycle: s.cycle,
+                muscle_count: m as u8,
+                controller: self.high.kind().code(),
+                qp_outcome: QpOutcome::Solved.code(),
+                joint_error: [0.0; 4],
+                joint_weight_norm: 0.0,
+                muscle_weight_norm: 0.0,
+                muscles: [MuscleReference::default(); MAX_MUSCLES],
+            };
+            // without a valid estimate the references are marked invalid: the muscles keep
+            // what they have
+            if s.valid {
+                let est = Estimate {
+                    alpha: Configuration {
+                        shoulder: quaternion(s.shoulder_wxyz),
+                        elbow_rad: s.elbow_rad,
+                    },
+                    q_dot: VecQ::from(s.q_dot),
+                    valid: true,
+                    frame_age_s: s.frame_age_s,
+                };
+                let reference = trajectory::Reference {
+                    alpha: Configuration {
+                        shoulder: quaternion(r.shoulder_wxyz),
+                        elbow_rad: r.elbow_rad,
+                    },
+                    q_dot: VecQ::from(r.q_dot),
+                    q_ddot: VecQ::from(r.q_ddot),
+                    phase: trajectory::Phase::Done,
+                };
+                let report = self
+                    .high
+                    .step(&est, &reference, high_dt, &mut self.forces[..m]);
+                self.counts.solves += 1;
+                msg.qp_outcome = match report.qp {
+                    Outcome::Solved => QpOutcome::Solved,
+                    Outcome::Unreachable { .. } => {
+                        self.counts.unreachable += 1;
+                        QpOutcome::Unreachable
+                    }
+                    Outcome::Failed => {
+                        self.counts.failed += 1;
+                        QpOutcome::Failed
+                    }
+                }
+                .code();
+                msg.joint_error = report.joint_error.into();
+                msg.joint_weight_norm = report.joint_weight_norm;
+                msg.muscle_weight_norm = report.muscle_weight_norm;
+                self.weight_norms = (report.joint_weight_norm, report.muscle_weight_norm);
+                for (o, c) in msg.muscles.iter_mut().zip(&self.forces[..m]) {
+                    *o = MuscleReference {
+                        force_n: c.force_n,
+                        lr_m_s: c.lr_m_s,
+                        length_rate_m_s: c.length_rate_m_s,
+                        valid: c.valid,
+                    };
+                }
+            }
+            self.out.publish(Message::MuscleReferences(msg));
+            // the weights for the supervisor to keep (once this controller has its own)
+            if self.taking_over_until.is_none()
+                && self.high.kind().is_adaptive()
+                && (s.cycle / every).is_multiple_of(self.config.publish_weights_every)
+            {
+                let mut w = Box::new(AdaptiveWeights::empty());
+                snapshot(&self.high, s.cycle, self.config.pid, &mut w);
+                self.out.publish(Message::AdaptiveWeights(w));
+            }
+            self.status.cycle = s.cycle;
+            self.status.cycles_run = s.cycle / every + 1;
+        }
+    }
+}
+
+impl Core for ControllerCore {
+    fn inputs(&self) -> &'static [Topic] {
+        &[Topic::JointState, Topic::Reference, Topic::WeightsCheckpoint]
+    }
+
+    fn outputs(&self) -> &'static [Topic] {
+        &[Topic::MuscleReferences, Topic::AdaptiveWeights]
+    }
+
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
+        match message {
+            Message::JointState(s) => self.handle_joint_state(s, now),
+            Message::Reference(r) => self.handle_reference(r, now),
+            Message::WeightsCheckpoint(w) => self.handle_checkpoint(w, now),
+            _ => {}
+        }
+    }
+
+    fn takes(&self, topic: Topic) -> bool {
+        topic != Topic::WeightsCheckpoint || self.takes_checkpoints()
+    }
+
+    fn handle_timeout(&mut self, now: Nanos) {
+        if self.taking_over_until.is_some_and(|t| now >= t) {
+            self.taking_over_until = None;
+        }
+    }
+
+    fn poll_timeout(&self) -> Option<Nanos> {
+        self.taking_over_until
+    }
+
+    fn poll_output(&mut self) -> Option<Output> {
+        if self.out.is_empty() {
+            self.work();
+        }
+        self.out.pop()
+    }
+
+    fn status(&self) -> Status {
+        self.status
+    }
+}
+
+#[cfg(test)]
+mod tests;

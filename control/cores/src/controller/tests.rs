@@ -1,0 +1,124 @@
+use muscle_model::MuscleModel;
+use shared_types::JointState;
+
+use super::*;
+use crate::testing::{deploy, drain, gains, robot};
+
+fn core(kind: ControllerKind, pid: u32) -> ControllerCore {
+    let r = robot("anthrob.toml");
+    let g = gains();
+    let model = MuscleModel::load(deploy().join("models/anthrob.json")).unwrap();
+    let high = HighLevel::new(kind, &r, model, &g).unwrap();
+    ControllerCore::new(
+        high,
+        ControllerConfig::new(r.muscle_count(), 5, 1e-3, pid),
+        0,
+    )
+}
+
+fn state(cycle: u64, valid: bool) -> JointState {
+    JointState {
+        cycle,
+        valid,
+        shoulder_wxyz: [1.0, 0.0, 0.0, 0.0],
+        elbow_rad: 0.3,
+        q_dot: [0.0; 4],
+        frame_age_s: 0.0,
+    }
+}
+
+fn reference(cycle: u64) -> Reference {
+    Reference {
+        cycle,
+        shoulder_wxyz: [(0.95f64).sqrt(), (0.05f64).sqrt(), 0.0, 0.0],
+        elbow_rad: 0.5,
+        ..Reference::default()
+    }
+}
+
+fn published(c: &mut ControllerCore) -> (Vec<MuscleReferences>, Vec<Box<AdaptiveWeights>>) {
+    let mut refs = Vec::new();
+    let mut weights = Vec::new();
+    for o in drain(c) {
+        match o {
+            Output::Publish(Message::MuscleReferences(r)) => refs.push(r),
+            Output::Publish(Message::AdaptiveWeights(w)) => weights.push(w),
+            _ => {}
+        }
+    }
+    (refs, weights)
+}
+
+#[test]
+fn every_fifth_estimate_with_its_reference_gives_the_muscle_references() {
+    let mut c = core(ControllerKind::AdJfmf, 1);
+    for k in 0..11 {
+        c.handle_joint_state(&state(k, k != 5), 0);
+        c.handle_reference(&reference(k), 0);
+    }
+    let (refs, _) = published(&mut c);
+    assert_eq!(refs.iter().map(|r| r.cycle).collect::<Vec<_>>(), [0, 5, 10]);
+    assert!(refs[0].muscles[..11].iter().all(|m| m.valid && m.force_n >= 0.0));
+    assert!(
+        refs[1].muscles[..11].iter().all(|m| !m.valid),
+        "no valid estimate: the muscles keep what they have"
+    );
+    assert_eq!(c.qp_counts().solves, 2);
+}
+
+#[test]
+fn a_fresh_controller_takes_over_another_processs_weights_and_only_then_publishes_its_own() {
+    // a controller that has learnt for a while
+    let mut old = core(ControllerKind::AdJfmf, 1);
+    old.handle_timeout(1_000 * MS);
+    for k in (0..400).step_by(5) {
+        old.handle_joint_state(&state(k, true), 0);
+        old.handle_reference(&reference(k), 0);
+    }
+    let (_, weights) = published(&mut old);
+    let w = weights.last().expect("published every 100 ms");
+    assert!(old.weight_norms().1 > 0.0);
+
+    let mut new = core(ControllerKind::AdJfmf, 2);
+    assert!(new.takes_checkpoints());
+    // its own, a CFC controller's: refused
+    let mut own = w.clone();
+    own.pid = 2;
+    new.handle_checkpoint(&own, 10);
+    let mut cfc = w.clone();
+    cfc.controller = ControllerKind::Cfc.code();
+    new.handle_checkpoint(&cfc, 20);
+    assert!(new.takes_checkpoints());
+    new.handle_checkpoint(w, 30);
+    assert!(!new.takes_checkpoints());
+    let logs: Vec<String> = drain(&mut new)
+        .into_iter()
+        .filter_map(|o| match o {
+            Output::Log(l) => Some(l.text),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(logs.len(), 2, "{logs:?}");
+    assert!(logs[0].contains("another controller's (cfc)"), "{}", logs[0]);
+    assert!(logs[1].starts_with("took over the adaptive weights"), "{}", logs[1]);
+    let n = usize::from(w.muscle_neurons);
+    for (taken, sent) in new.high_level().weights().1.zip(&w.muscle) {
+        assert_eq!(taken, &sent[..n], "the checkpoint's weights, exactly");
+    }
+}
+
+#[test]
+fn without_a_checkpoint_the_window_closes_and_the_controller_publishes_its_own() {
+    let mut c = core(ControllerKind::AdJf, 1);
+    c.handle_joint_state(&state(0, true), 0);
+    c.handle_reference(&reference(0), 0);
+    assert!(published(&mut c).1.is_empty(), "not while it may still take over");
+    assert_eq!(c.poll_timeout(), Some(1_000 * MS));
+    c.handle_timeout(1_000 * MS);
+    assert!(!c.takes_checkpoints());
+    c.handle_joint_state(&state(100, true), 0);
+    c.handle_reference(&reference(100), 0);
+    assert_eq!(published(&mut c).1.len(), 1);
+    // a non-adaptive controller has nothing to take over
+    assert!(!core(ControllerKind::Dsc, 1).takes_checkpoints());
+}

@@ -1,0 +1,581 @@
+//! The CAN gateway: it owns the 1 kHz cycle.
+//!
+//! [`GatewayCore`] is the cycle as a state machine over time: it waits until every process of
+//! the system has sent its first heartbeat (a subscriber that connects late would silently
+//! miss the first camera frames), and with `Start::OnRequest` until the supervisor says
+//! running; then, per cycle k:
+//!
+//! 1. SYNC(k) on the bus;
+//! 2. the sensor frames of k ([`codec::CycleCodec`] decodes them; lockstep: all of them, the
+//!    SYNC repeated while the bus is silent; real time: until the sensor deadline, then what
+//!    is missing is marked invalid and the cycle counted late) -> `MuscleSensors[k]`;
+//! 3. the muscle nodes' `MuscleCommand[k]` (lockstep: all; real time: until the command
+//!    deadline, then the missing-command rule) -> the command frame (lockstep: retried until
+//!    it is sent; real time: withheld while the link is lost, [`link::LinkMonitor`]);
+//! 4. every 100 cycles a `BusStatus`; then the next cycle (lockstep: at once; real time: on
+//!    the next absolute deadline, skipping the ones more than a period past).
+//!
+//! After its cycles it ends ([`Exit::Done`]).
+
+pub mod codec;
+pub mod link;
+
+use can_codec::{COMMAND_ID, Frame};
+use shared_types::{
+    BusStatus, Heartbeat, Message, MuscleCommand, ProcessName, SafetyState, SupervisorStatus,
+    Topic,
+};
+
+pub use codec::{CodecConfig, CycleCodec, GatewayStats};
+pub use link::{LinkEvent, LinkMonitor, LinkStats};
+
+use crate::{Core, Exit, Level, Mode, Nanos, Outbox, Output, Status};
+
+/// When cycle 0 starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Start {
+    /// As soon as every process is up.
+    Auto,
+    /// When the supervisor's status says running (it waits in ready for a start request).
+    OnRequest,
+}
+
+/// What the gateway runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GatewayConfig {
+    pub codec: CodecConfig,
+    pub mode: Mode,
+    pub start: Start,
+    /// Cycles to run, then end.
+    pub cycles: u64,
+    /// The cycle's period (the robot's driver cycle).
+    pub period_ns: Nanos,
+    /// Real time: how far into the cycle the sensors are waited for.
+    pub sensor_deadline_ns: Nanos,
+    /// Real time: how far into the cycle the commands are waited for.
+    pub command_deadline_ns: Nanos,
+    /// A bus silent this long is a lost link.
+    pub bus_silence_ns: Nanos,
+    /// How long the processes have to send their first heartbeat.
+    pub startup_timeout_ns: Nanos,
+    /// Whose first heartbeat cycle 0 waits for.
+    pub expected: Vec<ProcessName>,
+    /// The layout's computed bus load at the cycle's rate, percent (for the bus status).
+    pub bus_load_percent: f64,
+}
+
+impl GatewayConfig {
+    /// The shipped cycle: sensors until 0.3 ms, commands until 0.8 ms into a 1 ms cycle; the
+    /// processes get 60 s for their first heartbeat.
+    #[must_use]
+    pub fn new(
+        codec: CodecConfig,
+        mode: Mode,
+        cycles: u64,
+        period_ns: Nanos,
+        expected: Vec<ProcessName>,
+    ) -> Self {
+        Self {
+            codec,
+            mode,
+            start: Start::Auto,
+            cycles,
+            period_ns,
+            sensor_deadline_ns: period_ns * 3 / 10,
+            command_deadline_ns: period_ns * 8 / 10,
+            bus_silence_ns: 500 * crate::MS,
+            startup_timeout_ns: 60_000 * crate::MS,
+            expected,
+            bus_load_percent: 0.0,
+        }
+    }
+}
+
+/// Where the cycle is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// Waiting for every process's first heartbeat.
+    Gathering,
+    /// Waiting for the supervisor's running.
+    WaitingForStart,
+    /// The next cycle starts at `at` (lockstep: now).
+    Idle { at: Nanos },
+    /// SYNC sent at `started`; collecting the sensor frames.
+    Sensors { started: Nanos },
+    /// Sensors published; collecting the commands of the cycle that started at `started`.
+    Commands { started: Nanos },
+    /// Lockstep: the command frame could not be sent; it is sent again at `at`.
+    RetryCommand { at: Nanos },
+    /// Its cycles are run (or it cannot go on).
+    Done,
+}
+
+/// What only the transport knows, for the bus status and the report.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TransportCounts {
+    /// Frames that are not standard-id CAN FD data frames, skipped.
+    pub foreign: u64,
+    /// Frames the kernel dropped (receive queue full).
+    pub kernel_drops: u64,
+    pub receive_buffer_bytes: u64,
+}
+
+/// The gateway's core.
+#[derive(Debug, Clone)]
+pub struct GatewayCore {
+    config: GatewayConfig,
+    codec: CycleCodec,
+    link: LinkMonitor,
+    phase: Phase,
+    created: Nanos,
+    waiting_for: Vec<ProcessName>,
+    /// The cycle in work (or the next to begin while idle).
+    cycle: u64,
+    /// Real time: the next absolute deadline.
+    next_deadline: Nanos,
+    /// The command frame of the cycle, kept for a lockstep retry.
+    command: Option<Frame>,
+    retry_ns: Nanos,
+    frames_sent: u64,
+    frames_received: u64,
+    late_sensors: u64,
+    /// Cycles whose commands were all in (for the shell's latency).
+    complete_commands: bool,
+    status: Status,
+    out: Outbox,
+}
+
+impl GatewayCore {
+    #[must_use]
+    pub fn new(config: GatewayConfig, now: Nanos) -> Self {
+        let silence = std::time::Duration::from_nanos(config.bus_silence_ns);
+        let mut core = Self {
+            codec: CycleCodec::new(config.codec),
+            link: LinkMonitor::new(silence, now),
+            phase: Phase::Gathering,
+            created: now,
+            waiting_for: config.expected.clone(),
+            cycle: 0,
+            next_deadline: now,
+            command: None,
+            retry_ns: (config.bus_silence_ns / 10).max(crate::MS),
+            frames_sent: 0,
+            frames_received: 0,
+            late_sensors: 0,
+            complete_commands: false,
+            status: Status::default(),
+            out: Outbox::with_capacity(16),
+            config,
+        };
+        if core.waiting_for.is_empty() {
+            core.all_up(now);
+        }
+        core
+    }
+
+    #[must_use]
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// The cycle in work.
+    #[must_use]
+    pub fn cycle(&self) -> u64 {
+        self.cycle
+    }
+
+    #[must_use]
+    pub fn config(&self) -> &GatewayConfig {
+        &self.config
+    }
+
+    /// The cycle's codec (its counts).
+    #[must_use]
+    pub fn codec(&self) -> &CycleCodec {
+        &self.codec
+    }
+
+    #[must_use]
+    pub fn link(&self) -> &LinkMonitor {
+        &self.link
+    }
+
+    /// Whether the commands of the last command frame were all in.
+    #[must_use]
+    pub fn commands_were_complete(&self) -> bool {
+        self.complete_commands
+    }
+
+    /// Cycles whose sensors were not complete at the deadline.
+    #[must_use]
+    pub fn late_sensors(&self) -> u64 {
+        self.late_sensors
+    }
+
+    /// The processes whose first heartbeat it still waits for.
+    #[must_use]
+    pub fn waiting_for(&self) -> &[ProcessName] {
+        &self.waiting_for
+    }
+
+    /// A heartbeat: while gathering, one process more is up.
+    pub fn handle_heartbeat(&mut self, beat: &Heartbeat, now: Nanos) {
+        if self.phase != Phase::Gathering {
+            return;
+        }
+        let Some(p) = ProcessName::parse(beat.name()) else {
+            return;
+        };
+        self.waiting_for.retain(|w| *w != p);
+        if self.waiting_for.is_empty() {
+            self.all_up(now);
+        }
+    }
+
+    /// The supervisor's status: its running starts cycle 0 when the start is on request.
+    pub fn handle_supervisor_status(&mut self, status: &SupervisorStatus, now: Nanos) {
+        if self.phase == Phase::WaitingForStart
+            && status.safety_state() == Ok(SafetyState::Running)
+        {
+            self.start(now);
+        }
+    }
+
+    /// A muscle node's command.
+    pub fn handle_command(&mut self, command: &MuscleCommand, now: Nanos) {
+        self.codec.on_command(command);
+        if matches!(self.phase, Phase::Commands { .. }) && self.codec.commands_complete() {
+            self.finish_cycle(now);
+        }
+    }
+
+    fn all_up(&mut self, now: Nanos) {
+        match self.config.start {
+            Start::Auto => self.start(now),
+            Start::OnRequest => self.phase = Phase::WaitingForStart,
+        }
+    }
+
+    fn start(&mut self, now: Nanos) {
+        if self.config.cycles == 0 {
+            self.end(Exit::Done);
+            return;
+        }
+        self.cycle = 0;
+        self.phase = match self.config.mode {
+            Mode::Lockstep => Phase::Idle { at: now },
+            Mode::Realtime => {
+                // deadlines every period, the first one period from now
+                self.next_deadline = now + self.config.period_ns;
+                Phase::Idle {
+                    at: self.next_deadline,
+                }
+            }
+        };
+        if self.config.mode == Mode::Lockstep {
+            self.begin(now);
+        }
+    }
+
+    fn end(&mut self, exit: Exit) {
+        self.phase = Phase::Done;
+        self.out.push(Output::Exit(exit));
+    }
+
+    fn send(&mut self, frame: Frame) {
+        self.frames_sent += 1;
+        self.out.push(Output::Send(frame));
+    }
+
+    fn say(&mut self, event: Option<LinkEvent>) {
+        if let Some(e) = event {
+            let level = match e {
+                LinkEvent::Lost { .. } => Level::Warn,
+                LinkEvent::Back { .. } => Level::Info,
+            };
+            self.out.log(level, e.to_string());
+        }
+    }
+
+    /// Begins the cycle `self.cycle`: its SYNC.
+    fn begin(&mut self, now: Nanos) {
+        let frame = self.codec.begin_cycle(self.cycle);
+        self.send(frame);
+        self.link.sync_sent(false, now);
+        self.phase = Phase::Sensors { started: now };
+    }
+
+    fn publish_sensors(&mut self, started: Nanos) {
+        if !self.codec.sensors_complete() {
+            self.late_sensors += 1;
+            self.status.late_inputs += 1;
+        }
+        self.out.publish(Message::MuscleSensors(*self.codec.sensors()));
+        self.phase = Phase::Commands { started };
+    }
+
+    fn finish_cycle(&mut self, now: Nanos) {
+        let k = self.cycle;
+        self.complete_commands = self.codec.commands_complete();
+        let frame = self.codec.command_frame();
+        match self.config.mode {
+            Mode::Realtime => {
+                if self.link.commanding() {
+                    self.send(frame);
+                } else {
+                    self.link.command_withheld();
+                }
+            }
+            Mode::Lockstep => {
+                self.command = Some(frame);
+                self.send(frame);
+            }
+        }
+        if k % 100 == 99 {
+            let status = self.bus_status(k, now, TransportCounts::default());
+            self.out.publish(Message::BusStatus(status));
+        }
+        self.status.cycle = k;
+        self.status.cycles_run = k + 1;
+        self.cycle = k + 1;
+        self.phase = match self.config.mode {
+            // the next cycle begins once the shell has sent the command frame (a failed send
+            // is retried first)
+            Mode::Lockstep => Phase::Idle { at: now },
+            Mode::Realtime => Phase::Idle {
+                at: self.next_deadline,
+            },
+        };
+    }
+
+    /// The bus status of now (the transport's counts from the shell).
+    #[must_use]
+    pub fn bus_status(&self, cycle: u64, now: Nanos, transport: TransportCounts) -> BusStatus {
+        let c = self.codec.bus_counters();
+        BusStatus {
+            cycle,
+            time_ns: now,
+            frames_sent: self.frames_sent,
+            frames_received: self.frames_received,
+            accepted: c.accepted,
+            rejected_length: c.length,
+            rejected_crc: c.crc,
+            rejected_unknown: c.unknown,
+            rejected_repeated: c.repeated,
+            rejected_stale: c.stale,
+            rejected_malformed: c.malformed,
+            lost: c.lost,
+            foreign: transport.foreign,
+            kernel_drops: transport.kernel_drops,
+            outages: self.link.stats().outages,
+            missing_commands: self.codec.stats().missing_commands,
+            bus_load_percent: self.config.bus_load_percent,
+        }
+    }
+
+    /// The summary lines at exit: the cycles, and one machine-readable line of the codec's
+    /// rejections by reason, the transport's and the link's counts.
+    #[must_use]
+    pub fn summary(&self, transport: TransportCounts) -> [String; 2] {
+        let s = self.codec.stats();
+        let c = self.codec.bus_counters();
+        let l = self.link.stats();
+        [
+            format!(
+                "gateway: {} cycles, {} missing commands, {} rejected frames",
+                s.cycles,
+                s.missing_commands,
+                c.rejected()
+            ),
+            format!(
+                "gateway-bus: accepted={} length={} crc={} unknown={} repeated={} stale={} malformed={} lost={} foreign={} kernel_drops={} receive_buffer_bytes={} send_errors={} receive_errors={} outages={} sync_repeats={} withheld_commands={}",
+                c.accepted,
+                c.length,
+                c.crc,
+                c.unknown,
+                c.repeated,
+                c.stale,
+                c.malformed,
+                c.lost,
+                transport.foreign,
+                transport.kernel_drops,
+                transport.receive_buffer_bytes,
+                l.send_errors,
+                l.receive_errors,
+                l.outages,
+                l.sync_repeats,
+                l.withheld_commands
+            ),
+        ]
+    }
+
+    /// Real time: the deadline of the next cycle has come (`now`, maybe late). One found more
+    /// than a period past counts as missed with every one it skips, and the schedule moves on
+    /// rather than bursting.
+    fn next_realtime_deadline(&mut self, now: Nanos) {
+        let target = self.next_deadline;
+        let period = self.config.period_ns;
+        let late = now.saturating_sub(target);
+        if late > period {
+            self.status.deadline_misses += late / period;
+            self.next_deadline = target + (late / period + 1) * period;
+        } else {
+            self.next_deadline = target + period;
+        }
+    }
+}
+
+impl Core for GatewayCore {
+    fn inputs(&self) -> &'static [Topic] {
+        &[
+            Topic::MuscleCommands,
+            Topic::Heartbeat,
+            Topic::SupervisorStatus,
+        ]
+    }
+
+    fn outputs(&self) -> &'static [Topic] {
+        &[Topic::MuscleSensors, Topic::BusStatus]
+    }
+
+    /// Heartbeats while it gathers the system, the supervisor's status until a start on
+    /// request, the commands always.
+    fn takes(&self, topic: Topic) -> bool {
+        match topic {
+            Topic::MuscleCommands => true,
+            Topic::Heartbeat => self.phase == Phase::Gathering,
+            Topic::SupervisorStatus => {
+                self.config.start == Start::OnRequest
+                    && matches!(self.phase, Phase::Gathering | Phase::WaitingForStart)
+            }
+            _ => false,
+        }
+    }
+
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
+        match message {
+            Message::MuscleCommand(c) => self.handle_command(c, now),
+            Message::Heartbeat(b) => self.handle_heartbeat(b, now),
+            Message::SupervisorStatus(s) => self.handle_supervisor_status(s, now),
+            _ => {}
+        }
+    }
+
+    /// A frame from the bus (valid or not, the bus is alive); the sensor frames of the cycle
+    /// fill its sensors, everything else is rejected and counted by the codec.
+    fn handle_frame(&mut self, frame: &Frame, now: Nanos) {
+        self.frames_received += 1;
+        let e = self.link.frame_received(self.cycle, now);
+        self.say(e);
+        self.codec.on_bus_frame(frame);
+        if let Phase::Sensors { started } = self.phase
+            && self.codec.sensors_complete()
+        {
+            self.publish_sensors(started);
+        }
+    }
+
+    fn handle_send_error(&mut self, frame: &Frame, error: &str, now: Nanos) {
+        self.frames_sent = self.frames_sent.saturating_sub(1);
+        let e = self.link.send_failed(self.cycle, error, now);
+        self.say(e);
+        if self.config.mode == Mode::Lockstep
+            && frame.id == COMMAND_ID
+            && matches!(self.phase, Phase::Idle { .. })
+        {
+            self.phase = Phase::RetryCommand {
+                at: now + self.retry_ns,
+            };
+        }
+    }
+
+    fn handle_receive_error(&mut self, error: &str, now: Nanos) {
+        let e = self.link.receive_failed(self.cycle, error, now);
+        self.say(e);
+    }
+
+    fn handle_timeout(&mut self, now: Nanos) {
+        match self.phase {
+            Phase::Gathering => {
+                if now.saturating_sub(self.created) >= self.config.startup_timeout_ns {
+                    let names: Vec<String> =
+                        self.waiting_for.iter().map(ToString::to_string).collect();
+                    self.end(Exit::Failed(format!(
+                        "no heartbeat within {} s from: {}",
+                        self.config.startup_timeout_ns / 1_000_000_000,
+                        names.join(", ")
+                    )));
+                }
+            }
+            Phase::Idle { at } if now >= at => {
+                if self.cycle >= self.config.cycles {
+                    self.end(Exit::Done);
+                    return;
+                }
+                if self.config.mode == Mode::Realtime {
+                    self.next_realtime_deadline(now);
+                }
+                self.begin(now);
+            }
+            Phase::Sensors { started } => match self.config.mode {
+                Mode::Realtime => {
+                    if now >= started + self.config.sensor_deadline_ns {
+                        if !self.codec.sensors_complete() {
+                            let e = self.link.check_silence(self.cycle, now);
+                            self.say(e);
+                        }
+                        self.publish_sensors(started);
+                    }
+                }
+                Mode::Lockstep => {
+                    let (repeat, e) = self.link.sync_overdue(self.cycle, now);
+                    self.say(e);
+                    if repeat {
+                        let frame = self.codec.repeat_sync();
+                        self.send(frame);
+                        self.link.sync_sent(true, now);
+                    }
+                }
+            },
+            Phase::Commands { started } => {
+                if self.config.mode == Mode::Realtime
+                    && now >= started + self.config.command_deadline_ns
+                {
+                    self.finish_cycle(now);
+                }
+            }
+            Phase::RetryCommand { at } if now >= at => {
+                self.phase = Phase::Idle { at: now };
+                if let Some(f) = self.command {
+                    self.send(f);
+                }
+            }
+            Phase::Idle { .. } | Phase::RetryCommand { .. } | Phase::WaitingForStart | Phase::Done => {}
+        }
+    }
+
+    fn poll_timeout(&self) -> Option<Nanos> {
+        match self.phase {
+            Phase::Gathering => Some(self.created + self.config.startup_timeout_ns),
+            Phase::Idle { at } | Phase::RetryCommand { at } => Some(at),
+            Phase::Sensors { started } => Some(match self.config.mode {
+                Mode::Realtime => started + self.config.sensor_deadline_ns,
+                Mode::Lockstep => self.link.silence_deadline(),
+            }),
+            Phase::Commands { started } => (self.config.mode == Mode::Realtime)
+                .then_some(started + self.config.command_deadline_ns),
+            Phase::WaitingForStart | Phase::Done => None,
+        }
+    }
+
+    fn poll_output(&mut self) -> Option<Output> {
+        self.out.pop()
+    }
+
+    fn status(&self) -> Status {
+        self.status
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,261 @@
+use can_codec::{Message as Wire, MuscleSample, Receiver, SYNC_ID, Sender};
+use shared_types::{ProcessKind, SupervisorStatus};
+
+use super::*;
+use crate::MS;
+use crate::testing::drain;
+
+fn config(mode: Mode, cycles: u64) -> GatewayConfig {
+    let mut c = GatewayConfig::new(
+        CodecConfig {
+            muscle_count: 2,
+            has_elbow: false,
+            encoder_step_rad: 1e-4,
+            hold_cycles: 3,
+        },
+        mode,
+        cycles,
+        MS,
+        vec![ProcessName::of(ProcessKind::Sim), ProcessName::muscle_node(0)],
+    );
+    c.bus_silence_ns = 10 * MS;
+    c
+}
+
+fn up(g: &mut GatewayCore, now: Nanos) {
+    for n in ["sim", "muscle-node-0"] {
+        g.handle_heartbeat(&Heartbeat::new(n, 1), now);
+    }
+}
+
+fn sensors(tx: &mut Sender, cycle: u32) -> Frame {
+    tx.sensors(cycle, 0, &[MuscleSample::default(); 2], None)
+        .unwrap()
+}
+
+fn command(cycle: u64, muscle: u8) -> MuscleCommand {
+    MuscleCommand {
+        cycle,
+        muscle,
+        voltage_v: 1.5,
+    }
+}
+
+/// The frames among the outputs, decoded.
+fn frames(out: &[Output]) -> Vec<Wire> {
+    let mut rx = Receiver::new();
+    out.iter()
+        .filter_map(|o| match o {
+            Output::Send(f) => Some(rx.accept(f, None).unwrap()),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn lockstep_waits_for_the_system_then_runs_each_cycle_on_every_input_and_ends() {
+    let mut g = GatewayCore::new(config(Mode::Lockstep, 2), 0);
+    assert_eq!(g.phase(), Phase::Gathering);
+    g.handle_heartbeat(&Heartbeat::new("sim", 1), MS);
+    assert!(drain(&mut g).is_empty(), "muscle-node-0 is not up yet");
+    g.handle_heartbeat(&Heartbeat::new("muscle-node-0", 1), 2 * MS);
+    let mut drivers = Sender::new();
+    for k in 0..2u64 {
+        let out = drain(&mut g);
+        assert_eq!(frames(&out), [Wire::Sync { cycle: k as u32 }]);
+        g.handle_frame(&sensors(&mut drivers, k as u32), 3 * MS);
+        let out = drain(&mut g);
+        assert!(
+            matches!(&out[..], [Output::Publish(Message::MuscleSensors(s))] if s.cycle == k),
+            "{out:?}"
+        );
+        g.handle_command(&command(k, 0), 3 * MS);
+        assert!(drain(&mut g).is_empty(), "one command is missing");
+        g.handle_command(&command(k, 1), 3 * MS);
+        let out = drain(&mut g);
+        assert!(matches!(frames(&out)[..], [Wire::Command { count: 2, .. }]));
+        assert!(g.commands_were_complete());
+        // the next cycle once the shell has sent the frame: a timer of now
+        assert_eq!(g.poll_timeout(), Some(3 * MS));
+        g.handle_timeout(3 * MS);
+    }
+    assert_eq!(drain(&mut g), [Output::Exit(Exit::Done)]);
+    assert_eq!(g.status().cycles_run, 2);
+}
+
+#[test]
+fn real_time_runs_on_deadlines_and_applies_the_missing_command_rule() {
+    let mut g = GatewayCore::new(config(Mode::Realtime, 10), 0);
+    up(&mut g, 0);
+    assert_eq!(g.poll_timeout(), Some(MS), "the first deadline one period on");
+    g.handle_timeout(MS);
+    let mut drivers = Sender::new();
+    assert_eq!(frames(&drain(&mut g)), [Wire::Sync { cycle: 0 }]);
+    assert_eq!(g.poll_timeout(), Some(MS + 300_000), "the sensor deadline");
+    // no sensors by the deadline: published incomplete, counted late
+    g.handle_timeout(MS + 300_000);
+    let out = drain(&mut g);
+    let Output::Publish(Message::MuscleSensors(s)) = &out[0] else {
+        panic!("{out:?}")
+    };
+    assert!(!s.muscles[0].valid && !s.muscles[1].valid);
+    assert_eq!(g.late_sensors(), 1);
+    g.handle_command(&command(0, 0), MS + 400_000);
+    assert_eq!(g.poll_timeout(), Some(MS + 800_000), "the command deadline");
+    g.handle_timeout(MS + 800_000);
+    let out = drain(&mut g);
+    let Wire::Command { voltage, .. } = frames(&out)[0] else {
+        panic!("{out:?}")
+    };
+    assert_eq!(voltage[0], 1500);
+    assert_eq!(
+        voltage[1],
+        can_codec::NO_COMMAND,
+        "muscle 1 never had a valid command: none to hold"
+    );
+    assert!(!g.commands_were_complete());
+    assert_eq!(g.codec().stats().missing_commands, 1);
+    // cycle 1 on time; its sensors complete before the deadline
+    assert_eq!(g.poll_timeout(), Some(2 * MS));
+    g.handle_timeout(2 * MS + 20_000);
+    drain(&mut g);
+    g.handle_frame(&sensors(&mut drivers, 1), 2 * MS + 100_000);
+    assert!(matches!(
+        drain(&mut g)[..],
+        [Output::Publish(Message::MuscleSensors(_))]
+    ));
+    // a wake-up 3.5 periods late skips the deadlines it missed
+    assert_eq!(g.status().deadline_misses, 0);
+    g.handle_timeout(2 * MS + 820_000);
+    drain(&mut g);
+    g.handle_timeout(6 * MS + 500_000);
+    assert_eq!(g.status().deadline_misses, 3);
+    assert_eq!(g.cycle(), 2);
+    g.handle_timeout(6 * MS + 800_000);
+    drain(&mut g);
+    g.handle_timeout(7 * MS + 300_000);
+    drain(&mut g);
+    assert_eq!(g.poll_timeout(), Some(7 * MS), "the schedule moved on, no burst");
+}
+
+#[test]
+fn real_time_withholds_commands_while_the_link_is_lost_and_resumes_on_frames() {
+    let mut g = GatewayCore::new(config(Mode::Realtime, 100), 0);
+    up(&mut g, 0);
+    g.handle_timeout(MS);
+    let out = drain(&mut g);
+    let Output::Send(sync) = out[0] else { panic!() };
+    g.handle_send_error(&sync, "Network is down", MS);
+    let lost = drain(&mut g);
+    assert!(matches!(&lost[0], Output::Log(l) if l.level == Level::Warn
+        && l.text == "gateway: CAN bus lost at cycle 0 (send failed: Network is down): commanding stopped"));
+    g.handle_timeout(MS + 300_000);
+    g.handle_command(&command(0, 0), MS + 400_000);
+    g.handle_command(&command(0, 1), MS + 400_000);
+    let out = drain(&mut g);
+    assert!(frames(&out).is_empty(), "no command while the link is lost");
+    assert_eq!(g.link().stats().withheld_commands, 1);
+    // the next cycle's sensors bring the link back
+    g.handle_timeout(2 * MS);
+    drain(&mut g);
+    g.handle_frame(&sensors(&mut Sender::new(), 1), 2 * MS + 50_000);
+    let out = drain(&mut g);
+    assert!(matches!(&out[0], Output::Log(l) if l.text.contains("CAN bus back at cycle 1")));
+    g.handle_command(&command(1, 0), 2 * MS + 60_000);
+    g.handle_command(&command(1, 1), 2 * MS + 60_000);
+    assert!(matches!(frames(&drain(&mut g))[..], [Wire::Command { .. }]));
+    let [_, line] = g.summary(TransportCounts::default());
+    assert!(
+        line.contains(" send_errors=1 ") && line.contains(" outages=1 "),
+        "{line}"
+    );
+    assert!(line.contains(" withheld_commands=1"), "{line}");
+}
+
+#[test]
+fn lockstep_retries_a_command_frame_it_could_not_send_before_the_next_cycle() {
+    let mut g = GatewayCore::new(config(Mode::Lockstep, 10), 0);
+    up(&mut g, 0);
+    drain(&mut g);
+    g.handle_frame(&sensors(&mut Sender::new(), 0), MS);
+    g.handle_command(&command(0, 0), MS);
+    g.handle_command(&command(0, 1), MS);
+    let out = drain(&mut g);
+    let Some(Output::Send(cmd)) = out.last() else { panic!("{out:?}") };
+    for attempt in 0..3 {
+        g.handle_send_error(cmd, "No buffer space available", MS + attempt);
+        drain(&mut g);
+        let at = g.poll_timeout().unwrap();
+        assert!(at > MS + attempt, "a retry later, not a new cycle");
+        g.handle_timeout(at);
+        let again = drain(&mut g);
+        assert!(matches!(frames(&again)[..], [Wire::Command { cycle: 0, .. }]));
+    }
+    assert_eq!(g.link().stats().send_errors, 3);
+    let at = g.poll_timeout().unwrap();
+    g.handle_timeout(at);
+    assert_eq!(frames(&drain(&mut g)), [Wire::Sync { cycle: 1 }]);
+}
+
+#[test]
+fn lockstep_repeats_the_sync_of_a_cycle_whose_sensors_do_not_come() {
+    let mut g = GatewayCore::new(config(Mode::Lockstep, 10), 0);
+    up(&mut g, 0);
+    drain(&mut g);
+    assert_eq!(g.poll_timeout(), Some(10 * MS), "the silence timeout after the SYNC");
+    g.handle_timeout(10 * MS);
+    let out = drain(&mut g);
+    assert!(matches!(&out[0], Output::Log(l) if l.text.contains("lost at cycle 0")));
+    assert_eq!(frames(&out), [Wire::Sync { cycle: 0 }]);
+    assert_eq!(g.link().stats().sync_repeats, 1);
+    g.handle_frame(&sensors(&mut Sender::new(), 0), 11 * MS);
+    let out = drain(&mut g);
+    assert!(out.iter().any(|o| matches!(o, Output::Publish(Message::MuscleSensors(_)))));
+    assert!(g.link().commanding());
+    assert_eq!(g.codec().stats().cycles, 1, "a repeated SYNC is no new cycle");
+}
+
+#[test]
+fn a_system_that_does_not_come_up_ends_the_gateway_with_the_names_missing() {
+    let mut g = GatewayCore::new(config(Mode::Lockstep, 10), 0);
+    g.handle_heartbeat(&Heartbeat::new("sim", 1), MS);
+    let at = g.poll_timeout().unwrap();
+    assert_eq!(at, 60_000 * MS);
+    g.handle_timeout(at);
+    assert_eq!(
+        drain(&mut g),
+        [Output::Exit(Exit::Failed(
+            "no heartbeat within 60 s from: muscle-node-0".into()
+        ))]
+    );
+}
+
+#[test]
+fn on_request_cycle_zero_waits_for_the_supervisors_running() {
+    let mut c = config(Mode::Lockstep, 10);
+    c.start = Start::OnRequest;
+    let mut g = GatewayCore::new(c, 0);
+    assert!(
+        g.takes(shared_types::Topic::SupervisorStatus),
+        "from the start: a shell that closed it while gathering would never see the start"
+    );
+    up(&mut g, 0);
+    assert_eq!(g.phase(), Phase::WaitingForStart);
+    assert!(!g.takes(shared_types::Topic::Heartbeat));
+    let mut st = SupervisorStatus {
+        time_ns: 0,
+        safety_state: SafetyState::Ready.code(),
+        reason: [0; 96],
+        controller: 0,
+        events: 0,
+        process_count: 0,
+        processes: [shared_types::ProcessStatus::default(); shared_types::MAX_PROCESSES],
+    };
+    g.handle_supervisor_status(&st, MS);
+    assert!(drain(&mut g).is_empty());
+    st.safety_state = SafetyState::Running.code();
+    g.handle_supervisor_status(&st, 2 * MS);
+    let out = drain(&mut g);
+    assert!(matches!(&out[..], [Output::Send(f)] if f.id == SYNC_ID));
+    assert!(!g.takes(shared_types::Topic::SupervisorStatus));
+}

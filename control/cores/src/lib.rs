@@ -1,0 +1,293 @@
+//! The decisions of every process of the system, as state machines with no IO, no clock and
+//! no threads: one core per process kind.
+//!
+//! | core | process |
+//! |---|---|
+//! | [`sim::SimCore`] | `sim`: the plant, its driver boards and their own clock, the world's faults |
+//! | [`gateway::GatewayCore`] | `can-gateway`: the cycle, its deadlines, the link, the codec |
+//! | [`muscle_node::MuscleNodeCore`] | `muscle-node`: input guard, reference schedule, force law, alarms |
+//! | [`observer::ObserverCore`] | `observer`: the camera-frame check, the estimate, its alarm |
+//! | [`planner::PlannerCore`] | `planner`: the reference of every cycle |
+//! | [`controller::ControllerCore`] | `controller`: the high level, the weights' take-over |
+//! | [`supervisor::SupervisorCore`] | `supervisor`: safety machine, restarts, process table, stop |
+//!
+//! Every core has the same shape (that of quinn-proto): inputs go in through `handle_*`
+//! (a message, a bus frame, a timer, a process event) with the time as an argument; outputs
+//! come out of [`Core::poll_output`] (messages to publish, frames to send, processes to spawn
+//! or signal, log lines, the end), and [`Core::poll_timeout`] says when the core wants
+//! [`Core::handle_timeout`] next. Work waits for the shell's `poll_output`: a shell hands
+//! over everything it has received, then polls, so that the order in which it drained its
+//! inputs does not matter. The process shells (`services/*`) feed their core from iceoryx2
+//! and a CAN bus on the wall clock; the experiment and the deterministic simulation feed the
+//! very same cores in one process on simulated time.
+
+pub mod controller;
+pub mod gateway;
+pub mod heartbeat;
+pub mod muscle_node;
+pub mod observer;
+pub mod planner;
+pub mod queue;
+pub mod sim;
+pub mod supervisor;
+
+use std::collections::VecDeque;
+
+use can_codec::Frame;
+pub use shared_types::Message;
+use shared_types::{Alarm, Topic};
+
+pub use heartbeat::Heartbeats;
+pub use queue::{Cycled, CycleQueue};
+
+/// Nanoseconds on the system's monotonic clock (CLOCK_MONOTONIC in a process, the simulated
+/// clock in a simulation).
+pub type Nanos = u64;
+
+/// One millisecond.
+pub const MS: Nanos = 1_000_000;
+
+/// How the system runs its cycles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Each cycle waits for every input: reproducible whatever the machine's load (and
+    /// bit-identical to the in-process experiment).
+    Lockstep,
+    /// The wall clock at the cycle's rate, with deadlines; a late input is counted and ridden
+    /// through, never waited for.
+    Realtime,
+}
+
+impl Mode {
+    /// The command-line spelling.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Lockstep => "lockstep",
+            Self::Realtime => "realtime",
+        }
+    }
+
+    /// The mode of a command-line spelling.
+    #[must_use]
+    pub fn from_name(s: &str) -> Option<Self> {
+        [Self::Lockstep, Self::Realtime]
+            .into_iter()
+            .find(|m| m.name() == s)
+    }
+}
+
+/// How a log line weighs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Level {
+    Info,
+    Warn,
+    Error,
+}
+
+/// A line for the log (stdout for info, stderr for the rest, with the process's name).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Log {
+    pub level: Level,
+    pub text: String,
+}
+
+/// How a process ends.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Exit {
+    /// Its work is done (the gateway's cycles, a stop).
+    Done,
+    /// It cannot go on.
+    Failed(String),
+}
+
+/// A signal the supervisor sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Signal {
+    /// Asks the process to stop.
+    Term,
+    /// Kills it.
+    Kill,
+}
+
+/// What a core asks its shell to do, in order.
+#[derive(Debug, Clone, PartialEq)]
+#[allow(
+    clippy::large_enum_variant,
+    reason = "a message of the 1 kHz path by value: a box would be an allocation per cycle"
+)]
+pub enum Output {
+    /// Publish a message on its topic.
+    Publish(Message),
+    /// Put a frame on the CAN bus.
+    Send(Frame),
+    /// Say something.
+    Log(Log),
+    /// The sim: one row of the true trajectory (before a step of the robot): shoulder w x y
+    /// z, elbow angle, the largest true muscle force, the cycle of the drivers' last SYNC.
+    Trace([f64; 7]),
+    /// The supervisor: start process `index` of the deployment (its arguments may have
+    /// changed: `SupervisorCore::process`).
+    Spawn(usize),
+    /// The supervisor: send a signal to process `index`.
+    Signal(usize, Signal),
+    /// The supervisor: the status was published (the cycle latch counts it).
+    StatusPublished,
+    /// The process ends.
+    Exit(Exit),
+}
+
+impl Output {
+    /// A log line.
+    #[must_use]
+    pub fn log(level: Level, text: impl Into<String>) -> Self {
+        Self::Log(Log {
+            level,
+            text: text.into(),
+        })
+    }
+}
+
+/// What a process's heartbeat says of its core.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Status {
+    /// The newest cycle it worked on.
+    pub cycle: u64,
+    pub cycles_run: u64,
+    /// Cycles run on late or missing inputs.
+    pub late_inputs: u64,
+    /// Inputs rejected (NaN, out of range, a cycle that does not advance, a bad code).
+    pub rejected_inputs: u64,
+    /// Deadlines skipped (the gateway).
+    pub deadline_misses: u64,
+    pub alarm: Alarm,
+    /// The law it runs (`Heartbeat::law`).
+    pub law: u8,
+}
+
+impl Default for Status {
+    fn default() -> Self {
+        Self {
+            cycle: 0,
+            cycles_run: 0,
+            late_inputs: 0,
+            rejected_inputs: 0,
+            deadline_misses: 0,
+            alarm: Alarm::None,
+            law: shared_types::NO_LAW,
+        }
+    }
+}
+
+/// The outputs waiting for the shell, with room allocated once.
+#[derive(Debug, Clone)]
+pub struct Outbox {
+    queue: VecDeque<Output>,
+}
+
+impl Outbox {
+    /// Room for `capacity` outputs (more are kept too, at the cost of an allocation).
+    #[must_use]
+    pub fn with_capacity(capacity: usize) -> Self {
+        Self {
+            queue: VecDeque::with_capacity(capacity),
+        }
+    }
+
+    pub fn push(&mut self, o: Output) {
+        self.queue.push_back(o);
+    }
+
+    pub fn publish(&mut self, m: Message) {
+        self.queue.push_back(Output::Publish(m));
+    }
+
+    pub fn log(&mut self, level: Level, text: impl Into<String>) {
+        self.queue.push_back(Output::log(level, text));
+    }
+
+    pub fn pop(&mut self) -> Option<Output> {
+        self.queue.pop_front()
+    }
+
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.queue.is_empty()
+    }
+}
+
+/// A process core: the shape every core has (see the crate documentation).
+pub trait Core {
+    /// The topics it takes, in the order a shell drains them.
+    fn inputs(&self) -> &'static [Topic];
+
+    /// The topics it publishes.
+    fn outputs(&self) -> &'static [Topic];
+
+    /// Whether it still takes `topic` (one of its inputs): a shell may close a subscription
+    /// it no longer needs (the controller's checkpoints after its first second). Once false,
+    /// false for good.
+    fn takes(&self, topic: Topic) -> bool {
+        self.inputs().contains(&topic)
+    }
+
+    /// A message of one of its topics.
+    fn handle_message(&mut self, message: &Message, now: Nanos);
+
+    /// A frame from the CAN bus.
+    fn handle_frame(&mut self, frame: &Frame, now: Nanos) {
+        let _ = (frame, now);
+    }
+
+    /// A frame it asked to send could not be sent.
+    fn handle_send_error(&mut self, frame: &Frame, error: &str, now: Nanos) {
+        let _ = (frame, error, now);
+    }
+
+    /// The bus could not be read.
+    fn handle_receive_error(&mut self, error: &str, now: Nanos) {
+        let _ = (error, now);
+    }
+
+    /// Its timer (`poll_timeout`) has come, or passed.
+    fn handle_timeout(&mut self, now: Nanos);
+
+    /// When it wants `handle_timeout` next (after its outputs have been polled).
+    fn poll_timeout(&self) -> Option<Nanos>;
+
+    /// The next thing to do: the work its inputs allow is done here, in order.
+    fn poll_output(&mut self) -> Option<Output>;
+
+    /// What its heartbeat says.
+    fn status(&self) -> Status;
+
+    /// What it has to say at exit (counts of what went wrong), one line each.
+    fn summary(&self) -> Vec<String> {
+        Vec::new()
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod testing {
+    use std::path::PathBuf;
+
+    use super::{Core, Output};
+
+    /// The workspace's `deploy/` folder.
+    pub fn deploy() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../deploy")
+    }
+
+    pub fn robot(file: &str) -> robot_description::Robot {
+        robot_description::Robot::from_file(deploy().join("robots").join(file)).unwrap()
+    }
+
+    pub fn gains() -> controllers::Gains {
+        controllers::Gains::from_file(deploy().join("gains/paper.toml")).unwrap()
+    }
+
+    /// Every output the core has now.
+    pub fn drain(core: &mut impl Core) -> Vec<Output> {
+        std::iter::from_fn(|| core.poll_output()).collect()
+    }
+}

@@ -1,0 +1,323 @@
+//! One muscle's node: its low-level controller at 1 kHz on its own sensors and the reference
+//! the schedule makes active.
+//!
+//! The schedule (logical execution time): the high level's references of cycle
+//! `e * floor((k - 1) / e)` (`e` the high level's period in cycles) become active at cycle
+//! k; lockstep waits for them, real time takes the newest that has arrived (a late high level
+//! is counted, never waited for). The [`guard::Guard`] checks every input and decides between
+//! tracking and the passive state; in a safe stop the node takes its force law (CFC's or
+//! DSC's) from the supervisor's status, so that a controller switch changes it.
+
+pub mod guard;
+
+use controllers::{ControllerKind, Gains, LowLevelKind, MuscleController, MuscleInput};
+use robot_description::Robot;
+use shared_types::{
+    Message, MuscleCommand, MuscleReferences, MuscleSensor, MuscleSensors, SafetyState,
+    SupervisorStatus, Topic,
+};
+
+pub use controllers::MuscleReference;
+pub use guard::{Guard, GuardConfig, Mode as GuardMode, Rejections};
+
+use crate::{Core, CycleQueue, Mode, Nanos, Outbox, Output, Status};
+
+/// A muscle node's bounds and schedule.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MuscleNodeConfig {
+    /// Which muscle (index in the robot file).
+    pub muscle: usize,
+    pub mode: Mode,
+    /// The high level's period in cycles.
+    pub high_level_every_cycles: u64,
+    pub cycle_s: f64,
+    pub guard: GuardConfig,
+}
+
+/// Inputs a node keeps waiting (its subscriber buffers' depth).
+const QUEUE: usize = 64;
+
+impl MuscleNodeConfig {
+    /// The shipped bounds for muscle `muscle` of `robot`: sensor samples rejected beyond 20 in
+    /// a row raise the alarm, 50 identical force readings are a stuck sensor, a force is read
+    /// within -20 N and twice the muscle's `force_max_n`, a reference asks for at most
+    /// `max_force_factor` times it, and references older than `reference_timeout_ms` are not
+    /// tracked (real time).
+    #[must_use]
+    pub fn new(
+        robot: &Robot,
+        gains: &Gains,
+        muscle: usize,
+        mode: Mode,
+        reference_timeout_ms: u64,
+    ) -> Self {
+        let m = &robot.muscles[muscle.min(robot.muscles.len().saturating_sub(1))];
+        let cycle_ms = (robot.driver.cycle_s * 1e3).max(1e-3);
+        Self {
+            muscle,
+            mode,
+            high_level_every_cycles: u64::from(gains.schedule.high_level_every_cycles).max(1),
+            cycle_s: robot.driver.cycle_s,
+            guard: GuardConfig {
+                reference_timeout_cycles: (reference_timeout_ms as f64 / cycle_ms).ceil() as u64,
+                invalid_bound_cycles: 20,
+                stuck_bound_cycles: 50,
+                force_min_n: -20.0,
+                force_max_n: 2.0 * m.force_max_n,
+                reference_force_max_n: gains.safety.max_force_factor * m.force_max_n,
+                pretension_n: m.pretension_n,
+            },
+        }
+    }
+}
+
+/// One muscle's node.
+#[derive(Debug, Clone)]
+pub struct MuscleNodeCore {
+    config: MuscleNodeConfig,
+    robot: Robot,
+    gains: Gains,
+    law: LowLevelKind,
+    controller: MuscleController,
+    guard: Guard,
+    sensors: CycleQueue<(u64, MuscleSensor)>,
+    references: CycleQueue<(u64, MuscleReference)>,
+    active: MuscleReference,
+    /// Lockstep: the front sample waits for its references.
+    waiting_for_references: bool,
+    late_references: u64,
+    /// Inputs the guard never saw: statuses whose codes are none of theirs, references
+    /// without this muscle.
+    bad_inputs: u64,
+    status: Status,
+    out: Outbox,
+}
+
+impl MuscleNodeCore {
+    /// The node of `config.muscle`, running the force law of `controller`.
+    ///
+    /// # Panics
+    /// If the robot has no such muscle (the shell checks the argument first).
+    #[must_use]
+    pub fn new(config: MuscleNodeConfig, robot: &Robot, gains: &Gains, controller: ControllerKind) -> Self {
+        assert!(config.muscle < robot.muscle_count(), "no such muscle");
+        let law = LowLevelKind::of(controller);
+        let status = Status {
+            law: law.code(),
+            ..Status::default()
+        };
+        Self {
+            controller: MuscleController::new(law, robot, config.muscle, gains),
+            robot: robot.clone(),
+            gains: *gains,
+            law,
+            guard: Guard::new(config.guard),
+            sensors: CycleQueue::new(QUEUE),
+            references: CycleQueue::new(QUEUE),
+            active: MuscleReference::default(),
+            waiting_for_references: false,
+            late_references: 0,
+            bad_inputs: 0,
+            status,
+            out: Outbox::with_capacity(QUEUE + 4),
+            config,
+        }
+    }
+
+    #[must_use]
+    pub fn guard(&self) -> &Guard {
+        &self.guard
+    }
+
+    /// The force law it runs.
+    #[must_use]
+    pub fn law(&self) -> LowLevelKind {
+        self.law
+    }
+
+    /// Lockstep: whether it waits for the references of its next cycle (the shell says so to
+    /// whoever publishes them, and looks once more).
+    #[must_use]
+    pub fn waits_for_references(&self) -> bool {
+        self.waiting_for_references
+    }
+
+    /// Whether the next sample to work on needs references (the shell receives them then
+    /// only: every fifth cycle).
+    #[must_use]
+    pub fn needs_references(&self) -> bool {
+        self.sensors
+            .front()
+            .is_some_and(|(k, _)| self.takes_references(k))
+    }
+
+    fn takes_references(&self, k: u64) -> bool {
+        k >= 1 && (k - 1).is_multiple_of(self.config.high_level_every_cycles)
+    }
+
+    /// The gateway's sensors of a cycle (this muscle's are kept).
+    pub fn handle_sensors(&mut self, sensors: &MuscleSensors, _now: Nanos) {
+        let own = sensors
+            .muscles
+            .get(self.config.muscle)
+            .filter(|_| self.config.muscle < usize::from(sensors.muscle_count))
+            .copied()
+            .unwrap_or_default();
+        self.sensors.push((sensors.cycle, own));
+    }
+
+    /// The high level's references of a cycle (this muscle's are kept).
+    pub fn handle_references(&mut self, references: &MuscleReferences, _now: Nanos) {
+        let Some(m) = references
+            .muscles
+            .get(self.config.muscle)
+            .filter(|_| self.config.muscle < usize::from(references.muscle_count))
+        else {
+            self.bad_inputs += 1;
+            return;
+        };
+        self.references.push((
+            references.cycle,
+            MuscleReference {
+                force_n: m.force_n,
+                lr_m_s: m.lr_m_s,
+                length_rate_m_s: m.length_rate_m_s,
+                valid: m.valid,
+            },
+        ));
+    }
+
+    /// The supervisor's status: its safety state, and in a safe stop the controller's law.
+    pub fn handle_supervisor_status(&mut self, status: &SupervisorStatus, _now: Nanos) {
+        let Ok(state) = status.safety_state() else {
+            self.bad_inputs += 1;
+            return;
+        };
+        self.guard.on_safety(state);
+        // a controller switch between CFC and DSC changes this node's law too; taken in a
+        // safe stop only (the arm is passive, held at its pretension by whichever law)
+        if state == SafetyState::SafeStop
+            && let Ok(kind) = status.controller()
+        {
+            let wanted = LowLevelKind::of(kind);
+            if wanted != self.law {
+                self.law = wanted;
+                self.controller =
+                    MuscleController::new(wanted, &self.robot, self.config.muscle, &self.gains);
+                self.status.law = wanted.code();
+            }
+        }
+    }
+
+    /// Works on every sample it can: the references the schedule makes active, the guard, the
+    /// controller's step, the command.
+    fn work(&mut self) {
+        let realtime = self.config.mode == Mode::Realtime;
+        while let Some((k, own)) = self.sensors.front() {
+            if self.takes_references(k) {
+                let taken = if realtime {
+                    self.references.take_up_to(k - 1)
+                } else {
+                    self.references.take(k - 1)
+                };
+                match taken {
+                    Some((cycle, r)) => {
+                        self.waiting_for_references = false;
+                        if self.guard.on_reference(&r, cycle) {
+                            self.active = r;
+                        }
+                    }
+                    // real time: go on with what is active, and count it; lockstep: the
+                    // references of k - 1 will never come when newer ones are waiting (they
+                    // were published before this node subscribed)
+                    None if realtime || self.references.passed(k - 1) => {
+                        self.late_references += 1;
+                        self.status.late_inputs += 1;
+                    }
+                    None => {
+                        self.waiting_for_references = true;
+                        return;
+                    }
+                }
+            }
+            self.sensors.pop();
+            let usable = self.guard.on_sensor(&own, k);
+            let input = MuscleInput::from_sensors(own.force_n, own.spindle_velocity_rad_s, usable);
+            let tracked = self.guard.reference(k, realtime, &self.active);
+            let v = self.controller.step(&input, &tracked, self.config.cycle_s);
+            self.status.cycle = k;
+            self.status.cycles_run = k + 1;
+            self.out.publish(Message::MuscleCommand(MuscleCommand {
+                cycle: k,
+                muscle: self.config.muscle as u8,
+                voltage_v: v,
+            }));
+        }
+    }
+}
+
+impl Core for MuscleNodeCore {
+    fn inputs(&self) -> &'static [Topic] {
+        &[
+            Topic::MuscleSensors,
+            Topic::MuscleReferences,
+            Topic::SupervisorStatus,
+        ]
+    }
+
+    fn outputs(&self) -> &'static [Topic] {
+        &[Topic::MuscleCommands]
+    }
+
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
+        match message {
+            Message::MuscleSensors(s) => self.handle_sensors(s, now),
+            Message::MuscleReferences(r) => self.handle_references(r, now),
+            Message::SupervisorStatus(s) => self.handle_supervisor_status(s, now),
+            _ => {}
+        }
+    }
+
+    fn handle_timeout(&mut self, _now: Nanos) {}
+
+    fn poll_timeout(&self) -> Option<Nanos> {
+        None
+    }
+
+    fn poll_output(&mut self) -> Option<Output> {
+        if self.out.is_empty() {
+            self.work();
+        }
+        self.out.pop()
+    }
+
+    fn status(&self) -> Status {
+        Status {
+            rejected_inputs: self.guard.rejections().total() + self.bad_inputs,
+            alarm: self.guard.alarm(),
+            ..self.status
+        }
+    }
+
+    fn summary(&self) -> Vec<String> {
+        let i = self.config.muscle;
+        let mut lines = Vec::new();
+        let r = self.guard.rejections();
+        if r.total() > 0 {
+            lines.push(format!(
+                "muscle-node-{i}: rejected inputs: {} sensor samples invalid, {} out of range, {} stuck, {} of a cycle again, {} references",
+                r.sensor_invalid, r.sensor_range, r.sensor_stuck, r.sensor_cycle, r.reference
+            ));
+        }
+        if self.config.mode == Mode::Realtime && self.late_references > 0 {
+            lines.push(format!(
+                "muscle-node-{i}: {} cycles ran on older references (the high level was late)",
+                self.late_references
+            ));
+        }
+        lines
+    }
+}
+
+#[cfg(test)]
+mod tests;

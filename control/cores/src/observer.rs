@@ -1,0 +1,262 @@
+//! The observer: the high-gain observer on each cycle's sensors, the camera frames and the
+//! reference acceleration; the estimate of every cycle.
+//!
+//! A cycle is worked on when its sensors and its reference are in (the camera frame of a
+//! cycle, if any, is published before its sensors). A camera frame that is no rotation (not
+//! finite, not of unit length) is rejected and counted. Without a valid frame for longer
+//! than its bound the estimate drifts: the alarm is raised (the supervisor then safe-stops).
+
+use controllers::{Gains, Observer, ObserverInput};
+use nalgebra::{Quaternion, UnitQuaternion};
+use shared_types::{Alarm, JointState, Message, MocapFrame, MuscleSensors, Reference, Topic};
+use skeleton::VecQ;
+
+use crate::{Core, CycleQueue, Nanos, Outbox, Output, Status};
+
+/// Inputs kept waiting per stream (the subscriber buffers' depth).
+const QUEUE: usize = 64;
+
+/// The observer's bounds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObserverConfig {
+    pub cycle_s: f64,
+    pub has_elbow: bool,
+    /// The controller runs on every this many estimates.
+    pub high_level_every_cycles: u64,
+    /// Without a valid camera frame for this long, the alarm.
+    pub mocap_timeout_s: f64,
+}
+
+/// The observer's core.
+#[derive(Debug, Clone)]
+pub struct ObserverCore {
+    config: ObserverConfig,
+    observer: Observer,
+    sensors: CycleQueue<MuscleSensors>,
+    references: CycleQueue<Reference>,
+    frames: CycleQueue<MocapFrame>,
+    first_cycle: Option<u64>,
+    status: Status,
+    out: Outbox,
+}
+
+/// A camera frame as a rotation, if it is one.
+fn plausible(f: &MocapFrame) -> Option<(UnitQuaternion<f64>, f64)> {
+    let [w, x, y, z] = f.shoulder_wxyz;
+    let q = Quaternion::new(w, x, y, z);
+    let ok = f.capture_time_s.is_finite()
+        && q.coords.iter().all(|c| c.is_finite())
+        && (q.norm() - 1.0).abs() < 1e-3;
+    ok.then(|| (UnitQuaternion::new_unchecked(q), f.capture_time_s))
+}
+
+impl ObserverCore {
+    #[must_use]
+    pub fn new(config: ObserverConfig, gains: &Gains) -> Self {
+        Self {
+            observer: Observer::new(&gains.observer, config.has_elbow),
+            config,
+            sensors: CycleQueue::new(QUEUE),
+            references: CycleQueue::new(QUEUE),
+            frames: CycleQueue::new(QUEUE),
+            first_cycle: None,
+            status: Status::default(),
+            out: Outbox::with_capacity(QUEUE),
+        }
+    }
+
+    /// Whether the controller runs on the estimate of `cycle` (its shell wakes it for these).
+    #[must_use]
+    pub fn feeds_the_high_level(&self, cycle: u64) -> bool {
+        cycle.is_multiple_of(self.config.high_level_every_cycles.max(1))
+    }
+
+    fn work(&mut self) {
+        while let Some(s) = self.sensors.front() {
+            let Some(r) = self.references.take(s.cycle) else {
+                // the sensors' reference will never come (published before this process
+                // subscribed)
+                if self.references.passed(s.cycle) {
+                    self.sensors.pop();
+                    self.status.late_inputs += 1;
+                    continue;
+                }
+                return;
+            };
+            self.sensors.pop();
+            let frame = self.frames.take_up_to(s.cycle).and_then(|f| {
+                let p = plausible(&f);
+                if p.is_none() {
+                    self.status.rejected_inputs += 1;
+                }
+                p
+            });
+            let dt = self.config.cycle_s;
+            let input = ObserverInput {
+                mocap: frame,
+                elbow_rad: s.has_elbow.then_some(s.elbow_rad),
+                gamma0: VecQ::from(r.q_ddot),
+            };
+            let est = *self.observer.step(&input, s.cycle as f64 * dt, dt);
+            // before the first frame, its age counts from the first cycle
+            let first = *self.first_cycle.get_or_insert(s.cycle);
+            let age_s = if est.frame_age_s.is_finite() {
+                est.frame_age_s
+            } else {
+                s.cycle.saturating_sub(first) as f64 * dt
+            };
+            self.status.alarm = if age_s > self.config.mocap_timeout_s {
+                Alarm::StaleEstimate
+            } else {
+                Alarm::None
+            };
+            let q = est.alpha.shoulder.quaternion();
+            self.out.publish(Message::JointState(JointState {
+                cycle: s.cycle,
+                valid: est.valid,
+                shoulder_wxyz: [q.w, q.i, q.j, q.k],
+                elbow_rad: est.alpha.elbow_rad,
+                q_dot: est.q_dot.into(),
+                frame_age_s: est.frame_age_s,
+            }));
+            self.status.cycle = s.cycle;
+            self.status.cycles_run = s.cycle + 1;
+        }
+    }
+}
+
+impl Core for ObserverCore {
+    fn inputs(&self) -> &'static [Topic] {
+        &[Topic::MuscleSensors, Topic::Reference, Topic::Mocap]
+    }
+
+    fn outputs(&self) -> &'static [Topic] {
+        &[Topic::JointState]
+    }
+
+    fn handle_message(&mut self, message: &Message, _now: Nanos) {
+        match message {
+            Message::MuscleSensors(s) => {
+                self.sensors.push(*s);
+            }
+            Message::Reference(r) => {
+                self.references.push(*r);
+            }
+            Message::Mocap(f) => {
+                self.frames.push(*f);
+            }
+            _ => {}
+        }
+    }
+
+    fn handle_timeout(&mut self, _now: Nanos) {}
+
+    fn poll_timeout(&self) -> Option<Nanos> {
+        None
+    }
+
+    fn poll_output(&mut self) -> Option<Output> {
+        if self.out.is_empty() {
+            self.work();
+        }
+        self.out.pop()
+    }
+
+    fn status(&self) -> Status {
+        self.status
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{drain, gains};
+
+    fn config() -> ObserverConfig {
+        ObserverConfig {
+            cycle_s: 1e-3,
+            has_elbow: true,
+            high_level_every_cycles: 5,
+            mocap_timeout_s: 0.5,
+        }
+    }
+
+    fn sensors(cycle: u64) -> MuscleSensors {
+        MuscleSensors {
+            cycle,
+            muscle_count: 11,
+            has_elbow: true,
+            elbow_rad: 0.3,
+            muscles: [shared_types::MuscleSensor::default(); shared_types::MAX_MUSCLES],
+        }
+    }
+
+    fn reference(cycle: u64) -> Reference {
+        Reference {
+            cycle,
+            shoulder_wxyz: [1.0, 0.0, 0.0, 0.0],
+            ..Reference::default()
+        }
+    }
+
+    fn frame(cycle: u64, wxyz: [f64; 4]) -> MocapFrame {
+        MocapFrame {
+            cycle,
+            capture_time_s: cycle as f64 * 1e-3,
+            shoulder_wxyz: wxyz,
+        }
+    }
+
+    fn estimates(o: &mut ObserverCore) -> Vec<JointState> {
+        drain(o)
+            .into_iter()
+            .filter_map(|x| match x {
+                Output::Publish(Message::JointState(j)) => Some(j),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_cycle_waits_for_its_reference_and_rejects_a_frame_that_is_no_rotation() {
+        let mut o = ObserverCore::new(config(), &gains());
+        o.handle_message(&Message::Mocap(frame(0, [1.0, 0.0, 0.0, 0.0])), 0);
+        o.handle_message(&Message::MuscleSensors(sensors(0)), 0);
+        assert!(estimates(&mut o).is_empty(), "no reference yet");
+        o.handle_message(&Message::Reference(reference(0)), 0);
+        let e = estimates(&mut o);
+        assert_eq!(e.len(), 1);
+        assert!(e[0].valid, "a frame came");
+        o.handle_message(&Message::Mocap(frame(1, [f64::NAN, 0.0, 0.0, 0.0])), 0);
+        o.handle_message(&Message::Mocap(frame(2, [2.0, 0.0, 0.0, 0.0])), 0);
+        for k in 1..3 {
+            o.handle_message(&Message::MuscleSensors(sensors(k)), 0);
+            o.handle_message(&Message::Reference(reference(k)), 0);
+        }
+        assert_eq!(estimates(&mut o).len(), 2);
+        assert_eq!(o.status().rejected_inputs, 2);
+    }
+
+    #[test]
+    fn without_camera_frames_beyond_the_bound_the_alarm_is_raised() {
+        let mut o = ObserverCore::new(config(), &gains());
+        for k in 0..=501 {
+            o.handle_message(&Message::MuscleSensors(sensors(k)), 0);
+            o.handle_message(&Message::Reference(reference(k)), 0);
+            estimates(&mut o);
+            let expected = if k > 500 { Alarm::StaleEstimate } else { Alarm::None };
+            assert_eq!(o.status().alarm, expected, "cycle {k}");
+        }
+    }
+
+    #[test]
+    fn sensors_whose_reference_went_out_before_the_start_are_skipped() {
+        let mut o = ObserverCore::new(config(), &gains());
+        o.handle_message(&Message::MuscleSensors(sensors(3)), 0);
+        o.handle_message(&Message::MuscleSensors(sensors(4)), 0);
+        o.handle_message(&Message::Reference(reference(4)), 0);
+        let e = estimates(&mut o);
+        assert_eq!(e.iter().map(|j| j.cycle).collect::<Vec<_>>(), [4]);
+        assert_eq!(o.status().late_inputs, 1);
+    }
+}

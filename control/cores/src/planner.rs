@@ -1,0 +1,92 @@
+//! The planner: the reference of every cycle, on the cycle's sensors (the sensors are the
+//! cycle's clock).
+
+use shared_types::{Message, MuscleSensors, Phase as WirePhase, Reference, Topic};
+use trajectory::{Phase, Trajectory};
+
+use crate::{Core, Nanos, Outbox, Output, Status};
+
+/// The planner's core.
+#[derive(Debug, Clone)]
+pub struct PlannerCore {
+    trajectory: Trajectory,
+    has_elbow: bool,
+    cycle_s: f64,
+    status: Status,
+    out: Outbox,
+}
+
+impl PlannerCore {
+    #[must_use]
+    pub fn new(trajectory: Trajectory, has_elbow: bool, cycle_s: f64) -> Self {
+        Self {
+            trajectory,
+            has_elbow,
+            cycle_s,
+            status: Status::default(),
+            out: Outbox::with_capacity(64),
+        }
+    }
+
+    /// The reference of cycle `k`.
+    #[must_use]
+    pub fn reference(&self, k: u64) -> Reference {
+        let r = self
+            .trajectory
+            .sample(k as f64 * self.cycle_s)
+            .restricted(self.has_elbow);
+        let q = r.alpha.shoulder.quaternion();
+        let (phase, pose) = match r.phase {
+            Phase::Moving { to } => (WirePhase::Moving, to),
+            Phase::Holding { pose } => (WirePhase::Holding, pose),
+            Phase::Done => (WirePhase::Done, self.trajectory.poses.len().saturating_sub(1)),
+        };
+        Reference {
+            cycle: k,
+            shoulder_wxyz: [q.w, q.i, q.j, q.k],
+            elbow_rad: r.alpha.elbow_rad,
+            q_dot: r.q_dot.into(),
+            q_ddot: r.q_ddot.into(),
+            phase: phase.code(),
+            pose: pose.min(usize::from(u8::MAX)) as u8,
+        }
+    }
+
+    pub fn handle_sensors(&mut self, sensors: &MuscleSensors, _now: Nanos) {
+        let k = sensors.cycle;
+        let r = self.reference(k);
+        self.out.publish(Message::Reference(r));
+        self.status.cycle = k;
+        self.status.cycles_run = k + 1;
+    }
+}
+
+impl Core for PlannerCore {
+    fn inputs(&self) -> &'static [Topic] {
+        &[Topic::MuscleSensors]
+    }
+
+    fn outputs(&self) -> &'static [Topic] {
+        &[Topic::Reference]
+    }
+
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
+        if let Message::MuscleSensors(s) = message {
+            self.handle_sensors(s, now);
+        }
+    }
+
+    fn handle_timeout(&mut self, _now: Nanos) {}
+
+    fn poll_timeout(&self) -> Option<Nanos> {
+        None
+    }
+
+    fn poll_output(&mut self) -> Option<Output> {
+        self.out.pop()
+    }
+
+    fn status(&self) -> Status {
+        self.status
+    }
+}

@@ -1,0 +1,362 @@
+//! The simulated robot's side of the bus: the plant, its driver boards, their own clock, its
+//! camera system and the physical world's faults.
+//!
+//! [`SimCore`] takes bus frames (through the world's wire, [`faults::WorldFaults`]), fault
+//! requests and timers; it answers a SYNC with the sensor frames of the plant's readings
+//! (after publishing the camera frame that arrived in that cycle, so that it is out before the
+//! cycle's sensors), steps the plant on the command frame of the synced cycle, and in real
+//! time also on the drivers' own clock when command frames stop (1.5 ms after the last step,
+//! then every 1 ms), so that their watchdogs cut the voltage when the gateway is gone.
+//! The camera frames' time stamps are put on the system's clock (cycle k at k ms) by
+//! subtracting the steps the drivers took on their own. `DriverStatus` goes out on every
+//! change of the number of cut drivers and every 100 ms.
+
+pub mod drivers;
+pub mod faults;
+
+use can_codec::{Frame, MAX_MUSCLES, MAX_SENSOR_FRAMES};
+use plant::{Plant, PlantError};
+use robot_description::Robot;
+use shared_types::{DriverStatus, FaultRequest, Message, MocapFrame, Topic};
+
+pub use drivers::{DriverBoards, DriverEvent};
+use faults::WorldFaults;
+
+use crate::{Core, Exit, Level, MS, Nanos, Outbox, Output, Status};
+
+/// How the drivers step the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SimConfig {
+    /// Real time: the drivers' own clock steps the robot when command frames stop.
+    pub own_clock: bool,
+    /// The first own step after the last command frame.
+    pub own_step_after_ns: Nanos,
+    /// Own steps after that.
+    pub own_step_every_ns: Nanos,
+    /// `DriverStatus` at least this often (after a step).
+    pub status_every_ns: Nanos,
+    /// Emit a trace row per step.
+    pub trace: bool,
+}
+
+impl SimConfig {
+    /// The drivers as the shipped system runs them: in real time with their own clock.
+    #[must_use]
+    pub fn new(own_clock: bool, trace: bool) -> Self {
+        Self {
+            own_clock,
+            own_step_after_ns: 1_500_000,
+            own_step_every_ns: MS,
+            status_every_ns: 100 * MS,
+            trace,
+        }
+    }
+}
+
+/// The robot's side of the bus.
+#[derive(Debug, Clone)]
+pub struct SimCore {
+    config: SimConfig,
+    plant: Plant,
+    boards: DriverBoards,
+    world: WorldFaults,
+    muscle_count: usize,
+    cycle_s: f64,
+    synced_cycle: u32,
+    /// Plant steps so far.
+    steps: u64,
+    own_step_due: Option<Nanos>,
+    drivers: DriverStatus,
+    last_status_ns: Option<Nanos>,
+    /// The bus failed and has not worked since (reported once per outage).
+    bus_failing: bool,
+    ended: bool,
+    status: Status,
+    out: Outbox,
+}
+
+const NO_FRAME: Frame = Frame {
+    id: 0,
+    len: 0,
+    data: [0; 64],
+};
+
+impl SimCore {
+    /// The robot of the description `robot` (the caller applies its `[true_plant]`).
+    ///
+    /// # Errors
+    /// The plant cannot be built from the description.
+    pub fn new(robot: &Robot, config: SimConfig) -> Result<Self, PlantError> {
+        let plant = Plant::new(robot)?;
+        let m = plant.muscle_count();
+        Ok(Self {
+            config,
+            boards: DriverBoards::new(
+                m,
+                robot.elbow.is_some(),
+                DriverBoards::encoder_step_of(robot),
+            ),
+            plant,
+            world: WorldFaults::new(),
+            muscle_count: m,
+            cycle_s: robot.driver.cycle_s,
+            synced_cycle: 0,
+            steps: 0,
+            own_step_due: None,
+            drivers: DriverStatus {
+                muscle_count: m as u8,
+                ..DriverStatus::default()
+            },
+            last_status_ns: None,
+            bus_failing: false,
+            ended: false,
+            status: Status::default(),
+            out: Outbox::with_capacity(2 * MAX_SENSOR_FRAMES + 8),
+        })
+    }
+
+    /// The simulated robot (its true state: ground truth for tests, plots and the experiment's
+    /// score, never for the controllers).
+    #[must_use]
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    /// Plant steps so far.
+    #[must_use]
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// What the drivers' status says now.
+    #[must_use]
+    pub fn driver_status(&self) -> &DriverStatus {
+        &self.drivers
+    }
+
+    /// The codec's counts of the frames the drivers received.
+    #[must_use]
+    pub fn bus_counters(&self) -> &can_codec::Counters {
+        self.boards.bus_counters()
+    }
+
+    /// A fault for the physical world to have, from now.
+    pub fn handle_fault(&mut self, request: &FaultRequest, now: Nanos) {
+        match self.world.request(request, self.muscle_count, now) {
+            Ok(()) => self.out.log(
+                Level::Info,
+                format!(
+                    "fault {} injected for {} ms",
+                    request.kind().map_or("?", |k| k.name()),
+                    request.duration_ms
+                ),
+            ),
+            Err(e) => self
+                .out
+                .log(Level::Warn, format!("fault request refused: {e}")),
+        }
+    }
+
+    fn bus_works(&mut self) {
+        if std::mem::take(&mut self.bus_failing) {
+            self.out.log(Level::Info, "CAN bus back");
+        }
+    }
+
+    fn bus_failed(&mut self, error: &str) {
+        if !self.bus_failing {
+            self.out.log(Level::Warn, format!("CAN bus error: {error}"));
+        }
+        self.bus_failing = true;
+    }
+
+    /// A frame that came through the wire to the boards.
+    fn on_frame(&mut self, frame: &Frame, now: Nanos) {
+        match self.boards.on_frame(frame) {
+            Some(DriverEvent::Sync(cycle)) => self.sample(cycle, now),
+            Some(DriverEvent::Commands { voltage_v, cycle }) => {
+                self.drivers.last_command_ns = now;
+                self.step(&voltage_v, cycle, now);
+                if self.config.own_clock {
+                    self.own_step_due = Some(now + self.config.own_step_after_ns);
+                }
+            }
+            None => {}
+        }
+    }
+
+    /// SYNC(k): the camera frame of the cycle, then the sensor frames through the wire.
+    fn sample(&mut self, cycle: u32, now: Nanos) {
+        self.synced_cycle = cycle;
+        let mut s = *self.plant.sensors();
+        self.world.read(&mut s, now);
+        if let Some(f) = s.mocap {
+            let q = f.shoulder.quaternion();
+            // the robot's time runs ahead of the system's by the steps its drivers took on
+            // their own clock (real time; none in lockstep)
+            let steps = self.steps as f64;
+            let ahead_s = if steps == f64::from(cycle) {
+                0.0
+            } else {
+                (steps - f64::from(cycle)) * self.cycle_s
+            };
+            self.out.publish(Message::Mocap(MocapFrame {
+                cycle: u64::from(cycle),
+                capture_time_s: f.capture_time_s - ahead_s,
+                shoulder_wxyz: [q.w, q.i, q.j, q.k],
+            }));
+        }
+        let mut frames = [NO_FRAME; MAX_SENSOR_FRAMES];
+        let count = self.boards.sensor_frames(cycle, &s, &mut frames);
+        for f in &frames[..count] {
+            let out = &mut self.out;
+            self.world.up.pass(f, now, |f| out.push(Output::Send(*f)));
+        }
+        self.status.cycle = u64::from(cycle);
+    }
+
+    /// One step of the robot with the drivers' commands (`None`: no command for that muscle).
+    fn step(&mut self, voltage_v: &[Option<f64>; MAX_MUSCLES], cycle: u32, now: Nanos) {
+        if self.ended {
+            return;
+        }
+        let m = self.muscle_count;
+        if self.config.trace {
+            let t = self.plant.true_state();
+            let q = t.alpha.shoulder.quaternion();
+            let max_force = t.sensor_force_n[..m]
+                .iter()
+                .fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+            self.out.push(Output::Trace([
+                q.w,
+                q.i,
+                q.j,
+                q.k,
+                t.alpha.elbow_rad,
+                max_force,
+                f64::from(cycle),
+            ]));
+        }
+        if let Err(e) = self.plant.step(&voltage_v[..m]) {
+            self.ended = true;
+            self.out.push(Output::Exit(Exit::Failed(e.to_string())));
+            return;
+        }
+        self.steps += 1;
+        self.status.cycles_run = self.steps;
+        self.after_step(now);
+    }
+
+    fn after_step(&mut self, now: Nanos) {
+        let m = self.muscle_count;
+        let before = self.drivers.cut;
+        let d = &mut self.drivers;
+        d.steps = self.steps;
+        d.cut = (0..m)
+            .filter(|&i| self.plant.driver_state(i) == actuator::DriverState::Cut)
+            .count() as u8;
+        d.max_abs_voltage_v = self.plant.true_state().applied_voltage_v[..m]
+            .iter()
+            .fold(0.0, |a: f64, v| a.max(v.abs()));
+        if usize::from(d.cut) == m && usize::from(before) < m {
+            d.all_cut_ns = now;
+        } else if usize::from(d.cut) < m {
+            d.all_cut_ns = 0;
+        }
+        d.active_faults = self.world.active(now);
+        d.frames_faulted = self.world.frames_faulted();
+        let c = self.boards.bus_counters();
+        d.rejected_frames = c.rejected();
+        d.rejected_corrupt = c.crc + c.length + c.malformed;
+        let due = self
+            .last_status_ns
+            .is_none_or(|t| now.saturating_sub(t) >= self.config.status_every_ns);
+        if d.cut != before || due {
+            self.last_status_ns = Some(now);
+            d.time_ns = now;
+            self.out.publish(Message::DriverStatus(*d));
+        }
+    }
+
+    /// The drivers' own clock: a step with no command when command frames stopped.
+    fn own_step(&mut self, now: Nanos) {
+        let Some(due) = self.own_step_due else { return };
+        if now < due {
+            return;
+        }
+        self.drivers.steps_without_commands += 1;
+        self.own_step_due = Some(due + self.config.own_step_every_ns);
+        let cycle = self.synced_cycle;
+        self.step(&[None; MAX_MUSCLES], cycle, now);
+    }
+}
+
+impl Core for SimCore {
+    fn inputs(&self) -> &'static [Topic] {
+        &[Topic::Faults]
+    }
+
+    fn outputs(&self) -> &'static [Topic] {
+        &[Topic::Mocap, Topic::DriverStatus]
+    }
+
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
+        if let Message::Fault(r) = message {
+            self.handle_fault(r, now);
+        }
+    }
+
+    /// A frame from the bus: through the world's wire (which may lose, change, double or hold
+    /// it back) to the boards.
+    fn handle_frame(&mut self, frame: &Frame, now: Nanos) {
+        self.bus_works();
+        let mut arrived = [NO_FRAME; 2];
+        let mut n = 0;
+        self.world.down.pass(frame, now, |f| {
+            if n < arrived.len() {
+                arrived[n] = *f;
+                n += 1;
+            }
+        });
+        for f in &arrived[..n] {
+            self.on_frame(f, now);
+        }
+    }
+
+    fn handle_send_error(&mut self, _frame: &Frame, error: &str, _now: Nanos) {
+        self.bus_failed(error);
+    }
+
+    fn handle_receive_error(&mut self, error: &str, _now: Nanos) {
+        self.bus_failed(error);
+    }
+
+    fn handle_timeout(&mut self, now: Nanos) {
+        // frames a delay fault held back, both directions
+        while let Some(f) = self.world.down.pop_due(now) {
+            self.on_frame(&f, now);
+        }
+        let out = &mut self.out;
+        self.world.up.release(now, |f| out.push(Output::Send(*f)));
+        self.own_step(now);
+    }
+
+    fn poll_timeout(&self) -> Option<Nanos> {
+        let own = self.own_step_due.filter(|_| !self.ended);
+        match (own, self.world.next_release()) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+
+    fn poll_output(&mut self) -> Option<Output> {
+        self.out.pop()
+    }
+
+    fn status(&self) -> Status {
+        self.status
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,718 @@
+//! The supervisor: it starts every process of a deployment, follows them from their
+//! heartbeats and exits, restarts the ones that may be restarted, keeps the system's safety
+//! state, answers requests, and stops the system when the run completes, a process fails, on a
+//! stop request or when it is interrupted.
+//!
+//! [`SupervisorCore`] composes the pure parts: the [`safety::SafetyMachine`] (every transition
+//! with its reason, said, logged on `supervisor_events` and published at once), the
+//! [`restart::RestartTracker`] of each process (backoff, budget), the [`table::ProcessTable`]
+//! (heartbeats from the pid it started only, stalls). It asks its shell to spawn and signal
+//! processes by their index in the deployment and is told what became of them.
+//!
+//! Stopping goes in two waves: every process but the first in reverse start order, then the
+//! first (the simulated robot), so that the robot's side sees what a real robot would, its
+//! commands stopping and its drivers' watchdogs cutting. A process that has not exited
+//! `stop_timeout` after SIGTERM is killed.
+
+pub mod deployment;
+pub mod restart;
+pub mod safety;
+pub mod table;
+
+use core::fmt;
+
+use shared_types::{
+    AdaptiveWeights, Alarm, Command, ControlRequest, ControlResponse, ControllerKind, Heartbeat,
+    Message, SafetyState, SupervisorEvent, SupervisorStatus, Topic, text_field,
+};
+
+pub use deployment::{Deployment, Overrides, ProcessSpec, substitute};
+pub use restart::{Decision, RestartPolicy, RestartTracker};
+pub use safety::{Event, Refusal, SafetyMachine, Transition};
+pub use table::{ProcessCondition, ProcessRow, ProcessTable};
+
+use crate::{Core, Exit, Level, MS, Nanos, Outbox, Output, Signal, Status};
+
+/// How a process ended, as its parent sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExitStatus {
+    Code(i32),
+    Signal(i32),
+}
+
+impl ExitStatus {
+    #[must_use]
+    pub fn success(self) -> bool {
+        self == Self::Code(0)
+    }
+}
+
+impl fmt::Display for ExitStatus {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::Code(c) => write!(f, "exit {c}"),
+            Self::Signal(s) => {
+                let name = match s {
+                    1 => "SIGHUP",
+                    2 => "SIGINT",
+                    3 => "SIGQUIT",
+                    4 => "SIGILL",
+                    6 => "SIGABRT",
+                    7 => "SIGBUS",
+                    8 => "SIGFPE",
+                    9 => "SIGKILL",
+                    11 => "SIGSEGV",
+                    13 => "SIGPIPE",
+                    15 => "SIGTERM",
+                    _ => return write!(f, "signal {s}"),
+                };
+                f.write_str(name)
+            }
+        }
+    }
+}
+
+/// Why the run ended.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ending {
+    /// The process that completes the run (the gateway) did so.
+    Completed,
+    /// SIGINT or SIGTERM to the supervisor.
+    Interrupted,
+    /// A stop request.
+    Stopped,
+    /// A fault: why.
+    Failed(String),
+}
+
+/// A run's report (`processes.json`): what ran, how it ended, every process's figures.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct RunReport {
+    pub deployment: std::path::PathBuf,
+    pub prefix: String,
+    pub robot: std::path::PathBuf,
+    pub model: std::path::PathBuf,
+    pub gains: std::path::PathBuf,
+    pub trajectory: std::path::PathBuf,
+    pub controller: ControllerKind,
+    pub mode: String,
+    pub bus: String,
+    pub cycles: u64,
+    pub wall_s: f64,
+    pub ending: Ending,
+    /// Dead nodes whose resources were removed after the stop.
+    pub cleaned_after_stop: Vec<String>,
+    /// Files of the system left in /dev/shm after the stop (none after a clean one).
+    pub leftover_files: Vec<String>,
+    pub processes: Vec<ProcessRow>,
+}
+
+/// What the supervisor runs.
+#[derive(Debug, Clone)]
+pub struct SupervisorConfig {
+    pub processes: Vec<ProcessSpec>,
+    pub policy: RestartPolicy,
+    pub startup_timeout_ns: Nanos,
+    pub stop_timeout_ns: Nanos,
+    /// A process without a heartbeat this long is stalled.
+    pub stall_after_ns: Nanos,
+    /// The status goes out at least this often.
+    pub status_every_ns: Nanos,
+    pub start_on_request: bool,
+    pub controller: ControllerKind,
+    /// The run's cycles (for the completion's reason).
+    pub cycles: u64,
+}
+
+impl SupervisorConfig {
+    /// The supervisor of a deployment.
+    #[must_use]
+    pub fn of(d: &Deployment) -> Self {
+        Self {
+            processes: d.processes.clone(),
+            policy: d.system.restart_policy(),
+            startup_timeout_ns: d.system.startup_timeout_ms * MS,
+            stop_timeout_ns: d.system.stop_timeout_ms * MS,
+            stall_after_ns: 500 * MS,
+            status_every_ns: 100 * MS,
+            start_on_request: d.start_on_request,
+            controller: d.controller,
+            cycles: d.cycles,
+        }
+    }
+}
+
+/// One process of the deployment, as the core follows it.
+#[derive(Debug, Clone, Default)]
+struct Process {
+    /// Spawned and not seen to exit.
+    running: bool,
+    restarts: RestartTracker,
+    /// When a dead process is due to be started again.
+    restart_at: Option<Nanos>,
+    /// Stopped for a controller switch: started again at once, not a failure.
+    switching: bool,
+    /// SIGKILL sent while stopping.
+    killed: bool,
+}
+
+/// Where the supervisor is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Supervising,
+    /// Stopping wave `wave` (0: all but the first process, 1: the first), since `since`.
+    Stopping { wave: u8, since: Nanos },
+    Finished,
+}
+
+/// The supervisor's core.
+#[derive(Debug)]
+pub struct SupervisorCore {
+    config: SupervisorConfig,
+    names: Vec<String>,
+    processes: Vec<Process>,
+    machine: SafetyMachine,
+    table: ProcessTable,
+    controller: ControllerKind,
+    kept_weights: Option<Box<AdaptiveWeights>>,
+    events: u64,
+    last_status: Option<Nanos>,
+    phase: Phase,
+    ending: Option<Ending>,
+    started: Nanos,
+    finished: Option<Nanos>,
+    out: Outbox,
+}
+
+impl SupervisorCore {
+    /// A supervisor that starts every process of `config` now.
+    #[must_use]
+    pub fn new(config: SupervisorConfig, now: Nanos) -> Self {
+        let names: Vec<String> = config.processes.iter().map(|p| p.name.clone()).collect();
+        let n = names.len();
+        let mut core = Self {
+            table: ProcessTable::new(&names, config.stall_after_ns),
+            names,
+            processes: vec![Process::default(); n],
+            machine: SafetyMachine::new(config.start_on_request),
+            controller: config.controller,
+            kept_weights: None,
+            events: 0,
+            last_status: None,
+            phase: Phase::Supervising,
+            ending: None,
+            started: now,
+            finished: None,
+            out: Outbox::with_capacity(2 * n + 8),
+            config,
+        };
+        let text = format!("state init: {}", core.machine.reason());
+        core.event(&text, now);
+        for i in 0..n {
+            core.out.push(Output::Spawn(i));
+        }
+        core
+    }
+
+    /// Process `index` as it is to be started now (a controller switch changes arguments).
+    #[must_use]
+    pub fn process(&self, index: usize) -> &ProcessSpec {
+        &self.config.processes[index]
+    }
+
+    #[must_use]
+    pub fn process_count(&self) -> usize {
+        self.config.processes.len()
+    }
+
+    #[must_use]
+    pub fn safety_state(&self) -> SafetyState {
+        self.machine.state()
+    }
+
+    #[must_use]
+    pub fn table(&self) -> &ProcessTable {
+        &self.table
+    }
+
+    #[must_use]
+    pub fn controller(&self) -> ControllerKind {
+        self.controller
+    }
+
+    /// Why the run ended, once it has.
+    #[must_use]
+    pub fn ending(&self) -> Option<&Ending> {
+        self.ending.as_ref()
+    }
+
+    /// How long the run took (to now while it lasts).
+    #[must_use]
+    pub fn wall_ns(&self, now: Nanos) -> Nanos {
+        self.finished.unwrap_or(now).saturating_sub(self.started)
+    }
+
+    /// Whether every process has exited after the stop.
+    #[must_use]
+    pub fn is_finished(&self) -> bool {
+        self.phase == Phase::Finished
+    }
+
+    /// An entry of the event log: said, and published on `supervisor_events`.
+    fn event(&mut self, text: &str, now: Nanos) {
+        self.events += 1;
+        self.out.publish(Message::SupervisorEvent(SupervisorEvent {
+            seq: self.events,
+            time_ns: now,
+            text: text_field(text),
+        }));
+    }
+
+    fn say(&mut self, level: Level, text: &str, now: Nanos) {
+        self.out.log(level, text);
+        self.event(text, now);
+    }
+
+    fn publish_status(&mut self, now: Nanos) {
+        self.last_status = Some(now);
+        let (processes, process_count) = self.table.statuses(now);
+        self.out
+            .publish(Message::SupervisorStatus(Box::new(SupervisorStatus {
+                time_ns: now,
+                safety_state: self.machine.state().code(),
+                reason: text_field(self.machine.reason()),
+                controller: self.controller.code(),
+                events: self.events,
+                process_count,
+                processes,
+            })));
+        self.out.push(Output::StatusPublished);
+    }
+
+    /// Takes an event of the safety machine: a transition is said, logged and published at
+    /// once (the muscle nodes act on it).
+    fn take(&mut self, event: Event, now: Nanos) -> Result<(), Refusal> {
+        if let Some(t) = self.machine.on(event)? {
+            let text = format!("state {}: {}", t.to, t.reason);
+            let level = if t.to == SafetyState::Fault {
+                Level::Error
+            } else {
+                Level::Info
+            };
+            self.say(level, &text, now);
+            self.publish_status(now);
+        }
+        Ok(())
+    }
+
+    /// The run ends: the safety machine's transition, then the stop.
+    fn end(&mut self, ending: Ending, now: Nanos) {
+        if self.ending.is_some() {
+            return;
+        }
+        let event = match &ending {
+            Ending::Completed => Some(Event::Completed {
+                cycles: self.config.cycles,
+            }),
+            Ending::Failed(why) => Some(Event::Failed(why.clone())),
+            Ending::Interrupted | Ending::Stopped => None,
+        };
+        if let Some(e) = event {
+            let _ = self.take(e, now);
+        }
+        self.ending = Some(ending);
+        self.begin_wave(0, now);
+    }
+
+    fn wave(&self, wave: u8) -> Vec<usize> {
+        let n = self.processes.len();
+        if wave == 0 {
+            (1..n).rev().collect()
+        } else {
+            (0..n.min(1)).collect()
+        }
+    }
+
+    fn begin_wave(&mut self, wave: u8, now: Nanos) {
+        self.phase = Phase::Stopping { wave, since: now };
+        for i in self.wave(wave) {
+            let p = &mut self.processes[i];
+            p.restart_at = None;
+            if p.running {
+                self.out.push(Output::Signal(i, Signal::Term));
+            }
+        }
+        self.check_wave(now);
+    }
+
+    /// The stop goes on once every process of the wave has exited.
+    fn check_wave(&mut self, now: Nanos) {
+        let Phase::Stopping { wave, .. } = self.phase else {
+            return;
+        };
+        if self.wave(wave).iter().any(|&i| self.processes[i].running) {
+            return;
+        }
+        if wave == 0 {
+            self.begin_wave(1, now);
+        } else {
+            self.phase = Phase::Finished;
+            self.finished = Some(now);
+            let exit = match &self.ending {
+                Some(Ending::Failed(why)) => Exit::Failed(why.clone()),
+                _ => Exit::Done,
+            };
+            self.out.push(Output::Exit(exit));
+        }
+    }
+
+    /// Process `index` was started as `pid`; `cleaned`: the dead nodes whose resources the
+    /// shell removed first.
+    pub fn handle_spawned(&mut self, index: usize, pid: u32, cleaned: &[String], now: Nanos) {
+        let Some(name) = self.names.get(index).cloned() else {
+            return;
+        };
+        let restart = self.processes[index].restarts.recent() > 0 || self.processes[index].switching;
+        self.processes[index].running = true;
+        self.processes[index].switching = false;
+        self.table.on_spawn(&name, pid, now);
+        if restart {
+            let text = format!(
+                "{name} restarted (pid {pid}; stale resources of {} removed)",
+                if cleaned.is_empty() {
+                    "no node".to_owned()
+                } else {
+                    cleaned.join(", ")
+                }
+            );
+            self.say(Level::Info, &text, now);
+        }
+        if self.phase != Phase::Supervising {
+            // started while stopping (a restart in flight): stopped with its wave
+            if self.processes[index].running {
+                self.out.push(Output::Signal(index, Signal::Term));
+            }
+        }
+    }
+
+    /// Process `index` could not be started: a fault of that process, handled by its policy
+    /// (at the start: the start failed).
+    pub fn handle_spawn_failed(&mut self, index: usize, error: &str, now: Nanos) {
+        let Some(name) = self.names.get(index).cloned() else {
+            return;
+        };
+        let why = format!("cannot start {name}: {error}");
+        if self.machine.state() == SafetyState::Init || !self.config.processes[index].restart {
+            self.table.on_exit(&name, why.clone());
+            self.end(Ending::Failed(why), now);
+        } else {
+            self.on_death(index, &name, why, now);
+        }
+    }
+
+    /// A restartable process died (or could not be started): restarted after its backoff, or
+    /// its budget is spent.
+    fn on_death(&mut self, index: usize, name: &str, how: String, now: Nanos) {
+        let policy = self.config.policy;
+        match self.processes[index].restarts.on_death(&policy, now) {
+            Decision::RestartAt(t) => {
+                let text = format!(
+                    "{name} died ({how}): restart {} in {} ms",
+                    self.processes[index].restarts.recent(),
+                    (t - now) / MS
+                );
+                self.say(Level::Warn, &text, now);
+                self.table.on_restart_scheduled(name, how);
+                self.processes[index].restart_at = Some(t);
+            }
+            Decision::Escalate => {
+                self.table.on_exit(name, how.clone());
+                self.end(
+                    Ending::Failed(format!(
+                        "{name} died ({how}) after {} restarts within {} s: restart budget spent",
+                        policy.budget,
+                        policy.window_ns / 1_000_000_000
+                    )),
+                    now,
+                );
+            }
+        }
+    }
+
+    /// Process `index` exited.
+    pub fn handle_exit(&mut self, index: usize, status: ExitStatus, now: Nanos) {
+        let Some(name) = self.names.get(index).cloned() else {
+            return;
+        };
+        let p = &mut self.processes[index];
+        if !p.running {
+            return;
+        }
+        p.running = false;
+        let how = status.to_string();
+        if self.phase != Phase::Supervising {
+            self.table.on_exit(&name, how);
+            self.check_wave(now);
+            return;
+        }
+        let spec = &self.config.processes[index];
+        let supervised = matches!(
+            self.machine.state(),
+            SafetyState::Ready | SafetyState::Running | SafetyState::SafeStop
+        );
+        if self.processes[index].switching {
+            // replaced by a controller switch: started again at once with its new law
+            self.table.on_restart_scheduled(&name, how);
+            self.processes[index].restart_at = Some(now);
+        } else if spec.completes_run && status.success() {
+            self.table.on_exit(&name, how);
+            self.end(Ending::Completed, now);
+        } else if spec.restart && supervised {
+            self.on_death(index, &name, how, now);
+        } else {
+            self.table.on_exit(&name, how.clone());
+            self.end(
+                Ending::Failed(format!("{name} exited unexpectedly ({how})")),
+                now,
+            );
+        }
+    }
+
+    /// A heartbeat: the table follows it; an alarm in it is a safe stop.
+    pub fn handle_heartbeat(&mut self, beat: &Heartbeat, now: Nanos) {
+        if !self.table.on_heartbeat(beat, now) {
+            return;
+        }
+        let alarm = beat.alarm().unwrap_or(Alarm::InvalidInputs);
+        if alarm != Alarm::None {
+            let _ = self.take(
+                Event::Alarm {
+                    process: beat.name().to_owned(),
+                    what: alarm.name(),
+                },
+                now,
+            );
+        }
+        self.check_all_up(now);
+    }
+
+    fn check_all_up(&mut self, now: Nanos) {
+        if self.machine.state() == SafetyState::Init && self.table.not_up().is_empty() {
+            let _ = self.take(
+                Event::AllUp {
+                    processes: self.names.len(),
+                    after_ms: now.saturating_sub(self.started) / MS,
+                },
+                now,
+            );
+        }
+    }
+
+    /// The controller's adaptive weights: the newest is kept for a restarted controller.
+    pub fn handle_weights(&mut self, weights: &AdaptiveWeights) {
+        **self
+            .kept_weights
+            .get_or_insert_with(|| Box::new(AdaptiveWeights::empty())) = *weights;
+    }
+
+    /// SIGINT or SIGTERM to the supervisor: the system is stopped (a Ctrl-C in the terminal
+    /// reaches the children too, and their exits are then no failures).
+    pub fn handle_interrupt(&mut self, now: Nanos) {
+        self.end(Ending::Interrupted, now);
+    }
+
+    /// A request on `supervisor_control`, answered at once.
+    pub fn handle_request(&mut self, request: &ControlRequest, now: Nanos) -> ControlResponse {
+        let answer = match request.command() {
+            Err(e) => Err(Refusal(e.to_string())),
+            Ok(Command::Stop) => self
+                .take(Event::StopRequest, now)
+                .map(|()| "stopping the system".to_owned()),
+            Ok(Command::SafeStop) => self
+                .take(Event::SafeStopRequest, now)
+                .map(|()| "safe stop: every muscle at its pretension".to_owned()),
+            Ok(Command::Resume) => {
+                let blocked = self.table.resume_blocked();
+                self.take(Event::ResumeRequest { blocked }, now)
+                    .map(|()| "resumed".to_owned())
+            }
+            Ok(Command::SwitchController) => match request.controller() {
+                Ok(to) => self.switch_controller(to),
+                Err(e) => Err(Refusal(e.to_string())),
+            },
+            Ok(Command::Start) => self
+                .take(Event::StartRequest, now)
+                .map(|()| "the run starts".to_owned()),
+        };
+        let (accepted, text) = match answer {
+            Ok(t) => (true, t),
+            Err(Refusal(t)) => (false, t),
+        };
+        self.event(
+            &format!(
+                "request {}: {text}",
+                if accepted { "accepted" } else { "refused" }
+            ),
+            now,
+        );
+        if self.machine.state() == SafetyState::Done && self.ending.is_none() {
+            self.end(Ending::Stopped, now);
+        }
+        ControlResponse {
+            accepted,
+            safety_state: self.machine.state().code(),
+            text: text_field(&text),
+        }
+    }
+
+    /// A controller switch (in a safe stop): the controller process is stopped and started
+    /// again with the new law; the muscle nodes take their law from the status while
+    /// safe-stopped, and every process is started with it from then on.
+    fn switch_controller(&mut self, to: ControllerKind) -> Result<String, Refusal> {
+        let state = self.machine.state();
+        if state != SafetyState::SafeStop {
+            return Err(Refusal(format!(
+                "a controller switch needs a safe stop first (the system is {state})"
+            )));
+        }
+        if to == self.controller {
+            return Err(Refusal(format!("{to} is already running")));
+        }
+        for (i, p) in self.config.processes.iter_mut().enumerate() {
+            let Some(at) = p.args.iter().position(|a| a == "--controller") else {
+                continue;
+            };
+            if let Some(value) = p.args.get_mut(at + 1) {
+                to.name().clone_into(value);
+            }
+            if p.name == "controller" && self.processes[i].running {
+                self.processes[i].switching = true;
+                self.out.push(Output::Signal(i, Signal::Term));
+            }
+        }
+        self.controller = to;
+        Ok(format!("switching to {to}: resume when the controller is up"))
+    }
+
+    fn timeouts(&self) -> impl Iterator<Item = Nanos> + '_ {
+        let status = self
+            .last_status
+            .map(|t| t + self.config.status_every_ns)
+            .filter(|_| self.phase == Phase::Supervising);
+        let startup = (self.machine.state() == SafetyState::Init
+            && self.phase == Phase::Supervising)
+            .then_some(self.started + self.config.startup_timeout_ns);
+        let stall = self.table.next_stall();
+        let stop = match self.phase {
+            Phase::Stopping { since, .. } => Some(since + self.config.stop_timeout_ns),
+            _ => None,
+        };
+        self.processes
+            .iter()
+            .filter_map(|p| p.restart_at)
+            .chain(status)
+            .chain(startup)
+            .chain(stall.filter(|_| self.phase == Phase::Supervising))
+            .chain(stop)
+    }
+}
+
+impl Core for SupervisorCore {
+    fn inputs(&self) -> &'static [Topic] {
+        &[Topic::Heartbeat, Topic::AdaptiveWeights]
+    }
+
+    fn outputs(&self) -> &'static [Topic] {
+        &[
+            Topic::SupervisorStatus,
+            Topic::SupervisorEvents,
+            Topic::WeightsCheckpoint,
+        ]
+    }
+
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
+        match message {
+            Message::Heartbeat(b) => self.handle_heartbeat(b, now),
+            Message::AdaptiveWeights(w) => self.handle_weights(w),
+            _ => {}
+        }
+    }
+
+    fn handle_timeout(&mut self, now: Nanos) {
+        match self.phase {
+            Phase::Finished => {}
+            Phase::Stopping { wave, since } => {
+                if now >= since + self.config.stop_timeout_ns {
+                    let stop_ms = self.config.stop_timeout_ns / MS;
+                    for i in self.wave(wave) {
+                        let p = &mut self.processes[i];
+                        if p.running && !p.killed {
+                            p.killed = true;
+                            let text = format!(
+                                "{} did not stop within {stop_ms} ms: killed",
+                                self.names[i]
+                            );
+                            self.out.log(Level::Warn, text);
+                            self.out.push(Output::Signal(i, Signal::Kill));
+                        }
+                    }
+                }
+            }
+            Phase::Supervising => {
+                if self.machine.state() == SafetyState::Init
+                    && now.saturating_sub(self.started) > self.config.startup_timeout_ns
+                {
+                    let why = format!(
+                        "no heartbeat within {} ms from: {}",
+                        self.config.startup_timeout_ns / MS,
+                        self.table.not_up().join(", ")
+                    );
+                    self.end(Ending::Failed(why), now);
+                    return;
+                }
+                for s in self.table.update(now) {
+                    let text = format!("{s} stalled: no heartbeat for 500 ms");
+                    self.say(Level::Warn, &text, now);
+                }
+                for i in 0..self.processes.len() {
+                    if self.processes[i].restart_at.is_some_and(|t| now >= t) {
+                        self.processes[i].restart_at = None;
+                        self.out.push(Output::Spawn(i));
+                    }
+                }
+                if self
+                    .last_status
+                    .is_none_or(|t| now.saturating_sub(t) >= self.config.status_every_ns)
+                {
+                    if let Some(w) = &self.kept_weights {
+                        self.out.publish(Message::WeightsCheckpoint(w.clone()));
+                    }
+                    self.publish_status(now);
+                }
+            }
+        }
+    }
+
+    fn poll_timeout(&self) -> Option<Nanos> {
+        if self.phase == Phase::Finished {
+            return None;
+        }
+        // the first status at once
+        if self.last_status.is_none() {
+            return Some(self.started);
+        }
+        self.timeouts().min()
+    }
+
+    fn poll_output(&mut self) -> Option<Output> {
+        self.out.pop()
+    }
+
+    fn status(&self) -> Status {
+        Status::default()
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,247 @@
+use shared_types::realtime::RealtimeSettings;
+
+use super::*;
+use crate::testing::drain;
+
+fn spec(name: &str, restart: bool, completes_run: bool) -> ProcessSpec {
+    ProcessSpec {
+        name: name.to_owned(),
+        binary: name.to_owned(),
+        args: if name == "controller" || name.starts_with("muscle-node") {
+            vec!["--controller".into(), "ad-jfmf".into()]
+        } else {
+            Vec::new()
+        },
+        realtime: RealtimeSettings::default(),
+        completes_run,
+        restart,
+    }
+}
+
+fn config() -> SupervisorConfig {
+    SupervisorConfig {
+        processes: vec![
+            spec("sim", false, false),
+            spec("controller", true, false),
+            spec("muscle-node-0", true, false),
+            spec("can-gateway", false, true),
+        ],
+        policy: RestartPolicy {
+            backoff_ns: 20 * MS,
+            backoff_max_ns: 1_000 * MS,
+            budget: 2,
+            window_ns: 60_000 * MS,
+        },
+        startup_timeout_ns: 1_000 * MS,
+        stop_timeout_ns: 100 * MS,
+        stall_after_ns: 500 * MS,
+        status_every_ns: 100 * MS,
+        start_on_request: false,
+        controller: ControllerKind::AdJfmf,
+        cycles: 1000,
+    }
+}
+
+const NAMES: [&str; 4] = ["sim", "controller", "muscle-node-0", "can-gateway"];
+
+fn beat(name: &str, alarm: Alarm) -> Heartbeat {
+    let pid = 100 + NAMES.iter().position(|n| *n == name).unwrap() as u32;
+    let mut b = Heartbeat::new(name, pid);
+    b.alarm = alarm.code();
+    b
+}
+
+/// Starts the system: every spawn answered, every process's heartbeat in.
+fn running() -> SupervisorCore {
+    let mut s = SupervisorCore::new(config(), 0);
+    let out = drain(&mut s);
+    let spawns: Vec<usize> = out
+        .iter()
+        .filter_map(|o| match o {
+            Output::Spawn(i) => Some(*i),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(spawns, [0, 1, 2, 3], "in file order");
+    for i in spawns {
+        s.handle_spawned(i, 100 + i as u32, &[], MS);
+    }
+    for n in NAMES {
+        s.handle_heartbeat(&beat(n, Alarm::None), 2 * MS);
+    }
+    assert_eq!(s.safety_state(), SafetyState::Running);
+    drain(&mut s);
+    s
+}
+
+fn texts(out: &[Output]) -> Vec<String> {
+    out.iter()
+        .filter_map(|o| match o {
+            Output::Log(l) => Some(l.text.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+fn signals(out: &[Output]) -> Vec<(usize, Signal)> {
+    out.iter()
+        .filter_map(|o| match o {
+            Output::Signal(i, s) => Some((*i, *s)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn the_run_starts_when_every_process_is_up_and_the_status_goes_out() {
+    let mut s = SupervisorCore::new(config(), 0);
+    assert_eq!(s.poll_timeout(), Some(0), "the first status at once");
+    s.handle_timeout(0);
+    let out = drain(&mut s);
+    assert!(out.iter().any(|o| matches!(o, Output::Publish(Message::SupervisorStatus(st))
+        if st.safety_state() == Ok(SafetyState::Init))));
+    assert!(out.contains(&Output::StatusPublished));
+    for i in 0..4 {
+        s.handle_spawned(i, 100 + i as u32, &[], MS);
+    }
+    // a heartbeat under a name from another pid is not the process's
+    s.handle_heartbeat(&Heartbeat::new("sim", 7), MS);
+    for n in NAMES {
+        s.handle_heartbeat(&beat(n, Alarm::None), 5 * MS);
+    }
+    let out = drain(&mut s);
+    assert_eq!(texts(&out), ["state running: all 4 processes up after 5 ms"]);
+}
+
+#[test]
+fn a_dead_process_is_restarted_after_its_backoff_until_its_budget_is_spent() {
+    let mut s = running();
+    s.handle_exit(2, ExitStatus::Signal(9), 10 * MS);
+    assert_eq!(
+        texts(&drain(&mut s)),
+        ["muscle-node-0 died (SIGKILL): restart 1 in 20 ms"]
+    );
+    assert_eq!(s.poll_timeout(), Some(30 * MS));
+    s.handle_timeout(30 * MS);
+    assert!(drain(&mut s).contains(&Output::Spawn(2)));
+    s.handle_spawned(2, 202, &["muscle-node-0".into()], 31 * MS);
+    assert_eq!(
+        texts(&drain(&mut s)),
+        ["muscle-node-0 restarted (pid 202; stale resources of muscle-node-0 removed)"]
+    );
+    s.handle_exit(2, ExitStatus::Code(101), 40 * MS);
+    assert!(texts(&drain(&mut s))[0].contains("restart 2 in 40 ms"));
+    s.handle_timeout(80 * MS);
+    drain(&mut s);
+    s.handle_spawned(2, 203, &[], 81 * MS);
+    s.handle_exit(2, ExitStatus::Signal(11), 90 * MS);
+    let out = drain(&mut s);
+    assert!(
+        texts(&out)
+            .iter()
+            .any(|t| t.contains("after 2 restarts within 60 s: restart budget spent")),
+        "{:?}",
+        texts(&out)
+    );
+    assert_eq!(s.safety_state(), SafetyState::Fault);
+    // the stop: all but the first in reverse order (node 2 is dead already), then the first
+    assert_eq!(signals(&out), [(3, Signal::Term), (1, Signal::Term)]);
+    s.handle_exit(3, ExitStatus::Code(0), 95 * MS);
+    s.handle_exit(1, ExitStatus::Code(0), 96 * MS);
+    assert_eq!(signals(&drain(&mut s)), [(0, Signal::Term)]);
+    s.handle_exit(0, ExitStatus::Code(0), 97 * MS);
+    let out = drain(&mut s);
+    assert!(matches!(out.last(), Some(Output::Exit(Exit::Failed(why))) if why.contains("budget")));
+    assert!(s.is_finished());
+}
+
+#[test]
+fn the_gateways_completion_ends_the_run_and_a_process_that_does_not_stop_is_killed() {
+    let mut s = running();
+    s.handle_exit(3, ExitStatus::Code(0), 10 * MS);
+    let out = drain(&mut s);
+    assert!(texts(&out).contains(&"state done: the run completed (1000 cycles)".to_owned()));
+    assert_eq!(signals(&out), [(2, Signal::Term), (1, Signal::Term)]);
+    assert_eq!(s.ending(), Some(&Ending::Completed));
+    s.handle_exit(2, ExitStatus::Code(0), 11 * MS);
+    assert_eq!(s.poll_timeout(), Some(110 * MS), "the stop timeout");
+    s.handle_timeout(110 * MS);
+    let out = drain(&mut s);
+    assert_eq!(signals(&out), [(1, Signal::Kill)]);
+    assert_eq!(texts(&out), ["controller did not stop within 100 ms: killed"]);
+    s.handle_exit(1, ExitStatus::Signal(9), 111 * MS);
+    drain(&mut s);
+    s.handle_exit(0, ExitStatus::Code(0), 112 * MS);
+    assert_eq!(drain(&mut s).last(), Some(&Output::Exit(Exit::Done)));
+}
+
+#[test]
+fn an_alarm_safe_stops_and_a_resume_is_taken_only_when_nothing_stands_in_its_way() {
+    let mut s = running();
+    s.handle_heartbeat(&beat("muscle-node-0", Alarm::StaleReferences), 10 * MS);
+    assert_eq!(s.safety_state(), SafetyState::SafeStop);
+    let resume = ControlRequest::new(Command::Resume, None);
+    let r = s.handle_request(&resume, 11 * MS);
+    assert!(!r.accepted);
+    assert_eq!(r.text(), "cannot resume: muscle-node-0: references stale");
+    s.handle_heartbeat(&beat("muscle-node-0", Alarm::None), 12 * MS);
+    let r = s.handle_request(&resume, 13 * MS);
+    assert!(r.accepted, "{}", r.text());
+    assert_eq!(r.safety_state(), Ok(SafetyState::Running));
+    // a request whose command is no command is refused with the reason
+    let r = s.handle_request(
+        &ControlRequest {
+            command: 42,
+            controller: 0,
+        },
+        14 * MS,
+    );
+    assert!(!r.accepted && r.text().contains("unknown command code 42"));
+}
+
+#[test]
+fn a_controller_switch_restarts_the_controller_with_the_new_law() {
+    let mut s = running();
+    let switch = ControlRequest::new(Command::SwitchController, Some(ControllerKind::Cfc));
+    assert!(!s.handle_request(&switch, 10 * MS).accepted, "a safe stop first");
+    s.handle_request(&ControlRequest::new(Command::SafeStop, None), 11 * MS);
+    let r = s.handle_request(&switch, 12 * MS);
+    assert!(r.accepted, "{}", r.text());
+    assert_eq!(signals(&drain(&mut s)), [(1, Signal::Term)]);
+    assert_eq!(s.process(1).args, ["--controller", "cfc"]);
+    assert_eq!(s.process(2).args, ["--controller", "cfc"]);
+    s.handle_exit(1, ExitStatus::Code(0), 20 * MS);
+    s.handle_timeout(20 * MS);
+    assert!(drain(&mut s).contains(&Output::Spawn(1)), "at once, not a failure");
+    assert_eq!(s.controller(), ControllerKind::Cfc);
+}
+
+#[test]
+fn a_process_that_cannot_be_started_fails_the_start() {
+    let mut s = SupervisorCore::new(config(), 0);
+    drain(&mut s);
+    s.handle_spawned(0, 100, &[], 0);
+    s.handle_spawn_failed(1, "No such file or directory (os error 2)", 0);
+    let out = drain(&mut s);
+    assert!(texts(&out).iter().any(|t| t.contains("cannot start controller")));
+    assert_eq!(s.safety_state(), SafetyState::Fault);
+}
+
+#[test]
+fn a_system_that_does_not_come_up_in_time_is_a_fault() {
+    let mut s = SupervisorCore::new(config(), 0);
+    drain(&mut s);
+    for i in 0..4 {
+        s.handle_spawned(i, 100 + i as u32, &[], 0);
+    }
+    s.handle_heartbeat(&beat("sim", Alarm::None), MS);
+    s.handle_timeout(1_001 * MS);
+    let out = drain(&mut s);
+    assert!(
+        texts(&out)
+            .iter()
+            .any(|t| t.contains("no heartbeat within 1000 ms from: controller, muscle-node-0, can-gateway")),
+        "{:?}",
+        texts(&out)
+    );
+}

@@ -1,0 +1,251 @@
+//! The system in one process: the cores of the sixteen processes (sim, gateway, planner,
+//! observer, controller, one node per muscle) wired as the processes are, in lockstep, on
+//! simulated time. What one core publishes goes to every core that takes its topic, in the
+//! order it was published (a FIFO of outputs: nothing is handled before what caused it);
+//! frames go through the real codec on an in-memory wire. So a lockstep run of the sixteen
+//! processes computes the same numbers as this, by construction.
+
+use std::collections::VecDeque;
+
+use can_codec::{Frame, SYNC_ID};
+use controllers::{ControllerKind, Gains, HighLevel};
+use cores::controller::{ControllerConfig, ControllerCore};
+use cores::gateway::{CodecConfig, GatewayConfig, GatewayCore};
+use cores::muscle_node::{MuscleNodeConfig, MuscleNodeCore};
+use cores::observer::{ObserverConfig, ObserverCore};
+use cores::planner::PlannerCore;
+use cores::sim::{DriverBoards, SimConfig, SimCore};
+use cores::{Core, Exit, Mode, Nanos, Output};
+use plant::PlantError;
+use robot_description::Robot;
+use shared_types::{Message, Topic};
+use trajectory::Trajectory;
+
+const SIM: usize = 0;
+const GATEWAY: usize = 1;
+const PLANNER: usize = 2;
+const OBSERVER: usize = 3;
+const CONTROLLER: usize = 4;
+const NODES: usize = 5;
+
+/// How the run ended, if it has.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Ended {
+    /// The gateway ran its cycles.
+    Completed,
+    /// A core could not go on (the plant diverged).
+    Failed(String),
+}
+
+/// The sixteen cores of the system and the wire between them.
+#[derive(Debug)]
+pub struct InProcess {
+    sim: SimCore,
+    gateway: GatewayCore,
+    planner: PlannerCore,
+    observer: ObserverCore,
+    controller: ControllerCore,
+    nodes: Vec<MuscleNodeCore>,
+    /// Per topic, the cores that take it.
+    routes: Vec<Vec<usize>>,
+    /// Outputs not yet carried out, with the core they came from.
+    queue: VecDeque<(usize, Output)>,
+    period_ns: Nanos,
+    /// A SYNC held back while the caller looks at the plant, and the steps it was held at.
+    pending_sync: Option<Frame>,
+    paused: Option<u64>,
+    ended: Option<Ended>,
+}
+
+/// What the system runs on.
+#[derive(Debug, Clone, Copy)]
+pub struct Parts<'a> {
+    /// The nominal description (the controllers' view).
+    pub description: &'a Robot,
+    /// The true plant (the simulation).
+    pub plant: &'a Robot,
+    pub gains: &'a Gains,
+    pub trajectory: &'a Trajectory,
+    pub cycles: u64,
+}
+
+impl InProcess {
+    /// The system around `high` (the high level, with its Jacobian and any weights).
+    ///
+    /// # Errors
+    /// The plant cannot be built.
+    pub fn new(parts: Parts<'_>, high: HighLevel) -> Result<Self, PlantError> {
+        let d = parts.description;
+        let g = parts.gains;
+        let m = d.muscle_count();
+        let kind: ControllerKind = high.kind();
+        let period_ns = (d.driver.cycle_s * 1e9).round() as Nanos;
+        let codec = CodecConfig {
+            muscle_count: m,
+            has_elbow: d.elbow.is_some(),
+            encoder_step_rad: DriverBoards::encoder_step_of(d),
+            hold_cycles: 3,
+        };
+        let mut system = Self {
+            sim: SimCore::new(parts.plant, SimConfig::new(false, false))?,
+            gateway: GatewayCore::new(
+                GatewayConfig::new(codec, Mode::Lockstep, parts.cycles, period_ns, Vec::new()),
+                0,
+            ),
+            planner: PlannerCore::new(parts.trajectory.clone(), d.elbow.is_some(), d.driver.cycle_s),
+            observer: ObserverCore::new(
+                ObserverConfig {
+                    cycle_s: d.driver.cycle_s,
+                    has_elbow: d.elbow.is_some(),
+                    high_level_every_cycles: u64::from(g.schedule.high_level_every_cycles),
+                    mocap_timeout_s: 0.5,
+                },
+                g,
+            ),
+            controller: ControllerCore::new(
+                high,
+                ControllerConfig::new(m, g.schedule.high_level_every_cycles, d.driver.cycle_s, 0),
+                0,
+            ),
+            nodes: (0..m)
+                .map(|i| {
+                    let config = MuscleNodeConfig::new(d, g, i, Mode::Lockstep, 500);
+                    MuscleNodeCore::new(config, d, g, kind)
+                })
+                .collect(),
+            routes: Vec::new(),
+            queue: VecDeque::with_capacity(64),
+            period_ns,
+            pending_sync: None,
+            paused: None,
+            ended: None,
+        };
+        let mut routes = vec![Vec::new(); Topic::ALL.len()];
+        for i in 0..NODES + m {
+            for t in system.core(i).inputs() {
+                routes[*t as usize].push(i);
+            }
+        }
+        system.routes = routes;
+        // what the cores have to say from the start (the gateway's first SYNC)
+        for i in 0..NODES + m {
+            system.collect(i);
+        }
+        Ok(system)
+    }
+
+    fn core(&mut self, i: usize) -> &mut dyn Core {
+        match i {
+            SIM => &mut self.sim,
+            GATEWAY => &mut self.gateway,
+            PLANNER => &mut self.planner,
+            OBSERVER => &mut self.observer,
+            CONTROLLER => &mut self.controller,
+            n => &mut self.nodes[n - NODES],
+        }
+    }
+
+    fn collect(&mut self, i: usize) {
+        while let Some(o) = self.core(i).poll_output() {
+            self.queue.push_back((i, o));
+        }
+    }
+
+    /// The simulated robot.
+    #[must_use]
+    pub fn sim(&self) -> &SimCore {
+        &self.sim
+    }
+
+    #[must_use]
+    pub fn controller(&self) -> &ControllerCore {
+        &self.controller
+    }
+
+    /// The high level, for a next run that starts from its weights.
+    #[must_use]
+    pub fn into_high_level(self) -> HighLevel {
+        self.controller.into_high_level()
+    }
+
+    /// How the run ended, if it has.
+    #[must_use]
+    pub fn ended(&self) -> Option<&Ended> {
+        self.ended.as_ref()
+    }
+
+    /// Runs until the gateway's next SYNC is about to reach the robot (the plant is then at
+    /// the start of that cycle, with as many steps done as the cycle's number) or the run
+    /// ends. Returns false when it has ended.
+    pub fn run_to_next_cycle(&mut self) -> bool {
+        if let Some(f) = self.pending_sync.take() {
+            let now = self.sim.steps() * self.period_ns;
+            self.frame_to(SIM, &f, now);
+        }
+        loop {
+            let now = self.sim.steps() * self.period_ns;
+            let Some((from, out)) = self.queue.pop_front() else {
+                if self.ended.is_some() {
+                    return false;
+                }
+                // lockstep: the gateway's next cycle begins on a timer of now
+                if let Some(t) = self.gateway.poll_timeout() {
+                    self.gateway.handle_timeout(t.max(now));
+                    self.collect(GATEWAY);
+                    if self.queue.is_empty() {
+                        self.ended = Some(Ended::Failed(
+                            "the system waits for an input that cannot come".into(),
+                        ));
+                        return false;
+                    }
+                    continue;
+                }
+                self.ended = Some(Ended::Failed("the gateway stopped".into()));
+                return false;
+            };
+            match out {
+                Output::Publish(m) => self.deliver(&m, now),
+                Output::Send(f) => {
+                    if from == GATEWAY && f.id == SYNC_ID && self.paused != Some(self.sim.steps())
+                    {
+                        // the caller looks at the plant at the start of the cycle first
+                        self.paused = Some(self.sim.steps());
+                        self.pending_sync = Some(f);
+                        return true;
+                    }
+                    let to = if from == SIM { GATEWAY } else { SIM };
+                    self.frame_to(to, &f, now);
+                }
+                Output::Exit(e) => {
+                    if self.ended.is_none() {
+                        self.ended = Some(match e {
+                            Exit::Done if from == GATEWAY => Ended::Completed,
+                            Exit::Done => Ended::Failed("a core ended".into()),
+                            Exit::Failed(why) => Ended::Failed(why),
+                        });
+                    }
+                }
+                // nothing in the experiment reads logs, traces or the supervisor's outputs
+                Output::Log(_)
+                | Output::Trace(_)
+                | Output::Spawn(_)
+                | Output::Signal(..)
+                | Output::StatusPublished => {}
+            }
+        }
+    }
+
+    fn frame_to(&mut self, to: usize, frame: &Frame, now: Nanos) {
+        self.core(to).handle_frame(frame, now);
+        self.collect(to);
+    }
+
+    fn deliver(&mut self, message: &Message, now: Nanos) {
+        let topic = message.topic() as usize;
+        for j in 0..self.routes[topic].len() {
+            let to = self.routes[topic][j];
+            self.core(to).handle_message(message, now);
+            self.collect(to);
+        }
+    }
+}

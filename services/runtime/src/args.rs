@@ -1,0 +1,50 @@
+//! The command-line arguments every process shell shares, and the typed values of the
+//! others (`--mode`, `--controller`, `--wake`): a wrong value is refused by the parser with
+//! the values it takes.
+
+use std::path::PathBuf;
+
+use shared_types::ControllerKind;
+
+/// `--prefix` and `--robot`: which system, which robot.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SystemArgs {
+    /// System prefix (every process of one system uses the same).
+    #[arg(long, default_value = "anthrob")]
+    pub prefix: String,
+    /// Robot description.
+    #[arg(long, default_value = "deploy/robots/anthrob.toml")]
+    pub robot: PathBuf,
+}
+
+/// `--mode`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModeArg {
+    /// Each cycle waits for every input (reproducible whatever the load).
+    Lockstep,
+    /// The wall clock at 1 kHz with deadlines; late inputs are counted, never waited for.
+    Realtime,
+}
+
+impl From<ModeArg> for cores::Mode {
+    fn from(m: ModeArg) -> Self {
+        match m {
+            ModeArg::Lockstep => Self::Lockstep,
+            ModeArg::Realtime => Self::Realtime,
+        }
+    }
+}
+
+/// `--wake`: how the 1 kHz path wakes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WakeArg {
+    /// The system's cycle latch (futexes): one wake-up for all nodes, one from the last node.
+    Futex,
+    /// iceoryx2 events: a notification per listener (for comparison).
+    Event,
+}
+
+/// `--controller`: one of the controllers' names.
+pub fn controller(s: &str) -> Result<ControllerKind, String> {
+    ControllerKind::from_name(s).map_err(|e| e.to_string())
+}

@@ -1,0 +1,319 @@
+//! The one lifecycle of a process shell: the node and its heartbeat ([`Shell`]), the ports of
+//! a core's topics ([`Ports`]), what a core asks for carried out, the keep-running loop of a
+//! process woken by its inbox ([`serve`]) and the exit summary. A `main.rs` parses its
+//! arguments, loads its files, builds its core and hands it to this; the 1 kHz processes
+//! (gateway, muscle nodes) keep a loop of their own around the cycle latch, with the same
+//! pieces.
+
+use std::io::Write as _;
+use std::time::Duration;
+
+use cores::{Core, Exit, Level, Log, Output, Status};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
+use shared_types::{Message, Topic};
+
+use crate::{Beacon, Inbox, Runtime, RuntimeError, monotonic_ns};
+
+/// A process's heartbeat period.
+pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
+
+/// The longest an idle loop sleeps before it looks again (for SIGTERM).
+pub const IDLE: Duration = Duration::from_millis(10);
+
+/// A running process: its node, its heartbeat, its name.
+#[derive(Debug)]
+pub struct Shell {
+    pub rt: Runtime,
+    pub beacon: Beacon,
+    name: String,
+}
+
+/// Writes a line to stdout or stderr; a closed pipe or a full disk loses the line, never the
+/// process.
+pub fn say(name: &str, log: &Log) {
+    let line = format!("{name}: {}", log.text);
+    let _ = match log.level {
+        Level::Info => writeln!(std::io::stdout().lock(), "{line}"),
+        Level::Warn | Level::Error => writeln!(std::io::stderr().lock(), "{line}"),
+    };
+}
+
+impl Shell {
+    /// The process `name` of the system `prefix`: its node (with the real-time settings of
+    /// `ANTHROB_RT` applied) and its heartbeat.
+    pub fn start(name: &str, prefix: &str) -> Result<Self, RuntimeError> {
+        let rt = Runtime::new(name, prefix)?;
+        let beacon = Beacon::new(&rt, name, HEARTBEAT_PERIOD)?;
+        Ok(Self {
+            rt,
+            beacon,
+            name: name.to_owned(),
+        })
+    }
+
+    #[must_use]
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// False once the process was asked to terminate (SIGINT, SIGTERM).
+    #[must_use]
+    pub fn keep_running(&self) -> bool {
+        self.rt.keep_running()
+    }
+
+    /// A log line, with the process's name.
+    pub fn say(&self, log: &Log) {
+        say(&self.name, log);
+    }
+
+    /// A line of text on stdout.
+    pub fn print(&self, text: &str) {
+        let _ = writeln!(std::io::stdout().lock(), "{text}");
+    }
+
+    /// The last heartbeat, with the final figures, and the core's summary lines.
+    pub fn finish(&mut self, status: &Status, summary: &[String]) {
+        self.beacon.publish(status);
+        for line in summary {
+            self.print(line);
+        }
+    }
+}
+
+macro_rules! any_port {
+    ($($variant:ident / $message:ident ($ty:ty) = $topic:ident, $wrap:expr;)*) => {
+        /// A subscriber of any topic of the system's messages.
+        #[allow(clippy::large_enum_variant, reason = "one per topic, made once")]
+        enum AnySubscriber {
+            $($variant(Subscriber<ipc::Service, $ty, ()>),)*
+        }
+
+        /// A publisher on any topic of the system's messages.
+        #[allow(clippy::large_enum_variant, reason = "one per topic, made once")]
+        enum AnyPublisher {
+            $($variant(Publisher<ipc::Service, $ty, ()>),)*
+        }
+
+        fn subscriber(rt: &Runtime, topic: Topic) -> Result<Option<AnySubscriber>, RuntimeError> {
+            Ok(Some(match topic {
+                $(Topic::$variant => AnySubscriber::$variant(rt.subscriber(shared_types::$topic)?),)*
+                Topic::CanBus => return Ok(None),
+            }))
+        }
+
+        fn publisher(rt: &Runtime, topic: Topic) -> Result<Option<AnyPublisher>, RuntimeError> {
+            Ok(Some(match topic {
+                $(Topic::$variant => AnyPublisher::$variant(rt.publisher(shared_types::$topic)?),)*
+                Topic::CanBus => return Ok(None),
+            }))
+        }
+
+        impl AnySubscriber {
+            fn receive(&self) -> Result<Option<Message>, String> {
+                match self {
+                    $(Self::$variant(s) => Ok(s
+                        .receive()
+                        .map_err(|e| format!("{e:?}"))?
+                        .map(|m| ($wrap)(*m))),)*
+                }
+            }
+        }
+
+        impl AnyPublisher {
+            /// Publishes `message` if it is of this publisher's topic.
+            fn publish(&self, message: &Message) -> Result<bool, String> {
+                match (self, message) {
+                    $((Self::$variant(p), Message::$message(m)) => {
+                        p.send_copy(deref(m)).map_err(|e| format!("{e:?}"))?;
+                        Ok(true)
+                    })*
+                    _ => Ok(false),
+                }
+            }
+        }
+    };
+}
+
+/// A message's payload by value (boxed ones unboxed).
+trait Payload<T: Copy> {
+    fn value(&self) -> T;
+}
+
+impl<T: Copy> Payload<T> for T {
+    fn value(&self) -> T {
+        *self
+    }
+}
+
+impl<T: Copy> Payload<T> for Box<T> {
+    fn value(&self) -> T {
+        **self
+    }
+}
+
+fn deref<T: Copy, P: Payload<T>>(p: &P) -> T {
+    p.value()
+}
+
+// Topic variant (payload type) = topic constant, how a received sample becomes a message
+any_port! {
+    MuscleSensors / MuscleSensors(shared_types::MuscleSensors) = MUSCLE_SENSORS, Message::MuscleSensors;
+    Mocap / Mocap(shared_types::MocapFrame) = MOCAP, Message::Mocap;
+    JointState / JointState(shared_types::JointState) = JOINT_STATE, Message::JointState;
+    Reference / Reference(shared_types::Reference) = REFERENCE, Message::Reference;
+    MuscleReferences / MuscleReferences(shared_types::MuscleReferences) = MUSCLE_REFERENCES, Message::MuscleReferences;
+    MuscleCommands / MuscleCommand(shared_types::MuscleCommand) = MUSCLE_COMMANDS, Message::MuscleCommand;
+    Heartbeat / Heartbeat(shared_types::Heartbeat) = HEARTBEAT, Message::Heartbeat;
+    SupervisorStatus / SupervisorStatus(shared_types::SupervisorStatus) = SUPERVISOR_STATUS, |m| Message::SupervisorStatus(Box::new(m));
+    SupervisorEvents / SupervisorEvent(shared_types::SupervisorEvent) = SUPERVISOR_EVENTS, Message::SupervisorEvent;
+    Faults / Fault(shared_types::FaultRequest) = FAULTS, Message::Fault;
+    DriverStatus / DriverStatus(shared_types::DriverStatus) = DRIVER_STATUS, Message::DriverStatus;
+    AdaptiveWeights / AdaptiveWeights(shared_types::AdaptiveWeights) = ADAPTIVE_WEIGHTS, |m| Message::AdaptiveWeights(Box::new(m));
+    WeightsCheckpoint / WeightsCheckpoint(shared_types::AdaptiveWeights) = WEIGHTS_CHECKPOINT, |m| Message::WeightsCheckpoint(Box::new(m));
+    BusStatus / BusStatus(shared_types::BusStatus) = BUS_STATUS, Message::BusStatus;
+}
+
+/// The ports of a core: a subscriber per topic it takes, a publisher per topic it publishes.
+pub struct Ports {
+    inputs: Vec<(Topic, Option<AnySubscriber>)>,
+    outputs: Vec<AnyPublisher>,
+}
+
+impl core::fmt::Debug for Ports {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Ports")
+            .field("inputs", &self.inputs.iter().map(|(t, _)| t).collect::<Vec<_>>())
+            .finish_non_exhaustive()
+    }
+}
+
+fn service_error(topic: Topic, message: String) -> RuntimeError {
+    RuntimeError::Service {
+        service: topic.spec().name.to_owned(),
+        message,
+    }
+}
+
+impl Ports {
+    /// Opens the ports of `core`'s topics.
+    pub fn of(rt: &Runtime, core: &dyn Core) -> Result<Self, RuntimeError> {
+        let mut inputs = Vec::new();
+        for &t in core.inputs() {
+            inputs.push((t, subscriber(rt, t)?));
+        }
+        let mut outputs = Vec::new();
+        for &t in core.outputs() {
+            outputs.extend(publisher(rt, t)?);
+        }
+        Ok(Self { inputs, outputs })
+    }
+
+    /// Closes the subscriptions the core no longer takes.
+    pub fn close_unused(&mut self, core: &dyn Core) {
+        for (topic, sub) in &mut self.inputs {
+            if sub.is_some() && !core.takes(*topic) {
+                *sub = None;
+            }
+        }
+    }
+
+    /// Hands every message waiting on the core's topics to `f`, topic by topic in the order of
+    /// the core's inputs.
+    pub fn receive(&mut self, mut f: impl FnMut(Message)) -> Result<(), RuntimeError> {
+        for (topic, sub) in &mut self.inputs {
+            let Some(s) = sub else { continue };
+            while let Some(m) = s.receive().map_err(|e| service_error(*topic, e))? {
+                f(m);
+            }
+        }
+        Ok(())
+    }
+
+    /// Publishes a message on its topic.
+    pub fn publish(&self, message: &Message) -> Result<(), RuntimeError> {
+        for p in &self.outputs {
+            if p.publish(message).map_err(|e| service_error(message.topic(), e))? {
+                return Ok(());
+            }
+        }
+        Err(service_error(
+            message.topic(),
+            "the core publishes on a topic it did not declare".into(),
+        ))
+    }
+}
+
+/// Runs a core woken by its inbox until it ends or the process is asked to terminate: waits
+/// (until the core's timer, the next heartbeat or [`IDLE`]), hands it what came, its timer
+/// when due, carries out what it returns. `published` is called after each publication (to
+/// ring whoever consumes it). Returns how the core ended (`Exit::Done` on a termination
+/// request).
+pub fn serve<C: Core>(
+    shell: &mut Shell,
+    core: &mut C,
+    inbox: &Inbox,
+    mut published: impl FnMut(&Message),
+) -> Result<Exit, RuntimeError> {
+    let mut ports = Ports::of(&shell.rt, core)?;
+    while shell.keep_running() {
+        let now = monotonic_ns();
+        let idle = now + u64::try_from(IDLE.as_nanos()).unwrap_or(u64::MAX);
+        let timer = core.poll_timeout();
+        let until = timer
+            .unwrap_or(u64::MAX)
+            .min(shell.beacon.next_due())
+            .min(idle);
+        let left = Duration::from_nanos(until.saturating_sub(now));
+        // a timer of the core is a deadline: a precise wait; otherwise the idle one
+        if timer.is_some_and(|t| t <= until) {
+            inbox.wait_precise(left);
+        } else {
+            inbox.wait(left);
+        }
+        let woke = monotonic_ns();
+        ports.close_unused(core);
+        ports.receive(|m| core.handle_message(&m, woke))?;
+        if core.poll_timeout().is_some_and(|t| t <= woke) {
+            core.handle_timeout(woke);
+        }
+        while let Some(o) = core.poll_output() {
+            match o {
+                Output::Publish(m) => {
+                    ports.publish(&m)?;
+                    published(&m);
+                    if m.cycle().is_some() {
+                        shell.beacon.record_latency(monotonic_ns() - woke);
+                    }
+                }
+                Output::Log(l) => shell.say(&l),
+                Output::Exit(e) => return Ok(e),
+                // not asked of the cores this loop serves
+                Output::Send(_)
+                | Output::Trace(_)
+                | Output::Spawn(_)
+                | Output::Signal(..)
+                | Output::StatusPublished => {}
+            }
+        }
+        shell.beacon.tick(&core.status());
+    }
+    Ok(Exit::Done)
+}
+
+/// The exit code of a core's ending: 0 when done, 1 when it failed (said on stderr).
+#[must_use]
+pub fn exit_code(shell: &Shell, exit: &Exit) -> std::process::ExitCode {
+    match exit {
+        Exit::Done => std::process::ExitCode::SUCCESS,
+        Exit::Failed(why) => {
+            shell.say(&Log {
+                level: Level::Error,
+                text: why.clone(),
+            });
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

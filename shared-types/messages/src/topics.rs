@@ -1,0 +1,407 @@
+//! Every service of the system, named once, with its limits and, for a topic, the type of its
+//! messages: [`TopicOf`] constants (`MUSCLE_SENSORS: TopicOf<MuscleSensors>`), the
+//! request-response service [`SUPERVISOR_CONTROL`] and the wake-up events. Ports are opened
+//! from these constants, so a port of the wrong type or pattern does not compile. [`Message`]
+//! is any topic's message (what a process core publishes); its [`Topic`] says where it goes.
+//!
+//! iceoryx2's defaults (2 publishers, 8 subscribers, 20 nodes per service) are too small for
+//! this graph of 17 processes plus dashboards and tools: every service sets its own.
+
+use core::marker::PhantomData;
+
+use crate::{
+    AdaptiveWeights, BusStatus, CanFrame, ControlRequest, ControlResponse, DriverStatus,
+    FaultRequest, Heartbeat, JointState, MocapFrame, MuscleCommand, MuscleReferences,
+    MuscleSensors, Reference, SupervisorEvent, SupervisorStatus,
+};
+
+/// How a service is used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pattern {
+    PublishSubscribe,
+    Event,
+    RequestResponse,
+}
+
+/// One service and its limits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServiceSpec {
+    /// Below the system's prefix: `<prefix>/<name>`.
+    pub name: &'static str,
+    pub pattern: Pattern,
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+    /// Samples a subscriber buffers (publish-subscribe); older ones are lost when it is full
+    /// (safe overflow: a slow subscriber never holds up a publisher).
+    pub buffer: usize,
+}
+
+/// Room for the processes that use a service plus dashboards, recorders and tests.
+const SPARE_NODES: usize = 8;
+
+/// Subscriber buffers hold 64 samples: in lockstep the gateway may run up to a high-level
+/// period (5 cycles) ahead of the observer and the controller, and a sample that overflows a
+/// buffer is lost, which would stall the cycle that needs it.
+const fn topic(
+    name: &'static str,
+    publishers: usize,
+    subscribers: usize,
+    nodes: usize,
+    buffer: usize,
+) -> ServiceSpec {
+    ServiceSpec {
+        name,
+        pattern: Pattern::PublishSubscribe,
+        max_publishers: publishers,
+        max_subscribers: subscribers,
+        max_nodes: nodes + SPARE_NODES,
+        buffer,
+    }
+}
+
+/// The publish-subscribe topics of the system's messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Topic {
+    /// gateway -> observer, planner, 11 muscle nodes, dashboards
+    MuscleSensors,
+    /// the sim's camera system -> observer
+    Mocap,
+    /// observer -> controller
+    JointState,
+    /// planner -> observer, controller
+    Reference,
+    /// controller -> 11 muscle nodes
+    MuscleReferences,
+    /// 11 muscle nodes -> gateway
+    MuscleCommands,
+    /// every process -> supervisor, gateway (start), dashboards
+    Heartbeat,
+    /// supervisor -> every process (the safety state: muscle nodes go passive in a safe stop),
+    /// dashboards, tests; published on every transition and every 100 ms
+    SupervisorStatus,
+    /// supervisor -> dashboards
+    SupervisorEvents,
+    /// fault-injection tools -> the simulated robot
+    Faults,
+    /// the simulated robot's drivers -> tools, tests
+    DriverStatus,
+    /// controller -> supervisor, every 100 ms
+    AdaptiveWeights,
+    /// supervisor -> a (restarted) controller: the newest weights it has, every 100 ms
+    WeightsCheckpoint,
+    /// gateway -> dashboards
+    BusStatus,
+    /// the emulated CAN bus, both directions (gateway and the drivers' side)
+    CanBus,
+}
+
+impl Topic {
+    /// Every topic.
+    pub const ALL: [Topic; 15] = [
+        Self::MuscleSensors,
+        Self::Mocap,
+        Self::JointState,
+        Self::Reference,
+        Self::MuscleReferences,
+        Self::MuscleCommands,
+        Self::Heartbeat,
+        Self::SupervisorStatus,
+        Self::SupervisorEvents,
+        Self::Faults,
+        Self::DriverStatus,
+        Self::AdaptiveWeights,
+        Self::WeightsCheckpoint,
+        Self::BusStatus,
+        Self::CanBus,
+    ];
+
+    /// The service and its limits.
+    #[must_use]
+    pub const fn spec(self) -> &'static ServiceSpec {
+        match self {
+            Self::MuscleSensors => {
+                const S: ServiceSpec = topic("muscle_sensors", 1, 24, 17, 64);
+                &S
+            }
+            Self::Mocap => {
+                const S: ServiceSpec = topic("mocap", 1, 8, 4, 64);
+                &S
+            }
+            Self::JointState => {
+                const S: ServiceSpec = topic("joint_state", 1, 8, 4, 64);
+                &S
+            }
+            Self::Reference => {
+                const S: ServiceSpec = topic("reference", 1, 8, 4, 64);
+                &S
+            }
+            Self::MuscleReferences => {
+                const S: ServiceSpec = topic("muscle_references", 1, 24, 14, 64);
+                &S
+            }
+            Self::MuscleCommands => {
+                const S: ServiceSpec = topic("muscle_commands", 16, 8, 17, 64);
+                &S
+            }
+            Self::Heartbeat => {
+                const S: ServiceSpec = topic("heartbeat", 24, 8, 24, 64);
+                &S
+            }
+            Self::SupervisorStatus => {
+                const S: ServiceSpec = topic("supervisor_status", 1, 24 + SPARE_NODES, 24, 8);
+                &S
+            }
+            Self::SupervisorEvents => {
+                const S: ServiceSpec = topic("supervisor_events", 1, 8, 2, 64);
+                &S
+            }
+            Self::Faults => {
+                const S: ServiceSpec = topic("faults", 4, 2, 2, 16);
+                &S
+            }
+            Self::DriverStatus => {
+                const S: ServiceSpec = topic("driver_status", 1, 8, 2, 64);
+                &S
+            }
+            Self::AdaptiveWeights => {
+                const S: ServiceSpec = topic("adaptive_weights", 2, 4, 2, 4);
+                &S
+            }
+            Self::WeightsCheckpoint => {
+                const S: ServiceSpec = topic("weights_checkpoint", 1, 4, 2, 2);
+                &S
+            }
+            Self::BusStatus => {
+                const S: ServiceSpec = topic("bus_status", 1, 8, 2, 64);
+                &S
+            }
+            Self::CanBus => {
+                const S: ServiceSpec = topic("can_bus", 4, 8, 4, 64);
+                &S
+            }
+        }
+    }
+}
+
+/// A topic whose messages are `T`.
+#[derive(Debug)]
+pub struct TopicOf<T> {
+    pub topic: Topic,
+    message: PhantomData<fn() -> T>,
+}
+
+impl<T> Clone for TopicOf<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T> Copy for TopicOf<T> {}
+
+impl<T> TopicOf<T> {
+    const fn new(topic: Topic) -> Self {
+        Self {
+            topic,
+            message: PhantomData,
+        }
+    }
+
+    /// The service and its limits.
+    #[must_use]
+    pub const fn spec(self) -> &'static ServiceSpec {
+        self.topic.spec()
+    }
+}
+
+pub const MUSCLE_SENSORS: TopicOf<MuscleSensors> = TopicOf::new(Topic::MuscleSensors);
+pub const MOCAP: TopicOf<MocapFrame> = TopicOf::new(Topic::Mocap);
+pub const JOINT_STATE: TopicOf<JointState> = TopicOf::new(Topic::JointState);
+pub const REFERENCE: TopicOf<Reference> = TopicOf::new(Topic::Reference);
+pub const MUSCLE_REFERENCES: TopicOf<MuscleReferences> = TopicOf::new(Topic::MuscleReferences);
+pub const MUSCLE_COMMANDS: TopicOf<MuscleCommand> = TopicOf::new(Topic::MuscleCommands);
+pub const HEARTBEAT: TopicOf<Heartbeat> = TopicOf::new(Topic::Heartbeat);
+pub const SUPERVISOR_STATUS: TopicOf<SupervisorStatus> = TopicOf::new(Topic::SupervisorStatus);
+pub const SUPERVISOR_EVENTS: TopicOf<SupervisorEvent> = TopicOf::new(Topic::SupervisorEvents);
+pub const FAULTS: TopicOf<FaultRequest> = TopicOf::new(Topic::Faults);
+pub const DRIVER_STATUS: TopicOf<DriverStatus> = TopicOf::new(Topic::DriverStatus);
+pub const ADAPTIVE_WEIGHTS: TopicOf<AdaptiveWeights> = TopicOf::new(Topic::AdaptiveWeights);
+pub const WEIGHTS_CHECKPOINT: TopicOf<AdaptiveWeights> = TopicOf::new(Topic::WeightsCheckpoint);
+pub const BUS_STATUS: TopicOf<BusStatus> = TopicOf::new(Topic::BusStatus);
+pub const CAN_BUS: TopicOf<CanFrame> = TopicOf::new(Topic::CanBus);
+
+/// A request-response service: requests `Q`, responses `R`.
+#[derive(Debug)]
+pub struct RequestResponse<Q, R> {
+    pub spec: ServiceSpec,
+    types: PhantomData<fn() -> (Q, R)>,
+}
+
+impl<Q, R> Clone for RequestResponse<Q, R> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<Q, R> Copy for RequestResponse<Q, R> {}
+
+/// launcher, dashboards, tests -> supervisor (`max_publishers`: clients, `max_subscribers`:
+/// servers)
+pub const SUPERVISOR_CONTROL: RequestResponse<ControlRequest, ControlResponse> = RequestResponse {
+    spec: ServiceSpec {
+        name: "supervisor_control",
+        pattern: Pattern::RequestResponse,
+        max_publishers: 8,
+        max_subscribers: 1,
+        max_nodes: 2 + SPARE_NODES,
+        buffer: 8,
+    },
+    types: PhantomData,
+};
+
+/// A wake-up event service: one per kind of listener, so that a notification wakes only the
+/// processes that wait for what was just published.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Wake {
+    pub spec: ServiceSpec,
+}
+
+/// An event service: up to `notifiers` processes ring it; its listeners are the processes of
+/// one kind (up to 16 muscle nodes) plus tools.
+const fn wake(name: &'static str, notifiers: usize) -> Wake {
+    Wake {
+        spec: ServiceSpec {
+            name,
+            pattern: Pattern::Event,
+            max_publishers: notifiers + SPARE_NODES,
+            max_subscribers: 16 + SPARE_NODES,
+            max_nodes: 16 + notifiers + SPARE_NODES,
+            buffer: 0,
+        },
+    }
+}
+
+/// The gateway waits here for sensor frames (the sim's driver boards ring) and commands (the
+/// muscle nodes ring, with `--wake event`).
+pub const WAKE_GATEWAY: Wake = wake("wake_gateway", 16);
+/// The sim's driver boards wait here for SYNC and command frames (the gateway rings).
+pub const WAKE_SIM: Wake = wake("wake_sim", 2);
+/// The muscle nodes wait here for sensors and references with `--wake event`.
+pub const WAKE_MUSCLES: Wake = wake("wake_muscles", 4);
+/// The planner waits here for the cycle's sensors (the gateway rings).
+pub const WAKE_PLANNER: Wake = wake("wake_planner", 2);
+/// The observer waits here for sensors (gateway) and references (planner).
+pub const WAKE_OBSERVER: Wake = wake("wake_observer", 4);
+/// The controller waits here for estimates (observer) and references (planner).
+pub const WAKE_CONTROLLER: Wake = wake("wake_controller", 4);
+
+/// Every service of the system.
+#[must_use]
+pub fn services() -> Vec<ServiceSpec> {
+    let mut all: Vec<ServiceSpec> = Topic::ALL.iter().map(|t| *t.spec()).collect();
+    all.push(SUPERVISOR_CONTROL.spec);
+    for w in [
+        WAKE_GATEWAY,
+        WAKE_SIM,
+        WAKE_MUSCLES,
+        WAKE_PLANNER,
+        WAKE_OBSERVER,
+        WAKE_CONTROLLER,
+    ] {
+        all.push(w.spec);
+    }
+    all
+}
+
+/// Any topic's message: what a process core publishes and takes. The large, rare ones are
+/// boxed, so that the rest moves as a few hundred bytes.
+#[derive(Debug, Clone, PartialEq)]
+#[allow(
+    clippy::large_enum_variant,
+    reason = "the 1 kHz messages are held by value: a box would be an allocation per cycle"
+)]
+pub enum Message {
+    MuscleSensors(MuscleSensors),
+    Mocap(MocapFrame),
+    JointState(JointState),
+    Reference(Reference),
+    MuscleReferences(MuscleReferences),
+    MuscleCommand(MuscleCommand),
+    Heartbeat(Heartbeat),
+    SupervisorStatus(Box<SupervisorStatus>),
+    SupervisorEvent(SupervisorEvent),
+    Fault(FaultRequest),
+    DriverStatus(DriverStatus),
+    AdaptiveWeights(Box<AdaptiveWeights>),
+    WeightsCheckpoint(Box<AdaptiveWeights>),
+    BusStatus(BusStatus),
+}
+
+impl Message {
+    /// The topic it is published on.
+    #[must_use]
+    pub fn topic(&self) -> Topic {
+        match self {
+            Self::MuscleSensors(_) => Topic::MuscleSensors,
+            Self::Mocap(_) => Topic::Mocap,
+            Self::JointState(_) => Topic::JointState,
+            Self::Reference(_) => Topic::Reference,
+            Self::MuscleReferences(_) => Topic::MuscleReferences,
+            Self::MuscleCommand(_) => Topic::MuscleCommands,
+            Self::Heartbeat(_) => Topic::Heartbeat,
+            Self::SupervisorStatus(_) => Topic::SupervisorStatus,
+            Self::SupervisorEvent(_) => Topic::SupervisorEvents,
+            Self::Fault(_) => Topic::Faults,
+            Self::DriverStatus(_) => Topic::DriverStatus,
+            Self::AdaptiveWeights(_) => Topic::AdaptiveWeights,
+            Self::WeightsCheckpoint(_) => Topic::WeightsCheckpoint,
+            Self::BusStatus(_) => Topic::BusStatus,
+        }
+    }
+
+    /// The cycle it belongs to, for the messages of the cycle.
+    #[must_use]
+    pub fn cycle(&self) -> Option<u64> {
+        match self {
+            Self::MuscleSensors(m) => Some(m.cycle),
+            Self::Mocap(m) => Some(m.cycle),
+            Self::JointState(m) => Some(m.cycle),
+            Self::Reference(m) => Some(m.cycle),
+            Self::MuscleReferences(m) => Some(m.cycle),
+            Self::MuscleCommand(m) => Some(m.cycle),
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_service_exceeds_the_iceoryx2_defaults_where_the_graph_needs_it() {
+        let sensors = MUSCLE_SENSORS.spec();
+        assert!(
+            sensors.max_subscribers > 8 && sensors.max_nodes > 20,
+            "11 muscle nodes + observer + tools"
+        );
+        assert!(MUSCLE_COMMANDS.spec().max_publishers >= 11);
+        let names: Vec<&str> = services().iter().map(|s| s.name).collect();
+        let mut unique = names.clone();
+        unique.sort_unstable();
+        unique.dedup();
+        assert_eq!(unique.len(), names.len(), "service names are unique");
+        for t in Topic::ALL {
+            assert_eq!(t.spec().pattern, Pattern::PublishSubscribe);
+        }
+    }
+
+    #[test]
+    fn the_one_kilohertz_messages_stay_small_enough_to_move_by_value() {
+        assert!(
+            size_of::<Message>() <= 1024,
+            "{} bytes",
+            size_of::<Message>()
+        );
+    }
+}
