@@ -615,6 +615,8 @@ fn render_bus(model: &Model, frame: &mut Frame, area: Rect) {
         count("rejected: CRC", b.rejected_crc, true),
         count("rejected: counter", b.rejected_repeated, true),
         count("rejected: stale", b.rejected_stale, true),
+        count("rejected: future", b.rejected_future, true),
+        count("rejected: sequence", b.rejected_sequence, true),
         count("rejected: unknown", b.rejected_unknown, true),
         count("rejected: length", b.rejected_length, true),
         count("rejected: malformed", b.rejected_malformed, true),

@@ -16,7 +16,7 @@ use shared_types::{
 };
 use skeleton::{Configuration, VecQ};
 
-use crate::{Core, CycleQueue, Level, MS, Nanos, Outbox, Output, Status};
+use crate::{Core, CycleQueue, Level, MS, Nanos, Outbox, Output, Status, SupervisorWatch};
 
 // every network fits the message
 const _: () = assert!(controllers::rbf::MAX_NEURONS <= shared_types::MAX_NEURONS);
@@ -36,6 +36,8 @@ pub struct ControllerConfig {
     pub take_over_window_ns: Nanos,
     /// Its weights go out every this many high-level steps.
     pub publish_weights_every: u64,
+    /// Started by a supervisor: it ends once the supervisor is gone.
+    pub supervised: bool,
 }
 
 impl ControllerConfig {
@@ -51,6 +53,7 @@ impl ControllerConfig {
             pid,
             take_over_window_ns: 1_000 * MS,
             publish_weights_every: (0.1 / high_dt).round().max(1.0) as u64,
+            supervised: false,
         }
     }
 }
@@ -136,6 +139,8 @@ pub struct ControllerCore {
     forces: [CoreReference; MAX_MUSCLES],
     counts: QpCounts,
     weight_norms: (f64, f64),
+    watch: SupervisorWatch,
+    ended: bool,
     status: Status,
     out: Outbox,
 }
@@ -161,6 +166,8 @@ impl ControllerCore {
             forces: [CoreReference::default(); MAX_MUSCLES],
             counts: QpCounts::default(),
             weight_norms: (0.0, 0.0),
+            watch: SupervisorWatch::new(config.supervised),
+            ended: false,
             status,
             out: Outbox::with_capacity(8),
         }
@@ -334,7 +341,12 @@ impl ControllerCore {
 
 impl Core for ControllerCore {
     fn inputs(&self) -> &'static [Topic] {
-        &[Topic::JointState, Topic::Reference, Topic::WeightsCheckpoint]
+        &[
+            Topic::JointState,
+            Topic::Reference,
+            Topic::WeightsCheckpoint,
+            Topic::SupervisorStatus,
+        ]
     }
 
     fn outputs(&self) -> &'static [Topic] {
@@ -346,22 +358,38 @@ impl Core for ControllerCore {
             Message::JointState(s) => self.handle_joint_state(s, now),
             Message::Reference(r) => self.handle_reference(r, now),
             Message::WeightsCheckpoint(w) => self.handle_checkpoint(w, now),
+            // the status's own time: statuses queued before a stall are old news after it
+            Message::SupervisorStatus(s) => self.watch.heard(s.time_ns.min(now)),
             _ => {}
         }
     }
 
     fn takes(&self, topic: Topic) -> bool {
-        topic != Topic::WeightsCheckpoint || self.takes_checkpoints()
+        match topic {
+            Topic::WeightsCheckpoint => self.takes_checkpoints(),
+            Topic::SupervisorStatus => self.watch.supervised(),
+            _ => true,
+        }
     }
 
     fn handle_timeout(&mut self, now: Nanos) {
         if self.taking_over_until.is_some_and(|t| now >= t) {
             self.taking_over_until = None;
         }
+        if !self.ended && self.watch.lost_since(now).is_some() {
+            self.ended = true;
+            self.out.push(crate::watch::supervisor_gone("controller"));
+        }
     }
 
     fn poll_timeout(&self) -> Option<Nanos> {
-        self.taking_over_until
+        if self.ended {
+            return None;
+        }
+        match (self.taking_over_until, self.watch.deadline()) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
     }
 
     fn poll_output(&mut self) -> Option<Output> {

@@ -30,6 +30,7 @@ pub mod planner;
 pub mod queue;
 pub mod sim;
 pub mod supervisor;
+pub mod watch;
 
 use std::collections::VecDeque;
 
@@ -39,6 +40,7 @@ use shared_types::{Alarm, Topic};
 
 pub use heartbeat::Heartbeats;
 pub use queue::{Cycled, CycleQueue};
+pub use watch::SupervisorWatch;
 
 /// Nanoseconds on the system's monotonic clock (CLOCK_MONOTONIC in a process, the simulated
 /// clock in a simulation).
@@ -264,6 +266,16 @@ pub trait Core {
     /// What it has to say at exit (counts of what went wrong), one line each.
     fn summary(&self) -> Vec<String> {
         Vec::new()
+    }
+
+    /// The codec's counts of the bus frames it received (the gateway, the sim's drivers).
+    fn bus_counters(&self) -> Option<can_codec::Counters> {
+        None
+    }
+
+    /// Whether it holds its muscle in the passive state now (a muscle node).
+    fn holds_passive(&self) -> bool {
+        false
     }
 }
 

@@ -11,7 +11,7 @@ use nalgebra::{Quaternion, UnitQuaternion};
 use shared_types::{Alarm, JointState, Message, MocapFrame, MuscleSensors, Reference, Topic};
 use skeleton::VecQ;
 
-use crate::{Core, CycleQueue, Nanos, Outbox, Output, Status};
+use crate::{Core, CycleQueue, Nanos, Outbox, Output, Status, SupervisorWatch};
 
 /// Inputs kept waiting per stream (the subscriber buffers' depth).
 const QUEUE: usize = 64;
@@ -25,6 +25,8 @@ pub struct ObserverConfig {
     pub high_level_every_cycles: u64,
     /// Without a valid camera frame for this long, the alarm.
     pub mocap_timeout_s: f64,
+    /// Started by a supervisor: it ends once the supervisor is gone.
+    pub supervised: bool,
 }
 
 /// The observer's core.
@@ -36,6 +38,8 @@ pub struct ObserverCore {
     references: CycleQueue<Reference>,
     frames: CycleQueue<MocapFrame>,
     first_cycle: Option<u64>,
+    watch: SupervisorWatch,
+    ended: bool,
     status: Status,
     out: Outbox,
 }
@@ -60,6 +64,8 @@ impl ObserverCore {
             references: CycleQueue::new(QUEUE),
             frames: CycleQueue::new(QUEUE),
             first_cycle: None,
+            watch: SupervisorWatch::new(config.supervised),
+            ended: false,
             status: Status::default(),
             out: Outbox::with_capacity(QUEUE),
         }
@@ -127,14 +133,23 @@ impl ObserverCore {
 
 impl Core for ObserverCore {
     fn inputs(&self) -> &'static [Topic] {
-        &[Topic::MuscleSensors, Topic::Reference, Topic::Mocap]
+        &[
+            Topic::MuscleSensors,
+            Topic::Reference,
+            Topic::Mocap,
+            Topic::SupervisorStatus,
+        ]
+    }
+
+    fn takes(&self, topic: Topic) -> bool {
+        topic != Topic::SupervisorStatus || self.watch.supervised()
     }
 
     fn outputs(&self) -> &'static [Topic] {
         &[Topic::JointState]
     }
 
-    fn handle_message(&mut self, message: &Message, _now: Nanos) {
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
         match message {
             Message::MuscleSensors(s) => {
                 self.sensors.push(*s);
@@ -145,14 +160,21 @@ impl Core for ObserverCore {
             Message::Mocap(f) => {
                 self.frames.push(*f);
             }
+            // the status's own time: statuses queued before a stall are old news after it
+            Message::SupervisorStatus(s) => self.watch.heard(s.time_ns.min(now)),
             _ => {}
         }
     }
 
-    fn handle_timeout(&mut self, _now: Nanos) {}
+    fn handle_timeout(&mut self, now: Nanos) {
+        if !self.ended && self.watch.lost_since(now).is_some() {
+            self.ended = true;
+            self.out.push(crate::watch::supervisor_gone("observer"));
+        }
+    }
 
     fn poll_timeout(&self) -> Option<Nanos> {
-        None
+        self.watch.deadline().filter(|_| !self.ended)
     }
 
     fn poll_output(&mut self) -> Option<Output> {
@@ -178,6 +200,7 @@ mod tests {
             has_elbow: true,
             high_level_every_cycles: 5,
             mocap_timeout_s: 0.5,
+            supervised: false,
         }
     }
 

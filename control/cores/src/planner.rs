@@ -4,7 +4,7 @@
 use shared_types::{Message, MuscleSensors, Phase as WirePhase, Reference, Topic};
 use trajectory::{Phase, Trajectory};
 
-use crate::{Core, Nanos, Outbox, Output, Status};
+use crate::{Core, Nanos, Outbox, Output, Status, SupervisorWatch};
 
 /// The planner's core.
 #[derive(Debug, Clone)]
@@ -12,6 +12,8 @@ pub struct PlannerCore {
     trajectory: Trajectory,
     has_elbow: bool,
     cycle_s: f64,
+    watch: SupervisorWatch,
+    ended: bool,
     status: Status,
     out: Outbox,
 }
@@ -23,9 +25,18 @@ impl PlannerCore {
             trajectory,
             has_elbow,
             cycle_s,
+            watch: SupervisorWatch::new(false),
+            ended: false,
             status: Status::default(),
             out: Outbox::with_capacity(64),
         }
+    }
+
+    /// Started by a supervisor: it ends once the supervisor is gone.
+    #[must_use]
+    pub fn supervised(mut self, supervised: bool) -> Self {
+        self.watch = SupervisorWatch::new(supervised);
+        self
     }
 
     /// The reference of cycle `k`.
@@ -63,7 +74,11 @@ impl PlannerCore {
 
 impl Core for PlannerCore {
     fn inputs(&self) -> &'static [Topic] {
-        &[Topic::MuscleSensors]
+        &[Topic::MuscleSensors, Topic::SupervisorStatus]
+    }
+
+    fn takes(&self, topic: Topic) -> bool {
+        topic == Topic::MuscleSensors || self.watch.supervised()
     }
 
     fn outputs(&self) -> &'static [Topic] {
@@ -71,15 +86,23 @@ impl Core for PlannerCore {
     }
 
     fn handle_message(&mut self, message: &Message, now: Nanos) {
-        if let Message::MuscleSensors(s) = message {
-            self.handle_sensors(s, now);
+        match message {
+            Message::MuscleSensors(s) => self.handle_sensors(s, now),
+            // the status's own time: statuses queued before a stall are old news after it
+            Message::SupervisorStatus(s) => self.watch.heard(s.time_ns.min(now)),
+            _ => {}
         }
     }
 
-    fn handle_timeout(&mut self, _now: Nanos) {}
+    fn handle_timeout(&mut self, now: Nanos) {
+        if !self.ended && self.watch.lost_since(now).is_some() {
+            self.ended = true;
+            self.out.push(crate::watch::supervisor_gone("planner"));
+        }
+    }
 
     fn poll_timeout(&self) -> Option<Nanos> {
-        None
+        self.watch.deadline().filter(|_| !self.ended)
     }
 
     fn poll_output(&mut self) -> Option<Output> {

@@ -167,6 +167,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     };
     config.bus_silence_ns = args.bus_silence_ms * 1_000_000;
     config.bus_load_percent = 100.0 * bus_load;
+    config.supervised = shell::supervised();
     let mut shell = Shell::start("can-gateway", &args.system.prefix)?;
     let mut core = GatewayCore::new(config, monotonic_ns());
     let futex = args.wake == WakeArg::Futex;
@@ -189,6 +190,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     };
     let mut beats = Some(shell.rt.subscriber(HEARTBEAT)?);
     let mut supervisor = Some(shell.rt.subscriber(SUPERVISOR_STATUS)?);
+    // the supervisor's statuses are looked for only when it has published one (the latch
+    // counts them): no receive on the 1 kHz path that finds nothing
+    let mut statuses = latch.status_generation().wrapping_sub(1);
     let exit = loop {
         if !shell.keep_running() {
             break Exit::Done;
@@ -245,7 +249,11 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
                 core.handle_heartbeat(&h, now);
             }
         }
-        if let Some(s) = &supervisor {
+        let published = latch.status_generation();
+        if let Some(s) = &supervisor
+            && published != statuses
+        {
+            statuses = published;
             while let Some(st) = s.receive()? {
                 core.handle_supervisor_status(&st, now);
             }

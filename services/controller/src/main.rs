@@ -35,12 +35,13 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let model = MuscleModel::load(&args.model)?;
     let high = HighLevel::new(args.controller, &robot, model, &gains)?;
     let mut shell = Shell::start("controller", &args.system.prefix)?;
-    let config = ControllerConfig::new(
+    let mut config = ControllerConfig::new(
         robot.muscle_count(),
         gains.schedule.high_level_every_cycles,
         robot.driver.cycle_s,
         std::process::id(),
     );
+    config.supervised = shell::supervised();
     let mut core = ControllerCore::new(high, config, monotonic_ns());
     let inbox = Inbox::open(&shell.rt, WAKE_CONTROLLER)?;
     // the muscle nodes wait on one of the two (their --wake); a ring nobody waits for costs a

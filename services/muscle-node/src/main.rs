@@ -115,13 +115,14 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         );
     }
     let i = args.muscle;
-    let config = MuscleNodeConfig::new(
+    let mut config = MuscleNodeConfig::new(
         &robot,
         &gains,
         i,
         args.mode.into(),
         args.reference_timeout_ms,
     );
+    config.supervised = runtime::shell::supervised();
     let mut core = MuscleNodeCore::new(config, &robot, &gains, args.controller);
     let name = format!("muscle-node-{i}");
     let mut shell = Shell::start(&name, &args.system.prefix)?;
@@ -149,7 +150,11 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         let budget = if std::mem::take(&mut look_again) {
             u32::MAX
         } else {
-            wake.wait(&latch, wake.idle())
+            // the core's timer (the supervisor's watch) bounds the idle wait
+            let idle = core.poll_timeout().map_or(wake.idle(), |t| {
+                Duration::from_nanos(t.saturating_sub(monotonic_ns())).min(wake.idle())
+            });
+            wake.wait(&latch, idle)
         };
         let woke = monotonic_ns();
         for _ in 0..budget {
@@ -164,6 +169,10 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
                 core.handle_supervisor_status(&st, woke);
             }
         }
+        if core.poll_timeout().is_some_and(|t| t <= woke) {
+            core.handle_timeout(woke);
+        }
+        let mut exit = None;
         loop {
             // the references are received on the cycles that use them only (every fifth)
             if core.needs_references() {
@@ -179,8 +188,13 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
                     shell.beacon.record_latency(monotonic_ns() - woke);
                 }
                 Output::Log(l) => shell.say(&l),
+                Output::Exit(e) => exit = Some(e),
                 _ => {}
             }
+        }
+        if let Some(e) = exit {
+            shell.finish(&core.status(), &core.summary());
+            return Ok(runtime::shell::exit_code(&shell, &e));
         }
         if core.waits_for_references() {
             if !asked {

@@ -16,6 +16,16 @@ use shared_types::{Message, Topic};
 
 use crate::{Beacon, Inbox, Runtime, RuntimeError, monotonic_ns};
 
+/// The environment variable the supervisor starts its children with: its pid. A process that
+/// has it watches the supervisor (`cores::watch`) and ends when it is gone.
+pub const SUPERVISOR_ENV: &str = "ANTHROB_SUPERVISOR";
+
+/// Whether this process was started by a supervisor.
+#[must_use]
+pub fn supervised() -> bool {
+    std::env::var_os(SUPERVISOR_ENV).is_some()
+}
+
 /// A process's heartbeat period.
 pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
 

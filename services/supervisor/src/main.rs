@@ -97,6 +97,8 @@ fn spawn(p: &cores::supervisor::ProcessSpec, bin: &Path) -> std::io::Result<Chil
     Command::new(bin)
         .args(&p.args)
         .env(runtime::realtime::ENV, p.realtime.to_env())
+        // the child watches this supervisor and ends when it is gone
+        .env(runtime::shell::SUPERVISOR_ENV, std::process::id().to_string())
         .spawn()
 }
 

@@ -13,10 +13,14 @@
 //! and every payload byte before it, so a frame that arrives under the wrong id fails it too.
 //! Every sender keeps one alive counter per frame id.
 //!
-//! [`Receiver`] checks every frame before anything reads it: length, CRC, a known id, the
-//! alive counter (a repeat of the last counter is a replay), and the cycle (a frame for another
-//! cycle than the one expected is stale). Rejected frames are counted by reason and never
-//! applied. [`bus_load`] computes the bus time of one cycle from this layout.
+//! [`Receiver`] checks every frame before anything reads it, as AUTOSAR E2E profile 5 does:
+//! length, CRC, an id this receiver takes, the cycle (a data frame for another cycle than the
+//! one expected is stale; a SYNC neither goes back nor jumps beyond [`SYNC_WINDOW`]), the
+//! alive counter (the last one again is a replay, a step beyond [`MAX_COUNTER_DELTA`] out of
+//! sequence), one data frame per id and cycle. Rejected frames are counted by reason and
+//! never applied; a run of [`RESYNC_AFTER`] consistent rejections (a sender that started
+//! anew) makes it take a new base. [`bus_load`] computes the bus time of one cycle from this
+//! layout.
 
 use crc::{CRC_16_IBM_3740, Crc};
 
@@ -64,6 +68,40 @@ impl Frame {
     #[must_use]
     pub fn payload(&self) -> &[u8] {
         &self.data[..usize::from(self.len).min(64)]
+    }
+
+    /// The frame's cycle and alive counter, if it is long enough to carry them.
+    #[must_use]
+    pub fn header(&self) -> Option<(u32, u8)> {
+        (usize::from(self.len) >= HEADER + 2 && usize::from(self.len) <= 64).then(|| {
+            let d = &self.data;
+            (u32::from_le_bytes([d[0], d[1], d[2], d[3]]), d[4])
+        })
+    }
+
+    /// A copy with another cycle and alive counter, sealed with a valid CRC: what a faulty
+    /// or hostile sender could put on the bus (for fault injection; `None` for a frame too
+    /// short to carry a header).
+    #[must_use]
+    pub fn forged(&self, cycle: u32, alive: u8) -> Option<Self> {
+        self.header()?;
+        let mut f = *self;
+        f.data[0..4].copy_from_slice(&cycle.to_le_bytes());
+        f.data[4] = alive;
+        f.seal();
+        Some(f)
+    }
+
+    /// Whether its CRC matches its id and payload (a corrupted frame's does not, but for one
+    /// in 65536 random corruptions).
+    #[must_use]
+    pub fn crc_matches(&self) -> bool {
+        let n = usize::from(self.len);
+        if !(HEADER + 2..=64).contains(&n) {
+            return false;
+        }
+        let crc = u16::from_le_bytes([self.data[n - 2], self.data[n - 1]]);
+        crc == crc_of(self.id, &self.data[..n - 2])
     }
 
     fn new(id: u16, len: usize) -> Self {
@@ -124,7 +162,7 @@ pub enum Message {
 /// Per-sender state: the alive counters of the frames it sends.
 #[derive(Debug, Clone, Default)]
 pub struct Sender {
-    alive: [u8; 1 + 1 + MAX_SENSOR_FRAMES],
+    alive: [u8; SLOTS],
 }
 
 fn slot(id: u16) -> Option<usize> {
@@ -246,12 +284,20 @@ pub enum Reject {
     Length,
     /// The CRC does not match: corrupted.
     Crc,
-    /// An id nobody sends.
+    /// An id nobody sends, or one this receiver does not take (the gateway hears no SYNC or
+    /// COMMAND, the drivers no SENSORS: another node sending them is a fault).
     Unknown,
-    /// The same alive counter as the last accepted frame of that id: a repeat or replay.
+    /// The same alive counter as the last accepted frame of that id (a repeat or replay), or
+    /// a second frame of that id for the same cycle.
     Repeated,
-    /// A frame for another cycle than the one expected.
+    /// A frame for another cycle than the one expected, or a SYNC older than the last.
     Stale,
+    /// A SYNC more than [`SYNC_WINDOW`] cycles ahead of the last: a forged or corrupted cycle
+    /// that would otherwise make every later frame stale.
+    Future,
+    /// An alive counter more than [`MAX_COUNTER_DELTA`] ahead of the last (E2E profile 5's
+    /// wrong sequence): not the sender's next frame.
+    Sequence,
     /// Well-formed but impossible content (a count beyond the frame).
     Malformed,
 }
@@ -265,15 +311,26 @@ pub struct Counters {
     pub unknown: u64,
     pub repeated: u64,
     pub stale: u64,
+    pub future: u64,
+    pub sequence: u64,
     pub malformed: u64,
     /// Frames the alive counters say were skipped (lost on the bus or by a sender).
     pub lost: u64,
+    /// Times the receiver took a new base after consistent rejections (the sender restarted).
+    pub resyncs: u64,
 }
 
 impl Counters {
     #[must_use]
     pub fn rejected(&self) -> u64 {
-        self.length + self.crc + self.unknown + self.repeated + self.stale + self.malformed
+        self.length
+            + self.crc
+            + self.unknown
+            + self.repeated
+            + self.stale
+            + self.future
+            + self.sequence
+            + self.malformed
     }
 
     fn count(&mut self, r: Reject) {
@@ -283,22 +340,96 @@ impl Counters {
             Reject::Unknown => self.unknown += 1,
             Reject::Repeated => self.repeated += 1,
             Reject::Stale => self.stale += 1,
+            Reject::Future => self.future += 1,
+            Reject::Sequence => self.sequence += 1,
             Reject::Malformed => self.malformed += 1,
         }
     }
 }
 
+/// The largest step of an alive counter that is still the sender's next frame: up to two
+/// frames lost between (E2E profile 5's MaxDeltaCounter).
+pub const MAX_COUNTER_DELTA: u8 = 3;
+
+/// The largest step of the SYNC's cycle: up to 63 SYNCs lost between. A SYNC further ahead
+/// is refused, so that one well-formed frame with a wild cycle cannot make every later frame
+/// stale.
+pub const SYNC_WINDOW: u32 = 64;
+
+/// Consecutive rejections that make a receiver take a new base: this many frames of an id
+/// whose counters are out of sequence but follow each other, or SYNCs out of the window whose
+/// cycles follow each other (the sender started anew: another run, a restarted gateway).
+/// Forged or corrupted frames make no such run.
+pub const RESYNC_AFTER: u8 = 8;
+
+/// Which frames a receiver takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The gateway: the drivers' SENSORS.
+    Gateway,
+    /// The drivers: the gateway's SYNC and COMMAND.
+    Drivers,
+    /// Every id (tools, tests).
+    Any,
+}
+
+impl Role {
+    fn takes(self, id: u16) -> bool {
+        match self {
+            Self::Gateway => id != SYNC_ID && id != COMMAND_ID,
+            Self::Drivers => id == SYNC_ID || id == COMMAND_ID,
+            Self::Any => true,
+        }
+    }
+}
+
+const SLOTS: usize = 1 + 1 + MAX_SENSOR_FRAMES;
+
+/// What a receiver keeps of one id.
+#[derive(Debug, Clone, Copy, Default)]
+struct Track {
+    alive: Option<u8>,
+    /// The cycle of the last accepted frame (one frame of an id per cycle).
+    cycle: Option<u32>,
+    /// Frames rejected for their counter in a row, each the one before plus one: (the last
+    /// one's counter, how many).
+    out_of_sequence: Option<(u8, u8)>,
+}
+
 /// Checks and decodes frames; one per receiving node.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Receiver {
-    last_alive: [Option<u8>; 1 + 1 + MAX_SENSOR_FRAMES],
+    role: Role,
+    tracks: [Track; SLOTS],
+    /// The last accepted SYNC's cycle.
+    synced: Option<u32>,
+    /// SYNCs rejected for their cycle in a row, each the one before plus one: (last, count).
+    sync_run: Option<(u32, u8)>,
     counters: Counters,
 }
 
+impl Default for Receiver {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl Receiver {
+    /// A receiver of every id (tools and tests; a node takes [`Receiver::for_role`]).
     #[must_use]
     pub fn new() -> Self {
-        Self::default()
+        Self::for_role(Role::Any)
+    }
+
+    #[must_use]
+    pub fn for_role(role: Role) -> Self {
+        Self {
+            role,
+            tracks: [Track::default(); SLOTS],
+            synced: None,
+            sync_run: None,
+            counters: Counters::default(),
+        }
     }
 
     #[must_use]
@@ -306,14 +437,26 @@ impl Receiver {
         &self.counters
     }
 
-    /// Forgets the alive counters (after the sender restarted, or the bus came back).
+    /// Forgets the alive counters and cycles (after the sender restarted, or the bus came
+    /// back).
     pub fn resynchronise(&mut self) {
-        self.last_alive = Default::default();
+        self.tracks = [Track::default(); SLOTS];
+        self.synced = None;
+        self.sync_run = None;
+    }
+
+    /// Takes the data frames of the current cycle again (the gateway's repeated SYNC: the
+    /// drivers sample and send them anew).
+    pub fn take_cycle_again(&mut self) {
+        for t in &mut self.tracks[2..] {
+            t.cycle = None;
+        }
     }
 
     /// Checks a frame. `expected_cycle`: the cycle a SENSORS or COMMAND frame must belong to
-    /// (`None`: any, e.g. a SYNC). Accepted frames update the alive counter; rejected frames are
-    /// counted and leave no trace.
+    /// (`None`: any). A SYNC is checked against the last accepted one: not older, at most
+    /// [`SYNC_WINDOW`] ahead. Accepted frames update the receiver; rejected frames are counted
+    /// and leave no trace (but the runs that end in a resynchronisation).
     pub fn accept(
         &mut self,
         frame: &Frame,
@@ -338,75 +481,138 @@ impl Receiver {
         if crc != crc_of(frame.id, &d[..n - 2]) {
             return Err(Reject::Crc);
         }
+        if !self.role.takes(frame.id) {
+            return Err(Reject::Unknown);
+        }
         let cycle = u32::from_le_bytes([d[0], d[1], d[2], d[3]]);
         let alive = d[4];
-        let message = match frame.id {
-            SYNC_ID => Message::Sync { cycle },
-            COMMAND_ID => {
-                let count = usize::from(d[5]);
-                if count > MAX_MUSCLES || HEADER + 2 * count + 2 > n {
-                    return Err(Reject::Malformed);
-                }
-                let mut voltage = [NO_COMMAND; MAX_MUSCLES];
-                for (i, v) in voltage.iter_mut().enumerate().take(count) {
-                    *v = i16::from_le_bytes([d[HEADER + 2 * i], d[HEADER + 2 * i + 1]]);
-                }
-                Message::Command {
-                    cycle,
-                    count: count as u8,
-                    voltage,
-                }
-            }
-            _ => {
-                let count = usize::from(d[5] & 0x7f);
-                let has_elbow = d[5] & 0x80 != 0;
-                if count > MUSCLES_PER_SENSOR_FRAME
-                    || HEADER + MUSCLE_BYTES * count + if has_elbow { 4 } else { 0 } + 2 > n
-                {
-                    return Err(Reject::Malformed);
-                }
-                let mut muscles = [MuscleSample::default(); MUSCLES_PER_SENSOR_FRAME];
-                for (i, m) in muscles.iter_mut().enumerate().take(count) {
-                    let o = HEADER + MUSCLE_BYTES * i;
-                    let sign = if d[o + 2] & 0x80 != 0 { 0xff } else { 0 };
-                    m.position_counts = i32::from_le_bytes([d[o], d[o + 1], d[o + 2], sign]);
-                    m.velocity = i16::from_le_bytes([d[o + 3], d[o + 4]]);
-                    m.force = i16::from_le_bytes([d[o + 5], d[o + 6]]);
-                    m.status = d[o + 7];
-                }
-                let elbow = has_elbow.then(|| {
-                    let o = HEADER + MUSCLE_BYTES * count;
-                    i32::from_le_bytes([d[o], d[o + 1], d[o + 2], d[o + 3]])
-                });
-                Message::Sensors {
-                    cycle,
-                    frame: (frame.id - SENSOR_ID_BASE) as u8,
-                    count: count as u8,
-                    muscles,
-                    elbow,
-                }
-            }
-        };
-        if let (Some(expected), false) = (expected_cycle, frame.id == SYNC_ID)
+        let message = decode(frame.id, cycle, d)?;
+        if frame.id == SYNC_ID {
+            self.check_sync_cycle(cycle)?;
+        } else if let Some(expected) = expected_cycle
             && cycle != expected
         {
             return Err(Reject::Stale);
         }
-        // time never goes back: a SYNC older than the cycle it follows is a replay or a late
-        // frame (the same cycle again is the gateway's repeated SYNC of a lost link)
-        if let (Some(expected), true) = (expected_cycle, frame.id == SYNC_ID)
-            && cycle < expected
-        {
-            return Err(Reject::Stale);
-        }
-        match self.last_alive[s] {
+        let t = self.tracks[s];
+        let mut lost = 0;
+        match t.alive {
             Some(last) if last == alive => return Err(Reject::Repeated),
-            Some(last) => self.counters.lost += u64::from(alive.wrapping_sub(last).wrapping_sub(1)),
+            Some(last) => {
+                let delta = alive.wrapping_sub(last);
+                if delta > MAX_COUNTER_DELTA {
+                    let run = match t.out_of_sequence {
+                        Some((prev, k)) if alive == prev.wrapping_add(1) => k.saturating_add(1),
+                        _ => 1,
+                    };
+                    if run < RESYNC_AFTER {
+                        self.tracks[s].out_of_sequence = Some((alive, run));
+                        return Err(Reject::Sequence);
+                    }
+                    self.counters.resyncs += 1;
+                } else {
+                    lost = u64::from(delta - 1);
+                }
+            }
             None => {}
         }
-        self.last_alive[s] = Some(alive);
+        // one frame of an id per cycle (a SYNC may come again for its cycle: the gateway's
+        // repeat on a lost link)
+        if frame.id != SYNC_ID && t.cycle == Some(cycle) {
+            return Err(Reject::Repeated);
+        }
+        self.counters.lost += lost;
+        self.tracks[s] = Track {
+            alive: Some(alive),
+            cycle: Some(cycle),
+            out_of_sequence: None,
+        };
+        if frame.id == SYNC_ID {
+            self.synced = Some(cycle);
+            self.sync_run = None;
+        }
         Ok(message)
     }
+
+    /// A SYNC's cycle: time never goes back (an older one is a replay or late), and it does
+    /// not jump beyond the window (a forged or wild one). The same cycle again is the
+    /// gateway's repeat. After [`RESYNC_AFTER`] rejected SYNCs whose cycles follow each other
+    /// the sender has started anew: their cycle is taken.
+    fn check_sync_cycle(&mut self, cycle: u32) -> Result<(), Reject> {
+        let Some(last) = self.synced else {
+            return Ok(());
+        };
+        let verdict = if cycle < last {
+            Reject::Stale
+        } else if cycle - last > SYNC_WINDOW {
+            Reject::Future
+        } else {
+            return Ok(());
+        };
+        let run = match self.sync_run {
+            Some((prev, k)) if cycle == prev.wrapping_add(1) => k.saturating_add(1),
+            _ => 1,
+        };
+        if run >= RESYNC_AFTER {
+            self.counters.resyncs += 1;
+            self.tracks = [Track::default(); SLOTS];
+            return Ok(());
+        }
+        self.sync_run = Some((cycle, run));
+        Err(verdict)
+    }
+}
+
+/// A checked frame's content.
+fn decode(id: u16, cycle: u32, d: &[u8]) -> Result<Message, Reject> {
+    let n = d.len();
+    Ok(match id {
+        SYNC_ID => Message::Sync { cycle },
+        COMMAND_ID => {
+            let count = usize::from(d[5]);
+            if count > MAX_MUSCLES || HEADER + 2 * count + 2 > n {
+                return Err(Reject::Malformed);
+            }
+            let mut voltage = [NO_COMMAND; MAX_MUSCLES];
+            for (i, v) in voltage.iter_mut().enumerate().take(count) {
+                *v = i16::from_le_bytes([d[HEADER + 2 * i], d[HEADER + 2 * i + 1]]);
+            }
+            Message::Command {
+                cycle,
+                count: count as u8,
+                voltage,
+            }
+        }
+        _ => {
+            let count = usize::from(d[5] & 0x7f);
+            let has_elbow = d[5] & 0x80 != 0;
+            if count > MUSCLES_PER_SENSOR_FRAME
+                || HEADER + MUSCLE_BYTES * count + if has_elbow { 4 } else { 0 } + 2 > n
+            {
+                return Err(Reject::Malformed);
+            }
+            let mut muscles = [MuscleSample::default(); MUSCLES_PER_SENSOR_FRAME];
+            for (i, m) in muscles.iter_mut().enumerate().take(count) {
+                let o = HEADER + MUSCLE_BYTES * i;
+                let sign = if d[o + 2] & 0x80 != 0 { 0xff } else { 0 };
+                m.position_counts = i32::from_le_bytes([d[o], d[o + 1], d[o + 2], sign]);
+                m.velocity = i16::from_le_bytes([d[o + 3], d[o + 4]]);
+                m.force = i16::from_le_bytes([d[o + 5], d[o + 6]]);
+                m.status = d[o + 7];
+            }
+            let elbow = has_elbow.then(|| {
+                let o = HEADER + MUSCLE_BYTES * count;
+                i32::from_le_bytes([d[o], d[o + 1], d[o + 2], d[o + 3]])
+            });
+            Message::Sensors {
+                cycle,
+                frame: (id - SENSOR_ID_BASE) as u8,
+                count: count as u8,
+                muscles,
+                elbow,
+            }
+        }
+    })
 }
 
 /// Bit rates of a CAN FD bus with bit-rate switching.

@@ -90,9 +90,8 @@ fn repeated_stale_unknown_and_lost_frames_are_told_apart() {
     // a valid frame for an old cycle
     let old = tx.command(9, &[Some(1.0)]).unwrap();
     assert_eq!(rx.accept(&old, Some(11)), Err(Reject::Stale));
-    // two frames lost, then one arrives
+    // one more frame lost, then one arrives
     let _ = tx.command(11, &[Some(1.0)]).unwrap();
-    let _ = tx.command(12, &[Some(1.0)]).unwrap();
     let b = tx.command(13, &[Some(1.0)]).unwrap();
     assert!(rx.accept(&b, Some(13)).is_ok());
     let mut unknown = b;
@@ -106,8 +105,8 @@ fn repeated_stale_unknown_and_lost_frames_are_told_apart() {
         (c.accepted, c.repeated, c.stale, c.unknown, c.length),
         (2, 1, 1, 1, 1)
     );
-    // the stale frame used counter 1, then 2 and 3 went unsent to this receiver: lost 3
-    assert_eq!(c.lost, 3);
+    // the stale frame used counter 1, then 2 went unsent to this receiver: lost 2
+    assert_eq!(c.lost, 2);
     assert_eq!(c.rejected(), 4);
 }
 
@@ -181,4 +180,111 @@ fn an_old_sync_is_stale_and_the_same_cycle_again_is_taken() {
     let again = tx.sync(6);
     assert!(rx.accept(&again, Some(6)).is_ok());
     assert_eq!(rx.counters().stale, 1);
+}
+
+/// One well-formed frame with a wild cycle or counter poisons no receiver: a SYNC beyond the
+/// window is refused and the next genuine one taken; a counter out of sequence is refused;
+/// a second data frame of an id in a cycle is a repeat.
+#[test]
+fn a_forged_cycle_or_counter_is_refused_and_poisons_nothing() {
+    let mut gw = Sender::new();
+    let mut drivers = Receiver::for_role(Role::Drivers);
+    assert!(drivers.accept(&gw.sync(100), None).is_ok());
+    let wild = gw.sync(101).forged(0xFFFF_FF00, 2).unwrap();
+    assert_eq!(drivers.accept(&wild, None), Err(Reject::Future));
+    assert!(drivers.accept(&gw.sync(102), None).is_ok(), "the next genuine SYNC");
+    // a SYNC within the window after lost ones is taken
+    for c in 103..110 {
+        let _ = gw.sync(c);
+    }
+    // seven SYNCs unsent: the counter jumped by 8, beyond the delta; the cycle by 8, within
+    let late = gw.sync(110);
+    assert_eq!(drivers.accept(&late, None), Err(Reject::Sequence));
+    // a command of the synced cycle, then a forged copy with its counter moved on
+    let cmd = gw.command(102, &[Some(1.0)]).unwrap();
+    assert!(drivers.accept(&cmd, Some(102)).is_ok());
+    let (cycle, alive) = cmd.header().unwrap();
+    let copy = cmd.forged(cycle, alive.wrapping_add(1)).unwrap();
+    assert_eq!(
+        drivers.accept(&copy, Some(102)),
+        Err(Reject::Repeated),
+        "one command per cycle"
+    );
+    let c = drivers.counters();
+    assert_eq!((c.future, c.sequence, c.repeated), (1, 1, 1));
+}
+
+/// A sender that started anew (another run's gateway at cycle 0, its counters from 0) is
+/// followed after a run of consistent rejections; wild frames never make such a run.
+#[test]
+fn a_receiver_resynchronises_to_a_sender_that_started_anew() {
+    let mut old = Sender::new();
+    let mut drivers = Receiver::for_role(Role::Drivers);
+    for c in 5000..5010 {
+        assert!(drivers.accept(&old.sync(c), None).is_ok());
+    }
+    let mut new = Sender::new();
+    let mut taken = None;
+    for c in 0..20u32 {
+        if drivers.accept(&new.sync(c), None).is_ok() {
+            taken = Some(c);
+            break;
+        }
+    }
+    assert_eq!(taken, Some(u32::from(RESYNC_AFTER) - 1), "after the run of rejections");
+    assert_eq!(drivers.counters().resyncs, 1);
+    // forged SYNCs with random cycles make no run
+    let mut forger = Sender::new();
+    let mut r = Receiver::for_role(Role::Drivers);
+    assert!(r.accept(&forger.sync(10), None).is_ok());
+    for k in 0..50u32 {
+        let f = forger.sync(11).forged(1_000_000 + k * 7919, k as u8).unwrap();
+        assert!(r.accept(&f, None).is_err());
+    }
+    assert_eq!(r.counters().resyncs, 0);
+}
+
+/// Each node takes only what is sent to it: the gateway no SYNC or COMMAND (its own, looped
+/// back or replayed, or another gateway's), the drivers no SENSORS.
+#[test]
+fn a_receiver_takes_only_the_frames_meant_for_its_role() {
+    let mut tx = Sender::new();
+    let sync = tx.sync(1);
+    let sensors = tx.sensors(1, 0, &[MuscleSample::default()], None).unwrap();
+    let mut gw = Receiver::for_role(Role::Gateway);
+    let mut drivers = Receiver::for_role(Role::Drivers);
+    assert_eq!(gw.accept(&sync, None), Err(Reject::Unknown));
+    assert_eq!(drivers.accept(&sensors, Some(1)), Err(Reject::Unknown));
+    assert!(gw.accept(&sensors, Some(1)).is_ok());
+    // the gateway's repeated SYNC: the drivers send the cycle's sensors anew
+    let again = tx.sensors(1, 0, &[MuscleSample::default()], None).unwrap();
+    assert_eq!(gw.accept(&again, Some(1)), Err(Reject::Repeated));
+    gw.take_cycle_again();
+    let third = tx.sensors(1, 0, &[MuscleSample::default()], None).unwrap();
+    assert!(gw.accept(&third, Some(1)).is_ok());
+}
+
+/// A sender whose counters start anew (restarted) is followed after a run of consecutive
+/// counters out of sequence; forged counters, which jump about, never make one.
+#[test]
+fn a_counter_run_out_of_sequence_resynchronises_only_when_it_is_consecutive() {
+    let mut a = Sender::new();
+    let mut rx = Receiver::for_role(Role::Gateway);
+    let frame = |tx: &mut Sender, c| tx.sensors(c, 0, &[MuscleSample::default()], None).unwrap();
+    for c in 0..100 {
+        assert!(rx.accept(&frame(&mut a, c), Some(c)).is_ok());
+    }
+    // forged: the right cycle, counters far off and scattered
+    for (i, c) in (100..140).enumerate() {
+        let f = frame(&mut a, c).forged(c, 150 + (37 * i % 100) as u8).unwrap();
+        assert!(rx.accept(&f, Some(c)).is_err(), "cycle {c}");
+    }
+    assert_eq!(rx.counters().resyncs, 0);
+    // a restarted sender: its counters from 0, one after the other
+    let mut b = Sender::new();
+    let taken: Vec<bool> = (140..150)
+        .map(|c| rx.accept(&frame(&mut b, c), Some(c)).is_ok())
+        .collect();
+    assert_eq!(taken.iter().position(|t| *t), Some(usize::from(RESYNC_AFTER) - 1));
+    assert_eq!(rx.counters().resyncs, 1);
 }

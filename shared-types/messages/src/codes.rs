@@ -161,6 +161,8 @@ code_enum! {
         InvalidInputs = 2, "inputs invalid";
         /// The observer has had no valid motion capture for longer than its bound.
         StaleEstimate = 3, "motion capture lost";
+        /// The supervisor's status stopped: it is dead or stopped.
+        SupervisorLost = 4, "supervisor lost";
     }
 }
 

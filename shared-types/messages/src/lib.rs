@@ -364,6 +364,10 @@ pub struct BusStatus {
     pub rejected_repeated: u64,
     pub rejected_stale: u64,
     pub rejected_malformed: u64,
+    /// SYNCs beyond the cycle window (forged or wild cycles).
+    pub rejected_future: u64,
+    /// Alive counters out of sequence.
+    pub rejected_sequence: u64,
     /// Frames the alive counters show were never received.
     pub lost: u64,
     pub foreign: u64,

@@ -1,5 +1,6 @@
 //! `anthrob`: the command-line front of the Anthrob control stack.
 
+mod dst;
 mod experiment;
 mod learn;
 mod report;
@@ -38,6 +39,10 @@ enum Command {
     /// The result of a multi-process run from its results folder: the run's row (as
     /// `experiment` prints it), per-process cycle statistics, results.json and error.png.
     Report(report::Args),
+    /// The deterministic simulation of the whole system under faults: seeded scenarios of
+    /// every process's core on simulated time, invariants checked every simulated
+    /// millisecond; prints the rate and each failing seed with the command that replays it.
+    Dst(dst::Args),
 }
 
 /// Exit code for bad input (files, arguments); 1 is left for internal failures.
@@ -51,6 +56,7 @@ fn main() -> ExitCode {
         Command::Learn(a) => learn::run(&a),
         Command::Experiment(a) => experiment::run(&a),
         Command::Report(a) => report::run(&a),
+        Command::Dst(a) => dst::run(&a),
     };
     match result {
         Ok(code) => code,

@@ -390,6 +390,8 @@ fn bus_fault(
                 + b.rejected_unknown
                 + b.rejected_repeated
                 + b.rejected_stale
+                + b.rejected_future
+                + b.rejected_sequence
                 + b.rejected_malformed,
             d.rejected_frames,
             b.rejected_crc + b.rejected_length + b.rejected_malformed + d.rejected_corrupt,

@@ -14,7 +14,7 @@
 
 use can_codec::{
     ELBOW_LSB_RAD, FORCE_LSB_N, Frame, MAX_MUSCLES, MUSCLES_PER_SENSOR_FRAME, Message, Receiver,
-    Sender, VELOCITY_LSB_RAD_S, sensor_frame_plan,
+    Role, Sender, VELOCITY_LSB_RAD_S, sensor_frame_plan,
 };
 use shared_types::{MuscleCommand, MuscleSensor, MuscleSensors};
 
@@ -64,7 +64,7 @@ impl CycleCodec {
                 ..config
             },
             tx: Sender::new(),
-            rx: Receiver::new(),
+            rx: Receiver::for_role(Role::Gateway),
             cycle: 0,
             sensors: empty_sensors(0, m, config.has_elbow),
             frames_seen: 0,
@@ -108,6 +108,7 @@ impl CycleCodec {
     pub fn repeat_sync(&mut self) -> Frame {
         self.sensors = empty_sensors(self.cycle, self.config.muscle_count, self.config.has_elbow);
         self.frames_seen = 0;
+        self.rx.take_cycle_again();
         self.tx.sync(self.cycle as u32)
     }
 

@@ -29,7 +29,8 @@ use shared_types::{
 pub use codec::{CodecConfig, CycleCodec, GatewayStats};
 pub use link::{LinkEvent, LinkMonitor, LinkStats};
 
-use crate::{Core, Exit, Level, Mode, Nanos, Outbox, Output, Status};
+use crate::watch::{GATEWAY_LAST_NS, HOLD_NS};
+use crate::{Core, Exit, Level, Mode, Nanos, Outbox, Output, Status, SupervisorWatch};
 
 /// When cycle 0 starts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -62,6 +63,9 @@ pub struct GatewayConfig {
     pub expected: Vec<ProcessName>,
     /// The layout's computed bus load at the cycle's rate, percent (for the bus status).
     pub bus_load_percent: f64,
+    /// Started by a supervisor: it ends once the supervisor is gone, after the muscle nodes
+    /// held their muscles ([`crate::watch`]).
+    pub supervised: bool,
 }
 
 impl GatewayConfig {
@@ -87,6 +91,7 @@ impl GatewayConfig {
             startup_timeout_ns: 60_000 * crate::MS,
             expected,
             bus_load_percent: 0.0,
+            supervised: false,
         }
     }
 }
@@ -141,6 +146,7 @@ pub struct GatewayCore {
     late_sensors: u64,
     /// Cycles whose commands were all in (for the shell's latency).
     complete_commands: bool,
+    watch: SupervisorWatch,
     status: Status,
     out: Outbox,
 }
@@ -163,6 +169,7 @@ impl GatewayCore {
             frames_received: 0,
             late_sensors: 0,
             complete_commands: false,
+            watch: SupervisorWatch::new(config.supervised),
             status: Status::default(),
             out: Outbox::with_capacity(16),
             config,
@@ -234,6 +241,8 @@ impl GatewayCore {
 
     /// The supervisor's status: its running starts cycle 0 when the start is on request.
     pub fn handle_supervisor_status(&mut self, status: &SupervisorStatus, now: Nanos) {
+        // the status's own time: statuses queued before a stall are old news after it
+        self.watch.heard(status.time_ns.min(now));
         if self.phase == Phase::WaitingForStart
             && status.safety_state() == Ok(SafetyState::Running)
         {
@@ -364,6 +373,8 @@ impl GatewayCore {
             rejected_repeated: c.repeated,
             rejected_stale: c.stale,
             rejected_malformed: c.malformed,
+            rejected_future: c.future,
+            rejected_sequence: c.sequence,
             lost: c.lost,
             foreign: transport.foreign,
             kernel_drops: transport.kernel_drops,
@@ -388,13 +399,15 @@ impl GatewayCore {
                 c.rejected()
             ),
             format!(
-                "gateway-bus: accepted={} length={} crc={} unknown={} repeated={} stale={} malformed={} lost={} foreign={} kernel_drops={} receive_buffer_bytes={} send_errors={} receive_errors={} outages={} sync_repeats={} withheld_commands={}",
+                "gateway-bus: accepted={} length={} crc={} unknown={} repeated={} stale={} future={} sequence={} malformed={} lost={} foreign={} kernel_drops={} receive_buffer_bytes={} send_errors={} receive_errors={} outages={} sync_repeats={} withheld_commands={}",
                 c.accepted,
                 c.length,
                 c.crc,
                 c.unknown,
                 c.repeated,
                 c.stale,
+                c.future,
+                c.sequence,
                 c.malformed,
                 c.lost,
                 transport.foreign,
@@ -445,8 +458,9 @@ impl Core for GatewayCore {
             Topic::MuscleCommands => true,
             Topic::Heartbeat => self.phase == Phase::Gathering,
             Topic::SupervisorStatus => {
-                self.config.start == Start::OnRequest
-                    && matches!(self.phase, Phase::Gathering | Phase::WaitingForStart)
+                self.config.supervised
+                    || (self.config.start == Start::OnRequest
+                        && matches!(self.phase, Phase::Gathering | Phase::WaitingForStart))
             }
             _ => false,
         }
@@ -495,6 +509,17 @@ impl Core for GatewayCore {
     }
 
     fn handle_timeout(&mut self, now: Nanos) {
+        if self.phase != Phase::Done
+            && let Some(lost) = self.watch.lost_since(now)
+            && now >= lost + HOLD_NS + GATEWAY_LAST_NS
+        {
+            self.end(Exit::Failed(format!(
+                "the supervisor is gone: the cycle stopped at {} after the muscles were held for {} ms",
+                self.cycle,
+                HOLD_NS / crate::MS
+            )));
+            return;
+        }
         match self.phase {
             Phase::Gathering => {
                 if now.saturating_sub(self.created) >= self.config.startup_timeout_ns {
@@ -555,7 +580,8 @@ impl Core for GatewayCore {
     }
 
     fn poll_timeout(&self) -> Option<Nanos> {
-        match self.phase {
+        let end = self.watch.end_at(HOLD_NS + GATEWAY_LAST_NS);
+        let phase = match self.phase {
             Phase::Gathering => Some(self.created + self.config.startup_timeout_ns),
             Phase::Idle { at } | Phase::RetryCommand { at } => Some(at),
             Phase::Sensors { started } => Some(match self.config.mode {
@@ -564,7 +590,12 @@ impl Core for GatewayCore {
             }),
             Phase::Commands { started } => (self.config.mode == Mode::Realtime)
                 .then_some(started + self.config.command_deadline_ns),
-            Phase::WaitingForStart | Phase::Done => None,
+            Phase::WaitingForStart => None,
+            Phase::Done => return None,
+        };
+        match (phase, end) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
         }
     }
 
@@ -574,6 +605,10 @@ impl Core for GatewayCore {
 
     fn status(&self) -> Status {
         self.status
+    }
+
+    fn bus_counters(&self) -> Option<can_codec::Counters> {
+        Some(*self.codec.bus_counters())
     }
 }
 

@@ -45,6 +45,8 @@ pub enum Mode {
     SafeStop,
     /// References older than the bound.
     StaleReferences,
+    /// Started by a supervisor that is not heard (not yet, or no longer).
+    NoSupervisor,
 }
 
 /// Rejected inputs by reason.
@@ -81,6 +83,10 @@ pub struct Guard {
     supervisor: Option<SafetyState>,
     /// A stale-reference alarm waits for a resume.
     latched: bool,
+    /// Whether the supervisor that started the node is heard (always, for a node without one).
+    supervisor_present: bool,
+    /// The supervisor was heard and then lost.
+    supervisor_lost: bool,
     rejections: Rejections,
     alarm: Alarm,
 }
@@ -98,6 +104,8 @@ impl Guard {
             same_force: 0,
             supervisor: None,
             latched: false,
+            supervisor_present: true,
+            supervisor_lost: false,
             rejections: Rejections::default(),
             alarm: Alarm::None,
         }
@@ -132,6 +140,19 @@ impl Guard {
             self.rejections.reference += 1;
         }
         ok
+    }
+
+    /// Whether the supervisor that started the node is heard; `lost`: it was and is no
+    /// longer (an alarm). Without it the muscle is held passive.
+    pub fn on_supervisor(&mut self, present: bool, lost: bool) {
+        self.supervisor_present = present;
+        if !present {
+            self.mode = Mode::NoSupervisor;
+        }
+        if lost && !self.supervisor_lost {
+            self.alarm = Alarm::SupervisorLost;
+        }
+        self.supervisor_lost = lost;
     }
 
     /// Whether the sensor sample of `cycle` may be used; a rejected one is counted (the muscle
@@ -201,7 +222,9 @@ impl Guard {
             }
         }
         let safe_stop = matches!(self.supervisor, Some(SafetyState::SafeStop | SafetyState::Fault));
-        self.mode = if safe_stop {
+        self.mode = if !self.supervisor_present {
+            Mode::NoSupervisor
+        } else if safe_stop {
             Mode::SafeStop
         } else if self.latched {
             Mode::StaleReferences
@@ -210,7 +233,7 @@ impl Guard {
         };
         match self.mode {
             Mode::Tracking => *active,
-            Mode::SafeStop | Mode::StaleReferences => self.passive(),
+            Mode::SafeStop | Mode::StaleReferences | Mode::NoSupervisor => self.passive(),
         }
     }
 

@@ -20,7 +20,8 @@ use shared_types::{
 pub use controllers::MuscleReference;
 pub use guard::{Guard, GuardConfig, Mode as GuardMode, Rejections};
 
-use crate::{Core, CycleQueue, Mode, Nanos, Outbox, Output, Status};
+use crate::watch::HOLD_NS;
+use crate::{Core, CycleQueue, Exit, Mode, Nanos, Outbox, Output, Status, SupervisorWatch};
 
 /// A muscle node's bounds and schedule.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,6 +33,9 @@ pub struct MuscleNodeConfig {
     pub high_level_every_cycles: u64,
     pub cycle_s: f64,
     pub guard: GuardConfig,
+    /// Started by a supervisor: held passive while it is not heard, ended once it is gone
+    /// (see [`crate::watch`]).
+    pub supervised: bool,
 }
 
 /// Inputs a node keeps waiting (its subscriber buffers' depth).
@@ -67,6 +71,7 @@ impl MuscleNodeConfig {
                 reference_force_max_n: gains.safety.max_force_factor * m.force_max_n,
                 pretension_n: m.pretension_n,
             },
+            supervised: false,
         }
     }
 }
@@ -89,6 +94,10 @@ pub struct MuscleNodeCore {
     /// Inputs the guard never saw: statuses whose codes are none of theirs, references
     /// without this muscle.
     bad_inputs: u64,
+    watch: SupervisorWatch,
+    /// The time of its newest input.
+    now: Nanos,
+    ended: bool,
     status: Status,
     out: Outbox,
 }
@@ -106,7 +115,7 @@ impl MuscleNodeCore {
             law: law.code(),
             ..Status::default()
         };
-        Self {
+        let mut node = Self {
             controller: MuscleController::new(law, robot, config.muscle, gains),
             robot: robot.clone(),
             gains: *gains,
@@ -118,10 +127,16 @@ impl MuscleNodeCore {
             waiting_for_references: false,
             late_references: 0,
             bad_inputs: 0,
+            watch: SupervisorWatch::new(config.supervised),
+            now: 0,
+            ended: false,
             status,
             out: Outbox::with_capacity(QUEUE + 4),
             config,
-        }
+        };
+        // started by a supervisor: passive until it is heard
+        node.watch_supervisor();
+        node
     }
 
     #[must_use]
@@ -156,7 +171,8 @@ impl MuscleNodeCore {
     }
 
     /// The gateway's sensors of a cycle (this muscle's are kept).
-    pub fn handle_sensors(&mut self, sensors: &MuscleSensors, _now: Nanos) {
+    pub fn handle_sensors(&mut self, sensors: &MuscleSensors, now: Nanos) {
+        self.now = self.now.max(now);
         let own = sensors
             .muscles
             .get(self.config.muscle)
@@ -167,7 +183,8 @@ impl MuscleNodeCore {
     }
 
     /// The high level's references of a cycle (this muscle's are kept).
-    pub fn handle_references(&mut self, references: &MuscleReferences, _now: Nanos) {
+    pub fn handle_references(&mut self, references: &MuscleReferences, now: Nanos) {
+        self.now = self.now.max(now);
         let Some(m) = references
             .muscles
             .get(self.config.muscle)
@@ -188,7 +205,10 @@ impl MuscleNodeCore {
     }
 
     /// The supervisor's status: its safety state, and in a safe stop the controller's law.
-    pub fn handle_supervisor_status(&mut self, status: &SupervisorStatus, _now: Nanos) {
+    pub fn handle_supervisor_status(&mut self, status: &SupervisorStatus, now: Nanos) {
+        self.now = self.now.max(now);
+        // the status's own time: statuses queued before a stall are old news after it
+        self.watch.heard(status.time_ns.min(now));
         let Ok(state) = status.safety_state() else {
             self.bad_inputs += 1;
             return;
@@ -211,7 +231,19 @@ impl MuscleNodeCore {
 
     /// Works on every sample it can: the references the schedule makes active, the guard, the
     /// controller's step, the command.
+    /// What the watch of the supervisor says now, to the guard.
+    fn watch_supervisor(&mut self) {
+        let lost = self.watch.lost_since(self.now).is_some();
+        let present = !self.watch.supervised() || (self.watch.ever_heard() && !lost);
+        self.guard.on_supervisor(present, lost);
+    }
+
     fn work(&mut self) {
+        if self.ended {
+            self.sensors.clear();
+            return;
+        }
+        self.watch_supervisor();
         let realtime = self.config.mode == Mode::Realtime;
         while let Some((k, own)) = self.sensors.front() {
             if self.takes_references(k) {
@@ -278,10 +310,31 @@ impl Core for MuscleNodeCore {
         }
     }
 
-    fn handle_timeout(&mut self, _now: Nanos) {}
+    /// The supervisor's loss (its alarm at once), and the end after the hold.
+    fn handle_timeout(&mut self, now: Nanos) {
+        self.now = self.now.max(now);
+        self.watch_supervisor();
+        if !self.ended
+            && let Some(lost) = self.watch.lost_since(now)
+            && now >= lost + HOLD_NS
+        {
+            self.ended = true;
+            self.out.push(Output::Exit(Exit::Failed(format!(
+                "the supervisor is gone (no status for {} ms): the muscle was held at its pretension for {} ms",
+                (now - lost + crate::watch::SUPERVISOR_TIMEOUT_NS) / crate::MS,
+                HOLD_NS / crate::MS
+            ))));
+        }
+    }
 
     fn poll_timeout(&self) -> Option<Nanos> {
-        None
+        if self.ended {
+            return None;
+        }
+        match self.watch.lost_since(self.now) {
+            Some(_) => self.watch.end_at(HOLD_NS),
+            None => self.watch.deadline(),
+        }
     }
 
     fn poll_output(&mut self) -> Option<Output> {
@@ -297,6 +350,10 @@ impl Core for MuscleNodeCore {
             alarm: self.guard.alarm(),
             ..self.status
         }
+    }
+
+    fn holds_passive(&self) -> bool {
+        self.guard.mode() != GuardMode::Tracking
     }
 
     fn summary(&self) -> Vec<String> {

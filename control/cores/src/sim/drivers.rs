@@ -8,7 +8,7 @@
 
 use can_codec::{
     ELBOW_LSB_RAD, FORCE_LSB_N, Frame, MAX_MUSCLES, MAX_SENSOR_FRAMES, Message, MuscleSample,
-    NO_COMMAND, Receiver, Sender, VELOCITY_LSB_RAD_S, VOLTAGE_LSB_V, sensor_frame_plan,
+    NO_COMMAND, Receiver, Role, Sender, VELOCITY_LSB_RAD_S, VOLTAGE_LSB_V, sensor_frame_plan,
 };
 use plant::Sensors;
 
@@ -52,7 +52,7 @@ impl DriverBoards {
     pub fn new(muscle_count: usize, has_elbow: bool, encoder_step_rad: f64) -> Self {
         Self {
             tx: Sender::new(),
-            rx: Receiver::new(),
+            rx: Receiver::for_role(Role::Drivers),
             synced: None,
             muscle_count: muscle_count.min(MAX_MUSCLES),
             has_elbow,

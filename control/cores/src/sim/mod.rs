@@ -356,6 +356,10 @@ impl Core for SimCore {
     fn status(&self) -> Status {
         self.status
     }
+
+    fn bus_counters(&self) -> Option<can_codec::Counters> {
+        Some(*self.boards.bus_counters())
+    }
 }
 
 #[cfg(test)]

@@ -135,7 +135,8 @@ impl SupervisorConfig {
             startup_timeout_ns: d.system.startup_timeout_ms * MS,
             stop_timeout_ns: d.system.stop_timeout_ms * MS,
             stall_after_ns: 500 * MS,
-            status_every_ns: 100 * MS,
+            // the processes it started watch it by its status (`crate::watch`)
+            status_every_ns: 20 * MS,
             start_on_request: d.start_on_request,
             controller: d.controller,
             cycles: d.cycles,
@@ -596,10 +597,7 @@ impl SupervisorCore {
     }
 
     fn timeouts(&self) -> impl Iterator<Item = Nanos> + '_ {
-        let status = self
-            .last_status
-            .map(|t| t + self.config.status_every_ns)
-            .filter(|_| self.phase == Phase::Supervising);
+        let status = self.last_status.map(|t| t + self.config.status_every_ns);
         let startup = (self.machine.state() == SafetyState::Init
             && self.phase == Phase::Supervising)
             .then_some(self.started + self.config.startup_timeout_ns);
@@ -640,6 +638,19 @@ impl Core for SupervisorCore {
     }
 
     fn handle_timeout(&mut self, now: Nanos) {
+        // the status goes out while a process may watch it, the stop included
+        if self.phase != Phase::Finished
+            && self
+                .last_status
+                .is_some_and(|t| now.saturating_sub(t) >= self.config.status_every_ns)
+        {
+            if let Some(w) = &self.kept_weights
+                && self.phase == Phase::Supervising
+            {
+                self.out.publish(Message::WeightsCheckpoint(w.clone()));
+            }
+            self.publish_status(now);
+        }
         match self.phase {
             Phase::Finished => {}
             Phase::Stopping { wave, since } => {
@@ -681,13 +692,7 @@ impl Core for SupervisorCore {
                         self.out.push(Output::Spawn(i));
                     }
                 }
-                if self
-                    .last_status
-                    .is_none_or(|t| now.saturating_sub(t) >= self.config.status_every_ns)
-                {
-                    if let Some(w) = &self.kept_weights {
-                        self.out.publish(Message::WeightsCheckpoint(w.clone()));
-                    }
+                if self.last_status.is_none() {
                     self.publish_status(now);
                 }
             }

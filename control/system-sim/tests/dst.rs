@@ -1,0 +1,186 @@
+//! The deterministic simulation as a test: a budget of seeds (about two minutes on the
+//! development machine's two cores), the seeds that once failed, the same seed twice, and a
+//! deliberately broken core that the invariants must catch.
+//!
+//! Replay a seed: `cargo run --release -p anthrob -- dst --seed N --trace dst-N.txt`.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Mutex, OnceLock};
+
+use cores::{Core, Nanos, Output, Status};
+use shared_types::{Message, ProcessKind, ProcessName, SafetyState, Topic};
+use system_sim::{Blueprint, Options, Outcome, replay_command, run_seed};
+
+/// The seeds the budget runs (from 0).
+const BUDGET: u64 = 1500;
+
+fn blueprint() -> &'static Blueprint {
+    static BP: OnceLock<Blueprint> = OnceLock::new();
+    BP.get_or_init(|| {
+        Blueprint::load(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.."))
+            .expect("the shipped deployment loads")
+    })
+}
+
+/// Runs `seeds` on every CPU; the failing outcomes, by seed.
+fn run_all(seeds: &[u64], options: &Options) -> Vec<Outcome> {
+    let next = AtomicU64::new(0);
+    let failures = Mutex::new(Vec::new());
+    let threads = std::thread::available_parallelism().map_or(2, usize::from);
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed) as usize;
+                    let Some(&seed) = seeds.get(i) else { break };
+                    let o = run_seed(blueprint(), seed, options);
+                    if !o.passed() {
+                        failures.lock().unwrap().push(o);
+                    }
+                }
+            });
+        }
+    });
+    let mut f = failures.into_inner().unwrap();
+    f.sort_by_key(|o| o.seed);
+    f
+}
+
+fn report(failures: &[Outcome]) -> String {
+    failures
+        .iter()
+        .map(|o| {
+            format!(
+                "seed {}: {}\n  {:?}\n  replay: {}",
+                o.seed,
+                o.faults.join("; "),
+                o.violations,
+                replay_command(o.seed)
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn a_budget_of_seeded_fault_scenarios_holds_every_invariant() {
+    let seeds: Vec<u64> = (0..BUDGET).collect();
+    let started = std::time::Instant::now();
+    let failures = run_all(&seeds, &Options::default());
+    let wall = started.elapsed().as_secs_f64();
+    eprintln!(
+        "{BUDGET} scenarios of 2 s in {wall:.1} s: {:.0} per minute, {:.1} s simulated per s",
+        BUDGET as f64 / wall * 60.0,
+        BUDGET as f64 * 2.0 / wall
+    );
+    assert!(failures.is_empty(), "{}", report(&failures));
+}
+
+#[test]
+fn the_seeds_that_once_failed_hold_now() {
+    let text = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("regressions.txt"),
+    )
+    .unwrap();
+    let seeds: Vec<u64> = text
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect();
+    assert!(seeds.len() >= 10, "{seeds:?}");
+    let failures = run_all(&seeds, &Options::default());
+    assert!(failures.is_empty(), "{}", report(&failures));
+}
+
+#[test]
+fn a_seed_replays_the_same_run() {
+    let options = Options {
+        trace: true,
+        ..Options::default()
+    };
+    // a seed with faults of every layer: a node stopped, the supervisor killed
+    let a = run_seed(blueprint(), 115, &options);
+    let b = run_seed(blueprint(), 115, &options);
+    assert!(a.trace.len() > 100, "{} lines", a.trace.len());
+    assert_eq!(a.trace, b.trace);
+    assert_eq!(a.max_force_n.to_bits(), b.max_force_n.to_bits());
+}
+
+/// A muscle node that takes a safe stop for running: it goes on tracking while the system is
+/// stopped (as a guard that let a state through unchecked would).
+struct IgnoresSafeStops(Box<dyn Core>);
+
+impl Core for IgnoresSafeStops {
+    fn inputs(&self) -> &'static [Topic] {
+        self.0.inputs()
+    }
+    fn outputs(&self) -> &'static [Topic] {
+        self.0.outputs()
+    }
+    fn takes(&self, topic: Topic) -> bool {
+        self.0.takes(topic)
+    }
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
+        if let Message::SupervisorStatus(s) = message
+            && s.safety_state() == Ok(SafetyState::SafeStop)
+        {
+            let mut running = s.clone();
+            running.safety_state = SafetyState::Running.code();
+            self.0.handle_message(&Message::SupervisorStatus(running), now);
+        } else {
+            self.0.handle_message(message, now);
+        }
+    }
+    fn handle_timeout(&mut self, now: Nanos) {
+        self.0.handle_timeout(now);
+    }
+    fn poll_timeout(&self) -> Option<Nanos> {
+        self.0.poll_timeout()
+    }
+    fn poll_output(&mut self) -> Option<Output> {
+        self.0.poll_output()
+    }
+    fn status(&self) -> Status {
+        self.0.status()
+    }
+    fn holds_passive(&self) -> bool {
+        self.0.holds_passive()
+    }
+}
+
+fn broken_nodes(name: ProcessName, core: Box<dyn Core>) -> Box<dyn Core> {
+    if name.kind == ProcessKind::MuscleNode {
+        Box::new(IgnoresSafeStops(core))
+    } else {
+        core
+    }
+}
+
+#[test]
+fn a_deliberately_broken_core_is_caught_within_the_budget() {
+    let options = Options {
+        wrap: Some(broken_nodes),
+        ..Options::default()
+    };
+    let seeds: Vec<u64> = (0..200).collect();
+    let failures = run_all(&seeds, &options);
+    let caught: Vec<&Outcome> = failures
+        .iter()
+        .filter(|o| {
+            o.violations
+                .iter()
+                .any(|v| v.invariant.contains("every muscle is at its pretension"))
+        })
+        .collect();
+    assert!(
+        !caught.is_empty(),
+        "a node tracking through safe stops went unseen in 200 seeds"
+    );
+    eprintln!(
+        "the broken node caught by {} of 200 seeds, first {}: {:?}",
+        caught.len(),
+        caught[0].seed,
+        caught[0].violations
+    );
+}
