@@ -141,6 +141,8 @@ pub struct ControllerCore {
     weight_norms: (f64, f64),
     watch: SupervisorWatch,
     ended: bool,
+    /// Where the published references live (filled again each time, see `refill`).
+    references_slot: std::sync::Arc<MuscleReferences>,
     status: Status,
     out: Outbox,
 }
@@ -168,6 +170,16 @@ impl ControllerCore {
             weight_norms: (0.0, 0.0),
             watch: SupervisorWatch::new(config.supervised),
             ended: false,
+            references_slot: std::sync::Arc::new(MuscleReferences {
+                cycle: 0,
+                muscle_count: 0,
+                controller: 0,
+                qp_outcome: 0,
+                joint_error: [0.0; 4],
+                joint_weight_norm: 0.0,
+                muscle_weight_norm: 0.0,
+                muscles: [MuscleReference::default(); MAX_MUSCLES],
+            }),
             status,
             out: Outbox::with_capacity(8),
         }
@@ -323,7 +335,8 @@ impl ControllerCore {
                     };
                 }
             }
-            self.out.publish(Message::MuscleReferences(msg));
+            let m = shared_types::refill(&mut self.references_slot, msg);
+            self.out.publish(Message::MuscleReferences(m));
             // the weights for the supervisor to keep (once this controller has its own)
             if self.taking_over_until.is_none()
                 && self.high.kind().is_adaptive()

@@ -8,7 +8,7 @@
 
 use controllers::{Gains, Observer, ObserverInput};
 use nalgebra::{Quaternion, UnitQuaternion};
-use shared_types::{Alarm, JointState, Message, MocapFrame, MuscleSensors, Reference, Topic};
+use shared_types::{Alarm, JointState, Message, MocapFrame, Reference, Topic};
 use skeleton::VecQ;
 
 use crate::{Core, CycleQueue, Nanos, Outbox, Output, Status, SupervisorWatch};
@@ -34,7 +34,8 @@ pub struct ObserverConfig {
 pub struct ObserverCore {
     config: ObserverConfig,
     observer: Observer,
-    sensors: CycleQueue<MuscleSensors>,
+    /// Of each cycle's sensors, what the observer takes: the elbow potentiometer.
+    sensors: CycleQueue<(u64, Option<f64>)>,
     references: CycleQueue<Reference>,
     frames: CycleQueue<MocapFrame>,
     first_cycle: Option<u64>,
@@ -78,11 +79,11 @@ impl ObserverCore {
     }
 
     fn work(&mut self) {
-        while let Some(s) = self.sensors.front() {
-            let Some(r) = self.references.take(s.cycle) else {
+        while let Some((cycle, elbow_rad)) = self.sensors.front() {
+            let Some(r) = self.references.take(cycle) else {
                 // the sensors' reference will never come (published before this process
                 // subscribed)
-                if self.references.passed(s.cycle) {
+                if self.references.passed(cycle) {
                     self.sensors.pop();
                     self.status.late_inputs += 1;
                     continue;
@@ -90,7 +91,7 @@ impl ObserverCore {
                 return;
             };
             self.sensors.pop();
-            let frame = self.frames.take_up_to(s.cycle).and_then(|f| {
+            let frame = self.frames.take_up_to(cycle).and_then(|f| {
                 let p = plausible(&f);
                 if p.is_none() {
                     self.status.rejected_inputs += 1;
@@ -100,16 +101,16 @@ impl ObserverCore {
             let dt = self.config.cycle_s;
             let input = ObserverInput {
                 mocap: frame,
-                elbow_rad: s.has_elbow.then_some(s.elbow_rad),
+                elbow_rad,
                 gamma0: VecQ::from(r.q_ddot),
             };
-            let est = *self.observer.step(&input, s.cycle as f64 * dt, dt);
+            let est = *self.observer.step(&input, cycle as f64 * dt, dt);
             // before the first frame, its age counts from the first cycle
-            let first = *self.first_cycle.get_or_insert(s.cycle);
+            let first = *self.first_cycle.get_or_insert(cycle);
             let age_s = if est.frame_age_s.is_finite() {
                 est.frame_age_s
             } else {
-                s.cycle.saturating_sub(first) as f64 * dt
+                cycle.saturating_sub(first) as f64 * dt
             };
             self.status.alarm = if age_s > self.config.mocap_timeout_s {
                 Alarm::StaleEstimate
@@ -118,15 +119,15 @@ impl ObserverCore {
             };
             let q = est.alpha.shoulder.quaternion();
             self.out.publish(Message::JointState(JointState {
-                cycle: s.cycle,
+                cycle,
                 valid: est.valid,
                 shoulder_wxyz: [q.w, q.i, q.j, q.k],
                 elbow_rad: est.alpha.elbow_rad,
                 q_dot: est.q_dot.into(),
                 frame_age_s: est.frame_age_s,
             }));
-            self.status.cycle = s.cycle;
-            self.status.cycles_run = s.cycle + 1;
+            self.status.cycle = cycle;
+            self.status.cycles_run = cycle + 1;
         }
     }
 }
@@ -152,7 +153,7 @@ impl Core for ObserverCore {
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         match message {
             Message::MuscleSensors(s) => {
-                self.sensors.push(*s);
+                self.sensors.push((s.cycle, s.has_elbow.then_some(s.elbow_rad)));
             }
             Message::Reference(r) => {
                 self.references.push(*r);
@@ -193,6 +194,7 @@ impl Core for ObserverCore {
 mod tests {
     use super::*;
     use crate::testing::{drain, gains};
+    use shared_types::MuscleSensors;
 
     fn config() -> ObserverConfig {
         ObserverConfig {
@@ -244,7 +246,7 @@ mod tests {
     fn a_cycle_waits_for_its_reference_and_rejects_a_frame_that_is_no_rotation() {
         let mut o = ObserverCore::new(config(), &gains());
         o.handle_message(&Message::Mocap(frame(0, [1.0, 0.0, 0.0, 0.0])), 0);
-        o.handle_message(&Message::MuscleSensors(sensors(0)), 0);
+        o.handle_message(&Message::MuscleSensors(std::sync::Arc::new(sensors(0))), 0);
         assert!(estimates(&mut o).is_empty(), "no reference yet");
         o.handle_message(&Message::Reference(reference(0)), 0);
         let e = estimates(&mut o);
@@ -253,7 +255,7 @@ mod tests {
         o.handle_message(&Message::Mocap(frame(1, [f64::NAN, 0.0, 0.0, 0.0])), 0);
         o.handle_message(&Message::Mocap(frame(2, [2.0, 0.0, 0.0, 0.0])), 0);
         for k in 1..3 {
-            o.handle_message(&Message::MuscleSensors(sensors(k)), 0);
+            o.handle_message(&Message::MuscleSensors(std::sync::Arc::new(sensors(k))), 0);
             o.handle_message(&Message::Reference(reference(k)), 0);
         }
         assert_eq!(estimates(&mut o).len(), 2);
@@ -264,7 +266,7 @@ mod tests {
     fn without_camera_frames_beyond_the_bound_the_alarm_is_raised() {
         let mut o = ObserverCore::new(config(), &gains());
         for k in 0..=501 {
-            o.handle_message(&Message::MuscleSensors(sensors(k)), 0);
+            o.handle_message(&Message::MuscleSensors(std::sync::Arc::new(sensors(k))), 0);
             o.handle_message(&Message::Reference(reference(k)), 0);
             estimates(&mut o);
             let expected = if k > 500 { Alarm::StaleEstimate } else { Alarm::None };
@@ -275,8 +277,8 @@ mod tests {
     #[test]
     fn sensors_whose_reference_went_out_before_the_start_are_skipped() {
         let mut o = ObserverCore::new(config(), &gains());
-        o.handle_message(&Message::MuscleSensors(sensors(3)), 0);
-        o.handle_message(&Message::MuscleSensors(sensors(4)), 0);
+        o.handle_message(&Message::MuscleSensors(std::sync::Arc::new(sensors(3))), 0);
+        o.handle_message(&Message::MuscleSensors(std::sync::Arc::new(sensors(4))), 0);
         o.handle_message(&Message::Reference(reference(4)), 0);
         let e = estimates(&mut o);
         assert_eq!(e.iter().map(|j| j.cycle).collect::<Vec<_>>(), [4]);

@@ -1,11 +1,9 @@
 //! The system in one process: the cores of the sixteen processes (sim, gateway, planner,
 //! observer, controller, one node per muscle) wired as the processes are, in lockstep, on
-//! simulated time. What one core publishes goes to every core that takes its topic, in the
-//! order it was published (a FIFO of outputs: nothing is handled before what caused it);
+//! simulated time. What one core publishes goes to every core that takes its topic at once
+//! (nothing is handled before what caused it, and each core's outputs keep their order);
 //! frames go through the real codec on an in-memory wire. So a lockstep run of the sixteen
 //! processes computes the same numbers as this, by construction.
-
-use std::collections::VecDeque;
 
 use can_codec::{Frame, SYNC_ID};
 use controllers::{ControllerKind, Gains, HighLevel};
@@ -48,8 +46,6 @@ pub struct InProcess {
     nodes: Vec<MuscleNodeCore>,
     /// Per topic, the cores that take it.
     routes: Vec<Vec<usize>>,
-    /// Outputs not yet carried out, with the core they came from.
-    queue: VecDeque<(usize, Output)>,
     period_ns: Nanos,
     /// A SYNC held back while the caller looks at the plant, and the steps it was held at.
     pending_sync: Option<Frame>,
@@ -115,7 +111,6 @@ impl InProcess {
                 })
                 .collect(),
             routes: Vec::new(),
-            queue: VecDeque::with_capacity(64),
             period_ns,
             pending_sync: None,
             paused: None,
@@ -130,7 +125,7 @@ impl InProcess {
         system.routes = routes;
         // what the cores have to say from the start (the gateway's first SYNC)
         for i in 0..NODES + m {
-            system.collect(i);
+            system.drain(i);
         }
         Ok(system)
     }
@@ -143,12 +138,6 @@ impl InProcess {
             OBSERVER => &mut self.observer,
             CONTROLLER => &mut self.controller,
             n => &mut self.nodes[n - NODES],
-        }
-    }
-
-    fn collect(&mut self, i: usize) {
-        while let Some(o) = self.core(i).poll_output() {
-            self.queue.push_back((i, o));
         }
     }
 
@@ -179,74 +168,116 @@ impl InProcess {
     /// the start of that cycle, with as many steps done as the cycle's number) or the run
     /// ends. Returns false when it has ended.
     pub fn run_to_next_cycle(&mut self) -> bool {
-        if let Some(f) = self.pending_sync.take() {
-            let now = self.sim.steps() * self.period_ns;
-            self.frame_to(SIM, &f, now);
-        }
         loop {
-            let now = self.sim.steps() * self.period_ns;
-            let Some((from, out)) = self.queue.pop_front() else {
-                if self.ended.is_some() {
-                    return false;
+            if let Some(f) = self.pending_sync.take() {
+                if self.paused != Some(self.sim.steps()) {
+                    // the caller looks at the plant at the start of the cycle first
+                    self.paused = Some(self.sim.steps());
+                    self.pending_sync = Some(f);
+                    return true;
                 }
-                // lockstep: the gateway's next cycle begins on a timer of now
-                if let Some(t) = self.gateway.poll_timeout() {
-                    self.gateway.handle_timeout(t.max(now));
-                    self.collect(GATEWAY);
-                    if self.queue.is_empty() {
-                        self.ended = Some(Ended::Failed(
-                            "the system waits for an input that cannot come".into(),
-                        ));
-                        return false;
-                    }
-                    continue;
-                }
+                let now = self.now();
+                self.frame_to(SIM, &f, now);
+                continue;
+            }
+            if self.ended.is_some() {
+                return false;
+            }
+            // lockstep: the gateway's next cycle begins on a timer of now
+            let Some(t) = self.gateway.poll_timeout() else {
                 self.ended = Some(Ended::Failed("the gateway stopped".into()));
                 return false;
             };
-            match out {
-                Output::Publish(m) => self.deliver(&m, now),
-                Output::Send(f) => {
-                    if from == GATEWAY && f.id == SYNC_ID && self.paused != Some(self.sim.steps())
-                    {
-                        // the caller looks at the plant at the start of the cycle first
-                        self.paused = Some(self.sim.steps());
-                        self.pending_sync = Some(f);
-                        return true;
-                    }
-                    let to = if from == SIM { GATEWAY } else { SIM };
-                    self.frame_to(to, &f, now);
-                }
-                Output::Exit(e) => {
-                    if self.ended.is_none() {
-                        self.ended = Some(match e {
-                            Exit::Done if from == GATEWAY => Ended::Completed,
-                            Exit::Done => Ended::Failed("a core ended".into()),
-                            Exit::Failed(why) => Ended::Failed(why),
-                        });
-                    }
-                }
-                // nothing in the experiment reads logs, traces or the supervisor's outputs
-                Output::Log(_)
-                | Output::Trace(_)
-                | Output::Spawn(_)
-                | Output::Signal(..)
-                | Output::StatusPublished => {}
+            let now = self.now();
+            self.gateway.handle_timeout(t.max(now));
+            let before = (self.sim.steps(), self.pending_sync.is_some());
+            self.drain(GATEWAY);
+            if self.ended.is_none() && self.pending_sync.is_none() && before.0 == self.sim.steps() {
+                self.ended = Some(Ended::Failed(
+                    "the system waits for an input that cannot come".into(),
+                ));
+                return false;
             }
         }
     }
 
+    fn now(&self) -> Nanos {
+        self.sim.steps() * self.period_ns
+    }
+
+    /// Carries out everything core `i` has to say, and what that causes, depth first (a
+    /// core's output reaches its consumers, and theirs theirs, before its next output: the
+    /// order of each core's own outputs is kept, which is all the lockstep schedule needs).
+    fn drain(&mut self, i: usize) {
+        while let Some(o) = self.poll(i) {
+            self.carry(i, &o);
+        }
+    }
+
+    /// Core `i`'s next output (dispatched statically: this is the experiment's inner loop).
+    fn poll(&mut self, i: usize) -> Option<Output> {
+        match i {
+            SIM => self.sim.poll_output(),
+            GATEWAY => self.gateway.poll_output(),
+            PLANNER => self.planner.poll_output(),
+            OBSERVER => self.observer.poll_output(),
+            CONTROLLER => self.controller.poll_output(),
+            n => self.nodes[n - NODES].poll_output(),
+        }
+    }
+
+    /// An output, by reference: a few hundred bytes, moved as little as may be.
+    fn carry(&mut self, from: usize, out: &Output) {
+        let now = self.now();
+        match out {
+            Output::Publish(m) => self.deliver(m, now),
+            Output::Send(f) => {
+                if from == GATEWAY && f.id == SYNC_ID {
+                    self.pending_sync = Some(*f);
+                } else {
+                    let to = if from == SIM { GATEWAY } else { SIM };
+                    self.frame_to(to, f, now);
+                }
+            }
+            Output::Exit(e) => {
+                if self.ended.is_none() {
+                    self.ended = Some(match e {
+                        Exit::Done if from == GATEWAY => Ended::Completed,
+                        Exit::Done => Ended::Failed("a core ended".into()),
+                        Exit::Failed(why) => Ended::Failed(why.clone()),
+                    });
+                }
+            }
+            // nothing in the experiment reads logs, traces or the supervisor's outputs
+            Output::Log(_)
+            | Output::Trace(_)
+            | Output::Spawn(_)
+            | Output::Signal(..)
+            | Output::StatusPublished => {}
+        }
+    }
+
     fn frame_to(&mut self, to: usize, frame: &Frame, now: Nanos) {
-        self.core(to).handle_frame(frame, now);
-        self.collect(to);
+        match to {
+            SIM => self.sim.handle_frame(frame, now),
+            _ => self.gateway.handle_frame(frame, now),
+        }
+        self.drain(to);
     }
 
     fn deliver(&mut self, message: &Message, now: Nanos) {
         let topic = message.topic() as usize;
         for j in 0..self.routes[topic].len() {
             let to = self.routes[topic][j];
-            self.core(to).handle_message(message, now);
-            self.collect(to);
+            match to {
+                SIM => self.sim.handle_message(message, now),
+                GATEWAY => self.gateway.handle_message(message, now),
+                PLANNER => self.planner.handle_message(message, now),
+                OBSERVER => self.observer.handle_message(message, now),
+                CONTROLLER => self.controller.handle_message(message, now),
+                n => self.nodes[n - NODES].handle_message(message, now),
+            }
+            self.drain(to);
         }
     }
 }

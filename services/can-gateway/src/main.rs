@@ -104,7 +104,7 @@ impl Io<'_> {
                     if self.futex {
                         self.latch.open_commands(s.cycle);
                     }
-                    self.sensors.send_copy(s)?;
+                    self.sensors.send_copy(*s)?;
                     self.published_ns = monotonic_ns();
                     if self.futex {
                         self.latch.ring_muscles();

@@ -95,10 +95,11 @@ impl Shell {
 
 macro_rules! any_port {
     ($($variant:ident / $message:ident ($ty:ty) = $topic:ident, $wrap:expr;)*) => {
-        /// A subscriber of any topic of the system's messages.
+        /// A subscriber of any topic of the system's messages (with the allocation its
+        /// messages are received into, for the ones behind an `Arc`).
         #[allow(clippy::large_enum_variant, reason = "one per topic, made once")]
         enum AnySubscriber {
-            $($variant(Subscriber<ipc::Service, $ty, ()>),)*
+            $($variant(Subscriber<ipc::Service, $ty, ()>, Keep<$ty>),)*
         }
 
         /// A publisher on any topic of the system's messages.
@@ -109,7 +110,9 @@ macro_rules! any_port {
 
         fn subscriber(rt: &Runtime, topic: Topic) -> Result<Option<AnySubscriber>, RuntimeError> {
             Ok(Some(match topic {
-                $(Topic::$variant => AnySubscriber::$variant(rt.subscriber(shared_types::$topic)?),)*
+                $(Topic::$variant => {
+                    AnySubscriber::$variant(rt.subscriber(shared_types::$topic)?, Keep(None))
+                })*
                 Topic::CanBus => return Ok(None),
             }))
         }
@@ -122,12 +125,12 @@ macro_rules! any_port {
         }
 
         impl AnySubscriber {
-            fn receive(&self) -> Result<Option<Message>, String> {
+            fn receive(&mut self) -> Result<Option<Message>, String> {
                 match self {
-                    $(Self::$variant(s) => Ok(s
+                    $(Self::$variant(s, keep) => Ok(s
                         .receive()
                         .map_err(|e| format!("{e:?}"))?
-                        .map(|m| ($wrap)(*m))),)*
+                        .map(|m| ($wrap)(keep, *m))),)*
                 }
             }
         }
@@ -147,6 +150,22 @@ macro_rules! any_port {
     };
 }
 
+/// The allocation a topic's messages behind an `Arc` are received into: filled again while
+/// the core that took the last one has let go of it (`shared_types::refill`).
+struct Keep<T>(Option<std::sync::Arc<T>>);
+
+impl<T: Copy> Keep<T> {
+    fn wrap(&mut self, value: T) -> std::sync::Arc<T> {
+        if let Some(slot) = &mut self.0 {
+            shared_types::refill(slot, value)
+        } else {
+            let a = std::sync::Arc::new(value);
+            self.0 = Some(std::sync::Arc::clone(&a));
+            a
+        }
+    }
+}
+
 /// A message's payload by value (boxed ones unboxed).
 trait Payload<T: Copy> {
     fn value(&self) -> T;
@@ -164,26 +183,32 @@ impl<T: Copy> Payload<T> for Box<T> {
     }
 }
 
+impl<T: Copy> Payload<T> for std::sync::Arc<T> {
+    fn value(&self) -> T {
+        **self
+    }
+}
+
 fn deref<T: Copy, P: Payload<T>>(p: &P) -> T {
     p.value()
 }
 
 // Topic variant (payload type) = topic constant, how a received sample becomes a message
 any_port! {
-    MuscleSensors / MuscleSensors(shared_types::MuscleSensors) = MUSCLE_SENSORS, Message::MuscleSensors;
-    Mocap / Mocap(shared_types::MocapFrame) = MOCAP, Message::Mocap;
-    JointState / JointState(shared_types::JointState) = JOINT_STATE, Message::JointState;
-    Reference / Reference(shared_types::Reference) = REFERENCE, Message::Reference;
-    MuscleReferences / MuscleReferences(shared_types::MuscleReferences) = MUSCLE_REFERENCES, Message::MuscleReferences;
-    MuscleCommands / MuscleCommand(shared_types::MuscleCommand) = MUSCLE_COMMANDS, Message::MuscleCommand;
-    Heartbeat / Heartbeat(shared_types::Heartbeat) = HEARTBEAT, Message::Heartbeat;
-    SupervisorStatus / SupervisorStatus(shared_types::SupervisorStatus) = SUPERVISOR_STATUS, |m| Message::SupervisorStatus(Box::new(m));
-    SupervisorEvents / SupervisorEvent(shared_types::SupervisorEvent) = SUPERVISOR_EVENTS, Message::SupervisorEvent;
-    Faults / Fault(shared_types::FaultRequest) = FAULTS, Message::Fault;
-    DriverStatus / DriverStatus(shared_types::DriverStatus) = DRIVER_STATUS, Message::DriverStatus;
-    AdaptiveWeights / AdaptiveWeights(shared_types::AdaptiveWeights) = ADAPTIVE_WEIGHTS, |m| Message::AdaptiveWeights(Box::new(m));
-    WeightsCheckpoint / WeightsCheckpoint(shared_types::AdaptiveWeights) = WEIGHTS_CHECKPOINT, |m| Message::WeightsCheckpoint(Box::new(m));
-    BusStatus / BusStatus(shared_types::BusStatus) = BUS_STATUS, Message::BusStatus;
+    MuscleSensors / MuscleSensors(shared_types::MuscleSensors) = MUSCLE_SENSORS, |k: &mut Keep<_>, m| Message::MuscleSensors(k.wrap(m));
+    Mocap / Mocap(shared_types::MocapFrame) = MOCAP, |_: &mut Keep<_>, m| Message::Mocap(m);
+    JointState / JointState(shared_types::JointState) = JOINT_STATE, |_: &mut Keep<_>, m| Message::JointState(m);
+    Reference / Reference(shared_types::Reference) = REFERENCE, |_: &mut Keep<_>, m| Message::Reference(m);
+    MuscleReferences / MuscleReferences(shared_types::MuscleReferences) = MUSCLE_REFERENCES, |k: &mut Keep<_>, m| Message::MuscleReferences(k.wrap(m));
+    MuscleCommands / MuscleCommand(shared_types::MuscleCommand) = MUSCLE_COMMANDS, |_: &mut Keep<_>, m| Message::MuscleCommand(m);
+    Heartbeat / Heartbeat(shared_types::Heartbeat) = HEARTBEAT, |_: &mut Keep<_>, m| Message::Heartbeat(m);
+    SupervisorStatus / SupervisorStatus(shared_types::SupervisorStatus) = SUPERVISOR_STATUS, |_: &mut Keep<_>, m| Message::SupervisorStatus(Box::new(m));
+    SupervisorEvents / SupervisorEvent(shared_types::SupervisorEvent) = SUPERVISOR_EVENTS, |_: &mut Keep<_>, m| Message::SupervisorEvent(m);
+    Faults / Fault(shared_types::FaultRequest) = FAULTS, |_: &mut Keep<_>, m| Message::Fault(m);
+    DriverStatus / DriverStatus(shared_types::DriverStatus) = DRIVER_STATUS, |_: &mut Keep<_>, m| Message::DriverStatus(m);
+    AdaptiveWeights / AdaptiveWeights(shared_types::AdaptiveWeights) = ADAPTIVE_WEIGHTS, |_: &mut Keep<_>, m| Message::AdaptiveWeights(Box::new(m));
+    WeightsCheckpoint / WeightsCheckpoint(shared_types::AdaptiveWeights) = WEIGHTS_CHECKPOINT, |_: &mut Keep<_>, m| Message::WeightsCheckpoint(Box::new(m));
+    BusStatus / BusStatus(shared_types::BusStatus) = BUS_STATUS, |_: &mut Keep<_>, m| Message::BusStatus(m);
 }
 
 /// The ports of a core: a subscriber per topic it takes, a publisher per topic it publishes.
@@ -234,7 +259,7 @@ impl Ports {
     /// the core's inputs.
     pub fn receive(&mut self, mut f: impl FnMut(Message)) -> Result<(), RuntimeError> {
         for (topic, sub) in &mut self.inputs {
-            let Some(s) = sub else { continue };
+            let Some(s) = sub.as_mut() else { continue };
             while let Some(m) = s.receive().map_err(|e| service_error(*topic, e))? {
                 f(m);
             }

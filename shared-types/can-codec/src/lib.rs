@@ -22,7 +22,7 @@
 //! anew) makes it take a new base. [`bus_load`] computes the bus time of one cycle from this
 //! layout.
 
-use crc::{CRC_16_IBM_3740, Crc};
+use crc::{CRC_16_IBM_3740, Crc, Table};
 
 pub const MAX_MUSCLES: usize = 16;
 pub const SYNC_ID: u16 = 0x080;
@@ -43,7 +43,8 @@ pub const FORCE_LSB_N: f64 = 1e-2;
 pub const VOLTAGE_LSB_V: f64 = 1e-3;
 pub const ELBOW_LSB_RAD: f64 = 1e-6;
 
-const CRC16: Crc<u16> = Crc::<u16>::new(&CRC_16_IBM_3740);
+// slice-by-16 tables: the same CRC, a third of the work per byte of a 64-byte frame
+const CRC16: Crc<u16, Table<16>> = Crc::<u16, Table<16>>::new(&CRC_16_IBM_3740);
 const HEADER: usize = 6;
 const MUSCLE_BYTES: usize = 8;
 

@@ -8,6 +8,7 @@
 //! this graph of 17 processes plus dashboards and tools: every service sets its own.
 
 use core::marker::PhantomData;
+use std::sync::Arc;
 
 use crate::{
     AdaptiveWeights, BusStatus, CanFrame, ControlRequest, ControlResponse, DriverStatus,
@@ -313,19 +314,18 @@ pub fn services() -> Vec<ServiceSpec> {
     all
 }
 
-/// Any topic's message: what a process core publishes and takes. The large, rare ones are
-/// boxed, so that the rest moves as a few hundred bytes.
+/// Any topic's message: what a process core publishes and takes. The large ones are behind
+/// a pointer, so that a message moves as some hundred bytes: the rare ones boxed, the
+/// sensors and the muscle references (every cycle, every fifth) in an [`Arc`] that their
+/// publisher fills again once everyone has let go of it ([`refill`]), so that the 1 kHz path
+/// allocates nothing.
 #[derive(Debug, Clone, PartialEq)]
-#[allow(
-    clippy::large_enum_variant,
-    reason = "the 1 kHz messages are held by value: a box would be an allocation per cycle"
-)]
 pub enum Message {
-    MuscleSensors(MuscleSensors),
+    MuscleSensors(Arc<MuscleSensors>),
     Mocap(MocapFrame),
     JointState(JointState),
     Reference(Reference),
-    MuscleReferences(MuscleReferences),
+    MuscleReferences(Arc<MuscleReferences>),
     MuscleCommand(MuscleCommand),
     Heartbeat(Heartbeat),
     SupervisorStatus(Box<SupervisorStatus>),
@@ -335,6 +335,16 @@ pub enum Message {
     AdaptiveWeights(Box<AdaptiveWeights>),
     WeightsCheckpoint(Box<AdaptiveWeights>),
     BusStatus(BusStatus),
+}
+
+/// `value` in `slot`'s allocation when nobody else holds it (no allocation), else in a new
+/// one; a handle to it.
+pub fn refill<T: Copy>(slot: &mut Arc<T>, value: T) -> Arc<T> {
+    match Arc::get_mut(slot) {
+        Some(v) => *v = value,
+        None => *slot = Arc::new(value),
+    }
+    Arc::clone(slot)
 }
 
 impl Message {
@@ -397,11 +407,21 @@ mod tests {
     }
 
     #[test]
-    fn the_one_kilohertz_messages_stay_small_enough_to_move_by_value() {
-        assert!(
-            size_of::<Message>() <= 1024,
-            "{} bytes",
-            size_of::<Message>()
-        );
+    fn a_message_moves_as_a_couple_of_hundred_bytes() {
+        assert!(size_of::<Message>() <= 192, "{} bytes", size_of::<Message>());
+    }
+
+    #[test]
+    fn a_refilled_slot_is_the_same_allocation_once_everyone_let_go() {
+        let mut slot = Arc::new(0u64);
+        let first = refill(&mut slot, 1);
+        let p = Arc::as_ptr(&first);
+        drop(first);
+        let second = refill(&mut slot, 2);
+        assert_eq!(Arc::as_ptr(&second), p, "no allocation");
+        assert_eq!(*second, 2);
+        // someone holds the last one: a new allocation, the old one left alone
+        let third = refill(&mut slot, 3);
+        assert_eq!((*second, *third), (2, 3));
     }
 }

@@ -41,7 +41,7 @@ fn published(c: &mut ControllerCore) -> (Vec<MuscleReferences>, Vec<Box<Adaptive
     let mut weights = Vec::new();
     for o in drain(c) {
         match o {
-            Output::Publish(Message::MuscleReferences(r)) => refs.push(r),
+            Output::Publish(Message::MuscleReferences(r)) => refs.push(*r),
             Output::Publish(Message::AdaptiveWeights(w)) => weights.push(w),
             _ => {}
         }

@@ -48,6 +48,8 @@ pub struct CycleCodec {
     frames_expected: usize,
     frames_seen: u8,
     commands: [Option<f64>; MAX_MUSCLES],
+    /// How many of them are in.
+    commands_in: usize,
     last_valid: [f64; MAX_MUSCLES],
     missing_streak: [u32; MAX_MUSCLES],
     stats: GatewayStats,
@@ -69,6 +71,7 @@ impl CycleCodec {
             sensors: empty_sensors(0, m, config.has_elbow),
             frames_seen: 0,
             commands: [None; MAX_MUSCLES],
+            commands_in: 0,
             last_valid: [0.0; MAX_MUSCLES],
             missing_streak: [u32::MAX / 2; MAX_MUSCLES],
             stats: GatewayStats::default(),
@@ -100,6 +103,7 @@ impl CycleCodec {
         self.sensors = empty_sensors(cycle, self.config.muscle_count, self.config.has_elbow);
         self.frames_seen = 0;
         self.commands = [None; MAX_MUSCLES];
+        self.commands_in = 0;
         self.tx.sync(cycle as u32)
     }
 
@@ -168,15 +172,16 @@ impl CycleCodec {
             self.stats.rejected_commands += 1;
             return;
         }
+        if self.commands[i].is_none() {
+            self.commands_in += 1;
+        }
         self.commands[i] = Some(cmd.voltage_v);
     }
 
     /// Whether every muscle's command for the cycle is in.
     #[must_use]
     pub fn commands_complete(&self) -> bool {
-        self.commands[..self.config.muscle_count]
-            .iter()
-            .all(Option::is_some)
+        self.commands_in >= self.config.muscle_count
     }
 
     /// The command frame of the cycle, with the rule for missing commands applied.

@@ -20,10 +20,12 @@
 pub mod codec;
 pub mod link;
 
+use std::sync::Arc;
+
 use can_codec::{COMMAND_ID, Frame};
 use shared_types::{
-    BusStatus, Heartbeat, Message, MuscleCommand, ProcessName, SafetyState, SupervisorStatus,
-    Topic,
+    BusStatus, Heartbeat, Message, MuscleCommand, MuscleSensors, ProcessName, SafetyState,
+    SupervisorStatus, Topic,
 };
 
 pub use codec::{CodecConfig, CycleCodec, GatewayStats};
@@ -147,6 +149,10 @@ pub struct GatewayCore {
     /// Cycles whose commands were all in (for the shell's latency).
     complete_commands: bool,
     watch: SupervisorWatch,
+    /// The cycle's sensors are the next output (made when polled).
+    sensors_pending: bool,
+    /// Where the published sensors live (filled again each cycle, see `refill`).
+    sensors_slot: Arc<MuscleSensors>,
     status: Status,
     out: Outbox,
 }
@@ -155,8 +161,11 @@ impl GatewayCore {
     #[must_use]
     pub fn new(config: GatewayConfig, now: Nanos) -> Self {
         let silence = std::time::Duration::from_nanos(config.bus_silence_ns);
+        let codec = CycleCodec::new(config.codec);
+        let codec_empty = codec.sensors();
         let mut core = Self {
-            codec: CycleCodec::new(config.codec),
+            sensors_slot: Arc::new(*codec_empty),
+            codec,
             link: LinkMonitor::new(silence, now),
             phase: Phase::Gathering,
             created: now,
@@ -170,6 +179,7 @@ impl GatewayCore {
             late_sensors: 0,
             complete_commands: false,
             watch: SupervisorWatch::new(config.supervised),
+            sensors_pending: false,
             status: Status::default(),
             out: Outbox::with_capacity(16),
             config,
@@ -286,14 +296,31 @@ impl GatewayCore {
         }
     }
 
+    /// The cycle's sensors as a message (in the slot's allocation when free).
+    fn sensors_message(&mut self) -> Message {
+        Message::MuscleSensors(shared_types::refill(
+            &mut self.sensors_slot,
+            *self.codec.sensors(),
+        ))
+    }
+
+    /// Queues an output after the pending sensors, if any (the order of outputs is kept).
+    fn emit(&mut self, o: Output) {
+        if std::mem::take(&mut self.sensors_pending) {
+            let m = self.sensors_message();
+            self.out.publish(m);
+        }
+        self.out.push(o);
+    }
+
     fn end(&mut self, exit: Exit) {
         self.phase = Phase::Done;
-        self.out.push(Output::Exit(exit));
+        self.emit(Output::Exit(exit));
     }
 
     fn send(&mut self, frame: Frame) {
         self.frames_sent += 1;
-        self.out.push(Output::Send(frame));
+        self.emit(Output::Send(frame));
     }
 
     fn say(&mut self, event: Option<LinkEvent>) {
@@ -302,7 +329,7 @@ impl GatewayCore {
                 LinkEvent::Lost { .. } => Level::Warn,
                 LinkEvent::Back { .. } => Level::Info,
             };
-            self.out.log(level, e.to_string());
+            self.emit(Output::log(level, e.to_string()));
         }
     }
 
@@ -319,7 +346,14 @@ impl GatewayCore {
             self.late_sensors += 1;
             self.status.late_inputs += 1;
         }
-        self.out.publish(Message::MuscleSensors(*self.codec.sensors()));
+        // the cycle's sensors are made when polled (a few hundred bytes moved once, not
+        // through the queue), unless something waits before them
+        if self.out.is_empty() {
+            self.sensors_pending = true;
+        } else {
+            let m = self.sensors_message();
+            self.out.publish(m);
+        }
         self.phase = Phase::Commands { started };
     }
 
@@ -342,7 +376,7 @@ impl GatewayCore {
         }
         if k % 100 == 99 {
             let status = self.bus_status(k, now, TransportCounts::default());
-            self.out.publish(Message::BusStatus(status));
+            self.emit(Output::Publish(Message::BusStatus(status)));
         }
         self.status.cycle = k;
         self.status.cycles_run = k + 1;
@@ -600,6 +634,9 @@ impl Core for GatewayCore {
     }
 
     fn poll_output(&mut self) -> Option<Output> {
+        if std::mem::take(&mut self.sensors_pending) {
+            return Some(Output::Publish(self.sensors_message()));
+        }
         self.out.pop()
     }
 

@@ -173,12 +173,12 @@ impl MuscleNodeCore {
     /// The gateway's sensors of a cycle (this muscle's are kept).
     pub fn handle_sensors(&mut self, sensors: &MuscleSensors, now: Nanos) {
         self.now = self.now.max(now);
-        let own = sensors
-            .muscles
-            .get(self.config.muscle)
-            .filter(|_| self.config.muscle < usize::from(sensors.muscle_count))
-            .copied()
-            .unwrap_or_default();
+        // a sample without this muscle is an invalid one (the guard rejects it)
+        let own = if self.config.muscle < usize::from(sensors.muscle_count) {
+            sensors.muscles[self.config.muscle.min(shared_types::MAX_MUSCLES - 1)]
+        } else {
+            MuscleSensor::default()
+        };
         self.sensors.push((sensors.cycle, own));
     }
 
@@ -229,62 +229,64 @@ impl MuscleNodeCore {
         }
     }
 
-    /// Works on every sample it can: the references the schedule makes active, the guard, the
-    /// controller's step, the command.
     /// What the watch of the supervisor says now, to the guard.
     fn watch_supervisor(&mut self) {
+        if !self.watch.supervised() {
+            return;
+        }
         let lost = self.watch.lost_since(self.now).is_some();
         let present = !self.watch.supervised() || (self.watch.ever_heard() && !lost);
         self.guard.on_supervisor(present, lost);
     }
 
-    fn work(&mut self) {
+    /// Works on the next sample it can: the references the schedule makes active, the guard,
+    /// the controller's step; the command (none while it waits for references).
+    fn next_command(&mut self) -> Option<MuscleCommand> {
         if self.ended {
             self.sensors.clear();
-            return;
+            return None;
         }
         self.watch_supervisor();
         let realtime = self.config.mode == Mode::Realtime;
-        while let Some((k, own)) = self.sensors.front() {
-            if self.takes_references(k) {
-                let taken = if realtime {
-                    self.references.take_up_to(k - 1)
-                } else {
-                    self.references.take(k - 1)
-                };
-                match taken {
-                    Some((cycle, r)) => {
-                        self.waiting_for_references = false;
-                        if self.guard.on_reference(&r, cycle) {
-                            self.active = r;
-                        }
-                    }
-                    // real time: go on with what is active, and count it; lockstep: the
-                    // references of k - 1 will never come when newer ones are waiting (they
-                    // were published before this node subscribed)
-                    None if realtime || self.references.passed(k - 1) => {
-                        self.late_references += 1;
-                        self.status.late_inputs += 1;
-                    }
-                    None => {
-                        self.waiting_for_references = true;
-                        return;
+        let (k, own) = self.sensors.front()?;
+        if self.takes_references(k) {
+            let taken = if realtime {
+                self.references.take_up_to(k - 1)
+            } else {
+                self.references.take(k - 1)
+            };
+            match taken {
+                Some((cycle, r)) => {
+                    self.waiting_for_references = false;
+                    if self.guard.on_reference(&r, cycle) {
+                        self.active = r;
                     }
                 }
+                // real time: go on with what is active, and count it; lockstep: the
+                // references of k - 1 will never come when newer ones are waiting (they were
+                // published before this node subscribed)
+                None if realtime || self.references.passed(k - 1) => {
+                    self.late_references += 1;
+                    self.status.late_inputs += 1;
+                }
+                None => {
+                    self.waiting_for_references = true;
+                    return None;
+                }
             }
-            self.sensors.pop();
-            let usable = self.guard.on_sensor(&own, k);
-            let input = MuscleInput::from_sensors(own.force_n, own.spindle_velocity_rad_s, usable);
-            let tracked = self.guard.reference(k, realtime, &self.active);
-            let v = self.controller.step(&input, &tracked, self.config.cycle_s);
-            self.status.cycle = k;
-            self.status.cycles_run = k + 1;
-            self.out.publish(Message::MuscleCommand(MuscleCommand {
-                cycle: k,
-                muscle: self.config.muscle as u8,
-                voltage_v: v,
-            }));
         }
+        self.sensors.pop();
+        let usable = self.guard.on_sensor(&own, k);
+        let input = MuscleInput::from_sensors(own.force_n, own.spindle_velocity_rad_s, usable);
+        let tracked = self.guard.reference(k, realtime, &self.active);
+        let v = self.controller.step(&input, &tracked, self.config.cycle_s);
+        self.status.cycle = k;
+        self.status.cycles_run = k + 1;
+        Some(MuscleCommand {
+            cycle: k,
+            muscle: self.config.muscle as u8,
+            voltage_v: v,
+        })
     }
 }
 
@@ -337,11 +339,14 @@ impl Core for MuscleNodeCore {
         }
     }
 
+    /// Its exit first, else the command of the next sample it can work on (made here, not
+    /// queued: one sample per poll).
     fn poll_output(&mut self) -> Option<Output> {
-        if self.out.is_empty() {
-            self.work();
+        if let Some(o) = self.out.pop() {
+            return Some(o);
         }
-        self.out.pop()
+        self.next_command()
+            .map(|c| Output::Publish(Message::MuscleCommand(c)))
     }
 
     fn status(&self) -> Status {

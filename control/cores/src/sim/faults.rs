@@ -235,6 +235,13 @@ impl WorldFaults {
         Ok(())
     }
 
+    /// Whether a sensor or camera fault may change a reading (one was requested and has not
+    /// been seen to end).
+    #[must_use]
+    pub fn touches_readings(&self) -> bool {
+        self.mocap_until_ns > 0 || self.sensors.iter().any(Option::is_some)
+    }
+
     /// The sensors as the faulty world reads them.
     pub fn read(&mut self, s: &mut Sensors, now_ns: u64) {
         for (i, slot) in self.sensors.iter_mut().enumerate() {

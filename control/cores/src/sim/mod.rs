@@ -188,8 +188,16 @@ impl SimCore {
     /// SYNC(k): the camera frame of the cycle, then the sensor frames through the wire.
     fn sample(&mut self, cycle: u32, now: Nanos) {
         self.synced_cycle = cycle;
-        let mut s = *self.plant.sensors();
-        self.world.read(&mut s, now);
+        // the readings as the world's faults change them (copied only while one may)
+        let faulted;
+        let s = if self.world.touches_readings() {
+            let mut s = *self.plant.sensors();
+            self.world.read(&mut s, now);
+            faulted = s;
+            &faulted
+        } else {
+            self.plant.sensors()
+        };
         if let Some(f) = s.mocap {
             let q = f.shoulder.quaternion();
             // the robot's time runs ahead of the system's by the steps its drivers took on
@@ -207,7 +215,7 @@ impl SimCore {
             }));
         }
         let mut frames = [NO_FRAME; MAX_SENSOR_FRAMES];
-        let count = self.boards.sensor_frames(cycle, &s, &mut frames);
+        let count = self.boards.sensor_frames(cycle, s, &mut frames);
         for f in &frames[..count] {
             let out = &mut self.out;
             self.world.up.pass(f, now, |f| out.push(Output::Send(*f)));
@@ -250,32 +258,35 @@ impl SimCore {
     fn after_step(&mut self, now: Nanos) {
         let m = self.muscle_count;
         let before = self.drivers.cut;
-        let d = &mut self.drivers;
-        d.steps = self.steps;
-        d.cut = (0..m)
+        let cut = (0..m)
             .filter(|&i| self.plant.driver_state(i) == actuator::DriverState::Cut)
             .count() as u8;
+        let d = &mut self.drivers;
+        d.steps = self.steps;
+        d.cut = cut;
+        if usize::from(cut) == m && usize::from(before) < m {
+            d.all_cut_ns = now;
+        } else if usize::from(cut) < m {
+            d.all_cut_ns = 0;
+        }
+        let due = self
+            .last_status_ns
+            .is_none_or(|t| now.saturating_sub(t) >= self.config.status_every_ns);
+        if cut == before && !due {
+            return;
+        }
+        // the rest of the status only when it goes out
         d.max_abs_voltage_v = self.plant.true_state().applied_voltage_v[..m]
             .iter()
             .fold(0.0, |a: f64, v| a.max(v.abs()));
-        if usize::from(d.cut) == m && usize::from(before) < m {
-            d.all_cut_ns = now;
-        } else if usize::from(d.cut) < m {
-            d.all_cut_ns = 0;
-        }
         d.active_faults = self.world.active(now);
         d.frames_faulted = self.world.frames_faulted();
         let c = self.boards.bus_counters();
         d.rejected_frames = c.rejected();
         d.rejected_corrupt = c.crc + c.length + c.malformed;
-        let due = self
-            .last_status_ns
-            .is_none_or(|t| now.saturating_sub(t) >= self.config.status_every_ns);
-        if d.cut != before || due {
-            self.last_status_ns = Some(now);
-            d.time_ns = now;
-            self.out.publish(Message::DriverStatus(*d));
-        }
+        self.last_status_ns = Some(now);
+        d.time_ns = now;
+        self.out.publish(Message::DriverStatus(*d));
     }
 
     /// The drivers' own clock: a step with no command when command frames stopped.
