@@ -15,17 +15,14 @@ pub fn root() -> PathBuf {
     }
 }
 
-/// The process binaries the system tests start.
-pub const BINARIES: [&str; 8] = [
-    "supervisor",
-    "anthrob-fault",
-    "sim",
-    "can-gateway",
-    "planner",
-    "observer",
-    "controller",
-    "muscle-node",
-];
+/// The binaries the system tests start: the supervisor, the fault tool and every process
+/// kind's (`shared_types::ProcessKind`).
+#[must_use]
+pub fn binaries() -> Vec<&'static str> {
+    let mut b = vec!["supervisor", "anthrob-fault"];
+    b.extend(shared_types::ProcessKind::ALL.iter().map(|k| k.binary()));
+    b
+}
 
 /// A binary of the workspace, in the target directory of the running test. `cargo test` does
 /// not build other packages' binaries, so the first call builds them (same profile, same

@@ -317,21 +317,19 @@ pub fn command_name(request: &ControlRequest) -> String {
 
 /// The order processes are listed in: as the deployment starts them, muscle nodes by number.
 fn sort_key(name: &str) -> (u8, u64, String) {
-    let rank = match name {
-        "supervisor" => 0,
-        "sim" => 1,
-        "planner" => 2,
-        "observer" => 3,
-        "controller" => 4,
-        n if n.starts_with("muscle-node-") => 5,
-        "can-gateway" => 6,
-        _ => 7,
+    use shared_types::{ProcessKind, ProcessName};
+    let process = ProcessName::parse(name);
+    let rank = match process.map(|p| p.kind) {
+        _ if name == "supervisor" => 0,
+        Some(ProcessKind::Sim) => 1,
+        Some(ProcessKind::Planner) => 2,
+        Some(ProcessKind::Observer) => 3,
+        Some(ProcessKind::Controller) => 4,
+        Some(ProcessKind::MuscleNode) => 5,
+        Some(ProcessKind::Gateway) => 6,
+        None => 7,
     };
-    let number = name
-        .rsplit('-')
-        .next()
-        .and_then(|n| n.parse().ok())
-        .unwrap_or(0);
+    let number = process.and_then(|p| p.muscle).map_or(0, u64::from);
     (rank, number, name.to_owned())
 }
 

@@ -140,7 +140,7 @@ fn muscle_node_args(muscle: &str) -> Vec<&str> {
 fn the_dashboard_in_tmux_follows_the_real_system() {
     let started = Instant::now();
     // the process binaries first (built once, by the helper), then the dashboard
-    for b in system_tests::BINARIES {
+    for b in system_tests::binaries() {
         assert!(binary(b).is_file(), "{b} built");
     }
     let mut sys = System::new("tui");
