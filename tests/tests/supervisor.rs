@@ -148,10 +148,16 @@ fn a_run_waits_in_ready_for_a_start_request() {
         if text.contains("system ready") {
             break text;
         }
-        assert!(
-            start.elapsed() < Duration::from_mins(1),
-            "never ready: {text}"
-        );
+        if start.elapsed() > Duration::from_mins(1) || sup.try_wait().is_ok_and(|s| s.is_some()) {
+            let _ = sup.kill();
+            let _ = sup.wait();
+            let mut stdout = String::new();
+            let _ = std::io::Read::read_to_string(sup.stdout.as_mut().unwrap(), &mut stdout);
+            panic!(
+                "never ready: {text}{}\nsupervisor:\n{stdout}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+        }
         std::thread::sleep(Duration::from_millis(200));
     };
     assert!(answer.starts_with("refused"), "{answer}");

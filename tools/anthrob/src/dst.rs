@@ -135,8 +135,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let mut failures = failures.lock().map(|f| f.clone()).unwrap_or_default();
     failures.sort_by_key(|o| o.seed);
     out!(
-        "{} scenarios of 2 s in {wall:.1} s on {jobs} threads: {:.0} scenarios per minute, {:.1} s simulated per s of wall time; {} failing",
+        "{} scenarios of {:.0} s in {wall:.1} s on {jobs} threads: {:.0} scenarios per minute, {:.1} s simulated per s of wall time; {} failing",
         args.seeds,
+        system_sim::SCENARIO_NS as f64 / 1e9,
         args.seeds as f64 / wall * 60.0,
         sim_s / wall,
         failures.len()
