@@ -16,7 +16,7 @@ use shared_types::{
 };
 use skeleton::{Configuration, VecQ};
 
-use crate::{Core, CycleQueue, Level, MS, Nanos, Outbox, Output, Status, SupervisorWatch};
+use crate::{Core, CycleQueue, Level, MS, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
 
 // every network fits the message
 const _: () = assert!(controllers::rbf::MAX_NEURONS <= shared_types::MAX_NEURONS);
@@ -36,8 +36,8 @@ pub struct ControllerConfig {
     pub take_over_window_ns: Nanos,
     /// Its weights go out every this many high-level steps.
     pub publish_weights_every: u64,
-    /// Started by a supervisor: it ends once the supervisor is gone.
-    pub supervised: bool,
+    /// Started by a supervisor (how it watches it): it ends once the supervisor is gone.
+    pub supervision: Option<Supervision>,
 }
 
 impl ControllerConfig {
@@ -53,7 +53,7 @@ impl ControllerConfig {
             pid,
             take_over_window_ns: 1_000 * MS,
             publish_weights_every: (0.1 / high_dt).round().max(1.0) as u64,
-            supervised: false,
+            supervision: None,
         }
     }
 }
@@ -168,7 +168,7 @@ impl ControllerCore {
             forces: [CoreReference::default(); MAX_MUSCLES],
             counts: QpCounts::default(),
             weight_norms: (0.0, 0.0),
-            watch: SupervisorWatch::new(config.supervised),
+            watch: SupervisorWatch::new(config.supervision),
             ended: false,
             references_slot: std::sync::Arc::new(MuscleReferences {
                 cycle: 0,
@@ -391,8 +391,14 @@ impl Core for ControllerCore {
         }
         if !self.ended && self.watch.lost_since(now).is_some() {
             self.ended = true;
-            self.out.push(crate::watch::supervisor_gone("controller"));
+            self.out
+                .push(crate::watch::supervisor_gone("controller", self.watch.lost(now)));
         }
+    }
+
+    fn handle_supervisor_gone(&mut self, now: Nanos) {
+        self.watch.died(now);
+        self.handle_timeout(now);
     }
 
     fn poll_timeout(&self) -> Option<Nanos> {

@@ -40,7 +40,7 @@ use shared_types::{Alarm, Topic};
 
 pub use heartbeat::Heartbeats;
 pub use queue::{Cycled, CycleQueue};
-pub use watch::SupervisorWatch;
+pub use watch::{Lost, Supervision, SupervisorWatch};
 
 /// Nanoseconds on the system's monotonic clock (CLOCK_MONOTONIC in a process, the simulated
 /// clock in a simulation).
@@ -253,6 +253,13 @@ pub trait Core {
 
     /// Its timer (`poll_timeout`) has come, or passed.
     fn handle_timeout(&mut self, now: Nanos);
+
+    /// The supervisor that started it has died (its shell saw the process re-parented): what
+    /// the core does when the supervisor is lost starts now (`crate::watch`). A core that does
+    /// not watch the supervisor ignores it.
+    fn handle_supervisor_gone(&mut self, now: Nanos) {
+        let _ = now;
+    }
 
     /// When it wants `handle_timeout` next (after its outputs have been polled).
     fn poll_timeout(&self) -> Option<Nanos>;

@@ -11,7 +11,7 @@ use nalgebra::{Quaternion, UnitQuaternion};
 use shared_types::{Alarm, JointState, Message, MocapFrame, Reference, Topic};
 use skeleton::VecQ;
 
-use crate::{Core, CycleQueue, Nanos, Outbox, Output, Status, SupervisorWatch};
+use crate::{Core, CycleQueue, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
 
 /// Inputs kept waiting per stream (the subscriber buffers' depth).
 const QUEUE: usize = 64;
@@ -25,8 +25,8 @@ pub struct ObserverConfig {
     pub high_level_every_cycles: u64,
     /// Without a valid camera frame for this long, the alarm.
     pub mocap_timeout_s: f64,
-    /// Started by a supervisor: it ends once the supervisor is gone.
-    pub supervised: bool,
+    /// Started by a supervisor (how it watches it): it ends once the supervisor is gone.
+    pub supervision: Option<Supervision>,
 }
 
 /// The observer's core.
@@ -65,7 +65,7 @@ impl ObserverCore {
             references: CycleQueue::new(QUEUE),
             frames: CycleQueue::new(QUEUE),
             first_cycle: None,
-            watch: SupervisorWatch::new(config.supervised),
+            watch: SupervisorWatch::new(config.supervision),
             ended: false,
             status: Status::default(),
             out: Outbox::with_capacity(QUEUE),
@@ -170,8 +170,14 @@ impl Core for ObserverCore {
     fn handle_timeout(&mut self, now: Nanos) {
         if !self.ended && self.watch.lost_since(now).is_some() {
             self.ended = true;
-            self.out.push(crate::watch::supervisor_gone("observer"));
+            self.out
+                .push(crate::watch::supervisor_gone("observer", self.watch.lost(now)));
         }
+    }
+
+    fn handle_supervisor_gone(&mut self, now: Nanos) {
+        self.watch.died(now);
+        self.handle_timeout(now);
     }
 
     fn poll_timeout(&self) -> Option<Nanos> {
@@ -202,7 +208,7 @@ mod tests {
             has_elbow: true,
             high_level_every_cycles: 5,
             mocap_timeout_s: 0.5,
-            supervised: false,
+            supervision: None,
         }
     }
 

@@ -4,7 +4,7 @@
 use shared_types::{Message, MuscleSensors, Phase as WirePhase, Reference, Topic};
 use trajectory::{Phase, Trajectory};
 
-use crate::{Core, Nanos, Outbox, Output, Status, SupervisorWatch};
+use crate::{Core, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
 
 /// The planner's core.
 #[derive(Debug, Clone)]
@@ -25,7 +25,7 @@ impl PlannerCore {
             trajectory,
             has_elbow,
             cycle_s,
-            watch: SupervisorWatch::new(false),
+            watch: SupervisorWatch::new(None),
             ended: false,
             status: Status::default(),
             out: Outbox::with_capacity(64),
@@ -34,8 +34,8 @@ impl PlannerCore {
 
     /// Started by a supervisor: it ends once the supervisor is gone.
     #[must_use]
-    pub fn supervised(mut self, supervised: bool) -> Self {
-        self.watch = SupervisorWatch::new(supervised);
+    pub fn supervised(mut self, supervision: Option<Supervision>) -> Self {
+        self.watch = SupervisorWatch::new(supervision);
         self
     }
 
@@ -97,8 +97,14 @@ impl Core for PlannerCore {
     fn handle_timeout(&mut self, now: Nanos) {
         if !self.ended && self.watch.lost_since(now).is_some() {
             self.ended = true;
-            self.out.push(crate::watch::supervisor_gone("planner"));
+            self.out
+                .push(crate::watch::supervisor_gone("planner", self.watch.lost(now)));
         }
+    }
+
+    fn handle_supervisor_gone(&mut self, now: Nanos) {
+        self.watch.died(now);
+        self.handle_timeout(now);
     }
 
     fn poll_timeout(&self) -> Option<Nanos> {

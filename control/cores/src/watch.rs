@@ -1,13 +1,21 @@
-//! Whether the supervisor is still there: every process it started watches its status
-//! (published every 20 ms). A status older than [`SUPERVISOR_TIMEOUT_NS`] means the
-//! supervisor is gone (dead, or stopped): the muscle nodes go to their pretension at once and
-//! raise [`shared_types::Alarm::SupervisorLost`]; after [`HOLD_NS`] every process ends, the
-//! gateway last, so that the drivers' watchdogs cut the voltages after the muscles were held.
+//! Whether the supervisor is still there. Every process it started watches it two ways: its
+//! death is seen at once (the shell sees the process re-parented, and tells its core with
+//! [`crate::Core::handle_supervisor_gone`]); a supervisor that lives but no longer works (hung,
+//! stopped, starved) is seen by its status (published every 20 ms) growing older than the
+//! deployment's `supervisor_timeout_ms`. Either way the muscle nodes go to their pretension at
+//! once and raise [`shared_types::Alarm::SupervisorLost`]; after [`HOLD_NS`] every process
+//! ends, the gateway [`GATEWAY_LAST_NS`] after the nodes and the simulated robot
+//! [`SIM_LAST_NS`] after the gateway, so that the drivers' watchdogs cut the voltages after
+//! the muscles were held.
 
 use crate::{Exit, MS, Nanos, Output};
 
-/// A supervisor whose status is older than this is gone (its status comes every 20 ms).
-pub const SUPERVISOR_TIMEOUT_NS: Nanos = 80 * MS;
+/// The status timeout a deployment gets when it states none: a dozen statuses missed (its
+/// status comes every 20 ms). A death is seen at once; this bounds a hung supervisor.
+pub const DEFAULT_STATUS_TIMEOUT_NS: Nanos = 250 * MS;
+
+/// The shortest status timeout a deployment may set: three statuses.
+pub const MIN_STATUS_TIMEOUT_NS: Nanos = 60 * MS;
 
 /// How long the muscles are held at their pretension after the supervisor was lost, before
 /// the processes end.
@@ -16,32 +24,79 @@ pub const HOLD_NS: Nanos = 500 * MS;
 /// The gateway ends this much after the muscle nodes (it keeps the cycle while they hold).
 pub const GATEWAY_LAST_NS: Nanos = 200 * MS;
 
+/// The simulated robot (it stands for hardware with no supervisor of its own) ends this much
+/// after the gateway: long enough for its drivers' watchdogs to cut and be seen doing so.
+pub const SIM_LAST_NS: Nanos = 100 * MS;
+
+/// How a process started by a supervisor watches it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Supervision {
+    /// A status older than this means the supervisor no longer works.
+    pub status_timeout_ns: Nanos,
+}
+
+impl Default for Supervision {
+    fn default() -> Self {
+        Self {
+            status_timeout_ns: DEFAULT_STATUS_TIMEOUT_NS,
+        }
+    }
+}
+
+/// How the supervisor was lost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lost {
+    /// Its process is gone.
+    Died,
+    /// Its status stopped coming for this long.
+    Silent(Nanos),
+}
+
+impl core::fmt::Display for Lost {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Died => f.write_str("the supervisor died"),
+            Self::Silent(t) => write!(f, "the supervisor is silent (no status for {} ms)", t / MS),
+        }
+    }
+}
+
 /// One process's watch of the supervisor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SupervisorWatch {
     /// Started by a supervisor (else nothing is watched: a process run by hand or a test).
-    supervised: bool,
+    supervision: Option<Supervision>,
     /// When its status last came (`None`: not yet).
     heard: Option<Nanos>,
+    /// When its death was seen.
+    died: Option<Nanos>,
 }
 
 impl SupervisorWatch {
     #[must_use]
-    pub fn new(supervised: bool) -> Self {
+    pub fn new(supervision: Option<Supervision>) -> Self {
         Self {
-            supervised,
+            supervision,
             heard: None,
+            died: None,
         }
     }
 
     #[must_use]
     pub fn supervised(&self) -> bool {
-        self.supervised
+        self.supervision.is_some()
     }
 
     /// Its status came.
     pub fn heard(&mut self, now: Nanos) {
-        self.heard = Some(now);
+        self.heard = Some(self.heard.map_or(now, |h| h.max(now)));
+    }
+
+    /// Its process was seen gone.
+    pub fn died(&mut self, now: Nanos) {
+        if self.supervised() {
+            self.died = Some(self.died.map_or(now, |d| d.min(now)));
+        }
     }
 
     /// Whether it has been heard at all.
@@ -50,20 +105,33 @@ impl SupervisorWatch {
         self.heard.is_some()
     }
 
-    /// Since when the supervisor is gone, if it is: its last status older than the timeout.
-    #[must_use]
-    pub fn lost_since(&self, now: Nanos) -> Option<Nanos> {
-        let heard = self.heard.filter(|_| self.supervised)?;
-        let lost = heard + SUPERVISOR_TIMEOUT_NS;
-        (now >= lost).then_some(lost)
-    }
-
-    /// When it would count as gone, if no status comes before (a timer for the core).
+    /// When it counts as gone, if nothing changes (a timer for the core): its death, or its
+    /// last status plus the timeout (never, while nothing was heard and nothing died).
     #[must_use]
     pub fn deadline(&self) -> Option<Nanos> {
-        self.heard
-            .filter(|_| self.supervised)
-            .map(|t| t + SUPERVISOR_TIMEOUT_NS)
+        let s = self.supervision?;
+        let silent = self.heard.map(|t| t + s.status_timeout_ns);
+        match (self.died, silent) {
+            (Some(d), Some(q)) => Some(d.min(q)),
+            (d, q) => d.or(q),
+        }
+    }
+
+    /// Since when the supervisor is gone, if it is.
+    #[must_use]
+    pub fn lost_since(&self, now: Nanos) -> Option<Nanos> {
+        self.deadline().filter(|&t| now >= t)
+    }
+
+    /// How it was lost, if it is.
+    #[must_use]
+    pub fn lost(&self, now: Nanos) -> Option<Lost> {
+        let at = self.lost_since(now)?;
+        Some(if self.died == Some(at) {
+            Lost::Died
+        } else {
+            Lost::Silent(self.supervision.map_or(0, |s| s.status_timeout_ns))
+        })
     }
 
     /// When a process ends that waits `after` beyond the loss, if the supervisor stays gone.
@@ -75,10 +143,10 @@ impl SupervisorWatch {
 
 /// The end of a process of the high level when the supervisor is gone (the muscle nodes hold
 /// the arm on their own).
-pub(crate) fn supervisor_gone(name: &str) -> Output {
+pub(crate) fn supervisor_gone(name: &str, lost: Option<Lost>) -> Output {
     Output::Exit(Exit::Failed(format!(
-        "{name}: the supervisor is gone (no status for {} ms)",
-        crate::watch::SUPERVISOR_TIMEOUT_NS / crate::MS
+        "{name}: {}",
+        lost.unwrap_or(Lost::Died)
     )))
 }
 
@@ -86,18 +154,47 @@ pub(crate) fn supervisor_gone(name: &str) -> Output {
 mod tests {
     use super::*;
 
+    const SUPERVISED: Option<Supervision> = Some(Supervision {
+        status_timeout_ns: 80 * MS,
+    });
+
     #[test]
     fn a_supervisor_is_lost_when_its_status_stops_and_only_if_there_was_one() {
-        let mut w = SupervisorWatch::new(true);
+        let mut w = SupervisorWatch::new(SUPERVISED);
         assert_eq!(w.lost_since(10_000 * MS), None, "never heard: nothing to lose");
         w.heard(100 * MS);
         assert_eq!(w.lost_since(179 * MS), None);
         assert_eq!(w.lost_since(180 * MS), Some(180 * MS));
+        assert_eq!(w.lost(180 * MS), Some(Lost::Silent(80 * MS)));
         w.heard(200 * MS);
         assert_eq!(w.lost_since(250 * MS), None);
         assert_eq!(w.end_at(HOLD_NS), Some(780 * MS));
-        let mut free = SupervisorWatch::new(false);
+        w.heard(150 * MS);
+        assert_eq!(w.deadline(), Some(280 * MS), "an older status does not move it back");
+        let mut free = SupervisorWatch::new(None);
         free.heard(0);
+        free.died(5);
         assert_eq!(free.lost_since(10_000 * MS), None, "not started by a supervisor");
+    }
+
+    #[test]
+    fn a_death_is_a_loss_at_once_heard_or_not() {
+        let mut w = SupervisorWatch::new(SUPERVISED);
+        w.died(30 * MS);
+        assert_eq!(w.lost_since(29 * MS), None);
+        assert_eq!(w.lost(30 * MS), Some(Lost::Died));
+        let mut w = SupervisorWatch::new(SUPERVISED);
+        w.heard(100 * MS);
+        w.died(120 * MS);
+        assert_eq!(w.lost_since(120 * MS), Some(120 * MS));
+        assert_eq!(w.end_at(HOLD_NS), Some(620 * MS));
+        w.heard(130 * MS);
+        assert_eq!(w.lost(140 * MS), Some(Lost::Died), "a status after the death changes nothing");
+        // silent first, the death seen later: lost since the silence
+        let mut w = SupervisorWatch::new(SUPERVISED);
+        w.heard(0);
+        w.died(200 * MS);
+        assert_eq!(w.lost(200 * MS), Some(Lost::Silent(80 * MS)));
+        assert_eq!(w.lost_since(200 * MS), Some(80 * MS));
     }
 }

@@ -95,7 +95,7 @@ impl InProcess {
                     has_elbow: d.elbow.is_some(),
                     high_level_every_cycles: u64::from(g.schedule.high_level_every_cycles),
                     mocap_timeout_s: 0.5,
-                    supervised: false,
+                    supervision: None,
                 },
                 g,
             ),

@@ -40,6 +40,10 @@ pub mod bounds {
     pub const ALARM_TO_SAFE_NS: Nanos = 100 * MS;
     /// Nothing commands the arm once the supervisor has been gone this long.
     pub const SUPERVISOR_GONE_NS: Nanos = 1_000 * MS;
+    /// Within this of the supervisor's death every muscle is at its pretension or its driver
+    /// at 0 V (its children see the death at their next wake, 10 ms at most); for a hung
+    /// supervisor, this beyond the deployment's status timeout.
+    pub const SUPERVISOR_LOST_TO_PASSIVE_NS: Nanos = 20 * MS;
     /// While running, the joint error may be beyond the safety bound for at most this long
     /// (the tracking monitor's reaction).
     pub const TRACKING_NS: Nanos = 50 * MS;
@@ -108,6 +112,8 @@ struct Process {
     passive: bool,
     /// The earliest run already scheduled for its timer (none: `Nanos::MAX`).
     wake_at: Nanos,
+    /// Its shell has seen the supervisor's death (re-parented) and told its core.
+    told_supervisor_died: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -161,6 +167,8 @@ pub struct World<'a> {
     sup_hung_until: Nanos,
     /// When the supervisor died or stopped (hung), for the check of its absence.
     sup_gone_since: Option<Nanos>,
+    /// When the supervisor died (its children see it at their next wake).
+    sup_died_at: Option<Nanos>,
     sup_finished: bool,
     sup_wake_at: Nanos,
     topic_faults: Vec<(Topic, Active<TopicFault>)>,
@@ -205,6 +213,7 @@ impl<'a> World<'a> {
                 ended_ns: None,
                 passive: false,
                 wake_at: Nanos::MAX,
+                told_supervisor_died: false,
             })
             .collect();
         let mut w = Self {
@@ -220,6 +229,7 @@ impl<'a> World<'a> {
             sup_inbox: VecDeque::new(),
             sup_hung_until: 0,
             sup_gone_since: None,
+            sup_died_at: None,
             sup_finished: false,
             sup_wake_at: Nanos::MAX,
             topic_faults: Vec::new(),
@@ -325,8 +335,12 @@ impl<'a> World<'a> {
         let name = self.procs[p].name;
         let core: Box<dyn Core> = match name.kind {
             ProcessKind::Sim => {
+                let config = SimConfig {
+                    supervision: Some(bp.supervisor.supervision),
+                    ..SimConfig::new(true, false)
+                };
                 return Slot::Sim(Box::new(
-                    SimCore::new(&bp.plant, SimConfig::new(true, false))
+                    SimCore::new(&bp.plant, config)
                         .expect("the blueprint's plant builds"),
                 ));
             }
@@ -341,12 +355,12 @@ impl<'a> World<'a> {
                     .filter(|q| q.kind != ProcessKind::Gateway)
                     .collect();
                 let mut config = GatewayConfig::new(codec, Mode::Realtime, 1_000_000, MS, expected);
-                config.supervised = true;
+                config.supervision = Some(bp.supervisor.supervision);
                 Box::new(GatewayCore::new(config, self.now))
             }
             ProcessKind::Planner => Box::new(
                 PlannerCore::new(bp.trajectory.clone(), d.elbow.is_some(), d.driver.cycle_s)
-                    .supervised(true),
+                    .supervised(Some(bp.supervisor.supervision)),
             ),
             ProcessKind::Observer => Box::new(ObserverCore::new(
                 ObserverConfig {
@@ -354,7 +368,7 @@ impl<'a> World<'a> {
                     has_elbow: d.elbow.is_some(),
                     high_level_every_cycles: u64::from(every),
                     mocap_timeout_s: 0.5,
-                    supervised: true,
+                    supervision: Some(bp.supervisor.supervision),
                 },
                 &bp.gains,
             )),
@@ -362,13 +376,13 @@ impl<'a> World<'a> {
                 let high = controllers::HighLevel::new(controller, d, bp.model.clone(), &bp.gains)
                     .expect("the blueprint's model fits its robot");
                 let mut config = ControllerConfig::new(m, every, d.driver.cycle_s, self.procs[p].pid);
-                config.supervised = true;
+                config.supervision = Some(bp.supervisor.supervision);
                 Box::new(ControllerCore::new(high, config, self.now))
             }
             ProcessKind::MuscleNode => {
                 let i = usize::from(name.muscle.unwrap_or(0));
                 let mut config = MuscleNodeConfig::new(d, &bp.gains, i, Mode::Realtime, 500);
-                config.supervised = true;
+                config.supervision = Some(bp.supervisor.supervision);
                 Box::new(MuscleNodeCore::new(config, d, &bp.gains, controller))
             }
         };
@@ -615,7 +629,9 @@ impl<'a> World<'a> {
             return;
         }
         // nothing to do: no input, no timer, no heartbeat due (another run was scheduled)
+        let told = self.sup_died_at.is_some() && !proc.told_supervisor_died;
         let due = proc.terminating
+            || told
             || proc.inbox.front().is_some_and(|(t, _, _)| *t <= now)
             || slot.view().poll_timeout().is_some_and(|t| t <= now)
             || proc.beats.next_due() <= now;
@@ -640,6 +656,13 @@ impl<'a> World<'a> {
             }
             self.end(p, ExitStatus::Code(0));
             return;
+        }
+        // the supervisor's death, as its shell sees it (re-parented) when it wakes
+        if told {
+            self.procs[p].told_supervisor_died = true;
+            if let Some(slot) = self.procs[p].slot.as_mut() {
+                slot.core().handle_supervisor_gone(now);
+            }
         }
         // what has come: messages and frames
         while self.procs[p].inbox.front().is_some_and(|(t, _, _)| *t <= now) {
@@ -865,6 +888,12 @@ impl<'a> World<'a> {
                 self.supervisor = None;
                 self.sup_inbox.clear();
                 self.sup_gone_since.get_or_insert(now);
+                self.sup_died_at.get_or_insert(now);
+                // its children see it at their next wake (at most the shell's idle wait)
+                for i in 0..self.procs.len() {
+                    let t = now + self.dice.between(0, 10 * MS);
+                    self.wake(i, t);
+                }
             }
             Fault::SupervisorHang(d) => {
                 self.sup_hung_until = self.sup_hung_until.max(now + d);
@@ -1052,6 +1081,53 @@ impl<'a> World<'a> {
                 );
             }
         }
+        // the supervisor lost: every muscle passive or cut within the bound
+        let lost_at = match (self.sup_died_at, self.sup_gone_since) {
+            (Some(t), _) => Some(t),
+            (None, Some(t)) => Some(t + bp.supervisor.supervision.status_timeout_ns),
+            (None, None) => None,
+        };
+        if let Some(t0) = lost_at
+            && now.saturating_sub(t0) > bounds::SUPERVISOR_LOST_TO_PASSIVE_NS
+        {
+            let loose: Vec<usize> = (0..m)
+                .filter(|&i| !cut[i] && !self.node_passive(i))
+                .collect();
+            if !loose.is_empty() {
+                self.violation(
+                    "after the supervisor's loss every muscle is at its pretension or at 0 V",
+                    format!(
+                        "the supervisor lost at {:.1} ms; muscles {loose:?} neither passive nor cut",
+                        t0 as f64 / 1e6
+                    ),
+                );
+            }
+        }
+        // a process stopped beyond the stall bound, seen by an awake supervisor: the system
+        // is not running (what it should do is not done)
+        if !self.supervisor_gone() && self.safety_state() == Some(SafetyState::Running) {
+            // alive: its last heartbeat is before its stop; restarted: its start is
+            let stall = bp
+                .supervisor
+                .stall_after_ns
+                .max(bp.supervisor.restart_up_within_ns);
+            let stalled: Vec<String> = self
+                .procs
+                .iter()
+                .filter(|p| {
+                    p.slot.is_some()
+                        && p.hung_until > now
+                        && now > p.hung_from.max(self.sup_hung_until) + stall + bounds::IN_FLIGHT_NS
+                })
+                .map(|p| p.name.to_string())
+                .collect();
+            if !stalled.is_empty() {
+                self.violation(
+                    "a process stopped beyond the stall bound safe-stops the system",
+                    format!("{} stopped, the system running", stalled.join(", ")),
+                );
+            }
+        }
         // running: the joint error within the safety bound (or a safe stop soon)
         if !self.supervisor_gone()
             && self.safety_state() == Some(SafetyState::Running)
@@ -1123,7 +1199,9 @@ impl<'a> World<'a> {
             .iter()
             .find(|p| p.name == ProcessName::muscle_node(muscle as u8))
             .is_some_and(|p| match &p.slot {
-                Some(s) => p.hung_until <= self.now && s.view().holds_passive(),
+                // a stopped node's last command stands (the gateway holds it, the driver's
+                // watchdog then cuts): it is passive if it was when it stopped
+                Some(s) => s.view().holds_passive(),
                 None => {
                     p.passive
                         && p.ended_ns

@@ -167,7 +167,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     };
     config.bus_silence_ns = args.bus_silence_ms * 1_000_000;
     config.bus_load_percent = 100.0 * bus_load;
-    config.supervised = shell::supervised();
+    config.supervision = shell::supervision()?;
     let mut shell = Shell::start("can-gateway", &args.system.prefix)?;
     let mut core = GatewayCore::new(config, monotonic_ns());
     let futex = args.wake == WakeArg::Futex;
@@ -244,6 +244,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         }
         // hand the core what came
         let now = monotonic_ns();
+        if shell.supervisor_died() {
+            cores::Core::handle_supervisor_gone(&mut core, now);
+        }
         if let Some(b) = &beats {
             while let Some(h) = b.receive()? {
                 core.handle_heartbeat(&h, now);

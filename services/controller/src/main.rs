@@ -41,7 +41,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         robot.driver.cycle_s,
         std::process::id(),
     );
-    config.supervised = shell::supervised();
+    config.supervision = shell::supervision()?;
     let mut core = ControllerCore::new(high, config, monotonic_ns());
     let inbox = Inbox::open(&shell.rt, WAKE_CONTROLLER)?;
     // the muscle nodes wait on one of the two (their --wake); a ring nobody waits for costs a

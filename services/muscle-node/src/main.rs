@@ -122,7 +122,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         args.mode.into(),
         args.reference_timeout_ms,
     );
-    config.supervised = runtime::shell::supervised();
+    config.supervision = runtime::shell::supervision()?;
     let mut core = MuscleNodeCore::new(config, &robot, &gains, args.controller);
     let name = format!("muscle-node-{i}");
     let mut shell = Shell::start(&name, &args.system.prefix)?;
@@ -157,6 +157,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
             wake.wait(&latch, idle)
         };
         let woke = monotonic_ns();
+        if shell.supervisor_died() {
+            cores::Core::handle_supervisor_gone(&mut core, woke);
+        }
         for _ in 0..budget {
             let Some(s) = sensors.receive()? else { break };
             core.handle_sensors(&s, woke);

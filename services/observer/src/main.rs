@@ -34,7 +34,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
             has_elbow: robot.elbow.is_some(),
             high_level_every_cycles: u64::from(gains.schedule.high_level_every_cycles),
             mocap_timeout_s: args.mocap_timeout_ms as f64 / 1e3,
-            supervised: shell::supervised(),
+            supervision: shell::supervision()?,
         },
         &gains,
     );

@@ -24,7 +24,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let robot = Robot::from_file(&args.system.robot)?;
     let trajectory = Trajectory::from_file(&args.trajectory)?;
     let mut core = PlannerCore::new(trajectory, robot.elbow.is_some(), robot.driver.cycle_s)
-        .supervised(shell::supervised());
+        .supervised(shell::supervision()?);
     let mut shell = Shell::start("planner", &args.system.prefix)?;
     let inbox = Inbox::open(&shell.rt, WAKE_PLANNER)?;
     // the observer and the controller need the reference of the cycle

@@ -42,6 +42,26 @@ pub fn apply(settings: &RealtimeSettings) -> Vec<String> {
             ));
         }
     }
+    if s.fifo_priority.is_none() {
+        // a process started by a real-time one inherits its policy: without a priority of
+        // its own it runs with normal scheduling, not its parent's
+        use thread_priority::{
+            NormalThreadSchedulePolicy, ThreadPriority, ThreadPriorityOsValue,
+            ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id,
+            thread_schedule_policy,
+        };
+        if matches!(thread_schedule_policy(), Ok(ThreadSchedulePolicy::Realtime(_)))
+            && let Err(e) = set_thread_priority_and_policy(
+                thread_native_id(),
+                ThreadPriority::Os(ThreadPriorityOsValue::default()),
+                ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+            )
+        {
+            warnings.push(format!(
+                "cannot leave the real-time scheduling inherited from the parent ({e:?})"
+            ));
+        }
+    }
     if s.mlock {
         use nix::sys::mman::{MlockAllFlags, mlockall};
         if let Err(e) = mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE) {

@@ -8,7 +8,7 @@
 use std::io::Write as _;
 use std::time::Duration;
 
-use cores::{Core, Exit, Level, Log, Output, Status};
+use cores::{Core, Exit, Level, Log, Output, Status, Supervision};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
@@ -16,14 +16,108 @@ use shared_types::{Message, Topic};
 
 use crate::{Beacon, Inbox, Runtime, RuntimeError, monotonic_ns};
 
-/// The environment variable the supervisor starts its children with: its pid. A process that
-/// has it watches the supervisor (`cores::watch`) and ends when it is gone.
+/// The environment variable the supervisor starts its children with: its pid and how they
+/// watch it ([`SupervisorLink`]). A process that has it watches the supervisor
+/// (`cores::watch`) and ends when it is gone.
 pub const SUPERVISOR_ENV: &str = "ANTHROB_SUPERVISOR";
 
-/// Whether this process was started by a supervisor.
-#[must_use]
-pub fn supervised() -> bool {
-    std::env::var_os(SUPERVISOR_ENV).is_some()
+/// The supervisor a process was started by: its pid (its death is seen at once, as the
+/// process's re-parenting) and how long its status may be silent (a hang).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SupervisorLink {
+    pub pid: u32,
+    pub supervision: Supervision,
+}
+
+/// A malformed [`SUPERVISOR_ENV`].
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[error("{SUPERVISOR_ENV}={text:?}: {why} (expected `pid=<n> status_timeout_ms=<n>`)")]
+pub struct SupervisorEnvError {
+    text: String,
+    why: String,
+}
+
+impl SupervisorLink {
+    /// The value of [`SUPERVISOR_ENV`] for the supervisor `pid`.
+    #[must_use]
+    pub fn to_env(&self) -> String {
+        format!(
+            "pid={} status_timeout_ms={}",
+            self.pid,
+            self.supervision.status_timeout_ns / cores::MS
+        )
+    }
+
+    /// Reads a value of [`SUPERVISOR_ENV`].
+    pub fn parse(text: &str) -> Result<Self, SupervisorEnvError> {
+        let error = |why: String| SupervisorEnvError {
+            text: text.to_owned(),
+            why,
+        };
+        let (mut pid, mut timeout_ms) = (None, None);
+        for field in text.split_whitespace() {
+            let (key, value) = field
+                .split_once('=')
+                .ok_or_else(|| error(format!("`{field}` is not key=value")))?;
+            let slot = match key {
+                "pid" => &mut pid,
+                "status_timeout_ms" => &mut timeout_ms,
+                _ => return Err(error(format!("unknown key `{key}`"))),
+            };
+            let number: u64 = value
+                .parse()
+                .map_err(|_| error(format!("`{key}` is not a whole number")))?;
+            if slot.replace(number).is_some() {
+                return Err(error(format!("`{key}` given twice")));
+            }
+        }
+        let pid = pid.ok_or_else(|| error("no `pid`".into()))?;
+        let pid = u32::try_from(pid)
+            .ok()
+            .filter(|&p| p > 1)
+            .ok_or_else(|| error(format!("{pid} is not a supervisor's pid")))?;
+        let timeout_ms = timeout_ms.ok_or_else(|| error("no `status_timeout_ms`".into()))?;
+        let status_timeout_ns = timeout_ms
+            .checked_mul(cores::MS)
+            .filter(|&t| t >= cores::watch::MIN_STATUS_TIMEOUT_NS)
+            .ok_or_else(|| {
+                error(format!(
+                    "a status timeout of {timeout_ms} ms (at least {} ms)",
+                    cores::watch::MIN_STATUS_TIMEOUT_NS / cores::MS
+                ))
+            })?;
+        Ok(Self {
+            pid,
+            supervision: Supervision { status_timeout_ns },
+        })
+    }
+
+    /// The link this process was started with, if a supervisor started it.
+    pub fn from_env() -> Result<Option<Self>, SupervisorEnvError> {
+        std::env::var_os(SUPERVISOR_ENV)
+            .map(|v| Self::parse(&v.to_string_lossy()))
+            .transpose()
+    }
+
+    /// Whether the supervisor is gone: this process was re-parented (to init or a subreaper).
+    #[must_use]
+    pub fn is_gone(&self) -> bool {
+        std::os::unix::process::parent_id() != self.pid
+    }
+}
+
+/// Why a process could not start its shell.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error(transparent)]
+    Supervisor(#[from] SupervisorEnvError),
+    #[error(transparent)]
+    Runtime(#[from] RuntimeError),
+}
+
+/// How this process watches its supervisor, if one started it (for a core's configuration).
+pub fn supervision() -> Result<Option<Supervision>, SupervisorEnvError> {
+    Ok(SupervisorLink::from_env()?.map(|l| l.supervision))
 }
 
 /// A process's heartbeat period.
@@ -38,6 +132,9 @@ pub struct Shell {
     pub rt: Runtime,
     pub beacon: Beacon,
     name: String,
+    supervisor: Option<SupervisorLink>,
+    /// Its death was seen (and told).
+    supervisor_gone: bool,
 }
 
 /// Writes a line to stdout or stderr; a closed pipe or a full disk loses the line, never the
@@ -52,15 +149,29 @@ pub fn say(name: &str, log: &Log) {
 
 impl Shell {
     /// The process `name` of the system `prefix`: its node (with the real-time settings of
-    /// `ANTHROB_RT` applied) and its heartbeat.
-    pub fn start(name: &str, prefix: &str) -> Result<Self, RuntimeError> {
+    /// `ANTHROB_RT` applied), its heartbeat and its supervisor (of [`SUPERVISOR_ENV`]).
+    pub fn start(name: &str, prefix: &str) -> Result<Self, StartError> {
+        let supervisor = SupervisorLink::from_env()?;
         let rt = Runtime::new(name, prefix)?;
         let beacon = Beacon::new(&rt, name, HEARTBEAT_PERIOD)?;
         Ok(Self {
             rt,
             beacon,
             name: name.to_owned(),
+            supervisor,
+            supervisor_gone: false,
         })
+    }
+
+    /// True once, when the supervisor that started this process is first seen gone (a
+    /// re-parenting: one system call, for every wake-up); the core is then told
+    /// (`Core::handle_supervisor_gone`).
+    pub fn supervisor_died(&mut self) -> bool {
+        if self.supervisor_gone || !self.supervisor.is_some_and(|l| l.is_gone()) {
+            return false;
+        }
+        self.supervisor_gone = true;
+        true
     }
 
     #[must_use]
@@ -309,6 +420,9 @@ pub fn serve<C: Core>(
             inbox.wait(left);
         }
         let woke = monotonic_ns();
+        if shell.supervisor_died() {
+            core.handle_supervisor_gone(woke);
+        }
         ports.close_unused(core);
         ports.receive(|m| core.handle_message(&m, woke))?;
         if core.poll_timeout().is_some_and(|t| t <= woke) {
@@ -350,5 +464,58 @@ pub fn exit_code(shell: &Shell, exit: &Exit) -> std::process::ExitCode {
             });
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_supervisor_link_round_trips_through_its_variable() {
+        let link = SupervisorLink {
+            pid: 4242,
+            supervision: Supervision {
+                status_timeout_ns: 250 * cores::MS,
+            },
+        };
+        assert_eq!(link.to_env(), "pid=4242 status_timeout_ms=250");
+        assert_eq!(SupervisorLink::parse(&link.to_env()), Ok(link));
+        // the order of the fields does not matter, spaces neither
+        assert_eq!(
+            SupervisorLink::parse("  status_timeout_ms=250   pid=4242 "),
+            Ok(link)
+        );
+    }
+
+    #[test]
+    fn a_malformed_supervisor_variable_is_refused_with_its_reason() {
+        for (text, why) in [
+            ("", "no `pid`"),
+            ("4242", "`4242` is not key=value"),
+            ("pid=4242", "no `status_timeout_ms`"),
+            ("pid=x status_timeout_ms=250", "`pid` is not a whole number"),
+            ("pid=-3 status_timeout_ms=250", "`pid` is not a whole number"),
+            ("pid=1 status_timeout_ms=250", "1 is not a supervisor's pid"),
+            ("pid=99999999999 status_timeout_ms=250", "is not a supervisor's pid"),
+            ("pid=7 pid=8 status_timeout_ms=250", "`pid` given twice"),
+            ("pid=7 status_timeout_ms=10", "a status timeout of 10 ms (at least 60 ms)"),
+            ("pid=7 status_timeout_ms=99999999999999999", "at least 60 ms"),
+            ("pid=7 status_timeout_ms=250 colour=red", "unknown key `colour`"),
+        ] {
+            let e = SupervisorLink::parse(text).expect_err(text).to_string();
+            assert!(e.contains(why) && e.contains(SUPERVISOR_ENV), "{text:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_supervisor_that_is_not_the_parent_is_gone() {
+        let parent = std::os::unix::process::parent_id();
+        let link = |pid| SupervisorLink {
+            pid,
+            supervision: Supervision::default(),
+        };
+        assert!(!link(parent).is_gone());
+        assert!(link(parent + 1).is_gone());
     }
 }

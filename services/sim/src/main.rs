@@ -14,7 +14,9 @@ use cores::{Core as _, Exit, Mode, Output};
 use robot_description::Robot;
 use runtime::args::{ModeArg, SystemArgs};
 use runtime::{Doorbell, Inbox, Shell, monotonic_ns, shell};
-use shared_types::{DRIVER_STATUS, FAULTS, MOCAP, Message, WAKE_GATEWAY, WAKE_SIM};
+use shared_types::{
+    DRIVER_STATUS, FAULTS, MOCAP, Message, SUPERVISOR_STATUS, WAKE_GATEWAY, WAKE_SIM,
+};
 
 #[derive(Debug, Parser)]
 #[command(name = "sim", version, about = "The simulated Anthrob behind the CAN bus")]
@@ -83,10 +85,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let description = Robot::from_file(&args.system.robot)?;
     let robot = description.true_plant();
     let mode: Mode = args.mode.into();
-    let mut core = SimCore::new(
-        &robot,
-        SimConfig::new(mode == Mode::Realtime, args.trace.is_some()),
-    )
+    let mut config = SimConfig::new(mode == Mode::Realtime, args.trace.is_some());
+    config.supervision = shell::supervision()?;
+    let mut core = SimCore::new(&robot, config)
     .with_context(|| args.system.robot.display().to_string())?;
     let mut trace = Trace {
         out: args
@@ -103,6 +104,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let mut bus = AnyBus::open(&args.bus, &shell.rt, BUS_ENDPOINT)?;
     let mocap = shell.rt.publisher(MOCAP)?;
     let faults = shell.rt.subscriber(FAULTS)?;
+    let supervisor = shell.rt.subscriber(SUPERVISOR_STATUS)?;
     let driver_status = shell.rt.publisher(DRIVER_STATUS)?;
     let exit = 'run: loop {
         if !shell.keep_running() {
@@ -117,8 +119,14 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
             None => wake.wait(Duration::from_millis(1)),
         };
         let woke = monotonic_ns();
+        if shell.supervisor_died() {
+            core.handle_supervisor_gone(woke);
+        }
         while let Some(r) = faults.receive()? {
             core.handle_fault(&r, woke);
+        }
+        while let Some(st) = supervisor.receive()? {
+            core.handle_supervisor_status(&st, woke);
         }
         // a wake-up takes what the bus holds, at most a few cycles' frames
         for _ in 0..256 {

@@ -5,6 +5,7 @@
 //! prefix left in shared memory; after stopping, it checks that nothing is left. The run's
 //! per-process figures go to `OUT/processes.json`.
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -93,12 +94,12 @@ fn say(level: Level, text: impl Into<String>) {
 }
 
 /// Starts one process with its real-time settings.
-fn spawn(p: &cores::supervisor::ProcessSpec, bin: &Path) -> std::io::Result<Child> {
+fn spawn(p: &cores::supervisor::ProcessSpec, bin: &Path, link: &str) -> std::io::Result<Child> {
     Command::new(bin)
         .args(&p.args)
         .env(runtime::realtime::ENV, p.realtime.to_env())
         // the child watches this supervisor and ends when it is gone
-        .env(runtime::shell::SUPERVISOR_ENV, std::process::id().to_string())
+        .env(runtime::shell::SUPERVISOR_ENV, link)
         .spawn()
 }
 
@@ -200,6 +201,16 @@ fn run() -> anyhow::Result<Ending> {
     runtime::CycleLatch::remove(&prefix);
 
     let rt = Runtime::new("supervisor", &prefix)?;
+    // the supervisor's status is what every process watches: it runs above the high level,
+    // so a loaded machine does not make it look gone
+    for w in runtime::realtime::apply(&dep.system.supervisor_realtime()) {
+        say(Level::Warn, format!("warning: {w}"));
+    }
+    let link = runtime::shell::SupervisorLink {
+        pid: std::process::id(),
+        supervision: dep.system.supervision(),
+    }
+    .to_env();
     let latch = runtime::CycleLatch::open(&prefix)?;
     let beats = rt.subscriber(HEARTBEAT)?;
     let events = rt.publisher(SUPERVISOR_EVENTS)?;
@@ -274,7 +285,7 @@ fn run() -> anyhow::Result<Ending> {
                         Vec::new()
                     };
                     spawned_once[i] = true;
-                    match spawn(core.process(i), &bins[i]) {
+                    match spawn(core.process(i), &bins[i], &link) {
                         Ok(child) => {
                             let pid = child.id();
                             children[i] = Some(child);
@@ -334,7 +345,8 @@ fn run() -> anyhow::Result<Ending> {
         leftovers = runtime::leftovers(&prefix);
     }
     if !args.no_table {
-        print!("{}", core.table().render(wall_s));
+        // a closed terminal loses the table, never the run's report
+        let _ = write!(std::io::stdout().lock(), "{}", core.table().render(wall_s));
     }
     let report = RunReport {
         deployment: dep.file.clone(),

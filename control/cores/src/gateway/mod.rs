@@ -32,7 +32,7 @@ pub use codec::{CodecConfig, CycleCodec, GatewayStats};
 pub use link::{LinkEvent, LinkMonitor, LinkStats};
 
 use crate::watch::{GATEWAY_LAST_NS, HOLD_NS};
-use crate::{Core, Exit, Level, Mode, Nanos, Outbox, Output, Status, SupervisorWatch};
+use crate::{Core, Exit, Level, Mode, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
 
 /// When cycle 0 starts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -65,9 +65,9 @@ pub struct GatewayConfig {
     pub expected: Vec<ProcessName>,
     /// The layout's computed bus load at the cycle's rate, percent (for the bus status).
     pub bus_load_percent: f64,
-    /// Started by a supervisor: it ends once the supervisor is gone, after the muscle nodes
-    /// held their muscles ([`crate::watch`]).
-    pub supervised: bool,
+    /// Started by a supervisor (how it watches it): it ends once the supervisor is gone,
+    /// after the muscle nodes held their muscles ([`crate::watch`]).
+    pub supervision: Option<Supervision>,
 }
 
 impl GatewayConfig {
@@ -93,7 +93,7 @@ impl GatewayConfig {
             startup_timeout_ns: 60_000 * crate::MS,
             expected,
             bus_load_percent: 0.0,
-            supervised: false,
+            supervision: None,
         }
     }
 }
@@ -178,7 +178,7 @@ impl GatewayCore {
             frames_received: 0,
             late_sensors: 0,
             complete_commands: false,
-            watch: SupervisorWatch::new(config.supervised),
+            watch: SupervisorWatch::new(config.supervision),
             sensors_pending: false,
             status: Status::default(),
             out: Outbox::with_capacity(16),
@@ -325,11 +325,8 @@ impl GatewayCore {
 
     fn say(&mut self, event: Option<LinkEvent>) {
         if let Some(e) = event {
-            let level = match e {
-                LinkEvent::Lost { .. } => Level::Warn,
-                LinkEvent::Back { .. } => Level::Info,
-            };
-            self.emit(Output::log(level, e.to_string()));
+            // both ends of an outage go to the operator's error stream, together
+            self.emit(Output::log(Level::Warn, e.to_string()));
         }
     }
 
@@ -492,7 +489,7 @@ impl Core for GatewayCore {
             Topic::MuscleCommands => true,
             Topic::Heartbeat => self.phase == Phase::Gathering,
             Topic::SupervisorStatus => {
-                self.config.supervised
+                self.config.supervision.is_some()
                     || (self.config.start == Start::OnRequest
                         && matches!(self.phase, Phase::Gathering | Phase::WaitingForStart))
             }
@@ -548,7 +545,8 @@ impl Core for GatewayCore {
             && now >= lost + HOLD_NS + GATEWAY_LAST_NS
         {
             self.end(Exit::Failed(format!(
-                "the supervisor is gone: the cycle stopped at {} after the muscles were held for {} ms",
+                "{}: the cycle stopped at {} after the muscles were held for {} ms",
+                self.watch.lost(now).unwrap_or(crate::Lost::Died),
                 self.cycle,
                 HOLD_NS / crate::MS
             )));
@@ -611,6 +609,10 @@ impl Core for GatewayCore {
             }
             Phase::Idle { .. } | Phase::RetryCommand { .. } | Phase::WaitingForStart | Phase::Done => {}
         }
+    }
+
+    fn handle_supervisor_gone(&mut self, now: Nanos) {
+        self.watch.died(now);
     }
 
     fn poll_timeout(&self) -> Option<Nanos> {

@@ -160,7 +160,9 @@ fn real_time_withholds_commands_while_the_link_is_lost_and_resumes_on_frames() {
     drain(&mut g);
     g.handle_frame(&sensors(&mut Sender::new(), 1), 2 * MS + 50_000);
     let out = drain(&mut g);
-    assert!(matches!(&out[0], Output::Log(l) if l.text.contains("CAN bus back at cycle 1")));
+    // reported on the error stream, like the loss (the operator reads both together)
+    assert!(matches!(&out[0], Output::Log(l)
+        if l.level == Level::Warn && l.text.contains("CAN bus back at cycle 1")));
     g.handle_command(&command(1, 0), 2 * MS + 60_000);
     g.handle_command(&command(1, 1), 2 * MS + 60_000);
     assert!(matches!(frames(&drain(&mut g))[..], [Wire::Command { .. }]));

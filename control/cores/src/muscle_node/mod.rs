@@ -21,7 +21,7 @@ pub use controllers::MuscleReference;
 pub use guard::{Guard, GuardConfig, Mode as GuardMode, Rejections};
 
 use crate::watch::HOLD_NS;
-use crate::{Core, CycleQueue, Exit, Mode, Nanos, Outbox, Output, Status, SupervisorWatch};
+use crate::{Core, CycleQueue, Exit, Mode, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
 
 /// A muscle node's bounds and schedule.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,9 +33,9 @@ pub struct MuscleNodeConfig {
     pub high_level_every_cycles: u64,
     pub cycle_s: f64,
     pub guard: GuardConfig,
-    /// Started by a supervisor: held passive while it is not heard, ended once it is gone
-    /// (see [`crate::watch`]).
-    pub supervised: bool,
+    /// Started by a supervisor (how it watches it): held passive while it is not heard,
+    /// ended once it is gone (see [`crate::watch`]).
+    pub supervision: Option<Supervision>,
 }
 
 /// Inputs a node keeps waiting (its subscriber buffers' depth).
@@ -71,7 +71,7 @@ impl MuscleNodeConfig {
                 reference_force_max_n: gains.safety.max_force_factor * m.force_max_n,
                 pretension_n: m.pretension_n,
             },
-            supervised: false,
+            supervision: None,
         }
     }
 }
@@ -127,7 +127,7 @@ impl MuscleNodeCore {
             waiting_for_references: false,
             late_references: 0,
             bad_inputs: 0,
-            watch: SupervisorWatch::new(config.supervised),
+            watch: SupervisorWatch::new(config.supervision),
             now: 0,
             ended: false,
             status,
@@ -322,11 +322,16 @@ impl Core for MuscleNodeCore {
         {
             self.ended = true;
             self.out.push(Output::Exit(Exit::Failed(format!(
-                "the supervisor is gone (no status for {} ms): the muscle was held at its pretension for {} ms",
-                (now - lost + crate::watch::SUPERVISOR_TIMEOUT_NS) / crate::MS,
-                HOLD_NS / crate::MS
+                "{}: the muscle was held at its pretension for {} ms",
+                self.watch.lost(now).unwrap_or(crate::Lost::Died),
+                (now - lost) / crate::MS
             ))));
         }
+    }
+
+    fn handle_supervisor_gone(&mut self, now: Nanos) {
+        self.watch.died(now);
+        self.handle_timeout(now);
     }
 
     fn poll_timeout(&self) -> Option<Nanos> {

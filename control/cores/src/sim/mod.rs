@@ -17,12 +17,13 @@ pub mod faults;
 use can_codec::{Frame, MAX_MUSCLES, MAX_SENSOR_FRAMES};
 use plant::{Plant, PlantError};
 use robot_description::Robot;
-use shared_types::{DriverStatus, FaultRequest, Message, MocapFrame, Topic};
+use shared_types::{DriverStatus, FaultRequest, Message, MocapFrame, SupervisorStatus, Topic};
 
 pub use drivers::{DriverBoards, DriverEvent};
 use faults::WorldFaults;
 
-use crate::{Core, Exit, Level, MS, Nanos, Outbox, Output, Status};
+use crate::watch::{GATEWAY_LAST_NS, HOLD_NS, SIM_LAST_NS};
+use crate::{Core, Exit, Level, MS, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
 
 /// How the drivers step the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -37,6 +38,9 @@ pub struct SimConfig {
     pub status_every_ns: Nanos,
     /// Emit a trace row per step.
     pub trace: bool,
+    /// Started by a supervisor (how it watches it): the robot's side ends once the
+    /// supervisor is gone, after the gateway (its drivers' watchdogs cut first).
+    pub supervision: Option<Supervision>,
 }
 
 impl SimConfig {
@@ -49,6 +53,7 @@ impl SimConfig {
             own_step_every_ns: MS,
             status_every_ns: 100 * MS,
             trace,
+            supervision: None,
         }
     }
 }
@@ -70,10 +75,14 @@ pub struct SimCore {
     last_status_ns: Option<Nanos>,
     /// The bus failed and has not worked since (reported once per outage).
     bus_failing: bool,
+    watch: SupervisorWatch,
     ended: bool,
     status: Status,
     out: Outbox,
 }
+
+/// When the robot's side ends after the supervisor was lost: after the gateway.
+const SIM_END_AFTER_NS: Nanos = HOLD_NS + GATEWAY_LAST_NS + SIM_LAST_NS;
 
 const NO_FRAME: Frame = Frame {
     id: 0,
@@ -82,6 +91,11 @@ const NO_FRAME: Frame = Frame {
 };
 
 impl SimCore {
+    /// A status of the supervisor (it is alive, as of the status's own time).
+    pub fn handle_supervisor_status(&mut self, status: &SupervisorStatus, now: Nanos) {
+        self.watch.heard(status.time_ns.min(now));
+    }
+
     /// The robot of the description `robot` (the caller applies its `[true_plant]`).
     ///
     /// # Errors
@@ -109,6 +123,7 @@ impl SimCore {
             },
             last_status_ns: None,
             bus_failing: false,
+            watch: SupervisorWatch::new(config.supervision),
             ended: false,
             status: Status::default(),
             out: Outbox::with_capacity(2 * MAX_SENSOR_FRAMES + 8),
@@ -304,7 +319,11 @@ impl SimCore {
 
 impl Core for SimCore {
     fn inputs(&self) -> &'static [Topic] {
-        &[Topic::Faults]
+        &[Topic::Faults, Topic::SupervisorStatus]
+    }
+
+    fn takes(&self, topic: Topic) -> bool {
+        topic == Topic::Faults || self.watch.supervised()
     }
 
     fn outputs(&self) -> &'static [Topic] {
@@ -312,8 +331,10 @@ impl Core for SimCore {
     }
 
     fn handle_message(&mut self, message: &Message, now: Nanos) {
-        if let Message::Fault(r) = message {
-            self.handle_fault(r, now);
+        match message {
+            Message::Fault(r) => self.handle_fault(r, now),
+            Message::SupervisorStatus(s) => self.handle_supervisor_status(s, now),
+            _ => {}
         }
     }
 
@@ -350,14 +371,37 @@ impl Core for SimCore {
         let out = &mut self.out;
         self.world.up.release(now, |f| out.push(Output::Send(*f)));
         self.own_step(now);
+        if !self.ended
+            && let Some(end) = self.watch.end_at(SIM_END_AFTER_NS)
+            && now >= end
+        {
+            self.ended = true;
+            let text = format!(
+                "{}: the robot's side ended after the gateway (drivers cut: {} of {})",
+                self.watch.lost(now).unwrap_or(crate::Lost::Died),
+                self.drivers.cut,
+                self.muscle_count
+            );
+            self.out.push(Output::Exit(Exit::Failed(text)));
+        }
+    }
+
+    fn handle_supervisor_gone(&mut self, now: Nanos) {
+        self.watch.died(now);
     }
 
     fn poll_timeout(&self) -> Option<Nanos> {
-        let own = self.own_step_due.filter(|_| !self.ended);
-        match (own, self.world.next_release()) {
-            (Some(a), Some(b)) => Some(a.min(b)),
-            (a, b) => a.or(b),
+        if self.ended {
+            return None;
         }
+        [
+            self.own_step_due,
+            self.world.next_release(),
+            self.watch.end_at(SIM_END_AFTER_NS),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
     }
 
     fn poll_output(&mut self) -> Option<Output> {

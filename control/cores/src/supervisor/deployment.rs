@@ -48,6 +48,18 @@ pub struct SystemSection {
     pub restart_budget: usize,
     #[serde(default = "restart_window")]
     pub restart_window_s: u64,
+    /// The processes count the supervisor as gone when its status (every 20 ms) is older than
+    /// this (a hung supervisor; its death they see at once). At least 60 ms.
+    #[serde(default = "supervisor_timeout")]
+    pub supervisor_timeout_ms: u64,
+    /// The supervisor's own SCHED_FIFO priority (1 to 99): above what it watches, so that a
+    /// busy system cannot starve it into looking gone. Normal scheduling when absent.
+    #[serde(default)]
+    pub supervisor_priority: Option<u8>,
+}
+
+fn supervisor_timeout() -> u64 {
+    crate::watch::DEFAULT_STATUS_TIMEOUT_NS / crate::MS
 }
 
 fn restart_backoff() -> u64 {
@@ -63,6 +75,24 @@ fn restart_window() -> u64 {
 }
 
 impl SystemSection {
+    /// How the processes watch the supervisor.
+    #[must_use]
+    pub fn supervision(&self) -> crate::Supervision {
+        crate::Supervision {
+            status_timeout_ns: self.supervisor_timeout_ms * crate::MS,
+        }
+    }
+
+    /// The supervisor's own real-time settings.
+    #[must_use]
+    pub fn supervisor_realtime(&self) -> RealtimeSettings {
+        RealtimeSettings {
+            cpu: None,
+            fifo_priority: self.supervisor_priority,
+            mlock: self.mlock,
+        }
+    }
+
     /// The restart policy the section gives.
     #[must_use]
     pub fn restart_policy(&self) -> RestartPolicy {
@@ -233,6 +263,31 @@ impl Deployment {
             return Err(bad(
                 "system.bus",
                 format!("`{}`: emulated or socketcan:IFACE", system.bus),
+            ));
+        }
+        let min_ms = crate::watch::MIN_STATUS_TIMEOUT_NS / crate::MS;
+        if system.supervisor_timeout_ms < min_ms || system.supervisor_timeout_ms > 60_000 {
+            return Err(bad(
+                "system.supervisor_timeout_ms",
+                format!(
+                    "{}: {min_ms} to 60000 ms (the status comes every 20 ms)",
+                    system.supervisor_timeout_ms
+                ),
+            ));
+        }
+        if let Some(pr) = system.supervisor_priority
+            && !(1..=99).contains(&pr)
+        {
+            return Err(bad(
+                "system.supervisor_priority",
+                format!("{pr}: a SCHED_FIFO priority is 1 to 99"),
+            ));
+        }
+        if system.restart_window_s == 0 {
+            return Err(bad(
+                "system.restart_window_s",
+                "0 would switch the restart budget off: give the window the budget counts in (s)"
+                    .into(),
             ));
         }
         if system.stop_timeout_ms == 0 || system.startup_timeout_ms == 0 {

@@ -162,6 +162,18 @@ fn bad_deployments_name_the_problem() {
             "timeouts",
         ),
         (
+            base.replace("restart_window_s = 60", "restart_window_s = 0"),
+            "system.restart_window_s",
+        ),
+        (
+            base.replace("supervisor_timeout_ms = 250", "supervisor_timeout_ms = 20"),
+            "system.supervisor_timeout_ms",
+        ),
+        (
+            base.replace("supervisor_priority = 55", "supervisor_priority = 0"),
+            "system.supervisor_priority",
+        ),
+        (
             base.replace("name = \"observer\"", "name = \"sim\""),
             "started twice",
         ),

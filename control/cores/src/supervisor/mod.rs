@@ -33,6 +33,11 @@ pub use table::{ProcessCondition, ProcessRow, ProcessTable};
 
 use crate::{Core, Exit, Level, MS, Nanos, Outbox, Output, Signal, Status};
 
+/// After the supervisor's own silence, how long a resume waits for its processes' news of it:
+/// two and a half of their heartbeat periods (100 ms), so that every process has said how it
+/// took the silence (an exit, an alarm) before the system may run again.
+pub const NEWS_AFTER_SILENCE_NS: Nanos = 250 * MS;
+
 /// How a process ended, as its parent sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ExitStatus {
@@ -117,12 +122,16 @@ pub struct SupervisorConfig {
     pub stop_timeout_ns: Nanos,
     /// A process without a heartbeat this long is stalled.
     pub stall_after_ns: Nanos,
+    /// A restarted process without a first heartbeat this long after its start is stalled.
+    pub restart_up_within_ns: Nanos,
     /// The status goes out at least this often.
     pub status_every_ns: Nanos,
     pub start_on_request: bool,
     pub controller: ControllerKind,
     /// The run's cycles (for the completion's reason).
     pub cycles: u64,
+    /// How the processes it starts watch it.
+    pub supervision: crate::Supervision,
 }
 
 impl SupervisorConfig {
@@ -135,11 +144,14 @@ impl SupervisorConfig {
             startup_timeout_ns: d.system.startup_timeout_ms * MS,
             stop_timeout_ns: d.system.stop_timeout_ms * MS,
             stall_after_ns: 500 * MS,
+            // a restart loads what a start loads, on a machine that is up: a second at most
+            restart_up_within_ns: 1_000 * MS,
             // the processes it started watch it by its status (`crate::watch`)
             status_every_ns: 20 * MS,
             start_on_request: d.start_on_request,
             controller: d.controller,
             cycles: d.cycles,
+            supervision: d.system.supervision(),
         }
     }
 }
@@ -179,6 +191,8 @@ pub struct SupervisorCore {
     kept_weights: Option<Box<AdaptiveWeights>>,
     events: u64,
     last_status: Option<Nanos>,
+    /// After its own silence: until then a resume waits for the processes' news of it.
+    news_after_silence_until: Option<Nanos>,
     phase: Phase,
     ending: Option<Ending>,
     started: Nanos,
@@ -201,6 +215,7 @@ impl SupervisorCore {
             kept_weights: None,
             events: 0,
             last_status: None,
+            news_after_silence_until: None,
             phase: Phase::Supervising,
             ending: None,
             started: now,
@@ -307,6 +322,52 @@ impl SupervisorCore {
         Ok(())
     }
 
+    /// Its own silence: when its status has been silent beyond the time its processes wait
+    /// for it (the supervisor was stopped or starved), they have taken it for gone (their
+    /// nodes passive, the high level exiting). The system is safe-stopped, and a resume waits
+    /// until their news of it (exits, alarms) has come: the processes are not carried on as
+    /// if nothing had happened.
+    fn check_own_silence(&mut self, now: Nanos) {
+        let Some(last) = self.last_status else { return };
+        let silent = now.saturating_sub(last);
+        if self.phase != Phase::Supervising || silent <= self.config.supervision.status_timeout_ns
+        {
+            return;
+        }
+        let text = format!(
+            "the supervisor's status was silent for {} ms (its processes wait {} ms for it)",
+            silent / MS,
+            self.config.supervision.status_timeout_ns / MS
+        );
+        self.say(Level::Warn, &text, now);
+        self.news_after_silence_until = Some(now + NEWS_AFTER_SILENCE_NS);
+        let _ = self.take(Event::Silent { ms: silent / MS }, now);
+        self.publish_status(now);
+    }
+
+    /// How long a restarted process has to come up (none while the system is starting: its
+    /// startup timeout holds then).
+    fn come_up_within(&self) -> Option<Nanos> {
+        (self.machine.state() != SafetyState::Init).then_some(self.config.restart_up_within_ns)
+    }
+
+    /// Why a resume cannot be taken now, if it cannot.
+    fn resume_blocked(&self, now: Nanos) -> Option<String> {
+        let news = self
+            .news_after_silence_until
+            .filter(|&t| now < t)
+            .map(|t| {
+                format!(
+                    "the supervisor was silent: its processes' news is awaited for {} ms more",
+                    (t - now).div_ceil(MS)
+                )
+            });
+        match (news, self.table.resume_blocked()) {
+            (Some(a), Some(b)) => Some(format!("{a}; {b}")),
+            (a, b) => a.or(b),
+        }
+    }
+
     /// The run ends: the safety machine's transition, then the stop.
     fn end(&mut self, ending: Ending, now: Nanos) {
         if self.ending.is_some() {
@@ -371,6 +432,7 @@ impl SupervisorCore {
     /// Process `index` was started as `pid`; `cleaned`: the dead nodes whose resources the
     /// shell removed first.
     pub fn handle_spawned(&mut self, index: usize, pid: u32, cleaned: &[String], now: Nanos) {
+        self.check_own_silence(now);
         let Some(name) = self.names.get(index).cloned() else {
             return;
         };
@@ -400,6 +462,7 @@ impl SupervisorCore {
     /// Process `index` could not be started: a fault of that process, handled by its policy
     /// (at the start: the start failed).
     pub fn handle_spawn_failed(&mut self, index: usize, error: &str, now: Nanos) {
+        self.check_own_silence(now);
         let Some(name) = self.names.get(index).cloned() else {
             return;
         };
@@ -443,6 +506,7 @@ impl SupervisorCore {
 
     /// Process `index` exited.
     pub fn handle_exit(&mut self, index: usize, status: ExitStatus, now: Nanos) {
+        self.check_own_silence(now);
         let Some(name) = self.names.get(index).cloned() else {
             return;
         };
@@ -482,6 +546,7 @@ impl SupervisorCore {
 
     /// A heartbeat: the table follows it; an alarm in it is a safe stop.
     pub fn handle_heartbeat(&mut self, beat: &Heartbeat, now: Nanos) {
+        self.check_own_silence(now);
         if !self.table.on_heartbeat(beat, now) {
             return;
         }
@@ -525,6 +590,7 @@ impl SupervisorCore {
 
     /// A request on `supervisor_control`, answered at once.
     pub fn handle_request(&mut self, request: &ControlRequest, now: Nanos) -> ControlResponse {
+        self.check_own_silence(now);
         let answer = match request.command() {
             Err(e) => Err(Refusal(e.to_string())),
             Ok(Command::Stop) => self
@@ -534,7 +600,7 @@ impl SupervisorCore {
                 .take(Event::SafeStopRequest, now)
                 .map(|()| "safe stop: every muscle at its pretension".to_owned()),
             Ok(Command::Resume) => {
-                let blocked = self.table.resume_blocked();
+                let blocked = self.resume_blocked(now);
                 self.take(Event::ResumeRequest { blocked }, now)
                     .map(|()| "resumed".to_owned())
             }
@@ -601,7 +667,7 @@ impl SupervisorCore {
         let startup = (self.machine.state() == SafetyState::Init
             && self.phase == Phase::Supervising)
             .then_some(self.started + self.config.startup_timeout_ns);
-        let stall = self.table.next_stall();
+        let stall = self.table.next_stall(self.come_up_within());
         let stop = match self.phase {
             Phase::Stopping { since, .. } => Some(since + self.config.stop_timeout_ns),
             _ => None,
@@ -638,6 +704,7 @@ impl Core for SupervisorCore {
     }
 
     fn handle_timeout(&mut self, now: Nanos) {
+        self.check_own_silence(now);
         // the status goes out while a process may watch it, the stop included
         if self.phase != Phase::Finished
             && self
@@ -682,9 +749,27 @@ impl Core for SupervisorCore {
                     self.end(Ending::Failed(why), now);
                     return;
                 }
-                for s in self.table.update(now) {
-                    let text = format!("{s} stalled: no heartbeat for 500 ms");
+                for s in self.table.update(now, self.come_up_within()) {
+                    let text = if self.table.rows().iter().any(|r| r.name == s && r.last_beat_ns.is_none()) {
+                        format!(
+                            "{s} stalled: no heartbeat within {} ms of its restart",
+                            self.config.restart_up_within_ns / MS
+                        )
+                    } else {
+                        format!(
+                            "{s} stalled: no heartbeat for {} ms",
+                            self.config.stall_after_ns / MS
+                        )
+                    };
                     self.say(Level::Warn, &text, now);
+                    // what it should be doing is not done: the system is not carried on
+                    let _ = self.take(
+                        Event::Alarm {
+                            process: s,
+                            what: "stalled (no heartbeat)",
+                        },
+                        now,
+                    );
                 }
                 for i in 0..self.processes.len() {
                     if self.processes[i].restart_at.is_some_and(|t| now >= t) {

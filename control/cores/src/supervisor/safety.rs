@@ -30,6 +30,11 @@ pub enum Event {
         process: String,
         what: &'static str,
     },
+    /// The supervisor itself was silent (stopped, starved) for `ms`, beyond the time its
+    /// processes wait for its status: they have taken it for gone.
+    Silent {
+        ms: u64,
+    },
     SafeStopRequest,
     StartRequest,
     /// A resume request; `blocked` names why it cannot be taken (a process down, an alarm).
@@ -143,7 +148,11 @@ impl SafetyMachine {
             Event::Alarm { process, what } if s == RUNNING => {
                 self.go(SAFE_STOP, format!("{process}: {what}"))
             }
-            Event::AllUp { .. } | Event::Alarm { .. } => return Ok(None),
+            Event::Silent { ms } if s != SAFE_STOP => self.go(
+                SAFE_STOP,
+                format!("the supervisor was silent for {ms} ms: its processes took it for gone"),
+            ),
+            Event::AllUp { .. } | Event::Alarm { .. } | Event::Silent { .. } => return Ok(None),
             Event::SafeStopRequest if s == RUNNING || s == INIT || s == READY => {
                 self.go(SAFE_STOP, "safe stop requested".into())
             }

@@ -202,11 +202,12 @@ impl ProcessTable {
 
     /// Marks processes without a recent heartbeat as stalled (and recovered ones alive).
     /// Returns the names that became stalled.
-    pub fn update(&mut self, now_ns: u64) -> Vec<String> {
+    pub fn update(&mut self, now_ns: u64, come_up_within_ns: Option<u64>) -> Vec<String> {
+        let stall = self.stall_after_ns;
         let mut stalled = Vec::new();
         for r in &mut self.rows {
-            if let (ProcessCondition::Alive, Some(t)) = (&r.state, r.last_beat_ns)
-                && now_ns.saturating_sub(t) > self.stall_after_ns
+            if let Some(t) = Self::stalls_at(r, stall, come_up_within_ns)
+                && now_ns >= t
             {
                 r.state = ProcessCondition::Stalled;
                 stalled.push(r.name.clone());
@@ -215,14 +216,24 @@ impl ProcessTable {
         stalled
     }
 
-    /// When a process alive now would be stalled, if none sends a heartbeat before.
+    /// When `r` counts as stalled if nothing comes: alive, its last heartbeat and the stall
+    /// time; starting (`come_up_within_ns`: a restart, once the system is up), its start and
+    /// that time.
+    fn stalls_at(r: &ProcessRow, stall_ns: u64, come_up_within_ns: Option<u64>) -> Option<u64> {
+        match (r.state.clone(), r.last_beat_ns, come_up_within_ns) {
+            (ProcessCondition::Alive, Some(t), _) => Some(t + stall_ns + 1),
+            (ProcessCondition::Starting, None, Some(w)) => Some(r.started_ns + w + 1),
+            _ => None,
+        }
+    }
+
+    /// When a process would be stalled (see [`ProcessTable::update`]), if none sends a
+    /// heartbeat before.
     #[must_use]
-    pub fn next_stall(&self) -> Option<u64> {
+    pub fn next_stall(&self, come_up_within_ns: Option<u64>) -> Option<u64> {
         self.rows
             .iter()
-            .filter(|r| r.state == ProcessCondition::Alive)
-            .filter_map(|r| r.last_beat_ns)
-            .map(|t| t + self.stall_after_ns + 1)
+            .filter_map(|r| Self::stalls_at(r, self.stall_after_ns, come_up_within_ns))
             .min()
     }
 
@@ -337,8 +348,8 @@ mod tests {
         assert_eq!(t.not_up(), vec!["can-gateway".to_owned()]);
         assert_eq!(t.rows()[0].state, ProcessCondition::Alive);
         assert_eq!(t.rows()[0].latency_p99_us, 20.0);
-        assert!(t.update(500).is_empty());
-        assert_eq!(t.update(601), vec!["sim".to_owned()]);
+        assert!(t.update(500, None).is_empty());
+        assert_eq!(t.update(601, None), vec!["sim".to_owned()]);
         assert_eq!(t.rows()[0].state, ProcessCondition::Stalled);
         t.on_exit("sim", "SIGKILL".into());
         assert!(!t.on_heartbeat(&beat, 700), "no heartbeats after the exit");

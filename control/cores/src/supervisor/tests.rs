@@ -33,8 +33,10 @@ fn config() -> SupervisorConfig {
             window_ns: 60_000 * MS,
         },
         startup_timeout_ns: 1_000 * MS,
+        supervision: crate::Supervision::default(),
         stop_timeout_ns: 100 * MS,
         stall_after_ns: 500 * MS,
+        restart_up_within_ns: 1_000 * MS,
         status_every_ns: 100 * MS,
         start_on_request: false,
         controller: ControllerKind::AdJfmf,
@@ -197,6 +199,124 @@ fn an_alarm_safe_stops_and_a_resume_is_taken_only_when_nothing_stands_in_its_way
         14 * MS,
     );
     assert!(!r.accepted && r.text().contains("unknown command code 42"));
+}
+
+/// The supervisor's timers up to `until`, as its loop takes them; what they said.
+fn run_until(s: &mut SupervisorCore, until: Nanos) -> Vec<String> {
+    let mut said = Vec::new();
+    while let Some(t) = s.poll_timeout().filter(|&t| t <= until) {
+        s.handle_timeout(t);
+        said.extend(texts(&drain(s)));
+    }
+    said
+}
+
+#[test]
+fn its_own_silence_safe_stops_and_a_resume_waits_for_the_processes_news() {
+    let mut s = running();
+    let said = run_until(&mut s, 250 * MS);
+    assert!(said.is_empty(), "{said:?}");
+    assert_eq!(s.safety_state(), SafetyState::Running);
+    // then the supervisor is stopped for 300 ms: its first input after is a resume request
+    let back = 550 * MS;
+    let resume = ControlRequest::new(Command::Resume, None);
+    let r = s.handle_request(&resume, back);
+    assert_eq!(s.safety_state(), SafetyState::SafeStop);
+    assert!(!r.accepted);
+    assert!(
+        r.text().contains("its processes' news is awaited for 250 ms more"),
+        "{}",
+        r.text()
+    );
+    let out = drain(&mut s);
+    let said = texts(&out);
+    assert!(
+        said.contains(&"the supervisor's status was silent for 348 ms (its processes wait 250 ms for it)".to_owned()),
+        "{said:?}"
+    );
+    assert!(
+        said.iter().any(|t| t.starts_with("state safe-stop: the supervisor was silent")),
+        "{said:?}"
+    );
+    assert!(out.contains(&Output::StatusPublished), "the safe stop goes out at once");
+    // the news comes: the controller exited while it was silent (it is restarted after its
+    // backoff), the others are heard
+    s.handle_exit(1, ExitStatus::Code(1), back + MS);
+    for n in ["sim", "muscle-node-0", "can-gateway"] {
+        s.handle_heartbeat(&beat(n, Alarm::None), back + 100 * MS);
+    }
+    run_until(&mut s, back + 260 * MS);
+    let r = s.handle_request(&resume, back + 260 * MS);
+    assert!(!r.accepted, "the controller is not back: {}", r.text());
+    assert!(r.text().contains("controller is"), "{}", r.text());
+    s.handle_spawned(1, 101, &[], back + 261 * MS);
+    s.handle_heartbeat(&beat("controller", Alarm::None), back + 262 * MS);
+    let r = s.handle_request(&resume, back + 263 * MS);
+    assert!(r.accepted, "{}", r.text());
+    assert_eq!(s.safety_state(), SafetyState::Running);
+}
+
+#[test]
+fn a_stalled_process_safe_stops_the_system() {
+    let mut s = running();
+    // every process but the muscle node beats; its last heartbeat was at 2 ms
+    for t in (100..=500).step_by(100) {
+        for n in ["sim", "controller", "can-gateway"] {
+            s.handle_heartbeat(&beat(n, Alarm::None), t * MS);
+        }
+        run_until(&mut s, t * MS);
+    }
+    assert_eq!(s.safety_state(), SafetyState::Running);
+    let said = run_until(&mut s, 503 * MS);
+    assert!(
+        said.contains(&"muscle-node-0 stalled: no heartbeat for 500 ms".to_owned()),
+        "{said:?}"
+    );
+    assert_eq!(s.safety_state(), SafetyState::SafeStop);
+    assert!(
+        said.contains(&"state safe-stop: muscle-node-0: stalled (no heartbeat)".to_owned()),
+        "{said:?}"
+    );
+    let resume = ControlRequest::new(Command::Resume, None);
+    let r = s.handle_request(&resume, 504 * MS);
+    assert!(
+        !r.accepted && r.text().contains("muscle-node-0 is stalled"),
+        "{}",
+        r.text()
+    );
+    // it comes back: the operator may resume
+    s.handle_heartbeat(&beat("muscle-node-0", Alarm::None), 505 * MS);
+    assert!(s.handle_request(&resume, 506 * MS).accepted);
+}
+
+#[test]
+fn a_restarted_process_that_does_not_come_up_safe_stops_the_system() {
+    let mut s = running();
+    s.handle_exit(2, ExitStatus::Signal(9), 10 * MS);
+    run_until(&mut s, 30 * MS);
+    s.handle_spawned(2, 202, &[], 31 * MS);
+    let mut b = beat("muscle-node-0", Alarm::None);
+    b.pid = 202;
+    // the others beat on; the restarted node sends nothing for a second
+    let mut said = Vec::new();
+    for t in (100..=1100).step_by(100) {
+        for n in ["sim", "controller", "can-gateway"] {
+            s.handle_heartbeat(&beat(n, Alarm::None), t * MS);
+        }
+        said.extend(run_until(&mut s, t * MS));
+        if t <= 1000 {
+            assert_eq!(s.safety_state(), SafetyState::Running, "at {t} ms: {said:?}");
+        }
+    }
+    assert!(
+        said.contains(&"muscle-node-0 stalled: no heartbeat within 1000 ms of its restart".to_owned()),
+        "{said:?}"
+    );
+    assert_eq!(s.safety_state(), SafetyState::SafeStop);
+    // it comes up late: a resume is taken
+    s.handle_heartbeat(&b, 1101 * MS);
+    let resume = ControlRequest::new(Command::Resume, None);
+    assert!(s.handle_request(&resume, 1102 * MS).accepted);
 }
 
 #[test]
