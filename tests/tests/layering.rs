@@ -89,13 +89,32 @@ fn every_crate_depends_only_on_its_floor_or_below_and_no_io_below_the_services()
 #[test]
 fn nothing_below_the_services_pulls_in_io_through_another_crate() {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    for start in ["cores", "experiment", "system-sim", "shared-types", "can-codec"] {
+    for start in [
+        "cores",
+        "experiment",
+        "system-sim",
+        "shared-types",
+        "can-codec",
+    ] {
         let out = std::process::Command::new(&cargo)
             .current_dir(root())
-            .args(["tree", "--offline", "-e", "normal", "--prefix", "none", "-p", start])
+            .args([
+                "tree",
+                "--offline",
+                "-e",
+                "normal",
+                "--prefix",
+                "none",
+                "-p",
+                start,
+            ])
             .output()
             .expect("cargo tree runs");
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let text = String::from_utf8_lossy(&out.stdout);
         let io: Vec<&str> = text
             .lines()

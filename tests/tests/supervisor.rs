@@ -192,3 +192,150 @@ fn a_run_waits_in_ready_for_a_start_request() {
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// The processes the supervisor `pid` started, alive (re-parented ones included: by their
+/// `ANTHROB_SUPERVISOR`).
+fn started_by(pid: u32) -> Vec<(u32, String)> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|&p| {
+            runtime::shell::SupervisorLink::of_process(p).is_some_and(|l| l.pid == pid)
+                && runtime::shell::parent_of(p).is_some()
+        })
+        .map(|p| {
+            let comm = std::fs::read_to_string(format!("/proc/{p}/comm")).unwrap_or_default();
+            (p, comm.trim().to_owned())
+        })
+        .collect()
+}
+
+/// kill -9 of the supervisor alone (no process of it gets to say anything): its processes see
+/// its death at their next wake, the nodes hold their muscles passive and say so (`supervisor
+/// lost` in their heartbeats), every process ends within its hold (the drivers' watchdogs cut
+/// before the simulated robot ends), and a start right after finds what is left, says so,
+/// waits for it and runs.
+#[test]
+fn a_killed_supervisor_leaves_nothing_running_and_the_next_start_waits_for_its_remains() {
+    use nix::sys::signal::{Signal, kill};
+    use nix::unistd::Pid;
+    use shared_types::{Alarm, HEARTBEAT};
+    let prefix = format!("p{}d", std::process::id());
+    let out = out_dir("d");
+    std::fs::create_dir_all(&out).unwrap();
+    let log_path = out.join("first.log");
+    let log = std::fs::File::create(&log_path).unwrap();
+    let mut first = supervisor(&prefix, &out, "realtime", 600_000)
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .expect("supervisor starts");
+    let sup_pid = first.id();
+    let start = Instant::now();
+    while !std::fs::read_to_string(&log_path)
+        .unwrap_or_default()
+        .contains("state running")
+    {
+        assert!(
+            start.elapsed() < Duration::from_mins(2) && first.try_wait().unwrap().is_none(),
+            "never running:\n{}",
+            std::fs::read_to_string(&log_path).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let children = started_by(sup_pid);
+    assert_eq!(children.len(), 13, "{children:?}");
+    let node_pids: Vec<u32> = children
+        .iter()
+        .filter(|c| c.1.starts_with("muscle-node"))
+        .map(|c| c.0)
+        .collect();
+    assert_eq!(node_pids.len(), 8, "{children:?}");
+    // a watcher of the heartbeats, attached before the kill
+    let rt = runtime::Runtime::new("tool-test-watch", &prefix).unwrap();
+    let beats = rt.subscriber(HEARTBEAT).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    while beats.receive().unwrap().is_some() {}
+
+    kill(Pid::from_raw(sup_pid.cast_signed()), Signal::SIGKILL).unwrap();
+    let killed = Instant::now();
+    first.wait().unwrap();
+    // the kernel's teardown of the supervisor (its memory) comes before its children are
+    // re-parented: part of what they see
+    let reaped = killed.elapsed();
+    // the next start, at once: the remains are still there
+    let second_log = out.join("second.log");
+    let second_file = std::fs::File::create(&second_log).unwrap();
+    let mut second = supervisor(&prefix, &out.join("second"), "lockstep", 300)
+        .stdout(second_file.try_clone().unwrap())
+        .stderr(second_file)
+        .spawn()
+        .expect("the second supervisor starts");
+
+    let mut passive_after = vec![None; node_pids.len()];
+    let mut ended_after = vec![None; children.len()];
+    while killed.elapsed() < Duration::from_secs(10)
+        && (passive_after.contains(&None) || ended_after.contains(&None))
+    {
+        while let Some(b) = beats.receive().unwrap() {
+            if let Some(i) = node_pids.iter().position(|&p| p == b.pid)
+                && b.alarm() == Ok(Alarm::SupervisorLost)
+            {
+                passive_after[i].get_or_insert(killed.elapsed());
+            }
+        }
+        for (i, c) in children.iter().enumerate() {
+            if ended_after[i].is_none() && runtime::shell::parent_of(c.0).is_none() {
+                ended_after[i] = Some(killed.elapsed());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let ms = |d: &Option<Duration>| d.map_or(f64::NAN, |d| d.as_secs_f64() * 1e3);
+    let passive: Vec<f64> = passive_after.iter().map(ms).collect();
+    let ended: Vec<(String, f64)> = children
+        .iter()
+        .zip(&ended_after)
+        .map(|(c, e)| (c.1.clone(), ms(e)))
+        .collect();
+    println!(
+        "after the supervisor's kill: reaped at {:.1} ms; nodes passive (heard) at {passive:?} ms; ended: {ended:?} ms",
+        reaped.as_secs_f64() * 1e3
+    );
+    let first_log = std::fs::read_to_string(&log_path).unwrap();
+    assert!(
+        !passive_after.contains(&None),
+        "every node says it holds its muscle passive: {passive:?}\n{first_log}"
+    );
+    assert!(
+        !ended_after.contains(&None),
+        "every process ends: {ended:?}\n{first_log}"
+    );
+    assert!(
+        first_log.contains("the supervisor died"),
+        "the processes say why they end:\n{first_log}"
+    );
+    assert!(
+        first_log.contains("the robot's side ended after the gateway (drivers cut: 8 of 8)"),
+        "every driver cut before the robot's side ends:\n{first_log}"
+    );
+    // the second start waited for the remains and ran
+    let status = second.wait().unwrap();
+    let second_text = std::fs::read_to_string(&second_log).unwrap();
+    assert!(status.success(), "{second_text}");
+    assert!(
+        second_text.contains(&format!(
+            "processes of a run whose supervisor (pid {sup_pid}) died are still ending"
+        )) && second_text.contains("they ended on their own within"),
+        "{second_text}"
+    );
+    assert!(
+        second_text.contains("state done: the run completed (300 cycles)"),
+        "{second_text}"
+    );
+    drop(beats);
+    drop(rt);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    let _ = std::fs::remove_dir_all(&out);
+}

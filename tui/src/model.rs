@@ -10,9 +10,9 @@ use std::collections::VecDeque;
 
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use shared_types::{
-    BusStatus, ControlRequest, ControlResponse, Heartbeat, JointState, MAX_MUSCLES, MAX_PROCESSES,
-    MuscleCommand, MuscleReferences, MuscleSensors, Reference, SupervisorEvent, SupervisorStatus,
-    field_text, Command, ControllerKind, ProcessState, SafetyState,
+    BusStatus, Command, ControlRequest, ControlResponse, ControllerKind, Heartbeat, JointState,
+    MAX_MUSCLES, MAX_PROCESSES, MuscleCommand, MuscleReferences, MuscleSensors, ProcessState,
+    Reference, SafetyState, SupervisorEvent, SupervisorStatus, field_text,
 };
 
 /// The name of a safety state's code (`unknown` for a code that is none).

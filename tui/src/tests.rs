@@ -7,9 +7,9 @@ use ratatui::backend::TestBackend;
 use ratatui::buffer::Buffer;
 use ratatui::style::Color;
 use shared_types::{
-    BusStatus, ControlResponse, Heartbeat, JointState, MAX_MUSCLES, MAX_PROCESSES, MuscleCommand,
-    MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors, ProcessStatus, Reference,
-    SupervisorEvent, SupervisorStatus, Command, ProcessState, SafetyState, text_field,
+    BusStatus, Command, ControlResponse, Heartbeat, JointState, MAX_MUSCLES, MAX_PROCESSES,
+    MuscleCommand, MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors, ProcessState,
+    ProcessStatus, Reference, SafetyState, SupervisorEvent, SupervisorStatus, text_field,
 };
 
 use crate::model::{DEAD_AFTER_NS, ProcState, STALL_AFTER_NS};
@@ -308,7 +308,13 @@ fn the_supervisors_status_is_preferred_while_fresh() {
         Msg::Status(status(
             SafetyState::SafeStop.code(),
             "muscle-node-0 restarting",
-            &[("muscle-node-0", 3004, ProcessState::Restarting.code(), 2, 450)],
+            &[(
+                "muscle-node-0",
+                3004,
+                ProcessState::Restarting.code(),
+                2,
+                450,
+            )],
         )),
         t,
     );
@@ -409,7 +415,10 @@ fn keys_switch_views_and_send_commands_whose_answers_show() {
     let Some(Action::Send(r)) = m.key(key(KeyCode::Char('2'))) else {
         panic!("switch is sent")
     };
-    assert_eq!((r.command, r.controller), (Command::SwitchController.code(), 1));
+    assert_eq!(
+        (r.command, r.controller),
+        (Command::SwitchController.code(), 1)
+    );
     assert_eq!(
         m.tab,
         Tab::Muscles,
@@ -518,7 +527,13 @@ fn stalled_and_restarting_have_their_colours() {
             "trajectory running",
             &[
                 ("sim", 1000, ProcessState::Stalled.code(), 0, 600),
-                ("muscle-node-0", 1004, ProcessState::Restarting.code(), 1, 900),
+                (
+                    "muscle-node-0",
+                    1004,
+                    ProcessState::Restarting.code(),
+                    1,
+                    900,
+                ),
             ],
         )),
         T0 + 2 * S + MS,

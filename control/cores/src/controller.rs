@@ -16,7 +16,9 @@ use shared_types::{
 };
 use skeleton::{Configuration, VecQ};
 
-use crate::{Core, CycleQueue, Level, MS, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
+use crate::{
+    Core, CycleQueue, Level, MS, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch,
+};
 
 // every network fits the message
 const _: () = assert!(controllers::rbf::MAX_NEURONS <= shared_types::MAX_NEURONS);
@@ -71,7 +73,9 @@ pub struct QpCounts {
 pub enum TakeOverError {
     #[error("they are another controller's ({0})")]
     OtherController(String),
-    #[error("{joint} joint neurons, {muscle} muscle neurons, {muscles} muscles: beyond the message")]
+    #[error(
+        "{joint} joint neurons, {muscle} muscle neurons, {muscles} muscles: beyond the message"
+    )]
     Shape {
         joint: usize,
         muscle: usize,
@@ -102,7 +106,8 @@ fn snapshot(high: &HighLevel, cycle: u64, pid: u32, out: &mut AdaptiveWeights) {
 fn take_over(high: &mut HighLevel, w: &AdaptiveWeights) -> Result<(), TakeOverError> {
     if w.controller != high.kind().code() {
         return Err(TakeOverError::OtherController(
-            w.controller().map_or_else(|e| e.to_string(), |k| k.name().to_owned()),
+            w.controller()
+                .map_or_else(|e| e.to_string(), |k| k.name().to_owned()),
         ));
     }
     let (jn, mn, m) = (
@@ -254,7 +259,10 @@ impl ControllerCore {
             }
             Err(e) => self.out.log(
                 Level::Warn,
-                format!("not taking over the weights of process {}: {e}", weights.pid),
+                format!(
+                    "not taking over the weights of process {}: {e}",
+                    weights.pid
+                ),
             ),
         }
     }
@@ -391,8 +399,10 @@ impl Core for ControllerCore {
         }
         if !self.ended && self.watch.lost_since(now).is_some() {
             self.ended = true;
-            self.out
-                .push(crate::watch::supervisor_gone("controller", self.watch.lost(now)));
+            self.out.push(crate::watch::supervisor_gone(
+                "controller",
+                self.watch.lost(now),
+            ));
         }
     }
 

@@ -39,7 +39,7 @@ pub use shared_types::Message;
 use shared_types::{Alarm, Topic};
 
 pub use heartbeat::Heartbeats;
-pub use queue::{Cycled, CycleQueue};
+pub use queue::{CycleQueue, Cycled};
 pub use watch::{Lost, Supervision, SupervisorWatch};
 
 /// Nanoseconds on the system's monotonic clock (CLOCK_MONOTONIC in a process, the simulated

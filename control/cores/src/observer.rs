@@ -153,7 +153,8 @@ impl Core for ObserverCore {
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         match message {
             Message::MuscleSensors(s) => {
-                self.sensors.push((s.cycle, s.has_elbow.then_some(s.elbow_rad)));
+                self.sensors
+                    .push((s.cycle, s.has_elbow.then_some(s.elbow_rad)));
             }
             Message::Reference(r) => {
                 self.references.push(*r);
@@ -170,8 +171,10 @@ impl Core for ObserverCore {
     fn handle_timeout(&mut self, now: Nanos) {
         if !self.ended && self.watch.lost_since(now).is_some() {
             self.ended = true;
-            self.out
-                .push(crate::watch::supervisor_gone("observer", self.watch.lost(now)));
+            self.out.push(crate::watch::supervisor_gone(
+                "observer",
+                self.watch.lost(now),
+            ));
         }
     }
 
@@ -275,7 +278,11 @@ mod tests {
             o.handle_message(&Message::MuscleSensors(std::sync::Arc::new(sensors(k))), 0);
             o.handle_message(&Message::Reference(reference(k)), 0);
             estimates(&mut o);
-            let expected = if k > 500 { Alarm::StaleEstimate } else { Alarm::None };
+            let expected = if k > 500 {
+                Alarm::StaleEstimate
+            } else {
+                Alarm::None
+            };
             assert_eq!(o.status().alarm, expected, "cycle {k}");
         }
     }

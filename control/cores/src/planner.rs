@@ -50,7 +50,10 @@ impl PlannerCore {
         let (phase, pose) = match r.phase {
             Phase::Moving { to } => (WirePhase::Moving, to),
             Phase::Holding { pose } => (WirePhase::Holding, pose),
-            Phase::Done => (WirePhase::Done, self.trajectory.poses.len().saturating_sub(1)),
+            Phase::Done => (
+                WirePhase::Done,
+                self.trajectory.poses.len().saturating_sub(1),
+            ),
         };
         Reference {
             cycle: k,
@@ -97,8 +100,10 @@ impl Core for PlannerCore {
     fn handle_timeout(&mut self, now: Nanos) {
         if !self.ended && self.watch.lost_since(now).is_some() {
             self.ended = true;
-            self.out
-                .push(crate::watch::supervisor_gone("planner", self.watch.lost(now)));
+            self.out.push(crate::watch::supervisor_gone(
+                "planner",
+                self.watch.lost(now),
+            ));
         }
     }
 

@@ -3,7 +3,9 @@
 
 use std::collections::VecDeque;
 
-use shared_types::{JointState, MocapFrame, MuscleCommand, MuscleReferences, MuscleSensors, Reference};
+use shared_types::{
+    JointState, MocapFrame, MuscleCommand, MuscleReferences, MuscleSensors, Reference,
+};
 
 /// A message that belongs to a cycle.
 pub trait Cycled: Copy {

@@ -161,7 +161,11 @@ mod tests {
     #[test]
     fn a_supervisor_is_lost_when_its_status_stops_and_only_if_there_was_one() {
         let mut w = SupervisorWatch::new(SUPERVISED);
-        assert_eq!(w.lost_since(10_000 * MS), None, "never heard: nothing to lose");
+        assert_eq!(
+            w.lost_since(10_000 * MS),
+            None,
+            "never heard: nothing to lose"
+        );
         w.heard(100 * MS);
         assert_eq!(w.lost_since(179 * MS), None);
         assert_eq!(w.lost_since(180 * MS), Some(180 * MS));
@@ -170,11 +174,19 @@ mod tests {
         assert_eq!(w.lost_since(250 * MS), None);
         assert_eq!(w.end_at(HOLD_NS), Some(780 * MS));
         w.heard(150 * MS);
-        assert_eq!(w.deadline(), Some(280 * MS), "an older status does not move it back");
+        assert_eq!(
+            w.deadline(),
+            Some(280 * MS),
+            "an older status does not move it back"
+        );
         let mut free = SupervisorWatch::new(None);
         free.heard(0);
         free.died(5);
-        assert_eq!(free.lost_since(10_000 * MS), None, "not started by a supervisor");
+        assert_eq!(
+            free.lost_since(10_000 * MS),
+            None,
+            "not started by a supervisor"
+        );
     }
 
     #[test]
@@ -189,7 +201,11 @@ mod tests {
         assert_eq!(w.lost_since(120 * MS), Some(120 * MS));
         assert_eq!(w.end_at(HOLD_NS), Some(620 * MS));
         w.heard(130 * MS);
-        assert_eq!(w.lost(140 * MS), Some(Lost::Died), "a status after the death changes nothing");
+        assert_eq!(
+            w.lost(140 * MS),
+            Some(Lost::Died),
+            "a status after the death changes nothing"
+        );
         // silent first, the death seen later: lost since the silence
         let mut w = SupervisorWatch::new(SUPERVISED);
         w.heard(0);

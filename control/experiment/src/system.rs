@@ -88,7 +88,11 @@ impl InProcess {
                 GatewayConfig::new(codec, Mode::Lockstep, parts.cycles, period_ns, Vec::new()),
                 0,
             ),
-            planner: PlannerCore::new(parts.trajectory.clone(), d.elbow.is_some(), d.driver.cycle_s),
+            planner: PlannerCore::new(
+                parts.trajectory.clone(),
+                d.elbow.is_some(),
+                d.driver.cycle_s,
+            ),
             observer: ObserverCore::new(
                 ObserverConfig {
                     cycle_s: d.driver.cycle_s,

@@ -124,8 +124,9 @@ fn debug_dsc() {
     let mut plant = Plant::new(&s.plant).unwrap();
     let mut obs = Observer::new(&g.observer, false);
     let geometry = MuscleGeometry::new(desc).unwrap();
-    let kind =
-        std::env::var("KIND").map_or(ControllerKind::Dsc, |k| ControllerKind::from_name(&k).unwrap());
+    let kind = std::env::var("KIND").map_or(ControllerKind::Dsc, |k| {
+        ControllerKind::from_name(&k).unwrap()
+    });
     let mut high = HighLevel::with_jacobian(kind, desc, Box::new(Exact(geometry)), &g).unwrap();
     let lk = if kind == ControllerKind::Cfc {
         LowLevelKind::Cfc

@@ -55,8 +55,8 @@ impl Blueprint {
         let deploy = root.join("deploy");
         let file = deploy.join("anthrob.toml");
         // the file's paths are relative to the root
-        let text = config_file::read(&file)?
-            .replace("\"deploy/", &format!("\"{}/", deploy.display()));
+        let text =
+            config_file::read(&file)?.replace("\"deploy/", &format!("\"{}/", deploy.display()));
         let overrides = Overrides {
             mode: Some("realtime".into()),
             ..Overrides::default()

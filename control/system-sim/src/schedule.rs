@@ -122,7 +122,11 @@ impl fmt::Display for Fault {
                 muscle,
                 fault,
                 for_ns,
-            } => write!(f, "muscle {muscle}'s sensor {fault:?} for {:.0} ms", ms(*for_ns)),
+            } => write!(
+                f,
+                "muscle {muscle}'s sensor {fault:?} for {:.0} ms",
+                ms(*for_ns)
+            ),
             Self::CameraDropout(d) => write!(f, "no camera frames for {:.0} ms", ms(*d)),
             Self::HostStall(d) => write!(f, "the host stalled for {:.1} ms", ms(*d)),
             Self::SafeStopRequest => write!(f, "a safe stop requested"),
@@ -180,7 +184,10 @@ fn one(rng: &mut ChaCha8Rng, muscles: usize) -> Fault {
         }
         12..26 => {
             let gateway = rng.random_bool(0.15);
-            Fault::Hang(process(rng, muscles, gateway), log_uniform(rng, MS, 2_000 * MS))
+            Fault::Hang(
+                process(rng, muscles, gateway),
+                log_uniform(rng, MS, 2_000 * MS),
+            )
         }
         26..30 => Fault::RestartLoop(process(rng, muscles, false), 7),
         30..34 => Fault::SupervisorDeath,
@@ -267,7 +274,13 @@ mod tests {
         assert!((1..=3).contains(&a.injections.len()));
         let kinds: std::collections::BTreeSet<String> = (0..300)
             .flat_map(|s| Scenario::of_seed(s, 2_000 * MS, 11).injections)
-            .map(|i| format!("{:?}", i.fault).split(['(', ' ', '{']).next().unwrap().to_owned())
+            .map(|i| {
+                format!("{:?}", i.fault)
+                    .split(['(', ' ', '{'])
+                    .next()
+                    .unwrap()
+                    .to_owned()
+            })
             .collect();
         assert!(kinds.len() >= 11, "every kind is drawn: {kinds:?}");
     }

@@ -277,7 +277,12 @@ impl<'a> World<'a> {
 
     fn violation(&mut self, invariant: &'static str, detail: String) {
         // one of each kind is enough to tell
-        if self.outcome.violations.iter().any(|v| v.invariant == invariant) {
+        if self
+            .outcome
+            .violations
+            .iter()
+            .any(|v| v.invariant == invariant)
+        {
             return;
         }
         self.note(|| format!("VIOLATION {invariant}: {detail}"));
@@ -289,7 +294,7 @@ impl<'a> World<'a> {
     }
 
     /// Runs the scenario to its end (or the system's).
-    #[must_use] 
+    #[must_use]
     pub fn run(mut self) -> Outcome {
         while let Some(Reverse((t, _, what))) = self.events.pop() {
             if t > self.scenario.duration_ns {
@@ -340,8 +345,7 @@ impl<'a> World<'a> {
                     ..SimConfig::new(true, false)
                 };
                 return Slot::Sim(Box::new(
-                    SimCore::new(&bp.plant, config)
-                        .expect("the blueprint's plant builds"),
+                    SimCore::new(&bp.plant, config).expect("the blueprint's plant builds"),
                 ));
             }
             ProcessKind::Gateway => {
@@ -375,7 +379,8 @@ impl<'a> World<'a> {
             ProcessKind::Controller => {
                 let high = controllers::HighLevel::new(controller, d, bp.model.clone(), &bp.gains)
                     .expect("the blueprint's model fits its robot");
-                let mut config = ControllerConfig::new(m, every, d.driver.cycle_s, self.procs[p].pid);
+                let mut config =
+                    ControllerConfig::new(m, every, d.driver.cycle_s, self.procs[p].pid);
                 config.supervision = Some(bp.supervisor.supervision);
                 Box::new(ControllerCore::new(high, config, self.now))
             }
@@ -582,7 +587,10 @@ impl<'a> World<'a> {
                 }
                 WireFault::FutureCycle => {
                     if let Some((cycle, alive)) = frame.header() {
-                        let ahead = self.dice.between(u64::from(can_codec::SYNC_WINDOW) + 1, 0xFFFF_FF00) as u32;
+                        let ahead = self
+                            .dice
+                            .between(u64::from(can_codec::SYNC_WINDOW) + 1, 0xFFFF_FF00)
+                            as u32;
                         extra = frame.forged(cycle.wrapping_add(ahead), alive.wrapping_add(1));
                     }
                 }
@@ -665,7 +673,11 @@ impl<'a> World<'a> {
             }
         }
         // what has come: messages and frames
-        while self.procs[p].inbox.front().is_some_and(|(t, _, _)| *t <= now) {
+        while self.procs[p]
+            .inbox
+            .front()
+            .is_some_and(|(t, _, _)| *t <= now)
+        {
             let Some((_, _, input)) = self.procs[p].inbox.pop_front() else {
                 break;
             };
@@ -954,7 +966,10 @@ impl<'a> World<'a> {
                 self.sup_hung_until = self.sup_hung_until.max(now + d);
             }
             Fault::SafeStopRequest => {
-                self.sup_send(now, SupInput::Request(ControlRequest::new(Command::SafeStop, None)));
+                self.sup_send(
+                    now,
+                    SupInput::Request(ControlRequest::new(Command::SafeStop, None)),
+                );
             }
         }
     }
@@ -1156,10 +1171,12 @@ impl<'a> World<'a> {
         } else {
             self.tracking_bad_since = None;
         }
-        self.outcome.max_force_n = self
-            .outcome
-            .max_force_n
-            .max(truth.sensor_force_n[..m].iter().copied().fold(0.0, f64::max));
+        self.outcome.max_force_n = self.outcome.max_force_n.max(
+            truth.sensor_force_n[..m]
+                .iter()
+                .copied()
+                .fold(0.0, f64::max),
+        );
         // the operator: after a safe stop a resume is tried every 150 ms
         match self.safety_state() {
             Some(SafetyState::SafeStop) => {
@@ -1167,7 +1184,10 @@ impl<'a> World<'a> {
                 if now >= t {
                     self.resume_at = Some(now + 150 * MS);
                     self.outcome.resumes_tried += 1;
-                    self.sup_send(now, SupInput::Request(ControlRequest::new(Command::Resume, None)));
+                    self.sup_send(
+                        now,
+                        SupInput::Request(ControlRequest::new(Command::Resume, None)),
+                    );
                 }
             }
             _ => self.resume_at = None,
@@ -1175,10 +1195,15 @@ impl<'a> World<'a> {
         if self.options.trace && now.is_multiple_of(10 * MS) {
             let state = self.safety_state().map_or("gone", SafetyState::name);
             let cut_n = cut.iter().filter(|c| **c).count();
-            let max_f = truth.sensor_force_n[..m].iter().copied().fold(0.0, f64::max);
+            let max_f = truth.sensor_force_n[..m]
+                .iter()
+                .copied()
+                .fold(0.0, f64::max);
             let k = self.gateway_cycle();
             self.note(|| {
-                format!("state {state}, cycle {k:?}, drivers cut {cut_n}, largest force {max_f:.1} N")
+                format!(
+                    "state {state}, cycle {k:?}, drivers cut {cut_n}, largest force {max_f:.1} N"
+                )
             });
         }
     }

@@ -79,10 +79,9 @@ fn a_budget_of_seeded_fault_scenarios_holds_every_invariant() {
 
 #[test]
 fn the_seeds_that_once_failed_hold_now() {
-    let text = std::fs::read_to_string(
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("regressions.txt"),
-    )
-    .unwrap();
+    let text =
+        std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("regressions.txt"))
+            .unwrap();
     let seeds: Vec<u64> = text
         .lines()
         .filter(|l| !l.starts_with('#'))
@@ -127,7 +126,8 @@ impl Core for IgnoresSafeStops {
         {
             let mut running = s.clone();
             running.safety_state = SafetyState::Running.code();
-            self.0.handle_message(&Message::SupervisorStatus(running), now);
+            self.0
+                .handle_message(&Message::SupervisorStatus(running), now);
         } else {
             self.0.handle_message(message, now);
         }

@@ -15,8 +15,8 @@ use robot_description::Robot;
 use runtime::args::{ModeArg, SystemArgs, WakeArg};
 use runtime::{CycleLatch, Doorbell, Inbox, PublisherOf, Shell, monotonic_ns, shell};
 use shared_types::{
-    BUS_STATUS, HEARTBEAT, MUSCLE_COMMANDS, MUSCLE_SENSORS, Message, ProcessKind, SUPERVISOR_STATUS,
-    WAKE_GATEWAY, WAKE_MUSCLES, WAKE_PLANNER, WAKE_SIM, system_processes,
+    BUS_STATUS, HEARTBEAT, MUSCLE_COMMANDS, MUSCLE_SENSORS, Message, ProcessKind,
+    SUPERVISOR_STATUS, WAKE_GATEWAY, WAKE_MUSCLES, WAKE_PLANNER, WAKE_SIM, system_processes,
 };
 
 /// `--start`.
@@ -201,7 +201,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         let now = monotonic_ns();
         let due = core.poll_timeout();
         let left = |cap: Duration| {
-            due.map_or(cap, |t| Duration::from_nanos(t.saturating_sub(now)).min(cap))
+            due.map_or(cap, |t| {
+                Duration::from_nanos(t.saturating_sub(now)).min(cap)
+            })
         };
         match core.phase() {
             Phase::Gathering | Phase::WaitingForStart => {
@@ -210,7 +212,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
             Phase::Idle { at } | Phase::RetryCommand { at } => {
                 runtime::sleep_until(at);
                 if mode == Mode::Realtime && matches!(core.phase(), Phase::Idle { .. }) {
-                    shell.beacon.record_jitter(monotonic_ns().saturating_sub(at));
+                    shell
+                        .beacon
+                        .record_jitter(monotonic_ns().saturating_sub(at));
                 }
             }
             // to the deadline on a high-resolution timer (the socket's timeout would end it

@@ -19,7 +19,11 @@ use shared_types::{
 };
 
 #[derive(Debug, Parser)]
-#[command(name = "muscle-node", version, about = "One muscle's low-level controller")]
+#[command(
+    name = "muscle-node",
+    version,
+    about = "One muscle's low-level controller"
+)]
 struct Args {
     #[command(flatten)]
     system: SystemArgs,

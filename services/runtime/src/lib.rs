@@ -302,13 +302,21 @@ pub fn system_config(prefix: &str) -> Result<Config, RuntimeError> {
     Ok(config)
 }
 
+/// A node whose process is alive.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AliveNode {
+    pub name: String,
+    /// Its process (none when iceoryx2 cannot tell).
+    pub pid: Option<u32>,
+}
+
 /// The nodes of a system, after removing the resources of its dead ones.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct NodeCensus {
     /// Names of the dead nodes whose stale resources were removed.
     pub removed: Vec<String>,
-    /// Names of the nodes whose processes are alive.
-    pub alive: Vec<String>,
+    /// The nodes whose processes are alive.
+    pub alive: Vec<AliveNode>,
     /// Dead nodes whose resources could not be removed, with the reason.
     pub failed: Vec<String>,
 }
@@ -328,7 +336,14 @@ pub fn clean_dead_nodes(prefix: &str) -> Result<NodeCensus, RuntimeError> {
     Node::<ipc::Service>::list(&config, |state| {
         match state {
             NodeState::Alive(view) => {
-                census.alive.push(label(view.details()));
+                census.alive.push(AliveNode {
+                    name: label(view.details()),
+                    pid: view
+                        .id()
+                        .pid::<ipc::Service>()
+                        .ok()
+                        .and_then(|p| u32::try_from(p.value()).ok()),
+                });
             }
             NodeState::Dead(view) => {
                 let name = label(view.details());
@@ -414,7 +429,10 @@ pub fn sleep_until(deadline_ns: u64) {
         return;
     }
     let secs = i64::try_from(deadline_ns / 1_000_000_000).unwrap_or(i64::MAX);
-    let ts = TimeSpec::new(secs, i64::try_from(deadline_ns % 1_000_000_000).unwrap_or(0));
+    let ts = TimeSpec::new(
+        secs,
+        i64::try_from(deadline_ns % 1_000_000_000).unwrap_or(0),
+    );
     let _ = clock_nanosleep(
         ClockId::CLOCK_MONOTONIC,
         ClockNanosleepFlags::TIMER_ABSTIME,

@@ -50,13 +50,14 @@ pub fn apply(settings: &RealtimeSettings) -> Vec<String> {
             ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id,
             thread_schedule_policy,
         };
-        if matches!(thread_schedule_policy(), Ok(ThreadSchedulePolicy::Realtime(_)))
-            && let Err(e) = set_thread_priority_and_policy(
-                thread_native_id(),
-                ThreadPriority::Os(ThreadPriorityOsValue::default()),
-                ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
-            )
-        {
+        if matches!(
+            thread_schedule_policy(),
+            Ok(ThreadSchedulePolicy::Realtime(_))
+        ) && let Err(e) = set_thread_priority_and_policy(
+            thread_native_id(),
+            ThreadPriority::Os(ThreadPriorityOsValue::default()),
+            ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+        ) {
             warnings.push(format!(
                 "cannot leave the real-time scheduling inherited from the parent ({e:?})"
             ));

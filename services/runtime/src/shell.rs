@@ -104,6 +104,40 @@ impl SupervisorLink {
     pub fn is_gone(&self) -> bool {
         std::os::unix::process::parent_id() != self.pid
     }
+
+    /// The link another process was started with, if a supervisor started it (and its
+    /// environment is readable: the same user, or root).
+    #[must_use]
+    pub fn of_process(pid: u32) -> Option<Self> {
+        let environ = std::fs::read(format!("/proc/{pid}/environ")).ok()?;
+        let key = format!("{SUPERVISOR_ENV}=");
+        environ
+            .split(|&b| b == 0)
+            .find_map(|v| v.strip_prefix(key.as_bytes()))
+            .and_then(|v| Self::parse(&String::from_utf8_lossy(v)).ok())
+    }
+}
+
+/// The parent of process `pid` (`/proc/<pid>/stat`), none when it is gone or a zombie.
+#[must_use]
+pub fn parent_of(pid: u32) -> Option<u32> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // `pid (comm) state ppid ...`: the name may hold spaces and parentheses
+    let mut rest = stat.get(stat.rfind(')')? + 1..)?.split_whitespace();
+    let state = rest.next()?;
+    if state == "Z" || state == "X" {
+        return None;
+    }
+    rest.next()?.parse().ok()
+}
+
+/// The supervisor of process `pid` if it is gone: `pid` is a remain of a run whose supervisor
+/// died (it ends on its own, `cores::watch`). None for a process with its supervisor, one
+/// that no supervisor started, and one that is gone.
+#[must_use]
+pub fn orphaned(pid: u32) -> Option<SupervisorLink> {
+    let link = SupervisorLink::of_process(pid)?;
+    (parent_of(pid)? != link.pid).then_some(link)
 }
 
 /// Why a process could not start its shell.
@@ -331,7 +365,10 @@ pub struct Ports {
 impl core::fmt::Debug for Ports {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Ports")
-            .field("inputs", &self.inputs.iter().map(|(t, _)| t).collect::<Vec<_>>())
+            .field(
+                "inputs",
+                &self.inputs.iter().map(|(t, _)| t).collect::<Vec<_>>(),
+            )
             .finish_non_exhaustive()
     }
 }
@@ -381,7 +418,9 @@ impl Ports {
     /// Publishes a message on its topic.
     pub fn publish(&self, message: &Message) -> Result<(), RuntimeError> {
         for p in &self.outputs {
-            if p.publish(message).map_err(|e| service_error(message.topic(), e))? {
+            if p.publish(message)
+                .map_err(|e| service_error(message.topic(), e))?
+            {
                 return Ok(());
             }
         }
@@ -495,17 +534,77 @@ mod tests {
             ("4242", "`4242` is not key=value"),
             ("pid=4242", "no `status_timeout_ms`"),
             ("pid=x status_timeout_ms=250", "`pid` is not a whole number"),
-            ("pid=-3 status_timeout_ms=250", "`pid` is not a whole number"),
+            (
+                "pid=-3 status_timeout_ms=250",
+                "`pid` is not a whole number",
+            ),
             ("pid=1 status_timeout_ms=250", "1 is not a supervisor's pid"),
-            ("pid=99999999999 status_timeout_ms=250", "is not a supervisor's pid"),
+            (
+                "pid=99999999999 status_timeout_ms=250",
+                "is not a supervisor's pid",
+            ),
             ("pid=7 pid=8 status_timeout_ms=250", "`pid` given twice"),
-            ("pid=7 status_timeout_ms=10", "a status timeout of 10 ms (at least 60 ms)"),
-            ("pid=7 status_timeout_ms=99999999999999999", "at least 60 ms"),
-            ("pid=7 status_timeout_ms=250 colour=red", "unknown key `colour`"),
+            (
+                "pid=7 status_timeout_ms=10",
+                "a status timeout of 10 ms (at least 60 ms)",
+            ),
+            (
+                "pid=7 status_timeout_ms=99999999999999999",
+                "at least 60 ms",
+            ),
+            (
+                "pid=7 status_timeout_ms=250 colour=red",
+                "unknown key `colour`",
+            ),
         ] {
             let e = SupervisorLink::parse(text).expect_err(text).to_string();
-            assert!(e.contains(why) && e.contains(SUPERVISOR_ENV), "{text:?}: {e}");
+            assert!(
+                e.contains(why) && e.contains(SUPERVISOR_ENV),
+                "{text:?}: {e}"
+            );
         }
+    }
+
+    #[test]
+    fn a_process_is_an_orphan_when_its_supervisor_is_not_its_parent() {
+        let me = std::process::id();
+        assert_eq!(parent_of(me), Some(std::os::unix::process::parent_id()));
+        assert_eq!(parent_of(u32::MAX), None, "no such process");
+        // a child started with a link to a supervisor that is not its parent (this test's
+        // process is): an orphan; started with a link to its parent: none
+        let child = |supervisor: u32| {
+            std::process::Command::new("sleep")
+                .arg("5")
+                .env(
+                    SUPERVISOR_ENV,
+                    SupervisorLink {
+                        pid: supervisor,
+                        supervision: Supervision::default(),
+                    }
+                    .to_env(),
+                )
+                .spawn()
+                .unwrap()
+        };
+        let mut orphan = child(me + 1);
+        let mut watched = child(me);
+        let read = |pid| {
+            // the environment is the child's once it has exec'd
+            let t = std::time::Instant::now();
+            while SupervisorLink::of_process(pid).is_none() && t.elapsed().as_secs() < 5 {
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
+        };
+        read(orphan.id());
+        read(watched.id());
+        assert_eq!(orphaned(orphan.id()).map(|l| l.pid), Some(me + 1));
+        assert_eq!(orphaned(watched.id()), None);
+        assert_eq!(orphaned(me), None, "started by no supervisor");
+        for c in [&mut orphan, &mut watched] {
+            c.kill().unwrap();
+            c.wait().unwrap();
+        }
+        assert_eq!(orphaned(orphan.id()), None, "gone");
     }
 
     #[test]

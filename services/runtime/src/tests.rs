@@ -61,18 +61,14 @@ fn publishers_and_subscribers_meet_over_shared_memory_with_the_system_limits() {
     let p = prefix("ps");
     {
         let a = Runtime::new("gateway", &p).unwrap();
-        let publisher = a
-            .publisher(MUSCLE_SENSORS)
-            .unwrap();
+        let publisher = a.publisher(MUSCLE_SENSORS).unwrap();
         // more subscribers than iceoryx2's default of 8, each on its own node
         let nodes: Vec<Runtime> = (0..12)
             .map(|i| Runtime::new(&format!("muscle-node-{i}"), &p).unwrap())
             .collect();
         let subs: Vec<_> = nodes
             .iter()
-            .map(|n| {
-                n.subscriber(MUSCLE_SENSORS).unwrap()
-            })
+            .map(|n| n.subscriber(MUSCLE_SENSORS).unwrap())
             .collect();
         let mut msg = MuscleSensors {
             cycle: 42,
@@ -214,9 +210,7 @@ fn resources_are_owner_only() {
     use std::os::unix::fs::PermissionsExt as _;
     let p = prefix("perm");
     let rt = Runtime::new("perm", &p).expect("runtime");
-    let publisher = rt
-        .publisher(MUSCLE_SENSORS)
-        .expect("publisher");
+    let publisher = rt.publisher(MUSCLE_SENSORS).expect("publisher");
     let bell = Doorbell::open(&rt, shared_types::WAKE_SIM).expect("doorbell");
     let mut files = Vec::new();
     for dir in ["/dev/shm", "/tmp/iceoryx2"] {

@@ -19,7 +19,11 @@ use shared_types::{
 };
 
 #[derive(Debug, Parser)]
-#[command(name = "sim", version, about = "The simulated Anthrob behind the CAN bus")]
+#[command(
+    name = "sim",
+    version,
+    about = "The simulated Anthrob behind the CAN bus"
+)]
 struct Args {
     /// The system's prefix and the robot description (the simulation applies its
     /// [true_plant] section).
@@ -87,8 +91,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let mode: Mode = args.mode.into();
     let mut config = SimConfig::new(mode == Mode::Realtime, args.trace.is_some());
     config.supervision = shell::supervision()?;
-    let mut core = SimCore::new(&robot, config)
-    .with_context(|| args.system.robot.display().to_string())?;
+    let mut core =
+        SimCore::new(&robot, config).with_context(|| args.system.robot.display().to_string())?;
     let mut trace = Trace {
         out: args
             .trace
@@ -113,9 +117,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         // the drivers' own step is a deadline (their watchdog counts it): a precise wait
         let now = monotonic_ns();
         match core.poll_timeout() {
-            Some(due) => wake.wait_precise(Duration::from_nanos(
-                due.saturating_sub(now).min(1_000_000),
-            )),
+            Some(due) => {
+                wake.wait_precise(Duration::from_nanos(due.saturating_sub(now).min(1_000_000)))
+            }
             None => wake.wait(Duration::from_millis(1)),
         };
         let woke = monotonic_ns();

@@ -93,6 +93,84 @@ fn say(level: Level, text: impl Into<String>) {
     );
 }
 
+/// How long the processes of a run whose supervisor died take to end on their own: their hold,
+/// the gateway and the simulated robot after it (`cores::watch`), with time to spare.
+const ORPHANS_END_WITHIN: Duration = Duration::from_secs(3);
+
+/// The census of a start, the visitors (dashboards and tools attach to a system and leave
+/// with it) aside. When every live process is a remain of a run whose supervisor died, they
+/// end on their own: the start says what it found, waits for them, kills those that do not
+/// end in time, and counts again.
+fn settle_orphans(
+    prefix: &str,
+    mut census: runtime::NodeCensus,
+) -> anyhow::Result<runtime::NodeCensus> {
+    census.alive.retain(|n| !is_visitor(&n.name));
+    let orphans: Vec<(String, u32, u32)> = census
+        .alive
+        .iter()
+        .filter_map(|n| {
+            let pid = n.pid?;
+            Some((n.name.clone(), pid, runtime::shell::orphaned(pid)?.pid))
+        })
+        .collect();
+    if orphans.is_empty() || orphans.len() != census.alive.len() {
+        return Ok(census);
+    }
+    let mut supervisors: Vec<String> = orphans.iter().map(|o| o.2.to_string()).collect();
+    supervisors.dedup();
+    let names: Vec<&str> = orphans.iter().map(|o| o.0.as_str()).collect();
+    say(
+        Level::Warn,
+        format!(
+            "{} processes of a run whose supervisor (pid {}) died are still ending ({}): waiting for them",
+            orphans.len(),
+            supervisors.join(", "),
+            names.join(", ")
+        ),
+    );
+    let waiting = Instant::now();
+    let left = || -> Vec<&(String, u32, u32)> {
+        orphans
+            .iter()
+            .filter(|o| runtime::shell::orphaned(o.1).is_some())
+            .collect()
+    };
+    while !left().is_empty() && waiting.elapsed() < ORPHANS_END_WITHIN {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let stuck = left();
+    if stuck.is_empty() {
+        say(
+            Level::Info,
+            format!(
+                "they ended on their own within {} ms",
+                waiting.elapsed().as_millis()
+            ),
+        );
+    } else {
+        let names: Vec<&str> = stuck.iter().map(|o| o.0.as_str()).collect();
+        say(
+            Level::Warn,
+            format!(
+                "{} of them did not end within {} s: killed ({})",
+                stuck.len(),
+                ORPHANS_END_WITHIN.as_secs(),
+                names.join(", ")
+            ),
+        );
+        for o in &stuck {
+            let _ = kill(Pid::from_raw(o.1.cast_signed()), Sig::SIGKILL);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let mut after = runtime::clean_dead_nodes(prefix)?;
+    after.alive.retain(|n| !is_visitor(&n.name));
+    after.removed.extend(census.removed);
+    after.failed.extend(census.failed);
+    Ok(after)
+}
+
 /// Starts one process with its real-time settings.
 fn spawn(p: &cores::supervisor::ProcessSpec, bin: &Path, link: &str) -> std::io::Result<Child> {
     Command::new(bin)
@@ -174,14 +252,12 @@ fn run() -> anyhow::Result<Ending> {
     let prefix = dep.system.prefix.clone();
 
     // what dead processes of an earlier run left behind; a live system is not touched
-    let mut census = runtime::clean_dead_nodes(&prefix)?;
-    // dashboards and tools (fault injection) attach to a system and leave with it; they are
-    // no system of their own
-    census.alive.retain(|n| !is_visitor(n));
+    let census = settle_orphans(&prefix, runtime::clean_dead_nodes(&prefix)?)?;
     if !census.alive.is_empty() {
+        let names: Vec<&str> = census.alive.iter().map(|n| n.name.as_str()).collect();
         bail!(
             "a system with prefix `{prefix}` is running (nodes {}): stop it or use another --prefix",
-            census.alive.join(", ")
+            names.join(", ")
         );
     }
     if !census.removed.is_empty() {
@@ -240,7 +316,9 @@ fn run() -> anyhow::Result<Ending> {
         let now = monotonic_ns();
         let until = core.poll_timeout().unwrap_or(u64::MAX);
         // the children's exits are looked for every 2 ms
-        std::thread::sleep(Duration::from_nanos(until.saturating_sub(now).min(2_000_000)));
+        std::thread::sleep(Duration::from_nanos(
+            until.saturating_sub(now).min(2_000_000),
+        ));
         let now = monotonic_ns();
         // a Ctrl-C in the terminal reaches the children too; the core stops the rest
         if !interrupted && !rt.keep_running() {

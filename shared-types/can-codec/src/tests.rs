@@ -192,7 +192,10 @@ fn a_forged_cycle_or_counter_is_refused_and_poisons_nothing() {
     assert!(drivers.accept(&gw.sync(100), None).is_ok());
     let wild = gw.sync(101).forged(0xFFFF_FF00, 2).unwrap();
     assert_eq!(drivers.accept(&wild, None), Err(Reject::Future));
-    assert!(drivers.accept(&gw.sync(102), None).is_ok(), "the next genuine SYNC");
+    assert!(
+        drivers.accept(&gw.sync(102), None).is_ok(),
+        "the next genuine SYNC"
+    );
     // a SYNC within the window after lost ones is taken
     for c in 103..110 {
         let _ = gw.sync(c);
@@ -231,14 +234,21 @@ fn a_receiver_resynchronises_to_a_sender_that_started_anew() {
             break;
         }
     }
-    assert_eq!(taken, Some(u32::from(RESYNC_AFTER) - 1), "after the run of rejections");
+    assert_eq!(
+        taken,
+        Some(u32::from(RESYNC_AFTER) - 1),
+        "after the run of rejections"
+    );
     assert_eq!(drivers.counters().resyncs, 1);
     // forged SYNCs with random cycles make no run
     let mut forger = Sender::new();
     let mut r = Receiver::for_role(Role::Drivers);
     assert!(r.accept(&forger.sync(10), None).is_ok());
     for k in 0..50u32 {
-        let f = forger.sync(11).forged(1_000_000 + k * 7919, k as u8).unwrap();
+        let f = forger
+            .sync(11)
+            .forged(1_000_000 + k * 7919, k as u8)
+            .unwrap();
         assert!(r.accept(&f, None).is_err());
     }
     assert_eq!(r.counters().resyncs, 0);
@@ -276,7 +286,9 @@ fn a_counter_run_out_of_sequence_resynchronises_only_when_it_is_consecutive() {
     }
     // forged: the right cycle, counters far off and scattered
     for (i, c) in (100..140).enumerate() {
-        let f = frame(&mut a, c).forged(c, 150 + (37 * i % 100) as u8).unwrap();
+        let f = frame(&mut a, c)
+            .forged(c, 150 + (37 * i % 100) as u8)
+            .unwrap();
         assert!(rx.accept(&f, Some(c)).is_err(), "cycle {c}");
     }
     assert_eq!(rx.counters().resyncs, 0);
@@ -285,6 +297,9 @@ fn a_counter_run_out_of_sequence_resynchronises_only_when_it_is_consecutive() {
     let taken: Vec<bool> = (140..150)
         .map(|c| rx.accept(&frame(&mut b, c), Some(c)).is_ok())
         .collect();
-    assert_eq!(taken.iter().position(|t| *t), Some(usize::from(RESYNC_AFTER) - 1));
+    assert_eq!(
+        taken.iter().position(|t| *t),
+        Some(usize::from(RESYNC_AFTER) - 1)
+    );
     assert_eq!(rx.counters().resyncs, 1);
 }

@@ -210,18 +210,17 @@ impl FaultKind {
     pub const fn is_bus(self) -> bool {
         matches!(
             self,
-            Self::BusFlip
-                | Self::BusDrop
-                | Self::BusDelay
-                | Self::BusDuplicate
-                | Self::BusReplay
+            Self::BusFlip | Self::BusDrop | Self::BusDelay | Self::BusDuplicate | Self::BusReplay
         )
     }
 
     /// Whether it is a fault of one muscle's sensors.
     #[must_use]
     pub const fn is_sensor(self) -> bool {
-        matches!(self, Self::SensorNan | Self::SensorStuck | Self::SensorRange)
+        matches!(
+            self,
+            Self::SensorNan | Self::SensorStuck | Self::SensorRange
+        )
     }
 }
 

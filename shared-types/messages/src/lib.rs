@@ -173,7 +173,6 @@ pub struct Heartbeat {
 /// The `law` of a heartbeat from a process that runs no control law.
 pub const NO_LAW: u8 = u8::MAX;
 
-
 impl Heartbeat {
     /// The first heartbeat of process `name` (`pid`): every figure zero.
     #[must_use]
@@ -242,8 +241,6 @@ pub fn field_text(field: &[u8]) -> &str {
     let end = field.iter().position(|&b| b == 0).unwrap_or(field.len());
     std::str::from_utf8(&field[..end]).unwrap_or("?")
 }
-
-
 
 /// One process in the supervisor's status.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -328,7 +325,6 @@ pub struct SupervisorEvent {
     pub text: [u8; 120],
 }
 
-
 /// A request to the supervisor (request-response).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -378,7 +374,6 @@ pub struct BusStatus {
     pub bus_load_percent: f64,
 }
 
-
 /// A fault for the simulated robot to have, from now for `duration_ms`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -424,7 +419,6 @@ pub struct DriverStatus {
     /// Of those, corrupted ones (CRC, length, malformed).
     pub rejected_corrupt: u64,
 }
-
 
 impl Reference {
     /// Where the reference is on its trajectory.

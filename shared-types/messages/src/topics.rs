@@ -408,7 +408,11 @@ mod tests {
 
     #[test]
     fn a_message_moves_as_a_couple_of_hundred_bytes() {
-        assert!(size_of::<Message>() <= 192, "{} bytes", size_of::<Message>());
+        assert!(
+            size_of::<Message>() <= 192,
+            "{} bytes",
+            size_of::<Message>()
+        );
     }
 
     #[test]

@@ -149,15 +149,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let wall = run.wall_s;
     println!(
         "{:<16} {:>9} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6}",
-        "process",
-        "cycles",
-        "p50 us",
-        "p99 us",
-        "p99.9 us",
-        "max us",
-        "missed",
-        "late",
-        "CPU %"
+        "process", "cycles", "p50 us", "p99 us", "p99.9 us", "max us", "missed", "late", "CPU %"
     );
     for p in &run.processes {
         println!(

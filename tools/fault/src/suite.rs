@@ -117,7 +117,8 @@ impl System {
         std::thread::sleep(Duration::from_millis(300));
         let mut probe = Probe::new(&prefix, &format!("tool-fault-{tag}"))?;
         let up = probe.watch_until(Duration::from_secs(90), |p| {
-            p.supervisor.is_some_and(|s| s.safety_state() != Ok(SafetyState::Init))
+            p.supervisor
+                .is_some_and(|s| s.safety_state() != Ok(SafetyState::Init))
         });
         if !up {
             bail!(
@@ -163,7 +164,9 @@ impl System {
                 .probe
                 .as_ref()
                 .and_then(|p| p.supervisor)
-                .is_some_and(|s| matches!(s.safety_state(), Ok(SafetyState::Done | SafetyState::Fault)));
+                .is_some_and(|s| {
+                    matches!(s.safety_state(), Ok(SafetyState::Done | SafetyState::Fault))
+                });
             if ended {
                 // leave before the supervisor checks what is left
                 drop(self.probe.take());
@@ -192,8 +195,9 @@ impl System {
 /// Waits until the supervisor's status says `state`; the time it was seen.
 /// The system's safety state as its newest status says (init before one).
 fn state_of(p: &Probe) -> SafetyState {
-    p.supervisor
-        .map_or(SafetyState::Init, |s| s.safety_state().unwrap_or(SafetyState::Init))
+    p.supervisor.map_or(SafetyState::Init, |s| {
+        s.safety_state().unwrap_or(SafetyState::Init)
+    })
 }
 
 fn wait_state(p: &mut Probe, state: SafetyState, timeout: Duration) -> Option<u64> {
@@ -714,24 +718,35 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let c0 = sys.cycle();
         let p = sys.probe();
         let at = monotonic_ns();
-        let stop = p.command(ControlRequest::new(Request::SafeStop, None), Duration::from_secs(1))?;
+        let stop = p.command(
+            ControlRequest::new(Request::SafeStop, None),
+            Duration::from_secs(1),
+        )?;
         let stopped = wait_state(p, SafetyState::SafeStop, Duration::from_secs(1));
         row.detection_ms = stopped.map(|t| ms(at, t));
         p.watch(Duration::from_millis(1200));
         let passive = passive_worst(p, &pretension, None).map(|w| w.1);
         let old = p.pid_of("controller", Duration::from_millis(500))?;
-        let switch = p.command(ControlRequest::new(Request::SwitchController, Some(ControllerKind::Cfc)), Duration::from_secs(1))?;
+        let switch = p.command(
+            ControlRequest::new(Request::SwitchController, Some(ControllerKind::Cfc)),
+            Duration::from_secs(1),
+        )?;
         let switched = p.watch_until(Duration::from_secs(5), |p| {
             p.new_pid_beat("controller", old, at).is_some() && muscle_laws(p, at).0 == 0
         });
         let (not_on_cfc, nodes) = muscle_laws(p, at);
         p.watch(Duration::from_millis(300));
-        let resume = p.command(ControlRequest::new(Request::Resume, None), Duration::from_secs(1))?;
+        let resume = p.command(
+            ControlRequest::new(Request::Resume, None),
+            Duration::from_secs(1),
+        )?;
         let t = monotonic_ns();
         row.recovery_ms = Some(ms(at, t));
         p.watch(Duration::from_secs(1));
         let s = p.supervisor;
-        let state = s.map_or(SafetyState::Init, |s| s.safety_state().unwrap_or(SafetyState::Init));
+        let state = s.map_or(SafetyState::Init, |s| {
+            s.safety_state().unwrap_or(SafetyState::Init)
+        });
         let controller = s.map_or(0, |s| s.controller);
         // what follows the resume is the new law's: a second safe stop (the arm resumed from
         // where it sagged) is reported, not hidden

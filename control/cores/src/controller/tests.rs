@@ -58,7 +58,11 @@ fn every_fifth_estimate_with_its_reference_gives_the_muscle_references() {
     }
     let (refs, _) = published(&mut c);
     assert_eq!(refs.iter().map(|r| r.cycle).collect::<Vec<_>>(), [0, 5, 10]);
-    assert!(refs[0].muscles[..11].iter().all(|m| m.valid && m.force_n >= 0.0));
+    assert!(
+        refs[0].muscles[..11]
+            .iter()
+            .all(|m| m.valid && m.force_n >= 0.0)
+    );
     assert!(
         refs[1].muscles[..11].iter().all(|m| !m.valid),
         "no valid estimate: the muscles keep what they have"
@@ -99,8 +103,16 @@ fn a_fresh_controller_takes_over_another_processs_weights_and_only_then_publishe
         })
         .collect();
     assert_eq!(logs.len(), 2, "{logs:?}");
-    assert!(logs[0].contains("another controller's (cfc)"), "{}", logs[0]);
-    assert!(logs[1].starts_with("took over the adaptive weights"), "{}", logs[1]);
+    assert!(
+        logs[0].contains("another controller's (cfc)"),
+        "{}",
+        logs[0]
+    );
+    assert!(
+        logs[1].starts_with("took over the adaptive weights"),
+        "{}",
+        logs[1]
+    );
     let n = usize::from(w.muscle_neurons);
     for (taken, sent) in new.high_level().weights().1.zip(&w.muscle) {
         assert_eq!(taken, &sent[..n], "the checkpoint's weights, exactly");
@@ -112,7 +124,10 @@ fn without_a_checkpoint_the_window_closes_and_the_controller_publishes_its_own()
     let mut c = core(ControllerKind::AdJf, 1);
     c.handle_joint_state(&state(0, true), 0);
     c.handle_reference(&reference(0), 0);
-    assert!(published(&mut c).1.is_empty(), "not while it may still take over");
+    assert!(
+        published(&mut c).1.is_empty(),
+        "not while it may still take over"
+    );
     assert_eq!(c.poll_timeout(), Some(1_000 * MS));
     c.handle_timeout(1_000 * MS);
     assert!(!c.takes_checkpoints());

@@ -21,7 +21,6 @@
 use std::fmt;
 use std::time::Duration;
 
-
 /// Counts of the link's failures, printed at exit.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LinkStats {

@@ -253,8 +253,7 @@ impl GatewayCore {
     pub fn handle_supervisor_status(&mut self, status: &SupervisorStatus, now: Nanos) {
         // the status's own time: statuses queued before a stall are old news after it
         self.watch.heard(status.time_ns.min(now));
-        if self.phase == Phase::WaitingForStart
-            && status.safety_state() == Ok(SafetyState::Running)
+        if self.phase == Phase::WaitingForStart && status.safety_state() == Ok(SafetyState::Running)
         {
             self.start(now);
         }
@@ -607,7 +606,10 @@ impl Core for GatewayCore {
                     self.send(f);
                 }
             }
-            Phase::Idle { .. } | Phase::RetryCommand { .. } | Phase::WaitingForStart | Phase::Done => {}
+            Phase::Idle { .. }
+            | Phase::RetryCommand { .. }
+            | Phase::WaitingForStart
+            | Phase::Done => {}
         }
     }
 

@@ -16,7 +16,10 @@ fn config(mode: Mode, cycles: u64) -> GatewayConfig {
         mode,
         cycles,
         MS,
-        vec![ProcessName::of(ProcessKind::Sim), ProcessName::muscle_node(0)],
+        vec![
+            ProcessName::of(ProcessKind::Sim),
+            ProcessName::muscle_node(0),
+        ],
     );
     c.bus_silence_ns = 10 * MS;
     c
@@ -87,7 +90,11 @@ fn lockstep_waits_for_the_system_then_runs_each_cycle_on_every_input_and_ends() 
 fn real_time_runs_on_deadlines_and_applies_the_missing_command_rule() {
     let mut g = GatewayCore::new(config(Mode::Realtime, 10), 0);
     up(&mut g, 0);
-    assert_eq!(g.poll_timeout(), Some(MS), "the first deadline one period on");
+    assert_eq!(
+        g.poll_timeout(),
+        Some(MS),
+        "the first deadline one period on"
+    );
     g.handle_timeout(MS);
     let mut drivers = Sender::new();
     assert_eq!(frames(&drain(&mut g)), [Wire::Sync { cycle: 0 }]);
@@ -135,7 +142,11 @@ fn real_time_runs_on_deadlines_and_applies_the_missing_command_rule() {
     drain(&mut g);
     g.handle_timeout(7 * MS + 300_000);
     drain(&mut g);
-    assert_eq!(g.poll_timeout(), Some(7 * MS), "the schedule moved on, no burst");
+    assert_eq!(
+        g.poll_timeout(),
+        Some(7 * MS),
+        "the schedule moved on, no burst"
+    );
 }
 
 #[test]
@@ -183,7 +194,9 @@ fn lockstep_retries_a_command_frame_it_could_not_send_before_the_next_cycle() {
     g.handle_command(&command(0, 0), MS);
     g.handle_command(&command(0, 1), MS);
     let out = drain(&mut g);
-    let Some(Output::Send(cmd)) = out.last() else { panic!("{out:?}") };
+    let Some(Output::Send(cmd)) = out.last() else {
+        panic!("{out:?}")
+    };
     for attempt in 0..3 {
         g.handle_send_error(cmd, "No buffer space available", MS + attempt);
         drain(&mut g);
@@ -191,7 +204,10 @@ fn lockstep_retries_a_command_frame_it_could_not_send_before_the_next_cycle() {
         assert!(at > MS + attempt, "a retry later, not a new cycle");
         g.handle_timeout(at);
         let again = drain(&mut g);
-        assert!(matches!(frames(&again)[..], [Wire::Command { cycle: 0, .. }]));
+        assert!(matches!(
+            frames(&again)[..],
+            [Wire::Command { cycle: 0, .. }]
+        ));
     }
     assert_eq!(g.link().stats().send_errors, 3);
     let at = g.poll_timeout().unwrap();
@@ -204,7 +220,11 @@ fn lockstep_repeats_the_sync_of_a_cycle_whose_sensors_do_not_come() {
     let mut g = GatewayCore::new(config(Mode::Lockstep, 10), 0);
     up(&mut g, 0);
     drain(&mut g);
-    assert_eq!(g.poll_timeout(), Some(10 * MS), "the silence timeout after the SYNC");
+    assert_eq!(
+        g.poll_timeout(),
+        Some(10 * MS),
+        "the silence timeout after the SYNC"
+    );
     g.handle_timeout(10 * MS);
     let out = drain(&mut g);
     assert!(matches!(&out[0], Output::Log(l) if l.text.contains("lost at cycle 0")));
@@ -212,9 +232,16 @@ fn lockstep_repeats_the_sync_of_a_cycle_whose_sensors_do_not_come() {
     assert_eq!(g.link().stats().sync_repeats, 1);
     g.handle_frame(&sensors(&mut Sender::new(), 0), 11 * MS);
     let out = drain(&mut g);
-    assert!(out.iter().any(|o| matches!(o, Output::Publish(Message::MuscleSensors(_)))));
+    assert!(
+        out.iter()
+            .any(|o| matches!(o, Output::Publish(Message::MuscleSensors(_))))
+    );
     assert!(g.link().commanding());
-    assert_eq!(g.codec().stats().cycles, 1, "a repeated SYNC is no new cycle");
+    assert_eq!(
+        g.codec().stats().cycles,
+        1,
+        "a repeated SYNC is no new cycle"
+    );
 }
 
 #[test]

@@ -114,7 +114,8 @@ impl Guard {
     /// The supervisor's safety state, whenever its status arrives.
     pub fn on_safety(&mut self, state: SafetyState) {
         let was = self.supervisor.replace(state);
-        let resumed = was.is_some_and(|w| w == SafetyState::SafeStop) && state == SafetyState::Running;
+        let resumed =
+            was.is_some_and(|w| w == SafetyState::SafeStop) && state == SafetyState::Running;
         if resumed {
             self.latched = false;
             if self.alarm == Alarm::StaleReferences {
@@ -221,7 +222,10 @@ impl Guard {
                 self.latched = false;
             }
         }
-        let safe_stop = matches!(self.supervisor, Some(SafetyState::SafeStop | SafetyState::Fault));
+        let safe_stop = matches!(
+            self.supervisor,
+            Some(SafetyState::SafeStop | SafetyState::Fault)
+        );
         self.mode = if !self.supervisor_present {
             Mode::NoSupervisor
         } else if safe_stop {

@@ -21,7 +21,9 @@ pub use controllers::MuscleReference;
 pub use guard::{Guard, GuardConfig, Mode as GuardMode, Rejections};
 
 use crate::watch::HOLD_NS;
-use crate::{Core, CycleQueue, Exit, Mode, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
+use crate::{
+    Core, CycleQueue, Exit, Mode, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch,
+};
 
 /// A muscle node's bounds and schedule.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -108,7 +110,12 @@ impl MuscleNodeCore {
     /// # Panics
     /// If the robot has no such muscle (the shell checks the argument first).
     #[must_use]
-    pub fn new(config: MuscleNodeConfig, robot: &Robot, gains: &Gains, controller: ControllerKind) -> Self {
+    pub fn new(
+        config: MuscleNodeConfig,
+        robot: &Robot,
+        gains: &Gains,
+        controller: ControllerKind,
+    ) -> Self {
         assert!(config.muscle < robot.muscle_count(), "no such muscle");
         let law = LowLevelKind::of(controller);
         let status = Status {

@@ -8,7 +8,12 @@ use crate::testing::{drain, gains, robot};
 fn node(mode: Mode, controller: ControllerKind) -> MuscleNodeCore {
     let r = robot("anthrob.toml");
     let g = gains();
-    MuscleNodeCore::new(MuscleNodeConfig::new(&r, &g, 3, mode, 500), &r, &g, controller)
+    MuscleNodeCore::new(
+        MuscleNodeConfig::new(&r, &g, 3, mode, 500),
+        &r,
+        &g,
+        controller,
+    )
 }
 
 fn sensors(cycle: u64, force_n: f64) -> MuscleSensors {
@@ -72,7 +77,11 @@ fn lockstep_waits_for_the_references_the_schedule_makes_active() {
     let mut n = node(Mode::Lockstep, ControllerKind::AdJfmf);
     n.handle_sensors(&sensors(0, 20.0), 0);
     let c = commands(&mut n);
-    assert_eq!((c.len(), c[0].cycle, c[0].muscle), (1, 0, 3), "cycle 0 needs none");
+    assert_eq!(
+        (c.len(), c[0].cycle, c[0].muscle),
+        (1, 0, 3),
+        "cycle 0 needs none"
+    );
     // cycle 1 needs the references of cycle 0
     n.handle_sensors(&sensors(1, 20.0), 0);
     assert!(n.needs_references());
@@ -84,7 +93,10 @@ fn lockstep_waits_for_the_references_the_schedule_makes_active() {
     }
     // cycles 1 to 5 run on them; 6 waits for those of cycle 5
     let c = commands(&mut n);
-    assert_eq!(c.iter().map(|c| c.cycle).collect::<Vec<_>>(), [1, 2, 3, 4, 5]);
+    assert_eq!(
+        c.iter().map(|c| c.cycle).collect::<Vec<_>>(),
+        [1, 2, 3, 4, 5]
+    );
     assert!(n.waits_for_references());
     assert!(c.iter().all(|c| c.voltage_v > 0.0), "pulling towards 40 N");
     n.handle_references(&references(5, 40.0), 0);

@@ -467,7 +467,10 @@ mod tests {
         };
         assert!(matches!(
             w.request(&bad, 3, 0),
-            Err(FaultError::Kind(shared_types::UnknownCode { code: 200, .. }))
+            Err(FaultError::Kind(shared_types::UnknownCode {
+                code: 200,
+                ..
+            }))
         ));
         assert_eq!(
             w.request(

@@ -5,7 +5,11 @@ use super::*;
 use crate::testing::{drain, robot};
 
 fn sim(own_clock: bool) -> SimCore {
-    SimCore::new(&robot("anthrob.toml").true_plant(), SimConfig::new(own_clock, true)).unwrap()
+    SimCore::new(
+        &robot("anthrob.toml").true_plant(),
+        SimConfig::new(own_clock, true),
+    )
+    .unwrap()
 }
 
 fn commands(gateway: &mut Sender, cycle: u32, volts: f64) -> Frame {
@@ -37,7 +41,9 @@ fn a_sync_is_answered_with_the_camera_frame_first_then_the_sensor_frames() {
         }
         let mut rx = Receiver::new();
         for i in sends {
-            let Output::Send(f) = &out[i] else { unreachable!() };
+            let Output::Send(f) = &out[i] else {
+                unreachable!()
+            };
             assert!(matches!(
                 rx.accept(f, Some(k)),
                 Ok(Wire::Sensors { cycle, .. }) if cycle == k
@@ -58,7 +64,11 @@ fn the_drivers_own_clock_steps_without_commands_and_their_watchdogs_cut() {
     s.handle_frame(&gw.sync(0), 0);
     s.handle_frame(&commands(&mut gw, 0, 3.0), 100_000);
     drain(&mut s);
-    assert_eq!(s.poll_timeout(), Some(1_600_000), "1.5 ms after the last step");
+    assert_eq!(
+        s.poll_timeout(),
+        Some(1_600_000),
+        "1.5 ms after the last step"
+    );
     let mut t = s.poll_timeout().unwrap();
     let mut cut_at = None;
     for _ in 0..6 {
@@ -73,7 +83,11 @@ fn the_drivers_own_clock_steps_without_commands_and_their_watchdogs_cut() {
         t = s.poll_timeout().unwrap();
     }
     assert_eq!(s.driver_status().steps_without_commands, 6);
-    assert_eq!(cut_at, Some(3), "the watchdog cuts 3 steps after the last command");
+    assert_eq!(
+        cut_at,
+        Some(3),
+        "the watchdog cuts 3 steps after the last command"
+    );
     // without its own clock (lockstep) the robot waits for the command frames
     let mut l = sim(false);
     l.handle_frame(&gw.sync(1), 0);

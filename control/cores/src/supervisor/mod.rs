@@ -175,7 +175,10 @@ struct Process {
 enum Phase {
     Supervising,
     /// Stopping wave `wave` (0: all but the first process, 1: the first), since `since`.
-    Stopping { wave: u8, since: Nanos },
+    Stopping {
+        wave: u8,
+        since: Nanos,
+    },
     Finished,
 }
 
@@ -330,8 +333,7 @@ impl SupervisorCore {
     fn check_own_silence(&mut self, now: Nanos) {
         let Some(last) = self.last_status else { return };
         let silent = now.saturating_sub(last);
-        if self.phase != Phase::Supervising || silent <= self.config.supervision.status_timeout_ns
-        {
+        if self.phase != Phase::Supervising || silent <= self.config.supervision.status_timeout_ns {
             return;
         }
         let text = format!(
@@ -353,15 +355,12 @@ impl SupervisorCore {
 
     /// Why a resume cannot be taken now, if it cannot.
     fn resume_blocked(&self, now: Nanos) -> Option<String> {
-        let news = self
-            .news_after_silence_until
-            .filter(|&t| now < t)
-            .map(|t| {
-                format!(
-                    "the supervisor was silent: its processes' news is awaited for {} ms more",
-                    (t - now).div_ceil(MS)
-                )
-            });
+        let news = self.news_after_silence_until.filter(|&t| now < t).map(|t| {
+            format!(
+                "the supervisor was silent: its processes' news is awaited for {} ms more",
+                (t - now).div_ceil(MS)
+            )
+        });
         match (news, self.table.resume_blocked()) {
             (Some(a), Some(b)) => Some(format!("{a}; {b}")),
             (a, b) => a.or(b),
@@ -436,7 +435,8 @@ impl SupervisorCore {
         let Some(name) = self.names.get(index).cloned() else {
             return;
         };
-        let restart = self.processes[index].restarts.recent() > 0 || self.processes[index].switching;
+        let restart =
+            self.processes[index].restarts.recent() > 0 || self.processes[index].switching;
         self.processes[index].running = true;
         self.processes[index].switching = false;
         self.table.on_spawn(&name, pid, now);
@@ -659,7 +659,9 @@ impl SupervisorCore {
             }
         }
         self.controller = to;
-        Ok(format!("switching to {to}: resume when the controller is up"))
+        Ok(format!(
+            "switching to {to}: resume when the controller is up"
+        ))
     }
 
     fn timeouts(&self) -> impl Iterator<Item = Nanos> + '_ {
@@ -750,7 +752,12 @@ impl Core for SupervisorCore {
                     return;
                 }
                 for s in self.table.update(now, self.come_up_within()) {
-                    let text = if self.table.rows().iter().any(|r| r.name == s && r.last_beat_ns.is_none()) {
+                    let text = if self
+                        .table
+                        .rows()
+                        .iter()
+                        .any(|r| r.name == s && r.last_beat_ns.is_none())
+                    {
                         format!(
                             "{s} stalled: no heartbeat within {} ms of its restart",
                             self.config.restart_up_within_ns / MS

@@ -113,14 +113,14 @@ impl SafetyMachine {
     /// # Errors
     /// A request that the state does not allow.
     pub fn on(&mut self, event: Event) -> Result<Option<Transition>, Refusal> {
-        use SafetyState::{Done as DONE, Fault as FAULT, Init as INIT, Ready as READY, Running as RUNNING, SafeStop as SAFE_STOP};
+        use SafetyState::{
+            Done as DONE, Fault as FAULT, Init as INIT, Ready as READY, Running as RUNNING,
+            SafeStop as SAFE_STOP,
+        };
         if self.ended() {
             return match event {
                 Event::SafeStopRequest | Event::ResumeRequest { .. } | Event::StopRequest => {
-                    Err(Refusal(format!(
-                        "the system has ended ({})",
-                        self.state
-                    )))
+                    Err(Refusal(format!("the system has ended ({})", self.state)))
                 }
                 _ => Ok(None),
             };
@@ -166,9 +166,7 @@ impl SafetyMachine {
                 self.go(RUNNING, "resumed on request".into())
             }
             Event::ResumeRequest { .. } => {
-                return Err(Refusal(format!(
-                    "nothing to resume: the system is {s}"
-                )));
+                return Err(Refusal(format!("nothing to resume: the system is {s}")));
             }
             Event::StopRequest => self.go(DONE, "stop requested".into()),
             Event::Completed { cycles } => {
@@ -269,7 +267,10 @@ mod tests {
             .on(Event::ResumeRequest { blocked: None })
             .unwrap()
             .unwrap();
-        assert_eq!((t.from, t.to), (SafetyState::SafeStop, SafetyState::Running));
+        assert_eq!(
+            (t.from, t.to),
+            (SafetyState::SafeStop, SafetyState::Running)
+        );
     }
 
     #[test]

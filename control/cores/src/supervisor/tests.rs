@@ -100,8 +100,10 @@ fn the_run_starts_when_every_process_is_up_and_the_status_goes_out() {
     assert_eq!(s.poll_timeout(), Some(0), "the first status at once");
     s.handle_timeout(0);
     let out = drain(&mut s);
-    assert!(out.iter().any(|o| matches!(o, Output::Publish(Message::SupervisorStatus(st))
-        if st.safety_state() == Ok(SafetyState::Init))));
+    assert!(out.iter().any(
+        |o| matches!(o, Output::Publish(Message::SupervisorStatus(st))
+        if st.safety_state() == Ok(SafetyState::Init))
+    ));
     assert!(out.contains(&Output::StatusPublished));
     for i in 0..4 {
         s.handle_spawned(i, 100 + i as u32, &[], MS);
@@ -112,7 +114,10 @@ fn the_run_starts_when_every_process_is_up_and_the_status_goes_out() {
         s.handle_heartbeat(&beat(n, Alarm::None), 5 * MS);
     }
     let out = drain(&mut s);
-    assert_eq!(texts(&out), ["state running: all 4 processes up after 5 ms"]);
+    assert_eq!(
+        texts(&out),
+        ["state running: all 4 processes up after 5 ms"]
+    );
 }
 
 #[test]
@@ -170,7 +175,10 @@ fn the_gateways_completion_ends_the_run_and_a_process_that_does_not_stop_is_kill
     s.handle_timeout(110 * MS);
     let out = drain(&mut s);
     assert_eq!(signals(&out), [(1, Signal::Kill)]);
-    assert_eq!(texts(&out), ["controller did not stop within 100 ms: killed"]);
+    assert_eq!(
+        texts(&out),
+        ["controller did not stop within 100 ms: killed"]
+    );
     s.handle_exit(1, ExitStatus::Signal(9), 111 * MS);
     drain(&mut s);
     s.handle_exit(0, ExitStatus::Code(0), 112 * MS);
@@ -224,21 +232,29 @@ fn its_own_silence_safe_stops_and_a_resume_waits_for_the_processes_news() {
     assert_eq!(s.safety_state(), SafetyState::SafeStop);
     assert!(!r.accepted);
     assert!(
-        r.text().contains("its processes' news is awaited for 250 ms more"),
+        r.text()
+            .contains("its processes' news is awaited for 250 ms more"),
         "{}",
         r.text()
     );
     let out = drain(&mut s);
     let said = texts(&out);
     assert!(
-        said.contains(&"the supervisor's status was silent for 348 ms (its processes wait 250 ms for it)".to_owned()),
+        said.contains(
+            &"the supervisor's status was silent for 348 ms (its processes wait 250 ms for it)"
+                .to_owned()
+        ),
         "{said:?}"
     );
     assert!(
-        said.iter().any(|t| t.starts_with("state safe-stop: the supervisor was silent")),
+        said.iter()
+            .any(|t| t.starts_with("state safe-stop: the supervisor was silent")),
         "{said:?}"
     );
-    assert!(out.contains(&Output::StatusPublished), "the safe stop goes out at once");
+    assert!(
+        out.contains(&Output::StatusPublished),
+        "the safe stop goes out at once"
+    );
     // the news comes: the controller exited while it was silent (it is restarted after its
     // backoff), the others are heard
     s.handle_exit(1, ExitStatus::Code(1), back + MS);
@@ -305,11 +321,17 @@ fn a_restarted_process_that_does_not_come_up_safe_stops_the_system() {
         }
         said.extend(run_until(&mut s, t * MS));
         if t <= 1000 {
-            assert_eq!(s.safety_state(), SafetyState::Running, "at {t} ms: {said:?}");
+            assert_eq!(
+                s.safety_state(),
+                SafetyState::Running,
+                "at {t} ms: {said:?}"
+            );
         }
     }
     assert!(
-        said.contains(&"muscle-node-0 stalled: no heartbeat within 1000 ms of its restart".to_owned()),
+        said.contains(
+            &"muscle-node-0 stalled: no heartbeat within 1000 ms of its restart".to_owned()
+        ),
         "{said:?}"
     );
     assert_eq!(s.safety_state(), SafetyState::SafeStop);
@@ -323,7 +345,10 @@ fn a_restarted_process_that_does_not_come_up_safe_stops_the_system() {
 fn a_controller_switch_restarts_the_controller_with_the_new_law() {
     let mut s = running();
     let switch = ControlRequest::new(Command::SwitchController, Some(ControllerKind::Cfc));
-    assert!(!s.handle_request(&switch, 10 * MS).accepted, "a safe stop first");
+    assert!(
+        !s.handle_request(&switch, 10 * MS).accepted,
+        "a safe stop first"
+    );
     s.handle_request(&ControlRequest::new(Command::SafeStop, None), 11 * MS);
     let r = s.handle_request(&switch, 12 * MS);
     assert!(r.accepted, "{}", r.text());
@@ -332,7 +357,10 @@ fn a_controller_switch_restarts_the_controller_with_the_new_law() {
     assert_eq!(s.process(2).args, ["--controller", "cfc"]);
     s.handle_exit(1, ExitStatus::Code(0), 20 * MS);
     s.handle_timeout(20 * MS);
-    assert!(drain(&mut s).contains(&Output::Spawn(1)), "at once, not a failure");
+    assert!(
+        drain(&mut s).contains(&Output::Spawn(1)),
+        "at once, not a failure"
+    );
     assert_eq!(s.controller(), ControllerKind::Cfc);
 }
 
@@ -343,7 +371,11 @@ fn a_process_that_cannot_be_started_fails_the_start() {
     s.handle_spawned(0, 100, &[], 0);
     s.handle_spawn_failed(1, "No such file or directory (os error 2)", 0);
     let out = drain(&mut s);
-    assert!(texts(&out).iter().any(|t| t.contains("cannot start controller")));
+    assert!(
+        texts(&out)
+            .iter()
+            .any(|t| t.contains("cannot start controller"))
+    );
     assert_eq!(s.safety_state(), SafetyState::Fault);
 }
 
@@ -358,9 +390,8 @@ fn a_system_that_does_not_come_up_in_time_is_a_fault() {
     s.handle_timeout(1_001 * MS);
     let out = drain(&mut s);
     assert!(
-        texts(&out)
-            .iter()
-            .any(|t| t.contains("no heartbeat within 1000 ms from: controller, muscle-node-0, can-gateway")),
+        texts(&out).iter().any(|t| t
+            .contains("no heartbeat within 1000 ms from: controller, muscle-node-0, can-gateway")),
         "{:?}",
         texts(&out)
     );
