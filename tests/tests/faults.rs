@@ -1,5 +1,5 @@
 //! Every fault of the fault list against the real processes in real time during the paper
-//! trajectory (`anthrob-fault suite`: four system starts, 25 rows), each judged here by its
+//! trajectory (`anthrob-fault suite`: six system starts, 29 rows), each judged here by its
 //! stated reaction and by bounds on detection, recovery, tracking error and muscle force. The
 //! bounds are loose on purpose (this machine stalls for tens of milliseconds): they separate
 //! "reacted" from "did not", while the measured figures go to docs/FAULTS.md.
@@ -33,7 +33,7 @@ fn every_fault_gets_its_stated_reaction() {
         &std::fs::read_to_string(&json).unwrap_or_else(|e| panic!("{e}: {stdout}\n{stderr}")),
     )
     .unwrap();
-    assert_eq!(rows.len(), 25, "{stdout}");
+    assert_eq!(rows.len(), 29, "{stdout}");
     let row = |needle: &str| -> &serde_json::Value {
         rows.iter()
             .find(|r| r["fault"].as_str().is_some_and(|f| f.contains(needle)))
@@ -44,6 +44,16 @@ fn every_fault_gets_its_stated_reaction() {
         assert_eq!(r["ok"], true, "not as stated: {r}");
     }
     assert!(run.status.success(), "{stderr}");
+    // the supervisor killed: its nodes passive at their next wake, everything ended within
+    // its hold
+    let r = row("kill -9 supervisor");
+    assert!(ms(r, "detection_ms") < 1000.0, "{r}");
+    assert!(ms(r, "recovery_ms") < 5000.0, "{r}");
+    // stalls beyond the heartbeat's timeout: a safe stop (a node), a fault (the gateway)
+    let r = row("muscle-node-3 stalled 2 s");
+    assert!(ms(r, "detection_ms") < 1500.0, "{r}");
+    let r = row("can-gateway stalled 1 s");
+    assert!(ms(r, "detection_ms") < 1500.0, "{r}");
     // kill -9: seen at once, restarted well within the goal's order of magnitude
     for name in ["muscle-node-3", "controller", "observer", "planner"] {
         let r = row(&format!("kill -9 {name}"));
@@ -83,12 +93,13 @@ fn every_fault_gets_its_stated_reaction() {
     // the gateway gone: every driver at 0 V by its watchdog
     let gw = row("kill -9 can-gateway");
     assert!(ms(gw, "recovery_ms") < 1000.0, "{gw}");
-    // every system start ended with nothing left in shared memory
+    // every system start ended with nothing left in shared memory (the one whose supervisor
+    // was killed aside: the next start removes what it left)
     assert_eq!(
         rows.iter()
             .filter(|r| r["fault"].as_str().is_some_and(|f| f.ends_with("shutdown")))
             .count(),
-        3
+        4
     );
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -114,6 +114,12 @@ struct Process {
     wake_at: Nanos,
     /// Its shell has seen the supervisor's death (re-parented) and told its core.
     told_supervisor_died: bool,
+    /// The end of the last stop of it looked at (for the stall rule of the muscle nodes).
+    stop_seen_until: Nanos,
+    /// A muscle node that slept through a stall ending then: it tracks only after a resume.
+    slept_until: Option<Nanos>,
+    /// The cycles it had run when it was stopped (none: it has nothing to go on from).
+    cycles_at_stop: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -214,6 +220,9 @@ impl<'a> World<'a> {
                 passive: false,
                 wake_at: Nanos::MAX,
                 told_supervisor_died: false,
+                stop_seen_until: 0,
+                slept_until: None,
+                cycles_at_stop: 0,
             })
             .collect();
         let mut w = Self {
@@ -403,6 +412,7 @@ impl<'a> World<'a> {
         let proc = &mut self.procs[p];
         proc.beats = Heartbeats::new(&name, proc.pid, 100 * MS);
         proc.slot = Some(slot);
+        proc.slept_until = None;
         proc.inbox.clear();
         proc.held = [0; Topic::ALL.len()];
         proc.terminating = false;
@@ -810,6 +820,9 @@ impl<'a> World<'a> {
                     let answer = sup.handle_request(&r, now);
                     if command == Ok(Command::Resume) && answer.accepted {
                         self.check_resume();
+                        for p in &mut self.procs {
+                            p.slept_until = None;
+                        }
                     }
                 }
             }
@@ -978,6 +991,10 @@ impl<'a> World<'a> {
         let proc = &mut self.procs[p];
         if proc.hung_until <= self.now {
             proc.hung_from = self.now;
+            proc.cycles_at_stop = proc
+                .slot
+                .as_ref()
+                .map_or(0, |s| s.view().status().cycles_run);
         }
         proc.hung_until = proc.hung_until.max(until);
     }
@@ -1068,9 +1085,18 @@ impl<'a> World<'a> {
                     ),
                 );
             }
-            let loose: Vec<usize> = (0..m)
-                .filter(|&i| !cut[i] && !self.node_passive(i))
-                .collect();
+            // the safe stop goes out from a supervisor that runs (one stopped meanwhile acts
+            // when it goes on; one gone is the supervisor's loss, below)
+            let awake_since = t0.max(self.sup_hung_until);
+            let loose: Vec<usize> = if self.supervisor_gone()
+                || now.saturating_sub(awake_since) <= bounds::ALARM_TO_SAFE_NS
+            {
+                Vec::new()
+            } else {
+                (0..m)
+                    .filter(|&i| !cut[i] && !self.node_passive(i))
+                    .collect()
+            };
             if !loose.is_empty() {
                 self.violation(
                     "after an alarm every muscle is at its pretension or at 0 V",
@@ -1142,6 +1168,39 @@ impl<'a> World<'a> {
                     format!("{} stopped, the system running", stalled.join(", ")),
                 );
             }
+        }
+        // a muscle node that slept through a stall (stopped beyond its bound) goes on from
+        // there only after a resume: passive until then
+        let slept_bound = (cores::muscle_node::STALL_BOUND_MS + 2) * MS;
+        let mut carried_on = Vec::new();
+        for p in &mut self.procs {
+            if p.name.kind != ProcessKind::MuscleNode || p.slot.is_none() {
+                continue;
+            }
+            if p.hung_until <= now && p.hung_until > p.stop_seen_until {
+                p.stop_seen_until = p.hung_until;
+                if p.hung_until - p.hung_from > slept_bound && p.cycles_at_stop > 0 {
+                    p.slept_until = Some(p.hung_until);
+                }
+            }
+            if let (Some(t), Some(s)) = (p.slept_until, &p.slot)
+                && now > t + bounds::IN_FLIGHT_NS
+                && !s.view().holds_passive()
+            {
+                carried_on.push(format!(
+                    "{} (stopped {:.1} ms until {:.1} ms)",
+                    p.name,
+                    (t - p.hung_from) as f64 / 1e6,
+                    t as f64 / 1e6
+                ));
+                p.slept_until = None;
+            }
+        }
+        if !carried_on.is_empty() {
+            self.violation(
+                "a muscle node that slept through a stall tracks only after a resume",
+                carried_on.join(", "),
+            );
         }
         // running: the joint error within the safety bound (or a safe stop soon)
         if !self.supervisor_gone()

@@ -163,6 +163,9 @@ code_enum! {
         StaleEstimate = 3, "motion capture lost";
         /// The supervisor's status stopped: it is dead or stopped.
         SupervisorLost = 4, "supervisor lost";
+        /// The process slept through cycles it should have run (it was stopped or starved):
+        /// what it held from before is no basis to go on from.
+        Stalled = 5, "stalled";
     }
 }
 

@@ -12,12 +12,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use nalgebra::{Quaternion, UnitQuaternion};
-use nix::sys::signal::Signal;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use robot_description::Robot;
 use runtime::monotonic_ns;
 use serde::Serialize;
 use shared_types::{
-    Command as Request, ControlRequest, ControllerKind, FaultKind, FaultRequest, SafetyState,
+    Alarm, Command as Request, ControlRequest, ControllerKind, FaultKind, FaultRequest, SafetyState,
 };
 use skeleton::{Configuration, joint_error};
 use trajectory::Trajectory;
@@ -695,7 +696,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     b.push(safe_stop_and_resume(
         &mut sys,
         "controller stalled 800 ms (SIGSTOP)",
-        "references held 500 ms, then the muscles' pretension and a safe stop; resumed",
+        "references held; beyond 500 ms without a heartbeat (or with references 500 ms old) the muscles' pretension and a safe stop; resumed",
         |p: &mut Probe| p.stall("controller", Duration::from_millis(800)),
         &pretension,
         None,
@@ -773,6 +774,59 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             again.unwrap_or_else(|| state.name().to_owned())
         );
         row.window = Some((c0, sys.cycle()));
+        b.push(row);
+        progress.inc(1);
+    }
+    {
+        // a muscle node stopped beyond its heartbeat's timeout: a safe stop; going on, it
+        // does not carry on from before the stall it slept through
+        let stall = Duration::from_secs(2);
+        let stopped_at = std::cell::Cell::new(None);
+        let mut row = safe_stop_and_resume(
+            &mut sys,
+            "muscle-node-3 stalled 2 s (SIGSTOP)",
+            "beyond 500 ms without a heartbeat a safe stop; going on, the node holds its muscle passive (it slept through the stall) until the resume; resumed",
+            |p: &mut Probe| {
+                let at = p.stall("muscle-node-3", stall)?;
+                stopped_at.set(Some(at));
+                Ok(at)
+            },
+            &pretension,
+            None,
+        )?;
+        let p = sys.probe();
+        let went_on = stopped_at
+            .get()
+            .filter(|&at| p.event_after(at, "muscle-node-3 stalled").is_some())
+            .map(|at| at + stall.as_nanos() as u64);
+        let first_after = |since: u64| {
+            p.heartbeats
+                .iter()
+                .find(|b| b.received_ns > since && b.beat.name() == "muscle-node-3")
+        };
+        // the node's first heartbeat after the stall says it slept through it
+        let cont = went_on;
+        let said = cont
+            .and_then(first_after)
+            .map(|b| b.beat.alarm() == Ok(Alarm::Stalled));
+        let max_v = cont.map(|t| {
+            p.driver_status
+                .iter()
+                .filter(|d| d.time_ns >= t && d.time_ns < t + 500_000_000)
+                .map(|d| d.max_abs_voltage_v)
+                .fold(0.0, f64::max)
+        });
+        row.ok &= went_on.is_some() && said == Some(true);
+        row.outcome = format!(
+            "{}; its first heartbeat after: {}; largest voltage in the 500 ms after {}",
+            row.outcome,
+            match said {
+                Some(true) => "stalled",
+                Some(false) => "no alarm",
+                None => "none",
+            },
+            max_v.map_or_else(|| "-".to_owned(), |v| format!("{v:.1} V"))
+        );
         b.push(row);
         progress.inc(1);
     }
@@ -871,6 +925,119 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         progress.inc(1);
     }
 
+    // 3b: the gateway stopped: the cycle stops, the drivers cut, the system faults
+    progress.set_message("start 3b: the gateway stalled");
+    let mut sys = System::start(cfg, "g", Some(40_000))?;
+    {
+        let mut row = Row::new(
+            "can-gateway stalled 1 s (SIGSTOP)",
+            "the drivers' watchdogs cut the voltage; beyond 500 ms without a heartbeat the supervisor faults (the cycle cannot go on from where it stopped) and stops the system",
+        );
+        let c0 = sys.cycle();
+        let p = sys.probe();
+        let at = p.stall("can-gateway", Duration::from_secs(1))?;
+        p.watch_until(Duration::from_secs(2), |p| {
+            p.event_after(at, "state fault").is_some()
+        });
+        let cut_ns = p
+            .driver_status
+            .iter()
+            .find(|d| d.all_cut_ns >= at)
+            .map(|d| d.all_cut_ns);
+        let fault = p.event_after(at, "state fault").cloned();
+        row.detection_ms = fault.as_ref().map(|e| ms(at, e.time_ns));
+        row.recovery_ms = cut_ns.map(|t| ms(at, t));
+        row.ok = cut_ns.is_some()
+            && fault
+                .as_ref()
+                .is_some_and(|e| e.text.contains("can-gateway stalled"));
+        row.outcome = format!(
+            "every driver at 0 V {} after the stop; {}",
+            cut_ns.map_or_else(|| "-".to_owned(), |t| format!("{:.1} ms", ms(at, t))),
+            fault.map_or_else(|| "no fault".to_owned(), |e| e.text)
+        );
+        row.window = Some((c0, c0 + 100));
+        let out_g = sys.out.clone();
+        let (code, left) = sys.finish(Duration::from_secs(10))?;
+        let mut g = vec![row];
+        score(&mut g, &out_g, &robot, &traj)?;
+        g[0].expected.push_str(" (recovery column: time to 0 V)");
+        rows.extend(g);
+        rows.push(clean_row("run 3b ends (fault)", code, &left));
+        progress.inc(1);
+    }
+
+    // 3c: the supervisor killed alone: nothing runs on unwatched
+    progress.set_message("start 3c: the supervisor killed");
+    let mut sys = System::start(cfg, "s", Some(40_000))?;
+    {
+        let mut row = Row::new(
+            "kill -9 supervisor",
+            "its processes see its death at their next wake: every muscle node passive (supervisor lost), then every process ends and every driver cuts (recovery column: all ended)",
+        );
+        let c0 = sys.cycle();
+        let sup = sys.supervisor.id();
+        let p = sys
+            .probe
+            .as_mut()
+            .context("a probe while the system runs")?;
+        let mut pids: Vec<(String, u32)> = Vec::new();
+        for b in p.heartbeats.iter().rev() {
+            let name = b.beat.name().to_owned();
+            if !pids.iter().any(|(n, _)| *n == name) {
+                pids.push((name, b.beat.pid));
+            }
+        }
+        let nodes = pids
+            .iter()
+            .filter(|(n, _)| n.starts_with("muscle-node"))
+            .count();
+        let at = monotonic_ns();
+        kill(Pid::from_raw(sup.cast_signed()), Signal::SIGKILL)
+            .context("kill -9 of the supervisor")?;
+        let alive = |pid: u32| runtime::shell::parent_of(pid).is_some();
+        let passive_heard = |p: &Probe| {
+            p.heartbeats
+                .iter()
+                .filter(|b| b.received_ns >= at && b.beat.alarm() == Ok(Alarm::SupervisorLost))
+                .map(|b| b.beat.pid)
+                .collect::<std::collections::BTreeSet<_>>()
+        };
+        let passive = p.watch_until(Duration::from_secs(1), |p| passive_heard(p).len() >= nodes);
+        let passive_ns = passive.then(monotonic_ns);
+        let ended = p.watch_until(Duration::from_secs(5), |_| {
+            pids.iter().all(|(_, pid)| !alive(*pid))
+        });
+        let ended_ns = ended.then(monotonic_ns);
+        let cut_ns = p
+            .driver_status
+            .iter()
+            .find(|d| d.all_cut_ns >= at)
+            .map(|d| d.all_cut_ns);
+        let _ = sys.supervisor.wait();
+        row.detection_ms = passive_ns.map(|t| ms(at, t));
+        row.recovery_ms = ended_ns.map(|t| ms(at, t));
+        row.ok = passive && ended && cut_ns.is_some() && nodes > 0;
+        row.outcome = format!(
+            "{} of {nodes} muscle nodes said supervisor lost; {} of {} processes ended; every driver at 0 V {} after the kill",
+            passive_heard(p).len(),
+            pids.iter().filter(|(_, pid)| !alive(*pid)).count(),
+            pids.len(),
+            cut_ns.map_or_else(|| "-".to_owned(), |t| format!("{:.1} ms", ms(at, t))),
+        );
+        row.window = Some((c0, c0 + 100));
+        let out_s = sys.out.clone();
+        let prefix = sys.prefix.clone();
+        drop(sys.probe.take());
+        let mut s = vec![row];
+        score(&mut s, &out_s, &robot, &traj)?;
+        rows.extend(s);
+        // what the killed supervisor left: removed by the next start (run 4 shows it)
+        let _ = runtime::clean_dead_nodes(&prefix);
+        runtime::remove_management_file_if_alone(&prefix);
+        progress.inc(1);
+    }
+
     // 4: the whole system killed, then started over its stale shared memory
     progress.set_message("start 4: kill -9 of everything, start again");
     let sys = System::start(cfg, "d", Some(40_000))?;
@@ -935,7 +1102,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 }
 
 /// The number of faults [`run`] measures (for a progress bar).
-pub const FAULTS: u64 = 22;
+pub const FAULTS: u64 = 25;
 
 /// A row for a system's end: it stopped as stated, nothing left in shared memory.
 fn clean_row(label: &str, code: Option<i32>, left: &[String]) -> Row {
@@ -1021,6 +1188,23 @@ fn goals(rows: &[Row]) -> String {
             r.outcome
         );
     }
+    if let Some(r) = find("kill -9 supervisor") {
+        let _ = writeln!(
+            s,
+            "- supervisor killed: every muscle passive within 100 ms, then every process ended: passive (every node's alarm heard) {}, all ended {} ({}).",
+            fmt(r.detection_ms),
+            fmt(r.recovery_ms),
+            r.outcome
+        );
+    }
+    if let Some(r) = find("muscle-node-3 stalled 2 s") {
+        let _ = writeln!(
+            s,
+            "- a stalled muscle node is a safe stop, and it does not carry on from before the stall: {} ({}).",
+            if r.ok { "yes" } else { "**no**" },
+            r.outcome
+        );
+    }
     if let Some(r) = find("kill -9 can-gateway") {
         let _ = writeln!(
             s,
@@ -1039,16 +1223,17 @@ pub fn document(rows: &[Row]) -> String {
         "# Faults\n\n\
 Written by `anthrob-fault suite --table docs/FAULTS.md` (after `cargo build --release --bins`); \
 `cargo test -p system-tests --test faults` runs the same suite and checks every row.\n\n\
-The suite starts the real system four times (supervisor, simulated full arm, 16 processes, \
+The suite starts the real system six times (supervisor, simulated full arm, 16 processes, \
 emulated CAN bus, real time, the paper trajectory with adaptive DSC) and injects each fault with \
 the `anthrob-fault` tool: process faults by signal, faults of the physical world (the CAN wire, \
 the sensors, the cameras) through the simulated robot. Independent faults share a start; faults \
-answered by a safe stop are each resumed; the gateway's death and the start over stale shared \
-memory get their own.\n\n\
+answered by a safe stop are each resumed; the gateway's death, its stall, the supervisor's death \
+and the start over stale shared memory get their own.\n\n\
 Columns: *detection* from the injection to the system's first reaction (the supervisor's event, \
 or for bus faults the receiving codec, which rejects on arrival); *recovery* from the injection to \
 normal operation (a restarted process's first heartbeat, an accepted resume, the end of the \
-fault; for the gateway, the time until every driver is at 0 V); *worst error* |Delta q| and \
+fault; for the gateway, the time until every driver is at 0 V; for the supervisor's death, \
+until every process has ended); *worst error* |Delta q| and \
 *worst force* (true muscle force) over the row's own watch (the injection to recovery, or the \
 fault's end plus 0.4-0.5 s; the next fault starts after it), from the simulated robot's trace. Times are wall-clock on a 2-vCPU VM that stalls for tens of milliseconds; a \
 row's figures are one run's.\n\n## Goals\n\n",

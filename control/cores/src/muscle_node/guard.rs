@@ -13,6 +13,10 @@
 //!   when its references are older than the bound (and raises an alarm while they are), when
 //!   the supervisor is in a safe stop or fault, and stays passive after stale references until
 //!   the supervisor resumes (or, with no supervisor, until references are fresh again);
+//! - **slept through a stall**: a node that misses more than `stall_bound_cycles` of its
+//!   sensors (it was stopped or starved; its muscle meanwhile cut by its driver's watchdog,
+//!   the arm sagged, the references moved on) goes passive with an alarm, and stays passive
+//!   until the supervisor resumes (without a supervisor: until its references are fresh);
 //! - a muscle whose sensor is rejected gets 0 V (the controller's output for an invalid input);
 //!   rejections beyond `invalid_bound_cycles` in a row raise an alarm.
 
@@ -35,6 +39,9 @@ pub struct GuardConfig {
     pub reference_force_max_n: f64,
     /// The passive state's force.
     pub pretension_n: f64,
+    /// Cycles the node may miss (real time: a jump of its sensors' cycle) and go on from
+    /// where it was; beyond, it slept through a stall: passive until a resume.
+    pub stall_bound_cycles: u64,
 }
 
 /// What the muscle tracks.
@@ -122,6 +129,25 @@ impl Guard {
                 self.alarm = Alarm::None;
             }
         }
+        // a stall's alarm has done its work once the system is stopped: the node stays
+        // passive (latched) until the resume, which the alarm no longer blocks
+        if self.alarm == Alarm::Stalled
+            && matches!(state, SafetyState::SafeStop | SafetyState::Fault)
+        {
+            self.alarm = Alarm::None;
+        }
+    }
+
+    /// The node slept through a stall (its sensors' cycle jumped beyond the bound): passive,
+    /// with the alarm, until a resume.
+    pub fn on_own_stall(&mut self) {
+        self.latched = true;
+        self.alarm = Alarm::Stalled;
+    }
+
+    #[must_use]
+    pub fn config(&self) -> &GuardConfig {
+        &self.config
     }
 
     /// A reference for this muscle from the high level's output of `cycle`: whether it may be
@@ -220,6 +246,9 @@ impl Guard {
             }
             if self.supervisor.is_none() {
                 self.latched = false;
+                if self.alarm == Alarm::Stalled {
+                    self.alarm = Alarm::None;
+                }
             }
         }
         let safe_stop = matches!(

@@ -9,6 +9,7 @@ fn config() -> GuardConfig {
         force_max_n: 240.0,
         reference_force_max_n: 180.0,
         pretension_n: 10.0,
+        stall_bound_cycles: 100,
     }
 }
 

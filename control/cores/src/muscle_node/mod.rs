@@ -43,6 +43,10 @@ pub struct MuscleNodeConfig {
 /// Inputs a node keeps waiting (its subscriber buffers' depth).
 const QUEUE: usize = 64;
 
+/// A node that misses more of its cycles than this (100: the gateway's hold and the driver's
+/// watchdog have long cut its muscle) slept through a stall.
+pub const STALL_BOUND_MS: u64 = 100;
+
 impl MuscleNodeConfig {
     /// The shipped bounds for muscle `muscle` of `robot`: sensor samples rejected beyond 20 in
     /// a row raise the alarm, 50 identical force readings are a stuck sensor, a force is read
@@ -72,6 +76,7 @@ impl MuscleNodeConfig {
                 force_max_n: 2.0 * m.force_max_n,
                 reference_force_max_n: gains.safety.max_force_factor * m.force_max_n,
                 pretension_n: m.pretension_n,
+                stall_bound_cycles: (STALL_BOUND_MS as f64 / cycle_ms).ceil() as u64,
             },
             supervision: None,
         }
@@ -93,6 +98,8 @@ pub struct MuscleNodeCore {
     /// Lockstep: the front sample waits for its references.
     waiting_for_references: bool,
     late_references: u64,
+    /// The newest cycle it computed, and when.
+    last_cycle: Option<(u64, Nanos)>,
     /// Inputs the guard never saw: statuses whose codes are none of theirs, references
     /// without this muscle.
     bad_inputs: u64,
@@ -133,6 +140,7 @@ impl MuscleNodeCore {
             active: MuscleReference::default(),
             waiting_for_references: false,
             late_references: 0,
+            last_cycle: None,
             bad_inputs: 0,
             watch: SupervisorWatch::new(config.supervision),
             now: 0,
@@ -283,6 +291,20 @@ impl MuscleNodeCore {
             }
         }
         self.sensors.pop();
+        // its own stall: cycles slept through (its muscle meanwhile cut, the arm sagged); the
+        // controller's state from before is dropped and the muscle held passive
+        let bound = self.guard.config().stall_bound_cycles;
+        let slept = self.last_cycle.is_some_and(|(last, at)| {
+            // cycles missed (more than its buffer holds), or time (its inputs stopped)
+            k.saturating_sub(last).saturating_sub(1) > bound
+                || self.now.saturating_sub(at) > (bound as f64 * self.config.cycle_s * 1e9) as u64
+        });
+        if realtime && slept {
+            self.guard.on_own_stall();
+            self.controller =
+                MuscleController::new(self.law, &self.robot, self.config.muscle, &self.gains);
+        }
+        self.last_cycle = Some((self.last_cycle.map_or(k, |(l, _)| l.max(k)), self.now));
         let usable = self.guard.on_sensor(&own, k);
         let input = MuscleInput::from_sensors(own.force_n, own.spindle_velocity_rad_s, usable);
         let tracked = self.guard.reference(k, realtime, &self.active);

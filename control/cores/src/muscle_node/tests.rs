@@ -3,6 +3,7 @@ use shared_types::{
 };
 
 use super::*;
+use crate::MS;
 use crate::testing::{drain, gains, robot};
 
 fn node(mode: Mode, controller: ControllerKind) -> MuscleNodeCore {
@@ -170,4 +171,86 @@ fn invalid_sensors_beyond_the_bound_raise_the_alarm() {
     assert_eq!(n.status().alarm, Alarm::InvalidInputs);
     assert_eq!(n.status().rejected_inputs, 30);
     assert!(n.summary()[0].contains("30 sensor samples invalid"));
+}
+
+#[test]
+fn a_node_that_slept_through_a_stall_holds_its_muscle_passive_until_a_resume() {
+    let mut n = node(Mode::Realtime, ControllerKind::AdJfmf);
+    n.handle_supervisor_status(&status(SafetyState::Running, ControllerKind::AdJfmf), 0);
+    let mut tracking = 0.0;
+    for k in 0..=100 {
+        if k % 5 == 0 {
+            n.handle_references(&references(k, 100.0), 0);
+        }
+        n.handle_sensors(&sensors(k, 10.0), 0);
+        tracking = commands(&mut n)[0].voltage_v;
+    }
+    assert_eq!(n.guard().mode(), GuardMode::Tracking);
+    // 100 cycles missed are ridden through
+    n.handle_references(&references(200, 100.0), 0);
+    n.handle_sensors(&sensors(201, 10.0), 0);
+    commands(&mut n);
+    assert_eq!(n.guard().mode(), GuardMode::Tracking);
+    assert_eq!(n.status().alarm, Alarm::None);
+    // stopped for 2 s: the next sample is of cycle 2201, with fresh references waiting
+    n.handle_references(&references(2200, 100.0), 0);
+    n.handle_sensors(&sensors(2201, 10.0), 0);
+    let after = commands(&mut n)[0].voltage_v;
+    assert_eq!(n.status().alarm, Alarm::Stalled);
+    assert_ne!(n.guard().mode(), GuardMode::Tracking);
+    assert!(
+        after.abs() < tracking.abs(),
+        "at its pretension ({after} V), not pulling to 100 N ({tracking} V)"
+    );
+    // fresh references do not end it; the safe stop its alarm brings clears the alarm (a
+    // resume is then possible), the resume ends it
+    for k in 2202..2210 {
+        n.handle_sensors(&sensors(k, 10.0), 0);
+        commands(&mut n);
+    }
+    assert_eq!(n.status().alarm, Alarm::Stalled);
+    assert_ne!(n.guard().mode(), GuardMode::Tracking);
+    n.handle_supervisor_status(&status(SafetyState::SafeStop, ControllerKind::AdJfmf), 0);
+    assert_eq!(n.status().alarm, Alarm::None);
+    n.handle_references(&references(2210, 100.0), 0);
+    n.handle_sensors(&sensors(2211, 10.0), 0);
+    commands(&mut n);
+    assert_eq!(n.guard().mode(), GuardMode::SafeStop);
+    n.handle_supervisor_status(&status(SafetyState::Running, ControllerKind::AdJfmf), 0);
+    n.handle_sensors(&sensors(2212, 10.0), 0);
+    commands(&mut n);
+    assert_eq!(n.guard().mode(), GuardMode::Tracking);
+}
+
+#[test]
+fn in_lockstep_a_jump_of_the_cycle_is_no_stall() {
+    let mut n = node(Mode::Lockstep, ControllerKind::AdJfmf);
+    n.handle_sensors(&sensors(0, 10.0), 0);
+    commands(&mut n);
+    n.handle_references(&references(499, 40.0), 0);
+    n.handle_sensors(&sensors(500, 10.0), 0);
+    assert_eq!(commands(&mut n).len(), 1);
+    assert_eq!(n.status().alarm, Alarm::None);
+}
+
+#[test]
+fn a_node_whose_sensors_stopped_for_longer_than_the_bound_slept_through_a_stall() {
+    let running = status(SafetyState::Running, ControllerKind::AdJfmf);
+    let mut n = node(Mode::Realtime, ControllerKind::AdJfmf);
+    n.handle_supervisor_status(&running, 0);
+    n.handle_references(&references(0, 40.0), 0);
+    n.handle_sensors(&sensors(1, 10.0), MS);
+    commands(&mut n);
+    // the next cycle's sensors 150 ms later (the gateway stalled): no cycle skipped, but the
+    // muscle went without commands for 150 ms
+    n.handle_sensors(&sensors(2, 10.0), 151 * MS);
+    commands(&mut n);
+    assert_eq!(n.status().alarm, Alarm::Stalled);
+    // 100 ms are ridden through
+    let mut m = node(Mode::Realtime, ControllerKind::AdJfmf);
+    m.handle_supervisor_status(&running, 0);
+    m.handle_sensors(&sensors(1, 10.0), MS);
+    m.handle_sensors(&sensors(2, 10.0), 101 * MS);
+    commands(&mut m);
+    assert_eq!(m.status().alarm, Alarm::None);
 }

@@ -23,7 +23,8 @@ use core::fmt;
 
 use shared_types::{
     AdaptiveWeights, Alarm, Command, ControlRequest, ControlResponse, ControllerKind, Heartbeat,
-    Message, SafetyState, SupervisorEvent, SupervisorStatus, Topic, text_field,
+    Message, ProcessKind, ProcessName, SafetyState, SupervisorEvent, SupervisorStatus, Topic,
+    text_field,
 };
 
 pub use deployment::{Deployment, Overrides, ProcessSpec, substitute};
@@ -769,6 +770,12 @@ impl Core for SupervisorCore {
                         )
                     };
                     self.say(Level::Warn, &text, now);
+                    // the cycle itself stopped: it cannot go on from where it stood (the
+                    // drivers have cut, the arm has sagged, the references have moved on)
+                    if ProcessName::parse(&s).is_some_and(|n| n.kind == ProcessKind::Gateway) {
+                        self.end(Ending::Failed(format!("{text}: the cycle stopped")), now);
+                        return;
+                    }
                     // what it should be doing is not done: the system is not carried on
                     let _ = self.take(
                         Event::Alarm {

@@ -306,6 +306,26 @@ fn a_stalled_process_safe_stops_the_system() {
 }
 
 #[test]
+fn a_stalled_gateway_is_a_fault() {
+    let mut s = running();
+    for t in (100..=500).step_by(100) {
+        for n in ["sim", "controller", "muscle-node-0"] {
+            s.handle_heartbeat(&beat(n, Alarm::None), t * MS);
+        }
+        run_until(&mut s, t * MS);
+    }
+    let said = run_until(&mut s, 503 * MS);
+    assert_eq!(s.safety_state(), SafetyState::Fault, "{said:?}");
+    assert!(
+        said.contains(
+            &"state fault: can-gateway stalled: no heartbeat for 500 ms: the cycle stopped"
+                .to_owned()
+        ),
+        "{said:?}"
+    );
+}
+
+#[test]
 fn a_restarted_process_that_does_not_come_up_safe_stops_the_system() {
     let mut s = running();
     s.handle_exit(2, ExitStatus::Signal(9), 10 * MS);
