@@ -339,3 +339,66 @@ fn a_killed_supervisor_leaves_nothing_running_and_the_next_start_waits_for_its_r
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// SIGTERM to the gateway before its cycles: the run did not complete, and nobody says it did
+/// (the gateway exits 1 saying where it was stopped; the supervisor faults and says which
+/// process ended the run and how).
+#[test]
+fn a_gateway_terminated_before_its_cycles_is_no_completed_run() {
+    use nix::sys::signal::{Signal, kill};
+    use nix::unistd::Pid;
+    let prefix = format!("p{}t", std::process::id());
+    let out = out_dir("t");
+    std::fs::create_dir_all(&out).unwrap();
+    let log_path = out.join("supervisor.log");
+    let log = std::fs::File::create(&log_path).unwrap();
+    let mut sup = supervisor(&prefix, &out, "realtime", 600_000)
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .expect("supervisor starts");
+    let start = Instant::now();
+    while !std::fs::read_to_string(&log_path)
+        .unwrap_or_default()
+        .contains("state running")
+    {
+        assert!(
+            start.elapsed() < Duration::from_mins(2) && sup.try_wait().unwrap().is_none(),
+            "never running:\n{}",
+            std::fs::read_to_string(&log_path).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let gateway = started_by(sup.id())
+        .into_iter()
+        .find(|c| c.1 == "can-gateway")
+        .expect("the gateway runs")
+        .0;
+    kill(Pid::from_raw(gateway.cast_signed()), Signal::SIGTERM).unwrap();
+    let status = sup.wait().unwrap();
+    let text = std::fs::read_to_string(&log_path).unwrap();
+    assert_eq!(status.code(), Some(1), "a failed run: {text}");
+    assert!(
+        text.contains("can-gateway: terminated at cycle")
+            && text.contains("the run did not complete"),
+        "the gateway says where it was stopped:\n{text}"
+    );
+    assert!(
+        text.contains("can-gateway exited unexpectedly (exit 1)"),
+        "the supervisor says which process ended the run and how:\n{text}"
+    );
+    assert!(!text.contains("the run completed"), "{text}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("processes.json")).unwrap())
+            .unwrap();
+    assert!(
+        report["ending"]["failed"]
+            .as_str()
+            .is_some_and(|w| w.contains("can-gateway")),
+        "{}",
+        report["ending"]
+    );
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    let _ = std::fs::remove_dir_all(&out);
+}

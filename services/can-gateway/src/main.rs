@@ -195,7 +195,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let mut statuses = latch.status_generation().wrapping_sub(1);
     let exit = loop {
         if !shell.keep_running() {
-            break Exit::Done;
+            break core.handle_terminate();
         }
         // wait for what the phase waits for
         let now = monotonic_ns();

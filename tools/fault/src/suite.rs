@@ -648,7 +648,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     let (code, left) = sys.finish(Duration::from_secs(30))?;
     score(&mut a, &out_a, &robot, &traj)?;
     rows.extend(a);
-    rows.push(clean_row("run 1 ends", code, &left));
+    rows.push(clean_row("run 1 ends", code, 0, &out_a, &left)?);
 
     // 2: faults that end in a safe stop, each resumed
     progress.set_message("start 2: safe stops and resumes");
@@ -871,7 +871,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     let (code, left) = sys.finish(Duration::from_secs(10))?;
     score(&mut b, &out_b, &robot, &traj)?;
     rows.extend(b);
-    rows.push(clean_row("run 2 ends (fault)", code, &left));
+    rows.push(clean_row("run 2 ends (fault)", code, 1, &out_b, &left)?);
 
     // 3: the gateway killed: the drivers cut, the system faults
     progress.set_message("start 3: the gateway killed");
@@ -921,7 +921,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         score(&mut c, &out_c, &robot, &traj)?;
         c[0].expected.push_str(" (recovery column: time to 0 V)");
         rows.extend(c);
-        rows.push(clean_row("run 3 ends (fault)", code, &left));
+        rows.push(clean_row("run 3 ends (fault)", code, 1, &out_c, &left)?);
         progress.inc(1);
     }
 
@@ -963,7 +963,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         score(&mut g, &out_g, &robot, &traj)?;
         g[0].expected.push_str(" (recovery column: time to 0 V)");
         rows.extend(g);
-        rows.push(clean_row("run 3b ends (fault)", code, &left));
+        rows.push(clean_row("run 3b ends (fault)", code, 1, &out_g, &left)?);
         progress.inc(1);
     }
 
@@ -1104,21 +1104,60 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 /// The number of faults [`run`] measures (for a progress bar).
 pub const FAULTS: u64 = 25;
 
-/// A row for a system's end: it stopped as stated, nothing left in shared memory.
-fn clean_row(label: &str, code: Option<i32>, left: &[String]) -> Row {
+/// How the processes of a run may have ended: by themselves (0), with a reason said (1), or
+/// by the supervisor's or the suite's signal. A panic (101) or a crash is never as stated.
+const ENDINGS_AS_STATED: [&str; 4] = ["exit 0", "exit 1", "SIGTERM", "SIGKILL"];
+
+/// The endings of the run's processes (`processes.json` in `out`) that are not as stated.
+fn bad_endings(out: &Path) -> anyhow::Result<Vec<String>> {
+    let path = out.join("processes.json");
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&path).with_context(|| path.display().to_string())?,
+    )
+    .with_context(|| path.display().to_string())?;
+    Ok(report["processes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|p| {
+            let how = p["state"]["exited"].as_str()?;
+            (!ENDINGS_AS_STATED.contains(&how))
+                .then(|| format!("{} ({how})", p["name"].as_str().unwrap_or("?")))
+        })
+        .collect())
+}
+
+/// A row for a system's end: the supervisor's exit code is the one its ending gives (0
+/// completed, 1 a fault), no process of it panicked or crashed, nothing is left in shared
+/// memory.
+fn clean_row(
+    label: &str,
+    code: Option<i32>,
+    expected_code: i32,
+    out: &Path,
+    left: &[String],
+) -> anyhow::Result<Row> {
     let mut row = Row::new(
         &format!("{label}: shutdown"),
-        "every process stopped, no shared memory left",
+        &format!(
+            "every process stopped (supervisor exit {expected_code}, no panic or crash), no shared memory left"
+        ),
     );
-    row.ok = left.is_empty() && code.is_some();
+    let bad = bad_endings(out)?;
+    row.ok = left.is_empty() && code == Some(expected_code) && bad.is_empty();
     row.outcome = format!(
-        "supervisor exit {}; {} files left in /dev/shm",
+        "supervisor exit {}; {}; {} files left in /dev/shm",
         code.map_or_else(|| "by signal".to_owned(), |c| c.to_string()),
+        if bad.is_empty() {
+            "every process ended as stated".to_owned()
+        } else {
+            format!("ended otherwise: {}", bad.join(", "))
+        },
         left.len()
     );
     row.worst_error_rad = f64::NAN;
     row.worst_force_n = f64::NAN;
-    row
+    Ok(row)
 }
 
 /// The table as Markdown.
@@ -1242,4 +1281,45 @@ row's figures are one run's.\n\n## Goals\n\n",
     s.push_str("\n## Every fault\n\n");
     s.push_str(&markdown(rows));
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_panic_or_a_crash_in_a_run_is_no_shutdown_as_stated() {
+        let dir = std::env::temp_dir().join(format!("anthrob-endings-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |states: &[&str]| {
+            let processes: Vec<serde_json::Value> = states
+                .iter()
+                .enumerate()
+                .map(|(i, s)| serde_json::json!({"name": format!("p{i}"), "state": {"exited": s}}))
+                .collect();
+            std::fs::write(
+                dir.join("processes.json"),
+                serde_json::json!({ "processes": processes }).to_string(),
+            )
+            .unwrap();
+        };
+        write(&["exit 0", "exit 1", "SIGTERM", "SIGKILL"]);
+        assert!(bad_endings(&dir).unwrap().is_empty());
+        let row = clean_row("run", Some(0), 0, &dir, &[]).unwrap();
+        assert!(row.ok, "{}", row.outcome);
+        // the supervisor's code must be the ending's
+        assert!(!clean_row("run", Some(2), 1, &dir, &[]).unwrap().ok);
+        write(&["exit 0", "exit 101", "SIGSEGV"]);
+        assert_eq!(
+            bad_endings(&dir).unwrap(),
+            ["p1 (exit 101)", "p2 (SIGSEGV)"]
+        );
+        let row = clean_row("run", Some(0), 0, &dir, &[]).unwrap();
+        assert!(
+            !row.ok && row.outcome.contains("exit 101"),
+            "{}",
+            row.outcome
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

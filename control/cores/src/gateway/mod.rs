@@ -195,6 +195,21 @@ impl GatewayCore {
         self.phase
     }
 
+    /// The process is asked to terminate (SIGTERM, SIGINT): how that ends it. Done only
+    /// with its cycles run (the run completed); before, a failure that says where it was
+    /// stopped, so that nobody takes the ending for a completed run.
+    #[must_use]
+    pub fn handle_terminate(&self) -> Exit {
+        if self.phase == Phase::Done || self.cycle >= self.config.cycles {
+            Exit::Done
+        } else {
+            Exit::Failed(format!(
+                "terminated at cycle {} of its {}: the run did not complete",
+                self.cycle, self.config.cycles
+            ))
+        }
+    }
+
     /// The cycle in work.
     #[must_use]
     pub fn cycle(&self) -> u64 {

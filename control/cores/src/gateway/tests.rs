@@ -84,6 +84,27 @@ fn lockstep_waits_for_the_system_then_runs_each_cycle_on_every_input_and_ends() 
     }
     assert_eq!(drain(&mut g), [Output::Exit(Exit::Done)]);
     assert_eq!(g.status().cycles_run, 2);
+    // a termination after its cycles is the run's completion
+    assert_eq!(g.handle_terminate(), Exit::Done);
+}
+
+#[test]
+fn a_termination_before_its_cycles_is_no_completion() {
+    let mut g = GatewayCore::new(config(Mode::Lockstep, 100), 0);
+    assert!(matches!(g.handle_terminate(), Exit::Failed(why)
+        if why == "terminated at cycle 0 of its 100: the run did not complete"));
+    up(&mut g, MS);
+    drain(&mut g);
+    g.handle_frame(&sensors(&mut Sender::new(), 0), 2 * MS);
+    g.handle_command(&command(0, 0), 2 * MS);
+    g.handle_command(&command(0, 1), 2 * MS);
+    drain(&mut g);
+    g.handle_timeout(2 * MS);
+    drain(&mut g);
+    assert_eq!(g.cycle(), 1);
+    assert!(
+        matches!(g.handle_terminate(), Exit::Failed(why) if why.starts_with("terminated at cycle 1 of its 100"))
+    );
 }
 
 #[test]
