@@ -429,7 +429,12 @@ impl Core for ControllerCore {
     }
 
     fn status(&self) -> Status {
-        self.status
+        Status {
+            rejected_inputs: self.status.rejected_inputs
+                + self.states.rejected()
+                + self.references.rejected(),
+            ..self.status
+        }
     }
 }
 

@@ -195,7 +195,13 @@ impl Core for ObserverCore {
     }
 
     fn status(&self) -> Status {
-        self.status
+        Status {
+            rejected_inputs: self.status.rejected_inputs
+                + self.sensors.rejected()
+                + self.references.rejected()
+                + self.frames.rejected(),
+            ..self.status
+        }
     }
 }
 

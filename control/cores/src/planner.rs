@@ -4,6 +4,7 @@
 use shared_types::{Message, MuscleSensors, Phase as WirePhase, Reference, Topic};
 use trajectory::{Phase, Trajectory};
 
+use crate::queue::{CycleWindow, InWindow};
 use crate::{Core, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
 
 /// The planner's core.
@@ -13,6 +14,8 @@ pub struct PlannerCore {
     has_elbow: bool,
     cycle_s: f64,
     watch: SupervisorWatch,
+    /// The sensors' cycles (the planner's clock) in their window.
+    window: CycleWindow,
     ended: bool,
     status: Status,
     out: Outbox,
@@ -26,6 +29,7 @@ impl PlannerCore {
             has_elbow,
             cycle_s,
             watch: SupervisorWatch::new(None),
+            window: CycleWindow::default(),
             ended: false,
             status: Status::default(),
             out: Outbox::with_capacity(64),
@@ -68,6 +72,10 @@ impl PlannerCore {
 
     pub fn handle_sensors(&mut self, sensors: &MuscleSensors, _now: Nanos) {
         let k = sensors.cycle;
+        if self.window.check(k) == InWindow::Rejected {
+            self.status.rejected_inputs = self.window.rejected();
+            return;
+        }
         let r = self.reference(k);
         self.out.publish(Message::Reference(r));
         self.status.cycle = k;

@@ -106,6 +106,8 @@ pub struct Outcome {
     pub frames_rejected: u64,
     /// Samples lost to a full subscriber buffer.
     pub overflows: u64,
+    /// Messages forged with a cycle far ahead that reached a receiver.
+    pub forged_messages: u64,
     pub resumes_tried: u64,
     pub max_force_n: f64,
     /// The safety state the supervisor last published.
@@ -127,6 +129,7 @@ impl Outcome {
             frames_injected: 0,
             frames_rejected: 0,
             overflows: 0,
+            forged_messages: 0,
             resumes_tried: 0,
             max_force_n: 0.0,
             last_state: None,

@@ -17,6 +17,9 @@ pub enum TopicFault {
     Doubled,
     /// Delivered up to this much later, so that later messages overtake it.
     Reordered(Nanos),
+    /// Besides the message, a well-formed copy whose cycle is far ahead (a forged or wild
+    /// sender): its receivers must neither take it nor stall on it.
+    FutureCycle,
 }
 
 /// What goes wrong on the CAN wire (both directions).
@@ -192,17 +195,30 @@ fn one(rng: &mut ChaCha8Rng, muscles: usize) -> Fault {
         26..30 => Fault::RestartLoop(process(rng, muscles, false), 7),
         30..34 => Fault::SupervisorDeath,
         34..38 => Fault::SupervisorHang(log_uniform(rng, 10 * MS, 1_500 * MS)),
-        38..54 => Fault::Topic {
-            topic: TOPICS[rng.random_range(0..TOPICS.len())],
-            fault: match rng.random_range(0..4) {
+        38..54 => {
+            let topic = TOPICS[rng.random_range(0..TOPICS.len())];
+            let fault = match rng.random_range(0..4) {
                 0 => TopicFault::Lost,
                 1 => TopicFault::Late(log_uniform(rng, 100_000, 50 * MS)),
                 2 => TopicFault::Doubled,
                 _ => TopicFault::Reordered(log_uniform(rng, 100_000, 5 * MS)),
-            },
-            rate: [0.01, 0.1, 0.5, 1.0][rng.random_range(0..4)],
-            for_ns: log_uniform(rng, 5 * MS, 800 * MS),
-        },
+            };
+            let rate = [0.01, 0.1, 0.5, 1.0][rng.random_range(0..4)];
+            let for_ns = log_uniform(rng, 5 * MS, 800 * MS);
+            // half the doubled messages are forged ahead instead, chosen by the parity of the
+            // duration: no draw of its own, so that the seeds of before keep their scenarios
+            let fault = if fault == TopicFault::Doubled && for_ns % 2 == 1 {
+                TopicFault::FutureCycle
+            } else {
+                fault
+            };
+            Fault::Topic {
+                topic,
+                fault,
+                rate,
+                for_ns,
+            }
+        }
         54..72 => Fault::Wire {
             fault: match rng.random_range(0..6) {
                 0 => WireFault::Corrupted(rng.random_range(1..=8)),

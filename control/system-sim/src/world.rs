@@ -501,6 +501,16 @@ impl<'a> World<'a> {
     /// A message published by process `from` (the supervisor: `None`) at `at`.
     fn publish(&mut self, from: Option<usize>, at: Nanos, m: Message) {
         let topic = m.topic();
+        // what a process publishes of a cycle far ahead, it took from a forged message
+        if let (Some(p), Some(c)) = (from, m.cycle())
+            && c >= FORGED_AHEAD / 2
+        {
+            let who = self.procs[p].name;
+            self.violation(
+                "a message forged with a cycle far ahead is taken by nobody",
+                format!("{who} published {topic:?} of cycle {c}"),
+            );
+        }
         let shared = Rc::new(m);
         let fault = self
             .topic_faults
@@ -519,6 +529,7 @@ impl<'a> World<'a> {
             }
             let mut t = at + self.dice.between(2_000, 25_000);
             let mut copies = 1;
+            let mut forged = None;
             if let Some(f) = fault
                 && self.dice.chance(f.rate)
             {
@@ -527,7 +538,12 @@ impl<'a> World<'a> {
                     TopicFault::Late(d) => t += d,
                     TopicFault::Doubled => copies = 2,
                     TopicFault::Reordered(d) => t += self.dice.between(0, d),
+                    TopicFault::FutureCycle => forged = ahead(&shared),
                 }
+            }
+            if let Some(f) = forged {
+                self.outcome.forged_messages += 1;
+                self.deliver(q, t, Input::Message(Rc::new(f)));
             }
             for _ in 0..copies {
                 self.deliver(q, t, Input::Message(Rc::clone(&shared)));
@@ -1169,6 +1185,23 @@ impl<'a> World<'a> {
                 );
             }
         }
+        // a message forged with a cycle far ahead is taken by nobody (no process's cycle
+        // follows it)
+        let taken: Vec<String> = self
+            .procs
+            .iter()
+            .filter_map(|p| {
+                let s = p.slot.as_ref()?;
+                (s.view().status().cycle >= FORGED_AHEAD / 2)
+                    .then(|| format!("{} at cycle {}", p.name, s.view().status().cycle))
+            })
+            .collect();
+        if !taken.is_empty() {
+            self.violation(
+                "a message forged with a cycle far ahead is taken by nobody",
+                taken.join(", "),
+            );
+        }
         // a muscle node that slept through a stall (stopped beyond its bound) goes on from
         // there only after a resume: passive until then
         let slept_bound = (cores::muscle_node::STALL_BOUND_MS + 2) * MS;
@@ -1335,6 +1368,43 @@ impl<'a> World<'a> {
             );
         }
     }
+}
+
+/// A well-formed copy of `m` whose cycle is far ahead (none for a message without a cycle).
+/// How far ahead a forged message's cycle is.
+const FORGED_AHEAD: u64 = 1 << 31;
+
+fn ahead(m: &Message) -> Option<Message> {
+    const AHEAD: u64 = FORGED_AHEAD;
+    Some(match m {
+        Message::MuscleSensors(s) => {
+            let mut v = **s;
+            v.cycle += AHEAD;
+            Message::MuscleSensors(std::sync::Arc::new(v))
+        }
+        Message::MuscleReferences(r) => {
+            let mut v = **r;
+            v.cycle += AHEAD;
+            Message::MuscleReferences(std::sync::Arc::new(v))
+        }
+        Message::Mocap(x) => Message::Mocap(shared_types::MocapFrame {
+            cycle: x.cycle + AHEAD,
+            ..*x
+        }),
+        Message::JointState(x) => Message::JointState(shared_types::JointState {
+            cycle: x.cycle + AHEAD,
+            ..*x
+        }),
+        Message::Reference(x) => Message::Reference(shared_types::Reference {
+            cycle: x.cycle + AHEAD,
+            ..*x
+        }),
+        Message::MuscleCommand(x) => Message::MuscleCommand(shared_types::MuscleCommand {
+            cycle: x.cycle + AHEAD,
+            ..*x
+        }),
+        _ => return None,
+    })
 }
 
 /// Frames of the command and SYNC ids, for the trace.

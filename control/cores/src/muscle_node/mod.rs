@@ -385,7 +385,10 @@ impl Core for MuscleNodeCore {
 
     fn status(&self) -> Status {
         Status {
-            rejected_inputs: self.guard.rejections().total() + self.bad_inputs,
+            rejected_inputs: self.guard.rejections().total()
+                + self.bad_inputs
+                + self.sensors.rejected()
+                + self.references.rejected(),
             alarm: self.guard.alarm(),
             ..self.status
         }

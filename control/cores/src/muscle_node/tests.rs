@@ -192,10 +192,18 @@ fn a_node_that_slept_through_a_stall_holds_its_muscle_passive_until_a_resume() {
     commands(&mut n);
     assert_eq!(n.guard().mode(), GuardMode::Tracking);
     assert_eq!(n.status().alarm, Alarm::None);
-    // stopped for 2 s: the next sample is of cycle 2201, with fresh references waiting
+    // stopped for 2 s: the samples its buffer kept end at cycle 2201, fresh references
+    // wait; beyond the window of cycles, the first two are rejected, the third is the
+    // stream's new base
     n.handle_references(&references(2200, 100.0), 0);
-    n.handle_sensors(&sensors(2201, 10.0), 0);
-    let after = commands(&mut n)[0].voltage_v;
+    for k in 2199..=2201 {
+        n.handle_sensors(&sensors(k, 10.0), 0);
+    }
+    let c = commands(&mut n);
+    assert_eq!(c.len(), 1);
+    // the two samples, and the references (theirs is a stream of its own, with its own run)
+    assert_eq!(n.status().rejected_inputs, 3);
+    let after = c[0].voltage_v;
     assert_eq!(n.status().alarm, Alarm::Stalled);
     assert_ne!(n.guard().mode(), GuardMode::Tracking);
     assert!(
@@ -205,6 +213,9 @@ fn a_node_that_slept_through_a_stall_holds_its_muscle_passive_until_a_resume() {
     // fresh references do not end it; the safe stop its alarm brings clears the alarm (a
     // resume is then possible), the resume ends it
     for k in 2202..2210 {
+        if k % 5 == 0 {
+            n.handle_references(&references(k, 100.0), 0);
+        }
         n.handle_sensors(&sensors(k, 10.0), 0);
         commands(&mut n);
     }
