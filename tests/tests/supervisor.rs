@@ -252,6 +252,15 @@ fn a_killed_supervisor_leaves_nothing_running_and_the_next_start_waits_for_its_r
         .map(|c| c.0)
         .collect();
     assert_eq!(node_pids.len(), 8, "{children:?}");
+    // the run's report is written while it goes on: a killed run leaves its last one
+    let report_path = out.join("processes.json");
+    while !report_path.exists() {
+        assert!(
+            start.elapsed() < Duration::from_mins(2),
+            "no processes.json while running"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
     // a watcher of the heartbeats, attached before the kill
     let rt = runtime::Runtime::new("tool-test-watch", &prefix).unwrap();
     let beats = rt.subscriber(HEARTBEAT).unwrap();
@@ -320,6 +329,14 @@ fn a_killed_supervisor_leaves_nothing_running_and_the_next_start_waits_for_its_r
         first_log.contains("the robot's side ended after the gateway (drivers cut: 8 of 8)"),
         "every driver cut before the robot's side ends:\n{first_log}"
     );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report_path).unwrap()).unwrap();
+    assert!(
+        report["ending"].is_null(),
+        "no ending: the run was killed: {}",
+        report["ending"]
+    );
+    assert_eq!(report["processes"].as_array().unwrap().len(), 13);
     // the second start waited for the remains and ran
     let status = second.wait().unwrap();
     let second_text = std::fs::read_to_string(&second_log).unwrap();

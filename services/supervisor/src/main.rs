@@ -181,13 +181,21 @@ fn spawn(p: &cores::supervisor::ProcessSpec, bin: &Path, link: &str) -> std::io:
         .spawn()
 }
 
-/// Writes `text` to `path` through a temporary file and a rename: a reader sees the old file
-/// or the new one, never half of one.
+/// Writes `text` to `path` through a temporary file in its folder and a rename: a reader (or
+/// a crash) sees the old file or the new one, never half of one.
 fn write_atomically(path: &Path, text: &str) -> std::io::Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, text)?;
-    std::fs::rename(&tmp, path)
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let mut tmp = tempfile::NamedTempFile::new_in(dir)?;
+    tmp.write_all(text.as_bytes())?;
+    tmp.as_file().sync_data()?;
+    tmp.persist(path).map(drop).map_err(|e| e.error)
 }
+
+/// How often `processes.json` is written while the run goes on.
+const SNAPSHOT_EVERY: Duration = Duration::from_secs(1);
 
 fn main() -> std::process::ExitCode {
     match run() {
@@ -312,7 +320,46 @@ fn run() -> anyhow::Result<Ending> {
     let mut children: Vec<Option<Child>> = (0..core.process_count()).map(|_| None).collect();
     let mut spawned_once = vec![false; children.len()];
     let mut interrupted = false;
+    let report = |core: &SupervisorCore, ending: Option<Ending>, removed, left| RunReport {
+        deployment: dep.file.clone(),
+        prefix: prefix.clone(),
+        robot: dep.system.robot.clone(),
+        model: dep.system.model.clone(),
+        gains: dep.system.gains.clone(),
+        trajectory: dep.system.trajectory.clone(),
+        controller: core.controller(),
+        mode: dep.system.mode.clone(),
+        bus: dep.system.bus.clone(),
+        cycles: dep.cycles,
+        wall_s: started.elapsed().as_secs_f64(),
+        ending,
+        cleaned_after_stop: removed,
+        leftover_files: left,
+        processes: core.table().rows().to_vec(),
+    };
+    let report_path = dep.out.join("processes.json");
+    // the snapshots while the run goes on: a run killed with everything leaves its last one
+    let mut snapshot_at = started + SNAPSHOT_EVERY;
+    let mut snapshot_failed = false;
     loop {
+        if Instant::now() >= snapshot_at {
+            snapshot_at += SNAPSHOT_EVERY;
+            let snapshot = report(&core, None, Vec::new(), Vec::new());
+            let written = serde_json::to_string_pretty(&snapshot)
+                .map_err(std::io::Error::other)
+                .and_then(|t| write_atomically(&report_path, &t));
+            if let Err(e) = written
+                && !std::mem::replace(&mut snapshot_failed, true)
+            {
+                say(
+                    Level::Warn,
+                    format!(
+                        "warning: {}: {e} (the snapshots stop being said)",
+                        report_path.display()
+                    ),
+                );
+            }
+        }
         let now = monotonic_ns();
         let until = core.poll_timeout().unwrap_or(u64::MAX);
         // the children's exits are looked for every 2 ms
@@ -426,26 +473,14 @@ fn run() -> anyhow::Result<Ending> {
         // a closed terminal loses the table, never the run's report
         let _ = write!(std::io::stdout().lock(), "{}", core.table().render(wall_s));
     }
-    let report = RunReport {
-        deployment: dep.file.clone(),
-        prefix: prefix.clone(),
-        robot: dep.system.robot.clone(),
-        model: dep.system.model.clone(),
-        gains: dep.system.gains.clone(),
-        trajectory: dep.system.trajectory.clone(),
-        controller: core.controller(),
-        mode: dep.system.mode.clone(),
-        bus: dep.system.bus.clone(),
-        cycles: dep.cycles,
-        wall_s,
-        ending: ending.clone(),
-        cleaned_after_stop: census.removed,
-        leftover_files: leftovers.clone(),
-        processes: core.table().rows().to_vec(),
-    };
-    let path = dep.out.join("processes.json");
-    write_atomically(&path, &serde_json::to_string_pretty(&report)?)
-        .with_context(|| path.display().to_string())?;
+    let last = report(
+        &core,
+        Some(ending.clone()),
+        census.removed,
+        leftovers.clone(),
+    );
+    write_atomically(&report_path, &serde_json::to_string_pretty(&last)?)
+        .with_context(|| report_path.display().to_string())?;
     if !leftovers.is_empty() {
         say(
             Level::Warn,

@@ -383,8 +383,19 @@ pub fn write_results(json_path: &Path, trajectory: &str, all: &[RunResult]) -> a
             .collect(),
     };
     let json = serde_json::to_string_pretty(&results).context("results.json")?;
-    std::fs::write(json_path, json + "\n")
-        .with_context(|| format!("cannot write {}", json_path.display()))?;
+    // through a temporary file and a rename: a crash or a reader sees the old results or the
+    // new ones, never half of them
+    let write = || -> std::io::Result<()> {
+        let dir = json_path
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        let mut tmp = tempfile::NamedTempFile::new_in(dir)?;
+        std::io::Write::write_all(&mut tmp, (json + "\n").as_bytes())?;
+        tmp.as_file().sync_data()?;
+        tmp.persist(json_path).map(drop).map_err(|e| e.error)
+    };
+    write().with_context(|| format!("cannot write {}", json_path.display()))?;
 
     Ok(())
 }

@@ -96,7 +96,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
     }
     let complete = (rows.len() as f64 * dt) >= trajectory.duration_s() - 2.0 * dt;
-    let completed = run.ending == Ending::Completed;
+    let completed = run.ending == Some(Ending::Completed);
     let result = RunResult {
         robot: robot.name.clone(),
         controller: kind,
@@ -115,8 +115,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             format!(
                 "run ended ({}) after {:.3} s of {:.3} s",
                 match &run.ending {
-                    Ending::Failed(why) => why.clone(),
-                    e => format!("{e:?}").to_lowercase(),
+                    Some(Ending::Failed(why)) => why.clone(),
+                    Some(e) => format!("{e:?}").to_lowercase(),
+                    None => "no ending recorded: the run was killed, or goes on".to_owned(),
                 },
                 rows.len() as f64 * dt,
                 trajectory.duration_s()

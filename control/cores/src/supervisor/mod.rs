@@ -106,7 +106,9 @@ pub struct RunReport {
     pub bus: String,
     pub cycles: u64,
     pub wall_s: f64,
-    pub ending: Ending,
+    /// How the run ended; none in the snapshots written while it goes on (a run killed with
+    /// everything it started leaves its last one).
+    pub ending: Option<Ending>,
     /// Dead nodes whose resources were removed after the stop.
     pub cleaned_after_stop: Vec<String>,
     /// Files of the system left in /dev/shm after the stop (none after a clean one).
