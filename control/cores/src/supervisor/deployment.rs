@@ -48,6 +48,10 @@ pub struct SystemSection {
     pub restart_budget: usize,
     #[serde(default = "restart_window")]
     pub restart_window_s: u64,
+    /// Restarts of all the processes together allowed within `restart_window_s`; beyond,
+    /// the system faults.
+    #[serde(default = "system_restart_budget")]
+    pub system_restart_budget: usize,
     /// The processes count the supervisor as gone when its status (every 20 ms) is older than
     /// this (a hung supervisor; its death they see at once). At least 60 ms.
     #[serde(default = "supervisor_timeout")]
@@ -72,6 +76,10 @@ fn restart_budget() -> usize {
 
 fn restart_window() -> u64 {
     60
+}
+
+fn system_restart_budget() -> usize {
+    10
 }
 
 impl SystemSection {
@@ -100,6 +108,7 @@ impl SystemSection {
             backoff_ns: self.restart_backoff_ms * 1_000_000,
             backoff_max_ns: 1_000_000_000,
             budget: self.restart_budget,
+            system_budget: self.system_restart_budget,
             window_ns: self.restart_window_s * 1_000_000_000,
         }
     }
@@ -281,6 +290,12 @@ impl Deployment {
             return Err(bad(
                 "system.supervisor_priority",
                 format!("{pr}: a SCHED_FIFO priority is 1 to 99"),
+            ));
+        }
+        if system.system_restart_budget == 0 {
+            return Err(bad(
+                "system.system_restart_budget",
+                "0 would fault the system at the first restart: give the restarts of all the processes allowed within restart_window_s".into(),
             ));
         }
         if system.restart_window_s == 0 {

@@ -166,6 +166,10 @@ fn bad_deployments_name_the_problem() {
             "system.restart_window_s",
         ),
         (
+            base.replace("system_restart_budget = 10", "system_restart_budget = 0"),
+            "system.system_restart_budget",
+        ),
+        (
             base.replace("supervisor_timeout_ms = 250", "supervisor_timeout_ms = 20"),
             "system.supervisor_timeout_ms",
         ),

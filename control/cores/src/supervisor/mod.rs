@@ -191,6 +191,8 @@ pub struct SupervisorCore {
     config: SupervisorConfig,
     names: Vec<String>,
     processes: Vec<Process>,
+    /// Every restart of the system's processes (the system's budget).
+    system_restarts: RestartTracker,
     machine: SafetyMachine,
     table: ProcessTable,
     controller: ControllerKind,
@@ -216,6 +218,7 @@ impl SupervisorCore {
             table: ProcessTable::new(&names, config.stall_after_ns),
             names,
             processes: vec![Process::default(); n],
+            system_restarts: RestartTracker::default(),
             machine: SafetyMachine::new(config.start_on_request),
             controller: config.controller,
             kept_weights: None,
@@ -482,7 +485,25 @@ impl SupervisorCore {
     /// its budget is spent.
     fn on_death(&mut self, index: usize, name: &str, how: String, now: Nanos) {
         let policy = self.config.policy;
-        match self.processes[index].restarts.on_death(&policy, now) {
+        let decision = match self.processes[index].restarts.on_death(&policy, now) {
+            Decision::RestartAt(t) => {
+                if self.system_restarts.on_system_restart(&policy, now) == Decision::Escalate {
+                    self.table.on_exit(name, how.clone());
+                    self.end(
+                        Ending::Failed(format!(
+                            "{name} died ({how}) after {} restarts of the system's processes within {} s: the system's restart budget spent",
+                            policy.system_budget,
+                            policy.window_ns / 1_000_000_000
+                        )),
+                        now,
+                    );
+                    return;
+                }
+                Decision::RestartAt(t)
+            }
+            d => d,
+        };
+        match decision {
             Decision::RestartAt(t) => {
                 let text = format!(
                     "{name} died ({how}): restart {} in {} ms",

@@ -7,8 +7,11 @@
 pub struct RestartPolicy {
     pub backoff_ns: u64,
     pub backoff_max_ns: u64,
-    /// Restarts allowed within `window_ns`.
+    /// Restarts of one process allowed within `window_ns`.
     pub budget: usize,
+    /// Restarts of all the processes together allowed within `window_ns` (a system whose
+    /// processes take turns dying is no better than one that dies again and again).
+    pub system_budget: usize,
     pub window_ns: u64,
 }
 
@@ -18,6 +21,7 @@ impl Default for RestartPolicy {
             backoff_ns: 20_000_000,
             backoff_max_ns: 1_000_000_000,
             budget: 5,
+            system_budget: 10,
             window_ns: 60_000_000_000,
         }
     }
@@ -55,6 +59,18 @@ impl RestartTracker {
         Decision::RestartAt(now_ns + backoff)
     }
 
+    /// The system's restarts: `process` died at `now_ns` and is to be restarted; whether the
+    /// system's budget allows it.
+    pub fn on_system_restart(&mut self, policy: &RestartPolicy, now_ns: u64) -> Decision {
+        self.restarts_ns
+            .retain(|&t| now_ns.saturating_sub(t) < policy.window_ns);
+        if self.restarts_ns.len() >= policy.system_budget {
+            return Decision::Escalate;
+        }
+        self.restarts_ns.push(now_ns);
+        Decision::RestartAt(now_ns)
+    }
+
     /// Restarts within the current window.
     #[must_use]
     pub fn recent(&self) -> usize {
@@ -71,6 +87,7 @@ mod tests {
         let p = RestartPolicy {
             backoff_ns: 10,
             backoff_max_ns: 35,
+            system_budget: 100,
             budget: 3,
             window_ns: 1000,
         };

@@ -30,6 +30,7 @@ fn config() -> SupervisorConfig {
             backoff_ns: 20 * MS,
             backoff_max_ns: 1_000 * MS,
             budget: 2,
+            system_budget: 3,
             window_ns: 60_000 * MS,
         },
         startup_timeout_ns: 1_000 * MS,
@@ -270,6 +271,33 @@ fn its_own_silence_safe_stops_and_a_resume_waits_for_the_processes_news() {
     let r = s.handle_request(&resume, back + 263 * MS);
     assert!(r.accepted, "{}", r.text());
     assert_eq!(s.safety_state(), SafetyState::Running);
+}
+
+#[test]
+fn processes_that_take_turns_dying_spend_the_systems_budget() {
+    // each process within its own budget of 2, the system's 3 spent by the fourth death
+    let mut s = running();
+    let mut t = 10 * MS;
+    let mut said = Vec::new();
+    for (i, pid) in [(1, 201), (2, 202), (1, 203)] {
+        for n in ["sim", "can-gateway"] {
+            s.handle_heartbeat(&beat(n, Alarm::None), t);
+        }
+        s.handle_exit(i, ExitStatus::Signal(9), t);
+        said.extend(run_until(&mut s, t + 100 * MS));
+        s.handle_spawned(i, pid, &[], t + 101 * MS);
+        t += 200 * MS;
+    }
+    assert_eq!(s.safety_state(), SafetyState::Running, "{said:?}");
+    s.handle_exit(2, ExitStatus::Signal(9), t);
+    let said = texts(&drain(&mut s));
+    assert_eq!(s.safety_state(), SafetyState::Fault, "{said:?}");
+    assert!(
+        said.iter().any(|l| l.contains(
+            "muscle-node-0 died (SIGKILL) after 3 restarts of the system's processes within 60 s: the system's restart budget spent"
+        )),
+        "{said:?}"
+    );
 }
 
 #[test]
