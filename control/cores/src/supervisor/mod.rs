@@ -501,7 +501,7 @@ impl SupervisorCore {
                 }
                 Decision::RestartAt(t)
             }
-            d => d,
+            d @ Decision::Escalate => d,
         };
         match decision {
             Decision::RestartAt(t) => {
