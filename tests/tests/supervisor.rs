@@ -211,6 +211,30 @@ fn started_by(pid: u32) -> Vec<(u32, String)> {
         .collect()
 }
 
+/// A real-time run of the shoulder started with its output in `log`, once it is running.
+fn start_running(prefix: &str, out: &Path, log_path: &Path) -> std::process::Child {
+    std::fs::create_dir_all(out).unwrap();
+    let log = std::fs::File::create(log_path).unwrap();
+    let mut sup = supervisor(prefix, out, "realtime", 600_000)
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .expect("supervisor starts");
+    let start = Instant::now();
+    while !std::fs::read_to_string(log_path)
+        .unwrap_or_default()
+        .contains("state running")
+    {
+        assert!(
+            start.elapsed() < Duration::from_mins(2) && sup.try_wait().unwrap().is_none(),
+            "never running:\n{}",
+            std::fs::read_to_string(log_path).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    sup
+}
+
 /// kill -9 of the supervisor alone (no process of it gets to say anything): its processes see
 /// its death at their next wake, the nodes hold their muscles passive and say so (`supervisor
 /// lost` in their heartbeats), every process ends within its hold (the drivers' watchdogs cut
@@ -223,27 +247,10 @@ fn a_killed_supervisor_leaves_nothing_running_and_the_next_start_waits_for_its_r
     use shared_types::{Alarm, HEARTBEAT};
     let prefix = format!("p{}d", std::process::id());
     let out = out_dir("d");
-    std::fs::create_dir_all(&out).unwrap();
     let log_path = out.join("first.log");
-    let log = std::fs::File::create(&log_path).unwrap();
-    let mut first = supervisor(&prefix, &out, "realtime", 600_000)
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .spawn()
-        .expect("supervisor starts");
+    let mut first = start_running(&prefix, &out, &log_path);
     let sup_pid = first.id();
     let start = Instant::now();
-    while !std::fs::read_to_string(&log_path)
-        .unwrap_or_default()
-        .contains("state running")
-    {
-        assert!(
-            start.elapsed() < Duration::from_mins(2) && first.try_wait().unwrap().is_none(),
-            "never running:\n{}",
-            std::fs::read_to_string(&log_path).unwrap_or_default()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
     let children = started_by(sup_pid);
     assert_eq!(children.len(), 13, "{children:?}");
     let node_pids: Vec<u32> = children
@@ -366,26 +373,8 @@ fn a_gateway_terminated_before_its_cycles_is_no_completed_run() {
     use nix::unistd::Pid;
     let prefix = format!("p{}t", std::process::id());
     let out = out_dir("t");
-    std::fs::create_dir_all(&out).unwrap();
     let log_path = out.join("supervisor.log");
-    let log = std::fs::File::create(&log_path).unwrap();
-    let mut sup = supervisor(&prefix, &out, "realtime", 600_000)
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .spawn()
-        .expect("supervisor starts");
-    let start = Instant::now();
-    while !std::fs::read_to_string(&log_path)
-        .unwrap_or_default()
-        .contains("state running")
-    {
-        assert!(
-            start.elapsed() < Duration::from_mins(2) && sup.try_wait().unwrap().is_none(),
-            "never running:\n{}",
-            std::fs::read_to_string(&log_path).unwrap_or_default()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut sup = start_running(&prefix, &out, &log_path);
     std::thread::sleep(Duration::from_millis(500));
     let gateway = started_by(sup.id())
         .into_iter()

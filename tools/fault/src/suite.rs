@@ -915,13 +915,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
                 .map_or_else(|| "no fault".to_owned(), |e| e.text.clone())
         );
         row.window = Some((c0, c0 + 100));
-        let out_c = sys.out.clone();
-        let (code, left) = sys.finish(Duration::from_secs(10))?;
-        let mut c = vec![row];
-        score(&mut c, &out_c, &robot, &traj)?;
-        c[0].expected.push_str(" (recovery column: time to 0 V)");
-        rows.extend(c);
-        rows.push(clean_row("run 3 ends (fault)", code, 1, &out_c, &left)?);
+        rows.extend(end_faulted_run(sys, row, "run 3", &robot, &traj)?);
         progress.inc(1);
     }
 
@@ -957,13 +951,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             fault.map_or_else(|| "no fault".to_owned(), |e| e.text)
         );
         row.window = Some((c0, c0 + 100));
-        let out_g = sys.out.clone();
-        let (code, left) = sys.finish(Duration::from_secs(10))?;
-        let mut g = vec![row];
-        score(&mut g, &out_g, &robot, &traj)?;
-        g[0].expected.push_str(" (recovery column: time to 0 V)");
-        rows.extend(g);
-        rows.push(clean_row("run 3b ends (fault)", code, 1, &out_g, &left)?);
+        rows.extend(end_faulted_run(sys, row, "run 3b", &robot, &traj)?);
         progress.inc(1);
     }
 
@@ -1103,6 +1091,26 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 
 /// The number of faults [`run`] measures (for a progress bar).
 pub const FAULTS: u64 = 25;
+
+/// The end of a system started for one fault that ends it: the run is waited for, the row
+/// scored on its trace (its recovery column the time until every driver is at 0 V), and the
+/// shutdown checked (a fault: exit 1).
+fn end_faulted_run(
+    sys: System,
+    row: Row,
+    run: &str,
+    robot: &Robot,
+    traj: &Trajectory,
+) -> anyhow::Result<[Row; 2]> {
+    let out = sys.out.clone();
+    let (code, left) = sys.finish(Duration::from_secs(10))?;
+    let mut one = [row];
+    score(&mut one, &out, robot, traj)?;
+    let [mut row] = one;
+    row.expected.push_str(" (recovery column: time to 0 V)");
+    let end = clean_row(&format!("{run} ends (fault)"), code, 1, &out, &left)?;
+    Ok([row, end])
+}
 
 /// How the processes of a run may have ended: by themselves (0), with a reason said (1), or
 /// by the supervisor's or the suite's signal. A panic (101) or a crash is never as stated.
