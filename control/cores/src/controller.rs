@@ -11,9 +11,11 @@ use controllers::{ControllerKind, Estimate, HighLevel, MuscleReference as CoreRe
 use force_distribution::Outcome;
 use nalgebra::{Quaternion, UnitQuaternion};
 use shared_types::{
-    AdaptiveWeights, JointState, MAX_MUSCLES, Message, MuscleReference, MuscleReferences,
+    AdaptiveWeights, Alarm, JointState, MAX_MUSCLES, Message, MuscleReference, MuscleReferences,
     QpOutcome, Reference, Topic,
 };
+
+use crate::tracking::TrackingMonitor;
 use skeleton::{Configuration, VecQ};
 
 use crate::{
@@ -40,6 +42,9 @@ pub struct ControllerConfig {
     pub publish_weights_every: u64,
     /// Started by a supervisor (how it watches it): it ends once the supervisor is gone.
     pub supervision: Option<Supervision>,
+    /// The robot's safety bound on the joint error (`gains.safety.max_joint_error_rad`): the
+    /// tracking monitor's (none: not watched).
+    pub max_joint_error_rad: f64,
 }
 
 impl ControllerConfig {
@@ -56,6 +61,7 @@ impl ControllerConfig {
             take_over_window_ns: 1_000 * MS,
             publish_weights_every: (0.1 / high_dt).round().max(1.0) as u64,
             supervision: None,
+            max_joint_error_rad: f64::INFINITY,
         }
     }
 }
@@ -145,6 +151,7 @@ pub struct ControllerCore {
     counts: QpCounts,
     weight_norms: (f64, f64),
     watch: SupervisorWatch,
+    tracking: TrackingMonitor,
     ended: bool,
     /// Where the published references live (filled again each time, see `refill`).
     references_slot: std::sync::Arc<MuscleReferences>,
@@ -174,6 +181,11 @@ impl ControllerCore {
             counts: QpCounts::default(),
             weight_norms: (0.0, 0.0),
             watch: SupervisorWatch::new(config.supervision),
+            // without a supervisor nothing says the run runs: it does from the start
+            tracking: TrackingMonitor::new(
+                config.max_joint_error_rad,
+                config.supervision.is_none(),
+            ),
             ended: false,
             references_slot: std::sync::Arc::new(MuscleReferences {
                 cycle: 0,
@@ -331,6 +343,12 @@ impl ControllerCore {
                 }
                 .code();
                 msg.joint_error = report.joint_error.into();
+                self.tracking.on_error(report.joint_error.norm());
+                self.status.alarm = if self.tracking.alarm() {
+                    Alarm::TrackingError
+                } else {
+                    Alarm::None
+                };
                 msg.joint_weight_norm = report.joint_weight_norm;
                 msg.muscle_weight_norm = report.muscle_weight_norm;
                 self.weight_norms = (report.joint_weight_norm, report.muscle_weight_norm);
@@ -380,7 +398,15 @@ impl Core for ControllerCore {
             Message::Reference(r) => self.handle_reference(r, now),
             Message::WeightsCheckpoint(w) => self.handle_checkpoint(w, now),
             // the status's own time: statuses queued before a stall are old news after it
-            Message::SupervisorStatus(s) => self.watch.heard(s.time_ns.min(now)),
+            Message::SupervisorStatus(s) => {
+                self.watch.heard(s.time_ns.min(now));
+                if let Ok(state) = s.safety_state() {
+                    self.tracking.on_safety(state);
+                    if !self.tracking.alarm() && self.status.alarm == Alarm::TrackingError {
+                        self.status.alarm = Alarm::None;
+                    }
+                }
+            }
             _ => {}
         }
     }

@@ -30,6 +30,7 @@ pub mod planner;
 pub mod queue;
 pub mod sim;
 pub mod supervisor;
+pub mod tracking;
 pub mod watch;
 
 use std::collections::VecDeque;

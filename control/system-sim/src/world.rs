@@ -391,6 +391,7 @@ impl<'a> World<'a> {
                 let mut config =
                     ControllerConfig::new(m, every, d.driver.cycle_s, self.procs[p].pid);
                 config.supervision = Some(bp.supervisor.supervision);
+                config.max_joint_error_rad = bp.gains.safety.max_joint_error_rad;
                 Box::new(ControllerCore::new(high, config, self.now))
             }
             ProcessKind::MuscleNode => {

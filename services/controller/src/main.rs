@@ -42,6 +42,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         std::process::id(),
     );
     config.supervision = shell::supervision()?;
+    config.max_joint_error_rad = gains.safety.max_joint_error_rad;
     let mut core = ControllerCore::new(high, config, monotonic_ns());
     let inbox = Inbox::open(&shell.rt, WAKE_CONTROLLER)?;
     // the muscle nodes wait on one of the two (their --wake); a ring nobody waits for costs a

@@ -166,6 +166,8 @@ code_enum! {
         /// The process slept through cycles it should have run (it was stopped or starved):
         /// what it held from before is no basis to go on from.
         Stalled = 5, "stalled";
+        /// The estimated joint error beyond the robot's safety bound while running.
+        TrackingError = 6, "joint error beyond the safety bound";
     }
 }
 

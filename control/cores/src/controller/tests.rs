@@ -137,3 +137,46 @@ fn without_a_checkpoint_the_window_closes_and_the_controller_publishes_its_own()
     // a non-adaptive controller has nothing to take over
     assert!(!core(ControllerKind::Dsc, 1).takes_checkpoints());
 }
+
+#[test]
+fn a_joint_error_beyond_the_safety_bound_while_running_raises_the_alarm() {
+    let r = robot("anthrob.toml");
+    let g = gains();
+    let model = MuscleModel::load(deploy().join("models/anthrob.json")).unwrap();
+    let high = HighLevel::new(ControllerKind::Cfc, &r, model, &g).unwrap();
+    let mut config = ControllerConfig::new(r.muscle_count(), 5, 1e-3, 1);
+    config.max_joint_error_rad = 0.6;
+    let mut c = ControllerCore::new(high, config, 0);
+    // an estimate within the bound (0.45 rad of shoulder) arms it, then one a rad of elbow
+    // further
+    let mut k = 0;
+    let mut step = |c: &mut ControllerCore, elbow_rad: f64| {
+        let mut s = state(k, true);
+        s.elbow_rad = elbow_rad;
+        c.handle_joint_state(&s, 0);
+        c.handle_reference(&reference(k), 0);
+        published(c);
+        k += 5;
+    };
+    for _ in 0..crate::tracking::ARM_STEPS {
+        step(&mut c, 0.5);
+    }
+    for _ in 0..9 {
+        step(&mut c, 1.5);
+    }
+    assert_eq!(c.status().alarm, Alarm::None, "nine steps ridden through");
+    step(&mut c, 1.5);
+    assert_eq!(c.status().alarm, Alarm::TrackingError);
+    // the safe stop it brings clears it
+    let st = shared_types::SupervisorStatus {
+        time_ns: 0,
+        safety_state: shared_types::SafetyState::SafeStop.code(),
+        reason: [0; 96],
+        controller: ControllerKind::Cfc.code(),
+        events: 0,
+        process_count: 0,
+        processes: [shared_types::ProcessStatus::default(); shared_types::MAX_PROCESSES],
+    };
+    c.handle_message(&Message::SupervisorStatus(Box::new(st)), 0);
+    assert_eq!(c.status().alarm, Alarm::None);
+}
