@@ -298,6 +298,12 @@ impl Probe {
             .find(|e| e.time_ns >= since_ns && e.text.contains(needle))
     }
 
+    /// The first driver status since `since_ns` that has every driver cut.
+    #[must_use]
+    pub fn all_cut_since(&self, since_ns: u64) -> Option<&DriverStatus> {
+        self.driver_status.iter().find(|d| d.all_cut_ns >= since_ns)
+    }
+
     /// The first heartbeat of `name` after `since_ns` from a pid other than `old_pid`.
     #[must_use]
     pub fn new_pid_beat(&self, name: &str, old_pid: u32, since_ns: u64) -> Option<&Beat> {

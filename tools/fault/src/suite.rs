@@ -884,27 +884,17 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let c0 = sys.cycle();
         let p = sys.probe();
         let (_, at) = p.signal("can-gateway", Signal::SIGKILL)?;
-        let cut = p.watch_until(Duration::from_secs(2), |p| {
-            p.driver_status.iter().any(|d| d.all_cut_ns >= at)
-        });
+        let cut = p.watch_until(Duration::from_secs(2), |p| p.all_cut_since(at).is_some());
         // and the supervisor's answer, which may come after the cut
         p.watch_until(Duration::from_secs(2), |p| {
             p.event_after(at, "state fault").is_some()
         });
-        let cut_ns = p
-            .driver_status
-            .iter()
-            .find(|d| d.all_cut_ns >= at)
-            .map(|d| d.all_cut_ns);
+        let cut_ns = p.all_cut_since(at).map(|d| d.all_cut_ns);
         let fault_at = p.event_after(at, "state fault").map(|e| e.time_ns);
         row.detection_ms = fault_at.map(|t| ms(at, t));
         row.recovery_ms = cut_ns.map(|t| ms(at, t));
         row.ok = cut && fault_at.is_some();
-        let last_command = p
-            .driver_status
-            .iter()
-            .find(|d| d.all_cut_ns >= at)
-            .map(|d| d.last_command_ns);
+        let last_command = p.all_cut_since(at).map(|d| d.last_command_ns);
         row.outcome = format!(
             "every driver at 0 V {} after the kill, {} after the last command frame; {}",
             cut_ns.map_or_else(|| "-".to_owned(), |t| format!("{:.1} ms", ms(at, t))),
@@ -933,11 +923,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         p.watch_until(Duration::from_secs(2), |p| {
             p.event_after(at, "state fault").is_some()
         });
-        let cut_ns = p
-            .driver_status
-            .iter()
-            .find(|d| d.all_cut_ns >= at)
-            .map(|d| d.all_cut_ns);
+        let cut_ns = p.all_cut_since(at).map(|d| d.all_cut_ns);
         let fault = p.event_after(at, "state fault").cloned();
         row.detection_ms = fault.as_ref().map(|e| ms(at, e.time_ns));
         row.recovery_ms = cut_ns.map(|t| ms(at, t));
@@ -997,11 +983,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             pids.iter().all(|(_, pid)| !alive(*pid))
         });
         let ended_ns = ended.then(monotonic_ns);
-        let cut_ns = p
-            .driver_status
-            .iter()
-            .find(|d| d.all_cut_ns >= at)
-            .map(|d| d.all_cut_ns);
+        let cut_ns = p.all_cut_since(at).map(|d| d.all_cut_ns);
         let _ = sys.supervisor.wait();
         row.detection_ms = passive_ns.map(|t| ms(at, t));
         row.recovery_ms = ended_ns.map(|t| ms(at, t));
