@@ -13,7 +13,8 @@
 # /tmp/anthrob-PREFIX.log; quitting the dashboard (q) stops the system.
 #
 # Defaults: deploy/anthrob.toml (full arm, ad-jfmf, real time, emulated bus, the paper's
-# trajectory), results in results/<date>-<controller>/.
+# trajectory), results in a new folder results/<UTC date>-<time>-<controller>/ (results/latest
+# links to it); an --out that holds an earlier run is refused.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -52,7 +53,19 @@ fi
 for f in "$deployment" ${robot:+"$robot"} ${model:+"$model"}; do
     [ -f "$f" ] || { echo "launch.sh: no such file: $f" >&2; exit 2; }
 done
-[ -n "$out" ] || out="results/$(date +%Y%m%d-%H%M%S)-${controller:-default}"
+if [ -z "$out" ]; then
+    # each run its own folder (made here, exclusively: two runs in the same second get two),
+    # results/latest a link to the newest
+    mkdir -p results
+    base="results/$(date -u +%Y%m%d-%H%M%S)-${controller:-default}"
+    out=$base
+    n=2
+    until mkdir "$out" 2>/dev/null; do out="$base-$n"; n=$((n + 1)); done
+    # (a results/latest of an earlier version that is a real folder is left alone)
+    if [ -L results/latest ] || [ ! -e results/latest ]; then
+        ln -sfn "$(basename "$out")" results/latest
+    fi
+fi
 
 echo "launch.sh: building (cargo build --release)"
 cargo build --release --quiet --bins -p supervisor -p sim -p can-gateway -p planner -p observer \

@@ -15,6 +15,7 @@ pub mod world;
 use std::path::Path;
 
 use controllers::Gains;
+use cores::supervisor::deployment::SupervisionSection;
 use cores::supervisor::{Deployment, Overrides, SupervisorConfig};
 use cores::{Core, MS, Nanos};
 use muscle_model::MuscleModel;
@@ -34,6 +35,8 @@ pub struct Blueprint {
     pub trajectory: Trajectory,
     pub model: MuscleModel,
     pub supervisor: SupervisorConfig,
+    /// The deployment's supervision of the 1 kHz streams.
+    pub streams: SupervisionSection,
 }
 
 /// Why a blueprint could not be loaded.
@@ -69,6 +72,7 @@ impl Blueprint {
             trajectory: Trajectory::from_file(&dep.system.trajectory)?,
             model: MuscleModel::load(&dep.system.model)?,
             supervisor: SupervisorConfig::of(&dep),
+            streams: dep.supervision,
             robot,
         })
     }

@@ -53,6 +53,9 @@ pub mod bounds {
     /// How long a muscle whose node ended goes on with its last command: the gateway's hold
     /// (3 cycles) and the driver's watchdog (3 cycles), with a cycle to spare.
     pub const HOLD_AND_WATCHDOG_NS: Nanos = 8 * MS;
+    /// A stream that loses half its samples or more is safe-stopped within this: the window's
+    /// bound (some 20 cycles at that loss), the alarm's way to the supervisor, its safe stop.
+    pub const DEGRADED_TO_SAFE_NS: Nanos = 60 * MS;
 }
 
 /// What a process gets.
@@ -185,6 +188,8 @@ pub struct World<'a> {
     /// When the first resume after a safe stop is tried, and then every 150 ms.
     resume_at: Option<Nanos>,
     tracking_bad_since: Option<Nanos>,
+    /// A stream losing half its samples or more: from when until when (the fault's span).
+    degraded: Option<(Nanos, Nanos)>,
     outcome: Outcome,
 }
 
@@ -247,6 +252,7 @@ impl<'a> World<'a> {
             next_pid: 1000,
             resume_at: None,
             tracking_bad_since: None,
+            degraded: None,
             outcome: Outcome::new(scenario),
         };
         let mut config = SupervisorConfig {
@@ -369,6 +375,8 @@ impl<'a> World<'a> {
                     .collect();
                 let mut config = GatewayConfig::new(codec, Mode::Realtime, 1_000_000, MS, expected);
                 config.supervision = Some(bp.supervisor.supervision);
+                config.sensor_stream = bp.streams.sensors;
+                config.command_stream = bp.streams.commands;
                 Box::new(GatewayCore::new(config, self.now))
             }
             ProcessKind::Planner => Box::new(
@@ -398,6 +406,7 @@ impl<'a> World<'a> {
                 let i = usize::from(name.muscle.unwrap_or(0));
                 let mut config = MuscleNodeConfig::new(d, &bp.gains, i, Mode::Realtime, 500);
                 config.supervision = Some(bp.supervisor.supervision);
+                config.guard.sensors = bp.streams.sensors;
                 Box::new(MuscleNodeCore::new(config, d, &bp.gains, controller))
             }
         };
@@ -909,6 +918,24 @@ impl<'a> World<'a> {
     fn inject(&mut self, inj: &Injection) {
         let now = self.now;
         self.note(|| format!("FAULT {}", inj.fault));
+        // half the frames of the wire, or of the muscles' sensors, lost
+        let degrading = match &inj.fault {
+            Fault::Wire {
+                fault: WireFault::Dropped,
+                rate,
+                for_ns,
+            }
+            | Fault::Topic {
+                topic: Topic::MuscleSensors,
+                fault: TopicFault::Lost,
+                rate,
+                for_ns,
+            } if *rate >= 0.5 => Some(*for_ns),
+            _ => None,
+        };
+        if let Some(d) = degrading {
+            self.degraded = Some((now, now + d));
+        }
         match &inj.fault {
             Fault::Crash(p) => {
                 if let Some(i) = self.process_index(*p) {
@@ -1201,6 +1228,24 @@ impl<'a> World<'a> {
             self.violation(
                 "a message forged with a cycle far ahead is taken by nobody",
                 taken.join(", "),
+            );
+        }
+        // a stream that loses half its samples is no longer run on: beyond the window's bound
+        // an alarm (the sensor stream's supervision), the safe stop
+        if let Some((t0, until)) = self.degraded
+            && now >= t0 + bounds::DEGRADED_TO_SAFE_NS
+            && self.degraded.take().is_some()
+            && now < until
+            && !self.supervisor_gone()
+            && self.sup_hung_until < t0
+            && self.safety_state() == Some(SafetyState::Running)
+        {
+            self.violation(
+                "a stream that loses half its samples is a safe stop",
+                format!(
+                    "degraded since {:.1} ms, the system still running",
+                    t0 as f64 / 1e6
+                ),
             );
         }
         // a muscle node that slept through a stall (stopped beyond its bound) goes on from

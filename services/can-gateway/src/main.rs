@@ -8,6 +8,7 @@ use std::time::Duration;
 use can_bus::{AnyBus, BusChoice, CanTransport};
 use can_codec::COMMAND_ID;
 use clap::Parser;
+use cores::e2e::E2eConfig;
 use cores::gateway::{CodecConfig, GatewayConfig, GatewayCore, Phase, Start};
 use cores::sim::DriverBoards;
 use cores::{Core as _, Exit, Mode, Output};
@@ -56,6 +57,15 @@ struct Args {
     /// When cycle 0 starts.
     #[arg(long, value_enum, default_value = "auto")]
     start: StartArg,
+    /// Real time: the supervision of the bus's sensor cycles over a window (a cycle without
+    /// all its sensor frames is an error); beyond `max_errors` an alarm, until the window holds
+    /// at most `recover_max_errors` (the deployment's `[supervision] sensors`).
+    #[arg(long, default_value_t = E2eConfig::SENSORS)]
+    sensor_supervision: E2eConfig,
+    /// Real time: the same for the muscle nodes' commands (a cycle with one missing at the
+    /// deadline is an error; the deployment's `[supervision] commands`).
+    #[arg(long, default_value_t = E2eConfig::COMMANDS)]
+    command_supervision: E2eConfig,
     /// How the muscle nodes and the gateway wake each other: futex (the system's cycle latch,
     /// one wake-up for all nodes, one from the last node) or event (iceoryx2 events, a
     /// notification per listener). The muscle nodes must use the same.
@@ -166,6 +176,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         StartArg::OnRequest => Start::OnRequest,
     };
     config.bus_silence_ns = args.bus_silence_ms * 1_000_000;
+    config.sensor_stream = args.sensor_supervision;
+    config.command_stream = args.command_supervision;
     config.bus_load_percent = 100.0 * bus_load;
     config.supervision = shell::supervision()?;
     let mut shell = Shell::start("can-gateway", &args.system.prefix)?;

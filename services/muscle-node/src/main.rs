@@ -8,6 +8,7 @@ use std::time::Duration;
 use anyhow::bail;
 use clap::Parser;
 use controllers::{ControllerKind, Gains};
+use cores::e2e::E2eConfig;
 use cores::muscle_node::{MuscleNodeConfig, MuscleNodeCore};
 use cores::{Core as _, Output};
 use robot_description::Robot;
@@ -45,6 +46,11 @@ struct Args {
     /// It covers a restart of the high level (the goal: within 500 ms).
     #[arg(long, default_value_t = 500)]
     reference_timeout_ms: u64,
+    /// Real time: the supervision of its sensor samples over a window (lost and rejected ones
+    /// are errors); beyond `max_errors` an alarm, until the window holds at most
+    /// `recover_max_errors` (the deployment's `[supervision] sensors`).
+    #[arg(long, default_value_t = E2eConfig::SENSORS)]
+    sensor_supervision: E2eConfig,
     /// How this node and the gateway wake each other: futex (the system's cycle latch) or
     /// event (iceoryx2 events); the gateway must use the same.
     #[arg(long, value_enum, default_value = "futex")]
@@ -127,6 +133,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         args.reference_timeout_ms,
     );
     config.supervision = runtime::shell::supervision()?;
+    config.guard.sensors = args.sensor_supervision;
     let mut core = MuscleNodeCore::new(config, &robot, &gains, args.controller);
     let name = format!("muscle-node-{i}");
     let mut shell = Shell::start(&name, &args.system.prefix)?;

@@ -13,6 +13,7 @@
 pub mod args;
 pub mod latch;
 pub mod realtime;
+pub mod run_folder;
 pub mod shell;
 pub mod stats;
 

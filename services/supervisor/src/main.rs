@@ -35,9 +35,11 @@ struct Args {
     /// The deployment file: which processes, their arguments, CPUs and priorities.
     #[arg(long, default_value = "deploy/anthrob.toml")]
     deployment: PathBuf,
-    /// Results folder (created): processes.json, and what the processes write there.
-    #[arg(long, default_value = "results/latest")]
-    out: PathBuf,
+    /// The run's folder (created; refused when it holds an earlier run): processes.json,
+    /// the run's fixed files (run-files/), and what the processes write there. Default: a new
+    /// folder results/<UTC date>-<time>-<controller>, with results/latest a link to it.
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Override the file's iceoryx2 prefix.
     #[arg(long)]
     prefix: Option<String>,
@@ -47,6 +49,12 @@ struct Args {
     /// Override the file's muscle model.
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Override the file's gains.
+    #[arg(long)]
+    gains: Option<PathBuf>,
+    /// Override the file's trajectory.
+    #[arg(long)]
+    trajectory: Option<PathBuf>,
     /// Override the file's controller.
     #[arg(long, value_parser = runtime::args::controller)]
     controller: Option<ControllerKind>,
@@ -73,6 +81,9 @@ struct Args {
     #[arg(long)]
     wait_for_start: bool,
 }
+
+/// Where the runs go when no `--out` is given.
+const RESULTS: &str = "results";
 
 fn exit_status(status: std::process::ExitStatus) -> ExitStatus {
     use std::os::unix::process::ExitStatusExt;
@@ -220,6 +231,8 @@ fn run() -> anyhow::Result<Ending> {
         prefix: args.prefix.clone(),
         robot: args.robot.clone(),
         model: args.model.clone(),
+        gains: args.gains.clone(),
+        trajectory: args.trajectory.clone(),
         controller: args.controller.map(|c| c.name().to_owned()),
         mode: args.mode.map(|m| cores::Mode::from(m).name().to_owned()),
         bus: args.bus.clone(),
@@ -227,7 +240,29 @@ fn run() -> anyhow::Result<Ending> {
         bin_dir: args.bin_dir.clone(),
         start_on_request: args.wait_for_start,
     };
-    let dep = Deployment::load(&args.deployment, &overrides, &args.out)?;
+    // the run's folder is named once the deployment is known (its controller), and made only
+    // for a run (not for a dry run)
+    let results = Path::new(RESULTS);
+    let stamp = runtime::run_folder::utc_stamp(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs().cast_signed()),
+    );
+    let planned = |controller: &str| {
+        args.out
+            .clone()
+            .unwrap_or_else(|| results.join(format!("{stamp}-{controller}")))
+    };
+    let dep = Deployment::load(&args.deployment, &overrides, &planned("default"))?;
+    let dep = if args.out.is_some() {
+        dep
+    } else {
+        Deployment::load(
+            &args.deployment,
+            &overrides,
+            &planned(dep.controller.name()),
+        )?
+    };
     let bins: Vec<PathBuf> = dep
         .processes
         .iter()
@@ -256,7 +291,35 @@ fn run() -> anyhow::Result<Ending> {
         }
         return Ok(Ending::Completed);
     }
-    std::fs::create_dir_all(&dep.out).with_context(|| dep.out.display().to_string())?;
+    let out = if let Some(o) = &args.out {
+        runtime::run_folder::claim_run_folder(o)?;
+        o.clone()
+    } else {
+        let o = runtime::run_folder::new_run_folder(results, &stamp, dep.controller.name())?;
+        if let Err(e) = runtime::run_folder::mark_latest(results, &o) {
+            say(
+                Level::Warn,
+                format!(
+                    "warning: {}: {e} (the run is in {})",
+                    results.join(runtime::run_folder::LATEST).display(),
+                    o.display()
+                ),
+            );
+        }
+        o
+    };
+    // the run's files fixed at its start: a restart reads what the run started with
+    let dep = dep
+        .pin(&out)
+        .with_context(|| format!("fixing the run's files in {}", out.display()))?;
+    say(
+        Level::Info,
+        format!(
+            "the run's folder: {} (its files fixed in {}/)",
+            out.display(),
+            cores::supervisor::deployment::PINNED_DIR
+        ),
+    );
     let prefix = dep.system.prefix.clone();
 
     // what dead processes of an earlier run left behind; a live system is not touched

@@ -386,15 +386,52 @@ impl Role {
 
 const SLOTS: usize = 1 + 1 + MAX_SENSOR_FRAMES;
 
+/// Runs of rejected values each the one before plus one (counters, cycles): two candidates,
+/// so that a sender's run survives the forged or stray frames interleaved with it (each of
+/// those starts a run of its own in the other candidate, and goes no further).
+#[derive(Debug, Clone, Copy, Default)]
+struct Runs<T> {
+    /// (the run's last value, its length).
+    candidates: [Option<(T, u8)>; 2],
+    /// The candidate extended or started last (the other is replaced first on a tie).
+    last: usize,
+}
+
+impl<T: Copy> Runs<T> {
+    /// Takes a rejected value; the length of the run it belongs to.
+    fn extend(&mut self, value: T, follows: impl Fn(T, T) -> bool) -> u8 {
+        for (i, c) in self.candidates.iter_mut().enumerate() {
+            if let Some((prev, k)) = *c
+                && follows(prev, value)
+            {
+                let k = k.saturating_add(1);
+                *c = Some((value, k));
+                self.last = i;
+                return k;
+            }
+        }
+        // a new run replaces the shorter candidate (on a tie the one not touched last)
+        let i = match self.candidates {
+            [None, _] => 0,
+            [_, None] => 1,
+            [Some((_, a)), Some((_, b))] if a == b => 1 - self.last,
+            [Some((_, a)), Some((_, b))] => usize::from(b < a),
+        };
+        self.candidates[i] = Some((value, 1));
+        self.last = i;
+        1
+    }
+}
+
 /// What a receiver keeps of one id.
 #[derive(Debug, Clone, Copy, Default)]
 struct Track {
     alive: Option<u8>,
     /// The cycle of the last accepted frame (one frame of an id per cycle).
     cycle: Option<u32>,
-    /// Frames rejected for their counter in a row, each the one before plus one: (the last
-    /// one's counter, how many).
-    out_of_sequence: Option<(u8, u8)>,
+    /// Frames rejected for their counter since the last accepted one, in runs of counters
+    /// each the one before plus one.
+    out_of_sequence: Runs<u8>,
 }
 
 /// Checks and decodes frames; one per receiving node.
@@ -404,8 +441,9 @@ pub struct Receiver {
     tracks: [Track; SLOTS],
     /// The last accepted SYNC's cycle.
     synced: Option<u32>,
-    /// SYNCs rejected for their cycle in a row, each the one before plus one: (last, count).
-    sync_run: Option<(u32, u8)>,
+    /// SYNCs rejected for their cycle since the last accepted one, in runs of cycles each the
+    /// one before plus one.
+    sync_run: Runs<u32>,
     counters: Counters,
 }
 
@@ -428,7 +466,7 @@ impl Receiver {
             role,
             tracks: [Track::default(); SLOTS],
             synced: None,
-            sync_run: None,
+            sync_run: Runs::default(),
             counters: Counters::default(),
         }
     }
@@ -443,7 +481,7 @@ impl Receiver {
     pub fn resynchronise(&mut self) {
         self.tracks = [Track::default(); SLOTS];
         self.synced = None;
-        self.sync_run = None;
+        self.sync_run = Runs::default();
     }
 
     /// Takes the data frames of the current cycle again (the gateway's repeated SYNC: the
@@ -502,12 +540,10 @@ impl Receiver {
             Some(last) => {
                 let delta = alive.wrapping_sub(last);
                 if delta > MAX_COUNTER_DELTA {
-                    let run = match t.out_of_sequence {
-                        Some((prev, k)) if alive == prev.wrapping_add(1) => k.saturating_add(1),
-                        _ => 1,
-                    };
+                    let run = self.tracks[s]
+                        .out_of_sequence
+                        .extend(alive, |prev, a| a == prev.wrapping_add(1));
                     if run < RESYNC_AFTER {
-                        self.tracks[s].out_of_sequence = Some((alive, run));
                         return Err(Reject::Sequence);
                     }
                     self.counters.resyncs += 1;
@@ -526,11 +562,11 @@ impl Receiver {
         self.tracks[s] = Track {
             alive: Some(alive),
             cycle: Some(cycle),
-            out_of_sequence: None,
+            out_of_sequence: Runs::default(),
         };
         if frame.id == SYNC_ID {
             self.synced = Some(cycle);
-            self.sync_run = None;
+            self.sync_run = Runs::default();
         }
         Ok(message)
     }
@@ -550,16 +586,14 @@ impl Receiver {
         } else {
             return Ok(());
         };
-        let run = match self.sync_run {
-            Some((prev, k)) if cycle == prev.wrapping_add(1) => k.saturating_add(1),
-            _ => 1,
-        };
+        let run = self
+            .sync_run
+            .extend(cycle, |prev, c| c == prev.wrapping_add(1));
         if run >= RESYNC_AFTER {
             self.counters.resyncs += 1;
             self.tracks = [Track::default(); SLOTS];
             return Ok(());
         }
-        self.sync_run = Some((cycle, run));
         Err(verdict)
     }
 }

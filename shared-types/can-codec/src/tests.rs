@@ -303,3 +303,39 @@ fn a_counter_run_out_of_sequence_resynchronises_only_when_it_is_consecutive() {
     );
     assert_eq!(rx.counters().resyncs, 1);
 }
+
+/// A receiver out of step with its sender (frames it rejected as stale moved the counter on
+/// beyond the delta) takes the sender's run again though forged copies with scattered
+/// counters come between its frames: each copy starts a run of its own, which ends there.
+#[test]
+fn a_senders_run_resynchronises_through_forged_frames_between_its_own() {
+    let mut tx = Sender::new();
+    let mut rx = Receiver::for_role(Role::Gateway);
+    let frame = |tx: &mut Sender, c| tx.sensors(c, 0, &[MuscleSample::default()], None).unwrap();
+    for c in 0..10 {
+        assert!(rx.accept(&frame(&mut tx, c), Some(c)).is_ok());
+    }
+    // five frames the receiver never took (they came for another cycle)
+    for c in 10..15 {
+        let f = frame(&mut tx, c);
+        assert!(rx.accept(&f, Some(c + 1)).is_err());
+    }
+    let mut taken_at = None;
+    for (i, c) in (15..40).enumerate() {
+        let genuine = frame(&mut tx, c);
+        let ok = rx.accept(&genuine, Some(c)).is_ok();
+        if ok && taken_at.is_none() {
+            taken_at = Some(i);
+        }
+        let alive = genuine.header().unwrap().1;
+        let forged = genuine
+            .forged(c, alive.wrapping_add(40 + (97 * i % 150) as u8))
+            .unwrap();
+        assert!(
+            rx.accept(&forged, Some(c)).is_err(),
+            "cycle {c}: a forged one"
+        );
+    }
+    assert_eq!(taken_at, Some(usize::from(RESYNC_AFTER) - 1));
+    assert_eq!(rx.counters().resyncs, 1);
+}

@@ -168,6 +168,12 @@ code_enum! {
         Stalled = 5, "stalled";
         /// The estimated joint error beyond the robot's safety bound while running.
         TrackingError = 6, "joint error beyond the safety bound";
+        /// The gateway: cycles whose sensor frames were not all there, beyond the bound of
+        /// their window (a degraded bus).
+        SensorFramesMissing = 7, "sensor frames missing";
+        /// The gateway: cycles with a muscle's command missing at the deadline, beyond the
+        /// bound of their window (a node that runs but misses its deadlines).
+        CommandsMissing = 8, "muscle commands missing";
     }
 }
 

@@ -63,6 +63,8 @@ pub struct Probe {
     pub last_sensors: Option<MuscleSensors>,
     /// The controller's published adaptive weights, as norms.
     pub weights: Vec<WeightsSeen>,
+    /// A process stopped by [`Probe::stop_for`]: its pid and when it goes on (SIGCONT).
+    stopped: Option<(u32, u64)>,
 }
 
 /// One publication of the controller's adaptive weights, as the norms of its networks.
@@ -91,6 +93,15 @@ impl WeightsSeen {
             cycle: w.cycle,
             joint_norm: norm(&w.joint, w.joint_neurons),
             muscle_norm: norm(&w.muscle[..m], w.muscle_neurons),
+        }
+    }
+}
+
+/// A process still stopped by the probe goes on when the probe goes.
+impl Drop for Probe {
+    fn drop(&mut self) {
+        if let Some((pid, _)) = self.stopped.take() {
+            let _ = kill(Pid::from_raw(pid.cast_signed()), Signal::SIGCONT);
         }
     }
 }
@@ -129,12 +140,20 @@ impl Probe {
             cycle: None,
             last_sensors: None,
             weights: Vec::new(),
+            stopped: None,
         })
     }
 
     /// Takes in everything published since the last call.
     pub fn poll(&mut self) {
         let now = monotonic_ns();
+        // a process stopped for a while goes on when its time has come
+        if let Some((pid, until)) = self.stopped
+            && now >= until
+        {
+            let _ = kill(Pid::from_raw(pid.cast_signed()), Signal::SIGCONT);
+            self.stopped = None;
+        }
         while let Ok(Some(b)) = self.beats.receive() {
             self.heartbeats.push(Beat {
                 received_ns: now,
@@ -233,6 +252,21 @@ impl Probe {
         self.watch(d);
         kill(Pid::from_raw(pid.cast_signed()), Signal::SIGCONT)
             .with_context(|| format!("SIGCONT to {name} (pid {pid})"))?;
+        Ok(at)
+    }
+
+    /// Stops process `name` (SIGSTOP) and returns at once; it goes on (SIGCONT) `d` later, at
+    /// the first poll after (every watch polls), so that what is tried during the stall is
+    /// tried while it lasts. Returns the time of the SIGSTOP.
+    ///
+    /// # Errors
+    /// No such process, or one stopped by it still.
+    pub fn stop_for(&mut self, name: &str, d: Duration) -> anyhow::Result<u64> {
+        if self.stopped.is_some() {
+            bail!("a process stopped by this probe is still stopped");
+        }
+        let (pid, at) = self.signal(name, Signal::SIGSTOP)?;
+        self.stopped = Some((pid, at + d.as_nanos() as u64));
         Ok(at)
     }
 

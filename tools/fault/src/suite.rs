@@ -91,6 +91,9 @@ impl System {
     fn start(cfg: &SuiteConfig, tag: &str, cycles: Option<u64>) -> anyhow::Result<Self> {
         let prefix = format!("f{}{tag}", std::process::id());
         let out = cfg.out.join(tag);
+        // the suite's own folder of this start: a run of an earlier suite goes (each run
+        // its own folder: the supervisor refuses one that holds a run)
+        let _ = std::fs::remove_dir_all(&out);
         std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
         let file = |name: &str| {
             std::fs::File::create(out.join(name))
@@ -449,9 +452,16 @@ fn safe_stop_and_resume(
     let stopped = wait_state(p, SafetyState::SafeStop, Duration::from_secs(3));
     let event = p.event_after(at, "state safe-stop").cloned();
     row.detection_ms = event.as_ref().map(|e| ms(at, e.time_ns));
+    // a resume while the fault lasts (200 ms into the safe stop) is refused, with its cause
+    p.watch(Duration::from_millis(200));
+    let early = p.command(
+        ControlRequest::new(Request::Resume, None),
+        Duration::from_secs(1),
+    )?;
+    let early_text = shared_types::field_text(&early.text).to_owned();
     // the passive state: every muscle at its pretension (taken 700 ms into the safe stop,
     // while the faults of 1 s still last)
-    p.watch(Duration::from_millis(700));
+    p.watch(Duration::from_millis(500));
     let passive_at = passive_worst(p, pretension_n, faulty);
     let passive = passive_at.map(|w| w.1);
     p.watch(Duration::from_millis(500));
@@ -475,12 +485,18 @@ fn safe_stop_and_resume(
     p.watch(Duration::from_millis(500));
     let state = state_of(p);
     row.ok = stopped.is_some()
+        && !early.accepted
         && resumed.is_some()
         && state == SafetyState::Running
         && passive.is_some_and(|e| e < PASSIVE_BOUND_N);
     row.outcome = format!(
-        "{}; passive: forces within {} of the pretension; {}",
+        "{}; a resume during the fault {}; passive: forces within {} of the pretension; {}",
         event.map_or_else(|| "no safe stop".to_owned(), |e| e.text),
+        if early.accepted {
+            "accepted".to_owned()
+        } else {
+            format!("refused ({early_text})")
+        },
         passive_at.map_or_else(|| "-".to_owned(), |(i, e)| format!("{e:.1} N (muscle {i})")),
         if resumed.is_some() {
             "resumed".to_owned()
@@ -652,7 +668,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 
     // 2: faults that end in a safe stop, each resumed
     progress.set_message("start 2: safe stops and resumes");
-    let mut sys = System::start(cfg, "b", Some(40_000))?;
+    let mut sys = System::start(cfg, "b", Some(50_000))?;
     let mut b = Vec::new();
     let sensor = |kind: FaultKind, muscle: u8, param: f64, d: u32| {
         move |p: &mut Probe| p.inject(request(kind, muscle, 0.0, param, d))
@@ -660,7 +676,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     b.push(safe_stop_and_resume(
         &mut sys,
         "muscle 5's force sensor reads NaN for 1 s",
-        "rejected and counted; beyond 20 cycles a safe stop; resumed when clear",
+        "rejected and counted; beyond 10 of the window's 100 cycles a safe stop; resumed once the window is clean",
         sensor(FaultKind::SensorNan, 5, 0.0, 1000),
         &pretension,
         Some(5),
@@ -686,6 +702,15 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     progress.inc(1);
     b.push(safe_stop_and_resume(
         &mut sys,
+        "CAN frames lost, 50 %, 1 s",
+        "degraded, not dead: the sensor streams' windowed supervision (10 lost or rejected of 100 cycles) raises the alarm, a safe stop; resumed once the window is clean",
+        |p: &mut Probe| p.inject(request(FaultKind::BusDrop, 0, 0.5, 0.0, 1000)),
+        &pretension,
+        None,
+    )?);
+    progress.inc(1);
+    b.push(safe_stop_and_resume(
+        &mut sys,
         "motion capture dropout 1 s",
         "beyond 500 ms the observer's alarm: a safe stop; resumed",
         sensor(FaultKind::MocapDropout, 0, 0.0, 1000),
@@ -697,7 +722,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         &mut sys,
         "controller stalled 800 ms (SIGSTOP)",
         "references held; beyond 500 ms without a heartbeat (or with references 500 ms old) the muscles' pretension and a safe stop; resumed",
-        |p: &mut Probe| p.stall("controller", Duration::from_millis(800)),
+        |p: &mut Probe| p.stop_for("controller", Duration::from_millis(800)),
         &pretension,
         None,
     )?);
@@ -706,7 +731,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         &mut sys,
         "simulated robot silent 1 s (SIGSTOP): no sensor frames",
         "the muscle nodes reject the missing sensors: a safe stop; the gateway reports the lost bus after 500 ms; resumed",
-        |p: &mut Probe| p.stall("sim", Duration::from_secs(1)),
+        |p: &mut Probe| p.stop_for("sim", Duration::from_secs(1)),
         &pretension,
         None,
     )?);
@@ -1030,6 +1055,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let stale = runtime::leftovers(&prefix).len();
         let t0 = Instant::now();
         let out = cfg.out.join("d2");
+        let _ = std::fs::remove_dir_all(&out);
         std::fs::create_dir_all(&out)?;
         let second = Command::new(cfg.bin_dir.join("supervisor"))
             .arg("--deployment")
@@ -1072,7 +1098,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 }
 
 /// The number of faults [`run`] measures (for a progress bar).
-pub const FAULTS: u64 = 25;
+pub const FAULTS: u64 = 26;
 
 /// The end of a system started for one fault that ends it: the run is waited for, the row
 /// scored on its trace (its recovery column the time until every driver is at 0 V), and the

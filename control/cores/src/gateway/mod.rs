@@ -24,13 +24,14 @@ use std::sync::Arc;
 
 use can_codec::{COMMAND_ID, Frame};
 use shared_types::{
-    BusStatus, Heartbeat, Message, MuscleCommand, MuscleSensors, ProcessName, SafetyState,
+    Alarm, BusStatus, Heartbeat, Message, MuscleCommand, MuscleSensors, ProcessName, SafetyState,
     SupervisorStatus, Topic,
 };
 
 pub use codec::{CodecConfig, CycleCodec, GatewayStats};
 pub use link::{LinkEvent, LinkMonitor, LinkStats};
 
+use crate::e2e::{E2eConfig, E2eState, E2eWindow, Reception};
 use crate::watch::{GATEWAY_LAST_NS, HOLD_NS};
 use crate::{Core, Exit, Level, Mode, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
 
@@ -68,6 +69,11 @@ pub struct GatewayConfig {
     /// Started by a supervisor (how it watches it): it ends once the supervisor is gone,
     /// after the muscle nodes held their muscles ([`crate::watch`]).
     pub supervision: Option<Supervision>,
+    /// Real time: the supervision of the bus's sensor cycles (a cycle without all its sensor
+    /// frames at the deadline is an error) and of the nodes' commands (a cycle with one
+    /// missing at the deadline); beyond their bounds an alarm.
+    pub sensor_stream: E2eConfig,
+    pub command_stream: E2eConfig,
 }
 
 impl GatewayConfig {
@@ -94,6 +100,8 @@ impl GatewayConfig {
             expected,
             bus_load_percent: 0.0,
             supervision: None,
+            sensor_stream: E2eConfig::SENSORS,
+            command_stream: E2eConfig::COMMANDS,
         }
     }
 }
@@ -148,6 +156,9 @@ pub struct GatewayCore {
     late_sensors: u64,
     /// Cycles whose commands were all in (for the shell's latency).
     complete_commands: bool,
+    /// Real time: the bus's sensor cycles and the nodes' commands over their windows.
+    sensor_stream: E2eWindow,
+    command_stream: E2eWindow,
     watch: SupervisorWatch,
     /// The cycle's sensors are the next output (made when polled).
     sensors_pending: bool,
@@ -178,6 +189,8 @@ impl GatewayCore {
             frames_received: 0,
             late_sensors: 0,
             complete_commands: false,
+            sensor_stream: E2eWindow::new(config.sensor_stream),
+            command_stream: E2eWindow::new(config.command_stream),
             watch: SupervisorWatch::new(config.supervision),
             sensors_pending: false,
             status: Status::default(),
@@ -353,9 +366,18 @@ impl GatewayCore {
     }
 
     fn publish_sensors(&mut self, started: Nanos) {
-        if !self.codec.sensors_complete() {
+        let complete = self.codec.sensors_complete();
+        if !complete {
             self.late_sensors += 1;
             self.status.late_inputs += 1;
+        }
+        if self.config.mode == Mode::Realtime {
+            self.sensor_stream.record(if complete {
+                Reception::Valid
+            } else {
+                Reception::Lost
+            });
+            self.judge_streams();
         }
         // the cycle's sensors are made when polled (a few hundred bytes moved once, not
         // through the queue), unless something waits before them
@@ -371,6 +393,14 @@ impl GatewayCore {
     fn finish_cycle(&mut self, now: Nanos) {
         let k = self.cycle;
         self.complete_commands = self.codec.commands_complete();
+        if self.config.mode == Mode::Realtime {
+            self.command_stream.record(if self.complete_commands {
+                Reception::Valid
+            } else {
+                Reception::Lost
+            });
+            self.judge_streams();
+        }
         let frame = self.codec.command_frame();
         match self.config.mode {
             Mode::Realtime => {
@@ -400,6 +430,24 @@ impl GatewayCore {
                 at: self.next_deadline,
             },
         };
+    }
+
+    /// The alarm of its streams' supervision: the sensors' first (without them the nodes'
+    /// commands cannot be on time either); none once both are valid again.
+    fn judge_streams(&mut self) {
+        self.status.alarm = if self.sensor_stream.state() == E2eState::Invalid {
+            Alarm::SensorFramesMissing
+        } else if self.command_stream.state() == E2eState::Invalid {
+            Alarm::CommandsMissing
+        } else {
+            Alarm::None
+        };
+    }
+
+    /// The supervision of the bus's sensor cycles and of the nodes' commands.
+    #[must_use]
+    pub fn streams(&self) -> (&E2eWindow, &E2eWindow) {
+        (&self.sensor_stream, &self.command_stream)
     }
 
     /// The bus status of now (the transport's counts from the shell).

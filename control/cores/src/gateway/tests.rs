@@ -309,3 +309,85 @@ fn on_request_cycle_zero_waits_for_the_supervisors_running() {
     assert!(matches!(&out[..], [Output::Send(f)] if f.id == SYNC_ID));
     assert!(!g.takes(shared_types::Topic::SupervisorStatus));
 }
+
+/// Real time: runs cycle `k` (started at (k + 1) ms), with or without its sensor frames and
+/// its commands.
+fn cycle(g: &mut GatewayCore, drivers: &mut Sender, k: u64, sensors_in: bool, commands_in: bool) {
+    let t = (k + 1) * MS;
+    g.handle_timeout(t);
+    if sensors_in {
+        g.handle_frame(&sensors(drivers, k as u32), t + 100_000);
+    } else {
+        g.handle_timeout(t + 300_000);
+    }
+    g.handle_command(&command(k, 0), t + 400_000);
+    if commands_in {
+        g.handle_command(&command(k, 1), t + 500_000);
+    } else {
+        g.handle_timeout(t + 800_000);
+    }
+    drain(g);
+    assert_eq!(g.cycle(), k + 1);
+}
+
+#[test]
+fn real_time_raises_an_alarm_when_the_bus_loses_half_its_sensor_cycles_and_ends_it_when_clean() {
+    let mut g = GatewayCore::new(config(Mode::Realtime, 1000), 0);
+    up(&mut g, 0);
+    let mut drivers = Sender::new();
+    // one cycle in twenty without its sensors: ridden through
+    for k in 0..200 {
+        cycle(&mut g, &mut drivers, k, k % 20 != 7, true);
+        assert_eq!(g.status().alarm, Alarm::None, "cycle {k}");
+    }
+    // every other one: never two in a row, and yet the alarm
+    let mut alarm_at = None;
+    for k in 200..260 {
+        cycle(&mut g, &mut drivers, k, k % 2 == 0, true);
+        if g.status().alarm != Alarm::None && alarm_at.is_none() {
+            alarm_at = Some(k);
+        }
+    }
+    assert!(alarm_at.is_some_and(|k| k < 230), "{alarm_at:?}");
+    assert_eq!(g.status().alarm, Alarm::SensorFramesMissing);
+    // clean again: the alarm stands until the window holds at most 2 errors
+    for k in 260..300 {
+        cycle(&mut g, &mut drivers, k, true, true);
+        assert_eq!(g.status().alarm, Alarm::SensorFramesMissing, "cycle {k}");
+    }
+    for k in 300..400 {
+        cycle(&mut g, &mut drivers, k, true, true);
+    }
+    assert_eq!(g.status().alarm, Alarm::None);
+}
+
+#[test]
+fn real_time_raises_an_alarm_when_commands_miss_their_deadline_beyond_the_bound() {
+    let mut c = config(Mode::Realtime, 1000);
+    c.command_stream = E2eConfig {
+        window_cycles: 50,
+        max_errors: 20,
+        recover_max_errors: 5,
+    };
+    let mut g = GatewayCore::new(c, 0);
+    up(&mut g, 0);
+    let mut drivers = Sender::new();
+    // a node down for 20 cycles (restarted): within the bound
+    for k in 0..100 {
+        cycle(&mut g, &mut drivers, k, true, !(30..50).contains(&k));
+        assert_eq!(g.status().alarm, Alarm::None, "cycle {k}");
+    }
+    // late on most cycles
+    for k in 100..140 {
+        cycle(&mut g, &mut drivers, k, true, k % 3 == 0);
+    }
+    assert_eq!(g.status().alarm, Alarm::CommandsMissing);
+    let (sensors, commands) = g.streams();
+    assert_eq!(sensors.errors(), 0);
+    assert!(commands.errors() > 20);
+    // lockstep judges nothing (it waits for every input)
+    let mut l = GatewayCore::new(config(Mode::Lockstep, 5), 0);
+    up(&mut l, 0);
+    drain(&mut l);
+    assert_eq!(l.streams().0.state(), E2eState::NoData);
+}

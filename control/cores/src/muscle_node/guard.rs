@@ -18,18 +18,23 @@
 //!   the arm sagged, the references moved on) goes passive with an alarm, and stays passive
 //!   until the supervisor resumes (without a supervisor: until its references are fresh);
 //! - a muscle whose sensor is rejected gets 0 V (the controller's output for an invalid input);
-//!   rejections beyond `invalid_bound_cycles` in a row raise an alarm.
+//!   the sensor stream is supervised end to end over a window ([`crate::e2e`]): lost samples
+//!   (a jump of the cycle) and rejected ones beyond the window's bound raise an alarm, which
+//!   stands until nearly the whole window is good again.
 
 use controllers::MuscleReference;
 use shared_types::{Alarm, MuscleSensor, SafetyState};
+
+use crate::e2e::{E2eConfig, E2eState, E2eWindow, Reception};
 
 /// The bounds of a muscle node's checks.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GuardConfig {
     /// References older than this (in cycles) are not tracked (real time only).
     pub reference_timeout_cycles: u64,
-    /// Rejected sensor samples in a row before the alarm.
-    pub invalid_bound_cycles: u32,
+    /// The sensor stream's supervision: lost or rejected samples within a window beyond
+    /// which the alarm stands.
+    pub sensors: E2eConfig,
     /// Identical force readings in a row that mean a stuck sensor (its noise is gone).
     pub stuck_bound_cycles: u32,
     /// What the force sensor can read.
@@ -77,6 +82,17 @@ impl Rejections {
     }
 }
 
+/// What of the next jump of the sensors' cycle is not the stream's loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Gap {
+    /// All of it is.
+    None,
+    /// None of it (a stall, or lockstep).
+    Excused,
+    /// This many cycles were recorded lost already (the silence's timer).
+    Recorded(u64),
+}
+
 #[derive(Debug, Clone)]
 pub struct Guard {
     config: GuardConfig,
@@ -84,7 +100,10 @@ pub struct Guard {
     /// The cycle of the newest accepted reference (or of the first sensor sample).
     fresh_cycle: Option<u64>,
     last_sensor_cycle: Option<u64>,
-    invalid_streak: u32,
+    /// The sensor stream over its window.
+    stream: E2eWindow,
+    /// What of the next sample's gap is already accounted for.
+    gap: Gap,
     last_force_bits: u64,
     same_force: u32,
     supervisor: Option<SafetyState>,
@@ -106,7 +125,8 @@ impl Guard {
             mode: Mode::Tracking,
             fresh_cycle: None,
             last_sensor_cycle: None,
-            invalid_streak: 0,
+            stream: E2eWindow::new(config.sensors),
+            gap: Gap::None,
             last_force_bits: 0,
             same_force: 0,
             supervisor: None,
@@ -143,6 +163,41 @@ impl Guard {
     pub fn on_own_stall(&mut self) {
         self.latched = true;
         self.alarm = Alarm::Stalled;
+        // the samples it slept through are not the stream's: its supervision starts over
+        self.stream.reset();
+        self.gap = Gap::Excused;
+    }
+
+    /// The next sample's jump of the cycle is no loss (lockstep: a node that subscribed late
+    /// or waited for its references; nothing is lost on the way there).
+    pub fn excuse_gap(&mut self) {
+        self.gap = Gap::Excused;
+    }
+
+    /// No sample has come for `cycles` cycles (the node's timer, awake and on time: the
+    /// stream is silent, not the node): that many recorded lost.
+    pub fn on_silence(&mut self, cycles: u64) {
+        self.stream.record_many(Reception::Lost, cycles);
+        self.gap = match self.gap {
+            Gap::Excused => Gap::Excused,
+            Gap::None => Gap::Recorded(cycles),
+            Gap::Recorded(n) => Gap::Recorded(n.saturating_add(cycles)),
+        };
+        self.judge_stream();
+    }
+
+    fn judge_stream(&mut self) {
+        match self.stream.state() {
+            E2eState::Invalid => self.alarm = Alarm::InvalidInputs,
+            _ if self.alarm == Alarm::InvalidInputs => self.alarm = Alarm::None,
+            _ => {}
+        }
+    }
+
+    /// The sensor stream's supervision.
+    #[must_use]
+    pub fn stream(&self) -> &E2eWindow {
+        &self.stream
     }
 
     #[must_use]
@@ -202,24 +257,32 @@ impl Guard {
             }
             (self.same_force >= c.stuck_bound_cycles).then_some(&mut self.rejections.sensor_stuck)
         };
+        // samples the cycle jumped over were lost on the way
+        if let Some(last) = self.last_sensor_cycle
+            && cycle > last
+        {
+            let gap = cycle - last - 1;
+            let lost = match std::mem::replace(&mut self.gap, Gap::None) {
+                Gap::None => gap,
+                Gap::Excused => 0,
+                Gap::Recorded(n) => gap.saturating_sub(n),
+            };
+            self.stream.record_many(Reception::Lost, lost);
+        }
         if self.last_sensor_cycle.is_none_or(|last| cycle > last) {
             self.last_sensor_cycle = Some(cycle);
         }
         self.fresh_cycle.get_or_insert(cycle);
-        if let Some(count) = reason {
+        let usable = if let Some(count) = reason {
             *count += 1;
-            self.invalid_streak = self.invalid_streak.saturating_add(1);
-            if self.invalid_streak > self.config.invalid_bound_cycles {
-                self.alarm = Alarm::InvalidInputs;
-            }
+            self.stream.record(Reception::Invalid);
             false
         } else {
-            self.invalid_streak = 0;
-            if self.alarm == Alarm::InvalidInputs {
-                self.alarm = Alarm::None;
-            }
+            self.stream.record(Reception::Valid);
             true
-        }
+        };
+        self.judge_stream();
+        usable
     }
 
     /// What the muscle tracks in cycle `k` (real time: with the staleness bound), given the

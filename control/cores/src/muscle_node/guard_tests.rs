@@ -3,7 +3,7 @@ use super::*;
 fn config() -> GuardConfig {
     GuardConfig {
         reference_timeout_cycles: 100,
-        invalid_bound_cycles: 20,
+        sensors: crate::e2e::E2eConfig::SENSORS,
         stuck_bound_cycles: 50,
         force_min_n: -20.0,
         force_max_n: 240.0,
@@ -166,17 +166,82 @@ fn bad_sensor_samples_are_rejected_by_reason_and_an_alarm_follows_beyond_the_bou
         (r.sensor_cycle, r.sensor_invalid, r.sensor_range),
         (1, 2, 1)
     );
-    assert_eq!(g.alarm(), Alarm::None, "4 in a row is within the bound");
-    for k in 5..=21 {
+    assert_eq!(
+        g.alarm(),
+        Alarm::None,
+        "4 errors in the window are within the bound"
+    );
+    for k in 5..=11 {
         g.on_sensor(&huge, k);
     }
-    assert_eq!(g.alarm(), Alarm::InvalidInputs, "21 in a row");
-    assert!(g.on_sensor(&sample(22), 22));
+    assert_eq!(g.alarm(), Alarm::InvalidInputs, "11 errors in the window");
+    assert!(g.on_sensor(&sample(12), 12));
+    assert_eq!(
+        g.alarm(),
+        Alarm::InvalidInputs,
+        "one good sample does not end it: the window holds the errors"
+    );
+    // the stream is valid again once the window (100) holds at most 2 errors
+    // (cycle 1 came twice: cycle k is the window's reception k + 1)
+    for k in 13..=108 {
+        assert!(g.on_sensor(&sample(k), k));
+        assert_eq!(g.alarm(), Alarm::InvalidInputs, "cycle {k}");
+    }
+    assert!(g.on_sensor(&sample(109), 109));
+    assert_eq!(g.stream().errors(), 2);
     assert_eq!(
         g.alarm(),
         Alarm::None,
         "the node itself recovers; the supervisor decides"
     );
+}
+
+#[test]
+fn half_the_samples_lost_or_rejected_raise_the_alarm_though_never_two_in_a_row() {
+    // rejected: every other sample invalid
+    let mut g = Guard::new(config());
+    let flagged = |k| MuscleSensor {
+        valid: false,
+        ..sample(k)
+    };
+    let mut alarm_at = None;
+    for k in 1..=200 {
+        let s = if k % 2 == 0 { flagged(k) } else { sample(k) };
+        g.on_sensor(&s, k);
+        if g.alarm() == Alarm::InvalidInputs && alarm_at.is_none() {
+            alarm_at = Some(k);
+        }
+    }
+    assert_eq!(alarm_at, Some(22), "the 11th rejection");
+    // lost: every other cycle missing (the cycle jumps by two)
+    let mut l = Guard::new(config());
+    for k in (1..=200).step_by(2) {
+        assert!(l.on_sensor(&sample(k), k), "each sample that comes is good");
+    }
+    assert_eq!(l.alarm(), Alarm::InvalidInputs);
+    assert!(l.stream().counts().0 > 10);
+    // one lost now and then is ridden through
+    let mut ok = Guard::new(config());
+    for k in (1..=1000).filter(|k| k % 20 != 0) {
+        ok.on_sensor(&sample(k), k);
+        assert_eq!(ok.alarm(), Alarm::None, "cycle {k}");
+    }
+}
+
+#[test]
+fn a_stall_is_no_loss_of_the_stream() {
+    let mut g = Guard::new(config());
+    for k in 1..=100 {
+        g.on_sensor(&sample(k), k);
+    }
+    g.on_own_stall();
+    assert!(g.on_sensor(&sample(2000), 2000));
+    assert_eq!(
+        g.stream().errors(),
+        0,
+        "the cycles slept through are not lost samples"
+    );
+    assert_eq!(g.alarm(), Alarm::Stalled);
 }
 
 #[test]

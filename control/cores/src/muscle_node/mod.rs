@@ -47,9 +47,19 @@ const QUEUE: usize = 64;
 /// watchdog have long cut its muscle) slept through a stall.
 pub const STALL_BOUND_MS: u64 = 100;
 
+/// Real time: a node awake and on time that has had no sample for this long records the
+/// cycles since as lost (its sensor stream is silent: lost on the way, or the gateway stopped);
+/// beyond the window's bound, the alarm.
+pub const SENSOR_SILENCE_MS: u64 = 20;
+
+/// A timer that fires this much after its time means the node itself was held (stopped,
+/// starved, the host stalled): the silence is its own, told by its next sample's time.
+const LATE_WAKE_NS: Nanos = 5 * crate::MS;
+
 impl MuscleNodeConfig {
-    /// The shipped bounds for muscle `muscle` of `robot`: sensor samples rejected beyond 20 in
-    /// a row raise the alarm, 50 identical force readings are a stuck sensor, a force is read
+    /// The shipped bounds for muscle `muscle` of `robot`: the sensor stream supervised by
+    /// [`E2eConfig::SENSORS`](crate::e2e::E2eConfig::SENSORS) (the deployment may set its
+    /// own), 50 identical force readings are a stuck sensor, a force is read
     /// within -20 N and twice the muscle's `force_max_n`, a reference asks for at most
     /// `max_force_factor` times it, and references older than `reference_timeout_ms` are not
     /// tracked (real time).
@@ -70,7 +80,7 @@ impl MuscleNodeConfig {
             cycle_s: robot.driver.cycle_s,
             guard: GuardConfig {
                 reference_timeout_cycles: (reference_timeout_ms as f64 / cycle_ms).ceil() as u64,
-                invalid_bound_cycles: 20,
+                sensors: crate::e2e::E2eConfig::SENSORS,
                 stuck_bound_cycles: 50,
                 force_min_n: -20.0,
                 force_max_n: 2.0 * m.force_max_n,
@@ -100,6 +110,8 @@ pub struct MuscleNodeCore {
     late_references: u64,
     /// The newest cycle it computed, and when.
     last_cycle: Option<(u64, Nanos)>,
+    /// Real time: when its newest sensor sample came (or its silence was last recorded).
+    heard_sensors_at: Option<Nanos>,
     /// Inputs the guard never saw: statuses whose codes are none of theirs, references
     /// without this muscle.
     bad_inputs: u64,
@@ -141,6 +153,7 @@ impl MuscleNodeCore {
             waiting_for_references: false,
             late_references: 0,
             last_cycle: None,
+            heard_sensors_at: None,
             bad_inputs: 0,
             watch: SupervisorWatch::new(config.supervision),
             now: 0,
@@ -195,6 +208,31 @@ impl MuscleNodeCore {
             MuscleSensor::default()
         };
         self.sensors.push((sensors.cycle, own));
+        if self.config.mode == Mode::Realtime {
+            self.heard_sensors_at = Some(self.now);
+        }
+    }
+
+    /// When its sensors' silence is next judged.
+    fn silence_deadline(&self) -> Option<Nanos> {
+        self.heard_sensors_at
+            .map(|t| t + SENSOR_SILENCE_MS * crate::MS)
+    }
+
+    /// Real time: no sample since the deadline. On time, the stream is silent: the cycles
+    /// since the last sample are lost; late, the node was held itself.
+    fn judge_silence(&mut self, now: Nanos) {
+        let (Some(t), Some(due)) = (self.heard_sensors_at, self.silence_deadline()) else {
+            return;
+        };
+        if now < due || !self.sensors.is_empty() {
+            return;
+        }
+        if now - due <= LATE_WAKE_NS {
+            let cycle_ns = ((self.config.cycle_s * 1e9) as Nanos).max(1);
+            self.guard.on_silence((now - t) / cycle_ns);
+        }
+        self.heard_sensors_at = Some(now);
     }
 
     /// The high level's references of a cycle (this muscle's are kept).
@@ -305,6 +343,9 @@ impl MuscleNodeCore {
                 MuscleController::new(self.law, &self.robot, self.config.muscle, &self.gains);
         }
         self.last_cycle = Some((self.last_cycle.map_or(k, |(l, _)| l.max(k)), self.now));
+        if !realtime {
+            self.guard.excuse_gap();
+        }
         let usable = self.guard.on_sensor(&own, k);
         let input = MuscleInput::from_sensors(own.force_n, own.spindle_velocity_rad_s, usable);
         let tracked = self.guard.reference(k, realtime, &self.active);
@@ -345,6 +386,9 @@ impl Core for MuscleNodeCore {
     fn handle_timeout(&mut self, now: Nanos) {
         self.now = self.now.max(now);
         self.watch_supervisor();
+        if !self.ended {
+            self.judge_silence(now);
+        }
         if !self.ended
             && let Some(lost) = self.watch.lost_since(now)
             && now >= lost + HOLD_NS
@@ -367,9 +411,13 @@ impl Core for MuscleNodeCore {
         if self.ended {
             return None;
         }
-        match self.watch.lost_since(self.now) {
+        let watch = match self.watch.lost_since(self.now) {
             Some(_) => self.watch.end_at(HOLD_NS),
             None => self.watch.deadline(),
+        };
+        match (watch, self.silence_deadline()) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
         }
     }
 

@@ -186,12 +186,15 @@ fn a_node_that_slept_through_a_stall_holds_its_muscle_passive_until_a_resume() {
         tracking = commands(&mut n)[0].voltage_v;
     }
     assert_eq!(n.guard().mode(), GuardMode::Tracking);
-    // 100 cycles missed are ridden through
+    // 100 cycles missed are no stall (the node goes on tracking), but samples lost on the
+    // way: beyond the window's bound of the stream's supervision, the alarm
     n.handle_references(&references(200, 100.0), 0);
     n.handle_sensors(&sensors(201, 10.0), 0);
     commands(&mut n);
     assert_eq!(n.guard().mode(), GuardMode::Tracking);
-    assert_eq!(n.status().alarm, Alarm::None);
+    assert_eq!(n.status().alarm, Alarm::InvalidInputs);
+    // the window (100): 99 of them, and the sample that came
+    assert_eq!(n.guard().stream().counts(), (99, 0));
     // stopped for 2 s: the samples its buffer kept end at cycle 2201, fresh references
     // wait; beyond the window of cycles, the first two are rejected, the third is the
     // stream's new base
@@ -264,4 +267,40 @@ fn a_node_whose_sensors_stopped_for_longer_than_the_bound_slept_through_a_stall(
     m.handle_sensors(&sensors(2, 10.0), 101 * MS);
     commands(&mut m);
     assert_eq!(m.status().alarm, Alarm::None);
+}
+
+#[test]
+fn a_silent_sensor_stream_is_lost_samples_when_the_node_is_awake_and_its_own_stall_when_not() {
+    let running = status(SafetyState::Running, ControllerKind::AdJfmf);
+    let mut n = node(Mode::Realtime, ControllerKind::AdJfmf);
+    n.handle_supervisor_status(&running, 0);
+    for k in 0..200 {
+        n.handle_sensors(&sensors(k, 10.0), k * MS);
+        commands(&mut n);
+    }
+    assert_eq!(n.status().alarm, Alarm::None);
+    // the samples stop; the node's timer comes on time
+    let due = n.poll_timeout().unwrap();
+    assert_eq!(due, 199 * MS + SENSOR_SILENCE_MS * MS);
+    n.handle_timeout(due);
+    assert_eq!(n.status().alarm, Alarm::InvalidInputs);
+    assert_eq!(n.guard().stream().counts().0, 20);
+    // they come again: the gap is not counted twice
+    n.handle_sensors(&sensors(221, 10.0), due + MS);
+    commands(&mut n);
+    assert_eq!(n.guard().stream().counts().0, 21);
+
+    // the node itself held (its timer fires 30 ms late): no loss of the stream
+    let mut h = node(Mode::Realtime, ControllerKind::AdJfmf);
+    h.handle_supervisor_status(&running, 0);
+    for k in 0..200 {
+        h.handle_sensors(&sensors(k, 10.0), k * MS);
+        commands(&mut h);
+    }
+    h.handle_timeout(h.poll_timeout().unwrap() + 30 * MS);
+    assert_eq!(h.guard().stream().errors(), 0);
+    assert_eq!(h.status().alarm, Alarm::None);
+    // lockstep waits: no timer for the sensors
+    let l = node(Mode::Lockstep, ControllerKind::AdJfmf);
+    assert_eq!(l.poll_timeout(), None);
 }

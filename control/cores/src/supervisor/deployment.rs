@@ -12,6 +12,7 @@ use shared_types::{ControllerKind, ProcessKind};
 
 use super::RestartPolicy;
 use crate::Mode;
+use crate::e2e::E2eConfig;
 
 /// `[system]`: what the deployment runs on.
 #[derive(Debug, Clone, Deserialize)]
@@ -155,11 +156,42 @@ pub struct ProcessSection {
     pub restart: bool,
 }
 
+/// `[supervision]`: the end-to-end supervision of the 1 kHz streams ([`crate::e2e`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupervisionSection {
+    /// Each muscle node's sensor samples, and the gateway's sensor cycles.
+    #[serde(default = "sensor_stream")]
+    pub sensors: E2eConfig,
+    /// The muscle nodes' commands at the gateway.
+    #[serde(default = "command_stream")]
+    pub commands: E2eConfig,
+}
+
+fn sensor_stream() -> E2eConfig {
+    E2eConfig::SENSORS
+}
+
+fn command_stream() -> E2eConfig {
+    E2eConfig::COMMANDS
+}
+
+impl Default for SupervisionSection {
+    fn default() -> Self {
+        Self {
+            sensors: E2eConfig::SENSORS,
+            commands: E2eConfig::COMMANDS,
+        }
+    }
+}
+
 /// A deployment file.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeploymentFile {
     pub system: SystemSection,
+    #[serde(default)]
+    pub supervision: SupervisionSection,
     #[serde(rename = "process")]
     pub processes: Vec<ProcessSection>,
 }
@@ -168,7 +200,7 @@ pub struct DeploymentFile {
 const CPU_LIMIT: usize = 1024;
 
 /// Placeholders an argument may use.
-pub const PLACEHOLDERS: [&str; 12] = [
+pub const PLACEHOLDERS: [&str; 14] = [
     "prefix",
     "robot",
     "model",
@@ -181,6 +213,8 @@ pub const PLACEHOLDERS: [&str; 12] = [
     "out",
     "muscle",
     "start",
+    "sensor_supervision",
+    "command_supervision",
 ];
 
 /// One process to start.
@@ -200,6 +234,8 @@ pub struct Overrides {
     pub prefix: Option<String>,
     pub robot: Option<PathBuf>,
     pub model: Option<PathBuf>,
+    pub gains: Option<PathBuf>,
+    pub trajectory: Option<PathBuf>,
     pub controller: Option<String>,
     pub mode: Option<String>,
     pub bus: Option<String>,
@@ -215,6 +251,7 @@ pub struct Overrides {
 pub struct Deployment {
     pub file: PathBuf,
     pub system: SystemSection,
+    pub supervision: SupervisionSection,
     pub cycles: u64,
     pub out: PathBuf,
     pub processes: Vec<ProcessSpec>,
@@ -223,6 +260,43 @@ pub struct Deployment {
     /// The controller the run starts with (`system.controller`).
     pub controller: ControllerKind,
     pub mode: Mode,
+    /// The file's text and the overrides it was expanded with (for [`Deployment::pin`]).
+    text: String,
+    overrides: Overrides,
+}
+
+/// Where in a run's folder its fixed files are ([`Deployment::pin`]).
+pub const PINNED_DIR: &str = "run-files";
+
+/// The files of a run fixed at its start ([`Deployment::pin`]), by their name in
+/// [`PINNED_DIR`].
+pub const PINNED_FILES: [&str; 5] = [
+    "deployment.toml",
+    "robot.toml",
+    "model.json",
+    "gains.toml",
+    "trajectory.toml",
+];
+
+/// Why a run's files could not be fixed.
+#[derive(Debug, thiserror::Error)]
+pub enum PinError {
+    #[error("{}: cannot copy into {}: {source}", from.display(), to.display())]
+    Copy {
+        from: PathBuf,
+        to: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: {source}", dir.display())]
+    Folder {
+        dir: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A copy that no longer loads as it did (the original changed while it was copied).
+    #[error(transparent)]
+    Load(#[from] FileError),
 }
 
 impl Deployment {
@@ -246,6 +320,8 @@ impl Deployment {
         system.prefix = o.prefix.unwrap_or(system.prefix);
         system.robot = o.robot.unwrap_or(system.robot);
         system.model = o.model.unwrap_or(system.model);
+        system.gains = o.gains.unwrap_or(system.gains);
+        system.trajectory = o.trajectory.unwrap_or(system.trajectory);
         system.controller = o.controller.unwrap_or(system.controller);
         system.mode = o.mode.unwrap_or(system.mode);
         system.bus = o.bus.unwrap_or(system.bus);
@@ -345,6 +421,12 @@ impl Deployment {
         if cycles == 0 {
             return Err(bad("cycles", "a run needs at least one cycle".into()));
         }
+        for (key, c) in [
+            ("supervision.sensors", file.supervision.sensors),
+            ("supervision.commands", file.supervision.commands),
+        ] {
+            c.check().map_err(|e| bad(key, e.to_string()))?;
+        }
         if file.processes.is_empty() {
             return Err(bad("process", "no processes".into()));
         }
@@ -359,6 +441,8 @@ impl Deployment {
         values.insert("bus", system.bus.clone());
         values.insert("cycles", cycles.to_string());
         values.insert("out", out.display().to_string());
+        values.insert("sensor_supervision", file.supervision.sensors.to_string());
+        values.insert("command_supervision", file.supervision.commands.to_string());
         values.insert(
             "start",
             if o.start_on_request {
@@ -482,13 +566,88 @@ impl Deployment {
         Ok(Self {
             file: path.to_owned(),
             system,
+            supervision: file.supervision,
             cycles,
             out: out.to_owned(),
             processes,
             start_on_request: o.start_on_request,
             controller,
             mode,
+            text: text.to_owned(),
+            overrides: overrides.clone(),
         })
+    }
+
+    /// The run in its folder `out` with its files fixed at its start: the deployment, robot,
+    /// model, gains and trajectory files copied into `out/`[`PINNED_DIR`] (the copies
+    /// read-only, their SHA-256 in its `SHA256SUMS`, as `sha256sum -c` reads it), and the
+    /// deployment expanded again on the copies (and on `out`). Every process, and every
+    /// restart of one during the run, then reads the files the run started with, whatever
+    /// becomes of the originals.
+    ///
+    /// # Errors
+    /// A folder or copy that cannot be written, or a copy that does not load.
+    pub fn pin(&self, out: &Path) -> Result<Self, PinError> {
+        use sha2::Digest as _;
+        use std::fmt::Write as _;
+        use std::os::unix::fs::PermissionsExt as _;
+        let dir = &out.join(PINNED_DIR);
+        std::fs::create_dir_all(dir).map_err(|source| PinError::Folder {
+            dir: dir.to_owned(),
+            source,
+        })?;
+        let s = &self.system;
+        let sources: [(&str, Option<&Path>); 5] = [
+            (PINNED_FILES[0], None),
+            (PINNED_FILES[1], Some(&s.robot)),
+            (PINNED_FILES[2], Some(&s.model)),
+            (PINNED_FILES[3], Some(&s.gains)),
+            (PINNED_FILES[4], Some(&s.trajectory)),
+        ];
+        let mut sums = String::new();
+        for (name, from) in sources {
+            let to = dir.join(name);
+            let bytes = match from {
+                None => self.text.as_bytes().to_vec(),
+                Some(f) => std::fs::read(f).map_err(|source| PinError::Copy {
+                    from: f.to_owned(),
+                    to: to.clone(),
+                    source,
+                })?,
+            };
+            let copy_error = |source| PinError::Copy {
+                from: from.unwrap_or(&self.file).to_owned(),
+                to: to.clone(),
+                source,
+            };
+            // a copy of an earlier pin in the same folder is read-only: replaced, not written
+            let _ = std::fs::remove_file(&to);
+            std::fs::write(&to, &bytes).map_err(copy_error)?;
+            std::fs::set_permissions(&to, std::fs::Permissions::from_mode(0o444))
+                .map_err(copy_error)?;
+            let digest = sha2::Sha256::digest(&bytes);
+            for b in digest {
+                let _ = write!(sums, "{b:02x}");
+            }
+            let _ = writeln!(sums, "  {name}");
+        }
+        std::fs::write(dir.join("SHA256SUMS"), sums).map_err(|source| PinError::Folder {
+            dir: dir.to_owned(),
+            source,
+        })?;
+        let overrides = Overrides {
+            robot: Some(dir.join(PINNED_FILES[1])),
+            model: Some(dir.join(PINNED_FILES[2])),
+            gains: Some(dir.join(PINNED_FILES[3])),
+            trajectory: Some(dir.join(PINNED_FILES[4])),
+            ..self.overrides.clone()
+        };
+        Ok(Self::from_text(
+            &self.text,
+            &dir.join(PINNED_FILES[0]),
+            &overrides,
+            out,
+        )?)
     }
 
     /// The names of the processes, in start order.

@@ -225,3 +225,117 @@ fn substitution_handles_every_case() {
             .contains("unknown placeholder")
     );
 }
+
+#[test]
+fn the_streams_supervision_reaches_the_processes_and_bad_thresholds_are_refused() {
+    let d = load(&shipped(), &Overrides::default()).unwrap();
+    assert_eq!(d.supervision.sensors, E2eConfig::SENSORS);
+    assert_eq!(d.supervision.commands, E2eConfig::COMMANDS);
+    let arg_after = |name: &str, flag: &str| -> String {
+        let p = d.processes.iter().find(|p| p.name == name).unwrap();
+        let i = p.args.iter().position(|a| a == flag).unwrap();
+        p.args[i + 1].clone()
+    };
+    assert_eq!(
+        arg_after("muscle-node-4", "--sensor-supervision")
+            .parse::<E2eConfig>()
+            .unwrap(),
+        E2eConfig::SENSORS
+    );
+    assert_eq!(
+        arg_after("can-gateway", "--command-supervision")
+            .parse::<E2eConfig>()
+            .unwrap(),
+        E2eConfig::COMMANDS
+    );
+    // the file's own thresholds
+    let tighter = shipped().replace(
+        "sensors = { window_cycles = 100, max_errors = 10, recover_max_errors = 2 }",
+        "sensors = { window_cycles = 50, max_errors = 4, recover_max_errors = 1 }",
+    );
+    let t = load(&tighter, &Overrides::default()).unwrap();
+    assert_eq!(t.supervision.sensors.window_cycles, 50);
+    // refused, with the key and the reason
+    for (bad, reason) in [
+        ("window_cycles = 100, max_errors = 100", "below the window"),
+        ("window_cycles = 5000, max_errors = 10", "1 to 1024"),
+        (
+            "window_cycles = 100, max_errors = 10, recover_max_errors = 20",
+            "still invalid",
+        ),
+    ] {
+        let text = shipped().replace(
+            "sensors = { window_cycles = 100, max_errors = 10, recover_max_errors = 2 }",
+            &format!(
+                "sensors = {{ {bad}{} }}",
+                if bad.contains("recover") {
+                    ""
+                } else {
+                    ", recover_max_errors = 2"
+                }
+            ),
+        );
+        let e = load(&text, &Overrides::default()).unwrap_err().to_string();
+        assert!(
+            e.contains("supervision.sensors") && e.contains(reason),
+            "{bad}: {e}"
+        );
+    }
+}
+
+#[test]
+fn a_runs_files_are_fixed_in_its_folder_and_its_processes_read_the_copies() {
+    let tmp = tempfile::tempdir().unwrap();
+    // a deployment whose files are the user's own copies, changed after the start
+    let user = tmp.path().join("user");
+    std::fs::create_dir_all(&user).unwrap();
+    let gains = user.join("gains.toml");
+    std::fs::copy(root().join("deploy/gains/paper.toml"), &gains).unwrap();
+    let o = Overrides {
+        gains: Some(gains.clone()),
+        ..Overrides::default()
+    };
+    let d = load(&shipped(), &o).unwrap();
+    let out = tmp.path().join("run");
+    let pinned = d.pin(&out).unwrap();
+    let dir = out.join(PINNED_DIR);
+    for name in PINNED_FILES {
+        let f = dir.join(name);
+        let mode =
+            std::os::unix::fs::PermissionsExt::mode(&std::fs::metadata(&f).unwrap().permissions());
+        assert_eq!(mode & 0o777, 0o444, "{name} read-only");
+    }
+    assert_eq!(
+        std::fs::read(dir.join("gains.toml")).unwrap(),
+        std::fs::read(&gains).unwrap()
+    );
+    let sums = std::fs::read_to_string(dir.join("SHA256SUMS")).unwrap();
+    assert_eq!(sums.lines().count(), 5);
+    assert!(
+        sums.lines().all(|l| l.len() == 64 + 2 + l[66..].len()),
+        "{sums}"
+    );
+    assert!(sums.contains("  robot.toml"), "{sums}");
+    // every process reads the copies, and writes into the run's folder
+    let controller = pinned
+        .processes
+        .iter()
+        .find(|p| p.name == "controller")
+        .unwrap();
+    let after = |flag: &str| {
+        let i = controller.args.iter().position(|a| a == flag).unwrap();
+        PathBuf::from(&controller.args[i + 1])
+    };
+    assert_eq!(after("--gains"), dir.join("gains.toml"));
+    assert_eq!(after("--robot"), dir.join("robot.toml"));
+    assert_eq!(after("--model"), dir.join("model.json"));
+    assert_eq!(pinned.file, dir.join("deployment.toml"));
+    assert_eq!(pinned.out, out);
+    assert_eq!(pinned.names(), d.names());
+    // the original changed: the run's copy stays what the run started with
+    std::fs::write(&gains, "broken = true").unwrap();
+    assert!(
+        controllers::Gains::from_file(dir.join("gains.toml")).is_ok(),
+        "the copy loads"
+    );
+}

@@ -574,6 +574,19 @@ impl SupervisorCore {
         if !self.table.on_heartbeat(beat, now) {
             return;
         }
+        // the process that completes the run has run its cycles: the run is complete now,
+        // before its exit (what follows, e.g. the muscle nodes' alarms at the silence of the
+        // cycle it ended, is no news of the run)
+        if beat.cycles_run >= self.config.cycles
+            && self
+                .config
+                .processes
+                .iter()
+                .any(|p| p.completes_run && p.name == beat.name())
+        {
+            self.end(Ending::Completed, now);
+            return;
+        }
         let alarm = beat.alarm().unwrap_or(Alarm::InvalidInputs);
         if alarm != Alarm::None {
             let _ = self.take(

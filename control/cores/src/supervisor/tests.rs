@@ -187,6 +187,28 @@ fn the_gateways_completion_ends_the_run_and_a_process_that_does_not_stop_is_kill
 }
 
 #[test]
+fn the_gateways_heartbeat_with_its_cycles_run_completes_the_run_before_its_exit() {
+    let mut s = running();
+    let mut last = beat("can-gateway", Alarm::None);
+    last.cycles_run = 999;
+    s.handle_heartbeat(&last, 10 * MS);
+    assert_eq!(s.safety_state(), SafetyState::Running);
+    last.cycles_run = 1000;
+    s.handle_heartbeat(&last, 11 * MS);
+    assert_eq!(s.safety_state(), SafetyState::Done);
+    assert_eq!(s.ending(), Some(&Ending::Completed));
+    // the nodes' alarm at the silence of the ended cycle is no news of the run
+    s.handle_heartbeat(&beat("muscle-node-0", Alarm::InvalidInputs), 30 * MS);
+    assert_eq!(s.safety_state(), SafetyState::Done);
+    // another process's count is not the run's
+    let mut t = running();
+    let mut other = beat("muscle-node-0", Alarm::None);
+    other.cycles_run = 5000;
+    t.handle_heartbeat(&other, 10 * MS);
+    assert_eq!(t.safety_state(), SafetyState::Running);
+}
+
+#[test]
 fn an_alarm_safe_stops_and_a_resume_is_taken_only_when_nothing_stands_in_its_way() {
     let mut s = running();
     s.handle_heartbeat(&beat("muscle-node-0", Alarm::StaleReferences), 10 * MS);
