@@ -71,6 +71,32 @@ fn a_supervised_run_completes_and_leaves_nothing_behind() {
     assert_eq!(trace.lines().count(), 1000);
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
     assert_eq!(report["leftover_files"].as_array().unwrap().len(), 0);
+    // the run read the files fixed in its folder, which say what they were
+    let files = out.join("run-files");
+    for (key, name) in [
+        ("robot", "robot.toml"),
+        ("model", "model.json"),
+        ("gains", "gains.toml"),
+        ("trajectory", "trajectory.toml"),
+    ] {
+        assert_eq!(
+            report[key].as_str().map(std::path::PathBuf::from),
+            Some(files.join(name)),
+            "{key}"
+        );
+    }
+    assert_eq!(
+        std::fs::read(files.join("model.json")).unwrap(),
+        std::fs::read(root().join("deploy/models/anthrob-shoulder.json")).unwrap()
+    );
+    let sums = std::fs::read_to_string(files.join("SHA256SUMS")).unwrap();
+    let check = Command::new("sha256sum")
+        .arg("-c")
+        .arg("SHA256SUMS")
+        .current_dir(&files)
+        .output()
+        .expect("sha256sum runs");
+    assert!(check.status.success(), "{sums}");
     let _ = std::fs::remove_dir_all(&out);
 }
 
@@ -102,7 +128,16 @@ fn a_start_over_the_remains_of_a_killed_run_cleans_them_and_works() {
         "a killed run leaves its shared memory behind: {stale:?}"
     );
 
-    let second = supervisor(&prefix, &out, "lockstep", 500)
+    // the killed run's folder holds it (each run its own folder): refused, nothing lost
+    let refused = supervisor(&prefix, &out, "lockstep", 500)
+        .output()
+        .expect("supervisor runs");
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("holds an earlier run"), "{stderr}");
+    assert!(out.join("processes.json").exists());
+    let out2 = out_dir("k2");
+    let second = supervisor(&prefix, &out2, "lockstep", 500)
         .output()
         .expect("supervisor runs");
     let stdout = String::from_utf8_lossy(&second.stdout);
@@ -115,10 +150,11 @@ fn a_start_over_the_remains_of_a_killed_run_cleans_them_and_works() {
         stdout.contains("removed the stale resources of 14 dead processes"),
         "the supervisor and its 13 processes were dead: {stdout}"
     );
-    let trace = std::fs::read_to_string(out.join("trace.txt")).unwrap();
+    let trace = std::fs::read_to_string(out2.join("trace.txt")).unwrap();
     assert_eq!(trace.lines().count(), 500);
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
     let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&out2);
 }
 
 /// With `--wait-for-start` every process comes up and the system waits in Ready, the gateway
