@@ -444,3 +444,81 @@ fn a_gateway_terminated_before_its_cycles_is_no_completed_run() {
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// Who may command the arm: a second process of an identity the system runs (a muscle node
+/// started by hand beside the supervisor's) is refused with the holder's pid, and no number of
+/// watchers keeps the operator's safe stop from going out (its request port is its own).
+#[test]
+fn a_second_process_of_an_identity_is_refused_and_watchers_cannot_block_a_safe_stop() {
+    let prefix = format!("p{}t", std::process::id());
+    let out = out_dir("t");
+    let mut sup = supervisor(&prefix, &out, "lockstep", 500)
+        .arg("--wait-for-start")
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("supervisor runs");
+    let fault = |args: &[&str]| {
+        Command::new(binary("anthrob-fault"))
+            .current_dir(root())
+            .args(["--prefix", &prefix])
+            .args(args)
+            .output()
+            .expect("anthrob-fault runs")
+    };
+    let start = Instant::now();
+    while !String::from_utf8_lossy(&fault(&["command", "resume"]).stdout).contains("system ready") {
+        assert!(start.elapsed() < Duration::from_mins(1), "never ready");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let second = Command::new(binary("muscle-node"))
+        .current_dir(root())
+        .args([
+            "--robot",
+            "deploy/robots/anthrob-shoulder.toml",
+            "--muscle",
+            "3",
+            "--prefix",
+            &prefix,
+        ])
+        .output()
+        .expect("muscle-node runs");
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(!second.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("`muscle-node-3` already runs") && stderr.contains("(pid "),
+        "{stderr}"
+    );
+    // watchers: more than any service's spare subscribers
+    let watchers: Vec<std::process::Child> = (0..6)
+        .map(|_| {
+            Command::new(binary("anthrob-fault"))
+                .current_dir(root())
+                .args(["--prefix", &prefix, "watch", "--for-ms", "20000"])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .expect("a watcher starts")
+        })
+        .collect();
+    std::thread::sleep(Duration::from_secs(2));
+    let stop = fault(&["command", "safe-stop"]);
+    let text = String::from_utf8_lossy(&stop.stdout);
+    assert!(
+        stop.status.success() && text.contains("accepted"),
+        "{text}{}",
+        String::from_utf8_lossy(&stop.stderr)
+    );
+    let end = fault(&["command", "stop"]);
+    assert!(
+        end.status.success(),
+        "{}",
+        String::from_utf8_lossy(&end.stdout)
+    );
+    for mut w in watchers {
+        let _ = w.kill();
+        let _ = w.wait();
+    }
+    let status = sup.wait().unwrap();
+    assert!(status.success());
+    let _ = std::fs::remove_dir_all(&out);
+}

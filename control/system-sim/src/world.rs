@@ -54,8 +54,9 @@ pub mod bounds {
     /// (3 cycles) and the driver's watchdog (3 cycles), with a cycle to spare.
     pub const HOLD_AND_WATCHDOG_NS: Nanos = 8 * MS;
     /// A stream that loses half its samples or more is safe-stopped within this: the window's
-    /// bound (some 20 cycles at that loss), the alarm's way to the supervisor, its safe stop.
-    pub const DEGRADED_TO_SAFE_NS: Nanos = 60 * MS;
+    /// bound (some 20 cycles at that loss; all of them lost: the nodes' 100 ms of silence), the
+    /// alarm's way to the supervisor, its safe stop.
+    pub const DEGRADED_TO_SAFE_NS: Nanos = 150 * MS;
 }
 
 /// What a process gets.

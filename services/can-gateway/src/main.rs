@@ -184,7 +184,10 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let mut core = GatewayCore::new(config, monotonic_ns());
     let futex = args.wake == WakeArg::Futex;
     let wake = Inbox::open(&shell.rt, WAKE_GATEWAY)?;
-    let latch = CycleLatch::open(&args.system.prefix)?;
+    let latch = CycleLatch::for_process(
+        &args.system.prefix,
+        runtime::shell::supervision()?.is_some(),
+    )?;
     let ring_sim = Doorbell::open(&shell.rt, WAKE_SIM)?;
     let ring_muscles = Doorbell::open(&shell.rt, WAKE_MUSCLES)?;
     let ring_planner = Doorbell::open(&shell.rt, WAKE_PLANNER)?;

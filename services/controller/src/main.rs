@@ -48,7 +48,10 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     // the muscle nodes wait on one of the two (their --wake); a ring nobody waits for costs a
     // syscall and wakes nobody
     let ring_muscles = Doorbell::open(&shell.rt, WAKE_MUSCLES)?;
-    let latch = CycleLatch::open(&args.system.prefix)?;
+    let latch = CycleLatch::for_process(
+        &args.system.prefix,
+        runtime::shell::supervision()?.is_some(),
+    )?;
     let exit = shell::serve(&mut shell, &mut core, &inbox, |m| {
         if let Message::MuscleReferences(_) = m {
             ring_muscles.ring();

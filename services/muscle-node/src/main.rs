@@ -138,7 +138,10 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let name = format!("muscle-node-{i}");
     let mut shell = Shell::start(&name, &args.system.prefix)?;
     let count = robot.muscle_count();
-    let latch = CycleLatch::open(&args.system.prefix)?;
+    let latch = CycleLatch::for_process(
+        &args.system.prefix,
+        runtime::shell::supervision()?.is_some(),
+    )?;
     let mut wake = match args.wake {
         WakeArg::Futex => Wake::Futex {
             seen: latch.muscles_generation(),

@@ -23,8 +23,15 @@
 //! A futex's timeout is a high-resolution timer, so the gateway's wait ends at its deadline
 //! to the microsecond.
 //!
-//! The segment is `/dev/shm/anthrob_<prefix>_cycle_latch`: the first process to open it
-//! creates it; the supervisor removes it when the system has stopped and before a new start.
+//! The segment is `/dev/shm/anthrob_<prefix>_cycle_latch`. Under a supervisor, the supervisor
+//! creates it, exclusively (`O_EXCL`) and with its mark, before it starts anything
+//! ([`CycleLatch::create`]), and its processes only attach to it ([`CycleLatch::attach`]): one
+//! missing, not the user's own, readable or writable by others, or without the mark (a page of
+//! zeros) is refused. A latch removed or replaced while the system runs is seen by the
+//! supervisor ([`CycleLatch::still_there`]): a process restarted then would get a page of its
+//! own and never hear a safe stop, so the system faults. A process started by hand, without a
+//! supervisor, creates it if it is not there ([`CycleLatch::open`]). The supervisor removes it
+//! when the system has stopped and before a new start.
 
 use core::ffi::c_void;
 use core::ptr::NonNull;
@@ -34,7 +41,7 @@ use std::time::Duration;
 
 use nix::fcntl::OFlag;
 use nix::sys::mman::{MapFlags, ProtFlags, mmap, munmap, shm_open, shm_unlink};
-use nix::sys::stat::{Mode, fstat};
+use nix::sys::stat::{Mode, fstat, stat};
 use rustix::thread::futex;
 
 /// Marks a segment laid out as [`Words`] (and its version).
@@ -66,12 +73,35 @@ pub enum LatchError {
     },
     #[error("cycle latch `{0}` holds something else (not a latch of this version)")]
     Foreign(String),
+    #[error(
+        "cycle latch `{0}` is missing: the supervisor creates it before it starts the system (is it running, with this prefix?)"
+    )]
+    Missing(String),
+    #[error("cycle latch `{name}` belongs to user {uid}, not to this one ({own}): refused")]
+    Owner { name: String, uid: u32, own: u32 },
+    #[error("cycle latch `{name}` has mode {mode:o}: others may read or write it: refused")]
+    Exposed { name: String, mode: u32 },
+    #[error("cycle latch `{0}` exists already: another system with this prefix is starting")]
+    Exists(String),
+}
+
+/// How a process comes by the latch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Opening {
+    /// The supervisor: a new one, exclusively, marked.
+    Create,
+    /// A supervised process: the supervisor's, marked, or nothing.
+    Attach,
+    /// A process without a supervisor: the existing one, or a new one.
+    Open,
 }
 
 /// The system's cycle latch (see the module documentation).
 pub struct CycleLatch {
     map: NonNull<c_void>,
     name: String,
+    /// The segment's file (device, inode), to see it removed or replaced.
+    file: (u64, u64),
 }
 
 impl core::fmt::Debug for CycleLatch {
@@ -104,25 +134,82 @@ fn timespec(d: Duration) -> futex::Timespec {
 }
 
 impl CycleLatch {
-    /// Opens the latch of the system `prefix`, creating it if it does not exist yet.
+    /// The supervisor's: creates the latch of the system `prefix`, exclusively (an existing
+    /// one is an error: remove it first), marked as a latch of this version.
+    ///
+    /// # Errors
+    /// An invalid prefix, a latch already there, or the system's refusal.
+    pub fn create(prefix: &str) -> Result<Self, LatchError> {
+        Self::with(prefix, Opening::Create)
+    }
+
+    /// A supervised process's: the latch the supervisor created. Refused when missing, not
+    /// the user's own, open to others, or without the mark.
+    ///
+    /// # Errors
+    /// As said, or the system's refusal.
+    pub fn attach(prefix: &str) -> Result<Self, LatchError> {
+        Self::with(prefix, Opening::Attach)
+    }
+
+    /// A process without a supervisor: the latch of the system `prefix`, created if it does
+    /// not exist yet (checked as [`attach`](Self::attach) checks when it does).
+    ///
+    /// # Errors
+    /// As [`attach`](Self::attach).
     pub fn open(prefix: &str) -> Result<Self, LatchError> {
+        Self::with(prefix, Opening::Open)
+    }
+
+    /// [`attach`](Self::attach) when supervised, else [`open`](Self::open).
+    ///
+    /// # Errors
+    /// As those.
+    pub fn for_process(prefix: &str, supervised: bool) -> Result<Self, LatchError> {
+        if supervised {
+            Self::attach(prefix)
+        } else {
+            Self::open(prefix)
+        }
+    }
+
+    fn with(prefix: &str, how: Opening) -> Result<Self, LatchError> {
         let name = segment_name(prefix)?;
         let os = |what: &'static str| {
             let name = name.clone();
             move |errno| LatchError::Os { name, what, errno }
         };
-        let fd = shm_open(
-            name.as_str(),
-            OFlag::O_RDWR | OFlag::O_CREAT,
-            Mode::S_IRUSR | Mode::S_IWUSR,
-        )
-        .map_err(os("shm_open"))?;
-        let size = fstat(&fd).map_err(os("fstat"))?.st_size;
+        let flags = match how {
+            Opening::Create => OFlag::O_RDWR | OFlag::O_CREAT | OFlag::O_EXCL,
+            Opening::Attach => OFlag::O_RDWR,
+            Opening::Open => OFlag::O_RDWR | OFlag::O_CREAT,
+        };
+        let fd =
+            shm_open(name.as_str(), flags, Mode::S_IRUSR | Mode::S_IWUSR).map_err(|errno| {
+                match errno {
+                    nix::errno::Errno::EEXIST => LatchError::Exists(name.clone()),
+                    nix::errno::Errno::ENOENT => LatchError::Missing(name.clone()),
+                    errno => os("shm_open")(errno),
+                }
+            })?;
+        let st = fstat(&fd).map_err(os("fstat"))?;
+        let own = nix::unistd::geteuid().as_raw();
+        if st.st_uid != own {
+            return Err(LatchError::Owner {
+                name,
+                uid: st.st_uid,
+                own,
+            });
+        }
+        let mode = st.st_mode & 0o777;
+        if mode & 0o077 != 0 {
+            return Err(LatchError::Exposed { name, mode });
+        }
         let want = i64::try_from(SEGMENT_BYTES).unwrap_or(i64::MAX);
-        if size == 0 {
+        if st.st_size == 0 && how != Opening::Attach {
             // fresh: sized here (zero-filled); two first openers both set the same size
             nix::unistd::ftruncate(&fd, want).map_err(os("ftruncate"))?;
-        } else if size < want {
+        } else if st.st_size < want {
             return Err(LatchError::Foreign(name));
         }
         let len = NonZeroUsize::new(SEGMENT_BYTES).ok_or(LatchError::Foreign(name.clone()))?;
@@ -140,15 +227,40 @@ impl CycleLatch {
             )
         }
         .map_err(os("mmap"))?;
-        let latch = Self { map, name };
-        // a fresh segment is all zeros; anything else must carry the magic
+        let latch = Self {
+            map,
+            name,
+            file: (st.st_dev, st.st_ino),
+        };
         let magic = &latch.words().magic;
-        if let Err(found) = magic.compare_exchange(0, MAGIC, Ordering::AcqRel, Ordering::Acquire)
-            && found != MAGIC
-        {
-            return Err(LatchError::Foreign(latch.name.clone()));
+        match how {
+            // the supervisor's is marked before anyone attaches; a page of zeros there is
+            // none of its
+            Opening::Attach => {
+                if magic.load(Ordering::Acquire) != MAGIC {
+                    return Err(LatchError::Foreign(latch.name.clone()));
+                }
+            }
+            // a fresh segment is all zeros; anything else must carry the mark
+            Opening::Create | Opening::Open => {
+                if let Err(found) =
+                    magic.compare_exchange(0, MAGIC, Ordering::AcqRel, Ordering::Acquire)
+                    && found != MAGIC
+                {
+                    return Err(LatchError::Foreign(latch.name.clone()));
+                }
+            }
         }
         Ok(latch)
+    }
+
+    /// Whether the segment this latch maps is still the system's (not removed, not replaced
+    /// by another file of its name). A process restarted after a removal would attach to
+    /// nothing, or to another page, and hear nothing of this one.
+    #[must_use]
+    pub fn still_there(&self) -> bool {
+        let path = format!("/dev/shm{}", self.name);
+        stat(path.as_str()).is_ok_and(|st| (st.st_dev, st.st_ino) == self.file)
     }
 
     /// Removes the latch of the system `prefix` (processes that have it open keep their

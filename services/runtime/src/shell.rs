@@ -147,6 +147,8 @@ pub enum StartError {
     Supervisor(#[from] SupervisorEnvError),
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
+    #[error(transparent)]
+    Claim(#[from] crate::claim::ClaimError),
 }
 
 /// How this process watches its supervisor, if one started it (for a core's configuration).
@@ -169,6 +171,8 @@ pub struct Shell {
     supervisor: Option<SupervisorLink>,
     /// Its death was seen (and told).
     supervisor_gone: bool,
+    /// Its identity on the system, held while it lives.
+    _claim: crate::claim::Claim,
 }
 
 /// Writes a line to stdout or stderr; a closed pipe or a full disk loses the line, never the
@@ -186,6 +190,9 @@ impl Shell {
     /// `ANTHROB_RT` applied), its heartbeat and its supervisor (of [`SUPERVISOR_ENV`]).
     pub fn start(name: &str, prefix: &str) -> Result<Self, StartError> {
         let supervisor = SupervisorLink::from_env()?;
+        // one process per identity: a second `name` on this system is refused before it
+        // opens anything
+        let claim = crate::claim::Claim::take(prefix, name)?;
         let rt = Runtime::new(name, prefix)?;
         let beacon = Beacon::new(&rt, name, HEARTBEAT_PERIOD)?;
         Ok(Self {
@@ -194,6 +201,7 @@ impl Shell {
             name: name.to_owned(),
             supervisor,
             supervisor_gone: false,
+            _claim: claim,
         })
     }
 

@@ -445,7 +445,12 @@ fn the_latch_refuses_what_is_not_one() {
     let p = prefix("latchbad");
     let _cleanup = TestLatch(p.clone());
     let path = format!("/dev/shm/anthrob_{p}_cycle_latch");
+    let private = |path: &str| {
+        std::fs::set_permissions(path, std::os::unix::fs::PermissionsExt::from_mode(0o600))
+            .unwrap();
+    };
     std::fs::write(&path, vec![0xa5u8; 4096]).unwrap();
+    private(&path);
     let e = CycleLatch::open(&p).unwrap_err();
     assert!(matches!(e, LatchError::Foreign(_)), "{e}");
     assert!(e.to_string().contains("cycle_latch"), "{e}");
@@ -471,4 +476,54 @@ fn the_latch_refuses_what_is_not_one() {
         CycleLatch::open("no/slash").unwrap_err(),
         LatchError::Prefix(_)
     ));
+}
+
+/// Under a supervisor the latch is the supervisor's: made exclusively and marked, attached to
+/// only when it is there, the user's own, private and marked; its removal or replacement is
+/// seen by the one that made it.
+#[test]
+fn a_supervised_process_attaches_only_to_the_supervisors_latch() {
+    use std::os::unix::fs::PermissionsExt as _;
+    let p = prefix("latchsup");
+    let _cleanup = TestLatch(p.clone());
+    assert!(matches!(
+        CycleLatch::attach(&p).unwrap_err(),
+        LatchError::Missing(_)
+    ));
+    let path = format!("/dev/shm/anthrob_{p}_cycle_latch");
+    // a page of zeros, the user's own and private: not one the supervisor made
+    std::fs::write(&path, vec![0u8; 4096]).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+    assert!(matches!(
+        CycleLatch::attach(&p).unwrap_err(),
+        LatchError::Foreign(_)
+    ));
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o666)).unwrap();
+    let e = CycleLatch::attach(&p).unwrap_err();
+    assert!(matches!(e, LatchError::Exposed { .. }), "{e}");
+    assert!(matches!(
+        CycleLatch::create(&p).unwrap_err(),
+        LatchError::Exists(_)
+    ));
+    // another user's
+    if nix::unistd::geteuid().is_root() {
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+        nix::unistd::chown(path.as_str(), Some(nix::unistd::Uid::from_raw(65534)), None).unwrap();
+        let e = CycleLatch::attach(&p).unwrap_err();
+        assert!(matches!(e, LatchError::Owner { uid: 65534, .. }), "{e}");
+    }
+    assert!(CycleLatch::remove(&p));
+    let supervisor = CycleLatch::create(&p).unwrap();
+    let node = CycleLatch::attach(&p).unwrap();
+    supervisor.status_published();
+    assert_eq!(node.status_generation(), 1);
+    assert!(supervisor.still_there());
+    // removed, then another of its name: neither is the system's
+    assert!(CycleLatch::remove(&p));
+    assert!(!supervisor.still_there());
+    let _other = CycleLatch::open(&p).unwrap();
+    assert!(
+        !supervisor.still_there(),
+        "another file of the name is not it"
+    );
 }

@@ -112,6 +112,16 @@ const ORPHANS_END_WITHIN: Duration = Duration::from_secs(3);
 /// with it) aside. When every live process is a remain of a run whose supervisor died, they
 /// end on their own: the start says what it found, waits for them, kills those that do not
 /// end in time, and counts again.
+/// Whether process `pid` is gone or ending (a zombie, or dead and not yet reaped).
+fn exiting(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).map_or(true, |st| {
+        // the state follows the command name's closing parenthesis
+        st.rsplit_once(')')
+            .and_then(|(_, rest)| rest.trim_start().chars().next())
+            .is_none_or(|state| matches!(state, 'Z' | 'X' | 'x'))
+    })
+}
+
 fn settle_orphans(
     prefix: &str,
     mut census: runtime::NodeCensus,
@@ -125,7 +135,13 @@ fn settle_orphans(
             Some((n.name.clone(), pid, runtime::shell::orphaned(pid)?.pid))
         })
         .collect();
-    if orphans.is_empty() || orphans.len() != census.alive.len() {
+    // a process of the census that is no orphan may be one in the middle of its exit (its
+    // environment already gone): only a live one, not ending, is a running system's
+    let others_live = census.alive.iter().any(|n| {
+        n.pid
+            .is_none_or(|pid| runtime::shell::orphaned(pid).is_none() && !exiting(pid))
+    });
+    if orphans.is_empty() || others_live {
         return Ok(census);
     }
     let mut supervisors: Vec<String> = orphans.iter().map(|o| o.2.to_string()).collect();
@@ -358,7 +374,8 @@ fn run() -> anyhow::Result<Ending> {
         supervision: dep.system.supervision(),
     }
     .to_env();
-    let latch = runtime::CycleLatch::open(&prefix)?;
+    // made here, exclusively, before anything is started: its processes only attach to it
+    let latch = runtime::CycleLatch::create(&prefix)?;
     let beats = rt.subscriber(HEARTBEAT)?;
     let events = rt.publisher(SUPERVISOR_EVENTS)?;
     let status = rt.publisher(SUPERVISOR_STATUS)?;
@@ -404,9 +421,18 @@ fn run() -> anyhow::Result<Ending> {
     // the snapshots while the run goes on: a run killed with everything leaves its last one
     let mut snapshot_at = started + SNAPSHOT_EVERY;
     let mut snapshot_failed = false;
+    let mut latch_lost = false;
     loop {
         if Instant::now() >= snapshot_at {
             snapshot_at += SNAPSHOT_EVERY;
+            // the latch removed or replaced: a process started now would not hear the system
+            if !latch_lost && !latch.still_there() {
+                latch_lost = true;
+                core.handle_fault(
+                    "the cycle latch was removed or replaced while the system ran: a process restarted now would not hear it".into(),
+                    monotonic_ns(),
+                );
+            }
             let snapshot = report(&core, None, Vec::new(), Vec::new());
             let written = serde_json::to_string_pretty(&snapshot)
                 .map_err(std::io::Error::other)

@@ -43,8 +43,11 @@ pub struct Beat {
 /// A node of the system that injects faults and watches the outcome.
 pub struct Probe {
     rt: Runtime,
+    name: String,
     faults: Publisher<ipc::Service, FaultRequest, ()>,
-    control: Client<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    /// Opened by the first command: a probe that only watches takes none of the operator's
+    /// request ports.
+    control: Option<Commander>,
     beats: Sub<Heartbeat>,
     status: Sub<SupervisorStatus>,
     events: Sub<SupervisorEvent>,
@@ -97,6 +100,73 @@ impl WeightsSeen {
     }
 }
 
+/// The operator's requests to the supervisor, on their own port only: no number of watchers,
+/// dashboards or probes (which take the other services' ports and limits) can keep a safe
+/// stop from going out.
+pub struct Commander {
+    rt: Runtime,
+    control: Client<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+}
+
+impl std::fmt::Debug for Commander {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Commander")
+            .field("prefix", &self.rt.prefix())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Commander {
+    /// The request port of system `prefix`, as node `name`.
+    ///
+    /// # Errors
+    /// No node or port to be had.
+    pub fn new(prefix: &str, name: &str) -> anyhow::Result<Self> {
+        let rt = Runtime::new(name, prefix)?;
+        Ok(Self {
+            control: rt.client(shared_types::SUPERVISOR_CONTROL)?,
+            rt,
+        })
+    }
+
+    /// Sends the supervisor a request and waits up to `timeout` for its answer, calling
+    /// `meanwhile` every millisecond of the wait.
+    ///
+    /// # Errors
+    /// No supervisor serves requests, or it did not answer in time.
+    pub fn send(
+        &self,
+        request: ControlRequest,
+        timeout: Duration,
+        mut meanwhile: impl FnMut(),
+    ) -> anyhow::Result<ControlResponse> {
+        let pending = self
+            .control
+            .send_copy(request)
+            .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
+        if pending.number_of_server_connections() == 0 {
+            bail!(
+                "no supervisor serves commands on system `{}`",
+                self.rt.prefix()
+            );
+        }
+        let end = Instant::now() + timeout;
+        loop {
+            if let Ok(Some(r)) = pending.receive() {
+                return Ok(*r.payload());
+            }
+            if Instant::now() >= end {
+                bail!(
+                    "the supervisor did not answer within {} ms",
+                    timeout.as_millis()
+                );
+            }
+            meanwhile();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+}
+
 /// A process still stopped by the probe goes on when the probe goes.
 impl Drop for Probe {
     fn drop(&mut self) {
@@ -122,8 +192,9 @@ impl Probe {
     pub fn new(prefix: &str, name: &str) -> anyhow::Result<Self> {
         let rt = Runtime::new(name, prefix)?;
         Ok(Self {
+            name: name.to_owned(),
             faults: rt.publisher(shared_types::FAULTS)?,
-            control: rt.client(shared_types::SUPERVISOR_CONTROL)?,
+            control: None,
             beats: rt.subscriber(shared_types::HEARTBEAT)?,
             status: rt.subscriber(shared_types::SUPERVISOR_STATUS)?,
             events: rt.subscriber(shared_types::SUPERVISOR_EVENTS)?,
@@ -298,30 +369,13 @@ impl Probe {
         request: ControlRequest,
         timeout: Duration,
     ) -> anyhow::Result<ControlResponse> {
-        let pending = self
-            .control
-            .send_copy(request)
-            .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
-        if pending.number_of_server_connections() == 0 {
-            bail!(
-                "no supervisor serves commands on system `{}`",
-                self.rt.prefix()
-            );
-        }
-        let end = Instant::now() + timeout;
-        loop {
-            if let Ok(Some(r)) = pending.receive() {
-                return Ok(*r.payload());
-            }
-            if Instant::now() >= end {
-                bail!(
-                    "the supervisor did not answer within {} ms",
-                    timeout.as_millis()
-                );
-            }
-            self.poll();
-            std::thread::sleep(Duration::from_millis(1));
-        }
+        let commander = match self.control.take() {
+            Some(c) => c,
+            None => Commander::new(self.rt.prefix(), &format!("{}-command", self.name))?,
+        };
+        let r = commander.send(request, timeout, || self.poll());
+        self.control = Some(commander);
+        r
     }
 
     /// The first supervisor event after `since_ns` whose text contains `needle`.

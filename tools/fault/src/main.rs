@@ -256,7 +256,12 @@ fn run() -> anyhow::Result<ExitCode> {
                     ControlRequest::new(Command::SwitchController, Some(kind))
                 }
             };
-            let r = probe(prefix)?.command(request, Duration::from_secs(2))?;
+            // the request port alone: no number of watchers can block it
+            let r = anthrob_fault::Commander::new(
+                prefix,
+                &format!("tool-command-{}", std::process::id()),
+            )?
+            .send(request, Duration::from_secs(2), || {})?;
             println!(
                 "{}: {} (system {})",
                 if r.accepted { "accepted" } else { "refused" },

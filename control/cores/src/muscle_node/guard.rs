@@ -187,8 +187,12 @@ impl Guard {
     }
 
     fn judge_stream(&mut self) {
+        // the supervisor's loss and the node's own stall say more: they stand
         match self.stream.state() {
-            E2eState::Invalid => self.alarm = Alarm::InvalidInputs,
+            E2eState::Invalid if matches!(self.alarm, Alarm::None | Alarm::StaleReferences) => {
+                self.alarm = Alarm::InvalidInputs;
+            }
+            E2eState::Invalid => {}
             _ if self.alarm == Alarm::InvalidInputs => self.alarm = Alarm::None,
             _ => {}
         }

@@ -49,8 +49,9 @@ pub const STALL_BOUND_MS: u64 = 100;
 
 /// Real time: a node awake and on time that has had no sample for this long records the
 /// cycles since as lost (its sensor stream is silent: lost on the way, or the gateway stopped);
-/// beyond the window's bound, the alarm.
-pub const SENSOR_SILENCE_MS: u64 = 20;
+/// beyond the window's bound, the alarm. As long as the stall bound: a gateway held up for tens
+/// of milliseconds on this machine (its tick's jitter) is ridden through.
+pub const SENSOR_SILENCE_MS: u64 = STALL_BOUND_MS;
 
 /// A timer that fires this much after its time means the node itself was held (stopped,
 /// starved, the host stalled): the silence is its own, told by its next sample's time.

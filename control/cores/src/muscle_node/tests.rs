@@ -284,11 +284,14 @@ fn a_silent_sensor_stream_is_lost_samples_when_the_node_is_awake_and_its_own_sta
     assert_eq!(due, 199 * MS + SENSOR_SILENCE_MS * MS);
     n.handle_timeout(due);
     assert_eq!(n.status().alarm, Alarm::InvalidInputs);
-    assert_eq!(n.guard().stream().counts().0, 20);
-    // they come again: the gap is not counted twice
-    n.handle_sensors(&sensors(221, 10.0), due + MS);
+    // the window's 100 of them
+    assert_eq!(n.guard().stream().counts().0, 100);
+    // they come again, 100 ms on: the muscle went that long without a command, a stall of
+    // the node's (passive until a resume), and the stream's supervision starts over
+    n.handle_sensors(&sensors(200 + SENSOR_SILENCE_MS, 10.0), due + MS);
     commands(&mut n);
-    assert_eq!(n.guard().stream().counts().0, 21);
+    assert_eq!(n.status().alarm, Alarm::Stalled);
+    assert_eq!(n.guard().stream().errors(), 0);
 
     // the node itself held (its timer fires 30 ms late): no loss of the stream
     let mut h = node(Mode::Realtime, ControllerKind::AdJfmf);

@@ -568,6 +568,12 @@ impl SupervisorCore {
         }
     }
 
+    /// A fault the shell found in what it holds for the system (e.g. its cycle latch gone):
+    /// the system faults and stops.
+    pub fn handle_fault(&mut self, why: String, now: Nanos) {
+        self.end(Ending::Failed(why), now);
+    }
+
     /// A heartbeat: the table follows it; an alarm in it is a safe stop.
     pub fn handle_heartbeat(&mut self, beat: &Heartbeat, now: Nanos) {
         self.check_own_silence(now);
