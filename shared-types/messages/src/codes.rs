@@ -194,7 +194,8 @@ code_enum! {
     pub enum FaultKind ("fault") {
         /// Ends every injected fault.
         Clear = 0, "clear";
-        /// Flip one random bit of a frame on the bus, at `rate` per frame, both directions.
+        /// Flip `param` random bits (1 when not given, at most 32) of a frame on the bus, at
+        /// `rate` per frame, both directions.
         BusFlip = 1, "bus-flip";
         /// Lose frames at `rate`.
         BusDrop = 2, "bus-drop";

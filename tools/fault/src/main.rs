@@ -71,6 +71,9 @@ enum What {
         /// For `delay`: how late.
         #[arg(long, default_value_t = 3.0)]
         delay_ms: f64,
+        /// For `flip`: the bits changed in each hit frame (1 to 32).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=32))]
+        bits: u8,
         #[arg(long, default_value_t = 1000)]
         for_ms: u32,
         #[arg(long, default_value_t = 1)]
@@ -180,6 +183,7 @@ fn run() -> anyhow::Result<ExitCode> {
             kind,
             rate,
             delay_ms,
+            bits,
             for_ms,
             seed,
         } => {
@@ -199,7 +203,11 @@ fn run() -> anyhow::Result<ExitCode> {
                     kind,
                     muscle: 0,
                     rate,
-                    param: delay_ms,
+                    param: if kind == FaultKind::BusFlip.code() {
+                        f64::from(bits)
+                    } else {
+                        delay_ms
+                    },
                     duration_ms: for_ms,
                     seed,
                 },

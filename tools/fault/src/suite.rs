@@ -371,6 +371,10 @@ fn bus_fault(
     d: Duration,
 ) -> anyhow::Result<Row> {
     let label = match kind {
+        FaultKind::BusFlip if param > 1.0 => format!(
+            "CAN frames with {param:.0} bits flipped, {:.0} % of frames",
+            rate * 100.0
+        ),
         FaultKind::BusFlip => format!("CAN bit flips, {:.0} % of frames", rate * 100.0),
         FaultKind::BusDrop => format!("CAN frames lost, {:.0} %", rate * 100.0),
         FaultKind::BusDelay => format!("CAN frames {param:.0} ms late, {:.0} %", rate * 100.0),
@@ -601,6 +605,8 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     progress.inc(1);
     for (kind, rate, param) in [
         (FaultKind::BusFlip, 0.01, 0.0),
+        // several bits at once (a burst): still every hit frame rejected by its CRC
+        (FaultKind::BusFlip, 0.01, 5.0),
         (FaultKind::BusDrop, 0.01, 0.0),
         (FaultKind::BusDelay, 0.01, 3.0),
         (FaultKind::BusDuplicate, 0.01, 0.0),
@@ -1098,7 +1104,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 }
 
 /// The number of faults [`run`] measures (for a progress bar).
-pub const FAULTS: u64 = 26;
+pub const FAULTS: u64 = 27;
 
 /// The end of a system started for one fault that ends it: the run is waited for, the row
 /// scored on its trace (its recovery column the time until every driver is at 0 V), and the

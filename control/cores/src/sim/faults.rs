@@ -22,6 +22,8 @@ pub struct Wire {
     kind: FaultKind,
     rate: f64,
     delay_ns: u64,
+    /// Bits a flip changes in a hit frame.
+    flip_bits: u32,
     until_ns: u64,
     rng: ChaCha8Rng,
     history: [Frame; HISTORY],
@@ -43,6 +45,7 @@ impl Wire {
             kind: FaultKind::Clear,
             rate: 0.0,
             delay_ns: 0,
+            flip_bits: 1,
             until_ns: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
             history: [EMPTY; HISTORY],
@@ -59,6 +62,12 @@ impl Wire {
             r.rate.clamp(0.0, 1.0)
         } else {
             0.0
+        };
+        // a flip's `param`: the bits it changes (1 when not given, at most 32)
+        self.flip_bits = if r.param.is_finite() && r.param >= 1.0 {
+            r.param.round().min(32.0) as u32
+        } else {
+            1
         };
         self.delay_ns = if r.param.is_finite() && r.param > 0.0 {
             (r.param.min(1_000.0) * 1e6) as u64
@@ -107,10 +116,20 @@ impl Wire {
         self.faulted += 1;
         match self.kind {
             FaultKind::BusFlip => {
+                // `flip_bits` distinct bits of the frame's bytes (its CRC's included)
                 let mut f = original;
                 let bits = usize::from(f.len.max(1)) * 8;
-                let bit = self.rng.random_range(0..bits);
-                f.data[bit / 8] ^= 1 << (bit % 8);
+                let n = (self.flip_bits as usize).min(bits);
+                let mut flipped = 0;
+                while flipped < n {
+                    let bit = self.rng.random_range(0..bits);
+                    if f.data[bit / 8] & (1 << (bit % 8))
+                        == original.data[bit / 8] & (1 << (bit % 8))
+                    {
+                        f.data[bit / 8] ^= 1 << (bit % 8);
+                        flipped += 1;
+                    }
+                }
                 deliver(&f);
             }
             FaultKind::BusDrop => {}
@@ -330,6 +349,26 @@ mod tests {
         let mut out = Vec::new();
         w.pass(f, now, |f| out.push(*f));
         out
+    }
+
+    #[test]
+    fn a_flip_of_several_bits_changes_that_many_distinct_bits() {
+        let mut world = WorldFaults::new();
+        world
+            .request(&request(FaultKind::BusFlip, 1.0, 5.0), 11, 0)
+            .unwrap();
+        let f = frame(3);
+        for _ in 0..100 {
+            let out = through(&mut world.up, &f, MS);
+            let bits: u32 = out[0]
+                .data
+                .iter()
+                .zip(&f.data)
+                .map(|(a, b)| (a ^ b).count_ones())
+                .sum();
+            assert_eq!(bits, 5);
+            assert!(out[0].data[16..].iter().all(|&b| b == 0), "within len");
+        }
     }
 
     #[test]
