@@ -34,6 +34,16 @@ fn supervisor(prefix: &str, out: &Path, mode: &str, cycles: u64) -> Command {
     cmd
 }
 
+/// `anthrob-fault --prefix PREFIX ARGS...`, run to its end.
+fn fault_tool(prefix: &str, args: &[&str]) -> std::process::Output {
+    Command::new(binary("anthrob-fault"))
+        .current_dir(root())
+        .args(["--prefix", prefix])
+        .args(args)
+        .output()
+        .expect("anthrob-fault runs")
+}
+
 fn out_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("anthrob-sup-{}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -168,14 +178,7 @@ fn a_run_waits_in_ready_for_a_start_request() {
         .stdout(Stdio::piped())
         .spawn()
         .expect("supervisor runs");
-    let fault = |args: &[&str]| {
-        Command::new(binary("anthrob-fault"))
-            .current_dir(root())
-            .args(["--prefix", &prefix])
-            .args(args)
-            .output()
-            .expect("anthrob-fault runs")
-    };
+    let fault = |args: &[&str]| fault_tool(&prefix, args);
     // ready: a resume or a second start is refused, the gateway has not cycled
     let start = Instant::now();
     let answer = loop {
@@ -457,14 +460,7 @@ fn a_second_process_of_an_identity_is_refused_and_watchers_cannot_block_a_safe_s
         .stdout(Stdio::piped())
         .spawn()
         .expect("supervisor runs");
-    let fault = |args: &[&str]| {
-        Command::new(binary("anthrob-fault"))
-            .current_dir(root())
-            .args(["--prefix", &prefix])
-            .args(args)
-            .output()
-            .expect("anthrob-fault runs")
-    };
+    let fault = |args: &[&str]| fault_tool(&prefix, args);
     let start = Instant::now();
     while !String::from_utf8_lossy(&fault(&["command", "resume"]).stdout).contains("system ready") {
         assert!(start.elapsed() < Duration::from_mins(1), "never ready");

@@ -112,16 +112,6 @@ const ORPHANS_END_WITHIN: Duration = Duration::from_secs(3);
 /// with it) aside. When every live process is a remain of a run whose supervisor died, they
 /// end on their own: the start says what it found, waits for them, kills those that do not
 /// end in time, and counts again.
-/// Whether process `pid` is gone or ending (a zombie, or dead and not yet reaped).
-fn exiting(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).map_or(true, |st| {
-        // the state follows the command name's closing parenthesis
-        st.rsplit_once(')')
-            .and_then(|(_, rest)| rest.trim_start().chars().next())
-            .is_none_or(|state| matches!(state, 'Z' | 'X' | 'x'))
-    })
-}
-
 fn settle_orphans(
     prefix: &str,
     mut census: runtime::NodeCensus,
@@ -138,8 +128,9 @@ fn settle_orphans(
     // a process of the census that is no orphan may be one in the middle of its exit (its
     // environment already gone): only a live one, not ending, is a running system's
     let others_live = census.alive.iter().any(|n| {
-        n.pid
-            .is_none_or(|pid| runtime::shell::orphaned(pid).is_none() && !exiting(pid))
+        n.pid.is_none_or(|pid| {
+            runtime::shell::orphaned(pid).is_none() && runtime::shell::parent_of(pid).is_some()
+        })
     });
     if orphans.is_empty() || others_live {
         return Ok(census);

@@ -170,9 +170,7 @@ impl Commander {
 /// A process still stopped by the probe goes on when the probe goes.
 impl Drop for Probe {
     fn drop(&mut self) {
-        if let Some((pid, _)) = self.stopped.take() {
-            let _ = kill(Pid::from_raw(pid.cast_signed()), Signal::SIGCONT);
-        }
+        self.go_on();
     }
 }
 
@@ -219,11 +217,8 @@ impl Probe {
     pub fn poll(&mut self) {
         let now = monotonic_ns();
         // a process stopped for a while goes on when its time has come
-        if let Some((pid, until)) = self.stopped
-            && now >= until
-        {
-            let _ = kill(Pid::from_raw(pid.cast_signed()), Signal::SIGCONT);
-            self.stopped = None;
+        if self.stopped.is_some_and(|(_, until)| now >= until) {
+            self.go_on();
         }
         while let Ok(Some(b)) = self.beats.receive() {
             self.heartbeats.push(Beat {
@@ -319,11 +314,17 @@ impl Probe {
     /// # Errors
     /// No such process.
     pub fn stall(&mut self, name: &str, d: Duration) -> anyhow::Result<u64> {
-        let (pid, at) = self.signal(name, Signal::SIGSTOP)?;
+        let at = self.stop_for(name, d)?;
         self.watch(d);
-        kill(Pid::from_raw(pid.cast_signed()), Signal::SIGCONT)
-            .with_context(|| format!("SIGCONT to {name} (pid {pid})"))?;
+        // the watch's last poll may come just before its time
+        self.go_on();
         Ok(at)
+    }
+    /// The process stopped by [`Probe::stop_for`], if any, goes on (SIGCONT) now.
+    fn go_on(&mut self) {
+        if let Some((pid, _)) = self.stopped.take() {
+            let _ = kill(Pid::from_raw(pid.cast_signed()), Signal::SIGCONT);
+        }
     }
 
     /// Stops process `name` (SIGSTOP) and returns at once; it goes on (SIGCONT) `d` later, at
