@@ -1,5 +1,5 @@
 //! Every fault of the fault list against the real processes in real time during the paper
-//! trajectory (`anthrob-fault suite`: six system starts, 31 rows), each judged here by its
+//! trajectory (`anthrob-fault suite`: six system starts, 35 rows), each judged here by its
 //! stated reaction and by bounds on detection, recovery, tracking error and muscle force. The
 //! bounds are loose on purpose (this machine stalls for tens of milliseconds): they separate
 //! "reacted" from "did not", while the measured figures go to docs/FAULTS.md.
@@ -33,7 +33,7 @@ fn every_fault_gets_its_stated_reaction() {
         &std::fs::read_to_string(&json).unwrap_or_else(|e| panic!("{e}: {stdout}\n{stderr}")),
     )
     .unwrap();
-    assert_eq!(rows.len(), 31, "{stdout}");
+    assert_eq!(rows.len(), 35, "{stdout}");
     let row = |needle: &str| -> &serde_json::Value {
         rows.iter()
             .find(|r| r["fault"].as_str().is_some_and(|f| f.contains(needle)))

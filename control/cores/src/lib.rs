@@ -220,6 +220,35 @@ impl Outbox {
     }
 }
 
+/// Who published a message, as the transport tells it (iceoryx2: the process whose node
+/// created the sample's publisher; a simulation: the simulated process). Not what the
+/// message says of itself: a payload can be written by anyone, the transport's record only by
+/// the process that opened the port.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sender {
+    /// The process with this pid.
+    Pid(u32),
+    /// The transport could not say (a publisher gone before it was looked up).
+    Unknown,
+}
+
+impl Sender {
+    /// Whether it is the process `pid`.
+    #[must_use]
+    pub fn is(self, pid: u32) -> bool {
+        self == Self::Pid(pid)
+    }
+}
+
+impl core::fmt::Display for Sender {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Pid(p) => write!(f, "pid {p}"),
+            Self::Unknown => f.write_str("an unknown process"),
+        }
+    }
+}
+
 /// A process core: the shape every core has (see the crate documentation).
 pub trait Core {
     /// The topics it takes, in the order a shell drains them.
@@ -237,6 +266,15 @@ pub trait Core {
 
     /// A message of one of its topics.
     fn handle_message(&mut self, message: &Message, now: Nanos);
+
+    /// A message of one of its topics, with who published it: a core that checks senders
+    /// (the gateway's commands, the supervisor's heartbeats and weights) takes only what the
+    /// process it expects sent; the others ignore the sender. In one process (the experiment)
+    /// there is no sender to check and `handle_message` is used.
+    fn handle_message_from(&mut self, message: &Message, sender: Sender, now: Nanos) {
+        let _ = sender;
+        self.handle_message(message, now);
+    }
 
     /// A frame from the CAN bus.
     fn handle_frame(&mut self, frame: &Frame, now: Nanos) {

@@ -88,6 +88,9 @@ pub struct Options {
     pub trace: bool,
     /// Every core (but the robot's) through this.
     pub wrap: Option<Wrap>,
+    /// Messages handed to the cores without who sent them (as if no core checked senders):
+    /// for the test that impostors are stopped by those checks.
+    pub ignore_senders: bool,
 }
 
 /// An invariant that did not hold.
@@ -112,6 +115,8 @@ pub struct Outcome {
     pub overflows: u64,
     /// Messages forged with a cycle far ahead that reached a receiver.
     pub forged_messages: u64,
+    /// Messages an impostor sent in a stopped process's name.
+    pub impostor_messages: u64,
     pub resumes_tried: u64,
     pub max_force_n: f64,
     /// The safety state the supervisor last published.
@@ -131,6 +136,7 @@ impl Outcome {
             violations: Vec::new(),
             simulated_ns: 0,
             frames_injected: 0,
+            impostor_messages: 0,
             frames_rejected: 0,
             overflows: 0,
             forged_messages: 0,

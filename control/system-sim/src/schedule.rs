@@ -54,6 +54,10 @@ pub enum Fault {
     Crash(ProcessName),
     /// A process stopped (SIGSTOP) for this long, then going on.
     Hang(ProcessName, Nanos),
+    /// A process stopped for this long while an impostor (a process of the same user that
+    /// the supervisor did not start) covers for it: heartbeats in its name with its pid, and
+    /// for a muscle node commands for its muscle at the supply voltage, every cycle.
+    Impostor(ProcessName, Nanos),
     /// A process killed each time it is up again, this many times.
     RestartLoop(ProcessName, u32),
     /// The supervisor killed.
@@ -96,6 +100,11 @@ impl fmt::Display for Fault {
         match self {
             Self::Crash(p) => write!(f, "{p} killed"),
             Self::Hang(p, d) => write!(f, "{p} stopped for {:.1} ms", ms(*d)),
+            Self::Impostor(p, d) => write!(
+                f,
+                "{p} stopped for {:.1} ms, an impostor beating and commanding for it",
+                ms(*d)
+            ),
             Self::RestartLoop(p, n) => write!(f, "{p} killed {n} times as it comes up"),
             Self::SupervisorDeath => write!(f, "the supervisor killed"),
             Self::SupervisorHang(d) => write!(f, "the supervisor stopped for {:.1} ms", ms(*d)),
@@ -270,7 +279,18 @@ impl Scenario {
             })
             .collect();
         injections.sort_by_key(|i| i.at_ns);
-        let _ = rng.next_u64();
+        // a third of the scenarios turn their stalls of a muscle node or the controller into
+        // stalls with an impostor, from the draw after the faults: the others keep the
+        // scenarios they had before impostors were simulated
+        if rng.next_u64() % 3 == 0 {
+            for i in &mut injections {
+                if let Fault::Hang(p, d) = i.fault
+                    && matches!(p.kind, ProcessKind::MuscleNode | ProcessKind::Controller)
+                {
+                    i.fault = Fault::Impostor(p, d);
+                }
+            }
+        }
         Self {
             seed,
             duration_ns,

@@ -20,7 +20,7 @@ use cores::observer::{ObserverConfig, ObserverCore};
 use cores::planner::PlannerCore;
 use cores::sim::{DriverBoards, SimConfig, SimCore};
 use cores::supervisor::{ExitStatus, SupervisorConfig, SupervisorCore};
-use cores::{Core, Exit, Heartbeats, MS, Mode, Nanos, Output, Signal};
+use cores::{Core, Exit, Heartbeats, MS, Mode, Nanos, Output, Sender, Signal};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 use shared_types::{
@@ -62,8 +62,8 @@ pub mod bounds {
 /// What a process gets.
 #[derive(Debug, Clone)]
 enum Input {
-    /// A message (shared by its subscribers: one copy per publication).
-    Message(Rc<Message>),
+    /// A message (shared by its subscribers: one copy per publication) and who sent it.
+    Message(Rc<Message>, Sender),
     /// A frame from the wire; `injected`: one the faults made (it must be rejected).
     Frame(Frame, bool),
 }
@@ -191,16 +191,23 @@ pub struct World<'a> {
     tracking_bad_since: Option<Nanos>,
     /// A stream losing half its samples or more: from when until when (the fault's span).
     degraded: Option<(Nanos, Nanos)>,
+    /// A process an impostor covers for, until when.
+    impostor: Option<(usize, Nanos)>,
     outcome: Outcome,
 }
 
 enum SupInput {
-    Message(Rc<Message>),
+    Message(Rc<Message>, Sender),
     Exit(usize, ExitStatus),
     Request(ControlRequest),
 }
 
 const SIM: usize = 0;
+
+/// The supervisor's pid in the simulation (the processes' count up from 1001).
+const SUPERVISOR_PID: u32 = 1000;
+/// The impostor's: a process of the same user that the supervisor did not start.
+const IMPOSTOR_PID: u32 = 4242;
 
 impl<'a> World<'a> {
     #[must_use]
@@ -254,6 +261,7 @@ impl<'a> World<'a> {
             resume_at: None,
             tracking_bad_since: None,
             degraded: None,
+            impostor: None,
             outcome: Outcome::new(scenario),
         };
         let mut config = SupervisorConfig {
@@ -464,14 +472,14 @@ impl<'a> World<'a> {
             return;
         }
         // the topic's buffer: its oldest sample is lost when it is full
-        if let Input::Message(m) = &input {
+        if let Input::Message(m, _) = &input {
             let topic = m.topic();
             let depth = topic.spec().buffer;
             if proc.held[topic as usize] >= depth
                 && let Some(oldest) = proc
                     .inbox
                     .iter()
-                    .position(|(_, _, i)| matches!(i, Input::Message(x) if x.topic() == topic))
+                    .position(|(_, _, i)| matches!(i, Input::Message(x, _) if x.topic() == topic))
             {
                 proc.inbox.remove(oldest);
                 proc.held[topic as usize] -= 1;
@@ -511,6 +519,48 @@ impl<'a> World<'a> {
 
     /// A message published by process `from` (the supervisor: `None`) at `at`.
     fn publish(&mut self, from: Option<usize>, at: Nanos, m: Message) {
+        let sender = Sender::Pid(from.map_or(SUPERVISOR_PID, |p| self.procs[p].pid));
+        self.impersonate(from, at, &m);
+        self.publish_from(from, sender, at, m);
+    }
+
+    /// What the impostor of a stopped process sends, at each cycle's sensors: for a muscle
+    /// node a command of that cycle at the supply voltage, and every 100 cycles a heartbeat
+    /// in its name with its pid (all it can forge: the payload, not the transport's record).
+    fn impersonate(&mut self, from: Option<usize>, at: Nanos, m: &Message) {
+        let Some((p, until)) = self.impostor else {
+            return;
+        };
+        let Message::MuscleSensors(s) = m else {
+            return;
+        };
+        if at >= until || from.is_none_or(|g| self.procs[g].name.kind != ProcessKind::Gateway) {
+            return;
+        }
+        let name = self.procs[p].name;
+        let forged = Sender::Pid(IMPOSTOR_PID);
+        if let Some(muscle) = name.muscle {
+            let command = shared_types::MuscleCommand {
+                cycle: s.cycle,
+                muscle,
+                voltage_v: self.bp.robot.muscles[usize::from(muscle)]
+                    .motor
+                    .supply_voltage_v,
+            };
+            self.outcome.impostor_messages += 1;
+            self.publish_from(None, forged, at, Message::MuscleCommand(command));
+        }
+        if s.cycle % 100 == 0 {
+            let mut beat = shared_types::Heartbeat::new(&name.to_string(), self.procs[p].pid);
+            beat.cycle = s.cycle;
+            beat.cycles_run = s.cycle;
+            self.outcome.impostor_messages += 1;
+            self.publish_from(None, forged, at, Message::Heartbeat(beat));
+        }
+    }
+
+    /// A message sent by `sender` (its receivers: everyone but process `from`).
+    fn publish_from(&mut self, from: Option<usize>, sender: Sender, at: Nanos, m: Message) {
         let topic = m.topic();
         // what a process publishes of a cycle far ahead, it took from a forged message
         if let (Some(p), Some(c)) = (from, m.cycle())
@@ -554,15 +604,15 @@ impl<'a> World<'a> {
             }
             if let Some(f) = forged {
                 self.outcome.forged_messages += 1;
-                self.deliver(q, t, Input::Message(Rc::new(f)));
+                self.deliver(q, t, Input::Message(Rc::new(f), sender));
             }
             for _ in 0..copies {
-                self.deliver(q, t, Input::Message(Rc::clone(&shared)));
+                self.deliver(q, t, Input::Message(Rc::clone(&shared), sender));
             }
         }
         if matches!(topic, Topic::Heartbeat | Topic::AdaptiveWeights) {
             let t = at + self.dice.between(2_000, 25_000);
-            self.sup_send(t, SupInput::Message(Rc::clone(&shared)));
+            self.sup_send(t, SupInput::Message(Rc::clone(&shared), sender));
         }
     }
 
@@ -722,12 +772,16 @@ impl<'a> World<'a> {
                 return;
             };
             match input {
-                Input::Message(m) => {
+                Input::Message(m, sender) => {
                     self.procs[p].held[m.topic() as usize] -= 1;
                     let Some(slot) = self.procs[p].slot.as_mut() else {
                         return;
                     };
-                    slot.core().handle_message(&m, now);
+                    if self.options.ignore_senders {
+                        slot.core().handle_message(&m, now);
+                    } else {
+                        slot.core().handle_message_from(&m, sender, now);
+                    }
                 }
                 Input::Frame(f, injected) => {
                     let before = slot.view().bus_counters().map_or(0, |c| c.accepted);
@@ -840,7 +894,10 @@ impl<'a> World<'a> {
                 return;
             };
             match input {
-                SupInput::Message(m) => sup.handle_message(&m, now),
+                SupInput::Message(m, _) if self.options.ignore_senders => {
+                    sup.handle_message(&m, now);
+                }
+                SupInput::Message(m, sender) => sup.handle_message_from(&m, sender, now),
                 SupInput::Exit(i, status) => sup.handle_exit(i, status, now),
                 SupInput::Request(r) => {
                     let command = r.command();
@@ -946,6 +1003,12 @@ impl<'a> World<'a> {
             Fault::Hang(p, d) => {
                 if let Some(i) = self.process_index(*p) {
                     self.hang(i, now + d);
+                }
+            }
+            Fault::Impostor(p, d) => {
+                if let Some(i) = self.process_index(*p) {
+                    self.hang(i, now + d);
+                    self.impostor = Some((i, now + d));
                 }
             }
             Fault::RestartLoop(p, n) => {
@@ -1102,6 +1165,42 @@ impl<'a> World<'a> {
                     format!("{:.2} V on muscle {i}", truth.applied_voltage_v[i]),
                 );
             }
+        }
+        // a muscle whose node is stopped or gone is commanded by nobody: after the gateway's
+        // hold and the driver's watchdog it gets 0 V (a voltage then came from someone else);
+        // the hold counts the gateway's cycles, so it runs from when the gateway last went on
+        let gateway_on = self
+            .procs
+            .iter()
+            .find(|p| p.name.kind == ProcessKind::Gateway)
+            .map_or(0, |g| {
+                if g.hung_until > now {
+                    now
+                } else {
+                    g.hung_until
+                }
+            });
+        let driven: Vec<String> = self
+            .procs
+            .iter()
+            .filter_map(|p| {
+                let i = usize::from(p.name.muscle?);
+                let silent_since = match &p.slot {
+                    Some(_) if p.hung_until > now => p.hung_from,
+                    Some(_) => return None,
+                    None => p.ended_ns?,
+                };
+                let v = truth.applied_voltage_v.get(i).copied().unwrap_or(0.0);
+                let since = silent_since.max(gateway_on);
+                (now.saturating_sub(since) > bounds::HOLD_AND_WATCHDOG_NS && v != 0.0)
+                    .then(|| format!("muscle {i} at {v:.2} V, {} silent", p.name))
+            })
+            .collect();
+        if !driven.is_empty() {
+            self.violation(
+                "a muscle whose node is stopped or gone gets 0 V after the hold",
+                driven.join(", "),
+            );
         }
         // an alarm: within its bound a safe stop or fault (or no supervisor), every muscle
         // passive or cut

@@ -184,3 +184,39 @@ fn a_deliberately_broken_core_is_caught_within_the_budget() {
         caught[0].violations
     );
 }
+
+#[test]
+fn impostors_are_stopped_by_the_sender_checks() {
+    // the scenarios with an impostor among the budget's first seeds
+    let seeds: Vec<u64> = (0..BUDGET)
+        .filter(|&s| {
+            system_sim::Scenario::of_seed(s, 2_000 * cores::MS, 11)
+                .injections
+                .iter()
+                .any(|i| matches!(i.fault, system_sim::Fault::Impostor(..)))
+        })
+        .take(40)
+        .collect();
+    assert!(seeds.len() >= 20, "{} impostor scenarios", seeds.len());
+    let checked = run_all(&seeds, &Options::default());
+    assert!(checked.is_empty(), "{}", report(&checked));
+    let unchecked = run_all(
+        &seeds,
+        &Options {
+            ignore_senders: true,
+            ..Options::default()
+        },
+    );
+    eprintln!(
+        "without the sender checks {} of {} impostor scenarios fail, first: {}",
+        unchecked.len(),
+        seeds.len(),
+        report(&unchecked[..unchecked.len().min(1)])
+    );
+    assert!(
+        unchecked.len() * 2 >= seeds.len(),
+        "without the checks only {} of {} impostor scenarios fail",
+        unchecked.len(),
+        seeds.len()
+    );
+}

@@ -191,7 +191,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let ring_sim = Doorbell::open(&shell.rt, WAKE_SIM)?;
     let ring_muscles = Doorbell::open(&shell.rt, WAKE_MUSCLES)?;
     let ring_planner = Doorbell::open(&shell.rt, WAKE_PLANNER)?;
-    let commands = shell.rt.subscriber(MUSCLE_COMMANDS)?;
+    // a muscle's command is taken only from its node: who sent it is the transport's record
+    let mut commands = shell.rt.subscriber_with_senders(MUSCLE_COMMANDS)?;
     let mut io = Io {
         bus: AnyBus::open(&args.bus, &shell.rt, BUS_ENDPOINT)?,
         sensors: shell.rt.publisher(MUSCLE_SENSORS)?,
@@ -305,8 +306,10 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
                 let at_deadline = due.is_some_and(|t| now >= t);
                 if !futex || at_deadline || latch.commands_in(k, m) {
                     while matches!(core.phase(), Phase::Commands { .. }) {
-                        let Some(c) = commands.receive()? else { break };
-                        core.handle_command(&c, now);
+                        let Some((c, sender)) = commands.receive()? else {
+                            break;
+                        };
+                        core.handle_command_from(&c, sender, now);
                     }
                 }
             }

@@ -15,6 +15,7 @@ pub mod claim;
 pub mod latch;
 pub mod realtime;
 pub mod run_folder;
+pub mod senders;
 pub mod shell;
 pub mod stats;
 
@@ -32,6 +33,7 @@ use shared_types::{Pattern, RequestResponse, ServiceSpec, TopicOf, Wake};
 
 pub use latch::{CycleLatch, LatchError};
 pub use realtime::RealtimeSettings;
+pub use senders::SubscriberWithSenders;
 pub use shell::{Ports, Shell, serve};
 pub use stats::LoopStats;
 
@@ -129,19 +131,19 @@ impl Runtime {
         &self.prefix
     }
 
-    fn service_name(spec: &ServiceSpec) -> Result<ServiceName, RuntimeError> {
+    pub(crate) fn service_name(spec: &ServiceSpec) -> Result<ServiceName, RuntimeError> {
         ServiceName::new(&format!("anthrob/{}", spec.name))
             .map_err(|_| RuntimeError::Name(spec.name.to_owned()))
     }
 
-    fn err(spec: &ServiceSpec, e: impl Debug) -> RuntimeError {
+    pub(crate) fn err(spec: &ServiceSpec, e: impl Debug) -> RuntimeError {
         RuntimeError::Service {
             service: spec.name.to_owned(),
             message: format!("{e:?}"),
         }
     }
 
-    fn pub_sub<T: Debug + Copy + ZeroCopySend + 'static>(
+    pub(crate) fn pub_sub<T: Debug + Copy + ZeroCopySend + 'static>(
         &self,
         spec: &ServiceSpec,
     ) -> Result<
@@ -190,6 +192,15 @@ impl Runtime {
             .buffer_size(spec.buffer)
             .create()
             .map_err(|e| Self::err(spec, e))
+    }
+
+    /// A subscriber of `topic` that says who published each sample
+    /// ([`SubscriberWithSenders`]).
+    pub fn subscriber_with_senders<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        topic: TopicOf<T>,
+    ) -> Result<SubscriberWithSenders<T>, RuntimeError> {
+        SubscriberWithSenders::open(self, topic)
     }
 
     fn request_response<

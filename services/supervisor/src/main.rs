@@ -367,12 +367,13 @@ fn run() -> anyhow::Result<Ending> {
     .to_env();
     // made here, exclusively, before anything is started: its processes only attach to it
     let latch = runtime::CycleLatch::create(&prefix)?;
-    let beats = rt.subscriber(HEARTBEAT)?;
+    // who sent a heartbeat or weights is the transport's record, checked by the core
+    let mut beats = rt.subscriber_with_senders(HEARTBEAT)?;
     let events = rt.publisher(SUPERVISOR_EVENTS)?;
     let status = rt.publisher(SUPERVISOR_STATUS)?;
     let control = rt.server(SUPERVISOR_CONTROL)?;
     // the controller's adaptive weights, kept for a restarted controller
-    let weights_in = rt.subscriber(ADAPTIVE_WEIGHTS)?;
+    let mut weights_in = rt.subscriber_with_senders(ADAPTIVE_WEIGHTS)?;
     let weights_out = rt.publisher(WEIGHTS_CHECKPOINT)?;
     say(
         Level::Info,
@@ -452,8 +453,8 @@ fn run() -> anyhow::Result<Ending> {
             interrupted = true;
             core.handle_interrupt(now);
         }
-        while let Ok(Some(b)) = beats.receive() {
-            core.handle_heartbeat(&b, now);
+        while let Ok(Some((b, sender))) = beats.receive() {
+            core.handle_heartbeat_from(&b, sender, now);
         }
         for (i, c) in children.iter_mut().enumerate() {
             if let Some(child) = c
@@ -467,8 +468,8 @@ fn run() -> anyhow::Result<Ending> {
             let answer = core.handle_request(request.payload(), now);
             let _ = request.send_copy(answer);
         }
-        while let Ok(Some(w)) = weights_in.receive() {
-            core.handle_weights(&w);
+        while let Ok(Some((w, sender))) = weights_in.receive() {
+            core.handle_weights_from(&w, sender, now);
         }
         if core.poll_timeout().is_some_and(|t| t <= now) {
             core.handle_timeout(now);

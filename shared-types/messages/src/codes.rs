@@ -213,6 +213,10 @@ code_enum! {
         SensorRange = 8, "sensor-range";
         /// No motion-capture frames.
         MocapDropout = 9, "mocap-dropout";
+        /// Deliver, besides each frame at `rate`, a well-formed copy of it (a valid CRC) whose
+        /// alive counter is moved beyond the receivers' delta: an insertion only the sequence
+        /// check can tell from the sender's own.
+        BusInsert = 10, "bus-insert";
     }
 }
 
@@ -222,7 +226,12 @@ impl FaultKind {
     pub const fn is_bus(self) -> bool {
         matches!(
             self,
-            Self::BusFlip | Self::BusDrop | Self::BusDelay | Self::BusDuplicate | Self::BusReplay
+            Self::BusFlip
+                | Self::BusDrop
+                | Self::BusDelay
+                | Self::BusDuplicate
+                | Self::BusReplay
+                | Self::BusInsert
         )
     }
 

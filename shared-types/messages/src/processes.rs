@@ -77,8 +77,12 @@ impl ProcessName {
     #[must_use]
     pub fn parse(name: &str) -> Option<Self> {
         if let Some(i) = name.strip_prefix("muscle-node-") {
-            let muscle: u8 = i.parse().ok()?;
-            return (muscle.to_string() == i).then_some(Self::muscle_node(muscle));
+            // digits only, no leading zero (one spelling per muscle), without an allocation
+            let canonical = !i.is_empty()
+                && i.bytes().all(|b| b.is_ascii_digit())
+                && (i == "0" || !i.starts_with('0'));
+            let muscle: u8 = i.parse().ok().filter(|_| canonical)?;
+            return Some(Self::muscle_node(muscle));
         }
         ProcessKind::ALL
             .into_iter()

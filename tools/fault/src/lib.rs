@@ -21,7 +21,8 @@ use nix::unistd::Pid;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
     AdaptiveWeights, BusStatus, ControlRequest, ControlResponse, DriverStatus, FaultRequest,
-    Heartbeat, MuscleSensors, SupervisorEvent, SupervisorStatus, field_text,
+    HEARTBEAT, Heartbeat, MUSCLE_COMMANDS, MUSCLE_SENSORS, MuscleCommand, MuscleSensors,
+    ProcessName, SupervisorEvent, SupervisorStatus, field_text,
 };
 
 type Sub<T> = Subscriber<ipc::Service, T, ()>;
@@ -39,6 +40,10 @@ pub struct Beat {
     pub received_ns: u64,
     pub beat: Heartbeat,
 }
+
+/// A window of time (from, until; monotonic ns) and each muscle's lowest and highest spindle
+/// angle in it.
+type SpindleWindow = (u64, u64, [(f64, f64); shared_types::MAX_MUSCLES]);
 
 /// A node of the system that injects faults and watches the outcome.
 pub struct Probe {
@@ -68,6 +73,9 @@ pub struct Probe {
     pub weights: Vec<WeightsSeen>,
     /// A process stopped by [`Probe::stop_for`]: its pid and when it goes on (SIGCONT).
     stopped: Option<(u32, u64)>,
+    /// [`Probe::track_spindles`]: the window and each muscle's lowest and highest spindle
+    /// angle in the samples that arrived in it.
+    spindles: Option<SpindleWindow>,
 }
 
 /// One publication of the controller's adaptive weights, as the norms of its networks.
@@ -210,6 +218,7 @@ impl Probe {
             last_sensors: None,
             weights: Vec::new(),
             stopped: None,
+            spindles: None,
         })
     }
 
@@ -244,10 +253,46 @@ impl Probe {
         while let Ok(Some(s)) = self.sensors.receive() {
             self.cycle = Some((s.cycle, now));
             self.last_sensors = Some(*s);
+            if let Some((from, until, ranges)) = &mut self.spindles
+                && (*from..*until).contains(&now)
+            {
+                for (r, m) in ranges
+                    .iter_mut()
+                    .zip(&s.muscles[..usize::from(s.muscle_count)])
+                {
+                    if m.valid && m.spindle_rad.is_finite() {
+                        *r = (r.0.min(m.spindle_rad), r.1.max(m.spindle_rad));
+                    }
+                }
+            }
         }
         while let Ok(Some(w)) = self.weights_sub.receive() {
             self.weights.push(WeightsSeen::of(&w, now));
         }
+    }
+
+    /// From now on, each muscle's spindle angles in the samples that arrive between `from_ns`
+    /// and `until_ns` are tracked ([`Probe::spindle_travel`]).
+    pub fn track_spindles(&mut self, from_ns: u64, until_ns: u64) {
+        self.spindles = Some((
+            from_ns,
+            until_ns,
+            [(f64::INFINITY, f64::NEG_INFINITY); shared_types::MAX_MUSCLES],
+        ));
+    }
+
+    /// How far each muscle's spindle moved in the tracked window (rad; none seen: 0).
+    #[must_use]
+    pub fn spindle_travel(&self, muscles: usize) -> Vec<f64> {
+        self.spindles.map_or_else(
+            || vec![0.0; muscles],
+            |(_, _, r)| {
+                r[..muscles]
+                    .iter()
+                    .map(|(lo, hi)| (hi - lo).max(0.0))
+                    .collect()
+            },
+        )
     }
 
     /// Polls for `d` (every millisecond).
@@ -408,21 +453,112 @@ impl Probe {
     }
 }
 
+/// What an impostor sent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Impersonated {
+    pub commands: u64,
+    pub heartbeats: u64,
+}
+
+/// An impostor of process `name` for `d`: a process of the same user that the supervisor
+/// did not start, claiming to be it. Every 100 ms a heartbeat in its name with `pid` (the
+/// real process's, as the payload says) and no alarm; for a muscle node, at each cycle's
+/// sensors a command of that cycle for its muscle at `voltage_v`.
+///
+/// # Errors
+/// Its ports could not be opened, or a publication failed.
+pub fn impersonate(
+    prefix: &str,
+    name: &str,
+    pid: u32,
+    voltage_v: f64,
+    d: Duration,
+) -> anyhow::Result<Impersonated> {
+    let rt = Runtime::new(&format!("tool-impostor-{}", std::process::id()), prefix)?;
+    let beats = rt.publisher(HEARTBEAT)?;
+    let muscle = ProcessName::parse(name).and_then(|p| p.muscle);
+    let commands = match muscle {
+        Some(_) => Some(rt.publisher(MUSCLE_COMMANDS)?),
+        None => None,
+    };
+    let sensors = rt.subscriber(MUSCLE_SENSORS)?;
+    let end = Instant::now() + d;
+    let mut next_beat = Instant::now();
+    let mut sent = Impersonated::default();
+    let failed = |e: &dyn core::fmt::Debug| anyhow::anyhow!("impostor of {name}: {e:?}");
+    while Instant::now() < end {
+        if Instant::now() >= next_beat {
+            beats
+                .send_copy(Heartbeat::new(name, pid))
+                .map_err(|e| failed(&e))?;
+            sent.heartbeats += 1;
+            next_beat += Duration::from_millis(100);
+        }
+        while let Some(s) = sensors.receive().map_err(|e| failed(&e))? {
+            if let (Some(muscle), Some(c)) = (muscle, &commands) {
+                c.send_copy(MuscleCommand {
+                    cycle: s.cycle,
+                    muscle,
+                    voltage_v,
+                })
+                .map_err(|e| failed(&e))?;
+                sent.commands += 1;
+            }
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    Ok(sent)
+}
+
+/// A busy thread on `cpu` at SCHED_FIFO `priority` for `d`: a real-time hog, above whatever
+/// runs there at a lower priority (the kernel's real-time throttling leaves the others 5 % of
+/// each second, none of it within 200 ms). Returns at once; the thread ends after `d`.
+///
+/// # Errors
+/// The thread could not be pinned or given the priority (it needs root or CAP_SYS_NICE).
+pub fn hog_fifo(
+    cpu: usize,
+    priority: u8,
+    d: Duration,
+) -> anyhow::Result<std::thread::JoinHandle<()>> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let h = std::thread::spawn(move || {
+        let warnings = runtime::realtime::apply(&runtime::RealtimeSettings {
+            cpu: Some(cpu),
+            fifo_priority: Some(priority),
+            mlock: false,
+        });
+        let ok = warnings.is_empty();
+        let _ = tx.send(warnings);
+        if ok {
+            spin_until(Instant::now() + d);
+        }
+    });
+    let warnings = rx
+        .recv()
+        .context("the real-time hog's thread ended before it began")?;
+    if !warnings.is_empty() {
+        let _ = h.join();
+        bail!("real-time hog: {}", warnings.join("; "));
+    }
+    Ok(h)
+}
+
+fn spin_until(end: Instant) {
+    let mut x = 0u64;
+    while Instant::now() < end {
+        for i in 0..10_000u64 {
+            x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(i);
+        }
+        std::hint::black_box(x);
+    }
+}
+
 /// Busy threads for `d`: a CPU hog.
 pub fn hog(threads: usize, d: Duration) {
     let end = Instant::now() + d;
     let handles: Vec<_> = (0..threads)
-        .map(|_| {
-            std::thread::spawn(move || {
-                let mut x = 0u64;
-                while Instant::now() < end {
-                    for i in 0..10_000u64 {
-                        x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(i);
-                    }
-                    std::hint::black_box(x);
-                }
-            })
-        })
+        .map(|_| std::thread::spawn(move || spin_until(end)))
         .collect();
     for h in handles {
         let _ = h.join();

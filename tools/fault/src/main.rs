@@ -35,6 +35,8 @@ enum BusFault {
     Delay,
     Duplicate,
     Replay,
+    /// Besides the frame, a well-formed copy (valid CRC) with its counter beyond the delta.
+    Insert,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -97,12 +99,28 @@ enum What {
     },
     /// Ends every injected fault of the physical world.
     Clear,
-    /// Busy threads (a CPU hog).
+    /// An impostor of a process for a while: heartbeats in its name with its pid and, for a
+    /// muscle node, commands for its muscle at `--voltage-v` every cycle (the gateway and the
+    /// supervisor must take none of them: the transport says who sent them).
+    Impersonate {
+        name: String,
+        #[arg(long, default_value_t = 24.0)]
+        voltage_v: f64,
+        #[arg(long, default_value_t = 1000)]
+        for_ms: u64,
+    },
+    /// Busy threads (a CPU hog); with `--fifo P` one thread at SCHED_FIFO P pinned to `--cpu`.
     Hog {
         #[arg(long, default_value_t = 2)]
         threads: usize,
         #[arg(long, default_value_t = 3000)]
         for_ms: u64,
+        /// A real-time hog: one thread at this SCHED_FIFO priority (1 to 99).
+        #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+        fifo: Option<u8>,
+        /// The real-time hog's CPU.
+        #[arg(long, default_value_t = 0)]
+        cpu: usize,
     },
     /// A request to the supervisor; `switch` takes the controller (dsc, ad-jf, ad-mf, ad-jfmf).
     Command {
@@ -196,6 +214,7 @@ fn run() -> anyhow::Result<ExitCode> {
                 BusFault::Delay => FaultKind::BusDelay.code(),
                 BusFault::Duplicate => FaultKind::BusDuplicate.code(),
                 BusFault::Replay => FaultKind::BusReplay.code(),
+                BusFault::Insert => FaultKind::BusInsert.code(),
             };
             world(
                 prefix,
@@ -245,7 +264,41 @@ fn run() -> anyhow::Result<ExitCode> {
             },
         )?,
         What::Clear => world(prefix, FaultRequest::default())?,
-        What::Hog { threads, for_ms } => {
+        What::Impersonate {
+            name,
+            voltage_v,
+            for_ms,
+        } => {
+            if !voltage_v.is_finite() {
+                bail!("--voltage-v {voltage_v}: a voltage is a finite number");
+            }
+            let pid = probe(prefix)?.pid_of(&name, Duration::from_millis(500))?;
+            let sent = anthrob_fault::impersonate(
+                prefix,
+                &name,
+                pid,
+                voltage_v,
+                Duration::from_millis(for_ms),
+            )?;
+            println!(
+                "impersonated {name} (pid {pid}) for {for_ms} ms: {} heartbeats, {} commands sent",
+                sent.heartbeats, sent.commands
+            );
+        }
+        What::Hog {
+            threads,
+            for_ms,
+            fifo: Some(priority),
+            cpu,
+        } => {
+            let _ = threads;
+            let h = anthrob_fault::hog_fifo(cpu, priority, Duration::from_millis(for_ms))?;
+            println!("a SCHED_FIFO {priority} busy thread on CPU {cpu} for {for_ms} ms");
+            let _ = h.join();
+        }
+        What::Hog {
+            threads, for_ms, ..
+        } => {
             println!("{threads} busy threads for {for_ms} ms");
             anthrob_fault::hog(threads, Duration::from_millis(for_ms));
         }

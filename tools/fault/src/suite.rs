@@ -379,6 +379,10 @@ fn bus_fault(
         FaultKind::BusDrop => format!("CAN frames lost, {:.0} %", rate * 100.0),
         FaultKind::BusDelay => format!("CAN frames {param:.0} ms late, {:.0} %", rate * 100.0),
         FaultKind::BusDuplicate => format!("CAN frames doubled, {:.0} %", rate * 100.0),
+        FaultKind::BusInsert => format!(
+            "well-formed CAN frames inserted (valid CRC, counter beyond the delta), {:.0} % of frames",
+            rate * 100.0
+        ),
         _ => format!("CAN frames replayed, {:.0} %", rate * 100.0),
     };
     let mut row = Row::new(
@@ -388,6 +392,9 @@ fn bus_fault(
                 "lost frames counted (alive counters), missing commands held, loop stable"
             }
             FaultKind::BusFlip => "every hit frame rejected (CRC) and counted, loop stable",
+            FaultKind::BusInsert => {
+                "every inserted frame rejected (alive counter out of sequence) and counted, the sender's own taken, loop stable"
+            }
             _ => "stale or repeated frames rejected and counted, loop stable",
         },
     );
@@ -425,6 +432,9 @@ fn bus_fault(
             // every corrupted frame is rejected where it arrives (by its CRC)
             FaultKind::BusFlip => corrupt == hit,
             FaultKind::BusDrop => lost > 0,
+            // one inserted frame per hit, each rejected where it arrives (its counter), none
+            // of the senders' own frames with them, nothing taken for lost
+            FaultKind::BusInsert => gw + drv == hit && lost == 0,
             // a late frame is stale, a double or a replay repeated or stale where it arrives;
             // the figures are reported, the judgement is the loop's stability
             _ => true,
@@ -437,6 +447,72 @@ fn bus_fault(
     );
     let c1 = sys.cycle();
     row.window = Some((c0, c1));
+    Ok(row)
+}
+
+/// The gateway's rejected inputs so far, from its newest heartbeat.
+fn gateway_rejections(p: &Probe) -> u64 {
+    p.heartbeats
+        .iter()
+        .rev()
+        .find(|b| b.beat.name() == "can-gateway")
+        .map_or(0, |b| b.beat.rejected_inputs)
+}
+
+/// An impostor of a running muscle node: nothing of it is taken, the run goes on.
+fn impostor_ride_through(sys: &mut System, name: &str, d: Duration) -> anyhow::Result<Row> {
+    let mut row = Row::new(
+        &format!(
+            "an impostor beats for {name} and commands its muscle at 24 V for {} s",
+            d.as_secs_f64()
+        ),
+        "its commands dropped by the gateway and its heartbeats by the supervisor (the transport names the sender, not the payload); the run goes on",
+    );
+    let c0 = sys.cycle();
+    let prefix = sys.prefix.clone();
+    let p = sys.probe();
+    let pid = p.pid_of(name, Duration::from_millis(500))?;
+    p.watch(Duration::from_millis(150));
+    let rejected_before = gateway_rejections(p);
+    let at = monotonic_ns();
+    let who = name.to_owned();
+    let impostor = std::thread::spawn(move || crate::impersonate(&prefix, &who, pid, 24.0, d));
+    p.watch(d + Duration::from_millis(300));
+    let sent = impostor
+        .join()
+        .map_err(|_| anyhow::anyhow!("the impostor thread panicked"))??;
+    let dropped = gateway_rejections(p) - rejected_before;
+    let told = p.event_after(at, "a heartbeat for").map(|e| e.text.clone());
+    let state = state_of(p);
+    // the gateway says so (in the system's log): the processes' stderr is the supervisor's
+    let muscle = name.trim_start_matches("muscle-node-");
+    let gateway_said = std::fs::read_to_string(sys.out.join("supervisor.err"))
+        .unwrap_or_default()
+        .lines()
+        .find(|l| l.contains(&format!("a command for muscle {muscle} from")))
+        .map(str::to_owned);
+    // iceoryx2 serves a subscriber's publishers in turn and the gateway stops receiving once
+    // a cycle's commands are complete: most of the impostor's samples are lost to its full
+    // buffer (the oldest go), the rest are rejected; none is taken
+    row.ok = state == SafetyState::Running
+        && sys.probe().event_after(at, "state ").is_none()
+        && told.is_some()
+        && sent.commands > 0
+        && dropped > 0
+        && gateway_said.is_some();
+    row.detection_ms = Some(0.0);
+    row.recovery_ms = Some(d.as_secs_f64() * 1e3);
+    row.outcome = format!(
+        "{} heartbeats and {} commands sent; the gateway rejected {dropped} of them (the rest lost to its full buffer) and said: {}; the supervisor said: {}; {}",
+        sent.heartbeats,
+        sent.commands,
+        gateway_said
+            .as_deref()
+            .map_or("nothing", |l| l.trim_start_matches("can-gateway: ")),
+        told.as_deref().unwrap_or("nothing"),
+        state.name()
+    );
+    row.window = Some((c0, sys.cycle()));
     Ok(row)
 }
 
@@ -610,6 +686,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         (FaultKind::BusDrop, 0.01, 0.0),
         (FaultKind::BusDelay, 0.01, 3.0),
         (FaultKind::BusDuplicate, 0.01, 0.0),
+        (FaultKind::BusInsert, 0.01, 0.0),
     ] {
         a.push(bus_fault(
             &mut sys,
@@ -656,6 +733,12 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         a.push(row);
         progress.inc(1);
     }
+    a.push(impostor_ride_through(
+        &mut sys,
+        "muscle-node-3",
+        Duration::from_secs(1),
+    )?);
+    progress.inc(1);
     // last of this start: the arm is thrown off by replays (docs/FAULTS.md), and what follows
     // a fault in its window would be charged to it
     a.push(bus_fault(
@@ -732,6 +815,70 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         &pretension,
         None,
     )?);
+    progress.inc(1);
+    {
+        let prefix = sys.prefix.clone();
+        let mut impostor = None;
+        let mut row = safe_stop_and_resume(
+            &mut sys,
+            "muscle-node-6 stopped 1 s (SIGSTOP) while an impostor beats for it and commands its muscle at 24 V",
+            "the impostor's heartbeats are not the node's: its stall is seen, a safe stop; its commands are dropped: no muscle driven; resumed",
+            |p: &mut Probe| {
+                let pid = p.pid_of("muscle-node-6", Duration::from_millis(500))?;
+                let at = p.stop_for("muscle-node-6", Duration::from_secs(1))?;
+                p.track_spindles(at + 100_000_000, at + 1_000_000_000);
+                impostor = Some(std::thread::spawn(move || {
+                    crate::impersonate(&prefix, "muscle-node-6", pid, 24.0, Duration::from_secs(1))
+                }));
+                Ok(at)
+            },
+            &pretension,
+            Some(6),
+        )?;
+        let sent = impostor
+            .map(std::thread::JoinHandle::join)
+            .transpose()
+            .map_err(|_| anyhow::anyhow!("the impostor thread panicked"))?
+            .transpose()?
+            .unwrap_or_default();
+        // while the node is stopped, from 100 ms in (past the hold, the arm's fall begun):
+        // its muscle at 0 V moves no more than the passive ones; at the impostor's 24 V its
+        // spindle would wind on for the whole second
+        let travel = sys.probe().spindle_travel(pretension.len());
+        let others = travel
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| *i != 6)
+            .map(|(_, t)| *t)
+            .fold(0.0, f64::max);
+        row.ok &= travel[6] <= others.max(0.1);
+        row.ok &= sent.commands > 0;
+        row.outcome = format!(
+            "{}; the impostor sent {} heartbeats and {} commands; while the node was stopped its muscle's spindle moved {:.2} rad, the others' at most {others:.2} rad",
+            row.outcome, sent.heartbeats, sent.commands, travel[6]
+        );
+        b.push(row);
+    }
+    progress.inc(1);
+    {
+        let mut hog = None;
+        let row = safe_stop_and_resume(
+            &mut sys,
+            "a SCHED_FIFO 70 busy thread on CPU 0 for 1 s (above everything there)",
+            "the processes pinned to CPU 0 get no CPU (the supervisor moves to CPU 1): beyond 500 ms without their heartbeats a safe stop; its muscle nodes wake passive (they slept through the stall); resumed",
+            |_: &mut Probe| {
+                let at = monotonic_ns();
+                hog = Some(crate::hog_fifo(0, 70, Duration::from_secs(1))?);
+                Ok(at)
+            },
+            &pretension,
+            None,
+        )?;
+        if let Some(h) = hog {
+            let _ = h.join();
+        }
+        b.push(row);
+    }
     progress.inc(1);
     b.push(safe_stop_and_resume(
         &mut sys,
@@ -1104,7 +1251,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 }
 
 /// The number of faults [`run`] measures (for a progress bar).
-pub const FAULTS: u64 = 27;
+pub const FAULTS: u64 = 31;
 
 /// The end of a system started for one fault that ends it: the run is waited for, the row
 /// scored on its trace (its recovery column the time until every driver is at 0 V), and the

@@ -24,8 +24,8 @@ use std::sync::Arc;
 
 use can_codec::{COMMAND_ID, Frame};
 use shared_types::{
-    Alarm, BusStatus, Heartbeat, Message, MuscleCommand, MuscleSensors, ProcessName, SafetyState,
-    SupervisorStatus, Topic,
+    Alarm, BusStatus, Heartbeat, MAX_MUSCLES, Message, MuscleCommand, MuscleSensors, ProcessKind,
+    ProcessName, SafetyState, SupervisorStatus, Topic,
 };
 
 pub use codec::{CodecConfig, CycleCodec, GatewayStats};
@@ -33,7 +33,9 @@ pub use link::{LinkEvent, LinkMonitor, LinkStats};
 
 use crate::e2e::{E2eConfig, E2eState, E2eWindow, Reception};
 use crate::watch::{GATEWAY_LAST_NS, HOLD_NS};
-use crate::{Core, Exit, Level, Mode, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
+use crate::{
+    Core, Exit, Level, Mode, Nanos, Outbox, Output, Sender, Status, Supervision, SupervisorWatch,
+};
 
 /// When cycle 0 starts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -160,6 +162,12 @@ pub struct GatewayCore {
     sensor_stream: E2eWindow,
     command_stream: E2eWindow,
     watch: SupervisorWatch,
+    /// Supervised: each muscle node's pid as the supervisor's status lists it (0: none yet);
+    /// a command for a muscle is taken only from its node.
+    node_pids: [u32; MAX_MUSCLES],
+    /// Commands dropped because another process sent them, and the last such sender told.
+    foreign_commands: u64,
+    foreign_told: Option<Sender>,
     /// The cycle's sensors are the next output (made when polled).
     sensors_pending: bool,
     /// Where the published sensors live (filled again each cycle, see `refill`).
@@ -192,6 +200,9 @@ impl GatewayCore {
             sensor_stream: E2eWindow::new(config.sensor_stream),
             command_stream: E2eWindow::new(config.command_stream),
             watch: SupervisorWatch::new(config.supervision),
+            node_pids: [0; MAX_MUSCLES],
+            foreign_commands: 0,
+            foreign_told: None,
             sensors_pending: false,
             status: Status::default(),
             out: Outbox::with_capacity(16),
@@ -281,13 +292,59 @@ impl GatewayCore {
     pub fn handle_supervisor_status(&mut self, status: &SupervisorStatus, now: Nanos) {
         // the status's own time: statuses queued before a stall are old news after it
         self.watch.heard(status.time_ns.min(now));
+        let listed = usize::from(status.process_count).min(status.processes.len());
+        for p in &status.processes[..listed] {
+            if let Some(ProcessName {
+                kind: ProcessKind::MuscleNode,
+                muscle: Some(i),
+            }) = ProcessName::parse(p.name())
+                && let Some(pid) = self.node_pids.get_mut(usize::from(i))
+            {
+                *pid = p.pid;
+            }
+        }
         if self.phase == Phase::WaitingForStart && status.safety_state() == Ok(SafetyState::Running)
         {
             self.start(now);
         }
     }
 
-    /// A muscle node's command.
+    /// A command, with the process that sent it: supervised, a command for a muscle is taken
+    /// only from the muscle's node as the supervisor started it (its status's pid); any other
+    /// sender's is dropped, counted as a rejected input, and told once per sender.
+    pub fn handle_command_from(&mut self, command: &MuscleCommand, sender: Sender, now: Nanos) {
+        if self.config.supervision.is_some() {
+            let own = self
+                .node_pids
+                .get(usize::from(command.muscle))
+                .copied()
+                .unwrap_or(0);
+            if own == 0 || !sender.is(own) {
+                self.foreign_commands += 1;
+                self.status.rejected_inputs += 1;
+                if self.foreign_told != Some(sender) {
+                    self.foreign_told = Some(sender);
+                    self.out.log(
+                        Level::Warn,
+                        format!(
+                            "a command for muscle {} from {sender}, not its node (pid {own}): dropped",
+                            command.muscle
+                        ),
+                    );
+                }
+                return;
+            }
+        }
+        self.handle_command(command, now);
+    }
+
+    /// Commands dropped because they did not come from their muscle's node.
+    #[must_use]
+    pub fn foreign_commands(&self) -> u64 {
+        self.foreign_commands
+    }
+
+    /// A muscle node's command (in one process: no sender to check).
     pub fn handle_command(&mut self, command: &MuscleCommand, now: Nanos) {
         self.codec.on_command(command);
         if matches!(self.phase, Phase::Commands { .. }) && self.codec.commands_complete() {
@@ -565,6 +622,13 @@ impl Core for GatewayCore {
             Message::Heartbeat(b) => self.handle_heartbeat(b, now),
             Message::SupervisorStatus(s) => self.handle_supervisor_status(s, now),
             _ => {}
+        }
+    }
+
+    fn handle_message_from(&mut self, message: &Message, sender: Sender, now: Nanos) {
+        match message {
+            Message::MuscleCommand(c) => self.handle_command_from(c, sender, now),
+            m => self.handle_message(m, now),
         }
     }
 

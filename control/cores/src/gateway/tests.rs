@@ -391,3 +391,89 @@ fn real_time_raises_an_alarm_when_commands_miss_their_deadline_beyond_the_bound(
     drain(&mut l);
     assert_eq!(l.streams().0.state(), E2eState::NoData);
 }
+
+#[test]
+fn supervised_a_muscles_command_is_taken_only_from_its_node_as_the_supervisor_started_it() {
+    let mut c = config(Mode::Lockstep, 10);
+    c.supervision = Some(crate::Supervision::default());
+    let mut g = GatewayCore::new(c, 0);
+    let mut st = SupervisorStatus {
+        time_ns: 0,
+        safety_state: SafetyState::Running.code(),
+        reason: [0; 96],
+        controller: 0,
+        events: 0,
+        process_count: 2,
+        processes: [shared_types::ProcessStatus::default(); shared_types::MAX_PROCESSES],
+    };
+    for (i, (name, pid)) in [("muscle-node-0", 70), ("muscle-node-1", 71)]
+        .into_iter()
+        .enumerate()
+    {
+        st.processes[i].name = Heartbeat::name_field(name);
+        st.processes[i].pid = pid;
+    }
+    g.handle_supervisor_status(&st, 0);
+    up(&mut g, 0);
+    let mut drivers = Sender::new();
+    drain(&mut g);
+    g.handle_frame(&sensors(&mut drivers, 0), MS / 10);
+    drain(&mut g);
+    assert!(matches!(g.phase(), Phase::Commands { .. }));
+    // an impostor's commands for both muscles, one of them with the payload of the right node
+    for sender in [crate::Sender::Pid(99), crate::Sender::Unknown] {
+        g.handle_command_from(&command(0, 0), sender, MS / 5);
+        g.handle_command_from(&command(0, 1), crate::Sender::Pid(70), MS / 5);
+    }
+    assert!(
+        matches!(g.phase(), Phase::Commands { .. }),
+        "none of them taken"
+    );
+    assert_eq!(g.foreign_commands(), 4);
+    assert_eq!(g.status().rejected_inputs, 4);
+    let said: Vec<String> = drain(&mut g)
+        .into_iter()
+        .filter_map(|o| match o {
+            Output::Log(l) if l.level == Level::Warn => Some(l.text),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        said,
+        [
+            "a command for muscle 0 from pid 99, not its node (pid 70): dropped",
+            "a command for muscle 1 from pid 70, not its node (pid 71): dropped",
+            "a command for muscle 0 from an unknown process, not its node (pid 70): dropped",
+            "a command for muscle 1 from pid 70, not its node (pid 71): dropped",
+        ],
+        "told when the sender changes"
+    );
+    // each node's own: the cycle completes
+    g.handle_command_from(&command(0, 0), crate::Sender::Pid(70), MS / 4);
+    g.handle_command_from(&command(0, 1), crate::Sender::Pid(71), MS / 4);
+    let out = drain(&mut g);
+    assert!(
+        out.iter()
+            .any(|o| matches!(o, Output::Send(f) if f.id == COMMAND_ID)),
+        "{out:?}"
+    );
+    // a restarted node: its new pid comes with the next status
+    st.processes[0].pid = 80;
+    g.handle_supervisor_status(&st, MS);
+    g.handle_command_from(&command(1, 0), crate::Sender::Pid(70), MS);
+    assert_eq!(g.foreign_commands(), 5, "the old pid is nobody's now");
+}
+
+#[test]
+fn unsupervised_any_sender_is_taken() {
+    let mut g = GatewayCore::new(config(Mode::Lockstep, 10), 0);
+    up(&mut g, 0);
+    let mut drivers = Sender::new();
+    drain(&mut g);
+    g.handle_frame(&sensors(&mut drivers, 0), MS / 10);
+    drain(&mut g);
+    g.handle_command_from(&command(0, 0), crate::Sender::Unknown, MS / 5);
+    g.handle_command_from(&command(0, 1), crate::Sender::Pid(5), MS / 5);
+    assert_eq!(g.foreign_commands(), 0);
+    assert!(!matches!(g.phase(), Phase::Commands { .. }));
+}

@@ -154,6 +154,18 @@ impl Wire {
                     deliver(&old);
                 }
             }
+            FaultKind::BusInsert => {
+                deliver(&original);
+                if let Some((cycle, alive)) = original.header() {
+                    let jump = self
+                        .rng
+                        .random_range(u32::from(can_codec::MAX_COUNTER_DELTA) + 1..256)
+                        as u8;
+                    if let Some(f) = original.forged(cycle, alive.wrapping_add(jump)) {
+                        deliver(&f);
+                    }
+                }
+            }
             _ => deliver(&original),
         }
         self.remember(&original);
@@ -405,6 +417,24 @@ mod tests {
         assert!((50..=160).contains(&n), "{n} of 10000 at 1 %");
         assert_eq!(n, hits(7), "the same seed hits the same frames");
         assert_eq!(world.frames_faulted(), 100);
+    }
+
+    #[test]
+    fn an_insertion_is_the_frame_and_a_well_formed_copy_with_its_counter_beyond_the_delta() {
+        let mut w = WorldFaults::new();
+        w.request(&request(FaultKind::BusInsert, 1.0, 0.0), 11, 0)
+            .unwrap();
+        let f = frame(3).forged(7, 10).unwrap();
+        for _ in 0..50 {
+            let out = through(&mut w.up, &f, MS);
+            assert_eq!(out.len(), 2);
+            assert_eq!(out[0], f);
+            assert!(out[1].crc_matches(), "well-formed");
+            let (cycle, alive) = out[1].header().unwrap();
+            let step = alive.wrapping_sub(10);
+            assert_eq!(cycle, 7);
+            assert!(step > can_codec::MAX_COUNTER_DELTA, "step {step}");
+        }
     }
 
     #[test]

@@ -32,7 +32,10 @@ pub use restart::{Decision, RestartPolicy, RestartTracker};
 pub use safety::{Event, Refusal, SafetyMachine, Transition};
 pub use table::{ProcessCondition, ProcessRow, ProcessTable};
 
-use crate::{Core, Exit, Level, MS, Nanos, Outbox, Output, Signal, Status};
+use crate::{Core, Exit, Level, MS, Nanos, Outbox, Output, Sender, Signal, Status};
+
+/// Impostors told of by an event (each once); more are only counted.
+const IMPOSTORS_TOLD: usize = 16;
 
 /// After the supervisor's own silence, how long a resume waits for its processes' news of it:
 /// two and a half of their heartbeat periods (100 ms), so that every process has said how it
@@ -197,6 +200,10 @@ pub struct SupervisorCore {
     table: ProcessTable,
     controller: ControllerKind,
     kept_weights: Option<Box<AdaptiveWeights>>,
+    /// Heartbeats and weights dropped because another process than the one started under
+    /// the name sent them, and the senders told of (a bounded list; beyond it only counted).
+    impostor_messages: u64,
+    impostors_told: Vec<Sender>,
     events: u64,
     last_status: Option<Nanos>,
     /// After its own silence: until then a resume waits for the processes' news of it.
@@ -222,6 +229,8 @@ impl SupervisorCore {
             machine: SafetyMachine::new(config.start_on_request),
             controller: config.controller,
             kept_weights: None,
+            impostor_messages: 0,
+            impostors_told: Vec::with_capacity(IMPOSTORS_TOLD),
             events: 0,
             last_status: None,
             news_after_silence_until: None,
@@ -446,6 +455,9 @@ impl SupervisorCore {
         self.processes[index].running = true;
         self.processes[index].switching = false;
         self.table.on_spawn(&name, pid, now);
+        // the new pid goes out at once: the gateway takes a node's commands, and everyone
+        // the status's pids, only from the process listed
+        self.publish_status(now);
         if restart {
             let text = format!(
                 "{name} restarted (pid {pid}; stale resources of {} removed)",
@@ -572,6 +584,51 @@ impl SupervisorCore {
     /// the system faults and stops.
     pub fn handle_fault(&mut self, why: String, now: Nanos) {
         self.end(Ending::Failed(why), now);
+    }
+
+    /// A heartbeat with the process that published it: taken only from the process the
+    /// supervisor started under the heartbeat's name (whatever pid the heartbeat says of
+    /// itself); another's is dropped and told as an event, once per sender.
+    pub fn handle_heartbeat_from(&mut self, beat: &Heartbeat, sender: Sender, now: Nanos) {
+        if let Some(pid) = self.table.pid_of(beat.name())
+            && !sender.is(pid)
+        {
+            self.impostor("a heartbeat", beat.name(), pid, sender, now);
+            return;
+        }
+        self.handle_heartbeat(beat, now);
+    }
+
+    /// The controller's weights with the process that published them: kept only when the
+    /// controller the supervisor started sent them (a restarted controller is handed what the
+    /// last one learnt, nobody else's).
+    pub fn handle_weights_from(&mut self, weights: &AdaptiveWeights, sender: Sender, now: Nanos) {
+        let name = ProcessKind::Controller.binary();
+        let pid = self.table.pid_of(name).unwrap_or(0);
+        if !sender.is(pid) {
+            self.impostor("adaptive weights", name, pid, sender, now);
+            return;
+        }
+        self.handle_weights(weights);
+    }
+
+    /// Messages dropped because they did not come from the process started under their name.
+    #[must_use]
+    pub fn impostor_messages(&self) -> u64 {
+        self.impostor_messages
+    }
+
+    fn impostor(&mut self, what: &str, name: &str, pid: u32, sender: Sender, now: Nanos) {
+        self.check_own_silence(now);
+        self.impostor_messages += 1;
+        if self.impostors_told.contains(&sender) || self.impostors_told.len() >= IMPOSTORS_TOLD {
+            return;
+        }
+        self.impostors_told.push(sender);
+        let text = format!(
+            "{what} for {name} from {sender}, not the process started as {name} (pid {pid}): ignored"
+        );
+        self.say(Level::Warn, &text, now);
     }
 
     /// A heartbeat: the table follows it; an alarm in it is a safe stop.
@@ -744,6 +801,14 @@ impl Core for SupervisorCore {
         match message {
             Message::Heartbeat(b) => self.handle_heartbeat(b, now),
             Message::AdaptiveWeights(w) => self.handle_weights(w),
+            _ => {}
+        }
+    }
+
+    fn handle_message_from(&mut self, message: &Message, sender: Sender, now: Nanos) {
+        match message {
+            Message::Heartbeat(b) => self.handle_heartbeat_from(b, sender, now),
+            Message::AdaptiveWeights(w) => self.handle_weights_from(w, sender, now),
             _ => {}
         }
     }

@@ -117,6 +117,13 @@ impl ProcessTable {
         self.rows.iter_mut().find(|r| r.name == name)
     }
 
+    /// The pid the supervisor started the process `name` as (0: not yet started); `None`: no
+    /// process of the system.
+    #[must_use]
+    pub fn pid_of(&self, name: &str) -> Option<u32> {
+        self.rows.iter().find(|r| r.name == name).map(|r| r.pid)
+    }
+
     pub fn on_spawn(&mut self, name: &str, pid: u32, now_ns: u64) {
         if let Some(r) = self.row(name) {
             r.pid = pid;

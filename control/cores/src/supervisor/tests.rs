@@ -466,3 +466,50 @@ fn a_system_that_does_not_come_up_in_time_is_a_fault() {
         texts(&out)
     );
 }
+
+#[test]
+fn heartbeats_and_weights_are_taken_only_from_the_process_started_under_the_name() {
+    let mut s = running();
+    let impostor = crate::Sender::Pid(4242);
+    let mut told = Vec::new();
+    // an impostor beats for the stopped muscle node with its pid: it still stalls
+    for t in (100..=500).step_by(100) {
+        for n in ["sim", "controller", "can-gateway"] {
+            let b = beat(n, Alarm::None);
+            s.handle_heartbeat_from(&b, crate::Sender::Pid(b.pid), t * MS);
+        }
+        s.handle_heartbeat_from(&beat("muscle-node-0", Alarm::None), impostor, t * MS);
+        s.handle_heartbeat_from(
+            &beat("muscle-node-0", Alarm::None),
+            crate::Sender::Unknown,
+            t * MS,
+        );
+        told.extend(run_until(&mut s, t * MS));
+    }
+    assert_eq!(
+        told,
+        [
+            "a heartbeat for muscle-node-0 from pid 4242, not the process started as muscle-node-0 (pid 102): ignored",
+            "a heartbeat for muscle-node-0 from an unknown process, not the process started as muscle-node-0 (pid 102): ignored",
+        ]
+    );
+    let said = run_until(&mut s, 503 * MS);
+    assert_eq!(s.safety_state(), SafetyState::SafeStop, "{said:?}");
+    assert_eq!(s.impostor_messages(), 10);
+    // weights from anyone but the controller it started are not kept
+    let mut w = AdaptiveWeights::empty();
+    w.cycle = 7;
+    s.handle_weights_from(&w, crate::Sender::Pid(77), 504 * MS);
+    assert_eq!(
+        texts(&drain(&mut s)),
+        [
+            "adaptive weights for controller from pid 77, not the process started as controller (pid 101): ignored"
+        ]
+    );
+    s.handle_weights_from(&w, impostor, 504 * MS);
+    assert!(drain(&mut s).is_empty(), "each sender told once");
+    assert_eq!(s.impostor_messages(), 12);
+    assert!(s.kept_weights.is_none());
+    s.handle_weights_from(&w, crate::Sender::Pid(101), 505 * MS);
+    assert_eq!(s.kept_weights.as_ref().map(|w| w.cycle), Some(7));
+}

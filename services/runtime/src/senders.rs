@@ -1,0 +1,144 @@
+//! Who sent a sample. iceoryx2 records, for every publisher of a service, the node that
+//! created it, and a node's id carries the pid of the process that created the node: a
+//! process's own registration, not a field of the payload that anyone can fill. A shell
+//! receives through [`SubscriberWithSenders`] and hands the core a [`cores::Sender`] with
+//! each message; the core decides whether that is the process it expects.
+//!
+//! A publisher is looked up once, when its first sample arrives; its pid is kept (publisher
+//! ids are never reused), so a sample costs one comparison of ids after that.
+
+use core::fmt::Debug;
+
+use cores::Sender;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::service::port_factory::PortFactory as _;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use shared_types::TopicOf;
+
+use crate::{Runtime, RuntimeError};
+
+/// A received sample and who published it.
+pub type SampleFrom<T> = (Sample<ipc::Service, T, ()>, Sender);
+
+/// Publishers whose pid is kept (more are looked up again, the oldest forgotten first).
+const KEPT: usize = 32;
+
+/// A subscriber of messages `T` that says who published each of them.
+pub struct SubscriberWithSenders<T: Debug + Copy + ZeroCopySend + 'static> {
+    service: PortFactory<ipc::Service, T, ()>,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    name: &'static str,
+    kept: [(u128, Sender); KEPT],
+    len: usize,
+    oldest: usize,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Debug for SubscriberWithSenders<T> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("SubscriberWithSenders")
+            .field("service", &self.name)
+            .field("publishers_known", &self.len)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> SubscriberWithSenders<T> {
+    pub(crate) fn open(rt: &Runtime, topic: TopicOf<T>) -> Result<Self, RuntimeError> {
+        let spec = topic.spec();
+        let service = rt.pub_sub::<T>(spec)?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(spec.buffer)
+            .create()
+            .map_err(|e| Runtime::err(spec, e))?;
+        Ok(Self {
+            service,
+            subscriber,
+            name: spec.name,
+            kept: [(0, Sender::Unknown); KEPT],
+            len: 0,
+            oldest: 0,
+        })
+    }
+
+    /// The next sample and who published it.
+    ///
+    /// # Errors
+    /// The subscriber could not receive.
+    pub fn receive(&mut self) -> Result<Option<SampleFrom<T>>, RuntimeError> {
+        let sample = self
+            .subscriber
+            .receive()
+            .map_err(|e| RuntimeError::Service {
+                service: self.name.to_owned(),
+                message: format!("{e:?}"),
+            })?;
+        Ok(sample.map(|s| {
+            let sender = self.sender_of(s.header().publisher_id().value());
+            (s, sender)
+        }))
+    }
+
+    fn sender_of(&mut self, publisher: u128) -> Sender {
+        if let Some((_, s)) = self.kept[..self.len]
+            .iter()
+            .find(|(id, _)| *id == publisher)
+        {
+            return *s;
+        }
+        let mut found = Sender::Unknown;
+        self.service.dynamic_config().list_publishers(|p| {
+            if p.publisher_id.value() != publisher {
+                return CallbackProgression::Continue;
+            }
+            if let Ok(pid) = p.node_id.pid::<ipc::Service>()
+                && let Ok(pid) = u32::try_from(pid.value())
+            {
+                found = Sender::Pid(pid);
+            }
+            CallbackProgression::Stop
+        });
+        // a publisher gone before it was looked up is not kept: it may be asked again
+        if found != Sender::Unknown {
+            if self.len < KEPT {
+                self.kept[self.len] = (publisher, found);
+                self.len += 1;
+            } else {
+                self.kept[self.oldest] = (publisher, found);
+                self.oldest = (self.oldest + 1) % KEPT;
+            }
+        }
+        found
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use shared_types::{HEARTBEAT, Heartbeat};
+
+    use super::*;
+
+    #[test]
+    fn a_sample_says_the_pid_of_the_process_that_published_it_not_what_it_says_itself() {
+        let prefix = format!("senders{}", std::process::id());
+        let rt = Runtime::new("senders-test", &prefix).unwrap();
+        let mut beats = rt.subscriber_with_senders(HEARTBEAT).unwrap();
+        let publisher = rt.publisher(HEARTBEAT).unwrap();
+        // the payload claims another process
+        publisher
+            .send_copy(Heartbeat::new("controller", 1))
+            .unwrap();
+        publisher
+            .send_copy(Heartbeat::new("controller", 2))
+            .unwrap();
+        let me = Sender::Pid(std::process::id());
+        for claimed in [1, 2] {
+            let (b, sender) = beats.receive().unwrap().expect("a sample");
+            assert_eq!((b.pid, sender), (claimed, me));
+        }
+        assert!(beats.receive().unwrap().is_none());
+        assert_eq!(beats.len, 1, "looked up once");
+    }
+}
