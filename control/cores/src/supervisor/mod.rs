@@ -768,7 +768,9 @@ impl SupervisorCore {
         let status = self.last_status.map(|t| t + self.config.status_every_ns);
         let startup = (self.machine.state() == SafetyState::Init
             && self.phase == Phase::Supervising)
-            .then_some(self.started + self.config.startup_timeout_ns);
+            // beyond the timeout, as the check in `handle_timeout` has it: a timeout it asks
+            // for is one it acts on (no wake-up at a time at which nothing is due)
+            .then_some(self.started + self.config.startup_timeout_ns + 1);
         let stall = self.table.next_stall(self.come_up_within());
         let stop = match self.phase {
             Phase::Stopping { since, .. } => Some(since + self.config.stop_timeout_ns),

@@ -457,13 +457,13 @@ fn a_system_that_does_not_come_up_in_time_is_a_fault() {
         s.handle_spawned(i, 100 + i as u32, &[], 0);
     }
     s.handle_heartbeat(&beat("sim", Alarm::None), MS);
-    s.handle_timeout(1_001 * MS);
-    let out = drain(&mut s);
+    // the shell wakes at every timeout the core asks for (its statuses go out on them), and
+    // each one it asks for moves it on
+    let said = run_until(&mut s, 1_001 * MS);
     assert!(
-        texts(&out).iter().any(|t| t
+        said.iter().any(|t| t
             .contains("no heartbeat within 1000 ms from: controller, muscle-node-0, can-gateway")),
-        "{:?}",
-        texts(&out)
+        "{said:?}"
     );
 }
 
