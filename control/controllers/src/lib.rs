@@ -402,6 +402,8 @@ pub struct MuscleController {
     mu2: f64,
     force_omega: f64,
     force_zeta: f64,
+    /// The muscle's bound: its force is never driven beyond it (`force_ceiling_voltage`).
+    force_max_n: f64,
     s1: f64,
     s2: f64,
     started: bool,
@@ -423,6 +425,7 @@ impl MuscleController {
             mu2: gains.dsc.mu2_s,
             force_omega: gains.cfc.force_bandwidth_rad_s,
             force_zeta: gains.cfc.force_damping_ratio,
+            force_max_n: mu.force_max_n,
             s1: 0.0,
             s2: 0.0,
             started: false,
@@ -433,6 +436,29 @@ impl MuscleController {
     #[must_use]
     pub fn filters(&self) -> (f64, f64) {
         (self.s1, self.s2)
+    }
+
+    /// The most voltage that keeps the force from passing `force_max_n`: the DSC law's own
+    /// structure with the bound as its reference and no filters. The spindle rate that would
+    /// bring the force to the bound at `lambda2` (the stretch by the joints' motion, `k l_dot`,
+    /// taken off), and the voltage that reaches that rate at `lambda3`. Far below the bound it
+    /// is far above the supply (it never binds); near it, winding on at speed, it brakes.
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the terms the law has already computed"
+    )]
+    fn force_ceiling_voltage(
+        &self,
+        f: f64,
+        w: f64,
+        l_dot: f64,
+        g1: f64,
+        g2: f64,
+        f2: f64,
+        k: f64,
+    ) -> f64 {
+        let w_bound = (self.lambda2 * (self.force_max_n - f) - k * l_dot) / g1;
+        (self.lambda3 * (w_bound - w) - f2) / g2
     }
 
     /// One cycle: the voltage to apply, clamped to the supply; 0 V for non-finite inputs.
@@ -486,6 +512,8 @@ impl MuscleController {
                 (-f2 - om * om / g1 * e - 2.0 * self.force_zeta * om * w) / g2
             }
         };
+        // whatever the law asks, no more than what holds the force at its bound
+        let v = v.min(self.force_ceiling_voltage(f, w, l_dot, g1, g2, f2, k));
         if v.is_finite() {
             v.clamp(-self.motor.supply_voltage_v, self.motor.supply_voltage_v)
         } else {

@@ -397,3 +397,53 @@ fn gains_files_are_checked() {
         ControllerKind::AdJfmf
     );
 }
+
+#[test]
+fn a_force_step_to_the_bound_does_not_carry_the_force_past_it() {
+    let desc = robot("anthrob.toml");
+    let g = gains();
+    for kind in [LowLevelKind::Dsc, LowLevelKind::Cfc] {
+        let mut plant = Plant::new(&desc.true_plant()).unwrap();
+        let m = desc.muscle_count();
+        let mut low: Vec<MuscleController> = (0..m)
+            .map(|i| MuscleController::new(kind, &desc, i, &g))
+            .collect();
+        let hold = *plant.true_state();
+        let mut cmds = vec![None; m];
+        let mut worst = [0.0f64; MAX_MUSCLES];
+        for _ in 0..1500 {
+            let s = *plant.sensors();
+            for i in 0..m {
+                let input = MuscleInput {
+                    force_n: s.muscles[i].force_n,
+                    spindle_velocity_rad_s: s.muscles[i].spindle_velocity_rad_s,
+                };
+                // the reference at the bound at once (a resume from a sagged arm asks that)
+                let to_the_bound = MuscleReference {
+                    force_n: desc.muscles[i].force_max_n,
+                    lr_m_s: 0.0,
+                    length_rate_m_s: 0.0,
+                    valid: true,
+                };
+                cmds[i] = Some(low[i].step(&input, &to_the_bound, 1e-3));
+            }
+            plant.step_guided(&cmds, hold.alpha, VecQ::zeros()).unwrap();
+            for (w, f) in worst
+                .iter_mut()
+                .zip(&plant.true_state().sensor_force_n[..m])
+            {
+                *w = w.max(*f);
+            }
+        }
+        for i in 0..m {
+            // without the ceiling: 125 N (DSC), 124 N (CFC)
+            let max = desc.muscles[i].force_max_n;
+            assert!(
+                worst[i] <= max + 1.5,
+                "{kind:?} muscle {i}: {:.1} N against its bound of {max} N",
+                worst[i]
+            );
+            assert!(worst[i] >= max - 1.0, "{kind:?} muscle {i} reaches it");
+        }
+    }
+}
