@@ -204,6 +204,9 @@ enum SupInput {
 
 const SIM: usize = 0;
 
+/// Every process's heartbeat period.
+const HEARTBEAT_PERIOD_NS: Nanos = 100 * MS;
+
 /// The supervisor's pid in the simulation (the processes' count up from 1001).
 const SUPERVISOR_PID: u32 = 1000;
 /// The impostor's: a process of the same user that the supervisor did not start.
@@ -220,7 +223,7 @@ impl<'a> World<'a> {
                 name: ProcessName::parse(&p.name).expect("the deployment's names are processes"),
                 slot: None,
                 pid: 0,
-                beats: Heartbeats::new(&p.name, 0, 100 * MS),
+                beats: Heartbeats::new(&p.name, 0, HEARTBEAT_PERIOD_NS),
                 hung_until: 0,
                 busy_until: 0,
                 inbox: VecDeque::with_capacity(64),
@@ -429,7 +432,7 @@ impl<'a> World<'a> {
         let slot = self.make(p);
         let name = self.procs[p].name.to_string();
         let proc = &mut self.procs[p];
-        proc.beats = Heartbeats::new(&name, proc.pid, 100 * MS);
+        proc.beats = Heartbeats::new(&name, proc.pid, HEARTBEAT_PERIOD_NS);
         proc.slot = Some(slot);
         proc.slept_until = None;
         proc.inbox.clear();
@@ -1478,7 +1481,9 @@ impl<'a> World<'a> {
     /// known to it).
     fn check_resume(&mut self) {
         let now = self.now;
-        let stall = self.bp.supervisor.stall_after_ns + bounds::IN_FLIGHT_NS;
+        // stopped longer than a resume allows silence (its last heartbeat came before it
+        // stopped, at most in flight for a while)
+        let stall = cores::supervisor::SILENT_FOR_RESUME_NS + bounds::IN_FLIGHT_NS;
         let mut why = Vec::new();
         for p in &self.procs {
             match &p.slot {

@@ -33,7 +33,7 @@ use shared_types::{Pattern, RequestResponse, ServiceSpec, TopicOf, Wake};
 
 pub use latch::{CycleLatch, LatchError};
 pub use realtime::RealtimeSettings;
-pub use senders::SubscriberWithSenders;
+pub use senders::{ServerWithSenders, SubscriberWithSenders};
 pub use shell::{Ports, Shell, serve};
 pub use stats::LoopStats;
 
@@ -259,6 +259,19 @@ impl Runtime {
             .server_builder()
             .create()
             .map_err(|e| Self::err(spec, e))
+    }
+
+    /// The server of a request-response service that says who sent each request
+    /// ([`ServerWithSenders`]).
+    pub fn server_with_senders<
+        Q: Debug + Copy + ZeroCopySend + 'static,
+        R: Debug + Copy + ZeroCopySend + 'static,
+    >(
+        &self,
+        service: RequestResponse<Q, R>,
+    ) -> Result<ServerWithSenders<Q, R>, RuntimeError> {
+        let spec = &service.spec;
+        ServerWithSenders::open(self.request_response::<Q, R>(spec)?, spec)
     }
 
     fn event(

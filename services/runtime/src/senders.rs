@@ -114,6 +114,86 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> SubscriberWithSenders<T> {
     }
 }
 
+/// The server of a request-response service that says which process sent each request
+/// (requests are rare: each is looked up, nothing kept).
+pub struct ServerWithSenders<
+    Q: Debug + Copy + ZeroCopySend + 'static,
+    R: Debug + Copy + ZeroCopySend + 'static,
+> {
+    service:
+        iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Q, (), R, ()>,
+    server: iceoryx2::port::server::Server<ipc::Service, Q, (), R, ()>,
+    name: &'static str,
+}
+
+impl<Q: Debug + Copy + ZeroCopySend + 'static, R: Debug + Copy + ZeroCopySend + 'static> Debug
+    for ServerWithSenders<Q, R>
+{
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("ServerWithSenders")
+            .field("service", &self.name)
+            .finish_non_exhaustive()
+    }
+}
+
+/// A request to answer and who sent it.
+pub type RequestFrom<Q, R> = (
+    iceoryx2::active_request::ActiveRequest<ipc::Service, Q, (), R, ()>,
+    Sender,
+);
+
+impl<Q: Debug + Copy + ZeroCopySend + 'static, R: Debug + Copy + ZeroCopySend + 'static>
+    ServerWithSenders<Q, R>
+{
+    pub(crate) fn open(
+        service: iceoryx2::service::port_factory::request_response::PortFactory<
+            ipc::Service,
+            Q,
+            (),
+            R,
+            (),
+        >,
+        spec: &shared_types::ServiceSpec,
+    ) -> Result<Self, RuntimeError> {
+        let server = service
+            .server_builder()
+            .create()
+            .map_err(|e| Runtime::err(spec, e))?;
+        Ok(Self {
+            service,
+            server,
+            name: spec.name,
+        })
+    }
+
+    /// The next request and who sent it.
+    ///
+    /// # Errors
+    /// The server could not receive.
+    pub fn receive(&self) -> Result<Option<RequestFrom<Q, R>>, RuntimeError> {
+        let request = self.server.receive().map_err(|e| RuntimeError::Service {
+            service: self.name.to_owned(),
+            message: format!("{e:?}"),
+        })?;
+        Ok(request.map(|r| {
+            let client = r.header().client_id().value();
+            let mut sender = Sender::Unknown;
+            self.service.dynamic_config().list_clients(|c| {
+                if c.client_id.value() != client {
+                    return CallbackProgression::Continue;
+                }
+                if let Ok(pid) = c.node_id.pid::<ipc::Service>()
+                    && let Ok(pid) = u32::try_from(pid.value())
+                {
+                    sender = Sender::Pid(pid);
+                }
+                CallbackProgression::Stop
+            });
+            (r, sender)
+        }))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use shared_types::{HEARTBEAT, Heartbeat};

@@ -371,7 +371,8 @@ fn run() -> anyhow::Result<Ending> {
     let mut beats = rt.subscriber_with_senders(HEARTBEAT)?;
     let events = rt.publisher(SUPERVISOR_EVENTS)?;
     let status = rt.publisher(SUPERVISOR_STATUS)?;
-    let control = rt.server(SUPERVISOR_CONTROL)?;
+    // requests with who sent them: the system's own processes do not command it
+    let control = rt.server_with_senders(SUPERVISOR_CONTROL)?;
     // the controller's adaptive weights, kept for a restarted controller
     let mut weights_in = rt.subscriber_with_senders(ADAPTIVE_WEIGHTS)?;
     let weights_out = rt.publisher(WEIGHTS_CHECKPOINT)?;
@@ -464,8 +465,8 @@ fn run() -> anyhow::Result<Ending> {
                 core.handle_exit(i, exit_status(exit), now);
             }
         }
-        while let Ok(Some(request)) = control.receive() {
-            let answer = core.handle_request(request.payload(), now);
+        while let Ok(Some((request, sender))) = control.receive() {
+            let answer = core.handle_request_from(request.payload(), sender, now);
             let _ = request.send_copy(answer);
         }
         while let Ok(Some((w, sender))) = weights_in.receive() {

@@ -403,6 +403,10 @@ pub struct DriverStatus {
     pub steps_without_commands: u64,
     /// When the last command frame arrived.
     pub last_command_ns: u64,
+    /// The drivers' clock (their steps) at the last command frame, and when the last driver
+    /// was cut (0: not all are): the watchdog's time on the robot's own clock.
+    pub last_command_step: u64,
+    pub all_cut_step: u64,
     /// Drivers whose watchdog has cut the voltage.
     pub cut: u8,
     pub muscle_count: u8,

@@ -57,6 +57,9 @@ pub struct Row {
     pub ok: bool,
     #[serde(skip)]
     window: Option<(u64, u64)>,
+    /// Its watch includes a resume from a sagged arm: its force is reported, not bounded.
+    #[serde(skip)]
+    resumes: bool,
 }
 
 impl Row {
@@ -71,6 +74,7 @@ impl Row {
             worst_force_n: f64::NAN,
             ok: false,
             window: None,
+            resumes: false,
         }
     }
 }
@@ -516,6 +520,13 @@ fn impostor_ride_through(sys: &mut System, name: &str, d: Duration) -> anyhow::R
     Ok(row)
 }
 
+/// How many of the drivers' own cycles passed from the last command frame to the cut of the
+/// last driver, as the drivers report it after `since_ns`.
+fn driver_cycles_to_cut(p: &Probe, since_ns: u64) -> Option<u64> {
+    p.all_cut_since(since_ns)
+        .map(|d| d.all_cut_step.saturating_sub(d.last_command_step))
+}
+
 /// A fault the system must answer with a safe stop; cleared, then resumed.
 fn safe_stop_and_resume(
     sys: &mut System,
@@ -526,6 +537,7 @@ fn safe_stop_and_resume(
     faulty: Option<usize>,
 ) -> anyhow::Result<Row> {
     let mut row = Row::new(label, expected);
+    row.resumes = true;
     let c0 = sys.cycle();
     let p = sys.probe();
     let at = inject(p)?;
@@ -640,6 +652,12 @@ fn score(rows: &mut [Row], out: &Path, robot: &Robot, traj: &Trajectory) -> anyh
         let r = traj.sample(cycle as f64 * dt).restricted(has_elbow);
         by_cycle.push((cycle, joint_error(&truth, &r.alpha).norm(), v[5]));
     }
+    let bound = FORCE_TOLERANCE
+        * robot
+            .muscles
+            .iter()
+            .map(|m| m.force_max_n)
+            .fold(0.0, f64::max);
     for row in rows {
         let Some((a, b)) = row.window else { continue };
         let (mut e, mut f) = (0.0f64, 0.0f64);
@@ -651,9 +669,29 @@ fn score(rows: &mut [Row], out: &Path, robot: &Robot, traj: &Trajectory) -> anyh
         }
         row.worst_error_rad = e;
         row.worst_force_n = f;
+        if f > bound {
+            // a resume from a sagged arm is reported (what the system should do about it is
+            // open: the catch-up stretches tendons past what their motors unwind at once)
+            row.ok &= row.resumes;
+            row.outcome = format!(
+                "{}; a true muscle force of {f:.1} N, beyond {bound:.0} N{}",
+                row.outcome,
+                if row.resumes {
+                    " (in the catch-up after the resume)"
+                } else {
+                    ""
+                }
+            );
+        }
     }
     Ok(())
 }
+
+/// How far past `force_max_n` a row's worst true force may be: a muscle's own law never
+/// drives it past (its force ceiling), but the arm's motion, driven by the others and by
+/// gravity, stretches a tendon a little further than its motor unwinds at once. Rows that
+/// resume a sagged arm only report it.
+const FORCE_TOLERANCE: f64 = 1.05;
 
 /// Runs every fault; progress on stderr.
 ///
@@ -822,7 +860,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let mut row = safe_stop_and_resume(
             &mut sys,
             "muscle-node-6 stopped 1 s (SIGSTOP) while an impostor beats for it and commands its muscle at 24 V",
-            "the impostor's heartbeats are not the node's: its stall is seen, a safe stop; its commands are dropped: no muscle driven; resumed",
+            "the impostor's heartbeats are not the node's: a safe stop (its stall, or the arm's error first), no resume while the node is silent; its commands are dropped: its muscle not driven; resumed",
             |p: &mut Probe| {
                 let pid = p.pid_of("muscle-node-6", Duration::from_millis(500))?;
                 let at = p.stop_for("muscle-node-6", Duration::from_secs(1))?;
@@ -894,6 +932,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             "safe-stop request, controller switch to cfc, resume",
             "every muscle at its pretension; the controller restarted with CFC, every muscle node on CFC's force law; resumed",
         );
+        row.resumes = true;
         let c0 = sys.cycle();
         let p = sys.probe();
         let at = monotonic_ns();
@@ -1071,10 +1110,13 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let fault_at = p.event_after(at, "state fault").map(|e| e.time_ns);
         row.detection_ms = fault_at.map(|t| ms(at, t));
         row.recovery_ms = cut_ns.map(|t| ms(at, t));
-        row.ok = cut && fault_at.is_some();
         let last_command = p.all_cut_since(at).map(|d| d.last_command_ns);
+        // the goal (5 ms) on the robot's own clock: the wall clock is the VM's, which stalls
+        let driver_cycles = driver_cycles_to_cut(p, at);
+        row.ok = cut && fault_at.is_some() && driver_cycles.is_some_and(|n| n <= 5);
         row.outcome = format!(
-            "every driver at 0 V {} after the kill, {} after the last command frame; {}",
+            "every driver at 0 V {} driver cycles after the last command frame (wall clock: {} after the kill, {} after the last command frame); {}",
+            driver_cycles.map_or_else(|| "-".to_owned(), |n| n.to_string()),
             cut_ns.map_or_else(|| "-".to_owned(), |t| format!("{:.1} ms", ms(at, t))),
             cut_ns
                 .zip(last_command)
@@ -1105,12 +1147,15 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let fault = p.event_after(at, "state fault").cloned();
         row.detection_ms = fault.as_ref().map(|e| ms(at, e.time_ns));
         row.recovery_ms = cut_ns.map(|t| ms(at, t));
+        let driver_cycles = driver_cycles_to_cut(p, at);
         row.ok = cut_ns.is_some()
+            && driver_cycles.is_some_and(|n| n <= 5)
             && fault
                 .as_ref()
                 .is_some_and(|e| e.text.contains("can-gateway stalled"));
         row.outcome = format!(
-            "every driver at 0 V {} after the stop; {}",
+            "every driver at 0 V {} driver cycles after the last command frame (wall clock: {} after the stop); {}",
+            driver_cycles.map_or_else(|| "-".to_owned(), |n| n.to_string()),
             cut_ns.map_or_else(|| "-".to_owned(), |t| format!("{:.1} ms", ms(at, t))),
             fault.map_or_else(|| "no fault".to_owned(), |e| e.text)
         );
@@ -1416,7 +1461,7 @@ fn goals(rows: &[Row]) -> String {
     if let Some(r) = find("kill -9 can-gateway") {
         let _ = writeln!(
             s,
-            "- gateway killed: drivers at zero voltage within 5 ms: {} ({}).",
+            "- gateway killed: drivers at zero voltage within 5 ms (5 of the drivers' cycles): {} on the wall clock ({}).",
             fmt(r.recovery_ms),
             r.outcome
         );
@@ -1443,8 +1488,11 @@ normal operation (a restarted process's first heartbeat, an accepted resume, the
 fault; for the gateway, the time until every driver is at 0 V; for the supervisor's death, \
 until every process has ended); *worst error* |Delta q| and \
 *worst force* (true muscle force) over the row's own watch (the injection to recovery, or the \
-fault's end plus 0.4-0.5 s; the next fault starts after it), from the simulated robot's trace. Times are wall-clock on a 2-vCPU VM that stalls for tens of milliseconds; a \
-row's figures are one run's.\n\n## Goals\n\n",
+fault's end plus 0.4-0.5 s; the next fault starts after it), from the simulated robot's trace; \
+a row whose worst force is more than 5 % beyond `force_max_n` is not as stated (a muscle's own \
+law never drives its force past the bound; the arm's motion can stretch a tendon a little \
+further), except in the catch-up after a resume from a sagged arm, which is reported. Times are wall-clock on a 2-vCPU VM that stalls for tens of milliseconds, except where \
+a row counts the drivers' own cycles; a row's figures are one run's.\n\n## Goals\n\n",
     );
     s.push_str(&goals(rows));
     s.push_str("\n## Every fault\n\n");

@@ -191,6 +191,7 @@ impl SimCore {
             Some(DriverEvent::Sync(cycle)) => self.sample(cycle, now),
             Some(DriverEvent::Commands { voltage_v, cycle }) => {
                 self.drivers.last_command_ns = now;
+                self.drivers.last_command_step = self.steps + 1;
                 self.step(&voltage_v, cycle, now);
                 if self.config.own_clock {
                     self.own_step_due = Some(now + self.config.own_step_after_ns);
@@ -281,8 +282,10 @@ impl SimCore {
         d.cut = cut;
         if usize::from(cut) == m && usize::from(before) < m {
             d.all_cut_ns = now;
+            d.all_cut_step = self.steps;
         } else if usize::from(cut) < m {
             d.all_cut_ns = 0;
+            d.all_cut_step = 0;
         }
         let due = self
             .last_status_ns

@@ -78,6 +78,11 @@ fn the_drivers_own_clock_steps_without_commands_and_their_watchdogs_cut() {
                 && usize::from(d.cut) == 11
             {
                 cut_at.get_or_insert(d.steps_without_commands);
+                assert_eq!(
+                    d.all_cut_step - d.last_command_step,
+                    3,
+                    "on the drivers' own clock"
+                );
             }
         }
         t = s.poll_timeout().unwrap();

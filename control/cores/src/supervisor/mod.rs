@@ -30,7 +30,7 @@ use shared_types::{
 pub use deployment::{Deployment, Overrides, ProcessSpec, substitute};
 pub use restart::{Decision, RestartPolicy, RestartTracker};
 pub use safety::{Event, Refusal, SafetyMachine, Transition};
-pub use table::{ProcessCondition, ProcessRow, ProcessTable};
+pub use table::{ProcessCondition, ProcessRow, ProcessTable, SILENT_FOR_RESUME_NS};
 
 use crate::{Core, Exit, Level, MS, Nanos, Outbox, Output, Sender, Signal, Status};
 
@@ -376,7 +376,7 @@ impl SupervisorCore {
                 (t - now).div_ceil(MS)
             )
         });
-        match (news, self.table.resume_blocked()) {
+        match (news, self.table.resume_blocked(now)) {
             (Some(a), Some(b)) => Some(format!("{a}; {b}")),
             (a, b) => a.or(b),
         }
@@ -686,6 +686,32 @@ impl SupervisorCore {
     /// reaches the children too, and their exits are then no failures).
     pub fn handle_interrupt(&mut self, now: Nanos) {
         self.end(Ending::Interrupted, now);
+    }
+
+    /// A request with the process that sent it: the operator's (any process of the user but
+    /// the system's own) is answered by `handle_request`; one from a process the supervisor
+    /// started is refused (no process of the system commands it: a muscle node asking for a
+    /// resume is a fault of that node, not an operator's wish).
+    pub fn handle_request_from(
+        &mut self,
+        request: &ControlRequest,
+        sender: Sender,
+        now: Nanos,
+    ) -> ControlResponse {
+        if let Sender::Pid(pid) = sender
+            && let Some(name) = self.table.name_of_pid(pid)
+        {
+            let text = format!(
+                "refused: {name} (pid {pid}) is a process of the system; only an operator commands it"
+            );
+            self.say(Level::Warn, &text, now);
+            return ControlResponse {
+                accepted: false,
+                safety_state: self.machine.state().code(),
+                text: text_field(&text),
+            };
+        }
+        self.handle_request(request, now)
     }
 
     /// A request on `supervisor_control`, answered at once.

@@ -71,6 +71,10 @@ fn no_alarm() -> Alarm {
     Alarm::None
 }
 
+/// A process not heard from for longer than this (two and a half of its heartbeat periods)
+/// blocks a resume, though it is not yet stalled: it may be stopped.
+pub const SILENT_FOR_RESUME_NS: u64 = 250_000_000;
+
 /// Every process of the deployment.
 #[derive(Debug, Clone)]
 pub struct ProcessTable {
@@ -122,6 +126,15 @@ impl ProcessTable {
     #[must_use]
     pub fn pid_of(&self, name: &str) -> Option<u32> {
         self.rows.iter().find(|r| r.name == name).map(|r| r.pid)
+    }
+
+    /// The process the supervisor started as `pid`, if it is one of the system's.
+    #[must_use]
+    pub fn name_of_pid(&self, pid: u32) -> Option<&str> {
+        self.rows
+            .iter()
+            .find(|r| r.pid == pid && pid != 0)
+            .map(|r| r.name.as_str())
     }
 
     pub fn on_spawn(&mut self, name: &str, pid: u32, now_ns: u64) {
@@ -244,15 +257,24 @@ impl ProcessTable {
             .min()
     }
 
-    /// Why the system cannot resume: processes that are not alive or carry an alarm.
+    /// Why the system cannot resume: processes that are not alive, not heard from for longer
+    /// than [`SILENT_FOR_RESUME_NS`], or carry an alarm.
     #[must_use]
-    pub fn resume_blocked(&self) -> Option<String> {
+    pub fn resume_blocked(&self, now_ns: u64) -> Option<String> {
         let why: Vec<String> = self
             .rows
             .iter()
             .filter_map(|r| {
+                let silent_ns = r.last_beat_ns.map_or(0, |t| now_ns.saturating_sub(t));
                 if r.state != ProcessCondition::Alive {
                     Some(format!("{} is {:?}", r.name, r.state).to_lowercase())
+                } else if silent_ns > SILENT_FOR_RESUME_NS {
+                    // not yet stalled, but not heard from: it may be stopped
+                    Some(format!(
+                        "{} is silent (no heartbeat for {} ms)",
+                        r.name,
+                        silent_ns / 1_000_000
+                    ))
                 } else if r.alarm != Alarm::None {
                     Some(format!("{}: {}", r.name, r.alarm))
                 } else {

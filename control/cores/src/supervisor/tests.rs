@@ -513,3 +513,52 @@ fn heartbeats_and_weights_are_taken_only_from_the_process_started_under_the_name
     s.handle_weights_from(&w, crate::Sender::Pid(101), 505 * MS);
     assert_eq!(s.kept_weights.as_ref().map(|w| w.cycle), Some(7));
 }
+
+#[test]
+fn a_process_not_heard_from_blocks_a_resume_before_it_counts_as_stalled() {
+    let mut s = running();
+    let stop = ControlRequest::new(Command::SafeStop, None);
+    assert!(s.handle_request(&stop, 10 * MS).accepted);
+    // every process but the muscle node beats; its last heartbeat was at 2 ms
+    for t in (100..=300).step_by(100) {
+        for n in ["sim", "controller", "can-gateway"] {
+            s.handle_heartbeat(&beat(n, Alarm::None), t * MS);
+        }
+        run_until(&mut s, t * MS);
+    }
+    let resume = ControlRequest::new(Command::Resume, None);
+    let r = s.handle_request(&resume, 300 * MS);
+    assert!(
+        !r.accepted
+            && r.text()
+                .contains("muscle-node-0 is silent (no heartbeat for 298 ms)"),
+        "{}",
+        r.text()
+    );
+    s.handle_heartbeat(&beat("muscle-node-0", Alarm::None), 301 * MS);
+    assert!(s.handle_request(&resume, 302 * MS).accepted);
+}
+
+#[test]
+fn a_request_from_a_process_of_the_system_is_refused_and_an_operators_taken() {
+    let mut s = running();
+    let stop = ControlRequest::new(Command::SafeStop, None);
+    // muscle-node-0 was started as pid 102
+    let r = s.handle_request_from(&stop, crate::Sender::Pid(102), 10 * MS);
+    assert!(!r.accepted);
+    assert_eq!(
+        r.text(),
+        "refused: muscle-node-0 (pid 102) is a process of the system; only an operator commands it"
+    );
+    assert_eq!(s.safety_state(), SafetyState::Running);
+    assert!(
+        texts(&drain(&mut s))
+            .iter()
+            .any(|t| t.starts_with("refused: muscle-node-0"))
+    );
+    for operator in [crate::Sender::Pid(4242), crate::Sender::Unknown] {
+        let r = s.handle_request_from(&stop, operator, 11 * MS);
+        assert!(r.accepted || r.text().contains("already"), "{}", r.text());
+    }
+    assert_eq!(s.safety_state(), SafetyState::SafeStop);
+}
