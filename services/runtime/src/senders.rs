@@ -19,6 +19,14 @@ use shared_types::TopicOf;
 
 use crate::{Runtime, RuntimeError};
 
+/// The process whose node is `node` (the pid its id carries).
+fn process_of(node: &iceoryx2::identifiers::UniqueNodeId) -> Sender {
+    node.pid::<ipc::Service>()
+        .ok()
+        .and_then(|pid| u32::try_from(pid.value()).ok())
+        .map_or(Sender::Unknown, Sender::Pid)
+}
+
 /// A received sample and who published it.
 pub type SampleFrom<T> = (Sample<ipc::Service, T, ()>, Sender);
 
@@ -29,7 +37,7 @@ const KEPT: usize = 32;
 pub struct SubscriberWithSenders<T: Debug + Copy + ZeroCopySend + 'static> {
     service: PortFactory<ipc::Service, T, ()>,
     subscriber: Subscriber<ipc::Service, T, ()>,
-    name: &'static str,
+    spec: shared_types::ServiceSpec,
     kept: [(u128, Sender); KEPT],
     len: usize,
     oldest: usize,
@@ -38,7 +46,7 @@ pub struct SubscriberWithSenders<T: Debug + Copy + ZeroCopySend + 'static> {
 impl<T: Debug + Copy + ZeroCopySend + 'static> Debug for SubscriberWithSenders<T> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("SubscriberWithSenders")
-            .field("service", &self.name)
+            .field("service", &self.spec.name)
             .field("publishers_known", &self.len)
             .finish_non_exhaustive()
     }
@@ -56,7 +64,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> SubscriberWithSenders<T> {
         Ok(Self {
             service,
             subscriber,
-            name: spec.name,
+            spec: *spec,
             kept: [(0, Sender::Unknown); KEPT],
             len: 0,
             oldest: 0,
@@ -71,10 +79,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> SubscriberWithSenders<T> {
         let sample = self
             .subscriber
             .receive()
-            .map_err(|e| RuntimeError::Service {
-                service: self.name.to_owned(),
-                message: format!("{e:?}"),
-            })?;
+            .map_err(|e| Runtime::err(&self.spec, e))?;
         Ok(sample.map(|s| {
             let sender = self.sender_of(s.header().publisher_id().value());
             (s, sender)
@@ -93,11 +98,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> SubscriberWithSenders<T> {
             if p.publisher_id.value() != publisher {
                 return CallbackProgression::Continue;
             }
-            if let Ok(pid) = p.node_id.pid::<ipc::Service>()
-                && let Ok(pid) = u32::try_from(pid.value())
-            {
-                found = Sender::Pid(pid);
-            }
+            found = process_of(&p.node_id);
             CallbackProgression::Stop
         });
         // a publisher gone before it was looked up is not kept: it may be asked again
@@ -123,7 +124,7 @@ pub struct ServerWithSenders<
     service:
         iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Q, (), R, ()>,
     server: iceoryx2::port::server::Server<ipc::Service, Q, (), R, ()>,
-    name: &'static str,
+    spec: shared_types::ServiceSpec,
 }
 
 impl<Q: Debug + Copy + ZeroCopySend + 'static, R: Debug + Copy + ZeroCopySend + 'static> Debug
@@ -131,7 +132,7 @@ impl<Q: Debug + Copy + ZeroCopySend + 'static, R: Debug + Copy + ZeroCopySend + 
 {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("ServerWithSenders")
-            .field("service", &self.name)
+            .field("service", &self.spec.name)
             .finish_non_exhaustive()
     }
 }
@@ -162,7 +163,7 @@ impl<Q: Debug + Copy + ZeroCopySend + 'static, R: Debug + Copy + ZeroCopySend + 
         Ok(Self {
             service,
             server,
-            name: spec.name,
+            spec: *spec,
         })
     }
 
@@ -171,10 +172,10 @@ impl<Q: Debug + Copy + ZeroCopySend + 'static, R: Debug + Copy + ZeroCopySend + 
     /// # Errors
     /// The server could not receive.
     pub fn receive(&self) -> Result<Option<RequestFrom<Q, R>>, RuntimeError> {
-        let request = self.server.receive().map_err(|e| RuntimeError::Service {
-            service: self.name.to_owned(),
-            message: format!("{e:?}"),
-        })?;
+        let request = self
+            .server
+            .receive()
+            .map_err(|e| Runtime::err(&self.spec, e))?;
         Ok(request.map(|r| {
             let client = r.header().client_id().value();
             let mut sender = Sender::Unknown;
@@ -182,11 +183,7 @@ impl<Q: Debug + Copy + ZeroCopySend + 'static, R: Debug + Copy + ZeroCopySend + 
                 if c.client_id.value() != client {
                     return CallbackProgression::Continue;
                 }
-                if let Ok(pid) = c.node_id.pid::<ipc::Service>()
-                    && let Ok(pid) = u32::try_from(pid.value())
-                {
-                    sender = Sender::Pid(pid);
-                }
+                sender = process_of(&c.node_id);
                 CallbackProgression::Stop
             });
             (r, sender)

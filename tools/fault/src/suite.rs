@@ -520,6 +520,10 @@ fn impostor_ride_through(sys: &mut System, name: &str, d: Duration) -> anyhow::R
     Ok(row)
 }
 
+/// The goal for every driver at 0 V after the gateway's loss: 5 ms, as the drivers' own
+/// cycles (1 kHz).
+const CUT_GOAL_DRIVER_CYCLES: u64 = 5;
+
 /// How many of the drivers' own cycles passed from the last command frame to the cut of the
 /// last driver, as the drivers report it after `since_ns`.
 fn driver_cycles_to_cut(p: &Probe, since_ns: u64) -> Option<u64> {
@@ -1113,7 +1117,8 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let last_command = p.all_cut_since(at).map(|d| d.last_command_ns);
         // the goal (5 ms) on the robot's own clock: the wall clock is the VM's, which stalls
         let driver_cycles = driver_cycles_to_cut(p, at);
-        row.ok = cut && fault_at.is_some() && driver_cycles.is_some_and(|n| n <= 5);
+        row.ok =
+            cut && fault_at.is_some() && driver_cycles.is_some_and(|n| n <= CUT_GOAL_DRIVER_CYCLES);
         row.outcome = format!(
             "every driver at 0 V {} driver cycles after the last command frame (wall clock: {} after the kill, {} after the last command frame); {}",
             driver_cycles.map_or_else(|| "-".to_owned(), |n| n.to_string()),
@@ -1149,7 +1154,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         row.recovery_ms = cut_ns.map(|t| ms(at, t));
         let driver_cycles = driver_cycles_to_cut(p, at);
         row.ok = cut_ns.is_some()
-            && driver_cycles.is_some_and(|n| n <= 5)
+            && driver_cycles.is_some_and(|n| n <= CUT_GOAL_DRIVER_CYCLES)
             && fault
                 .as_ref()
                 .is_some_and(|e| e.text.contains("can-gateway stalled"));

@@ -44,6 +44,19 @@ fn command(cycle: u64, muscle: u8) -> MuscleCommand {
     }
 }
 
+/// A supervisor status in `state` with no processes listed.
+fn status(state: SafetyState) -> SupervisorStatus {
+    SupervisorStatus {
+        time_ns: 0,
+        safety_state: state.code(),
+        reason: [0; 96],
+        controller: 0,
+        events: 0,
+        process_count: 0,
+        processes: [shared_types::ProcessStatus::default(); shared_types::MAX_PROCESSES],
+    }
+}
+
 /// The frames among the outputs, decoded.
 fn frames(out: &[Output]) -> Vec<Wire> {
     let mut rx = Receiver::new();
@@ -292,15 +305,7 @@ fn on_request_cycle_zero_waits_for_the_supervisors_running() {
     up(&mut g, 0);
     assert_eq!(g.phase(), Phase::WaitingForStart);
     assert!(!g.takes(shared_types::Topic::Heartbeat));
-    let mut st = SupervisorStatus {
-        time_ns: 0,
-        safety_state: SafetyState::Ready.code(),
-        reason: [0; 96],
-        controller: 0,
-        events: 0,
-        process_count: 0,
-        processes: [shared_types::ProcessStatus::default(); shared_types::MAX_PROCESSES],
-    };
+    let mut st = status(SafetyState::Ready);
     g.handle_supervisor_status(&st, MS);
     assert!(drain(&mut g).is_empty());
     st.safety_state = SafetyState::Running.code();
@@ -397,15 +402,8 @@ fn supervised_a_muscles_command_is_taken_only_from_its_node_as_the_supervisor_st
     let mut c = config(Mode::Lockstep, 10);
     c.supervision = Some(crate::Supervision::default());
     let mut g = GatewayCore::new(c, 0);
-    let mut st = SupervisorStatus {
-        time_ns: 0,
-        safety_state: SafetyState::Running.code(),
-        reason: [0; 96],
-        controller: 0,
-        events: 0,
-        process_count: 2,
-        processes: [shared_types::ProcessStatus::default(); shared_types::MAX_PROCESSES],
-    };
+    let mut st = status(SafetyState::Running);
+    st.process_count = 2;
     for (i, (name, pid)) in [("muscle-node-0", 70), ("muscle-node-1", 71)]
         .into_iter()
         .enumerate()
