@@ -119,6 +119,8 @@ pub struct HighLevel {
     /// Learning rate of each joint's network: `joint_gamma` scaled by the joint's share of the
     /// largest diagonal inertia at the initial pose.
     joint_gamma: [f64; 4],
+    /// Whether the adaptation laws run (not while the loop is open: see [`Self::set_adapting`]).
+    adapting: bool,
 }
 
 impl HighLevel {
@@ -200,7 +202,21 @@ impl HighLevel {
                 .try_into()
                 .expect("MAX_MUSCLES networks"),
             joint_gamma,
+            adapting: true,
         })
+    }
+
+    /// Whether the adaptation laws run. While the muscles are held passive (a safe stop) the
+    /// loop is open: the error the sagging arm builds is not the controller's, and weights
+    /// adapted to it would drive the catch-up after the resume. The networks still give
+    /// their compensation; only their weights are frozen.
+    pub fn set_adapting(&mut self, adapting: bool) {
+        self.adapting = adapting;
+    }
+
+    #[must_use]
+    pub fn adapting(&self) -> bool {
+        self.adapting
     }
 
     #[must_use]
@@ -308,7 +324,14 @@ impl HighLevel {
                 for j in 0..dof {
                     let x = [q_dot[j] / a.joint_rate_scale_rad_s, 0.0];
                     tau[j] += self.joint_rbf[j].evaluate(&x);
-                    self.joint_rbf[j].adapt(r[j], self.joint_gamma[j], a.joint_sigma_damping, dt_s);
+                    if self.adapting {
+                        self.joint_rbf[j].adapt(
+                            r[j],
+                            self.joint_gamma[j],
+                            a.joint_sigma_damping,
+                            dt_s,
+                        );
+                    }
                 }
             }
             mask(tau)
@@ -333,7 +356,9 @@ impl HighLevel {
                 ];
                 force += self.muscle_rbf[i].evaluate(&x);
                 // eq. 19: r_MF = -L r
-                self.muscle_rbf[i].adapt(-lr, a.muscle_gamma, a.muscle_sigma_damping, dt_s);
+                if self.adapting {
+                    self.muscle_rbf[i].adapt(-lr, a.muscle_gamma, a.muscle_sigma_damping, dt_s);
+                }
             }
             out[i] = MuscleReference {
                 force_n: force.clamp(0.5 * self.f_min[i], self.f_max[i]),

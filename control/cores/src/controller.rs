@@ -6,14 +6,23 @@
 //! (`weights_checkpoint`), and a fresh controller takes over those of another process of its
 //! own kind and shape within its first second; it publishes its own only after that, so that
 //! it never hands out its zeros as the weights to keep.
+//!
+//! A resume (the supervisor's state from safe stop or fault back to running) rejoins the
+//! trajectory from where the arm is ([`trajectory::Rejoin`]): the first step after it starts
+//! from the estimate, and the offset to the trajectory decays over at most a rad per second.
+//! The arm sagged while it was passive; the whole sag as an error at once would drive a
+//! catch-up that stretches tendons past their force bound. A controller that starts while the
+//! system runs (a restart) does not rejoin: the arm is where the trajectory is. While the
+//! muscles are passive the adaptation laws are frozen (the loop is open).
 
 use controllers::{ControllerKind, Estimate, HighLevel, MuscleReference as CoreReference};
 use force_distribution::Outcome;
 use nalgebra::{Quaternion, UnitQuaternion};
 use shared_types::{
     AdaptiveWeights, Alarm, JointState, MAX_MUSCLES, Message, MuscleReference, MuscleReferences,
-    QpOutcome, Reference, Topic,
+    QpOutcome, Reference, SafetyState, Topic,
 };
+use trajectory::Rejoin;
 
 use crate::tracking::TrackingMonitor;
 use skeleton::{Configuration, VecQ};
@@ -152,6 +161,11 @@ pub struct ControllerCore {
     weight_norms: (f64, f64),
     watch: SupervisorWatch,
     tracking: TrackingMonitor,
+    /// The supervisor's state as last heard.
+    safety: Option<SafetyState>,
+    /// A resume was heard: the next step rejoins from the estimate.
+    rejoin_pending: bool,
+    rejoin: Option<Rejoin>,
     ended: bool,
     /// Where the published references live (filled again each time, see `refill`).
     references_slot: std::sync::Arc<MuscleReferences>,
@@ -186,6 +200,9 @@ impl ControllerCore {
                 config.max_joint_error_rad,
                 config.supervision.is_none(),
             ),
+            safety: None,
+            rejoin_pending: false,
+            rejoin: None,
             ended: false,
             references_slot: std::sync::Arc::new(MuscleReferences {
                 cycle: 0,
@@ -317,7 +334,7 @@ impl ControllerCore {
                     valid: true,
                     frame_age_s: s.frame_age_s,
                 };
-                let reference = trajectory::Reference {
+                let on_trajectory = trajectory::Reference {
                     alpha: Configuration {
                         shoulder: quaternion(r.shoulder_wxyz),
                         elbow_rad: r.elbow_rad,
@@ -325,6 +342,26 @@ impl ControllerCore {
                     q_dot: VecQ::from(r.q_dot),
                     q_ddot: VecQ::from(r.q_ddot),
                     phase: trajectory::Phase::Done,
+                };
+                let t_s = s.cycle as f64 * self.config.cycle_s;
+                if std::mem::take(&mut self.rejoin_pending) {
+                    let rejoin = Rejoin::new(&est.alpha, &on_trajectory, t_s);
+                    self.out.log(
+                        Level::Info,
+                        format!(
+                            "rejoining the trajectory from {:.2} rad away over {:.2} s",
+                            rejoin.distance_rad(),
+                            rejoin.duration_s()
+                        ),
+                    );
+                    self.rejoin = Some(rejoin);
+                }
+                if self.rejoin.is_some_and(|j| j.done(t_s)) {
+                    self.rejoin = None;
+                }
+                let reference = match &self.rejoin {
+                    Some(j) => j.apply(&on_trajectory, t_s),
+                    None => on_trajectory,
                 };
                 let report = self
                     .high
@@ -401,6 +438,17 @@ impl Core for ControllerCore {
             Message::SupervisorStatus(s) => {
                 self.watch.heard(s.time_ns.min(now));
                 if let Ok(state) = s.safety_state() {
+                    if state == SafetyState::Running
+                        && self.safety.is_some_and(SafetyState::is_passive)
+                    {
+                        self.rejoin_pending = true;
+                    }
+                    if state != SafetyState::Running {
+                        self.rejoin_pending = false;
+                        self.rejoin = None;
+                    }
+                    self.safety = Some(state);
+                    self.high.set_adapting(!state.is_passive());
                     self.tracking.on_safety(state);
                     if !self.tracking.alarm() && self.status.alarm == Alarm::TrackingError {
                         self.status.alarm = Alarm::None;

@@ -2,10 +2,10 @@
 //! safety bound (`gains.safety.max_joint_error_rad`) for [`BEYOND_STEPS`] high-level steps in
 //! a row is an alarm (the supervisor's safe stop).
 //!
-//! A run that (re)starts from a sagged arm (a resume after a safe stop) first catches up, and
-//! may swing through the bound doing so: the monitor judges once the error has stayed within
-//! the bound for [`ARM_STEPS`] steps since, so that it never stops the resume that brings the
-//! arm back. (A run that never settles within the bound is not judged by it: the muscle
+//! A run that (re)starts away from its reference (a restarted controller, a resume: the
+//! controller rejoins the trajectory from the sagged arm, but its estimate may lag) is judged
+//! once the error has stayed within the bound for [`ARM_STEPS`] steps since, so that the
+//! monitor never stops the resume that brings the arm back. (A run that never settles within the bound is not judged by it: the muscle
 //! nodes' and the observer's alarms, and the operator, remain.) In a safe stop or fault the
 //! alarm has done its work and is cleared.
 

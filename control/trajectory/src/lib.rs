@@ -15,6 +15,9 @@ use nalgebra::{Unit, UnitQuaternion, Vector3};
 use serde::Deserialize;
 use skeleton::{Configuration, VecQ};
 
+mod rejoin;
+pub use rejoin::Rejoin;
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct TrajectoryFile {

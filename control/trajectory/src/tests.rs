@@ -140,3 +140,64 @@ fn bad_files_name_the_field() {
     assert!(e.to_string().contains("pose"), "{e}");
     assert!(load("").is_err());
 }
+
+/// A rejoin starts at the arm's pose, ends on the trajectory, and its velocity and
+/// acceleration are those of its pose, while the trajectory itself moves.
+#[test]
+fn a_rejoin_runs_from_the_arm_onto_the_moving_trajectory_consistently() {
+    let t = paper();
+    let t0 = 4.6; // holding, then the move b -> c from 5 s
+    let onto = t.sample(t0);
+    let sagged = Configuration {
+        shoulder: onto.alpha.shoulder
+            * UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -1.1, 0.4)),
+        elbow_rad: onto.alpha.elbow_rad - 0.7,
+    };
+    let rejoin = Rejoin::new(&sagged, &onto, t0);
+    assert!((rejoin.distance_rad() - (1.2083f64.hypot(0.7))).abs() < 1e-3);
+    assert!(
+        (rejoin.duration_s() - 1.875 * rejoin.distance_rad() / Rejoin::PEAK_RATE_RAD_S).abs()
+            < 1e-12
+    );
+    let at = |k: f64| rejoin.apply(&t.sample(k), k);
+    let start = at(t0);
+    assert!(skeleton::joint_error(&start.alpha, &sagged).norm() < 1e-12);
+    let end_s = t0 + rejoin.duration_s();
+    assert!(rejoin.done(end_s) && !rejoin.done(end_s - 1e-3));
+    let end = at(end_s);
+    assert!(skeleton::joint_error(&end.alpha, &t.sample(end_s).alpha).norm() < 1e-12);
+    assert!((end.q_dot - t.sample(end_s).q_dot).norm() < 1e-12);
+    let h = 1e-6;
+    let mut k = t0 + 1e-3;
+    while k < end_s {
+        let (a, b, r) = (at(k - h), at(k + h), at(k));
+        let numeric = body_rate(&a.alpha, &b.alpha, 2.0 * h);
+        assert!((numeric - r.q_dot).norm() < 1e-6, "t = {k}: {numeric} vs {}", r.q_dot);
+        let acc = (b.q_dot - a.q_dot) / (2.0 * h);
+        assert!(
+            (acc - r.q_ddot).norm() < 1e-4 * (1.0 + acc.norm()),
+            "t = {k}: {acc} vs {}",
+            r.q_ddot
+        );
+        k += 0.0113;
+    }
+}
+
+#[test]
+fn a_rejoin_from_the_trajectory_itself_is_the_trajectory() {
+    let t = paper();
+    let onto = t.sample(6.0);
+    let rejoin = Rejoin::new(&onto.alpha, &onto, 6.0);
+    assert_eq!(rejoin.duration_s(), Rejoin::MIN_DURATION_S);
+    for k in [6.0, 6.1, 6.3] {
+        let (r, j) = (t.sample(k), rejoin.apply(&t.sample(k), k));
+        assert!(skeleton::joint_error(&r.alpha, &j.alpha).norm() < 1e-12);
+        assert!((r.q_dot - j.q_dot).norm() < 1e-12 && (r.q_ddot - j.q_ddot).norm() < 1e-12);
+    }
+    // an estimate that is not a pose rejoins from nowhere
+    let nan = Configuration {
+        shoulder: onto.alpha.shoulder,
+        elbow_rad: f64::NAN,
+    };
+    assert_eq!(Rejoin::new(&nan, &onto, 6.0).distance_rad(), 0.0);
+}

@@ -21,8 +21,8 @@ use nix::unistd::Pid;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
     AdaptiveWeights, BusStatus, ControlRequest, ControlResponse, DriverStatus, FaultRequest,
-    HEARTBEAT, Heartbeat, MUSCLE_COMMANDS, MUSCLE_SENSORS, MuscleCommand, MuscleSensors,
-    ProcessName, SupervisorEvent, SupervisorStatus, field_text,
+    HEARTBEAT, Heartbeat, JointState, MUSCLE_COMMANDS, MUSCLE_SENSORS, MuscleCommand,
+    MuscleSensors, ProcessName, Reference, SupervisorEvent, SupervisorStatus, field_text,
 };
 
 type Sub<T> = Subscriber<ipc::Service, T, ()>;
@@ -40,6 +40,9 @@ pub struct Beat {
     pub received_ns: u64,
     pub beat: Heartbeat,
 }
+
+/// How many of the planner's references a probe keeps for the estimates to come.
+const REFERENCES_KEPT: usize = 64;
 
 /// A window of time (from, until; monotonic ns) and each muscle's lowest and highest spindle
 /// angle in it.
@@ -60,6 +63,13 @@ pub struct Probe {
     bus: Sub<BusStatus>,
     sensors: Sub<MuscleSensors>,
     weights_sub: Sub<AdaptiveWeights>,
+    states: Sub<JointState>,
+    references: Sub<Reference>,
+    /// The planner's newest references, for the estimate of the same cycle.
+    recent_references: std::collections::VecDeque<Reference>,
+    /// The estimated tracking error (|Delta q| of the observer's estimate against the
+    /// planner's reference of its cycle) and that cycle, when last known.
+    pub estimated_error: Option<(u64, f64)>,
     /// Everything seen so far.
     pub log: Vec<Logged>,
     pub heartbeats: Vec<Beat>,
@@ -208,6 +218,10 @@ impl Probe {
             bus: rt.subscriber(shared_types::BUS_STATUS)?,
             sensors: rt.subscriber(shared_types::MUSCLE_SENSORS)?,
             weights_sub: rt.subscriber(shared_types::ADAPTIVE_WEIGHTS)?,
+            states: rt.subscriber(shared_types::JOINT_STATE)?,
+            references: rt.subscriber(shared_types::REFERENCE)?,
+            recent_references: std::collections::VecDeque::with_capacity(REFERENCES_KEPT),
+            estimated_error: None,
             rt,
             log: Vec::new(),
             heartbeats: Vec::new(),
@@ -268,6 +282,30 @@ impl Probe {
         }
         while let Ok(Some(w)) = self.weights_sub.receive() {
             self.weights.push(WeightsSeen::of(&w, now));
+        }
+        while let Ok(Some(r)) = self.references.receive() {
+            if self.recent_references.len() == REFERENCES_KEPT {
+                self.recent_references.pop_front();
+            }
+            self.recent_references.push_back(*r);
+        }
+        while let Ok(Some(s)) = self.states.receive() {
+            if !s.valid {
+                continue;
+            }
+            if let Some(r) = self.recent_references.iter().find(|r| r.cycle == s.cycle) {
+                let configuration = |wxyz: [f64; 4], elbow_rad| skeleton::Configuration {
+                    shoulder: nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::new(
+                        wxyz[0], wxyz[1], wxyz[2], wxyz[3],
+                    )),
+                    elbow_rad,
+                };
+                let e = skeleton::joint_error(
+                    &configuration(s.shoulder_wxyz, s.elbow_rad),
+                    &configuration(r.shoulder_wxyz, r.elbow_rad),
+                );
+                self.estimated_error = Some((s.cycle, e.norm()));
+            }
         }
     }
 

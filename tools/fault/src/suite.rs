@@ -57,9 +57,6 @@ pub struct Row {
     pub ok: bool,
     #[serde(skip)]
     window: Option<(u64, u64)>,
-    /// Its watch includes a resume from a sagged arm: its force is reported, not bounded.
-    #[serde(skip)]
-    resumes: bool,
 }
 
 impl Row {
@@ -74,7 +71,6 @@ impl Row {
             worst_force_n: f64::NAN,
             ok: false,
             window: None,
-            resumes: false,
         }
     }
 }
@@ -541,7 +537,6 @@ fn safe_stop_and_resume(
     faulty: Option<usize>,
 ) -> anyhow::Result<Row> {
     let mut row = Row::new(label, expected);
-    row.resumes = true;
     let c0 = sys.cycle();
     let p = sys.probe();
     let at = inject(p)?;
@@ -578,11 +573,12 @@ fn safe_stop_and_resume(
         p.watch(Duration::from_millis(200));
     }
     row.recovery_ms = resumed.map(|t| ms(at, t));
-    p.watch(Duration::from_millis(500));
+    let rejoined = rejoin(p, resumed);
     let state = state_of(p);
     row.ok = stopped.is_some()
         && !early.accepted
         && resumed.is_some()
+        && rejoined.is_some()
         && state == SafetyState::Running
         && passive.is_some_and(|e| e < PASSIVE_BOUND_N);
     row.outcome = format!(
@@ -595,7 +591,7 @@ fn safe_stop_and_resume(
         },
         passive_at.map_or_else(|| "-".to_owned(), |(i, e)| format!("{e:.1} N (muscle {i})")),
         if resumed.is_some() {
-            "resumed".to_owned()
+            format!("resumed; {}", rejoined_text(rejoined))
         } else {
             format!("not resumed: {refusal}")
         }
@@ -609,6 +605,32 @@ fn safe_stop_and_resume(
 /// gravity on compliant tendons, so the force controllers chase a moving length for a while;
 /// a muscle still tracking the run would be tens of newtons away.
 const PASSIVE_BOUND_N: f64 = 15.0;
+
+/// After a resume the controller rejoins the trajectory from the sagged arm over 1.875 s per
+/// rad of sag ([`trajectory::Rejoin`]); a row waits for that and half a second more (at least
+/// 1 s, at most 8 s), so that the next fault starts from a tracking arm and the catch-up is
+/// this row's, and checks that the system still runs then.
+const REJOIN_SETTLE_S: f64 = 0.5;
+
+/// After a resume at `resumed` (monotonic ns): the wait above; the estimated error at its end,
+/// or `None` when the system stopped again.
+fn rejoin(p: &mut Probe, resumed: Option<u64>) -> Option<f64> {
+    let t = resumed?;
+    // |vec(Q^-1 Q_d)| = sin(angle / 2): the angle is at most pi times it
+    let sag_rad = p.estimated_error.map_or(0.0, |(_, e)| std::f64::consts::PI * e);
+    let wait_s = (1.875 * sag_rad / trajectory::Rejoin::PEAK_RATE_RAD_S + REJOIN_SETTLE_S)
+        .clamp(1.0, 8.0);
+    p.watch(Duration::from_secs_f64(wait_s));
+    (state_of(p) == SafetyState::Running && p.event_after(t, "state safe-stop").is_none())
+        .then(|| p.estimated_error.map_or(f64::NAN, |e| e.1))
+}
+
+fn rejoined_text(rejoined: Option<f64>) -> String {
+    rejoined.map_or_else(
+        || "stopped again while rejoining the trajectory".to_owned(),
+        |e| format!("rejoined the trajectory (estimated error then {e:.3} rad)"),
+    )
+}
 
 /// The largest |force - pretension| of the muscles whose sensors read valid (None: no data).
 /// The muscle farthest from its pretension, and how far.
@@ -674,17 +696,10 @@ fn score(rows: &mut [Row], out: &Path, robot: &Robot, traj: &Trajectory) -> anyh
         row.worst_error_rad = e;
         row.worst_force_n = f;
         if f > bound {
-            // a resume from a sagged arm is reported (what the system should do about it is
-            // open: the catch-up stretches tendons past what their motors unwind at once)
-            row.ok &= row.resumes;
+            row.ok = false;
             row.outcome = format!(
-                "{}; a true muscle force of {f:.1} N, beyond {bound:.0} N{}",
-                row.outcome,
-                if row.resumes {
-                    " (in the catch-up after the resume)"
-                } else {
-                    ""
-                }
+                "{}; a true muscle force of {f:.1} N, beyond {bound:.0} N",
+                row.outcome
             );
         }
     }
@@ -693,8 +708,7 @@ fn score(rows: &mut [Row], out: &Path, robot: &Robot, traj: &Trajectory) -> anyh
 
 /// How far past `force_max_n` a row's worst true force may be: a muscle's own law never
 /// drives it past (its force ceiling), but the arm's motion, driven by the others and by
-/// gravity, stretches a tendon a little further than its motor unwinds at once. Rows that
-/// resume a sagged arm only report it.
+/// gravity, stretches a tendon a little further than its motor unwinds at once.
 const FORCE_TOLERANCE: f64 = 1.05;
 
 /// Runs every fault; progress on stderr.
@@ -936,8 +950,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             "safe-stop request, controller switch to cfc, resume",
             "every muscle at its pretension; the controller restarted with CFC, every muscle node on CFC's force law; resumed",
         );
-        row.resumes = true;
-        let c0 = sys.cycle();
+            let c0 = sys.cycle();
         let p = sys.probe();
         let at = monotonic_ns();
         let stop = p.command(
@@ -964,20 +977,21 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         )?;
         let t = monotonic_ns();
         row.recovery_ms = Some(ms(at, t));
-        p.watch(Duration::from_secs(1));
+        let rejoined = rejoin(p, resume.accepted.then_some(t));
         let s = p.supervisor;
         let state = s.map_or(SafetyState::Init, |s| {
             s.safety_state().unwrap_or(SafetyState::Init)
         });
         let controller = s.map_or(0, |s| s.controller);
-        // what follows the resume is the new law's: a second safe stop (the arm resumed from
-        // where it sagged) is reported, not hidden
+        // what follows the resume is the new law's rejoin of the trajectory: a second safe
+        // stop is reported and fails the row
         let again = p.event_after(t, "state safe-stop").map(|e| e.text.clone());
         row.ok = stop.accepted
             && stopped.is_some()
             && switch.accepted
             && switched
             && resume.accepted
+            && rejoined.is_some()
             && controller == 0
             && nodes == pretension.len()
             && not_on_cfc == 0
@@ -988,9 +1002,9 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             shared_types::field_text(&switch.text),
             nodes - not_on_cfc,
             if resume.accepted {
-                "accepted"
+                format!("accepted, {}", rejoined_text(rejoined))
             } else {
-                "refused"
+                "refused".to_owned()
             },
             again.unwrap_or_else(|| state.name().to_owned())
         );
@@ -1493,10 +1507,11 @@ normal operation (a restarted process's first heartbeat, an accepted resume, the
 fault; for the gateway, the time until every driver is at 0 V; for the supervisor's death, \
 until every process has ended); *worst error* |Delta q| and \
 *worst force* (true muscle force) over the row's own watch (the injection to recovery, or the \
-fault's end plus 0.4-0.5 s; the next fault starts after it), from the simulated robot's trace; \
+fault's end plus 0.4-0.5 s, and for a resumed row the controller's rejoin of the trajectory \
+after it; the next fault starts after it), from the simulated robot's trace; \
 a row whose worst force is more than 5 % beyond `force_max_n` is not as stated (a muscle's own \
 law never drives its force past the bound; the arm's motion can stretch a tendon a little \
-further), except in the catch-up after a resume from a sagged arm, which is reported. Times are wall-clock on a 2-vCPU VM that stalls for tens of milliseconds, except where \
+further). Times are wall-clock on a 2-vCPU VM that stalls for tens of milliseconds, except where \
 a row counts the drivers' own cycles; a row's figures are one run's.\n\n## Goals\n\n",
     );
     s.push_str(&goals(rows));

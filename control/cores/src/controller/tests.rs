@@ -180,3 +180,78 @@ fn a_joint_error_beyond_the_safety_bound_while_running_raises_the_alarm() {
     c.handle_message(&Message::SupervisorStatus(Box::new(st)), 0);
     assert_eq!(c.status().alarm, Alarm::None);
 }
+
+fn status(state: shared_types::SafetyState) -> Message {
+    Message::SupervisorStatus(Box::new(shared_types::SupervisorStatus {
+        time_ns: 0,
+        safety_state: state.code(),
+        reason: [0; 96],
+        controller: ControllerKind::Cfc.code(),
+        events: 0,
+        process_count: 0,
+        processes: [shared_types::ProcessStatus::default(); shared_types::MAX_PROCESSES],
+    }))
+}
+
+/// The joint errors of the steps on a sagged arm (the estimate 0.2 rad of elbow and 0.45 of
+/// shoulder from the reference: an error of 0.3), after the given supervisor states.
+fn errors_on_a_sagged_arm(states: &[shared_types::SafetyState], steps: u64) -> Vec<f64> {
+    let mut c = core(ControllerKind::Cfc, 1);
+    for &s in states {
+        c.handle_message(&status(s), 0);
+    }
+    (0..steps)
+        .map(|i| {
+            c.handle_joint_state(&state(5 * i, true), 0);
+            c.handle_reference(&reference(5 * i), 0);
+            let (refs, _) = published(&mut c);
+            let e = refs[0].joint_error;
+            (e[0] * e[0] + e[1] * e[1] + e[2] * e[2] + e[3] * e[3]).sqrt()
+        })
+        .collect()
+}
+
+#[test]
+fn a_resume_rejoins_the_trajectory_from_the_arm_and_a_start_does_not() {
+    use shared_types::SafetyState::{Fault, Ready, Running, SafeStop};
+    let full = errors_on_a_sagged_arm(&[Ready, Running], 1);
+    assert!((full[0] - 0.3).abs() < 1e-9, "a start runs on the trajectory: {}", full[0]);
+    for stop in [SafeStop, Fault] {
+        let e = errors_on_a_sagged_arm(&[Running, stop, Running], 200);
+        assert!(e[0] < 1e-9, "the first step after the resume starts from the arm: {}", e[0]);
+        // the quintic: still within a tenth of the offset after 5 % of the way (0.5 s min.)
+        assert!(e[5] < 0.1 * full[0], "{}", e[5]);
+        assert!(e.windows(2).all(|w| w[1] >= w[0] - 1e-12), "the offset grows back");
+        assert!((e[199] - full[0]).abs() < 1e-9, "then the trajectory itself");
+    }
+    // a safe stop that is not resumed leaves nothing pending for a later start
+    let e = errors_on_a_sagged_arm(&[SafeStop, Ready, Running], 1);
+    assert!((e[0] - full[0]).abs() < 1e-12);
+}
+
+#[test]
+fn the_adaptive_weights_are_frozen_while_the_muscles_are_passive() {
+    use shared_types::SafetyState::{Running, SafeStop};
+    let mut c = core(ControllerKind::AdJfmf, 1);
+    let mut k = 0;
+    let mut steps = |c: &mut ControllerCore, n: u64| {
+        for _ in 0..n {
+            let mut s = state(k, true);
+            s.q_dot = [0.3, -0.2, 0.1, 0.4];
+            c.handle_joint_state(&s, 0);
+            c.handle_reference(&reference(k), 0);
+            published(c);
+            k += 5;
+        }
+        c.weight_norms()
+    };
+    c.handle_message(&status(Running), 0);
+    let running = steps(&mut c, 20);
+    assert!(running.0 > 0.0 && running.1 > 0.0, "they adapt while running: {running:?}");
+    c.handle_message(&status(SafeStop), 0);
+    let stopped = steps(&mut c, 20);
+    assert_eq!(stopped, running, "not while the arm sags");
+    c.handle_message(&status(Running), 0);
+    let resumed = steps(&mut c, 20);
+    assert_ne!(resumed, stopped, "again after the resume");
+}
