@@ -2,12 +2,16 @@
 # Runs the Anthrob system: builds what is missing, starts the supervisor on the deployment file
 # (sim, can-gateway, planner, observer, controller, one muscle node per muscle), runs the
 # trajectory with the chosen controller, stops everything, and prints the run's result row and
-# per-process cycle statistics. The results folder gets results.json, processes.json,
-# trace.txt and error.png. Ctrl-C stops the run cleanly (the partial run is still reported).
+# per-process cycle statistics. The results folder gets run.mcap (the recording: every message
+# of the run, open it in Foxglove or PlotJuggler), results.json, processes.json, trace.txt and
+# error.png. Ctrl-C stops the run cleanly (the partial run is still reported).
 #
 #   deploy/launch.sh [--robot FILE] [--model FILE] [--controller cfc|dsc|ad-jf|ad-mf|ad-jfmf]
 #                    [--mode realtime|lockstep] [--cycles N] [--bus emulated|socketcan:IFACE]
-#                    [--deployment FILE] [--prefix P] [--out DIR] [--tui]
+#                    [--deployment FILE] [--prefix P] [--out DIR] [--tui] [--no-record]
+#
+# --no-record: no recorder (by default one records the run into run.mcap, niced, off the
+# 1 kHz path; in lockstep the cycles wait for it, in real time nothing does).
 #
 # --tui: the terminal dashboard (anthrob-tui) in the foreground, the processes' output in
 # /tmp/anthrob-PREFIX.log; quitting the dashboard (q) stops the system.
@@ -25,10 +29,12 @@ out=""
 sup_args=()
 controller=""
 prefix=anthrob
+mode=realtime
 tui=0
+record=1
 while [ $# -gt 0 ]; do
     case "$1" in
-        -h|--help|--tui) ;;
+        -h|--help|--tui|--no-record) ;;
         *) [ $# -ge 2 ] || { echo "launch.sh: \`$1\` needs a value (see --help)" >&2; exit 2; } ;;
     esac
     case "$1" in
@@ -36,11 +42,13 @@ while [ $# -gt 0 ]; do
         --model) model=$2; shift 2 ;;
         --controller) controller=$2; sup_args+=(--controller "$2"); shift 2 ;;
         --prefix) prefix=$2; sup_args+=("$1" "$2"); shift 2 ;;
-        --mode|--cycles|--bus) sup_args+=("$1" "$2"); shift 2 ;;
+        --mode) mode=$2; sup_args+=("$1" "$2"); shift 2 ;;
+        --cycles|--bus) sup_args+=("$1" "$2"); shift 2 ;;
         --tui) tui=1; shift ;;
+        --no-record) record=0; shift ;;
         --deployment) deployment=$2; shift 2 ;;
         --out) out=$2; shift 2 ;;
-        -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
         *) echo "launch.sh: unknown argument \`$1\` (see --help)" >&2; exit 2 ;;
     esac
 done
@@ -69,7 +77,23 @@ fi
 
 echo "launch.sh: building (cargo build --release)"
 cargo build --release --quiet --bins -p supervisor -p sim -p can-gateway -p planner -p observer \
-    -p controller -p muscle-node -p anthrob $([ "$tui" = 1 ] && echo "-p tui")
+    -p controller -p muscle-node -p anthrob -p recorder $([ "$tui" = 1 ] && echo "-p tui")
+
+# the recorder listens before the system starts (it makes its file once it does)
+rec=""
+if [ "$record" = 1 ]; then
+    nice -n 10 target/release/recorder --prefix "$prefix" --out "$out/run.mcap" --mode "$mode" \
+        --robot "${robot:-deploy/robots/anthrob.toml}" &
+    rec=$!
+    for _ in $(seq 100); do
+        [ -f "$out/run.mcap" ] || ! kill -0 "$rec" 2>/dev/null && break
+        sleep 0.1
+    done
+    if ! kill -0 "$rec" 2>/dev/null; then
+        echo "launch.sh: the recorder did not start: the run goes on unrecorded" >&2
+        rec=""
+    fi
+fi
 
 # Ctrl-C reaches the supervisor (which stops the processes in order); this script then reports
 trap 'true' INT TERM
@@ -86,6 +110,12 @@ if [ "$tui" = 1 ]; then
     wait "$sup" || status=$?
 else
     target/release/supervisor --deployment "$deployment" --out "$out" --no-table "${sup_args[@]}" || status=$?
+fi
+# the recorder ends on its own once the run is done (or its supervisor gone)
+if [ -n "$rec" ]; then
+    for _ in $(seq 100); do kill -0 "$rec" 2>/dev/null || break; sleep 0.1; done
+    kill -INT "$rec" 2>/dev/null || true
+    wait "$rec" || echo "launch.sh: the recorder failed (see above); the run itself is not affected" >&2
 fi
 trap - INT TERM
 if [ -f "$out/trace.txt" ] && [ -f "$out/processes.json" ]; then

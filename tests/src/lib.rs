@@ -19,7 +19,7 @@ pub fn root() -> PathBuf {
 /// kind's (`shared_types::ProcessKind`).
 #[must_use]
 pub fn binaries() -> Vec<&'static str> {
-    let mut b = vec!["supervisor", "anthrob-fault"];
+    let mut b = vec!["supervisor", "anthrob-fault", "recorder"];
     b.extend(shared_types::ProcessKind::ALL.iter().map(|k| k.binary()));
     b
 }

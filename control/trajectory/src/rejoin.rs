@@ -39,14 +39,13 @@ impl Rejoin {
     pub fn new(from: &Configuration, onto: &Reference, t_s: f64) -> Self {
         let offset = (onto.alpha.shoulder.inverse() * from.shoulder).scaled_axis();
         let elbow_offset_rad = from.elbow_rad - onto.alpha.elbow_rad;
-        let (offset, elbow_offset_rad) = if offset.iter().all(|v| v.is_finite())
-            && elbow_offset_rad.is_finite()
-        {
-            (offset, elbow_offset_rad)
-        } else {
-            // nothing to rejoin from: the trajectory as it is
-            (Vector3::zeros(), 0.0)
-        };
+        let (offset, elbow_offset_rad) =
+            if offset.iter().all(|v| v.is_finite()) && elbow_offset_rad.is_finite() {
+                (offset, elbow_offset_rad)
+            } else {
+                // nothing to rejoin from: the trajectory as it is
+                (Vector3::zeros(), 0.0)
+            };
         let distance_rad = offset.norm().hypot(elbow_offset_rad);
         Self {
             offset,

@@ -172,7 +172,11 @@ fn a_rejoin_runs_from_the_arm_onto_the_moving_trajectory_consistently() {
     while k < end_s {
         let (a, b, r) = (at(k - h), at(k + h), at(k));
         let numeric = body_rate(&a.alpha, &b.alpha, 2.0 * h);
-        assert!((numeric - r.q_dot).norm() < 1e-6, "t = {k}: {numeric} vs {}", r.q_dot);
+        assert!(
+            (numeric - r.q_dot).norm() < 1e-6,
+            "t = {k}: {numeric} vs {}",
+            r.q_dot
+        );
         let acc = (b.q_dot - a.q_dot) / (2.0 * h);
         assert!(
             (acc - r.q_ddot).norm() < 1e-4 * (1.0 + acc.norm()),

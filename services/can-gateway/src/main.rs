@@ -206,6 +206,12 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     };
     let mut beats = Some(shell.rt.subscriber(HEARTBEAT)?);
     let mut supervisor = Some(shell.rt.subscriber(SUPERVISOR_STATUS)?);
+    // lockstep: a recorder's progress (the cycles do not run ahead of the recording)
+    let recorder = if cores::Core::takes(&core, shared_types::Topic::RecorderProgress) {
+        Some(shell.rt.subscriber(shared_types::RECORDER_PROGRESS)?)
+    } else {
+        None
+    };
     // the supervisor's statuses are looked for only when it has published one (the latch
     // counts them): no receive on the 1 kHz path that finds nothing
     let mut statuses = latch.status_generation().wrapping_sub(1);
@@ -224,6 +230,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         match core.phase() {
             Phase::Gathering | Phase::WaitingForStart => {
                 std::thread::sleep(Duration::from_millis(2));
+            }
+            Phase::WaitingForRecorder { .. } => {
+                std::thread::sleep(left(Duration::from_micros(200)));
             }
             Phase::Idle { at } | Phase::RetryCommand { at } => {
                 runtime::sleep_until(at);
@@ -270,6 +279,11 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         if let Some(b) = &beats {
             while let Some(h) = b.receive()? {
                 core.handle_heartbeat(&h, now);
+            }
+        }
+        if let Some(r) = &recorder {
+            while let Some(p) = r.receive()? {
+                core.handle_recorder_progress(&p, now);
             }
         }
         let published = latch.status_generation();

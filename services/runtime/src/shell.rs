@@ -362,6 +362,8 @@ any_port! {
     AdaptiveWeights / AdaptiveWeights(shared_types::AdaptiveWeights) = ADAPTIVE_WEIGHTS, |_: &mut Keep<_>, m| Message::AdaptiveWeights(Box::new(m));
     WeightsCheckpoint / WeightsCheckpoint(shared_types::AdaptiveWeights) = WEIGHTS_CHECKPOINT, |_: &mut Keep<_>, m| Message::WeightsCheckpoint(Box::new(m));
     BusStatus / BusStatus(shared_types::BusStatus) = BUS_STATUS, |_: &mut Keep<_>, m| Message::BusStatus(m);
+    Truth / Truth(shared_types::Truth) = TRUTH, |k: &mut Keep<_>, m| Message::Truth(k.wrap(m));
+    RecorderProgress / RecorderProgress(shared_types::RecorderProgress) = RECORDER_PROGRESS, |_: &mut Keep<_>, m| Message::RecorderProgress(m);
 }
 
 /// The ports of a core: a subscriber per topic it takes, a publisher per topic it publishes.
@@ -389,6 +391,18 @@ fn service_error(topic: Topic, message: String) -> RuntimeError {
 }
 
 impl Ports {
+    /// Subscriptions to `topics` only (a recorder, a watcher: it publishes nothing).
+    pub fn subscribing(rt: &Runtime, topics: &[Topic]) -> Result<Self, RuntimeError> {
+        let mut inputs = Vec::new();
+        for &t in topics {
+            inputs.push((t, subscriber(rt, t)?));
+        }
+        Ok(Self {
+            inputs,
+            outputs: Vec::new(),
+        })
+    }
+
     /// Opens the ports of `core`'s topics.
     pub fn of(rt: &Runtime, core: &dyn Core) -> Result<Self, RuntimeError> {
         let mut inputs = Vec::new();

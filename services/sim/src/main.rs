@@ -15,7 +15,7 @@ use robot_description::Robot;
 use runtime::args::{ModeArg, SystemArgs};
 use runtime::{Doorbell, Inbox, Shell, monotonic_ns, shell};
 use shared_types::{
-    DRIVER_STATUS, FAULTS, MOCAP, Message, SUPERVISOR_STATUS, WAKE_GATEWAY, WAKE_SIM,
+    DRIVER_STATUS, FAULTS, MOCAP, Message, SUPERVISOR_STATUS, TRUTH, WAKE_GATEWAY, WAKE_SIM,
 };
 
 #[derive(Debug, Parser)]
@@ -110,6 +110,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let faults = shell.rt.subscriber(FAULTS)?;
     let supervisor = shell.rt.subscriber(SUPERVISOR_STATUS)?;
     let driver_status = shell.rt.publisher(DRIVER_STATUS)?;
+    let truth = shell.rt.publisher(TRUTH)?;
     let exit = 'run: loop {
         if !shell.keep_running() {
             break Exit::Done;
@@ -160,6 +161,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
                 }
                 Output::Publish(Message::DriverStatus(d)) => {
                     driver_status.send_copy(d)?;
+                }
+                Output::Publish(Message::Truth(t)) => {
+                    truth.send_copy(*t)?;
                 }
                 Output::Trace(row) => trace.row(&shell, &row),
                 Output::Log(l) => shell.say(&l),

@@ -10,6 +10,7 @@
 //! crate opens the services from these descriptions.
 
 pub mod codes;
+pub mod json;
 pub mod processes;
 pub mod realtime;
 pub mod topics;
@@ -372,6 +373,35 @@ pub struct BusStatus {
     pub missing_commands: u64,
     /// The layout's computed load at 1 kHz, percent.
     pub bus_load_percent: f64,
+}
+
+/// The simulated robot's ground truth of a cycle, before it steps under the cycle's commands
+/// (what no sensor reads exactly): for recordings, reports and tests. No process of the
+/// control takes it; a real robot has none.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Truth {
+    pub cycle: u64,
+    pub shoulder_wxyz: [f64; 4],
+    pub elbow_rad: f64,
+    /// Body angular velocity (humerus frame), elbow rate.
+    pub q_dot: [f64; 4],
+    pub muscle_count: u8,
+    /// The true tendon forces (the force sensors' quantity without their noise).
+    pub force_n: [f64; MAX_MUSCLES],
+    /// The voltages the drivers applied in the step before.
+    pub applied_voltage_v: [f64; MAX_MUSCLES],
+}
+
+/// How far a recorder has recorded: the newest cycle of the gateway's sensors it took.
+/// Published after every drain; a lockstep gateway does not run more than
+/// `RECORDER_LAG_CYCLES` ahead of a recorder it hears (the recording of a lockstep run is
+/// whole), a real-time one never waits for it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct RecorderProgress {
+    pub cycle: u64,
+    pub pid: u32,
 }
 
 /// A fault for the simulated robot to have, from now for `duration_ms`.

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use crate::{
     AdaptiveWeights, BusStatus, CanFrame, ControlRequest, ControlResponse, DriverStatus,
     FaultRequest, Heartbeat, JointState, MocapFrame, MuscleCommand, MuscleReferences,
-    MuscleSensors, Reference, SupervisorEvent, SupervisorStatus,
+    MuscleSensors, RecorderProgress, Reference, SupervisorEvent, SupervisorStatus, Truth,
 };
 
 /// How a service is used.
@@ -95,11 +95,15 @@ pub enum Topic {
     BusStatus,
     /// the emulated CAN bus, both directions (gateway and the drivers' side)
     CanBus,
+    /// the simulated robot's ground truth -> recorders, tests (no process of the control)
+    Truth,
+    /// a recorder -> the gateway (lockstep: it does not run ahead of the recording)
+    RecorderProgress,
 }
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; 15] = [
+    pub const ALL: [Topic; 17] = [
         Self::MuscleSensors,
         Self::Mocap,
         Self::JointState,
@@ -115,6 +119,8 @@ impl Topic {
         Self::WeightsCheckpoint,
         Self::BusStatus,
         Self::CanBus,
+        Self::Truth,
+        Self::RecorderProgress,
     ];
 
     /// The service and its limits.
@@ -142,7 +148,7 @@ impl Topic {
                 &S
             }
             Self::MuscleCommands => {
-                const S: ServiceSpec = topic("muscle_commands", 16, 8, 17, 64);
+                const S: ServiceSpec = topic("muscle_commands", 16, 8, 17, 256);
                 &S
             }
             Self::Heartbeat => {
@@ -158,7 +164,7 @@ impl Topic {
                 &S
             }
             Self::Faults => {
-                const S: ServiceSpec = topic("faults", 4, 2, 2, 16);
+                const S: ServiceSpec = topic("faults", 4, 4, 2, 16);
                 &S
             }
             Self::DriverStatus => {
@@ -178,7 +184,15 @@ impl Topic {
                 &S
             }
             Self::CanBus => {
-                const S: ServiceSpec = topic("can_bus", 4, 8, 4, 64);
+                const S: ServiceSpec = topic("can_bus", 4, 8, 4, 512);
+                &S
+            }
+            Self::Truth => {
+                const S: ServiceSpec = topic("truth", 1, 8, 2, 64);
+                &S
+            }
+            Self::RecorderProgress => {
+                const S: ServiceSpec = topic("recorder_progress", 2, 4, 3, 8);
                 &S
             }
         }
@@ -230,6 +244,8 @@ pub const ADAPTIVE_WEIGHTS: TopicOf<AdaptiveWeights> = TopicOf::new(Topic::Adapt
 pub const WEIGHTS_CHECKPOINT: TopicOf<AdaptiveWeights> = TopicOf::new(Topic::WeightsCheckpoint);
 pub const BUS_STATUS: TopicOf<BusStatus> = TopicOf::new(Topic::BusStatus);
 pub const CAN_BUS: TopicOf<CanFrame> = TopicOf::new(Topic::CanBus);
+pub const TRUTH: TopicOf<Truth> = TopicOf::new(Topic::Truth);
+pub const RECORDER_PROGRESS: TopicOf<RecorderProgress> = TopicOf::new(Topic::RecorderProgress);
 
 /// A request-response service: requests `Q`, responses `R`.
 #[derive(Debug)]
@@ -335,6 +351,9 @@ pub enum Message {
     AdaptiveWeights(Box<AdaptiveWeights>),
     WeightsCheckpoint(Box<AdaptiveWeights>),
     BusStatus(BusStatus),
+    /// Every cycle: in an [`Arc`] the simulated robot fills again.
+    Truth(Arc<Truth>),
+    RecorderProgress(RecorderProgress),
 }
 
 /// `value` in `slot`'s allocation when nobody else holds it (no allocation), else in a new
@@ -366,6 +385,8 @@ impl Message {
             Self::AdaptiveWeights(_) => Topic::AdaptiveWeights,
             Self::WeightsCheckpoint(_) => Topic::WeightsCheckpoint,
             Self::BusStatus(_) => Topic::BusStatus,
+            Self::Truth(_) => Topic::Truth,
+            Self::RecorderProgress(_) => Topic::RecorderProgress,
         }
     }
 
@@ -379,6 +400,7 @@ impl Message {
             Self::Reference(m) => Some(m.cycle),
             Self::MuscleReferences(m) => Some(m.cycle),
             Self::MuscleCommand(m) => Some(m.cycle),
+            Self::Truth(m) => Some(m.cycle),
             _ => None,
         }
     }

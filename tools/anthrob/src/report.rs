@@ -1,7 +1,10 @@
 //! `anthrob report DIR`: the result of a multi-process run from its results folder (what the
-//! supervisor and the sim wrote there): the run's row as `anthrob experiment` prints it, scored
-//! from the sim's true joint trajectory with the experiment's own scorer, the per-process cycle
-//! statistics, `DIR/results.json` and `DIR/error.png`.
+//! supervisor, the sim and the recorder wrote there): the run's row as `anthrob experiment`
+//! prints it, scored from the robot's true joint trajectory (the recording's `/truth` when the
+//! run was recorded, else the sim's trace) with the experiment's own scorer, the per-process
+//! cycle statistics, the supervisor's events, `DIR/results.json`, `DIR/error.png` and, from a
+//! recording, `DIR/forces.png` (each muscle's true force against its reference). A recording
+//! cut short (the run killed) is reported up to where it ends.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -20,6 +23,105 @@ use crate::experiment::{error_panel, print_table, write_results};
 pub struct Args {
     /// The results folder of a run (`supervisor --out DIR`, `deploy/launch.sh --out DIR`).
     dir: PathBuf,
+}
+
+/// Points of a time series (s, value).
+type Points = Vec<(f64, f64)>;
+
+/// The first truth of each cycle: the cycle; shoulder w x y z, elbow, largest true force.
+type TruthRows = Vec<(u64, [f64; 6])>;
+
+/// What a recording says of a run, beyond its truth.
+struct Recorded {
+    /// Each muscle's true force and its reference over time (s, N).
+    forces: Vec<(Points, Points)>,
+    /// The supervisor's events at their cycle time.
+    events: Vec<(f64, String)>,
+    summary: String,
+}
+
+/// The first truth of each cycle and what else the report shows, from the recording.
+fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)> {
+    use shared_types::Message;
+    let bytes = std::fs::read(path).with_context(|| path.display().to_string())?;
+    let reading =
+        recording::Reading::open(&bytes).with_context(|| format!("{}", path.display()))?;
+    let mut rows: TruthRows = Vec::new();
+    let mut rec = Recorded {
+        forces: Vec::new(),
+        events: Vec::new(),
+        summary: String::new(),
+    };
+    let wanted = ["/truth", "/muscle_references", "/supervisor_events"];
+    for m in reading.stream() {
+        let Ok(m) = m else { break };
+        if !wanted.contains(&m.channel.as_str()) {
+            continue;
+        }
+        let t = m.log_time_ns as f64 * 1e-9;
+        let message = m
+            .message()
+            .with_context(|| format!("{}: a message on {}", path.display(), m.channel))?;
+        match message {
+            Some(Message::Truth(truth)) => {
+                if rows.last().is_some_and(|r| r.0 >= truth.cycle) {
+                    continue;
+                }
+                let n = usize::from(truth.muscle_count).min(truth.force_n.len());
+                let f = &truth.force_n[..n];
+                let q = truth.shoulder_wxyz;
+                rows.push((
+                    truth.cycle,
+                    [
+                        q[0],
+                        q[1],
+                        q[2],
+                        q[3],
+                        truth.elbow_rad,
+                        f.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+                    ],
+                ));
+                if rec.forces.len() < n {
+                    rec.forces.resize(n, (Vec::new(), Vec::new()));
+                }
+                if truth.cycle % 10 == 0 {
+                    let t = truth.cycle as f64 * dt;
+                    for (i, &f) in f.iter().enumerate() {
+                        rec.forces[i].0.push((t, f));
+                    }
+                }
+            }
+            Some(Message::MuscleReferences(r)) => {
+                let n = usize::from(r.muscle_count).min(r.muscles.len());
+                if rec.forces.len() < n {
+                    rec.forces.resize(n, (Vec::new(), Vec::new()));
+                }
+                for (i, m) in r.muscles[..n].iter().enumerate() {
+                    if m.valid {
+                        rec.forces[i].1.push((t, m.force_n));
+                    }
+                }
+            }
+            Some(Message::SupervisorEvent(e)) => rec.events.push((t, e.text().to_owned())),
+            _ => {}
+        }
+    }
+    let missing = reading
+        .recorder
+        .as_ref()
+        .and_then(|m| m.get("missing_cycles"))
+        .map_or_else(|| "-".to_owned(), Clone::clone);
+    rec.summary = format!(
+        "recording: {} messages on {} channels{}, {} cycles of ground truth; cycles missing: {missing}",
+        reading.total(),
+        reading.counts.len(),
+        match &reading.truncated {
+            Some(why) => format!(" (cut short, the run was killed or the recorder stopped: {why})"),
+            None => String::new(),
+        },
+        rows.len(),
+    );
+    Ok((rows, rec))
 }
 
 /// One cycle of the sim's trace: shoulder w x y z, elbow, largest true force (when present).
@@ -69,16 +171,33 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let robot = Robot::from_file(&run.robot)?;
     let trajectory = Trajectory::from_file(&run.trajectory)?;
     let kind = run.controller;
-    let trace_path = args.dir.join("trace.txt");
-    let text = std::fs::read_to_string(&trace_path)
-        .with_context(|| format!("{}: the sim's trace", trace_path.display()))?;
-    let rows = parse_trace(&text, &trace_path)?;
     let has_elbow = robot.elbow.is_some();
     let dt = robot.driver.cycle_s;
+    let recording_path = args.dir.join("run.mcap");
+    let (rows, recorded): (TruthRows, Option<Recorded>) = if recording_path.exists() {
+        let (rows, rec) = read_recording(&recording_path, dt)?;
+        (rows, Some(rec))
+    } else {
+        let trace_path = args.dir.join("trace.txt");
+        let text = std::fs::read_to_string(&trace_path).with_context(|| {
+            format!(
+                "{}: the sim's trace (and no recording)",
+                trace_path.display()
+            )
+        })?;
+        let rows = parse_trace(&text, &trace_path)?;
+        (
+            rows.into_iter()
+                .enumerate()
+                .map(|(k, r)| (k as u64, r))
+                .collect(),
+            None,
+        )
+    };
     let mut scorer = Scorer::new(&trajectory, has_elbow);
     let mut trace = Trace::default();
     let mut max_force: f64 = 0.0;
-    for (k, v) in rows.iter().enumerate() {
+    for &(k, ref v) in &rows {
         let t = k as f64 * dt;
         let truth = Configuration {
             shoulder: UnitQuaternion::new_unchecked(Quaternion::new(v[0], v[1], v[2], v[3])),
@@ -140,6 +259,12 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         args.dir.display()
     );
     print_table(std::slice::from_ref(&result));
+    if let Some(rec) = &recorded {
+        println!("{}", rec.summary);
+        for (t, e) in &rec.events {
+            println!("  {t:8.3} s  {e}");
+        }
+    }
     if !complete {
         println!(
             "(the run covered {:.3} s of the {:.3} s trajectory: holds it did not reach show `-`)",
@@ -200,6 +325,42 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         1200,
         300,
     )?;
-    println!("wrote {}, {}", json.display(), png.display());
+    let mut written = vec![json.display().to_string(), png.display().to_string()];
+    if let Some(rec) = recorded.filter(|r| !r.forces.is_empty()) {
+        let panels: Vec<plot::Panel> = rec
+            .forces
+            .into_iter()
+            .enumerate()
+            .map(|(i, (truth, reference))| {
+                let name = robot
+                    .muscles
+                    .get(i)
+                    .map_or_else(|| format!("muscle {i}"), |m| m.name.clone());
+                plot::Panel::new(
+                    name,
+                    "N",
+                    vec![
+                        plot::Series::new("true force", truth),
+                        plot::Series::new("reference", reference),
+                    ],
+                )
+            })
+            .collect();
+        let png = args.dir.join("forces.png");
+        plot::write_png(
+            &png,
+            &format!(
+                "muscle forces against their references: {} {}",
+                robot.name,
+                kind.name()
+            ),
+            "time [s]",
+            &panels,
+            1200,
+            160,
+        )?;
+        written.push(png.display().to_string());
+    }
+    println!("wrote {}", written.join(", "));
     Ok(ExitCode::SUCCESS)
 }

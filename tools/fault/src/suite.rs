@@ -617,9 +617,11 @@ const REJOIN_SETTLE_S: f64 = 0.5;
 fn rejoin(p: &mut Probe, resumed: Option<u64>) -> Option<f64> {
     let t = resumed?;
     // |vec(Q^-1 Q_d)| = sin(angle / 2): the angle is at most pi times it
-    let sag_rad = p.estimated_error.map_or(0.0, |(_, e)| std::f64::consts::PI * e);
-    let wait_s = (1.875 * sag_rad / trajectory::Rejoin::PEAK_RATE_RAD_S + REJOIN_SETTLE_S)
-        .clamp(1.0, 8.0);
+    let sag_rad = p
+        .estimated_error
+        .map_or(0.0, |(_, e)| std::f64::consts::PI * e);
+    let wait_s =
+        (1.875 * sag_rad / trajectory::Rejoin::PEAK_RATE_RAD_S + REJOIN_SETTLE_S).clamp(1.0, 8.0);
     p.watch(Duration::from_secs_f64(wait_s));
     (state_of(p) == SafetyState::Running && p.event_after(t, "state safe-stop").is_none())
         .then(|| p.estimated_error.map_or(f64::NAN, |e| e.1))
@@ -950,7 +952,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             "safe-stop request, controller switch to cfc, resume",
             "every muscle at its pretension; the controller restarted with CFC, every muscle node on CFC's force law; resumed",
         );
-            let c0 = sys.cycle();
+        let c0 = sys.cycle();
         let p = sys.probe();
         let at = monotonic_ns();
         let stop = p.command(

@@ -215,14 +215,28 @@ fn errors_on_a_sagged_arm(states: &[shared_types::SafetyState], steps: u64) -> V
 fn a_resume_rejoins_the_trajectory_from_the_arm_and_a_start_does_not() {
     use shared_types::SafetyState::{Fault, Ready, Running, SafeStop};
     let full = errors_on_a_sagged_arm(&[Ready, Running], 1);
-    assert!((full[0] - 0.3).abs() < 1e-9, "a start runs on the trajectory: {}", full[0]);
+    assert!(
+        (full[0] - 0.3).abs() < 1e-9,
+        "a start runs on the trajectory: {}",
+        full[0]
+    );
     for stop in [SafeStop, Fault] {
         let e = errors_on_a_sagged_arm(&[Running, stop, Running], 200);
-        assert!(e[0] < 1e-9, "the first step after the resume starts from the arm: {}", e[0]);
+        assert!(
+            e[0] < 1e-9,
+            "the first step after the resume starts from the arm: {}",
+            e[0]
+        );
         // the quintic: still within a tenth of the offset after 5 % of the way (0.5 s min.)
         assert!(e[5] < 0.1 * full[0], "{}", e[5]);
-        assert!(e.windows(2).all(|w| w[1] >= w[0] - 1e-12), "the offset grows back");
-        assert!((e[199] - full[0]).abs() < 1e-9, "then the trajectory itself");
+        assert!(
+            e.windows(2).all(|w| w[1] >= w[0] - 1e-12),
+            "the offset grows back"
+        );
+        assert!(
+            (e[199] - full[0]).abs() < 1e-9,
+            "then the trajectory itself"
+        );
     }
     // a safe stop that is not resumed leaves nothing pending for a later start
     let e = errors_on_a_sagged_arm(&[SafeStop, Ready, Running], 1);
@@ -247,7 +261,10 @@ fn the_adaptive_weights_are_frozen_while_the_muscles_are_passive() {
     };
     c.handle_message(&status(Running), 0);
     let running = steps(&mut c, 20);
-    assert!(running.0 > 0.0 && running.1 > 0.0, "they adapt while running: {running:?}");
+    assert!(
+        running.0 > 0.0 && running.1 > 0.0,
+        "they adapt while running: {running:?}"
+    );
     c.handle_message(&status(SafeStop), 0);
     let stopped = steps(&mut c, 20);
     assert_eq!(stopped, running, "not while the arm sags");

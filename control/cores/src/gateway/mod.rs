@@ -25,12 +25,13 @@ use std::sync::Arc;
 use can_codec::{COMMAND_ID, Frame};
 use shared_types::{
     Alarm, BusStatus, Heartbeat, MAX_MUSCLES, Message, MuscleCommand, MuscleSensors, ProcessKind,
-    ProcessName, SafetyState, SupervisorStatus, Topic,
+    ProcessName, RecorderProgress, SafetyState, SupervisorStatus, Topic,
 };
 
 pub use codec::{CodecConfig, CycleCodec, GatewayStats};
 pub use link::{LinkEvent, LinkMonitor, LinkStats};
 
+use crate::MS;
 use crate::e2e::{E2eConfig, E2eState, E2eWindow, Reception};
 use crate::watch::{GATEWAY_LAST_NS, HOLD_NS};
 use crate::{
@@ -123,9 +124,18 @@ pub enum Phase {
     Commands { started: Nanos },
     /// Lockstep: the command frame could not be sent; it is sent again at `at`.
     RetryCommand { at: Nanos },
+    /// Lockstep: the next cycle waits for a recorder that is more than
+    /// [`RECORDER_LAG_CYCLES`] behind (since `since`).
+    WaitingForRecorder { since: Nanos },
     /// Its cycles are run (or it cannot go on).
     Done,
 }
+
+/// Lockstep: how many cycles the gateway may run ahead of a recorder it hears (the busiest
+/// service, the bus's frames, holds 512 in a subscriber: some 20 cycles).
+pub const RECORDER_LAG_CYCLES: u64 = 8;
+/// A recorder not heard from for this long is not waited for (it ended or hangs).
+pub const RECORDER_SILENT_NS: Nanos = 1_000 * MS;
 
 /// What only the transport knows, for the bus status and the report.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -168,6 +178,10 @@ pub struct GatewayCore {
     /// Commands dropped because another process sent them, and the last such sender told.
     foreign_commands: u64,
     foreign_told: Option<Sender>,
+    /// Lockstep: the newest progress of a recorder (its cycle, when heard), and whether its
+    /// silence was told.
+    recorder: Option<(u64, Nanos)>,
+    recorder_silence_told: bool,
     /// The cycle's sensors are the next output (made when polled).
     sensors_pending: bool,
     /// Where the published sensors live (filled again each cycle, see `refill`).
@@ -203,6 +217,8 @@ impl GatewayCore {
             node_pids: [0; MAX_MUSCLES],
             foreign_commands: 0,
             foreign_told: None,
+            recorder: None,
+            recorder_silence_told: false,
             sensors_pending: false,
             status: Status::default(),
             out: Outbox::with_capacity(16),
@@ -350,6 +366,27 @@ impl GatewayCore {
         if matches!(self.phase, Phase::Commands { .. }) && self.codec.commands_complete() {
             self.finish_cycle(now);
         }
+    }
+
+    /// A recorder's progress (lockstep: the cycles wait for it; real time: ignored).
+    pub fn handle_recorder_progress(&mut self, p: &RecorderProgress, now: Nanos) {
+        if self.config.mode != Mode::Lockstep {
+            return;
+        }
+        self.recorder = Some((self.recorder.map_or(p.cycle, |(c, _)| c.max(p.cycle)), now));
+        self.recorder_silence_told = false;
+        if matches!(self.phase, Phase::WaitingForRecorder { .. }) && !self.behind_recorder(now) {
+            self.begin(now);
+        }
+    }
+
+    /// Lockstep: a recorder heard within [`RECORDER_SILENT_NS`] is more than
+    /// [`RECORDER_LAG_CYCLES`] behind the next cycle.
+    fn behind_recorder(&self, now: Nanos) -> bool {
+        self.config.mode == Mode::Lockstep
+            && self.recorder.is_some_and(|(c, heard)| {
+                now < heard + RECORDER_SILENT_NS && self.cycle > c + RECORDER_LAG_CYCLES
+            })
     }
 
     fn all_up(&mut self, now: Nanos) {
@@ -594,6 +631,7 @@ impl Core for GatewayCore {
             Topic::MuscleCommands,
             Topic::Heartbeat,
             Topic::SupervisorStatus,
+            Topic::RecorderProgress,
         ]
     }
 
@@ -612,6 +650,7 @@ impl Core for GatewayCore {
                     || (self.config.start == Start::OnRequest
                         && matches!(self.phase, Phase::Gathering | Phase::WaitingForStart))
             }
+            Topic::RecorderProgress => self.config.mode == Mode::Lockstep,
             _ => false,
         }
     }
@@ -621,6 +660,7 @@ impl Core for GatewayCore {
             Message::MuscleCommand(c) => self.handle_command(c, now),
             Message::Heartbeat(b) => self.handle_heartbeat(b, now),
             Message::SupervisorStatus(s) => self.handle_supervisor_status(s, now),
+            Message::RecorderProgress(p) => self.handle_recorder_progress(p, now),
             _ => {}
         }
     }
@@ -698,6 +738,23 @@ impl Core for GatewayCore {
                 if self.config.mode == Mode::Realtime {
                     self.next_realtime_deadline(now);
                 }
+                if self.behind_recorder(now) {
+                    self.phase = Phase::WaitingForRecorder { since: now };
+                    return;
+                }
+                self.begin(now);
+            }
+            Phase::WaitingForRecorder { .. } if !self.behind_recorder(now) => {
+                if !std::mem::replace(&mut self.recorder_silence_told, true) {
+                    self.emit(Output::log(
+                        Level::Warn,
+                        format!(
+                            "the recorder has been silent for {} ms at cycle {}: the run goes on without waiting for it",
+                            RECORDER_SILENT_NS / MS,
+                            self.cycle
+                        ),
+                    ));
+                }
                 self.begin(now);
             }
             Phase::Sensors { started } => match self.config.mode {
@@ -735,6 +792,7 @@ impl Core for GatewayCore {
             }
             Phase::Idle { .. }
             | Phase::RetryCommand { .. }
+            | Phase::WaitingForRecorder { .. }
             | Phase::WaitingForStart
             | Phase::Done => {}
         }
@@ -755,6 +813,9 @@ impl Core for GatewayCore {
             }),
             Phase::Commands { started } => (self.config.mode == Mode::Realtime)
                 .then_some(started + self.config.command_deadline_ns),
+            Phase::WaitingForRecorder { .. } => {
+                self.recorder.map(|(_, heard)| heard + RECORDER_SILENT_NS)
+            }
             Phase::WaitingForStart => None,
             Phase::Done => return None,
         };

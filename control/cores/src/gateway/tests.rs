@@ -475,3 +475,62 @@ fn unsupervised_any_sender_is_taken() {
     assert_eq!(g.foreign_commands(), 0);
     assert!(!matches!(g.phase(), Phase::Commands { .. }));
 }
+
+/// Lockstep: one whole cycle of `g` at `now` (its SYNC is out).
+fn lockstep_cycle(g: &mut GatewayCore, drivers: &mut Sender, now: Nanos) {
+    let k = g.cycle();
+    g.handle_frame(&sensors(drivers, k as u32), now);
+    g.handle_command(&command(k, 0), now);
+    g.handle_command(&command(k, 1), now);
+    drain(g);
+    g.handle_timeout(now);
+}
+
+#[test]
+fn lockstep_does_not_run_ahead_of_a_recorder_it_hears_and_goes_on_when_it_is_silent() {
+    let mut g = GatewayCore::new(config(Mode::Lockstep, 100), 0);
+    assert!(g.takes(Topic::RecorderProgress));
+    let progress = |cycle| RecorderProgress { cycle, pid: 9 };
+    g.handle_recorder_progress(&progress(0), 0);
+    up(&mut g, MS);
+    let mut drivers = Sender::new();
+    drain(&mut g);
+    for _ in 0..=RECORDER_LAG_CYCLES {
+        lockstep_cycle(&mut g, &mut drivers, 2 * MS);
+    }
+    let waiting = g.cycle();
+    assert_eq!(waiting, RECORDER_LAG_CYCLES + 1);
+    assert_eq!(g.phase(), Phase::WaitingForRecorder { since: 2 * MS });
+    assert!(
+        drain(&mut g).is_empty(),
+        "no SYNC while the recorder is behind"
+    );
+    // the recorder catches up by one: the next cycle begins
+    g.handle_recorder_progress(&progress(1), 3 * MS);
+    assert_eq!(
+        frames(&drain(&mut g)),
+        [Wire::Sync {
+            cycle: waiting as u32
+        }]
+    );
+    lockstep_cycle(&mut g, &mut drivers, 3 * MS);
+    assert!(matches!(g.phase(), Phase::WaitingForRecorder { .. }));
+    // silent for a second: the run goes on, said once
+    assert_eq!(g.poll_timeout(), Some(3 * MS + RECORDER_SILENT_NS));
+    g.handle_timeout(3 * MS + RECORDER_SILENT_NS);
+    let out = drain(&mut g);
+    assert!(
+        matches!(&out[0], Output::Log(l) if l.text.contains("recorder has been silent")),
+        "{out:?}"
+    );
+    assert_eq!(frames(&out).len(), 1, "the SYNC");
+    for _ in 0..5 {
+        lockstep_cycle(&mut g, &mut drivers, 2 * RECORDER_SILENT_NS);
+    }
+    assert!(matches!(g.phase(), Phase::Sensors { .. }), "not waited for");
+    // real time never waits
+    let mut rt = GatewayCore::new(config(Mode::Realtime, 100), 0);
+    assert!(!rt.takes(Topic::RecorderProgress));
+    rt.handle_recorder_progress(&progress(0), 0);
+    assert!(!rt.behind_recorder(0));
+}

@@ -17,7 +17,9 @@ pub mod faults;
 use can_codec::{Frame, MAX_MUSCLES, MAX_SENSOR_FRAMES};
 use plant::{Plant, PlantError};
 use robot_description::Robot;
-use shared_types::{DriverStatus, FaultRequest, Message, MocapFrame, SupervisorStatus, Topic};
+use shared_types::{
+    DriverStatus, FaultRequest, Message, MocapFrame, SupervisorStatus, Topic, Truth,
+};
 
 pub use drivers::{DriverBoards, DriverEvent};
 use faults::WorldFaults;
@@ -77,6 +79,8 @@ pub struct SimCore {
     bus_failing: bool,
     watch: SupervisorWatch,
     ended: bool,
+    /// Where the published ground truth lives (filled again each step).
+    truth_slot: std::sync::Arc<Truth>,
     status: Status,
     out: Outbox,
 }
@@ -125,6 +129,7 @@ impl SimCore {
             bus_failing: false,
             watch: SupervisorWatch::new(config.supervision),
             ended: false,
+            truth_slot: std::sync::Arc::new(Truth::default()),
             status: Status::default(),
             out: Outbox::with_capacity(2 * MAX_SENSOR_FRAMES + 8),
         })
@@ -245,6 +250,21 @@ impl SimCore {
             return;
         }
         let m = self.muscle_count;
+        // the ground truth of the cycle, before it steps under the cycle's commands
+        let t = self.plant.true_state();
+        let q = t.alpha.shoulder.quaternion();
+        let mut truth = Truth {
+            cycle: u64::from(cycle),
+            shoulder_wxyz: [q.w, q.i, q.j, q.k],
+            elbow_rad: t.alpha.elbow_rad,
+            q_dot: t.q_dot.into(),
+            muscle_count: m as u8,
+            ..Truth::default()
+        };
+        truth.force_n[..m].copy_from_slice(&t.sensor_force_n[..m]);
+        truth.applied_voltage_v[..m].copy_from_slice(&t.applied_voltage_v[..m]);
+        let truth = shared_types::refill(&mut self.truth_slot, truth);
+        self.out.publish(Message::Truth(truth));
         if self.config.trace {
             let t = self.plant.true_state();
             let q = t.alpha.shoulder.quaternion();
@@ -330,7 +350,7 @@ impl Core for SimCore {
     }
 
     fn outputs(&self) -> &'static [Topic] {
-        &[Topic::Mocap, Topic::DriverStatus]
+        &[Topic::Mocap, Topic::DriverStatus, Topic::Truth]
     }
 
     fn handle_message(&mut self, message: &Message, now: Nanos) {

@@ -588,7 +588,6 @@ impl Deployment {
     /// # Errors
     /// A folder or copy that cannot be written, or a copy that does not load.
     pub fn pin(&self, out: &Path) -> Result<Self, PinError> {
-        use sha2::Digest as _;
         use std::fmt::Write as _;
         use std::os::unix::fs::PermissionsExt as _;
         let dir = &out.join(PINNED_DIR);
@@ -625,11 +624,7 @@ impl Deployment {
             std::fs::write(&to, &bytes).map_err(copy_error)?;
             std::fs::set_permissions(&to, std::fs::Permissions::from_mode(0o444))
                 .map_err(copy_error)?;
-            let digest = sha2::Sha256::digest(&bytes);
-            for b in digest {
-                let _ = write!(sums, "{b:02x}");
-            }
-            let _ = writeln!(sums, "  {name}");
+            let _ = writeln!(sums, "{}  {name}", sha256_hex(&bytes));
         }
         std::fs::write(dir.join("SHA256SUMS"), sums).map_err(|source| PinError::Folder {
             dir: dir.to_owned(),
@@ -690,3 +685,16 @@ pub fn substitute(s: &str, values: &BTreeMap<&str, String>) -> Result<String, St
 #[cfg(test)]
 #[path = "deployment_tests.rs"]
 mod tests;
+
+/// The SHA-256 of `bytes` in hex (as `sha256sum` prints it).
+#[must_use]
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest as _;
+    use std::fmt::Write as _;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .fold(String::with_capacity(64), |mut s, b| {
+            let _ = write!(s, "{b:02x}");
+            s
+        })
+}

@@ -1,0 +1,220 @@
+//! The recorder's decisions: it records everything it is handed, and ends when the run has
+//! ended (the supervisor's `done`, then the processes' last words), when the supervisor is
+//! gone, or at the first write that fails (a full disk stops the recorder, never the control).
+
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+
+use cores::{Core, Exit, Level, MS, Nanos, Outbox, Output, Status};
+use shared_types::{CanFrame, Message, SafetyState, Topic};
+
+use crate::{RecordError, Recording, RecordingStats};
+
+/// Every topic a process core publishes (the bus's frames come through
+/// [`RecorderCore::handle_can_frame`]).
+pub const RECORDED_TOPICS: [Topic; 15] = [
+    Topic::MuscleSensors,
+    Topic::Mocap,
+    Topic::JointState,
+    Topic::Reference,
+    Topic::MuscleReferences,
+    Topic::MuscleCommands,
+    Topic::Heartbeat,
+    Topic::SupervisorStatus,
+    Topic::SupervisorEvents,
+    Topic::Faults,
+    Topic::DriverStatus,
+    Topic::AdaptiveWeights,
+    Topic::WeightsCheckpoint,
+    Topic::BusStatus,
+    Topic::Truth,
+];
+
+/// After the supervisor's `done`, the processes' last heartbeats and summaries still come.
+pub const AFTER_DONE_NS: Nanos = 500 * MS;
+/// A supervisor silent this long after it was heard is gone (its status comes every 20 ms).
+pub const SUPERVISOR_SILENT_NS: Nanos = 2_000 * MS;
+
+/// Why the recorder ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RecorderEnd {
+    /// The run ended (the supervisor said `done`).
+    RunDone,
+    /// The supervisor went silent (it died, or was killed) before saying `done`.
+    SupervisorGone,
+    /// The recording could not be written.
+    Failed(String),
+}
+
+/// The recorder's core: a recording and the rules for ending it.
+pub struct RecorderCore<W: Write + Seek> {
+    recording: Option<Recording<W>>,
+    /// The wall clock minus the monotonic one (the shell's, at its start).
+    wall_offset_ns: i128,
+    last_status: Option<Nanos>,
+    done_at: Option<Nanos>,
+    end: Option<RecorderEnd>,
+    status: Status,
+    out: Outbox,
+}
+
+impl<W: Write + Seek> core::fmt::Debug for RecorderCore<W> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("RecorderCore")
+            .field("end", &self.end)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<W: Write + Seek> RecorderCore<W> {
+    /// A recorder writing `recording`; `wall_offset_ns` turns the shell's monotonic time into
+    /// the wall clock (the messages' publish times).
+    #[must_use]
+    pub fn new(recording: Recording<W>, wall_offset_ns: i128) -> Self {
+        Self {
+            recording: Some(recording),
+            wall_offset_ns,
+            last_status: None,
+            done_at: None,
+            end: None,
+            status: Status::default(),
+            out: Outbox::with_capacity(4),
+        }
+    }
+
+    /// Why it ended (none: it records).
+    #[must_use]
+    pub fn end(&self) -> Option<&RecorderEnd> {
+        self.end.as_ref()
+    }
+
+    /// What it holds so far.
+    #[must_use]
+    pub fn stats(&self) -> Option<&RecordingStats> {
+        self.recording.as_ref().map(Recording::stats)
+    }
+
+    fn wall(&self, now: Nanos) -> u64 {
+        u64::try_from(i128::from(now) + self.wall_offset_ns).unwrap_or(0)
+    }
+
+    fn failed(&mut self, e: &RecordError) {
+        // the file is left as it is: what was written before opens as a truncated recording
+        self.recording = None;
+        let text = e.to_string();
+        self.out
+            .log(Level::Error, format!("{text}: the recorder stops"));
+        self.out.push(Output::Exit(Exit::Failed(text.clone())));
+        self.end = Some(RecorderEnd::Failed(text));
+    }
+
+    fn ending(&mut self, why: RecorderEnd, now: Nanos) {
+        let _ = now;
+        if self.end.is_none() {
+            self.out.push(Output::Exit(Exit::Done));
+            self.end = Some(why);
+        }
+    }
+
+    /// A frame of the emulated bus.
+    pub fn handle_can_frame(&mut self, f: &CanFrame, now: Nanos) {
+        let wall = self.wall(now);
+        if let Some(r) = &mut self.recording
+            && let Err(e) = r.record_frame(f, wall)
+        {
+            self.failed(&e);
+        }
+    }
+
+    /// A drain found `topic`'s buffer full.
+    pub fn handle_full_drain(&mut self, topic: Topic) {
+        if let Some(r) = &mut self.recording {
+            r.note_full_drain(topic);
+        }
+    }
+
+    /// Ends the recording with the run's files attached; `None` if it failed before.
+    ///
+    /// # Errors
+    /// The end of the recording cannot be written.
+    pub fn finish(
+        self,
+        files: &[(String, Vec<u8>)],
+        extra: &BTreeMap<String, String>,
+    ) -> Option<Result<RecordingStats, RecordError>> {
+        let mut extra = extra.clone();
+        extra.insert(
+            "ended".to_owned(),
+            match &self.end {
+                None => "stopped".to_owned(),
+                Some(RecorderEnd::RunDone) => "run done".to_owned(),
+                Some(RecorderEnd::SupervisorGone) => "supervisor gone".to_owned(),
+                Some(RecorderEnd::Failed(e)) => e.clone(),
+            },
+        );
+        self.recording.map(|r| r.finish(files, &extra))
+    }
+}
+
+impl<W: Write + Seek> Core for RecorderCore<W> {
+    fn inputs(&self) -> &'static [Topic] {
+        &RECORDED_TOPICS
+    }
+
+    fn outputs(&self) -> &'static [Topic] {
+        &[]
+    }
+
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
+        let wall = self.wall(now);
+        if let Some(r) = &mut self.recording
+            && let Err(e) = r.record(message, wall)
+        {
+            self.failed(&e);
+            return;
+        }
+        if let Some(c) = message.cycle() {
+            self.status.cycle = self.status.cycle.max(c);
+        }
+        self.status.cycles_run += 1;
+        if let Message::SupervisorStatus(s) = message {
+            self.last_status = Some(now);
+            if s.safety_state() == Ok(SafetyState::Done) {
+                self.done_at.get_or_insert(now);
+            }
+        }
+    }
+
+    fn handle_timeout(&mut self, now: Nanos) {
+        if self.done_at.is_some_and(|t| now >= t + AFTER_DONE_NS) {
+            self.ending(RecorderEnd::RunDone, now);
+        } else if self
+            .last_status
+            .is_some_and(|t| now >= t + SUPERVISOR_SILENT_NS)
+        {
+            self.ending(RecorderEnd::SupervisorGone, now);
+        }
+    }
+
+    fn poll_timeout(&self) -> Option<Nanos> {
+        if self.end.is_some() {
+            return None;
+        }
+        match (self.done_at, self.last_status) {
+            (Some(d), _) => Some(d + AFTER_DONE_NS),
+            (None, Some(s)) => Some(s + SUPERVISOR_SILENT_NS),
+            (None, None) => None,
+        }
+    }
+
+    fn poll_output(&mut self) -> Option<Output> {
+        self.out.pop()
+    }
+
+    fn status(&self) -> Status {
+        self.status
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,290 @@
+use std::io::Cursor;
+use std::sync::Arc;
+
+use shared_types::{
+    Heartbeat, MAX_PROCESSES, MuscleCommand, ProcessStatus, SupervisorStatus, Truth, text_field,
+};
+
+use super::*;
+use crate::{ReadError, Reading, RunInfo};
+
+fn run() -> RunInfo {
+    RunInfo {
+        prefix: "test".into(),
+        mode: "lockstep".into(),
+        cycle_ns: 1_000_000,
+        version: "0.1.0".into(),
+        extra: BTreeMap::from([("controller".to_owned(), "ad-jfmf".to_owned())]),
+    }
+}
+
+fn status(state: SafetyState) -> Message {
+    Message::SupervisorStatus(Box::new(SupervisorStatus {
+        time_ns: 5,
+        safety_state: state.code(),
+        reason: text_field("because"),
+        controller: 4,
+        events: 0,
+        process_count: 0,
+        processes: [ProcessStatus::default(); MAX_PROCESSES],
+    }))
+}
+
+fn command(cycle: u64, muscle: u8, voltage_v: f64) -> Message {
+    Message::MuscleCommand(MuscleCommand {
+        cycle,
+        muscle,
+        voltage_v,
+    })
+}
+
+fn truth(cycle: u64) -> Message {
+    let mut t = Truth {
+        cycle,
+        muscle_count: 11,
+        ..Truth::default()
+    };
+    t.force_n[3] = f64::NAN;
+    t.force_n[4] = -0.0;
+    t.force_n[5] = 0.1 + 0.2;
+    Message::Truth(Arc::new(t))
+}
+
+fn core() -> RecorderCore<Cursor<Vec<u8>>> {
+    RecorderCore::new(
+        Recording::new(Cursor::new(Vec::new()), &run()).unwrap(),
+        1_000,
+    )
+}
+
+/// `messages` recorded 1 ms apart, with one file attached: the bytes.
+fn recorded(messages: &[Message]) -> Vec<u8> {
+    let mut buf = Cursor::new(Vec::new());
+    let mut r = Recording::new(&mut buf, &run()).unwrap();
+    for (i, m) in messages.iter().enumerate() {
+        r.record(m, 1_000 + i as u64 * MS).unwrap();
+    }
+    let files = [("robot.toml".to_owned(), b"[robot]\n".to_vec())];
+    r.finish(&files, &BTreeMap::new()).unwrap();
+    buf.into_inner()
+}
+
+#[test]
+fn a_recording_reads_back_bit_for_bit_with_its_times_files_and_counts() {
+    let frame = CanFrame {
+        sender: 2,
+        id: can_codec::SYNC_ID,
+        len: 12,
+        data: [0; 64],
+    };
+    let messages = [
+        Message::Heartbeat(Heartbeat::new("sim", 7)),
+        truth(1),
+        command(1, 0, 1.5),
+        truth(2),
+        command(2, 0, -24.0),
+        status(SafetyState::Running),
+    ];
+    let mut buf = Cursor::new(Vec::new());
+    let mut r = Recording::new(&mut buf, &run()).unwrap();
+    for (i, m) in messages.iter().enumerate() {
+        r.record(m, 1_000 + i as u64).unwrap();
+    }
+    r.record_frame(&frame, 99).unwrap();
+    let files = [("robot.toml".to_owned(), b"[robot]\n".to_vec())];
+    let stats = r.finish(&files, &BTreeMap::new()).unwrap();
+    assert_eq!(stats.total(), 8, "six messages, the frame raw and decoded");
+    let bytes = buf.into_inner();
+    let reading = Reading::open(&bytes).unwrap();
+    assert!(reading.truncated.is_none());
+    assert_eq!(reading.total(), 8);
+    assert_eq!(reading.counts["/truth"], 2);
+    assert_eq!(reading.counts["/can_bus/decoded"], 1);
+    assert_eq!(reading.run["mode"], "lockstep");
+    assert_eq!(reading.run["controller"], "ad-jfmf");
+    let rec = reading.recorder.as_ref().unwrap();
+    assert_eq!(rec["messages"], "8");
+    // as `sha256sum` has it
+    assert_eq!(
+        rec["sha256.robot.toml"],
+        "1c563a63846233fab2c885175a1ddfb31b4312d1a04bac9530f1ce5dcc31421d"
+    );
+    assert_eq!(reading.attachments, files.to_vec());
+    let read: Vec<_> = reading.stream().map(Result::unwrap).collect();
+    // log time: the cycle's time; without a cycle the newest one recorded
+    let times: Vec<u64> = read.iter().map(|m| m.log_time_ns).collect();
+    assert_eq!(
+        times,
+        [
+            0, 1_000_000, 1_000_000, 2_000_000, 2_000_000, 2_000_000, 0, 0
+        ]
+    );
+    assert_eq!(read[2].publish_time_ns, 1_002);
+    for (m, r) in messages.iter().zip(&read) {
+        let back = r.message().unwrap().unwrap();
+        let (mut a, mut b) = (String::new(), String::new());
+        shared_types::json::write_message(m, &mut a);
+        shared_types::json::write_message(&back, &mut b);
+        assert_eq!(a, b);
+    }
+    let Some(Message::Truth(t)) = read[1].message().unwrap() else {
+        panic!("truth")
+    };
+    assert!(t.force_n[3].is_nan());
+    assert_eq!(t.force_n[4].to_bits(), (-0.0f64).to_bits());
+    assert_eq!(t.force_n[5].to_bits(), (0.1f64 + 0.2).to_bits());
+    let decoded = read[7].json().unwrap();
+    assert_eq!(decoded["kind"], "sync");
+    assert_eq!(decoded["crc_ok"], false);
+}
+
+#[test]
+fn gaps_in_the_cycled_streams_are_counted_and_the_recorders_own_told_apart() {
+    let mut r = Recording::new(Cursor::new(Vec::new()), &run()).unwrap();
+    for c in [1, 2, 5, 6] {
+        r.record(&command(c, 3, 0.0), 0).unwrap();
+    }
+    r.note_full_drain(Topic::MuscleCommands);
+    for c in [9, 10] {
+        r.record(&command(c, 3, 0.0), 0).unwrap();
+    }
+    // a publisher that starts anew goes back: no gap
+    r.record(&command(4, 3, 0.0), 0).unwrap();
+    // every fifth cycle: its step is learnt
+    for c in [0, 5, 10, 20] {
+        r.record(&truth(c), 0).unwrap();
+    }
+    let s = r.stats();
+    let g = s.streams["/muscle_commands/3"];
+    assert_eq!(
+        (g.received, g.missing, g.missing_after_full_drain),
+        (7, 4, 2)
+    );
+    assert_eq!(s.streams["/truth"].missing, 1);
+    assert_eq!(s.full_drains["/muscle_commands"], 1);
+    assert_eq!(s.missing(), (5, 2));
+}
+
+#[test]
+fn a_truncated_recording_opens_and_says_where_it_ends() {
+    let messages: Vec<Message> = (0..5_000).map(truth).collect();
+    let bytes = recorded(&messages);
+    let cut = &bytes[..bytes.len() * 2 / 3];
+    let reading = Reading::open(cut).unwrap();
+    assert!(reading.truncated.is_some(), "it ends early");
+    assert!(
+        reading.recorder.is_none(),
+        "no recorder metadata: it was never finished"
+    );
+    let n = reading.counts.get("/truth").copied().unwrap_or(0);
+    assert!(n > 0 && n < 5_000, "{n} of 5000");
+    assert_eq!(reading.stream().flatten().count() as u64, n);
+}
+
+#[test]
+fn what_is_no_recording_of_this_system_is_told_so() {
+    assert!(matches!(
+        Reading::open(b"[robot]\nname = 1\n"),
+        Err(ReadError::NotMcap)
+    ));
+    let mut buf = Cursor::new(Vec::new());
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .create(&mut buf)
+        .unwrap();
+    w.finish().unwrap();
+    drop(w);
+    let e = Reading::open(buf.get_ref()).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "an MCAP file, but not a recording of this system (profile `ros2`, not `anthrob`)"
+    );
+    let mut other = run();
+    other.extra.clear();
+    let mut buf = Cursor::new(Vec::new());
+    let r = Recording::new(&mut buf, &other).unwrap();
+    r.finish(&[], &BTreeMap::new()).unwrap();
+    let mut bytes = buf.into_inner();
+    // the format version 1 as 7: "format_version" then its length-prefixed value "1"
+    let key = b"format_version\x01\x00\x00\x001";
+    let at = bytes.windows(key.len()).position(|w| w == key).unwrap();
+    bytes[at + key.len() - 1] = b'7';
+    let e = Reading::open(&bytes).unwrap_err();
+    assert!(matches!(e, ReadError::Version(ref v) if v == "7"), "{e}");
+}
+
+#[test]
+fn the_recorder_ends_after_the_runs_done_or_when_the_supervisor_is_gone() {
+    let mut c = core();
+    assert_eq!(
+        c.poll_timeout(),
+        None,
+        "waits for the system as long as it takes"
+    );
+    c.handle_message(&status(SafetyState::Running), 10 * MS);
+    assert_eq!(c.poll_timeout(), Some(10 * MS + SUPERVISOR_SILENT_NS));
+    c.handle_message(&status(SafetyState::Done), 20 * MS);
+    c.handle_timeout(20 * MS + AFTER_DONE_NS - 1);
+    assert!(c.end().is_none(), "the last words still come");
+    c.handle_timeout(20 * MS + AFTER_DONE_NS);
+    assert_eq!(c.end(), Some(&RecorderEnd::RunDone));
+    assert!(matches!(c.poll_output(), Some(Output::Exit(Exit::Done))));
+    let mut c = core();
+    c.handle_message(&status(SafetyState::SafeStop), 0);
+    c.handle_timeout(SUPERVISOR_SILENT_NS);
+    assert_eq!(c.end(), Some(&RecorderEnd::SupervisorGone));
+}
+
+/// A disk that fills after `room` bytes.
+struct Full {
+    inner: Cursor<Vec<u8>>,
+    room: usize,
+}
+
+impl Write for Full {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.inner.get_ref().len() + buf.len() > self.room {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::StorageFull,
+                "No space left on device",
+            ));
+        }
+        self.inner.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl Seek for Full {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        self.inner.seek(pos)
+    }
+}
+
+#[test]
+fn a_full_disk_stops_the_recorder_with_the_reason() {
+    let w = Full {
+        inner: Cursor::new(Vec::new()),
+        room: 64 * 1024,
+    };
+    let mut c = RecorderCore::new(Recording::new(w, &run()).unwrap(), 0);
+    let mut k = 0;
+    while c.end().is_none() && k < 100_000 {
+        c.handle_message(&truth(k), k * MS);
+        k += 1;
+    }
+    let Some(RecorderEnd::Failed(why)) = c.end().cloned() else {
+        panic!("it fills: {:?}", c.end())
+    };
+    assert!(why.contains("No space left on device"), "{why}");
+    let outputs: Vec<Output> = std::iter::from_fn(|| c.poll_output()).collect();
+    assert!(
+        outputs
+            .iter()
+            .any(|o| matches!(o, Output::Exit(Exit::Failed(t)) if t == &why))
+    );
+    // it takes no more, and says so without panicking
+    c.handle_message(&truth(k), k * MS);
+    assert!(c.finish(&[], &BTreeMap::new()).is_none());
+}

@@ -1,0 +1,295 @@
+//! A real run recorded by the recorder process, read back with an MCAP reader nobody here
+//! wrote: the `mcap` package for Python (from the registry, in a virtual environment under
+//! `target/`, made on first use; `.ci/run` makes it beforehand) with `jsonschema` checking
+//! the schemas and the messages against them.
+//!
+//! Recipe by hand: `target/python-mcap/bin/python tests/recording/check_recording.py RUN.mcap`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use shared_types::Topic;
+use system_tests::{binary, root};
+
+const CYCLES: u64 = 1500;
+
+/// The Python packages the check needs, pinned.
+const PACKAGES: [&str; 2] = ["mcap==1.6.0", "jsonschema==4.26.0"];
+
+/// A Python with `mcap` and `jsonschema`: the virtual environment `target/python-mcap`, made
+/// (once) if it is not there.
+fn python() -> PathBuf {
+    let venv = root().join("target/python-mcap");
+    let py = venv.join("bin/python");
+    let ready = venv.join(".packages");
+    if std::fs::read_to_string(&ready).ok().as_deref() != Some(&PACKAGES.join(" ")) {
+        let made = Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&venv)
+            .status()
+            .expect("python3 runs (the recording's check needs Python 3 with venv)");
+        assert!(made.success(), "python3 -m venv {}", venv.display());
+        let installed = Command::new(&py)
+            .args(["-m", "pip", "install", "--quiet"])
+            .args(PACKAGES)
+            .status()
+            .expect("pip runs");
+        assert!(installed.success(), "pip install {PACKAGES:?}");
+        std::fs::write(&ready, PACKAGES.join(" ")).unwrap();
+    }
+    py
+}
+
+fn wait_for_file(path: &Path, timeout: Duration) -> bool {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        if path.exists() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
+}
+
+#[test]
+fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_its_results() {
+    let py = python();
+    let prefix = format!("r{}", std::process::id());
+    let out = std::env::temp_dir().join(format!("anthrob-rec-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    let mcap = out.join("run.mcap");
+    let robot = "deploy/robots/anthrob-shoulder.toml";
+    let mut recorder = Command::new(binary("recorder"))
+        .current_dir(root())
+        .args(["--prefix", &prefix, "--mode", "lockstep", "--robot", robot])
+        .arg("--out")
+        .arg(&mcap)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    assert!(
+        wait_for_file(&mcap, Duration::from_secs(20)),
+        "the recorder made no file"
+    );
+    let bin_dir = binary("sim").parent().unwrap().to_owned();
+    let run = Command::new(binary("supervisor"))
+        .current_dir(root())
+        .args(["--deployment", "deploy/anthrob.toml", "--robot", robot])
+        .args(["--model", "deploy/models/anthrob-shoulder.json"])
+        .args(["--mode", "lockstep", "--cycles", &CYCLES.to_string()])
+        .args(["--prefix", &prefix, "--no-table"])
+        .arg("--bin-dir")
+        .arg(&bin_dir)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    // the recorder ends on its own once the run is done
+    let end = Instant::now() + Duration::from_secs(20);
+    let status = loop {
+        if let Some(s) = recorder.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < end,
+            "the recorder did not end after the run"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut said = String::new();
+    std::io::Read::read_to_string(&mut recorder.stderr.take().unwrap(), &mut said).unwrap();
+    assert!(status.success(), "{said}");
+    assert!(said.contains("0 cycles missing"), "{said}");
+    assert!(said.contains("the run is done"), "{said}");
+
+    let report = Command::new(binary("anthrob"))
+        .current_dir(root())
+        .arg("report")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        report.status.success(),
+        "{}",
+        String::from_utf8_lossy(&report.stderr)
+    );
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let processes: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("processes.json")).unwrap())
+            .unwrap();
+
+    let check = Command::new(&py)
+        .arg(root().join("tests/recording/check_recording.py"))
+        .arg(&mcap)
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+    let seen: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+    assert_eq!(seen["profile"], "anthrob");
+    assert_eq!(
+        seen["schema_errors"],
+        serde_json::json!([]),
+        "every schema is JSON Schema"
+    );
+    assert_eq!(
+        seen["invalid"],
+        serde_json::json!([]),
+        "every message meets its schema"
+    );
+    assert!(seen["validated"].as_u64().unwrap() > 500);
+    let count = |channel: &str| {
+        seen["channels"][channel]["count"]
+            .as_u64()
+            .unwrap_or_else(|| panic!("no channel {channel}: {}", seen["channels"]))
+    };
+    for t in Topic::ALL {
+        let c = format!("/{}", t.spec().name);
+        assert_eq!(seen["channels"][&c]["message_encoding"], "json", "{c}");
+        assert_eq!(seen["channels"][&c]["schema_encoding"], "jsonschema", "{c}");
+    }
+    // the counts the cycle statistics say: every cycle's sensors, reference, estimate and
+    // truth, each muscle's command, every fifth cycle's muscle references
+    let muscles = 8;
+    let gateway = processes["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "can-gateway")
+        .unwrap();
+    assert_eq!(gateway["cycles_run"], CYCLES);
+    for c in ["/muscle_sensors", "/reference", "/joint_state", "/truth"] {
+        assert_eq!(count(c), CYCLES, "{c}");
+    }
+    assert_eq!(count("/muscle_commands"), CYCLES * muscles);
+    assert_eq!(count("/muscle_references"), CYCLES / 5);
+    assert_eq!(count("/can_bus"), count("/can_bus/decoded"));
+    assert!(
+        count("/can_bus") >= 3 * CYCLES,
+        "SYNC, sensors and command of every cycle"
+    );
+    assert!(count("/heartbeat") >= 11, "every process beats");
+    assert!(count("/supervisor_status") > 0 && count("/supervisor_events") >= 2);
+    for (c, v) in seen["channels"].as_object().unwrap() {
+        assert_eq!(
+            v["read"].as_u64().unwrap_or(0),
+            v["count"].as_u64().unwrap(),
+            "{c}"
+        );
+    }
+    // the ground truth agrees with what the run's report computed from the sim's trace
+    let row = &results["runs"][0];
+    for key in ["mean_error_rad", "max_error_rad", "max_force_n"] {
+        let (a, b) = (seen[key].as_f64().unwrap(), row[key].as_f64().unwrap());
+        assert!((a - b).abs() <= 1e-12 * b.abs(), "{key}: {a} vs {b}");
+    }
+    let attached: Vec<&str> = seen["attachments"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap())
+        .collect();
+    for f in [
+        "deployment.toml",
+        "robot.toml",
+        "model.json",
+        "gains.toml",
+        "trajectory.toml",
+    ] {
+        assert!(attached.contains(&f), "{attached:?}");
+    }
+    let recorder_meta = &seen["metadata"]["recorder"];
+    let total: u64 = seen["channels"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(recorder_meta["messages"], total.to_string());
+    assert_eq!(recorder_meta["missing_cycles"], "0");
+    assert_eq!(seen["metadata"]["run"]["mode"], "lockstep");
+    assert_eq!(seen["log_time_decreasing"], 0);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// A real-time run killed with kill -9 (the supervisor's whole process group and the
+/// recorder): its recording opens, and the report says what it holds.
+#[test]
+fn a_killed_runs_recording_opens_and_is_reported_up_to_where_it_ends() {
+    use std::os::unix::process::CommandExt as _;
+    let prefix = format!("k{}", std::process::id());
+    let out = std::env::temp_dir().join(format!("anthrob-rec-kill-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    let mcap = out.join("run.mcap");
+    let robot = "deploy/robots/anthrob-shoulder.toml";
+    let mut recorder = Command::new(binary("recorder"))
+        .current_dir(root())
+        .args(["--prefix", &prefix, "--robot", robot])
+        .arg("--out")
+        .arg(&mcap)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    assert!(wait_for_file(&mcap, Duration::from_secs(20)));
+    let bin_dir = binary("sim").parent().unwrap().to_owned();
+    let mut sup = Command::new(binary("supervisor"))
+        .current_dir(root())
+        .args(["--deployment", "deploy/anthrob.toml", "--robot", robot])
+        .args(["--model", "deploy/models/anthrob-shoulder.json"])
+        .args(["--cycles", "60000", "--prefix", &prefix, "--no-table"])
+        .arg("--bin-dir")
+        .arg(&bin_dir)
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .process_group(0)
+        .spawn()
+        .unwrap();
+    // some seconds of the run: a few chunks written
+    std::thread::sleep(Duration::from_secs(4));
+    let group = nix::unistd::Pid::from_raw(-sup.id().cast_signed());
+    nix::sys::signal::kill(group, nix::sys::signal::Signal::SIGKILL).unwrap();
+    recorder.kill().unwrap();
+    let _ = (sup.wait(), recorder.wait());
+    // the killed run's processes end on their own (they see their supervisor gone)
+    std::thread::sleep(Duration::from_secs(2));
+    let report = Command::new(binary("anthrob"))
+        .current_dir(root())
+        .arg("report")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&report.stdout);
+    assert!(
+        report.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&report.stderr)
+    );
+    assert!(stdout.contains("cut short"), "{stdout}");
+    let cycles: u64 = stdout
+        .split(" cycles of ground truth")
+        .next()
+        .and_then(|s| s.rsplit(", ").next())
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("{stdout}"));
+    assert!((500..60_000).contains(&cycles), "{cycles} cycles: {stdout}");
+    assert!(stdout.contains("no ending recorded"), "{stdout}");
+    assert!(out.join("forces.png").exists());
+    let _ = runtime::clean_dead_nodes(&prefix);
+    runtime::remove_management_file_if_alone(&prefix);
+    let _ = std::fs::remove_dir_all(&out);
+}
