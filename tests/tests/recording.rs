@@ -221,6 +221,18 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     assert_eq!(recorder_meta["missing_cycles"], "0");
     assert_eq!(seen["metadata"]["run"]["mode"], "lockstep");
     assert_eq!(seen["log_time_decreasing"], 0);
+    // the processes' lines and the supervisor's events as text beside the recording
+    let log = std::fs::read_to_string(out.join("run.log")).unwrap();
+    for needle in [
+        "event supervisor: state running",
+        "event supervisor: state done",
+    ] {
+        assert!(log.contains(needle), "{needle}: {log}");
+    }
+    assert!(
+        log.lines().all(|l| l.starts_with("20") && l.contains('T')),
+        "each line with its UTC time: {log}"
+    );
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -81,13 +81,8 @@ impl Mode {
     }
 }
 
-/// How a log line weighs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Level {
-    Info,
-    Warn,
-    Error,
-}
+/// How a log line weighs (the list that crosses processes in a log line).
+pub use shared_types::LogLevel as Level;
 
 /// A line for the log (stdout for info, stderr for the rest, with the process's name).
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -12,7 +12,7 @@ use crate::{RecordError, Recording, RecordingStats};
 
 /// Every topic a process core publishes (the bus's frames come through
 /// [`RecorderCore::handle_can_frame`]).
-pub const RECORDED_TOPICS: [Topic; 15] = [
+pub const RECORDED_TOPICS: [Topic; 16] = [
     Topic::MuscleSensors,
     Topic::Mocap,
     Topic::JointState,
@@ -28,6 +28,7 @@ pub const RECORDED_TOPICS: [Topic; 15] = [
     Topic::WeightsCheckpoint,
     Topic::BusStatus,
     Topic::Truth,
+    Topic::Log,
 ];
 
 /// After the supervisor's `done`, the processes' last heartbeats and summaries still come.

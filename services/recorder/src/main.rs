@@ -4,7 +4,9 @@
 //! subscriptions before it creates the file, so a launcher that waits for the file knows it
 //! is listening; it drains them every millisecond at the priority it was given (the launcher
 //! runs it niced), counts the drains that found a buffer full, and ends when the run has
-//! ended, the supervisor is gone, or on SIGINT/SIGTERM, with the run's files attached.
+//! ended, the supervisor is gone, or on SIGINT/SIGTERM, with the run's files attached. The
+//! processes' log lines and the supervisor's events also go, as text, into `run.log` beside
+//! the recording.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -17,7 +19,7 @@ use recording::{RecorderCore, Recording, RunInfo};
 use robot_description::Robot;
 use runtime::args::{ModeArg, SystemArgs};
 use runtime::{Ports, Runtime, monotonic_ns};
-use shared_types::{CAN_BUS, RECORDER_PROGRESS, RecorderProgress, Topic};
+use shared_types::{CAN_BUS, Message, RECORDER_PROGRESS, RecorderProgress, Topic};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -66,6 +68,30 @@ fn run_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     files
 }
 
+/// A line of `run.log`: the wall-clock time (RFC 3339), the level, who said it, what.
+fn log_line(out: &mut impl std::io::Write, wall_offset_ns: i128, m: &Message) {
+    let (time_ns, level, name, text) = match m {
+        Message::Log(l) => (
+            l.time_ns,
+            l.level().map_or("?", |v| v.name()),
+            l.name(),
+            l.text(),
+        ),
+        Message::SupervisorEvent(e) => (e.time_ns, "event", "supervisor", e.text()),
+        _ => return,
+    };
+    let wall =
+        time::OffsetDateTime::from_unix_timestamp_nanos(i128::from(time_ns) + wall_offset_ns)
+            .ok()
+            .and_then(|t| {
+                t.format(&time::format_description::well_known::Rfc3339)
+                    .ok()
+            })
+            .unwrap_or_else(|| format!("monotonic {time_ns} ns"));
+    // a line that cannot be written is lost, never the recording
+    let _ = writeln!(out, "{wall} {level:<5} {name}: {text}");
+}
+
 fn main() -> anyhow::Result<std::process::ExitCode> {
     let args = Args::parse();
     let robot = Robot::from_file(&args.system.robot)?;
@@ -94,9 +120,16 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         ]),
     };
     let recording = Recording::new(std::io::BufWriter::new(file), &run)?;
-    let mut core = RecorderCore::new(recording, wall_ns() - i128::from(monotonic_ns()));
+    let wall_offset_ns = wall_ns() - i128::from(monotonic_ns());
+    let mut core = RecorderCore::new(recording, wall_offset_ns);
+    let log_path = args.out.with_file_name("run.log");
+    let mut run_log = std::io::BufWriter::new(
+        std::fs::File::create(&log_path).with_context(|| log_path.display().to_string())?,
+    );
     eprintln!("recorder: recording to {}", args.out.display());
     let mut per_topic = [0usize; Topic::ALL.len()];
+    // run.log is flushed every 100 ms: a killed run keeps its lines but the last ones
+    let mut flush_at = monotonic_ns();
     let exit = 'run: loop {
         if !rt.keep_running() {
             break Exit::Done;
@@ -106,12 +139,17 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         per_topic.fill(0);
         ports.receive(|m| {
             per_topic[m.topic() as usize] += 1;
+            log_line(&mut run_log, wall_offset_ns, &m);
             core.handle_message(&m, now);
         })?;
         for t in Topic::ALL {
             if per_topic[t as usize] >= t.spec().buffer {
                 core.handle_full_drain(t);
             }
+        }
+        if now >= flush_at {
+            let _ = std::io::Write::flush(&mut run_log);
+            flush_at = now + 100_000_000;
         }
         let mut frames = 0;
         while let Some(f) = can.receive()? {
@@ -143,6 +181,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
             .unwrap_or(Path::new("."))
             .join("run-files")
     });
+    let _ = std::io::Write::flush(&mut run_log);
     let files = run_files(&dir);
     let end = core.end().cloned();
     match core.finish(&files, &BTreeMap::new()) {

@@ -173,16 +173,38 @@ pub struct Shell {
     supervisor_gone: bool,
     /// Its identity on the system, held while it lives.
     _claim: crate::claim::Claim,
+    /// Its log lines for recorders (`log`).
+    log: Publisher<ipc::Service, shared_types::LogLine, ()>,
 }
 
-/// Writes a line to stdout or stderr; a closed pipe or a full disk loses the line, never the
-/// process.
+static LOGGING: std::sync::Once = std::sync::Once::new();
+
+/// The process's log lines go through `tracing`, each with its UTC time and level: info to
+/// stdout, warnings and errors to stderr. Set up once, by the first line said (or here).
+pub fn init_logging() {
+    use tracing_subscriber::fmt::writer::MakeWriterExt as _;
+    LOGGING.call_once(|| {
+        let writer = std::io::stderr
+            .with_max_level(tracing::Level::WARN)
+            .or_else(std::io::stdout);
+        // another subscriber set before (a test's) keeps its place
+        let _ = tracing_subscriber::fmt()
+            .with_writer(writer)
+            .with_ansi(false)
+            .with_target(false)
+            .try_init();
+    });
+}
+
+/// Says a line with the process's name; a closed pipe or a full disk loses the line, never
+/// the process.
 pub fn say(name: &str, log: &Log) {
-    let line = format!("{name}: {}", log.text);
-    let _ = match log.level {
-        Level::Info => writeln!(std::io::stdout().lock(), "{line}"),
-        Level::Warn | Level::Error => writeln!(std::io::stderr().lock(), "{line}"),
-    };
+    init_logging();
+    match log.level {
+        Level::Info => tracing::info!("{name}: {}", log.text),
+        Level::Warn => tracing::warn!("{name}: {}", log.text),
+        Level::Error => tracing::error!("{name}: {}", log.text),
+    }
 }
 
 impl Shell {
@@ -195,6 +217,8 @@ impl Shell {
         let claim = crate::claim::Claim::take(prefix, name)?;
         let rt = Runtime::new(name, prefix)?;
         let beacon = Beacon::new(&rt, name, HEARTBEAT_PERIOD)?;
+        let log = rt.publisher(shared_types::LOG)?;
+        init_logging();
         Ok(Self {
             rt,
             beacon,
@@ -202,6 +226,7 @@ impl Shell {
             supervisor,
             supervisor_gone: false,
             _claim: claim,
+            log,
         })
     }
 
@@ -227,9 +252,16 @@ impl Shell {
         self.rt.keep_running()
     }
 
-    /// A log line, with the process's name.
+    /// A log line, with the process's name: said, and published for recorders (a line that
+    /// cannot be published is lost, never the process).
     pub fn say(&self, log: &Log) {
         say(&self.name, log);
+        let _ = self.log.send_copy(shared_types::LogLine {
+            time_ns: crate::monotonic_ns(),
+            level: log.level.code(),
+            name: shared_types::text_field(&self.name),
+            text: shared_types::text_field(&log.text),
+        });
     }
 
     /// A line of text on stdout.
@@ -364,6 +396,7 @@ any_port! {
     BusStatus / BusStatus(shared_types::BusStatus) = BUS_STATUS, |_: &mut Keep<_>, m| Message::BusStatus(m);
     Truth / Truth(shared_types::Truth) = TRUTH, |k: &mut Keep<_>, m| Message::Truth(k.wrap(m));
     RecorderProgress / RecorderProgress(shared_types::RecorderProgress) = RECORDER_PROGRESS, |_: &mut Keep<_>, m| Message::RecorderProgress(m);
+    Log / Log(shared_types::LogLine) = LOG, |_: &mut Keep<_>, m| Message::Log(Box::new(m));
 }
 
 /// The ports of a core: a subscriber per topic it takes, a publisher per topic it publishes.

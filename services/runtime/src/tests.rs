@@ -527,3 +527,32 @@ fn a_supervised_process_attaches_only_to_the_supervisors_latch() {
         "another file of the name is not it"
     );
 }
+
+/// What a process says reaches the `log` topic (a recorder's) with its name, level and time.
+#[test]
+fn a_shells_log_lines_are_published_with_name_level_and_time() {
+    let p = prefix("log");
+    let shell = Shell::start("observer", &p).unwrap();
+    let watcher = Runtime::new("tool-log-test", &p).unwrap();
+    let lines = watcher.subscriber(shared_types::LOG).unwrap();
+    let before = monotonic_ns();
+    shell.say(&cores::Log {
+        level: cores::Level::Warn,
+        text: "motion capture lost: ü".repeat(20),
+    });
+    let l = lines.receive().unwrap().expect("the line");
+    assert_eq!(l.name(), "observer");
+    assert_eq!(l.level(), Ok(cores::Level::Warn));
+    assert!(
+        l.text().starts_with("motion capture lost: ü"),
+        "{}",
+        l.text()
+    );
+    assert!(l.text().len() <= 159, "cut on a character boundary");
+    assert!(l.time_ns >= before && l.time_ns <= monotonic_ns());
+    drop(l);
+    drop(shell);
+    drop(lines);
+    drop(watcher);
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}

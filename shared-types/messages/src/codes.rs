@@ -112,6 +112,15 @@ macro_rules! code_enum {
 }
 
 code_enum! {
+    /// How a log line weighs.
+    pub enum LogLevel ("log level") {
+        Info = 0, "info";
+        Warn = 1, "warn";
+        Error = 2, "error";
+    }
+}
+
+code_enum! {
     /// The system's safety state, as the supervisor's state machine holds it.
     pub enum SafetyState ("safety state") {
         /// Processes starting.
@@ -352,6 +361,9 @@ mod tests {
             assert_eq!(usize::from(k.code()), i);
         }
         for (i, k) in Command::ALL.iter().enumerate() {
+            assert_eq!(usize::from(k.code()), i);
+        }
+        for (i, k) in LogLevel::ALL.iter().enumerate() {
             assert_eq!(usize::from(k.code()), i);
         }
     }

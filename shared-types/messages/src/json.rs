@@ -18,7 +18,7 @@ use serde_json::{Map, Value, json};
 
 use crate::{
     AdaptiveWeights, BusStatus, CanFrame, DriverStatus, FaultRequest, Heartbeat, JointState,
-    MAX_MUSCLES, Message, MocapFrame, MuscleCommand, MuscleReference, MuscleReferences,
+    LogLine, MAX_MUSCLES, Message, MocapFrame, MuscleCommand, MuscleReference, MuscleReferences,
     MuscleSensor, MuscleSensors, ProcessStatus, RecorderProgress, Reference, SupervisorEvent,
     SupervisorStatus, Topic, Truth, text_field,
 };
@@ -330,6 +330,9 @@ record!(DriverStatus "what the simulated robot's motor drivers did" {
     rejected_corrupt: u64,
 });
 record!(RecorderProgress "how far a recorder has recorded" { cycle: u64, pid: u32 });
+record!(LogLine "a process's log line" {
+    time_ns: u64, level: u8, name: text[32], text: text[160],
+});
 record!(Truth "the simulated robot's ground truth of a cycle" {
     cycle: u64, shoulder_wxyz: [f64; 4], elbow_rad: f64, q_dot: [f64; 4],
     muscle_count: u8, force_n: [f64; MAX_MUSCLES], applied_voltage_v: [f64; MAX_MUSCLES],
@@ -355,6 +358,7 @@ pub const fn schema_name(topic: Topic) -> &'static str {
         Topic::CanBus => "anthrob.CanFrame",
         Topic::Truth => "anthrob.Truth",
         Topic::RecorderProgress => "anthrob.RecorderProgress",
+        Topic::Log => "anthrob.LogLine",
     }
 }
 
@@ -378,6 +382,7 @@ pub fn schema(topic: Topic) -> Value {
         Topic::CanBus => CanFrame::schema(),
         Topic::Truth => Truth::schema(),
         Topic::RecorderProgress => RecorderProgress::schema(),
+        Topic::Log => LogLine::schema(),
     };
     if let Value::Object(o) = &mut s {
         o.insert(
@@ -407,6 +412,7 @@ pub fn write_message(m: &Message, out: &mut String) {
         Message::BusStatus(x) => x.write_json(out),
         Message::Truth(x) => x.write_json(out),
         Message::RecorderProgress(x) => x.write_json(out),
+        Message::Log(x) => x.write_json(out),
     }
 }
 
@@ -442,6 +448,7 @@ pub fn read_message(topic: Topic, v: &Value) -> Result<Message, JsonError> {
         Topic::BusStatus => Message::BusStatus(BusStatus::read_json(v)?),
         Topic::Truth => Message::Truth(Arc::new(Truth::read_json(v)?)),
         Topic::RecorderProgress => Message::RecorderProgress(RecorderProgress::read_json(v)?),
+        Topic::Log => Message::Log(Box::new(LogLine::read_json(v)?)),
         Topic::CanBus => {
             return Err(JsonError::new(
                 "the bus's frames are no message of a process core",

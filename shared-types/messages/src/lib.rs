@@ -19,8 +19,8 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
 pub use codes::{
-    Alarm, Command, ControllerKind, FaultKind, Phase, ProcessState, QpOutcome, SafetyState,
-    UnknownCode, UnknownName,
+    Alarm, Command, ControllerKind, FaultKind, LogLevel, Phase, ProcessState, QpOutcome,
+    SafetyState, UnknownCode, UnknownName,
 };
 pub use processes::{ProcessKind, ProcessName, is_visitor, system_processes};
 pub use topics::*;
@@ -391,6 +391,39 @@ pub struct Truth {
     pub force_n: [f64; MAX_MUSCLES],
     /// The voltages the drivers applied in the step before.
     pub applied_voltage_v: [f64; MAX_MUSCLES],
+}
+
+/// A process's log line (what it says on stdout or stderr), for recorders and dashboards.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct LogLine {
+    /// CLOCK_MONOTONIC when it was said.
+    pub time_ns: u64,
+    /// A `log level` value.
+    pub level: u8,
+    pub name: [u8; 32],
+    /// The line, cut at 159 bytes on a character boundary.
+    pub text: [u8; 160],
+}
+
+impl LogLine {
+    /// The level of the line.
+    ///
+    /// # Errors
+    /// A byte that is no level.
+    pub fn level(&self) -> Result<LogLevel, UnknownCode> {
+        LogLevel::try_from(self.level)
+    }
+
+    #[must_use]
+    pub fn text(&self) -> &str {
+        field_text(&self.text)
+    }
+
+    #[must_use]
+    pub fn name(&self) -> &str {
+        field_text(&self.name)
+    }
 }
 
 /// How far a recorder has recorded: the newest cycle of the gateway's sensors it took.

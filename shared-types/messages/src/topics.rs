@@ -12,7 +12,7 @@ use std::sync::Arc;
 
 use crate::{
     AdaptiveWeights, BusStatus, CanFrame, ControlRequest, ControlResponse, DriverStatus,
-    FaultRequest, Heartbeat, JointState, MocapFrame, MuscleCommand, MuscleReferences,
+    FaultRequest, Heartbeat, JointState, LogLine, MocapFrame, MuscleCommand, MuscleReferences,
     MuscleSensors, RecorderProgress, Reference, SupervisorEvent, SupervisorStatus, Truth,
 };
 
@@ -99,11 +99,13 @@ pub enum Topic {
     Truth,
     /// a recorder -> the gateway (lockstep: it does not run ahead of the recording)
     RecorderProgress,
+    /// every process's log lines -> recorders
+    Log,
 }
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; 17] = [
+    pub const ALL: [Topic; 18] = [
         Self::MuscleSensors,
         Self::Mocap,
         Self::JointState,
@@ -121,6 +123,7 @@ impl Topic {
         Self::CanBus,
         Self::Truth,
         Self::RecorderProgress,
+        Self::Log,
     ];
 
     /// The service and its limits.
@@ -195,6 +198,10 @@ impl Topic {
                 const S: ServiceSpec = topic("recorder_progress", 2, 4, 3, 8);
                 &S
             }
+            Self::Log => {
+                const S: ServiceSpec = topic("log", 24, 4, 24, 64);
+                &S
+            }
         }
     }
 }
@@ -246,6 +253,7 @@ pub const BUS_STATUS: TopicOf<BusStatus> = TopicOf::new(Topic::BusStatus);
 pub const CAN_BUS: TopicOf<CanFrame> = TopicOf::new(Topic::CanBus);
 pub const TRUTH: TopicOf<Truth> = TopicOf::new(Topic::Truth);
 pub const RECORDER_PROGRESS: TopicOf<RecorderProgress> = TopicOf::new(Topic::RecorderProgress);
+pub const LOG: TopicOf<LogLine> = TopicOf::new(Topic::Log);
 
 /// A request-response service: requests `Q`, responses `R`.
 #[derive(Debug)]
@@ -354,6 +362,7 @@ pub enum Message {
     /// Every cycle: in an [`Arc`] the simulated robot fills again.
     Truth(Arc<Truth>),
     RecorderProgress(RecorderProgress),
+    Log(Box<LogLine>),
 }
 
 /// `value` in `slot`'s allocation when nobody else holds it (no allocation), else in a new
@@ -387,6 +396,7 @@ impl Message {
             Self::BusStatus(_) => Topic::BusStatus,
             Self::Truth(_) => Topic::Truth,
             Self::RecorderProgress(_) => Topic::RecorderProgress,
+            Self::Log(_) => Topic::Log,
         }
     }
 

@@ -815,7 +815,8 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 
     // 2: faults that end in a safe stop, each resumed
     progress.set_message("start 2: safe stops and resumes");
-    let mut sys = System::start(cfg, "b", Some(50_000))?;
+    // long enough for every row and its rejoin (the run ends in the last row's fault)
+    let mut sys = System::start(cfg, "b", Some(120_000))?;
     let mut b = Vec::new();
     let sensor = |kind: FaultKind, muscle: u8, param: f64, d: u32| {
         move |p: &mut Probe| p.inject(request(kind, muscle, 0.0, param, d))
@@ -1299,9 +1300,9 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         row.ok = stale > 0 && removed.is_some() && second.status.success() && left.is_empty();
         row.outcome = format!(
             "{stale} files left by the killed run; {}; second run {}; {} files left after it",
-            removed
-                .as_deref()
-                .map_or("nothing removed", |l| l.trim_start_matches("supervisor: ")),
+            removed.as_deref().map_or("nothing removed", |l| {
+                l.split_once("supervisor: ").map_or(l, |(_, said)| said)
+            }),
             if second.status.success() {
                 "completed"
             } else {

@@ -243,6 +243,12 @@ fn every_topic_has_a_schema_its_messages_meet() {
         Message::BusStatus(BusStatus::default()),
         Message::Truth(std::sync::Arc::new(Truth::default())),
         Message::RecorderProgress(RecorderProgress { cycle: 4, pid: 2 }),
+        Message::Log(Box::new(LogLine {
+            time_ns: 1,
+            level: crate::LogLevel::Warn.code(),
+            name: text_field("muscle-node-3"),
+            text: text_field("inputs invalid: ü"),
+        })),
     ];
     let mut covered: Vec<Topic> = vec![Topic::MuscleSensors, Topic::CanBus];
     for m in &messages {
