@@ -3,8 +3,9 @@
 //! prints it, scored from the robot's true joint trajectory (the recording's `/truth` when the
 //! run was recorded, else the sim's trace) with the experiment's own scorer, the per-process
 //! cycle statistics, the supervisor's events, `DIR/results.json`, `DIR/error.png` and, from a
-//! recording, `DIR/forces.png` (each muscle's true force against its reference). A recording
-//! cut short (the run killed) is reported up to where it ends.
+//! recording, `DIR/forces.png` (each muscle's true force against its reference), the events
+//! marked on both plots' time axis. A recording cut short (the run killed) is reported up to
+//! where it ends.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -312,6 +313,16 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     let json = args.dir.join("results.json");
     write_results(&json, &trajectory.name, std::slice::from_ref(&result))?;
+    // the safety state's transitions on the plots' time axis (`safe-stop`, `running`)
+    let markers: Vec<(f64, String)> = recorded.as_ref().map_or_else(Vec::new, |r| {
+        r.events
+            .iter()
+            .filter_map(|(t, e)| {
+                let state = e.strip_prefix("state ")?;
+                Some((*t, state.split(':').next().unwrap_or(state).to_owned()))
+            })
+            .collect()
+    });
     let png = args.dir.join("error.png");
     plot::write_png(
         &png,
@@ -321,7 +332,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             kind.name()
         ),
         "time [s]",
-        &[error_panel(&result, kind.name())],
+        &[error_panel(&result, kind.name()).with_markers(markers.clone())],
         1200,
         300,
     )?;
@@ -344,6 +355,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                         plot::Series::new("reference", reference),
                     ],
                 )
+                .with_markers(markers.clone())
             })
             .collect();
         let png = args.dir.join("forces.png");

@@ -31,6 +31,9 @@ pub struct Panel {
     pub title: String,
     pub y_label: String,
     pub series: Vec<Series>,
+    /// Moments marked across the panel (x, label): a dashed vertical line each, labelled at
+    /// its top (a run's events on its time axis).
+    pub markers: Vec<(f64, String)>,
 }
 
 impl Panel {
@@ -39,7 +42,15 @@ impl Panel {
             title: title.into(),
             y_label: y_label.into(),
             series,
+            markers: Vec::new(),
         }
+    }
+
+    /// The panel with `markers` (those outside its x range are left out).
+    #[must_use]
+    pub fn with_markers(mut self, markers: Vec<(f64, String)>) -> Self {
+        self.markers = markers;
+        self
     }
 }
 
@@ -163,6 +174,35 @@ pub fn write_png(
                     PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2))
                 });
         }
+        let marker = RGBColor(120, 120, 120);
+        // marks closer than 1 % of the axis share one line, their labels joined
+        let mut marks: Vec<(f64, String)> = Vec::new();
+        for (mx, label) in panel.markers.iter().filter(|m| (x.0..=x.1).contains(&m.0)) {
+            match marks.last_mut() {
+                Some((last, text)) if (mx - *last).abs() < 0.01 * (x.1 - x.0) => {
+                    text.push_str(" / ");
+                    text.push_str(label);
+                }
+                _ => marks.push((*mx, label.clone())),
+            }
+        }
+        for (mx, label) in &marks {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(*mx, y.0), (*mx, y.1)],
+                    4,
+                    3,
+                    marker.stroke_width(1),
+                ))
+                .map_err(|e| err(&e))?;
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    label.clone(),
+                    (*mx, y.1),
+                    ("sans-serif", 11).into_font().color(&marker),
+                )))
+                .map_err(|e| err(&e))?;
+        }
         chart
             .configure_series_labels()
             .background_style(WHITE.mix(0.8))
@@ -173,4 +213,25 @@ pub fn write_png(
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_panel_with_markers_is_drawn_and_the_marks_are_on_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let points: Vec<(f64, f64)> = (0..100).map(|i| (f64::from(i) * 0.1, 1.0)).collect();
+        let plain = Panel::new("p", "rad", vec![Series::new("e", points.clone())]);
+        let marked = plain
+            .clone()
+            .with_markers(vec![(5.0, "safe stop".into()), (50.0, "outside".into())]);
+        let (a, b) = (dir.path().join("a.png"), dir.path().join("b.png"));
+        write_png(&a, "t", "s", &[plain], 400, 200).unwrap();
+        write_png(&b, "t", "s", &[marked], 400, 200).unwrap();
+        let (a, b) = (std::fs::read(a).unwrap(), std::fs::read(b).unwrap());
+        assert!(a.starts_with(b"\x89PNG") && b.starts_with(b"\x89PNG"));
+        assert_ne!(a, b, "the marker is drawn");
+    }
 }
