@@ -58,7 +58,7 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     let prefix = format!("r{}", std::process::id());
     let out = std::env::temp_dir().join(format!("anthrob-rec-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    std::fs::create_dir_all(&out).unwrap();
+    // the run's folder is not there yet: the recorder makes it (the user's only)
     let mcap = out.join("run.mcap");
     let robot = "deploy/robots/anthrob-shoulder.toml";
     let mut recorder = Command::new(binary("recorder"))
@@ -72,6 +72,11 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     assert!(
         wait_for_file(&mcap, Duration::from_secs(20)),
         "the recorder made no file"
+    );
+    use std::os::unix::fs::PermissionsExt as _;
+    assert_eq!(
+        std::fs::metadata(&out).unwrap().permissions().mode() & 0o777,
+        0o700
     );
     let bin_dir = binary("sim").parent().unwrap().to_owned();
     let run = Command::new(binary("supervisor"))

@@ -100,6 +100,12 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let can = rt.subscriber(CAN_BUS)?;
     let progress = rt.publisher(RECORDER_PROGRESS)?;
     let pid = std::process::id();
+    // the run's folder may not be there yet (the supervisor makes it too): the user's only
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::os::unix::fs::DirBuilderExt::mode(std::fs::DirBuilder::new().recursive(true), 0o700)
+            .create(dir)
+            .with_context(|| format!("{}: the recording's folder", dir.display()))?;
+    }
     let file = std::fs::File::create_new(&args.out)
         .with_context(|| format!("{}: the recording", args.out.display()))?;
     let run = RunInfo {
