@@ -73,11 +73,9 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
         wait_for_file(&mcap, Duration::from_secs(20)),
         "the recorder made no file"
     );
-    use std::os::unix::fs::PermissionsExt as _;
-    assert_eq!(
-        std::fs::metadata(&out).unwrap().permissions().mode() & 0o777,
-        0o700
-    );
+    let mode =
+        std::os::unix::fs::PermissionsExt::mode(&std::fs::metadata(&out).unwrap().permissions());
+    assert_eq!(mode & 0o777, 0o700);
     let bin_dir = binary("sim").parent().unwrap().to_owned();
     let run = Command::new(binary("supervisor"))
         .current_dir(root())
