@@ -52,6 +52,52 @@ fn wait_for_file(path: &Path, timeout: Duration) -> bool {
     false
 }
 
+/// The shoulder robot: the quickest run.
+const ROBOT: &str = "deploy/robots/anthrob-shoulder.toml";
+const MODEL: &str = "deploy/models/anthrob-shoulder.json";
+
+/// The recorder of the system `prefix` into `mcap`, in `mode`.
+fn recorder(prefix: &str, mcap: &Path, mode: &str) -> Command {
+    let mut cmd = Command::new(binary("recorder"));
+    cmd.current_dir(root())
+        .args(["--prefix", prefix, "--mode", mode, "--robot", ROBOT])
+        .arg("--out")
+        .arg(mcap);
+    cmd
+}
+
+/// The supervisor of the shoulder system `prefix` for `cycles` in `mode`, its run in `out`.
+fn supervisor(prefix: &str, out: &Path, mode: &str, cycles: u64) -> Command {
+    let bin_dir = binary("sim").parent().unwrap().to_owned();
+    let mut cmd = Command::new(binary("supervisor"));
+    cmd.current_dir(root())
+        .args(["--deployment", "deploy/anthrob.toml", "--robot", ROBOT])
+        .args([
+            "--model",
+            MODEL,
+            "--mode",
+            mode,
+            "--cycles",
+            &cycles.to_string(),
+        ])
+        .args(["--prefix", prefix, "--no-table"])
+        .arg("--bin-dir")
+        .arg(&bin_dir)
+        .arg("--out")
+        .arg(out);
+    cmd
+}
+
+/// `anthrob report OUT`, run to its end.
+fn report(out: &Path) -> std::process::Output {
+    Command::new(binary("anthrob"))
+        .current_dir(root())
+        .arg("report")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_its_results() {
     let py = python();
@@ -60,12 +106,7 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     let _ = std::fs::remove_dir_all(&out);
     // the run's folder is not there yet: the recorder makes it (the user's only)
     let mcap = out.join("run.mcap");
-    let robot = "deploy/robots/anthrob-shoulder.toml";
-    let mut recorder = Command::new(binary("recorder"))
-        .current_dir(root())
-        .args(["--prefix", &prefix, "--mode", "lockstep", "--robot", robot])
-        .arg("--out")
-        .arg(&mcap)
+    let mut recorder = recorder(&prefix, &mcap, "lockstep")
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -76,17 +117,7 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     let mode =
         std::os::unix::fs::PermissionsExt::mode(&std::fs::metadata(&out).unwrap().permissions());
     assert_eq!(mode & 0o777, 0o700);
-    let bin_dir = binary("sim").parent().unwrap().to_owned();
-    let run = Command::new(binary("supervisor"))
-        .current_dir(root())
-        .args(["--deployment", "deploy/anthrob.toml", "--robot", robot])
-        .args(["--model", "deploy/models/anthrob-shoulder.json"])
-        .args(["--mode", "lockstep", "--cycles", &CYCLES.to_string()])
-        .args(["--prefix", &prefix, "--no-table"])
-        .arg("--bin-dir")
-        .arg(&bin_dir)
-        .arg("--out")
-        .arg(&out)
+    let run = supervisor(&prefix, &out, "lockstep", CYCLES)
         .output()
         .unwrap();
     assert!(
@@ -113,12 +144,7 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     assert!(said.contains("0 cycles missing"), "{said}");
     assert!(said.contains("the run is done"), "{said}");
 
-    let report = Command::new(binary("anthrob"))
-        .current_dir(root())
-        .arg("report")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let report = report(&out);
     assert!(
         report.status.success(),
         "{}",
@@ -249,26 +275,12 @@ fn a_killed_runs_recording_opens_and_is_reported_up_to_where_it_ends() {
     let _ = std::fs::remove_dir_all(&out);
     std::fs::create_dir_all(&out).unwrap();
     let mcap = out.join("run.mcap");
-    let robot = "deploy/robots/anthrob-shoulder.toml";
-    let mut recorder = Command::new(binary("recorder"))
-        .current_dir(root())
-        .args(["--prefix", &prefix, "--robot", robot])
-        .arg("--out")
-        .arg(&mcap)
+    let mut recorder = recorder(&prefix, &mcap, "realtime")
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
     assert!(wait_for_file(&mcap, Duration::from_secs(20)));
-    let bin_dir = binary("sim").parent().unwrap().to_owned();
-    let mut sup = Command::new(binary("supervisor"))
-        .current_dir(root())
-        .args(["--deployment", "deploy/anthrob.toml", "--robot", robot])
-        .args(["--model", "deploy/models/anthrob-shoulder.json"])
-        .args(["--cycles", "60000", "--prefix", &prefix, "--no-table"])
-        .arg("--bin-dir")
-        .arg(&bin_dir)
-        .arg("--out")
-        .arg(&out)
+    let mut sup = supervisor(&prefix, &out, "realtime", 60_000)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .process_group(0)
@@ -282,12 +294,7 @@ fn a_killed_runs_recording_opens_and_is_reported_up_to_where_it_ends() {
     let _ = (sup.wait(), recorder.wait());
     // the killed run's processes end on their own (they see their supervisor gone)
     std::thread::sleep(Duration::from_secs(2));
-    let report = Command::new(binary("anthrob"))
-        .current_dir(root())
-        .arg("report")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let report = report(&out);
     let stdout = String::from_utf8_lossy(&report.stdout);
     assert!(
         report.status.success(),

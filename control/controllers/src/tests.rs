@@ -290,51 +290,71 @@ fn dsc_on_an_ideal_plant_tracks_to_numerical_precision() {
     );
 }
 
-/// Each low-level law brings a muscle's force to a step in its reference on a held arm.
-#[test]
-fn low_level_controllers_track_a_force_step() {
+/// The full arm held by hand at its start pose, every muscle on the law of `kind` with a
+/// constant force reference (`force_n(i)`) for `cycles` steps; `each(k, forces)` sees the true
+/// forces after step `k`.
+fn on_a_held_arm(
+    kind: LowLevelKind,
+    cycles: usize,
+    force_n: impl Fn(&Robot, usize) -> f64,
+    mut each: impl FnMut(usize, &[f64; MAX_MUSCLES]),
+) {
     let desc = robot("anthrob.toml");
     let g = gains();
-    for kind in [LowLevelKind::Dsc, LowLevelKind::Cfc] {
-        let mut plant = Plant::new(&desc.true_plant()).unwrap();
-        let m = desc.muscle_count();
-        let mut low: Vec<MuscleController> = (0..m)
-            .map(|i| MuscleController::new(kind, &desc, i, &g))
-            .collect();
-        let target = MuscleReference {
-            force_n: 40.0,
+    let mut plant = Plant::new(&desc.true_plant()).unwrap();
+    let m = desc.muscle_count();
+    let mut low: Vec<MuscleController> = (0..m)
+        .map(|i| MuscleController::new(kind, &desc, i, &g))
+        .collect();
+    let references: Vec<MuscleReference> = (0..m)
+        .map(|i| MuscleReference {
+            force_n: force_n(&desc, i),
             lr_m_s: 0.0,
             length_rate_m_s: 0.0,
             valid: true,
-        };
-        let hold = *plant.true_state();
-        let mut cmds = vec![None; m];
-        let mut at_half_second = [0.0; MAX_MUSCLES];
-        for k in 0..1000 {
-            let s = *plant.sensors();
-            for i in 0..m {
-                let input = MuscleInput {
-                    force_n: s.muscles[i].force_n,
-                    spindle_velocity_rad_s: s.muscles[i].spindle_velocity_rad_s,
-                };
-                cmds[i] = Some(low[i].step(&input, &target, 1e-3));
-            }
-            // the arm is held by hand at its start pose
-            plant.step_guided(&cmds, hold.alpha, VecQ::zeros()).unwrap();
-            if k == 500 {
-                at_half_second = plant.true_state().sensor_force_n;
-            }
+        })
+        .collect();
+    let hold = *plant.true_state();
+    let mut cmds = vec![None; m];
+    for k in 0..cycles {
+        let s = *plant.sensors();
+        for i in 0..m {
+            let input = MuscleInput {
+                force_n: s.muscles[i].force_n,
+                spindle_velocity_rad_s: s.muscles[i].spindle_velocity_rad_s,
+            };
+            cmds[i] = Some(low[i].step(&input, &references[i], 1e-3));
         }
+        plant.step_guided(&cmds, hold.alpha, VecQ::zeros()).unwrap();
+        each(k, &plant.true_state().sensor_force_n);
+    }
+}
+
+/// Each low-level law brings a muscle's force to a step in its reference on a held arm.
+#[test]
+fn low_level_controllers_track_a_force_step() {
+    let m = robot("anthrob.toml").muscle_count();
+    for kind in [LowLevelKind::Dsc, LowLevelKind::Cfc] {
+        let mut at_half_second = [0.0; MAX_MUSCLES];
+        let mut last = [0.0; MAX_MUSCLES];
+        on_a_held_arm(
+            kind,
+            1000,
+            |_, _| 40.0,
+            |k, f| {
+                if k == 500 {
+                    at_half_second = *f;
+                }
+                last = *f;
+            },
+        );
         for i in 0..m {
             assert!(
                 (at_half_second[i] - 40.0).abs() < 2.0,
                 "{kind:?} muscle {i}: {} N after 0.5 s",
                 at_half_second[i]
             );
-            assert!(
-                (plant.true_state().sensor_force_n[i] - 40.0).abs() < 0.5,
-                "{kind:?} muscle {i}"
-            );
+            assert!((last[i] - 40.0).abs() < 0.5, "{kind:?} muscle {i}");
         }
     }
 }
@@ -401,40 +421,20 @@ fn gains_files_are_checked() {
 #[test]
 fn a_force_step_to_the_bound_does_not_carry_the_force_past_it() {
     let desc = robot("anthrob.toml");
-    let g = gains();
+    let m = desc.muscle_count();
     for kind in [LowLevelKind::Dsc, LowLevelKind::Cfc] {
-        let mut plant = Plant::new(&desc.true_plant()).unwrap();
-        let m = desc.muscle_count();
-        let mut low: Vec<MuscleController> = (0..m)
-            .map(|i| MuscleController::new(kind, &desc, i, &g))
-            .collect();
-        let hold = *plant.true_state();
-        let mut cmds = vec![None; m];
         let mut worst = [0.0f64; MAX_MUSCLES];
-        for _ in 0..1500 {
-            let s = *plant.sensors();
-            for i in 0..m {
-                let input = MuscleInput {
-                    force_n: s.muscles[i].force_n,
-                    spindle_velocity_rad_s: s.muscles[i].spindle_velocity_rad_s,
-                };
-                // the reference at the bound at once (a resume from a sagged arm asks that)
-                let to_the_bound = MuscleReference {
-                    force_n: desc.muscles[i].force_max_n,
-                    lr_m_s: 0.0,
-                    length_rate_m_s: 0.0,
-                    valid: true,
-                };
-                cmds[i] = Some(low[i].step(&input, &to_the_bound, 1e-3));
-            }
-            plant.step_guided(&cmds, hold.alpha, VecQ::zeros()).unwrap();
-            for (w, f) in worst
-                .iter_mut()
-                .zip(&plant.true_state().sensor_force_n[..m])
-            {
-                *w = w.max(*f);
-            }
-        }
+        // the reference at the bound at once (a resume from a sagged arm asks that)
+        on_a_held_arm(
+            kind,
+            1500,
+            |d, i| d.muscles[i].force_max_n,
+            |_, f| {
+                for (w, f) in worst.iter_mut().zip(&f[..m]) {
+                    *w = w.max(*f);
+                }
+            },
+        );
         for i in 0..m {
             // without the ceiling: 125 N (DSC), 124 N (CFC)
             let max = desc.muscles[i].force_max_n;

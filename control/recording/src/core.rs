@@ -47,6 +47,48 @@ pub enum RecorderEnd {
     Failed(String),
 }
 
+impl core::fmt::Display for RecorderEnd {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::RunDone => f.write_str("the run is done"),
+            Self::SupervisorGone => f.write_str("the supervisor is gone"),
+            Self::Failed(why) => f.write_str(why),
+        }
+    }
+}
+
+/// How a recorder ended, in words (none yet: it was stopped).
+#[must_use]
+pub fn ended_text(end: Option<&RecorderEnd>) -> String {
+    end.map_or_else(|| "stopped".to_owned(), ToString::to_string)
+}
+
+/// A line of `run.log` for a process's log line or a supervisor's event (other messages have
+/// none): the wall-clock time (RFC 3339, from the message's monotonic time and the offset
+/// between the clocks), the level, who said it, what.
+#[must_use]
+pub fn run_log_line(m: &Message, wall_offset_ns: i128) -> Option<String> {
+    let (time_ns, level, name, text) = match m {
+        Message::Log(l) => (
+            l.time_ns,
+            l.level().map_or("?", |v| v.name()),
+            l.name(),
+            l.text(),
+        ),
+        Message::SupervisorEvent(e) => (e.time_ns, "event", "supervisor", e.text()),
+        _ => return None,
+    };
+    let wall =
+        time::OffsetDateTime::from_unix_timestamp_nanos(i128::from(time_ns) + wall_offset_ns)
+            .ok()
+            .and_then(|t| {
+                t.format(&time::format_description::well_known::Rfc3339)
+                    .ok()
+            })
+            .unwrap_or_else(|| format!("monotonic {time_ns} ns"));
+    Some(format!("{wall} {level:<5} {name}: {text}"))
+}
+
 /// The recorder's core: a recording and the rules for ending it.
 pub struct RecorderCore<W: Write + Seek> {
     recording: Option<Recording<W>>,
@@ -109,8 +151,7 @@ impl<W: Write + Seek> RecorderCore<W> {
         self.end = Some(RecorderEnd::Failed(text));
     }
 
-    fn ending(&mut self, why: RecorderEnd, now: Nanos) {
-        let _ = now;
+    fn ending(&mut self, why: RecorderEnd) {
         if self.end.is_none() {
             self.out.push(Output::Exit(Exit::Done));
             self.end = Some(why);
@@ -127,9 +168,12 @@ impl<W: Write + Seek> RecorderCore<W> {
         }
     }
 
-    /// A drain found `topic`'s buffer full.
-    pub fn handle_full_drain(&mut self, topic: Topic) {
-        if let Some(r) = &mut self.recording {
+    /// A drain of `topic` took `received` samples: as many as its buffer holds means the
+    /// buffer was full, and samples before them may be lost.
+    pub fn handle_drained(&mut self, topic: Topic, received: usize) {
+        if received >= topic.spec().buffer
+            && let Some(r) = &mut self.recording
+        {
             r.note_full_drain(topic);
         }
     }
@@ -144,15 +188,7 @@ impl<W: Write + Seek> RecorderCore<W> {
         extra: &BTreeMap<String, String>,
     ) -> Option<Result<RecordingStats, RecordError>> {
         let mut extra = extra.clone();
-        extra.insert(
-            "ended".to_owned(),
-            match &self.end {
-                None => "stopped".to_owned(),
-                Some(RecorderEnd::RunDone) => "run done".to_owned(),
-                Some(RecorderEnd::SupervisorGone) => "supervisor gone".to_owned(),
-                Some(RecorderEnd::Failed(e)) => e.clone(),
-            },
-        );
+        extra.insert("ended".to_owned(), ended_text(self.end.as_ref()));
         self.recording.map(|r| r.finish(files, &extra))
     }
 }
@@ -188,12 +224,12 @@ impl<W: Write + Seek> Core for RecorderCore<W> {
 
     fn handle_timeout(&mut self, now: Nanos) {
         if self.done_at.is_some_and(|t| now >= t + AFTER_DONE_NS) {
-            self.ending(RecorderEnd::RunDone, now);
+            self.ending(RecorderEnd::RunDone);
         } else if self
             .last_status
             .is_some_and(|t| now >= t + SUPERVISOR_SILENT_NS)
         {
-            self.ending(RecorderEnd::SupervisorGone, now);
+            self.ending(RecorderEnd::SupervisorGone);
         }
     }
 

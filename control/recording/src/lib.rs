@@ -23,7 +23,8 @@ mod reading;
 mod writing;
 
 pub use crate::core::{
-    AFTER_DONE_NS, RECORDED_TOPICS, RecorderCore, RecorderEnd, SUPERVISOR_SILENT_NS,
+    AFTER_DONE_NS, RECORDED_TOPICS, RecorderCore, RecorderEnd, SUPERVISOR_SILENT_NS, ended_text,
+    run_log_line,
 };
 pub use reading::{ReadError, Reading, RecordedMessage};
 pub use writing::{RecordError, Recording, RecordingStats, RunInfo, StreamGaps};

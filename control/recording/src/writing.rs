@@ -163,7 +163,10 @@ fn frame_header_schema() -> serde_json::Value {
 /// A recording being written.
 pub struct Recording<W: Write + Seek> {
     writer: mcap::Writer<W>,
-    channels: BTreeMap<Topic, u16>,
+    /// Each topic's channel: its id and name.
+    channels: BTreeMap<Topic, (u16, String)>,
+    /// The name of each cycled stream seen (its key in the stats), made once.
+    stream_names: BTreeMap<(Topic, Option<u8>), String>,
     decoded_channel: u16,
     cycle_ns: u64,
     newest_cycle: u64,
@@ -200,10 +203,9 @@ impl<W: Write + Seek> Recording<W> {
             let id =
                 writer.add_schema(json::schema_name(topic), SCHEMA_ENCODING, schema.as_bytes())?;
             let metadata = BTreeMap::from([("service".to_owned(), topic.spec().name.to_owned())]);
-            channels.insert(
-                topic,
-                writer.add_channel(id, &channel_of(topic), MESSAGE_ENCODING, &metadata)?,
-            );
+            let name = channel_of(topic);
+            let channel = writer.add_channel(id, &name, MESSAGE_ENCODING, &metadata)?;
+            channels.insert(topic, (channel, name));
         }
         let schema = frame_header_schema().to_string();
         let id = writer.add_schema("anthrob.CanFrameHeader", SCHEMA_ENCODING, schema.as_bytes())?;
@@ -224,6 +226,7 @@ impl<W: Write + Seek> Recording<W> {
         Ok(Self {
             writer,
             channels,
+            stream_names: BTreeMap::new(),
             decoded_channel,
             cycle_ns: run.cycle_ns,
             newest_cycle: 0,
@@ -263,12 +266,21 @@ impl<W: Write + Seek> Recording<W> {
         Ok(())
     }
 
-    fn count(&mut self, channel: &str) {
-        if let Some(n) = self.stats.messages.get_mut(channel) {
+    /// One more message on `channel` (its name is copied once, for its first).
+    fn count(messages: &mut BTreeMap<String, u64>, channel: &str) {
+        if let Some(n) = messages.get_mut(channel) {
             *n += 1;
         } else {
-            self.stats.messages.insert(channel.to_owned(), 1);
+            messages.insert(channel.to_owned(), 1);
         }
+    }
+
+    /// Writes the JSON in the buffer on `topic`'s channel and counts it.
+    fn write_on(&mut self, topic: Topic, log_time: u64, wall_ns: u64) -> Result<(), RecordError> {
+        let channel = self.channels[&topic].0;
+        self.write(channel, log_time, wall_ns)?;
+        Self::count(&mut self.stats.messages, &self.channels[&topic].1);
+        Ok(())
     }
 
     /// A message, taken at `wall_ns` (ns since the Unix epoch).
@@ -280,13 +292,21 @@ impl<W: Write + Seek> Recording<W> {
         let log_time = self.log_time(m.cycle());
         self.json.clear();
         json::write_message(m, &mut self.json);
-        let channel = self.channels[&topic];
-        self.write(channel, log_time, wall_ns)?;
+        self.write_on(topic, log_time, wall_ns)?;
         if let Some((t, muscle, cycle)) = stream_of(m) {
-            let name = stream_name(t, muscle.filter(|&i| usize::from(i) < MAX_MUSCLES));
-            self.stats.streams.entry(name).or_default().take(cycle);
+            let muscle = muscle.filter(|&i| usize::from(i) < MAX_MUSCLES);
+            let name = self
+                .stream_names
+                .entry((t, muscle))
+                .or_insert_with(|| stream_name(t, muscle));
+            if let Some(gaps) = self.stats.streams.get_mut(name.as_str()) {
+                gaps.take(cycle);
+            } else {
+                let mut gaps = StreamGaps::default();
+                gaps.take(cycle);
+                self.stats.streams.insert(name.clone(), gaps);
+            }
         }
-        self.count(&channel_of(topic));
         Ok(())
     }
 
@@ -304,33 +324,32 @@ impl<W: Write + Seek> Recording<W> {
         let log_time = self.log_time(header.map(|h| u64::from(h.0)));
         self.json.clear();
         f.write_json(&mut self.json);
-        let channel = self.channels[&Topic::CanBus];
-        self.write(channel, log_time, wall_ns)?;
-        self.count(&channel_of(Topic::CanBus));
+        self.write_on(Topic::CanBus, log_time, wall_ns)?;
         self.json.clear();
-        let opt = |v: Option<u64>| v.map_or_else(|| "null".to_owned(), |v| v.to_string());
         let _ = write!(
             self.json,
-            r#"{{"sender":{},"id":{},"kind":"{}","cycle":{},"alive":{},"crc_ok":{}}}"#,
+            r#"{{"sender":{},"id":{},"kind":"{}","cycle":"#,
             f.sender,
             f.id,
-            frame_kind(f.id),
-            opt(header.map(|h| u64::from(h.0))),
-            opt(header.map(|h| u64::from(h.1))),
-            frame.crc_matches()
+            frame_kind(f.id)
         );
+        match header {
+            Some((cycle, alive)) => write!(self.json, r#"{cycle},"alive":{alive}"#),
+            None => write!(self.json, r#"null,"alive":null"#),
+        }
+        .unwrap_or_default();
+        let _ = write!(self.json, r#","crc_ok":{}}}"#, frame.crc_matches());
         self.write(self.decoded_channel, log_time, wall_ns)?;
-        self.count(CAN_DECODED_CHANNEL);
+        Self::count(&mut self.stats.messages, CAN_DECODED_CHANNEL);
         Ok(())
     }
 
     /// A drain of `topic`'s subscriber found its buffer full: samples before it may be lost
     /// (the gaps that follow in its streams are the recorder's).
     pub fn note_full_drain(&mut self, topic: Topic) {
-        *self.stats.full_drains.entry(channel_of(topic)).or_default() += 1;
-        let prefix = channel_of(topic);
-        for (name, s) in &mut self.stats.streams {
-            if name.starts_with(&prefix) {
+        Self::count(&mut self.stats.full_drains, &self.channels[&topic].1);
+        for (_, name) in self.stream_names.iter().filter(|((t, _), _)| *t == topic) {
+            if let Some(s) = self.stats.streams.get_mut(name) {
                 s.full_drain_pending = true;
             }
         }

@@ -39,16 +39,13 @@ fn paper_trajectory_has_the_papers_timing() {
     assert!((t.sample(14.0).alpha.elbow_rad - 0.2).abs() < 1e-12);
 }
 
-/// q_dot_d is the derivative of alpha_d and q_ddot_d that of q_dot_d, everywhere.
-#[test]
-fn velocity_and_acceleration_are_consistent_with_the_pose() {
-    let t = paper();
+/// Over `[from, to)` every `step`: the reference's velocity is the derivative of its pose and
+/// its acceleration that of its velocity (central differences).
+fn assert_consistent(sample: impl Fn(f64) -> Reference, from: f64, to: f64, step: f64) {
     let h = 1e-6;
-    let mut k = 0.0;
-    while k < t.duration_s() {
-        let a = t.sample(k - h);
-        let b = t.sample(k + h);
-        let r = t.sample(k);
+    let mut k = from;
+    while k < to {
+        let (a, b, r) = (sample(k - h), sample(k + h), sample(k));
         let numeric = body_rate(&a.alpha, &b.alpha, 2.0 * h);
         assert!(
             (numeric - r.q_dot).norm() < 1e-6,
@@ -61,8 +58,15 @@ fn velocity_and_acceleration_are_consistent_with_the_pose() {
             "t = {k}: {acc} vs {}",
             r.q_ddot
         );
-        k += 0.0137;
+        k += step;
     }
+}
+
+/// q_dot_d is the derivative of alpha_d and q_ddot_d that of q_dot_d, everywhere.
+#[test]
+fn velocity_and_acceleration_are_consistent_with_the_pose() {
+    let t = paper();
+    assert_consistent(|k| t.sample(k), 0.0, t.duration_s(), 0.0137);
 }
 
 #[test]
@@ -167,24 +171,7 @@ fn a_rejoin_runs_from_the_arm_onto_the_moving_trajectory_consistently() {
     let end = at(end_s);
     assert!(skeleton::joint_error(&end.alpha, &t.sample(end_s).alpha).norm() < 1e-12);
     assert!((end.q_dot - t.sample(end_s).q_dot).norm() < 1e-12);
-    let h = 1e-6;
-    let mut k = t0 + 1e-3;
-    while k < end_s {
-        let (a, b, r) = (at(k - h), at(k + h), at(k));
-        let numeric = body_rate(&a.alpha, &b.alpha, 2.0 * h);
-        assert!(
-            (numeric - r.q_dot).norm() < 1e-6,
-            "t = {k}: {numeric} vs {}",
-            r.q_dot
-        );
-        let acc = (b.q_dot - a.q_dot) / (2.0 * h);
-        assert!(
-            (acc - r.q_ddot).norm() < 1e-4 * (1.0 + acc.norm()),
-            "t = {k}: {acc} vs {}",
-            r.q_ddot
-        );
-        k += 0.0113;
-    }
+    assert_consistent(at, t0 + 1e-3, end_s, 0.0113);
 }
 
 #[test]

@@ -9,6 +9,7 @@
 //! the recording.
 
 use std::collections::BTreeMap;
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -19,7 +20,7 @@ use recording::{RecorderCore, Recording, RunInfo};
 use robot_description::Robot;
 use runtime::args::{ModeArg, SystemArgs};
 use runtime::{Ports, Runtime, monotonic_ns};
-use shared_types::{CAN_BUS, Message, RECORDER_PROGRESS, RecorderProgress, Topic};
+use shared_types::{CAN_BUS, RECORDER_PROGRESS, RecorderProgress, Topic};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -66,30 +67,6 @@ fn run_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
         .collect();
     files.sort();
     files
-}
-
-/// A line of `run.log`: the wall-clock time (RFC 3339), the level, who said it, what.
-fn log_line(out: &mut impl std::io::Write, wall_offset_ns: i128, m: &Message) {
-    let (time_ns, level, name, text) = match m {
-        Message::Log(l) => (
-            l.time_ns,
-            l.level().map_or("?", |v| v.name()),
-            l.name(),
-            l.text(),
-        ),
-        Message::SupervisorEvent(e) => (e.time_ns, "event", "supervisor", e.text()),
-        _ => return,
-    };
-    let wall =
-        time::OffsetDateTime::from_unix_timestamp_nanos(i128::from(time_ns) + wall_offset_ns)
-            .ok()
-            .and_then(|t| {
-                t.format(&time::format_description::well_known::Rfc3339)
-                    .ok()
-            })
-            .unwrap_or_else(|| format!("monotonic {time_ns} ns"));
-    // a line that cannot be written is lost, never the recording
-    let _ = writeln!(out, "{wall} {level:<5} {name}: {text}");
 }
 
 fn main() -> anyhow::Result<std::process::ExitCode> {
@@ -145,13 +122,14 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         per_topic.fill(0);
         ports.receive(|m| {
             per_topic[m.topic() as usize] += 1;
-            log_line(&mut run_log, wall_offset_ns, &m);
+            if let Some(line) = recording::run_log_line(&m, wall_offset_ns) {
+                // a line that cannot be written is lost, never the recording
+                let _ = writeln!(run_log, "{line}");
+            }
             core.handle_message(&m, now);
         })?;
         for t in Topic::ALL {
-            if per_topic[t as usize] >= t.spec().buffer {
-                core.handle_full_drain(t);
-            }
+            core.handle_drained(t, per_topic[t as usize]);
         }
         if now >= flush_at {
             let _ = std::io::Write::flush(&mut run_log);
@@ -162,9 +140,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
             frames += 1;
             core.handle_can_frame(&f, now);
         }
-        if frames >= Topic::CanBus.spec().buffer {
-            core.handle_full_drain(Topic::CanBus);
-        }
+        core.handle_drained(Topic::CanBus, frames);
         // how far it has recorded: a lockstep gateway does not run ahead of it
         progress.send_copy(RecorderProgress {
             cycle: cores::Core::status(&core).cycle,
@@ -201,14 +177,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
                 bytes as f64 / 1e6,
                 stats.json_bytes as f64 / 1e6,
                 files.len(),
-                match end {
-                    None => "stopped".to_owned(),
-                    Some(recording::RecorderEnd::RunDone) => "the run is done".to_owned(),
-                    Some(recording::RecorderEnd::SupervisorGone) => {
-                        "the supervisor is gone".to_owned()
-                    }
-                    Some(recording::RecorderEnd::Failed(e)) => e,
-                }
+                recording::ended_text(end.as_ref())
             );
         }
         Some(Err(e)) => {

@@ -438,15 +438,11 @@ impl Ports {
 
     /// Opens the ports of `core`'s topics.
     pub fn of(rt: &Runtime, core: &dyn Core) -> Result<Self, RuntimeError> {
-        let mut inputs = Vec::new();
-        for &t in core.inputs() {
-            inputs.push((t, subscriber(rt, t)?));
-        }
-        let mut outputs = Vec::new();
+        let mut ports = Self::subscribing(rt, core.inputs())?;
         for &t in core.outputs() {
-            outputs.extend(publisher(rt, t)?);
+            ports.outputs.extend(publisher(rt, t)?);
         }
-        Ok(Self { inputs, outputs })
+        Ok(ports)
     }
 
     /// Closes the subscriptions the core no longer takes.

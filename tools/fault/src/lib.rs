@@ -294,10 +294,8 @@ impl Probe {
                 continue;
             }
             if let Some(r) = self.recent_references.iter().find(|r| r.cycle == s.cycle) {
-                let configuration = |wxyz: [f64; 4], elbow_rad| skeleton::Configuration {
-                    shoulder: nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::new(
-                        wxyz[0], wxyz[1], wxyz[2], wxyz[3],
-                    )),
+                let configuration = |[w, x, y, z]: [f64; 4], elbow_rad| skeleton::Configuration {
+                    shoulder: skeleton::quaternion_wxyz(w, x, y, z),
                     elbow_rad,
                 };
                 let e = skeleton::joint_error(

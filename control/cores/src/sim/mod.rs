@@ -263,24 +263,23 @@ impl SimCore {
         };
         truth.force_n[..m].copy_from_slice(&t.sensor_force_n[..m]);
         truth.applied_voltage_v[..m].copy_from_slice(&t.applied_voltage_v[..m]);
-        let truth = shared_types::refill(&mut self.truth_slot, truth);
-        self.out.publish(Message::Truth(truth));
         if self.config.trace {
-            let t = self.plant.true_state();
-            let q = t.alpha.shoulder.quaternion();
-            let max_force = t.sensor_force_n[..m]
+            let max_force = truth.force_n[..m]
                 .iter()
                 .fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+            let [w, x, y, z] = truth.shoulder_wxyz;
             self.out.push(Output::Trace([
-                q.w,
-                q.i,
-                q.j,
-                q.k,
-                t.alpha.elbow_rad,
+                w,
+                x,
+                y,
+                z,
+                truth.elbow_rad,
                 max_force,
                 f64::from(cycle),
             ]));
         }
+        let truth = shared_types::refill(&mut self.truth_slot, truth);
+        self.out.publish(Message::Truth(truth));
         if let Err(e) = self.plant.step(&voltage_v[..m]) {
             self.ended = true;
             self.out.push(Output::Exit(Exit::Failed(e.to_string())));

@@ -288,3 +288,41 @@ fn a_full_disk_stops_the_recorder_with_the_reason() {
     c.handle_message(&truth(k), k * MS);
     assert!(c.finish(&[], &BTreeMap::new()).is_none());
 }
+
+#[test]
+fn run_log_lines_carry_the_wall_time_level_and_who_said_it() {
+    let line = Message::Log(Box::new(shared_types::LogLine {
+        time_ns: 1_500_000_000,
+        level: cores::Level::Warn.code(),
+        name: text_field("observer"),
+        text: text_field("motion capture lost"),
+    }));
+    // monotonic 1.5 s, the wall clock 2026-12-17T00:00:00Z at monotonic 0
+    let offset = 1_797_465_600_000_000_000i128;
+    assert_eq!(
+        run_log_line(&line, offset).unwrap(),
+        "2026-12-17T00:00:01.5Z warn  observer: motion capture lost"
+    );
+    let event = Message::SupervisorEvent(shared_types::SupervisorEvent {
+        seq: 1,
+        time_ns: 0,
+        text: text_field("state running: all up"),
+    });
+    assert_eq!(
+        run_log_line(&event, offset).unwrap(),
+        "2026-12-17T00:00:00Z event supervisor: state running: all up"
+    );
+    assert_eq!(run_log_line(&truth(1), offset), None);
+}
+
+#[test]
+fn the_recorder_takes_every_topic_of_a_core_but_its_own_progress_and_the_bus() {
+    let mut expected: Vec<Topic> = Topic::ALL
+        .into_iter()
+        .filter(|t| !matches!(t, Topic::CanBus | Topic::RecorderProgress))
+        .collect();
+    let mut taken = RECORDED_TOPICS.to_vec();
+    expected.sort_unstable();
+    taken.sort_unstable();
+    assert_eq!(taken, expected);
+}
