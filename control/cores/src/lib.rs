@@ -25,6 +25,7 @@ pub mod controller;
 pub mod e2e;
 pub mod gateway;
 pub mod heartbeat;
+pub mod journal;
 pub mod muscle_node;
 pub mod observer;
 pub mod planner;

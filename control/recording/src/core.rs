@@ -12,7 +12,7 @@ use crate::{RecordError, Recording, RecordingStats};
 
 /// Every topic a process core publishes (the bus's frames come through
 /// [`RecorderCore::handle_can_frame`]).
-pub const RECORDED_TOPICS: [Topic; 16] = [
+pub const RECORDED_TOPICS: [Topic; 18] = [
     Topic::MuscleSensors,
     Topic::Mocap,
     Topic::JointState,
@@ -29,6 +29,8 @@ pub const RECORDED_TOPICS: [Topic; 16] = [
     Topic::BusStatus,
     Topic::Truth,
     Topic::Log,
+    Topic::Journal,
+    Topic::ProcessStarts,
 ];
 
 /// After the supervisor's `done`, the processes' last heartbeats and summaries still come.

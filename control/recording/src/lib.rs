@@ -20,6 +20,7 @@
 
 mod core;
 mod reading;
+pub mod replay;
 mod writing;
 
 pub use crate::core::{

@@ -5,57 +5,14 @@
 
 use std::time::Duration;
 
-use anyhow::bail;
 use clap::Parser;
-use controllers::{ControllerKind, Gains};
-use cores::e2e::E2eConfig;
-use cores::muscle_node::{MuscleNodeConfig, MuscleNodeCore};
 use cores::{Core as _, Output};
-use robot_description::Robot;
-use runtime::args::{ModeArg, SystemArgs, WakeArg};
+use runtime::args::WakeArg;
 use runtime::{CycleLatch, Doorbell, Inbox, Shell, monotonic_ns};
 use shared_types::{
-    MUSCLE_COMMANDS, MUSCLE_REFERENCES, MUSCLE_SENSORS, Message, SUPERVISOR_STATUS, WAKE_GATEWAY,
-    WAKE_MUSCLES,
+    MUSCLE_COMMANDS, MUSCLE_REFERENCES, MUSCLE_SENSORS, Message, SUPERVISOR_STATUS, Topic,
+    WAKE_GATEWAY, WAKE_MUSCLES,
 };
-
-#[derive(Debug, Parser)]
-#[command(
-    name = "muscle-node",
-    version,
-    about = "One muscle's low-level controller"
-)]
-struct Args {
-    #[command(flatten)]
-    system: SystemArgs,
-    /// The gains file.
-    #[arg(long, default_value = "deploy/gains/paper.toml")]
-    gains: std::path::PathBuf,
-    /// Which muscle (index in the robot file).
-    #[arg(long)]
-    muscle: usize,
-    /// The controller the system runs (CFC uses its force controller, the others DSC's).
-    #[arg(long, default_value = "ad-jfmf", value_parser = runtime::args::controller)]
-    controller: ControllerKind,
-    /// lockstep: wait for the references each cycle needs; realtime: use the newest that has
-    /// arrived (a late high level is then counted, never waited for).
-    #[arg(long, value_enum, default_value = "lockstep")]
-    mode: ModeArg,
-    /// Real time: references older than this are not tracked; the muscle goes to its
-    /// pretension and the node raises an alarm (the supervisor then safe-stops the system).
-    /// It covers a restart of the high level (the goal: within 500 ms).
-    #[arg(long, default_value_t = 500)]
-    reference_timeout_ms: u64,
-    /// Real time: the supervision of its sensor samples over a window (lost and rejected ones
-    /// are errors); beyond `max_errors` an alarm, until the window holds at most
-    /// `recover_max_errors` (the deployment's `[supervision] sensors`).
-    #[arg(long, default_value_t = E2eConfig::SENSORS)]
-    sensor_supervision: E2eConfig,
-    /// How this node and the gateway wake each other: futex (the system's cycle latch) or
-    /// event (iceoryx2 events); the gateway must use the same.
-    #[arg(long, value_enum, default_value = "futex")]
-    wake: WakeArg,
-}
 
 /// Where the node waits for its inputs and says its command is out (the cycle latch is open
 /// either way: it also counts the supervisor's statuses).
@@ -113,35 +70,13 @@ impl Wake {
 }
 
 fn main() -> anyhow::Result<std::process::ExitCode> {
-    let args = Args::parse();
-    let robot = Robot::from_file(&args.system.robot)?;
-    let gains = Gains::from_file(&args.gains)?;
-    if args.muscle >= robot.muscle_count() {
-        bail!(
-            "--muscle {}: the robot `{}` has muscles 0 to {}",
-            args.muscle,
-            robot.name,
-            robot.muscle_count() - 1
-        );
-    }
+    let args = muscle_node::Args::parse();
     let i = args.muscle;
-    let mut config = MuscleNodeConfig::new(
-        &robot,
-        &gains,
-        i,
-        args.mode.into(),
-        args.reference_timeout_ms,
-    );
-    config.supervision = runtime::shell::supervision()?;
-    config.guard.sensors = args.sensor_supervision;
-    let mut core = MuscleNodeCore::new(config, &robot, &gains, args.controller);
-    let name = format!("muscle-node-{i}");
+    let name = muscle_node::name(i);
     let mut shell = Shell::start(&name, &args.system.prefix)?;
-    let count = robot.muscle_count();
-    let latch = CycleLatch::for_process(
-        &args.system.prefix,
-        runtime::shell::supervision()?.is_some(),
-    )?;
+    let started = shell.started();
+    let (mut core, count) = muscle_node::build(&args, &started)?;
+    let latch = CycleLatch::for_process(&args.system.prefix, started.supervision.is_some())?;
     let mut wake = match args.wake {
         WakeArg::Futex => Wake::Futex {
             seen: latch.muscles_generation(),
@@ -172,10 +107,13 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         };
         let woke = monotonic_ns();
         if shell.supervisor_died() {
+            shell.journal.supervisor_gone(woke);
             cores::Core::handle_supervisor_gone(&mut core, woke);
         }
+        // every call of the core goes into the journal first (the keys `Message::key` gives)
         for _ in 0..budget {
             let Some(s) = sensors.receive()? else { break };
+            shell.journal.input(Topic::MuscleSensors, s.cycle, woke);
             core.handle_sensors(&s, woke);
         }
         // the supervisor's statuses are looked for only when it has published one
@@ -183,10 +121,14 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         if published != statuses {
             statuses = published;
             while let Some(st) = supervisor.receive()? {
+                shell
+                    .journal
+                    .input(Topic::SupervisorStatus, st.time_ns, woke);
                 core.handle_supervisor_status(&st, woke);
             }
         }
         if core.poll_timeout().is_some_and(|t| t <= woke) {
+            shell.journal.timeout(woke);
             core.handle_timeout(woke);
         }
         let mut exit = None;
@@ -194,10 +136,13 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
             // the references are received on the cycles that use them only (every fifth)
             if core.needs_references() {
                 while let Some(r) = references.receive()? {
+                    shell.journal.input(Topic::MuscleReferences, r.cycle, woke);
                     core.handle_references(&r, woke);
                 }
             }
-            let Some(o) = core.poll_output() else { break };
+            let o = core.poll_output();
+            shell.journal.poll(o.is_some());
+            let Some(o) = o else { break };
             match o {
                 Output::Publish(Message::MuscleCommand(c)) => {
                     out.send_copy(c)?;
@@ -222,6 +167,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         } else {
             asked = false;
         }
+        shell.publish_journal();
         shell.beacon.tick(&core.status());
     }
     shell.finish(&core.status(), &core.summary());

@@ -175,6 +175,13 @@ pub struct Shell {
     _claim: crate::claim::Claim,
     /// Its log lines for recorders (`log`).
     log: Publisher<ipc::Service, shared_types::LogLine, ()>,
+    /// What its core was handed, for recorders (`journal`): a replay's script.
+    pub journal: cores::journal::Journal,
+    journal_out: Publisher<ipc::Service, shared_types::JournalBatch, ()>,
+    /// Its start (kept while it lives: a sample goes with its publisher's memory).
+    _start: Publisher<ipc::Service, shared_types::ProcessStart, ()>,
+    /// When it started (CLOCK_MONOTONIC): the time a core that takes one is made with.
+    started_ns: u64,
 }
 
 static LOGGING: std::sync::Once = std::sync::Once::new();
@@ -218,7 +225,21 @@ impl Shell {
         let rt = Runtime::new(name, prefix)?;
         let beacon = Beacon::new(&rt, name, HEARTBEAT_PERIOD)?;
         let log = rt.publisher(shared_types::LOG)?;
+        let journal_out = rt.publisher(shared_types::JOURNAL)?;
         init_logging();
+        let started_ns = monotonic_ns();
+        let pid = std::process::id();
+        // what a replay builds its core from: the command line and the supervisor's link
+        let args: Vec<String> = std::env::args().skip(1).collect();
+        let start = shared_types::ProcessStart::new(
+            name,
+            pid,
+            started_ns,
+            supervisor.map_or(0, |l| l.supervision.status_timeout_ns),
+            &args,
+        );
+        let start_out = rt.publisher(shared_types::PROCESS_STARTS)?;
+        let _ = start_out.send_copy(start);
         Ok(Self {
             rt,
             beacon,
@@ -227,7 +248,30 @@ impl Shell {
             supervisor_gone: false,
             _claim: claim,
             log,
+            journal: cores::journal::Journal::new(name, pid),
+            journal_out,
+            _start: start_out,
+            started_ns,
         })
+    }
+
+    /// What it started with beyond its command line (what its core is built with; a replay
+    /// reads the same from its `ProcessStart`).
+    #[must_use]
+    pub fn started(&self) -> cores::journal::Started {
+        cores::journal::Started {
+            pid: std::process::id(),
+            time_ns: self.started_ns,
+            supervision: self.supervisor.map(|l| l.supervision),
+        }
+    }
+
+    /// Publishes the journal's full batches (after the cycle's outputs: off its path). A batch
+    /// that cannot be published is lost, never the process; its number shows the gap.
+    pub fn publish_journal(&mut self) {
+        while let Some(batch) = self.journal.poll_batch() {
+            let _ = self.journal_out.send_copy(batch);
+        }
     }
 
     /// True once, when the supervisor that started this process is first seen gone (a
@@ -269,9 +313,13 @@ impl Shell {
         let _ = writeln!(std::io::stdout().lock(), "{text}");
     }
 
-    /// The last heartbeat, with the final figures, and the core's summary lines.
+    /// The last heartbeat, with the final figures, the rest of the journal, and the core's
+    /// summary lines.
     pub fn finish(&mut self, status: &Status, summary: &[String]) {
         self.beacon.publish(status);
+        for batch in self.journal.flush() {
+            let _ = self.journal_out.send_copy(batch);
+        }
         for line in summary {
             self.print(line);
         }
@@ -397,6 +445,8 @@ any_port! {
     Truth / Truth(shared_types::Truth) = TRUTH, |k: &mut Keep<_>, m| Message::Truth(k.wrap(m));
     RecorderProgress / RecorderProgress(shared_types::RecorderProgress) = RECORDER_PROGRESS, |_: &mut Keep<_>, m| Message::RecorderProgress(m);
     Log / Log(shared_types::LogLine) = LOG, |_: &mut Keep<_>, m| Message::Log(Box::new(m));
+    Journal / Journal(shared_types::JournalBatch) = JOURNAL, |_: &mut Keep<_>, m| Message::Journal(Box::new(m));
+    ProcessStarts / ProcessStart(shared_types::ProcessStart) = PROCESS_STARTS, |_: &mut Keep<_>, m| Message::ProcessStart(Box::new(m));
 }
 
 /// The ports of a core: a subscriber per topic it takes, a publisher per topic it publishes.
@@ -511,14 +561,24 @@ pub fn serve<C: Core>(
         }
         let woke = monotonic_ns();
         if shell.supervisor_died() {
+            shell.journal.supervisor_gone(woke);
             core.handle_supervisor_gone(woke);
         }
+        let journal = &mut shell.journal;
         ports.close_unused(core);
-        ports.receive(|m| core.handle_message(&m, woke))?;
+        ports.receive(|m| {
+            journal.message(&m, woke);
+            core.handle_message(&m, woke);
+        })?;
         if core.poll_timeout().is_some_and(|t| t <= woke) {
+            journal.timeout(woke);
             core.handle_timeout(woke);
         }
-        while let Some(o) = core.poll_output() {
+        while let Some(o) = {
+            let o = core.poll_output();
+            shell.journal.poll(o.is_some());
+            o
+        } {
             match o {
                 Output::Publish(m) => {
                     ports.publish(&m)?;
@@ -537,6 +597,7 @@ pub fn serve<C: Core>(
                 | Output::StatusPublished => {}
             }
         }
+        shell.publish_journal();
         shell.beacon.tick(&core.status());
     }
     Ok(Exit::Done)

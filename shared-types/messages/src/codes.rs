@@ -323,6 +323,20 @@ code_enum! {
     }
 }
 
+code_enum! {
+    /// What a process's shell did to its core (a [`crate::JournalEntry`]).
+    pub enum JournalKind ("journal kind") {
+        /// Handed it a message (topic and key).
+        Message = 0, "message";
+        /// Its timer.
+        Timeout = 1, "timeout";
+        /// Told it the supervisor is gone.
+        SupervisorGone = 2, "supervisor gone";
+        /// Asked it for its next output.
+        Poll = 3, "poll";
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -18,9 +18,9 @@ use serde_json::{Map, Value, json};
 
 use crate::{
     AdaptiveWeights, BusStatus, CanFrame, DriverStatus, FaultRequest, Heartbeat, JointState,
-    LogLine, MAX_MUSCLES, Message, MocapFrame, MuscleCommand, MuscleReference, MuscleReferences,
-    MuscleSensor, MuscleSensors, ProcessStatus, RecorderProgress, Reference, SupervisorEvent,
-    SupervisorStatus, Topic, Truth, text_field,
+    JournalBatch, JournalEntry, LogLine, MAX_MUSCLES, Message, MocapFrame, MuscleCommand,
+    MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors, ProcessStart, ProcessStatus,
+    RecorderProgress, Reference, SupervisorEvent, SupervisorStatus, Topic, Truth, text_field,
 };
 
 /// Why a JSON value is not the message it should be.
@@ -261,6 +261,9 @@ macro_rules! record {
 
 type Neurons = [f64; crate::MAX_NEURONS];
 type Processes = [ProcessStatus; crate::MAX_PROCESSES];
+type Entries = [JournalEntry; crate::JOURNAL_BATCH];
+// the `text[2048]` of `ProcessStart::argv` below
+const _: () = assert!(crate::MAX_ARGV_BYTES == 2048);
 
 record!(MuscleSensor "one muscle's sensors" {
     spindle_rad: f64, spindle_velocity_rad_s: f64, force_n: f64, status: u8, valid: bool,
@@ -333,6 +336,16 @@ record!(RecorderProgress "how far a recorder has recorded" { cycle: u64, pid: u3
 record!(LogLine "a process's log line" {
     time_ns: u64, level: u8, name: text[32], text: text[160],
 });
+record!(JournalEntry "what a shell did to its core" {
+    time_ns: u64, key: u64, kind: u8, topic: u8,
+});
+record!(JournalBatch "a process's journal, a batch of entries" {
+    name: text[32], pid: u32, seq: u64, count: u16, entries: Entries,
+});
+record!(ProcessStart "a process's start and command line" {
+    time_ns: u64, pid: u32, name: text[32], status_timeout_ns: u64, argv: text[2048],
+    argv_truncated: bool,
+});
 record!(Truth "the simulated robot's ground truth of a cycle" {
     cycle: u64, shoulder_wxyz: [f64; 4], elbow_rad: f64, q_dot: [f64; 4],
     muscle_count: u8, force_n: [f64; MAX_MUSCLES], applied_voltage_v: [f64; MAX_MUSCLES],
@@ -359,6 +372,8 @@ pub const fn schema_name(topic: Topic) -> &'static str {
         Topic::Truth => "anthrob.Truth",
         Topic::RecorderProgress => "anthrob.RecorderProgress",
         Topic::Log => "anthrob.LogLine",
+        Topic::Journal => "anthrob.JournalBatch",
+        Topic::ProcessStarts => "anthrob.ProcessStart",
     }
 }
 
@@ -383,6 +398,8 @@ pub fn schema(topic: Topic) -> Value {
         Topic::Truth => Truth::schema(),
         Topic::RecorderProgress => RecorderProgress::schema(),
         Topic::Log => LogLine::schema(),
+        Topic::Journal => JournalBatch::schema(),
+        Topic::ProcessStarts => ProcessStart::schema(),
     };
     if let Value::Object(o) = &mut s {
         o.insert(
@@ -413,6 +430,8 @@ pub fn write_message(m: &Message, out: &mut String) {
         Message::Truth(x) => x.write_json(out),
         Message::RecorderProgress(x) => x.write_json(out),
         Message::Log(x) => x.write_json(out),
+        Message::Journal(x) => x.write_json(out),
+        Message::ProcessStart(x) => x.write_json(out),
     }
 }
 
@@ -449,6 +468,8 @@ pub fn read_message(topic: Topic, v: &Value) -> Result<Message, JsonError> {
         Topic::Truth => Message::Truth(Arc::new(Truth::read_json(v)?)),
         Topic::RecorderProgress => Message::RecorderProgress(RecorderProgress::read_json(v)?),
         Topic::Log => Message::Log(Box::new(LogLine::read_json(v)?)),
+        Topic::Journal => Message::Journal(Box::new(JournalBatch::read_json(v)?)),
+        Topic::ProcessStarts => Message::ProcessStart(Box::new(ProcessStart::read_json(v)?)),
         Topic::CanBus => {
             return Err(JsonError::new(
                 "the bus's frames are no message of a process core",

@@ -19,8 +19,8 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
 pub use codes::{
-    Alarm, Command, ControllerKind, FaultKind, LogLevel, Phase, ProcessState, QpOutcome,
-    SafetyState, UnknownCode, UnknownName,
+    Alarm, Command, ControllerKind, FaultKind, JournalKind, LogLevel, Phase, ProcessState,
+    QpOutcome, SafetyState, UnknownCode, UnknownName,
 };
 pub use processes::{ProcessKind, ProcessName, is_visitor, system_processes};
 pub use topics::*;
@@ -423,6 +423,131 @@ impl LogLine {
     #[must_use]
     pub fn name(&self) -> &str {
         field_text(&self.name)
+    }
+}
+
+/// Entries in one [`JournalBatch`].
+pub const JOURNAL_BATCH: usize = 64;
+
+/// One thing a process's core was handed or asked, in the order its shell did it: what a
+/// replay does again to the same core (`anthrob replay`). A message is named by its topic and
+/// key ([`Message::key`]); the recording holds the message itself.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct JournalEntry {
+    /// The time the core was given (CLOCK_MONOTONIC), ns.
+    pub time_ns: u64,
+    /// A message's key ([`Message::key`]).
+    pub key: u64,
+    /// A `journal kind` value.
+    pub kind: u8,
+    /// A message's topic ([`Topic::code`]).
+    pub topic: u8,
+}
+
+impl JournalEntry {
+    /// What it is.
+    ///
+    /// # Errors
+    /// A byte that is no journal kind.
+    pub fn kind(&self) -> Result<JournalKind, UnknownCode> {
+        JournalKind::try_from(self.kind)
+    }
+}
+
+/// A process's journal, [`JOURNAL_BATCH`] entries at a time (published when full and at the
+/// process's end; `seq` counts the batches, so a lost one shows).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct JournalBatch {
+    /// The process (`muscle-node-3`).
+    pub name: [u8; 32],
+    pub pid: u32,
+    /// The batch's number in its process's journal, from 0.
+    pub seq: u64,
+    /// The entries used, from the start.
+    pub count: u16,
+    pub entries: [JournalEntry; JOURNAL_BATCH],
+}
+
+impl JournalBatch {
+    /// An empty batch of process `name`.
+    #[must_use]
+    pub fn new(name: &str, pid: u32) -> Self {
+        Self {
+            name: text_field(name),
+            pid,
+            seq: 0,
+            count: 0,
+            entries: [JournalEntry::default(); JOURNAL_BATCH],
+        }
+    }
+
+    #[must_use]
+    pub fn name(&self) -> &str {
+        field_text(&self.name)
+    }
+
+    /// The entries used.
+    #[must_use]
+    pub fn used(&self) -> &[JournalEntry] {
+        &self.entries[..usize::from(self.count).min(JOURNAL_BATCH)]
+    }
+}
+
+/// The bytes of a [`ProcessStart`]'s command line.
+pub const MAX_ARGV_BYTES: usize = 2048;
+
+/// A process has started: what a replay needs to build its core again (published once, by
+/// its shell, before its core is handed anything).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct ProcessStart {
+    /// CLOCK_MONOTONIC when it started (the time its core was made with).
+    pub time_ns: u64,
+    pub pid: u32,
+    pub name: [u8; 32],
+    /// How long the supervisor's status may be silent (0: no supervisor started it).
+    pub status_timeout_ns: u64,
+    /// Its arguments after the program's name, as a JSON array of strings.
+    pub argv: [u8; MAX_ARGV_BYTES],
+    /// The arguments did not fit (a replay cannot build it).
+    pub argv_truncated: bool,
+}
+
+impl ProcessStart {
+    /// The start of process `name` with these arguments (after the program's name).
+    #[must_use]
+    pub fn new(
+        name: &str,
+        pid: u32,
+        time_ns: u64,
+        status_timeout_ns: u64,
+        args: &[String],
+    ) -> Self {
+        let json = serde_json::to_string(args).unwrap_or_default();
+        Self {
+            time_ns,
+            pid,
+            name: text_field(name),
+            status_timeout_ns,
+            argv: text_field(&json),
+            argv_truncated: json.len() >= MAX_ARGV_BYTES,
+        }
+    }
+
+    #[must_use]
+    pub fn name(&self) -> &str {
+        field_text(&self.name)
+    }
+
+    /// Its arguments (none when they did not fit or are not a list of strings).
+    #[must_use]
+    pub fn args(&self) -> Option<Vec<String>> {
+        if self.argv_truncated {
+            return None;
+        }
+        serde_json::from_str(field_text(&self.argv)).ok()
     }
 }
 

@@ -12,8 +12,9 @@ use std::sync::Arc;
 
 use crate::{
     AdaptiveWeights, BusStatus, CanFrame, ControlRequest, ControlResponse, DriverStatus,
-    FaultRequest, Heartbeat, JointState, LogLine, MocapFrame, MuscleCommand, MuscleReferences,
-    MuscleSensors, RecorderProgress, Reference, SupervisorEvent, SupervisorStatus, Truth,
+    FaultRequest, Heartbeat, JointState, JournalBatch, LogLine, MocapFrame, MuscleCommand,
+    MuscleReferences, MuscleSensors, ProcessStart, RecorderProgress, Reference, SupervisorEvent,
+    SupervisorStatus, Truth,
 };
 
 /// How a service is used.
@@ -101,11 +102,16 @@ pub enum Topic {
     RecorderProgress,
     /// every process's log lines -> recorders
     Log,
+    /// the observer, the controller and the muscle nodes -> recorders: what each core was
+    /// handed, in order (a replay's script)
+    Journal,
+    /// every process of the system, once at its start -> recorders: its command line
+    ProcessStarts,
 }
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; 18] = [
+    pub const ALL: [Topic; 20] = [
         Self::MuscleSensors,
         Self::Mocap,
         Self::JointState,
@@ -124,7 +130,25 @@ impl Topic {
         Self::Truth,
         Self::RecorderProgress,
         Self::Log,
+        Self::Journal,
+        Self::ProcessStarts,
     ];
+
+    /// The byte that stands for it in a message (its place in [`Topic::ALL`]).
+    #[must_use]
+    pub fn code(self) -> u8 {
+        Self::ALL
+            .iter()
+            .position(|&t| t == self)
+            .and_then(|i| u8::try_from(i).ok())
+            .unwrap_or(u8::MAX)
+    }
+
+    /// The topic of a byte ([`Topic::code`]).
+    #[must_use]
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.get(usize::from(code)).copied()
+    }
 
     /// The service and its limits.
     #[must_use]
@@ -202,6 +226,14 @@ impl Topic {
                 const S: ServiceSpec = topic("log", 24, 4, 24, 64);
                 &S
             }
+            Self::Journal => {
+                const S: ServiceSpec = topic("journal", 16, 4, 20, 64);
+                &S
+            }
+            Self::ProcessStarts => {
+                const S: ServiceSpec = topic("process_starts", 24, 4, 24, 16);
+                &S
+            }
         }
     }
 }
@@ -254,6 +286,8 @@ pub const CAN_BUS: TopicOf<CanFrame> = TopicOf::new(Topic::CanBus);
 pub const TRUTH: TopicOf<Truth> = TopicOf::new(Topic::Truth);
 pub const RECORDER_PROGRESS: TopicOf<RecorderProgress> = TopicOf::new(Topic::RecorderProgress);
 pub const LOG: TopicOf<LogLine> = TopicOf::new(Topic::Log);
+pub const JOURNAL: TopicOf<JournalBatch> = TopicOf::new(Topic::Journal);
+pub const PROCESS_STARTS: TopicOf<ProcessStart> = TopicOf::new(Topic::ProcessStarts);
 
 /// A request-response service: requests `Q`, responses `R`.
 #[derive(Debug)]
@@ -363,6 +397,8 @@ pub enum Message {
     Truth(Arc<Truth>),
     RecorderProgress(RecorderProgress),
     Log(Box<LogLine>),
+    Journal(Box<JournalBatch>),
+    ProcessStart(Box<ProcessStart>),
 }
 
 /// `value` in `slot`'s allocation when nobody else holds it (no allocation), else in a new
@@ -397,6 +433,8 @@ impl Message {
             Self::Truth(_) => Topic::Truth,
             Self::RecorderProgress(_) => Topic::RecorderProgress,
             Self::Log(_) => Topic::Log,
+            Self::Journal(_) => Topic::Journal,
+            Self::ProcessStart(_) => Topic::ProcessStarts,
         }
     }
 
@@ -412,6 +450,26 @@ impl Message {
             Self::MuscleCommand(m) => Some(m.cycle),
             Self::Truth(m) => Some(m.cycle),
             _ => None,
+        }
+    }
+
+    /// What names it among its topic's messages in a journal (`JournalEntry::key`): its
+    /// cycle, a status its time, the weights their cycle, the others their sequence or time.
+    #[must_use]
+    pub fn key(&self) -> u64 {
+        match self {
+            Self::SupervisorStatus(s) => s.time_ns,
+            Self::AdaptiveWeights(w) | Self::WeightsCheckpoint(w) => w.cycle,
+            Self::SupervisorEvent(e) => e.seq,
+            Self::Heartbeat(h) => h.cycle,
+            Self::DriverStatus(d) => d.time_ns,
+            Self::BusStatus(b) => b.time_ns,
+            Self::Log(l) => l.time_ns,
+            Self::Journal(j) => j.seq,
+            Self::ProcessStart(p) => p.time_ns,
+            Self::Fault(f) => f.seed,
+            Self::RecorderProgress(p) => p.cycle,
+            m => m.cycle().unwrap_or(0),
         }
     }
 }

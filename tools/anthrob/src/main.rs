@@ -3,6 +3,7 @@
 mod dst;
 mod experiment;
 mod learn;
+mod replay;
 mod report;
 mod simulate;
 mod validate;
@@ -39,6 +40,12 @@ enum Command {
     /// The result of a multi-process run from its results folder: the run's row (as
     /// `experiment` prints it), per-process cycle statistics, results.json and error.png.
     Report(report::Args),
+    /// Replay a recorded run: the observer's, the controller's and every muscle node's
+    /// journal (what each received, in order) fed to the same code their processes run,
+    /// built from the command lines they started with and the run's files; every output
+    /// compared with the recorded one bit for bit. Exit 0 when all are equal, 1 at the first
+    /// divergence (its process, cycle, topic and field) or where the recording cannot say.
+    Replay(replay::Args),
     /// The deterministic simulation of the whole system under faults: seeded scenarios of
     /// every process's core on simulated time, invariants checked every simulated
     /// millisecond; prints the rate and each failing seed with the command that replays it.
@@ -56,6 +63,7 @@ fn main() -> ExitCode {
         Command::Learn(a) => learn::run(&a),
         Command::Experiment(a) => experiment::run(&a),
         Command::Report(a) => report::run(&a),
+        Command::Replay(a) => replay::run(&a),
         Command::Dst(a) => dst::run(&a),
     };
     match result {

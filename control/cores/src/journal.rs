@@ -1,0 +1,229 @@
+//! A core's journal: what its shell handed it and asked of it, in order, with the times it
+//! gave ([`shared_types::JournalEntry`]). With the messages themselves (the recording holds
+//! them) and the command line the process started with, the journal is a script that drives a
+//! new core of the same kind through the same calls: a replay (`anthrob replay`) that checks
+//! every output against the recorded one.
+//!
+//! [`Journal`] fills a batch in place (no allocation); a full batch waits for the shell
+//! ([`Journal::poll_batch`]), which publishes it off the cycle's path, after its outputs. A
+//! batch the shell did not take before the next one filled is counted, never blocks
+//! ([`Journal::lost_batches`]): the batches' numbers show the gap to the replay.
+
+use shared_types::{JOURNAL_BATCH, JournalBatch, JournalEntry, JournalKind, Message, Topic};
+
+use crate::Nanos;
+
+/// A process's journal being written.
+#[derive(Debug, Clone)]
+pub struct Journal {
+    batch: JournalBatch,
+    ready: Option<JournalBatch>,
+    lost_batches: u64,
+}
+
+impl Journal {
+    /// The journal of process `name` (pid `pid`).
+    #[must_use]
+    pub fn new(name: &str, pid: u32) -> Self {
+        Self {
+            batch: JournalBatch::new(name, pid),
+            ready: None,
+            lost_batches: 0,
+        }
+    }
+
+    fn push(&mut self, kind: JournalKind, topic: Option<Topic>, key: u64, now: Nanos) {
+        let i = usize::from(self.batch.count);
+        self.batch.entries[i] = JournalEntry {
+            time_ns: now,
+            key,
+            kind: kind.code(),
+            topic: topic.map_or(u8::MAX, Topic::code),
+        };
+        self.batch.count += 1;
+        if usize::from(self.batch.count) == JOURNAL_BATCH {
+            if self.ready.replace(self.batch).is_some() {
+                self.lost_batches += 1;
+            }
+            self.batch.seq += 1;
+            self.batch.count = 0;
+        }
+    }
+
+    /// The core was handed `message` at `now`.
+    pub fn message(&mut self, message: &Message, now: Nanos) {
+        self.input(message.topic(), message.key(), now);
+    }
+
+    /// The core was handed the message of `topic` whose key ([`Message::key`]) is `key`.
+    pub fn input(&mut self, topic: Topic, key: u64, now: Nanos) {
+        self.push(JournalKind::Message, Some(topic), key, now);
+    }
+
+    /// Its timer, at `now`.
+    pub fn timeout(&mut self, now: Nanos) {
+        self.push(JournalKind::Timeout, None, 0, now);
+    }
+
+    /// The supervisor is gone, seen at `now`.
+    pub fn supervisor_gone(&mut self, now: Nanos) {
+        self.push(JournalKind::SupervisorGone, None, 0, now);
+    }
+
+    /// Its next output was asked for, and it had one or not.
+    pub fn poll(&mut self, gave_output: bool) {
+        self.push(JournalKind::Poll, None, u64::from(gave_output), 0);
+    }
+
+    /// A full batch to publish.
+    pub fn poll_batch(&mut self) -> Option<JournalBatch> {
+        self.ready.take()
+    }
+
+    /// At the end: the full batch, if one waits, then what the current one holds.
+    pub fn flush(&mut self) -> impl Iterator<Item = JournalBatch> {
+        let rest = (self.batch.count > 0).then_some(self.batch);
+        self.batch.count = 0;
+        self.ready.take().into_iter().chain(rest)
+    }
+
+    /// Batches that filled before the shell took the one before.
+    #[must_use]
+    pub fn lost_batches(&self) -> u64 {
+        self.lost_batches
+    }
+}
+
+/// What a process was started with beyond its command line: what its core is built with
+/// (in the process, and again in a replay from its [`shared_types::ProcessStart`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Started {
+    pub pid: u32,
+    /// CLOCK_MONOTONIC at its start.
+    pub time_ns: Nanos,
+    /// How it watches the supervisor that started it (none: no supervisor did).
+    pub supervision: Option<crate::Supervision>,
+}
+
+impl From<&shared_types::ProcessStart> for Started {
+    fn from(p: &shared_types::ProcessStart) -> Self {
+        Self {
+            pid: p.pid,
+            time_ns: p.time_ns,
+            supervision: (p.status_timeout_ns > 0).then_some(crate::Supervision {
+                status_timeout_ns: p.status_timeout_ns,
+            }),
+        }
+    }
+}
+
+/// One step of a journal read back: what to do to the core.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    /// Hand it the message of `topic` with `key`, at `time_ns`.
+    Message {
+        topic: Topic,
+        key: u64,
+        time_ns: Nanos,
+    },
+    Timeout(Nanos),
+    SupervisorGone(Nanos),
+    /// Ask it for its next output; whether it had one.
+    Poll {
+        gave_output: bool,
+    },
+}
+
+/// An entry that is no step.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EntryError {
+    #[error(transparent)]
+    Kind(#[from] shared_types::UnknownCode),
+    #[error("a message entry of no topic (code {0})")]
+    Topic(u8),
+}
+
+impl TryFrom<&JournalEntry> for Step {
+    type Error = EntryError;
+
+    fn try_from(e: &JournalEntry) -> Result<Self, EntryError> {
+        Ok(match e.kind()? {
+            JournalKind::Message => Self::Message {
+                topic: Topic::from_code(e.topic).ok_or(EntryError::Topic(e.topic))?,
+                key: e.key,
+                time_ns: e.time_ns,
+            },
+            JournalKind::Timeout => Self::Timeout(e.time_ns),
+            JournalKind::SupervisorGone => Self::SupervisorGone(e.time_ns),
+            JournalKind::Poll => Self::Poll {
+                gave_output: e.key != 0,
+            },
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::Reference;
+
+    #[test]
+    fn a_journal_fills_batches_in_order_and_flushes_the_rest() {
+        let mut j = Journal::new("observer", 7);
+        let m = Message::Reference(Reference {
+            cycle: 42,
+            ..Reference::default()
+        });
+        for i in 0..JOURNAL_BATCH + 3 {
+            j.message(&m, i as u64);
+        }
+        let first = j.poll_batch().expect("a full batch");
+        assert_eq!((first.seq, first.count, first.name()), (0, 64, "observer"));
+        assert_eq!(first.pid, 7);
+        assert_eq!(
+            Step::try_from(&first.entries[5]),
+            Ok(Step::Message {
+                topic: Topic::Reference,
+                key: 42,
+                time_ns: 5
+            })
+        );
+        assert!(j.poll_batch().is_none(), "taken");
+        j.timeout(99);
+        j.poll(false);
+        let rest: Vec<_> = j.flush().collect();
+        assert_eq!(rest.len(), 1);
+        assert_eq!((rest[0].seq, rest[0].count), (1, 5));
+        assert_eq!(Step::try_from(&rest[0].entries[3]), Ok(Step::Timeout(99)));
+        assert_eq!(
+            Step::try_from(&rest[0].entries[4]),
+            Ok(Step::Poll { gave_output: false })
+        );
+        assert_eq!(j.flush().count(), 0, "nothing left");
+    }
+
+    #[test]
+    fn a_batch_not_taken_in_time_is_counted_and_its_number_skipped() {
+        let mut j = Journal::new("muscle-node-0", 1);
+        for _ in 0..2 * JOURNAL_BATCH {
+            j.poll(true);
+        }
+        assert_eq!(j.lost_batches(), 1);
+        assert_eq!(j.poll_batch().map(|b| b.seq), Some(1), "the newer one kept");
+    }
+
+    #[test]
+    fn an_entry_of_no_kind_or_topic_is_no_step() {
+        let e = JournalEntry {
+            kind: 9,
+            ..JournalEntry::default()
+        };
+        assert!(matches!(Step::try_from(&e), Err(EntryError::Kind(_))));
+        let e = JournalEntry {
+            kind: JournalKind::Message.code(),
+            topic: 200,
+            ..JournalEntry::default()
+        };
+        assert_eq!(Step::try_from(&e), Err(EntryError::Topic(200)));
+    }
+}

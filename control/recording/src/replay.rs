@@ -1,0 +1,419 @@
+//! Replaying a recording: a process's journal (what its shell handed its core and asked of
+//! it, in order, with the times it gave) drives a new core of the same kind, built from the
+//! command line the process started with; every message the new core publishes is compared
+//! with the one the recording holds, field by field, bit for bit (the recording's JSON is
+//! exact). A lockstep run and a real-time run replay alike: each process is given what it
+//! actually received, in the order it received it.
+//!
+//! [`Recorded`] gathers a recording's journals, process starts and messages; [`replay`]
+//! runs one process's journal on a core and says how it ended ([`End`]). Building the core
+//! from the command line is the process's own crate's (`observer::build`, ...): this module
+//! knows cores, not processes.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt;
+
+use cores::journal::{EntryError, Step};
+use cores::{Core, Output};
+use serde_json::Value;
+use shared_types::json;
+use shared_types::{JournalBatch, Message, ProcessStart, Topic};
+
+use crate::Reading;
+
+/// One process of the run (a restart is another): how it started and its journal.
+#[derive(Debug, Clone)]
+pub struct ProcessRun {
+    pub start: ProcessStart,
+    /// Its journal's batches, by number (gaps are the replay's to find).
+    pub batches: Vec<JournalBatch>,
+}
+
+impl ProcessRun {
+    #[must_use]
+    pub fn name(&self) -> &str {
+        self.start.name()
+    }
+}
+
+/// A message's place among its topic's: its key, and the muscle of a muscle's command.
+type Identity = (Topic, u64, u8);
+
+fn identity(m: &Message) -> Identity {
+    let muscle = match m {
+        Message::MuscleCommand(c) => c.muscle,
+        _ => 0,
+    };
+    (m.topic(), m.key(), muscle)
+}
+
+/// What a replay reads from a recording.
+#[derive(Debug, Default)]
+pub struct Recorded {
+    /// The recorded messages of the topics replayed cores take or publish.
+    messages: HashMap<Identity, Vec<Message>>,
+    /// Every process that started, in the order of their starts.
+    pub processes: Vec<ProcessRun>,
+    /// Journal batches of no process start that was recorded.
+    pub orphan_batches: u64,
+}
+
+/// A recording that cannot be replayed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordedError {
+    #[error("message {index} of the recording: {reason}")]
+    Message { index: u64, reason: String },
+}
+
+/// The topics whose messages a replay needs: what the replayed cores take and publish.
+pub const REPLAYED_TOPICS: [Topic; 9] = [
+    Topic::MuscleSensors,
+    Topic::Mocap,
+    Topic::JointState,
+    Topic::Reference,
+    Topic::MuscleReferences,
+    Topic::MuscleCommands,
+    Topic::SupervisorStatus,
+    Topic::AdaptiveWeights,
+    Topic::WeightsCheckpoint,
+];
+
+impl Recorded {
+    /// Reads the journals, the starts and the messages of `reading` (a truncated one up to
+    /// where it ends).
+    ///
+    /// # Errors
+    /// A message that is not its topic's.
+    pub fn read(reading: &Reading) -> Result<Self, RecordedError> {
+        let mut r = Self::default();
+        let mut journals: BTreeMap<(String, u32), Vec<JournalBatch>> = BTreeMap::new();
+        for (index, m) in reading.stream().enumerate() {
+            let error = |reason: String| RecordedError::Message {
+                index: index as u64,
+                reason,
+            };
+            let m = m.map_err(error)?;
+            let Some(message) = m
+                .message()
+                .map_err(|e| error(format!("{}: {e}", m.channel)))?
+            else {
+                continue;
+            };
+            match message {
+                Message::Journal(b) => journals
+                    .entry((b.name().to_owned(), b.pid))
+                    .or_default()
+                    .push(*b),
+                Message::ProcessStart(s) => r.processes.push(ProcessRun {
+                    start: *s,
+                    batches: Vec::new(),
+                }),
+                m if REPLAYED_TOPICS.contains(&m.topic()) => {
+                    r.messages.entry(identity(&m)).or_default().push(m);
+                }
+                _ => {}
+            }
+        }
+        for p in &mut r.processes {
+            if let Some(mut b) = journals.remove(&(p.start.name().to_owned(), p.start.pid)) {
+                b.sort_by_key(|b| b.seq);
+                b.dedup_by_key(|b| b.seq);
+                p.batches = b;
+            }
+        }
+        r.orphan_batches = journals.values().map(|b| b.len() as u64).sum();
+        Ok(r)
+    }
+
+    /// The recorded message of `topic` with `key` (the first, if it was published twice).
+    #[must_use]
+    pub fn input(&self, topic: Topic, key: u64) -> Option<&Message> {
+        self.messages.get(&(topic, key, 0)).and_then(|v| v.first())
+    }
+
+    /// The recorded messages that are what `m` would be.
+    fn recorded_as(&self, m: &Message) -> &[Message] {
+        self.messages.get(&identity(m)).map_or(&[], Vec::as_slice)
+    }
+}
+
+/// Where a replayed core first did otherwise than the recorded process.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Divergence {
+    /// The journal's step (from 0) after which it showed.
+    pub step: u64,
+    /// The cycle of the output, if it has one.
+    pub cycle: Option<u64>,
+    pub topic: Topic,
+    /// The first field that differs (`muscles[3].force_n`; empty: the output itself).
+    pub field: String,
+    pub recorded: String,
+    pub replayed: String,
+}
+
+impl fmt::Display for Divergence {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.cycle {
+            Some(c) => write!(f, "cycle {c}, ")?,
+            None => {}
+        }
+        write!(
+            f,
+            "/{}{}{}: recorded {}, replayed {} (journal step {})",
+            self.topic.spec().name,
+            if self.field.is_empty() { "" } else { " " },
+            self.field,
+            self.recorded,
+            self.replayed,
+            self.step
+        )
+    }
+}
+
+/// How a replay of one process ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum End {
+    /// Every step of the journal done, every output as recorded.
+    Complete,
+    /// An output differs from the recorded one (or one came where the process had none).
+    Diverged(Divergence),
+    /// A message the process was handed is not in the recording (the recorder lost it): the
+    /// replay cannot go on exactly.
+    InputNotRecorded { step: u64, topic: Topic, key: u64 },
+    /// The journal has a gap (a batch lost): the replay stops where it begins.
+    JournalGap { step: u64, missing_batch: u64 },
+    /// A journal entry that is no step.
+    Damaged { step: u64, error: EntryError },
+}
+
+impl End {
+    /// Whether the replay checked everything and found it equal.
+    #[must_use]
+    pub fn is_complete(&self) -> bool {
+        *self == Self::Complete
+    }
+}
+
+impl fmt::Display for End {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Complete => f.write_str("bit-identical"),
+            Self::Diverged(d) => write!(f, "diverged at {d}"),
+            Self::InputNotRecorded { step, topic, key } => write!(
+                f,
+                "stopped at journal step {step}: its input /{} with key {key} is not in the recording",
+                topic.spec().name
+            ),
+            Self::JournalGap {
+                step,
+                missing_batch,
+            } => write!(
+                f,
+                "stopped at journal step {step}: journal batch {missing_batch} is not in the recording"
+            ),
+            Self::Damaged { step, error } => write!(f, "journal step {step}: {error}"),
+        }
+    }
+}
+
+/// What a replay of one process did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Outcome {
+    pub steps: u64,
+    /// Messages handed to the core.
+    pub inputs: u64,
+    /// Outputs compared with their recorded selves, and found equal.
+    pub equal: u64,
+    /// Outputs the recording does not hold (the recorder lost them): not compared.
+    pub unrecorded: u64,
+    pub end: End,
+}
+
+/// Replays `process`'s journal on `core` (new, built as the process built its own),
+/// comparing every message it publishes with the recorded one. `progress` is called with the
+/// steps done now and then.
+pub fn replay(
+    core: &mut dyn Core,
+    process: &ProcessRun,
+    recorded: &Recorded,
+    mut progress: impl FnMut(u64),
+) -> Outcome {
+    let mut o = Outcome {
+        steps: 0,
+        inputs: 0,
+        equal: 0,
+        unrecorded: 0,
+        end: End::Complete,
+    };
+    let mut text = String::new();
+    for (n, batch) in process.batches.iter().enumerate() {
+        if batch.seq != n as u64 {
+            o.end = End::JournalGap {
+                step: o.steps,
+                missing_batch: n as u64,
+            };
+            return o;
+        }
+        for entry in batch.used() {
+            let step = o.steps;
+            o.steps += 1;
+            if step % 4096 == 0 {
+                progress(step);
+            }
+            match Step::try_from(entry) {
+                Err(error) => {
+                    o.end = End::Damaged { step, error };
+                    return o;
+                }
+                Ok(Step::Message {
+                    topic,
+                    key,
+                    time_ns,
+                }) => {
+                    let Some(m) = recorded.input(topic, key) else {
+                        o.end = End::InputNotRecorded { step, topic, key };
+                        return o;
+                    };
+                    o.inputs += 1;
+                    core.handle_message(m, time_ns);
+                }
+                Ok(Step::Timeout(t)) => core.handle_timeout(t),
+                Ok(Step::SupervisorGone(t)) => core.handle_supervisor_gone(t),
+                Ok(Step::Poll { gave_output }) => {
+                    let out = core.poll_output();
+                    if out.is_some() != gave_output {
+                        o.end = End::Diverged(Divergence {
+                            step,
+                            cycle: None,
+                            topic: Topic::Log,
+                            field: String::new(),
+                            recorded: if gave_output { "an output" } else { "none" }.into(),
+                            replayed: describe(out.as_ref()),
+                        });
+                        return o;
+                    }
+                    if let Some(Output::Publish(m)) = out {
+                        match compare(&m, recorded.recorded_as(&m), &mut text) {
+                            Compared::Equal => o.equal += 1,
+                            Compared::Unrecorded => o.unrecorded += 1,
+                            Compared::Differs {
+                                field,
+                                recorded,
+                                replayed,
+                            } => {
+                                o.end = End::Diverged(Divergence {
+                                    step,
+                                    cycle: m.cycle(),
+                                    topic: m.topic(),
+                                    field,
+                                    recorded,
+                                    replayed,
+                                });
+                                return o;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    progress(o.steps);
+    o
+}
+
+fn describe(o: Option<&Output>) -> String {
+    match o {
+        None => "none".into(),
+        Some(Output::Publish(m)) => format!("a message on /{}", m.topic().spec().name),
+        Some(Output::Log(l)) => format!("the log line {:?}", l.text),
+        Some(Output::Exit(e)) => format!("the end ({e:?})"),
+        Some(other) => format!("{other:?}"),
+    }
+}
+
+enum Compared {
+    Equal,
+    Unrecorded,
+    Differs {
+        field: String,
+        recorded: String,
+        replayed: String,
+    },
+}
+
+/// `m` against the recorded messages of its identity: equal to one of them (their JSON, which
+/// keeps every bit, the same text), or where it differs from the first.
+fn compare(m: &Message, recorded: &[Message], text: &mut String) -> Compared {
+    let Some(first) = recorded.first() else {
+        return Compared::Unrecorded;
+    };
+    text.clear();
+    json::write_message(m, text);
+    let replayed = std::mem::take(text);
+    let mut first_text = None;
+    for r in recorded {
+        text.clear();
+        json::write_message(r, text);
+        if *text == replayed {
+            *text = replayed;
+            return Compared::Equal;
+        }
+        first_text.get_or_insert_with(|| text.clone());
+    }
+    let _ = first;
+    let recorded_text = first_text.unwrap_or_default();
+    let parse = |t: &str| serde_json::from_str::<Value>(t).unwrap_or(Value::Null);
+    let (field, recorded, replayed_value) =
+        first_difference(&parse(&recorded_text), &parse(&replayed), String::new())
+            // the same values but not the same text: a zero's sign
+            .unwrap_or((String::new(), recorded_text, replayed.clone()));
+    *text = replayed;
+    Compared::Differs {
+        field,
+        recorded,
+        replayed: replayed_value,
+    }
+}
+
+/// The first place where `b` is not `a`: its path, `a`'s value there, `b`'s.
+#[must_use]
+pub fn first_difference(a: &Value, b: &Value, path: String) -> Option<(String, String, String)> {
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            for (k, v) in x {
+                let p = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                match y.get(k) {
+                    Some(w) => {
+                        if let Some(d) = first_difference(v, w, p) {
+                            return Some(d);
+                        }
+                    }
+                    None => return Some((p, v.to_string(), "nothing".into())),
+                }
+            }
+            y.keys()
+                .find(|k| !x.contains_key(*k))
+                .map(|k| (format!("{path}.{k}"), "nothing".into(), y[k].to_string()))
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            for (i, (v, w)) in x.iter().zip(y).enumerate() {
+                if let Some(d) = first_difference(v, w, format!("{path}[{i}]")) {
+                    return Some(d);
+                }
+            }
+            (x.len() != y.len()).then(|| {
+                (
+                    path,
+                    format!("{} values", x.len()),
+                    format!("{} values", y.len()),
+                )
+            })
+        }
+        // numbers compare by their text: the exact encoding keeps every bit
+        _ => (a != b).then(|| (path, a.to_string(), b.to_string())),
+    }
+}

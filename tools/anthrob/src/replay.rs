@@ -1,0 +1,232 @@
+//! `anthrob replay RUN`: a recorded run's observer, controller and muscle nodes again, each
+//! core built from the command line its process started with (the run's files from the
+//! recording's attachments, so that a run replays on another machine) and driven by its
+//! journal; every output compared with the recorded one (`recording::replay`).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context as _, bail};
+use clap::Parser as _;
+use cores::Core;
+use cores::journal::Started;
+use indicatif::{ProgressBar, ProgressStyle};
+use recording::Reading;
+use recording::replay::{End, ProcessRun, Recorded, replay};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The results folder of a run (its `run.mcap`), or the recording itself.
+    run: PathBuf,
+    /// Only the processes whose name starts with this (`muscle-node-3`, `controller`).
+    #[arg(long)]
+    only: Option<String>,
+}
+
+/// The recording of `run`: the file itself or the folder's `run.mcap`.
+fn recording_path(run: &Path) -> PathBuf {
+    if run.is_dir() {
+        run.join("run.mcap")
+    } else {
+        run.to_owned()
+    }
+}
+
+/// A core the replay knows how to build, of a process of the run.
+fn build(p: &ProcessRun, files: &Path) -> anyhow::Result<Option<Box<dyn Core>>> {
+    let name = p.name();
+    let kind = if name == observer::NAME {
+        Kind::Observer
+    } else if name == controller::NAME {
+        Kind::Controller
+    } else if name.starts_with(muscle_node::NAME_PREFIX) {
+        Kind::MuscleNode
+    } else {
+        return Ok(None);
+    };
+    let Some(args) = p.start.args() else {
+        bail!(
+            "{name} (pid {}): its command line was not recorded whole",
+            p.start.pid
+        );
+    };
+    let argv = std::iter::once(name.to_owned()).chain(args.iter().map(|a| on_files(a, files)));
+    let started = Started::from(&p.start);
+    let context = || format!("{name} (pid {}): {args:?}", p.start.pid);
+    Ok(Some(match kind {
+        Kind::Observer => {
+            let a = observer::Args::try_parse_from(argv).with_context(context)?;
+            Box::new(observer::build(&a, &started).with_context(context)?.0)
+        }
+        Kind::Controller => {
+            let a = controller::Args::try_parse_from(argv).with_context(context)?;
+            Box::new(controller::build(&a, &started).with_context(context)?)
+        }
+        Kind::MuscleNode => {
+            let a = muscle_node::Args::try_parse_from(argv).with_context(context)?;
+            Box::new(muscle_node::build(&a, &started).with_context(context)?.0)
+        }
+    }))
+}
+
+enum Kind {
+    Observer,
+    Controller,
+    MuscleNode,
+}
+
+/// An argument that names a file of the run's pinned files (`.../run-files/robot.toml`, alone
+/// or after `--flag=`) names the same file in `files` instead.
+fn on_files(arg: &str, files: &Path) -> String {
+    let (flag, value) = match arg.split_once('=') {
+        Some((f, v)) if f.starts_with("--") => (Some(f), v),
+        _ => (None, arg),
+    };
+    let path = Path::new(value);
+    let pinned = path
+        .parent()
+        .and_then(Path::file_name)
+        .is_some_and(|d| d == cores::supervisor::deployment::PINNED_DIR);
+    match (pinned, path.file_name()) {
+        (true, Some(file)) => {
+            let moved = files.join(file).display().to_string();
+            flag.map_or(moved.clone(), |f| format!("{f}={moved}"))
+        }
+        _ => arg.to_owned(),
+    }
+}
+
+pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
+    let path = recording_path(&args.run);
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let reading = Reading::open(&bytes).with_context(|| path.display().to_string())?;
+    if let Some(why) = &reading.truncated {
+        println!(
+            "{}: truncated ({why}); replaying what it holds",
+            path.display()
+        );
+    }
+    // the run's files: the recording's attachments (a run recorded elsewhere), else the
+    // folder's own pinned copies (a run killed before the recorder attached them)
+    let unpacked = tempfile::tempdir().context("a folder for the run's files")?;
+    let files = if reading.attachments.is_empty() {
+        let dir = path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join(cores::supervisor::deployment::PINNED_DIR);
+        println!(
+            "the recording has no files attached: using {}",
+            dir.display()
+        );
+        dir
+    } else {
+        for (name, data) in &reading.attachments {
+            let name = Path::new(name)
+                .file_name()
+                .with_context(|| format!("an attachment named {name:?}"))?;
+            std::fs::write(unpacked.path().join(name), data)?;
+        }
+        unpacked.path().to_owned()
+    };
+    let recorded = Recorded::read(&reading).with_context(|| path.display().to_string())?;
+    let chosen: Vec<&ProcessRun> = recorded
+        .processes
+        .iter()
+        .filter(|p| {
+            args.only
+                .as_ref()
+                .is_none_or(|o| p.name().starts_with(o.as_str()))
+        })
+        .collect();
+    let total: u64 = chosen
+        .iter()
+        .map(|p| p.batches.iter().map(|b| u64::from(b.count)).sum::<u64>())
+        .sum();
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "replay [{elapsed_precise}] {wide_bar} {pos}/{len} steps {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let (mut replayed, mut failed) = (0, 0);
+    for p in chosen {
+        let Some(mut core) = build(p, &files)? else {
+            continue;
+        };
+        bar.set_message(p.name().to_owned());
+        let base = bar.position();
+        let o = replay(core.as_mut(), p, &recorded, |steps| {
+            bar.set_position(base + steps)
+        });
+        replayed += 1;
+        let line = format!(
+            "{} (pid {}): {} journal steps, {} inputs, {} outputs equal{}: {}",
+            p.name(),
+            p.start.pid,
+            o.steps,
+            o.inputs,
+            o.equal,
+            if o.unrecorded > 0 {
+                format!(", {} not recorded (not compared)", o.unrecorded)
+            } else {
+                String::new()
+            },
+            o.end
+        );
+        bar.suspend(|| println!("{line}"));
+        if !o.end.is_complete() {
+            failed += 1;
+            if let End::Diverged(d) = &o.end {
+                bar.suspend(|| println!("first divergence: {} at {d}", p.name()));
+                bar.finish_and_clear();
+                return Ok(ExitCode::FAILURE);
+            }
+        }
+    }
+    bar.finish_and_clear();
+    if replayed == 0 {
+        bail!(
+            "{}: no journal of the observer, the controller or a muscle node{}",
+            path.display(),
+            args.only
+                .as_ref()
+                .map_or(String::new(), |o| format!(" named {o}*"))
+        );
+    }
+    if recorded.orphan_batches > 0 {
+        println!(
+            "{} journal batches of processes whose start is not in the recording",
+            recorded.orphan_batches
+        );
+    }
+    if failed > 0 {
+        println!("{failed} of {replayed} processes could not be replayed to their end");
+        return Ok(ExitCode::FAILURE);
+    }
+    println!("{replayed} processes replayed: every output bit-identical to the recording");
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pinned_file_is_looked_for_among_the_unpacked_files() {
+        let files = Path::new("/tmp/x");
+        assert_eq!(
+            on_files("/home/a/results/r1/run-files/robot.toml", files),
+            "/tmp/x/robot.toml"
+        );
+        assert_eq!(
+            on_files("--gains=/r/run-files/gains.toml", files),
+            "--gains=/tmp/x/gains.toml"
+        );
+        assert_eq!(
+            on_files("deploy/robots/anthrob.toml", files),
+            "deploy/robots/anthrob.toml"
+        );
+        assert_eq!(on_files("--muscle", files), "--muscle");
+    }
+}
