@@ -88,6 +88,55 @@ fn supervisor(prefix: &str, out: &Path, mode: &str, cycles: u64) -> Command {
     cmd
 }
 
+/// `anthrob replay RUN`, run to its end: its exit code and what it said.
+fn replay(run: &Path) -> (Option<i32>, String) {
+    let o = Command::new(binary("anthrob"))
+        .current_dir(root())
+        .arg("replay")
+        .arg(run)
+        .output()
+        .unwrap();
+    (
+        o.status.code(),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        ),
+    )
+}
+
+/// A replay that found every output of the observer, the controller and the eight muscle
+/// nodes as recorded, with at least `outputs_per_node` commands compared for each node.
+fn assert_bit_identical(run: &Path, outputs_per_node: u64) {
+    let (code, said) = replay(run);
+    assert_eq!(code, Some(0), "{said}");
+    assert!(
+        said.contains("10 processes replayed: every output bit-identical"),
+        "{said}"
+    );
+    for name in ["observer", "controller"]
+        .into_iter()
+        .map(String::from)
+        .chain((0..8).map(|i| format!("muscle-node-{i}")))
+    {
+        let line = said
+            .lines()
+            .find(|l| l.starts_with(&format!("{name} (pid")))
+            .unwrap_or_else(|| panic!("no line of {name}: {said}"));
+        assert!(line.ends_with(": bit-identical"), "{line}");
+        if name.starts_with("muscle-node") {
+            let compared: u64 = line
+                .split(" outputs equal")
+                .next()
+                .and_then(|l| l.rsplit(", ").next())
+                .and_then(|n| n.parse().ok())
+                .unwrap_or_else(|| panic!("no count of outputs: {line}"));
+            assert!(compared >= outputs_per_node, "{compared} compared: {line}");
+        }
+    }
+}
+
 /// `anthrob report OUT`, run to its end.
 fn report(out: &Path) -> std::process::Output {
     Command::new(binary("anthrob"))
@@ -262,6 +311,67 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
         log.lines().all(|l| l.starts_with("20") && l.contains('T')),
         "each line with its UTC time: {log}"
     );
+
+    // the replay: the same cores from the recorded command lines and attached files, driven
+    // by their journals, give every output bit for bit
+    assert_bit_identical(&out, CYCLES);
+    // one recorded sample altered (by the Python writer): the divergence is found at its
+    // cycle, in the output of the node that took it
+    let altered = out.join("altered");
+    std::fs::create_dir_all(&altered).unwrap();
+    let alter = Command::new(&py)
+        .arg(root().join("tests/recording/alter_sample.py"))
+        .arg(&mcap)
+        .arg(altered.join("run.mcap"))
+        .args(["/muscle_sensors", "700", "muscles.3.force_n", "5"])
+        .output()
+        .unwrap();
+    assert!(
+        alter.status.success(),
+        "{}",
+        String::from_utf8_lossy(&alter.stderr)
+    );
+    let (code, said) = replay(&altered);
+    assert_eq!(code, Some(1), "{said}");
+    assert!(
+        said.contains("first divergence: muscle-node-3 at cycle 700, /muscle_commands voltage_v"),
+        "{said}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// A real-time run (the wall clock, deadlines, nobody waits for the recorder) replays bit for
+/// bit: each process is given what it actually received, in its order, at its times.
+#[test]
+fn a_real_time_run_replays_bit_for_bit_on_the_same_cores() {
+    let prefix = format!("t{}", std::process::id());
+    let out = std::env::temp_dir().join(format!("anthrob-rt-rec-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let mcap = out.join("run.mcap");
+    let mut recorder = recorder(&prefix, &mcap, "realtime")
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    assert!(
+        wait_for_file(&mcap, Duration::from_secs(20)),
+        "the recorder made no file"
+    );
+    let cycles = 2000;
+    let run = supervisor(&prefix, &out, "realtime", cycles)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let status = recorder.wait().unwrap();
+    let mut said = String::new();
+    std::io::Read::read_to_string(&mut recorder.stderr.take().unwrap(), &mut said).unwrap();
+    assert!(status.success(), "{said}");
+    // a node that missed a cycle's sensors in a noisy minute has no command of it
+    assert_bit_identical(&out, cycles * 9 / 10);
     let _ = std::fs::remove_dir_all(&out);
 }
 
