@@ -153,9 +153,8 @@ pub struct Divergence {
 
 impl fmt::Display for Divergence {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self.cycle {
-            Some(c) => write!(f, "cycle {c}, ")?,
-            None => {}
+        if let Some(c) = self.cycle {
+            write!(f, "cycle {c}, ")?;
         }
         write!(
             f,
@@ -257,7 +256,7 @@ pub fn replay(
         for entry in batch.used() {
             let step = o.steps;
             o.steps += 1;
-            if step % 4096 == 0 {
+            if step.is_multiple_of(4096) {
                 progress(step);
             }
             match Step::try_from(entry) {
@@ -344,9 +343,9 @@ enum Compared {
 /// `m` against the recorded messages of its identity: equal to one of them (their JSON, which
 /// keeps every bit, the same text), or where it differs from the first.
 fn compare(m: &Message, recorded: &[Message], text: &mut String) -> Compared {
-    let Some(first) = recorded.first() else {
+    if recorded.is_empty() {
         return Compared::Unrecorded;
-    };
+    }
     text.clear();
     json::write_message(m, text);
     let replayed = std::mem::take(text);
@@ -360,7 +359,6 @@ fn compare(m: &Message, recorded: &[Message], text: &mut String) -> Compared {
         }
         first_text.get_or_insert_with(|| text.clone());
     }
-    let _ = first;
     let recorded_text = first_text.unwrap_or_default();
     let parse = |t: &str| serde_json::from_str::<Value>(t).unwrap_or(Value::Null);
     let (field, recorded, replayed_value) =
@@ -415,5 +413,203 @@ pub fn first_difference(a: &Value, b: &Value, path: String) -> Option<(String, S
         }
         // numbers compare by their text: the exact encoding keeps every bit
         _ => (a != b).then(|| (path, a.to_string(), b.to_string())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+    use std::io::Cursor;
+
+    use cores::journal::Journal;
+    use cores::{Nanos, Status};
+    use shared_types::{JointState, Reference};
+
+    use super::*;
+    use crate::{Recording, RunInfo};
+
+    /// A core whose estimate of a cycle is twice the reference's elbow plus the time it was
+    /// handed it: a replay must give it the recorded messages at the recorded times.
+    #[derive(Default)]
+    struct Doubler {
+        out: Vec<Message>,
+    }
+
+    impl Core for Doubler {
+        fn inputs(&self) -> &'static [Topic] {
+            &[Topic::Reference]
+        }
+        fn outputs(&self) -> &'static [Topic] {
+            &[Topic::JointState]
+        }
+        fn handle_message(&mut self, m: &Message, now: Nanos) {
+            if let Message::Reference(r) = m {
+                self.out.push(Message::JointState(JointState {
+                    cycle: r.cycle,
+                    elbow_rad: 2.0 * r.elbow_rad + now as f64 * 1e-9,
+                    ..JointState::default()
+                }));
+            }
+        }
+        fn handle_timeout(&mut self, _: Nanos) {}
+        fn poll_timeout(&self) -> Option<Nanos> {
+            None
+        }
+        fn poll_output(&mut self) -> Option<Output> {
+            self.out.pop().map(Output::Publish)
+        }
+        fn status(&self) -> Status {
+            Status::default()
+        }
+    }
+
+    const CYCLES: u64 = 100;
+
+    fn reference(cycle: u64) -> Message {
+        Message::Reference(Reference {
+            cycle,
+            elbow_rad: 0.01 * cycle as f64,
+            ..Reference::default()
+        })
+    }
+
+    /// A run of the doubler as a shell runs it, recorded: the messages `keep` lets through
+    /// (`None` drops one, a changed message replaces it), the journal's batches but `drop`.
+    fn run(keep: impl Fn(Message) -> Option<Message>, drop_batch: Option<u64>) -> Vec<u8> {
+        let mut core = Doubler::default();
+        let mut journal = Journal::new("observer", 42);
+        let mut messages = vec![Message::ProcessStart(Box::new(ProcessStart::new(
+            "observer",
+            42,
+            1_000,
+            0,
+            &["--robot".to_owned(), "r.toml".to_owned()],
+        )))];
+        for cycle in 1..=CYCLES {
+            let r = reference(cycle);
+            // a time of its own, as a real-time shell's wake-ups are
+            let now = cycle * 1_000_000 + cycle % 7 * 13_000;
+            journal.message(&r, now);
+            core.handle_message(&r, now);
+            messages.push(r);
+            loop {
+                let o = core.poll_output();
+                journal.poll(o.is_some());
+                let Some(Output::Publish(m)) = o else { break };
+                messages.push(m);
+            }
+            messages.extend(journal.poll_batch().map(|b| Message::Journal(Box::new(b))));
+        }
+        messages.extend(journal.flush().map(|b| Message::Journal(Box::new(b))));
+        let run = RunInfo {
+            prefix: "test".into(),
+            mode: "realtime".into(),
+            cycle_ns: 1_000_000,
+            version: "0".into(),
+            extra: BTreeMap::new(),
+        };
+        let mut buf = Cursor::new(Vec::new());
+        let mut r = Recording::new(&mut buf, &run).unwrap();
+        for (i, m) in messages.into_iter().enumerate() {
+            if let Message::Journal(b) = &m
+                && Some(b.seq) == drop_batch
+            {
+                continue;
+            }
+            if let Some(m) = keep(m) {
+                r.record(&m, i as u64).unwrap();
+            }
+        }
+        r.finish(&[], &BTreeMap::new()).unwrap();
+        buf.into_inner()
+    }
+
+    fn replayed(bytes: &[u8]) -> Outcome {
+        let reading = Reading::open(bytes).unwrap();
+        let recorded = Recorded::read(&reading).unwrap();
+        assert_eq!(recorded.processes.len(), 1);
+        let p = &recorded.processes[0];
+        assert_eq!((p.name(), p.start.pid), ("observer", 42));
+        assert_eq!(p.start.args().unwrap(), ["--robot", "r.toml"]);
+        replay(&mut Doubler::default(), p, &recorded, |_| {})
+    }
+
+    #[test]
+    fn a_recorded_run_replays_bit_for_bit_from_its_journal() {
+        let o = replayed(&run(Some, None));
+        assert_eq!(o.end, End::Complete);
+        assert_eq!((o.inputs, o.equal, o.unrecorded), (CYCLES, CYCLES, 0));
+        assert_eq!(o.steps, 3 * CYCLES, "a message and two polls a cycle");
+    }
+
+    #[test]
+    fn an_altered_output_is_found_at_its_cycle_and_field() {
+        let o = replayed(&run(
+            |m| match m {
+                Message::JointState(mut j) if j.cycle == 37 => {
+                    j.elbow_rad = f64::from_bits(j.elbow_rad.to_bits() + 1);
+                    Some(Message::JointState(j))
+                }
+                m => Some(m),
+            },
+            None,
+        ));
+        let End::Diverged(d) = o.end else {
+            panic!("{:?}", o.end)
+        };
+        assert_eq!(
+            (d.cycle, d.topic, d.field.as_str()),
+            (Some(37), Topic::JointState, "elbow_rad")
+        );
+        assert_eq!(o.equal, 36);
+        assert!(
+            d.to_string()
+                .starts_with("cycle 37, /joint_state elbow_rad: recorded "),
+            "{d}"
+        );
+    }
+
+    #[test]
+    fn an_input_the_recorder_lost_stops_the_replay_there_and_a_lost_output_is_not_compared() {
+        let o = replayed(&run(
+            |m| match &m {
+                Message::Reference(r) if r.cycle == 60 => None,
+                Message::JointState(j) if j.cycle == 20 => None,
+                _ => Some(m),
+            },
+            None,
+        ));
+        assert_eq!(
+            o.end,
+            End::InputNotRecorded {
+                step: 3 * 59,
+                topic: Topic::Reference,
+                key: 60
+            }
+        );
+        assert_eq!((o.equal, o.unrecorded), (58, 1));
+    }
+
+    #[test]
+    fn a_lost_journal_batch_stops_the_replay_where_it_begins() {
+        let o = replayed(&run(Some, Some(2)));
+        assert_eq!(
+            o.end,
+            End::JournalGap {
+                step: 128,
+                missing_batch: 2
+            }
+        );
+    }
+
+    #[test]
+    fn the_first_difference_names_the_field_and_both_values() {
+        let a = serde_json::json!({"cycle": 3, "muscles": [{"force_n": 1.0}, {"force_n": 2.0}]});
+        let b = serde_json::json!({"cycle": 3, "muscles": [{"force_n": 1.0}, {"force_n": 2.5}]});
+        assert_eq!(
+            first_difference(&a, &b, String::new()),
+            Some(("muscles[1].force_n".into(), "2.0".into(), "2.5".into()))
+        );
+        assert_eq!(first_difference(&a, &a, String::new()), None);
     }
 }
