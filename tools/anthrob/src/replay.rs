@@ -157,7 +157,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         bar.set_message(p.name().to_owned());
         let base = bar.position();
         let o = replay(core.as_mut(), p, &recorded, |steps| {
-            bar.set_position(base + steps)
+            bar.set_position(base + steps);
         });
         replayed += 1;
         let line = format!(
