@@ -199,6 +199,17 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
         "{}",
         String::from_utf8_lossy(&report.stderr)
     );
+    // every journaled process's latency from its journal, and their distributions plotted
+    let said = String::from_utf8_lossy(&report.stdout);
+    assert!(said.contains("from the journals"), "{said}");
+    for name in ["observer", "controller", "planner", "muscle-node-7"] {
+        assert!(
+            said.lines()
+                .any(|l| l.trim_start().starts_with(name) && l.contains(" outputs  p50 ")),
+            "{name}: {said}"
+        );
+    }
+    assert!(out.join("latency.png").exists());
     let results: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     let processes: serde_json::Value =

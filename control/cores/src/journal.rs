@@ -19,6 +19,8 @@ pub struct Journal {
     batch: JournalBatch,
     ready: Option<JournalBatch>,
     lost_batches: u64,
+    /// Off: nothing is written (a run that will not be replayed; the journal's A/B).
+    on: bool,
 }
 
 impl Journal {
@@ -29,10 +31,19 @@ impl Journal {
             batch: JournalBatch::new(name, pid),
             ready: None,
             lost_batches: 0,
+            on: true,
         }
     }
 
+    /// Whether it writes (on when made).
+    pub fn set_on(&mut self, on: bool) {
+        self.on = on;
+    }
+
     fn push(&mut self, kind: JournalKind, topic: Option<Topic>, key: u64, now: Nanos) {
+        if !self.on {
+            return;
+        }
         let i = usize::from(self.batch.count);
         self.batch.entries[i] = JournalEntry {
             time_ns: now,
@@ -73,6 +84,24 @@ impl Journal {
     /// Its next output was asked for, and it had one or not.
     pub fn poll(&mut self, gave_output: bool) {
         self.push(JournalKind::Poll, None, u64::from(gave_output), 0);
+    }
+
+    /// The output the last poll gave was carried out (published) at `now`: its poll's time,
+    /// which the replay ignores and a report reads (the wake-up to publication latency).
+    pub fn published(&mut self, now: Nanos) {
+        if !self.on {
+            return;
+        }
+        let last = match usize::from(self.batch.count) {
+            0 => self
+                .ready
+                .as_mut()
+                .map(|b| &mut b.entries[JOURNAL_BATCH - 1]),
+            n => Some(&mut self.batch.entries[n - 1]),
+        };
+        if let Some(e) = last.filter(|e| e.kind == JournalKind::Poll.code()) {
+            e.time_ns = now;
+        }
     }
 
     /// A full batch to publish.
@@ -210,6 +239,37 @@ mod tests {
         }
         assert_eq!(j.lost_batches(), 1);
         assert_eq!(j.poll_batch().map(|b| b.seq), Some(1), "the newer one kept");
+    }
+
+    #[test]
+    fn a_publication_stamps_its_poll_also_across_a_full_batch() {
+        let mut j = Journal::new("muscle-node-1", 7);
+        for _ in 0..JOURNAL_BATCH - 1 {
+            j.timeout(1);
+        }
+        j.poll(true);
+        j.published(555);
+        j.poll(true);
+        j.published(777);
+        let full = j.poll_batch().unwrap();
+        assert_eq!(full.entries[JOURNAL_BATCH - 1].time_ns, 555);
+        let rest: Vec<_> = j.flush().collect();
+        assert_eq!(rest[0].entries[0].time_ns, 777);
+        // a timer's entry keeps its time
+        j.timeout(9);
+        j.published(10);
+        assert_eq!(j.flush().next().unwrap().entries[0].time_ns, 9);
+    }
+
+    #[test]
+    fn a_journal_switched_off_writes_nothing() {
+        let mut j = Journal::new("observer", 7);
+        j.set_on(false);
+        for _ in 0..2 * JOURNAL_BATCH {
+            j.timeout(1);
+        }
+        assert!(j.poll_batch().is_none());
+        assert_eq!(j.flush().count(), 0);
     }
 
     #[test]

@@ -147,7 +147,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
                 Output::Publish(Message::MuscleCommand(c)) => {
                     out.send_copy(c)?;
                     wake.sent(&latch, c.cycle, i, count);
-                    shell.beacon.record_latency(monotonic_ns() - woke);
+                    let now = monotonic_ns();
+                    shell.journal.published(now);
+                    shell.beacon.record_latency(now - woke);
                 }
                 Output::Log(l) => shell.say(&l),
                 Output::Exit(e) => exit = Some(e),

@@ -140,9 +140,24 @@ pub fn orphaned(pid: u32) -> Option<SupervisorLink> {
     (parent_of(pid)? != link.pid).then_some(link)
 }
 
+/// The environment variable that switches the journal off (`off`) or on (`on`, the default):
+/// without it a run cannot be replayed, and its 1 kHz path publishes a little less.
+pub const JOURNAL_ENV: &str = "ANTHROB_JOURNAL";
+
+/// Whether the journal is on, from [`JOURNAL_ENV`].
+fn journal_on() -> Result<bool, StartError> {
+    match std::env::var(JOURNAL_ENV).as_deref() {
+        Err(_) | Ok("on") => Ok(true),
+        Ok("off") => Ok(false),
+        Ok(other) => Err(StartError::Journal(other.to_owned())),
+    }
+}
+
 /// Why a process could not start its shell.
 #[derive(Debug, thiserror::Error)]
 pub enum StartError {
+    #[error("{JOURNAL_ENV}={0:?}: expected `on` or `off`")]
+    Journal(String),
     #[error(transparent)]
     Supervisor(#[from] SupervisorEnvError),
     #[error(transparent)]
@@ -219,6 +234,7 @@ impl Shell {
     /// `ANTHROB_RT` applied), its heartbeat and its supervisor (of [`SUPERVISOR_ENV`]).
     pub fn start(name: &str, prefix: &str) -> Result<Self, StartError> {
         let supervisor = SupervisorLink::from_env()?;
+        let journal_on = journal_on()?;
         // one process per identity: a second `name` on this system is refused before it
         // opens anything
         let claim = crate::claim::Claim::take(prefix, name)?;
@@ -248,7 +264,11 @@ impl Shell {
             supervisor_gone: false,
             _claim: claim,
             log,
-            journal: cores::journal::Journal::new(name, pid),
+            journal: {
+                let mut j = cores::journal::Journal::new(name, pid);
+                j.set_on(journal_on);
+                j
+            },
             journal_out,
             _start: start_out,
             started_ns,
@@ -583,8 +603,10 @@ pub fn serve<C: Core>(
                 Output::Publish(m) => {
                     ports.publish(&m)?;
                     published(&m);
+                    let now = monotonic_ns();
+                    shell.journal.published(now);
                     if m.cycle().is_some() {
-                        shell.beacon.record_latency(monotonic_ns() - woke);
+                        shell.beacon.record_latency(now - woke);
                     }
                 }
                 Output::Log(l) => shell.say(&l),

@@ -38,7 +38,33 @@ struct Recorded {
     forces: Vec<(Points, Points)>,
     /// The supervisor's events at their cycle time.
     events: Vec<(f64, String)>,
+    /// Each journaled process's latencies (wake-up to publication, ns), from its journal.
+    latencies: std::collections::BTreeMap<String, Latencies>,
     summary: String,
+}
+
+/// A process's wake-up to publication latencies, as its journal tells them: the time its
+/// shell handed the core its inputs, and the time of the publication that followed.
+#[derive(Debug, Default)]
+struct Latencies {
+    /// The time of the newest input (0: none yet).
+    woke_ns: u64,
+    ns: Vec<u64>,
+}
+
+impl Latencies {
+    fn take(&mut self, batch: &shared_types::JournalBatch) {
+        use shared_types::JournalKind;
+        for e in batch.used() {
+            match e.kind() {
+                Ok(JournalKind::Message | JournalKind::Timeout) => self.woke_ns = e.time_ns,
+                Ok(JournalKind::Poll) if e.key != 0 && e.time_ns > 0 && self.woke_ns > 0 => {
+                    self.ns.push(e.time_ns.saturating_sub(self.woke_ns));
+                }
+                _ => {}
+            }
+        }
+    }
 }
 
 /// The first truth of each cycle and what else the report shows, from the recording.
@@ -51,9 +77,15 @@ fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)>
     let mut rec = Recorded {
         forces: Vec::new(),
         events: Vec::new(),
+        latencies: std::collections::BTreeMap::new(),
         summary: String::new(),
     };
-    let wanted = ["/truth", "/muscle_references", "/supervisor_events"];
+    let wanted = [
+        "/truth",
+        "/muscle_references",
+        "/supervisor_events",
+        "/journal",
+    ];
     for m in reading.stream() {
         let Ok(m) = m else { break };
         if !wanted.contains(&m.channel.as_str()) {
@@ -104,6 +136,11 @@ fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)>
                 }
             }
             Some(Message::SupervisorEvent(e)) => rec.events.push((t, e.text().to_owned())),
+            Some(Message::Journal(b)) => rec
+                .latencies
+                .entry(b.name().to_owned())
+                .or_default()
+                .take(&b),
             _ => {}
         }
     }
@@ -175,7 +212,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let has_elbow = robot.elbow.is_some();
     let dt = robot.driver.cycle_s;
     let recording_path = args.dir.join("run.mcap");
-    let (rows, recorded): (TruthRows, Option<Recorded>) = if recording_path.exists() {
+    let (rows, mut recorded): (TruthRows, Option<Recorded>) = if recording_path.exists() {
         let (rows, rec) = read_recording(&recording_path, dt)?;
         (rows, Some(rec))
     } else {
@@ -337,6 +374,18 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         300,
     )?;
     let mut written = vec![json.display().to_string(), png.display().to_string()];
+    if let Some(rec) = recorded.as_mut() {
+        let png = args.dir.join("latency.png");
+        let title = format!(
+            "cycle latency per process, {} mode: {} {}",
+            run.mode,
+            robot.name,
+            kind.name()
+        );
+        if latency_histograms(std::mem::take(&mut rec.latencies), &png, &title)? {
+            written.push(png.display().to_string());
+        }
+    }
     if let Some(rec) = recorded.filter(|r| !r.forces.is_empty()) {
         let panels: Vec<plot::Panel> = rec
             .forces
@@ -375,4 +424,140 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     println!("wrote {}", written.join(", "));
     Ok(ExitCode::SUCCESS)
+}
+
+/// The quantile `q` of sorted `v`.
+fn quantile(v: &[u64], q: f64) -> u64 {
+    if v.is_empty() {
+        return 0;
+    }
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Prints each journaled process's latency quantiles and plots their distributions (the share
+/// of its outputs per 2 us, up to the largest p99), muscle nodes in one panel, the others in
+/// another. None when no journal was recorded.
+fn latency_histograms(
+    latencies: std::collections::BTreeMap<String, Latencies>,
+    png: &Path,
+    title: &str,
+) -> anyhow::Result<bool> {
+    const BIN_US: f64 = 2.0;
+    let mut sorted: Vec<(String, Vec<u64>)> = latencies
+        .into_iter()
+        .filter(|(_, l)| !l.ns.is_empty())
+        .map(|(n, l)| {
+            let mut v = l.ns;
+            v.sort_unstable();
+            (n, v)
+        })
+        .collect();
+    if sorted.is_empty() {
+        return Ok(false);
+    }
+    // muscle-node-10 after muscle-node-9
+    sorted.sort_by_key(|(n, _)| {
+        let i = n
+            .strip_prefix("muscle-node-")
+            .and_then(|i| i.parse::<u32>().ok());
+        (i.is_some(), i, n.clone())
+    });
+    println!("from the journals (wake-up to publication, every output):");
+    let top_us = sorted
+        .iter()
+        .map(|(_, v)| quantile(v, 0.99) as f64 / 1e3)
+        .fold(0.0, f64::max)
+        .max(4.0 * BIN_US);
+    let bins = (top_us / BIN_US).ceil() as usize + 1;
+    let (mut nodes, mut others) = (Vec::new(), Vec::new());
+    for (name, v) in &sorted {
+        let (p50, p99, p999) = (quantile(v, 0.5), quantile(v, 0.99), quantile(v, 0.999));
+        let max = v.last().copied().unwrap_or(0);
+        println!(
+            "  {name:<16} {:>8} outputs  p50 {:>6.1} us  p99 {:>6.1} us  p99.9 {:>6.1} us  max {:>7.1} us",
+            v.len(),
+            p50 as f64 / 1e3,
+            p99 as f64 / 1e3,
+            p999 as f64 / 1e3,
+            max as f64 / 1e3
+        );
+        let mut counts = vec![0u64; bins];
+        for &ns in v {
+            let b = ((ns as f64 / 1e3) / BIN_US) as usize;
+            if let Some(c) = counts.get_mut(b) {
+                *c += 1;
+            }
+        }
+        let points: Vec<(f64, f64)> = counts
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| ((i as f64 + 0.5) * BIN_US, 100.0 * c as f64 / v.len() as f64))
+            .collect();
+        let series = plot::Series::new(
+            format!(
+                "{name} (p50 {:.0} us, p99 {:.0} us)",
+                p50 as f64 / 1e3,
+                p99 as f64 / 1e3
+            ),
+            points,
+        );
+        if name.starts_with("muscle-node-") {
+            nodes.push(series);
+        } else {
+            others.push(series);
+        }
+    }
+    let panels: Vec<plot::Panel> = [
+        ("muscle nodes", nodes),
+        ("observer, controller, planner", others),
+    ]
+    .into_iter()
+    .filter(|(_, s)| !s.is_empty())
+    .map(|(t, s)| plot::Panel::new(t, &format!("% of outputs per {BIN_US} us"), s))
+    .collect();
+    plot::write_png(
+        png,
+        title,
+        "wake-up to publication [us]",
+        &panels,
+        1200,
+        320,
+    )?;
+    Ok(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::{JournalBatch, JournalEntry, JournalKind, Topic};
+
+    #[test]
+    fn a_journal_gives_each_outputs_latency_from_the_wake_up_before_it() {
+        let mut b = JournalBatch::new("muscle-node-0", 1);
+        let entry = |kind: JournalKind, time_ns, key| JournalEntry {
+            time_ns,
+            key,
+            kind: kind.code(),
+            topic: Topic::MuscleSensors.code(),
+        };
+        let entries = [
+            // a poll before any input: no latency
+            entry(JournalKind::Poll, 50, 1),
+            entry(JournalKind::Message, 1_000, 7),
+            entry(JournalKind::Poll, 13_000, 1),
+            entry(JournalKind::Poll, 0, 0),
+            entry(JournalKind::Timeout, 20_000, 0),
+            // a log line said: a poll with an output but no publication
+            entry(JournalKind::Poll, 0, 1),
+            entry(JournalKind::Message, 30_000, 8),
+            entry(JournalKind::Poll, 39_500, 1),
+        ];
+        b.entries[..entries.len()].copy_from_slice(&entries);
+        b.count = entries.len() as u16;
+        let mut l = Latencies::default();
+        l.take(&b);
+        assert_eq!(l.ns, [12_000, 9_500]);
+        assert_eq!(quantile(&[1, 2, 3, 4, 5], 0.5), 3);
+        assert_eq!(quantile(&[], 0.99), 0);
+    }
 }
