@@ -229,6 +229,17 @@ pub fn say(name: &str, log: &Log) {
     }
 }
 
+/// A log line of process `name` for recorders (the `log` topic), said now.
+#[must_use]
+pub fn log_line(name: &str, log: &Log) -> shared_types::LogLine {
+    shared_types::LogLine {
+        time_ns: crate::monotonic_ns(),
+        level: log.level.code(),
+        name: shared_types::text_field(name),
+        text: shared_types::text_field(&log.text),
+    }
+}
+
 impl Shell {
     /// The process `name` of the system `prefix`: its node (with the real-time settings of
     /// `ANTHROB_RT` applied), its heartbeat and its supervisor (of [`SUPERVISOR_ENV`]).
@@ -320,12 +331,7 @@ impl Shell {
     /// cannot be published is lost, never the process).
     pub fn say(&self, log: &Log) {
         say(&self.name, log);
-        let _ = self.log.send_copy(shared_types::LogLine {
-            time_ns: crate::monotonic_ns(),
-            level: log.level.code(),
-            name: shared_types::text_field(&self.name),
-            text: shared_types::text_field(&log.text),
-        });
+        let _ = self.log.send_copy(log_line(&self.name, log));
     }
 
     /// A line of text on stdout.

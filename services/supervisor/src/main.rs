@@ -376,6 +376,8 @@ fn run() -> anyhow::Result<Ending> {
     // the controller's adaptive weights, kept for a restarted controller
     let mut weights_in = rt.subscriber_with_senders(ADAPTIVE_WEIGHTS)?;
     let weights_out = rt.publisher(WEIGHTS_CHECKPOINT)?;
+    // its core's log lines for recorders, as every shell's
+    let log = rt.publisher(shared_types::LOG)?;
     say(
         Level::Info,
         format!(
@@ -524,7 +526,10 @@ fn run() -> anyhow::Result<Ending> {
                     let _ = weights_out.send_copy(*w);
                 }
                 Output::StatusPublished => latch.status_published(),
-                Output::Log(l) => runtime::shell::say("supervisor", &l),
+                Output::Log(l) => {
+                    runtime::shell::say("supervisor", &l);
+                    let _ = log.send_copy(runtime::shell::log_line("supervisor", &l));
+                }
                 Output::Exit(_) => finished = true,
                 _ => {}
             }
