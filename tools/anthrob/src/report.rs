@@ -513,7 +513,7 @@ fn latency_histograms(
     ]
     .into_iter()
     .filter(|(_, s)| !s.is_empty())
-    .map(|(t, s)| plot::Panel::new(t, &format!("% of outputs per {BIN_US} us"), s))
+    .map(|(t, s)| plot::Panel::new(t, format!("% of outputs per {BIN_US} us"), s))
     .collect();
     plot::write_png(
         png,

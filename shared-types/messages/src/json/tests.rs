@@ -249,6 +249,24 @@ fn every_topic_has_a_schema_its_messages_meet() {
             name: text_field("muscle-node-3"),
             text: text_field("inputs invalid: ü"),
         })),
+        Message::Journal(Box::new({
+            let mut b = crate::JournalBatch::new("observer", 9);
+            b.count = 2;
+            b.entries[0] = crate::JournalEntry {
+                time_ns: 12,
+                key: 4,
+                kind: crate::JournalKind::Message.code(),
+                topic: Topic::Reference.code(),
+            };
+            b
+        })),
+        Message::ProcessStart(Box::new(crate::ProcessStart::new(
+            "controller",
+            77,
+            5,
+            250_000_000,
+            &["--robot".to_owned(), "/a b/\"quoted\".toml".to_owned()],
+        ))),
     ];
     let mut covered: Vec<Topic> = vec![Topic::MuscleSensors, Topic::CanBus];
     for m in &messages {
@@ -315,4 +333,27 @@ fn what_is_not_the_message_says_which_field() {
         "the message: no object (a process's heartbeat and cycle figures)"
     );
     assert!(read_message(Topic::CanBus, &json!({})).is_err());
+}
+
+#[test]
+fn a_process_start_keeps_its_command_line_or_says_it_did_not_fit() {
+    let args = vec!["--gains".to_owned(), "/r/run-files/gains.toml".to_owned()];
+    let s = crate::ProcessStart::new("observer", 3, 10, 0, &args);
+    assert_eq!(s.args(), Some(args));
+    let long = vec!["x".repeat(crate::MAX_ARGV_BYTES)];
+    let s = crate::ProcessStart::new("observer", 3, 10, 0, &long);
+    assert!(s.argv_truncated);
+    assert_eq!(
+        s.args(),
+        None,
+        "a cut command line is none, not a wrong one"
+    );
+}
+
+#[test]
+fn every_topic_has_a_code_that_reads_back() {
+    for t in Topic::ALL {
+        assert_eq!(Topic::from_code(t.code()), Some(t));
+    }
+    assert_eq!(Topic::from_code(200), None);
 }
