@@ -543,7 +543,7 @@ fn run() -> anyhow::Result<Ending> {
         .cloned()
         .unwrap_or_else(|| Ending::Failed("the supervisor ended without a reason".into()));
     let wall_s = started.elapsed().as_secs_f64();
-    drop((beats, events, status, control, weights_in, weights_out));
+    drop((beats, events, status, control, weights_in, weights_out, log));
     drop(rt);
     // a killed process leaves its resources: remove them, then check nothing else is left
     let census = runtime::clean_dead_nodes(&prefix)?;
