@@ -8,11 +8,10 @@ use serde::de::DeserializeOwned;
 /// Why a configuration file could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum FileError {
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read: {error}")]
     Read {
         file: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// Not TOML, or a key or type the schema does not have (toml names line, column and key).
     #[error("{file}: {message}")]
@@ -54,7 +53,7 @@ pub fn read(path: impl AsRef<Path>) -> Result<String, FileError> {
     let path = path.as_ref();
     std::fs::read_to_string(path).map_err(|source| FileError::Read {
         file: path.to_owned(),
-        source,
+        error: source,
     })
 }
 

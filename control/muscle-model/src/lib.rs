@@ -89,22 +89,14 @@ pub struct MuscleModel {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
-    #[error("{file}: cannot read: {source}")]
-    Read {
-        file: String,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{file}: cannot read: {error}")]
+    Read { file: String, error: std::io::Error },
     #[error("{file}: not a muscle model: {message}")]
     Parse { file: String, message: String },
     #[error("{file}: {reason}")]
     Invalid { file: String, reason: String },
-    #[error("{file}: cannot write: {source}")]
-    Write {
-        file: String,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{file}: cannot write: {error}")]
+    Write { file: String, error: std::io::Error },
 }
 
 /// The joint groups of a robot: muscles that cross only the shoulder, only the elbow, or both.
@@ -208,7 +200,7 @@ impl MuscleModel {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ModelError::Read {
             file: file.clone(),
-            source,
+            error: source,
         })?;
         let model: MuscleModel = serde_json::from_str(&text).map_err(|e| ModelError::Parse {
             file: file.clone(),
@@ -272,7 +264,10 @@ impl MuscleModel {
             file: file.clone(),
             message: e.to_string(),
         })?;
-        std::fs::write(path, text).map_err(|source| ModelError::Write { file, source })
+        std::fs::write(path, text).map_err(|source| ModelError::Write {
+            file,
+            error: source,
+        })
     }
 
     /// Whether this model was learned for (a robot with the muscles of) `robot`.

@@ -34,7 +34,7 @@ impl Robot {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|source| LoadError::Read {
             file: path.to_owned(),
-            source,
+            error: source,
         })?;
         Self::from_toml_str(&text, path)
     }

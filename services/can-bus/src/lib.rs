@@ -17,11 +17,10 @@ use shared_types::CanFrame;
 /// Why the bus could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
-    #[error("CAN interface `{interface}`: {source}")]
+    #[error("CAN interface `{interface}`: {error}")]
     Socket {
         interface: String,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("emulated bus: {0}")]
     Runtime(#[from] RuntimeError),
@@ -177,7 +176,7 @@ impl SocketCanBus {
         use socketcan::Socket;
         let err = |source| BusError::Socket {
             interface: interface.to_owned(),
-            source,
+            error: source,
         };
         let errno = |e: nix::errno::Errno| err(std::io::Error::from(e));
         let socket = socketcan::CanFdSocket::open(interface).map_err(err)?;
@@ -218,7 +217,7 @@ impl SocketCanBus {
             Err(e) => {
                 return Err(BusError::Socket {
                     interface: self.interface.clone(),
-                    source: e.into(),
+                    error: e.into(),
                 });
             }
         };
@@ -297,7 +296,7 @@ impl CanTransport for SocketCanBus {
             .write_frame(&k)
             .map_err(|source| BusError::Socket {
                 interface: self.interface.clone(),
-                source,
+                error: source,
             })
     }
 

@@ -26,12 +26,11 @@ pub enum ClaimError {
         prefix: String,
         holder: Option<i32>,
     },
-    #[error("claiming `{name}` on system `{prefix}`: {source}")]
+    #[error("claiming `{name}` on system `{prefix}`: {error}")]
     Io {
         name: String,
         prefix: String,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
 }
 
@@ -48,7 +47,7 @@ impl Claim {
         let io = |source| ClaimError::Io {
             name: name.to_owned(),
             prefix: prefix.to_owned(),
-            source,
+            error: source,
         };
         let addr = address(prefix, name).map_err(io)?;
         match UnixListener::bind_addr(&addr) {

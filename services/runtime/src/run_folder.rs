@@ -18,18 +18,14 @@ pub enum RunFolderError {
         .0.display()
     )]
     HoldsARun(PathBuf),
-    #[error("{}: {source}", dir.display())]
-    Io {
-        dir: PathBuf,
-        #[source]
-        source: io::Error,
-    },
+    #[error("{}: {error}", dir.display())]
+    Io { dir: PathBuf, error: io::Error },
 }
 
 fn io_error(dir: &Path) -> impl FnOnce(io::Error) -> RunFolderError + '_ {
     move |source| RunFolderError::Io {
         dir: dir.to_owned(),
-        source,
+        error: source,
     }
 }
 

@@ -281,19 +281,14 @@ pub const PINNED_FILES: [&str; 5] = [
 /// Why a run's files could not be fixed.
 #[derive(Debug, thiserror::Error)]
 pub enum PinError {
-    #[error("{}: cannot copy into {}: {source}", from.display(), to.display())]
+    #[error("{}: cannot copy into {}: {error}", from.display(), to.display())]
     Copy {
         from: PathBuf,
         to: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
-    #[error("{}: {source}", dir.display())]
-    Folder {
-        dir: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{}: {error}", dir.display())]
+    Folder { dir: PathBuf, error: std::io::Error },
     /// A copy that no longer loads as it did (the original changed while it was copied).
     #[error(transparent)]
     Load(#[from] FileError),
@@ -593,7 +588,7 @@ impl Deployment {
         let dir = &out.join(PINNED_DIR);
         std::fs::create_dir_all(dir).map_err(|source| PinError::Folder {
             dir: dir.to_owned(),
-            source,
+            error: source,
         })?;
         let s = &self.system;
         let sources: [(&str, Option<&Path>); 5] = [
@@ -611,13 +606,13 @@ impl Deployment {
                 Some(f) => std::fs::read(f).map_err(|source| PinError::Copy {
                     from: f.to_owned(),
                     to: to.clone(),
-                    source,
+                    error: source,
                 })?,
             };
             let copy_error = |source| PinError::Copy {
                 from: from.unwrap_or(&self.file).to_owned(),
                 to: to.clone(),
-                source,
+                error: source,
             };
             // a copy of an earlier pin in the same folder is read-only: replaced, not written
             let _ = std::fs::remove_file(&to);
@@ -628,7 +623,7 @@ impl Deployment {
         }
         std::fs::write(dir.join("SHA256SUMS"), sums).map_err(|source| PinError::Folder {
             dir: dir.to_owned(),
-            source,
+            error: source,
         })?;
         let overrides = Overrides {
             robot: Some(dir.join(PINNED_FILES[1])),
