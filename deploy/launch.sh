@@ -48,7 +48,7 @@ while [ $# -gt 0 ]; do
         --no-record) record=0; shift ;;
         --deployment) deployment=$2; shift 2 ;;
         --out) out=$2; shift 2 ;;
-        -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
+        -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;;
         *) echo "launch.sh: unknown argument \`$1\` (see --help)" >&2; exit 2 ;;
     esac
 done
@@ -75,9 +75,9 @@ if [ -z "$out" ]; then
     fi
 fi
 
-echo "launch.sh: building (cargo build --release)"
-cargo build --release --quiet --bins -p supervisor -p sim -p can-gateway -p planner -p observer \
-    -p controller -p muscle-node -p anthrob -p recorder $([ "$tui" = 1 ] && echo "-p tui")
+echo "launch.sh: building (cargo build --release; the first build takes minutes)"
+cargo build --release --bins -p supervisor -p sim -p can-gateway -p planner -p observer \
+    -p controller -p muscle-node -p anthrob -p anthrob-fault -p recorder $([ "$tui" = 1 ] && echo "-p tui")
 
 # the recorder listens before the system starts (it makes its file once it does)
 rec=""

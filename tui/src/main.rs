@@ -24,6 +24,7 @@ use tui::{Action, Model, Msg, MuscleInfo};
 #[derive(Debug, Parser)]
 #[command(
     name = "anthrob-tui",
+    version,
     about = "The terminal dashboard: processes, control, muscles, bus, supervisor"
 )]
 struct Args {

@@ -22,6 +22,10 @@ pub enum FileError {
         field: String,
         reason: String,
     },
+    /// A value given on the command line in place of the file's (`--robot FILE`): the flag is
+    /// what is wrong, not the file it overrides.
+    #[error("{flag}: {reason}")]
+    Flag { flag: String, reason: String },
 }
 
 impl FileError {

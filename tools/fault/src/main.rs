@@ -18,6 +18,7 @@ use shared_types::{Command, ControlRequest, ControllerKind, FaultKind, FaultRequ
 #[derive(Debug, Parser)]
 #[command(
     name = "anthrob-fault",
+    version,
     about = "Fault injection for a running Anthrob system"
 )]
 struct Args {

@@ -382,17 +382,32 @@ impl Deployment {
                 "timeouts must be positive".into(),
             ));
         }
-        // the robot and trajectory must load: their errors name their own files
+        // the robot and trajectory must load: their errors name their own files, and a file
+        // given on the command line is the flag's fault, not the deployment file's
+        let given = |field: &'static str| match field {
+            "system.robot" => overrides.robot.is_some().then_some("--robot"),
+            "system.model" => overrides.model.is_some().then_some("--model"),
+            "system.gains" => overrides.gains.is_some().then_some("--gains"),
+            "system.trajectory" => overrides.trajectory.is_some().then_some("--trajectory"),
+            _ => None,
+        };
+        let bad_file = |field: &'static str, reason: String| match given(field) {
+            Some(flag) => FileError::Flag {
+                flag: flag.to_owned(),
+                reason,
+            },
+            None => bad(field, reason),
+        };
         let robot = robot_description::Robot::from_file(&system.robot)
-            .map_err(|e| bad("system.robot", e.to_string()))?;
+            .map_err(|e| bad_file("system.robot", e.to_string()))?;
         let traj = trajectory::Trajectory::from_file(&system.trajectory)
-            .map_err(|e| bad("system.trajectory", e.to_string()))?;
+            .map_err(|e| bad_file("system.trajectory", e.to_string()))?;
         controllers::Gains::from_file(&system.gains)
-            .map_err(|e| bad("system.gains", e.to_string()))?;
+            .map_err(|e| bad_file("system.gains", e.to_string()))?;
         let model = muscle_model::MuscleModel::load(&system.model)
-            .map_err(|e| bad("system.model", e.to_string()))?;
+            .map_err(|e| bad_file("system.model", e.to_string()))?;
         model.matches(&robot).map_err(|e| {
-            bad(
+            bad_file(
                 "system.model",
                 format!(
                     "{}: {e} (a model learnt for another robot: `anthrob learn --robot {}`)",
@@ -402,7 +417,7 @@ impl Deployment {
             )
         })?;
         if robot.elbow.is_some() && !traj.has_elbow() {
-            return Err(bad(
+            return Err(bad_file(
                 "system.trajectory",
                 format!(
                     "{}: the robot has an elbow but the trajectory gives no elbow angles",

@@ -92,6 +92,47 @@ fn overrides_replace_the_file_values() {
     assert!(node.args.contains(&"t1".to_owned()));
 }
 
+#[test]
+fn a_wrong_file_given_on_the_command_line_is_the_flags_fault_not_the_deployment_files() {
+    for (o, flag, file) in [
+        (
+            Overrides {
+                robot: Some("/nonexistent/robot.toml".into()),
+                ..Overrides::default()
+            },
+            "--robot",
+            "/nonexistent/robot.toml",
+        ),
+        (
+            Overrides {
+                model: Some(root().join("deploy/models/anthrob-shoulder.json")),
+                ..Overrides::default()
+            },
+            "--model",
+            "anthrob-shoulder.json",
+        ),
+    ] {
+        let e = load(&shipped(), &o).unwrap_err();
+        assert!(matches!(e, FileError::Flag { .. }), "{e:?}");
+        let e = e.to_string();
+        assert!(
+            e.starts_with(&format!("{flag}: ")) && e.contains(file),
+            "{e}"
+        );
+        assert!(
+            !e.contains("field `system."),
+            "not blamed on the deployment file: {e}"
+        );
+    }
+    // the same file given in the deployment file is that file's field
+    let text = shipped().replace(
+        "robot = \"deploy/robots/anthrob.toml\"",
+        "robot = \"/nonexistent/robot.toml\"",
+    );
+    let e = load(&text, &Overrides::default()).unwrap_err().to_string();
+    assert!(e.starts_with("anthrob.toml: field `system.robot`"), "{e}");
+}
+
 /// Each mutation of the shipped file is refused with an error naming the field.
 #[test]
 fn bad_deployments_name_the_problem() {
