@@ -28,8 +28,8 @@ enum Command {
     /// Simulate the robot under open-loop muscle voltages: hold, step, release. Prints what the
     /// arm does and writes a PNG plot and a CSV of it.
     Simulate(simulate::Args),
-    /// Check robot, trajectory and gains files; exit 0 if all are valid, 2 with the file, field
-    /// and reason otherwise.
+    /// Check robot, trajectory, gains, deployment and muscle-model files; exit 0 if all are
+    /// valid, 2 with the file, field and reason otherwise.
     Validate(validate::Args),
     /// Learn the muscle lengths as the paper did (sweep at 2 N, MLP per joint group) and save
     /// the model the controllers load; prints the validation RMSE.

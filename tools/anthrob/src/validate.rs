@@ -7,8 +7,9 @@ use trajectory::Trajectory;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Files to check: robot descriptions, trajectories and gains files (told apart by their
-    /// first table: [robot], [trajectory] or [dsc]).
+    /// Files to check: robot descriptions, trajectories, gains and deployment files (told
+    /// apart by their first table: [robot], [trajectory], [dsc] or [system]) and learned
+    /// muscle models (JSON).
     #[arg(required = true)]
     files: Vec<PathBuf>,
 }
@@ -16,6 +17,17 @@ pub struct Args {
 fn check(path: &Path) -> Result<String, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    if text.trim_start().starts_with('{') {
+        return muscle_model::MuscleModel::load(path)
+            .map(|m| {
+                format!(
+                    "muscle model, {} joint groups, {} muscles",
+                    m.groups.len(),
+                    m.groups.iter().map(|g| g.muscles.len()).sum::<usize>()
+                )
+            })
+            .map_err(|e| e.to_string());
+    }
     let table: Option<String> = text
         .lines()
         .map(str::trim)
@@ -54,8 +66,28 @@ fn check(path: &Path) -> Result<String, String> {
                 .map(|_| "gains".to_owned())
                 .map_err(|e| e.to_string())
         }
+        Some("system") => {
+            // the deployment and every file it names (a dry run: no run folder is made)
+            let out = std::env::temp_dir().join("anthrob-validate");
+            cores::supervisor::deployment::Deployment::from_text(
+                &text,
+                path,
+                &cores::supervisor::deployment::Overrides::default(),
+                &out,
+            )
+            .map(|d| {
+                format!(
+                    "deployment of {} processes, {} {} on {}",
+                    d.processes.len(),
+                    d.controller.name(),
+                    d.system.mode,
+                    d.system.robot.display()
+                )
+            })
+            .map_err(|e| e.to_string())
+        }
         _ => Err(format!(
-            "{}: not a robot, trajectory or gains file (expected its first table to be [robot], [trajectory] or [dsc])",
+            "{}: not a robot, trajectory, gains, deployment or model file (expected its first table to be [robot], [trajectory], [dsc] or [system], or a model's JSON)",
             path.display()
         )),
     }

@@ -289,3 +289,56 @@ fn a_missing_file_is_named_with_its_reason_once() {
     assert!(stderr.contains("/nonexistent/robot.toml"), "{stderr}");
     assert_eq!(stderr.matches("os error 2").count(), 1, "{stderr}");
 }
+
+#[test]
+fn validate_takes_deployments_and_models_too() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
+    let out = anthrob()
+        .current_dir(root)
+        .args([
+            "validate",
+            "deploy/anthrob.toml",
+            "deploy/models/anthrob.json",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("deploy/anthrob.toml: ok: deployment of 16 processes"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("deploy/models/anthrob.json: ok: muscle model"),
+        "{stdout}"
+    );
+    // a model that is not one, and a deployment naming a robot that is not there
+    let dir = std::env::temp_dir().join(format!("anthrob-val-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("m.json"), "{\"x\": 1}").unwrap();
+    let text = std::fs::read_to_string(format!("{root}/deploy/anthrob.toml")).unwrap();
+    std::fs::write(
+        dir.join("d.toml"),
+        text.replace("deploy/robots/anthrob.toml", "deploy/robots/nothing.toml"),
+    )
+    .unwrap();
+    let out = anthrob()
+        .current_dir(root)
+        .arg("validate")
+        .arg(dir.join("m.json"))
+        .arg(dir.join("d.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("m.json: not a muscle model"), "{stderr}");
+    assert!(
+        stderr.contains("d.toml: field `system.robot`") && stderr.contains("nothing.toml"),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
