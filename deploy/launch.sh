@@ -121,4 +121,7 @@ trap - INT TERM
 if [ -f "$out/trace.txt" ] && [ -f "$out/processes.json" ]; then
     target/release/anthrob report "$out"
 fi
+if [ -f "$out/run.mcap" ]; then
+    echo "launch.sh: the recording: $out/run.mcap (would the cores do the same again? target/release/anthrob replay $out)"
+fi
 exit "$status"

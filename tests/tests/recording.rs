@@ -326,6 +326,13 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     // the replay: the same cores from the recorded command lines and attached files, driven
     // by their journals, give every output bit for bit
     assert_bit_identical(&out, CYCLES);
+    // the recording alone, as on another machine: the run's files come from its attachments
+    let moved = out.with_extension("moved-files");
+    std::fs::rename(out.join("run-files"), &moved).unwrap();
+    let elsewhere = out.join("elsewhere");
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    std::fs::copy(&mcap, elsewhere.join("run.mcap")).unwrap();
+    assert_bit_identical(&elsewhere, CYCLES);
     // one recorded sample altered (by the Python writer): the divergence is found at its
     // cycle, in the output of the node that took it
     let altered = out.join("altered");
@@ -349,6 +356,7 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
         "{said}"
     );
     let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&moved);
 }
 
 /// A real-time run (the wall clock, deadlines, nobody waits for the recorder) replays bit for
