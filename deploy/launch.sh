@@ -3,8 +3,8 @@
 # (sim, can-gateway, planner, observer, controller, one muscle node per muscle), runs the
 # trajectory with the chosen controller, stops everything, and prints the run's result row and
 # per-process cycle statistics. The results folder gets run.mcap (the recording: every message
-# of the run, open it in Foxglove or PlotJuggler), results.json, processes.json, trace.txt and
-# error.png. Ctrl-C stops the run cleanly (the partial run is still reported).
+# of the run, open it in Foxglove or PlotJuggler), results.json, processes.json and the
+# report's plots. Ctrl-C stops the run cleanly (the partial run is still reported).
 #
 #   deploy/launch.sh [--robot FILE] [--model FILE] [--controller cfc|dsc|ad-jf|ad-mf|ad-jfmf]
 #                    [--mode realtime|lockstep] [--cycles N] [--bus emulated|socketcan:IFACE]
@@ -118,8 +118,10 @@ if [ -n "$rec" ]; then
     wait "$rec" || echo "launch.sh: the recorder failed (see above); the run itself is not affected" >&2
 fi
 trap - INT TERM
-if [ -f "$out/trace.txt" ] && [ -f "$out/processes.json" ]; then
+if [ -f "$out/run.mcap" ] && [ -f "$out/processes.json" ]; then
     target/release/anthrob report "$out"
+elif [ -f "$out/processes.json" ]; then
+    echo "launch.sh: no recording (--no-record): no report; the processes' figures are in $out/processes.json"
 fi
 if [ -f "$out/run.mcap" ]; then
     echo "launch.sh: the recording: $out/run.mcap (would the cores do the same again? target/release/anthrob replay $out)"

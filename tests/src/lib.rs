@@ -113,23 +113,23 @@ impl System {
         self.children.push((name.to_owned(), child));
     }
 
-    /// Starts the shoulder robot's 13 processes (sim writing its true trajectory to the returned
-    /// file, planner, observer, controller with adaptive DSC, 8 muscle nodes, gateway) in
-    /// `mode` for `cycles` cycles.
-    pub fn start_shoulder(&mut self, mode: &str, cycles: u64) -> PathBuf {
+    /// Starts the shoulder robot's 13 processes (sim, planner, observer, controller with
+    /// adaptive DSC, 8 muscle nodes, gateway) in `mode` for `cycles` cycles; the returned tap
+    /// takes the robot's ground truth of every cycle.
+    pub fn start_shoulder(&mut self, mode: &str, cycles: u64) -> TruthTap {
         self.start_shoulder_with(mode, cycles, "emulated", None)
     }
 
     /// As [`System::start_shoulder`], with sim and gateway on `bus` (`emulated`,
     /// `socketcan:vcan0`), and the gateway's stdout and stderr in files.
-    pub fn start_shoulder_on(&mut self, mode: &str, cycles: u64, bus: &str) -> (PathBuf, Output) {
+    pub fn start_shoulder_on(&mut self, mode: &str, cycles: u64, bus: &str) -> (TruthTap, Output) {
         let tmp = std::env::temp_dir();
         let output = Output {
             stdout: tmp.join(format!("{}-gateway.out", self.prefix)),
             stderr: tmp.join(format!("{}-gateway.err", self.prefix)),
         };
-        let trace = self.start_shoulder_with(mode, cycles, bus, Some(&output));
-        (trace, output)
+        let truth = self.start_shoulder_with(mode, cycles, bus, Some(&output));
+        (truth, output)
     }
 
     fn start_shoulder_with(
@@ -138,17 +138,15 @@ impl System {
         cycles: u64,
         bus: &str,
         gateway_output: Option<&Output>,
-    ) -> PathBuf {
+    ) -> TruthTap {
         let robot = "deploy/robots/anthrob-shoulder.toml";
         let model = "deploy/models/anthrob-shoulder.json";
-        let trace = std::env::temp_dir().join(format!("{}-trace.txt", self.prefix));
-        let trace_arg = trace.to_string_lossy().into_owned();
+        // listening before the sim publishes its first cycle
+        let truth = TruthTap::start(&self.prefix);
         self.spawn(
             "sim",
             "sim",
-            &[
-                "--robot", robot, "--trace", &trace_arg, "--bus", bus, "--mode", mode,
-            ],
+            &["--robot", robot, "--bus", bus, "--mode", mode],
         );
         self.spawn("planner", "planner", &["--robot", robot]);
         self.spawn("observer", "observer", &["--robot", robot]);
@@ -190,7 +188,7 @@ impl System {
             ],
             gateway_output,
         );
-        trace
+        truth
     }
 
     /// Waits for process `name` to exit; `None` on timeout.
@@ -274,29 +272,87 @@ impl Drop for System {
     }
 }
 
-/// The sim's trace (one line per cycle: shoulder w, x, y, z and elbow as f64 bit patterns), and
-/// removes the file.
-#[must_use]
-pub fn read_trace(path: &Path) -> Vec<[f64; 5]> {
-    let text = std::fs::read_to_string(path).expect("the sim's trace");
-    let _ = std::fs::remove_file(path);
-    // one row per cycle: the drivers' own clock may step the robot between cycles (real time)
-    let mut last_cycle = f64::NEG_INFINITY;
-    text.lines()
-        .filter_map(|l| {
-            let v: Vec<f64> = l
-                .split(' ')
-                .map(|h| f64::from_bits(u64::from_str_radix(h, 16).expect("hex bits")))
-                .collect();
-            if let Some(&cycle) = v.get(6) {
-                if cycle <= last_cycle {
-                    return None;
+/// The simulated robot's ground truth of every cycle (`/truth`), taken by a thread of the
+/// test as the system runs: the topic keeps a second of it, so a test thread that is late
+/// loses none.
+#[derive(Debug)]
+pub struct TruthTap {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Vec<(u64, [f64; 5])>>>,
+}
+
+impl TruthTap {
+    /// Starts listening on system `prefix` (returns once it does).
+    #[must_use]
+    pub fn start(prefix: &str) -> Self {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let (ready, listening) = std::sync::mpsc::channel();
+        let (flag, prefix) = (std::sync::Arc::clone(&stop), prefix.to_owned());
+        let thread = std::thread::spawn(move || {
+            let rt = runtime::Runtime::new("tool-truth-tap", &prefix).expect("a node");
+            let truth = rt.subscriber(shared_types::TRUTH).expect("the truth topic");
+            let _ = ready.send(());
+            let mut rows: Vec<(u64, [f64; 5])> = Vec::new();
+            // asked to stop, it takes what still comes until 100 ms pass without any
+            let mut quiet_since: Option<Instant> = None;
+            loop {
+                let stopping = flag.load(Ordering::Relaxed);
+                let mut took = false;
+                while let Ok(Some(t)) = truth.receive() {
+                    took = true;
+                    // one row per cycle: the drivers' own clock may step the robot between
+                    // cycles (real time)
+                    if rows.last().is_some_and(|r| r.0 >= t.cycle) {
+                        continue;
+                    }
+                    let [w, x, y, z] = t.shoulder_wxyz;
+                    rows.push((t.cycle, [w, x, y, z, t.elbow_rad]));
                 }
-                last_cycle = cycle;
+                if stopping {
+                    let since = *quiet_since.get_or_insert_with(Instant::now);
+                    if took {
+                        quiet_since = Some(Instant::now());
+                    } else if since.elapsed() >= Duration::from_millis(100) {
+                        return rows;
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(2));
             }
-            Some([v[0], v[1], v[2], v[3], v[4]])
-        })
-        .collect()
+        });
+        let _ = listening.recv_timeout(Duration::from_secs(10));
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Every cycle's truth from the first, in order (shoulder w, x, y, z, elbow): it stops
+    /// listening (after 100 ms without a new one; before the system's leftovers are looked
+    /// for, since its node is one of the system's). Panics when a cycle is missing (a tap that lost rows would score a wrong
+    /// trajectory).
+    #[must_use]
+    pub fn rows(mut self) -> Vec<[f64; 5]> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let rows = self
+            .thread
+            .take()
+            .and_then(|t| t.join().ok())
+            .unwrap_or_default();
+        for (k, (cycle, _)) in rows.iter().enumerate() {
+            assert_eq!(*cycle, k as u64, "the truth of cycle {k} is missing");
+        }
+        rows.into_iter().map(|(_, r)| r).collect()
+    }
+}
+
+impl Drop for TruthTap {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 /// Mean and max |Delta q| (eq. 13) of a shoulder robot's trace against the paper trajectory.

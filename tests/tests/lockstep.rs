@@ -7,7 +7,7 @@ use controllers::{ControllerKind, Gains};
 use experiment::{Setup, run_cycles};
 use muscle_model::MuscleModel;
 use robot_description::Robot;
-use system_tests::{System, read_trace, root};
+use system_tests::{System, root};
 use trajectory::Trajectory;
 
 const CYCLES: u64 = 2000;
@@ -45,6 +45,7 @@ fn lockstep_matches_in_process(tag: &str) {
         );
     };
     assert!(status.success());
+    let processes = trace.rows();
     sys.stop();
     assert!(
         sys.leftovers().is_empty(),
@@ -53,7 +54,6 @@ fn lockstep_matches_in_process(tag: &str) {
     );
     sys.remove_management_file();
 
-    let processes = read_trace(&trace);
     assert_eq!(
         processes.len() as u64,
         CYCLES,

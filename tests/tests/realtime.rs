@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use system_tests::{System, read_trace, shoulder_tracking};
+use system_tests::{System, shoulder_tracking};
 
 const CYCLES: u64 = 10_000;
 
@@ -22,6 +22,7 @@ fn ten_seconds_in_real_time_with_every_process_alive_and_the_arm_tracking() {
         vec!["gateway".to_owned()],
         "every other process is still alive at the end"
     );
+    let rows = trace.rows();
     sys.stop();
     assert!(
         sys.leftovers().is_empty(),
@@ -30,7 +31,6 @@ fn ten_seconds_in_real_time_with_every_process_alive_and_the_arm_tracking() {
     );
     sys.remove_management_file();
 
-    let rows = read_trace(&trace);
     let n = rows.len() as f64;
     let (mean, worst) = shoulder_tracking(&rows);
     println!("real time, {n} cycles: tracking error mean {mean:.4} rad, max {worst:.4} rad");

@@ -44,6 +44,20 @@ fn fault_tool(prefix: &str, args: &[&str]) -> std::process::Output {
         .expect("anthrob-fault runs")
 }
 
+/// The cycles the gateway of the run in `out` ran, as its report says.
+fn gateway_cycles(out: &Path) -> u64 {
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("processes.json")).unwrap())
+            .unwrap();
+    report["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "can-gateway")
+        .and_then(|p| p["cycles_run"].as_u64())
+        .unwrap()
+}
+
 fn out_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("anthrob-sup-{}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -77,8 +91,8 @@ fn a_supervised_run_completes_and_leaves_nothing_behind() {
     assert_eq!(gw["cycles_run"], 1000, "the gateway's last heartbeat");
     let node = procs.iter().find(|p| p["name"] == "muscle-node-7").unwrap();
     assert_eq!(node["cycles_run"], 1000);
-    let trace = std::fs::read_to_string(out.join("trace.txt")).unwrap();
-    assert_eq!(trace.lines().count(), 1000);
+    let sim = procs.iter().find(|p| p["name"] == "sim").unwrap();
+    assert_eq!(sim["cycles_run"], 1000, "the robot stepped once per cycle");
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
     assert_eq!(report["leftover_files"].as_array().unwrap().len(), 0);
     // the run read the files fixed in its folder, which say what they were
@@ -160,8 +174,7 @@ fn a_start_over_the_remains_of_a_killed_run_cleans_them_and_works() {
         stdout.contains("removed the stale resources of 14 dead processes"),
         "the supervisor and its 13 processes were dead: {stdout}"
     );
-    let trace = std::fs::read_to_string(out2.join("trace.txt")).unwrap();
-    assert_eq!(trace.lines().count(), 500);
+    assert_eq!(gateway_cycles(&out2), 500);
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&out2);
@@ -226,8 +239,7 @@ fn a_run_waits_in_ready_for_a_start_request() {
         stdout.contains("state running: started on request"),
         "{stdout}"
     );
-    let trace = std::fs::read_to_string(out.join("trace.txt")).unwrap();
-    assert_eq!(trace.lines().count(), 500, "every cycle after the start");
+    assert_eq!(gateway_cycles(&out), 500, "every cycle after the start");
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -15,7 +15,7 @@ use std::time::Duration;
 use can_bus::{CanTransport, SocketCanBus, to_kernel};
 use can_codec::{Frame, SENSOR_ID_BASE, Sender};
 use socketcan::{CanAnyFrame, CanFdSocket, EmbeddedFrame, Socket};
-use system_tests::{System, read_trace};
+use system_tests::System;
 
 /// Long enough for the paper trajectory's first move (it starts at 1 s), short enough for
 /// three runs and a reference under software emulation.
@@ -47,6 +47,7 @@ fn run_shoulder(bus: &str, cycles: u64, during: impl FnOnce(&AtomicBool) + Send)
         finished.store(true, Ordering::SeqCst);
         status
     });
+    let trace = trace_file.rows();
     sys.stop();
     sys.remove_management_file();
     let (stdout, stderr) = output.take();
@@ -58,7 +59,7 @@ fn run_shoulder(bus: &str, cycles: u64, during: impl FnOnce(&AtomicBool) + Send)
         "gateway on {bus}: {status}; stderr:\n{stderr}"
     );
     Run {
-        trace: read_trace(&trace_file),
+        trace,
         counts: parse_counts(&stdout),
         stdout,
         stderr,

@@ -123,9 +123,6 @@ pub enum Output {
     Send(Frame),
     /// Say something.
     Log(Log),
-    /// The sim: one row of the true trajectory (before a step of the robot): shoulder w x y
-    /// z, elbow angle, the largest true muscle force, the cycle of the drivers' last SYNC.
-    Trace([f64; 7]),
     /// The supervisor: start process `index` of the deployment (its arguments may have
     /// changed: `SupervisorCore::process`).
     Spawn(usize),

@@ -83,7 +83,7 @@ impl InProcess {
             hold_cycles: 3,
         };
         let mut system = Self {
-            sim: SimCore::new(parts.plant, SimConfig::new(false, false))?,
+            sim: SimCore::new(parts.plant, SimConfig::new(false))?,
             gateway: GatewayCore::new(
                 GatewayConfig::new(codec, Mode::Lockstep, parts.cycles, period_ns, Vec::new()),
                 0,
@@ -253,11 +253,7 @@ impl InProcess {
                 }
             }
             // nothing in the experiment reads logs, traces or the supervisor's outputs
-            Output::Log(_)
-            | Output::Trace(_)
-            | Output::Spawn(_)
-            | Output::Signal(..)
-            | Output::StatusPublished => {}
+            Output::Log(_) | Output::Spawn(_) | Output::Signal(..) | Output::StatusPublished => {}
         }
     }
 

@@ -369,7 +369,7 @@ impl<'a> World<'a> {
             ProcessKind::Sim => {
                 let config = SimConfig {
                     supervision: Some(bp.supervisor.supervision),
-                    ..SimConfig::new(true, false)
+                    ..SimConfig::new(true)
                 };
                 return Slot::Sim(Box::new(
                     SimCore::new(&bp.plant, config).expect("the blueprint's plant builds"),
@@ -844,10 +844,7 @@ impl<'a> World<'a> {
                     self.end(p, status);
                     return;
                 }
-                Output::Trace(_)
-                | Output::Spawn(_)
-                | Output::Signal(..)
-                | Output::StatusPublished => {}
+                Output::Spawn(_) | Output::Signal(..) | Output::StatusPublished => {}
             }
         }
         let Some(slot) = self.procs[p].slot.as_ref() else {
@@ -956,7 +953,7 @@ impl<'a> World<'a> {
                     self.sup_finished = true;
                     self.note(|| "the supervisor stopped the system".to_owned());
                 }
-                Output::Send(_) | Output::Trace(_) | Output::StatusPublished => {}
+                Output::Send(_) | Output::StatusPublished => {}
             }
         }
         let next = self

@@ -619,7 +619,6 @@ pub fn serve<C: Core>(
                 Output::Exit(e) => return Ok(e),
                 // not asked of the cores this loop serves
                 Output::Send(_)
-                | Output::Trace(_)
                 | Output::Spawn(_)
                 | Output::Signal(..)
                 | Output::StatusPublished => {}

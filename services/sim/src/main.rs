@@ -2,8 +2,6 @@
 //! on the CAN bus (the emulated bus over iceoryx2 by default); its camera system publishes the
 //! shoulder's motion capture frames over iceoryx2.
 
-use std::io::Write as _;
-use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
@@ -33,12 +31,6 @@ struct Args {
     /// (a kernel CAN FD interface: a real adapter such as can0, or vcan0).
     #[arg(long, default_value = "emulated")]
     bus: BusChoice,
-    /// Write the true joint trajectory here as it runs: one line per step of the robot
-    /// (before it), shoulder w x y z, elbow angle, the largest true muscle force and the cycle
-    /// of the drivers' last SYNC, as f64 bit patterns in hex. In real time the drivers' own
-    /// clock may step between two cycles: such a row repeats the cycle of the row before it.
-    #[arg(long)]
-    trace: Option<PathBuf>,
     /// lockstep: the robot advances one step per command frame (reproducible); realtime: also
     /// on the drivers' own clock when command frames stop (1.5 ms after the last step, then
     /// every 1 ms), so that their watchdogs cut the voltage when the gateway is gone.
@@ -49,59 +41,16 @@ struct Args {
 /// Endpoint number of the driver boards on the emulated bus.
 const BUS_ENDPOINT: u32 = 2;
 
-/// The trace file, written as the robot steps (a killed run leaves what it had).
-struct Trace {
-    path: PathBuf,
-    out: Option<std::io::BufWriter<std::fs::File>>,
-}
-
-impl Trace {
-    fn row(&mut self, shell: &Shell, row: &[f64; 7]) {
-        let Some(out) = &mut self.out else { return };
-        let mut r = Ok(());
-        for (i, v) in row.iter().enumerate() {
-            let sep = if i == 0 { "" } else { " " };
-            r = r.and_then(|()| write!(out, "{sep}{:016x}", v.to_bits()));
-        }
-        if let Err(e) = r.and_then(|()| writeln!(out)) {
-            shell.say(&cores::Log {
-                level: cores::Level::Error,
-                text: format!("{}: {e}: the trace stops here", self.path.display()),
-            });
-            self.out = None;
-        }
-    }
-
-    fn finish(&mut self, shell: &Shell) {
-        if let Some(mut out) = self.out.take()
-            && let Err(e) = out.flush()
-        {
-            shell.say(&cores::Log {
-                level: cores::Level::Error,
-                text: format!("{}: {e}", self.path.display()),
-            });
-        }
-    }
-}
-
 fn main() -> anyhow::Result<std::process::ExitCode> {
     let args = Args::parse();
     let description = Robot::from_file(&args.system.robot)?;
     let robot = description.true_plant();
     let mode: Mode = args.mode.into();
-    let mut config = SimConfig::new(mode == Mode::Realtime, args.trace.is_some());
+    // the ground truth goes out on `truth` every cycle (recorders, the fault suite, tests)
+    let mut config = SimConfig::new(mode == Mode::Realtime);
     config.supervision = shell::supervision()?;
     let mut core =
         SimCore::new(&robot, config).with_context(|| args.system.robot.display().to_string())?;
-    let mut trace = Trace {
-        out: args
-            .trace
-            .as_ref()
-            .map(|p| std::fs::File::create(p).with_context(|| p.display().to_string()))
-            .transpose()?
-            .map(std::io::BufWriter::new),
-        path: args.trace.clone().unwrap_or_default(),
-    };
     let mut shell = Shell::start("sim", &args.system.prefix)?;
     let wake = Inbox::open(&shell.rt, WAKE_SIM)?;
     let ring_gateway = Doorbell::open(&shell.rt, WAKE_GATEWAY)?;
@@ -165,7 +114,6 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
                 Output::Publish(Message::Truth(t)) => {
                     truth.send_copy(*t)?;
                 }
-                Output::Trace(row) => trace.row(&shell, &row),
                 Output::Log(l) => shell.say(&l),
                 Output::Exit(e) => break 'run e,
                 _ => {}
@@ -177,7 +125,6 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         }
         shell.beacon.tick(&core.status());
     };
-    trace.finish(&shell);
     let t = bus.stats();
     if t.kernel_drops > 0 || t.foreign > 0 {
         shell.print(&format!(

@@ -393,6 +393,18 @@ pub struct Truth {
     pub applied_voltage_v: [f64; MAX_MUSCLES],
 }
 
+impl Truth {
+    /// The largest true tendon force of its muscles (NaN: none is finite).
+    #[must_use]
+    pub fn largest_force_n(&self) -> f64 {
+        self.force_n[..usize::from(self.muscle_count).min(MAX_MUSCLES)]
+            .iter()
+            .copied()
+            .filter(|f| f.is_finite())
+            .fold(f64::NAN, f64::max)
+    }
+}
+
 /// A process's log line (what it says on stdout or stderr), for recorders and dashboards.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]

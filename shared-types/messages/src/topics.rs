@@ -215,7 +215,9 @@ impl Topic {
                 &S
             }
             Self::Truth => {
-                const S: ServiceSpec = topic("truth", 1, 8, 2, 64);
+                // a second of it: a recorder, a probe or a test starved for that long loses
+                // none of the run's ground truth
+                const S: ServiceSpec = topic("truth", 1, 8, 2, 1024);
                 &S
             }
             Self::RecorderProgress => {

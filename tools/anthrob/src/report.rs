@@ -1,10 +1,10 @@
 //! `anthrob report DIR`: the result of a multi-process run from its results folder (what the
 //! supervisor, the sim and the recorder wrote there): the run's row as `anthrob experiment`
-//! prints it, scored from the robot's true joint trajectory (the recording's `/truth` when the
-//! run was recorded, else the sim's trace) with the experiment's own scorer, the per-process
-//! cycle statistics, the supervisor's events, `DIR/results.json`, `DIR/error.png` and, from a
-//! recording, `DIR/forces.png` (each muscle's true force against its reference), the events
-//! marked on both plots' time axis. A recording cut short (the run killed) is reported up to
+//! prints it, scored from the robot's true joint trajectory (the recording's `/truth`) with the
+//! experiment's own scorer, the per-process cycle statistics, the supervisor's events,
+//! `DIR/results.json`, `DIR/error.png`, `DIR/forces.png` (each muscle's true force against its
+//! reference) and `DIR/latency.png` (each journaled process's latency), the events marked on
+//! the time axis. A recording cut short (the run killed) is reported up to
 //! where it ends.
 
 use std::path::{Path, PathBuf};
@@ -162,44 +162,6 @@ fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)>
     Ok((rows, rec))
 }
 
-/// One cycle of the sim's trace: shoulder w x y z, elbow, largest true force (when present).
-/// Rows with a cycle column keep the first row of each cycle (the drivers' own clock may step
-/// the robot between cycles in real time).
-fn parse_trace(text: &str, file: &Path) -> anyhow::Result<Vec<[f64; 6]>> {
-    let mut rows = Vec::new();
-    let mut last_cycle = f64::NEG_INFINITY;
-    for (n, line) in text.lines().enumerate() {
-        let v: Result<Vec<f64>, _> = line
-            .split_whitespace()
-            .map(|h| u64::from_str_radix(h, 16).map(f64::from_bits))
-            .collect();
-        let v = v.map_err(|e| anyhow::anyhow!("{}:{}: {e}", file.display(), n + 1))?;
-        if !(5..=7).contains(&v.len()) {
-            bail!(
-                "{}:{}: {} values, expected 5 to 7",
-                file.display(),
-                n + 1,
-                v.len()
-            );
-        }
-        if let Some(&cycle) = v.get(6) {
-            if cycle <= last_cycle {
-                continue;
-            }
-            last_cycle = cycle;
-        }
-        rows.push([
-            v[0],
-            v[1],
-            v[2],
-            v[3],
-            v[4],
-            v.get(5).copied().unwrap_or(f64::NAN),
-        ]);
-    }
-    Ok(rows)
-}
-
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let proc_path = args.dir.join("processes.json");
     let text = std::fs::read_to_string(&proc_path)
@@ -212,26 +174,17 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let has_elbow = robot.elbow.is_some();
     let dt = robot.driver.cycle_s;
     let recording_path = args.dir.join("run.mcap");
-    let (rows, mut recorded): (TruthRows, Option<Recorded>) = if recording_path.exists() {
-        let (rows, rec) = read_recording(&recording_path, dt)?;
-        (rows, Some(rec))
-    } else {
-        let trace_path = args.dir.join("trace.txt");
-        let text = std::fs::read_to_string(&trace_path).with_context(|| {
-            format!(
-                "{}: the sim's trace (and no recording)",
-                trace_path.display()
-            )
-        })?;
-        let rows = parse_trace(&text, &trace_path)?;
-        (
-            rows.into_iter()
-                .enumerate()
-                .map(|(k, r)| (k as u64, r))
-                .collect(),
-            None,
-        )
-    };
+    // the run's score is the recording's ground truth; a run without a recorder has none
+    if !recording_path.exists() {
+        bail!(
+            "{}: no recording: the run's row needs the simulated robot's ground truth, which the \
+             recording holds (a run started with --no-record, or without the recorder, has \
+             only its processes' figures in processes.json)",
+            recording_path.display()
+        );
+    }
+    let (rows, rec) = read_recording(&recording_path, dt)?;
+    let mut recorded = Some(rec);
     let mut scorer = Scorer::new(&trajectory, has_elbow);
     let mut trace = Trace::default();
     let mut max_force: f64 = 0.0;

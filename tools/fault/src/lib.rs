@@ -65,6 +65,9 @@ pub struct Probe {
     weights_sub: Sub<AdaptiveWeights>,
     states: Sub<JointState>,
     references: Sub<Reference>,
+    truth: Sub<shared_types::Truth>,
+    /// The simulated robot's ground truth of every cycle seen, in order: the run's score.
+    pub truths: Vec<TruthRow>,
     /// The planner's newest references, for the estimate of the same cycle.
     recent_references: std::collections::VecDeque<Reference>,
     /// The estimated tracking error (|Delta q| of the observer's estimate against the
@@ -86,6 +89,16 @@ pub struct Probe {
     /// [`Probe::track_spindles`]: the window and each muscle's lowest and highest spindle
     /// angle in the samples that arrived in it.
     spindles: Option<SpindleWindow>,
+}
+
+/// The simulated robot's ground truth of one cycle, as a probe keeps it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthRow {
+    pub cycle: u64,
+    pub shoulder_wxyz: [f64; 4],
+    pub elbow_rad: f64,
+    /// The largest true tendon force (NaN: none finite).
+    pub max_force_n: f64,
 }
 
 /// One publication of the controller's adaptive weights, as the norms of its networks.
@@ -220,6 +233,8 @@ impl Probe {
             weights_sub: rt.subscriber(shared_types::ADAPTIVE_WEIGHTS)?,
             states: rt.subscriber(shared_types::JOINT_STATE)?,
             references: rt.subscriber(shared_types::REFERENCE)?,
+            truth: rt.subscriber(shared_types::TRUTH)?,
+            truths: Vec::new(),
             recent_references: std::collections::VecDeque::with_capacity(REFERENCES_KEPT),
             estimated_error: None,
             rt,
@@ -288,6 +303,18 @@ impl Probe {
                 self.recent_references.pop_front();
             }
             self.recent_references.push_back(*r);
+        }
+        while let Ok(Some(t)) = self.truth.receive() {
+            // one row per cycle: the drivers' own clock may step the robot between cycles
+            if self.truths.last().is_some_and(|l| l.cycle >= t.cycle) {
+                continue;
+            }
+            self.truths.push(TruthRow {
+                cycle: t.cycle,
+                shoulder_wxyz: t.shoulder_wxyz,
+                elbow_rad: t.elbow_rad,
+                max_force_n: t.largest_force_n(),
+            });
         }
         while let Ok(Some(s)) = self.states.receive() {
             if !s.valid {

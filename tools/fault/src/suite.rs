@@ -83,6 +83,8 @@ fn ms(from_ns: u64, to_ns: u64) -> f64 {
 struct System {
     supervisor: Child,
     probe: Option<Probe>,
+    /// The ground truth of every cycle, once the probe has left (`System::leave`).
+    truths: Vec<crate::TruthRow>,
     out: PathBuf,
     prefix: String,
 }
@@ -141,6 +143,7 @@ impl System {
         Ok(Self {
             supervisor,
             probe: Some(probe),
+            truths: Vec::new(),
             out,
             prefix,
         })
@@ -157,12 +160,26 @@ impl System {
 
     /// Waits for the run to end (or stops it after `timeout`), leaves, and returns the
     /// supervisor's exit status and the files it left in /dev/shm.
-    fn finish(mut self, timeout: Duration) -> anyhow::Result<(Option<i32>, Vec<String>)> {
+    /// The probe leaves the system (what it has seen of the ground truth is kept).
+    fn leave(&mut self) {
+        if let Some(mut p) = self.probe.take() {
+            p.poll();
+            self.truths.append(&mut p.truths);
+        }
+    }
+
+    /// Waits for the run's end (stops it after `timeout`): the supervisor's exit code, what
+    /// it left in /dev/shm, the run's ground truth.
+    fn finish(mut self, timeout: Duration) -> anyhow::Result<Finished> {
         let end = Instant::now() + timeout;
         loop {
             if let Some(status) = self.supervisor.try_wait()? {
-                drop(self.probe.take());
-                return Ok((status.code(), runtime::leftovers(&self.prefix)));
+                self.leave();
+                return Ok((
+                    status.code(),
+                    runtime::leftovers(&self.prefix),
+                    std::mem::take(&mut self.truths),
+                ));
             }
             let ended = self
                 .probe
@@ -173,7 +190,7 @@ impl System {
                 });
             if ended {
                 // leave before the supervisor checks what is left
-                drop(self.probe.take());
+                self.leave();
             }
             if Instant::now() >= end
                 && let Some(p) = self.probe.as_mut()
@@ -195,6 +212,10 @@ impl System {
         }
     }
 }
+
+/// How a run of the suite ended: the supervisor's exit code, what was left in /dev/shm, the
+/// ground truth of its cycles.
+type Finished = (Option<i32>, Vec<String>, Vec<crate::TruthRow>);
 
 /// Waits until the supervisor's status says `state`; the time it was seen.
 /// The system's safety state as its newest status says (init before one).
@@ -654,32 +675,24 @@ fn passive_worst(p: &Probe, pretension_n: &[f64], faulty: Option<usize>) -> Opti
     Some(worst)
 }
 
-/// The worst tracking error and largest true force of each row's window, from the sim's trace.
-fn score(rows: &mut [Row], out: &Path, robot: &Robot, traj: &Trajectory) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(out.join("trace.txt"))
-        .with_context(|| format!("the sim's trace in {}", out.display()))?;
+/// The worst tracking error and largest true force of each row's window, from the simulated
+/// robot's ground truth (`/truth`, as the probe saw it). A window the truth does not cover
+/// whole is said in the row's outcome.
+fn score(rows: &mut [Row], truths: &[crate::TruthRow], robot: &Robot, traj: &Trajectory) {
     let has_elbow = robot.elbow.is_some();
     let dt = robot.driver.cycle_s;
-    let mut by_cycle: Vec<(u64, f64, f64)> = Vec::new();
-    for line in text.lines() {
-        let v: Vec<f64> = line
-            .split_whitespace()
-            .filter_map(|h| u64::from_str_radix(h, 16).ok().map(f64::from_bits))
-            .collect();
-        if v.len() < 7 {
-            continue;
-        }
-        let cycle = v[6] as u64;
-        if by_cycle.last().is_some_and(|l| l.0 >= cycle) {
-            continue;
-        }
-        let truth = Configuration {
-            shoulder: UnitQuaternion::new_unchecked(Quaternion::new(v[0], v[1], v[2], v[3])),
-            elbow_rad: v[4],
-        };
-        let r = traj.sample(cycle as f64 * dt).restricted(has_elbow);
-        by_cycle.push((cycle, joint_error(&truth, &r.alpha).norm(), v[5]));
-    }
+    let by_cycle: Vec<(u64, f64, f64)> = truths
+        .iter()
+        .map(|t| {
+            let [w, x, y, z] = t.shoulder_wxyz;
+            let truth = Configuration {
+                shoulder: UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z)),
+                elbow_rad: t.elbow_rad,
+            };
+            let r = traj.sample(t.cycle as f64 * dt).restricted(has_elbow);
+            (t.cycle, joint_error(&truth, &r.alpha).norm(), t.max_force_n)
+        })
+        .collect();
     let bound = FORCE_TOLERANCE
         * robot
             .muscles
@@ -688,15 +701,23 @@ fn score(rows: &mut [Row], out: &Path, robot: &Robot, traj: &Trajectory) -> anyh
             .fold(0.0, f64::max);
     for row in rows {
         let Some((a, b)) = row.window else { continue };
-        let (mut e, mut f) = (0.0f64, 0.0f64);
+        let (mut e, mut f, mut seen) = (0.0f64, 0.0f64, 0u64);
         for &(c, err, force) in &by_cycle {
             if c >= a && c <= b {
                 e = e.max(err);
                 f = f.max(force);
+                seen += 1;
             }
         }
         row.worst_error_rad = e;
         row.worst_force_n = f;
+        let cycles = b.saturating_sub(a) + 1;
+        if seen < cycles {
+            row.outcome = format!(
+                "{} (the ground truth of {seen} of its {cycles} cycles seen)",
+                row.outcome
+            );
+        }
         if f > bound {
             row.ok = false;
             row.outcome = format!(
@@ -705,7 +726,6 @@ fn score(rows: &mut [Row], out: &Path, robot: &Robot, traj: &Trajectory) -> anyh
             );
         }
     }
-    Ok(())
 }
 
 /// How far past `force_max_n` a row's worst true force may be: a muscle's own law never
@@ -808,8 +828,8 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     )?);
     progress.inc(1);
     let out_a = sys.out.clone();
-    let (code, left) = sys.finish(Duration::from_secs(30))?;
-    score(&mut a, &out_a, &robot, &traj)?;
+    let (code, left, truths) = sys.finish(Duration::from_secs(30))?;
+    score(&mut a, &truths, &robot, &traj);
     rows.extend(a);
     rows.push(clean_row("run 1 ends", code, 0, &out_a, &left)?);
 
@@ -1106,8 +1126,8 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         progress.inc(1);
     }
     let out_b = sys.out.clone();
-    let (code, left) = sys.finish(Duration::from_secs(10))?;
-    score(&mut b, &out_b, &robot, &traj)?;
+    let (code, left, truths) = sys.finish(Duration::from_secs(10))?;
+    score(&mut b, &truths, &robot, &traj);
     rows.extend(b);
     rows.push(clean_row("run 2 ends (fault)", code, 1, &out_b, &left)?);
 
@@ -1241,11 +1261,10 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             cut_ns.map_or_else(|| "-".to_owned(), |t| format!("{:.1} ms", ms(at, t))),
         );
         row.window = Some((c0, c0 + 100));
-        let out_s = sys.out.clone();
         let prefix = sys.prefix.clone();
-        drop(sys.probe.take());
+        sys.leave();
         let mut s = vec![row];
-        score(&mut s, &out_s, &robot, &traj)?;
+        score(&mut s, &sys.truths, &robot, &traj);
         rows.extend(s);
         // what the killed supervisor left: removed by the next start (run 4 shows it)
         let _ = runtime::clean_dead_nodes(&prefix);
@@ -1321,7 +1340,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 pub const FAULTS: u64 = 31;
 
 /// The end of a system started for one fault that ends it: the run is waited for, the row
-/// scored on its trace (its recovery column the time until every driver is at 0 V), and the
+/// scored on the ground truth (its recovery column the time until every driver is at 0 V), and the
 /// shutdown checked (a fault: exit 1).
 fn end_faulted_run(
     sys: System,
@@ -1331,9 +1350,9 @@ fn end_faulted_run(
     traj: &Trajectory,
 ) -> anyhow::Result<[Row; 2]> {
     let out = sys.out.clone();
-    let (code, left) = sys.finish(Duration::from_secs(10))?;
+    let (code, left, truths) = sys.finish(Duration::from_secs(10))?;
     let mut one = [row];
-    score(&mut one, &out, robot, traj)?;
+    score(&mut one, &truths, robot, traj);
     let [mut row] = one;
     row.expected.push_str(" (recovery column: time to 0 V)");
     let end = clean_row(&format!("{run} ends (fault)"), code, 1, &out, &left)?;
@@ -1511,7 +1530,7 @@ fault; for the gateway, the time until every driver is at 0 V; for the superviso
 until every process has ended); *worst error* |Delta q| and \
 *worst force* (true muscle force) over the row's own watch (the injection to recovery, or the \
 fault's end plus 0.4-0.5 s, and for a resumed row the controller's rejoin of the trajectory \
-after it; the next fault starts after it), from the simulated robot's trace; \
+after it; the next fault starts after it), from the simulated robot's ground truth (`/truth`); \
 a row whose worst force is more than 5 % beyond `force_max_n` is not as stated (a muscle's own \
 law never drives its force past the bound; the arm's motion can stretch a tendon a little \
 further). Times are wall-clock on a 2-vCPU VM that stalls for tens of milliseconds, except where \

@@ -38,8 +38,6 @@ pub struct SimConfig {
     pub own_step_every_ns: Nanos,
     /// `DriverStatus` at least this often (after a step).
     pub status_every_ns: Nanos,
-    /// Emit a trace row per step.
-    pub trace: bool,
     /// Started by a supervisor (how it watches it): the robot's side ends once the
     /// supervisor is gone, after the gateway (its drivers' watchdogs cut first).
     pub supervision: Option<Supervision>,
@@ -48,13 +46,12 @@ pub struct SimConfig {
 impl SimConfig {
     /// The drivers as the shipped system runs them: in real time with their own clock.
     #[must_use]
-    pub fn new(own_clock: bool, trace: bool) -> Self {
+    pub fn new(own_clock: bool) -> Self {
         Self {
             own_clock,
             own_step_after_ns: 1_500_000,
             own_step_every_ns: MS,
             status_every_ns: 100 * MS,
-            trace,
             supervision: None,
         }
     }
@@ -263,21 +260,6 @@ impl SimCore {
         };
         truth.force_n[..m].copy_from_slice(&t.sensor_force_n[..m]);
         truth.applied_voltage_v[..m].copy_from_slice(&t.applied_voltage_v[..m]);
-        if self.config.trace {
-            let max_force = truth.force_n[..m]
-                .iter()
-                .fold(f64::NEG_INFINITY, |a, &b| a.max(b));
-            let [w, x, y, z] = truth.shoulder_wxyz;
-            self.out.push(Output::Trace([
-                w,
-                x,
-                y,
-                z,
-                truth.elbow_rad,
-                max_force,
-                f64::from(cycle),
-            ]));
-        }
         let truth = shared_types::refill(&mut self.truth_slot, truth);
         self.out.publish(Message::Truth(truth));
         if let Err(e) = self.plant.step(&voltage_v[..m]) {

@@ -7,7 +7,7 @@ use crate::testing::{drain, robot};
 fn sim(own_clock: bool) -> SimCore {
     SimCore::new(
         &robot("anthrob.toml").true_plant(),
-        SimConfig::new(own_clock, true),
+        SimConfig::new(own_clock),
     )
     .unwrap()
 }
@@ -51,7 +51,12 @@ fn a_sync_is_answered_with_the_camera_frame_first_then_the_sensor_frames() {
         }
         s.handle_frame(&commands(&mut gw, k, 0.0), u64::from(k) * MS + 500_000);
         let stepped = drain(&mut s);
-        assert!(stepped.iter().any(|o| matches!(o, Output::Trace(_))));
+        assert!(
+            stepped.iter().any(
+                |o| matches!(o, Output::Publish(Message::Truth(t)) if t.cycle == u64::from(k))
+            ),
+            "the ground truth of each step"
+        );
     }
     assert!(seen_mocap);
     assert_eq!(s.steps(), 40);

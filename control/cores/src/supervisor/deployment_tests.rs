@@ -176,7 +176,10 @@ fn bad_deployments_name_the_problem() {
             "unknown placeholder",
         ),
         (
-            base.replace("\"{out}/trace.txt\"", "\"{muscle}/trace.txt\""),
+            base.replace(
+                "\"{bus}\", \"--mode\", \"{mode}\"]",
+                "\"{bus}\", \"--mode\", \"{muscle}\"]",
+            ),
             "per-muscle",
         ),
         (
