@@ -272,13 +272,16 @@ impl Drop for System {
     }
 }
 
+/// The truth of one cycle: its number, shoulder w, x, y, z and elbow.
+type TruthRow = (u64, [f64; 5]);
+
 /// The simulated robot's ground truth of every cycle (`/truth`), taken by a thread of the
 /// test as the system runs: the topic keeps a second of it, so a test thread that is late
 /// loses none.
 #[derive(Debug)]
 pub struct TruthTap {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    thread: Option<std::thread::JoinHandle<Vec<(u64, [f64; 5])>>>,
+    thread: Option<std::thread::JoinHandle<Vec<TruthRow>>>,
 }
 
 impl TruthTap {
@@ -293,19 +296,21 @@ impl TruthTap {
             let rt = runtime::Runtime::new("tool-truth-tap", &prefix).expect("a node");
             let truth = rt.subscriber(shared_types::TRUTH).expect("the truth topic");
             let _ = ready.send(());
-            let mut rows: Vec<(u64, [f64; 5])> = Vec::new();
+            let mut rows: Vec<TruthRow> = Vec::new();
             // asked to stop, it takes what still comes until 100 ms pass without any
             let mut quiet_since: Option<Instant> = None;
             loop {
                 let stopping = flag.load(Ordering::Relaxed);
+                // a new cycle's truth (in real time the drivers' own clock goes on stepping
+                // the robot after the gateway's last cycle, with that cycle's number)
                 let mut took = false;
                 while let Ok(Some(t)) = truth.receive() {
-                    took = true;
                     // one row per cycle: the drivers' own clock may step the robot between
                     // cycles (real time)
                     if rows.last().is_some_and(|r| r.0 >= t.cycle) {
                         continue;
                     }
+                    took = true;
                     let [w, x, y, z] = t.shoulder_wxyz;
                     rows.push((t.cycle, [w, x, y, z, t.elbow_rad]));
                 }
