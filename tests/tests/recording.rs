@@ -444,3 +444,66 @@ fn a_killed_runs_recording_opens_and_is_reported_up_to_where_it_ends() {
     runtime::remove_management_file_if_alone(&prefix);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// A recording onto a full disk (a 1 MB tmpfs mounted for the test) stops the recorder with
+/// the reason, and never the control: the lockstep run, which waits for a recorder it hears,
+/// goes on once it is silent and completes. Skipped, with the reason, where the test may not
+/// mount a file system.
+#[test]
+fn a_full_disk_stops_the_recorder_with_its_reason_never_the_run() {
+    let base = std::env::temp_dir().join(format!("anthrob-full-{}", std::process::id()));
+    let disk = base.join("disk");
+    std::fs::create_dir_all(&disk).unwrap();
+    let mounted = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=1m", "tmpfs"])
+        .arg(&disk)
+        .output();
+    match mounted {
+        Ok(o) if o.status.success() => {}
+        other => {
+            eprintln!(
+                "skipped: cannot mount a tmpfs here ({})",
+                other.map_or_else(
+                    |e| e.to_string(),
+                    |o| String::from_utf8_lossy(&o.stderr).trim().to_owned()
+                )
+            );
+            let _ = std::fs::remove_dir_all(&base);
+            return;
+        }
+    }
+    let unmount = || {
+        let _ = Command::new("umount").arg(&disk).status();
+        let _ = std::fs::remove_dir_all(&base);
+    };
+    let prefix = format!("d{}", std::process::id());
+    let out = base.join("run");
+    let mcap = disk.join("run.mcap");
+    let mut recorder = recorder(&prefix, &mcap, "lockstep")
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    if !wait_for_file(&mcap, Duration::from_secs(20)) {
+        let _ = recorder.kill();
+        unmount();
+        panic!("the recorder made no file");
+    }
+    let run = supervisor(&prefix, &out, "lockstep", 3000)
+        .output()
+        .unwrap();
+    let status = recorder.wait().unwrap();
+    let mut said = String::new();
+    std::io::Read::read_to_string(&mut recorder.stderr.take().unwrap(), &mut said).unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+    let processes = std::fs::read_to_string(out.join("processes.json")).unwrap_or_default();
+    unmount();
+    assert!(
+        run.status.success(),
+        "the run goes on: {stdout}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let processes: serde_json::Value = serde_json::from_str(&processes).unwrap();
+    assert_eq!(processes["ending"], "completed");
+    assert_eq!(status.code(), Some(1), "the recorder failed: {said}");
+    assert!(said.contains("No space left on device"), "{said}");
+}
