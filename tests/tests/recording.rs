@@ -66,6 +66,26 @@ fn recorder(prefix: &str, mcap: &Path, mode: &str) -> Command {
     cmd
 }
 
+/// A recorder started as `recorder` says, its stderr kept, once it has made its file.
+fn recording(prefix: &str, mcap: &Path, mode: &str) -> std::process::Child {
+    let child = recorder(prefix, mcap, mode)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    assert!(
+        wait_for_file(mcap, Duration::from_secs(20)),
+        "the recorder made no file"
+    );
+    child
+}
+
+/// What an ended recorder said on stderr.
+fn said_by(recorder: &mut std::process::Child) -> String {
+    let mut text = String::new();
+    std::io::Read::read_to_string(&mut recorder.stderr.take().unwrap(), &mut text).unwrap();
+    text
+}
+
 /// The supervisor of the shoulder system `prefix` for `cycles` in `mode`, its run in `out`.
 fn supervisor(prefix: &str, out: &Path, mode: &str, cycles: u64) -> Command {
     let bin_dir = binary("sim").parent().unwrap().to_owned();
@@ -155,14 +175,7 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     let _ = std::fs::remove_dir_all(&out);
     // the run's folder is not there yet: the recorder makes it (the user's only)
     let mcap = out.join("run.mcap");
-    let mut recorder = recorder(&prefix, &mcap, "lockstep")
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    assert!(
-        wait_for_file(&mcap, Duration::from_secs(20)),
-        "the recorder made no file"
-    );
+    let mut recorder = recording(&prefix, &mcap, "lockstep");
     let mode =
         std::os::unix::fs::PermissionsExt::mode(&std::fs::metadata(&out).unwrap().permissions());
     assert_eq!(mode & 0o777, 0o700);
@@ -187,8 +200,7 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
         );
         std::thread::sleep(Duration::from_millis(50));
     };
-    let mut said = String::new();
-    std::io::Read::read_to_string(&mut recorder.stderr.take().unwrap(), &mut said).unwrap();
+    let said = said_by(&mut recorder);
     assert!(status.success(), "{said}");
     assert!(said.contains("0 cycles missing"), "{said}");
     assert!(said.contains("the run is done"), "{said}");
@@ -367,14 +379,7 @@ fn a_real_time_run_replays_bit_for_bit_on_the_same_cores() {
     let out = std::env::temp_dir().join(format!("anthrob-rt-rec-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let mcap = out.join("run.mcap");
-    let mut recorder = recorder(&prefix, &mcap, "realtime")
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    assert!(
-        wait_for_file(&mcap, Duration::from_secs(20)),
-        "the recorder made no file"
-    );
+    let mut recorder = recording(&prefix, &mcap, "realtime");
     let cycles = 2000;
     let run = supervisor(&prefix, &out, "realtime", cycles)
         .output()
@@ -386,8 +391,7 @@ fn a_real_time_run_replays_bit_for_bit_on_the_same_cores() {
         String::from_utf8_lossy(&run.stderr)
     );
     let status = recorder.wait().unwrap();
-    let mut said = String::new();
-    std::io::Read::read_to_string(&mut recorder.stderr.take().unwrap(), &mut said).unwrap();
+    let said = said_by(&mut recorder);
     assert!(status.success(), "{said}");
     // a node that missed a cycle's sensors in a noisy minute has no command of it
     assert_bit_identical(&out, cycles * 9 / 10);
@@ -492,8 +496,7 @@ fn a_full_disk_stops_the_recorder_with_its_reason_never_the_run() {
         .output()
         .unwrap();
     let status = recorder.wait().unwrap();
-    let mut said = String::new();
-    std::io::Read::read_to_string(&mut recorder.stderr.take().unwrap(), &mut said).unwrap();
+    let said = said_by(&mut recorder);
     let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
     let processes = std::fs::read_to_string(out.join("processes.json")).unwrap_or_default();
     unmount();

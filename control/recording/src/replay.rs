@@ -244,7 +244,7 @@ pub fn replay(
         unrecorded: 0,
         end: End::Complete,
     };
-    let mut text = String::new();
+    let mut texts = Texts::default();
     for (n, batch) in process.batches.iter().enumerate() {
         if batch.seq != n as u64 {
             o.end = End::JournalGap {
@@ -292,7 +292,7 @@ pub fn replay(
                         return o;
                     }
                     if let Some(Output::Publish(m)) = out {
-                        match compare(&m, recorded.recorded_as(&m), &mut text) {
+                        match compare(&m, recorded.recorded_as(&m), &mut texts) {
                             Compared::Equal => o.equal += 1,
                             Compared::Unrecorded => o.unrecorded += 1,
                             Compared::Differs {
@@ -342,35 +342,43 @@ enum Compared {
 
 /// `m` against the recorded messages of its identity: equal to one of them (their JSON, which
 /// keeps every bit, the same text), or where it differs from the first.
-fn compare(m: &Message, recorded: &[Message], text: &mut String) -> Compared {
-    if recorded.is_empty() {
+fn compare(m: &Message, recorded: &[Message], texts: &mut Texts) -> Compared {
+    let Some(first) = recorded.first() else {
         return Compared::Unrecorded;
-    }
-    text.clear();
-    json::write_message(m, text);
-    let replayed = std::mem::take(text);
-    let mut first_text = None;
+    };
+    let Texts {
+        replayed,
+        recorded: other,
+    } = texts;
+    replayed.clear();
+    json::write_message(m, replayed);
     for r in recorded {
-        text.clear();
-        json::write_message(r, text);
-        if *text == replayed {
-            *text = replayed;
+        other.clear();
+        json::write_message(r, other);
+        if other == replayed {
             return Compared::Equal;
         }
-        first_text.get_or_insert_with(|| text.clone());
     }
-    let recorded_text = first_text.unwrap_or_default();
+    // it differs: where, against the first
+    other.clear();
+    json::write_message(first, other);
     let parse = |t: &str| serde_json::from_str::<Value>(t).unwrap_or(Value::Null);
-    let (field, recorded, replayed_value) =
-        first_difference(&parse(&recorded_text), &parse(&replayed), String::new())
+    let (field, recorded, replayed) =
+        first_difference(&parse(other), &parse(replayed), String::new())
             // the same values but not the same text: a zero's sign
-            .unwrap_or((String::new(), recorded_text, replayed.clone()));
-    *text = replayed;
+            .unwrap_or_else(|| (String::new(), other.clone(), replayed.clone()));
     Compared::Differs {
         field,
         recorded,
-        replayed: replayed_value,
+        replayed,
     }
+}
+
+/// The JSON texts of a replayed output and a recorded one, their room kept between outputs.
+#[derive(Default)]
+struct Texts {
+    replayed: String,
+    recorded: String,
 }
 
 /// The first place where `b` is not `a`: its path, `a`'s value there, `b`'s.

@@ -110,7 +110,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
             shell.journal.supervisor_gone(woke);
             cores::Core::handle_supervisor_gone(&mut core, woke);
         }
-        // every call of the core goes into the journal first (the keys `Message::key` gives)
+        // every call of the core goes into the journal first, by the key `Message::key` gives
+        // (a cycled message's cycle, a status's own)
         for _ in 0..budget {
             let Some(s) = sensors.receive()? else { break };
             shell.journal.input(Topic::MuscleSensors, s.cycle, woke);

@@ -276,6 +276,14 @@ pub struct SupervisorStatus {
     pub processes: [ProcessStatus; MAX_PROCESSES],
 }
 
+impl SupervisorStatus {
+    /// What names it in a journal (`Message::key`): its time.
+    #[must_use]
+    pub fn key(&self) -> u64 {
+        self.time_ns
+    }
+}
+
 /// Most neurons of one adaptive network (the controllers' RBF networks: up to 9 centres per
 /// input, two inputs).
 pub const MAX_NEURONS: usize = 81;

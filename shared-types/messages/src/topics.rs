@@ -460,7 +460,7 @@ impl Message {
     #[must_use]
     pub fn key(&self) -> u64 {
         match self {
-            Self::SupervisorStatus(s) => s.time_ns,
+            Self::SupervisorStatus(s) => s.key(),
             Self::AdaptiveWeights(w) | Self::WeightsCheckpoint(w) => w.cycle,
             Self::SupervisorEvent(e) => e.seq,
             Self::Heartbeat(h) => h.cycle,

@@ -184,7 +184,6 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         );
     }
     let (rows, rec) = read_recording(&recording_path, dt)?;
-    let mut recorded = Some(rec);
     let mut scorer = Scorer::new(&trajectory, has_elbow);
     let mut trace = Trace::default();
     let mut max_force: f64 = 0.0;
@@ -250,11 +249,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         args.dir.display()
     );
     print_table(std::slice::from_ref(&result));
-    if let Some(rec) = &recorded {
-        println!("{}", rec.summary);
-        for (t, e) in &rec.events {
-            println!("  {t:8.3} s  {e}");
-        }
+    println!("{}", rec.summary);
+    for (t, e) in &rec.events {
+        println!("  {t:8.3} s  {e}");
     }
     if !complete {
         println!(
@@ -304,15 +301,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let json = args.dir.join("results.json");
     write_results(&json, &trajectory.name, std::slice::from_ref(&result))?;
     // the safety state's transitions on the plots' time axis (`safe-stop`, `running`)
-    let markers: Vec<(f64, String)> = recorded.as_ref().map_or_else(Vec::new, |r| {
-        r.events
-            .iter()
-            .filter_map(|(t, e)| {
-                let state = e.strip_prefix("state ")?;
-                Some((*t, state.split(':').next().unwrap_or(state).to_owned()))
-            })
-            .collect()
-    });
+    let markers: Vec<(f64, String)> = rec
+        .events
+        .iter()
+        .filter_map(|(t, e)| {
+            let state = e.strip_prefix("state ")?;
+            Some((*t, state.split(':').next().unwrap_or(state).to_owned()))
+        })
+        .collect();
     let png = args.dir.join("error.png");
     plot::write_png(
         &png,
@@ -327,19 +323,17 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         300,
     )?;
     let mut written = vec![json.display().to_string(), png.display().to_string()];
-    if let Some(rec) = recorded.as_mut() {
-        let png = args.dir.join("latency.png");
-        let title = format!(
-            "cycle latency per process, {} mode: {} {}",
-            run.mode,
-            robot.name,
-            kind.name()
-        );
-        if latency_histograms(std::mem::take(&mut rec.latencies), &png, &title)? {
-            written.push(png.display().to_string());
-        }
+    let png = args.dir.join("latency.png");
+    let title = format!(
+        "cycle latency per process, {} mode: {} {}",
+        run.mode,
+        robot.name,
+        kind.name()
+    );
+    if latency_histograms(rec.latencies, &png, &title)? {
+        written.push(png.display().to_string());
     }
-    if let Some(rec) = recorded.filter(|r| !r.forces.is_empty()) {
+    if !rec.forces.is_empty() {
         let panels: Vec<plot::Panel> = rec
             .forces
             .into_iter()
