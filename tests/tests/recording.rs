@@ -221,6 +221,13 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
             "{name}: {said}"
         );
     }
+    // and the system's cycle, cycle by cycle, from the gateway
+    assert!(
+        said.lines()
+            .any(|l| l.trim_start().starts_with("complete")
+                && l.contains(&format!(" {CYCLES} cycles "))),
+        "{said}"
+    );
     assert!(out.join("latency.png").exists());
     let results: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
@@ -275,6 +282,11 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
         assert_eq!(count(c), CYCLES, "{c}");
     }
     assert_eq!(count("/muscle_commands"), CYCLES * muscles);
+    assert_eq!(
+        count("/cycle_times"),
+        CYCLES.div_ceil(64),
+        "64 cycles a batch"
+    );
     assert_eq!(count("/muscle_references"), CYCLES / 5);
     assert_eq!(count("/can_bus"), count("/can_bus/decoded"));
     assert!(

@@ -12,7 +12,7 @@ use crate::{RecordError, Recording, RecordingStats};
 
 /// Every topic a process core publishes (the bus's frames come through
 /// [`RecorderCore::handle_can_frame`]).
-pub const RECORDED_TOPICS: [Topic; 18] = [
+pub const RECORDED_TOPICS: [Topic; 19] = [
     Topic::MuscleSensors,
     Topic::Mocap,
     Topic::JointState,
@@ -31,6 +31,7 @@ pub const RECORDED_TOPICS: [Topic; 18] = [
     Topic::Log,
     Topic::Journal,
     Topic::ProcessStarts,
+    Topic::CycleTimes,
 ];
 
 /// After the supervisor's `done`, the processes' last heartbeats and summaries still come.

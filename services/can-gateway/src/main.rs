@@ -87,9 +87,46 @@ struct Io<'a> {
     ring_planner: Doorbell,
     /// When the cycle's sensors went out (the latency runs from there to the command frame).
     published_ns: u64,
+    /// How late the gateway woke for the cycle's deadline.
+    tick_late_ns: u64,
+    /// The cycles' times, for recorders (published when full, after the command frame).
+    times: shared_types::CycleTimes,
+    times_out: PublisherOf<shared_types::CycleTimes>,
 }
 
 impl Io<'_> {
+    /// The cycle's command frame went out: its latency.
+    fn command_sent(&mut self, core: &GatewayCore, shell: &mut Shell) {
+        let latency_ns = monotonic_ns().saturating_sub(self.published_ns);
+        let complete = core.commands_were_complete();
+        if complete {
+            shell.beacon.record_latency(latency_ns);
+        }
+        // the cycle the frame finished (the core is at the next one)
+        let cycle = core.status().cycle;
+        // a command frame sent again (a retry) is the same cycle
+        if self.times.used().last().is_some_and(|t| t.cycle == cycle) {
+            return;
+        }
+        let full = self.times.push(shared_types::CycleTime {
+            cycle,
+            tick_late_ns: self.tick_late_ns,
+            latency_ns,
+            complete,
+        });
+        if full {
+            self.publish_times();
+        }
+    }
+
+    /// The cycle times so far (a batch that cannot go out is lost: its number shows it).
+    fn publish_times(&mut self) {
+        if self.times.count > 0 {
+            let _ = self.times_out.send_copy(self.times);
+            self.times.next();
+        }
+    }
+
     /// Carries out what the core says, in order; its end, if it says so.
     fn carry_out(
         &mut self,
@@ -103,10 +140,8 @@ impl Io<'_> {
                         core.handle_send_error(&f, &e.to_string(), monotonic_ns());
                         continue;
                     }
-                    if f.id == COMMAND_ID && core.commands_were_complete() {
-                        shell
-                            .beacon
-                            .record_latency(monotonic_ns().saturating_sub(self.published_ns));
+                    if f.id == COMMAND_ID {
+                        self.command_sent(core, shell);
                     }
                     self.ring_sim.ring();
                 }
@@ -203,6 +238,9 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         ring_muscles,
         ring_planner,
         published_ns: 0,
+        tick_late_ns: 0,
+        times: shared_types::CycleTimes::new(std::process::id()),
+        times_out: shell.rt.publisher(shared_types::CYCLE_TIMES)?,
     };
     let mut beats = Some(shell.rt.subscriber(HEARTBEAT)?);
     let mut supervisor = Some(shell.rt.subscriber(SUPERVISOR_STATUS)?);
@@ -237,9 +275,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
             Phase::Idle { at } | Phase::RetryCommand { at } => {
                 runtime::sleep_until(at);
                 if mode == Mode::Realtime && matches!(core.phase(), Phase::Idle { .. }) {
-                    shell
-                        .beacon
-                        .record_jitter(monotonic_ns().saturating_sub(at));
+                    io.tick_late_ns = monotonic_ns().saturating_sub(at);
+                    shell.beacon.record_jitter(io.tick_late_ns);
                 }
             }
             // to the deadline on a high-resolution timer (the socket's timeout would end it
@@ -357,6 +394,7 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
             core.late_sensors()
         ));
     }
+    io.publish_times();
     // the last command frame must reach the sim before the system is stopped
     std::thread::sleep(Duration::from_millis(50));
     let summary = core.summary(io.bus.stats().into());

@@ -473,6 +473,7 @@ any_port! {
     Log / Log(shared_types::LogLine) = LOG, |_: &mut Keep<_>, m| Message::Log(Box::new(m));
     Journal / Journal(shared_types::JournalBatch) = JOURNAL, |_: &mut Keep<_>, m| Message::Journal(Box::new(m));
     ProcessStarts / ProcessStart(shared_types::ProcessStart) = PROCESS_STARTS, |_: &mut Keep<_>, m| Message::ProcessStart(Box::new(m));
+    CycleTimes / CycleTimes(shared_types::CycleTimes) = CYCLE_TIMES, |_: &mut Keep<_>, m| Message::CycleTimes(Box::new(m));
 }
 
 /// The ports of a core: a subscriber per topic it takes, a publisher per topic it publishes.

@@ -17,10 +17,11 @@ use std::fmt::Write as _;
 use serde_json::{Map, Value, json};
 
 use crate::{
-    AdaptiveWeights, BusStatus, CanFrame, DriverStatus, FaultRequest, Heartbeat, JointState,
-    JournalBatch, JournalEntry, LogLine, MAX_MUSCLES, Message, MocapFrame, MuscleCommand,
-    MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors, ProcessStart, ProcessStatus,
-    RecorderProgress, Reference, SupervisorEvent, SupervisorStatus, Topic, Truth, text_field,
+    AdaptiveWeights, BusStatus, CanFrame, CycleTime, CycleTimes, DriverStatus, FaultRequest,
+    Heartbeat, JointState, JournalBatch, JournalEntry, LogLine, MAX_MUSCLES, Message, MocapFrame,
+    MuscleCommand, MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors, ProcessStart,
+    ProcessStatus, RecorderProgress, Reference, SupervisorEvent, SupervisorStatus, Topic, Truth,
+    text_field,
 };
 
 /// Why a JSON value is not the message it should be.
@@ -262,6 +263,7 @@ macro_rules! record {
 type Neurons = [f64; crate::MAX_NEURONS];
 type Processes = [ProcessStatus; crate::MAX_PROCESSES];
 type Entries = [JournalEntry; crate::JOURNAL_BATCH];
+type Cycles = [CycleTime; crate::CYCLE_TIMES_BATCH];
 // the `text[2048]` of `ProcessStart::argv` below
 const _: () = assert!(crate::MAX_ARGV_BYTES == 2048);
 
@@ -342,6 +344,12 @@ record!(JournalEntry "what a shell did to its core" {
 record!(JournalBatch "a process's journal, a batch of entries" {
     name: text[32], pid: u32, seq: u64, count: u16, entries: Entries,
 });
+record!(CycleTime "how one cycle went in time" {
+    cycle: u64, tick_late_ns: u64, latency_ns: u64, complete: bool,
+});
+record!(CycleTimes "the gateway's cycle times, a batch of cycles" {
+    pid: u32, seq: u64, count: u16, cycles: Cycles,
+});
 record!(ProcessStart "a process's start and command line" {
     time_ns: u64, pid: u32, name: text[32], status_timeout_ns: u64, argv: text[2048],
     argv_truncated: bool,
@@ -374,6 +382,7 @@ pub const fn schema_name(topic: Topic) -> &'static str {
         Topic::Log => "anthrob.LogLine",
         Topic::Journal => "anthrob.JournalBatch",
         Topic::ProcessStarts => "anthrob.ProcessStart",
+        Topic::CycleTimes => "anthrob.CycleTimes",
     }
 }
 
@@ -400,6 +409,7 @@ pub fn schema(topic: Topic) -> Value {
         Topic::Log => LogLine::schema(),
         Topic::Journal => JournalBatch::schema(),
         Topic::ProcessStarts => ProcessStart::schema(),
+        Topic::CycleTimes => CycleTimes::schema(),
     };
     if let Value::Object(o) = &mut s {
         o.insert(
@@ -432,6 +442,7 @@ pub fn write_message(m: &Message, out: &mut String) {
         Message::Log(x) => x.write_json(out),
         Message::Journal(x) => x.write_json(out),
         Message::ProcessStart(x) => x.write_json(out),
+        Message::CycleTimes(x) => x.write_json(out),
     }
 }
 
@@ -470,6 +481,7 @@ pub fn read_message(topic: Topic, v: &Value) -> Result<Message, JsonError> {
         Topic::Log => Message::Log(Box::new(LogLine::read_json(v)?)),
         Topic::Journal => Message::Journal(Box::new(JournalBatch::read_json(v)?)),
         Topic::ProcessStarts => Message::ProcessStart(Box::new(ProcessStart::read_json(v)?)),
+        Topic::CycleTimes => Message::CycleTimes(Box::new(CycleTimes::read_json(v)?)),
         Topic::CanBus => {
             return Err(JsonError::new(
                 "the bus's frames are no message of a process core",

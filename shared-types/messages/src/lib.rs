@@ -515,6 +515,73 @@ impl JournalBatch {
     }
 }
 
+/// Cycles in one [`CycleTimes`].
+pub const CYCLE_TIMES_BATCH: usize = 64;
+
+/// How one cycle went in time, as the gateway measured it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct CycleTime {
+    pub cycle: u64,
+    /// How late the gateway woke for the cycle's deadline (0 in lockstep: no deadline).
+    pub tick_late_ns: u64,
+    /// From the cycle's sensors published to its command frame sent.
+    pub latency_ns: u64,
+    /// Every muscle's command was in when the frame went out (else the frame held the
+    /// missing ones' last commands, and the latency is the deadline's).
+    pub complete: bool,
+}
+
+/// The gateway's cycle times, [`CYCLE_TIMES_BATCH`] cycles at a time (published when full and
+/// at its end; `seq` counts the batches, so a lost one shows): the system's cycle latency
+/// for recorders, cycle by cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct CycleTimes {
+    pub pid: u32,
+    /// The batch's number, from 0.
+    pub seq: u64,
+    /// The cycles used, from the start.
+    pub count: u16,
+    pub cycles: [CycleTime; CYCLE_TIMES_BATCH],
+}
+
+impl CycleTimes {
+    /// An empty batch of the gateway `pid`.
+    #[must_use]
+    pub fn new(pid: u32) -> Self {
+        Self {
+            pid,
+            seq: 0,
+            count: 0,
+            cycles: [CycleTime::default(); CYCLE_TIMES_BATCH],
+        }
+    }
+
+    /// The cycles used.
+    #[must_use]
+    pub fn used(&self) -> &[CycleTime] {
+        &self.cycles[..usize::from(self.count).min(CYCLE_TIMES_BATCH)]
+    }
+
+    /// Adds a cycle, in place; true when the batch is then full (publish it, then
+    /// [`CycleTimes::next`]).
+    pub fn push(&mut self, time: CycleTime) -> bool {
+        let i = usize::from(self.count);
+        if let Some(slot) = self.cycles.get_mut(i) {
+            *slot = time;
+            self.count += 1;
+        }
+        usize::from(self.count) >= CYCLE_TIMES_BATCH
+    }
+
+    /// Empties it for the next batch.
+    pub fn next(&mut self) {
+        self.seq += 1;
+        self.count = 0;
+    }
+}
+
 /// The bytes of a [`ProcessStart`]'s command line.
 pub const MAX_ARGV_BYTES: usize = 2048;
 
@@ -790,6 +857,24 @@ impl SupervisorEvent {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cycle_times_fill_in_place_and_say_when_full() {
+        let mut t = CycleTimes::new(5);
+        let time = |cycle| CycleTime {
+            cycle,
+            ..CycleTime::default()
+        };
+        for c in 0..CYCLE_TIMES_BATCH as u64 - 1 {
+            assert!(!t.push(time(c)));
+        }
+        assert!(t.push(time(63)), "the 64th fills it");
+        assert_eq!(t.used().len(), CYCLE_TIMES_BATCH);
+        assert!(t.push(time(64)), "a full batch takes no more");
+        assert_eq!(t.used()[63].cycle, 63);
+        t.next();
+        assert_eq!((t.seq, t.used().len()), (1, 0));
+    }
 
     #[test]
     fn heartbeat_names_round_trip_and_truncate_safely() {

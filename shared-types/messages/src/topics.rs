@@ -11,10 +11,10 @@ use core::marker::PhantomData;
 use std::sync::Arc;
 
 use crate::{
-    AdaptiveWeights, BusStatus, CanFrame, ControlRequest, ControlResponse, DriverStatus,
-    FaultRequest, Heartbeat, JointState, JournalBatch, LogLine, MocapFrame, MuscleCommand,
-    MuscleReferences, MuscleSensors, ProcessStart, RecorderProgress, Reference, SupervisorEvent,
-    SupervisorStatus, Truth,
+    AdaptiveWeights, BusStatus, CanFrame, ControlRequest, ControlResponse, CycleTimes,
+    DriverStatus, FaultRequest, Heartbeat, JointState, JournalBatch, LogLine, MocapFrame,
+    MuscleCommand, MuscleReferences, MuscleSensors, ProcessStart, RecorderProgress, Reference,
+    SupervisorEvent, SupervisorStatus, Truth,
 };
 
 /// How a service is used.
@@ -107,11 +107,13 @@ pub enum Topic {
     Journal,
     /// every process of the system, once at its start -> recorders: its command line
     ProcessStarts,
+    /// the gateway -> recorders: each cycle's latency and tick lateness, in batches
+    CycleTimes,
 }
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; 20] = [
+    pub const ALL: [Topic; 21] = [
         Self::MuscleSensors,
         Self::Mocap,
         Self::JointState,
@@ -132,6 +134,7 @@ impl Topic {
         Self::Log,
         Self::Journal,
         Self::ProcessStarts,
+        Self::CycleTimes,
     ];
 
     /// The byte that stands for it in a message (its place in [`Topic::ALL`]).
@@ -236,6 +239,10 @@ impl Topic {
                 const S: ServiceSpec = topic("process_starts", 24, 4, 24, 16);
                 &S
             }
+            Self::CycleTimes => {
+                const S: ServiceSpec = topic("cycle_times", 1, 4, 3, 64);
+                &S
+            }
         }
     }
 }
@@ -290,6 +297,7 @@ pub const RECORDER_PROGRESS: TopicOf<RecorderProgress> = TopicOf::new(Topic::Rec
 pub const LOG: TopicOf<LogLine> = TopicOf::new(Topic::Log);
 pub const JOURNAL: TopicOf<JournalBatch> = TopicOf::new(Topic::Journal);
 pub const PROCESS_STARTS: TopicOf<ProcessStart> = TopicOf::new(Topic::ProcessStarts);
+pub const CYCLE_TIMES: TopicOf<CycleTimes> = TopicOf::new(Topic::CycleTimes);
 
 /// A request-response service: requests `Q`, responses `R`.
 #[derive(Debug)]
@@ -401,6 +409,7 @@ pub enum Message {
     Log(Box<LogLine>),
     Journal(Box<JournalBatch>),
     ProcessStart(Box<ProcessStart>),
+    CycleTimes(Box<CycleTimes>),
 }
 
 /// `value` in `slot`'s allocation when nobody else holds it (no allocation), else in a new
@@ -437,6 +446,7 @@ impl Message {
             Self::Log(_) => Topic::Log,
             Self::Journal(_) => Topic::Journal,
             Self::ProcessStart(_) => Topic::ProcessStarts,
+            Self::CycleTimes(_) => Topic::CycleTimes,
         }
     }
 
@@ -469,6 +479,7 @@ impl Message {
             Self::Log(l) => l.time_ns,
             Self::Journal(j) => j.seq,
             Self::ProcessStart(p) => p.time_ns,
+            Self::CycleTimes(t) => t.seq,
             Self::Fault(f) => f.seed,
             Self::RecorderProgress(p) => p.cycle,
             m => m.cycle().unwrap_or(0),

@@ -40,7 +40,41 @@ struct Recorded {
     events: Vec<(f64, String)>,
     /// Each journaled process's latencies (wake-up to publication, ns), from its journal.
     latencies: std::collections::BTreeMap<String, Latencies>,
+    /// The system's cycle latency, cycle by cycle, from the gateway.
+    cycle: CycleLatencies,
     summary: String,
+}
+
+/// The gateway's cycle times: sensors out to command frame, and how late it woke for each
+/// deadline.
+#[derive(Debug, Default)]
+struct CycleLatencies {
+    /// Cycles whose commands were all in (ns).
+    complete_ns: Vec<u64>,
+    /// Cycles whose frame went out at the deadline with a command missing.
+    incomplete: u64,
+    /// Real time: how late the gateway woke for each deadline (ns).
+    tick_late_ns: Vec<u64>,
+    next_seq: u64,
+    /// Batches the recording does not hold (their numbers skipped).
+    lost_batches: u64,
+}
+
+impl CycleLatencies {
+    fn take(&mut self, batch: &shared_types::CycleTimes) {
+        self.lost_batches += batch.seq.saturating_sub(self.next_seq);
+        self.next_seq = batch.seq + 1;
+        for t in batch.used() {
+            if t.complete {
+                self.complete_ns.push(t.latency_ns);
+            } else {
+                self.incomplete += 1;
+            }
+            if t.tick_late_ns > 0 {
+                self.tick_late_ns.push(t.tick_late_ns);
+            }
+        }
+    }
 }
 
 /// A process's wake-up to publication latencies, as its journal tells them: the time its
@@ -78,6 +112,7 @@ fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)>
         forces: Vec::new(),
         events: Vec::new(),
         latencies: std::collections::BTreeMap::new(),
+        cycle: CycleLatencies::default(),
         summary: String::new(),
     };
     let wanted = [
@@ -85,6 +120,7 @@ fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)>
         "/muscle_references",
         "/supervisor_events",
         "/journal",
+        "/cycle_times",
     ];
     for m in reading.stream() {
         let Ok(m) = m else { break };
@@ -135,6 +171,7 @@ fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)>
                     }
                 }
             }
+            Some(Message::CycleTimes(t)) => rec.cycle.take(&t),
             Some(Message::SupervisorEvent(e)) => rec.events.push((t, e.text().to_owned())),
             Some(Message::Journal(b)) => rec
                 .latencies
@@ -330,7 +367,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         robot.name,
         kind.name()
     );
-    if latency_histograms(rec.latencies, &png, &title)? {
+    if latency_histograms(rec.latencies, &rec.cycle, &png, &title)? {
         written.push(png.display().to_string());
     }
     if !rec.forces.is_empty() {
@@ -381,15 +418,68 @@ fn quantile(v: &[u64], q: f64) -> u64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-/// Prints each journaled process's latency quantiles and plots their distributions (the share
-/// of its outputs per 2 us, up to the largest p99), muscle nodes in one panel, the others in
-/// another. None when no journal was recorded.
+/// The share of `v` (sorted, ns) per `bin_us` in `bins` bins (% per bin, at the bins' middles).
+fn histogram(v: &[u64], bin_us: f64, bins: usize) -> Points {
+    let mut counts = vec![0u64; bins];
+    for &ns in v {
+        let b = ((ns as f64 / 1e3) / bin_us) as usize;
+        if let Some(c) = counts.get_mut(b) {
+            *c += 1;
+        }
+    }
+    counts
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| ((i as f64 + 0.5) * bin_us, 100.0 * c as f64 / v.len() as f64))
+        .collect()
+}
+
+/// p50, p99, p99.9 and max of sorted `v` in us, as printed.
+fn quantiles_text(v: &[u64]) -> String {
+    let us = |ns: u64| ns as f64 / 1e3;
+    format!(
+        "p50 {:>6.1} us  p99 {:>6.1} us  p99.9 {:>6.1} us  max {:>7.1} us",
+        us(quantile(v, 0.5)),
+        us(quantile(v, 0.99)),
+        us(quantile(v, 0.999)),
+        us(v.last().copied().unwrap_or(0))
+    )
+}
+
+/// A panel of distributions, binned up to the largest p99 among them (at least 4 bins).
+fn histogram_panel(title: &str, what: &str, series: &[(String, &[u64])]) -> plot::Panel {
+    let top_us = series
+        .iter()
+        .map(|(_, v)| quantile(v, 0.99) as f64 / 1e3)
+        .fold(0.0, f64::max);
+    // bins of 2 us, or wider for a panel of hundreds of us (about 100 bins)
+    let bin_us = (top_us / 100.0).ceil().max(2.0);
+    let bins = (top_us.max(4.0 * bin_us) / bin_us).ceil() as usize + 1;
+    let series = series
+        .iter()
+        .map(|(name, v)| {
+            plot::Series::new(
+                format!(
+                    "{name} (p50 {:.0} us, p99 {:.0} us)",
+                    quantile(v, 0.5) as f64 / 1e3,
+                    quantile(v, 0.99) as f64 / 1e3
+                ),
+                histogram(v, bin_us, bins),
+            )
+        })
+        .collect();
+    plot::Panel::new(title, format!("% of {what} per {bin_us} us"), series)
+}
+
+/// Prints each journaled process's latency quantiles and the gateway's cycle latency, and
+/// plots their distributions: muscle nodes in one panel, the other journaled processes in
+/// another, the cycle in a third. False when the recording holds neither.
 fn latency_histograms(
     latencies: std::collections::BTreeMap<String, Latencies>,
+    cycle: &CycleLatencies,
     png: &Path,
     title: &str,
 ) -> anyhow::Result<bool> {
-    const BIN_US: f64 = 2.0;
     let mut sorted: Vec<(String, Vec<u64>)> = latencies
         .into_iter()
         .filter(|(_, l)| !l.ns.is_empty())
@@ -399,9 +489,6 @@ fn latency_histograms(
             (n, v)
         })
         .collect();
-    if sorted.is_empty() {
-        return Ok(false);
-    }
     // muscle-node-10 after muscle-node-9
     sorted.sort_by_key(|(n, _)| {
         let i = n
@@ -409,67 +496,76 @@ fn latency_histograms(
             .and_then(|i| i.parse::<u32>().ok());
         (i.is_some(), i, n.clone())
     });
-    println!("from the journals (wake-up to publication, every output):");
-    let top_us = sorted
-        .iter()
-        .map(|(_, v)| quantile(v, 0.99) as f64 / 1e3)
-        .fold(0.0, f64::max)
-        .max(4.0 * BIN_US);
-    let bins = (top_us / BIN_US).ceil() as usize + 1;
-    let (mut nodes, mut others) = (Vec::new(), Vec::new());
-    for (name, v) in &sorted {
-        let (p50, p99, p999) = (quantile(v, 0.5), quantile(v, 0.99), quantile(v, 0.999));
-        let max = v.last().copied().unwrap_or(0);
-        println!(
-            "  {name:<16} {:>8} outputs  p50 {:>6.1} us  p99 {:>6.1} us  p99.9 {:>6.1} us  max {:>7.1} us",
-            v.len(),
-            p50 as f64 / 1e3,
-            p99 as f64 / 1e3,
-            p999 as f64 / 1e3,
-            max as f64 / 1e3
-        );
-        let mut counts = vec![0u64; bins];
-        for &ns in v {
-            let b = ((ns as f64 / 1e3) / BIN_US) as usize;
-            if let Some(c) = counts.get_mut(b) {
-                *c += 1;
+    let mut panels = Vec::new();
+    if !sorted.is_empty() {
+        println!("from the journals (wake-up to publication, every output):");
+        for (name, v) in &sorted {
+            println!("  {name:<16} {:>8} outputs  {}", v.len(), quantiles_text(v));
+        }
+        let (nodes, others): (Vec<_>, Vec<_>) = sorted
+            .iter()
+            .map(|(n, v)| (n.clone(), v.as_slice()))
+            .partition(|(n, _)| n.starts_with("muscle-node-"));
+        for (t, s) in [
+            ("muscle nodes: wake-up to publication", nodes),
+            (
+                "observer, controller, planner: wake-up to publication",
+                others,
+            ),
+        ] {
+            if !s.is_empty() {
+                panels.push(histogram_panel(t, "outputs", &s));
             }
         }
-        let points: Vec<(f64, f64)> = counts
-            .iter()
-            .enumerate()
-            .map(|(i, &c)| ((i as f64 + 0.5) * BIN_US, 100.0 * c as f64 / v.len() as f64))
-            .collect();
-        let series = plot::Series::new(
-            format!(
-                "{name} (p50 {:.0} us, p99 {:.0} us)",
-                p50 as f64 / 1e3,
-                p99 as f64 / 1e3
-            ),
-            points,
-        );
-        if name.starts_with("muscle-node-") {
-            nodes.push(series);
-        } else {
-            others.push(series);
-        }
     }
-    let panels: Vec<plot::Panel> = [
-        ("muscle nodes", nodes),
-        ("observer, controller, planner", others),
-    ]
-    .into_iter()
-    .filter(|(_, s)| !s.is_empty())
-    .map(|(t, s)| plot::Panel::new(t, format!("% of outputs per {BIN_US} us"), s))
-    .collect();
-    plot::write_png(
-        png,
-        title,
-        "wake-up to publication [us]",
-        &panels,
-        1200,
-        320,
-    )?;
+    let mut complete = cycle.complete_ns.clone();
+    complete.sort_unstable();
+    let mut late = cycle.tick_late_ns.clone();
+    late.sort_unstable();
+    if !complete.is_empty() {
+        println!(
+            "the cycle, from the gateway (sensors published to command frame sent):\n  \
+             {:<16} {:>8} cycles   {}{}{}",
+            "complete",
+            complete.len(),
+            quantiles_text(&complete),
+            if cycle.incomplete > 0 {
+                format!(
+                    "; {} cycles with a command missing at the deadline",
+                    cycle.incomplete
+                )
+            } else {
+                String::new()
+            },
+            if cycle.lost_batches > 0 {
+                format!(
+                    "; {} batches of 64 cycles not in the recording",
+                    cycle.lost_batches
+                )
+            } else {
+                String::new()
+            }
+        );
+        let mut series = vec![("sensors to commands".to_owned(), complete.as_slice())];
+        if !late.is_empty() {
+            println!(
+                "  {:<16} {:>8} ticks    {}",
+                "tick lateness",
+                late.len(),
+                quantiles_text(&late)
+            );
+            series.push(("tick lateness".to_owned(), late.as_slice()));
+        }
+        panels.push(histogram_panel(
+            "the cycle (can-gateway)",
+            "cycles",
+            &series,
+        ));
+    }
+    if panels.is_empty() {
+        return Ok(false);
+    }
+    plot::write_png(png, title, "latency [us]", &panels, 1200, 320)?;
     Ok(true)
 }
 
@@ -505,6 +601,33 @@ mod tests {
         l.take(&b);
         assert_eq!(l.ns, [12_000, 9_500]);
         assert_eq!(quantile(&[1, 2, 3, 4, 5], 0.5), 3);
+    }
+
+    #[test]
+    fn the_gateways_cycle_times_count_incomplete_cycles_and_lost_batches() {
+        use shared_types::{CycleTime, CycleTimes};
+        let batch = |seq, cycles: &[(u64, bool)]| {
+            let mut t = CycleTimes::new(1);
+            t.seq = seq;
+            for &(cycle, complete) in cycles {
+                t.push(CycleTime {
+                    cycle,
+                    tick_late_ns: 1_000 * cycle,
+                    latency_ns: 100_000 + cycle,
+                    complete,
+                });
+            }
+            t
+        };
+        let mut c = CycleLatencies::default();
+        c.take(&batch(0, &[(0, true), (1, false)]));
+        // batches 1 and 2 lost
+        c.take(&batch(3, &[(192, true)]));
+        assert_eq!(c.complete_ns, [100_000, 100_192]);
+        assert_eq!(c.incomplete, 1);
+        assert_eq!(c.lost_batches, 2);
+        // a lateness of 0 is no deadline (lockstep, cycle 0): not counted
+        assert_eq!(c.tick_late_ns, [1_000, 192_000]);
         assert_eq!(quantile(&[], 0.99), 0);
     }
 }

@@ -267,6 +267,16 @@ fn every_topic_has_a_schema_its_messages_meet() {
             250_000_000,
             &["--robot".to_owned(), "/a b/\"quoted\".toml".to_owned()],
         ))),
+        Message::CycleTimes(Box::new({
+            let mut t = crate::CycleTimes::new(3);
+            t.push(crate::CycleTime {
+                cycle: 7,
+                tick_late_ns: 41_000,
+                latency_ns: 123_456,
+                complete: true,
+            });
+            t
+        })),
     ];
     let mut covered: Vec<Topic> = vec![Topic::MuscleSensors, Topic::CanBus];
     for m in &messages {
