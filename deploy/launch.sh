@@ -9,6 +9,9 @@
 #   deploy/launch.sh [--robot FILE] [--model FILE] [--controller cfc|dsc|ad-jf|ad-mf|ad-jfmf]
 #                    [--mode realtime|lockstep] [--cycles N] [--bus emulated|socketcan:IFACE]
 #                    [--deployment FILE] [--prefix P] [--out DIR] [--tui] [--no-record]
+#                    [--bin-dir DIR]
+#
+# --bin-dir DIR: the binaries already built there (a machine without cargo); nothing is built.
 #
 # --no-record: no recorder (by default one records the run into run.mcap, niced, off the
 # 1 kHz path; in lockstep the cycles wait for it, in real time nothing does).
@@ -18,8 +21,15 @@
 #
 # Defaults: deploy/anthrob.toml (full arm, ad-jfmf, real time, emulated bus, the paper's
 # trajectory), results in a new folder results/<UTC date>-<time>-<controller>/ (results/latest
-# links to it); an --out that holds an earlier run is refused.
+# links to it); an --out that holds an earlier run is refused. It works from any directory:
+# the files given are taken from where it is called, the defaults from the repository.
+#
+# Exit status: the supervisor's (0 done; 1 the run failed; 2 bad input; 130 interrupted).
 set -euo pipefail
+# the paths a user gives are theirs (relative to where they are); the defaults are the
+# repository's, where the script works from
+here=$PWD
+mine() { case "$1" in /*) printf '%s' "$1" ;; *) printf '%s' "$here/$1" ;; esac; }
 cd "$(dirname "$0")/.."
 
 deployment=deploy/anthrob.toml
@@ -32,22 +42,24 @@ prefix=anthrob
 mode=realtime
 tui=0
 record=1
+bin=""
 while [ $# -gt 0 ]; do
     case "$1" in
         -h|--help|--tui|--no-record) ;;
         *) [ $# -ge 2 ] || { echo "launch.sh: \`$1\` needs a value (see --help)" >&2; exit 2; } ;;
     esac
     case "$1" in
-        --robot) robot=$2; shift 2 ;;
-        --model) model=$2; shift 2 ;;
+        --robot) robot=$(mine "$2"); shift 2 ;;
+        --model) model=$(mine "$2"); shift 2 ;;
         --controller) controller=$2; sup_args+=(--controller "$2"); shift 2 ;;
         --prefix) prefix=$2; sup_args+=("$1" "$2"); shift 2 ;;
         --mode) mode=$2; sup_args+=("$1" "$2"); shift 2 ;;
         --cycles|--bus) sup_args+=("$1" "$2"); shift 2 ;;
         --tui) tui=1; shift ;;
         --no-record) record=0; shift ;;
-        --deployment) deployment=$2; shift 2 ;;
-        --out) out=$2; shift 2 ;;
+        --deployment) deployment=$(mine "$2"); shift 2 ;;
+        --out) out=$(mine "$2"); shift 2 ;;
+        --bin-dir) bin=$(mine "$2"); shift 2 ;;
         -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;;
         *) echo "launch.sh: unknown argument \`$1\` (see --help)" >&2; exit 2 ;;
     esac
@@ -75,14 +87,20 @@ if [ -z "$out" ]; then
     fi
 fi
 
-echo "launch.sh: building (cargo build --release; the first build takes minutes)"
-cargo build --release --bins -p supervisor -p sim -p can-gateway -p planner -p observer \
-    -p controller -p muscle-node -p anthrob -p anthrob-fault -p recorder $([ "$tui" = 1 ] && echo "-p tui")
+if [ -z "$bin" ]; then
+    bin=target/release
+    echo "launch.sh: building (cargo build --release; the first build takes minutes)"
+    cargo build --release --bins -p supervisor -p sim -p can-gateway -p planner -p observer \
+        -p controller -p muscle-node -p anthrob -p anthrob-fault -p recorder $([ "$tui" = 1 ] && echo "-p tui")
+else
+    echo "launch.sh: the binaries of $bin (nothing built)"
+    sup_args+=(--bin-dir "$bin")
+fi
 
 # the recorder listens before the system starts (it makes its file once it does)
 rec=""
 if [ "$record" = 1 ]; then
-    nice -n 10 target/release/recorder --prefix "$prefix" --out "$out/run.mcap" --mode "$mode" \
+    nice -n 10 "$bin"/recorder --prefix "$prefix" --out "$out/run.mcap" --mode "$mode" \
         --robot "${robot:-deploy/robots/anthrob.toml}" &
     rec=$!
     for _ in $(seq 100); do
@@ -101,15 +119,15 @@ status=0
 if [ "$tui" = 1 ]; then
     log="/tmp/anthrob-$prefix.log"
     echo "launch.sh: the processes' output goes to $log"
-    target/release/supervisor --deployment "$deployment" --out "$out" --no-table "${sup_args[@]}" \
+    "$bin"/supervisor --deployment "$deployment" --out "$out" --no-table "${sup_args[@]}" \
         >"$log" 2>&1 &
     sup=$!
-    target/release/anthrob-tui --prefix "$prefix" --robot "${robot:-deploy/robots/anthrob.toml}" || true
+    "$bin"/anthrob-tui --prefix "$prefix" --robot "${robot:-deploy/robots/anthrob.toml}" || true
     # the dashboard quit: stop the system (if the run is not over already)
     kill -INT "$sup" 2>/dev/null || true
     wait "$sup" || status=$?
 else
-    target/release/supervisor --deployment "$deployment" --out "$out" --no-table "${sup_args[@]}" || status=$?
+    "$bin"/supervisor --deployment "$deployment" --out "$out" --no-table "${sup_args[@]}" || status=$?
 fi
 # the recorder ends on its own once the run is done (or its supervisor gone)
 if [ -n "$rec" ]; then
@@ -119,11 +137,11 @@ if [ -n "$rec" ]; then
 fi
 trap - INT TERM
 if [ -f "$out/run.mcap" ] && [ -f "$out/processes.json" ]; then
-    target/release/anthrob report "$out"
+    "$bin"/anthrob report "$out"
 elif [ -f "$out/processes.json" ]; then
     echo "launch.sh: no recording (--no-record): no report; the processes' figures are in $out/processes.json"
 fi
 if [ -f "$out/run.mcap" ]; then
-    echo "launch.sh: the recording: $out/run.mcap (would the cores do the same again? target/release/anthrob replay $out)"
+    echo "launch.sh: the recording: $out/run.mcap (would the cores do the same again? $bin/anthrob replay $out)"
 fi
 exit "$status"

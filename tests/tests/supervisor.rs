@@ -34,14 +34,14 @@ fn supervisor(prefix: &str, out: &Path, mode: &str, cycles: u64) -> Command {
     cmd
 }
 
-/// `anthrob-fault --prefix PREFIX ARGS...`, run to its end.
-fn fault_tool(prefix: &str, args: &[&str]) -> std::process::Output {
-    Command::new(binary("anthrob-fault"))
+/// `anthrob ctl --prefix PREFIX ARGS...` (the operator's requests), run to its end.
+fn ctl(prefix: &str, args: &[&str]) -> std::process::Output {
+    Command::new(binary("anthrob"))
         .current_dir(root())
-        .args(["--prefix", prefix])
+        .args(["ctl", "--prefix", prefix])
         .args(args)
         .output()
-        .expect("anthrob-fault runs")
+        .expect("anthrob ctl runs")
 }
 
 /// The cycles the gateway of the run in `out` ran, as its report says.
@@ -191,11 +191,11 @@ fn a_run_waits_in_ready_for_a_start_request() {
         .stdout(Stdio::piped())
         .spawn()
         .expect("supervisor runs");
-    let fault = |args: &[&str]| fault_tool(&prefix, args);
+    let ctl = |args: &[&str]| ctl(&prefix, args);
     // ready: a resume or a second start is refused, the gateway has not cycled
     let start = Instant::now();
     let answer = loop {
-        let o = fault(&["command", "resume"]);
+        let o = ctl(&["resume"]);
         let text = String::from_utf8_lossy(&o.stdout).into_owned();
         if text.contains("system ready") {
             break text;
@@ -213,8 +213,29 @@ fn a_run_waits_in_ready_for_a_start_request() {
         std::thread::sleep(Duration::from_millis(200));
     };
     assert!(answer.starts_with("refused"), "{answer}");
+    let refused = ctl(&["resume"]);
+    assert_eq!(
+        refused.status.code(),
+        Some(exit_status::ExitStatus::Failed.code().into()),
+        "a refused request is a failure"
+    );
+    // the status says so, and lists every process
+    let status = ctl(&["status"]);
+    let text = String::from_utf8_lossy(&status.stdout);
+    assert!(status.status.success(), "{text}");
+    assert!(
+        text.starts_with(&format!("system {prefix}: ready")),
+        "{text}"
+    );
+    for name in ["sim", "can-gateway", "controller", "muscle-node-7"] {
+        assert!(
+            text.lines()
+                .any(|l| l.trim_start().starts_with(name) && l.contains("alive")),
+            "{name}: {text}"
+        );
+    }
     std::thread::sleep(Duration::from_millis(500));
-    let started = fault(&["command", "start"]);
+    let started = ctl(&["start"]);
     let text = String::from_utf8_lossy(&started.stdout);
     assert!(
         started.status.success() && text.contains("accepted"),
@@ -472,9 +493,9 @@ fn a_second_process_of_an_identity_is_refused_and_watchers_cannot_block_a_safe_s
         .stdout(Stdio::piped())
         .spawn()
         .expect("supervisor runs");
-    let fault = |args: &[&str]| fault_tool(&prefix, args);
+    let ctl = |args: &[&str]| ctl(&prefix, args);
     let start = Instant::now();
-    while !String::from_utf8_lossy(&fault(&["command", "resume"]).stdout).contains("system ready") {
+    while !String::from_utf8_lossy(&ctl(&["resume"]).stdout).contains("system ready") {
         assert!(start.elapsed() < Duration::from_mins(1), "never ready");
         std::thread::sleep(Duration::from_millis(200));
     }
@@ -509,14 +530,14 @@ fn a_second_process_of_an_identity_is_refused_and_watchers_cannot_block_a_safe_s
         })
         .collect();
     std::thread::sleep(Duration::from_secs(2));
-    let stop = fault(&["command", "safe-stop"]);
+    let stop = ctl(&["safe-stop"]);
     let text = String::from_utf8_lossy(&stop.stdout);
     assert!(
         stop.status.success() && text.contains("accepted"),
         "{text}{}",
         String::from_utf8_lossy(&stop.stderr)
     );
-    let end = fault(&["command", "stop"]);
+    let end = ctl(&["stop"]);
     assert!(
         end.status.success(),
         "{}",

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use clap::Parser;
 use crossterm::event::{self, Event, KeyEventKind};
+use exit_status::OrBadInput as _;
 use iceoryx2::node::{Node, NodeState, NodeView};
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
@@ -200,7 +201,8 @@ fn muscles(robot: Option<&PathBuf>) -> anyhow::Result<Vec<MuscleInfo>> {
         return Ok(Vec::new());
     };
     let robot = robot_description::Robot::from_file(path)
-        .with_context(|| format!("robot description {}", path.display()))?;
+        .with_context(|| format!("robot description {}", path.display()))
+        .bad_input()?;
     Ok(robot
         .muscles
         .iter()
@@ -213,12 +215,18 @@ fn muscles(robot: Option<&PathBuf>) -> anyhow::Result<Vec<MuscleInfo>> {
         .collect())
 }
 
-fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
-    anyhow::ensure!(
-        args.fps.is_finite() && (1.0..=60.0).contains(&args.fps),
-        "--fps must be between 1 and 60"
-    );
+fn main() -> std::process::ExitCode {
+    exit_status::exit(
+        "anthrob-tui",
+        dashboard().map(|()| std::process::ExitCode::SUCCESS),
+    )
+}
+
+fn dashboard() -> anyhow::Result<()> {
+    let args: Args = exit_status::parse();
+    if !(args.fps.is_finite() && (1.0..=60.0).contains(&args.fps)) {
+        exit_status::bail_input!("--fps {}: between 1 and 60", args.fps);
+    }
     let config = runtime::system_config(&args.prefix)?;
     let mut model = Model::new(&args.prefix, muscles(args.robot.as_ref())?);
     let mut terminal = ratatui::init();

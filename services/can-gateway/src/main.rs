@@ -12,6 +12,7 @@ use cores::e2e::E2eConfig;
 use cores::gateway::{CodecConfig, GatewayConfig, GatewayCore, Phase, Start};
 use cores::sim::DriverBoards;
 use cores::{Core as _, Exit, Mode, Output};
+use exit_status::OrBadInput as _;
 use robot_description::Robot;
 use runtime::args::{ModeArg, SystemArgs, WakeArg};
 use runtime::{CycleLatch, Doorbell, Inbox, PublisherOf, Shell, monotonic_ns, shell};
@@ -178,9 +179,9 @@ impl Io<'_> {
 /// A lockstep wait with nothing to time: how long before looking again.
 const LOCKSTEP_WAIT: Duration = Duration::from_millis(1);
 
-fn main() -> anyhow::Result<std::process::ExitCode> {
-    let args = Args::parse();
-    let robot = Robot::from_file(&args.system.robot)?;
+fn run() -> anyhow::Result<std::process::ExitCode> {
+    let args: Args = exit_status::parse();
+    let robot = Robot::from_file(&args.system.robot).bad_input()?;
     let mode: Mode = args.mode.into();
     let m = robot.muscle_count();
     let (_, bus_load) = can_codec::bus_load(
@@ -214,14 +215,15 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     config.sensor_stream = args.sensor_supervision;
     config.command_stream = args.command_supervision;
     config.bus_load_percent = 100.0 * bus_load;
-    config.supervision = shell::supervision()?;
-    let mut shell = Shell::start("can-gateway", &args.system.prefix)?;
+    config.supervision = shell::supervision().bad_input()?;
+    let mut shell = Shell::start("can-gateway", &args.system.prefix)
+        .map_err(runtime::shell::StartError::into_exit)?;
     let mut core = GatewayCore::new(config, monotonic_ns());
     let futex = args.wake == WakeArg::Futex;
     let wake = Inbox::open(&shell.rt, WAKE_GATEWAY)?;
     let latch = CycleLatch::for_process(
         &args.system.prefix,
-        runtime::shell::supervision()?.is_some(),
+        runtime::shell::supervision().bad_input()?.is_some(),
     )?;
     let ring_sim = Doorbell::open(&shell.rt, WAKE_SIM)?;
     let ring_muscles = Doorbell::open(&shell.rt, WAKE_MUSCLES)?;
@@ -400,4 +402,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     let summary = core.summary(io.bus.stats().into());
     shell.finish(&core.status(), &summary);
     Ok(shell::exit_code(&shell, &exit))
+}
+
+fn main() -> std::process::ExitCode {
+    exit_status::exit("can-gateway", run())
 }

@@ -2,16 +2,17 @@
 //! planner's reference ([`cores::controller::ControllerCore`]); its muscle references are
 //! active from the next cycle.
 
-use clap::Parser;
 use cores::Core as _;
+use exit_status::OrBadInput as _;
 use runtime::{CycleLatch, Doorbell, Inbox, Shell, shell};
 use shared_types::{Message, WAKE_CONTROLLER, WAKE_MUSCLES};
 
-fn main() -> anyhow::Result<std::process::ExitCode> {
-    let args = controller::Args::parse();
-    let mut shell = Shell::start(controller::NAME, &args.system.prefix)?;
+fn run() -> anyhow::Result<std::process::ExitCode> {
+    let args: controller::Args = exit_status::parse();
+    let mut shell = Shell::start(controller::NAME, &args.system.prefix)
+        .map_err(runtime::shell::StartError::into_exit)?;
     let started = shell.started();
-    let mut core = controller::build(&args, &started)?;
+    let mut core = controller::build(&args, &started).bad_input()?;
     let inbox = Inbox::open(&shell.rt, WAKE_CONTROLLER)?;
     // the muscle nodes wait on one of the two (their --wake); a ring nobody waits for costs a
     // syscall and wakes nobody
@@ -25,4 +26,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     })?;
     shell.finish(&core.status(), &[]);
     Ok(shell::exit_code(&shell, &exit))
+}
+
+fn main() -> std::process::ExitCode {
+    exit_status::exit(controller::NAME, run())
 }

@@ -5,8 +5,8 @@
 
 use std::time::Duration;
 
-use clap::Parser;
 use cores::{Core as _, Output};
+use exit_status::OrBadInput as _;
 use runtime::args::WakeArg;
 use runtime::{CycleLatch, Doorbell, Inbox, Shell, monotonic_ns};
 use shared_types::{
@@ -69,13 +69,14 @@ impl Wake {
     }
 }
 
-fn main() -> anyhow::Result<std::process::ExitCode> {
-    let args = muscle_node::Args::parse();
+fn run() -> anyhow::Result<std::process::ExitCode> {
+    let args: muscle_node::Args = exit_status::parse();
     let i = args.muscle;
     let name = muscle_node::name(i);
-    let mut shell = Shell::start(&name, &args.system.prefix)?;
+    let mut shell =
+        Shell::start(&name, &args.system.prefix).map_err(runtime::shell::StartError::into_exit)?;
     let started = shell.started();
-    let (mut core, count) = muscle_node::build(&args, &started)?;
+    let (mut core, count) = muscle_node::build(&args, &started).bad_input()?;
     let latch = CycleLatch::for_process(&args.system.prefix, started.supervision.is_some())?;
     let mut wake = match args.wake {
         WakeArg::Futex => Wake::Futex {
@@ -175,4 +176,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     }
     shell.finish(&core.status(), &core.summary());
     Ok(std::process::ExitCode::SUCCESS)
+}
+
+fn main() -> std::process::ExitCode {
+    exit_status::exit("muscle-node", run())
 }

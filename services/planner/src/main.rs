@@ -3,6 +3,7 @@
 
 use clap::Parser;
 use cores::planner::PlannerCore;
+use exit_status::OrBadInput as _;
 use robot_description::Robot;
 use runtime::args::SystemArgs;
 use runtime::{Doorbell, Inbox, Shell, shell};
@@ -19,13 +20,14 @@ struct Args {
     trajectory: std::path::PathBuf,
 }
 
-fn main() -> anyhow::Result<std::process::ExitCode> {
-    let args = Args::parse();
-    let robot = Robot::from_file(&args.system.robot)?;
-    let trajectory = Trajectory::from_file(&args.trajectory)?;
+fn run() -> anyhow::Result<std::process::ExitCode> {
+    let args: Args = exit_status::parse();
+    let robot = Robot::from_file(&args.system.robot).bad_input()?;
+    let trajectory = Trajectory::from_file(&args.trajectory).bad_input()?;
     let mut core = PlannerCore::new(trajectory, robot.elbow.is_some(), robot.driver.cycle_s)
-        .supervised(shell::supervision()?);
-    let mut shell = Shell::start("planner", &args.system.prefix)?;
+        .supervised(shell::supervision().bad_input()?);
+    let mut shell = Shell::start("planner", &args.system.prefix)
+        .map_err(runtime::shell::StartError::into_exit)?;
     let inbox = Inbox::open(&shell.rt, WAKE_PLANNER)?;
     // the observer and the controller need the reference of the cycle
     let ring_observer = Doorbell::open(&shell.rt, WAKE_OBSERVER)?;
@@ -36,4 +38,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     })?;
     shell.finish(&cores::Core::status(&core), &[]);
     Ok(shell::exit_code(&shell, &exit))
+}
+
+fn main() -> std::process::ExitCode {
+    exit_status::exit("planner", run())
 }

@@ -16,6 +16,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use anyhow::Context;
 use clap::Parser;
 use cores::{Core, Exit, Output};
+use exit_status::OrBadInput as _;
 use recording::{RecorderCore, Recording, RunInfo};
 use robot_description::Robot;
 use runtime::args::{ModeArg, SystemArgs};
@@ -69,9 +70,9 @@ fn run_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     files
 }
 
-fn main() -> anyhow::Result<std::process::ExitCode> {
-    let args = Args::parse();
-    let robot = Robot::from_file(&args.system.robot)?;
+fn run() -> anyhow::Result<std::process::ExitCode> {
+    let args: Args = exit_status::parse();
+    let robot = Robot::from_file(&args.system.robot).bad_input()?;
     let rt = Runtime::new("tool-recorder", &args.system.prefix)?;
     let mut ports = Ports::subscribing(&rt, &recording::RECORDED_TOPICS)?;
     let can = rt.subscriber(CAN_BUS)?;
@@ -190,4 +191,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
         Exit::Done => std::process::ExitCode::SUCCESS,
         Exit::Failed(_) => std::process::ExitCode::from(1),
     })
+}
+
+fn main() -> std::process::ExitCode {
+    exit_status::exit("recorder", run())
 }

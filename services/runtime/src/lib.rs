@@ -12,6 +12,7 @@
 
 pub mod args;
 pub mod claim;
+pub mod control;
 pub mod latch;
 pub mod realtime;
 pub mod run_folder;

@@ -166,6 +166,18 @@ pub enum StartError {
     Claim(#[from] crate::claim::ClaimError),
 }
 
+impl StartError {
+    /// As a binary's error: the environment's values are its user's input (exit 2), the
+    /// shared memory and a name already taken are not (exit 1).
+    #[must_use]
+    pub fn into_exit(self) -> anyhow::Error {
+        match self {
+            Self::Journal(_) | Self::Supervisor(_) => exit_status::bad_input(self),
+            Self::Runtime(_) | Self::Claim(_) => anyhow::Error::new(self),
+        }
+    }
+}
+
 /// How this process watches its supervisor, if one started it (for a core's configuration).
 pub fn supervision() -> Result<Option<Supervision>, SupervisorEnvError> {
     Ok(SupervisorLink::from_env()?.map(|l| l.supervision))
@@ -634,14 +646,25 @@ pub fn serve<C: Core>(
 /// The exit code of a core's ending: 0 when done, 1 when it failed (said on stderr).
 #[must_use]
 pub fn exit_code(shell: &Shell, exit: &Exit) -> std::process::ExitCode {
+    exit_status(shell, exit).into()
+}
+
+/// The exit status of a core's end: done, or failed with its reason said; interrupted when a
+/// SIGINT or SIGTERM ended it before its end.
+#[must_use]
+pub fn exit_status(shell: &Shell, exit: &Exit) -> exit_status::ExitStatus {
     match exit {
-        Exit::Done => std::process::ExitCode::SUCCESS,
+        Exit::Done => exit_status::ExitStatus::Done,
         Exit::Failed(why) => {
             shell.say(&Log {
                 level: Level::Error,
                 text: why.clone(),
             });
-            std::process::ExitCode::FAILURE
+            if shell.keep_running() {
+                exit_status::ExitStatus::Failed
+            } else {
+                exit_status::ExitStatus::Interrupted
+            }
         }
     }
 }

@@ -9,6 +9,7 @@ use can_bus::{AnyBus, BusChoice, CanTransport};
 use clap::Parser;
 use cores::sim::{SimConfig, SimCore};
 use cores::{Core as _, Exit, Mode, Output};
+use exit_status::OrBadInput as _;
 use robot_description::Robot;
 use runtime::args::{ModeArg, SystemArgs};
 use runtime::{Doorbell, Inbox, Shell, monotonic_ns, shell};
@@ -41,17 +42,19 @@ struct Args {
 /// Endpoint number of the driver boards on the emulated bus.
 const BUS_ENDPOINT: u32 = 2;
 
-fn main() -> anyhow::Result<std::process::ExitCode> {
-    let args = Args::parse();
-    let description = Robot::from_file(&args.system.robot)?;
+fn run() -> anyhow::Result<std::process::ExitCode> {
+    let args: Args = exit_status::parse();
+    let description = Robot::from_file(&args.system.robot).bad_input()?;
     let robot = description.true_plant();
     let mode: Mode = args.mode.into();
     // the ground truth goes out on `truth` every cycle (recorders, the fault suite, tests)
     let mut config = SimConfig::new(mode == Mode::Realtime);
-    config.supervision = shell::supervision()?;
-    let mut core =
-        SimCore::new(&robot, config).with_context(|| args.system.robot.display().to_string())?;
-    let mut shell = Shell::start("sim", &args.system.prefix)?;
+    config.supervision = shell::supervision().bad_input()?;
+    let mut core = SimCore::new(&robot, config)
+        .with_context(|| args.system.robot.display().to_string())
+        .bad_input()?;
+    let mut shell =
+        Shell::start("sim", &args.system.prefix).map_err(runtime::shell::StartError::into_exit)?;
     let wake = Inbox::open(&shell.rt, WAKE_SIM)?;
     let ring_gateway = Doorbell::open(&shell.rt, WAKE_GATEWAY)?;
     let mut bus = AnyBus::open(&args.bus, &shell.rt, BUS_ENDPOINT)?;
@@ -134,4 +137,8 @@ fn main() -> anyhow::Result<std::process::ExitCode> {
     }
     shell.finish(&core.status(), &[]);
     Ok(shell::exit_code(&shell, &exit))
+}
+
+fn main() -> std::process::ExitCode {
+    exit_status::exit("sim", run())
 }

@@ -16,6 +16,7 @@ use cores::supervisor::{
     Deployment, Ending, ExitStatus, Overrides, RunReport, SupervisorConfig, SupervisorCore,
 };
 use cores::{Core as _, Level, Log, Output, Signal};
+use exit_status::OrBadInput as _;
 use nix::sys::signal::{Signal as Sig, kill};
 use nix::unistd::Pid;
 use runtime::args::ModeArg;
@@ -77,7 +78,7 @@ struct Args {
     #[arg(long)]
     no_table: bool,
     /// Wait in Ready, every process up and the gateway holding cycle 0, for a start request
-    /// (the dashboard's `s`, `anthrob-fault command start`).
+    /// (the dashboard's `s`, `anthrob ctl start`).
     #[arg(long)]
     wait_for_start: bool,
 }
@@ -218,20 +219,20 @@ const SNAPSHOT_EVERY: Duration = Duration::from_secs(1);
 fn main() -> std::process::ExitCode {
     match run() {
         Ok(Ending::Completed | Ending::Stopped) => std::process::ExitCode::SUCCESS,
-        Ok(Ending::Interrupted) => std::process::ExitCode::from(130),
+        Ok(Ending::Interrupted) => exit_status::ExitStatus::Interrupted.into(),
         Ok(Ending::Failed(why)) => {
             say(Level::Error, why);
             std::process::ExitCode::FAILURE
         }
         Err(e) => {
             say(Level::Error, format!("error: {e:#}"));
-            std::process::ExitCode::from(2)
+            exit_status::status_of(&e).into()
         }
     }
 }
 
 fn run() -> anyhow::Result<Ending> {
-    let args = Args::parse();
+    let args: Args = exit_status::parse();
     // results and shared memory are the owner's only
     runtime::owner_only();
     let overrides = Overrides {
@@ -260,7 +261,7 @@ fn run() -> anyhow::Result<Ending> {
             .clone()
             .unwrap_or_else(|| results.join(format!("{stamp}-{controller}")))
     };
-    let dep = Deployment::load(&args.deployment, &overrides, &planned("default"))?;
+    let dep = Deployment::load(&args.deployment, &overrides, &planned("default")).bad_input()?;
     let dep = if args.out.is_some() {
         dep
     } else {
@@ -268,7 +269,8 @@ fn run() -> anyhow::Result<Ending> {
             &args.deployment,
             &overrides,
             &planned(dep.controller.name()),
-        )?
+        )
+        .bad_input()?
     };
     let bins: Vec<PathBuf> = dep
         .processes
@@ -281,10 +283,10 @@ fn run() -> anyhow::Result<Ending> {
         .map(|b| b.display().to_string())
         .collect();
     if !missing.is_empty() {
-        bail!(
+        return Err(exit_status::bad_input(anyhow::anyhow!(
             "missing binaries: {} (build them: cargo build --release --bins)",
             missing.join(", ")
-        );
+        )));
     }
     if args.dry_run {
         for (p, b) in dep.processes.iter().zip(&bins) {
@@ -299,7 +301,7 @@ fn run() -> anyhow::Result<Ending> {
         return Ok(Ending::Completed);
     }
     let out = if let Some(o) = &args.out {
-        runtime::run_folder::claim_run_folder(o)?;
+        runtime::run_folder::claim_run_folder(o).bad_input()?;
         o.clone()
     } else {
         let o = runtime::run_folder::new_run_folder(results, &stamp, dep.controller.name())?;

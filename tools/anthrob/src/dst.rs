@@ -2,6 +2,7 @@
 //! of seeds (each a scenario of one to three faults) on all CPUs, prints the rate and every
 //! failing seed with the command that replays it; `--seed` runs one and writes its trace.
 
+use exit_status::OrBadInput as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -60,7 +61,9 @@ fn describe(o: &Outcome) -> String {
 }
 
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    let bp = Blueprint::load(&args.root).context("loading the deployment the simulation runs")?;
+    let bp = Blueprint::load(&args.root)
+        .context("loading the deployment the simulation runs")
+        .bad_input()?;
     if let Some(seed) = args.seed {
         let options = Options {
             trace: args.trace.is_some(),

@@ -1,12 +1,13 @@
 //! `anthrob experiment`: the paper's comparison (its Fig. 4, 5 and 6) on the simulated robot.
 
+use exit_status::OrBadInput as _;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use controllers::{ControllerKind, Gains};
 use experiment::{RunResult, Setup, run_cycles};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
@@ -25,20 +26,24 @@ pub struct Args {
     /// deploy/models/<robot file name>.json (made by `anthrob learn`).
     #[arg(long = "model")]
     models: Vec<PathBuf>,
+    /// The trajectory.
     #[arg(long, default_value = "deploy/trajectories/paper.toml")]
     trajectory: PathBuf,
+    /// The gains.
     #[arg(long, default_value = "deploy/gains/paper.toml")]
     gains: PathBuf,
     /// Comma-separated: cfc, dsc, ad-jf, ad-mf, ad-jfmf.
     #[arg(
         long,
         default_value = "cfc,dsc,ad-jf,ad-mf,ad-jfmf",
-        value_delimiter = ','
+        value_delimiter = ',',
+        value_parser = |s: &str| ControllerKind::from_name(s.trim()).map_err(|e| e.to_string())
     )]
-    controllers: Vec<String>,
+    controllers: Vec<ControllerKind>,
     /// Trajectory cycles of the adaptive controllers (weights carried over).
     #[arg(long, default_value_t = 2)]
     cycles: u32,
+    /// The folder for results.json and the plots.
     #[arg(long, default_value = "results/experiment")]
     out: PathBuf,
 }
@@ -91,30 +96,25 @@ fn fmt_list(v: &[f64]) -> String {
 }
 
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    let kinds = args
-        .controllers
-        .iter()
-        .map(|c| ControllerKind::from_name(c.trim()))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(anyhow::Error::msg)?;
+    let kinds = args.controllers.clone();
     if kinds.is_empty() {
-        bail!("--controllers is empty");
+        exit_status::bail_input!("--controllers is empty");
     }
     if args.cycles == 0 || args.cycles > 20 {
-        bail!("--cycles must be 1 to 20, got {}", args.cycles);
+        exit_status::bail_input!("--cycles must be 1 to 20, got {}", args.cycles);
     }
     if !args.models.is_empty() && args.models.len() != args.robots.len() {
-        bail!(
+        exit_status::bail_input!(
             "give one --model per --robot ({} robots, {} models)",
             args.robots.len(),
             args.models.len()
         );
     }
-    let trajectory = Trajectory::from_file(&args.trajectory)?;
-    let gains = Gains::from_file(&args.gains)?;
+    let trajectory = Trajectory::from_file(&args.trajectory).bad_input()?;
+    let gains = Gains::from_file(&args.gains).bad_input()?;
     let mut setups = Vec::new();
     for (i, path) in args.robots.iter().enumerate() {
-        let description = Robot::from_file(path)?;
+        let description = Robot::from_file(path).bad_input()?;
         let model_path = args
             .models
             .get(i)
@@ -122,12 +122,13 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             .unwrap_or_else(|| default_model(path));
         let model = MuscleModel::load(&model_path).with_context(|| {
             format!("robot {}: no usable muscle model; make one with `anthrob learn --robot {} --out {}`", path.display(), path.display(), model_path.display())
-        })?;
+        }).bad_input()?;
         model
             .matches(&description)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
+            .map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))
+            .bad_input()?;
         if description.elbow.is_some() && !trajectory.has_elbow() {
-            bail!(
+            exit_status::bail_input!(
                 "{}: the robot has an elbow but the trajectory {} gives no elbow angles",
                 path.display(),
                 args.trajectory.display()

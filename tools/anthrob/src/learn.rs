@@ -1,10 +1,11 @@
 //! `anthrob learn`: the paper's sampling sweep on the simulated robot and the MLP training.
 
+use exit_status::OrBadInput as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use controllers::Gains;
 use experiment::learn::{SweepConfig, collect_samples};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -50,16 +51,16 @@ fn bar(len: u64, msg: &str) -> ProgressBar {
 
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if args.samples < 100 {
-        bail!(
+        exit_status::bail_input!(
             "--samples {} is too few to train and validate (at least 100)",
             args.samples
         );
     }
     if !(1..=muscle_model::mlp::MAX_HIDDEN).contains(&args.hidden) {
-        bail!("--hidden must be 1 to {}", muscle_model::mlp::MAX_HIDDEN);
+        exit_status::bail_input!("--hidden must be 1 to {}", muscle_model::mlp::MAX_HIDDEN);
     }
-    let description = Robot::from_file(&args.robot)?;
-    let gains = Gains::from_file(&args.gains)?;
+    let description = Robot::from_file(&args.robot).bad_input()?;
+    let gains = Gains::from_file(&args.gains).bad_input()?;
     let plant_robot = description.true_plant();
     let config = SweepConfig {
         samples: args.samples,

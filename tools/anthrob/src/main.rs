@@ -1,5 +1,6 @@
 //! `anthrob`: the command-line front of the Anthrob control stack.
 
+mod ctl;
 mod dst;
 mod experiment;
 mod learn;
@@ -50,13 +51,13 @@ enum Command {
     /// every process's core on simulated time, invariants checked every simulated
     /// millisecond; prints the rate and each failing seed with the command that replays it.
     Dst(dst::Args),
+    /// The operator's requests to a running system (start, stop, safe-stop, resume, switch
+    /// CONTROLLER) and its status: accepted 0, refused 1, with the supervisor's reason.
+    Ctl(ctl::Args),
 }
 
-/// Exit code for bad input (files, arguments); 1 is left for internal failures.
-const EXIT_BAD_INPUT: u8 = 2;
-
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli: Cli = exit_status::parse();
     let result = match cli.command {
         Command::Simulate(a) => simulate::run(&a),
         Command::Validate(a) => Ok(validate::run(&a)),
@@ -65,12 +66,7 @@ fn main() -> ExitCode {
         Command::Report(a) => report::run(&a),
         Command::Replay(a) => replay::run(&a),
         Command::Dst(a) => dst::run(&a),
+        Command::Ctl(a) => ctl::run(&a),
     };
-    match result {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::from(EXIT_BAD_INPUT)
-        }
-    }
+    exit_status::exit("anthrob", result)
 }

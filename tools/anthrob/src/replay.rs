@@ -3,10 +3,11 @@
 //! recording's attachments, so that a run replays on another machine) and driven by its
 //! journal; every output compared with the recorded one (`recording::replay`).
 
+use exit_status::OrBadInput as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Context as _, bail};
+use anyhow::Context as _;
 use clap::Parser as _;
 use cores::Core;
 use cores::journal::Started;
@@ -45,7 +46,7 @@ fn build(p: &ProcessRun, files: &Path) -> anyhow::Result<Option<Box<dyn Core>>> 
         return Ok(None);
     };
     let Some(args) = p.start.args() else {
-        bail!(
+        exit_status::bail_input!(
             "{name} (pid {}): its command line was not recorded whole",
             p.start.pid
         );
@@ -98,8 +99,12 @@ fn on_files(arg: &str, files: &Path) -> String {
 
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let path = recording_path(&args.run);
-    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    let reading = Reading::open(&bytes).with_context(|| path.display().to_string())?;
+    let bytes = std::fs::read(&path)
+        .with_context(|| format!("reading {}", path.display()))
+        .bad_input()?;
+    let reading = Reading::open(&bytes)
+        .with_context(|| path.display().to_string())
+        .bad_input()?;
     if let Some(why) = &reading.truncated {
         println!(
             "{}: truncated ({why}); replaying what it holds",
@@ -186,7 +191,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     bar.finish_and_clear();
     if replayed == 0 {
-        bail!(
+        exit_status::bail_input!(
             "{}: no journal of the observer, the controller or a muscle node{}",
             path.display(),
             args.only

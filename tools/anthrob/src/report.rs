@@ -7,10 +7,11 @@
 //! the time axis. A recording cut short (the run killed) is reported up to
 //! where it ends.
 
+use exit_status::OrBadInput as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use cores::supervisor::{Ending, RunReport};
 use experiment::{RunResult, Scorer, Trace};
 use nalgebra::{Quaternion, UnitQuaternion};
@@ -104,9 +105,12 @@ impl Latencies {
 /// The first truth of each cycle and what else the report shows, from the recording.
 fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)> {
     use shared_types::Message;
-    let bytes = std::fs::read(path).with_context(|| path.display().to_string())?;
-    let reading =
-        recording::Reading::open(&bytes).with_context(|| format!("{}", path.display()))?;
+    let bytes = std::fs::read(path)
+        .with_context(|| path.display().to_string())
+        .bad_input()?;
+    let reading = recording::Reading::open(&bytes)
+        .with_context(|| format!("{}", path.display()))
+        .bad_input()?;
     let mut rows: TruthRows = Vec::new();
     let mut rec = Recorded {
         forces: Vec::new(),
@@ -202,18 +206,20 @@ fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)>
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let proc_path = args.dir.join("processes.json");
     let text = std::fs::read_to_string(&proc_path)
-        .with_context(|| format!("{}: not a run's results folder", proc_path.display()))?;
-    let run: RunReport =
-        serde_json::from_str(&text).with_context(|| proc_path.display().to_string())?;
-    let robot = Robot::from_file(&run.robot)?;
-    let trajectory = Trajectory::from_file(&run.trajectory)?;
+        .with_context(|| format!("{}: not a run's results folder", proc_path.display()))
+        .bad_input()?;
+    let run: RunReport = serde_json::from_str(&text)
+        .with_context(|| proc_path.display().to_string())
+        .bad_input()?;
+    let robot = Robot::from_file(&run.robot).bad_input()?;
+    let trajectory = Trajectory::from_file(&run.trajectory).bad_input()?;
     let kind = run.controller;
     let has_elbow = robot.elbow.is_some();
     let dt = robot.driver.cycle_s;
     let recording_path = args.dir.join("run.mcap");
     // the run's score is the recording's ground truth; a run without a recorder has none
     if !recording_path.exists() {
-        bail!(
+        exit_status::bail_input!(
             "{}: no recording: the run's row needs the simulated robot's ground truth, which the \
              recording holds (a run started with --no-record, or without the recorder, has \
              only its processes' figures in processes.json)",

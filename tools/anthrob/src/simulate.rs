@@ -5,6 +5,7 @@
 //! `--step-for-s`; at `--release-at-s` the commands stop, the drivers' watchdogs cut the
 //! voltage, the springs back-drive the motors and the arm sinks under gravity.
 
+use exit_status::OrBadInput as _;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -27,8 +28,10 @@ pub struct Args {
     /// (biceps=0.5, triceps=-0.5).
     #[arg(long = "step", value_name = "NAME=VOLTS")]
     steps: Vec<String>,
+    /// When the step begins (the pretension holds before it).
     #[arg(long, default_value_t = 1.0)]
     step_at_s: f64,
+    /// How long the step lasts.
     #[arg(long, default_value_t = 2.0)]
     step_for_s: f64,
     /// When the commands stop (the drivers then cut the voltage).
@@ -75,7 +78,7 @@ fn parse_steps(args: &Args, robot: &Robot) -> anyhow::Result<Vec<(usize, f64)>> 
                 .parse()
                 .with_context(|| format!("--step `{s}`: `{volts}` is not a number"))?;
             if !v.is_finite() {
-                bail!("--step `{s}`: volts must be finite");
+                exit_status::bail_input!("--step `{s}`: volts must be finite");
             }
             Ok((i, v))
         })
@@ -90,11 +93,11 @@ fn check_times(a: &Args) -> anyhow::Result<()> {
         ("--release-at-s", a.release_at_s),
     ] {
         if !v.is_finite() || v < 0.0 {
-            bail!("{name} must be a finite number >= 0, got {v}");
+            exit_status::bail_input!("{name} must be a finite number >= 0, got {v}");
         }
     }
     if a.duration_s > 3600.0 {
-        bail!(
+        exit_status::bail_input!(
             "--duration-s {} is more than an hour of simulated time",
             a.duration_s
         );
@@ -104,13 +107,13 @@ fn check_times(a: &Args) -> anyhow::Result<()> {
 
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     check_times(args)?;
-    let description = Robot::from_file(&args.robot)?;
+    let description = Robot::from_file(&args.robot).bad_input()?;
     let robot = if args.ideal {
         description.clone()
     } else {
         description.true_plant()
     };
-    let steps = parse_steps(args, &description)?;
+    let steps = parse_steps(args, &description).bad_input()?;
     let mut plant = Plant::new(&robot).with_context(|| format!("{}", args.robot.display()))?;
     let m = plant.muscle_count();
 

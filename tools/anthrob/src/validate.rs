@@ -107,6 +107,6 @@ pub fn run(args: &Args) -> ExitCode {
     if bad == 0 {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(crate::EXIT_BAD_INPUT)
+        exit_status::ExitStatus::BadInput.into()
     }
 }

@@ -12,12 +12,12 @@ pub mod suite;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use iceoryx2::port::client::Client;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
+use runtime::control::Commander;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
     AdaptiveWeights, BusStatus, ControlRequest, ControlResponse, DriverStatus, FaultRequest,
@@ -127,73 +127,6 @@ impl WeightsSeen {
             cycle: w.cycle,
             joint_norm: norm(&w.joint, w.joint_neurons),
             muscle_norm: norm(&w.muscle[..m], w.muscle_neurons),
-        }
-    }
-}
-
-/// The operator's requests to the supervisor, on their own port only: no number of watchers,
-/// dashboards or probes (which take the other services' ports and limits) can keep a safe
-/// stop from going out.
-pub struct Commander {
-    rt: Runtime,
-    control: Client<ipc::Service, ControlRequest, (), ControlResponse, ()>,
-}
-
-impl std::fmt::Debug for Commander {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Commander")
-            .field("prefix", &self.rt.prefix())
-            .finish_non_exhaustive()
-    }
-}
-
-impl Commander {
-    /// The request port of system `prefix`, as node `name`.
-    ///
-    /// # Errors
-    /// No node or port to be had.
-    pub fn new(prefix: &str, name: &str) -> anyhow::Result<Self> {
-        let rt = Runtime::new(name, prefix)?;
-        Ok(Self {
-            control: rt.client(shared_types::SUPERVISOR_CONTROL)?,
-            rt,
-        })
-    }
-
-    /// Sends the supervisor a request and waits up to `timeout` for its answer, calling
-    /// `meanwhile` every millisecond of the wait.
-    ///
-    /// # Errors
-    /// No supervisor serves requests, or it did not answer in time.
-    pub fn send(
-        &self,
-        request: ControlRequest,
-        timeout: Duration,
-        mut meanwhile: impl FnMut(),
-    ) -> anyhow::Result<ControlResponse> {
-        let pending = self
-            .control
-            .send_copy(request)
-            .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
-        if pending.number_of_server_connections() == 0 {
-            bail!(
-                "no supervisor serves commands on system `{}`",
-                self.rt.prefix()
-            );
-        }
-        let end = Instant::now() + timeout;
-        loop {
-            if let Ok(Some(r)) = pending.receive() {
-                return Ok(*r.payload());
-            }
-            if Instant::now() >= end {
-                bail!(
-                    "the supervisor did not answer within {} ms",
-                    timeout.as_millis()
-                );
-            }
-            meanwhile();
-            std::thread::sleep(Duration::from_millis(1));
         }
     }
 }
@@ -484,7 +417,7 @@ impl Probe {
         };
         let r = commander.send(request, timeout, || self.poll());
         self.control = Some(commander);
-        r
+        Ok(r?)
     }
 
     /// The first supervisor event after `since_ns` whose text contains `needle`.

@@ -10,10 +10,10 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anthrob_fault::{Probe, suite};
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use nix::sys::signal::Signal;
-use shared_types::{Command, ControlRequest, ControllerKind, FaultKind, FaultRequest, field_text};
+use shared_types::{FaultKind, FaultRequest};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -31,10 +31,15 @@ struct Args {
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum BusFault {
+    /// Bits of a hit frame changed (`--bits`): its CRC no longer holds.
     Flip,
+    /// A hit frame lost.
     Drop,
+    /// A hit frame late by `--delay-ms`.
     Delay,
+    /// A hit frame twice.
     Duplicate,
+    /// An earlier frame of the same id again instead.
     Replay,
     /// Besides the frame, a well-formed copy (valid CRC) with its counter beyond the delta.
     Insert,
@@ -42,33 +47,34 @@ enum BusFault {
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum SensorFault {
+    /// Every reading NaN.
     Nan,
+    /// The readings stop moving.
     Stuck,
+    /// The force sensor reads `--force-n`.
     Range,
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum Request {
-    Start,
-    Stop,
-    SafeStop,
-    Resume,
-    Switch,
 }
 
 #[derive(Debug, Subcommand)]
 enum What {
     /// kill -9 of a process (by its name: sim, can-gateway, muscle-node-3, ...).
-    Kill { name: String },
+    Kill {
+        /// The process.
+        name: String,
+    },
     /// Stops a process for a while (SIGSTOP, then SIGCONT).
     Stall {
+        /// The process.
         name: String,
+        /// How long it stays stopped.
         #[arg(long, default_value_t = 50)]
         ms: u64,
     },
     /// A fault on the CAN wire, both directions, at a rate per frame.
     Bus {
+        /// What happens to a hit frame.
         kind: BusFault,
+        /// The share of frames hit (0 to 1).
         #[arg(long, default_value_t = 0.01)]
         rate: f64,
         /// For `delay`: how late.
@@ -77,24 +83,30 @@ enum What {
         /// For `flip`: the bits changed in each hit frame (1 to 32).
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=32))]
         bits: u8,
+        /// How long the fault lasts.
         #[arg(long, default_value_t = 1000)]
         for_ms: u32,
+        /// The seed of the frames hit (the same seed, the same frames).
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
     /// A sensor fault of one muscle.
     Sensor {
+        /// What the sensor does.
         kind: SensorFault,
+        /// The muscle (0 to the robot's last).
         #[arg(long)]
         muscle: u8,
         /// For `range`: what the force sensor reads.
         #[arg(long, default_value_t = 900.0)]
         force_n: f64,
+        /// How long the fault lasts.
         #[arg(long, default_value_t = 1000)]
         for_ms: u32,
     },
     /// No motion-capture frames for a while.
     MocapDropout {
+        /// How long.
         #[arg(long, default_value_t = 1000)]
         for_ms: u32,
     },
@@ -104,16 +116,21 @@ enum What {
     /// muscle node, commands for its muscle at `--voltage-v` every cycle (the gateway and the
     /// supervisor must take none of them: the transport says who sent them).
     Impersonate {
+        /// The process impersonated.
         name: String,
+        /// A muscle node's impostor: the voltage it commands.
         #[arg(long, default_value_t = 24.0)]
         voltage_v: f64,
+        /// How long.
         #[arg(long, default_value_t = 1000)]
         for_ms: u64,
     },
     /// Busy threads (a CPU hog); with `--fifo P` one thread at SCHED_FIFO P pinned to `--cpu`.
     Hog {
+        /// Busy threads at normal priority.
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// How long.
         #[arg(long, default_value_t = 3000)]
         for_ms: u64,
         /// A real-time hog: one thread at this SCHED_FIFO priority (1 to 99).
@@ -123,23 +140,22 @@ enum What {
         #[arg(long, default_value_t = 0)]
         cpu: usize,
     },
-    /// A request to the supervisor; `switch` takes the controller (dsc, ad-jf, ad-mf, ad-jfmf).
-    Command {
-        request: Request,
-        controller: Option<String>,
-    },
     /// Prints what the system reports for a while: supervisor events, the drivers' status
     /// when it changes, the bus's rejections (times in ms from the start of the watch).
     Watch {
+        /// How long.
         #[arg(long, default_value_t = 5000)]
         for_ms: u64,
     },
     /// Every fault against fresh systems (real time, the paper trajectory); writes the table.
     Suite {
+        /// The deployment each system starts from.
         #[arg(long, default_value = "deploy/anthrob.toml")]
         deployment: PathBuf,
+        /// The robot description (the rows are scored on it).
         #[arg(long, default_value = "deploy/robots/anthrob.toml")]
         robot: PathBuf,
+        /// The trajectory.
         #[arg(long, default_value = "deploy/trajectories/paper.toml")]
         trajectory: PathBuf,
         /// Directory of the process binaries.
@@ -158,13 +174,7 @@ enum What {
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("anthrob-fault: error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    exit_status::exit("anthrob-fault", run())
 }
 
 fn probe(prefix: &str) -> anyhow::Result<Probe> {
@@ -187,7 +197,7 @@ fn world(prefix: &str, r: FaultRequest) -> anyhow::Result<()> {
 }
 
 fn run() -> anyhow::Result<ExitCode> {
-    let args = Args::parse();
+    let args: Args = exit_status::parse();
     let prefix = &args.prefix;
     match args.what {
         What::Kill { name } => {
@@ -207,7 +217,7 @@ fn run() -> anyhow::Result<ExitCode> {
             seed,
         } => {
             if !(0.0..=1.0).contains(&rate) {
-                bail!("--rate {rate}: a rate per frame is between 0 and 1");
+                exit_status::bail_input!("--rate {rate}: a rate per frame is between 0 and 1");
             }
             let kind = match kind {
                 BusFault::Flip => FaultKind::BusFlip.code(),
@@ -271,7 +281,7 @@ fn run() -> anyhow::Result<ExitCode> {
             for_ms,
         } => {
             if !voltage_v.is_finite() {
-                bail!("--voltage-v {voltage_v}: a voltage is a finite number");
+                exit_status::bail_input!("--voltage-v {voltage_v}: a voltage is a finite number");
             }
             let pid = probe(prefix)?.pid_of(&name, Duration::from_millis(500))?;
             let sent = anthrob_fault::impersonate(
@@ -302,37 +312,6 @@ fn run() -> anyhow::Result<ExitCode> {
         } => {
             println!("{threads} busy threads for {for_ms} ms");
             anthrob_fault::hog(threads, Duration::from_millis(for_ms));
-        }
-        What::Command {
-            request,
-            controller,
-        } => {
-            let request = match request {
-                Request::Start => ControlRequest::new(Command::Start, None),
-                Request::Stop => ControlRequest::new(Command::Stop, None),
-                Request::SafeStop => ControlRequest::new(Command::SafeStop, None),
-                Request::Resume => ControlRequest::new(Command::Resume, None),
-                Request::Switch => {
-                    let name = controller.context("switch: which controller?")?;
-                    let kind = ControllerKind::from_name(&name)?;
-                    ControlRequest::new(Command::SwitchController, Some(kind))
-                }
-            };
-            // the request port alone: no number of watchers can block it
-            let r = anthrob_fault::Commander::new(
-                prefix,
-                &format!("tool-command-{}", std::process::id()),
-            )?
-            .send(request, Duration::from_secs(2), || {})?;
-            println!(
-                "{}: {} (system {})",
-                if r.accepted { "accepted" } else { "refused" },
-                field_text(&r.text),
-                r.safety_state().map_or("unknown", |s| s.name())
-            );
-            if !r.accepted {
-                return Ok(ExitCode::from(1));
-            }
         }
         What::Watch { for_ms } => {
             let mut p = probe(prefix)?;

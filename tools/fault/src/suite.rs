@@ -1359,9 +1359,10 @@ fn end_faulted_run(
     Ok([row, end])
 }
 
-/// How the processes of a run may have ended: by themselves (0), with a reason said (1), or
-/// by the supervisor's or the suite's signal. A panic (101) or a crash is never as stated.
-const ENDINGS_AS_STATED: [&str; 4] = ["exit 0", "exit 1", "SIGTERM", "SIGKILL"];
+/// How the processes of a run may have ended: by themselves (0), with a reason said (1), on
+/// the supervisor's SIGTERM before their end (130, interrupted), or killed by the supervisor's
+/// or the suite's signal. A panic (101) or a crash is never as stated.
+const ENDINGS_AS_STATED: [&str; 5] = ["exit 0", "exit 1", "exit 130", "SIGTERM", "SIGKILL"];
 
 /// The endings of the run's processes (`processes.json` in `out`) that are not as stated.
 fn bad_endings(out: &Path) -> anyhow::Result<Vec<String>> {
@@ -1562,7 +1563,7 @@ mod tests {
             )
             .unwrap();
         };
-        write(&["exit 0", "exit 1", "SIGTERM", "SIGKILL"]);
+        write(&ENDINGS_AS_STATED);
         assert!(bad_endings(&dir).unwrap().is_empty());
         let row = clean_row("run", Some(0), 0, &dir, &[]).unwrap();
         assert!(row.ok, "{}", row.outcome);
