@@ -77,7 +77,9 @@ if [ -z "$out" ]; then
     # each run its own folder (made here, exclusively: two runs in the same second get two),
     # results/latest a link to the newest
     mkdir -p results
-    base="results/$(date -u +%Y%m%d-%H%M%S)-${controller:-default}"
+    # named by its controller: the one asked for, else the deployment's
+    named=${controller:-$(sed -n 's/^controller *= *"\([a-z-]*\)".*/\1/p' "$deployment" | head -n 1)}
+    base="results/$(date -u +%Y%m%d-%H%M%S)-${named:-default}"
     out=$base
     n=2
     until mkdir "$out" 2>/dev/null; do out="$base-$n"; n=$((n + 1)); done

@@ -52,21 +52,38 @@ fn transcript(markdown: &str) -> Vec<Step> {
     steps
 }
 
+/// Whether output line `line` is the shown line `shown`, where each `...` stands for any
+/// text (a timestamp, a figure, a folder's name).
+fn alike(shown: &str, line: &str) -> bool {
+    let mut pieces = shown.split("...");
+    let first = pieces.next().unwrap_or("");
+    let Some(mut rest) = line.strip_prefix(first) else {
+        return false;
+    };
+    let pieces: Vec<&str> = pieces.collect();
+    if pieces.is_empty() {
+        return rest.is_empty();
+    }
+    for (i, p) in pieces.iter().enumerate() {
+        if i + 1 == pieces.len() {
+            return rest.ends_with(p);
+        }
+        match rest.find(p) {
+            Some(at) => rest = &rest[at + p.len()..],
+            None => return false,
+        }
+    }
+    true
+}
+
 /// The shown lines that `output` lacks, in order: each shown line is looked for after the
-/// one before it; `...` at its end stands for the rest of the line.
+/// one before it (a line of `...` alone stands for lines left out).
 fn missing_lines(shown: &[String], output: &str) -> Vec<String> {
     let lines: Vec<&str> = output.lines().map(str::trim_end).collect();
     let mut at = 0;
     let mut missing = Vec::new();
-    for s in shown {
-        let s = s.trim_end();
-        let found = lines[at..]
-            .iter()
-            .position(|l| match s.strip_suffix("...") {
-                Some(start) => l.starts_with(start.trim_end()),
-                None => *l == s,
-            });
-        match found {
+    for s in shown.iter().map(|s| s.trim_end()).filter(|s| s.trim() != "...") {
+        match lines[at..].iter().position(|l| alike(s, l)) {
             Some(i) => at += i + 1,
             None => missing.push(s.to_owned()),
         }
@@ -93,11 +110,18 @@ fn a_transcript_is_read_and_matched_in_order() {
             },
         ]
     );
+    assert!(alike("a ... b", "a x y b") && alike("a ... b", "a  b"));
+    assert!(!alike("a ... b", "a x y c") && !alike("a ... b", "x a b"));
+    assert!(alike(
+        "... INFO x: up after ... ms",
+        "2026-12-17T12:55:19Z  INFO x: up after 211 ms"
+    ));
+    assert!(alike("exact", "exact") && !alike("exact", "exact!") && alike("p50 ...", "p50 1"));
     let shown = &steps[0].output;
     assert!(missing_lines(shown, "zero\nfirst\nsecond half\n").is_empty());
     // out of order, or a line that is only alike
     assert_eq!(missing_lines(shown, "second x\nfirst\n"), ["second ..."]);
-    assert_eq!(missing_lines(shown, "first!\nsecond\n"), ["first"]);
+    assert_eq!(missing_lines(shown, "first!\nsecond x\n"), ["first"]);
 }
 
 /// A fresh clone of the repository's committed state.
@@ -118,11 +142,12 @@ fn fresh_clone() -> PathBuf {
 /// `--bin-dir` for the launcher.
 fn as_run(command: &str, bins: &Path) -> String {
     let bins = bins.display().to_string();
-    let mut c = command.replace("target/release/", &format!("{bins}/"));
+    let c = command.replace("target/release/", &format!("{bins}/"));
     if c.starts_with("deploy/launch.sh") {
-        c.push_str(&format!(" --bin-dir {bins}"));
+        format!("{c} --bin-dir {bins}")
+    } else {
+        c
     }
-    c
 }
 
 #[test]
