@@ -82,7 +82,11 @@ fn missing_lines(shown: &[String], output: &str) -> Vec<String> {
     let lines: Vec<&str> = output.lines().map(str::trim_end).collect();
     let mut at = 0;
     let mut missing = Vec::new();
-    for s in shown.iter().map(|s| s.trim_end()).filter(|s| s.trim() != "...") {
+    for s in shown
+        .iter()
+        .map(|s| s.trim_end())
+        .filter(|s| s.trim() != "...")
+    {
         match lines[at..].iter().position(|l| alike(s, l)) {
             Some(i) => at += i + 1,
             None => missing.push(s.to_owned()),
@@ -188,7 +192,7 @@ fn the_readme_commands_do_what_it_says_on_a_fresh_clone() {
                         bins.display()
                     )
                 } else {
-                    l.clone()
+                    l.replace("target/release/", &format!("{}/", bins.display()))
                 }
             })
             .collect();
