@@ -229,11 +229,15 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
         "{said}"
     );
     assert!(out.join("latency.png").exists());
-    let results: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
-    let processes: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("processes.json")).unwrap())
-            .unwrap();
+    // the run's files, read as the tools read them (their versioned types)
+    let results = experiment::results::ResultsFile::from_json(
+        &std::fs::read_to_string(out.join("results.json")).unwrap(),
+    )
+    .unwrap();
+    let processes = cores::supervisor::RunReport::from_json(
+        &std::fs::read_to_string(out.join("processes.json")).unwrap(),
+    )
+    .unwrap();
 
     let check = Command::new(&py)
         .arg(root().join("tests/recording/check_recording.py"))
@@ -271,13 +275,12 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     // the counts the cycle statistics say: every cycle's sensors, reference, estimate and
     // truth, each muscle's command, every fifth cycle's muscle references
     let muscles = 8;
-    let gateway = processes["processes"]
-        .as_array()
-        .unwrap()
+    let gateway = processes
+        .processes
         .iter()
-        .find(|p| p["name"] == "can-gateway")
+        .find(|p| p.name == "can-gateway")
         .unwrap();
-    assert_eq!(gateway["cycles_run"], CYCLES);
+    assert_eq!(gateway.cycles_run, CYCLES);
     for c in ["/muscle_sensors", "/reference", "/joint_state", "/truth"] {
         assert_eq!(count(c), CYCLES, "{c}");
     }
@@ -303,9 +306,13 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
         );
     }
     // the ground truth agrees with what the run's report computed from the sim's trace
-    let row = &results["runs"][0];
-    for key in ["mean_error_rad", "max_error_rad", "max_force_n"] {
-        let (a, b) = (seen[key].as_f64().unwrap(), row[key].as_f64().unwrap());
+    let row = &results.runs[0];
+    for (key, b) in [
+        ("mean_error_rad", row.mean_error_rad),
+        ("max_error_rad", row.max_error_rad),
+        ("max_force_n", row.max_force_n),
+    ] {
+        let a = seen[key].as_f64().unwrap();
         assert!((a - b).abs() <= 1e-12 * b.abs(), "{key}: {a} vs {b}");
     }
     let attached: Vec<&str> = seen["attachments"]

@@ -3,6 +3,7 @@
 //! return results (no files, no clocks); the `anthrob` command does the IO.
 
 pub mod learn;
+pub mod results;
 pub mod run;
 pub mod score;
 pub mod system;

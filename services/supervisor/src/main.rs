@@ -398,6 +398,7 @@ fn run() -> anyhow::Result<Ending> {
     let mut spawned_once = vec![false; children.len()];
     let mut interrupted = false;
     let report = |core: &SupervisorCore, ending: Option<Ending>, removed, left| RunReport {
+        schema: RunReport::SCHEMA,
         deployment: dep.file.clone(),
         prefix: prefix.clone(),
         robot: dep.system.robot.clone(),
@@ -431,7 +432,8 @@ fn run() -> anyhow::Result<Ending> {
                 );
             }
             let snapshot = report(&core, None, Vec::new(), Vec::new());
-            let written = serde_json::to_string_pretty(&snapshot)
+            let written = snapshot
+                .to_json()
                 .map_err(std::io::Error::other)
                 .and_then(|t| write_atomically(&report_path, &t));
             if let Err(e) = written
@@ -568,7 +570,7 @@ fn run() -> anyhow::Result<Ending> {
         census.removed,
         leftovers.clone(),
     );
-    write_atomically(&report_path, &serde_json::to_string_pretty(&last)?)
+    write_atomically(&report_path, &last.to_json()?)
         .with_context(|| report_path.display().to_string())?;
     if !leftovers.is_empty() {
         say(

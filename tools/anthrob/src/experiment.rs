@@ -14,7 +14,6 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use muscle_model::MuscleModel;
 use plot::{Panel, Series};
 use robot_description::Robot;
-use serde::Serialize;
 use trajectory::Trajectory;
 
 #[derive(Debug, clap::Args)]
@@ -46,33 +45,6 @@ pub struct Args {
     /// The folder for results.json and the plots.
     #[arg(long, default_value = "results/experiment")]
     out: PathBuf,
-}
-
-/// One row of results.json.
-#[derive(Debug, Serialize)]
-struct RunRow<'a> {
-    robot: &'a str,
-    controller: &'static str,
-    cycle: u32,
-    mean_error_rad: f64,
-    max_error_rad: f64,
-    steady_state_error_rad: &'a [f64],
-    elbow_steady_state_error_rad: &'a [f64],
-    held_poses: &'a [String],
-    stable: bool,
-    reason: Option<&'a str>,
-    max_force_n: f64,
-    qp_solves: u64,
-    qp_unreachable: u64,
-    qp_failed: u64,
-    joint_weight_norm: f64,
-    muscle_weight_norm: f64,
-}
-
-#[derive(Debug, Serialize)]
-struct Results<'a> {
-    trajectory: &'a str,
-    runs: Vec<RunRow<'a>>,
 }
 
 fn default_model(robot: &Path) -> PathBuf {
@@ -359,31 +331,9 @@ pub fn print_table(all: &[RunResult]) {
 
 /// `results.json`: the list `runs`, one row per run.
 pub fn write_results(json_path: &Path, trajectory: &str, all: &[RunResult]) -> anyhow::Result<()> {
-    let results = Results {
-        trajectory,
-        runs: all
-            .iter()
-            .map(|r| RunRow {
-                robot: &r.robot,
-                controller: r.controller.name(),
-                cycle: r.cycle,
-                mean_error_rad: r.mean_error_rad,
-                max_error_rad: r.max_error_rad,
-                steady_state_error_rad: &r.steady_state_error_rad,
-                elbow_steady_state_error_rad: &r.elbow_steady_state_error_rad,
-                held_poses: &r.hold_names,
-                stable: r.stable,
-                reason: r.reason.as_deref(),
-                max_force_n: r.max_force_n,
-                qp_solves: r.qp.solves,
-                qp_unreachable: r.qp.unreachable,
-                qp_failed: r.qp.failed,
-                joint_weight_norm: r.joint_weight_norm,
-                muscle_weight_norm: r.muscle_weight_norm,
-            })
-            .collect(),
-    };
-    let json = serde_json::to_string_pretty(&results).context("results.json")?;
+    let json = experiment::results::ResultsFile::of(trajectory, all)
+        .to_json()
+        .context("results.json")?;
     // through a temporary file and a rename: a crash or a reader sees the old results or the
     // new ones, never half of them
     let write = || -> std::io::Result<()> {
@@ -392,7 +342,7 @@ pub fn write_results(json_path: &Path, trajectory: &str, all: &[RunResult]) -> a
             .filter(|d| !d.as_os_str().is_empty())
             .unwrap_or(Path::new("."));
         let mut tmp = tempfile::NamedTempFile::new_in(dir)?;
-        std::io::Write::write_all(&mut tmp, (json + "\n").as_bytes())?;
+        std::io::Write::write_all(&mut tmp, json.as_bytes())?;
         tmp.as_file().sync_data()?;
         tmp.persist(json_path).map(drop).map_err(|e| e.error)
     };

@@ -208,7 +208,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let text = std::fs::read_to_string(&proc_path)
         .with_context(|| format!("{}: not a run's results folder", proc_path.display()))
         .bad_input()?;
-    let run: RunReport = serde_json::from_str(&text)
+    let run = RunReport::from_json(&text)
         .with_context(|| proc_path.display().to_string())
         .bad_input()?;
     let robot = Robot::from_file(&run.robot).bad_input()?;

@@ -1367,19 +1367,15 @@ const ENDINGS_AS_STATED: [&str; 5] = ["exit 0", "exit 1", "exit 130", "SIGTERM",
 /// The endings of the run's processes (`processes.json` in `out`) that are not as stated.
 fn bad_endings(out: &Path) -> anyhow::Result<Vec<String>> {
     let path = out.join("processes.json");
-    let report: serde_json::Value = serde_json::from_str(
+    let report = cores::supervisor::RunReport::from_json(
         &std::fs::read_to_string(&path).with_context(|| path.display().to_string())?,
     )
     .with_context(|| path.display().to_string())?;
-    Ok(report["processes"]
-        .as_array()
+    Ok(report
+        .endings()
         .into_iter()
-        .flatten()
-        .filter_map(|p| {
-            let how = p["state"]["exited"].as_str()?;
-            (!ENDINGS_AS_STATED.contains(&how))
-                .then(|| format!("{} ({how})", p["name"].as_str().unwrap_or("?")))
-        })
+        .filter(|(_, how)| !ENDINGS_AS_STATED.contains(how))
+        .map(|(name, how)| format!("{name} ({how})"))
         .collect())
 }
 
@@ -1552,16 +1548,31 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("anthrob-endings-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let write = |states: &[&str]| {
-            let processes: Vec<serde_json::Value> = states
-                .iter()
-                .enumerate()
-                .map(|(i, s)| serde_json::json!({"name": format!("p{i}"), "state": {"exited": s}}))
-                .collect();
-            std::fs::write(
-                dir.join("processes.json"),
-                serde_json::json!({ "processes": processes }).to_string(),
-            )
-            .unwrap();
+            use cores::supervisor::{ProcessCondition, ProcessTable, RunReport};
+            let names: Vec<String> = (0..states.len()).map(|i| format!("p{i}")).collect();
+            let mut processes = ProcessTable::new(&names, 0).rows().to_vec();
+            for (p, s) in processes.iter_mut().zip(states) {
+                p.state = ProcessCondition::Exited((*s).to_owned());
+            }
+            let report = RunReport {
+                schema: RunReport::SCHEMA,
+                deployment: "deploy/anthrob.toml".into(),
+                prefix: "t".into(),
+                robot: "r.toml".into(),
+                model: "m.json".into(),
+                gains: "g.toml".into(),
+                trajectory: "t.toml".into(),
+                controller: shared_types::ControllerKind::Dsc,
+                mode: "realtime".into(),
+                bus: "emulated".into(),
+                cycles: 1,
+                wall_s: 0.0,
+                ending: None,
+                cleaned_after_stop: Vec::new(),
+                leftover_files: Vec::new(),
+                processes,
+            };
+            std::fs::write(dir.join("processes.json"), report.to_json().unwrap()).unwrap();
         };
         write(&ENDINGS_AS_STATED);
         assert!(bad_endings(&dir).unwrap().is_empty());

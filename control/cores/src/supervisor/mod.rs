@@ -95,9 +95,13 @@ pub enum Ending {
     Failed(String),
 }
 
-/// A run's report (`processes.json`): what ran, how it ended, every process's figures.
+/// A run's report (`processes.json`): what ran, how it ended, every process's figures. The
+/// supervisor writes it and every reader reads it through this type ([`RunReport::to_json`],
+/// [`RunReport::from_json`]); `schema` says which version of it a file is.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RunReport {
+    /// [`RunReport::SCHEMA`] when written by this version.
+    pub schema: u32,
     pub deployment: std::path::PathBuf,
     pub prefix: String,
     pub robot: std::path::PathBuf,
@@ -117,6 +121,66 @@ pub struct RunReport {
     /// Files of the system left in /dev/shm after the stop (none after a clean one).
     pub leftover_files: Vec<String>,
     pub processes: Vec<ProcessRow>,
+}
+
+/// Why a `processes.json` cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("not JSON of a run's report: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error(
+        "no schema version: written before processes.json was versioned (this build reads \
+         version {})",
+        RunReport::SCHEMA
+    )]
+    Unversioned,
+    #[error(
+        "schema version {found}, this build reads version {}",
+        RunReport::SCHEMA
+    )]
+    Version { found: u64 },
+}
+
+impl RunReport {
+    /// The version of `processes.json` this build writes and reads. A change of a field's
+    /// name, type or meaning is a new version.
+    pub const SCHEMA: u32 = 1;
+
+    /// As `processes.json` holds it.
+    ///
+    /// # Errors
+    /// Never for a report the supervisor makes (its paths are text).
+    pub fn to_json(&self) -> Result<String, serde_json::Error> {
+        serde_json::to_string_pretty(self)
+    }
+
+    /// A report from the text of a `processes.json`, of this build's schema version.
+    ///
+    /// # Errors
+    /// Not JSON, another version, or a field that is not the report's (named by serde).
+    pub fn from_json(text: &str) -> Result<Self, ReportError> {
+        #[derive(serde::Deserialize)]
+        struct Versioned {
+            schema: Option<u64>,
+        }
+        match serde_json::from_str::<Versioned>(text)?.schema {
+            None => Err(ReportError::Unversioned),
+            Some(v) if v != u64::from(Self::SCHEMA) => Err(ReportError::Version { found: v }),
+            Some(_) => Ok(serde_json::from_str(text)?),
+        }
+    }
+
+    /// How each process ended that did (`exit 0`, `SIGKILL`, ...), by name.
+    #[must_use]
+    pub fn endings(&self) -> Vec<(&str, &str)> {
+        self.processes
+            .iter()
+            .filter_map(|p| match &p.state {
+                table::ProcessCondition::Exited(how) => Some((p.name.as_str(), how.as_str())),
+                _ => None,
+            })
+            .collect()
+    }
 }
 
 /// What the supervisor runs.

@@ -562,3 +562,48 @@ fn a_request_from_a_process_of_the_system_is_refused_and_an_operators_taken() {
     }
     assert_eq!(s.safety_state(), SafetyState::SafeStop);
 }
+
+#[test]
+fn a_run_report_reads_back_as_written_and_another_version_is_refused_with_its_number() {
+    let names = vec!["sim".to_owned(), "can-gateway".to_owned()];
+    let mut processes = ProcessTable::new(&names, 0).rows().to_vec();
+    processes[1].state = ProcessCondition::Exited("exit 130".into());
+    let report = RunReport {
+        schema: RunReport::SCHEMA,
+        deployment: "deploy/anthrob.toml".into(),
+        prefix: "anthrob".into(),
+        robot: "deploy/robots/anthrob.toml".into(),
+        model: "deploy/models/anthrob.json".into(),
+        gains: "deploy/gains/paper.toml".into(),
+        trajectory: "deploy/trajectories/paper.toml".into(),
+        controller: ControllerKind::AdJfmf,
+        mode: "realtime".into(),
+        bus: "emulated".into(),
+        cycles: 3000,
+        wall_s: 3.5,
+        ending: Some(Ending::Failed("a fault".into())),
+        cleaned_after_stop: Vec::new(),
+        leftover_files: Vec::new(),
+        processes,
+    };
+    let text = report.to_json().unwrap();
+    let back = RunReport::from_json(&text).unwrap();
+    assert_eq!(back.to_json().unwrap(), text);
+    assert_eq!(back.ending, Some(Ending::Failed("a fault".into())));
+    assert_eq!(back.endings(), [("can-gateway", "exit 130")]);
+    let newer = text.replacen("\"schema\": 1", "\"schema\": 2", 1);
+    let e = RunReport::from_json(&newer).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "schema version 2, this build reads version 1"
+    );
+    let unversioned = text.replacen("\"schema\": 1,", "", 1);
+    assert!(matches!(
+        RunReport::from_json(&unversioned),
+        Err(ReportError::Unversioned)
+    ));
+    assert!(matches!(
+        RunReport::from_json("{\"schema\": 1}"),
+        Err(ReportError::Json(_))
+    ));
+}
