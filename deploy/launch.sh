@@ -92,8 +92,9 @@ fi
 if [ -z "$bin" ]; then
     bin=target/release
     echo "launch.sh: building (cargo build --release; the first build takes minutes)"
+    # every binary the README names, the dashboard's too
     cargo build --release --bins -p supervisor -p sim -p can-gateway -p planner -p observer \
-        -p controller -p muscle-node -p anthrob -p anthrob-fault -p recorder $([ "$tui" = 1 ] && echo "-p tui")
+        -p controller -p muscle-node -p anthrob -p anthrob-fault -p recorder -p tui
 else
     echo "launch.sh: the binaries of $bin (nothing built)"
     sup_args+=(--bin-dir "$bin")

@@ -10,7 +10,7 @@ use shared_types::ControllerKind;
 #[derive(Debug, Clone, clap::Args)]
 pub struct SystemArgs {
     /// System prefix (every process of one system uses the same).
-    #[arg(long, default_value = "anthrob")]
+    #[arg(long, default_value = "anthrob", value_parser = prefix)]
     pub prefix: String,
     /// Robot description.
     #[arg(long, default_value = "deploy/robots/anthrob.toml")]
@@ -42,6 +42,18 @@ pub enum WakeArg {
     Futex,
     /// iceoryx2 events: a notification per listener (for comparison).
     Event,
+}
+
+/// `--prefix`: 1 to 32 letters, digits, `_` or `-` (it names the system's shared memory).
+///
+/// # Errors
+/// Any other text, with the rule.
+pub fn prefix(s: &str) -> Result<String, String> {
+    if shared_types::valid_prefix(s) {
+        Ok(s.to_owned())
+    } else {
+        Err("1 to 32 letters, digits, `_` or `-`".to_owned())
+    }
 }
 
 /// `--controller`: one of the controllers' names.

@@ -42,7 +42,7 @@ struct Args {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Override the file's iceoryx2 prefix.
-    #[arg(long)]
+    #[arg(long, value_parser = runtime::args::prefix)]
     prefix: Option<String>,
     /// Override the file's robot description.
     #[arg(long)]
@@ -63,10 +63,10 @@ struct Args {
     #[arg(long, value_enum)]
     mode: Option<ModeArg>,
     /// Override the file's bus (emulated, socketcan:IFACE).
-    #[arg(long)]
+    #[arg(long, value_parser = |s: &str| s.parse::<can_bus::BusChoice>().map(|_| s.to_owned()))]
     bus: Option<String>,
     /// Cycles to run (default: the trajectory's duration).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     cycles: Option<u64>,
     /// Override the file's directory of process binaries.
     #[arg(long)]

@@ -9,7 +9,7 @@ use shared_types::{Command, ControlRequest, ControllerKind, SUPERVISOR_STATUS, f
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The system's prefix (as given to the supervisor).
-    #[arg(long, default_value = "anthrob", global = true)]
+    #[arg(long, default_value = "anthrob", global = true, value_parser = runtime::args::prefix)]
     prefix: String,
     /// How long to wait for the supervisor's answer or status (ms).
     #[arg(long, default_value_t = 2000, global = true)]
@@ -40,12 +40,6 @@ enum Request {
 }
 
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    if !shared_types::valid_prefix(&args.prefix) {
-        exit_status::bail_input!(
-            "--prefix `{}`: 1 to 32 letters, digits, `_` or `-`",
-            args.prefix
-        );
-    }
     let timeout = Duration::from_millis(args.timeout_ms);
     let name = format!("tool-ctl-{}", std::process::id());
     let request = match args.request {
