@@ -8,7 +8,7 @@ use serde::de::DeserializeOwned;
 /// Why a configuration file could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum FileError {
-    #[error("{file}: cannot read: {error}")]
+    #[error("{file}: cannot read: {error}{}", from_where(file, error))]
     Read {
         file: PathBuf,
         error: std::io::Error,
@@ -26,6 +26,19 @@ pub enum FileError {
     /// what is wrong, not the file it overrides.
     #[error("{flag}: {reason}")]
     Flag { flag: String, reason: String },
+}
+
+/// For a relative path that is not there: where it was looked for (a binary started away from
+/// the repository finds none of its default files).
+fn from_where(file: &Path, error: &std::io::Error) -> String {
+    if file.is_relative() && error.kind() == std::io::ErrorKind::NotFound {
+        std::env::current_dir().map_or_else(
+            |_| String::new(),
+            |d| format!(" (looked for from {})", d.display()),
+        )
+    } else {
+        String::new()
+    }
 }
 
 impl FileError {

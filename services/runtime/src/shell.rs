@@ -131,6 +131,23 @@ pub fn parent_of(pid: u32) -> Option<u32> {
     rest.next()?.parse().ok()
 }
 
+/// Whether process `pid` is in its exit (the kernel's PF_EXITING in `/proc/<pid>/stat`): its
+/// memory, and with it its environment, may already be gone while it is not yet a zombie.
+/// False when it is gone.
+#[must_use]
+pub fn exiting(pid: u32) -> bool {
+    const PF_EXITING: u64 = 0x4;
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    // `pid (comm) state ppid pgrp session tty_nr tpgid flags ...`
+    stat.rfind(')')
+        .and_then(|i| stat.get(i + 1..))
+        .and_then(|rest| rest.split_whitespace().nth(6))
+        .and_then(|f| f.parse::<u64>().ok())
+        .is_some_and(|flags| flags & PF_EXITING != 0)
+}
+
 /// The supervisor of process `pid` if it is gone: `pid` is a remain of a run whose supervisor
 /// died (it ends on its own, `cores::watch`). None for a process with its supervisor, one
 /// that no supervisor started, and one that is gone.
@@ -672,6 +689,15 @@ pub fn exit_status(shell: &Shell, exit: &Exit) -> exit_status::ExitStatus {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_running_process_is_not_exiting_and_a_gone_one_neither() {
+        assert!(!exiting(std::process::id()));
+        assert!(parent_of(std::process::id()).is_some());
+        // no such process (pid_max is at most 2^22)
+        assert!(!exiting(u32::MAX - 1));
+        assert_eq!(parent_of(u32::MAX - 1), None);
+    }
 
     #[test]
     fn the_supervisor_link_round_trips_through_its_variable() {

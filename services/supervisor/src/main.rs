@@ -127,10 +127,13 @@ fn settle_orphans(
         })
         .collect();
     // a process of the census that is no orphan may be one in the middle of its exit (its
-    // environment already gone): only a live one, not ending, is a running system's
+    // environment already gone, not yet a zombie: the kernel's PF_EXITING says so): only a
+    // live one, not ending, is a running system's
     let others_live = census.alive.iter().any(|n| {
         n.pid.is_none_or(|pid| {
-            runtime::shell::orphaned(pid).is_none() && runtime::shell::parent_of(pid).is_some()
+            runtime::shell::orphaned(pid).is_none()
+                && runtime::shell::parent_of(pid).is_some()
+                && !runtime::shell::exiting(pid)
         })
     });
     if orphans.is_empty() || others_live {

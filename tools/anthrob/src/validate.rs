@@ -15,8 +15,7 @@ pub struct Args {
 }
 
 fn check(path: &Path) -> Result<String, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    let text = config_file::read(path).map_err(|e| e.to_string())?;
     if text.trim_start().starts_with('{') {
         return muscle_model::MuscleModel::load(path)
             .map(|m| {
