@@ -12,18 +12,41 @@ pub struct Args {
     /// muscle models (JSON).
     #[arg(required = true)]
     files: Vec<PathBuf>,
+    /// Check every trajectory for this robot too: the joint torques it needs against what
+    /// the muscles can make within their force bounds, every 5 ms (exit 2 where it cannot be
+    /// followed).
+    #[arg(long)]
+    robot: Option<PathBuf>,
+    /// The robot's learned muscle model (default deploy/models/<robot file name>.json).
+    #[arg(long, requires = "robot")]
+    model: Option<PathBuf>,
+    /// Torque margin kept for what the nominal model leaves out (the joints' friction, the
+    /// controllers' feedback), N m.
+    #[arg(long, default_value_t = feasibility::Settings::default().allowance_nm)]
+    allowance_nm: f64,
+    /// Where the plots of the margin along each trajectory go.
+    #[arg(long, default_value = "results/validate")]
+    plot_dir: PathBuf,
 }
 
-fn check(path: &Path) -> Result<String, String> {
+/// The robot and model a trajectory is checked for.
+struct For {
+    path: PathBuf,
+    robot: Robot,
+    model: muscle_model::MuscleModel,
+}
+
+fn check(path: &Path) -> Result<(String, Option<Trajectory>), String> {
     let text = config_file::read(path).map_err(|e| e.to_string())?;
     if text.trim_start().starts_with('{') {
         return muscle_model::MuscleModel::load(path)
             .map(|m| {
-                format!(
+                let what = format!(
                     "muscle model, {} joint groups, {} muscles",
                     m.groups.len(),
                     m.groups.iter().map(|g| g.muscles.len()).sum::<usize>()
-                )
+                );
+                (what, None)
             })
             .map_err(|e| e.to_string());
     }
@@ -42,27 +65,29 @@ fn check(path: &Path) -> Result<String, String> {
     match table.as_deref() {
         Some("robot") => Robot::from_toml_str(&text, path)
             .map(|r| {
-                format!(
+                let what = format!(
                     "robot `{}`, {} muscles, {} degrees of freedom",
                     r.name,
                     r.muscle_count(),
                     r.dof()
-                )
+                );
+                (what, None)
             })
             .map_err(|e| e.to_string()),
         Some("trajectory") => Trajectory::from_toml_str(&text, path)
             .map(|t| {
-                format!(
+                let what = format!(
                     "trajectory `{}`, {} poses, {:.1} s",
                     t.name,
                     t.poses.len(),
                     t.duration_s()
-                )
+                );
+                (what, Some(t))
             })
             .map_err(|e| e.to_string()),
         Some("dsc" | "cfc" | "adaptation" | "observer" | "schedule" | "safety") => {
             Gains::from_toml_str(&text, path)
-                .map(|_| "gains".to_owned())
+                .map(|_| ("gains".to_owned(), None))
                 .map_err(|e| e.to_string())
         }
         Some("system") => {
@@ -75,13 +100,14 @@ fn check(path: &Path) -> Result<String, String> {
                 &out,
             )
             .map(|d| {
-                format!(
+                let what = format!(
                     "deployment of {} processes, {} {} on {}",
                     d.processes.len(),
                     d.controller.name(),
                     d.system.mode,
                     d.system.robot.display()
-                )
+                );
+                (what, None)
             })
             .map_err(|e| e.to_string())
         }
@@ -92,11 +118,135 @@ fn check(path: &Path) -> Result<String, String> {
     }
 }
 
+/// The robot of `--robot` and its model, or why not.
+fn robot_for(args: &Args) -> Result<Option<For>, String> {
+    let Some(path) = &args.robot else {
+        return Ok(None);
+    };
+    let robot = Robot::from_file(path).map_err(|e| e.to_string())?;
+    let model_path = args.model.clone().unwrap_or_else(|| {
+        let stem = path
+            .file_stem()
+            .map_or_else(|| "robot".into(), |s| s.to_string_lossy().into_owned());
+        PathBuf::from("deploy/models").join(format!("{stem}.json"))
+    });
+    let model = muscle_model::MuscleModel::load(&model_path).map_err(|e| e.to_string())?;
+    model
+        .matches(&robot)
+        .map_err(|e| format!("{}: {e}", model_path.display()))?;
+    Ok(Some(For {
+        path: path.clone(),
+        robot,
+        model,
+    }))
+}
+
+/// Whether `trajectory` (from `file`) can be followed by the robot: said, and plotted.
+fn feasible(args: &Args, on: &For, file: &Path, trajectory: &Trajectory) -> Result<bool, String> {
+    let settings = feasibility::Settings {
+        allowance_nm: args.allowance_nm,
+        ..feasibility::Settings::default()
+    };
+    let started = std::time::Instant::now();
+    let check = feasibility::check(&on.robot, trajectory, &on.model, settings)
+        .map_err(|e| format!("{}: {e}", on.path.display()))?;
+    let took = started.elapsed();
+    let ok = check.feasible();
+    let line = format!(
+        "{}: for {}: {} ({} samples each, {:.0} ms)",
+        file.display(),
+        on.path.display(),
+        check.summary(trajectory),
+        check.model.samples.len(),
+        took.as_secs_f64() * 1e3
+    );
+    if ok {
+        println!("{line}");
+    } else {
+        eprintln!("{line}");
+    }
+    // the margin along the trajectory, and the allowance
+    let series = |a: &feasibility::Analysis, label: &str| {
+        plot::Series::new(
+            label,
+            a.samples
+                .iter()
+                .map(|s| (s.t_s, s.margin.margin_nm.max(-10.0)))
+                .collect(),
+        )
+    };
+    let end = trajectory.duration_s();
+    let markers: Vec<(f64, String)> = check
+        .model
+        .samples
+        .windows(2)
+        .filter(|w| w[0].phase != w[1].phase)
+        .map(|w| (w[1].t_s, feasibility::phase_text(w[1].phase, trajectory)))
+        .collect();
+    let panel = plot::Panel::new(
+        "torque margin: how much more the muscles could make in the worst direction",
+        "N m",
+        vec![
+            series(&check.model, "learned model"),
+            series(&check.geometry, "muscle geometry"),
+            plot::Series::new(
+                format!("allowance ({} N m)", args.allowance_nm),
+                vec![(0.0, args.allowance_nm), (end, args.allowance_nm)],
+            ),
+        ],
+    )
+    .with_markers(markers);
+    std::fs::create_dir_all(&args.plot_dir)
+        .map_err(|e| format!("{}: {e}", args.plot_dir.display()))?;
+    let stem = |p: &Path| {
+        p.file_stem()
+            .map_or_else(String::new, |s| s.to_string_lossy().into_owned())
+    };
+    let png = args
+        .plot_dir
+        .join(format!("{}-{}-margin.png", stem(file), stem(&on.path)));
+    plot::write_png(
+        &png,
+        &format!(
+            "can {} follow `{}`? ({})",
+            on.robot.name,
+            trajectory.name,
+            if ok { "yes" } else { "no" }
+        ),
+        "time [s]",
+        &[panel],
+        1200,
+        360,
+    )
+    .map_err(|e| format!("{}: {e}", png.display()))?;
+    println!("wrote {}", png.display());
+    Ok(ok)
+}
+
 pub fn run(args: &Args) -> ExitCode {
+    let on = match robot_for(args) {
+        Ok(on) => on,
+        Err(e) => {
+            eprintln!("{e}");
+            return exit_status::ExitStatus::BadInput.into();
+        }
+    };
     let mut bad = 0;
     for f in &args.files {
         match check(f) {
-            Ok(what) => println!("{}: ok: {what}", f.display()),
+            Ok((what, trajectory)) => {
+                println!("{}: ok: {what}", f.display());
+                if let (Some(on), Some(t)) = (&on, &trajectory) {
+                    match feasible(args, on, f, t) {
+                        Ok(true) => {}
+                        Ok(false) => bad += 1,
+                        Err(e) => {
+                            eprintln!("{e}");
+                            bad += 1;
+                        }
+                    }
+                }
+            }
             Err(e) => {
                 eprintln!("{e}");
                 bad += 1;

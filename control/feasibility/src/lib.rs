@@ -1,0 +1,506 @@
+//! Will the arm do this? Along a trajectory's reference (pose, velocity, acceleration) the
+//! joint torque the nominal model needs, `tau = H qdd + C qd + tau_G`, against the torques the
+//! muscles can make within their force bounds.
+//!
+//! The torques the muscles can make at a pose are `-L^T f` for `f_min <= f <= f_max`: a
+//! zonotope in joint space (the force distribution's constraint, eq. 10), the centre
+//! `-L^T (f_min + f_max) / 2` plus the muscles' generators `-L_i` scaled by half their force
+//! range. A zonotope is the intersection of the half-spaces of its facets, and a facet's
+//! normal is orthogonal to `dof - 1` of the generators: so the **margin** of a torque,
+//! the least over the facets of how far it is inside, is exactly its distance to the boundary
+//! when it is inside (how much the torque may grow in the worst direction before a bound
+//! binds) and how far out it is along the worst facet when it is not (negative). The muscles
+//! that bind in that direction are the ones at their upper bound there.
+//!
+//! Pure: the robot, the trajectory and a Jacobian (the learned model's, or the true
+//! geometry's) in, the margins out.
+
+use muscle_geometry::{GeometryError, MuscleGeometry, MuscleKinematics};
+use muscle_model::MuscleModel;
+use robot_description::Robot;
+use skeleton::{Configuration, Skeleton, VecQ};
+use trajectory::{Phase, Trajectory};
+
+/// Most muscles.
+pub const MAX_MUSCLES: usize = 16;
+
+/// The torques the muscles can make at one pose.
+#[derive(Debug, Clone)]
+pub struct ReachableTorques {
+    dof: usize,
+    muscles: usize,
+    centre: VecQ,
+    /// `-L_i`, and half of muscle `i`'s force range.
+    generators: [VecQ; MAX_MUSCLES],
+    half_range_n: [f64; MAX_MUSCLES],
+    /// Unit facet normals (each also stands for its opposite).
+    normals: Vec<VecQ>,
+}
+
+/// How far a torque is inside what the muscles can make.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Margin {
+    /// Distance to the boundary when inside (N m); how far out along the worst facet when
+    /// not (negative). Zero at best when the muscles cannot make torque in every direction;
+    /// `-inf` when too few of them span no facet at all.
+    pub margin_nm: f64,
+    /// The worst direction (unit, joint space; zero without one).
+    pub direction: VecQ,
+    /// The muscles at their upper bound in that direction (bit `i`: muscle `i`).
+    pub binding: u16,
+}
+
+impl Margin {
+    /// Whether the torque can be made.
+    #[must_use]
+    pub fn reachable(&self) -> bool {
+        self.margin_nm >= 0.0
+    }
+
+    /// The joint the worst direction points along most (0-2 the shoulder's x, y, z, 3 the
+    /// elbow).
+    #[must_use]
+    pub fn joint(&self) -> usize {
+        (0..4)
+            .max_by(|&a, &b| self.direction[a].abs().total_cmp(&self.direction[b].abs()))
+            .unwrap_or(0)
+    }
+
+    /// The binding muscles' indices.
+    pub fn binding_muscles(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..MAX_MUSCLES).filter(|i| self.binding & (1 << i) != 0)
+    }
+}
+
+/// The vector orthogonal to `dof - 1` vectors of the first `dof` coordinates (the cross
+/// product for 3, its generalisation by cofactors for 4).
+fn orthogonal(dof: usize, v: &[VecQ]) -> VecQ {
+    let mut u = VecQ::zeros();
+    if dof == 3 {
+        let (a, b) = (v[0], v[1]);
+        u[0] = a[1] * b[2] - a[2] * b[1];
+        u[1] = a[2] * b[0] - a[0] * b[2];
+        u[2] = a[0] * b[1] - a[1] * b[0];
+    } else {
+        // u_k = (-1)^k det of the 3x3 minor without column k
+        let det3 = |c: [usize; 3]| {
+            let m = |r: usize, k: usize| v[r][c[k]];
+            m(0, 0) * (m(1, 1) * m(2, 2) - m(1, 2) * m(2, 1))
+                - m(0, 1) * (m(1, 0) * m(2, 2) - m(1, 2) * m(2, 0))
+                + m(0, 2) * (m(1, 0) * m(2, 1) - m(1, 1) * m(2, 0))
+        };
+        u[0] = det3([1, 2, 3]);
+        u[1] = -det3([0, 2, 3]);
+        u[2] = det3([0, 1, 3]);
+        u[3] = -det3([0, 1, 2]);
+    }
+    u
+}
+
+impl ReachableTorques {
+    /// What muscles with Jacobian rows `jacobian` (`L_i = dl_i/dq`) and these force bounds
+    /// can make, on the first `dof` joints (3 or 4).
+    ///
+    /// # Panics
+    /// Never for the system's robots (at most [`MAX_MUSCLES`] muscles, `dof` 3 or 4); more
+    /// muscles are cut, another `dof` is taken as 4.
+    #[must_use]
+    pub fn new(jacobian: &[VecQ], f_min_n: &[f64], f_max_n: &[f64], dof: usize) -> Self {
+        let dof = if dof == 3 { 3 } else { 4 };
+        let m = jacobian
+            .len()
+            .min(f_min_n.len())
+            .min(f_max_n.len())
+            .min(MAX_MUSCLES);
+        let mask = |mut v: VecQ| {
+            if dof == 3 {
+                v[3] = 0.0;
+            }
+            v
+        };
+        let mut generators = [VecQ::zeros(); MAX_MUSCLES];
+        let mut half_range_n = [0.0; MAX_MUSCLES];
+        let mut centre = VecQ::zeros();
+        for i in 0..m {
+            generators[i] = mask(-jacobian[i]);
+            half_range_n[i] = 0.5 * (f_max_n[i] - f_min_n[i]);
+            centre += generators[i] * (0.5 * (f_max_n[i] + f_min_n[i]));
+        }
+        // every (dof - 1)-subset of the generators: a facet normal unless they are dependent
+        let scale = generators[..m]
+            .iter()
+            .map(nalgebra::Matrix::norm)
+            .fold(0.0, f64::max)
+            .max(f64::MIN_POSITIVE);
+        let mut normals = Vec::new();
+        let mut pick = [0usize; 3];
+        let k = dof - 1;
+        let mut subset = |pick: &[usize]| {
+            let v: Vec<VecQ> = pick.iter().map(|&i| generators[i]).collect();
+            let u = orthogonal(dof, &v);
+            let n = u.norm();
+            if n > 1e-9 * scale.powi(i32::try_from(k).unwrap_or(3)) {
+                normals.push(u / n);
+            }
+        };
+        // k is 2 or 3
+        for a in 0..m {
+            for b in a + 1..m {
+                if k == 2 {
+                    pick[..2].copy_from_slice(&[a, b]);
+                    subset(&pick[..2]);
+                    continue;
+                }
+                for c in b + 1..m {
+                    pick = [a, b, c];
+                    subset(&pick);
+                }
+            }
+        }
+        Self {
+            dof,
+            muscles: m,
+            centre,
+            generators,
+            half_range_n,
+            normals,
+        }
+    }
+
+    /// How far `tau` (the first `dof` entries) is inside.
+    #[must_use]
+    pub fn margin(&self, tau: &VecQ) -> Margin {
+        let mut tau = *tau;
+        if self.dof == 3 {
+            tau[3] = 0.0;
+        }
+        let mut worst = Margin {
+            margin_nm: f64::NEG_INFINITY,
+            direction: VecQ::zeros(),
+            binding: 0,
+        };
+        let mut best_slack = f64::INFINITY;
+        for n in &self.normals {
+            let spread: f64 = (0..self.muscles)
+                .map(|i| self.half_range_n[i] * n.dot(&self.generators[i]).abs())
+                .sum();
+            let offset = n.dot(&(tau - self.centre));
+            // the facet on each side: u and -u
+            for (u, slack) in [(*n, spread - offset), (-*n, spread + offset)] {
+                if slack < best_slack {
+                    best_slack = slack;
+                    worst.direction = u;
+                }
+            }
+        }
+        if best_slack.is_finite() {
+            worst.margin_nm = best_slack;
+            // in that direction, a muscle whose generator points along it is at its upper bound
+            let u = worst.direction;
+            let tol = 1e-9
+                * self.generators[..self.muscles]
+                    .iter()
+                    .map(nalgebra::Matrix::norm)
+                    .fold(0.0, f64::max);
+            for i in 0..self.muscles {
+                if u.dot(&self.generators[i]) > tol {
+                    worst.binding |= 1 << i;
+                }
+            }
+        }
+        worst
+    }
+}
+
+/// What the analysis assumes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    /// Between samples (the high level's period: 5 ms).
+    pub step_s: f64,
+    /// Torque kept back for what the nominal model leaves out (friction in the joints and the
+    /// routing, the controllers' feedback): a sample is feasible when its margin is at least
+    /// this.
+    pub allowance_nm: f64,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            step_s: 0.005,
+            allowance_nm: 0.1,
+        }
+    }
+}
+
+/// One sample of the trajectory.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub t_s: f64,
+    pub phase: Phase,
+    /// The torque the nominal model needs.
+    pub tau_nm: VecQ,
+    pub margin: Margin,
+}
+
+/// A stretch of samples below the allowance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stretch {
+    pub start_s: f64,
+    pub end_s: f64,
+    /// Where it begins.
+    pub phase: Phase,
+    /// The deepest sample: its time and phase, its margin, and the joint its worst direction
+    /// points along.
+    pub deepest_s: f64,
+    pub deepest_phase: Phase,
+    pub margin_nm: f64,
+    pub joint: usize,
+}
+
+/// A trajectory's margins for one robot.
+#[derive(Debug, Clone)]
+pub struct Analysis {
+    pub settings: Settings,
+    pub samples: Vec<Sample>,
+}
+
+impl Analysis {
+    /// The sample with the smallest margin.
+    #[must_use]
+    pub fn smallest(&self) -> Option<&Sample> {
+        self.samples
+            .iter()
+            .min_by(|a, b| a.margin.margin_nm.total_cmp(&b.margin.margin_nm))
+    }
+
+    /// Whether every sample keeps the allowance.
+    #[must_use]
+    pub fn feasible(&self) -> bool {
+        self.stretches().is_empty()
+    }
+
+    /// The stretches below the allowance, in order.
+    #[must_use]
+    pub fn stretches(&self) -> Vec<Stretch> {
+        let below = |s: &Sample| s.margin.margin_nm < self.settings.allowance_nm;
+        let mut out: Vec<Stretch> = Vec::new();
+        let mut open = false;
+        for s in &self.samples {
+            if !below(s) {
+                open = false;
+                continue;
+            }
+            match out.last_mut() {
+                Some(st) if open => {
+                    st.end_s = s.t_s;
+                    if s.margin.margin_nm < st.margin_nm {
+                        st.margin_nm = s.margin.margin_nm;
+                        st.joint = s.margin.joint();
+                        st.deepest_s = s.t_s;
+                        st.deepest_phase = s.phase;
+                    }
+                }
+                _ => out.push(Stretch {
+                    start_s: s.t_s,
+                    end_s: s.t_s,
+                    phase: s.phase,
+                    deepest_s: s.t_s,
+                    deepest_phase: s.phase,
+                    margin_nm: s.margin.margin_nm,
+                    joint: s.margin.joint(),
+                }),
+            }
+            open = true;
+        }
+        out
+    }
+}
+
+/// The margins along `trajectory` for `robot` (its nominal model), with the muscle Jacobian
+/// `jacobian` gives at a pose (the learned model's or the true geometry's).
+#[must_use]
+pub fn analyse(
+    robot: &Robot,
+    trajectory: &Trajectory,
+    mut jacobian: impl FnMut(&Configuration, &mut [VecQ]),
+    settings: Settings,
+) -> Analysis {
+    let skeleton = Skeleton::new(robot);
+    let has_elbow = skeleton.has_elbow();
+    let dof = skeleton.dof();
+    let m = robot.muscle_count().min(MAX_MUSCLES);
+    let f_min: Vec<f64> = robot.muscles.iter().map(|x| x.force_min_n).collect();
+    let f_max: Vec<f64> = robot.muscles.iter().map(|x| x.force_max_n).collect();
+    let step = if settings.step_s > 0.0 && settings.step_s.is_finite() {
+        settings.step_s
+    } else {
+        Settings::default().step_s
+    };
+    let n = (trajectory.duration_s() / step).floor() as usize + 1;
+    let mut rows = [VecQ::zeros(); MAX_MUSCLES];
+    let mut samples = Vec::with_capacity(n);
+    for k in 0..n {
+        let t_s = k as f64 * step;
+        let r = trajectory.sample(t_s).restricted(has_elbow);
+        let d = skeleton.dynamics(&r.alpha, &r.q_dot);
+        let mut tau_nm = d.mass_matrix * r.q_ddot + d.coriolis * r.q_dot + d.gravity;
+        if dof == 3 {
+            tau_nm[3] = 0.0;
+        }
+        jacobian(&r.alpha, &mut rows[..m]);
+        let reach = ReachableTorques::new(&rows[..m], &f_min[..m], &f_max[..m], dof);
+        samples.push(Sample {
+            t_s,
+            phase: r.phase,
+            tau_nm,
+            margin: reach.margin(&tau_nm),
+        });
+    }
+    Analysis { settings, samples }
+}
+
+/// The name of a joint direction.
+#[must_use]
+pub fn joint_name(joint: usize) -> &'static str {
+    ["shoulder x", "shoulder y", "shoulder z", "elbow"]
+        .get(joint)
+        .copied()
+        .unwrap_or("?")
+}
+
+/// Where in the trajectory a phase is, in words.
+#[must_use]
+pub fn phase_text(phase: Phase, trajectory: &Trajectory) -> String {
+    let name = |i: usize| {
+        trajectory
+            .poses
+            .get(i)
+            .map_or_else(|| format!("pose {i}"), |p| format!("`{}`", p.name))
+    };
+    match phase {
+        Phase::Moving { to } => format!("moving to {}", name(to)),
+        Phase::Holding { pose } => format!("holding {}", name(pose)),
+        Phase::Done => "after the end".to_owned(),
+    }
+}
+
+/// A trajectory checked for a robot with the learned model's Jacobian (what the controllers
+/// distribute forces with) and the robot file's own muscle geometry (what the muscles do).
+#[derive(Debug, Clone)]
+pub struct Check {
+    pub model: Analysis,
+    pub geometry: Analysis,
+}
+
+/// Checks `trajectory` for `robot` (its nominal description) and the learned `model`.
+///
+/// # Errors
+/// The robot's muscle geometry cannot be built (a path point inside an obstacle it wraps).
+pub fn check(
+    robot: &Robot,
+    trajectory: &Trajectory,
+    model: &MuscleModel,
+    settings: Settings,
+) -> Result<Check, GeometryError> {
+    let geometry = MuscleGeometry::new(robot)?;
+    let mut kin = vec![MuscleKinematics::default(); robot.muscle_count()];
+    let by_model = analyse(robot, trajectory, |a, out| model.jacobian(a, out), settings);
+    let by_geometry = analyse(
+        robot,
+        trajectory,
+        |a, out| {
+            geometry.evaluate(a, &mut kin);
+            for (o, k) in out.iter_mut().zip(&kin) {
+                *o = k.jacobian;
+            }
+        },
+        settings,
+    );
+    Ok(Check {
+        model: by_model,
+        geometry: by_geometry,
+    })
+}
+
+impl Check {
+    /// Whether the trajectory keeps the allowance by both Jacobians.
+    #[must_use]
+    pub fn feasible(&self) -> bool {
+        self.model.feasible() && self.geometry.feasible()
+    }
+
+    /// The first stretch below the allowance by either Jacobian, and whose it is.
+    #[must_use]
+    pub fn first_stretch(&self) -> Option<(Stretch, &'static str)> {
+        let a = self
+            .model
+            .stretches()
+            .first()
+            .map(|s| (*s, "learned model"));
+        let b = self
+            .geometry
+            .stretches()
+            .first()
+            .map(|s| (*s, "muscle geometry"));
+        match (a, b) {
+            (Some(a), Some(b)) => Some(if b.0.start_s < a.0.start_s { b } else { a }),
+            (a, b) => a.or(b),
+        }
+    }
+
+    /// What it found, in a line: the first stretch that cannot be followed (its time, pose,
+    /// joint and how far out), else the smallest margin.
+    #[must_use]
+    pub fn summary(&self, trajectory: &Trajectory) -> String {
+        let allowance = self.model.settings.allowance_nm;
+        if let Some((s, whose)) = self.first_stretch() {
+            let stretches = self
+                .model
+                .stretches()
+                .len()
+                .max(self.geometry.stretches().len());
+            return format!(
+                "cannot be followed: from {:.3} s ({}) to {:.3} s; at {:.3} s ({}) {} needs \
+                 {:.3} N m more than the muscles can make within their force bounds ({whose}; {} \
+                 kept for what the model leaves out; {stretches} such stretch{})",
+                s.start_s,
+                phase_text(s.phase, trajectory),
+                s.end_s,
+                s.deepest_s,
+                phase_text(s.deepest_phase, trajectory),
+                joint_name(s.joint),
+                allowance - s.margin_nm,
+                format_nm(allowance),
+                if stretches == 1 { "" } else { "es" },
+            );
+        }
+        let smallest = |a: &Analysis| {
+            a.smallest().map_or_else(
+                || "no samples".to_owned(),
+                |s| {
+                    format!(
+                        "{:.3} N m at {:.3} s ({}, {})",
+                        s.margin.margin_nm,
+                        s.t_s,
+                        phase_text(s.phase, trajectory),
+                        joint_name(s.margin.joint())
+                    )
+                },
+            )
+        };
+        format!(
+            "feasible: smallest margin {} by the learned model, {} by the muscle geometry \
+             ({} kept for what the model leaves out)",
+            smallest(&self.model),
+            smallest(&self.geometry),
+            format_nm(allowance)
+        )
+    }
+}
+
+fn format_nm(v: f64) -> String {
+    format!("{v} N m")
+}
+
+#[cfg(test)]
+mod tests;
