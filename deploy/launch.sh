@@ -9,9 +9,12 @@
 #   deploy/launch.sh [--robot FILE] [--model FILE] [--controller cfc|dsc|ad-jf|ad-mf|ad-jfmf]
 #                    [--mode realtime|lockstep] [--cycles N] [--bus emulated|socketcan:IFACE]
 #                    [--deployment FILE] [--prefix P] [--out DIR] [--tui] [--no-record]
-#                    [--bin-dir DIR]
+#                    [--bin-dir DIR] [--allow-infeasible]
 #
 # --bin-dir DIR: the binaries already built there (a machine without cargo); nothing is built.
+#
+# --allow-infeasible: run a trajectory the robot cannot follow (the supervisor refuses one that
+# needs more torque than the muscles can make; `anthrob validate TRAJECTORY --robot ROBOT`).
 #
 # --no-record: no recorder (by default one records the run into run.mcap, niced, off the
 # 1 kHz path; in lockstep the cycles wait for it, in real time nothing does).
@@ -45,7 +48,7 @@ record=1
 bin=""
 while [ $# -gt 0 ]; do
     case "$1" in
-        -h|--help|--tui|--no-record) ;;
+        -h|--help|--tui|--no-record|--allow-infeasible) ;;
         *) [ $# -ge 2 ] || { echo "launch.sh: \`$1\` needs a value (see --help)" >&2; exit 2; } ;;
     esac
     case "$1" in
@@ -56,6 +59,7 @@ while [ $# -gt 0 ]; do
         --mode) mode=$2; sup_args+=("$1" "$2"); shift 2 ;;
         --cycles|--bus) sup_args+=("$1" "$2"); shift 2 ;;
         --tui) tui=1; shift ;;
+        --allow-infeasible) sup_args+=("$1"); shift ;;
         --no-record) record=0; shift ;;
         --deployment) deployment=$(mine "$2"); shift 2 ;;
         --out) out=$(mine "$2"); shift 2 ;;

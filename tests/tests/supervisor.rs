@@ -551,3 +551,72 @@ fn a_second_process_of_an_identity_is_refused_and_watchers_cannot_block_a_safe_s
     assert!(status.success());
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// A trajectory the robot cannot follow is refused before anything starts, with where and
+/// why; `--allow-infeasible` runs it anyway, saying so.
+#[test]
+fn a_trajectory_the_robot_cannot_follow_is_refused_unless_allowed() {
+    let prefix = format!("p{}f", std::process::id());
+    let out = out_dir("f");
+    std::fs::create_dir_all(&out).unwrap();
+    // the paper's abduction in 0.1 s instead of 2 s (the shoulder alone)
+    let rushed = out.join("rushed.toml");
+    std::fs::write(
+        &rushed,
+        r#"
+[trajectory]
+name = "rushed"
+
+[[poses]]
+name = "adduction"
+shoulder_axis = [1.0, 0.0, 0.0]
+shoulder_angle_rad = 0.0
+elbow_rad = 0.2
+move_s = 0.0
+hold_s = 0.5
+
+[[poses]]
+name = "abduction"
+shoulder_axis = [1.0, 0.0, 0.0]
+shoulder_angle_rad = 0.9
+elbow_rad = 0.2
+move_s = 0.1
+hold_s = 0.5
+"#,
+    )
+    .unwrap();
+    let refused = supervisor(&prefix, &out.join("run"), "lockstep", 100)
+        .args(["--dry-run", "--trajectory"])
+        .arg(&rushed)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(
+        refused.status.code(),
+        Some(exit_status::ExitStatus::BadInput.code().into()),
+        "{said}"
+    );
+    assert!(
+        said.contains("cannot be followed: from 0.5")
+            && said.contains("(moving to `abduction`)")
+            && said.contains("--allow-infeasible"),
+        "{said}"
+    );
+    let allowed = supervisor(&prefix, &out.join("run"), "lockstep", 100)
+        .args(["--dry-run", "--allow-infeasible", "--trajectory"])
+        .arg(&rushed)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&allowed.stderr);
+    assert!(allowed.status.success(), "{said}");
+    assert!(said.contains("run anyway (--allow-infeasible)"), "{said}");
+    // the paper's trajectory passes, with its margin said
+    let paper = supervisor(&prefix, &out.join("run"), "lockstep", 100)
+        .arg("--dry-run")
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&paper.stdout);
+    assert!(paper.status.success(), "{said}");
+    assert!(said.contains("feasible: smallest margin"), "{said}");
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -81,6 +81,11 @@ struct Args {
     /// (the dashboard's `s`, `anthrob ctl start`).
     #[arg(long)]
     wait_for_start: bool,
+    /// Run a trajectory the robot cannot follow (one that needs more torque somewhere than
+    /// the muscles can make within their force bounds, `anthrob validate TRAJECTORY --robot
+    /// ROBOT`); without it such a run is refused.
+    #[arg(long)]
+    allow_infeasible: bool,
 }
 
 /// Where the runs go when no `--out` is given.
@@ -234,6 +239,40 @@ fn main() -> std::process::ExitCode {
     }
 }
 
+/// Whether the deployment's robot can follow its trajectory (said either way); an error
+/// (bad input) when it cannot and that is not allowed.
+fn feasible_or_allowed(dep: &Deployment, allowed: bool) -> anyhow::Result<()> {
+    let s = &dep.system;
+    let robot = robot_description::Robot::from_file(&s.robot).bad_input()?;
+    let trajectory = trajectory::Trajectory::from_file(&s.trajectory).bad_input()?;
+    let model = muscle_model::MuscleModel::load(&s.model).bad_input()?;
+    let check = feasibility::check(
+        &robot,
+        &trajectory,
+        &model,
+        feasibility::Settings::default(),
+    )
+    .with_context(|| s.robot.display().to_string())
+    .bad_input()?;
+    let said = format!(
+        "{} for {}: {}",
+        s.trajectory.display(),
+        s.robot.display(),
+        check.summary(&trajectory)
+    );
+    if check.feasible() {
+        say(Level::Info, said);
+    } else if allowed {
+        say(
+            Level::Warn,
+            format!("{said}; run anyway (--allow-infeasible)"),
+        );
+    } else {
+        exit_status::bail_input!("{said} (--allow-infeasible runs it anyway)");
+    }
+    Ok(())
+}
+
 fn run() -> anyhow::Result<Ending> {
     let args: Args = exit_status::parse();
     // results and shared memory are the owner's only
@@ -291,6 +330,7 @@ fn run() -> anyhow::Result<Ending> {
             missing.join(", ")
         )));
     }
+    feasible_or_allowed(&dep, args.allow_infeasible)?;
     if args.dry_run {
         for (p, b) in dep.processes.iter().zip(&bins) {
             println!(
