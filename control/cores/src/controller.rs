@@ -76,11 +76,29 @@ impl ControllerConfig {
 }
 
 /// QP outcomes over a run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct QpCounts {
     pub solves: u64,
+    /// High-level steps whose torque the muscles could not make within their bounds (the
+    /// robot at its limit, not the controller), and the trajectory time of the first.
     pub unreachable: u64,
+    pub first_unreachable_s: Option<f64>,
     pub failed: u64,
+}
+
+impl QpCounts {
+    /// One step's outcome, at trajectory time `t_s`.
+    pub fn count(&mut self, outcome: QpOutcome, t_s: f64) {
+        self.solves += 1;
+        match outcome {
+            QpOutcome::Solved => {}
+            QpOutcome::Unreachable => {
+                self.unreachable += 1;
+                self.first_unreachable_s.get_or_insert(t_s);
+            }
+            QpOutcome::Failed => self.failed += 1,
+        }
+    }
 }
 
 /// Why another controller's weights are not taken over.
@@ -366,19 +384,13 @@ impl ControllerCore {
                 let report = self
                     .high
                     .step(&est, &reference, high_dt, &mut self.forces[..m]);
-                self.counts.solves += 1;
-                msg.qp_outcome = match report.qp {
+                let outcome = match report.qp {
                     Outcome::Solved => QpOutcome::Solved,
-                    Outcome::Unreachable { .. } => {
-                        self.counts.unreachable += 1;
-                        QpOutcome::Unreachable
-                    }
-                    Outcome::Failed => {
-                        self.counts.failed += 1;
-                        QpOutcome::Failed
-                    }
-                }
-                .code();
+                    Outcome::Unreachable { .. } => QpOutcome::Unreachable,
+                    Outcome::Failed => QpOutcome::Failed,
+                };
+                self.counts.count(outcome, t_s);
+                msg.qp_outcome = outcome.code();
                 msg.joint_error = report.joint_error.into();
                 self.tracking.on_error(report.joint_error.norm());
                 self.status.alarm = if self.tracking.alarm() {

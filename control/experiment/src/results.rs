@@ -42,6 +42,8 @@ pub struct ResultRow {
     pub max_force_n: f64,
     pub qp_solves: u64,
     pub qp_unreachable: u64,
+    /// The trajectory time of the first unreachable step.
+    pub qp_first_unreachable_s: Option<f64>,
     pub qp_failed: u64,
     #[serde(with = "nan_as_null")]
     pub joint_weight_norm: f64,
@@ -67,6 +69,7 @@ impl ResultRow {
             max_force_n: r.max_force_n,
             qp_solves: r.qp.solves,
             qp_unreachable: r.qp.unreachable,
+            qp_first_unreachable_s: r.qp.first_unreachable_s,
             qp_failed: r.qp.failed,
             joint_weight_norm: r.joint_weight_norm,
             muscle_weight_norm: r.muscle_weight_norm,
@@ -186,6 +189,7 @@ mod tests {
             max_force_n: 61.5,
             qp_solves: 3000,
             qp_unreachable: 2,
+            qp_first_unreachable_s: Some(6.255),
             qp_failed: 0,
             joint_weight_norm: 1.5,
             muscle_weight_norm: 0.25,

@@ -327,6 +327,19 @@ pub fn print_table(all: &[RunResult]) {
             }
         );
     }
+    // where the robot, not the controller, was at its limit
+    for r in all.iter().filter(|r| r.qp.unreachable > 0) {
+        println!(
+            "{} {} cycle {}: {} of {} high-level steps asked for more torque than the muscles can make within their force bounds, the first at {} (the robot at its limit)",
+            r.robot,
+            r.controller.name(),
+            r.cycle,
+            r.qp.unreachable,
+            r.qp.solves,
+            r.qp.first_unreachable_s
+                .map_or_else(|| "-".to_owned(), |t| format!("{t:.3} s"))
+        );
+    }
 }
 
 /// `results.json`: the list `runs`, one row per run.

@@ -43,6 +43,8 @@ struct Recorded {
     latencies: std::collections::BTreeMap<String, Latencies>,
     /// The system's cycle latency, cycle by cycle, from the gateway.
     cycle: CycleLatencies,
+    /// The high level's force distributions.
+    qp: experiment::run::Counts,
     summary: String,
 }
 
@@ -117,6 +119,7 @@ fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)>
         events: Vec::new(),
         latencies: std::collections::BTreeMap::new(),
         cycle: CycleLatencies::default(),
+        qp: experiment::run::Counts::default(),
         summary: String::new(),
     };
     let wanted = [
@@ -165,6 +168,10 @@ fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)>
                 }
             }
             Some(Message::MuscleReferences(r)) => {
+                // each high-level step's force distribution, as the controller said it
+                if let Ok(outcome) = r.qp_outcome() {
+                    rec.qp.count(outcome, t);
+                }
                 let n = usize::from(r.muscle_count).min(r.muscles.len());
                 if rec.forces.len() < n {
                     rec.forces.resize(n, (Vec::new(), Vec::new()));
@@ -276,7 +283,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             )
         }),
         max_force_n: max_force,
-        qp: experiment::run::Counts::default(),
+        qp: rec.qp,
         joint_weight_norm: f64::NAN,
         muscle_weight_norm: f64::NAN,
         simulated_s: rows.len() as f64 * dt,
