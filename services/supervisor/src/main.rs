@@ -32,6 +32,10 @@ use shared_types::{
     version,
     about = "Starts, watches and stops every process of a deployment"
 )]
+#[allow(
+    clippy::struct_excessive_bools,
+    reason = "independent flags of a command line"
+)]
 struct Args {
     /// The deployment file: which processes, their arguments, CPUs and priorities.
     #[arg(long, default_value = "deploy/anthrob.toml")]
