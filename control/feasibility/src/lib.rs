@@ -359,6 +359,21 @@ pub fn analyse(
     Analysis { settings, samples }
 }
 
+/// The margin of holding the arm still at `alpha` (gravity alone) with the muscle Jacobian
+/// rows `jacobian`: where in its workspace a robot is strong and where it is not.
+#[must_use]
+pub fn hold_margin(robot: &Robot, alpha: &Configuration, jacobian: &[VecQ]) -> Margin {
+    let skeleton = Skeleton::new(robot);
+    let dof = skeleton.dof();
+    let mut tau = skeleton.dynamics(alpha, &VecQ::zeros()).gravity;
+    if dof == 3 {
+        tau[3] = 0.0;
+    }
+    let f_min: Vec<f64> = robot.muscles.iter().map(|x| x.force_min_n).collect();
+    let f_max: Vec<f64> = robot.muscles.iter().map(|x| x.force_max_n).collect();
+    ReachableTorques::new(jacobian, &f_min, &f_max, dof).margin(&tau)
+}
+
 /// The name of a joint direction.
 #[must_use]
 pub fn joint_name(joint: usize) -> &'static str {

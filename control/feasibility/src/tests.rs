@@ -162,3 +162,26 @@ hold_s = 0.5
         "{summary}"
     );
 }
+
+#[test]
+fn holding_still_needs_less_than_moving_and_the_rotated_hold_is_out_of_reach() {
+    let (robot, model) = shipped("anthrob");
+    let mut rows = vec![VecQ::zeros(); robot.muscle_count()];
+    let at = |axis: [f64; 3], angle: f64, elbow_rad: f64| Configuration {
+        shoulder: nalgebra::UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(nalgebra::Vector3::from(axis)),
+            angle,
+        ),
+        elbow_rad,
+    };
+    let rest = at([1.0, 0.0, 0.0], 0.0, 0.2);
+    model.jacobian(&rest, &mut rows);
+    let m = hold_margin(&robot, &rest, &rows);
+    assert!(m.margin_nm > 1.0, "{m:?}");
+    // the held pose of deploy/trajectories/rotated-abduction.toml: beyond the muscles
+    let rotated = at([0.8, 0.0, 0.6], 0.75, 1.4);
+    model.jacobian(&rotated, &mut rows);
+    let m = hold_margin(&robot, &rotated, &rows);
+    assert!(!m.reachable(), "{m:?}");
+    assert_eq!(joint_name(m.joint()), "shoulder z");
+}

@@ -10,7 +10,7 @@ pub struct Args {
     /// Files to check: robot descriptions, trajectories, gains and deployment files (told
     /// apart by their first table: [robot], [trajectory], [dsc] or [system]) and learned
     /// muscle models (JSON).
-    #[arg(required = true)]
+    #[arg(required_unless_present = "map")]
     files: Vec<PathBuf>,
     /// Check every trajectory for this robot too: the joint torques it needs against what
     /// the muscles can make within their force bounds, every 5 ms (exit 2 where it cannot be
@@ -27,6 +27,10 @@ pub struct Args {
     /// Where the plots of the margin along each trajectory go.
     #[arg(long, default_value = "results/validate")]
     plot_dir: PathBuf,
+    /// Also plot the robot's workspace map: the margin of holding still over shoulder
+    /// orientations, at a few elbow angles (`<robot>-workspace.png` in the plot folder).
+    #[arg(long, requires = "robot")]
+    map: bool,
 }
 
 /// The robot and model a trajectory is checked for.
@@ -223,6 +227,77 @@ fn feasible(args: &Args, on: &For, file: &Path, trajectory: &Trajectory) -> Resu
     Ok(ok)
 }
 
+/// The margin of holding still over the shoulder's orientations (abduction about x, then
+/// anteversion about -y, then a twist about the humerus), a panel per elbow angle.
+fn workspace_map(args: &Args, on: &For) -> Result<PathBuf, String> {
+    use nalgebra::{UnitQuaternion, Vector3};
+    let m = on.robot.muscle_count();
+    let mut rows = vec![skeleton::VecQ::zeros(); m];
+    let elbows: &[f64] = if on.robot.elbow.is_some() {
+        &[0.2, 1.2, 2.2]
+    } else {
+        &[0.0]
+    };
+    let mut panels = Vec::new();
+    for &elbow_rad in elbows {
+        let mut series = Vec::new();
+        for anteversion in [0.0, 0.5] {
+            for twist in [-0.5, 0.0, 0.5] {
+                let points = (0..=50)
+                    .map(|k| {
+                        let abduction = f64::from(k) * 0.02;
+                        let shoulder =
+                            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), abduction)
+                                * UnitQuaternion::from_axis_angle(&-Vector3::y_axis(), anteversion)
+                                * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), twist);
+                        let alpha = skeleton::Configuration {
+                            shoulder,
+                            elbow_rad,
+                        };
+                        on.model.jacobian(&alpha, &mut rows);
+                        let margin = feasibility::hold_margin(&on.robot, &alpha, &rows);
+                        (abduction, margin.margin_nm.max(-2.0))
+                    })
+                    .collect();
+                series.push(plot::Series::new(
+                    format!("anteversion {anteversion} rad, twist {twist:+} rad"),
+                    points,
+                ));
+            }
+        }
+        series.push(plot::Series::new(
+            format!("allowance ({} N m)", args.allowance_nm),
+            vec![(0.0, args.allowance_nm), (1.0, args.allowance_nm)],
+        ));
+        let title = if on.robot.elbow.is_some() {
+            format!("elbow at {elbow_rad} rad")
+        } else {
+            "the shoulder".to_owned()
+        };
+        panels.push(plot::Panel::new(title, "N m", series));
+    }
+    std::fs::create_dir_all(&args.plot_dir)
+        .map_err(|e| format!("{}: {e}", args.plot_dir.display()))?;
+    let stem = on
+        .path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    let png = args.plot_dir.join(format!("{stem}-workspace.png"));
+    plot::write_png(
+        &png,
+        &format!(
+            "where {} is strong: the torque margin of holding still (learned model), by abduction",
+            on.robot.name
+        ),
+        "abduction [rad]",
+        &panels,
+        1200,
+        300,
+    )
+    .map_err(|e| format!("{}: {e}", png.display()))?;
+    Ok(png)
+}
+
 pub fn run(args: &Args) -> ExitCode {
     let on = match robot_for(args) {
         Ok(on) => on,
@@ -232,6 +307,17 @@ pub fn run(args: &Args) -> ExitCode {
         }
     };
     let mut bad = 0;
+    if args.map
+        && let Some(on) = &on
+    {
+        match workspace_map(args, on) {
+            Ok(png) => println!("wrote {}", png.display()),
+            Err(e) => {
+                eprintln!("{e}");
+                bad += 1;
+            }
+        }
+    }
     for f in &args.files {
         match check(f) {
             Ok((what, trajectory)) => {
