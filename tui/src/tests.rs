@@ -113,6 +113,7 @@ fn system() -> Model {
                 joint_error: [0.02 * (1.0 - x), -0.01 * x, 0.005, 0.0],
                 joint_weight_norm: 1.25,
                 muscle_weight_norm: 0.5,
+                torque_margin_nm: 0.75,
                 muscles,
             }),
             T0 + 2 * S,

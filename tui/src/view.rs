@@ -400,6 +400,24 @@ fn render_control(model: &Model, frame: &mut Frame, area: Rect) {
             Span::raw("QP           "),
             Span::styled(qp_text, bold(qp_color)),
         ]),
+        // how much more torque the muscles could make in the worst direction (negative: the
+        // demand is beyond them; below the validate allowance: near their limit)
+        Line::from(vec![
+            Span::raw("margin       "),
+            match refs.map(|r| r.torque_margin_nm).filter(|m| m.is_finite()) {
+                None => Span::styled("-", Style::default().fg(Color::Gray)),
+                Some(m) => Span::styled(
+                    format!("{m:.2} N m"),
+                    bold(if m < 0.0 {
+                        Color::Red
+                    } else if m < feasibility_allowance_nm() {
+                        Color::Yellow
+                    } else {
+                        Color::Green
+                    }),
+                ),
+            },
+        ]),
         Line::from(format!(
             "|W joint|    {}",
             num(refs.map(|r| r.joint_weight_norm), 4)
@@ -774,4 +792,10 @@ fn render_controller_choice(frame: &mut Frame, area: Rect) {
         ),
         rect,
     );
+}
+
+/// The margin below which the dashboard calls the muscles near their limit: the allowance
+/// `anthrob validate` keeps for what the nominal model leaves out.
+fn feasibility_allowance_nm() -> f64 {
+    feasibility::Settings::default().allowance_nm
 }

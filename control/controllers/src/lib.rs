@@ -72,6 +72,9 @@ impl MuscleInput {
 pub struct HighLevelReport {
     pub joint_error: VecQ,
     pub qp: Outcome,
+    /// How far the demanded torque is inside what the muscles can make within their force
+    /// bounds (negative: how far out; `feasibility::Margin`), N m.
+    pub torque_margin_nm: f64,
     /// Norms of the adaptive weights (joint, muscle).
     pub joint_weight_norm: f64,
     pub muscle_weight_norm: f64,
@@ -114,6 +117,8 @@ pub struct HighLevel {
     f_max: [f64; MAX_MUSCLES],
     jacobian: [VecQ; MAX_MUSCLES],
     forces: [f64; MAX_MUSCLES],
+    /// The torques the muscles can make at the step's pose (rebuilt in place each step).
+    reach: feasibility::ReachableTorques,
     joint_rbf: Box<[Rbf; 4]>,
     muscle_rbf: Box<[Rbf; MAX_MUSCLES]>,
     /// Learning rate of each joint's network: `joint_gamma` scaled by the joint's share of the
@@ -196,6 +201,7 @@ impl HighLevel {
             f_max: hi,
             jacobian: [VecQ::zeros(); MAX_MUSCLES],
             forces,
+            reach: feasibility::ReachableTorques::new(&[], &[], &[], robot.dof()),
             joint_rbf: Box::new([joint; 4]),
             muscle_rbf: vec![muscle; MAX_MUSCLES]
                 .into_boxed_slice()
@@ -336,6 +342,9 @@ impl HighLevel {
             }
             mask(tau)
         };
+        self.reach
+            .rebuild(&self.jacobian[..m], &self.f_min[..m], &self.f_max[..m]);
+        let torque_margin_nm = self.reach.margin(&tau_d).margin_nm;
         let previous = self.forces;
         let outcome = self.qp.solve(
             &self.jacobian[..m],
@@ -370,6 +379,7 @@ impl HighLevel {
         HighLevelReport {
             joint_error: dq,
             qp: outcome,
+            torque_margin_nm,
             joint_weight_norm: self.joint_rbf[..dof]
                 .iter()
                 .map(|n| n.weight_norm().powi(2))

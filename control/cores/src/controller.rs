@@ -230,6 +230,7 @@ impl ControllerCore {
                 joint_error: [0.0; 4],
                 joint_weight_norm: 0.0,
                 muscle_weight_norm: 0.0,
+                torque_margin_nm: f64::NAN,
                 muscles: [MuscleReference::default(); MAX_MUSCLES],
             }),
             status,
@@ -338,6 +339,7 @@ impl ControllerCore {
                 joint_error: [0.0; 4],
                 joint_weight_norm: 0.0,
                 muscle_weight_norm: 0.0,
+                torque_margin_nm: f64::NAN,
                 muscles: [MuscleReference::default(); MAX_MUSCLES],
             };
             // without a valid estimate the references are marked invalid: the muscles keep
@@ -400,6 +402,7 @@ impl ControllerCore {
                 };
                 msg.joint_weight_norm = report.joint_weight_norm;
                 msg.muscle_weight_norm = report.muscle_weight_norm;
+                msg.torque_margin_nm = report.torque_margin_nm;
                 self.weight_norms = (report.joint_weight_norm, report.muscle_weight_norm);
                 for (o, c) in msg.muscles.iter_mut().zip(&self.forces[..m]) {
                     *o = MuscleReference {

@@ -33,9 +33,13 @@ pub struct ReachableTorques {
     /// `-L_i`, and half of muscle `i`'s force range.
     generators: [VecQ; MAX_MUSCLES],
     half_range_n: [f64; MAX_MUSCLES],
-    /// Unit facet normals (each also stands for its opposite).
-    normals: Vec<VecQ>,
+    /// Unit facet normals (each also stands for its opposite), the first `normal_count`.
+    normals: Box<[VecQ; MAX_NORMALS]>,
+    normal_count: usize,
 }
+
+/// Most facet normals: every 3 of [`MAX_MUSCLES`] generators.
+pub const MAX_NORMALS: usize = MAX_MUSCLES * (MAX_MUSCLES - 1) * (MAX_MUSCLES - 2) / 6;
 
 /// How far a torque is inside what the muscles can make.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -106,7 +110,25 @@ impl ReachableTorques {
     /// muscles are cut, another `dof` is taken as 4.
     #[must_use]
     pub fn new(jacobian: &[VecQ], f_min_n: &[f64], f_max_n: &[f64], dof: usize) -> Self {
-        let dof = if dof == 3 { 3 } else { 4 };
+        let mut r = Self {
+            dof: if dof == 3 { 3 } else { 4 },
+            muscles: 0,
+            centre: VecQ::zeros(),
+            generators: [VecQ::zeros(); MAX_MUSCLES],
+            half_range_n: [0.0; MAX_MUSCLES],
+            normals: vec![VecQ::zeros(); MAX_NORMALS]
+                .into_boxed_slice()
+                .try_into()
+                .expect("MAX_NORMALS normals"),
+            normal_count: 0,
+        };
+        r.rebuild(jacobian, f_min_n, f_max_n);
+        r
+    }
+
+    /// The same for another pose (its Jacobian rows), in place: no allocation.
+    pub fn rebuild(&mut self, jacobian: &[VecQ], f_min_n: &[f64], f_max_n: &[f64]) {
+        let dof = self.dof;
         let m = jacobian
             .len()
             .min(f_min_n.len())
@@ -118,53 +140,43 @@ impl ReachableTorques {
             }
             v
         };
-        let mut generators = [VecQ::zeros(); MAX_MUSCLES];
-        let mut half_range_n = [0.0; MAX_MUSCLES];
-        let mut centre = VecQ::zeros();
+        self.muscles = m;
+        self.centre = VecQ::zeros();
         for i in 0..m {
-            generators[i] = mask(-jacobian[i]);
-            half_range_n[i] = 0.5 * (f_max_n[i] - f_min_n[i]);
-            centre += generators[i] * (0.5 * (f_max_n[i] + f_min_n[i]));
+            self.generators[i] = mask(-jacobian[i]);
+            self.half_range_n[i] = 0.5 * (f_max_n[i] - f_min_n[i]);
+            self.centre += self.generators[i] * (0.5 * (f_max_n[i] + f_min_n[i]));
         }
         // every (dof - 1)-subset of the generators: a facet normal unless they are dependent
-        let scale = generators[..m]
+        let scale = self.generators[..m]
             .iter()
             .map(nalgebra::Matrix::norm)
             .fold(0.0, f64::max)
             .max(f64::MIN_POSITIVE);
-        let mut normals = Vec::new();
-        let mut pick = [0usize; 3];
-        let k = dof - 1;
-        let mut subset = |pick: &[usize]| {
-            let v: Vec<VecQ> = pick.iter().map(|&i| generators[i]).collect();
-            let u = orthogonal(dof, &v);
+        let threshold = 1e-9 * scale.powi(i32::try_from(dof - 1).unwrap_or(3));
+        let generators = &self.generators;
+        let normals = &mut self.normals;
+        let mut count = 0;
+        let mut keep = |v: &[VecQ]| {
+            let u = orthogonal(dof, v);
             let n = u.norm();
-            if n > 1e-9 * scale.powi(i32::try_from(k).unwrap_or(3)) {
-                normals.push(u / n);
+            if n > threshold && count < MAX_NORMALS {
+                normals[count] = u / n;
+                count += 1;
             }
         };
-        // k is 2 or 3
         for a in 0..m {
             for b in a + 1..m {
-                if k == 2 {
-                    pick[..2].copy_from_slice(&[a, b]);
-                    subset(&pick[..2]);
+                if dof == 3 {
+                    keep(&[generators[a], generators[b]]);
                     continue;
                 }
                 for c in b + 1..m {
-                    pick = [a, b, c];
-                    subset(&pick);
+                    keep(&[generators[a], generators[b], generators[c]]);
                 }
             }
         }
-        Self {
-            dof,
-            muscles: m,
-            centre,
-            generators,
-            half_range_n,
-            normals,
-        }
+        self.normal_count = count;
     }
 
     /// How far `tau` (the first `dof` entries) is inside.
@@ -180,7 +192,7 @@ impl ReachableTorques {
             binding: 0,
         };
         let mut best_slack = f64::INFINITY;
-        for n in &self.normals {
+        for n in &self.normals[..self.normal_count] {
             let spread: f64 = (0..self.muscles)
                 .map(|i| self.half_range_n[i] * n.dot(&self.generators[i]).abs())
                 .sum();
@@ -338,6 +350,7 @@ pub fn analyse(
     };
     let n = (trajectory.duration_s() / step).floor() as usize + 1;
     let mut rows = [VecQ::zeros(); MAX_MUSCLES];
+    let mut reach = ReachableTorques::new(&[], &[], &[], dof);
     let mut samples = Vec::with_capacity(n);
     for k in 0..n {
         let t_s = k as f64 * step;
@@ -348,7 +361,7 @@ pub fn analyse(
             tau_nm[3] = 0.0;
         }
         jacobian(&r.alpha, &mut rows[..m]);
-        let reach = ReachableTorques::new(&rows[..m], &f_min[..m], &f_max[..m], dof);
+        reach.rebuild(&rows[..m], &f_min[..m], &f_max[..m]);
         samples.push(Sample {
             t_s,
             phase: r.phase,

@@ -290,7 +290,8 @@ record!(MuscleReference "one muscle's reference from the high level" {
 });
 record!(MuscleReferences "the high level's muscle references" {
     cycle: u64, muscle_count: u8, controller: u8, qp_outcome: u8, joint_error: [f64; 4],
-    joint_weight_norm: f64, muscle_weight_norm: f64, muscles: [MuscleReference; MAX_MUSCLES],
+    joint_weight_norm: f64, muscle_weight_norm: f64, torque_margin_nm: f64,
+    muscles: [MuscleReference; MAX_MUSCLES],
 });
 record!(MuscleCommand "a muscle node's voltage of a cycle" {
     cycle: u64, muscle: u8, voltage_v: f64,

@@ -112,6 +112,9 @@ pub struct MuscleReferences {
     pub joint_error: [f64; 4],
     pub joint_weight_norm: f64,
     pub muscle_weight_norm: f64,
+    /// How far the demanded joint torque is inside what the muscles can make within their
+    /// force bounds, N m (negative: how far out; NaN before the first step).
+    pub torque_margin_nm: f64,
     pub muscles: [MuscleReference; MAX_MUSCLES],
 }
 

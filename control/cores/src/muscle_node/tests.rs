@@ -42,6 +42,7 @@ fn references(cycle: u64, force_n: f64) -> MuscleReferences {
         joint_error: [0.0; 4],
         joint_weight_norm: 0.0,
         muscle_weight_norm: 0.0,
+        torque_margin_nm: 0.75,
         muscles: [WireReference {
             force_n,
             lr_m_s: 0.0,

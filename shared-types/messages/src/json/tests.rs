@@ -222,6 +222,7 @@ fn every_topic_has_a_schema_its_messages_meet() {
             joint_error: [0.1, f64::NAN, 0.0, 1e-9],
             joint_weight_norm: 2.0,
             muscle_weight_norm: 3.0,
+            torque_margin_nm: 0.75,
             muscles: [MuscleReference::default(); MAX_MUSCLES],
         })),
         Message::MuscleCommand(MuscleCommand {
