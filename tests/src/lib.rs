@@ -337,17 +337,27 @@ impl TruthTap {
     /// for, since its node is one of the system's). Panics when a cycle is missing (a tap that lost rows would score a wrong
     /// trajectory).
     #[must_use]
-    pub fn rows(mut self) -> Vec<[f64; 5]> {
-        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        let rows = self
-            .thread
-            .take()
-            .and_then(|t| t.join().ok())
-            .unwrap_or_default();
+    pub fn rows(self) -> Vec<[f64; 5]> {
+        let rows = self.taken();
         for (k, (cycle, _)) in rows.iter().enumerate() {
             assert_eq!(*cycle, k as u64, "the truth of cycle {k} is missing");
         }
         rows.into_iter().map(|(_, r)| r).collect()
+    }
+
+    /// Each step of the robot's truth as it came, with its cycle: a cycle whose command frame
+    /// never reached the robot (a bus that went down with it in flight) has no step.
+    #[must_use]
+    pub fn steps(self) -> Vec<(u64, [f64; 5])> {
+        self.taken()
+    }
+
+    fn taken(mut self) -> Vec<(u64, [f64; 5])> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread
+            .take()
+            .and_then(|t| t.join().ok())
+            .unwrap_or_default()
     }
 }
 

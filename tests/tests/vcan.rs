@@ -47,7 +47,8 @@ fn run_shoulder(bus: &str, cycles: u64, during: impl FnOnce(&AtomicBool) + Send)
         finished.store(true, Ordering::SeqCst);
         status
     });
-    let trace = trace_file.rows();
+    // every step the robot took (a step lost with a bus that went down is the test's to judge)
+    let trace: Vec<[f64; 5]> = trace_file.steps().into_iter().map(|(_, r)| r).collect();
     sys.stop();
     sys.remove_management_file();
     let (stdout, stderr) = output.take();

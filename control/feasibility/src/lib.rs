@@ -267,6 +267,8 @@ pub struct Stretch {
     pub deepest_phase: Phase,
     pub margin_nm: f64,
     pub joint: usize,
+    /// The muscles at their upper bound there ([`Margin::binding`]).
+    pub binding: u16,
 }
 
 /// A trajectory's margins for one robot.
@@ -310,6 +312,7 @@ impl Analysis {
                         st.joint = s.margin.joint();
                         st.deepest_s = s.t_s;
                         st.deepest_phase = s.phase;
+                        st.binding = s.margin.binding;
                     }
                 }
                 _ => out.push(Stretch {
@@ -320,6 +323,7 @@ impl Analysis {
                     deepest_phase: s.phase,
                     margin_nm: s.margin.margin_nm,
                     joint: s.margin.joint(),
+                    binding: s.margin.binding,
                 }),
             }
             open = true;
@@ -418,6 +422,8 @@ pub fn phase_text(phase: Phase, trajectory: &Trajectory) -> String {
 pub struct Check {
     pub model: Analysis,
     pub geometry: Analysis,
+    /// The robot's muscles, by index.
+    pub muscle_names: Vec<String>,
 }
 
 /// Checks `trajectory` for `robot` (its nominal description) and the learned `model`.
@@ -447,6 +453,7 @@ pub fn check(
     Ok(Check {
         model: by_model,
         geometry: by_geometry,
+        muscle_names: robot.muscles.iter().map(|m| m.name.clone()).collect(),
     })
 }
 
@@ -487,10 +494,14 @@ impl Check {
                 .stretches()
                 .len()
                 .max(self.geometry.stretches().len());
+            let binding: Vec<&str> = (0..self.muscle_names.len())
+                .filter(|i| s.binding & (1 << i) != 0)
+                .map(|i| self.muscle_names[i].as_str())
+                .collect();
             return format!(
                 "cannot be followed: from {:.3} s ({}) to {:.3} s; at {:.3} s ({}) {} needs \
-                 {:.3} N m more than the muscles can make within their force bounds ({whose}; {} \
-                 kept for what the model leaves out; {stretches} such stretch{})",
+                 {:.3} N m more than the muscles can make within their force bounds, {} \
+                 ({whose}; {} kept for what the model leaves out; {stretches} such stretch{})",
                 s.start_s,
                 phase_text(s.phase, trajectory),
                 s.end_s,
@@ -498,6 +509,11 @@ impl Check {
                 phase_text(s.deepest_phase, trajectory),
                 joint_name(s.joint),
                 allowance - s.margin_nm,
+                if binding.is_empty() {
+                    "no muscle pulls that way (each at its lower bound pulls against it)".to_owned()
+                } else {
+                    format!("{} at their upper bound", binding.join(", "))
+                },
                 format_nm(allowance),
                 if stretches == 1 { "" } else { "es" },
             );
