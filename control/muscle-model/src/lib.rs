@@ -306,26 +306,47 @@ impl MuscleModel {
     }
 
     /// The muscle Jacobian rows `L_i = dl_i/dalpha A(alpha)`, the derivative by central
-    /// difference quotients of the networks.
+    /// difference quotients of the networks (the paper's).
     pub fn jacobian(&self, alpha: &Configuration, out: &mut [VecQ]) {
+        self.jacobian_by(alpha, out, Derivative::DifferenceQuotient);
+    }
+
+    /// The same rows with the networks' exact derivative (one pass through the tanh layer
+    /// instead of two forward passes per input).
+    pub fn jacobian_exact(&self, alpha: &Configuration, out: &mut [VecQ]) {
+        self.jacobian_by(alpha, out, Derivative::Exact);
+    }
+
+    fn jacobian_by(&self, alpha: &Configuration, out: &mut [VecQ], how: Derivative) {
         let h = self.difference_step;
         let a = quaternion_rate_matrix(&alpha.canonical().shoulder);
         let mut x = [0.0; 5];
         let mut yp = [0.0; mlp::MAX_IO];
         let mut ym = [0.0; mlp::MAX_IO];
+        let mut exact = [[0.0; mlp::MAX_IO]; mlp::MAX_IO];
         for g in &self.groups {
             let dim = g.inputs.write(alpha, &mut x);
             // dl/dalpha for every input of the group
             let mut dl = [[0.0; 5]; mlp::MAX_IO];
-            for j in 0..dim {
-                let mut xp = x;
-                let mut xm = x;
-                xp[j] += h;
-                xm[j] -= h;
-                g.mlp.forward(&xp, &mut yp);
-                g.mlp.forward(&xm, &mut ym);
-                for k in 0..g.muscles.len() {
-                    dl[k][j] = (yp[k] - ym[k]) / (2.0 * h);
+            match how {
+                Derivative::DifferenceQuotient => {
+                    for j in 0..dim {
+                        let mut xp = x;
+                        let mut xm = x;
+                        xp[j] += h;
+                        xm[j] -= h;
+                        g.mlp.forward(&xp, &mut yp);
+                        g.mlp.forward(&xm, &mut ym);
+                        for k in 0..g.muscles.len() {
+                            dl[k][j] = (yp[k] - ym[k]) / (2.0 * h);
+                        }
+                    }
+                }
+                Derivative::Exact => {
+                    g.mlp.forward_with_derivative(&x, &mut yp, &mut exact);
+                    for k in 0..g.muscles.len() {
+                        dl[k][..dim].copy_from_slice(&exact[k][..dim]);
+                    }
                 }
             }
             for (k, &i) in g.muscles.iter().enumerate() {
@@ -345,6 +366,13 @@ impl MuscleModel {
             }
         }
     }
+}
+
+/// How the networks are differentiated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Derivative {
+    DifferenceQuotient,
+    Exact,
 }
 
 #[cfg(test)]

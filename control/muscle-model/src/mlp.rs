@@ -98,6 +98,50 @@ impl Mlp {
         }
     }
 
+    /// Forward pass and the exact derivative of every output by every input, in physical
+    /// units (`dydx[k][i] = dy_k/dx_i`: one pass through the tanh layer); no allocation.
+    pub fn forward_with_derivative(
+        &self,
+        x: &[f64],
+        y: &mut [f64],
+        dydx: &mut [[f64; MAX_IO]; MAX_IO],
+    ) {
+        let mut xs = [0.0; MAX_IO];
+        for i in 0..self.inputs {
+            xs[i] = (x[i] - self.input_mean[i]) / self.input_scale[i];
+        }
+        let mut h = [0.0; MAX_HIDDEN];
+        // d tanh(a) / da = 1 - tanh(a)^2
+        let mut slope = [0.0; MAX_HIDDEN];
+        for j in 0..self.hidden {
+            let row = &self.w1[j * self.inputs..(j + 1) * self.inputs];
+            let a: f64 = row
+                .iter()
+                .zip(&xs[..self.inputs])
+                .map(|(w, x)| w * x)
+                .sum::<f64>()
+                + self.b1[j];
+            h[j] = a.tanh();
+            slope[j] = 1.0 - h[j] * h[j];
+        }
+        for k in 0..self.outputs {
+            let row = &self.w2[k * self.hidden..(k + 1) * self.hidden];
+            let o: f64 = row
+                .iter()
+                .zip(&h[..self.hidden])
+                .map(|(w, h)| w * h)
+                .sum::<f64>()
+                + self.b2[k];
+            y[k] = o * self.output_scale[k] + self.output_mean[k];
+            for i in 0..self.inputs {
+                let d: f64 = (0..self.hidden)
+                    .map(|j| row[j] * slope[j] * self.w1[j * self.inputs + i])
+                    .sum();
+                dydx[k][i] = d * self.output_scale[k] / self.input_scale[i];
+            }
+        }
+    }
+
     fn params(&self) -> Vec<f64> {
         [&self.w1[..], &self.b1, &self.w2, &self.b2].concat()
     }

@@ -136,3 +136,36 @@ fn model_files_round_trip_and_bad_ones_are_rejected() {
     ));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The network's exact derivative is the limit of its difference quotients.
+#[test]
+fn the_exact_derivative_is_the_limit_of_the_difference_quotients() {
+    let model = MuscleModel::load(format!(
+        "{}/../../deploy/models/anthrob.json",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let m = model.muscle_count();
+    let (mut exact, mut quotient) = (vec![VecQ::zeros(); m], vec![VecQ::zeros(); m]);
+    let mut fine = model.clone();
+    fine.difference_step = 1e-6;
+    let (mut worst_fine, mut worst_model_step, mut scale) = (0.0f64, 0.0f64, 0.0f64);
+    for _ in 0..200 {
+        let alpha = working_pose(&mut rng);
+        model.jacobian_exact(&alpha, &mut exact);
+        fine.jacobian(&alpha, &mut quotient);
+        for (e, q) in exact.iter().zip(&quotient) {
+            worst_fine = worst_fine.max((e - q).norm());
+            scale = scale.max(e.norm());
+        }
+        model.jacobian(&alpha, &mut quotient);
+        for (e, q) in exact.iter().zip(&quotient) {
+            worst_model_step = worst_model_step.max((e - q).norm());
+        }
+    }
+    assert!(worst_fine < 1e-6 * scale, "{worst_fine} of {scale}");
+    // the paper's step (1e-3) is close, and not closer than the fine one
+    assert!(worst_model_step < 1e-3 * scale, "{worst_model_step} of {scale}");
+    assert!(worst_fine <= worst_model_step);
+}
