@@ -16,8 +16,12 @@ use skeleton::{Configuration, VecQ};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let robot_path = args.first().map_or("deploy/robots/anthrob.toml", String::as_str);
-    let model_path = args.get(1).map_or("deploy/models/anthrob.json", String::as_str);
+    let robot_path = args
+        .first()
+        .map_or("deploy/robots/anthrob.toml", String::as_str);
+    let model_path = args
+        .get(1)
+        .map_or("deploy/models/anthrob.json", String::as_str);
     let robot = Robot::from_file(robot_path)?;
     let model = MuscleModel::load(model_path)?;
     let geometry = MuscleGeometry::new(&robot)?;

@@ -166,6 +166,9 @@ fn the_exact_derivative_is_the_limit_of_the_difference_quotients() {
     }
     assert!(worst_fine < 1e-6 * scale, "{worst_fine} of {scale}");
     // the paper's step (1e-3) is close, and not closer than the fine one
-    assert!(worst_model_step < 1e-3 * scale, "{worst_model_step} of {scale}");
+    assert!(
+        worst_model_step < 1e-3 * scale,
+        "{worst_model_step} of {scale}"
+    );
     assert!(worst_fine <= worst_model_step);
 }
