@@ -558,33 +558,7 @@ fn a_second_process_of_an_identity_is_refused_and_watchers_cannot_block_a_safe_s
 fn a_trajectory_the_robot_cannot_follow_is_refused_unless_allowed() {
     let prefix = format!("p{}f", std::process::id());
     let out = out_dir("f");
-    std::fs::create_dir_all(&out).unwrap();
-    // the paper's abduction in 0.1 s instead of 2 s (the shoulder alone)
-    let rushed = out.join("rushed.toml");
-    std::fs::write(
-        &rushed,
-        r#"
-[trajectory]
-name = "rushed"
-
-[[poses]]
-name = "adduction"
-shoulder_axis = [1.0, 0.0, 0.0]
-shoulder_angle_rad = 0.0
-elbow_rad = 0.2
-move_s = 0.0
-hold_s = 0.5
-
-[[poses]]
-name = "abduction"
-shoulder_axis = [1.0, 0.0, 0.0]
-shoulder_angle_rad = 0.9
-elbow_rad = 0.2
-move_s = 0.1
-hold_s = 0.5
-"#,
-    )
-    .unwrap();
+    let rushed = root().join("tests/trajectories/rushed-abduction.toml");
     let refused = supervisor(&prefix, &out.join("run"), "lockstep", 100)
         .args(["--dry-run", "--trajectory"])
         .arg(&rushed)

@@ -33,6 +33,8 @@ pub struct ReachableTorques {
     /// `-L_i`, and half of muscle `i`'s force range.
     generators: [VecQ; MAX_MUSCLES],
     half_range_n: [f64; MAX_MUSCLES],
+    /// The longest generator (what "parallel" and "pulls that way" are judged against).
+    scale: f64,
     /// Unit facet normals (each also stands for its opposite), the first `normal_count`.
     normals: Box<[VecQ; MAX_NORMALS]>,
     normal_count: usize,
@@ -71,9 +73,14 @@ impl Margin {
     }
 
     /// The binding muscles' indices.
-    pub fn binding_muscles(&self) -> impl Iterator<Item = usize> + '_ {
-        (0..MAX_MUSCLES).filter(|i| self.binding & (1 << i) != 0)
+    pub fn binding_muscles(&self) -> impl Iterator<Item = usize> {
+        muscles_in(self.binding)
     }
+}
+
+/// The muscles whose bits are set in `bits` (bit `i`: muscle `i`).
+fn muscles_in(bits: u16) -> impl Iterator<Item = usize> {
+    (0..MAX_MUSCLES).filter(move |i| bits & (1 << i) != 0)
 }
 
 /// The vector orthogonal to `dof - 1` vectors of the first `dof` coordinates (the cross
@@ -116,6 +123,7 @@ impl ReachableTorques {
             centre: VecQ::zeros(),
             generators: [VecQ::zeros(); MAX_MUSCLES],
             half_range_n: [0.0; MAX_MUSCLES],
+            scale: 0.0,
             normals: vec![VecQ::zeros(); MAX_NORMALS]
                 .into_boxed_slice()
                 .try_into()
@@ -148,11 +156,11 @@ impl ReachableTorques {
             self.centre += self.generators[i] * (0.5 * (f_max_n[i] + f_min_n[i]));
         }
         // every (dof - 1)-subset of the generators: a facet normal unless they are dependent
-        let scale = self.generators[..m]
+        self.scale = self.generators[..m]
             .iter()
             .map(nalgebra::Matrix::norm)
-            .fold(0.0, f64::max)
-            .max(f64::MIN_POSITIVE);
+            .fold(0.0, f64::max);
+        let scale = self.scale.max(f64::MIN_POSITIVE);
         let threshold = 1e-9 * scale.powi(i32::try_from(dof - 1).unwrap_or(3));
         let generators = &self.generators;
         let normals = &mut self.normals;
@@ -209,11 +217,7 @@ impl ReachableTorques {
             worst.margin_nm = best_slack;
             // in that direction, a muscle whose generator points along it is at its upper bound
             let u = worst.direction;
-            let tol = 1e-9
-                * self.generators[..self.muscles]
-                    .iter()
-                    .map(nalgebra::Matrix::norm)
-                    .fold(0.0, f64::max);
+            let tol = 1e-9 * self.scale;
             for i in 0..self.muscles {
                 if u.dot(&self.generators[i]) > tol {
                     worst.binding |= 1 << i;
@@ -494,9 +498,8 @@ impl Check {
                 .stretches()
                 .len()
                 .max(self.geometry.stretches().len());
-            let binding: Vec<&str> = (0..self.muscle_names.len())
-                .filter(|i| s.binding & (1 << i) != 0)
-                .map(|i| self.muscle_names[i].as_str())
+            let binding: Vec<&str> = muscles_in(s.binding)
+                .filter_map(|i| self.muscle_names.get(i).map(String::as_str))
                 .collect();
             return format!(
                 "cannot be followed: from {:.3} s ({}) to {:.3} s; at {:.3} s ({}) {} needs \

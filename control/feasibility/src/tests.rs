@@ -127,28 +127,7 @@ fn the_papers_trajectory_can_be_followed_by_both_robots() {
 
 #[test]
 fn a_move_too_fast_for_the_muscles_is_named_with_its_time_pose_and_joint() {
-    // the paper's abduction in 0.15 s instead of 2 s
-    let text = r#"
-[trajectory]
-name = "rushed"
-
-[[poses]]
-name = "adduction"
-shoulder_axis = [1.0, 0.0, 0.0]
-shoulder_angle_rad = 0.0
-elbow_rad = 0.2
-move_s = 0.0
-hold_s = 0.5
-
-[[poses]]
-name = "abduction"
-shoulder_axis = [1.0, 0.0, 0.0]
-shoulder_angle_rad = 0.9
-elbow_rad = 0.2
-move_s = 0.15
-hold_s = 0.5
-"#;
-    let t = Trajectory::from_toml_str(text, "rushed.toml").unwrap();
+    let t = Trajectory::from_file(repo("tests/trajectories/rushed-abduction.toml")).unwrap();
     let (robot, model) = shipped("anthrob");
     let c = check(&robot, &t, &model, Settings::default()).unwrap();
     assert!(!c.feasible());

@@ -69,8 +69,8 @@ impl Mlp {
                 .all(|s| *s > 0.0)
     }
 
-    /// Forward pass in physical units; no allocation.
-    pub fn forward(&self, x: &[f64], y: &mut [f64]) {
+    /// The hidden layer's activations for `x` (physical units); no allocation.
+    fn hidden_layer(&self, x: &[f64]) -> [f64; MAX_HIDDEN] {
         let mut xs = [0.0; MAX_IO];
         for i in 0..self.inputs {
             xs[i] = (x[i] - self.input_mean[i]) / self.input_scale[i];
@@ -86,15 +86,26 @@ impl Mlp {
                 + self.b1[j];
             h[j] = a.tanh();
         }
+        h
+    }
+
+    /// Output `k` in physical units, from the hidden layer's activations.
+    fn output(&self, k: usize, h: &[f64; MAX_HIDDEN]) -> f64 {
+        let row = &self.w2[k * self.hidden..(k + 1) * self.hidden];
+        let o: f64 = row
+            .iter()
+            .zip(&h[..self.hidden])
+            .map(|(w, h)| w * h)
+            .sum::<f64>()
+            + self.b2[k];
+        o * self.output_scale[k] + self.output_mean[k]
+    }
+
+    /// Forward pass in physical units; no allocation.
+    pub fn forward(&self, x: &[f64], y: &mut [f64]) {
+        let h = self.hidden_layer(x);
         for k in 0..self.outputs {
-            let row = &self.w2[k * self.hidden..(k + 1) * self.hidden];
-            let o: f64 = row
-                .iter()
-                .zip(&h[..self.hidden])
-                .map(|(w, h)| w * h)
-                .sum::<f64>()
-                + self.b2[k];
-            y[k] = o * self.output_scale[k] + self.output_mean[k];
+            y[k] = self.output(k, &h);
         }
     }
 
@@ -106,33 +117,15 @@ impl Mlp {
         y: &mut [f64],
         dydx: &mut [[f64; MAX_IO]; MAX_IO],
     ) {
-        let mut xs = [0.0; MAX_IO];
-        for i in 0..self.inputs {
-            xs[i] = (x[i] - self.input_mean[i]) / self.input_scale[i];
-        }
-        let mut h = [0.0; MAX_HIDDEN];
+        let h = self.hidden_layer(x);
         // d tanh(a) / da = 1 - tanh(a)^2
         let mut slope = [0.0; MAX_HIDDEN];
         for j in 0..self.hidden {
-            let row = &self.w1[j * self.inputs..(j + 1) * self.inputs];
-            let a: f64 = row
-                .iter()
-                .zip(&xs[..self.inputs])
-                .map(|(w, x)| w * x)
-                .sum::<f64>()
-                + self.b1[j];
-            h[j] = a.tanh();
             slope[j] = 1.0 - h[j] * h[j];
         }
         for k in 0..self.outputs {
+            y[k] = self.output(k, &h);
             let row = &self.w2[k * self.hidden..(k + 1) * self.hidden];
-            let o: f64 = row
-                .iter()
-                .zip(&h[..self.hidden])
-                .map(|(w, h)| w * h)
-                .sum::<f64>()
-                + self.b2[k];
-            y[k] = o * self.output_scale[k] + self.output_mean[k];
             for i in 0..self.inputs {
                 let d: f64 = (0..self.hidden)
                     .map(|j| row[j] * slope[j] * self.w1[j * self.inputs + i])

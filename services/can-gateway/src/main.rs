@@ -103,14 +103,9 @@ impl Io<'_> {
         if complete {
             shell.beacon.record_latency(latency_ns);
         }
-        // the cycle the frame finished (the core is at the next one)
-        let cycle = core.status().cycle;
-        // a command frame sent again (a retry) is the same cycle
-        if self.times.used().last().is_some_and(|t| t.cycle == cycle) {
-            return;
-        }
         let full = self.times.push(shared_types::CycleTime {
-            cycle,
+            // the cycle the frame finished (the core is at the next one)
+            cycle: core.status().cycle,
             tick_late_ns: self.tick_late_ns,
             latency_ns,
             complete,

@@ -568,8 +568,12 @@ impl CycleTimes {
     }
 
     /// Adds a cycle, in place; true when the batch is then full (publish it, then
-    /// [`CycleTimes::next`]).
+    /// [`CycleTimes::next`]). The cycle just added again (its command frame sent once more) is
+    /// not added twice.
     pub fn push(&mut self, time: CycleTime) -> bool {
+        if self.used().last().is_some_and(|t| t.cycle == time.cycle) {
+            return false;
+        }
         let i = usize::from(self.count);
         if let Some(slot) = self.cycles.get_mut(i) {
             *slot = time;
@@ -871,6 +875,7 @@ mod tests {
         for c in 0..CYCLE_TIMES_BATCH as u64 - 1 {
             assert!(!t.push(time(c)));
         }
+        assert!(!t.push(time(62)), "a cycle sent again is not added twice");
         assert!(t.push(time(63)), "the 64th fills it");
         assert_eq!(t.used().len(), CYCLE_TIMES_BATCH);
         assert!(t.push(time(64)), "a full batch takes no more");

@@ -47,7 +47,8 @@ pub struct Args {
     out: PathBuf,
 }
 
-fn default_model(robot: &Path) -> PathBuf {
+/// The model `anthrob learn` makes for a robot file: deploy/models/<its name>.json.
+pub fn default_model(robot: &Path) -> PathBuf {
     let stem = robot
         .file_stem()
         .map_or_else(|| "robot".into(), |s| s.to_string_lossy().into_owned());

@@ -122,18 +122,22 @@ fn check(path: &Path) -> Result<(String, Option<Trajectory>), String> {
     }
 }
 
+/// A file's name without its extension (`paper` of `deploy/trajectories/paper.toml`).
+fn stem(p: &Path) -> String {
+    p.file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned())
+}
+
 /// The robot of `--robot` and its model, or why not.
 fn robot_for(args: &Args) -> Result<Option<For>, String> {
     let Some(path) = &args.robot else {
         return Ok(None);
     };
     let robot = Robot::from_file(path).map_err(|e| e.to_string())?;
-    let model_path = args.model.clone().unwrap_or_else(|| {
-        let stem = path
-            .file_stem()
-            .map_or_else(|| "robot".into(), |s| s.to_string_lossy().into_owned());
-        PathBuf::from("deploy/models").join(format!("{stem}.json"))
-    });
+    let model_path = args
+        .model
+        .clone()
+        .unwrap_or_else(|| crate::experiment::default_model(path));
     let model = muscle_model::MuscleModel::load(&model_path).map_err(|e| e.to_string())?;
     model
         .matches(&robot)
@@ -202,10 +206,6 @@ fn feasible(args: &Args, on: &For, file: &Path, trajectory: &Trajectory) -> Resu
     .with_markers(markers);
     std::fs::create_dir_all(&args.plot_dir)
         .map_err(|e| format!("{}: {e}", args.plot_dir.display()))?;
-    let stem = |p: &Path| {
-        p.file_stem()
-            .map_or_else(String::new, |s| s.to_string_lossy().into_owned())
-    };
     let png = args
         .plot_dir
         .join(format!("{}-{}-margin.png", stem(file), stem(&on.path)));
@@ -278,11 +278,9 @@ fn workspace_map(args: &Args, on: &For) -> Result<PathBuf, String> {
     }
     std::fs::create_dir_all(&args.plot_dir)
         .map_err(|e| format!("{}: {e}", args.plot_dir.display()))?;
-    let stem = on
-        .path
-        .file_stem()
-        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-    let png = args.plot_dir.join(format!("{stem}-workspace.png"));
+    let png = args
+        .plot_dir
+        .join(format!("{}-workspace.png", stem(&on.path)));
     plot::write_png(
         &png,
         &format!(

@@ -343,28 +343,6 @@ fn validate_takes_deployments_and_models_too() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The paper's abduction in 0.15 s instead of 2 s: more torque than the muscles can make.
-const RUSHED: &str = r#"
-[trajectory]
-name = "rushed"
-
-[[poses]]
-name = "adduction"
-shoulder_axis = [1.0, 0.0, 0.0]
-shoulder_angle_rad = 0.0
-elbow_rad = 0.2
-move_s = 0.0
-hold_s = 0.5
-
-[[poses]]
-name = "abduction"
-shoulder_axis = [1.0, 0.0, 0.0]
-shoulder_angle_rad = 0.9
-elbow_rad = 0.2
-move_s = 0.15
-hold_s = 0.5
-"#;
-
 #[test]
 fn validate_says_whether_the_robot_can_follow_a_trajectory() {
     let dir = std::env::temp_dir().join(format!("anthrob-feasible-{}", std::process::id()));
@@ -389,8 +367,7 @@ fn validate_says_whether_the_robot_can_follow_a_trajectory() {
     );
     assert!(said.contains("feasible: smallest margin "), "{said}");
     assert!(plots.join("paper-anthrob-margin.png").exists());
-    let rushed = dir.join("rushed.toml");
-    std::fs::write(&rushed, RUSHED).unwrap();
+    let rushed = "tests/trajectories/rushed-abduction.toml";
     let out = anthrob()
         .args([
             "validate",
@@ -399,7 +376,7 @@ fn validate_says_whether_the_robot_can_follow_a_trajectory() {
             "--plot-dir",
         ])
         .arg(&plots)
-        .arg(&rushed)
+        .arg(rushed)
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -408,7 +385,7 @@ fn validate_says_whether_the_robot_can_follow_a_trajectory() {
         err.contains("cannot be followed: from 0.5") && err.contains("(moving to `abduction`)"),
         "{err}"
     );
-    assert!(plots.join("rushed-anthrob-margin.png").exists());
+    assert!(plots.join("rushed-abduction-anthrob-margin.png").exists());
     // a model that is not the robot's is bad input, named
     let out = anthrob()
         .args([
