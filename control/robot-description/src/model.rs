@@ -246,6 +246,8 @@ pub struct TruePlant {
     pub forearm_com_shift_m: Vector3<f64>,
     pub spring_stiffness_scale: f64,
     pub motor_resistance_scale: f64,
+    pub joint_friction_scale: f64,
+    pub routing_friction_scale: f64,
 }
 
 impl Default for TruePlant {
@@ -257,6 +259,8 @@ impl Default for TruePlant {
             forearm_com_shift_m: Vector3::zeros(),
             spring_stiffness_scale: 1.0,
             motor_resistance_scale: 1.0,
+            joint_friction_scale: 1.0,
+            routing_friction_scale: 1.0,
         }
     }
 }
@@ -318,9 +322,20 @@ impl Robot {
             m.spring.k2_n_per_m2 *= d.spring_stiffness_scale;
             m.motor.resistance_ohm *= d.motor_resistance_scale;
         }
+        scale_friction(&mut r.shoulder_friction, d.joint_friction_scale);
+        if let Some(f) = r.elbow_friction.as_mut() {
+            scale_friction(f, d.joint_friction_scale);
+        }
+        r.routing_friction.coefficient *= d.routing_friction_scale;
         r.deviations = TruePlant::default();
         r
     }
+}
+
+fn scale_friction(f: &mut JointFriction, scale: f64) {
+    f.mu *= scale;
+    f.coulomb_nm *= scale;
+    f.viscous_nms_per_rad *= scale;
 }
 
 fn scale_segment(s: &mut Segment, mass_scale: f64, com_shift: Vector3<f64>) {

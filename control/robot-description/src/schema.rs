@@ -271,8 +271,22 @@ pub struct IntegratorFile {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TruePlantFile {
+    #[serde(default)]
     pub mass_scale: BTreeMap<String, f64>,
+    #[serde(default)]
     pub com_shift_m: BTreeMap<String, [f64; 3]>,
+    #[serde(default = "one")]
     pub spring_stiffness_scale: f64,
+    #[serde(default = "one")]
     pub motor_resistance_scale: f64,
+    /// Scales every joint's friction (its load-dependent, Coulomb and viscous parts).
+    #[serde(default = "one")]
+    pub joint_friction_scale: f64,
+    /// Scales the tendons' routing friction coefficient.
+    #[serde(default = "one")]
+    pub routing_friction_scale: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }

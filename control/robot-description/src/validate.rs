@@ -660,6 +660,14 @@ pub fn robot(f: &RobotFile) -> Check<Robot> {
                     "true_plant.motor_resistance_scale",
                     t.motor_resistance_scale,
                 )?,
+                joint_friction_scale: positive(
+                    "true_plant.joint_friction_scale",
+                    t.joint_friction_scale,
+                )?,
+                routing_friction_scale: positive(
+                    "true_plant.routing_friction_scale",
+                    t.routing_friction_scale,
+                )?,
                 ..TruePlant::default()
             };
             for (name, s) in &t.mass_scale {

@@ -50,6 +50,38 @@ fn true_plant_differs_from_the_description_only_where_it_says() {
     assert_eq!(t.humerus.length_m, r.humerus.length_m);
 }
 
+#[test]
+fn friction_scales_reach_the_true_plant_only() {
+    let base = text("anthrob.toml");
+    let start = base.find("\n[true_plant]").unwrap() + 1;
+    let t = format!(
+        "{}[true_plant]\njoint_friction_scale = 2.0\nrouting_friction_scale = 0.5\n",
+        &base[..start]
+    );
+    let r = load(&t).unwrap();
+    let p = r.true_plant();
+    assert_eq!(
+        r.shoulder_friction.mu,
+        load(&base).unwrap().shoulder_friction.mu
+    );
+    assert!((p.shoulder_friction.mu / r.shoulder_friction.mu - 2.0).abs() < 1e-12);
+    assert!((p.shoulder_friction.coulomb_nm / r.shoulder_friction.coulomb_nm - 2.0).abs() < 1e-12);
+    let (pe, re) = (p.elbow_friction.unwrap(), r.elbow_friction.unwrap());
+    assert!((pe.viscous_nms_per_rad / re.viscous_nms_per_rad - 2.0).abs() < 1e-12);
+    assert!((p.routing_friction.coefficient / r.routing_friction.coefficient - 0.5).abs() < 1e-12);
+    // the sections left out stay as described
+    assert_eq!(p.humerus.mass_kg, r.humerus.mass_kg);
+    assert_eq!(
+        p.muscles[0].motor.resistance_ohm,
+        r.muscles[0].motor.resistance_ohm
+    );
+    let bad = format!(
+        "{}[true_plant]\njoint_friction_scale = -1.0\n",
+        &base[..start]
+    );
+    expect_invalid(&bad, "true_plant.joint_friction_scale", "positive");
+}
+
 fn expect_invalid(t: &str, field: &str, reason_has: &str) {
     match load(t) {
         Err(e @ LoadError::Invalid { .. }) => {

@@ -12,20 +12,21 @@
 use std::path::Path;
 
 use nalgebra::{Unit, UnitQuaternion, Vector3};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use skeleton::{Configuration, VecQ};
 
+pub mod family;
 mod rejoin;
 pub use rejoin::Rejoin;
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct TrajectoryFile {
     trajectory: Header,
     poses: Vec<PoseFile>,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct Header {
     name: String,
@@ -33,13 +34,13 @@ struct Header {
     description: String,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct PoseFile {
     name: String,
     shoulder_axis: [f64; 3],
     shoulder_angle_rad: f64,
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     elbow_rad: Option<f64>,
     move_s: f64,
     hold_s: f64,

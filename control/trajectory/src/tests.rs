@@ -192,3 +192,80 @@ fn a_rejoin_from_the_trajectory_itself_is_the_trajectory() {
     };
     assert_eq!(Rejoin::new(&nan, &onto, 6.0).distance_rad(), 0.0);
 }
+
+mod family_tests {
+    use super::*;
+    use crate::family::{Workspace, generate};
+
+    /// Swing (the humerus's axis away from hanging) and twist (about its own axis) of an
+    /// orientation written swing * twist.
+    fn swing_twist(q: &UnitQuaternion<f64>) -> (f64, f64) {
+        let down = q * Vector3::new(0.0, 0.0, -1.0);
+        let swing = (-down.z).clamp(-1.0, 1.0).acos();
+        let twist = 2.0 * q.k.atan2(q.w);
+        let twist =
+            (twist + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        (swing, twist)
+    }
+
+    #[test]
+    fn a_generated_trajectory_is_an_ordinary_file_inside_its_workspace() {
+        let w = Workspace::default();
+        for index in 0..40 {
+            let g = generate(&w, "test", 7, index, 0).unwrap();
+            let t = g.trajectory().unwrap();
+            assert_eq!(t.name, format!("test-{index:02}"));
+            let n = t.poses.len();
+            assert!((6..=8).contains(&n), "{n} poses");
+            assert!(t.has_elbow());
+            // from rest, back to rest
+            for p in [&t.poses[0], &t.poses[n - 1]] {
+                assert!(p.alpha.shoulder.angle() < 1e-12);
+                assert!((p.alpha.elbow_rad - w.rest_elbow_rad).abs() < 1e-12);
+            }
+            assert_eq!(t.poses[0].move_s, 0.0);
+            for p in &t.poses[1..] {
+                assert!(
+                    (w.move_s.0..=w.move_s.1).contains(&p.move_s),
+                    "{}",
+                    p.move_s
+                );
+            }
+            for p in &t.poses {
+                assert!(
+                    (w.hold_s.0..=w.hold_s.1).contains(&p.hold_s),
+                    "{}",
+                    p.hold_s
+                );
+                let (swing, twist) = swing_twist(&p.alpha.shoulder);
+                // the file's angles are rounded to 0.1 mrad
+                assert!(swing <= w.swing_max_rad + 2e-4, "swing {swing}");
+                assert!(twist.abs() <= w.twist_max_rad + 2e-4, "twist {twist}");
+                assert!(
+                    (w.elbow_min_rad..=w.elbow_max_rad).contains(&p.alpha.elbow_rad),
+                    "elbow {}",
+                    p.alpha.elbow_rad
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_file_and_another_draw_another() {
+        let w = Workspace::default();
+        let a = generate(&w, "f", 3, 5, 0).unwrap();
+        assert_eq!(a, generate(&w, "f", 3, 5, 0).unwrap());
+        assert_ne!(a.text, generate(&w, "f", 3, 5, 1).unwrap().text);
+        assert_ne!(a.text, generate(&w, "f", 3, 6, 0).unwrap().text);
+        assert_ne!(a.text, generate(&w, "f", 4, 5, 0).unwrap().text);
+        // the text read back samples the same reference as the file it is
+        let t = a.trajectory().unwrap();
+        let again = Trajectory::from_toml_str(&a.text, "again.toml").unwrap();
+        for k in 0..200 {
+            let time = f64::from(k) * t.duration_s() / 199.0;
+            let (x, y) = (t.sample(time), again.sample(time));
+            assert_eq!(x.alpha.shoulder, y.alpha.shoulder);
+            assert_eq!(x.q_ddot, y.q_ddot);
+        }
+    }
+}
