@@ -103,6 +103,17 @@ impl MuscleJacobian for MuscleModel {
     }
 }
 
+/// The learned model with the networks' exact derivative in place of the paper's difference
+/// quotient ([`MuscleModel::jacobian_exact`]).
+#[derive(Debug, Clone)]
+pub struct ExactJacobian(pub MuscleModel);
+
+impl MuscleJacobian for ExactJacobian {
+    fn jacobian(&self, alpha: &Configuration, out: &mut [VecQ]) {
+        self.0.jacobian_exact(alpha, out);
+    }
+}
+
 /// The high-level controller (200 Hz).
 #[derive(Debug)]
 pub struct HighLevel {

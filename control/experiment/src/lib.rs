@@ -6,6 +6,7 @@ pub mod learn;
 pub mod results;
 pub mod run;
 pub mod score;
+pub mod set;
 pub mod system;
 
 use controllers::{ControllerKind, HighLevel, MuscleJacobian};

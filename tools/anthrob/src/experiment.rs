@@ -45,6 +45,34 @@ pub struct Args {
     /// The folder for results.json and the plots.
     #[arg(long, default_value = "results/experiment")]
     out: PathBuf,
+    /// Run a set instead (a folder with set.toml, made by `anthrob generate`): every
+    /// controller on every trajectory and plant variant of it; prints the distribution over
+    /// the set and the targets missed, writes set-results.json and set-distributions.png.
+    #[arg(long, conflicts_with_all = ["robots", "models", "trajectory"])]
+    set: Option<PathBuf>,
+    /// The muscle Jacobian of the learned model: `difference` (the paper's difference
+    /// quotient, step 1e-3) or `exact` (the networks' derivative).
+    #[arg(long, default_value = "difference")]
+    jacobian: JacobianKind,
+    /// Worker threads for a set; default: one per CPU.
+    #[arg(long, requires = "set")]
+    threads: Option<usize>,
+}
+
+/// How the controllers take the muscle Jacobian from the learned model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum JacobianKind {
+    Difference,
+    Exact,
+}
+
+impl JacobianKind {
+    pub fn of(self, model: &MuscleModel) -> Box<dyn controllers::MuscleJacobian> {
+        match self {
+            Self::Difference => Box::new(model.clone()),
+            Self::Exact => Box::new(controllers::ExactJacobian(model.clone())),
+        }
+    }
 }
 
 /// The model `anthrob learn` makes for a robot file: deploy/models/<its name>.json.
@@ -75,6 +103,17 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     if args.cycles == 0 || args.cycles > 20 {
         exit_status::bail_input!("--cycles must be 1 to 20, got {}", args.cycles);
+    }
+    if let Some(set) = &args.set {
+        return crate::set::run(&crate::set::Options {
+            set,
+            gains: &args.gains,
+            kinds: &kinds,
+            cycles: args.cycles,
+            threads: args.threads,
+            jacobian: args.jacobian,
+            out: &args.out,
+        });
     }
     if !args.models.is_empty() && args.models.len() != args.robots.len() {
         exit_status::bail_input!(
@@ -149,7 +188,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                             setup,
                             kind,
                             args.cycles,
-                            || Box::new(model.clone()),
+                            || args.jacobian.of(model),
                             |cycle, f| {
                                 pb.set_message(format!("{name} cycle {cycle}"));
                                 pb.set_position(

@@ -3,9 +3,11 @@
 mod ctl;
 mod dst;
 mod experiment;
+mod generate;
 mod learn;
 mod replay;
 mod report;
+mod set;
 mod simulate;
 mod validate;
 
@@ -38,6 +40,11 @@ enum Command {
     /// Run the controllers over the trajectory on the simulated robot and compare them (the
     /// paper's Fig. 4, 5, 6): prints the table, writes results.json and PNG plots.
     Experiment(experiment::Args),
+    /// Write a set to judge the controllers on beyond the paper's trajectory: seeded
+    /// trajectories inside the learned workspace that the robot can follow, and variants of
+    /// the true plant (masses, friction, springs, motor resistance), as ordinary files with
+    /// the set.toml that `experiment --set` runs.
+    Generate(generate::Args),
     /// The result of a multi-process run from its results folder: the run's row (as
     /// `experiment` prints it), per-process cycle statistics, results.json and error.png.
     Report(report::Args),
@@ -63,6 +70,7 @@ fn main() -> ExitCode {
         Command::Validate(a) => Ok(validate::run(&a)),
         Command::Learn(a) => learn::run(&a),
         Command::Experiment(a) => experiment::run(&a),
+        Command::Generate(a) => generate::run(&a),
         Command::Report(a) => report::run(&a),
         Command::Replay(a) => replay::run(&a),
         Command::Dst(a) => dst::run(&a),
