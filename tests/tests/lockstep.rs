@@ -25,7 +25,7 @@ fn in_process(robot_file: &str, model_file: &str) -> Vec<[f64; 5]> {
         &setup,
         ControllerKind::AdJfmf,
         1,
-        || Box::new(model.clone()),
+        || Box::new(controllers::ExactJacobian(model.clone())),
         |_, _| {},
     )
     .unwrap();

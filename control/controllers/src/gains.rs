@@ -12,8 +12,22 @@ pub struct DscGains {
     pub lambda3_per_s: f64,
     /// K_d = kd_per_s H(alpha): damping at the same bandwidth on every axis.
     pub kd_per_s: f64,
+    /// The same for the adaptive controllers (ad-jf, ad-mf, ad-jfmf).
+    pub adaptive_kd_per_s: f64,
     pub mu1_s: f64,
     pub mu2_s: f64,
+}
+
+impl DscGains {
+    /// The damping rate of `kind` (a DSC-family controller).
+    #[must_use]
+    pub fn kd_of(&self, kind: crate::ControllerKind) -> f64 {
+        if kind.is_adaptive() {
+            self.adaptive_kd_per_s
+        } else {
+            self.kd_per_s
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, Deserialize)]
@@ -115,6 +129,7 @@ impl Gains {
         positive("dsc.lambda2_per_s", d.lambda2_per_s)?;
         positive("dsc.lambda3_per_s", d.lambda3_per_s)?;
         non_negative("dsc.kd_per_s", d.kd_per_s)?;
+        non_negative("dsc.adaptive_kd_per_s", d.adaptive_kd_per_s)?;
         positive("dsc.mu1_s", d.mu1_s)?;
         positive("dsc.mu2_s", d.mu2_s)?;
         let c = &self.cfc;

@@ -140,7 +140,9 @@ pub struct HighLevel {
 }
 
 impl HighLevel {
-    /// A high level for the nominal `robot` with its learned muscle model.
+    /// A high level for the nominal `robot` with its learned muscle model, whose Jacobian it
+    /// takes exactly ([`ExactJacobian`]: as accurate as the paper's difference quotient
+    /// against the geometry, in 0.3 of its time; BENCHMARKS.md).
     pub fn new(
         kind: ControllerKind,
         robot: &Robot,
@@ -148,7 +150,7 @@ impl HighLevel {
         gains: &Gains,
     ) -> Result<Self, ControllerError> {
         model.matches(robot).map_err(ControllerError::Model)?;
-        Self::with_jacobian(kind, robot, Box::new(model), gains)
+        Self::with_jacobian(kind, robot, Box::new(ExactJacobian(model)), gains)
     }
 
     /// A high level with any source of the muscle Jacobian.
@@ -334,8 +336,9 @@ impl HighLevel {
         } else {
             let qr_dot = reference.q_dot + dq * lambda1;
             let qr_ddot = reference.q_ddot + (reference.q_dot - q_dot) * lambda1;
-            let mut tau =
-                d.mass_matrix * (qr_ddot - r * g.dsc.kd_per_s) + d.coriolis * qr_dot + d.gravity;
+            let mut tau = d.mass_matrix * (qr_ddot - r * g.dsc.kd_of(self.kind))
+                + d.coriolis * qr_dot
+                + d.gravity;
             if self.kind.joint_friction() {
                 let a = &g.adaptation;
                 for j in 0..dof {

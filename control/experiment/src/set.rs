@@ -179,6 +179,9 @@ impl SetResultsFile {
     }
 }
 
+/// A job's rows, once it has run.
+type Slot = Option<Result<Vec<RunResult>, RunError>>;
+
 /// One case of the set: a trajectory on a plant, with the names its rows get.
 #[derive(Debug, Clone)]
 pub struct Case {
@@ -205,8 +208,7 @@ pub fn run_set(
         .flat_map(|c| kinds.iter().map(move |&k| (c, k)))
         .collect();
     let next = AtomicUsize::new(0);
-    let out: Mutex<Vec<Option<Result<Vec<RunResult>, RunError>>>> =
-        Mutex::new((0..jobs.len()).map(|_| None).collect());
+    let out: Mutex<Vec<Slot>> = Mutex::new((0..jobs.len()).map(|_| None).collect());
     std::thread::scope(|scope| {
         for _ in 0..threads.clamp(1, jobs.len().max(1)) {
             scope.spawn(|| {
@@ -458,7 +460,11 @@ pub fn misses(rows: &[SetRow], t: &Targets) -> Vec<Miss> {
     }
     for r in rows {
         let mut miss = |target, value: f64, bound: f64| {
-            if !(value <= bound) {
+            // a missing value or bound (NaN) is a miss too
+            if value
+                .partial_cmp(&bound)
+                .is_none_or(std::cmp::Ordering::is_gt)
+            {
                 out.push(Miss {
                     trajectory: r.trajectory.clone(),
                     plant: r.plant.clone(),

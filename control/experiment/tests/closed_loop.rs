@@ -35,6 +35,7 @@ fn setup(file: &str) -> Setup {
     let mut gains = Gains::from_file(root("deploy/gains/paper.toml")).unwrap();
     if let Some(v) = env("KD") {
         gains.dsc.kd_per_s = v;
+        gains.dsc.adaptive_kd_per_s = v;
     }
     if let Some(v) = env("L1") {
         gains.dsc.lambda1_per_s = v;

@@ -140,7 +140,7 @@ fn the_figures_over_a_set_are_its_runs_figures_and_its_misses_are_named() {
     let second = &d[2];
     assert_eq!(second.max_error_rad.worst, 0.09);
     // run by run against its first cycle: 0.5 and 4/3
-    assert!((second.over_first_cycle.median - (0.5 + 4.0 / 3.0) / 2.0).abs() < 1e-12);
+    assert!((second.over_first_cycle.median - f64::midpoint(0.5, 4.0 / 3.0)).abs() < 1e-12);
     assert_eq!(second.steady_state_error_rad.worst, 0.04);
 
     let m = misses(&rows, &Targets::default());
@@ -228,4 +228,38 @@ fn a_set_run_is_the_same_on_one_thread_and_on_three() {
             .all(|r| r.row.stable && r.row.mean_error_rad > 0.0)
     );
     assert_eq!(one, run(3), "the rows differ with the number of threads");
+}
+
+/// The shipped set is what `anthrob generate` writes: each trajectory the draw its header
+/// names, each robot the base file with its variant.
+#[test]
+fn the_shipped_set_is_what_its_generator_writes() {
+    let dir = root("deploy/sets/full-arm");
+    let set: experiment::set::SetFile =
+        toml::from_str(&std::fs::read_to_string(format!("{dir}/set.toml")).unwrap()).unwrap();
+    assert_eq!(set.trajectories.len(), 20);
+    for (index, file) in set.trajectories.iter().enumerate() {
+        let text = std::fs::read_to_string(format!("{dir}/{file}")).unwrap();
+        let draw: u32 = text
+            .split("draw ")
+            .nth(1)
+            .and_then(|s| s.split('.').next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("{file}: no draw in its header"));
+        let again = generate(&Workspace::default(), "full-arm", 2026, index as u32, draw).unwrap();
+        assert_eq!(text, again.text, "{file}");
+    }
+    let base_path = root("deploy/robots/anthrob.toml");
+    let base = std::fs::read_to_string(&base_path).unwrap();
+    let corners = PlantVariant::corners();
+    assert_eq!(set.robots.len(), corners.len());
+    for (file, v) in set.robots.iter().zip(&corners) {
+        assert_eq!(file, &format!("robots/{}.toml", v.name));
+        let text = std::fs::read_to_string(format!("{dir}/{file}")).unwrap();
+        assert_eq!(
+            text,
+            v.apply(&base, "deploy/robots/anthrob.toml").unwrap(),
+            "{file}"
+        );
+    }
 }

@@ -50,9 +50,10 @@ pub struct Args {
     /// the set and the targets missed, writes set-results.json and set-distributions.png.
     #[arg(long, conflicts_with_all = ["robots", "models", "trajectory"])]
     set: Option<PathBuf>,
-    /// The muscle Jacobian of the learned model: `difference` (the paper's difference
-    /// quotient, step 1e-3) or `exact` (the networks' derivative).
-    #[arg(long, default_value = "difference")]
+    /// The muscle Jacobian of the learned model: `exact` (the networks' derivative, as the
+    /// system's controller takes it) or `difference` (the paper's difference quotient, step
+    /// 1e-3).
+    #[arg(long, default_value = "exact")]
     jacobian: JacobianKind,
     /// Worker threads for a set; default: one per CPU.
     #[arg(long, requires = "set")]

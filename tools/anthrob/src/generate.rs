@@ -3,6 +3,7 @@
 //! the nominal description and on every plant variant), and the variants of the true plant,
 //! written as ordinary robot and trajectory files with the `set.toml` that names them.
 
+use std::fmt::Write as _;
 use std::path::{Component, Path, PathBuf};
 use std::process::ExitCode;
 
@@ -64,9 +65,10 @@ fn write(path: &Path, text: &str) -> anyhow::Result<()> {
 /// The set's file, one path per line (what `toml` would write puts them all on one).
 fn set_text(set: &SetFile) -> String {
     let list = |v: &[String]| {
-        v.iter()
-            .map(|p| format!("    {p:?},\n"))
-            .collect::<String>()
+        v.iter().fold(String::new(), |mut out, p| {
+            let _ = writeln!(out, "    {p:?},");
+            out
+        })
     };
     format!(
         "# A set for `anthrob experiment --set`: paths relative to this folder.\n\n# the true-plant variants\nrobots = [\n{}]\n\ntrajectories = [\n{}]\n\n[set]\nname = {:?}\ndescription = {:?}\nmodel = {:?}\n",

@@ -2,7 +2,7 @@
 //! set, on worker threads, and the distribution over the set.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -328,12 +328,7 @@ fn print_misses(missed: &[experiment::set::Miss], t: &Targets, rows: &[SetRow]) 
 
 /// The distribution of each figure over the set (an empirical CDF per controller, its last
 /// cycle), with the targets marked.
-fn plot_distributions(
-    png: &PathBuf,
-    name: &str,
-    rows: &[SetRow],
-    t: &Targets,
-) -> anyhow::Result<()> {
+fn plot_distributions(png: &Path, name: &str, rows: &[SetRow], t: &Targets) -> anyhow::Result<()> {
     let mut kinds: Vec<ControllerKind> = Vec::new();
     for r in rows {
         if !kinds.contains(&r.row.controller) {
