@@ -248,6 +248,8 @@ pub struct TruePlant {
     pub motor_resistance_scale: f64,
     pub joint_friction_scale: f64,
     pub routing_friction_scale: f64,
+    /// (muscle, path point, shift in its body's frame).
+    pub point_shifts: Vec<(usize, usize, Vector3<f64>)>,
 }
 
 impl Default for TruePlant {
@@ -261,6 +263,7 @@ impl Default for TruePlant {
             motor_resistance_scale: 1.0,
             joint_friction_scale: 1.0,
             routing_friction_scale: 1.0,
+            point_shifts: Vec::new(),
         }
     }
 }
@@ -327,6 +330,9 @@ impl Robot {
             scale_friction(f, d.joint_friction_scale);
         }
         r.routing_friction.coefficient *= d.routing_friction_scale;
+        for &(muscle, point, shift) in &d.point_shifts {
+            r.muscles[muscle].path.points[point].point_m += shift;
+        }
         r.deviations = TruePlant::default();
         r
     }

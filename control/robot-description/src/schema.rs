@@ -285,6 +285,19 @@ pub struct TruePlantFile {
     /// Scales the tendons' routing friction coefficient.
     #[serde(default = "one")]
     pub routing_friction_scale: f64,
+    /// Path points of the true robot away from where the description puts them.
+    #[serde(default)]
+    pub point_shift: Vec<PointShiftFile>,
+}
+
+/// One path point moved: which muscle, which point of its path (from 0, the origin), by how much
+/// in its body's frame.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointShiftFile {
+    pub muscle: String,
+    pub point: usize,
+    pub shift_m: [f64; 3],
 }
 
 fn one() -> f64 {

@@ -670,6 +670,35 @@ pub fn robot(f: &RobotFile) -> Check<Robot> {
                 )?,
                 ..TruePlant::default()
             };
+            for (k, shift) in t.point_shift.iter().enumerate() {
+                let field = format!("true_plant.point_shift[{k}]");
+                let Some(i) = muscles.iter().position(|m: &Muscle| m.name == shift.muscle) else {
+                    return invalid(
+                        format!("{field}.muscle"),
+                        format!("no muscle `{}` in this robot", shift.muscle),
+                    );
+                };
+                let points = muscles[i].path.points.len();
+                if shift.point >= points {
+                    return invalid(
+                        format!("{field}.point"),
+                        format!(
+                            "muscle `{}` has {points} path points (0 to {}), got {}",
+                            shift.muscle,
+                            points - 1,
+                            shift.point
+                        ),
+                    );
+                }
+                let v = vector(&format!("{field}.shift_m"), shift.shift_m)?;
+                if v.norm() > 0.05 {
+                    return invalid(
+                        format!("{field}.shift_m"),
+                        format!("expected at most 0.05 m, got {:.3} m", v.norm()),
+                    );
+                }
+                d.point_shifts.push((i, shift.point, v));
+            }
             for (name, s) in &t.mass_scale {
                 let field = format!("true_plant.mass_scale.{name}");
                 positive(&field, *s)?;
