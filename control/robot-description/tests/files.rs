@@ -95,20 +95,32 @@ fn a_shifted_path_point_moves_in_the_true_plant_only() {
     let p = r.true_plant();
     let moved = p.muscles[i].path.points[1].point_m - r.muscles[i].path.points[1].point_m;
     assert!((moved - nalgebra::Vector3::new(0.0, 0.003, 0.0)).norm() < 1e-15);
-    assert_eq!(p.muscles[i].path.points[0].point_m, r.muscles[i].path.points[0].point_m);
-    assert_eq!(p.muscles[i + 1].path.points[1].point_m, r.muscles[i + 1].path.points[1].point_m);
+    assert_eq!(
+        p.muscles[i].path.points[0].point_m,
+        r.muscles[i].path.points[0].point_m
+    );
+    assert_eq!(
+        p.muscles[i + 1].path.points[1].point_m,
+        r.muscles[i + 1].path.points[1].point_m
+    );
     expect_invalid(
-        &section("[[true_plant.point_shift]]\nmuscle = \"nobody\"\npoint = 0\nshift_m = [0.0, 0.0, 0.0]\n"),
+        &section(
+            "[[true_plant.point_shift]]\nmuscle = \"nobody\"\npoint = 0\nshift_m = [0.0, 0.0, 0.0]\n",
+        ),
         "true_plant.point_shift[0].muscle",
         "no muscle `nobody`",
     );
     expect_invalid(
-        &section("[[true_plant.point_shift]]\nmuscle = \"pectoralis\"\npoint = 2\nshift_m = [0.0, 0.0, 0.0]\n"),
+        &section(
+            "[[true_plant.point_shift]]\nmuscle = \"pectoralis\"\npoint = 2\nshift_m = [0.0, 0.0, 0.0]\n",
+        ),
         "true_plant.point_shift[0].point",
         "has 2 path points",
     );
     expect_invalid(
-        &section("[[true_plant.point_shift]]\nmuscle = \"pectoralis\"\npoint = 1\nshift_m = [0.1, 0.0, 0.0]\n"),
+        &section(
+            "[[true_plant.point_shift]]\nmuscle = \"pectoralis\"\npoint = 1\nshift_m = [0.1, 0.0, 0.0]\n",
+        ),
         "true_plant.point_shift[0].shift_m",
         "at most 0.05 m",
     );
