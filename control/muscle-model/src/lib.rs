@@ -11,6 +11,7 @@
 //! [`MuscleModel::jacobian`] and [`MuscleModel::lengths`] allocate nothing.
 
 pub mod mlp;
+pub mod online;
 
 use std::path::Path;
 

@@ -135,6 +135,90 @@ impl Mlp {
         }
     }
 
+    /// One gradient step of `0.5 |y - t|^2` on one sample (in standardised outputs, as the
+    /// training's loss) at `rate`: `x` and `target` in physical units. Returns the sample's RMS
+    /// error over the outputs before the step, in physical units. No allocation.
+    pub fn learn_sample(&mut self, x: &[f64], target: &[f64], rate: f64) -> f64 {
+        let (ni, nh, no) = (self.inputs, self.hidden, self.outputs);
+        let mut xs = [0.0; MAX_IO];
+        for i in 0..ni {
+            xs[i] = (x[i] - self.input_mean[i]) / self.input_scale[i];
+        }
+        let h = self.hidden_layer(x);
+        let mut e = [0.0; MAX_IO];
+        let mut squares = 0.0;
+        for k in 0..no {
+            let y = self.output(k, &h);
+            squares += (y - target[k]).powi(2);
+            e[k] = (y - target[k]) / self.output_scale[k];
+        }
+        // the hidden layer's share of the error, through the weights before the step
+        let mut dh = [0.0; MAX_HIDDEN];
+        for k in 0..no {
+            for j in 0..nh {
+                dh[j] += e[k] * self.w2[k * nh + j];
+            }
+        }
+        for k in 0..no {
+            for j in 0..nh {
+                self.w2[k * nh + j] -= rate * e[k] * h[j];
+            }
+            self.b2[k] -= rate * e[k];
+        }
+        for j in 0..nh {
+            let da = dh[j] * (1.0 - h[j] * h[j]);
+            self.b1[j] -= rate * da;
+            for i in 0..ni {
+                self.w1[j * ni + i] -= rate * da * xs[i];
+            }
+        }
+        (squares / no as f64).sqrt()
+    }
+
+    /// The Euclidean distance between the weights of two networks of the same shape (the
+    /// standardisation is not a weight), or infinity for networks of different shapes.
+    #[must_use]
+    pub fn weight_distance(&self, other: &Mlp) -> f64 {
+        if (self.inputs, self.hidden, self.outputs) != (other.inputs, other.hidden, other.outputs) {
+            return f64::INFINITY;
+        }
+        self.weights()
+            .zip(other.weights())
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// Brings the weights back to within `radius` of `anchor`'s along the line between them;
+    /// whether they were beyond it. No allocation.
+    pub fn clamp_to(&mut self, anchor: &Mlp, radius: f64) -> bool {
+        let d = self.weight_distance(anchor);
+        if !d.is_finite() || d <= radius {
+            return false;
+        }
+        let f = radius / d;
+        for (w, a) in [
+            (&mut self.w1, &anchor.w1),
+            (&mut self.b1, &anchor.b1),
+            (&mut self.w2, &anchor.w2),
+            (&mut self.b2, &anchor.b2),
+        ] {
+            for (x, y) in w.iter_mut().zip(a) {
+                *x = y + (*x - y) * f;
+            }
+        }
+        true
+    }
+
+    fn weights(&self) -> impl Iterator<Item = f64> + '_ {
+        self.w1
+            .iter()
+            .chain(&self.b1)
+            .chain(&self.w2)
+            .chain(&self.b2)
+            .copied()
+    }
+
     fn params(&self) -> Vec<f64> {
         [&self.w1[..], &self.b1, &self.w2, &self.b2].concat()
     }

@@ -172,3 +172,100 @@ fn the_exact_derivative_is_the_limit_of_the_difference_quotients() {
     );
     assert!(worst_fine <= worst_model_step);
 }
+
+#[test]
+fn a_gradient_step_on_a_sample_lowers_its_error_and_the_trust_region_holds() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let (mut x, mut y) = (Vec::new(), Vec::new());
+    for _ in 0..500 {
+        let a: f64 = rng.random_range(-1.0..1.0);
+        x.push(a);
+        y.push(a.sin());
+    }
+    let net = mlp::train(&x, &y, 1, 1, 8, 1, 200, |_| {});
+    let mut learning = net.clone();
+    assert_eq!(learning.weight_distance(&net), 0.0);
+    // a target the network does not fit: each step brings it nearer
+    let mut last = f64::INFINITY;
+    for _ in 0..20 {
+        let e = learning.learn_sample(&[0.3], &[0.3f64.sin() + 0.05], 0.05);
+        assert!(e < last, "{e} after {last}");
+        last = e;
+    }
+    assert!(last < 0.05);
+    let d = learning.weight_distance(&net);
+    assert!(d > 0.0);
+    assert!(learning.clamp_to(&net, d / 2.0));
+    assert!((learning.weight_distance(&net) - d / 2.0).abs() < 1e-12);
+    assert!(!learning.clamp_to(&net, d));
+}
+
+#[test]
+fn the_online_learner_sets_offsets_refuses_what_it_cannot_explain_and_stops_when_frozen() {
+    let r = robot("anthrob.toml");
+    let model = MuscleModel::load(format!(
+        "{}/../../deploy/models/anthrob.json",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap();
+    assert!(
+        online::OnlineLearner::new(
+            model.clone(),
+            online::OnlineSettings {
+                rate: -1.0,
+                ..online::OnlineSettings::default()
+            }
+        )
+        .is_err()
+    );
+    let mut learner =
+        online::OnlineLearner::new(model.clone(), online::OnlineSettings::default()).unwrap();
+    let m = r.muscle_count();
+    let alpha = Configuration {
+        shoulder: r.initial_pose.shoulder,
+        elbow_rad: r.initial_pose.elbow_rad,
+    };
+    let mut lengths = [0.0; MAX_MUSCLES];
+    model.lengths(&alpha, &mut lengths[..m]);
+    // the spindles' zero: any constant per muscle
+    for (i, l) in lengths[..m].iter_mut().enumerate() {
+        *l += 0.1 * i as f64;
+    }
+    assert_eq!(
+        learner.handle_sample(&alpha, &lengths[..m]),
+        online::Learned::Offsets
+    );
+    // the same lengths again: nothing left to learn
+    match learner.handle_sample(&alpha, &lengths[..m]) {
+        online::Learned::Step { residual_m, .. } => assert!(residual_m < 1e-12, "{residual_m}"),
+        other => panic!("{other:?}"),
+    }
+    // a tendon 8 cm off is not the model's to learn
+    let mut slipped = lengths;
+    slipped[2] += 0.08;
+    assert!(matches!(
+        learner.handle_sample(&alpha, &slipped[..m]),
+        online::Learned::Refused { residual_m } if residual_m > 0.07
+    ));
+    let mut bad = lengths;
+    bad[0] = f64::NAN;
+    assert!(matches!(
+        learner.handle_sample(&alpha, &bad[..m]),
+        online::Learned::Refused { .. }
+    ));
+    let before = learner.model().clone();
+    learner.set_frozen(true);
+    let mut off = lengths;
+    off[1] += 0.005;
+    assert_eq!(
+        learner.handle_sample(&alpha, &off[..m]),
+        online::Learned::Frozen
+    );
+    assert_eq!(learner.model(), &before);
+    learner.set_frozen(false);
+    assert!(matches!(
+        learner.handle_sample(&alpha, &off[..m]),
+        online::Learned::Step { .. }
+    ));
+    assert_ne!(learner.model(), &before);
+}
