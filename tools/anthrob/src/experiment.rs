@@ -16,6 +16,8 @@ use plot::{Panel, Series};
 use robot_description::Robot;
 use trajectory::Trajectory;
 
+use crate::jacobian::JacobianKind;
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Robot description files; the default runs both of the paper's robots.
@@ -58,22 +60,6 @@ pub struct Args {
     /// Worker threads for a set; default: one per CPU.
     #[arg(long, requires = "set")]
     threads: Option<usize>,
-}
-
-/// How the controllers take the muscle Jacobian from the learned model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum JacobianKind {
-    Difference,
-    Exact,
-}
-
-impl JacobianKind {
-    pub fn of(self, model: &MuscleModel) -> Box<dyn controllers::MuscleJacobian> {
-        match self {
-            Self::Difference => Box::new(model.clone()),
-            Self::Exact => Box::new(controllers::ExactJacobian(model.clone())),
-        }
-    }
 }
 
 /// The model `anthrob learn` makes for a robot file: deploy/models/<its name>.json.

@@ -4,6 +4,7 @@ mod ctl;
 mod dst;
 mod experiment;
 mod generate;
+mod jacobian;
 mod learn;
 mod replay;
 mod report;

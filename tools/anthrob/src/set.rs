@@ -26,7 +26,7 @@ pub struct Options<'a> {
     pub kinds: &'a [ControllerKind],
     pub cycles: u32,
     pub threads: Option<usize>,
-    pub jacobian: crate::experiment::JacobianKind,
+    pub jacobian: crate::jacobian::JacobianKind,
     pub out: &'a Path,
 }
 
