@@ -312,21 +312,41 @@ fn key(r: &SetRow) -> (&str, &str, ControllerKind) {
     (&r.trajectory, &r.plant, r.row.controller)
 }
 
-/// The distributions, per controller (in the order they first appear) and cycle.
+/// Each stable first cycle's mean error, by its run.
+fn first_cycle_means(rows: &[SetRow]) -> BTreeMap<(&str, &str, ControllerKind), f64> {
+    rows.iter()
+        .filter(|r| r.row.cycle == 1 && r.row.stable)
+        .map(|r| (key(r), r.row.mean_error_rad))
+        .collect()
+}
+
+/// The controllers of the rows, in the order they first appear.
 #[must_use]
-pub fn distributions(rows: &[SetRow]) -> Vec<Distribution> {
-    let mut first: BTreeMap<(&str, &str, ControllerKind), f64> = BTreeMap::new();
-    for r in rows.iter().filter(|r| r.row.cycle == 1 && r.row.stable) {
-        first.insert(key(r), r.row.mean_error_rad);
-    }
+pub fn controllers_of(rows: &[SetRow]) -> Vec<ControllerKind> {
     let mut kinds: Vec<ControllerKind> = Vec::new();
     for r in rows {
         if !kinds.contains(&r.row.controller) {
             kinds.push(r.row.controller);
         }
     }
+    kinds
+}
+
+/// The last cycle `kind` ran in the rows.
+#[must_use]
+pub fn last_cycle(rows: &[SetRow], kind: ControllerKind) -> Option<u32> {
+    rows.iter()
+        .filter(|r| r.row.controller == kind)
+        .map(|r| r.row.cycle)
+        .max()
+}
+
+/// The distributions, per controller (in the order they first appear) and cycle.
+#[must_use]
+pub fn distributions(rows: &[SetRow]) -> Vec<Distribution> {
+    let first = first_cycle_means(rows);
     let mut order: Vec<(ControllerKind, u32)> = Vec::new();
-    for k in kinds {
+    for k in controllers_of(rows) {
         let mut cycles: Vec<u32> = rows
             .iter()
             .filter(|r| r.row.controller == k)
@@ -449,15 +469,8 @@ pub struct Miss {
 #[must_use]
 pub fn misses(rows: &[SetRow], t: &Targets) -> Vec<Miss> {
     let mut out = Vec::new();
-    let last_cycle = rows
-        .iter()
-        .filter(|r| r.row.controller == t.controller)
-        .map(|r| r.row.cycle)
-        .max();
-    let mut first: BTreeMap<(&str, &str, ControllerKind), f64> = BTreeMap::new();
-    for r in rows.iter().filter(|r| r.row.cycle == 1 && r.row.stable) {
-        first.insert(key(r), r.row.mean_error_rad);
-    }
+    let last_cycle = last_cycle(rows, t.controller);
+    let first = first_cycle_means(rows);
     for r in rows {
         let mut miss = |target, value: f64, bound: f64| {
             // a missing value or bound (NaN) is a miss too

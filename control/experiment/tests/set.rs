@@ -32,37 +32,35 @@ fn a_variant_changes_the_true_plant_by_its_factors_and_nothing_the_controllers_r
     );
     // the true plant is the base's true plant times the factors
     let (tb, tv) = (base.true_plant(), variant.true_plant());
-    let ratio = |a: f64, b: f64| a / b;
-    assert!((ratio(tv.humerus.mass_kg, tb.humerus.mass_kg) - v.mass_scale).abs() < 1e-12);
+    // each value of the variant's true plant is the base's times its factor
+    let scaled = |variant: f64, base: f64, factor: f64| {
+        assert!(
+            (variant / base - factor).abs() < 1e-12,
+            "{variant} / {base} is not {factor}"
+        );
+    };
+    scaled(tv.humerus.mass_kg, tb.humerus.mass_kg, v.mass_scale);
     let (fb, fv) = (tb.forearm.unwrap(), tv.forearm.unwrap());
-    assert!((ratio(fv.mass_kg, fb.mass_kg) - v.mass_scale).abs() < 1e-12);
-    assert!(
-        (ratio(tv.shoulder_friction.mu, tb.shoulder_friction.mu) - v.joint_friction_scale).abs()
-            < 1e-12
+    scaled(fv.mass_kg, fb.mass_kg, v.mass_scale);
+    scaled(
+        tv.shoulder_friction.mu,
+        tb.shoulder_friction.mu,
+        v.joint_friction_scale,
     );
-    assert!(
-        (ratio(
-            tv.routing_friction.coefficient,
-            tb.routing_friction.coefficient
-        ) - v.routing_friction_scale)
-            .abs()
-            < 1e-12
+    scaled(
+        tv.routing_friction.coefficient,
+        tb.routing_friction.coefficient,
+        v.routing_friction_scale,
     );
-    assert!(
-        (ratio(
-            tv.muscles[3].spring.k1_n_per_m,
-            tb.muscles[3].spring.k1_n_per_m
-        ) - v.spring_stiffness_scale)
-            .abs()
-            < 1e-12
+    scaled(
+        tv.muscles[3].spring.k1_n_per_m,
+        tb.muscles[3].spring.k1_n_per_m,
+        v.spring_stiffness_scale,
     );
-    assert!(
-        (ratio(
-            tv.muscles[3].motor.resistance_ohm,
-            tb.muscles[3].motor.resistance_ohm
-        ) - v.motor_resistance_scale)
-            .abs()
-            < 1e-12
+    scaled(
+        tv.muscles[3].motor.resistance_ohm,
+        tb.muscles[3].motor.resistance_ohm,
+        v.motor_resistance_scale,
     );
     assert!(v.apply("not = [toml", "x").is_err());
 }

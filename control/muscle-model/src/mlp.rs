@@ -69,12 +69,22 @@ impl Mlp {
                 .all(|s| *s > 0.0)
     }
 
-    /// The hidden layer's activations for `x` (physical units); no allocation.
-    fn hidden_layer(&self, x: &[f64]) -> [f64; MAX_HIDDEN] {
+    /// `x` (physical units) standardised; no allocation.
+    fn standardised(&self, x: &[f64]) -> [f64; MAX_IO] {
         let mut xs = [0.0; MAX_IO];
         for i in 0..self.inputs {
             xs[i] = (x[i] - self.input_mean[i]) / self.input_scale[i];
         }
+        xs
+    }
+
+    /// The hidden layer's activations for `x` (physical units); no allocation.
+    fn hidden_layer(&self, x: &[f64]) -> [f64; MAX_HIDDEN] {
+        self.hidden_of(&self.standardised(x))
+    }
+
+    /// The hidden layer's activations for standardised inputs.
+    fn hidden_of(&self, xs: &[f64; MAX_IO]) -> [f64; MAX_HIDDEN] {
         let mut h = [0.0; MAX_HIDDEN];
         for j in 0..self.hidden {
             let row = &self.w1[j * self.inputs..(j + 1) * self.inputs];
@@ -140,11 +150,8 @@ impl Mlp {
     /// error over the outputs before the step, in physical units. No allocation.
     pub fn learn_sample(&mut self, x: &[f64], target: &[f64], rate: f64) -> f64 {
         let (ni, nh, no) = (self.inputs, self.hidden, self.outputs);
-        let mut xs = [0.0; MAX_IO];
-        for i in 0..ni {
-            xs[i] = (x[i] - self.input_mean[i]) / self.input_scale[i];
-        }
-        let h = self.hidden_layer(x);
+        let xs = self.standardised(x);
+        let h = self.hidden_of(&xs);
         let mut e = [0.0; MAX_IO];
         let mut squares = 0.0;
         for k in 0..no {
@@ -220,7 +227,7 @@ impl Mlp {
     }
 
     fn params(&self) -> Vec<f64> {
-        [&self.w1[..], &self.b1, &self.w2, &self.b2].concat()
+        self.weights().collect()
     }
 
     fn set_params(&mut self, p: &[f64]) {

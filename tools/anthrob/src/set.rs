@@ -10,8 +10,8 @@ use anyhow::Context as _;
 use controllers::{ControllerKind, Gains};
 use exit_status::OrBadInput as _;
 use experiment::set::{
-    Case, Distribution, SetFile, SetResultsFile, SetRow, Spread, Target, Targets, distributions,
-    misses, run_set, worst_hold,
+    Case, Distribution, SetFile, SetResultsFile, SetRow, Spread, Target, Targets, controllers_of,
+    distributions, last_cycle, misses, run_set, worst_hold,
 };
 use experiment::{Setup, results::ResultRow};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -59,7 +59,7 @@ fn load(o: &Options<'_>) -> anyhow::Result<Loaded> {
         model
             .matches(&robot)
             .map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
-        robots.push((stem(&path), robot));
+        robots.push((crate::validate::stem(&path), robot));
     }
     let mut cases = Vec::new();
     for t in &file.trajectories {
@@ -89,11 +89,6 @@ fn load(o: &Options<'_>) -> anyhow::Result<Loaded> {
         model,
         cases,
     })
-}
-
-fn stem(p: &Path) -> String {
-    p.file_stem()
-        .map_or_else(String::new, |s| s.to_string_lossy().into_owned())
 }
 
 pub fn run(o: &Options<'_>) -> anyhow::Result<ExitCode> {
@@ -227,12 +222,7 @@ fn print_distributions(dists: &[Distribution]) {
 
 /// The target controller's last cycle per plant variant: where the misses come from.
 fn print_by_plant(rows: &[SetRow], t: &Targets) {
-    let Some(last) = rows
-        .iter()
-        .filter(|r| r.row.controller == t.controller)
-        .map(|r| r.row.cycle)
-        .max()
-    else {
+    let Some(last) = last_cycle(rows, t.controller) else {
         return;
     };
     let mut by: BTreeMap<&str, Vec<&ResultRow>> = BTreeMap::new();
@@ -268,16 +258,11 @@ fn print_by_plant(rows: &[SetRow], t: &Targets) {
 
 fn print_misses(missed: &[experiment::set::Miss], t: &Targets, rows: &[SetRow]) {
     // the runs held to the error targets: the target controller's last cycle
-    let last = rows
+    let last = last_cycle(rows, t.controller);
+    let held = rows
         .iter()
-        .filter(|r| r.row.controller == t.controller)
-        .map(|r| r.row.cycle)
-        .max();
-    let runs = |c: ControllerKind| {
-        rows.iter()
-            .filter(|r| r.row.controller == c && Some(r.row.cycle) == last)
-            .count()
-    };
+        .filter(|r| r.row.controller == t.controller && Some(r.row.cycle) == last)
+        .count();
     if missed.is_empty() {
         println!("targets: every run meets every target");
         return;
@@ -306,7 +291,7 @@ fn print_misses(missed: &[experiment::set::Miss], t: &Targets, rows: &[SetRow]) 
             .max_by(|a, b| a.value.total_cmp(&b.value));
         let of = match target {
             Target::Mean | Target::Max | Target::SteadyState | Target::ElbowSteadyState => {
-                format!(" of {} {}", runs(t.controller), t.controller.name())
+                format!(" of {held} {}", t.controller.name())
             }
             Target::LeftBound | Target::LaterCycleWorse => String::new(),
         };
@@ -329,22 +314,12 @@ fn print_misses(missed: &[experiment::set::Miss], t: &Targets, rows: &[SetRow]) 
 /// The distribution of each figure over the set (an empirical CDF per controller, its last
 /// cycle), with the targets marked.
 fn plot_distributions(png: &Path, name: &str, rows: &[SetRow], t: &Targets) -> anyhow::Result<()> {
-    let mut kinds: Vec<ControllerKind> = Vec::new();
-    for r in rows {
-        if !kinds.contains(&r.row.controller) {
-            kinds.push(r.row.controller);
-        }
-    }
+    let kinds = controllers_of(rows);
     let figure = |title: &str, value: &dyn Fn(&ResultRow) -> f64, bound: Option<f64>| {
         let series = kinds
             .iter()
             .map(|&k| {
-                let last = rows
-                    .iter()
-                    .filter(|r| r.row.controller == k)
-                    .map(|r| r.row.cycle)
-                    .max()
-                    .unwrap_or(1);
+                let last = last_cycle(rows, k).unwrap_or(1);
                 let mut v: Vec<f64> = rows
                     .iter()
                     .filter(|r| r.row.controller == k && r.row.cycle == last && r.row.stable)

@@ -123,7 +123,7 @@ fn check(path: &Path) -> Result<(String, Option<Trajectory>), String> {
 }
 
 /// A file's name without its extension (`paper` of `deploy/trajectories/paper.toml`).
-fn stem(p: &Path) -> String {
+pub fn stem(p: &Path) -> String {
     p.file_stem()
         .map_or_else(String::new, |s| s.to_string_lossy().into_owned())
 }
