@@ -81,6 +81,8 @@ impl Output {
 pub struct System {
     pub prefix: String,
     children: Vec<(String, Child)>,
+    /// The controller's gains file, if not the shipped one.
+    pub controller_gains: Option<PathBuf>,
 }
 
 impl System {
@@ -89,6 +91,7 @@ impl System {
         Self {
             prefix: format!("s{}{tag}", std::process::id()),
             children: Vec::new(),
+            controller_gains: None,
         }
     }
 
@@ -150,6 +153,10 @@ impl System {
         );
         self.spawn("planner", "planner", &["--robot", robot]);
         self.spawn("observer", "observer", &["--robot", robot]);
+        let gains = self.controller_gains.as_ref().map_or_else(
+            || "deploy/gains/paper.toml".to_owned(),
+            |p| p.display().to_string(),
+        );
         self.spawn(
             "controller",
             "controller",
@@ -160,6 +167,8 @@ impl System {
                 model,
                 "--controller",
                 "ad-jfmf",
+                "--gains",
+                &gains,
             ],
         );
         for i in 0..8 {

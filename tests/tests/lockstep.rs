@@ -12,31 +12,51 @@ use trajectory::Trajectory;
 
 const CYCLES: u64 = 2000;
 
-fn in_process(robot_file: &str, model_file: &str) -> Vec<[f64; 5]> {
+/// The shipped gains, and with them the muscle lengths learnt online (a file of the test's).
+fn gains_file(learning: bool) -> std::path::PathBuf {
+    let shipped = root().join("deploy/gains/paper.toml");
+    if !learning {
+        return shipped;
+    }
+    let path = std::env::temp_dir().join(format!("lockstep-{}-online.toml", std::process::id()));
+    let text = std::fs::read_to_string(&shipped).unwrap() + "\n[online_learning]\n";
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn in_process(robot_file: &str, model_file: &str, gains: &std::path::Path) -> Vec<[f64; 5]> {
     let description = Robot::from_file(root().join(robot_file)).unwrap();
     let model = MuscleModel::load(root().join(model_file)).unwrap();
+    let gains = Gains::from_file(gains).unwrap();
     let setup = Setup {
         plant: description.true_plant(),
         description,
-        gains: Gains::from_file(root().join("deploy/gains/paper.toml")).unwrap(),
+        gains,
         trajectory: Trajectory::from_file(root().join("deploy/trajectories/paper.toml")).unwrap(),
     };
-    let runs = run_cycles(
+    let mut runs = run_cycles(
         &setup,
         ControllerKind::AdJfmf,
         1,
-        || Box::new(controllers::ExactJacobian(model.clone())),
+        || controllers::muscle_source(model.clone(), &gains).unwrap(),
         |_, _| {},
     )
     .unwrap();
-    runs[0].trace.alpha.clone()
+    if gains.online_learning.is_some() {
+        let l = runs[0].online_learning.expect("learning");
+        assert!(l.steps > 10, "the reference run learnt: {l:?}");
+    }
+    // the system's run is as long as the test's cycles
+    runs.swap_remove(0).trace.alpha
 }
 
 /// Starts the shoulder system in lockstep and checks its true joint trajectory against the
-/// in-process experiment's, bit for bit.
-fn lockstep_matches_in_process(tag: &str) {
-    static REFERENCE: std::sync::OnceLock<Vec<[f64; 5]>> = std::sync::OnceLock::new();
+/// in-process experiment's, bit for bit; `learning`: the controller learns the muscle lengths
+/// online (the observer's samples cross the processes too).
+fn lockstep_matches_in_process(tag: &str, learning: bool) {
+    let gains = gains_file(learning);
     let mut sys = System::new(tag);
+    sys.controller_gains = Some(gains.clone());
     let trace = sys.start_shoulder("lockstep", CYCLES);
     let Some(status) = sys.wait_for("gateway", Duration::from_mins(4)) else {
         let exited = sys.exited();
@@ -59,12 +79,11 @@ fn lockstep_matches_in_process(tag: &str) {
         CYCLES,
         "the sim stepped once per cycle"
     );
-    let reference = REFERENCE.get_or_init(|| {
-        in_process(
-            "deploy/robots/anthrob-shoulder.toml",
-            "deploy/models/anthrob-shoulder.json",
-        )
-    });
+    let reference = in_process(
+        "deploy/robots/anthrob-shoulder.toml",
+        "deploy/models/anthrob-shoulder.json",
+        &gains,
+    );
     // the in-process trace keeps every 10th cycle
     let mut compared = 0;
     for (j, expected) in reference.iter().enumerate() {
@@ -87,8 +106,8 @@ fn lockstep_matches_in_process(tag: &str) {
 }
 
 #[test]
-fn lockstep_processes_match_the_in_process_experiment_bit_for_bit() {
-    lockstep_matches_in_process("lock");
+fn lockstep_processes_match_the_in_process_experiment_bit_for_bit_learning_online() {
+    lockstep_matches_in_process("lock", true);
 }
 
 /// Busy-looping processes, killed when dropped.
@@ -117,6 +136,6 @@ fn lockstep_is_bit_identical_while_two_cpu_hogs_run() {
             })
             .collect(),
     );
-    lockstep_matches_in_process("hog");
+    lockstep_matches_in_process("hog", false);
     drop(hogs);
 }

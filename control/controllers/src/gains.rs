@@ -88,6 +88,10 @@ pub struct Gains {
     pub observer: ObserverGains,
     pub schedule: Schedule,
     pub safety: Safety,
+    /// Learning the muscle lengths on during control (off without the section; every field
+    /// of it optional).
+    #[serde(default)]
+    pub online_learning: Option<muscle_model::online::OnlineSettings>,
 }
 
 /// Why a gains file could not be loaded.
@@ -188,6 +192,10 @@ impl Gains {
             self.safety.max_joint_error_rad,
         )?;
         positive("safety.max_force_factor", self.safety.max_force_factor)?;
+        if let Some(o) = &self.online_learning {
+            o.check()
+                .map_err(|e| (format!("online_learning.{}", e.field), e.to_string()))?;
+        }
         Ok(())
     }
 }

@@ -18,6 +18,7 @@ pub mod rbf;
 use actuator::MotorModel;
 use force_distribution::{ForceDistribution, Outcome, SetupError};
 use muscle_model::MuscleModel;
+use muscle_model::online::{Learned, OnlineLearner};
 use robot_description::{MAX_MUSCLES, Robot, SpringLaw};
 use skeleton::{Configuration, Skeleton, VecQ, joint_error};
 use trajectory::Reference;
@@ -95,6 +96,31 @@ pub enum ControllerError {
 pub trait MuscleJacobian: std::fmt::Debug + Send {
     /// Rows `L_i = dl_i/dq` at `alpha`, one per muscle.
     fn jacobian(&self, alpha: &Configuration, out: &mut [VecQ]);
+
+    /// The online learner behind it, if the model learns on during control.
+    fn learner(&self) -> Option<&OnlineLearner> {
+        None
+    }
+
+    /// The same, to learn.
+    fn learner_mut(&mut self) -> Option<&mut OnlineLearner> {
+        None
+    }
+}
+
+/// The learned model, learning on (`gains.online_learning`), with its exact derivative.
+impl MuscleJacobian for OnlineLearner {
+    fn jacobian(&self, alpha: &Configuration, out: &mut [VecQ]) {
+        self.model().jacobian_exact(alpha, out);
+    }
+
+    fn learner(&self) -> Option<&OnlineLearner> {
+        Some(self)
+    }
+
+    fn learner_mut(&mut self) -> Option<&mut OnlineLearner> {
+        Some(self)
+    }
 }
 
 impl MuscleJacobian for MuscleModel {
@@ -112,6 +138,24 @@ impl MuscleJacobian for ExactJacobian {
     fn jacobian(&self, alpha: &Configuration, out: &mut [VecQ]) {
         self.0.jacobian_exact(alpha, out);
     }
+}
+
+/// Where the high level of these gains takes its Jacobian from: the model's exact derivative,
+/// the model learning on with `gains.online_learning`.
+///
+/// # Errors
+/// The online learning's settings are out of range.
+pub fn muscle_source(
+    model: MuscleModel,
+    gains: &Gains,
+) -> Result<Box<dyn MuscleJacobian>, ControllerError> {
+    Ok(match gains.online_learning {
+        Some(settings) => Box::new(
+            OnlineLearner::new(model, settings)
+                .map_err(|e| ControllerError::Model(e.to_string()))?,
+        ),
+        None => Box::new(ExactJacobian(model)),
+    })
 }
 
 /// The high-level controller (200 Hz).
@@ -142,7 +186,8 @@ pub struct HighLevel {
 impl HighLevel {
     /// A high level for the nominal `robot` with its learned muscle model, whose Jacobian it
     /// takes exactly ([`ExactJacobian`]: as accurate as the paper's difference quotient
-    /// against the geometry, in 0.3 of its time; BENCHMARKS.md).
+    /// against the geometry, in 0.3 of its time; BENCHMARKS.md), learning the model on with
+    /// `gains.online_learning` ([`muscle_source`]).
     pub fn new(
         kind: ControllerKind,
         robot: &Robot,
@@ -150,7 +195,7 @@ impl HighLevel {
         gains: &Gains,
     ) -> Result<Self, ControllerError> {
         model.matches(robot).map_err(ControllerError::Model)?;
-        Self::with_jacobian(kind, robot, Box::new(ExactJacobian(model)), gains)
+        Self::with_jacobian(kind, robot, muscle_source(model, gains)?, gains)
     }
 
     /// A high level with any source of the muscle Jacobian.
@@ -225,6 +270,33 @@ impl HighLevel {
         })
     }
 
+    /// Whether it learns the muscle lengths on ([`Self::learn_lengths`]).
+    #[must_use]
+    pub fn learns_online(&self) -> bool {
+        self.model.learner().is_some()
+    }
+
+    /// Learns the muscle lengths from one sample (pose, every muscle's measured length), if
+    /// it learns online; frozen while the caller says so ([`Self::set_learning`]).
+    pub fn learn_lengths(&mut self, alpha: &Configuration, lengths_m: &[f64]) -> Option<Learned> {
+        self.model
+            .learner_mut()
+            .map(|l| l.handle_sample(alpha, lengths_m))
+    }
+
+    /// Stops (or resumes) the online learning (the caller's alarms); the model stays as it is.
+    pub fn set_learning(&mut self, learning: bool) {
+        if let Some(l) = self.model.learner_mut() {
+            l.set_frozen(!learning);
+        }
+    }
+
+    /// The online learner, if any.
+    #[must_use]
+    pub fn learner(&self) -> Option<&OnlineLearner> {
+        self.model.learner()
+    }
+
     /// Whether the adaptation laws run. While the muscles are held passive (a safe stop) the
     /// loop is open: the error the sagging arm builds is not the controller's, and weights
     /// adapted to it would drive the catch-up after the resume. The networks still give
@@ -250,10 +322,15 @@ impl HighLevel {
         self.qp.last_iterations()
     }
 
-    /// Keeps the adaptive weights of another high level (a second cycle of the experiment).
+    /// Keeps the adaptive weights of another high level (a second cycle of the experiment),
+    /// and the muscle lengths it learnt online.
     pub fn take_weights_from(&mut self, other: &HighLevel) {
         self.joint_rbf.clone_from(&other.joint_rbf);
         self.muscle_rbf.clone_from(&other.muscle_rbf);
+        // and what it learnt of the muscle lengths
+        if let (Some(mine), Some(theirs)) = (self.model.learner_mut(), other.model.learner()) {
+            mine.clone_from(theirs);
+        }
     }
 
     /// The adaptive weights: one network per joint (4, unused joints' stay zero) and one per

@@ -411,6 +411,28 @@ fn gains_files_are_checked() {
     assert_eq!(e.field(), Some("observer.epsilon_s"));
     let e = Gains::from_toml_str(&good.replace("[safety]", "[safty]"), "g.toml").unwrap_err();
     assert!(e.to_string().contains("safty"), "{e}");
+    // learning the muscle lengths online: off without the section, its defaults with it
+    assert!(
+        Gains::from_toml_str(&good, "g.toml")
+            .unwrap()
+            .online_learning
+            .is_none()
+    );
+    let on = Gains::from_toml_str(&format!("{good}\n[online_learning]\n"), "g.toml").unwrap();
+    assert_eq!(
+        on.online_learning,
+        Some(muscle_model::online::OnlineSettings::default())
+    );
+    let e = Gains::from_toml_str(
+        &format!("{good}\n[online_learning]\nrate = 2.0\n"),
+        "g.toml",
+    )
+    .unwrap_err();
+    assert_eq!(e.field(), Some("online_learning.rate"));
+    assert!(e.to_string().contains("0 to 1"), "{e}");
+    let e = Gains::from_toml_str(&format!("{good}\n[online_learning]\nrat = 0.1\n"), "g.toml")
+        .unwrap_err();
+    assert!(e.to_string().contains("rat"), "{e}");
     assert!(ControllerKind::from_name("pid").is_err());
     assert_eq!(
         ControllerKind::from_name("ad-jfmf").unwrap(),

@@ -49,6 +49,15 @@ fn control_steps_do_not_allocate() {
     let model = MuscleModel::load(root("deploy/models/anthrob.json")).unwrap();
     let traj = Trajectory::from_file(root("deploy/trajectories/paper.toml")).unwrap();
     let m = robot.muscle_count();
+    let mut learning_gains = gains;
+    learning_gains.online_learning = Some(muscle_model::online::OnlineSettings::default());
+    let mut learning = HighLevel::new(
+        ControllerKind::AdJfmf,
+        &robot,
+        model.clone(),
+        &learning_gains,
+    )
+    .unwrap();
     let mut high = HighLevel::new(ControllerKind::AdJfmf, &robot, model, &gains).unwrap();
     let mut low = MuscleController::new(LowLevelKind::Dsc, &robot, 0, &gains);
     let mut observer = Observer::new(&gains.observer, true);
@@ -63,8 +72,11 @@ fn control_steps_do_not_allocate() {
             frame_age_s: 0.0,
         };
         high.step(&est, &r, 5e-3, &mut out[..m]);
+        learning.step(&est, &r, 5e-3, &mut out[..m]);
     }
     let mut high_allocations = 0;
+    let mut learning_allocations = 0;
+    let mut steps_learnt = 0;
     let mut fast_allocations = 0;
     for k in 0..200 {
         let t = f64::from(k) * 0.07;
@@ -90,9 +102,32 @@ fn control_steps_do_not_allocate() {
         let b = ALLOCATIONS.load(Ordering::Relaxed);
         high.step(&est, &r, 5e-3, &mut out[..m]);
         let c = ALLOCATIONS.load(Ordering::Relaxed);
+        // a sample of the lengths (the model's own, 1 mm off), learnt from, then a step
+        let mut lengths = [0.0; MAX_MUSCLES];
+        learning
+            .learner()
+            .expect("learning")
+            .model()
+            .lengths(&r.alpha, &mut lengths[..m]);
+        lengths[3] += 1e-3;
+        let d = ALLOCATIONS.load(Ordering::Relaxed);
+        let learnt = learning.learn_lengths(&r.alpha, &lengths[..m]);
+        learning.step(&est, &r, 5e-3, &mut out[..m]);
+        let e = ALLOCATIONS.load(Ordering::Relaxed);
+        steps_learnt += usize::from(matches!(
+            learnt,
+            Some(muscle_model::online::Learned::Step { .. })
+        ));
         fast_allocations += b - a;
         high_allocations += c - b;
+        learning_allocations += e - d;
     }
+    assert!(steps_learnt > 50, "{steps_learnt} samples learnt from");
+    assert!(high.learner().is_none(), "no learning without the section");
+    assert_eq!(
+        learning_allocations, 0,
+        "{learning_allocations} allocations in 200 samples learnt and high-level steps"
+    );
     // the 1 kHz path: nothing at all
     assert_eq!(
         fast_allocations, 0,

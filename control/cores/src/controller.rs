@@ -14,13 +14,22 @@
 //! catch-up that stretches tendons past their force bound. A controller that starts while the
 //! system runs (a restart) does not rejoin: the arm is where the trajectory is. While the
 //! muscles are passive the adaptation laws are frozen (the loop is open).
+//!
+//! With `[online_learning]` in its gains it learns the muscle lengths on from the observer's
+//! length samples: the step of cycle `c` first learns from every sample of cycles up to `c`,
+//! in order. That is the same whichever way the inputs come: the observer publishes a cycle's
+//! sample before its estimate, and the shell receives the estimates before the samples
+//! ([`Core::inputs`]'s order), so when an estimate is in, every sample before it is too. The
+//! learning is frozen while the muscles are passive, without a valid estimate, and while the
+//! tracking alarm is up.
 
 use controllers::{ControllerKind, Estimate, HighLevel, MuscleReference as CoreReference};
 use force_distribution::Outcome;
+use muscle_model::online::Learned;
 use nalgebra::{Quaternion, UnitQuaternion};
 use shared_types::{
-    AdaptiveWeights, Alarm, JointState, MAX_MUSCLES, Message, MuscleReference, MuscleReferences,
-    QpOutcome, Reference, SafetyState, Topic,
+    AdaptiveWeights, Alarm, JointState, LengthSample, MAX_MUSCLES, Message, MuscleReference,
+    MuscleReferences, QpOutcome, Reference, SafetyState, Topic,
 };
 use trajectory::Rejoin;
 
@@ -101,6 +110,23 @@ impl QpCounts {
     }
 }
 
+/// What the online learning did with the samples it was handed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LearningCounts {
+    /// Gradient steps taken.
+    pub steps: u64,
+    /// Refused: a length not finite or too far from the model, or not a pose.
+    pub refused: u64,
+    /// Not learnt from: the learning was frozen.
+    pub frozen: u64,
+    /// Not learnt from: the arm had not moved far enough since the last one.
+    pub still: u64,
+    /// Steps that ended at the trust region's edge.
+    pub at_trust_edge: u64,
+    /// The largest distance of a network's weights from the offline model's.
+    pub distance: f64,
+}
+
 /// Why another controller's weights are not taken over.
 #[derive(Debug, thiserror::Error)]
 pub enum TakeOverError {
@@ -172,6 +198,8 @@ pub struct ControllerCore {
     high: HighLevel,
     states: CycleQueue<JointState>,
     references: CycleQueue<Reference>,
+    samples: CycleQueue<LengthSample>,
+    learning: LearningCounts,
     /// Until when it looks for another controller's weights (`None`: no longer).
     taking_over_until: Option<Nanos>,
     forces: [CoreReference; MAX_MUSCLES],
@@ -209,6 +237,8 @@ impl ControllerCore {
             config,
             states: CycleQueue::new(QUEUE),
             references: CycleQueue::new(QUEUE),
+            samples: CycleQueue::new(QUEUE),
+            learning: LearningCounts::default(),
             forces: [CoreReference::default(); MAX_MUSCLES],
             counts: QpCounts::default(),
             weight_norms: (0.0, 0.0),
@@ -258,6 +288,49 @@ impl ControllerCore {
     #[must_use]
     pub fn qp_counts(&self) -> QpCounts {
         self.counts
+    }
+
+    /// What the online learning did (all zero without it).
+    #[must_use]
+    pub fn learning_counts(&self) -> LearningCounts {
+        self.learning
+    }
+
+    /// Learns from the samples up to `cycle` (the step of `cycle` comes next), if it may.
+    fn learn_up_to(&mut self, cycle: u64, estimate_valid: bool) {
+        let may = estimate_valid && self.high.adapting() && self.status.alarm == Alarm::None;
+        self.high.set_learning(may);
+        let m = self.config.muscle_count.min(MAX_MUSCLES);
+        while let Some(x) = self.samples.front().filter(|x| x.cycle <= cycle) {
+            self.samples.pop();
+            let [w, i, j, k] = x.shoulder_wxyz;
+            let q = Quaternion::new(w, i, j, k);
+            let pose = q.coords.iter().all(|c| c.is_finite())
+                && (q.norm() - 1.0).abs() < 1e-3
+                && x.elbow_rad.is_finite()
+                && usize::from(x.muscle_count) == m;
+            if !pose {
+                self.learning.refused += 1;
+                continue;
+            }
+            let alpha = Configuration {
+                shoulder: UnitQuaternion::new_normalize(q),
+                elbow_rad: x.elbow_rad,
+            };
+            match self.high.learn_lengths(&alpha, &x.lengths_m[..m]) {
+                Some(Learned::Step { at_trust_edge, .. }) => {
+                    self.learning.steps += 1;
+                    self.learning.at_trust_edge += u64::from(at_trust_edge);
+                }
+                Some(Learned::Refused { .. }) => self.learning.refused += 1,
+                Some(Learned::Frozen) => self.learning.frozen += 1,
+                Some(Learned::Still) => self.learning.still += 1,
+                Some(Learned::Offsets) | None => {}
+            }
+        }
+        if let Some(l) = self.high.learner() {
+            self.learning.distance = l.distance();
+        }
     }
 
     /// The norms of the adaptive weights (joint, muscle) after the last step.
@@ -331,6 +404,9 @@ impl ControllerCore {
                 return;
             };
             self.states.pop();
+            if self.high.learns_online() {
+                self.learn_up_to(s.cycle, s.valid);
+            }
             let mut msg = MuscleReferences {
                 cycle: s.cycle,
                 muscle_count: m as u8,
@@ -432,11 +508,13 @@ impl ControllerCore {
 
 impl Core for ControllerCore {
     fn inputs(&self) -> &'static [Topic] {
+        // the samples after the estimates (see the module's text)
         &[
             Topic::JointState,
             Topic::Reference,
             Topic::WeightsCheckpoint,
             Topic::SupervisorStatus,
+            Topic::LengthSamples,
         ]
     }
 
@@ -449,6 +527,9 @@ impl Core for ControllerCore {
             Message::JointState(s) => self.handle_joint_state(s, now),
             Message::Reference(r) => self.handle_reference(r, now),
             Message::WeightsCheckpoint(w) => self.handle_checkpoint(w, now),
+            Message::LengthSample(x) if self.high.learns_online() => {
+                self.samples.push(**x);
+            }
             // the status's own time: statuses queued before a stall are old news after it
             Message::SupervisorStatus(s) => {
                 self.watch.heard(s.time_ns.min(now));
@@ -478,6 +559,7 @@ impl Core for ControllerCore {
         match topic {
             Topic::WeightsCheckpoint => self.takes_checkpoints(),
             Topic::SupervisorStatus => self.watch.supervised(),
+            Topic::LengthSamples => self.high.learns_online(),
             _ => true,
         }
     }
@@ -521,7 +603,8 @@ impl Core for ControllerCore {
         Status {
             rejected_inputs: self.status.rejected_inputs
                 + self.states.rejected()
-                + self.references.rejected(),
+                + self.references.rejected()
+                + self.samples.rejected(),
             ..self.status
         }
     }

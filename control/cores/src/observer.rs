@@ -5,16 +5,47 @@
 //! cycle, if any, is published before its sensors). A camera frame that is no rotation (not
 //! finite, not of unit length) is rejected and counted. Without a valid frame for longer
 //! than its bound the estimate drifts: the alarm is raised (the supervisor then safe-stops).
+//!
+//! With the robot's length readout it also pairs each valid frame with the readings of the
+//! cycle nearest its exposure (of the last [`HISTORY`] cycles worked on) into a
+//! [`LengthSample`], published before the cycle's estimate: what the controller learns the
+//! muscle lengths from online. The pairing uses only the cycles worked on, in order, so the
+//! samples are the same however the inputs arrived.
+
+use std::sync::Arc;
 
 use controllers::{Gains, Observer, ObserverInput};
+use muscle_model::LengthReadout;
 use nalgebra::{Quaternion, UnitQuaternion};
-use shared_types::{Alarm, JointState, Message, MocapFrame, Reference, Topic};
+use shared_types::{
+    Alarm, JointState, LengthSample, MAX_MUSCLES, Message, MocapFrame, MuscleSensors, Reference,
+    Topic,
+};
 use skeleton::VecQ;
 
 use crate::{Core, CycleQueue, Nanos, Outbox, Output, Status, Supervision, SupervisorWatch};
 
 /// Inputs kept waiting per stream (the subscriber buffers' depth).
 const QUEUE: usize = 64;
+
+/// Cycles of readings kept to pair with late camera frames (the camera's latency is some tens
+/// of cycles).
+pub const HISTORY: usize = 64;
+
+/// Of each cycle's sensors, what the observer takes: the elbow potentiometer and, with a
+/// readout, the muscles' lengths.
+#[derive(Debug, Clone, Copy)]
+struct Readings {
+    cycle: u64,
+    elbow_rad: Option<f64>,
+    lengths_m: [f64; MAX_MUSCLES],
+}
+
+impl crate::queue::Cycled for Readings {
+    fn cycle(&self) -> u64 {
+        self.cycle
+    }
+}
 
 /// The observer's bounds.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -27,6 +58,28 @@ pub struct ObserverConfig {
     pub mocap_timeout_s: f64,
     /// Started by a supervisor (how it watches it): it ends once the supervisor is gone.
     pub supervision: Option<Supervision>,
+    /// How the muscles' lengths are read (the nominal robot's): with it, length samples.
+    pub lengths: Option<LengthReadout>,
+}
+
+impl ObserverConfig {
+    /// The observer of the nominal `robot` under `gains`, with its length readout.
+    #[must_use]
+    pub fn new(
+        robot: &robot_description::Robot,
+        gains: &Gains,
+        mocap_timeout_s: f64,
+        supervision: Option<Supervision>,
+    ) -> Self {
+        Self {
+            cycle_s: robot.driver.cycle_s,
+            has_elbow: robot.elbow.is_some(),
+            high_level_every_cycles: u64::from(gains.schedule.high_level_every_cycles),
+            mocap_timeout_s,
+            supervision,
+            lengths: Some(LengthReadout::of(robot)),
+        }
+    }
 }
 
 /// The observer's core.
@@ -34,8 +87,11 @@ pub struct ObserverConfig {
 pub struct ObserverCore {
     config: ObserverConfig,
     observer: Observer,
-    /// Of each cycle's sensors, what the observer takes: the elbow potentiometer.
-    sensors: CycleQueue<(u64, Option<f64>)>,
+    sensors: CycleQueue<Readings>,
+    /// The readings of the last cycles worked on, by cycle modulo [`HISTORY`].
+    history: Box<[Readings; HISTORY]>,
+    /// Where the published samples live (filled again each time).
+    sample_slot: Arc<LengthSample>,
     references: CycleQueue<Reference>,
     frames: CycleQueue<MocapFrame>,
     first_cycle: Option<u64>,
@@ -62,6 +118,14 @@ impl ObserverCore {
             observer: Observer::new(&gains.observer, config.has_elbow),
             config,
             sensors: CycleQueue::new(QUEUE),
+            history: Box::new(
+                [Readings {
+                    cycle: u64::MAX,
+                    elbow_rad: None,
+                    lengths_m: [0.0; MAX_MUSCLES],
+                }; HISTORY],
+            ),
+            sample_slot: Arc::new(LengthSample::default()),
             references: CycleQueue::new(QUEUE),
             frames: CycleQueue::new(QUEUE),
             first_cycle: None,
@@ -78,8 +142,57 @@ impl ObserverCore {
         cycle.is_multiple_of(self.config.high_level_every_cycles.max(1))
     }
 
+    /// What the observer keeps of a cycle's sensors.
+    fn readings(&self, s: &MuscleSensors) -> Readings {
+        let mut r = Readings {
+            cycle: s.cycle,
+            elbow_rad: s.has_elbow.then_some(s.elbow_rad),
+            lengths_m: [f64::NAN; MAX_MUSCLES],
+        };
+        if let Some(readout) = &self.config.lengths {
+            let m = readout.muscle_count().min(usize::from(s.muscle_count));
+            for (i, (l, x)) in r.lengths_m.iter_mut().zip(&s.muscles).enumerate().take(m) {
+                *l = if x.valid {
+                    readout.length_m(i, x.spindle_rad, x.force_n)
+                } else {
+                    f64::NAN
+                };
+            }
+        }
+        r
+    }
+
+    /// The sample of a valid frame that came in `cycle`, if its exposure's readings are kept.
+    fn sample(
+        &self,
+        cycle: u64,
+        shoulder: &UnitQuaternion<f64>,
+        capture_time_s: f64,
+    ) -> Option<LengthSample> {
+        let readout = self.config.lengths?;
+        let at = (capture_time_s / self.config.cycle_s).round();
+        if !(at >= 0.0 && at <= cycle as f64) {
+            return None;
+        }
+        let reading_cycle = at as u64;
+        let r = &self.history[(reading_cycle % HISTORY as u64) as usize];
+        if r.cycle != reading_cycle {
+            return None;
+        }
+        let q = shoulder.quaternion();
+        Some(LengthSample {
+            cycle,
+            reading_cycle,
+            shoulder_wxyz: [q.w, q.i, q.j, q.k],
+            elbow_rad: r.elbow_rad.unwrap_or(0.0),
+            muscle_count: readout.muscle_count() as u8,
+            lengths_m: r.lengths_m,
+        })
+    }
+
     fn work(&mut self) {
-        while let Some((cycle, elbow_rad)) = self.sensors.front() {
+        while let Some(readings) = self.sensors.front() {
+            let (cycle, elbow_rad) = (readings.cycle, readings.elbow_rad);
             let Some(r) = self.references.take(cycle) else {
                 // the sensors' reference will never come (published before this process
                 // subscribed)
@@ -91,6 +204,7 @@ impl ObserverCore {
                 return;
             };
             self.sensors.pop();
+            self.history[(cycle % HISTORY as u64) as usize] = readings;
             let frame = self.frames.take_up_to(cycle).and_then(|f| {
                 let p = plausible(&f);
                 if p.is_none() {
@@ -98,6 +212,10 @@ impl ObserverCore {
                 }
                 p
             });
+            if let Some(sample) = frame.and_then(|(q, t)| self.sample(cycle, &q, t)) {
+                let s = shared_types::refill(&mut self.sample_slot, sample);
+                self.out.publish(Message::LengthSample(s));
+            }
             let dt = self.config.cycle_s;
             let input = ObserverInput {
                 mocap: frame,
@@ -147,14 +265,14 @@ impl Core for ObserverCore {
     }
 
     fn outputs(&self) -> &'static [Topic] {
-        &[Topic::JointState]
+        &[Topic::LengthSamples, Topic::JointState]
     }
 
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         match message {
             Message::MuscleSensors(s) => {
-                self.sensors
-                    .push((s.cycle, s.has_elbow.then_some(s.elbow_rad)));
+                let r = self.readings(s);
+                self.sensors.push(r);
             }
             Message::Reference(r) => {
                 self.references.push(*r);
@@ -218,6 +336,7 @@ mod tests {
             high_level_every_cycles: 5,
             mocap_timeout_s: 0.5,
             supervision: None,
+            lengths: None,
         }
     }
 
@@ -291,6 +410,80 @@ mod tests {
             };
             assert_eq!(o.status().alarm, expected, "cycle {k}");
         }
+    }
+
+    #[test]
+    fn a_valid_frame_gives_a_length_sample_of_its_exposures_readings_before_the_estimate() {
+        let r = crate::testing::robot("anthrob.toml");
+        let readout = LengthReadout::of(&r);
+        let mut o = ObserverCore::new(
+            ObserverConfig {
+                lengths: Some(readout),
+                ..config()
+            },
+            &gains(),
+        );
+        let with_spindles = |k: u64| {
+            let mut s = sensors(k);
+            for (i, m) in s.muscles.iter_mut().enumerate() {
+                m.spindle_rad = k as f64 * 0.01 + i as f64;
+                m.force_n = 20.0;
+                m.valid = true;
+            }
+            s
+        };
+        let mut outputs = Vec::new();
+        for k in 0..=70 {
+            if k == 30 {
+                // exposed at cycle 12
+                o.handle_message(
+                    &Message::Mocap(MocapFrame {
+                        cycle: 30,
+                        capture_time_s: 0.0121,
+                        shoulder_wxyz: [1.0, 0.0, 0.0, 0.0],
+                    }),
+                    0,
+                );
+            }
+            if k == 70 {
+                // exposed beyond the history kept
+                o.handle_message(
+                    &Message::Mocap(MocapFrame {
+                        cycle: 70,
+                        capture_time_s: 0.002,
+                        shoulder_wxyz: [1.0, 0.0, 0.0, 0.0],
+                    }),
+                    0,
+                );
+            }
+            o.handle_message(
+                &Message::MuscleSensors(std::sync::Arc::new(with_spindles(k))),
+                0,
+            );
+            o.handle_message(&Message::Reference(reference(k)), 0);
+            outputs.extend(drain(&mut o));
+        }
+        let samples: Vec<(usize, LengthSample)> = outputs
+            .iter()
+            .enumerate()
+            .filter_map(|(i, x)| match x {
+                Output::Publish(Message::LengthSample(s)) => Some((i, **s)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(samples.len(), 1, "one frame within the history");
+        let (at, s) = samples[0];
+        assert_eq!((s.cycle, s.reading_cycle, s.muscle_count), (30, 12, 11));
+        let r12 = with_spindles(12);
+        for i in 0..11 {
+            let l = readout.length_m(i, r12.muscles[i].spindle_rad, 20.0);
+            assert_eq!(s.lengths_m[i].to_bits(), l.to_bits(), "muscle {i}");
+        }
+        assert_eq!(s.elbow_rad, 0.3);
+        assert!(
+            matches!(&outputs[at + 1], Output::Publish(Message::JointState(j)) if j.cycle == 30),
+            "the sample goes out before its cycle's estimate"
+        );
     }
 
     #[test]

@@ -11,7 +11,7 @@
 use std::collections::VecDeque;
 
 use shared_types::{
-    JointState, MocapFrame, MuscleCommand, MuscleReferences, MuscleSensors, Reference,
+    JointState, LengthSample, MocapFrame, MuscleCommand, MuscleReferences, MuscleSensors, Reference,
 };
 
 /// A message that belongs to a cycle.
@@ -35,7 +35,8 @@ cycled!(
     JointState,
     Reference,
     MuscleReferences,
-    MuscleCommand
+    MuscleCommand,
+    LengthSample
 );
 
 /// A value tagged with its cycle.

@@ -12,7 +12,7 @@
 //! (the paper neglects the stretch; within the band it is about a third of a millimetre).
 
 use controllers::{Gains, LowLevelKind, MuscleController, MuscleInput, MuscleReference};
-use muscle_model::Sample;
+use muscle_model::{LengthReadout, Sample};
 use nalgebra::{Unit, UnitQuaternion, Vector3};
 use plant::Plant;
 use robot_description::{MAX_MUSCLES, Robot};
@@ -121,6 +121,7 @@ pub fn collect_samples(
     let mut history = vec![(f64::NAN, [0.0; MAX_MUSCLES], [0.0; MAX_MUSCLES], 0.0); HISTORY];
     let mut commands = [None; MAX_MUSCLES];
     let mut samples = Vec::with_capacity(config.samples);
+    let readout = LengthReadout::of(description);
     let mut stats = SweepStats::default();
     let max_cycles = ((config.samples as f64 / 60.0) * 4.0 / dt) as u64 + 10_000;
     let mut k = 0u64;
@@ -156,9 +157,7 @@ pub fn collect_samples(
                 if in_band {
                     let mut lengths_m = [0.0; MAX_MUSCLES];
                     for i in 0..m {
-                        let mu = &description.muscles[i];
-                        lengths_m[i] =
-                            -mu.spindle_radius_m * spindle[i] + mu.spring.stretch_m(force[i]);
+                        lengths_m[i] = readout.length_m(i, spindle[i], force[i]);
                     }
                     samples.push(Sample {
                         alpha: Configuration {

@@ -6,6 +6,7 @@ use controllers::ControllerKind;
 use serde::{Deserialize, Serialize};
 
 use crate::RunResult;
+use crate::run::LearningCounts;
 
 /// A `results.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -49,6 +50,9 @@ pub struct ResultRow {
     pub joint_weight_norm: f64,
     #[serde(with = "nan_as_null")]
     pub muscle_weight_norm: f64,
+    /// What learning the muscle lengths online did (none when it was off).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub online_learning: Option<LearningCounts>,
 }
 
 impl ResultRow {
@@ -73,6 +77,7 @@ impl ResultRow {
             qp_failed: r.qp.failed,
             joint_weight_norm: r.joint_weight_norm,
             muscle_weight_norm: r.muscle_weight_norm,
+            online_learning: r.online_learning,
         }
     }
 }
@@ -193,6 +198,7 @@ mod tests {
             qp_failed: 0,
             joint_weight_norm: 1.5,
             muscle_weight_norm: 0.25,
+            online_learning: None,
         }
     }
 

@@ -22,6 +22,7 @@
 //! computes the same numbers as this function.
 
 use controllers::{ControllerKind, Gains, HighLevel, MuscleJacobian};
+pub use cores::controller::LearningCounts;
 pub use cores::controller::QpCounts as Counts;
 use plant::Plant;
 use robot_description::Robot;
@@ -65,6 +66,8 @@ pub struct RunResult {
     pub qp: Counts,
     pub joint_weight_norm: f64,
     pub muscle_weight_norm: f64,
+    /// What learning the muscle lengths online did, if it was on.
+    pub online_learning: Option<LearningCounts>,
     pub simulated_s: f64,
     #[serde(skip)]
     pub trace: Trace,
@@ -207,6 +210,11 @@ pub fn run(
         qp: counts,
         joint_weight_norm: weights.0,
         muscle_weight_norm: weights.1,
+        online_learning: system
+            .controller()
+            .high_level()
+            .learns_online()
+            .then(|| system.controller().learning_counts()),
         simulated_s: done as f64 * dt,
         trace,
     };

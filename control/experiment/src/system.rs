@@ -93,16 +93,7 @@ impl InProcess {
                 d.elbow.is_some(),
                 d.driver.cycle_s,
             ),
-            observer: ObserverCore::new(
-                ObserverConfig {
-                    cycle_s: d.driver.cycle_s,
-                    has_elbow: d.elbow.is_some(),
-                    high_level_every_cycles: u64::from(g.schedule.high_level_every_cycles),
-                    mocap_timeout_s: 0.5,
-                    supervision: None,
-                },
-                g,
-            ),
+            observer: ObserverCore::new(ObserverConfig::new(d, g, 0.5, None), g),
             controller: ControllerCore::new(
                 high,
                 ControllerConfig::new(m, g.schedule.high_level_every_cycles, d.driver.cycle_s, 0),

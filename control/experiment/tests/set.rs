@@ -101,6 +101,7 @@ fn row(traj: &str, kind: ControllerKind, cycle: u32, mean: f64, max: f64, stable
             qp_failed: 0,
             joint_weight_norm: 0.0,
             muscle_weight_norm: 0.0,
+            online_learning: None,
         },
     }
 }

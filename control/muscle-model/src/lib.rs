@@ -131,6 +131,53 @@ pub struct Sample {
     pub lengths_m: [f64; MAX_MUSCLES],
 }
 
+/// How a muscle's length is read from its sensors, as the sweep and the online learner take
+/// it: `-r_s theta + d(f)`, the tendon the spindle took up, corrected by the nominal spring's
+/// stretch at the measured force (so up to the spindle's zero).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LengthReadout {
+    muscle_count: usize,
+    spindle_radius_m: [f64; MAX_MUSCLES],
+    spring: [robot_description::SpringLaw; MAX_MUSCLES],
+}
+
+impl LengthReadout {
+    /// The readout of the nominal `robot`.
+    #[must_use]
+    pub fn of(robot: &Robot) -> Self {
+        let zero = robot_description::SpringLaw {
+            k1_n_per_m: 1.0,
+            k2_n_per_m2: 0.0,
+        };
+        let mut r = Self {
+            muscle_count: robot.muscle_count(),
+            spindle_radius_m: [0.0; MAX_MUSCLES],
+            spring: [zero; MAX_MUSCLES],
+        };
+        for (i, mu) in robot.muscles.iter().enumerate().take(MAX_MUSCLES) {
+            r.spindle_radius_m[i] = mu.spindle_radius_m;
+            r.spring[i] = mu.spring;
+        }
+        r
+    }
+
+    #[must_use]
+    pub fn muscle_count(&self) -> usize {
+        self.muscle_count
+    }
+
+    /// Muscle `i`'s length from its spindle angle and its measured force (NaN in, NaN out).
+    #[must_use]
+    pub fn length_m(&self, i: usize, spindle_rad: f64, force_n: f64) -> f64 {
+        let stretch = if force_n.is_nan() {
+            f64::NAN
+        } else {
+            self.spring[i].stretch_m(force_n)
+        };
+        -self.spindle_radius_m[i] * spindle_rad + stretch
+    }
+}
+
 impl MuscleModel {
     /// Fits one network per joint group. Samples are split in order: the first
     /// `1 - validation_fraction` train, the rest validate (they come from one continuous sweep,

@@ -15,8 +15,10 @@ use skeleton::Configuration;
 
 use crate::{MuscleModel, mlp};
 
-/// How fast and how far the model may move.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// How fast and how far the model may move (the gains file's `[online_learning]`, every field
+/// optional).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct OnlineSettings {
     /// The gradient step per sample (standardised units, as the training's).
     pub rate: f64,
@@ -26,6 +28,14 @@ pub struct OnlineSettings {
     pub trust_radius: f64,
     /// A sample with a muscle further than this from the model (after its offset) is refused.
     pub max_residual_m: f64,
+    /// A sample is learnt from only once the arm has moved this far (rad, shoulder and elbow)
+    /// from the last one learnt: a held pose would otherwise be fitted again and again, at
+    /// the expense of everywhere else.
+    pub min_move_rad: f64,
+    /// Poses over the workspace at which each step also rehearses the offline model (one per
+    /// step, in turn): what the control's samples do not reach stays as it was learned.
+    /// 0: none.
+    pub rehearsal_poses: usize,
 }
 
 impl Default for OnlineSettings {
@@ -39,6 +49,8 @@ impl Default for OnlineSettings {
             offset_rate: 0.02,
             trust_radius: 0.5,
             max_residual_m: 0.05,
+            min_move_rad: 0.05,
+            rehearsal_poses: 256,
         }
     }
 }
@@ -76,6 +88,14 @@ impl OnlineSettings {
             1e-6,
             1.0,
             "1e-6 to 1 m",
+        )?;
+        within("min_move_rad", self.min_move_rad, 0.0, 1.0, "0 to 1 rad")?;
+        within(
+            "rehearsal_poses",
+            self.rehearsal_poses as f64,
+            0.0,
+            4096.0,
+            "0 to 4096",
         )
     }
 }
@@ -87,6 +107,8 @@ pub enum Learned {
     Frozen,
     /// The first sample: it set the offsets.
     Offsets,
+    /// The arm has not moved far enough since the last sample learnt from.
+    Still,
     /// Refused: a length not finite, or further than `max_residual_m` from the model (the
     /// largest residual, NaN for a non-finite one).
     Refused { residual_m: f64 },
@@ -107,6 +129,43 @@ pub struct OnlineLearner {
     offsets_m: [f64; MAX_MUSCLES],
     has_offsets: bool,
     frozen: bool,
+    /// The pose of the last sample learnt from.
+    last_pose: Option<Configuration>,
+    /// The rehearsal poses and the offline model's lengths there.
+    rehearsal: Vec<(Configuration, [f64; MAX_MUSCLES])>,
+    next_rehearsal: usize,
+}
+
+/// The workspace the rehearsal poses cover (the sweep's range): shoulder swing up to this in
+/// any direction, twist within its plus or minus, elbow between these.
+const REHEARSAL_SWING_RAD: f64 = 1.0;
+const REHEARSAL_TWIST_RAD: f64 = 0.5;
+const REHEARSAL_ELBOW_RAD: [f64; 2] = [0.2, 2.2];
+
+/// The `k`-th of `n` rehearsal poses: a low-discrepancy sequence (the R4 sequence) over the
+/// workspace, the same on every machine.
+fn rehearsal_pose(k: usize) -> Configuration {
+    use nalgebra::{Unit, UnitQuaternion, Vector3};
+    // the generalised golden ratio of dimension 4 (x^5 = x + 1)
+    const PHI: f64 = 1.167_303_978_261_418_7;
+    let u = |d: i32| (0.5 + (k as f64 + 1.0) / PHI.powi(d)).fract();
+    let dir = std::f64::consts::TAU * u(1);
+    let swing = REHEARSAL_SWING_RAD * u(2).sqrt();
+    let twist = REHEARSAL_TWIST_RAD * (2.0 * u(3) - 1.0);
+    let elbow = REHEARSAL_ELBOW_RAD[0] + (REHEARSAL_ELBOW_RAD[1] - REHEARSAL_ELBOW_RAD[0]) * u(4);
+    let axis = Unit::new_normalize(Vector3::new(dir.cos(), dir.sin(), 0.0));
+    Configuration {
+        shoulder: UnitQuaternion::from_axis_angle(&axis, swing)
+            * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), twist),
+        elbow_rad: elbow,
+    }
+}
+
+/// How far apart two poses are: the shoulder's rotation angle and the elbow's difference.
+fn moved_rad(a: &Configuration, b: &Configuration) -> f64 {
+    a.shoulder
+        .angle_to(&b.shoulder)
+        .hypot(a.elbow_rad - b.elbow_rad)
 }
 
 impl OnlineLearner {
@@ -116,6 +175,15 @@ impl OnlineLearner {
     /// A setting out of its range.
     pub fn new(model: MuscleModel, settings: OnlineSettings) -> Result<Self, SettingsError> {
         settings.check()?;
+        let m = model.muscle_count();
+        let rehearsal = (0..settings.rehearsal_poses)
+            .map(|k| {
+                let alpha = rehearsal_pose(k);
+                let mut lengths = [0.0; MAX_MUSCLES];
+                model.lengths(&alpha, &mut lengths[..m]);
+                (alpha, lengths)
+            })
+            .collect();
         Ok(Self {
             offline: model.clone(),
             model,
@@ -123,6 +191,9 @@ impl OnlineLearner {
             offsets_m: [0.0; MAX_MUSCLES],
             has_offsets: false,
             frozen: false,
+            last_pose: None,
+            rehearsal,
+            next_rehearsal: 0,
         })
     }
 
@@ -167,6 +238,7 @@ impl OnlineLearner {
                 self.offsets_m[i] = lengths_m[i] - predicted[i];
             }
             self.has_offsets = true;
+            self.last_pose = Some(*alpha);
             return Learned::Offsets;
         }
         let residual_m = (0..m)
@@ -175,20 +247,38 @@ impl OnlineLearner {
         if residual_m.is_nan() || residual_m > self.settings.max_residual_m {
             return Learned::Refused { residual_m };
         }
+        if self
+            .last_pose
+            .is_some_and(|p| moved_rad(&p, alpha) < self.settings.min_move_rad)
+        {
+            return Learned::Still;
+        }
         let s = self.settings;
         for i in 0..m {
             self.offsets_m[i] += s.offset_rate * (lengths_m[i] - predicted[i] - self.offsets_m[i]);
         }
+        self.last_pose = Some(*alpha);
         let mut at_trust_edge = false;
         let mut x = [0.0; 5];
         let mut target = [0.0; mlp::MAX_IO];
+        let rehearsed = self.rehearsal.get(self.next_rehearsal);
         for (g, o) in self.model.groups.iter_mut().zip(&self.offline.groups) {
             g.inputs.write(alpha, &mut x);
             for (k, &i) in g.muscles.iter().enumerate() {
                 target[k] = lengths_m[i] - self.offsets_m[i];
             }
             g.mlp.learn_sample(&x, &target, s.rate);
+            if let Some((pose, lengths)) = rehearsed {
+                g.inputs.write(pose, &mut x);
+                for (k, &i) in g.muscles.iter().enumerate() {
+                    target[k] = lengths[i];
+                }
+                g.mlp.learn_sample(&x, &target, s.rate);
+            }
             at_trust_edge |= g.mlp.clamp_to(&o.mlp, s.trust_radius);
+        }
+        if !self.rehearsal.is_empty() {
+            self.next_rehearsal = (self.next_rehearsal + 1) % self.rehearsal.len();
         }
         Learned::Step {
             residual_m,

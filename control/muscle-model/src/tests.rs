@@ -225,21 +225,41 @@ fn the_online_learner_sets_offsets_refuses_what_it_cannot_explain_and_stops_when
         shoulder: r.initial_pose.shoulder,
         elbow_rad: r.initial_pose.elbow_rad,
     };
-    let mut lengths = [0.0; MAX_MUSCLES];
-    model.lengths(&alpha, &mut lengths[..m]);
-    // the spindles' zero: any constant per muscle
-    for (i, l) in lengths[..m].iter_mut().enumerate() {
-        *l += 0.1 * i as f64;
-    }
+    // the model's lengths at a pose moved by `swing_rad`, plus the spindles' zero (any
+    // constant per muscle)
+    let at = |swing_rad: f64| {
+        let alpha = Configuration {
+            shoulder: alpha.shoulder
+                * nalgebra::UnitQuaternion::from_axis_angle(
+                    &nalgebra::Vector3::x_axis(),
+                    swing_rad,
+                ),
+            elbow_rad: alpha.elbow_rad,
+        };
+        let mut lengths = [0.0; MAX_MUSCLES];
+        model.lengths(&alpha, &mut lengths[..m]);
+        for (i, l) in lengths[..m].iter_mut().enumerate() {
+            *l += 0.1 * i as f64;
+        }
+        (alpha, lengths)
+    };
+    let (alpha, lengths) = at(0.0);
     assert_eq!(
         learner.handle_sample(&alpha, &lengths[..m]),
         online::Learned::Offsets
     );
-    // the same lengths again: nothing left to learn
-    match learner.handle_sample(&alpha, &lengths[..m]) {
+    // the arm has not moved: a held pose is not fitted again and again
+    assert_eq!(
+        learner.handle_sample(&alpha, &lengths[..m]),
+        online::Learned::Still
+    );
+    let (moved, moved_lengths) = at(0.1);
+    // the model's own lengths elsewhere: nothing left to learn
+    match learner.handle_sample(&moved, &moved_lengths[..m]) {
         online::Learned::Step { residual_m, .. } => assert!(residual_m < 1e-12, "{residual_m}"),
         other => panic!("{other:?}"),
     }
+    let (alpha, lengths) = at(0.2);
     // a tendon 8 cm off is not the model's to learn
     let mut slipped = lengths;
     slipped[2] += 0.08;
@@ -268,4 +288,55 @@ fn the_online_learner_sets_offsets_refuses_what_it_cannot_explain_and_stops_when
         online::Learned::Step { .. }
     ));
     assert_ne!(learner.model(), &before);
+}
+
+#[test]
+fn rehearsing_the_offline_model_keeps_what_the_samples_do_not_reach() {
+    let model = MuscleModel::load(format!(
+        "{}/../../deploy/models/anthrob.json",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap();
+    let m = model.muscle_count();
+    let pose = |swing_rad: f64, about: nalgebra::Unit<nalgebra::Vector3<f64>>| Configuration {
+        shoulder: nalgebra::UnitQuaternion::from_axis_angle(&about, swing_rad),
+        elbow_rad: 1.0,
+    };
+    let x = nalgebra::Vector3::x_axis();
+    // far from where the samples are
+    let elsewhere = [
+        pose(0.8, nalgebra::Vector3::y_axis()),
+        pose(-0.7, nalgebra::Vector3::y_axis()),
+    ];
+    let drift = |rehearsal_poses: usize| {
+        let settings = online::OnlineSettings {
+            rehearsal_poses,
+            ..online::OnlineSettings::default()
+        };
+        let mut learner = online::OnlineLearner::new(model.clone(), settings).unwrap();
+        // a region the lengths are 3 mm further from, back and forth
+        for k in 0..600 {
+            let alpha = pose(0.1 * f64::from(k % 2), x);
+            let mut lengths = [0.0; MAX_MUSCLES];
+            model.lengths(&alpha, &mut lengths[..m]);
+            for l in &mut lengths[..m] {
+                *l += 0.003 * f64::from(k % 2);
+            }
+            learner.handle_sample(&alpha, &lengths[..m]);
+        }
+        let (mut a, mut b) = ([0.0; MAX_MUSCLES], [0.0; MAX_MUSCLES]);
+        elsewhere
+            .iter()
+            .map(|p| {
+                model.lengths(p, &mut a[..m]);
+                learner.model().lengths(p, &mut b[..m]);
+                (0..m).map(|i| (a[i] - b[i]).abs()).fold(0.0, f64::max)
+            })
+            .fold(0.0, f64::max)
+    };
+    let (with, without) = (drift(256), drift(0));
+    assert!(
+        with < 0.5 * without,
+        "the lengths elsewhere moved {with:.2e} m with rehearsal, {without:.2e} m without"
+    );
 }

@@ -12,7 +12,7 @@ use crate::{RecordError, Recording, RecordingStats};
 
 /// Every topic a process core publishes (the bus's frames come through
 /// [`RecorderCore::handle_can_frame`]).
-pub const RECORDED_TOPICS: [Topic; 19] = [
+pub const RECORDED_TOPICS: [Topic; 20] = [
     Topic::MuscleSensors,
     Topic::Mocap,
     Topic::JointState,
@@ -32,6 +32,7 @@ pub const RECORDED_TOPICS: [Topic; 19] = [
     Topic::Journal,
     Topic::ProcessStarts,
     Topic::CycleTimes,
+    Topic::LengthSamples,
 ];
 
 /// After the supervisor's `done`, the processes' last heartbeats and summaries still come.

@@ -66,7 +66,7 @@ pub enum RecordedError {
 }
 
 /// The topics whose messages a replay needs: what the replayed cores take and publish.
-pub const REPLAYED_TOPICS: [Topic; 9] = [
+pub const REPLAYED_TOPICS: [Topic; 10] = [
     Topic::MuscleSensors,
     Topic::Mocap,
     Topic::JointState,
@@ -76,6 +76,7 @@ pub const REPLAYED_TOPICS: [Topic; 9] = [
     Topic::SupervisorStatus,
     Topic::AdaptiveWeights,
     Topic::WeightsCheckpoint,
+    Topic::LengthSamples,
 ];
 
 impl Recorded {

@@ -84,7 +84,7 @@ pub struct MusclePath {
 }
 
 /// Series elastic element: f = k1 d + k2 d^2 for stretch d >= 0.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SpringLaw {
     pub k1_n_per_m: f64,
     pub k2_n_per_m2: f64,

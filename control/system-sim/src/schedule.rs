@@ -167,7 +167,7 @@ fn log_uniform(rng: &mut ChaCha8Rng, lo: Nanos, hi: Nanos) -> Nanos {
     rng.random_range(a..b).exp() as Nanos
 }
 
-const TOPICS: [Topic; 7] = [
+const TOPICS: [Topic; 8] = [
     Topic::MuscleSensors,
     Topic::MuscleCommands,
     Topic::MuscleReferences,
@@ -175,6 +175,7 @@ const TOPICS: [Topic; 7] = [
     Topic::Reference,
     Topic::Mocap,
     Topic::SupervisorStatus,
+    Topic::LengthSamples,
 ];
 
 fn process(rng: &mut ChaCha8Rng, muscles: usize, gateway: bool) -> ProcessName {

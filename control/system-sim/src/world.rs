@@ -396,13 +396,7 @@ impl<'a> World<'a> {
                     .supervised(Some(bp.supervisor.supervision)),
             ),
             ProcessKind::Observer => Box::new(ObserverCore::new(
-                ObserverConfig {
-                    cycle_s: d.driver.cycle_s,
-                    has_elbow: d.elbow.is_some(),
-                    high_level_every_cycles: u64::from(every),
-                    mocap_timeout_s: 0.5,
-                    supervision: Some(bp.supervisor.supervision),
-                },
+                ObserverConfig::new(d, &bp.gains, 0.5, Some(bp.supervisor.supervision)),
                 &bp.gains,
             )),
             ProcessKind::Controller => {
@@ -1551,6 +1545,12 @@ fn ahead(m: &Message) -> Option<Message> {
             cycle: x.cycle + AHEAD,
             ..*x
         }),
+        Message::LengthSample(s) => {
+            let mut v = **s;
+            v.cycle += AHEAD;
+            v.reading_cycle += AHEAD;
+            Message::LengthSample(std::sync::Arc::new(v))
+        }
         _ => return None,
     })
 }

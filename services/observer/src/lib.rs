@@ -42,13 +42,12 @@ pub fn build(args: &Args, started: &Started) -> Result<(ObserverCore, u64), Buil
     let gains = Gains::from_file(&args.gains)?;
     let every = u64::from(gains.schedule.high_level_every_cycles);
     let core = ObserverCore::new(
-        ObserverConfig {
-            cycle_s: robot.driver.cycle_s,
-            has_elbow: robot.elbow.is_some(),
-            high_level_every_cycles: every,
-            mocap_timeout_s: args.mocap_timeout_ms as f64 / 1e3,
-            supervision: started.supervision,
-        },
+        ObserverConfig::new(
+            &robot,
+            &gains,
+            args.mocap_timeout_ms as f64 / 1e3,
+            started.supervision,
+        ),
         &gains,
     );
     Ok((core, every.max(1)))

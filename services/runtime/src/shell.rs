@@ -503,6 +503,7 @@ any_port! {
     Journal / Journal(shared_types::JournalBatch) = JOURNAL, |_: &mut Keep<_>, m| Message::Journal(Box::new(m));
     ProcessStarts / ProcessStart(shared_types::ProcessStart) = PROCESS_STARTS, |_: &mut Keep<_>, m| Message::ProcessStart(Box::new(m));
     CycleTimes / CycleTimes(shared_types::CycleTimes) = CYCLE_TIMES, |_: &mut Keep<_>, m| Message::CycleTimes(Box::new(m));
+    LengthSamples / LengthSample(shared_types::LengthSample) = LENGTH_SAMPLES, |k: &mut Keep<_>, m| Message::LengthSample(k.wrap(m));
 }
 
 /// The ports of a core: a subscriber per topic it takes, a publisher per topic it publishes.

@@ -18,10 +18,10 @@ use serde_json::{Map, Value, json};
 
 use crate::{
     AdaptiveWeights, BusStatus, CanFrame, CycleTime, CycleTimes, DriverStatus, FaultRequest,
-    Heartbeat, JointState, JournalBatch, JournalEntry, LogLine, MAX_MUSCLES, Message, MocapFrame,
-    MuscleCommand, MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors, ProcessStart,
-    ProcessStatus, RecorderProgress, Reference, SupervisorEvent, SupervisorStatus, Topic, Truth,
-    text_field,
+    Heartbeat, JointState, JournalBatch, JournalEntry, LengthSample, LogLine, MAX_MUSCLES, Message,
+    MocapFrame, MuscleCommand, MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors,
+    ProcessStart, ProcessStatus, RecorderProgress, Reference, SupervisorEvent, SupervisorStatus,
+    Topic, Truth, text_field,
 };
 
 /// Why a JSON value is not the message it should be.
@@ -281,6 +281,10 @@ record!(JointState "the observer's estimate" {
     cycle: u64, valid: bool, shoulder_wxyz: [f64; 4], elbow_rad: f64, q_dot: [f64; 4],
     frame_age_s: f64,
 });
+record!(LengthSample "a sample of the muscle lengths for learning them on" {
+    cycle: u64, reading_cycle: u64, shoulder_wxyz: [f64; 4], elbow_rad: f64, muscle_count: u8,
+    lengths_m: [f64; MAX_MUSCLES],
+});
 record!(Reference "the planner's reference of a cycle" {
     cycle: u64, shoulder_wxyz: [f64; 4], elbow_rad: f64, q_dot: [f64; 4],
     q_ddot: [f64; 4], phase: u8, pose: u8,
@@ -384,6 +388,7 @@ pub const fn schema_name(topic: Topic) -> &'static str {
         Topic::Journal => "anthrob.JournalBatch",
         Topic::ProcessStarts => "anthrob.ProcessStart",
         Topic::CycleTimes => "anthrob.CycleTimes",
+        Topic::LengthSamples => "anthrob.LengthSample",
     }
 }
 
@@ -411,6 +416,7 @@ pub fn schema(topic: Topic) -> Value {
         Topic::Journal => JournalBatch::schema(),
         Topic::ProcessStarts => ProcessStart::schema(),
         Topic::CycleTimes => CycleTimes::schema(),
+        Topic::LengthSamples => LengthSample::schema(),
     };
     if let Value::Object(o) = &mut s {
         o.insert(
@@ -444,6 +450,7 @@ pub fn write_message(m: &Message, out: &mut String) {
         Message::Journal(x) => x.write_json(out),
         Message::ProcessStart(x) => x.write_json(out),
         Message::CycleTimes(x) => x.write_json(out),
+        Message::LengthSample(x) => x.write_json(out),
     }
 }
 
@@ -483,6 +490,7 @@ pub fn read_message(topic: Topic, v: &Value) -> Result<Message, JsonError> {
         Topic::Journal => Message::Journal(Box::new(JournalBatch::read_json(v)?)),
         Topic::ProcessStarts => Message::ProcessStart(Box::new(ProcessStart::read_json(v)?)),
         Topic::CycleTimes => Message::CycleTimes(Box::new(CycleTimes::read_json(v)?)),
+        Topic::LengthSamples => Message::LengthSample(Arc::new(LengthSample::read_json(v)?)),
         Topic::CanBus => {
             return Err(JsonError::new(
                 "the bus's frames are no message of a process core",

@@ -75,6 +75,23 @@ pub struct JointState {
     pub frame_age_s: f64,
 }
 
+/// A sample for learning the muscle lengths on (observer -> controller): a camera frame's
+/// shoulder and the elbow potentiometer, with every muscle's length (spindle and the nominal
+/// spring's stretch, up to the spindle's zero) at the cycle nearest the frame's exposure, as
+/// the sweep samples them. Published in the cycle the frame arrived in (`cycle`), before that
+/// cycle's estimate.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct LengthSample {
+    pub cycle: u64,
+    /// The cycle of the readings paired with the frame.
+    pub reading_cycle: u64,
+    pub shoulder_wxyz: [f64; 4],
+    pub elbow_rad: f64,
+    pub muscle_count: u8,
+    pub lengths_m: [f64; MAX_MUSCLES],
+}
+
 /// The planner's reference for cycle `cycle`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]

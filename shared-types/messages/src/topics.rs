@@ -12,9 +12,9 @@ use std::sync::Arc;
 
 use crate::{
     AdaptiveWeights, BusStatus, CanFrame, ControlRequest, ControlResponse, CycleTimes,
-    DriverStatus, FaultRequest, Heartbeat, JointState, JournalBatch, LogLine, MocapFrame,
-    MuscleCommand, MuscleReferences, MuscleSensors, ProcessStart, RecorderProgress, Reference,
-    SupervisorEvent, SupervisorStatus, Truth,
+    DriverStatus, FaultRequest, Heartbeat, JointState, JournalBatch, LengthSample, LogLine,
+    MocapFrame, MuscleCommand, MuscleReferences, MuscleSensors, ProcessStart, RecorderProgress,
+    Reference, SupervisorEvent, SupervisorStatus, Truth,
 };
 
 /// How a service is used.
@@ -109,11 +109,14 @@ pub enum Topic {
     ProcessStarts,
     /// the gateway -> recorders: each cycle's latency and tick lateness, in batches
     CycleTimes,
+    /// observer -> controller (learning the muscle lengths on), recorders: at the camera's
+    /// rate
+    LengthSamples,
 }
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; 21] = [
+    pub const ALL: [Topic; 22] = [
         Self::MuscleSensors,
         Self::Mocap,
         Self::JointState,
@@ -135,6 +138,7 @@ impl Topic {
         Self::Journal,
         Self::ProcessStarts,
         Self::CycleTimes,
+        Self::LengthSamples,
     ];
 
     /// The byte that stands for it in a message (its place in [`Topic::ALL`]).
@@ -243,6 +247,10 @@ impl Topic {
                 const S: ServiceSpec = topic("cycle_times", 1, 4, 3, 64);
                 &S
             }
+            Self::LengthSamples => {
+                const S: ServiceSpec = topic("length_samples", 1, 8, 4, 64);
+                &S
+            }
         }
     }
 }
@@ -298,6 +306,7 @@ pub const LOG: TopicOf<LogLine> = TopicOf::new(Topic::Log);
 pub const JOURNAL: TopicOf<JournalBatch> = TopicOf::new(Topic::Journal);
 pub const PROCESS_STARTS: TopicOf<ProcessStart> = TopicOf::new(Topic::ProcessStarts);
 pub const CYCLE_TIMES: TopicOf<CycleTimes> = TopicOf::new(Topic::CycleTimes);
+pub const LENGTH_SAMPLES: TopicOf<LengthSample> = TopicOf::new(Topic::LengthSamples);
 
 /// A request-response service: requests `Q`, responses `R`.
 #[derive(Debug)]
@@ -410,6 +419,8 @@ pub enum Message {
     Journal(Box<JournalBatch>),
     ProcessStart(Box<ProcessStart>),
     CycleTimes(Box<CycleTimes>),
+    /// At the camera's rate: in an [`Arc`] the observer fills again.
+    LengthSample(Arc<LengthSample>),
 }
 
 /// `value` in `slot`'s allocation when nobody else holds it (no allocation), else in a new
@@ -447,6 +458,7 @@ impl Message {
             Self::Journal(_) => Topic::Journal,
             Self::ProcessStart(_) => Topic::ProcessStarts,
             Self::CycleTimes(_) => Topic::CycleTimes,
+            Self::LengthSample(_) => Topic::LengthSamples,
         }
     }
 
@@ -461,6 +473,7 @@ impl Message {
             Self::MuscleReferences(m) => Some(m.cycle),
             Self::MuscleCommand(m) => Some(m.cycle),
             Self::Truth(m) => Some(m.cycle),
+            Self::LengthSample(m) => Some(m.cycle),
             _ => None,
         }
     }

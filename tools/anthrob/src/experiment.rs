@@ -57,6 +57,11 @@ pub struct Args {
     /// 1e-3).
     #[arg(long, default_value = "exact")]
     jacobian: JacobianKind,
+    /// Learn the muscle lengths on during control (the gains file's `[online_learning]`, with
+    /// its defaults when the file has none): the model starts as learned and follows the
+    /// plant it controls, within a trust region.
+    #[arg(long)]
+    learn_online: bool,
     /// Worker threads for a set; default: one per CPU.
     #[arg(long, requires = "set")]
     threads: Option<usize>,
@@ -91,10 +96,15 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if args.cycles == 0 || args.cycles > 20 {
         exit_status::bail_input!("--cycles must be 1 to 20, got {}", args.cycles);
     }
+    let mut gains = Gains::from_file(&args.gains).bad_input()?;
+    if args.learn_online {
+        gains.online_learning.get_or_insert_with(Default::default);
+    }
+    args.jacobian.check(&gains)?;
     if let Some(set) = &args.set {
         return crate::set::run(&crate::set::Options {
             set,
-            gains: &args.gains,
+            gains: &gains,
             kinds: &kinds,
             cycles: args.cycles,
             threads: args.threads,
@@ -110,7 +120,6 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         );
     }
     let trajectory = Trajectory::from_file(&args.trajectory).bad_input()?;
-    let gains = Gains::from_file(&args.gains).bad_input()?;
     let mut setups = Vec::new();
     for (i, path) in args.robots.iter().enumerate() {
         let description = Robot::from_file(path).bad_input()?;
@@ -175,7 +184,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                             setup,
                             kind,
                             args.cycles,
-                            || args.jacobian.of(model),
+                            || args.jacobian.of(model, &gains),
                             |cycle, f| {
                                 pb.set_message(format!("{name} cycle {cycle}"));
                                 pb.set_position(
@@ -214,6 +223,21 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let simulated: f64 = all.iter().map(|r| r.simulated_s).sum();
 
     print_table(&all);
+    for r in &all {
+        if let Some(l) = &r.online_learning {
+            println!(
+                "online learning, {} {} cycle {}: {} steps, {} refused, {} frozen, {} at the trust region's edge; weights {:.3} from the offline model's",
+                r.robot,
+                r.controller.name(),
+                r.cycle,
+                l.steps,
+                l.refused,
+                l.frozen,
+                l.at_trust_edge,
+                l.distance
+            );
+        }
+    }
     println!(
         "simulated {simulated:.0} s in {wall:.1} s of wall time: {:.0}x real time",
         simulated / wall.max(1e-9)

@@ -1,5 +1,6 @@
 //! How `anthrob experiment` takes the muscle Jacobian from the learned model.
 
+use controllers::Gains;
 use muscle_model::MuscleModel;
 
 /// How the controllers take the muscle Jacobian from the learned model.
@@ -10,10 +11,29 @@ pub enum JacobianKind {
 }
 
 impl JacobianKind {
-    pub fn of(self, model: &MuscleModel) -> Box<dyn controllers::MuscleJacobian> {
-        match self {
-            Self::Difference => Box::new(model.clone()),
-            Self::Exact => Box::new(controllers::ExactJacobian(model.clone())),
+    /// Whether these gains can run with it: learning online takes the exact derivative.
+    pub fn check(self, gains: &Gains) -> anyhow::Result<()> {
+        if self == Self::Difference && gains.online_learning.is_some() {
+            exit_status::bail_input!(
+                "learning the muscle lengths online takes the model's exact derivative: \
+                 --jacobian difference cannot be used with it"
+            );
+        }
+        Ok(())
+    }
+
+    /// The source of the Jacobian for gains [`Self::check`] took.
+    pub fn of(self, model: &MuscleModel, gains: &Gains) -> Box<dyn controllers::MuscleJacobian> {
+        match (self, gains.online_learning) {
+            (Self::Exact, Some(settings)) => {
+                match muscle_model::online::OnlineLearner::new(model.clone(), settings) {
+                    Ok(learner) => Box::new(learner),
+                    // the gains file's check refused such settings
+                    Err(_) => Box::new(controllers::ExactJacobian(model.clone())),
+                }
+            }
+            (Self::Exact, None) => Box::new(controllers::ExactJacobian(model.clone())),
+            (Self::Difference, _) => Box::new(model.clone()),
         }
     }
 }

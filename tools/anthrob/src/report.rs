@@ -286,6 +286,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         qp: rec.qp,
         joint_weight_norm: f64::NAN,
         muscle_weight_norm: f64::NAN,
+        // the recording has the samples, not what the controller did with them
+        online_learning: None,
         simulated_s: rows.len() as f64 * dt,
         trace,
     };

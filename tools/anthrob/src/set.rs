@@ -22,7 +22,7 @@ use trajectory::Trajectory;
 
 pub struct Options<'a> {
     pub set: &'a Path,
-    pub gains: &'a Path,
+    pub gains: &'a Gains,
     pub kinds: &'a [ControllerKind],
     pub cycles: u32,
     pub threads: Option<usize>,
@@ -48,7 +48,7 @@ fn load(o: &Options<'_>) -> anyhow::Result<Loaded> {
             set_path.display()
         );
     }
-    let gains = Gains::from_file(o.gains)?;
+    let gains = *o.gains;
     let model_path = o.set.join(&file.set.model);
     let model = MuscleModel::load(&model_path)
         .with_context(|| format!("{}: set.model", set_path.display()))?;
@@ -135,7 +135,7 @@ pub fn run(o: &Options<'_>) -> anyhow::Result<ExitCode> {
         o.kinds,
         o.cycles,
         threads,
-        &|| o.jacobian.of(model),
+        &|| o.jacobian.of(model, o.gains),
         &|s| bar.inc(s.round() as u64),
     )?;
     bar.finish_and_clear();

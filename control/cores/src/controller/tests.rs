@@ -272,3 +272,101 @@ fn the_adaptive_weights_are_frozen_while_the_muscles_are_passive() {
     let resumed = steps(&mut c, 20);
     assert_ne!(resumed, stopped, "again after the resume");
 }
+
+/// A JF+MF controller learning the muscle lengths on, and its offline model.
+fn learning_core() -> (ControllerCore, MuscleModel) {
+    let r = robot("anthrob.toml");
+    let mut g = gains();
+    g.online_learning = Some(muscle_model::online::OnlineSettings::default());
+    let model = MuscleModel::load(deploy().join("models/anthrob.json")).unwrap();
+    let high = HighLevel::new(ControllerKind::AdJfmf, &r, model.clone(), &g).unwrap();
+    let core = ControllerCore::new(high, ControllerConfig::new(r.muscle_count(), 5, 1e-3, 1), 0);
+    (core, model)
+}
+
+/// A sample at a shoulder swung by `swing_rad` about x, its lengths the model's own plus 1 mm.
+fn length_sample(cycle: u64, swing_rad: f64, model: &MuscleModel) -> Message {
+    let q = UnitQuaternion::from_axis_angle(&nalgebra::Vector3::x_axis(), swing_rad);
+    let alpha = Configuration {
+        shoulder: q,
+        elbow_rad: 0.5,
+    };
+    let mut lengths_m = [0.0; MAX_MUSCLES];
+    model.lengths(&alpha, &mut lengths_m[..11]);
+    for l in &mut lengths_m[..11] {
+        *l += 1e-3 * swing_rad;
+    }
+    let q = q.quaternion();
+    Message::LengthSample(std::sync::Arc::new(LengthSample {
+        cycle,
+        reading_cycle: cycle.saturating_sub(20),
+        shoulder_wxyz: [q.w, q.i, q.j, q.k],
+        elbow_rad: 0.5,
+        muscle_count: 11,
+        lengths_m,
+    }))
+}
+
+#[test]
+fn a_step_learns_from_the_samples_up_to_its_cycle_whenever_they_were_handed_in() {
+    let (mut c, model) = learning_core();
+    assert!(c.takes(Topic::LengthSamples));
+    c.handle_message(&length_sample(1, 0.0, &model), 0);
+    c.handle_joint_state(&state(0, true), 0);
+    c.handle_reference(&reference(0), 0);
+    published(&mut c);
+    assert_eq!(
+        c.learning_counts().steps,
+        0,
+        "the sample of cycle 1 is after the step of 0"
+    );
+    // an estimate, then the samples before it (the shell hands the estimates in first)
+    c.handle_joint_state(&state(5, true), 0);
+    c.handle_reference(&reference(5), 0);
+    c.handle_message(&length_sample(3, 0.1, &model), 0);
+    c.handle_message(&length_sample(4, 0.11, &model), 0);
+    c.handle_message(&length_sample(7, 0.2, &model), 0);
+    published(&mut c);
+    let l = c.learning_counts();
+    // the first sets the offsets, the second is a step, the third too near the second
+    assert_eq!((l.steps, l.still), (1, 1), "{l:?}");
+    assert!(l.distance > 0.0);
+    c.handle_joint_state(&state(10, true), 0);
+    c.handle_reference(&reference(10), 0);
+    published(&mut c);
+    assert_eq!(
+        c.learning_counts().steps,
+        2,
+        "the sample of cycle 7 at the step of 10"
+    );
+}
+
+#[test]
+fn learning_is_frozen_without_a_valid_estimate_and_a_sample_that_is_no_pose_is_refused() {
+    let (mut c, model) = learning_core();
+    c.handle_message(&length_sample(1, 0.0, &model), 0);
+    c.handle_message(&length_sample(2, 0.2, &model), 0);
+    c.handle_joint_state(&state(5, false), 0);
+    c.handle_reference(&reference(5), 0);
+    published(&mut c);
+    let l = c.learning_counts();
+    assert_eq!((l.steps, l.frozen), (0, 2), "{l:?}");
+    let Message::LengthSample(s) = length_sample(6, 0.4, &model) else {
+        unreachable!()
+    };
+    let mut bad = *s;
+    bad.shoulder_wxyz = [2.0, 0.0, 0.0, 0.0];
+    c.handle_message(&Message::LengthSample(std::sync::Arc::new(bad)), 0);
+    c.handle_joint_state(&state(10, true), 0);
+    c.handle_reference(&reference(10), 0);
+    published(&mut c);
+    assert_eq!(c.learning_counts().refused, 1);
+}
+
+#[test]
+fn without_online_learning_the_samples_are_not_taken() {
+    let c = core(ControllerKind::AdJfmf, 1);
+    assert!(!c.takes(Topic::LengthSamples));
+    assert!(!c.high_level().learns_online());
+    assert_eq!(c.learning_counts(), LearningCounts::default());
+}

@@ -213,6 +213,14 @@ fn every_topic_has_a_schema_its_messages_meet() {
             shoulder_wxyz: [1.0, 0.0, -0.0, 0.0],
         }),
         Message::JointState(JointState::default()),
+        Message::LengthSample(std::sync::Arc::new(crate::LengthSample {
+            cycle: 17,
+            reading_cycle: 9,
+            shoulder_wxyz: [0.5, 0.5, -0.5, 0.5],
+            elbow_rad: 1.25,
+            muscle_count: 11,
+            lengths_m: [0.123_456_789_012_345_6; MAX_MUSCLES],
+        })),
         Message::Reference(Reference::default()),
         Message::MuscleReferences(std::sync::Arc::new(MuscleReferences {
             cycle: 5,
