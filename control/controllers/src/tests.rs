@@ -423,6 +423,16 @@ fn gains_files_are_checked() {
         on.online_learning,
         Some(muscle_model::online::OnlineSettings::default())
     );
+    // the shipped file's commented-out section is the defaults
+    let uncommented: String = good
+        .lines()
+        .skip_while(|l| !l.starts_with("# [online_learning]"))
+        .map(|l| l.trim_start_matches("# "))
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert!(uncommented.contains("rehearsal_poses"), "{uncommented}");
+    let documented = Gains::from_toml_str(&format!("{good}\n{uncommented}\n"), "g.toml").unwrap();
+    assert_eq!(documented.online_learning, on.online_learning);
     let e = Gains::from_toml_str(
         &format!("{good}\n[online_learning]\nrate = 2.0\n"),
         "g.toml",

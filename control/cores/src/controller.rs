@@ -127,6 +127,17 @@ pub struct LearningCounts {
     pub distance: f64,
 }
 
+impl LearningCounts {
+    /// One line of what the learning did.
+    #[must_use]
+    pub fn summary(&self) -> String {
+        format!(
+            "online learning: {} steps, {} refused, {} frozen, {} skipped (held poses), {} at the trust region's edge; weights {:.3} from the offline model's",
+            self.steps, self.refused, self.frozen, self.still, self.at_trust_edge, self.distance
+        )
+    }
+}
+
 /// Why another controller's weights are not taken over.
 #[derive(Debug, thiserror::Error)]
 pub enum TakeOverError {

@@ -24,7 +24,13 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
             latch.ring_muscles_if_wanted();
         }
     })?;
-    shell.finish(&core.status(), &[]);
+    let summary: Vec<String> = core
+        .high_level()
+        .learns_online()
+        .then(|| core.learning_counts().summary())
+        .into_iter()
+        .collect();
+    shell.finish(&core.status(), &summary);
     Ok(shell::exit_code(&shell, &exit))
 }
 

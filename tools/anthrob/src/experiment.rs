@@ -226,15 +226,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     for r in &all {
         if let Some(l) = &r.online_learning {
             println!(
-                "online learning, {} {} cycle {}: {} steps, {} refused, {} frozen, {} at the trust region's edge; weights {:.3} from the offline model's",
+                "{} {} cycle {}: {}",
                 r.robot,
                 r.controller.name(),
                 r.cycle,
-                l.steps,
-                l.refused,
-                l.frozen,
-                l.at_trust_edge,
-                l.distance
+                l.summary()
             );
         }
     }
