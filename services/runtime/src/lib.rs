@@ -13,6 +13,7 @@
 pub mod args;
 pub mod claim;
 pub mod control;
+pub mod file_writer;
 pub mod latch;
 pub mod realtime;
 pub mod run_folder;
@@ -32,6 +33,7 @@ use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use shared_types::{Pattern, RequestResponse, ServiceSpec, TopicOf, Wake};
 
+pub use file_writer::BackgroundWriter;
 pub use latch::{CycleLatch, LatchError};
 pub use realtime::RealtimeSettings;
 pub use senders::{ServerWithSenders, SubscriberWithSenders};

@@ -212,19 +212,6 @@ fn spawn(p: &cores::supervisor::ProcessSpec, bin: &Path, link: &str) -> std::io:
         .spawn()
 }
 
-/// Writes `text` to `path` through a temporary file in its folder and a rename: a reader (or
-/// a crash) sees the old file or the new one, never half of one.
-fn write_atomically(path: &Path, text: &str) -> std::io::Result<()> {
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let mut tmp = tempfile::NamedTempFile::new_in(dir)?;
-    tmp.write_all(text.as_bytes())?;
-    tmp.as_file().sync_data()?;
-    tmp.persist(path).map(drop).map_err(|e| e.error)
-}
-
 /// How often `processes.json` is written while the run goes on.
 const SNAPSHOT_EVERY: Duration = Duration::from_secs(1);
 
@@ -466,6 +453,8 @@ fn run() -> anyhow::Result<Ending> {
     // the snapshots while the run goes on: a run killed with everything leaves its last one
     let mut snapshot_at = started + SNAPSHOT_EVERY;
     let mut snapshot_failed = false;
+    let mut snapshot_error: Option<String> = None;
+    let mut snapshots = runtime::BackgroundWriter::new(&report_path);
     let mut latch_lost = false;
     loop {
         if Instant::now() >= snapshot_at {
@@ -478,12 +467,17 @@ fn run() -> anyhow::Result<Ending> {
                     monotonic_ns(),
                 );
             }
-            let snapshot = report(&core, None, Vec::new(), Vec::new());
-            let written = snapshot
-                .to_json()
-                .map_err(std::io::Error::other)
-                .and_then(|t| write_atomically(&report_path, &t));
-            if let Err(e) = written
+            // written by a thread: an fsync on a busy disk takes longer than the processes
+            // wait for this loop's status
+            match report(&core, None, Vec::new(), Vec::new()).to_json() {
+                Ok(text) => {
+                    snapshots.offer(text);
+                }
+                Err(e) => {
+                    snapshot_error.get_or_insert(e.to_string());
+                }
+            }
+            if let Some(e) = snapshot_error.clone().or_else(|| snapshots.failure())
                 && !std::mem::replace(&mut snapshot_failed, true)
             {
                 say(
@@ -617,7 +611,9 @@ fn run() -> anyhow::Result<Ending> {
         census.removed,
         leftovers.clone(),
     );
-    write_atomically(&report_path, &last.to_json()?)
+    // the last snapshot written first, then the report over it
+    let _ = snapshots.finish();
+    runtime::file_writer::write_atomically(&report_path, &last.to_json()?)
         .with_context(|| report_path.display().to_string())?;
     if !leftovers.is_empty() {
         say(
