@@ -61,7 +61,9 @@ impl BackgroundWriter {
                 .spawn(move || {
                     for text in texts {
                         if let Err(e) = write(&path, &text) {
-                            let mut f = failure.lock().unwrap_or_else(|p| p.into_inner());
+                            let mut f = failure
+                                .lock()
+                                .unwrap_or_else(std::sync::PoisonError::into_inner);
                             f.get_or_insert_with(|| e.to_string());
                         }
                     }
@@ -100,7 +102,7 @@ impl BackgroundWriter {
         }
         self.failure
             .lock()
-            .unwrap_or_else(|p| p.into_inner())
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
             .clone()
     }
 
@@ -110,7 +112,8 @@ impl BackgroundWriter {
         self.dropped
     }
 
-    /// Waits for what was offered to be written.
+    /// Waits for what was offered to be written; the first failure, if one.
+    #[must_use]
     pub fn finish(mut self) -> Option<String> {
         self.offers = None;
         if let Some(t) = self.thread.take() {
@@ -118,7 +121,7 @@ impl BackgroundWriter {
         }
         self.failure
             .lock()
-            .unwrap_or_else(|p| p.into_inner())
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
             .clone()
     }
 }
