@@ -1,0 +1,441 @@
+//! `cycle-bench`: the 1 kHz cycle against its peers, in one run.
+//!
+//! The same cycle over six transports: a gateway publishes the eleven muscles' sensors every
+//! millisecond on absolute deadlines, eleven workers each run the shipped `MuscleController`
+//! step on their muscle's sensors and answer with a voltage, and the gateway waits for all
+//! eleven (at most 0.8 ms: a cycle whose answers are not all in by then is a deadline miss).
+//! The figure is the time from the sensors' publication to the last answer in, as the system's
+//! cycle latency. The transports, in the order of a round:
+//!
+//! - (a) the shipped path: iceoryx2 publish-subscribe, woken through the cycle latch;
+//! - (b) iceoryx2 publish-subscribe, woken through iceoryx2's own events;
+//! - (c) Unix domain datagram sockets, no shared memory;
+//! - (d) Zenoh publish-subscribe (peers over a Unix socket, express, its shared memory for
+//!   payloads of 64 bytes and more);
+//! - (e) the shipped primitives with the workers as threads of the gateway's process;
+//! - (f) one thread running the eleven steps in sequence: the work itself.
+//!
+//! Rounds are interleaved (a b c d e f, a b c ...), so that the host's noise falls on all of
+//! them, with the same placement and priorities for each (the gateway on CPU 1, worker `i` on
+//! CPU 1 or 0 in turn, all at SCHED_FIFO 50 where permitted: `deploy/anthrob.toml`'s).
+//!
+//!   cargo run --release -p cycle-bench -- [--seconds 2] [--rounds 5] [--transports a,b,...]
+//!
+//! Timings are figures to read, never pass or fail; the smoke test only checks that every
+//! transport's cycle runs.
+
+mod transports;
+mod work;
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use bench_stats::Distribution;
+use runtime::{Deadlines, monotonic_ns};
+
+use transports::{Gateway, Iceoryx, Placement, Sequential, Transport, Uds, WorkerArgs, Zenoh};
+use work::MUSCLES;
+
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "cycle-bench",
+    version,
+    about = "The 1 kHz cycle over iceoryx2 (latch, events), Unix sockets, Zenoh, threads and one thread, interleaved in one run"
+)]
+struct Args {
+    /// Seconds of cycles per transport per round.
+    #[arg(long, default_value_t = 2.0)]
+    seconds: f64,
+    /// Rounds (each runs every transport once, in turn).
+    #[arg(long, default_value_t = 5)]
+    rounds: u32,
+    /// The transports, comma-separated (default: all, in the order a-f).
+    #[arg(long, value_delimiter = ',')]
+    transports: Vec<Transport>,
+    /// The robot (its first eleven muscles' controllers are the workers' steps).
+    #[arg(long, default_value = "deploy/robots/anthrob.toml")]
+    robot: PathBuf,
+    #[arg(long, default_value = "deploy/gains/paper.toml")]
+    gains: PathBuf,
+    /// The cycle's period in microseconds; the answers are waited for 0.8 of it.
+    #[arg(long, default_value_t = 1000)]
+    period_us: u64,
+    /// Also write the figures as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// A worker of the benchmark (started by its gateway).
+    #[arg(long, hide = true)]
+    worker: Option<Transport>,
+    /// One segment's gateway (started by the benchmark): its cycles, its figures to `--out`.
+    #[arg(long, hide = true)]
+    gateway: Option<Transport>,
+    #[arg(long, hide = true, default_value_t = 0)]
+    cycles: u64,
+    #[arg(long, hide = true)]
+    out: Option<PathBuf>,
+    #[arg(long, hide = true, default_value = "")]
+    prefix: String,
+    #[arg(long, hide = true, default_value_t = 0)]
+    index: usize,
+    #[arg(long, hide = true, default_value_t = 0)]
+    cpu: usize,
+    #[arg(long, hide = true, default_value_t = 50)]
+    priority: u8,
+}
+
+/// How much of a period a cycle waits for its answers, after its sensors are out.
+const LIMIT_OF_PERIOD: f64 = 0.8;
+
+fn limit_ns(period_us: u64) -> u64 {
+    (period_us as f64 * 1e3 * LIMIT_OF_PERIOD) as u64
+}
+/// Cycles of each segment not counted (the transport's caches and the CPUs' frequency).
+const WARM_UP: u64 = 50;
+
+/// CPU time of every thread of process `pid`, in ns (from the scheduler's own accounting).
+fn cpu_ns_of(pid: u32) -> u64 {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return 0;
+    };
+    tasks
+        .flatten()
+        .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+        .filter_map(|s| s.split_whitespace().next()?.parse::<u64>().ok())
+        .sum()
+}
+
+/// What one transport did over the run.
+#[derive(Debug, Default, serde::Serialize)]
+struct Figures {
+    transport: &'static str,
+    letter: char,
+    cycles: u64,
+    /// Cycles whose eleven answers were all in by 0.8 ms.
+    answered: u64,
+    misses: u64,
+    /// Deadlines of the gateway's own clock skipped (it woke more than a period late).
+    skipped_deadlines: u64,
+    #[serde(skip)]
+    latencies_ns: Vec<f64>,
+    /// Each round's p50.
+    round_p50_ns: Vec<f64>,
+    cpu_ns: u64,
+    p50_ns: f64,
+    p99_ns: f64,
+    p999_ns: f64,
+    max_ns: f64,
+}
+
+impl Figures {
+    fn per_10k(&self, n: u64) -> f64 {
+        n as f64 * 1e4 / self.cycles.max(1) as f64
+    }
+
+    fn cpu_us_per_cycle(&self) -> f64 {
+        self.cpu_ns as f64 / 1e3 / self.cycles.max(1) as f64
+    }
+}
+
+fn open(
+    t: Transport,
+    prefix: &str,
+    placement: Placement,
+    args: &Args,
+) -> anyhow::Result<Box<dyn Gateway>> {
+    let (robot, gains) = (&args.robot, &args.gains);
+    Ok(match t {
+        Transport::Latch => Box::new(Iceoryx::with_latch(prefix, placement, robot, gains, false)?),
+        Transport::Events => Box::new(Iceoryx::with_events(prefix, placement, robot, gains)?),
+        Transport::Uds => Box::new(Uds::new(prefix, placement, robot, gains)?),
+        Transport::Zenoh => Box::new(Zenoh::new(prefix, placement, robot, gains)?),
+        Transport::Threads => Box::new(Iceoryx::with_latch(prefix, placement, robot, gains, true)?),
+        Transport::Sequential => Box::new(Sequential::new(robot, gains)?),
+    })
+}
+
+/// Cycles until every worker has answered one (they subscribe, bind or connect in their own
+/// time).
+fn wait_for_workers(t: Transport, g: &mut dyn Gateway, k: &mut u64) -> anyhow::Result<()> {
+    let until = Instant::now() + transports::START_TIMEOUT;
+    let mut volts = [0.0; MUSCLES];
+    loop {
+        // up is what counts here, not in time: 0.1 s for the answers
+        let now = monotonic_ns();
+        if g.cycle(*k, &work::sensors(*k), now + 100_000_000, &mut volts)? {
+            return Ok(());
+        }
+        *k += 1;
+        anyhow::ensure!(
+            Instant::now() < until,
+            "({}) {}: not every worker answered within {} s",
+            t.letter(),
+            t.describe(),
+            transports::START_TIMEOUT.as_secs()
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// What one segment's gateway measured, for the benchmark.
+#[derive(Debug, Default, serde::Serialize, serde::Deserialize)]
+struct Segment {
+    cycles: u64,
+    answered: u64,
+    misses: u64,
+    skipped_deadlines: u64,
+    cpu_ns: u64,
+    latencies_ns: Vec<f64>,
+}
+
+/// One segment, in a process of its own (its transport's threads and workers start and end
+/// with it, so that nothing of one transport runs beside another): `cycles` cycles on
+/// absolute 1 ms deadlines after the workers are up and a warm-up.
+fn gateway(t: Transport, args: &Args) -> anyhow::Result<()> {
+    let placement = Placement::SHIPPED;
+    let mut g = open(t, &args.prefix, placement, args)?;
+    // the cycle's thread only: a transport's own threads (Zenoh's) keep the default
+    for w in Placement::apply(placement.gateway_cpu, placement.priority) {
+        eprintln!("cycle-bench: warning: {w}");
+    }
+    let mut k = 0;
+    wait_for_workers(t, g.as_mut(), &mut k)?;
+    let pids = g.worker_pids();
+    let cpu = || cpu_ns_of(std::process::id()) + pids.iter().map(|p| cpu_ns_of(*p)).sum::<u64>();
+    let mut deadlines = Deadlines::new(Duration::from_micros(args.period_us));
+    let limit = limit_ns(args.period_us);
+    let mut volts = [0.0; MUSCLES];
+    let mut seg = Segment {
+        latencies_ns: Vec::with_capacity(args.cycles as usize),
+        ..Segment::default()
+    };
+    let mut cpu_before = 0;
+    let mut skipped_before = 0;
+    for n in 0..WARM_UP + args.cycles {
+        if n == WARM_UP {
+            cpu_before = cpu();
+            skipped_before = deadlines.misses();
+        }
+        let _ = deadlines.wait();
+        let t0 = monotonic_ns();
+        let all = g.cycle(k, &work::sensors(k), t0 + limit, &mut volts)?;
+        let took = monotonic_ns() - t0;
+        k += 1;
+        if n < WARM_UP {
+            continue;
+        }
+        seg.cycles += 1;
+        if all && volts.iter().all(|v| v.is_finite()) {
+            seg.answered += 1;
+            seg.latencies_ns.push(took as f64);
+        } else {
+            seg.misses += 1;
+        }
+    }
+    seg.cpu_ns = cpu().saturating_sub(cpu_before);
+    seg.skipped_deadlines = deadlines.misses() - skipped_before;
+    drop(g);
+    let out = args.out.as_ref().context("--out")?;
+    std::fs::write(out, serde_json::to_string(&seg)?)
+        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(())
+}
+
+/// Runs one segment's gateway process and takes what it measured.
+fn segment(t: Transport, round: u32, cycles: u64, args: &Args) -> anyhow::Result<Segment> {
+    let prefix = format!("cb{}r{round}{}", std::process::id(), t.letter());
+    let out = std::env::temp_dir().join(format!("{prefix}.json"));
+    let exe = std::env::current_exe().context("the benchmark's own binary")?;
+    let status = std::process::Command::new(exe)
+        .args(["--gateway", t.name(), "--prefix", &prefix])
+        .args(["--cycles", &cycles.to_string()])
+        .args(["--period-us", &args.period_us.to_string()])
+        .arg("--out")
+        .arg(&out)
+        .arg("--robot")
+        .arg(&args.robot)
+        .arg("--gains")
+        .arg(&args.gains)
+        .status()
+        .context("starting a segment's gateway")?;
+    anyhow::ensure!(status.success(), "the segment's gateway failed ({status})");
+    let text =
+        std::fs::read_to_string(&out).with_context(|| format!("reading {}", out.display()))?;
+    let _ = std::fs::remove_file(&out);
+    Ok(serde_json::from_str(&text)?)
+}
+
+fn us(ns: f64) -> String {
+    if ns > 0.0 {
+        format!("{:.1}", ns / 1e3)
+    } else {
+        "-".into()
+    }
+}
+
+fn ratio(a: f64, b: Option<f64>) -> String {
+    b.filter(|b| *b > 0.0 && a > 0.0)
+        .map_or_else(|| "-".into(), |b| format!("{:.2}x", a / b))
+}
+
+fn print(figures: &[Figures]) {
+    let by: BTreeMap<char, &Figures> = figures.iter().map(|f| (f.letter, f)).collect();
+    let base = |c: char| by.get(&c).map(|f| (f.p50_ns, f.p99_ns));
+    let (f, a) = (base('f'), base('a'));
+    println!(
+        "| transport | p50 [us] | p99 [us] | p99.9 [us] | max [us] | misses / 10k | CPU / cycle [us] | p50, p99 / (f) | p50, p99 / (a) | round p50s [us] |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for x in figures {
+        let rounds: Vec<String> = x.round_p50_ns.iter().map(|p| us(*p)).collect();
+        println!(
+            "| ({}) {} | {} | {} | {} | {} | {:.1} | {:.1} | {}, {} | {}, {} | {} |",
+            x.letter,
+            x.transport,
+            us(x.p50_ns),
+            us(x.p99_ns),
+            us(x.p999_ns),
+            us(x.max_ns),
+            x.per_10k(x.misses),
+            x.cpu_us_per_cycle(),
+            ratio(x.p50_ns, f.map(|v| v.0)),
+            ratio(x.p99_ns, f.map(|v| v.1)),
+            ratio(x.p50_ns, a.map(|v| v.0)),
+            ratio(x.p99_ns, a.map(|v| v.1)),
+            rounds.join(" ")
+        );
+    }
+    let skipped: Vec<String> = figures
+        .iter()
+        .map(|x| format!("({}) {:.1}", x.letter, x.per_10k(x.skipped_deadlines)))
+        .collect();
+    println!(
+        "the gateway's own deadlines skipped (woke a period late), per 10,000: {}",
+        skipped.join(", ")
+    );
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    if !(args.seconds > 0.0 && args.seconds <= 600.0) {
+        exit_status::bail_input!(
+            "--seconds must be above 0 and at most 600, got {}",
+            args.seconds
+        );
+    }
+    if args.rounds == 0 || args.rounds > 1000 {
+        exit_status::bail_input!("--rounds must be 1 to 1000, got {}", args.rounds);
+    }
+    if !(100..=100_000).contains(&args.period_us) {
+        exit_status::bail_input!("--period-us must be 100 to 100000, got {}", args.period_us);
+    }
+    let mut kinds = if args.transports.is_empty() {
+        Transport::ALL.to_vec()
+    } else {
+        args.transports.clone()
+    };
+    kinds.sort();
+    kinds.dedup();
+    let placement = Placement::SHIPPED;
+    let cycles = (args.seconds * 1e6 / args.period_us as f64)
+        .round()
+        .max(1.0) as u64;
+    let bar = indicatif::ProgressBar::new(u64::from(args.rounds) * cycles * kinds.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "cycles {pos}/{len} [{elapsed_precise}] {wide_bar} eta {eta} {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut figures: Vec<Figures> = kinds
+        .iter()
+        .map(|t| Figures {
+            transport: t.describe(),
+            letter: t.letter(),
+            ..Figures::default()
+        })
+        .collect();
+    let started = Instant::now();
+    for round in 0..args.rounds {
+        for (t, fig) in kinds.iter().zip(&mut figures) {
+            bar.set_message(format!("round {} ({})", round + 1, t.letter()));
+            let mut seg = segment(*t, round, cycles, args)
+                .with_context(|| format!("({}) {}", t.letter(), t.describe()))?;
+            fig.cycles += seg.cycles;
+            fig.answered += seg.answered;
+            fig.misses += seg.misses;
+            fig.skipped_deadlines += seg.skipped_deadlines;
+            fig.cpu_ns += seg.cpu_ns;
+            fig.latencies_ns.extend_from_slice(&seg.latencies_ns);
+            if let Some(d) = Distribution::from_ns(&mut seg.latencies_ns) {
+                fig.round_p50_ns.push(d.p50_ns);
+            }
+            bar.inc(cycles);
+        }
+    }
+    bar.finish_and_clear();
+    for fig in &mut figures {
+        if let Some(d) = Distribution::from_ns(&mut fig.latencies_ns) {
+            (fig.p50_ns, fig.p99_ns, fig.p999_ns, fig.max_ns) =
+                (d.p50_ns, d.p99_ns, d.p999_ns, d.max_ns);
+        }
+    }
+    println!(
+        "{} rounds of {cycles} cycles of {} us per transport, interleaved, in {:.0} s; the cycle's threads: the gateway on CPU {}, worker i on CPU {} or {} in turn, SCHED_FIFO {}",
+        args.rounds,
+        args.period_us,
+        started.elapsed().as_secs_f64(),
+        placement.gateway_cpu,
+        placement.worker_cpus[0],
+        placement.worker_cpus[1],
+        placement.priority
+    );
+    print(&figures);
+    // Zenoh's shared memory of killed peers (it cleans up its own at a normal exit)
+    zenoh::shm::cleanup_orphaned_shm_segments();
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&figures)?;
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn worker(t: Transport, args: &Args) -> anyhow::Result<()> {
+    let a = WorkerArgs {
+        transport: t,
+        prefix: args.prefix.clone(),
+        index: args.index,
+        cpu: args.cpu,
+        priority: args.priority,
+        robot: args.robot.clone(),
+        gains: args.gains.clone(),
+    };
+    anyhow::ensure!(a.index < MUSCLES, "worker index {} of {MUSCLES}", a.index);
+    // a worker ends with its gateway, however the gateway ends; asked to (SIGTERM), it
+    // leaves its loop and lets its transport clean up
+    nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL)?;
+    transports::stop_on_sigterm()?;
+    anyhow::ensure!(
+        nix::unistd::getppid() != nix::unistd::Pid::from_raw(1),
+        "the gateway is gone"
+    );
+    match t {
+        Transport::Latch | Transport::Events => transports::iceoryx_worker_process(&a),
+        Transport::Uds => transports::uds_worker(&a),
+        Transport::Zenoh => transports::zenoh_worker(&a),
+        Transport::Threads | Transport::Sequential => {
+            anyhow::bail!("({}) has no worker processes", t.letter())
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let args: Args = exit_status::parse();
+    let result = match (args.worker, args.gateway) {
+        (Some(t), _) => worker(t, &args),
+        (None, Some(t)) => gateway(t, &args),
+        (None, None) => run(&args),
+    };
+    exit_status::exit("cycle-bench", result.map(|()| ExitCode::SUCCESS))
+}
