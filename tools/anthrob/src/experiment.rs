@@ -67,14 +67,6 @@ pub struct Args {
     threads: Option<usize>,
 }
 
-/// The model `anthrob learn` makes for a robot file: deploy/models/<its name>.json.
-pub fn default_model(robot: &Path) -> PathBuf {
-    let stem = robot
-        .file_stem()
-        .map_or_else(|| "robot".into(), |s| s.to_string_lossy().into_owned());
-    PathBuf::from("deploy/models").join(format!("{stem}.json"))
-}
-
 fn fmt_list(v: &[f64]) -> String {
     v.iter()
         .map(|x| {
@@ -127,7 +119,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             .models
             .get(i)
             .cloned()
-            .unwrap_or_else(|| default_model(path));
+            .unwrap_or_else(|| crate::files::default_model(path));
         let model = MuscleModel::load(&model_path).with_context(|| {
             format!("robot {}: no usable muscle model; make one with `anthrob learn --robot {} --out {}`", path.display(), path.display(), model_path.display())
         }).bad_input()?;

@@ -113,7 +113,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let model_path = args
         .model
         .clone()
-        .unwrap_or_else(|| crate::experiment::default_model(&args.robot));
+        .unwrap_or_else(|| crate::files::default_model(&args.robot));
     let model = muscle_model::MuscleModel::load(&model_path)
         .map_err(|e| anyhow::anyhow!("--model: {e}"))
         .bad_input()?;

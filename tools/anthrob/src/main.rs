@@ -3,6 +3,7 @@
 mod ctl;
 mod dst;
 mod experiment;
+mod files;
 mod generate;
 mod jacobian;
 mod learn;

@@ -59,7 +59,7 @@ fn load(o: &Options<'_>) -> anyhow::Result<Loaded> {
         model
             .matches(&robot)
             .map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
-        robots.push((crate::validate::stem(&path), robot));
+        robots.push((crate::files::stem(&path), robot));
     }
     let mut cases = Vec::new();
     for t in &file.trajectories {

@@ -122,12 +122,6 @@ fn check(path: &Path) -> Result<(String, Option<Trajectory>), String> {
     }
 }
 
-/// A file's name without its extension (`paper` of `deploy/trajectories/paper.toml`).
-pub fn stem(p: &Path) -> String {
-    p.file_stem()
-        .map_or_else(String::new, |s| s.to_string_lossy().into_owned())
-}
-
 /// The robot of `--robot` and its model, or why not.
 fn robot_for(args: &Args) -> Result<Option<For>, String> {
     let Some(path) = &args.robot else {
@@ -137,7 +131,7 @@ fn robot_for(args: &Args) -> Result<Option<For>, String> {
     let model_path = args
         .model
         .clone()
-        .unwrap_or_else(|| crate::experiment::default_model(path));
+        .unwrap_or_else(|| crate::files::default_model(path));
     let model = muscle_model::MuscleModel::load(&model_path).map_err(|e| e.to_string())?;
     model
         .matches(&robot)
@@ -206,9 +200,11 @@ fn feasible(args: &Args, on: &For, file: &Path, trajectory: &Trajectory) -> Resu
     .with_markers(markers);
     std::fs::create_dir_all(&args.plot_dir)
         .map_err(|e| format!("{}: {e}", args.plot_dir.display()))?;
-    let png = args
-        .plot_dir
-        .join(format!("{}-{}-margin.png", stem(file), stem(&on.path)));
+    let png = args.plot_dir.join(format!(
+        "{}-{}-margin.png",
+        crate::files::stem(file),
+        crate::files::stem(&on.path)
+    ));
     plot::write_png(
         &png,
         &format!(
@@ -280,7 +276,7 @@ fn workspace_map(args: &Args, on: &For) -> Result<PathBuf, String> {
         .map_err(|e| format!("{}: {e}", args.plot_dir.display()))?;
     let png = args
         .plot_dir
-        .join(format!("{}-workspace.png", stem(&on.path)));
+        .join(format!("{}-workspace.png", crate::files::stem(&on.path)));
     plot::write_png(
         &png,
         &format!(
