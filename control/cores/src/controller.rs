@@ -314,16 +314,12 @@ impl ControllerCore {
         let m = self.config.muscle_count.min(MAX_MUSCLES);
         while let Some(x) = self.samples.front().filter(|x| x.cycle <= cycle) {
             self.samples.pop();
-            let [w, i, j, k] = x.shoulder_wxyz;
-            let q = Quaternion::new(w, i, j, k);
-            let pose = q.coords.iter().all(|c| c.is_finite())
-                && (q.norm() - 1.0).abs() < 1e-3
-                && x.elbow_rad.is_finite()
-                && usize::from(x.muscle_count) == m;
-            if !pose {
+            let pose = crate::rotation(x.shoulder_wxyz)
+                .filter(|_| x.elbow_rad.is_finite() && usize::from(x.muscle_count) == m);
+            let Some(q) = pose else {
                 self.learning.refused += 1;
                 continue;
-            }
+            };
             let alpha = Configuration {
                 shoulder: UnitQuaternion::new_normalize(q),
                 elbow_rad: x.elbow_rad,
@@ -618,6 +614,14 @@ impl Core for ControllerCore {
                 + self.samples.rejected(),
             ..self.status
         }
+    }
+
+    fn summary(&self) -> Vec<String> {
+        self.high
+            .learns_online()
+            .then(|| self.learning.summary())
+            .into_iter()
+            .collect()
     }
 }
 

@@ -319,6 +319,14 @@ pub trait Core {
     }
 }
 
+/// `[w, x, y, z]` as a quaternion, if it is a rotation: finite, of unit length within 1e-3 (a
+/// camera frame's, a length sample's).
+pub(crate) fn rotation(wxyz: [f64; 4]) -> Option<nalgebra::Quaternion<f64>> {
+    let [w, x, y, z] = wxyz;
+    let q = nalgebra::Quaternion::new(w, x, y, z);
+    (q.coords.iter().all(|c| c.is_finite()) && (q.norm() - 1.0).abs() < 1e-3).then_some(q)
+}
+
 #[cfg(test)]
 pub(crate) mod testing {
     use std::path::PathBuf;

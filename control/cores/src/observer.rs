@@ -16,7 +16,7 @@ use std::sync::Arc;
 
 use controllers::{Gains, Observer, ObserverInput};
 use muscle_model::LengthReadout;
-use nalgebra::{Quaternion, UnitQuaternion};
+use nalgebra::UnitQuaternion;
 use shared_types::{
     Alarm, JointState, LengthSample, MAX_MUSCLES, Message, MocapFrame, MuscleSensors, Reference,
     Topic,
@@ -103,12 +103,8 @@ pub struct ObserverCore {
 
 /// A camera frame as a rotation, if it is one.
 fn plausible(f: &MocapFrame) -> Option<(UnitQuaternion<f64>, f64)> {
-    let [w, x, y, z] = f.shoulder_wxyz;
-    let q = Quaternion::new(w, x, y, z);
-    let ok = f.capture_time_s.is_finite()
-        && q.coords.iter().all(|c| c.is_finite())
-        && (q.norm() - 1.0).abs() < 1e-3;
-    ok.then(|| (UnitQuaternion::new_unchecked(q), f.capture_time_s))
+    let q = crate::rotation(f.shoulder_wxyz).filter(|_| f.capture_time_s.is_finite())?;
+    Some((UnitQuaternion::new_unchecked(q), f.capture_time_s))
 }
 
 impl ObserverCore {
@@ -434,24 +430,17 @@ mod tests {
         };
         let mut outputs = Vec::new();
         for k in 0..=70 {
-            if k == 30 {
-                // exposed at cycle 12
+            // arrived at 30, exposed at cycle 12; arrived at 70, exposed beyond the history kept
+            let exposed = match k {
+                30 => Some(0.0121),
+                70 => Some(0.002),
+                _ => None,
+            };
+            if let Some(capture_time_s) = exposed {
                 o.handle_message(
                     &Message::Mocap(MocapFrame {
-                        cycle: 30,
-                        capture_time_s: 0.0121,
-                        shoulder_wxyz: [1.0, 0.0, 0.0, 0.0],
-                    }),
-                    0,
-                );
-            }
-            if k == 70 {
-                // exposed beyond the history kept
-                o.handle_message(
-                    &Message::Mocap(MocapFrame {
-                        cycle: 70,
-                        capture_time_s: 0.002,
-                        shoulder_wxyz: [1.0, 0.0, 0.0, 0.0],
+                        capture_time_s,
+                        ..frame(k, [1.0, 0.0, 0.0, 0.0])
                     }),
                     0,
                 );

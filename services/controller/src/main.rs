@@ -24,13 +24,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
             latch.ring_muscles_if_wanted();
         }
     })?;
-    let summary: Vec<String> = core
-        .high_level()
-        .learns_online()
-        .then(|| core.learning_counts().summary())
-        .into_iter()
-        .collect();
-    shell.finish(&core.status(), &summary);
+    shell.finish(&core.status(), &core.summary());
     Ok(shell::exit_code(&shell, &exit))
 }
 

@@ -453,7 +453,6 @@ fn run() -> anyhow::Result<Ending> {
     // the snapshots while the run goes on: a run killed with everything leaves its last one
     let mut snapshot_at = started + SNAPSHOT_EVERY;
     let mut snapshot_failed = false;
-    let mut snapshot_error: Option<String> = None;
     let mut snapshots = runtime::BackgroundWriter::new(&report_path);
     let mut latch_lost = false;
     loop {
@@ -469,15 +468,14 @@ fn run() -> anyhow::Result<Ending> {
             }
             // written by a thread: an fsync on a busy disk takes longer than the processes
             // wait for this loop's status
-            match report(&core, None, Vec::new(), Vec::new()).to_json() {
+            let failure = match report(&core, None, Vec::new(), Vec::new()).to_json() {
                 Ok(text) => {
                     snapshots.offer(text);
+                    snapshots.failure()
                 }
-                Err(e) => {
-                    snapshot_error.get_or_insert(e.to_string());
-                }
-            }
-            if let Some(e) = snapshot_error.clone().or_else(|| snapshots.failure())
+                Err(e) => Some(e.to_string()),
+            };
+            if let Some(e) = failure
                 && !std::mem::replace(&mut snapshot_failed, true)
             {
                 say(

@@ -24,16 +24,11 @@ impl JacobianKind {
 
     /// The source of the Jacobian for gains [`Self::check`] took.
     pub fn of(self, model: &MuscleModel, gains: &Gains) -> Box<dyn controllers::MuscleJacobian> {
-        match (self, gains.online_learning) {
-            (Self::Exact, Some(settings)) => {
-                match muscle_model::online::OnlineLearner::new(model.clone(), settings) {
-                    Ok(learner) => Box::new(learner),
-                    // the gains file's check refused such settings
-                    Err(_) => Box::new(controllers::ExactJacobian(model.clone())),
-                }
-            }
-            (Self::Exact, None) => Box::new(controllers::ExactJacobian(model.clone())),
-            (Self::Difference, _) => Box::new(model.clone()),
+        match self {
+            // settings out of range are refused by the gains file's check
+            Self::Exact => controllers::muscle_source(model.clone(), gains)
+                .unwrap_or_else(|_| Box::new(controllers::ExactJacobian(model.clone()))),
+            Self::Difference => Box::new(model.clone()),
         }
     }
 }

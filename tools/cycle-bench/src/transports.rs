@@ -148,6 +148,39 @@ pub struct WorkerArgs {
 }
 
 impl WorkerArgs {
+    /// The eleven workers of `transport`, placed.
+    fn all<'a>(
+        transport: Transport,
+        prefix: &'a str,
+        placement: Placement,
+        robot: &'a Path,
+        gains: &'a Path,
+    ) -> impl Iterator<Item = Self> + 'a {
+        (0..MUSCLES).map(move |i| Self {
+            transport,
+            prefix: prefix.to_owned(),
+            index: i,
+            cpu: placement.worker_cpu(i),
+            priority: placement.priority,
+            robot: robot.to_owned(),
+            gains: gains.to_owned(),
+        })
+    }
+
+    /// This worker's muscle controller.
+    fn muscle(&self) -> anyhow::Result<Muscle> {
+        let (r, g) = robot_and_gains(&self.robot, &self.gains)?;
+        Ok(Muscle::new(&r, &g, self.index))
+    }
+
+    /// Pins the calling thread to this worker's CPU at its priority (what could not be
+    /// applied is said).
+    fn place(&self) {
+        for w in Placement::apply(self.cpu, self.priority) {
+            eprintln!("cycle-bench worker {}: warning: {w}", self.index);
+        }
+    }
+
     fn to_args(&self) -> Vec<String> {
         vec![
             "--worker".into(),
@@ -213,7 +246,10 @@ impl Drop for Workers {
     }
 }
 
-fn muscles(robot: &Path, gains: &Path) -> anyhow::Result<Vec<Muscle>> {
+fn robot_and_gains(
+    robot: &Path,
+    gains: &Path,
+) -> anyhow::Result<(robot_description::Robot, controllers::Gains)> {
     let r = robot_description::Robot::from_file(robot)?;
     let g = controllers::Gains::from_file(gains)?;
     anyhow::ensure!(
@@ -222,7 +258,17 @@ fn muscles(robot: &Path, gains: &Path) -> anyhow::Result<Vec<Muscle>> {
         robot.display(),
         r.muscle_count()
     );
-    Ok((0..MUSCLES).map(|i| Muscle::new(&r, &g, i)).collect())
+    Ok((r, g))
+}
+
+/// Answer `(cycle, muscle, voltage)` into `volts` if it is one of cycle `k` not yet in; true
+/// if it was taken.
+fn take_answer(volts: &mut [f64; MUSCLES], k: u64, (cycle, muscle, v): (u64, usize, f64)) -> bool {
+    let fresh = cycle == k && volts.get(muscle).is_some_and(|x| x.is_nan());
+    if fresh {
+        volts[muscle] = v;
+    }
+    fresh
 }
 
 // ---- (f) one thread ----
@@ -236,8 +282,9 @@ impl Sequential {
     /// # Errors
     /// The robot or the gains file.
     pub fn new(robot: &Path, gains: &Path) -> anyhow::Result<Self> {
+        let (r, g) = robot_and_gains(robot, gains)?;
         Ok(Self {
-            muscles: muscles(robot, gains)?,
+            muscles: (0..MUSCLES).map(|i| Muscle::new(&r, &g, i)).collect(),
         })
     }
 }
@@ -366,15 +413,7 @@ impl Iceoryx {
         let inbox = Inbox::open(&rt, WAKE_GATEWAY)?;
         let stop = Arc::new(AtomicBool::new(false));
         let (mut workers, mut threads) = (None, Vec::new());
-        let args = (0..MUSCLES).map(|i| WorkerArgs {
-            transport,
-            prefix: prefix.to_owned(),
-            index: i,
-            cpu: placement.worker_cpu(i),
-            priority: placement.priority,
-            robot: robot.to_owned(),
-            gains: gains.to_owned(),
-        });
+        let args = WorkerArgs::all(transport, prefix, placement, robot, gains);
         if transport == Transport::Threads {
             for a in args {
                 let stop = Arc::clone(&stop);
@@ -414,9 +453,7 @@ impl Iceoryx {
             .receive()
             .map_err(|e| anyhow::anyhow!("receiving commands: {e:?}"))?
         {
-            let i = usize::from(c.muscle);
-            if c.cycle == k && i < MUSCLES && volts[i].is_nan() {
-                volts[i] = c.voltage_v;
+            if take_answer(volts, k, (c.cycle, usize::from(c.muscle), c.voltage_v)) {
                 *got += 1;
             }
         }
@@ -502,11 +539,9 @@ impl Drop for Iceoryx {
 /// # Errors
 /// The shared memory, or the robot and gains files.
 fn iceoryx_worker(a: &WorkerArgs, wakeup: Wakeup, stop: &AtomicBool) -> anyhow::Result<()> {
-    let mut muscle = muscles(&a.robot, &a.gains)?.swap_remove(a.index);
+    let mut muscle = a.muscle()?;
     let rt = Runtime::new(&format!("bench-worker-{}", a.index), &a.prefix)?;
-    for w in Placement::apply(a.cpu, a.priority) {
-        eprintln!("cycle-bench worker {}: warning: {w}", a.index);
-    }
+    a.place();
     let latch = CycleLatch::open(&a.prefix)?;
     // the rings counted from before the subscription: a publication in between is then
     // received (the count is at least what is there), never left behind for good
@@ -609,15 +644,13 @@ impl Uds {
         let socket = UnixDatagram::bind(dir.join("gateway"))
             .with_context(|| format!("binding a socket in {}", dir.display()))?;
         socket.set_nonblocking(true)?;
-        let workers = Workers::spawn((0..MUSCLES).map(|i| WorkerArgs {
-            transport: Transport::Uds,
-            prefix: prefix.to_owned(),
-            index: i,
-            cpu: placement.worker_cpu(i),
-            priority: placement.priority,
-            robot: robot.to_owned(),
-            gains: gains.to_owned(),
-        }))?;
+        let workers = Workers::spawn(WorkerArgs::all(
+            Transport::Uds,
+            prefix,
+            placement,
+            robot,
+            gains,
+        ))?;
         // every worker's socket bound
         let until = Instant::now() + Duration::from_secs(10);
         while (0..MUSCLES).any(|i| !worker_socket(prefix, i).exists()) {
@@ -657,12 +690,9 @@ impl Gateway for Uds {
         loop {
             match self.socket.recv(&mut buf) {
                 Ok(n) => {
-                    if let Some((c, i, v)) = decode_command(&buf[..n])
-                        && c == k
-                        && i < MUSCLES
-                        && volts[i].is_nan()
+                    if let Some(answer) = decode_command(&buf[..n])
+                        && take_answer(volts, k, answer)
                     {
-                        volts[i] = v;
                         got += 1;
                         if got == MUSCLES {
                             return Ok(true);
@@ -697,10 +727,8 @@ impl Drop for Uds {
 /// # Errors
 /// Its socket, or the robot and gains files.
 pub fn uds_worker(a: &WorkerArgs) -> anyhow::Result<()> {
-    let mut muscle = muscles(&a.robot, &a.gains)?.swap_remove(a.index);
-    for w in Placement::apply(a.cpu, a.priority) {
-        eprintln!("cycle-bench worker {}: warning: {w}", a.index);
-    }
+    let mut muscle = a.muscle()?;
+    a.place();
     let path = worker_socket(&a.prefix, a.index);
     let socket =
         UnixDatagram::bind(&path).with_context(|| format!("binding {}", path.display()))?;
@@ -807,15 +835,13 @@ impl Zenoh {
             .declare_subscriber(format!("anthrob-bench/{prefix}/command/*"))
             .wait()
             .map_err(zenoh_error("the commands' subscriber"))?;
-        let workers = Workers::spawn((0..MUSCLES).map(|i| WorkerArgs {
-            transport: Transport::Zenoh,
-            prefix: prefix.to_owned(),
-            index: i,
-            cpu: placement.worker_cpu(i),
-            priority: placement.priority,
-            robot: robot.to_owned(),
-            gains: gains.to_owned(),
-        }))?;
+        let workers = Workers::spawn(WorkerArgs::all(
+            Transport::Zenoh,
+            prefix,
+            placement,
+            robot,
+            gains,
+        ))?;
         Ok(Self {
             sensors,
             commands,
@@ -853,12 +879,9 @@ impl Gateway for Zenoh {
                 return Ok(false);
             };
             let bytes = s.payload().to_bytes();
-            if let Some((c, i, v)) = decode_command(&bytes)
-                && c == k
-                && i < MUSCLES
-                && volts[i].is_nan()
+            if let Some(answer) = decode_command(&bytes)
+                && take_answer(volts, k, answer)
             {
-                volts[i] = v;
                 got += 1;
             }
         }
@@ -882,7 +905,7 @@ impl Drop for Zenoh {
 /// Its session, or the robot and gains files.
 pub fn zenoh_worker(a: &WorkerArgs) -> anyhow::Result<()> {
     use zenoh::Wait as _;
-    let mut muscle = muscles(&a.robot, &a.gains)?.swap_remove(a.index);
+    let mut muscle = a.muscle()?;
     let session = zenoh::open(zenoh_config(&a.prefix, false)?)
         .wait()
         .map_err(zenoh_error("opening a worker's session"))?;
@@ -897,9 +920,7 @@ pub fn zenoh_worker(a: &WorkerArgs) -> anyhow::Result<()> {
         .map_err(zenoh_error("the command's publisher"))?;
     // the cycle's thread only, after the session's threads started: Zenoh's own threads keep
     // the default scheduling (inherited SCHED_FIFO made them starve the CPU)
-    for w in Placement::apply(a.cpu, a.priority) {
-        eprintln!("cycle-bench worker {}: warning: {w}", a.index);
-    }
+    a.place();
     while !stopping() {
         let Some(s) = sensors
             .recv_timeout(Duration::from_millis(20))
