@@ -33,6 +33,7 @@ pub mod queue;
 pub mod sim;
 pub mod supervisor;
 pub mod tracking;
+pub mod tunnel;
 pub mod watch;
 
 use std::collections::VecDeque;

@@ -6,13 +6,13 @@ use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
 use cores::{Core, Exit, Level, MS, Nanos, Outbox, Output, Status};
-use shared_types::{CanFrame, Message, SafetyState, Topic};
+use shared_types::{CanFrame, LinkState, Message, SafetyState, Topic};
 
 use crate::{RecordError, Recording, RecordingStats};
 
 /// Every topic a process core publishes (the bus's frames come through
 /// [`RecorderCore::handle_can_frame`]).
-pub const RECORDED_TOPICS: [Topic; 20] = [
+pub const RECORDED_TOPICS: [Topic; 23] = [
     Topic::MuscleSensors,
     Topic::Mocap,
     Topic::JointState,
@@ -33,11 +33,16 @@ pub const RECORDED_TOPICS: [Topic; 20] = [
     Topic::ProcessStarts,
     Topic::CycleTimes,
     Topic::LengthSamples,
+    Topic::LinkStatus,
+    Topic::RemoteRequests,
+    Topic::RemoteResponses,
 ];
 
 /// After the supervisor's `done`, the processes' last heartbeats and summaries still come.
 pub const AFTER_DONE_NS: Nanos = 500 * MS;
 /// A supervisor silent this long after it was heard is gone (its status comes every 20 ms).
+/// On a remote host, the supervisor's silence while the link to the robot is lost is the
+/// link's: the recorder marks the gap and waits for the link to come back.
 pub const SUPERVISOR_SILENT_NS: Nanos = 2_000 * MS;
 
 /// Why the recorder ended.
@@ -100,6 +105,8 @@ pub struct RecorderCore<W: Write + Seek> {
     wall_offset_ns: i128,
     last_status: Option<Nanos>,
     done_at: Option<Nanos>,
+    /// A remote host's link to the robot is lost (its tunnel says so).
+    link_lost: bool,
     end: Option<RecorderEnd>,
     status: Status,
     out: Outbox,
@@ -123,6 +130,7 @@ impl<W: Write + Seek> RecorderCore<W> {
             wall_offset_ns,
             last_status: None,
             done_at: None,
+            link_lost: false,
             end: None,
             status: Status::default(),
             out: Outbox::with_capacity(4),
@@ -153,6 +161,27 @@ impl<W: Write + Seek> RecorderCore<W> {
             .log(Level::Error, format!("{text}: the recorder stops"));
         self.out.push(Output::Exit(Exit::Failed(text.clone())));
         self.end = Some(RecorderEnd::Failed(text));
+    }
+
+    fn link_changed(&mut self, lost: bool, now: Nanos) {
+        if lost == self.link_lost {
+            return;
+        }
+        self.link_lost = lost;
+        let wall = self.wall(now);
+        if let Some(r) = &mut self.recording {
+            r.note_link(lost, wall);
+        }
+        if lost {
+            self.out.log(
+                Level::Warn,
+                "the link to the robot is lost: the recording has a gap until it is back",
+            );
+        } else {
+            // the supervisor's silence is counted again from here
+            self.last_status = self.last_status.map(|_| now);
+            self.out.log(Level::Info, "the link to the robot is back");
+        }
     }
 
     fn ending(&mut self, why: RecorderEnd) {
@@ -224,14 +253,18 @@ impl<W: Write + Seek> Core for RecorderCore<W> {
                 self.done_at.get_or_insert(now);
             }
         }
+        if let Message::LinkStatus(l) = message {
+            self.link_changed(l.state() == Ok(LinkState::Lost), now);
+        }
     }
 
     fn handle_timeout(&mut self, now: Nanos) {
         if self.done_at.is_some_and(|t| now >= t + AFTER_DONE_NS) {
             self.ending(RecorderEnd::RunDone);
-        } else if self
-            .last_status
-            .is_some_and(|t| now >= t + SUPERVISOR_SILENT_NS)
+        } else if !self.link_lost
+            && self
+                .last_status
+                .is_some_and(|t| now >= t + SUPERVISOR_SILENT_NS)
         {
             self.ending(RecorderEnd::SupervisorGone);
         }
@@ -243,6 +276,7 @@ impl<W: Write + Seek> Core for RecorderCore<W> {
         }
         match (self.done_at, self.last_status) {
             (Some(d), _) => Some(d + AFTER_DONE_NS),
+            (None, Some(_)) if self.link_lost => None,
             (None, Some(s)) => Some(s + SUPERVISOR_SILENT_NS),
             (None, None) => None,
         }

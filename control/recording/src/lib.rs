@@ -28,7 +28,7 @@ pub use crate::core::{
     run_log_line,
 };
 pub use reading::{ReadError, Reading, RecordedMessage};
-pub use writing::{RecordError, Recording, RecordingStats, RunInfo, StreamGaps};
+pub use writing::{LinkGap, RecordError, Recording, RecordingStats, RunInfo, StreamGaps};
 
 use shared_types::Topic;
 

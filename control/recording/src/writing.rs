@@ -95,6 +95,17 @@ pub struct RecordingStats {
     pub full_drains: BTreeMap<String, u64>,
     /// The bytes of JSON written (before compression).
     pub json_bytes: u64,
+    /// A remote recorder's link to the robot: each time it was lost, and back (wall clock).
+    pub link_gaps: Vec<LinkGap>,
+}
+
+/// A time the link to the robot was lost (a recording made on another host): nothing of the
+/// robot was recorded between `lost_ns` and `back_ns` (wall clock, ns since the epoch).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct LinkGap {
+    pub lost_ns: u64,
+    /// None: not back when the recording ended.
+    pub back_ns: Option<u64>,
 }
 
 impl RecordingStats {
@@ -355,6 +366,28 @@ impl<W: Write + Seek> Recording<W> {
         }
     }
 
+    /// The link to the robot was lost (`lost`) or is back, at `wall_ns`: the gap is marked in
+    /// the recorder's metadata (`link_gaps`).
+    pub fn note_link(&mut self, lost: bool, wall_ns: u64) {
+        let open = self
+            .stats
+            .link_gaps
+            .last()
+            .is_some_and(|g| g.back_ns.is_none());
+        match (lost, open) {
+            (true, false) => self.stats.link_gaps.push(LinkGap {
+                lost_ns: wall_ns,
+                back_ns: None,
+            }),
+            (false, true) => {
+                if let Some(g) = self.stats.link_gaps.last_mut() {
+                    g.back_ns = Some(wall_ns);
+                }
+            }
+            _ => {}
+        }
+    }
+
     /// Ends the recording: the run's files as attachments (name, bytes, with their SHA-256 in
     /// the recorder's metadata), the recorder's counts, the summary and its index.
     ///
@@ -381,6 +414,10 @@ impl<W: Write + Seek> Recording<W> {
         let (missing, own) = self.stats.missing();
         metadata.insert("missing_cycles".to_owned(), missing.to_string());
         metadata.insert("missing_after_full_drain".to_owned(), own.to_string());
+        metadata.insert(
+            "link_gaps".to_owned(),
+            self.stats.link_gaps.len().to_string(),
+        );
         metadata.insert(
             "counts".to_owned(),
             serde_json::to_string(&self.stats).unwrap_or_default(),

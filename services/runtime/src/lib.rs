@@ -37,7 +37,7 @@ pub use file_writer::BackgroundWriter;
 pub use latch::{CycleLatch, LatchError};
 pub use realtime::RealtimeSettings;
 pub use senders::{ServerWithSenders, SubscriberWithSenders};
-pub use shell::{Ports, Shell, serve};
+pub use shell::{Mirror, Ports, Shell, serve};
 pub use stats::LoopStats;
 
 /// A publisher of messages `T` in the system's shared memory (iceoryx2).
@@ -63,11 +63,37 @@ pub enum RuntimeError {
     Pattern(String, Pattern),
 }
 
+/// Where a runtime's services are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ServiceRoot {
+    /// The system's services (`anthrob/<topic>`), with the limits of their specs.
+    System,
+    /// The tunnel's copies of the system's topics (`anthrob/link/<topic>`): what the link
+    /// carries between hosts. Each has room for the tunnel's own two ports and one copier
+    /// on each side ([`link_spec`]).
+    Link,
+}
+
+/// The spec of a topic's copy under [`ServiceRoot::Link`]: the topic's name and buffer, room
+/// for two publishers and two subscribers (the tunnel's ports and the copier's).
+#[must_use]
+pub const fn link_spec(spec: &ServiceSpec) -> ServiceSpec {
+    ServiceSpec {
+        name: spec.name,
+        pattern: spec.pattern,
+        max_publishers: 2,
+        max_subscribers: 2,
+        max_nodes: 4,
+        buffer: spec.buffer,
+    }
+}
+
 /// A process's node and its ports.
 pub struct Runtime {
     node: Node<ipc::Service>,
     prefix: String,
     name: String,
+    root: ServiceRoot,
 }
 
 impl Debug for Runtime {
@@ -91,6 +117,11 @@ impl Runtime {
     /// The node `name` of the system `prefix` (files in /dev/shm and /tmp start with
     /// `anthrob_<prefix>_`).
     pub fn new(name: &str, prefix: &str) -> Result<Self, RuntimeError> {
+        Self::new_at(name, prefix, ServiceRoot::System)
+    }
+
+    /// The node `name` of the system `prefix`, its ports on the services under `root`.
+    pub fn new_at(name: &str, prefix: &str, root: ServiceRoot) -> Result<Self, RuntimeError> {
         if !valid_prefix(prefix) {
             return Err(RuntimeError::Prefix(prefix.to_owned()));
         }
@@ -121,6 +152,7 @@ impl Runtime {
             node,
             prefix: prefix.to_owned(),
             name: name.to_owned(),
+            root,
         })
     }
 
@@ -134,8 +166,18 @@ impl Runtime {
         &self.prefix
     }
 
-    pub(crate) fn service_name(spec: &ServiceSpec) -> Result<ServiceName, RuntimeError> {
-        ServiceName::new(&format!("anthrob/{}", spec.name))
+    /// Where its services are.
+    #[must_use]
+    pub fn root(&self) -> ServiceRoot {
+        self.root
+    }
+
+    pub(crate) fn service_name(&self, spec: &ServiceSpec) -> Result<ServiceName, RuntimeError> {
+        let root = match self.root {
+            ServiceRoot::System => "anthrob",
+            ServiceRoot::Link => "anthrob/link",
+        };
+        ServiceName::new(&format!("{root}/{}", spec.name))
             .map_err(|_| RuntimeError::Name(spec.name.to_owned()))
     }
 
@@ -159,8 +201,13 @@ impl Runtime {
                 Pattern::PublishSubscribe,
             ));
         }
+        let linked = link_spec(spec);
+        let spec = match self.root {
+            ServiceRoot::System => spec,
+            ServiceRoot::Link => &linked,
+        };
         self.node
-            .service_builder(&Self::service_name(spec)?)
+            .service_builder(&self.service_name(spec)?)
             .publish_subscribe::<T>()
             .max_publishers(spec.max_publishers)
             .max_subscribers(spec.max_subscribers)
@@ -223,7 +270,7 @@ impl Runtime {
             ));
         }
         self.node
-            .service_builder(&Self::service_name(spec)?)
+            .service_builder(&self.service_name(spec)?)
             .request_response::<Q, R>()
             .max_clients(spec.max_publishers)
             .max_servers(spec.max_subscribers)
@@ -286,7 +333,7 @@ impl Runtime {
             return Err(RuntimeError::Pattern(spec.name.to_owned(), Pattern::Event));
         }
         self.node
-            .service_builder(&Self::service_name(spec)?)
+            .service_builder(&self.service_name(spec)?)
             .event()
             .max_notifiers(spec.max_publishers)
             .max_listeners(spec.max_subscribers)

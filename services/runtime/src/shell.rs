@@ -504,6 +504,82 @@ any_port! {
     ProcessStarts / ProcessStart(shared_types::ProcessStart) = PROCESS_STARTS, |_: &mut Keep<_>, m| Message::ProcessStart(Box::new(m));
     CycleTimes / CycleTimes(shared_types::CycleTimes) = CYCLE_TIMES, |_: &mut Keep<_>, m| Message::CycleTimes(Box::new(m));
     LengthSamples / LengthSample(shared_types::LengthSample) = LENGTH_SAMPLES, |k: &mut Keep<_>, m| Message::LengthSample(k.wrap(m));
+    LinkStatus / LinkStatus(shared_types::LinkStatus) = LINK_STATUS, |_: &mut Keep<_>, m| Message::LinkStatus(m);
+    RemoteRequests / RemoteRequest(shared_types::RemoteRequest) = REMOTE_REQUESTS, |_: &mut Keep<_>, m| Message::RemoteRequest(m);
+    RemoteResponses / RemoteResponse(shared_types::RemoteResponse) = REMOTE_RESPONSES, |_: &mut Keep<_>, m| Message::RemoteResponse(Box::new(m));
+}
+
+/// Every message of some topics, from one runtime's services to another's: the tunnel's
+/// copies between the system's topics and the link's ([`crate::ServiceRoot`]). A message
+/// that cannot be published is counted, never the copier's end.
+pub struct Mirror {
+    pairs: Vec<(Topic, AnySubscriber, AnyPublisher)>,
+    moved: u64,
+    lost: u64,
+}
+
+impl core::fmt::Debug for Mirror {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Mirror")
+            .field(
+                "topics",
+                &self.pairs.iter().map(|(t, ..)| t).collect::<Vec<_>>(),
+            )
+            .field("moved", &self.moved)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Mirror {
+    /// Copies of `topics` from `from`'s services to `to`'s.
+    ///
+    /// # Errors
+    /// A port cannot be had, or a topic is the emulated bus's (its frames are no message).
+    pub fn open(from: &Runtime, to: &Runtime, topics: &[Topic]) -> Result<Self, RuntimeError> {
+        let mut pairs = Vec::with_capacity(topics.len());
+        for &t in topics {
+            let (Some(s), Some(p)) = (subscriber(from, t)?, publisher(to, t)?) else {
+                return Err(service_error(t, "the bus's frames are not mirrored".into()));
+            };
+            pairs.push((t, s, p));
+        }
+        Ok(Self {
+            pairs,
+            moved: 0,
+            lost: 0,
+        })
+    }
+
+    /// Moves every message waiting, each shown to `seen` first; how many it moved.
+    ///
+    /// # Errors
+    /// A subscription cannot be read.
+    pub fn pump(&mut self, mut seen: impl FnMut(&Message)) -> Result<usize, RuntimeError> {
+        let mut n = 0;
+        for (topic, s, p) in &mut self.pairs {
+            while let Some(m) = s.receive().map_err(|e| service_error(*topic, e))? {
+                seen(&m);
+                match p.publish(&m) {
+                    Ok(true) => n += 1,
+                    _ => self.lost += 1,
+                }
+            }
+        }
+        self.moved += n as u64;
+        Ok(n)
+    }
+
+    /// Messages moved so far.
+    #[must_use]
+    pub fn moved(&self) -> u64 {
+        self.moved
+    }
+
+    /// Messages that could not be published on the far side so far.
+    #[must_use]
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
 }
 
 /// The ports of a core: a subscriber per topic it takes, a publisher per topic it publishes.

@@ -198,6 +198,17 @@ code_enum! {
 }
 
 code_enum! {
+    /// A remote host's link to the robot (`LinkStatus::state`).
+    pub enum LinkState ("link state") {
+        /// The robot's tunnel has not been heard yet.
+        Waiting = 0, "waiting";
+        Up = 1, "up";
+        /// The robot's tunnel was heard, and has been silent beyond the bound since.
+        Lost = 2, "lost";
+    }
+}
+
+code_enum! {
     /// Faults the simulated robot's physical world can be told to have (the wire, the
     /// sensors, the cameras): `FaultRequest::kind`.
     pub enum FaultKind ("fault") {
@@ -375,6 +386,9 @@ mod tests {
             assert_eq!(usize::from(k.code()), i);
         }
         for (i, k) in Command::ALL.iter().enumerate() {
+            assert_eq!(usize::from(k.code()), i);
+        }
+        for (i, k) in LinkState::ALL.iter().enumerate() {
             assert_eq!(usize::from(k.code()), i);
         }
         for (i, k) in LogLevel::ALL.iter().enumerate() {

@@ -18,10 +18,10 @@ use serde_json::{Map, Value, json};
 
 use crate::{
     AdaptiveWeights, BusStatus, CanFrame, CycleTime, CycleTimes, DriverStatus, FaultRequest,
-    Heartbeat, JointState, JournalBatch, JournalEntry, LengthSample, LogLine, MAX_MUSCLES, Message,
-    MocapFrame, MuscleCommand, MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors,
-    ProcessStart, ProcessStatus, RecorderProgress, Reference, SupervisorEvent, SupervisorStatus,
-    Topic, Truth, text_field,
+    Heartbeat, JointState, JournalBatch, JournalEntry, LengthSample, LinkStatus, LogLine,
+    MAX_MUSCLES, Message, MocapFrame, MuscleCommand, MuscleReference, MuscleReferences,
+    MuscleSensor, MuscleSensors, ProcessStart, ProcessStatus, RecorderProgress, Reference,
+    RemoteRequest, RemoteResponse, SupervisorEvent, SupervisorStatus, Topic, Truth, text_field,
 };
 
 /// Why a JSON value is not the message it should be.
@@ -285,6 +285,16 @@ record!(LengthSample "a sample of the muscle lengths for learning them on" {
     cycle: u64, reading_cycle: u64, shoulder_wxyz: [f64; 4], elbow_rad: f64, muscle_count: u8,
     lengths_m: [f64; MAX_MUSCLES],
 });
+record!(LinkStatus "a remote host's link to the robot" {
+    time_ns: u64, state: u8, since_ns: u64, last_heard_ms: u32, losses: u32, host: text[32],
+    mirrored: u64,
+});
+record!(RemoteRequest "a request to the robot's supervisor from a remote host" {
+    id: u64, host: text[32], command: u8, controller: u8,
+});
+record!(RemoteResponse "the robot's tunnel's answer to a remote request" {
+    id: u64, host: text[32], accepted: bool, safety_state: u8, text: text[96],
+});
 record!(Reference "the planner's reference of a cycle" {
     cycle: u64, shoulder_wxyz: [f64; 4], elbow_rad: f64, q_dot: [f64; 4],
     q_ddot: [f64; 4], phase: u8, pose: u8,
@@ -389,6 +399,9 @@ pub const fn schema_name(topic: Topic) -> &'static str {
         Topic::ProcessStarts => "anthrob.ProcessStart",
         Topic::CycleTimes => "anthrob.CycleTimes",
         Topic::LengthSamples => "anthrob.LengthSample",
+        Topic::LinkStatus => "anthrob.LinkStatus",
+        Topic::RemoteRequests => "anthrob.RemoteRequest",
+        Topic::RemoteResponses => "anthrob.RemoteResponse",
     }
 }
 
@@ -417,6 +430,9 @@ pub fn schema(topic: Topic) -> Value {
         Topic::ProcessStarts => ProcessStart::schema(),
         Topic::CycleTimes => CycleTimes::schema(),
         Topic::LengthSamples => LengthSample::schema(),
+        Topic::LinkStatus => LinkStatus::schema(),
+        Topic::RemoteRequests => RemoteRequest::schema(),
+        Topic::RemoteResponses => RemoteResponse::schema(),
     };
     if let Value::Object(o) = &mut s {
         o.insert(
@@ -451,6 +467,9 @@ pub fn write_message(m: &Message, out: &mut String) {
         Message::ProcessStart(x) => x.write_json(out),
         Message::CycleTimes(x) => x.write_json(out),
         Message::LengthSample(x) => x.write_json(out),
+        Message::LinkStatus(x) => x.write_json(out),
+        Message::RemoteRequest(x) => x.write_json(out),
+        Message::RemoteResponse(x) => x.write_json(out),
     }
 }
 
@@ -491,6 +510,9 @@ pub fn read_message(topic: Topic, v: &Value) -> Result<Message, JsonError> {
         Topic::ProcessStarts => Message::ProcessStart(Box::new(ProcessStart::read_json(v)?)),
         Topic::CycleTimes => Message::CycleTimes(Box::new(CycleTimes::read_json(v)?)),
         Topic::LengthSamples => Message::LengthSample(Arc::new(LengthSample::read_json(v)?)),
+        Topic::LinkStatus => Message::LinkStatus(LinkStatus::read_json(v)?),
+        Topic::RemoteRequests => Message::RemoteRequest(RemoteRequest::read_json(v)?),
+        Topic::RemoteResponses => Message::RemoteResponse(Box::new(RemoteResponse::read_json(v)?)),
         Topic::CanBus => {
             return Err(JsonError::new(
                 "the bus's frames are no message of a process core",

@@ -19,8 +19,8 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
 pub use codes::{
-    Alarm, Command, ControllerKind, FaultKind, JournalKind, LogLevel, Phase, ProcessState,
-    QpOutcome, SafetyState, UnknownCode, UnknownName,
+    Alarm, Command, ControllerKind, FaultKind, JournalKind, LinkState, LogLevel, Phase,
+    ProcessState, QpOutcome, SafetyState, UnknownCode, UnknownName,
 };
 pub use processes::{ProcessKind, ProcessName, is_visitor, system_processes};
 pub use topics::*;
@@ -90,6 +90,108 @@ pub struct LengthSample {
     pub elbow_rad: f64,
     pub muscle_count: u8,
     pub lengths_m: [f64; MAX_MUSCLES],
+}
+
+/// A request to the robot's supervisor from a remote host, through the tunnel
+/// (`services/tunnel`): the remote side publishes it, the robot's tunnel checks it against the
+/// deployment's allow-list and hands what passes to the supervisor.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct RemoteRequest {
+    /// Chosen by the sender; a request sent again with the same id is answered once.
+    pub id: u64,
+    /// The remote host, as the tunnel's configuration names it, NUL-padded.
+    pub host: [u8; 32],
+    /// A `Command` code.
+    pub command: u8,
+    /// For SWITCH_CONTROLLER: a `ControllerKind` code.
+    pub controller: u8,
+}
+
+impl RemoteRequest {
+    #[must_use]
+    pub fn host(&self) -> &str {
+        field_text(&self.host)
+    }
+
+    /// The request it asks the supervisor for.
+    #[must_use]
+    pub fn control_request(&self) -> ControlRequest {
+        ControlRequest {
+            command: self.command,
+            controller: self.controller,
+        }
+    }
+}
+
+/// The robot's tunnel's answer to a [`RemoteRequest`]: the supervisor's, or the tunnel's
+/// refusal (`accepted` false, the reason in `text`).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct RemoteResponse {
+    pub id: u64,
+    pub host: [u8; 32],
+    pub accepted: bool,
+    /// The safety state after the request (`u8::MAX`: not known, the supervisor did not answer).
+    pub safety_state: u8,
+    pub text: [u8; 96],
+}
+
+impl RemoteResponse {
+    #[must_use]
+    pub fn host(&self) -> &str {
+        field_text(&self.host)
+    }
+
+    #[must_use]
+    pub fn text(&self) -> &str {
+        field_text(&self.text)
+    }
+
+    /// The supervisor's answer in the shape of a local one.
+    #[must_use]
+    pub fn control_response(&self) -> ControlResponse {
+        ControlResponse {
+            accepted: self.accepted,
+            safety_state: self.safety_state,
+            text: self.text,
+        }
+    }
+}
+
+/// A remote host's view of its link to the robot (published by the tunnel on that host, on
+/// every change and every 100 ms; never on the robot's host): whether the robot's tunnel is
+/// heard, since when, how often it was lost.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct LinkStatus {
+    /// Monotonic time of the remote host.
+    pub time_ns: u64,
+    /// A `LinkState` code.
+    pub state: u8,
+    /// When it entered this state.
+    pub since_ns: u64,
+    /// The robot's tunnel last heard this long ago (`u32::MAX`: never).
+    pub last_heard_ms: u32,
+    /// How many times the link was lost.
+    pub losses: u32,
+    /// This host's name, as the robot's tunnel knows it (what its requests carry).
+    pub host: [u8; 32],
+    /// Samples brought onto this host's services so far.
+    pub mirrored: u64,
+}
+
+impl LinkStatus {
+    /// # Errors
+    /// The byte is no link state.
+    pub fn state(&self) -> Result<crate::LinkState, crate::UnknownCode> {
+        crate::LinkState::try_from(self.state)
+    }
+
+    #[must_use]
+    pub fn host(&self) -> &str {
+        field_text(&self.host)
+    }
 }
 
 /// The planner's reference for cycle `cycle`.

@@ -12,9 +12,10 @@ use std::sync::Arc;
 
 use crate::{
     AdaptiveWeights, BusStatus, CanFrame, ControlRequest, ControlResponse, CycleTimes,
-    DriverStatus, FaultRequest, Heartbeat, JointState, JournalBatch, LengthSample, LogLine,
-    MocapFrame, MuscleCommand, MuscleReferences, MuscleSensors, ProcessStart, RecorderProgress,
-    Reference, SupervisorEvent, SupervisorStatus, Truth,
+    DriverStatus, FaultRequest, Heartbeat, JointState, JournalBatch, LengthSample, LinkStatus,
+    LogLine, MocapFrame, MuscleCommand, MuscleReferences, MuscleSensors, ProcessStart,
+    RecorderProgress, Reference, RemoteRequest, RemoteResponse, SupervisorEvent, SupervisorStatus,
+    Truth,
 };
 
 /// How a service is used.
@@ -112,11 +113,18 @@ pub enum Topic {
     /// observer -> controller (learning the muscle lengths on), recorders: at the camera's
     /// rate
     LengthSamples,
+    /// a remote host's tunnel -> that host's dashboards, recorders (never on the robot's host)
+    LinkStatus,
+    /// remote hosts -> the robot's tunnel, over the link (`link/` services are the ones the
+    /// tunnel carries)
+    RemoteRequests,
+    /// the robot's tunnel -> remote hosts, over the link
+    RemoteResponses,
 }
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; 22] = [
+    pub const ALL: [Topic; 25] = [
         Self::MuscleSensors,
         Self::Mocap,
         Self::JointState,
@@ -139,6 +147,9 @@ impl Topic {
         Self::ProcessStarts,
         Self::CycleTimes,
         Self::LengthSamples,
+        Self::LinkStatus,
+        Self::RemoteRequests,
+        Self::RemoteResponses,
     ];
 
     /// The byte that stands for it in a message (its place in [`Topic::ALL`]).
@@ -251,6 +262,18 @@ impl Topic {
                 const S: ServiceSpec = topic("length_samples", 1, 8, 4, 64);
                 &S
             }
+            Self::LinkStatus => {
+                const S: ServiceSpec = topic("link_status", 1, 8, 2, 16);
+                &S
+            }
+            Self::RemoteRequests => {
+                const S: ServiceSpec = topic("link/remote_requests", 8, 4, 8, 16);
+                &S
+            }
+            Self::RemoteResponses => {
+                const S: ServiceSpec = topic("link/remote_responses", 2, 8, 8, 16);
+                &S
+            }
         }
     }
 }
@@ -307,6 +330,9 @@ pub const JOURNAL: TopicOf<JournalBatch> = TopicOf::new(Topic::Journal);
 pub const PROCESS_STARTS: TopicOf<ProcessStart> = TopicOf::new(Topic::ProcessStarts);
 pub const CYCLE_TIMES: TopicOf<CycleTimes> = TopicOf::new(Topic::CycleTimes);
 pub const LENGTH_SAMPLES: TopicOf<LengthSample> = TopicOf::new(Topic::LengthSamples);
+pub const LINK_STATUS: TopicOf<LinkStatus> = TopicOf::new(Topic::LinkStatus);
+pub const REMOTE_REQUESTS: TopicOf<RemoteRequest> = TopicOf::new(Topic::RemoteRequests);
+pub const REMOTE_RESPONSES: TopicOf<RemoteResponse> = TopicOf::new(Topic::RemoteResponses);
 
 /// A request-response service: requests `Q`, responses `R`.
 #[derive(Debug)]
@@ -421,6 +447,9 @@ pub enum Message {
     CycleTimes(Box<CycleTimes>),
     /// At the camera's rate: in an [`Arc`] the observer fills again.
     LengthSample(Arc<LengthSample>),
+    LinkStatus(LinkStatus),
+    RemoteRequest(RemoteRequest),
+    RemoteResponse(Box<RemoteResponse>),
 }
 
 /// `value` in `slot`'s allocation when nobody else holds it (no allocation), else in a new
@@ -459,6 +488,9 @@ impl Message {
             Self::ProcessStart(_) => Topic::ProcessStarts,
             Self::CycleTimes(_) => Topic::CycleTimes,
             Self::LengthSample(_) => Topic::LengthSamples,
+            Self::LinkStatus(_) => Topic::LinkStatus,
+            Self::RemoteRequest(_) => Topic::RemoteRequests,
+            Self::RemoteResponse(_) => Topic::RemoteResponses,
         }
     }
 
@@ -495,6 +527,9 @@ impl Message {
             Self::CycleTimes(t) => t.seq,
             Self::Fault(f) => f.seed,
             Self::RecorderProgress(p) => p.cycle,
+            Self::LinkStatus(l) => l.time_ns,
+            Self::RemoteRequest(r) => r.id,
+            Self::RemoteResponse(r) => r.id,
             m => m.cycle().unwrap_or(0),
         }
     }

@@ -235,6 +235,48 @@ fn the_recorder_ends_after_the_runs_done_or_when_the_supervisor_is_gone() {
     assert_eq!(c.end(), Some(&RecorderEnd::SupervisorGone));
 }
 
+fn link(state: shared_types::LinkState, time_ns: u64) -> Message {
+    Message::LinkStatus(shared_types::LinkStatus {
+        time_ns,
+        state: state.code(),
+        host: text_field("lab"),
+        ..shared_types::LinkStatus::default()
+    })
+}
+
+#[test]
+fn a_remote_recorder_marks_the_links_gaps_and_waits_for_the_link_rather_than_ending() {
+    use shared_types::LinkState;
+    let mut c = core();
+    c.handle_message(&link(LinkState::Up, 0), 0);
+    c.handle_message(&status(SafetyState::Running), 10 * MS);
+    c.handle_message(&link(LinkState::Lost, 500 * MS), 500 * MS);
+    assert_eq!(c.poll_timeout(), None, "no end while the link is lost");
+    c.handle_timeout(10 * MS + 10 * SUPERVISOR_SILENT_NS);
+    assert!(c.end().is_none(), "the supervisor's silence is the link's");
+    let back = 10 * MS + 10 * SUPERVISOR_SILENT_NS;
+    c.handle_message(&link(LinkState::Up, back), back);
+    assert_eq!(
+        c.poll_timeout(),
+        Some(back + SUPERVISOR_SILENT_NS),
+        "the silence counted again from the link's return"
+    );
+    let gaps = &c.stats().unwrap().link_gaps;
+    assert_eq!(gaps.len(), 1);
+    assert_eq!(gaps[0].lost_ns, 500 * MS + 1_000, "on the wall clock");
+    assert_eq!(gaps[0].back_ns, Some(back + 1_000));
+    let mut said = Vec::new();
+    while let Some(o) = c.poll_output() {
+        if let Output::Log(l) = o {
+            said.push(l.text.clone());
+        }
+    }
+    assert_eq!(said.len(), 2, "lost and back, each said once: {said:?}");
+    // the supervisor gone with the link up still ends it
+    c.handle_timeout(back + SUPERVISOR_SILENT_NS);
+    assert_eq!(c.end(), Some(&RecorderEnd::SupervisorGone));
+}
+
 /// A disk that fills after `room` bytes.
 struct Full {
     inner: Cursor<Vec<u8>>,

@@ -222,6 +222,28 @@ fn every_topic_has_a_schema_its_messages_meet() {
             lengths_m: [0.123_456_789_012_345_6; MAX_MUSCLES],
         })),
         Message::Reference(Reference::default()),
+        Message::LinkStatus(crate::LinkStatus {
+            time_ns: 5,
+            state: crate::LinkState::Lost.code(),
+            since_ns: 3,
+            last_heard_ms: u32::MAX,
+            losses: 2,
+            host: text_field("lab"),
+            mirrored: 77,
+        }),
+        Message::RemoteRequest(crate::RemoteRequest {
+            id: u64::MAX,
+            host: text_field("lab-2"),
+            command: 2,
+            controller: 0,
+        }),
+        Message::RemoteResponse(Box::new(crate::RemoteResponse {
+            id: 1,
+            host: text_field("lab"),
+            accepted: false,
+            safety_state: u8::MAX,
+            text: text_field("the robot's tunnel: \"switch\" is not allowed"),
+        })),
         Message::MuscleReferences(std::sync::Arc::new(MuscleReferences {
             cycle: 5,
             muscle_count: 11,

@@ -1,0 +1,561 @@
+//! The tunnel's decisions (`services/tunnel`): what may leave the robot's host, which remote
+//! requests reach its supervisor, and whether a remote host's link to the robot is up.
+//!
+//! The tunnel carries only the `anthrob/link/` services between hosts. On the robot's host it
+//! copies the topics its configuration lets leave onto them, and takes remote requests from
+//! them; on a remote host it copies them back onto the system's topics, so that dashboards and
+//! recorders run there unchanged. Nothing that comes over the link is published on a service
+//! of the robot's system: a remote request reaches the supervisor only through
+//! [`RequestRelay`], by the supervisor's own request port.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+
+use config_file::FileError;
+use serde::Deserialize;
+use shared_types::{
+    Command, ControlResponse, Heartbeat, LinkState, LinkStatus, Message, RemoteRequest,
+    RemoteResponse, Topic, field_text, text_field,
+};
+
+use crate::{Core, Level, Log, MS, Nanos, Outbox, Output, Status};
+
+/// The name of the robot's tunnel (its node and its heartbeat): a visitor of the system.
+pub const ROBOT_TUNNEL: &str = "tool-tunnel";
+
+/// A remote host takes its link as lost when the robot's tunnel has been silent this long
+/// (its heartbeat comes every 100 ms).
+pub const LOST_AFTER_NS: Nanos = 500 * MS;
+
+/// How often a remote host's tunnel says the state of its link.
+pub const STATUS_EVERY_NS: Nanos = 100 * MS;
+
+/// Requests waiting for the supervisor beyond the one it has (more are refused as busy).
+pub const QUEUED_REQUESTS: usize = 8;
+
+/// Answers kept to answer a request sent again.
+pub const ANSWERS_KEPT: usize = 16;
+
+/// The topics that leave the robot's host unless the configuration says otherwise: what the
+/// dashboard shows and a recorder keeps, without the 1 kHz sensors, commands and bus.
+pub const DEFAULT_TOPICS: [Topic; 12] = [
+    Topic::Heartbeat,
+    Topic::SupervisorStatus,
+    Topic::SupervisorEvents,
+    Topic::BusStatus,
+    Topic::DriverStatus,
+    Topic::JointState,
+    Topic::Reference,
+    Topic::MuscleReferences,
+    Topic::AdaptiveWeights,
+    Topic::Log,
+    Topic::ProcessStarts,
+    Topic::CycleTimes,
+];
+
+/// Topics that never leave: the bus's frames (no message), the link's own services, a
+/// recorder's progress (a robot must never wait for a remote recorder).
+const NEVER_LEAVE: [Topic; 5] = [
+    Topic::CanBus,
+    Topic::LinkStatus,
+    Topic::RemoteRequests,
+    Topic::RemoteResponses,
+    Topic::RecorderProgress,
+];
+
+/// The tunnel's configuration file (`deploy/tunnel.toml`): the same file on both hosts.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TunnelFile {
+    robot: RobotSection,
+    remote: RemoteSection,
+    #[serde(default)]
+    zenoh: ZenohSection,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RobotSection {
+    connect: Vec<String>,
+    topics: Option<Vec<String>>,
+    #[serde(default)]
+    commands: Vec<String>,
+    #[serde(default)]
+    hosts: Vec<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RemoteSection {
+    name: String,
+    listen: Vec<String>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ZenohSection {
+    config: Option<PathBuf>,
+    lease_ms: Option<u64>,
+}
+
+/// The tunnel between the robot's host and the remote ones, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TunnelConfig {
+    /// The Zenoh endpoints of the remote hosts, which the robot's tunnel connects to (it
+    /// listens on none).
+    pub connect: Vec<String>,
+    /// What leaves the robot's host (the heartbeats always do: they tell a remote host its
+    /// link is up).
+    pub topics: Vec<Topic>,
+    /// The requests remote hosts may make.
+    pub commands: Vec<Command>,
+    /// The remote hosts that may make them (as each names itself in `remote.name`).
+    pub hosts: Vec<String>,
+    /// The remote host's name.
+    pub remote_name: String,
+    /// Where the remote host's tunnel listens.
+    pub listen: Vec<String>,
+    /// A Zenoh configuration file loaded first (TLS, authentication), relative paths from
+    /// the tunnel file's folder.
+    pub zenoh_config: Option<PathBuf>,
+    /// Zenoh's lease: a link silent this long is closed (and retried).
+    pub lease_ms: u64,
+}
+
+fn invalid(file: &Path, field: &str, reason: impl Into<String>) -> FileError {
+    FileError::invalid(file, field, reason)
+}
+
+fn endpoints(file: &Path, field: &str, list: Vec<String>) -> Result<Vec<String>, FileError> {
+    if list.is_empty() {
+        return Err(invalid(
+            file,
+            field,
+            "at least one endpoint (e.g. \"tcp/192.168.1.20:7447\")",
+        ));
+    }
+    for e in &list {
+        let Some((proto, address)) = e.split_once('/') else {
+            return Err(invalid(
+                file,
+                field,
+                format!("`{e}` is no endpoint (protocol/address, e.g. \"tcp/192.168.1.20:7447\")"),
+            ));
+        };
+        if !matches!(proto, "tcp" | "udp" | "tls" | "quic") || address.is_empty() {
+            return Err(invalid(
+                file,
+                field,
+                format!("`{e}`: tcp, udp, tls or quic with an address"),
+            ));
+        }
+    }
+    Ok(list)
+}
+
+fn host_name(file: &Path, field: &str, name: &str) -> Result<String, FileError> {
+    if name.is_empty()
+        || name.len() > 31
+        || !name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+    {
+        return Err(invalid(
+            file,
+            field,
+            format!("`{name}`: 1 to 31 letters, digits, `-`, `_` or `.`"),
+        ));
+    }
+    Ok(name.to_owned())
+}
+
+impl TunnelConfig {
+    /// Reads and checks a tunnel file.
+    ///
+    /// # Errors
+    /// The file cannot be read, is not a tunnel file, or a value is wrong (named).
+    pub fn load(path: &Path) -> Result<Self, FileError> {
+        let text = config_file::read(path)?;
+        Self::parse(&text, path)
+    }
+
+    /// Checks a tunnel file's text; `path` names it in errors.
+    ///
+    /// # Errors
+    /// Not a tunnel file, or a value is wrong (named).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, FileError> {
+        let file: TunnelFile = config_file::parse(text, path)?;
+        let connect = endpoints(path, "robot.connect", file.robot.connect)?;
+        let listen = endpoints(path, "remote.listen", file.remote.listen)?;
+        let mut topics = vec![Topic::Heartbeat];
+        match file.robot.topics {
+            None => topics.extend(DEFAULT_TOPICS),
+            Some(names) => {
+                for name in names {
+                    let Some(t) = Topic::ALL.into_iter().find(|t| t.spec().name == name) else {
+                        let known: Vec<&str> = Topic::ALL
+                            .iter()
+                            .filter(|t| !NEVER_LEAVE.contains(t))
+                            .map(|t| t.spec().name)
+                            .collect();
+                        return Err(invalid(
+                            path,
+                            "robot.topics",
+                            format!("no topic `{name}` (one of {})", known.join(", ")),
+                        ));
+                    };
+                    if NEVER_LEAVE.contains(&t) {
+                        return Err(invalid(
+                            path,
+                            "robot.topics",
+                            format!("`{name}` never leaves the robot's host"),
+                        ));
+                    }
+                    topics.push(t);
+                }
+            }
+        }
+        topics.sort_unstable();
+        topics.dedup();
+        let mut commands = Vec::new();
+        for name in &file.robot.commands {
+            let c = Command::from_name(name)
+                .map_err(|e| invalid(path, "robot.commands", e.to_string()))?;
+            if !commands.contains(&c) {
+                commands.push(c);
+            }
+        }
+        let mut hosts = Vec::new();
+        for h in &file.robot.hosts {
+            hosts.push(host_name(path, "robot.hosts", h)?);
+        }
+        if !commands.is_empty() && hosts.is_empty() {
+            return Err(invalid(
+                path,
+                "robot.hosts",
+                "commands are allowed, but from no host: name the hosts that may send them",
+            ));
+        }
+        let remote_name = host_name(path, "remote.name", &file.remote.name)?;
+        let lease_ms = file.zenoh.lease_ms.unwrap_or(1_000);
+        if !(100..=60_000).contains(&lease_ms) {
+            return Err(invalid(path, "zenoh.lease_ms", "from 100 to 60000 ms"));
+        }
+        let zenoh_config = file.zenoh.config.map(|p| {
+            if p.is_relative() {
+                path.parent().unwrap_or(Path::new("")).join(p)
+            } else {
+                p
+            }
+        });
+        Ok(Self {
+            connect,
+            topics,
+            commands,
+            hosts,
+            remote_name,
+            listen,
+            zenoh_config,
+            lease_ms,
+        })
+    }
+}
+
+/// What the relay asks its shell to do.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RelayOutput {
+    /// Hand the supervisor this request (then [`RequestRelay::handle_answer`]).
+    Forward(shared_types::ControlRequest),
+    /// Publish this answer for the remote hosts.
+    Respond(Box<RemoteResponse>),
+    Log(Log),
+}
+
+/// The robot's tunnel's rule for remote requests: a request of a kind the configuration
+/// allows, from a host it names, goes to the supervisor, one at a time, in order; any other
+/// is refused with why. A request sent again (same host and id: the sender repeats it until
+/// it hears an answer) is answered again, never done twice.
+#[derive(Debug)]
+pub struct RequestRelay {
+    commands: Vec<Command>,
+    hosts: Vec<String>,
+    in_flight: Option<RemoteRequest>,
+    queue: VecDeque<RemoteRequest>,
+    answered: VecDeque<RemoteResponse>,
+    out: VecDeque<RelayOutput>,
+}
+
+fn same(a: &RemoteRequest, b: &RemoteRequest) -> bool {
+    a.id == b.id && a.host == b.host
+}
+
+impl RequestRelay {
+    #[must_use]
+    pub fn new(config: &TunnelConfig) -> Self {
+        Self {
+            commands: config.commands.clone(),
+            hosts: config.hosts.clone(),
+            in_flight: None,
+            queue: VecDeque::with_capacity(QUEUED_REQUESTS),
+            answered: VecDeque::with_capacity(ANSWERS_KEPT),
+            out: VecDeque::new(),
+        }
+    }
+
+    fn answer(&mut self, request: &RemoteRequest, response: &ControlResponse) {
+        let r = RemoteResponse {
+            id: request.id,
+            host: request.host,
+            accepted: response.accepted,
+            safety_state: response.safety_state,
+            text: response.text,
+        };
+        if self.answered.len() == ANSWERS_KEPT {
+            self.answered.pop_front();
+        }
+        self.answered.push_back(r);
+        self.out.push_back(RelayOutput::Respond(Box::new(r)));
+    }
+
+    fn refuse(&mut self, request: &RemoteRequest, why: &str) {
+        self.out.push_back(RelayOutput::Log(Log {
+            level: Level::Warn,
+            text: format!(
+                "remote request {} from `{}` refused: {why}",
+                request.id,
+                printable(request.host())
+            ),
+        }));
+        let response = ControlResponse {
+            accepted: false,
+            safety_state: u8::MAX,
+            text: text_field(&format!("the robot's tunnel: {why}")),
+        };
+        self.answer(request, &response);
+    }
+
+    fn next(&mut self) {
+        if self.in_flight.is_some() {
+            return;
+        }
+        if let Some(r) = self.queue.pop_front() {
+            self.out.push_back(RelayOutput::Log(Log {
+                level: Level::Info,
+                text: format!(
+                    "remote request {} from `{}`: {}",
+                    r.id,
+                    r.host(),
+                    Command::try_from(r.command).map_or("?", Command::name)
+                ),
+            }));
+            self.out
+                .push_back(RelayOutput::Forward(r.control_request()));
+            self.in_flight = Some(r);
+        }
+    }
+
+    /// A request from a remote host.
+    pub fn handle_request(&mut self, request: &RemoteRequest) {
+        if let Some(a) = self
+            .answered
+            .iter()
+            .find(|a| a.id == request.id && a.host == request.host)
+        {
+            let again = *a;
+            self.out.push_back(RelayOutput::Respond(Box::new(again)));
+            return;
+        }
+        if self.in_flight.as_ref().is_some_and(|f| same(f, request))
+            || self.queue.iter().any(|q| same(q, request))
+        {
+            return;
+        }
+        let host = field_text(&request.host);
+        if !self.hosts.iter().any(|h| h == host) {
+            return self.refuse(request, "this host may not command the robot");
+        }
+        let Ok(command) = Command::try_from(request.command) else {
+            return self.refuse(request, "no such command");
+        };
+        if !self.commands.contains(&command) {
+            return self.refuse(
+                request,
+                &format!("`{}` is not allowed from remote hosts", command.name()),
+            );
+        }
+        if self.queue.len() == QUEUED_REQUESTS {
+            return self.refuse(request, "too many requests waiting");
+        }
+        self.queue.push_back(*request);
+        self.next();
+    }
+
+    /// The supervisor's answer to the request forwarded last, or why there is none.
+    pub fn handle_answer(&mut self, answer: Result<ControlResponse, String>) {
+        let Some(r) = self.in_flight.take() else {
+            return;
+        };
+        match answer {
+            Ok(response) => self.answer(&r, &response),
+            Err(why) => {
+                let response = ControlResponse {
+                    accepted: false,
+                    safety_state: u8::MAX,
+                    text: text_field(&format!("no answer from the supervisor: {why}")),
+                };
+                self.answer(&r, &response);
+            }
+        }
+        self.next();
+    }
+
+    /// What to do next.
+    pub fn poll_output(&mut self) -> Option<RelayOutput> {
+        self.out.pop_front()
+    }
+}
+
+/// Text that came over the network, made safe to print (control characters replaced).
+fn printable(s: &str) -> String {
+    s.chars()
+        .map(|c| if c.is_control() { '?' } else { c })
+        .collect()
+}
+
+/// A remote host's view of its link: up while the robot's tunnel is heard, lost when it has
+/// been silent for [`LOST_AFTER_NS`], back when it is heard again; said on every change and
+/// every [`STATUS_EVERY_NS`] ([`LinkStatus`] on this host only).
+#[derive(Debug)]
+pub struct LinkWatch {
+    host: [u8; 32],
+    state: LinkState,
+    since: Nanos,
+    last_heard: Option<Nanos>,
+    losses: u32,
+    mirrored: u64,
+    next_status: Nanos,
+    out: Outbox,
+}
+
+impl LinkWatch {
+    /// The watch of host `name`, started at `now`.
+    #[must_use]
+    pub fn new(name: &str, now: Nanos) -> Self {
+        Self {
+            host: text_field(name),
+            state: LinkState::Waiting,
+            since: now,
+            last_heard: None,
+            losses: 0,
+            mirrored: 0,
+            next_status: now,
+            out: Outbox::with_capacity(4),
+        }
+    }
+
+    #[must_use]
+    pub fn state(&self) -> LinkState {
+        self.state
+    }
+
+    /// `n` more samples were brought onto this host's services.
+    pub fn handle_mirrored(&mut self, n: usize) {
+        self.mirrored += n as u64;
+    }
+
+    fn enter(&mut self, state: LinkState, now: Nanos) {
+        if state == self.state {
+            return;
+        }
+        let was = self.state;
+        self.state = state;
+        self.since = now;
+        let text = match state {
+            LinkState::Up if was == LinkState::Lost => "the link to the robot is back".to_owned(),
+            LinkState::Up => "the link to the robot is up".to_owned(),
+            LinkState::Lost => {
+                self.losses += 1;
+                format!(
+                    "the link to the robot is lost: nothing heard for {} ms",
+                    LOST_AFTER_NS / MS
+                )
+            }
+            LinkState::Waiting => "waiting for the robot".to_owned(),
+        };
+        let level = if state == LinkState::Lost {
+            Level::Warn
+        } else {
+            Level::Info
+        };
+        self.out.log(level, text);
+        self.publish(now);
+    }
+
+    fn publish(&mut self, now: Nanos) {
+        let last_heard_ms = self.last_heard.map_or(u32::MAX, |t| {
+            u32::try_from(now.saturating_sub(t) / MS).unwrap_or(u32::MAX - 1)
+        });
+        self.out.publish(Message::LinkStatus(LinkStatus {
+            time_ns: now,
+            state: self.state.code(),
+            since_ns: self.since,
+            last_heard_ms,
+            losses: self.losses,
+            host: self.host,
+            mirrored: self.mirrored,
+        }));
+        self.next_status = now + STATUS_EVERY_NS;
+    }
+
+    fn heard(&mut self, beat: &Heartbeat, now: Nanos) {
+        if beat.name() == ROBOT_TUNNEL {
+            self.last_heard = Some(now);
+            self.enter(LinkState::Up, now);
+        }
+    }
+}
+
+impl Core for LinkWatch {
+    fn inputs(&self) -> &'static [Topic] {
+        &[Topic::Heartbeat]
+    }
+
+    fn outputs(&self) -> &'static [Topic] {
+        &[Topic::LinkStatus]
+    }
+
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
+        if let Message::Heartbeat(b) = message {
+            self.heard(b, now);
+        }
+    }
+
+    fn handle_timeout(&mut self, now: Nanos) {
+        if self.state == LinkState::Up && self.last_heard.is_some_and(|t| now >= t + LOST_AFTER_NS)
+        {
+            self.enter(LinkState::Lost, now);
+        }
+        if now >= self.next_status {
+            self.publish(now);
+        }
+    }
+
+    fn poll_timeout(&self) -> Option<Nanos> {
+        let lost = match (self.state, self.last_heard) {
+            (LinkState::Up, Some(t)) => t + LOST_AFTER_NS,
+            _ => Nanos::MAX,
+        };
+        Some(self.next_status.min(lost))
+    }
+
+    fn poll_output(&mut self) -> Option<Output> {
+        self.out.pop()
+    }
+
+    fn status(&self) -> Status {
+        Status::default()
+    }
+}
+
+#[cfg(test)]
+mod tests;

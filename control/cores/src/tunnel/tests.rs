@@ -1,0 +1,271 @@
+use std::path::Path;
+
+use shared_types::{ControlRequest, ControllerKind, SafetyState};
+
+use super::*;
+
+const FILE: &str = r#"
+[robot]
+connect = ["tcp/10.77.0.2:7447"]
+commands = ["safe-stop", "resume"]
+hosts = ["lab"]
+
+[remote]
+name = "lab"
+listen = ["tcp/10.77.0.2:7447"]
+"#;
+
+fn config() -> TunnelConfig {
+    TunnelConfig::parse(FILE, Path::new("tunnel.toml")).unwrap()
+}
+
+fn error(text: &str) -> String {
+    TunnelConfig::parse(text, Path::new("tunnel.toml"))
+        .unwrap_err()
+        .to_string()
+}
+
+#[test]
+fn the_file_gives_the_default_topics_without_the_1khz_sensors_and_commands() {
+    let c = config();
+    assert_eq!(c.connect, ["tcp/10.77.0.2:7447"]);
+    assert_eq!(c.commands, [Command::SafeStop, Command::Resume]);
+    assert_eq!(c.hosts, ["lab"]);
+    assert_eq!(c.lease_ms, 1_000);
+    assert!(c.topics.contains(&Topic::Heartbeat));
+    assert!(c.topics.contains(&Topic::SupervisorStatus));
+    for t in [Topic::MuscleSensors, Topic::MuscleCommands, Topic::CanBus] {
+        assert!(!c.topics.contains(&t), "{t:?} leaves only when asked");
+    }
+    let asked = FILE.replace(
+        "commands =",
+        "topics = [\"muscle_sensors\", \"supervisor_status\"]\ncommands =",
+    );
+    let c = TunnelConfig::parse(&asked, Path::new("tunnel.toml")).unwrap();
+    assert_eq!(
+        c.topics,
+        [
+            Topic::MuscleSensors,
+            Topic::Heartbeat,
+            Topic::SupervisorStatus
+        ],
+        "asked for, with the heartbeats that tell the far side the link is up"
+    );
+}
+
+#[test]
+fn a_wrong_tunnel_file_is_refused_naming_the_field() {
+    let e = error(&FILE.replace("\"safe-stop\"", "\"reboot\""));
+    assert!(e.contains("robot.commands") && e.contains("reboot"), "{e}");
+    let e = error(&FILE.replace("commands =", "topics = [\"can_bus\"]\ncommands ="));
+    assert!(
+        e.contains("robot.topics") && e.contains("never leaves"),
+        "{e}"
+    );
+    let e = error(&FILE.replace("commands =", "topics = [\"joint\"]\ncommands ="));
+    assert!(
+        e.contains("no topic `joint`") && e.contains("joint_state"),
+        "{e}"
+    );
+    let e = error(&FILE.replace("hosts = [\"lab\"]", "hosts = []"));
+    assert!(e.contains("robot.hosts"), "{e}");
+    let e = error(&FILE.replace(
+        "connect = [\"tcp/10.77.0.2:7447\"]",
+        "connect = [\"10.77.0.2\"]",
+    ));
+    assert!(
+        e.contains("robot.connect") && e.contains("no endpoint"),
+        "{e}"
+    );
+    let e = error(&FILE.replace("name = \"lab\"", "name = \"a b\""));
+    assert!(e.contains("remote.name"), "{e}");
+    let e = error(&format!("{FILE}\n[zenoh]\nlease_ms = 5\n"));
+    assert!(e.contains("zenoh.lease_ms"), "{e}");
+    let e = error(&FILE.replace("[remote]", "[remote]\nport = 1"));
+    assert!(e.contains("port"), "unknown keys are errors: {e}");
+}
+
+fn request(id: u64, host: &str, command: Command) -> RemoteRequest {
+    RemoteRequest {
+        id,
+        host: text_field(host),
+        command: command.code(),
+        controller: 0,
+    }
+}
+
+fn drain(r: &mut RequestRelay) -> Vec<RelayOutput> {
+    std::iter::from_fn(|| r.poll_output()).collect()
+}
+
+fn forwarded(out: &[RelayOutput]) -> Vec<ControlRequest> {
+    out.iter()
+        .filter_map(|o| match o {
+            RelayOutput::Forward(r) => Some(*r),
+            _ => None,
+        })
+        .collect()
+}
+
+fn responses(out: &[RelayOutput]) -> Vec<RemoteResponse> {
+    out.iter()
+        .filter_map(|o| match o {
+            RelayOutput::Respond(r) => Some(**r),
+            _ => None,
+        })
+        .collect()
+}
+
+fn accepted(text: &str) -> ControlResponse {
+    ControlResponse {
+        accepted: true,
+        safety_state: SafetyState::SafeStop.code(),
+        text: text_field(text),
+    }
+}
+
+#[test]
+fn an_allowed_request_from_a_named_host_reaches_the_supervisor_once_and_is_answered() {
+    let mut r = RequestRelay::new(&config());
+    r.handle_request(&request(7, "lab", Command::SafeStop));
+    let out = drain(&mut r);
+    assert_eq!(
+        forwarded(&out),
+        [ControlRequest::new(Command::SafeStop, None)]
+    );
+    // sent again while the supervisor has it: nothing more
+    r.handle_request(&request(7, "lab", Command::SafeStop));
+    assert!(forwarded(&drain(&mut r)).is_empty());
+    r.handle_answer(Ok(accepted("safe stop")));
+    let answers = responses(&drain(&mut r));
+    assert_eq!(answers.len(), 1);
+    assert!(answers[0].accepted && answers[0].id == 7 && answers[0].host() == "lab");
+    assert_eq!(answers[0].text(), "safe stop");
+    // sent again after the answer (it was lost on the way): the same answer, not done twice
+    r.handle_request(&request(7, "lab", Command::SafeStop));
+    let out = drain(&mut r);
+    assert!(forwarded(&out).is_empty());
+    assert_eq!(responses(&out), answers);
+}
+
+#[test]
+fn requests_of_other_kinds_or_hosts_are_refused_with_why_and_never_forwarded() {
+    let mut r = RequestRelay::new(&config());
+    r.handle_request(&request(1, "intruder", Command::SafeStop));
+    r.handle_request(&request(2, "lab", Command::SwitchController));
+    r.handle_request(&request(3, "lab", Command::Stop));
+    let mut bad = request(4, "lab", Command::SafeStop);
+    bad.command = 99;
+    r.handle_request(&bad);
+    let out = drain(&mut r);
+    assert!(forwarded(&out).is_empty());
+    let answers = responses(&out);
+    assert_eq!(answers.len(), 4);
+    assert!(
+        answers
+            .iter()
+            .all(|a| !a.accepted && a.safety_state == u8::MAX)
+    );
+    assert!(
+        answers[0].text().contains("may not command"),
+        "{}",
+        answers[0].text()
+    );
+    assert!(
+        answers[1].text().contains("`switch` is not allowed"),
+        "{}",
+        answers[1].text()
+    );
+    assert!(answers[2].text().contains("`stop` is not allowed"));
+    assert!(answers[3].text().contains("no such command"));
+}
+
+#[test]
+fn requests_go_to_the_supervisor_one_at_a_time_in_order_and_a_flood_is_refused() {
+    let mut r = RequestRelay::new(&config());
+    for id in 0..(QUEUED_REQUESTS as u64 + 2) {
+        r.handle_request(&request(id, "lab", Command::Resume));
+    }
+    let out = drain(&mut r);
+    assert_eq!(forwarded(&out).len(), 1, "one at a time");
+    let refused = responses(&out);
+    assert_eq!(refused.len(), 1, "the one beyond the queue");
+    assert!(refused[0].text().contains("too many"));
+    let mut answered = Vec::new();
+    for _ in 0..=QUEUED_REQUESTS {
+        r.handle_answer(Err("timed out".into()));
+        let out = drain(&mut r);
+        answered.extend(responses(&out).iter().map(|a| a.id));
+        for a in responses(&out) {
+            assert!(
+                a.text()
+                    .contains("no answer from the supervisor: timed out")
+            );
+        }
+    }
+    assert_eq!(answered, (0..=QUEUED_REQUESTS as u64).collect::<Vec<_>>());
+    // a switch carries its controller
+    let mut c = config();
+    c.commands.push(Command::SwitchController);
+    let mut r = RequestRelay::new(&c);
+    let mut switch = request(9, "lab", Command::SwitchController);
+    switch.controller = ControllerKind::Dsc.code();
+    r.handle_request(&switch);
+    assert_eq!(
+        forwarded(&drain(&mut r)),
+        [ControlRequest::new(
+            Command::SwitchController,
+            Some(ControllerKind::Dsc)
+        )]
+    );
+}
+
+fn beat(name: &str) -> Message {
+    Message::Heartbeat(Heartbeat::new(name, 1))
+}
+
+fn statuses(w: &mut LinkWatch) -> Vec<LinkStatus> {
+    std::iter::from_fn(|| w.poll_output())
+        .filter_map(|o| match o {
+            Output::Publish(Message::LinkStatus(s)) => Some(s),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn the_link_is_up_while_the_robots_tunnel_is_heard_lost_after_its_silence_and_back() {
+    let mut w = LinkWatch::new("lab", 0);
+    w.handle_timeout(0);
+    let s = statuses(&mut w);
+    assert_eq!(s.len(), 1);
+    assert_eq!(s[0].state(), Ok(LinkState::Waiting));
+    assert_eq!(s[0].last_heard_ms, u32::MAX);
+    // other processes' heartbeats say nothing of the link
+    w.handle_message(&beat("planner"), 10 * MS);
+    assert_eq!(w.state(), LinkState::Waiting);
+    w.handle_message(&beat(ROBOT_TUNNEL), 20 * MS);
+    assert_eq!(w.state(), LinkState::Up);
+    let s = statuses(&mut w);
+    assert_eq!(s.last().unwrap().state(), Ok(LinkState::Up), "said at once");
+    assert_eq!(w.poll_timeout(), Some(20 * MS + STATUS_EVERY_NS));
+    w.handle_timeout(20 * MS + STATUS_EVERY_NS);
+    assert_eq!(statuses(&mut w).len(), 1, "and every 100 ms");
+    w.handle_timeout(20 * MS + LOST_AFTER_NS - 1);
+    assert_eq!(w.state(), LinkState::Up);
+    w.handle_timeout(20 * MS + LOST_AFTER_NS);
+    assert_eq!(w.state(), LinkState::Lost);
+    let s = statuses(&mut w);
+    let lost = s.last().unwrap();
+    assert_eq!(lost.state(), Ok(LinkState::Lost));
+    assert_eq!(lost.losses, 1);
+    assert_eq!(lost.last_heard_ms, 500);
+    assert_eq!(lost.host(), "lab");
+    w.handle_mirrored(5);
+    w.handle_message(&beat(ROBOT_TUNNEL), 2_000 * MS);
+    let s = statuses(&mut w);
+    let back = s.last().unwrap();
+    assert_eq!(back.state(), Ok(LinkState::Up));
+    assert_eq!(back.since_ns, 2_000 * MS);
+    assert_eq!((back.losses, back.mirrored, back.last_heard_ms), (1, 5, 0));
+}
