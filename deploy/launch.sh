@@ -9,7 +9,7 @@
 #   deploy/launch.sh [--robot FILE] [--model FILE] [--controller cfc|dsc|ad-jf|ad-mf|ad-jfmf]
 #                    [--mode realtime|lockstep] [--cycles N] [--bus emulated|socketcan:IFACE]
 #                    [--deployment FILE] [--prefix P] [--out DIR] [--tui] [--no-record]
-#                    [--bin-dir DIR] [--allow-infeasible]
+#                    [--bin-dir DIR] [--allow-infeasible] [--tunnel FILE]
 #
 # --bin-dir DIR: the binaries already built there (a machine without cargo); nothing is built.
 #
@@ -18,6 +18,11 @@
 #
 # --no-record: no recorder (by default one records the run into run.mcap, niced, off the
 # 1 kHz path; in lockstep the cycles wait for it, in real time nothing does).
+#
+# --tunnel FILE: the tunnel to remote hosts (deploy/tunnel.toml: whom it connects to, what
+# leaves the robot's host, which requests may come back); on a remote host,
+# deploy/remote.sh runs the dashboard and a recorder through it. Niced, off the 1 kHz path,
+# no process of the system: the run goes on if it fails.
 #
 # --tui: the terminal dashboard (anthrob-tui) in the foreground, the processes' output in
 # /tmp/anthrob-PREFIX.log; quitting the dashboard (q) stops the system.
@@ -46,6 +51,7 @@ mode=realtime
 tui=0
 record=1
 bin=""
+tunnel=""
 while [ $# -gt 0 ]; do
     case "$1" in
         -h|--help|--tui|--no-record|--allow-infeasible) ;;
@@ -64,6 +70,7 @@ while [ $# -gt 0 ]; do
         --deployment) deployment=$(mine "$2"); shift 2 ;;
         --out) out=$(mine "$2"); shift 2 ;;
         --bin-dir) bin=$(mine "$2"); shift 2 ;;
+        --tunnel) tunnel=$(mine "$2"); shift 2 ;;
         -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;;
         *) echo "launch.sh: unknown argument \`$1\` (see --help)" >&2; exit 2 ;;
     esac
@@ -74,7 +81,7 @@ if [ -n "$robot" ]; then
     [ -n "$model" ] || model="deploy/models/$(basename "${robot%.toml}").json"
 fi
 [ -n "$model" ] && sup_args+=(--model "$model")
-for f in "$deployment" ${robot:+"$robot"} ${model:+"$model"}; do
+for f in "$deployment" ${robot:+"$robot"} ${model:+"$model"} ${tunnel:+"$tunnel"}; do
     [ -f "$f" ] || { echo "launch.sh: no such file: $f" >&2; exit 2; }
 done
 if [ -z "$out" ]; then
@@ -98,7 +105,7 @@ if [ -z "$bin" ]; then
     echo "launch.sh: building (cargo build --release; the first build takes minutes)"
     # every binary the README names, the dashboard's too
     cargo build --release --bins -p supervisor -p sim -p can-gateway -p planner -p observer \
-        -p controller -p muscle-node -p anthrob -p anthrob-fault -p recorder -p tui
+        -p controller -p muscle-node -p anthrob -p anthrob-fault -p recorder -p tui -p tunnel
 else
     echo "launch.sh: the binaries of $bin (nothing built)"
     sup_args+=(--bin-dir "$bin")
@@ -117,6 +124,17 @@ if [ "$record" = 1 ]; then
     if ! kill -0 "$rec" 2>/dev/null; then
         echo "launch.sh: the recorder did not start: the run goes on unrecorded" >&2
         rec=""
+    fi
+fi
+
+# the tunnel to remote hosts, before the system (a remote dashboard sees it start)
+tun=""
+if [ -n "$tunnel" ]; then
+    nice -n 10 "$bin"/tunnel robot --prefix "$prefix" --config "$tunnel" &
+    tun=$!
+    sleep 0.5
+    if ! kill -0 "$tun" 2>/dev/null; then
+        wait "$tun" || { echo "launch.sh: the tunnel did not start (see above)" >&2; exit 2; }
     fi
 fi
 
@@ -141,6 +159,10 @@ if [ -n "$rec" ]; then
     for _ in $(seq 100); do kill -0 "$rec" 2>/dev/null || break; sleep 0.1; done
     kill -INT "$rec" 2>/dev/null || true
     wait "$rec" || echo "launch.sh: the recorder failed (see above); the run itself is not affected" >&2
+fi
+if [ -n "$tun" ]; then
+    kill -INT "$tun" 2>/dev/null || true
+    wait "$tun" || true
 fi
 trap - INT TERM
 if [ -f "$out/run.mcap" ] && [ -f "$out/processes.json" ]; then

@@ -16,8 +16,9 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
-    BusStatus, ControlRequest, ControlResponse, Heartbeat, JointState, MuscleCommand,
-    MuscleReferences, MuscleSensors, Reference, SupervisorEvent, SupervisorStatus, TopicOf,
+    BusStatus, ControlRequest, ControlResponse, Heartbeat, JointState, LinkState, LinkStatus,
+    MuscleCommand, MuscleReferences, MuscleSensors, Reference, RemoteRequest, RemoteResponse,
+    SupervisorEvent, SupervisorStatus, TopicOf,
 };
 use tui::model::SelfStats;
 use tui::{Action, Model, Msg, MuscleInfo};
@@ -44,6 +45,16 @@ struct Args {
 }
 
 type Sub<T> = Subscriber<ipc::Service, T, ()>;
+
+/// A request on its way through the tunnel: sent again every 200 ms until its answer (the
+/// robot's tunnel answers a repeated one once), given up after 2 s.
+struct RemotePending {
+    request: RemoteRequest,
+    requests: iceoryx2::port::publisher::Publisher<ipc::Service, RemoteRequest, ()>,
+    responses: Sub<RemoteResponse>,
+    next_send: Instant,
+    until: Instant,
+}
 type ControlClient = Client<ipc::Service, ControlRequest, (), ControlResponse, ()>;
 type ControlPending = PendingResponse<ipc::Service, ControlRequest, (), ControlResponse, ()>;
 
@@ -60,6 +71,9 @@ struct Ports {
     status: Sub<SupervisorStatus>,
     events: Sub<SupervisorEvent>,
     bus: Sub<BusStatus>,
+    link: Sub<LinkStatus>,
+    /// A request through this host's tunnel to the robot's supervisor (a remote host).
+    remote: Option<RemotePending>,
     rt: Runtime,
     /// When something last arrived.
     last_rx: Instant,
@@ -88,6 +102,8 @@ impl Ports {
             status: sub(&rt, shared_types::SUPERVISOR_STATUS)?,
             events: sub(&rt, shared_types::SUPERVISOR_EVENTS)?,
             bus: sub(&rt, shared_types::BUS_STATUS)?,
+            link: sub(&rt, shared_types::LINK_STATUS)?,
+            remote: None,
             rt,
             last_rx: Instant::now(),
         })
@@ -120,6 +136,25 @@ impl Ports {
         n += each(&self.status, |s| model.apply(Msg::Status(s), now));
         n += each(&self.events, |e| model.apply(Msg::Event(e), now));
         n += each(&self.bus, |b| model.apply(Msg::Bus(b), now));
+        n += each(&self.link, |l| model.apply(Msg::Link(l), now));
+        if let Some(r) = &mut self.remote {
+            let mut answer = None;
+            while let Ok(Some(a)) = r.responses.receive() {
+                if a.id == r.request.id && a.host == r.request.host {
+                    answer = Some(a.control_response());
+                }
+            }
+            if let Some(a) = answer {
+                model.apply(Msg::Response(a), now);
+                self.remote = None;
+            } else if Instant::now() >= r.until {
+                model.apply(Msg::CommandFailed("the robot's tunnel did not answer"), now);
+                self.remote = None;
+            } else if Instant::now() >= r.next_send {
+                let _ = r.requests.send_copy(r.request);
+                r.next_send += Duration::from_millis(200);
+            }
+        }
         if let Some(p) = &self.pending {
             match p.receive() {
                 Ok(Some(r)) => {
@@ -139,7 +174,51 @@ impl Ports {
         n
     }
 
-    fn send(&mut self, request: ControlRequest) -> Result<(), &'static str> {
+    /// The request through this host's tunnel (no supervisor here; a link to one up).
+    fn send_through_tunnel(
+        &mut self,
+        request: ControlRequest,
+        link: Option<&LinkStatus>,
+    ) -> Result<(), &'static str> {
+        let Some(link) = link else {
+            return Err("no supervisor serves commands on this system");
+        };
+        if link.state() != Ok(LinkState::Up) {
+            return Err("the link to the robot is lost: the request cannot reach it");
+        }
+        let remote = RemoteRequest {
+            id: u64::from(std::process::id()) << 32 | (monotonic_ns() & 0xffff_ffff),
+            host: link.host,
+            command: request.command,
+            controller: request.controller,
+        };
+        let requests = self
+            .rt
+            .publisher(shared_types::REMOTE_REQUESTS)
+            .map_err(|_| "cannot open the tunnel's requests")?;
+        let responses = self
+            .rt
+            .subscriber(shared_types::REMOTE_RESPONSES)
+            .map_err(|_| "cannot open the tunnel's answers")?;
+        requests
+            .send_copy(remote)
+            .map_err(|_| "the request could not be sent")?;
+        let now = Instant::now();
+        self.remote = Some(RemotePending {
+            request: remote,
+            requests,
+            responses,
+            next_send: now + Duration::from_millis(200),
+            until: now + Duration::from_secs(2),
+        });
+        Ok(())
+    }
+
+    fn send(
+        &mut self,
+        request: ControlRequest,
+        link: Option<&LinkStatus>,
+    ) -> Result<(), &'static str> {
         if self.client.is_none() {
             self.client = Some(
                 self.rt
@@ -152,7 +231,7 @@ impl Ports {
             .send_copy(request)
             .map_err(|_| "the request could not be sent")?;
         if pending.number_of_server_connections() == 0 {
-            return Err("no supervisor serves commands on this system");
+            return self.send_through_tunnel(request, link);
         }
         self.pending = Some(pending);
         Ok(())
@@ -326,9 +405,9 @@ fn run(
                 Event::Key(k) if k.kind == KeyEventKind::Press => match model.key(k) {
                     Some(Action::Quit) => break,
                     Some(Action::Send(request)) => {
-                        let sent = ports
-                            .as_mut()
-                            .map_or(Err("no system attached"), |p| p.send(request));
+                        let sent = ports.as_mut().map_or(Err("no system attached"), |p| {
+                            p.send(request, model.link_status())
+                        });
                         if let Err(why) = sent {
                             model.apply(Msg::CommandFailed(why), monotonic_ns());
                         }

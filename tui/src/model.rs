@@ -11,8 +11,9 @@ use std::collections::VecDeque;
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use shared_types::{
     BusStatus, Command, ControlRequest, ControlResponse, ControllerKind, Heartbeat, JointState,
-    MAX_MUSCLES, MAX_PROCESSES, MuscleCommand, MuscleReferences, MuscleSensors, ProcessState,
-    Reference, SafetyState, SupervisorEvent, SupervisorStatus, field_text,
+    LinkState, LinkStatus, MAX_MUSCLES, MAX_PROCESSES, MuscleCommand, MuscleReferences,
+    MuscleSensors, ProcessState, Reference, SafetyState, SupervisorEvent, SupervisorStatus,
+    field_text,
 };
 
 /// The name of a safety state's code (`unknown` for a code that is none).
@@ -243,6 +244,8 @@ pub enum Msg {
     Status(SupervisorStatus),
     Event(SupervisorEvent),
     Bus(BusStatus),
+    /// This host's link to the robot (a remote host's tunnel).
+    Link(LinkStatus),
     Response(ControlResponse),
     /// The command could not be sent (no supervisor serving commands); the shell's reason.
     CommandFailed(&'static str),
@@ -253,6 +256,27 @@ pub enum Msg {
     /// No node of the system is left (the dashboard released its ports).
     Detached,
 }
+
+/// How the link to the robot looks from a remote host.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LinkView {
+    Up {
+        host: String,
+    },
+    /// Lost this long ago, the how-manieth time.
+    Lost {
+        for_s: f64,
+        losses: u32,
+    },
+    /// The robot's tunnel not heard yet.
+    Waiting,
+    /// This host's tunnel says nothing: the link's state is not known.
+    TunnelSilent,
+}
+
+/// A link status older than this: the tunnel that said it is silent (it says one every
+/// 100 ms).
+pub const LINK_FRESH_NS: u64 = 1_000_000_000;
 
 /// What a key asks the shell to do.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -286,6 +310,8 @@ pub struct Model {
     bus_window: Option<(u64, u64)>,
     bus_fps: Option<f64>,
     status: Option<(SupervisorStatus, u64)>,
+    /// The link to the robot and when it was said (on a remote host only).
+    link: Option<(LinkStatus, u64)>,
     events: VecDeque<LogLine>,
     last_seq: Option<u64>,
     pending: Option<Pending>,
@@ -356,6 +382,7 @@ impl Model {
             bus_window: None,
             bus_fps: None,
             status: None,
+            link: None,
             events: VecDeque::with_capacity(MAX_EVENTS),
             last_seq: None,
             pending: None,
@@ -408,6 +435,35 @@ impl Model {
     #[must_use]
     pub fn bus_fps(&self) -> Option<f64> {
         self.bus_fps
+    }
+
+    /// The link to the robot, on a remote host: what its tunnel says, or that the tunnel
+    /// itself is silent.
+    #[must_use]
+    pub fn link(&self) -> Option<LinkView> {
+        let (l, at) = self.link.as_ref()?;
+        if self.now_ns.saturating_sub(*at) >= LINK_FRESH_NS {
+            return Some(LinkView::TunnelSilent);
+        }
+        let host = printable(l.host());
+        Some(match l.state() {
+            Ok(LinkState::Up) => LinkView::Up { host },
+            Ok(LinkState::Lost) => LinkView::Lost {
+                // the tunnel runs on this host: the same clock
+                for_s: self.now_ns.saturating_sub(l.since_ns) as f64 / 1e9,
+                losses: l.losses,
+            },
+            Ok(LinkState::Waiting) | Err(_) => LinkView::Waiting,
+        })
+    }
+
+    /// This host's link to the robot as its tunnel said it last, while that is fresh.
+    #[must_use]
+    pub fn link_status(&self) -> Option<&LinkStatus> {
+        self.link
+            .as_ref()
+            .filter(|(_, at)| self.now_ns.saturating_sub(*at) < LINK_FRESH_NS)
+            .map(|(l, _)| l)
     }
 
     /// The supervisor's status while fresh.
@@ -521,6 +577,7 @@ impl Model {
                 }
             }
             Msg::Bus(b) => self.on_bus(b, now_ns),
+            Msg::Link(l) => self.link = Some((l, now_ns)),
             Msg::Response(r) => {
                 let what = self
                     .pending

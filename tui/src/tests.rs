@@ -650,3 +650,50 @@ fn drawing_is_cheap() {
         assert!(find(t.backend().buffer(), tab.title()).is_some());
     }
 }
+
+fn link(state: shared_types::LinkState, since_ns: u64, time_ns: u64) -> Msg {
+    Msg::Link(shared_types::LinkStatus {
+        time_ns,
+        state: state.code(),
+        since_ns,
+        last_heard_ms: 0,
+        losses: u32::from(state == shared_types::LinkState::Lost),
+        host: text_field("lab"),
+        mirrored: 0,
+    })
+}
+
+#[test]
+fn a_remote_dashboard_says_when_the_link_is_lost_and_when_it_is_back() {
+    use shared_types::LinkState;
+    let mut m = system();
+    let t0 = m.now_ns;
+    let header = |m: &Model| row_of(draw(m, 140, 30).backend().buffer(), "Anthrob");
+    assert!(!header(&m).contains("link"), "no link on the robot's host");
+    m.apply(link(LinkState::Up, t0, t0), t0);
+    assert!(header(&m).contains("link up (lab)"), "{}", header(&m));
+    assert_eq!(
+        fg_of(draw(&m, 140, 30).backend().buffer(), "link up"),
+        Color::Green
+    );
+    m.apply(link(LinkState::Lost, t0 + S, t0 + S), t0 + S);
+    m.apply(Msg::Heartbeat(beat("planner", 11, 10, 0)), t0 + 3 * S / 2);
+    let h = header(&m);
+    assert!(
+        h.contains("LINK LOST 0.5 s") && h.contains("as last heard"),
+        "{h}"
+    );
+    assert_eq!(
+        fg_of(draw(&m, 140, 30).backend().buffer(), "LINK LOST"),
+        Color::Red
+    );
+    m.apply(link(LinkState::Up, t0 + 2 * S, t0 + 2 * S), t0 + 2 * S);
+    assert!(header(&m).contains("link up"), "back: {}", header(&m));
+    // the tunnel of this host silent: the link's state is not known
+    m.apply(Msg::Heartbeat(beat("planner", 11, 20, 0)), t0 + 4 * S);
+    assert!(
+        header(&m).contains("this host's tunnel is silent"),
+        "{}",
+        header(&m)
+    );
+}

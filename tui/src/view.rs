@@ -15,7 +15,7 @@ use ratatui::widgets::{
 };
 use shared_types::{SafetyState, field_text};
 
-use crate::model::{HISTORY_S, Model, ProcState, Tab, printable, safety_name};
+use crate::model::{HISTORY_S, LinkView, Model, ProcState, Tab, printable, safety_name};
 
 /// The colour of a process state.
 #[must_use]
@@ -101,6 +101,36 @@ fn render_header(model: &Model, frame: &mut Frame, area: Rect) {
         Span::styled("Anthrob", bold(Color::White)),
         Span::raw(format!("  prefix {}  ", model.prefix)),
     ];
+    match model.link() {
+        None => {}
+        Some(LinkView::Up { host }) => {
+            spans.push(Span::styled("link up", bold(Color::Green)));
+            spans.push(Span::raw(format!(" ({host})  ")));
+        }
+        Some(LinkView::Lost { for_s, losses }) => {
+            spans.push(Span::styled(
+                format!("LINK LOST {for_s:.1} s"),
+                bold(Color::Red).add_modifier(Modifier::REVERSED),
+            ));
+            spans.push(Span::raw(format!(
+                " (lost {losses}x; below: as last heard)  "
+            )));
+        }
+        Some(LinkView::Waiting) => {
+            spans.push(Span::styled(
+                "link: waiting for the robot",
+                bold(Color::Yellow),
+            ));
+            spans.push(Span::raw("  "));
+        }
+        Some(LinkView::TunnelSilent) => {
+            spans.push(Span::styled(
+                "link unknown: this host's tunnel is silent",
+                bold(Color::Red),
+            ));
+            spans.push(Span::raw("  "));
+        }
+    }
     if model.waiting() {
         spans.push(Span::styled("waiting for the system", bold(Color::Yellow)));
     } else if let Some(s) = model.status() {
@@ -116,14 +146,17 @@ fn render_header(model: &Model, frame: &mut Frame, area: Rect) {
     if let Some(c) = model.controller() {
         spans.push(Span::raw(format!("  controller {c}")));
     }
-    let alive = model
-        .rows()
-        .iter()
-        .filter(|r| r.state == ProcState::Alive)
-        .count();
+    // the system's processes: visitors (the tunnel, tools) are listed but not counted
+    let processes = || {
+        model
+            .rows()
+            .iter()
+            .filter(|r| !shared_types::is_visitor(&r.name))
+    };
+    let alive = processes().filter(|r| r.state == ProcState::Alive).count();
     spans.push(Span::raw(format!(
         "  {alive}/{} processes alive",
-        model.rows().len()
+        processes().count()
     )));
     frame.render_widget(Paragraph::new(Line::from(spans)), area);
 }

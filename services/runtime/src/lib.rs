@@ -219,6 +219,18 @@ impl Runtime {
             .map_err(|e| Self::err(spec, e))
     }
 
+    /// The service of `topic` with its spec's limits, without a port: kept while the value
+    /// lives (so that what else opens it, such as the tunnel, finds those limits).
+    pub fn service<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        topic: TopicOf<T>,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        RuntimeError,
+    > {
+        self.pub_sub::<T>(topic.spec())
+    }
+
     /// A publisher on `topic`.
     pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(
         &self,

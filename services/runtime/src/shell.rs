@@ -231,18 +231,30 @@ pub struct Shell {
 static LOGGING: std::sync::Once = std::sync::Once::new();
 
 /// The process's log lines go through `tracing`, each with its UTC time and level: info to
-/// stdout, warnings and errors to stderr. Set up once, by the first line said (or here).
+/// stdout, warnings and errors to stderr. Other crates' lines (Zenoh's, in the tunnel) only
+/// when they are errors. Set up once, by the first line said (or here).
 pub fn init_logging() {
+    use tracing_subscriber::filter::{LevelFilter, Targets};
     use tracing_subscriber::fmt::writer::MakeWriterExt as _;
+    use tracing_subscriber::layer::SubscriberExt as _;
+    use tracing_subscriber::util::SubscriberInitExt as _;
     LOGGING.call_once(|| {
         let writer = std::io::stderr
             .with_max_level(tracing::Level::WARN)
             .or_else(std::io::stdout);
+        let ours = Targets::new()
+            .with_target(
+                module_path!().split("::").next().unwrap_or("runtime"),
+                LevelFilter::TRACE,
+            )
+            .with_default(LevelFilter::ERROR);
         // another subscriber set before (a test's) keeps its place
         let _ = tracing_subscriber::fmt()
             .with_writer(writer)
             .with_ansi(false)
             .with_target(false)
+            .finish()
+            .with(ours)
             .try_init();
     });
 }
