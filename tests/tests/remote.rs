@@ -14,6 +14,7 @@
 //!
 //! Recipe by hand: `cargo test -p system-tests --test remote -- --nocapture`.
 
+use std::io::BufRead as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -136,7 +137,6 @@ impl RemoteHost {
             children: Vec::new(),
         };
         let mut line = String::new();
-        use std::io::BufRead as _;
         let stdout = host.holder.stdout.take().ok_or("no stdout")?;
         std::io::BufReader::new(stdout)
             .read_line(&mut line)
@@ -184,7 +184,7 @@ impl Drop for RemoteHost {
     fn drop(&mut self) {
         for c in &mut self.children {
             let _ = nix::sys::signal::kill(
-                nix::unistd::Pid::from_raw(c.id() as i32),
+                nix::unistd::Pid::from_raw(c.id().cast_signed()),
                 nix::sys::signal::Signal::SIGINT,
             );
         }
@@ -207,7 +207,7 @@ struct Local(Child);
 impl Drop for Local {
     fn drop(&mut self) {
         let _ = nix::sys::signal::kill(
-            nix::unistd::Pid::from_raw(self.0.id() as i32),
+            nix::unistd::Pid::from_raw(self.0.id().cast_signed()),
             nix::sys::signal::Signal::SIGINT,
         );
         let end = Instant::now() + Duration::from_secs(10);
@@ -387,7 +387,7 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
 
     let p = wait_until(
         "the remote dashboard shows the 13 processes",
-        Duration::from_secs(60),
+        Duration::from_mins(1),
         || {
             let p = pane();
             (p.contains("link up (lab)")
@@ -601,5 +601,10 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
     );
     drop(remote);
     drop(net);
+    assert_eq!(
+        runtime::leftovers(&prefix),
+        Vec::<String>::new(),
+        "nothing left in /dev/shm"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -506,11 +506,13 @@ impl Model {
         Some(controller_name(index))
     }
 
-    /// Processes whose pid the shell should check (known, not already gone).
+    /// Processes whose pid the shell should check (known, not already gone); none on a remote
+    /// host (a link to the robot: the pids are the robot's host's).
     pub fn pids(&self) -> impl Iterator<Item = u32> + '_ {
+        let here = self.link.is_none();
         self.rows
             .iter()
-            .filter(|r| r.pid != 0 && !r.pid_gone)
+            .filter(move |r| here && r.pid != 0 && !r.pid_gone)
             .map(|r| r.pid)
     }
 

@@ -670,7 +670,16 @@ fn a_remote_dashboard_says_when_the_link_is_lost_and_when_it_is_back() {
     let t0 = m.now_ns;
     let header = |m: &Model| row_of(draw(m, 140, 30).backend().buffer(), "Anthrob");
     assert!(!header(&m).contains("link"), "no link on the robot's host");
+    assert!(
+        m.pids().count() > 0,
+        "the robot's host checks its processes' pids"
+    );
     m.apply(link(LinkState::Up, t0, t0), t0);
+    assert_eq!(
+        m.pids().count(),
+        0,
+        "a remote host does not: they are the robot's pids"
+    );
     assert!(header(&m).contains("link up (lab)"), "{}", header(&m));
     assert_eq!(
         fg_of(draw(&m, 140, 30).backend().buffer(), "link up"),

@@ -37,7 +37,7 @@ type ControlPending = PendingResponse<ipc::Service, ControlRequest, (), ControlR
 
 /// A request on its way to the supervisor ([`Commander::begin`]).
 pub struct Pending {
-    pending: ControlPending,
+    response: ControlPending,
     until: Instant,
     prefix: String,
     timeout: Duration,
@@ -55,7 +55,7 @@ impl Pending {
     /// The answer once it is in, or why there is none once the time is up; `None` meanwhile.
     #[must_use]
     pub fn poll(&self) -> Option<Result<ControlResponse, CommandError>> {
-        if let Ok(Some(r)) = self.pending.receive() {
+        if let Ok(Some(r)) = self.response.receive() {
             return Some(Ok(*r.payload()));
         }
         (Instant::now() >= self.until).then(|| {
@@ -118,7 +118,7 @@ impl Commander {
             });
         }
         Ok(Pending {
-            pending,
+            response: pending,
             until: Instant::now() + timeout,
             prefix: self.rt.prefix().to_owned(),
             timeout,

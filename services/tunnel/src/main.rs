@@ -334,12 +334,14 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
     let config = TunnelConfig::load(&side.config)
         .bad_input()
         .context("the tunnel file")?;
-    if robot_side {
-        robot(side, &config)?;
+    let ran = if robot_side {
+        robot(side, &config)
     } else {
-        remote(side, &config)?;
-    }
-    Ok(std::process::ExitCode::SUCCESS)
+        remote(side, &config)
+    };
+    // its nodes are gone: the system's management file too, if no one else is left
+    runtime::remove_management_file_if_alone(&side.prefix);
+    ran.map(|()| std::process::ExitCode::SUCCESS)
 }
 
 fn main() -> std::process::ExitCode {
