@@ -378,6 +378,18 @@ impl CycleLatch {
         complete(self.words().commands.load(Ordering::Acquire), cycle, count)
     }
 
+    /// Which of `cycle`'s commands are in: bit `i` for muscle `i` (none while another cycle
+    /// is collected).
+    #[must_use]
+    pub fn commands_of(&self, cycle: u64) -> u32 {
+        let word = self.words().commands.load(Ordering::Acquire);
+        if word >> 16 == tag(cycle) {
+            word & full(MAX_MUSCLES)
+        } else {
+            0
+        }
+    }
+
     /// The gateway: waits until all `count` commands of `cycle` are in or `timeout` has
     /// passed (on a high-resolution timer). True if they are in.
     #[must_use]

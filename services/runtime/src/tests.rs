@@ -337,6 +337,8 @@ fn the_latch_collects_one_cycles_commands() {
     assert!(!gateway.commands_in(7, 3));
     node.command_in(7, 1, 3);
     assert!(!gateway.commands_in(7, 3));
+    assert_eq!(gateway.commands_of(7), 0b011, "which are in");
+    assert_eq!(gateway.commands_of(6), 0, "none of a cycle not collected");
     assert!(!gateway.wait_commands(7, 3, Duration::from_millis(2)));
     node.command_in(7, 2, 3);
     assert!(gateway.commands_in(7, 3));

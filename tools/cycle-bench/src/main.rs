@@ -24,6 +24,7 @@
 //! Timings are figures to read, never pass or fail; the smoke test only checks that every
 //! transport's cycle runs.
 
+mod system;
 mod transports;
 mod work;
 
@@ -36,7 +37,9 @@ use anyhow::Context as _;
 use bench_stats::Distribution;
 use runtime::{Deadlines, monotonic_ns};
 
-use transports::{Gateway, Iceoryx, Placement, Sequential, Transport, Uds, WorkerArgs, Zenoh};
+use transports::{
+    Floor, Gateway, Iceoryx, Placement, Sequential, Transport, Uds, WorkerArgs, Zenoh,
+};
 use work::MUSCLES;
 
 #[derive(Debug, clap::Parser)]
@@ -63,6 +66,24 @@ struct Args {
     /// The cycle's period in microseconds; the answers are waited for 0.8 of it.
     #[arg(long, default_value_t = 1000)]
     period_us: u64,
+    /// The whole system too: the supervisor on this deployment (its binaries in --bin-dir)
+    /// for --seconds at the start of each round (the transports then default to (a) and
+    /// (g)), and an idle thread on each CPU above every process for the whole run: the
+    /// host's noise in the same minutes, set against the system's missing commands. Given
+    /// more than once, each deployment runs in turn (rows s, t, u, ...): an A/B.
+    #[arg(long, value_name = "DEPLOYMENT")]
+    system: Vec<PathBuf>,
+    /// The host's stalls emulated: on each CPU a thread above everything keeps it busy for
+    /// --stall-us (uniform), on average this often (exponential gaps, seeded), the whole run;
+    /// a noisy minute on demand. The idle threads run with it too.
+    #[arg(long, value_name = "MEAN_MS")]
+    stalls_every_ms: Option<f64>,
+    /// An emulated stall's length, MIN-MAX in us.
+    #[arg(long, default_value = "100-2000", value_parser = system::parse_stall_us)]
+    stall_us: std::ops::Range<u64>,
+    /// Where the system's binaries are (with --system).
+    #[arg(long, default_value = "target/release")]
+    bin_dir: PathBuf,
     /// Also write the figures as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -85,6 +106,9 @@ struct Args {
     #[arg(long, hide = true, default_value_t = 50)]
     priority: u8,
 }
+
+/// The rows of the systems (`--system`), in their order.
+const SYSTEM_LETTERS: [char; 5] = ['s', 't', 'u', 'v', 'w'];
 
 /// How much of a period a cycle waits for its answers, after its sensors are out.
 const LIMIT_OF_PERIOD: f64 = 0.8;
@@ -110,7 +134,7 @@ fn cpu_ns_of(pid: u32) -> u64 {
 /// What one transport did over the run.
 #[derive(Debug, Default, serde::Serialize)]
 struct Figures {
-    transport: &'static str,
+    transport: String,
     letter: char,
     cycles: u64,
     /// Cycles whose eleven answers were all in by 0.8 ms.
@@ -127,6 +151,14 @@ struct Figures {
     p99_ns: f64,
     p999_ns: f64,
     max_ns: f64,
+    /// The answers (commands) due, and those not in by the limit.
+    answers: u64,
+    missing_answers: u64,
+    /// With --system: the idle threads over this row's segments.
+    idle: Option<system::IdleTotals>,
+    /// The segments' measured windows (monotonic ns), for the idle threads.
+    #[serde(skip)]
+    windows: Vec<(u64, u64)>,
 }
 
 impl Figures {
@@ -136,6 +168,26 @@ impl Figures {
 
     fn cpu_us_per_cycle(&self) -> f64 {
         self.cpu_ns as f64 / 1e3 / self.cycles.max(1) as f64
+    }
+
+    fn missing_per_10k(&self) -> f64 {
+        self.missing_answers as f64 * 1e4 / self.answers.max(1) as f64
+    }
+
+    /// A round's segment into the run's figures.
+    fn add(&mut self, mut seg: Segment) {
+        self.cycles += seg.cycles;
+        self.answered += seg.answered;
+        self.misses += seg.misses;
+        self.answers += seg.answers;
+        self.missing_answers += seg.missing_answers;
+        self.skipped_deadlines += seg.skipped_deadlines;
+        self.cpu_ns += seg.cpu_ns;
+        self.windows.push(seg.window_ns);
+        self.latencies_ns.extend_from_slice(&seg.latencies_ns);
+        if let Some(d) = Distribution::from_ns(&mut seg.latencies_ns) {
+            self.round_p50_ns.push(d.p50_ns);
+        }
     }
 }
 
@@ -153,6 +205,7 @@ fn open(
         Transport::Zenoh => Box::new(Zenoh::new(prefix, placement, robot, gains)?),
         Transport::Threads => Box::new(Iceoryx::with_latch(prefix, placement, robot, gains, true)?),
         Transport::Sequential => Box::new(Sequential::new(robot, gains)?),
+        Transport::Floor => Box::new(Floor::new(prefix, placement, robot, gains)?),
     })
 }
 
@@ -185,9 +238,14 @@ struct Segment {
     cycles: u64,
     answered: u64,
     misses: u64,
+    /// The answers due (a muscle's command a cycle), and those not in by the limit.
+    answers: u64,
+    missing_answers: u64,
     skipped_deadlines: u64,
     cpu_ns: u64,
     latencies_ns: Vec<f64>,
+    /// The measured cycles' first deadline and last answer (monotonic ns).
+    window_ns: (u64, u64),
 }
 
 /// One segment, in a process of its own (its transport's threads and workers start and end
@@ -217,6 +275,7 @@ fn gateway(t: Transport, args: &Args) -> anyhow::Result<()> {
         if n == WARM_UP {
             cpu_before = cpu();
             skipped_before = deadlines.misses();
+            seg.window_ns.0 = monotonic_ns();
         }
         let _ = deadlines.wait();
         let t0 = monotonic_ns();
@@ -232,8 +291,11 @@ fn gateway(t: Transport, args: &Args) -> anyhow::Result<()> {
             seg.latencies_ns.push(took as f64);
         } else {
             seg.misses += 1;
+            seg.missing_answers += volts.iter().filter(|v| !v.is_finite()).count() as u64;
         }
     }
+    seg.window_ns.1 = monotonic_ns();
+    seg.answers = seg.cycles * MUSCLES as u64;
     seg.cpu_ns = cpu().saturating_sub(cpu_before);
     seg.skipped_deadlines = deadlines.misses() - skipped_before;
     drop(g);
@@ -283,15 +345,20 @@ fn ratio(a: f64, b: Option<f64>) -> String {
 fn print(figures: &[Figures]) {
     let by: BTreeMap<char, &Figures> = figures.iter().map(|f| (f.letter, f)).collect();
     let base = |c: char| by.get(&c).map(|f| (f.p50_ns, f.p99_ns));
-    let (f, a) = (base('f'), base('a'));
+    let (f, a, g) = (base('f'), base('a'), base('g'));
     println!(
-        "| transport | p50 [us] | p99 [us] | p99.9 [us] | max [us] | misses / 10k | CPU / cycle [us] | p50, p99 / (f) | p50, p99 / (a) | round p50s [us] |"
+        "| transport | p50 [us] | p99 [us] | p99.9 [us] | max [us] | misses / 10k | CPU / cycle [us] | p50, p99 / (f) | p50, p99 / (a) | p50, p99 / (g) | round p50s [us] |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for x in figures {
         let rounds: Vec<String> = x.round_p50_ns.iter().map(|p| us(*p)).collect();
+        let cpu = if x.cpu_ns > 0 {
+            format!("{:.1}", x.cpu_us_per_cycle())
+        } else {
+            "-".into()
+        };
         println!(
-            "| ({}) {} | {} | {} | {} | {} | {:.1} | {:.1} | {}, {} | {}, {} | {} |",
+            "| ({}) {} | {} | {} | {} | {} | {:.1} | {cpu} | {}, {} | {}, {} | {}, {} | {} |",
             x.letter,
             x.transport,
             us(x.p50_ns),
@@ -299,11 +366,12 @@ fn print(figures: &[Figures]) {
             us(x.p999_ns),
             us(x.max_ns),
             x.per_10k(x.misses),
-            x.cpu_us_per_cycle(),
             ratio(x.p50_ns, f.map(|v| v.0)),
             ratio(x.p99_ns, f.map(|v| v.1)),
             ratio(x.p50_ns, a.map(|v| v.0)),
             ratio(x.p99_ns, a.map(|v| v.1)),
+            ratio(x.p50_ns, g.map(|v| v.0)),
+            ratio(x.p99_ns, g.map(|v| v.1)),
             rounds.join(" ")
         );
     }
@@ -315,9 +383,58 @@ fn print(figures: &[Figures]) {
         "the gateway's own deadlines skipped (woke a period late), per 10,000: {}",
         skipped.join(", ")
     );
+    if figures.iter().any(|x| x.idle.is_some()) {
+        print_noise(figures);
+    }
 }
 
-fn run(args: &Args) -> anyhow::Result<()> {
+/// The answers missing against the idle threads' skipped deadlines over the same windows.
+fn print_noise(figures: &[Figures]) {
+    println!();
+    println!(
+        "| run | commands missing / 10k | idle threads' deadlines skipped / 10k | missing / skipped (gateway's CPU) | idle wake-ups > 0.5 ms late / 10k | idle lateness p99, p99.9, max [us] (gateway's CPU) |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for x in figures {
+        let Some(idle) = &x.idle else { continue };
+        let missing = x.missing_per_10k();
+        let skipped = idle.gateway_cpu_per_10k();
+        let ratio = if skipped > 0.0 {
+            format!("{:.1}", missing / skipped)
+        } else if missing > 0.0 {
+            "- (none skipped)".into()
+        } else {
+            "- (none of either)".into()
+        };
+        let tail = idle.0.first().map_or_else(
+            || "-".into(),
+            |t| {
+                format!(
+                    "{}, {}, {}",
+                    us(t.late_p99_ns),
+                    us(t.late_p999_ns),
+                    us(t.late_max_ns)
+                )
+            },
+        );
+        let half: Vec<String> = idle
+            .0
+            .iter()
+            .map(|f| format!("CPU {} {:.1}", f.cpu, f.late_half_period_per_10k()))
+            .collect();
+        println!(
+            "| ({}) {} | {missing:.1} ({} of {}) | {} | {ratio} | {} | {tail} |",
+            x.letter,
+            x.transport,
+            x.missing_answers,
+            x.answers,
+            idle.describe(),
+            half.join(", ")
+        );
+    }
+}
+
+fn check(args: &Args) -> anyhow::Result<()> {
     if !(args.seconds > 0.0 && args.seconds <= 600.0) {
         exit_status::bail_input!(
             "--seconds must be above 0 and at most 600, got {}",
@@ -330,10 +447,46 @@ fn run(args: &Args) -> anyhow::Result<()> {
     if !(100..=100_000).contains(&args.period_us) {
         exit_status::bail_input!("--period-us must be 100 to 100000, got {}", args.period_us);
     }
-    let mut kinds = if args.transports.is_empty() {
-        Transport::ALL.to_vec()
-    } else {
+    if args.system.len() > SYSTEM_LETTERS.len() {
+        exit_status::bail_input!(
+            "--system at most {} times, got {}",
+            SYSTEM_LETTERS.len(),
+            args.system.len()
+        );
+    }
+    if let Some(ms) = args.stalls_every_ms
+        && !(1.0..=60_000.0).contains(&ms)
+    {
+        exit_status::bail_input!("--stalls-every-ms must be 1 to 60000, got {ms}");
+    }
+    if !args.system.is_empty() && args.period_us != 1000 {
+        exit_status::bail_input!(
+            "--system runs the system at its deployment's 1 kHz: --period-us must be 1000"
+        );
+    }
+    Ok(())
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    check(args)?;
+    let systems: Vec<system::SystemRun<'_>> = args
+        .system
+        .iter()
+        .map(|deployment| system::SystemRun {
+            deployment,
+            bin_dir: &args.bin_dir,
+            period_ns: args.period_us * 1000,
+        })
+        .collect();
+    for s in &systems {
+        s.check()?;
+    }
+    let mut kinds = if !args.transports.is_empty() {
         args.transports.clone()
+    } else if !systems.is_empty() {
+        vec![Transport::Latch, Transport::Floor]
+    } else {
+        Transport::ALL.to_vec()
     };
     kinds.sort();
     kinds.dedup();
@@ -341,40 +494,90 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let cycles = (args.seconds * 1e6 / args.period_us as f64)
         .round()
         .max(1.0) as u64;
-    let bar = indicatif::ProgressBar::new(u64::from(args.rounds) * cycles * kinds.len() as u64);
+    let segments = (kinds.len() + systems.len()) as u64;
+    let bar = indicatif::ProgressBar::new(u64::from(args.rounds) * cycles * segments);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "cycles {pos}/{len} [{elapsed_precise}] {wide_bar} eta {eta} {msg}",
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let mut figures: Vec<Figures> = kinds
+    let mut figures: Vec<Figures> = systems
         .iter()
-        .map(|t| Figures {
-            transport: t.describe(),
-            letter: t.letter(),
+        .zip(SYSTEM_LETTERS)
+        .map(|(s, letter)| Figures {
+            transport: s.describe(),
+            letter,
             ..Figures::default()
         })
+        .chain(kinds.iter().map(|t| Figures {
+            transport: t.describe().to_owned(),
+            letter: t.letter(),
+            ..Figures::default()
+        }))
         .collect();
+    // the idle threads' room: every segment with its start-up, generously
+    let idle = (!systems.is_empty() || args.stalls_every_ms.is_some()).then(|| {
+        let seconds = args.seconds + 30.0;
+        system::Idle::start((f64::from(args.rounds) * segments as f64 * seconds * 1e3) as usize)
+    });
+    let stalls = args
+        .stalls_every_ms
+        .map(|ms| system::Stalls::start(ms, args.stall_us.clone()));
     let started = Instant::now();
     for round in 0..args.rounds {
-        for (t, fig) in kinds.iter().zip(&mut figures) {
-            bar.set_message(format!("round {} ({})", round + 1, t.letter()));
-            let mut seg = segment(*t, round, cycles, args)
-                .with_context(|| format!("({}) {}", t.letter(), t.describe()))?;
-            fig.cycles += seg.cycles;
-            fig.answered += seg.answered;
-            fig.misses += seg.misses;
-            fig.skipped_deadlines += seg.skipped_deadlines;
-            fig.cpu_ns += seg.cpu_ns;
-            fig.latencies_ns.extend_from_slice(&seg.latencies_ns);
-            if let Some(d) = Distribution::from_ns(&mut seg.latencies_ns) {
-                fig.round_p50_ns.push(d.p50_ns);
+        let mut rows = figures.iter_mut();
+        for (s, letter) in systems.iter().zip(SYSTEM_LETTERS) {
+            bar.set_message(format!("round {} ({letter}: the system)", round + 1));
+            let prefix = format!("cb{}r{round}{letter}", std::process::id());
+            let seg = s
+                .segment(&prefix, cycles)
+                .with_context(|| format!("({letter}) {}", s.deployment.display()))?;
+            if seg.lost_batches > 0 {
+                bar.suspend(|| {
+                    eprintln!(
+                        "cycle-bench: round {}: {} batches of the system's cycle times lost",
+                        round + 1,
+                        seg.lost_batches
+                    );
+                });
             }
+            if let Some(fig) = rows.next() {
+                fig.add(Segment {
+                    cycles: seg.cycles,
+                    answered: seg.cycles - seg.incomplete,
+                    misses: seg.incomplete,
+                    answers: seg.commands,
+                    missing_answers: seg.missing_commands,
+                    skipped_deadlines: seg.skipped_deadlines,
+                    // the system's processes are the supervisor's: their CPU is in its report
+                    cpu_ns: 0,
+                    latencies_ns: seg.latencies_ns,
+                    window_ns: seg.window_ns,
+                });
+            }
+            bar.inc(cycles);
+        }
+        for (t, fig) in kinds.iter().zip(rows) {
+            bar.set_message(format!("round {} ({})", round + 1, t.letter()));
+            let seg = segment(*t, round, cycles, args)
+                .with_context(|| format!("({}) {}", t.letter(), t.describe()))?;
+            fig.add(seg);
             bar.inc(cycles);
         }
     }
     bar.finish_and_clear();
+    let stalled = stalls.map(system::Stalls::finish);
+    if let Some(idle) = idle {
+        let record = idle.finish();
+        for fig in &mut figures {
+            let mut totals = system::IdleTotals::default();
+            for (from, to) in &fig.windows {
+                record.add_window(&mut totals, *from, *to);
+            }
+            fig.idle = Some(totals);
+        }
+    }
     for fig in &mut figures {
         if let Some(d) = Distribution::from_ns(&mut fig.latencies_ns) {
             (fig.p50_ns, fig.p99_ns, fig.p999_ns, fig.max_ns) =
@@ -391,6 +594,39 @@ fn run(args: &Args) -> anyhow::Result<()> {
         placement.worker_cpus[1],
         placement.priority
     );
+    for (s, letter) in systems.iter().zip(SYSTEM_LETTERS) {
+        println!(
+            "({letter}): the supervisor on {}, first in each round",
+            s.deployment.display()
+        );
+    }
+    if figures.iter().any(|f| f.idle.is_some()) {
+        println!(
+            "idle threads at SCHED_FIFO {} on CPUs {:?} the whole run",
+            system::IDLE_PRIORITY,
+            system::IDLE_CPUS
+        );
+    }
+    if let (Some(ms), Some(counts)) = (args.stalls_every_ms, &stalled) {
+        let each: Vec<String> = counts
+            .iter()
+            .map(|c| {
+                format!(
+                    "CPU {}: {} stalls, {:.2} % of its time",
+                    c.cpu,
+                    c.stalls,
+                    c.stalled_ns as f64 * 100.0 / (started.elapsed().as_nanos() as f64).max(1.0)
+                )
+            })
+            .collect();
+        println!(
+            "emulated stalls (SCHED_FIFO {}, {}-{} us, one every {ms} ms on average per CPU): {}",
+            system::STALL_PRIORITY,
+            args.stall_us.start,
+            args.stall_us.end,
+            each.join("; ")
+        );
+    }
     print(&figures);
     // Zenoh's shared memory of killed peers (it cleans up its own at a normal exit)
     zenoh::shm::cleanup_orphaned_shm_segments();
@@ -424,6 +660,7 @@ fn worker(t: Transport, args: &Args) -> anyhow::Result<()> {
         Transport::Latch | Transport::Events => transports::iceoryx_worker_process(&a),
         Transport::Uds => transports::uds_worker(&a),
         Transport::Zenoh => transports::zenoh_worker(&a),
+        Transport::Floor => transports::floor_worker(&a),
         Transport::Threads | Transport::Sequential => {
             anyhow::bail!("({}) has no worker processes", t.letter())
         }

@@ -36,16 +36,20 @@ pub enum Transport {
     Threads,
     /// (f) one thread running the eleven steps in sequence
     Sequential,
+    /// (g) the cycle latch alone, worker processes that only set their bit: no iceoryx2
+    /// sample, no step (the floor of (a): `wake_floor`'s chain in this benchmark's rounds)
+    Floor,
 }
 
 impl Transport {
-    pub const ALL: [Self; 6] = [
+    pub const ALL: [Self; 7] = [
         Self::Latch,
         Self::Events,
         Self::Uds,
         Self::Zenoh,
         Self::Threads,
         Self::Sequential,
+        Self::Floor,
     ];
 
     #[must_use]
@@ -57,6 +61,7 @@ impl Transport {
             Self::Zenoh => 'd',
             Self::Threads => 'e',
             Self::Sequential => 'f',
+            Self::Floor => 'g',
         }
     }
 
@@ -69,6 +74,7 @@ impl Transport {
             Self::Zenoh => "Zenoh (unixsock, shm)",
             Self::Threads => "iceoryx2 + latch, threads",
             Self::Sequential => "one thread, in sequence",
+            Self::Floor => "the latch alone, no work (the floor)",
         }
     }
 
@@ -81,6 +87,7 @@ impl Transport {
             Self::Zenoh => "zenoh",
             Self::Threads => "threads",
             Self::Sequential => "sequential",
+            Self::Floor => "floor",
         }
     }
 }
@@ -601,6 +608,105 @@ pub fn iceoryx_worker_process(a: &WorkerArgs) -> anyhow::Result<()> {
         Wakeup::Latch
     };
     iceoryx_worker(a, wakeup, &AtomicBool::new(false))
+}
+
+// ---- (g) the latch alone ----
+
+/// The gateway of (g): the latch opened for the cycle and rung, the workers' bits awaited;
+/// nothing is published or received and no step runs.
+pub struct Floor {
+    latch: CycleLatch,
+    /// The rings so far: ring n is the latch's cycle n - 1 (a cycle `k` may be tried again).
+    rings: u64,
+    workers: Option<Workers>,
+    prefix: String,
+}
+
+impl Floor {
+    /// # Errors
+    /// The latch or a worker could not be set up.
+    pub fn new(
+        prefix: &str,
+        placement: Placement,
+        robot: &Path,
+        gains: &Path,
+    ) -> anyhow::Result<Self> {
+        CycleLatch::remove(prefix);
+        let latch = CycleLatch::open(prefix)?;
+        let workers = Workers::spawn(WorkerArgs::all(
+            Transport::Floor,
+            prefix,
+            placement,
+            robot,
+            gains,
+        ))?;
+        Ok(Self {
+            latch,
+            rings: 0,
+            workers: Some(workers),
+            prefix: prefix.to_owned(),
+        })
+    }
+}
+
+impl Gateway for Floor {
+    fn cycle(
+        &mut self,
+        _k: u64,
+        _sensors: &[MuscleInputs; MUSCLES],
+        limit_ns: u64,
+        volts: &mut [f64; MUSCLES],
+    ) -> anyhow::Result<bool> {
+        let k = self.rings;
+        self.rings += 1;
+        self.latch.open_commands(k);
+        self.latch.ring_muscles();
+        loop {
+            let now = monotonic_ns();
+            if now >= limit_ns {
+                let bits = self.latch.commands_of(k);
+                for (i, v) in volts.iter_mut().enumerate() {
+                    *v = if bits & (1 << i) != 0 { 0.0 } else { f64::NAN };
+                }
+                return Ok(false);
+            }
+            if self
+                .latch
+                .wait_commands(k, MUSCLES, Duration::from_nanos(limit_ns - now))
+            {
+                volts.fill(0.0);
+                return Ok(true);
+            }
+        }
+    }
+
+    fn worker_pids(&self) -> Vec<u32> {
+        self.workers.as_ref().map_or_else(Vec::new, Workers::pids)
+    }
+}
+
+impl Drop for Floor {
+    fn drop(&mut self) {
+        self.workers = None;
+        CycleLatch::remove(&self.prefix);
+    }
+}
+
+/// A worker of (g): each ring, its bit of the cycle the ring stands for (ring n is cycle
+/// n - 1: the gateway counts its rings from a fresh latch), nothing else.
+///
+/// # Errors
+/// The latch could not be opened.
+pub fn floor_worker(a: &WorkerArgs) -> anyhow::Result<()> {
+    let latch = CycleLatch::open(&a.prefix)?;
+    a.place();
+    let mut seen = latch.muscles_generation();
+    while !stopping() {
+        if latch.wait_muscles(&mut seen, Duration::from_millis(20)) > 0 {
+            latch.command_in(u64::from(seen.wrapping_sub(1)), a.index, MUSCLES);
+        }
+    }
+    Ok(())
 }
 
 // ---- (c) Unix domain sockets ----
