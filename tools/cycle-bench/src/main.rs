@@ -1,6 +1,6 @@
 //! `cycle-bench`: the 1 kHz cycle against its peers, in one run.
 //!
-//! The same cycle over six transports: a gateway publishes the eleven muscles' sensors every
+//! The same cycle over eight transports: a gateway publishes the eleven muscles' sensors every
 //! millisecond on absolute deadlines, eleven workers each run the shipped `MuscleController`
 //! step on their muscle's sensors and answer with a voltage, and the gateway waits for all
 //! eleven (at most 0.8 ms: a cycle whose answers are not all in by then is a deadline miss).
@@ -13,9 +13,12 @@
 //! - (d) Zenoh publish-subscribe (peers over a Unix socket, express, its shared memory for
 //!   payloads of 64 bytes and more);
 //! - (e) the shipped primitives with the workers as threads of the gateway's process;
-//! - (f) one thread running the eleven steps in sequence: the work itself.
+//! - (f) one thread running the eleven steps in sequence: the work itself;
+//! - (g) the cycle latch alone, no data and no step: the floor of the wake-ups;
+//! - (h) the latch and one shared page for the data (sensors written before the ring, each
+//!   voltage before its bit, read and written in place): the latch without iceoryx2's samples.
 //!
-//! Rounds are interleaved (a b c d e f, a b c ...), so that the host's noise falls on all of
+//! Rounds are interleaved (a b c ... h, a b c ...), so that the host's noise falls on all of
 //! them, with the same placement and priorities for each (the gateway on CPU 1, worker `i` on
 //! CPU 1 or 0 in turn, all at SCHED_FIFO 50 where permitted: `deploy/anthrob.toml`'s).
 //!
@@ -38,7 +41,7 @@ use bench_stats::Distribution;
 use runtime::{Deadlines, monotonic_ns};
 
 use transports::{
-    Floor, Gateway, Iceoryx, Placement, Sequential, Transport, Uds, WorkerArgs, Zenoh,
+    Floor, Gateway, Iceoryx, Placement, Sequential, Slots, Transport, Uds, WorkerArgs, Zenoh,
 };
 use work::MUSCLES;
 
@@ -55,7 +58,7 @@ struct Args {
     /// Rounds (each runs every transport once, in turn).
     #[arg(long, default_value_t = 5)]
     rounds: u32,
-    /// The transports, comma-separated (default: all, in the order a-f).
+    /// The transports, comma-separated (default: all, in the order a-h).
     #[arg(long, value_delimiter = ',')]
     transports: Vec<Transport>,
     /// The robot (its first eleven muscles' controllers are the workers' steps).
@@ -206,6 +209,7 @@ fn open(
         Transport::Threads => Box::new(Iceoryx::with_latch(prefix, placement, robot, gains, true)?),
         Transport::Sequential => Box::new(Sequential::new(robot, gains)?),
         Transport::Floor => Box::new(Floor::new(prefix, placement, robot, gains)?),
+        Transport::Slots => Box::new(Slots::new(prefix, placement, robot, gains)?),
     })
 }
 
@@ -661,6 +665,7 @@ fn worker(t: Transport, args: &Args) -> anyhow::Result<()> {
         Transport::Uds => transports::uds_worker(&a),
         Transport::Zenoh => transports::zenoh_worker(&a),
         Transport::Floor => transports::floor_worker(&a),
+        Transport::Slots => transports::slots_worker(&a),
         Transport::Threads | Transport::Sequential => {
             anyhow::bail!("({}) has no worker processes", t.letter())
         }

@@ -1,11 +1,13 @@
 //! The same cycle over each transport: the gateway's side (sensors out, the eleven answers in)
 //! and the workers' (a muscle's step on its sensors, its command back).
 
+use core::ffi::c_void;
+use core::ptr::NonNull;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
@@ -39,10 +41,13 @@ pub enum Transport {
     /// (g) the cycle latch alone, worker processes that only set their bit: no iceoryx2
     /// sample, no step (the floor of (a): `wake_floor`'s chain in this benchmark's rounds)
     Floor,
+    /// (h) the cycle latch with the cycle's data in one shared page, read and written in
+    /// place: (a) without iceoryx2's samples
+    Slots,
 }
 
 impl Transport {
-    pub const ALL: [Self; 7] = [
+    pub const ALL: [Self; 8] = [
         Self::Latch,
         Self::Events,
         Self::Uds,
@@ -50,6 +55,7 @@ impl Transport {
         Self::Threads,
         Self::Sequential,
         Self::Floor,
+        Self::Slots,
     ];
 
     #[must_use]
@@ -62,6 +68,7 @@ impl Transport {
             Self::Threads => 'e',
             Self::Sequential => 'f',
             Self::Floor => 'g',
+            Self::Slots => 'h',
         }
     }
 
@@ -75,6 +82,7 @@ impl Transport {
             Self::Threads => "iceoryx2 + latch, threads",
             Self::Sequential => "one thread, in sequence",
             Self::Floor => "the latch alone, no work (the floor)",
+            Self::Slots => "the latch and a shared page, no iceoryx2",
         }
     }
 
@@ -88,6 +96,7 @@ impl Transport {
             Self::Threads => "threads",
             Self::Sequential => "sequential",
             Self::Floor => "floor",
+            Self::Slots => "slots",
         }
     }
 }
@@ -705,6 +714,209 @@ pub fn floor_worker(a: &WorkerArgs) -> anyhow::Result<()> {
         if latch.wait_muscles(&mut seen, Duration::from_millis(20)) > 0 {
             latch.command_in(u64::from(seen.wrapping_sub(1)), a.index, MUSCLES);
         }
+    }
+    Ok(())
+}
+
+// ---- (h) the latch and the cycle's data in one shared page ----
+
+/// The cycle's data written and read in place, beside the latch: the cycle, each muscle's
+/// sensors and each muscle's voltage, as `f64` bits in atomics. The latch's futex words order
+/// them (the gateway writes the sensors before it rings, a worker its voltage before its bit).
+#[repr(C)]
+struct SlotWords {
+    cycle: AtomicU64,
+    force_n: [AtomicU64; MUSCLES],
+    spindle_velocity_rad_s: [AtomicU64; MUSCLES],
+    voltage_v: [AtomicU64; MUSCLES],
+}
+
+const SLOT_PAGE_BYTES: usize = 4096;
+const _: () = assert!(std::mem::size_of::<SlotWords>() <= SLOT_PAGE_BYTES);
+
+/// The shared page of (h): created by its gateway, opened by its workers.
+struct SlotPage {
+    map: NonNull<c_void>,
+    name: String,
+    owner: bool,
+}
+
+impl SlotPage {
+    fn open(prefix: &str, create: bool) -> anyhow::Result<Self> {
+        use nix::sys::mman::{MapFlags, ProtFlags, mmap, shm_open};
+        use nix::sys::stat::Mode;
+        let name = format!("/anthrob_{prefix}_bench_slots");
+        let flags = if create {
+            nix::fcntl::OFlag::O_RDWR | nix::fcntl::OFlag::O_CREAT | nix::fcntl::OFlag::O_TRUNC
+        } else {
+            nix::fcntl::OFlag::O_RDWR
+        };
+        let fd = shm_open(name.as_str(), flags, Mode::S_IRUSR | Mode::S_IWUSR)
+            .with_context(|| format!("opening {name}"))?;
+        if create {
+            nix::unistd::ftruncate(&fd, i64::try_from(SLOT_PAGE_BYTES)?)
+                .with_context(|| format!("sizing {name}"))?;
+        }
+        let len = std::num::NonZeroUsize::new(SLOT_PAGE_BYTES).context("the page's size")?;
+        // SAFETY: a new shared mapping of a file opened and sized here (by the gateway before
+        // any worker starts); it overlaps nothing of this process and stays mapped until
+        // `drop` unmaps it
+        #[allow(unsafe_code)]
+        let map = unsafe {
+            mmap(
+                None,
+                len,
+                ProtFlags::PROT_READ | ProtFlags::PROT_WRITE,
+                MapFlags::MAP_SHARED,
+                &fd,
+                0,
+            )
+        }
+        .with_context(|| format!("mapping {name}"))?;
+        Ok(Self {
+            map,
+            name,
+            owner: create,
+        })
+    }
+
+    fn words(&self) -> &SlotWords {
+        // SAFETY: the mapping is page aligned, SLOT_PAGE_BYTES long (more than `SlotWords`)
+        // and lives as long as `self`; `SlotWords` is atomics only, valid for every bit
+        // pattern (a fresh page is zeros), and every process reaches it through them
+        #[allow(unsafe_code)]
+        unsafe {
+            self.map.cast::<SlotWords>().as_ref()
+        }
+    }
+}
+
+impl Drop for SlotPage {
+    fn drop(&mut self) {
+        // SAFETY: the mapping `open` made, unmapped once; no reference from `words`
+        // outlives `self`
+        #[allow(unsafe_code)]
+        let _ = unsafe { nix::sys::mman::munmap(self.map, SLOT_PAGE_BYTES) };
+        if self.owner {
+            let _ = nix::sys::mman::shm_unlink(self.name.as_str());
+        }
+    }
+}
+
+/// The gateway of (h): the sensors written into the page, the latch rung, the workers' bits
+/// awaited, the voltages read from the page; no iceoryx2 sample.
+pub struct Slots {
+    latch: CycleLatch,
+    page: SlotPage,
+    workers: Option<Workers>,
+    prefix: String,
+}
+
+impl Slots {
+    /// # Errors
+    /// The latch, the page or a worker could not be set up.
+    pub fn new(
+        prefix: &str,
+        placement: Placement,
+        robot: &Path,
+        gains: &Path,
+    ) -> anyhow::Result<Self> {
+        CycleLatch::remove(prefix);
+        let latch = CycleLatch::open(prefix)?;
+        let page = SlotPage::open(prefix, true)?;
+        let workers = Workers::spawn(WorkerArgs::all(
+            Transport::Slots,
+            prefix,
+            placement,
+            robot,
+            gains,
+        ))?;
+        Ok(Self {
+            latch,
+            page,
+            workers: Some(workers),
+            prefix: prefix.to_owned(),
+        })
+    }
+}
+
+impl Gateway for Slots {
+    fn cycle(
+        &mut self,
+        k: u64,
+        sensors: &[MuscleInputs; MUSCLES],
+        limit_ns: u64,
+        volts: &mut [f64; MUSCLES],
+    ) -> anyhow::Result<bool> {
+        let w = self.page.words();
+        for (i, s) in sensors.iter().enumerate() {
+            w.force_n[i].store(s.force_n.to_bits(), Ordering::Relaxed);
+            w.spindle_velocity_rad_s[i]
+                .store(s.spindle_velocity_rad_s.to_bits(), Ordering::Relaxed);
+        }
+        w.cycle.store(k, Ordering::Release);
+        self.latch.open_commands(k);
+        self.latch.ring_muscles();
+        let all = loop {
+            let now = monotonic_ns();
+            if now >= limit_ns {
+                break false;
+            }
+            if self
+                .latch
+                .wait_commands(k, MUSCLES, Duration::from_nanos(limit_ns - now))
+            {
+                break true;
+            }
+        };
+        let bits = self.latch.commands_of(k);
+        for (i, v) in volts.iter_mut().enumerate() {
+            *v = if bits & (1 << i) != 0 {
+                f64::from_bits(w.voltage_v[i].load(Ordering::Acquire))
+            } else {
+                f64::NAN
+            };
+        }
+        Ok(all)
+    }
+
+    fn worker_pids(&self) -> Vec<u32> {
+        self.workers.as_ref().map_or_else(Vec::new, Workers::pids)
+    }
+}
+
+impl Drop for Slots {
+    fn drop(&mut self) {
+        self.workers = None;
+        CycleLatch::remove(&self.prefix);
+    }
+}
+
+/// A worker of (h): each ring, its sensors read from the page, its step, its voltage written
+/// there and its bit set.
+///
+/// # Errors
+/// The latch, the page, or the robot and gains files.
+pub fn slots_worker(a: &WorkerArgs) -> anyhow::Result<()> {
+    let mut muscle = a.muscle()?;
+    let latch = CycleLatch::open(&a.prefix)?;
+    let page = SlotPage::open(&a.prefix, false)?;
+    a.place();
+    let w = page.words();
+    let mut seen = latch.muscles_generation();
+    while !stopping() {
+        if latch.wait_muscles(&mut seen, Duration::from_millis(20)) == 0 {
+            continue;
+        }
+        let k = w.cycle.load(Ordering::Acquire);
+        let v = muscle.step(MuscleInputs {
+            force_n: f64::from_bits(w.force_n[a.index].load(Ordering::Relaxed)),
+            spindle_velocity_rad_s: f64::from_bits(
+                w.spindle_velocity_rad_s[a.index].load(Ordering::Relaxed),
+            ),
+        });
+        w.voltage_v[a.index].store(v.to_bits(), Ordering::Release);
+        latch.command_in(k, a.index, MUSCLES);
     }
     Ok(())
 }

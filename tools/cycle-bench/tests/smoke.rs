@@ -30,7 +30,7 @@ fn every_transport_runs_its_cycle_and_leaves_nothing_behind() {
     let _ = std::fs::remove_file(&json);
     let rows = figures.as_array().unwrap();
     let letters: Vec<&str> = rows.iter().map(|r| r["letter"].as_str().unwrap()).collect();
-    assert_eq!(letters, ["a", "b", "c", "d", "e", "f", "g"]);
+    assert_eq!(letters, ["a", "b", "c", "d", "e", "f", "g", "h"]);
     for r in rows {
         let (cycles, answered) = (
             r["cycles"].as_u64().unwrap(),
