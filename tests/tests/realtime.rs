@@ -76,6 +76,9 @@ fn the_cycle_benchmark_runs_the_system_beside_its_floor_and_the_idle_threads() {
         assert!(answers >= 800 * 11 && answers % 11 == 0, "{r}");
         assert!(r["missing_answers"].as_u64().unwrap() <= answers, "{r}");
         assert!(r["p50_ns"].as_f64().unwrap() > 0.0, "{r}");
+        // the workers (the system's muscle nodes) ran at least once a cycle
+        let runs = r["worker_on_cpu"]["runs"].as_u64().unwrap();
+        assert!(runs >= 11 * 800, "{r}");
         let idle = r["idle"].as_array().expect("the idle threads' figures");
         assert_eq!(idle.len(), 2, "{r}");
         for cpu in idle {

@@ -27,6 +27,7 @@
 //! Timings are figures to read, never pass or fail; the smoke test only checks that every
 //! transport's cycle runs.
 
+mod on_cpu;
 mod system;
 mod transports;
 mod work;
@@ -84,9 +85,11 @@ struct Args {
     /// An emulated stall's length, MIN-MAX in us.
     #[arg(long, default_value = "100-2000", value_parser = system::parse_stall_us)]
     stall_us: std::ops::Range<u64>,
-    /// Where the system's binaries are (with --system).
+    /// Where the system's binaries are (with --system). Given once, for every --system;
+    /// given as often as --system, one for each in turn: two builds of the system A/B in
+    /// the same rounds (`--system D --bin-dir A --system D --bin-dir B`).
     #[arg(long, default_value = "target/release")]
-    bin_dir: PathBuf,
+    bin_dir: Vec<PathBuf>,
     /// Also write the figures as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -122,18 +125,6 @@ fn limit_ns(period_us: u64) -> u64 {
 /// Cycles of each segment not counted (the transport's caches and the CPUs' frequency).
 const WARM_UP: u64 = 50;
 
-/// CPU time of every thread of process `pid`, in ns (from the scheduler's own accounting).
-fn cpu_ns_of(pid: u32) -> u64 {
-    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
-        return 0;
-    };
-    tasks
-        .flatten()
-        .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
-        .filter_map(|s| s.split_whitespace().next()?.parse::<u64>().ok())
-        .sum()
-}
-
 /// What one transport did over the run.
 #[derive(Debug, Default, serde::Serialize)]
 struct Figures {
@@ -150,6 +141,8 @@ struct Figures {
     /// Each round's p50.
     round_p50_ns: Vec<f64>,
     cpu_ns: u64,
+    /// The workers' time on the CPU and their runs (a run a wake-up).
+    worker_on_cpu: on_cpu::OnCpu,
     p50_ns: f64,
     p99_ns: f64,
     p999_ns: f64,
@@ -186,6 +179,7 @@ impl Figures {
         self.missing_answers += seg.missing_answers;
         self.skipped_deadlines += seg.skipped_deadlines;
         self.cpu_ns += seg.cpu_ns;
+        self.worker_on_cpu.add(seg.worker_on_cpu);
         self.windows.push(seg.window_ns);
         self.latencies_ns.extend_from_slice(&seg.latencies_ns);
         if let Some(d) = Distribution::from_ns(&mut seg.latencies_ns) {
@@ -247,6 +241,9 @@ struct Segment {
     missing_answers: u64,
     skipped_deadlines: u64,
     cpu_ns: u64,
+    /// The workers' (muscle nodes') time on the CPU and runs over the measured cycles.
+    #[serde(default)]
+    worker_on_cpu: on_cpu::OnCpu,
     latencies_ns: Vec<f64>,
     /// The measured cycles' first deadline and last answer (monotonic ns).
     window_ns: (u64, u64),
@@ -265,7 +262,13 @@ fn gateway(t: Transport, args: &Args) -> anyhow::Result<()> {
     let mut k = 0;
     wait_for_workers(t, g.as_mut(), &mut k)?;
     let pids = g.worker_pids();
-    let cpu = || cpu_ns_of(std::process::id()) + pids.iter().map(|p| cpu_ns_of(*p)).sum::<u64>();
+    let cpu = || {
+        let mut all = on_cpu::OnCpu::of(std::process::id()).unwrap_or_default();
+        all.add(on_cpu::OnCpu::of_all(&pids).unwrap_or_default());
+        all.ns
+    };
+    let workers = || on_cpu::OnCpu::of_all(&pids).unwrap_or_default();
+    let mut workers_before = on_cpu::OnCpu::default();
     let mut deadlines = Deadlines::new(Duration::from_micros(args.period_us));
     let limit = limit_ns(args.period_us);
     let mut volts = [0.0; MUSCLES];
@@ -278,6 +281,7 @@ fn gateway(t: Transport, args: &Args) -> anyhow::Result<()> {
     for n in 0..WARM_UP + args.cycles {
         if n == WARM_UP {
             cpu_before = cpu();
+            workers_before = workers();
             skipped_before = deadlines.misses();
             seg.window_ns.0 = monotonic_ns();
         }
@@ -301,6 +305,7 @@ fn gateway(t: Transport, args: &Args) -> anyhow::Result<()> {
     seg.window_ns.1 = monotonic_ns();
     seg.answers = seg.cycles * MUSCLES as u64;
     seg.cpu_ns = cpu().saturating_sub(cpu_before);
+    seg.worker_on_cpu = workers().since(workers_before);
     seg.skipped_deadlines = deadlines.misses() - skipped_before;
     drop(g);
     let out = args.out.as_ref().context("--out")?;
@@ -351,9 +356,9 @@ fn print(figures: &[Figures]) {
     let base = |c: char| by.get(&c).map(|f| (f.p50_ns, f.p99_ns));
     let (f, a, g) = (base('f'), base('a'), base('g'));
     println!(
-        "| transport | p50 [us] | p99 [us] | p99.9 [us] | max [us] | misses / 10k | CPU / cycle [us] | p50, p99 / (f) | p50, p99 / (a) | p50, p99 / (g) | round p50s [us] |"
+        "| transport | p50 [us] | p99 [us] | p99.9 [us] | max [us] | misses / 10k | CPU / cycle [us] | a worker's CPU / wake-up [us] | p50, p99 / (f) | p50, p99 / (a) | p50, p99 / (g) | round p50s [us] |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for x in figures {
         let rounds: Vec<String> = x.round_p50_ns.iter().map(|p| us(*p)).collect();
         let cpu = if x.cpu_ns > 0 {
@@ -361,8 +366,12 @@ fn print(figures: &[Figures]) {
         } else {
             "-".into()
         };
+        let per_wake = x
+            .worker_on_cpu
+            .us_per_run()
+            .map_or_else(|| "-".into(), |u| format!("{u:.2}"));
         println!(
-            "| ({}) {} | {} | {} | {} | {} | {:.1} | {cpu} | {}, {} | {}, {} | {}, {} | {} |",
+            "| ({}) {} | {} | {} | {} | {} | {:.1} | {cpu} | {per_wake} | {}, {} | {}, {} | {}, {} | {} |",
             x.letter,
             x.transport,
             us(x.p50_ns),
@@ -458,6 +467,13 @@ fn check(args: &Args) -> anyhow::Result<()> {
             args.system.len()
         );
     }
+    if args.bin_dir.len() > 1 && args.bin_dir.len() != args.system.len() {
+        exit_status::bail_input!(
+            "--bin-dir given {} times: once (for every --system) or once for each of the {} --system",
+            args.bin_dir.len(),
+            args.system.len()
+        );
+    }
     if let Some(ms) = args.stalls_every_ms
         && !(1.0..=60_000.0).contains(&ms)
     {
@@ -476,9 +492,11 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let systems: Vec<system::SystemRun<'_>> = args
         .system
         .iter()
-        .map(|deployment| system::SystemRun {
+        .zip(args.bin_dir.iter().cycle())
+        .map(|(deployment, bin_dir)| system::SystemRun {
             deployment,
-            bin_dir: &args.bin_dir,
+            bin_dir,
+            named_by_bin_dir: args.bin_dir.len() > 1,
             period_ns: args.period_us * 1000,
         })
         .collect();
@@ -556,6 +574,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
                     skipped_deadlines: seg.skipped_deadlines,
                     // the system's processes are the supervisor's: their CPU is in its report
                     cpu_ns: 0,
+                    worker_on_cpu: seg.node_on_cpu,
                     latencies_ns: seg.latencies_ns,
                     window_ns: seg.window_ns,
                 });

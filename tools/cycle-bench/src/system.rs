@@ -21,6 +21,7 @@ use iceoryx2::service::ipc;
 use runtime::{Deadlines, Runtime, monotonic_ns};
 use shared_types::{BUS_STATUS, BusStatus, CYCLE_TIMES, CycleTimes};
 
+use crate::on_cpu::{self, OnCpu};
 use crate::transports::Placement;
 
 /// The idle threads' SCHED_FIFO priority: above every process of the system (the sim's 60,
@@ -217,12 +218,17 @@ pub struct SystemSegment {
     pub latencies_ns: Vec<f64>,
     /// The window the bus statuses span (monotonic ns): where the idle threads are read.
     pub window_ns: (u64, u64),
+    /// The muscle nodes' time on the CPU and runs, from the first bus status to the last
+    /// reading before they ended.
+    pub node_on_cpu: OnCpu,
 }
 
 /// How the system is run.
 pub struct SystemRun<'a> {
     pub deployment: &'a Path,
     pub bin_dir: &'a Path,
+    /// Builds A/B: the row says which.
+    pub named_by_bin_dir: bool,
     pub period_ns: u64,
 }
 
@@ -298,7 +304,15 @@ impl SystemRun<'_> {
     /// The row's name: the system on its deployment file.
     #[must_use]
     pub fn describe(&self) -> String {
-        format!("the system on {}", self.deployment.display())
+        if self.named_by_bin_dir {
+            format!(
+                "the system on {}, {}",
+                self.deployment.display(),
+                self.bin_dir.display()
+            )
+        } else {
+            format!("the system on {}", self.deployment.display())
+        }
     }
 
     /// The supervisor's binary, or why it cannot run.
@@ -356,8 +370,24 @@ impl SystemRun<'_> {
         let mut seg = SystemSegment::default();
         // the start-up (a model loaded, memory locked) and the run at 1 kHz, with room
         let until = Instant::now() + Duration::from_mins(2) + Duration::from_millis(cycles * 2);
+        // the muscle nodes, once the run has begun: their first reading, and the latest
+        let mut nodes: Option<(Vec<u32>, OnCpu, OnCpu)> = None;
         let status = loop {
             taps.drain(&mut seg, self.period_ns)?;
+            match &mut nodes {
+                None if taps.first_bus.is_some() => {
+                    let pids = on_cpu::processes_of("muscle-node", prefix);
+                    if let Some(first) = OnCpu::of_all(&pids).filter(|_| !pids.is_empty()) {
+                        nodes = Some((pids, first, first));
+                    }
+                }
+                Some((pids, _, latest)) => {
+                    if let Some(now) = OnCpu::of_all(pids) {
+                        *latest = now;
+                    }
+                }
+                None => {}
+            }
             if let Some(status) = child.try_wait()? {
                 break status;
             }
@@ -393,6 +423,9 @@ impl SystemRun<'_> {
         seg.commands = last.cycle.saturating_sub(first.cycle) * muscles as u64;
         seg.missing_commands = last.missing_commands.saturating_sub(first.missing_commands);
         seg.window_ns = (first.time_ns, last.time_ns);
+        if let Some((_, first, latest)) = nodes {
+            seg.node_on_cpu = latest.since(first);
+        }
         let _ = std::fs::remove_dir_all(&out);
         let _ = std::fs::remove_file(&log);
         Ok(seg)

@@ -41,6 +41,16 @@ fn every_transport_runs_its_cycle_and_leaves_nothing_behind() {
         assert!(2 * answered > cycles, "{r}");
         assert!(r["p50_ns"].as_f64().unwrap() > 0.0, "{r}");
         assert!(r["cpu_ns"].as_u64().unwrap() > 0, "{r}");
+        // the workers' own accounting: each of the eleven ran at least once a cycle, and
+        // (e) and (f) have no worker processes to read
+        let runs = r["worker_on_cpu"]["runs"].as_u64().unwrap();
+        match r["letter"].as_str().unwrap() {
+            "e" | "f" => assert_eq!(runs, 0, "{r}"),
+            _ => {
+                assert!(runs >= 11 * cycles, "{r}");
+                assert!(r["worker_on_cpu"]["ns"].as_u64().unwrap() > 0, "{r}");
+            }
+        }
     }
     let left: Vec<String> = std::fs::read_dir("/dev/shm")
         .unwrap()
@@ -49,4 +59,18 @@ fn every_transport_runs_its_cycle_and_leaves_nothing_behind() {
         .filter(|n| n.starts_with(&prefix))
         .collect();
     assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+}
+
+/// Builds A/B pair a --bin-dir with each --system: a count that fits neither way is refused
+/// with the reason, before anything runs.
+#[test]
+fn bin_dirs_that_do_not_pair_with_the_systems_are_refused() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_cycle-bench"))
+        .args(["--system", "deploy/anthrob.toml"])
+        .args(["--bin-dir", "a", "--bin-dir", "b"])
+        .output()
+        .expect("the benchmark runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--bin-dir given 2 times"), "{err}");
 }
