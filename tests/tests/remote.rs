@@ -1,9 +1,9 @@
 //! The system watched and commanded from another host, through the tunnel (`services/tunnel`,
 //! iceoryx2 over Zenoh). The robot's side (the shoulder's 13 processes, its tunnel) runs in
 //! this machine's network namespace; the remote host is a network namespace of its own, joined
-//! by a veth pair on addresses of the test's own, with its own `/dev/shm` and `/tmp` (a mount
-//! namespace with private tmpfs: iceoryx2's files are not shared, so whatever the remote side
-//! sees came over the link). There run the remote tunnel, a recorder and the dashboard in tmux.
+//! by a veth pair on addresses of the test's own, with its own `/dev/shm` and `/tmp/iceoryx2`
+//! (a mount namespace with private tmpfs: iceoryx2's files are not shared, so whatever the
+//! remote side sees came over the link; the rest of `/tmp` stays, for a checkout may be there). There run the remote tunnel, a recorder and the dashboard in tmux.
 //!
 //! Checked: the remote dashboard lists the processes and its chart moves; a safe stop and a
 //! resume sent from the remote host are taken; the link cut (the veth down) is said on the
@@ -14,6 +14,7 @@
 //!
 //! Recipe by hand: `cargo test -p system-tests --test remote -- --nocapture`.
 
+use std::fmt::Write as _;
 use std::io::BufRead as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -114,7 +115,8 @@ impl Drop for Net {
 }
 
 /// The remote host: a process holding the namespace's network and mounts (private tmpfs on
-/// /dev/shm and /tmp), and the processes started in it.
+/// /dev/shm and on iceoryx2's /tmp/iceoryx2, not on all of /tmp: the checkout and its binaries
+/// may be under /tmp), and the processes started in it.
 struct RemoteHost {
     holder: Child,
     children: Vec<Child>,
@@ -127,7 +129,7 @@ impl RemoteHost {
             .args([
                 "sh",
                 "-c",
-                "mount -t tmpfs tmpfs /dev/shm && mount -t tmpfs tmpfs /tmp && echo ready && exec sleep 3600",
+                "mkdir -p /tmp/iceoryx2 && mount -t tmpfs tmpfs /dev/shm && mount -t tmpfs tmpfs /tmp/iceoryx2 && echo ready && exec sleep 3600",
             ])
             .stdout(Stdio::piped())
             .spawn()
@@ -142,7 +144,9 @@ impl RemoteHost {
             .read_line(&mut line)
             .map_err(|e| e.to_string())?;
         if line.trim() != "ready" {
-            return Err("the remote host's private /dev/shm and /tmp could not be mounted".into());
+            return Err(
+                "the remote host's private /dev/shm and /tmp/iceoryx2 could not be mounted".into(),
+            );
         }
         Ok(host)
     }
@@ -219,7 +223,17 @@ impl Drop for Local {
     }
 }
 
-fn wait_until(what: &str, timeout: Duration, mut ok: impl FnMut() -> Option<String>) -> String {
+fn wait_until(what: &str, timeout: Duration, ok: impl FnMut() -> Option<String>) -> String {
+    wait_until_or(what, timeout, ok, String::new)
+}
+
+/// [`wait_until`], with what `said` tells (the pane, the logs) in the failure.
+fn wait_until_or(
+    what: &str,
+    timeout: Duration,
+    mut ok: impl FnMut() -> Option<String>,
+    said: impl Fn() -> String,
+) -> String {
     let start = Instant::now();
     loop {
         if let Some(v) = ok() {
@@ -228,11 +242,32 @@ fn wait_until(what: &str, timeout: Duration, mut ok: impl FnMut() -> Option<Stri
         }
         assert!(
             start.elapsed() < timeout,
-            "{what}: not within {} s",
-            timeout.as_secs()
+            "{what}: not within {} s\n{}",
+            timeout.as_secs(),
+            said()
         );
         std::thread::sleep(Duration::from_millis(100));
     }
+}
+
+/// The last lines of every log in `dir`, for a failure's message.
+fn logs(dir: &Path) -> String {
+    let mut out = String::new();
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "log" || x == "err"))
+        .collect();
+    files.sort();
+    for path in files {
+        let text = std::fs::read_to_string(&path).unwrap_or_default();
+        let lines: Vec<_> = text.lines().collect();
+        let tail = lines[lines.len().saturating_sub(15)..].join("\n");
+        let _ = writeln!(out, "---- {}\n{tail}", path.display());
+    }
+    out
 }
 
 fn why_not_root() -> Option<String> {
@@ -385,7 +420,8 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
             .expect("the robot's tunnel starts"),
     );
 
-    let p = wait_until(
+    let dashboard_and_logs = || format!("---- the remote dashboard\n{}\n{}", pane(), logs(&dir));
+    let p = wait_until_or(
         "the remote dashboard shows the 13 processes",
         Duration::from_mins(1),
         || {
@@ -395,6 +431,7 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
                 && p.contains("muscle-node-7"))
             .then_some(p)
         },
+        dashboard_and_logs,
     );
     println!("---- the remote dashboard\n{}", p.trim_end());
 
@@ -479,13 +516,14 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
 
     // the link cut: said on the remote side; a request then fails with why
     net.link(false);
-    let lost = wait_until(
+    let lost = wait_until_or(
         "LINK LOST on the remote dashboard",
         Duration::from_secs(10),
         || {
             let p = pane();
             p.contains("LINK LOST").then_some(p)
         },
+        dashboard_and_logs,
     );
     println!("---- the link cut\n{}", lost.trim_end());
     let (ok, said) = ctl(&["safe-stop"]);
@@ -502,13 +540,14 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
 
     // restored: said again
     net.link(true);
-    let back = wait_until(
+    let back = wait_until_or(
         "the link back on the remote dashboard",
         Duration::from_secs(30),
         || {
             let p = pane();
             (p.contains("link up (lab)") && !p.contains("LINK LOST")).then_some(p)
         },
+        dashboard_and_logs,
     );
     println!("---- the link back\n{}", back.trim_end());
     let (ok, said) = ctl(&["safe-stop"]);
