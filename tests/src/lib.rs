@@ -29,7 +29,10 @@ pub fn binaries() -> Vec<&'static str> {
 /// target directory) with the cargo that runs the test: every binary and every test of the
 /// workspace, so that dependency features unify as in `cargo test --workspace` and nothing but
 /// the binaries themselves is compiled (a selection of packages would unify fewer features
-/// and compile most dependencies a second time). With `$ANTHROB_BIN_DIR` set (prebuilt
+/// and compile most dependencies a second time). The variables cargo sets for the running
+/// test (its package's name, version, directory) are not passed on: build scripts that watch
+/// them (`ring`'s) would otherwise run again, and everything above them be compiled again,
+/// once for each package whose tests call this. With `$ANTHROB_BIN_DIR` set (prebuilt
 /// binaries, e.g. in a machine without cargo) the binary is taken from there, unbuilt.
 #[must_use]
 pub fn binary(name: &str) -> PathBuf {
@@ -48,12 +51,34 @@ pub fn binary(name: &str) -> PathBuf {
             "--bins",
             "--tests",
         ]);
+        for (key, _) in std::env::vars_os() {
+            if key.to_str().is_some_and(set_for_the_running_test) {
+                cmd.env_remove(key);
+            }
+        }
         let status = cmd.status().expect("cargo runs");
         assert!(status.success(), "building the process binaries failed");
     });
     let exe = std::env::current_exe().expect("test executable");
     let dir = exe.parent().and_then(Path::parent).expect("target dir");
     dir.join(name)
+}
+
+/// Whether cargo sets the variable `key` for the test it runs (and not for itself: the
+/// top-level `cargo test` saw none of these).
+fn set_for_the_running_test(key: &str) -> bool {
+    [
+        "CARGO_PKG_",
+        "CARGO_MANIFEST_",
+        "CARGO_CRATE_",
+        "CARGO_BIN_",
+    ]
+    .iter()
+    .any(|p| key.starts_with(p))
+        || matches!(
+            key,
+            "OUT_DIR" | "CARGO_PRIMARY_PACKAGE" | "CARGO_TARGET_TMPDIR" | "CARGO_RUSTC_CURRENT_DIR"
+        )
 }
 
 /// Where a process's stdout and stderr went.
