@@ -118,17 +118,7 @@ fn run(
         let rung = runtime::monotonic_ns();
         latch.ring_muscles();
         let limit = rung + 800_000;
-        let mut all = false;
-        loop {
-            let now = runtime::monotonic_ns();
-            if now >= limit {
-                break;
-            }
-            if latch.wait_commands(k, count, Duration::from_nanos(limit - now)) {
-                all = true;
-                break;
-            }
-        }
+        let all = latch.wait_commands_until(k, count, limit);
         let took = runtime::monotonic_ns() - rung;
         if k >= warm_up {
             if k % 100 == 0 {

@@ -402,6 +402,22 @@ impl CycleLatch {
         let _ = futex::wait(w, futex::Flags::empty(), cur, Some(&timespec(timeout)));
         self.commands_in(cycle, count)
     }
+
+    /// The gateway: [`CycleLatch::wait_commands`] again after every early wake-up (a bit
+    /// set, a spurious wake-up) until all `count` commands of `cycle` are in (true) or the
+    /// monotonic clock ([`crate::monotonic_ns`]) reaches `deadline_ns` (false).
+    #[must_use]
+    pub fn wait_commands_until(&self, cycle: u64, count: usize, deadline_ns: u64) -> bool {
+        loop {
+            let now = crate::monotonic_ns();
+            if now >= deadline_ns {
+                return false;
+            }
+            if self.wait_commands(cycle, count, Duration::from_nanos(deadline_ns - now)) {
+                return true;
+            }
+        }
+    }
 }
 
 /// Whether the `commands` word `word` holds all `count` commands of `cycle`.

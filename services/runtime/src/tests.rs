@@ -321,6 +321,30 @@ impl Drop for TestLatch {
     }
 }
 
+/// The gateway's wait to a deadline: false only once the deadline has passed with a command
+/// missing, true as soon as the last one is in (set from another thread while it waits).
+#[test]
+fn the_latch_waits_for_commands_until_the_deadline() {
+    let p = prefix("latchuntil");
+    let _cleanup = TestLatch(p.clone());
+    let gateway = CycleLatch::open(&p).unwrap();
+    gateway.open_commands(3);
+    gateway.command_in(3, 0, 2);
+    let deadline = crate::monotonic_ns() + 2_000_000;
+    assert!(!gateway.wait_commands_until(3, 2, deadline));
+    assert!(crate::monotonic_ns() >= deadline, "not before the deadline");
+    assert!(!gateway.wait_commands_until(3, 2, 0), "a deadline passed");
+    let node_prefix = p.clone();
+    let late = std::thread::spawn(move || {
+        let node = CycleLatch::open(&node_prefix).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+        node.command_in(3, 1, 2);
+    });
+    let far = crate::monotonic_ns() + 60_000_000_000;
+    assert!(gateway.wait_commands_until(3, 2, far));
+    late.join().unwrap();
+}
+
 /// The commands word: the set of one cycle completes only with every node's bit, a command
 /// of another cycle (or the same node again) changes nothing, and a new cycle starts empty.
 #[test]

@@ -262,11 +262,7 @@ fn gateway(t: Transport, args: &Args) -> anyhow::Result<()> {
     let mut k = 0;
     wait_for_workers(t, g.as_mut(), &mut k)?;
     let pids = g.worker_pids();
-    let cpu = || {
-        let mut all = on_cpu::OnCpu::of(std::process::id()).unwrap_or_default();
-        all.add(on_cpu::OnCpu::of_all(&pids).unwrap_or_default());
-        all.ns
-    };
+    let own_ns = || on_cpu::OnCpu::of(std::process::id()).unwrap_or_default().ns;
     let workers = || on_cpu::OnCpu::of_all(&pids).unwrap_or_default();
     let mut workers_before = on_cpu::OnCpu::default();
     let mut deadlines = Deadlines::new(Duration::from_micros(args.period_us));
@@ -280,8 +276,8 @@ fn gateway(t: Transport, args: &Args) -> anyhow::Result<()> {
     let mut skipped_before = 0;
     for n in 0..WARM_UP + args.cycles {
         if n == WARM_UP {
-            cpu_before = cpu();
             workers_before = workers();
+            cpu_before = own_ns() + workers_before.ns;
             skipped_before = deadlines.misses();
             seg.window_ns.0 = monotonic_ns();
         }
@@ -304,8 +300,9 @@ fn gateway(t: Transport, args: &Args) -> anyhow::Result<()> {
     }
     seg.window_ns.1 = monotonic_ns();
     seg.answers = seg.cycles * MUSCLES as u64;
-    seg.cpu_ns = cpu().saturating_sub(cpu_before);
-    seg.worker_on_cpu = workers().since(workers_before);
+    let workers_after = workers();
+    seg.cpu_ns = (own_ns() + workers_after.ns).saturating_sub(cpu_before);
+    seg.worker_on_cpu = workers_after.since(workers_before);
     seg.skipped_deadlines = deadlines.misses() - skipped_before;
     drop(g);
     let out = args.out.as_ref().context("--out")?;

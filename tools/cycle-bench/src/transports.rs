@@ -498,19 +498,9 @@ impl Gateway for Iceoryx {
         match self.wakeup {
             Wakeup::Latch => {
                 self.latch.ring_muscles();
-                loop {
-                    let now = monotonic_ns();
-                    if now >= limit_ns {
-                        return self.take(k, volts, &mut got);
-                    }
-                    if self
-                        .latch
-                        .wait_commands(k, MUSCLES, Duration::from_nanos(limit_ns - now))
-                    {
-                        // every bit set: the commands are published
-                        return self.take(k, volts, &mut got);
-                    }
-                }
+                // every bit set (the commands are published) or the deadline: what is in
+                let _ = self.latch.wait_commands_until(k, MUSCLES, limit_ns);
+                self.take(k, volts, &mut got)
             }
             Wakeup::Events => {
                 ports.ring_muscles.ring();
@@ -621,14 +611,50 @@ pub fn iceoryx_worker_process(a: &WorkerArgs) -> anyhow::Result<()> {
 
 // ---- (g) the latch alone ----
 
+/// The fresh latch of (g) and (h) and their worker processes: the workers ended and the latch
+/// removed when dropped.
+struct LatchedWorkers {
+    latch: CycleLatch,
+    workers: Option<Workers>,
+    prefix: String,
+}
+
+impl LatchedWorkers {
+    fn start(
+        transport: Transport,
+        prefix: &str,
+        placement: Placement,
+        robot: &Path,
+        gains: &Path,
+    ) -> anyhow::Result<Self> {
+        CycleLatch::remove(prefix);
+        let latch = CycleLatch::open(prefix)?;
+        let workers = Workers::spawn(WorkerArgs::all(transport, prefix, placement, robot, gains))?;
+        Ok(Self {
+            latch,
+            workers: Some(workers),
+            prefix: prefix.to_owned(),
+        })
+    }
+
+    fn pids(&self) -> Vec<u32> {
+        self.workers.as_ref().map_or_else(Vec::new, Workers::pids)
+    }
+}
+
+impl Drop for LatchedWorkers {
+    fn drop(&mut self) {
+        self.workers = None;
+        CycleLatch::remove(&self.prefix);
+    }
+}
+
 /// The gateway of (g): the latch opened for the cycle and rung, the workers' bits awaited;
 /// nothing is published or received and no step runs.
 pub struct Floor {
-    latch: CycleLatch,
+    cycle: LatchedWorkers,
     /// The rings so far: ring n is the latch's cycle n - 1 (a cycle `k` may be tried again).
     rings: u64,
-    workers: Option<Workers>,
-    prefix: String,
 }
 
 impl Floor {
@@ -640,20 +666,9 @@ impl Floor {
         robot: &Path,
         gains: &Path,
     ) -> anyhow::Result<Self> {
-        CycleLatch::remove(prefix);
-        let latch = CycleLatch::open(prefix)?;
-        let workers = Workers::spawn(WorkerArgs::all(
-            Transport::Floor,
-            prefix,
-            placement,
-            robot,
-            gains,
-        ))?;
         Ok(Self {
-            latch,
+            cycle: LatchedWorkers::start(Transport::Floor, prefix, placement, robot, gains)?,
             rings: 0,
-            workers: Some(workers),
-            prefix: prefix.to_owned(),
         })
     }
 }
@@ -668,36 +683,23 @@ impl Gateway for Floor {
     ) -> anyhow::Result<bool> {
         let k = self.rings;
         self.rings += 1;
-        self.latch.open_commands(k);
-        self.latch.ring_muscles();
-        loop {
-            let now = monotonic_ns();
-            if now >= limit_ns {
-                let bits = self.latch.commands_of(k);
-                for (i, v) in volts.iter_mut().enumerate() {
-                    *v = if bits & (1 << i) != 0 { 0.0 } else { f64::NAN };
-                }
-                return Ok(false);
-            }
-            if self
-                .latch
-                .wait_commands(k, MUSCLES, Duration::from_nanos(limit_ns - now))
-            {
-                volts.fill(0.0);
-                return Ok(true);
+        let latch = &self.cycle.latch;
+        latch.open_commands(k);
+        latch.ring_muscles();
+        let all = latch.wait_commands_until(k, MUSCLES, limit_ns);
+        if all {
+            volts.fill(0.0);
+        } else {
+            let bits = latch.commands_of(k);
+            for (i, v) in volts.iter_mut().enumerate() {
+                *v = if bits & (1 << i) != 0 { 0.0 } else { f64::NAN };
             }
         }
+        Ok(all)
     }
 
     fn worker_pids(&self) -> Vec<u32> {
-        self.workers.as_ref().map_or_else(Vec::new, Workers::pids)
-    }
-}
-
-impl Drop for Floor {
-    fn drop(&mut self) {
-        self.workers = None;
-        CycleLatch::remove(&self.prefix);
+        self.cycle.pids()
     }
 }
 
@@ -806,10 +808,9 @@ impl Drop for SlotPage {
 /// The gateway of (h): the sensors written into the page, the latch rung, the workers' bits
 /// awaited, the voltages read from the page; no iceoryx2 sample.
 pub struct Slots {
-    latch: CycleLatch,
+    /// Dropped first: the workers end before the page goes.
+    cycle: LatchedWorkers,
     page: SlotPage,
-    workers: Option<Workers>,
-    prefix: String,
 }
 
 impl Slots {
@@ -821,21 +822,11 @@ impl Slots {
         robot: &Path,
         gains: &Path,
     ) -> anyhow::Result<Self> {
-        CycleLatch::remove(prefix);
-        let latch = CycleLatch::open(prefix)?;
+        // the page before the workers, who open it
         let page = SlotPage::open(prefix, true)?;
-        let workers = Workers::spawn(WorkerArgs::all(
-            Transport::Slots,
-            prefix,
-            placement,
-            robot,
-            gains,
-        ))?;
         Ok(Self {
-            latch,
+            cycle: LatchedWorkers::start(Transport::Slots, prefix, placement, robot, gains)?,
             page,
-            workers: Some(workers),
-            prefix: prefix.to_owned(),
         })
     }
 }
@@ -855,21 +846,11 @@ impl Gateway for Slots {
                 .store(s.spindle_velocity_rad_s.to_bits(), Ordering::Relaxed);
         }
         w.cycle.store(k, Ordering::Release);
-        self.latch.open_commands(k);
-        self.latch.ring_muscles();
-        let all = loop {
-            let now = monotonic_ns();
-            if now >= limit_ns {
-                break false;
-            }
-            if self
-                .latch
-                .wait_commands(k, MUSCLES, Duration::from_nanos(limit_ns - now))
-            {
-                break true;
-            }
-        };
-        let bits = self.latch.commands_of(k);
+        let latch = &self.cycle.latch;
+        latch.open_commands(k);
+        latch.ring_muscles();
+        let all = latch.wait_commands_until(k, MUSCLES, limit_ns);
+        let bits = latch.commands_of(k);
         for (i, v) in volts.iter_mut().enumerate() {
             *v = if bits & (1 << i) != 0 {
                 f64::from_bits(w.voltage_v[i].load(Ordering::Acquire))
@@ -881,14 +862,7 @@ impl Gateway for Slots {
     }
 
     fn worker_pids(&self) -> Vec<u32> {
-        self.workers.as_ref().map_or_else(Vec::new, Workers::pids)
-    }
-}
-
-impl Drop for Slots {
-    fn drop(&mut self) {
-        self.workers = None;
-        CycleLatch::remove(&self.prefix);
+        self.cycle.pids()
     }
 }
 
