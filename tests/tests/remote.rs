@@ -120,6 +120,9 @@ impl Drop for Net {
 struct RemoteHost {
     holder: Child,
     children: Vec<Child>,
+    /// The tmux servers started in it (their sockets), ended with it: pass or fail, nothing
+    /// of the test keeps running.
+    tmux_servers: Vec<PathBuf>,
 }
 
 impl RemoteHost {
@@ -137,6 +140,7 @@ impl RemoteHost {
         let mut host = Self {
             holder,
             children: Vec::new(),
+            tmux_servers: Vec::new(),
         };
         let mut line = String::new();
         let stdout = host.holder.stdout.take().ok_or("no stdout")?;
@@ -174,6 +178,11 @@ impl RemoteHost {
         self.children.push(child);
     }
 
+    /// A tmux server on `socket` to end with the host (before its first session).
+    fn own_tmux_server(&mut self, socket: &Path) {
+        self.tmux_servers.push(socket.to_owned());
+    }
+
     fn tmux(&self, socket: &Path, args: &[&str]) -> std::process::Output {
         self.command(Path::new("tmux"))
             .arg("-S")
@@ -186,6 +195,10 @@ impl RemoteHost {
 
 impl Drop for RemoteHost {
     fn drop(&mut self) {
+        // the dashboard's tmux server, and the dashboard with it
+        for socket in &self.tmux_servers {
+            let _ = self.tmux(socket, &["kill-server"]);
+        }
         for c in &mut self.children {
             let _ = nix::sys::signal::kill(
                 nix::unistd::Pid::from_raw(c.id().cast_signed()),
@@ -351,6 +364,7 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
         &dir.join("recorder.log"),
     );
     let socket = dir.join("tmux.sock");
+    remote.own_tmux_server(&socket);
     let dash = format!(
         "cd {} && {} --prefix {prefix} --robot {ROBOT}",
         root().display(),

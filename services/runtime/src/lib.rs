@@ -14,6 +14,7 @@ pub mod args;
 pub mod claim;
 pub mod control;
 pub mod file_writer;
+pub mod host_watch;
 pub mod latch;
 pub mod realtime;
 pub mod run_folder;

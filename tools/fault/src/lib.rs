@@ -7,6 +7,7 @@
 //! commands, and watches what the system publishes (supervisor status and events, driver and
 //! bus status, heartbeats, the cycle) with the time each arrived.
 
+pub mod host;
 pub mod suite;
 
 use std::time::{Duration, Instant};
@@ -548,6 +549,23 @@ fn spin_until(end: Instant) {
         }
         std::hint::black_box(x);
     }
+}
+
+/// Holds every CPU of the machine for `d` with a busy thread at the highest SCHED_FIFO priority:
+/// what a host that stops its virtual machine does to every process in it (the host's watch,
+/// at the same priority, waits too). Returns when every thread has ended.
+///
+/// # Errors
+/// A thread could not be pinned or given the priority (it needs root or CAP_SYS_NICE).
+pub fn freeze(d: Duration) -> anyhow::Result<()> {
+    let cpus = std::thread::available_parallelism().map_or(1, usize::from);
+    let threads = (0..cpus)
+        .map(|cpu| hog_fifo(cpu, runtime::host_watch::HIGHEST_PRIORITY, d))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    for t in threads {
+        let _ = t.join();
+    }
+    Ok(())
 }
 
 /// Busy threads for `d`: a CPU hog.

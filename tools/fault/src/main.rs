@@ -170,6 +170,18 @@ enum What {
         /// Write the rows as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Emulate a host that freezes under load: 1 s into the CPU hog's row, hold every CPU
+        /// this long at the highest real-time priority (the row is then judged against it).
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..=900))]
+        freeze_in_hog_ms: Option<u64>,
+    },
+    /// Emulate a host that holds the machine still: a busy thread on every CPU at the highest
+    /// SCHED_FIFO priority for the time given (below 1 s: the kernel's real-time throttling
+    /// takes over after 950 ms).
+    Freeze {
+        /// How long.
+        #[arg(long, default_value_t = 120, value_parser = clap::value_parser!(u64).range(1..=900))]
+        for_ms: u64,
     },
 }
 
@@ -313,6 +325,10 @@ fn run() -> anyhow::Result<ExitCode> {
             println!("{threads} busy threads for {for_ms} ms");
             anthrob_fault::hog(threads, Duration::from_millis(for_ms));
         }
+        What::Freeze { for_ms } => {
+            println!("every CPU held at SCHED_FIFO 99 for {for_ms} ms");
+            anthrob_fault::freeze(Duration::from_millis(for_ms))?;
+        }
         What::Watch { for_ms } => {
             let mut p = probe(prefix)?;
             let t0 = runtime::monotonic_ns();
@@ -352,6 +368,7 @@ fn run() -> anyhow::Result<ExitCode> {
             out,
             table,
             json,
+            freeze_in_hog_ms,
         } => {
             let cfg = suite::SuiteConfig {
                 bin_dir,
@@ -359,6 +376,7 @@ fn run() -> anyhow::Result<ExitCode> {
                 robot,
                 trajectory,
                 out,
+                freeze_in_hog: freeze_in_hog_ms.map(Duration::from_millis),
             };
             let bar = indicatif::ProgressBar::new(suite::FAULTS);
             bar.set_style(

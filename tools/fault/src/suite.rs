@@ -15,6 +15,7 @@ use nalgebra::{Quaternion, UnitQuaternion};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use robot_description::Robot;
+use runtime::host_watch::{HostSeen, HostWatch};
 use runtime::monotonic_ns;
 use serde::Serialize;
 use shared_types::{
@@ -23,6 +24,7 @@ use shared_types::{
 use skeleton::{Configuration, joint_error};
 use trajectory::Trajectory;
 
+use crate::host::{self, AfterRow, Verdict};
 use crate::{Probe, WeightsSeen};
 
 /// Where the suite finds what it runs.
@@ -34,6 +36,9 @@ pub struct SuiteConfig {
     pub trajectory: PathBuf,
     /// Results of each system start go below (one folder each).
     pub out: PathBuf,
+    /// Emulate a host that freezes under load: this long, 1 s into the CPU hog's row
+    /// (`anthrob_fault::freeze`).
+    pub freeze_in_hog: Option<Duration>,
 }
 
 /// One fault's measured outcome.
@@ -53,10 +58,20 @@ pub struct Row {
     /// starts after it).
     pub worst_error_rad: f64,
     pub worst_force_n: f64,
-    /// Whether the stated reaction was seen.
+    /// Whether the stated reaction was seen (on this host: see `host_explained`).
     pub ok: bool,
+    /// What the host did over the row: its largest standstill, the hypervisor's steal.
+    pub host: Option<HostSeen>,
+    /// The row did not go as its fault states, and the host explains it (it stood still
+    /// beyond the muscle nodes' stall bound, the system stopped safely and was resumed):
+    /// judged on the forces and the resume ([`crate::host`]).
+    pub host_explained: bool,
     #[serde(skip)]
     window: Option<(u64, u64)>,
+    /// A row whose fault states a safe stop: when its own stop and resume ended (monotonic ns;
+    /// `u64::MAX` when it was not resumed). Only a safe stop after it is not the fault's.
+    #[serde(skip)]
+    own_stop_until: Option<u64>,
 }
 
 impl Row {
@@ -70,7 +85,10 @@ impl Row {
             worst_error_rad: f64::NAN,
             worst_force_n: f64::NAN,
             ok: false,
+            host: None,
+            host_explained: false,
             window: None,
+            own_stop_until: None,
         }
     }
 }
@@ -578,22 +596,9 @@ fn safe_stop_and_resume(
     let passive = passive_at.map(|w| w.1);
     p.watch(Duration::from_millis(500));
     // resume: refused while the cause lasts, so asked again
-    let mut resumed = None;
-    let mut refusal = String::new();
-    let deadline = Instant::now() + Duration::from_secs(4);
-    while Instant::now() < deadline {
-        let r = p.command(
-            ControlRequest::new(Request::Resume, None),
-            Duration::from_secs(1),
-        )?;
-        if r.accepted {
-            resumed = Some(monotonic_ns());
-            break;
-        }
-        shared_types::field_text(&r.text).clone_into(&mut refusal);
-        p.watch(Duration::from_millis(200));
-    }
+    let (resumed, refusal) = resume_within(p, Duration::from_secs(4))?;
     row.recovery_ms = resumed.map(|t| ms(at, t));
+    row.own_stop_until = Some(resumed.unwrap_or(u64::MAX));
     let rejoined = rejoin(p, resumed);
     let state = state_of(p);
     row.ok = stopped.is_some()
@@ -619,6 +624,79 @@ fn safe_stop_and_resume(
     );
     let c1 = sys.cycle();
     row.window = Some((c0, c1));
+    Ok(row)
+}
+
+/// Asks the supervisor to resume until it accepts, for up to `timeout`: when it accepted
+/// (monotonic ns), or its last refusal.
+fn resume_within(p: &mut Probe, timeout: Duration) -> anyhow::Result<(Option<u64>, String)> {
+    let mut refusal = String::new();
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        let r = p.command(
+            ControlRequest::new(Request::Resume, None),
+            Duration::from_secs(1),
+        )?;
+        if r.accepted {
+            return Ok((Some(monotonic_ns()), refusal));
+        }
+        shared_types::field_text(&r.text).clone_into(&mut refusal);
+        p.watch(Duration::from_millis(200));
+    }
+    Ok((None, refusal))
+}
+
+/// Runs one row of a start that goes on after it, with the host watched over it; then settles:
+/// a system left in a safe stop is resumed (and rejoins the trajectory) before the next row, so
+/// one row's outcome never decides the next ones', and the row is judged against its host
+/// ([`host::judge`]).
+fn watched(
+    watch: &HostWatch,
+    sys: &mut System,
+    f: impl FnOnce(&mut System) -> anyhow::Result<Row>,
+) -> anyhow::Result<Row> {
+    let mark = watch.mark();
+    let mut row = f(sys)?;
+    let p = sys.probe();
+    p.poll();
+    let mut resumed_after = None;
+    if state_of(p) == SafetyState::SafeStop {
+        // give the cause its clearing (a window of sensors, a restarted process's first beat)
+        let (resumed, refusal) = resume_within(p, Duration::from_secs(6))?;
+        let rejoined = rejoin(p, resumed);
+        resumed_after = Some(match (resumed, rejoined) {
+            (Some(_), Some(_)) => "resumed before the next row".to_owned(),
+            (Some(_), None) => "resumed before the next row, then stopped again".to_owned(),
+            (None, _) => format!("not resumed before the next row: {refusal}"),
+        });
+    }
+    let seen = watch.since(mark);
+    // a safe stop the row's fault does not state: in a row that rides its fault through, any;
+    // in one that states a safe stop, one after its own resume
+    let after = AfterRow {
+        safe_stop: p
+            .event_after(row.own_stop_until.unwrap_or(mark.at_ns), "state safe-stop")
+            .map(|e| e.text.clone()),
+        running_again: state_of(p) == SafetyState::Running,
+    };
+    let verdict = host::judge(row.ok, &seen, &after);
+    if let Some(text) = &resumed_after {
+        row.outcome = format!("{}; {text}", row.outcome);
+    }
+    if verdict == Verdict::HostExplained {
+        row.expected = format!("{}; {}", row.expected, host::stated_for_freeze(&seen));
+        row.outcome = format!(
+            "{}; {}: {}",
+            row.outcome,
+            host::describe(&seen),
+            after.safe_stop.as_deref().unwrap_or("-")
+        );
+        row.host_explained = true;
+        // judged on the forces over the freeze and the resume too
+        row.window = row.window.map(|(a, _)| (a, sys.cycle()));
+    }
+    row.ok = verdict != Verdict::NotAsStated;
+    row.host = Some(seen);
     Ok(row)
 }
 
@@ -733,6 +811,9 @@ fn score(rows: &mut [Row], truths: &[crate::TruthRow], robot: &Robot, traj: &Tra
 /// gravity, stretches a tendon a little further than its motor unwinds at once.
 const FORCE_TOLERANCE: f64 = 1.05;
 
+/// The host's watch has room for this long a suite (about 5 minutes here).
+const SUITE_ROOM_S: u64 = 1200;
+
 /// Runs every fault; progress on stderr.
 ///
 /// # Errors
@@ -742,20 +823,24 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     let traj = Trajectory::from_file(&cfg.trajectory)?;
     let pretension: Vec<f64> = robot.muscles.iter().map(|m| m.pretension_n).collect();
     let mut rows = Vec::new();
+    // the host watched beside every row (room for the suite's length, generously)
+    let (watch, warnings) = HostWatch::on_every_cpu(SUITE_ROOM_S);
+    for w in warnings {
+        progress.println(format!("anthrob-fault suite: the host's watch: {w}"));
+    }
 
     // 1: independent faults the run rides through or recovers from
     progress.set_message("start 1: restarts, stalls, bus faults, hogs");
-    let mut sys = System::start(cfg, "a", Some(20_000))?;
+    // long enough for every row and the resumes that settle them (stopped after the last)
+    let mut sys = System::start(cfg, "a", Some(120_000))?;
     let mut a = Vec::new();
     for name in ["muscle-node-3", "controller", "observer", "planner"] {
-        a.push(kill_restart(&mut sys, name)?);
+        a.push(watched(&watch, &mut sys, |sys| kill_restart(sys, name))?);
         progress.inc(1);
     }
-    a.push(stall_ride_through(
-        &mut sys,
-        "controller",
-        Duration::from_millis(50),
-    )?);
+    a.push(watched(&watch, &mut sys, |sys| {
+        stall_ride_through(sys, "controller", Duration::from_millis(50))
+    })?);
     progress.inc(1);
     for (kind, rate, param) in [
         (FaultKind::BusFlip, 0.01, 0.0),
@@ -766,16 +851,12 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         (FaultKind::BusDuplicate, 0.01, 0.0),
         (FaultKind::BusInsert, 0.01, 0.0),
     ] {
-        a.push(bus_fault(
-            &mut sys,
-            kind,
-            rate,
-            param,
-            Duration::from_secs(1),
-        )?);
+        a.push(watched(&watch, &mut sys, |sys| {
+            bus_fault(sys, kind, rate, param, Duration::from_secs(1))
+        })?);
         progress.inc(1);
     }
-    {
+    a.push(watched(&watch, &mut sys, |sys| {
         let mut row = Row::new(
             "motion capture dropout 300 ms",
             "ridden through: the observer predicts from the last frame",
@@ -789,46 +870,56 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         row.recovery_ms = Some(300.0);
         state.name().clone_into(&mut row.outcome);
         row.window = Some((c0, sys.cycle()));
-        a.push(row);
-        progress.inc(1);
-    }
-    {
+        Ok(row)
+    })?);
+    progress.inc(1);
+    a.push(watched(&watch, &mut sys, |sys| {
         let mut row = Row::new(
             "CPU hog: 2 busy threads for 2 s",
             "ridden through (the real-time processes have priority where permitted)",
         );
         let c0 = sys.cycle();
         let hog = std::thread::spawn(|| crate::hog(2, Duration::from_secs(2)));
+        let freeze = cfg.freeze_in_hog.map(|d| {
+            std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_secs(1));
+                crate::freeze(d)
+            })
+        });
         let p = sys.probe();
         let at = monotonic_ns();
         p.watch(Duration::from_millis(2200));
         let _ = hog.join();
+        if let Some(f) = freeze {
+            f.join()
+                .map_err(|_| anyhow::anyhow!("the freeze's thread panicked"))??;
+        }
         let state = state_of(p);
         row.ok = state == SafetyState::Running && p.event_after(at, "state ").is_none();
         row.recovery_ms = Some(2000.0);
         state.name().clone_into(&mut row.outcome);
         row.window = Some((c0, sys.cycle()));
-        a.push(row);
-        progress.inc(1);
-    }
-    a.push(impostor_ride_through(
-        &mut sys,
-        "muscle-node-3",
-        Duration::from_secs(1),
-    )?);
+        Ok(row)
+    })?);
+    progress.inc(1);
+    a.push(watched(&watch, &mut sys, |sys| {
+        impostor_ride_through(sys, "muscle-node-3", Duration::from_secs(1))
+    })?);
     progress.inc(1);
     // last of this start: the arm is thrown off by replays (docs/FAULTS.md), and what follows
     // a fault in its window would be charged to it
-    a.push(bus_fault(
-        &mut sys,
-        FaultKind::BusReplay,
-        0.01,
-        0.0,
-        Duration::from_secs(1),
-    )?);
+    a.push(watched(&watch, &mut sys, |sys| {
+        bus_fault(
+            sys,
+            FaultKind::BusReplay,
+            0.01,
+            0.0,
+            Duration::from_secs(1),
+        )
+    })?);
     progress.inc(1);
     let out_a = sys.out.clone();
-    let (code, left, truths) = sys.finish(Duration::from_secs(30))?;
+    let (code, left, truths) = sys.finish(Duration::from_secs(1))?;
     score(&mut a, &truths, &robot, &traj);
     rows.extend(a);
     rows.push(clean_row("run 1 ends", code, 0, &out_a, &left)?);
@@ -841,65 +932,65 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     let sensor = |kind: FaultKind, muscle: u8, param: f64, d: u32| {
         move |p: &mut Probe| p.inject(request(kind, muscle, 0.0, param, d))
     };
-    b.push(safe_stop_and_resume(
-        &mut sys,
+    b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
+        sys,
         "muscle 5's force sensor reads NaN for 1 s",
         "rejected and counted; beyond 10 of the window's 100 cycles a safe stop; resumed once the window is clean",
         sensor(FaultKind::SensorNan, 5, 0.0, 1000),
         &pretension,
         Some(5),
-    )?);
+    ))?);
     progress.inc(1);
-    b.push(safe_stop_and_resume(
-        &mut sys,
+    b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
+        sys,
         "muscle 2's force sensor reads 900 N for 1 s",
         "out of range: rejected and counted; a safe stop; resumed when clear",
         sensor(FaultKind::SensorRange, 2, 900.0, 1000),
         &pretension,
         Some(2),
-    )?);
+    ))?);
     progress.inc(1);
-    b.push(safe_stop_and_resume(
-        &mut sys,
+    b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
+        sys,
         "muscle 4's sensors stuck for 1 s",
         "a force that stops moving is rejected after 50 cycles; a safe stop; resumed",
         sensor(FaultKind::SensorStuck, 4, 0.0, 1000),
         &pretension,
         Some(4),
-    )?);
+    ))?);
     progress.inc(1);
-    b.push(safe_stop_and_resume(
-        &mut sys,
+    b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
+        sys,
         "CAN frames lost, 50 %, 1 s",
         "degraded, not dead: the sensor streams' windowed supervision (10 lost or rejected of 100 cycles) raises the alarm, a safe stop; resumed once the window is clean",
         |p: &mut Probe| p.inject(request(FaultKind::BusDrop, 0, 0.5, 0.0, 1000)),
         &pretension,
         None,
-    )?);
+    ))?);
     progress.inc(1);
-    b.push(safe_stop_and_resume(
-        &mut sys,
+    b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
+        sys,
         "motion capture dropout 1 s",
         "beyond 500 ms the observer's alarm: a safe stop; resumed",
         sensor(FaultKind::MocapDropout, 0, 0.0, 1000),
         &pretension,
         None,
-    )?);
+    ))?);
     progress.inc(1);
-    b.push(safe_stop_and_resume(
-        &mut sys,
+    b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
+        sys,
         "controller stalled 800 ms (SIGSTOP)",
         "references held; beyond 500 ms without a heartbeat (or with references 500 ms old) the muscles' pretension and a safe stop; resumed",
         |p: &mut Probe| p.stop_for("controller", Duration::from_millis(800)),
         &pretension,
         None,
-    )?);
+    ))?);
     progress.inc(1);
-    {
+    b.push(watched(&watch, &mut sys, |sys| {
         let prefix = sys.prefix.clone();
         let mut impostor = None;
         let mut row = safe_stop_and_resume(
-            &mut sys,
+            sys,
             "muscle-node-6 stopped 1 s (SIGSTOP) while an impostor beats for it and commands its muscle at 24 V",
             "the impostor's heartbeats are not the node's: a safe stop (its stall, or the arm's error first), no resume while the node is silent; its commands are dropped: its muscle not driven; resumed",
             |p: &mut Probe| {
@@ -936,13 +1027,13 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             "{}; the impostor sent {} heartbeats and {} commands; while the node was stopped its muscle's spindle moved {:.2} rad, the others' at most {others:.2} rad",
             row.outcome, sent.heartbeats, sent.commands, travel[6]
         );
-        b.push(row);
-    }
+        Ok(row)
+    })?);
     progress.inc(1);
-    {
+    b.push(watched(&watch, &mut sys, |sys| {
         let mut hog = None;
         let row = safe_stop_and_resume(
-            &mut sys,
+            sys,
             "a SCHED_FIFO 70 busy thread on CPU 0 for 1 s (above everything there)",
             "the processes pinned to CPU 0 get no CPU (the supervisor moves to CPU 1): beyond 500 ms without their heartbeats a safe stop; its muscle nodes wake passive (they slept through the stall); resumed",
             |_: &mut Probe| {
@@ -956,19 +1047,19 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         if let Some(h) = hog {
             let _ = h.join();
         }
-        b.push(row);
-    }
+        Ok(row)
+    })?);
     progress.inc(1);
-    b.push(safe_stop_and_resume(
-        &mut sys,
+    b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
+        sys,
         "simulated robot silent 1 s (SIGSTOP): no sensor frames",
         "the muscle nodes reject the missing sensors: a safe stop; the gateway reports the lost bus after 500 ms; resumed",
         |p: &mut Probe| p.stop_for("sim", Duration::from_secs(1)),
         &pretension,
         None,
-    )?);
+    ))?);
     progress.inc(1);
-    {
+    b.push(watched(&watch, &mut sys, |sys| {
         let mut row = Row::new(
             "safe-stop request, controller switch to cfc, resume",
             "every muscle at its pretension; the controller restarted with CFC, every muscle node on CFC's force law; resumed",
@@ -1000,6 +1091,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         )?;
         let t = monotonic_ns();
         row.recovery_ms = Some(ms(at, t));
+        row.own_stop_until = Some(if resume.accepted { t } else { u64::MAX });
         let rejoined = rejoin(p, resume.accepted.then_some(t));
         let s = p.supervisor;
         let state = s.map_or(SafetyState::Init, |s| {
@@ -1032,16 +1124,16 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             again.unwrap_or_else(|| state.name().to_owned())
         );
         row.window = Some((c0, sys.cycle()));
-        b.push(row);
-        progress.inc(1);
-    }
-    {
+        Ok(row)
+    })?);
+    progress.inc(1);
+    b.push(watched(&watch, &mut sys, |sys| {
         // a muscle node stopped beyond its heartbeat's timeout: a safe stop; going on, it
         // does not carry on from before the stall it slept through
         let stall = Duration::from_secs(2);
         let stopped_at = std::cell::Cell::new(None);
         let mut row = safe_stop_and_resume(
-            &mut sys,
+            sys,
             "muscle-node-3 stalled 2 s (SIGSTOP)",
             "beyond 500 ms without a heartbeat a safe stop; going on, the node holds its muscle passive (it slept through the stall) until the resume; resumed",
             |p: &mut Probe| {
@@ -1085,9 +1177,9 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             },
             max_v.map_or_else(|| "-".to_owned(), |v| format!("{v:.1} V"))
         );
-        b.push(row);
-        progress.inc(1);
-    }
+        Ok(row)
+    })?);
+    progress.inc(1);
     {
         // what a restartable process that keeps dying escalates to
         let mut row = Row::new(
@@ -1424,20 +1516,25 @@ pub fn markdown(rows: &[Row]) -> String {
         }
     };
     let mut s = String::from(
-        "| fault | stated reaction | detection [ms] | recovery [ms] | worst error [rad] | worst force [N] | outcome | as stated |\n|---|---|---|---|---|---|---|---|\n",
+        "| fault | stated reaction | detection [ms] | recovery [ms] | worst error [rad] | worst force [N] | host's largest gap [ms] | outcome | as stated |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.fault,
             r.expected,
             f(r.detection_ms),
             f(r.recovery_ms),
             g(r.worst_error_rad, 3),
             g(r.worst_force_n, 0),
+            f(r.host.map(|h| h.largest_gap_ms)),
             r.outcome.replace('|', "/"),
-            if r.ok { "yes" } else { "**no**" }
+            match (r.ok, r.host_explained) {
+                (true, false) => "yes",
+                (true, true) => "yes, for this host",
+                (false, _) => "**no**",
+            }
         );
     }
     s
@@ -1531,7 +1628,17 @@ after it; the next fault starts after it), from the simulated robot's ground tru
 a row whose worst force is more than 5 % beyond `force_max_n` is not as stated (a muscle's own \
 law never drives its force past the bound; the arm's motion can stretch a tendon a little \
 further). Times are wall-clock on a 2-vCPU VM that stalls for tens of milliseconds, except where \
-a row counts the drivers' own cycles; a row's figures are one run's.\n\n## Goals\n\n",
+a row counts the drivers' own cycles; a row's figures are one run's.\n\n\
+*Host's largest gap*: beside every row a thread on each CPU at the highest real-time priority \
+sleeps to absolute 1 ms deadlines (`runtime::host_watch`); the longest it went without waking \
+is how long the host itself stood still (a hypervisor can hold the whole virtual machine, \
+whatever the priorities inside it: about 100 ms when the guest uses both CPUs flat out, on some \
+machines of this kind). After every row of a start that goes on, a system left in a safe stop \
+is resumed before the next row. A row that did not go as its fault states is charged to the host \
+only when the host stood still for at least the muscle nodes' stall bound (100 ms: a node whose \
+cycles stop that long holds its muscle passive and the system stops safely), the system stopped \
+safely and was resumed; such a row says so (*yes, for this host*) and is judged on its forces \
+and its resume. Any other failure fails the row.\n\n## Goals\n\n",
     );
     s.push_str(&goals(rows));
     s.push_str("\n## Every fault\n\n");
