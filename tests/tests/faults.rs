@@ -48,7 +48,12 @@ fn every_fault_gets_its_stated_reaction() {
         assert_eq!(r["ok"], true, "not as stated: {r}");
     }
     // every row of a start that goes on measured its host
-    for needle in ["kill -9 muscle-node-3", "CPU hog", "NaN", "controller switch"] {
+    for needle in [
+        "kill -9 muscle-node-3",
+        "CPU hog",
+        "NaN",
+        "controller switch",
+    ] {
         let r = row(needle);
         assert!(r["host"]["largest_gap_ms"].as_f64().is_some(), "{r}");
     }

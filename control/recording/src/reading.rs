@@ -158,24 +158,97 @@ impl<'a> Reading<'a> {
     }
 
     /// Its messages in the order they were recorded, up to where it ends (an error, once,
-    /// where a truncated recording stops).
+    /// where a truncated or damaged recording stops).
+    ///
+    /// Read with the sans-IO reader of the `mcap` crate and a bound on every record's length
+    /// ([`record_length_limit`]): `mcap::MessageStream` sets none for the records inside a
+    /// chunk, so a damaged length there (a chunk's or a message's) made it reserve what the
+    /// file said, up to exabytes, and abort.
     pub fn stream(&self) -> impl Iterator<Item = Result<RecordedMessage, String>> + 'a {
-        let mut inner =
-            mcap::MessageStream::new_with_options(self.bytes, Options::IgnoreEndMagic.into()).ok();
+        let mut records = Some(BoundedRecords::new(self.bytes));
+        let mut topics: BTreeMap<u16, String> = BTreeMap::new();
         std::iter::from_fn(move || {
-            let s = inner.as_mut()?;
-            match s.next()? {
-                Ok(m) => Some(Ok(RecordedMessage {
-                    channel: m.channel.topic.clone(),
-                    log_time_ns: m.log_time,
-                    publish_time_ns: m.publish_time,
-                    data: m.data.into_owned(),
-                })),
-                Err(e) => {
-                    inner = None;
-                    Some(Err(e.to_string()))
-                }
+            loop {
+                let r = records.as_mut()?;
+                let failed = match r.next()? {
+                    Ok(mcap::records::Record::Channel(c)) => {
+                        topics.insert(c.id, c.topic);
+                        continue;
+                    }
+                    Ok(mcap::records::Record::Message { header, data }) => {
+                        match topics.get(&header.channel_id) {
+                            Some(topic) => {
+                                return Some(Ok(RecordedMessage {
+                                    channel: topic.clone(),
+                                    log_time_ns: header.log_time,
+                                    publish_time_ns: header.publish_time,
+                                    data: data.into_owned(),
+                                }));
+                            }
+                            None => format!(
+                                "a message on channel {} before that channel's record",
+                                header.channel_id
+                            ),
+                        }
+                    }
+                    Ok(_) => continue,
+                    Err(e) => e.to_string(),
+                };
+                records = None;
+                return Some(Err(failed));
             }
         })
+    }
+}
+
+/// The longest record the reader takes: the file's length, or 16 MiB for a small file (a
+/// chunk's records are compressed, so one of them may be longer than the file; none of this
+/// system's messages is near 16 MiB).
+#[must_use]
+pub fn record_length_limit(file_len: usize) -> usize {
+    file_len.max(16 << 20)
+}
+
+/// Every record of an MCAP file, a chunk's unpacked in its place, each no longer than
+/// [`record_length_limit`].
+struct BoundedRecords<'a> {
+    buf: &'a [u8],
+    reader: mcap::sans_io::linear_reader::LinearReader,
+}
+
+impl<'a> BoundedRecords<'a> {
+    fn new(buf: &'a [u8]) -> Self {
+        use mcap::sans_io::linear_reader::{LinearReader as SansIo, LinearReaderOptions};
+        Self {
+            buf,
+            reader: SansIo::new_with_options(
+                LinearReaderOptions::default()
+                    .with_skip_end_magic(true)
+                    .with_record_length_limit(record_length_limit(buf.len())),
+            ),
+        }
+    }
+}
+
+impl Iterator for BoundedRecords<'_> {
+    type Item = mcap::McapResult<mcap::records::Record<'static>>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        use mcap::sans_io::linear_reader::LinearReadEvent;
+        while let Some(event) = self.reader.next_event() {
+            match event {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let len = need.min(self.buf.len());
+                    self.reader.insert(len).copy_from_slice(&self.buf[..len]);
+                    self.reader.notify_read(len);
+                    self.buf = &self.buf[len..];
+                }
+                Ok(LinearReadEvent::Record { data, opcode }) => {
+                    return Some(mcap::parse_record(opcode, data).map(|r| r.into_owned()));
+                }
+                Err(e) => return Some(Err(e)),
+            }
+        }
+        None
     }
 }

@@ -153,9 +153,13 @@ impl HostWatch {
     /// for `seconds` of wake-ups.
     #[must_use]
     pub fn on_every_cpu(seconds: u64) -> (Self, Vec<String>) {
-        let cpus: Vec<usize> = (0..std::thread::available_parallelism().map_or(1, usize::from))
-            .collect();
-        Self::start(&cpus, HIGHEST_PRIORITY, (seconds * 1_000_000_000 / PERIOD_NS) as usize)
+        let cpus: Vec<usize> =
+            (0..std::thread::available_parallelism().map_or(1, usize::from)).collect();
+        Self::start(
+            &cpus,
+            HIGHEST_PRIORITY,
+            (seconds * 1_000_000_000 / PERIOD_NS) as usize,
+        )
     }
 
     /// Now, to measure from.

@@ -103,7 +103,10 @@ mod tests {
 
     #[test]
     fn a_row_as_stated_stays_so_whatever_the_host() {
-        assert_eq!(judge(true, &host(1.2), &AfterRow::default()), Verdict::AsStated);
+        assert_eq!(
+            judge(true, &host(1.2), &AfterRow::default()),
+            Verdict::AsStated
+        );
         assert_eq!(
             judge(true, &host(250.0), &stopped_and_resumed()),
             Verdict::AsStated

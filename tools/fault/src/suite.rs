@@ -909,13 +909,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
     // last of this start: the arm is thrown off by replays (docs/FAULTS.md), and what follows
     // a fault in its window would be charged to it
     a.push(watched(&watch, &mut sys, |sys| {
-        bus_fault(
-            sys,
-            FaultKind::BusReplay,
-            0.01,
-            0.0,
-            Duration::from_secs(1),
-        )
+        bus_fault(sys, FaultKind::BusReplay, 0.01, 0.0, Duration::from_secs(1))
     })?);
     progress.inc(1);
     let out_a = sys.out.clone();
@@ -941,23 +935,27 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         Some(5),
     ))?);
     progress.inc(1);
-    b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
-        sys,
-        "muscle 2's force sensor reads 900 N for 1 s",
-        "out of range: rejected and counted; a safe stop; resumed when clear",
-        sensor(FaultKind::SensorRange, 2, 900.0, 1000),
-        &pretension,
-        Some(2),
-    ))?);
+    b.push(watched(&watch, &mut sys, |sys| {
+        safe_stop_and_resume(
+            sys,
+            "muscle 2's force sensor reads 900 N for 1 s",
+            "out of range: rejected and counted; a safe stop; resumed when clear",
+            sensor(FaultKind::SensorRange, 2, 900.0, 1000),
+            &pretension,
+            Some(2),
+        )
+    })?);
     progress.inc(1);
-    b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
-        sys,
-        "muscle 4's sensors stuck for 1 s",
-        "a force that stops moving is rejected after 50 cycles; a safe stop; resumed",
-        sensor(FaultKind::SensorStuck, 4, 0.0, 1000),
-        &pretension,
-        Some(4),
-    ))?);
+    b.push(watched(&watch, &mut sys, |sys| {
+        safe_stop_and_resume(
+            sys,
+            "muscle 4's sensors stuck for 1 s",
+            "a force that stops moving is rejected after 50 cycles; a safe stop; resumed",
+            sensor(FaultKind::SensorStuck, 4, 0.0, 1000),
+            &pretension,
+            Some(4),
+        )
+    })?);
     progress.inc(1);
     b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
         sys,
@@ -968,14 +966,16 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         None,
     ))?);
     progress.inc(1);
-    b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
-        sys,
-        "motion capture dropout 1 s",
-        "beyond 500 ms the observer's alarm: a safe stop; resumed",
-        sensor(FaultKind::MocapDropout, 0, 0.0, 1000),
-        &pretension,
-        None,
-    ))?);
+    b.push(watched(&watch, &mut sys, |sys| {
+        safe_stop_and_resume(
+            sys,
+            "motion capture dropout 1 s",
+            "beyond 500 ms the observer's alarm: a safe stop; resumed",
+            sensor(FaultKind::MocapDropout, 0, 0.0, 1000),
+            &pretension,
+            None,
+        )
+    })?);
     progress.inc(1);
     b.push(watched(&watch, &mut sys, |sys| safe_stop_and_resume(
         sys,
@@ -1609,8 +1609,11 @@ fn goals(rows: &[Row]) -> String {
 pub fn document(rows: &[Row]) -> String {
     let mut s = String::from(
         "# Faults\n\n\
-Written by `anthrob-fault suite --table docs/FAULTS.md` (after `cargo build --release --bins`); \
-`cargo test -p system-tests --test faults` runs the same suite and checks every row.\n\n\
+Written by `anthrob-fault suite --table docs/FAULTS.md` (after `cargo build --release --bins`; \
+`--bin-dir target/debug` takes the test profile's binaries that `cargo test` builds); \
+`cargo test -p system-tests --test faults` runs the same suite and checks every row. \
+`--freeze-in-hog-ms 150` emulates a host that freezes under load (every CPU held at the highest \
+real-time priority 1 s into the CPU hog's row), for the judgement below.\n\n\
 The suite starts the real system six times (supervisor, simulated full arm, 16 processes, \
 emulated CAN bus, real time, the paper trajectory with adaptive DSC) and injects each fault with \
 the `anthrob-fault` tool: process faults by signal, faults of the physical world (the CAN wire, \
