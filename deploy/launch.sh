@@ -46,7 +46,9 @@ model=""
 out=""
 sup_args=()
 controller=""
-prefix=anthrob
+# the user's own system by default (as every process's --prefix): anthrob for root,
+# anthrob-<uid> for anyone else
+if [ "$(id -u)" = 0 ]; then prefix=anthrob; else prefix="anthrob-$(id -u)"; fi
 mode=realtime
 tui=0
 record=1

@@ -1,7 +1,7 @@
 //! The system watched and commanded from another host, through the tunnel (`services/tunnel`,
 //! iceoryx2 over Zenoh). The robot's side (the shoulder's 13 processes, its tunnel) runs in
 //! this machine's network namespace; the remote host is a network namespace of its own, joined
-//! by a veth pair on addresses of the test's own, with its own `/dev/shm` and `/tmp/iceoryx2`
+//! by a veth pair on addresses of the test's own, with its own `/dev/shm` and iceoryx2 folder
 //! (a mount namespace with private tmpfs: iceoryx2's files are not shared, so whatever the
 //! remote side sees came over the link; the rest of `/tmp` stays, for a checkout may be there). There run the remote tunnel, a recorder and the dashboard in tmux.
 //!
@@ -115,7 +115,7 @@ impl Drop for Net {
 }
 
 /// The remote host: a process holding the namespace's network and mounts (private tmpfs on
-/// /dev/shm and on iceoryx2's /tmp/iceoryx2, not on all of /tmp: the checkout and its binaries
+/// /dev/shm and on iceoryx2's folder, not on all of /tmp: the checkout and its binaries
 /// may be under /tmp), and the processes started in it.
 struct RemoteHost {
     holder: Child,
@@ -127,12 +127,17 @@ struct RemoteHost {
 
 impl RemoteHost {
     fn start(net: &Net) -> Result<Self, String> {
+        // iceoryx2's folder of the user (root here), owner-only as the runtime requires
+        let ipc = runtime::user::iceoryx2_root();
         let holder = Command::new("ip")
             .args(["netns", "exec", &net.ns, "unshare", "--mount", "--propagation", "private"])
             .args([
                 "sh",
                 "-c",
-                "mkdir -p /tmp/iceoryx2 && mount -t tmpfs tmpfs /dev/shm && mount -t tmpfs tmpfs /tmp/iceoryx2 && echo ready && exec sleep 3600",
+                &format!(
+                    "mkdir -p {ipc} && mount -t tmpfs tmpfs /dev/shm && mount -t tmpfs -o mode=700 tmpfs {ipc} && echo ready && exec sleep 3600",
+                    ipc = ipc.display()
+                ),
             ])
             .stdout(Stdio::piped())
             .spawn()
@@ -149,7 +154,8 @@ impl RemoteHost {
             .map_err(|e| e.to_string())?;
         if line.trim() != "ready" {
             return Err(
-                "the remote host's private /dev/shm and /tmp/iceoryx2 could not be mounted".into(),
+                "the remote host's private /dev/shm and iceoryx2 folder could not be mounted"
+                    .into(),
             );
         }
         Ok(host)

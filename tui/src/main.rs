@@ -31,7 +31,7 @@ use tui::{Action, Model, Msg, MuscleInfo};
 )]
 struct Args {
     /// The system's iceoryx2 prefix (as given to the supervisor).
-    #[arg(long, default_value = "anthrob", value_parser = runtime::args::prefix)]
+    #[arg(long, default_value_t = runtime::user::default_prefix(), value_parser = runtime::args::prefix)]
     prefix: String,
     /// The robot description, for muscle names and limits.
     #[arg(long)]

@@ -192,6 +192,67 @@ impl End {
     pub fn is_complete(&self) -> bool {
         *self == Self::Complete
     }
+
+    /// Whether it stopped where the recording lacks what the process had (an input, a
+    /// journal batch): the recording's gap, not the process's divergence.
+    #[must_use]
+    pub fn stopped_at_a_gap(&self) -> bool {
+        matches!(
+            self,
+            Self::InputNotRecorded { .. } | Self::JournalGap { .. }
+        )
+    }
+}
+
+/// What a recording says it lacks, in words: the cycles the recorder itself counted missing
+/// from the cycled streams, or its end before the run's (killed, or never finished). `None`
+/// for a recording that says it is whole.
+#[must_use]
+pub fn declared_loss(reading: &Reading) -> Option<String> {
+    if let Some(why) = &reading.truncated {
+        return Some(format!("it is truncated ({why})"));
+    }
+    let Some(recorder) = &reading.recorder else {
+        return Some("the recorder did not finish it".to_owned());
+    };
+    let missing = recorder
+        .get("missing_cycles")
+        .and_then(|m| m.parse::<u64>().ok())
+        .unwrap_or(0);
+    (missing > 0).then(|| format!("the recorder says it missed {missing} cycles"))
+}
+
+/// A replay's verdict over its processes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Verdict {
+    /// Every process replayed to its end, every output equal.
+    Whole,
+    /// No output differs; this many processes stopped at a gap the recording declares (its
+    /// loss, in words): everything before it was equal.
+    EqualUpToDeclaredLoss { stopped: usize, loss: String },
+    /// Some process could not be replayed to its end, and the recording says it is whole (or
+    /// the stop is no gap of it): this many.
+    Incomplete(usize),
+    /// An output differs.
+    Diverged,
+}
+
+/// The verdict of processes that ended as `ends`, on a recording that declares `loss`.
+#[must_use]
+pub fn verdict(ends: &[&End], loss: Option<&str>) -> Verdict {
+    if ends.iter().any(|e| matches!(e, End::Diverged(_))) {
+        return Verdict::Diverged;
+    }
+    let stopped = ends.iter().filter(|e| !e.is_complete()).count();
+    let at_gaps = ends.iter().filter(|e| e.stopped_at_a_gap()).count();
+    match loss {
+        _ if stopped == 0 => Verdict::Whole,
+        Some(loss) if at_gaps == stopped => Verdict::EqualUpToDeclaredLoss {
+            stopped,
+            loss: loss.to_owned(),
+        },
+        _ => Verdict::Incomplete(stopped),
+    }
 }
 
 impl fmt::Display for End {
@@ -427,6 +488,51 @@ pub fn first_difference(a: &Value, b: &Value, path: String) -> Option<(String, S
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_stop_at_a_gap_the_recording_declares_is_no_failure_and_one_it_does_not_is() {
+        let gap = End::InputNotRecorded {
+            step: 254,
+            topic: Topic::MuscleSensors,
+            key: 74,
+        };
+        let whole = End::Complete;
+        assert_eq!(verdict(&[&whole, &whole], None), Verdict::Whole);
+        assert_eq!(
+            verdict(
+                &[&whole, &gap],
+                Some("the recorder says it missed 3 cycles")
+            ),
+            Verdict::EqualUpToDeclaredLoss {
+                stopped: 1,
+                loss: "the recorder says it missed 3 cycles".into()
+            }
+        );
+        // the recording says it is whole: the stop is a failure
+        assert_eq!(verdict(&[&whole, &gap], None), Verdict::Incomplete(1));
+        // a divergence is one, whatever the recording lost
+        let diverged = End::Diverged(Divergence {
+            step: 3,
+            cycle: None,
+            topic: Topic::MuscleCommands,
+            field: String::new(),
+            recorded: "1".into(),
+            replayed: "2".into(),
+        });
+        assert_eq!(
+            verdict(&[&gap, &diverged], Some("it is truncated")),
+            Verdict::Diverged
+        );
+        // a damaged journal entry is no gap of the recording
+        let damaged = End::Damaged {
+            step: 1,
+            error: EntryError::Topic(200),
+        };
+        assert_eq!(
+            verdict(&[&damaged], Some("the recorder says it missed 3 cycles")),
+            Verdict::Incomplete(1)
+        );
+    }
     use std::collections::BTreeMap;
     use std::io::Cursor;
 

@@ -9,8 +9,9 @@ use shared_types::ControllerKind;
 /// `--prefix` and `--robot`: which system, which robot.
 #[derive(Debug, Clone, clap::Args)]
 pub struct SystemArgs {
-    /// System prefix (every process of one system uses the same).
-    #[arg(long, default_value = "anthrob", value_parser = prefix)]
+    /// System prefix (every process of one system uses the same; the default is the user's:
+    /// `anthrob` for root, `anthrob-<uid>` for anyone else).
+    #[arg(long, default_value_t = crate::user::default_prefix(), value_parser = prefix)]
     pub prefix: String,
     /// Robot description.
     #[arg(long, default_value = "deploy/robots/anthrob.toml")]

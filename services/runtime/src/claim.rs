@@ -26,6 +26,15 @@ pub enum ClaimError {
         prefix: String,
         holder: Option<i32>,
     },
+    #[error(
+        "`{name}` on system `{prefix}` is held by pid {pid} of another user, {owner}: refused (choose another --prefix)"
+    )]
+    OtherUser {
+        name: String,
+        prefix: String,
+        pid: i32,
+        owner: String,
+    },
     #[error("claiming `{name}` on system `{prefix}`: {error}")]
     Io {
         name: String,
@@ -52,22 +61,31 @@ impl Claim {
         let addr = address(prefix, name).map_err(io)?;
         match UnixListener::bind_addr(&addr) {
             Ok(socket) => Ok(Self { _socket: socket }),
-            Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => Err(ClaimError::Taken {
-                name: name.to_owned(),
-                prefix: prefix.to_owned(),
-                holder: holder(&addr),
-            }),
+            Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => match holder(&addr) {
+                Some((pid, uid)) if uid != crate::user::uid() => Err(ClaimError::OtherUser {
+                    name: name.to_owned(),
+                    prefix: prefix.to_owned(),
+                    pid,
+                    owner: crate::user::describe(uid),
+                }),
+                h => Err(ClaimError::Taken {
+                    name: name.to_owned(),
+                    prefix: prefix.to_owned(),
+                    holder: h.map(|h| h.0),
+                }),
+            },
             Err(e) => Err(io(e)),
         }
     }
 }
 
-/// The pid of the process that holds `addr` (its credentials, as the kernel says them).
-fn holder(addr: &SocketAddr) -> Option<i32> {
+/// The pid and the user of the process that holds `addr` (its credentials, as the kernel
+/// says them).
+fn holder(addr: &SocketAddr) -> Option<(i32, u32)> {
     let s = UnixStream::connect_addr(addr).ok()?;
     nix::sys::socket::getsockopt(&s.as_fd(), nix::sys::socket::sockopt::PeerCredentials)
         .ok()
-        .map(|c| c.pid())
+        .map(|c| (c.pid(), c.uid()))
 }
 
 #[cfg(test)]

@@ -77,7 +77,11 @@ pub enum LatchError {
         "cycle latch `{0}` is missing: the supervisor creates it before it starts the system (is it running, with this prefix?)"
     )]
     Missing(String),
-    #[error("cycle latch `{name}` belongs to user {uid}, not to this one ({own}): refused")]
+    #[error(
+        "cycle latch `{name}` belongs to {}, not to {}: another user's system (or file) with this prefix, refused (choose another --prefix)",
+        crate::user::describe(*uid),
+        crate::user::describe(*own)
+    )]
     Owner { name: String, uid: u32, own: u32 },
     #[error("cycle latch `{name}` has mode {mode:o}: others may read or write it: refused")]
     Exposed { name: String, mode: u32 },
@@ -119,6 +123,16 @@ fn segment_name(prefix: &str) -> Result<String, LatchError> {
     } else {
         Err(LatchError::Prefix(prefix.to_owned()))
     }
+}
+
+/// The owner of the segment `name` and the user running, where it is another user's.
+fn owner_of(name: &str) -> Option<(u32, u32)> {
+    use std::os::unix::fs::MetadataExt as _;
+    let uid = std::fs::symlink_metadata(format!("/dev/shm{name}"))
+        .ok()?
+        .uid();
+    let own = crate::user::uid();
+    (uid != own).then_some((uid, own))
 }
 
 /// The low 16 bits of a cycle, as the `commands` word's high half keeps them.
@@ -187,7 +201,14 @@ impl CycleLatch {
         let fd =
             shm_open(name.as_str(), flags, Mode::S_IRUSR | Mode::S_IWUSR).map_err(|errno| {
                 match errno {
-                    nix::errno::Errno::EEXIST => LatchError::Exists(name.clone()),
+                    nix::errno::Errno::EEXIST => owner_of(&name).map_or_else(
+                        || LatchError::Exists(name.clone()),
+                        |(uid, own)| LatchError::Owner {
+                            name: name.clone(),
+                            uid,
+                            own,
+                        },
+                    ),
                     nix::errno::Errno::ENOENT => LatchError::Missing(name.clone()),
                     errno => os("shm_open")(errno),
                 }

@@ -21,6 +21,7 @@ pub mod run_folder;
 pub mod senders;
 pub mod shell;
 pub mod stats;
+pub mod user;
 
 use core::fmt::Debug;
 use std::time::Duration;
@@ -62,6 +63,8 @@ pub enum RuntimeError {
     Realtime(String),
     #[error("service `{0}` is not a {1:?} service")]
     Pattern(String, Pattern),
+    #[error(transparent)]
+    Foreign(#[from] user::ForeignError),
 }
 
 /// Where a runtime's services are.
@@ -378,16 +381,23 @@ impl Runtime {
     }
 }
 
-/// The iceoryx2 configuration of the system `prefix`: its files in /dev/shm and /tmp start
-/// with `anthrob_<prefix>_`.
+/// The iceoryx2 configuration of the system `prefix`: its files in /dev/shm start with
+/// `anthrob_<prefix>_`, its node and service files are in the user's own folder
+/// ([`user::iceoryx2_root`], made owner-only if missing, refused naming its owner if it is
+/// another user's).
 pub fn system_config(prefix: &str) -> Result<Config, RuntimeError> {
     if !valid_prefix(prefix) {
         return Err(RuntimeError::Prefix(prefix.to_owned()));
     }
+    user::own_folder("iceoryx2's folder", &user::iceoryx2_root())?;
     let mut config = Config::default();
     let file_prefix = format!("anthrob_{prefix}_");
     config.global.prefix = FileName::new(file_prefix.as_bytes())
         .map_err(|_| RuntimeError::Prefix(prefix.to_owned()))?;
+    let root = user::iceoryx2_root();
+    let root = iceoryx2::prelude::Path::new(root.as_os_str().as_encoded_bytes())
+        .map_err(|_| RuntimeError::Prefix(prefix.to_owned()))?;
+    config.global.set_root_path(&root);
     Ok(config)
 }
 

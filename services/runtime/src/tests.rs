@@ -7,13 +7,13 @@ fn prefix(tag: &str) -> String {
 
 fn leftovers(prefix: &str) -> Vec<String> {
     let mut out = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        if let Ok(entries) = std::fs::read_dir(dir) {
+    for dir in ["/dev/shm".into(), crate::user::iceoryx2_root()] {
+        if let Ok(entries) = std::fs::read_dir(&dir) {
             for e in entries.flatten() {
                 let name = e.file_name().to_string_lossy().into_owned();
                 // iceoryx2 keeps one management file per prefix by design; anything else is stale
                 if name.contains(&format!("anthrob_{prefix}_")) && !name.ends_with(".global_mgmt") {
-                    out.push(format!("{dir}/{name}"));
+                    out.push(format!("{}/{name}", dir.display()));
                 }
             }
         }
@@ -213,8 +213,8 @@ fn resources_are_owner_only() {
     let publisher = rt.publisher(MUSCLE_SENSORS).expect("publisher");
     let bell = Doorbell::open(&rt, shared_types::WAKE_SIM).expect("doorbell");
     let mut files = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        for entry in walk(std::path::Path::new(dir)) {
+    for dir in ["/dev/shm".into(), crate::user::iceoryx2_root()] {
+        for entry in walk(&dir) {
             if entry.to_string_lossy().contains(&format!("anthrob_{p}_")) {
                 files.push(entry);
             }
@@ -537,6 +537,10 @@ fn a_supervised_process_attaches_only_to_the_supervisors_latch() {
         nix::unistd::chown(path.as_str(), Some(nix::unistd::Uid::from_raw(65534)), None).unwrap();
         let e = CycleLatch::attach(&p).unwrap_err();
         assert!(matches!(e, LatchError::Owner { uid: 65534, .. }), "{e}");
+        // made first by another user: refused naming them, not taken for a system starting
+        let e = CycleLatch::create(&p).unwrap_err();
+        assert!(matches!(e, LatchError::Owner { uid: 65534, .. }), "{e}");
+        assert!(e.to_string().contains("nobody (uid 65534)"), "{e}");
     }
     assert!(CycleLatch::remove(&p));
     let supervisor = CycleLatch::create(&p).unwrap();

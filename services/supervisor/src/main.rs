@@ -270,6 +270,7 @@ fn run() -> anyhow::Result<Ending> {
     runtime::owner_only();
     let overrides = Overrides {
         prefix: args.prefix.clone(),
+        user_prefix: Some(runtime::user::default_prefix()),
         robot: args.robot.clone(),
         model: args.model.clone(),
         gains: args.gains.clone(),

@@ -52,7 +52,7 @@ enum Side {
 #[derive(Debug, clap::Args)]
 struct SideArgs {
     /// The system's prefix on this host (the hosts' prefixes may differ).
-    #[arg(long, default_value = "anthrob", value_parser = runtime::args::prefix)]
+    #[arg(long, default_value_t = runtime::user::default_prefix(), value_parser = runtime::args::prefix)]
     prefix: String,
     /// The tunnel file: endpoints, what leaves, who may command (the same on both hosts).
     #[arg(long, default_value = "deploy/tunnel.toml")]

@@ -9,7 +9,7 @@ use shared_types::{Command, ControlRequest, ControllerKind, SUPERVISOR_STATUS, f
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The system's prefix (as given to the supervisor).
-    #[arg(long, default_value = "anthrob", global = true, value_parser = runtime::args::prefix)]
+    #[arg(long, default_value_t = runtime::user::default_prefix(), global = true, value_parser = runtime::args::prefix)]
     prefix: String,
     /// How long to wait for the supervisor's answer or status (ms).
     #[arg(long, default_value_t = 2000, global = true)]

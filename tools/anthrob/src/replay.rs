@@ -13,7 +13,7 @@ use cores::Core;
 use cores::journal::Started;
 use indicatif::{ProgressBar, ProgressStyle};
 use recording::Reading;
-use recording::replay::{End, ProcessRun, Recorded, replay};
+use recording::replay::{End, ProcessRun, Recorded, Verdict, replay};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -154,7 +154,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         )
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let (mut replayed, mut failed) = (0, 0);
+    let mut ends = Vec::new();
     for p in chosen {
         let Some(mut core) = build(p, &files)? else {
             continue;
@@ -164,7 +164,6 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let o = replay(core.as_mut(), p, &recorded, |steps| {
             bar.set_position(base + steps);
         });
-        replayed += 1;
         let line = format!(
             "{} (pid {}): {} journal steps, {} inputs, {} outputs equal{}: {}",
             p.name(),
@@ -180,16 +179,15 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             o.end
         );
         bar.suspend(|| println!("{line}"));
-        if !o.end.is_complete() {
-            failed += 1;
-            if let End::Diverged(d) = &o.end {
-                bar.suspend(|| println!("first divergence: {} at {d}", p.name()));
-                bar.finish_and_clear();
-                return Ok(ExitCode::FAILURE);
-            }
+        if let End::Diverged(d) = &o.end {
+            bar.suspend(|| println!("first divergence: {} at {d}", p.name()));
+            bar.finish_and_clear();
+            return Ok(ExitCode::FAILURE);
         }
+        ends.push(o.end);
     }
     bar.finish_and_clear();
+    let replayed = ends.len();
     if replayed == 0 {
         exit_status::bail_input!(
             "{}: no journal of the observer, the controller or a muscle node{}",
@@ -205,11 +203,21 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             recorded.orphan_batches
         );
     }
-    if failed > 0 {
-        println!("{failed} of {replayed} processes could not be replayed to their end");
-        return Ok(ExitCode::FAILURE);
+    let loss = recording::replay::declared_loss(&reading);
+    match recording::replay::verdict(&ends.iter().collect::<Vec<_>>(), loss.as_deref()) {
+        Verdict::Whole => {
+            println!("{replayed} processes replayed: every output bit-identical to the recording");
+        }
+        // the recording's own gap: everything it holds up to there was compared, and equal
+        Verdict::EqualUpToDeclaredLoss { stopped, loss } => println!(
+            "{replayed} processes replayed: every output bit-identical to the recording, {stopped} of them up to a gap it declares ({loss})"
+        ),
+        Verdict::Incomplete(failed) => {
+            println!("{failed} of {replayed} processes could not be replayed to their end");
+            return Ok(ExitCode::FAILURE);
+        }
+        Verdict::Diverged => return Ok(ExitCode::FAILURE),
     }
-    println!("{replayed} processes replayed: every output bit-identical to the recording");
     Ok(ExitCode::SUCCESS)
 }
 

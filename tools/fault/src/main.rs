@@ -23,7 +23,7 @@ use shared_types::{FaultKind, FaultRequest};
 )]
 struct Args {
     /// The system's prefix (as given to the supervisor).
-    #[arg(long, default_value = "anthrob", global = true, value_parser = runtime::args::prefix)]
+    #[arg(long, default_value_t = runtime::user::default_prefix(), global = true, value_parser = runtime::args::prefix)]
     prefix: String,
     #[command(subcommand)]
     what: What,

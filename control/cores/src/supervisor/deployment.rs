@@ -18,7 +18,9 @@ use crate::e2e::E2eConfig;
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SystemSection {
-    /// iceoryx2 prefix of the system (files `anthrob_<prefix>_*`).
+    /// iceoryx2 prefix of the system (files `anthrob_<prefix>_*`); without one in the file, the
+    /// user's ([`Overrides::user_prefix`]).
+    #[serde(default)]
     pub prefix: String,
     pub robot: PathBuf,
     pub model: PathBuf,
@@ -232,6 +234,9 @@ pub struct ProcessSpec {
 #[derive(Debug, Clone, Default)]
 pub struct Overrides {
     pub prefix: Option<String>,
+    /// The prefix of a file that names none: the user's own (`runtime::user::default_prefix`;
+    /// `anthrob` where none is given).
+    pub user_prefix: Option<String>,
     pub robot: Option<PathBuf>,
     pub model: Option<PathBuf>,
     pub gains: Option<PathBuf>,
@@ -313,6 +318,9 @@ impl Deployment {
         let mut system = file.system;
         let o = overrides.clone();
         system.prefix = o.prefix.unwrap_or(system.prefix);
+        if system.prefix.is_empty() {
+            system.prefix = o.user_prefix.unwrap_or_else(|| "anthrob".to_owned());
+        }
         system.robot = o.robot.unwrap_or(system.robot);
         system.model = o.model.unwrap_or(system.model);
         system.gains = o.gains.unwrap_or(system.gains);
