@@ -147,7 +147,7 @@ fn bad_deployments_name_the_problem() {
             "system.controller",
         ),
         (
-            base.replace("prefix = \"anthrob\"", "prefix = \"a/b\""),
+            base.replace("[system]\n", "[system]\nprefix = \"a/b\"\n"),
             "system.prefix",
         ),
         (
