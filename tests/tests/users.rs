@@ -188,6 +188,18 @@ fn finish(child: Child, timeout: Duration) -> Output {
     out
 }
 
+/// The test's users start from nothing: no iceoryx2 folder, nothing in /dev/shm of their
+/// default prefix (what an earlier run of this test, killed, may have left).
+fn clear_user_state(uid: u32) {
+    let _ = std::fs::remove_dir_all(format!("/tmp/anthrob-iceoryx2-{uid}"));
+    let start = format!("anthrob_anthrob-{uid}_");
+    for e in std::fs::read_dir("/dev/shm").into_iter().flatten().flatten() {
+        if e.file_name().to_string_lossy().starts_with(&start) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
 /// The file names in /dev/shm of the system `prefix`, its management file aside.
 fn left_of(prefix: &str) -> Vec<String> {
     runtime::leftovers(prefix)
@@ -201,6 +213,8 @@ fn ordinary_users_run_their_own_systems_side_by_side_and_are_refused_each_others
     }
     let [a, b] = USERS;
     let (uid_a, uid_b) = (user(a), user(b));
+    clear_user_state(uid_a);
+    clear_user_state(uid_b);
     let stage = Stage::new();
     let prefix_a = format!("anthrob-{uid_a}");
     let prefix_b = format!("anthrob-{uid_b}");
