@@ -193,7 +193,11 @@ fn finish(child: Child, timeout: Duration) -> Output {
 fn clear_user_state(uid: u32) {
     let _ = std::fs::remove_dir_all(format!("/tmp/anthrob-iceoryx2-{uid}"));
     let start = format!("anthrob_anthrob-{uid}_");
-    for e in std::fs::read_dir("/dev/shm").into_iter().flatten().flatten() {
+    for e in std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
         if e.file_name().to_string_lossy().starts_with(&start) {
             let _ = std::fs::remove_file(e.path());
         }
@@ -259,7 +263,7 @@ fn ordinary_users_run_their_own_systems_side_by_side_and_are_refused_each_others
         .expect("b's supervisor starts");
     // `anthrob ctl` as the first user, while its run goes on (its default prefix too)
     let mut status = None;
-    let deadline = Instant::now() + Duration::from_secs(60);
+    let deadline = Instant::now() + Duration::from_mins(1);
     while Instant::now() < deadline {
         let o = stage
             .as_user(a, "anthrob", &["ctl", "status"])

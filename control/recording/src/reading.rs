@@ -244,7 +244,9 @@ impl Iterator for BoundedRecords<'_> {
                     self.buf = &self.buf[len..];
                 }
                 Ok(LinearReadEvent::Record { data, opcode }) => {
-                    return Some(mcap::parse_record(opcode, data).map(|r| r.into_owned()));
+                    return Some(
+                        mcap::parse_record(opcode, data).map(mcap::records::Record::into_owned),
+                    );
                 }
                 Err(e) => return Some(Err(e)),
             }

@@ -159,7 +159,7 @@ mod tests {
         let open = check_folder("f", "/x", true, me, 0o40777).unwrap_err();
         assert!(open.to_string().contains("mode 777"), "{open}");
         assert!(matches!(
-            check_folder("f", "/x", false, me, 0o120777),
+            check_folder("f", "/x", false, me, 0o120_777),
             Err(ForeignError::NotAFolder { .. })
         ));
     }
