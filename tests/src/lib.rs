@@ -81,6 +81,18 @@ fn set_for_the_running_test(key: &str) -> bool {
         )
 }
 
+/// The first of `tools` that is not installed, said as a test's reason to skip.
+#[must_use]
+pub fn missing_tool(tools: &[&str]) -> Option<String> {
+    tools.iter().find_map(|tool| {
+        let found = Command::new("sh")
+            .args(["-c", &format!("command -v {tool}")])
+            .output()
+            .is_ok_and(|o| o.status.success());
+        (!found).then(|| format!("`{tool}` is not installed"))
+    })
+}
+
 /// Where a process's stdout and stderr went.
 #[derive(Debug, Clone)]
 pub struct Output {

@@ -293,16 +293,7 @@ fn why_not_root() -> Option<String> {
     if !nix::unistd::geteuid().is_root() {
         return Some("not root: network and mount namespaces need it".into());
     }
-    for tool in ["ip", "unshare", "nsenter", "tmux"] {
-        let found = Command::new("sh")
-            .args(["-c", &format!("command -v {tool}")])
-            .output()
-            .is_ok_and(|o| o.status.success());
-        if !found {
-            return Some(format!("`{tool}` is not installed"));
-        }
-    }
-    None
+    system_tests::missing_tool(&["ip", "unshare", "nsenter", "tmux"])
 }
 
 fn tunnel_file(dir: &Path, net: &Net) -> PathBuf {

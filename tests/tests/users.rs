@@ -26,16 +26,7 @@ fn why_not() -> Option<String> {
     if !nix::unistd::geteuid().is_root() {
         return Some("not root: making users needs it".into());
     }
-    for tool in ["useradd", "python3"] {
-        let found = Command::new("sh")
-            .args(["-c", &format!("command -v {tool}")])
-            .output()
-            .is_ok_and(|o| o.status.success());
-        if !found {
-            return Some(format!("`{tool}` is not installed"));
-        }
-    }
-    None
+    system_tests::missing_tool(&["useradd", "python3"])
 }
 
 /// The user `name` (made if missing: no home, no login shell); its uid.
