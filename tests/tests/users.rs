@@ -195,11 +195,6 @@ fn clear_user_state(uid: u32) {
     }
 }
 
-/// The file names in /dev/shm of the system `prefix`, its management file aside.
-fn left_of(prefix: &str) -> Vec<String> {
-    runtime::leftovers(prefix)
-}
-
 #[test]
 fn ordinary_users_run_their_own_systems_side_by_side_and_are_refused_each_others_things() {
     if let Some(why) = why_not() {
@@ -292,8 +287,8 @@ fn ordinary_users_run_their_own_systems_side_by_side_and_are_refused_each_others
         let m = std::fs::metadata(format!("/tmp/anthrob-iceoryx2-{uid}")).unwrap();
         assert_eq!((m.uid(), m.permissions().mode() & 0o777), (uid, 0o700));
     }
-    assert_eq!(left_of(&prefix_a), Vec::<String>::new());
-    assert_eq!(left_of(&prefix_b), Vec::<String>::new());
+    assert_eq!(runtime::leftovers(&prefix_a), Vec::<String>::new());
+    assert_eq!(runtime::leftovers(&prefix_b), Vec::<String>::new());
 
     // the second user in the first one's way: each refused with the other user named
     let named_b = format!("{b} (uid {uid_b})");
@@ -364,5 +359,5 @@ fn ordinary_users_run_their_own_systems_side_by_side_and_are_refused_each_others
         said.contains(&format!("of another user, {named_b}")),
         "{said}"
     );
-    assert_eq!(left_of(&prefix_a), Vec::<String>::new());
+    assert_eq!(runtime::leftovers(&prefix_a), Vec::<String>::new());
 }

@@ -104,7 +104,8 @@ impl HostWatch {
     #[must_use]
     pub fn start(cpus: &[usize], priority: u8, capacity: usize) -> (Self, Vec<String>) {
         let stop = Arc::new(AtomicBool::new(false));
-        let (tx, rx) = std::sync::mpsc::channel::<Vec<String>>();
+        // each thread's warnings, and whether it runs at real-time priority
+        let (tx, rx) = std::sync::mpsc::channel::<(Vec<String>, bool)>();
         let mut records = Vec::new();
         let mut threads = Vec::new();
         for &cpu in cpus {
@@ -118,7 +119,12 @@ impl HostWatch {
                     fifo_priority: Some(priority),
                     mlock: false,
                 };
-                let _ = tx.send(crate::realtime::apply(&settings));
+                let warnings = crate::realtime::apply(&settings);
+                let fifo = matches!(
+                    thread_priority::thread_schedule_policy(),
+                    Ok(thread_priority::ThreadSchedulePolicy::Realtime(_))
+                );
+                let _ = tx.send((warnings, fifo));
                 drop(tx);
                 let mut deadlines = Deadlines::new(Duration::from_nanos(PERIOD_NS));
                 while !stop.load(Ordering::Relaxed) {
@@ -136,8 +142,11 @@ impl HostWatch {
             }));
         }
         drop(tx);
-        let warnings: Vec<String> = rx.iter().flatten().collect();
-        let realtime = !warnings.iter().any(|w| w.contains("SCHED_FIFO"));
+        let (mut warnings, mut realtime) = (Vec::new(), true);
+        for (w, fifo) in rx {
+            warnings.extend(w);
+            realtime &= fifo;
+        }
         (
             Self {
                 stop,

@@ -389,12 +389,12 @@ pub fn system_config(prefix: &str) -> Result<Config, RuntimeError> {
     if !valid_prefix(prefix) {
         return Err(RuntimeError::Prefix(prefix.to_owned()));
     }
-    user::own_folder("iceoryx2's folder", &user::iceoryx2_root())?;
+    let root = user::iceoryx2_root();
+    user::own_folder("iceoryx2's folder", &root)?;
     let mut config = Config::default();
     let file_prefix = format!("anthrob_{prefix}_");
     config.global.prefix = FileName::new(file_prefix.as_bytes())
         .map_err(|_| RuntimeError::Prefix(prefix.to_owned()))?;
-    let root = user::iceoryx2_root();
     let root = iceoryx2::prelude::Path::new(root.as_os_str().as_encoded_bytes())
         .map_err(|_| RuntimeError::Prefix(prefix.to_owned()))?;
     config.global.set_root_path(&root);

@@ -18,7 +18,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::service::ipc;
-use runtime::{Deadlines, Runtime, monotonic_ns};
+use runtime::host_watch::{self, HostWatch, Wake};
+use runtime::{Runtime, monotonic_ns};
 use shared_types::{BUS_STATUS, BusStatus, CYCLE_TIMES, CycleTimes};
 
 use crate::on_cpu::{self, OnCpu};
@@ -29,20 +30,11 @@ use crate::transports::Placement;
 pub const IDLE_PRIORITY: u8 = 70;
 /// The idle threads' CPUs: one on each of the machine's two.
 pub const IDLE_CPUS: [usize; 2] = [1, 0];
-const IDLE_PERIOD_NS: u64 = 1_000_000;
+const IDLE_PERIOD_NS: u64 = host_watch::PERIOD_NS;
 
-/// One wake-up of an idle thread: when, and how late for its deadline.
-#[derive(Debug, Clone, Copy)]
-struct Wake {
-    at_ns: u64,
-    late_ns: u64,
-}
-
-/// The idle threads: started with the run, stopped and read at its end.
-pub struct Idle {
-    stop: Arc<AtomicBool>,
-    threads: Vec<(usize, JoinHandle<Vec<Wake>>)>,
-}
+/// The idle threads: the host's watch (`runtime::host_watch`) on [`IDLE_CPUS`] at
+/// [`IDLE_PRIORITY`], started with the run and read at its end.
+pub struct Idle(HostWatch);
 
 /// What one idle thread saw over a window.
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
@@ -114,43 +106,16 @@ impl Idle {
     /// wake-ups (allocated now: the loop allocates nothing).
     #[must_use]
     pub fn start(capacity: usize) -> Self {
-        let stop = Arc::new(AtomicBool::new(false));
-        let threads = IDLE_CPUS
-            .iter()
-            .map(|&cpu| {
-                let stop = Arc::clone(&stop);
-                let handle = std::thread::spawn(move || {
-                    for w in Placement::apply(cpu, IDLE_PRIORITY) {
-                        eprintln!("cycle-bench idle thread: warning: {w}");
-                    }
-                    let mut wakes = Vec::with_capacity(capacity);
-                    let mut deadlines = Deadlines::new(Duration::from_nanos(IDLE_PERIOD_NS));
-                    while !stop.load(Ordering::Relaxed) {
-                        let late_ns = deadlines.wait();
-                        if wakes.len() < wakes.capacity() {
-                            wakes.push(Wake {
-                                at_ns: monotonic_ns(),
-                                late_ns,
-                            });
-                        }
-                    }
-                    wakes
-                });
-                (cpu, handle)
-            })
-            .collect();
-        Self { stop, threads }
+        let (watch, warnings) = HostWatch::start(&IDLE_CPUS, IDLE_PRIORITY, capacity);
+        for w in warnings {
+            eprintln!("cycle-bench idle thread: warning: {w}");
+        }
+        Self(watch)
     }
 
     /// Stops the threads; each one's wake-ups.
     pub fn finish(self) -> IdleRecord {
-        self.stop.store(true, Ordering::Relaxed);
-        IdleRecord(
-            self.threads
-                .into_iter()
-                .map(|(cpu, t)| (cpu, t.join().unwrap_or_default()))
-                .collect(),
-        )
+        IdleRecord(self.0.finish())
     }
 }
 
