@@ -436,3 +436,40 @@ pub fn shoulder_tracking(rows: &[[f64; 5]]) -> (f64, f64) {
     }
     (sum / rows.len().max(1) as f64, max)
 }
+
+/// The host a real-time test runs on, watched from the test's start by a thread at the
+/// highest real-time priority on each CPU (`runtime::host_watch`). A virtual machine whose
+/// host holds it still for longer than a muscle node's stall bound makes the system stop
+/// safely, as it must: a test then charges a safe stop to the host, resumes and goes on,
+/// and still fails on anything else (a fault, a restart, a refused resume, a stop on a host
+/// that never stood still). The rule is the fault suite's (`anthrob_fault::host`).
+#[derive(Debug)]
+pub struct HostWatched {
+    watch: runtime::host_watch::HostWatch,
+    from: runtime::host_watch::Mark,
+}
+
+impl HostWatched {
+    /// Watches for up to `seconds` (the records' room).
+    #[must_use]
+    pub fn start(seconds: u64) -> Self {
+        let (watch, _warnings) = runtime::host_watch::HostWatch::on_every_cpu(seconds);
+        let from = watch.mark();
+        Self { watch, from }
+    }
+
+    /// What the host did since the watch began.
+    #[must_use]
+    pub fn seen(&self) -> runtime::host_watch::HostSeen {
+        self.watch.since(self.from)
+    }
+
+    /// The host's largest stillness since the watch began, if it reached the muscle nodes'
+    /// stall bound: a safe stop then is the stated reaction to the host, not the test's fault.
+    #[must_use]
+    pub fn froze(&self) -> Option<runtime::host_watch::HostSeen> {
+        let seen = self.seen();
+        seen.stood_still_for(runtime::host_watch::FREEZE_BOUND_MS).then_some(seen)
+    }
+}
+

@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use system_tests::{binary, root};
+use system_tests::{HostWatched, binary, root};
 
 const ROBOT: &str = "deploy/robots/anthrob-shoulder.toml";
 
@@ -326,6 +326,9 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
         eprintln!("skipped: the namespaces cannot be made here: {why}");
         return;
     }
+    // a host that stands still makes the robot stop safely, as it must: such a stop is the
+    // host's, resumed on the robot's host; anything else the robot does is the test's
+    let host = HostWatched::start(600);
     let dir =
         PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("remote-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -493,6 +496,29 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
             .unwrap_or_default()
             .to_owned()
     };
+    // the robot runs on; a safe stop only on a host that stood still, resumed there
+    let robot_runs = |what: &str| {
+        let state = local_state();
+        if state.contains("running") {
+            return;
+        }
+        let gap_ms = host.seen().largest_gap_ms;
+        assert!(
+            host.froze().is_some() && state.contains("safe-stop"),
+            "{what}: {state} (the host's largest gap {gap_ms:.1} ms)"
+        );
+        println!("{what}: {state}, on a host that stood still {gap_ms:.0} ms: resumed here");
+        let o = Command::new(binary("anthrob"))
+            .current_dir(root())
+            .args(["ctl", "--prefix", &prefix, "resume"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        wait_until(what, Duration::from_secs(10), || {
+            let state = local_state();
+            state.contains("running").then_some(state)
+        });
+    };
 
     // a safe stop from the remote host, taken on the robot's; then a resume
     let (ok, said) = ctl(&["safe-stop"]);
@@ -523,7 +549,7 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
         !ok && said.contains("not allowed from remote hosts"),
         "{said}"
     );
-    assert!(local_state().contains("running"), "{}", local_state());
+    robot_runs("the robot runs after the remote resume");
 
     // the link cut: said on the remote side; a request then fails with why
     net.link(false);
@@ -542,11 +568,7 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
         !ok && said.contains("the link to the robot is lost"),
         "{said}"
     );
-    assert!(
-        local_state().contains("running"),
-        "the robot goes on: {}",
-        local_state()
-    );
+    robot_runs("the robot goes on without the link");
     std::thread::sleep(Duration::from_secs(2));
 
     // restored: said again
@@ -589,11 +611,16 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
         status.contains("exit status: 0"),
         "the run completes: {status}\n{supervisor_log}"
     );
+    // a host that stood still explains a safe stop for a stall or an alarm, nothing else
+    let froze = host.froze().is_some();
     for word in ["alarm", "restart", "stalled", "fault"] {
+        let host_explains = |l: &str| {
+            froze && l.contains("safe-stop") && (word == "alarm" || word == "stalled")
+        };
         assert!(
             !supervisor_log
                 .lines()
-                .any(|l| l.contains("state") && l.contains(word)),
+                .any(|l| l.contains("state") && l.contains(word) && !host_explains(l)),
             "the robot's side noticed `{word}`:\n{supervisor_log}"
         );
     }

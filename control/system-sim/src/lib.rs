@@ -10,6 +10,7 @@
 //! run, so a failing seed is a replayable test.
 
 pub mod schedule;
+pub mod start;
 pub mod world;
 
 use std::path::Path;
@@ -37,6 +38,26 @@ pub struct Blueprint {
     pub supervisor: SupervisorConfig,
     /// The deployment's supervision of the 1 kHz streams.
     pub streams: SupervisionSection,
+    /// The supervisor's feasibility check ([`start`]) of the deployment's trajectory and of
+    /// one the robot cannot follow (`tests/trajectories/rushed-abduction.toml`), made once.
+    pub trajectory_checks: [TrajectoryCheck; 2],
+}
+
+/// A trajectory's feasibility check, as the supervisor says it at its start.
+#[derive(Debug, Clone)]
+pub struct TrajectoryCheck {
+    pub summary: String,
+    pub feasible: bool,
+}
+
+impl TrajectoryCheck {
+    fn of(robot: &Robot, trajectory: &Trajectory, model: &MuscleModel) -> Result<Self, LoadError> {
+        let check = feasibility::check(robot, trajectory, model, feasibility::Settings::default())?;
+        Ok(Self {
+            summary: check.summary(trajectory),
+            feasible: check.feasible(),
+        })
+    }
 }
 
 /// Why a blueprint could not be loaded.
@@ -46,6 +67,8 @@ pub enum LoadError {
     File(#[from] config_file::FileError),
     #[error(transparent)]
     Model(#[from] muscle_model::ModelError),
+    #[error("the robot's muscle geometry: {0}")]
+    Geometry(#[from] muscle_geometry::GeometryError),
 }
 
 impl Blueprint {
@@ -66,11 +89,18 @@ impl Blueprint {
         };
         let dep = Deployment::from_text(&text, &file, &overrides, Path::new("out"))?;
         let robot = Robot::from_file(&dep.system.robot)?;
+        let trajectory = Trajectory::from_file(&dep.system.trajectory)?;
+        let model = MuscleModel::load(&dep.system.model)?;
+        let rushed = Trajectory::from_file(&root.join("tests/trajectories/rushed-abduction.toml"))?;
         Ok(Self {
+            trajectory_checks: [
+                TrajectoryCheck::of(&robot, &trajectory, &model)?,
+                TrajectoryCheck::of(&robot, &rushed, &model)?,
+            ],
             plant: robot.true_plant(),
             gains: Gains::from_file(&dep.system.gains)?,
-            trajectory: Trajectory::from_file(&dep.system.trajectory)?,
-            model: MuscleModel::load(&dep.system.model)?,
+            trajectory,
+            model,
             supervisor: SupervisorConfig::of(&dep),
             streams: dep.supervision,
             robot,
@@ -168,7 +198,16 @@ pub fn run_seed(bp: &Blueprint, seed: u64, options: &Options) -> Outcome {
 #[must_use]
 pub fn run(bp: &Blueprint, scenario: &Scenario, options: &Options) -> Outcome {
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        world::World::new(bp, scenario, options).run()
+        // the start first (what it found under the prefix, the trajectory asked for); the
+        // world is the system after a start that was ready (a refused one is started again
+        // once the operator has cleared what was in its way)
+        let started = start::run(bp, &start::StartScene::of_seed(scenario.seed));
+        let mut o = world::World::new(bp, scenario, options).run();
+        o.violations.splice(0..0, started.violations);
+        if options.trace {
+            o.trace.splice(0..0, started.said.into_iter().map(|l| format!("start: {l}")));
+        }
+        o
     }));
     match result {
         Ok(o) => o,

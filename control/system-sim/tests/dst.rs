@@ -220,3 +220,67 @@ fn impostors_are_stopped_by_the_sender_checks() {
         seeds.len()
     );
 }
+
+/// The budget's starts (`system_sim::start`) reach every way a start goes, and hold their
+/// invariants: nothing found, remains waited for, remains killed, a running system refused,
+/// an infeasible trajectory refused and one allowed.
+#[test]
+fn the_budgets_starts_reach_every_way_a_start_goes() {
+    use system_sim::start::{Left, StartScene, run};
+    let mut ways = std::collections::BTreeMap::<&str, u32>::new();
+    for seed in 0..BUDGET {
+        let scene = StartScene::of_seed(seed);
+        let started = run(blueprint(), &scene);
+        assert!(started.violations.is_empty(), "seed {seed}: {:?}", started.violations);
+        let orphans = scene
+            .found
+            .iter()
+            .any(|f| matches!(f.left, Left::Orphan { .. }));
+        let way = if !started.ready && scene.infeasible && !scene.allowed {
+            "infeasible, refused"
+        } else if !started.ready {
+            "a running system, refused"
+        } else if !started.killed.is_empty() {
+            "remains killed"
+        } else if orphans {
+            "remains waited for"
+        } else if scene.infeasible {
+            "infeasible, allowed"
+        } else {
+            "nothing in the way"
+        };
+        *ways.entry(way).or_default() += 1;
+    }
+    eprintln!("the starts of {BUDGET} seeds: {ways:?}");
+    assert_eq!(ways.len(), 6, "{ways:?}");
+}
+
+/// A start whose rules are broken is caught: remains killed before their bound, and an
+/// infeasible trajectory run without the allowance.
+#[test]
+fn a_broken_start_rule_is_caught() {
+    use system_sim::start::{StartRules, StartScene, run_with};
+    let caught = |rules: StartRules, invariant: &str| {
+        (0..BUDGET).any(|seed| {
+            run_with(blueprint(), &StartScene::of_seed(seed), &rules)
+                .violations
+                .iter()
+                .any(|v| v.invariant.contains(invariant))
+        })
+    };
+    let hasty = StartRules {
+        orphans_end_within_ns: 500_000_000,
+        ..StartRules::default()
+    };
+    assert!(caught(hasty, "given their bound"));
+    let lenient = StartRules {
+        judge: |summary, _, _| {
+            Ok(cores::Log {
+                level: cores::Level::Info,
+                text: summary,
+            })
+        },
+        ..StartRules::default()
+    };
+    assert!(caught(lenient, "refused unless allowed"));
+}

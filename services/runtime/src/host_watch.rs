@@ -87,6 +87,18 @@ pub struct Mark {
     steal: Option<u64>,
 }
 
+impl Mark {
+    /// The same mark moved `ns` earlier: a window that also holds what came just before it
+    /// (the watch's records reach back to its start).
+    #[must_use]
+    pub fn earlier_by(self, ns: u64) -> Self {
+        Self {
+            at_ns: self.at_ns.saturating_sub(ns),
+            ..self
+        }
+    }
+}
+
 /// The watch threads, one per CPU, from [`HostWatch::start`] until dropped.
 #[derive(Debug)]
 pub struct HostWatch {
@@ -241,6 +253,11 @@ impl Drop for HostWatch {
         self.stop_threads();
     }
 }
+
+/// The shortest stillness of the host that the system is not specified to ride through: a
+/// muscle node whose own cycles stop for longer than its stall bound holds its muscle passive,
+/// and the supervisor stops the system safely. Shorter freezes must be ridden through.
+pub const FREEZE_BOUND_MS: f64 = cores::muscle_node::STALL_BOUND_MS as f64;
 
 /// SCHED_FIFO's highest priority on Linux: above every process of the system and every
 /// thread a fault of the suite runs.

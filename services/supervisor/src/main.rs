@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Parser;
+use cores::supervisor::start::{Census, Found, Member, StartCore, StartOutput, judge_feasibility};
 use cores::supervisor::{
     Deployment, Ending, ExitStatus, Overrides, RunReport, SupervisorConfig, SupervisorCore,
 };
@@ -23,7 +24,7 @@ use runtime::args::ModeArg;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
     ADAPTIVE_WEIGHTS, ControllerKind, HEARTBEAT, Message, SUPERVISOR_CONTROL, SUPERVISOR_EVENTS,
-    SUPERVISOR_STATUS, WEIGHTS_CHECKPOINT, is_visitor,
+    SUPERVISOR_STATUS, WEIGHTS_CHECKPOINT,
 };
 
 #[derive(Debug, Parser)]
@@ -114,92 +115,68 @@ fn say(level: Level, text: impl Into<String>) {
     );
 }
 
-/// How long the processes of a run whose supervisor died take to end on their own: their hold,
-/// the gateway and the simulated robot after it (`cores::watch`), with time to spare.
-const ORPHANS_END_WITHIN: Duration = Duration::from_secs(3);
-
-/// The census of a start, the visitors (dashboards and tools attach to a system and leave
-/// with it) aside. When every live process is a remain of a run whose supervisor died, they
-/// end on their own: the start says what it found, waits for them, kills those that do not
-/// end in time, and counts again.
-fn settle_orphans(
-    prefix: &str,
-    mut census: runtime::NodeCensus,
-) -> anyhow::Result<runtime::NodeCensus> {
-    census.alive.retain(|n| !is_visitor(&n.name));
-    let orphans: Vec<(String, u32, u32)> = census
-        .alive
-        .iter()
-        .filter_map(|n| {
-            let pid = n.pid?;
-            Some((n.name.clone(), pid, runtime::shell::orphaned(pid)?.pid))
-        })
-        .collect();
-    // a process of the census that is no orphan may be one in the middle of its exit (its
-    // environment already gone, not yet a zombie: the kernel's PF_EXITING says so): only a
-    // live one, not ending, is a running system's
-    let others_live = census.alive.iter().any(|n| {
-        n.pid.is_none_or(|pid| {
-            runtime::shell::orphaned(pid).is_none()
-                && runtime::shell::parent_of(pid).is_some()
-                && !runtime::shell::exiting(pid)
-        })
-    });
-    if orphans.is_empty() || others_live {
-        return Ok(census);
-    }
-    let mut supervisors: Vec<String> = orphans.iter().map(|o| o.2.to_string()).collect();
-    supervisors.dedup();
-    let names: Vec<&str> = orphans.iter().map(|o| o.0.as_str()).collect();
-    say(
-        Level::Warn,
-        format!(
-            "{} processes of a run whose supervisor (pid {}) died are still ending ({}): waiting for them",
-            orphans.len(),
-            supervisors.join(", "),
-            names.join(", ")
-        ),
-    );
-    let waiting = Instant::now();
-    let left = || -> Vec<&(String, u32, u32)> {
-        orphans
-            .iter()
-            .filter(|o| runtime::shell::orphaned(o.1).is_some())
-            .collect()
-    };
-    while !left().is_empty() && waiting.elapsed() < ORPHANS_END_WITHIN {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let stuck = left();
-    if stuck.is_empty() {
-        say(
-            Level::Info,
-            format!(
-                "they ended on their own within {} ms",
-                waiting.elapsed().as_millis()
-            ),
-        );
-    } else {
-        let names: Vec<&str> = stuck.iter().map(|o| o.0.as_str()).collect();
-        say(
-            Level::Warn,
-            format!(
-                "{} of them did not end within {} s: killed ({})",
-                stuck.len(),
-                ORPHANS_END_WITHIN.as_secs(),
-                names.join(", ")
-            ),
-        );
-        for o in &stuck {
-            let _ = kill(Pid::from_raw(o.1.cast_signed()), Sig::SIGKILL);
+/// The census of the prefix, each live node as `/proc` shows it (for [`StartCore`]).
+fn census_of(prefix: &str) -> anyhow::Result<Census> {
+    let c = runtime::clean_dead_nodes(prefix)?;
+    let found = |pid: Option<u32>| {
+        let Some(pid) = pid else { return Found::Live };
+        if let Some(link) = runtime::shell::orphaned(pid) {
+            Found::Orphan {
+                supervisor_pid: link.pid,
+            }
+        } else if runtime::shell::parent_of(pid).is_some() && !runtime::shell::exiting(pid) {
+            Found::Live
+        } else {
+            // in its exit: its environment (the supervisor's link) may already be gone
+            Found::Ending
         }
-        std::thread::sleep(Duration::from_millis(100));
+    };
+    Ok(Census {
+        alive: c
+            .alive
+            .iter()
+            .map(|n| Member {
+                name: n.name.clone(),
+                pid: n.pid,
+                found: found(n.pid),
+            })
+            .collect(),
+        removed: c.removed,
+        failed: c.failed,
+    })
+}
+
+/// What dead processes of an earlier run left is removed and the remains of a run whose
+/// supervisor died are waited for ([`StartCore`] decides); a live system is refused.
+fn start_over_remains(prefix: &str) -> anyhow::Result<()> {
+    let mut start = StartCore::new(prefix);
+    loop {
+        while let Some(o) = start.poll_output() {
+            match o {
+                StartOutput::Recount => start.handle_census(census_of(prefix)?, monotonic_ns()),
+                StartOutput::Look(pids) => {
+                    let left: Vec<u32> = pids
+                        .into_iter()
+                        .filter(|&pid| {
+                            runtime::shell::orphaned(pid).is_some() || runtime::shell::exiting(pid)
+                        })
+                        .collect();
+                    start.handle_left(&left, monotonic_ns());
+                }
+                StartOutput::Kill(pid) => {
+                    let _ = kill(Pid::from_raw(pid.cast_signed()), Sig::SIGKILL);
+                }
+                StartOutput::Log(l) => runtime::shell::say("supervisor", &l),
+                StartOutput::Ready => return Ok(()),
+                StartOutput::Refused(why) => bail!(why),
+            }
+        }
+        let Some(at) = start.poll_timeout() else {
+            bail!("the start's census stopped without a decision");
+        };
+        std::thread::sleep(Duration::from_nanos(at.saturating_sub(monotonic_ns())));
+        start.handle_timeout(monotonic_ns());
     }
-    let mut after = runtime::clean_dead_nodes(prefix)?;
-    after.alive.retain(|n| !is_visitor(&n.name));
-    after.removed.extend(census.removed);
-    after.failed.extend(census.failed);
-    Ok(after)
 }
 
 /// Starts one process with its real-time settings.
@@ -211,9 +188,6 @@ fn spawn(p: &cores::supervisor::ProcessSpec, bin: &Path, link: &str) -> std::io:
         .env(runtime::shell::SUPERVISOR_ENV, link)
         .spawn()
 }
-
-/// How often `processes.json` is written while the run goes on.
-const SNAPSHOT_EVERY: Duration = Duration::from_secs(1);
 
 fn main() -> std::process::ExitCode {
     match run() {
@@ -251,15 +225,9 @@ fn feasible_or_allowed(dep: &Deployment, allowed: bool) -> anyhow::Result<()> {
         s.robot.display(),
         check.summary(&trajectory)
     );
-    if check.feasible() {
-        say(Level::Info, said);
-    } else if allowed {
-        say(
-            Level::Warn,
-            format!("{said}; run anyway (--allow-infeasible)"),
-        );
-    } else {
-        exit_status::bail_input!("{said} (--allow-infeasible runs it anyway)");
+    match judge_feasibility(said, check.feasible(), allowed) {
+        Ok(said) => runtime::shell::say("supervisor", &said),
+        Err(why) => exit_status::bail_input!("{why}"),
     }
     Ok(())
 }
@@ -367,27 +335,7 @@ fn run() -> anyhow::Result<Ending> {
     let prefix = dep.system.prefix.clone();
 
     // what dead processes of an earlier run left behind; a live system is not touched
-    let census = settle_orphans(&prefix, runtime::clean_dead_nodes(&prefix)?)?;
-    if !census.alive.is_empty() {
-        let names: Vec<&str> = census.alive.iter().map(|n| n.name.as_str()).collect();
-        bail!(
-            "a system with prefix `{prefix}` is running (nodes {}): stop it or use another --prefix",
-            names.join(", ")
-        );
-    }
-    if !census.removed.is_empty() {
-        say(
-            Level::Info,
-            format!(
-                "removed the stale resources of {} dead processes of an earlier run ({})",
-                census.removed.len(),
-                census.removed.join(", ")
-            ),
-        );
-    }
-    for f in &census.failed {
-        say(Level::Warn, format!("warning: could not clean up {f}"));
-    }
+    start_over_remains(&prefix)?;
     // the wake-up words of an earlier run (harmless, but the new system starts from zero)
     runtime::CycleLatch::remove(&prefix);
 
@@ -430,7 +378,6 @@ fn run() -> anyhow::Result<Ending> {
     let started = Instant::now();
     let mut core = SupervisorCore::new(SupervisorConfig::of(&dep), monotonic_ns());
     let mut children: Vec<Option<Child>> = (0..core.process_count()).map(|_| None).collect();
-    let mut spawned_once = vec![false; children.len()];
     let mut interrupted = false;
     let report = |core: &SupervisorCore, ending: Option<Ending>, removed, left| RunReport {
         schema: RunReport::SCHEMA,
@@ -452,21 +399,12 @@ fn run() -> anyhow::Result<Ending> {
     };
     let report_path = dep.out.join("processes.json");
     // the snapshots while the run goes on: a run killed with everything leaves its last one
-    let mut snapshot_at = started + SNAPSHOT_EVERY;
     let mut snapshot_failed = false;
     let mut snapshots = runtime::BackgroundWriter::new(&report_path);
-    let mut latch_lost = false;
     loop {
-        if Instant::now() >= snapshot_at {
-            snapshot_at += SNAPSHOT_EVERY;
+        if core.snapshot_due(monotonic_ns()) {
             // the latch removed or replaced: a process started now would not hear the system
-            if !latch_lost && !latch.still_there() {
-                latch_lost = true;
-                core.handle_fault(
-                    "the cycle latch was removed or replaced while the system ran: a process restarted now would not hear it".into(),
-                    monotonic_ns(),
-                );
-            }
+            core.handle_latch(latch.still_there(), monotonic_ns());
             // written by a thread: an fsync on a busy disk takes longer than the processes
             // wait for this loop's status
             let failure = match report(&core, None, Vec::new(), Vec::new()).to_json() {
@@ -526,7 +464,7 @@ fn run() -> anyhow::Result<Ending> {
             match o {
                 Output::Spawn(i) => {
                     // a restart: the dead process's shared memory, sockets and files first
-                    let cleaned = if spawned_once[i] {
+                    let cleaned = if core.cleans_before_spawn(i) {
                         runtime::clean_dead_nodes(&prefix).map_or_else(
                             |e| {
                                 say(Level::Warn, format!("warning: cleaning up: {e}"));
@@ -537,7 +475,6 @@ fn run() -> anyhow::Result<Ending> {
                     } else {
                         Vec::new()
                     };
-                    spawned_once[i] = true;
                     match spawn(core.process(i), &bins[i], &link) {
                         Ok(child) => {
                             let pid = child.id();

@@ -13,10 +13,14 @@
 
 use runtime::host_watch::HostSeen;
 
-/// The shortest stillness of the host that the system is not specified to ride through: a
-/// muscle node whose own cycles stop for longer than its stall bound (100 ms) holds its muscle
-/// passive, and the supervisor stops the system safely. Shorter freezes must be ridden through.
-pub const FREEZE_BOUND_MS: f64 = cores::muscle_node::STALL_BOUND_MS as f64;
+pub use runtime::host_watch::FREEZE_BOUND_MS;
+
+/// How long after a freeze of the host its stop can still come: a node's stall shows at its
+/// first cycle after the freeze, a stream's invalid samples within its 100-cycle window, and
+/// the supervisor hears either at the node's next heartbeat; a second is well beyond all of
+/// them. A row is judged on the host from this long before it began, so that a freeze
+/// between two rows explains a stop in the second.
+pub const FREEZE_SURFACES_WITHIN_MS: u64 = 1000;
 
 /// What followed a row, up to the suite's settling before the next one.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]

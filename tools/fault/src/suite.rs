@@ -521,7 +521,15 @@ fn impostor_ride_through(sys: &mut System, name: &str, d: Duration) -> anyhow::R
         .join()
         .map_err(|_| anyhow::anyhow!("the impostor thread panicked"))??;
     let dropped = gateway_rejections(p) - rejected_before;
-    let told = p.event_after(at, "a heartbeat for").map(|e| e.text.clone());
+    // the supervisor tells of a sender once: a row run again (`watched`) finds its words
+    // from the first run, for the same sender (the impostor runs in this process)
+    let told = p
+        .event_after(at, "a heartbeat for")
+        .or_else(|| {
+            let sender = format!("a heartbeat for {name} from pid {}", std::process::id());
+            p.event_after(0, &sender)
+        })
+        .map(|e| e.text.clone());
     let state = state_of(p);
     // the gateway says so (in the system's log): the processes' stderr is the supervisor's
     let muscle = name.trim_start_matches("muscle-node-");
@@ -646,31 +654,78 @@ fn resume_within(p: &mut Probe, timeout: Duration) -> anyhow::Result<(Option<u64
     Ok((None, refusal))
 }
 
-/// Runs one row of a start that goes on after it, with the host watched over it; then settles:
-/// a system left in a safe stop is resumed (and rejoins the trajectory) before the next row, so
-/// one row's outcome never decides the next ones', and the row is judged against its host
-/// ([`host::judge`]).
+/// How many times a row is run again when the host stood still during it and it did not go
+/// as stated (or only the host explains it): the freeze kept it from testing its fault alone,
+/// so it is tried once more, and the second run is judged (both runs are said).
+const HOST_RETRIES: usize = 1;
+
+/// How many resumes settle a system that the host stops again while it rejoins.
+const SETTLE_RESUMES: usize = 4;
+
+/// Runs one row of a start that goes on after it, with the host watched over it ([`watched_once`]);
+/// a row the host stood still in and that did not go as stated on its own is run once more
+/// ([`HOST_RETRIES`]), and the second run is the one judged.
 fn watched(
     watch: &HostWatch,
     sys: &mut System,
-    f: impl FnOnce(&mut System) -> anyhow::Result<Row>,
+    mut f: impl FnMut(&mut System) -> anyhow::Result<Row>,
+) -> anyhow::Result<Row> {
+    let mut row = watched_once(watch, sys, &mut f)?;
+    for _ in 0..HOST_RETRIES {
+        // the host stood still during the row: whatever came of it, the row did not test its
+        // fault alone
+        let froze = row
+            .host
+            .is_some_and(|h| h.stood_still_for(host::FREEZE_BOUND_MS));
+        if !row.host_explained && (row.ok || !froze) {
+            break;
+        }
+        let first = row.outcome.clone();
+        row = watched_once(watch, sys, &mut f)?;
+        row.outcome = format!("{} (run again: its first run {first})", row.outcome);
+    }
+    Ok(row)
+}
+
+/// Runs one row with the host watched over it; then settles: a system left in a safe stop is
+/// resumed (and rejoins the trajectory) before the next row, so one row's outcome never decides
+/// the next ones', and the row is judged against its host ([`host::judge`]).
+fn watched_once(
+    watch: &HostWatch,
+    sys: &mut System,
+    f: &mut impl FnMut(&mut System) -> anyhow::Result<Row>,
 ) -> anyhow::Result<Row> {
     let mark = watch.mark();
     let mut row = f(sys)?;
     let p = sys.probe();
     p.poll();
     let mut resumed_after = None;
-    if state_of(p) == SafetyState::SafeStop {
+    let mut resumes = 0;
+    while state_of(p) == SafetyState::SafeStop && resumes < SETTLE_RESUMES {
+        let tried = watch.mark();
         // give the cause its clearing (a window of sensors, a restarted process's first beat)
         let (resumed, refusal) = resume_within(p, Duration::from_secs(6))?;
         let rejoined = rejoin(p, resumed);
+        resumes += 1;
+        let again = if resumes > 1 {
+            format!(" ({resumes} resumes: the host stood still while it rejoined)")
+        } else {
+            String::new()
+        };
         resumed_after = Some(match (resumed, rejoined) {
-            (Some(_), Some(_)) => "resumed before the next row".to_owned(),
-            (Some(_), None) => "resumed before the next row, then stopped again".to_owned(),
+            (Some(_), Some(_)) => format!("resumed before the next row{again}"),
+            (Some(_), None) => format!("resumed before the next row, then stopped again{again}"),
             (None, _) => format!("not resumed before the next row: {refusal}"),
         });
+        // stopped again: resumed again only when the host stood still meanwhile
+        let host_stopped_it = watch
+            .since(tried.earlier_by(host::FREEZE_SURFACES_WITHIN_MS * 1_000_000))
+            .stood_still_for(host::FREEZE_BOUND_MS);
+        if rejoined.is_some() || resumed.is_none() || !host_stopped_it {
+            break;
+        }
     }
-    let seen = watch.since(mark);
+    let seen = watch.since(mark.earlier_by(host::FREEZE_SURFACES_WITHIN_MS * 1_000_000));
     // a safe stop the row's fault does not state: in a row that rides its fault through, any;
     // in one that states a safe stop, one after its own resume
     let after = AfterRow {
@@ -699,6 +754,12 @@ fn watched(
     row.host = Some(seen);
     Ok(row)
 }
+
+/// The cycles of the starts that go on from row to row: ten minutes, more than any host makes
+/// the rows and the resumes that settle them last (a host that stands still every few
+/// seconds stops the system each time). Start 1 is stopped after its last row, start 2 ends
+/// in its last row's fault.
+const RUN_UNTIL_STOPPED_CYCLES: u64 = 600_000;
 
 /// How far from its pretension a muscle may be in the passive state: the arm settles under
 /// gravity on compliant tendons, so the force controllers chase a moving length for a while;
@@ -831,8 +892,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 
     // 1: independent faults the run rides through or recovers from
     progress.set_message("start 1: restarts, stalls, bus faults, hogs");
-    // long enough for every row and the resumes that settle them (stopped after the last)
-    let mut sys = System::start(cfg, "a", Some(120_000))?;
+    let mut sys = System::start(cfg, "a", Some(RUN_UNTIL_STOPPED_CYCLES))?;
     let mut a = Vec::new();
     for name in ["muscle-node-3", "controller", "observer", "planner"] {
         a.push(watched(&watch, &mut sys, |sys| kill_restart(sys, name))?);
@@ -920,8 +980,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
 
     // 2: faults that end in a safe stop, each resumed
     progress.set_message("start 2: safe stops and resumes");
-    // long enough for every row and its rejoin (the run ends in the last row's fault)
-    let mut sys = System::start(cfg, "b", Some(120_000))?;
+    let mut sys = System::start(cfg, "b", Some(RUN_UNTIL_STOPPED_CYCLES))?;
     let mut b = Vec::new();
     let sensor = |kind: FaultKind, muscle: u8, param: f64, d: u32| {
         move |p: &mut Probe| p.inject(request(kind, muscle, 0.0, param, d))

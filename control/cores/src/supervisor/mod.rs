@@ -17,6 +17,7 @@
 pub mod deployment;
 pub mod restart;
 pub mod safety;
+pub mod start;
 pub mod table;
 
 use core::fmt;
@@ -183,6 +184,10 @@ impl RunReport {
     }
 }
 
+/// How often the supervisor writes its table's snapshot (`processes.json`) while the run goes
+/// on, and looks at the cycle latch.
+pub const SNAPSHOT_EVERY_NS: Nanos = 1_000_000_000;
+
 /// What the supervisor runs.
 #[derive(Debug, Clone)]
 pub struct SupervisorConfig {
@@ -238,6 +243,8 @@ struct Process {
     switching: bool,
     /// SIGKILL sent while stopping.
     killed: bool,
+    /// Started (or tried) before: its next start is a restart, its resources cleaned first.
+    started_before: bool,
 }
 
 /// Where the supervisor is.
@@ -274,6 +281,10 @@ pub struct SupervisorCore {
     news_after_silence_until: Option<Nanos>,
     phase: Phase,
     ending: Option<Ending>,
+    /// The cycle latch found removed or replaced (said once).
+    latch_lost: bool,
+    /// When the next snapshot of the table is due.
+    snapshot_at: Nanos,
     started: Nanos,
     finished: Option<Nanos>,
     out: Outbox,
@@ -300,6 +311,8 @@ impl SupervisorCore {
             news_after_silence_until: None,
             phase: Phase::Supervising,
             ending: None,
+            latch_lost: false,
+            snapshot_at: now + SNAPSHOT_EVERY_NS,
             started: now,
             finished: None,
             out: Outbox::with_capacity(2 * n + 8),
@@ -507,6 +520,42 @@ impl SupervisorCore {
         }
     }
 
+    /// Whether process `index`, to be started now ([`Output::Spawn`]), was started before: a
+    /// restart, which the shell begins by removing what dead processes left (their shared
+    /// memory, sockets and files), and says in [`Self::handle_spawned`]'s `cleaned`.
+    #[must_use]
+    pub fn cleans_before_spawn(&self, index: usize) -> bool {
+        self.processes.get(index).is_some_and(|p| p.started_before)
+    }
+
+    /// Whether the table's snapshot (`processes.json`) and the shell's look at what it holds
+    /// for the system (the cycle latch, [`Self::handle_latch`]) are due now: once every
+    /// [`SNAPSHOT_EVERY_NS`]; true once per period.
+    pub fn snapshot_due(&mut self, now: Nanos) -> bool {
+        if now < self.snapshot_at {
+            return false;
+        }
+        // a late look is not made up for: the next one a period after it
+        let next = self.snapshot_at.saturating_add(SNAPSHOT_EVERY_NS);
+        self.snapshot_at = if next > now {
+            next
+        } else {
+            now.saturating_add(SNAPSHOT_EVERY_NS)
+        };
+        true
+    }
+
+    /// What the shell found of the cycle latch: one removed or replaced while the system runs
+    /// is a fault (a process restarted now would not hear the system), said once.
+    pub fn handle_latch(&mut self, still_there: bool, now: Nanos) {
+        if !still_there && !std::mem::replace(&mut self.latch_lost, true) {
+            self.handle_fault(
+                "the cycle latch was removed or replaced while the system ran: a process restarted now would not hear it".into(),
+                now,
+            );
+        }
+    }
+
     /// Process `index` was started as `pid`; `cleaned`: the dead nodes whose resources the
     /// shell removed first.
     pub fn handle_spawned(&mut self, index: usize, pid: u32, cleaned: &[String], now: Nanos) {
@@ -514,6 +563,7 @@ impl SupervisorCore {
         let Some(name) = self.names.get(index).cloned() else {
             return;
         };
+        self.processes[index].started_before = true;
         let restart =
             self.processes[index].restarts.recent() > 0 || self.processes[index].switching;
         self.processes[index].running = true;
@@ -548,6 +598,7 @@ impl SupervisorCore {
         let Some(name) = self.names.get(index).cloned() else {
             return;
         };
+        self.processes[index].started_before = true;
         let why = format!("cannot start {name}: {error}");
         if self.machine.state() == SafetyState::Init || !self.config.processes[index].restart {
             self.table.on_exit(&name, why.clone());

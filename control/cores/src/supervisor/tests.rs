@@ -607,3 +607,50 @@ fn a_run_report_reads_back_as_written_and_another_version_is_refused_with_its_nu
         Err(ReportError::Json(_))
     ));
 }
+
+#[test]
+fn a_restart_is_cleaned_up_first_a_first_start_is_not() {
+    let mut s = SupervisorCore::new(config(), 0);
+    assert!((0..4).all(|i| !s.cleans_before_spawn(i)), "nothing ran yet");
+    drain(&mut s);
+    for i in 0..4 {
+        s.handle_spawned(i, 100 + i as u32, &[], MS);
+    }
+    for n in NAMES {
+        s.handle_heartbeat(&beat(n, Alarm::None), 2 * MS);
+    }
+    drain(&mut s);
+    s.handle_exit(1, ExitStatus::Signal(9), 10 * MS);
+    let at = s.poll_timeout().expect("the restart's backoff");
+    s.handle_timeout(at);
+    assert!(drain(&mut s).contains(&Output::Spawn(1)));
+    assert!(s.cleans_before_spawn(1), "the controller ran before");
+    assert!(!s.cleans_before_spawn(7), "no such process");
+}
+
+#[test]
+fn a_lost_latch_faults_the_system_once_and_snapshots_are_due_once_a_second() {
+    let mut s = running();
+    assert!(!s.snapshot_due(500 * MS));
+    assert!(s.snapshot_due(SNAPSHOT_EVERY_NS));
+    assert!(!s.snapshot_due(SNAPSHOT_EVERY_NS + MS), "once per period");
+    // a late look is due at once, and the next a period later, not in a burst
+    assert!(s.snapshot_due(5 * SNAPSHOT_EVERY_NS));
+    assert!(!s.snapshot_due(5 * SNAPSHOT_EVERY_NS + 10 * MS));
+
+    s.handle_latch(true, 5 * SNAPSHOT_EVERY_NS);
+    assert_eq!(s.safety_state(), SafetyState::Running);
+    s.handle_latch(false, 6 * SNAPSHOT_EVERY_NS);
+    let said = texts(&drain(&mut s));
+    assert_eq!(
+        said.iter().filter(|t| t.contains("cycle latch was removed")).count(),
+        1,
+        "{said:?}"
+    );
+    assert!(matches!(s.ending(), Some(Ending::Failed(_))));
+    s.handle_latch(false, 7 * SNAPSHOT_EVERY_NS);
+    assert!(
+        !texts(&drain(&mut s)).iter().any(|t| t.contains("cycle latch")),
+        "said once"
+    );
+}
