@@ -28,9 +28,9 @@ pub fn controller_name(code: u8) -> &'static str {
     ControllerKind::try_from(code).map_or("?", ControllerKind::name)
 }
 
-/// A process whose newest heartbeat is older than this is stalled (heartbeats come every
-/// 100 ms).
-pub const STALL_AFTER_NS: u64 = 300_000_000;
+/// A process whose newest heartbeat is older than this is stalled, as the supervisor says
+/// (heartbeats come every 100 ms).
+pub const STALL_AFTER_NS: u64 = shared_types::processes::STALLED_AFTER_NS;
 /// ... and dead after this (also when its pid is gone).
 pub const DEAD_AFTER_NS: u64 = 3_000_000_000;
 /// The supervisor's status is used while it is younger than this (it comes every 100 ms).

@@ -275,9 +275,13 @@ fn render_processes(model: &Model, frame: &mut Frame, area: Rect) {
         Constraint::Length(5),
     ];
     let source = if model.status().is_some() {
-        "states from the supervisor"
+        "states from the supervisor".to_owned()
     } else {
-        "states from heartbeats (alive < 300 ms, stalled, dead > 3 s or pid gone)"
+        format!(
+            "states from heartbeats (alive < {} ms, stalled, dead > {} s or pid gone)",
+            crate::model::STALL_AFTER_NS / 1_000_000,
+            crate::model::DEAD_AFTER_NS / 1_000_000_000
+        )
     };
     frame.render_widget(
         Table::new(rows, widths).header(header).block(

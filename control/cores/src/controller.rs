@@ -7,7 +7,7 @@
 //! own kind and shape within its first second; it publishes its own only after that, so that
 //! it never hands out its zeros as the weights to keep.
 //!
-//! A resume (the supervisor's state from safe stop or fault back to running) rejoins the
+//! A resume (the supervisor's state from safe stop back to running) rejoins the
 //! trajectory from where the arm is ([`trajectory::Rejoin`]): the first step after it starts
 //! from the estimate, and the offset to the trajectory decays over at most a rad per second.
 //! The arm sagged while it was passive; the whole sag as an error at once would drive a

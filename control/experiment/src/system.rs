@@ -75,7 +75,7 @@ impl InProcess {
         let g = parts.gains;
         let m = d.muscle_count();
         let kind: ControllerKind = high.kind();
-        let period_ns = (d.driver.cycle_s * 1e9).round() as Nanos;
+        let period_ns = d.driver.cycle_ns();
         let codec = CodecConfig {
             muscle_count: m,
             has_elbow: d.elbow.is_some(),

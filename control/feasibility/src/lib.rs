@@ -21,8 +21,8 @@ use robot_description::Robot;
 use skeleton::{Configuration, Skeleton, VecQ};
 use trajectory::{Phase, Trajectory};
 
-/// Most muscles.
-pub const MAX_MUSCLES: usize = 16;
+/// Most muscles (`shared_types::MAX_MUSCLES`).
+pub use robot_description::MAX_MUSCLES;
 
 /// The torques the muscles can make at one pose.
 #[derive(Debug, Clone)]

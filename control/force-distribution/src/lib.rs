@@ -32,8 +32,8 @@ use clarabel::solver::{
 };
 use skeleton::VecQ;
 
-/// Most muscles one problem may have.
-pub const MAX_MUSCLES: usize = 16;
+/// Most muscles one problem may have (`shared_types::MAX_MUSCLES`).
+pub use shared_types::MAX_MUSCLES;
 
 /// How a solve ended.
 #[derive(Debug, Clone, Copy, PartialEq)]

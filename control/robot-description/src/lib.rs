@@ -22,8 +22,8 @@ use std::path::Path;
 pub use model::*;
 pub use validate::Invalid;
 
-/// Most muscles a robot may have; fixed-size buffers on the 1 kHz path use it.
-pub const MAX_MUSCLES: usize = 16;
+/// Most muscles a robot may have (`shared_types::MAX_MUSCLES`).
+pub use shared_types::MAX_MUSCLES;
 
 /// Why a robot file could not be loaded.
 pub type LoadError = config_file::FileError;

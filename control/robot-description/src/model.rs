@@ -230,6 +230,20 @@ pub struct Driver {
     pub cycle_s: f64,
 }
 
+impl Driver {
+    /// The cycle's period in nanoseconds (the one conversion of `cycle_s`).
+    #[must_use]
+    pub fn cycle_ns(&self) -> u64 {
+        cycle_ns(self.cycle_s)
+    }
+}
+
+/// A period of `cycle_s` seconds in nanoseconds, rounded (at least 1).
+#[must_use]
+pub fn cycle_ns(cycle_s: f64) -> u64 {
+    ((cycle_s * 1e9).round() as u64).max(1)
+}
+
 #[derive(Debug, Clone, Copy)]
 pub struct Pose {
     pub shoulder: UnitQuaternion<f64>,

@@ -205,7 +205,7 @@ enum SupInput {
 const SIM: usize = 0;
 
 /// Every process's heartbeat period.
-const HEARTBEAT_PERIOD_NS: Nanos = 100 * MS;
+const HEARTBEAT_PERIOD_NS: Nanos = shared_types::processes::HEARTBEAT_PERIOD_NS;
 
 /// The supervisor's pid in the simulation (the processes' count up from 1001).
 const SUPERVISOR_PID: u32 = 1000;

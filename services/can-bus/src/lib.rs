@@ -128,8 +128,7 @@ pub const RECEIVE_BUFFER_FRAMES: usize = 100 * (2 + can_codec::MAX_SENSOR_FRAMES
 
 /// What the kernel charges a socket's receive queue per CAN FD frame, with margin: the socket
 /// buffer's truesize (the 72-byte frame, the sk_buff and its CAN metadata, rounded to the
-/// allocator's sizes) measured on vcan under Debian's 6.1 kernel is about 770 bytes (see
-/// ARCHITECTURE.md).
+/// allocator's sizes) measured on vcan under Debian's 6.1 kernel is about 770 bytes.
 const KERNEL_BYTES_PER_FRAME: usize = 1024;
 
 /// The kernel's `struct canfd_frame` size (a classic `struct can_frame` is 16 bytes).

@@ -197,7 +197,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
         },
         mode,
         args.cycles,
-        (robot.driver.cycle_s * 1e9).round() as u64,
+        robot.driver.cycle_ns(),
         system_processes(m)
             .filter(|p| p.kind != ProcessKind::Gateway)
             .collect(),

@@ -93,7 +93,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
             ModeArg::Realtime => "realtime",
         }
         .to_owned(),
-        cycle_ns: (robot.driver.cycle_s * 1e9).round() as u64,
+        cycle_ns: robot.driver.cycle_ns(),
         version: env!("CARGO_PKG_VERSION").to_owned(),
         extra: BTreeMap::from([
             ("robot".to_owned(), robot.name.clone()),

@@ -201,7 +201,8 @@ pub fn supervision() -> Result<Option<Supervision>, SupervisorEnvError> {
 }
 
 /// A process's heartbeat period.
-pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
+pub const HEARTBEAT_PERIOD: Duration =
+    Duration::from_nanos(shared_types::processes::HEARTBEAT_PERIOD_NS);
 
 /// The longest an idle loop sleeps before it looks again (for SIGTERM).
 pub const IDLE: Duration = Duration::from_millis(10);

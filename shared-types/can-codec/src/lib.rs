@@ -24,7 +24,8 @@
 
 use crc::{CRC_16_IBM_3740, Crc, Table};
 
-pub const MAX_MUSCLES: usize = 16;
+/// Most muscles a cycle's frames carry (`shared_types::MAX_MUSCLES`).
+pub use shared_types::MAX_MUSCLES;
 pub const SYNC_ID: u16 = 0x080;
 pub const COMMAND_ID: u16 = 0x100;
 pub const SENSOR_ID_BASE: u16 = 0x200;

@@ -25,7 +25,8 @@ pub use codes::{
 pub use processes::{ProcessKind, ProcessName, is_visitor, system_processes};
 pub use topics::*;
 
-/// Most muscles a message carries (the robot description's `MAX_MUSCLES`).
+/// Most muscles a robot may have: the messages' fixed-size arrays, the CAN frames, the
+/// robot description's check and the 1 kHz path's buffers all take this one.
 pub const MAX_MUSCLES: usize = 16;
 
 /// One muscle's sensors in a cycle, in SI units (decoded from the CAN frames).

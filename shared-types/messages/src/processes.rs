@@ -3,6 +3,13 @@
 
 use core::fmt;
 
+/// Every process's heartbeat period.
+pub const HEARTBEAT_PERIOD_NS: u64 = 100_000_000;
+
+/// A process whose newest heartbeat is older than this is stalled: the supervisor's rule, and
+/// the dashboard's while it has no fresh status of the supervisor.
+pub const STALLED_AFTER_NS: u64 = 500_000_000;
+
 /// The kinds of process of the system, in start order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum ProcessKind {

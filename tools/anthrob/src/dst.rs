@@ -124,10 +124,21 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                     if !o.passed()
                         && let Ok(mut f) = failures.lock()
                     {
+                        // said as found: a long exploration loses nothing to an interruption
+                        pb.suspend(|| eprintln!("{}", describe(&o)));
                         f.push(o);
                         pb.set_message(format!("{} failing", f.len()));
                     }
                     pb.inc(1);
+                    // without a terminal (a log file), a line every 5000 scenarios
+                    let done = pb.position();
+                    if pb.is_hidden() && done % 5000 == 0 {
+                        eprintln!(
+                            "{done} of {} scenarios in {:.0} s",
+                            args.seeds,
+                            started.elapsed().as_secs_f64()
+                        );
+                    }
                 }
             });
         }

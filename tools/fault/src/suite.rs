@@ -1695,12 +1695,16 @@ a row counts the drivers' own cycles; a row's figures are one run's.\n\n\
 sleeps to absolute 1 ms deadlines (`runtime::host_watch`); the longest it went without waking \
 is how long the host itself stood still (a hypervisor can hold the whole virtual machine, \
 whatever the priorities inside it: about 100 ms when the guest uses both CPUs flat out, on some \
-machines of this kind). After every row of a start that goes on, a system left in a safe stop \
-is resumed before the next row. A row that did not go as its fault states is charged to the host \
-only when the host stood still for at least the muscle nodes' stall bound (100 ms: a node whose \
-cycles stop that long holds its muscle passive and the system stops safely), the system stopped \
-safely and was resumed; such a row says so (*yes, for this host*) and is judged on its forces \
-and its resume. Any other failure fails the row.\n\n## Goals\n\n",
+machines of this kind); a row's window starts 1 s before the row, so that a freeze between two \
+rows counts for the stop it causes in the second. After every row of a start that goes on, a \
+system left in a safe stop is resumed before the next row (again, up to 4 times, while the host \
+keeps stopping it). A row that the host stood still in and that did not go as stated (or only \
+because of the host) is run once more, and the second run is the one in the table (the first is \
+said in its outcome). A row that did not go as its fault states is charged to the host only when \
+the host stood still for at least the muscle nodes' stall bound (100 ms: a node whose cycles \
+stop that long holds its muscle passive and the system stops safely), the system stopped safely \
+and was resumed; such a row says so (*yes, for this host*) and is judged on its forces and its \
+resume. Any other failure fails the row.\n\n## Goals\n\n",
     );
     s.push_str(&goals(rows));
     s.push_str("\n## Every fault\n\n");

@@ -230,7 +230,7 @@ impl MuscleNodeCore {
             return;
         }
         if now - due <= LATE_WAKE_NS {
-            let cycle_ns = ((self.config.cycle_s * 1e9) as Nanos).max(1);
+            let cycle_ns = robot_description::cycle_ns(self.config.cycle_s);
             self.guard.on_silence((now - t) / cycle_ns);
         }
         self.heard_sensors_at = Some(now);
@@ -336,7 +336,8 @@ impl MuscleNodeCore {
         let slept = self.last_cycle.is_some_and(|(last, at)| {
             // cycles missed (more than its buffer holds), or time (its inputs stopped)
             k.saturating_sub(last).saturating_sub(1) > bound
-                || self.now.saturating_sub(at) > (bound as f64 * self.config.cycle_s * 1e9) as u64
+                || self.now.saturating_sub(at)
+                    > bound.saturating_mul(robot_description::cycle_ns(self.config.cycle_s))
         });
         if realtime && slept {
             self.guard.on_own_stall();

@@ -218,7 +218,7 @@ impl SupervisorConfig {
             policy: d.system.restart_policy(),
             startup_timeout_ns: d.system.startup_timeout_ms * MS,
             stop_timeout_ns: d.system.stop_timeout_ms * MS,
-            stall_after_ns: 500 * MS,
+            stall_after_ns: shared_types::processes::STALLED_AFTER_NS,
             // a restart loads what a start loads, on a machine that is up: a second at most
             restart_up_within_ns: 1_000 * MS,
             // the processes it started watch it by its status (`crate::watch`)
