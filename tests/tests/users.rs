@@ -271,6 +271,16 @@ fn ordinary_users_run_their_own_systems_side_by_side_and_are_refused_each_others
         assert!(said.contains("the run completed"), "{said}");
         // what an ordinary user may not do is a warning, and the run goes on
         assert!(!said.contains("SIGSEGV"), "{said}");
+        // said once, by the supervisor, for all its processes: none of them tries and warns
+        let once = said
+            .lines()
+            .filter(|l| l.contains("may not apply every real-time setting"))
+            .count();
+        assert_eq!(once, 1, "{said}");
+        assert!(
+            !said.contains("not permitted") && !said.contains("cannot lock memory"),
+            "{said}"
+        );
     }
     let status = status.unwrap_or_else(|| panic!("anthrob ctl status as {a} never answered"));
     assert!(status.contains(&format!("system {prefix_a}: ")), "{status}");

@@ -3,7 +3,34 @@
 //! applied (no permission, no such CPU) is a warning, and the process runs with normal
 //! scheduling.
 
-pub use shared_types::realtime::{ENV, RealtimeSettings};
+pub use shared_types::realtime::{ENV, LeftOut, Permitted, RealtimeSettings};
+
+/// The locked memory a process may need: a memlock limit at least this large (or none) lets
+/// the settings keep `mlock`.
+const MLOCK_ENOUGH_BYTES: u64 = 1 << 30;
+
+/// What this process's user may apply (its effective capabilities and its limits), for the
+/// supervisor to leave out of its children's settings what they could not apply.
+#[must_use]
+pub fn permitted() -> Permitted {
+    use nix::sys::resource::{Resource, getrlimit};
+    // CapEff in /proc/self/status: CAP_IPC_LOCK is bit 14, CAP_SYS_NICE bit 23
+    let caps = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("CapEff:"))
+                .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
+        })
+        .unwrap_or(0);
+    let (nice, ipc_lock) = (caps & (1 << 23) != 0, caps & (1 << 14) != 0);
+    let rtprio = getrlimit(Resource::RLIMIT_RTPRIO).map_or(0, |(soft, _)| soft);
+    let memlock = getrlimit(Resource::RLIMIT_MEMLOCK).map_or(0, |(soft, _)| soft);
+    Permitted {
+        fifo_priority_max: if nice { 99 } else { rtprio.min(99) as u8 },
+        mlock: ipc_lock || memlock >= MLOCK_ENOUGH_BYTES,
+    }
+}
 
 /// Applies the settings to the calling process (its main thread). Returns one warning per
 /// setting that could not be applied.

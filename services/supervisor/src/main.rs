@@ -274,6 +274,12 @@ fn run() -> anyhow::Result<Ending> {
         )
         .bad_input()?
     };
+    // what this user may not apply is left out of every process's settings and said once
+    let permitted = runtime::realtime::permitted();
+    let (dep, left_out) = dep.within(&permitted);
+    if let Some(said) = left_out.describe(dep.processes.len()) {
+        say(Level::Warn, said);
+    }
     let bins: Vec<PathBuf> = dep
         .processes
         .iter()
@@ -321,9 +327,10 @@ fn run() -> anyhow::Result<Ending> {
         o
     };
     // the run's files fixed at its start: a restart reads what the run started with
-    let dep = dep
+    let (dep, _) = dep
         .pin(&out)
-        .with_context(|| format!("fixing the run's files in {}", out.display()))?;
+        .with_context(|| format!("fixing the run's files in {}", out.display()))?
+        .within(&permitted);
     say(
         Level::Info,
         format!(

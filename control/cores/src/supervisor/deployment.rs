@@ -605,6 +605,22 @@ impl Deployment {
     ///
     /// # Errors
     /// A folder or copy that cannot be written, or a copy that does not load.
+    /// The deployment with every process's real-time settings (and the supervisor's own)
+    /// within what the user may apply ([`RealtimeSettings::within`]), and what was left out:
+    /// said once by the supervisor, not by each process.
+    #[must_use]
+    pub fn within(mut self, permitted: &shared_types::realtime::Permitted) -> (Self, shared_types::realtime::LeftOut) {
+        let (own, mut left) = self.system.supervisor_realtime().within(permitted);
+        self.system.supervisor_priority = own.fifo_priority;
+        self.system.mlock = own.mlock;
+        for p in &mut self.processes {
+            let (kept, out) = p.realtime.within(permitted);
+            p.realtime = kept;
+            left = left.or(out);
+        }
+        (self, left)
+    }
+
     pub fn pin(&self, out: &Path) -> Result<Self, PinError> {
         use std::fmt::Write as _;
         use std::os::unix::fs::PermissionsExt as _;
