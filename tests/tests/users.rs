@@ -370,4 +370,39 @@ fn ordinary_users_run_their_own_systems_side_by_side_and_are_refused_each_others
         "{said}"
     );
     assert_eq!(runtime::leftovers(&prefix_a), Vec::<String>::new());
+
+    // (4) the user's own system killed whole (kill -9 of its process group): the user's next
+    // start removes what it left and runs
+    let killed = stage
+        .supervisor(a, &out_of(&stage, a, uid_a, "killed"), "600000")
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while Instant::now() < deadline
+        && !stage
+            .as_user(a, "anthrob", &["ctl", "status"])
+            .output()
+            .unwrap()
+            .status
+            .success()
+    {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let group = nix::unistd::Pid::from_raw(-(killed.id().cast_signed()));
+    nix::sys::signal::kill(group, nix::sys::signal::Signal::SIGKILL).unwrap();
+    let _ = finish(killed, Duration::from_secs(5));
+    let o = stage
+        .supervisor(a, &out_of(&stage, a, uid_a, "after-kill"), CYCLES)
+        .output()
+        .unwrap();
+    let said = text(&o);
+    assert!(o.status.success(), "{said}");
+    assert!(
+        said.contains("removed the stale resources of") && !said.contains("could not clean up"),
+        "{said}"
+    );
+    assert_eq!(runtime::leftovers(&prefix_a), Vec::<String>::new());
 }

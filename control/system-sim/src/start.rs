@@ -188,6 +188,7 @@ pub fn run_with(bp: &Blueprint, scene: &StartScene, rules: &StartRules) -> Start
             .map(|f| f.name.clone())
             .collect(),
         failed: Vec::new(),
+        removed_services: Vec::new(),
     };
     let mut core = StartCore::with_bound("dst", rules.orphans_end_within_ns);
     let mut now = 0;

@@ -418,6 +418,8 @@ pub struct NodeCensus {
     pub alive: Vec<AliveNode>,
     /// Dead nodes whose resources could not be removed, with the reason.
     pub failed: Vec<String>,
+    /// Services whose dead creators left them unfinished, removed ([`abandoned_service`]).
+    pub removed_services: Vec<String>,
 }
 
 /// Lists the nodes of the system `prefix` and removes the shared memory, sockets and files of
@@ -427,6 +429,7 @@ pub fn clean_dead_nodes(prefix: &str) -> Result<NodeCensus, RuntimeError> {
     use iceoryx2::node::{NodeState, NodeView};
     set_log_level_from_env_or(LogLevel::Error);
     let config = system_config(prefix)?;
+    let cleans_in_its_folder = make_global_config(&config);
     let mut census = NodeCensus::default();
     let label = |d: &Option<iceoryx2::node::NodeDetails>| {
         d.as_ref()
@@ -446,8 +449,19 @@ pub fn clean_dead_nodes(prefix: &str) -> Result<NodeCensus, RuntimeError> {
             }
             NodeState::Dead(view) => {
                 let name = label(view.details());
+                // what it had begun and not finished (its details, its tags) iceoryx2 does not
+                // see, and its folder cannot go while they are in it
+                remove_unfinished(
+                    &user::iceoryx2_root()
+                        .join("nodes")
+                        .join(view.id().value().to_string()),
+                    prefix,
+                );
                 match view.try_remove_stale_resources() {
                     Ok(()) => census.removed.push(name),
+                    Err(e) if !cleans_in_its_folder => census.failed.push(format!(
+                        "{name}: {e:?} (iceoryx2 cleans a node without details in its default folder: this process set up another configuration before)"
+                    )),
                     Err(e) => census.failed.push(format!("{name}: {e:?}")),
                 }
             }
@@ -459,7 +473,118 @@ pub fn clean_dead_nodes(prefix: &str) -> Result<NodeCensus, RuntimeError> {
         name: "node list".into(),
         message: format!("{e:?}"),
     })?;
+    remove_abandoned_services(prefix, &mut census);
+    remove_abandoned_node_folders();
     Ok(census)
+}
+
+/// Makes `config` iceoryx2's global configuration in this process, if no other was set up
+/// before; whether it is. iceoryx2 0.10 removes a dead node whose details it cannot read (one
+/// killed while it started) with its global configuration, not the one the nodes were listed
+/// with (`remove_stale_resources_impl` falls back to `Config::global_config()`), so it looks
+/// for it in its default folder and fails, and its files stay in the user's folder for good.
+/// iceoryx2 sets its global configuration up only from a file: written to the user's own
+/// folder, read, and removed at once.
+fn make_global_config(config: &Config) -> bool {
+    let path = user::iceoryx2_root().join(format!("config-{}.toml", std::process::id()));
+    let written = toml::to_string(config)
+        .ok()
+        .is_some_and(|text| std::fs::write(&path, text).is_ok());
+    let global = written
+        .then(|| {
+            iceoryx2::prelude::FilePath::new(path.as_os_str().as_encoded_bytes())
+                .ok()
+                .and_then(|p| Config::setup_global_config_from_file(&p).ok())
+        })
+        .flatten();
+    let _ = std::fs::remove_file(&path);
+    global.is_some_and(|g| g == config)
+}
+
+/// How long iceoryx2 may take to set a service up, with margin: an unfinished static config
+/// older than this is abandoned even while other nodes live.
+const SERVICE_SET_UP_WITHIN: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// Whether a service's static config file is one its creator left unfinished when it died:
+/// iceoryx2 writes it owner read-write and makes it owner read-only once the service is set
+/// up, and every later open of an unfinished one fails ("hangs in creation"). One still
+/// read-write is abandoned when no node of the system is alive (nobody can be creating it),
+/// or once it is older than [`SERVICE_SET_UP_WITHIN`].
+#[must_use]
+pub fn abandoned_service(mode: u32, age: std::time::Duration, any_node_alive: bool) -> bool {
+    mode & 0o777 == 0o600 && (!any_node_alive || age > SERVICE_SET_UP_WITHIN)
+}
+
+/// Removes the empty folders that nodes killed as they were made left in the user's iceoryx2
+/// folder (iceoryx2 makes a node's folder owner-only and opens it to the group once the node
+/// is set up; an unfinished one it never lists, so never removes). A folder is the node's id,
+/// of no prefix: only those older than [`SERVICE_SET_UP_WITHIN`] go, whoever's system they
+/// were.
+fn remove_abandoned_node_folders() {
+    use std::os::unix::fs::PermissionsExt as _;
+    let Ok(entries) = std::fs::read_dir(user::iceoryx2_root().join("nodes")) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let numeric = e.file_name().to_string_lossy().bytes().all(|b| b.is_ascii_digit());
+        if let Ok(meta) = e.metadata()
+            && numeric
+            && meta.is_dir()
+            && meta.permissions().mode() & 0o777 == 0o700
+            && meta
+                .modified()
+                .ok()
+                .and_then(|t| t.elapsed().ok())
+                .is_some_and(|age| age > SERVICE_SET_UP_WITHIN)
+        {
+            // only an empty one: `remove_dir` refuses the others
+            let _ = std::fs::remove_dir(e.path());
+        }
+    }
+}
+
+/// Removes the files of `prefix` in a dead node's folder that it left unfinished (iceoryx2's
+/// owner read-write, [`abandoned_service`]'s rule with nobody alive to finish them).
+fn remove_unfinished(dir: &std::path::Path, prefix: &str) {
+    use std::os::unix::fs::PermissionsExt as _;
+    let start = format!("anthrob_{prefix}_");
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        if e.file_name().to_string_lossy().starts_with(&start)
+            && let Ok(meta) = e.metadata()
+            && meta.is_file()
+            && abandoned_service(meta.permissions().mode(), std::time::Duration::ZERO, false)
+        {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+/// Removes the static configs of `prefix`'s services that dead creators left unfinished
+/// ([`abandoned_service`]); each is said in the census as removed, or as failed.
+fn remove_abandoned_services(prefix: &str, census: &mut NodeCensus) {
+    use std::os::unix::fs::PermissionsExt as _;
+    let start = format!("anthrob_{prefix}_");
+    let Ok(dir) = std::fs::read_dir(user::iceoryx2_root().join("services")) else {
+        return;
+    };
+    let any_alive = !census.alive.is_empty();
+    for e in dir.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !(name.starts_with(&start) && name.ends_with(".service")) {
+            continue;
+        }
+        let Ok(meta) = e.metadata() else { continue };
+        let age = meta.modified().ok().and_then(|t| t.elapsed().ok()).unwrap_or_default();
+        if meta.is_file() && abandoned_service(meta.permissions().mode(), age, any_alive) {
+            match std::fs::remove_file(e.path()) {
+                Ok(()) => census.removed_services.push(name),
+                Err(err) => census.failed.push(format!("the unfinished service {name}: {err}")),
+            }
+        }
+    }
 }
 
 /// The files of the system `prefix` in /dev/shm, iceoryx2's management file aside (it stays

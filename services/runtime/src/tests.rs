@@ -586,3 +586,16 @@ fn a_shells_log_lines_are_published_with_name_level_and_time() {
     drop(watcher);
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
 }
+
+#[test]
+fn an_unfinished_service_is_abandoned_only_when_nobody_can_be_creating_it() {
+    use std::time::Duration;
+    let young = Duration::from_millis(10);
+    let old = Duration::from_secs(5);
+    // owner read-write: unfinished; owner read-only: set up
+    assert!(crate::abandoned_service(0o100_600, young, false));
+    assert!(!crate::abandoned_service(0o100_600, young, true), "a live node may be creating it");
+    assert!(crate::abandoned_service(0o100_600, old, true));
+    assert!(!crate::abandoned_service(0o100_400, old, false), "a finished service stays");
+    assert!(!crate::abandoned_service(0o100_644, old, false));
+}

@@ -143,6 +143,7 @@ fn census_of(prefix: &str) -> anyhow::Result<Census> {
             .collect(),
         removed: c.removed,
         failed: c.failed,
+        removed_services: c.removed_services,
     })
 }
 

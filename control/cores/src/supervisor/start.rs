@@ -63,6 +63,8 @@ pub struct Census {
     pub alive: Vec<Member>,
     pub removed: Vec<String>,
     pub failed: Vec<String>,
+    /// Services a dead run's creators left unfinished (every open of one would fail), removed.
+    pub removed_services: Vec<String>,
 }
 
 /// What the start asks of its shell.
@@ -116,6 +118,7 @@ pub struct StartCore {
     /// The first census's clean-up, said with the last one's.
     removed: Vec<String>,
     failed: Vec<String>,
+    removed_services: Vec<String>,
     out: VecDeque<StartOutput>,
 }
 
@@ -137,6 +140,7 @@ impl StartCore {
             remains: Vec::new(),
             removed: Vec::new(),
             failed: Vec::new(),
+            removed_services: Vec::new(),
             out: VecDeque::from([StartOutput::Recount]),
         }
     }
@@ -209,6 +213,7 @@ impl StartCore {
                 }
                 self.removed = census.removed;
                 self.failed = census.failed;
+                self.removed_services = census.removed_services;
                 self.phase = Phase::Waiting {
                     since: now,
                     look_at: now,
@@ -217,6 +222,9 @@ impl StartCore {
             Phase::Recounting => {
                 census.removed.extend(std::mem::take(&mut self.removed));
                 census.failed.extend(std::mem::take(&mut self.failed));
+                census
+                    .removed_services
+                    .extend(std::mem::take(&mut self.removed_services));
                 self.conclude(census);
             }
             // a census not asked for changes nothing
@@ -344,6 +352,16 @@ impl StartCore {
                     "removed the stale resources of {} dead processes of an earlier run ({})",
                     census.removed.len(),
                     census.removed.join(", ")
+                ),
+            );
+        }
+        if !census.removed_services.is_empty() {
+            self.say(
+                Level::Info,
+                format!(
+                    "removed {} services a dead run left unfinished ({})",
+                    census.removed_services.len(),
+                    census.removed_services.join(", ")
                 ),
             );
         }
