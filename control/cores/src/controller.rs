@@ -537,10 +537,10 @@ impl Core for ControllerCore {
             Message::LengthSample(x) if self.high.learns_online() => {
                 self.samples.push(**x);
             }
-            // the status's own time: statuses queued before a stall are old news after it
             Message::SupervisorStatus(s) => {
-                self.watch.heard(s.time_ns.min(now));
-                if let Ok(state) = s.safety_state() {
+                if self.watch.take(s.time_ns, now)
+                    && let Ok(state) = s.safety_state()
+                {
                     if state == SafetyState::Running
                         && self.safety.is_some_and(SafetyState::is_passive)
                     {

@@ -70,6 +70,8 @@ pub struct SupervisorWatch {
     heard: Option<Nanos>,
     /// When its death was seen.
     died: Option<Nanos>,
+    /// The newest status taken (its own time).
+    newest: Option<Nanos>,
 }
 
 impl SupervisorWatch {
@@ -79,6 +81,7 @@ impl SupervisorWatch {
             supervision,
             heard: None,
             died: None,
+            newest: None,
         }
     }
 
@@ -90,6 +93,20 @@ impl SupervisorWatch {
     /// Its status came.
     pub fn heard(&mut self, now: Nanos) {
         self.heard = Some(self.heard.map_or(now, |h| h.max(now)));
+    }
+
+    /// A status of its (of its own time `status_ns`) came at `now`: heard, and whether it is
+    /// news. One older than a status taken before (overtaken on the way: the older after the
+    /// newer) changes nothing: taken, it would undo the newer's state (a safe stop read as
+    /// resumed by the running status sent just before it).
+    pub fn take(&mut self, status_ns: Nanos, now: Nanos) -> bool {
+        // the status's own time: statuses queued before a stall are old news after it
+        self.heard(status_ns.min(now));
+        if self.newest.is_some_and(|n| status_ns < n) {
+            return false;
+        }
+        self.newest = Some(status_ns);
+        true
     }
 
     /// Its process was seen gone.

@@ -306,8 +306,9 @@ impl GatewayCore {
 
     /// The supervisor's status: its running starts cycle 0 when the start is on request.
     pub fn handle_supervisor_status(&mut self, status: &SupervisorStatus, now: Nanos) {
-        // the status's own time: statuses queued before a stall are old news after it
-        self.watch.heard(status.time_ns.min(now));
+        if !self.watch.take(status.time_ns, now) {
+            return;
+        }
         let listed = usize::from(status.process_count).min(status.processes.len());
         for p in &status.processes[..listed] {
             if let Some(ProcessName {

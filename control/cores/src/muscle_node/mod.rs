@@ -261,8 +261,9 @@ impl MuscleNodeCore {
     /// The supervisor's status: its safety state, and in a safe stop the controller's law.
     pub fn handle_supervisor_status(&mut self, status: &SupervisorStatus, now: Nanos) {
         self.now = self.now.max(now);
-        // the status's own time: statuses queued before a stall are old news after it
-        self.watch.heard(status.time_ns.min(now));
+        if !self.watch.take(status.time_ns, now) {
+            return;
+        }
         let Ok(state) = status.safety_state() else {
             self.bad_inputs += 1;
             return;
