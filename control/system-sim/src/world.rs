@@ -455,6 +455,11 @@ impl<'a> World<'a> {
         proc.held = [0; Topic::ALL.len()];
         proc.alarm_since = None;
         proc.ended_ns = Some(self.now);
+        // killed while stopped: the stop ends with the process (its replacement runs at once,
+        // and never slept through it)
+        proc.hung_until = proc.hung_until.min(self.now);
+        proc.stop_seen_until = proc.stop_seen_until.max(proc.hung_until);
+        proc.slept_until = None;
         let name = proc.name;
         self.note(|| format!("{name} ended ({status})"));
         let t = self.now + self.dice.between(0, 2 * MS);
