@@ -469,7 +469,7 @@ impl HostWatched {
     #[must_use]
     pub fn froze(&self) -> Option<runtime::host_watch::HostSeen> {
         let seen = self.seen();
-        seen.stood_still_for(runtime::host_watch::FREEZE_BOUND_MS).then_some(seen)
+        seen.stood_still_for(runtime::host_watch::FREEZE_BOUND_MS)
+            .then_some(seen)
     }
 }
-

@@ -614,9 +614,8 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
     // a host that stood still explains a safe stop for a stall or an alarm, nothing else
     let froze = host.froze().is_some();
     for word in ["alarm", "restart", "stalled", "fault"] {
-        let host_explains = |l: &str| {
-            froze && l.contains("safe-stop") && (word == "alarm" || word == "stalled")
-        };
+        let host_explains =
+            |l: &str| froze && l.contains("safe-stop") && (word == "alarm" || word == "stalled");
         assert!(
             !supervisor_log
                 .lines()

@@ -91,7 +91,7 @@ impl Blueprint {
         let robot = Robot::from_file(&dep.system.robot)?;
         let trajectory = Trajectory::from_file(&dep.system.trajectory)?;
         let model = MuscleModel::load(&dep.system.model)?;
-        let rushed = Trajectory::from_file(&root.join("tests/trajectories/rushed-abduction.toml"))?;
+        let rushed = Trajectory::from_file(root.join("tests/trajectories/rushed-abduction.toml"))?;
         Ok(Self {
             trajectory_checks: [
                 TrajectoryCheck::of(&robot, &trajectory, &model)?,
@@ -205,7 +205,10 @@ pub fn run(bp: &Blueprint, scenario: &Scenario, options: &Options) -> Outcome {
         let mut o = world::World::new(bp, scenario, options).run();
         o.violations.splice(0..0, started.violations);
         if options.trace {
-            o.trace.splice(0..0, started.said.into_iter().map(|l| format!("start: {l}")));
+            o.trace.splice(
+                0..0,
+                started.said.into_iter().map(|l| format!("start: {l}")),
+            );
         }
         o
     }));

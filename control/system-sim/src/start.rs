@@ -102,7 +102,8 @@ pub struct StartRun {
 }
 
 /// The longest a start may take to decide: the remains' bound, the kill's reaping, a look.
-pub const START_DECIDED_WITHIN_NS: Nanos = ORPHANS_END_WITHIN_NS + REAPED_WITHIN_NS + 2 * LOOK_EVERY_NS;
+pub const START_DECIDED_WITHIN_NS: Nanos =
+    ORPHANS_END_WITHIN_NS + REAPED_WITHIN_NS + 2 * LOOK_EVERY_NS;
 
 /// The rules a start runs by: the supervisor's, or broken ones for the test that the
 /// invariants catch them.
@@ -145,13 +146,21 @@ pub fn run_with(bp: &Blueprint, scene: &StartScene, rules: &StartRules) -> Start
         Err(why) => {
             run.said.push(why);
             if check.feasible || scene.allowed {
-                violation(0, "a trajectory the robot can follow, or one allowed, is run", check.summary.clone());
+                violation(
+                    0,
+                    "a trajectory the robot can follow, or one allowed, is run",
+                    check.summary.clone(),
+                );
             }
             return run;
         }
     }
     if !check.feasible && !scene.allowed {
-        violation(0, "a trajectory the robot cannot follow is refused unless allowed", check.summary.clone());
+        violation(
+            0,
+            "a trajectory the robot cannot follow is refused unless allowed",
+            check.summary.clone(),
+        );
     }
     let mut killed_at: Vec<(u32, Nanos)> = Vec::new();
     // whether process `f` is alive at `t`
@@ -216,7 +225,11 @@ pub fn run_with(bp: &Blueprint, scene: &StartScene, rules: &StartRules) -> Start
                 }
                 StartOutput::Kill(pid) => {
                     let Some(f) = scene.found.iter().find(|f| f.pid == pid) else {
-                        violation(now, "a start kills only what it found", format!("pid {pid}"));
+                        violation(
+                            now,
+                            "a start kills only what it found",
+                            format!("pid {pid}"),
+                        );
                         continue;
                     };
                     if !matches!(f.left, Left::Orphan { .. }) {
@@ -258,7 +271,10 @@ pub fn run_with(bp: &Blueprint, scene: &StartScene, rules: &StartRules) -> Start
                         violation(
                             now,
                             "a start is ready exactly when nothing of another run is alive",
-                            format!("ready {ready}, census {:?}", last_census.as_ref().map(|c| &c.alive)),
+                            format!(
+                                "ready {ready}, census {:?}",
+                                last_census.as_ref().map(|c| &c.alive)
+                            ),
                         );
                     }
                     if now > START_DECIDED_WITHIN_NS {
@@ -275,7 +291,11 @@ pub fn run_with(bp: &Blueprint, scene: &StartScene, rules: &StartRules) -> Start
             }
         }
         let Some(at) = core.poll_timeout() else {
-            violation(now, "a start decides", "it waits for nothing and said nothing".into());
+            violation(
+                now,
+                "a start decides",
+                "it waits for nothing and said nothing".into(),
+            );
             return run;
         };
         now = at.max(now);

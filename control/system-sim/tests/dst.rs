@@ -231,7 +231,11 @@ fn the_budgets_starts_reach_every_way_a_start_goes() {
     for seed in 0..BUDGET {
         let scene = StartScene::of_seed(seed);
         let started = run(blueprint(), &scene);
-        assert!(started.violations.is_empty(), "seed {seed}: {:?}", started.violations);
+        assert!(
+            started.violations.is_empty(),
+            "seed {seed}: {:?}",
+            started.violations
+        );
         let orphans = scene
             .found
             .iter()

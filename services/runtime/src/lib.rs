@@ -526,7 +526,11 @@ fn remove_abandoned_node_folders() {
         return;
     };
     for e in entries.flatten() {
-        let numeric = e.file_name().to_string_lossy().bytes().all(|b| b.is_ascii_digit());
+        let numeric = e
+            .file_name()
+            .to_string_lossy()
+            .bytes()
+            .all(|b| b.is_ascii_digit());
         if let Ok(meta) = e.metadata()
             && numeric
             && meta.is_dir()
@@ -577,11 +581,17 @@ fn remove_abandoned_services(prefix: &str, census: &mut NodeCensus) {
             continue;
         }
         let Ok(meta) = e.metadata() else { continue };
-        let age = meta.modified().ok().and_then(|t| t.elapsed().ok()).unwrap_or_default();
+        let age = meta
+            .modified()
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .unwrap_or_default();
         if meta.is_file() && abandoned_service(meta.permissions().mode(), age, any_alive) {
             match std::fs::remove_file(e.path()) {
                 Ok(()) => census.removed_services.push(name),
-                Err(err) => census.failed.push(format!("the unfinished service {name}: {err}")),
+                Err(err) => census
+                    .failed
+                    .push(format!("the unfinished service {name}: {err}")),
             }
         }
     }

@@ -594,8 +594,14 @@ fn an_unfinished_service_is_abandoned_only_when_nobody_can_be_creating_it() {
     let old = Duration::from_secs(5);
     // owner read-write: unfinished; owner read-only: set up
     assert!(crate::abandoned_service(0o100_600, young, false));
-    assert!(!crate::abandoned_service(0o100_600, young, true), "a live node may be creating it");
+    assert!(
+        !crate::abandoned_service(0o100_600, young, true),
+        "a live node may be creating it"
+    );
     assert!(crate::abandoned_service(0o100_600, old, true));
-    assert!(!crate::abandoned_service(0o100_400, old, false), "a finished service stays");
+    assert!(
+        !crate::abandoned_service(0o100_400, old, false),
+        "a finished service stays"
+    );
     assert!(!crate::abandoned_service(0o100_644, old, false));
 }

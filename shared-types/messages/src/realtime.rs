@@ -158,9 +158,20 @@ mod tests {
         };
         let (kept, left) = asked.within(&none);
         assert_eq!(kept.to_env(), "cpu=1", "the CPU needs no permission");
-        assert_eq!(left, LeftOut { priority: true, mlock: true });
+        assert_eq!(
+            left,
+            LeftOut {
+                priority: true,
+                mlock: true
+            }
+        );
         let said = left.describe(16).unwrap();
-        assert!(said.contains("the supervisor and its 16 processes") && said.contains("CAP_SYS_NICE") && said.contains("CAP_IPC_LOCK"), "{said}");
+        assert!(
+            said.contains("the supervisor and its 16 processes")
+                && said.contains("CAP_SYS_NICE")
+                && said.contains("CAP_IPC_LOCK"),
+            "{said}"
+        );
         // an rtprio limit of 40 permits 40, not 50
         let limited = Permitted {
             fifo_priority_max: 40,
@@ -170,8 +181,18 @@ mod tests {
         assert_eq!(low.within(&limited).1, LeftOut::default());
         assert_eq!(asked.within(&limited).0.to_env(), "cpu=1 mlock");
         assert_eq!(
-            LeftOut { priority: true, mlock: false }.or(LeftOut { priority: false, mlock: true }),
-            LeftOut { priority: true, mlock: true }
+            LeftOut {
+                priority: true,
+                mlock: false
+            }
+            .or(LeftOut {
+                priority: false,
+                mlock: true
+            }),
+            LeftOut {
+                priority: true,
+                mlock: true
+            }
         );
     }
 

@@ -609,7 +609,10 @@ impl Deployment {
     /// within what the user may apply ([`RealtimeSettings::within`]), and what was left out:
     /// said once by the supervisor, not by each process.
     #[must_use]
-    pub fn within(mut self, permitted: &shared_types::realtime::Permitted) -> (Self, shared_types::realtime::LeftOut) {
+    pub fn within(
+        mut self,
+        permitted: &shared_types::realtime::Permitted,
+    ) -> (Self, shared_types::realtime::LeftOut) {
         let (own, mut left) = self.system.supervisor_realtime().within(permitted);
         self.system.supervisor_priority = own.fifo_priority;
         self.system.mlock = own.mlock;

@@ -233,6 +233,10 @@ impl SupervisorConfig {
 
 /// One process of the deployment, as the core follows it.
 #[derive(Debug, Clone, Default)]
+#[allow(
+    clippy::struct_excessive_bools,
+    reason = "independent facts of one process's life"
+)]
 struct Process {
     /// Spawned and not seen to exit.
     running: bool,

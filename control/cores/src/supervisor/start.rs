@@ -98,9 +98,14 @@ enum Phase {
     /// Before the first census.
     Counting,
     /// Waiting since `since` for the remains to end.
-    Waiting { since: Nanos, look_at: Nanos },
+    Waiting {
+        since: Nanos,
+        look_at: Nanos,
+    },
     /// Killed the stuck ones; the census again at `at`.
-    Reaping { at: Nanos },
+    Reaping {
+        at: Nanos,
+    },
     /// Asked for the census again.
     Recounting,
     Done,
@@ -171,7 +176,7 @@ impl StartCore {
                     .collect();
                 let others_live = census.alive.iter().any(|m| m.found == Found::Live);
                 if self.remains.is_empty() || others_live {
-                    self.conclude(census);
+                    self.conclude(&census);
                     return;
                 }
                 let mut supervisors: Vec<String> = census
@@ -225,7 +230,7 @@ impl StartCore {
                 census
                     .removed_services
                     .extend(std::mem::take(&mut self.removed_services));
-                self.conclude(census);
+                self.conclude(&census);
             }
             // a census not asked for changes nothing
             _ => {}
@@ -334,7 +339,7 @@ impl StartCore {
         self.out.push_back(StartOutput::Log(Log { level, text }));
     }
 
-    fn conclude(&mut self, census: Census) {
+    fn conclude(&mut self, census: &Census) {
         self.phase = Phase::Done;
         if !census.alive.is_empty() {
             let names: Vec<&str> = census.alive.iter().map(|m| m.name.as_str()).collect();

@@ -34,7 +34,10 @@ fn drive(
         while let Some(o) = core.poll_output() {
             match &o {
                 StartOutput::Recount => {
-                    let c = first.take().or_else(|| after.take()).expect("two censuses at most");
+                    let c = first
+                        .take()
+                        .or_else(|| after.take())
+                        .expect("two censuses at most");
                     core.handle_census(c, now);
                 }
                 StartOutput::Look(pids) => {
@@ -56,7 +59,9 @@ fn drive(
         if core.is_done() {
             break;
         }
-        now = core.poll_timeout().expect("a start that waits has a timeout");
+        now = core
+            .poll_timeout()
+            .expect("a start that waits has a timeout");
         core.handle_timeout(now);
     }
     seen.extend(outputs(&mut core));
@@ -103,7 +108,10 @@ fn a_running_system_is_refused_and_nothing_of_it_is_killed() {
         ..Census::default()
     };
     let (out, _) = drive(census, &[(11, None)], Census::default());
-    assert!(!out.iter().any(|o| matches!(o, StartOutput::Kill(_))), "{out:?}");
+    assert!(
+        !out.iter().any(|o| matches!(o, StartOutput::Kill(_))),
+        "{out:?}"
+    );
     let Some(StartOutput::Refused(why)) = out.last() else {
         panic!("{out:?}");
     };
@@ -124,7 +132,11 @@ fn visitors_alone_are_no_system() {
 #[test]
 fn remains_that_end_on_their_own_are_waited_for_and_never_killed() {
     let census = Census {
-        alive: vec![orphan("sim", 11), orphan("planner", 12), member("x", 13, Found::Ending)],
+        alive: vec![
+            orphan("sim", 11),
+            orphan("planner", 12),
+            member("x", 13, Found::Ending),
+        ],
         removed: vec!["observer".into()],
         ..Census::default()
     };
@@ -133,13 +145,28 @@ fn remains_that_end_on_their_own_are_waited_for_and_never_killed() {
         ..Census::default()
     };
     let (out, now) = drive(census, &[(11, Some(400 * MS)), (12, Some(900 * MS))], after);
-    assert!(!out.iter().any(|o| matches!(o, StartOutput::Kill(_))), "{out:?}");
+    assert!(
+        !out.iter().any(|o| matches!(o, StartOutput::Kill(_))),
+        "{out:?}"
+    );
     assert_eq!(out.last(), Some(&StartOutput::Ready));
-    assert!((900 * MS..900 * MS + 2 * LOOK_EVERY_NS).contains(&now), "{now}");
+    assert!(
+        (900 * MS..900 * MS + 2 * LOOK_EVERY_NS).contains(&now),
+        "{now}"
+    );
     let said = logs(&out);
-    assert!(said[0].starts_with("2 processes of a run whose supervisor (pid 7) died"), "{said:?}");
-    assert!(said[1].starts_with("1 processes are in their exit (x)"), "{said:?}");
-    assert!(said[2].starts_with("they ended on their own within 9"), "{said:?}");
+    assert!(
+        said[0].starts_with("2 processes of a run whose supervisor (pid 7) died"),
+        "{said:?}"
+    );
+    assert!(
+        said[1].starts_with("1 processes are in their exit (x)"),
+        "{said:?}"
+    );
+    assert!(
+        said[2].starts_with("they ended on their own within 9"),
+        "{said:?}"
+    );
     // both censuses' clean-up said once
     assert_eq!(
         said[3],
@@ -174,7 +201,10 @@ fn remains_that_outlast_the_bound_are_killed_then_counted_again() {
         ..Census::default()
     };
     let (out, _) = drive(census, &[(11, None), (12, None)], after);
-    assert!(matches!(out.last(), Some(StartOutput::Refused(_))), "{out:?}");
+    assert!(
+        matches!(out.last(), Some(StartOutput::Refused(_))),
+        "{out:?}"
+    );
 }
 
 #[test]
@@ -187,7 +217,10 @@ fn an_infeasible_trajectory_is_refused_unless_allowed() {
     assert_eq!(warned.level, Level::Warn);
     assert!(warned.text.ends_with("run anyway (--allow-infeasible)"));
     let refused = judge_feasibility("t: 3 steps beyond".into(), false, false).unwrap_err();
-    assert!(refused.contains("--allow-infeasible runs it anyway"), "{refused}");
+    assert!(
+        refused.contains("--allow-infeasible runs it anyway"),
+        "{refused}"
+    );
 }
 
 #[test]
@@ -197,8 +230,14 @@ fn a_process_in_its_exit_is_waited_for_and_never_killed() {
         ..Census::default()
     };
     let (out, _) = drive(census.clone(), &[(11, Some(30 * MS))], Census::default());
-    assert!(!out.iter().any(|o| matches!(o, StartOutput::Kill(_))), "{out:?}");
-    assert!(logs(&out)[0].starts_with("1 processes are in their exit (sim)"), "{out:?}");
+    assert!(
+        !out.iter().any(|o| matches!(o, StartOutput::Kill(_))),
+        "{out:?}"
+    );
+    assert!(
+        logs(&out)[0].starts_with("1 processes are in their exit (sim)"),
+        "{out:?}"
+    );
     assert_eq!(out.last(), Some(&StartOutput::Ready));
 
     // one that never leaves its exit is not killed: still there, the start is refused
@@ -207,7 +246,13 @@ fn a_process_in_its_exit_is_waited_for_and_never_killed() {
         ..Census::default()
     };
     let (out, now) = drive(census, &[(11, None)], after);
-    assert!(!out.iter().any(|o| matches!(o, StartOutput::Kill(_))), "{out:?}");
+    assert!(
+        !out.iter().any(|o| matches!(o, StartOutput::Kill(_))),
+        "{out:?}"
+    );
     assert!(now >= ORPHANS_END_WITHIN_NS, "{now}");
-    assert!(matches!(out.last(), Some(StartOutput::Refused(_))), "{out:?}");
+    assert!(
+        matches!(out.last(), Some(StartOutput::Refused(_))),
+        "{out:?}"
+    );
 }

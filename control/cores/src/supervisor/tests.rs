@@ -643,14 +643,18 @@ fn a_lost_latch_faults_the_system_once_and_snapshots_are_due_once_a_second() {
     s.handle_latch(false, 6 * SNAPSHOT_EVERY_NS);
     let said = texts(&drain(&mut s));
     assert_eq!(
-        said.iter().filter(|t| t.contains("cycle latch was removed")).count(),
+        said.iter()
+            .filter(|t| t.contains("cycle latch was removed"))
+            .count(),
         1,
         "{said:?}"
     );
     assert!(matches!(s.ending(), Some(Ending::Failed(_))));
     s.handle_latch(false, 7 * SNAPSHOT_EVERY_NS);
     assert!(
-        !texts(&drain(&mut s)).iter().any(|t| t.contains("cycle latch")),
+        !texts(&drain(&mut s))
+            .iter()
+            .any(|t| t.contains("cycle latch")),
         "said once"
     );
 }
