@@ -512,7 +512,20 @@ const SERVICE_SET_UP_WITHIN: std::time::Duration = std::time::Duration::from_sec
 /// or once it is older than [`SERVICE_SET_UP_WITHIN`].
 #[must_use]
 pub fn abandoned_service(mode: u32, age: std::time::Duration, any_node_alive: bool) -> bool {
-    mode & 0o777 == 0o600 && (!any_node_alive || age > SERVICE_SET_UP_WITHIN)
+    unfinished(mode) && (!any_node_alive || age > SERVICE_SET_UP_WITHIN)
+}
+
+/// Whether iceoryx2's file of `mode` is one it has not finished: still owner read-write.
+fn unfinished(mode: u32) -> bool {
+    mode & 0o777 == 0o600
+}
+
+/// How long ago a file was last written (zero where the clock cannot say).
+fn age(meta: &std::fs::Metadata) -> std::time::Duration {
+    meta.modified()
+        .ok()
+        .and_then(|t| t.elapsed().ok())
+        .unwrap_or_default()
 }
 
 /// Removes the empty folders that nodes killed as they were made left in the user's iceoryx2
@@ -535,11 +548,7 @@ fn remove_abandoned_node_folders() {
             && numeric
             && meta.is_dir()
             && meta.permissions().mode() & 0o777 == 0o700
-            && meta
-                .modified()
-                .ok()
-                .and_then(|t| t.elapsed().ok())
-                .is_some_and(|age| age > SERVICE_SET_UP_WITHIN)
+            && age(&meta) > SERVICE_SET_UP_WITHIN
         {
             // only an empty one: `remove_dir` refuses the others
             let _ = std::fs::remove_dir(e.path());
@@ -548,7 +557,7 @@ fn remove_abandoned_node_folders() {
 }
 
 /// Removes the files of `prefix` in a dead node's folder that it left unfinished (iceoryx2's
-/// owner read-write, [`abandoned_service`]'s rule with nobody alive to finish them).
+/// owner read-write): nobody is alive to finish them.
 fn remove_unfinished(dir: &std::path::Path, prefix: &str) {
     use std::os::unix::fs::PermissionsExt as _;
     let start = format!("anthrob_{prefix}_");
@@ -559,7 +568,7 @@ fn remove_unfinished(dir: &std::path::Path, prefix: &str) {
         if e.file_name().to_string_lossy().starts_with(&start)
             && let Ok(meta) = e.metadata()
             && meta.is_file()
-            && abandoned_service(meta.permissions().mode(), std::time::Duration::ZERO, false)
+            && unfinished(meta.permissions().mode())
         {
             let _ = std::fs::remove_file(e.path());
         }
@@ -581,12 +590,7 @@ fn remove_abandoned_services(prefix: &str, census: &mut NodeCensus) {
             continue;
         }
         let Ok(meta) = e.metadata() else { continue };
-        let age = meta
-            .modified()
-            .ok()
-            .and_then(|t| t.elapsed().ok())
-            .unwrap_or_default();
-        if meta.is_file() && abandoned_service(meta.permissions().mode(), age, any_alive) {
+        if meta.is_file() && abandoned_service(meta.permissions().mode(), age(&meta), any_alive) {
             match std::fs::remove_file(e.path()) {
                 Ok(()) => census.removed_services.push(name),
                 Err(err) => census

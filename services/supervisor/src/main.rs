@@ -331,6 +331,7 @@ fn run() -> anyhow::Result<Ending> {
     let (dep, _) = dep
         .pin(&out)
         .with_context(|| format!("fixing the run's files in {}", out.display()))?
+        // the pinned deployment is read again from its files: left out again, said above
         .within(&permitted);
     say(
         Level::Info,

@@ -97,10 +97,11 @@ struct Remain {
 enum Phase {
     /// Before the first census.
     Counting,
-    /// Waiting since `since` for the remains to end.
+    /// Waiting since `since` for the remains to end; the next look at `look_at` (none: asked,
+    /// the answer awaited).
     Waiting {
         since: Nanos,
-        look_at: Nanos,
+        look_at: Option<Nanos>,
     },
     /// Killed the stuck ones; the census again at `at`.
     Reaping {
@@ -120,10 +121,8 @@ pub struct StartCore {
     phase: Phase,
     /// What it waits for: the remains of the dead run, and processes in their exit.
     remains: Vec<Remain>,
-    /// The first census's clean-up, said with the last one's.
-    removed: Vec<String>,
-    failed: Vec<String>,
-    removed_services: Vec<String>,
+    /// The first census's clean-up (its live nodes aside), said with the last one's.
+    first_clean_up: Census,
     out: VecDeque<StartOutput>,
 }
 
@@ -143,9 +142,7 @@ impl StartCore {
             orphans_end_within_ns,
             phase: Phase::Counting,
             remains: Vec::new(),
-            removed: Vec::new(),
-            failed: Vec::new(),
-            removed_services: Vec::new(),
+            first_clean_up: Census::default(),
             out: VecDeque::from([StartOutput::Recount]),
         }
     }
@@ -216,20 +213,20 @@ impl StartCore {
                 for text in said {
                     self.say(Level::Warn, text);
                 }
-                self.removed = census.removed;
-                self.failed = census.failed;
-                self.removed_services = census.removed_services;
+                self.first_clean_up = Census {
+                    alive: Vec::new(),
+                    ..census
+                };
                 self.phase = Phase::Waiting {
                     since: now,
-                    look_at: now,
+                    look_at: Some(now),
                 };
             }
             Phase::Recounting => {
-                census.removed.extend(std::mem::take(&mut self.removed));
-                census.failed.extend(std::mem::take(&mut self.failed));
-                census
-                    .removed_services
-                    .extend(std::mem::take(&mut self.removed_services));
+                let first = std::mem::take(&mut self.first_clean_up);
+                census.removed.extend(first.removed);
+                census.failed.extend(first.failed);
+                census.removed_services.extend(first.removed_services);
                 self.conclude(&census);
             }
             // a census not asked for changes nothing
@@ -288,7 +285,7 @@ impl StartCore {
         } else {
             self.phase = Phase::Waiting {
                 since,
-                look_at: now + LOOK_EVERY_NS,
+                look_at: Some(now + LOOK_EVERY_NS),
             };
         }
     }
@@ -296,14 +293,17 @@ impl StartCore {
     /// The time has come ([`Self::poll_timeout`]).
     pub fn handle_timeout(&mut self, now: Nanos) {
         match self.phase {
-            Phase::Waiting { look_at, since } if now >= look_at => {
+            Phase::Waiting {
+                look_at: Some(at),
+                since,
+            } if now >= at => {
                 self.out.push_back(StartOutput::Look(
                     self.remains.iter().map(|r| r.pid).collect(),
                 ));
                 // asked; the answer sets the next look
                 self.phase = Phase::Waiting {
                     since,
-                    look_at: Nanos::MAX,
+                    look_at: None,
                 };
             }
             Phase::Reaping { at } if now >= at => self.recount(),
@@ -314,7 +314,7 @@ impl StartCore {
     #[must_use]
     pub fn poll_timeout(&self) -> Option<Nanos> {
         match self.phase {
-            Phase::Waiting { look_at, .. } if look_at != Nanos::MAX => Some(look_at),
+            Phase::Waiting { look_at, .. } => look_at,
             Phase::Reaping { at } => Some(at),
             _ => None,
         }
