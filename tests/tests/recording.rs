@@ -391,7 +391,11 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
 }
 
 /// A real-time run (the wall clock, deadlines, nobody waits for the recorder) replays bit for
-/// bit: each process is given what it actually received, in its order, at its times.
+/// bit: each process is given what it actually received, in its order, at its times. Also
+/// across a host that takes CPU 0 away for 150 ms while CPU 1 runs on (as a virtual machine's
+/// host does): the high level and half the muscle nodes are held, then handed their backlog in
+/// one wake-up and publish it in one burst; neither their journals nor the recorder may lose
+/// any of it.
 #[test]
 fn a_real_time_run_replays_bit_for_bit_on_the_same_cores() {
     let prefix = format!("t{}", std::process::id());
@@ -400,9 +404,22 @@ fn a_real_time_run_replays_bit_for_bit_on_the_same_cores() {
     let mcap = out.join("run.mcap");
     let mut recorder = recording(&prefix, &mcap, "realtime");
     let cycles = 2000;
-    let run = supervisor(&prefix, &out, "realtime", cycles)
+    let mut run = supervisor(&prefix, &out, "realtime", cycles);
+    let run = run.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    // 1.2 s in: the system is up (some 0.5 s) and 1.3 s of the run are left
+    std::thread::sleep(Duration::from_millis(1200));
+    let held = Command::new(binary("anthrob-fault"))
+        .args(["freeze", "--cpu", "0", "--for-ms", "150"])
         .output()
         .unwrap();
+    if !held.status.success() {
+        // not permitted (no real-time priority for this user): the run is tested unheld
+        eprintln!(
+            "CPU 0 not held: {}",
+            String::from_utf8_lossy(&held.stderr).trim()
+        );
+    }
+    let run = run.wait_with_output().unwrap();
     assert!(
         run.status.success(),
         "{}{}",
@@ -412,6 +429,10 @@ fn a_real_time_run_replays_bit_for_bit_on_the_same_cores() {
     let status = recorder.wait().unwrap();
     let said = said_by(&mut recorder);
     assert!(status.success(), "{said}");
+    assert!(
+        said.contains("(0 after a full buffer: the recorder's)"),
+        "the recorder lost samples: {said}"
+    );
     // a node that missed a cycle's sensors in a noisy minute has no command of it
     assert_bit_identical(&out, cycles * 9 / 10);
     let _ = std::fs::remove_dir_all(&out);

@@ -4,20 +4,29 @@
 //! new core of the same kind through the same calls: a replay (`anthrob replay`) that checks
 //! every output against the recorded one.
 //!
-//! [`Journal`] fills a batch in place (no allocation); a full batch waits for the shell
-//! ([`Journal::poll_batch`]), which publishes it off the cycle's path, after its outputs. A
-//! batch the shell did not take before the next one filled is counted, never blocks
-//! ([`Journal::lost_batches`]): the batches' numbers show the gap to the replay.
+//! [`Journal`] fills a batch in place (no allocation); full batches wait for the shell
+//! ([`Journal::poll_batch`]), which publishes them off the cycle's path, after its outputs.
+//! Up to [`READY_BATCHES`] wait: a wake-up that hands the core a backlog (its process was
+//! held while the others ran, and its buffers filled) fills several. Beyond that the oldest
+//! is dropped and counted, never blocks ([`Journal::lost_batches`]): the batches' numbers
+//! show the gap to the replay.
 
 use shared_types::{JOURNAL_BATCH, JournalBatch, JournalEntry, JournalKind, Message, Topic};
 
 use crate::Nanos;
 
+/// Full batches that wait for the shell: a backlog of 64 samples on each of a core's inputs
+/// (their buffers' depth) is some 200 entries, which fill 4.
+pub const READY_BATCHES: usize = 8;
+
 /// A process's journal being written.
 #[derive(Debug, Clone)]
 pub struct Journal {
     batch: JournalBatch,
-    ready: Option<JournalBatch>,
+    /// Full batches not yet taken, the oldest at `ready_head`.
+    ready: [JournalBatch; READY_BATCHES],
+    ready_head: usize,
+    ready_len: usize,
     lost_batches: u64,
     /// Off: nothing is written (a run that will not be replayed; the journal's A/B).
     on: bool,
@@ -27,9 +36,12 @@ impl Journal {
     /// The journal of process `name` (pid `pid`).
     #[must_use]
     pub fn new(name: &str, pid: u32) -> Self {
+        let batch = JournalBatch::new(name, pid);
         Self {
-            batch: JournalBatch::new(name, pid),
-            ready: None,
+            batch,
+            ready: [batch; READY_BATCHES],
+            ready_head: 0,
+            ready_len: 0,
             lost_batches: 0,
             on: true,
         }
@@ -53,9 +65,13 @@ impl Journal {
         };
         self.batch.count += 1;
         if usize::from(self.batch.count) == JOURNAL_BATCH {
-            if self.ready.replace(self.batch).is_some() {
+            if self.ready_len == READY_BATCHES {
+                self.ready_head = (self.ready_head + 1) % READY_BATCHES;
+                self.ready_len -= 1;
                 self.lost_batches += 1;
             }
+            self.ready[(self.ready_head + self.ready_len) % READY_BATCHES] = self.batch;
+            self.ready_len += 1;
             self.batch.seq += 1;
             self.batch.count = 0;
         }
@@ -92,11 +108,10 @@ impl Journal {
         if !self.on {
             return;
         }
+        let newest_ready = (self.ready_head + self.ready_len + READY_BATCHES - 1) % READY_BATCHES;
         let last = match usize::from(self.batch.count) {
-            0 => self
-                .ready
-                .as_mut()
-                .map(|b| &mut b.entries[JOURNAL_BATCH - 1]),
+            0 if self.ready_len == 0 => None,
+            0 => Some(&mut self.ready[newest_ready].entries[JOURNAL_BATCH - 1]),
             n => Some(&mut self.batch.entries[n - 1]),
         };
         if let Some(e) = last.filter(|e| e.kind == JournalKind::Poll.code()) {
@@ -104,19 +119,25 @@ impl Journal {
         }
     }
 
-    /// A full batch to publish.
+    /// The oldest full batch to publish.
     pub fn poll_batch(&mut self) -> Option<JournalBatch> {
-        self.ready.take()
+        if self.ready_len == 0 {
+            return None;
+        }
+        let b = self.ready[self.ready_head];
+        self.ready_head = (self.ready_head + 1) % READY_BATCHES;
+        self.ready_len -= 1;
+        Some(b)
     }
 
-    /// At the end: the full batch, if one waits, then what the current one holds.
-    pub fn flush(&mut self) -> impl Iterator<Item = JournalBatch> {
+    /// At the end: the full batches that wait, oldest first, then what the current one holds.
+    pub fn flush(&mut self) -> impl Iterator<Item = JournalBatch> + '_ {
         let rest = (self.batch.count > 0).then_some(self.batch);
         self.batch.count = 0;
-        self.ready.take().into_iter().chain(rest)
+        std::iter::from_fn(|| self.poll_batch()).chain(rest)
     }
 
-    /// Batches that filled before the shell took the one before.
+    /// Batches dropped because [`READY_BATCHES`] newer ones filled before the shell took them.
     #[must_use]
     pub fn lost_batches(&self) -> u64 {
         self.lost_batches
@@ -232,13 +253,26 @@ mod tests {
     }
 
     #[test]
+    fn a_backlog_handed_in_one_wake_up_keeps_every_batch() {
+        let mut j = Journal::new("observer", 1);
+        for i in 0..READY_BATCHES * JOURNAL_BATCH {
+            j.timeout(i as u64);
+        }
+        let seqs: Vec<_> = std::iter::from_fn(|| j.poll_batch()).map(|b| b.seq).collect();
+        assert_eq!(seqs, (0..READY_BATCHES as u64).collect::<Vec<_>>());
+        assert_eq!(j.lost_batches(), 0);
+    }
+
+    #[test]
     fn a_batch_not_taken_in_time_is_counted_and_its_number_skipped() {
         let mut j = Journal::new("muscle-node-0", 1);
-        for _ in 0..2 * JOURNAL_BATCH {
+        for _ in 0..(READY_BATCHES + 1) * JOURNAL_BATCH {
             j.poll(true);
         }
         assert_eq!(j.lost_batches(), 1);
-        assert_eq!(j.poll_batch().map(|b| b.seq), Some(1), "the newer one kept");
+        assert_eq!(j.poll_batch().map(|b| b.seq), Some(1), "the oldest dropped");
+        let rest: Vec<_> = j.flush().map(|b| b.seq).collect();
+        assert_eq!(rest, (2..=READY_BATCHES as u64).collect::<Vec<_>>());
     }
 
     #[test]

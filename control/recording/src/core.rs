@@ -201,13 +201,11 @@ impl<W: Write + Seek> RecorderCore<W> {
         }
     }
 
-    /// A drain of `topic` took `received` samples: as many as its buffer holds means the
-    /// buffer was full, and samples before them may be lost.
+    /// A drain of `topic` took `received` samples: as many as a recorder's buffer holds means
+    /// the buffer was full, and samples before them may be lost (the recorder's own).
     pub fn handle_drained(&mut self, topic: Topic, received: usize) {
-        if received >= topic.spec().buffer
-            && let Some(r) = &mut self.recording
-        {
-            r.note_full_drain(topic);
+        if let Some(r) = &mut self.recording {
+            r.end_drain(topic, received);
         }
     }
 

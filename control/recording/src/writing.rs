@@ -52,35 +52,50 @@ pub struct StreamGaps {
     /// Cycles missing between the ones received (the publisher's step learnt from the
     /// stream: every cycle, every fifth).
     pub missing: u64,
-    /// Of those, right after a drain that found the recorder's buffer full: the recorder's
-    /// own losses (it could not keep up).
+    /// Of those, before the first message of a drain that found the recorder's buffer full
+    /// (the oldest were overwritten while it was away): the recorder's own losses, at most
+    /// (its publisher may have skipped some of those cycles too).
     pub missing_after_full_drain: u64,
     #[serde(skip)]
     last_cycle: Option<u64>,
     #[serde(skip)]
     step: Option<u64>,
+    /// Messages taken in the drain under way.
     #[serde(skip)]
-    full_drain_pending: bool,
+    in_drain: u64,
+    /// The gap before the first of them.
+    #[serde(skip)]
+    gap_before_drain: u64,
 }
 
 impl StreamGaps {
     fn take(&mut self, cycle: u64) {
         self.received += 1;
-        let full = std::mem::take(&mut self.full_drain_pending);
+        self.in_drain += 1;
+        let mut missing = 0;
         if let Some(last) = self.last_cycle
             && cycle > last
         {
             let d = cycle - last;
             let step = self.step.map_or(d, |s| s.min(d));
             self.step = Some(step);
-            let missing = (d / step).saturating_sub(1);
+            missing = (d / step).saturating_sub(1);
             self.missing += missing;
-            if full {
-                self.missing_after_full_drain += missing;
-            }
+        }
+        if self.in_drain == 1 {
+            self.gap_before_drain = missing;
         }
         // a cycle again or back: a publisher that started anew (no gap)
         self.last_cycle = Some(cycle);
+    }
+
+    /// The drain under way ended; its recorder's buffer held `depth` samples.
+    fn end_drain(&mut self, depth: usize) {
+        if self.in_drain >= depth as u64 {
+            self.missing_after_full_drain += self.gap_before_drain;
+        }
+        self.in_drain = 0;
+        self.gap_before_drain = 0;
     }
 }
 
@@ -355,13 +370,17 @@ impl<W: Write + Seek> Recording<W> {
         Ok(())
     }
 
-    /// A drain of `topic`'s subscriber found its buffer full: samples before it may be lost
-    /// (the gaps that follow in its streams are the recorder's).
-    pub fn note_full_drain(&mut self, topic: Topic) {
-        Self::count(&mut self.stats.full_drains, &self.channels[&topic].1);
+    /// A drain of `topic`'s subscriber ended with `received` samples. A stream that took as
+    /// many as the recorder's buffer holds (`ServiceSpec::recorder_buffer`, per publisher)
+    /// found it full: the gap before its first sample of this drain is the recorder's.
+    pub fn end_drain(&mut self, topic: Topic, received: usize) {
+        let depth = topic.spec().recorder_buffer;
+        if received >= depth {
+            Self::count(&mut self.stats.full_drains, &self.channels[&topic].1);
+        }
         for (_, name) in self.stream_names.iter().filter(|((t, _), _)| *t == topic) {
             if let Some(s) = self.stats.streams.get_mut(name) {
-                s.full_drain_pending = true;
+                s.end_drain(depth);
             }
         }
     }

@@ -74,7 +74,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
     let args: Args = exit_status::parse();
     let robot = Robot::from_file(&args.system.robot).bad_input()?;
     let rt = Runtime::new("tool-recorder", &args.system.prefix)?;
-    let mut ports = Ports::subscribing(&rt, &recording::RECORDED_TOPICS)?;
+    let mut ports = Ports::subscribing(&rt, &recording::RECORDED_TOPICS, runtime::Depth::Recorder)?;
     let can = rt.subscriber(CAN_BUS)?;
     let progress = rt.publisher(RECORDER_PROGRESS)?;
     let pid = std::process::id();

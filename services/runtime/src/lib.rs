@@ -89,6 +89,27 @@ pub const fn link_spec(spec: &ServiceSpec) -> ServiceSpec {
         max_subscribers: 2,
         max_nodes: 4,
         buffer: spec.buffer,
+        recorder_buffer: spec.recorder_buffer,
+    }
+}
+
+/// How deep a subscriber's buffer is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Depth {
+    /// As the control's processes take a topic (`ServiceSpec::buffer`): the newest matter.
+    Control,
+    /// As a recorder takes it (`ServiceSpec::recorder_buffer`): every sample matters.
+    Recorder,
+}
+
+impl Depth {
+    /// The samples a subscriber of `spec` buffers.
+    #[must_use]
+    pub const fn of(self, spec: &ServiceSpec) -> usize {
+        match self {
+            Self::Control => spec.buffer,
+            Self::Recorder => spec.recorder_buffer,
+        }
     }
 }
 
@@ -216,7 +237,7 @@ impl Runtime {
             .max_publishers(spec.max_publishers)
             .max_subscribers(spec.max_subscribers)
             .max_nodes(spec.max_nodes)
-            .subscriber_max_buffer_size(spec.buffer)
+            .subscriber_max_buffer_size(spec.recorder_buffer.max(spec.buffer))
             .history_size(0)
             .enable_safe_overflow(true)
             .open_or_create()
@@ -252,10 +273,19 @@ impl Runtime {
         &self,
         topic: TopicOf<T>,
     ) -> Result<Subscriber<ipc::Service, T, ()>, RuntimeError> {
+        self.subscriber_of_depth(topic, Depth::Control)
+    }
+
+    /// A subscriber of `topic` buffering as `depth` says.
+    pub fn subscriber_of_depth<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        topic: TopicOf<T>,
+        depth: Depth,
+    ) -> Result<Subscriber<ipc::Service, T, ()>, RuntimeError> {
         let spec = topic.spec();
         self.pub_sub::<T>(spec)?
             .subscriber_builder()
-            .buffer_size(spec.buffer)
+            .buffer_size(depth.of(spec))
             .create()
             .map_err(|e| Self::err(spec, e))
     }

@@ -14,7 +14,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use shared_types::{Message, Topic};
 
-use crate::{Beacon, Inbox, Runtime, RuntimeError, monotonic_ns};
+use crate::{Beacon, Depth, Inbox, Runtime, RuntimeError, monotonic_ns};
 
 /// The environment variable the supervisor starts its children with: its pid and how they
 /// watch it ([`SupervisorLink`]). A process that has it watches the supervisor
@@ -388,6 +388,14 @@ impl Shell {
         for batch in self.journal.flush() {
             let _ = self.journal_out.send_copy(batch);
         }
+        let lost = self.journal.lost_batches();
+        if lost > 0 {
+            self.print(&format!(
+                "{}: {lost} journal batches dropped before they were published (more than {} filled between two wake-ups): a replay stops at the first",
+                self.name,
+                cores::journal::READY_BATCHES
+            ));
+        }
         for line in summary {
             self.print(line);
         }
@@ -409,11 +417,16 @@ macro_rules! any_port {
             $($variant(Publisher<ipc::Service, $ty, ()>),)*
         }
 
-        fn subscriber(rt: &Runtime, topic: Topic) -> Result<Option<AnySubscriber>, RuntimeError> {
+        fn subscriber(
+            rt: &Runtime,
+            topic: Topic,
+            depth: Depth,
+        ) -> Result<Option<AnySubscriber>, RuntimeError> {
             Ok(Some(match topic {
-                $(Topic::$variant => {
-                    AnySubscriber::$variant(rt.subscriber(shared_types::$topic)?, Keep(None))
-                })*
+                $(Topic::$variant => AnySubscriber::$variant(
+                    rt.subscriber_of_depth(shared_types::$topic, depth)?,
+                    Keep(None),
+                ),)*
                 Topic::CanBus => return Ok(None),
             }))
         }
@@ -544,14 +557,15 @@ impl core::fmt::Debug for Mirror {
 }
 
 impl Mirror {
-    /// Copies of `topics` from `from`'s services to `to`'s.
+    /// Copies of `topics` from `from`'s services to `to`'s (every sample: subscribed at a
+    /// recorder's depth).
     ///
     /// # Errors
     /// A port cannot be had, or a topic is the emulated bus's (its frames are no message).
     pub fn open(from: &Runtime, to: &Runtime, topics: &[Topic]) -> Result<Self, RuntimeError> {
         let mut pairs = Vec::with_capacity(topics.len());
         for &t in topics {
-            let (Some(s), Some(p)) = (subscriber(from, t)?, publisher(to, t)?) else {
+            let (Some(s), Some(p)) = (subscriber(from, t, Depth::Recorder)?, publisher(to, t)?) else {
                 return Err(service_error(t, "the bus's frames are not mirrored".into()));
             };
             pairs.push((t, s, p));
@@ -620,11 +634,12 @@ fn service_error(topic: Topic, message: String) -> RuntimeError {
 }
 
 impl Ports {
-    /// Subscriptions to `topics` only (a recorder, a watcher: it publishes nothing).
-    pub fn subscribing(rt: &Runtime, topics: &[Topic]) -> Result<Self, RuntimeError> {
+    /// Subscriptions to `topics` only, buffering as `depth` says (a recorder, a watcher: it
+    /// publishes nothing).
+    pub fn subscribing(rt: &Runtime, topics: &[Topic], depth: Depth) -> Result<Self, RuntimeError> {
         let mut inputs = Vec::new();
         for &t in topics {
-            inputs.push((t, subscriber(rt, t)?));
+            inputs.push((t, subscriber(rt, t, depth)?));
         }
         Ok(Self {
             inputs,
@@ -634,7 +649,7 @@ impl Ports {
 
     /// Opens the ports of `core`'s topics.
     pub fn of(rt: &Runtime, core: &dyn Core) -> Result<Self, RuntimeError> {
-        let mut ports = Self::subscribing(rt, core.inputs())?;
+        let mut ports = Self::subscribing(rt, core.inputs(), Depth::Control)?;
         for &t in core.outputs() {
             ports.outputs.extend(publisher(rt, t)?);
         }

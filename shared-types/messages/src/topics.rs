@@ -38,6 +38,21 @@ pub struct ServiceSpec {
     /// Samples a subscriber buffers (publish-subscribe); older ones are lost when it is full
     /// (safe overflow: a slow subscriber never holds up a publisher).
     pub buffer: usize,
+    /// Samples a recorder's subscriber buffers (at least `buffer`; the service's largest): a
+    /// recording must hold every sample, also behind a burst (a publisher held while the
+    /// others ran hands on its whole backlog at once, up to its own inputs' depth) and while
+    /// the recorder itself is held.
+    pub recorder_buffer: usize,
+}
+
+impl ServiceSpec {
+    /// The same, with a recorder's subscriber buffering `samples`.
+    const fn recorded_deeper(self, samples: usize) -> Self {
+        Self {
+            recorder_buffer: samples,
+            ..self
+        }
+    }
 }
 
 /// Room for the processes that use a service plus dashboards, recorders and tests.
@@ -60,8 +75,13 @@ const fn topic(
         max_subscribers: subscribers,
         max_nodes: nodes + SPARE_NODES,
         buffer,
+        recorder_buffer: buffer,
     }
 }
+
+/// A recorder held for this long keeps every sample of a 1 kHz stream that does not burst
+/// (and of a burst of 64 with 256 ms more): `recorded_deeper`.
+const RECORDER_SLACK_SAMPLES: usize = 256;
 
 /// The publish-subscribe topics of the system's messages.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -173,7 +193,8 @@ impl Topic {
     pub const fn spec(self) -> &'static ServiceSpec {
         match self {
             Self::MuscleSensors => {
-                const S: ServiceSpec = topic("muscle_sensors", 1, 24, 17, 64);
+                const S: ServiceSpec = topic("muscle_sensors", 1, 24, 17, 64)
+                    .recorded_deeper(RECORDER_SLACK_SAMPLES);
                 &S
             }
             Self::Mocap => {
@@ -181,11 +202,13 @@ impl Topic {
                 &S
             }
             Self::JointState => {
-                const S: ServiceSpec = topic("joint_state", 1, 8, 4, 64);
+                const S: ServiceSpec = topic("joint_state", 1, 8, 4, 64)
+                    .recorded_deeper(64 + RECORDER_SLACK_SAMPLES);
                 &S
             }
             Self::Reference => {
-                const S: ServiceSpec = topic("reference", 1, 8, 4, 64);
+                const S: ServiceSpec = topic("reference", 1, 8, 4, 64)
+                    .recorded_deeper(64 + RECORDER_SLACK_SAMPLES);
                 &S
             }
             Self::MuscleReferences => {
@@ -201,7 +224,8 @@ impl Topic {
                 &S
             }
             Self::SupervisorStatus => {
-                const S: ServiceSpec = topic("supervisor_status", 1, 24 + SPARE_NODES, 24, 8);
+                const S: ServiceSpec = topic("supervisor_status", 1, 24 + SPARE_NODES, 24, 8)
+                    .recorded_deeper(64);
                 &S
             }
             Self::SupervisorEvents => {
@@ -359,6 +383,7 @@ pub const SUPERVISOR_CONTROL: RequestResponse<ControlRequest, ControlResponse> =
         max_subscribers: 1,
         max_nodes: 2 + SPARE_NODES,
         buffer: 8,
+        recorder_buffer: 8,
     },
     types: PhantomData,
 };
@@ -381,6 +406,7 @@ const fn wake(name: &'static str, notifiers: usize) -> Wake {
             max_subscribers: 16 + SPARE_NODES,
             max_nodes: 16 + notifiers + SPARE_NODES,
             buffer: 0,
+            recorder_buffer: 0,
         },
     }
 }

@@ -182,6 +182,11 @@ enum What {
         /// How long.
         #[arg(long, default_value_t = 120, value_parser = clap::value_parser!(u64).range(1..=900))]
         for_ms: u64,
+        /// Hold this CPU only (a host that takes one virtual CPU away while the others run):
+        /// what runs on it is held, and its publishers' subscribers elsewhere get its
+        /// backlog in one burst when it is back.
+        #[arg(long)]
+        cpu: Option<usize>,
     },
 }
 
@@ -325,9 +330,25 @@ fn run() -> anyhow::Result<ExitCode> {
             println!("{threads} busy threads for {for_ms} ms");
             anthrob_fault::hog(threads, Duration::from_millis(for_ms));
         }
-        What::Freeze { for_ms } => {
+        What::Freeze { for_ms, cpu: None } => {
             println!("every CPU held at SCHED_FIFO 99 for {for_ms} ms");
             anthrob_fault::freeze(Duration::from_millis(for_ms))?;
+        }
+        What::Freeze {
+            for_ms,
+            cpu: Some(cpu),
+        } => {
+            let cpus = std::thread::available_parallelism().map_or(1, usize::from);
+            if cpu >= cpus {
+                exit_status::bail_input!("--cpu {cpu}: this machine has CPUs 0 to {}", cpus - 1);
+            }
+            println!("CPU {cpu} held at SCHED_FIFO 99 for {for_ms} ms");
+            let held = anthrob_fault::hog_fifo(
+                cpu,
+                runtime::host_watch::HIGHEST_PRIORITY,
+                Duration::from_millis(for_ms),
+            )?;
+            let _ = held.join();
         }
         What::Watch { for_ms } => {
             let mut p = probe(prefix)?;

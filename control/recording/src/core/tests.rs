@@ -141,15 +141,22 @@ fn a_recording_reads_back_bit_for_bit_with_its_times_files_and_counts() {
 #[test]
 fn gaps_in_the_cycled_streams_are_counted_and_the_recorders_own_told_apart() {
     let mut r = Recording::new(Cursor::new(Vec::new()), &run()).unwrap();
+    let depth = Topic::MuscleCommands.spec().recorder_buffer;
+    // a drain that did not fill the buffer: its gaps are the publisher's
     for c in [1, 2, 5, 6] {
         r.record(&command(c, 3, 0.0), 0).unwrap();
     }
-    r.note_full_drain(Topic::MuscleCommands);
-    for c in [9, 10] {
+    r.end_drain(Topic::MuscleCommands, 4);
+    // one that did: the gap before its first sample (6 -> 9) is the recorder's, the gap
+    // within it (10 -> 12) the publisher's
+    let full: Vec<u64> = [9, 10].into_iter().chain(12..12 + depth as u64 - 2).collect();
+    for &c in &full {
         r.record(&command(c, 3, 0.0), 0).unwrap();
     }
+    r.end_drain(Topic::MuscleCommands, full.len());
     // a publisher that starts anew goes back: no gap
     r.record(&command(4, 3, 0.0), 0).unwrap();
+    r.end_drain(Topic::MuscleCommands, 1);
     // every fifth cycle: its step is learnt
     for c in [0, 5, 10, 20] {
         r.record(&truth(c), 0).unwrap();
@@ -158,11 +165,11 @@ fn gaps_in_the_cycled_streams_are_counted_and_the_recorders_own_told_apart() {
     let g = s.streams["/muscle_commands/3"];
     assert_eq!(
         (g.received, g.missing, g.missing_after_full_drain),
-        (7, 4, 2)
+        (5 + depth as u64, 5, 2)
     );
     assert_eq!(s.streams["/truth"].missing, 1);
     assert_eq!(s.full_drains["/muscle_commands"], 1);
-    assert_eq!(s.missing(), (5, 2));
+    assert_eq!(s.missing(), (6, 2));
 }
 
 #[test]
