@@ -405,7 +405,11 @@ fn a_real_time_run_replays_bit_for_bit_on_the_same_cores() {
     let mut recorder = recording(&prefix, &mcap, "realtime");
     let cycles = 2000;
     let mut run = supervisor(&prefix, &out, "realtime", cycles);
-    let run = run.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let run = run
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     // 1.2 s in: the system is up (some 0.5 s) and 1.3 s of the run are left
     std::thread::sleep(Duration::from_millis(1200));
     let held = Command::new(binary("anthrob-fault"))

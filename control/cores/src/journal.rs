@@ -258,7 +258,9 @@ mod tests {
         for i in 0..READY_BATCHES * JOURNAL_BATCH {
             j.timeout(i as u64);
         }
-        let seqs: Vec<_> = std::iter::from_fn(|| j.poll_batch()).map(|b| b.seq).collect();
+        let seqs: Vec<_> = std::iter::from_fn(|| j.poll_batch())
+            .map(|b| b.seq)
+            .collect();
         assert_eq!(seqs, (0..READY_BATCHES as u64).collect::<Vec<_>>());
         assert_eq!(j.lost_batches(), 0);
     }

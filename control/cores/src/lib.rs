@@ -258,6 +258,26 @@ pub trait Core {
         self.inputs().contains(&topic)
     }
 
+    /// Its inputs received right before each `poll_output`, and only while [`Core::wants`]
+    /// says so, rather than all at the wake-up (a muscle node's references: only on the
+    /// cycles that use them, for the sample it works on next).
+    fn polled_inputs(&self) -> &'static [Topic] {
+        &[]
+    }
+
+    /// Whether it wants the messages of `topic` (one of [`Core::polled_inputs`]) before its
+    /// next poll.
+    fn wants(&self, topic: Topic) -> bool {
+        let _ = topic;
+        true
+    }
+
+    /// The topic without whose next message it cannot go on, if any (lockstep: a muscle
+    /// node's references): its shell tells the publisher, and looks once more.
+    fn waits_for(&self) -> Option<Topic> {
+        None
+    }
+
     /// A message of one of its topics.
     fn handle_message(&mut self, message: &Message, now: Nanos);
 

@@ -9,6 +9,8 @@ use cores::muscle_node::{MuscleNodeConfig, MuscleNodeCore};
 use robot_description::{LoadError, Robot};
 use runtime::args::{ModeArg, SystemArgs, WakeArg};
 
+pub mod wake;
+
 /// The name of the node of muscle `i` among the processes.
 #[must_use]
 pub fn name(i: usize) -> String {

@@ -13,6 +13,7 @@
 pub mod args;
 pub mod claim;
 pub mod control;
+pub mod driver;
 pub mod file_writer;
 pub mod host_watch;
 pub mod latch;

@@ -1,14 +1,13 @@
 //! The one lifecycle of a process shell: the node and its heartbeat ([`Shell`]), the ports of
-//! a core's topics ([`Ports`]), what a core asks for carried out, the keep-running loop of a
-//! process woken by its inbox ([`serve`]) and the exit summary. A `main.rs` parses its
-//! arguments, loads its files, builds its core and hands it to this; the 1 kHz processes
-//! (gateway, muscle nodes) keep a loop of their own around the cycle latch, with the same
-//! pieces.
+//! a core's topics ([`Ports`]), a process woken by its inbox ([`serve`], on the one driver:
+//! [`crate::driver`]) and the exit summary. A `main.rs` parses its arguments, loads its files,
+//! builds its core and hands it to this; the muscle nodes run on the same driver with the
+//! cycle latch's wake; the gateway and the sim keep a loop of their own, with the same pieces.
 
 use std::io::Write as _;
 use std::time::Duration;
 
-use cores::{Core, Exit, Level, Log, Output, Status, Supervision};
+use cores::{Core, Exit, Level, Log, Status, Supervision};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
@@ -565,7 +564,8 @@ impl Mirror {
     pub fn open(from: &Runtime, to: &Runtime, topics: &[Topic]) -> Result<Self, RuntimeError> {
         let mut pairs = Vec::with_capacity(topics.len());
         for &t in topics {
-            let (Some(s), Some(p)) = (subscriber(from, t, Depth::Recorder)?, publisher(to, t)?) else {
+            let (Some(s), Some(p)) = (subscriber(from, t, Depth::Recorder)?, publisher(to, t)?)
+            else {
                 return Err(service_error(t, "the bus's frames are not mirrored".into()));
             };
             pairs.push((t, s, p));
@@ -667,10 +667,45 @@ impl Ports {
 
     /// Hands every message waiting on the core's topics to `f`, topic by topic in the order of
     /// the core's inputs.
-    pub fn receive(&mut self, mut f: impl FnMut(Message)) -> Result<(), RuntimeError> {
+    pub fn receive(&mut self, f: impl FnMut(Message)) -> Result<(), RuntimeError> {
+        self.receive_budgeted(&[], |_| u32::MAX, f)
+    }
+
+    /// Hands the messages waiting on the core's topics but `except` to `f`, topic by topic in
+    /// the order of the core's inputs, at most `budget(topic)` of each.
+    pub fn receive_budgeted(
+        &mut self,
+        except: &[Topic],
+        mut budget: impl FnMut(Topic) -> u32,
+        mut f: impl FnMut(Message),
+    ) -> Result<(), RuntimeError> {
         for (topic, sub) in &mut self.inputs {
             let Some(s) = sub.as_mut() else { continue };
-            while let Some(m) = s.receive().map_err(|e| service_error(*topic, e))? {
+            if except.contains(topic) {
+                continue;
+            }
+            for _ in 0..budget(*topic) {
+                let Some(m) = s.receive().map_err(|e| service_error(*topic, e))? else {
+                    break;
+                };
+                f(m);
+            }
+        }
+        Ok(())
+    }
+
+    /// Hands every message waiting on `topic` (one of the core's inputs) to `f`.
+    pub fn receive_topic(
+        &mut self,
+        topic: Topic,
+        mut f: impl FnMut(Message),
+    ) -> Result<(), RuntimeError> {
+        for (t, sub) in &mut self.inputs {
+            if *t != topic {
+                continue;
+            }
+            let Some(s) = sub.as_mut() else { continue };
+            while let Some(m) = s.receive().map_err(|e| service_error(*t, e))? {
                 f(m);
             }
         }
@@ -693,76 +728,24 @@ impl Ports {
     }
 }
 
-/// Runs a core woken by its inbox until it ends or the process is asked to terminate: waits
-/// (until the core's timer, the next heartbeat or [`IDLE`]), hands it what came, its timer
-/// when due, carries out what it returns. `published` is called after each publication (to
-/// ring whoever consumes it). Returns how the core ended (`Exit::Done` on a termination
-/// request).
+/// Runs a core woken by its inbox until it ends or the process is asked to terminate
+/// ([`crate::driver::drive`] with an [`crate::driver::InboxWake`]): `published` is called
+/// after each publication (to ring whoever consumes it). Returns how the core ended
+/// (`Exit::Done` on a termination request).
+///
+/// # Errors
+/// A port cannot be had or used.
 pub fn serve<C: Core>(
     shell: &mut Shell,
     core: &mut C,
     inbox: &Inbox,
-    mut published: impl FnMut(&Message),
+    published: impl FnMut(&Message),
 ) -> Result<Exit, RuntimeError> {
-    let mut ports = Ports::of(&shell.rt, core)?;
-    while shell.keep_running() {
-        let now = monotonic_ns();
-        let idle = now + u64::try_from(IDLE.as_nanos()).unwrap_or(u64::MAX);
-        let timer = core.poll_timeout();
-        let until = timer
-            .unwrap_or(u64::MAX)
-            .min(shell.beacon.next_due())
-            .min(idle);
-        let left = Duration::from_nanos(until.saturating_sub(now));
-        // a timer of the core is a deadline: a precise wait; otherwise the idle one
-        if timer.is_some_and(|t| t <= until) {
-            inbox.wait_precise(left);
-        } else {
-            inbox.wait(left);
-        }
-        let woke = monotonic_ns();
-        if shell.supervisor_died() {
-            shell.journal.supervisor_gone(woke);
-            core.handle_supervisor_gone(woke);
-        }
-        let journal = &mut shell.journal;
-        ports.close_unused(core);
-        ports.receive(|m| {
-            journal.message(&m, woke);
-            core.handle_message(&m, woke);
-        })?;
-        if core.poll_timeout().is_some_and(|t| t <= woke) {
-            journal.timeout(woke);
-            core.handle_timeout(woke);
-        }
-        while let Some(o) = {
-            let o = core.poll_output();
-            shell.journal.poll(o.is_some());
-            o
-        } {
-            match o {
-                Output::Publish(m) => {
-                    ports.publish(&m)?;
-                    published(&m);
-                    let now = monotonic_ns();
-                    shell.journal.published(now);
-                    if m.cycle().is_some() {
-                        shell.beacon.record_latency(now - woke);
-                    }
-                }
-                Output::Log(l) => shell.say(&l),
-                Output::Exit(e) => return Ok(e),
-                // not asked of the cores this loop serves
-                Output::Send(_)
-                | Output::Spawn(_)
-                | Output::Signal(..)
-                | Output::StatusPublished => {}
-            }
-        }
-        shell.publish_journal();
-        shell.beacon.tick(&core.status());
-    }
-    Ok(Exit::Done)
+    crate::driver::drive(
+        shell,
+        core,
+        &mut crate::driver::InboxWake { inbox, published },
+    )
 }
 
 /// The exit code of a core's ending: 0 when done, 1 when it failed (said on stderr).

@@ -193,8 +193,8 @@ impl Topic {
     pub const fn spec(self) -> &'static ServiceSpec {
         match self {
             Self::MuscleSensors => {
-                const S: ServiceSpec = topic("muscle_sensors", 1, 24, 17, 64)
-                    .recorded_deeper(RECORDER_SLACK_SAMPLES);
+                const S: ServiceSpec =
+                    topic("muscle_sensors", 1, 24, 17, 64).recorded_deeper(RECORDER_SLACK_SAMPLES);
                 &S
             }
             Self::Mocap => {
@@ -202,13 +202,13 @@ impl Topic {
                 &S
             }
             Self::JointState => {
-                const S: ServiceSpec = topic("joint_state", 1, 8, 4, 64)
-                    .recorded_deeper(64 + RECORDER_SLACK_SAMPLES);
+                const S: ServiceSpec =
+                    topic("joint_state", 1, 8, 4, 64).recorded_deeper(64 + RECORDER_SLACK_SAMPLES);
                 &S
             }
             Self::Reference => {
-                const S: ServiceSpec = topic("reference", 1, 8, 4, 64)
-                    .recorded_deeper(64 + RECORDER_SLACK_SAMPLES);
+                const S: ServiceSpec =
+                    topic("reference", 1, 8, 4, 64).recorded_deeper(64 + RECORDER_SLACK_SAMPLES);
                 &S
             }
             Self::MuscleReferences => {
@@ -224,8 +224,8 @@ impl Topic {
                 &S
             }
             Self::SupervisorStatus => {
-                const S: ServiceSpec = topic("supervisor_status", 1, 24 + SPARE_NODES, 24, 8)
-                    .recorded_deeper(64);
+                const S: ServiceSpec =
+                    topic("supervisor_status", 1, 24 + SPARE_NODES, 24, 8).recorded_deeper(64);
                 &S
             }
             Self::SupervisorEvents => {

@@ -376,6 +376,19 @@ impl Core for MuscleNodeCore {
         &[Topic::MuscleCommands]
     }
 
+    fn polled_inputs(&self) -> &'static [Topic] {
+        &[Topic::MuscleReferences]
+    }
+
+    fn wants(&self, topic: Topic) -> bool {
+        topic != Topic::MuscleReferences || self.needs_references()
+    }
+
+    fn waits_for(&self) -> Option<Topic> {
+        self.waits_for_references()
+            .then_some(Topic::MuscleReferences)
+    }
+
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         match message {
             Message::MuscleSensors(s) => self.handle_sensors(s, now),

@@ -149,7 +149,10 @@ fn gaps_in_the_cycled_streams_are_counted_and_the_recorders_own_told_apart() {
     r.end_drain(Topic::MuscleCommands, 4);
     // one that did: the gap before its first sample (6 -> 9) is the recorder's, the gap
     // within it (10 -> 12) the publisher's
-    let full: Vec<u64> = [9, 10].into_iter().chain(12..12 + depth as u64 - 2).collect();
+    let full: Vec<u64> = [9, 10]
+        .into_iter()
+        .chain(12..12 + depth as u64 - 2)
+        .collect();
     for &c in &full {
         r.record(&command(c, 3, 0.0), 0).unwrap();
     }

@@ -1,0 +1,173 @@
+//! The one loop every core runs under ([`drive`]): it waits as the process's [`Wake`] says
+//! (an inbox, the cycle latch), hands the core what came and its timer, carries out what it
+//! returns, and writes the journal itself: every input, every timer and every poll goes
+//! through here, so no shell writes one beside its core.
+
+use std::time::Duration;
+
+use cores::{Core, Exit, Nanos, Output};
+use shared_types::{Message, Topic};
+
+use crate::shell::{IDLE, Ports, Shell};
+use crate::{Inbox, RuntimeError, monotonic_ns};
+
+/// How a process is woken and whom it wakes: the one thing its loop does its own way.
+pub trait Wake {
+    /// The longest it sleeps when nothing comes (it looks again: its heartbeat, a SIGTERM).
+    fn idle(&self) -> Duration;
+
+    /// Waits until `until` (CLOCK_MONOTONIC, ns) at most, or until an input may have come;
+    /// `deadline`: `until` is the core's timer (a precise wait).
+    fn wait(&mut self, until: Nanos, deadline: bool);
+
+    /// How many messages of `topic` to take at this wake-up at most (`u32::MAX`: all there
+    /// are). A wake that knows what came saves the receive that would find a queue empty.
+    fn budget(&mut self, topic: Topic) -> u32 {
+        let _ = topic;
+        u32::MAX
+    }
+
+    /// `message` was published: ring whoever waits for it.
+    fn published(&mut self, message: &Message) {
+        let _ = message;
+    }
+
+    /// The core cannot go on without the next message of `topic` (`Core::waits_for`): tell
+    /// its publisher. True to look once more at once, before the next wait.
+    fn wait_for(&mut self, topic: Topic) -> bool {
+        let _ = topic;
+        false
+    }
+}
+
+/// A process woken by its inbox (the high level), ringing others through `published`.
+pub struct InboxWake<'a, F: FnMut(&Message)> {
+    pub inbox: &'a Inbox,
+    pub published: F,
+}
+
+impl<F: FnMut(&Message)> core::fmt::Debug for InboxWake<'_, F> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("InboxWake").finish_non_exhaustive()
+    }
+}
+
+impl<F: FnMut(&Message)> Wake for InboxWake<'_, F> {
+    fn idle(&self) -> Duration {
+        IDLE
+    }
+
+    fn wait(&mut self, until: Nanos, deadline: bool) {
+        let left = Duration::from_nanos(until.saturating_sub(monotonic_ns()));
+        if deadline {
+            self.inbox.wait_precise(left);
+        } else {
+            self.inbox.wait(left);
+        }
+    }
+
+    fn published(&mut self, message: &Message) {
+        (self.published)(message);
+    }
+}
+
+fn nanos(d: Duration) -> Nanos {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
+/// Runs `core` until it ends or the process is asked to terminate: waits (until the core's
+/// timer, the next heartbeat or the wake's idle time), hands it what came (its inputs at the
+/// wake-up, then its polled inputs before each poll), its timer when due, carries out what it
+/// returns, and journals each of these calls as it makes it. Returns how the core ended
+/// (`Exit::Done` on a termination request); the outputs it had before its end are carried
+/// out first.
+///
+/// # Errors
+/// A port cannot be had or used.
+pub fn drive<C: Core>(
+    shell: &mut Shell,
+    core: &mut C,
+    wake: &mut impl Wake,
+) -> Result<Exit, RuntimeError> {
+    let mut ports = Ports::of(&shell.rt, core)?;
+    let polled = core.polled_inputs();
+    // a core that waits for a topic has said so once, and looked once more before it sleeps
+    let (mut asked, mut look_again) = (false, false);
+    while shell.keep_running() {
+        if !std::mem::take(&mut look_again) {
+            let now = monotonic_ns();
+            let timer = core.poll_timeout();
+            let until = timer
+                .unwrap_or(u64::MAX)
+                .min(shell.beacon.next_due())
+                .min(now.saturating_add(nanos(wake.idle())));
+            wake.wait(until, timer.is_some_and(|t| t <= until));
+        }
+        let woke = monotonic_ns();
+        if shell.supervisor_died() {
+            shell.journal.supervisor_gone(woke);
+            core.handle_supervisor_gone(woke);
+        }
+        ports.close_unused(core);
+        let journal = &mut shell.journal;
+        ports.receive_budgeted(
+            polled,
+            |t| wake.budget(t),
+            |m| {
+                journal.message(&m, woke);
+                core.handle_message(&m, woke);
+            },
+        )?;
+        if core.poll_timeout().is_some_and(|t| t <= woke) {
+            journal.timeout(woke);
+            core.handle_timeout(woke);
+        }
+        let mut exit = None;
+        loop {
+            for &topic in polled {
+                if core.wants(topic) {
+                    let journal = &mut shell.journal;
+                    ports.receive_topic(topic, |m| {
+                        journal.message(&m, woke);
+                        core.handle_message(&m, woke);
+                    })?;
+                }
+            }
+            let o = core.poll_output();
+            shell.journal.poll(o.is_some());
+            let Some(o) = o else { break };
+            match o {
+                Output::Publish(m) => {
+                    ports.publish(&m)?;
+                    wake.published(&m);
+                    let now = monotonic_ns();
+                    shell.journal.published(now);
+                    if m.cycle().is_some() {
+                        shell.beacon.record_latency(now - woke);
+                    }
+                }
+                Output::Log(l) => shell.say(&l),
+                Output::Exit(e) => exit = exit.or(Some(e)),
+                // not asked of the cores this loop drives
+                Output::Send(_)
+                | Output::Spawn(_)
+                | Output::Signal(..)
+                | Output::StatusPublished => {}
+            }
+        }
+        if let Some(e) = exit {
+            return Ok(e);
+        }
+        match core.waits_for() {
+            Some(topic) if !asked => {
+                asked = true;
+                look_again = wake.wait_for(topic);
+            }
+            Some(_) => {}
+            None => asked = false,
+        }
+        shell.publish_journal();
+        shell.beacon.tick(&core.status());
+    }
+    Ok(Exit::Done)
+}
