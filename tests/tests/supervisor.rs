@@ -517,6 +517,22 @@ fn a_second_process_of_an_identity_is_refused_and_watchers_cannot_block_a_safe_s
         stderr.contains("`muscle-node-3` already runs") && stderr.contains("(pid "),
         "{stderr}"
     );
+    // a second supervisor of the system: refused before it touches anything, the run's
+    // folder it was given not made
+    let second_out = out_dir("t2");
+    let second = supervisor(&prefix, &second_out, "lockstep", 500)
+        .output()
+        .expect("supervisor runs");
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "`supervisor` already runs on system `{prefix}` (pid {})",
+            sup.id()
+        )),
+        "{stderr}"
+    );
+    assert!(!second_out.exists(), "{}", second_out.display());
     // watchers: more than any service's spare subscribers
     let watchers: Vec<std::process::Child> = (0..6)
         .map(|_| {

@@ -73,6 +73,7 @@ fn run_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
 fn run() -> anyhow::Result<std::process::ExitCode> {
     let args: Args = exit_status::parse();
     let robot = Robot::from_file(&args.system.robot).bad_input()?;
+    let _claim = runtime::claim::Claim::take(&args.system.prefix, "tool-recorder")?;
     let rt = Runtime::new("tool-recorder", &args.system.prefix)?;
     let mut ports = Ports::subscribing(&rt, &recording::RECORDED_TOPICS, runtime::Depth::Recorder)?;
     let can = rt.subscriber(CAN_BUS)?;

@@ -310,6 +310,8 @@ fn run() -> anyhow::Result<Ending> {
         }
         return Ok(Ending::Completed);
     }
+    // one supervisor per system: a second one is refused before it touches anything
+    let _claim = runtime::claim::Claim::take(&dep.system.prefix, "supervisor")?;
     let out = if let Some(o) = &args.out {
         runtime::run_folder::claim_run_folder(o).bad_input()?;
         o.clone()

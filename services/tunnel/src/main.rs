@@ -186,6 +186,7 @@ fn info(text: &str) {
 }
 
 fn robot(args: &SideArgs, config: &TunnelConfig) -> anyhow::Result<()> {
+    let _claim = runtime::claim::Claim::take(&args.prefix, ROBOT_TUNNEL)?;
     let rt = Runtime::new(ROBOT_TUNNEL, &args.prefix)?;
     let link = Runtime::new_at(
         &format!("{ROBOT_TUNNEL}-link"),
@@ -268,6 +269,7 @@ fn robot(args: &SideArgs, config: &TunnelConfig) -> anyhow::Result<()> {
 
 fn remote(args: &SideArgs, config: &TunnelConfig) -> anyhow::Result<()> {
     let name = format!("{ROBOT_TUNNEL}-remote");
+    let _claim = runtime::claim::Claim::take(&args.prefix, &name)?;
     let rt = Runtime::new(&name, &args.prefix)?;
     let link = Runtime::new_at(&format!("{name}-link"), &args.prefix, ServiceRoot::Link)?;
     let mut mirror = Mirror::open(&link, &rt, &config.topics)?;
