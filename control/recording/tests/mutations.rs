@@ -39,7 +39,7 @@ fn made() -> Vec<u8> {
     let mut r = Recording::new(&mut buf, &run()).expect("a recording");
     for i in 0..1000u64 {
         let m = if i % 2 == 0 {
-            Message::SupervisorStatus(Box::new(SupervisorStatus {
+            Message::SupervisorStatus(std::sync::Arc::new(SupervisorStatus {
                 time_ns: i * 1_000_000,
                 safety_state: SafetyState::Running.code(),
                 reason: text_field(&format!("cycle {i}")),

@@ -124,10 +124,10 @@ impl Core for IgnoresSafeStops {
         if let Message::SupervisorStatus(s) = message
             && s.safety_state() == Ok(SafetyState::SafeStop)
         {
-            let mut running = s.clone();
+            let mut running = **s;
             running.safety_state = SafetyState::Running.code();
             self.0
-                .handle_message(&Message::SupervisorStatus(running), now);
+                .handle_message(&Message::SupervisorStatus(running.into()), now);
         } else {
             self.0.handle_message(message, now);
         }

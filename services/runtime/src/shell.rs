@@ -515,7 +515,7 @@ any_port! {
     MuscleReferences / MuscleReferences(shared_types::MuscleReferences) = MUSCLE_REFERENCES, |k: &mut Keep<_>, m| Message::MuscleReferences(k.wrap(m));
     MuscleCommands / MuscleCommand(shared_types::MuscleCommand) = MUSCLE_COMMANDS, |_: &mut Keep<_>, m| Message::MuscleCommand(m);
     Heartbeat / Heartbeat(shared_types::Heartbeat) = HEARTBEAT, |_: &mut Keep<_>, m| Message::Heartbeat(m);
-    SupervisorStatus / SupervisorStatus(shared_types::SupervisorStatus) = SUPERVISOR_STATUS, |_: &mut Keep<_>, m| Message::SupervisorStatus(Box::new(m));
+    SupervisorStatus / SupervisorStatus(shared_types::SupervisorStatus) = SUPERVISOR_STATUS, |k: &mut Keep<_>, m| Message::SupervisorStatus(k.wrap(m));
     SupervisorEvents / SupervisorEvent(shared_types::SupervisorEvent) = SUPERVISOR_EVENTS, |_: &mut Keep<_>, m| Message::SupervisorEvent(m);
     Faults / Fault(shared_types::FaultRequest) = FAULTS, |_: &mut Keep<_>, m| Message::Fault(m);
     DriverStatus / DriverStatus(shared_types::DriverStatus) = DRIVER_STATUS, |_: &mut Keep<_>, m| Message::DriverStatus(m);

@@ -491,7 +491,7 @@ pub fn read_message(topic: Topic, v: &Value) -> Result<Message, JsonError> {
         Topic::MuscleCommands => Message::MuscleCommand(MuscleCommand::read_json(v)?),
         Topic::Heartbeat => Message::Heartbeat(Heartbeat::read_json(v)?),
         Topic::SupervisorStatus => {
-            Message::SupervisorStatus(Box::new(SupervisorStatus::read_json(v)?))
+            Message::SupervisorStatus(std::sync::Arc::new(SupervisorStatus::read_json(v)?))
         }
         Topic::SupervisorEvents => Message::SupervisorEvent(SupervisorEvent::read_json(v)?),
         Topic::Faults => Message::Fault(FaultRequest::read_json(v)?),

@@ -457,7 +457,7 @@ pub enum Message {
     MuscleReferences(Arc<MuscleReferences>),
     MuscleCommand(MuscleCommand),
     Heartbeat(Heartbeat),
-    SupervisorStatus(Box<SupervisorStatus>),
+    SupervisorStatus(Arc<SupervisorStatus>),
     SupervisorEvent(SupervisorEvent),
     Fault(FaultRequest),
     DriverStatus(DriverStatus),

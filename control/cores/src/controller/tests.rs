@@ -177,12 +177,12 @@ fn a_joint_error_beyond_the_safety_bound_while_running_raises_the_alarm() {
         process_count: 0,
         processes: [shared_types::ProcessStatus::default(); shared_types::MAX_PROCESSES],
     };
-    c.handle_message(&Message::SupervisorStatus(Box::new(st)), 0);
+    c.handle_message(&Message::SupervisorStatus(std::sync::Arc::new(st)), 0);
     assert_eq!(c.status().alarm, Alarm::None);
 }
 
 fn status(state: shared_types::SafetyState) -> Message {
-    Message::SupervisorStatus(Box::new(shared_types::SupervisorStatus {
+    Message::SupervisorStatus(std::sync::Arc::new(shared_types::SupervisorStatus {
         time_ns: 0,
         safety_state: state.code(),
         reason: [0; 96],

@@ -393,15 +393,17 @@ impl SupervisorCore {
         self.last_status = Some(now);
         let (processes, process_count) = self.table.statuses(now);
         self.out
-            .publish(Message::SupervisorStatus(Box::new(SupervisorStatus {
-                time_ns: now,
-                safety_state: self.machine.state().code(),
-                reason: text_field(self.machine.reason()),
-                controller: self.controller.code(),
-                events: self.events,
-                process_count,
-                processes,
-            })));
+            .publish(Message::SupervisorStatus(std::sync::Arc::new(
+                SupervisorStatus {
+                    time_ns: now,
+                    safety_state: self.machine.state().code(),
+                    reason: text_field(self.machine.reason()),
+                    controller: self.controller.code(),
+                    events: self.events,
+                    process_count,
+                    processes,
+                },
+            )));
         self.out.push(Output::StatusPublished);
     }
 

@@ -19,7 +19,7 @@ fn run() -> RunInfo {
 }
 
 fn status(state: SafetyState) -> Message {
-    Message::SupervisorStatus(Box::new(SupervisorStatus {
+    Message::SupervisorStatus(std::sync::Arc::new(SupervisorStatus {
         time_ns: 5,
         safety_state: state.code(),
         reason: text_field("because"),

@@ -261,7 +261,7 @@ fn every_topic_has_a_schema_its_messages_meet() {
             voltage_v: -24.0,
         }),
         Message::Heartbeat(Heartbeat::new("sim", 1)),
-        Message::SupervisorStatus(Box::new(status)),
+        Message::SupervisorStatus(std::sync::Arc::new(status)),
         Message::SupervisorEvent(SupervisorEvent {
             seq: 0,
             time_ns: 0,
