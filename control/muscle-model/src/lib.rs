@@ -245,12 +245,20 @@ impl MuscleModel {
 
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ModelError> {
         let path = path.as_ref();
-        let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ModelError::Read {
-            file: file.clone(),
+            file: path.display().to_string(),
             error: source,
         })?;
-        let model: MuscleModel = serde_json::from_str(&text).map_err(|e| ModelError::Parse {
+        Self::from_json_str(&text, path)
+    }
+
+    /// As [`load`](Self::load), from the file's text (`path` names it in errors).
+    ///
+    /// # Errors
+    /// Not a model's JSON, or a model that does not hold together.
+    pub fn from_json_str(text: &str, path: impl AsRef<Path>) -> Result<Self, ModelError> {
+        let file = path.as_ref().display().to_string();
+        let model: MuscleModel = serde_json::from_str(text).map_err(|e| ModelError::Parse {
             file: file.clone(),
             message: e.to_string(),
         })?;

@@ -15,12 +15,14 @@
 use std::collections::BTreeMap;
 use std::io::Cursor;
 
+use cores::journal::Journal;
 use rand::{RngExt as _, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use recording::replay::Recorded;
 use recording::{Reading, Recording, RunInfo};
 use shared_types::{
-    MAX_PROCESSES, Message, MuscleCommand, ProcessStatus, SafetyState, SupervisorStatus, text_field,
+    MAX_PROCESSES, Message, MuscleCommand, ProcessStart, ProcessStatus, SafetyState,
+    SupervisorStatus, text_field,
 };
 
 fn run() -> RunInfo {
@@ -56,6 +58,26 @@ fn made() -> Vec<u8> {
             })
         };
         r.record(&m, 1_000 + i * 1_000_000).expect("recorded");
+    }
+    // a muscle node's start and its journal: what a replay reads
+    let start = ProcessStart::new(
+        "muscle-node-3",
+        77,
+        5,
+        250_000_000,
+        &["--muscle".into(), "3".into()],
+    );
+    r.record(&Message::ProcessStart(Box::new(start)), 1_000)
+        .expect("recorded");
+    let mut journal = Journal::new("muscle-node-3", 77);
+    for i in 0..300u64 {
+        journal.input(shared_types::Topic::MuscleCommands, i, i * 1_000_000);
+        journal.poll(i % 3 == 0);
+        journal.timeout(i * 1_000_000 + 1);
+        while let Some(b) = journal.poll_batch() {
+            r.record(&Message::Journal(Box::new(b)), 2_000 + i)
+                .expect("recorded");
+        }
     }
     let files = [("robot.toml".to_owned(), b"[robot]\nname = \"x\"\n".to_vec())];
     r.finish(&files, &BTreeMap::new()).expect("finished");
