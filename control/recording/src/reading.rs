@@ -3,7 +3,6 @@
 
 use std::collections::BTreeMap;
 
-use mcap::read::{LinearReader, Options};
 use serde_json::Value;
 use shared_types::Message;
 use shared_types::json::{self, JsonError};
@@ -100,9 +99,8 @@ impl<'a> Reading<'a> {
             truncated: None,
         };
         let mut header = false;
-        let reader = LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into())
-            .map_err(|e| ReadError::Damaged(e.to_string()))?;
-        for record in reader {
+        // the records of the file itself (a chunk's left packed): the header, the metadata
+        for record in BoundedRecords::new(bytes, false) {
             match record {
                 Ok(mcap::records::Record::Header(h)) => {
                     header = true;
@@ -119,13 +117,15 @@ impl<'a> Reading<'a> {
                 }
                 Ok(_) => {}
                 Err(e) => {
-                    r.truncated = Some(e.to_string());
+                    r.truncated = Some(e);
                     break;
                 }
             }
         }
         if !header {
-            return Err(ReadError::Damaged("no header record".into()));
+            return Err(ReadError::Damaged(
+                r.truncated.unwrap_or_else(|| "no header record".into()),
+            ));
         }
         if r.profile != PROFILE {
             return Err(ReadError::OtherProfile(r.profile));
@@ -165,7 +165,7 @@ impl<'a> Reading<'a> {
     /// chunk, so a damaged length there (a chunk's or a message's) made it reserve what the
     /// file said, up to exabytes, and abort.
     pub fn stream(&self) -> impl Iterator<Item = Result<RecordedMessage, String>> + 'a {
-        let mut records = Some(BoundedRecords::new(self.bytes));
+        let mut records = Some(BoundedRecords::new(self.bytes, true));
         let mut topics: BTreeMap<u16, String> = BTreeMap::new();
         std::iter::from_fn(move || {
             loop {
@@ -192,7 +192,7 @@ impl<'a> Reading<'a> {
                         }
                     }
                     Ok(_) => continue,
-                    Err(e) => e.to_string(),
+                    Err(e) => e,
                 };
                 records = None;
                 return Some(Err(failed));
@@ -209,21 +209,23 @@ pub fn record_length_limit(file_len: usize) -> usize {
     file_len.max(16 << 20)
 }
 
-/// Every record of an MCAP file, a chunk's unpacked in its place, each no longer than
-/// [`record_length_limit`].
+/// Every record of an MCAP file (a chunk's unpacked in its place, or the chunk itself), each
+/// no longer than [`record_length_limit`] and each length inside it within it
+/// ([`lengths_fit`]) before the `mcap` crate parses it.
 struct BoundedRecords<'a> {
     buf: &'a [u8],
     reader: mcap::sans_io::linear_reader::LinearReader,
 }
 
 impl<'a> BoundedRecords<'a> {
-    fn new(buf: &'a [u8]) -> Self {
+    fn new(buf: &'a [u8], unpack_chunks: bool) -> Self {
         use mcap::sans_io::linear_reader::{LinearReader as SansIo, LinearReaderOptions};
         Self {
             buf,
             reader: SansIo::new_with_options(
                 LinearReaderOptions::default()
                     .with_skip_end_magic(true)
+                    .with_emit_chunks(!unpack_chunks)
                     .with_record_length_limit(record_length_limit(buf.len())),
             ),
         }
@@ -231,7 +233,7 @@ impl<'a> BoundedRecords<'a> {
 }
 
 impl Iterator for BoundedRecords<'_> {
-    type Item = mcap::McapResult<mcap::records::Record<'static>>;
+    type Item = Result<mcap::records::Record<'static>, String>;
 
     fn next(&mut self) -> Option<Self::Item> {
         use mcap::sans_io::linear_reader::LinearReadEvent;
@@ -244,13 +246,189 @@ impl Iterator for BoundedRecords<'_> {
                     self.buf = &self.buf[len..];
                 }
                 Ok(LinearReadEvent::Record { data, opcode }) => {
+                    if let Err(why) = lengths_fit(opcode, data) {
+                        return Some(Err(why));
+                    }
                     return Some(
-                        mcap::parse_record(opcode, data).map(mcap::records::Record::into_owned),
+                        mcap::parse_record(opcode, data)
+                            .map(mcap::records::Record::into_owned)
+                            .map_err(|e| e.to_string()),
                     );
                 }
-                Err(e) => return Some(Err(e)),
+                Err(e) => return Some(Err(e.to_string())),
             }
         }
         None
+    }
+}
+
+/// A record's body read field by field, only to see that every length in it fits.
+struct Fields<'a>(&'a [u8]);
+
+impl<'a> Fields<'a> {
+    fn take(&mut self, n: u64) -> Option<&'a [u8]> {
+        let n = usize::try_from(n).ok().filter(|&n| n <= self.0.len())?;
+        let (head, rest) = self.0.split_at(n);
+        self.0 = rest;
+        Some(head)
+    }
+
+    fn skip(&mut self, n: u64) -> Option<()> {
+        self.take(n).map(|_| ())
+    }
+
+    fn u32(&mut self) -> Option<u32> {
+        self.take(4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+
+    fn u64(&mut self) -> Option<u64> {
+        self.take(8).map(|b| {
+            let mut a = [0; 8];
+            a.copy_from_slice(b);
+            u64::from_le_bytes(a)
+        })
+    }
+
+    /// A string or byte array with a u32 length.
+    fn string(&mut self) -> Option<()> {
+        let n = self.u32()?;
+        self.skip(u64::from(n))
+    }
+
+    /// A map of strings to strings (its u32 length in bytes, then the entries).
+    fn string_map(&mut self) -> Option<()> {
+        let n = self.u32()?;
+        let mut entries = Fields(self.take(u64::from(n))?);
+        while !entries.0.is_empty() {
+            entries.string()?;
+            entries.string()?;
+        }
+        Some(())
+    }
+
+    /// A map or array of fixed-size entries (its u32 length in bytes).
+    fn fixed(&mut self) -> Option<()> {
+        let n = self.u32()?;
+        self.skip(u64::from(n))
+    }
+}
+
+/// Whether every length inside a record of `opcode` (its strings, maps, arrays and data)
+/// lies within its body, and a chunk's unpacked size within [`record_length_limit`] of the
+/// file: the `mcap` crate reserves what a length says before it reads (a string's `u32` made
+/// it reserve 4 GiB of a 150 KB file), and an allocation the machine cannot back aborts.
+fn lengths_fit(opcode: u8, body: &[u8]) -> Result<(), String> {
+    let mut f = Fields(body);
+    let fits = match opcode {
+        // header: profile, library
+        0x01 => f.string().and_then(|()| f.string()),
+        // schema: id, name, encoding, data
+        0x03 => f
+            .skip(2)
+            .and_then(|()| f.string())
+            .and_then(|()| f.string())
+            .and_then(|()| f.string()),
+        // channel: id, schema id, topic, message encoding, metadata
+        0x04 => f
+            .skip(4)
+            .and_then(|()| f.string())
+            .and_then(|()| f.string())
+            .and_then(|()| f.string_map()),
+        // chunk: start, end, uncompressed size and crc, compression, records
+        0x06 => f.skip(16).and_then(|()| f.u64()).and_then(|unpacked| {
+            let limit = record_length_limit(body.len());
+            (usize::try_from(unpacked).is_ok_and(|u| u <= limit))
+                .then_some(())
+                .and_then(|()| f.skip(4))
+                .and_then(|()| f.string())
+                .and_then(|()| f.u64())
+                .and_then(|n| f.skip(n))
+        }),
+        // message index: channel, records
+        0x07 => f.skip(2).and_then(|()| f.fixed()),
+        // chunk index: times, offset, length, message index offsets, its length, compression
+        0x08 => f
+            .skip(32)
+            .and_then(|()| f.fixed())
+            .and_then(|()| f.skip(8))
+            .and_then(|()| f.string()),
+        // attachment: times, name, media type, data
+        0x09 => f
+            .skip(16)
+            .and_then(|()| f.string())
+            .and_then(|()| f.string())
+            .and_then(|()| f.u64())
+            .and_then(|n| f.skip(n)),
+        // attachment index: offset, length, times, size, name, media type
+        0x0A => f
+            .skip(40)
+            .and_then(|()| f.string())
+            .and_then(|()| f.string()),
+        // statistics: counts and times, then the per-channel counts
+        0x0B => f.skip(42).and_then(|()| f.fixed()),
+        // metadata: name, entries
+        0x0C => f.string().and_then(|()| f.string_map()),
+        // metadata index: offset, length, name
+        0x0D => f.skip(16).and_then(|()| f.string()),
+        // footer, message, summary offset, data end, and records of later versions: no
+        // length inside that the crate reserves by
+        _ => Some(()),
+    };
+    fits.ok_or_else(|| {
+        format!(
+            "record 0x{opcode:02x} of {} bytes: a length inside it reaches past its end",
+            body.len()
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The MCAP magic and a header record whose profile string says it is `len` bytes long.
+    fn header_saying(len: u32) -> Vec<u8> {
+        let mut body = len.to_le_bytes().to_vec();
+        body.extend_from_slice(b"anthrob");
+        body.extend_from_slice(&0u32.to_le_bytes());
+        let mut b = mcap::MAGIC.to_vec();
+        b.push(0x01);
+        b.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        b.extend_from_slice(&body);
+        b
+    }
+
+    #[test]
+    fn a_length_inside_a_record_past_its_end_is_refused_before_it_is_reserved() {
+        // found by `cargo fuzz run mcap_reading`: the crate reserved 4 GiB for this string
+        let Err(ReadError::Damaged(why)) = Reading::open(&header_saying(u32::MAX)) else {
+            panic!("opened");
+        };
+        assert!(
+            why.contains("record 0x01 of 15 bytes: a length inside it reaches past its end"),
+            "{why}"
+        );
+        // one that fits is read as a header (of another profile)
+        assert!(lengths_fit(0x01, &header_saying(7)[9..]).is_ok());
+        // every kind of length, one byte too long
+        let string = |n: u32, s: &[u8]| [n.to_le_bytes().as_slice(), s].concat();
+        assert!(lengths_fit(0x0C, &[string(2, b"ab"), string(0, b"")].concat()).is_ok());
+        assert!(lengths_fit(0x0C, &[string(2, b"ab"), string(9, b"12345678")].concat()).is_err());
+        let chunk = |unpacked: u64| {
+            [
+                [0u8; 16].as_slice(),
+                &unpacked.to_le_bytes(),
+                &[0; 4],
+                &string(4, b"zstd"),
+                &0u64.to_le_bytes(),
+            ]
+            .concat()
+        };
+        assert!(lengths_fit(0x06, &chunk(256 * 1024)).is_ok());
+        assert!(
+            lengths_fit(0x06, &chunk(u64::MAX)).is_err(),
+            "unpacks to more than the limit"
+        );
     }
 }
