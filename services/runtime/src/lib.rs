@@ -163,6 +163,7 @@ impl Runtime {
             eprintln!("{name}: warning: {w}");
         }
         let config = system_config(prefix)?;
+        make_management_segment(&config)?;
         let node_name = NodeName::new(name).map_err(|_| RuntimeError::Name(name.to_owned()))?;
         let node = NodeBuilder::new()
             .name(&node_name)
@@ -647,8 +648,65 @@ pub fn leftovers(prefix: &str) -> Vec<String> {
         .unwrap_or_default()
 }
 
-/// iceoryx2 creates its management segment readable and writable by everyone (mode 666,
-/// whatever the umask); the system's is its owner's only.
+/// The management segment's contents as iceoryx2 lays them out (`GlobalManagementSegment`'s
+/// state: the counter that numbers its nodes).
+#[derive(Debug, Default, iceoryx2::prelude::ZeroCopySend)]
+#[repr(C)]
+struct ManagementState {
+    node_counter: iceoryx2_bb_concurrency::atomic::AtomicU32,
+}
+
+/// Makes iceoryx2's management segment of the system (if it is not there yet) with the
+/// owner's permissions only. iceoryx2 makes it for "global access", readable and writable by
+/// everyone, whatever the umask, and a chmod after it leaves a moment in which another user
+/// could open it and keep it; one made here, with iceoryx2's name, layout and version, is one
+/// iceoryx2 opens as its own (`iceoryx2-cal`'s persistent dynamic storage, as it uses it).
+///
+/// # Errors
+/// It cannot be made or opened (another user's, of another iceoryx2 version).
+fn make_management_segment(config: &Config) -> Result<(), RuntimeError> {
+    use iceoryx2::prelude::SemanticString as _;
+    use iceoryx2_cal::dynamic_storage::{DynamicStorage, DynamicStorageBuilder};
+    use iceoryx2_cal::named_concept::{
+        NamedConceptBuilder, NamedConceptConfiguration, NamedConceptMgmt,
+    };
+    type Storage = iceoryx2_cal::dynamic_storage::recommended::PersistentIpc<ManagementState>;
+    let failed = |what: &str| RuntimeError::Node {
+        name: "management segment".to_owned(),
+        message: what.to_owned(),
+    };
+    let version = iceoryx2_bb_elementary::package_version::PackageVersion::get();
+    let mut suffix = config.global.node.global_mgmt_suffix;
+    suffix
+        .insert_bytes(
+            0,
+            format!(
+                ".{}_{}_{}",
+                version.major(),
+                version.minor(),
+                version.patch()
+            )
+            .as_bytes(),
+        )
+        .map_err(|e| failed(&format!("{e:?}")))?;
+    let storage_config = <Storage as NamedConceptMgmt>::Configuration::default()
+        .prefix(&config.global.prefix)
+        .suffix(&suffix)
+        .path_hint(config.global.root_path());
+    let name = FileName::new(b"node").map_err(|e| failed(&format!("{e:?}")))?;
+    <Storage as DynamicStorage<ManagementState>>::Builder::new(&name)
+        .has_ownership(false)
+        .config(&storage_config)
+        .timeout(config.global.creation_timeout)
+        .enable_global_access(false)
+        .initializer(|_, _| true)
+        .open_or_create()
+        .map(drop)
+        .map_err(|e| failed(&format!("{e:?}")))
+}
+
+/// A management segment made before this build made its own (by iceoryx2, mode 666) is made
+/// its owner's only.
 fn restrict_management_file(prefix: &str) {
     use std::os::unix::fs::PermissionsExt as _;
     let start = format!("anthrob_{prefix}_");
