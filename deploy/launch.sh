@@ -105,9 +105,12 @@ fi
 if [ -z "$bin" ]; then
     bin=target/release
     echo "launch.sh: building (cargo build --release; the first build takes minutes)"
-    # every binary the README names, the dashboard's too
-    cargo build --release --bins -p supervisor -p sim -p can-gateway -p planner -p observer \
-        -p controller -p muscle-node -p anthrob -p anthrob-fault -p recorder -p tui -p tunnel
+    # every binary the README names, the dashboard's too; the tunnel (Zenoh, TLS: the heaviest
+    # part of a first build) only for a run that leaves the host
+    packages=(-p supervisor -p sim -p can-gateway -p planner -p observer -p controller
+        -p muscle-node -p anthrob -p anthrob-fault -p recorder -p tui)
+    [ -n "$tunnel" ] && packages+=(-p tunnel)
+    cargo build --release --bins "${packages[@]}"
 else
     echo "launch.sh: the binaries of $bin (nothing built)"
     sup_args+=(--bin-dir "$bin")

@@ -648,6 +648,9 @@ pub fn leftovers(prefix: &str) -> Vec<String> {
         .unwrap_or_default()
 }
 
+/// The type iceoryx2's management segment holds, as its name carries it.
+const MANAGEMENT_STATE_TYPE: &str = "iceoryx2::node::global_management_segment::State";
+
 /// The management segment's contents as iceoryx2 lays them out (`GlobalManagementSegment`'s
 /// state: the counter that numbers its nodes).
 #[derive(Debug, Default, iceoryx2::prelude::ZeroCopySend)]
@@ -689,10 +692,21 @@ fn make_management_segment(config: &Config) -> Result<(), RuntimeError> {
             .as_bytes(),
         )
         .map_err(|e| failed(&format!("{e:?}")))?;
-    let storage_config = <Storage as NamedConceptMgmt>::Configuration::default()
+    let mut storage_config = <Storage as NamedConceptMgmt>::Configuration::default()
         .prefix(&config.global.prefix)
         .suffix(&suffix)
         .path_hint(config.global.root_path());
+    // the segment's name carries its type's: iceoryx2's
+    #[allow(unsafe_code)]
+    // SAFETY: `ManagementState` is laid out as iceoryx2's `State` (`#[repr(C)]`, one
+    // `AtomicU32`), so the segment holds what the name says; the test checks that iceoryx2
+    // opens this one and makes no other
+    unsafe {
+        <Storage as DynamicStorage<ManagementState>>::__internal_set_type_name_in_config(
+            &mut storage_config,
+            MANAGEMENT_STATE_TYPE,
+        );
+    }
     let name = FileName::new(b"node").map_err(|e| failed(&format!("{e:?}")))?;
     <Storage as DynamicStorage<ManagementState>>::Builder::new(&name)
         .has_ownership(false)

@@ -606,16 +606,23 @@ fn an_unfinished_service_is_abandoned_only_when_nobody_can_be_creating_it() {
     assert!(!crate::abandoned_service(0o100_644, old, false));
 }
 
-/// The mode of the management file of `prefix`, if there is one.
-fn management_mode(prefix: &str) -> Option<u32> {
+/// The modes of the management files of `prefix` (one, when iceoryx2 took the one made for
+/// it).
+fn management_modes(prefix: &str) -> Vec<u32> {
     use std::os::unix::fs::PermissionsExt as _;
-    std::fs::read_dir("/dev/shm").ok()?.flatten().find_map(|e| {
-        let name = e.file_name().to_string_lossy().into_owned();
-        (name.starts_with(&format!("anthrob_{prefix}_")) && name.ends_with(".global_mgmt"))
-            .then(|| e.metadata().ok())
-            .flatten()
-            .map(|m| m.permissions().mode() & 0o777)
-    })
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .filter(|e| {
+                    let name = e.file_name().to_string_lossy().into_owned();
+                    name.starts_with(&format!("anthrob_{prefix}_"))
+                        && name.ends_with(".global_mgmt")
+                })
+                .filter_map(|e| e.metadata().ok())
+                .map(|m| m.permissions().mode() & 0o777)
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 #[test]
@@ -627,13 +634,13 @@ fn the_management_segment_is_the_owners_only_from_its_first_moment() {
         .config(&config)
         .create::<ipc::Service>()
         .unwrap();
-    assert_eq!(management_mode(&theirs), Some(0o666), "iceoryx2 changed");
+    assert_eq!(management_modes(&theirs), [0o666], "iceoryx2 changed");
     drop(node);
     remove_management_file(&theirs);
     // made here first: the owner's only, and iceoryx2 takes it as its own
     let ours = prefix("mg1");
     make_management_segment(&system_config(&ours).unwrap()).unwrap();
-    assert_eq!(management_mode(&ours), Some(0o600));
+    assert_eq!(management_modes(&ours), [0o600]);
     {
         let a = Runtime::new("gateway", &ours).unwrap();
         let b = Runtime::new("observer", &ours).unwrap();
@@ -643,10 +650,11 @@ fn the_management_segment_is_the_owners_only_from_its_first_moment() {
             .send_copy(shared_types::JointState::default())
             .unwrap();
         assert!(subscriber.receive().unwrap().is_some());
-        assert_eq!(management_mode(&ours), Some(0o600));
+        // iceoryx2 opened the one made for it: no other, none 666 even for a moment
+        assert_eq!(management_modes(&ours), [0o600]);
         // made again (every process makes it): opened, unchanged
         make_management_segment(&system_config(&ours).unwrap()).unwrap();
     }
-    assert_eq!(management_mode(&ours), Some(0o600));
+    assert_eq!(management_modes(&ours), [0o600]);
     remove_management_file(&ours);
 }
