@@ -104,7 +104,7 @@ fi
 
 if [ -z "$bin" ]; then
     bin=target/release
-    echo "launch.sh: building (cargo build --release; the first build takes minutes)"
+    echo "launch.sh: building (cargo build --release; the first build takes minutes: 7 on 2 cores)"
     # every binary the README names, the dashboard's too; the tunnel (Zenoh, TLS: the heaviest
     # part of a first build) only for a run that leaves the host
     packages=(-p supervisor -p sim -p can-gateway -p planner -p observer -p controller
