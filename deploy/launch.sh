@@ -109,7 +109,7 @@ if [ -z "$bin" ]; then
     # part of a first build) only for a run that leaves the host
     packages=(-p supervisor -p sim -p can-gateway -p planner -p observer -p controller
         -p muscle-node -p anthrob -p anthrob-fault -p recorder -p tui)
-    [ -n "$tunnel" ] && packages+=(-p tunnel)
+    if [ -n "$tunnel" ]; then packages+=(-p tunnel); fi
     cargo build --release --bins "${packages[@]}"
 else
     echo "launch.sh: the binaries of $bin (nothing built)"
