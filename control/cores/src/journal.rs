@@ -19,14 +19,19 @@ use crate::Nanos;
 /// (their buffers' depth) is some 200 entries, which fill 4.
 pub const READY_BATCHES: usize = 8;
 
+/// Where full batch `seq` waits.
+fn slot(seq: u64) -> usize {
+    (seq % READY_BATCHES as u64) as usize
+}
+
 /// A process's journal being written.
 #[derive(Debug, Clone)]
 pub struct Journal {
     batch: JournalBatch,
-    /// Full batches not yet taken, the oldest at `ready_head`.
+    /// Full batches not yet taken: those of `oldest_ready..batch.seq`, batch `s` in slot
+    /// `s % READY_BATCHES`.
     ready: [JournalBatch; READY_BATCHES],
-    ready_head: usize,
-    ready_len: usize,
+    oldest_ready: u64,
     lost_batches: u64,
     /// Off: nothing is written (a run that will not be replayed; the journal's A/B).
     on: bool,
@@ -40,8 +45,7 @@ impl Journal {
         Self {
             batch,
             ready: [batch; READY_BATCHES],
-            ready_head: 0,
-            ready_len: 0,
+            oldest_ready: batch.seq,
             lost_batches: 0,
             on: true,
         }
@@ -65,13 +69,11 @@ impl Journal {
         };
         self.batch.count += 1;
         if usize::from(self.batch.count) == JOURNAL_BATCH {
-            if self.ready_len == READY_BATCHES {
-                self.ready_head = (self.ready_head + 1) % READY_BATCHES;
-                self.ready_len -= 1;
+            if self.waiting() == READY_BATCHES as u64 {
+                self.oldest_ready += 1;
                 self.lost_batches += 1;
             }
-            self.ready[(self.ready_head + self.ready_len) % READY_BATCHES] = self.batch;
-            self.ready_len += 1;
+            self.ready[slot(self.batch.seq)] = self.batch;
             self.batch.seq += 1;
             self.batch.count = 0;
         }
@@ -108,10 +110,9 @@ impl Journal {
         if !self.on {
             return;
         }
-        let newest_ready = (self.ready_head + self.ready_len + READY_BATCHES - 1) % READY_BATCHES;
         let last = match usize::from(self.batch.count) {
-            0 if self.ready_len == 0 => None,
-            0 => Some(&mut self.ready[newest_ready].entries[JOURNAL_BATCH - 1]),
+            0 if self.waiting() == 0 => None,
+            0 => Some(&mut self.ready[slot(self.batch.seq - 1)].entries[JOURNAL_BATCH - 1]),
             n => Some(&mut self.batch.entries[n - 1]),
         };
         if let Some(e) = last.filter(|e| e.kind == JournalKind::Poll.code()) {
@@ -121,13 +122,17 @@ impl Journal {
 
     /// The oldest full batch to publish.
     pub fn poll_batch(&mut self) -> Option<JournalBatch> {
-        if self.ready_len == 0 {
+        if self.waiting() == 0 {
             return None;
         }
-        let b = self.ready[self.ready_head];
-        self.ready_head = (self.ready_head + 1) % READY_BATCHES;
-        self.ready_len -= 1;
+        let b = self.ready[slot(self.oldest_ready)];
+        self.oldest_ready += 1;
         Some(b)
+    }
+
+    /// Full batches not yet taken.
+    fn waiting(&self) -> u64 {
+        self.batch.seq - self.oldest_ready
     }
 
     /// At the end: the full batches that wait, oldest first, then what the current one holds.

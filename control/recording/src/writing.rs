@@ -374,6 +374,10 @@ impl<W: Write + Seek> Recording<W> {
     /// many as the recorder's buffer holds (`ServiceSpec::recorder_buffer`, per publisher)
     /// found it full: the gap before its first sample of this drain is the recorder's.
     pub fn end_drain(&mut self, topic: Topic, received: usize) {
+        // a drain that took nothing of the topic began no stream's count
+        if received == 0 {
+            return;
+        }
         let depth = topic.spec().recorder_buffer;
         if received >= depth {
             Self::count(&mut self.stats.full_drains, &self.channels[&topic].1);

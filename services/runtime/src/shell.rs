@@ -626,6 +626,22 @@ impl core::fmt::Debug for Ports {
     }
 }
 
+/// Hands at most `limit` messages waiting on `s` (of `topic`) to `f`.
+fn drain(
+    topic: Topic,
+    s: &mut AnySubscriber,
+    limit: u32,
+    f: &mut impl FnMut(Message),
+) -> Result<(), RuntimeError> {
+    for _ in 0..limit {
+        let Some(m) = s.receive().map_err(|e| service_error(topic, e))? else {
+            break;
+        };
+        f(m);
+    }
+    Ok(())
+}
+
 fn service_error(topic: Topic, message: String) -> RuntimeError {
     RuntimeError::Service {
         service: topic.spec().name.to_owned(),
@@ -680,15 +696,10 @@ impl Ports {
         mut f: impl FnMut(Message),
     ) -> Result<(), RuntimeError> {
         for (topic, sub) in &mut self.inputs {
-            let Some(s) = sub.as_mut() else { continue };
-            if except.contains(topic) {
-                continue;
-            }
-            for _ in 0..budget(*topic) {
-                let Some(m) = s.receive().map_err(|e| service_error(*topic, e))? else {
-                    break;
-                };
-                f(m);
+            if let Some(s) = sub.as_mut()
+                && !except.contains(topic)
+            {
+                drain(*topic, s, budget(*topic), &mut f)?;
             }
         }
         Ok(())
@@ -701,12 +712,10 @@ impl Ports {
         mut f: impl FnMut(Message),
     ) -> Result<(), RuntimeError> {
         for (t, sub) in &mut self.inputs {
-            if *t != topic {
-                continue;
-            }
-            let Some(s) = sub.as_mut() else { continue };
-            while let Some(m) = s.receive().map_err(|e| service_error(*t, e))? {
-                f(m);
+            if let Some(s) = sub.as_mut()
+                && *t == topic
+            {
+                drain(topic, s, u32::MAX, &mut f)?;
             }
         }
         Ok(())
