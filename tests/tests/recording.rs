@@ -126,16 +126,17 @@ fn replay(run: &Path) -> (Option<i32>, String) {
     )
 }
 
-/// A replay that found every output of the observer, the controller and the eight muscle
-/// nodes as recorded, with at least `outputs_per_node` commands compared for each node.
+/// A replay that found every output of the sim, the observer, the controller and the eight
+/// muscle nodes as recorded, with at least `outputs_per_node` commands compared for each node
+/// (and the sim's frames and messages among the outputs).
 fn assert_bit_identical(run: &Path, outputs_per_node: u64) {
     let (code, said) = replay(run);
     assert_eq!(code, Some(0), "{said}");
     assert!(
-        said.contains("10 processes replayed: every output bit-identical"),
+        said.contains("11 processes replayed: every output bit-identical"),
         "{said}"
     );
-    for name in ["observer", "controller"]
+    for name in ["sim", "observer", "controller"]
         .into_iter()
         .map(String::from)
         .chain((0..8).map(|i| format!("muscle-node-{i}")))
@@ -145,14 +146,19 @@ fn assert_bit_identical(run: &Path, outputs_per_node: u64) {
             .find(|l| l.starts_with(&format!("{name} (pid")))
             .unwrap_or_else(|| panic!("no line of {name}: {said}"));
         assert!(line.ends_with(": bit-identical"), "{line}");
-        if name.starts_with("muscle-node") {
-            let compared: u64 = line
-                .split(" outputs equal")
+        let compared = || -> u64 {
+            line.split(" outputs equal")
                 .next()
                 .and_then(|l| l.rsplit(", ").next())
                 .and_then(|n| n.parse().ok())
-                .unwrap_or_else(|| panic!("no count of outputs: {line}"));
-            assert!(compared >= outputs_per_node, "{compared} compared: {line}");
+                .unwrap_or_else(|| panic!("no count of outputs: {line}"))
+        };
+        if name.starts_with("muscle-node") {
+            assert!(compared() >= outputs_per_node, "{}: {line}", compared());
+        }
+        if name == "sim" {
+            // each cycle: its sensor frames (two) and its ground truth
+            assert!(compared() >= 3 * outputs_per_node, "{}: {line}", compared());
         }
     }
 }

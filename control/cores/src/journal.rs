@@ -89,6 +89,21 @@ impl Journal {
         self.push(JournalKind::Message, Some(topic), key, now);
     }
 
+    /// The core was handed `frame` from the bus.
+    pub fn frame(&mut self, frame: &can_codec::Frame, now: Nanos) {
+        self.push(JournalKind::Frame, None, frame.key(), now);
+    }
+
+    /// The core was told the bus could not be read.
+    pub fn receive_error(&mut self, now: Nanos) {
+        self.push(JournalKind::ReceiveError, None, 0, now);
+    }
+
+    /// The core was told that `frame`, its last output, could not be sent.
+    pub fn send_error(&mut self, frame: &can_codec::Frame, now: Nanos) {
+        self.push(JournalKind::SendError, None, frame.key(), now);
+    }
+
     /// Its timer, at `now`.
     pub fn timeout(&mut self, now: Nanos) {
         self.push(JournalKind::Timeout, None, 0, now);
@@ -183,6 +198,18 @@ pub enum Step {
     },
     Timeout(Nanos),
     SupervisorGone(Nanos),
+    /// Hand it the bus frame whose key ([`can_codec::Frame::key`]) is `key`.
+    Frame {
+        key: u64,
+        time_ns: Nanos,
+    },
+    /// Tell it the bus could not be read (the error's words are not journaled).
+    ReceiveError(Nanos),
+    /// Tell it its last frame (of key `key`) could not be sent.
+    SendError {
+        key: u64,
+        time_ns: Nanos,
+    },
     /// Ask it for its next output; whether it had one.
     Poll {
         gave_output: bool,
@@ -212,6 +239,15 @@ impl TryFrom<&JournalEntry> for Step {
             JournalKind::SupervisorGone => Self::SupervisorGone(e.time_ns),
             JournalKind::Poll => Self::Poll {
                 gave_output: e.key != 0,
+            },
+            JournalKind::Frame => Self::Frame {
+                key: e.key,
+                time_ns: e.time_ns,
+            },
+            JournalKind::ReceiveError => Self::ReceiveError(e.time_ns),
+            JournalKind::SendError => Self::SendError {
+                key: e.key,
+                time_ns: e.time_ns,
             },
         })
     }
@@ -300,6 +336,37 @@ mod tests {
         j.timeout(9);
         j.published(10);
         assert_eq!(j.flush().next().unwrap().entries[0].time_ns, 9);
+    }
+
+    #[test]
+    fn frames_and_bus_errors_are_journaled_by_the_frames_key() {
+        let mut codec = can_codec::Sender::new();
+        let (a, b) = (codec.sync(7), codec.sync(8));
+        assert_ne!(a.key(), b.key(), "another cycle, another key");
+        let mut j = Journal::new("sim", 3);
+        j.frame(&a, 10);
+        j.receive_error(11);
+        j.send_error(&b, 12);
+        let b0 = j.flush().next().unwrap();
+        let steps: Vec<_> = b0
+            .used()
+            .iter()
+            .map(|e| Step::try_from(e).unwrap())
+            .collect();
+        assert_eq!(
+            steps,
+            [
+                Step::Frame {
+                    key: a.key(),
+                    time_ns: 10
+                },
+                Step::ReceiveError(11),
+                Step::SendError {
+                    key: b.key(),
+                    time_ns: 12
+                }
+            ]
+        );
     }
 
     #[test]

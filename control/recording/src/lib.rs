@@ -28,7 +28,9 @@ pub use crate::core::{
     run_log_line,
 };
 pub use reading::{ReadError, Reading, RecordedMessage};
-pub use writing::{LinkGap, RecordError, Recording, RecordingStats, RunInfo, StreamGaps};
+pub use writing::{
+    BUS_FULL_DRAINS, LinkGap, RecordError, Recording, RecordingStats, RunInfo, StreamGaps,
+};
 
 use shared_types::Topic;
 

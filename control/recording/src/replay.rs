@@ -13,11 +13,12 @@
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
 
+use can_codec::Frame;
 use cores::journal::{EntryError, Step};
 use cores::{Core, Output};
 use serde_json::Value;
-use shared_types::json;
-use shared_types::{JournalBatch, Message, ProcessStart, Topic};
+use shared_types::json::{self, Json as _};
+use shared_types::{CanFrame, JournalBatch, Message, ProcessStart, Topic};
 
 use crate::Reading;
 
@@ -47,11 +48,17 @@ fn identity(m: &Message) -> Identity {
     (m.topic(), m.key(), muscle)
 }
 
+/// A frame's place among the bus's: its id, and its cycle and alive counter if it has them.
+type FrameIdentity = (u16, Option<(u32, u8)>);
+
 /// What a replay reads from a recording.
 #[derive(Debug, Default)]
 pub struct Recorded {
     /// The recorded messages of the topics replayed cores take or publish.
     messages: HashMap<Identity, Vec<Message>>,
+    /// The emulated bus's frames, by their key (`Frame::key`), and by their identity.
+    frames: HashMap<u64, Frame>,
+    frames_as: HashMap<FrameIdentity, Vec<Frame>>,
     /// Every process that started, in the order of their starts.
     pub processes: Vec<ProcessRun>,
     /// Journal batches of no process start that was recorded.
@@ -66,9 +73,12 @@ pub enum RecordedError {
 }
 
 /// The topics whose messages a replay needs: what the replayed cores take and publish.
-pub const REPLAYED_TOPICS: [Topic; 10] = [
+pub const REPLAYED_TOPICS: [Topic; 13] = [
     Topic::MuscleSensors,
     Topic::Mocap,
+    Topic::Faults,
+    Topic::DriverStatus,
+    Topic::Truth,
     Topic::JointState,
     Topic::Reference,
     Topic::MuscleReferences,
@@ -88,12 +98,28 @@ impl Recorded {
     pub fn read(reading: &Reading) -> Result<Self, RecordedError> {
         let mut r = Self::default();
         let mut journals: BTreeMap<(String, u32), Vec<JournalBatch>> = BTreeMap::new();
+        let bus_channel = crate::channel_of(Topic::CanBus);
         for (index, m) in reading.stream().enumerate() {
             let error = |reason: String| RecordedError::Message {
                 index: index as u64,
                 reason,
             };
             let m = m.map_err(error)?;
+            if m.channel == bus_channel {
+                let f = m
+                    .json()
+                    .map_err(|e| e.to_string())
+                    .and_then(|v| CanFrame::read_json(&v).map_err(|e| e.to_string()))
+                    .map_err(|e| error(format!("{}: {e}", m.channel)))?;
+                let f = Frame {
+                    id: f.id,
+                    len: f.len,
+                    data: f.data,
+                };
+                r.frames.insert(f.key(), f);
+                r.frames_as.entry((f.id, f.header())).or_default().push(f);
+                continue;
+            }
             let Some(message) = m
                 .message()
                 .map_err(|e| error(format!("{}: {e}", m.channel)))?
@@ -130,6 +156,18 @@ impl Recorded {
     #[must_use]
     pub fn input(&self, topic: Topic, key: u64) -> Option<&Message> {
         self.messages.get(&(topic, key, 0)).and_then(|v| v.first())
+    }
+
+    /// Whether it holds frames of the bus (a run on the emulated bus, recorded).
+    #[must_use]
+    pub fn has_frames(&self) -> bool {
+        !self.frames.is_empty()
+    }
+
+    /// The recorded frame of `key`.
+    #[must_use]
+    pub fn frame(&self, key: u64) -> Option<&Frame> {
+        self.frames.get(&key)
     }
 
     /// The recorded messages that are what `m` would be.
@@ -205,8 +243,8 @@ impl End {
 }
 
 /// What a recording says it lacks, in words: the cycles the recorder itself counted missing
-/// from the cycled streams, or its end before the run's (killed, or never finished). `None`
-/// for a recording that says it is whole.
+/// from the cycled streams, drains that found the bus's frames' buffer full, or its end before
+/// the run's (killed, or never finished). `None` for a recording that says it is whole.
 #[must_use]
 pub fn declared_loss(reading: &Reading) -> Option<String> {
     if let Some(why) = &reading.truncated {
@@ -219,7 +257,17 @@ pub fn declared_loss(reading: &Reading) -> Option<String> {
         .get("missing_cycles")
         .and_then(|m| m.parse::<u64>().ok())
         .unwrap_or(0);
-    (missing > 0).then(|| format!("the recorder says it missed {missing} cycles"))
+    let bus_full = recorder
+        .get(crate::BUS_FULL_DRAINS)
+        .and_then(|m| m.parse::<u64>().ok())
+        .unwrap_or(0);
+    match (missing, bus_full) {
+        (0, 0) => None,
+        (0, n) => Some(format!(
+            "the recorder found the bus's frames' buffer full {n} times (frames may be lost)"
+        )),
+        (m, _) => Some(format!("the recorder says it missed {m} cycles")),
+    }
 }
 
 /// A replay's verdict over its processes.
@@ -307,6 +355,8 @@ pub fn replay(
         end: End::Complete,
     };
     let mut texts = Texts::default();
+    // the frame the core gave last: a send error is of it
+    let mut last_frame = None;
     for (n, batch) in process.batches.iter().enumerate() {
         if batch.seq != n as u64 {
             o.end = End::JournalGap {
@@ -338,6 +388,33 @@ pub fn replay(
                     o.inputs += 1;
                     core.handle_message(m, time_ns);
                 }
+                Ok(Step::Frame { key, time_ns }) => {
+                    let Some(f) = recorded.frame(key) else {
+                        o.end = End::InputNotRecorded {
+                            step,
+                            topic: Topic::CanBus,
+                            key,
+                        };
+                        return o;
+                    };
+                    o.inputs += 1;
+                    core.handle_frame(f, time_ns);
+                }
+                Ok(Step::ReceiveError(t)) => core.handle_receive_error(JOURNALED_ERROR, t),
+                Ok(Step::SendError { key, time_ns }) => {
+                    let Some(f) = last_frame.filter(|f: &Frame| f.key() == key) else {
+                        o.end = End::Diverged(Divergence {
+                            step,
+                            cycle: None,
+                            topic: Topic::CanBus,
+                            field: String::new(),
+                            recorded: format!("a send error of frame {key:#018x}"),
+                            replayed: "no such frame given last".into(),
+                        });
+                        return o;
+                    };
+                    core.handle_send_error(&f, JOURNALED_ERROR, time_ns);
+                }
                 Ok(Step::Timeout(t)) => core.handle_timeout(t),
                 Ok(Step::SupervisorGone(t)) => core.handle_supervisor_gone(t),
                 Ok(Step::Poll { gave_output }) => {
@@ -353,8 +430,24 @@ pub fn replay(
                         });
                         return o;
                     }
-                    if let Some(Output::Publish(m)) = out {
-                        match compare(&m, recorded.recorded_as(&m), &mut texts) {
+                    let compared = match out {
+                        Some(Output::Publish(m)) => Some((
+                            m.cycle(),
+                            m.topic(),
+                            compare(&m, recorded.recorded_as(&m), &mut texts),
+                        )),
+                        Some(Output::Send(f)) => {
+                            last_frame = Some(f);
+                            Some((
+                                f.header().map(|(c, _)| u64::from(c)),
+                                Topic::CanBus,
+                                compare_frame(&f, recorded),
+                            ))
+                        }
+                        _ => None,
+                    };
+                    if let Some((cycle, topic, compared)) = compared {
+                        match compared {
                             Compared::Equal => o.equal += 1,
                             Compared::Unrecorded => o.unrecorded += 1,
                             Compared::Differs {
@@ -364,8 +457,8 @@ pub fn replay(
                             } => {
                                 o.end = End::Diverged(Divergence {
                                     step,
-                                    cycle: m.cycle(),
-                                    topic: m.topic(),
+                                    cycle,
+                                    topic,
                                     field,
                                     recorded,
                                     replayed,
@@ -400,6 +493,42 @@ enum Compared {
         recorded: String,
         replayed: String,
     },
+}
+
+/// The words a replay gives a core for a bus error (the journal keeps that there was one, not
+/// its words: the cores put them in log lines only, which a replay does not compare).
+pub const JOURNALED_ERROR: &str = "(a bus error, as journaled)";
+
+/// `f` against the recorded frames: one of them (by its key), or where it differs from the
+/// first recorded frame of its id, cycle and alive counter; unrecorded if there is none.
+fn compare_frame(f: &Frame, recorded: &Recorded) -> Compared {
+    if recorded.frames.contains_key(&f.key()) {
+        return Compared::Equal;
+    }
+    let Some(first) = recorded
+        .frames_as
+        .get(&(f.id, f.header()))
+        .and_then(|v| v.first())
+    else {
+        return Compared::Unrecorded;
+    };
+    let hex = |f: &Frame| {
+        f.payload().iter().fold(String::new(), |mut s, b| {
+            let _ = std::fmt::Write::write_fmt(&mut s, format_args!("{b:02x}"));
+            s
+        })
+    };
+    let at = first
+        .payload()
+        .iter()
+        .zip(f.payload())
+        .position(|(a, b)| a != b)
+        .map_or_else(|| "len".to_owned(), |i| format!("data[{i}]"));
+    Compared::Differs {
+        field: format!("frame {:#05x} {at}", f.id),
+        recorded: hex(first),
+        replayed: hex(f),
+    }
 }
 
 /// `m` against the recorded messages of its identity: equal to one of them (their JSON, which
@@ -715,6 +844,155 @@ mod tests {
                 missing_batch: 2
             }
         );
+    }
+
+    /// A core on the bus: each frame it is handed comes back with its payload's sixth byte
+    /// plus the time in ms, under id + 1; a send error makes the next echo carry 0xee.
+    #[derive(Default)]
+    struct Echo {
+        out: Vec<Frame>,
+        failed: bool,
+    }
+
+    impl Core for Echo {
+        fn inputs(&self) -> &'static [Topic] {
+            &[]
+        }
+        fn outputs(&self) -> &'static [Topic] {
+            &[]
+        }
+        fn handle_message(&mut self, _: &Message, _: Nanos) {}
+        fn handle_frame(&mut self, f: &Frame, now: Nanos) {
+            let mut e = *f;
+            e.id += 1;
+            e.data[6] = if std::mem::take(&mut self.failed) {
+                0xee
+            } else {
+                f.data[6].wrapping_add((now / 1_000_000) as u8)
+            };
+            self.out.push(e);
+        }
+        fn handle_send_error(&mut self, _: &Frame, error: &str, _: Nanos) {
+            assert_eq!(error, JOURNALED_ERROR);
+            self.failed = true;
+        }
+        fn handle_timeout(&mut self, _: Nanos) {}
+        fn poll_timeout(&self) -> Option<Nanos> {
+            None
+        }
+        fn poll_output(&mut self) -> Option<Output> {
+            self.out.pop().map(Output::Send)
+        }
+        fn status(&self) -> Status {
+            Status::default()
+        }
+    }
+
+    fn on_the_bus(f: &Frame, sender: u32) -> CanFrame {
+        CanFrame {
+            sender,
+            id: f.id,
+            len: f.len,
+            data: f.data,
+        }
+    }
+
+    /// A run of the echo on the bus, recorded: SYNC frames of cycles 1..=50 in, its echoes
+    /// out (the one of cycle 20 failed to send, so not on the bus); `keep` may drop or change
+    /// a frame on its way into the recording.
+    fn bus_run(keep: impl Fn(CanFrame) -> Option<CanFrame>) -> Vec<u8> {
+        let mut core = Echo::default();
+        let mut journal = Journal::new("sim", 9);
+        let mut codec = can_codec::Sender::new();
+        let run = RunInfo {
+            prefix: "test".into(),
+            mode: "realtime".into(),
+            cycle_ns: 1_000_000,
+            version: "0".into(),
+            extra: BTreeMap::new(),
+        };
+        let mut buf = Cursor::new(Vec::new());
+        let mut r = Recording::new(&mut buf, &run).unwrap();
+        let start = ProcessStart::new("sim", 9, 1_000, 0, &[]);
+        r.record(&Message::ProcessStart(Box::new(start)), 0)
+            .unwrap();
+        for cycle in 1..=50_u32 {
+            let now = u64::from(cycle) * 1_000_000 + 7_000;
+            let f = codec.sync(cycle);
+            if let Some(c) = keep(on_the_bus(&f, 1)) {
+                r.record_frame(&c, now).unwrap();
+            }
+            journal.frame(&f, now);
+            core.handle_frame(&f, now);
+            loop {
+                let o = core.poll_output();
+                journal.poll(o.is_some());
+                let Some(Output::Send(e)) = o else { break };
+                if cycle == 20 {
+                    journal.send_error(&e, now);
+                    core.handle_send_error(&e, JOURNALED_ERROR, now);
+                } else if let Some(c) = keep(on_the_bus(&e, 2)) {
+                    r.record_frame(&c, now).unwrap();
+                }
+            }
+        }
+        for b in journal.flush() {
+            r.record(&Message::Journal(Box::new(b)), 0).unwrap();
+        }
+        r.finish(&[], &BTreeMap::new()).unwrap();
+        buf.into_inner()
+    }
+
+    fn bus_replayed(bytes: &[u8]) -> Outcome {
+        let reading = Reading::open(bytes).unwrap();
+        let recorded = Recorded::read(&reading).unwrap();
+        assert!(recorded.has_frames());
+        replay(
+            &mut Echo::default(),
+            &recorded.processes[0],
+            &recorded,
+            |_| {},
+        )
+    }
+
+    #[test]
+    fn a_core_on_the_bus_replays_its_frames_and_its_send_errors_bit_for_bit() {
+        let o = bus_replayed(&bus_run(Some));
+        assert_eq!(o.end, End::Complete);
+        // 50 frames in, 49 echoes on the bus (the failed one was never sent)
+        assert_eq!((o.inputs, o.equal, o.unrecorded), (50, 49, 1));
+    }
+
+    #[test]
+    fn an_altered_frame_is_found_at_its_byte_and_a_lost_one_stops_the_replay() {
+        let o = bus_replayed(&bus_run(|mut f| {
+            if f.sender == 2 && f.data[0] == 33 {
+                f.data[6] ^= 1;
+            }
+            Some(f)
+        }));
+        let End::Diverged(d) = o.end else {
+            panic!("{:?}", o.end)
+        };
+        assert_eq!(
+            (d.cycle, d.topic, d.field.as_str()),
+            (Some(33), Topic::CanBus, "frame 0x081 data[6]")
+        );
+        let o = bus_replayed(&bus_run(|f| {
+            (f.sender == 2 || f.data[0] != 40).then_some(f)
+        }));
+        assert!(
+            matches!(
+                o.end,
+                End::InputNotRecorded {
+                    topic: Topic::CanBus,
+                    ..
+                }
+            ),
+            "{:?}",
+            o.end
+        );
+        assert_eq!(o.inputs, 39);
     }
 
     #[test]

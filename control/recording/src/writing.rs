@@ -437,6 +437,16 @@ impl<W: Write + Seek> Recording<W> {
         let (missing, own) = self.stats.missing();
         metadata.insert("missing_cycles".to_owned(), missing.to_string());
         metadata.insert("missing_after_full_drain".to_owned(), own.to_string());
+        // the bus's frames have no cycle of their own to count gaps by: a full drain is what
+        // says some may be lost (a replay of the sim reads it)
+        let bus = self
+            .stats
+            .full_drains
+            .get(&crate::channel_of(Topic::CanBus));
+        metadata.insert(
+            BUS_FULL_DRAINS.to_owned(),
+            bus.copied().unwrap_or(0).to_string(),
+        );
         metadata.insert(
             "link_gaps".to_owned(),
             self.stats.link_gaps.len().to_string(),
@@ -453,6 +463,9 @@ impl<W: Write + Seek> Recording<W> {
         Ok(self.stats)
     }
 }
+
+/// The recorder's metadata key of the drains that found the bus's buffer full.
+pub const BUS_FULL_DRAINS: &str = "bus_full_drains";
 
 fn media_type(name: &str) -> &'static str {
     match name.rsplit('.').next() {

@@ -325,6 +325,16 @@ pub enum BusChoice {
     SocketCan(String),
 }
 
+impl std::fmt::Display for BusChoice {
+    /// As it is given on a command line.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Emulated => f.write_str("emulated"),
+            Self::SocketCan(iface) => write!(f, "socketcan:{iface}"),
+        }
+    }
+}
+
 impl std::str::FromStr for BusChoice {
     type Err = String;
 
@@ -389,6 +399,19 @@ impl CanTransport for AnyBus {
             Self::Emulated(b) => b.stats(),
             Self::SocketCan(b) => b.stats(),
         }
+    }
+}
+
+/// The driver's view of a bus (`runtime::driver::drive_on_bus`).
+impl runtime::driver::Frames for AnyBus {
+    type Error = BusError;
+
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        CanTransport::send(self, frame)
+    }
+
+    fn receive(&mut self) -> Result<Option<Frame>, BusError> {
+        CanTransport::receive(self)
     }
 }
 

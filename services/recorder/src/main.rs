@@ -76,7 +76,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
     let _claim = runtime::claim::Claim::take(&args.system.prefix, "tool-recorder")?;
     let rt = Runtime::new("tool-recorder", &args.system.prefix)?;
     let mut ports = Ports::subscribing(&rt, &recording::RECORDED_TOPICS, runtime::Depth::Recorder)?;
-    let can = rt.subscriber(CAN_BUS)?;
+    let can = rt.subscriber_of_depth(CAN_BUS, runtime::Depth::Recorder)?;
     let progress = rt.publisher(RECORDER_PROGRESS)?;
     let pid = std::process::id();
     // the run's folder may not be there yet (the supervisor makes it too): the user's only

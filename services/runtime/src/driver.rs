@@ -1,10 +1,12 @@
 //! The one loop every core runs under ([`drive`]): it waits as the process's [`Wake`] says
 //! (an inbox, the cycle latch), hands the core what came and its timer, carries out what it
 //! returns, and writes the journal itself: every input, every timer and every poll goes
-//! through here, so no shell writes one beside its core.
+//! through here, so no shell writes one beside its core. A process on the CAN bus hands the
+//! driver its bus too ([`drive_on_bus`]): its frames are inputs and outputs like messages.
 
 use std::time::Duration;
 
+use can_codec::Frame;
 use cores::{Core, Exit, Nanos, Output};
 use shared_types::{Message, Topic};
 
@@ -31,6 +33,9 @@ pub trait Wake {
     fn published(&mut self, message: &Message) {
         let _ = message;
     }
+
+    /// Frames were sent at this wake-up: ring whoever reads them.
+    fn sent_frames(&mut self) {}
 
     /// The core cannot go on without the next message of `topic` (`Core::waits_for`): tell
     /// its publisher. True to look once more at once, before the next wait.
@@ -71,6 +76,43 @@ impl<F: FnMut(&Message)> Wake for InboxWake<'_, F> {
     }
 }
 
+/// A CAN bus as the driver uses it (`can_bus` gives its transports this shape).
+pub trait Frames {
+    type Error: core::fmt::Display;
+
+    /// Queues `frame` for the bus.
+    ///
+    /// # Errors
+    /// It could not be queued.
+    fn send(&mut self, frame: &Frame) -> Result<(), Self::Error>;
+
+    /// The next frame from the bus, if one waits (never blocks).
+    ///
+    /// # Errors
+    /// The bus could not be read.
+    fn receive(&mut self) -> Result<Option<Frame>, Self::Error>;
+}
+
+/// No bus: a process that only publishes and subscribes.
+#[derive(Debug, Clone, Copy)]
+pub struct NoBus;
+
+impl Frames for NoBus {
+    type Error = core::convert::Infallible;
+
+    fn send(&mut self, _frame: &Frame) -> Result<(), Self::Error> {
+        Ok(())
+    }
+
+    fn receive(&mut self) -> Result<Option<Frame>, Self::Error> {
+        Ok(None)
+    }
+}
+
+/// The most frames one wake-up takes from the bus: a few cycles' worth (a wake-up late by
+/// some milliseconds), so that a flood cannot hold the loop.
+pub const FRAMES_PER_WAKE: usize = 256;
+
 fn nanos(d: Duration) -> Nanos {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
@@ -88,6 +130,22 @@ pub fn drive<C: Core>(
     shell: &mut Shell,
     core: &mut C,
     wake: &mut impl Wake,
+) -> Result<Exit, RuntimeError> {
+    drive_on_bus(shell, core, wake, &mut NoBus)
+}
+
+/// [`drive`] for a core on the CAN bus: after its messages the frames that wait on `bus` (at
+/// most [`FRAMES_PER_WAKE`]) go to the core, and the frames it returns go out on `bus`; a
+/// bus that cannot be read or written is told to the core. Every frame and error is
+/// journaled by its frame's key.
+///
+/// # Errors
+/// A port cannot be had or used.
+pub fn drive_on_bus<C: Core, B: Frames>(
+    shell: &mut Shell,
+    core: &mut C,
+    wake: &mut impl Wake,
+    bus: &mut B,
 ) -> Result<Exit, RuntimeError> {
     let mut ports = Ports::of(&shell.rt, core)?;
     let polled = core.polled_inputs();
@@ -118,11 +176,25 @@ pub fn drive<C: Core>(
                 core.handle_message(&m, woke);
             },
         )?;
+        for _ in 0..FRAMES_PER_WAKE {
+            match bus.receive() {
+                Ok(Some(f)) => {
+                    journal.frame(&f, woke);
+                    core.handle_frame(&f, woke);
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    journal.receive_error(woke);
+                    core.handle_receive_error(&e.to_string(), woke);
+                    break;
+                }
+            }
+        }
         if core.poll_timeout().is_some_and(|t| t <= woke) {
             journal.timeout(woke);
             core.handle_timeout(woke);
         }
-        let mut exit = None;
+        let (mut exit, mut sent) = (None, false);
         loop {
             for &topic in polled {
                 if core.wants(topic) {
@@ -146,14 +218,26 @@ pub fn drive<C: Core>(
                         shell.beacon.record_latency(now - woke);
                     }
                 }
+                Output::Send(f) => {
+                    if let Err(e) = bus.send(&f) {
+                        let now = monotonic_ns();
+                        shell.journal.send_error(&f, now);
+                        core.handle_send_error(&f, &e.to_string(), now);
+                    } else {
+                        sent = true;
+                        let now = monotonic_ns();
+                        shell.journal.published(now);
+                        shell.beacon.record_latency(now - woke);
+                    }
+                }
                 Output::Log(l) => shell.say(&l),
                 Output::Exit(e) => exit = exit.or(Some(e)),
                 // not asked of the cores this loop drives
-                Output::Send(_)
-                | Output::Spawn(_)
-                | Output::Signal(..)
-                | Output::StatusPublished => {}
+                Output::Spawn(_) | Output::Signal(..) | Output::StatusPublished => {}
             }
+        }
+        if sent {
+            wake.sent_frames();
         }
         if let Some(e) = exit {
             return Ok(e);

@@ -22,7 +22,7 @@
 //! anew) makes it take a new base. [`bus_load`] computes the bus time of one cycle from this
 //! layout.
 
-use crc::{CRC_16_IBM_3740, Crc, Table};
+use crc::{CRC_16_IBM_3740, CRC_64_XZ, Crc, Table};
 
 /// Most muscles a cycle's frames carry (`shared_types::MAX_MUSCLES`).
 pub use shared_types::MAX_MUSCLES;
@@ -46,6 +46,7 @@ pub const ELBOW_LSB_RAD: f64 = 1e-6;
 
 // slice-by-16 tables: the same CRC, a third of the work per byte of a 64-byte frame
 const CRC16: Crc<u16, Table<16>> = Crc::<u16, Table<16>>::new(&CRC_16_IBM_3740);
+const CRC64: Crc<u64, Table<16>> = Crc::<u64, Table<16>>::new(&CRC_64_XZ);
 const HEADER: usize = 6;
 const MUSCLE_BYTES: usize = 8;
 
@@ -79,6 +80,18 @@ impl Frame {
             let d = &self.data;
             (u32::from_le_bytes([d[0], d[1], d[2], d[3]]), d[4])
         })
+    }
+
+    /// What names the frame among a run's frames (a journal's key, a recording's index): a
+    /// 64-bit CRC of its id, length and payload. Two frames of one key are the same frame
+    /// (but for one pair in 2^64).
+    #[must_use]
+    pub fn key(&self) -> u64 {
+        let mut d = CRC64.digest();
+        d.update(&self.id.to_le_bytes());
+        d.update(&[self.len]);
+        d.update(self.payload());
+        d.finalize()
     }
 
     /// A copy with another cycle and alive counter, sealed with a valid CRC: what a faulty

@@ -345,6 +345,12 @@ code_enum! {
         SupervisorGone = 2, "supervisor gone";
         /// Asked it for its next output.
         Poll = 3, "poll";
+        /// Handed it a frame from the CAN bus (key: the frame's `can_codec::Frame::key`).
+        Frame = 4, "frame";
+        /// Told it the bus could not be read.
+        ReceiveError = 5, "receive error";
+        /// Told it the frame it gave last could not be sent (key: that frame's key).
+        SendError = 6, "send error";
     }
 }
 

@@ -253,7 +253,9 @@ impl Topic {
                 &S
             }
             Self::CanBus => {
-                const S: ServiceSpec = topic("can_bus", 4, 8, 4, 512);
+                // some 3 frames a millisecond from each of the gateway and the drivers: a
+                // recorder's 1024 are some 300 ms of them (the sim's replay needs each one)
+                const S: ServiceSpec = topic("can_bus", 4, 8, 4, 512).recorded_deeper(1024);
                 &S
             }
             Self::Truth => {

@@ -1,4 +1,4 @@
-//! `anthrob replay RUN`: a recorded run's observer, controller and muscle nodes again, each
+//! `anthrob replay RUN`: a recorded run's sim, observer, controller and muscle nodes again, each
 //! core built from the command line its process started with (the run's files from the
 //! recording's attachments, so that a run replays on another machine) and driven by its
 //! journal; every output compared with the recorded one (`recording::replay`).
@@ -33,17 +33,29 @@ fn recording_path(run: &Path) -> PathBuf {
     }
 }
 
-/// A core the replay knows how to build, of a process of the run.
-fn build(p: &ProcessRun, files: &Path) -> anyhow::Result<Option<Box<dyn Core>>> {
+/// What the replay makes of a process of the run.
+enum Replayable {
+    /// Its core, built as the process built its own.
+    Core(Box<dyn Core>),
+    /// A kind the replay rebuilds, not replayable from this recording: why.
+    Cannot(String),
+    /// A kind it does not rebuild.
+    Other,
+}
+
+/// The core of a process of the run, if the replay knows how to build it.
+fn build(p: &ProcessRun, files: &Path, recorded: &Recorded) -> anyhow::Result<Replayable> {
     let name = p.name();
-    let kind = if name == observer::NAME {
+    let kind = if name == sim::NAME {
+        Kind::Sim
+    } else if name == observer::NAME {
         Kind::Observer
     } else if name == controller::NAME {
         Kind::Controller
     } else if name.starts_with(muscle_node::NAME_PREFIX) {
         Kind::MuscleNode
     } else {
-        return Ok(None);
+        return Ok(Replayable::Other);
     };
     let Some(args) = p.start.args() else {
         exit_status::bail_input!(
@@ -54,7 +66,17 @@ fn build(p: &ProcessRun, files: &Path) -> anyhow::Result<Option<Box<dyn Core>>> 
     let argv = std::iter::once(name.to_owned()).chain(args.iter().map(|a| on_files(a, files)));
     let started = Started::from(&p.start);
     let context = || format!("{name} (pid {}): {args:?}", p.start.pid);
-    Ok(Some(match kind {
+    Ok(Replayable::Core(match kind {
+        Kind::Sim => {
+            let a = sim::Args::try_parse_from(argv).with_context(context)?;
+            if !matches!(a.bus, can_bus::BusChoice::Emulated) || !recorded.has_frames() {
+                return Ok(Replayable::Cannot(format!(
+                    "its bus was {}: the recording holds no frames of it (only the emulated bus's are recorded)",
+                    a.bus
+                )));
+            }
+            Box::new(sim::build(&a, &started).with_context(context)?)
+        }
         Kind::Observer => {
             let a = observer::Args::try_parse_from(argv).with_context(context)?;
             Box::new(observer::build(&a, &started).with_context(context)?.0)
@@ -71,6 +93,7 @@ fn build(p: &ProcessRun, files: &Path) -> anyhow::Result<Option<Box<dyn Core>>> 
 }
 
 enum Kind {
+    Sim,
     Observer,
     Controller,
     MuscleNode,
@@ -156,8 +179,13 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     );
     let mut ends = Vec::new();
     for p in chosen {
-        let Some(mut core) = build(p, &files)? else {
-            continue;
+        let mut core = match build(p, &files, &recorded)? {
+            Replayable::Core(c) => c,
+            Replayable::Cannot(why) => {
+                bar.suspend(|| println!("{} (pid {}): not replayed: {why}", p.name(), p.start.pid));
+                continue;
+            }
+            Replayable::Other => continue,
         };
         bar.set_message(p.name().to_owned());
         let base = bar.position();
@@ -190,7 +218,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let replayed = ends.len();
     if replayed == 0 {
         exit_status::bail_input!(
-            "{}: no journal of the observer, the controller or a muscle node{}",
+            "{}: no journal of the sim, the observer, the controller or a muscle node{}",
             path.display(),
             args.only
                 .as_ref()

@@ -94,7 +94,9 @@ impl Latencies {
         use shared_types::JournalKind;
         for e in batch.used() {
             match e.kind() {
-                Ok(JournalKind::Message | JournalKind::Timeout) => self.woke_ns = e.time_ns,
+                Ok(JournalKind::Message | JournalKind::Frame | JournalKind::Timeout) => {
+                    self.woke_ns = e.time_ns;
+                }
                 Ok(JournalKind::Poll) if e.key != 0 && e.time_ns > 0 && self.woke_ns > 0 => {
                     self.ns.push(e.time_ns.saturating_sub(self.woke_ns));
                 }
