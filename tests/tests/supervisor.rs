@@ -273,7 +273,7 @@ fn started_by(pid: u32) -> Vec<(u32, String)> {
         .flatten()
         .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
         .filter(|&p| {
-            runtime::shell::SupervisorLink::of_process(p).is_some_and(|l| l.pid == pid)
+            runtime::shell::SupervisorLink::of_process(p).is_some_and(|l| l.pid() == pid)
                 && runtime::shell::parent_of(p).is_some()
         })
         .map(|p| {

@@ -529,6 +529,13 @@ impl Core for ControllerCore {
         &[Topic::MuscleReferences, Topic::AdaptiveWeights]
     }
 
+    /// A supervisor's status only from the supervisor's process ([`SupervisorWatch::takes`]).
+    fn handle_message_from(&mut self, message: &Message, sender: crate::Sender, now: Nanos) {
+        if self.watch.takes(message, sender, &mut self.out) {
+            self.handle_message(message, now);
+        }
+    }
+
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         match message {
             Message::JointState(s) => self.handle_joint_state(s, now),
@@ -611,7 +618,8 @@ impl Core for ControllerCore {
             rejected_inputs: self.status.rejected_inputs
                 + self.states.rejected()
                 + self.references.rejected()
-                + self.samples.rejected(),
+                + self.samples.rejected()
+                + self.watch.refused(),
             ..self.status
         }
     }

@@ -13,7 +13,7 @@
 
 use shared_types::{JOURNAL_BATCH, JournalBatch, JournalEntry, JournalKind, Message, Topic};
 
-use crate::Nanos;
+use crate::{Nanos, Sender};
 
 /// Full batches that wait for the shell: a backlog of 64 samples on each of a core's inputs
 /// (their buffers' depth) is some 200 entries, which fill 4.
@@ -57,6 +57,17 @@ impl Journal {
     }
 
     fn push(&mut self, kind: JournalKind, topic: Option<Topic>, key: u64, now: Nanos) {
+        self.push_from(kind, topic, key, Sender::Unknown, now);
+    }
+
+    fn push_from(
+        &mut self,
+        kind: JournalKind,
+        topic: Option<Topic>,
+        key: u64,
+        sender: Sender,
+        now: Nanos,
+    ) {
         if !self.on {
             return;
         }
@@ -66,6 +77,10 @@ impl Journal {
             key,
             kind: kind.code(),
             topic: topic.map_or(u8::MAX, Topic::code),
+            sender_pid: match sender {
+                Sender::Pid(p) => p,
+                Sender::Unknown => 0,
+            },
         };
         self.batch.count += 1;
         if usize::from(self.batch.count) == JOURNAL_BATCH {
@@ -79,14 +94,15 @@ impl Journal {
         }
     }
 
-    /// The core was handed `message` at `now`.
-    pub fn message(&mut self, message: &Message, now: Nanos) {
-        self.input(message.topic(), message.key(), now);
-    }
-
-    /// The core was handed the message of `topic` whose key ([`Message::key`]) is `key`.
-    pub fn input(&mut self, topic: Topic, key: u64, now: Nanos) {
-        self.push(JournalKind::Message, Some(topic), key, now);
+    /// The core was handed `message`, published by `sender`, at `now`.
+    pub fn message(&mut self, message: &Message, sender: Sender, now: Nanos) {
+        self.push_from(
+            JournalKind::Message,
+            Some(message.topic()),
+            message.key(),
+            sender,
+            now,
+        );
     }
 
     /// The core was handed `frame` from the bus.
@@ -182,6 +198,7 @@ impl From<&shared_types::ProcessStart> for Started {
             time_ns: p.time_ns,
             supervision: (p.status_timeout_ns > 0).then_some(crate::Supervision {
                 status_timeout_ns: p.status_timeout_ns,
+                supervisor_pid: p.supervisor_pid,
             }),
         }
     }
@@ -190,10 +207,11 @@ impl From<&shared_types::ProcessStart> for Started {
 /// One step of a journal read back: what to do to the core.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Step {
-    /// Hand it the message of `topic` with `key`, at `time_ns`.
+    /// Hand it the message of `topic` with `key`, published by `sender`, at `time_ns`.
     Message {
         topic: Topic,
         key: u64,
+        sender: Sender,
         time_ns: Nanos,
     },
     Timeout(Nanos),
@@ -233,6 +251,10 @@ impl TryFrom<&JournalEntry> for Step {
             JournalKind::Message => Self::Message {
                 topic: Topic::from_code(e.topic).ok_or(EntryError::Topic(e.topic))?,
                 key: e.key,
+                sender: match e.sender_pid {
+                    0 => Sender::Unknown,
+                    p => Sender::Pid(p),
+                },
                 time_ns: e.time_ns,
             },
             JournalKind::Timeout => Self::Timeout(e.time_ns),
@@ -266,7 +288,7 @@ mod tests {
             ..Reference::default()
         });
         for i in 0..JOURNAL_BATCH + 3 {
-            j.message(&m, i as u64);
+            j.message(&m, Sender::Pid(31), i as u64);
         }
         let first = j.poll_batch().expect("a full batch");
         assert_eq!((first.seq, first.count, first.name()), (0, 64, "observer"));
@@ -276,6 +298,7 @@ mod tests {
             Ok(Step::Message {
                 topic: Topic::Reference,
                 key: 42,
+                sender: Sender::Pid(31),
                 time_ns: 5
             })
         );

@@ -264,6 +264,13 @@ impl Core for ObserverCore {
         &[Topic::LengthSamples, Topic::JointState]
     }
 
+    /// A supervisor's status only from the supervisor's process ([`SupervisorWatch::takes`]).
+    fn handle_message_from(&mut self, message: &Message, sender: crate::Sender, now: Nanos) {
+        if self.watch.takes(message, sender, &mut self.out) {
+            self.handle_message(message, now);
+        }
+    }
+
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         match message {
             Message::MuscleSensors(s) => {
@@ -313,7 +320,8 @@ impl Core for ObserverCore {
             rejected_inputs: self.status.rejected_inputs
                 + self.sensors.rejected()
                 + self.references.rejected()
-                + self.frames.rejected(),
+                + self.frames.rejected()
+                + self.watch.refused(),
             ..self.status
         }
     }

@@ -96,6 +96,13 @@ impl Core for PlannerCore {
         &[Topic::Reference]
     }
 
+    /// A supervisor's status only from the supervisor's process ([`SupervisorWatch::takes`]).
+    fn handle_message_from(&mut self, message: &Message, sender: crate::Sender, now: Nanos) {
+        if self.watch.takes(message, sender, &mut self.out) {
+            self.handle_message(message, now);
+        }
+    }
+
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         match message {
             Message::MuscleSensors(s) => self.handle_sensors(s, now),
@@ -129,6 +136,9 @@ impl Core for PlannerCore {
     }
 
     fn status(&self) -> Status {
-        self.status
+        Status {
+            rejected_inputs: self.status.rejected_inputs + self.watch.refused(),
+            ..self.status
+        }
     }
 }

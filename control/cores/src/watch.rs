@@ -8,7 +8,7 @@
 //! [`SIM_LAST_NS`] after the gateway, so that the drivers' watchdogs cut the voltages after
 //! the muscles were held.
 
-use crate::{Exit, MS, Nanos, Output};
+use crate::{Exit, Level, MS, Nanos, Outbox, Output, Sender};
 
 /// The status timeout a deployment gets when it states none: a dozen statuses missed (its
 /// status comes every 20 ms). A death is seen at once; this bounds a hung supervisor.
@@ -33,12 +33,18 @@ pub const SIM_LAST_NS: Nanos = 100 * MS;
 pub struct Supervision {
     /// A status older than this means the supervisor no longer works.
     pub status_timeout_ns: Nanos,
+    /// The supervisor's process: a status is its only if the transport says this process
+    /// published it (anyone can write a status's payload).
+    pub supervisor_pid: u32,
 }
 
-impl Default for Supervision {
-    fn default() -> Self {
+impl Supervision {
+    /// By the supervisor `supervisor_pid`, with the default status timeout.
+    #[must_use]
+    pub fn by(supervisor_pid: u32) -> Self {
         Self {
             status_timeout_ns: DEFAULT_STATUS_TIMEOUT_NS,
+            supervisor_pid,
         }
     }
 }
@@ -72,6 +78,8 @@ pub struct SupervisorWatch {
     died: Option<Nanos>,
     /// The newest status taken (its own time).
     newest: Option<Nanos>,
+    /// Statuses refused: not published by the supervisor.
+    refused: u64,
 }
 
 impl SupervisorWatch {
@@ -82,7 +90,48 @@ impl SupervisorWatch {
             heard: None,
             died: None,
             newest: None,
+            refused: 0,
         }
+    }
+
+    /// Whether a status that `sender` published is the supervisor's, to be taken: always for
+    /// a process no supervisor started (it has none to prove); else only from the supervisor's
+    /// process. A refused one is counted, and said the 1st, 10th, 100th, ... time.
+    pub fn takes_status_from(&mut self, sender: Sender, out: &mut Outbox) -> bool {
+        let Some(s) = self.supervision else {
+            return true;
+        };
+        if sender.is(s.supervisor_pid) {
+            return true;
+        }
+        self.refused += 1;
+        let mut n = self.refused;
+        while n.is_multiple_of(10) {
+            n /= 10;
+        }
+        if n == 1 {
+            out.log(
+                Level::Warn,
+                format!(
+                    "a supervisor status from {sender}, not the supervisor (pid {}): refused ({} so far)",
+                    s.supervisor_pid, self.refused
+                ),
+            );
+        }
+        false
+    }
+
+    /// Whether to take `message` from `sender`: any message but a status, and a status as
+    /// [`Self::takes_status_from`] says.
+    pub fn takes(&mut self, message: &crate::Message, sender: Sender, out: &mut Outbox) -> bool {
+        !matches!(message, crate::Message::SupervisorStatus(_))
+            || self.takes_status_from(sender, out)
+    }
+
+    /// Statuses refused so far.
+    #[must_use]
+    pub fn refused(&self) -> u64 {
+        self.refused
     }
 
     #[must_use]
@@ -173,7 +222,36 @@ mod tests {
 
     const SUPERVISED: Option<Supervision> = Some(Supervision {
         status_timeout_ns: 80 * MS,
+        supervisor_pid: 7,
     });
+
+    #[test]
+    fn only_the_supervisors_statuses_are_taken_and_the_others_are_said_sparingly() {
+        let mut w = SupervisorWatch::new(SUPERVISED);
+        let mut out = Outbox::with_capacity(4);
+        assert!(w.takes_status_from(Sender::Pid(7), &mut out));
+        assert!(out.is_empty());
+        for _ in 0..120 {
+            assert!(!w.takes_status_from(Sender::Pid(8), &mut out));
+        }
+        assert!(!w.takes_status_from(Sender::Unknown, &mut out));
+        assert_eq!(w.refused(), 121);
+        let said: Vec<_> = std::iter::from_fn(|| out.pop())
+            .map(|o| match o {
+                Output::Log(l) => l.text,
+                o => panic!("{o:?}"),
+            })
+            .collect();
+        assert_eq!(said.len(), 3, "the 1st, 10th, 100th: {said:?}");
+        assert!(
+            said[0].starts_with("a supervisor status from pid 8, not the supervisor (pid 7)"),
+            "{}",
+            said[0]
+        );
+        // a process no supervisor started takes any
+        let mut free = SupervisorWatch::new(None);
+        assert!(free.takes_status_from(Sender::Pid(8), &mut out));
+    }
 
     #[test]
     fn a_supervisor_is_lost_when_its_status_stops_and_only_if_there_was_one() {

@@ -379,6 +379,7 @@ pub fn replay(
                 Ok(Step::Message {
                     topic,
                     key,
+                    sender,
                     time_ns,
                 }) => {
                     let Some(m) = recorded.input(topic, key) else {
@@ -386,7 +387,7 @@ pub fn replay(
                         return o;
                     };
                     o.inputs += 1;
-                    core.handle_message(m, time_ns);
+                    core.handle_message_from(m, sender, time_ns);
                 }
                 Ok(Step::Frame { key, time_ns }) => {
                     let Some(f) = recorded.frame(key) else {
@@ -726,14 +727,14 @@ mod tests {
             "observer",
             42,
             1_000,
-            0,
+            None,
             &["--robot".to_owned(), "r.toml".to_owned()],
         )))];
         for cycle in 1..=CYCLES {
             let r = reference(cycle);
             // a time of its own, as a real-time shell's wake-ups are
             let now = cycle * 1_000_000 + cycle % 7 * 13_000;
-            journal.message(&r, now);
+            journal.message(&r, cores::Sender::Pid(3), now);
             core.handle_message(&r, now);
             messages.push(r);
             loop {
@@ -913,7 +914,7 @@ mod tests {
         };
         let mut buf = Cursor::new(Vec::new());
         let mut r = Recording::new(&mut buf, &run).unwrap();
-        let start = ProcessStart::new("sim", 9, 1_000, 0, &[]);
+        let start = ProcessStart::new("sim", 9, 1_000, None, &[]);
         r.record(&Message::ProcessStart(Box::new(start)), 0)
             .unwrap();
         for cycle in 1..=50_u32 {

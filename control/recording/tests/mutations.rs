@@ -64,14 +64,21 @@ fn made() -> Vec<u8> {
         "muscle-node-3",
         77,
         5,
-        250_000_000,
+        Some((250_000_000, 70)),
         &["--muscle".into(), "3".into()],
     );
     r.record(&Message::ProcessStart(Box::new(start)), 1_000)
         .expect("recorded");
     let mut journal = Journal::new("muscle-node-3", 77);
     for i in 0..300u64 {
-        journal.input(shared_types::Topic::MuscleCommands, i, i * 1_000_000);
+        journal.message(
+            &Message::MuscleCommand(shared_types::MuscleCommand {
+                cycle: i,
+                ..shared_types::MuscleCommand::default()
+            }),
+            cores::Sender::Pid(70),
+            i * 1_000_000,
+        );
         journal.poll(i % 3 == 0);
         journal.timeout(i * 1_000_000 + 1);
         while let Some(b) = journal.poll_batch() {

@@ -193,6 +193,8 @@ pub struct World<'a> {
     degraded: Option<(Nanos, Nanos)>,
     /// A process an impostor covers for, until when.
     impostor: Option<(usize, Nanos)>,
+    /// The supervisor's newest status (what an impostor forges from).
+    last_status: Option<std::sync::Arc<shared_types::SupervisorStatus>>,
     outcome: Outcome,
 }
 
@@ -265,6 +267,7 @@ impl<'a> World<'a> {
             tracking_bad_since: None,
             degraded: None,
             impostor: None,
+            last_status: None,
             outcome: Outcome::new(scenario),
         };
         let mut config = SupervisorConfig {
@@ -365,10 +368,14 @@ impl<'a> World<'a> {
         let m = d.muscle_count();
         let every = bp.gains.schedule.high_level_every_cycles;
         let name = self.procs[p].name;
+        let supervision = cores::Supervision {
+            status_timeout_ns: bp.supervisor.status_timeout_ns,
+            supervisor_pid: SUPERVISOR_PID,
+        };
         let core: Box<dyn Core> = match name.kind {
             ProcessKind::Sim => {
                 let config = SimConfig {
-                    supervision: Some(bp.supervisor.supervision),
+                    supervision: Some(supervision),
                     ..SimConfig::new(true)
                 };
                 return Slot::Sim(Box::new(
@@ -386,17 +393,17 @@ impl<'a> World<'a> {
                     .filter(|q| q.kind != ProcessKind::Gateway)
                     .collect();
                 let mut config = GatewayConfig::new(codec, Mode::Realtime, 1_000_000, MS, expected);
-                config.supervision = Some(bp.supervisor.supervision);
+                config.supervision = Some(supervision);
                 config.sensor_stream = bp.streams.sensors;
                 config.command_stream = bp.streams.commands;
                 Box::new(GatewayCore::new(config, self.now))
             }
             ProcessKind::Planner => Box::new(
                 PlannerCore::new(bp.trajectory.clone(), d.elbow.is_some(), d.driver.cycle_s)
-                    .supervised(Some(bp.supervisor.supervision)),
+                    .supervised(Some(supervision)),
             ),
             ProcessKind::Observer => Box::new(ObserverCore::new(
-                ObserverConfig::new(d, &bp.gains, 0.5, Some(bp.supervisor.supervision)),
+                ObserverConfig::new(d, &bp.gains, 0.5, Some(supervision)),
                 &bp.gains,
             )),
             ProcessKind::Controller => {
@@ -404,14 +411,14 @@ impl<'a> World<'a> {
                     .expect("the blueprint's model fits its robot");
                 let mut config =
                     ControllerConfig::new(m, every, d.driver.cycle_s, self.procs[p].pid);
-                config.supervision = Some(bp.supervisor.supervision);
+                config.supervision = Some(supervision);
                 config.max_joint_error_rad = bp.gains.safety.max_joint_error_rad;
                 Box::new(ControllerCore::new(high, config, self.now))
             }
             ProcessKind::MuscleNode => {
                 let i = usize::from(name.muscle.unwrap_or(0));
                 let mut config = MuscleNodeConfig::new(d, &bp.gains, i, Mode::Realtime, 500);
-                config.supervision = Some(bp.supervisor.supervision);
+                config.supervision = Some(supervision);
                 config.guard.sensors = bp.streams.sensors;
                 Box::new(MuscleNodeCore::new(config, d, &bp.gains, controller))
             }
@@ -527,8 +534,10 @@ impl<'a> World<'a> {
     }
 
     /// What the impostor of a stopped process sends, at each cycle's sensors: for a muscle
-    /// node a command of that cycle at the supply voltage, and every 100 cycles a heartbeat
-    /// in its name with its pid (all it can forge: the payload, not the transport's record).
+    /// node a command of that cycle at the supply voltage, every 100 cycles a heartbeat in its
+    /// name with its pid, and every 50 the supervisor's newest status with the other safety
+    /// state and itself as the process it covers for (all it can forge: the payload, not the
+    /// transport's record).
     fn impersonate(&mut self, from: Option<usize>, at: Nanos, m: &Message) {
         let Some((p, until)) = self.impostor else {
             return;
@@ -551,6 +560,26 @@ impl<'a> World<'a> {
             };
             self.outcome.impostor_messages += 1;
             self.publish_from(None, forged, at, Message::MuscleCommand(command));
+        }
+        if s.cycle % 50 == 25
+            && let Some(real) = &self.last_status
+        {
+            let mut status = **real;
+            status.time_ns = at;
+            status.safety_state = if real.safety_state() == Ok(SafetyState::Running) {
+                SafetyState::SafeStop.code()
+            } else {
+                SafetyState::Running.code()
+            };
+            let listed = usize::from(status.process_count).min(status.processes.len());
+            for q in &mut status.processes[..listed] {
+                if q.name() == name.to_string() {
+                    q.pid = IMPOSTOR_PID;
+                }
+            }
+            self.outcome.impostor_messages += 1;
+            let m = Message::SupervisorStatus(std::sync::Arc::new(status));
+            self.publish_from(None, forged, at, m);
         }
         if s.cycle % 100 == 0 {
             let mut beat = shared_types::Heartbeat::new(&name.to_string(), self.procs[p].pid);
@@ -782,7 +811,17 @@ impl<'a> World<'a> {
                     if self.options.ignore_senders {
                         slot.core().handle_message(&m, now);
                     } else {
+                        let forged_status = matches!(*m, Message::SupervisorStatus(_))
+                            && sender == Sender::Pid(IMPOSTOR_PID);
+                        let before = slot.view().status().rejected_inputs;
                         slot.core().handle_message_from(&m, sender, now);
+                        if forged_status && slot.view().status().rejected_inputs <= before {
+                            let name = self.procs[p].name;
+                            self.violation(
+                                "a status the supervisor did not publish is taken by nobody",
+                                format!("{name} took a supervisor status from pid {IMPOSTOR_PID}"),
+                            );
+                        }
                     }
                 }
                 Input::Frame(f, injected) => {
@@ -944,6 +983,7 @@ impl<'a> World<'a> {
                         && let Ok(state) = s.safety_state()
                     {
                         self.outcome.last_state = Some(state);
+                        self.last_status = Some(std::sync::Arc::clone(s));
                     }
                     self.publish(None, out_at, m);
                 }
@@ -1268,7 +1308,7 @@ impl<'a> World<'a> {
         // the supervisor lost: every muscle passive or cut within the bound
         let lost_at = match (self.sup_died_at, self.sup_gone_since) {
             (Some(t), _) => Some(t),
-            (None, Some(t)) => Some(t + bp.supervisor.supervision.status_timeout_ns),
+            (None, Some(t)) => Some(t + bp.supervisor.status_timeout_ns),
             (None, None) => None,
         };
         if let Some(t0) = lost_at

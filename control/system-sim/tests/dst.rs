@@ -106,11 +106,19 @@ fn a_seed_replays_the_same_run() {
     assert_eq!(a.max_force_n.to_bits(), b.max_force_n.to_bits());
 }
 
-/// A muscle node that takes a safe stop for running: it goes on tracking while the system is
-/// stopped (as a guard that let a state through unchecked would).
-struct IgnoresSafeStops(Box<dyn Core>);
+/// How a wrapped core is broken.
+#[derive(Clone, Copy)]
+enum Breakage {
+    /// It takes a safe stop for running: it goes on tracking while the system is stopped (as
+    /// a guard that let a state through unchecked would).
+    IgnoresSafeStops,
+    /// It takes a supervisor status from whoever published it (no sender check).
+    TakesAnyStatus,
+}
 
-impl Core for IgnoresSafeStops {
+struct Broken(Box<dyn Core>, Breakage);
+
+impl Core for Broken {
     fn inputs(&self) -> &'static [Topic] {
         self.0.inputs()
     }
@@ -123,6 +131,7 @@ impl Core for IgnoresSafeStops {
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         if let Message::SupervisorStatus(s) = message
             && s.safety_state() == Ok(SafetyState::SafeStop)
+            && matches!(self.1, Breakage::IgnoresSafeStops)
         {
             let mut running = **s;
             running.safety_state = SafetyState::Running.code();
@@ -130,6 +139,15 @@ impl Core for IgnoresSafeStops {
                 .handle_message(&Message::SupervisorStatus(running.into()), now);
         } else {
             self.0.handle_message(message, now);
+        }
+    }
+    fn handle_message_from(&mut self, message: &Message, sender: cores::Sender, now: Nanos) {
+        match (self.1, message) {
+            (Breakage::TakesAnyStatus, Message::SupervisorStatus(_)) => {
+                self.0.handle_message(message, now);
+            }
+            (Breakage::TakesAnyStatus, _) => self.0.handle_message_from(message, sender, now),
+            (Breakage::IgnoresSafeStops, _) => self.handle_message(message, now),
         }
     }
     fn handle_timeout(&mut self, now: Nanos) {
@@ -151,7 +169,15 @@ impl Core for IgnoresSafeStops {
 
 fn broken_nodes(name: ProcessName, core: Box<dyn Core>) -> Box<dyn Core> {
     if name.kind == ProcessKind::MuscleNode {
-        Box::new(IgnoresSafeStops(core))
+        Box::new(Broken(core, Breakage::IgnoresSafeStops))
+    } else {
+        core
+    }
+}
+
+fn nodes_taking_any_status(name: ProcessName, core: Box<dyn Core>) -> Box<dyn Core> {
+    if name.kind == ProcessKind::MuscleNode {
+        Box::new(Broken(core, Breakage::TakesAnyStatus))
     } else {
         core
     }
@@ -217,6 +243,29 @@ fn impostors_are_stopped_by_the_sender_checks() {
         unchecked.len() * 2 >= seeds.len(),
         "without the checks only {} of {} impostor scenarios fail",
         unchecked.len(),
+        seeds.len()
+    );
+    // the impostors forge the supervisor's status too: muscle nodes that take a status from
+    // anyone are caught taking them
+    let any_status = run_all(
+        &seeds,
+        &Options {
+            wrap: Some(nodes_taking_any_status),
+            ..Options::default()
+        },
+    );
+    let caught = any_status
+        .iter()
+        .filter(|o| {
+            o.violations.iter().any(|v| {
+                v.invariant
+                    .contains("a status the supervisor did not publish")
+            })
+        })
+        .count();
+    assert!(
+        caught * 2 >= seeds.len(),
+        "nodes that take any status caught in only {caught} of {} impostor scenarios",
         seeds.len()
     );
 }

@@ -240,7 +240,8 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
         times_out: shell.rt.publisher(shared_types::CYCLE_TIMES)?,
     };
     let mut beats = Some(shell.rt.subscriber(HEARTBEAT)?);
-    let mut supervisor = Some(shell.rt.subscriber(SUPERVISOR_STATUS)?);
+    // a status is the supervisor's only if its process published it: the transport's record
+    let mut supervisor = Some(shell.rt.subscriber_with_senders(SUPERVISOR_STATUS)?);
     // lockstep: a recorder's progress (the cycles do not run ahead of the recording)
     let recorder = if cores::Core::takes(&core, shared_types::Topic::RecorderProgress) {
         Some(shell.rt.subscriber(shared_types::RECORDER_PROGRESS)?)
@@ -321,12 +322,12 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
             }
         }
         let published = latch.status_generation();
-        if let Some(s) = &supervisor
+        if let Some(s) = &mut supervisor
             && published != statuses
         {
             statuses = published;
-            while let Some(st) = s.receive()? {
-                core.handle_supervisor_status(&st, now);
+            while let Some((st, sender)) = s.receive()? {
+                core.handle_supervisor_status_from(&st, sender, now);
             }
         }
         if !cores::Core::takes(&core, shared_types::Topic::Heartbeat) {

@@ -122,7 +122,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
         std::thread::sleep(DRAIN_EVERY);
         let now = monotonic_ns();
         per_topic.fill(0);
-        ports.receive(|m| {
+        ports.receive(|m, _| {
             per_topic[m.topic() as usize] += 1;
             if let Some(line) = recording::run_log_line(&m, wall_offset_ns) {
                 // a line that cannot be written is lost, never the recording

@@ -171,9 +171,9 @@ pub fn drive_on_bus<C: Core, B: Frames>(
         ports.receive_budgeted(
             polled,
             |t| wake.budget(t),
-            |m| {
-                journal.message(&m, woke);
-                core.handle_message(&m, woke);
+            |m, sender| {
+                journal.message(&m, sender, woke);
+                core.handle_message_from(&m, sender, woke);
             },
         )?;
         for _ in 0..FRAMES_PER_WAKE {
@@ -199,9 +199,9 @@ pub fn drive_on_bus<C: Core, B: Frames>(
             for &topic in polled {
                 if core.wants(topic) {
                     let journal = &mut shell.journal;
-                    ports.receive_topic(topic, |m| {
-                        journal.message(&m, woke);
-                        core.handle_message(&m, woke);
+                    ports.receive_topic(topic, |m, sender| {
+                        journal.message(&m, sender, woke);
+                        core.handle_message_from(&m, sender, woke);
                     })?;
                 }
             }

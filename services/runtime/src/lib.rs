@@ -298,7 +298,7 @@ impl Runtime {
         &self,
         topic: TopicOf<T>,
     ) -> Result<SubscriberWithSenders<T>, RuntimeError> {
-        SubscriberWithSenders::open(self, topic)
+        SubscriberWithSenders::open(self, topic, Depth::Control)
     }
 
     fn request_response<

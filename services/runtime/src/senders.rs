@@ -53,12 +53,16 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Debug for SubscriberWithSenders<T
 }
 
 impl<T: Debug + Copy + ZeroCopySend + 'static> SubscriberWithSenders<T> {
-    pub(crate) fn open(rt: &Runtime, topic: TopicOf<T>) -> Result<Self, RuntimeError> {
+    pub(crate) fn open(
+        rt: &Runtime,
+        topic: TopicOf<T>,
+        depth: crate::Depth,
+    ) -> Result<Self, RuntimeError> {
         let spec = topic.spec();
         let service = rt.pub_sub::<T>(spec)?;
         let subscriber = service
             .subscriber_builder()
-            .buffer_size(spec.buffer)
+            .buffer_size(depth.of(spec))
             .create()
             .map_err(|e| Runtime::err(spec, e))?;
         Ok(Self {

@@ -7,9 +7,8 @@
 use std::io::Write as _;
 use std::time::Duration;
 
-use cores::{Core, Exit, Level, Log, Status, Supervision};
+use cores::{Core, Exit, Level, Log, Sender, Status, Supervision};
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use shared_types::{Message, Topic};
 
@@ -21,10 +20,10 @@ use crate::{Beacon, Depth, Inbox, Runtime, RuntimeError, monotonic_ns};
 pub const SUPERVISOR_ENV: &str = "ANTHROB_SUPERVISOR";
 
 /// The supervisor a process was started by: its pid (its death is seen at once, as the
-/// process's re-parenting) and how long its status may be silent (a hang).
+/// process's re-parenting; its statuses are the ones its process publishes) and how long its
+/// status may be silent (a hang).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SupervisorLink {
-    pub pid: u32,
     pub supervision: Supervision,
 }
 
@@ -42,7 +41,7 @@ impl SupervisorLink {
     pub fn to_env(&self) -> String {
         format!(
             "pid={} status_timeout_ms={}",
-            self.pid,
+            self.pid(),
             self.supervision.status_timeout_ns / cores::MS
         )
     }
@@ -86,9 +85,17 @@ impl SupervisorLink {
                 ))
             })?;
         Ok(Self {
-            pid,
-            supervision: Supervision { status_timeout_ns },
+            supervision: Supervision {
+                status_timeout_ns,
+                supervisor_pid: pid,
+            },
         })
+    }
+
+    /// The supervisor's pid.
+    #[must_use]
+    pub fn pid(&self) -> u32 {
+        self.supervision.supervisor_pid
     }
 
     /// The link this process was started with, if a supervisor started it.
@@ -101,7 +108,7 @@ impl SupervisorLink {
     /// Whether the supervisor is gone: this process was re-parented (to init or a subreaper).
     #[must_use]
     pub fn is_gone(&self) -> bool {
-        std::os::unix::process::parent_id() != self.pid
+        std::os::unix::process::parent_id() != self.pid()
     }
 
     /// The link another process was started with, if a supervisor started it (and its
@@ -153,7 +160,7 @@ pub fn exiting(pid: u32) -> bool {
 #[must_use]
 pub fn orphaned(pid: u32) -> Option<SupervisorLink> {
     let link = SupervisorLink::of_process(pid)?;
-    (parent_of(pid)? != link.pid).then_some(link)
+    (parent_of(pid)? != link.pid()).then_some(link)
 }
 
 /// The environment variable that switches the journal off (`off`) or on (`on`, the default):
@@ -303,7 +310,12 @@ impl Shell {
             name,
             pid,
             started_ns,
-            supervisor.map_or(0, |l| l.supervision.status_timeout_ns),
+            supervisor.map(|l| {
+                (
+                    l.supervision.status_timeout_ns,
+                    l.supervision.supervisor_pid,
+                )
+            }),
             &args,
         );
         let start_out = rt.publisher(shared_types::PROCESS_STARTS)?;
@@ -407,7 +419,7 @@ macro_rules! any_port {
         /// messages are received into, for the ones behind an `Arc`).
         #[allow(clippy::large_enum_variant, reason = "one per topic, made once")]
         enum AnySubscriber {
-            $($variant(Subscriber<ipc::Service, $ty, ()>, Keep<$ty>),)*
+            $($variant(crate::SubscriberWithSenders<$ty>, Keep<$ty>),)*
         }
 
         /// A publisher on any topic of the system's messages.
@@ -423,7 +435,7 @@ macro_rules! any_port {
         ) -> Result<Option<AnySubscriber>, RuntimeError> {
             Ok(Some(match topic {
                 $(Topic::$variant => AnySubscriber::$variant(
-                    rt.subscriber_of_depth(shared_types::$topic, depth)?,
+                    crate::SubscriberWithSenders::open(rt, shared_types::$topic, depth)?,
                     Keep(None),
                 ),)*
                 Topic::CanBus => return Ok(None),
@@ -438,12 +450,13 @@ macro_rules! any_port {
         }
 
         impl AnySubscriber {
-            fn receive(&mut self) -> Result<Option<Message>, String> {
+            /// The next message and who published it.
+            fn receive(&mut self) -> Result<Option<(Message, Sender)>, String> {
                 match self {
                     $(Self::$variant(s, keep) => Ok(s
                         .receive()
-                        .map_err(|e| format!("{e:?}"))?
-                        .map(|m| ($wrap)(keep, *m))),)*
+                        .map_err(|e| e.to_string())?
+                        .map(|(m, sender)| (($wrap)(keep, *m), sender))),)*
                 }
             }
         }
@@ -584,7 +597,7 @@ impl Mirror {
     pub fn pump(&mut self, mut seen: impl FnMut(&Message)) -> Result<usize, RuntimeError> {
         let mut n = 0;
         for (topic, s, p) in &mut self.pairs {
-            while let Some(m) = s.receive().map_err(|e| service_error(*topic, e))? {
+            while let Some((m, _)) = s.receive().map_err(|e| service_error(*topic, e))? {
                 seen(&m);
                 match p.publish(&m) {
                     Ok(true) => n += 1,
@@ -626,18 +639,19 @@ impl core::fmt::Debug for Ports {
     }
 }
 
-/// Hands at most `limit` messages waiting on `s` (of `topic`) to `f`.
+/// Hands at most `limit` messages waiting on `s` (of `topic`) to `f`, each with who
+/// published it.
 fn drain(
     topic: Topic,
     s: &mut AnySubscriber,
     limit: u32,
-    f: &mut impl FnMut(Message),
+    f: &mut impl FnMut(Message, Sender),
 ) -> Result<(), RuntimeError> {
     for _ in 0..limit {
-        let Some(m) = s.receive().map_err(|e| service_error(topic, e))? else {
+        let Some((m, sender)) = s.receive().map_err(|e| service_error(topic, e))? else {
             break;
         };
-        f(m);
+        f(m, sender);
     }
     Ok(())
 }
@@ -681,9 +695,9 @@ impl Ports {
         }
     }
 
-    /// Hands every message waiting on the core's topics to `f`, topic by topic in the order of
-    /// the core's inputs.
-    pub fn receive(&mut self, f: impl FnMut(Message)) -> Result<(), RuntimeError> {
+    /// Hands every message waiting on the core's topics to `f`, with who published it, topic
+    /// by topic in the order of the core's inputs.
+    pub fn receive(&mut self, f: impl FnMut(Message, Sender)) -> Result<(), RuntimeError> {
         self.receive_budgeted(&[], |_| u32::MAX, f)
     }
 
@@ -693,7 +707,7 @@ impl Ports {
         &mut self,
         except: &[Topic],
         mut budget: impl FnMut(Topic) -> u32,
-        mut f: impl FnMut(Message),
+        mut f: impl FnMut(Message, Sender),
     ) -> Result<(), RuntimeError> {
         for (topic, sub) in &mut self.inputs {
             if let Some(s) = sub.as_mut()
@@ -709,7 +723,7 @@ impl Ports {
     pub fn receive_topic(
         &mut self,
         topic: Topic,
-        mut f: impl FnMut(Message),
+        mut f: impl FnMut(Message, Sender),
     ) -> Result<(), RuntimeError> {
         for (t, sub) in &mut self.inputs {
             if let Some(s) = sub.as_mut()
@@ -799,9 +813,9 @@ mod tests {
     #[test]
     fn the_supervisor_link_round_trips_through_its_variable() {
         let link = SupervisorLink {
-            pid: 4242,
             supervision: Supervision {
                 status_timeout_ns: 250 * cores::MS,
+                supervisor_pid: 4242,
             },
         };
         assert_eq!(link.to_env(), "pid=4242 status_timeout_ms=250");
@@ -864,8 +878,7 @@ mod tests {
                 .env(
                     SUPERVISOR_ENV,
                     SupervisorLink {
-                        pid: supervisor,
-                        supervision: Supervision::default(),
+                        supervision: Supervision::by(supervisor),
                     }
                     .to_env(),
                 )
@@ -883,7 +896,7 @@ mod tests {
         };
         read(orphan.id());
         read(watched.id());
-        assert_eq!(orphaned(orphan.id()).map(|l| l.pid), Some(me + 1));
+        assert_eq!(orphaned(orphan.id()).map(|l| l.pid()), Some(me + 1));
         assert_eq!(orphaned(watched.id()), None);
         assert_eq!(orphaned(me), None, "started by no supervisor");
         for c in [&mut orphan, &mut watched] {
@@ -897,8 +910,7 @@ mod tests {
     fn a_supervisor_that_is_not_the_parent_is_gone() {
         let parent = std::os::unix::process::parent_id();
         let link = |pid| SupervisorLink {
-            pid,
-            supervision: Supervision::default(),
+            supervision: Supervision::by(pid),
         };
         assert!(!link(parent).is_gone());
         assert!(link(parent + 1).is_gone());

@@ -122,7 +122,7 @@ fn census_of(prefix: &str) -> anyhow::Result<Census> {
         let Some(pid) = pid else { return Found::Live };
         if let Some(link) = runtime::shell::orphaned(pid) {
             Found::Orphan {
-                supervisor_pid: link.pid,
+                supervisor_pid: link.pid(),
             }
         } else if runtime::shell::parent_of(pid).is_some() && !runtime::shell::exiting(pid) {
             Found::Live
@@ -357,8 +357,7 @@ fn run() -> anyhow::Result<Ending> {
         say(Level::Warn, format!("warning: {w}"));
     }
     let link = runtime::shell::SupervisorLink {
-        pid: std::process::id(),
-        supervision: dep.system.supervision(),
+        supervision: dep.system.supervision_by(std::process::id()),
     }
     .to_env();
     // made here, exclusively, before anything is started: its processes only attach to it

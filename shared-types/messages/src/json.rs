@@ -354,7 +354,7 @@ record!(LogLine "a process's log line" {
     time_ns: u64, level: u8, name: text[32], text: text[160],
 });
 record!(JournalEntry "what a shell did to its core" {
-    time_ns: u64, key: u64, kind: u8, topic: u8,
+    time_ns: u64, key: u64, kind: u8, topic: u8, sender_pid: u32,
 });
 record!(JournalBatch "a process's journal, a batch of entries" {
     name: text[32], pid: u32, seq: u64, count: u16, entries: Entries,
@@ -366,7 +366,8 @@ record!(CycleTimes "the gateway's cycle times, a batch of cycles" {
     pid: u32, seq: u64, count: u16, cycles: Cycles,
 });
 record!(ProcessStart "a process's start and command line" {
-    time_ns: u64, pid: u32, name: text[32], status_timeout_ns: u64, argv: text[2048],
+    time_ns: u64, pid: u32, name: text[32], status_timeout_ns: u64, supervisor_pid: u32,
+    argv: text[2048],
     argv_truncated: bool,
 });
 record!(Truth "the simulated robot's ground truth of a cycle" {

@@ -586,6 +586,8 @@ pub struct JournalEntry {
     pub kind: u8,
     /// A message's topic ([`Topic::code`]).
     pub topic: u8,
+    /// Who published a message, as the transport told it (its pid; 0: it could not say).
+    pub sender_pid: u32,
 }
 
 impl JournalEntry {
@@ -723,6 +725,8 @@ pub struct ProcessStart {
     pub name: [u8; 32],
     /// How long the supervisor's status may be silent (0: no supervisor started it).
     pub status_timeout_ns: u64,
+    /// The supervisor that started it (0: none), whose statuses alone it takes.
+    pub supervisor_pid: u32,
     /// Its arguments after the program's name, as a JSON array of strings.
     pub argv: [u8; MAX_ARGV_BYTES],
     /// The arguments did not fit (a replay cannot build it).
@@ -736,15 +740,17 @@ impl ProcessStart {
         name: &str,
         pid: u32,
         time_ns: u64,
-        status_timeout_ns: u64,
+        supervisor: Option<(u64, u32)>,
         args: &[String],
     ) -> Self {
         let json = serde_json::to_string(args).unwrap_or_default();
+        let (status_timeout_ns, supervisor_pid) = supervisor.unwrap_or((0, 0));
         Self {
             time_ns,
             pid,
             name: text_field(name),
             status_timeout_ns,
+            supervisor_pid,
             argv: text_field(&json),
             argv_truncated: json.len() >= MAX_ARGV_BYTES,
         }

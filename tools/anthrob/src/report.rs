@@ -599,6 +599,7 @@ mod tests {
             key,
             kind: kind.code(),
             topic: Topic::MuscleSensors.code(),
+            sender_pid: 0,
         };
         let entries = [
             // a poll before any input: no latency

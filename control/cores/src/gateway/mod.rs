@@ -326,6 +326,20 @@ impl GatewayCore {
         }
     }
 
+    /// The supervisor's status, with the process that published it: taken only from the
+    /// supervisor's process ([`SupervisorWatch::takes_status_from`]), which alone names the
+    /// muscle nodes whose commands are taken.
+    pub fn handle_supervisor_status_from(
+        &mut self,
+        status: &SupervisorStatus,
+        sender: Sender,
+        now: Nanos,
+    ) {
+        if self.watch.takes_status_from(sender, &mut self.out) {
+            self.handle_supervisor_status(status, now);
+        }
+    }
+
     /// A command, with the process that sent it: supervised, a command for a muscle is taken
     /// only from the muscle's node as the supervisor started it (its status's pid); any other
     /// sender's is dropped, counted as a rejected input, and told once per sender.
@@ -669,6 +683,7 @@ impl Core for GatewayCore {
     fn handle_message_from(&mut self, message: &Message, sender: Sender, now: Nanos) {
         match message {
             Message::MuscleCommand(c) => self.handle_command_from(c, sender, now),
+            Message::SupervisorStatus(s) => self.handle_supervisor_status_from(s, sender, now),
             m => self.handle_message(m, now),
         }
     }
@@ -834,7 +849,10 @@ impl Core for GatewayCore {
     }
 
     fn status(&self) -> Status {
-        self.status
+        Status {
+            rejected_inputs: self.status.rejected_inputs + self.watch.refused(),
+            ..self.status
+        }
     }
 
     fn bus_counters(&self) -> Option<can_codec::Counters> {

@@ -400,7 +400,7 @@ fn real_time_raises_an_alarm_when_commands_miss_their_deadline_beyond_the_bound(
 #[test]
 fn supervised_a_muscles_command_is_taken_only_from_its_node_as_the_supervisor_started_it() {
     let mut c = config(Mode::Lockstep, 10);
-    c.supervision = Some(crate::Supervision::default());
+    c.supervision = Some(crate::Supervision::by(5));
     let mut g = GatewayCore::new(c, 0);
     let mut st = status(SafetyState::Running);
     st.process_count = 2;
@@ -460,6 +460,18 @@ fn supervised_a_muscles_command_is_taken_only_from_its_node_as_the_supervisor_st
     g.handle_supervisor_status(&st, MS);
     g.handle_command_from(&command(1, 0), crate::Sender::Pid(70), MS);
     assert_eq!(g.foreign_commands(), 5, "the old pid is nobody's now");
+    // a status that names the impostor as muscle 0's node, published by the impostor (its
+    // payload as newer as the supervisor's): refused, so the impostor's commands stay dropped
+    let mut forged = st;
+    forged.processes[0].pid = 99;
+    forged.time_ns = 2 * MS;
+    g.handle_supervisor_status_from(&forged, crate::Sender::Pid(99), 2 * MS);
+    g.handle_command_from(&command(1, 0), crate::Sender::Pid(99), 2 * MS);
+    assert_eq!(g.foreign_commands(), 6, "the forged status named nobody");
+    // the supervisor's own (from its pid, 5) is taken
+    g.handle_supervisor_status_from(&forged, crate::Sender::Pid(5), 2 * MS);
+    g.handle_command_from(&command(1, 0), crate::Sender::Pid(99), 2 * MS);
+    assert_eq!(g.foreign_commands(), 6);
 }
 
 #[test]

@@ -389,6 +389,13 @@ impl Core for MuscleNodeCore {
             .then_some(Topic::MuscleReferences)
     }
 
+    /// A supervisor's status only from the supervisor's process ([`SupervisorWatch::takes`]).
+    fn handle_message_from(&mut self, message: &Message, sender: crate::Sender, now: Nanos) {
+        if self.watch.takes(message, sender, &mut self.out) {
+            self.handle_message(message, now);
+        }
+    }
+
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         match message {
             Message::MuscleSensors(s) => self.handle_sensors(s, now),
@@ -450,6 +457,7 @@ impl Core for MuscleNodeCore {
     fn status(&self) -> Status {
         Status {
             rejected_inputs: self.guard.rejections().total()
+                + self.watch.refused()
                 + self.bad_inputs
                 + self.sensors.rejected()
                 + self.references.rejected(),

@@ -334,6 +334,13 @@ impl Core for SimCore {
         &[Topic::Mocap, Topic::DriverStatus, Topic::Truth]
     }
 
+    /// A supervisor's status only from the supervisor's process ([`SupervisorWatch::takes`]).
+    fn handle_message_from(&mut self, message: &Message, sender: crate::Sender, now: Nanos) {
+        if self.watch.takes(message, sender, &mut self.out) {
+            self.handle_message(message, now);
+        }
+    }
+
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         match message {
             Message::Fault(r) => self.handle_fault(r, now),
@@ -413,7 +420,10 @@ impl Core for SimCore {
     }
 
     fn status(&self) -> Status {
-        self.status
+        Status {
+            rejected_inputs: self.status.rejected_inputs + self.watch.refused(),
+            ..self.status
+        }
     }
 
     fn bus_counters(&self) -> Option<can_codec::Counters> {

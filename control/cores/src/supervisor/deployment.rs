@@ -86,12 +86,19 @@ fn system_restart_budget() -> usize {
 }
 
 impl SystemSection {
-    /// How the processes watch the supervisor.
+    /// How the processes watch the supervisor `supervisor_pid`.
     #[must_use]
-    pub fn supervision(&self) -> crate::Supervision {
+    pub fn supervision_by(&self, supervisor_pid: u32) -> crate::Supervision {
         crate::Supervision {
-            status_timeout_ns: self.supervisor_timeout_ms * crate::MS,
+            status_timeout_ns: self.status_timeout_ns(),
+            supervisor_pid,
         }
+    }
+
+    /// How long the supervisor's status may be silent.
+    #[must_use]
+    pub fn status_timeout_ns(&self) -> crate::Nanos {
+        self.supervisor_timeout_ms * crate::MS
     }
 
     /// The supervisor's own real-time settings.

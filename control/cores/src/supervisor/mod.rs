@@ -205,8 +205,8 @@ pub struct SupervisorConfig {
     pub controller: ControllerKind,
     /// The run's cycles (for the completion's reason).
     pub cycles: u64,
-    /// How the processes it starts watch it.
-    pub supervision: crate::Supervision,
+    /// A status older than this makes the processes it started count it gone.
+    pub status_timeout_ns: Nanos,
 }
 
 impl SupervisorConfig {
@@ -226,7 +226,7 @@ impl SupervisorConfig {
             start_on_request: d.start_on_request,
             controller: d.controller,
             cycles: d.cycles,
-            supervision: d.system.supervision(),
+            status_timeout_ns: d.system.status_timeout_ns(),
         }
     }
 }
@@ -431,13 +431,13 @@ impl SupervisorCore {
     fn check_own_silence(&mut self, now: Nanos) {
         let Some(last) = self.last_status else { return };
         let silent = now.saturating_sub(last);
-        if self.phase != Phase::Supervising || silent <= self.config.supervision.status_timeout_ns {
+        if self.phase != Phase::Supervising || silent <= self.config.status_timeout_ns {
             return;
         }
         let text = format!(
             "the supervisor's status was silent for {} ms (its processes wait {} ms for it)",
             silent / MS,
-            self.config.supervision.status_timeout_ns / MS
+            self.config.status_timeout_ns / MS
         );
         self.say(Level::Warn, &text, now);
         self.news_after_silence_until = Some(now + NEWS_AFTER_SILENCE_NS);

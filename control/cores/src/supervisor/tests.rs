@@ -34,7 +34,7 @@ fn config() -> SupervisorConfig {
             window_ns: 60_000 * MS,
         },
         startup_timeout_ns: 1_000 * MS,
-        supervision: crate::Supervision::default(),
+        status_timeout_ns: crate::watch::DEFAULT_STATUS_TIMEOUT_NS,
         stop_timeout_ns: 100 * MS,
         stall_after_ns: 500 * MS,
         restart_up_within_ns: 1_000 * MS,

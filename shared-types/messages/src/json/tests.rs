@@ -288,6 +288,7 @@ fn every_topic_has_a_schema_its_messages_meet() {
                 key: 4,
                 kind: crate::JournalKind::Message.code(),
                 topic: Topic::Reference.code(),
+                sender_pid: 31,
             };
             b
         })),
@@ -295,7 +296,7 @@ fn every_topic_has_a_schema_its_messages_meet() {
             "controller",
             77,
             5,
-            250_000_000,
+            Some((250_000_000, 70)),
             &["--robot".to_owned(), "/a b/\"quoted\".toml".to_owned()],
         ))),
         Message::CycleTimes(Box::new({
@@ -379,10 +380,10 @@ fn what_is_not_the_message_says_which_field() {
 #[test]
 fn a_process_start_keeps_its_command_line_or_says_it_did_not_fit() {
     let args = vec!["--gains".to_owned(), "/r/run-files/gains.toml".to_owned()];
-    let s = crate::ProcessStart::new("observer", 3, 10, 0, &args);
+    let s = crate::ProcessStart::new("observer", 3, 10, None, &args);
     assert_eq!(s.args(), Some(args));
     let long = vec!["x".repeat(crate::MAX_ARGV_BYTES)];
-    let s = crate::ProcessStart::new("observer", 3, 10, 0, &long);
+    let s = crate::ProcessStart::new("observer", 3, 10, None, &long);
     assert!(s.argv_truncated);
     assert_eq!(
         s.args(),
