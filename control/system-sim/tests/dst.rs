@@ -263,6 +263,10 @@ fn impostors_are_stopped_by_the_sender_checks() {
             })
         })
         .count();
+    eprintln!(
+        "muscle nodes that take any status: caught in {caught} of {} impostor scenarios",
+        seeds.len()
+    );
     assert!(
         caught * 2 >= seeds.len(),
         "nodes that take any status caught in only {caught} of {} impostor scenarios",
