@@ -15,7 +15,8 @@ use system_tests::{binary, root};
 /// than asked, so the supervisor's start goes on), and for the whole run publishes the
 /// supervisor's newest status turned to a safe stop, newer than the real one, every
 /// millisecond. Every process takes only the supervisor's own (the transport says who
-/// published a sample): the run completes as a clean one does, and the refusals are said.
+/// published a sample): the run completes as a clean one does, the refusals are said, and the
+/// supervisor names the other publisher on its service.
 #[test]
 fn statuses_forged_on_a_squatted_status_service_are_refused_and_the_run_completes() {
     let prefix = format!("q{}", std::process::id());
@@ -94,6 +95,14 @@ fn statuses_forged_on_a_squatted_status_service_are_refused_and_the_run_complete
     let refusal = format!(
         "a supervisor status from pid {}, not the supervisor",
         std::process::id()
+    );
+    // and the supervisor, which lists its service's publishers, says who is beside it
+    assert!(
+        said.contains(&format!(
+            "pid {} publishes on the supervisor's status service",
+            std::process::id()
+        )),
+        "the supervisor did not say: {said}"
     );
     for who in ["can-gateway", "sim", "observer", "controller", "muscle-node-0"] {
         assert!(

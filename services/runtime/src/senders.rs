@@ -27,6 +27,19 @@ fn process_of(node: &iceoryx2::identifiers::UniqueNodeId) -> Sender {
         .map_or(Sender::Unknown, Sender::Pid)
 }
 
+/// The processes that hold a publisher on `service` now (a publisher whose node is gone is
+/// `Sender::Unknown`).
+pub fn publishers<T: Debug + Copy + ZeroCopySend + 'static>(
+    service: &PortFactory<ipc::Service, T, ()>,
+) -> Vec<Sender> {
+    let mut found = Vec::new();
+    service.dynamic_config().list_publishers(|p| {
+        found.push(process_of(&p.node_id));
+        CallbackProgression::Continue
+    });
+    found
+}
+
 /// A received sample and who published it.
 pub type SampleFrom<T> = (Sample<ipc::Service, T, ()>, Sender);
 

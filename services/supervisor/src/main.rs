@@ -366,6 +366,7 @@ fn run() -> anyhow::Result<Ending> {
     let mut beats = rt.subscriber_with_senders(HEARTBEAT)?;
     let events = rt.publisher(SUPERVISOR_EVENTS)?;
     let status = rt.publisher(SUPERVISOR_STATUS)?;
+    let status_service = rt.service(SUPERVISOR_STATUS)?;
     // requests with who sent them: the system's own processes do not command it
     let control = rt.server_with_senders(SUPERVISOR_CONTROL)?;
     // the controller's adaptive weights, kept for a restarted controller
@@ -415,6 +416,12 @@ fn run() -> anyhow::Result<Ending> {
         if core.snapshot_due(monotonic_ns()) {
             // the latch removed or replaced: a process started now would not hear the system
             core.handle_latch(latch.still_there(), monotonic_ns());
+            // another process publishing beside it (one that made the service first)
+            core.handle_status_publishers(
+                &runtime::senders::publishers(&status_service),
+                std::process::id(),
+                monotonic_ns(),
+            );
             // written by a thread: an fsync on a busy disk takes longer than the processes
             // wait for this loop's status
             let failure = match report(&core, None, Vec::new(), Vec::new()).to_json() {
@@ -535,6 +542,7 @@ fn run() -> anyhow::Result<Ending> {
         .unwrap_or_else(|| Ending::Failed("the supervisor ended without a reason".into()));
     let wall_s = started.elapsed().as_secs_f64();
     drop((beats, events, status, control, weights_in, weights_out, log));
+    drop(status_service);
     drop(rt);
     // a killed process leaves its resources: remove them, then check nothing else is left
     let census = runtime::clean_dead_nodes(&prefix)?;

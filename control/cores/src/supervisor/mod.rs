@@ -287,6 +287,8 @@ pub struct SupervisorCore {
     ending: Option<Ending>,
     /// The cycle latch found removed or replaced (said once).
     latch_lost: bool,
+    /// Other processes seen publishing on its status service (said once each).
+    foreign_status_publishers: Vec<Sender>,
     /// When the next snapshot of the table is due.
     snapshot_at: Nanos,
     started: Nanos,
@@ -316,6 +318,7 @@ impl SupervisorCore {
             phase: Phase::Supervising,
             ending: None,
             latch_lost: false,
+            foreign_status_publishers: Vec::with_capacity(IMPOSTORS_TOLD),
             snapshot_at: now + SNAPSHOT_EVERY_NS,
             started: now,
             finished: None,
@@ -557,6 +560,27 @@ impl SupervisorCore {
         if !still_there && !std::mem::replace(&mut self.latch_lost, true) {
             self.handle_fault(
                 "the cycle latch was removed or replaced while the system ran: a process restarted now would not hear it".into(),
+                now,
+            );
+        }
+    }
+
+    /// The processes that hold a publisher on the supervisor's status service, as the
+    /// transport lists them (`own`: this supervisor's pid). Another one (a process that made
+    /// the service first, with room for itself) is said once per pid: what it publishes is no
+    /// status of this supervisor's, and every process refuses it (`crate::watch`).
+    pub fn handle_status_publishers(&mut self, publishers: &[Sender], own: u32, now: Nanos) {
+        for &p in publishers {
+            if p.is(own)
+                || self.foreign_status_publishers.contains(&p)
+                || self.foreign_status_publishers.len() >= IMPOSTORS_TOLD
+            {
+                continue;
+            }
+            self.foreign_status_publishers.push(p);
+            self.say(
+                Level::Warn,
+                &format!("{p} publishes on the supervisor's status service: every process refuses its statuses"),
                 now,
             );
         }

@@ -658,3 +658,23 @@ fn a_lost_latch_faults_the_system_once_and_snapshots_are_due_once_a_second() {
         "said once"
     );
 }
+
+#[test]
+fn another_publisher_on_the_status_service_is_said_once_and_changes_nothing() {
+    let mut s = running();
+    drain(&mut s);
+    s.handle_status_publishers(&[Sender::Pid(10)], 10, MS);
+    assert!(texts(&drain(&mut s)).is_empty(), "its own publisher");
+    for t in 1..=3 {
+        s.handle_status_publishers(&[Sender::Pid(10), Sender::Pid(66)], 10, t * MS);
+    }
+    let said = texts(&drain(&mut s));
+    assert_eq!(
+        said.iter()
+            .filter(|t| *t == "pid 66 publishes on the supervisor's status service: every process refuses its statuses")
+            .count(),
+        1,
+        "once: {said:?}"
+    );
+    assert_eq!(s.safety_state(), SafetyState::Running);
+}
