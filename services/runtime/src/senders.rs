@@ -29,6 +29,7 @@ fn process_of(node: &iceoryx2::identifiers::UniqueNodeId) -> Sender {
 
 /// The processes that hold a publisher on `service` now (a publisher whose node is gone is
 /// `Sender::Unknown`).
+#[must_use]
 pub fn publishers<T: Debug + Copy + ZeroCopySend + 'static>(
     service: &PortFactory<ipc::Service, T, ()>,
 ) -> Vec<Sender> {
