@@ -377,6 +377,12 @@ pub const SYNC_WINDOW: u32 = 64;
 /// Forged or corrupted frames make no such run.
 pub const RESYNC_AFTER: u8 = 8;
 
+/// A sender that starts anew (a restarted gateway) counts its SYNCs from cycle 0: a run of
+/// SYNCs behind the last one is a new base only if it is this near the beginning. Behind the
+/// last SYNC and further from 0 it is old frames again (replayed, or held back on the way),
+/// however they follow each other.
+pub const RESTART_HORIZON: u32 = SYNC_WINDOW + RESYNC_AFTER as u32;
+
 /// Which frames a receiver takes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {
@@ -588,12 +594,16 @@ impl Receiver {
     /// A SYNC's cycle: time never goes back (an older one is a replay or late), and it does
     /// not jump beyond the window (a forged or wild one). The same cycle again is the
     /// gateway's repeat. After [`RESYNC_AFTER`] rejected SYNCs whose cycles follow each other
-    /// the sender has started anew: their cycle is taken.
+    /// the sender has started anew: their cycle is taken (behind the last one, only within
+    /// [`RESTART_HORIZON`] of cycle 0).
     fn check_sync_cycle(&mut self, cycle: u32) -> Result<(), Reject> {
         let Some(last) = self.synced else {
             return Ok(());
         };
         let verdict = if cycle < last {
+            if cycle > RESTART_HORIZON {
+                return Err(Reject::Stale);
+            }
             Reject::Stale
         } else if cycle - last > SYNC_WINDOW {
             Reject::Future

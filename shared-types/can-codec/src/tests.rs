@@ -254,6 +254,34 @@ fn a_receiver_resynchronises_to_a_sender_that_started_anew() {
     assert_eq!(r.counters().resyncs, 0);
 }
 
+/// A run of old SYNCs played again (a replay, frames held back on the way) follows itself as
+/// a restarted gateway's does, but it is not near cycle 0: it never becomes the base.
+#[test]
+fn a_replayed_run_of_old_syncs_is_no_sender_that_started_anew() {
+    let mut gateway = Sender::new();
+    let mut drivers = Receiver::for_role(Role::Drivers);
+    let sent: Vec<_> = (690..710).map(|c| gateway.sync(c)).collect();
+    for f in &sent {
+        assert!(drivers.accept(f, None).is_ok());
+    }
+    // the gateway is held at 709; 15 before it are played again, in order
+    for f in &sent[4..sent.len() - 1] {
+        assert_eq!(drivers.accept(f, None), Err(Reject::Stale));
+    }
+    assert_eq!(drivers.counters().resyncs, 0);
+    // the gateway goes on
+    assert!(drivers.accept(&gateway.sync(710), None).is_ok());
+    // a gateway restarted near the run's beginning is still followed
+    let mut early = Receiver::for_role(Role::Drivers);
+    let mut first = Sender::new();
+    for c in 0..30 {
+        assert!(early.accept(&first.sync(c), None).is_ok());
+    }
+    let mut restarted = Sender::new();
+    let taken = (0..20u32).find(|&c| early.accept(&restarted.sync(c), None).is_ok());
+    assert_eq!(taken, Some(u32::from(RESYNC_AFTER) - 1));
+}
+
 /// Each node takes only what is sent to it: the gateway no SYNC or COMMAND (its own, looped
 /// back or replayed, or another gateway's), the drivers no SENSORS.
 #[test]
