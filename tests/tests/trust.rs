@@ -80,9 +80,20 @@ fn statuses_forged_on_a_squatted_status_service_are_refused_and_the_run_complete
         std::thread::sleep(Duration::from_millis(1));
     };
     let mut said = String::new();
-    run.stdout.take().unwrap().read_to_string(&mut said).unwrap();
-    run.stderr.take().unwrap().read_to_string(&mut said).unwrap();
-    assert!(real_seen > 50 && forged > 1000, "{real_seen} real statuses seen, {forged} forged");
+    run.stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut said)
+        .unwrap();
+    run.stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut said)
+        .unwrap();
+    assert!(
+        real_seen > 50 && forged > 1000,
+        "{real_seen} real statuses seen, {forged} forged"
+    );
     assert!(ended.success(), "the run did not complete: {said}");
     // a forged safe stop taken holds the muscles at their pretension until the next real
     // status, after which the controller rejoins the trajectory: it never has to
@@ -104,7 +115,13 @@ fn statuses_forged_on_a_squatted_status_service_are_refused_and_the_run_complete
         )),
         "the supervisor did not say: {said}"
     );
-    for who in ["can-gateway", "sim", "observer", "controller", "muscle-node-0"] {
+    for who in [
+        "can-gateway",
+        "sim",
+        "observer",
+        "controller",
+        "muscle-node-0",
+    ] {
         assert!(
             said.lines()
                 .any(|l| l.contains(who) && l.contains(&refusal)),

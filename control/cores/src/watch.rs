@@ -8,6 +8,8 @@
 //! [`SIM_LAST_NS`] after the gateway, so that the drivers' watchdogs cut the voltages after
 //! the muscles were held.
 
+use shared_types::{Message, ProcessKind, ProcessName, SupervisorStatus};
+
 use crate::{Exit, Level, MS, Nanos, Outbox, Output, Sender};
 
 /// The status timeout a deployment gets when it states none: a dozen statuses missed (its
@@ -78,8 +80,29 @@ pub struct SupervisorWatch {
     died: Option<Nanos>,
     /// The newest status taken (its own time).
     newest: Option<Nanos>,
-    /// Statuses refused: not published by the supervisor.
+    /// Statuses refused (not published by the supervisor) and messages refused (not published
+    /// by the process the supervisor's status lists as their publisher).
     refused: u64,
+    refused_messages: u64,
+    /// The pid of each kind of process (`ProcessKind::ALL`'s order; 0: none) as the newest
+    /// status taken lists it, and that status's time.
+    publishers: [u32; ProcessKind::ALL.len()],
+    listed_at: Option<Nanos>,
+}
+
+/// Whether `n` is 1, 10, 100, ...: a refusal said then (rarely, however many come).
+fn said_at(mut n: u64) -> bool {
+    while n > 0 && n.is_multiple_of(10) {
+        n /= 10;
+    }
+    n == 1
+}
+
+fn index(kind: ProcessKind) -> usize {
+    ProcessKind::ALL
+        .iter()
+        .position(|&k| k == kind)
+        .unwrap_or(0)
 }
 
 impl SupervisorWatch {
@@ -91,6 +114,9 @@ impl SupervisorWatch {
             died: None,
             newest: None,
             refused: 0,
+            refused_messages: 0,
+            publishers: [0; ProcessKind::ALL.len()],
+            listed_at: None,
         }
     }
 
@@ -105,11 +131,7 @@ impl SupervisorWatch {
             return true;
         }
         self.refused += 1;
-        let mut n = self.refused;
-        while n.is_multiple_of(10) {
-            n /= 10;
-        }
-        if n == 1 {
+        if said_at(self.refused) {
             out.log(
                 Level::Warn,
                 format!(
@@ -121,17 +143,62 @@ impl SupervisorWatch {
         false
     }
 
-    /// Whether to take `message` from `sender`: any message but a status, and a status as
-    /// [`Self::takes_status_from`] says.
-    pub fn takes(&mut self, message: &crate::Message, sender: Sender, out: &mut Outbox) -> bool {
-        !matches!(message, crate::Message::SupervisorStatus(_))
-            || self.takes_status_from(sender, out)
+    /// Whether to take `message` from `sender`: a status as [`Self::takes_status_from`] says
+    /// (a status taken lists who publishes what); a message of a topic that one process
+    /// publishes (`Topic::publisher`) only from the process the newest status lists as that,
+    /// once there is one; any other message. Refusals are counted and said as statuses' are.
+    pub fn takes(&mut self, message: &Message, sender: Sender, out: &mut Outbox) -> bool {
+        if let Message::SupervisorStatus(s) = message {
+            let taken = self.takes_status_from(sender, out);
+            if taken {
+                self.list(s);
+            }
+            return taken;
+        }
+        let topic = message.topic();
+        let Some(kind) = topic.publisher() else {
+            return true;
+        };
+        let pid = self.publishers[index(kind)];
+        if self.supervision.is_none() || pid == 0 || sender.is(pid) {
+            return true;
+        }
+        self.refused_messages += 1;
+        if said_at(self.refused_messages) {
+            out.log(
+                Level::Warn,
+                format!(
+                    "/{} from {sender}, not the {} (pid {pid}): refused ({} refused so far)",
+                    topic.spec().name,
+                    kind.binary(),
+                    self.refused_messages
+                ),
+            );
+        }
+        false
     }
 
-    /// Statuses refused so far.
+    /// Who publishes what, as status `s` lists it (one older than the newest listed: nothing).
+    fn list(&mut self, s: &SupervisorStatus) {
+        if self.listed_at.is_some_and(|t| s.time_ns < t) {
+            return;
+        }
+        self.listed_at = Some(s.time_ns);
+        self.publishers = [0; ProcessKind::ALL.len()];
+        let listed = usize::from(s.process_count).min(s.processes.len());
+        for p in &s.processes[..listed] {
+            if let Some(name) = ProcessName::parse(p.name())
+                && name.kind != ProcessKind::MuscleNode
+            {
+                self.publishers[index(name.kind)] = p.pid;
+            }
+        }
+    }
+
+    /// Statuses and messages refused so far.
     #[must_use]
     pub fn refused(&self) -> u64 {
-        self.refused
+        self.refused + self.refused_messages
     }
 
     #[must_use]
@@ -251,6 +318,90 @@ mod tests {
         // a process no supervisor started takes any
         let mut free = SupervisorWatch::new(None);
         assert!(free.takes_status_from(Sender::Pid(8), &mut out));
+    }
+
+    fn status_listing(time_ns: Nanos, listed: &[(&str, u32)]) -> Message {
+        let mut s = SupervisorStatus {
+            time_ns,
+            safety_state: 0,
+            reason: [0; 96],
+            controller: 0,
+            events: 0,
+            process_count: 0,
+            processes: [shared_types::ProcessStatus::default(); shared_types::MAX_PROCESSES],
+        };
+        for (i, (name, pid)) in listed.iter().enumerate() {
+            s.processes[i].name = shared_types::Heartbeat::name_field(name);
+            s.processes[i].pid = *pid;
+        }
+        s.process_count = listed.len() as u8;
+        Message::SupervisorStatus(std::sync::Arc::new(s))
+    }
+
+    #[test]
+    fn a_stream_is_taken_only_from_the_process_the_status_lists_as_its_publisher() {
+        let mut w = SupervisorWatch::new(SUPERVISED);
+        let mut out = Outbox::with_capacity(4);
+        let sensors = Message::MuscleSensors(std::sync::Arc::new(shared_types::MuscleSensors {
+            cycle: 1,
+            muscle_count: 0,
+            has_elbow: false,
+            elbow_rad: 0.0,
+            muscles: [shared_types::MuscleSensor::default(); shared_types::MAX_MUSCLES],
+        }));
+        // before any status: nobody is listed yet
+        assert!(w.takes(&sensors, Sender::Pid(99), &mut out));
+        let listing = status_listing(10 * MS, &[("can-gateway", 40), ("planner", 41)]);
+        assert!(
+            !w.takes(&listing, Sender::Pid(99), &mut out),
+            "not the supervisor's"
+        );
+        assert!(
+            w.takes(&sensors, Sender::Pid(99), &mut out),
+            "so nothing is listed"
+        );
+        assert!(w.takes(&listing, Sender::Pid(7), &mut out));
+        assert!(w.takes(&sensors, Sender::Pid(40), &mut out));
+        assert!(!w.takes(&sensors, Sender::Pid(99), &mut out));
+        assert!(!w.takes(&sensors, Sender::Unknown, &mut out));
+        let reference = Message::Reference(shared_types::Reference::default());
+        assert!(w.takes(&reference, Sender::Pid(41), &mut out));
+        assert!(!w.takes(&reference, Sender::Pid(40), &mut out));
+        // a topic of many publishers, or of none listed, is not checked here
+        let command = Message::MuscleCommand(shared_types::MuscleCommand::default());
+        assert!(w.takes(&command, Sender::Pid(99), &mut out));
+        let estimate = Message::JointState(shared_types::JointState::default());
+        assert!(
+            w.takes(&estimate, Sender::Pid(99), &mut out),
+            "no observer listed"
+        );
+        // a restarted gateway: taken once a status lists its new pid; an older status lists
+        // nothing
+        assert!(!w.takes(&sensors, Sender::Pid(50), &mut out));
+        let restarted = status_listing(30 * MS, &[("can-gateway", 50)]);
+        assert!(w.takes(&restarted, Sender::Pid(7), &mut out));
+        assert!(w.takes(
+            &status_listing(20 * MS, &[("can-gateway", 40)]),
+            Sender::Pid(7),
+            &mut out
+        ));
+        assert!(w.takes(&sensors, Sender::Pid(50), &mut out));
+        assert!(!w.takes(&sensors, Sender::Pid(40), &mut out));
+        let said: Vec<_> = std::iter::from_fn(|| out.pop())
+            .filter_map(|o| match o {
+                Output::Log(l) => Some(l.text),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            said.iter().any(|t| t
+                .starts_with("/muscle_sensors from pid 99, not the can-gateway (pid 40): refused")),
+            "{said:?}"
+        );
+        // a process no supervisor started takes any
+        let mut free = SupervisorWatch::new(None);
+        assert!(free.takes(&listing, Sender::Pid(7), &mut out));
+        assert!(free.takes(&sensors, Sender::Pid(99), &mut out));
     }
 
     #[test]

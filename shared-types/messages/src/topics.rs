@@ -188,6 +188,23 @@ impl Topic {
         Self::ALL.get(usize::from(code)).copied()
     }
 
+    /// The one process of the system that publishes it, where there is one: a process the
+    /// supervisor started takes it only from the process the supervisor's status lists as
+    /// that (`cores::watch`). The topics with many publishers (commands, heartbeats) and the
+    /// tools' (faults, requests) have none.
+    #[must_use]
+    pub const fn publisher(self) -> Option<crate::ProcessKind> {
+        use crate::ProcessKind as K;
+        match self {
+            Self::MuscleSensors | Self::BusStatus => Some(K::Gateway),
+            Self::Mocap | Self::DriverStatus | Self::Truth => Some(K::Sim),
+            Self::Reference => Some(K::Planner),
+            Self::JointState | Self::LengthSamples => Some(K::Observer),
+            Self::MuscleReferences | Self::AdaptiveWeights => Some(K::Controller),
+            _ => None,
+        }
+    }
+
     /// The service and its limits.
     #[must_use]
     pub const fn spec(self) -> &'static ServiceSpec {
