@@ -63,12 +63,7 @@ impl<F: FnMut(&Message)> Wake for InboxWake<'_, F> {
     }
 
     fn wait(&mut self, until: Nanos, deadline: bool) {
-        let left = Duration::from_nanos(until.saturating_sub(monotonic_ns()));
-        if deadline {
-            self.inbox.wait_precise(left);
-        } else {
-            self.inbox.wait(left);
-        }
+        self.inbox.wait_until(until, deadline);
     }
 
     fn published(&mut self, message: &Message) {

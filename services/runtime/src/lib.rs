@@ -915,6 +915,17 @@ impl Inbox {
         let _ = self.listener.try_wait(|_| woken = true);
         woken
     }
+
+    /// Waits until `until` (CLOCK_MONOTONIC, ns) at most: precisely when it is a deadline
+    /// ([`Inbox::wait_precise`]), else as [`Inbox::wait`] does. Whether it was woken.
+    pub fn wait_until(&self, until: u64, deadline: bool) -> bool {
+        let left = Duration::from_nanos(until.saturating_sub(monotonic_ns()));
+        if deadline {
+            self.wait_precise(left)
+        } else {
+            self.wait(left)
+        }
+    }
 }
 
 /// Rings another kind of process's [`Inbox`] after publishing what it waits for. One

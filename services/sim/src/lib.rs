@@ -12,7 +12,7 @@ use cores::{Mode, Nanos};
 use robot_description::{LoadError, Robot};
 use runtime::args::{ModeArg, SystemArgs};
 use runtime::driver::Wake;
-use runtime::{Doorbell, Inbox, monotonic_ns};
+use runtime::{Doorbell, Inbox};
 
 /// The sim's name among the processes.
 pub const NAME: &str = "sim";
@@ -88,12 +88,7 @@ impl Wake for SimWake {
     }
 
     fn wait(&mut self, until: Nanos, deadline: bool) {
-        let left = Duration::from_nanos(until.saturating_sub(monotonic_ns()));
-        if deadline {
-            self.inbox.wait_precise(left);
-        } else {
-            self.inbox.wait(left);
-        }
+        self.inbox.wait_until(until, deadline);
     }
 
     fn sent_frames(&mut self) {
