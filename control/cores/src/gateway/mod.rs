@@ -388,6 +388,12 @@ impl GatewayCore {
         if self.config.mode != Mode::Lockstep {
             return;
         }
+        // a recorder reports the newest sensors it took: none of a cycle not yet begun (a
+        // progress far ahead would let the cycles run past every recorder, or wrap)
+        if p.cycle > self.cycle {
+            self.status.rejected_inputs += 1;
+            return;
+        }
         self.recorder = Some((self.recorder.map_or(p.cycle, |(c, _)| c.max(p.cycle)), now));
         self.recorder_silence_told = false;
         if matches!(self.phase, Phase::WaitingForRecorder { .. }) && !self.behind_recorder(now) {
@@ -400,7 +406,8 @@ impl GatewayCore {
     fn behind_recorder(&self, now: Nanos) -> bool {
         self.config.mode == Mode::Lockstep
             && self.recorder.is_some_and(|(c, heard)| {
-                now < heard + RECORDER_SILENT_NS && self.cycle > c + RECORDER_LAG_CYCLES
+                now < heard.saturating_add(RECORDER_SILENT_NS)
+                    && self.cycle > c.saturating_add(RECORDER_LAG_CYCLES)
             })
     }
 

@@ -540,6 +540,20 @@ fn lockstep_does_not_run_ahead_of_a_recorder_it_hears_and_goes_on_when_it_is_sil
         lockstep_cycle(&mut g, &mut drivers, 2 * RECORDER_SILENT_NS);
     }
     assert!(matches!(g.phase(), Phase::Sensors { .. }), "not waited for");
+    // a progress of a cycle not yet begun (forged, or far ahead) is rejected: a recorder
+    // heard again is waited for as before, and nothing wraps
+    let mut g = GatewayCore::new(config(Mode::Lockstep, 100), 0);
+    g.handle_recorder_progress(&progress(0), 0);
+    up(&mut g, MS);
+    drain(&mut g);
+    for forged in [u64::MAX, u64::MAX - RECORDER_LAG_CYCLES / 2, 50] {
+        g.handle_recorder_progress(&progress(forged), MS);
+    }
+    assert_eq!(g.status().rejected_inputs, 3);
+    for _ in 0..=RECORDER_LAG_CYCLES {
+        lockstep_cycle(&mut g, &mut drivers, 2 * MS);
+    }
+    assert!(matches!(g.phase(), Phase::WaitingForRecorder { .. }));
     // real time never waits
     let mut rt = GatewayCore::new(config(Mode::Realtime, 100), 0);
     assert!(!rt.takes(Topic::RecorderProgress));
