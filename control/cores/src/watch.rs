@@ -90,12 +90,17 @@ pub struct SupervisorWatch {
     listed_at: Option<Nanos>,
 }
 
-/// Whether `n` is 1, 10, 100, ...: a refusal said then (rarely, however many come).
-fn said_at(mut n: u64) -> bool {
-    while n > 0 && n.is_multiple_of(10) {
+/// Counts a refusal in `count` and says it (`text` of the count) the 1st, 10th, 100th, ...
+/// time: rarely, however many come.
+fn refuse(count: &mut u64, out: &mut Outbox, text: impl FnOnce(u64) -> String) {
+    *count += 1;
+    let mut n = *count;
+    while n.is_multiple_of(10) {
         n /= 10;
     }
-    n == 1
+    if n == 1 {
+        out.log(Level::Warn, text(*count));
+    }
 }
 
 fn index(kind: ProcessKind) -> usize {
@@ -130,16 +135,12 @@ impl SupervisorWatch {
         if sender.is(s.supervisor_pid) {
             return true;
         }
-        self.refused += 1;
-        if said_at(self.refused) {
-            out.log(
-                Level::Warn,
-                format!(
-                    "a supervisor status from {sender}, not the supervisor (pid {}): refused ({} so far)",
-                    s.supervisor_pid, self.refused
-                ),
-            );
-        }
+        refuse(&mut self.refused, out, |n| {
+            format!(
+                "a supervisor status from {sender}, not the supervisor (pid {}): refused ({n} so far)",
+                s.supervisor_pid
+            )
+        });
         false
     }
 
@@ -163,18 +164,13 @@ impl SupervisorWatch {
         if self.supervision.is_none() || pid == 0 || sender.is(pid) {
             return true;
         }
-        self.refused_messages += 1;
-        if said_at(self.refused_messages) {
-            out.log(
-                Level::Warn,
-                format!(
-                    "/{} from {sender}, not the {} (pid {pid}): refused ({} refused so far)",
-                    topic.spec().name,
-                    kind.binary(),
-                    self.refused_messages
-                ),
-            );
-        }
+        refuse(&mut self.refused_messages, out, |n| {
+            format!(
+                "/{} from {sender}, not the {} (pid {pid}): refused ({n} refused so far)",
+                topic.spec().name,
+                kind.binary()
+            )
+        });
         false
     }
 

@@ -56,9 +56,10 @@ type FrameIdentity = (u16, Option<(u32, u8)>);
 pub struct Recorded {
     /// The recorded messages of the topics replayed cores take or publish.
     messages: HashMap<Identity, Vec<Message>>,
-    /// The emulated bus's frames, by their key (`Frame::key`), and by their identity.
+    /// The emulated bus's frames, by their key (`Frame::key`), and the first of each identity
+    /// (what a differing frame is shown against).
     frames: HashMap<u64, Frame>,
-    frames_as: HashMap<FrameIdentity, Vec<Frame>>,
+    first_as: HashMap<FrameIdentity, Frame>,
     /// Every process that started, in the order of their starts.
     pub processes: Vec<ProcessRun>,
     /// Journal batches of no process start that was recorded.
@@ -117,7 +118,7 @@ impl Recorded {
                     data: f.data,
                 };
                 r.frames.insert(f.key(), f);
-                r.frames_as.entry((f.id, f.header())).or_default().push(f);
+                r.first_as.entry((f.id, f.header())).or_insert(f);
                 continue;
             }
             let Some(message) = m
@@ -506,11 +507,7 @@ fn compare_frame(f: &Frame, recorded: &Recorded) -> Compared {
     if recorded.frames.contains_key(&f.key()) {
         return Compared::Equal;
     }
-    let Some(first) = recorded
-        .frames_as
-        .get(&(f.id, f.header()))
-        .and_then(|v| v.first())
-    else {
+    let Some(first) = recorded.first_as.get(&(f.id, f.header())) else {
         return Compared::Unrecorded;
     };
     let hex = |f: &Frame| {

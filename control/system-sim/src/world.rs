@@ -573,7 +573,7 @@ impl<'a> World<'a> {
             };
             let listed = usize::from(status.process_count).min(status.processes.len());
             for q in &mut status.processes[..listed] {
-                if q.name() == name.to_string() {
+                if ProcessName::parse(q.name()) == Some(name) {
                     q.pid = IMPOSTOR_PID;
                 }
             }
@@ -813,9 +813,9 @@ impl<'a> World<'a> {
                     } else {
                         let forged_status = matches!(*m, Message::SupervisorStatus(_))
                             && sender == Sender::Pid(IMPOSTOR_PID);
-                        let before = slot.view().status().rejected_inputs;
+                        let before = forged_status.then(|| slot.view().status().rejected_inputs);
                         slot.core().handle_message_from(&m, sender, now);
-                        if forged_status && slot.view().status().rejected_inputs <= before {
+                        if before.is_some_and(|b| slot.view().status().rejected_inputs <= b) {
                             let name = self.procs[p].name;
                             self.violation(
                                 "a status the supervisor did not publish is taken by nobody",
