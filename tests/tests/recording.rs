@@ -110,10 +110,20 @@ fn supervisor(prefix: &str, out: &Path, mode: &str, cycles: u64) -> Command {
 
 /// `anthrob replay RUN`, run to its end: its exit code and what it said.
 fn replay(run: &Path) -> (Option<i32>, String) {
+    replay_with(run, &[])
+}
+
+/// `anthrob replay RUN --only NAME`.
+fn replay_only(run: &Path, name: &str) -> (Option<i32>, String) {
+    replay_with(run, &["--only", name])
+}
+
+fn replay_with(run: &Path, args: &[&str]) -> (Option<i32>, String) {
     let o = Command::new(binary("anthrob"))
         .current_dir(root())
         .arg("replay")
         .arg(run)
+        .args(args)
         .output()
         .unwrap();
     (
@@ -126,17 +136,17 @@ fn replay(run: &Path) -> (Option<i32>, String) {
     )
 }
 
-/// A replay that found every output of the sim, the observer, the controller and the eight
-/// muscle nodes as recorded, with at least `outputs_per_node` commands compared for each node
-/// (and the sim's frames and messages among the outputs).
+/// A replay that found every output of the sim, the gateway, the observer, the controller and
+/// the eight muscle nodes as recorded, with at least `outputs_per_node` commands compared for
+/// each node (and the sim's and the gateway's frames and messages among the outputs).
 fn assert_bit_identical(run: &Path, outputs_per_node: u64) {
     let (code, said) = replay(run);
     assert_eq!(code, Some(0), "{said}");
     assert!(
-        said.contains("11 processes replayed: every output bit-identical"),
+        said.contains("12 processes replayed: every output bit-identical"),
         "{said}"
     );
-    for name in ["sim", "observer", "controller"]
+    for name in ["sim", "can-gateway", "observer", "controller"]
         .into_iter()
         .map(String::from)
         .chain((0..8).map(|i| format!("muscle-node-{i}")))
@@ -158,6 +168,10 @@ fn assert_bit_identical(run: &Path, outputs_per_node: u64) {
         }
         if name == "sim" {
             // each cycle: its sensor frames (two) and its ground truth
+            assert!(compared() >= 3 * outputs_per_node, "{}: {line}", compared());
+        }
+        if name == "can-gateway" {
+            // each cycle: its SYNC, its sensors and its command frame
             assert!(compared() >= 3 * outputs_per_node, "{}: {line}", compared());
         }
     }
@@ -371,7 +385,8 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     std::fs::copy(&mcap, elsewhere.join("run.mcap")).unwrap();
     assert_bit_identical(&elsewhere, CYCLES);
     // one recorded sample altered (by the Python writer): the divergence is found at its
-    // cycle, in the output of the node that took it
+    // cycle, in the output of the gateway that published it, and in that of the node that
+    // took it
     let altered = out.join("altered");
     std::fs::create_dir_all(&altered).unwrap();
     let alter = Command::new(&py)
@@ -387,6 +402,12 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
         String::from_utf8_lossy(&alter.stderr)
     );
     let (code, said) = replay(&altered);
+    assert_eq!(code, Some(1), "{said}");
+    assert!(
+        said.contains("first divergence: can-gateway at cycle 700, /muscle_sensors muscles[3].force_n: recorded"),
+        "{said}"
+    );
+    let (code, said) = replay_only(&altered, "muscle-node-3");
     assert_eq!(code, Some(1), "{said}");
     assert!(
         said.contains("first divergence: muscle-node-3 at cycle 700, /muscle_commands voltage_v"),

@@ -13,6 +13,8 @@ pub struct Heartbeats {
     period_ns: Nanos,
     last_ns: Option<Nanos>,
     alarm: Alarm,
+    /// Heartbeats made so far.
+    sent: u64,
 }
 
 impl Heartbeats {
@@ -24,6 +26,7 @@ impl Heartbeats {
             period_ns: period_ns.max(1),
             last_ns: None,
             alarm: Alarm::None,
+            sent: 0,
         }
     }
 
@@ -51,6 +54,9 @@ impl Heartbeats {
         b.deadline_misses = status.deadline_misses;
         b.alarm = status.alarm.code();
         b.law = status.law;
+        // the number of the one before, plus one (the first is 0)
+        b.seq = self.sent;
+        self.sent += 1;
         &self.beat
     }
 }

@@ -56,14 +56,15 @@ impl Journal {
         self.on = on;
     }
 
-    fn push(&mut self, kind: JournalKind, topic: Option<Topic>, key: u64, now: Nanos) {
-        self.push_from(kind, topic, key, Sender::Unknown, now);
+    fn push(&mut self, kind: JournalKind, key: u64, now: Nanos) {
+        self.push_from(kind, u8::MAX, key, Sender::Unknown, now);
     }
 
+    /// An entry; `topic`: a message's topic code (`u8::MAX`: none).
     fn push_from(
         &mut self,
         kind: JournalKind,
-        topic: Option<Topic>,
+        topic: u8,
         key: u64,
         sender: Sender,
         now: Nanos,
@@ -76,7 +77,7 @@ impl Journal {
             time_ns: now,
             key,
             kind: kind.code(),
-            topic: topic.map_or(u8::MAX, Topic::code),
+            topic,
             sender_pid: match sender {
                 Sender::Pid(p) => p,
                 Sender::Unknown => 0,
@@ -98,7 +99,7 @@ impl Journal {
     pub fn message(&mut self, message: &Message, sender: Sender, now: Nanos) {
         self.push_from(
             JournalKind::Message,
-            Some(message.topic()),
+            message.topic().code(),
             message.key(),
             sender,
             now,
@@ -107,36 +108,62 @@ impl Journal {
 
     /// The core was handed `frame` from the bus.
     pub fn frame(&mut self, frame: &can_codec::Frame, now: Nanos) {
-        self.push(JournalKind::Frame, None, frame.key(), now);
+        self.push(JournalKind::Frame, frame.key(), now);
     }
 
     /// The core was told the bus could not be read.
     pub fn receive_error(&mut self, now: Nanos) {
-        self.push(JournalKind::ReceiveError, None, 0, now);
+        self.push(JournalKind::ReceiveError, 0, now);
     }
 
     /// The core was told that `frame`, its last output, could not be sent.
     pub fn send_error(&mut self, frame: &can_codec::Frame, now: Nanos) {
-        self.push(JournalKind::SendError, None, frame.key(), now);
+        self.push(JournalKind::SendError, frame.key(), now);
     }
 
     /// Its timer, at `now`.
     pub fn timeout(&mut self, now: Nanos) {
-        self.push(JournalKind::Timeout, None, 0, now);
+        self.push(JournalKind::Timeout, 0, now);
     }
 
     /// The supervisor is gone, seen at `now`.
     pub fn supervisor_gone(&mut self, now: Nanos) {
-        self.push(JournalKind::SupervisorGone, None, 0, now);
+        self.push(JournalKind::SupervisorGone, 0, now);
+    }
+
+    /// The process was asked to end, at `now`.
+    pub fn terminate(&mut self, now: Nanos) {
+        self.push(JournalKind::Terminate, 0, now);
+    }
+
+    /// The core was told the transport's counts: the ones that differ from `before`, one
+    /// entry each (the topic byte says which).
+    pub fn transport(
+        &mut self,
+        before: &crate::TransportCounts,
+        now_counts: &crate::TransportCounts,
+        now: Nanos,
+    ) {
+        if !self.on {
+            return;
+        }
+        for which in crate::TransportCount::ALL {
+            let value = now_counts.get(which);
+            if value != before.get(which) {
+                // the counter's code where a message's topic goes
+                self.push_from(JournalKind::Transport, which.code(), value, Sender::Unknown, now);
+            }
+        }
     }
 
     /// Its next output was asked for, and it had one or not.
     pub fn poll(&mut self, gave_output: bool) {
-        self.push(JournalKind::Poll, None, u64::from(gave_output), 0);
+        self.push(JournalKind::Poll, u64::from(gave_output), 0);
     }
 
-    /// The output the last poll gave was carried out (published) at `now`: its poll's time,
-    /// which the replay ignores and a report reads (the wake-up to publication latency).
+    /// The output the last poll gave was carried out (published, sent) at `now`: its poll's
+    /// time, which the replay hands the core (`Core::handle_carried_out`) and a report reads
+    /// (the wake-up to publication latency).
     pub fn published(&mut self, now: Nanos) {
         if !self.on {
             return;
@@ -228,10 +255,38 @@ pub enum Step {
         key: u64,
         time_ns: Nanos,
     },
-    /// Ask it for its next output; whether it had one.
+    /// Ask it for its next output; whether it had one, and when it was carried out (a
+    /// message published, a frame sent: `Core::handle_carried_out`).
     Poll {
         gave_output: bool,
+        carried_out_ns: Option<Nanos>,
     },
+    /// Ask it to end.
+    Terminate(Nanos),
+    /// Tell it the transport's count `which` is now `value`.
+    Transport {
+        which: crate::TransportCount,
+        value: u64,
+        time_ns: Nanos,
+    },
+}
+
+impl Step {
+    /// The time it was made at, if it is an input (a poll has none of its own).
+    #[must_use]
+    pub fn time_ns(&self) -> Option<Nanos> {
+        match *self {
+            Self::Message { time_ns, .. }
+            | Self::Frame { time_ns, .. }
+            | Self::SendError { time_ns, .. }
+            | Self::Transport { time_ns, .. }
+            | Self::Timeout(time_ns)
+            | Self::SupervisorGone(time_ns)
+            | Self::ReceiveError(time_ns)
+            | Self::Terminate(time_ns) => Some(time_ns),
+            Self::Poll { .. } => None,
+        }
+    }
 }
 
 /// An entry that is no step.
@@ -241,6 +296,8 @@ pub enum EntryError {
     Kind(#[from] shared_types::UnknownCode),
     #[error("a message entry of no topic (code {0})")]
     Topic(u8),
+    #[error("a transport count entry of no counter (code {0})")]
+    Counter(u8),
 }
 
 impl TryFrom<&JournalEntry> for Step {
@@ -261,6 +318,14 @@ impl TryFrom<&JournalEntry> for Step {
             JournalKind::SupervisorGone => Self::SupervisorGone(e.time_ns),
             JournalKind::Poll => Self::Poll {
                 gave_output: e.key != 0,
+                carried_out_ns: (e.time_ns != 0).then_some(e.time_ns),
+            },
+            JournalKind::Terminate => Self::Terminate(e.time_ns),
+            JournalKind::Transport => Self::Transport {
+                which: crate::TransportCount::from_code(e.topic)
+                    .ok_or(EntryError::Counter(e.topic))?,
+                value: e.key,
+                time_ns: e.time_ns,
             },
             JournalKind::Frame => Self::Frame {
                 key: e.key,
@@ -311,7 +376,10 @@ mod tests {
         assert_eq!(Step::try_from(&rest[0].entries[3]), Ok(Step::Timeout(99)));
         assert_eq!(
             Step::try_from(&rest[0].entries[4]),
-            Ok(Step::Poll { gave_output: false })
+            Ok(Step::Poll {
+                gave_output: false,
+                carried_out_ns: None
+            })
         );
         assert_eq!(j.flush().count(), 0, "nothing left");
     }

@@ -131,8 +131,72 @@ pub enum Output {
     Signal(usize, Signal),
     /// The supervisor: the status was published (the cycle latch counts it).
     StatusPublished,
+    /// A figure of its own timing for the process's heartbeat (a core that measures its own,
+    /// [`Core::measures_latency`]: the gateway's cycle).
+    Measured(Measured),
     /// The process ends.
     Exit(Exit),
+}
+
+/// A timing figure a core measured from the times it was given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Measured {
+    /// One cycle's latency.
+    Latency(Nanos),
+    /// How late one wake-up for an absolute deadline was.
+    TickLate(Nanos),
+}
+
+/// What only a bus transport knows: for the bus status and the report.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TransportCounts {
+    /// Frames that are not standard-id CAN FD data frames, skipped.
+    pub foreign: u64,
+    /// Frames the kernel dropped (receive queue full).
+    pub kernel_drops: u64,
+    pub receive_buffer_bytes: u64,
+}
+
+/// One of the [`TransportCounts`] (how a journal names it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TransportCount {
+    Foreign = 0,
+    KernelDrops = 1,
+    ReceiveBufferBytes = 2,
+}
+
+impl TransportCount {
+    pub const ALL: [Self; 3] = [Self::Foreign, Self::KernelDrops, Self::ReceiveBufferBytes];
+
+    /// Its code in a journal entry.
+    #[must_use]
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    #[must_use]
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.get(usize::from(code)).copied()
+    }
+}
+
+impl TransportCounts {
+    #[must_use]
+    pub fn get(&self, which: TransportCount) -> u64 {
+        match which {
+            TransportCount::Foreign => self.foreign,
+            TransportCount::KernelDrops => self.kernel_drops,
+            TransportCount::ReceiveBufferBytes => self.receive_buffer_bytes,
+        }
+    }
+
+    pub fn set(&mut self, which: TransportCount, value: u64) {
+        match which {
+            TransportCount::Foreign => self.foreign = value,
+            TransportCount::KernelDrops => self.kernel_drops = value,
+            TransportCount::ReceiveBufferBytes => self.receive_buffer_bytes = value,
+        }
+    }
 }
 
 impl Output {
@@ -313,6 +377,30 @@ pub trait Core {
     /// not watch the supervisor ignores it.
     fn handle_supervisor_gone(&mut self, now: Nanos) {
         let _ = now;
+    }
+
+    /// The output it gave last (a message, a frame) was carried out at `now`: published, or
+    /// queued on the bus. A core that times its outputs (the gateway's cycle latency) reads
+    /// it; the others ignore it.
+    fn handle_carried_out(&mut self, now: Nanos) {
+        let _ = now;
+    }
+
+    /// Its bus transport's counts changed (a process on the CAN bus).
+    fn handle_transport_counts(&mut self, counts: &TransportCounts, now: Nanos) {
+        let _ = (counts, now);
+    }
+
+    /// The process is asked to end (SIGTERM, SIGINT): an [`Output::Exit`] it gives now says
+    /// how it ended (none: done), after what it gives before it.
+    fn handle_terminate(&mut self, now: Nanos) {
+        let _ = now;
+    }
+
+    /// Whether it measures its own latency ([`Output::Measured`]); if not, its shell records
+    /// the time from a wake-up to each output it carries out.
+    fn measures_latency(&self) -> bool {
+        false
     }
 
     /// When it wants `handle_timeout` next (after its outputs have been polled).

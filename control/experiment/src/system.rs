@@ -243,8 +243,12 @@ impl InProcess {
                     });
                 }
             }
-            // nothing in the experiment reads logs, traces or the supervisor's outputs
-            Output::Log(_) | Output::Spawn(_) | Output::Signal(..) | Output::StatusPublished => {}
+            // nothing in the experiment reads logs, timing figures or the supervisor's outputs
+            Output::Log(_)
+            | Output::Measured(_)
+            | Output::Spawn(_)
+            | Output::Signal(..)
+            | Output::StatusPublished => {}
         }
     }
 

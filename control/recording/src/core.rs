@@ -11,8 +11,9 @@ use shared_types::{CanFrame, LinkState, Message, SafetyState, Topic};
 use crate::{RecordError, Recording, RecordingStats};
 
 /// Every topic a process core publishes (the bus's frames come through
-/// [`RecorderCore::handle_can_frame`]).
-pub const RECORDED_TOPICS: [Topic; 23] = [
+/// [`RecorderCore::handle_can_frame`]), the recorders' progress among them (a lockstep
+/// gateway's input).
+pub const RECORDED_TOPICS: [Topic; 24] = [
     Topic::MuscleSensors,
     Topic::Mocap,
     Topic::JointState,
@@ -36,6 +37,7 @@ pub const RECORDED_TOPICS: [Topic; 23] = [
     Topic::LinkStatus,
     Topic::RemoteRequests,
     Topic::RemoteResponses,
+    Topic::RecorderProgress,
 ];
 
 /// After the supervisor's `done`, the processes' last heartbeats and summaries still come.

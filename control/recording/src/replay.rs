@@ -15,7 +15,7 @@ use std::fmt;
 
 use can_codec::Frame;
 use cores::journal::{EntryError, Step};
-use cores::{Core, Output};
+use cores::{Core, Nanos, Output};
 use serde_json::Value;
 use shared_types::json::{self, Json as _};
 use shared_types::{CanFrame, JournalBatch, Message, ProcessStart, Topic};
@@ -37,15 +37,11 @@ impl ProcessRun {
     }
 }
 
-/// A message's place among its topic's: its key, and the muscle of a muscle's command.
-type Identity = (Topic, u64, u8);
+/// A message's place among its topic's: its key (`Message::key`, one message each).
+type Identity = (Topic, u64);
 
 fn identity(m: &Message) -> Identity {
-    let muscle = match m {
-        Message::MuscleCommand(c) => c.muscle,
-        _ => 0,
-    };
-    (m.topic(), m.key(), muscle)
+    (m.topic(), m.key())
 }
 
 /// A frame's place among the bus's: its id, and its cycle and alive counter if it has them.
@@ -74,8 +70,12 @@ pub enum RecordedError {
 }
 
 /// The topics whose messages a replay needs: what the replayed cores take and publish.
-pub const REPLAYED_TOPICS: [Topic; 13] = [
+pub const REPLAYED_TOPICS: [Topic; 17] = [
     Topic::MuscleSensors,
+    Topic::Heartbeat,
+    Topic::RecorderProgress,
+    Topic::BusStatus,
+    Topic::CycleTimes,
     Topic::Mocap,
     Topic::Faults,
     Topic::DriverStatus,
@@ -156,7 +156,7 @@ impl Recorded {
     /// The recorded message of `topic` with `key` (the first, if it was published twice).
     #[must_use]
     pub fn input(&self, topic: Topic, key: u64) -> Option<&Message> {
-        self.messages.get(&(topic, key, 0)).and_then(|v| v.first())
+        self.messages.get(&(topic, key)).and_then(|v| v.first())
     }
 
     /// Whether it holds frames of the bus (a run on the emulated bus, recorded).
@@ -182,6 +182,9 @@ impl Recorded {
 pub struct Divergence {
     /// The journal's step (from 0) after which it showed.
     pub step: u64,
+    /// The time of the last input before it (CLOCK_MONOTONIC, ns): which of several
+    /// processes' divergences came first.
+    pub time_ns: Nanos,
     /// The cycle of the output, if it has one.
     pub cycle: Option<u64>,
     pub topic: Topic,
@@ -358,6 +361,10 @@ pub fn replay(
     let mut texts = Texts::default();
     // the frame the core gave last: a send error is of it
     let mut last_frame = None;
+    // the transport's counts as the core was told them
+    let mut transport = cores::TransportCounts::default();
+    // the time of the last input
+    let mut last_time: Nanos = 0;
     for (n, batch) in process.batches.iter().enumerate() {
         if batch.seq != n as u64 {
             o.end = End::JournalGap {
@@ -372,7 +379,13 @@ pub fn replay(
             if step.is_multiple_of(4096) {
                 progress(step);
             }
-            match Step::try_from(entry) {
+            let step_kind = Step::try_from(entry);
+            if let Ok(s) = &step_kind
+                && let Some(t) = s.time_ns()
+            {
+                last_time = t;
+            }
+            match step_kind {
                 Err(error) => {
                     o.end = End::Damaged { step, error };
                     return o;
@@ -407,6 +420,7 @@ pub fn replay(
                     let Some(f) = last_frame.filter(|f: &Frame| f.key() == key) else {
                         o.end = End::Diverged(Divergence {
                             step,
+                            time_ns: last_time,
                             cycle: None,
                             topic: Topic::CanBus,
                             field: String::new(),
@@ -419,11 +433,24 @@ pub fn replay(
                 }
                 Ok(Step::Timeout(t)) => core.handle_timeout(t),
                 Ok(Step::SupervisorGone(t)) => core.handle_supervisor_gone(t),
-                Ok(Step::Poll { gave_output }) => {
+                Ok(Step::Terminate(t)) => core.handle_terminate(t),
+                Ok(Step::Transport {
+                    which,
+                    value,
+                    time_ns,
+                }) => {
+                    transport.set(which, value);
+                    core.handle_transport_counts(&transport, time_ns);
+                }
+                Ok(Step::Poll {
+                    gave_output,
+                    carried_out_ns,
+                }) => {
                     let out = core.poll_output();
                     if out.is_some() != gave_output {
                         o.end = End::Diverged(Divergence {
                             step,
+                            time_ns: last_time,
                             cycle: None,
                             topic: Topic::Log,
                             field: String::new(),
@@ -448,6 +475,10 @@ pub fn replay(
                         }
                         _ => None,
                     };
+                    // carried out when the process did (its time journaled)
+                    if let (Some(t), true) = (carried_out_ns, compared.is_some()) {
+                        core.handle_carried_out(t);
+                    }
                     if let Some((cycle, topic, compared)) = compared {
                         match compared {
                             Compared::Equal => o.equal += 1,
@@ -459,6 +490,7 @@ pub fn replay(
                             } => {
                                 o.end = End::Diverged(Divergence {
                                     step,
+                                    time_ns: last_time,
                                     cycle,
                                     topic,
                                     field,
@@ -640,6 +672,7 @@ mod tests {
         // a divergence is one, whatever the recording lost
         let diverged = End::Diverged(Divergence {
             step: 3,
+            time_ns: 0,
             cycle: None,
             topic: Topic::MuscleCommands,
             field: String::new(),

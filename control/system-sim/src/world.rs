@@ -882,7 +882,10 @@ impl<'a> World<'a> {
                     self.end(p, status);
                     return;
                 }
-                Output::Spawn(_) | Output::Signal(..) | Output::StatusPublished => {}
+                Output::Spawn(_)
+                | Output::Signal(..)
+                | Output::StatusPublished
+                | Output::Measured(_) => {}
             }
         }
         let Some(slot) = self.procs[p].slot.as_ref() else {
@@ -992,7 +995,7 @@ impl<'a> World<'a> {
                     self.sup_finished = true;
                     self.note(|| "the supervisor stopped the system".to_owned());
                 }
-                Output::Send(_) | Output::StatusPublished => {}
+                Output::Send(_) | Output::StatusPublished | Output::Measured(_) => {}
             }
         }
         let next = self

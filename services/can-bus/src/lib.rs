@@ -150,7 +150,7 @@ pub struct TransportStats {
     pub receive_buffer_bytes: u64,
 }
 
-impl From<TransportStats> for cores::gateway::TransportCounts {
+impl From<TransportStats> for cores::TransportCounts {
     fn from(t: TransportStats) -> Self {
         Self {
             foreign: t.foreign,
@@ -412,6 +412,10 @@ impl runtime::driver::Frames for AnyBus {
 
     fn receive(&mut self) -> Result<Option<Frame>, BusError> {
         CanTransport::receive(self)
+    }
+
+    fn counts(&self) -> cores::TransportCounts {
+        self.stats().into()
     }
 }
 

@@ -75,7 +75,7 @@ impl NodeWake {
     }
 }
 
-impl Wake for NodeWake {
+impl<C: ?Sized> Wake<C> for NodeWake {
     /// The futex's timeout is a high-resolution timer: a long one is never the next to
     /// expire, so it costs no reprogramming of the timer when the wake-up comes first.
     fn idle(&self) -> Duration {
@@ -85,7 +85,7 @@ impl Wake for NodeWake {
         }
     }
 
-    fn wait(&mut self, until: Nanos, _deadline: bool) {
+    fn wait(&mut self, _core: &C, until: Nanos, _deadline: bool) {
         let timeout = Duration::from_nanos(until.saturating_sub(monotonic_ns()));
         self.sensors = match &mut self.by {
             By::Futex { seen } => match self.latch.wait_muscles(seen, timeout) {
@@ -99,7 +99,7 @@ impl Wake for NodeWake {
         };
     }
 
-    fn budget(&mut self, topic: Topic) -> u32 {
+    fn budget(&mut self, _core: &C, topic: Topic) -> u32 {
         match topic {
             Topic::MuscleSensors => self.sensors,
             // the supervisor's statuses are looked for only when it has published one

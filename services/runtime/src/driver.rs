@@ -7,26 +7,40 @@
 use std::time::Duration;
 
 use can_codec::Frame;
-use cores::{Core, Exit, Nanos, Output};
+use cores::{Core, Exit, Measured, Nanos, Output, TransportCounts};
 use shared_types::{Message, Topic};
 
 use crate::shell::{IDLE, Ports, Shell};
 use crate::{Inbox, RuntimeError, monotonic_ns};
 
-/// How a process is woken and whom it wakes: the one thing its loop does its own way.
-pub trait Wake {
+/// How a process is woken and whom it wakes: the one thing its loop does its own way. It
+/// sees its core `C` (what the core waits for decides how it waits: the gateway's phase).
+pub trait Wake<C: ?Sized> {
     /// The longest it sleeps when nothing comes (it looks again: its heartbeat, a SIGTERM).
     fn idle(&self) -> Duration;
 
     /// Waits until `until` (CLOCK_MONOTONIC, ns) at most, or until an input may have come;
     /// `deadline`: `until` is the core's timer (a precise wait).
-    fn wait(&mut self, until: Nanos, deadline: bool);
+    fn wait(&mut self, core: &C, until: Nanos, deadline: bool);
 
     /// How many messages of `topic` to take at this wake-up at most (`u32::MAX`: all there
-    /// are). A wake that knows what came saves the receive that would find a queue empty.
-    fn budget(&mut self, topic: Topic) -> u32 {
-        let _ = topic;
+    /// are), asked once per wake-up before any is taken. A wake that knows what came saves
+    /// the receive that would find a queue empty.
+    fn budget(&mut self, core: &C, topic: Topic) -> u32 {
+        let _ = (core, topic);
         u32::MAX
+    }
+
+    /// How many frames to take from the bus at this wake-up at most, asked after its
+    /// messages.
+    fn frame_budget(&mut self, core: &C) -> usize {
+        let _ = core;
+        FRAMES_PER_WAKE
+    }
+
+    /// `message` is about to be published (what its consumers count on must be set first).
+    fn before_publish(&mut self, message: &Message) {
+        let _ = message;
     }
 
     /// `message` was published: ring whoever waits for it.
@@ -34,7 +48,7 @@ pub trait Wake {
         let _ = message;
     }
 
-    /// Frames were sent at this wake-up: ring whoever reads them.
+    /// Frames were sent: ring whoever reads them.
     fn sent_frames(&mut self) {}
 
     /// The core cannot go on without the next message of `topic` (`Core::waits_for`): tell
@@ -57,12 +71,12 @@ impl<F: FnMut(&Message)> core::fmt::Debug for InboxWake<'_, F> {
     }
 }
 
-impl<F: FnMut(&Message)> Wake for InboxWake<'_, F> {
+impl<C: ?Sized, F: FnMut(&Message)> Wake<C> for InboxWake<'_, F> {
     fn idle(&self) -> Duration {
         IDLE
     }
 
-    fn wait(&mut self, until: Nanos, deadline: bool) {
+    fn wait(&mut self, _core: &C, until: Nanos, deadline: bool) {
         self.inbox.wait_until(until, deadline);
     }
 
@@ -86,6 +100,11 @@ pub trait Frames {
     /// # Errors
     /// The bus could not be read.
     fn receive(&mut self) -> Result<Option<Frame>, Self::Error>;
+
+    /// What only the transport counts (frames it skipped, the kernel's drops).
+    fn counts(&self) -> TransportCounts {
+        TransportCounts::default()
+    }
 }
 
 /// No bus: a process that only publishes and subscribes.
@@ -114,125 +133,181 @@ fn nanos(d: Duration) -> Nanos {
 
 /// Runs `core` until it ends or the process is asked to terminate: waits (until the core's
 /// timer, the next heartbeat or the wake's idle time), hands it what came (its inputs at the
-/// wake-up, then its polled inputs before each poll), its timer when due, carries out what it
-/// returns, and journals each of these calls as it makes it. Returns how the core ended
-/// (`Exit::Done` on a termination request); the outputs it had before its end are carried
-/// out first.
+/// wake-up, then its polled inputs before each poll), carries out what they caused, then
+/// hands it its timer when due and carries out what that caused (a failed send is told
+/// before the timer moves on), and journals each of these calls as it makes it. Returns how
+/// the core ended; on a termination request the core is told (`Core::handle_terminate`) and
+/// its outputs carried out first (`Exit::Done` if it gives no end).
 ///
 /// # Errors
 /// A port cannot be had or used.
 pub fn drive<C: Core>(
     shell: &mut Shell,
     core: &mut C,
-    wake: &mut impl Wake,
+    wake: &mut impl Wake<C>,
 ) -> Result<Exit, RuntimeError> {
     drive_on_bus(shell, core, wake, &mut NoBus)
 }
 
-/// [`drive`] for a core on the CAN bus: after its messages the frames that wait on `bus` (at
-/// most [`FRAMES_PER_WAKE`]) go to the core, and the frames it returns go out on `bus`; a
-/// bus that cannot be read or written is told to the core. Every frame and error is
-/// journaled by its frame's key.
-///
-/// # Errors
-/// A port cannot be had or used.
-pub fn drive_on_bus<C: Core, B: Frames>(
-    shell: &mut Shell,
-    core: &mut C,
-    wake: &mut impl Wake,
-    bus: &mut B,
-) -> Result<Exit, RuntimeError> {
-    let mut ports = Ports::of(&shell.rt, core)?;
-    let polled = core.polled_inputs();
-    // a core that waits for a topic has said so once, and looked once more before it sleeps
-    let (mut asked, mut look_again) = (false, false);
-    while shell.keep_running() {
-        if !std::mem::take(&mut look_again) {
-            let now = monotonic_ns();
-            let timer = core.poll_timeout();
-            let until = timer
-                .unwrap_or(u64::MAX)
-                .min(shell.beacon.next_due())
-                .min(now.saturating_add(nanos(wake.idle())));
-            wake.wait(until, timer.is_some_and(|t| t <= until));
-        }
-        let woke = monotonic_ns();
-        if shell.supervisor_died() {
-            shell.journal.supervisor_gone(woke);
-            core.handle_supervisor_gone(woke);
-        }
-        ports.close_unused(core);
-        let journal = &mut shell.journal;
-        ports.receive_budgeted(
-            polled,
-            |t| wake.budget(t),
-            |m, sender| {
-                journal.message(&m, sender, woke);
-                core.handle_message_from(&m, sender, woke);
-            },
-        )?;
-        for _ in 0..FRAMES_PER_WAKE {
-            match bus.receive() {
-                Ok(Some(f)) => {
-                    journal.frame(&f, woke);
-                    core.handle_frame(&f, woke);
-                }
-                Ok(None) => break,
-                Err(e) => {
-                    journal.receive_error(woke);
-                    core.handle_receive_error(&e.to_string(), woke);
-                    break;
-                }
-            }
-        }
-        if core.poll_timeout().is_some_and(|t| t <= woke) {
-            journal.timeout(woke);
-            core.handle_timeout(woke);
-        }
+/// What the driver carries a core's outputs out with.
+struct Hands<'a, W, B> {
+    shell: &'a mut Shell,
+    ports: Ports,
+    wake: &'a mut W,
+    bus: &'a mut B,
+    polled: &'static [Topic],
+    /// The core measures its own latency (else: each output's time from the wake-up).
+    own_latency: bool,
+}
+
+impl<W, B: Frames> Hands<'_, W, B> {
+    /// Carries out the core's outputs until it has none, its polled inputs handed to it
+    /// before each poll; the end it gave, if it did.
+    fn carry_out<C: Core>(&mut self, core: &mut C, woke: Nanos) -> Result<Option<Exit>, RuntimeError>
+    where
+        W: Wake<C>,
+    {
         let (mut exit, mut sent) = (None, false);
         loop {
-            for &topic in polled {
+            for &topic in self.polled {
                 if core.wants(topic) {
-                    let journal = &mut shell.journal;
-                    ports.receive_topic(topic, |m, sender| {
+                    let journal = &mut self.shell.journal;
+                    self.ports.receive_topic(topic, |m, sender| {
                         journal.message(&m, sender, woke);
                         core.handle_message_from(&m, sender, woke);
                     })?;
                 }
             }
             let o = core.poll_output();
-            shell.journal.poll(o.is_some());
+            self.shell.journal.poll(o.is_some());
             let Some(o) = o else { break };
             match o {
                 Output::Publish(m) => {
-                    ports.publish(&m)?;
-                    wake.published(&m);
+                    self.wake.before_publish(&m);
+                    self.ports.publish(&m)?;
                     let now = monotonic_ns();
-                    shell.journal.published(now);
-                    if m.cycle().is_some() {
-                        shell.beacon.record_latency(now - woke);
+                    self.shell.journal.published(now);
+                    core.handle_carried_out(now);
+                    self.wake.published(&m);
+                    if !self.own_latency && m.cycle().is_some() {
+                        self.shell.beacon.record_latency(now - woke);
                     }
                 }
                 Output::Send(f) => {
-                    if let Err(e) = bus.send(&f) {
+                    if let Err(e) = self.bus.send(&f) {
                         let now = monotonic_ns();
-                        shell.journal.send_error(&f, now);
+                        self.shell.journal.send_error(&f, now);
                         core.handle_send_error(&f, &e.to_string(), now);
                     } else {
                         sent = true;
                         let now = monotonic_ns();
-                        shell.journal.published(now);
-                        shell.beacon.record_latency(now - woke);
+                        self.shell.journal.published(now);
+                        core.handle_carried_out(now);
+                        if !self.own_latency {
+                            self.shell.beacon.record_latency(now - woke);
+                        }
                     }
                 }
-                Output::Log(l) => shell.say(&l),
+                Output::Measured(Measured::Latency(ns)) => self.shell.beacon.record_latency(ns),
+                Output::Measured(Measured::TickLate(ns)) => self.shell.beacon.record_jitter(ns),
+                Output::Log(l) => self.shell.say(&l),
                 Output::Exit(e) => exit = exit.or(Some(e)),
                 // not asked of the cores this loop drives
                 Output::Spawn(_) | Output::Signal(..) | Output::StatusPublished => {}
             }
         }
         if sent {
-            wake.sent_frames();
+            self.wake.sent_frames();
+        }
+        Ok(exit)
+    }
+}
+
+/// [`drive`] for a core on the CAN bus: after its messages the frames that wait on `bus` (at
+/// most what the wake's `frame_budget` says) go to the core, and the frames it returns go
+/// out on `bus`; a bus that cannot be read or written is told to the core, and so are the
+/// transport's counts when they change. Every frame, error and count is journaled.
+///
+/// # Errors
+/// A port cannot be had or used.
+pub fn drive_on_bus<C: Core, W: Wake<C>, B: Frames>(
+    shell: &mut Shell,
+    core: &mut C,
+    wake: &mut W,
+    bus: &mut B,
+) -> Result<Exit, RuntimeError> {
+    let mut hands = Hands {
+        ports: Ports::of(&shell.rt, core)?,
+        shell,
+        wake,
+        bus,
+        polled: core.polled_inputs(),
+        own_latency: core.measures_latency(),
+    };
+    let mut counts = TransportCounts::default();
+    let mut budgets = [0_u32; Topic::ALL.len()];
+    // a core that waits for a topic has said so once, and looked once more before it sleeps
+    let (mut asked, mut look_again) = (false, false);
+    loop {
+        if !hands.shell.keep_running() {
+            let now = monotonic_ns();
+            hands.shell.journal.terminate(now);
+            core.handle_terminate(now);
+            let exit = hands.carry_out(core, now)?;
+            return Ok(exit.unwrap_or(Exit::Done));
+        }
+        if !std::mem::take(&mut look_again) {
+            let now = monotonic_ns();
+            let timer = core.poll_timeout();
+            let until = timer
+                .unwrap_or(u64::MAX)
+                .min(hands.shell.beacon.next_due())
+                .min(now.saturating_add(nanos(hands.wake.idle())));
+            hands.wake.wait(core, until, timer.is_some_and(|t| t <= until));
+        }
+        let woke = monotonic_ns();
+        if hands.shell.supervisor_died() {
+            hands.shell.journal.supervisor_gone(woke);
+            core.handle_supervisor_gone(woke);
+        }
+        hands.ports.close_unused(core);
+        for &t in core.inputs() {
+            budgets[usize::from(t.code())] = hands.wake.budget(core, t);
+        }
+        let journal = &mut hands.shell.journal;
+        hands.ports.receive_budgeted(
+            hands.polled,
+            |t| budgets[usize::from(t.code())],
+            |m, sender| {
+                journal.message(&m, sender, woke);
+                core.handle_message_from(&m, sender, woke);
+            },
+        )?;
+        for _ in 0..hands.wake.frame_budget(core) {
+            match hands.bus.receive() {
+                Ok(Some(f)) => {
+                    hands.shell.journal.frame(&f, woke);
+                    core.handle_frame(&f, woke);
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    hands.shell.journal.receive_error(woke);
+                    core.handle_receive_error(&e.to_string(), woke);
+                    break;
+                }
+            }
+        }
+        let c = hands.bus.counts();
+        if c != counts {
+            hands.shell.journal.transport(&counts, &c, woke);
+            counts = c;
+            core.handle_transport_counts(&c, woke);
+        }
+        let mut exit = hands.carry_out(core, woke)?;
+        if exit.is_none() && core.poll_timeout().is_some_and(|t| t <= woke) {
+            hands.shell.journal.timeout(woke);
+            core.handle_timeout(woke);
+            exit = hands.carry_out(core, woke)?;
         }
         if let Some(e) = exit {
             return Ok(e);
@@ -240,13 +315,12 @@ pub fn drive_on_bus<C: Core, B: Frames>(
         match core.waits_for() {
             Some(topic) if !asked => {
                 asked = true;
-                look_again = wake.wait_for(topic);
+                look_again = hands.wake.wait_for(topic);
             }
             Some(_) => {}
             None => asked = false,
         }
-        shell.publish_journal();
-        shell.beacon.tick(&core.status());
+        hands.shell.publish_journal();
+        hands.shell.beacon.tick(&core.status());
     }
-    Ok(Exit::Done)
 }

@@ -540,7 +540,7 @@ any_port! {
     Log / Log(shared_types::LogLine) = LOG, |_: &mut Keep<_>, m| Message::Log(Box::new(m));
     Journal / Journal(shared_types::JournalBatch) = JOURNAL, |_: &mut Keep<_>, m| Message::Journal(Box::new(m));
     ProcessStarts / ProcessStart(shared_types::ProcessStart) = PROCESS_STARTS, |_: &mut Keep<_>, m| Message::ProcessStart(Box::new(m));
-    CycleTimes / CycleTimes(shared_types::CycleTimes) = CYCLE_TIMES, |_: &mut Keep<_>, m| Message::CycleTimes(Box::new(m));
+    CycleTimes / CycleTimes(shared_types::CycleTimes) = CYCLE_TIMES, |k: &mut Keep<_>, m| Message::CycleTimes(k.wrap(m));
     LengthSamples / LengthSample(shared_types::LengthSample) = LENGTH_SAMPLES, |k: &mut Keep<_>, m| Message::LengthSample(k.wrap(m));
     LinkStatus / LinkStatus(shared_types::LinkStatus) = LINK_STATUS, |_: &mut Keep<_>, m| Message::LinkStatus(m);
     RemoteRequests / RemoteRequest(shared_types::RemoteRequest) = REMOTE_REQUESTS, |_: &mut Keep<_>, m| Message::RemoteRequest(m);

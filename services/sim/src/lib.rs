@@ -81,13 +81,13 @@ pub struct SimWake {
     pub gateway: Doorbell,
 }
 
-impl Wake for SimWake {
+impl<C: ?Sized> Wake<C> for SimWake {
     /// It looks at the bus every millisecond even unrung: a kernel CAN bus rings no inbox.
     fn idle(&self) -> Duration {
         Duration::from_millis(1)
     }
 
-    fn wait(&mut self, until: Nanos, deadline: bool) {
+    fn wait(&mut self, _core: &C, until: Nanos, deadline: bool) {
         self.inbox.wait_until(until, deadline);
     }
 

@@ -351,6 +351,11 @@ code_enum! {
         ReceiveError = 5, "receive error";
         /// Told it the frame it gave last could not be sent (key: that frame's key).
         SendError = 6, "send error";
+        /// Asked it to end (SIGTERM, SIGINT).
+        Terminate = 7, "terminate";
+        /// Told it one of its bus transport's counts changed (topic: which,
+        /// `cores::TransportCount`; key: its value).
+        Transport = 8, "transport count";
     }
 }
 

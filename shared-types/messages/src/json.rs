@@ -314,7 +314,7 @@ record!(CanFrame "a CAN FD frame on the emulated bus" {
     sender: u32, id: u16, len: u8, data: [u8; 64],
 });
 record!(Heartbeat "a process's heartbeat and cycle figures" {
-    name: text[32], pid: u32, cycle: u64, cycles_run: u64, deadline_misses: u64,
+    name: text[32], pid: u32, seq: u64, cycle: u64, cycles_run: u64, deadline_misses: u64,
     latency_p50_ns: u64, latency_p99_ns: u64, latency_max_ns: u64, latency_p999_ns: u64,
     late_inputs: u64, cpu_time_ns: u64, jitter_p50_ns: u64, jitter_p99_ns: u64,
     jitter_p999_ns: u64, jitter_max_ns: u64, rejected_inputs: u64, alarm: u8, law: u8,
@@ -509,7 +509,7 @@ pub fn read_message(topic: Topic, v: &Value) -> Result<Message, JsonError> {
         Topic::Log => Message::Log(Box::new(LogLine::read_json(v)?)),
         Topic::Journal => Message::Journal(Box::new(JournalBatch::read_json(v)?)),
         Topic::ProcessStarts => Message::ProcessStart(Box::new(ProcessStart::read_json(v)?)),
-        Topic::CycleTimes => Message::CycleTimes(Box::new(CycleTimes::read_json(v)?)),
+        Topic::CycleTimes => Message::CycleTimes(Arc::new(CycleTimes::read_json(v)?)),
         Topic::LengthSamples => Message::LengthSample(Arc::new(LengthSample::read_json(v)?)),
         Topic::LinkStatus => Message::LinkStatus(LinkStatus::read_json(v)?),
         Topic::RemoteRequests => Message::RemoteRequest(RemoteRequest::read_json(v)?),

@@ -266,6 +266,8 @@ pub struct Heartbeat {
     /// Process name, NUL-padded.
     pub name: [u8; 32],
     pub pid: u32,
+    /// Its number among its process's heartbeats, from 0 (a lost one shows).
+    pub seq: u64,
     pub cycle: u64,
     pub cycles_run: u64,
     pub deadline_misses: u64,
@@ -304,6 +306,7 @@ impl Heartbeat {
         Self {
             name: Self::name_field(name),
             pid,
+            seq: 0,
             cycle: 0,
             cycles_run: 0,
             deadline_misses: 0,

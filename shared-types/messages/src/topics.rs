@@ -489,7 +489,8 @@ pub enum Message {
     Log(Box<LogLine>),
     Journal(Box<JournalBatch>),
     ProcessStart(Box<ProcessStart>),
-    CycleTimes(Box<CycleTimes>),
+    /// In an [`Arc`] the gateway fills again.
+    CycleTimes(Arc<CycleTimes>),
     /// At the camera's rate: in an [`Arc`] the observer fills again.
     LengthSample(Arc<LengthSample>),
     LinkStatus(LinkStatus),
@@ -555,15 +556,18 @@ impl Message {
         }
     }
 
-    /// What names it among its topic's messages in a journal (`JournalEntry::key`): its
-    /// cycle, a status its time, the weights their cycle, the others their sequence or time.
+    /// What names it among its topic's messages in a journal (`JournalEntry::key`), one
+    /// message of the run each: its cycle, a muscle's command its cycle and muscle, a
+    /// heartbeat its process and number, a status its time, the weights their cycle, the
+    /// others their sequence or time.
     #[must_use]
     pub fn key(&self) -> u64 {
         match self {
             Self::SupervisorStatus(s) => s.key(),
             Self::AdaptiveWeights(w) | Self::WeightsCheckpoint(w) => w.cycle,
             Self::SupervisorEvent(e) => e.seq,
-            Self::Heartbeat(h) => h.cycle,
+            Self::MuscleCommand(c) => (c.cycle << 8) | u64::from(c.muscle),
+            Self::Heartbeat(h) => (u64::from(h.pid) << 32) | (h.seq & 0xFFFF_FFFF),
             Self::DriverStatus(d) => d.time_ns,
             Self::BusStatus(b) => b.time_ns,
             Self::Log(l) => l.time_ns,

@@ -1,7 +1,7 @@
-//! `anthrob replay RUN`: a recorded run's sim, observer, controller and muscle nodes again, each
-//! core built from the command line its process started with (the run's files from the
-//! recording's attachments, so that a run replays on another machine) and driven by its
-//! journal; every output compared with the recorded one (`recording::replay`).
+//! `anthrob replay RUN`: a recorded run's sim, gateway, observer, controller and muscle nodes
+//! again, each core built from the command line its process started with (the run's files
+//! from the recording's attachments, so that a run replays on another machine) and driven by
+//! its journal; every output compared with the recorded one (`recording::replay`).
 
 use exit_status::OrBadInput as _;
 use std::path::{Path, PathBuf};
@@ -13,7 +13,7 @@ use cores::Core;
 use cores::journal::Started;
 use indicatif::{ProgressBar, ProgressStyle};
 use recording::Reading;
-use recording::replay::{End, ProcessRun, Recorded, Verdict, replay};
+use recording::replay::{Divergence, End, ProcessRun, Recorded, Verdict, replay};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -48,6 +48,8 @@ fn build(p: &ProcessRun, files: &Path, recorded: &Recorded) -> anyhow::Result<Re
     let name = p.name();
     let kind = if name == sim::NAME {
         Kind::Sim
+    } else if name == can_gateway::NAME {
+        Kind::Gateway
     } else if name == observer::NAME {
         Kind::Observer
     } else if name == controller::NAME {
@@ -77,6 +79,16 @@ fn build(p: &ProcessRun, files: &Path, recorded: &Recorded) -> anyhow::Result<Re
             }
             Box::new(sim::build(&a, &started).with_context(context)?)
         }
+        Kind::Gateway => {
+            let a = can_gateway::Args::try_parse_from(argv).with_context(context)?;
+            if !matches!(a.bus, can_bus::BusChoice::Emulated) || !recorded.has_frames() {
+                return Ok(Replayable::Cannot(format!(
+                    "its bus was {}: the recording holds no frames of it (only the emulated bus's are recorded)",
+                    a.bus
+                )));
+            }
+            Box::new(can_gateway::build(&a, &started).with_context(context)?)
+        }
         Kind::Observer => {
             let a = observer::Args::try_parse_from(argv).with_context(context)?;
             Box::new(observer::build(&a, &started).with_context(context)?.0)
@@ -94,6 +106,7 @@ fn build(p: &ProcessRun, files: &Path, recorded: &Recorded) -> anyhow::Result<Re
 
 enum Kind {
     Sim,
+    Gateway,
     Observer,
     Controller,
     MuscleNode,
@@ -178,6 +191,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let mut ends = Vec::new();
+    let mut first = None;
     for p in chosen {
         let mut core = match build(p, &files, &recorded)? {
             Replayable::Core(c) => c,
@@ -208,13 +222,18 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         );
         bar.suspend(|| println!("{line}"));
         if let End::Diverged(d) = &o.end {
-            bar.suspend(|| println!("first divergence: {} at {d}", p.name()));
-            bar.finish_and_clear();
-            return Ok(ExitCode::FAILURE);
+            // the one that came first in the run's time: where the others' began
+            if first.as_ref().is_none_or(|(_, f): &(String, Divergence)| d.time_ns < f.time_ns) {
+                first = Some((p.name().to_owned(), d.clone()));
+            }
         }
         ends.push(o.end);
     }
     bar.finish_and_clear();
+    if let Some((name, d)) = first {
+        println!("first divergence: {name} at {d}");
+        return Ok(ExitCode::FAILURE);
+    }
     let replayed = ends.len();
     if replayed == 0 {
         exit_status::bail_input!(

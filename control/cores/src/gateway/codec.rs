@@ -184,6 +184,12 @@ impl CycleCodec {
         self.commands_in >= self.config.muscle_count
     }
 
+    /// How many muscles' commands for the cycle are not in yet.
+    #[must_use]
+    pub fn commands_missing(&self) -> usize {
+        self.config.muscle_count.saturating_sub(self.commands_in)
+    }
+
     /// The command frame of the cycle, with the rule for missing commands applied.
     pub fn command_frame(&mut self) -> Frame {
         let m = self.config.muscle_count;

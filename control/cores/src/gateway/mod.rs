@@ -24,8 +24,9 @@ use std::sync::Arc;
 
 use can_codec::{COMMAND_ID, Frame};
 use shared_types::{
-    Alarm, BusStatus, Heartbeat, MAX_MUSCLES, Message, MuscleCommand, MuscleSensors, ProcessKind,
-    ProcessName, RecorderProgress, SafetyState, SupervisorStatus, Topic,
+    Alarm, BusStatus, CycleTime, CycleTimes, Heartbeat, MAX_MUSCLES, Message, MuscleCommand,
+    MuscleSensors, ProcessKind, ProcessName, RecorderProgress, SafetyState, SupervisorStatus,
+    Topic,
 };
 
 pub use codec::{CodecConfig, CycleCodec, GatewayStats};
@@ -34,8 +35,10 @@ pub use link::{LinkEvent, LinkMonitor, LinkStats};
 use crate::MS;
 use crate::e2e::{E2eConfig, E2eState, E2eWindow, Reception};
 use crate::watch::{GATEWAY_LAST_NS, HOLD_NS};
+pub use crate::TransportCounts;
 use crate::{
-    Core, Exit, Level, Mode, Nanos, Outbox, Output, Sender, Status, Supervision, SupervisorWatch,
+    Core, Exit, Level, Measured, Mode, Nanos, Outbox, Output, Sender, Status, Supervision,
+    SupervisorWatch,
 };
 
 /// When cycle 0 starts.
@@ -77,6 +80,11 @@ pub struct GatewayConfig {
     /// missing at the deadline); beyond their bounds an alarm.
     pub sensor_stream: E2eConfig,
     pub command_stream: E2eConfig,
+    /// The process's pid (its cycle times name it).
+    pub pid: u32,
+    /// How long after its last cycle it ends: a process keeps its ports this long so that
+    /// its last frame is read (0: at once, the cores in one process).
+    pub end_linger_ns: Nanos,
 }
 
 impl GatewayConfig {
@@ -105,6 +113,25 @@ impl GatewayConfig {
             supervision: None,
             sensor_stream: E2eConfig::SENSORS,
             command_stream: E2eConfig::COMMANDS,
+            pid: 0,
+            end_linger_ns: 0,
+        }
+    }
+}
+
+/// Cycles a missing command is covered by the muscle's last valid one (then 0 V).
+pub const HOLD_CYCLES: u32 = 3;
+
+impl CodecConfig {
+    /// The codec of `robot`'s bus: its muscles, its elbow, its encoders' step, and
+    /// [`HOLD_CYCLES`].
+    #[must_use]
+    pub fn of(robot: &robot_description::Robot) -> Self {
+        Self {
+            muscle_count: robot.muscle_count(),
+            has_elbow: robot.elbow.is_some(),
+            encoder_step_rad: crate::sim::DriverBoards::encoder_step_of(robot),
+            hold_cycles: HOLD_CYCLES,
         }
     }
 }
@@ -127,7 +154,10 @@ pub enum Phase {
     /// Lockstep: the next cycle waits for a recorder that is more than
     /// [`RECORDER_LAG_CYCLES`] behind (since `since`).
     WaitingForRecorder { since: Nanos },
-    /// Its cycles are run (or it cannot go on).
+    /// Its cycles are run (or it cannot go on): it ends at `at`, its ports open until then
+    /// (`GatewayConfig::end_linger_ns`).
+    Ending { at: Nanos },
+    /// It has ended.
     Done,
 }
 
@@ -137,14 +167,12 @@ pub const RECORDER_LAG_CYCLES: u64 = 8;
 /// A recorder not heard from for this long is not waited for (it ended or hangs).
 pub const RECORDER_SILENT_NS: Nanos = 1_000 * MS;
 
-/// What only the transport knows, for the bus status and the report.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct TransportCounts {
-    /// Frames that are not standard-id CAN FD data frames, skipped.
-    pub foreign: u64,
-    /// Frames the kernel dropped (receive queue full).
-    pub kernel_drops: u64,
-    pub receive_buffer_bytes: u64,
+/// Which output it gave last, for its timing when it is carried out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Given {
+    Sensors,
+    Command,
+    Other,
 }
 
 /// The gateway's core.
@@ -186,6 +214,18 @@ pub struct GatewayCore {
     sensors_pending: bool,
     /// Where the published sensors live (filled again each cycle, see `refill`).
     sensors_slot: Arc<MuscleSensors>,
+    /// Its last output, and when the cycle's sensors went out (the latency runs from there
+    /// to the command frame).
+    given: Given,
+    sensors_out_ns: Nanos,
+    /// Real time: how late it woke for the cycle's deadline.
+    tick_late_ns: Nanos,
+    /// The cycles' times, published when full and at its end (in a slot filled again).
+    times: CycleTimes,
+    times_slot: Arc<CycleTimes>,
+    transport: TransportCounts,
+    /// How it ends, while it lingers.
+    ending: Option<Exit>,
     status: Status,
     out: Outbox,
 }
@@ -220,6 +260,13 @@ impl GatewayCore {
             recorder: None,
             recorder_silence_told: false,
             sensors_pending: false,
+            given: Given::Other,
+            sensors_out_ns: now,
+            tick_late_ns: 0,
+            times: CycleTimes::new(config.pid),
+            times_slot: Arc::new(CycleTimes::new(config.pid)),
+            transport: TransportCounts::default(),
+            ending: None,
             status: Status::default(),
             out: Outbox::with_capacity(16),
             config,
@@ -233,21 +280,6 @@ impl GatewayCore {
     #[must_use]
     pub fn phase(&self) -> Phase {
         self.phase
-    }
-
-    /// The process is asked to terminate (SIGTERM, SIGINT): how that ends it. Done only
-    /// with its cycles run (the run completed); before, a failure that says where it was
-    /// stopped, so that nobody takes the ending for a completed run.
-    #[must_use]
-    pub fn handle_terminate(&self) -> Exit {
-        if self.phase == Phase::Done || self.cycle >= self.config.cycles {
-            Exit::Done
-        } else {
-            Exit::Failed(format!(
-                "terminated at cycle {} of its {}: the run did not complete",
-                self.cycle, self.config.cycles
-            ))
-        }
     }
 
     /// The cycle in work.
@@ -420,7 +452,7 @@ impl GatewayCore {
 
     fn start(&mut self, now: Nanos) {
         if self.config.cycles == 0 {
-            self.end(Exit::Done);
+            self.end(Exit::Done, now);
             return;
         }
         self.cycle = 0;
@@ -456,9 +488,32 @@ impl GatewayCore {
         self.out.push(o);
     }
 
-    fn end(&mut self, exit: Exit) {
-        self.phase = Phase::Done;
-        self.emit(Output::Exit(exit));
+    /// Its end: the cycle times so far, then the exit, at once or after its linger.
+    fn end(&mut self, exit: Exit, now: Nanos) {
+        self.publish_times();
+        if self.config.end_linger_ns == 0 {
+            self.phase = Phase::Done;
+            self.emit(Output::Exit(exit));
+        } else {
+            self.phase = Phase::Ending {
+                at: now.saturating_add(self.config.end_linger_ns),
+            };
+            self.ending = Some(exit);
+        }
+    }
+
+    /// The cycle times so far, if any (a batch that cannot go out is lost: its number shows).
+    fn publish_times(&mut self) {
+        if self.times.count > 0 {
+            let m = Message::CycleTimes(shared_types::refill(&mut self.times_slot, self.times));
+            self.emit(Output::Publish(m));
+            self.times.next();
+        }
+    }
+
+    /// Whether it has ended or ends.
+    fn ended(&self) -> bool {
+        matches!(self.phase, Phase::Ending { .. } | Phase::Done)
     }
 
     fn send(&mut self, frame: Frame) {
@@ -532,7 +587,7 @@ impl GatewayCore {
             }
         }
         if k % 100 == 99 {
-            let status = self.bus_status(k, now, TransportCounts::default());
+            let status = self.bus_status(k, now, self.transport);
             self.emit(Output::Publish(Message::BusStatus(status)));
         }
         self.status.cycle = k;
@@ -566,7 +621,7 @@ impl GatewayCore {
         (&self.sensor_stream, &self.command_stream)
     }
 
-    /// The bus status of now (the transport's counts from the shell).
+    /// The bus status of now, with the transport's counts `transport`.
     #[must_use]
     pub fn bus_status(&self, cycle: u64, now: Nanos, transport: TransportCounts) -> BusStatus {
         let c = self.codec.bus_counters();
@@ -596,7 +651,7 @@ impl GatewayCore {
     /// The summary lines at exit: the cycles, and one machine-readable line of the codec's
     /// rejections by reason, the transport's and the link's counts.
     #[must_use]
-    pub fn summary(&self, transport: TransportCounts) -> [String; 2] {
+    pub fn summary_with(&self, transport: TransportCounts) -> [String; 2] {
         let s = self.codec.stats();
         let c = self.codec.bus_counters();
         let l = self.link.stats();
@@ -648,17 +703,19 @@ impl GatewayCore {
 }
 
 impl Core for GatewayCore {
+    /// The supervisor's status before the commands: a restarted node's first command is
+    /// taken when its pid came in the same wake-up.
     fn inputs(&self) -> &'static [Topic] {
         &[
-            Topic::MuscleCommands,
             Topic::Heartbeat,
             Topic::SupervisorStatus,
             Topic::RecorderProgress,
+            Topic::MuscleCommands,
         ]
     }
 
     fn outputs(&self) -> &'static [Topic] {
-        &[Topic::MuscleSensors, Topic::BusStatus]
+        &[Topic::MuscleSensors, Topic::BusStatus, Topic::CycleTimes]
     }
 
     /// Heartbeats while it gathers the system, the supervisor's status until a start on
@@ -729,16 +786,17 @@ impl Core for GatewayCore {
     }
 
     fn handle_timeout(&mut self, now: Nanos) {
-        if self.phase != Phase::Done
+        if !self.ended()
             && let Some(lost) = self.watch.lost_since(now)
             && now >= lost + HOLD_NS + GATEWAY_LAST_NS
         {
-            self.end(Exit::Failed(format!(
+            let why = format!(
                 "{}: the cycle stopped at {} after the muscles were held for {} ms",
                 self.watch.lost(now).unwrap_or(crate::Lost::Died),
                 self.cycle,
                 HOLD_NS / crate::MS
-            )));
+            );
+            self.end(Exit::Failed(why), now);
             return;
         }
         match self.phase {
@@ -746,19 +804,24 @@ impl Core for GatewayCore {
                 if now.saturating_sub(self.created) >= self.config.startup_timeout_ns {
                     let names: Vec<String> =
                         self.waiting_for.iter().map(ToString::to_string).collect();
-                    self.end(Exit::Failed(format!(
+                    let why = format!(
                         "no heartbeat within {} s from: {}",
                         self.config.startup_timeout_ns / 1_000_000_000,
                         names.join(", ")
-                    )));
+                    );
+                    self.end(Exit::Failed(why), now);
                 }
             }
             Phase::Idle { at } if now >= at => {
+                let realtime = self.config.mode == Mode::Realtime;
+                if realtime {
+                    self.tick_late_ns = now - at;
+                }
                 if self.cycle >= self.config.cycles {
-                    self.end(Exit::Done);
+                    self.end(Exit::Done, now);
                     return;
                 }
-                if self.config.mode == Mode::Realtime {
+                if realtime {
                     self.next_realtime_deadline(now);
                 }
                 if self.behind_recorder(now) {
@@ -766,6 +829,9 @@ impl Core for GatewayCore {
                     return;
                 }
                 self.begin(now);
+                if realtime {
+                    self.emit(Output::Measured(Measured::TickLate(self.tick_late_ns)));
+                }
             }
             Phase::WaitingForRecorder { .. } if !self.behind_recorder(now) => {
                 if !std::mem::replace(&mut self.recorder_silence_told, true) {
@@ -813,9 +879,15 @@ impl Core for GatewayCore {
                     self.send(f);
                 }
             }
+            Phase::Ending { at } if now >= at => {
+                self.phase = Phase::Done;
+                let exit = self.ending.take().unwrap_or(Exit::Done);
+                self.emit(Output::Exit(exit));
+            }
             Phase::Idle { .. }
             | Phase::RetryCommand { .. }
             | Phase::WaitingForRecorder { .. }
+            | Phase::Ending { .. }
             | Phase::WaitingForStart
             | Phase::Done => {}
         }
@@ -825,11 +897,64 @@ impl Core for GatewayCore {
         self.watch.died(now);
     }
 
+    /// The cycle's sensors out: the latency's start; its command frame out: the cycle's
+    /// time (its latency counted only when every command was in).
+    fn handle_carried_out(&mut self, now: Nanos) {
+        match std::mem::replace(&mut self.given, Given::Other) {
+            Given::Sensors => self.sensors_out_ns = now,
+            Given::Command => {
+                let latency_ns = now.saturating_sub(self.sensors_out_ns);
+                let complete = self.complete_commands;
+                if complete {
+                    self.emit(Output::Measured(Measured::Latency(latency_ns)));
+                }
+                let full = self.times.push(CycleTime {
+                    // the cycle the frame finished (the core is at the next one)
+                    cycle: self.status.cycle,
+                    tick_late_ns: self.tick_late_ns,
+                    latency_ns,
+                    complete,
+                });
+                if full {
+                    self.publish_times();
+                }
+            }
+            Given::Other => {}
+        }
+    }
+
+    fn handle_transport_counts(&mut self, counts: &TransportCounts, _now: Nanos) {
+        self.transport = *counts;
+    }
+
+    /// Done only with its cycles run (the run completed); before, a failure that says where
+    /// it was stopped, so that nobody takes the ending for a completed run.
+    fn handle_terminate(&mut self, _now: Nanos) {
+        if self.phase == Phase::Done {
+            return;
+        }
+        let exit = match self.ending.take() {
+            Some(e) => e,
+            None if self.cycle >= self.config.cycles => Exit::Done,
+            None => Exit::Failed(format!(
+                "terminated at cycle {} of its {}: the run did not complete",
+                self.cycle, self.config.cycles
+            )),
+        };
+        self.publish_times();
+        self.phase = Phase::Done;
+        self.emit(Output::Exit(exit));
+    }
+
+    fn measures_latency(&self) -> bool {
+        true
+    }
+
     fn poll_timeout(&self) -> Option<Nanos> {
         let end = self.watch.end_at(HOLD_NS + GATEWAY_LAST_NS);
         let phase = match self.phase {
             Phase::Gathering => Some(self.created + self.config.startup_timeout_ns),
-            Phase::Idle { at } | Phase::RetryCommand { at } => Some(at),
+            Phase::Idle { at } | Phase::RetryCommand { at } | Phase::Ending { at } => Some(at),
             Phase::Sensors { started } => Some(match self.config.mode {
                 Mode::Realtime => started + self.config.sensor_deadline_ns,
                 Mode::Lockstep => self.link.silence_deadline(),
@@ -849,10 +974,17 @@ impl Core for GatewayCore {
     }
 
     fn poll_output(&mut self) -> Option<Output> {
-        if std::mem::take(&mut self.sensors_pending) {
-            return Some(Output::Publish(self.sensors_message()));
-        }
-        self.out.pop()
+        let o = if std::mem::take(&mut self.sensors_pending) {
+            Some(Output::Publish(self.sensors_message()))
+        } else {
+            self.out.pop()
+        };
+        self.given = match &o {
+            Some(Output::Publish(Message::MuscleSensors(_))) => Given::Sensors,
+            Some(Output::Send(f)) if f.id == COMMAND_ID => Given::Command,
+            _ => Given::Other,
+        };
+        o
     }
 
     fn status(&self) -> Status {
@@ -864,6 +996,10 @@ impl Core for GatewayCore {
 
     fn bus_counters(&self) -> Option<can_codec::Counters> {
         Some(*self.codec.bus_counters())
+    }
+
+    fn summary(&self) -> Vec<String> {
+        self.summary_with(self.transport).to_vec()
     }
 }
 

@@ -1,5 +1,5 @@
 use can_codec::{Message as Wire, MuscleSample, Receiver, SYNC_ID, Sender};
-use shared_types::{ProcessKind, SupervisorStatus};
+use shared_types::{CYCLE_TIMES_BATCH, ProcessKind, SupervisorStatus};
 
 use super::*;
 use crate::MS;
@@ -97,14 +97,25 @@ fn lockstep_waits_for_the_system_then_runs_each_cycle_on_every_input_and_ends() 
     }
     assert_eq!(drain(&mut g), [Output::Exit(Exit::Done)]);
     assert_eq!(g.status().cycles_run, 2);
-    // a termination after its cycles is the run's completion
-    assert_eq!(g.handle_terminate(), Exit::Done);
+    g.handle_terminate(4 * MS);
+    assert!(drain(&mut g).is_empty(), "it has ended already");
+}
+
+/// How `g` ends when it is asked to terminate now (on a copy).
+fn terminated(g: &GatewayCore, now: Nanos) -> Exit {
+    let mut g = g.clone();
+    g.handle_terminate(now);
+    let out = drain(&mut g);
+    match out.last() {
+        Some(Output::Exit(e)) => e.clone(),
+        _ => panic!("no end: {out:?}"),
+    }
 }
 
 #[test]
 fn a_termination_before_its_cycles_is_no_completion() {
     let mut g = GatewayCore::new(config(Mode::Lockstep, 100), 0);
-    assert!(matches!(g.handle_terminate(), Exit::Failed(why)
+    assert!(matches!(terminated(&g, 0), Exit::Failed(why)
         if why == "terminated at cycle 0 of its 100: the run did not complete"));
     up(&mut g, MS);
     drain(&mut g);
@@ -116,8 +127,141 @@ fn a_termination_before_its_cycles_is_no_completion() {
     drain(&mut g);
     assert_eq!(g.cycle(), 1);
     assert!(
-        matches!(g.handle_terminate(), Exit::Failed(why) if why.starts_with("terminated at cycle 1 of its 100"))
+        matches!(terminated(&g, 3 * MS), Exit::Failed(why) if why.starts_with("terminated at cycle 1 of its 100"))
     );
+}
+
+/// Carries out `g`'s outputs at `now`, as a driver does: each message and frame told back
+/// (`handle_carried_out`); the outputs.
+fn carry_out(g: &mut GatewayCore, now: Nanos) -> Vec<Output> {
+    let mut out = Vec::new();
+    while let Some(o) = g.poll_output() {
+        if matches!(o, Output::Publish(_) | Output::Send(_)) {
+            g.handle_carried_out(now);
+        }
+        out.push(o);
+    }
+    out
+}
+
+fn cycle_times(out: &[Output]) -> Vec<CycleTimes> {
+    out.iter()
+        .filter_map(|o| match o {
+            Output::Publish(Message::CycleTimes(t)) => Some(**t),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn each_command_frame_carried_out_is_timed_from_its_sensors_and_the_times_go_out_in_batches() {
+    let cycles = CYCLE_TIMES_BATCH as u64 + 2;
+    let mut c = config(Mode::Realtime, cycles);
+    c.pid = 77;
+    let mut g = GatewayCore::new(c, 0);
+    up(&mut g, 0);
+    let mut drivers = Sender::new();
+    let (mut latencies, mut ticks, mut batches) = (Vec::new(), Vec::new(), Vec::new());
+    for k in 0..cycles {
+        let start = (k + 1) * MS;
+        // the deadline's wake-up 7 us late
+        g.handle_timeout(start + 7_000);
+        let out = carry_out(&mut g, start + 8_000);
+        ticks.extend(out.iter().filter_map(|o| match o {
+            Output::Measured(Measured::TickLate(t)) => Some(*t),
+            _ => None,
+        }));
+        g.handle_frame(&sensors(&mut drivers, k as u32), start + 100_000);
+        carry_out(&mut g, start + 110_000);
+        g.handle_command(&command(k, 0), start + 200_000);
+        if k == 3 {
+            // one command missing: the deadline's frame (0.8 ms after the SYNC), its latency
+            // not counted
+            g.handle_timeout(start + 807_000);
+        } else {
+            g.handle_command(&command(k, 1), start + 200_000);
+        }
+        let sent = if k == 3 { 810_000 } else { 250_000 };
+        let out = carry_out(&mut g, start + sent);
+        latencies.extend(out.iter().filter_map(|o| match o {
+            Output::Measured(Measured::Latency(l)) => Some(*l),
+            _ => None,
+        }));
+        batches.extend(cycle_times(&out));
+    }
+    assert_eq!(ticks, vec![7_000; cycles as usize]);
+    assert_eq!(latencies.len(), cycles as usize - 1, "the incomplete cycle is not counted");
+    assert!(latencies.iter().all(|&l| l == 140_000), "{latencies:?}");
+    let [first] = &batches[..] else {
+        panic!("one full batch: {batches:?}")
+    };
+    assert_eq!((first.pid, first.seq, first.count), (77, 0, CYCLE_TIMES_BATCH as u16));
+    let t3 = first.cycles[3];
+    assert_eq!(
+        (t3.cycle, t3.tick_late_ns, t3.latency_ns, t3.complete),
+        (3, 7_000, 700_000, false)
+    );
+    assert!(first.cycles[4].complete);
+    // the rest at its end, before its exit
+    g.handle_timeout((cycles + 1) * MS);
+    let out = carry_out(&mut g, (cycles + 1) * MS);
+    let rest = cycle_times(&out);
+    assert_eq!(rest.len(), 1, "{out:?}");
+    assert_eq!((rest[0].seq, rest[0].count), (1, 2));
+    assert_eq!(out.last(), Some(&Output::Exit(Exit::Done)));
+}
+
+#[test]
+fn a_process_lingers_after_its_last_cycle_so_that_its_last_frame_is_read() {
+    let mut c = config(Mode::Lockstep, 1);
+    c.end_linger_ns = 50 * MS;
+    let mut g = GatewayCore::new(c, 0);
+    up(&mut g, 0);
+    drain(&mut g);
+    lockstep_cycle(&mut g, &mut Sender::new(), MS);
+    assert!(
+        !drain(&mut g).iter().any(|o| matches!(o, Output::Exit(_))),
+        "no end before the linger"
+    );
+    assert_eq!(g.phase(), Phase::Ending { at: 51 * MS });
+    assert_eq!(g.poll_timeout(), Some(51 * MS));
+    assert_eq!(terminated(&g, 2 * MS), Exit::Done, "asked to end then: its run is complete");
+    g.handle_timeout(51 * MS);
+    assert_eq!(drain(&mut g), [Output::Exit(Exit::Done)]);
+}
+
+#[test]
+fn the_bus_status_carries_the_transports_counts() {
+    let mut g = GatewayCore::new(config(Mode::Lockstep, 200), 0);
+    up(&mut g, 0);
+    drain(&mut g);
+    g.handle_transport_counts(
+        &TransportCounts {
+            foreign: 4,
+            kernel_drops: 9,
+            receive_buffer_bytes: 1 << 20,
+        },
+        MS,
+    );
+    let mut drivers = Sender::new();
+    let mut statuses = Vec::new();
+    for _ in 0..100 {
+        let k = g.cycle();
+        g.handle_frame(&sensors(&mut drivers, k as u32), MS);
+        g.handle_command(&command(k, 0), MS);
+        g.handle_command(&command(k, 1), MS);
+        statuses.extend(drain(&mut g).into_iter().filter_map(|o| match o {
+            Output::Publish(Message::BusStatus(b)) => Some(b),
+            _ => None,
+        }));
+        g.handle_timeout(MS);
+        drain(&mut g);
+    }
+    let [b] = &statuses[..] else {
+        panic!("{statuses:?}")
+    };
+    assert_eq!((b.foreign, b.kernel_drops), (4, 9));
+    assert!(Core::summary(&g)[1].contains("foreign=4 kernel_drops=9 receive_buffer_bytes=1048576"));
 }
 
 #[test]
@@ -211,7 +355,7 @@ fn real_time_withholds_commands_while_the_link_is_lost_and_resumes_on_frames() {
     g.handle_command(&command(1, 0), 2 * MS + 60_000);
     g.handle_command(&command(1, 1), 2 * MS + 60_000);
     assert!(matches!(frames(&drain(&mut g))[..], [Wire::Command { .. }]));
-    let [_, line] = g.summary(TransportCounts::default());
+    let [_, line] = g.summary_with(TransportCounts::default());
     assert!(
         line.contains(" send_errors=1 ") && line.contains(" outages=1 "),
         "{line}"

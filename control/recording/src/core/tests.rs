@@ -368,10 +368,10 @@ fn run_log_lines_carry_the_wall_time_level_and_who_said_it() {
 }
 
 #[test]
-fn the_recorder_takes_every_topic_of_a_core_but_its_own_progress_and_the_bus() {
+fn the_recorder_takes_every_topic_of_a_core_but_the_bus() {
     let mut expected: Vec<Topic> = Topic::ALL
         .into_iter()
-        .filter(|t| !matches!(t, Topic::CanBus | Topic::RecorderProgress))
+        .filter(|t| !matches!(t, Topic::CanBus))
         .collect();
     let mut taken = RECORDED_TOPICS.to_vec();
     expected.sort_unstable();

@@ -299,7 +299,7 @@ fn every_topic_has_a_schema_its_messages_meet() {
             Some((250_000_000, 70)),
             &["--robot".to_owned(), "/a b/\"quoted\".toml".to_owned()],
         ))),
-        Message::CycleTimes(Box::new({
+        Message::CycleTimes(std::sync::Arc::new({
             let mut t = crate::CycleTimes::new(3);
             t.push(crate::CycleTime {
                 cycle: 7,
