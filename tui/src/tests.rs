@@ -291,6 +291,7 @@ fn status(safety_state: u8, reason: &str, procs: &[(&str, u32, u8, u32, u32)]) -
         };
     }
     SupervisorStatus {
+        cycle: 0,
         time_ns: T0,
         safety_state,
         reason: text_field(reason),

@@ -61,14 +61,7 @@ impl Journal {
     }
 
     /// An entry; `topic`: a message's topic code (`u8::MAX`: none).
-    fn push_from(
-        &mut self,
-        kind: JournalKind,
-        topic: u8,
-        key: u64,
-        sender: Sender,
-        now: Nanos,
-    ) {
+    fn push_from(&mut self, kind: JournalKind, topic: u8, key: u64, sender: Sender, now: Nanos) {
         if !self.on {
             return;
         }
@@ -151,7 +144,13 @@ impl Journal {
             let value = now_counts.get(which);
             if value != before.get(which) {
                 // the counter's code where a message's topic goes
-                self.push_from(JournalKind::Transport, which.code(), value, Sender::Unknown, now);
+                self.push_from(
+                    JournalKind::Transport,
+                    which.code(),
+                    value,
+                    Sender::Unknown,
+                    now,
+                );
             }
         }
     }
@@ -226,6 +225,7 @@ impl From<&shared_types::ProcessStart> for Started {
             supervision: (p.status_timeout_ns > 0).then_some(crate::Supervision {
                 status_timeout_ns: p.status_timeout_ns,
                 supervisor_pid: p.supervisor_pid,
+                system_cycle: p.system_cycle,
             }),
         }
     }

@@ -38,7 +38,16 @@ pub struct Supervision {
     /// The supervisor's process: a status is its only if the transport says this process
     /// published it (anyone can write a status's payload).
     pub supervisor_pid: u32,
+    /// The system's cycle when the process was started (the supervisor's newest view of the
+    /// gateway's): until a status says more, a message of a cycle more than
+    /// [`SYSTEM_CYCLE_LEAD`] beyond it is refused.
+    pub system_cycle: u64,
 }
+
+/// How far beyond the system's cycle (the supervisor's view, a heartbeat period and a status
+/// period old at most: a few hundred cycles, more in a fast lockstep run) a message's cycle may
+/// be: a minute of cycles. One further is forged or wild, whoever published it.
+pub const SYSTEM_CYCLE_LEAD: u64 = 60_000;
 
 impl Supervision {
     /// By the supervisor `supervisor_pid`, with the default status timeout.
@@ -47,6 +56,7 @@ impl Supervision {
         Self {
             status_timeout_ns: DEFAULT_STATUS_TIMEOUT_NS,
             supervisor_pid,
+            system_cycle: 0,
         }
     }
 }
@@ -88,6 +98,8 @@ pub struct SupervisorWatch {
     /// status taken lists it, and that status's time.
     publishers: [u32; ProcessKind::ALL.len()],
     listed_at: Option<Nanos>,
+    /// The system's cycle: at the start, then as the newest status listed says.
+    system_cycle: u64,
 }
 
 /// Counts a refusal in `count` and says it (`text` of the count) the 1st, 10th, 100th, ...
@@ -122,6 +134,7 @@ impl SupervisorWatch {
             refused_messages: 0,
             publishers: [0; ProcessKind::ALL.len()],
             listed_at: None,
+            system_cycle: supervision.map_or(0, |s| s.system_cycle),
         }
     }
 
@@ -145,9 +158,11 @@ impl SupervisorWatch {
     }
 
     /// Whether to take `message` from `sender`: a status as [`Self::takes_status_from`] says
-    /// (a status taken lists who publishes what); a message of a topic that one process
-    /// publishes (`Topic::publisher`) only from the process the newest status lists as that,
-    /// once there is one; any other message. Refusals are counted and said as statuses' are.
+    /// (a status taken lists who publishes what and the system's cycle); a message of a cycle
+    /// more than [`SYSTEM_CYCLE_LEAD`] beyond the system's, never; a message of a topic that
+    /// one process publishes (`Topic::publisher`) only from the process the newest status
+    /// lists as that, once there is one; any other message. Refusals are counted and said as
+    /// statuses' are.
     pub fn takes(&mut self, message: &Message, sender: Sender, out: &mut Outbox) -> bool {
         if let Message::SupervisorStatus(s) = message {
             let taken = self.takes_status_from(sender, out);
@@ -157,6 +172,19 @@ impl SupervisorWatch {
             return taken;
         }
         let topic = message.topic();
+        if self.supervision.is_some()
+            && let Some(c) = message.cycle()
+            && c > self.system_cycle.saturating_add(SYSTEM_CYCLE_LEAD)
+        {
+            let system = self.system_cycle;
+            refuse(&mut self.refused_messages, out, |n| {
+                format!(
+                    "/{} of cycle {c} from {sender}, beyond the system's cycle {system}: refused ({n} refused so far)",
+                    topic.spec().name
+                )
+            });
+            return false;
+        }
         let Some(kind) = topic.publisher() else {
             return true;
         };
@@ -180,6 +208,7 @@ impl SupervisorWatch {
             return;
         }
         self.listed_at = Some(s.time_ns);
+        self.system_cycle = self.system_cycle.max(s.cycle);
         self.publishers = [0; ProcessKind::ALL.len()];
         let listed = usize::from(s.process_count).min(s.processes.len());
         for p in &s.processes[..listed] {
@@ -286,6 +315,7 @@ mod tests {
     const SUPERVISED: Option<Supervision> = Some(Supervision {
         status_timeout_ns: 80 * MS,
         supervisor_pid: 7,
+        system_cycle: 0,
     });
 
     #[test]
@@ -318,6 +348,7 @@ mod tests {
 
     fn status_listing(time_ns: Nanos, listed: &[(&str, u32)]) -> Message {
         let mut s = SupervisorStatus {
+            cycle: 0,
             time_ns,
             safety_state: 0,
             reason: [0; 96],
@@ -398,6 +429,68 @@ mod tests {
         let mut free = SupervisorWatch::new(None);
         assert!(free.takes(&listing, Sender::Pid(7), &mut out));
         assert!(free.takes(&sensors, Sender::Pid(99), &mut out));
+    }
+
+    fn sensors_of(cycle: u64) -> Message {
+        Message::MuscleSensors(std::sync::Arc::new(shared_types::MuscleSensors {
+            cycle,
+            muscle_count: 0,
+            has_elbow: false,
+            elbow_rad: 0.0,
+            muscles: [shared_types::MuscleSensor::default(); shared_types::MAX_MUSCLES],
+        }))
+    }
+
+    #[test]
+    fn a_message_far_beyond_the_systems_cycle_is_refused_from_anyone_from_the_start() {
+        // started at the system's cycle 5000, before any status
+        let mut w = SupervisorWatch::new(Some(Supervision {
+            system_cycle: 5_000,
+            ..SUPERVISED.unwrap()
+        }));
+        let mut out = Outbox::with_capacity(4);
+        assert!(w.takes(&sensors_of(5_001), Sender::Pid(40), &mut out));
+        assert!(w.takes(
+            &sensors_of(5_000 + SYSTEM_CYCLE_LEAD),
+            Sender::Pid(40),
+            &mut out
+        ));
+        assert!(
+            !w.takes(
+                &sensors_of(5_001 + SYSTEM_CYCLE_LEAD),
+                Sender::Pid(40),
+                &mut out
+            ),
+            "beyond the lead, though nobody is listed yet"
+        );
+        assert!(!w.takes(&sensors_of(5_000 + (1 << 31)), Sender::Pid(40), &mut out));
+        let command = Message::MuscleCommand(shared_types::MuscleCommand {
+            cycle: u64::MAX,
+            ..shared_types::MuscleCommand::default()
+        });
+        assert!(
+            !w.takes(&command, Sender::Pid(40), &mut out),
+            "any cycled topic"
+        );
+        assert_eq!(w.refused(), 3);
+        assert!(matches!(out.pop(), Some(Output::Log(l))
+            if l.text.starts_with("/muscle_sensors of cycle 65001 from pid 40, beyond the system's cycle 5000: refused")));
+        // a status moves the system's cycle on (an older one does not take it back)
+        let mut listing = status_listing(10 * MS, &[("can-gateway", 40)]);
+        if let Message::SupervisorStatus(s) = &mut listing {
+            std::sync::Arc::make_mut(s).cycle = 100_000;
+        }
+        assert!(w.takes(&listing, Sender::Pid(7), &mut out));
+        assert!(w.takes(&sensors_of(150_000), Sender::Pid(40), &mut out));
+        assert!(w.takes(
+            &status_listing(20 * MS, &[("can-gateway", 40)]),
+            Sender::Pid(7),
+            &mut out
+        ));
+        assert!(w.takes(&sensors_of(150_001), Sender::Pid(40), &mut out));
+        // a process no supervisor started has no system's cycle to judge by
+        let mut free = SupervisorWatch::new(None);
+        assert!(free.takes(&sensors_of(1 << 40), Sender::Pid(99), &mut out));
     }
 
     #[test]

@@ -42,6 +42,7 @@ fn made() -> Vec<u8> {
     for i in 0..1000u64 {
         let m = if i % 2 == 0 {
             Message::SupervisorStatus(std::sync::Arc::new(SupervisorStatus {
+                cycle: 0,
                 time_ns: i * 1_000_000,
                 safety_state: SafetyState::Running.code(),
                 reason: text_field(&format!("cycle {i}")),
@@ -64,7 +65,11 @@ fn made() -> Vec<u8> {
         "muscle-node-3",
         77,
         5,
-        Some((250_000_000, 70)),
+        Some(shared_types::StartedBy {
+            status_timeout_ns: 250_000_000,
+            supervisor_pid: 70,
+            system_cycle: 0,
+        }),
         &["--muscle".into(), "3".into()],
     );
     r.record(&Message::ProcessStart(Box::new(start)), 1_000)

@@ -371,6 +371,11 @@ impl<'a> World<'a> {
         let supervision = cores::Supervision {
             status_timeout_ns: bp.supervisor.status_timeout_ns,
             supervisor_pid: SUPERVISOR_PID,
+            // what the supervisor tells a process it starts
+            system_cycle: self
+                .supervisor
+                .as_ref()
+                .map_or(0, cores::supervisor::SupervisorCore::system_cycle),
         };
         let core: Box<dyn Core> = match name.kind {
             ProcessKind::Sim => {

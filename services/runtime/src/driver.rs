@@ -163,7 +163,11 @@ struct Hands<'a, W, B> {
 impl<W, B: Frames> Hands<'_, W, B> {
     /// Carries out the core's outputs until it has none, its polled inputs handed to it
     /// before each poll; the end it gave, if it did.
-    fn carry_out<C: Core>(&mut self, core: &mut C, woke: Nanos) -> Result<Option<Exit>, RuntimeError>
+    fn carry_out<C: Core>(
+        &mut self,
+        core: &mut C,
+        woke: Nanos,
+    ) -> Result<Option<Exit>, RuntimeError>
     where
         W: Wake<C>,
     {
@@ -263,7 +267,9 @@ pub fn drive_on_bus<C: Core, W: Wake<C>, B: Frames>(
                 .unwrap_or(u64::MAX)
                 .min(hands.shell.beacon.next_due())
                 .min(now.saturating_add(nanos(hands.wake.idle())));
-            hands.wake.wait(core, until, timer.is_some_and(|t| t <= until));
+            hands
+                .wake
+                .wait(core, until, timer.is_some_and(|t| t <= until));
         }
         let woke = monotonic_ns();
         if hands.shell.supervisor_died() {

@@ -29,7 +29,9 @@ pub struct SupervisorLink {
 
 /// A malformed [`SUPERVISOR_ENV`].
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
-#[error("{SUPERVISOR_ENV}={text:?}: {why} (expected `pid=<n> status_timeout_ms=<n>`)")]
+#[error(
+    "{SUPERVISOR_ENV}={text:?}: {why} (expected `pid=<n> status_timeout_ms=<n> [system_cycle=<n>]`)"
+)]
 pub struct SupervisorEnvError {
     text: String,
     why: String,
@@ -40,9 +42,10 @@ impl SupervisorLink {
     #[must_use]
     pub fn to_env(&self) -> String {
         format!(
-            "pid={} status_timeout_ms={}",
+            "pid={} status_timeout_ms={} system_cycle={}",
             self.pid(),
-            self.supervision.status_timeout_ns / cores::MS
+            self.supervision.status_timeout_ns / cores::MS,
+            self.supervision.system_cycle
         )
     }
 
@@ -52,7 +55,7 @@ impl SupervisorLink {
             text: text.to_owned(),
             why,
         };
-        let (mut pid, mut timeout_ms) = (None, None);
+        let (mut pid, mut timeout_ms, mut system_cycle) = (None, None, None);
         for field in text.split_whitespace() {
             let (key, value) = field
                 .split_once('=')
@@ -60,6 +63,7 @@ impl SupervisorLink {
             let slot = match key {
                 "pid" => &mut pid,
                 "status_timeout_ms" => &mut timeout_ms,
+                "system_cycle" => &mut system_cycle,
                 _ => return Err(error(format!("unknown key `{key}`"))),
             };
             let number: u64 = value
@@ -88,6 +92,7 @@ impl SupervisorLink {
             supervision: Supervision {
                 status_timeout_ns,
                 supervisor_pid: pid,
+                system_cycle: system_cycle.unwrap_or(0),
             },
         })
     }
@@ -310,11 +315,10 @@ impl Shell {
             name,
             pid,
             started_ns,
-            supervisor.map(|l| {
-                (
-                    l.supervision.status_timeout_ns,
-                    l.supervision.supervisor_pid,
-                )
+            supervisor.map(|l| shared_types::StartedBy {
+                status_timeout_ns: l.supervision.status_timeout_ns,
+                supervisor_pid: l.supervision.supervisor_pid,
+                system_cycle: l.supervision.system_cycle,
             }),
             &args,
         );
@@ -816,14 +820,23 @@ mod tests {
             supervision: Supervision {
                 status_timeout_ns: 250 * cores::MS,
                 supervisor_pid: 4242,
+                system_cycle: 1234,
             },
         };
-        assert_eq!(link.to_env(), "pid=4242 status_timeout_ms=250");
-        assert_eq!(SupervisorLink::parse(&link.to_env()), Ok(link));
-        // the order of the fields does not matter, spaces neither
         assert_eq!(
-            SupervisorLink::parse("  status_timeout_ms=250   pid=4242 "),
+            link.to_env(),
+            "pid=4242 status_timeout_ms=250 system_cycle=1234"
+        );
+        assert_eq!(SupervisorLink::parse(&link.to_env()), Ok(link));
+        // the order of the fields does not matter, spaces neither; no cycle: the first
+        assert_eq!(
+            SupervisorLink::parse("  system_cycle=1234 status_timeout_ms=250   pid=4242 "),
             Ok(link)
+        );
+        assert_eq!(
+            SupervisorLink::parse("status_timeout_ms=250 pid=4242")
+                .map(|l| l.supervision.system_cycle),
+            Ok(0)
         );
     }
 

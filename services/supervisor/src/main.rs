@@ -356,10 +356,13 @@ fn run() -> anyhow::Result<Ending> {
     for w in runtime::realtime::apply(&dep.system.supervisor_realtime()) {
         say(Level::Warn, format!("warning: {w}"));
     }
-    let link = runtime::shell::SupervisorLink {
-        supervision: dep.system.supervision_by(std::process::id()),
-    }
-    .to_env();
+    // a process started is told the system's cycle of its start
+    let link = |system_cycle| {
+        runtime::shell::SupervisorLink {
+            supervision: dep.system.supervision_by(std::process::id(), system_cycle),
+        }
+        .to_env()
+    };
     // made here, exclusively, before anything is started: its processes only attach to it
     let latch = runtime::CycleLatch::create(&prefix)?;
     // who sent a heartbeat or weights is the transport's record, checked by the core
@@ -492,7 +495,7 @@ fn run() -> anyhow::Result<Ending> {
                     } else {
                         Vec::new()
                     };
-                    match spawn(core.process(i), &bins[i], &link) {
+                    match spawn(core.process(i), &bins[i], &link(core.system_cycle())) {
                         Ok(child) => {
                             let pid = child.id();
                             children[i] = Some(child);

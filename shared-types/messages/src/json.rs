@@ -323,7 +323,7 @@ record!(ProcessStatus "one process in the supervisor's status" {
     name: text[32], pid: u32, state: u8, restarts: u32, heartbeat_age_ms: u32,
 });
 record!(SupervisorStatus "the supervisor's view of the system" {
-    time_ns: u64, safety_state: u8, reason: text[96], controller: u8, events: u64,
+    time_ns: u64, cycle: u64, safety_state: u8, reason: text[96], controller: u8, events: u64,
     process_count: u8, processes: Processes,
 });
 record!(AdaptiveWeights "the high level's adaptive weights" {
@@ -367,7 +367,7 @@ record!(CycleTimes "the gateway's cycle times, a batch of cycles" {
 });
 record!(ProcessStart "a process's start and command line" {
     time_ns: u64, pid: u32, name: text[32], status_timeout_ns: u64, supervisor_pid: u32,
-    argv: text[2048],
+    system_cycle: u64, argv: text[2048],
     argv_truncated: bool,
 });
 record!(Truth "the simulated robot's ground truth of a cycle" {

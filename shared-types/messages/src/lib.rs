@@ -391,6 +391,9 @@ pub const MAX_PROCESSES: usize = 32;
 pub struct SupervisorStatus {
     /// CLOCK_MONOTONIC of the publication.
     pub time_ns: u64,
+    /// The system's cycle: the newest the gateway's heartbeat said (a message of a cycle far
+    /// beyond it is forged or wild).
+    pub cycle: u64,
     /// A `safety` value, and why the system is in it.
     pub safety_state: u8,
     pub reason: [u8; 96],
@@ -714,6 +717,14 @@ impl CycleTimes {
     }
 }
 
+/// What a [`ProcessStart`] says of the supervisor that started the process.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StartedBy {
+    pub status_timeout_ns: u64,
+    pub supervisor_pid: u32,
+    pub system_cycle: u64,
+}
+
 /// The bytes of a [`ProcessStart`]'s command line.
 pub const MAX_ARGV_BYTES: usize = 2048;
 
@@ -730,6 +741,8 @@ pub struct ProcessStart {
     pub status_timeout_ns: u64,
     /// The supervisor that started it (0: none), whose statuses alone it takes.
     pub supervisor_pid: u32,
+    /// The system's cycle when it started, as that supervisor knew it.
+    pub system_cycle: u64,
     /// Its arguments after the program's name, as a JSON array of strings.
     pub argv: [u8; MAX_ARGV_BYTES],
     /// The arguments did not fit (a replay cannot build it).
@@ -743,17 +756,18 @@ impl ProcessStart {
         name: &str,
         pid: u32,
         time_ns: u64,
-        supervisor: Option<(u64, u32)>,
+        supervisor: Option<StartedBy>,
         args: &[String],
     ) -> Self {
         let json = serde_json::to_string(args).unwrap_or_default();
-        let (status_timeout_ns, supervisor_pid) = supervisor.unwrap_or((0, 0));
+        let by = supervisor.unwrap_or_default();
         Self {
             time_ns,
             pid,
             name: text_field(name),
-            status_timeout_ns,
-            supervisor_pid,
+            status_timeout_ns: by.status_timeout_ns,
+            supervisor_pid: by.supervisor_pid,
+            system_cycle: by.system_cycle,
             argv: text_field(&json),
             argv_truncated: json.len() >= MAX_ARGV_BYTES,
         }

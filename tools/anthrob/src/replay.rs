@@ -223,7 +223,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         bar.suspend(|| println!("{line}"));
         if let End::Diverged(d) = &o.end {
             // the one that came first in the run's time: where the others' began
-            if first.as_ref().is_none_or(|(_, f): &(String, Divergence)| d.time_ns < f.time_ns) {
+            if first
+                .as_ref()
+                .is_none_or(|(_, f): &(String, Divergence)| d.time_ns < f.time_ns)
+            {
                 first = Some((p.name().to_owned(), d.clone()));
             }
         }

@@ -169,6 +169,7 @@ fn a_joint_error_beyond_the_safety_bound_while_running_raises_the_alarm() {
     assert_eq!(c.status().alarm, Alarm::TrackingError);
     // the safe stop it brings clears it
     let st = shared_types::SupervisorStatus {
+        cycle: 0,
         time_ns: 0,
         safety_state: shared_types::SafetyState::SafeStop.code(),
         reason: [0; 96],
@@ -183,6 +184,7 @@ fn a_joint_error_beyond_the_safety_bound_while_running_raises_the_alarm() {
 
 fn status(state: shared_types::SafetyState) -> Message {
     Message::SupervisorStatus(std::sync::Arc::new(shared_types::SupervisorStatus {
+        cycle: 0,
         time_ns: 0,
         safety_state: state.code(),
         reason: [0; 96],

@@ -33,9 +33,9 @@ pub use codec::{CodecConfig, CycleCodec, GatewayStats};
 pub use link::{LinkEvent, LinkMonitor, LinkStats};
 
 use crate::MS;
+pub use crate::TransportCounts;
 use crate::e2e::{E2eConfig, E2eState, E2eWindow, Reception};
 use crate::watch::{GATEWAY_LAST_NS, HOLD_NS};
-pub use crate::TransportCounts;
 use crate::{
     Core, Exit, Level, Measured, Mode, Nanos, Outbox, Output, Sender, Status, Supervision,
     SupervisorWatch,

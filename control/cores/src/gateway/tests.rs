@@ -47,6 +47,7 @@ fn command(cycle: u64, muscle: u8) -> MuscleCommand {
 /// A supervisor status in `state` with no processes listed.
 fn status(state: SafetyState) -> SupervisorStatus {
     SupervisorStatus {
+        cycle: 0,
         time_ns: 0,
         safety_state: state.code(),
         reason: [0; 96],
@@ -190,12 +191,19 @@ fn each_command_frame_carried_out_is_timed_from_its_sensors_and_the_times_go_out
         batches.extend(cycle_times(&out));
     }
     assert_eq!(ticks, vec![7_000; cycles as usize]);
-    assert_eq!(latencies.len(), cycles as usize - 1, "the incomplete cycle is not counted");
+    assert_eq!(
+        latencies.len(),
+        cycles as usize - 1,
+        "the incomplete cycle is not counted"
+    );
     assert!(latencies.iter().all(|&l| l == 140_000), "{latencies:?}");
     let [first] = &batches[..] else {
         panic!("one full batch: {batches:?}")
     };
-    assert_eq!((first.pid, first.seq, first.count), (77, 0, CYCLE_TIMES_BATCH as u16));
+    assert_eq!(
+        (first.pid, first.seq, first.count),
+        (77, 0, CYCLE_TIMES_BATCH as u16)
+    );
     let t3 = first.cycles[3];
     assert_eq!(
         (t3.cycle, t3.tick_late_ns, t3.latency_ns, t3.complete),
@@ -225,7 +233,11 @@ fn a_process_lingers_after_its_last_cycle_so_that_its_last_frame_is_read() {
     );
     assert_eq!(g.phase(), Phase::Ending { at: 51 * MS });
     assert_eq!(g.poll_timeout(), Some(51 * MS));
-    assert_eq!(terminated(&g, 2 * MS), Exit::Done, "asked to end then: its run is complete");
+    assert_eq!(
+        terminated(&g, 2 * MS),
+        Exit::Done,
+        "asked to end then: its run is complete"
+    );
     g.handle_timeout(51 * MS);
     assert_eq!(drain(&mut g), [Output::Exit(Exit::Done)]);
 }

@@ -54,6 +54,7 @@ fn references(cycle: u64, force_n: f64) -> MuscleReferences {
 
 fn status(state: SafetyState, controller: ControllerKind) -> SupervisorStatus {
     SupervisorStatus {
+        cycle: 0,
         time_ns: 0,
         safety_state: state.code(),
         reason: [0; 96],

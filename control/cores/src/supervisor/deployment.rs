@@ -86,12 +86,14 @@ fn system_restart_budget() -> usize {
 }
 
 impl SystemSection {
-    /// How the processes watch the supervisor `supervisor_pid`.
+    /// How the processes watch the supervisor `supervisor_pid`, started at the system's
+    /// cycle `system_cycle`.
     #[must_use]
-    pub fn supervision_by(&self, supervisor_pid: u32) -> crate::Supervision {
+    pub fn supervision_by(&self, supervisor_pid: u32, system_cycle: u64) -> crate::Supervision {
         crate::Supervision {
             status_timeout_ns: self.status_timeout_ns(),
             supervisor_pid,
+            system_cycle,
         }
     }
 

@@ -354,6 +354,18 @@ impl SupervisorCore {
         &self.table
     }
 
+    /// The system's cycle: the newest the gateway's heartbeat said (0 before one). A process
+    /// started now is told it; the status carries it.
+    #[must_use]
+    pub fn system_cycle(&self) -> u64 {
+        let gateway = ProcessName::of(ProcessKind::Gateway).to_string();
+        self.table
+            .rows()
+            .iter()
+            .find(|r| r.name == gateway)
+            .map_or(0, |r| r.cycle)
+    }
+
     #[must_use]
     pub fn controller(&self) -> ControllerKind {
         self.controller
@@ -398,6 +410,7 @@ impl SupervisorCore {
         self.out
             .publish(Message::SupervisorStatus(std::sync::Arc::new(
                 SupervisorStatus {
+                    cycle: self.system_cycle(),
                     time_ns: now,
                     safety_state: self.machine.state().code(),
                     reason: text_field(self.machine.reason()),

@@ -20,6 +20,7 @@ fn run() -> RunInfo {
 
 fn status(state: SafetyState) -> Message {
     Message::SupervisorStatus(std::sync::Arc::new(SupervisorStatus {
+        cycle: 0,
         time_ns: 5,
         safety_state: state.code(),
         reason: text_field("because"),

@@ -190,6 +190,7 @@ fn text_fields_read_as_text_and_other_bytes_as_bytes() {
 #[test]
 fn every_topic_has_a_schema_its_messages_meet() {
     let status = SupervisorStatus {
+        cycle: 0,
         time_ns: u64::MAX,
         safety_state: 2,
         reason: text_field("running"),
@@ -296,7 +297,11 @@ fn every_topic_has_a_schema_its_messages_meet() {
             "controller",
             77,
             5,
-            Some((250_000_000, 70)),
+            Some(crate::StartedBy {
+                status_timeout_ns: 250_000_000,
+                supervisor_pid: 70,
+                system_cycle: 4_000,
+            }),
             &["--robot".to_owned(), "/a b/\"quoted\".toml".to_owned()],
         ))),
         Message::CycleTimes(std::sync::Arc::new({
