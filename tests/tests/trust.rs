@@ -131,3 +131,107 @@ fn statuses_forged_on_a_squatted_status_service_are_refused_and_the_run_complete
     drop((forger, statuses, service, rt));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+fn ctl(prefix: &str, args: &[&str]) -> std::process::Output {
+    Command::new(binary("anthrob"))
+        .current_dir(root())
+        .arg("ctl")
+        .args(args)
+        .args(["--prefix", prefix])
+        .output()
+        .unwrap()
+}
+
+/// A process of the same user holds every client slot of the supervisor's request port (a
+/// watcher gone wild, or one that means it): the operator's `anthrob ctl safe-stop` cannot have
+/// a slot, and its safe stop goes to the supervisor by signal, which needs none. The system is
+/// safe-stopped, and the supervisor says by whom.
+#[test]
+fn a_safe_stop_is_taken_while_another_process_holds_every_slot_of_the_request_port() {
+    let prefix = format!("h{}", std::process::id());
+    let out = std::env::temp_dir().join(format!("anthrob-hog-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let run = Command::new(binary("supervisor"))
+        .current_dir(root())
+        .args(["--deployment", "deploy/anthrob.toml"])
+        .args(["--robot", "deploy/robots/anthrob-shoulder.toml"])
+        .args(["--model", "deploy/models/anthrob-shoulder.json"])
+        .args(["--mode", "realtime", "--cycles", "20000", "--no-table"])
+        .args(["--prefix", &prefix])
+        .arg("--bin-dir")
+        .arg(binary("sim").parent().unwrap())
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // running: the status says so
+    let t0 = Instant::now();
+    loop {
+        let s = ctl(&prefix, &["status"]);
+        if String::from_utf8_lossy(&s.stdout).contains(": running") {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_mins(1),
+            "the system did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let mut hog = Command::new(binary("anthrob-fault"))
+        .args(["--prefix", &prefix, "slot-hog", "--for-ms", "15000"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    {
+        use std::io::BufRead as _;
+        std::io::BufReader::new(hog.stdout.as_mut().unwrap())
+            .read_line(&mut first)
+            .unwrap();
+    }
+    assert!(
+        first.starts_with("holding 8 client slots of supervisor_control"),
+        "{first}"
+    );
+    // another request has no slot: refused by the port, not by the supervisor
+    let resume = ctl(&prefix, &["resume"]);
+    assert!(!resume.status.success());
+    let stop = ctl(&prefix, &["safe-stop"]);
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&stop.stdout),
+        String::from_utf8_lossy(&stop.stderr)
+    );
+    assert!(stop.status.success(), "{said}");
+    assert!(
+        said.contains("accepted: safe stop by signal (system safe-stop)"),
+        "{said}"
+    );
+    assert!(
+        said.contains("a safe stop sent by signal to the supervisor (pid"),
+        "{said}"
+    );
+    let _ = hog.kill();
+    let _ = hog.wait();
+    // the slots free again: the run is ended as an operator ends one
+    let end = ctl(&prefix, &["stop"]);
+    assert!(
+        end.status.success(),
+        "{}",
+        String::from_utf8_lossy(&end.stdout)
+    );
+    let run = run.wait_with_output().unwrap();
+    let log = format!(
+        "{}{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        log.lines()
+            .any(|l| l.contains("a safe stop by signal from pid") && l.ends_with(": taken")),
+        "{log}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -45,7 +45,7 @@ use nix::sys::stat::{Mode, fstat, stat};
 use rustix::thread::futex;
 
 /// Marks a segment laid out as [`Words`] (and its version).
-const MAGIC: u32 = 0x414e_4c33; // "ANL3"
+const MAGIC: u32 = 0x414e_4c34; // "ANL4"
 const SEGMENT_BYTES: usize = 4096;
 use shared_types::MAX_MUSCLES;
 // one bit per muscle node in the `commands` word's low half
@@ -58,6 +58,9 @@ struct Words {
     commands: AtomicU32,
     references_wanted: AtomicU32,
     status: AtomicU32,
+    /// The supervisor that created it (0: a system without one): where the operator's
+    /// safe stop by signal goes (`crate::safe_stop`).
+    supervisor: AtomicU32,
 }
 
 /// Why the latch could not be opened.
@@ -272,7 +275,19 @@ impl CycleLatch {
                 }
             }
         }
+        if how == Opening::Create {
+            latch
+                .words()
+                .supervisor
+                .store(std::process::id(), Ordering::Release);
+        }
         Ok(latch)
+    }
+
+    /// The supervisor that created this latch (`None`: a system without one).
+    #[must_use]
+    pub fn supervisor_pid(&self) -> Option<u32> {
+        Some(self.words().supervisor.load(Ordering::Acquire)).filter(|&p| p != 0)
     }
 
     /// Whether the segment this latch maps is still the system's (not removed, not replaced
@@ -293,7 +308,7 @@ impl CycleLatch {
 
     fn words(&self) -> &Words {
         // SAFETY: the mapping is page aligned, SEGMENT_BYTES long and lives as long as `self`;
-        // `Words` is five AtomicU32, for which every bit pattern is valid, and every access
+        // `Words` is six AtomicU32, for which every bit pattern is valid, and every access
         // to the shared memory (from any process) goes through these atomics
         #[allow(unsafe_code)]
         unsafe {

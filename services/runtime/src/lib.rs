@@ -19,6 +19,7 @@ pub mod host_watch;
 pub mod latch;
 pub mod realtime;
 pub mod run_folder;
+pub mod safe_stop;
 pub mod senders;
 pub mod shell;
 pub mod stats;

@@ -365,6 +365,9 @@ fn run() -> anyhow::Result<Ending> {
     };
     // made here, exclusively, before anything is started: its processes only attach to it
     let latch = runtime::CycleLatch::create(&prefix)?;
+    // the operator's safe stop that needs no slot of the request port (the latch names this
+    // process to `anthrob ctl safe-stop`)
+    let safe_stop = runtime::safe_stop::SafeStopSignal::install(&rt)?;
     // who sent a heartbeat or weights is the transport's record, checked by the core
     let mut beats = rt.subscriber_with_senders(HEARTBEAT)?;
     let events = rt.publisher(SUPERVISOR_EVENTS)?;
@@ -472,6 +475,9 @@ fn run() -> anyhow::Result<Ending> {
         while let Ok(Some((request, sender))) = control.receive() {
             let answer = core.handle_request_from(request.payload(), sender, now);
             let _ = request.send_copy(answer);
+        }
+        if let Some(from) = safe_stop.take() {
+            core.handle_safe_stop_signal(from, now);
         }
         while let Ok(Some((w, sender))) = weights_in.receive() {
             core.handle_weights_from(&w, sender, now);

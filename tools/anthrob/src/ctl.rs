@@ -52,7 +52,16 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             ControlRequest::new(Command::SwitchController, Some(controller))
         }
     };
-    let r = Commander::new(&args.prefix, &name)?.send(request, timeout, || {})?;
+    let sent = Commander::new(&args.prefix, &name).and_then(|c| c.send(request, timeout, || {}));
+    let r = match sent {
+        Ok(r) => r,
+        // the request port may be full (its client slots held by other processes): a safe
+        // stop has a path that needs none
+        Err(e) if matches!(args.request, Request::SafeStop) => {
+            return by_signal(&args.prefix, &name, &e, timeout);
+        }
+        Err(e) => return Err(e.into()),
+    };
     println!(
         "{}: {} (system {})",
         if r.accepted { "accepted" } else { "refused" },
@@ -64,6 +73,45 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     } else {
         exit_status::ExitStatus::Failed.into()
     })
+}
+
+/// A safe stop by signal to the supervisor the system's cycle latch names (the request port
+/// could not carry it: `why`), confirmed by its status within `timeout`.
+fn by_signal(
+    prefix: &str,
+    name: &str,
+    why: &runtime::control::CommandError,
+    timeout: Duration,
+) -> anyhow::Result<ExitCode> {
+    let latch = runtime::CycleLatch::attach(prefix)
+        .map_err(|e| anyhow::anyhow!("{why}; no safe stop by signal either: {e}"))?;
+    let Some(pid) = latch.supervisor_pid() else {
+        anyhow::bail!(
+            "{why}; no safe stop by signal either: no supervisor created system `{prefix}`'s latch"
+        );
+    };
+    runtime::safe_stop::send(pid).map_err(|e| {
+        anyhow::anyhow!("{why}; the safe stop by signal to the supervisor (pid {pid}) failed: {e}")
+    })?;
+    eprintln!("anthrob: {why}: a safe stop sent by signal to the supervisor (pid {pid})");
+    let rt = runtime::Runtime::new(name, prefix)?;
+    let mut statuses = rt.subscriber_with_senders(SUPERVISOR_STATUS)?;
+    let end = Instant::now() + timeout;
+    loop {
+        while let Some((s, sender)) = statuses.receive()? {
+            if sender.is(pid) && s.safety_state() == Ok(shared_types::SafetyState::SafeStop) {
+                println!("accepted: safe stop by signal (system safe-stop)");
+                return Ok(ExitCode::SUCCESS);
+            }
+        }
+        if Instant::now() >= end {
+            anyhow::bail!(
+                "the supervisor (pid {pid}) was sent a safe stop by signal, and its status did not say safe-stop within {} ms",
+                timeout.as_millis()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
 }
 
 /// Prints the first status the supervisor publishes within `timeout`.

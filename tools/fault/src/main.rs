@@ -125,6 +125,13 @@ enum What {
         #[arg(long, default_value_t = 1000)]
         for_ms: u64,
     },
+    /// Holds every client slot of the supervisor's request port for a while (an operator's
+    /// `anthrob ctl` then cannot have one; its safe stop goes by signal).
+    SlotHog {
+        /// How long.
+        #[arg(long, default_value_t = 5000)]
+        for_ms: u64,
+    },
     /// Busy threads (a CPU hog); with `--fifo P` one thread at SCHED_FIFO P pinned to `--cpu`.
     Hog {
         /// Busy threads at normal priority.
@@ -349,6 +356,26 @@ fn run() -> anyhow::Result<ExitCode> {
                 Duration::from_millis(for_ms),
             )?;
             let _ = held.join();
+        }
+        What::SlotHog { for_ms } => {
+            let rt =
+                runtime::Runtime::new(&format!("tool-slot-hog-{}", std::process::id()), prefix)?;
+            let mut held = Vec::new();
+            let refused = loop {
+                match rt.client(shared_types::SUPERVISOR_CONTROL) {
+                    Ok(c) => held.push(c),
+                    Err(e) => break e,
+                }
+                if held.len() > 1024 {
+                    anyhow::bail!("the request port gave more than 1024 client slots");
+                }
+            };
+            println!(
+                "holding {} client slots of supervisor_control for {for_ms} ms (the next was refused: {refused})",
+                held.len()
+            );
+            std::thread::sleep(Duration::from_millis(for_ms));
+            drop(held);
         }
         What::Watch { for_ms } => {
             let mut p = probe(prefix)?;

@@ -872,6 +872,27 @@ impl SupervisorCore {
         self.handle_request(request, now)
     }
 
+    /// A safe stop asked for by signal (`SIGUSR1`: the operator's path that needs no slot of
+    /// the request port), sent by the process `from` (0: the kernel could not say). Taken as
+    /// the request is, and said; one from a process of the system is refused, as its requests
+    /// are.
+    pub fn handle_safe_stop_signal(&mut self, from: u32, now: Nanos) {
+        if let Some(name) = self.table.name_of_pid(from) {
+            let text = format!(
+                "a safe stop by signal from {name} (pid {from}) refused: a process of the system; only an operator commands it"
+            );
+            self.say(Level::Warn, &text, now);
+            return;
+        }
+        let request = ControlRequest::new(Command::SafeStop, None);
+        let answer = self.handle_request(&request, now);
+        let text = format!(
+            "a safe stop by signal from pid {from}: {}",
+            if answer.accepted { "taken" } else { "refused" }
+        );
+        self.say(Level::Warn, &text, now);
+    }
+
     /// A request on `supervisor_control`, answered at once.
     pub fn handle_request(&mut self, request: &ControlRequest, now: Nanos) -> ControlResponse {
         self.check_own_silence(now);

@@ -564,6 +564,32 @@ fn a_request_from_a_process_of_the_system_is_refused_and_an_operators_taken() {
 }
 
 #[test]
+fn a_safe_stop_by_signal_is_taken_from_an_operator_and_refused_from_the_system() {
+    let mut s = running();
+    drain(&mut s);
+    // muscle-node-0 was started as pid 102
+    s.handle_safe_stop_signal(102, 10 * MS);
+    assert_eq!(s.safety_state(), SafetyState::Running);
+    assert!(
+        texts(&drain(&mut s))
+            .iter()
+            .any(|t| t.starts_with("a safe stop by signal from muscle-node-0 (pid 102) refused")),
+    );
+    s.handle_safe_stop_signal(4242, 11 * MS);
+    assert_eq!(s.safety_state(), SafetyState::SafeStop);
+    let said = texts(&drain(&mut s));
+    assert!(
+        said.iter()
+            .any(|t| t == "a safe stop by signal from pid 4242: taken"),
+        "{said:?}"
+    );
+    assert!(
+        said.iter().any(|t| t.starts_with("state safe-stop")),
+        "{said:?}"
+    );
+}
+
+#[test]
 fn a_run_report_reads_back_as_written_and_another_version_is_refused_with_its_number() {
     let names = vec!["sim".to_owned(), "can-gateway".to_owned()];
     let mut processes = ProcessTable::new(&names, 0).rows().to_vec();
