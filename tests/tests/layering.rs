@@ -1,5 +1,6 @@
 //! The layering of ARCHITECTURE.md, checked over the Cargo manifests: every crate depends only
-//! on crates of its own floor or below, and nothing below `services/` depends on what does IO.
+//! on crates of its own floor or below (its tests and benchmarks too), and nothing below
+//! `services/` depends on what does IO (its tests may).
 //!
 //! | floor | folders | may not depend on |
 //! |---|---|---|
@@ -60,17 +61,24 @@ fn every_crate_depends_only_on_its_floor_or_below_and_no_io_below_the_services()
     let mut wrong = Vec::new();
     for m in &members {
         let t = manifest(&root().join(m).join("Cargo.toml"));
-        // build dependencies only: tests of a crate may use what its floor may not
-        let Some(deps) = t.get("dependencies").and_then(|d| d.as_table()) else {
-            continue;
-        };
-        for dep in deps.keys() {
-            if let Some(theirs) = folder.get(dep) {
-                if floor(theirs) > floor(m) {
-                    wrong.push(format!("{m} depends on {theirs}, a floor above it"));
+        for section in ["dependencies", "dev-dependencies"] {
+            let Some(deps) = t.get(section).and_then(|d| d.as_table()) else {
+                continue;
+            };
+            for dep in deps.keys() {
+                if let Some(theirs) = folder.get(dep) {
+                    if floor(theirs) > floor(m) {
+                        wrong.push(format!(
+                            "{m} depends on {theirs}, a floor above it ({section})"
+                        ));
+                    }
+                // the tests of a crate may do what its floor may not: IO
+                } else if section == "dependencies"
+                    && floor(m) <= 2
+                    && IO_CRATES.contains(&dep.as_str())
+                {
+                    wrong.push(format!("{m} depends on {dep}, which does IO"));
                 }
-            } else if floor(m) <= 2 && IO_CRATES.contains(&dep.as_str()) {
-                wrong.push(format!("{m} depends on {dep}, which does IO"));
             }
         }
     }

@@ -18,7 +18,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
     // syscall and wakes nobody
     let ring_muscles = Doorbell::open(&shell.rt, WAKE_MUSCLES)?;
     let latch = CycleLatch::for_process(&args.system.prefix, started.supervision.is_some())?;
-    let exit = shell::serve(&mut shell, &mut core, &inbox, |m| {
+    let exit = runtime::driver::serve(&mut shell, &mut core, &inbox, |m| {
         if let Message::MuscleReferences(_) = m {
             ring_muscles.ring();
             latch.ring_muscles_if_wanted();

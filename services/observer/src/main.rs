@@ -14,7 +14,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
     let inbox = Inbox::open(&shell.rt, WAKE_OBSERVER)?;
     let ring_controller = Doorbell::open(&shell.rt, WAKE_CONTROLLER)?;
     // the controller runs on every fifth estimate only: it is woken for those
-    let exit = shell::serve(&mut shell, &mut core, &inbox, |m| {
+    let exit = runtime::driver::serve(&mut shell, &mut core, &inbox, |m| {
         if let Message::JointState(j) = m
             && j.cycle % every == 0
         {

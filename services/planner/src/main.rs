@@ -32,7 +32,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
     // the observer and the controller need the reference of the cycle
     let ring_observer = Doorbell::open(&shell.rt, WAKE_OBSERVER)?;
     let ring_controller = Doorbell::open(&shell.rt, WAKE_CONTROLLER)?;
-    let exit = shell::serve(&mut shell, &mut core, &inbox, |_| {
+    let exit = runtime::driver::serve(&mut shell, &mut core, &inbox, |_| {
         ring_observer.ring();
         ring_controller.ring();
     })?;

@@ -85,6 +85,22 @@ impl<C: ?Sized, F: FnMut(&Message)> Wake<C> for InboxWake<'_, F> {
     }
 }
 
+/// Runs a core woken by its inbox until it ends or the process is asked to terminate
+/// ([`drive`] with an [`InboxWake`]): `published` is called
+/// after each publication (to ring whoever consumes it). Returns how the core ended
+/// (`Exit::Done` on a termination request).
+///
+/// # Errors
+/// A port cannot be had or used.
+pub fn serve<C: Core>(
+    shell: &mut Shell,
+    core: &mut C,
+    inbox: &Inbox,
+    published: impl FnMut(&Message),
+) -> Result<Exit, RuntimeError> {
+    drive(shell, core, &mut InboxWake { inbox, published })
+}
+
 /// A CAN bus as the driver uses it (`can_bus` gives its transports this shape).
 pub trait Frames {
     type Error: core::fmt::Display;

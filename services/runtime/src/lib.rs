@@ -41,7 +41,7 @@ pub use file_writer::BackgroundWriter;
 pub use latch::{CycleLatch, LatchError};
 pub use realtime::RealtimeSettings;
 pub use senders::{ServerWithSenders, SubscriberWithSenders};
-pub use shell::{Mirror, Ports, Shell, serve};
+pub use shell::{Mirror, Ports, Shell};
 pub use stats::LoopStats;
 
 /// A publisher of messages `T` in the system's shared memory (iceoryx2).

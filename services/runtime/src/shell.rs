@@ -12,7 +12,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::ipc;
 use shared_types::{Message, Topic};
 
-use crate::{Beacon, Depth, Inbox, Runtime, RuntimeError, monotonic_ns};
+use crate::{Beacon, Depth, Runtime, RuntimeError, monotonic_ns};
 
 /// The environment variable the supervisor starts its children with: its pid and how they
 /// watch it ([`SupervisorLink`]). A process that has it watches the supervisor
@@ -753,26 +753,6 @@ impl Ports {
             "the core publishes on a topic it did not declare".into(),
         ))
     }
-}
-
-/// Runs a core woken by its inbox until it ends or the process is asked to terminate
-/// ([`crate::driver::drive`] with an [`crate::driver::InboxWake`]): `published` is called
-/// after each publication (to ring whoever consumes it). Returns how the core ended
-/// (`Exit::Done` on a termination request).
-///
-/// # Errors
-/// A port cannot be had or used.
-pub fn serve<C: Core>(
-    shell: &mut Shell,
-    core: &mut C,
-    inbox: &Inbox,
-    published: impl FnMut(&Message),
-) -> Result<Exit, RuntimeError> {
-    crate::driver::drive(
-        shell,
-        core,
-        &mut crate::driver::InboxWake { inbox, published },
-    )
 }
 
 /// The exit code of a core's ending: 0 when done, 1 when it failed (said on stderr).
