@@ -10,6 +10,26 @@ use iceoryx2::prelude::*;
 use shared_types::{SUPERVISOR_STATUS, SafetyState, SupervisorStatus};
 use system_tests::{binary, root};
 
+/// The shoulder's system in real time for `cycles`, its results in `out`, its output piped.
+fn shoulder_run(prefix: &str, out: &std::path::Path, cycles: u64) -> std::process::Child {
+    Command::new(binary("supervisor"))
+        .current_dir(root())
+        .args(["--deployment", "deploy/anthrob.toml"])
+        .args(["--robot", "deploy/robots/anthrob-shoulder.toml"])
+        .args(["--model", "deploy/models/anthrob-shoulder.json"])
+        .args(["--mode", "realtime", "--no-table", "--prefix", prefix])
+        .arg("--cycles")
+        .arg(cycles.to_string())
+        .arg("--bin-dir")
+        .arg(binary("sim").parent().unwrap())
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 /// A process of the same user makes the supervisor's status service before the supervisor
 /// does, with room for a second publisher (iceoryx2 opens a service whose limits are larger
 /// than asked, so the supervisor's start goes on), and for the whole run publishes the
@@ -39,21 +59,7 @@ fn statuses_forged_on_a_squatted_status_service_are_refused_and_the_run_complete
         .expect("the status service made first");
     let forger = service.publisher_builder().create().unwrap();
     let statuses = service.subscriber_builder().create().unwrap();
-    let mut run = Command::new(binary("supervisor"))
-        .current_dir(root())
-        .args(["--deployment", "deploy/anthrob.toml"])
-        .args(["--robot", "deploy/robots/anthrob-shoulder.toml"])
-        .args(["--model", "deploy/models/anthrob-shoulder.json"])
-        .args(["--mode", "realtime", "--cycles", "3000", "--no-table"])
-        .args(["--prefix", &prefix])
-        .arg("--bin-dir")
-        .arg(binary("sim").parent().unwrap())
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut run = shoulder_run(&prefix, &out, 3000);
     let (mut forged, mut real_seen) = (0u64, 0u64);
     let mut newest: Option<SupervisorStatus> = None;
     let t0 = Instant::now();
@@ -151,21 +157,7 @@ fn a_safe_stop_is_taken_while_another_process_holds_every_slot_of_the_request_po
     let prefix = format!("h{}", std::process::id());
     let out = std::env::temp_dir().join(format!("anthrob-hog-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let run = Command::new(binary("supervisor"))
-        .current_dir(root())
-        .args(["--deployment", "deploy/anthrob.toml"])
-        .args(["--robot", "deploy/robots/anthrob-shoulder.toml"])
-        .args(["--model", "deploy/models/anthrob-shoulder.json"])
-        .args(["--mode", "realtime", "--cycles", "20000", "--no-table"])
-        .args(["--prefix", &prefix])
-        .arg("--bin-dir")
-        .arg(binary("sim").parent().unwrap())
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let run = shoulder_run(&prefix, &out, 20_000);
     // running: the status says so
     let t0 = Instant::now();
     loop {

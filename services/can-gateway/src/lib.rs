@@ -232,15 +232,7 @@ impl Wake<GatewayCore> for GatewayWake {
                     0
                 }
             }
-            Topic::SupervisorStatus => {
-                let published = self.latch.status_generation();
-                if published == self.statuses {
-                    0
-                } else {
-                    self.statuses = published;
-                    u32::MAX
-                }
-            }
+            Topic::SupervisorStatus => self.latch.statuses_to_take(&mut self.statuses),
             _ => u32::MAX,
         }
     }

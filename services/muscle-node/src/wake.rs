@@ -102,16 +102,7 @@ impl<C: ?Sized> Wake<C> for NodeWake {
     fn budget(&mut self, _core: &C, topic: Topic) -> u32 {
         match topic {
             Topic::MuscleSensors => self.sensors,
-            // the supervisor's statuses are looked for only when it has published one
-            Topic::SupervisorStatus => {
-                let published = self.latch.status_generation();
-                if published == self.statuses {
-                    0
-                } else {
-                    self.statuses = published;
-                    u32::MAX
-                }
-            }
+            Topic::SupervisorStatus => self.latch.statuses_to_take(&mut self.statuses),
             _ => u32::MAX,
         }
     }

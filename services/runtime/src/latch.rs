@@ -359,6 +359,19 @@ impl CycleLatch {
         self.words().status.load(Ordering::Acquire)
     }
 
+    /// How many of the supervisor's statuses to receive now: all there are once it has
+    /// published since `seen` (the generation, moved on to the newest), else none. A process
+    /// looks for them only then: no receive on the 1 kHz path that finds nothing.
+    pub fn statuses_to_take(&self, seen: &mut u32) -> u32 {
+        let published = self.status_generation();
+        if published == *seen {
+            0
+        } else {
+            *seen = published;
+            u32::MAX
+        }
+    }
+
     /// A muscle node waits for references (lockstep): the controller's next publication rings.
     /// Say it before looking for them a last time, so that a publication in between is seen
     /// either by that look or by the ring.
