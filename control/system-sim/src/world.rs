@@ -357,13 +357,7 @@ impl<'a> World<'a> {
     fn make(&self, p: usize) -> Slot {
         let bp = self.bp;
         let spec = &bp.supervisor.processes[p];
-        let controller = spec
-            .args
-            .iter()
-            .position(|a| a == "--controller")
-            .and_then(|i| spec.args.get(i + 1))
-            .and_then(|c| ControllerKind::from_name(c).ok())
-            .unwrap_or(ControllerKind::AdJfmf);
+        let controller = spec.controller.unwrap_or(ControllerKind::AdJfmf);
         let d = &bp.robot;
         let m = d.muscle_count();
         let every = bp.gains.schedule.high_level_every_cycles;

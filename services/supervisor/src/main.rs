@@ -183,7 +183,7 @@ fn start_over_remains(prefix: &str) -> anyhow::Result<()> {
 /// Starts one process with its real-time settings.
 fn spawn(p: &cores::supervisor::ProcessSpec, bin: &Path, link: &str) -> std::io::Result<Child> {
     Command::new(bin)
-        .args(&p.args)
+        .args(p.argv())
         .env(runtime::realtime::ENV, p.realtime.to_env())
         // the child watches this supervisor and ends when it is gone
         .env(runtime::shell::SUPERVISOR_ENV, link)
@@ -305,7 +305,7 @@ fn run() -> anyhow::Result<Ending> {
                 p.name,
                 p.realtime.to_env(),
                 b.display(),
-                p.args.join(" ")
+                p.argv().join(" ")
             );
         }
         return Ok(Ending::Completed);

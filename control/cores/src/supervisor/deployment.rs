@@ -233,10 +233,62 @@ pub const PLACEHOLDERS: [&str; 14] = [
 pub struct ProcessSpec {
     pub name: String,
     pub binary: String,
+    /// Its arguments but the controller's.
     pub args: Vec<String>,
+    /// The high-level controller it runs or follows (`--controller`), if it takes one: a
+    /// switch changes it here, and its next start has the new one.
+    pub controller: Option<ControllerKind>,
     pub realtime: RealtimeSettings,
     pub completes_run: bool,
     pub restart: bool,
+}
+
+/// The flag of a process's controller.
+pub const CONTROLLER_FLAG: &str = "--controller";
+
+impl ProcessSpec {
+    /// Its command line after the program's name: its arguments, then its controller's.
+    #[must_use]
+    pub fn argv(&self) -> Vec<String> {
+        let mut argv = self.args.clone();
+        if let Some(c) = self.controller {
+            argv.push(CONTROLLER_FLAG.to_owned());
+            argv.push(c.name().to_owned());
+        }
+        argv
+    }
+}
+
+/// The controller among `args` (`--controller X` or `--controller=X`), taken out of them.
+fn take_controller(args: &mut Vec<String>) -> Result<Option<ControllerKind>, String> {
+    let at = args
+        .iter()
+        .position(|a| a == CONTROLLER_FLAG || a.starts_with("--controller="));
+    let Some(at) = at else {
+        return Ok(None);
+    };
+    let value = match args[at].split_once('=') {
+        Some((_, v)) => {
+            let v = v.to_owned();
+            args.remove(at);
+            v
+        }
+        None if at + 1 < args.len() => {
+            let v = args.remove(at + 1);
+            args.remove(at);
+            v
+        }
+        None => return Err(format!("{CONTROLLER_FLAG} without a value")),
+    };
+    if args
+        .iter()
+        .any(|a| a == CONTROLLER_FLAG || a.starts_with("--controller="))
+    {
+        return Err(format!("{CONTROLLER_FLAG} given twice"));
+    }
+    ControllerKind::from_name(&value)
+        .map(Some)
+        .map_err(|e| e.to_string())
 }
 
 /// What the command line changes of the file's `[system]`, and what it adds.
@@ -565,10 +617,13 @@ impl Deployment {
                 if processes.iter().any(|q: &ProcessSpec| q.name == name) {
                     return Err(bad(&field("name"), format!("`{name}` is started twice")));
                 }
+                let controller =
+                    take_controller(&mut args).map_err(|reason| bad(&field("args"), reason))?;
                 processes.push(ProcessSpec {
                     name,
                     binary: binary.clone(),
                     args,
+                    controller,
                     realtime: RealtimeSettings {
                         cpu: match (&p.cpus, muscle) {
                             (Some(cpus), Some(i)) if !cpus.is_empty() => Some(cpus[i % cpus.len()]),

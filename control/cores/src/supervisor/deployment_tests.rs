@@ -88,8 +88,28 @@ fn overrides_replace_the_file_values() {
     assert_eq!(d.processes.len(), 5 + 8);
     assert_eq!(d.cycles, 2000);
     let node = &d.processes[4];
-    assert!(node.args.contains(&"cfc".to_owned()) && node.args.contains(&"lockstep".to_owned()));
+    assert_eq!(node.controller, Some(ControllerKind::Cfc));
+    assert!(node.argv().contains(&"cfc".to_owned()) && node.args.contains(&"lockstep".to_owned()));
     assert!(node.args.contains(&"t1".to_owned()));
+}
+
+#[test]
+fn a_process_controller_is_typed_and_a_bad_one_is_refused_with_its_field() {
+    let mut args: Vec<String> = ["--muscle", "3", "--controller=dsc", "--prefix", "p"]
+        .map(String::from)
+        .to_vec();
+    assert_eq!(take_controller(&mut args), Ok(Some(ControllerKind::Dsc)));
+    assert_eq!(args, ["--muscle", "3", "--prefix", "p"]);
+    let mut none: Vec<String> = vec!["--muscle".into(), "3".into()];
+    assert_eq!(take_controller(&mut none), Ok(None));
+    for bad in [
+        vec!["--controller"],
+        vec!["--controller", "pid"],
+        vec!["--controller", "cfc", "--controller", "dsc"],
+    ] {
+        let mut a: Vec<String> = bad.iter().map(|s| (*s).to_owned()).collect();
+        assert!(take_controller(&mut a).is_err(), "{bad:?}");
+    }
 }
 
 #[test]

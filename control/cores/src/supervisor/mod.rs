@@ -952,12 +952,10 @@ impl SupervisorCore {
             return Err(Refusal(format!("{to} is already running")));
         }
         for (i, p) in self.config.processes.iter_mut().enumerate() {
-            let Some(at) = p.args.iter().position(|a| a == "--controller") else {
+            let Some(c) = &mut p.controller else {
                 continue;
             };
-            if let Some(value) = p.args.get_mut(at + 1) {
-                to.name().clone_into(value);
-            }
+            *c = to;
             if p.name == "controller" && self.processes[i].running {
                 self.processes[i].switching = true;
                 self.out.push(Output::Signal(i, Signal::Term));

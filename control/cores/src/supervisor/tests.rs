@@ -7,11 +7,9 @@ fn spec(name: &str, restart: bool, completes_run: bool) -> ProcessSpec {
     ProcessSpec {
         name: name.to_owned(),
         binary: name.to_owned(),
-        args: if name == "controller" || name.starts_with("muscle-node") {
-            vec!["--controller".into(), "ad-jfmf".into()]
-        } else {
-            Vec::new()
-        },
+        args: Vec::new(),
+        controller: (name == "controller" || name.starts_with("muscle-node"))
+            .then_some(ControllerKind::AdJfmf),
         realtime: RealtimeSettings::default(),
         completes_run,
         restart,
@@ -423,8 +421,8 @@ fn a_controller_switch_restarts_the_controller_with_the_new_law() {
     let r = s.handle_request(&switch, 12 * MS);
     assert!(r.accepted, "{}", r.text());
     assert_eq!(signals(&drain(&mut s)), [(1, Signal::Term)]);
-    assert_eq!(s.process(1).args, ["--controller", "cfc"]);
-    assert_eq!(s.process(2).args, ["--controller", "cfc"]);
+    assert_eq!(s.process(1).argv(), ["--controller", "cfc"]);
+    assert_eq!(s.process(2).controller, Some(ControllerKind::Cfc));
     s.handle_exit(1, ExitStatus::Code(0), 20 * MS);
     s.handle_timeout(20 * MS);
     assert!(
