@@ -1033,7 +1033,25 @@ impl<'a> World<'a> {
             _ => None,
         };
         if let Some(d) = degrading {
-            self.degraded = Some((now, now + d));
+            // a frame or message takes the first fault active on its wire or topic: this one
+            // is in force once those injected before it have ended
+            let before = match &inj.fault {
+                Fault::Wire { .. } => self
+                    .wire_faults
+                    .iter()
+                    .map(|f| f.until)
+                    .filter(|&u| u > now)
+                    .max(),
+                _ => self
+                    .topic_faults
+                    .iter()
+                    .filter(|(t, _)| *t == Topic::MuscleSensors)
+                    .map(|(_, f)| f.until)
+                    .filter(|&u| u > now)
+                    .max(),
+            };
+            let from = before.map_or(now, |u| u.max(now));
+            self.degraded = (from < now + d).then_some((from, now + d));
         }
         match &inj.fault {
             Fault::Crash(p) => {
@@ -1479,9 +1497,25 @@ impl<'a> World<'a> {
                 .copied()
                 .fold(0.0, f64::max);
             let k = self.gateway_cycle();
+            // who stands in alarm, and the gateway's cycles with late sensors so far
+            let alarms: Vec<String> = self
+                .procs
+                .iter()
+                .filter_map(|p| {
+                    let st = p.slot.as_ref()?.view().status();
+                    (st.alarm != Alarm::None).then(|| format!("{} {}", p.name, st.alarm.name()))
+                })
+                .collect();
+            let late = self
+                .procs
+                .iter()
+                .find(|p| p.name.kind == ProcessKind::Gateway)
+                .and_then(|p| p.slot.as_ref())
+                .map(|s| s.view().status().late_inputs);
             self.note(|| {
                 format!(
-                    "state {state}, cycle {k:?}, drivers cut {cut_n}, largest force {max_f:.1} N"
+                    "state {state}, cycle {k:?}, drivers cut {cut_n}, largest force {max_f:.1} N, gateway's late sensor cycles {late:?}, alarms [{}]",
+                    alarms.join(", ")
                 )
             });
         }
