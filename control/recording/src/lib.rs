@@ -44,8 +44,10 @@ pub const CAN_DECODED_CHANNEL: &str = "/can_bus/decoded";
 /// The metadata records.
 pub const RUN_METADATA: &str = "run";
 pub const RECORDER_METADATA: &str = "recorder";
-/// The recording's format version (a reader refuses another major version).
-pub const FORMAT_VERSION: &str = "1";
+/// The recording's format version (a reader refuses another major version). 2: heartbeats
+/// numbered, the supervisor's status and a process's start with the system's cycle, a muscle
+/// command's journal key with its muscle, the recorders' progress recorded.
+pub const FORMAT_VERSION: &str = "2";
 
 /// The channel of a topic: `/` and its service's name.
 #[must_use]

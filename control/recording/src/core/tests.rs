@@ -216,8 +216,13 @@ fn what_is_no_recording_of_this_system_is_told_so() {
     let r = Recording::new(&mut buf, &other).unwrap();
     r.finish(&[], &BTreeMap::new()).unwrap();
     let mut bytes = buf.into_inner();
-    // the format version 1 as 7: "format_version" then its length-prefixed value "1"
-    let key = b"format_version\x01\x00\x00\x001";
+    // the format version as 7: "format_version" then its length-prefixed one-byte value
+    assert_eq!(crate::FORMAT_VERSION.len(), 1);
+    let key = [
+        b"format_version\x01\x00\x00\x00",
+        crate::FORMAT_VERSION.as_bytes(),
+    ]
+    .concat();
     let at = bytes.windows(key.len()).position(|w| w == key).unwrap();
     bytes[at + key.len() - 1] = b'7';
     let e = Reading::open(&bytes).unwrap_err();
