@@ -27,9 +27,11 @@ pub const NAME: &str = "can-gateway";
 /// Endpoint number of the gateway on the emulated bus.
 pub const BUS_ENDPOINT: u32 = 1;
 
-/// How long the process keeps its ports after its last cycle: its last command frame is read
-/// by the drivers before the system is stopped.
-pub const END_LINGER_NS: Nanos = 50 * MS;
+/// How long the process keeps its bus after its core ended: its last command frame is read
+/// by the drivers before the system is stopped. The shell waits it after the run's last
+/// words (a linger in the core, `GatewayConfig::end_linger_ns`, would let a heartbeat with
+/// the run's end go out before them, and the supervisor say the run done first).
+pub const END_LINGER: Duration = Duration::from_millis(50);
 
 /// `--start`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -120,7 +122,6 @@ pub fn build(args: &Args, started: &Started) -> Result<GatewayCore, LoadError> {
     config.bus_load_percent = 100.0 * bus_load;
     config.supervision = started.supervision;
     config.pid = started.pid;
-    config.end_linger_ns = END_LINGER_NS;
     Ok(GatewayCore::new(config, started.time_ns))
 }
 

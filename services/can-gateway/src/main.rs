@@ -21,6 +21,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
             can_gateway::realtime_summary(&core, shell.beacon.latency(), shell.beacon.jitter());
         shell.print(&line);
     }
+    std::thread::sleep(can_gateway::END_LINGER);
     shell.finish(&core.status(), &core.summary());
     Ok(shell::exit_code(&shell, &exit))
 }
