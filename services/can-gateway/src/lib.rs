@@ -29,8 +29,8 @@ pub const BUS_ENDPOINT: u32 = 1;
 
 /// How long the process keeps its bus after its core ended: its last command frame is read
 /// by the drivers before the system is stopped. The shell waits it after the run's last
-/// words (a linger in the core, `GatewayConfig::end_linger_ns`, would let a heartbeat with
-/// the run's end go out before them, and the supervisor say the run done first).
+/// words (a linger while the core still ran would let a heartbeat with the run's end go out
+/// before them, and the supervisor say the run done first).
 pub const END_LINGER: Duration = Duration::from_millis(50);
 
 /// `--start`.
@@ -192,7 +192,6 @@ impl Wake<GatewayCore> for GatewayWake {
             | Phase::WaitingForStart
             | Phase::Idle { .. }
             | Phase::RetryCommand { .. }
-            | Phase::Ending { .. }
             | Phase::Done => runtime::sleep_until(until),
             Phase::WaitingForRecorder { .. } => {
                 runtime::sleep_until(until.min(monotonic_ns() + RECORDER_POLL_NS));

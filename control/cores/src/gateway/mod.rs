@@ -82,9 +82,6 @@ pub struct GatewayConfig {
     pub command_stream: E2eConfig,
     /// The process's pid (its cycle times name it).
     pub pid: u32,
-    /// How long after its last cycle it ends: a process keeps its ports this long so that
-    /// its last frame is read (0: at once, the cores in one process).
-    pub end_linger_ns: Nanos,
 }
 
 impl GatewayConfig {
@@ -114,7 +111,6 @@ impl GatewayConfig {
             sensor_stream: E2eConfig::SENSORS,
             command_stream: E2eConfig::COMMANDS,
             pid: 0,
-            end_linger_ns: 0,
         }
     }
 }
@@ -154,10 +150,7 @@ pub enum Phase {
     /// Lockstep: the next cycle waits for a recorder that is more than
     /// [`RECORDER_LAG_CYCLES`] behind (since `since`).
     WaitingForRecorder { since: Nanos },
-    /// Its cycles are run (or it cannot go on): it ends at `at`, its ports open until then
-    /// (`GatewayConfig::end_linger_ns`).
-    Ending { at: Nanos },
-    /// It has ended.
+    /// Its cycles are run (or it cannot go on).
     Done,
 }
 
@@ -224,8 +217,6 @@ pub struct GatewayCore {
     times: CycleTimes,
     times_slot: Arc<CycleTimes>,
     transport: TransportCounts,
-    /// How it ends, while it lingers.
-    ending: Option<Exit>,
     status: Status,
     out: Outbox,
 }
@@ -266,7 +257,6 @@ impl GatewayCore {
             times: CycleTimes::new(config.pid),
             times_slot: Arc::new(CycleTimes::new(config.pid)),
             transport: TransportCounts::default(),
-            ending: None,
             status: Status::default(),
             out: Outbox::with_capacity(16),
             config,
@@ -452,7 +442,7 @@ impl GatewayCore {
 
     fn start(&mut self, now: Nanos) {
         if self.config.cycles == 0 {
-            self.end(Exit::Done, now);
+            self.end(Exit::Done);
             return;
         }
         self.cycle = 0;
@@ -488,18 +478,11 @@ impl GatewayCore {
         self.out.push(o);
     }
 
-    /// Its end: the cycle times so far, then the exit, at once or after its linger.
-    fn end(&mut self, exit: Exit, now: Nanos) {
+    /// Its end: the cycle times so far, then the exit.
+    fn end(&mut self, exit: Exit) {
         self.publish_times();
-        if self.config.end_linger_ns == 0 {
-            self.phase = Phase::Done;
-            self.emit(Output::Exit(exit));
-        } else {
-            self.phase = Phase::Ending {
-                at: now.saturating_add(self.config.end_linger_ns),
-            };
-            self.ending = Some(exit);
-        }
+        self.phase = Phase::Done;
+        self.emit(Output::Exit(exit));
     }
 
     /// The cycle times so far, if any (a batch that cannot go out is lost: its number shows).
@@ -509,11 +492,6 @@ impl GatewayCore {
             self.emit(Output::Publish(m));
             self.times.next();
         }
-    }
-
-    /// Whether it has ended or ends.
-    fn ended(&self) -> bool {
-        matches!(self.phase, Phase::Ending { .. } | Phase::Done)
     }
 
     fn send(&mut self, frame: Frame) {
@@ -786,7 +764,7 @@ impl Core for GatewayCore {
     }
 
     fn handle_timeout(&mut self, now: Nanos) {
-        if !self.ended()
+        if self.phase != Phase::Done
             && let Some(lost) = self.watch.lost_since(now)
             && now >= lost + HOLD_NS + GATEWAY_LAST_NS
         {
@@ -796,7 +774,7 @@ impl Core for GatewayCore {
                 self.cycle,
                 HOLD_NS / crate::MS
             );
-            self.end(Exit::Failed(why), now);
+            self.end(Exit::Failed(why));
             return;
         }
         match self.phase {
@@ -809,7 +787,7 @@ impl Core for GatewayCore {
                         self.config.startup_timeout_ns / 1_000_000_000,
                         names.join(", ")
                     );
-                    self.end(Exit::Failed(why), now);
+                    self.end(Exit::Failed(why));
                 }
             }
             Phase::Idle { at } if now >= at => {
@@ -818,7 +796,7 @@ impl Core for GatewayCore {
                     self.tick_late_ns = now - at;
                 }
                 if self.cycle >= self.config.cycles {
-                    self.end(Exit::Done, now);
+                    self.end(Exit::Done);
                     return;
                 }
                 if realtime {
@@ -879,15 +857,9 @@ impl Core for GatewayCore {
                     self.send(f);
                 }
             }
-            Phase::Ending { at } if now >= at => {
-                self.phase = Phase::Done;
-                let exit = self.ending.take().unwrap_or(Exit::Done);
-                self.emit(Output::Exit(exit));
-            }
             Phase::Idle { .. }
             | Phase::RetryCommand { .. }
             | Phase::WaitingForRecorder { .. }
-            | Phase::Ending { .. }
             | Phase::WaitingForStart
             | Phase::Done => {}
         }
@@ -933,17 +905,15 @@ impl Core for GatewayCore {
         if self.phase == Phase::Done {
             return;
         }
-        let exit = match self.ending.take() {
-            Some(e) => e,
-            None if self.cycle >= self.config.cycles => Exit::Done,
-            None => Exit::Failed(format!(
+        let exit = if self.cycle >= self.config.cycles {
+            Exit::Done
+        } else {
+            Exit::Failed(format!(
                 "terminated at cycle {} of its {}: the run did not complete",
                 self.cycle, self.config.cycles
-            )),
+            ))
         };
-        self.publish_times();
-        self.phase = Phase::Done;
-        self.emit(Output::Exit(exit));
+        self.end(exit);
     }
 
     fn measures_latency(&self) -> bool {
@@ -954,7 +924,7 @@ impl Core for GatewayCore {
         let end = self.watch.end_at(HOLD_NS + GATEWAY_LAST_NS);
         let phase = match self.phase {
             Phase::Gathering => Some(self.created + self.config.startup_timeout_ns),
-            Phase::Idle { at } | Phase::RetryCommand { at } | Phase::Ending { at } => Some(at),
+            Phase::Idle { at } | Phase::RetryCommand { at } => Some(at),
             Phase::Sensors { started } => Some(match self.config.mode {
                 Mode::Realtime => started + self.config.sensor_deadline_ns,
                 Mode::Lockstep => self.link.silence_deadline(),

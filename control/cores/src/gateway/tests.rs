@@ -220,29 +220,6 @@ fn each_command_frame_carried_out_is_timed_from_its_sensors_and_the_times_go_out
 }
 
 #[test]
-fn a_process_lingers_after_its_last_cycle_so_that_its_last_frame_is_read() {
-    let mut c = config(Mode::Lockstep, 1);
-    c.end_linger_ns = 50 * MS;
-    let mut g = GatewayCore::new(c, 0);
-    up(&mut g, 0);
-    drain(&mut g);
-    lockstep_cycle(&mut g, &mut Sender::new(), MS);
-    assert!(
-        !drain(&mut g).iter().any(|o| matches!(o, Output::Exit(_))),
-        "no end before the linger"
-    );
-    assert_eq!(g.phase(), Phase::Ending { at: 51 * MS });
-    assert_eq!(g.poll_timeout(), Some(51 * MS));
-    assert_eq!(
-        terminated(&g, 2 * MS),
-        Exit::Done,
-        "asked to end then: its run is complete"
-    );
-    g.handle_timeout(51 * MS);
-    assert_eq!(drain(&mut g), [Output::Exit(Exit::Done)]);
-}
-
-#[test]
 fn the_bus_status_carries_the_transports_counts() {
     let mut g = GatewayCore::new(config(Mode::Lockstep, 200), 0);
     up(&mut g, 0);
