@@ -25,6 +25,7 @@ pub mod controller;
 pub mod e2e;
 pub mod gateway;
 pub mod heartbeat;
+pub mod host;
 pub mod journal;
 pub mod muscle_node;
 pub mod observer;
@@ -43,6 +44,7 @@ pub use shared_types::Message;
 use shared_types::{Alarm, Topic};
 
 pub use heartbeat::Heartbeats;
+pub use host::{ExitStatus, HostEvent};
 pub use queue::{CycleQueue, Cycled};
 pub use watch::{Lost, Supervision, SupervisorWatch};
 
@@ -131,6 +133,13 @@ pub enum Output {
     Signal(usize, Signal),
     /// The supervisor: the status was published (the cycle latch counts it).
     StatusPublished,
+    /// The supervisor: the answer to the oldest request not yet answered
+    /// (`HostEvent::Request`).
+    Answer(shared_types::ControlResponse),
+    /// The supervisor: look at what the host holds for the system (the cycle latch, the
+    /// status service's publishers: told back as `HostEvent`s) and write the process table's
+    /// snapshot.
+    Look,
     /// A figure of its own timing for the process's heartbeat (a core that measures its own,
     /// [`Core::measures_latency`]: the gateway's cycle).
     Measured(Measured),
@@ -395,6 +404,18 @@ pub trait Core {
     /// how it ended (none: done), after what it gives before it.
     fn handle_terminate(&mut self, now: Nanos) {
         let _ = now;
+    }
+
+    /// Its host's news ([`HostEvent`]: the processes it started, the operator's requests).
+    fn handle_host(&mut self, event: &HostEvent, now: Nanos) {
+        let _ = (event, now);
+    }
+
+    /// Whether a termination request ends it at once (true: the driver returns after the
+    /// outputs it caused); false: it stops in its own time and says so with `Output::Exit`
+    /// (the supervisor stops its processes first).
+    fn ends_at_terminate(&self) -> bool {
+        true
     }
 
     /// Whether it measures its own latency ([`Output::Measured`]); if not, its shell records

@@ -248,7 +248,9 @@ impl InProcess {
             | Output::Measured(_)
             | Output::Spawn(_)
             | Output::Signal(..)
-            | Output::StatusPublished => {}
+            | Output::StatusPublished
+            | Output::Answer(_)
+            | Output::Look => {}
         }
     }
 

@@ -226,6 +226,9 @@ pub enum End {
     JournalGap { step: u64, missing_batch: u64 },
     /// A journal entry that is no step.
     Damaged { step: u64, error: EntryError },
+    /// A host's event the journal holds only in part (`cores::HostEvent::from_journal`): the
+    /// replay cannot go on exactly.
+    HostEventNotWhole { step: u64, code: u8 },
 }
 
 impl End {
@@ -241,7 +244,9 @@ impl End {
     pub fn stopped_at_a_gap(&self) -> bool {
         matches!(
             self,
-            Self::InputNotRecorded { .. } | Self::JournalGap { .. }
+            Self::InputNotRecorded { .. }
+                | Self::JournalGap { .. }
+                | Self::HostEventNotWhole { .. }
         )
     }
 }
@@ -325,6 +330,10 @@ impl fmt::Display for End {
                 "stopped at journal step {step}: journal batch {missing_batch} is not in the recording"
             ),
             Self::Damaged { step, error } => write!(f, "journal step {step}: {error}"),
+            Self::HostEventNotWhole { step, code } => write!(
+                f,
+                "stopped at journal step {step}: its host's event (kind {code}) is journaled only in part"
+            ),
         }
     }
 }
@@ -434,6 +443,19 @@ pub fn replay(
                 Ok(Step::Timeout(t)) => core.handle_timeout(t),
                 Ok(Step::SupervisorGone(t)) => core.handle_supervisor_gone(t),
                 Ok(Step::Terminate(t)) => core.handle_terminate(t),
+                Ok(Step::Host {
+                    code,
+                    key,
+                    sender,
+                    time_ns,
+                }) => {
+                    let Some(e) = cores::HostEvent::from_journal(code, key, sender) else {
+                        o.end = End::HostEventNotWhole { step, code };
+                        return o;
+                    };
+                    o.inputs += 1;
+                    core.handle_host(&e, time_ns);
+                }
                 Ok(Step::Transport {
                     which,
                     value,

@@ -884,6 +884,8 @@ impl<'a> World<'a> {
                 Output::Spawn(_)
                 | Output::Signal(..)
                 | Output::StatusPublished
+                | Output::Answer(_)
+                | Output::Look
                 | Output::Measured(_) => {}
             }
         }
@@ -994,7 +996,13 @@ impl<'a> World<'a> {
                     self.sup_finished = true;
                     self.note(|| "the supervisor stopped the system".to_owned());
                 }
-                Output::Send(_) | Output::StatusPublished | Output::Measured(_) => {}
+                // the simulated host holds no latch file, no status service and no snapshot
+                // file; its requests are answered where they are handed over
+                Output::Send(_)
+                | Output::StatusPublished
+                | Output::Measured(_)
+                | Output::Answer(_)
+                | Output::Look => {}
             }
         }
         let next = self

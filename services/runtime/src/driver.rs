@@ -7,14 +7,15 @@
 use std::time::Duration;
 
 use can_codec::Frame;
-use cores::{Core, Exit, Measured, Nanos, Output, TransportCounts};
+use cores::{Core, Exit, HostEvent, Measured, Nanos, Output, TransportCounts};
 use shared_types::{Message, Topic};
 
 use crate::shell::{IDLE, Ports, Shell};
 use crate::{Inbox, RuntimeError, monotonic_ns};
 
-/// How a process is woken and whom it wakes: the one thing its loop does its own way. It
-/// sees its core `C` (what the core waits for decides how it waits: the gateway's phase).
+/// How a process is woken, whom it wakes, and what its host does beyond its ports and its bus
+/// (the supervisor's children): the one thing its loop does its own way. It sees its core `C`
+/// (what the core waits for decides how it waits: the gateway's phase).
 pub trait Wake<C: ?Sized> {
     /// The longest it sleeps when nothing comes (it looks again: its heartbeat, a SIGTERM).
     fn idle(&self) -> Duration;
@@ -50,6 +51,20 @@ pub trait Wake<C: ?Sized> {
 
     /// Frames were sent: ring whoever reads them.
     fn sent_frames(&mut self) {}
+
+    /// The host's next event, if one is there (the processes it started, the operator's
+    /// requests and signal, what it found when it looked: `Output::Look`). Asked after the
+    /// messages and frames of a wake-up, and after each output the host carried out.
+    fn host_event(&mut self, core: &C) -> Option<HostEvent> {
+        let _ = core;
+        None
+    }
+
+    /// Carries out an output of the host's (`Output::Spawn`, `Signal`, `StatusPublished`,
+    /// `Answer`, `Look`); what it causes comes back through [`Self::host_event`].
+    fn carry_out(&mut self, core: &C, output: &Output) {
+        let _ = (core, output);
+    }
 
     /// The core cannot go on without the next message of `topic` (`Core::waits_for`): tell
     /// its publisher. True to look once more at once, before the next wait.
@@ -148,12 +163,13 @@ fn nanos(d: Duration) -> Nanos {
 }
 
 /// Runs `core` until it ends or the process is asked to terminate: waits (until the core's
-/// timer, the next heartbeat or the wake's idle time), hands it what came (its inputs at the
-/// wake-up, then its polled inputs before each poll), carries out what they caused, then
-/// hands it its timer when due and carries out what that caused (a failed send is told
-/// before the timer moves on), and journals each of these calls as it makes it. Returns how
-/// the core ended; on a termination request the core is told (`Core::handle_terminate`) and
-/// its outputs carried out first (`Exit::Done` if it gives no end).
+/// timer, the next heartbeat or the wake's idle time), hands it what came (its messages at
+/// the wake-up, then its polled inputs before each poll, its host's events), carries out what
+/// they caused, then hands it its timer when due and carries out what that caused (a failed
+/// send is told before the timer moves on), and journals each of these calls as it makes it.
+/// Returns how the core ended; on a termination request the core is told
+/// (`Core::handle_terminate`) and its outputs carried out first (`Exit::Done` if it gives no
+/// end), unless it ends in its own time (`Core::ends_at_terminate`).
 ///
 /// # Errors
 /// A port cannot be had or used.
@@ -177,6 +193,17 @@ struct Hands<'a, W, B> {
 }
 
 impl<W, B: Frames> Hands<'_, W, B> {
+    /// Hands the core every event its host has, each journaled, at `now`.
+    fn host_events<C: Core>(&mut self, core: &mut C, now: Nanos)
+    where
+        W: Wake<C>,
+    {
+        while let Some(e) = self.wake.host_event(core) {
+            self.shell.journal.host(&e, now);
+            core.handle_host(&e, now);
+        }
+    }
+
     /// Carries out the core's outputs until it has none, its polled inputs handed to it
     /// before each poll; the end it gave, if it did.
     fn carry_out<C: Core>(
@@ -232,8 +259,14 @@ impl<W, B: Frames> Hands<'_, W, B> {
                 Output::Measured(Measured::TickLate(ns)) => self.shell.beacon.record_jitter(ns),
                 Output::Log(l) => self.shell.say(&l),
                 Output::Exit(e) => exit = exit.or(Some(e)),
-                // not asked of the cores this loop drives
-                Output::Spawn(_) | Output::Signal(..) | Output::StatusPublished => {}
+                Output::Spawn(_)
+                | Output::Signal(..)
+                | Output::StatusPublished
+                | Output::Answer(_)
+                | Output::Look => {
+                    self.wake.carry_out(core, &o);
+                    self.host_events(core, monotonic_ns());
+                }
             }
         }
         if sent {
@@ -268,13 +301,17 @@ pub fn drive_on_bus<C: Core, W: Wake<C>, B: Frames>(
     let mut budgets = [0_u32; Topic::ALL.len()];
     // a core that waits for a topic has said so once, and looked once more before it sleeps
     let (mut asked, mut look_again) = (false, false);
+    let mut terminated = false;
     loop {
-        if !hands.shell.keep_running() {
+        if !terminated && !hands.shell.keep_running() {
+            terminated = true;
             let now = monotonic_ns();
             hands.shell.journal.terminate(now);
             core.handle_terminate(now);
             let exit = hands.carry_out(core, now)?;
-            return Ok(exit.unwrap_or(Exit::Done));
+            if exit.is_some() || core.ends_at_terminate() {
+                return Ok(exit.unwrap_or(Exit::Done));
+            }
         }
         if !std::mem::take(&mut look_again) {
             let now = monotonic_ns();
@@ -319,6 +356,7 @@ pub fn drive_on_bus<C: Core, W: Wake<C>, B: Frames>(
                 }
             }
         }
+        hands.host_events(core, woke);
         let c = hands.bus.counts();
         if c != counts {
             hands.shell.journal.transport(&counts, &c, woke);

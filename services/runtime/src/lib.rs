@@ -41,6 +41,10 @@ pub use file_writer::BackgroundWriter;
 pub use latch::{CycleLatch, LatchError};
 pub use realtime::RealtimeSettings;
 pub use senders::{ServerWithSenders, SubscriberWithSenders};
+
+/// A publish-subscribe service held without a port ([`Runtime::service`]).
+pub type PubSubService<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 pub use shell::{Mirror, Ports, Shell};
 pub use stats::LoopStats;
 
@@ -967,7 +971,9 @@ pub fn cpu_time_ns() -> u64 {
 /// A process's heartbeat: the core's figures on its schedule ([`cores::Heartbeats`]) with the
 /// wall clock's added (the loop's latency, the tick jitter, the CPU time).
 pub struct Beacon {
-    publisher: Publisher<ipc::Service, shared_types::Heartbeat, ()>,
+    /// None: a process that sends no heartbeat (the supervisor: its status is its sign of
+    /// life).
+    publisher: Option<Publisher<ipc::Service, shared_types::Heartbeat, ()>>,
     schedule: cores::Heartbeats,
     latency: LoopStats,
     jitter: LoopStats,
@@ -983,7 +989,7 @@ impl Beacon {
     /// The heartbeats of process `name`, every `period`.
     pub fn new(runtime: &Runtime, name: &str, period: Duration) -> Result<Self, RuntimeError> {
         Ok(Self {
-            publisher: runtime.publisher(shared_types::HEARTBEAT)?,
+            publisher: Some(runtime.publisher(shared_types::HEARTBEAT)?),
             schedule: cores::Heartbeats::new(
                 name,
                 std::process::id(),
@@ -992,6 +998,17 @@ impl Beacon {
             latency: LoopStats::new(),
             jitter: LoopStats::new(),
         })
+    }
+
+    /// No heartbeats (the figures are still kept).
+    #[must_use]
+    pub fn silent(name: &str) -> Self {
+        Self {
+            publisher: None,
+            schedule: cores::Heartbeats::new(name, std::process::id(), u64::MAX),
+            latency: LoopStats::new(),
+            jitter: LoopStats::new(),
+        }
     }
 
     /// Records one cycle's latency (from the wake-up that brought its input to its output).
@@ -1016,14 +1033,20 @@ impl Beacon {
         &self.jitter
     }
 
-    /// When the next heartbeat is due.
+    /// When the next heartbeat is due (never, for a silent one).
     #[must_use]
     pub fn next_due(&self) -> u64 {
+        if self.publisher.is_none() {
+            return u64::MAX;
+        }
         self.schedule.next_due()
     }
 
     /// Publishes the core's status if a heartbeat is due (a period passed, the alarm changed).
     pub fn tick(&mut self, status: &cores::Status) {
+        if self.publisher.is_none() {
+            return;
+        }
         let now = monotonic_ns();
         if let Some(beat) = self.schedule.poll(status, now) {
             let beat = *beat;
@@ -1038,6 +1061,9 @@ impl Beacon {
     }
 
     fn send(&mut self, mut beat: shared_types::Heartbeat) {
+        let Some(publisher) = &self.publisher else {
+            return;
+        };
         let (l, j) = (&self.latency, &self.jitter);
         beat.latency_p50_ns = l.quantile_ns(0.5);
         beat.latency_p99_ns = l.quantile_ns(0.99);
@@ -1049,6 +1075,6 @@ impl Beacon {
         beat.jitter_max_ns = j.max_ns();
         beat.cpu_time_ns = cpu_time_ns();
         // a lost heartbeat is seen as a late one by whoever watches
-        let _ = self.publisher.send_copy(beat);
+        let _ = publisher.send_copy(beat);
     }
 }

@@ -218,6 +218,15 @@ pub const HEARTBEAT_PERIOD: Duration =
 /// The longest an idle loop sleeps before it looks again (for SIGTERM).
 pub const IDLE: Duration = Duration::from_millis(10);
 
+/// Whether a process sends heartbeats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Beats {
+    /// Every [`HEARTBEAT_PERIOD`], and at once when its alarm changes.
+    Periodic,
+    /// None (the supervisor: its status is its sign of life).
+    None,
+}
+
 /// A running process: its node, its heartbeat, its name.
 #[derive(Debug)]
 pub struct Shell {
@@ -297,13 +306,27 @@ impl Shell {
     /// The process `name` of the system `prefix`: its node (with the real-time settings of
     /// `ANTHROB_RT` applied), its heartbeat and its supervisor (of [`SUPERVISOR_ENV`]).
     pub fn start(name: &str, prefix: &str) -> Result<Self, StartError> {
-        let supervisor = SupervisorLink::from_env()?;
-        let journal_on = journal_on()?;
         // one process per identity: a second `name` on this system is refused before it
         // opens anything
         let claim = crate::claim::Claim::take(prefix, name)?;
+        Self::start_claimed(claim, name, prefix, Beats::Periodic)
+    }
+
+    /// [`Self::start`] for a process that took its identity claim before (the supervisor: a
+    /// second one is refused before it makes its run's folder), with its heartbeats or none.
+    pub fn start_claimed(
+        claim: crate::claim::Claim,
+        name: &str,
+        prefix: &str,
+        beats: Beats,
+    ) -> Result<Self, StartError> {
+        let supervisor = SupervisorLink::from_env()?;
+        let journal_on = journal_on()?;
         let rt = Runtime::new(name, prefix)?;
-        let beacon = Beacon::new(&rt, name, HEARTBEAT_PERIOD)?;
+        let beacon = match beats {
+            Beats::Periodic => Beacon::new(&rt, name, HEARTBEAT_PERIOD)?,
+            Beats::None => Beacon::silent(name),
+        };
         let log = rt.publisher(shared_types::LOG)?;
         let journal_out = rt.publisher(shared_types::JOURNAL)?;
         init_logging();

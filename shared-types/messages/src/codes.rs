@@ -356,6 +356,9 @@ code_enum! {
         /// Told it one of its bus transport's counts changed (topic: which,
         /// `cores::TransportCount`; key: its value).
         Transport = 8, "transport count";
+        /// Told it its host's event (topic: the event's kind, `cores::HostEvent::code`; key
+        /// and sender: what fits of it, `cores::journal::Journal::host`).
+        Host = 9, "host event";
     }
 }
 

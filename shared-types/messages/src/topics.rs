@@ -290,7 +290,7 @@ impl Topic {
                 &S
             }
             Self::Journal => {
-                const S: ServiceSpec = topic("journal", 16, 4, 20, 64);
+                const S: ServiceSpec = topic("journal", 24, 4, 24, 64);
                 &S
             }
             Self::ProcessStarts => {

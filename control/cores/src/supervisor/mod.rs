@@ -20,14 +20,13 @@ pub mod safety;
 pub mod start;
 pub mod table;
 
-use core::fmt;
-
 use shared_types::{
     AdaptiveWeights, Alarm, Command, ControlRequest, ControlResponse, ControllerKind, Heartbeat,
     Message, ProcessKind, ProcessName, SafetyState, SupervisorEvent, SupervisorStatus, Topic,
     text_field,
 };
 
+pub use crate::host::{ExitStatus, HostEvent};
 pub use deployment::{Deployment, Overrides, ProcessSpec, substitute};
 pub use restart::{Decision, RestartPolicy, RestartTracker};
 pub use safety::{Event, Refusal, SafetyMachine, Transition};
@@ -42,45 +41,6 @@ const IMPOSTORS_TOLD: usize = 16;
 /// two and a half of their heartbeat periods (100 ms), so that every process has said how it
 /// took the silence (an exit, an alarm) before the system may run again.
 pub const NEWS_AFTER_SILENCE_NS: Nanos = 250 * MS;
-
-/// How a process ended, as its parent sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ExitStatus {
-    Code(i32),
-    Signal(i32),
-}
-
-impl ExitStatus {
-    #[must_use]
-    pub fn success(self) -> bool {
-        self == Self::Code(0)
-    }
-}
-
-impl fmt::Display for ExitStatus {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match *self {
-            Self::Code(c) => write!(f, "exit {c}"),
-            Self::Signal(s) => {
-                let name = match s {
-                    1 => "SIGHUP",
-                    2 => "SIGINT",
-                    3 => "SIGQUIT",
-                    4 => "SIGILL",
-                    6 => "SIGABRT",
-                    7 => "SIGBUS",
-                    8 => "SIGFPE",
-                    9 => "SIGKILL",
-                    11 => "SIGSEGV",
-                    13 => "SIGPIPE",
-                    15 => "SIGTERM",
-                    _ => return write!(f, "signal {s}"),
-                };
-                f.write_str(name)
-            }
-        }
-    }
-}
 
 /// Why the run ended.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -122,6 +82,39 @@ pub struct RunReport {
     /// Files of the system left in /dev/shm after the stop (none after a clean one).
     pub leftover_files: Vec<String>,
     pub processes: Vec<ProcessRow>,
+}
+
+impl RunReport {
+    /// The report of the run of `dep` that `core` supervises, `wall_s` into it; `ending`:
+    /// none for a snapshot; `cleaned_after_stop`, `leftover_files`: what the stop found.
+    #[must_use]
+    pub fn of(
+        dep: &Deployment,
+        core: &SupervisorCore,
+        wall_s: f64,
+        ending: Option<Ending>,
+        cleaned_after_stop: Vec<String>,
+        leftover_files: Vec<String>,
+    ) -> Self {
+        Self {
+            schema: Self::SCHEMA,
+            deployment: dep.file.clone(),
+            prefix: dep.system.prefix.clone(),
+            robot: dep.system.robot.clone(),
+            model: dep.system.model.clone(),
+            gains: dep.system.gains.clone(),
+            trajectory: dep.system.trajectory.clone(),
+            controller: core.controller(),
+            mode: dep.system.mode.clone(),
+            bus: dep.system.bus.clone(),
+            cycles: dep.cycles,
+            wall_s,
+            ending,
+            cleaned_after_stop,
+            leftover_files,
+            processes: core.table().rows().to_vec(),
+        }
+    }
 }
 
 /// Why a `processes.json` cannot be read.
@@ -986,6 +979,7 @@ impl SupervisorCore {
             .chain(startup)
             .chain(stall.filter(|_| self.phase == Phase::Supervising))
             .chain(stop)
+            .chain(core::iter::once(self.snapshot_at))
     }
 }
 
@@ -1020,6 +1014,9 @@ impl Core for SupervisorCore {
 
     fn handle_timeout(&mut self, now: Nanos) {
         self.check_own_silence(now);
+        if self.phase != Phase::Finished && self.snapshot_due(now) {
+            self.out.push(Output::Look);
+        }
         // the status goes out while a process may watch it, the stop included
         if self.phase != Phase::Finished
             && self
@@ -1108,6 +1105,39 @@ impl Core for SupervisorCore {
                 }
             }
         }
+    }
+
+    fn handle_host(&mut self, event: &HostEvent, now: Nanos) {
+        match event {
+            HostEvent::Spawned {
+                index,
+                pid,
+                cleaned,
+            } => self.handle_spawned(*index, *pid, cleaned, now),
+            HostEvent::SpawnFailed { index, error } => {
+                self.handle_spawn_failed(*index, error, now);
+            }
+            HostEvent::Exited { index, status } => self.handle_exit(*index, *status, now),
+            HostEvent::Request { request, sender } => {
+                let answer = self.handle_request_from(request, *sender, now);
+                self.out.push(Output::Answer(answer));
+            }
+            HostEvent::SafeStopSignal { from } => self.handle_safe_stop_signal(*from, now),
+            HostEvent::Latch { still_there } => self.handle_latch(*still_there, now),
+            HostEvent::StatusPublishers { publishers, own } => {
+                self.handle_status_publishers(publishers, *own, now);
+            }
+        }
+    }
+
+    /// SIGINT or SIGTERM: the system is stopped ([`Self::handle_interrupt`]); the supervisor
+    /// ends when its processes have.
+    fn handle_terminate(&mut self, now: Nanos) {
+        self.handle_interrupt(now);
+    }
+
+    fn ends_at_terminate(&self) -> bool {
+        false
     }
 
     fn poll_timeout(&self) -> Option<Nanos> {

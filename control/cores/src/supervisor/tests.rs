@@ -702,3 +702,59 @@ fn another_publisher_on_the_status_service_is_said_once_and_changes_nothing() {
     );
     assert_eq!(s.safety_state(), SafetyState::Running);
 }
+
+#[test]
+fn the_host_looks_once_a_second_and_every_request_gets_its_answer_in_order() {
+    let mut s = running();
+    // the look is a timeout of its own: the host is told to look when it is due, once
+    assert!(s.poll_timeout().is_some_and(|t| t <= SNAPSHOT_EVERY_NS));
+    let mut looks = 0;
+    let mut t = 2 * MS;
+    while t < SNAPSHOT_EVERY_NS + 200 * MS {
+        if s.poll_timeout().is_some_and(|d| d <= t) {
+            s.handle_timeout(t);
+        }
+        looks += drain(&mut s).iter().filter(|o| **o == Output::Look).count();
+        t += 10 * MS;
+    }
+    assert_eq!(looks, 1);
+    // what the host found comes back as its events
+    s.handle_host(&HostEvent::Latch { still_there: false }, t);
+    assert!(matches!(s.ending(), Some(Ending::Failed(_))));
+
+    let mut s = running();
+    let operator = Sender::Pid(9_999);
+    for (command, sender) in [
+        (Command::SafeStop, operator),
+        (Command::Resume, Sender::Pid(101)),
+        (Command::Stop, operator),
+    ] {
+        s.handle_host(
+            &HostEvent::Request {
+                request: ControlRequest::new(command, None),
+                sender,
+            },
+            5 * MS,
+        );
+    }
+    let answers: Vec<bool> = drain(&mut s)
+        .iter()
+        .filter_map(|o| match o {
+            Output::Answer(a) => Some(a.accepted),
+            _ => None,
+        })
+        .collect();
+    // the second is a process of the system's own (pid 101): refused
+    assert_eq!(answers, [true, false, true]);
+}
+
+#[test]
+fn a_termination_request_stops_the_system_and_the_core_ends_in_its_own_time() {
+    let mut s = running();
+    assert!(!s.ends_at_terminate());
+    s.handle_terminate(5 * MS);
+    assert_eq!(s.ending(), Some(&Ending::Interrupted));
+    let out = drain(&mut s);
+    assert!(!out.iter().any(|o| matches!(o, Output::Exit(_))));
+    assert!(!signals(&out).is_empty(), "its processes are stopped first");
+}
