@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
 """Copies a run's recording with one recorded sample altered, using the `mcap` package (not
-this project's writer): the message of CHANNEL whose `cycle` is CYCLE gets VALUE added to the
-number at FIELD (a path such as `muscles.3.force_n`). Everything else (schemas, channels,
-every other message, attachments, metadata) is copied as it is. A replay of the copy must find
-the divergence at that cycle.
+this project's writer): the message of CHANNEL whose `cycle` (or KEY: `seq`) is CYCLE gets
+VALUE added to the number at FIELD (a path such as `muscles.3.force_n`). Everything else
+(schemas, channels, every other message, attachments, metadata) is copied as it is. A replay of
+the copy must find the divergence at that message.
 
-    alter_sample.py IN.mcap OUT.mcap CHANNEL CYCLE FIELD VALUE
+    alter_sample.py IN.mcap OUT.mcap CHANNEL CYCLE FIELD VALUE [KEY]
 """
 import json
 import sys
@@ -16,6 +16,7 @@ from mcap.writer import Writer
 
 def main():
     src, dst, channel, cycle, field, value = sys.argv[1:7]
+    key = sys.argv[7] if len(sys.argv) > 7 else "cycle"
     cycle, value = int(cycle), float(value)
     path = field.split(".")
     altered = 0
@@ -35,11 +36,15 @@ def main():
             data = msg.data
             if ch.topic == channel:
                 m = json.loads(data)
-                if m.get("cycle") == cycle:
+                if m.get(key) == cycle:
                     node = m
                     for p in path[:-1]:
                         node = node[int(p)] if isinstance(node, list) else node[p]
-                    node[path[-1]] += value
+                    # an integer stays one (a count, a time)
+                    if isinstance(node[path[-1]], int):
+                        node[path[-1]] += int(value)
+                    else:
+                        node[path[-1]] += value
                     data = json.dumps(m, separators=(",", ":")).encode()
                     altered += 1
             w.add_message(channels[ch.id], msg.log_time, data, msg.publish_time, msg.sequence)
@@ -49,7 +54,7 @@ def main():
             w.add_metadata(m.name, m.metadata)
         w.finish()
     if altered != 1:
-        sys.exit(f"{altered} messages of {channel} at cycle {cycle} (expected one)")
+        sys.exit(f"{altered} messages of {channel} with {key} {cycle} (expected one)")
 
 
 if __name__ == "__main__":

@@ -136,20 +136,28 @@ fn replay_with(run: &Path, args: &[&str]) -> (Option<i32>, String) {
     )
 }
 
-/// A replay that found every output of the sim, the gateway, the observer, the controller and
-/// the eight muscle nodes as recorded, with at least `outputs_per_node` commands compared for
-/// each node (and the sim's and the gateway's frames and messages among the outputs).
+/// A replay that found every output of the sim, the gateway, the planner, the observer, the
+/// controller, the eight muscle nodes and the supervisor as recorded, with at least `outputs_per_node` commands
+/// compared for each node (and the sim's and the gateway's frames and messages, and the
+/// supervisor's statuses, among the outputs).
 fn assert_bit_identical(run: &Path, outputs_per_node: u64) {
     let (code, said) = replay(run);
     assert_eq!(code, Some(0), "{said}");
     assert!(
-        said.contains("12 processes replayed: every output bit-identical"),
+        said.contains("14 processes replayed: every output bit-identical"),
         "{said}"
     );
-    for name in ["sim", "can-gateway", "observer", "controller"]
-        .into_iter()
-        .map(String::from)
-        .chain((0..8).map(|i| format!("muscle-node-{i}")))
+    for name in [
+        "sim",
+        "can-gateway",
+        "planner",
+        "observer",
+        "controller",
+        "supervisor",
+    ]
+    .into_iter()
+    .map(String::from)
+    .chain((0..8).map(|i| format!("muscle-node-{i}")))
     {
         let line = said
             .lines()
@@ -173,6 +181,18 @@ fn assert_bit_identical(run: &Path, outputs_per_node: u64) {
         if name == "can-gateway" {
             // each cycle: its SYNC, its sensors and its command frame
             assert!(compared() >= 3 * outputs_per_node, "{}: {line}", compared());
+        }
+        if name == "planner" {
+            // a reference every cycle
+            assert!(compared() >= outputs_per_node, "{}: {line}", compared());
+        }
+        if name == "supervisor" {
+            // a status every 20 ms at least
+            assert!(
+                compared() >= outputs_per_node / 40,
+                "{}: {line}",
+                compared()
+            );
         }
     }
 }
@@ -411,6 +431,28 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     assert_eq!(code, Some(1), "{said}");
     assert!(
         said.contains("first divergence: muscle-node-3 at cycle 700, /muscle_commands voltage_v"),
+        "{said}"
+    );
+    // one of the supervisor's events altered: its replay finds it
+    let status_altered = out.join("status-altered");
+    std::fs::create_dir_all(&status_altered).unwrap();
+    let alter = Command::new(&py)
+        .arg(root().join("tests/recording/alter_sample.py"))
+        .arg(&mcap)
+        .arg(status_altered.join("run.mcap"))
+        .args(["/supervisor_events", "2", "time_ns", "5", "seq"])
+        .output()
+        .unwrap();
+    assert!(
+        alter.status.success(),
+        "{}",
+        String::from_utf8_lossy(&alter.stderr)
+    );
+    let (code, said) = replay_only(&status_altered, "supervisor");
+    assert_eq!(code, Some(1), "{said}");
+    assert!(
+        said.contains("first divergence: supervisor at ")
+            && said.contains("/supervisor_events time_ns: recorded"),
         "{said}"
     );
     let _ = std::fs::remove_dir_all(&out);

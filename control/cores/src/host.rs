@@ -49,18 +49,19 @@ impl fmt::Display for ExitStatus {
     }
 }
 
-/// An event of a process's host, handed to its core.
-#[derive(Debug, Clone, PartialEq)]
+/// An event of a process's host, handed to its core. Each fits a journal entry whole
+/// (`journal::Journal::host`), so that a replay hands the core the very same.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum HostEvent {
-    /// Process `index` was started as `pid`; `cleaned`: the dead nodes whose resources were
-    /// removed first (a restart).
+    /// Process `index` was started as `pid`; `cleaned`: how many dead nodes' resources were
+    /// removed first (a restart; the host says their names).
     Spawned {
         index: usize,
         pid: u32,
-        cleaned: Vec<String>,
+        cleaned: u32,
     },
-    /// Process `index` could not be started: why.
-    SpawnFailed { index: usize, error: String },
+    /// Process `index` could not be started: the system's error number.
+    SpawnFailed { index: usize, errno: i32 },
     /// Process `index` exited.
     Exited { index: usize, status: ExitStatus },
     /// A request on the control port, with who sent it; answered by the core's next
@@ -73,8 +74,9 @@ pub enum HostEvent {
     SafeStopSignal { from: u32 },
     /// The cycle latch looked at: still the one made at the start, or not.
     Latch { still_there: bool },
-    /// The processes that hold a publisher on the status service (`own`: this process).
-    StatusPublishers { publishers: Vec<Sender>, own: u32 },
+    /// One of the processes that hold a publisher on the status service (`own`: this
+    /// process), one event each.
+    StatusPublisher { publisher: Sender, own: u32 },
 }
 
 impl HostEvent {
@@ -88,27 +90,65 @@ impl HostEvent {
             Self::Request { .. } => 3,
             Self::SafeStopSignal { .. } => 4,
             Self::Latch { .. } => 5,
-            Self::StatusPublishers { .. } => 6,
+            Self::StatusPublisher { .. } => 6,
+        }
+    }
+
+    /// Its journal entry's key and sender (the code is its topic byte).
+    #[must_use]
+    pub fn to_journal(&self) -> (u64, Sender) {
+        let index = |i: usize| u64::try_from(i).unwrap_or(u64::MAX) & 0xffff;
+        match *self {
+            Self::Spawned {
+                index: i,
+                pid,
+                cleaned,
+            } => (index(i) | u64::from(cleaned) << 32, Sender::Pid(pid)),
+            Self::SpawnFailed { index: i, errno } => (
+                index(i) | u64::from(errno.cast_unsigned()) << 32,
+                Sender::Unknown,
+            ),
+            Self::Exited { index: i, status } => {
+                let (tag, value) = match status {
+                    ExitStatus::Code(c) => (0, c),
+                    ExitStatus::Signal(s) => (1, s),
+                };
+                (
+                    index(i) | tag << 16 | u64::from(value.cast_unsigned()) << 32,
+                    Sender::Unknown,
+                )
+            }
+            Self::Request { request, sender } => (
+                u64::from(request.command) | u64::from(request.controller) << 8,
+                sender,
+            ),
+            Self::SafeStopSignal { from } => (0, Sender::Pid(from)),
+            Self::Latch { still_there } => (u64::from(still_there), Sender::Unknown),
+            Self::StatusPublisher { publisher, own } => (u64::from(own), publisher),
         }
     }
 }
 
 impl HostEvent {
-    /// The event a journal's host entry holds whole (`journal::Journal::host`): `None` for
-    /// one it holds only in part (a restart that cleaned names, a failed spawn's words, the
-    /// status service's publishers after their count).
+    /// The event of a journal's host entry ([`Self::to_journal`]); `None` for an entry that
+    /// is no host event.
     #[must_use]
     pub fn from_journal(code: u8, key: u64, sender: Sender) -> Option<Self> {
         let index = usize::try_from(key & 0xffff).ok()?;
         let high = u32::try_from(key >> 32).ok()?;
+        let pid = match sender {
+            Sender::Pid(p) => Some(p),
+            Sender::Unknown => None,
+        };
         Some(match code {
-            0 if high == 0 => Self::Spawned {
+            0 => Self::Spawned {
                 index,
-                pid: match sender {
-                    Sender::Pid(p) => p,
-                    Sender::Unknown => return None,
-                },
-                cleaned: Vec::new(),
+                pid: pid?,
+                cleaned: high,
+            },
+            1 => Self::SpawnFailed {
+                index,
+                errno: high.cast_signed(),
             },
             2 => Self::Exited {
                 index,
@@ -126,17 +166,14 @@ impl HostEvent {
                 sender,
             },
             4 => Self::SafeStopSignal {
-                from: match sender {
-                    Sender::Pid(p) => p,
-                    Sender::Unknown => 0,
-                },
+                from: pid.unwrap_or(0),
             },
             5 => Self::Latch {
                 still_there: key != 0,
             },
-            6 if high == 0 => Self::StatusPublishers {
-                publishers: Vec::new(),
-                own: u32::try_from(key & 0xffff_ffff).ok()?,
+            6 => Self::StatusPublisher {
+                publisher: sender,
+                own: u32::try_from(key).ok()?,
             },
             _ => return None,
         })
@@ -158,13 +195,19 @@ mod tests {
     }
 
     #[test]
-    fn host_events_held_whole_come_back_from_the_journal_and_the_rest_do_not() {
-        let whole = [
+    fn every_host_event_comes_back_whole_from_the_journal() {
+        let events = [
             HostEvent::Spawned {
                 index: 3,
                 pid: 77,
-                cleaned: Vec::new(),
+                cleaned: 0,
             },
+            HostEvent::Spawned {
+                index: 3,
+                pid: 78,
+                cleaned: 14,
+            },
+            HostEvent::SpawnFailed { index: 1, errno: 2 },
             HostEvent::Exited {
                 index: 10,
                 status: ExitStatus::Code(-1),
@@ -181,54 +224,25 @@ mod tests {
                 sender: Sender::Pid(9),
             },
             HostEvent::SafeStopSignal { from: 123 },
+            HostEvent::SafeStopSignal { from: 0 },
             HostEvent::Latch { still_there: false },
-            HostEvent::StatusPublishers {
-                publishers: Vec::new(),
+            HostEvent::StatusPublisher {
+                publisher: Sender::Pid(66),
                 own: 5,
             },
         ];
-        for e in &whole {
+        for e in &events {
             let steps = journaled(e);
-            let [
-                Step::Host {
-                    code,
-                    key,
-                    sender,
-                    time_ns: 42,
-                },
-            ] = steps[..]
-            else {
+            let [Step::Host { event, time_ns: 42 }] = steps[..] else {
                 panic!("{e:?}: {steps:?}");
             };
-            assert_eq!(HostEvent::from_journal(code, key, sender).as_ref(), Some(e));
+            assert_eq!(event, *e);
         }
-        let partial = [
-            HostEvent::Spawned {
-                index: 3,
-                pid: 77,
-                cleaned: vec!["muscle-node-2".into()],
-            },
-            HostEvent::SpawnFailed {
-                index: 1,
-                error: "no such file".into(),
-            },
-        ];
-        for e in &partial {
-            let steps = journaled(e);
-            let [
-                Step::Host {
-                    code, key, sender, ..
-                },
-            ] = steps[..]
-            else {
-                panic!("{e:?}: {steps:?}");
-            };
-            assert_eq!(HostEvent::from_journal(code, key, sender), None, "{e:?}");
-        }
-        let two = HostEvent::StatusPublishers {
-            publishers: vec![Sender::Pid(5), Sender::Pid(6)],
-            own: 5,
-        };
-        assert_eq!(journaled(&two).len(), 3, "the count, then one entry each");
+        assert_eq!(HostEvent::from_journal(9, 0, Sender::Unknown), None);
+        assert_eq!(
+            HostEvent::from_journal(2, 7 | 5 << 16, Sender::Unknown),
+            None,
+            "an exit of no kind"
+        );
     }
 }

@@ -15,10 +15,6 @@ use shared_types::{JOURNAL_BATCH, JournalBatch, JournalEntry, JournalKind, Messa
 
 use crate::{Nanos, Sender};
 
-/// The topic byte of a host entry that names one publisher of the status service (after a
-/// `HostEvent::StatusPublishers` entry, which counts them).
-pub const HOST_STATUS_PUBLISHER: u8 = 0x80;
-
 /// Full batches that wait for the shell: a backlog of 64 samples on each of a core's inputs
 /// (their buffers' depth) is some 200 entries, which fill 4.
 pub const READY_BATCHES: usize = 8;
@@ -159,51 +155,11 @@ impl Journal {
         }
     }
 
-    /// Its host's event (topic: [`crate::HostEvent::code`]). The key holds what fits in
-    /// 64 bits: a process's index, an exit's code or signal, a request whole, the number of
-    /// names a restart cleaned (not the names, nor a failed spawn's words); the sender a pid.
-    /// The status service's publishers are one entry each after their count's
-    /// ([`HOST_STATUS_PUBLISHER`]).
+    /// Its host's event (topic: [`crate::HostEvent::code`]; key and sender:
+    /// [`crate::HostEvent::to_journal`]).
     pub fn host(&mut self, event: &crate::HostEvent, now: Nanos) {
-        use crate::{ExitStatus, HostEvent};
-        if !self.on {
-            return;
-        }
-        let index = |i: &usize| u64::try_from(*i).unwrap_or(u64::MAX) & 0xffff;
-        let (key, sender) = match event {
-            HostEvent::Spawned {
-                index: i,
-                pid,
-                cleaned,
-            } => (index(i) | (cleaned.len() as u64) << 32, Sender::Pid(*pid)),
-            HostEvent::SpawnFailed { index: i, .. } => (index(i), Sender::Unknown),
-            HostEvent::Exited { index: i, status } => {
-                let (tag, value) = match *status {
-                    ExitStatus::Code(c) => (0, c),
-                    ExitStatus::Signal(s) => (1, s),
-                };
-                (
-                    index(i) | tag << 16 | u64::from(value.cast_unsigned()) << 32,
-                    Sender::Unknown,
-                )
-            }
-            HostEvent::Request { request, sender } => (
-                u64::from(request.command) | u64::from(request.controller) << 8,
-                *sender,
-            ),
-            HostEvent::SafeStopSignal { from } => (0, Sender::Pid(*from)),
-            HostEvent::Latch { still_there } => (u64::from(*still_there), Sender::Unknown),
-            HostEvent::StatusPublishers { publishers, own } => (
-                u64::from(*own) | (publishers.len() as u64) << 32,
-                Sender::Unknown,
-            ),
-        };
+        let (key, sender) = event.to_journal();
         self.push_from(JournalKind::Host, event.code(), key, sender, now);
-        if let HostEvent::StatusPublishers { publishers, .. } = event {
-            for &p in publishers {
-                self.push_from(JournalKind::Host, HOST_STATUS_PUBLISHER, 0, p, now);
-            }
-        }
     }
 
     /// Its next output was asked for, and it had one or not.
@@ -314,12 +270,9 @@ pub enum Step {
     },
     /// Ask it to end.
     Terminate(Nanos),
-    /// Tell it its host's event of `code` ([`crate::HostEvent::code`], or
-    /// [`HOST_STATUS_PUBLISHER`]) with what the journal holds of it ([`Journal::host`]).
+    /// Tell it its host's event.
     Host {
-        code: u8,
-        key: u64,
-        sender: Sender,
+        event: crate::HostEvent,
         time_ns: Nanos,
     },
     /// Tell it the transport's count `which` is now `value`.
@@ -358,6 +311,8 @@ pub enum EntryError {
     Topic(u8),
     #[error("a transport count entry of no counter (code {0})")]
     Counter(u8),
+    #[error("a host entry of no event (code {0}, key {1:#x})")]
+    Host(u8, u64),
 }
 
 impl TryFrom<&JournalEntry> for Step {
@@ -388,12 +343,15 @@ impl TryFrom<&JournalEntry> for Step {
                 time_ns: e.time_ns,
             },
             JournalKind::Host => Self::Host {
-                code: e.topic,
-                key: e.key,
-                sender: match e.sender_pid {
-                    0 => Sender::Unknown,
-                    p => Sender::Pid(p),
-                },
+                event: crate::HostEvent::from_journal(
+                    e.topic,
+                    e.key,
+                    match e.sender_pid {
+                        0 => Sender::Unknown,
+                        p => Sender::Pid(p),
+                    },
+                )
+                .ok_or(EntryError::Host(e.topic, e.key))?,
                 time_ns: e.time_ns,
             },
             JournalKind::Frame => Self::Frame {
@@ -543,10 +501,16 @@ mod tests {
     #[test]
     fn an_entry_of_no_kind_or_topic_is_no_step() {
         let e = JournalEntry {
-            kind: 9,
+            kind: 10,
             ..JournalEntry::default()
         };
         assert!(matches!(Step::try_from(&e), Err(EntryError::Kind(_))));
+        let e = JournalEntry {
+            kind: JournalKind::Host.code(),
+            topic: 99,
+            ..JournalEntry::default()
+        };
+        assert_eq!(Step::try_from(&e), Err(EntryError::Host(99, 0)));
         let e = JournalEntry {
             kind: JournalKind::Message.code(),
             topic: 200,

@@ -70,8 +70,9 @@ pub enum RecordedError {
 }
 
 /// The topics whose messages a replay needs: what the replayed cores take and publish.
-pub const REPLAYED_TOPICS: [Topic; 17] = [
+pub const REPLAYED_TOPICS: [Topic; 18] = [
     Topic::MuscleSensors,
+    Topic::SupervisorEvents,
     Topic::Heartbeat,
     Topic::RecorderProgress,
     Topic::BusStatus,
@@ -226,9 +227,6 @@ pub enum End {
     JournalGap { step: u64, missing_batch: u64 },
     /// A journal entry that is no step.
     Damaged { step: u64, error: EntryError },
-    /// A host's event the journal holds only in part (`cores::HostEvent::from_journal`): the
-    /// replay cannot go on exactly.
-    HostEventNotWhole { step: u64, code: u8 },
 }
 
 impl End {
@@ -244,9 +242,7 @@ impl End {
     pub fn stopped_at_a_gap(&self) -> bool {
         matches!(
             self,
-            Self::InputNotRecorded { .. }
-                | Self::JournalGap { .. }
-                | Self::HostEventNotWhole { .. }
+            Self::InputNotRecorded { .. } | Self::JournalGap { .. }
         )
     }
 }
@@ -330,10 +326,6 @@ impl fmt::Display for End {
                 "stopped at journal step {step}: journal batch {missing_batch} is not in the recording"
             ),
             Self::Damaged { step, error } => write!(f, "journal step {step}: {error}"),
-            Self::HostEventNotWhole { step, code } => write!(
-                f,
-                "stopped at journal step {step}: its host's event (kind {code}) is journaled only in part"
-            ),
         }
     }
 }
@@ -443,18 +435,9 @@ pub fn replay(
                 Ok(Step::Timeout(t)) => core.handle_timeout(t),
                 Ok(Step::SupervisorGone(t)) => core.handle_supervisor_gone(t),
                 Ok(Step::Terminate(t)) => core.handle_terminate(t),
-                Ok(Step::Host {
-                    code,
-                    key,
-                    sender,
-                    time_ns,
-                }) => {
-                    let Some(e) = cores::HostEvent::from_journal(code, key, sender) else {
-                        o.end = End::HostEventNotWhole { step, code };
-                        return o;
-                    };
+                Ok(Step::Host { event, time_ns }) => {
                     o.inputs += 1;
-                    core.handle_host(&e, time_ns);
+                    core.handle_host(&event, time_ns);
                 }
                 Ok(Step::Transport {
                     which,

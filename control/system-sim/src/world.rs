@@ -971,7 +971,7 @@ impl<'a> World<'a> {
                     let pid = self.next_pid;
                     self.procs[i].pid = pid;
                     if let Some(sup) = self.supervisor.as_mut() {
-                        sup.handle_spawned(i, pid, &[], now);
+                        sup.handle_spawned(i, pid, 0, now);
                     }
                     let t = out_at + self.dice.between(MS, 10 * MS);
                     self.at(t, What::Start(i));

@@ -212,6 +212,53 @@ fn feasible_or_allowed(dep: &Deployment, allowed: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The deployment's overrides the command line gives.
+fn overrides(args: &Args) -> Overrides {
+    Overrides {
+        prefix: args.prefix.clone(),
+        user_prefix: Some(runtime::user::default_prefix()),
+        robot: args.robot.clone(),
+        model: args.model.clone(),
+        gains: args.gains.clone(),
+        trajectory: args.trajectory.clone(),
+        controller: args.controller.map(|c| c.name().to_owned()),
+        mode: args.mode.map(|m| cores::Mode::from(m).name().to_owned()),
+        bus: args.bus.clone(),
+        cycles: args.cycles,
+        bin_dir: args.bin_dir.clone(),
+        start_on_request: args.wait_for_start,
+    }
+}
+
+/// The core of a recorded run's supervisor, as it made its own: from its command line
+/// (`args`), the run's fixed files (`files`: the deployment and the files it names, as
+/// [`Deployment::pin`] wrote them) and its start (`anthrob replay`).
+///
+/// # Errors
+/// The fixed files cannot be read or do not make a deployment.
+pub fn build(
+    args: &Args,
+    files: &Path,
+    started: &cores::journal::Started,
+) -> anyhow::Result<SupervisorCore> {
+    use cores::supervisor::deployment::PINNED_FILES;
+    let pinned = files.join(PINNED_FILES[0]);
+    let text = std::fs::read_to_string(&pinned).with_context(|| pinned.display().to_string())?;
+    let overrides = Overrides {
+        robot: Some(files.join(PINNED_FILES[1])),
+        model: Some(files.join(PINNED_FILES[2])),
+        gains: Some(files.join(PINNED_FILES[3])),
+        trajectory: Some(files.join(PINNED_FILES[4])),
+        ..overrides(args)
+    };
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from(RESULTS));
+    let dep = Deployment::from_text(&text, &pinned, &overrides, &out)?;
+    Ok(SupervisorCore::new(
+        cores::supervisor::SupervisorConfig::of(&dep),
+        started.time_ns,
+    ))
+}
+
 /// A run ready to start: its deployment (pinned in its folder), the binary of each process,
 /// and the supervisor's identity claim on the system (taken before the folder was made).
 #[derive(Debug)]
@@ -229,20 +276,7 @@ pub struct Plan {
 /// Bad input (exit 2): the deployment, a missing binary, an infeasible trajectory; the
 /// claim held by another supervisor; the run's folder.
 pub fn plan(args: &Args) -> anyhow::Result<Option<Plan>> {
-    let overrides = Overrides {
-        prefix: args.prefix.clone(),
-        user_prefix: Some(runtime::user::default_prefix()),
-        robot: args.robot.clone(),
-        model: args.model.clone(),
-        gains: args.gains.clone(),
-        trajectory: args.trajectory.clone(),
-        controller: args.controller.map(|c| c.name().to_owned()),
-        mode: args.mode.map(|m| cores::Mode::from(m).name().to_owned()),
-        bus: args.bus.clone(),
-        cycles: args.cycles,
-        bin_dir: args.bin_dir.clone(),
-        start_on_request: args.wait_for_start,
-    };
+    let overrides = overrides(args);
     // the run's folder is named once the deployment is known (its controller), and made only
     // for a run (not for a dry run)
     let results = Path::new(RESULTS);
@@ -404,15 +438,27 @@ impl Host {
     /// process left (its shared memory, sockets and files).
     fn spawn(&mut self, core: &SupervisorCore, index: usize) -> HostEvent {
         let cleaned = if core.cleans_before_spawn(index) {
-            runtime::clean_dead_nodes(&self.dep.system.prefix).map_or_else(
-                |e| {
+            match runtime::clean_dead_nodes(&self.dep.system.prefix) {
+                Ok(c) => {
+                    if !c.removed.is_empty() {
+                        say(
+                            Level::Info,
+                            format!(
+                                "before {} starts again: removed the stale resources of {}",
+                                core.process(index).name,
+                                c.removed.join(", ")
+                            ),
+                        );
+                    }
+                    u32::try_from(c.removed.len()).unwrap_or(u32::MAX)
+                }
+                Err(e) => {
                     say(Level::Warn, format!("warning: cleaning up: {e}"));
-                    Vec::new()
-                },
-                |c| c.removed,
-            )
+                    0
+                }
+            }
         } else {
-            Vec::new()
+            0
         };
         // a process started is told the system's cycle of its start
         let link = runtime::shell::SupervisorLink {
@@ -439,10 +485,14 @@ impl Host {
                     cleaned,
                 }
             }
-            Err(e) => HostEvent::SpawnFailed {
-                index,
-                error: format!("{} ({e})", bin.display()),
-            },
+            Err(e) => {
+                say(Level::Warn, format!("{}: {e}", bin.display()));
+                HostEvent::SpawnFailed {
+                    index,
+                    // an error of no number (none that spawn gives) as EIO
+                    errno: e.raw_os_error().unwrap_or(5),
+                }
+            }
         }
     }
 
@@ -453,10 +503,12 @@ impl Host {
             still_there: self.latch.still_there(),
         });
         // another process publishing beside it (one that made the service first)
-        self.events.push_back(HostEvent::StatusPublishers {
-            publishers: runtime::senders::publishers(&self.status_service),
-            own: std::process::id(),
-        });
+        for publisher in runtime::senders::publishers(&self.status_service) {
+            self.events.push_back(HostEvent::StatusPublisher {
+                publisher,
+                own: std::process::id(),
+            });
+        }
         let wall_s = self.started.elapsed().as_secs_f64();
         let failure =
             match RunReport::of(&self.dep, core, wall_s, None, Vec::new(), Vec::new()).to_json() {

@@ -7,7 +7,6 @@
 
 use cores::Level;
 use cores::supervisor::{Ending, SupervisorConfig, SupervisorCore};
-use runtime::monotonic_ns;
 use runtime::shell::{Beats, Shell};
 use supervisor::{Args, Host, NAME, say};
 
@@ -59,7 +58,8 @@ fn run() -> anyhow::Result<Ending> {
     );
     let config = SupervisorConfig::of(&dep);
     let mut host = Host::open(&shell, dep, bins)?;
-    let mut core = SupervisorCore::new(config, monotonic_ns());
+    // made at the shell's start, the time a replay makes it at (`ProcessStart`)
+    let mut core = SupervisorCore::new(config, shell.started().time_ns);
     runtime::driver::drive(&mut shell, &mut core, &mut host)?;
     supervisor::finish(shell, host, &core, args.no_table)
 }

@@ -464,7 +464,7 @@ pub struct SupervisorEvent {
 }
 
 /// A request to the supervisor (request-response).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 pub struct ControlRequest {
     /// A `command` value.

@@ -1,5 +1,5 @@
-//! `anthrob replay RUN`: a recorded run's sim, gateway, observer, controller and muscle nodes
-//! again, each core built from the command line its process started with (the run's files
+//! `anthrob replay RUN`: a recorded run's sim, gateway, planner, observer, controller, muscle
+//! nodes and supervisor again, each core built from the command line its process started with (the run's files
 //! from the recording's attachments, so that a run replays on another machine) and driven by
 //! its journal; every output compared with the recorded one (`recording::replay`).
 
@@ -56,6 +56,10 @@ fn build(p: &ProcessRun, files: &Path, recorded: &Recorded) -> anyhow::Result<Re
         Kind::Controller
     } else if name.starts_with(muscle_node::NAME_PREFIX) {
         Kind::MuscleNode
+    } else if name == supervisor::NAME {
+        Kind::Supervisor
+    } else if name == planner::NAME {
+        Kind::Planner
     } else {
         return Ok(Replayable::Other);
     };
@@ -101,6 +105,14 @@ fn build(p: &ProcessRun, files: &Path, recorded: &Recorded) -> anyhow::Result<Re
             let a = muscle_node::Args::try_parse_from(argv).with_context(context)?;
             Box::new(muscle_node::build(&a, &started).with_context(context)?.0)
         }
+        Kind::Planner => {
+            let a = planner::Args::try_parse_from(argv).with_context(context)?;
+            Box::new(planner::build(&a, &started).with_context(context)?)
+        }
+        Kind::Supervisor => {
+            let a = supervisor::Args::try_parse_from(argv).with_context(context)?;
+            Box::new(supervisor::build(&a, files, &started).with_context(context)?)
+        }
     }))
 }
 
@@ -110,6 +122,8 @@ enum Kind {
     Observer,
     Controller,
     MuscleNode,
+    Planner,
+    Supervisor,
 }
 
 /// An argument that names a file of the run's pinned files (`.../run-files/robot.toml`, alone
@@ -240,7 +254,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let replayed = ends.len();
     if replayed == 0 {
         exit_status::bail_input!(
-            "{}: no journal of the sim, the observer, the controller or a muscle node{}",
+            "{}: no journal of a process the replay rebuilds (sim, gateway, planner, observer, controller, muscle node, supervisor){}",
             path.display(),
             args.only
                 .as_ref()

@@ -592,9 +592,9 @@ impl SupervisorCore {
         }
     }
 
-    /// Process `index` was started as `pid`; `cleaned`: the dead nodes whose resources the
-    /// shell removed first.
-    pub fn handle_spawned(&mut self, index: usize, pid: u32, cleaned: &[String], now: Nanos) {
+    /// Process `index` was started as `pid`; `cleaned`: how many dead nodes' resources the
+    /// shell removed first (it says their names).
+    pub fn handle_spawned(&mut self, index: usize, pid: u32, cleaned: u32, now: Nanos) {
         self.check_own_silence(now);
         let Some(name) = self.names.get(index).cloned() else {
             return;
@@ -611,10 +611,10 @@ impl SupervisorCore {
         if restart {
             let text = format!(
                 "{name} restarted (pid {pid}; stale resources of {} removed)",
-                if cleaned.is_empty() {
-                    "no node".to_owned()
-                } else {
-                    cleaned.join(", ")
+                match cleaned {
+                    0 => "no node".to_owned(),
+                    1 => "1 dead node".to_owned(),
+                    n => format!("{n} dead nodes"),
                 }
             );
             self.say(Level::Info, &text, now);
@@ -627,15 +627,19 @@ impl SupervisorCore {
         }
     }
 
-    /// Process `index` could not be started: a fault of that process, handled by its policy
-    /// (at the start: the start failed).
-    pub fn handle_spawn_failed(&mut self, index: usize, error: &str, now: Nanos) {
+    /// Process `index` could not be started (`errno`: the system's error number): a fault of
+    /// that process, handled by its policy (at the start: the start failed).
+    pub fn handle_spawn_failed(&mut self, index: usize, errno: i32, now: Nanos) {
         self.check_own_silence(now);
         let Some(name) = self.names.get(index).cloned() else {
             return;
         };
         self.processes[index].started_before = true;
-        let why = format!("cannot start {name}: {error}");
+        let why = format!(
+            "cannot start {name} ({}): {}",
+            self.config.processes[index].binary,
+            std::io::Error::from_raw_os_error(errno)
+        );
         if self.machine.state() == SafetyState::Init || !self.config.processes[index].restart {
             self.table.on_exit(&name, why.clone());
             self.end(Ending::Failed(why), now);
@@ -1113,9 +1117,9 @@ impl Core for SupervisorCore {
                 index,
                 pid,
                 cleaned,
-            } => self.handle_spawned(*index, *pid, cleaned, now),
-            HostEvent::SpawnFailed { index, error } => {
-                self.handle_spawn_failed(*index, error, now);
+            } => self.handle_spawned(*index, *pid, *cleaned, now),
+            HostEvent::SpawnFailed { index, errno } => {
+                self.handle_spawn_failed(*index, *errno, now);
             }
             HostEvent::Exited { index, status } => self.handle_exit(*index, *status, now),
             HostEvent::Request { request, sender } => {
@@ -1124,8 +1128,8 @@ impl Core for SupervisorCore {
             }
             HostEvent::SafeStopSignal { from } => self.handle_safe_stop_signal(*from, now),
             HostEvent::Latch { still_there } => self.handle_latch(*still_there, now),
-            HostEvent::StatusPublishers { publishers, own } => {
-                self.handle_status_publishers(publishers, *own, now);
+            HostEvent::StatusPublisher { publisher, own } => {
+                self.handle_status_publishers(&[*publisher], *own, now);
             }
         }
     }

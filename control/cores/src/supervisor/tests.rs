@@ -65,7 +65,7 @@ fn running() -> SupervisorCore {
         .collect();
     assert_eq!(spawns, [0, 1, 2, 3], "in file order");
     for i in spawns {
-        s.handle_spawned(i, 100 + i as u32, &[], MS);
+        s.handle_spawned(i, 100 + i as u32, 0, MS);
     }
     for n in NAMES {
         s.handle_heartbeat(&beat(n, Alarm::None), 2 * MS);
@@ -105,7 +105,7 @@ fn the_run_starts_when_every_process_is_up_and_the_status_goes_out() {
     ));
     assert!(out.contains(&Output::StatusPublished));
     for i in 0..4 {
-        s.handle_spawned(i, 100 + i as u32, &[], MS);
+        s.handle_spawned(i, 100 + i as u32, 0, MS);
     }
     // a heartbeat under a name from another pid is not the process's
     s.handle_heartbeat(&Heartbeat::new("sim", 7), MS);
@@ -130,16 +130,16 @@ fn a_dead_process_is_restarted_after_its_backoff_until_its_budget_is_spent() {
     assert_eq!(s.poll_timeout(), Some(30 * MS));
     s.handle_timeout(30 * MS);
     assert!(drain(&mut s).contains(&Output::Spawn(2)));
-    s.handle_spawned(2, 202, &["muscle-node-0".into()], 31 * MS);
+    s.handle_spawned(2, 202, 1, 31 * MS);
     assert_eq!(
         texts(&drain(&mut s)),
-        ["muscle-node-0 restarted (pid 202; stale resources of muscle-node-0 removed)"]
+        ["muscle-node-0 restarted (pid 202; stale resources of 1 dead node removed)"]
     );
     s.handle_exit(2, ExitStatus::Code(101), 40 * MS);
     assert!(texts(&drain(&mut s))[0].contains("restart 2 in 40 ms"));
     s.handle_timeout(80 * MS);
     drain(&mut s);
-    s.handle_spawned(2, 203, &[], 81 * MS);
+    s.handle_spawned(2, 203, 0, 81 * MS);
     s.handle_exit(2, ExitStatus::Signal(11), 90 * MS);
     let out = drain(&mut s);
     assert!(
@@ -286,7 +286,7 @@ fn its_own_silence_safe_stops_and_a_resume_waits_for_the_processes_news() {
     let r = s.handle_request(&resume, back + 260 * MS);
     assert!(!r.accepted, "the controller is not back: {}", r.text());
     assert!(r.text().contains("controller is"), "{}", r.text());
-    s.handle_spawned(1, 101, &[], back + 261 * MS);
+    s.handle_spawned(1, 101, 0, back + 261 * MS);
     s.handle_heartbeat(&beat("controller", Alarm::None), back + 262 * MS);
     let r = s.handle_request(&resume, back + 263 * MS);
     assert!(r.accepted, "{}", r.text());
@@ -305,7 +305,7 @@ fn processes_that_take_turns_dying_spend_the_systems_budget() {
         }
         s.handle_exit(i, ExitStatus::Signal(9), t);
         said.extend(run_until(&mut s, t + 100 * MS));
-        s.handle_spawned(i, pid, &[], t + 101 * MS);
+        s.handle_spawned(i, pid, 0, t + 101 * MS);
         t += 200 * MS;
     }
     assert_eq!(s.safety_state(), SafetyState::Running, "{said:?}");
@@ -378,7 +378,7 @@ fn a_restarted_process_that_does_not_come_up_safe_stops_the_system() {
     let mut s = running();
     s.handle_exit(2, ExitStatus::Signal(9), 10 * MS);
     run_until(&mut s, 30 * MS);
-    s.handle_spawned(2, 202, &[], 31 * MS);
+    s.handle_spawned(2, 202, 0, 31 * MS);
     let mut b = beat("muscle-node-0", Alarm::None);
     b.pid = 202;
     // the others beat on; the restarted node sends nothing for a second
@@ -436,8 +436,8 @@ fn a_controller_switch_restarts_the_controller_with_the_new_law() {
 fn a_process_that_cannot_be_started_fails_the_start() {
     let mut s = SupervisorCore::new(config(), 0);
     drain(&mut s);
-    s.handle_spawned(0, 100, &[], 0);
-    s.handle_spawn_failed(1, "No such file or directory (os error 2)", 0);
+    s.handle_spawned(0, 100, 0, 0);
+    s.handle_spawn_failed(1, 2, 0);
     let out = drain(&mut s);
     assert!(
         texts(&out)
@@ -452,7 +452,7 @@ fn a_system_that_does_not_come_up_in_time_is_a_fault() {
     let mut s = SupervisorCore::new(config(), 0);
     drain(&mut s);
     for i in 0..4 {
-        s.handle_spawned(i, 100 + i as u32, &[], 0);
+        s.handle_spawned(i, 100 + i as u32, 0, 0);
     }
     s.handle_heartbeat(&beat("sim", Alarm::None), MS);
     // the shell wakes at every timeout the core asks for (its statuses go out on them), and
@@ -638,7 +638,7 @@ fn a_restart_is_cleaned_up_first_a_first_start_is_not() {
     assert!((0..4).all(|i| !s.cleans_before_spawn(i)), "nothing ran yet");
     drain(&mut s);
     for i in 0..4 {
-        s.handle_spawned(i, 100 + i as u32, &[], MS);
+        s.handle_spawned(i, 100 + i as u32, 0, MS);
     }
     for n in NAMES {
         s.handle_heartbeat(&beat(n, Alarm::None), 2 * MS);
