@@ -124,6 +124,11 @@ struct Process {
     slept_until: Option<Nanos>,
     /// The cycles it had run when it was stopped (none: it has nothing to go on from).
     cycles_at_stop: u64,
+    /// The newest status of the supervisor's it was handed: its time and safety state (what
+    /// the process knows of the system's state).
+    told: Option<(Nanos, SafetyState)>,
+    /// When it was handed the first status of a stop (since the last of the system running).
+    told_stop_at: Option<Nanos>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -183,8 +188,10 @@ pub struct World<'a> {
     sup_wake_at: Nanos,
     topic_faults: Vec<(Topic, Active<TopicFault>)>,
     wire_faults: Vec<Active<WireFault>>,
-    /// Frames seen on the wire, for replays.
-    wire_history: VecDeque<Frame>,
+    /// Frames seen on the wire, for replays, and when each reaches its receiver (a copy of one
+    /// that never does, or does later than the copy, is, bit for bit, the original early or
+    /// late).
+    wire_history: VecDeque<(Frame, Option<Nanos>)>,
     next_pid: u32,
     /// When the first resume after a safe stop is tried, and then every 150 ms.
     resume_at: Option<Nanos>,
@@ -241,6 +248,8 @@ impl<'a> World<'a> {
                 stop_seen_until: 0,
                 slept_until: None,
                 cycles_at_stop: 0,
+                told: None,
+                told_stop_at: None,
             })
             .collect();
         let mut w = Self {
@@ -440,6 +449,8 @@ impl<'a> World<'a> {
         proc.terminating = false;
         proc.alarm_since = None;
         proc.ended_ns = None;
+        proc.told = None;
+        proc.told_stop_at = None;
         let pid = self.procs[p].pid;
         self.note(|| format!("{name} started (pid {pid})"));
         self.wake(p, self.now);
@@ -660,35 +671,39 @@ impl<'a> World<'a> {
         if self.wire_history.len() >= 50 {
             self.wire_history.pop_front();
         }
-        self.wire_history.push_back(frame);
         // a frame's time on the wire at 1 / 5 Mbit/s
         let mut t = at + self.dice.between(15_000, 60_000);
         let fault = self.wire_faults.iter().find(|f| at < f.until).copied();
         let mut genuine = Some(frame);
-        let mut extra = None;
+        // an injected frame (rejected by the receiver) or, a replay of one that never reached
+        // it, the original late (taken or not by the receiver's rules for late frames)
+        let mut extra: Option<(Frame, usize)> = None;
         if let Some(f) = fault
             && self.dice.chance(f.rate)
         {
             match f.fault {
                 WireFault::Corrupted(bits) => {
                     genuine = None;
-                    extra = Some(self.corrupt(&frame, bits));
+                    extra = Some((self.corrupt(&frame, bits), usize::MAX));
                 }
                 WireFault::Dropped => genuine = None,
                 WireFault::Delayed(d) => t += d,
                 // a replay of a frame of an earlier cycle (a copy of one of this cycle that
-                // overtakes the original is the original, as far as anyone can tell)
+                // overtakes the original is the original, as far as anyone can tell; so is
+                // a copy of one that was lost on the way)
                 WireFault::Replayed => {
                     let current = frame.header().map_or(0, |h| h.0);
-                    let older: Vec<Frame> = self
-                        .wire_history
-                        .iter()
-                        .filter(|f| f.header().is_some_and(|h| h.0 < current))
-                        .copied()
+                    let older: Vec<usize> = (0..self.wire_history.len())
+                        .filter(|&i| {
+                            self.wire_history[i]
+                                .0
+                                .header()
+                                .is_some_and(|h| h.0 < current)
+                        })
                         .collect();
                     if !older.is_empty() {
-                        let i = self.dice.between(0, older.len() as Nanos) as usize;
-                        extra = Some(older[i]);
+                        let i = older[self.dice.between(0, older.len() as Nanos) as usize];
+                        extra = Some((self.wire_history[i].0, i));
                     }
                 }
                 // a counter within the delta before the original is a gap of lost frames to
@@ -699,7 +714,9 @@ impl<'a> World<'a> {
                             .dice
                             .between(u64::from(can_codec::MAX_COUNTER_DELTA) + 1, 256)
                             as u8;
-                        extra = frame.forged(cycle, alive.wrapping_add(jump));
+                        extra = frame
+                            .forged(cycle, alive.wrapping_add(jump))
+                            .map(|f| (f, usize::MAX));
                     }
                 }
                 WireFault::FutureCycle => {
@@ -708,18 +725,32 @@ impl<'a> World<'a> {
                             .dice
                             .between(u64::from(can_codec::SYNC_WINDOW) + 1, 0xFFFF_FF00)
                             as u32;
-                        extra = frame.forged(cycle.wrapping_add(ahead), alive.wrapping_add(1));
+                        extra = frame
+                            .forged(cycle.wrapping_add(ahead), alive.wrapping_add(1))
+                            .map(|f| (f, usize::MAX));
                     }
                 }
             }
         }
+        self.wire_history
+            .push_back((frame, genuine.is_some().then_some(t)));
         if let Some(f) = genuine {
             self.deliver(to, t, Input::Frame(f, false));
         }
-        if let Some(f) = extra {
+        // `of`: the frame in the history it copies (none: forged or corrupted)
+        if let Some((f, of)) = extra {
             let t2 = t + self.dice.between(0, 100_000);
-            self.outcome.frames_injected += 1;
-            self.deliver(to, t2, Input::Frame(f, true));
+            let injected = match self.wire_history.get_mut(of) {
+                Some((_, reaches)) if reaches.is_none_or(|r| r > t2) => {
+                    *reaches = Some(t2);
+                    false
+                }
+                _ => true,
+            };
+            if injected {
+                self.outcome.frames_injected += 1;
+            }
+            self.deliver(to, t2, Input::Frame(f, injected));
         }
     }
 
@@ -804,6 +835,19 @@ impl<'a> World<'a> {
             match input {
                 Input::Message(m, sender) => {
                     self.procs[p].held[m.topic() as usize] -= 1;
+                    if let Message::SupervisorStatus(s) = &*m
+                        && sender == Sender::Pid(SUPERVISOR_PID)
+                        && let Ok(state) = s.safety_state()
+                        && self.procs[p].told.is_none_or(|(t, _)| s.time_ns >= t)
+                    {
+                        let proc = &mut self.procs[p];
+                        proc.told = Some((s.time_ns, state));
+                        proc.told_stop_at = if stopping(state) {
+                            proc.told_stop_at.or(Some(now))
+                        } else {
+                            None
+                        };
+                    }
                     let Some(slot) = self.procs[p].slot.as_mut() else {
                         return;
                     };
@@ -1297,15 +1341,19 @@ impl<'a> World<'a> {
                 );
             }
             // the safe stop goes out from a supervisor that runs (one stopped meanwhile acts
-            // when it goes on; one gone is the supervisor's loss, below)
+            // when it goes on; one gone is the supervisor's loss, below), and reaches a node
+            // by a status: each node's bound runs from when it could know
             let awake_since = t0.max(self.sup_hung_until);
-            let loose: Vec<usize> = if self.supervisor_gone()
-                || now.saturating_sub(awake_since) <= bounds::ALARM_TO_SAFE_NS
-            {
+            let loose: Vec<usize> = if self.supervisor_gone() {
                 Vec::new()
             } else {
                 (0..m)
-                    .filter(|&i| !cut[i] && !self.node_passive(i))
+                    .filter(|&i| {
+                        !cut[i]
+                            && !self.node_passive(i)
+                            && now.saturating_sub(self.node_knows_since(i).max(awake_since))
+                                > bounds::ALARM_TO_SAFE_NS
+                    })
                     .collect()
             };
             if !loose.is_empty() {
@@ -1537,6 +1585,25 @@ impl<'a> World<'a> {
             .map(|s| s.view().status().cycle)
     }
 
+    /// Since when the node of muscle `muscle` can know of a stop: the stop reaches a node only
+    /// by a status (those on the way may be lost or late), so from when it was handed one;
+    /// one that has heard none for the status timeout holds passive by the supervisor's
+    /// loss. A node that has heard nothing since its start holds passive until it does (0).
+    fn node_knows_since(&self, muscle: usize) -> Nanos {
+        let Some(p) = self
+            .procs
+            .iter()
+            .find(|p| p.name == ProcessName::muscle_node(muscle as u8))
+        else {
+            return 0;
+        };
+        match (p.told_stop_at, p.told) {
+            (Some(t), _) => t,
+            (None, Some((t, _))) => t + self.bp.supervisor.status_timeout_ns,
+            (None, None) => 0,
+        }
+    }
+
     /// Whether muscle `muscle` is held passive: by its node now, or by the last command of a
     /// node that held it passive and ended since (the gateway repeats it for its hold cycles,
     /// then the driver's watchdog cuts).
@@ -1652,4 +1719,12 @@ pub fn frame_kind(f: &Frame) -> &'static str {
         COMMAND_ID => "COMMAND",
         _ => "SENSORS",
     }
+}
+
+/// A state in which the muscle nodes hold their muscles passive.
+fn stopping(state: SafetyState) -> bool {
+    matches!(
+        state,
+        SafetyState::SafeStop | SafetyState::Fault | SafetyState::Done
+    )
 }

@@ -7,8 +7,8 @@
 //! command frame.
 //!
 //! The rule for a missing command (a muscle node late, dead or sending garbage): the muscle's
-//! last valid voltage is repeated for `hold_cycles` cycles, then the frame says "no command"
-//! for it, and its driver, after its own watchdog, cuts the voltage. Every missing command is
+//! last valid voltage is repeated for `hold_cycles` cycles (of time: cycles the gateway missed
+//! count, [`CycleCodec::missed_cycles`]), then the frame says "no command" for it, and its driver, after its own watchdog, cuts the voltage. Every missing command is
 //! counted. Stale, corrupted, repeated and unknown frames are rejected by the codec's receiver
 //! and counted there.
 
@@ -188,6 +188,16 @@ impl CycleCodec {
     #[must_use]
     pub fn commands_missing(&self) -> usize {
         self.config.muscle_count.saturating_sub(self.commands_in)
+    }
+
+    /// The gateway ran `cycles` cycles late (stopped, starved): a held command ages with the
+    /// time, not only with the cycles run, so one last valid longer ago than the hold is held
+    /// no longer (a dead node's last command is not repeated after the gateway's own stall).
+    pub fn missed_cycles(&mut self, cycles: u64) {
+        let late = u32::try_from(cycles).unwrap_or(u32::MAX);
+        for streak in &mut self.missing_streak[..self.config.muscle_count] {
+            *streak = streak.saturating_add(late);
+        }
     }
 
     /// The command frame of the cycle, with the rule for missing commands applied.

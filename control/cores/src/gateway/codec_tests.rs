@@ -103,6 +103,43 @@ fn missing_commands_hold_then_release() {
     );
 }
 
+/// A hold is of time: after the gateway ran late by the hold's cycles (its own stall), the last
+/// command of a node that has not spoken since is not repeated; one that speaks again is taken
+/// as ever, and one late by less than the hold is still covered for what is left of it.
+#[test]
+fn a_command_is_not_held_across_the_gateways_own_stall() {
+    let command = |k: u64, muscle: u8| MuscleCommand {
+        cycle: k,
+        muscle,
+        voltage_v: 2.0,
+    };
+    let mut g = CycleCodec::new(config());
+    g.begin_cycle(1);
+    for i in 0..11u8 {
+        g.on_command(&command(1, i));
+    }
+    g.command_frame();
+    // stalled for 50 cycles: muscle 0's node died meanwhile, the others speak on
+    g.missed_cycles(50);
+    g.begin_cycle(2);
+    for i in 1..11u8 {
+        g.on_command(&command(2, i));
+    }
+    let v = voltages(&g.command_frame());
+    assert_eq!(v[0], NO_COMMAND);
+    assert!(v[1..].iter().all(|&x| x == 2000));
+    // late by 2 cycles of a hold of 3: the third is the hold's last
+    let mut h = CycleCodec::new(config());
+    h.begin_cycle(1);
+    h.on_command(&command(1, 0));
+    h.command_frame();
+    h.missed_cycles(2);
+    h.begin_cycle(2);
+    assert_eq!(voltages(&h.command_frame())[0], 2000);
+    h.begin_cycle(3);
+    assert_eq!(voltages(&h.command_frame())[0], NO_COMMAND);
+}
+
 #[test]
 fn stale_and_bad_inputs_are_rejected_and_counted() {
     let mut g = CycleCodec::new(config());

@@ -673,6 +673,7 @@ impl GatewayCore {
         let late = now.saturating_sub(target);
         if late > period {
             self.status.deadline_misses += late / period;
+            self.codec.missed_cycles(late / period);
             self.next_deadline = target + (late / period + 1) * period;
         } else {
             self.next_deadline = target + period;
