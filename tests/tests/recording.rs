@@ -66,9 +66,10 @@ fn recorder(prefix: &str, mcap: &Path, mode: &str) -> Command {
     cmd
 }
 
-/// A recorder started as `recorder` says, its stderr kept, once it has made its file.
+/// A recorder started as `recorder` says, what it says kept, once it has made its file.
 fn recording(prefix: &str, mcap: &Path, mode: &str) -> std::process::Child {
     let child = recorder(prefix, mcap, mode)
+        .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -79,10 +80,15 @@ fn recording(prefix: &str, mcap: &Path, mode: &str) -> std::process::Child {
     child
 }
 
-/// What an ended recorder said on stderr.
+/// What an ended recorder said (its lines on stdout, its warnings and errors on stderr).
 fn said_by(recorder: &mut std::process::Child) -> String {
     let mut text = String::new();
-    std::io::Read::read_to_string(&mut recorder.stderr.take().unwrap(), &mut text).unwrap();
+    if let Some(mut out) = recorder.stdout.take() {
+        std::io::Read::read_to_string(&mut out, &mut text).unwrap();
+    }
+    if let Some(mut err) = recorder.stderr.take() {
+        std::io::Read::read_to_string(&mut err, &mut text).unwrap();
+    }
     text
 }
 

@@ -1,18 +1,20 @@
-//! The recorder's decisions: it records everything it is handed, and ends when the run has
-//! ended (the supervisor's `done`, then the processes' last words), when the supervisor is
-//! gone, or at the first write that fails (a full disk stops the recorder, never the control).
+//! The recorder's decisions: it records everything it is handed, drains its subscriptions on
+//! its own period (each drain counted per topic, a full buffer's seen; how far it has recorded
+//! published after each: a lockstep gateway does not run ahead of it; `run.log` flushed every
+//! 100 ms), and ends when the run has ended (the supervisor's `done`, then the processes' last
+//! words), when the supervisor is gone, or at the first write that fails (a full disk stops the
+//! recorder, never the control).
 
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
 use cores::{Core, Exit, Level, MS, Nanos, Outbox, Output, Status};
-use shared_types::{CanFrame, LinkState, Message, SafetyState, Topic};
+use shared_types::{CanFrame, LinkState, Message, RecorderProgress, SafetyState, Topic};
 
 use crate::{RecordError, Recording, RecordingStats};
 
-/// Every topic a process core publishes (the bus's frames come through
-/// [`RecorderCore::handle_can_frame`]), the recorders' progress among them (a lockstep
-/// gateway's input).
+/// Every topic a process core publishes, the recorders' progress among them (a lockstep
+/// gateway's input); the recorder takes the bus's frames too ([`RECORDER_INPUTS`]).
 pub const RECORDED_TOPICS: [Topic; 24] = [
     Topic::MuscleSensors,
     Topic::Mocap,
@@ -39,6 +41,23 @@ pub const RECORDED_TOPICS: [Topic; 24] = [
     Topic::RemoteResponses,
     Topic::RecorderProgress,
 ];
+
+/// What the recorder subscribes to: every recorded topic and the emulated bus's frames.
+pub const RECORDER_INPUTS: [Topic; 25] = {
+    let mut inputs = [Topic::CanBus; 25];
+    let mut i = 0;
+    while i < RECORDED_TOPICS.len() {
+        inputs[i] = RECORDED_TOPICS[i];
+        i += 1;
+    }
+    inputs
+};
+
+/// How often it drains its subscriptions (a recorder's buffers hold 64 samples and more:
+/// 64 ms of a 1 kHz topic).
+pub const DRAIN_EVERY_NS: Nanos = MS;
+/// How often `run.log` is flushed: a killed run keeps its lines but the last ones.
+pub const RUN_LOG_FLUSH_NS: Nanos = 100 * MS;
 
 /// After the supervisor's `done`, the processes' last heartbeats and summaries still come.
 pub const AFTER_DONE_NS: Nanos = 500 * MS;
@@ -112,6 +131,16 @@ pub struct RecorderCore<W: Write + Seek> {
     end: Option<RecorderEnd>,
     status: Status,
     out: Outbox,
+    /// Samples of each topic taken since the last drain ended.
+    drained: [usize; Topic::ALL.len()],
+    /// When the next drain ends (none yet: at the first wake-up).
+    next_drain: Option<Nanos>,
+    /// The processes' log lines and the supervisor's events as text (a line that cannot be
+    /// written is lost, never the recording).
+    run_log: Option<Box<dyn Write>>,
+    run_log_flush_at: Nanos,
+    /// Its process, named in the progress it publishes (none: it publishes none).
+    progress_pid: Option<u32>,
 }
 
 impl<W: Write + Seek> core::fmt::Debug for RecorderCore<W> {
@@ -136,7 +165,69 @@ impl<W: Write + Seek> RecorderCore<W> {
             end: None,
             status: Status::default(),
             out: Outbox::with_capacity(4),
+            drained: [0; Topic::ALL.len()],
+            next_drain: None,
+            run_log: None,
+            run_log_flush_at: 0,
+            progress_pid: None,
         }
+    }
+
+    /// With the processes' log lines and the supervisor's events written to `log` as text.
+    #[must_use]
+    pub fn with_run_log(mut self, log: Box<dyn Write>) -> Self {
+        self.run_log = Some(log);
+        self
+    }
+
+    /// Publishing after each drain how far it has recorded, as process `pid`.
+    #[must_use]
+    pub fn publishing_progress(mut self, pid: u32) -> Self {
+        self.progress_pid = Some(pid);
+        self
+    }
+
+    /// When its end is due if nothing more comes (the run's `done` and its last words, the
+    /// supervisor's silence); none while the link is lost or nothing was heard.
+    #[must_use]
+    pub fn ends_at(&self) -> Option<Nanos> {
+        if self.end.is_some() {
+            return None;
+        }
+        match (self.done_at, self.last_status) {
+            (Some(d), _) => Some(d + AFTER_DONE_NS),
+            (None, Some(_)) if self.link_lost => None,
+            (None, Some(s)) => Some(s + SUPERVISOR_SILENT_NS),
+            (None, None) => None,
+        }
+    }
+
+    /// A drain ends: what each topic gave (as many as its buffer holds: it was full), the
+    /// progress, and `run.log` flushed when due.
+    fn end_drain(&mut self, now: Nanos) {
+        if let Some(r) = &mut self.recording {
+            for t in RECORDER_INPUTS {
+                r.end_drain(t, self.drained[t as usize]);
+            }
+        }
+        self.drained.fill(0);
+        if let Some(pid) = self.progress_pid
+            && self.recording.is_some()
+        {
+            self.out.push(Output::Publish(Message::RecorderProgress(
+                RecorderProgress {
+                    cycle: self.status.cycle,
+                    pid,
+                },
+            )));
+        }
+        if now >= self.run_log_flush_at {
+            if let Some(log) = &mut self.run_log {
+                let _ = log.flush();
+            }
+            self.run_log_flush_at = now + RUN_LOG_FLUSH_NS;
+        }
+        self.next_drain = Some(now + DRAIN_EVERY_NS);
     }
 
     /// Why it ended (none: it records).
@@ -194,20 +285,12 @@ impl<W: Write + Seek> RecorderCore<W> {
     }
 
     /// A frame of the emulated bus.
-    pub fn handle_can_frame(&mut self, f: &CanFrame, now: Nanos) {
+    fn handle_can_frame(&mut self, f: &CanFrame, now: Nanos) {
         let wall = self.wall(now);
         if let Some(r) = &mut self.recording
             && let Err(e) = r.record_frame(f, wall)
         {
             self.failed(&e);
-        }
-    }
-
-    /// A drain of `topic` took `received` samples: as many as a recorder's buffer holds means
-    /// the buffer was full, and samples before them may be lost (the recorder's own).
-    pub fn handle_drained(&mut self, topic: Topic, received: usize) {
-        if let Some(r) = &mut self.recording {
-            r.end_drain(topic, received);
         }
     }
 
@@ -228,14 +311,24 @@ impl<W: Write + Seek> RecorderCore<W> {
 
 impl<W: Write + Seek> Core for RecorderCore<W> {
     fn inputs(&self) -> &'static [Topic] {
-        &RECORDED_TOPICS
+        &RECORDER_INPUTS
     }
 
     fn outputs(&self) -> &'static [Topic] {
-        &[]
+        &[Topic::RecorderProgress]
     }
 
     fn handle_message(&mut self, message: &Message, now: Nanos) {
+        self.drained[message.topic() as usize] += 1;
+        if let Some(log) = &mut self.run_log
+            && let Some(line) = run_log_line(message, self.wall_offset_ns)
+        {
+            let _ = writeln!(log, "{line}");
+        }
+        if let Message::CanFrame(f) = message {
+            self.handle_can_frame(f, now);
+            return;
+        }
         let wall = self.wall(now);
         if let Some(r) = &mut self.recording
             && let Err(e) = r.record(message, wall)
@@ -259,6 +352,9 @@ impl<W: Write + Seek> Core for RecorderCore<W> {
     }
 
     fn handle_timeout(&mut self, now: Nanos) {
+        if self.next_drain.is_none_or(|t| now >= t) {
+            self.end_drain(now);
+        }
         if self.done_at.is_some_and(|t| now >= t + AFTER_DONE_NS) {
             self.ending(RecorderEnd::RunDone);
         } else if !self.link_lost
@@ -274,12 +370,8 @@ impl<W: Write + Seek> Core for RecorderCore<W> {
         if self.end.is_some() {
             return None;
         }
-        match (self.done_at, self.last_status) {
-            (Some(d), _) => Some(d + AFTER_DONE_NS),
-            (None, Some(_)) if self.link_lost => None,
-            (None, Some(s)) => Some(s + SUPERVISOR_SILENT_NS),
-            (None, None) => None,
-        }
+        let drain = self.next_drain.unwrap_or(0);
+        Some(self.ends_at().map_or(drain, |e| e.min(drain)))
     }
 
     fn poll_output(&mut self) -> Option<Output> {

@@ -24,8 +24,8 @@ pub mod replay;
 mod writing;
 
 pub use crate::core::{
-    AFTER_DONE_NS, RECORDED_TOPICS, RecorderCore, RecorderEnd, SUPERVISOR_SILENT_NS, ended_text,
-    run_log_line,
+    AFTER_DONE_NS, DRAIN_EVERY_NS, RECORDED_TOPICS, RECORDER_INPUTS, RUN_LOG_FLUSH_NS,
+    RecorderCore, RecorderEnd, SUPERVISOR_SILENT_NS, ended_text, run_log_line,
 };
 pub use reading::{ReadError, Reading, RecordedMessage};
 pub use writing::{

@@ -100,6 +100,21 @@ impl<C: ?Sized, F: FnMut(&Message)> Wake<C> for InboxWake<'_, F> {
     }
 }
 
+/// A process woken by its core's timer alone (a visitor draining its subscriptions on its
+/// core's period: the recorder). It sleeps to the timer's absolute time.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TimerWake;
+
+impl<C: ?Sized> Wake<C> for TimerWake {
+    fn idle(&self) -> Duration {
+        IDLE
+    }
+
+    fn wait(&mut self, _core: &C, until: Nanos, _deadline: bool) {
+        crate::sleep_until(until);
+    }
+}
+
 /// Runs a core woken by its inbox until it ends or the process is asked to terminate
 /// ([`drive`] with an [`InboxWake`]): `published` is called
 /// after each publication (to ring whoever consumes it). Returns how the core ended
@@ -289,8 +304,33 @@ pub fn drive_on_bus<C: Core, W: Wake<C>, B: Frames>(
     wake: &mut W,
     bus: &mut B,
 ) -> Result<Exit, RuntimeError> {
+    let ports = Ports::of(&shell.rt, core)?;
+    run(shell, ports, core, wake, bus)
+}
+
+/// [`drive`] on `ports` opened before the core was made (a recorder listens before it makes
+/// its file, so that a launcher waiting for the file knows it is listening).
+///
+/// # Errors
+/// A port cannot be used.
+pub fn drive_opened<C: Core>(
+    shell: &mut Shell,
+    ports: Ports,
+    core: &mut C,
+    wake: &mut impl Wake<C>,
+) -> Result<Exit, RuntimeError> {
+    run(shell, ports, core, wake, &mut NoBus)
+}
+
+fn run<C: Core, W: Wake<C>, B: Frames>(
+    shell: &mut Shell,
+    ports: Ports,
+    core: &mut C,
+    wake: &mut W,
+    bus: &mut B,
+) -> Result<Exit, RuntimeError> {
     let mut hands = Hands {
-        ports: Ports::of(&shell.rt, core)?,
+        ports,
         shell,
         wake,
         bus,

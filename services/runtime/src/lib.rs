@@ -768,6 +768,16 @@ pub fn monotonic_ns() -> u64 {
     })
 }
 
+/// The wall clock (UTC, ns since 1970) minus CLOCK_MONOTONIC, now: what turns a message's
+/// monotonic time into the wall clock's.
+#[must_use]
+pub fn wall_offset_ns() -> i128 {
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| i128::try_from(d.as_nanos()).unwrap_or(0));
+    wall - i128::from(monotonic_ns())
+}
+
 /// Sleeps until `deadline_ns` on CLOCK_MONOTONIC (absolute: neither drifts nor rounds like a
 /// relative sleep); not at all if it has passed. An interrupted sleep (a signal) wakes early.
 pub fn sleep_until(deadline_ns: u64) {

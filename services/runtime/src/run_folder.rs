@@ -97,6 +97,24 @@ pub fn utc_stamp(unix_s: i64) -> String {
     )
 }
 
+/// The files of the run's folder `dir` (`run-files/`), sorted by name: what a recording
+/// attaches (none if the folder is not there; a file that cannot be read is left out).
+#[must_use]
+pub fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.path().is_file())
+        .filter_map(|e| {
+            let data = std::fs::read(e.path()).ok()?;
+            Some((e.file_name().to_string_lossy().into_owned(), data))
+        })
+        .collect();
+    files.sort();
+    files
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -242,9 +242,10 @@ pub struct Shell {
     log: Publisher<ipc::Service, shared_types::LogLine, ()>,
     /// What its core was handed, for recorders (`journal`): a replay's script.
     pub journal: cores::journal::Journal,
-    journal_out: Publisher<ipc::Service, shared_types::JournalBatch, ()>,
-    /// Its start (kept while it lives: a sample goes with its publisher's memory).
-    _start: Publisher<ipc::Service, shared_types::ProcessStart, ()>,
+    journal_out: Option<Publisher<ipc::Service, shared_types::JournalBatch, ()>>,
+    /// Its start (kept while it lives: a sample goes with its publisher's memory); a
+    /// visitor has none.
+    _start: Option<Publisher<ipc::Service, shared_types::ProcessStart, ()>>,
     /// When it started (CLOCK_MONOTONIC): the time a core that takes one is made with.
     started_ns: u64,
 }
@@ -320,15 +321,40 @@ impl Shell {
         prefix: &str,
         beats: Beats,
     ) -> Result<Self, StartError> {
-        let supervisor = SupervisorLink::from_env()?;
-        let journal_on = journal_on()?;
+        Self::open(claim, name, prefix, beats, false)
+    }
+
+    /// The shell of a visitor of the system `prefix` (the recorder: `tool-*`, not one of its
+    /// processes): no heartbeat, no journal, no start for a replay to build from; its log
+    /// lines published as a process's are.
+    pub fn visit(claim: crate::claim::Claim, name: &str, prefix: &str) -> Result<Self, StartError> {
+        Self::open(claim, name, prefix, Beats::None, true)
+    }
+
+    fn open(
+        claim: crate::claim::Claim,
+        name: &str,
+        prefix: &str,
+        beats: Beats,
+        visitor: bool,
+    ) -> Result<Self, StartError> {
+        let supervisor = if visitor {
+            None
+        } else {
+            SupervisorLink::from_env()?
+        };
+        let journal_on = !visitor && journal_on()?;
         let rt = Runtime::new(name, prefix)?;
         let beacon = match beats {
             Beats::Periodic => Beacon::new(&rt, name, HEARTBEAT_PERIOD)?,
             Beats::None => Beacon::silent(name),
         };
         let log = rt.publisher(shared_types::LOG)?;
-        let journal_out = rt.publisher(shared_types::JOURNAL)?;
+        let journal_out = if visitor {
+            None
+        } else {
+            Some(rt.publisher(shared_types::JOURNAL)?)
+        };
         init_logging();
         let started_ns = monotonic_ns();
         let pid = std::process::id();
@@ -345,8 +371,13 @@ impl Shell {
             }),
             &args,
         );
-        let start_out = rt.publisher(shared_types::PROCESS_STARTS)?;
-        let _ = start_out.send_copy(start);
+        let start_out = if visitor {
+            None
+        } else {
+            let out = rt.publisher(shared_types::PROCESS_STARTS)?;
+            let _ = out.send_copy(start);
+            Some(out)
+        };
         Ok(Self {
             rt,
             beacon,
@@ -381,7 +412,9 @@ impl Shell {
     /// that cannot be published is lost, never the process; its number shows the gap.
     pub fn publish_journal(&mut self) {
         while let Some(batch) = self.journal.poll_batch() {
-            let _ = self.journal_out.send_copy(batch);
+            if let Some(out) = &self.journal_out {
+                let _ = out.send_copy(batch);
+            }
         }
     }
 
@@ -424,7 +457,9 @@ impl Shell {
     pub fn finish(&mut self, status: &Status, summary: &[String]) {
         self.beacon.publish(status);
         for batch in self.journal.flush() {
-            let _ = self.journal_out.send_copy(batch);
+            if let Some(out) = &self.journal_out {
+                let _ = out.send_copy(batch);
+            }
         }
         let lost = self.journal.lost_batches();
         if lost > 0 {
@@ -465,14 +500,12 @@ macro_rules! any_port {
                     crate::SubscriberWithSenders::open(rt, shared_types::$topic, depth)?,
                     Keep(None),
                 ),)*
-                Topic::CanBus => return Ok(None),
             }))
         }
 
         fn publisher(rt: &Runtime, topic: Topic) -> Result<Option<AnyPublisher>, RuntimeError> {
             Ok(Some(match topic {
                 $(Topic::$variant => AnyPublisher::$variant(rt.publisher(shared_types::$topic)?),)*
-                Topic::CanBus => return Ok(None),
             }))
         }
 
@@ -572,6 +605,7 @@ any_port! {
     LinkStatus / LinkStatus(shared_types::LinkStatus) = LINK_STATUS, |_: &mut Keep<_>, m| Message::LinkStatus(m);
     RemoteRequests / RemoteRequest(shared_types::RemoteRequest) = REMOTE_REQUESTS, |_: &mut Keep<_>, m| Message::RemoteRequest(m);
     RemoteResponses / RemoteResponse(shared_types::RemoteResponse) = REMOTE_RESPONSES, |_: &mut Keep<_>, m| Message::RemoteResponse(Box::new(m));
+    CanBus / CanFrame(shared_types::CanFrame) = CAN_BUS, |_: &mut Keep<_>, m| Message::CanFrame(m);
 }
 
 /// Every message of some topics, from one runtime's services to another's: the tunnel's
@@ -706,8 +740,19 @@ impl Ports {
 
     /// Opens the ports of `core`'s topics.
     pub fn of(rt: &Runtime, core: &dyn Core) -> Result<Self, RuntimeError> {
-        let mut ports = Self::subscribing(rt, core.inputs(), Depth::Control)?;
-        for &t in core.outputs() {
+        Self::open(rt, core.inputs(), core.outputs(), Depth::Control)
+    }
+
+    /// Subscriptions to `inputs`, buffering as `depth` says, and publishers on `outputs`
+    /// (before the core that uses them is made).
+    pub fn open(
+        rt: &Runtime,
+        inputs: &[Topic],
+        outputs: &[Topic],
+        depth: Depth,
+    ) -> Result<Self, RuntimeError> {
+        let mut ports = Self::subscribing(rt, inputs, depth)?;
+        for &t in outputs {
             ports.outputs.extend(publisher(rt, t)?);
         }
         Ok(ports)

@@ -471,14 +471,14 @@ pub fn write_message(m: &Message, out: &mut String) {
         Message::LinkStatus(x) => x.write_json(out),
         Message::RemoteRequest(x) => x.write_json(out),
         Message::RemoteResponse(x) => x.write_json(out),
+        Message::CanFrame(x) => x.write_json(out),
     }
 }
 
-/// A message of `topic` from its JSON (the emulated bus's frames are no [`Message`]: read
-/// them with [`CanFrame::read_json`]).
+/// A message of `topic` from its JSON.
 ///
 /// # Errors
-/// It is not the JSON of that topic's message, or the topic is the bus's.
+/// It is not the JSON of that topic's message.
 pub fn read_message(topic: Topic, v: &Value) -> Result<Message, JsonError> {
     use std::sync::Arc;
     Ok(match topic {
@@ -514,11 +514,7 @@ pub fn read_message(topic: Topic, v: &Value) -> Result<Message, JsonError> {
         Topic::LinkStatus => Message::LinkStatus(LinkStatus::read_json(v)?),
         Topic::RemoteRequests => Message::RemoteRequest(RemoteRequest::read_json(v)?),
         Topic::RemoteResponses => Message::RemoteResponse(Box::new(RemoteResponse::read_json(v)?)),
-        Topic::CanBus => {
-            return Err(JsonError::new(
-                "the bus's frames are no message of a process core",
-            ));
-        }
+        Topic::CanBus => Message::CanFrame(CanFrame::read_json(v)?),
     })
 }
 

@@ -496,6 +496,9 @@ pub enum Message {
     LinkStatus(LinkStatus),
     RemoteRequest(RemoteRequest),
     RemoteResponse(Box<RemoteResponse>),
+    /// A frame of the emulated bus, as a recorder takes it (the bus's own ends read it as
+    /// frames: `can_bus`).
+    CanFrame(CanFrame),
 }
 
 /// `value` in `slot`'s allocation when nobody else holds it (no allocation), else in a new
@@ -537,6 +540,7 @@ impl Message {
             Self::LinkStatus(_) => Topic::LinkStatus,
             Self::RemoteRequest(_) => Topic::RemoteRequests,
             Self::RemoteResponse(_) => Topic::RemoteResponses,
+            Self::CanFrame(_) => Topic::CanBus,
         }
     }
 

@@ -233,12 +233,12 @@ fn what_is_no_recording_of_this_system_is_told_so() {
 fn the_recorder_ends_after_the_runs_done_or_when_the_supervisor_is_gone() {
     let mut c = core();
     assert_eq!(
-        c.poll_timeout(),
+        c.ends_at(),
         None,
         "waits for the system as long as it takes"
     );
     c.handle_message(&status(SafetyState::Running), 10 * MS);
-    assert_eq!(c.poll_timeout(), Some(10 * MS + SUPERVISOR_SILENT_NS));
+    assert_eq!(c.ends_at(), Some(10 * MS + SUPERVISOR_SILENT_NS));
     c.handle_message(&status(SafetyState::Done), 20 * MS);
     c.handle_timeout(20 * MS + AFTER_DONE_NS - 1);
     assert!(c.end().is_none(), "the last words still come");
@@ -267,13 +267,13 @@ fn a_remote_recorder_marks_the_links_gaps_and_waits_for_the_link_rather_than_end
     c.handle_message(&link(LinkState::Up, 0), 0);
     c.handle_message(&status(SafetyState::Running), 10 * MS);
     c.handle_message(&link(LinkState::Lost, 500 * MS), 500 * MS);
-    assert_eq!(c.poll_timeout(), None, "no end while the link is lost");
+    assert_eq!(c.ends_at(), None, "no end while the link is lost");
     c.handle_timeout(10 * MS + 10 * SUPERVISOR_SILENT_NS);
     assert!(c.end().is_none(), "the supervisor's silence is the link's");
     let back = 10 * MS + 10 * SUPERVISOR_SILENT_NS;
     c.handle_message(&link(LinkState::Up, back), back);
     assert_eq!(
-        c.poll_timeout(),
+        c.ends_at(),
         Some(back + SUPERVISOR_SILENT_NS),
         "the silence counted again from the link's return"
     );
@@ -374,13 +374,87 @@ fn run_log_lines_carry_the_wall_time_level_and_who_said_it() {
 }
 
 #[test]
-fn the_recorder_takes_every_topic_of_a_core_but_the_bus() {
+fn the_recorder_takes_every_topic_of_a_core_and_the_bus() {
     let mut expected: Vec<Topic> = Topic::ALL
         .into_iter()
         .filter(|t| !matches!(t, Topic::CanBus))
         .collect();
-    let mut taken = RECORDED_TOPICS.to_vec();
+    let mut recorded = RECORDED_TOPICS.to_vec();
     expected.sort_unstable();
+    recorded.sort_unstable();
+    assert_eq!(recorded, expected);
+    let mut taken = RECORDER_INPUTS.to_vec();
     taken.sort_unstable();
-    assert_eq!(taken, expected);
+    let mut all = Topic::ALL.to_vec();
+    all.sort_unstable();
+    assert_eq!(taken, all);
+}
+
+/// A log that keeps what was written and how often it was flushed.
+#[derive(Clone, Default)]
+struct Kept(std::rc::Rc<std::cell::RefCell<(Vec<u8>, usize)>>);
+
+impl std::io::Write for Kept {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.borrow_mut().0.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.0.borrow_mut().1 += 1;
+        Ok(())
+    }
+}
+
+/// Its own period: each drain ends on its timer with the progress (the newest cycle it holds,
+/// its pid), run.log has the log lines as they came and is flushed every 100 ms, and a drain
+/// that took a full buffer's worth of a topic is the recorder's own loss.
+#[test]
+fn the_recorder_drains_on_its_period_and_says_how_far_it_has_recorded() {
+    let log = Kept::default();
+    let mut c = core()
+        .with_run_log(Box::new(log.clone()))
+        .publishing_progress(42);
+    assert_eq!(
+        c.poll_timeout(),
+        Some(0),
+        "the first drain at the first wake-up"
+    );
+    c.handle_message(&truth(7), 0);
+    let line = shared_types::LogLine {
+        time_ns: 0,
+        level: cores::Level::Warn.code(),
+        name: text_field("observer"),
+        text: text_field("camera late"),
+    };
+    c.handle_message(&Message::Log(Box::new(line)), 0);
+    c.handle_timeout(0);
+    let progress: Vec<Output> = std::iter::from_fn(|| c.poll_output()).collect();
+    assert!(
+        matches!(
+            progress.as_slice(),
+            [Output::Publish(Message::RecorderProgress(p))] if p.cycle == 7 && p.pid == 42
+        ),
+        "{progress:?}"
+    );
+    assert_eq!(c.poll_timeout(), Some(DRAIN_EVERY_NS));
+    let (text, flushes) = log.0.borrow().clone();
+    assert!(
+        String::from_utf8(text)
+            .unwrap()
+            .ends_with("warn  observer: camera late\n")
+    );
+    assert_eq!(flushes, 1);
+    c.handle_timeout(DRAIN_EVERY_NS);
+    assert_eq!(log.0.borrow().1, 1, "not again before 100 ms");
+    c.handle_timeout(RUN_LOG_FLUSH_NS);
+    assert_eq!(log.0.borrow().1, 2);
+    // a drain of the truth's whole buffer: the recorder may have lost some
+    let depth = Topic::Truth.spec().recorder_buffer;
+    for k in 0..depth {
+        c.handle_message(&truth(8 + k as u64), RUN_LOG_FLUSH_NS + 1);
+    }
+    c.handle_timeout(RUN_LOG_FLUSH_NS + DRAIN_EVERY_NS);
+    let full: u64 = c.stats().unwrap().full_drains.values().sum();
+    assert_eq!(full, 1, "one drain took the truth's whole buffer");
 }

@@ -314,8 +314,18 @@ fn every_topic_has_a_schema_its_messages_meet() {
             });
             t
         })),
+        Message::CanFrame(crate::CanFrame {
+            sender: 3,
+            id: 0x081,
+            len: 8,
+            data: {
+                let mut d = [0; 64];
+                d[..8].copy_from_slice(&[1, 2, 3, 4, 5, 6, 7, 8]);
+                d
+            },
+        }),
     ];
-    let mut covered: Vec<Topic> = vec![Topic::MuscleSensors, Topic::CanBus];
+    let mut covered: Vec<Topic> = vec![Topic::MuscleSensors];
     for m in &messages {
         let topic = m.topic();
         covered.push(topic);
