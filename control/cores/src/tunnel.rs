@@ -23,9 +23,27 @@ use crate::{Core, Level, Log, MS, Nanos, Outbox, Output, Status};
 /// The name of the robot's tunnel (its node and its heartbeat): a visitor of the system.
 pub const ROBOT_TUNNEL: &str = "tool-tunnel";
 
+/// How often the robot's tunnel beats (its heartbeat is what tells a remote host its link is
+/// up).
+pub const HEARTBEAT_EVERY_NS: Nanos = 100 * MS;
+
 /// A remote host takes its link as lost when the robot's tunnel has been silent this long
-/// (its heartbeat comes every 100 ms).
-pub const LOST_AFTER_NS: Nanos = 500 * MS;
+/// (five of its heartbeats).
+pub const LOST_AFTER_NS: Nanos = 5 * HEARTBEAT_EVERY_NS;
+
+/// How often the tunnel looks for services that appeared or went (both hosts').
+pub const DISCOVER_EVERY_NS: Nanos = 100 * MS;
+
+/// How long the supervisor has to answer a request from a remote host.
+pub const ANSWER_WITHIN_NS: Nanos = 2_000 * MS;
+
+/// Keep-alive messages per lease: a link is declared dead after a lease without any.
+pub const KEEP_ALIVES_PER_LEASE: u32 = 4;
+
+/// How the robot's tunnel retries a remote host it cannot reach: the first retry after
+/// 250 ms, doubling, at most every second; never giving up.
+pub const RETRY_FIRST_MS: u64 = 250;
+pub const RETRY_MAX_MS: u64 = 1_000;
 
 /// How often a remote host's tunnel says the state of its link.
 pub const STATUS_EVERY_NS: Nanos = 100 * MS;
@@ -170,6 +188,41 @@ fn host_name(file: &Path, field: &str, name: &str) -> Result<String, FileError> 
 }
 
 impl TunnelConfig {
+    /// The link's policy as Zenoh settings (key, JSON5 value) over whatever the file's own
+    /// Zenoh configuration says, for the robot's side (`robot`) or a remote host's: a peer
+    /// with no scouting (a tunnel meets only the hosts its file names); the robot connects
+    /// and listens on nothing, a remote host listens and connects to nothing; the lease and
+    /// its keep-alives; the robot starts whether or not a remote host is there and keeps
+    /// trying.
+    #[must_use]
+    pub fn zenoh_settings(&self, robot: bool) -> Vec<(&'static str, String)> {
+        let (connect, listen) = if robot {
+            (json5_list(&self.connect), "[]".to_owned())
+        } else {
+            ("[]".to_owned(), json5_list(&self.listen))
+        };
+        vec![
+            ("mode", "\"peer\"".to_owned()),
+            ("scouting/multicast/enabled", "false".to_owned()),
+            ("scouting/gossip/enabled", "false".to_owned()),
+            ("transport/link/tx/lease", self.lease_ms.to_string()),
+            (
+                "transport/link/tx/keep_alive",
+                KEEP_ALIVES_PER_LEASE.to_string(),
+            ),
+            ("connect/endpoints", connect),
+            ("listen/endpoints", listen),
+            ("connect/timeout_ms", "-1".to_owned()),
+            ("connect/exit_on_failure", "false".to_owned()),
+            (
+                "connect/retry",
+                format!(
+                    "{{period_init_ms: {RETRY_FIRST_MS}, period_max_ms: {RETRY_MAX_MS}, period_increase_factor: 2}}"
+                ),
+            ),
+        ]
+    }
+
     /// Reads and checks a tunnel file.
     ///
     /// # Errors
@@ -413,6 +466,15 @@ impl RequestRelay {
     pub fn poll_output(&mut self) -> Option<RelayOutput> {
         self.out.pop_front()
     }
+}
+
+/// A JSON5 list of strings.
+fn json5_list(v: &[String]) -> String {
+    let quoted: Vec<String> = v
+        .iter()
+        .map(|s| format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\"")))
+        .collect();
+    format!("[{}]", quoted.join(","))
 }
 
 /// Text that came over the network, made safe to print (control characters replaced).

@@ -16,7 +16,10 @@ use std::time::Duration;
 
 use anyhow::{Context, anyhow};
 use clap::{Parser, Subcommand};
-use cores::tunnel::{LinkWatch, ROBOT_TUNNEL, RelayOutput, RequestRelay, TunnelConfig};
+use cores::tunnel::{
+    ANSWER_WITHIN_NS, DISCOVER_EVERY_NS, HEARTBEAT_EVERY_NS, LinkWatch, ROBOT_TUNNEL, RelayOutput,
+    RequestRelay, TunnelConfig,
+};
 use cores::{Core, Output, Status};
 use exit_status::OrBadInput as _;
 use iceoryx2::prelude::*;
@@ -62,15 +65,10 @@ struct SideArgs {
     poll_ms: u64,
 }
 
-/// How often the tunnel looks for services that appeared or went (both hosts').
-const DISCOVER_EVERY_NS: u64 = 100_000_000;
-/// How long the supervisor has to answer a request from a remote host.
-const ANSWER_WITHIN: Duration = Duration::from_secs(2);
-
 type ZenohTunnel = Link<ipc::Service, Tunnel<ZenohCarrier>>;
 
-/// The Zenoh session of one side: its endpoints and nothing else (no scouting: a tunnel
-/// meets only the hosts its file names).
+/// The Zenoh session of one side: the file's own Zenoh configuration, if it names one, under
+/// the link's policy (`TunnelConfig::zenoh_settings`).
 fn zenoh_config(config: &TunnelConfig, robot: bool) -> anyhow::Result<zenoh::Config> {
     let mut z = match &config.zenoh_config {
         Some(path) => zenoh::Config::from_file(path)
@@ -78,51 +76,12 @@ fn zenoh_config(config: &TunnelConfig, robot: bool) -> anyhow::Result<zenoh::Con
             .bad_input()?,
         None => zenoh::Config::default(),
     };
-    let list = |v: &[String]| serde_json_list(v);
-    let settings = [
-        ("mode", "\"peer\"".to_owned()),
-        ("scouting/multicast/enabled", "false".to_owned()),
-        ("scouting/gossip/enabled", "false".to_owned()),
-        ("transport/link/tx/lease", config.lease_ms.to_string()),
-        ("transport/link/tx/keep_alive", "4".to_owned()),
-        (
-            "connect/endpoints",
-            if robot {
-                list(&config.connect)
-            } else {
-                "[]".to_owned()
-            },
-        ),
-        (
-            "listen/endpoints",
-            if robot {
-                "[]".to_owned()
-            } else {
-                list(&config.listen)
-            },
-        ),
-        // the robot starts whether or not a remote host is there, and keeps trying
-        ("connect/timeout_ms", "-1".to_owned()),
-        ("connect/exit_on_failure", "false".to_owned()),
-        (
-            "connect/retry",
-            "{period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2}".to_owned(),
-        ),
-    ];
-    for (key, value) in settings {
+    for (key, value) in config.zenoh_settings(robot) {
         z.insert_json5(key, &value)
             .map_err(|e| anyhow!("the Zenoh setting {key} = {value}: {e}"))
             .bad_input()?;
     }
     Ok(z)
-}
-
-fn serde_json_list(v: &[String]) -> String {
-    let quoted: Vec<String> = v
-        .iter()
-        .map(|s| format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\"")))
-        .collect();
-    format!("[{}]", quoted.join(","))
 }
 
 /// The tunnel over `session`: the `anthrob/link/` services only.
@@ -197,7 +156,7 @@ fn robot(args: &SideArgs, config: &TunnelConfig) -> anyhow::Result<()> {
     let requests = rt.subscriber(REMOTE_REQUESTS)?;
     let responses = rt.publisher(REMOTE_RESPONSES)?;
     let commander = Commander::new(&args.prefix, &format!("{ROBOT_TUNNEL}-command"))?;
-    let mut beacon = Beacon::new(&rt, ROBOT_TUNNEL, Duration::from_millis(100))?;
+    let mut beacon = Beacon::new(&rt, ROBOT_TUNNEL, Duration::from_nanos(HEARTBEAT_EVERY_NS))?;
     let session = zenoh::open(zenoh_config(config, true)?)
         .wait()
         .map_err(|e| anyhow!("opening the Zenoh session: {e}"))
@@ -245,10 +204,12 @@ fn robot(args: &SideArgs, config: &TunnelConfig) -> anyhow::Result<()> {
         }
         while let Some(o) = relay.poll_output() {
             match o {
-                RelayOutput::Forward(request) => match commander.begin(request, ANSWER_WITHIN) {
-                    Ok(p) => pending = Some(p),
-                    Err(e) => relay.handle_answer(Err(e.to_string())),
-                },
+                RelayOutput::Forward(request) => {
+                    match commander.begin(request, Duration::from_nanos(ANSWER_WITHIN_NS)) {
+                        Ok(p) => pending = Some(p),
+                        Err(e) => relay.handle_answer(Err(e.to_string())),
+                    }
+                }
                 RelayOutput::Respond(r) => {
                     let _ = responses.send_copy(*r);
                 }

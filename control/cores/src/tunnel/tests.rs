@@ -53,6 +53,44 @@ fn the_file_gives_the_default_topics_without_the_1khz_sensors_and_commands() {
     );
 }
 
+/// The link's policy: the robot connects to the file's hosts and listens on nothing, a remote
+/// host the other way round; neither scouts; the lease is the file's and a link dead after it;
+/// the robot never gives up on a host it cannot reach. A name with quotes stays one string.
+#[test]
+fn the_link_policy_is_the_files_endpoints_and_lease_without_scouting() {
+    let c = config();
+    let robot: std::collections::BTreeMap<&str, String> =
+        c.zenoh_settings(true).into_iter().collect();
+    let remote: std::collections::BTreeMap<&str, String> =
+        c.zenoh_settings(false).into_iter().collect();
+    assert_eq!(robot["connect/endpoints"], r#"["tcp/10.77.0.2:7447"]"#);
+    assert_eq!(robot["listen/endpoints"], "[]");
+    assert_eq!(remote["connect/endpoints"], "[]");
+    assert_eq!(remote["listen/endpoints"], r#"["tcp/10.77.0.2:7447"]"#);
+    for side in [&robot, &remote] {
+        assert_eq!(side["mode"], r#""peer""#);
+        assert_eq!(side["scouting/multicast/enabled"], "false");
+        assert_eq!(side["scouting/gossip/enabled"], "false");
+        assert_eq!(side["transport/link/tx/lease"], "1000");
+        assert_eq!(side["transport/link/tx/keep_alive"], "4");
+        assert_eq!(side["connect/timeout_ms"], "-1");
+        assert_eq!(side["connect/exit_on_failure"], "false");
+    }
+    assert!(robot["connect/retry"].contains("period_init_ms: 250"));
+    assert!(robot["connect/retry"].contains("period_max_ms: 1000"));
+    let odd = TunnelConfig {
+        connect: vec![r#"tcp/a"b\c:1"#.to_owned()],
+        ..c
+    };
+    assert_eq!(
+        odd.zenoh_settings(true)
+            .into_iter()
+            .find(|(k, _)| *k == "connect/endpoints")
+            .map(|(_, v)| v),
+        Some(r#"["tcp/a\"b\\c:1"]"#.to_owned())
+    );
+}
+
 #[test]
 fn a_wrong_tunnel_file_is_refused_naming_the_field() {
     let e = error(&FILE.replace("\"safe-stop\"", "\"reboot\""));
