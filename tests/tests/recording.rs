@@ -80,6 +80,25 @@ fn recording(prefix: &str, mcap: &Path, mode: &str) -> std::process::Child {
     child
 }
 
+/// A copy of recording `mcap` in folder `dir` with one sample altered by the Python writer
+/// (`tests/recording/alter_sample.py` with `args`: topic, key, field, delta[, key field]).
+fn altered_copy(py: &Path, mcap: &Path, dir: &Path, args: &[&str]) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let alter = Command::new(py)
+        .arg(root().join("tests/recording/alter_sample.py"))
+        .arg(mcap)
+        .arg(dir.join("run.mcap"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        alter.status.success(),
+        "{}",
+        String::from_utf8_lossy(&alter.stderr)
+    );
+    dir.to_owned()
+}
+
 /// What an ended recorder said (its lines on stdout, its warnings and errors on stderr).
 fn said_by(recorder: &mut std::process::Child) -> String {
     let mut text = String::new();
@@ -413,19 +432,11 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
     // one recorded sample altered (by the Python writer): the divergence is found at its
     // cycle, in the output of the gateway that published it, and in that of the node that
     // took it
-    let altered = out.join("altered");
-    std::fs::create_dir_all(&altered).unwrap();
-    let alter = Command::new(&py)
-        .arg(root().join("tests/recording/alter_sample.py"))
-        .arg(&mcap)
-        .arg(altered.join("run.mcap"))
-        .args(["/muscle_sensors", "700", "muscles.3.force_n", "5"])
-        .output()
-        .unwrap();
-    assert!(
-        alter.status.success(),
-        "{}",
-        String::from_utf8_lossy(&alter.stderr)
+    let altered = altered_copy(
+        &py,
+        &mcap,
+        &out.join("altered"),
+        &["/muscle_sensors", "700", "muscles.3.force_n", "5"],
     );
     let (code, said) = replay(&altered);
     assert_eq!(code, Some(1), "{said}");
@@ -440,19 +451,11 @@ fn a_lockstep_run_is_recorded_whole_and_an_independent_mcap_reader_agrees_with_i
         "{said}"
     );
     // one of the supervisor's events altered: its replay finds it
-    let status_altered = out.join("status-altered");
-    std::fs::create_dir_all(&status_altered).unwrap();
-    let alter = Command::new(&py)
-        .arg(root().join("tests/recording/alter_sample.py"))
-        .arg(&mcap)
-        .arg(status_altered.join("run.mcap"))
-        .args(["/supervisor_events", "2", "time_ns", "5", "seq"])
-        .output()
-        .unwrap();
-    assert!(
-        alter.status.success(),
-        "{}",
-        String::from_utf8_lossy(&alter.stderr)
+    let status_altered = altered_copy(
+        &py,
+        &mcap,
+        &out.join("status-altered"),
+        &["/supervisor_events", "2", "time_ns", "5", "seq"],
     );
     let (code, said) = replay_only(&status_altered, "supervisor");
     assert_eq!(code, Some(1), "{said}");
