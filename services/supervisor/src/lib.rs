@@ -310,7 +310,7 @@ pub fn plan(args: &Args) -> anyhow::Result<Option<Plan>> {
     let bins: Vec<PathBuf> = dep
         .processes
         .iter()
-        .map(|p| dep.system.bin_dir.join(&p.binary))
+        .map(|p| dep.system.bin_dir.join(p.binary()))
         .collect();
     let missing: Vec<String> = bins
         .iter()
@@ -328,7 +328,7 @@ pub fn plan(args: &Args) -> anyhow::Result<Option<Plan>> {
         for (p, b) in dep.processes.iter().zip(&bins) {
             println!(
                 "{:<16} ANTHROB_RT=\"{}\" {} {}",
-                p.name,
+                p.name.to_string(),
                 p.realtime.to_env(),
                 b.display(),
                 p.argv().join(" ")

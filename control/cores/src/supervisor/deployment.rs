@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use config_file::FileError;
 use serde::Deserialize;
 use shared_types::realtime::RealtimeSettings;
-use shared_types::{ControllerKind, ProcessKind};
+use shared_types::{ControllerKind, ProcessKind, ProcessName};
 
 use super::RestartPolicy;
 use crate::Mode;
@@ -231,8 +231,9 @@ pub const PLACEHOLDERS: [&str; 14] = [
 /// One process to start.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ProcessSpec {
-    pub name: String,
-    pub binary: String,
+    /// Which process of the system it is (its kind, and its muscle for a muscle node): its
+    /// binary follows.
+    pub name: ProcessName,
     /// Its arguments but the controller's.
     pub args: Vec<String>,
     /// The high-level controller it runs or follows (`--controller`), if it takes one: a
@@ -247,6 +248,12 @@ pub struct ProcessSpec {
 pub const CONTROLLER_FLAG: &str = "--controller";
 
 impl ProcessSpec {
+    /// The binary it runs.
+    #[must_use]
+    pub fn binary(&self) -> &'static str {
+        self.name.kind.binary()
+    }
+
     /// Its command line after the program's name: its arguments, then its controller's.
     #[must_use]
     pub fn argv(&self) -> Vec<String> {
@@ -607,7 +614,22 @@ impl Deployment {
                 let expand = |s: &str, what: String| -> Result<String, FileError> {
                     substitute(s, &v).map_err(|reason| bad(&what, reason))
                 };
-                let name = expand(&p.name, field("name"))?;
+                let text = expand(&p.name, field("name"))?;
+                let name = ProcessName::parse(&text)
+                    .filter(|n| n.kind.binary() == binary)
+                    .ok_or_else(|| {
+                        bad(
+                            &field("name"),
+                            format!(
+                                "`{text}`: not a name of a process `{binary}` runs (`{binary}`{})",
+                                if p.per_muscle {
+                                    ", `{muscle}` after a `-`"
+                                } else {
+                                    ""
+                                }
+                            ),
+                        )
+                    })?;
                 let mut args = Vec::new();
                 for (j, a) in p.args.iter().enumerate() {
                     args.push(expand(a, field(&format!("args[{j}]")))?);
@@ -615,13 +637,12 @@ impl Deployment {
                 args.push("--prefix".into());
                 args.push(system.prefix.clone());
                 if processes.iter().any(|q: &ProcessSpec| q.name == name) {
-                    return Err(bad(&field("name"), format!("`{name}` is started twice")));
+                    return Err(bad(&field("name"), format!("`{text}` is started twice")));
                 }
                 let controller =
                     take_controller(&mut args).map_err(|reason| bad(&field("args"), reason))?;
                 processes.push(ProcessSpec {
                     name,
-                    binary: binary.clone(),
                     args,
                     controller,
                     realtime: RealtimeSettings {
@@ -749,7 +770,7 @@ impl Deployment {
     /// The names of the processes, in start order.
     #[must_use]
     pub fn names(&self) -> Vec<String> {
-        self.processes.iter().map(|p| p.name.clone()).collect()
+        self.processes.iter().map(|p| p.name.to_string()).collect()
     }
 }
 

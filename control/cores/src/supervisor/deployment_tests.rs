@@ -37,9 +37,9 @@ fn the_shipped_deployment_starts_every_process_of_the_full_arm() {
     let node = d
         .processes
         .iter()
-        .find(|p| p.name == "muscle-node-3")
+        .find(|p| p.name == ProcessName::muscle_node(3))
         .unwrap();
-    assert_eq!(node.binary, "muscle-node");
+    assert_eq!(node.binary(), "muscle-node");
     let muscle = node.args.iter().position(|a| a == "--muscle").unwrap();
     assert_eq!(node.args[muscle + 1], "3");
     assert_eq!(node.args[node.args.len() - 2..], ["--prefix", "anthrob"]);
@@ -51,7 +51,7 @@ fn the_shipped_deployment_starts_every_process_of_the_full_arm() {
             let name = format!("muscle-node-{i}");
             d.processes
                 .iter()
-                .find(|p| p.name == name)
+                .find(|p| p.name.to_string() == name)
                 .unwrap()
                 .realtime
                 .cpu
@@ -69,7 +69,7 @@ fn the_shipped_deployment_starts_every_process_of_the_full_arm() {
         Some(1)
     );
     let gw = d.processes.iter().find(|p| p.completes_run).unwrap();
-    assert_eq!(gw.name, "can-gateway");
+    assert_eq!(gw.name, ProcessName::of(ProcessKind::Gateway));
     assert!(gw.args.contains(&"15000".to_owned()));
 }
 
@@ -296,7 +296,11 @@ fn the_streams_supervision_reaches_the_processes_and_bad_thresholds_are_refused(
     assert_eq!(d.supervision.sensors, E2eConfig::SENSORS);
     assert_eq!(d.supervision.commands, E2eConfig::COMMANDS);
     let arg_after = |name: &str, flag: &str| -> String {
-        let p = d.processes.iter().find(|p| p.name == name).unwrap();
+        let p = d
+            .processes
+            .iter()
+            .find(|p| p.name.to_string() == name)
+            .unwrap();
         let i = p.args.iter().position(|a| a == flag).unwrap();
         p.args[i + 1].clone()
     };
@@ -384,7 +388,7 @@ fn a_runs_files_are_fixed_in_its_folder_and_its_processes_read_the_copies() {
     let controller = pinned
         .processes
         .iter()
-        .find(|p| p.name == "controller")
+        .find(|p| p.name == ProcessName::of(ProcessKind::Controller))
         .unwrap();
     let after = |flag: &str| {
         let i = controller.args.iter().position(|a| a == flag).unwrap();

@@ -293,7 +293,11 @@ impl SupervisorCore {
     /// A supervisor that starts every process of `config` now.
     #[must_use]
     pub fn new(config: SupervisorConfig, now: Nanos) -> Self {
-        let names: Vec<String> = config.processes.iter().map(|p| p.name.clone()).collect();
+        let names: Vec<String> = config
+            .processes
+            .iter()
+            .map(|p| p.name.to_string())
+            .collect();
         let n = names.len();
         let mut core = Self {
             table: ProcessTable::new(&names, config.stall_after_ns),
@@ -637,7 +641,7 @@ impl SupervisorCore {
         self.processes[index].started_before = true;
         let why = format!(
             "cannot start {name} ({}): {}",
-            self.config.processes[index].binary,
+            self.config.processes[index].binary(),
             std::io::Error::from_raw_os_error(errno)
         );
         if self.machine.state() == SafetyState::Init || !self.config.processes[index].restart {
@@ -800,7 +804,7 @@ impl SupervisorCore {
                 .config
                 .processes
                 .iter()
-                .any(|p| p.completes_run && p.name == beat.name())
+                .any(|p| p.completes_run && ProcessName::parse(beat.name()) == Some(p.name))
         {
             self.end(Ending::Completed, now);
             return;
@@ -953,7 +957,7 @@ impl SupervisorCore {
                 continue;
             };
             *c = to;
-            if p.name == "controller" && self.processes[i].running {
+            if p.name.kind == ProcessKind::Controller && self.processes[i].running {
                 self.processes[i].switching = true;
                 self.out.push(Output::Signal(i, Signal::Term));
             }

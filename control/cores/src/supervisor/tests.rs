@@ -5,8 +5,7 @@ use crate::testing::drain;
 
 fn spec(name: &str, restart: bool, completes_run: bool) -> ProcessSpec {
     ProcessSpec {
-        name: name.to_owned(),
-        binary: name.to_owned(),
+        name: ProcessName::parse(name).unwrap(),
         args: Vec::new(),
         controller: (name == "controller" || name.starts_with("muscle-node"))
             .then_some(ControllerKind::AdJfmf),

@@ -241,10 +241,10 @@ impl<'a> World<'a> {
             .processes
             .iter()
             .map(|p| Process {
-                name: ProcessName::parse(&p.name).expect("the deployment's names are processes"),
+                name: p.name,
                 slot: None,
                 pid: 0,
-                beats: Heartbeats::new(&p.name, 0, HEARTBEAT_PERIOD_NS),
+                beats: Heartbeats::new(&p.name.to_string(), 0, HEARTBEAT_PERIOD_NS),
                 hung_until: 0,
                 busy_until: 0,
                 inbox: VecDeque::with_capacity(64),
