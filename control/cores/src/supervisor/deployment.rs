@@ -621,12 +621,8 @@ impl Deployment {
                         bad(
                             &field("name"),
                             format!(
-                                "`{text}`: not a name of a process `{binary}` runs (`{binary}`{})",
-                                if p.per_muscle {
-                                    ", `{muscle}` after a `-`"
-                                } else {
-                                    ""
-                                }
+                                "`{text}`: `{binary}` runs the process named `{binary}{}`",
+                                if p.per_muscle { "-{muscle}" } else { "" }
                             ),
                         )
                     })?;

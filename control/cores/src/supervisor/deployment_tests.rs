@@ -245,6 +245,13 @@ fn bad_deployments_name_the_problem() {
             base.replace("name = \"observer\"", "name = \"sim\""),
             "started twice",
         ),
+        (
+            base.replace(
+                "name = \"observer\"",
+                "name = \"observer\"\nbinary = \"planner\"",
+            ),
+            "`process[2].name`: `observer`: `planner` runs the process named `planner`",
+        ),
     ];
     for (text, needle) in cases {
         assert_ne!(text, base, "the mutation for `{needle}` changed nothing");
