@@ -10,8 +10,8 @@ use std::collections::VecDeque;
 
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use shared_types::{
-    BusStatus, Command, ControlRequest, ControlResponse, ControllerKind, Heartbeat, JointState,
-    LinkState, LinkStatus, MAX_MUSCLES, MAX_PROCESSES, MuscleCommand, MuscleReferences,
+    BusStatus, Command, ControlRequest, ControlResponse, ControllerKind, EventKind, Heartbeat,
+    JointState, LinkState, LinkStatus, MAX_MUSCLES, MAX_PROCESSES, MuscleCommand, MuscleReferences,
     MuscleSensors, ProcessState, Reference, SafetyState, SupervisorEvent, SupervisorStatus,
     field_text,
 };
@@ -196,7 +196,62 @@ pub struct LogLine {
     pub time_ns: u64,
     /// True for the supervisor's events, false for what the dashboard saw itself.
     pub from_supervisor: bool,
+    pub weight: Weight,
     pub text: String,
+}
+
+/// How much a line of the event log weighs (its colour): decided from what it is, never from
+/// its words.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Weight {
+    Plain,
+    /// Something to look at: a restart, a stall, a safe stop, a refusal.
+    Notice,
+    /// Something broke: a death, a fault.
+    Alarm,
+}
+
+impl Weight {
+    /// An event of the supervisor's, by its kind and the state after it.
+    #[must_use]
+    pub fn of_event(e: &SupervisorEvent) -> Self {
+        match e.kind() {
+            Ok(EventKind::State) => Self::of_state(e.safety_state),
+            Ok(EventKind::Died) => Self::Alarm,
+            Ok(EventKind::RequestAccepted) => Self::Plain,
+            Ok(
+                EventKind::Restarted
+                | EventKind::Stalled
+                | EventKind::Impostor
+                | EventKind::ForeignPublisher
+                | EventKind::RequestRefused
+                | EventKind::FromProcess
+                | EventKind::SafeStopSignal
+                | EventKind::Silent,
+            )
+            | Err(_) => Self::Notice,
+        }
+    }
+
+    /// The system entering the safety state `code`.
+    #[must_use]
+    pub fn of_state(code: u8) -> Self {
+        match SafetyState::try_from(code) {
+            Ok(SafetyState::Fault) => Self::Alarm,
+            Ok(SafetyState::SafeStop) | Err(_) => Self::Notice,
+            Ok(_) => Self::Plain,
+        }
+    }
+
+    /// A process entering `state`, as the dashboard sees it.
+    #[must_use]
+    pub fn of_process(state: ProcState) -> Self {
+        match state {
+            ProcState::Dead => Self::Alarm,
+            ProcState::Stalled | ProcState::Restarting => Self::Notice,
+            ProcState::Starting | ProcState::Alive | ProcState::Finished => Self::Plain,
+        }
+    }
 }
 
 /// The joint error of one high-level cycle.
@@ -529,13 +584,14 @@ impl Model {
 
     // ---- updates
 
-    fn log(&mut self, time_ns: u64, from_supervisor: bool, text: String) {
+    fn log(&mut self, time_ns: u64, from_supervisor: bool, weight: Weight, text: String) {
         if self.events.len() == MAX_EVENTS {
             self.events.pop_front();
         }
         self.events.push_back(LogLine {
             time_ns,
             from_supervisor,
+            weight,
             text,
         });
     }
@@ -575,7 +631,7 @@ impl Model {
             Msg::Event(e) => {
                 if self.last_seq.is_none_or(|s| e.seq > s) {
                     self.last_seq = Some(e.seq);
-                    self.log(e.time_ns, true, printable(field_text(&e.text)));
+                    self.log(e.time_ns, true, Weight::of_event(&e), printable(&e.words()));
                 }
             }
             Msg::Bus(b) => self.on_bus(b, now_ns),
@@ -594,7 +650,12 @@ impl Model {
                         t => format!(": {t}"),
                     }
                 );
-                self.log(now_ns, false, text.clone());
+                let weight = if r.accepted {
+                    Weight::Plain
+                } else {
+                    Weight::Notice
+                };
+                self.log(now_ns, false, weight, text.clone());
                 self.answer = Some(Answer {
                     accepted: r.accepted,
                     text,
@@ -607,7 +668,7 @@ impl Model {
                     .take()
                     .map_or_else(|| "command".to_owned(), |p| command_name(&p.request));
                 let text = format!("{what}: not sent ({why})");
-                self.log(now_ns, false, text.clone());
+                self.log(now_ns, false, Weight::Notice, text.clone());
                 self.answer = Some(Answer {
                     accepted: false,
                     text,
@@ -626,7 +687,12 @@ impl Model {
                 if !self.attached {
                     self.attached = true;
                     self.clear_system();
-                    self.log(now_ns, false, "system found: dashboard attached".into());
+                    self.log(
+                        now_ns,
+                        false,
+                        Weight::Plain,
+                        "system found: dashboard attached".into(),
+                    );
                 }
             }
             Msg::Detached => {
@@ -641,6 +707,7 @@ impl Model {
                     self.log(
                         now_ns,
                         false,
+                        Weight::Notice,
                         "no process of the system left: waiting for the system".into(),
                     );
                 }
@@ -704,6 +771,7 @@ impl Model {
             self.log(
                 now_ns,
                 false,
+                Weight::Notice,
                 format!("{name} restarted (pid {old} -> {pid})"),
             );
         }
@@ -759,6 +827,7 @@ impl Model {
             self.log(
                 now_ns,
                 false,
+                Weight::of_state(after.0),
                 format!(
                     "safety state {} -> {}",
                     safety_name(before.map_or(0, |b| b.0)),
@@ -800,18 +869,16 @@ impl Model {
             r.heartbeat_age_ms = age_ms;
             if r.state != state {
                 if r.last_beat_ns.is_some() || r.supervised.is_some() {
-                    changes.push(format!(
-                        "{}: {} -> {}",
-                        r.name,
-                        r.state.name(),
-                        state.name()
+                    changes.push((
+                        Weight::of_process(state),
+                        format!("{}: {} -> {}", r.name, r.state.name(), state.name()),
                     ));
                 }
                 r.state = state;
             }
         }
-        for c in changes {
-            self.log(now_ns, false, c);
+        for (weight, c) in changes {
+            self.log(now_ns, false, weight, c);
         }
     }
 
@@ -828,7 +895,7 @@ impl Model {
                 command_name(&p.request),
                 ANSWER_TIMEOUT_NS / 1_000_000_000
             );
-            self.log(self.now_ns, false, text.clone());
+            self.log(self.now_ns, false, Weight::Notice, text.clone());
             self.answer = Some(Answer {
                 accepted: false,
                 text,

@@ -7,12 +7,13 @@ use ratatui::backend::TestBackend;
 use ratatui::buffer::Buffer;
 use ratatui::style::Color;
 use shared_types::{
-    BusStatus, Command, ControlResponse, Heartbeat, JointState, MAX_MUSCLES, MAX_PROCESSES,
-    MuscleCommand, MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors, ProcessState,
-    ProcessStatus, Reference, SafetyState, SupervisorEvent, SupervisorStatus, text_field,
+    BusStatus, Command, ControlResponse, EventKind, Heartbeat, JointState, MAX_MUSCLES,
+    MAX_PROCESSES, MuscleCommand, MuscleReference, MuscleReferences, MuscleSensor, MuscleSensors,
+    ProcessName, ProcessState, ProcessStatus, Reference, SafetyState, SupervisorEvent,
+    SupervisorStatus, text_field,
 };
 
-use crate::model::{DEAD_AFTER_NS, ProcState, STALL_AFTER_NS};
+use crate::model::{DEAD_AFTER_NS, ProcState, STALL_AFTER_NS, Weight};
 use crate::{Action, Model, Msg, MuscleInfo, Tab, render};
 
 const S: u64 = 1_000_000_000;
@@ -450,20 +451,26 @@ fn keys_switch_views_and_send_commands_whose_answers_show() {
 #[test]
 fn supervisor_events_are_logged_once_and_the_system_leaving_is_seen() {
     let mut m = system();
-    let ev = |seq: u64, text: &str| SupervisorEvent {
-        seq,
-        time_ns: T0 + S,
-        text: text_field(text),
+    let node = Some(ProcessName::muscle_node(0));
+    let ev = |seq: u64, kind: EventKind, detail: &str| {
+        SupervisorEvent::new(seq, T0 + S, kind, node, SafetyState::Running, detail)
     };
     m.apply(
-        Msg::Event(ev(1, "muscle-node-0 died (SIGKILL)")),
+        Msg::Event(ev(1, EventKind::Died, "(SIGKILL): restart 1 in 20 ms")),
         T0 + 2 * S,
     );
     m.apply(
-        Msg::Event(ev(1, "muscle-node-0 died (SIGKILL)")),
+        Msg::Event(ev(1, EventKind::Died, "(SIGKILL): restart 1 in 20 ms")),
         T0 + 2 * S,
     );
-    m.apply(Msg::Event(ev(2, "muscle-node-0 restarted")), T0 + 2 * S);
+    m.apply(
+        Msg::Event(ev(
+            2,
+            EventKind::Restarted,
+            "pid 7; stale resources of no node removed",
+        )),
+        T0 + 2 * S,
+    );
     let from_sup: Vec<&str> = m
         .events()
         .iter()
@@ -472,8 +479,23 @@ fn supervisor_events_are_logged_once_and_the_system_leaving_is_seen() {
         .collect();
     assert_eq!(
         from_sup,
-        ["muscle-node-0 died (SIGKILL)", "muscle-node-0 restarted"]
+        [
+            "muscle-node-0 died (SIGKILL): restart 1 in 20 ms",
+            "muscle-node-0 restarted (pid 7; stale resources of no node removed)"
+        ]
     );
+    // weighed by what they are: a refused request that speaks of a death is no death
+    m.apply(
+        Msg::Event(ev(3, EventKind::RequestRefused, "died, killed, fault")),
+        T0 + 2 * S,
+    );
+    let weights: Vec<Weight> = m
+        .events()
+        .iter()
+        .filter(|e| e.from_supervisor)
+        .map(|e| e.weight)
+        .collect();
+    assert_eq!(weights, [Weight::Alarm, Weight::Notice, Weight::Notice]);
     m.apply(Msg::Detached, T0 + 3 * S);
     assert!(m.waiting());
     assert!(m.rows().iter().all(|r| r.state == ProcState::Dead));
@@ -610,11 +632,14 @@ fn snapshot_supervisor() {
         T0 + 2 * S + MS,
     );
     m.apply(
-        Msg::Event(SupervisorEvent {
-            seq: 1,
-            time_ns: T0 + S,
-            text: text_field("muscle-node-0 died (SIGKILL): restarting"),
-        }),
+        Msg::Event(SupervisorEvent::new(
+            1,
+            T0 + S,
+            EventKind::Died,
+            Some(ProcessName::muscle_node(0)),
+            SafetyState::Running,
+            "(SIGKILL): restart 1 in 20 ms",
+        )),
         T0 + 2 * S + MS,
     );
     m.tab = Tab::Supervisor;

@@ -15,7 +15,7 @@ use ratatui::widgets::{
 };
 use shared_types::{SafetyState, field_text};
 
-use crate::model::{HISTORY_S, LinkView, Model, ProcState, Tab, printable, safety_name};
+use crate::model::{HISTORY_S, LinkView, Model, ProcState, Tab, Weight, printable, safety_name};
 
 /// The colour of a process state.
 #[must_use]
@@ -738,15 +738,10 @@ fn render_supervisor(model: &Model, frame: &mut Frame, area: Rect) {
             } else {
                 Span::styled("dashboard  ", Style::default().fg(Color::DarkGray))
             };
-            let color = if ["dead", "died", "fault", "killed"]
-                .iter()
-                .any(|w| e.text.contains(w))
-            {
-                Color::Red
-            } else if e.text.contains("restart") || e.text.contains("stalled") {
-                Color::Yellow
-            } else {
-                Color::White
+            let color = match e.weight {
+                Weight::Alarm => Color::Red,
+                Weight::Notice => Color::Yellow,
+                Weight::Plain => Color::White,
             };
             Line::from(vec![
                 Span::raw(format!("{ago:>7.1} s ago  ")),

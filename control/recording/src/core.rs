@@ -103,9 +103,14 @@ pub fn run_log_line(m: &Message, wall_offset_ns: i128) -> Option<String> {
             l.time_ns,
             l.level().map_or("?", |v| v.name()),
             l.name(),
-            l.text(),
+            std::borrow::Cow::Borrowed(l.text()),
         ),
-        Message::SupervisorEvent(e) => (e.time_ns, "event", "supervisor", e.text()),
+        Message::SupervisorEvent(e) => (
+            e.time_ns,
+            "event",
+            "supervisor",
+            std::borrow::Cow::Owned(e.words()),
+        ),
         _ => return None,
     };
     let wall =

@@ -46,8 +46,9 @@ pub const RUN_METADATA: &str = "run";
 pub const RECORDER_METADATA: &str = "recorder";
 /// The recording's format version (a reader refuses another major version). 2: heartbeats
 /// numbered, the supervisor's status and a process's start with the system's cycle, a muscle
-/// command's journal key with its muscle, the recorders' progress recorded.
-pub const FORMAT_VERSION: &str = "2";
+/// command's journal key with its muscle, the recorders' progress recorded. 3: the
+/// supervisor's events as values (kind, process, state) with their particulars.
+pub const FORMAT_VERSION: &str = "3";
 
 /// The channel of a topic: `/` and its service's name.
 #[must_use]

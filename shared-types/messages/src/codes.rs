@@ -121,6 +121,37 @@ code_enum! {
 }
 
 code_enum! {
+    /// What an event of the supervisor's is: the dashboard weighs it and the fault suite
+    /// judges it by this, never by its words.
+    pub enum EventKind ("supervisor event") {
+        /// The safety state changed (or was set at the start): the event's state is the new
+        /// one, its particulars the reason.
+        State = 0, "state";
+        /// A process came up again after it died.
+        Restarted = 1, "restarted";
+        /// A process died, and is restarted.
+        Died = 2, "died";
+        /// A process stopped beating, or one restarted did not come up in time.
+        Stalled = 3, "stalled";
+        /// A message for a process from another than the one started as it: ignored.
+        Impostor = 4, "impostor";
+        /// Another process publishes on the supervisor's status service.
+        ForeignPublisher = 5, "foreign-publisher";
+        /// An operator's request, taken.
+        RequestAccepted = 6, "request-accepted";
+        /// An operator's request, refused.
+        RequestRefused = 7, "request-refused";
+        /// A request or a signal from a process of the system: refused (only an operator
+        /// commands it).
+        FromProcess = 8, "from-process";
+        /// A safe stop asked for by signal.
+        SafeStopSignal = 9, "safe-stop-signal";
+        /// The supervisor's own status was silent beyond what its processes wait.
+        Silent = 10, "silent";
+    }
+}
+
+code_enum! {
     /// The system's safety state, as the supervisor's state machine holds it.
     pub enum SafetyState ("safety state") {
         /// Processes starting.

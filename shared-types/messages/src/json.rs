@@ -331,7 +331,7 @@ record!(AdaptiveWeights "the high level's adaptive weights" {
     muscle_neurons: u16, joint: [Neurons; 4], muscle: [Neurons; MAX_MUSCLES],
 });
 record!(SupervisorEvent "an entry of the supervisor's event log" {
-    seq: u64, time_ns: u64, text: text[120],
+    seq: u64, time_ns: u64, kind: u8, safety_state: u8, process: u16, detail: text[116],
 });
 record!(BusStatus "the gateway's bus figures" {
     cycle: u64, time_ns: u64, frames_sent: u64, frames_received: u64, accepted: u64,

@@ -19,7 +19,7 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
 pub use codes::{
-    Alarm, Command, ControllerKind, FaultKind, JournalKind, LinkState, LogLevel, Phase,
+    Alarm, Command, ControllerKind, EventKind, FaultKind, JournalKind, LinkState, LogLevel, Phase,
     ProcessState, QpOutcome, SafetyState, UnknownCode, UnknownName,
 };
 pub use processes::{ProcessKind, ProcessName, is_visitor, system_processes};
@@ -454,13 +454,22 @@ impl AdaptiveWeights {
     }
 }
 
-/// One entry of the supervisor's event log (restarts, faults, transitions).
+/// One entry of the supervisor's event log (restarts, faults, transitions): what it is as
+/// values (its kind, the process it is about, the safety state after it) and its particulars
+/// in words. [`SupervisorEvent::words`] says it whole, at the edge (the dashboard, a log).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct SupervisorEvent {
     pub seq: u64,
     pub time_ns: u64,
-    pub text: [u8; 120],
+    /// An [`EventKind`] code.
+    pub kind: u8,
+    /// The safety state after it (a [`SafetyState`] code).
+    pub safety_state: u8,
+    /// The process it is about ([`ProcessName::code`]; [`processes::NO_PROCESS`]: none).
+    pub process: u16,
+    /// Its particulars: a state's reason, how a process died, a request's answer.
+    pub detail: [u8; 116],
 }
 
 /// A request to the supervisor (request-response).
@@ -997,16 +1006,155 @@ impl FaultRequest {
 }
 
 impl SupervisorEvent {
-    /// The event as text.
+    /// The event `seq` at `time_ns`: `kind`, about `process`, the state after it, its
+    /// particulars (cut to the field, at a character's end).
     #[must_use]
-    pub fn text(&self) -> &str {
-        field_text(&self.text)
+    pub fn new(
+        seq: u64,
+        time_ns: u64,
+        kind: EventKind,
+        process: Option<ProcessName>,
+        state: SafetyState,
+        detail: &str,
+    ) -> Self {
+        Self {
+            seq,
+            time_ns,
+            kind: kind.code(),
+            safety_state: state.code(),
+            process: process.map_or(processes::NO_PROCESS, ProcessName::code),
+            detail: text_field(detail),
+        }
+    }
+
+    /// What it is.
+    ///
+    /// # Errors
+    /// A byte that is no kind.
+    pub fn kind(&self) -> Result<EventKind, UnknownCode> {
+        EventKind::try_from(self.kind)
+    }
+
+    /// The safety state after it.
+    ///
+    /// # Errors
+    /// A byte that is no state.
+    pub fn safety_state(&self) -> Result<SafetyState, UnknownCode> {
+        SafetyState::try_from(self.safety_state)
+    }
+
+    /// The process it is about, if any (bytes that are no process: none).
+    #[must_use]
+    pub fn process(&self) -> Option<ProcessName> {
+        ProcessName::from_code(self.process)
+    }
+
+    /// Whether it is `kind` about `process`.
+    #[must_use]
+    pub fn is(&self, kind: EventKind, process: ProcessName) -> bool {
+        self.kind() == Ok(kind) && self.process() == Some(process)
+    }
+
+    /// Whether it is a change to the safety state `state`.
+    #[must_use]
+    pub fn is_state(&self, state: SafetyState) -> bool {
+        self.kind() == Ok(EventKind::State) && self.safety_state() == Ok(state)
+    }
+
+    /// Its particulars.
+    #[must_use]
+    pub fn detail(&self) -> &str {
+        field_text(&self.detail)
+    }
+
+    /// The event said whole: `state safe-stop: <reason>`, `muscle-node-3 died (SIGKILL):
+    /// restart 1 in 20 ms`, `request refused: <why>`; the particulars alone for the kinds
+    /// whose particulars name their process themselves.
+    #[must_use]
+    pub fn words(&self) -> String {
+        Self::words_of(
+            self.kind(),
+            self.process(),
+            self.safety_state(),
+            self.detail(),
+        )
+    }
+
+    /// The words of an event of these values, its particulars whole (a log line is not cut
+    /// to the message's field).
+    #[must_use]
+    pub fn words_of(
+        kind: Result<EventKind, UnknownCode>,
+        process: Option<ProcessName>,
+        state: Result<SafetyState, UnknownCode>,
+        detail: &str,
+    ) -> String {
+        let process = process.map_or_else(|| "a process".to_owned(), |p| p.to_string());
+        match kind {
+            Ok(EventKind::State) => format!(
+                "state {}: {detail}",
+                state.map_or("unknown", SafetyState::name)
+            ),
+            Ok(EventKind::Restarted) => format!("{process} restarted ({detail})"),
+            Ok(EventKind::Died) => format!("{process} died {detail}"),
+            Ok(EventKind::Stalled) => format!("{process} stalled: {detail}"),
+            Ok(EventKind::RequestAccepted) => format!("request accepted: {detail}"),
+            Ok(EventKind::RequestRefused) => format!("request refused: {detail}"),
+            Ok(
+                EventKind::Impostor
+                | EventKind::ForeignPublisher
+                | EventKind::FromProcess
+                | EventKind::SafeStopSignal
+                | EventKind::Silent,
+            ) => detail.to_owned(),
+            Err(e) => format!("({e}) {detail}"),
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_event_is_values_and_says_itself_whole_at_the_edge() {
+        let died = SupervisorEvent::new(
+            4,
+            7,
+            EventKind::Died,
+            Some(ProcessName::muscle_node(3)),
+            SafetyState::Running,
+            "(SIGKILL): restart 1 in 20 ms",
+        );
+        assert!(died.is(EventKind::Died, ProcessName::muscle_node(3)));
+        assert!(!died.is(EventKind::Died, ProcessName::muscle_node(4)));
+        assert!(!died.is_state(SafetyState::Running));
+        assert_eq!(
+            died.words(),
+            "muscle-node-3 died (SIGKILL): restart 1 in 20 ms"
+        );
+        let stop = SupervisorEvent::new(
+            5,
+            8,
+            EventKind::State,
+            None,
+            SafetyState::SafeStop,
+            "operator request",
+        );
+        assert!(stop.is_state(SafetyState::SafeStop) && stop.process().is_none());
+        assert_eq!(stop.words(), "state safe-stop: operator request");
+        // bytes that are none of the values: said as such, never taken for one
+        let mut forged = stop;
+        forged.kind = 200;
+        forged.safety_state = 9;
+        assert!(!forged.is_state(SafetyState::SafeStop));
+        assert_eq!(
+            forged.words(),
+            "(unknown supervisor event code 200) operator request"
+        );
+        forged.kind = EventKind::State.code();
+        assert_eq!(forged.words(), "state unknown: operator request");
+    }
 
     #[test]
     fn cycle_times_fill_in_place_and_say_when_full() {

@@ -80,6 +80,29 @@ impl ProcessName {
         }
     }
 
+    /// Its two bytes in a message: its kind's place in [`ProcessKind::ALL`] plus one, then
+    /// its muscle (`u8::MAX`: none). Never [`NO_PROCESS`].
+    #[must_use]
+    pub fn code(self) -> u16 {
+        let kind = ProcessKind::ALL
+            .iter()
+            .position(|&k| k == self.kind)
+            .map_or(0, |i| i + 1);
+        // six kinds: the place fits a byte
+        (u16::try_from(kind).unwrap_or(0) << 8) | u16::from(self.muscle.unwrap_or(u8::MAX))
+    }
+
+    /// The process of a message's two bytes: none for [`NO_PROCESS`] or bytes that are no
+    /// process (a kind that is none, a muscle on a process that has none, or none on a
+    /// muscle node).
+    #[must_use]
+    pub fn from_code(code: u16) -> Option<Self> {
+        let [kind, muscle] = code.to_be_bytes();
+        let kind = *ProcessKind::ALL.get(usize::from(kind).checked_sub(1)?)?;
+        let muscle = (muscle != u8::MAX).then_some(muscle);
+        (kind.per_muscle() == muscle.is_some()).then_some(Self { kind, muscle })
+    }
+
     /// The name a heartbeat carries (`muscle-node-3`), parsed.
     #[must_use]
     pub fn parse(name: &str) -> Option<Self> {
@@ -107,6 +130,9 @@ impl fmt::Display for ProcessName {
         }
     }
 }
+
+/// A message's two bytes for "no process" ([`ProcessName::code`]).
+pub const NO_PROCESS: u16 = 0;
 
 /// Every process of the system for a robot of `muscles` muscles, in start order.
 pub fn system_processes(muscles: usize) -> impl Iterator<Item = ProcessName> {
@@ -159,5 +185,24 @@ mod tests {
         assert_eq!(ProcessName::parse("muscle-node"), None);
         assert_eq!(ProcessName::parse("tui-12"), None);
         assert!(is_visitor("tool-fault-7") && !is_visitor("planner"));
+    }
+
+    #[test]
+    fn a_process_crosses_as_two_bytes_and_bytes_that_are_none_decode_to_none() {
+        for p in system_processes(usize::from(u8::MAX)) {
+            assert_ne!(p.code(), NO_PROCESS);
+            assert_eq!(ProcessName::from_code(p.code()), Some(p), "{p}");
+        }
+        // every other pair of bytes: none, or a process whose code is that pair
+        for code in 0..=u16::MAX {
+            if let Some(p) = ProcessName::from_code(code) {
+                assert_eq!(p.code(), code);
+            }
+        }
+        assert_eq!(ProcessName::from_code(NO_PROCESS), None);
+        // a kind that is none, a muscle on the planner, no muscle on a muscle node
+        assert_eq!(ProcessName::from_code(0x07ff), None);
+        assert_eq!(ProcessName::from_code(0x0303), None);
+        assert_eq!(ProcessName::from_code(0x06ff), None);
     }
 }

@@ -185,7 +185,7 @@ fn read_recording(path: &Path, dt: f64) -> anyhow::Result<(TruthRows, Recorded)>
                 }
             }
             Some(Message::CycleTimes(t)) => rec.cycle.take(&t),
-            Some(Message::SupervisorEvent(e)) => rec.events.push((t, e.text().to_owned())),
+            Some(Message::SupervisorEvent(e)) => rec.events.push((t, e.words())),
             Some(Message::Journal(b)) => rec
                 .latencies
                 .entry(b.name().to_owned())

@@ -21,9 +21,9 @@ use nix::unistd::Pid;
 use runtime::control::Commander;
 use runtime::{Runtime, monotonic_ns};
 use shared_types::{
-    AdaptiveWeights, BusStatus, ControlRequest, ControlResponse, DriverStatus, FaultRequest,
-    HEARTBEAT, Heartbeat, JointState, MUSCLE_COMMANDS, MUSCLE_SENSORS, MuscleCommand,
-    MuscleSensors, ProcessName, Reference, SupervisorEvent, SupervisorStatus, field_text,
+    AdaptiveWeights, BusStatus, ControlRequest, ControlResponse, DriverStatus, EventKind,
+    FaultRequest, HEARTBEAT, Heartbeat, JointState, MUSCLE_COMMANDS, MUSCLE_SENSORS, MuscleCommand,
+    MuscleSensors, ProcessName, Reference, SafetyState, SupervisorEvent, SupervisorStatus,
 };
 
 type Sub<T> = Subscriber<ipc::Service, T, ()>;
@@ -32,6 +32,9 @@ type Sub<T> = Subscriber<ipc::Service, T, ()>;
 #[derive(Debug, Clone)]
 pub struct Logged {
     pub time_ns: u64,
+    /// What it is (judged by its values).
+    pub event: SupervisorEvent,
+    /// Its words (for the suite's tables).
     pub text: String,
 }
 
@@ -204,7 +207,8 @@ impl Probe {
         while let Ok(Some(e)) = self.events.receive() {
             self.log.push(Logged {
                 time_ns: e.time_ns,
-                text: field_text(&e.text).to_owned(),
+                event: *e,
+                text: e.words(),
             });
         }
         while let Ok(Some(d)) = self.drivers.receive() {
@@ -421,12 +425,28 @@ impl Probe {
         Ok(r?)
     }
 
-    /// The first supervisor event after `since_ns` whose text contains `needle`.
+    /// The first supervisor event after `since_ns` that `matches`.
     #[must_use]
-    pub fn event_after(&self, since_ns: u64, needle: &str) -> Option<&Logged> {
+    pub fn event_after(
+        &self,
+        since_ns: u64,
+        matches: impl Fn(&SupervisorEvent) -> bool,
+    ) -> Option<&Logged> {
         self.log
             .iter()
-            .find(|e| e.time_ns >= since_ns && e.text.contains(needle))
+            .find(|e| e.time_ns >= since_ns && matches(&e.event))
+    }
+
+    /// The first change to `state` after `since_ns`.
+    #[must_use]
+    pub fn state_after(&self, since_ns: u64, state: SafetyState) -> Option<&Logged> {
+        self.event_after(since_ns, |e| e.is_state(state))
+    }
+
+    /// The first change of the safety state after `since_ns`.
+    #[must_use]
+    pub fn any_state_after(&self, since_ns: u64) -> Option<&Logged> {
+        self.event_after(since_ns, |e| e.kind() == Ok(EventKind::State))
     }
 
     /// The first driver status since `since_ns` that has every driver cut.

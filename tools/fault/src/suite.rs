@@ -19,7 +19,8 @@ use runtime::host_watch::{HostSeen, HostWatch};
 use runtime::monotonic_ns;
 use serde::Serialize;
 use shared_types::{
-    Alarm, Command as Request, ControlRequest, ControllerKind, FaultKind, FaultRequest, SafetyState,
+    Alarm, Command as Request, ControlRequest, ControllerKind, EventKind, FaultKind, FaultRequest,
+    ProcessKind, ProcessName, SafetyState,
 };
 use skeleton::{Configuration, joint_error};
 use trajectory::Trajectory;
@@ -274,7 +275,9 @@ fn kill_restart(sys: &mut System, name: &str) -> anyhow::Result<Row> {
         p.new_pid_beat(name, pid, at).is_some()
     });
     let died = p
-        .event_after(at, &format!("{name} died"))
+        .event_after(at, |e| {
+            ProcessName::parse(name).is_some_and(|n| e.is(EventKind::Died, n))
+        })
         .map(|e| e.time_ns);
     row.detection_ms = died.map(|t| ms(at, t));
     row.recovery_ms = p.new_pid_beat(name, pid, at).map(|b| ms(at, b.received_ns));
@@ -360,7 +363,7 @@ fn stall_ride_through(sys: &mut System, name: &str, stall: Duration) -> anyhow::
     p.watch(Duration::from_millis(500));
     let state = state_of(p);
     let late = late_inputs(p).saturating_sub(late_before);
-    row.ok = state == SafetyState::Running && p.event_after(at, "state safe-stop").is_none();
+    row.ok = state == SafetyState::Running && p.state_after(at, SafetyState::SafeStop).is_none();
     row.detection_ms = None;
     row.recovery_ms = Some(stall.as_secs_f64() * 1e3);
     row.outcome = format!(
@@ -464,7 +467,7 @@ fn bus_fault(
     let after = counts(p);
     let [gw, drv, corrupt, lost, hit] = std::array::from_fn(|i| after[i] - before[i]);
     let state = state_of(p);
-    let stable = state == SafetyState::Running && p.event_after(at, "state ").is_none();
+    let stable = state == SafetyState::Running && p.any_state_after(at).is_none();
     row.ok = stable
         && hit > 0
         && match kind {
@@ -523,11 +526,17 @@ fn impostor_ride_through(sys: &mut System, name: &str, d: Duration) -> anyhow::R
     let dropped = gateway_rejections(p) - rejected_before;
     // the supervisor tells of a sender once: a row run again (`watched`) finds its words
     // from the first run, for the same sender (the impostor runs in this process)
+    let target = ProcessName::parse(name);
     let told = p
-        .event_after(at, "a heartbeat for")
+        .event_after(at, |e| {
+            target.is_some_and(|n| e.is(EventKind::Impostor, n))
+                && e.detail().starts_with("a heartbeat for")
+        })
         .or_else(|| {
-            let sender = format!("a heartbeat for {name} from pid {}", std::process::id());
-            p.event_after(0, &sender)
+            let sender = format!("from pid {}", std::process::id());
+            p.event_after(0, |e| {
+                target.is_some_and(|n| e.is(EventKind::Impostor, n)) && e.detail().contains(&sender)
+            })
         })
         .map(|e| e.text.clone());
     let state = state_of(p);
@@ -542,7 +551,7 @@ fn impostor_ride_through(sys: &mut System, name: &str, d: Duration) -> anyhow::R
     // a cycle's commands are complete: most of the impostor's samples are lost to its full
     // buffer (the oldest go), the rest are rejected; none is taken
     row.ok = state == SafetyState::Running
-        && sys.probe().event_after(at, "state ").is_none()
+        && sys.probe().any_state_after(at).is_none()
         && told.is_some()
         && sent.commands > 0
         && dropped > 0
@@ -588,7 +597,7 @@ fn safe_stop_and_resume(
     let p = sys.probe();
     let at = inject(p)?;
     let stopped = wait_state(p, SafetyState::SafeStop, Duration::from_secs(3));
-    let event = p.event_after(at, "state safe-stop").cloned();
+    let event = p.state_after(at, SafetyState::SafeStop).cloned();
     row.detection_ms = event.as_ref().map(|e| ms(at, e.time_ns));
     // a resume while the fault lasts (200 ms into the safe stop) is refused, with its cause
     p.watch(Duration::from_millis(200));
@@ -730,7 +739,10 @@ fn watched_once(
     // in one that states a safe stop, one after its own resume
     let after = AfterRow {
         safe_stop: p
-            .event_after(row.own_stop_until.unwrap_or(mark.at_ns), "state safe-stop")
+            .state_after(
+                row.own_stop_until.unwrap_or(mark.at_ns),
+                SafetyState::SafeStop,
+            )
             .map(|e| e.text.clone()),
         running_again: state_of(p) == SafetyState::Running,
     };
@@ -783,7 +795,7 @@ fn rejoin(p: &mut Probe, resumed: Option<u64>) -> Option<f64> {
     let wait_s =
         (1.875 * sag_rad / trajectory::Rejoin::PEAK_RATE_RAD_S + REJOIN_SETTLE_S).clamp(1.0, 8.0);
     p.watch(Duration::from_secs_f64(wait_s));
-    (state_of(p) == SafetyState::Running && p.event_after(t, "state safe-stop").is_none())
+    (state_of(p) == SafetyState::Running && p.state_after(t, SafetyState::SafeStop).is_none())
         .then(|| p.estimated_error.map_or(f64::NAN, |e| e.1))
 }
 
@@ -926,7 +938,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let at = p.inject(request(FaultKind::MocapDropout, 0, 0.0, 0.0, 300))?;
         p.watch(Duration::from_millis(800));
         let state = state_of(p);
-        row.ok = state == SafetyState::Running && p.event_after(at, "state ").is_none();
+        row.ok = state == SafetyState::Running && p.any_state_after(at).is_none();
         row.recovery_ms = Some(300.0);
         state.name().clone_into(&mut row.outcome);
         row.window = Some((c0, sys.cycle()));
@@ -955,7 +967,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
                 .map_err(|_| anyhow::anyhow!("the freeze's thread panicked"))??;
         }
         let state = state_of(p);
-        row.ok = state == SafetyState::Running && p.event_after(at, "state ").is_none();
+        row.ok = state == SafetyState::Running && p.any_state_after(at).is_none();
         row.recovery_ms = Some(2000.0);
         state.name().clone_into(&mut row.outcome);
         row.window = Some((c0, sys.cycle()));
@@ -1159,7 +1171,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let controller = s.map_or(0, |s| s.controller);
         // what follows the resume is the new law's rejoin of the trajectory: a second safe
         // stop is reported and fails the row
-        let again = p.event_after(t, "state safe-stop").map(|e| e.text.clone());
+        let again = p.state_after(t, SafetyState::SafeStop).map(|e| e.text.clone());
         row.ok = stop.accepted
             && stopped.is_some()
             && switch.accepted
@@ -1206,7 +1218,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let p = sys.probe();
         let went_on = stopped_at
             .get()
-            .filter(|&at| p.event_after(at, "muscle-node-3 stalled").is_some())
+            .filter(|&at| p.event_after(at, |e| e.is(EventKind::Stalled, ProcessName::muscle_node(3))).is_some())
             .map(|at| at + stall.as_nanos() as u64);
         let first_after = |since: u64| {
             p.heartbeats
@@ -1258,19 +1270,23 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
                     || p.supervisor
                         .is_some_and(|s| s.safety_state() == Ok(SafetyState::Fault))
             });
-            if let Some(e) = p.event_after(at, "state fault") {
+            if let Some(e) = p.state_after(at, SafetyState::Fault) {
                 fault_at = Some(e.time_ns);
                 break;
             }
         }
         if fault_at.is_none() {
             p.watch(Duration::from_millis(200));
-            fault_at = p.event_after(at, "state fault").map(|e| e.time_ns);
+            fault_at = p.state_after(at, SafetyState::Fault).map(|e| e.time_ns);
         }
         row.detection_ms = fault_at.map(|t| ms(at, t));
-        row.ok = fault_at.is_some() && p.event_after(at, "restart budget spent").is_some();
+        row.ok = fault_at.is_some()
+            && p.event_after(at, |e| {
+                e.is_state(SafetyState::Fault) && e.detail().contains("restart budget spent")
+            })
+            .is_some();
         row.outcome = p
-            .event_after(at, "state fault")
+            .state_after(at, SafetyState::Fault)
             .map_or_else(|| "no fault".to_owned(), |e| e.text.clone());
         row.window = Some((c0, sys.cycle()));
         b.push(row);
@@ -1296,10 +1312,10 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let cut = p.watch_until(Duration::from_secs(2), |p| p.all_cut_since(at).is_some());
         // and the supervisor's answer, which may come after the cut
         p.watch_until(Duration::from_secs(2), |p| {
-            p.event_after(at, "state fault").is_some()
+            p.state_after(at, SafetyState::Fault).is_some()
         });
         let cut_ns = p.all_cut_since(at).map(|d| d.all_cut_ns);
-        let fault_at = p.event_after(at, "state fault").map(|e| e.time_ns);
+        let fault_at = p.state_after(at, SafetyState::Fault).map(|e| e.time_ns);
         row.detection_ms = fault_at.map(|t| ms(at, t));
         row.recovery_ms = cut_ns.map(|t| ms(at, t));
         let last_command = p.all_cut_since(at).map(|d| d.last_command_ns);
@@ -1314,7 +1330,7 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
             cut_ns
                 .zip(last_command)
                 .map_or_else(|| "-".to_owned(), |(t, c)| format!("{:.1} ms", ms(c, t))),
-            p.event_after(at, "state fault")
+            p.state_after(at, SafetyState::Fault)
                 .map_or_else(|| "no fault".to_owned(), |e| e.text.clone())
         );
         row.window = Some((c0, c0 + 100));
@@ -1334,18 +1350,20 @@ pub fn run(cfg: &SuiteConfig, progress: &indicatif::ProgressBar) -> anyhow::Resu
         let p = sys.probe();
         let at = p.stall("can-gateway", Duration::from_secs(1))?;
         p.watch_until(Duration::from_secs(2), |p| {
-            p.event_after(at, "state fault").is_some()
+            p.state_after(at, SafetyState::Fault).is_some()
         });
         let cut_ns = p.all_cut_since(at).map(|d| d.all_cut_ns);
-        let fault = p.event_after(at, "state fault").cloned();
+        let fault = p.state_after(at, SafetyState::Fault).cloned();
         row.detection_ms = fault.as_ref().map(|e| ms(at, e.time_ns));
         row.recovery_ms = cut_ns.map(|t| ms(at, t));
         let driver_cycles = driver_cycles_to_cut(p, at);
         row.ok = cut_ns.is_some()
             && driver_cycles.is_some_and(|n| n <= CUT_GOAL_DRIVER_CYCLES)
-            && fault
-                .as_ref()
-                .is_some_and(|e| e.text.contains("can-gateway stalled"));
+            && fault.is_some()
+            && p.event_after(at, |e| {
+                e.is(EventKind::Stalled, ProcessName::of(ProcessKind::Gateway))
+            })
+            .is_some();
         row.outcome = format!(
             "every driver at 0 V {} driver cycles after the last command frame (wall clock: {} after the stop); {}",
             driver_cycles.map_or_else(|| "-".to_owned(), |n| n.to_string()),

@@ -21,9 +21,9 @@ pub mod start;
 pub mod table;
 
 use shared_types::{
-    AdaptiveWeights, Alarm, Command, ControlRequest, ControlResponse, ControllerKind, Heartbeat,
-    Message, ProcessKind, ProcessName, SafetyState, SupervisorEvent, SupervisorStatus, Topic,
-    text_field,
+    AdaptiveWeights, Alarm, Command, ControlRequest, ControlResponse, ControllerKind, EventKind,
+    Heartbeat, Message, ProcessKind, ProcessName, SafetyState, SupervisorEvent, SupervisorStatus,
+    Topic, text_field,
 };
 
 pub use crate::host::{ExitStatus, HostEvent};
@@ -322,8 +322,8 @@ impl SupervisorCore {
             out: Outbox::with_capacity(2 * n + 8),
             config,
         };
-        let text = format!("state init: {}", core.machine.reason());
-        core.event(&text, now);
+        let reason = core.machine.reason().to_owned();
+        core.event(EventKind::State, None, &reason, now);
         for i in 0..n {
             core.out.push(Output::Spawn(i));
         }
@@ -386,19 +386,33 @@ impl SupervisorCore {
         self.phase == Phase::Finished
     }
 
-    /// An entry of the event log: said, and published on `supervisor_events`.
-    fn event(&mut self, text: &str, now: Nanos) {
+    /// An entry of the event log, published on `supervisor_events`: `kind`, about
+    /// `process`, in the state the system is in now, with its particulars.
+    fn event(&mut self, kind: EventKind, process: Option<ProcessName>, detail: &str, now: Nanos) {
         self.events += 1;
-        self.out.publish(Message::SupervisorEvent(SupervisorEvent {
-            seq: self.events,
-            time_ns: now,
-            text: text_field(text),
-        }));
+        let e = SupervisorEvent::new(
+            self.events,
+            now,
+            kind,
+            process,
+            self.machine.state(),
+            detail,
+        );
+        self.out.publish(Message::SupervisorEvent(e));
     }
 
-    fn say(&mut self, level: Level, text: &str, now: Nanos) {
-        self.out.log(level, text);
-        self.event(text, now);
+    /// An event, said in its words too.
+    fn say(
+        &mut self,
+        level: Level,
+        kind: EventKind,
+        process: Option<ProcessName>,
+        detail: &str,
+        now: Nanos,
+    ) {
+        self.event(kind, process, detail, now);
+        let words = SupervisorEvent::words_of(Ok(kind), process, Ok(self.machine.state()), detail);
+        self.out.log(level, &words);
     }
 
     fn publish_status(&mut self, now: Nanos) {
@@ -424,13 +438,12 @@ impl SupervisorCore {
     /// once (the muscle nodes act on it).
     fn take(&mut self, event: Event, now: Nanos) -> Result<(), Refusal> {
         if let Some(t) = self.machine.on(event)? {
-            let text = format!("state {}: {}", t.to, t.reason);
             let level = if t.to == SafetyState::Fault {
                 Level::Error
             } else {
                 Level::Info
             };
-            self.say(level, &text, now);
+            self.say(level, EventKind::State, None, &t.reason, now);
             self.publish_status(now);
         }
         Ok(())
@@ -452,7 +465,7 @@ impl SupervisorCore {
             silent / MS,
             self.config.status_timeout_ns / MS
         );
-        self.say(Level::Warn, &text, now);
+        self.say(Level::Warn, EventKind::Silent, None, &text, now);
         self.news_after_silence_until = Some(now + NEWS_AFTER_SILENCE_NS);
         let _ = self.take(Event::Silent { ms: silent / MS }, now);
         self.publish_status(now);
@@ -590,6 +603,8 @@ impl SupervisorCore {
             self.foreign_status_publishers.push(p);
             self.say(
                 Level::Warn,
+                EventKind::ForeignPublisher,
+                None,
                 &format!("{p} publishes on the supervisor's status service: every process refuses its statuses"),
                 now,
             );
@@ -613,15 +628,16 @@ impl SupervisorCore {
         // the status's pids, only from the process listed
         self.publish_status(now);
         if restart {
-            let text = format!(
-                "{name} restarted (pid {pid}; stale resources of {} removed)",
+            let detail = format!(
+                "pid {pid}; stale resources of {} removed",
                 match cleaned {
                     0 => "no node".to_owned(),
                     1 => "1 dead node".to_owned(),
                     n => format!("{n} dead nodes"),
                 }
             );
-            self.say(Level::Info, &text, now);
+            let process = Some(self.config.processes[index].name);
+            self.say(Level::Info, EventKind::Restarted, process, &detail, now);
         }
         if self.phase != Phase::Supervising {
             // started while stopping (a restart in flight): stopped with its wave
@@ -676,12 +692,13 @@ impl SupervisorCore {
         };
         match decision {
             Decision::RestartAt(t) => {
-                let text = format!(
-                    "{name} died ({how}): restart {} in {} ms",
+                let detail = format!(
+                    "({how}): restart {} in {} ms",
                     self.processes[index].restarts.recent(),
                     (t - now) / MS
                 );
-                self.say(Level::Warn, &text, now);
+                let process = Some(self.config.processes[index].name);
+                self.say(Level::Warn, EventKind::Died, process, &detail, now);
                 self.table.on_restart_scheduled(name, how);
                 self.processes[index].restart_at = Some(t);
             }
@@ -787,7 +804,8 @@ impl SupervisorCore {
         let text = format!(
             "{what} for {name} from {sender}, not the process started as {name} (pid {pid}): ignored"
         );
-        self.say(Level::Warn, &text, now);
+        let process = ProcessName::parse(name);
+        self.say(Level::Warn, EventKind::Impostor, process, &text, now);
     }
 
     /// A heartbeat: the table follows it; an alarm in it is a safe stop.
@@ -863,7 +881,8 @@ impl SupervisorCore {
             let text = format!(
                 "refused: {name} (pid {pid}) is a process of the system; only an operator commands it"
             );
-            self.say(Level::Warn, &text, now);
+            let process = ProcessName::parse(name);
+            self.say(Level::Warn, EventKind::FromProcess, process, &text, now);
             return ControlResponse {
                 accepted: false,
                 safety_state: self.machine.state().code(),
@@ -882,7 +901,8 @@ impl SupervisorCore {
             let text = format!(
                 "a safe stop by signal from {name} (pid {from}) refused: a process of the system; only an operator commands it"
             );
-            self.say(Level::Warn, &text, now);
+            let process = ProcessName::parse(name);
+            self.say(Level::Warn, EventKind::FromProcess, process, &text, now);
             return;
         }
         let request = ControlRequest::new(Command::SafeStop, None);
@@ -891,7 +911,7 @@ impl SupervisorCore {
             "a safe stop by signal from pid {from}: {}",
             if answer.accepted { "taken" } else { "refused" }
         );
-        self.say(Level::Warn, &text, now);
+        self.say(Level::Warn, EventKind::SafeStopSignal, None, &text, now);
     }
 
     /// A request on `supervisor_control`, answered at once.
@@ -922,13 +942,12 @@ impl SupervisorCore {
             Ok(t) => (true, t),
             Err(Refusal(t)) => (false, t),
         };
-        self.event(
-            &format!(
-                "request {}: {text}",
-                if accepted { "accepted" } else { "refused" }
-            ),
-            now,
-        );
+        let kind = if accepted {
+            EventKind::RequestAccepted
+        } else {
+            EventKind::RequestRefused
+        };
+        self.event(kind, None, &text, now);
         if self.machine.state() == SafetyState::Done && self.ending.is_none() {
             self.end(Ending::Stopped, now);
         }
@@ -1070,27 +1089,28 @@ impl Core for SupervisorCore {
                     return;
                 }
                 for s in self.table.update(now, self.come_up_within()) {
-                    let text = if self
+                    let detail = if self
                         .table
                         .rows()
                         .iter()
                         .any(|r| r.name == s && r.last_beat_ns.is_none())
                     {
                         format!(
-                            "{s} stalled: no heartbeat within {} ms of its restart",
+                            "no heartbeat within {} ms of its restart",
                             self.config.restart_up_within_ns / MS
                         )
                     } else {
-                        format!(
-                            "{s} stalled: no heartbeat for {} ms",
-                            self.config.stall_after_ns / MS
-                        )
+                        format!("no heartbeat for {} ms", self.config.stall_after_ns / MS)
                     };
-                    self.say(Level::Warn, &text, now);
+                    let process = ProcessName::parse(&s);
+                    self.say(Level::Warn, EventKind::Stalled, process, &detail, now);
                     // the cycle itself stopped: it cannot go on from where it stood (the
                     // drivers have cut, the arm has sagged, the references have moved on)
-                    if ProcessName::parse(&s).is_some_and(|n| n.kind == ProcessKind::Gateway) {
-                        self.end(Ending::Failed(format!("{text}: the cycle stopped")), now);
+                    if process.is_some_and(|n| n.kind == ProcessKind::Gateway) {
+                        self.end(
+                            Ending::Failed(format!("{s} stalled: {detail}: the cycle stopped")),
+                            now,
+                        );
                         return;
                     }
                     // what it should be doing is not done: the system is not carried on

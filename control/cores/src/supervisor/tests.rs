@@ -757,3 +757,64 @@ fn a_termination_request_stops_the_system_and_the_core_ends_in_its_own_time() {
     assert!(!out.iter().any(|o| matches!(o, Output::Exit(_))));
     assert!(!signals(&out).is_empty(), "its processes are stopped first");
 }
+
+fn events(out: &[Output]) -> Vec<SupervisorEvent> {
+    out.iter()
+        .filter_map(|o| match o {
+            Output::Publish(Message::SupervisorEvent(e)) => Some(*e),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn an_event_is_its_kind_its_process_and_the_state_after_it() {
+    let mut s = running();
+    let t = 10 * MS;
+    s.handle_exit(2, ExitStatus::Signal(9), t);
+    let died = events(&drain(&mut s));
+    let node = ProcessName::muscle_node(0);
+    let died = died
+        .iter()
+        .find(|e| e.is(EventKind::Died, node))
+        .unwrap_or_else(|| panic!("{died:?}"));
+    assert_eq!(died.safety_state(), Ok(SafetyState::Running));
+    assert!(
+        died.words()
+            .starts_with("muscle-node-0 died (SIGKILL): restart 1 in "),
+        "{}",
+        died.words()
+    );
+    let mut out = Vec::new();
+    let mut now = t;
+    while now < t + 100 * MS {
+        now += MS;
+        s.handle_timeout(now);
+        out.extend(drain(&mut s));
+    }
+    assert!(
+        signals(&out).is_empty() && out.contains(&Output::Spawn(2)),
+        "{out:?}"
+    );
+    s.handle_spawned(2, 300, 1, now);
+    let back = events(&drain(&mut s));
+    let back = back
+        .iter()
+        .find(|e| e.is(EventKind::Restarted, node))
+        .unwrap_or_else(|| panic!("{back:?}"));
+    assert_eq!(
+        back.words(),
+        "muscle-node-0 restarted (pid 300; stale resources of 1 dead node removed)"
+    );
+    // an operator's request: its answer is its kind
+    let stop = ControlRequest::new(Command::SafeStop, None);
+    assert!(s.handle_request(&stop, now + MS).accepted);
+    let said = events(&drain(&mut s));
+    assert!(
+        said.iter().any(|e| e.is_state(SafetyState::SafeStop))
+            && said
+                .iter()
+                .any(|e| e.kind() == Ok(EventKind::RequestAccepted)),
+        "{said:?}"
+    );
+}

@@ -361,11 +361,14 @@ fn run_log_lines_carry_the_wall_time_level_and_who_said_it() {
         run_log_line(&line, offset).unwrap(),
         "2026-12-17T00:00:01.5Z warn  observer: motion capture lost"
     );
-    let event = Message::SupervisorEvent(shared_types::SupervisorEvent {
-        seq: 1,
-        time_ns: 0,
-        text: text_field("state running: all up"),
-    });
+    let event = Message::SupervisorEvent(shared_types::SupervisorEvent::new(
+        1,
+        0,
+        shared_types::EventKind::State,
+        None,
+        shared_types::SafetyState::Running,
+        "all up",
+    ));
     assert_eq!(
         run_log_line(&event, offset).unwrap(),
         "2026-12-17T00:00:00Z event supervisor: state running: all up"

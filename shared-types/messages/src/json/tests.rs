@@ -1,7 +1,7 @@
 use proptest::prelude::*;
 
 use super::*;
-use crate::{MAX_NEURONS, MAX_PROCESSES};
+use crate::{EventKind, MAX_NEURONS, MAX_PROCESSES, ProcessName, SafetyState};
 
 /// The JSON Schema keywords the schemas use, checked as a validator does.
 fn validate(schema: &Value, v: &Value, at: &str) -> Result<(), String> {
@@ -175,16 +175,19 @@ fn text_fields_read_as_text_and_other_bytes_as_bytes() {
         out.starts_with(r#"{"name":"muscle-node-3","pid":12,"#),
         "{out}"
     );
-    let mut e = SupervisorEvent {
-        seq: 1,
-        time_ns: 2,
-        text: text_field("quote \" and \\ and \n\u{1}"),
-    };
+    let mut e = SupervisorEvent::new(
+        1,
+        2,
+        EventKind::Stalled,
+        Some(ProcessName::muscle_node(10)),
+        SafetyState::Running,
+        "quote \" and \\ and \n\u{1}",
+    );
     round_trip(&e, |a, b| a == b);
     // a byte after the NUL: not text, kept as bytes
-    e.text[119] = 1;
+    e.detail[115] = 1;
     let out = round_trip(&e, |a, b| a == b);
-    assert!(out.contains(r#""text":[113,"#), "{out}");
+    assert!(out.contains(r#""detail":[113,"#), "{out}");
 }
 
 #[test]
@@ -263,11 +266,14 @@ fn every_topic_has_a_schema_its_messages_meet() {
         }),
         Message::Heartbeat(Heartbeat::new("sim", 1)),
         Message::SupervisorStatus(std::sync::Arc::new(status)),
-        Message::SupervisorEvent(SupervisorEvent {
-            seq: 0,
-            time_ns: 0,
-            text: text_field("state running"),
-        }),
+        Message::SupervisorEvent(SupervisorEvent::new(
+            0,
+            0,
+            EventKind::State,
+            None,
+            SafetyState::Running,
+            "started",
+        )),
         Message::Fault(FaultRequest::default()),
         Message::DriverStatus(DriverStatus::default()),
         Message::AdaptiveWeights(Box::new(weights)),
