@@ -1,12 +1,13 @@
 //! What a process's host tells its core beyond its ports and its bus ([`HostEvent`]): the
 //! processes it started (the supervisor's children), the operator's requests and signal, and
 //! what it found when it looked at what it holds for the system (the cycle latch, the status
-//! service's publishers). The driver hands each event to the core (`Core::handle_host`) and
+//! service's publishers), and the tunnel's: the supervisor's answers to what it forwarded,
+//! the messages it copied. The driver hands each event to the core (`Core::handle_host`) and
 //! journals it (`journal::Journal::host`), as it does a message.
 
 use core::fmt;
 
-use shared_types::ControlRequest;
+use shared_types::{ControlRequest, ControlResponse};
 
 use crate::Sender;
 
@@ -49,8 +50,31 @@ impl fmt::Display for ExitStatus {
     }
 }
 
+/// Why a request handed on to the supervisor (`Output::Ask`) got no answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Unanswered {
+    /// No supervisor serves requests on this system.
+    NoSupervisor,
+    /// It could not be sent.
+    NotSent,
+    /// No answer came within `ms`.
+    Timeout { ms: u32 },
+}
+
+impl fmt::Display for Unanswered {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::NoSupervisor => f.write_str("no supervisor serves requests on this system"),
+            Self::NotSent => f.write_str("the request could not be sent"),
+            Self::Timeout { ms } => write!(f, "timed out after {ms} ms"),
+        }
+    }
+}
+
 /// An event of a process's host, handed to its core. Each fits a journal entry whole
-/// (`journal::Journal::host`), so that a replay hands the core the very same.
+/// (`journal::Journal::host`), so that a replay hands the core the very same; but for the
+/// tunnel's [`HostEvent::Answered`], whose text no entry holds (the tunnel, a visitor, writes
+/// no journal).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum HostEvent {
     /// Process `index` was started as `pid`; `cleaned`: how many dead nodes' resources were
@@ -77,6 +101,11 @@ pub enum HostEvent {
     /// One of the processes that hold a publisher on the status service (`own`: this
     /// process), one event each.
     StatusPublisher { publisher: Sender, own: u32 },
+    /// The tunnel: the supervisor's answer to the request it handed on (`Output::Ask`), or
+    /// why none came.
+    Answered(Result<ControlResponse, Unanswered>),
+    /// The tunnel: `count` more messages copied between the system and the link.
+    Mirrored { count: u32 },
 }
 
 impl HostEvent {
@@ -91,6 +120,8 @@ impl HostEvent {
             Self::SafeStopSignal { .. } => 4,
             Self::Latch { .. } => 5,
             Self::StatusPublisher { .. } => 6,
+            Self::Answered(_) => 7,
+            Self::Mirrored { .. } => 8,
         }
     }
 
@@ -125,6 +156,17 @@ impl HostEvent {
             Self::SafeStopSignal { from } => (0, Sender::Pid(from)),
             Self::Latch { still_there } => (u64::from(still_there), Sender::Unknown),
             Self::StatusPublisher { publisher, own } => (u64::from(own), publisher),
+            // its values but the text: no journal is written of it (the tunnel's)
+            Self::Answered(answer) => (
+                match answer {
+                    Ok(r) => u64::from(r.accepted) | u64::from(r.safety_state) << 8,
+                    Err(Unanswered::NoSupervisor) => 1 << 16,
+                    Err(Unanswered::NotSent) => 2 << 16,
+                    Err(Unanswered::Timeout { ms }) => 3 << 16 | u64::from(ms) << 32,
+                },
+                Sender::Unknown,
+            ),
+            Self::Mirrored { count } => (u64::from(count), Sender::Unknown),
         }
     }
 }
@@ -174,6 +216,10 @@ impl HostEvent {
             6 => Self::StatusPublisher {
                 publisher: sender,
                 own: u32::try_from(key).ok()?,
+            },
+            // an answer's text is in no entry: never rebuilt without it
+            8 => Self::Mirrored {
+                count: u32::try_from(key).ok()?,
             },
             _ => return None,
         })
@@ -230,6 +276,7 @@ mod tests {
                 publisher: Sender::Pid(66),
                 own: 5,
             },
+            HostEvent::Mirrored { count: 4096 },
         ];
         for e in &events {
             let steps = journaled(e);
@@ -239,6 +286,10 @@ mod tests {
             assert_eq!(event, *e);
         }
         assert_eq!(HostEvent::from_journal(9, 0, Sender::Unknown), None);
+        // the tunnel's answers: no entry holds their text, none is rebuilt without it
+        let answer = HostEvent::Answered(Err(Unanswered::Timeout { ms: 2000 }));
+        let (key, sender) = answer.to_journal();
+        assert_eq!(HostEvent::from_journal(answer.code(), key, sender), None);
         assert_eq!(
             HostEvent::from_journal(2, 7 | 5 << 16, Sender::Unknown),
             None,

@@ -44,7 +44,7 @@ pub use shared_types::Message;
 use shared_types::{Alarm, Topic};
 
 pub use heartbeat::Heartbeats;
-pub use host::{ExitStatus, HostEvent};
+pub use host::{ExitStatus, HostEvent, Unanswered};
 pub use queue::{CycleQueue, Cycled};
 pub use watch::{Lost, Supervision, SupervisorWatch};
 
@@ -140,6 +140,9 @@ pub enum Output {
     /// status service's publishers: told back as `HostEvent`s) and write the process table's
     /// snapshot.
     Look,
+    /// The tunnel: hand this request on to the supervisor; its answer comes back as
+    /// `HostEvent::Answered`.
+    Ask(shared_types::ControlRequest),
     /// A figure of its own timing for the process's heartbeat (a core that measures its own,
     /// [`Core::measures_latency`]: the gateway's cycle).
     Measured(Measured),

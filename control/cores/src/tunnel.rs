@@ -18,14 +18,14 @@ use shared_types::{
     RemoteResponse, Topic, field_text, text_field,
 };
 
-use crate::{Core, Level, Log, MS, Nanos, Outbox, Output, Status};
+use crate::{Core, HostEvent, Level, Log, MS, Nanos, Outbox, Output, Status};
 
 /// The name of the robot's tunnel (its node and its heartbeat): a visitor of the system.
 pub const ROBOT_TUNNEL: &str = "tool-tunnel";
 
 /// How often the robot's tunnel beats (its heartbeat is what tells a remote host its link is
-/// up).
-pub const HEARTBEAT_EVERY_NS: Nanos = 100 * MS;
+/// up): as every process does.
+pub const HEARTBEAT_EVERY_NS: Nanos = shared_types::processes::HEARTBEAT_PERIOD_NS;
 
 /// A remote host takes its link as lost when the robot's tunnel has been silent this long
 /// (five of its heartbeats).
@@ -468,6 +468,89 @@ impl RequestRelay {
     }
 }
 
+/// The robot's side of the tunnel as a core: remote requests come in on `remote_requests`
+/// (from the link), the relay's rule decides, the allowed ones go to the supervisor
+/// (`Output::Ask`) and their answers (`HostEvent::Answered`) out on `remote_responses`; the
+/// messages its host copied out (`HostEvent::Mirrored`) are its count of work.
+#[derive(Debug)]
+pub struct RobotTunnel {
+    relay: RequestRelay,
+    mirrored: u64,
+    out: Outbox,
+}
+
+impl RobotTunnel {
+    #[must_use]
+    pub fn new(config: &TunnelConfig) -> Self {
+        Self {
+            relay: RequestRelay::new(config),
+            mirrored: 0,
+            out: Outbox::with_capacity(QUEUED_REQUESTS + 4),
+        }
+    }
+
+    /// The messages copied out so far.
+    #[must_use]
+    pub fn mirrored(&self) -> u64 {
+        self.mirrored
+    }
+
+    fn take_relay(&mut self) {
+        while let Some(o) = self.relay.poll_output() {
+            match o {
+                RelayOutput::Forward(r) => self.out.push(Output::Ask(r)),
+                RelayOutput::Respond(r) => self.out.publish(Message::RemoteResponse(r)),
+                RelayOutput::Log(l) => self.out.push(Output::Log(l)),
+            }
+        }
+    }
+}
+
+impl Core for RobotTunnel {
+    fn inputs(&self) -> &'static [Topic] {
+        &[Topic::RemoteRequests]
+    }
+
+    fn outputs(&self) -> &'static [Topic] {
+        &[Topic::RemoteResponses]
+    }
+
+    fn handle_message(&mut self, message: &Message, _now: Nanos) {
+        if let Message::RemoteRequest(r) = message {
+            self.relay.handle_request(r);
+            self.take_relay();
+        }
+    }
+
+    fn handle_host(&mut self, event: &HostEvent, _now: Nanos) {
+        match *event {
+            HostEvent::Answered(answer) => {
+                self.relay.handle_answer(answer.map_err(|u| u.to_string()));
+                self.take_relay();
+            }
+            HostEvent::Mirrored { count } => self.mirrored += u64::from(count),
+            _ => {}
+        }
+    }
+
+    fn handle_timeout(&mut self, _now: Nanos) {}
+
+    fn poll_timeout(&self) -> Option<Nanos> {
+        None
+    }
+
+    fn poll_output(&mut self) -> Option<Output> {
+        self.out.pop()
+    }
+
+    fn status(&self) -> Status {
+        Status {
+            cycles_run: self.mirrored,
+            ..Status::default()
+        }
+    }
+}
+
 /// A JSON5 list of strings.
 fn json5_list(v: &[String]) -> String {
     let quoted: Vec<String> = v
@@ -518,11 +601,6 @@ impl LinkWatch {
     #[must_use]
     pub fn state(&self) -> LinkState {
         self.state
-    }
-
-    /// `n` more samples were brought onto this host's services.
-    pub fn handle_mirrored(&mut self, n: usize) {
-        self.mirrored += n as u64;
     }
 
     fn enter(&mut self, state: LinkState, now: Nanos) {
@@ -589,6 +667,12 @@ impl Core for LinkWatch {
     fn handle_message(&mut self, message: &Message, now: Nanos) {
         if let Message::Heartbeat(b) = message {
             self.heard(b, now);
+        }
+    }
+
+    fn handle_host(&mut self, event: &HostEvent, _now: Nanos) {
+        if let HostEvent::Mirrored { count } = *event {
+            self.mirrored += u64::from(count);
         }
     }
 

@@ -250,7 +250,8 @@ impl InProcess {
             | Output::Signal(..)
             | Output::StatusPublished
             | Output::Answer(_)
-            | Output::Look => {}
+            | Output::Look
+            | Output::Ask(_) => {}
         }
     }
 

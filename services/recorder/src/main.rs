@@ -19,6 +19,7 @@ use recording::{RecorderCore, Recording, RunInfo};
 use robot_description::Robot;
 use runtime::args::{ModeArg, SystemArgs};
 use runtime::driver::{TimerWake, drive_opened};
+use runtime::shell::Beats;
 use runtime::{Depth, Ports, Shell};
 use shared_types::Topic;
 
@@ -57,7 +58,7 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
     let args: Args = exit_status::parse();
     let robot = Robot::from_file(&args.system.robot).bad_input()?;
     let claim = runtime::claim::Claim::take(&args.system.prefix, NAME)?;
-    let mut shell = Shell::visit(claim, NAME, &args.system.prefix)
+    let mut shell = Shell::visit(claim, NAME, &args.system.prefix, Beats::None)
         .map_err(runtime::shell::StartError::into_exit)?;
     let ports = Ports::open(
         &shell.rt,

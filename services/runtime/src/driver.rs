@@ -61,7 +61,7 @@ pub trait Wake<C: ?Sized> {
     }
 
     /// Carries out an output of the host's (`Output::Spawn`, `Signal`, `StatusPublished`,
-    /// `Answer`, `Look`); what it causes comes back through [`Self::host_event`].
+    /// `Answer`, `Look`, `Ask`); what it causes comes back through [`Self::host_event`].
     fn carry_out(&mut self, core: &C, output: &Output) {
         let _ = (core, output);
     }
@@ -278,7 +278,8 @@ impl<W, B: Frames> Hands<'_, W, B> {
                 | Output::Signal(..)
                 | Output::StatusPublished
                 | Output::Answer(_)
-                | Output::Look => {
+                | Output::Look
+                | Output::Ask(_) => {
                     self.wake.carry_out(core, &o);
                     self.host_events(core, monotonic_ns());
                 }

@@ -324,11 +324,17 @@ impl Shell {
         Self::open(claim, name, prefix, beats, false)
     }
 
-    /// The shell of a visitor of the system `prefix` (the recorder: `tool-*`, not one of its
-    /// processes): no heartbeat, no journal, no start for a replay to build from; its log
-    /// lines published as a process's are.
-    pub fn visit(claim: crate::claim::Claim, name: &str, prefix: &str) -> Result<Self, StartError> {
-        Self::open(claim, name, prefix, Beats::None, true)
+    /// The shell of a visitor of the system `prefix` (the recorder, the tunnel: `tool-*`, not
+    /// one of its processes): no journal, no start for a replay to build from, its heartbeats
+    /// or none (the robot's tunnel beats: a remote host hears its link by it); its log lines
+    /// published as a process's are.
+    pub fn visit(
+        claim: crate::claim::Claim,
+        name: &str,
+        prefix: &str,
+        beats: Beats,
+    ) -> Result<Self, StartError> {
+        Self::open(claim, name, prefix, beats, true)
     }
 
     fn open(

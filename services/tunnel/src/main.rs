@@ -1,35 +1,23 @@
-//! `tunnel`: the system beyond the robot's host, over iceoryx2's Zenoh tunnel
-//! (`iceoryx2-link` with the tunnel backend and the Zenoh carrier).
-//!
-//! `tunnel robot` runs on the robot's host: it copies the topics the tunnel file lets leave
-//! onto the `anthrob/link/` services, which alone the tunnel carries; it takes the remote
-//! hosts' requests from there and hands the ones its core allows to the supervisor
-//! (`cores::tunnel::RequestRelay`); it connects to the remote hosts the file names and
-//! listens on nothing. `tunnel remote` runs on a remote host: it listens where the file says,
-//! copies the link's services back onto the system's topics (so that `anthrob-tui`,
-//! `recorder` and `anthrob ctl` run there unchanged) and says whether the link is up
-//! (`cores::tunnel::LinkWatch`, topic `link_status`). Neither is a process of the system: a
-//! visitor, started by the launcher (`deploy/launch.sh --tunnel`, `deploy/remote.sh`).
+//! `tunnel`: the system beyond the robot's host, over iceoryx2's Zenoh tunnel. `tunnel robot`
+//! (on the robot's host) copies what the tunnel file lets leave onto the `anthrob/link/`
+//! services and hands the remote requests its core allows to the supervisor; `tunnel remote`
+//! copies the link back onto a remote host's topics and says whether the link is up. Both are
+//! visitors, each its core (`cores::tunnel::{RobotTunnel, LinkWatch}`) on the one driver with
+//! the wake of `tunnel::TunnelWake`; started by `deploy/launch.sh --tunnel`, `deploy/remote.sh`.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Context, anyhow};
+use anyhow::Context;
 use clap::{Parser, Subcommand};
-use cores::tunnel::{
-    ANSWER_WITHIN_NS, DISCOVER_EVERY_NS, HEARTBEAT_EVERY_NS, LinkWatch, ROBOT_TUNNEL, RelayOutput,
-    RequestRelay, TunnelConfig,
-};
-use cores::{Core, Output, Status};
+use cores::tunnel::{LinkWatch, ROBOT_TUNNEL, RobotTunnel, TunnelConfig};
 use exit_status::OrBadInput as _;
-use iceoryx2::prelude::*;
-use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
-use iceoryx2_link::Link;
-use iceoryx2_link_tunnel::Tunnel;
-use runtime::control::{Commander, Pending};
-use runtime::{Beacon, Mirror, Runtime, ServiceRoot, monotonic_ns};
-use shared_types::{LINK_STATUS, Message, REMOTE_REQUESTS, REMOTE_RESPONSES};
-use zenoh::Wait as _;
+use runtime::control::Commander;
+use runtime::driver::drive;
+use runtime::shell::{Beats, StartError};
+use runtime::{Mirror, Runtime, ServiceRoot, Shell, monotonic_ns};
+use shared_types::{REMOTE_REQUESTS, REMOTE_RESPONSES};
+use tunnel::{TunnelWake, info, open_tunnel, zenoh_session};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -65,225 +53,55 @@ struct SideArgs {
     poll_ms: u64,
 }
 
-type ZenohTunnel = Link<ipc::Service, Tunnel<ZenohCarrier>>;
-
-/// The Zenoh session of one side: the file's own Zenoh configuration, if it names one, under
-/// the link's policy (`TunnelConfig::zenoh_settings`).
-fn zenoh_config(config: &TunnelConfig, robot: bool) -> anyhow::Result<zenoh::Config> {
-    let mut z = match &config.zenoh_config {
-        Some(path) => zenoh::Config::from_file(path)
-            .map_err(|e| anyhow!("{}: {e}", path.display()))
-            .bad_input()?,
-        None => zenoh::Config::default(),
-    };
-    for (key, value) in config.zenoh_settings(robot) {
-        z.insert_json5(key, &value)
-            .map_err(|e| anyhow!("the Zenoh setting {key} = {value}: {e}"))
-            .bad_input()?;
-    }
-    Ok(z)
-}
-
-/// The tunnel over `session`: the `anthrob/link/` services only.
-fn open_tunnel(prefix: &str, session: &zenoh::Session) -> anyhow::Result<ZenohTunnel> {
-    let config = runtime::system_config(prefix)?;
-    let node = NodeBuilder::new()
-        .name(&NodeName::new(&format!("{ROBOT_TUNNEL}-carrier")).map_err(|e| anyhow!("{e:?}"))?)
-        .config(&config)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("the tunnel's node: {e:?}"))?;
-    let carrier =
-        ZenohCarrier::open(session.clone()).map_err(|e| anyhow!("the Zenoh carrier: {e:?}"))?;
-    Ok(Link::new(node, Tunnel::new(carrier, &config))
-        .with_filter(|name: &ServiceName| name.as_str().starts_with("anthrob/link/")))
-}
-
-/// Finds new services every [`DISCOVER_EVERY_NS`], moves what waits; what fails is said once
-/// per kind and retried.
-struct Spin {
-    tunnel: ZenohTunnel,
-    next_discovery: u64,
-    said: Option<String>,
-}
-
-impl Spin {
-    fn run(&mut self, name: &str) {
-        let now = monotonic_ns();
-        let mut problem = None;
-        if now >= self.next_discovery {
-            self.next_discovery = now + DISCOVER_EVERY_NS;
-            if let Err(e) = self.tunnel.discover() {
-                problem = Some(format!("discovering services: {e}"));
-            }
-        }
-        if let Err(e) = self.tunnel.propagate() {
-            problem = Some(format!("moving samples: {e}"));
-        }
-        if problem.is_some() && problem != self.said {
-            if let Some(p) = &problem {
-                runtime::shell::say(
-                    name,
-                    &cores::Log {
-                        level: cores::Level::Warn,
-                        text: format!("the tunnel: {p} (retried)"),
-                    },
-                );
-            }
-            self.said = problem;
-        }
-    }
-}
-
-fn info(text: &str) {
-    runtime::shell::say(
-        ROBOT_TUNNEL,
-        &cores::Log {
-            level: cores::Level::Info,
-            text: text.to_owned(),
-        },
-    );
-}
-
 fn robot(args: &SideArgs, config: &TunnelConfig) -> anyhow::Result<()> {
-    let _claim = runtime::claim::Claim::take(&args.prefix, ROBOT_TUNNEL)?;
-    let rt = Runtime::new(ROBOT_TUNNEL, &args.prefix)?;
+    let claim = runtime::claim::Claim::take(&args.prefix, ROBOT_TUNNEL)?;
+    let mut shell = Shell::visit(claim, ROBOT_TUNNEL, &args.prefix, Beats::Periodic)
+        .map_err(StartError::into_exit)?;
     let link = Runtime::new_at(
         &format!("{ROBOT_TUNNEL}-link"),
         &args.prefix,
         ServiceRoot::Link,
     )?;
-    let mut mirror = Mirror::open(&rt, &link, &config.topics)?;
-    let requests = rt.subscriber(REMOTE_REQUESTS)?;
-    let responses = rt.publisher(REMOTE_RESPONSES)?;
+    let mirror = Mirror::open(&shell.rt, &link, &config.topics)?;
     let commander = Commander::new(&args.prefix, &format!("{ROBOT_TUNNEL}-command"))?;
-    let mut beacon = Beacon::new(&rt, ROBOT_TUNNEL, Duration::from_nanos(HEARTBEAT_EVERY_NS))?;
-    let session = zenoh::open(zenoh_config(config, true)?)
-        .wait()
-        .map_err(|e| anyhow!("opening the Zenoh session: {e}"))
-        .bad_input()?;
-    let mut spin = Spin {
-        tunnel: open_tunnel(&args.prefix, &session)?,
-        next_discovery: 0,
-        said: None,
-    };
-    let mut relay = RequestRelay::new(config);
-    let mut pending: Option<Pending> = None;
-    let topics: Vec<&str> = config.topics.iter().map(|t| t.spec().name).collect();
-    info(&format!(
-        "the robot's side of system `{}`: to {} ({}); requests {} from {}",
-        args.prefix,
-        config.connect.join(", "),
-        topics.join(", "),
-        if config.commands.is_empty() {
-            "none".to_owned()
-        } else {
-            config
-                .commands
-                .iter()
-                .map(|c| c.name())
-                .collect::<Vec<_>>()
-                .join(", ")
-        },
-        if config.hosts.is_empty() {
-            "no host".to_owned()
-        } else {
-            config.hosts.join(", ")
-        },
-    ));
+    let session = zenoh_session(config, true)?;
+    let tunnel = open_tunnel(&args.prefix, &session)?;
     let period = Duration::from_millis(args.poll_ms);
-    let mut status = Status::default();
-    while rt.keep_running() {
-        let n = mirror.pump(|_| {})?;
-        status.cycles_run += n as u64;
-        while let Ok(Some(r)) = requests.receive() {
-            relay.handle_request(&r);
-        }
-        if let Some(answer) = pending.as_ref().and_then(Pending::poll) {
-            pending = None;
-            relay.handle_answer(answer.map_err(|e| e.to_string()));
-        }
-        while let Some(o) = relay.poll_output() {
-            match o {
-                RelayOutput::Forward(request) => {
-                    match commander.begin(request, Duration::from_nanos(ANSWER_WITHIN_NS)) {
-                        Ok(p) => pending = Some(p),
-                        Err(e) => relay.handle_answer(Err(e.to_string())),
-                    }
-                }
-                RelayOutput::Respond(r) => {
-                    let _ = responses.send_copy(*r);
-                }
-                RelayOutput::Log(l) => runtime::shell::say(ROBOT_TUNNEL, &l),
-            }
-        }
-        spin.run(ROBOT_TUNNEL);
-        beacon.tick(&status);
-        std::thread::sleep(period);
-    }
-    info(&format!(
+    let mut wake = TunnelWake::new(ROBOT_TUNNEL, tunnel, mirror, period, Some(commander));
+    shell.say(&info(tunnel::robot_side_words(&args.prefix, config)));
+    let mut core = RobotTunnel::new(config);
+    drive(&mut shell, &mut core, &mut wake)?;
+    let m = wake.mirror();
+    shell.say(&info(format!(
         "stopped: {} messages out, {} lost",
-        mirror.moved(),
-        mirror.lost()
-    ));
+        m.moved(),
+        m.lost()
+    )));
     Ok(())
 }
 
 fn remote(args: &SideArgs, config: &TunnelConfig) -> anyhow::Result<()> {
     let name = format!("{ROBOT_TUNNEL}-remote");
-    let _claim = runtime::claim::Claim::take(&args.prefix, &name)?;
-    let rt = Runtime::new(&name, &args.prefix)?;
+    let claim = runtime::claim::Claim::take(&args.prefix, &name)?;
+    let mut shell =
+        Shell::visit(claim, &name, &args.prefix, Beats::None).map_err(StartError::into_exit)?;
     let link = Runtime::new_at(&format!("{name}-link"), &args.prefix, ServiceRoot::Link)?;
-    let mut mirror = Mirror::open(&link, &rt, &config.topics)?;
-    let statuses = rt.publisher(LINK_STATUS)?;
+    let mirror = Mirror::open(&link, &shell.rt, &config.topics)?;
     // the requests' services with their limits before the tunnel makes them with its own
-    let _requests = rt.service(REMOTE_REQUESTS)?;
-    let _responses = rt.service(REMOTE_RESPONSES)?;
-    let session = zenoh::open(zenoh_config(config, false)?)
-        .wait()
-        .map_err(|e| anyhow!("opening the Zenoh session: {e}"))
-        .bad_input()?;
-    let mut spin = Spin {
-        tunnel: open_tunnel(&args.prefix, &session)?,
-        next_discovery: 0,
-        said: None,
-    };
-    let mut watch = LinkWatch::new(&config.remote_name, monotonic_ns());
-    runtime::shell::say(
-        &name,
-        &cores::Log {
-            level: cores::Level::Info,
-            text: format!(
-                "the remote side `{}` of system `{}`: listening on {}",
-                config.remote_name,
-                args.prefix,
-                config.listen.join(", ")
-            ),
-        },
-    );
+    let _requests = shell.rt.service(REMOTE_REQUESTS)?;
+    let _responses = shell.rt.service(REMOTE_RESPONSES)?;
+    let session = zenoh_session(config, false)?;
+    let tunnel = open_tunnel(&args.prefix, &session)?;
     let period = Duration::from_millis(args.poll_ms);
-    while rt.keep_running() {
-        spin.run(&name);
-        let now = monotonic_ns();
-        let n = mirror.pump(|m| {
-            if let Message::Heartbeat(_) = m {
-                watch.handle_message(m, now);
-            }
-        })?;
-        watch.handle_mirrored(n);
-        if watch.poll_timeout().is_some_and(|t| now >= t) {
-            watch.handle_timeout(now);
-        }
-        while let Some(o) = watch.poll_output() {
-            match o {
-                Output::Publish(Message::LinkStatus(s)) => {
-                    let _ = statuses.send_copy(s);
-                }
-                Output::Log(l) => runtime::shell::say(&name, &l),
-                _ => {}
-            }
-        }
-        std::thread::sleep(period);
-    }
+    let mut wake = TunnelWake::new(&name, tunnel, mirror, period, None);
+    shell.say(&info(format!(
+        "the remote side `{}` of system `{}`: listening on {}",
+        config.remote_name,
+        args.prefix,
+        config.listen.join(", ")
+    )));
+    let mut core = LinkWatch::new(&config.remote_name, monotonic_ns());
+    drive(&mut shell, &mut core, &mut wake)?;
     Ok(())
 }
 

@@ -483,7 +483,7 @@ pub struct ControlRequest {
 }
 
 /// The supervisor's answer.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 pub struct ControlResponse {
     pub accepted: bool,

@@ -1155,6 +1155,8 @@ impl Core for SupervisorCore {
             HostEvent::StatusPublisher { publisher, own } => {
                 self.handle_status_publishers(&[*publisher], *own, now);
             }
+            // the tunnel's
+            HostEvent::Answered(_) | HostEvent::Mirrored { .. } => {}
         }
     }
 

@@ -299,11 +299,58 @@ fn the_link_is_up_while_the_robots_tunnel_is_heard_lost_after_its_silence_and_ba
     assert_eq!(lost.losses, 1);
     assert_eq!(lost.last_heard_ms, 500);
     assert_eq!(lost.host(), "lab");
-    w.handle_mirrored(5);
+    w.handle_host(&HostEvent::Mirrored { count: 5 }, 0);
     w.handle_message(&beat(ROBOT_TUNNEL), 2_000 * MS);
     let s = statuses(&mut w);
     let back = s.last().unwrap();
     assert_eq!(back.state(), Ok(LinkState::Up));
     assert_eq!(back.since_ns, 2_000 * MS);
     assert_eq!((back.losses, back.mirrored, back.last_heard_ms), (1, 5, 0));
+}
+
+#[test]
+fn the_robots_tunnel_as_a_core_asks_the_supervisor_and_publishes_its_answer() {
+    let mut t = RobotTunnel::new(&config());
+    assert_eq!(t.inputs(), [Topic::RemoteRequests]);
+    t.handle_message(
+        &Message::RemoteRequest(request(3, "lab", Command::SafeStop)),
+        0,
+    );
+    let mut asked = Vec::new();
+    while let Some(o) = t.poll_output() {
+        if let Output::Ask(r) = o {
+            asked.push(r);
+        }
+    }
+    assert_eq!(asked, [ControlRequest::new(Command::SafeStop, None)]);
+    t.handle_host(&HostEvent::Answered(Ok(accepted("safe stop"))), MS);
+    let published: Vec<RemoteResponse> = std::iter::from_fn(|| t.poll_output())
+        .filter_map(|o| match o {
+            Output::Publish(Message::RemoteResponse(r)) => Some(*r),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(published.len(), 1);
+    assert!(published[0].accepted && published[0].id == 3);
+    // no answer at all: the remote host is told why
+    t.handle_message(
+        &Message::RemoteRequest(request(4, "lab", Command::Resume)),
+        2 * MS,
+    );
+    t.handle_host(
+        &HostEvent::Answered(Err(crate::Unanswered::Timeout { ms: 2000 })),
+        3 * MS,
+    );
+    let told: Vec<String> = std::iter::from_fn(|| t.poll_output())
+        .filter_map(|o| match o {
+            Output::Publish(Message::RemoteResponse(r)) => Some(r.text().to_owned()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        told,
+        ["no answer from the supervisor: timed out after 2000 ms"]
+    );
+    t.handle_host(&HostEvent::Mirrored { count: 40 }, 4 * MS);
+    assert_eq!(t.status().cycles_run, 40);
 }

@@ -655,6 +655,7 @@ impl<'a> World<'a> {
                 | Output::StatusPublished
                 | Output::Answer(_)
                 | Output::Look
+                | Output::Ask(_)
                 | Output::Measured(_) => {}
             }
         }

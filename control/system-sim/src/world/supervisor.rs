@@ -116,7 +116,8 @@ impl World<'_> {
                 | Output::StatusPublished
                 | Output::Measured(_)
                 | Output::Answer(_)
-                | Output::Look => {}
+                | Output::Look
+                | Output::Ask(_) => {}
             }
         }
         let next = self
