@@ -183,7 +183,7 @@ impl TunnelWake {
             Ok(n) => {
                 self.moved = self
                     .moved
-                    .saturating_add(u32::try_from(n).unwrap_or(u32::MAX))
+                    .saturating_add(u32::try_from(n).unwrap_or(u32::MAX));
             }
             Err(e) => problem = Some(format!("copying: {e}")),
         }

@@ -78,7 +78,16 @@ impl World<'_> {
                 };
                 let v = truth.applied_voltage_v.get(i).copied().unwrap_or(0.0);
                 let since = silent_since.max(gateway_on);
-                (now.saturating_sub(since) > bounds::HOLD_AND_WATCHDOG_NS && v != 0.0)
+                // a frame of the hold the wire delayed reaches the drivers that much later (its
+                // SYNC too: to them it is on time), and their watchdog runs from then
+                let late = self
+                    .delayed_to_robot
+                    .iter()
+                    .filter(|&&(sent, _)| sent >= silent_since)
+                    .map(|&(_, d)| d)
+                    .max()
+                    .unwrap_or(0);
+                (now.saturating_sub(since) > bounds::HOLD_AND_WATCHDOG_NS + late && v != 0.0)
                     .then(|| format!("muscle {i} at {v:.2} V, {} silent", p.name))
             })
             .collect();

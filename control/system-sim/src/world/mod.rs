@@ -68,6 +68,10 @@ pub mod bounds {
     pub const DEGRADED_TO_SAFE_NS: Nanos = 150 * MS;
 }
 
+/// The delayed frames to the robot a world remembers (a delay lasts 20 ms at most: some 20
+/// cycles of a command frame and its SYNC).
+const DELAYED_KEPT: usize = 64;
+
 /// What a process gets.
 #[derive(Debug, Clone)]
 enum Input {
@@ -197,6 +201,9 @@ pub struct World<'a> {
     sup_wake_at: Nanos,
     topic_faults: Vec<(Topic, Active<TopicFault>)>,
     wire_faults: Vec<Active<WireFault>>,
+    /// The frames to the robot the wire delayed: when each was sent, and by how much (the
+    /// newest [`DELAYED_KEPT`]).
+    delayed_to_robot: VecDeque<(Nanos, Nanos)>,
     /// Frames seen on the wire, for replays, and when each reaches its receiver (a copy of one
     /// that never does, or does later than the copy, is, bit for bit, the original early or
     /// late).
@@ -282,6 +289,7 @@ impl<'a> World<'a> {
             sup_wake_at: Nanos::MAX,
             topic_faults: Vec::new(),
             wire_faults: Vec::new(),
+            delayed_to_robot: VecDeque::with_capacity(DELAYED_KEPT),
             wire_history: VecDeque::with_capacity(64),
             next_pid: 1000,
             resume_at: None,

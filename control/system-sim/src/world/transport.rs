@@ -2,8 +2,9 @@
 //! the message faults and the impostor's forgeries) and the CAN wire (its latency and faults).
 
 use super::{
-    FORGED_AHEAD, Frame, IMPOSTOR_PID, Input, Message, Nanos, ProcessKind, ProcessName, Rc, SIM,
-    SUPERVISOR_PID, SafetyState, Sender, SupInput, Topic, TopicFault, WireFault, World,
+    DELAYED_KEPT, FORGED_AHEAD, Frame, IMPOSTOR_PID, Input, Message, Nanos, ProcessKind,
+    ProcessName, Rc, SIM, SUPERVISOR_PID, SafetyState, Sender, SupInput, Topic, TopicFault,
+    WireFault, World,
 };
 
 impl World<'_> {
@@ -197,7 +198,15 @@ impl World<'_> {
                     extra = Some((self.corrupt(&frame, bits), usize::MAX));
                 }
                 WireFault::Dropped => genuine = None,
-                WireFault::Delayed(d) => t += d,
+                WireFault::Delayed(d) => {
+                    t += d;
+                    if to == SIM {
+                        if self.delayed_to_robot.len() >= DELAYED_KEPT {
+                            self.delayed_to_robot.pop_front();
+                        }
+                        self.delayed_to_robot.push_back((at, d));
+                    }
+                }
                 // a replay of a frame of an earlier cycle (a copy of one of this cycle that
                 // overtakes the original is the original, as far as anyone can tell; so is
                 // a copy of one that was lost on the way)
