@@ -156,16 +156,8 @@ impl HostEvent {
             Self::SafeStopSignal { from } => (0, Sender::Pid(from)),
             Self::Latch { still_there } => (u64::from(still_there), Sender::Unknown),
             Self::StatusPublisher { publisher, own } => (u64::from(own), publisher),
-            // its values but the text: no journal is written of it (the tunnel's)
-            Self::Answered(answer) => (
-                match answer {
-                    Ok(r) => u64::from(r.accepted) | u64::from(r.safety_state) << 8,
-                    Err(Unanswered::NoSupervisor) => 1 << 16,
-                    Err(Unanswered::NotSent) => 2 << 16,
-                    Err(Unanswered::Timeout { ms }) => 3 << 16 | u64::from(ms) << 32,
-                },
-                Sender::Unknown,
-            ),
+            // no entry holds it, and none is read back as one (the tunnel writes no journal)
+            Self::Answered(_) => (0, Sender::Unknown),
             Self::Mirrored { count } => (u64::from(count), Sender::Unknown),
         }
     }

@@ -489,12 +489,6 @@ impl RobotTunnel {
         }
     }
 
-    /// The messages copied out so far.
-    #[must_use]
-    pub fn mirrored(&self) -> u64 {
-        self.mirrored
-    }
-
     fn take_relay(&mut self) {
         while let Some(o) = self.relay.poll_output() {
             match o {
