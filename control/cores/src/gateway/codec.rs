@@ -200,6 +200,25 @@ impl CycleCodec {
         }
     }
 
+    /// How many cycles a missing command's last valid voltage is repeated.
+    #[must_use]
+    pub fn hold_cycles(&self) -> u32 {
+        self.config.hold_cycles
+    }
+
+    /// The frame of a cycle whose time is over (finished `late_cycles` after its commands were
+    /// due, beyond the hold): its commands and holds were made before what happened meanwhile,
+    /// so it commands no muscle (each driver holds or cuts as its watchdog says), and the holds
+    /// age with the time lost.
+    pub fn stale_frame(&mut self, late_cycles: u64) -> Frame {
+        let m = self.config.muscle_count;
+        self.stats.missing_commands += self.commands_missing() as u64;
+        self.missed_cycles(late_cycles);
+        self.tx
+            .command(self.cycle as u32, &[None; MAX_MUSCLES][..m])
+            .expect("at most MAX_MUSCLES")
+    }
+
     /// The command frame of the cycle, with the rule for missing commands applied.
     pub fn command_frame(&mut self) -> Frame {
         let m = self.config.muscle_count;

@@ -541,6 +541,15 @@ impl GatewayCore {
 
     fn finish_cycle(&mut self, now: Nanos) {
         let k = self.cycle;
+        // stopped or starved within the cycle for longer than the hold: its commands and
+        // holds were made before what happened meanwhile (a safe stop among it), so its frame
+        // commands no muscle (a shorter delay is what the hold allows: the frame goes, late)
+        let late_cycles = match self.phase {
+            Phase::Commands { started } if self.config.mode == Mode::Realtime => {
+                now.saturating_sub(started) / self.config.period_ns
+            }
+            _ => 0,
+        };
         self.complete_commands = self.codec.commands_complete();
         if self.config.mode == Mode::Realtime {
             self.command_stream.record(if self.complete_commands {
@@ -550,7 +559,11 @@ impl GatewayCore {
             });
             self.judge_streams();
         }
-        let frame = self.codec.command_frame();
+        let frame = if late_cycles > u64::from(self.codec.hold_cycles()) {
+            self.codec.stale_frame(late_cycles)
+        } else {
+            self.codec.command_frame()
+        };
         match self.config.mode {
             Mode::Realtime => {
                 if self.link.commanding() {

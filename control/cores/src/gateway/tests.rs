@@ -693,3 +693,41 @@ fn lockstep_does_not_run_ahead_of_a_recorder_it_hears_and_goes_on_when_it_is_sil
     rt.handle_recorder_progress(&progress(0), 0);
     assert!(!rt.behind_recorder(0));
 }
+
+#[test]
+fn real_time_commands_no_muscle_in_a_cycle_finished_beyond_the_hold_after_its_own_stall() {
+    // a cycle stalled after its sensors and muscle 0's command: its deadline handled `late` on
+    let finish_late = |late: Nanos| {
+        let mut g = GatewayCore::new(config(Mode::Realtime, 10), 0);
+        up(&mut g, 0);
+        let mut drivers = Sender::new();
+        cycle(&mut g, &mut drivers, 0, true, true);
+        g.handle_timeout(2 * MS);
+        g.handle_frame(&sensors(&mut drivers, 1), 2 * MS + 100_000);
+        g.handle_command(&command(1, 0), 2 * MS + 400_000);
+        drain(&mut g);
+        g.handle_timeout(2 * MS + late);
+        let out = drain(&mut g);
+        assert_eq!(g.cycle(), 2, "the cycle is over either way");
+        let commands: Vec<[i16; 2]> = frames(&out)
+            .into_iter()
+            .filter_map(|f| match f {
+                Wire::Command {
+                    cycle: 1, voltage, ..
+                } => Some([voltage[0], voltage[1]]),
+                _ => None,
+            })
+            .collect();
+        commands
+    };
+    // within the hold (3 cycles): the frame goes late, muscle 0's command and 1's hold in it
+    let within = finish_late(2 * MS + 800_000);
+    assert_eq!(within.len(), 1);
+    assert!(within[0].iter().all(|&v| v != can_codec::NO_COMMAND), "{within:?}");
+    // 300 ms on: its commands and holds were made before what came meanwhile; the frame of
+    // the cycle commands no muscle (the drivers hold or cut as their watchdog says)
+    assert_eq!(
+        finish_late(300 * MS),
+        vec![[can_codec::NO_COMMAND, can_codec::NO_COMMAND]]
+    );
+}
