@@ -299,14 +299,20 @@ impl System {
 
     /// Removes this system's management file (after everything stopped).
     pub fn remove_management_file(&self) {
-        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-            for e in entries.flatten() {
-                if e.file_name()
-                    .to_string_lossy()
-                    .starts_with(&format!("anthrob_{}_", self.prefix))
-                {
-                    let _ = std::fs::remove_file(e.path());
-                }
+        remove_management_file(&self.prefix);
+    }
+}
+
+/// Removes what is left in /dev/shm under system `prefix` (iceoryx2's management file), once
+/// everything of it stopped.
+pub fn remove_management_file(prefix: &str) {
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for e in entries.flatten() {
+            if e.file_name()
+                .to_string_lossy()
+                .starts_with(&format!("anthrob_{prefix}_"))
+            {
+                let _ = std::fs::remove_file(e.path());
             }
         }
     }

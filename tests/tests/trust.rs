@@ -2,7 +2,6 @@
 //! API (docs/SAFETY.md): what it publishes in the system's services is not taken as the
 //! system's. Run alone: `cargo test -p system-tests --test trust`.
 
-use std::io::Read as _;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -32,13 +31,10 @@ fn shoulder_run(prefix: &str, out: &std::path::Path, cycles: u64) -> std::proces
 
 /// A process of the same user makes the supervisor's status service before the supervisor
 /// does, with room for a second publisher (iceoryx2 opens a service whose limits are larger
-/// than asked, so the supervisor's start goes on), and for the whole run publishes the
-/// supervisor's newest status turned to a safe stop, newer than the real one, every
-/// millisecond. Every process takes only the supervisor's own (the transport says who
-/// published a sample): the run completes as a clean one does, the refusals are said, and the
-/// supervisor names the other publisher on its service.
+/// than asked, so without the check it could publish beside the supervisor): the
+/// supervisor's start refuses the service, naming it and the limit, and the run does not go.
 #[test]
-fn statuses_forged_on_a_squatted_status_service_are_refused_and_the_run_completes() {
+fn a_status_service_made_first_with_room_for_another_publisher_refuses_the_start_naming_it() {
     let prefix = format!("q{}", std::process::id());
     let out = std::env::temp_dir().join(format!("anthrob-squat-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
@@ -58,83 +54,92 @@ fn statuses_forged_on_a_squatted_status_service_are_refused_and_the_run_complete
         .create()
         .expect("the status service made first");
     let forger = service.publisher_builder().create().unwrap();
-    let statuses = service.subscriber_builder().create().unwrap();
-    let mut run = shoulder_run(&prefix, &out, 3000);
-    let (mut forged, mut real_seen) = (0u64, 0u64);
-    let mut newest: Option<SupervisorStatus> = None;
-    let t0 = Instant::now();
-    let ended = loop {
-        if let Some(status) = run.try_wait().unwrap() {
-            break status;
-        }
-        assert!(t0.elapsed() < Duration::from_mins(2), "the run did not end");
-        while let Some(s) = statuses.receive().unwrap() {
-            if s.header().publisher_id() != forger.id() {
-                real_seen += 1;
-                newest = Some(*s);
-            }
-        }
-        if let Some(real) = newest
-            && real.safety_state() == Ok(SafetyState::Running)
-        {
-            let mut fake = real;
-            fake.safety_state = SafetyState::SafeStop.code();
-            fake.time_ns = real.time_ns + 1;
-            forger.send_copy(fake).unwrap();
-            forged += 1;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    };
-    let mut said = String::new();
-    run.stdout
-        .take()
-        .unwrap()
-        .read_to_string(&mut said)
-        .unwrap();
-    run.stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut said)
-        .unwrap();
-    assert!(
-        real_seen > 50 && forged > 1000,
-        "{real_seen} real statuses seen, {forged} forged"
+    let run = shoulder_run(&prefix, &out, 3000);
+    let ended = run.wait_with_output().unwrap();
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&ended.stdout),
+        String::from_utf8_lossy(&ended.stderr)
     );
-    assert!(ended.success(), "the run did not complete: {said}");
-    // a forged safe stop taken holds the muscles at their pretension until the next real
-    // status, after which the controller rejoins the trajectory: it never has to
-    assert!(
-        !said.contains("rejoining the trajectory")
-            && !said.contains("safe-stop")
-            && !said.contains("safe stop"),
-        "the forged safe stops were taken: {said}"
-    );
-    let refusal = format!(
-        "a supervisor status from pid {}, not the supervisor",
-        std::process::id()
-    );
-    // and the supervisor, which lists its service's publishers, says who is beside it
+    assert!(!ended.status.success(), "the run went on: {said}");
     assert!(
         said.contains(&format!(
-            "pid {} publishes on the supervisor's status service",
-            std::process::id()
+            "service `{}` exists with max_publishers 2, not the system's 1: made by another process (refused)",
+            spec.name
         )),
-        "the supervisor did not say: {said}"
+        "the refusal does not name the service and its limit: {said}"
     );
-    for who in [
-        "can-gateway",
-        "sim",
-        "observer",
-        "controller",
-        "muscle-node-0",
-    ] {
+    // nothing of the system was left running: the squatter's node is the only one
+    let alive: Vec<String> = runtime::clean_dead_nodes(&prefix)
+        .unwrap()
+        .alive
+        .into_iter()
+        .map(|n| n.name)
+        .collect();
+    assert_eq!(alive, vec!["tool-squatter".to_owned()], "{said}");
+    drop((forger, service, rt));
+    assert!(
+        runtime::leftovers(&prefix).is_empty(),
+        "a refused start left {:?}",
+        runtime::leftovers(&prefix)
+    );
+    system_tests::remove_management_file(&prefix);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// While a system runs its supervisor holds the status service's one publisher: a process of
+/// the same user that opens the service as the spec says cannot add another, so no forged
+/// status reaches the processes. (The run is long and ended by SIGINT once tried: at a run's
+/// own end the supervisor lets go of its publisher.)
+#[test]
+fn a_running_systems_status_service_takes_no_second_publisher() {
+    let prefix = format!("f{}", std::process::id());
+    let out = std::env::temp_dir().join(format!("anthrob-forge-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let mut run = shoulder_run(&prefix, &out, 600_000);
+    let rt = runtime::Runtime::new("tool-forger", &prefix).unwrap();
+    let statuses = rt.subscriber(SUPERVISOR_STATUS).unwrap();
+    let t0 = Instant::now();
+    let mut tries = 0u32;
+    while tries < 20 {
+        assert!(run.try_wait().unwrap().is_none(), "the run ended");
         assert!(
-            said.lines()
-                .any(|l| l.contains(who) && l.contains(&refusal)),
-            "{who} did not say it refused: {said}"
+            t0.elapsed() < Duration::from_mins(2),
+            "the system did not run"
         );
+        let mut running = false;
+        while let Some(s) = statuses.receive().unwrap() {
+            running = s.safety_state() == Ok(SafetyState::Running);
+        }
+        if running {
+            let forger = rt.publisher(SUPERVISOR_STATUS);
+            assert!(
+                matches!(&forger, Err(e) if e.to_string().contains("ExceedsMaxSupportedPublishers")),
+                "a second publisher on the status service: {:?}",
+                forger.map(|_| ())
+            );
+            tries += 1;
+        }
+        std::thread::sleep(Duration::from_millis(50));
     }
-    drop((forger, statuses, service, rt));
+    let interrupted = Command::new("kill")
+        .args(["-INT", &run.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(interrupted.success());
+    let ended = run.wait_with_output().unwrap();
+    assert!(
+        ended.status.code().is_some(),
+        "the supervisor did not end by itself on SIGINT: {:?}",
+        ended.status
+    );
+    drop((statuses, rt));
+    assert!(
+        runtime::leftovers(&prefix).is_empty(),
+        "left {:?}",
+        runtime::leftovers(&prefix)
+    );
+    system_tests::remove_management_file(&prefix);
     let _ = std::fs::remove_dir_all(&out);
 }
 

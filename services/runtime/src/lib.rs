@@ -71,6 +71,34 @@ pub enum RuntimeError {
     Pattern(String, Pattern),
     #[error(transparent)]
     Foreign(#[from] user::ForeignError),
+    #[error(
+        "service `{service}` exists with {limit} {found}, not the system's {asked}: made by another process (refused)"
+    )]
+    Limits {
+        service: String,
+        limit: &'static str,
+        found: usize,
+        asked: usize,
+    },
+}
+
+/// The first of a service's static limits (`(limit, found, asked)`) that differs from what its
+/// spec asks: iceoryx2 opens a service whose limits are larger than asked, so a process that
+/// made a service first with room for a second publisher could publish beside the system's
+/// own. A service the system did not make as its spec says is refused, naming the limit.
+pub fn check_limits(
+    spec: &ServiceSpec,
+    limits: &[(&'static str, usize, usize)],
+) -> Result<(), RuntimeError> {
+    match limits.iter().find(|(_, found, asked)| found != asked) {
+        Some(&(limit, found, asked)) => Err(RuntimeError::Limits {
+            service: spec.name.to_owned(),
+            limit,
+            found,
+            asked,
+        }),
+        None => Ok(()),
+    }
 }
 
 /// Where a runtime's services are.
@@ -238,7 +266,8 @@ impl Runtime {
             ServiceRoot::System => spec,
             ServiceRoot::Link => &linked,
         };
-        self.node
+        let factory = self
+            .node
             .service_builder(&self.service_name(spec)?)
             .publish_subscribe::<T>()
             .max_publishers(spec.max_publishers)
@@ -248,7 +277,24 @@ impl Runtime {
             .history_size(0)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| Self::err(spec, e))
+            .map_err(|e| Self::err(spec, e))?;
+        let c = factory.static_config();
+        check_limits(
+            spec,
+            &[
+                ("max_publishers", c.max_publishers(), spec.max_publishers),
+                ("max_subscribers", c.max_subscribers(), spec.max_subscribers),
+                ("max_nodes", c.max_nodes(), spec.max_nodes),
+                (
+                    "subscriber_max_buffer_size",
+                    c.subscriber_max_buffer_size(),
+                    spec.recorder_buffer.max(spec.buffer),
+                ),
+                ("history_size", c.history_size(), 0),
+                ("safe_overflow", usize::from(c.has_safe_overflow()), 1),
+            ],
+        )?;
+        Ok(factory)
     }
 
     /// The service of `topic` with its spec's limits, without a port: kept while the value
@@ -322,7 +368,8 @@ impl Runtime {
                 Pattern::RequestResponse,
             ));
         }
-        self.node
+        let factory = self
+            .node
             .service_builder(&self.service_name(spec)?)
             .request_response::<Q, R>()
             .max_clients(spec.max_publishers)
@@ -331,7 +378,27 @@ impl Runtime {
             .max_active_requests_per_client(spec.buffer)
             .max_response_buffer_size(spec.buffer)
             .open_or_create()
-            .map_err(|e| Self::err(spec, e))
+            .map_err(|e| Self::err(spec, e))?;
+        let c = factory.static_config();
+        check_limits(
+            spec,
+            &[
+                ("max_clients", c.max_clients(), spec.max_publishers),
+                ("max_servers", c.max_servers(), spec.max_subscribers),
+                ("max_nodes", c.max_nodes(), spec.max_nodes),
+                (
+                    "max_active_requests_per_client",
+                    c.max_active_requests_per_client(),
+                    spec.buffer,
+                ),
+                (
+                    "max_response_buffer_size",
+                    c.max_response_buffer_size(),
+                    spec.buffer,
+                ),
+            ],
+        )?;
+        Ok(factory)
     }
 
     /// A client of a request-response service (e.g. `supervisor_control`).
@@ -385,14 +452,25 @@ impl Runtime {
         if spec.pattern != Pattern::Event {
             return Err(RuntimeError::Pattern(spec.name.to_owned(), Pattern::Event));
         }
-        self.node
+        let factory = self
+            .node
             .service_builder(&self.service_name(spec)?)
             .event()
             .max_notifiers(spec.max_publishers)
             .max_listeners(spec.max_subscribers)
             .max_nodes(spec.max_nodes)
             .open_or_create()
-            .map_err(|e| Self::err(spec, e))
+            .map_err(|e| Self::err(spec, e))?;
+        let c = factory.static_config();
+        check_limits(
+            spec,
+            &[
+                ("max_notifiers", c.max_notifiers(), spec.max_publishers),
+                ("max_listeners", c.max_listeners(), spec.max_subscribers),
+                ("max_nodes", c.max_nodes(), spec.max_nodes),
+            ],
+        )?;
+        Ok(factory)
     }
 
     pub fn notifier(&self, wake: Wake) -> Result<Notifier<ipc::Service>, RuntimeError> {

@@ -658,3 +658,99 @@ fn the_management_segment_is_the_owners_only_from_its_first_moment() {
     assert_eq!(management_modes(&ours), [0o600]);
     remove_management_file(&ours);
 }
+
+#[test]
+fn a_service_made_first_with_other_limits_is_refused_naming_the_limit() {
+    let p = prefix("lim");
+    let squatter = Runtime::new("tool-squatter", &p).unwrap();
+    let status = shared_types::SUPERVISOR_STATUS.spec();
+    let control = &shared_types::SUPERVISOR_CONTROL.spec;
+    let wake = &shared_types::WAKE_GATEWAY.spec;
+    let name = |s: &ServiceSpec| squatter.service_name(s).unwrap();
+    // each pattern's service made first with room for one more sender than the spec's
+    let held_status = squatter
+        .node()
+        .service_builder(&name(status))
+        .publish_subscribe::<shared_types::SupervisorStatus>()
+        .max_publishers(status.max_publishers + 1)
+        .max_subscribers(status.max_subscribers)
+        .max_nodes(status.max_nodes)
+        .subscriber_max_buffer_size(status.recorder_buffer.max(status.buffer))
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .create()
+        .unwrap();
+    let held_control = squatter
+        .node()
+        .service_builder(&name(control))
+        .request_response::<shared_types::ControlRequest, shared_types::ControlResponse>()
+        .max_clients(control.max_publishers + 1)
+        .max_servers(control.max_subscribers)
+        .max_nodes(control.max_nodes)
+        .max_active_requests_per_client(control.buffer)
+        .max_response_buffer_size(control.buffer)
+        .create()
+        .unwrap();
+    let held_wake = squatter
+        .node()
+        .service_builder(&name(wake))
+        .event()
+        .max_notifiers(wake.max_publishers + 1)
+        .max_listeners(wake.max_subscribers)
+        .max_nodes(wake.max_nodes)
+        .create()
+        .unwrap();
+    let system = Runtime::new("supervisor", &p).unwrap();
+    let refused = |r: Result<(), RuntimeError>, limit: &str, asked: usize| {
+        let e = r.expect_err("a service with other limits is not the system's");
+        assert!(
+            matches!(&e, RuntimeError::Limits { limit: l, found, asked: a, .. }
+                if *l == limit && *found == asked + 1 && *a == asked),
+            "{e:?}"
+        );
+        let text = e.to_string();
+        assert!(
+            text.contains("made by another process") && text.contains(limit),
+            "{text}"
+        );
+    };
+    refused(
+        system.publisher(shared_types::SUPERVISOR_STATUS).map(drop),
+        "max_publishers",
+        status.max_publishers,
+    );
+    refused(
+        system.server(shared_types::SUPERVISOR_CONTROL).map(drop),
+        "max_clients",
+        control.max_publishers,
+    );
+    refused(
+        system.listener(shared_types::WAKE_GATEWAY).map(drop),
+        "max_notifiers",
+        wake.max_publishers,
+    );
+    // the same service made as its spec says is the system's
+    drop((held_status, held_control, held_wake));
+    let status_publisher = squatter.publisher(shared_types::SUPERVISOR_STATUS).unwrap();
+    assert!(system.subscriber(shared_types::SUPERVISOR_STATUS).is_ok());
+    drop((status_publisher, system, squatter));
+    remove_management_file(&p);
+}
+
+#[test]
+fn the_limits_check_names_the_first_limit_that_differs() {
+    let spec = shared_types::SUPERVISOR_STATUS.spec();
+    assert!(check_limits(spec, &[("max_publishers", 1, 1), ("max_nodes", 4, 4)]).is_ok());
+    let e = check_limits(
+        spec,
+        &[("max_publishers", 1, 1), ("max_nodes", 8, 4), ("x", 0, 1)],
+    )
+    .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "service `{}` exists with max_nodes 8, not the system's 4: made by another process (refused)",
+            spec.name
+        )
+    );
+}

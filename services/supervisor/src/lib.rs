@@ -410,9 +410,25 @@ impl Host {
         let rt = &shell.rt;
         let prefix = &dep.system.prefix;
         let latch = runtime::CycleLatch::create(prefix)?;
-        // the operator's safe stop that needs no slot of the request port (the latch names
-        // this process to `anthrob ctl safe-stop`)
-        let safe_stop = runtime::safe_stop::SafeStopSignal::install(rt)?;
+        let ports = (|| -> anyhow::Result<_> {
+            Ok((
+                // the operator's safe stop that needs no slot of the request port (the latch
+                // names this process to `anthrob ctl safe-stop`)
+                runtime::safe_stop::SafeStopSignal::install(rt)?,
+                // requests with who sent them: the system's own processes do not command it
+                rt.server_with_senders(SUPERVISOR_CONTROL)?,
+                rt.service(shared_types::SUPERVISOR_STATUS)?,
+            ))
+        })();
+        // a start that cannot have its ports leaves no latch behind
+        let (safe_stop, control, status_service) = match ports {
+            Ok(p) => p,
+            Err(e) => {
+                drop(latch);
+                runtime::CycleLatch::remove(prefix);
+                return Err(e);
+            }
+        };
         let report_path = dep.out.join("processes.json");
         Ok(Self {
             children: (0..dep.processes.len()).map(|_| None).collect(),
@@ -420,11 +436,10 @@ impl Host {
             bins,
             unanswered: VecDeque::new(),
             events: VecDeque::new(),
-            // requests with who sent them: the system's own processes do not command it
-            control: rt.server_with_senders(SUPERVISOR_CONTROL)?,
+            control,
             safe_stop,
             latch,
-            status_service: rt.service(shared_types::SUPERVISOR_STATUS)?,
+            status_service,
             // written by a thread: an fsync on a busy disk takes longer than the processes
             // wait for the supervisor's status
             snapshots: runtime::BackgroundWriter::new(&report_path),

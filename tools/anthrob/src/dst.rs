@@ -102,6 +102,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let end = args.first.saturating_add(args.seeds);
     let failures = Arc::new(Mutex::new(Vec::new()));
     let simulated = Arc::new(AtomicU64::new(0));
+    let finished = AtomicU64::new(0);
     let pb = ProgressBar::new(args.seeds);
     pb.set_style(
         ProgressStyle::with_template(
@@ -112,7 +113,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let started = Instant::now();
     std::thread::scope(|s| {
         for _ in 0..jobs {
-            let (next, failures, simulated, pb, bp) = (&next, &failures, &simulated, &pb, &bp);
+            let (next, failures, simulated, finished, pb, bp) =
+                (&next, &failures, &simulated, &finished, &pb, &bp);
             s.spawn(move || {
                 loop {
                     let seed = next.fetch_add(1, Ordering::Relaxed);
@@ -130,8 +132,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                         pb.set_message(format!("{} failing", f.len()));
                     }
                     pb.inc(1);
-                    // without a terminal (a log file), a line every 5000 scenarios
-                    let done = pb.position();
+                    // without a terminal (a log file), a line every 5000 scenarios (counted
+                    // apart: the bar's position read after its increment may be past another
+                    // thread's too)
+                    let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
                     if pb.is_hidden() && done % 5000 == 0 {
                         eprintln!(
                             "{done} of {} scenarios in {:.0} s",

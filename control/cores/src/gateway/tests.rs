@@ -723,7 +723,10 @@ fn real_time_commands_no_muscle_in_a_cycle_finished_beyond_the_hold_after_its_ow
     // within the hold (3 cycles): the frame goes late, muscle 0's command and 1's hold in it
     let within = finish_late(2 * MS + 800_000);
     assert_eq!(within.len(), 1);
-    assert!(within[0].iter().all(|&v| v != can_codec::NO_COMMAND), "{within:?}");
+    assert!(
+        within[0].iter().all(|&v| v != can_codec::NO_COMMAND),
+        "{within:?}"
+    );
     // 300 ms on: its commands and holds were made before what came meanwhile; the frame of
     // the cycle commands no muscle (the drivers hold or cut as their watchdog says)
     assert_eq!(
