@@ -12,7 +12,7 @@ use cores::gateway::{CodecConfig, GatewayConfig, GatewayCore};
 use cores::muscle_node::{MuscleNodeConfig, MuscleNodeCore};
 use cores::observer::{ObserverConfig, ObserverCore};
 use cores::planner::PlannerCore;
-use cores::sim::{DriverBoards, SimConfig, SimCore};
+use cores::sim::{SimConfig, SimCore};
 use cores::{Core, Exit, Mode, Nanos, Output};
 use plant::PlantError;
 use robot_description::Robot;
@@ -76,12 +76,8 @@ impl InProcess {
         let m = d.muscle_count();
         let kind: ControllerKind = high.kind();
         let period_ns = d.driver.cycle_ns();
-        let codec = CodecConfig {
-            muscle_count: m,
-            has_elbow: d.elbow.is_some(),
-            encoder_step_rad: DriverBoards::encoder_step_of(d),
-            hold_cycles: 3,
-        };
+        // one process: the public key (no one else is on its bus)
+        let codec = CodecConfig::of(d);
         let mut system = Self {
             sim: SimCore::new(parts.plant, SimConfig::new(false))?,
             gateway: GatewayCore::new(

@@ -84,14 +84,28 @@ pub struct Args {
     /// notification per listener). The muscle nodes must use the same.
     #[arg(long, value_enum, default_value = "futex")]
     pub wake: WakeArg,
+    /// The bus's key: a file of 64 hexadecimal digits, its owner's only (the supervisor makes
+    /// one for each run, `OUT/bus.key`). Every frame is sealed under it and only frames sealed
+    /// under it are taken. Without it, the public key, which authenticates nothing.
+    #[arg(long, value_name = "FILE")]
+    pub bus_key: Option<std::path::PathBuf>,
+}
+
+/// Why the gateway's core cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    #[error(transparent)]
+    File(#[from] LoadError),
+    #[error(transparent)]
+    BusKey(#[from] runtime::bus_key::BusKeyFileError),
 }
 
 /// The core of these arguments, started as `started` says (its pid, its start, its
 /// supervision).
 ///
 /// # Errors
-/// The robot file cannot be read.
-pub fn build(args: &Args, started: &Started) -> Result<GatewayCore, LoadError> {
+/// The robot file or the bus key cannot be read.
+pub fn build(args: &Args, started: &Started) -> Result<GatewayCore, BuildError> {
     let robot = Robot::from_file(&args.system.robot)?;
     let m = robot.muscle_count();
     let (_, bus_load) = can_codec::bus_load(
@@ -103,8 +117,12 @@ pub fn build(args: &Args, started: &Started) -> Result<GatewayCore, LoadError> {
         },
         robot.driver.cycle_s,
     );
+    let mut codec = CodecConfig::of(&robot);
+    if let Some(path) = &args.bus_key {
+        codec.bus_secret = runtime::bus_key::read(path)?;
+    }
     let mut config = GatewayConfig::new(
-        CodecConfig::of(&robot),
+        codec,
         args.mode.into(),
         args.cycles,
         robot.driver.cycle_ns(),

@@ -11,6 +11,7 @@
 //! The cores the shells run are pure; this crate is the IO they need.
 
 pub mod args;
+pub mod bus_key;
 pub mod claim;
 pub mod control;
 pub mod driver;

@@ -361,6 +361,12 @@ pub fn plan(args: &Args) -> anyhow::Result<Option<Plan>> {
         .with_context(|| format!("fixing the run's files in {}", out.display()))?
         // the pinned deployment is read again from its files: left out again, said above
         .within(&permitted);
+    // the run's bus key, which the gateway and the drivers are given (`--bus-key`)
+    runtime::bus_key::make(
+        &out.join(cores::supervisor::deployment::PINNED_DIR)
+            .join(runtime::bus_key::FILE_NAME),
+    )
+    .bad_input()?;
     say(
         Level::Info,
         format!(

@@ -4,17 +4,22 @@
 //!
 //! | frame | id | direction | payload (little endian) | length |
 //! |---|---|---|---|---|
-//! | SYNC | 0x080 | gateway -> drivers | cycle u32, alive u8, flags u8, CRC-16 | 8 |
-//! | COMMAND | 0x100 | gateway -> drivers | cycle u32, alive u8, count u8, count x voltage i16 (mV; i16::MIN = none), CRC-16 | 8 + 2 count, rounded up to a CAN FD length |
-//! | SENSORS k | 0x200 + k | drivers -> gateway | cycle u32, alive u8, count/elbow u8, count x (position i24 counts, velocity i16 (2 mrad/s), force i16 (10 mN), status u8), [elbow i32 (urad)], CRC-16 | up to 64 |
+//! | SYNC | 0x080 | gateway -> drivers | cycle u32, alive u8, flags u8, MAC, CRC-16 | 16 |
+//! | COMMAND | 0x100 | gateway -> drivers | cycle u32, alive u8, count u8, count x voltage i16 (mV; i16::MIN = none), MAC, CRC-16 | 16 + 2 count, rounded up to a CAN FD length |
+//! | SENSORS k | 0x200 + k | drivers -> gateway | cycle u32, alive u8, count/elbow u8, count x (position i24 counts, velocity i16 (2 mrad/s), force i16 (10 mN), status u8), [elbow i32 (urad)], MAC, CRC-16 | up to 64 |
 //!
-//! Sensor frame k carries muscles 7k .. 7k + 6; the last one also carries the elbow
-//! potentiometer. The CRC (CRC-16/CCITT-FALSE, as in AUTOSAR E2E profile 5) covers the frame id
-//! and every payload byte before it, so a frame that arrives under the wrong id fails it too.
-//! Every sender keeps one alive counter per frame id.
+//! Sensor frame k carries muscles 6k .. 6k + 5; the last one also carries the elbow
+//! potentiometer. The MAC, in the manner of AUTOSAR SecOC, is HMAC-SHA256 under the bus's key
+//! ([`BusKey`]) over the frame id and every payload byte before it, truncated to its first
+//! [`MAC_BYTES`] bytes; the frame's cycle and alive counter are its freshness value. The CRC
+//! (CRC-16/CCITT-FALSE, as in AUTOSAR E2E profile 5) covers the frame id and every payload
+//! byte before it, the MAC included, so a frame that arrives under the wrong id fails it too,
+//! and a corrupted frame is told from a forged one. Every sender keeps one alive counter per
+//! frame id.
 //!
 //! [`Receiver`] checks every frame before anything reads it, as AUTOSAR E2E profile 5 does:
-//! length, CRC, an id this receiver takes, the cycle (a data frame for another cycle than the
+//! length, CRC, the MAC (a frame made without the bus's key is rejected before its content
+//! counts for anything: no run of them makes a new base), an id this receiver takes, the cycle (a data frame for another cycle than the
 //! one expected is stale; a SYNC neither goes back nor jumps beyond [`SYNC_WINDOW`]), the
 //! alive counter (the last one again is a replay, a step beyond [`MAX_COUNTER_DELTA`] out of
 //! sequence), one data frame per id and cycle. Rejected frames are counted by reason and
@@ -23,13 +28,15 @@
 //! layout.
 
 use crc::{CRC_16_IBM_3740, CRC_64_XZ, Crc, Table};
+use hmac::{Hmac, Mac as _};
+use sha2::Sha256;
 
 /// Most muscles a cycle's frames carry (`shared_types::MAX_MUSCLES`).
 pub use shared_types::MAX_MUSCLES;
 pub const SYNC_ID: u16 = 0x080;
 pub const COMMAND_ID: u16 = 0x100;
 pub const SENSOR_ID_BASE: u16 = 0x200;
-pub const MUSCLES_PER_SENSOR_FRAME: usize = 7;
+pub const MUSCLES_PER_SENSOR_FRAME: usize = 6;
 /// Sensor frames at most: the muscles' plus one for the elbow when the last is full.
 pub const MAX_SENSOR_FRAMES: usize = MAX_MUSCLES.div_ceil(MUSCLES_PER_SENSOR_FRAME) + 1;
 /// Voltage value meaning "no command for this muscle this cycle".
@@ -49,6 +56,124 @@ const CRC16: Crc<u16, Table<16>> = Crc::<u16, Table<16>>::new(&CRC_16_IBM_3740);
 const CRC64: Crc<u64, Table<16>> = Crc::<u64, Table<16>>::new(&CRC_64_XZ);
 const HEADER: usize = 6;
 const MUSCLE_BYTES: usize = 8;
+/// Bytes of a frame's truncated MAC (64 bits: a forger's guess holds once in 2^64).
+pub const MAC_BYTES: usize = 8;
+/// What every frame carries besides its header and data: the MAC and the CRC.
+const TRAILER: usize = MAC_BYTES + 2;
+
+/// The bus's key: what authenticates every frame (SecOC's MAC key), made per run by the
+/// supervisor and handed to the gateway and the drivers. The MAC's keyed state is computed
+/// once; a frame's MAC copies it (no allocation).
+#[derive(Clone)]
+pub struct BusKey {
+    keyed: Hmac<Sha256>,
+}
+
+impl core::fmt::Debug for BusKey {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("BusKey(..)")
+    }
+}
+
+impl Default for BusKey {
+    fn default() -> Self {
+        Self::public()
+    }
+}
+
+/// Bytes of a bus key.
+pub const BUS_KEY_BYTES: usize = 32;
+
+/// A bus key's bytes, as configurations carry them (copied; said as nothing in logs).
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct BusSecret(pub [u8; BUS_KEY_BYTES]);
+
+impl core::fmt::Debug for BusSecret {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(if *self == Self::PUBLIC {
+            "BusSecret(public)"
+        } else {
+            "BusSecret(..)"
+        })
+    }
+}
+
+impl Default for BusSecret {
+    fn default() -> Self {
+        Self::PUBLIC
+    }
+}
+
+/// Why a bus key's text is not one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum BusKeyError {
+    #[error("a bus key is 64 hexadecimal digits, not {0} characters")]
+    Length(usize),
+    #[error("a bus key is hexadecimal digits: character {0} is not one")]
+    NotHex(usize),
+}
+
+impl BusSecret {
+    /// The key everyone knows ([`BusKey::public`]).
+    pub const PUBLIC: Self = Self([0; BUS_KEY_BYTES]);
+
+    /// The key of these bytes.
+    #[must_use]
+    pub fn key(&self) -> BusKey {
+        BusKey::from_bytes(&self.0)
+    }
+
+    /// From its text: 64 hexadecimal digits (surrounding white space ignored).
+    ///
+    /// # Errors
+    /// Not 64 hexadecimal digits.
+    pub fn from_hex(text: &str) -> Result<Self, BusKeyError> {
+        let t = text.trim();
+        if t.len() != 2 * BUS_KEY_BYTES {
+            return Err(BusKeyError::Length(t.chars().count()));
+        }
+        let mut out = [0; BUS_KEY_BYTES];
+        for (i, c) in t.bytes().enumerate() {
+            let v = (c as char).to_digit(16).ok_or(BusKeyError::NotHex(i + 1))? as u8;
+            out[i / 2] |= if i % 2 == 0 { v << 4 } else { v };
+        }
+        Ok(Self(out))
+    }
+
+    /// Its text: 64 hexadecimal digits.
+    #[must_use]
+    pub fn to_hex(&self) -> String {
+        self.0.iter().map(|b| format!("{b:02x}")).collect()
+    }
+}
+
+impl BusKey {
+    #[must_use]
+    pub fn from_bytes(bytes: &[u8; BUS_KEY_BYTES]) -> Self {
+        Self {
+            keyed: <Hmac<Sha256> as hmac::Mac>::new_from_slice(bytes)
+                .expect("HMAC takes a key of any length"),
+        }
+    }
+
+    /// The key everyone knows (all zeros): what a bus without a run's key uses (a process run
+    /// by hand, the in-process experiment, the simulation). It authenticates nothing.
+    #[must_use]
+    pub fn public() -> Self {
+        Self::from_bytes(&[0; BUS_KEY_BYTES])
+    }
+
+    /// The truncated MAC of a frame's id and the bytes before its MAC.
+    fn mac(&self, id: u16, bytes: &[u8]) -> [u8; MAC_BYTES] {
+        let mut m = self.keyed.clone();
+        m.update(&id.to_le_bytes());
+        m.update(bytes);
+        let full = m.finalize().into_bytes();
+        let mut out = [0; MAC_BYTES];
+        out.copy_from_slice(&full[..MAC_BYTES]);
+        out
+    }
+}
 
 /// The payload sizes CAN FD allows.
 pub const FD_LENGTHS: [usize; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64];
@@ -76,7 +201,7 @@ impl Frame {
     /// The frame's cycle and alive counter, if it is long enough to carry them.
     #[must_use]
     pub fn header(&self) -> Option<(u32, u8)> {
-        (usize::from(self.len) >= HEADER + 2 && usize::from(self.len) <= 64).then(|| {
+        (usize::from(self.len) >= HEADER + TRAILER && usize::from(self.len) <= 64).then(|| {
             let d = &self.data;
             (u32::from_le_bytes([d[0], d[1], d[2], d[3]]), d[4])
         })
@@ -94,16 +219,25 @@ impl Frame {
         d.finalize()
     }
 
-    /// A copy with another cycle and alive counter, sealed with a valid CRC: what a faulty
-    /// or hostile sender could put on the bus (for fault injection; `None` for a frame too
-    /// short to carry a header).
+    /// A copy with another cycle and alive counter, sealed with a valid CRC but without the
+    /// bus's key (its MAC is the original's): what a faulty or hostile sender on the bus could
+    /// put on it (for fault injection; `None` for a frame too short to carry a header).
     #[must_use]
     pub fn forged(&self, cycle: u32, alive: u8) -> Option<Self> {
         self.header()?;
         let mut f = *self;
         f.data[0..4].copy_from_slice(&cycle.to_le_bytes());
         f.data[4] = alive;
-        f.seal();
+        f.seal_crc();
+        Some(f)
+    }
+
+    /// A copy with another cycle and alive counter sealed as a sender with the bus's key
+    /// seals it (a sender that started anew, or a faulty one: what its MAC cannot tell).
+    #[must_use]
+    pub fn resealed(&self, key: &BusKey, cycle: u32, alive: u8) -> Option<Self> {
+        let mut f = self.forged(cycle, alive)?;
+        f.seal(key);
         Some(f)
     }
 
@@ -112,11 +246,27 @@ impl Frame {
     #[must_use]
     pub fn crc_matches(&self) -> bool {
         let n = usize::from(self.len);
-        if !(HEADER + 2..=64).contains(&n) {
+        if !(HEADER + TRAILER..=64).contains(&n) {
             return false;
         }
         let crc = u16::from_le_bytes([self.data[n - 2], self.data[n - 1]]);
         crc == crc_of(self.id, &self.data[..n - 2])
+    }
+
+    /// Whether its MAC is the one `key` gives its id and payload.
+    #[must_use]
+    pub fn mac_matches(&self, key: &BusKey) -> bool {
+        let n = usize::from(self.len);
+        if !(HEADER + TRAILER..=64).contains(&n) {
+            return false;
+        }
+        let m = n - TRAILER;
+        // the comparison's time does not depend on where the bytes differ
+        key.mac(self.id, &self.data[..m])
+            .iter()
+            .zip(&self.data[m..m + MAC_BYTES])
+            .fold(0u8, |acc, (a, b)| acc | (a ^ b))
+            == 0
     }
 
     fn new(id: u16, len: usize) -> Self {
@@ -127,7 +277,16 @@ impl Frame {
         }
     }
 
-    fn seal(&mut self) {
+    /// Its MAC under `key`, then its CRC.
+    fn seal(&mut self, key: &BusKey) {
+        let n = usize::from(self.len);
+        let m = n - TRAILER;
+        let mac = key.mac(self.id, &self.data[..m]);
+        self.data[m..m + MAC_BYTES].copy_from_slice(&mac);
+        self.seal_crc();
+    }
+
+    fn seal_crc(&mut self) {
         let n = usize::from(self.len);
         let crc = crc_of(self.id, &self.data[..n - 2]);
         self.data[n - 2..n].copy_from_slice(&crc.to_le_bytes());
@@ -174,10 +333,12 @@ pub enum Message {
     },
 }
 
-/// Per-sender state: the alive counters of the frames it sends.
+/// Per-sender state: the alive counters of the frames it sends, and the bus's key it seals
+/// them with.
 #[derive(Debug, Clone, Default)]
 pub struct Sender {
     alive: [u8; SLOTS],
+    key: BusKey,
 }
 
 fn slot(id: u16) -> Option<usize> {
@@ -199,9 +360,19 @@ pub enum EncodeError {
 }
 
 impl Sender {
+    /// A sender under the public key ([`BusKey::public`]).
     #[must_use]
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A sender that seals its frames under `key`.
+    #[must_use]
+    pub fn keyed(key: BusKey) -> Self {
+        Self {
+            alive: [0; SLOTS],
+            key,
+        }
     }
 
     fn next_alive(&mut self, id: u16) -> u8 {
@@ -219,9 +390,9 @@ impl Sender {
 
     #[must_use]
     pub fn sync(&mut self, cycle: u32) -> Frame {
-        let mut f = Frame::new(SYNC_ID, 8);
+        let mut f = Frame::new(SYNC_ID, HEADER + TRAILER);
         self.header(&mut f, cycle, 0);
-        f.seal();
+        f.seal(&self.key);
         f
     }
 
@@ -232,7 +403,7 @@ impl Sender {
         if m > MAX_MUSCLES {
             return Err(EncodeError::TooMany(m, MAX_MUSCLES));
         }
-        let len = fd_length(HEADER + 2 * m + 2).expect("fits in 64");
+        let len = fd_length(HEADER + 2 * m + TRAILER).expect("fits in 64");
         let mut f = Frame::new(COMMAND_ID, len);
         self.header(&mut f, cycle, m as u8);
         for (i, v) in voltage_v.iter().enumerate() {
@@ -245,11 +416,11 @@ impl Sender {
             };
             f.data[HEADER + 2 * i..HEADER + 2 * i + 2].copy_from_slice(&raw.to_le_bytes());
         }
-        f.seal();
+        f.seal(&self.key);
         Ok(f)
     }
 
-    /// Sensor frame `frame` with up to seven muscles and, on the last frame, the elbow.
+    /// Sensor frame `frame` with up to six muscles and, on the last frame, the elbow.
     pub fn sensors(
         &mut self,
         cycle: u32,
@@ -261,9 +432,9 @@ impl Sender {
         if n > MUSCLES_PER_SENSOR_FRAME || usize::from(frame) >= MAX_SENSOR_FRAMES {
             return Err(EncodeError::TooMany(n, MUSCLES_PER_SENSOR_FRAME));
         }
-        let used = HEADER + MUSCLE_BYTES * n + if elbow.is_some() { 4 } else { 0 } + 2;
+        let used = HEADER + MUSCLE_BYTES * n + if elbow.is_some() { 4 } else { 0 } + TRAILER;
         let Some(len) = fd_length(used) else {
-            // seven muscles leave no room for the elbow: it goes in a frame of its own
+            // six muscles leave no room for the elbow: it goes in a frame of its own
             return Err(EncodeError::TooMany(n, MUSCLES_PER_SENSOR_FRAME - 1));
         };
         let mut f = Frame::new(SENSOR_ID_BASE + u16::from(frame), len);
@@ -287,7 +458,7 @@ impl Sender {
             let o = HEADER + MUSCLE_BYTES * n;
             f.data[o..o + 4].copy_from_slice(&e.to_le_bytes());
         }
-        f.seal();
+        f.seal(&self.key);
         Ok(f)
     }
 }
@@ -299,6 +470,8 @@ pub enum Reject {
     Length,
     /// The CRC does not match: corrupted.
     Crc,
+    /// The CRC matches but the MAC does not: made without the bus's key (forged).
+    Mac,
     /// An id nobody sends, or one this receiver does not take (the gateway hears no SYNC or
     /// COMMAND, the drivers no SENSORS: another node sending them is a fault).
     Unknown,
@@ -323,6 +496,8 @@ pub struct Counters {
     pub accepted: u64,
     pub length: u64,
     pub crc: u64,
+    /// Frames whose MAC did not hold: made without the bus's key.
+    pub mac: u64,
     pub unknown: u64,
     pub repeated: u64,
     pub stale: u64,
@@ -340,6 +515,7 @@ impl Counters {
     pub fn rejected(&self) -> u64 {
         self.length
             + self.crc
+            + self.mac
             + self.unknown
             + self.repeated
             + self.stale
@@ -352,6 +528,7 @@ impl Counters {
         match r {
             Reject::Length => self.length += 1,
             Reject::Crc => self.crc += 1,
+            Reject::Mac => self.mac += 1,
             Reject::Unknown => self.unknown += 1,
             Reject::Repeated => self.repeated += 1,
             Reject::Stale => self.stale += 1,
@@ -458,6 +635,7 @@ struct Track {
 #[derive(Debug, Clone)]
 pub struct Receiver {
     role: Role,
+    key: BusKey,
     tracks: [Track; SLOTS],
     /// The last accepted SYNC's cycle.
     synced: Option<u32>,
@@ -480,10 +658,18 @@ impl Receiver {
         Self::for_role(Role::Any)
     }
 
+    /// A receiver of `role` under the public key ([`BusKey::public`]).
     #[must_use]
     pub fn for_role(role: Role) -> Self {
+        Self::keyed(role, BusKey::public())
+    }
+
+    /// A receiver of `role` that takes only frames sealed under `key`.
+    #[must_use]
+    pub fn keyed(role: Role, key: BusKey) -> Self {
         Self {
             role,
+            key,
             tracks: [Track::default(); SLOTS],
             synced: None,
             sync_run: Runs::default(),
@@ -531,7 +717,7 @@ impl Receiver {
 
     fn check(&mut self, frame: &Frame, expected_cycle: Option<u32>) -> Result<Message, Reject> {
         let n = usize::from(frame.len);
-        if !FD_LENGTHS.contains(&n) || n < 8 {
+        if !FD_LENGTHS.contains(&n) || n < HEADER + TRAILER {
             return Err(Reject::Length);
         }
         let s = slot(frame.id).ok_or(Reject::Unknown)?;
@@ -540,6 +726,11 @@ impl Receiver {
         if crc != crc_of(frame.id, &d[..n - 2]) {
             return Err(Reject::Crc);
         }
+        // before its content counts for anything (a cycle, a counter, a run to a new base)
+        if !frame.mac_matches(&self.key) {
+            return Err(Reject::Mac);
+        }
+        let d = &d[..n - MAC_BYTES];
         if !self.role.takes(frame.id) {
             return Err(Reject::Unknown);
         }
@@ -702,12 +893,16 @@ pub fn frame_time_s(payload_bytes: usize, rates: BusRates) -> f64 {
 /// elbow potentiometer): one SYNC, one COMMAND, the SENSORS frames.
 #[must_use]
 pub fn bus_load(muscles: usize, with_elbow: bool, rates: BusRates, cycle_s: f64) -> (f64, f64) {
-    let mut t = frame_time_s(8, rates);
-    t += frame_time_s(fd_length(HEADER + 2 * muscles + 2).unwrap_or(64), rates);
+    let mut t = frame_time_s(HEADER + TRAILER, rates);
+    t += frame_time_s(
+        fd_length(HEADER + 2 * muscles + TRAILER).unwrap_or(64),
+        rates,
+    );
     let (plan, frames) = sensor_frame_plan(muscles, with_elbow);
     for &(n, elbow) in &plan[..frames] {
         t += frame_time_s(
-            fd_length(HEADER + MUSCLE_BYTES * n + if elbow { 4 } else { 0 } + 2).unwrap_or(64),
+            fd_length(HEADER + MUSCLE_BYTES * n + if elbow { 4 } else { 0 } + TRAILER)
+                .unwrap_or(64),
             rates,
         );
     }
@@ -715,7 +910,7 @@ pub fn bus_load(muscles: usize, with_elbow: bool, rates: BusRates, cycle_s: f64)
 }
 
 /// How the muscles and the elbow are split over sensor frames: (muscles, carries the elbow)
-/// per frame, in order, and the number of frames. Seven muscles per frame; the elbow rides on
+/// per frame, in order, and the number of frames. Six muscles per frame; the elbow rides on
 /// the last frame if it has room, else in one more. No allocation.
 #[must_use]
 pub fn sensor_frame_plan(

@@ -18,12 +18,12 @@ fn arb_sample() -> impl Strategy<Value = MuscleSample> {
 
 proptest! {
     #[test]
-    fn sensors_round_trip(cycle in any::<u32>(), frame in 0u8..4, muscles in prop::collection::vec(arb_sample(), 0..=7), elbow in prop::option::of(any::<i32>())) {
+    fn sensors_round_trip(cycle in any::<u32>(), frame in 0u8..4, muscles in prop::collection::vec(arb_sample(), 0..=6), elbow in prop::option::of(any::<i32>())) {
         let mut tx = Sender::new();
         let mut rx = Receiver::new();
         let Ok(f) = tx.sensors(cycle, frame, &muscles, elbow) else {
-            // only seven muscles with an elbow do not fit, and that is an error, not a panic
-            prop_assert!(muscles.len() == 7 && elbow.is_some());
+            // only six muscles with an elbow do not fit, and that is an error, not a panic
+            prop_assert!(muscles.len() == 6 && elbow.is_some());
             return Ok(());
         };
         match rx.accept(&f, Some(cycle)).unwrap() {
@@ -58,9 +58,9 @@ proptest! {
 
     /// Every single-bit corruption of a frame, in its payload or its id, is detected.
     #[test]
-    fn every_single_bit_corruption_is_detected(cycle in any::<u32>(), muscles in prop::collection::vec(arb_sample(), 1..=7)) {
+    fn every_single_bit_corruption_is_detected(cycle in any::<u32>(), muscles in prop::collection::vec(arb_sample(), 1..=6)) {
         let mut tx = Sender::new();
-        let frames = [tx.sync(cycle), tx.command(cycle, &[Some(1.0), None, Some(-3.2)]).unwrap(), tx.sensors(cycle, 1, &muscles[..muscles.len().min(6)], Some(7)).unwrap()];
+        let frames = [tx.sync(cycle), tx.command(cycle, &[Some(1.0), None, Some(-3.2)]).unwrap(), tx.sensors(cycle, 1, &muscles[..muscles.len().min(5)], Some(7)).unwrap()];
         for f in frames {
             for bit in 0..usize::from(f.len) * 8 {
                 let mut bad = f;
@@ -115,13 +115,14 @@ fn counts_beyond_the_frame_are_malformed_even_with_a_good_crc() {
     let mut tx = Sender::new();
     let mut f = tx.command(1, &[Some(1.0)]).unwrap();
     f.data[5] = 40;
-    f.seal();
+    f.seal(&BusKey::public());
     assert_eq!(Receiver::new().accept(&f, Some(1)), Err(Reject::Malformed));
 }
 
-/// The layout fits the 1 kHz cycle on one CAN FD bus at 1 / 5 Mbit/s with room to spare.
+/// The layout, MACs included, fits the 1 kHz cycle on one CAN FD bus at 1 / 5 Mbit/s with
+/// room to spare.
 #[test]
-fn bus_load_of_the_anthrob_is_under_half() {
+fn bus_load_of_the_anthrob_leaves_two_fifths_free() {
     let rates = BusRates {
         arbitration_bps: 1e6,
         data_bps: 5e6,
@@ -133,7 +134,7 @@ fn bus_load_of_the_anthrob_is_under_half() {
         t * 1e6
     );
     assert!(
-        load < 0.5,
+        load < 0.6,
         "{:.1} % ({:.0} us per cycle)",
         100.0 * load,
         t * 1e6
@@ -158,10 +159,10 @@ fn the_anthrob_needs_two_sensor_frames() {
         let (p, n) = sensor_frame_plan(m, e);
         p[..n].to_vec()
     };
-    assert_eq!(plan(11, true), vec![(7, false), (4, true)]);
-    assert_eq!(plan(8, false), vec![(7, false), (1, false)]);
-    assert_eq!(plan(7, true), vec![(7, false), (0, true)]);
-    assert_eq!(plan(16, true), vec![(7, false), (7, false), (2, true)]);
+    assert_eq!(plan(11, true), vec![(6, false), (5, true)]);
+    assert_eq!(plan(8, false), vec![(6, false), (2, false)]);
+    assert_eq!(plan(6, true), vec![(6, false), (0, true)]);
+    assert_eq!(plan(16, true), vec![(6, false), (6, false), (4, true)]);
 }
 
 /// A SYNC never takes the drivers back in time: an older one (replayed, or late) is stale, the
@@ -190,7 +191,10 @@ fn a_forged_cycle_or_counter_is_refused_and_poisons_nothing() {
     let mut gw = Sender::new();
     let mut drivers = Receiver::for_role(Role::Drivers);
     assert!(drivers.accept(&gw.sync(100), None).is_ok());
-    let wild = gw.sync(101).forged(0xFFFF_FF00, 2).unwrap();
+    let wild = gw
+        .sync(101)
+        .resealed(&BusKey::public(), 0xFFFF_FF00, 2)
+        .unwrap();
     assert_eq!(drivers.accept(&wild, None), Err(Reject::Future));
     assert!(
         drivers.accept(&gw.sync(102), None).is_ok(),
@@ -207,7 +211,9 @@ fn a_forged_cycle_or_counter_is_refused_and_poisons_nothing() {
     let cmd = gw.command(102, &[Some(1.0)]).unwrap();
     assert!(drivers.accept(&cmd, Some(102)).is_ok());
     let (cycle, alive) = cmd.header().unwrap();
-    let copy = cmd.forged(cycle, alive.wrapping_add(1)).unwrap();
+    let copy = cmd
+        .resealed(&BusKey::public(), cycle, alive.wrapping_add(1))
+        .unwrap();
     assert_eq!(
         drivers.accept(&copy, Some(102)),
         Err(Reject::Repeated),
@@ -247,7 +253,7 @@ fn a_receiver_resynchronises_to_a_sender_that_started_anew() {
     for k in 0..50u32 {
         let f = forger
             .sync(11)
-            .forged(1_000_000 + k * 7919, k as u8)
+            .resealed(&BusKey::public(), 1_000_000 + k * 7919, k as u8)
             .unwrap();
         assert!(r.accept(&f, None).is_err());
     }
@@ -315,7 +321,7 @@ fn a_counter_run_out_of_sequence_resynchronises_only_when_it_is_consecutive() {
     // forged: the right cycle, counters far off and scattered
     for (i, c) in (100..140).enumerate() {
         let f = frame(&mut a, c)
-            .forged(c, 150 + (37 * i % 100) as u8)
+            .resealed(&BusKey::public(), c, 150 + (37 * i % 100) as u8)
             .unwrap();
         assert!(rx.accept(&f, Some(c)).is_err(), "cycle {c}");
     }
@@ -357,7 +363,11 @@ fn a_senders_run_resynchronises_through_forged_frames_between_its_own() {
         }
         let alive = genuine.header().unwrap().1;
         let forged = genuine
-            .forged(c, alive.wrapping_add(40 + (97 * i % 150) as u8))
+            .resealed(
+                &BusKey::public(),
+                c,
+                alive.wrapping_add(40 + (97 * i % 150) as u8),
+            )
             .unwrap();
         assert!(
             rx.accept(&forged, Some(c)).is_err(),
@@ -366,4 +376,70 @@ fn a_senders_run_resynchronises_through_forged_frames_between_its_own() {
     }
     assert_eq!(taken_at, Some(usize::from(RESYNC_AFTER) - 1));
     assert_eq!(rx.counters().resyncs, 1);
+}
+
+/// Frames made without the bus's key are rejected before anything in them counts, however
+/// well-formed: a forged SYNC inside the window, a forged COMMAND of the synced cycle with the
+/// next counter, and a run of them (which would otherwise make a new base); the true frames
+/// are taken throughout. Frames under another run's key are forged too.
+#[test]
+fn frames_without_the_buss_key_are_rejected_and_never_make_a_base() {
+    let key = BusKey::from_bytes(&[7; BUS_KEY_BYTES]);
+    let mut gateway = Sender::keyed(key.clone());
+    let mut drivers = Receiver::keyed(Role::Drivers, key.clone());
+    let mut outsider = Sender::new();
+    let mut other_run = Sender::keyed(BusKey::from_bytes(&[8; BUS_KEY_BYTES]));
+    for c in 0..40u32 {
+        let sync = gateway.sync(c);
+        // a forger on the bus: its own frames, a true frame's copy moved on, another run's
+        let ahead = outsider.sync(c + 10);
+        let moved = sync
+            .forged(c + 5, sync.header().unwrap().1.wrapping_add(1))
+            .unwrap();
+        let foreign = other_run.sync(c + 3);
+        for f in [ahead, moved, foreign] {
+            assert!(f.crc_matches(), "well-formed but for its MAC");
+            assert_eq!(drivers.accept(&f, None), Err(Reject::Mac));
+        }
+        assert_eq!(drivers.accept(&sync, None), Ok(Message::Sync { cycle: c }));
+        let forged_command = outsider.command(c, &[Some(24.0); 11]).unwrap();
+        assert_eq!(drivers.accept(&forged_command, Some(c)), Err(Reject::Mac));
+        let command = gateway.command(c, &[Some(1.0); 11]).unwrap();
+        assert!(drivers.accept(&command, Some(c)).is_ok(), "cycle {c}");
+    }
+    let counters = drivers.counters();
+    assert_eq!(
+        (counters.mac, counters.resyncs, counters.accepted),
+        (160, 0, 80)
+    );
+    // the key's MAC checks the id too: a true frame under another id fails its CRC first
+    let mut moved_id = gateway.sync(40);
+    moved_id.id = COMMAND_ID;
+    assert_eq!(drivers.accept(&moved_id, Some(40)), Err(Reject::Crc));
+    // and the drivers under the public key take none of the run's frames
+    let mut public = Receiver::for_role(Role::Drivers);
+    assert_eq!(public.accept(&gateway.sync(41), None), Err(Reject::Mac));
+}
+
+#[test]
+fn a_bus_key_says_nothing_of_itself() {
+    assert_eq!(
+        format!("{:?}", BusKey::from_bytes(&[9; BUS_KEY_BYTES])),
+        "BusKey(..)"
+    );
+}
+
+#[test]
+fn a_bus_secret_goes_to_text_and_back_and_bad_text_is_named() {
+    let secret = BusSecret([0xa5; BUS_KEY_BYTES]);
+    assert_eq!(
+        BusSecret::from_hex(&format!(" {}\n", secret.to_hex())),
+        Ok(secret)
+    );
+    assert_eq!(BusSecret::from_hex("abc"), Err(BusKeyError::Length(3)));
+    let mut bad = secret.to_hex();
+    bad.replace_range(9..10, "g");
+    assert_eq!(BusSecret::from_hex(&bad), Err(BusKeyError::NotHex(10)));
+    assert_eq!(format!("{secret:?}"), "BusSecret(..)");
+    assert_eq!(format!("{:?}", BusSecret::PUBLIC), "BusSecret(public)");
 }

@@ -27,6 +27,9 @@ pub struct CodecConfig {
     pub encoder_step_rad: f64,
     /// Cycles a missing command is covered by the last valid one.
     pub hold_cycles: u32,
+    /// The bus's key: the frames it sends are sealed under it, and it takes only frames
+    /// sealed under it.
+    pub bus_secret: can_codec::BusSecret,
 }
 
 /// Counts of what went wrong, for the heartbeat and the dashboard.
@@ -65,8 +68,8 @@ impl CycleCodec {
                 muscle_count: m,
                 ..config
             },
-            tx: Sender::new(),
-            rx: Receiver::for_role(Role::Gateway),
+            tx: Sender::keyed(config.bus_secret.key()),
+            rx: Receiver::keyed(Role::Gateway, config.bus_secret.key()),
             cycle: 0,
             sensors: empty_sensors(0, m, config.has_elbow),
             frames_seen: 0,

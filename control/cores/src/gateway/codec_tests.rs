@@ -7,6 +7,7 @@ fn config() -> CodecConfig {
         has_elbow: true,
         encoder_step_rad: 1e-4,
         hold_cycles: 3,
+        bus_secret: can_codec::BusSecret::PUBLIC,
     }
 }
 
@@ -18,8 +19,8 @@ fn sensor_frames(tx: &mut Sender, cycle: u32, force: i16) -> Vec<Frame> {
         status: 0,
     };
     vec![
-        tx.sensors(cycle, 0, &[s; 7], None).unwrap(),
-        tx.sensors(cycle, 1, &[s; 4], Some(200_000)).unwrap(),
+        tx.sensors(cycle, 0, &[s; 6], None).unwrap(),
+        tx.sensors(cycle, 1, &[s; 5], Some(200_000)).unwrap(),
     ]
 }
 
@@ -174,4 +175,35 @@ fn stale_and_bad_inputs_are_rejected_and_counted() {
     assert_eq!(g.stats().rejected_commands, 3);
     g.begin_cycle(8);
     assert_eq!(g.stats().incomplete_sensor_cycles, 1);
+}
+
+/// Under a run's key the gateway's codec seals what it sends with it and takes only sensor
+/// frames sealed with it: the drivers' of another key (or none) are rejected as forged.
+#[test]
+fn under_a_runs_key_only_frames_sealed_with_it_are_taken() {
+    let secret = can_codec::BusSecret([3; can_codec::BUS_KEY_BYTES]);
+    let mut g = CycleCodec::new(CodecConfig {
+        bus_secret: secret,
+        ..config()
+    });
+    let sync = g.begin_cycle(5);
+    assert_eq!(
+        Receiver::new().accept(&sync, None),
+        Err(can_codec::Reject::Mac),
+        "not under the public key"
+    );
+    assert!(
+        Receiver::keyed(Role::Drivers, secret.key())
+            .accept(&sync, None)
+            .is_ok()
+    );
+    for f in sensor_frames(&mut Sender::new(), 5, 1234) {
+        g.on_bus_frame(&f);
+    }
+    assert!(!g.sensors_complete());
+    assert_eq!(g.bus_counters().mac, 2);
+    for f in sensor_frames(&mut Sender::keyed(secret.key()), 5, 1234) {
+        g.on_bus_frame(&f);
+    }
+    assert!(g.sensors_complete());
 }

@@ -128,6 +128,7 @@ impl CodecConfig {
             has_elbow: robot.elbow.is_some(),
             encoder_step_rad: crate::sim::DriverBoards::encoder_step_of(robot),
             hold_cycles: HOLD_CYCLES,
+            bus_secret: can_codec::BusSecret::PUBLIC,
         }
     }
 }

@@ -12,6 +12,7 @@ fn config(mode: Mode, cycles: u64) -> GatewayConfig {
             has_elbow: false,
             encoder_step_rad: 1e-4,
             hold_cycles: 3,
+            bus_secret: can_codec::BusSecret::PUBLIC,
         },
         mode,
         cycles,

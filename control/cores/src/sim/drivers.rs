@@ -48,11 +48,18 @@ fn round_i16(x: f64) -> i16 {
 }
 
 impl DriverBoards {
+    /// The boards of `muscle_count` muscles (and the elbow's), on the bus of `secret`: they
+    /// seal their frames under it and take only frames sealed under it.
     #[must_use]
-    pub fn new(muscle_count: usize, has_elbow: bool, encoder_step_rad: f64) -> Self {
+    pub fn new(
+        muscle_count: usize,
+        has_elbow: bool,
+        encoder_step_rad: f64,
+        secret: can_codec::BusSecret,
+    ) -> Self {
         Self {
-            tx: Sender::new(),
-            rx: Receiver::for_role(Role::Drivers),
+            tx: Sender::keyed(secret.key()),
+            rx: Receiver::keyed(Role::Drivers, secret.key()),
             synced: None,
             muscle_count: muscle_count.min(MAX_MUSCLES),
             has_elbow,

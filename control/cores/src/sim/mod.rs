@@ -41,6 +41,8 @@ pub struct SimConfig {
     /// Started by a supervisor (how it watches it): the robot's side ends once the
     /// supervisor is gone, after the gateway (its drivers' watchdogs cut first).
     pub supervision: Option<Supervision>,
+    /// The bus's key (the drivers seal under it and take only frames sealed under it).
+    pub bus_secret: can_codec::BusSecret,
 }
 
 impl SimConfig {
@@ -53,6 +55,7 @@ impl SimConfig {
             own_step_every_ns: MS,
             status_every_ns: 100 * MS,
             supervision: None,
+            bus_secret: can_codec::BusSecret::PUBLIC,
         }
     }
 }
@@ -110,6 +113,7 @@ impl SimCore {
                 m,
                 robot.elbow.is_some(),
                 DriverBoards::encoder_step_of(robot),
+                config.bus_secret,
             ),
             plant,
             world: WorldFaults::new(),

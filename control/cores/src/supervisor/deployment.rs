@@ -339,6 +339,12 @@ pub struct Deployment {
 }
 
 /// Where in a run's folder its fixed files are ([`Deployment::pin`]).
+/// The run's bus key among its files (`run-files/`; made by the supervisor at the run's
+/// start, owner-only): the gateway and the drivers seal and check every frame under it. It is
+/// attached to the run's recording with the others at its end (a replay of the gateway and
+/// the drivers checks their frames with it): it protects its run only.
+pub const BUS_KEY_FILE: &str = "bus.key";
+
 pub const PINNED_DIR: &str = "run-files";
 
 /// The files of a run fixed at its start ([`Deployment::pin`]), by their name in
@@ -632,6 +638,16 @@ impl Deployment {
                 }
                 args.push("--prefix".into());
                 args.push(system.prefix.clone());
+                // the two ends of the bus seal and check its frames under the run's key
+                if matches!(name.kind, ProcessKind::Gateway | ProcessKind::Sim) {
+                    args.push("--bus-key".into());
+                    args.push(
+                        out.join(PINNED_DIR)
+                            .join(BUS_KEY_FILE)
+                            .display()
+                            .to_string(),
+                    );
+                }
                 if processes.iter().any(|q: &ProcessSpec| q.name == name) {
                     return Err(bad(&field("name"), format!("`{text}` is started twice")));
                 }

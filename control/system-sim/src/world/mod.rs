@@ -22,7 +22,7 @@ use cores::gateway::{CodecConfig, GatewayConfig, GatewayCore};
 use cores::muscle_node::{MuscleNodeConfig, MuscleNodeCore};
 use cores::observer::{ObserverConfig, ObserverCore};
 use cores::planner::PlannerCore;
-use cores::sim::{DriverBoards, SimConfig, SimCore};
+use cores::sim::{SimConfig, SimCore};
 use cores::supervisor::{ExitStatus, SupervisorConfig, SupervisorCore};
 use cores::{Core, Exit, Heartbeats, MS, Mode, Nanos, Output, Sender, Signal};
 use rand::{RngExt as _, SeedableRng as _};
@@ -411,12 +411,8 @@ impl<'a> World<'a> {
                 ));
             }
             ProcessKind::Gateway => {
-                let codec = CodecConfig {
-                    muscle_count: m,
-                    has_elbow: d.elbow.is_some(),
-                    encoder_step_rad: DriverBoards::encoder_step_of(d),
-                    hold_cycles: 3,
-                };
+                // the world's forgers have no key: the public one is as good as any here
+                let codec = CodecConfig::of(d);
                 let expected = shared_types::system_processes(m)
                     .filter(|q| q.kind != ProcessKind::Gateway)
                     .collect();
