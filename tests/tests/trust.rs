@@ -232,3 +232,100 @@ fn a_safe_stop_is_taken_while_another_process_holds_every_slot_of_the_request_po
     );
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// A process on the emulated bus, without the run's key, answers every SYNC at once with a
+/// COMMAND of that cycle (the next alive counter, a valid CRC, 24 V on every muscle) and
+/// every 9th cycle sends a SYNC 5 cycles ahead, for 1 s: the drivers take none of it (their
+/// MAC does not hold), the true forces stay within their ceiling, and the gateway's alarm
+/// brings a safe stop that the supervisor says.
+#[test]
+fn frames_forged_on_the_bus_without_the_runs_key_move_nothing_and_are_said() {
+    use can_bus::CanTransport as _;
+    let prefix = format!("b{}", std::process::id());
+    let out = std::env::temp_dir().join(format!("anthrob-forged-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let mut run = shoulder_run(&prefix, &out, 600_000);
+    let rt = runtime::Runtime::new("tool-bus-forger", &prefix).unwrap();
+    let statuses = rt.subscriber(SUPERVISOR_STATUS).unwrap();
+    let events = rt.subscriber(shared_types::SUPERVISOR_EVENTS).unwrap();
+    let truth = rt.subscriber(shared_types::TRUTH).unwrap();
+    let mut bus = can_bus::EmulatedBus::join(&rt, 77).unwrap();
+    let t0 = Instant::now();
+    let mut state = None;
+    while state != Some(SafetyState::Running) {
+        assert!(run.try_wait().unwrap().is_none(), "the run ended");
+        assert!(
+            t0.elapsed() < Duration::from_mins(2),
+            "the system did not run"
+        );
+        while let Some(s) = statuses.receive().unwrap() {
+            state = s.safety_state().ok();
+        }
+        while bus.receive().unwrap().is_some() {}
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let robot =
+        robot_description::Robot::from_file(root().join("deploy/robots/anthrob-shoulder.toml"))
+            .unwrap();
+    let ceiling = 1.05
+        * robot
+            .muscles
+            .iter()
+            .map(|m| m.force_max_n)
+            .fold(0.0, f64::max);
+    let mut forger = can_codec::Sender::new();
+    let (mut forged, mut largest_n, mut safe_stop) = (0u32, 0.0f64, false);
+    let mut said = Vec::new();
+    let forging = Instant::now();
+    while forging.elapsed() < Duration::from_secs(2) {
+        while let Some(f) = bus.receive().unwrap() {
+            let Some((cycle, _)) = f.header() else {
+                continue;
+            };
+            if f.id != can_codec::SYNC_ID || forging.elapsed() >= Duration::from_secs(1) {
+                continue;
+            }
+            let command = forger.command(cycle, &[Some(24.0); 8]).unwrap();
+            bus.send(&command).unwrap();
+            forged += 1;
+            if cycle % 9 == 0 {
+                bus.send(&forger.sync(cycle + 5)).unwrap();
+                forged += 1;
+            }
+        }
+        while let Some(t) = truth.receive().unwrap() {
+            largest_n = largest_n.max(t.largest_force_n());
+        }
+        while let Some(s) = statuses.receive().unwrap() {
+            safe_stop |= s.safety_state() == Ok(SafetyState::SafeStop);
+        }
+        while let Some(e) = events.receive().unwrap() {
+            said.push(e.words());
+        }
+        std::thread::sleep(Duration::from_micros(100));
+    }
+    assert!(forged > 500, "{forged} frames forged");
+    assert!(
+        largest_n <= ceiling,
+        "a true force of {largest_n} N, beyond the ceiling {ceiling} N"
+    );
+    assert!(safe_stop, "no safe stop: {said:?}");
+    assert!(
+        said.iter().any(|w| w.contains("frames forged on the bus")),
+        "the supervisor did not say it: {said:?}"
+    );
+    Command::new("kill")
+        .args(["-INT", &run.id().to_string()])
+        .status()
+        .unwrap();
+    let ended = run.wait_with_output().unwrap();
+    assert!(ended.status.code().is_some(), "{:?}", ended.status);
+    drop((bus, truth, events, statuses, rt));
+    assert!(
+        runtime::leftovers(&prefix).is_empty(),
+        "left {:?}",
+        runtime::leftovers(&prefix)
+    );
+    system_tests::remove_management_file(&prefix);
+    let _ = std::fs::remove_dir_all(&out);
+}

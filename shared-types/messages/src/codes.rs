@@ -214,6 +214,10 @@ code_enum! {
         /// The gateway: cycles with a muscle's command missing at the deadline, beyond the
         /// bound of their window (a node that runs but misses its deadlines).
         CommandsMissing = 8, "muscle commands missing";
+        /// The gateway: frames on the bus whose MAC does not hold (made without the run's
+        /// key: a sender on the bus that is neither the gateway nor the drivers), two within
+        /// a window of cycles.
+        ForgedFrames = 9, "frames forged on the bus";
     }
 }
 

@@ -118,6 +118,33 @@ impl GatewayConfig {
 /// Cycles a missing command is covered by the muscle's last valid one (then 0 V).
 pub const HOLD_CYCLES: u32 = 3;
 
+/// Two forged frames (their MAC does not hold) within this many cycles raise
+/// [`Alarm::ForgedFrames`]; it stands until as many cycles pass without one. One alone is
+/// said, not alarmed: a corruption that passes the CRC (one in 65536) fails the MAC too.
+pub const FORGERY_WINDOW_CYCLES: u64 = 1000;
+
+/// The forged frames the gateway has seen.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Forgeries {
+    /// The codec's count of them when last looked at.
+    counted: u64,
+    /// The cycles of the last two.
+    cycles: [Option<u64>; 2],
+}
+
+impl Forgeries {
+    /// The last one within the window of `cycle`.
+    fn recent(&self, cycle: u64) -> bool {
+        self.cycles[1].is_some_and(|c| cycle.saturating_sub(c) < FORGERY_WINDOW_CYCLES)
+    }
+
+    /// The last two within the window of each other, the last within the window of `cycle`.
+    fn alarm(&self, cycle: u64) -> bool {
+        matches!(self.cycles, [Some(a), Some(b)] if b - a < FORGERY_WINDOW_CYCLES)
+            && self.recent(cycle)
+    }
+}
+
 impl CodecConfig {
     /// The codec of `robot`'s bus: its muscles, its elbow, its encoders' step, and
     /// [`HOLD_CYCLES`].
@@ -218,6 +245,8 @@ pub struct GatewayCore {
     times: CycleTimes,
     times_slot: Arc<CycleTimes>,
     transport: TransportCounts,
+    /// The frames on the bus whose MAC did not hold.
+    forgeries: Forgeries,
     status: Status,
     out: Outbox,
 }
@@ -258,6 +287,7 @@ impl GatewayCore {
             times: CycleTimes::new(config.pid),
             times_slot: Arc::new(CycleTimes::new(config.pid)),
             transport: TransportCounts::default(),
+            forgeries: Forgeries::default(),
             status: Status::default(),
             out: Outbox::with_capacity(16),
             config,
@@ -559,6 +589,13 @@ impl GatewayCore {
                 Reception::Lost
             });
             self.judge_streams();
+        } else {
+            // lockstep supervises no stream, but a forger on its bus is as real
+            self.status.alarm = if self.forgeries.alarm(k) {
+                Alarm::ForgedFrames
+            } else {
+                Alarm::None
+            };
         }
         let frame = if late_cycles > u64::from(self.codec.hold_cycles()) {
             self.codec.stale_frame(late_cycles)
@@ -595,10 +632,34 @@ impl GatewayCore {
         };
     }
 
-    /// The alarm of its streams' supervision: the sensors' first (without them the nodes'
-    /// commands cannot be on time either); none once both are valid again.
+    /// Frames on the bus whose MAC did not hold (the codec's count), as they come: the cycles
+    /// of the last two, said the first time after a quiet window.
+    fn watch_forgeries(&mut self) {
+        let mac = self.codec.bus_counters().mac;
+        if mac <= self.forgeries.counted {
+            return;
+        }
+        let quiet = !self.forgeries.recent(self.cycle);
+        self.forgeries.counted = mac;
+        self.forgeries.cycles = [self.forgeries.cycles[1], Some(self.cycle)];
+        if quiet {
+            self.out.log(
+                Level::Warn,
+                format!(
+                    "frames forged on the bus at cycle {}: their MAC does not hold under the run's key ({mac} so far)",
+                    self.cycle
+                ),
+            );
+        }
+    }
+
+    /// The alarm of its streams' supervision: forged frames first (another sender on the
+    /// bus), then the sensors' (without them the nodes' commands cannot be on time either);
+    /// none once all are clear again.
     fn judge_streams(&mut self) {
-        self.status.alarm = if self.sensor_stream.state() == E2eState::Invalid {
+        self.status.alarm = if self.forgeries.alarm(self.cycle) {
+            Alarm::ForgedFrames
+        } else if self.sensor_stream.state() == E2eState::Invalid {
             Alarm::SensorFramesMissing
         } else if self.command_stream.state() == E2eState::Invalid {
             Alarm::CommandsMissing
@@ -752,6 +813,7 @@ impl Core for GatewayCore {
         let e = self.link.frame_received(self.cycle, now);
         self.say(e);
         self.codec.on_bus_frame(frame);
+        self.watch_forgeries();
         if let Phase::Sensors { started } = self.phase
             && self.codec.sensors_complete()
         {

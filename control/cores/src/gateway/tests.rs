@@ -735,3 +735,53 @@ fn real_time_commands_no_muscle_in_a_cycle_finished_beyond_the_hold_after_its_ow
         vec![[can_codec::NO_COMMAND, can_codec::NO_COMMAND]]
     );
 }
+
+/// Frames on the bus made without the run's key: one alone is said (a corruption that passes
+/// the CRC fails the MAC too), two within the window are the alarm, which ends once the window
+/// passes without one. The true frames go on being taken throughout.
+#[test]
+fn forged_frames_on_the_bus_are_said_and_two_within_the_window_are_the_alarm() {
+    let secret = can_codec::BusSecret([1; can_codec::BUS_KEY_BYTES]);
+    let mut c = config(Mode::Realtime, 5000);
+    c.codec.bus_secret = secret;
+    let mut g = GatewayCore::new(c, 0);
+    up(&mut g, 0);
+    let mut drivers = Sender::keyed(secret.key());
+    let mut forger = Sender::new();
+    let mut said = Vec::new();
+    let mut alarms = Vec::new();
+    for k in 0..2200u64 {
+        let t = (k + 1) * MS;
+        g.handle_timeout(t);
+        // the forger's sensor frames of the cycle, before the drivers'
+        if k == 10 || k == 400 || k == 900 {
+            g.handle_frame(&sensors(&mut forger, k as u32), t + 50_000);
+        }
+        g.handle_frame(&sensors(&mut drivers, k as u32), t + 100_000);
+        g.handle_command(&command(k, 0), t + 400_000);
+        g.handle_command(&command(k, 1), t + 400_000);
+        for o in drain(&mut g) {
+            if let Output::Log(l) = o {
+                said.push((k, l.text.clone()));
+            }
+        }
+        alarms.push(g.status().alarm);
+    }
+    assert_eq!(g.bus_counters().map(|c| c.mac), Some(3));
+    assert!(
+        g.late_sensors() == 0,
+        "the true sensors were taken every cycle"
+    );
+    // one alone: said, no alarm
+    assert!(alarms[10..400].iter().all(|&a| a == Alarm::None));
+    assert!(
+        said.iter()
+            .any(|(k, t)| *k == 10 && t.contains("frames forged on the bus at cycle 10"))
+    );
+    // the second within the window: the alarm, standing while the last is within it
+    assert!(alarms[400..1900].iter().all(|&a| a == Alarm::ForgedFrames));
+    // (the third is within the window of the second: said no more)
+    assert!(!said.iter().any(|(k, _)| *k == 400 || *k == 900));
+    // the window after the last passed: clear
+    assert!(alarms[1900..].iter().all(|&a| a == Alarm::None));
+}

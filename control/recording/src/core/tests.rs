@@ -75,7 +75,7 @@ fn a_recording_reads_back_bit_for_bit_with_its_times_files_and_counts() {
     let frame = CanFrame {
         sender: 2,
         id: can_codec::SYNC_ID,
-        len: 12,
+        len: 16,
         data: [0; 64],
     };
     let messages = [
