@@ -668,6 +668,7 @@ fn render_bus(model: &Model, frame: &mut Frame, area: Rect) {
         count("frames received", b.frames_received, false),
         count("accepted", b.accepted, false),
         count("rejected: CRC", b.rejected_crc, true),
+        count("rejected: MAC (forged)", b.rejected_mac, true),
         count("rejected: counter", b.rejected_repeated, true),
         count("rejected: stale", b.rejected_stale, true),
         count("rejected: future", b.rejected_future, true),

@@ -48,7 +48,7 @@ pub const RECORDER_METADATA: &str = "recorder";
 /// numbered, the supervisor's status and a process's start with the system's cycle, a muscle
 /// command's journal key with its muscle, the recorders' progress recorded. 3: the
 /// supervisor's events as values (kind, process, state) with their particulars.
-pub const FORMAT_VERSION: &str = "3";
+pub const FORMAT_VERSION: &str = "4";
 
 /// The channel of a topic: `/` and its service's name.
 #[must_use]

@@ -337,8 +337,8 @@ record!(BusStatus "the gateway's bus figures" {
     cycle: u64, time_ns: u64, frames_sent: u64, frames_received: u64, accepted: u64,
     rejected_length: u64, rejected_crc: u64, rejected_unknown: u64, rejected_repeated: u64,
     rejected_stale: u64, rejected_malformed: u64, rejected_future: u64,
-    rejected_sequence: u64, lost: u64, foreign: u64, kernel_drops: u64, outages: u64,
-    missing_commands: u64, bus_load_percent: f64,
+    rejected_sequence: u64, rejected_mac: u64, lost: u64, foreign: u64, kernel_drops: u64,
+    outages: u64, missing_commands: u64, bus_load_percent: f64,
 });
 record!(FaultRequest "a fault for the simulated robot" {
     kind: u8, muscle: u8, rate: f64, param: f64, duration_ms: u32, seed: u64,

@@ -511,6 +511,8 @@ pub struct BusStatus {
     pub rejected_future: u64,
     /// Alive counters out of sequence.
     pub rejected_sequence: u64,
+    /// Frames whose MAC did not hold: made without the run's bus key (forged).
+    pub rejected_mac: u64,
     /// Frames the alive counters show were never received.
     pub lost: u64,
     pub foreign: u64,

@@ -4,6 +4,7 @@
 //! its journal; every output compared with the recorded one (`recording::replay`).
 
 use exit_status::OrBadInput as _;
+use std::os::unix::fs::OpenOptionsExt as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -179,7 +180,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             let name = Path::new(name)
                 .file_name()
                 .with_context(|| format!("an attachment named {name:?}"))?;
-            std::fs::write(unpacked.path().join(name), data)?;
+            // owner-only, as the run had them (the bus key among them is checked so)
+            let mut file = std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .mode(0o600)
+                .open(unpacked.path().join(name))
+                .with_context(|| format!("unpacking the attachment {}", name.display()))?;
+            std::io::Write::write_all(&mut file, data)?;
         }
         unpacked.path().to_owned()
     };

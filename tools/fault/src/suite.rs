@@ -422,7 +422,7 @@ fn bus_fault(
         FaultKind::BusDelay => format!("CAN frames {param:.0} ms late, {:.0} %", rate * 100.0),
         FaultKind::BusDuplicate => format!("CAN frames doubled, {:.0} %", rate * 100.0),
         FaultKind::BusInsert => format!(
-            "well-formed CAN frames inserted (valid CRC, counter beyond the delta), {:.0} % of frames",
+            "well-formed CAN frames inserted (valid CRC and MAC, counter beyond the delta), {:.0} % of frames",
             rate * 100.0
         ),
         _ => format!("CAN frames replayed, {:.0} %", rate * 100.0),
@@ -453,6 +453,7 @@ fn bus_fault(
                 + b.rejected_stale
                 + b.rejected_future
                 + b.rejected_sequence
+                + b.rejected_mac
                 + b.rejected_malformed,
             d.rejected_frames,
             b.rejected_crc + b.rejected_length + b.rejected_malformed + d.rejected_corrupt,

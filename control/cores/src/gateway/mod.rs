@@ -692,6 +692,7 @@ impl GatewayCore {
             rejected_malformed: c.malformed,
             rejected_future: c.future,
             rejected_sequence: c.sequence,
+            rejected_mac: c.mac,
             lost: c.lost,
             foreign: transport.foreign,
             kernel_drops: transport.kernel_drops,
@@ -716,10 +717,11 @@ impl GatewayCore {
                 c.rejected()
             ),
             format!(
-                "gateway-bus: accepted={} length={} crc={} unknown={} repeated={} stale={} future={} sequence={} malformed={} lost={} foreign={} kernel_drops={} receive_buffer_bytes={} send_errors={} receive_errors={} outages={} sync_repeats={} withheld_commands={}",
+                "gateway-bus: accepted={} length={} crc={} mac={} unknown={} repeated={} stale={} future={} sequence={} malformed={} lost={} foreign={} kernel_drops={} receive_buffer_bytes={} send_errors={} receive_errors={} outages={} sync_repeats={} withheld_commands={}",
                 c.accepted,
                 c.length,
                 c.crc,
+                c.mac,
                 c.unknown,
                 c.repeated,
                 c.stale,

@@ -31,6 +31,8 @@ pub struct Wire {
     delayed: [(Frame, u64); DELAYED],
     held: usize,
     faulted: u64,
+    /// The bus's key: an inserted frame is sealed under it (a faulty board, not a forger).
+    key: can_codec::BusKey,
 }
 
 const EMPTY: Frame = Frame {
@@ -53,6 +55,7 @@ impl Wire {
             delayed: [(EMPTY, 0); DELAYED],
             held: 0,
             faulted: 0,
+            key: can_codec::BusKey::public(),
         }
     }
 
@@ -161,7 +164,7 @@ impl Wire {
                         .rng
                         .random_range(u32::from(can_codec::MAX_COUNTER_DELTA) + 1..256)
                         as u8;
-                    if let Some(f) = original.forged(cycle, alive.wrapping_add(jump)) {
+                    if let Some(f) = original.resealed(&self.key, cycle, alive.wrapping_add(jump)) {
                         deliver(&f);
                     }
                 }
@@ -220,11 +223,23 @@ pub enum FaultError {
 }
 
 impl WorldFaults {
+    /// The faults of a bus under the public key.
     #[must_use]
     pub fn new() -> Self {
+        Self::keyed(can_codec::BusSecret::PUBLIC)
+    }
+
+    /// The faults of the bus of `secret`: a frame inserted on it is well-formed to its last
+    /// byte (a faulty board's, with the key), so what rejects it is its counter.
+    #[must_use]
+    pub fn keyed(secret: can_codec::BusSecret) -> Self {
+        let wire = || Wire {
+            key: secret.key(),
+            ..Wire::new()
+        };
         Self {
-            down: Wire::new(),
-            up: Wire::new(),
+            down: wire(),
+            up: wire(),
             sensors: [None; MAX_MUSCLES],
             mocap_until_ns: 0,
         }

@@ -116,7 +116,7 @@ impl SimCore {
                 config.bus_secret,
             ),
             plant,
-            world: WorldFaults::new(),
+            world: WorldFaults::keyed(config.bus_secret),
             muscle_count: m,
             cycle_s: robot.driver.cycle_s,
             synced_cycle: 0,

@@ -1,7 +1,8 @@
 //! What authenticating a frame costs: a full sensor frame (64 bytes) sealed and checked under
 //! the bus's key, beside its CRC-16 alone (the check every frame had before the MAC) and a
 //! whole receiver's accept, in the same process and interleaved (five rounds, each figure
-//! also as a ratio to the CRC's in its round). `cargo bench -p can-codec --bench mac`.
+//! also as a ratio to the CRC's in its round). `cargo bench -p cores --bench mac` (here, beside
+//! the gateway's codec and the drivers' boards that seal and check every frame).
 
 use std::hint::black_box;
 
