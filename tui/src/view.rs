@@ -674,8 +674,11 @@ fn render_bus(model: &Model, frame: &mut Frame, area: Rect) {
         count("rejected: future", b.rejected_future, true),
         count("rejected: sequence", b.rejected_sequence, true),
         count("rejected: unknown", b.rejected_unknown, true),
-        count("rejected: length", b.rejected_length, true),
-        count("rejected: malformed", b.rejected_malformed, true),
+        count(
+            "rejected: length, form",
+            b.rejected_length + b.rejected_malformed,
+            true,
+        ),
         count("lost (counter gaps)", b.lost, true),
         count("foreign frames", b.foreign, false),
         count("kernel drops", b.kernel_drops, true),
