@@ -29,6 +29,29 @@ fn shoulder_run(prefix: &str, out: &std::path::Path, cycles: u64) -> std::proces
         .unwrap()
 }
 
+/// Ends a long run by SIGINT (at a run's own end the supervisor lets go of its ports, which
+/// some tests must not see), checks that it ended by itself and left nothing, and removes it.
+fn interrupt_and_clean(run: std::process::Child, prefix: &str, out: &std::path::Path) {
+    let interrupted = Command::new("kill")
+        .args(["-INT", &run.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(interrupted.success());
+    let ended = run.wait_with_output().unwrap();
+    assert!(
+        ended.status.code().is_some(),
+        "the supervisor did not end by itself on SIGINT: {:?}",
+        ended.status
+    );
+    assert!(
+        runtime::leftovers(prefix).is_empty(),
+        "left {:?}",
+        runtime::leftovers(prefix)
+    );
+    system_tests::remove_management_file(prefix);
+    let _ = std::fs::remove_dir_all(out);
+}
+
 /// A process of the same user makes the supervisor's status service before the supervisor
 /// does, with room for a second publisher (iceoryx2 opens a service whose limits are larger
 /// than asked, so without the check it could publish beside the supervisor): the
@@ -122,25 +145,8 @@ fn a_running_systems_status_service_takes_no_second_publisher() {
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    let interrupted = Command::new("kill")
-        .args(["-INT", &run.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(interrupted.success());
-    let ended = run.wait_with_output().unwrap();
-    assert!(
-        ended.status.code().is_some(),
-        "the supervisor did not end by itself on SIGINT: {:?}",
-        ended.status
-    );
     drop((statuses, rt));
-    assert!(
-        runtime::leftovers(&prefix).is_empty(),
-        "left {:?}",
-        runtime::leftovers(&prefix)
-    );
-    system_tests::remove_management_file(&prefix);
-    let _ = std::fs::remove_dir_all(&out);
+    interrupt_and_clean(run, &prefix, &out);
 }
 
 fn ctl(prefix: &str, args: &[&str]) -> std::process::Output {
@@ -314,18 +320,6 @@ fn frames_forged_on_the_bus_without_the_runs_key_move_nothing_and_are_said() {
         said.iter().any(|w| w.contains("frames forged on the bus")),
         "the supervisor did not say it: {said:?}"
     );
-    Command::new("kill")
-        .args(["-INT", &run.id().to_string()])
-        .status()
-        .unwrap();
-    let ended = run.wait_with_output().unwrap();
-    assert!(ended.status.code().is_some(), "{:?}", ended.status);
     drop((bus, truth, events, statuses, rt));
-    assert!(
-        runtime::leftovers(&prefix).is_empty(),
-        "left {:?}",
-        runtime::leftovers(&prefix)
-    );
-    system_tests::remove_management_file(&prefix);
-    let _ = std::fs::remove_dir_all(&out);
+    interrupt_and_clean(run, &prefix, &out);
 }

@@ -84,11 +84,8 @@ pub struct Args {
     /// notification per listener). The muscle nodes must use the same.
     #[arg(long, value_enum, default_value = "futex")]
     pub wake: WakeArg,
-    /// The bus's key: a file of 64 hexadecimal digits, its owner's only (the supervisor makes
-    /// one for each run, `OUT/bus.key`). Every frame is sealed under it and only frames sealed
-    /// under it are taken. Without it, the public key, which authenticates nothing.
-    #[arg(long, value_name = "FILE")]
-    pub bus_key: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    pub key: runtime::args::BusKeyArgs,
 }
 
 /// Why the gateway's core cannot be built.
@@ -118,9 +115,7 @@ pub fn build(args: &Args, started: &Started) -> Result<GatewayCore, BuildError> 
         robot.driver.cycle_s,
     );
     let mut codec = CodecConfig::of(&robot);
-    if let Some(path) = &args.bus_key {
-        codec.bus_secret = runtime::bus_key::read(path)?;
-    }
+    codec.bus_secret = args.key.secret()?;
     let mut config = GatewayConfig::new(
         codec,
         args.mode.into(),

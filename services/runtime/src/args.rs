@@ -18,6 +18,29 @@ pub struct SystemArgs {
     pub robot: PathBuf,
 }
 
+/// `--bus-key`: the two ends of the bus (the gateway, the drivers).
+#[derive(Debug, Clone, clap::Args)]
+pub struct BusKeyArgs {
+    /// The bus's key: a file of 64 hexadecimal digits, its owner's only (the supervisor makes
+    /// one for each run, `OUT/run-files/bus.key`). Every frame is sealed under it and only
+    /// frames sealed under it are taken. Without it, the public key, which authenticates
+    /// nothing.
+    #[arg(long, value_name = "FILE")]
+    pub bus_key: Option<PathBuf>,
+}
+
+impl BusKeyArgs {
+    /// The key the file names, or the public one.
+    ///
+    /// # Errors
+    /// The file is not a key of this user's only ([`crate::bus_key::read`]).
+    pub fn secret(&self) -> Result<can_codec::BusSecret, crate::bus_key::BusKeyFileError> {
+        self.bus_key
+            .as_deref()
+            .map_or(Ok(can_codec::BusSecret::PUBLIC), crate::bus_key::read)
+    }
+}
+
 /// `--mode`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum ModeArg {

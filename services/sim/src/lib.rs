@@ -40,11 +40,8 @@ pub struct Args {
     /// every 1 ms), so that their watchdogs cut the voltage when the gateway is gone.
     #[arg(long, value_enum, default_value = "lockstep")]
     pub mode: ModeArg,
-    /// The bus's key: a file of 64 hexadecimal digits, its owner's only (the supervisor makes
-    /// one for each run, `OUT/bus.key`). Every frame is sealed under it and only frames sealed
-    /// under it are taken. Without it, the public key, which authenticates nothing.
-    #[arg(long, value_name = "FILE")]
-    pub bus_key: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    pub key: runtime::args::BusKeyArgs,
 }
 
 /// Why the sim's core cannot be built.
@@ -73,9 +70,7 @@ pub fn build(args: &Args, started: &Started) -> Result<SimCore, BuildError> {
     // the ground truth goes out on `truth` every cycle (recorders, the fault suite, tests)
     let mut config = SimConfig::new(mode == Mode::Realtime);
     config.supervision = started.supervision;
-    if let Some(path) = &args.bus_key {
-        config.bus_secret = runtime::bus_key::read(path)?;
-    }
+    config.bus_secret = args.key.secret()?;
     SimCore::new(&robot, config).map_err(|error| BuildError::Plant {
         file: args.system.robot.display().to_string(),
         error,
