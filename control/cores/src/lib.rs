@@ -22,6 +22,7 @@
 //! very same cores in one process on simulated time.
 
 pub mod controller;
+pub mod driver;
 pub mod e2e;
 pub mod gateway;
 pub mod heartbeat;

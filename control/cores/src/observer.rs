@@ -32,6 +32,10 @@ const QUEUE: usize = 64;
 /// of cycles).
 pub const HISTORY: usize = 64;
 
+/// Camera frames older than this are not taken (the estimate goes on without them), unless
+/// the process is told otherwise (`observer --mocap-timeout-ms`).
+pub const MOCAP_TIMEOUT_MS: u64 = 500;
+
 /// Of each cycle's sensors, what the observer takes: the elbow potentiometer and, with a
 /// readout, the muscles' lengths.
 #[derive(Debug, Clone, Copy)]

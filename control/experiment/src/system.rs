@@ -9,8 +9,8 @@ use can_codec::{Frame, SYNC_ID};
 use controllers::{ControllerKind, Gains, HighLevel};
 use cores::controller::{ControllerConfig, ControllerCore};
 use cores::gateway::{CodecConfig, GatewayConfig, GatewayCore};
-use cores::muscle_node::{MuscleNodeConfig, MuscleNodeCore};
-use cores::observer::{ObserverConfig, ObserverCore};
+use cores::muscle_node::{MuscleNodeConfig, MuscleNodeCore, REFERENCE_TIMEOUT_MS};
+use cores::observer::{MOCAP_TIMEOUT_MS, ObserverConfig, ObserverCore};
 use cores::planner::PlannerCore;
 use cores::sim::{SimConfig, SimCore};
 use cores::{Core, Exit, Mode, Nanos, Output};
@@ -89,7 +89,10 @@ impl InProcess {
                 d.elbow.is_some(),
                 d.driver.cycle_s,
             ),
-            observer: ObserverCore::new(ObserverConfig::new(d, g, 0.5, None), g),
+            observer: ObserverCore::new(
+                ObserverConfig::new(d, g, MOCAP_TIMEOUT_MS as f64 / 1e3, None),
+                g,
+            ),
             controller: ControllerCore::new(
                 high,
                 ControllerConfig::new(m, g.schedule.high_level_every_cycles, d.driver.cycle_s, 0),
@@ -97,7 +100,8 @@ impl InProcess {
             ),
             nodes: (0..m)
                 .map(|i| {
-                    let config = MuscleNodeConfig::new(d, g, i, Mode::Lockstep, 500);
+                    let config =
+                        MuscleNodeConfig::new(d, g, i, Mode::Lockstep, REFERENCE_TIMEOUT_MS);
                     MuscleNodeCore::new(config, d, g, kind)
                 })
                 .collect(),

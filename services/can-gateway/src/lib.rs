@@ -65,7 +65,7 @@ pub struct Args {
     pub mode: ModeArg,
     /// A bus silent this long (ms) is a lost link: reported, commanding stopped (lockstep:
     /// the SYNC repeated) until frames come again.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = cores::gateway::BUS_SILENCE_MS)]
     pub bus_silence_ms: u64,
     /// When cycle 0 starts.
     #[arg(long, value_enum, default_value = "auto")]

@@ -45,7 +45,7 @@ pub struct Args {
     /// Real time: references older than this are not tracked; the muscle goes to its
     /// pretension and the node raises an alarm (the supervisor then safe-stops the system).
     /// It covers a restart of the high level (the goal: within 500 ms).
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = cores::muscle_node::REFERENCE_TIMEOUT_MS)]
     pub reference_timeout_ms: u64,
     /// Real time: the supervision of its sensor samples over a window (lost and rejected ones
     /// are errors); beyond `max_errors` an alarm, until the window holds at most

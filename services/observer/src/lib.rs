@@ -20,7 +20,7 @@ pub struct Args {
     pub gains: std::path::PathBuf,
     /// Without a valid camera frame for this long the observer raises an alarm (the
     /// supervisor then safe-stops the system): the estimate would drift.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = cores::observer::MOCAP_TIMEOUT_MS)]
     pub mocap_timeout_ms: u64,
 }
 

@@ -1,13 +1,16 @@
-//! The one loop every core runs under ([`drive`]): it waits as the process's [`Wake`] says
-//! (an inbox, the cycle latch), hands the core what came and its timer, carries out what it
-//! returns, and writes the journal itself: every input, every timer and every poll goes
-//! through here, so no shell writes one beside its core. A process on the CAN bus hands the
+//! The one loop every core runs under ([`drive`]), in a process: the loop's rules are
+//! `cores::driver` (the simulation runs the same), its IO here: it waits as the process's
+//! [`Wake`] says (an inbox, the cycle latch), hands the core what came and its timer over
+//! iceoryx2, carries out what it returns, and writes the journal itself: every input, every
+//! timer and every poll goes through here, so no shell writes one beside its core. A process on the CAN bus hands the
 //! driver its bus too ([`drive_on_bus`]): its frames are inputs and outputs like messages.
 
 use std::time::Duration;
 
 use can_codec::Frame;
-use cores::{Core, Exit, HostEvent, Measured, Nanos, Output, TransportCounts};
+use cores::driver::{Driver, Io, Next};
+use cores::journal::Journal;
+use cores::{Core, Exit, HostEvent, Log, Measured, Nanos, Output, Sender, TransportCounts};
 use shared_types::{Message, Topic};
 
 use crate::shell::{IDLE, Ports, Shell};
@@ -169,20 +172,18 @@ impl Frames for NoBus {
     }
 }
 
-/// The most frames one wake-up takes from the bus: a few cycles' worth (a wake-up late by
-/// some milliseconds), so that a flood cannot hold the loop.
-pub const FRAMES_PER_WAKE: usize = 256;
+pub use cores::driver::FRAMES_PER_WAKE;
 
 fn nanos(d: Duration) -> Nanos {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
 
-/// Runs `core` until it ends or the process is asked to terminate: waits (until the core's
-/// timer, the next heartbeat or the wake's idle time), hands it what came (its messages at
-/// the wake-up, then its polled inputs before each poll, its host's events), carries out what
-/// they caused, then hands it its timer when due and carries out what that caused (a failed
-/// send is told before the timer moves on), and journals each of these calls as it makes it.
-/// Returns how the core ended; on a termination request the core is told
+/// Runs `core` until it ends or the process is asked to terminate, under the one loop
+/// ([`cores::driver::Driver`]): waits (until the core's timer, the next heartbeat or the
+/// wake's idle time), hands it what came (its messages at the wake-up, then its polled inputs
+/// before each poll, its host's events), carries out what they caused, then hands it its
+/// timer when due and carries out what that caused, and journals each of these calls as it
+/// makes it. Returns how the core ended; on a termination request the core is told
 /// (`Core::handle_terminate`) and its outputs carried out first (`Exit::Done` if it gives no
 /// end), unless it ends in its own time (`Core::ends_at_terminate`).
 ///
@@ -196,99 +197,113 @@ pub fn drive<C: Core>(
     drive_on_bus(shell, core, wake, &mut NoBus)
 }
 
-/// What the driver carries a core's outputs out with.
+/// The driver's IO in a process: the shell's ports, heartbeat and journal, the wake's waits,
+/// the bus, the wall clock.
 struct Hands<'a, W, B> {
     shell: &'a mut Shell,
     ports: Ports,
     wake: &'a mut W,
     bus: &'a mut B,
-    polled: &'static [Topic],
-    /// The core measures its own latency (else: each output's time from the wake-up).
-    own_latency: bool,
 }
 
-impl<W, B: Frames> Hands<'_, W, B> {
-    /// Hands the core every event its host has, each journaled, at `now`.
-    fn host_events<C: Core>(&mut self, core: &mut C, now: Nanos)
-    where
-        W: Wake<C>,
-    {
-        while let Some(e) = self.wake.host_event(core) {
-            self.shell.journal.host(&e, now);
-            core.handle_host(&e, now);
+impl<C: Core, W: Wake<C>, B: Frames> Io<C> for Hands<'_, W, B> {
+    type Error = RuntimeError;
+
+    fn now(&mut self) -> Nanos {
+        monotonic_ns()
+    }
+
+    fn idle_ns(&self) -> Nanos {
+        nanos(self.wake.idle())
+    }
+
+    fn heartbeat_due(&self) -> Nanos {
+        self.shell.beacon.next_due()
+    }
+
+    fn terminate_requested(&mut self) -> bool {
+        !self.shell.keep_running()
+    }
+
+    fn supervisor_died(&mut self) -> bool {
+        self.shell.supervisor_died()
+    }
+
+    fn close_unused(&mut self, core: &C) {
+        self.ports.close_unused(core);
+    }
+
+    fn budget(&mut self, core: &C, topic: Topic) -> u32 {
+        self.wake.budget(core, topic)
+    }
+
+    fn receive(
+        &mut self,
+        _core: &C,
+        topic: Topic,
+    ) -> Result<Option<(Message, Sender)>, RuntimeError> {
+        self.ports.next(topic)
+    }
+
+    fn frame_budget(&mut self, core: &C) -> usize {
+        self.wake.frame_budget(core)
+    }
+
+    fn receive_frame(&mut self, _core: &C) -> Result<Option<Frame>, String> {
+        self.bus.receive().map_err(|e| e.to_string())
+    }
+
+    fn transport_counts(&self) -> TransportCounts {
+        self.bus.counts()
+    }
+
+    fn host_event(&mut self, core: &C) -> Option<HostEvent> {
+        self.wake.host_event(core)
+    }
+
+    fn publish(&mut self, message: &Message) -> Result<(), RuntimeError> {
+        self.wake.before_publish(message);
+        self.ports.publish(message)
+    }
+
+    fn published(&mut self, message: Message) {
+        self.wake.published(&message);
+    }
+
+    fn send(&mut self, frame: &Frame) -> Result<(), String> {
+        self.bus.send(frame).map_err(|e| e.to_string())
+    }
+
+    fn sent_frames(&mut self) {
+        self.wake.sent_frames();
+    }
+
+    fn carry_out(&mut self, core: &C, output: &Output) {
+        self.wake.carry_out(core, output);
+    }
+
+    fn measured(&mut self, figure: Measured) {
+        match figure {
+            Measured::Latency(ns) => self.shell.beacon.record_latency(ns),
+            Measured::TickLate(ns) => self.shell.beacon.record_jitter(ns),
         }
     }
 
-    /// Carries out the core's outputs until it has none, its polled inputs handed to it
-    /// before each poll; the end it gave, if it did.
-    fn carry_out<C: Core>(
-        &mut self,
-        core: &mut C,
-        woke: Nanos,
-    ) -> Result<Option<Exit>, RuntimeError>
-    where
-        W: Wake<C>,
-    {
-        let (mut exit, mut sent) = (None, false);
-        loop {
-            for &topic in self.polled {
-                if core.wants(topic) {
-                    let journal = &mut self.shell.journal;
-                    self.ports.receive_topic(topic, |m, sender| {
-                        journal.message(&m, sender, woke);
-                        core.handle_message_from(&m, sender, woke);
-                    })?;
-                }
-            }
-            let o = core.poll_output();
-            self.shell.journal.poll(o.is_some());
-            let Some(o) = o else { break };
-            match o {
-                Output::Publish(m) => {
-                    self.wake.before_publish(&m);
-                    self.ports.publish(&m)?;
-                    let now = monotonic_ns();
-                    self.shell.journal.published(now);
-                    core.handle_carried_out(now);
-                    self.wake.published(&m);
-                    if !self.own_latency && m.cycle().is_some() {
-                        self.shell.beacon.record_latency(now - woke);
-                    }
-                }
-                Output::Send(f) => {
-                    if let Err(e) = self.bus.send(&f) {
-                        let now = monotonic_ns();
-                        self.shell.journal.send_error(&f, now);
-                        core.handle_send_error(&f, &e.to_string(), now);
-                    } else {
-                        sent = true;
-                        let now = monotonic_ns();
-                        self.shell.journal.published(now);
-                        core.handle_carried_out(now);
-                        if !self.own_latency {
-                            self.shell.beacon.record_latency(now - woke);
-                        }
-                    }
-                }
-                Output::Measured(Measured::Latency(ns)) => self.shell.beacon.record_latency(ns),
-                Output::Measured(Measured::TickLate(ns)) => self.shell.beacon.record_jitter(ns),
-                Output::Log(l) => self.shell.say(&l),
-                Output::Exit(e) => exit = exit.or(Some(e)),
-                Output::Spawn(_)
-                | Output::Signal(..)
-                | Output::StatusPublished
-                | Output::Answer(_)
-                | Output::Look
-                | Output::Ask(_) => {
-                    self.wake.carry_out(core, &o);
-                    self.host_events(core, monotonic_ns());
-                }
-            }
-        }
-        if sent {
-            self.wake.sent_frames();
-        }
-        Ok(exit)
+    fn say(&mut self, log: &Log) {
+        self.shell.say(log);
+    }
+
+    fn wait_for(&mut self, topic: Topic) -> bool {
+        self.wake.wait_for(topic)
+    }
+
+    fn journal(&mut self) -> Option<&mut Journal> {
+        Some(&mut self.shell.journal)
+    }
+
+    fn woke(&mut self, core: &C) {
+        self.shell.publish_journal();
+        self.shell.beacon.tick(&core.status());
     }
 }
 
@@ -330,98 +345,21 @@ fn run<C: Core, W: Wake<C>, B: Frames>(
     wake: &mut W,
     bus: &mut B,
 ) -> Result<Exit, RuntimeError> {
-    let mut hands = Hands {
-        ports,
+    let mut driver = Driver::new(core);
+    let mut io = Hands {
         shell,
+        ports,
         wake,
         bus,
-        polled: core.polled_inputs(),
-        own_latency: core.measures_latency(),
     };
-    let mut counts = TransportCounts::default();
-    let mut budgets = [0_u32; Topic::ALL.len()];
-    // a core that waits for a topic has said so once, and looked once more before it sleeps
-    let (mut asked, mut look_again) = (false, false);
-    let mut terminated = false;
     loop {
-        if !terminated && !hands.shell.keep_running() {
-            terminated = true;
-            let now = monotonic_ns();
-            hands.shell.journal.terminate(now);
-            core.handle_terminate(now);
-            let exit = hands.carry_out(core, now)?;
-            if exit.is_some() || core.ends_at_terminate() {
-                return Ok(exit.unwrap_or(Exit::Done));
-            }
+        match driver.poll_wait(core, &mut io)? {
+            Next::Exit(e) => return Ok(e),
+            Next::Wait { until, deadline } => io.wake.wait(core, until, deadline),
+            Next::Now => {}
         }
-        if !std::mem::take(&mut look_again) {
-            let now = monotonic_ns();
-            let timer = core.poll_timeout();
-            let until = timer
-                .unwrap_or(u64::MAX)
-                .min(hands.shell.beacon.next_due())
-                .min(now.saturating_add(nanos(hands.wake.idle())));
-            hands
-                .wake
-                .wait(core, until, timer.is_some_and(|t| t <= until));
-        }
-        let woke = monotonic_ns();
-        if hands.shell.supervisor_died() {
-            hands.shell.journal.supervisor_gone(woke);
-            core.handle_supervisor_gone(woke);
-        }
-        hands.ports.close_unused(core);
-        for &t in core.inputs() {
-            budgets[usize::from(t.code())] = hands.wake.budget(core, t);
-        }
-        let journal = &mut hands.shell.journal;
-        hands.ports.receive_budgeted(
-            hands.polled,
-            |t| budgets[usize::from(t.code())],
-            |m, sender| {
-                journal.message(&m, sender, woke);
-                core.handle_message_from(&m, sender, woke);
-            },
-        )?;
-        for _ in 0..hands.wake.frame_budget(core) {
-            match hands.bus.receive() {
-                Ok(Some(f)) => {
-                    hands.shell.journal.frame(&f, woke);
-                    core.handle_frame(&f, woke);
-                }
-                Ok(None) => break,
-                Err(e) => {
-                    hands.shell.journal.receive_error(woke);
-                    core.handle_receive_error(&e.to_string(), woke);
-                    break;
-                }
-            }
-        }
-        hands.host_events(core, woke);
-        let c = hands.bus.counts();
-        if c != counts {
-            hands.shell.journal.transport(&counts, &c, woke);
-            counts = c;
-            core.handle_transport_counts(&c, woke);
-        }
-        let mut exit = hands.carry_out(core, woke)?;
-        if exit.is_none() && core.poll_timeout().is_some_and(|t| t <= woke) {
-            hands.shell.journal.timeout(woke);
-            core.handle_timeout(woke);
-            exit = hands.carry_out(core, woke)?;
-        }
-        if let Some(e) = exit {
+        if let Some(e) = driver.handle_wake(core, &mut io)? {
             return Ok(e);
         }
-        match core.waits_for() {
-            Some(topic) if !asked => {
-                asked = true;
-                look_again = hands.wake.wait_for(topic);
-            }
-            Some(_) => {}
-            None => asked = false,
-        }
-        hands.shell.publish_journal();
-        hands.shell.beacon.tick(&core.status());
     }
 }

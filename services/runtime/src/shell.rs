@@ -706,23 +706,6 @@ impl core::fmt::Debug for Ports {
     }
 }
 
-/// Hands at most `limit` messages waiting on `s` (of `topic`) to `f`, each with who
-/// published it.
-fn drain(
-    topic: Topic,
-    s: &mut AnySubscriber,
-    limit: u32,
-    f: &mut impl FnMut(Message, Sender),
-) -> Result<(), RuntimeError> {
-    for _ in 0..limit {
-        let Some((m, sender)) = s.receive().map_err(|e| service_error(topic, e))? else {
-            break;
-        };
-        f(m, sender);
-    }
-    Ok(())
-}
-
 fn service_error(topic: Topic, message: String) -> RuntimeError {
     RuntimeError::Service {
         service: topic.spec().name.to_owned(),
@@ -765,7 +748,7 @@ impl Ports {
     }
 
     /// Closes the subscriptions the core no longer takes.
-    pub fn close_unused(&mut self, core: &dyn Core) {
+    pub fn close_unused<C: Core + ?Sized>(&mut self, core: &C) {
         for (topic, sub) in &mut self.inputs {
             if sub.is_some() && !core.takes(*topic) {
                 *sub = None;
@@ -773,44 +756,20 @@ impl Ports {
         }
     }
 
-    /// Hands every message waiting on the core's topics to `f`, with who published it, topic
-    /// by topic in the order of the core's inputs.
-    pub fn receive(&mut self, f: impl FnMut(Message, Sender)) -> Result<(), RuntimeError> {
-        self.receive_budgeted(&[], |_| u32::MAX, f)
-    }
-
-    /// Hands the messages waiting on the core's topics but `except` to `f`, topic by topic in
-    /// the order of the core's inputs, at most `budget(topic)` of each.
-    pub fn receive_budgeted(
-        &mut self,
-        except: &[Topic],
-        mut budget: impl FnMut(Topic) -> u32,
-        mut f: impl FnMut(Message, Sender),
-    ) -> Result<(), RuntimeError> {
-        for (topic, sub) in &mut self.inputs {
-            if let Some(s) = sub.as_mut()
-                && !except.contains(topic)
-            {
-                drain(*topic, s, budget(*topic), &mut f)?;
-            }
-        }
-        Ok(())
-    }
-
-    /// Hands every message waiting on `topic` (one of the core's inputs) to `f`.
-    pub fn receive_topic(
-        &mut self,
-        topic: Topic,
-        mut f: impl FnMut(Message, Sender),
-    ) -> Result<(), RuntimeError> {
+    /// The next message waiting on `topic`, with who published it (none: none waits, or the
+    /// topic is not subscribed).
+    ///
+    /// # Errors
+    /// The subscription cannot be read.
+    pub fn next(&mut self, topic: Topic) -> Result<Option<(Message, Sender)>, RuntimeError> {
         for (t, sub) in &mut self.inputs {
-            if let Some(s) = sub.as_mut()
-                && *t == topic
+            if *t == topic
+                && let Some(s) = sub.as_mut()
             {
-                drain(topic, s, u32::MAX, &mut f)?;
+                return s.receive().map_err(|e| service_error(topic, e));
             }
         }
-        Ok(())
+        Ok(None)
     }
 
     /// Publishes a message on its topic.

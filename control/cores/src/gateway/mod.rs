@@ -103,7 +103,7 @@ impl GatewayConfig {
             period_ns,
             sensor_deadline_ns: period_ns * 3 / 10,
             command_deadline_ns: period_ns * 8 / 10,
-            bus_silence_ns: 500 * crate::MS,
+            bus_silence_ns: BUS_SILENCE_MS * crate::MS,
             startup_timeout_ns: 60_000 * crate::MS,
             expected,
             bus_load_percent: 0.0,
@@ -117,6 +117,10 @@ impl GatewayConfig {
 
 /// Cycles a missing command is covered by the muscle's last valid one (then 0 V).
 pub const HOLD_CYCLES: u32 = 3;
+
+/// A bus silent this long is a lost link, unless the process is told otherwise
+/// (`can-gateway --bus-silence-ms`).
+pub const BUS_SILENCE_MS: u64 = 500;
 
 /// Two forged frames (their MAC does not hold) within this many cycles raise
 /// [`Alarm::ForgedFrames`]; it stands until as many cycles pass without one. One alone is

@@ -57,6 +57,10 @@ pub const SENSOR_SILENCE_MS: u64 = STALL_BOUND_MS;
 /// starved, the host stalled): the silence is its own, told by its next sample's time.
 const LATE_WAKE_NS: Nanos = 5 * crate::MS;
 
+/// References older than this are not tracked (real time), unless the process is told
+/// otherwise (`muscle-node --reference-timeout-ms`).
+pub const REFERENCE_TIMEOUT_MS: u64 = 500;
+
 impl MuscleNodeConfig {
     /// The shipped bounds for muscle `muscle` of `robot`: the sensor stream supervised by
     /// [`E2eConfig::SENSORS`](crate::e2e::E2eConfig::SENSORS) (the deployment may set its

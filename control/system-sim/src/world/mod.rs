@@ -18,13 +18,14 @@ use std::rc::Rc;
 
 use can_codec::{COMMAND_ID, Frame, SYNC_ID};
 use cores::controller::{ControllerConfig, ControllerCore};
+use cores::driver::{Driver, Next};
 use cores::gateway::{CodecConfig, GatewayConfig, GatewayCore};
-use cores::muscle_node::{MuscleNodeConfig, MuscleNodeCore};
-use cores::observer::{ObserverConfig, ObserverCore};
+use cores::muscle_node::{MuscleNodeConfig, MuscleNodeCore, REFERENCE_TIMEOUT_MS};
+use cores::observer::{MOCAP_TIMEOUT_MS, ObserverConfig, ObserverCore};
 use cores::planner::PlannerCore;
 use cores::sim::{SimConfig, SimCore};
 use cores::supervisor::{ExitStatus, SupervisorConfig, SupervisorCore};
-use cores::{Core, Exit, Heartbeats, MS, Mode, Nanos, Output, Sender, Signal};
+use cores::{Core, Exit, Heartbeats, MS, Mode, Nanos, Sender};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 use shared_types::{
@@ -36,6 +37,7 @@ use crate::schedule::{Fault, Injection, Scenario, SensorFault, TopicFault, WireF
 use crate::{Blueprint, Options, Outcome, Violation};
 
 mod checks;
+mod driven;
 mod faults;
 mod supervisor;
 mod transport;
@@ -129,6 +131,8 @@ struct Process {
     passive: bool,
     /// The earliest run already scheduled for its timer (none: `Nanos::MAX`).
     wake_at: Nanos,
+    /// Its core's driver (the one loop every process runs), made with the core.
+    driver: Option<Driver>,
     /// Its shell has seen the supervisor's death (re-parented) and told its core.
     told_supervisor_died: bool,
     /// The end of the last stop of it looked at (for the stall rule of the muscle nodes).
@@ -191,6 +195,17 @@ pub struct World<'a> {
     events: BinaryHeap<Reverse<(Nanos, u64, What)>>,
     procs: Vec<Process>,
     supervisor: Option<SupervisorCore>,
+    /// The supervisor's driver (the one loop), made with its core.
+    sup_driver: Option<Driver>,
+    /// The supervisor's core is in its turn (taken out of the world while it runs).
+    sup_running: bool,
+    /// The process in its turn (its core taken out of the world while it runs), with the
+    /// topics it was subscribed to when it woke (what others publish meanwhile reaches it).
+    running: Option<(usize, [bool; Topic::ALL.len()])>,
+    /// Its host's events to tell it next (what it started).
+    sup_host: VecDeque<cores::HostEvent>,
+    /// The command of the request it was handed last, until it answers it.
+    sup_request: Option<Command>,
     sup_inbox: VecDeque<(Nanos, u64, SupInput)>,
     sup_hung_until: Nanos,
     /// When the supervisor died or stopped (hung), for the check of its absence.
@@ -263,6 +278,7 @@ impl<'a> World<'a> {
                 ended_ns: None,
                 passive: false,
                 wake_at: Nanos::MAX,
+                driver: None,
                 told_supervisor_died: false,
                 stop_seen_until: 0,
                 slept_until: None,
@@ -281,6 +297,11 @@ impl<'a> World<'a> {
             events: BinaryHeap::with_capacity(256),
             procs,
             supervisor: None,
+            sup_driver: None,
+            sup_running: false,
+            running: None,
+            sup_host: VecDeque::new(),
+            sup_request: None,
             sup_inbox: VecDeque::new(),
             sup_hung_until: 0,
             sup_gone_since: None,
@@ -304,7 +325,9 @@ impl<'a> World<'a> {
             ..bp.supervisor.clone()
         };
         config.start_on_request = false;
-        w.supervisor = Some(SupervisorCore::new(config, 0));
+        let sup = SupervisorCore::new(config, 0);
+        w.sup_driver = Some(Driver::new(&sup));
+        w.supervisor = Some(sup);
         w.wake_supervisor(0);
         for (i, _) in scenario.injections.iter().enumerate() {
             w.at(scenario.injections[i].at_ns, What::Inject(i));
@@ -416,7 +439,13 @@ impl<'a> World<'a> {
                 let expected = shared_types::system_processes(m)
                     .filter(|q| q.kind != ProcessKind::Gateway)
                     .collect();
-                let mut config = GatewayConfig::new(codec, Mode::Realtime, 1_000_000, MS, expected);
+                let mut config = GatewayConfig::new(
+                    codec,
+                    Mode::Realtime,
+                    1_000_000,
+                    d.driver.cycle_ns(),
+                    expected,
+                );
                 config.supervision = Some(supervision);
                 config.sensor_stream = bp.streams.sensors;
                 config.command_stream = bp.streams.commands;
@@ -427,7 +456,12 @@ impl<'a> World<'a> {
                     .supervised(Some(supervision)),
             ),
             ProcessKind::Observer => Box::new(ObserverCore::new(
-                ObserverConfig::new(d, &bp.gains, 0.5, Some(supervision)),
+                ObserverConfig::new(
+                    d,
+                    &bp.gains,
+                    MOCAP_TIMEOUT_MS as f64 / 1e3,
+                    Some(supervision),
+                ),
                 &bp.gains,
             )),
             ProcessKind::Controller => {
@@ -441,7 +475,8 @@ impl<'a> World<'a> {
             }
             ProcessKind::MuscleNode => {
                 let i = usize::from(name.muscle.unwrap_or(0));
-                let mut config = MuscleNodeConfig::new(d, &bp.gains, i, Mode::Realtime, 500);
+                let mut config =
+                    MuscleNodeConfig::new(d, &bp.gains, i, Mode::Realtime, REFERENCE_TIMEOUT_MS);
                 config.supervision = Some(supervision);
                 config.guard.sensors = bp.streams.sensors;
                 Box::new(MuscleNodeCore::new(config, d, &bp.gains, controller))
@@ -458,6 +493,7 @@ impl<'a> World<'a> {
         let name = self.procs[p].name.to_string();
         let proc = &mut self.procs[p];
         proc.beats = Heartbeats::new(&name, proc.pid, HEARTBEAT_PERIOD_NS);
+        proc.driver = Some(Driver::new(slot.view()));
         proc.slot = Some(slot);
         proc.slept_until = None;
         proc.inbox.clear();
@@ -513,11 +549,13 @@ impl<'a> World<'a> {
             self.wake(p, ready);
             return;
         }
-        // nothing to do: no input, no timer, no heartbeat due (another run was scheduled)
+        // nothing to do: no input that wakes it, no timer, no heartbeat due (another run
+        // was scheduled)
         let told = self.sup_died_at.is_some() && !proc.told_supervisor_died;
+        let input_at = proc.waking_input_at(slot.view());
         let due = proc.terminating
             || told
-            || proc.inbox.front().is_some_and(|(t, _, _)| *t <= now)
+            || input_at <= now
             || slot.view().poll_timeout().is_some_and(|t| t <= now)
             || proc.beats.next_due() <= now;
         if !due {
@@ -526,103 +564,11 @@ impl<'a> World<'a> {
                 .poll_timeout()
                 .unwrap_or(Nanos::MAX)
                 .min(proc.beats.next_due())
-                .min(proc.inbox.front().map_or(Nanos::MAX, |(t, _, _)| *t));
+                .min(input_at);
             if next < Nanos::MAX {
                 self.wake(p, next);
             }
             return;
-        }
-        if proc.terminating {
-            // a SIGTERM: the last heartbeat, then a clean exit
-            let status = proc.slot.as_ref().map(|s| s.view().status());
-            if let Some(s) = status {
-                let beat = *self.procs[p].beats.beat_now(&s, now);
-                self.publish(Some(p), now, Message::Heartbeat(beat));
-            }
-            self.end(p, ExitStatus::Code(0));
-            return;
-        }
-        // the supervisor's death, as its shell sees it (re-parented) when it wakes
-        if told {
-            self.procs[p].told_supervisor_died = true;
-            if let Some(slot) = self.procs[p].slot.as_mut() {
-                slot.core().handle_supervisor_gone(now);
-            }
-        }
-        // what has come: messages and frames
-        while self.procs[p]
-            .inbox
-            .front()
-            .is_some_and(|(t, _, _)| *t <= now)
-        {
-            let Some((_, _, input)) = self.procs[p].inbox.pop_front() else {
-                break;
-            };
-            let Some(slot) = self.procs[p].slot.as_mut() else {
-                return;
-            };
-            match input {
-                Input::Message(m, sender) => {
-                    self.procs[p].held[m.topic() as usize] -= 1;
-                    if let Message::SupervisorStatus(s) = &*m
-                        && sender == Sender::Pid(SUPERVISOR_PID)
-                        && let Ok(state) = s.safety_state()
-                        && self.procs[p].told.is_none_or(|(t, _)| s.time_ns >= t)
-                    {
-                        let proc = &mut self.procs[p];
-                        proc.told = Some((s.time_ns, state));
-                        proc.told_stop_at = if stopping(state) {
-                            proc.told_stop_at.or(Some(now))
-                        } else {
-                            None
-                        };
-                    }
-                    let Some(slot) = self.procs[p].slot.as_mut() else {
-                        return;
-                    };
-                    if self.options.ignore_senders {
-                        slot.core().handle_message(&m, now);
-                    } else {
-                        let forged_status = matches!(*m, Message::SupervisorStatus(_))
-                            && sender == Sender::Pid(IMPOSTOR_PID);
-                        let before = forged_status.then(|| slot.view().status().rejected_inputs);
-                        slot.core().handle_message_from(&m, sender, now);
-                        if before.is_some_and(|b| slot.view().status().rejected_inputs <= b) {
-                            let name = self.procs[p].name;
-                            self.violation(
-                                "a status the supervisor did not publish is taken by nobody",
-                                format!("{name} took a supervisor status from pid {IMPOSTOR_PID}"),
-                            );
-                        }
-                    }
-                }
-                Input::Frame(f, injected) => {
-                    let before = slot.view().bus_counters().map_or(0, |c| c.accepted);
-                    slot.core().handle_frame(&f, now);
-                    let after = slot.view().bus_counters().map_or(0, |c| c.accepted);
-                    if injected {
-                        if after > before {
-                            let name = self.procs[p].name;
-                            self.violation(
-                                "every corrupted, stale or replayed frame is rejected",
-                                format!(
-                                    "{name} accepted an injected frame (id {:#x}, header {:?})",
-                                    f.id,
-                                    f.header()
-                                ),
-                            );
-                        } else {
-                            self.outcome.frames_rejected += 1;
-                        }
-                    }
-                }
-            }
-        }
-        let Some(slot) = self.procs[p].slot.as_mut() else {
-            return;
-        };
-        if slot.view().poll_timeout().is_some_and(|t| t <= now) {
-            slot.core().handle_timeout(now);
         }
         let compute = self.dice.between(3_000, 25_000)
             + if self.dice.chance(0.002) {
@@ -632,60 +578,58 @@ impl<'a> World<'a> {
             };
         let out_at = now + compute;
         self.procs[p].busy_until = out_at;
-        loop {
-            let Some(slot) = self.procs[p].slot.as_mut() else {
-                return;
-            };
-            let Some(o) = slot.core().poll_output() else {
-                break;
-            };
-            match o {
-                Output::Publish(m) => self.publish(Some(p), out_at, m),
-                Output::Send(f) => self.send_frame(p, out_at, f),
-                Output::Log(l) => {
-                    let name = self.procs[p].name;
-                    self.note(|| format!("{name}: {}", l.text));
-                }
-                Output::Exit(e) => {
-                    let status = match e {
-                        Exit::Done => ExitStatus::Code(0),
-                        Exit::Failed(_) => ExitStatus::Code(1),
-                    };
-                    self.end(p, status);
-                    return;
-                }
-                Output::Spawn(_)
-                | Output::Signal(..)
-                | Output::StatusPublished
-                | Output::Answer(_)
-                | Output::Look
-                | Output::Ask(_)
-                | Output::Measured(_) => {}
-            }
-        }
-        let Some(slot) = self.procs[p].slot.as_ref() else {
+        // the process's turn of the one driver, over the simulated IO
+        let (Some(mut slot), Some(mut driver)) =
+            (self.procs[p].slot.take(), self.procs[p].driver.take())
+        else {
             return;
         };
+        let mut subscriptions = [false; Topic::ALL.len()];
+        for &t in slot.view().inputs() {
+            subscriptions[t as usize] = driven::subscribed(slot.view(), t);
+        }
+        self.running = Some((p, subscriptions));
+        let ignore_senders = self.options.ignore_senders;
+        let mut io = driven::ProcessIo::new(self, p, out_at);
+        let next = {
+            let mut unchecked;
+            let core: &mut dyn Core = if ignore_senders {
+                unchecked = driven::Unchecked(slot.core());
+                &mut unchecked
+            } else {
+                slot.core()
+            };
+            match driver.handle_wake(core, &mut io) {
+                Ok(Some(e)) => Next::Exit(e),
+                Ok(None) => driver
+                    .poll_wait(core, &mut io)
+                    .unwrap_or_else(|never| match never {}),
+                Err(never) => match never {},
+            }
+        };
+        self.running = None;
         let status = slot.view().status();
-        let timer = slot.view().poll_timeout();
-        let passive = slot.view().holds_passive();
-        if let Some(beat) = self.procs[p].beats.poll(&status, now).copied() {
-            self.publish(Some(p), out_at, Message::Heartbeat(beat));
-        }
         let proc = &mut self.procs[p];
-        proc.passive = passive;
-        if status.alarm == Alarm::None {
-            proc.alarm_since = None;
-        } else {
-            proc.alarm_since.get_or_insert(now);
-        }
-        let next = timer
-            .unwrap_or(Nanos::MAX)
-            .min(proc.beats.next_due())
-            .min(proc.inbox.front().map_or(Nanos::MAX, |(t, _, _)| *t))
-            .max(out_at);
-        if next < Nanos::MAX {
-            self.wake(p, next);
+        proc.slot = Some(slot);
+        proc.driver = Some(driver);
+        match next {
+            Next::Exit(e) => {
+                // the shell's last heartbeat, with the final figures
+                let beat = *proc.beats.beat_now(&status, out_at);
+                self.publish(Some(p), out_at, Message::Heartbeat(beat));
+                let status = match e {
+                    Exit::Done => ExitStatus::Code(0),
+                    Exit::Failed(_) => ExitStatus::Code(1),
+                };
+                self.end(p, status);
+            }
+            Next::Wait { until, .. } => {
+                let next = until.min(self.procs[p].waking_input_at_slot()).max(out_at);
+                if next < Nanos::MAX {
+                    self.wake(p, next);
+                }
+            }
+            Next::Now => self.wake(p, out_at),
         }
     }
 }

@@ -1,14 +1,14 @@
 //! The supervisor's core in the world: its inbox (its children's exits, heartbeats, requests)
 //! and its runs, carrying out what it asks (spawns, signals, statuses).
 
-use super::{
-    Command, Core, ExitStatus, MS, Message, Nanos, Output, Signal, SupInput, SupervisorCore, What,
-    World,
-};
+use cores::driver::Next;
+
+use super::driven::{SupervisorIo, Unchecked};
+use super::{Core, Nanos, SupInput, SupervisorCore, What, World};
 
 impl World<'_> {
     pub(super) fn sup_send(&mut self, at: Nanos, input: SupInput) {
-        if self.supervisor.is_none() {
+        if self.supervisor.is_none() && !self.sup_running {
             return;
         }
         self.seq += 1;
@@ -28,7 +28,8 @@ impl World<'_> {
         }
     }
 
-    /// A run of the supervisor's core: what came, its timer, what it asks carried out.
+    /// A run of the supervisor's core under the one driver: what came, its timer, what it
+    /// asks carried out.
     pub(super) fn run_supervisor(&mut self) {
         let now = self.now;
         if self.sup_wake_at <= now {
@@ -42,83 +43,38 @@ impl World<'_> {
             self.wake_supervisor(t);
             return;
         }
-        while self.sup_inbox.front().is_some_and(|(t, _, _)| *t <= now) {
-            let Some((_, _, input)) = self.sup_inbox.pop_front() else {
-                break;
-            };
-            let Some(sup) = self.supervisor.as_mut() else {
-                return;
-            };
-            match input {
-                SupInput::Message(m, _) if self.options.ignore_senders => {
-                    sup.handle_message(&m, now);
-                }
-                SupInput::Message(m, sender) => sup.handle_message_from(&m, sender, now),
-                SupInput::Exit(i, status) => sup.handle_exit(i, status, now),
-                SupInput::Request(r) => {
-                    let command = r.command();
-                    let answer = sup.handle_request(&r, now);
-                    if command == Ok(Command::Resume) && answer.accepted {
-                        self.check_resume();
-                        for p in &mut self.procs {
-                            p.slept_until = None;
-                        }
-                    }
-                }
-            }
-        }
-        let Some(sup) = self.supervisor.as_mut() else {
+        let out_at = now + self.dice.between(5_000, 40_000);
+        let (Some(mut sup), Some(mut driver)) = (self.supervisor.take(), self.sup_driver.take())
+        else {
             return;
         };
-        if sup.poll_timeout().is_some_and(|t| t <= now) {
-            sup.handle_timeout(now);
-        }
-        let out_at = now + self.dice.between(5_000, 40_000);
-        loop {
-            let Some(sup) = self.supervisor.as_mut() else {
-                return;
+        self.sup_running = true;
+        let ignore_senders = self.options.ignore_senders;
+        let mut io = SupervisorIo::new(self, out_at);
+        let exit = {
+            let mut unchecked;
+            let core: &mut dyn Core = if ignore_senders {
+                unchecked = Unchecked(&mut sup);
+                &mut unchecked
+            } else {
+                &mut sup
             };
-            let Some(o) = sup.poll_output() else { break };
-            match o {
-                Output::Spawn(i) => {
-                    self.next_pid += 1;
-                    let pid = self.next_pid;
-                    self.procs[i].pid = pid;
-                    if let Some(sup) = self.supervisor.as_mut() {
-                        sup.handle_spawned(i, pid, 0, now);
-                    }
-                    let t = out_at + self.dice.between(MS, 10 * MS);
-                    self.at(t, What::Start(i));
-                }
-                Output::Signal(i, Signal::Term) => {
-                    self.procs[i].terminating = true;
-                    let t = out_at + self.dice.between(50_000, 3 * MS);
-                    self.wake(i, t);
-                }
-                Output::Signal(i, Signal::Kill) => self.end(i, ExitStatus::Signal(9)),
-                Output::Publish(m) => {
-                    if let Message::SupervisorStatus(s) = &m
-                        && let Ok(state) = s.safety_state()
-                    {
-                        self.outcome.last_state = Some(state);
-                        self.last_status = Some(std::sync::Arc::clone(s));
-                    }
-                    self.publish(None, out_at, m);
-                }
-                Output::Log(l) => self.note(|| format!("supervisor: {}", l.text)),
-                Output::Exit(_) => {
-                    self.sup_finished = true;
-                    self.note(|| "the supervisor stopped the system".to_owned());
-                }
-                // the simulated host holds no latch file, no status service and no snapshot
-                // file; its requests are answered where they are handed over
-                Output::Send(_)
-                | Output::StatusPublished
-                | Output::Measured(_)
-                | Output::Answer(_)
-                | Output::Look
-                | Output::Ask(_) => {}
+            match driver.handle_wake(core, &mut io) {
+                Ok(Some(e)) => Some(e),
+                Ok(None) => match driver.poll_wait(core, &mut io) {
+                    Ok(Next::Exit(e)) => Some(e),
+                    Ok(_) => None,
+                    Err(never) => match never {},
+                },
+                Err(never) => match never {},
             }
+        };
+        self.sup_running = false;
+        self.supervisor = Some(sup);
+        self.sup_driver = Some(driver);
+        if exit.is_some() {
+            self.sup_finished = true;
+            self.note(|| "the supervisor stopped the system".to_owned());
         }
         let next = self
             .supervisor

@@ -12,8 +12,9 @@ impl World<'_> {
     pub(super) fn deliver(&mut self, p: usize, at: Nanos, input: Input) {
         self.seq += 1;
         let seq = self.seq;
+        let in_its_turn = self.running.is_some_and(|(r, _)| r == p);
         let proc = &mut self.procs[p];
-        if proc.slot.is_none() {
+        if proc.slot.is_none() && !in_its_turn {
             return;
         }
         // the topic's buffer: its oldest sample is lost when it is full
@@ -134,10 +135,14 @@ impl World<'_> {
             if Some(q) == from {
                 continue;
             }
-            let Some(slot) = &self.procs[q].slot else {
-                continue;
+            let subscribed = match &self.procs[q].slot {
+                Some(slot) => super::driven::subscribed(slot.view(), topic),
+                // in its turn: its subscriptions as they were when it woke
+                None => self
+                    .running
+                    .is_some_and(|(r, subs)| r == q && subs[topic as usize]),
             };
-            if !slot.view().takes(topic) {
+            if !subscribed {
                 continue;
             }
             let mut t = at + self.dice.between(2_000, 25_000);
