@@ -15,8 +15,9 @@ cycles=${2:-20000}
 bin=target/release
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-sed -e 's#^connect = .*#connect = ["tcp/127.0.0.1:18447"]#' \
-    -e 's#^listen = .*#listen = ["tcp/127.0.0.1:18447"]#' deploy/tunnel.toml >"$work/tunnel.toml"
+sed -e 's#^connect = .*#connect = ["tls/127.0.0.1:18447"]#' \
+    -e 's#^listen = .*#listen = ["tls/127.0.0.1:18447"]#' deploy/tunnel.toml >"$work/tunnel.toml"
+"$bin"/tunnel certs --config "$work/tunnel.toml" >/dev/null
 figures() {
     python3 - "$1" <<'PY'
 import json, sys

@@ -5,7 +5,9 @@
 //! (a mount namespace with private tmpfs: iceoryx2's files are not shared, so whatever the
 //! remote side sees came over the link; the rest of `/tmp` stays, for a checkout may be there). There run the remote tunnel, a recorder and the dashboard in tmux.
 //!
-//! Checked: the remote dashboard lists the processes and its chart moves; a safe stop and a
+//! The link is mutual TLS under an authority the test makes (`tunnel certs`). Checked: a
+//! remote host with another authority's certificate, or with none (a plain link), gets no
+//! link; the remote dashboard lists the processes and its chart moves; a safe stop and a
 //! resume sent from the remote host are taken; the link cut (the veth down) is said on the
 //! dashboard ("LINK LOST"), a request then fails with why, and the link restored is said too;
 //! the robot's side notices nothing (no alarm, no restart, its run completes); the remote
@@ -119,7 +121,8 @@ impl Drop for Net {
 /// may be under /tmp), and the processes started in it.
 struct RemoteHost {
     holder: Child,
-    children: Vec<Child>,
+    /// In a cell: started and stopped while the dashboard's pane is read.
+    children: std::cell::RefCell<Vec<Child>>,
     /// The tmux servers started in it (their sockets), ended with it: pass or fail, nothing
     /// of the test keeps running.
     tmux_servers: Vec<PathBuf>,
@@ -144,7 +147,7 @@ impl RemoteHost {
             .map_err(|e| format!("unshare cannot run: {e}"))?;
         let mut host = Self {
             holder,
-            children: Vec::new(),
+            children: std::cell::RefCell::new(Vec::new()),
             tmux_servers: Vec::new(),
         };
         let mut line = String::new();
@@ -172,7 +175,8 @@ impl RemoteHost {
         c
     }
 
-    fn spawn(&mut self, program: &Path, args: &[&str], log: &Path) {
+    /// Starts `program` in the remote host; its index (for [`Self::stop`]).
+    fn spawn(&self, program: &Path, args: &[&str], log: &Path) -> usize {
         let file = std::fs::File::create(log).unwrap();
         let child = self
             .command(program)
@@ -181,7 +185,25 @@ impl RemoteHost {
             .stderr(file)
             .spawn()
             .expect("nsenter runs");
-        self.children.push(child);
+        let mut children = self.children.borrow_mut();
+        children.push(child);
+        children.len() - 1
+    }
+
+    /// Ends the process `spawn` gave `index` (SIGINT, then SIGKILL after 5 s).
+    fn stop(&self, index: usize) {
+        let mut children = self.children.borrow_mut();
+        let c = &mut children[index];
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(c.id().cast_signed()),
+            nix::sys::signal::Signal::SIGINT,
+        );
+        let end = Instant::now() + Duration::from_secs(5);
+        while c.try_wait().ok().flatten().is_none() && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
     }
 
     /// A tmux server on `socket` to end with the host (before its first session).
@@ -205,14 +227,15 @@ impl Drop for RemoteHost {
         for socket in &self.tmux_servers {
             let _ = self.tmux(socket, &["kill-server"]);
         }
-        for c in &mut self.children {
+        let children = self.children.get_mut();
+        for c in children.iter_mut() {
             let _ = nix::sys::signal::kill(
                 nix::unistd::Pid::from_raw(c.id().cast_signed()),
                 nix::sys::signal::Signal::SIGINT,
             );
         }
         let end = Instant::now() + Duration::from_secs(5);
-        for c in &mut self.children {
+        for c in children.iter_mut() {
             while c.try_wait().ok().flatten().is_none() && Instant::now() < end {
                 std::thread::sleep(Duration::from_millis(20));
             }
@@ -296,22 +319,47 @@ fn why_not_root() -> Option<String> {
     system_tests::missing_tool(&["ip", "unshare", "nsenter", "tmux"])
 }
 
-fn tunnel_file(dir: &Path, net: &Net) -> PathBuf {
+/// The tunnel file in `dir`: mutual TLS under an authority of its own, made by `tunnel
+/// certs` into `dir/certs` (`tls`), or a plain link that carries no commands.
+fn tunnel_file(dir: &Path, net: &Net, tls: bool) -> PathBuf {
     let port = 17_000 + std::process::id() % 1000;
+    let (proto, commands, section) = if tls {
+        (
+            "tls",
+            "commands = [\"safe-stop\", \"resume\"]",
+            "[tls]\nfolder = \"certs\"\n",
+        )
+    } else {
+        ("tcp", "", "")
+    };
     let text = format!(
         r#"[robot]
-connect = ["tcp/{remote}:{port}"]
-commands = ["safe-stop", "resume"]
+connect = ["{proto}/{remote}:{port}"]
+{commands}
 hosts = ["lab"]
 
 [remote]
 name = "lab"
-listen = ["tcp/{remote}:{port}"]
-"#,
+listen = ["{proto}/{remote}:{port}"]
+
+{section}"#,
         remote = net.remote_ip
     );
+    std::fs::create_dir_all(dir).unwrap();
     let path = dir.join("tunnel.toml");
     std::fs::write(&path, text).unwrap();
+    if tls {
+        let made = Command::new(binary("tunnel"))
+            .args(["certs", "--config"])
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert!(
+            made.status.success(),
+            "tunnel certs: {}",
+            String::from_utf8_lossy(&made.stderr)
+        );
+    }
     path
 }
 
@@ -340,18 +388,28 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
             return;
         }
     };
-    let tunnel = tunnel_file(&dir, &net);
+    let tunnel = tunnel_file(&dir, &net, true);
     let tunnel_arg = tunnel.to_string_lossy().into_owned();
+    // a host that is not the lab's: the same file, certificates of another authority; and
+    // one with no certificate at all (a plain link)
+    let impostor = tunnel_file(&dir.join("impostor"), &net, true);
+    let plain = tunnel_file(&dir.join("plain"), &net, false);
     let prefix = format!("r{}", std::process::id());
 
-    // the remote host: its tunnel, a recorder, the dashboard in tmux
-    remote.spawn(
+    // the remote host: first the impostor's tunnel, a recorder, the dashboard in tmux
+    let impostor_tunnel = remote.spawn(
         &binary("tunnel"),
-        &["remote", "--prefix", &prefix, "--config", &tunnel_arg],
-        &dir.join("tunnel-remote.log"),
+        &[
+            "remote",
+            "--prefix",
+            &prefix,
+            "--config",
+            &impostor.to_string_lossy(),
+        ],
+        &dir.join("tunnel-impostor.log"),
     );
     let recording = dir.join("remote.mcap");
-    remote.spawn(
+    let recorder = remote.spawn(
         &binary("recorder"),
         &[
             "--prefix",
@@ -435,6 +493,43 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
     );
 
     let dashboard_and_logs = || format!("---- the remote dashboard\n{}\n{}", pane(), logs(&dir));
+    // neither the impostor nor a host without a certificate gets a link (the robot's tunnel
+    // tries again every second)
+    for (what, file) in [
+        ("another authority's certificate", None),
+        ("no certificate", Some(&plain)),
+    ] {
+        let index = match file {
+            None => impostor_tunnel,
+            Some(f) => remote.spawn(
+                &binary("tunnel"),
+                &[
+                    "remote",
+                    "--prefix",
+                    &prefix,
+                    "--config",
+                    &f.to_string_lossy(),
+                ],
+                &dir.join("tunnel-plain.log"),
+            ),
+        };
+        let end = Instant::now() + Duration::from_secs(6);
+        while Instant::now() < end {
+            let p = pane();
+            assert!(
+                !p.contains("link up") && !p.contains("muscle-node"),
+                "a remote host with {what} got a link:\n{p}"
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        println!("a remote host with {what}: no link in 6 s");
+        remote.stop(index);
+    }
+    remote.spawn(
+        &binary("tunnel"),
+        &["remote", "--prefix", &prefix, "--config", &tunnel_arg],
+        &dir.join("tunnel-remote.log"),
+    );
     let p = wait_until_or(
         "the remote dashboard shows the 13 processes",
         Duration::from_mins(1),
@@ -641,11 +736,15 @@ fn the_system_is_watched_and_safely_stopped_from_another_host_through_the_tunnel
     assert!(tunnel_said.contains("remote request"), "{tunnel_said}");
 
     // the remote recording: ended with the run, the gap marked
-    let recorder = remote.children.get_mut(1).unwrap();
     wait_until(
         "the remote recorder ends with the run",
         Duration::from_secs(20),
-        || recorder.try_wait().unwrap().map(|s| s.to_string()),
+        || {
+            remote.children.borrow_mut()[recorder]
+                .try_wait()
+                .unwrap()
+                .map(|s| s.to_string())
+        },
     );
     let bytes = std::fs::read(&recording).expect("the remote recording");
     let reading = recording::Reading::open(&bytes).expect("a recording");

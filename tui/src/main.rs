@@ -187,7 +187,7 @@ impl Ports {
             return Err("the link to the robot is lost: the request cannot reach it");
         }
         let remote = RemoteRequest {
-            id: u64::from(std::process::id()) << 32 | (monotonic_ns() & 0xffff_ffff),
+            id: runtime::unix_ns(),
             host: link.host,
             command: request.command,
             controller: request.controller,

@@ -54,6 +54,14 @@ pub const QUEUED_REQUESTS: usize = 8;
 /// Answers kept to answer a request sent again.
 pub const ANSWERS_KEPT: usize = 16;
 
+/// A remote request is taken only within this of the robot's wall clock (its id is the time
+/// it was made, `RemoteRequest::id`): a request kept and sent again later is refused, as is
+/// one from a host whose clock is this far off.
+pub const FRESH_WITHIN_NS: Nanos = 30_000 * MS;
+
+/// The name in the robot's certificate (`tunnel certs`), and its files' stem.
+pub const ROBOT_CERTIFICATE_NAME: &str = "robot";
+
 /// The topics that leave the robot's host unless the configuration says otherwise: what the
 /// dashboard shows and a recorder keeps, without the 1 kHz sensors, commands and bus.
 pub const DEFAULT_TOPICS: [Topic; 12] = [
@@ -89,6 +97,13 @@ struct TunnelFile {
     remote: RemoteSection,
     #[serde(default)]
     zenoh: ZenohSection,
+    tls: Option<TlsSection>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TlsSection {
+    folder: PathBuf,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -138,6 +153,23 @@ pub struct TunnelConfig {
     pub zenoh_config: Option<PathBuf>,
     /// Zenoh's lease: a link silent this long is closed (and retried).
     pub lease_ms: u64,
+    /// The folder of the lab's certificates (`tunnel certs` makes them), relative paths from
+    /// the tunnel file's folder: mutual TLS on every endpoint, and on the robot's side only
+    /// the hosts of `hosts` (their certificates' names) linked when commands are allowed.
+    /// None: a plain link, which carries no commands.
+    pub tls: Option<PathBuf>,
+}
+
+/// The files of mutual TLS for one host, in the tunnel file's `[tls]` folder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsFiles {
+    /// The lab's authority: what every certificate is checked against (`ca.pem`).
+    pub authority: PathBuf,
+    /// Its key, which signs the hosts' certificates (`ca.key`: keep it off the hosts).
+    pub authority_key: PathBuf,
+    /// The host's certificate (`NAME.pem`) and its key (`NAME.key`).
+    pub certificate: PathBuf,
+    pub key: PathBuf,
 }
 
 fn invalid(file: &Path, field: &str, reason: impl Into<String>) -> FileError {
@@ -171,6 +203,17 @@ fn endpoints(file: &Path, field: &str, list: Vec<String>) -> Result<Vec<String>,
     Ok(list)
 }
 
+/// The host part of an endpoint (`tls/192.168.1.20:7447` -> `192.168.1.20`, `tls/[::1]:7447`
+/// -> `::1`, `tls/lab.local:7447` -> `lab.local`).
+fn endpoint_host(endpoint: &str) -> &str {
+    let address = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
+    let address = address.split_once('#').map_or(address, |(a, _)| a);
+    if let Some(rest) = address.strip_prefix('[') {
+        return rest.split_once(']').map_or(rest, |(h, _)| h);
+    }
+    address.rsplit_once(':').map_or(address, |(h, _)| h)
+}
+
 fn host_name(file: &Path, field: &str, name: &str) -> Result<String, FileError> {
     if name.is_empty()
         || name.len() > 31
@@ -201,7 +244,7 @@ impl TunnelConfig {
         } else {
             ("[]".to_owned(), json5_list(&self.listen))
         };
-        vec![
+        let mut settings = vec![
             ("mode", "\"peer\"".to_owned()),
             ("scouting/multicast/enabled", "false".to_owned()),
             ("scouting/gossip/enabled", "false".to_owned()),
@@ -220,7 +263,79 @@ impl TunnelConfig {
                     "{{period_init_ms: {RETRY_FIRST_MS}, period_max_ms: {RETRY_MAX_MS}, period_increase_factor: 2}}"
                 ),
             ),
-        ]
+        ];
+        if let Some(files) = self.tls_files(if robot {
+            ROBOT_CERTIFICATE_NAME
+        } else {
+            &self.remote_name
+        }) {
+            let path = |p: &Path| json5_list(&[p.display().to_string()]);
+            let one = |p: &Path| {
+                let l = path(p);
+                l[1..l.len() - 1].to_owned()
+            };
+            settings.push((
+                "transport/link/tls/root_ca_certificate",
+                one(&files.authority),
+            ));
+            settings.push(("transport/link/tls/enable_mtls", "true".to_owned()));
+            settings.push((
+                "transport/link/tls/verify_name_on_connect",
+                "true".to_owned(),
+            ));
+            let (cert, key) = if robot {
+                (
+                    "transport/link/tls/connect_certificate",
+                    "transport/link/tls/connect_private_key",
+                )
+            } else {
+                (
+                    "transport/link/tls/listen_certificate",
+                    "transport/link/tls/listen_private_key",
+                )
+            };
+            settings.push((cert, one(&files.certificate)));
+            settings.push((key, one(&files.key)));
+            if robot && !self.commands.is_empty() {
+                // only the hosts that may command: by the names their certificates carry
+                settings.push((
+                    "access_control",
+                    format!(
+                        "{{enabled: true, default_permission: \"deny\", rules: [{{id: \"named-hosts\", permission: \"allow\", flows: [\"ingress\", \"egress\"], messages: [\"put\", \"delete\", \"declare_subscriber\", \"query\", \"reply\", \"declare_queryable\", \"liveliness_token\", \"liveliness_query\", \"declare_liveliness_subscriber\"], key_exprs: [\"**\"]}}], subjects: [{{id: \"hosts\", cert_common_names: {}}}], policies: [{{rules: [\"named-hosts\"], subjects: [\"hosts\"]}}]}}",
+                        json5_list(&self.hosts)
+                    ),
+                ));
+            }
+        }
+        settings
+    }
+
+    /// The files of mutual TLS for `host` (the robot's: [`ROBOT_CERTIFICATE_NAME`]); none
+    /// without `[tls]`.
+    #[must_use]
+    pub fn tls_files(&self, host: &str) -> Option<TlsFiles> {
+        let folder = self.tls.as_ref()?;
+        Some(TlsFiles {
+            authority: folder.join("ca.pem"),
+            authority_key: folder.join("ca.key"),
+            certificate: folder.join(format!("{host}.pem")),
+            key: folder.join(format!("{host}.key")),
+        })
+    }
+
+    /// What the remote host's certificate must name: the hosts the robot connects to (each
+    /// `robot.connect` endpoint's address, checked when the robot connects), and its name.
+    #[must_use]
+    pub fn remote_certificate_names(&self) -> Vec<String> {
+        let mut names: Vec<String> = self
+            .connect
+            .iter()
+            .map(|e| endpoint_host(e).to_owned())
+            .collect();
+        names.push(self.remote_name.clone());
+        names.sort();
+        names.dedup();
+        names
     }
 
     /// Reads and checks a tunnel file.
@@ -294,13 +409,36 @@ impl TunnelConfig {
         if !(100..=60_000).contains(&lease_ms) {
             return Err(invalid(path, "zenoh.lease_ms", "from 100 to 60000 ms"));
         }
-        let zenoh_config = file.zenoh.config.map(|p| {
+        let beside = |p: PathBuf| {
             if p.is_relative() {
                 path.parent().unwrap_or(Path::new("")).join(p)
             } else {
                 p
             }
-        });
+        };
+        let zenoh_config = file.zenoh.config.map(beside);
+        let tls = file.tls.map(|t| beside(t.folder));
+        match &tls {
+            Some(_) => {
+                for (field, list) in [("robot.connect", &connect), ("remote.listen", &listen)] {
+                    if let Some(e) = list.iter().find(|e| !e.starts_with("tls/")) {
+                        return Err(invalid(
+                            path,
+                            field,
+                            format!("`{e}`: with [tls] every endpoint is tls/ADDRESS:PORT"),
+                        ));
+                    }
+                }
+            }
+            None if !commands.is_empty() => {
+                return Err(invalid(
+                    path,
+                    "tls",
+                    "commands from remote hosts go only over mutual TLS: give [tls] folder (the certificates `tunnel certs` makes), or allow none (watching only)",
+                ));
+            }
+            None => {}
+        }
         Ok(Self {
             connect,
             topics,
@@ -310,6 +448,7 @@ impl TunnelConfig {
             listen,
             zenoh_config,
             lease_ms,
+            tls,
         })
     }
 }
@@ -335,6 +474,8 @@ pub struct RequestRelay {
     in_flight: Option<RemoteRequest>,
     queue: VecDeque<RemoteRequest>,
     answered: VecDeque<RemoteResponse>,
+    /// The newest request taken from each host (its id: when it was made).
+    newest: Vec<(String, u64)>,
     out: VecDeque<RelayOutput>,
 }
 
@@ -351,6 +492,7 @@ impl RequestRelay {
             in_flight: None,
             queue: VecDeque::with_capacity(QUEUED_REQUESTS),
             answered: VecDeque::with_capacity(ANSWERS_KEPT),
+            newest: Vec::new(),
             out: VecDeque::new(),
         }
     }
@@ -407,8 +549,10 @@ impl RequestRelay {
         }
     }
 
-    /// A request from a remote host.
-    pub fn handle_request(&mut self, request: &RemoteRequest) {
+    /// A request from a remote host, at `unix_ns` on the robot's wall clock: taken only when
+    /// it is fresh (made within [`FRESH_WITHIN_NS`] of now, and after the newest taken from
+    /// its host); a request sent again (the same id) is answered again.
+    pub fn handle_request(&mut self, request: &RemoteRequest, unix_ns: u64) {
         if let Some(a) = self
             .answered
             .iter()
@@ -436,8 +580,28 @@ impl RequestRelay {
                 &format!("`{}` is not allowed from remote hosts", command.name()),
             );
         }
+        if request.id.abs_diff(unix_ns) > FRESH_WITHIN_NS {
+            return self.refuse(
+                request,
+                &format!(
+                    "made {:.0} s from the robot's time (a request kept and sent again, or a clock that is off): refused",
+                    (i128::from(request.id) - i128::from(unix_ns)) as f64 / 1e9
+                ),
+            );
+        }
+        let newest = self.newest.iter().position(|(h, _)| h == host);
+        if newest.is_some_and(|i| request.id <= self.newest[i].1) {
+            return self.refuse(
+                request,
+                "older than a request already taken from this host (a request sent again later): refused",
+            );
+        }
         if self.queue.len() == QUEUED_REQUESTS {
             return self.refuse(request, "too many requests waiting");
+        }
+        match newest {
+            Some(i) => self.newest[i].1 = request.id,
+            None => self.newest.push((host.to_owned(), request.id)),
         }
         self.queue.push_back(*request);
         self.next();
@@ -475,15 +639,20 @@ impl RequestRelay {
 #[derive(Debug)]
 pub struct RobotTunnel {
     relay: RequestRelay,
+    /// The wall clock (ns since the Unix epoch) minus the monotonic clock it is handed.
+    wall_offset_ns: i128,
     mirrored: u64,
     out: Outbox,
 }
 
 impl RobotTunnel {
+    /// The robot's tunnel; `wall_offset_ns`: the wall clock minus the monotonic one (what a
+    /// request's freshness is judged by).
     #[must_use]
-    pub fn new(config: &TunnelConfig) -> Self {
+    pub fn new(config: &TunnelConfig, wall_offset_ns: i128) -> Self {
         Self {
             relay: RequestRelay::new(config),
+            wall_offset_ns,
             mirrored: 0,
             out: Outbox::with_capacity(QUEUED_REQUESTS + 4),
         }
@@ -509,9 +678,11 @@ impl Core for RobotTunnel {
         &[Topic::RemoteResponses]
     }
 
-    fn handle_message(&mut self, message: &Message, _now: Nanos) {
+    fn handle_message(&mut self, message: &Message, now: Nanos) {
         if let Message::RemoteRequest(r) = message {
-            self.relay.handle_request(r);
+            let unix_ns =
+                u64::try_from((i128::from(now) + self.wall_offset_ns).max(0)).unwrap_or(u64::MAX);
+            self.relay.handle_request(r, unix_ns);
             self.take_relay();
         }
     }

@@ -182,7 +182,7 @@ impl Commander {
         let responses = self.rt.subscriber(shared_types::REMOTE_RESPONSES)?;
         let requests = self.rt.publisher(shared_types::REMOTE_REQUESTS)?;
         let remote = RemoteRequest {
-            id: u64::from(std::process::id()) << 32 | (crate::monotonic_ns() & 0xffff_ffff),
+            id: crate::unix_ns(),
             host: link.host,
             command: request.command,
             controller: request.controller,

@@ -847,6 +847,14 @@ pub fn monotonic_ns() -> u64 {
     })
 }
 
+/// The wall clock now (UTC, ns since 1970).
+#[must_use]
+pub fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
 /// The wall clock (UTC, ns since 1970) minus CLOCK_MONOTONIC, now: what turns a message's
 /// monotonic time into the wall clock's.
 #[must_use]

@@ -18,6 +18,8 @@ use runtime::control::{CommandError, Commander, Pending};
 use runtime::driver::Wake;
 use runtime::{Mirror, monotonic_ns};
 
+pub mod certs;
+
 type ZenohTunnel = Link<ipc::Service, Tunnel<ZenohCarrier>>;
 
 /// The Zenoh session of one side: the file's own Zenoh configuration, if it names one, under
@@ -28,6 +30,24 @@ type ZenohTunnel = Link<ipc::Service, Tunnel<ZenohCarrier>>;
 /// be opened.
 pub fn zenoh_session(config: &TunnelConfig, robot: bool) -> anyhow::Result<zenoh::Session> {
     use zenoh::Wait as _;
+    let name = if robot {
+        cores::tunnel::ROBOT_CERTIFICATE_NAME
+    } else {
+        &config.remote_name
+    };
+    // Zenoh reads them only when it links, and says nothing of a file that is not there
+    if let Some(files) = config.tls_files(name) {
+        for f in [&files.authority, &files.certificate, &files.key] {
+            std::fs::File::open(f)
+                .map_err(|e| {
+                    anyhow!(
+                        "{}: {e} (the lab's certificates: `tunnel certs --config` with this tunnel file makes them; copy the folder to the remote host)",
+                        f.display()
+                    )
+                })
+                .bad_input()?;
+        }
+    }
     let mut z = match &config.zenoh_config {
         Some(path) => zenoh::Config::from_file(path)
             .map_err(|e| anyhow!("{}: {e}", path.display()))

@@ -38,6 +38,14 @@ enum Side {
     /// On a remote host: the robot's topics here, for dashboards, recorders and `anthrob ctl`;
     /// the link's state on `link_status`.
     Remote(SideArgs),
+    /// Make the lab's certificates for mutual TLS in the tunnel file's [tls] folder: an
+    /// authority, the robot's and the remote host's (copy the folder to both hosts; keep
+    /// ca.key off them).
+    Certs {
+        /// The tunnel file (its [tls] folder, the robot's endpoints, the remote host's name).
+        #[arg(long, default_value = "deploy/tunnel.toml")]
+        config: PathBuf,
+    },
 }
 
 #[derive(Debug, clap::Args)]
@@ -69,7 +77,7 @@ fn robot(args: &SideArgs, config: &TunnelConfig) -> anyhow::Result<()> {
     let period = Duration::from_millis(args.poll_ms);
     let mut wake = TunnelWake::new(ROBOT_TUNNEL, tunnel, mirror, period, Some(commander));
     shell.say(&info(tunnel::robot_side_words(&args.prefix, config)));
-    let mut core = RobotTunnel::new(config);
+    let mut core = RobotTunnel::new(config, runtime::wall_offset_ns());
     drive(&mut shell, &mut core, &mut wake)?;
     let m = wake.mirror();
     shell.say(&info(format!(
@@ -111,6 +119,13 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
     let (side, robot_side) = match &args.side {
         Side::Robot(a) => (a, true),
         Side::Remote(a) => (a, false),
+        Side::Certs { config } => {
+            let config = TunnelConfig::load(config).bad_input()?;
+            for f in tunnel::certs::make(&config)? {
+                println!("{}", f.display());
+            }
+            return Ok(std::process::ExitCode::SUCCESS);
+        }
     };
     let config = TunnelConfig::load(&side.config)
         .bad_input()

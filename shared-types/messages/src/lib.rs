@@ -99,7 +99,9 @@ pub struct LengthSample {
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct RemoteRequest {
-    /// Chosen by the sender; a request sent again with the same id is answered once.
+    /// When the sender made it, in ns since the Unix epoch (the freshness the robot's tunnel
+    /// checks: `cores::tunnel::FRESH_WITHIN_NS`); a request sent again keeps its id and is
+    /// answered once.
     pub id: u64,
     /// The remote host, as the tunnel's configuration names it, NUL-padded.
     pub host: [u8; 32],

@@ -1,4 +1,4 @@
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use shared_types::{ControlRequest, ControllerKind, SafetyState};
 
@@ -6,14 +6,21 @@ use super::*;
 
 const FILE: &str = r#"
 [robot]
-connect = ["tcp/10.77.0.2:7447"]
+connect = ["tls/10.77.0.2:7447"]
 commands = ["safe-stop", "resume"]
 hosts = ["lab"]
 
 [remote]
 name = "lab"
-listen = ["tcp/10.77.0.2:7447"]
+listen = ["tls/10.77.0.2:7447"]
+
+[tls]
+folder = "certs"
 "#;
+
+/// The robot's wall clock in these tests (ns since 1970: late 2026); a request's id is the
+/// time it was made.
+const NOW: u64 = 1_798_000_000_000_000_000;
 
 fn config() -> TunnelConfig {
     TunnelConfig::parse(FILE, Path::new("tunnel.toml")).unwrap()
@@ -28,7 +35,7 @@ fn error(text: &str) -> String {
 #[test]
 fn the_file_gives_the_default_topics_without_the_1khz_sensors_and_commands() {
     let c = config();
-    assert_eq!(c.connect, ["tcp/10.77.0.2:7447"]);
+    assert_eq!(c.connect, ["tls/10.77.0.2:7447"]);
     assert_eq!(c.commands, [Command::SafeStop, Command::Resume]);
     assert_eq!(c.hosts, ["lab"]);
     assert_eq!(c.lease_ms, 1_000);
@@ -63,10 +70,10 @@ fn the_link_policy_is_the_files_endpoints_and_lease_without_scouting() {
         c.zenoh_settings(true).into_iter().collect();
     let remote: std::collections::BTreeMap<&str, String> =
         c.zenoh_settings(false).into_iter().collect();
-    assert_eq!(robot["connect/endpoints"], r#"["tcp/10.77.0.2:7447"]"#);
+    assert_eq!(robot["connect/endpoints"], r#"["tls/10.77.0.2:7447"]"#);
     assert_eq!(robot["listen/endpoints"], "[]");
     assert_eq!(remote["connect/endpoints"], "[]");
-    assert_eq!(remote["listen/endpoints"], r#"["tcp/10.77.0.2:7447"]"#);
+    assert_eq!(remote["listen/endpoints"], r#"["tls/10.77.0.2:7447"]"#);
     for side in [&robot, &remote] {
         assert_eq!(side["mode"], r#""peer""#);
         assert_eq!(side["scouting/multicast/enabled"], "false");
@@ -108,7 +115,7 @@ fn a_wrong_tunnel_file_is_refused_naming_the_field() {
     let e = error(&FILE.replace("hosts = [\"lab\"]", "hosts = []"));
     assert!(e.contains("robot.hosts"), "{e}");
     let e = error(&FILE.replace(
-        "connect = [\"tcp/10.77.0.2:7447\"]",
+        "connect = [\"tls/10.77.0.2:7447\"]",
         "connect = [\"10.77.0.2\"]",
     ));
     assert!(
@@ -123,9 +130,10 @@ fn a_wrong_tunnel_file_is_refused_naming_the_field() {
     assert!(e.contains("port"), "unknown keys are errors: {e}");
 }
 
+/// A request made `id` ns after [`NOW`].
 fn request(id: u64, host: &str, command: Command) -> RemoteRequest {
     RemoteRequest {
-        id,
+        id: NOW + id,
         host: text_field(host),
         command: command.code(),
         controller: 0,
@@ -165,22 +173,22 @@ fn accepted(text: &str) -> ControlResponse {
 #[test]
 fn an_allowed_request_from_a_named_host_reaches_the_supervisor_once_and_is_answered() {
     let mut r = RequestRelay::new(&config());
-    r.handle_request(&request(7, "lab", Command::SafeStop));
+    r.handle_request(&request(7, "lab", Command::SafeStop), NOW);
     let out = drain(&mut r);
     assert_eq!(
         forwarded(&out),
         [ControlRequest::new(Command::SafeStop, None)]
     );
     // sent again while the supervisor has it: nothing more
-    r.handle_request(&request(7, "lab", Command::SafeStop));
+    r.handle_request(&request(7, "lab", Command::SafeStop), NOW);
     assert!(forwarded(&drain(&mut r)).is_empty());
     r.handle_answer(Ok(accepted("safe stop")));
     let answers = responses(&drain(&mut r));
     assert_eq!(answers.len(), 1);
-    assert!(answers[0].accepted && answers[0].id == 7 && answers[0].host() == "lab");
+    assert!(answers[0].accepted && answers[0].id == NOW + 7 && answers[0].host() == "lab");
     assert_eq!(answers[0].text(), "safe stop");
     // sent again after the answer (it was lost on the way): the same answer, not done twice
-    r.handle_request(&request(7, "lab", Command::SafeStop));
+    r.handle_request(&request(7, "lab", Command::SafeStop), NOW);
     let out = drain(&mut r);
     assert!(forwarded(&out).is_empty());
     assert_eq!(responses(&out), answers);
@@ -189,12 +197,12 @@ fn an_allowed_request_from_a_named_host_reaches_the_supervisor_once_and_is_answe
 #[test]
 fn requests_of_other_kinds_or_hosts_are_refused_with_why_and_never_forwarded() {
     let mut r = RequestRelay::new(&config());
-    r.handle_request(&request(1, "intruder", Command::SafeStop));
-    r.handle_request(&request(2, "lab", Command::SwitchController));
-    r.handle_request(&request(3, "lab", Command::Stop));
+    r.handle_request(&request(1, "intruder", Command::SafeStop), NOW);
+    r.handle_request(&request(2, "lab", Command::SwitchController), NOW);
+    r.handle_request(&request(3, "lab", Command::Stop), NOW);
     let mut bad = request(4, "lab", Command::SafeStop);
     bad.command = 99;
-    r.handle_request(&bad);
+    r.handle_request(&bad, NOW);
     let out = drain(&mut r);
     assert!(forwarded(&out).is_empty());
     let answers = responses(&out);
@@ -222,7 +230,7 @@ fn requests_of_other_kinds_or_hosts_are_refused_with_why_and_never_forwarded() {
 fn requests_go_to_the_supervisor_one_at_a_time_in_order_and_a_flood_is_refused() {
     let mut r = RequestRelay::new(&config());
     for id in 0..(QUEUED_REQUESTS as u64 + 2) {
-        r.handle_request(&request(id, "lab", Command::Resume));
+        r.handle_request(&request(id, "lab", Command::Resume), NOW);
     }
     let out = drain(&mut r);
     assert_eq!(forwarded(&out).len(), 1, "one at a time");
@@ -233,7 +241,7 @@ fn requests_go_to_the_supervisor_one_at_a_time_in_order_and_a_flood_is_refused()
     for _ in 0..=QUEUED_REQUESTS {
         r.handle_answer(Err("timed out".into()));
         let out = drain(&mut r);
-        answered.extend(responses(&out).iter().map(|a| a.id));
+        answered.extend(responses(&out).iter().map(|a| a.id - NOW));
         for a in responses(&out) {
             assert!(
                 a.text()
@@ -248,7 +256,7 @@ fn requests_go_to_the_supervisor_one_at_a_time_in_order_and_a_flood_is_refused()
     let mut r = RequestRelay::new(&c);
     let mut switch = request(9, "lab", Command::SwitchController);
     switch.controller = ControllerKind::Dsc.code();
-    r.handle_request(&switch);
+    r.handle_request(&switch, NOW);
     assert_eq!(
         forwarded(&drain(&mut r)),
         [ControlRequest::new(
@@ -310,7 +318,7 @@ fn the_link_is_up_while_the_robots_tunnel_is_heard_lost_after_its_silence_and_ba
 
 #[test]
 fn the_robots_tunnel_as_a_core_asks_the_supervisor_and_publishes_its_answer() {
-    let mut t = RobotTunnel::new(&config());
+    let mut t = RobotTunnel::new(&config(), i128::from(NOW));
     assert_eq!(t.inputs(), [Topic::RemoteRequests]);
     t.handle_message(
         &Message::RemoteRequest(request(3, "lab", Command::SafeStop)),
@@ -331,7 +339,7 @@ fn the_robots_tunnel_as_a_core_asks_the_supervisor_and_publishes_its_answer() {
         })
         .collect();
     assert_eq!(published.len(), 1);
-    assert!(published[0].accepted && published[0].id == 3);
+    assert!(published[0].accepted && published[0].id == NOW + 3);
     // no answer at all: the remote host is told why
     t.handle_message(
         &Message::RemoteRequest(request(4, "lab", Command::Resume)),
@@ -353,4 +361,128 @@ fn the_robots_tunnel_as_a_core_asks_the_supervisor_and_publishes_its_answer() {
     );
     t.handle_host(&HostEvent::Mirrored { count: 40 }, 4 * MS);
     assert_eq!(t.status().cycles_run, 40);
+}
+
+#[test]
+fn with_tls_each_side_links_by_the_labs_certificates_and_the_robot_only_with_its_hosts() {
+    let c = config();
+    assert_eq!(c.tls, Some(PathBuf::from("certs")));
+    let side = |robot: bool| -> std::collections::BTreeMap<&str, String> {
+        c.zenoh_settings(robot).into_iter().collect()
+    };
+    let (robot, remote) = (side(true), side(false));
+    for s in [&robot, &remote] {
+        assert_eq!(
+            s["transport/link/tls/root_ca_certificate"],
+            r#""certs/ca.pem""#
+        );
+        assert_eq!(s["transport/link/tls/enable_mtls"], "true");
+        assert_eq!(s["transport/link/tls/verify_name_on_connect"], "true");
+    }
+    assert_eq!(
+        robot["transport/link/tls/connect_certificate"],
+        r#""certs/robot.pem""#
+    );
+    assert_eq!(
+        robot["transport/link/tls/connect_private_key"],
+        r#""certs/robot.key""#
+    );
+    assert_eq!(
+        remote["transport/link/tls/listen_certificate"],
+        r#""certs/lab.pem""#
+    );
+    assert_eq!(
+        remote["transport/link/tls/listen_private_key"],
+        r#""certs/lab.key""#
+    );
+    let acl = &robot["access_control"];
+    assert!(
+        acl.contains("default_permission: \"deny\"")
+            && acl.contains(r#"cert_common_names: ["lab"]"#),
+        "{acl}"
+    );
+    assert!(!remote.contains_key("access_control"));
+    // what the remote host's certificate names: the address the robot connects to, its name
+    assert_eq!(c.remote_certificate_names(), ["10.77.0.2", "lab"]);
+    // watching only: any host with the lab's certificate may link
+    let watching = TunnelConfig {
+        commands: Vec::new(),
+        ..c.clone()
+    };
+    assert!(
+        !watching
+            .zenoh_settings(true)
+            .iter()
+            .any(|(k, _)| *k == "access_control")
+    );
+    // no TLS: none of it
+    let plain = TunnelConfig::parse(
+        &FILE
+            .replace("tls/", "tcp/")
+            .replace("commands = [\"safe-stop\", \"resume\"]", "")
+            .replace("[tls]\nfolder = \"certs\"", ""),
+        Path::new("deploy/tunnel.toml"),
+    )
+    .unwrap();
+    assert_eq!(plain.tls, None);
+    assert!(
+        !plain
+            .zenoh_settings(true)
+            .iter()
+            .any(|(k, _)| k.starts_with("transport/link/tls"))
+    );
+}
+
+#[test]
+fn commands_go_only_over_tls_and_with_tls_every_endpoint_is_tls() {
+    let e = error(&FILE.replace("[tls]\nfolder = \"certs\"", ""));
+    assert!(e.contains("tls") && e.contains("mutual TLS"), "{e}");
+    let e = error(&FILE.replacen("tls/10.77.0.2:7447", "tcp/10.77.0.2:7447", 1));
+    assert!(
+        e.contains("robot.connect") && e.contains("with [tls]"),
+        "{e}"
+    );
+    let e = error(&FILE.replace("listen = [\"tls/", "listen = [\"quic/"));
+    assert!(e.contains("remote.listen"), "{e}");
+    // the folder beside the tunnel file
+    let c = TunnelConfig::parse(FILE, Path::new("deploy/tunnel.toml")).unwrap();
+    assert_eq!(c.tls, Some(PathBuf::from("deploy/certs")));
+    assert_eq!(
+        c.tls_files("robot").unwrap().certificate,
+        PathBuf::from("deploy/certs/robot.pem")
+    );
+    assert_eq!(endpoint_host("tls/[::1]:7447"), "::1");
+    assert_eq!(endpoint_host("tls/lab.local:7447"), "lab.local");
+}
+
+#[test]
+fn a_request_kept_and_sent_again_later_is_refused() {
+    let mut r = RequestRelay::new(&config());
+    // made 31 s ago (or by a host whose clock is that far off)
+    let mut old = request(0, "lab", Command::SafeStop);
+    old.id = NOW - 31_000_000_000;
+    r.handle_request(&old, NOW);
+    let out = drain(&mut r);
+    assert!(forwarded(&out).is_empty());
+    assert!(
+        responses(&out)[0].text().contains("from the robot's time"),
+        "{:?}",
+        responses(&out)[0].text()
+    );
+    // a fresh one is taken; an older one than it, after it, is refused
+    r.handle_request(&request(2_000, "lab", Command::SafeStop), NOW + 1_000);
+    assert_eq!(forwarded(&drain(&mut r)).len(), 1);
+    r.handle_answer(Ok(accepted("safe stop")));
+    drain(&mut r);
+    r.handle_request(&request(1_000, "lab", Command::Resume), NOW + 2_000);
+    let out = drain(&mut r);
+    assert!(forwarded(&out).is_empty());
+    assert!(
+        responses(&out)[0]
+            .text()
+            .contains("older than a request already taken")
+    );
+    // one made after it is taken
+    r.handle_request(&request(3_000, "lab", Command::Resume), NOW + 3_000);
+    assert_eq!(forwarded(&drain(&mut r)).len(), 1);
 }
