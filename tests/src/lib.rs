@@ -120,6 +120,8 @@ pub struct System {
     children: Vec<(String, Child)>,
     /// The controller's gains file, if not the shipped one.
     pub controller_gains: Option<PathBuf>,
+    /// The run's bus key file, handed to the sim and the gateway (none: the public key).
+    pub bus_key: Option<PathBuf>,
 }
 
 impl System {
@@ -129,7 +131,21 @@ impl System {
             prefix: format!("s{}{tag}", std::process::id()),
             children: Vec::new(),
             controller_gains: None,
+            bus_key: None,
         }
+    }
+
+    /// A key of its own for the run's bus (owner-only, in the temporary folder), as the
+    /// supervisor makes one: the sim and the gateway then take only frames sealed with it.
+    ///
+    /// # Panics
+    /// The key file cannot be made.
+    pub fn keyed(mut self) -> Self {
+        let path = std::env::temp_dir().join(format!("{}-bus.key", self.prefix));
+        let _ = std::fs::remove_file(&path);
+        runtime::bus_key::make(&path).expect("the run's bus key");
+        self.bus_key = Some(path);
+        self
     }
 
     /// Starts `binary` with `args` plus `--prefix`.
@@ -183,11 +199,14 @@ impl System {
         let model = "deploy/models/anthrob-shoulder.json";
         // listening before the sim publishes its first cycle
         let truth = TruthTap::start(&self.prefix);
-        self.spawn(
-            "sim",
-            "sim",
-            &["--robot", robot, "--bus", bus, "--mode", mode],
-        );
+        let key = self
+            .bus_key
+            .as_ref()
+            .map(|k| k.to_string_lossy().into_owned());
+        let keyed: Vec<&str> = key.iter().flat_map(|k| ["--bus-key", k.as_str()]).collect();
+        let mut sim = vec!["--robot", robot, "--bus", bus, "--mode", mode];
+        sim.extend(&keyed);
+        self.spawn("sim", "sim", &sim);
         self.spawn("planner", "planner", &["--robot", robot]);
         self.spawn("observer", "observer", &["--robot", robot]);
         let gains = self.controller_gains.as_ref().map_or_else(
@@ -226,14 +245,11 @@ impl System {
             );
         }
         let cycles = cycles.to_string();
-        self.spawn_to(
-            "gateway",
-            "can-gateway",
-            &[
-                "--robot", robot, "--cycles", &cycles, "--mode", mode, "--bus", bus,
-            ],
-            gateway_output,
-        );
+        let mut gateway = vec![
+            "--robot", robot, "--cycles", &cycles, "--mode", mode, "--bus", bus,
+        ];
+        gateway.extend(&keyed);
+        self.spawn_to("gateway", "can-gateway", &gateway, gateway_output);
         truth
     }
 

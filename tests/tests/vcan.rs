@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 
 use can_bus::{CanTransport, SocketCanBus, to_kernel};
-use can_codec::{Frame, SENSOR_ID_BASE, Sender};
+use can_codec::{COMMAND_ID, Frame, SENSOR_ID_BASE, SYNC_ID, Sender};
 use socketcan::{CanAnyFrame, CanFdSocket, EmbeddedFrame, Socket};
 use system_tests::System;
 
@@ -38,7 +38,16 @@ struct Run {
 /// Runs the shoulder system in lockstep on `bus` for `cycles`; `during` runs beside it (given
 /// a flag that turns true when the gateway has exited).
 fn run_shoulder(bus: &str, cycles: u64, during: impl FnOnce(&AtomicBool) + Send) -> Run {
-    let mut sys = System::new(&format!("v{}", bus.len()));
+    run_shoulder_on(System::new(&format!("v{}", bus.len())), bus, cycles, during)
+}
+
+/// [`run_shoulder`] of `sys` (a keyed one: [`System::keyed`]).
+fn run_shoulder_on(
+    mut sys: System,
+    bus: &str,
+    cycles: u64,
+    during: impl FnOnce(&AtomicBool) + Send,
+) -> Run {
     let (trace_file, output) = sys.start_shoulder_on("lockstep", cycles, bus);
     let finished = AtomicBool::new(false);
     let status = std::thread::scope(|s| {
@@ -395,4 +404,120 @@ fn a_full_receive_queue_is_counted_not_silent() {
         received >= can_bus::RECEIVE_BUFFER_FRAMES as u64,
         "the queue holds what it is sized for: {received} frames"
     );
+}
+
+/// How many forged COMMANDs (and as many forged SYNCs) the forger sends.
+const FORGED_EACH: u64 = 40;
+
+/// The forger's counts, as it prints them (`forged: commands=N syncs=M`).
+fn forged_counts(stdout: &str) -> Option<(u64, u64)> {
+    let line = stdout.lines().find_map(|l| l.strip_prefix("forged: "))?;
+    let mut it = line
+        .split(' ')
+        .filter_map(|kv| kv.split_once('=').and_then(|(_, v)| v.parse().ok()));
+    Some((it.next()?, it.next()?))
+}
+
+/// Another user's process on the bus (uid 65534, which a raw CAN socket needs no right for),
+/// without the run's key: after each SYNC it hears, a COMMAND of that cycle with the next
+/// alive counter and the supply voltage on every muscle, and a SYNC two cycles ahead (inside
+/// the window a receiver takes), each sealed with the public key and a valid CRC. Nothing of
+/// it may reach the robot: the run is the emulated one, bit for bit; every forged frame the
+/// gateway hears fails its MAC, is counted, and is said as forged.
+#[test]
+#[ignore = "needs a kernel with vcan: run tests/vcan/run-in-qemu.sh"]
+fn forged_syncs_and_commands_from_another_user_move_nothing_and_are_said() {
+    let iface = iface();
+    let sys = System::new("vkey").keyed();
+    let forger_out = Arc::new(Mutex::new(String::new()));
+    let run = run_shoulder_on(sys, &format!("socketcan:{iface}"), CYCLES, |finished| {
+        use std::os::unix::process::CommandExt as _;
+        let mut child = Command::new(std::env::current_exe().expect("the test binary"))
+            .args(["--ignored", "--exact", "forger", "--nocapture"])
+            .env("ANTHROB_FORGE_IFACE", &iface)
+            .uid(65534)
+            .gid(65534)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("the forger starts as another user");
+        while !finished.load(Ordering::SeqCst) {
+            if child.try_wait().ok().flatten().is_some() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = child.kill();
+        let out = child.wait_with_output().expect("the forger's output");
+        *forger_out.lock().expect("forger output") = String::from_utf8_lossy(&out.stdout).into();
+    });
+    let said = forger_out.lock().expect("forger output").clone();
+    let (commands, syncs) =
+        forged_counts(&said).unwrap_or_else(|| panic!("the forger said no counts:\n{said}"));
+    println!(
+        "forged as uid 65534: {commands} COMMANDs, {syncs} SYNCs; gateway: {}",
+        run.stdout.trim()
+    );
+    assert_eq!((commands, syncs), (FORGED_EACH, FORGED_EACH), "{said}");
+    assert_eq!(count(&run, "mac"), commands + syncs, "{}", run.stdout);
+    assert_eq!(count(&run, "accepted"), 2 * CYCLES, "{}", run.stdout);
+    let said_forged = format!("{}{}", run.stdout, run.stderr);
+    assert!(
+        said_forged.contains("forged"),
+        "the gateway says the forgeries:\n{said_forged}"
+    );
+    assert_bit_for_bit(&run, "with forged SYNCs and COMMANDs");
+}
+
+/// The forger's process (started by the test above as another user; on its own it does
+/// nothing).
+#[test]
+#[ignore = "the forger of the test above, run by it as another user"]
+fn forger() {
+    let Ok(iface) = std::env::var("ANTHROB_FORGE_IFACE") else {
+        return;
+    };
+    let socket = CanFdSocket::open(&iface).expect("a socket on the interface, as any user");
+    socket
+        .set_read_timeout(Duration::from_millis(50))
+        .expect("read timeout");
+    // the public key: all a forger without the run's key has
+    let mut tx = Sender::new();
+    let (mut commands, mut syncs) = (0u64, 0u64);
+    let mut heard = 0u64;
+    while commands < FORGED_EACH || syncs < FORGED_EACH {
+        let Ok(CanAnyFrame::Fd(fd)) = socket.read_frame() else {
+            continue;
+        };
+        let Some(frame) = can_bus::from_kernel(&CanAnyFrame::Fd(fd)) else {
+            continue;
+        };
+        if frame.id != SYNC_ID {
+            continue;
+        }
+        heard += 1;
+        // from the 50th cycle on, every other SYNC: the run is well under way
+        if heard < 50 || !heard.is_multiple_of(2) {
+            continue;
+        }
+        let Some((cycle, alive)) = frame.header() else {
+            continue;
+        };
+        let mut command = tx
+            .command(cycle, &[Some(24.0); 8])
+            .expect("a command frame");
+        if let Some(resealed) = command.forged(cycle, alive.wrapping_add(1)) {
+            command = resealed;
+        }
+        assert_eq!(command.id, COMMAND_ID);
+        socket
+            .write_frame(&to_kernel(&command).expect("a CAN FD frame"))
+            .expect("the forged command");
+        commands += 1;
+        let ahead = tx.sync(cycle.wrapping_add(2));
+        socket
+            .write_frame(&to_kernel(&ahead).expect("a CAN FD frame"))
+            .expect("the forged SYNC");
+        syncs += 1;
+    }
+    println!("forged: commands={commands} syncs={syncs}");
 }
