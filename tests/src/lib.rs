@@ -140,6 +140,7 @@ impl System {
     ///
     /// # Panics
     /// The key file cannot be made.
+    #[must_use]
     pub fn keyed(mut self) -> Self {
         let path = std::env::temp_dir().join(format!("{}-bus.key", self.prefix));
         let _ = std::fs::remove_file(&path);
