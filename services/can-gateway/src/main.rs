@@ -21,6 +21,8 @@ fn run() -> anyhow::Result<std::process::ExitCode> {
             can_gateway::realtime_summary(&core, shell.beacon.latency(), shell.beacon.jitter());
         shell.print(&line);
     }
+    // the journal's last batch taken by recorders while its publisher is still there
+    shell.flush_journal();
     std::thread::sleep(can_gateway::END_LINGER);
     shell.finish(&core.status(), &core.summary());
     Ok(shell::exit_code(&shell, &exit))

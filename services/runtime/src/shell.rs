@@ -458,15 +458,23 @@ impl Shell {
         let _ = writeln!(std::io::stdout().lock(), "{text}");
     }
 
-    /// The last heartbeat, with the final figures, the rest of the journal, and the core's
-    /// summary lines.
-    pub fn finish(&mut self, status: &Status, summary: &[String]) {
-        self.beacon.publish(status);
+    /// Publishes the rest of the journal (the core is done: nothing more is written to it).
+    /// A shell that lingers before its end flushes first, so that recorders drain the last
+    /// batch while its publisher is still there (a batch not yet taken when the process ends
+    /// is lost with it).
+    pub fn flush_journal(&mut self) {
         for batch in self.journal.flush() {
             if let Some(out) = &self.journal_out {
                 let _ = out.send_copy(batch);
             }
         }
+    }
+
+    /// The last heartbeat, with the final figures, the rest of the journal, and the core's
+    /// summary lines.
+    pub fn finish(&mut self, status: &Status, summary: &[String]) {
+        self.beacon.publish(status);
+        self.flush_journal();
         let lost = self.journal.lost_batches();
         if lost > 0 {
             self.print(&format!(
