@@ -1,6 +1,7 @@
 //! A deterministic simulation of the whole system under faults: the cores of all sixteen
 //! processes and the supervisor's (the very cores the processes run, no second
-//! implementation) in one thread on simulated time, their messages through simulated shared
+//! implementation), each under the processes' own driver (`cores::driver`, its IO simulated),
+//! in one thread on simulated time, their messages through simulated shared
 //! memory (per-topic buffers and limits as configured), their frames through the codec on a
 //! simulated CAN wire. A seed draws a scenario ([`schedule::Scenario`]: one to three faults
 //! at once: crashes, hangs, restart loops, the supervisor's death or stall, messages lost,

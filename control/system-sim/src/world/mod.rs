@@ -2,7 +2,9 @@
 //! memory's topics with their buffers, the CAN wire, the supervisor's children, and the faults.
 //!
 //! Time advances from event to event (a process woken by an input or its timer, a process
-//! started, a fault). A process runs its core atomically at its wake-up; what it publishes
+//! started, a fault). A process runs its core atomically at its wake-up, one turn of the
+//! processes' driver (`driven`: its messages topic by topic, its polled inputs only while it
+//! wants them, its outputs when its computation ends); what it publishes
 //! arrives at each subscriber a few microseconds later (the latencies drawn from the seed),
 //! into a buffer of the topic's depth that drops its oldest sample when full (safe overflow);
 //! a frame takes its time on the wire. The supervisor's core starts, signals and reaps the
