@@ -269,11 +269,7 @@ impl TunnelConfig {
         } else {
             &self.remote_name
         }) {
-            let path = |p: &Path| json5_list(&[p.display().to_string()]);
-            let one = |p: &Path| {
-                let l = path(p);
-                l[1..l.len() - 1].to_owned()
-            };
+            let one = |p: &Path| json5_string(&p.display().to_string());
             settings.push((
                 "transport/link/tls/root_ca_certificate",
                 one(&files.authority),
@@ -718,11 +714,13 @@ impl Core for RobotTunnel {
 
 /// A JSON5 list of strings.
 fn json5_list(v: &[String]) -> String {
-    let quoted: Vec<String> = v
-        .iter()
-        .map(|s| format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\"")))
-        .collect();
+    let quoted: Vec<String> = v.iter().map(|s| json5_string(s)).collect();
     format!("[{}]", quoted.join(","))
+}
+
+/// A JSON5 string.
+fn json5_string(s: &str) -> String {
+    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
 }
 
 /// Text that came over the network, made safe to print (control characters replaced).

@@ -859,10 +859,7 @@ pub fn unix_ns() -> u64 {
 /// monotonic time into the wall clock's.
 #[must_use]
 pub fn wall_offset_ns() -> i128 {
-    let wall = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| i128::try_from(d.as_nanos()).unwrap_or(0));
-    wall - i128::from(monotonic_ns())
+    i128::from(unix_ns()) - i128::from(monotonic_ns())
 }
 
 /// Sleeps until `deadline_ns` on CLOCK_MONOTONIC (absolute: neither drifts nor rounds like a

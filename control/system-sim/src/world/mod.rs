@@ -601,12 +601,12 @@ impl<'a> World<'a> {
             } else {
                 slot.core()
             };
-            match driver.handle_wake(core, &mut io) {
-                Ok(Some(e)) => Next::Exit(e),
-                Ok(None) => driver
-                    .poll_wait(core, &mut io)
-                    .unwrap_or_else(|never| match never {}),
-                Err(never) => match never {},
+            let Ok(exit) = driver.handle_wake(core, &mut io);
+            if let Some(e) = exit {
+                Next::Exit(e)
+            } else {
+                let Ok(next) = driver.poll_wait(core, &mut io);
+                next
             }
         };
         self.running = None;

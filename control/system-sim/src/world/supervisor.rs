@@ -59,15 +59,11 @@ impl World<'_> {
             } else {
                 &mut sup
             };
-            match driver.handle_wake(core, &mut io) {
-                Ok(Some(e)) => Some(e),
-                Ok(None) => match driver.poll_wait(core, &mut io) {
-                    Ok(Next::Exit(e)) => Some(e),
-                    Ok(_) => None,
-                    Err(never) => match never {},
-                },
-                Err(never) => match never {},
-            }
+            let Ok(exit) = driver.handle_wake(core, &mut io);
+            exit.or_else(|| match driver.poll_wait(core, &mut io) {
+                Ok(Next::Exit(e)) => Some(e),
+                Ok(_) => None,
+            })
         };
         self.sup_running = false;
         self.supervisor = Some(sup);
